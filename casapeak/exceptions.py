@@ -1,0 +1,106 @@
+"""Every error casapeak raises on purpose.
+
+Each class subclasses the builtin a caller would otherwise catch (as python-control's
+``ControlDimension(ValueError)`` does), so ``except ValueError`` keeps working, and the message
+always says what was wrong and what was expected. Errors that carry several problems at once
+(a model description, a configuration) keep them in ``.problems``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class CasapeakError(Exception):
+    """Base class of every error raised by casapeak."""
+
+
+class ProblemListMixin:
+    """An error that reports several problems at once (one per line)."""
+
+    def __init__(self, headline: str, problems: Iterable[str] = ()):
+        self.problems = list(problems)
+        text = headline
+        if self.problems:
+            text += "\n" + "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(text)
+
+
+# --- data: grids, shapes, values ---------------------------------------------------------------
+class DimensionError(CasapeakError, ValueError):
+    """Arrays whose shapes do not fit together (FRD products, operating points, weights)."""
+
+
+class GridError(CasapeakError, ValueError):
+    """A frequency grid that is not 1-D, not strictly increasing or not positive."""
+
+
+class DataError(CasapeakError, ValueError):
+    """Values that cannot be used: NaN or inf, negative where positive is required."""
+
+
+# --- FMUs --------------------------------------------------------------------------------------
+class FMUError(CasapeakError):
+    """Anything wrong with an FMU; the message names the FMU file."""
+
+
+class FMUArchiveError(FMUError, ValueError):
+    """The file is not a usable FMU archive (not a zip, unsafe paths, too large, no binary)."""
+
+
+class ModelDescriptionError(ProblemListMixin, FMUError, ValueError):
+    """modelDescription.xml is missing or invalid; ``.problems`` lists every problem found."""
+
+
+class UnknownVariableError(FMUError, KeyError):
+    """A variable name that the model does not have; the message lists close matches."""
+
+    def __str__(self) -> str:  # KeyError would quote the whole message
+        return str(self.args[0]) if self.args else ""
+
+
+class CapabilityError(FMUError, ValueError):
+    """The FMU cannot do what was asked (e.g. linearise a Co-Simulation-only FMU)."""
+
+
+class FMUCallError(FMUError, RuntimeError):
+    """An FMI call returned an error status, or NaN/inf; the message names the call."""
+
+
+class FMUCrashError(FMUError, RuntimeError):
+    """The worker process running the FMU died (segfault, abort, out of memory)."""
+
+
+class FMUTimeoutError(FMUError, TimeoutError):
+    """The FMU did not finish within its time limit; the worker was killed."""
+
+
+# --- loop and simulation -----------------------------------------------------------------------
+class InstabilityError(CasapeakError, RuntimeError):
+    """A closed loop that is unstable where stability is required."""
+
+
+class ExperimentError(CasapeakError, ValueError):
+    """A scan or identification experiment that cannot be run as specified."""
+
+
+# --- design ------------------------------------------------------------------------------------
+class SpecificationError(CasapeakError, ValueError):
+    """A design specification that makes no sense (margins without a circle, bad bounds)."""
+
+
+class InfeasibleError(CasapeakError, RuntimeError):
+    """No feasible design exists for the specification (e.g. even alpha_min fails)."""
+
+
+class SolverError(CasapeakError, RuntimeError):
+    """A numerical solver failed; the message carries its status. Never a silent result."""
+
+
+# --- user surface ------------------------------------------------------------------------------
+class ConfigError(ProblemListMixin, CasapeakError, ValueError):
+    """A study configuration with problems; ``.problems`` lists each with its location."""
+
+
+class ResultsError(CasapeakError, OSError):
+    """A results folder that cannot be written or read back."""

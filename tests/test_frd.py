@@ -1,0 +1,113 @@
+"""FRD type: evaluation against python-control, algebra identities, persistence, bad input."""
+
+import control
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from casapeak.exceptions import DataError, DimensionError, GridError
+from casapeak.frd import FRD, check_grid, paper_grid_rad_s
+
+
+def test_paper_grid_is_1000_log_points_from_1_to_500_hz():
+    # Paper section 4: 1000 points, log-spaced, 1 Hz to 500 Hz.
+    w = paper_grid_rad_s()
+    assert w.size == 1000
+    assert w[0] == pytest.approx(2 * np.pi * 1.0) and w[-1] == pytest.approx(2 * np.pi * 500.0)
+    assert np.allclose(np.diff(np.log(w)), np.log(500) / 999)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_state_space_response_matches_python_control(seed):
+    # Reference: python-control's own frequency response of the same system, 1e-9 relative.
+    np.random.seed(seed)
+    sys = control.rss(10, 3, 2)
+    w = paper_grid_rad_s(200)
+    ours = FRD.from_state_space(sys.A, sys.B, sys.C, sys.D, w).response
+    ref = control.frequency_response(sys, w).complex
+    ref = ref.reshape(ours.shape)
+    assert np.max(np.abs(ours - ref) / np.maximum(np.abs(ref), 1e-300)) < 1e-9
+
+
+def test_double_integrator_with_modes_and_delay_matches_closed_form():
+    # Known answer: 1/(m s^2) e^{-s tau} for a 25 kg mass, evaluated by hand.
+    m, tau = 25.0, 150e-6
+    A = np.array([[0, 1], [0, 0]])
+    B = np.array([[0], [1 / m]])
+    C = np.array([[1, 0]])
+    D = np.zeros((1, 1))
+    w = paper_grid_rad_s(50)
+    frd = FRD.from_state_space(A, B, C, D, w, input_delay_s=tau)
+    expected = np.exp(-1j * w * tau) / (m * (1j * w) ** 2)
+    assert np.allclose(frd[0, 0], expected, rtol=1e-12, atol=0)
+
+
+def test_near_defective_matrix_uses_solve_and_stays_accurate():
+    # A Jordan block: the modal form is ill-conditioned; reference is python-control.
+    A = np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0], [0.0, 0.0, -1.0]])
+    B = np.array([[0.0], [0.0], [1.0]])
+    C = np.array([[1.0, 0.0, 0.0]])
+    w = paper_grid_rad_s(30)
+    ours = FRD.from_state_space(A, B, C, np.zeros((1, 1)), w)[0, 0]
+    assert np.allclose(ours, 1 / (1j * w + 1) ** 3, rtol=1e-10)
+
+
+def test_control_round_trip_keeps_names_and_data():
+    w = paper_grid_rad_s(20)
+    frd = FRD(w, np.random.default_rng(0).standard_normal((2, 3, 20)) + 0j, ["a", "b", "c"], ["p", "q"])
+    back = FRD.from_control(frd.to_control())
+    assert back.inputs == ("a", "b", "c") and back.outputs == ("p", "q")
+    assert np.array_equal(back.response, frd.response)
+
+
+def test_save_load_round_trip(tmp_path):
+    w = paper_grid_rad_s(20)
+    frd = FRD(w, np.exp(1j * np.outer(np.ones(4), w)).reshape(2, 2, 20), metadata={"fmu_sha256": "ab", "op": [1, 2]})
+    path = frd.save(tmp_path / "p.npz")
+    back = FRD.load(path)
+    assert np.array_equal(back.response, frd.response) and back.metadata == frd.metadata
+    assert not list(tmp_path.glob(".*tmp"))  # atomic write left no temporary file
+
+
+complex_matrices = st.integers(min_value=0, max_value=2**31 - 1).map(
+    lambda seed: np.random.default_rng(seed).standard_normal((3, 3, 7, 2)) @ np.array([1, 1j]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(complex_matrices, complex_matrices)
+def test_algebra_identities(a, b):
+    # Per-frequency algebra: (ab)^-1 = b^-1 a^-1, S + T = I, L (I+L)^-1 = (I+L)^-1 L.
+    w = paper_grid_rad_s(7)
+    A, B = FRD(w, a + 3 * np.eye(3)[:, :, None]), FRD(w, b + 3 * np.eye(3)[:, :, None])
+    assert np.allclose(((A @ B).inv()).response, (B.inv() @ A.inv()).response, atol=1e-9)
+    eye = FRD.identity(w, A.outputs)
+    assert np.allclose((A.sensitivity() + A.feedback()).response, eye.response, atol=1e-9)
+    assert np.allclose((A @ A.sensitivity()).response, A.feedback().response, atol=1e-9)
+
+
+@pytest.mark.parametrize("omega, match", [
+    ([1.0, 3.0, 2.0], "strictly increasing"),
+    ([0.0, 1.0], "positive"),
+    ([1.0, np.nan], "NaN"),
+    ([[1.0, 2.0]], "1-D"),
+])
+def test_bad_grids_are_rejected_with_the_reason(omega, match):
+    with pytest.raises(GridError, match=match):
+        check_grid(omega)
+
+
+def test_bad_shapes_and_values_are_rejected():
+    w = paper_grid_rad_s(5)
+    with pytest.raises(DimensionError, match=r"n_freq=5"):
+        FRD(w, np.ones((1, 1, 4)))
+    with pytest.raises(DataError, match="NaN"):
+        FRD(w, np.full((1, 1, 5), np.nan))
+    with pytest.raises(DimensionError, match="2 inputs but b has 3 outputs"):
+        FRD(w, np.ones((2, 2, 5))) @ FRD(w, np.ones((3, 1, 5)))
+    with pytest.raises(GridError, match="same grid"):
+        FRD(w, np.ones((1, 1, 5))) + FRD(w * 2, np.ones((1, 1, 5)))
+    with pytest.raises(DimensionError, match="did you mean"):
+        FRD(w, np.ones((1, 1, 5)), ["F_x"], ["x"])["xx", "F_x"]
+    with pytest.raises(DataError, match="singular"):
+        FRD(w, np.zeros((2, 2, 5))).inv()
