@@ -1,0 +1,268 @@
+"""One TOML file describes a design study; this module reads, checks and writes it.
+
+Every problem in a file (unknown keys, wrong types, values out of range, a missing FMU) is
+collected and reported at once, each with its location (``design.gain_margin_db``), so a
+user fixes a config in one pass. Defaults reproduce the paper's x-axis case on the shipped
+stage FMU.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from casapeak.exceptions import ConfigError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
+STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
+STAGE_COMMANDS = ("F_x", "F_y", "T_z", "F_z", "T_x", "T_y")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One configurable value: its type, default, allowed range or choices, and meaning."""
+
+    kind: type | tuple[type, ...]
+    default: Any
+    help: str
+    minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple | None = None
+    exclusive_minimum: bool = False
+    item_kind: type | tuple[type, ...] | None = None  # for lists and tables
+
+
+NUMBER = (int, float)
+
+#: The schema: section -> key -> Field. Its defaults are the paper's settings (section 4).
+SCHEMA: dict[str, dict[str, Field]] = {
+    "plant": {
+        "fmu": Field(str, "fmus/stage6dof.fmu", "path of the plant FMU (relative to the config file, or the repo)"),
+        "inputs": Field(list, list(STAGE_COMMANDS), "FMU inputs used as the 6 control commands", item_kind=str),
+        "outputs": Field(list, list(STAGE_AXES), "FMU outputs measured by the loop (paper axis order)", item_kind=str),
+        "parameters": Field(dict, {}, "FMU parameters to set, name = value", item_kind=NUMBER),
+        "isolated": Field(bool, False, "run the FMU in a worker process (recommended for untrusted FMUs)"),
+        "timeout_s": Field(NUMBER, 300.0, "time limit of one FMU call in the worker", minimum=0, exclusive_minimum=True),
+    },
+    "operating_point": {
+        "states": Field(dict, {}, "state values at the linearisation point", item_kind=NUMBER),
+        "inputs": Field(dict, {}, "input values at the linearisation point", item_kind=NUMBER),
+    },
+    "controllers": {
+        "preset": Field(str, "stage-default", "fixed controllers C (PID, DOB, lead, notches)", choices=("stage-default",)),
+        "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0),
+    },
+    "scan": {
+        "enabled": Field(bool, True, "simulate the constant-velocity scan to measure the error spectra"),
+        "velocity_m_s": Field(NUMBER, 0.2, "scan velocity in x (paper: 0.2 m/s -> 6.67 Hz cogging)", minimum=0,
+                              exclusive_minimum=True),
+        "constant_velocity_s": Field(NUMBER, 1.5, "duration of the constant-velocity window", minimum=0.1),
+        "seed": Field(int, 0, "seed of floor vibration and sensor noise"),
+    },
+    "identification": {
+        "enabled": Field(bool, True, "identify the plant FRD by a closed-loop multisine experiment"),
+        "periods": Field(int, 4, "multisine periods kept per experiment", minimum=2),
+        "seed": Field(int, 1, "seed of the multisine phases and noise"),
+    },
+    "grid": {
+        "n": Field(int, 1000, "design grid points (paper: 1000)", minimum=10),
+        "f_min_hz": Field(NUMBER, 1.0, "lowest grid frequency (paper: 1 Hz)", minimum=0, exclusive_minimum=True),
+        "f_max_hz": Field(NUMBER, 500.0, "highest grid frequency (paper: 500 Hz)", minimum=0, exclusive_minimum=True),
+    },
+    "design": {
+        "axes": Field(list, ["x"], "axes that get a peak filter", item_kind=str),
+        "frd_source": Field(str, "linearised", "plant FRD used by the design", choices=("linearised", "identified")),
+        "gain_margin_db": Field(NUMBER, 4.0, "gain margin of the circle condition (paper: 4 dB)", minimum=0,
+                                exclusive_minimum=True),
+        "phase_margin_deg": Field(NUMBER, 20.0, "phase margin of the circle condition (paper: 20 deg)", minimum=0,
+                                  maximum=90, exclusive_minimum=True),
+        "gershgorin_band": Field(list, [0.5, 2.0], "band [lo, hi] x f_c where the Gershgorin radii apply",
+                                 item_kind=NUMBER),
+        "peak_frequency_hz": Field((str, *NUMBER), "auto", "peak-filter frequency, or 'auto' (error-spectrum maximum)"),
+        "spectrum_mapping": Field(str, "interpolate", "how FFT-bin spectra are mapped onto the grid",
+                                  choices=("interpolate", "nearest", "band-max")),
+        "rho_min": Field(NUMBER, 1e-6, "lower bound of rho (paper: 1e-6)", minimum=0, exclusive_minimum=True),
+        "eta_max": Field(NUMBER, 1e-9, "upper bound of eta (paper: 1e-9)", minimum=0),
+        "rho_start": Field(NUMBER, 1e-6, "CCCP start rho (paper: 1e-6)", minimum=0, exclusive_minimum=True),
+        "eta_start": Field(NUMBER, 0.0, "CCCP start eta (paper: 0)", minimum=0),
+        "alpha_min": Field(NUMBER, 1e5, "lower end of the alpha bracket (paper: 1e5)", minimum=0, exclusive_minimum=True),
+        "alpha_max": Field(NUMBER, 1e7, "upper end of the alpha bracket (paper: 1e7)", minimum=0, exclusive_minimum=True),
+        "tolerance": Field(NUMBER, 0.01, "bisection stops when alpha_hi/alpha_lo - 1 < tolerance (paper: 1 %)",
+                           minimum=0, exclusive_minimum=True, maximum=1),
+        "widen_bracket": Field(bool, False, "widen the alpha bracket when it does not contain the optimum"),
+        "tie_break": Field(str, "largest-margin", "choice among near-optimal filters",
+                           choices=("largest-margin", "fastest-transient", "solver")),
+    },
+    "solvers": {
+        "nlp": Field(bool, True, "solve the exact NLP with IPOPT"),
+        "cccp": Field(bool, True, "solve by the paper's CCCP (cvxpy + Clarabel)"),
+        "multistart": Field(int, 5, "IPOPT starts when the default start fails", minimum=1),
+    },
+    "output": {
+        "folder": Field(str, "results/paper", "results folder (relative to the current directory)"),
+        "report": Field(str, "html", "report format", choices=("html", "markdown", "both")),
+        "progress": Field(bool, True, "show progress bars on a terminal"),
+    },
+}
+
+
+def default_config() -> dict[str, dict[str, Any]]:
+    """The paper's x-axis study on the shipped stage FMU, as a plain nested dict."""
+    return {section: {key: copy.deepcopy(f.default) for key, f in fields.items()}
+            for section, fields in SCHEMA.items()}
+
+
+def _type_name(kind) -> str:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    names = {int: "integer", float: "number", str: "string", bool: "true/false", list: "array", dict: "table"}
+    if float in kinds:  # an int is accepted wherever a float is
+        kinds = tuple(k for k in kinds if k is not int)
+    return " or ".join(dict.fromkeys(names.get(k, k.__name__) for k in kinds))
+
+
+def _is_kind(value, kind) -> bool:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if isinstance(value, bool):  # TOML true is not a number
+        return bool in kinds
+    if float in kinds and isinstance(value, int):
+        return True
+    return isinstance(value, kinds)
+
+
+def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
+    if not _is_kind(value, f.kind):
+        problems.append(f"{where}: expected {_type_name(f.kind)}, got {type(value).__name__} {value!r}")
+        return
+    if f.item_kind is not None and isinstance(value, (list, dict)):
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        for k, item in items:
+            if not _is_kind(item, f.item_kind):
+                problems.append(f"{where}[{k!r}]: expected {_type_name(f.item_kind)}, got {item!r}")
+            elif isinstance(item, float) and not math.isfinite(item):
+                problems.append(f"{where}[{k!r}]: expected a finite number, got {item!r}")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(value):
+            problems.append(f"{where}: expected a finite number, got {value!r}")
+            return
+        if f.minimum is not None and (value < f.minimum or (f.exclusive_minimum and value == f.minimum)):
+            sign = ">" if f.exclusive_minimum else ">="
+            problems.append(f"{where}: expected {sign} {f.minimum:g}, got {value!r}")
+        if f.maximum is not None and value > f.maximum:
+            problems.append(f"{where}: expected <= {f.maximum:g}, got {value!r}")
+    if f.choices is not None and value not in f.choices:
+        problems.append(f"{where}: expected one of {list(f.choices)}, got {value!r}")
+
+
+def validate(raw: dict[str, Any], source: str = "config") -> dict[str, dict[str, Any]]:
+    """Merge ``raw`` over the defaults and check it; raise ConfigError listing every problem."""
+    problems: list[str] = []
+    config = default_config()
+    for section, table in raw.items():
+        if section not in SCHEMA:
+            close = difflib.get_close_matches(section, SCHEMA, n=1)
+            hint = f" (did you mean [{close[0]}]?)" if close else ""
+            problems.append(f"[{section}]: unknown section{hint}; sections are {list(SCHEMA)}")
+            continue
+        if not isinstance(table, dict):
+            problems.append(f"{section}: expected a table [{section}], got {type(table).__name__}")
+            continue
+        for key, value in table.items():
+            fields = SCHEMA[section]
+            if key not in fields:
+                close = difflib.get_close_matches(key, fields, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                problems.append(f"{section}.{key}: unknown key{hint}; keys of [{section}] are {list(fields)}")
+                continue
+            _check_value(f"{section}.{key}", value, fields[key], problems)
+            config[section][key] = value
+    _check_cross_field(config, problems)
+    if problems:
+        raise ConfigError(f"{source}: {len(problems)} problem(s) in the study configuration", problems)
+    return config
+
+
+def _check_cross_field(config: dict, problems: list[str]) -> None:
+    d, g = config["design"], config["grid"]
+    if isinstance(d["alpha_min"], NUMBER) and isinstance(d["alpha_max"], NUMBER) and d["alpha_min"] >= d["alpha_max"]:
+        problems.append(f"design.alpha_min ({d['alpha_min']:g}) must be below design.alpha_max ({d['alpha_max']:g})")
+    if isinstance(d["eta_max"], NUMBER) and isinstance(d["rho_min"], NUMBER) and d["eta_max"] >= d["rho_min"]:
+        problems.append(f"design.eta_max ({d['eta_max']:g}) must be below design.rho_min ({d['rho_min']:g}) "
+                        "(eq. 23: eta <= eta_max < rho_min <= rho)")
+    if isinstance(g["f_min_hz"], NUMBER) and isinstance(g["f_max_hz"], NUMBER) and g["f_min_hz"] >= g["f_max_hz"]:
+        problems.append(f"grid.f_min_hz ({g['f_min_hz']:g}) must be below grid.f_max_hz ({g['f_max_hz']:g})")
+    band = d["gershgorin_band"]
+    if isinstance(band, list) and (len(band) != 2 or not all(_is_kind(b, NUMBER) for b in band)
+                                   or not 0 < band[0] < band[1]):
+        problems.append(f"design.gershgorin_band: expected [lo, hi] with 0 < lo < hi, got {band!r}")
+    peak = d["peak_frequency_hz"]
+    if isinstance(peak, str) and peak != "auto":
+        problems.append(f"design.peak_frequency_hz: expected a frequency in Hz or 'auto', got {peak!r}")
+    elif _is_kind(peak, NUMBER) and not isinstance(peak, str) and isinstance(g["f_min_hz"], NUMBER) \
+            and isinstance(g["f_max_hz"], NUMBER) and not g["f_min_hz"] <= peak <= g["f_max_hz"]:
+        problems.append(f"design.peak_frequency_hz: {peak:g} Hz is outside the grid "
+                        f"[{g['f_min_hz']:g}, {g['f_max_hz']:g}] Hz")
+    outputs = config["plant"]["outputs"]
+    if isinstance(d["axes"], list) and isinstance(outputs, list):
+        for axis in d["axes"]:
+            if axis not in outputs:
+                close = difflib.get_close_matches(str(axis), [str(o) for o in outputs], n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                problems.append(f"design.axes: {axis!r} is not one of plant.outputs {outputs}{hint}")
+    if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
+        problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
+
+
+def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read and validate a study TOML file; the FMU path is resolved against the file's folder."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such configuration file")
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
+    config = validate(raw, source=str(path))
+    config["plant"]["fmu"] = str(resolve_fmu_path(config["plant"]["fmu"], base=path.parent))
+    return config
+
+
+def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
+    """An absolute FMU path: as given, relative to ``base`` (the config's folder), or to the repo."""
+    candidate = Path(fmu).expanduser()
+    if candidate.is_absolute():
+        return candidate
+    for root in ([base] if base is not None else []) + [Path.cwd(), REPO_ROOT]:
+        if (root / candidate).exists():
+            return (root / candidate).resolve()
+    return ((base or Path.cwd()) / candidate).resolve()
+
+
+def dumps(config: dict[str, dict[str, Any]]) -> str:
+    """Write a config as TOML (the subset this schema uses), so that ``validate(loads(dumps(c))) == c``."""
+    lines: list[str] = []
+    for section, fields in SCHEMA.items():
+        lines.append(f"[{section}]")
+        for key in fields:
+            lines.append(f"{key} = {_toml_value(config[section][key])}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f'"{k}" = {_toml_value(v)}' for k, v in value.items()) + "}"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")

@@ -1,0 +1,169 @@
+"""A results folder that survives crashes: stages written atomically, a manifest that tells.
+
+Layout of a run folder::
+
+    manifest.json         status ("running", "complete", "failed"), config hash, stages done, versions
+    config.toml           the validated configuration the run used
+    <stage>.json          the stage's summary (numbers a person reads)
+    <stage>.npz           the stage's arrays
+
+A stage counts as done only when its files are on disk and the manifest records it with
+the sha256 of each file, so a crash between the two writes (or a file damaged later) makes
+the stage run again instead of being trusted. A re-run of the same configuration in the same
+folder resumes from the completed stages; a different configuration is refused unless
+``overwrite`` is asked for, so finished results are never replaced by accident.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from casapeak import config as config_io
+from casapeak._atomic import atomic_save_npz, atomic_write_text
+from casapeak.exceptions import ResultsError
+
+MANIFEST = "manifest.json"
+FORMAT_VERSION = 1
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def config_sha256(config: dict) -> str:
+    return hashlib.sha256(config_io.dumps(config).encode()).hexdigest()
+
+
+def _to_json(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, complex):
+        return {"real": obj.real, "imag": obj.imag}
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def dumps_json(data: Any) -> str:
+    return json.dumps(data, indent=2, sort_keys=True, default=_to_json, allow_nan=True)
+
+
+class RunFolder:
+    """The results folder of one design run.
+
+    Parameters
+    ----------
+    path : path
+        Folder to write; created if missing.
+    config : dict
+        The validated study configuration (``casapeak.config.validate``).
+    overwrite : bool
+        Start afresh even if the folder holds results of another configuration.
+    """
+
+    def __init__(self, path, config: dict, overwrite: bool = False):
+        self.path = Path(path)
+        self.config = config
+        self.config_hash = config_sha256(config)
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ResultsError(f"cannot create results folder {self.path}: {err.strerror or err}; "
+                               "choose a writable folder (output.folder or --out)") from err
+        existing = self._read_manifest()
+        if existing is not None and existing.get("config_sha256") != self.config_hash and not overwrite:
+            raise ResultsError(f"{self.path} holds results of a different configuration "
+                               f"(status {existing.get('status')!r}); use another folder or --overwrite")
+        if existing is None or overwrite or existing.get("config_sha256") != self.config_hash:
+            from casapeak import __version__
+
+            self.manifest = {"format_version": FORMAT_VERSION, "status": "running", "config_sha256": self.config_hash,
+                             "casapeak_version": __version__, "started_unix": time.time(), "stages": {}}
+        else:
+            self.manifest = existing
+            self.manifest["status"] = "running"
+        atomic_write_text(self.path / "config.toml", config_io.dumps(config))
+        self._write_manifest()
+
+    # --- manifest ------------------------------------------------------------------------------
+    def _read_manifest(self) -> dict | None:
+        file = self.path / MANIFEST
+        if not file.exists():
+            return None
+        try:
+            return json.loads(file.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ResultsError(f"{file} is unreadable ({err}); the folder is not a casapeak run") from err
+
+    def _write_manifest(self) -> None:
+        atomic_write_text(self.path / MANIFEST, dumps_json(self.manifest))
+
+    @property
+    def status(self) -> str:
+        return self.manifest["status"]
+
+    # --- stages --------------------------------------------------------------------------------
+    def has_stage(self, name: str) -> bool:
+        """True when the stage was completed and its files are intact."""
+        entry = self.manifest["stages"].get(name)
+        if not entry:
+            return False
+        for filename, digest in entry["files"].items():
+            file = self.path / filename
+            if not file.exists() or _sha256(file) != digest:
+                return False
+        return True
+
+    def save_stage(self, name: str, summary: dict, arrays: dict[str, np.ndarray] | None = None) -> None:
+        """Write a completed stage: arrays and summary first, then the manifest that vouches for them."""
+        files = {}
+        if arrays:
+            npz = atomic_save_npz(self.path / f"{name}.npz", **{k: np.asarray(v) for k, v in arrays.items()})
+            files[npz.name] = _sha256(npz)
+        js = atomic_write_text(self.path / f"{name}.json", dumps_json(summary))
+        files[js.name] = _sha256(js)
+        self.manifest["stages"][name] = {"files": files, "finished_unix": time.time()}
+        self._write_manifest()
+
+    def load_stage(self, name: str) -> tuple[dict, dict[str, np.ndarray]]:
+        if not self.has_stage(name):
+            raise ResultsError(f"stage {name!r} is not complete in {self.path}")
+        summary = json.loads((self.path / f"{name}.json").read_text())
+        arrays = {}
+        npz = self.path / f"{name}.npz"
+        if npz.exists():
+            with np.load(npz, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        return summary, arrays
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    def mark_complete(self) -> None:
+        self.manifest["status"] = "complete"
+        self.manifest["finished_unix"] = time.time()
+        self._write_manifest()
+
+    def mark_failed(self, error: BaseException) -> None:
+        self.manifest["status"] = "failed" if not isinstance(error, KeyboardInterrupt) else "interrupted"
+        self.manifest["error"] = f"{type(error).__name__}: {error}"
+        self._write_manifest()
+
+
+def read_manifest(path) -> dict:
+    """The manifest of a run folder, or ResultsError if it is not one."""
+    file = Path(path) / MANIFEST
+    if not file.exists():
+        raise ResultsError(f"{path} is not a casapeak results folder (no {MANIFEST})")
+    try:
+        return json.loads(file.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ResultsError(f"{file} is unreadable: {err}") from err
