@@ -283,15 +283,27 @@ class FRD:
         """Complementary sensitivity ``(I + L)^-1 L`` of a square loop ``L`` (self)."""
         return self.sensitivity() @ self
 
-    def interpolate(self, omega_new) -> FRD:
-        """Linear interpolation of real and imaginary parts in log-frequency (no extrapolation)."""
+    def interpolate(self, omega_new, method: str = "polar") -> FRD:
+        """Interpolate onto ``omega_new`` in log-frequency (no extrapolation).
+
+        ``method='polar'`` (default) interpolates log-magnitude and unwrapped phase, which is
+        exact for power laws such as ``1/(m s^2)`` and suits sparse measured bins;
+        ``'cartesian'`` interpolates real and imaginary parts (for responses that cross zero).
+        """
+        if method not in ("polar", "cartesian"):
+            raise DataError(f"interpolate(): method must be 'polar' or 'cartesian'; got {method!r}")
         w = check_grid(omega_new)
         if w[0] < self.omega[0] * (1 - 1e-12) or w[-1] > self.omega[-1] * (1 + 1e-12):
             raise GridError(f"interpolate(): new grid [{w[0] / 2 / np.pi:.4g}, {w[-1] / 2 / np.pi:.4g}] Hz leaves "
                             f"the data's range [{self.freq_hz[0]:.4g}, {self.freq_hz[-1]:.4g}] Hz")
         x, xn = np.log(self.omega), np.log(np.clip(w, self.omega[0], self.omega[-1]))
         flat = self.response.reshape(-1, self.n_freq)
-        out = np.array([np.interp(xn, x, row.real) + 1j * np.interp(xn, x, row.imag) for row in flat])
+        if method == "polar" and np.all(np.abs(flat) > 0):
+            log_mag = np.log(np.abs(flat))
+            phase = np.unwrap(np.angle(flat), axis=-1)
+            out = np.array([np.exp(np.interp(xn, x, m) + 1j * np.interp(xn, x, p)) for m, p in zip(log_mag, phase)])
+        else:
+            out = np.array([np.interp(xn, x, row.real) + 1j * np.interp(xn, x, row.imag) for row in flat])
         return FRD(w, out.reshape(*self.shape, w.size), self.inputs, self.outputs, self.metadata)
 
     # --- persistence -----------------------------------------------------------------------
