@@ -1,0 +1,316 @@
+"""Check an FMU archive before anything in it is loaded, and extract it safely.
+
+An FMU is a zip archive that carries native code. Everything here looks only at the archive's
+directory, sizes and ``modelDescription.xml``; no shared library is opened. The checks, in order:
+a regular file; a zip; no unsafe entry names (absolute paths, ``..`` components, drive letters,
+backslashes), no symbolic links, no special files; not too many entries; declared unpacked size
+under a limit and no entry with a zip-bomb compression ratio; ``modelDescription.xml`` present
+and valid (every problem reported at once, see :mod:`casapeak.fmu.description`); FMI version and
+kind supported; a binary for this platform for each kind.
+
+Extraction re-checks sizes while writing (the sizes in a zip directory can lie) and writes only
+into a fresh private temporary folder (mode 0700).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import stat
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+
+from casapeak.exceptions import FMUArchiveError, ModelDescriptionError
+from casapeak.fmu.description import ModelDescription, parse_model_description
+
+#: Default limit on the sum of uncompressed entry sizes (bytes).
+DEFAULT_MAX_UNPACKED_BYTES = 1 << 30
+#: An entry larger than MIN_BOMB_BYTES whose size/compressed-size ratio exceeds this is refused.
+MAX_COMPRESSION_RATIO = 200.0
+MIN_BOMB_BYTES = 1 << 20
+#: Most entries an FMU may have.
+MAX_ENTRIES = 20000
+
+_CHUNK_BYTES = 1 << 20
+
+
+def platform_folders() -> dict[str, str]:
+    """Binary folder names of this platform, per FMI version (e.g. linux64 / x86_64-linux)."""
+    import platform as _platform
+
+    machine = _platform.machine().lower()
+    arch = {"amd64": "x86_64", "x86_64": "x86_64", "arm64": "aarch64", "aarch64": "aarch64"}.get(machine, machine)
+    if sys.platform.startswith("linux"):
+        system, fmi2 = "linux", "linux"
+    elif sys.platform == "darwin":
+        system, fmi2 = "darwin", "darwin"
+    elif sys.platform.startswith("win"):
+        system, fmi2 = "windows", "win"
+    else:
+        system, fmi2 = sys.platform, sys.platform
+    bits = "64" if sys.maxsize > 2**32 else "32"
+    return {"2.0": f"{fmi2}{bits}", "3.0": f"{arch}-{system}"}
+
+
+def shared_library_suffix() -> str:
+    if sys.platform == "darwin":
+        return ".dylib"
+    if sys.platform.startswith("win"):
+        return ".dll"
+    return ".so"
+
+
+@dataclass(frozen=True)
+class ArchiveInfo:
+    """What :func:`check_archive` found in an FMU archive.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        Absolute path of the archive.
+    sha256 : str
+        Hex SHA-256 of the archive file.
+    fmi_version : str
+        ``'2.0'`` or ``'3.0'``.
+    kinds : frozenset of str
+        Supported kinds the FMU declares (``'ModelExchange'``, ``'CoSimulation'``).
+    model_identifiers : dict
+        kind -> modelIdentifier (the shared library's base name).
+    platforms : tuple of str
+        Binary platform folders present in the archive (e.g. ``('linux64', 'win64')``).
+    binaries : dict
+        kind -> archive path of the binary for this platform.
+    n_entries : int
+    unpacked_bytes : int
+        Sum of the declared uncompressed sizes, in bytes.
+    description : ModelDescription
+    """
+
+    path: Path
+    sha256: str
+    fmi_version: str
+    kinds: frozenset
+    model_identifiers: dict
+    platforms: tuple
+    binaries: dict
+    n_entries: int
+    unpacked_bytes: int
+    description: ModelDescription
+
+
+def file_sha256(path: os.PathLike | str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(_CHUNK_BYTES), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _normalise_entry(name: str) -> str:
+    """Archive name without a leading './' (CasADi writes './modelDescription.xml')."""
+    while name.startswith("./"):
+        name = name[2:]
+    return name
+
+
+def _unsafe_reason(name: str) -> str | None:
+    if "\x00" in name:
+        return "contains a NUL character"
+    if "\\" in name:
+        return "contains a backslash (a Windows path separator)"
+    if name.startswith("/"):
+        return "is an absolute path"
+    if len(name) >= 2 and name[1] == ":" and name[0].isalpha():
+        return "starts with a drive letter"
+    if ".." in PurePosixPath(name).parts:
+        return "contains a '..' component (path traversal)"
+    return None
+
+
+def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) -> ArchiveInfo:
+    """Run every archive check on an FMU without loading any of its code.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.fmu`` file.
+    max_unpacked_bytes : int
+        Limit on the sum of the uncompressed sizes of all entries, in bytes (zip-bomb guard).
+
+    Returns
+    -------
+    ArchiveInfo
+
+    Raises
+    ------
+    FMUArchiveError
+        Not a file, not a zip, unsafe entries (absolute, ``..``, links, special files), too many
+        entries, too large or a suspicious compression ratio, no ``modelDescription.xml``, no
+        binary for this platform (the message lists the platforms the archive has).
+    ModelDescriptionError
+        ``modelDescription.xml`` is malformed, invalid, or declares an unsupported FMI version
+        or kind; ``.problems`` lists every problem.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FMUArchiveError(f"FMU {str(p)!r} does not exist; expected the path of a .fmu file")
+    if not p.is_file():
+        raise FMUArchiveError(f"FMU {str(p)!r} is not a regular file (it is a "
+                              f"{'directory' if p.is_dir() else 'special file'}); expected a .fmu zip archive")
+    p = p.resolve()
+    if not zipfile.is_zipfile(p):
+        with open(p, "rb") as f:
+            magic = f.read(4)
+        raise FMUArchiveError(f"FMU {str(p)!r} is not a zip archive (starts with {magic!r}, a zip starts "
+                              f"with b'PK\\x03\\x04'); an FMU is a zip file with modelDescription.xml at its root")
+    try:
+        zf = zipfile.ZipFile(p)
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise FMUArchiveError(f"FMU {str(p)!r} is a damaged zip archive: {exc}") from None
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_ENTRIES:
+            raise FMUArchiveError(f"FMU {str(p)!r} has {len(infos)} entries; at most {MAX_ENTRIES} are accepted")
+        unsafe = []
+        total = 0
+        bombs = []
+        names = {}
+        for info in infos:
+            reason = _unsafe_reason(info.filename)
+            mode = info.external_attr >> 16
+            # unix attributes, where present (many writers leave the file-type bits at 0)
+            if reason is None and info.create_system == 3 and stat.S_IFMT(mode):
+                if stat.S_ISLNK(mode):
+                    reason = "is a symbolic link"
+                elif not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                    reason = "is a special file (device, fifo or socket)"
+            if reason is not None:
+                unsafe.append(f"{info.filename!r} {reason}")
+                continue
+            if info.flag_bits & 0x1:
+                unsafe.append(f"{info.filename!r} is encrypted")
+                continue
+            total += info.file_size
+            if info.file_size > MIN_BOMB_BYTES:
+                ratio = info.file_size / max(info.compress_size, 1)
+                if ratio > MAX_COMPRESSION_RATIO:
+                    bombs.append(f"{info.filename!r} expands {ratio:.0f}x "
+                                 f"({info.compress_size} -> {info.file_size} bytes)")
+            normalised = _normalise_entry(info.filename)
+            if normalised in names and not info.is_dir():
+                unsafe.append(f"{info.filename!r} appears twice (the second copy would replace the first)")
+                continue
+            names[normalised] = info
+        if unsafe:
+            raise FMUArchiveError(f"FMU {str(p)!r} has unsafe entries that could write outside the "
+                                  f"extraction folder; refused:\n" + "\n".join(f"  - {u}" for u in unsafe))
+        if total > max_unpacked_bytes:
+            raise FMUArchiveError(f"FMU {str(p)!r} unpacks to {total} bytes, more than the limit of "
+                                  f"{max_unpacked_bytes} bytes (max_unpacked_bytes); refused as a possible zip bomb")
+        if bombs:
+            raise FMUArchiveError(f"FMU {str(p)!r} has entries with a compression ratio above "
+                                  f"{MAX_COMPRESSION_RATIO:.0f} (zip bomb); refused:\n" + "\n".join(f"  - {b}" for b in bombs))
+        md_info = names.get("modelDescription.xml")
+        if md_info is None:
+            near = [n for n in names if n.lower().endswith("modeldescription.xml")]
+            hint = f" (found {near} instead: it must be at the root)" if near else ""
+            raise FMUArchiveError(f"FMU {str(p)!r} has no modelDescription.xml at the archive root{hint}; "
+                                  f"every FMU needs one")
+        with zf.open(md_info) as f:
+            xml_bytes = f.read(md_info.file_size + 1)
+        description = parse_model_description(xml_bytes, source=f"{p}: modelDescription.xml")
+
+        platforms = sorted({n.split("/")[1] for n in names
+                            if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]})
+        folder = platform_folders()[description.fmi_version]
+        suffix = shared_library_suffix()
+        binaries = {}
+        missing = []
+        for kind, ident in description.model_identifiers.items():
+            entry = f"binaries/{folder}/{ident}{suffix}"
+            if entry in names:
+                binaries[kind] = entry
+            else:
+                missing.append(f"{kind}: {entry}")
+        if not binaries:
+            have = ", ".join(platforms) if platforms else "none (no binaries/ folder: a source-only FMU)"
+            raise FMUArchiveError(
+                f"FMU {str(p)!r} has no binary for this platform ({folder}): expected "
+                f"{'; '.join(missing)}. Platforms in the archive: {have}")
+        kinds = frozenset(binaries)
+    return ArchiveInfo(
+        path=p, sha256=file_sha256(p), fmi_version=description.fmi_version, kinds=kinds,
+        model_identifiers={k: description.model_identifiers[k] for k in kinds},
+        platforms=tuple(platforms), binaries=binaries, n_entries=len(infos), unpacked_bytes=total,
+        description=description,
+    )
+
+
+def extract_archive(info: ArchiveInfo, destination: os.PathLike | str | None = None,
+                    max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) -> Path:
+    """Extract a checked archive into a new private folder, re-checking sizes while writing.
+
+    Parameters
+    ----------
+    info : ArchiveInfo
+        Result of :func:`check_archive` for the same file.
+    destination : path, optional
+        Parent folder of the new extraction folder (default: the system temp folder).
+    max_unpacked_bytes : int
+        Limit on the bytes actually written, in bytes.
+
+    Returns
+    -------
+    pathlib.Path
+        The extraction folder (mode 0700); the caller removes it.
+    """
+    if file_sha256(info.path) != info.sha256:
+        raise FMUArchiveError(f"FMU {str(info.path)!r} changed after it was checked "
+                              f"(SHA-256 differs); check it again")
+    root = Path(tempfile.mkdtemp(prefix="casapeak_fmu_", dir=destination))
+    os.chmod(root, 0o700)
+    try:
+        written = 0
+        with zipfile.ZipFile(info.path) as zf:
+            for entry in zf.infolist():
+                name = _normalise_entry(entry.filename)
+                if _unsafe_reason(entry.filename) is not None:  # checked already; defence in depth
+                    raise FMUArchiveError(f"FMU {str(info.path)!r}: unsafe entry {entry.filename!r}")
+                target = (root / name).resolve()
+                if root.resolve() not in target.parents and target != root.resolve():
+                    raise FMUArchiveError(f"FMU {str(info.path)!r}: entry {entry.filename!r} resolves outside "
+                                          f"the extraction folder")
+                if entry.is_dir() or name == "" or name.endswith("/"):
+                    target.mkdir(parents=True, exist_ok=True)
+                    continue
+                target.parent.mkdir(parents=True, exist_ok=True)
+                entry_written = 0
+                with zf.open(entry) as src, open(target, "xb") as dst:
+                    while True:
+                        block = src.read(_CHUNK_BYTES)
+                        if not block:
+                            break
+                        entry_written += len(block)
+                        written += len(block)
+                        if entry_written > entry.file_size or written > max_unpacked_bytes:
+                            raise FMUArchiveError(
+                                f"FMU {str(info.path)!r}: entry {entry.filename!r} unpacks to more than its "
+                                f"declared {entry.file_size} bytes or past the limit of {max_unpacked_bytes} "
+                                f"bytes; refused as a zip bomb")
+                        dst.write(block)
+                os.chmod(target, 0o700 if name.startswith("binaries/") else 0o600)
+    except OSError as exc:  # e.g. an entry that is both a file and a folder
+        shutil.rmtree(root, ignore_errors=True)
+        raise FMUArchiveError(f"FMU {str(info.path)!r} could not be extracted: {exc}") from None
+    except BaseException:
+        shutil.rmtree(root, ignore_errors=True)
+        raise
+    return root
+
+
+__all__ = ["ArchiveInfo", "check_archive", "extract_archive", "file_sha256",
+           "DEFAULT_MAX_UNPACKED_BYTES", "ModelDescriptionError"]

@@ -1,0 +1,470 @@
+"""Read and validate an FMU's ``modelDescription.xml`` (FMI 2.0 and 3.0).
+
+casapeak parses the model description itself instead of relying on fmpy's reader because fmpy
+reads the FMI 3 flag ``providesDirectionalDerivatives`` under its FMI 2 name
+(``providesDirectionalDerivative``) and so always reports ``False`` for FMI 3 FMUs, and because
+every problem of a description is to be reported at once (as FMPy's ``ValidationError`` does),
+before any native code is loaded.
+
+Index conventions (they differ between the versions and are the usual source of confusion):
+in FMI 2.0 the ``ModelStructure`` refers to variables by their 1-based *index* in
+``ModelVariables`` (``index``, ``dependencies``, ``derivative``); in FMI 3.0 it refers to them
+by *value reference*. :class:`ModelDescription` resolves both to variable objects.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+from casapeak.exceptions import ModelDescriptionError
+
+#: FMI 3.0 variable element names (the FMI 2.0 equivalents are children of ScalarVariable).
+FMI3_TYPES = (
+    "Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64",
+    "UInt64", "Boolean", "String", "Binary", "Enumeration", "Clock",
+)
+FMI2_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+REAL_TYPES = ("Real", "Float64", "Float32")
+
+CAUSALITIES = {
+    "2.0": ("parameter", "calculatedParameter", "input", "output", "local", "independent"),
+    "3.0": ("parameter", "calculatedParameter", "input", "output", "local", "independent",
+            "structuralParameter"),
+}
+VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
+INITIALS = ("exact", "approx", "calculated")
+KINDS = ("ModelExchange", "CoSimulation", "ScheduledExecution")
+SUPPORTED_KINDS = ("ModelExchange", "CoSimulation")
+
+#: Size limit of the XML text itself (bytes); a description larger than this is not read.
+MAX_DESCRIPTION_BYTES = 64 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class VariableInfo:
+    """One scalar variable of an FMU, as its model description declares it.
+
+    Attributes
+    ----------
+    name : str
+    causality : str
+        FMI causality (``'input'``, ``'output'``, ``'parameter'``, ``'local'``, ...).
+    variability : str
+        FMI variability (``'continuous'``, ``'tunable'``, ``'fixed'``, ...).
+    unit : str or None
+        Unit name as declared (e.g. ``'m'``, ``'N'``); None where the FMU declares none.
+    start : float, int, bool, str or None
+        Declared start value; None where there is none (e.g. ``initial="calculated"``).
+    nominal : float or None
+        Declared nominal value of a real variable (None where not declared; FMI default 1).
+    description : str or None
+    value_reference : int
+    type_name : str
+        FMI type (``'Real'`` in FMI 2.0, ``'Float64'`` etc. in FMI 3.0).
+    initial : str or None
+        Declared ``initial`` attribute.
+    """
+
+    name: str
+    causality: str
+    variability: str
+    unit: str | None
+    start: object
+    nominal: float | None
+    description: str | None
+    value_reference: int
+    type_name: str = "Real"
+    initial: str | None = None
+
+    @property
+    def is_real(self) -> bool:
+        """True for FMI 2 ``Real`` and FMI 3 ``Float64`` / ``Float32`` variables."""
+        return self.type_name in REAL_TYPES
+
+
+@dataclass(frozen=True)
+class StateInfo:
+    """A continuous state and its derivative, in the FMU's state-vector order."""
+
+    state: VariableInfo
+    derivative: VariableInfo
+
+
+@dataclass(frozen=True)
+class OutputInfo:
+    """An output listed in ``ModelStructure``.
+
+    ``dependencies`` is None where the attribute is absent (depends on everything, per the
+    standard) and a tuple of variables where it is present (empty: declared to depend on
+    nothing, which some exporters write for outputs that are states).
+    """
+
+    variable: VariableInfo
+    dependencies: tuple[VariableInfo, ...] | None
+
+
+@dataclass(frozen=True)
+class ModelDescription:
+    """The parts of a model description casapeak uses, validated."""
+
+    fmi_version: str
+    model_name: str
+    guid: str
+    #: kind -> modelIdentifier, for the kinds the FMU declares ('ModelExchange', 'CoSimulation').
+    model_identifiers: dict[str, str]
+    #: kind -> whether that kind provides directional derivatives (read with the version's name).
+    directional_derivatives: dict[str, bool]
+    variables: tuple[VariableInfo, ...]
+    states: tuple[StateInfo, ...]
+    outputs: tuple[OutputInfo, ...]
+    #: Default experiment attributes, if any (startTime, stopTime, tolerance, stepSize) in s.
+    default_experiment: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def kinds(self) -> frozenset[str]:
+        return frozenset(self.model_identifiers)
+
+    def by_name(self) -> dict[str, VariableInfo]:
+        return {v.name: v for v in self.variables}
+
+
+def _as_float(text: str | None) -> float | None:
+    if text is None:
+        return None
+    return float(text)
+
+
+def _parse_start(type_name: str, text: str | None):
+    if text is None:
+        return None
+    if type_name in REAL_TYPES:
+        return float(text)
+    if type_name in ("Integer", "Enumeration") or type_name.startswith(("Int", "UInt")):
+        return int(text)
+    if type_name == "Boolean":
+        return text.strip() in ("true", "1")
+    return text
+
+
+def _reference_list(text: str | None, what: str, problems: list[str]) -> list[int] | None:
+    if text is None:
+        return None
+    out = []
+    for token in text.split():
+        try:
+            out.append(int(token))
+        except ValueError:
+            problems.append(f"{what}: {token!r} is not an integer")
+    return out
+
+
+def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xml") -> ModelDescription:
+    """Parse and validate a model description, reporting every problem at once.
+
+    Parameters
+    ----------
+    xml_bytes : bytes
+        The content of ``modelDescription.xml``.
+    source : str
+        Name used in messages (usually ``'<fmu path>: modelDescription.xml'``).
+
+    Returns
+    -------
+    ModelDescription
+
+    Raises
+    ------
+    ModelDescriptionError
+        With ``.problems`` listing each problem found (malformed XML, missing or bad required
+        attributes, duplicate names or value references, invalid causality/variability
+        combinations, ``ModelStructure`` references to variables that do not exist, ...).
+    """
+    headline = f"{source} is not a valid FMI 2.0/3.0 model description"
+    if len(xml_bytes) > MAX_DESCRIPTION_BYTES:
+        raise ModelDescriptionError(headline, [
+            f"it is {len(xml_bytes)} bytes long; at most {MAX_DESCRIPTION_BYTES} are read"])
+    # A DTD is never needed in an FMI description and entity expansion is the classic XML bomb.
+    head = xml_bytes[:4096].upper()
+    if b"<!DOCTYPE" in head or b"<!ENTITY" in xml_bytes.upper():
+        raise ModelDescriptionError(headline, [
+            "it contains a DOCTYPE/ENTITY declaration; FMI model descriptions have none "
+            "and entity expansion is not allowed"])
+    try:
+        root = ET.fromstring(xml_bytes)
+    except ET.ParseError as exc:
+        raise ModelDescriptionError(headline, [f"malformed XML: {exc}"]) from None
+
+    problems: list[str] = []
+    if root.tag != "fmiModelDescription":
+        raise ModelDescriptionError(headline, [
+            f"root element is <{root.tag}>, expected <fmiModelDescription>"])
+
+    raw_version = root.get("fmiVersion")
+    if raw_version is None:
+        raise ModelDescriptionError(headline, ["attribute fmiVersion is missing on <fmiModelDescription>"])
+    if raw_version == "2.0":
+        version = "2.0"
+    elif raw_version.startswith("3."):
+        version = "3.0"
+    else:
+        raise ModelDescriptionError(headline, [
+            f"fmiVersion is {raw_version!r}; casapeak supports '2.0' and '3.x'"])
+
+    model_name = root.get("modelName")
+    if not model_name:
+        problems.append("attribute modelName is missing on <fmiModelDescription>")
+    guid_attr = "guid" if version == "2.0" else "instantiationToken"
+    guid = root.get(guid_attr)
+    if not guid:
+        problems.append(f"attribute {guid_attr} is missing on <fmiModelDescription> (required in FMI {version})")
+
+    # --- kinds -----------------------------------------------------------------------------
+    model_identifiers: dict[str, str] = {}
+    dd: dict[str, bool] = {}
+    dd_attr = "providesDirectionalDerivative" if version == "2.0" else "providesDirectionalDerivatives"
+    declared_kinds = []
+    for kind in KINDS:
+        el = root.find(kind)
+        if el is None:
+            continue
+        declared_kinds.append(kind)
+        if kind not in SUPPORTED_KINDS:
+            continue
+        ident = el.get("modelIdentifier")
+        if not ident:
+            problems.append(f"<{kind}> has no modelIdentifier")
+            continue
+        if "/" in ident or "\\" in ident or ident in (".", ".."):
+            problems.append(f"<{kind}> modelIdentifier {ident!r} is not a plain file name")
+            continue
+        model_identifiers[kind] = ident
+        dd[kind] = el.get(dd_attr, "false").strip() in ("true", "1")
+    if not declared_kinds:
+        problems.append("declares neither <ModelExchange> nor <CoSimulation>")
+    elif not model_identifiers and not any(f"<{k}>" in p for p in problems for k in SUPPORTED_KINDS):
+        problems.append(f"declares only {', '.join(declared_kinds)}; casapeak supports "
+                        f"{' and '.join(SUPPORTED_KINDS)}")
+
+    experiment = {}
+    de = root.find("DefaultExperiment")
+    if de is not None:
+        for key in ("startTime", "stopTime", "tolerance", "stepSize"):
+            if de.get(key) is not None:
+                try:
+                    experiment[key] = float(de.get(key))
+                except ValueError:
+                    problems.append(f"DefaultExperiment {key}={de.get(key)!r} is not a number")
+
+    # --- variables -------------------------------------------------------------------------
+    mv = root.find("ModelVariables")
+    variables: list[VariableInfo] = []
+    derivative_refs: list[tuple[VariableInfo, str]] = []  # (derivative variable, raw reference)
+    if mv is None:
+        problems.append("<ModelVariables> is missing")
+        elements = []
+    else:
+        elements = list(mv)
+    names_seen: dict[str, int] = {}
+    vr_seen: dict[tuple[str, int], str] = {}
+    allowed_causalities = CAUSALITIES[version]
+    for position, el in enumerate(elements, start=1):
+        label = f"variable #{position}"
+        if version == "2.0":
+            if el.tag != "ScalarVariable":
+                problems.append(f"{label}: element <{el.tag}> in <ModelVariables>, expected <ScalarVariable>")
+                continue
+            typed = [c for c in el if c.tag in FMI2_TYPES]
+            if len(typed) != 1:
+                problems.append(f"{label} ({el.get('name')!r}): expected exactly one type element "
+                                f"({', '.join(FMI2_TYPES)}), found {len(typed)}")
+                continue
+            type_el = typed[0]
+            type_name = type_el.tag
+            attrs = dict(el.attrib)
+            type_attrs = dict(type_el.attrib)
+        else:
+            if el.tag not in FMI3_TYPES:
+                problems.append(f"{label}: unknown element <{el.tag}> in <ModelVariables>")
+                continue
+            type_name = el.tag
+            attrs = dict(el.attrib)
+            type_attrs = attrs
+            if el.find("Dimension") is not None:
+                problems.append(f"{label} ({attrs.get('name')!r}): array variables (<Dimension>) are not supported")
+        name = attrs.get("name")
+        if not name:
+            problems.append(f"{label}: attribute name is missing")
+            name = f"<unnamed #{position}>"
+        else:
+            label = f"variable {name!r}"
+            if name in names_seen:
+                problems.append(f"{label}: name used twice (variables #{names_seen[name]} and #{position})")
+            else:
+                names_seen[name] = position
+        vr_text = attrs.get("valueReference")
+        vr = -1
+        if vr_text is None:
+            problems.append(f"{label}: attribute valueReference is missing")
+        else:
+            try:
+                vr = int(vr_text)
+                if vr < 0 or vr > 0xFFFFFFFF:
+                    raise ValueError
+            except ValueError:
+                problems.append(f"{label}: valueReference {vr_text!r} is not an unsigned 32-bit integer")
+                vr = -1
+        if vr >= 0:
+            # FMI 3: unique over all variables; FMI 2: shared only by aliases of the same type
+            key = ("*", vr) if version == "3.0" else (type_name, vr)
+            if key in vr_seen and version == "3.0":
+                problems.append(f"{label}: valueReference {vr} is also used by {vr_seen[key]!r}")
+            vr_seen.setdefault(key, name)
+        causality = attrs.get("causality", "local")
+        if causality not in allowed_causalities:
+            problems.append(f"{label}: causality {causality!r} is not one of {', '.join(allowed_causalities)}")
+        real = type_name in REAL_TYPES
+        default_variability = "continuous" if real else "discrete"
+        if causality in ("parameter", "calculatedParameter", "structuralParameter"):
+            default_variability = "fixed"
+        variability = attrs.get("variability", default_variability)
+        if variability not in VARIABILITIES:
+            problems.append(f"{label}: variability {variability!r} is not one of {', '.join(VARIABILITIES)}")
+        else:
+            if causality in ("parameter", "calculatedParameter", "structuralParameter") and variability not in ("fixed", "tunable"):
+                problems.append(f"{label}: causality {causality!r} needs variability 'fixed' or 'tunable', not {variability!r}")
+            if causality == "independent" and variability != "continuous":
+                problems.append(f"{label}: causality 'independent' needs variability 'continuous', not {variability!r}")
+            if causality in ("input", "independent") and variability in ("constant", "fixed", "tunable"):
+                problems.append(f"{label}: causality {causality!r} cannot have variability {variability!r}")
+            if variability == "continuous" and not real:
+                problems.append(f"{label}: variability 'continuous' is only allowed for real variables, not {type_name}")
+        initial = attrs.get("initial")
+        start_text = type_attrs.get("start")
+        if initial is not None and initial not in INITIALS:
+            problems.append(f"{label}: initial {initial!r} is not one of {', '.join(INITIALS)}")
+        if initial == "calculated" and start_text is not None:
+            problems.append(f"{label}: initial='calculated' must not have a start value (has start={start_text!r})")
+        if causality in ("parameter", "structuralParameter") and start_text is None:
+            problems.append(f"{label}: a {causality} needs a start value")
+        if causality == "independent" and start_text is not None:
+            problems.append(f"{label}: the independent variable must not have a start value")
+        try:
+            start = _parse_start(type_name, start_text)
+        except ValueError:
+            problems.append(f"{label}: start {start_text!r} is not a valid {type_name}")
+            start = None
+        nominal = None
+        if real and type_attrs.get("nominal") is not None:
+            try:
+                nominal = float(type_attrs["nominal"])
+                if not math.isfinite(nominal):
+                    raise ValueError
+            except ValueError:
+                problems.append(f"{label}: nominal {type_attrs['nominal']!r} is not a finite number")
+                nominal = None
+        if real and start is not None and not math.isfinite(start):
+            problems.append(f"{label}: start {start_text!r} is not finite")
+        var = VariableInfo(
+            name=name, causality=causality, variability=variability,
+            unit=type_attrs.get("unit"), start=start, nominal=nominal,
+            description=attrs.get("description"), value_reference=vr,
+            type_name=type_name, initial=initial,
+        )
+        variables.append(var)
+        if type_attrs.get("derivative") is not None:
+            derivative_refs.append((var, type_attrs["derivative"]))
+
+    # resolution tables for ModelStructure references
+    by_index = {i: v for i, v in enumerate(variables, start=1)}
+    by_vr: dict[int, VariableInfo] = {}
+    for v in variables:
+        by_vr.setdefault(v.value_reference, v)
+
+    def resolve(ref: int, what: str) -> VariableInfo | None:
+        if version == "2.0":
+            v = by_index.get(ref)
+            if v is None:
+                problems.append(f"{what} refers to variable index {ref}, but there are "
+                                f"{len(variables)} variables (indices 1..{len(variables)})")
+        else:
+            v = by_vr.get(ref)
+            if v is None:
+                problems.append(f"{what} refers to valueReference {ref}, which no variable has")
+        return v
+
+    # derivative attribute -> state
+    derivative_of: dict[str, VariableInfo] = {}
+    for var, raw in derivative_refs:
+        try:
+            ref = int(raw)
+        except ValueError:
+            problems.append(f"variable {var.name!r}: derivative {raw!r} is not an integer")
+            continue
+        state = resolve(ref, f"variable {var.name!r} (derivative=)")
+        if state is not None:
+            if not state.is_real:
+                problems.append(f"variable {var.name!r} is declared the derivative of {state.name!r}, which is not real")
+            derivative_of[var.name] = state
+
+    # --- model structure -------------------------------------------------------------------
+    ms = root.find("ModelStructure")
+    states: list[StateInfo] = []
+    outputs: list[OutputInfo] = []
+    if ms is None:
+        problems.append("<ModelStructure> is missing")
+    else:
+        if version == "2.0":
+            out_els = [] if ms.find("Outputs") is None else list(ms.find("Outputs"))
+            der_els = [] if ms.find("Derivatives") is None else list(ms.find("Derivatives"))
+            ref_attr = "index"
+        else:
+            out_els = ms.findall("Output")
+            der_els = ms.findall("ContinuousStateDerivative")
+            ref_attr = "valueReference"
+        for kind_label, els in (("Output", out_els), ("Derivative", der_els)):
+            for n, el in enumerate(els, start=1):
+                what = f"ModelStructure {kind_label} #{n}"
+                raw = el.get(ref_attr)
+                if raw is None:
+                    problems.append(f"{what}: attribute {ref_attr} is missing")
+                    continue
+                try:
+                    ref = int(raw)
+                except ValueError:
+                    problems.append(f"{what}: {ref_attr} {raw!r} is not an integer")
+                    continue
+                var = resolve(ref, what)
+                deps_raw = _reference_list(el.get("dependencies"), f"{what} dependencies", problems)
+                deps = None
+                if deps_raw is not None:
+                    deps = tuple(d for d in (resolve(r, f"{what} dependencies") for r in deps_raw) if d is not None)
+                kinds_raw = el.get("dependenciesKind")
+                if kinds_raw is not None and deps_raw is not None and len(kinds_raw.split()) != len(deps_raw):
+                    problems.append(f"{what}: {len(deps_raw)} dependencies but {len(kinds_raw.split())} dependenciesKind entries")
+                if var is None:
+                    continue
+                if kind_label == "Output":
+                    if var.causality != "output":
+                        problems.append(f"{what} is {var.name!r}, whose causality is {var.causality!r}, not 'output'")
+                    outputs.append(OutputInfo(variable=var, dependencies=deps))
+                else:
+                    state = derivative_of.get(var.name)
+                    if state is None:
+                        problems.append(f"{what} is {var.name!r}, which has no derivative= attribute naming its state")
+                        continue
+                    states.append(StateInfo(state=state, derivative=var))
+        listed = {o.variable.name for o in outputs}
+        for v in variables:
+            if v.causality == "output" and v.name not in listed:
+                problems.append(f"variable {v.name!r} has causality 'output' but is not listed in ModelStructure outputs")
+
+    if problems:
+        raise ModelDescriptionError(headline, problems)
+    return ModelDescription(
+        fmi_version=version, model_name=model_name, guid=guid,
+        model_identifiers=model_identifiers, directional_derivatives=dd,
+        variables=tuple(variables), states=tuple(states), outputs=tuple(outputs),
+        default_experiment=experiment,
+    )

@@ -1,0 +1,234 @@
+"""One Model Exchange instance of an extracted FMU, evaluated at an operating point (in-process).
+
+This is the only module that calls the FMU's native code (through fmpy). Every call goes through
+:meth:`MEInstance._call`, which turns fmpy's status exceptions (discard, error, fatal), a failed
+instantiation and NaN/inf results into :class:`~casapeak.exceptions.FMUCallError` naming the FMU,
+the FMI function and the variables involved.
+
+ME functions that take arrays (``SetContinuousStates``, ``GetDerivatives``...) take raw ctypes
+pointers in fmpy; numpy arrays are passed with ``ndarray.ctypes.data_as``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from casapeak.exceptions import FMUCallError
+from casapeak.fmu.description import ModelDescription, VariableInfo
+
+_STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+# FMI type -> (fmpy FMI 2 setter, fmpy FMI 3 setter)
+_SETTERS = {
+    "Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString",
+    "Enumeration": "setInteger", "Float64": "setFloat64", "Float32": "setFloat32",
+    "Int8": "setInt8", "UInt8": "setUInt8", "Int16": "setInt16", "UInt16": "setUInt16",
+    "Int32": "setInt32", "UInt32": "setUInt32", "Int64": "setInt64", "UInt64": "setUInt64",
+}
+_MAX_EVENT_ITERATIONS = 100
+
+
+def _pointer(a: np.ndarray):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+class MEInstance:
+    """A Model Exchange instance driven to continuous-time mode at time ``t``.
+
+    Parameters
+    ----------
+    description : ModelDescription
+    unzip_dir : path
+        Extraction folder of the FMU (see :func:`casapeak.fmu.archive.extract_archive`).
+    label : str
+        How messages name the FMU (its path).
+    """
+
+    def __init__(self, description: ModelDescription, unzip_dir: Path, label: str):
+        self.description = description
+        self.label = label
+        self.version = description.fmi_version
+        ident = description.model_identifiers.get("ModelExchange")
+        if ident is None:
+            raise FMUCallError(f"FMU {label!r} has no Model Exchange interface")
+        with self._guarded("loading the shared library", ()):
+            if self.version == "2.0":
+                from fmpy.fmi2 import FMU2Model
+                self._fmu = FMU2Model(guid=description.guid, modelIdentifier=ident,
+                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
+            else:
+                from fmpy.fmi3 import FMU3Model
+                self._fmu = FMU3Model(guid=description.guid, modelIdentifier=ident,
+                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
+        self.n_states = len(description.states)
+        self.state_vrs = [s.state.value_reference for s in description.states]
+        self.derivative_vrs = [s.derivative.value_reference for s in description.states]
+        self._active = False
+
+    # -- error handling ---------------------------------------------------------------------
+    @contextmanager
+    def _guarded(self, call: str, variables):
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            yield
+        except FMUCallError:
+            raise
+        except FMICallException as exc:
+            label = _STATUS.get(exc.status, f"illegal status {exc.status}")
+            names = ", ".join(variables) if variables else "(none)"
+            raise FMUCallError(
+                f"FMU {self.label!r}: {exc.function} returned status {label!r} while {call}; "
+                f"variables involved: {names}") from None
+        except Exception as exc:  # fmpy raises bare Exception on failed instantiation / loading
+            names = ", ".join(variables) if variables else "(none)"
+            raise FMUCallError(f"FMU {self.label!r}: {call} failed: {exc}; variables involved: {names}") from None
+
+    def _check_finite(self, values: np.ndarray, names, call: str):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            which = [f"{n}={v}" for n, v, b in zip(names, values, bad) if b]
+            raise FMUCallError(f"FMU {self.label!r}: {call} returned non-finite values: {', '.join(which)}")
+
+    # -- life cycle --------------------------------------------------------------------------
+    def start(self, parameters: dict[VariableInfo, object], t: float = 0.0):
+        """Instantiate, set parameters, initialise and enter continuous-time mode at ``t`` (s)."""
+        f = self._fmu
+        v3 = self.version == "3.0"
+        with self._guarded(f"fmi{self.version[0]}Instantiate (Model Exchange)", ()):
+            f.instantiate()
+        self._active = True
+        names = [v.name for v in parameters]
+        if v3:
+            self._set(parameters, "setting parameters")
+            with self._guarded("entering initialization mode", names):
+                f.enterInitializationMode(startTime=t)
+        else:
+            with self._guarded("setting up the experiment", names):
+                f.setupExperiment(startTime=t)
+            self._set(parameters, "setting parameters")
+            with self._guarded("entering initialization mode", names):
+                f.enterInitializationMode()
+        with self._guarded("exiting initialization mode", names):
+            f.exitInitializationMode()
+        with self._guarded("the initial event iteration", ()):
+            for _ in range(_MAX_EVENT_ITERATIONS):
+                if v3:
+                    need_update, terminate = f.updateDiscreteStates()[:2]
+                else:
+                    need_update, terminate = f.newDiscreteStates()[:2]
+                if terminate:
+                    raise FMUCallError(f"FMU {self.label!r} asked to terminate during initialisation")
+                if not need_update:
+                    break
+            f.enterContinuousTimeMode()
+            f.setTime(t)
+
+    def _set(self, values: dict[VariableInfo, object], call: str):
+        for var, value in values.items():
+            setter = getattr(self._fmu, _SETTERS[var.type_name])
+            with self._guarded(f"{call} ({setter.__name__})", [var.name]):
+                setter([var.value_reference], [value])
+
+    def free(self):
+        """Free the instance (the shared library stays loaded for the next one)."""
+        if self._active:
+            self._active = False
+            f = self._fmu
+            try:
+                if self.version == "3.0":
+                    f.fmi3FreeInstance(f.component)
+                else:
+                    f.fmi2FreeInstance(f.component)
+            except Exception:  # freeing a broken instance must not mask the original error
+                pass
+
+    def close(self):
+        self.free()
+        try:
+            self._fmu.freeLibrary()
+        except Exception:
+            pass
+
+    # -- evaluation --------------------------------------------------------------------------
+    def get_states(self) -> np.ndarray:
+        x = np.zeros(self.n_states)
+        if self.n_states:
+            with self._guarded("reading the continuous states", self._state_names()):
+                self._fmu.getContinuousStates(_pointer(x), self.n_states)
+            self._check_finite(x, self._state_names(), "GetContinuousStates")
+        return x
+
+    def get_state_nominals(self) -> np.ndarray:
+        x = np.ones(self.n_states)
+        if self.n_states:
+            with self._guarded("reading the state nominals", self._state_names()):
+                self._fmu.getNominalsOfContinuousStates(_pointer(x), self.n_states)
+        return x
+
+    def set_states(self, x: np.ndarray):
+        x = np.ascontiguousarray(x, dtype=float)
+        if self.n_states:
+            with self._guarded("setting the continuous states", self._state_names()):
+                self._fmu.setContinuousStates(_pointer(x), self.n_states)
+
+    def _real_accessor(self, var: VariableInfo, action: str):
+        if self.version == "2.0":
+            return getattr(self._fmu, f"{action}Real")
+        return getattr(self._fmu, f"{action}{'Float32' if var.type_name == 'Float32' else 'Float64'}")
+
+    def set_reals(self, variables, values):
+        """Set real variables (FMI 2 Real; FMI 3 Float64 or Float32, grouped by type)."""
+        names = [v.name for v in variables]
+        with self._guarded("setting inputs", names):
+            if all(v.type_name != "Float32" for v in variables):  # one call for the usual case
+                self._real_accessor(variables[0], "set")([v.value_reference for v in variables],
+                                                         [float(x) for x in values])
+            else:
+                for var, value in zip(variables, values):
+                    self._real_accessor(var, "set")([var.value_reference], [float(value)])
+
+    def get_reals(self, variables) -> np.ndarray:
+        """Read real variables; raises FMUCallError on NaN/inf, naming them."""
+        names = [v.name for v in variables]
+        call = "fmi3GetFloat64" if self.version == "3.0" else "fmi2GetReal"
+        y = np.zeros(len(variables))
+        with self._guarded("reading outputs", names):
+            if all(v.type_name != "Float32" for v in variables):  # one call for the usual case
+                y[:] = self._real_accessor(variables[0], "get")([v.value_reference for v in variables])
+            else:
+                for i, var in enumerate(variables):
+                    y[i] = self._real_accessor(var, "get")([var.value_reference])[0]
+        self._check_finite(y, names, call)
+        return y
+
+    def derivatives(self) -> np.ndarray:
+        dx = np.zeros(self.n_states)
+        if self.n_states:
+            names = [s.derivative.name for s in self.description.states]
+            with self._guarded("evaluating the state derivatives", names):
+                if self.version == "3.0":
+                    self._fmu.getContinuousStateDerivatives(_pointer(dx), self.n_states)
+                else:
+                    self._fmu.getDerivatives(_pointer(dx), self.n_states)
+            call = "fmi3GetContinuousStateDerivatives" if self.version == "3.0" else "fmi2GetDerivatives"
+            self._check_finite(dx, names, call)
+        return dx
+
+    def directional_derivative(self, unknowns, knowns, seed) -> np.ndarray:
+        """Directional derivative of ``unknowns`` (variables) along ``seed`` over ``knowns``."""
+        u_vrs = [v.value_reference for v in unknowns]
+        k_vrs = [v.value_reference for v in knowns]
+        names = [v.name for v in unknowns] + [v.name for v in knowns]
+        with self._guarded("computing directional derivatives (method='finite-difference' avoids them)", names):
+            out = np.array(self._fmu.getDirectionalDerivative(u_vrs, k_vrs, list(map(float, seed))), dtype=float)
+        call = f"fmi{self.version[0]}GetDirectionalDerivative"
+        self._check_finite(out, [f"d {v.name}" for v in unknowns], call)
+        return out
+
+    def _state_names(self):
+        return [s.state.name for s in self.description.states]

@@ -1,0 +1,206 @@
+"""Linearisation of a Model Exchange FMU at an operating point: A, B, C, D.
+
+For the ME equations ``dx/dt = f(x, u)``, ``y = g(x, u)`` the Jacobians
+
+    A = df/dx,  B = df/du,  C = dg/dx,  D = dg/du
+
+are taken either from the FMU's directional derivatives (one call per known, seed 1) or by
+central finite differences with step ``h_j = rel_step * max(|z_j|, nominal_j)`` (nominal 0 is
+illegal in FMI but occurs: it is clamped to 1), whose truncation error is O(h^2) and whose
+round-off error is O(eps |f| / h); ``rel_step = eps**(1/3)`` balances the two.
+
+Exporter traps handled here: an output that *is* a state (same value reference) gets its C row
+from the identity and a zero D row, because some exporters declare such outputs with empty
+dependencies and their directional-derivative rows come out zero; an output whose declared
+dependencies are empty but which is not a state gets its row by finite differences.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from casapeak.fmu.description import ModelDescription, VariableInfo
+from casapeak.fmu.instance import MEInstance
+
+#: Default relative finite-difference step, eps**(1/3).
+DEFAULT_REL_STEP = float(np.finfo(float).eps ** (1.0 / 3.0))
+#: Relative DD-vs-FD difference (each entry against the largest entry of its row) above which
+#: 'auto' warns.
+DEFAULT_CROSSCHECK_RTOL = 1e-4
+
+METHODS = ("auto", "directional", "finite-difference")
+
+
+@dataclass
+class LinearModel:
+    """A linearised FMU: ``dx/dt = A x + B u``, ``y = C x + D u`` (deviations from the point).
+
+    Attributes
+    ----------
+    A, B, C, D : numpy.ndarray
+        Shapes (n_x, n_x), (n_x, n_u), (n_y, n_x), (n_y, n_u), in the FMU's own units
+        (per second for A; output unit per input unit for D, etc.).
+    states, inputs, outputs : tuple of str
+        Names in row/column order.
+    method : str
+        ``'directional'`` or ``'finite-difference'`` (the method the matrices come from).
+    crosscheck : dict or None
+        Where both methods ran: the difference DD - FD as floats ``'A_max_abs'``,
+        ``'A_max_rel'``, ... ``'D_max_rel'`` and the overall worst relative ``'max_rel'``; each
+        entry's relative difference is taken against the largest |entry| of its row.
+    metadata : dict
+        FMU path and SHA-256, FMI version, parameters, operating point (t, states, inputs),
+        finite-difference step, notes on rows taken from the identity or FD.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    states: tuple
+    inputs: tuple
+    outputs: tuple
+    method: str
+    crosscheck: dict | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def to_frd(self, omega, input_delay_s: float = 0.0):
+        """Frequency response on ``omega`` (rad/s), optional input delay (s), as an FRD."""
+        from casapeak.frd import FRD
+
+        return FRD.from_state_space(self.A, self.B, self.C, self.D, omega, inputs=self.inputs,
+                                    outputs=self.outputs, input_delay_s=input_delay_s,
+                                    metadata=dict(self.metadata, linearisation=self.method))
+
+
+def _nominal(var: VariableInfo) -> float:
+    nominal = var.nominal
+    if nominal is None or nominal == 0.0 or not np.isfinite(nominal):
+        return 1.0  # FMI default; nominal 0 is illegal but occurs
+    return abs(nominal)
+
+
+@dataclass
+class _Point:
+    """Resolved operating point of one linearisation."""
+
+    inputs: list          # VariableInfo, in B/D column order
+    outputs: list         # VariableInfo, in C/D row order
+    x0: np.ndarray        # state values
+    u0: np.ndarray        # input values
+
+
+def _evaluate(inst: MEInstance, point: _Point, x: np.ndarray, u: np.ndarray):
+    inst.set_states(x)
+    if point.inputs:
+        inst.set_reals(point.inputs, u)
+    dx = inst.derivatives()
+    y = inst.get_reals(point.outputs) if point.outputs else np.zeros(0)
+    return dx, y
+
+
+def finite_difference(inst: MEInstance, description: ModelDescription, point: _Point,
+                      rel_step: float = DEFAULT_REL_STEP):
+    """Central-difference Jacobians (A, B, C, D) and the steps used (per state, per input)."""
+    nx, nu, ny = len(point.x0), len(point.u0), len(point.outputs)
+    state_vars = [s.state for s in description.states]
+    h_x = np.array([rel_step * max(abs(x), _nominal(v)) for x, v in zip(point.x0, state_vars)])
+    h_u = np.array([rel_step * max(abs(u), _nominal(v)) for u, v in zip(point.u0, point.inputs)])
+    J = np.zeros((nx + ny, nx + nu))
+    for j in range(nx + nu):
+        x, u = point.x0.copy(), point.u0.copy()
+        if j < nx:
+            h = h_x[j]
+            x[j] += h
+            dxp, yp = _evaluate(inst, point, x, u)
+            x[j] -= 2 * h
+        else:
+            h = h_u[j - nx]
+            u[j - nx] += h
+            dxp, yp = _evaluate(inst, point, x, u)
+            u[j - nx] -= 2 * h
+        dxm, ym = _evaluate(inst, point, x, u)
+        J[:nx, j] = (dxp - dxm) / (2 * h)
+        J[nx:, j] = (yp - ym) / (2 * h)
+    _evaluate(inst, point, point.x0, point.u0)  # leave the instance at the operating point
+    return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:], h_x, h_u
+
+
+def directional(inst: MEInstance, description: ModelDescription, point: _Point):
+    """Jacobians (A, B, C, D) from the FMU's directional derivatives, one column per call."""
+    nx = len(point.x0)
+    _evaluate(inst, point, point.x0, point.u0)
+    unknowns = [s.derivative for s in description.states] + list(point.outputs)
+    knowns = [s.state for s in description.states] + list(point.inputs)
+    J = np.zeros((len(unknowns), len(knowns)))
+    for j, known in enumerate(knowns):
+        J[:, j] = inst.directional_derivative(unknowns, [known], [1.0])
+    return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
+
+
+def _difference(dd, fd) -> dict:
+    """DD - FD per matrix: ``'<M>_max_abs'``, ``'<M>_max_rel'`` for M in A, B, C, D, and the
+    worst relative difference over all four as ``'max_rel'`` (a flat dict of floats).
+
+    The relative difference of an entry is taken against the largest |entry| of its row, because
+    rows carry different units (a position row of A is in 1/s, the acceleration row of a stiff
+    mode up to ~1e7 1/s^2): one scale per matrix would hide an error in a small row.
+    """
+    out = {}
+    for name, a, b in zip("ABCD", dd, fd):
+        if a.size == 0:
+            out[f"{name}_max_abs"] = out[f"{name}_max_rel"] = 0.0
+            continue
+        diff = np.abs(a - b)
+        row_scale = np.maximum(np.max(np.abs(a), axis=1), np.max(np.abs(b), axis=1))[:, None]
+        rel = np.divide(diff, row_scale, out=np.zeros_like(diff), where=row_scale > 0)
+        out[f"{name}_max_abs"] = float(np.max(diff))
+        out[f"{name}_max_rel"] = float(np.max(rel))
+    out["max_rel"] = max(out[f"{m}_max_rel"] for m in "ABCD")
+    return out
+
+
+def linearise_instance(inst: MEInstance, description: ModelDescription, point: _Point,
+                       method: str, provides_dd: bool, rel_step: float = DEFAULT_REL_STEP,
+                       crosscheck_rtol: float = DEFAULT_CROSSCHECK_RTOL, label: str = "FMU"):
+    """Run the chosen method(s); returns (A, B, C, D, method, crosscheck, notes)."""
+    notes = []
+    state_index = {s.state.value_reference: i for i, s in enumerate(description.states)}
+    deps = {o.variable.name: o.dependencies for o in description.outputs}
+    fd = dd = None
+    if method in ("auto", "finite-difference") or not provides_dd:
+        A, B, C, D, h_x, h_u = finite_difference(inst, description, point, rel_step)
+        fd = (A, B, C, D)
+        notes.append(f"finite-difference steps: states {h_x.tolist()}, inputs {h_u.tolist()}")
+    if provides_dd and method in ("auto", "directional"):
+        A, B, C, D = directional(inst, description, point)
+        C, D = C.copy(), D.copy()
+        fd_rows = None
+        for i, out in enumerate(point.outputs):
+            if out.is_real and out.value_reference in state_index:
+                C[i, :] = 0.0
+                C[i, state_index[out.value_reference]] = 1.0
+                D[i, :] = 0.0
+                notes.append(f"output {out.name!r} is the state itself: C row from the identity")
+            elif deps.get(out.name) == ():
+                if fd_rows is None:
+                    fd_rows = fd if fd is not None else finite_difference(inst, description, point, rel_step)[:4]
+                C[i, :] = fd_rows[2][i, :]
+                D[i, :] = fd_rows[3][i, :]
+                notes.append(f"output {out.name!r} declares no dependencies: C, D rows by finite differences")
+        dd = (A, B, C, D)
+    if dd is not None:
+        crosscheck = _difference(dd, fd) if fd is not None else None
+        if crosscheck is not None:
+            worst = crosscheck["max_rel"]
+            if worst > crosscheck_rtol:
+                warnings.warn(
+                    f"{label}: directional derivatives and finite differences differ by up to "
+                    f"{worst:.3g} relative (tolerance {crosscheck_rtol:g}): "
+                    + ", ".join(f"{m}: {crosscheck[m + '_max_rel']:.3g}" for m in "ABCD")
+                    + "; the FMU's derivatives or its nominals may be wrong", RuntimeWarning, stacklevel=3)
+        return (*dd, "directional", crosscheck, notes)
+    return (*fd, "finite-difference", None, notes)

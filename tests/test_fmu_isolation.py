@@ -1,0 +1,187 @@
+"""Worker-process isolation: crashing, hanging, memory-hungry and misbehaving FMUs.
+
+Known answers: each FMU is the hand-written C two-mass model of tests/fmu_factory.py compiled
+with one deliberate failure (segfault = NULL read -> SIGSEGV, abort() -> SIGABRT, sleep loop ->
+time limit, malloc+memset loop -> memory limit, NaN derivative, fmi2Error / fmi2Discard status,
+NULL instance), so the error type and the signal or status in the message follow from the source.
+The test process surviving each case is itself the check that isolation works.
+"""
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from casapeak.exceptions import FMUCallError, FMUCrashError, FMUTimeoutError
+from casapeak.fmu import load_fmu
+
+try:
+    from tests import fmu_factory
+except ImportError:
+    import fmu_factory
+
+
+@pytest.fixture(scope="session")
+def factory_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("fmu_factory_iso")
+
+
+def bad(factory_dir, kind, site):
+    return fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass, name=f"bad_{kind}_{site}",
+                              fail_site=site, fail_kind=kind)
+
+
+@pytest.mark.parametrize("site", ["instantiate", "derivatives"])
+@pytest.mark.parametrize("kind,signal_name", [("segfault", "SIGSEGV"), ("abort", "SIGABRT")])
+def test_crash_ends_the_worker_not_the_caller(factory_dir, kind, site, signal_name):
+    path = bad(factory_dir, kind, site)
+    with pytest.raises(FMUCrashError) as info:
+        with load_fmu(path, isolated=True, timeout_s=20) as model:  # instantiate crashes here
+            model.linearise()                                        # derivatives crash here
+    text = str(info.value)
+    assert str(path) in text and signal_name in text
+    assert ("loading the FMU" if site == "instantiate" else "linearising") in text
+
+
+def test_hang_hits_the_time_limit(factory_dir):
+    path = bad(factory_dir, "hang", "derivatives")
+    with load_fmu(path, isolated=True, timeout_s=1.0) as model:
+        t0 = time.perf_counter()
+        with pytest.raises(FMUTimeoutError) as info:
+            model.linearise()
+        elapsed = time.perf_counter() - t0
+        pid = model._session._proc.pid
+    assert 1.0 <= elapsed < 10.0
+    text = str(info.value)
+    assert str(path) in text and "time limit of 1 s" in text and "killed" in text
+    with pytest.raises(ProcessLookupError):  # the hung worker is gone
+        os.kill(pid, 0)
+
+
+def test_hang_during_load_hits_the_time_limit(factory_dir):
+    path = bad(factory_dir, "hang", "instantiate")
+    with pytest.raises(FMUTimeoutError, match="did not finish loading the FMU within the time limit of 1.5 s"):
+        load_fmu(path, isolated=True, timeout_s=1.5)
+
+
+def test_runaway_memory_hits_the_memory_limit(factory_dir):
+    path = bad(factory_dir, "alloc", "derivatives")
+    limit = 512 << 20
+    with load_fmu(path, isolated=True, timeout_s=30, memory_limit_bytes=limit) as model:
+        with pytest.raises(FMUCrashError) as info:
+            model.linearise()
+    text = str(info.value)
+    # malloc returns NULL at RLIMIT_AS; the FMU writes through it -> SIGSEGV; the peak RSS tells why
+    assert "SIGSEGV" in text and "memory limit of 512 MiB" in text and "RLIMIT_AS" in text
+
+
+@pytest.mark.parametrize("isolated", [True, False])
+def test_nan_from_the_fmu(factory_dir, isolated):
+    with load_fmu(bad(factory_dir, "nan", "derivatives"), isolated=isolated) as model:
+        with pytest.raises(FMUCallError) as info:
+            model.linearise()
+    text = str(info.value)
+    assert "fmi2GetDerivatives returned non-finite values" in text and "der(v1)=nan" in text
+
+
+@pytest.mark.parametrize("isolated", [True, False])
+@pytest.mark.parametrize("kind,status", [("error", "error"), ("null", "discard")])
+def test_error_status_from_the_fmu(factory_dir, isolated, kind, status):
+    with load_fmu(bad(factory_dir, kind, "derivatives"), isolated=isolated) as model:
+        with pytest.raises(FMUCallError) as info:
+            model.linearise()
+    text = str(info.value)
+    assert f"fmi2GetDerivatives returned status '{status}'" in text
+    assert "der(v1)" in text  # the variables involved
+
+
+@pytest.mark.parametrize("isolated", [True, False])
+def test_failed_instantiation(factory_dir, isolated):
+    with pytest.raises(FMUCallError, match="fmi2Instantiate .*trial instantiation.*Failed to instantiate"):
+        load_fmu(bad(factory_dir, "null", "instantiate"), isolated=isolated)
+
+
+def test_isolated_and_in_process_give_the_same_model(factory_dir):
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass)
+    with load_fmu(path, isolated=True) as iso, load_fmu(path, isolated=False) as local:
+        a = iso.linearise(parameters={"m1": 5.0})
+        b = local.linearise(parameters={"m1": 5.0})
+        proc = iso._session._proc
+    for name in "ABCD":
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_allclose(a.A, fmu_factory.twomass_matrices(m1=5.0)[0], rtol=1e-8, atol=1e-8)
+    assert proc.returncode == 0  # close() ended the worker cleanly
+
+
+def test_worker_restarts_after_a_crash(factory_dir):
+    # a crash in one request does not make the model unusable: the next request gets a new worker
+    path = bad(factory_dir, "segfault", "derivatives")
+    with load_fmu(path, isolated=True) as model:
+        first = model._session._proc.pid
+        folder = Path(model._session._tmp)
+        with pytest.raises(FMUCrashError):
+            model.linearise()
+        with pytest.raises(FMUCrashError):
+            model.linearise()
+        assert model._session._proc.pid != first
+        # the dead workers' extraction folders are the caller's to remove: one left at most
+        assert len(list(folder.glob("casapeak_fmu_*"))) <= 1
+    assert not folder.exists()
+
+
+def test_warnings_from_the_worker_reach_the_caller(factory_dir):
+    # At this point FD (step ~6e-6) differs from the exact DD by round-off only, ~1e-12..1e-9
+    # relative (B: 1/0.7 is not a binary fraction): a tolerance of 1e-13 must warn, 1e-6 must not.
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass, name="dd", directional=True)
+    point = dict(parameters={"m1": 3.0, "m2": 0.7}, states=[0.1, 0.2, 0.3, 0.4])
+    with load_fmu(path, isolated=True) as model:
+        with pytest.warns(RuntimeWarning, match="directional derivatives and finite differences differ"):
+            lin = model.linearise(crosscheck_rtol=1e-13, **point)
+        quiet = model.linearise(crosscheck_rtol=1e-6, **point)  # filterwarnings=error: would fail
+    assert lin.method == "directional"
+    assert 0 < lin.crosscheck["max_rel"] < 1e-8
+    np.testing.assert_array_equal(lin.A, quiet.A)
+
+
+def test_bad_limits_are_refused(factory_dir):
+    from casapeak.exceptions import DataError
+
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass)
+    for kwargs in ({"timeout_s": 0}, {"timeout_s": float("inf")}, {"memory_limit_bytes": -1}):
+        with pytest.raises(DataError, match="must be a positive number"):
+            load_fmu(path, **kwargs)
+
+
+def _simulate_static_deflection(context, stop_time_s):
+    """Runs where the FMU lives: a Co-Simulation run with fmpy on the extracted folder."""
+    import fmpy
+
+    result = fmpy.simulate_fmu(str(context.unzip_dir), fmi_type="CoSimulation", stop_time=stop_time_s,
+                               output_interval=0.01, start_values={"F1": 1.0, "c1": 20.0}, output=["x1"])
+    return os.getpid(), float(result["x1"][-1])
+
+
+def _segfault(context):
+    import signal
+
+    os.kill(os.getpid(), signal.SIGSEGV)  # what a NULL dereference in native code ends in
+
+
+@pytest.mark.parametrize("isolated", [True, False])
+def test_run_executes_fmu_work_where_the_fmu_lives(factory_dir, isolated):
+    # Known answer: with a constant F1 = 1 N the statics give x2 = x1 and k1 x1 = F1, so
+    # x1 -> 1/k1 = 0.01 m; c1 = 20 N s/m damps the slowest mode (zeta ~ 0.63) well within 3 s.
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass)
+    with load_fmu(path, isolated=isolated) as model:
+        pid, x1 = model.run(_simulate_static_deflection, 3.0)
+    assert (pid != os.getpid()) == isolated
+    assert x1 == pytest.approx(0.01, rel=1e-4)
+
+
+def test_crash_inside_run_is_contained(factory_dir):
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass)
+    with load_fmu(path, isolated=True) as model:
+        with pytest.raises(FMUCrashError, match="while running _segfault.*SIGSEGV"):
+            model.run(_segfault)
