@@ -1,0 +1,1026 @@
+"""Paper-quality figures of a peak-filter design (paper Figs. 5-10 and the solver diagnostics).
+
+Every function takes plain numpy arrays (or a :class:`casapeak.frd.FRD`), draws on its own
+:class:`matplotlib.figure.Figure` (no pyplot, so no global figure state and no GUI backend),
+renders a PNG with the Agg renderer and writes it atomically (:mod:`casapeak._atomic`), and
+returns the path. The pixel size of every PNG is ``figsize_in * dpi`` exactly (no
+``bbox_inches='tight'``), so a report can lay figures out predictably.
+
+Conventions (STYLE.md rule 1): frequencies passed to these functions are in Hz (``freq_hz``),
+times in s (``t_s``); complex loop responses are dimensionless; errors are in SI units and
+scaled to a readable SI prefix on the axis (``4.65e-6 m`` is shown as ``4.65 µm``).
+Sizes and fonts are chosen to stay readable when a figure is printed at half a page width
+(about 8.5 cm): single-panel figures are 4.8 in wide with 9-10 pt text.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, PathPatch
+from matplotlib.path import Path as MplPath
+
+from casapeak._atomic import atomic_write_bytes
+from casapeak.exceptions import DataError, DimensionError
+
+__all__ = [
+    "nyquist_margins",
+    "sensitivity_vs_weight",
+    "error_time",
+    "error_spectrum",
+    "bode_matrix",
+    "alpha_profile",
+    "cccp_history",
+    "margin_map",
+    "si_scale",
+    "near_optimal_range",
+    "rebuild_bracket",
+    "margin_circle_distance",
+    "worst_index",
+    "DEFAULT_DPI",
+]
+
+#: Resolution of every PNG unless the caller asks otherwise (the brief asks for 150-200 dpi).
+DEFAULT_DPI = 200
+
+# Okabe-Ito colour-blind-safe palette; "before" is grey and dashed, "after" curves are coloured.
+_BEFORE = "#555555"
+_AFTER = ("#D55E00", "#0072B2", "#009E73", "#CC79A7", "#E69F00", "#56B4E9")
+_MARGIN = "#000000"
+
+# Local rc settings (applied with rc_context while a figure is built and saved, then restored:
+# nothing leaks into the caller's matplotlib state).
+_RC = {
+    "font.size": 9.0,
+    "axes.titlesize": 10.0,
+    "axes.labelsize": 9.5,
+    "legend.fontsize": 8.0,
+    "xtick.labelsize": 8.5,
+    "ytick.labelsize": 8.5,
+    "axes.grid": True,
+    "grid.alpha": 0.35,
+    "grid.linewidth": 0.6,
+    "lines.linewidth": 1.4,
+    "savefig.facecolor": "white",
+    "figure.facecolor": "white",
+    "axes.formatter.use_mathtext": True,
+}
+
+_SI_PREFIXES = ((1e0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"), (1e-12, "p"), (1e-15, "f"))
+
+
+# --- input checks ----------------------------------------------------------------------------
+def _png_path(path: str | os.PathLike) -> Path:
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise DataError(f"figure path must end in .png; got {str(p)!r}")
+    return p
+
+
+def _check_dpi(dpi: Any) -> float:
+    try:
+        d = float(dpi)
+    except (TypeError, ValueError) as err:
+        raise DataError(f"dpi must be a number between 50 and 600; got {dpi!r}") from err
+    if not 50 <= d <= 600:
+        raise DataError(f"dpi must be between 50 and 600; got {d:g}")
+    return d
+
+
+def _vector(x: Any, name: str, *, complex_ok: bool = False, n: int | None = None,
+            allow_nan: bool = False, allow_nonfinite: bool = False) -> np.ndarray:
+    """A finite 1-D array named ``name`` (length ``n`` if given); complex only where allowed."""
+    try:
+        a = np.asarray(x)
+    except Exception as err:  # noqa: BLE001 - anything numpy cannot turn into an array
+        raise DataError(f"{name} must be a 1-D numeric array; got {type(x).__name__}") from err
+    if a.dtype.kind == "c":
+        if not complex_ok:
+            raise DataError(f"{name} must be real; got a complex array")
+        a = a.astype(complex)
+    elif a.dtype.kind in "biuf":
+        a = a.astype(float)
+    else:
+        raise DataError(f"{name} must be a 1-D numeric array; got dtype {a.dtype}")
+    if a.ndim != 1 or a.size == 0:
+        raise DimensionError(f"{name} must be a non-empty 1-D array; got shape {a.shape}")
+    if n is not None and a.size != n:
+        raise DimensionError(f"{name} must have {n} points (one per grid point); got {a.size}")
+    if allow_nonfinite:
+        return a
+    bad = ~np.isfinite(a)
+    if allow_nan:
+        bad = bad & ~np.isnan(a)  # NaN means "no value here"; inf is still an error
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise DataError(f"{name} has {int(bad.sum())} non-finite values (first at index {k}); expected finite numbers")
+    return a
+
+
+def _freq(freq_hz: Any, name: str = "freq_hz") -> np.ndarray:
+    f = _vector(freq_hz, name)
+    if np.any(f < 0):
+        raise DataError(f"{name} must be non-negative (Hz); smallest value is {f.min():g}")
+    if np.any(np.diff(f) <= 0):
+        k = int(np.argmax(np.diff(f) <= 0))
+        raise DataError(f"{name} must be strictly increasing; {name}[{k}] = {f[k]:g} is followed by "
+                        f"{f[k + 1]:g} Hz")
+    if not np.any(f > 0):
+        raise DataError(f"{name} needs at least one positive frequency for a log axis")
+    return f
+
+
+def _magnitude(x: Any, name: str, n: int, allow_nan: bool = False) -> np.ndarray:
+    """|x| for a complex response or a magnitude array (which must then be non-negative)."""
+    a = _vector(x, name, complex_ok=True, n=n, allow_nan=allow_nan)
+    if a.dtype.kind == "c":
+        return np.abs(a)
+    if np.any(a[np.isfinite(a)] < 0):
+        raise DataError(f"{name}: a magnitude must be non-negative; smallest value is {np.nanmin(a):g}")
+    return a
+
+
+def _finite_or_nan(a: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(a), a, np.nan)
+
+
+def _label_dict(x: Any, name: str) -> dict[str, Any]:
+    if not isinstance(x, Mapping) or len(x) == 0:
+        raise DataError(f"{name} must be a non-empty dict label -> array; got {type(x).__name__}")
+    return {str(k): v for k, v in x.items()}
+
+
+# --- helpers ---------------------------------------------------------------------------------
+def si_scale(max_abs: float, unit: str) -> tuple[float, str]:
+    """The SI prefix that shows ``max_abs`` (in ``unit``) as a number from 1 to 1000.
+
+    Returns ``(factor, scaled_unit)``: multiply values by ``factor`` to express them in
+    ``scaled_unit``; e.g. ``si_scale(4.65e-6, 'm') == (1e6, 'µm')``. Prefixes from ``''`` down to
+    femto; values of 1 or more keep the base unit; zero or non-finite keeps the base unit.
+    """
+    if not unit or not np.isfinite(max_abs) or max_abs <= 0:
+        return 1.0, unit
+    for scale, prefix in _SI_PREFIXES:
+        # a tiny relative slack so that 1e-6 m is "1 µm", not "1000 nm"
+        if max_abs >= scale * (1 - 1e-9):
+            return 1.0 / scale, prefix + unit
+    scale, prefix = _SI_PREFIXES[-1]
+    return 1.0 / scale, prefix + unit
+
+
+_GREEK = ("alpha", "beta", "gamma", "delta", "theta", "phi", "psi", "omega")
+
+
+def _math_sub(symbol: str, axis_name: Any) -> str:
+    """Mathtext for ``symbol`` with the axis name as subscript: ``('e', 'theta_z') -> e_{\\theta_z}``.
+
+    Axis names are user text: anything but letters, digits and ``_`` is dropped so that mathtext
+    cannot fail to parse (a stray ``$`` or ``^`` would raise at draw time); Greek names become
+    symbols.
+    """
+    name = re.sub(r"[^A-Za-z0-9_]", "", str(axis_name)) or "?"
+    head, _, tail = name.partition("_")
+    if head.lower() in _GREEK:
+        head = "\\" + head.lower()
+    tex = head + (f"_{{{tail.replace('_', '')}}}" if tail else "")
+    return f"{symbol}_{{{tex}}}" if symbol else tex
+
+
+def _render(fig: Figure, path: Path, dpi: float) -> Path:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def _new_figure(figsize_in: tuple[float, float], dpi: float) -> Figure:
+    return Figure(figsize=figsize_in, dpi=dpi, layout="constrained")
+
+
+def _log_x_limits(ax, f: np.ndarray) -> None:
+    pos = f[f > 0]
+    lo, hi = float(pos.min()), float(pos.max())
+    if hi > lo:
+        ax.set_xlim(lo, hi)
+
+
+def _circles_path(centres: np.ndarray, radii: np.ndarray, n_vertices: int = 48) -> MplPath:
+    """One compound path of circles, all drawn counter-clockwise.
+
+    Agg fills paths with the non-zero winding rule, so overlapping circles of one path are
+    filled once: the union gets a uniform shade instead of darkening where circles overlap.
+    """
+    theta = np.linspace(0.0, 2 * np.pi, n_vertices + 1)[:-1]
+    ring = np.exp(1j * theta)
+    pts = centres[:, None] + radii[:, None] * ring[None, :]
+    verts = np.zeros((len(centres), n_vertices + 1, 2))
+    verts[:, :n_vertices, 0] = pts.real
+    verts[:, :n_vertices, 1] = pts.imag
+    verts[:, n_vertices, :] = verts[:, 0, :]
+    codes = np.full((len(centres), n_vertices + 1), MplPath.LINETO, dtype=MplPath.code_type)
+    codes[:, 0] = MplPath.MOVETO
+    codes[:, -1] = MplPath.CLOSEPOLY
+    return MplPath(verts.reshape(-1, 2), codes.reshape(-1))
+
+
+def margin_circle_distance(L: np.ndarray, sigma: float, r_m: float) -> np.ndarray:
+    """Exact distance of ``L`` outside the margin circle, ``|L + sigma| - r_m`` (eq. 20; >= 0 is met)."""
+    return np.abs(np.asarray(L) + sigma) - r_m
+
+
+def worst_index(values: np.ndarray, largest: bool = True) -> int:
+    """Index of the largest (or smallest) finite value; ties go to the first."""
+    v = np.where(np.isfinite(values), values, -np.inf if largest else np.inf)
+    return int(np.argmax(v) if largest else np.argmin(v))
+
+
+# --- Figs. 5 and 7 ---------------------------------------------------------------------------
+def nyquist_margins(path, L_before, L_after, sigma, r_m, gershgorin_radius_before=None,
+                    gershgorin_radius_after=None, band_mask=None, axis_name="x", *, freq_hz=None,
+                    wide_radius=None, title=None, dpi=DEFAULT_DPI, figsize_in=(4.8, 9.2)) -> Path:
+    """Nyquist diagram of ``L_i`` with the margin circle and Gershgorin bands (paper Figs. 5, 7).
+
+    Two panels, stacked: a zoom on the critical point -1 (equal aspect) and a wider view.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Output ``.png``.
+    L_before, L_after : complex array, shape (n_freq,)
+        Open loop ``P_ii C_i`` without and ``P_ii C_i F_i`` with the peak filter, on the grid.
+        ``L_before`` may be None (only the "after" curve is drawn). Non-finite values (an
+        undamped filter, ``eta = 0``, exactly on a grid point) are points at infinity: not
+        drawn, and counted in the legend.
+    sigma, r_m : float
+        Margin circle of eqs. (2)-(3): centre ``-sigma``, radius ``r_m`` (dimensionless).
+    gershgorin_radius_before, gershgorin_radius_after : real array, shape (n_freq,), optional
+        Band radii ``r_g,i = lambda |L_i|`` (eq. 11); a circle of that radius is drawn around
+        ``L`` at every in-band frequency, the union shaded.
+    band_mask : bool array, shape (n_freq,), optional
+        Frequencies where the band applies (paper: ``f_c/2 <= f < 2 f_c``); default where ``r_g > 0``.
+    axis_name : str
+        Axis label used in the title and legend (``x`` gives ``L_x``).
+    freq_hz : real array, shape (n_freq,), optional
+        The grid in Hz; if given, the point of closest approach to the margin circle is labelled
+        with its frequency.
+    wide_radius : float, optional
+        Half-width of the wide view (default: 10, or the curves' extent if smaller).
+    dpi, figsize_in :
+        Resolution and size; the PNG is ``figsize_in * dpi`` pixels.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    # An undamped peak filter (eta = 0) has an infinite loop gain at w0: if w0 is a grid point, L
+    # is infinite (or NaN from inf arithmetic) there. Such points are "at infinity": not drawn,
+    # and counted in the legend.
+    La = _vector(L_after, "L_after", complex_ok=True, allow_nonfinite=True).astype(complex)
+    n = La.size
+    Lb = (None if L_before is None
+          else _vector(L_before, "L_before", complex_ok=True, n=n, allow_nonfinite=True).astype(complex))
+    for name, L in (("L_after", La), ("L_before", Lb)):
+        if L is not None and np.sum(np.isfinite(L)) < 2:
+            raise DataError(f"{name} has {int(np.sum(np.isfinite(L)))} finite points; expected at least 2")
+    sigma = float(sigma)
+    r_m = float(r_m)
+    if not (np.isfinite(sigma) and np.isfinite(r_m) and r_m > 0):
+        raise DataError(f"margin circle needs finite sigma and r_m > 0; got sigma={sigma:g}, r_m={r_m:g}")
+    rg = {}
+    for key, val in (("before", gershgorin_radius_before), ("after", gershgorin_radius_after)):
+        if val is not None:
+            r = _vector(val, f"gershgorin_radius_{key}", n=n, allow_nonfinite=True)  # inf where L is
+            if np.any(r[~np.isnan(r)] < 0):
+                raise DataError(f"gershgorin_radius_{key} must be non-negative; smallest is {np.nanmin(r):g}")
+            rg[key] = r
+    if "before" in rg and Lb is None:
+        raise DataError("gershgorin_radius_before was given without L_before")
+    mask = None
+    if band_mask is not None:
+        mask = np.asarray(band_mask)
+        if mask.dtype != bool or mask.shape != (n,):
+            raise DimensionError(f"band_mask must be a bool array of shape ({n},); got {mask.dtype} {mask.shape}")
+    f = None if freq_hz is None else _freq(freq_hz)
+    if f is not None and f.size != n:
+        raise DimensionError(f"freq_hz must have {n} points like L_after; got {f.size}")
+
+    sub = _math_sub("L", axis_name)
+    curves = []  # (label, L, rg, colour, linestyle)
+    if Lb is not None:
+        curves.append((f"${sub}$ without peak filter", Lb, rg.get("before"), _BEFORE, "--"))
+    curves.append((f"${sub}$ with peak filter", La, rg.get("after"), _AFTER[0], "-"))
+
+    h = max(1.5, 1.25 * (abs(sigma - 1.0) + r_m))
+    all_L = np.concatenate([c[1] for c in curves])
+    extent = float(np.max(np.abs(all_L[np.isfinite(all_L)])))
+    R = float(wide_radius) if wide_radius is not None else min(10.0, 1.05 * extent)
+    R = max(R, 1.2 * (sigma + r_m), 1.5)
+
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in, dpi)
+        axes = fig.subplots(2, 1)
+        for ax, (cx, half, what) in zip(axes, ((-1.0, h, "zoom on $-1$"), (0.0, R, "wide view"))):
+            ax.set_aspect("equal", adjustable="box")
+            ax.set_xlim(cx - half, cx + half)
+            ax.set_ylim(-half, half)
+            th = np.linspace(0, 2 * np.pi, 361)
+            ax.plot(np.cos(th), np.sin(th), color="#999999", lw=0.6, ls=":", label="unit circle")
+            for label, L, r, colour, ls in curves:
+                if r is not None:
+                    sel = (r > 0) & np.isfinite(r) & np.isfinite(L)
+                    if mask is not None:
+                        sel &= mask
+                    if np.any(sel):
+                        band = PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none",
+                                         alpha=0.18, label=f"Gershgorin band ({'after' if ls == '-' else 'before'})")
+                        ax.add_patch(band)
+                        idx = np.nonzero(sel)[0]
+                        for k in idx[:: max(1, len(idx) // 8)]:
+                            ax.add_patch(Circle((L[k].real, L[k].imag), r[k], fill=False, edgecolor=colour,
+                                                lw=0.5, alpha=0.7))
+                n_inf = int(np.sum(~np.isfinite(L)))
+                extra = f" ({n_inf} point{'s' if n_inf > 1 else ''} at infinity)" if n_inf else ""
+                ax.plot(L.real, L.imag, color=colour, ls=ls, label=label + extra)
+            ax.add_patch(Circle((-sigma, 0.0), r_m, fill=False, edgecolor=_MARGIN, lw=1.2, ls="-.",
+                                label=f"margin circle ($\\sigma$={sigma:.4g}, $r_m$={r_m:.4g})"))
+            ax.plot([-1.0], [0.0], marker="+", color="red", ms=10, mew=1.8, ls="none", label="$-1$")
+            k = worst_index(margin_circle_distance(La, sigma, r_m), largest=False)
+            d = float(margin_circle_distance(La[k], sigma, r_m))
+            note = f"closest to circle: {d:.3g}" + (f" at {f[k]:.3g} Hz" if f is not None else "")
+            ax.plot([La[k].real], [La[k].imag], marker="o", mfc="none", mec=_AFTER[0], ms=7, ls="none",
+                    label=note)
+            ax.set_xlabel(f"Re ${sub}(j\\omega)$ [-]")
+            ax.set_ylabel(f"Im ${sub}(j\\omega)$ [-]")
+            ax.set_title(what, fontsize=9)
+        # one legend below both panels, so that it never hides the curve near -1
+        handles, names = axes[0].get_legend_handles_labels()
+        fig.legend(handles, names, loc="outside lower center", ncol=2, fontsize=7.5, framealpha=0.9)
+        fig.suptitle(title or f"Nyquist diagram of ${sub}$ with margin circle and Gershgorin bands", fontsize=10)
+        return _render(fig, out, dpi)
+
+
+# --- Figs. 6 and 8 ---------------------------------------------------------------------------
+def sensitivity_vs_weight(path, freq_hz, S_before, S_after, W_S, axis_name="x", *, title=None,
+                          dpi=DEFAULT_DPI, figsize_in=(4.8, 3.6)) -> Path:
+    """``|S_ii|`` before and after the peak filter against ``1/|W_S,i|`` in dB (paper Figs. 6, 8).
+
+    The frequency where ``|S W_S|`` is largest is marked on each curve (the design condition is
+    ``|S W_S| <= 1``, i.e. ``|S|`` below ``1/|W_S|``; eq. 22).
+
+    Parameters
+    ----------
+    freq_hz : real array, shape (n_freq,)
+        Grid in Hz (log axis).
+    S_before, S_after : complex or magnitude array, shape (n_freq,)
+        Sensitivity without and with the filter (``S_before`` may be None).
+    W_S : complex or magnitude array, shape (n_freq,)
+        Sensitivity weight ``|W_S| = alpha |d|`` (eq. 17); zeros are not drawn (``1/0``).
+    """
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    f = _freq(freq_hz)
+    n = f.size
+    # NaN (e.g. 1/(1 + L) where an undamped filter makes L = inf+nanj on a grid point) is "no
+    # value here" and not drawn; inf stays an error.
+    Sa = _finite_or_nan(_magnitude(S_after, "S_after", n, allow_nan=True))
+    Sb = None if S_before is None else _finite_or_nan(_magnitude(S_before, "S_before", n, allow_nan=True))
+    W = _finite_or_nan(_magnitude(W_S, "W_S", n, allow_nan=True))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_w_db = np.where(W > 0, -20 * np.log10(np.where(W > 0, W, 1.0)), np.nan)
+    sub = _math_sub("S", axis_name)
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in, dpi)
+        ax = fig.subplots()
+        ax.set_xscale("log")
+        ax.plot(f, inv_w_db, color="#000000", ls=":", lw=1.6, label="$1/|W_S|$")
+        for S, label, colour, ls in ((Sb, "without peak filter", _BEFORE, "--"),
+                                     (Sa, "with peak filter", _AFTER[0], "-")):
+            if S is None:
+                continue
+            # |S| = 0 (an undamped filter exactly on a grid point) is -inf dB: not drawn
+            s_db = np.full(S.shape, np.nan)
+            pos = np.nan_to_num(S, nan=0.0) > 0
+            s_db[pos] = 20 * np.log10(S[pos])
+            sw = S * W
+            k = worst_index(sw)
+            ax.plot(f, s_db, color=colour, ls=ls, label=f"$|{sub}|$ {label}")
+            sw_db = 20 * np.log10(sw[k]) if sw[k] > 0 else -np.inf  # NaN compares False: -inf
+            ax.plot([f[k]], [s_db[k]], marker="v", color=colour, ms=7, ls="none",
+                    label=f"max $|{sub} W_S|$ = {sw_db:.2f} dB at {f[k]:.3g} Hz")
+        _log_x_limits(ax, f)
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel("magnitude [dB]")
+        ax.legend(loc="lower right", framealpha=0.9)
+        ax.set_title(title or f"Sensitivity $|{sub}|$ and weight $1/|W_S|$")
+        return _render(fig, out, dpi)
+
+
+# --- Fig. 9 ----------------------------------------------------------------------------------
+def error_time(path, t_s, e_before, e_after, window=None, unit="m", axis_name="x",
+               labels=("without peak filter", "with peak filter"), *, title=None, dpi=DEFAULT_DPI,
+               figsize_in=(4.8, 3.4)) -> Path:
+    """Position error ``e_i(t)`` without and with the filter in the constant-velocity window (Fig. 9).
+
+    Parameters
+    ----------
+    t_s : real array, shape (n_t,)
+        Time in s, strictly increasing.
+    e_before : real array, shape (n_t,), or None
+        Error without the filter, in ``unit``.
+    e_after : real array, shape (n_t,), or dict label -> array, or None
+        Error(s) with the filter, e.g. ``{'eq. (30)': e1, 'time domain': e2}``.
+    window : (t0_s, t1_s), optional
+        Constant-velocity window; only samples with ``t0 <= t <= t1`` are drawn. Default: all.
+    unit : str
+        SI unit of the error (``'m'`` or ``'rad'``); the axis is scaled to µm, nm, ... automatically.
+    labels : (str, str)
+        Legend labels of the before curve and of an array ``e_after``.
+
+    The legend gives each curve's peak-to-peak value in the window (the paper's Table 1 metric).
+    """
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    t = _vector(t_s, "t_s")
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        raise DataError("t_s must be strictly increasing (s)")
+    series: list[tuple[str, np.ndarray, bool]] = []  # (label, e, is_before)
+    if len(labels) != 2:
+        raise DataError(f"labels must be (before_label, after_label); got {labels!r}")
+    if e_before is not None:
+        series.append((str(labels[0]), _vector(e_before, "e_before", n=t.size), True))
+    if isinstance(e_after, Mapping):
+        for k, v in _label_dict(e_after, "e_after").items():
+            series.append((k, _vector(v, f"e_after[{k!r}]", n=t.size), False))
+    elif e_after is not None:
+        series.append((str(labels[1]), _vector(e_after, "e_after", n=t.size), False))
+    if not series:
+        raise DataError("error_time needs at least one of e_before, e_after")
+    if window is None:
+        sel = np.ones(t.size, dtype=bool)
+    else:
+        try:
+            t0, t1 = (float(x) for x in window)
+        except (TypeError, ValueError) as err:
+            raise DataError(f"window must be (t0_s, t1_s); got {window!r}") from err
+        if not t0 < t1:
+            raise DataError(f"window must have t0 < t1; got ({t0:g}, {t1:g}) s")
+        sel = (t >= t0) & (t <= t1)
+        if sel.sum() < 2:
+            raise DataError(f"window ({t0:g}, {t1:g}) s holds {int(sel.sum())} samples of t_s "
+                            f"[{t[0]:g}, {t[-1]:g}] s; expected at least 2")
+    peak = max(float(np.max(np.abs(e[sel]))) for _, e, _ in series)
+    factor, shown = si_scale(peak, unit)
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in, dpi)
+        ax = fig.subplots()
+        i_after = 0
+        for label, e, is_before in series:
+            w = e[sel]
+            p2p = (float(w.max()) - float(w.min())) * factor
+            if is_before:
+                colour, ls = _BEFORE, "--"
+            else:
+                colour, ls = _AFTER[i_after % len(_AFTER)], "-"
+                i_after += 1
+            ax.plot(t[sel], w * factor, color=colour, ls=ls, lw=1.1, label=f"{label} (p2p {p2p:.3g} {shown})")
+        ax.set_xlim(float(t[sel][0]), float(t[sel][-1]))
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(f"${_math_sub('e', axis_name)}$ [{shown}]")
+        ax.legend(loc="upper right", framealpha=0.9)
+        ax.set_title(title or f"Position error ${_math_sub('e', axis_name)}$ in the constant-velocity window")
+        return _render(fig, out, dpi)
+
+
+# --- Fig. 10 ---------------------------------------------------------------------------------
+def error_spectrum(path, freq_hz, spectra, unit="m", psd=True, axis_name="x", *, mark_hz=None,
+                   title=None, dpi=DEFAULT_DPI, figsize_in=(4.8, 3.4)) -> Path:
+    """Power (or amplitude) spectra of the error, log-log (paper Fig. 10).
+
+    Parameters
+    ----------
+    freq_hz : real array, shape (n_bins,)
+        Frequencies in Hz; non-positive bins (DC) are left out of the log axis.
+    spectra : dict label -> array, shape (n_bins,)
+        PSD in ``unit**2/Hz`` (``psd=True``) or amplitude in ``unit`` (``psd=False``); a complex
+        amplitude spectrum is drawn as its modulus. Zero values are not drawn.
+    mark_hz : float, optional
+        A frequency to mark with a vertical line (e.g. the peak filter's 6.67 Hz).
+    """
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    f = _freq(freq_hz)
+    data = {k: _magnitude(v, f"spectra[{k!r}]", f.size) for k, v in _label_dict(spectra, "spectra").items()}
+    pos = f > 0
+    sub = _math_sub("e", axis_name)
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in, dpi)
+        ax = fig.subplots()
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        for i, (label, v) in enumerate(data.items()):
+            y = np.where(v > 0, v, np.nan)[pos]
+            # the first of several spectra is the reference ("without filter"): grey and dashed
+            if len(data) > 1 and i == 0:
+                colour, ls = _BEFORE, "--"
+            else:
+                colour, ls = _AFTER[max(i - 1, 0) % len(_AFTER)], "-"
+            ax.plot(f[pos], y, color=colour, ls=ls, lw=1.1, label=label)
+        if mark_hz is not None:
+            ax.axvline(float(mark_hz), color="#000000", lw=0.8, ls=":", label=f"{float(mark_hz):.3g} Hz")
+        _log_x_limits(ax, f)
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel(f"PSD of ${sub}$ [{unit}$^2$/Hz]" if psd else f"amplitude of ${sub}$ [{unit}]")
+        ax.legend(loc="lower left", framealpha=0.9)
+        ax.set_title(title or (f"Power spectrum of ${sub}$" if psd else f"Amplitude spectrum of ${sub}$"))
+        return _render(fig, out, dpi)
+
+
+# --- plant / loop overview -------------------------------------------------------------------
+def bode_matrix(path, frd, max_axes=6, *, title=None, dpi=DEFAULT_DPI, cell_in=(1.9, 1.35)) -> Path:
+    """Magnitude of every element of ``frd`` in an n x n grid, plus the phases of the diagonal.
+
+    Every magnitude cell shares the dB range, so the size of the coupling terms can be read
+    against the diagonal (highlighted). Only the first ``max_axes`` outputs and inputs are
+    drawn; the title says when the FRD was larger.
+
+    Parameters
+    ----------
+    frd : casapeak.frd.FRD
+        Any FRD (square or not); frequencies shown in Hz.
+    max_axes : int
+        Largest number of rows/columns to draw (1..12).
+    cell_in : (float, float)
+        Size of one magnitude cell in inches.
+    """
+    from casapeak.frd import FRD
+
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    if not isinstance(frd, FRD):
+        raise DataError(f"bode_matrix expects a casapeak.frd.FRD; got {type(frd).__name__}")
+    if not isinstance(max_axes, (int, np.integer)) or not 1 <= max_axes <= 12:
+        raise DataError(f"max_axes must be an integer from 1 to 12; got {max_axes!r}")
+    n_out, n_in = (min(s, int(max_axes)) for s in frd.shape)
+    f = frd.freq_hz
+    # exact zeros (the off-diagonal terms of a decentralised controller) are -inf dB: not drawn,
+    # and computed here rather than by frd.magnitude_db(), which would warn on log10(0)
+    absval = np.abs(frd.response[:n_out, :n_in, :])
+    mag = np.full(absval.shape, np.nan)
+    mag[absval > 0] = 20 * np.log10(absval[absval > 0])
+    finite = mag[np.isfinite(mag)]
+    if finite.size == 0:
+        raise DataError("bode_matrix: every element of the FRD is zero; nothing to draw")
+    lo, hi = float(finite.min()), float(finite.max())
+    span = max(hi - lo, 1.0)
+    ylim = (lo - 0.05 * span, hi + 0.05 * span)
+    n_diag = min(n_out, n_in)
+    truncated = frd.shape != (n_out, n_in)
+    with matplotlib.rc_context(_RC):
+        # Fixed margins instead of constrained layout: the layout solver costs seconds for 42 axes.
+        width_in = cell_in[0] * n_in + 0.9
+        height_in = cell_in[1] * n_out + 1.9 + 1.0
+        fig = Figure(figsize=(width_in, height_in), dpi=dpi)
+        outer = fig.add_gridspec(2, 1, height_ratios=[cell_in[1] * n_out, 1.9], left=0.75 / width_in,
+                                 right=1 - 0.15 / width_in, bottom=0.45 / height_in, top=1 - 0.55 / height_in,
+                                 hspace=0.55 / (cell_in[1] * n_out / 2 + 0.95))
+        gs = outer[0].subgridspec(n_out, n_in, wspace=0.12, hspace=0.42)
+        first = None
+        for i in range(n_out):
+            for j in range(n_in):
+                ax = fig.add_subplot(gs[i, j], sharex=first, sharey=first)
+                first = first or ax
+                ax.set_xscale("log")
+                if i == j:
+                    ax.set_facecolor("#FFF4E0")
+                    ax.plot(f, mag[i, j], color=_AFTER[0], lw=1.3)
+                else:
+                    ax.plot(f, mag[i, j], color=_AFTER[1], lw=0.9)
+                if not np.any(np.isfinite(mag[i, j])):
+                    ax.text(0.5, 0.5, "zero", transform=ax.transAxes, ha="center", va="center", fontsize=8,
+                            color="#777777")
+                ax.set_title(f"{frd.outputs[i]} / {frd.inputs[j]}", fontsize=7.5, pad=2)
+                ax.tick_params(labelsize=7)
+                if j == 0:
+                    ax.set_ylabel("magnitude [dB]", fontsize=7.5)
+                else:
+                    ax.tick_params(labelleft=False)
+                if i != n_out - 1:
+                    ax.tick_params(labelbottom=False)
+        first.set_ylim(*ylim)
+        _log_x_limits(first, f)
+        ax_ph = fig.add_subplot(outer[1], sharex=first)
+        ax_ph.set_xscale("log")
+        phase = frd.phase_deg()
+        for k in range(n_diag):
+            ax_ph.plot(f, phase[k, k], color=_AFTER[k % len(_AFTER)], lw=1.1,
+                       label=f"{frd.outputs[k]} / {frd.inputs[k]}")
+        _log_x_limits(ax_ph, f)
+        ax_ph.set_xlabel("frequency [Hz]")
+        ax_ph.set_ylabel("phase [deg]")
+        ax_ph.set_title("phase of the diagonal elements", fontsize=9)
+        ax_ph.legend(loc="lower left", ncol=min(n_diag, 3), fontsize=7, framealpha=0.9)
+        more = f" (first {n_out}x{n_in} of {frd.shape[0]}x{frd.shape[1]})" if truncated else ""
+        fig.suptitle((title or "Magnitude of every element; diagonal highlighted") + more, fontsize=10)
+        return _render(fig, out, dpi)
+
+
+# --- solver diagnostics ----------------------------------------------------------------------
+def near_optimal_range(rho: np.ndarray, alpha: np.ndarray, fraction: float) -> tuple[float, float]:
+    """Smallest and largest ``rho`` of the grid points whose ``alpha >= (1 - fraction) max(alpha)``.
+
+    NaN alphas (infeasible) are ignored. The set need not be connected; the range spans it.
+    """
+    frac = float(fraction)
+    if not 0 < frac < 1:
+        raise DataError(f"near-optimal fraction must be in (0, 1); got {frac:g}")
+    r = np.asarray(rho, dtype=float)
+    a = np.asarray(alpha, dtype=float)
+    ok = np.isfinite(a)
+    if r.shape != a.shape or not ok.any():
+        raise DataError(f"rho and alpha must have the same shape and some finite alpha; got {r.shape}, {a.shape}")
+    near = np.nonzero(ok & (a >= (1 - frac) * np.max(a[ok])))[0]
+    return float(r[near.min()]), float(r[near.max()])
+
+
+def alpha_profile(path, rho, alpha, near_optimal_band=None, markers=None, *, axis_name="x", title=None,
+                  dpi=DEFAULT_DPI, figsize_in=(4.8, 3.4)) -> Path:
+    """Best ``alpha`` against ``rho`` (log x), showing where the optimum is flat.
+
+    Parameters
+    ----------
+    rho : real array, shape (n,)
+        Peak-filter numerator damping values, positive, increasing.
+    alpha : real array, shape (n,)
+        Best feasible ``alpha`` at each ``rho`` (NaN where no alpha is feasible).
+    near_optimal_band : float in (0, 1) or (rho_lo, rho_hi), optional
+        A fraction (``0.01``: alpha within 1 % of the largest value) whose rho range is computed
+        from the profile, or the rho range itself; it is shaded.
+    markers : dict label -> (rho, alpha), optional
+        Solutions to mark (e.g. ``{'NLP (IPOPT)': (...), 'CCCP': (...)}``).
+    """
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    r = _vector(rho, "rho")
+    if np.any(r <= 0) or np.any(np.diff(r) <= 0):
+        raise DataError("rho must be positive and strictly increasing (log axis)")
+    a = _vector(alpha, "alpha", n=r.size, allow_nan=True)
+    ok = np.isfinite(a)
+    if not ok.any():
+        raise DataError("alpha is NaN everywhere: no feasible point to draw")
+    a_best = float(np.max(a[ok]))
+    k_best = worst_index(a)
+    band = None
+    band_label = ""
+    if near_optimal_band is not None:
+        if np.ndim(near_optimal_band) == 0:
+            frac = float(near_optimal_band)
+            near_range = near_optimal_range(r, a, frac)
+            i0, i1 = int(np.searchsorted(r, near_range[0])), int(np.searchsorted(r, near_range[1]))
+            # shade half a grid step beyond the outermost near-optimal points (geometric
+            # midpoints), so a band of one grid point is still visible
+            band_lo = math.sqrt(r[i0] * r[i0 - 1]) if i0 > 0 else r[i0]
+            band_hi = math.sqrt(r[i1] * r[i1 + 1]) if i1 < r.size - 1 else r[i1]
+            band = (float(band_lo), float(band_hi))
+            band_label = (f"$\\alpha$ within {100 * frac:.3g} % of max: "
+                          f"$\\rho$ {near_range[0]:.3g}..{near_range[1]:.3g}")
+        else:
+            try:
+                band = tuple(float(x) for x in near_optimal_band)
+            except (TypeError, ValueError) as err:
+                raise DataError(f"near_optimal_band must be a fraction or (rho_lo, rho_hi); "
+                                f"got {near_optimal_band!r}") from err
+            if len(band) != 2 or not 0 < band[0] <= band[1]:
+                raise DataError(f"near_optimal_band as a range must be 0 < rho_lo <= rho_hi; got {band}")
+            band_label = f"near-optimal range: $\\rho$ {band[0]:.3g}..{band[1]:.3g}"
+    marks = {} if markers is None else _label_dict(markers, "markers")
+    positive = a[ok]
+    log_y = bool(np.all(positive > 0) and positive.max() / positive.min() > 30)
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in, dpi)
+        ax = fig.subplots()
+        ax.set_xscale("log")
+        if log_y:
+            ax.set_yscale("log")
+        ax.plot(r, a, color="#000000", lw=1.3, marker=".", ms=3, label=r"best $\alpha$ at fixed $\rho$")
+        if band is not None:
+            ax.axvspan(band[0], band[1], color=_AFTER[2], alpha=0.25, label=band_label)
+        ax.plot([r[k_best]], [a[k_best]], marker="*", color="#000000", ms=9, ls="none",
+                label=f"profile max $\\alpha$={a_best:.4g} at $\\rho$={r[k_best]:.3g}")
+        symbols = ("o", "s", "D", "^", "v", "P")
+        for i, (label, value) in enumerate(marks.items()):
+            try:
+                mr, ma = (float(x) for x in value)
+            except (TypeError, ValueError) as err:
+                raise DataError(f"markers[{label!r}] must be (rho, alpha); got {value!r}") from err
+            ax.plot([mr], [ma], marker=symbols[i % len(symbols)], mfc="none", mew=1.5, ms=8 + 2 * i,
+                    color=_AFTER[i % len(_AFTER)], ls="none", label=f"{label}: $\\rho$={mr:.4g}, $\\alpha$={ma:.4g}")
+        ax.set_xlabel(r"$\rho$ [-]")
+        ax.set_ylabel(r"$\alpha$ [-]")
+        ax.legend(loc="lower center", framealpha=0.9)
+        ax.set_title(title or f"$\\alpha$ against $\\rho$ (axis ${_math_sub('', axis_name)}$)")
+        return _render(fig, out, dpi)
+
+
+def _field(step: Any, name: str, default: Any = None) -> Any:
+    if isinstance(step, Mapping):
+        return step.get(name, default)
+    return getattr(step, name, default)
+
+
+def rebuild_bracket(alphas: Sequence[float], feasible: Sequence[bool], alpha_min: float, alpha_max: float,
+                    midpoint: str | None = None) -> np.ndarray:
+    """The bracket ``[alpha_ok, alpha_ng]`` after each bisection step, from the tested alphas.
+
+    From the verdicts alone, a feasible test raises ``alpha_ok`` to it and an infeasible one lowers
+    ``alpha_ng``. With ``midpoint`` ('geometric' or 'arithmetic'), a test strictly inside the
+    current bracket is taken as the midpoint of the true bracket before it, which gives that
+    bracket's lower end: ``a**2 / alpha_ng`` or ``2 a - alpha_ng`` (a solver with certificates may
+    have raised ``alpha_ok`` above every alpha it tested). A test above ``alpha_ng`` is taken as a
+    widening of the bracket. Returns shape ``(n_steps, 2)``.
+    """
+    if not 0 < alpha_min < alpha_max:
+        raise DataError(f"bracket must satisfy 0 < alpha_min < alpha_max; got ({alpha_min:g}, {alpha_max:g})")
+    if midpoint not in (None, "geometric", "arithmetic"):
+        raise DataError(f"midpoint must be None, 'geometric' or 'arithmetic'; got {midpoint!r}")
+    lo, hi = float(alpha_min), float(alpha_max)
+    out: list[list[float]] = []
+    for a, ok in zip(alphas, feasible):
+        a = float(a)
+        if a > hi:
+            # a test above the bracket is a widening of it (alpha_max was feasible)
+            hi = a
+        if midpoint is not None and out and lo < a < hi:
+            implied = a * a / hi if midpoint == "geometric" else 2 * a - hi
+            if implied > lo:
+                lo = implied
+                out[-1][0] = implied
+        if ok:
+            lo = max(lo, a)
+        else:
+            hi = min(hi, a)
+        out.append([lo, hi])
+    return np.array(out, dtype=float)
+
+
+def _group_flat_records(records: Sequence[Any], params_of) -> list[dict]:
+    """Flat per-iterate records (each with ``bisection_step``) grouped into bisection steps."""
+    steps: dict[int, dict] = {}
+    for k, rec in enumerate(records):
+        step = _field(rec, "bisection_step")
+        alpha = _field(rec, "alpha")
+        if step is None or alpha is None:
+            raise DataError(f"iterates[{k}] needs 'bisection_step' and 'alpha' like the other records; "
+                            f"got {rec!r:.120}")
+        g = steps.setdefault(int(step), {"alpha": alpha, "feasible": False, "rho": [], "eta": []})
+        # the step's verdict is that of its last iterate (the CCCP stops at the first feasible one)
+        g["feasible"] = bool(_field(rec, "feasible", False))
+        if params_of is not None:
+            pr = params_of(rec)
+            rho_eta = np.asarray(pr, dtype=float).reshape(-1, 2)
+            g["rho"].append(rho_eta[:, 0])
+            g["eta"].append(rho_eta[:, 1])
+        elif _field(rec, "rho") is not None:
+            g["rho"].append(np.atleast_1d(np.asarray(_field(rec, "rho"), dtype=float)))
+            if _field(rec, "eta") is not None:
+                g["eta"].append(np.atleast_1d(np.asarray(_field(rec, "eta"), dtype=float)))
+    return [steps[k] for k in sorted(steps)]
+
+
+def cccp_history(path, iterates, *, bracket=None, params_of=None, midpoint=None, rtol=None, title=None,
+                 dpi=DEFAULT_DPI, figsize_in=(6.4, 9.0)) -> Path:
+    """The bisection on alpha and the CCCP iterates inside it, three stacked panels.
+
+    Parameters
+    ----------
+    iterates : sequence
+        Either one entry per bisection step, a mapping (or an object with these attributes):
+
+        - ``alpha`` (float): the alpha tested in this step;
+        - ``feasible`` (bool): whether the CCCP found a feasible point at that alpha;
+        - ``alpha_lo``, ``alpha_hi`` (float, optional): the bracket after this step; when missing
+          they are rebuilt from ``bracket`` and the feasible/infeasible alphas so far;
+        - ``rho``, ``eta`` (sequences, optional): the CCCP iterates at this alpha, one value per
+          iteration (or shape (n_iter, n_filters) for several filters);
+
+        or one flat record per CCCP iterate, each with ``bisection_step``, ``alpha`` and
+        ``feasible`` (the format of ``casapeak.design`` CCCP results); they are grouped by
+        ``bisection_step`` and a step counts as feasible when its last iterate is.
+    bracket : (alpha_min, alpha_max) or mapping, optional
+        The initial bracket (paper: 1e5, 1e7), needed when the steps lack ``alpha_lo``/``alpha_hi``.
+        A mapping may carry ``alpha_min``, ``alpha_max`` and the final ``alpha_ok``, ``alpha_ng``;
+        the final pair is then shown in the title (with certificates a solver may raise
+        ``alpha_ok`` above the alphas it tested, which the rebuilt bracket cannot know).
+    midpoint : {None, 'geometric', 'arithmetic'}
+        When the bracket is rebuilt: the rule the bisection used for its next alpha. Each test
+        strictly inside the bracket then reveals the bracket's lower end (``alpha_ok = a^2 /
+        alpha_ng`` or ``2 a - alpha_ng``), which shows certificate jumps that the verdicts alone
+        cannot (``casapeak.design``'s CCCP uses ``'geometric'``). None: verdicts only.
+    rtol : float, optional
+        The bisection's stopping tolerance on ``alpha_ng / alpha_ok - 1`` (paper: 1 %), drawn as a line.
+    params_of : callable, optional
+        For flat records: ``params_of(record) -> (rho, eta)`` or ``[(rho, eta), ...]`` per filter,
+        e.g. ``lambda r: [(p['rho'], p['eta']) for p in problem.params_from_q(r['q'])]``.
+
+    Panel 1: bracket [alpha_lo, alpha_hi] per bisection step (log y) with the tested alphas
+    (filled = feasible, open = infeasible). Panel 2: its relative width ``alpha_hi/alpha_lo - 1``
+    shrinking towards ``rtol``. Panels 3 and 4: rho (log y when it spans a decade) and eta per
+    CCCP iteration, all steps concatenated, with the step boundaries as vertical lines.
+    """
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    if midpoint not in (None, "geometric", "arithmetic"):
+        raise DataError(f"midpoint must be None, 'geometric' or 'arithmetic'; got {midpoint!r}")
+    if isinstance(iterates, (str, bytes)) or not isinstance(iterates, Sequence) or len(iterates) == 0:
+        raise DataError(f"iterates must be a non-empty sequence of bisection steps; got {type(iterates).__name__}")
+    if all(_field(r, "bisection_step") is not None for r in iterates):
+        iterates = _group_flat_records(iterates, params_of)
+    final = None
+    if isinstance(bracket, Mapping):
+        if bracket.get("alpha_ok") is not None and bracket.get("alpha_ng") is not None:
+            final = (float(bracket["alpha_ok"]), float(bracket["alpha_ng"]))
+        bracket = (bracket.get("alpha_min"), bracket.get("alpha_max"))
+        if None in bracket:
+            bracket = None
+    tested, feas, given = [], [], []
+    rho_runs, eta_runs = [], []
+    for k, step in enumerate(iterates):
+        a = _field(step, "alpha")
+        ok = _field(step, "feasible")
+        if a is None or ok is None:
+            raise DataError(f"iterates[{k}] needs 'alpha' and 'feasible'; got {step!r:.120}")
+        a = float(a)
+        if not (np.isfinite(a) and a > 0):
+            raise DataError(f"iterates[{k}]['alpha'] must be positive and finite; got {a:g}")
+        tested.append(a)
+        feas.append(bool(ok))
+        s_lo, s_hi = _field(step, "alpha_lo"), _field(step, "alpha_hi")
+        given.append(None if s_lo is None or s_hi is None else (float(s_lo), float(s_hi)))
+        for key, runs in (("rho", rho_runs), ("eta", eta_runs)):
+            v = _field(step, key)
+            try:
+                arr = np.zeros((0, 1)) if v is None or len(v) == 0 else np.asarray(v, dtype=float)
+            except (TypeError, ValueError) as err:
+                raise DataError(f"iterates[{k}]['{key}'] must be numbers, one per CCCP iteration") from err
+            if arr.ndim == 1:
+                arr = arr[:, None]
+            if arr.ndim != 2 or not np.all(np.isfinite(arr)):
+                raise DataError(f"iterates[{k}]['{key}'] must be finite values, one per CCCP iteration")
+            runs.append(arr)
+    widths = {r.shape[1] for r in rho_runs + eta_runs if r.size}
+    if len(widths) > 1:
+        raise DimensionError("rho/eta iterates must have the same number of filters in every step; "
+                             f"got {sorted(widths)}")
+    if all(g is not None for g in given):
+        lo_hi_a = np.array(given)
+    elif any(g is not None for g in given):
+        raise DataError("either every bisection step has 'alpha_lo'/'alpha_hi' or none has")
+    elif bracket is None:
+        raise DataError("the steps have no 'alpha_lo'/'alpha_hi'; pass bracket=(alpha_min, alpha_max) to rebuild it")
+    else:
+        lo_hi_a = rebuild_bracket(tested, feas, float(bracket[0]), float(bracket[1]), midpoint)
+    steps = np.arange(1, len(tested) + 1)
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in, dpi)
+        ax_b, ax_w, ax_r, ax_e = fig.subplots(4, 1, height_ratios=[1.2, 0.8, 1.0, 1.0])
+        ax_b.set_yscale("log")
+        ax_b.fill_between(steps, lo_hi_a[:, 0], lo_hi_a[:, 1], step="mid", color=_AFTER[1], alpha=0.2,
+                          label="bracket")
+        ax_b.plot(steps, lo_hi_a[:, 0], color=_AFTER[2], drawstyle="steps-mid", label=r"$\alpha^{ok}$ (feasible)")
+        ax_b.plot(steps, lo_hi_a[:, 1], color=_AFTER[0], drawstyle="steps-mid", label=r"$\alpha^{ng}$ (infeasible)")
+        t, fz = np.array(tested), np.array(feas)
+        ax_b.plot(steps[fz], t[fz], "o", color=_AFTER[2], ms=5, ls="none", label="tested: feasible")
+        ax_b.plot(steps[~fz], t[~fz], "o", mfc="none", color=_AFTER[0], ms=5, ls="none", label="tested: infeasible")
+        ax_b.set_xlabel("bisection step")
+        ax_b.set_ylabel(r"$\alpha$ [-]")
+        shown = (lo_hi_a[-1, 0], lo_hi_a[-1, 1])
+        if final is not None:
+            shown = final
+            # A solver with certificates raises alpha_ok above the alphas it tested; the final
+            # bracket it reports is the truth, the rebuilt per-step one a lower estimate.
+            ax_b.axhline(final[0], color=_AFTER[2], lw=1.0, ls="--", label=r"final $\alpha^{ok}$ (solver)")
+            ax_b.axhline(final[1], color=_AFTER[0], lw=1.0, ls="--", label=r"final $\alpha^{ng}$ (solver)")
+        ax_b.set_title(f"bisection on $\\alpha$: final bracket [{shown[0]:.4g}, {shown[1]:.4g}]", fontsize=9)
+        ax_b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9)
+        width = lo_hi_a[:, 1] / lo_hi_a[:, 0] - 1.0
+        shown_w = width > 0
+        ax_w.plot(steps[shown_w], width[shown_w], color=_AFTER[1], marker="o", ms=4,
+                  label=r"$\alpha^{ng}/\alpha^{ok} - 1$")
+        if np.any(shown_w) and np.max(width[shown_w]) / np.min(width[shown_w]) > 10:
+            ax_w.set_yscale("log")
+        if rtol is not None:
+            ax_w.axhline(float(rtol), color="#000000", lw=0.8, ls=":", label=f"tolerance {float(rtol):.3g}")
+        ax_w.set_xlim(ax_b.get_xlim())
+        ax_w.set_xlabel("bisection step")
+        ax_w.set_ylabel("relative width [-]")
+        ax_w.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9)
+        for ax, runs, name, logy in ((ax_r, rho_runs, r"$\rho$", True), (ax_e, eta_runs, r"$\eta$", False)):
+            start = 0
+            drawn = False
+            for k, arr in enumerate(runs):
+                if arr.size == 0:
+                    continue
+                x = np.arange(start, start + arr.shape[0])
+                for c in range(arr.shape[1]):
+                    colour = _AFTER[2] if feas[k] else _AFTER[0]
+                    ax.plot(x, arr[:, c], color=colour, marker=".", ms=4, lw=1.0)
+                if start > 0:
+                    ax.axvline(start - 0.5, color="#999999", lw=0.5, ls=":")
+                start += arr.shape[0]
+                drawn = True
+            if drawn:
+                vals = np.concatenate([a.ravel() for a in runs if a.size])
+                # log only when the values span more than a decade (else the ticks are unreadable)
+                if logy and np.all(vals > 0) and vals.max() / vals.min() > 10:
+                    ax.set_yscale("log")
+                ax.set_title(f"{name} per CCCP iteration (green: at a feasible $\\alpha$, orange: infeasible)",
+                             fontsize=8.5)
+            else:
+                ax.text(0.5, 0.5, f"no {name} iterates recorded", transform=ax.transAxes, ha="center")
+            ax.set_xlabel("CCCP iteration (dotted lines: next bisection step)")
+            ax.set_ylabel(f"{name} [-]")
+        fig.suptitle(title or "CCCP inside the bisection on alpha", fontsize=10)
+        return _render(fig, out, dpi)
+
+
+def _symlog_threshold(values: np.ndarray) -> float:
+    """A linear threshold for a symlog axis: a power of ten near the small end of |values|."""
+    a = np.abs(values[np.isfinite(values)])
+    a = a[a > 0]
+    if a.size == 0:
+        return 1.0
+    small = max(float(np.percentile(a, 2)), float(a.max()) * 1e-8)
+    return 10.0 ** math.floor(math.log10(small))
+
+
+def margin_map(path, freq_hz, margins, *, title=None, dpi=DEFAULT_DPI, panel_in=(4.8, 2.2)) -> Path:
+    """Exact constraint margins over the grid, one panel per constraint, one curve per solution.
+
+    Parameters
+    ----------
+    freq_hz : real array, shape (n_freq,)
+        Grid in Hz.
+    margins : dict constraint -> array, or dict solution -> (dict constraint -> array)
+        Margin of each constraint at each frequency, with the convention ``>= 0`` means met
+        (e.g. ``|L + sigma| - r_m`` for eq. 20). NaN where a constraint does not apply
+        (e.g. the Gershgorin band outside its frequency range).
+
+    The y axis is symmetric-logarithmic, so margins of 1e-6 and of 1e3 are both readable; the
+    violated side (< 0) is shaded red, and each curve's smallest margin is marked and labelled
+    with its value and frequency.
+    """
+    out = _png_path(path)
+    dpi = _check_dpi(dpi)
+    f = _freq(freq_hz)
+    top = _label_dict(margins, "margins")
+    nested = all(isinstance(v, Mapping) for v in top.values())
+    if not nested and any(isinstance(v, Mapping) for v in top.values()):
+        raise DataError("margins must be either constraint -> array or solution -> (constraint -> array), not mixed")
+    by_solution = {k: _label_dict(v, f"margins[{k!r}]") for k, v in top.items()} if nested else {"": top}
+    constraints: list[str] = []
+    for sol in by_solution.values():
+        for c in sol:
+            if c not in constraints:
+                constraints.append(c)
+    data = {s: {c: _vector(v, f"margins[{s!r}][{c!r}]" if s else f"margins[{c!r}]", n=f.size, allow_nan=True)
+                for c, v in sol.items()} for s, sol in by_solution.items()}
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure((panel_in[0], panel_in[1] * len(constraints) + 0.5), dpi)
+        axes = np.atleast_1d(fig.subplots(len(constraints), 1, sharex=True))
+        for ax, c in zip(axes, constraints):
+            vals = np.concatenate([d[c] for d in data.values() if c in d])
+            if not np.any(np.isfinite(vals)):
+                ax.text(0.5, 0.5, "no values (constraint not applied)", transform=ax.transAxes, ha="center")
+            ax.set_xscale("log")
+            lin = _symlog_threshold(vals)
+            ax.set_yscale("symlog", linthresh=lin)
+            for i, (s, d) in enumerate(data.items()):
+                if c not in d or not np.any(np.isfinite(d[c])):
+                    continue
+                m = d[c]
+                colour = _AFTER[i % len(_AFTER)]
+                k = worst_index(m, largest=False)
+                name = f"{s}: " if s else ""
+                ax.plot(f, m, color=colour, lw=1.1, ls=("-", "--", "-.", ":")[i % 4], marker="o", mfc="none",
+                        ms=6, markevery=[k], label=f"{name}min {m[k]:.3g} at {f[k]:.3g} Hz")
+            ax.axhline(0.0, color="#000000", lw=0.8)
+            y0, y1 = ax.get_ylim()
+            if y0 < 0:
+                ax.axhspan(y0, 0.0, color="red", alpha=0.08)
+                ax.set_ylim(y0, y1)
+            ax.set_ylabel("margin [-]")
+            ax.set_title(f"{c} (>= 0: met)", fontsize=9)
+            ax.legend(loc="best", fontsize=7, framealpha=0.9)
+        _log_x_limits(axes[-1], f)
+        axes[-1].set_xlabel("frequency [Hz]")
+        fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)
+        return _render(fig, out, dpi)
