@@ -125,8 +125,8 @@ class FRD:
                          input_delay_s=0.0, output_delay_s=0.0, metadata=None) -> FRD:
         """Evaluate ``C (jw I - A)^-1 B + D`` on ``omega``, vectorised.
 
-        Uses the modal form ``A = V diag(lambda) V^-1`` when ``V`` is well conditioned
-        (cost O(n_out n_states n_in n_freq), no solve per frequency) and batched solves otherwise.
+        Uses the modal form ``A = V diag(lambda) V^-1`` with one step of iterative refinement
+        (no solve per frequency; see ``_ss_response``) and batched solves for near-defective A.
         ``input_delay_s`` / ``output_delay_s`` (scalar or one per input/output) multiply by
         ``exp(-jw tau)``.
         """
@@ -183,8 +183,8 @@ class FRD:
         import difflib
 
         close = difflib.get_close_matches(str(key), names, n=3)
-        hint = f"; did you mean {close}?" if close else ""
-        raise DimensionError(f"no {what} named {key!r}{hint} {what}s are {list(names)}")
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise DimensionError(f"no {what} named {key!r}{hint}; {what}s are {list(names)}")
 
     def __getitem__(self, key) -> np.ndarray:
         """``frd[i, j]``: the complex response of output i to input j (int or name)."""
@@ -360,20 +360,40 @@ def _delay(tau, n, w, what) -> np.ndarray:
 
 
 def _ss_response(A, B, C, D, s) -> np.ndarray:
-    """``C (s I - A)^-1 B + D`` for a vector ``s``; shape (p, m, n_freq)."""
+    """``C (s I - A)^-1 B + D`` for a vector ``s``; shape (p, m, n_freq).
+
+    Modal form ``A = V diag(lambda) V^-1`` with one step of iterative refinement folded into
+    the residues. The plain modal sum loses up to ~1e-8 (relative) on elements 1e6 smaller
+    than the diagonal (the stage's couplings at 1 Hz), because ``eig``'s errors of order
+    ``eps ||A||`` matter at the slow suspension poles. One refinement step with the
+    eigen-residual ``F = V^-1 (A V - V Lambda)`` (independent of ``s``) adds
+    ``sum_ij r_i F_ij r_j`` terms (``r_i = 1/(s - lambda_i)``); partial fractions
+    ``r_i r_j = (r_i - r_j)/(lambda_i - lambda_j)`` fold the well-separated pairs into the
+    residues, and only the (few) close pairs keep their product. The evaluation is then two
+    small contractions, and the error ~1e-11 against a 40-digit solve. Near-defective ``A``
+    falls back to batched LU solves.
+    """
     n = A.shape[0]
     if n == 0:
         return np.repeat(D.astype(complex)[:, :, None], s.size, axis=2)
     lam, V = np.linalg.eig(A)
-    # The modal form loses accuracy when V is ill-conditioned (near-defective A); the
-    # threshold keeps the relative error well below 1e-9 for condition numbers up to 1e4.
-    if np.linalg.cond(V) < 1e4:
-        CV = C @ V
-        VinvB = np.linalg.solve(V, B)
-        resolvent = 1.0 / (s[None, :] - lam[:, None])  # (n, n_freq)
-        resp = np.einsum("pi,ik,im->pmk", CV, resolvent, VinvB)
-    else:
+    if np.linalg.cond(V) > 1e8:
         M = s[:, None, None] * np.eye(n)[None] - A[None]
         X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (s.size, *B.shape)))
-        resp = np.moveaxis(C @ X, 0, -1)
+        return np.moveaxis(C @ X, 0, -1) + D[:, :, None]
+    VB = np.linalg.solve(V, B)
+    VB = VB + np.linalg.solve(V, B - V @ VB)               # what V @ VB misses of B
+    CV = C @ V
+    F = np.linalg.solve(V, A @ V - V * lam[None, :])        # eigen-residual in modal coordinates
+    gap = np.abs(lam[:, None] - lam[None, :])
+    close = gap <= 1e-6 * np.maximum(np.abs(lam[:, None]), 1.0)  # includes i == j
+    with np.errstate(divide="ignore", invalid="ignore"):
+        W = np.where(close, 0.0, F / np.where(close, 1.0, lam[:, None] - lam[None, :]))
+    residues = (CV[:, :, None] * VB[None, :, :] + CV[:, :, None] * (W @ VB)[None, :, :]
+                - (CV @ W)[:, :, None] * VB[None, :, :])     # (p, n, m)
+    r = 1.0 / (s[None, :] - lam[:, None])                    # (n, k)
+    resp = np.einsum("pim,ik->pmk", residues, r, optimize=True)
+    ii, jj = np.nonzero(close)
+    pair_coef = CV[:, ii, None] * (F[ii, jj][:, None] * VB[jj, :])[None, :, :]  # (p, n_pairs, m)
+    resp += np.einsum("pqm,qk->pmk", pair_coef, r[ii] * r[jj], optimize=True)
     return resp + D[:, :, None]

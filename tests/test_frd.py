@@ -30,6 +30,20 @@ def test_state_space_response_matches_python_control(seed):
     assert np.max(np.abs(ours - ref) / np.maximum(np.abs(ref), 1e-300)) < 1e-9
 
 
+def test_stage_plant_matches_python_control_elementwise():
+    # The shipped stage's 6x6 plant: couplings 1e6 below the diagonal at 1 Hz, two equal
+    # suspension eigenvalues; the plain modal sum is off by 2e-8 there. Reference: python-control
+    # (LU solve per frequency), elementwise relative 1e-9 (issue 2's benchmark goal).
+    from fmus.stage_model import linear_model
+
+    lin = linear_model()
+    A, B, C, D = lin["A"], lin["B"][:, :6], lin["C"], lin["D"][:, :6]
+    w = paper_grid_rad_s()
+    ours = FRD.from_state_space(A, B, C, D, w).response
+    ref = control.frequency_response(control.ss(A, B, C, D), w).complex.reshape(ours.shape)
+    assert np.max(np.abs(ours - ref) / np.abs(ref)) < 1e-9
+
+
 def test_double_integrator_with_modes_and_delay_matches_closed_form():
     # Known answer: 1/(m s^2) e^{-s tau} for a 25 kg mass, evaluated by hand.
     m, tau = 25.0, 150e-6
