@@ -1,0 +1,1192 @@
+"""Closed-loop simulation of a nonlinear FMU with digital controllers, and the constant-velocity scan.
+
+The engine (:class:`ClosedLoopSimulator`) is a sample loop of its own over the FMU's C API,
+not fmpy's ``simulate_fmu``: the controllers must run between the samples, and fmpy's loop steps
+the FMU once per output interval with its inputs interpolated or held by fmpy, with tens of us of
+Python per step. Per sample ``k`` (period ``h = 1 / sample_rate_hz``, ``t_k = k h``):
+
+1. measure ``y_k`` (the FMU outputs at ``t_k``; sensor noise ``n_k`` is added),
+2. controller: ``e_k = r_k - y_k - n_k``; ``[x_c; u_k] = [[A_d, B_d], [C_d, D_d]] [x_c; e_k]``
+   (one block-diagonal discrete state space for all axes, one matrix-vector product),
+3. command ``cmd_k = u_k + ff_k + exc_k`` (acceleration feedforward, identification excitation),
+   written to the input row of sample ``k + delay_samples`` (the computation delay),
+4. zero-order hold: the inputs of sample ``k`` are set once and held over ``[t_k, t_k+1)``,
+5. the plant advances by ``h``: a Model Exchange FMU by fixed-step classical Runge-Kutta
+   (``substeps`` RK4 steps per sample through ``SetContinuousStates`` /
+   ``GetContinuousStateDerivatives``, ctypes buffers reused, raw C function pointers, no Python
+   objects created per step but the time arguments), a Co-Simulation FMU by one ``DoStep``.
+
+With ``delay_samples = 1`` the command computed from ``y_k`` acts from ``t_k+1``: one sample of
+computation delay plus the hold's half sample, the 150 us ``LOOP_DELAY_S`` of
+:mod:`casapeak.loop` at 10 kHz. The RK4 error at 10 kHz is negligible for the stage: its fastest
+mode (720 Hz) has ``omega h = 0.45``, where the RK4 amplification factor differs from the exact
+one by ~1e-5 per step.
+
+Before anything long runs, :meth:`ClosedLoopSimulator.check_stability` linearises the FMU at its
+initial state (central differences on the live instance), discretises it exactly (ZOH, matrix
+exponential), closes the loop with the same discrete controllers and delay line, and raises
+:class:`~casapeak.exceptions.InstabilityError` if an eigenvalue lies on or outside the unit
+circle. That is the exact sampled-data loop the simulation runs, not a Pade approximation.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import difflib
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import time
+import weakref
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+
+from casapeak._atomic import atomic_save_npz, atomic_write_text
+from casapeak.exceptions import (
+    DataError,
+    DimensionError,
+    ExperimentError,
+    FMUCallError,
+    InstabilityError,
+    ResultsError,
+    SpecificationError,
+    UnknownVariableError,
+)
+from casapeak.scan.noise import FloorVibration, SensorNoise, noise_streams
+from casapeak.scan.setpoint import ScanSetpoint
+
+#: Logical actuator input of each stage axis (the shipped stage FMU's names).
+STAGE_ACTUATORS = {"x": "F_x", "y": "F_y", "theta_z": "T_z", "z": "F_z", "theta_x": "T_x", "theta_y": "T_y"}
+
+#: Default stroke (half range about 0, m or rad) of the shipped stage's axes; the stage FMU has
+#: no end stops, so the simulation enforces these limits itself. A 300 mm wafer stage travels
+#: about +-0.2 m in x and y; z and the tilts are short-stroke axes.
+STAGE_STROKE = {"x": 0.2, "y": 0.2, "theta_z": 5e-3, "z": 1e-3, "theta_x": 5e-3, "theta_y": 5e-3}
+
+#: Samples per chunk of the simulation loop: progress, Ctrl-C, finiteness and stroke are checked
+#: between chunks (0.1 s of simulated time at 10 kHz).
+CHUNK_SAMPLES = 1000
+
+_FMI_OK_OR_WARNING = 1
+
+
+# ---------------------------------------------------------------------------------------------
+# discrete controllers
+# ---------------------------------------------------------------------------------------------
+def _series(first, second):
+    """Discrete series connection: ``first`` then ``second`` (SISO or matching sizes)."""
+    A1, B1, C1, D1 = first
+    A2, B2, C2, D2 = second
+    n1, n2 = A1.shape[0], A2.shape[0]
+    A = np.block([[A1, np.zeros((n1, n2))], [B2 @ C1, A2]])
+    B = np.vstack([B1, B2 @ D1])
+    C = np.hstack([D2 @ C1, C2])
+    D = D2 @ D1
+    return A, B, C, D
+
+
+def _as_abcd(obj, what: str):
+    if hasattr(obj, "abcd"):
+        obj = obj.abcd
+    try:
+        A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in obj)
+    except (TypeError, ValueError) as err:
+        raise SpecificationError(f"{what}: expected a discrete state space (A, B, C, D); "
+                                 f"got {type(obj).__name__}") from err
+    n = A.shape[0]
+    if A.size == 0:
+        A = np.zeros((0, 0))
+        B = np.zeros((0, D.shape[1]))
+        C = np.zeros((D.shape[0], 0))
+        n = 0
+    if A.shape != (n, n) or B.shape != (n, 1) or C.shape != (1, n) or D.shape != (1, 1):
+        raise DimensionError(f"{what}: expected a SISO discrete state space with A (n, n), B (n, 1), C (1, n), "
+                             f"D (1, 1); got A {A.shape}, B {B.shape}, C {C.shape}, D {D.shape}")
+    for name, m in zip("ABCD", (A, B, C, D)):
+        if not np.all(np.isfinite(m)):
+            raise DataError(f"{what}: matrix {name} has NaN/inf entries")
+    return A, B, C, D
+
+
+def discretise_controllers(controllers, axes: Sequence[str], sample_rate_hz: float, filters=None):
+    """The controllers of ``axes`` as one block-diagonal discrete state space at ``sample_rate_hz``.
+
+    Parameters
+    ----------
+    controllers : ControllerSet or mapping axis -> AxisController / discrete (A, B, C, D)
+        A :class:`casapeak.controllers.ControllerSet` (discretised here with its own Tustin
+        rules), or per axis an object with ``discretise(sample_rate_hz)`` or a discrete SISO
+        ``(A, B, C, D)`` already at ``sample_rate_hz`` (input: error, output: command).
+    axes : sequence of str
+        Axis order of the loop.
+    sample_rate_hz : float
+    filters : mapping axis -> list of PeakFilter, optional
+        Peak filters put in series after the axis controller (``C_i F_i``, paper Sec. 2.2).
+
+    Returns
+    -------
+    (A, B, C, D) : ndarrays
+        Block diagonal; inputs are the errors and outputs the commands, both in ``axes`` order.
+    per_axis_states : list of int
+        States per axis.
+    """
+    fs = float(sample_rate_hz)
+    filters = {} if filters is None else dict(filters)
+    bad = sorted(set(filters) - set(axes))
+    if bad:
+        raise ExperimentError(f"filters given for {bad}, which are not loop axes; the axes are {list(axes)}")
+    if hasattr(controllers, "axis_order") and hasattr(controllers, "controllers"):
+        known = list(controllers.axis_order)
+        mapping = {a: controllers.controllers[a] for a in known}
+    elif isinstance(controllers, Mapping):
+        known = list(controllers)
+        mapping = dict(controllers)
+    else:
+        raise SpecificationError("controllers: expected a ControllerSet or a mapping axis -> controller; "
+                                 f"got {type(controllers).__name__}")
+    missing = [a for a in axes if a not in mapping]
+    extra = [a for a in known if a not in axes]
+    if missing or extra:
+        raise ExperimentError(
+            f"controller axes {known} do not match the loop axes {list(axes)}"
+            + (f"; no controller for {missing}" if missing else "")
+            + (f"; controllers for axes the loop does not have: {extra}" if extra else "")
+            + "; give one controller per measured output (axis names = FMU output names)")
+    blocks = []
+    for a in axes:
+        c = mapping[a]
+        try:
+            d = c.discretise(fs) if hasattr(c, "discretise") else c
+        except (SpecificationError, ValueError) as err:
+            raise ExperimentError(f"sample_rate_hz = {fs:g} Hz does not suit the controller of axis {a!r}: "
+                                  f"{err}") from err
+        sys_d = _as_abcd(d, f"controller of axis {a!r}")
+        for i, f in enumerate(filters.get(a, []) or []):
+            try:
+                fd = f.discretise(fs)
+            except (SpecificationError, ValueError) as err:
+                raise ExperimentError(f"sample_rate_hz = {fs:g} Hz does not suit peak filter {i} of axis {a!r}: "
+                                      f"{err}") from err
+            sys_d = _series(sys_d, _as_abcd(fd, f"peak filter {i} of axis {a!r}"))
+        blocks.append(sys_d)
+    A = scipy.linalg.block_diag(*[b[0] for b in blocks]) if blocks else np.zeros((0, 0))
+    n = A.shape[0]
+    A = np.asarray(A, dtype=float).reshape(n, n)
+    B = scipy.linalg.block_diag(*[b[1] for b in blocks]).reshape(n, len(axes))
+    C = scipy.linalg.block_diag(*[b[2] for b in blocks]).reshape(len(axes), n)
+    D = scipy.linalg.block_diag(*[b[3] for b in blocks]).reshape(len(axes), len(axes))
+    return (A, B, C, D), [b[0].shape[0] for b in blocks]
+
+
+# ---------------------------------------------------------------------------------------------
+# the FMU side
+# ---------------------------------------------------------------------------------------------
+def _close_names(name, pool):
+    close = difflib.get_close_matches(str(name), list(pool), n=3)
+    return f"; did you mean {close}?" if close else ""
+
+
+class _FMUPlant:
+    """One instance of an FMU prepared for the sample loop (Model Exchange or Co-Simulation)."""
+
+    def __init__(self, fmu_path, kind: str = "auto", parameters: Mapping[str, float] | None = None,
+                 label: str = "casapeak_scan"):
+        from fmpy import read_model_description
+
+        from casapeak.fmu.archive import check_archive, extract_archive
+
+        self.path = Path(fmu_path)
+        if not self.path.is_file():
+            raise ExperimentError(f"no FMU file at {str(self.path)!r}; expected the path of a .fmu archive")
+        self.info = check_archive(self.path)
+        self.description = self.info.description
+        self.sha256 = self.info.sha256
+        kinds = set(self.info.kinds)
+        if kind == "auto":
+            # The own RK4 loop over a Model Exchange FMU is the fast path; CS only when it must.
+            kind = "ModelExchange" if "ModelExchange" in kinds else "CoSimulation"
+        if kind not in ("ModelExchange", "CoSimulation"):
+            raise ExperimentError(f"kind must be 'auto', 'ModelExchange' or 'CoSimulation'; got {kind!r}")
+        if kind not in kinds:
+            raise ExperimentError(f"FMU {self.path.name} does not support {kind}; it supports {sorted(kinds)}")
+        self.kind = kind
+        self.fmi_version = self.info.fmi_version
+        md_fmpy = read_model_description(str(self.path), validate=False)
+        self.n_event_indicators = int(md_fmpy.numberOfEventIndicators or 0)
+        me = md_fmpy.modelExchange
+        # FMI 3: call CompletedIntegratorStep only if needsCompletedIntegratorStep="true"; FMI 2:
+        # unless completedIntegratorStepNotNeeded="true" (fmpy maps both onto one flag).
+        self.needs_completed_integrator_step = bool(me.needsCompletedIntegratorStep) if me is not None else False
+        # Time-invariant if every derivative and output declares its dependencies and none is time.
+        unknowns = list(md_fmpy.derivatives) + list(md_fmpy.outputs)
+        self.time_dependent = any(u.dependencies is None or any(v.causality == "independent" for v in u.dependencies)
+                                  for u in unknowns)
+        if kind == "ModelExchange" and self.n_event_indicators > 0:
+            raise ExperimentError(
+                f"FMU {self.path.name} has {self.n_event_indicators} event indicators; the fixed-step loop does "
+                f"not locate events. Use its Co-Simulation interface (kind='CoSimulation') if it has one")
+        self.variables = {v.name: v for v in self.description.variables}
+        self.state_names = tuple(s.state.name for s in self.description.states)
+        self.nx = len(self.state_names) if kind == "ModelExchange" else 0
+        self._unzip = extract_archive(self.info)
+        # The extraction folder goes when this object does, even if close() is never called.
+        self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._unzip), True)
+        try:
+            self._instantiate(label, parameters or {})
+        except BaseException as err:
+            self.close()
+            from fmpy.fmi1 import FMICallException
+
+            if isinstance(err, FMICallException):
+                raise FMUCallError(f"FMU {self.path.name} failed during set-up: {err}") from err
+            raise
+
+    # --- names ---------------------------------------------------------------------------
+    def variable(self, name: str, causality: str | tuple):
+        causalities = (causality,) if isinstance(causality, str) else causality
+        pool = [n for n, v in self.variables.items() if v.causality in causalities]
+        v = self.variables.get(name)
+        if v is None or v.causality not in causalities:
+            raise UnknownVariableError(
+                f"FMU {self.path.name} has no {'/'.join(causalities)} named {name!r}{_close_names(name, pool)} "
+                f"its {'/'.join(causalities)}s are {pool}")
+        if not v.is_real:
+            raise ExperimentError(f"{name!r} of FMU {self.path.name} is of type {v.type_name}; the loop needs real "
+                                  f"(Float64/Real) variables")
+        return v
+
+    def has(self, name: str, causality: str) -> bool:
+        v = self.variables.get(name)
+        return v is not None and v.causality == causality
+
+    def names(self, causality: str) -> list[str]:
+        return [n for n, v in self.variables.items() if v.causality == causality]
+
+    # --- set up --------------------------------------------------------------------------
+    def _instantiate(self, label, parameters):
+        ident = self.description.model_identifiers[self.kind]
+        common = dict(guid=self.description.guid, unzipDirectory=str(self._unzip), modelIdentifier=ident,
+                      instanceName=label)
+        v3 = self.fmi_version.startswith("3")
+        if v3:
+            from fmpy.fmi3 import FMU3Model, FMU3Slave
+
+            self.fmu = FMU3Model(**common) if self.kind == "ModelExchange" else FMU3Slave(**common)
+        else:
+            from fmpy.fmi2 import FMU2Model, FMU2Slave
+
+            self.fmu = FMU2Model(**common) if self.kind == "ModelExchange" else FMU2Slave(**common)
+        self.fmu.instantiate()
+        self.inst = ctypes.c_void_p(self.fmu.component)
+        dll = self.fmu.dll
+
+        def raw(name):
+            f = dll[name]  # a fresh function pointer without fmpy's argtypes and logging wrapper
+            f.restype = ctypes.c_int
+            return f
+
+        if v3:
+            self._set_real = raw("fmi3SetFloat64")
+            self._get_real = raw("fmi3GetFloat64")
+        else:
+            self._set_real = raw("fmi2SetReal")
+            self._get_real = raw("fmi2GetReal")
+        if self.kind == "ModelExchange":
+            p = "fmi3" if v3 else "fmi2"
+            self._set_states = raw(f"{p}SetContinuousStates")
+            self._get_states = raw(f"{p}GetContinuousStates")
+            self._get_derivatives = raw("fmi3GetContinuousStateDerivatives" if v3 else "fmi2GetDerivatives")
+            self._set_time = raw(f"{p}SetTime")
+            self._completed_step = raw(f"{p}CompletedIntegratorStep")
+        else:
+            self._do_step = raw("fmi3DoStep" if v3 else "fmi2DoStep")
+        # parameters before initialisation
+        self.parameters = {}
+        for name, value in dict(parameters).items():
+            v = self.variable(name, ("parameter",))
+            value = float(value)
+            if not math.isfinite(value):
+                raise DataError(f"parameter {name!r} must be finite; got {value!r}")
+            self.set_reals([v.value_reference], [value])
+            self.parameters[name] = value
+        if v3:
+            self.fmu.enterInitializationMode(startTime=0.0)
+            self.fmu.exitInitializationMode()
+            if self.kind == "ModelExchange":
+                for _ in range(100):
+                    if not self.fmu.updateDiscreteStates()[0]:
+                        break
+                self.fmu.enterContinuousTimeMode()
+            # A Co-Simulation FMU instantiated without event mode is in step mode now.
+        else:
+            self.fmu.setupExperiment(startTime=0.0)
+            self.fmu.enterInitializationMode()
+            self.fmu.exitInitializationMode()
+            if self.kind == "ModelExchange":
+                for _ in range(100):
+                    if not self.fmu.newDiscreteStates()[0]:
+                        break
+                self.fmu.enterContinuousTimeMode()
+        self.x0 = self.get_states() if self.kind == "ModelExchange" else np.zeros(0)
+
+    # --- slow-path access (set-up, linearisation) ----------------------------------------
+    def _check(self, status, call, names=()):
+        if status > _FMI_OK_OR_WARNING:
+            raise FMUCallError(f"{call} returned status {status} on FMU {self.path.name}"
+                               + (f" (variables {list(names)})" if names else ""))
+
+    def set_reals(self, vrs, values):
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*vrs)
+        val = (ctypes.c_double * n)(*values)
+        if self.fmi_version.startswith("3"):
+            st = self._set_real(self.inst, vr, ctypes.c_size_t(n), val, ctypes.c_size_t(n))
+        else:
+            st = self._set_real(self.inst, vr, ctypes.c_size_t(n), val)
+        self._check(st, "SetReal", vrs)
+
+    def get_reals(self, vrs) -> np.ndarray:
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*vrs)
+        val = (ctypes.c_double * n)()
+        if self.fmi_version.startswith("3"):
+            st = self._get_real(self.inst, vr, ctypes.c_size_t(n), val, ctypes.c_size_t(n))
+        else:
+            st = self._get_real(self.inst, vr, ctypes.c_size_t(n), val)
+        self._check(st, "GetReal", vrs)
+        return np.array(val[:], dtype=float)
+
+    def get_states(self) -> np.ndarray:
+        buf = (ctypes.c_double * self.nx)()
+        self._check(self._get_states(self.inst, buf, ctypes.c_size_t(self.nx)), "GetContinuousStates")
+        return np.array(buf[:], dtype=float)
+
+    def set_states(self, x):
+        buf = (ctypes.c_double * self.nx)(*np.asarray(x, dtype=float))
+        self._check(self._set_states(self.inst, buf, ctypes.c_size_t(self.nx)), "SetContinuousStates")
+
+    def derivatives(self) -> np.ndarray:
+        buf = (ctypes.c_double * self.nx)()
+        self._check(self._get_derivatives(self.inst, buf, ctypes.c_size_t(self.nx)), "GetDerivatives")
+        return np.array(buf[:], dtype=float)
+
+    def linearise(self, x, input_vrs, output_vrs, u0, step=1e-6):
+        """Central-difference ``(A, B, C, D)`` at states ``x`` and inputs ``u0`` (ME only)."""
+        nx, nu = self.nx, len(input_vrs)
+        A = np.zeros((nx, nx))
+        B = np.zeros((nx, nu))
+        C = np.zeros((len(output_vrs), nx))
+        D = np.zeros((len(output_vrs), nu))
+        self.set_reals(input_vrs, u0)
+
+        def evaluate(xv, uv):
+            self.set_reals(input_vrs, uv)
+            self.set_states(xv)
+            return self.derivatives(), self.get_reals(output_vrs)
+
+        for i in range(nx):
+            d = step * max(1.0, abs(x[i]))
+            xp, xm = x.copy(), x.copy()
+            xp[i] += d
+            xm[i] -= d
+            fp, yp = evaluate(xp, u0)
+            fm, ym = evaluate(xm, u0)
+            A[:, i] = (fp - fm) / (2 * d)
+            C[:, i] = (yp - ym) / (2 * d)
+        for j in range(nu):
+            d = step * max(1.0, abs(u0[j]))
+            up, um = np.array(u0, float), np.array(u0, float)
+            up[j] += d
+            um[j] -= d
+            fp, yp = evaluate(x, up)
+            fm, ym = evaluate(x, um)
+            B[:, j] = (fp - fm) / (2 * d)
+            D[:, j] = (yp - ym) / (2 * d)
+        self.set_reals(input_vrs, u0)
+        self.set_states(x)
+        for name, m in zip("ABCD", (A, B, C, D)):
+            if not np.all(np.isfinite(m)):
+                raise FMUCallError(f"linearisation of FMU {self.path.name}: {name} has NaN/inf entries")
+        return A, B, C, D
+
+    def close(self):
+        try:
+            fmu = getattr(self, "fmu", None)
+            if fmu is not None:
+                try:
+                    fmu.terminate()
+                except Exception:  # noqa: BLE001 - cleaning up after an error must not mask it
+                    pass
+                try:
+                    fmu.freeInstance()
+                except Exception:  # noqa: BLE001
+                    pass
+                self.fmu = None
+        finally:
+            unzip = getattr(self, "_unzip", None)
+            if unzip is not None:
+                shutil.rmtree(unzip, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# the engine
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class LoopRecord:
+    """Records of one closed-loop run, all ``(n, n_t)`` and sampled at ``t_s``.
+
+    Attributes
+    ----------
+    t_s : (n_t,) sample times, s
+    position : (n_axes, n_t) true plant outputs y_k (m or rad)
+    measured : (n_axes, n_t) measured outputs y_k + n_k
+    reference : (n_axes, n_t) setpoint r_k
+    error : (n_axes, n_t) the controller's error r_k - y_k - n_k
+    command : (n_axes, n_t) command computed at sample k (controller + feedforward + excitation),
+        applied from sample k + delay_samples
+    applied : (n_axes, n_t) input held on the plant over [t_k, t_k+1)
+    wall_s : wall-clock time of the sample loop, s
+    """
+
+    t_s: np.ndarray
+    position: np.ndarray
+    measured: np.ndarray
+    reference: np.ndarray
+    error: np.ndarray
+    command: np.ndarray
+    applied: np.ndarray
+    wall_s: float
+
+
+class ClosedLoopSimulator:
+    """The digital closed loop of an FMU plant and decentralised discrete controllers.
+
+    Parameters
+    ----------
+    fmu_path : path
+        FMU archive (FMI 2.0 or 3.0; Model Exchange preferred, Co-Simulation supported).
+    controllers : ControllerSet or mapping axis -> controller
+        See :func:`discretise_controllers`; one per axis.
+    axes : sequence of str, optional
+        Measured outputs, one per loop (default: the controllers' axis order).
+    actuators : mapping axis -> input name, optional
+        The FMU input each axis's command drives (default: the stage's ``F_x, F_y, T_z, ...``).
+    sample_rate_hz : float
+        Controller sample rate, Hz.
+    delay_samples : int
+        Computation delay in samples (>= 0); 1 is the usual one-sample delay.
+    parameters : mapping name -> float, optional
+        FMU parameters, set before initialisation.
+    filters : mapping axis -> list of PeakFilter, optional
+    initial_states : mapping state name -> value, optional
+        Set with SetContinuousStates after initialisation (ME only).
+    substeps : int
+        RK4 steps per sample (ME).
+    kind : 'auto', 'ModelExchange' or 'CoSimulation'
+    stroke : mapping axis -> half range, optional
+        Default :data:`STAGE_STROKE` for stage axes, no limit otherwise.
+    """
+
+    def __init__(self, fmu_path, controllers, *, axes: Sequence[str] | None = None,
+                 actuators: Mapping[str, str] | None = None, sample_rate_hz: float = 10_000.0,
+                 delay_samples: int = 1, parameters: Mapping[str, float] | None = None, filters=None,
+                 initial_states: Mapping[str, float] | None = None, substeps: int = 1, kind: str = "auto",
+                 stroke: Mapping[str, float] | None = None):
+        fs = float(sample_rate_hz)
+        if not (math.isfinite(fs) and fs > 0):
+            raise ExperimentError(f"sample_rate_hz must be a finite number > 0; got {sample_rate_hz!r}")
+        if int(delay_samples) != delay_samples or delay_samples < 0:
+            raise ExperimentError(f"delay_samples must be an integer >= 0; got {delay_samples!r}")
+        if int(substeps) != substeps or substeps < 1:
+            raise ExperimentError(f"substeps must be an integer >= 1; got {substeps!r}")
+        if axes is None:
+            if hasattr(controllers, "axis_order"):
+                axes = list(controllers.axis_order)
+            elif isinstance(controllers, Mapping):
+                axes = list(controllers)
+            else:
+                raise ExperimentError("axes not given and the controllers do not name theirs")
+        self.axes = tuple(axes)
+        if len(set(self.axes)) != len(self.axes) or not self.axes:
+            raise ExperimentError(f"axes must be unique non-empty output names; got {list(self.axes)}")
+        self.sample_rate_hz = fs
+        self.delay_samples = int(delay_samples)
+        self.substeps = int(substeps)
+        self.controller_abcd, self.controller_states = discretise_controllers(controllers, self.axes, fs, filters)
+        self.plant = _FMUPlant(fmu_path, kind=kind, parameters=parameters)
+        try:
+            self._resolve_names(actuators, stroke)
+            self.initial_outputs = self.plant.get_reals(self._output_vrs)
+            if initial_states:
+                self.set_initial_states(initial_states)
+            self.stability = None
+            self.closed_loop_matrices = None
+            self._runs = 0
+        except BaseException:
+            self.plant.close()
+            raise
+
+    def set_initial_states(self, states: Mapping[str, float]) -> None:
+        """Set named states of the initial state (Model Exchange only), with SetContinuousStates."""
+        plant = self.plant
+        if plant.kind != "ModelExchange":
+            raise ExperimentError("initial states can only be set on a Model Exchange FMU (a Co-Simulation FMU "
+                                  "exposes no state vector); start the setpoint where the FMU starts instead")
+        x0 = plant.x0.copy()
+        for name, value in states.items():
+            if name not in plant.state_names:
+                raise UnknownVariableError(f"FMU {plant.path.name} has no state named {name!r}"
+                                           f"{_close_names(name, plant.state_names)} its states are "
+                                           f"{list(plant.state_names)}")
+            value = float(value)
+            if not math.isfinite(value):
+                raise DataError(f"initial state {name!r} must be finite; got {value!r}")
+            x0[plant.state_names.index(name)] = value
+        plant.x0 = x0
+        plant.set_states(x0)
+        self.initial_outputs = plant.get_reals(self._output_vrs)
+
+    # --- names ---------------------------------------------------------------------------
+    def _resolve_names(self, actuators, stroke):
+        plant = self.plant
+        self._output_vrs = [plant.variable(a, "output").value_reference for a in self.axes]
+        if actuators is None:
+            if all(a in STAGE_ACTUATORS for a in self.axes) and all(plant.has(STAGE_ACTUATORS[a], "input")
+                                                                    for a in self.axes):
+                actuators = {a: STAGE_ACTUATORS[a] for a in self.axes}
+            else:
+                raise ExperimentError(f"actuators not given: say which FMU input each axis drives, e.g. "
+                                      f"actuators={{{self.axes[0]!r}: {plant.names('input')[:1]}[0]}}; the FMU's "
+                                      f"inputs are {plant.names('input')}")
+        actuators = dict(actuators)
+        if sorted(actuators) != sorted(self.axes):
+            raise ExperimentError(f"actuators must name one input per axis {list(self.axes)}; got {actuators}")
+        self.actuators = actuators
+        self._actuator_vrs = [plant.variable(actuators[a], "input").value_reference for a in self.axes]
+        if len(set(self._actuator_vrs)) != len(self._actuator_vrs):
+            raise ExperimentError(f"two axes drive the same FMU input: {actuators}")
+        if stroke is None:
+            stroke = {a: STAGE_STROKE[a] for a in self.axes if a in STAGE_STROKE}
+        stroke = dict(stroke)
+        bad = sorted(set(stroke) - set(self.axes))
+        if bad:
+            raise ExperimentError(f"stroke given for {bad}, which are not loop axes {list(self.axes)}")
+        self.stroke = np.array([float(stroke.get(a, np.inf)) for a in self.axes])
+        if np.any(~(self.stroke > 0)):
+            raise ExperimentError(f"stroke limits must be > 0; got {stroke}")
+
+    def exogenous_vrs(self, names: Sequence[str]) -> list[int]:
+        control = set(self.actuators.values())
+        vrs = []
+        for n in names:
+            if n in control:
+                raise ExperimentError(f"input {n!r} is driven by the controller of axis "
+                                      f"{[a for a, i in self.actuators.items() if i == n][0]!r}; "
+                                      f"add signals to it through the excitation instead")
+            vrs.append(self.plant.variable(n, "input").value_reference)
+        return vrs
+
+    # --- stability of the sampled-data loop ---------------------------------------------
+    def check_stability(self) -> dict:
+        """Eigenvalues of the linearised sampled-data closed loop; raises InstabilityError if unstable.
+
+        Model Exchange only (a Co-Simulation FMU exposes no states to linearise): the plant is
+        linearised at its initial state by central differences, discretised exactly with a
+        zero-order hold, and closed with the discrete controllers and the delay line.
+        """
+        if self.plant.kind != "ModelExchange":
+            self.stability = {"checked": False, "reason": "Co-Simulation FMU: no state vector to linearise; "
+                                                          "divergence is caught during the run (stroke, NaN)"}
+            return self.stability
+        na, d, h = len(self.axes), self.delay_samples, 1.0 / self.sample_rate_hz
+        A, B, C, D = self.plant.linearise(self.plant.x0, self._actuator_vrs, self._output_vrs, np.zeros(na))
+        if np.max(np.abs(D)) > 1e-9 * max(1.0, np.max(np.abs(C))):
+            raise ExperimentError("the plant's outputs depend directly on its inputs (D != 0); the sampled loop "
+                                  "here assumes a strictly proper plant")
+        nx = A.shape[0]
+        M = scipy.linalg.expm(np.block([[A, B], [np.zeros((na, nx + na))]]) * h)
+        Ad, Bd = M[:nx, :nx], M[:nx, nx:]
+        Ac, Bc, Cc, Dc = self.controller_abcd
+        nc = Ac.shape[0]
+        n = nx + nc + d * na
+        F = np.zeros((n, n))
+        ix, ic = slice(0, nx), slice(nx, nx + nc)
+        F[ic, ix] = -Bc @ C
+        F[ic, ic] = Ac
+        cmd_x, cmd_c = -Dc @ C, Cc
+        if d == 0:
+            F[ix, ix] = Ad + Bd @ cmd_x
+            F[ix, ic] = Bd @ cmd_c
+        else:
+            F[ix, ix] = Ad
+            last = slice(nx + nc + (d - 1) * na, nx + nc + d * na)
+            F[ix, last] = Bd
+            first = slice(nx + nc, nx + nc + na)
+            F[first, ix] = cmd_x
+            F[first, ic] = cmd_c
+            for i in range(1, d):
+                F[nx + nc + i * na: nx + nc + (i + 1) * na, nx + nc + (i - 1) * na: nx + nc + i * na] = np.eye(na)
+        B_cmd = np.zeros((n, na))
+        C_y = np.zeros((na, n))
+        C_y[:, ix] = C
+        U_x = np.zeros((na, n))       # command = U_x x + (feedforward / excitation)
+        U_x[:, ix] = cmd_x
+        U_x[:, ic] = cmd_c
+        if d == 0:
+            B_cmd[ix] = Bd
+        else:
+            B_cmd[nx + nc: nx + nc + na] = np.eye(na)
+        #: x+ = F x + B_cmd r, y = C_y x, command = U_x x + r (r: the additive command input;
+        #: deviations from the initial point).
+        self.closed_loop_matrices = (F, B_cmd, C_y, U_x)
+        lam = np.linalg.eigvals(F)
+        radius = float(np.max(np.abs(lam))) if lam.size else 0.0
+        self.stability = {"checked": True, "spectral_radius": radius, "n_states": int(n),
+                          "method": "central-difference linearisation at the initial state, ZOH "
+                                    f"(expm), discrete controllers, {d}-sample delay line"}
+        if radius >= 1.0:
+            bad = lam[np.abs(lam) >= 1.0]
+            shown = bad[bad.imag >= 0]          # one of each conjugate pair
+            desc = ", ".join(f"|z| = {abs(z):.6f} at {abs(np.angle(z)) * self.sample_rate_hz / (2 * np.pi):.4g} Hz"
+                             for z in sorted(shown, key=lambda z: -abs(z))[:6])
+            raise InstabilityError(
+                f"the sampled closed loop of {self.plant.path.name} with these controllers at "
+                f"{self.sample_rate_hz:g} Hz and a {d}-sample delay is unstable: {len(bad)} eigenvalue(s) on or "
+                f"outside the unit circle ({desc}). Lower the controller gains, add phase lead or notches, or "
+                f"raise the sample rate; nothing was simulated")
+        return self.stability
+
+    # --- the loop -------------------------------------------------------------------------
+    def run(self, n_samples: int, reference: np.ndarray | None = None, feedforward: np.ndarray | None = None,
+            exogenous: Mapping[str, np.ndarray] | None = None, sensor_noise: np.ndarray | None = None,
+            progress: bool = True, on_chunk: Callable[[int, int], None] | None = None,
+            description: str = "closed loop") -> LoopRecord:
+        """Run ``n_samples`` samples from the initial state.
+
+        Parameters
+        ----------
+        n_samples : int
+        reference : (n_axes, n_samples), optional
+            Setpoint per axis (m or rad); default zero.
+        feedforward : (n_axes, n_samples), optional
+            Added to the commands (N or N m): acceleration feedforward, excitation.
+        exogenous : mapping input name -> (n_samples,), optional
+            Other FMU inputs (floor acceleration, disturbance forces), held over each sample.
+        sensor_noise : (n_axes, n_samples), optional
+            Added to the measured outputs (m or rad).
+        progress : bool
+            Show a tqdm bar (only on a terminal).
+        on_chunk : callable(done, total), optional
+            Called between chunks; an exception it raises stops the run (nothing is kept).
+        """
+        n = int(n_samples)
+        if n < 1:
+            raise ExperimentError(f"n_samples must be >= 1; got {n_samples!r}")
+        if self.plant.kind == "CoSimulation" and self._runs > 0:
+            raise ExperimentError("a Co-Simulation FMU cannot be rewound to t = 0 for a second run; make a new "
+                                  "ClosedLoopSimulator")
+        self._runs += 1
+        na, d = len(self.axes), self.delay_samples
+        h = 1.0 / self.sample_rate_hz
+
+        def rows(arr, what, unit):
+            if arr is None:
+                return np.zeros((n, na))
+            a = np.asarray(arr, dtype=float)
+            if a.shape != (na, n):
+                raise DimensionError(f"{what} must have shape (n_axes={na}, n_samples={n}) in {unit}; got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise DataError(f"{what} has NaN/inf values")
+            return np.ascontiguousarray(a.T)
+
+        ref = rows(reference, "reference", "m or rad")
+        ffe = rows(feedforward, "feedforward", "N or N m")
+        noise = rows(sensor_noise, "sensor_noise", "m or rad")
+        exogenous = dict(exogenous or {})
+        ex_names = list(exogenous)
+        ex_vrs = self.exogenous_vrs(ex_names)
+        nu = na + len(ex_names)
+        # Input rows: sample k's held inputs; the command of sample k lands in row k + d.
+        U = np.zeros((n + d, nu))
+        for j, name in enumerate(ex_names):
+            col = np.asarray(exogenous[name], dtype=float)
+            if col.shape != (n,):
+                raise DimensionError(f"exogenous input {name!r} must have shape (n_samples={n},); got {col.shape}")
+            if not np.all(np.isfinite(col)):
+                raise DataError(f"exogenous input {name!r} has NaN/inf values")
+            U[:n, na + j] = col
+        RN = np.ascontiguousarray(ref - noise)
+        Y_log = np.zeros((n, na))
+
+        Ac, Bc, Cc, Dc = self.controller_abcd
+        nc = Ac.shape[0]
+        Mc = np.ascontiguousarray(np.block([[Ac, Bc], [Cc, Dc]]))
+        V = np.zeros(nc + na)      # [x_c; e]
+        Z = np.zeros(nc + na)      # [x_c+; u]
+
+        plant = self.plant
+        plant_state = plant.x0.copy() if plant.kind == "ModelExchange" else None
+        if plant.kind == "ModelExchange":
+            plant.set_states(plant_state)
+
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n, desc=description, unit="sample", unit_scale=True, leave=False,
+                   disable=(not progress) or not sys.stderr.isatty())
+        loop = _make_loop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, nu, na, h, self.substeps,
+                          Mc, V, Z, nc, RN, ffe, U, Y_log, d, plant_state)
+        t_wall = time.perf_counter()
+        try:
+            k = 0
+            while k < n:
+                k1 = min(n, k + CHUNK_SAMPLES)
+                loop(k, k1)
+                block = Y_log[k:k1]
+                if not np.all(np.isfinite(block)):
+                    bad = k + int(np.argmax(~np.all(np.isfinite(block), axis=1)))
+                    raise FMUCallError(f"FMU {plant.path.name} returned NaN/inf outputs at t = {bad * h:.6g} s")
+                over = np.abs(block) > self.stroke
+                if over.any():
+                    i, j = (int(v[0]) for v in np.nonzero(over))
+                    raise ExperimentError(
+                        f"axis {self.axes[j]!r} left its stroke +-{self.stroke[j]:g} at t = {(k + i) * h:.6g} s "
+                        f"(value {block[i, j]:.4g}); the loop diverges or the excitation/setpoint is too large. "
+                        f"Reduce the excitation amplitude or the scan length, or check stability")
+                bar.update(k1 - k)
+                if on_chunk is not None:
+                    on_chunk(k1, n)
+                k = k1
+        finally:
+            bar.close()
+        wall = time.perf_counter() - t_wall
+        t = np.arange(n) * h
+        applied = U[:n, :na].T.copy()
+        command = U[d:d + n, :na].T.copy()
+        return LoopRecord(t_s=t, position=Y_log.T.copy(), measured=(Y_log + noise).T.copy(),
+                          reference=ref.T.copy(), error=(RN - Y_log).T.copy(), command=command,
+                          applied=applied, wall_s=wall)
+
+    def close(self):
+        self.plant.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z, nc, RN, FFE, U, Y_log, d,
+               x_state):
+    """The hot loop, with every object it touches bound once (see the module docstring).
+
+    Per-row numpy views and ctypes pointers are made once before the loop (a list index costs
+    ~30 ns, a numpy row index ~150 ns and a ctypes pointer ~300 ns); the command of sample ``k``
+    is written straight into input row ``k + d``, which is its log as well.
+    """
+    v3 = plant.fmi_version.startswith("3")
+    inst = plant.inst
+    c_size = ctypes.c_size_t
+    c_double = ctypes.c_double
+    c_void_p = ctypes.c_void_p
+    n_out = c_size(len(out_vrs))
+    n_in = c_size(nu)
+    vr_out = (ctypes.c_uint * len(out_vrs))(*out_vrs)
+    vr_in = (ctypes.c_uint * nu)(*in_vrs)
+    get_real, set_real = plant._get_real, plant._set_real
+    n = Y_log.shape[0]
+    u_base, u_stride = U.ctypes.data, U.strides[0]
+    y_base, y_stride = Y_log.ctypes.data, Y_log.strides[0]
+    p_u = [c_void_p(u_base + k * u_stride) for k in range(n)]
+    p_y = [c_void_p(y_base + k * y_stride) for k in range(n)]
+    y_rows = list(Y_log)
+    rn_rows = list(RN)
+    ff_rows = list(FFE)
+    cmd_rows = [U[k + d, :na] for k in range(n)]
+    Ve = V[nc:]
+    Vx, Zx, Zu = V[:nc], Z[:nc], Z[nc:]
+    has_c = nc > 0
+    dot, subtract, add, copyto = np.dot, np.subtract, np.add, np.copyto
+
+    if plant.kind == "CoSimulation":
+        do_step = plant._do_step
+        true_ = ctypes.c_bool(True) if v3 else ctypes.c_int(1)
+        if v3:
+            ev, term, early = ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()
+            last_t = c_double()
+            extra = (ctypes.byref(ev), ctypes.byref(term), ctypes.byref(early), ctypes.byref(last_t))
+        else:
+            extra = ()
+        c_h = c_double(h)
+
+        def loop(k0, k1):
+            for k in range(k0, k1):
+                # outputs at t_k: the state after the previous DoStep (or the initialisation)
+                st = get_real(inst, vr_out, n_out, p_y[k], n_out) if v3 else get_real(inst, vr_out, n_out, p_y[k])
+                subtract(rn_rows[k], y_rows[k], out=Ve)
+                dot(Mc, V, out=Z)
+                if has_c:
+                    copyto(Vx, Zx)
+                add(Zu, ff_rows[k], out=cmd_rows[k])
+                st |= set_real(inst, vr_in, n_in, p_u[k], n_in) if v3 else set_real(inst, vr_in, n_in, p_u[k])
+                st |= do_step(inst, c_double(k * h), c_h, true_, *extra)
+                if st > 1:
+                    plant._check(st, "GetReal/SetReal/DoStep", ())
+        return loop
+
+    nx = plant.nx
+    c_nx = c_size(nx)
+    S = np.zeros((5, nx))          # rows: x, k1, k2, k3, k4
+    S[0] = x_state
+    XT = np.zeros(nx)
+    p_row = [c_void_p(S.ctypes.data + i * S.strides[0]) for i in range(5)]
+    p_x, p_k1, p_k2, p_k3, p_k4 = p_row
+    p_xt = c_void_p(XT.ctypes.data)
+    X = S[0]
+    hs = h / substeps
+    w2 = np.array([1.0, hs / 2, 0.0, 0.0, 0.0])
+    w3 = np.array([1.0, 0.0, hs / 2, 0.0, 0.0])
+    w4 = np.array([1.0, 0.0, 0.0, hs, 0.0])
+    w5 = np.array([1.0, hs / 6, hs / 3, hs / 3, hs / 6])
+    set_states, get_der, set_time = plant._set_states, plant._get_derivatives, plant._set_time
+    time_dependent = plant.time_dependent
+    completed = plant._completed_step if plant.needs_completed_integrator_step else None
+    if v3:
+        flag_t, ev, term = ctypes.c_bool(True), ctypes.c_bool(), ctypes.c_bool()
+    else:
+        flag_t, ev, term = ctypes.c_int(1), ctypes.c_int(), ctypes.c_int()
+    p_ev, p_term = ctypes.byref(ev), ctypes.byref(term)
+
+    def loop(k0, k1):
+        for k in range(k0, k1):
+            st = set_states(inst, p_x, c_nx)
+            st |= get_real(inst, vr_out, n_out, p_y[k], n_out) if v3 else get_real(inst, vr_out, n_out, p_y[k])
+            subtract(rn_rows[k], y_rows[k], out=Ve)
+            dot(Mc, V, out=Z)
+            if has_c:
+                copyto(Vx, Zx)
+            add(Zu, ff_rows[k], out=cmd_rows[k])
+            st |= set_real(inst, vr_in, n_in, p_u[k], n_in) if v3 else set_real(inst, vr_in, n_in, p_u[k])
+            t = k * h
+            for j in range(substeps):
+                if j:
+                    st |= set_states(inst, p_x, c_nx)
+                ts = t + j * hs
+                # A time-invariant model (no derivative or output depends on time) gets its time
+                # once per RK4 step; a time-dependent one at every stage.
+                st |= set_time(inst, c_double(ts))
+                st |= get_der(inst, p_k1, c_nx)
+                dot(w2, S, out=XT)
+                if time_dependent:
+                    st |= set_time(inst, c_double(ts + hs / 2))
+                st |= set_states(inst, p_xt, c_nx)
+                st |= get_der(inst, p_k2, c_nx)
+                dot(w3, S, out=XT)
+                st |= set_states(inst, p_xt, c_nx)
+                st |= get_der(inst, p_k3, c_nx)
+                dot(w4, S, out=XT)
+                if time_dependent:
+                    st |= set_time(inst, c_double(ts + hs))
+                st |= set_states(inst, p_xt, c_nx)
+                st |= get_der(inst, p_k4, c_nx)
+                dot(w5, S, out=XT)
+                copyto(X, XT)
+            if completed is not None:
+                st |= completed(inst, flag_t, p_ev, p_term)
+                if term.value or ev.value:
+                    raise ExperimentError(f"FMU {plant.path.name} asked for "
+                                          f"{'termination' if term.value else 'event mode'} at t = {t + h:.6g} s; "
+                                          f"the fixed-step loop handles neither (use kind='CoSimulation')")
+            if st > 1:
+                plant._check(st, "RK4 step (SetContinuousStates/GetDerivatives/SetTime)", ())
+    return loop
+
+
+# ---------------------------------------------------------------------------------------------
+# the scan
+# ---------------------------------------------------------------------------------------------
+def _package_versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for pkg in ("numpy", "scipy", "fmpy", "casadi", "casapeak"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+@dataclass
+class ScanResult:
+    """Records of a constant-velocity scan (all arrays ``(n_axes, n_t)`` on the time base ``t_s``).
+
+    Attributes
+    ----------
+    t_s : (n_t,) s
+    axes : tuple of str
+    reference, position, measured, error, command_force : (n_axes, n_t)
+        Setpoint, true outputs, measured outputs, error ``r - y_measured``, and the command
+        (controller + feedforward) in N or N m.
+    constant_velocity_window : (t0_s, t1_s)
+    metadata : dict
+        Seed, FMU SHA-256, settings, stability check, timings, package versions.
+    """
+
+    t_s: np.ndarray
+    axes: tuple
+    reference: np.ndarray
+    position: np.ndarray
+    measured: np.ndarray
+    error: np.ndarray
+    command_force: np.ndarray
+    constant_velocity_window: tuple
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def constant_velocity_mask(self) -> np.ndarray:
+        """Boolean ``(n_t,)``: samples inside the constant-velocity window."""
+        t0, t1 = self.constant_velocity_window
+        return (self.t_s >= t0) & (self.t_s < t1)
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return float(self.metadata["sample_rate_hz"])
+
+    def window_records(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(t_s, error)`` restricted to the constant-velocity window."""
+        m = self.constant_velocity_mask
+        return self.t_s[m], self.error[:, m]
+
+    def peak_to_peak(self) -> dict[str, float]:
+        """Peak-to-peak error per axis in the constant-velocity window (m or rad; paper Table 1)."""
+        _, e = self.window_records()
+        return {a: float(np.ptp(e[i])) for i, a in enumerate(self.axes)}
+
+    def spectrum(self, window: str = "hann", detrend: str = "linear"):
+        """Amplitude spectrum of the error in the constant-velocity window.
+
+        Calls :func:`casapeak.spectrum.error_spectrum` on the samples of
+        :attr:`constant_velocity_window` only: one window over the whole of it (no averaging,
+        for the finest resolution, ``1 / window length``: a 1.4 s window gives 0.71 Hz bins),
+        ``detrend`` (default linear: the slow drift is not part of the periodic disturbance),
+        a Hann window by default, and amplitude normalisation (a sine's bin reads its peak
+        amplitude; ``2 |FFT(w e)| / sum(w)``). A line at an exact bin keeps its amplitude; choose
+        the window as a whole number of cogging periods (``settle_s``, ``scan_length_m``) for that.
+        """
+        from casapeak.spectrum import error_spectrum
+
+        return error_spectrum(self.t_s, self.error, window=window, t_window_s=self.constant_velocity_mask,
+                              detrend=detrend, axes=self.axes)
+
+    # --- persistence --------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write ``<path>`` (.npz: arrays and the metadata as JSON) and ``<path>.json`` (metadata), atomically."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        meta = dict(self.metadata, axes=list(self.axes), constant_velocity_window_s=list(self.constant_velocity_window))
+        try:
+            text = json.dumps(meta, sort_keys=True, indent=1, default=_json_default)
+        except (TypeError, ValueError) as err:
+            raise ResultsError(f"scan metadata is not JSON-serialisable: {err}") from err
+        atomic_save_npz(path, t_s=self.t_s, reference=self.reference, position=self.position,
+                        measured=self.measured, error=self.error, command_force=self.command_force,
+                        metadata_json=np.array(text))
+        atomic_write_text(path.with_suffix(".json"), text)
+        return path
+
+    @classmethod
+    def load(cls, path) -> ScanResult:
+        path = Path(path)
+        if not path.is_file():
+            raise ResultsError(f"no scan result at {path}")
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["metadata_json"]))
+            return cls(t_s=z["t_s"], axes=tuple(meta["axes"]), reference=z["reference"], position=z["position"],
+                       measured=z["measured"], error=z["error"], command_force=z["command_force"],
+                       constant_velocity_window=tuple(meta["constant_velocity_window_s"]), metadata=meta)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def _mass_feedforward(plant: _FMUPlant, axis: str, feedforward_mass_kg):
+    if feedforward_mass_kg is not None:
+        return float(feedforward_mass_kg)
+    name = "mass_kg" if not axis.startswith("theta") else f"J{axis[-1] * 2}_kg_m2"
+    v = plant.variables.get(name)
+    if v is not None and v.causality == "parameter" and v.start is not None:
+        return float(plant.parameters.get(name, v.start))
+    return 0.0
+
+
+def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sample_rate_hz: float = 10_000.0,
+             delay_samples: int = 1, floor_vibration: FloorVibration | None | bool | str = "auto",
+             sensor_noise: SensorNoise | None | bool = True, seed: int | None = 0,
+             parameters: Mapping[str, float] | None = None, filters=None, progress: bool = True,
+             solver: str = "rk4", substeps: int = 1, axes: Sequence[str] | None = None,
+             actuators: Mapping[str, str] | None = None, stroke: Mapping[str, float] | None = None,
+             feedforward_mass_kg: float | None = None, initial_states: Mapping[str, float] | None = None,
+             save_to=None, on_chunk: Callable[[int, int], None] | None = None) -> ScanResult:
+    """Simulate a constant-velocity scan of the nonlinear FMU in closed loop.
+
+    Parameters
+    ----------
+    fmu_path : path
+        The plant FMU (e.g. ``fmus/stage6dof.fmu``).
+    controllers : ControllerSet or mapping axis -> controller
+        Fixed controllers (``casapeak.controllers.default_stage_controllers()``).
+    setpoint : ScanSetpoint, optional
+        Default ``ScanSetpoint(start_m=-0.15)``: 0.2 m/s over 0.3 m in x, centred in the stroke.
+    sample_rate_hz : float
+        Controller rate, Hz (10 kHz).
+    delay_samples : int
+        Computation delay, samples (1).
+    floor_vibration : FloorVibration, True (default level), 'auto' (default level if the FMU has the
+        stage's floor inputs, else off), False/None (off)
+    sensor_noise : SensorNoise, True (default level), False/None (off)
+    seed : int or None
+        Seed of both noise streams; the same seed gives identical records.
+    parameters : mapping, optional
+        FMU parameters (e.g. ``{'cogging_enable': 0.0}``).
+    filters : mapping axis -> list of PeakFilter, optional
+        Peak filters in series with the controllers.
+    progress : bool
+        tqdm progress bar on a terminal.
+    solver : 'rk4' or 'cs'
+        'rk4': own fixed-step RK4 over the Model Exchange interface; 'cs': the FMU's
+        Co-Simulation ``DoStep`` once per sample.
+    substeps : int
+        RK4 steps per sample.
+    axes, actuators, stroke : optional
+        Loop axes (FMU outputs), the input each drives, stroke half-ranges (default: the stage's).
+    feedforward_mass_kg : float, optional
+        Acceleration feedforward ``m a`` on the scanned axis; default the FMU's ``mass_kg``
+        parameter (0 if it has none).
+    initial_states : mapping, optional
+        FMU states at t = 0; by default the scanned axis's ``pos_<axis>`` state (the stage's
+        naming) is set to ``setpoint.start_m`` when the FMU has one.
+    save_to : path, optional
+        Written only after the whole run succeeded, atomically (see :meth:`ScanResult.save`).
+    on_chunk : callable(done, total), optional
+        Called between chunks of 1000 samples (progress hooks; raising stops the run).
+
+    Raises
+    ------
+    ExperimentError
+        Scan outside the stroke, unknown axis names, sample rate too low for the controllers.
+    InstabilityError
+        The sampled closed loop is unstable (found before simulating).
+    """
+    sp = setpoint if setpoint is not None else ScanSetpoint(start_m=-0.15)
+    if solver not in ("rk4", "cs"):
+        raise ExperimentError(f"solver must be 'rk4' (own RK4 on Model Exchange) or 'cs' (the FMU's DoStep); "
+                              f"got {solver!r}")
+    kind = "ModelExchange" if solver == "rk4" else "CoSimulation"
+    loop_axes = axes if axes is not None else (list(controllers.axis_order) if hasattr(controllers, "axis_order")
+                                               else list(controllers) if isinstance(controllers, Mapping) else None)
+    if loop_axes is not None and sp.axis not in loop_axes:
+        raise ExperimentError(f"setpoint axis {sp.axis!r} is not a loop axis; the axes are {list(loop_axes)}")
+    lo, hi = sp.positions_reached_m
+    stroke_map = dict(stroke) if stroke is not None else dict(STAGE_STROKE)
+    if sp.axis in stroke_map and max(abs(lo), abs(hi)) > stroke_map[sp.axis]:
+        limit = stroke_map[sp.axis]
+        raise ExperimentError(
+            f"the scan travels {sp.axis} from {lo:.4g} to {hi:.4g} (scan {sp.scan_length_m:g} + ramps "
+            f"{sp.travel_m - sp.scan_length_m:.4g}), beyond the stroke +-{limit:g}; shorten scan_length_m to at "
+            f"most {2 * limit - (sp.travel_m - sp.scan_length_m):.4g} and centre it with start_m")
+    if initial_states is None:
+        initial_states = {}
+    t_setup = time.perf_counter()
+    sim = ClosedLoopSimulator(fmu_path, controllers, axes=axes, actuators=actuators, sample_rate_hz=sample_rate_hz,
+                              delay_samples=delay_samples, parameters=parameters, filters=filters,
+                              initial_states=None, substeps=substeps, kind=kind,
+                              stroke=stroke)
+    try:
+        states = dict(initial_states)
+        auto_state = f"pos_{sp.axis}"
+        if not states and auto_state in sim.plant.state_names and sp.start_m != 0.0:
+            states = {auto_state: sp.start_m}
+        if states:
+            sim.set_initial_states(states)
+        ia = sim.axes.index(sp.axis)
+        y0 = float(sim.initial_outputs[ia])
+        if abs(y0 - sp.start_m) > 1e-6 * max(1.0, abs(sp.start_m)):
+            raise ExperimentError(f"the FMU starts at {sp.axis} = {y0:.6g} but the setpoint at start_m = "
+                                  f"{sp.start_m:g}; set start_m = {y0:.6g} or give initial_states")
+        stability = sim.check_stability()
+        fs = sim.sample_rate_hz
+        n = int(round(sp.duration_s * fs)) + 1
+        t = np.arange(n) / fs
+        pos, vel, acc = sp.profile(t)
+        reference = np.zeros((len(sim.axes), n))
+        reference[ia] = pos
+        for i, a in enumerate(sim.axes):
+            if i != ia:
+                reference[i] = sim.initial_outputs[i]
+        mass = _mass_feedforward(sim.plant, sp.axis, feedforward_mass_kg)
+        ff = np.zeros_like(reference)
+        ff[ia] = mass * acc
+        rng_floor, rng_sensor = noise_streams(seed)
+        exo = {}
+        if floor_vibration == "auto":
+            floor_vibration = FloorVibration() if all(sim.plant.has(i, "input")
+                                                      for i in FloorVibration().inputs) else None
+        elif floor_vibration is True:
+            floor_vibration = FloorVibration()
+        if floor_vibration:
+            missing = [i for i in floor_vibration.inputs if not sim.plant.has(i, "input")]
+            if missing:
+                raise ExperimentError(f"floor vibration drives inputs {missing} that FMU {sim.plant.path.name} "
+                                      f"does not have (its inputs: {sim.plant.names('input')}); pass floor_vibration=None or "
+                                      f"FloorVibration(inputs=...)")
+            acc_floor = floor_vibration.generate(rng_floor, n, fs)
+            exo = {name: acc_floor[i] for i, name in enumerate(floor_vibration.inputs)}
+        if sensor_noise is True:
+            sensor_noise = SensorNoise()
+        noise = sensor_noise.generate(rng_sensor, sim.axes, n) if sensor_noise else None
+        setup_s = time.perf_counter() - t_setup
+        rec = sim.run(n, reference=reference, feedforward=ff, exogenous=exo, sensor_noise=noise, progress=progress,
+                      on_chunk=on_chunk, description=f"scan {sp.axis} {sp.velocity_m_s:g} m/s")
+        meta = {
+            "kind": "constant-velocity scan",
+            "fmu": str(Path(fmu_path).resolve()), "fmu_sha256": sim.plant.sha256, "fmi_version": sim.plant.fmi_version,
+            "fmu_interface": sim.plant.kind, "solver": "own RK4" if kind == "ModelExchange" else "FMU DoStep",
+            "substeps": sim.substeps, "sample_rate_hz": fs, "delay_samples": sim.delay_samples,
+            "seed": seed, "parameters": dict(sim.plant.parameters), "initial_states": states,
+            "setpoint": sp.to_dict(), "feedforward_mass_kg": mass, "actuators": sim.actuators,
+            "stroke": {a: float(s) for a, s in zip(sim.axes, sim.stroke)},
+            "floor_vibration": None if not floor_vibration else {"rms_m_s2": floor_vibration.rms_m_s2,
+                                                                 "band_hz": list(floor_vibration.band_hz),
+                                                                 "inputs": list(floor_vibration.inputs)},
+            "sensor_noise_rms": None if not sensor_noise else dict(zip(sim.axes,
+                                                                       sensor_noise.levels(sim.axes).tolist())),
+            "filters": {a: [repr(f) for f in fl] for a, fl in (filters or {}).items()},
+            "controllers": repr(controllers), "stability": stability,
+            "wall_s": rec.wall_s, "setup_s": setup_s, "simulated_s": n / fs,
+            "realtime_factor": (n / fs) / rec.wall_s if rec.wall_s > 0 else None,
+            "versions": _package_versions(), "machine": platform.machine(), "pid": os.getpid(),
+        }
+        result = ScanResult(t_s=rec.t_s, axes=sim.axes, reference=rec.reference, position=rec.position,
+                            measured=rec.measured, error=rec.error, command_force=rec.command,
+                            constant_velocity_window=sp.constant_velocity_window_s, metadata=meta)
+    finally:
+        sim.close()
+    if save_to is not None:
+        result.save(save_to)
+    return result
