@@ -1,0 +1,380 @@
+"""Solver 2: the paper's CCCP (eqs. 24-29) in cvxpy with Clarabel, inside a bisection on alpha.
+
+Each row of the problem (see ``casapeak.design.problem``) reads ``W |U(q)| - |V(q)| <= 0`` with
+``U``, ``V`` affine in the parameters ``x = (rho_j, eta_j / eta_max_j)`` of one filter ``j`` when
+the others are held (and ``w0`` fixed). ``W |U|`` is convex; the subtracted ``|V|`` is replaced by
+its linearisation at the previous iterate, ``|V| >= Re(conj(V_prev) V) / |V_prev|`` (eqs. 25, 27,
+29, with the plain modulus in the denominator and ``Fd(eta_l)`` in the new term of (29), see
+NOTES.md). The linearised row is a second-order cone and an inner approximation: a point it
+accepts satisfies the exact row.
+
+Feasibility of one alpha (the inner loop) is a phase-1 problem
+
+    minimise t  s.t.  stability rows (20)/(21) linearised <= 0,
+                      sensitivity rows (22) linearised <= t n_r,   bounds (23),
+
+so that every iterate keeps the circle and Gershgorin conditions EXACTLY (the previous iterate is
+feasible for the linearised problem, and each step is accepted only after an exact check on the
+full grid, backtracking towards the previous iterate if the solver's tolerance broke one) and the
+slack ``t`` bounds the exact sensitivity violation: ``W|U(x_l)| - |V(x_l)| <= t_l n_r`` with a
+normalisation ``n_r = |V_r|`` fixed at the start of each alpha, so the merit
+``max_r (W|U| - |V|)_r / n_r`` never increases from one iterate to the next. alpha is feasible
+when the exact check on the full grid passes (never on the linearised slack). The inner loop
+stops as converged-infeasible when the merit stops decreasing (by ``cccp_tol``, or after three
+iterations by less than 1 % of itself). Several filters per axis are updated one at a time
+(block coordinate). A free ``w0`` is held at its start value here (the NLP moves it).
+
+The CCCP is local (paper section 5): from the paper's start ``rho = 1e-6`` it can stop at a
+stationary point where ``|V|`` has zero slope in rho at the binding row (then the linearisation
+sees no gain); ``casapeak.design.crosscheck`` detects this against a dense scan and restarts.
+
+The cvxpy problem is built once with real-valued Parameters only (DPP, compiled once): each
+group has ``settings.cccp_rows`` row slots filled, per step, with the rows that are most critical at
+the previous iterate; rows outside the slots are checked exactly after every step and brought in
+when violated (constraint generation), so the inner-approximation guarantee holds on the full grid.
+The linearisation data come from the CasADi row function (value and gradient) of the problem.
+
+Bisection (paper section 4.1): ``alpha_ok`` feasible, ``alpha_ng`` infeasible, geometric midpoint,
+stop when ``alpha_ng / alpha_ok - 1 <= alpha_rtol``. Each test starts from the best point so far;
+with ``certificates`` (default) the point a test ends at, feasible or not, certifies
+``alpha_star(q)`` (closed form, exact) and moves ``alpha_ok`` up to it (``certificates=False``: the
+plain bisection). When ``alpha_max`` is
+feasible the bracket does not contain the optimum: reported (status ``"upper_bound_feasible"``)
+or, with ``settings.widen_bracket``, widened. When ``alpha_min`` fails: InfeasibleError.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import cvxpy as cp
+import numpy as np
+
+from casapeak.design.problem import AxisProblem, _small_matvec
+from casapeak.design.solution import DesignSolution
+from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
+
+#: cvxpy statuses accepted as a solved step.
+_OK = {cp.OPTIMAL, cp.OPTIMAL_INACCURATE}
+#: Tolerance of the exact inner-approximation check (solver accuracy of Clarabel is ~1e-8).
+INNER_TOL = 1e-7
+
+
+class _Group:
+    """Parameters of one group of SOC rows: ``||A0 + A1 x|| <= b0 + B1 x (+ t)``."""
+
+    def __init__(self, m: int, name: str):
+        self.m = m
+        self.a0r, self.a0i, self.b0 = (cp.Parameter(m, name=f"{name}_{k}") for k in ("a0r", "a0i", "b0"))
+        self.a1r, self.a1i, self.b1 = (cp.Parameter((m, 2), name=f"{name}_{k}") for k in ("a1r", "a1i", "b1"))
+
+    def constraint(self, x, slack=None):
+        rhs = self.b0 + self.b1 @ x
+        if slack is not None:
+            rhs = rhs + slack
+        return cp.SOC(rhs, cp.vstack([self.a0r + self.a1r @ x, self.a0i + self.a1i @ x]), axis=0)
+
+    def set(self, a0, a1, b0, b1):
+        self.a0r.value, self.a0i.value = a0.real, a0.imag
+        self.a1r.value, self.a1i.value = a1.real, a1.imag
+        self.b0.value, self.b1.value = b0, b1
+
+
+class CCCPSolver:
+    """CCCP bisection on one :class:`AxisProblem`; the cvxpy problem is compiled once.
+
+    Parameters
+    ----------
+    problem : AxisProblem
+    solver : str
+        cvxpy solver name (default Clarabel).
+    rows : int, optional
+        Row slots per group (default ``settings.cccp_rows``).
+    """
+
+    def __init__(self, problem: AxisProblem, solver: str = "CLARABEL", rows: int | None = None):
+        self.problem = ap = problem
+        self.solver_name = solver
+        m = int(rows or ap.settings.cccp_rows)
+        self.m_stab = min(m, ap.stability_rows.size)
+        self.m_sens = min(m, ap.sensitivity_rows.size)
+        self.x = cp.Variable(2, name="x")          # (rho_j, eta_j / eta_max_j) of the active filter
+        self.t = cp.Variable(name="t")
+        self.stab = _Group(self.m_stab, "stab")
+        self.sens = _Group(self.m_sens, "sens")
+        self.x_lo = cp.Parameter(2, name="x_lo")
+        self.x_hi = cp.Parameter(2, name="x_hi")
+        cons = [self.stab.constraint(self.x), self.sens.constraint(self.x, self.t),
+                self.x >= self.x_lo, self.x <= self.x_hi, self.t >= -1.0]
+        self.cvx = cp.Problem(cp.Minimize(self.t), cons)
+        if not self.cvx.is_dpp():  # pragma: no cover - guards the compile-once property
+            raise SolverError("internal: the CCCP problem is not DPP; it would be re-compiled every solve")
+        self.n_solves = 0
+        self.solve_time_s = 0.0
+
+    # --- one linearised step -------------------------------------------------------------------
+    def _jac(self, q, rows):
+        return self.problem.uv_jac(q, rows)
+
+    def _fill(self, group: _Group, rows, q, cols, alpha, nref):
+        ap = self.problem
+        U, V, JU, JV = self._jac(q, rows)
+        W = ap.row_weights(alpha)[rows]
+        nv = np.abs(V)
+        n = nref[rows]
+        xb = q[cols]
+        JUb, JVb = JU[:, cols], JV[:, cols]
+        a1 = (W / n)[:, None] * JUb
+        a0 = W * U / n - _small_matvec(a1, xb)
+        G = np.real(np.conj(V / nv)[:, None] * JVb)         # gradient of |V| at the previous iterate
+        b1 = G / n[:, None]
+        b0 = nv / n - _small_matvec(b1, xb)                              # |V_prev| + G (x - x_prev), over nref
+        group.set(a0, a1, b0, b1)
+
+    @staticmethod
+    def _pick(order_rows, ratio, m, force):
+        """``m`` rows: the forced ones, then by decreasing ratio (padding repeats the most critical)."""
+        ranked = order_rows[np.argsort(-ratio[order_rows], kind="stable")]
+        chosen = list(dict.fromkeys([int(i) for i in force] + [int(i) for i in ranked]))[:m]
+        return np.array(chosen, dtype=int)
+
+    def step(self, q_prev: np.ndarray, block: int, alpha: float, nref: np.ndarray, max_rounds: int = 4) -> dict:
+        """One CCCP step on filter ``block`` from ``q_prev`` (exactly feasible for (20)-(21)).
+
+        ``nref`` (n_rows,) is the fixed positive normalisation of the rows during one alpha, so
+        that the merit ``max_r (W|U| - |V|)_r / nref_r`` over the sensitivity rows decreases
+        monotonically (each step's slack ``t`` is at most the previous merit, and the new merit
+        at most ``t``).
+        """
+        ap = self.problem
+        cols = np.array([3 * block, 3 * block + 1])
+        lo, hi = ap.q_bounds()
+        self.x_lo.value, self.x_hi.value = lo[cols], hi[cols]
+        U0, V0 = ap.uv(q_prev)
+        W = ap.row_weights(alpha)
+        ratio0 = W * np.abs(U0) / np.abs(V0)
+        s_rows, d_rows = ap.stability_rows, ap.sensitivity_rows
+        force_s, force_d = np.array([], int), np.array([], int)
+        rec = {"rounds": 0, "backtracks": 0}
+        for rnd in range(max_rounds):
+            rec["rounds"] = rnd + 1
+            sel_s = self._pick(s_rows, ratio0, self.m_stab, force_s)
+            sel_d = self._pick(d_rows, ratio0, self.m_sens, force_d)
+            self._fill(self.stab, sel_s, q_prev, cols, alpha, nref)
+            self._fill(self.sens, sel_d, q_prev, cols, alpha, nref)
+            t0 = time.perf_counter()
+            try:
+                # cvxpy warns (UserWarning) on inaccurate solutions; record it with the iterate
+                # instead of letting a warnings filter turn it into an exception mid-bisection.
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    self.cvx.solve(solver=self.solver_name)
+                status = self.cvx.status
+                if caught:
+                    rec["warnings"] = [str(w.message) for w in caught]
+            except cp.error.SolverError as err:
+                status = f"solver_error: {err}"
+            self.solve_time_s += time.perf_counter() - t0
+            self.n_solves += 1
+            rec["status"] = status
+            if status not in _OK:
+                rec.update(q=q_prev, t=np.nan, accepted=False)
+                return rec
+            q_new = q_prev.copy()
+            q_new[cols] = np.clip(self.x.value, lo[cols], hi[cols])
+            t_lin = float(self.t.value)
+            U, V = ap.uv(q_new)
+            excess = W * np.abs(U) - np.abs(V)
+            viol_s = s_rows[excess[s_rows] > 0]
+            viol_d = d_rows[excess[d_rows] / nref[d_rows] > t_lin + INNER_TOL]
+            new_s = np.setdiff1d(viol_s, sel_s)
+            new_d = np.setdiff1d(viol_d, sel_d)
+            if new_s.size == 0 and new_d.size == 0:
+                break
+            force_s = np.concatenate([force_s, new_s[np.argsort(-excess[new_s])][: self.m_stab // 2]])
+            force_d = np.concatenate([force_d, new_d[np.argsort(-excess[new_d])][: self.m_sens // 2]])
+        # Exact acceptance: (20)-(21) must hold; the solver tolerance may break an active row by
+        # ~1e-9, so backtrack towards the (feasible) previous iterate; the segment is feasible for
+        # the convex linearised problem, hence for the exact one up to that tolerance.
+        lam = 1.0
+        for _ in range(30):
+            if not np.any(excess[s_rows] > 0):
+                break
+            lam *= 0.5
+            rec["backtracks"] += 1
+            q_new = q_prev + lam * (q_new - q_prev)
+            U, V = ap.uv(q_new)
+            excess = W * np.abs(U) - np.abs(V)
+        else:
+            rec.update(q=q_prev, t=np.nan, accepted=False, status="backtracking_failed")
+            return rec
+        merit = float(np.max(excess[d_rows] / nref[d_rows]))
+        rec.update(q=q_new, t=t_lin, merit=merit, accepted=True, inner_ok=bool(lam < 1.0 or merit <= t_lin + INNER_TOL),
+                   max_stab_ratio=float(np.max(W[s_rows] * np.abs(U[s_rows]) / np.abs(V[s_rows]))),
+                   max_sens_ratio=float(np.max(W[d_rows] * np.abs(U[d_rows]) / np.abs(V[d_rows]))))
+        return rec
+
+    # --- feasibility of one alpha -------------------------------------------------------------
+    def feasibility(self, alpha: float, q_start: np.ndarray, iterates: list | None = None,
+                    bisection_step: int = 0) -> tuple[bool, np.ndarray, str]:
+        """CCCP iterations for one alpha from ``q_start``; returns (feasible, q, status)."""
+        ap = self.problem
+        s = ap.settings
+        q = np.asarray(q_start, dtype=float).copy()
+        a_star, stab_ok = ap.alpha_star(q)
+        if not stab_ok:
+            raise InfeasibleError(f"axis {ap.name!r}: the start point {ap.params_from_q(q)} violates the circle "
+                                  "or Gershgorin condition (20)-(21); the CCCP needs a feasible start "
+                                  "(check the margins of the loop without peak filter)")
+        if a_star >= alpha:
+            if iterates is not None:
+                iterates.append({"alpha": alpha, "bisection_step": bisection_step, "iteration": 0, "block": -1,
+                                 "q": q.tolist(), "t": np.nan, "feasible": True, "status": "start_feasible",
+                                 "inner_ok": True, "solve_time_s": 0.0})
+            return True, q, "start_feasible"
+        nf = len(ap.filters)
+        _, V = ap.uv(q)
+        nref = np.abs(V)
+        W = ap.row_weights(alpha)
+        U, _ = ap.uv(q)
+        t_prev = float(np.max((W * np.abs(U) - nref)[ap.sensitivity_rows] / nref[ap.sensitivity_rows]))
+        stalled = 0
+        status = "max_iter"
+        for it in range(1, s.cccp_max_iter + 1):
+            block = (it - 1) % nf
+            t0 = time.perf_counter()
+            rec = self.step(q, block, alpha, nref)
+            dt = time.perf_counter() - t0
+            feasible = False
+            if rec["accepted"]:
+                q = rec["q"]
+                feasible = rec["max_sens_ratio"] <= 1.0
+            if iterates is not None:
+                iterates.append({"alpha": alpha, "bisection_step": bisection_step, "iteration": it, "block": block,
+                                 "q": np.asarray(rec["q"]).tolist(), "t": rec["t"], "merit": rec.get("merit", np.nan),
+                                 "merit_prev": t_prev, "feasible": feasible,
+                                 "status": rec["status"], "inner_ok": rec.get("inner_ok", False),
+                                 "max_stab_ratio": rec.get("max_stab_ratio", np.nan),
+                                 "max_sens_ratio": rec.get("max_sens_ratio", np.nan),
+                                 "rounds": rec["rounds"], "backtracks": rec["backtracks"], "solve_time_s": dt})
+            if not rec["accepted"]:
+                status = f"step_failed: {rec['status']}"
+                break
+            if feasible:
+                return True, q, "feasible"
+            # Converged: the merit no longer decreases (absolutely, or after a few iterations by
+            # less than 1 % of itself while positive: linear convergence that will not reach zero).
+            rel = 0.01 * rec["merit"] if it > 3 else 0.0
+            if t_prev - rec["merit"] < max(s.cccp_tol, rel):
+                stalled += 1
+                if stalled >= nf:
+                    status = "converged_infeasible"
+                    break
+            else:
+                stalled = 0
+            t_prev = rec["merit"]
+        return False, q, status
+
+    # --- bisection ----------------------------------------------------------------------------
+    def solve(self, q_start: np.ndarray | None = None, alpha_bounds: tuple[float, float] | None = None,
+              widen: bool | None = None, certificates: bool = True) -> DesignSolution:
+        """The paper's bisection on alpha around the CCCP; every iterate is recorded.
+
+        With ``certificates`` (default) every point the CCCP ends at, feasible or not for the
+        alpha being tested, raises ``alpha_ok`` to ``alpha_star(q)`` (exact, closed form) and
+        becomes the start of the next test; without, the plain bisection of the paper.
+        """
+        ap = self.problem
+        s = ap.settings
+        t_start = time.perf_counter()
+        self.n_solves, self.solve_time_s = 0, 0.0
+        lo, hi = alpha_bounds or s.alpha_bounds
+        if not 0 < lo < hi:
+            raise SpecificationError(f"alpha bounds must satisfy 0 < alpha_min < alpha_max; got ({lo}, {hi})")
+        widen = s.widen_bracket if widen is None else widen
+        q0 = ap.q_start() if q_start is None else np.asarray(q_start, dtype=float)
+        iterates: list[dict] = []
+        notes: list[str] = []
+        bracket = {"alpha_min": lo, "alpha_max": hi, "widenings": []}
+        step = 0
+        ok, q_ok, st = self.feasibility(lo, q0, iterates, step)
+        if not ok and st.startswith("step_failed"):
+            raise SolverError(f"axis {ap.name!r}: the conic solver failed at alpha_min = {lo:.4g}: {st}")
+        if not ok:
+            raise InfeasibleError(f"axis {ap.name!r}: even alpha_min = {lo:.4g} is infeasible for the CCCP "
+                                  f"from {ap.params_from_q(q0)} ({st}); lower alpha_bounds[0] or relax the margins")
+        alpha_ok = max(lo, ap.alpha_star(q_ok)[0]) if certificates else lo
+        alpha_ng = hi
+        status = "converged"
+        if alpha_ok < hi:
+            step += 1
+            ok, q, st = self.feasibility(hi, q_ok, iterates, step)
+            a_star = ap.alpha_star(q)[0]
+            if ok:
+                q_ok, alpha_ok = q, max(hi, a_star) if certificates else hi
+            elif certificates and a_star > alpha_ok:
+                q_ok, alpha_ok = q, a_star
+        if alpha_ok >= hi:
+            n_w = 0
+            while widen and alpha_ok >= alpha_ng and n_w < s.max_widen:
+                n_w += 1
+                new_hi = alpha_ng * s.widen_factor
+                bracket["widenings"].append(new_hi)
+                step += 1
+                ok, q, st = self.feasibility(new_hi, q_ok, iterates, step)
+                if ok:
+                    q_ok, alpha_ok = q, max(new_hi, ap.alpha_star(q)[0])
+                alpha_ng = new_hi
+            if alpha_ok >= alpha_ng:
+                status = "upper_bound_feasible"
+                notes.append(f"alpha_max = {alpha_ng:.4g} is feasible (a point supports alpha = {alpha_ok:.4g}): "
+                             "the bracket does not contain the optimum; widen it (widen_bracket=True) "
+                             "or raise alpha_bounds[1]")
+        while status == "converged" and alpha_ng / alpha_ok - 1.0 > s.alpha_rtol:
+            step += 1
+            a = float(np.sqrt(alpha_ok * alpha_ng))
+            ok, q, st = self.feasibility(a, q_ok, iterates, step)
+            a_star = ap.alpha_star(q)[0]
+            if ok:
+                alpha_ok, q_ok = (max(a, a_star), q) if certificates else (a, q)
+                if a_star >= alpha_ng:
+                    notes.append(f"a point found at alpha = {a:.4g} supports alpha = {a_star:.4g} above the "
+                                 f"alpha judged infeasible ({alpha_ng:.4g}): the CCCP's infeasible verdict is local")
+            else:
+                alpha_ng = a
+                if certificates and a_star > alpha_ok:
+                    alpha_ok, q_ok = a_star, q
+        failed = [r for r in iterates if str(r.get("status", "")).startswith("solver_error")
+                  or r.get("status") not in _OK | {"start_feasible", "backtracking_failed"}]
+        if failed:
+            n_ok = sum(1 for r in iterates if r.get("status") in _OK)
+            if n_ok == 0:
+                raise SolverError(f"axis {ap.name!r}: every conic solve failed ({len(failed)}); first status: "
+                                  f"{failed[0]['status']}")
+            status = f"{status}_with_solver_failures"
+            notes.append(f"{len(failed)} CCCP steps failed in the conic solver (first: {failed[0]['status']}); "
+                         "those alphas were counted as infeasible")
+        bracket.update(alpha_ok=alpha_ok, alpha_ng=alpha_ng, steps=step)
+        wall = time.perf_counter() - t_start
+        a_cert, _ = ap.alpha_star(q_ok)
+        alpha = min(alpha_ok, a_cert)
+        check = ap.check(q_ok, alpha)
+        n_inner_bad = sum(1 for r in iterates if r.get("status") not in ("start_feasible",) and not r.get("inner_ok", True))
+        if n_inner_bad:
+            notes.append(f"{n_inner_bad} iterates broke the inner-approximation check (tolerance {INNER_TOL})")
+        return DesignSolution(axis=ap.name, solver="cccp", alpha=alpha, alpha_certified=a_cert,
+                              params=ap.params_from_q(q_ok), q=q_ok, success=bool(check.feasible), status=status,
+                              check=check, wall_time_s=wall, iterates=iterates, bracket=bracket, notes=notes,
+                              settings={**s.to_dict(), "cvxpy_solver": self.solver_name, "rows_stab": self.m_stab,
+                                        "rows_sens": self.m_sens},
+                              stats={"n_conic_solves": self.n_solves, "conic_solve_time_s": self.solve_time_s,
+                                     "n_iterates": len(iterates), "n_rows": ap.n_rows})
+
+
+def solve_cccp(problem: AxisProblem, **kwargs) -> DesignSolution:
+    """Convenience: ``CCCPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem)."""
+    solver = getattr(problem, "_cccp_solver", None)
+    if solver is None:
+        solver = problem._cccp_solver = CCCPSolver(problem)
+    return solver.solve(**kwargs)

@@ -1,0 +1,169 @@
+"""Export of a design run: complete problem data and results, JSON + NPZ, and an independent re-check.
+
+File format (``format = "casapeak-design"``, ``format_version = 1``). A design folder holds
+
+``design.json``  (UTF-8, written atomically)
+    ``format``, ``format_version``; ``settings`` (DesignSettings fields: gm_db, pm_deg, band_factors,
+    alpha_bounds, alpha_rtol, ...); ``sigma``, ``r_m`` (the margin circle, eqs. 2-3);
+    ``axes``: one entry per designed axis with ``filters`` (PeakFilterSpec fields),
+    ``variants`` (name, crossover_hz), the results (``nlp``, ``cccp``: alpha, alpha_certified, params
+    ``[{freq_hz, rho, eta}]``, status, success, worst margin per constraint kind and its frequency,
+    timings, every iterate), ``agreement``, ``near_optimal``, ``tie_break``, ``chosen``;
+    ``metadata`` (caller's provenance: FMU sha256, operating point, ...), ``versions``.
+
+``design_data.npz``  (``np.load(..., allow_pickle=False)``; complex arrays as ``_re``/``_im`` pairs)
+    ``omega_rad_s`` (n_freq,) the design grid;
+    ``plant{v}_re``/``_im`` (n, n, n_freq) plant variant v (outputs x inputs x frequency);
+    ``controllers{v}_re``/``_im`` (n, n, n_freq) the fixed controllers C for variant v;
+    ``axis_names`` (n,) str;
+    ``disturbance_abs`` (n_axes_designed, n_freq) ``|d|`` of each designed axis (order of
+    ``design.json["axes"]``); ``error_spectrum_re``/``_im``, ``error_spectrum_freq_hz`` and
+    ``disturbance_re``/``_im``, ``disturbance_freq_hz`` when given (the scan's spectra on their FFT
+    bins; ``doc["axes"][k]["disturbance_mapping"]`` says how ``|d|`` was put onto the grid);
+    per designed axis ``a``: ``{a}_lambda{v}`` (n_freq,) interaction index with the band mask applied,
+    ``{a}_loop{v}_re``/``_im`` ``P_ii C_i``; ``{a}_weight_abs`` ``|W_S| = alpha |d|`` (eq. 17) at the
+    chosen alpha; the dense scan ``{a}_scan_q`` (n_points, 3 n_filters)
+    in problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j [rad/s])``, ``{a}_scan_alpha`` and
+    ``{a}_scan_stability_margin`` (n_points,).
+
+Re-checking needs nothing from casapeak: with ``s = j omega``, ``Fn = s^2 + 2 rho w0 s + w0^2``,
+``Fd = s^2 + 2 eta w0 s + w0^2`` (products over the axis's filters), ``G = P_ii C_i``, the design is
+feasible when at every grid point ``r_m |Fd| <= |G Fn + sigma Fd|``, ``lambda |G Fn| <= |G Fn + Fd|``
+and ``alpha |d| |Fd| <= |G Fn + Fd|``. :func:`recheck` does exactly that, in numpy only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from casapeak._atomic import atomic_save_npz, atomic_write_text
+from casapeak.design.problem import DesignProblem
+from casapeak.exceptions import DataError, ResultsError
+
+FORMAT = "casapeak-design"
+FORMAT_VERSION = 1
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, complex):
+        return {"re": obj.real, "im": obj.imag}
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_spectrum=None,
+                disturbance=None) -> tuple[Path, Path]:
+    """Write ``design.json`` and ``design_data.npz`` into ``folder`` (atomically; see module docstring).
+
+    Parameters
+    ----------
+    folder : path
+    problem : DesignProblem
+    designs : dict axis -> AxisDesign
+    error_spectrum : casapeak.spectrum.Spectrum, optional
+    disturbance : casapeak.spectrum.DisturbanceSpectrum, optional
+    """
+    folder = Path(folder)
+    axes = list(problem.design_axes)
+    missing = [a for a in axes if a not in designs]
+    if missing:
+        raise DataError(f"save_design: no result for designed axes {missing}; have {sorted(designs)}")
+    arrays: dict[str, np.ndarray] = {"omega_rad_s": problem.omega, "axis_names": np.array(problem.axis_names)}
+    for v, (P, C) in enumerate(zip(problem.plants, problem.controllers)):
+        arrays[f"plant{v}_re"], arrays[f"plant{v}_im"] = P.response.real, P.response.imag
+        arrays[f"controllers{v}_re"], arrays[f"controllers{v}_im"] = C.response.real, C.response.imag
+    arrays["disturbance_abs"] = np.vstack([problem.disturbance_abs[a] for a in axes])
+    axes_json = []
+    for a in axes:
+        ap = problem.axis(a)
+        for v, var in enumerate(ap.variants):
+            arrays[f"{a}_lambda{v}"] = var.lam
+            arrays[f"{a}_loop{v}_re"], arrays[f"{a}_loop{v}_im"] = var.loop.real, var.loop.imag
+        arrays[f"{a}_weight_abs"] = designs[a].chosen["alpha"] * problem.disturbance_abs[a]
+        arrays[f"{a}_scan_q"], arrays[f"{a}_scan_alpha"] = designs[a].scan.Q, designs[a].scan.alpha
+        arrays[f"{a}_scan_stability_margin"] = designs[a].scan.stability_margin
+        entry = {"axis": a, "filters": [dataclasses.asdict(f) for f in ap.filters],
+                 "disturbance_mapping": getattr(disturbance, "mapping", None),
+                 "variants": [{"name": var.name, "crossover_hz": var.crossover_hz} for var in ap.variants]}
+        entry.update(designs[a].to_dict())
+        axes_json.append(entry)
+    if error_spectrum is not None:
+        arrays["error_spectrum_re"] = np.real(error_spectrum.value)
+        arrays["error_spectrum_im"] = np.imag(error_spectrum.value)
+        arrays["error_spectrum_freq_hz"] = error_spectrum.freq_hz
+    if disturbance is not None:
+        arrays["disturbance_re"] = np.real(disturbance.bins_value)
+        arrays["disturbance_im"] = np.imag(disturbance.bins_value)
+        arrays["disturbance_freq_hz"] = disturbance.bins_freq_hz
+    doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "settings": problem.settings.to_dict(),
+           "sigma": problem.sigma, "r_m": problem.r_m, "axes": axes_json, "metadata": problem.metadata,
+           "variant_count": len(problem.plants)}
+    npz = atomic_save_npz(folder / "design_data.npz", **arrays)
+    js = atomic_write_text(folder / "design.json", json.dumps(doc, indent=1, default=_json_default, allow_nan=True))
+    return js, npz
+
+
+def load_design(folder) -> tuple[dict, dict[str, np.ndarray]]:
+    """Read a design folder back: ``(design.json as dict, arrays)``; ResultsError if it is not one."""
+    folder = Path(folder)
+    try:
+        doc = json.loads((folder / "design.json").read_text())
+        with np.load(folder / "design_data.npz", allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as err:
+        raise ResultsError(f"{folder} is not a readable casapeak design folder: {err}") from err
+    if doc.get("format") != FORMAT or doc.get("format_version") != FORMAT_VERSION:
+        raise ResultsError(f"{folder}/design.json: format {doc.get('format')!r} v{doc.get('format_version')!r}; "
+                           f"expected {FORMAT!r} v{FORMAT_VERSION}")
+    return doc, arrays
+
+
+def recheck(folder, which: str = "chosen") -> dict[str, dict]:
+    """Re-evaluate the exported design with numpy only (no casadi, no casapeak problem code).
+
+    Returns per axis ``{'alpha', 'worst': {kind: (margin, freq_hz)}, 'feasible'}`` where margin is
+    ``1 - lhs/rhs`` of the multiplied-through constraints (24), (26), (28).
+    ``which``: ``"chosen"``, ``"nlp"`` or ``"cccp"``.
+    """
+    doc, arr = load_design(folder)
+    w = arr["omega_rad_s"]
+    s = 1j * w
+    sigma, r_m = doc["sigma"], doc["r_m"]
+    out = {}
+    for k, ax in enumerate(doc["axes"]):
+        res = ax["chosen"] if which == "chosen" else ax[which]
+        alpha = res["alpha"] if which == "chosen" else res["alpha_certified"]
+        Fn = np.ones_like(s)
+        Fd = np.ones_like(s)
+        for p in res["params"]:
+            w0 = 2 * np.pi * p["freq_hz"]
+            Fn = Fn * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2)
+            Fd = Fd * (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)
+        d = arr["disturbance_abs"][k]
+        worst = {"circle": (np.inf, np.nan), "gershgorin": (np.inf, np.nan), "sensitivity": (np.inf, np.nan)}
+        for v in range(len(ax["variants"])):
+            a = ax["axis"]
+            G = arr[f"{a}_loop{v}_re"] + 1j * arr[f"{a}_loop{v}_im"]
+            lam = arr[f"{a}_lambda{v}"]
+            rhs1 = np.abs(G * Fn + Fd)
+            checks = {"circle": (r_m * np.abs(Fd), np.abs(G * Fn + sigma * Fd)),
+                      "gershgorin": (lam * np.abs(G * Fn), rhs1),
+                      "sensitivity": (alpha * d * np.abs(Fd), rhs1)}
+            for kind, (lhs, rhs) in checks.items():
+                m = 1.0 - lhs / rhs
+                i = int(np.argmin(m))
+                if m[i] < worst[kind][0]:
+                    worst[kind] = (float(m[i]), float(w[i] / (2 * np.pi)))
+        out[ax["axis"]] = {"alpha": alpha, "worst": worst,
+                           "feasible": all(m >= -1e-9 for m, _ in worst.values())}
+    return out

@@ -1,0 +1,702 @@
+"""The peak-filter design problem of paper sections 3-4, built once as CasADi expressions.
+
+One :class:`AxisProblem` per designed axis holds the numbers (grid, ``P_ii C_i`` of every plant
+variant, the Gershgorin interaction index, the disturbance magnitude ``|d_i|``, the margin circle)
+and the filter parametrisation, and builds the constraints (20)-(22) multiplied through by ``Fd``
+(the forms (24), (26), (28); the code never divides by ``Fd``, which vanishes at ``w0`` when
+``eta = 0``). Every constraint row ``r`` (one frequency, one variant, one kind) has the shape
+
+    W_r(alpha) |U_r(q)| - |V_r(q)| <= 0,    W_r(alpha) = W0_r + alpha W1_r,
+
+with complex ``U_r``, ``V_r`` carried as real and imaginary parts (CasADi has no complex type):
+
+=============  =============================  ===================  ==========================
+kind           ``W``                          ``U``                ``V``
+=============  =============================  ===================  ==========================
+circle  (24)   ``r_m``                        ``Fd``               ``G Fn + sigma Fd``
+gershgorin(26) ``lambda`` (0 outside band)    ``G Fn``             ``G Fn + Fd``
+sensitivity(28)``alpha |d|``                  ``Fd``               ``G Fn + Fd``
+=============  =============================  ===================  ==========================
+
+where ``G = P_ii C_i`` and ``Fn``, ``Fd`` are the products over the axis's peak filters (eq. 1).
+For (26) ``r_g |Fd| = lambda |G Fn|`` because ``r_g`` itself contains ``Fn / Fd``.
+Rows with ``W = 0`` (Gershgorin outside its band, zero disturbance) are dropped: they cannot bind.
+
+Each filter ``j`` contributes the problem coordinates ``q[3j:3j+3] = (rho_j, eta_j / eta_max_j,
+w0_j)``; the middle one is scaled so that the solvers see a number of order one, not 1e-9.
+With ``w0`` fixed, ``U`` and ``V`` are affine in ``(rho_j, eta_j)`` for each filter separately,
+which is what the CCCP (``casapeak.design.cccp``) uses; the IPOPT NLP (``casapeak.design.nlp``)
+uses the squared, smooth form ``|V|^2 - W^2 |U|^2 >= 0``. Both are generated from the casadi
+Functions built here; nothing is written twice.
+
+The constraints are written ONCE, as a symbolic row ``f_row(q, d) -> (Re U, Im U, Re V, Im V)``
+(SX) whose data ``d`` are 8 numbers per row (``Re G, Im G, w, cu_fd, cu_gfn, cv_fd, W0, W1``,
+:attr:`AxisProblem.row_data`); ``f_row_jac`` adds the gradients. Mapped over all rows
+(``Function.map``) they give the exact evaluation on the full grid; mapped over row slots whose
+data are parameters they give IPOPT's constraints and the CCCP's linearisation data. With one
+filter and fixed ``w0`` the rows are affine in ``q`` and are evaluated as ``U0 + J q`` with the
+exact Jacobian of the same row (fast path for scans; tested equal to the casadi map).
+
+Each frequency's row is divided by the fixed positive number ``prod_j (|w0_j^2 - w^2| + w0_j w)``
+(from the nominal ``w0``); the constraints are homogeneous in ``(Fn, Fd)`` so this changes no
+feasible set, only the numbers' range (from 1e7 to about 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from casapeak.exceptions import DataError, DimensionError, SpecificationError
+from casapeak.frd import FRD
+
+#: Names of the constraint kinds in row order, and their equation numbers in the paper.
+KINDS = ("circle", "gershgorin", "sensitivity")
+KIND_EQUATIONS = {"circle": "(20)/(24)", "gershgorin": "(21)/(26)", "sensitivity": "(22)/(28)"}
+
+
+@dataclass(frozen=True)
+class PeakFilterSpec:
+    """Parametrisation of one peak filter (eq. 1) in the design.
+
+    Parameters
+    ----------
+    freq_hz : float
+        Filter frequency ``w0 / (2 pi)`` in Hz: the value when ``free_freq`` is False, the start
+        value (and the scale) when it is True.
+    free_freq : bool
+        Let the NLP move ``w0`` within ``freq_bounds_hz``. The CCCP keeps ``w0`` at its start
+        value (``Fn``/``Fd`` are not affine in ``w0``; the convex step needs affinity).
+    freq_bounds_hz : (float, float) or None
+        Bounds of a free frequency, Hz; default ``freq_hz`` +- 10 %.
+    rho_min, rho_max, eta_max : float
+        Bounds (23): ``0 <= eta <= eta_max < rho_min <= rho <= rho_max <= 1``.
+        Paper section 4: ``rho_min = 1e-6``, ``eta_max = 1e-9``.
+    rho_init, eta_init : float
+        Start values (paper: ``rho = 1e-6``, ``eta = 0``).
+    """
+
+    freq_hz: float
+    free_freq: bool = False
+    freq_bounds_hz: tuple[float, float] | None = None
+    rho_min: float = 1e-6
+    rho_max: float = 1.0
+    eta_max: float = 1e-9
+    rho_init: float = 1e-6
+    eta_init: float = 0.0
+
+    def check(self, f_grid_hz: tuple[float, float]) -> None:
+        """Raise SpecificationError naming every bound of (23) that does not hold."""
+        problems = []
+        f_lo, f_hi = f_grid_hz
+        if not (np.isfinite(self.freq_hz) and f_lo <= self.freq_hz <= f_hi):
+            problems.append(f"freq_hz = {self.freq_hz!r} is outside the design grid [{f_lo:.4g}, {f_hi:.4g}] Hz")
+        if not 0 < self.rho_min <= self.rho_max <= 1:
+            problems.append(f"need 0 < rho_min <= rho_max <= 1; got rho_min={self.rho_min!r}, rho_max={self.rho_max!r}")
+        if not 0 <= self.eta_max < self.rho_min:
+            problems.append(f"need 0 <= eta_max < rho_min (eq. 23); got eta_max={self.eta_max!r}, rho_min={self.rho_min!r}")
+        if not self.rho_min <= self.rho_init <= self.rho_max:
+            problems.append(f"rho_init = {self.rho_init!r} is outside [rho_min, rho_max] = [{self.rho_min}, {self.rho_max}]")
+        if not 0 <= self.eta_init <= self.eta_max:
+            problems.append(f"eta_init = {self.eta_init!r} is outside [0, eta_max] = [0, {self.eta_max}]")
+        if self.free_freq:
+            lo, hi = self.bounds_hz
+            if not (f_lo <= lo <= self.freq_hz <= hi <= f_hi):
+                problems.append(f"freq_bounds_hz = ({lo:.4g}, {hi:.4g}) must contain freq_hz = {self.freq_hz:.4g} "
+                                f"and lie inside the grid [{f_lo:.4g}, {f_hi:.4g}] Hz")
+        if problems:
+            raise SpecificationError("peak filter specification: " + "; ".join(problems))
+
+    @property
+    def bounds_hz(self) -> tuple[float, float]:
+        if not self.free_freq:
+            return (self.freq_hz, self.freq_hz)
+        if self.freq_bounds_hz is None:
+            return (0.9 * self.freq_hz, 1.1 * self.freq_hz)
+        return (float(self.freq_bounds_hz[0]), float(self.freq_bounds_hz[1]))
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """Settings of a design run; the defaults are the paper's section 4.
+
+    Parameters
+    ----------
+    gm_db, pm_deg : float
+        Gain and phase margin of the circle condition (eqs. 2-3); paper 4 dB, 20 deg.
+    band_factors : (float, float)
+        Generalized Gershgorin bands are applied for ``band_factors[0] f_c <= f < band_factors[1] f_c``
+        (paper: 1/2 and 2), ``f_c`` the gain crossover without peak filter; elsewhere ``lambda = 0``.
+    alpha_bounds : (float, float)
+        Bisection bracket for alpha (paper: 1e5, 1e7).
+    alpha_rtol : float
+        Bisection stops when ``alpha_ng / alpha_ok - 1 <= alpha_rtol`` (paper: 1 %).
+    widen_bracket : bool
+        When alpha_max turns out feasible, multiply it by ``widen_factor`` (at most ``max_widen``
+        times) until it is not; otherwise report status ``"upper_bound_feasible"``.
+    cccp_max_iter, cccp_tol : int, float
+        CCCP iterations per alpha, and the slack decrease below which it is taken as converged.
+    nlp_rows : int
+        Rows IPOPT sees at a time (constraint generation against the full grid).
+    cccp_rows : int
+        Rows per constraint group in the compiled cvxpy problem (active-set size; the exact
+        constraints are checked on the full grid after every step and missing rows are added).
+    """
+
+    gm_db: float = 4.0
+    pm_deg: float = 20.0
+    band_factors: tuple[float, float] = (0.5, 2.0)
+    alpha_bounds: tuple[float, float] = (1e5, 1e7)
+    alpha_rtol: float = 0.01
+    widen_bracket: bool = False
+    widen_factor: float = 10.0
+    max_widen: int = 4
+    cccp_max_iter: int = 40
+    cccp_tol: float = 1e-5
+    cccp_rows: int = 32
+    nlp_rows: int = 64
+
+    def check(self) -> None:
+        problems = []
+        a0, a1 = self.alpha_bounds
+        if not (np.isfinite(a0) and np.isfinite(a1) and 0 < a0 < a1):
+            problems.append(f"alpha_bounds must satisfy 0 < alpha_min < alpha_max; got {self.alpha_bounds!r}")
+        if not 0 < self.alpha_rtol < 1:
+            problems.append(f"alpha_rtol must be in (0, 1); got {self.alpha_rtol!r}")
+        b0, b1 = self.band_factors
+        if not 0 <= b0 < b1:
+            problems.append(f"band_factors must satisfy 0 <= low < high; got {self.band_factors!r}")
+        if self.widen_factor <= 1:
+            problems.append(f"widen_factor must be > 1; got {self.widen_factor!r}")
+        if self.nlp_rows < 4:
+            problems.append(f"nlp_rows must be >= 4; got {self.nlp_rows!r}")
+        if self.cccp_rows < 4:
+            problems.append(f"cccp_rows must be >= 4; got {self.cccp_rows!r}")
+        if problems:
+            raise SpecificationError("design settings: " + "; ".join(problems))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def circle_condition(gm_db: float, pm_deg: float) -> tuple[float, float]:
+    """Centre ``-sigma`` and radius ``r_m`` of the margin circle (eqs. 2-3), via casapeak.margins."""
+    from casapeak.margins import circle
+
+    return circle(gm_db, pm_deg)
+
+
+# --- complex arithmetic on (re, im) pairs of casadi expressions ------------------------------------
+def _cmul(a, b):
+    return (a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0])
+
+
+def _cadd(a, b):
+    return (a[0] + b[0], a[1] + b[1])
+
+
+def _cscale(c: float, a):
+    return (c * a[0], c * a[1])
+
+
+def casadi_name(prefix: str, name: str) -> str:
+    """A valid casadi Function name from an axis name (letters, digits, single underscores)."""
+    import re
+
+    clean = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9]", "_", str(name))).strip("_")
+    return f"{prefix}_{clean}" if clean else prefix
+
+
+def _small_matvec(J: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``J @ q`` for a tall complex ``J`` with a handful of columns, without BLAS (whose
+    threads make this 1000x slower on a loaded 2-core machine)."""
+    out = J[:, 0] * q[0]
+    for k in range(1, q.size):
+        out = out + J[:, k] * q[k]
+    return out
+
+
+def _dm(x: np.ndarray) -> ca.DM:
+    return ca.DM(np.asarray(x, dtype=float).reshape(-1, 1))
+
+
+@dataclass
+class Variant:
+    """The numbers of one plant variant for one axis: ``G = P_ii C_i`` and ``lambda`` on the grid."""
+
+    name: str
+    loop: np.ndarray          # complex (n_freq,): P_ii C_i without peak filter
+    lam: np.ndarray           # real (n_freq,): interaction index, 0 outside the Gershgorin band
+    lam_full: np.ndarray      # real (n_freq,): interaction index before the band mask
+    crossover_hz: float
+
+
+class AxisProblem:
+    """The design problem of one axis, symbolic, built once.
+
+    Use :meth:`DesignProblem.axis` to get one; or build directly from arrays.
+
+    Parameters
+    ----------
+    name : str
+        Axis name (e.g. ``"x"``).
+    omega : ndarray (n_freq,)
+        Design grid, rad/s.
+    variants : list of Variant
+        One per plant variant; all must satisfy the constraints.
+    disturbance_abs : ndarray (n_freq,)
+        ``|d_i|`` on the grid (units of the error signal per unit of ``|S^-1|``; alpha carries the scale).
+    filters : list of PeakFilterSpec
+        The axis's peak filters in series.
+    settings : DesignSettings
+    sigma, r_m : float
+        The margin circle (eqs. 2-3).
+    """
+
+    def __init__(self, name: str, omega: np.ndarray, variants: list[Variant], disturbance_abs: np.ndarray,
+                 filters: Sequence[PeakFilterSpec], settings: DesignSettings, sigma: float, r_m: float):
+        self.name = str(name)
+        self.omega = np.asarray(omega, dtype=float)
+        self.freq_hz = self.omega / (2 * np.pi)
+        self.variants = list(variants)
+        self.settings = settings
+        self.sigma, self.r_m = float(sigma), float(r_m)
+        self.filters = list(filters)
+        if not self.filters:
+            raise SpecificationError(f"axis {self.name!r}: at least one peak filter is needed; got none")
+        d = np.asarray(disturbance_abs, dtype=float)
+        if d.shape != self.omega.shape:
+            raise DimensionError(f"axis {self.name!r}: disturbance |d| must have shape ({self.omega.size},) "
+                                 f"(one value per grid point); got {d.shape}")
+        if not np.all(np.isfinite(d)) or np.any(d < 0):
+            raise DataError(f"axis {self.name!r}: disturbance |d| must be finite and >= 0; got "
+                            f"{int(np.sum(~np.isfinite(d)))} NaN/inf and {int(np.sum(d < 0))} negative values")
+        if not np.any(d > 0):
+            raise DataError(f"axis {self.name!r}: disturbance |d| is zero everywhere; alpha would be unbounded")
+        self.disturbance_abs = d
+        grid = (self.freq_hz[0], self.freq_hz[-1])
+        for f in self.filters:
+            f.check(grid)
+        self._build()
+
+    # --- construction ------------------------------------------------------------------------
+    @property
+    def n_q(self) -> int:
+        return 3 * len(self.filters)
+
+    def _build(self) -> None:
+        w = self.omega
+        nf = len(self.filters)
+        # One row = one frequency of one variant of one kind, described by 8 numbers:
+        # [Re G, Im G, w (rad/s), cu_fd, cu_gfn, cv_fd, W0, W1] with
+        # U = cu_fd Fd + cu_gfn G Fn,  V = G Fn + cv_fd Fd,  W = W0 + alpha W1.
+        data, kind, variant, freq_index = [], [], [], []
+        idx_all = np.arange(w.size)
+        for v_i, var in enumerate(self.variants):
+            spec = {
+                "circle": (idx_all, (1.0, 0.0, self.sigma), np.full(w.size, self.r_m), np.zeros(w.size)),
+                "gershgorin": (np.nonzero(var.lam > 0)[0], (0.0, 1.0, 1.0), var.lam, np.zeros(w.size)),
+                "sensitivity": (np.nonzero(self.disturbance_abs > 0)[0], (1.0, 0.0, 1.0), np.zeros(w.size),
+                                self.disturbance_abs),
+            }
+            for k_i, k in enumerate(KINDS):
+                idx, (cu_fd, cu_gfn, cv_fd), w0c, w1c = spec[k]
+                if idx.size == 0:
+                    continue
+                block = np.empty((idx.size, 8))
+                block[:, 0], block[:, 1], block[:, 2] = var.loop[idx].real, var.loop[idx].imag, w[idx]
+                block[:, 3], block[:, 4], block[:, 5] = cu_fd, cu_gfn, cv_fd
+                block[:, 6], block[:, 7] = w0c[idx], w1c[idx]
+                data.append(block)
+                kind.append(np.full(idx.size, k_i)); variant.append(np.full(idx.size, v_i)); freq_index.append(idx)
+        self.row_data = np.concatenate(data)
+        self.row_kind = np.concatenate(kind)
+        self.row_variant = np.concatenate(variant)
+        self.row_freq_index = np.concatenate(freq_index)
+        self.row_w0 = self.row_data[:, 6].copy()
+        self.row_w1 = self.row_data[:, 7].copy()
+        self.n_rows = self.row_kind.size
+        self.stability_rows = np.nonzero(self.row_kind != 2)[0]
+        self.sensitivity_rows = np.nonzero(self.row_kind == 2)[0]
+
+        # The symbolic row: the one place where (24), (26), (28) are written.
+        q = ca.SX.sym("q", 3 * nf)
+        d = ca.SX.sym("d", 8)
+        wk = d[2]
+        fn = (ca.SX(1.0), ca.SX(0.0))
+        fd = (ca.SX(1.0), ca.SX(0.0))
+        for j, spec in enumerate(self.filters):
+            rho, etas, w0 = q[3 * j], q[3 * j + 1], q[3 * j + 2]
+            eta = spec.eta_max * etas
+            w0n = 2 * np.pi * spec.freq_hz
+            sc = 1.0 / (ca.fabs(w0n ** 2 - wk ** 2) + w0n * wk)   # fixed positive scale, see module docstring
+            real = (w0 ** 2 - wk ** 2) * sc
+            fn = _cmul(fn, (real, 2 * rho * w0 * wk * sc))
+            fd = _cmul(fd, (real, 2 * eta * w0 * wk * sc))
+        gfn = _cmul((d[0], d[1]), fn)
+        U = _cadd(_cscale(d[3], fd), _cscale(d[4], gfn))
+        V = _cadd(gfn, _cscale(d[5], fd))
+        out = [U[0], U[1], V[0], V[1]]
+        #: (q, row data) -> (U_re, U_im, V_re, V_im) of one row
+        self.f_row = ca.Function(casadi_name("row", self.name), [q, d], out, ["q", "d"], ["U_re", "U_im", "V_re", "V_im"])
+        jac = [ca.jacobian(o, q) for o in out]
+        #: (q, row data) -> U, V and their gradients w.r.t. q (the CCCP linearisation data)
+        self.f_row_jac = ca.Function(casadi_name("row_jac", self.name), [q, d], out + jac, ["q", "d"],
+                                     ["U_re", "U_im", "V_re", "V_im", "JU_re", "JU_im", "JV_re", "JV_im"])
+        self._map_uv = self.f_row.map(self.n_rows, "serial")
+        self._map_jac = self.f_row_jac.map(self.n_rows, "serial")
+        self._data_dm = ca.DM(self.row_data.T)
+        self._batch_cache: dict[int, ca.Function] = {}
+        # With one filter and w0 fixed, U and V are affine in q (eq. 1): a dense scan is then two
+        # matrix products with the exact Jacobian (taken from the same symbolic row).
+        self._affine = None
+        self._jac_maps: dict[int, ca.Function] = {}
+        if nf == 1 and not self.filters[0].free_freq:
+            q0 = self.q_start()
+            U0, V0, JU, JV = self.uv_jac(q0)
+            self._affine = (U0 - _small_matvec(JU, q0), JU, V0 - _small_matvec(JV, q0), JV)
+
+    @property
+    def is_affine(self) -> bool:
+        """One filter with fixed ``w0``: ``U``, ``V`` are affine in ``q`` and evaluated as
+        ``U0 + JU q`` with the exact Jacobian of the symbolic row (same numbers, no casadi call)."""
+        return self._affine is not None
+
+    def uv_jac(self, q: np.ndarray, rows: np.ndarray | None = None):
+        """Complex ``U``, ``V`` (n,) and Jacobians ``dU/dq``, ``dV/dq`` (n, n_q) at ``q`` (all rows or ``rows``)."""
+        q = np.asarray(q, dtype=float)
+        if self._affine is not None:
+            U0, JU, V0, JV = self._affine
+            sel = slice(None) if rows is None else np.asarray(rows)
+            JUs, JVs = JU[sel], JV[sel]
+            return U0[sel] + _small_matvec(JUs, q), V0[sel] + _small_matvec(JVs, q), JUs, JVs
+        if rows is None:
+            res = self._map_jac(q, self._data_dm)
+            n = self.n_rows
+        else:
+            rows = np.asarray(rows)
+            n = rows.size
+            f = self._jac_maps.get(n)
+            if f is None:
+                f = self._jac_maps.setdefault(n, self.f_row_jac.map(n, "serial"))
+            res = f(q, ca.DM(self.row_data[rows].T))
+        ure, uim, vre, vim = (np.asarray(a).ravel() for a in res[:4])
+        jur, jui, jvr, jvi = (np.asarray(a).reshape(n, self.n_q) for a in res[4:])
+        return ure + 1j * uim, vre + 1j * vim, jur + 1j * jui, jvr + 1j * jvi
+
+    # --- coordinates ------------------------------------------------------------------------
+    def q_from_params(self, params: Sequence[Mapping[str, float]]) -> np.ndarray:
+        """Problem coordinates from ``[{'rho':, 'eta':, 'freq_hz':}, ...]`` (one dict per filter)."""
+        if len(params) != len(self.filters):
+            raise DimensionError(f"axis {self.name!r}: expected {len(self.filters)} filter parameter sets, got {len(params)}")
+        q = np.empty(self.n_q)
+        for j, (spec, p) in enumerate(zip(self.filters, params)):
+            q[3 * j] = p["rho"]
+            q[3 * j + 1] = p["eta"] / spec.eta_max if spec.eta_max > 0 else 0.0
+            q[3 * j + 2] = 2 * np.pi * p.get("freq_hz", spec.freq_hz)
+        return q
+
+    def params_from_q(self, q: np.ndarray) -> list[dict]:
+        """``[{'freq_hz':, 'rho':, 'eta':}, ...]`` from problem coordinates."""
+        q = np.asarray(q, dtype=float)
+        return [{"freq_hz": float(q[3 * j + 2] / (2 * np.pi)), "rho": float(q[3 * j]),
+                 "eta": float(q[3 * j + 1] * spec.eta_max)} for j, spec in enumerate(self.filters)]
+
+    def q_start(self) -> np.ndarray:
+        """The start point (paper: ``rho = 1e-6``, ``eta = 0``)."""
+        return self.q_from_params([{"rho": s.rho_init, "eta": s.eta_init, "freq_hz": s.freq_hz} for s in self.filters])
+
+    def q_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = np.empty(self.n_q), np.empty(self.n_q)
+        for j, s in enumerate(self.filters):
+            f0, f1 = s.bounds_hz
+            lo[3 * j:3 * j + 3] = (s.rho_min, 0.0, 2 * np.pi * f0)
+            hi[3 * j:3 * j + 3] = (s.rho_max, 1.0 if s.eta_max > 0 else 0.0, 2 * np.pi * f1)
+        return lo, hi
+
+    # --- exact evaluation --------------------------------------------------------------------
+    def row_weights(self, alpha: float) -> np.ndarray:
+        """``W_r(alpha) = W0_r + alpha W1_r``, shape (n_rows,)."""
+        return self.row_w0 + float(alpha) * self.row_w1
+
+    def uv(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Complex ``U(q)``, ``V(q)`` of every row, shape (n_rows,)."""
+        if self._affine is not None:
+            U0, JU, V0, JV = self._affine
+            q = np.asarray(q, dtype=float)
+            return U0 + _small_matvec(JU, q), V0 + _small_matvec(JV, q)
+        ure, uim, vre, vim = (np.asarray(a).ravel() for a in self._map_uv(np.asarray(q, dtype=float), self._data_dm))
+        return ure + 1j * uim, vre + 1j * vim
+
+    def ratios(self, q: np.ndarray, alpha: float) -> np.ndarray:
+        """Exact constraint ratios ``W |U| / |V|`` per row; feasible means all <= 1."""
+        U, V = self.uv(q)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = self.row_weights(alpha) * np.abs(U) / np.abs(V)
+        return np.where(np.abs(V) > 0, r, np.inf)
+
+    def alpha_star(self, q: np.ndarray) -> tuple[float, bool]:
+        """The largest alpha for which ``q`` is feasible, and whether (20)-(21) hold at ``q``.
+
+        Closed form: ``min_r |V_r| / (|d_r| |U_r|)`` over the sensitivity rows (eq. 28 solved for alpha).
+        Returns ``(0.0, False)`` when the circle or Gershgorin condition is violated at ``q``.
+        """
+        U, V = self.uv(q)
+        s = self.stability_rows
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stab = np.max(self.row_w0[s] * np.abs(U[s]) / np.abs(V[s]), initial=0.0)
+            if not stab <= 1.0:
+                return 0.0, False
+            r = self.sensitivity_rows
+            a = np.abs(V[r]) / (self.row_w1[r] * np.abs(U[r]))
+        # Rounded down by 1e-12 (relative) so that the exact check passes in floating point.
+        return float(np.min(a)) * (1.0 - 1e-12), True
+
+    def check(self, q: np.ndarray, alpha: float) -> ConstraintCheck:
+        """Every constraint on the full grid: worst margin ``1 - W|U|/|V|`` per kind and where."""
+        ratio = self.ratios(q, alpha)
+        kinds = []
+        for k_i, k in enumerate(KINDS):
+            rows = np.nonzero(self.row_kind == k_i)[0]
+            if rows.size == 0:
+                continue
+            r = rows[int(np.argmax(ratio[rows]))]
+            kinds.append(KindCheck(kind=k, equation=KIND_EQUATIONS[k], worst_margin=float(1.0 - ratio[r]),
+                                   worst_freq_hz=float(self.freq_hz[self.row_freq_index[r]]),
+                                   worst_variant=self.variants[self.row_variant[r]].name, n_rows=int(rows.size)))
+        a_star, stab_ok = self.alpha_star(q)
+        return ConstraintCheck(alpha=float(alpha), feasible=bool(np.all(ratio <= 1.0)), kinds=kinds,
+                               alpha_star=a_star, stability_ok=stab_ok)
+
+    def margin_profile(self, q: np.ndarray, alpha: float) -> dict[str, np.ndarray]:
+        """Exact margin ``1 - W|U|/|V|`` of each constraint kind over the grid, worst over the
+        variants; shape (n_freq,) each, NaN where the kind has no row (e.g. outside the band)."""
+        ratio = self.ratios(q, alpha)
+        out = {}
+        for k_i, k in enumerate(KINDS):
+            m = np.full(self.omega.size, np.nan)
+            rows = np.nonzero(self.row_kind == k_i)[0]
+            if rows.size:
+                worst = np.full(self.omega.size, -np.inf)
+                np.maximum.at(worst, self.row_freq_index[rows], ratio[rows])
+                has = np.isfinite(worst)
+                m[has] = 1.0 - worst[has]
+            out[k] = m
+        return out
+
+    def batch_uv(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``U``, ``V`` for many points: ``Q`` (n_points, n_q) -> complex (n_rows, n_points) each."""
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
+        if self._affine is not None:
+            U0, JU, V0, JV = self._affine
+            U = np.repeat(U0[:, None], Q.shape[0], axis=1)
+            V = np.repeat(V0[:, None], Q.shape[0], axis=1)
+            for k in range(self.n_q):
+                U += JU[:, k, None] * Q[None, :, k]
+                V += JV[:, k, None] * Q[None, :, k]
+            return U, V
+        n = Q.shape[0]
+        f = self._batch_cache.get(n)
+        if f is None:
+            f = self._batch_cache.setdefault(n, self.f_row.map(self.n_rows * n, "serial"))
+        ure, uim, vre, vim = (np.asarray(a).reshape(n, self.n_rows).T
+                              for a in f(np.repeat(Q.T, self.n_rows, axis=1), ca.repmat(self._data_dm, 1, n)))
+        return ure + 1j * uim, vre + 1j * vim
+
+    def batch_alpha_star(self, Q: np.ndarray, chunk: int = 256) -> np.ndarray:
+        """:meth:`alpha_star` for many points (0 where (20)-(21) fail), shape (n_points,)."""
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
+        out = np.empty(Q.shape[0])
+        s, r = self.stability_rows, self.sensitivity_rows
+        for i0 in range(0, Q.shape[0], chunk):
+            U, V = self.batch_uv(Q[i0:i0 + chunk])
+            aU, aV = np.abs(U), np.abs(V)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                stab = np.max(self.row_w0[s, None] * aU[s] / aV[s], axis=0, initial=0.0)
+                a = np.min(aV[r] / (self.row_w1[r, None] * aU[r]), axis=0)
+            out[i0:i0 + chunk] = np.where(stab <= 1.0, a * (1.0 - 1e-12), 0.0)
+        return out
+
+    def loop_with_filters(self, q: np.ndarray, variant: int = 0) -> np.ndarray:
+        """``L = P_ii C_i F_i`` on the grid for reporting (divides by ``Fd``: inf at ``w0`` when ``eta = 0``)."""
+        s = 1j * self.omega
+        F = np.ones_like(s)
+        for p in self.params_from_q(q):
+            w0 = 2 * np.pi * p["freq_hz"]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                F = F * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2) / (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)
+        return self.variants[variant].loop * F
+
+    def data(self) -> dict[str, Any]:
+        """The complete numbers of this axis problem (for export and independent re-checking)."""
+        return {
+            "name": self.name, "omega_rad_s": self.omega, "sigma": self.sigma, "r_m": self.r_m,
+            "disturbance_abs": self.disturbance_abs,
+            "variants": [{"name": v.name, "loop": v.loop, "lambda": v.lam, "lambda_unmasked": v.lam_full,
+                          "crossover_hz": v.crossover_hz} for v in self.variants],
+            "filters": [dataclasses.asdict(f) for f in self.filters],
+        }
+
+
+@dataclass
+class KindCheck:
+    """Worst row of one constraint kind: ``worst_margin = 1 - max W|U|/|V|`` (>= 0 when satisfied)."""
+
+    kind: str
+    equation: str
+    worst_margin: float
+    worst_freq_hz: float
+    worst_variant: str
+    n_rows: int
+
+
+@dataclass
+class ConstraintCheck:
+    """The exact constraints (20)-(22) on the full grid at one design point."""
+
+    alpha: float
+    feasible: bool
+    kinds: list[KindCheck] = field(default_factory=list)
+    alpha_star: float = float("nan")
+    stability_ok: bool = False
+
+    def worst(self, kind: str) -> KindCheck:
+        for k in self.kinds:
+            if k.kind == kind:
+                return k
+        raise KeyError(f"no constraint of kind {kind!r}; kinds are {[k.kind for k in self.kinds]}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# --- building from FRDs -----------------------------------------------------------------------------
+def _as_list(x):
+    return list(x) if isinstance(x, (list, tuple)) else [x]
+
+
+def _controller_frd(c, omega: np.ndarray) -> FRD:
+    if isinstance(c, FRD):
+        return c
+    if hasattr(c, "frd"):
+        return c.frd(omega)
+    raise DimensionError(f"controllers must be an FRD or a ControllerSet (with .frd(omega)); got {type(c).__name__}")
+
+
+class DesignProblem:
+    """The whole design: plants, fixed controllers, disturbance magnitudes, filters per axis.
+
+    Parameters
+    ----------
+    plants : FRD or sequence of FRD
+        Square ``n x n`` plant FRD(s) on the design grid; several = plant variants that must all
+        satisfy the constraints. Output ``i`` and input ``i`` belong to axis ``i``.
+    controllers : FRD, ControllerSet, or a sequence (one per plant)
+        The fixed decentralised controllers ``C`` (diagonal ``n x n``).
+    disturbance_abs : mapping axis -> ndarray (n_freq,), ndarray (n_axes, n_freq), or DisturbanceSpectrum
+        ``|d_i|`` on the design grid (see ``casapeak.spectrum.disturbance_spectrum``).
+    filters : mapping axis -> PeakFilterSpec or list of PeakFilterSpec
+        The axes to design and their filters; other axes keep ``F = 1``.
+    settings : DesignSettings
+    crossover_hz : mapping axis -> float, optional
+        Gain crossover per axis without peak filter (overrides the computation from the loop).
+    """
+
+    def __init__(self, plants, controllers, disturbance_abs, filters: Mapping[str, Any],
+                 settings: DesignSettings | None = None, crossover_hz: Mapping[str, float] | None = None,
+                 metadata: Mapping[str, Any] | None = None):
+        self.settings = settings or DesignSettings()
+        self.settings.check()
+        self.plants = _as_list(plants)
+        if not self.plants or not all(isinstance(p, FRD) for p in self.plants):
+            raise DimensionError(f"plants must be an FRD or a list of FRDs; got {type(plants).__name__}")
+        omega = self.plants[0].omega
+        for p in self.plants:
+            p._require_square("design plant")
+            p._check_grid_match(self.plants[0], "plant variants")
+            if p.shape != self.plants[0].shape:
+                raise DimensionError(f"plant variants must have the same shape; got {p.shape} and {self.plants[0].shape}")
+        cons = _as_list(controllers)
+        if len(cons) == 1:
+            cons = cons * len(self.plants)
+        if len(cons) != len(self.plants):
+            raise DimensionError(f"give one controller set or one per plant variant ({len(self.plants)}); got {len(cons)}")
+        self.controllers = [_controller_frd(c, omega) for c in cons]
+        n = self.plants[0].shape[0]
+        for c in self.controllers:
+            c._check_grid_match(self.plants[0], "controllers vs plant")
+            if c.shape != (n, n):
+                raise DimensionError(f"controllers must be {n}x{n} like the plant; got {c.shape[0]}x{c.shape[1]}")
+        self.omega = omega
+        self.axis_names = list(self.plants[0].outputs)
+        self.sigma, self.r_m = circle_condition(self.settings.gm_db, self.settings.pm_deg)
+        self.metadata = dict(metadata or {})
+
+        d = disturbance_abs
+        if hasattr(d, "as_mapping") and hasattr(d, "omega_rad_s"):   # a spectrum.DisturbanceSpectrum
+            if d.omega_rad_s.shape != omega.shape or not np.allclose(d.omega_rad_s, omega, rtol=1e-12):
+                raise DimensionError("the disturbance spectrum is on another grid than the plant; map it onto "
+                                     f"the plant's grid ({omega.size} points) with disturbance_spectrum(spec, S)")
+            d = d.as_mapping()
+        if isinstance(d, Mapping):
+            d_map = {str(k): np.asarray(v) for k, v in d.items()}
+        else:
+            arr = np.asarray(d)
+            if arr.ndim != 2 or arr.shape != (n, omega.size):
+                raise DimensionError(f"disturbance_abs must be a mapping axis -> (n_freq,) or an array "
+                                     f"({n}, {omega.size}); got shape {arr.shape}")
+            d_map = {name: arr[i] for i, name in enumerate(self.axis_names)}
+        if not filters:
+            raise SpecificationError("no axis to design: filters is empty; expected e.g. {'x': PeakFilterSpec(6.67)}")
+        self.filters = {}
+        for axis, fl in filters.items():
+            if axis not in self.axis_names:
+                raise SpecificationError(f"filters name axis {axis!r}, which is not a plant output; axes are {self.axis_names}")
+            fl = _as_list(fl)
+            if not all(isinstance(f, PeakFilterSpec) for f in fl):
+                raise SpecificationError(f"filters[{axis!r}] must be PeakFilterSpec or a list of them")
+            if axis not in d_map:
+                raise SpecificationError(f"no disturbance spectrum for axis {axis!r}; have {sorted(d_map)}")
+            self.filters[axis] = fl
+        self.disturbance_abs = d_map
+        self.crossover_override = dict(crossover_hz or {})
+        self._axes: dict[str, AxisProblem] = {}
+
+    @property
+    def design_axes(self) -> list[str]:
+        return list(self.filters)
+
+    def _variant(self, axis: str, v: int) -> Variant:
+        from casapeak.margins import interaction_index, loop_margins
+
+        i = self.axis_names.index(axis)
+        P, C = self.plants[v], self.controllers[v]
+        loop = P.response[i, i, :] * C.response[i, i, :]
+        if axis in self.crossover_override:
+            fc = float(self.crossover_override[axis])
+        else:
+            fc = float(loop_margins(loop, self.omega).crossover_hz)
+        if not np.isfinite(fc) or fc <= 0:
+            raise SpecificationError(f"axis {axis!r}, variant {v}: no gain crossover found for the loop without "
+                                     f"peak filter (got {fc!r}); give crossover_hz={{'{axis}': ...}}")
+        lam_full = np.asarray(interaction_index(P), dtype=float) if P.shape[0] > 1 else np.zeros(self.omega.size)
+        f = self.omega / (2 * np.pi)
+        lo, hi = self.settings.band_factors
+        lam = np.where((f >= lo * fc) & (f < hi * fc), lam_full, 0.0)
+        return Variant(name=str(P.metadata.get("variant", f"plant{v}")), loop=loop, lam=lam, lam_full=lam_full,
+                       crossover_hz=fc)
+
+    def axis(self, name: str) -> AxisProblem:
+        """The (cached) symbolic problem of one axis."""
+        if name not in self.filters:
+            raise SpecificationError(f"axis {name!r} is not designed; designed axes are {self.design_axes}")
+        if name not in self._axes:
+            variants = [self._variant(name, v) for v in range(len(self.plants))]
+            self._axes[name] = AxisProblem(name, self.omega, variants, self.disturbance_abs[name],
+                                           self.filters[name], self.settings, self.sigma, self.r_m)
+        return self._axes[name]

@@ -1,0 +1,91 @@
+"""Result of one solver on one axis problem, with its provenance."""
+
+from __future__ import annotations
+
+import dataclasses
+import platform
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from casapeak.design.problem import ConstraintCheck
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a design result depends on."""
+    import casadi
+    import clarabel
+    import cvxpy
+    import scipy
+
+    try:
+        from casapeak import __version__ as cp_version
+    except ImportError:  # pragma: no cover - casapeak always importable here
+        cp_version = "unknown"
+    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "casadi": casadi.__version__, "cvxpy": cvxpy.__version__, "clarabel": clarabel.__version__,
+            "casapeak": cp_version}
+
+
+@dataclass
+class DesignSolution:
+    """One solver's answer for one axis.
+
+    Attributes
+    ----------
+    axis, solver : str
+        Axis name; ``"ipopt"`` or ``"cccp"``.
+    alpha : float
+        The solver's alpha: IPOPT's optimum, or the CCCP bisection's last feasible alpha (``alpha_ok``).
+    alpha_certified : float
+        ``alpha_star(q)``: the largest alpha for which the returned parameters satisfy the exact
+        constraints on the full grid (closed form, eq. 28 solved for alpha); 0 if (20)/(21) fail.
+    params : list of dict
+        Per peak filter ``{'freq_hz', 'rho', 'eta'}``.
+    q : ndarray
+        Problem coordinates (see ``AxisProblem``).
+    success : bool
+        The solver reported success AND the exact check passed at ``alpha``.
+    status : str
+        Solver status (IPOPT ``return_status``; CCCP: ``"converged"``, ``"upper_bound_feasible"``, ...).
+    check : ConstraintCheck
+        Exact constraints on the full grid at ``(q, alpha)``.
+    wall_time_s : float
+    iterates : list of dict
+        CCCP: every iterate of every bisection step; IPOPT: one entry per start.
+    bracket : dict
+        CCCP bracket history: initial bounds, widenings, final ``alpha_ok``/``alpha_ng``.
+    notes : list of str
+        Anything a reader must know (bracket capped the optimum, start failed, ...).
+    settings, versions, stats : dict
+        Provenance.
+    """
+
+    axis: str
+    solver: str
+    alpha: float
+    alpha_certified: float
+    params: list[dict]
+    q: np.ndarray
+    success: bool
+    status: str
+    check: ConstraintCheck
+    wall_time_s: float
+    iterates: list[dict] = field(default_factory=list)
+    bracket: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+    versions: dict = field(default_factory=package_versions)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["q"] = np.asarray(self.q).tolist()
+        return d
+
+    def summary(self) -> str:
+        p = ", ".join(f"f0={x['freq_hz']:.4g} Hz rho={x['rho']:.4g} eta={x['eta']:.3g}" for x in self.params)
+        worst = ", ".join(f"{k.kind} {k.worst_margin:+.3g} @ {k.worst_freq_hz:.4g} Hz" for k in self.check.kinds)
+        return (f"{self.solver} [{self.axis}] alpha={self.alpha:.6g} (certified {self.alpha_certified:.6g}) {p}; "
+                f"status={self.status} success={self.success}; worst margins: {worst}; {self.wall_time_s * 1e3:.1f} ms")

@@ -1,0 +1,265 @@
+"""Evaluation of a design: eq. (30) in the frequency domain and in time, Table-1 rows, closed-loop poles.
+
+Eq. (30): ``e_opt = (I + P F C)^-1 (I + P C) e = T e``. Two estimates of the error with the peak
+filters in the loop, from the error record ``e`` measured without them:
+
+- **steady state** (the paper's): the FFT of the constant-velocity window (rectangular, taken as
+  one period of a periodic signal), multiplied bin by bin by ``T(j w)`` evaluated exactly at the
+  bin frequencies (plant from its state space with the loop delay, controllers and filters from
+  their blocks; ``T(0) = I`` because ``F(0) = 1``), inverse FFT. This assumes the filter has
+  reached steady state, which takes a time of order ``1 / (rho w0)``, and that the window holds
+  a whole number of periods of the lines (else the periodic extension jumps at the window's
+  ends and ``T`` acts on that jump; choose the window length accordingly, e.g. 10 periods).
+  ``T`` is evaluated as ``Fd (Fd + P C Fn)^-1 (I + P C)``, never dividing by ``Fd``.
+- **time domain**: the record filtered by a realisation of ``T`` (``casapeak.loop.apply_error_filter``,
+  the linearised closed loop with a Pade delay), the filters switched on at ``switch_on_s``
+  (default the start of the record), so the build-up transient is included.
+
+Peak-to-peak per axis in the window, with the percentage change, as the rows of the paper's Table 1.
+Stability beyond the sufficient conditions of the design: the eigenvalues of the full closed loop
+with the filters (``casapeak.loop.closed_loop``; the design grid stops at 500 Hz, the plant's
+modes may not).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from casapeak.exceptions import DataError, DimensionError, GridError, SpecificationError
+from casapeak.frd import FRD
+
+
+def peak_filters_from_params(params: Mapping[str, Sequence[Mapping[str, float]]]):
+    """``{axis: [PeakFilter, ...]}`` from ``{axis: [{'freq_hz', 'rho', 'eta'}, ...]}`` (design results)."""
+    from casapeak.controllers import PeakFilter
+
+    return {a: [PeakFilter(p["freq_hz"], p["rho"], p["eta"]) for p in plist] for a, plist in params.items()}
+
+
+def filter_parts(filters: Mapping[str, Sequence], axes: Sequence[str], omega: np.ndarray):
+    """Diagonal numerators and denominators ``Fn``, ``Fd`` of the filters, each ``(n, n_freq)``.
+
+    Axes without filters get ``Fn = Fd = 1``; several filters per axis multiply.
+    """
+    w = np.asarray(omega, dtype=float)
+    unknown = [a for a in filters if a not in axes]
+    if unknown:
+        raise SpecificationError(f"filters for unknown axes {unknown}; axes are {list(axes)}")
+    Fn = np.ones((len(axes), w.size), dtype=complex)
+    Fd = np.ones((len(axes), w.size), dtype=complex)
+    for i, a in enumerate(axes):
+        for f in filters.get(a, []) or []:
+            nr, ni = f.numerator_response(w)
+            dr, di = f.denominator_response(w)
+            Fn[i] *= nr + 1j * ni
+            Fd[i] *= dr + 1j * di
+    return Fn, Fd
+
+
+def _error_transfer_arrays(P: np.ndarray, Cd: np.ndarray, Fn: np.ndarray, Fd: np.ndarray) -> np.ndarray:
+    """``T = (I + P F C)^-1 (I + P C) = Fd (Fd + P C Fn)^-1 (I + P C)`` per frequency, never dividing by Fd.
+
+    With ``F = Fn / Fd`` and ``C`` diagonal, ``I + P C F = (Fd + P C Fn) Fd^-1``. ``P`` (n, n, k),
+    ``Cd``, ``Fn``, ``Fd`` the diagonals (n, k). At ``w0`` with ``eta = 0`` the filtered row is 0.
+    """
+    n = P.shape[0]
+    PC = P * Cd[None, :, :]
+    I = np.eye(n)[:, :, None]
+    Dd = np.zeros_like(P)
+    Dd[np.arange(n), np.arange(n)] = Fd
+    M = Dd + PC * Fn[None, :, :]
+    X = np.linalg.solve(np.moveaxis(M, -1, 0), np.moveaxis(I + PC, -1, 0))
+    return np.moveaxis(X, 0, -1) * Fd[:, None, :]
+
+
+def error_transfer(P: FRD, C: FRD, filters: Mapping[str, Sequence]) -> FRD:
+    """``T = (I + P F C)^-1 (I + P C)`` (eq. 30) on ``P``'s grid; ``F`` in series with ``C`` per axis."""
+    if P.shape[0] != P.shape[1] or C.shape != P.shape:
+        raise DimensionError(f"P and C must be square of the same size; got {P.shape} and {C.shape}")
+    Fn, Fd = filter_parts(filters, list(P.outputs), P.omega)
+    T = _error_transfer_arrays(P.response, C.diagonal_elements(), Fn, Fd)
+    return FRD(P.omega, T, P.outputs, P.outputs, {"kind": "eq30 error transfer"})
+
+
+def transfer_at(plant_abcd, controllers, filters: Mapping[str, Sequence], omega: np.ndarray,
+                delay_s: float | None = None) -> np.ndarray:
+    """``T(j omega)`` (n, n, n_freq) from the plant's state space (first n inputs/outputs = the axes)."""
+    from casapeak.loop import LOOP_DELAY_S
+
+    delay = LOOP_DELAY_S if delay_s is None else delay_s
+    axes = list(controllers.axis_order)
+    n = len(axes)
+    w = np.asarray(omega, dtype=float)
+    A, B, Cm, D = (np.asarray(plant_abcd[k], dtype=float) for k in ("A", "B", "C", "D"))
+    P = FRD.from_state_space(A, B[:, :n], Cm[:n], D[:n, :n], w, input_delay_s=delay).response
+    Fn, Fd = filter_parts(filters, axes, w)
+    return _error_transfer_arrays(P, np.asarray(controllers.frequency_responses(w)), Fn, Fd)
+
+
+def _window(t: np.ndarray, t_window_s) -> np.ndarray:
+    t0, t1 = (float(x) for x in t_window_s)
+    if not t0 < t1:
+        raise SpecificationError(f"t_window_s must be (start, end) with start < end; got {t_window_s!r}")
+    m = (t >= t0) & (t <= t1)
+    if m.sum() < 8:
+        raise SpecificationError(f"the window {t_window_s} s holds {int(m.sum())} samples; need at least 8")
+    return m
+
+
+def _check_records(t_s, e, n_axes: int):
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(e, dtype=float)
+    if t.ndim != 1 or x.shape != (n_axes, t.size):
+        raise DimensionError(f"e must have shape (n_axes, n_t) = ({n_axes}, {t.size}); got {x.shape}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(t))):
+        raise DataError("error records contain NaN/inf")
+    dt = np.diff(t)
+    if np.any(dt <= 0) or not np.allclose(dt, dt[0], rtol=1e-6, atol=0):
+        raise GridError("t_s must be strictly increasing and uniform")
+    return t, x, float(dt[0])
+
+
+def steady_state_error(t_s, e, t_window_s, transfer) -> np.ndarray:
+    """Eq. (30) on the window's FFT bins: ``irfft(T(bins) rfft(e_window))``, shape (n_axes, n_window).
+
+    ``transfer(omega_rad_s) -> (n, n, n_bins)``; called on the positive bins (DC gets ``I``).
+    """
+    e = np.asarray(e, dtype=float)
+    t, x, dt = _check_records(t_s, e, e.shape[0])
+    m = _window(t, t_window_s)
+    seg = x[:, m]
+    n_t = seg.shape[1]
+    X = np.fft.rfft(seg, axis=1)
+    f = np.fft.rfftfreq(n_t, dt)
+    T = np.empty((x.shape[0], x.shape[0], f.size), dtype=complex)
+    T[:, :, 0] = np.eye(x.shape[0])
+    T[:, :, 1:] = transfer(2 * np.pi * f[1:])
+    Y = np.einsum("ijk,jk->ik", T, X)
+    return np.fft.irfft(Y, n=n_t, axis=1)
+
+
+@dataclass
+class Table1Row:
+    """One row pair of Table 1 for one estimate: peak-to-peak without and with the filters."""
+
+    estimate: str
+    p2p_without: dict[str, float]
+    p2p_with: dict[str, float]
+
+    @property
+    def change_percent(self) -> dict[str, float]:
+        return {a: 100.0 * (self.p2p_with[a] - v) / v if v > 0 else float("nan") for a, v in self.p2p_without.items()}
+
+    def format(self) -> str:
+        axes = list(self.p2p_without)
+        head = "axis      " + " ".join(f"{a:>11s}" for a in axes)
+        r0 = "w/o F     " + " ".join(f"{self.p2p_without[a]:11.3e}" for a in axes)
+        r1 = "w/ F      " + " ".join(f"{self.p2p_with[a]:11.3e}" for a in axes)
+        r2 = "change %  " + " ".join(f"{self.change_percent[a]:+11.2f}" for a in axes)
+        return f"[{self.estimate}]\n{head}\n{r0}\n{r1}\n{r2}"
+
+
+def peak_to_peak(x: np.ndarray) -> np.ndarray:
+    return np.max(x, axis=-1) - np.min(x, axis=-1)
+
+
+@dataclass
+class Evaluation:
+    """Eq. (30) in the frequency and the time domain, and the closed-loop poles with the filters."""
+
+    axes: tuple[str, ...]
+    t_window_s: tuple[float, float]
+    steady_state: Table1Row
+    time_domain: Table1Row | None
+    e_window: np.ndarray = field(repr=False)
+    e_steady_state: np.ndarray = field(repr=False)
+    e_time_domain: np.ndarray | None = field(repr=False)
+    t_window: np.ndarray = field(repr=False)
+    closed_loop_stable: bool | None = None
+    max_real_part_1_s: float | None = None
+    least_damped_poles: list = field(default_factory=list)
+    build_up_time_s: dict = field(default_factory=dict)
+
+    def format(self) -> str:
+        parts = [self.steady_state.format()]
+        if self.time_domain is not None:
+            parts.append(self.time_domain.format())
+        if self.closed_loop_stable is not None:
+            parts.append(f"closed loop with filters: stable={self.closed_loop_stable}, max Re(pole) = "
+                         f"{self.max_real_part_1_s:.4g} 1/s; least damped: " +
+                         ", ".join(f"{f:.4g} Hz zeta={z:.3g}" for f, z, _ in self.least_damped_poles[:4]))
+        if self.build_up_time_s:
+            parts.append("filter build-up 1/(rho w0): " + ", ".join(f"{a}: {v:.3g} s" for a, v in self.build_up_time_s.items()))
+        return "\n".join(parts)
+
+
+def whole_periods_window(t_window_s, freq_hz: float, dt_s: float) -> tuple[float, float]:
+    """The window (first and last sample times) shortened at its end so that its samples span a
+    whole number of periods of ``freq_hz`` (``n_samples dt = k / freq_hz``, to the nearest sample)."""
+    t0, t1 = (float(x) for x in t_window_s)
+    k = int(np.floor((t1 - t0 + dt_s) * freq_hz + 1e-6))
+    if k < 1:
+        raise SpecificationError(f"the window {t_window_s} s is shorter than one period of {freq_hz:g} Hz")
+    n = int(round(k / freq_hz / dt_s))
+    return t0, t0 + (n - 1) * dt_s + 0.5 * dt_s
+
+
+def evaluate_design(t_s, e, t_window_s, plant_abcd, controllers, filters: Mapping[str, Sequence],
+                    time_domain: bool = True, switch_on_s: float | None = None, delay_s: float | None = None,
+                    pade_order: int = 3, poles: bool = True, whole_periods: bool = True) -> Evaluation:
+    """Table-1 rows by eq. (30) (steady state) and in time (with build-up), plus closed-loop poles.
+
+    Parameters
+    ----------
+    t_s : (n_t,) ; e : (n_axes, n_t)
+        The scan's error records without peak filters, axes in ``controllers.axis_order``.
+    t_window_s : (float, float)
+        Constant-velocity window, s.
+    plant_abcd : dict with A, B, C, D (e.g. ``fmus.stage_model.linear_model()``)
+    controllers : ControllerSet
+    filters : {axis: [PeakFilter, ...]}
+    switch_on_s : float, optional
+        Time at which the filters are switched on for the time-domain estimate (default ``t_s[0]``).
+    whole_periods : bool
+        Shorten the window's end to a whole number of periods of the lowest filter frequency
+        (the steady-state estimate treats the window as one period; see module docstring). Both
+        estimates and the "without" row use the same window.
+    """
+    from casapeak.loop import LOOP_DELAY_S, apply_error_filter, closed_loop
+
+    delay = LOOP_DELAY_S if delay_s is None else delay_s
+    axes = tuple(controllers.axis_order)
+    t, x, dt = _check_records(t_s, e, len(axes))
+    freqs = [f.freq_hz for fl in filters.values() for f in (fl or [])]
+    if whole_periods and freqs:
+        t_window_s = whole_periods_window(t_window_s, min(freqs), dt)
+    m = _window(t, t_window_s)
+    e_ss = steady_state_error(t, x, t_window_s, lambda w: transfer_at(plant_abcd, controllers, filters, w, delay))
+    p0 = dict(zip(axes, peak_to_peak(x[:, m])))
+    ss = Table1Row("eq. (30), steady state (FFT of the window)", p0, dict(zip(axes, peak_to_peak(e_ss))))
+    td_row, e_td = None, None
+    if time_domain:
+        t_on = t[0] if switch_on_s is None else float(switch_on_s)
+        k_on = int(np.searchsorted(t, t_on))
+        if k_on >= t.size - 1 or t[k_on] > t[m][0]:
+            raise SpecificationError(f"switch_on_s = {t_on} must lie before the window start {t[m][0]} s")
+        y = apply_error_filter(t[k_on:], x[:, k_on:], plant_abcd, controllers, filters, delay_s=delay,
+                               pade_order=pade_order)
+        full = x.copy()
+        full[:, k_on:] = y
+        e_td = full[:, m]
+        td_row = Table1Row(f"time domain, filters on at {t_on:.3g} s (linearised loop, Pade {pade_order})", p0,
+                           dict(zip(axes, peak_to_peak(e_td))))
+    ev = Evaluation(axes=axes, t_window_s=(float(t[m][0]), float(t[m][-1])), steady_state=ss, time_domain=td_row,
+                    e_window=x[:, m], e_steady_state=e_ss, e_time_domain=e_td, t_window=t[m])
+    ev.build_up_time_s = {a: max(1.0 / (f.rho * 2 * np.pi * f.freq_hz) for f in fl) for a, fl in filters.items() if fl}
+    if poles:
+        cl = closed_loop(plant_abcd, controllers, filters, delay, pade_order)
+        ev.closed_loop_stable = cl.is_stable
+        ev.max_real_part_1_s = cl.max_real_part
+        table = sorted(cl.pole_table(), key=lambda r: r[1])
+        ev.least_damped_poles = [r for r in table if r[0] > 0][:8]
+    return ev

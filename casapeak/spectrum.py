@@ -1,0 +1,283 @@
+"""Error spectrum of a scan, the disturbance spectrum ``d = S^-1 e`` (eq. 15) and the peak frequency.
+
+Choices (the design's weight ``|W_S| = alpha |d|`` is only as good as these):
+
+- **Window** of the constant-velocity part of the record: Hann by default (side lobes fall fast, so
+  the cogging line does not leak into the low-frequency floor); ``'boxcar'`` and any scipy window
+  name are accepted. The record is detrended first (linear by default: a slow drift in the window
+  would otherwise leak into the lowest bins).
+- **Normalisation**: amplitude spectrum, one-sided, scaled so that a sine ``A cos(2 pi f t + phi)``
+  whose frequency falls on a bin reads ``A e^{j phi}`` at that bin: ``X_k = 2 FFT(w e)_k / sum(w)``
+  (factor 1 at DC and at Nyquist). Between bins the Hann window reads at least ``A / 2``
+  (scalloping up to -6 dB); choose the record length so the line sits on a bin when that matters.
+- **Averaging**: none; one window, complex values, because ``d = S^-1 e`` is a MIMO product that
+  needs the phases between axes. For plots :func:`psd` gives a Welch average (power, m^2/Hz).
+- **Mapping onto the design grid**: the FFT bins of a 1-3 s scan are 0.3-1 Hz apart, far coarser
+  than the 1000-point log grid at low frequency (0.04 Hz apart at 6.67 Hz) and finer above ~100 Hz.
+  ``d`` is computed AT THE BINS, with ``S^-1 = I + P C`` interpolated from the grid onto the bins
+  (``S^-1`` is smooth and densely sampled, while ``e`` is made of lines that interpolation would
+  smear), and only then ``|d|`` is mapped onto the grid, by one of:
+
+  ``'interpolate'`` (default) ``|d|`` linear in log-frequency between bins (a line becomes a
+  triangle one bin wide on each side); ``'nearest'`` the nearest bin (a plateau one bin wide);
+  ``'band-max'`` the larger of the interpolated value and the largest bin within each grid
+  point's band (between the geometric midpoints to its neighbours): conservative, never below
+  ``'interpolate'`` and never misses a line between grid points at high frequency. alpha and the
+  optimal rho move with this choice (a wider plateau around the line asks for a wider filter).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.signal
+
+from casapeak.exceptions import DataError, DimensionError, GridError, SpecificationError
+from casapeak.frd import FRD
+
+MAPPINGS = ("interpolate", "nearest", "band-max")
+
+
+@dataclass
+class Spectrum:
+    """One-sided amplitude spectrum of error records.
+
+    Attributes
+    ----------
+    freq_hz : ndarray (n_bins,)
+        Bin frequencies, Hz (``k / T``).
+    value : ndarray complex (n_axes, n_bins)
+        Amplitude (peak) and phase per bin, units of the record (m, rad).
+    axes : tuple of str
+    window, normalisation, detrend : str
+    t_window_s : (float, float)
+        Start and end of the analysed window, s.
+    sample_rate_hz : float
+    """
+
+    freq_hz: np.ndarray
+    value: np.ndarray
+    axes: tuple[str, ...]
+    window: str
+    normalisation: str
+    detrend: str
+    t_window_s: tuple[float, float]
+    sample_rate_hz: float
+
+    def axis_index(self, axis) -> int:
+        if isinstance(axis, (int, np.integer)):
+            if not 0 <= axis < len(self.axes):
+                raise DimensionError(f"axis index {axis} out of range for {len(self.axes)} axes {list(self.axes)}")
+            return int(axis)
+        if axis not in self.axes:
+            raise DimensionError(f"no axis named {axis!r}; axes are {list(self.axes)}")
+        return self.axes.index(axis)
+
+
+@dataclass
+class DisturbanceSpectrum:
+    """``d = S^-1 e`` (eq. 15) at the FFT bins and ``|d|`` mapped onto the design grid.
+
+    Attributes
+    ----------
+    omega_rad_s : ndarray (n_freq,)
+        Design grid.
+    abs : ndarray (n_axes, n_freq)
+        ``|d|`` on the grid (the weight is ``alpha |d|``, eq. 17).
+    bins_freq_hz : ndarray (n_bins_used,)
+        The FFT bins inside the grid's range (where ``S`` is known).
+    bins_value : ndarray complex (n_axes, n_bins_used)
+        ``d`` at those bins.
+    mapping : str
+    axes : tuple of str
+    """
+
+    omega_rad_s: np.ndarray
+    abs: np.ndarray
+    bins_freq_hz: np.ndarray
+    bins_value: np.ndarray
+    mapping: str
+    axes: tuple[str, ...]
+    metadata: dict = field(default_factory=dict)
+
+    def as_mapping(self) -> dict[str, np.ndarray]:
+        """``{axis: |d| on the grid}``, the form ``DesignProblem`` takes."""
+        return {a: self.abs[i] for i, a in enumerate(self.axes)}
+
+
+def _window_mask(t: np.ndarray, t_window_s) -> np.ndarray:
+    if t_window_s is None:
+        return np.ones(t.size, dtype=bool)
+    if isinstance(t_window_s, np.ndarray) and t_window_s.dtype == bool:
+        if t_window_s.shape != t.shape:
+            raise DimensionError(f"window mask must have the shape of t_s {t.shape}; got {t_window_s.shape}")
+        return t_window_s
+    t0, t1 = (float(x) for x in t_window_s)
+    if not t0 < t1:
+        raise SpecificationError(f"t_window_s must be (t_start, t_end) with t_start < t_end; got {t_window_s!r}")
+    return (t >= t0) & (t <= t1)
+
+
+def _records(t_s, e) -> tuple[np.ndarray, np.ndarray, float]:
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(e, dtype=float)
+    if x.ndim == 1:
+        x = x[None, :]
+    if t.ndim != 1 or x.ndim != 2 or x.shape[1] != t.size:
+        raise DimensionError(f"t_s must be (n_t,) and e (n_axes, n_t) with the same n_t; got t_s {t.shape}, e {x.shape}")
+    if t.size < 8:
+        raise DimensionError(f"need at least 8 samples for a spectrum; got {t.size}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
+        raise DataError(f"error records contain {int(np.sum(~np.isfinite(x)))} NaN/inf samples "
+                        f"(and t_s {int(np.sum(~np.isfinite(t)))}); expected finite values")
+    dt = np.diff(t)
+    if np.any(dt <= 0) or not np.allclose(dt, dt[0], rtol=1e-6, atol=0):
+        raise GridError("t_s must be strictly increasing and uniformly sampled")
+    return t, x, 1.0 / float(dt[0])
+
+
+def error_spectrum(t_s, e, window: str = "hann", t_window_s=None, detrend: str = "linear",
+                   axes: Sequence[str] | None = None) -> Spectrum:
+    """Amplitude spectrum of the error records in the constant-velocity window (see module docstring).
+
+    Parameters
+    ----------
+    t_s : array_like (n_t,)
+        Uniform time base, s.
+    e : array_like (n_axes, n_t) or (n_t,)
+        Error records (m, rad).
+    window : str
+        ``'hann'`` (default), ``'boxcar'`` or another ``scipy.signal.get_window`` name.
+    t_window_s : (float, float) or bool mask (n_t,), optional
+        The constant-velocity window; default the whole record.
+    detrend : {'linear', 'constant', 'none'}
+    axes : sequence of str, optional
+        Axis names (default ``e0, e1, ...``).
+    """
+    t, x, fs = _records(t_s, e)
+    mask = _window_mask(t, t_window_s)
+    n = int(mask.sum())
+    if n < 8:
+        raise SpecificationError(f"the window holds {n} samples; need at least 8 (check t_window_s)")
+    seg = x[:, mask]
+    if detrend not in ("linear", "constant", "none"):
+        raise SpecificationError(f"detrend must be 'linear', 'constant' or 'none'; got {detrend!r}")
+    if detrend != "none":
+        seg = scipy.signal.detrend(seg, axis=1, type=detrend)
+    try:
+        w = scipy.signal.get_window(window, n, fftbins=True)
+    except (ValueError, TypeError) as err:
+        raise SpecificationError(f"unknown window {window!r}: {err}") from err
+    X = np.fft.rfft(seg * w[None, :], axis=1)
+    scale = np.full(X.shape[1], 2.0 / w.sum())
+    scale[0] = 1.0 / w.sum()
+    if n % 2 == 0:
+        scale[-1] = 1.0 / w.sum()
+    names = tuple(axes) if axes is not None else tuple(f"e{i}" for i in range(x.shape[0]))
+    if len(names) != x.shape[0]:
+        raise DimensionError(f"{len(names)} axis names for {x.shape[0]} records")
+    tw = t[mask]
+    return Spectrum(freq_hz=np.fft.rfftfreq(n, 1.0 / fs), value=X * scale[None, :], axes=names, window=window,
+                    normalisation="amplitude (peak), one-sided: 2 FFT(w e) / sum(w)", detrend=detrend,
+                    t_window_s=(float(tw[0]), float(tw[-1])), sample_rate_hz=fs)
+
+
+def psd(t_s, e, t_window_s=None, nperseg: int | None = None, window: str = "hann") -> tuple[np.ndarray, np.ndarray]:
+    """Welch power spectral density for plots: ``(freq_hz (n_bins,), psd (n_axes, n_bins))`` in unit^2/Hz."""
+    t, x, fs = _records(t_s, e)
+    mask = _window_mask(t, t_window_s)
+    seg = x[:, mask]
+    nper = int(nperseg or min(seg.shape[1], int(fs)))
+    f, p = scipy.signal.welch(seg, fs=fs, window=window, nperseg=nper, axis=1, detrend="linear")
+    return f, p
+
+
+def _map_to_grid(fb: np.ndarray, mag: np.ndarray, f_grid: np.ndarray, mapping: str) -> np.ndarray:
+    x_b, x_g = np.log(fb), np.log(f_grid)
+    interp = np.interp(x_g, x_b, mag)
+    if mapping == "interpolate":
+        return interp
+    if mapping == "nearest":
+        idx = np.clip(np.searchsorted(fb, f_grid), 1, fb.size - 1)
+        left_closer = (f_grid - fb[idx - 1]) <= (fb[idx] - f_grid)
+        return mag[np.where(left_closer, idx - 1, idx)]
+    # band-max: each grid point owns the band between the geometric midpoints to its neighbours
+    edges = np.sqrt(f_grid[1:] * f_grid[:-1])
+    lo = np.concatenate([[f_grid[0]], edges])
+    hi = np.concatenate([edges, [f_grid[-1]]])
+    i0 = np.searchsorted(fb, lo, side="left")
+    i1 = np.searchsorted(fb, hi, side="right")
+    out = interp.copy()
+    for k in np.nonzero(i1 > i0)[0]:
+        out[k] = max(out[k], mag[i0[k]:i1[k]].max())
+    return out
+
+
+def disturbance_spectrum(e_spec: Spectrum, S: FRD, mapping: str = "interpolate",
+                         axes: Sequence[str] | None = None) -> DisturbanceSpectrum:
+    """``d = S^-1 e`` (eq. 15, MIMO) at the FFT bins, and ``|d|`` mapped onto ``S``'s grid.
+
+    Parameters
+    ----------
+    e_spec : Spectrum
+        Error spectra of all ``n`` axes (the order of ``S``'s outputs).
+    S : FRD
+        Sensitivity ``(I + P C)^-1`` (n x n) on the design grid, without peak filter.
+    mapping : {'interpolate', 'nearest', 'band-max'}
+        How ``|d|`` at the bins is put onto the grid (see module docstring).
+    axes : sequence of str, optional
+        Axis names of ``d`` (default: the error spectrum's axes).
+    """
+    if mapping not in MAPPINGS:
+        raise SpecificationError(f"mapping must be one of {MAPPINGS}; got {mapping!r}")
+    if not isinstance(S, FRD):
+        raise DimensionError(f"S must be an FRD (n x n); got {type(S).__name__}")
+    n = S.shape[0]
+    if S.shape != (n, n) or e_spec.value.shape[0] != n:
+        raise DimensionError(f"S must be square and match the {e_spec.value.shape[0]} error records; got S {S.shape}")
+    if not np.all(np.isfinite(e_spec.value)):
+        raise DataError("error spectrum contains NaN/inf")
+    f_grid = S.freq_hz
+    inside = (e_spec.freq_hz >= f_grid[0]) & (e_spec.freq_hz <= f_grid[-1])
+    if inside.sum() < 2:
+        raise GridError(f"only {int(inside.sum())} FFT bins fall inside the grid [{f_grid[0]:.4g}, {f_grid[-1]:.4g}] Hz; "
+                        "use a longer record")
+    fb = e_spec.freq_hz[inside]
+    Sinv = S.inv().interpolate(2 * np.pi * fb)               # S^-1 = I + P C, smooth: interpolate it
+    eb = e_spec.value[:, inside]                               # (n, n_bins)
+    d_bins = np.einsum("ijk,jk->ik", Sinv.response, eb)
+    mag = np.abs(d_bins)
+    d_grid = np.vstack([_map_to_grid(fb, mag[i], f_grid, mapping) for i in range(n)])
+    axes = tuple(axes) if axes is not None else tuple(e_spec.axes)
+    if len(axes) != n:
+        raise DimensionError(f"{len(axes)} axis names for {n} axes")
+    return DisturbanceSpectrum(omega_rad_s=S.omega, abs=d_grid, bins_freq_hz=fb, bins_value=d_bins, mapping=mapping,
+                               axes=axes, metadata={"window": e_spec.window, "t_window_s": e_spec.t_window_s})
+
+
+def peak_frequency_hz(e_spec: Spectrum, axis, band: tuple[float, float] = (1.0, 500.0),
+                      refine: str = "parabolic") -> float:
+    """Frequency of the largest amplitude of one axis's error spectrum within ``band`` (Hz).
+
+    ``refine='parabolic'`` fits a parabola through the log-magnitudes of the peak bin and its two
+    neighbours (for a Hann window the bias is below 0.1 bin); ``'none'`` returns the bin itself.
+    Paper section 4: 6.67 Hz on x.
+    """
+    i = e_spec.axis_index(axis)
+    f0, f1 = band
+    sel = np.nonzero((e_spec.freq_hz >= f0) & (e_spec.freq_hz <= f1))[0]
+    if sel.size == 0:
+        raise SpecificationError(f"no FFT bin in band {band} Hz (bins {e_spec.freq_hz[1]:.3g} Hz apart)")
+    mag = np.abs(e_spec.value[i])
+    k = sel[int(np.argmax(mag[sel]))]
+    if refine == "none" or k == 0 or k == mag.size - 1:
+        return float(e_spec.freq_hz[k])
+    if refine != "parabolic":
+        raise SpecificationError(f"refine must be 'parabolic' or 'none'; got {refine!r}")
+    a, b, c = np.log(np.maximum(mag[k - 1:k + 2], 1e-300))
+    den = a - 2 * b + c
+    delta = 0.5 * (a - c) / den if den != 0 else 0.0
+    df = e_spec.freq_hz[1] - e_spec.freq_hz[0]
+    return float(e_spec.freq_hz[k] + np.clip(delta, -0.5, 0.5) * df)

@@ -1,0 +1,219 @@
+"""Cross-check, near-optimal range, tie-breaks, export and the stage's x axis with both solvers."""
+
+import json
+
+import numpy as np
+import pytest
+
+from casapeak.design import DesignProblem, PeakFilterSpec, design, design_axis, load_design, recheck, save_design
+from casapeak.design.crosscheck import TIE_BREAKS, _batch_eval
+from casapeak.exceptions import ResultsError, SpecificationError
+from casapeak.frd import FRD, paper_grid_rad_s
+from test_design_problem import analytic_axis, analytic_loop, numpy_ratios, smooth_disturbance
+
+
+@pytest.fixture(scope="module")
+def analytic_design():
+    ap = analytic_axis()
+    return ap, design_axis(ap)
+
+
+def test_solvers_agree_and_the_scan_confirms(analytic_design):
+    ap, res = analytic_design
+    ag = res.agreement
+    assert ag["within_tolerance"] and ag["global_check_passed"]
+    assert ag["alpha_rel_diff"] <= ap.settings.alpha_rtol
+    assert res.scan.alpha.max() <= max(ag["alpha_nlp"], ag["alpha_cccp"]) * (1 + ap.settings.alpha_rtol)
+    for s in (res.nlp, res.cccp):
+        kinds = {k.kind: k for k in s.check.kinds}
+        assert kinds["sensitivity"].worst_margin >= 0 and kinds["circle"].worst_margin > 0
+        assert 1.0 <= kinds["circle"].worst_freq_hz <= 500.0
+
+
+def test_near_optimal_range_edges_are_exact(analytic_design):
+    ap, res = analytic_design
+    no = res.near_optimal
+    r0, r1 = no.rho_range[0]
+    thr = (1 - no.tol) * no.alpha_best
+    # at the edges alpha is within 1 %; 1 % beyond them it is not (independent numpy evaluation)
+    for rho, inside in ((r0, True), (r1, True), (r0 / 1.01, False), (r1 * 1.01, False)):
+        params = [{"freq_hz": 6.67, "rho": rho, "eta": res.scan.Q[res.scan.best, 1] * 1e-9}]
+        a = 1.0 / max(numpy_ratios(ap, params, 1.0)["sensitivity"].max(), 1e-300)
+        assert (a >= thr) == inside, (rho, a, thr)
+    for s in (res.nlp, res.cccp):
+        assert r0 <= s.params[0]["rho"] <= r1
+
+
+@pytest.mark.parametrize("tie_break", TIE_BREAKS)
+def test_tie_breaks_pick_feasible_near_optimal_points(analytic_design, tie_break):
+    ap, base = analytic_design
+    res = design_axis(ap, tie_break=tie_break)
+    assert res.chosen_check.feasible
+    assert res.chosen["alpha"] >= (1 - res.near_optimal.tol) * res.near_optimal.alpha_best
+    r0, r1 = res.near_optimal.rho_range[0]
+    assert r0 <= res.chosen["params"][0]["rho"] <= r1
+
+
+def test_tie_breaks_order(analytic_design):
+    ap, _ = analytic_design
+    rho = {tb: design_axis(ap, tie_break=tb, solvers=("ipopt",)).chosen["params"][0]["rho"]
+           for tb in ("fastest_transient", "narrowest", "largest_margin")}
+    assert rho["narrowest"] < rho["fastest_transient"]
+    alpha, margin = _batch_eval(ap, np.array([[r, 0.0, 2 * np.pi * 6.67] for r in rho.values()]))
+    assert margin[2] >= margin[:2].max() - 1e-12      # largest_margin has the largest stability margin
+
+
+def test_bad_tie_break_and_solver_names(analytic_design):
+    ap, _ = analytic_design
+    with pytest.raises(SpecificationError, match="tie_break"):
+        design_axis(ap, tie_break="prettiest")
+    with pytest.raises(SpecificationError, match="solvers"):
+        design_axis(ap, solvers=("mosek",))
+
+
+def test_export_round_trip_and_independent_recheck(tmp_path):
+    w = paper_grid_rad_s()
+    p, c = analytic_loop(w)
+    R = np.zeros((2, 2, w.size), complex)
+    R[0, 0], R[1, 1], R[0, 1], R[1, 0] = p, p, 0.02 * p, 0.05 * p
+    prob = DesignProblem(FRD(w, R, ["F_x", "F_y"], ["x", "y"]), FRD.diagonal(w, [c, c]),
+                         np.vstack([smooth_disturbance(w)] * 2), {"x": PeakFilterSpec(6.67)},
+                         metadata={"source": "analytic test plant"})
+    res = design(prob)
+    from casapeak.spectrum import disturbance_spectrum, error_spectrum
+
+    t = np.arange(3000) / 1000.0
+    sp = error_spectrum(t, np.vstack([1e-6 * np.cos(2 * np.pi * (20 / 3) * t), np.zeros(t.size)]), axes=["x", "y"])
+    ds = disturbance_spectrum(sp, (prob.plants[0] @ prob.controllers[0]).sensitivity())
+    js, npz = save_design(tmp_path / "run", prob, res, error_spectrum=sp, disturbance=ds)
+    doc, arrays = load_design(tmp_path / "run")
+    np.testing.assert_array_equal(arrays["error_spectrum_re"] + 1j * arrays["error_spectrum_im"], sp.value)
+    np.testing.assert_array_equal(arrays["disturbance_re"] + 1j * arrays["disturbance_im"], ds.bins_value)
+    np.testing.assert_allclose(arrays["x_weight_abs"], res["x"].chosen["alpha"] * smooth_disturbance(w))
+    assert doc["format"] == "casapeak-design" and doc["metadata"] == {"source": "analytic test plant"}
+    np.testing.assert_array_equal(arrays["omega_rad_s"], w)
+    np.testing.assert_array_equal(arrays["plant0_re"] + 1j * arrays["plant0_im"], R)
+    assert json.loads(js.read_text())["axes"][0]["cccp"]["iterates"]
+    for which in ("chosen", "nlp", "cccp"):
+        chk = recheck(tmp_path / "run", which)["x"]
+        ref = res["x"].chosen_check if which == "chosen" else getattr(res["x"], which).check
+        ap = prob.axis("x")
+        if which != "chosen":
+            ref = ap.check(getattr(res["x"], which).q, getattr(res["x"], which).alpha_certified)
+        assert chk["feasible"]
+        for k in ref.kinds:
+            assert chk["worst"][k.kind][0] == pytest.approx(k.worst_margin, abs=1e-9)
+            if k.worst_margin < 0.5:   # where it binds the location is unique
+                assert chk["worst"][k.kind][1] == pytest.approx(k.worst_freq_hz, rel=1e-9)
+    with pytest.raises(ResultsError):
+        load_design(tmp_path / "nothing")
+
+
+def test_stage_fmu_x_axis_nlp_and_cccp_agree():
+    # the shipped stage FMU, linearised through casapeak.fmu, with the default controllers
+    from pathlib import Path
+
+    from casapeak.controllers import default_stage_controllers
+    from casapeak.fmu import load_fmu
+    from casapeak.loop import LOOP_DELAY_S
+
+    w = paper_grid_rad_s()
+    fmu = Path(__file__).resolve().parents[1] / "fmus" / "stage6dof.fmu"
+    axes = ["x", "y", "theta_z", "z", "theta_x", "theta_y"]
+    lin = load_fmu(fmu, isolated=False).linearise(inputs=["F_x", "F_y", "T_z", "F_z", "T_x", "T_y"], outputs=axes)
+    P = FRD.from_state_space(lin.A, lin.B, lin.C, lin.D, w, inputs=lin.inputs, outputs=axes,
+                             input_delay_s=LOOP_DELAY_S)
+    C = default_stage_controllers().frd(w)
+    prob = DesignProblem(P, C, np.vstack([smooth_disturbance(w)] * 6), {"x": PeakFilterSpec(6.67)})
+    res = design(prob)["x"]
+    assert res.nlp.success and res.cccp.success
+    assert res.agreement["within_tolerance"], res.agreement
+    assert res.agreement["global_check_passed"]
+    assert {k.kind for k in res.nlp.check.kinds} == {"circle", "gershgorin", "sensitivity"}
+
+
+def test_capped_bracket_is_explained():
+    from casapeak.design.problem import DesignSettings
+
+    ap = analytic_axis(settings=DesignSettings(alpha_bounds=(1e4, 1e5)))
+    res = design_axis(ap)
+    assert res.cccp.status == "upper_bound_feasible"
+    assert "bracket capped" in res.agreement["explanation"]
+    # not silently capped: the certified alpha of the CCCP's point is reported, above alpha_max
+    assert res.cccp.alpha_certified > 1e5 and res.cccp.check.feasible
+    assert res.nlp.alpha > 1e5
+
+
+def test_cccp_local_optimum_from_the_paper_start_is_detected_and_restarted():
+    # a triangular line (what 'interpolate' makes of a line between coarse FFT bins) traps the CCCP
+    # at rho ~ 1e-6: there |V| is stationary in rho, so the linearisation sees no gain (paper
+    # section 5: local optima). The dense scan exposes it; the restart from the scan agrees with IPOPT.
+    w = paper_grid_rad_s()
+    f = w / 2 / np.pi
+    d = 1e-6 / np.sqrt(1 + (f / 20) ** 2) + 3e-5 * np.maximum(0, 1 - abs(f - 6.67) / 0.3)
+    res = design_axis(analytic_axis(d=d))
+    first = res.cccp_paper_start
+    assert first is not None and first.alpha < 0.5 * res.nlp.alpha
+    assert any("local optimum" in n for n in res.notes)
+    assert res.agreement["within_tolerance"]
+    no_restart = design_axis(analytic_axis(d=d), restart=False, solvers=("ipopt", "cccp"))
+    assert not no_restart.agreement["within_tolerance"]
+    assert "local optimum" in no_restart.agreement["explanation"] or "local optima" in no_restart.agreement["explanation"]
+
+
+def test_margin_profile_and_alpha_profile(analytic_design):
+    ap, res = analytic_design
+    prof = ap.margin_profile(res.nlp.q, res.nlp.alpha)
+    ref = numpy_ratios(ap, res.nlp.params, res.nlp.alpha)
+    np.testing.assert_allclose(prof["circle"], 1 - ref["circle"][0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(prof["sensitivity"], 1 - ref["sensitivity"][0], rtol=1e-9, atol=1e-12)
+    assert np.all(np.isnan(prof["gershgorin"]))          # SISO: lambda = 0, no Gershgorin rows
+    rho, alpha = res.alpha_profile()
+    assert np.all(np.diff(rho) > 0) and rho.size == 200
+    assert alpha.max() == pytest.approx(res.scan.alpha.max())
+
+
+def test_ipopt_local_optimum_is_detected_and_restarted():
+    # the same trap for IPOPT: from rho = 0.1 on the triangular line it ends at rho ~ 1e-6 (alpha
+    # ~7.8e5, below the scan's 1.98e6); the restart from the scan's best point recovers the optimum
+    w = paper_grid_rad_s()
+    f = w / 2 / np.pi
+    d = 1e-6 / np.sqrt(1 + (f / 20) ** 2) + 3e-5 * np.maximum(0, 1 - abs(f - 6.67) / 0.3)
+    ap = analytic_axis(d=d, filters=[PeakFilterSpec(6.67, rho_init=0.1)])
+    res = design_axis(ap, solvers=("ipopt",))
+    assert res.nlp_paper_start is not None and res.nlp_paper_start.alpha < 0.5 * res.scan.alpha.max()
+    assert res.nlp.alpha >= res.scan.alpha.max() * (1 - 1e-9)
+    assert any("IPOPT from the paper's start stopped at a local optimum" in n for n in res.notes)
+
+
+def test_problem_from_scan_records():
+    # error records with a line at 6.6667 Hz on x: the recipe puts the filter there (paper: 6.67 Hz)
+    from casapeak.design import problem_from_scan
+
+    w = paper_grid_rad_s()
+    p, c = analytic_loop(w)
+    R = np.zeros((2, 2, w.size), complex)
+    R[0, 0], R[1, 1], R[0, 1], R[1, 0] = p, p, 0.02 * p, 0.05 * p
+    P = FRD(w, R, ["F_x", "F_y"], ["x", "y"])
+    t = np.arange(int(3.5 * 2000)) / 2000.0
+    rng = np.random.default_rng(2)
+    e = 1e-8 * rng.standard_normal((2, t.size))
+    e[0] += 1e-6 * np.sin(2 * np.pi * (20 / 3) * t)
+    rec = problem_from_scan(P, FRD.diagonal(w, [c, c]), t, e, (0.5, 3.5 - 1 / 2000), axes=["x"])
+    assert rec.peak_frequency_hz["x"] == pytest.approx(20 / 3, abs=0.01)
+    assert rec.problem.filters["x"][0].freq_hz == rec.peak_frequency_hz["x"]
+    k = int(np.argmin(abs(w / 2 / np.pi - 20 / 3)))
+    # |d| = |1 + L| |e| at the line (S^-1 of the diagonal loop dominates), up to the coupling
+    assert rec.problem.disturbance_abs["x"][k] == pytest.approx(abs(1 + p[k] * c[k]) * 1e-6, rel=0.05)
+    res = design(rec.problem)["x"]
+    assert res.nlp.success and res.agreement["within_tolerance"]
+    # the DisturbanceSpectrum itself is accepted; on another grid it is refused
+    prob2 = DesignProblem(P, FRD.diagonal(w, [c, c]), rec.disturbance, {"x": PeakFilterSpec(6.67)})
+    np.testing.assert_array_equal(prob2.disturbance_abs["x"], rec.problem.disturbance_abs["x"])
+    from casapeak.exceptions import DimensionError
+
+    w2 = paper_grid_rad_s(n=500)
+    p2, c2 = analytic_loop(w2)
+    with pytest.raises(DimensionError, match="another grid"):
+        DesignProblem(FRD(w2, R[:, :, ::2], ["F_x", "F_y"], ["x", "y"]), FRD.diagonal(w2, [c2, c2]),
+                      rec.disturbance, {"x": PeakFilterSpec(6.67)})

@@ -1,0 +1,218 @@
+"""The design problem object, and the analytic problems the other design tests share (no FMU needed).
+
+``analytic_loop``: P = 1/(m s^2) e^{-s tau} (m = 25 kg, tau = 150 us) with a lead + PI controller
+tuned for a 50 Hz crossover; ``smooth_disturbance``: a smooth floor plus a line at 6.67 Hz.
+``numpy_ratios``: the constraints (20)-(22) multiplied through by Fd, evaluated with plain numpy
+from their definitions in the paper (an independent implementation of what casadi evaluates).
+"""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from casapeak.design.problem import KINDS, AxisProblem, DesignProblem, DesignSettings, PeakFilterSpec, Variant
+from casapeak.exceptions import DataError, DimensionError, SpecificationError
+from casapeak.frd import FRD, paper_grid_rad_s
+from casapeak.margins import circle
+
+SIGMA, R_M = circle(4.0, 20.0)
+
+
+def analytic_loop(w, m=25.0, fc=50.0, tau=150e-6):
+    s = 1j * w
+    wc = 2 * np.pi * fc
+
+    def c0(s):
+        return (s / (wc / 3) + 1) / (s / (wc * 3) + 1) * (1 + wc / 10 / s)
+
+    def p(s):
+        return 1 / (m * s ** 2) * np.exp(-s * tau)
+
+    k = 1 / abs(c0(1j * wc) * p(1j * wc))
+    return p(s), k * c0(s)
+
+
+def smooth_disturbance(w, f0=6.67, line=3e-5, width_hz=0.3):
+    f = w / 2 / np.pi
+    return 1e-6 / np.sqrt(1 + (f / 20) ** 2) + line * np.exp(-0.5 * ((f - f0) / width_hz) ** 2)
+
+
+def analytic_axis(filters=None, settings=None, masses=(25.0,), d=None, lam=None):
+    w = paper_grid_rad_s()
+    variants = []
+    for i, m in enumerate(masses):
+        P, C = analytic_loop(w, m=m)
+        lv = np.zeros_like(w) if lam is None else lam
+        variants.append(Variant(f"m{m:g}", P * C, lv, lv, 50.0))
+    return AxisProblem("x", w, variants, smooth_disturbance(w) if d is None else d,
+                       filters or [PeakFilterSpec(6.67)], settings or DesignSettings(), SIGMA, R_M)
+
+
+def numpy_ratios(ap, params, alpha):
+    """Exact ratios lhs/rhs per kind and variant from the paper's definitions, numpy only."""
+    s = 1j * ap.omega
+    Fn = np.ones_like(s)
+    Fd = np.ones_like(s)
+    for p in params:
+        w0 = 2 * np.pi * p["freq_hz"]
+        Fn = Fn * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2)
+        Fd = Fd * (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)
+    out = {k: [] for k in KINDS}
+    for var in ap.variants:
+        G = var.loop
+        out["circle"].append(ap.r_m * np.abs(Fd) / np.abs(G * Fn + ap.sigma * Fd))
+        out["gershgorin"].append(var.lam * np.abs(G * Fn) / np.abs(G * Fn + Fd))
+        out["sensitivity"].append(alpha * ap.disturbance_abs * np.abs(Fd) / np.abs(G * Fn + Fd))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+# --- tests of the problem object ---------------------------------------------------------------
+
+
+def test_circle_numbers_of_the_paper():
+    # NOTES.md / paper eqs. (2)-(3): 4 dB, 20 deg -> sigma = 0.9748, r_m = 0.3438
+    w = paper_grid_rad_s(n=50)
+    P, C = analytic_loop(w)
+    prob = DesignProblem(FRD.from_siso(w, P, "F_x", "x"), FRD.from_siso(w, C, "e_x", "u_x"),
+                         {"x": smooth_disturbance(w)}, {"x": PeakFilterSpec(6.67)})
+    assert prob.sigma == pytest.approx(0.9748, abs=5e-5)
+    assert prob.r_m == pytest.approx(0.3438, abs=5e-5)
+
+
+def test_margins_without_circle_are_refused():
+    # g cos(phi) <= 1: 2 dB (g = 1.259) and 40 deg (cos = 0.766) -> 0.964, no circle (eqs. 2-3)
+    w = paper_grid_rad_s(n=50)
+    P, C = analytic_loop(w)
+    with pytest.raises(SpecificationError, match="no margin circle"):
+        DesignProblem(FRD.from_siso(w, P), FRD.from_siso(w, C), {"y": smooth_disturbance(w)},
+                      {"y": PeakFilterSpec(6.67)}, DesignSettings(gm_db=2.0, pm_deg=40.0))
+
+
+def test_interaction_index_on_a_known_matrix_and_band():
+    # P = [[p, a p], [b p, p]] with constant a, b: M = [[0, |a|], [|b|, 0]], spectral radius sqrt(|a b|)
+    w = paper_grid_rad_s()
+    p, c = analytic_loop(w)
+    a, b = 0.05, 0.2
+    R = np.zeros((2, 2, w.size), complex)
+    R[0, 0], R[1, 1], R[0, 1], R[1, 0] = p, p, a * p, b * p
+    P = FRD(w, R, ["F_x", "F_y"], ["x", "y"])
+    C = FRD.diagonal(w, [c, c])
+    prob = DesignProblem(P, C, np.vstack([smooth_disturbance(w)] * 2), {"x": PeakFilterSpec(6.67)},
+                         crossover_hz={"x": 50.0})
+    var = prob.axis("x").variants[0]
+    np.testing.assert_allclose(var.lam_full, np.sqrt(a * b), rtol=1e-12)
+    f = w / 2 / np.pi
+    in_band = (f >= 25.0) & (f < 100.0)          # paper section 4.1: f_c/2 <= f < 2 f_c
+    np.testing.assert_allclose(var.lam[in_band], np.sqrt(a * b), rtol=1e-12)
+    assert np.all(var.lam[~in_band] == 0)
+    assert prob.axis("x").row_kind.tolist().count(1) == int(in_band.sum())
+
+
+def test_crossover_from_margins_is_used_for_the_band():
+    # the analytic loop is tuned so that |P C| = 1 at 50 Hz exactly (closed form)
+    w = paper_grid_rad_s()
+    p, c = analytic_loop(w)
+    R = np.zeros((2, 2, w.size), complex)
+    R[0, 0], R[1, 1], R[0, 1], R[1, 0] = p, p, 0.1 * p, 0.1 * p
+    prob = DesignProblem(FRD(w, R), FRD.diagonal(w, [c, c]), np.vstack([smooth_disturbance(w)] * 2),
+                         {"y[0]": PeakFilterSpec(6.67)})
+    assert prob.axis("y[0]").variants[0].crossover_hz == pytest.approx(50.0, rel=1e-3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(rho=st.floats(1e-6, 1.0), etas=st.floats(0.0, 1.0), f0=st.floats(5.0, 9.0))
+def test_symbolic_rows_equal_the_paper_definitions(rho, etas, f0):
+    # casadi rows (and their affine fast path) against numpy from eqs. (20)-(22) times |Fd|
+    ap = _AP_FREE
+    q = ap.q_from_params([{"rho": rho, "eta": etas * 1e-9, "freq_hz": f0}])
+    alpha = 1.3e6
+    ratio = ap.ratios(q, alpha)
+    ref = numpy_ratios(ap, ap.params_from_q(q), alpha)
+    for k_i, k in enumerate(KINDS):
+        rows = ap.row_kind == k_i
+        if rows.any():
+            np.testing.assert_allclose(ratio[rows], ref[k][0][ap.row_freq_index[rows]], rtol=1e-9)
+
+
+def test_affine_fast_path_equals_the_casadi_map():
+    ap = analytic_axis()
+    assert ap.is_affine
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        q = ap.q_from_params([{"rho": 10 ** rng.uniform(-6, 0), "eta": rng.uniform(0, 1e-9)}])
+        U, V = ap.uv(q)
+        ure, uim, vre, vim = (np.asarray(x).ravel() for x in ap._map_uv(q, ap._data_dm))
+        np.testing.assert_allclose(U, ure + 1j * uim, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(V, vre + 1j * vim, rtol=1e-10, atol=1e-14)
+
+
+def test_batch_evaluation_equals_single_points_for_two_filters():
+    ap = analytic_axis(filters=[PeakFilterSpec(6.67), PeakFilterSpec(13.3, free_freq=True)])
+    assert not ap.is_affine
+    Q = np.array([ap.q_from_params([{"rho": r, "eta": 0.0}, {"rho": 2 * r, "eta": 5e-10, "freq_hz": 13.0}])
+                  for r in (1e-4, 1e-2, 0.3)])
+    U, V = ap.batch_uv(Q)
+    for i, q in enumerate(Q):
+        Ui, Vi = ap.uv(q)
+        np.testing.assert_allclose(U[:, i], Ui, rtol=1e-12)
+        np.testing.assert_allclose(V[:, i], Vi, rtol=1e-12)
+    ref = numpy_ratios(ap, ap.params_from_q(Q[1]), 1e6)
+    np.testing.assert_allclose(ap.ratios(Q[1], 1e6)[ap.row_kind == 2], ref["sensitivity"][0], rtol=1e-9)
+
+
+def test_alpha_star_is_the_closed_form_of_eq_28():
+    ap = analytic_axis()
+    q = ap.q_from_params([{"rho": 0.05, "eta": 0.0}])
+    a, ok = ap.alpha_star(q)
+    ref = numpy_ratios(ap, ap.params_from_q(q), 1.0)["sensitivity"][0]   # ratio per unit alpha
+    assert ok
+    assert a == pytest.approx(1.0 / ref.max(), rel=1e-9)
+    assert ap.check(q, a).feasible
+    assert not ap.check(q, a * 1.001).feasible
+
+
+def test_paper_defaults():
+    # paper section 4.1: rho_min 1e-6, eta_max 1e-9, start rho 1e-6 / eta 0, alpha in [1e5, 1e7], 1 %, 4 dB / 20 deg
+    s, f = DesignSettings(), PeakFilterSpec(6.67)
+    assert (s.gm_db, s.pm_deg, s.alpha_bounds, s.alpha_rtol, s.band_factors) == (4.0, 20.0, (1e5, 1e7), 0.01, (0.5, 2.0))
+    assert (f.rho_min, f.eta_max, f.rho_init, f.eta_init, f.rho_max) == (1e-6, 1e-9, 1e-6, 0.0, 1.0)
+    assert paper_grid_rad_s().size == 1000
+
+
+@pytest.mark.parametrize("kwargs, err, text", [
+    ({"filters": [PeakFilterSpec(700.0)]}, SpecificationError, "outside the design grid"),
+    ({"filters": [PeakFilterSpec(6.67, eta_max=1e-5, rho_min=1e-6)]}, SpecificationError, "eta_max < rho_min"),
+    ({"filters": [PeakFilterSpec(6.67, rho_init=2.0)]}, SpecificationError, "rho_init"),
+    ({"filters": [PeakFilterSpec(6.67, free_freq=True, freq_bounds_hz=(7.0, 8.0))]}, SpecificationError, "contain"),
+    ({"d": np.ones(999)}, DimensionError, "shape"),
+    ({"d": np.full(1000, np.nan)}, DataError, "NaN"),
+    ({"d": -np.ones(1000)}, DataError, "negative"),
+    ({"d": np.zeros(1000)}, DataError, "zero everywhere"),
+    ({"settings": DesignSettings(alpha_bounds=(1e7, 1e5))}, SpecificationError, "alpha_min < alpha_max"),
+])
+def test_bad_input_is_named(kwargs, err, text):
+    settings_ = kwargs.pop("settings", None)
+    with pytest.raises(err, match=text):
+        if settings_ is not None:
+            settings_.check()
+        analytic_axis(**kwargs)
+
+
+def test_problem_level_bad_input():
+    w = paper_grid_rad_s(n=50)
+    P, C = analytic_loop(w)
+    Pf, Cf = FRD.from_siso(w, P, "F_x", "x"), FRD.from_siso(w, C)
+    with pytest.raises(SpecificationError, match="not a plant output"):
+        DesignProblem(Pf, Cf, {"z": smooth_disturbance(w)}, {"z": PeakFilterSpec(6.67)})
+    with pytest.raises(SpecificationError, match="no disturbance spectrum"):
+        DesignProblem(Pf, Cf, {"y": smooth_disturbance(w)}, {"x": PeakFilterSpec(6.67)})
+    with pytest.raises(DimensionError, match="disturbance_abs"):
+        DesignProblem(Pf, Cf, np.ones((2, 50)), {"x": PeakFilterSpec(6.67)})
+    with pytest.raises(SpecificationError, match="no axis to design"):
+        DesignProblem(Pf, Cf, {"x": smooth_disturbance(w)}, {})
+
+
+_AP_FREE = analytic_axis(filters=[PeakFilterSpec(6.67, free_freq=True, freq_bounds_hz=(5.0, 9.0))],
+                         lam=np.where((paper_grid_rad_s() / 2 / np.pi > 25) & (paper_grid_rad_s() / 2 / np.pi < 100),
+                                      0.05, 0.0))

@@ -1,0 +1,96 @@
+"""Eq. (30) in frequency and time, Table-1 rows, closed-loop poles with the filter."""
+
+import numpy as np
+import pytest
+
+from casapeak.controllers import PeakFilter, default_stage_controllers
+from casapeak.evaluate import (Table1Row, error_transfer, evaluate_design, peak_filters_from_params,
+                               steady_state_error, transfer_at)
+from casapeak.exceptions import DimensionError, SpecificationError
+from casapeak.frd import FRD, paper_grid_rad_s
+from test_design_problem import analytic_loop
+
+
+def test_error_transfer_siso_closed_form():
+    # SISO eq. (30): T = (1 + L) / (1 + L F) with F = Fn / Fd; at w0 (eta = 0) T = 0 exactly
+    w = paper_grid_rad_s()
+    P, C = analytic_loop(w)
+    f = PeakFilter(6.67, 0.05, 1e-9)
+    T = error_transfer(FRD.from_siso(w, P), FRD.from_siso(w, C), {"y": [f]})
+    F = f.frequency_response(w)
+    np.testing.assert_allclose(T.response[0, 0], (1 + P * C) / (1 + P * C * F), rtol=1e-9)
+    w0 = np.array([2 * np.pi * 6.67])
+    P0, C0 = analytic_loop(w0)
+    T0 = error_transfer(FRD.from_siso(w0, P0), FRD.from_siso(w0, C0), {"y": [PeakFilter(6.67, 0.05, 0.0)]})
+    assert T0.response[0, 0, 0] == 0
+
+
+@pytest.fixture(scope="module")
+def stage():
+    from fmus.stage_model import linear_model
+
+    return linear_model(), default_stage_controllers()
+
+
+def test_steady_state_of_a_sine_on_a_bin(stage):
+    # a linear system's steady state: A cos(w t) -> |T| A cos(w t + arg T), T from transfer_at
+    lm, cs = stage
+    fs, t = 2000.0, np.arange(4000) / 2000.0
+    filt = {"x": [PeakFilter(6.0, 0.05, 0.0)]}
+    e = np.zeros((6, t.size))
+    e[0] = 1e-6 * np.cos(2 * np.pi * 10.0 * t)
+    out = steady_state_error(t, e, (0.0, t[-1]), lambda w: transfer_at(lm, cs, filt, w))
+    T = transfer_at(lm, cs, filt, np.array([2 * np.pi * 10.0]))[:, 0, 0]
+    expect = np.abs(T)[:, None] * 1e-6 * np.cos(2 * np.pi * 10.0 * t[None, :] + np.angle(T)[:, None])
+    np.testing.assert_allclose(out, expect, atol=1e-12 * 1e-6 + 1e-18)
+
+
+def test_evaluate_design_line_at_w0(stage):
+    lm, cs = stage
+    fs = 2000.0
+    t = np.arange(int(3.0 * fs)) / fs
+    rng = np.random.default_rng(0)
+    e = 2e-8 * rng.standard_normal((6, t.size))
+    e[0] += 2e-6 * np.sin(2 * np.pi * (20 / 3) * t)          # 6.67 Hz: bin 10 of the 1.5 s window
+    filt = peak_filters_from_params({"x": [{"freq_hz": 20 / 3, "rho": 0.05, "eta": 0.0}]})
+    ev = evaluate_design(t, e, (1.5, 3.0 - 1 / fs), lm, cs, filt)
+    p0, ss, td = ev.steady_state.p2p_without["x"], ev.steady_state.p2p_with["x"], ev.time_domain.p2p_with["x"]
+    assert p0 > 3.9e-6
+    assert ss < 0.1 * p0        # eq. (30): the internal model removes the line in steady state
+    assert ss < td < p0         # in time the filter is still building up (1/(rho w0) = 0.48 s)
+    assert ev.t_window_s == pytest.approx((1.5, 3.0 - 1 / fs))
+    assert ev.build_up_time_s["x"] == pytest.approx(1 / (0.05 * 2 * np.pi * 20 / 3))
+    assert ev.closed_loop_stable and ev.max_real_part_1_s < 0
+    assert abs(ev.steady_state.change_percent["y"]) < 5.0   # other axes barely move
+    assert "change %" in ev.format()
+
+
+def test_table1_row_change():
+    row = Table1Row("x", {"x": 4.65e-6, "y": 8.74e-7}, {"x": 2.93e-6, "y": 8.85e-7})
+    assert row.change_percent["x"] == pytest.approx(-36.99, abs=0.01)   # paper Table 1: about -37 %
+    assert row.change_percent["y"] == pytest.approx(1.2586, abs=1e-3)
+
+
+def test_bad_input(stage):
+    lm, cs = stage
+    t = np.arange(100) / 1000.0
+    with pytest.raises(DimensionError):
+        evaluate_design(t, np.zeros((5, 100)), (0.0, 0.09), lm, cs, {"x": [PeakFilter(6.67, 0.05)]})
+    with pytest.raises(SpecificationError, match="unknown axes"):
+        transfer_at(lm, cs, {"q": [PeakFilter(6.67, 0.05)]}, np.array([1.0]))
+    with pytest.raises(SpecificationError, match="start < end"):
+        steady_state_error(t, np.zeros((6, 100)), (0.09, 0.0), lambda w: None)
+
+
+def test_whole_periods_window():
+    from casapeak.evaluate import whole_periods_window
+
+    dt = 1 / 2000.0
+    t = np.arange(6000) * dt
+    for f, n_expect in ((20 / 3, 3000), (6.0, 3000), (7.0, 2857)):   # 10, 9 and 10 periods
+        t0, t1 = whole_periods_window((1.5, 3.0 - dt), f, dt)
+        n = int(((t >= t0) & (t <= t1)).sum())
+        assert n == n_expect
+        assert n * dt * f == pytest.approx(round(n * dt * f), abs=0.02)
+    with pytest.raises(SpecificationError, match="shorter than one period"):
+        whole_periods_window((0.0, 0.1), 5.0, dt)
