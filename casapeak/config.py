@@ -96,8 +96,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "tolerance": Field(NUMBER, 0.01, "bisection stops when alpha_hi/alpha_lo - 1 < tolerance (paper: 1 %)",
                            minimum=0, exclusive_minimum=True, maximum=1),
         "widen_bracket": Field(bool, False, "widen the alpha bracket when it does not contain the optimum"),
-        "tie_break": Field(str, "largest-margin", "choice among near-optimal filters",
-                           choices=("largest-margin", "fastest-transient", "solver")),
+        "tie_break": Field(str, "max_alpha", "choice among near-optimal filters (the optimum is often flat in rho)",
+                           choices=("max_alpha", "largest_margin", "fastest_transient", "narrowest")),
     },
     "solvers": {
         "nlp": Field(bool, True, "solve the exact NLP with IPOPT"),

@@ -1,0 +1,5 @@
+import sys
+
+from casapeak.cli import main
+
+sys.exit(main())

@@ -1,0 +1,388 @@
+"""The design study end to end, as resumable stages of a results folder.
+
+::
+
+    plant --> controllers --> scan --> identification --> spectrum --> design --> evaluation --> report
+
+Each stage reads what it needs from the stages before it *through the results folder*
+(:class:`casapeak.results.RunFolder`), so a run that is interrupted or fails keeps every
+completed stage, and a re-run with the same configuration starts where it stopped. Objects that
+are cheap and deterministic to rebuild (the FMU handle, the controllers) are rebuilt from the
+configuration; everything measured or optimised is stored.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from casapeak.exceptions import ConfigError, SpecificationError
+from casapeak.frd import FRD, paper_grid_rad_s
+from casapeak.results import RunFolder, read_manifest
+
+STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation")
+
+
+def _frd_arrays(prefix: str, frd: FRD) -> dict[str, np.ndarray]:
+    return {f"{prefix}_omega": frd.omega, f"{prefix}_re": frd.response.real, f"{prefix}_im": frd.response.imag,
+            f"{prefix}_inputs": np.array(frd.inputs), f"{prefix}_outputs": np.array(frd.outputs)}
+
+
+def _frd_from(arrays: dict, prefix: str, metadata=None) -> FRD:
+    return FRD(arrays[f"{prefix}_omega"], arrays[f"{prefix}_re"] + 1j * arrays[f"{prefix}_im"],
+               [str(s) for s in arrays[f"{prefix}_inputs"]], [str(s) for s in arrays[f"{prefix}_outputs"]],
+               metadata)
+
+
+@dataclass
+class Study:
+    """A design study in progress: its configuration, its folder, and the objects rebuilt from them."""
+
+    config: dict
+    run: RunFolder
+    progress: bool = True
+    log: Callable[[str], None] = print
+    timings_s: dict = field(default_factory=dict)
+
+    # --- rebuilt objects -------------------------------------------------------------------------
+    @property
+    def fmu_path(self) -> Path:
+        return Path(self.config["plant"]["fmu"])
+
+    @property
+    def parameters(self) -> dict[str, float]:
+        return dict(self.config["plant"]["parameters"])
+
+    @property
+    def axes(self) -> list[str]:
+        return list(self.config["plant"]["outputs"])
+
+    @property
+    def omega(self) -> np.ndarray:
+        g = self.config["grid"]
+        return paper_grid_rad_s(g["n"], g["f_min_hz"], g["f_max_hz"])
+
+    def controllers(self):
+        from casapeak.controllers import default_stage_controllers
+
+        return default_stage_controllers(self._model_parameters())
+
+    def _model_parameters(self) -> dict[str, float]:
+        """The FMU's parameter values (start values overridden by the config), for tuning C."""
+        summary, _ = self.run.load_stage("plant")
+        return dict(summary["parameter_values"])
+
+    def plant_abcd(self) -> dict[str, Any]:
+        summary, arrays = self.run.load_stage("plant")
+        return {"A": arrays["A"], "B": arrays["B"], "C": arrays["C"], "D": arrays["D"],
+                "inputs": summary["inputs"], "outputs": summary["outputs"], "states": summary["states"]}
+
+    def design_plant_frd(self) -> FRD:
+        """The plant FRD the design uses (linearised or identified, with the loop delay)."""
+        _, arrays = self.run.load_stage("plant")
+        if self.config["design"]["frd_source"] == "identified":
+            _, ident = self.run.load_stage("identification")
+            return _frd_from(ident, "P_grid", {"source": "identified"})
+        return _frd_from(arrays, "P", {"source": "linearised"})
+
+    # --- stage machinery -------------------------------------------------------------------------
+    def stage(self, name: str, compute: Callable[[], tuple[dict, dict]]) -> dict:
+        if self.run.has_stage(name):
+            self.log(f"[{name}] done earlier, kept ({self.run.path / (name + '.json')})")
+            return self.run.load_stage(name)[0]
+        self.log(f"[{name}] ...")
+        t0 = time.perf_counter()
+        summary, arrays = compute()
+        summary["wall_time_s"] = time.perf_counter() - t0
+        self.run.save_stage(name, summary, arrays)
+        self.log(f"[{name}] done in {summary['wall_time_s']:.2f} s")
+        return summary
+
+
+# --- stages -------------------------------------------------------------------------------------
+def stage_plant(study: Study) -> tuple[dict, dict]:
+    """Load the FMU, linearise it at the operating point, evaluate its FRD (with the loop delay)."""
+    from casapeak.fmu import load_fmu
+    from casapeak.loop import LOOP_DELAY_S
+
+    cfg = study.config
+    op = cfg["operating_point"]
+    model = load_fmu(study.fmu_path, isolated=cfg["plant"]["isolated"], timeout_s=cfg["plant"]["timeout_s"])
+    try:
+        lin = model.linearise(inputs=cfg["plant"]["inputs"], outputs=cfg["plant"]["outputs"],
+                              parameters=study.parameters, states=op["states"] or None,
+                              input_values=op["inputs"] or None)
+        parameter_values = {v.name: float(v.start) for v in model.variables(causality="parameter")
+                            if isinstance(v.start, (int, float)) and not isinstance(v.start, bool)}
+        sha256 = model.file_sha256
+        description = {"fmi_version": model.fmi_version, "kinds": sorted(model.kinds),
+                       "directional_derivatives": bool(model.provides_directional_derivatives)}
+    finally:
+        close = getattr(model, "close", None)
+        if close is not None:
+            close()
+    parameter_values.update(study.parameters)
+    omega = study.omega
+    P = FRD.from_state_space(lin.A, lin.B, lin.C, lin.D, omega, inputs=lin.inputs, outputs=lin.outputs,
+                             input_delay_s=LOOP_DELAY_S)
+    poles = np.linalg.eigvals(lin.A)
+    lam_full = _interaction(P)
+    summary = {"fmu": str(study.fmu_path), "fmu_sha256": sha256, **description, "method": lin.method,
+               "crosscheck": lin.crosscheck, "inputs": list(lin.inputs), "outputs": list(lin.outputs),
+               "states": list(lin.states), "parameters_set": study.parameters, "parameter_values": parameter_values,
+               "operating_point": op, "loop_delay_s": LOOP_DELAY_S,
+               "open_loop_modes_hz": sorted({round(abs(p) / (2 * np.pi), 3) for p in poles if abs(p) > 2 * np.pi * 100}),
+               "max_interaction_index": float(np.max(lam_full)),
+               "coupling_db": _coupling_table_db(P)}
+    arrays = {"A": lin.A, "B": lin.B, "C": lin.C, "D": lin.D, **_frd_arrays("P", P)}
+    return summary, arrays
+
+
+def _interaction(P: FRD) -> np.ndarray:
+    from casapeak.margins import interaction_index
+
+    return np.asarray(interaction_index(P), dtype=float)
+
+
+def _coupling_table_db(P: FRD) -> list[list[float]]:
+    """max over the grid of 20 log10 |P_ij / P_jj| (the Gershgorin ratios of eq. 10)."""
+    diag = P.diagonal_elements()
+    ratio = np.abs(P.response) / np.abs(diag)[None, :, :]
+    table = 20 * np.log10(ratio.max(axis=2))
+    np.fill_diagonal(table, np.nan)
+    return table.tolist()
+
+
+def stage_controllers(study: Study) -> tuple[dict, dict]:
+    """Fixed controllers C on the grid, per-axis margins, and the 6x6 closed-loop poles."""
+    from casapeak.loop import LOOP_DELAY_S, closed_loop
+    from casapeak.margins import loop_margins
+
+    C = study.controllers()
+    P = _frd_from(study.run.load_stage("plant")[1], "P")
+    Cf = C.frd(study.omega)
+    margins = {}
+    for i, axis in enumerate(study.axes):
+        m = loop_margins(P.response[i, i] * Cf.response[i, i], study.omega)
+        margins[axis] = {"crossover_hz": float(m.crossover_hz), "gain_margin_db": float(m.gain_margin_db),
+                         "phase_margin_deg": float(m.phase_margin_deg)}
+    cl = closed_loop(study.plant_abcd(), C, None, LOOP_DELAY_S)
+    summary = {"preset": study.config["controllers"]["preset"], "margins": margins,
+               "closed_loop_stable": bool(cl.is_stable), "closed_loop_max_real_part_1_s": float(cl.max_real_part),
+               "controllers": repr(C)}
+    return summary, _frd_arrays("C", Cf)
+
+
+def stage_scan(study: Study) -> tuple[dict, dict]:
+    """The constant-velocity scan of the nonlinear FMU in closed loop (error records)."""
+    from casapeak.scan import ScanSetpoint, run_scan
+
+    sc = study.config["scan"]
+    v = sc["velocity_m_s"]
+    length = v * sc["constant_velocity_s"]
+    setpoint = ScanSetpoint(velocity_m_s=v, scan_length_m=length, start_m=-length / 2, axis="x")
+    res = run_scan(study.fmu_path, study.controllers(), setpoint, seed=sc["seed"], parameters=study.parameters,
+                   progress=study.progress, sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+    window = tuple(float(x) for x in res.constant_velocity_window)
+    summary = {"setpoint": {"velocity_m_s": v, "scan_length_m": length, "axis": "x"}, "seed": sc["seed"],
+               "constant_velocity_window_s": window, "peak_to_peak": res.peak_to_peak(),
+               "cogging_frequency_hz": v / study._model_parameters().get("cogging_pitch_m", float("nan")),
+               "axes": list(res.axes), "metadata": res.metadata}
+    arrays = {"t_s": res.t_s, "error": res.error, "reference": res.reference, "position": res.position,
+              "command_force": res.command_force}
+    return summary, arrays
+
+
+def stage_identification(study: Study) -> tuple[dict, dict]:
+    """Closed-loop multisine identification of the plant FRD, compared with the linearised FRD."""
+    from casapeak.scan.identify import identify_frd, sampled_plant_frd
+
+    if not study.config["identification"]["enabled"]:
+        if study.config["design"]["frd_source"] == "identified":
+            raise ConfigError("design.frd_source = 'identified' needs identification.enabled = true")
+        return {"enabled": False}, {}
+    idc = study.config["identification"]
+    res = identify_frd(study.fmu_path, study.controllers(), periods=idc["periods"], seed=idc["seed"],
+                       parameters=study.parameters, progress=study.progress, band_hz=(1.0, 500.0),
+                       sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+    measured = res.frd  # includes the ZOH and the computation delay, like the linearised P with LOOP_DELAY_S
+    inside = (study.omega >= measured.omega[0]) & (study.omega <= measured.omega[-1])
+    if inside.sum() < 2:
+        raise SpecificationError("the identified band does not overlap the design grid")
+    P_grid = measured.interpolate(study.omega[inside])
+    abcd = study.plant_abcd()
+    reference = sampled_plant_frd(abcd["A"], abcd["B"], abcd["C"], abcd["D"], measured.omega,
+                                  study.config["controllers"]["sample_rate_hz"], res.metadata.get("delay_samples", 1),
+                                  inputs=measured.inputs, outputs=measured.outputs)
+    summary = {"enabled": True, "periods": idc["periods"], "seed": idc["seed"],
+               "agreement": _agreement(measured, reference, band_hz=(1.0, 300.0)),
+               "grid_covered_hz": [float(P_grid.freq_hz[0]), float(P_grid.freq_hz[-1])],
+               "metadata": res.metadata}
+    arrays = {**_frd_arrays("P_measured", measured), **_frd_arrays("P_grid", P_grid), "noise_std": res.noise_std}
+    return summary, arrays
+
+
+def _agreement(measured: FRD, reference: FRD, band_hz) -> dict:
+    """Agreement of the identified FRD with the sampled linear model, per element, in ``band_hz``."""
+    from casapeak.scan.identify import compare_frd
+
+    table = compare_frd(measured, reference, band_hz)
+    diagonal = {}
+    for i, axis in enumerate(measured.outputs):
+        e = table[(axis, measured.inputs[i])]
+        diagonal[axis] = {"max_magnitude_error_percent": 100 * e["max_mag_error"], "at_hz": e["worst_mag_hz"],
+                          "max_phase_error_deg": e["max_phase_error_deg"], "phase_at_hz": e["worst_phase_hz"]}
+    elements = {f"{o}/{i}": {k: v for k, v in e.items()} for (o, i), e in table.items()}
+    return {"band_hz": list(band_hz), "diagonal": diagonal, "elements": elements}
+
+
+def stage_spectrum(study: Study) -> tuple[dict, dict]:
+    """Error spectra of the constant-velocity window, d = S^-1 e (eq. 15), and the peak frequency."""
+    from casapeak.spectrum import disturbance_spectrum, error_spectrum, peak_frequency_hz, psd
+
+    scan_summary, scan_arrays = study.run.load_stage("scan")
+    window = tuple(scan_summary["constant_velocity_window_s"])
+    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes)
+    P = study.design_plant_frd()
+    C = study.controllers().frd(P.omega)
+    S = (P @ C).sensitivity()
+    d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+    peaks = {a: float(peak_frequency_hz(e_spec, a, band=(1.0, 100.0))) for a in study.config["design"]["axes"]}
+    f_psd, p_psd = psd(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window)
+    summary = {"window": e_spec.window, "normalisation": e_spec.normalisation, "detrend": e_spec.detrend,
+               "t_window_s": list(e_spec.t_window_s), "mapping": d.mapping, "peak_frequency_hz": peaks,
+               "bin_spacing_hz": float(e_spec.freq_hz[1] - e_spec.freq_hz[0])}
+    arrays = {"e_freq_hz": e_spec.freq_hz, "e_re": e_spec.value.real, "e_im": e_spec.value.imag,
+              "d_abs": d.abs, "d_omega": d.omega_rad_s, "psd_freq_hz": f_psd, "psd": p_psd}
+    return summary, arrays
+
+
+def stage_design(study: Study) -> tuple[dict, dict]:
+    """The design problem, solved by IPOPT and by the CCCP, cross-checked."""
+    from casapeak.design import DesignProblem, DesignSettings, PeakFilterSpec, design, save_design
+
+    dc = study.config["design"]
+    spec_summary, spec = study.run.load_stage("spectrum")
+    P = study.design_plant_frd()
+    C = study.controllers().frd(P.omega)
+    d_abs = spec["d_abs"]
+    if d_abs.shape[1] != P.n_freq:  # identified FRD covers part of the grid: map |d| onto it
+        d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])
+    filters = {}
+    for axis in dc["axes"]:
+        f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
+        filters[axis] = PeakFilterSpec(freq_hz=float(f0), rho_min=dc["rho_min"], eta_max=dc["eta_max"],
+                                       rho_init=dc["rho_start"], eta_init=dc["eta_start"])
+    settings = DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
+                              band_factors=tuple(dc["gershgorin_band"]),
+                              alpha_bounds=(dc["alpha_min"], dc["alpha_max"]), alpha_rtol=dc["tolerance"],
+                              widen_bracket=dc["widen_bracket"])
+    problem = DesignProblem(P, C, d_abs, filters, settings,
+                            metadata={"fmu_sha256": study.run.load_stage("plant")[0]["fmu_sha256"],
+                                      "frd_source": dc["frd_source"]})
+    solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
+                    if on)
+    designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
+    save_design(study.run.path / "design_export", problem, designs)
+    arrays = {}
+    for axis, d in designs.items():
+        study.log(d.summary())
+        arrays.update(_alpha_profile(problem.axis(axis), d))
+    summary = {"axes": {a: d.to_dict() for a, d in designs.items()},
+               "filters": {a: d.chosen["params"] for a, d in designs.items()},
+               "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict()}
+    return summary, arrays
+
+
+def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:
+    """Largest feasible alpha against rho (first filter; eta and f0 of the chosen design)."""
+    chosen = axis_design.chosen["params"]
+    spec = ap.filters[0]
+    rho = np.logspace(np.log10(spec.rho_min), np.log10(spec.rho_max), n_rho)
+    Q = np.array([ap.q_from_params([dict(chosen[0], rho=r)] + list(chosen[1:])) for r in rho])
+    return {f"{ap.name}_profile_rho": rho, f"{ap.name}_profile_alpha": ap.batch_alpha_star(Q)}
+
+
+def stage_evaluation(study: Study) -> tuple[dict, dict]:
+    """Eq. (30) and the time-domain evaluation with the filters in the loop, Table 1, closed-loop poles."""
+    from casapeak.evaluate import evaluate_design, peak_filters_from_params
+
+    design_summary, _ = study.run.load_stage("design")
+    scan_summary, scan_arrays = study.run.load_stage("scan")
+    filters = peak_filters_from_params(design_summary["filters"])
+    ev = evaluate_design(scan_arrays["t_s"], scan_arrays["error"], tuple(scan_summary["constant_velocity_window_s"]),
+                         study.plant_abcd(), study.controllers(), filters)
+    summary = {"steady_state": _row(ev.steady_state), "time_domain": _row(ev.time_domain) if ev.time_domain else None,
+               "closed_loop_stable": ev.closed_loop_stable, "max_real_part_1_s": ev.max_real_part_1_s,
+               "least_damped_poles": ev.least_damped_poles, "build_up_time_s": ev.build_up_time_s,
+               "text": ev.format()}
+    arrays = {"t_window": ev.t_window, "e_window": ev.e_window, "e_steady_state": ev.e_steady_state}
+    if ev.e_time_domain is not None:
+        arrays["e_time_domain"] = ev.e_time_domain
+    return summary, arrays
+
+
+def _row(row) -> dict:
+    return {"label": row.estimate, "without": row.p2p_without, "with": row.p2p_with, "change_percent": row.change_percent}
+
+
+STAGE_FUNCTIONS = {"plant": stage_plant, "controllers": stage_controllers, "scan": stage_scan,
+                   "identification": stage_identification, "spectrum": stage_spectrum, "design": stage_design,
+                   "evaluation": stage_evaluation}
+
+
+@dataclass
+class StudyResult:
+    folder: Path
+    summaries: dict[str, dict]
+    reports: list[Path]
+
+    def summary_text(self) -> str:
+        lines = [f"results: {self.folder} ({read_manifest(self.folder)['status']})"]
+        design = self.summaries.get("design", {})
+        for axis, d in design.get("axes", {}).items():
+            for solver in ("nlp", "cccp"):
+                s = d.get(solver)
+                if s:
+                    p = s["params"][0]
+                    lines.append(f"  {axis} {s['solver']:6s} alpha={s['alpha']:.6g} rho={p['rho']:.4g} "
+                                 f"eta={p['eta']:.3g} f0={p['freq_hz']:.4g} Hz status={s['status']}")
+            lines.append(f"  {axis} agreement: {d['agreement']['explanation']}")
+        ev = self.summaries.get("evaluation")
+        if ev:
+            lines.append(ev["text"])
+        lines += [f"report: {p}" for p in self.reports]
+        return "\n".join(lines)
+
+
+def run_study(config: dict, overwrite: bool = False, report: bool = True, stages=STAGES,
+              log: Callable[[str], None] = print) -> StudyResult:
+    """Run (or resume) a design study described by a validated configuration."""
+    import sys
+
+    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite)
+    progress = bool(config["output"]["progress"]) and sys.stderr.isatty()
+    study = Study(config, run, progress=progress, log=log)
+    summaries = {}
+    try:
+        for name in stages:
+            summaries[name] = study.stage(name, lambda name=name: STAGE_FUNCTIONS[name](study))
+        reports = write_report(run.path, fmt=config["output"]["report"]) if report else []
+        if tuple(stages) == STAGES:
+            run.mark_complete()
+    except BaseException as err:
+        run.mark_failed(err)
+        raise
+    return StudyResult(run.path, summaries, reports)
+
+
+def write_report(folder, fmt: str = "html") -> list[Path]:
+    """Figures and the comparison report of a results folder."""
+    from casapeak.report.study_report import study_report
+
+    return study_report(Path(folder), fmt=fmt)
