@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from casapeak.exceptions import ConfigError, SpecificationError
+from casapeak.exceptions import ConfigError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.results import RunFolder, read_manifest
 
@@ -172,6 +172,12 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
         margins[axis] = {"crossover_hz": float(m.crossover_hz), "gain_margin_db": float(m.gain_margin_db),
                          "phase_margin_deg": float(m.phase_margin_deg)}
     cl = closed_loop(study.plant_abcd(), C, None, LOOP_DELAY_S)
+    if not cl.is_stable:
+        # Conditions (20)-(22) are sufficient only around a stable nominal loop: stop here.
+        n = len(study.axes)
+        raise InstabilityError(f"the nominal closed loop is unstable: the fixed controllers do not stabilise "
+                               f"{study.fmu_path.name} (largest real part of the {n}x{n} closed-loop poles "
+                               f"{cl.max_real_part:.4g} 1/s); retune the controllers before designing a peak filter")
     summary = {"preset": study.config["controllers"]["preset"], "margins": margins,
                "closed_loop_stable": bool(cl.is_stable), "closed_loop_max_real_part_1_s": float(cl.max_real_part),
                "controllers": repr(C)}

@@ -1,0 +1,575 @@
+"""Study 2 (issue 5): the same peak-filter design recipe on several plants.
+
+The recipe is the paper's x-axis chain of :mod:`casapeak.pipeline`: linearise the FMU at its
+operating point and evaluate its FRD with the loop delay, fixed controllers, constant-velocity
+scan of the nonlinear FMU, error spectrum and ``|d| = |S^-1 e|`` (eq. 15), the design by IPOPT and
+by the CCCP (cross-checked), and eq. (30) / time-domain evaluation. The plants:
+
+- the shipped stage with payload mass 20, 25 (nominal), 35 kg (FMU parameter ``mass_kg``);
+- the stage with stronger coupling: actuator placement errors ``act_*_err_*_m`` and the CoG
+  offsets ``cog_offset_*_m`` scaled by a factor (default 5);
+- the 35 kg stage with the controllers tuned for the nominal 25 kg (not re-tuned);
+- a different FMU file, the FMI 2.0 two-mass plant ``fmus/twomass_fmi2.fmu`` (one axis, no
+  cogging), or any FMU a user passes with ``--fmu PATH --inputs ... --outputs ...``.
+
+Controllers. The fixed controllers are **re-tuned per plant** by default: the pipeline builds
+them with :func:`casapeak.controllers.default_stage_controllers` from the plant's parameter
+values (the FMU's start values overridden by the plant's parameters), so ``mass_kg = 35`` gives a
+``kp`` 1.4 times the nominal and the crossover stays at 55 Hz. This is what a user of the recipe
+would do on a new payload. The case ``stage_mass35_nominal_tuning`` keeps the 25 kg tuning on the
+35 kg plant to show what the recipe does without re-tuning (crossover and margins move).
+
+The two-mass plant. The recipe's preset controllers are the stage's six axes; on a plant with one
+input and one output the pipeline stops at its ``controllers`` stage (the 6x6 controllers need six
+inputs and outputs) - that failure is a row of the table, with its reason. The plant also has no
+cogging, so the scan stage would measure only noise. The adapted ``siso`` recipe keeps every
+other stage of the pipeline and changes two things, both stated in the table: a one-axis
+controller of the same structure (:func:`casapeak.controllers.defaults.axis_controller`, PID +
+disturbance observer + lead + low-pass, no notches) tuned for the total mass and a crossover given
+by the plant case, and an error record made from a disturbance given by the plant case (output
+disturbance lines ``(freq_hz, amplitude_m)`` plus white sensor noise, ``e = S d`` through the
+linearised loop) in place of the cogging scan.
+
+Results: ``out_dir/<plant>/`` is each plant's results folder (stage summaries as in the pipeline);
+``out_dir/plant_swapping.{md,csv,json}`` the table; ``out_dir/sensitivity_overlay.png`` ``|S_ii|``
+before and after per plant, overlaid.
+
+Run: ``python -m studies.plant_swapping --out results/plant_swapping`` (``--reduced`` for the
+quick version; ``--fmu PATH --inputs F --outputs x_load --mass-kg 5 --crossover-hz 8`` to add a
+plant of your own).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from casapeak._atomic import atomic_write_bytes, atomic_write_text
+from casapeak.config import REPO_ROOT, STAGE_AXES, STAGE_COMMANDS, default_config, validate
+from casapeak.exceptions import CasapeakError, InstabilityError, SpecificationError
+from casapeak.frd import FRD
+from casapeak.pipeline import STAGE_FUNCTIONS, Study
+from casapeak.results import RunFolder
+
+STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
+TWOMASS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2.fmu"
+
+#: Stages of the recipe, in order (evaluation is done here, see :func:`_evaluate`).
+RECIPE_STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design")
+
+#: Columns of the table, in order (the CSV header and the Markdown columns).
+COLUMNS = ("plant", "status", "recipe", "tuning", "fmi_version", "axis", "parameters", "crossover_hz",
+           "gm_db_before", "pm_deg_before", "f0_hz", "alpha_nlp", "alpha_cccp", "alpha", "rho", "eta",
+           "solvers_agree", "circle_margin", "gershgorin_margin", "sensitivity_margin", "gm_db_after",
+           "pm_deg_after", "p2p_without_m", "p2p_change_eq30_percent", "p2p_change_time_percent",
+           "stable_with_filter", "failed_stage", "reason", "wall_time_s")
+
+
+@dataclass(frozen=True)
+class PlantCase:
+    """One plant of the study.
+
+    Parameters
+    ----------
+    name : str
+        Folder name and table label (letters, digits, ``_``, ``-``).
+    fmu : str
+        FMU file.
+    inputs, outputs : tuple of str
+        FMU inputs driven by the controllers and outputs they measure (axis order).
+    parameters : mapping str -> float
+        FMU parameters set on this plant.
+    recipe : ``"stage"`` or ``"siso"``
+        ``"stage"``: the pipeline as it is (stage-default controllers, cogging scan).
+        ``"siso"``: one-axis controller and a configured disturbance (see module docstring).
+    tuning : ``"retuned"`` or ``"nominal"``
+        Controllers from this plant's parameters, or from the nominal stage's (``"stage"`` only).
+    design_axis : str
+        The axis that gets the peak filter (an output).
+    description : str
+    siso_mass_kg, siso_crossover_hz : float
+        ``"siso"``: mass the one-axis controller is tuned for (kg) and its target crossover (Hz).
+    disturbance_lines : tuple of (freq_hz, amplitude_m)
+        ``"siso"``: output disturbance lines ``d(t) = sum a sin(2 pi f t + phi)``.
+    noise_std_m : float
+        ``"siso"``: white sensor noise added to the error, m (standard deviation per sample).
+    """
+
+    name: str
+    fmu: str
+    inputs: tuple[str, ...] = STAGE_COMMANDS
+    outputs: tuple[str, ...] = STAGE_AXES
+    parameters: Mapping[str, float] = field(default_factory=dict)
+    recipe: str = "stage"
+    tuning: str = "retuned"
+    design_axis: str = "x"
+    description: str = ""
+    siso_mass_kg: float = float("nan")
+    siso_crossover_hz: float = float("nan")
+    disturbance_lines: tuple[tuple[float, float], ...] = ()
+    noise_std_m: float = 1e-9
+
+    def check(self) -> None:
+        problems = []
+        if not self.name or any(not (c.isalnum() or c in "_-") for c in self.name):
+            problems.append(f"name must be letters, digits, '_' or '-'; got {self.name!r}")
+        if self.recipe not in ("stage", "siso"):
+            problems.append(f"recipe must be 'stage' or 'siso'; got {self.recipe!r}")
+        if self.tuning not in ("retuned", "nominal"):
+            problems.append(f"tuning must be 'retuned' or 'nominal'; got {self.tuning!r}")
+        if self.design_axis not in self.outputs:
+            problems.append(f"design_axis {self.design_axis!r} is not one of the outputs {list(self.outputs)}")
+        if self.recipe == "siso":
+            if len(self.inputs) != 1 or len(self.outputs) != 1:
+                problems.append(f"the siso recipe needs one input and one output; got inputs {list(self.inputs)}, "
+                                f"outputs {list(self.outputs)}")
+            if not (self.siso_mass_kg > 0 and self.siso_crossover_hz > 0):
+                problems.append(f"the siso recipe needs siso_mass_kg > 0 and siso_crossover_hz > 0; got "
+                                f"{self.siso_mass_kg!r} kg, {self.siso_crossover_hz!r} Hz")
+            if not self.disturbance_lines or not all(f > 0 and a > 0 for f, a in self.disturbance_lines):
+                problems.append(f"the siso recipe needs disturbance_lines ((freq_hz > 0, amplitude_m > 0), ...); "
+                                f"got {self.disturbance_lines!r}")
+        if problems:
+            raise SpecificationError(f"plant case {self.name!r}: " + "; ".join(problems))
+
+
+def _scaled_coupling(factor: float) -> dict[str, float]:
+    """The stage's placement errors and CoG offsets times ``factor`` (FMU parameter values)."""
+    from fmus.stage_model import DEFAULT_PARAMETERS
+
+    return {k: factor * v[0] for k, v in DEFAULT_PARAMETERS.items()
+            if (k.startswith("act_") and "_err_" in k and k.endswith("_m")) or k.startswith("cog_offset_")}
+
+
+def twomass_cases(fmu: str | Path = TWOMASS_FMU, inputs=("F",), outputs=("x_load",), parameters=None,
+                  mass_kg: float = 5.0, crossover_hz: float = 8.0,
+                  lines: tuple[tuple[float, float], ...] = ((4.0, 1e-6), (20.0, 1e-7)), name: str | None = None
+                  ) -> list[PlantCase]:
+    """A one-axis FMU as two cases: the stage recipe as it is, and the adapted ``siso`` recipe.
+
+    Defaults: the FMI 2.0 two-mass plant, force ``F`` to the load position ``x_load``
+    (m1 + m2 = 5 kg; the 46 Hz resonance is kept above the 8 Hz crossover, where this structure
+    gives 8.5 dB / 55 deg), disturbance lines at 4 Hz (1 um) and 20 Hz (0.1 um).
+    """
+    base = name or Path(fmu).stem
+    params = dict(parameters or {})
+    common = dict(fmu=str(fmu), inputs=tuple(inputs), outputs=tuple(outputs), parameters=params,
+                  design_axis=outputs[0])
+    return [
+        PlantCase(name=f"{base}_stage_recipe", recipe="stage", description=f"{Path(fmu).name} through the stage "
+                  "recipe unchanged (stage-default controllers, cogging scan)", **common),
+        PlantCase(name=f"{base}_siso", recipe="siso", siso_mass_kg=mass_kg, siso_crossover_hz=crossover_hz,
+                  disturbance_lines=tuple(lines), description=f"{Path(fmu).name}: one-axis controller "
+                  f"({mass_kg:g} kg, {crossover_hz:g} Hz), configured disturbance lines "
+                  + ", ".join(f"{f:g} Hz {a:.3g} m" for f, a in lines), **common),
+    ]
+
+
+def default_plants(reduced: bool = False) -> list[PlantCase]:
+    """The study's plants (reduced: nominal, 35 kg re-tuned, the two-mass FMU's two cases)."""
+    stage = str(STAGE_FMU)
+    cases = [PlantCase("stage_nominal", stage, description="shipped stage, 25 kg")]
+    if not reduced:
+        cases.append(PlantCase("stage_mass20", stage, parameters={"mass_kg": 20.0},
+                               description="payload mass 20 kg, controllers re-tuned"))
+    cases.append(PlantCase("stage_mass35", stage, parameters={"mass_kg": 35.0},
+                           description="payload mass 35 kg, controllers re-tuned"))
+    if not reduced:
+        cases += [
+            PlantCase("stage_mass35_nominal_tuning", stage, parameters={"mass_kg": 35.0}, tuning="nominal",
+                      description="payload mass 35 kg, controllers tuned for 25 kg"),
+            PlantCase("stage_coupling_x5", stage, parameters=_scaled_coupling(5.0),
+                      description="actuator placement errors and CoG offset x5"),
+            PlantCase("stage_coupling_x20", stage, parameters=_scaled_coupling(20.0),
+                      description="actuator placement errors and CoG offset x20"),
+        ]
+    return cases + twomass_cases()
+
+
+# --- the recipe -----------------------------------------------------------------------------------
+class _SwapStudy(Study):
+    """A pipeline :class:`Study` whose controllers follow the plant case (re-tuned, nominal, siso)."""
+
+    case: PlantCase
+
+    def controllers(self):
+        from casapeak.controllers import ControllerSet, default_stage_controllers
+        from casapeak.controllers.defaults import axis_controller
+
+        c = self.case
+        if c.recipe == "siso":
+            axis = c.outputs[0]
+            # no flexible modes known to the recipe: the notches are switched off
+            return ControllerSet({axis: axis_controller(axis, c.siso_mass_kg, c.siso_crossover_hz,
+                                                        {"mode1_freq_hz": 0.0, "mode2_freq_hz": 0.0})})
+        if c.tuning == "nominal":
+            return default_stage_controllers(None)
+        return super().controllers()
+
+
+def configured_disturbance_record(study: _SwapStudy) -> tuple[dict, dict]:
+    """The ``scan`` stage of the ``siso`` recipe: ``e = S d`` for the case's disturbance lines.
+
+    ``S = 1 / (1 + P C)`` of the linearised loop (plant stage, with the loop delay) at each line,
+    exactly; white sensor noise ``noise_std_m`` (seeded by ``scan.seed``) is added to ``e``. The
+    record has the shape of a scan record, so the spectrum and design stages run unchanged.
+    """
+    from casapeak.loop import LOOP_DELAY_S
+
+    c = study.case
+    cfg = study.config
+    fs = float(cfg["controllers"]["sample_rate_hz"])
+    settle_s = 0.15
+    duration_s = settle_s + float(cfg["scan"]["constant_velocity_s"])
+    t = np.arange(int(round(duration_s * fs))) / fs
+    f_lines = np.array([f for f, _ in c.disturbance_lines], dtype=float)
+    a_lines = np.array([a for _, a in c.disturbance_lines], dtype=float)
+    abcd = study.plant_abcd()
+    w = 2 * np.pi * np.sort(f_lines)
+    order = np.argsort(f_lines)
+    P = FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
+                             outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S)
+    C = study.controllers().frd(w)
+    S = 1.0 / (1.0 + P.response[0, 0] * C.response[0, 0])
+    rng = np.random.default_rng(cfg["scan"]["seed"])
+    phases = rng.uniform(0, 2 * np.pi, f_lines.size)
+    e = np.zeros_like(t)
+    for k, i in enumerate(order):
+        e += abs(S[k]) * a_lines[i] * np.sin(w[k] * t + phases[i] + np.angle(S[k]))
+    e += c.noise_std_m * rng.standard_normal(t.size)
+    window = (settle_s, float(t[-1]))
+    summary = {"kind": "configured disturbance (no scan: the plant has no cogging)",
+               "disturbance_lines": [list(x) for x in c.disturbance_lines], "noise_std_m": c.noise_std_m,
+               "seed": cfg["scan"]["seed"], "constant_velocity_window_s": window, "axes": [c.outputs[0]],
+               "S_at_lines_db": [float(20 * np.log10(abs(s))) for s in S]}
+    return summary, {"t_s": t, "error": e[None, :]}
+
+
+def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
+    cfg = default_config()
+    cfg["plant"].update(fmu=str(case.fmu), inputs=list(case.inputs), outputs=list(case.outputs),
+                        parameters=dict(case.parameters))
+    cfg["identification"]["enabled"] = False
+    cfg["design"]["axes"] = [case.design_axis]
+    cfg["output"].update(folder=str(out_dir / case.name), progress=False)
+    if reduced:
+        cfg["grid"]["n"] = 300
+        cfg["scan"]["constant_velocity_s"] = 0.6
+    return validate(cfg, source=f"plant case {case.name}")
+
+
+def _evaluate(study: Study):
+    """Eq. (30) and the time-domain evaluation of the chosen filters (as the pipeline's evaluation stage)."""
+    from casapeak.evaluate import evaluate_design, peak_filters_from_params
+
+    design_summary, _ = study.run.load_stage("design")
+    scan_summary, scan_arrays = study.run.load_stage("scan")
+    filters = peak_filters_from_params(design_summary["filters"])
+    return evaluate_design(scan_arrays["t_s"], scan_arrays["error"], tuple(scan_summary["constant_velocity_window_s"]),
+                           study.plant_abcd(), study.controllers(), filters)
+
+
+def _sensitivity_curves(study: Study, axis: str) -> dict[str, np.ndarray]:
+    """``S_ii`` of the designed axis's loop ``P_ii C_i`` without and with its peak filters.
+
+    With the filter ``S = Fd / (Fd + P C Fn)`` (no division by ``Fd``, which is 0 at ``w0``
+    when ``eta = 0``).
+    """
+    from casapeak.evaluate import filter_parts, peak_filters_from_params
+
+    design_summary, _ = study.run.load_stage("design")
+    P = study.design_plant_frd()
+    i = P.outputs.index(axis) if axis in P.outputs else study.axes.index(axis)
+    L = P.response[i, i] * study.controllers().frd(P.omega).response[i, i]
+    filters = peak_filters_from_params({axis: design_summary["filters"][axis]})
+    Fn, Fd = filter_parts(filters, [axis], P.omega)
+    return {"freq_hz": P.freq_hz, "S_before": 1.0 / (1.0 + L), "S_after": Fd[0] / (Fd[0] + L * Fn[0]),
+            "L_before": L, "Fn": Fn[0], "Fd": Fd[0]}
+
+
+def _margins_after(curves: dict[str, np.ndarray]) -> tuple[float, float]:
+    """Gain/phase margin of ``L F`` (grid points where ``Fd = 0`` are left out: ``|L F|`` infinite)."""
+    from casapeak.margins import loop_margins
+
+    ok = np.abs(curves["Fd"]) > 0
+    LF = curves["L_before"][ok] * curves["Fn"][ok] / curves["Fd"][ok]
+    m = loop_margins(LF, 2 * np.pi * curves["freq_hz"][ok])
+    return float(m.gain_margin_db), float(m.phase_margin_deg)
+
+
+def _param_text(parameters: Mapping[str, float]) -> str:
+    if not parameters:
+        return "FMU defaults"
+    if len(parameters) > 3:
+        return f"{len(parameters)} parameters (see JSON)"
+    return ", ".join(f"{k}={v:g}" for k, v in parameters.items())
+
+
+def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bool = False,
+             log: Callable[[str], None] = print) -> tuple[dict, dict | None]:
+    """Run the recipe on one plant; returns ``(row, sensitivity curves or None)``.
+
+    A CasapeakError in any stage is a result: the row gets ``status = "failed"``, the stage and the
+    reason; the results folder keeps every stage completed before it.
+    """
+    case.check()
+    t0 = time.perf_counter()
+    row = {k: None for k in COLUMNS}
+    row.update(plant=case.name, recipe=case.recipe, tuning=case.tuning if case.recipe == "stage" else "siso",
+               axis=case.design_axis, parameters=_param_text(case.parameters), status="ok")
+    current = "config"
+    try:
+        config = _config_for(case, out_dir, reduced)
+        current = "results folder"
+        study = _SwapStudy(config, RunFolder(config["output"]["folder"], config, overwrite=True),
+                           progress=progress, log=log)
+        study.case = case
+        functions = dict(STAGE_FUNCTIONS)
+        if case.recipe == "siso":
+            functions["scan"] = configured_disturbance_record
+        for current in RECIPE_STAGES:
+            summary = study.stage(current, lambda name=current: functions[name](study))
+            if current == "controllers" and not summary["closed_loop_stable"]:
+                # the conditions (20)-(22) are sufficient only around a stable nominal loop
+                raise InstabilityError(
+                    f"the closed loop without peak filter is unstable (max Re(pole) = "
+                    f"{summary['closed_loop_max_real_part_1_s']:.4g} 1/s; axis margins {summary['margins']}); "
+                    "the design presumes a stable loop: re-tune the controllers (siso_mass_kg, siso_crossover_hz)")
+        current = "evaluation"
+        ev = _evaluate(study)
+        current = "report"
+        plant, _ = study.run.load_stage("plant")
+        ctrl, _ = study.run.load_stage("controllers")
+        design, _ = study.run.load_stage("design")
+        d = design["axes"][case.design_axis]
+        chosen = d["chosen"]
+        p = chosen["params"][0]
+        kinds = {k["kind"]: k["worst_margin"] for k in d["chosen_check"]["kinds"]}
+        m0 = ctrl["margins"][case.design_axis]
+        curves = _sensitivity_curves(study, case.design_axis)
+        gm_after, pm_after = _margins_after(curves)
+        a = case.design_axis
+        row.update(fmi_version=plant["fmi_version"], crossover_hz=m0["crossover_hz"], gm_db_before=m0["gain_margin_db"],
+                   pm_deg_before=m0["phase_margin_deg"], f0_hz=p["freq_hz"],
+                   alpha_nlp=d["nlp"]["alpha_certified"] if d["nlp"] else None,
+                   alpha_cccp=d["cccp"]["alpha_certified"] if d["cccp"] else None,
+                   alpha=chosen["alpha"], rho=p["rho"], eta=p["eta"],
+                   solvers_agree=bool(d["agreement"]["within_tolerance"]),
+                   circle_margin=kinds.get("circle"), gershgorin_margin=kinds.get("gershgorin"),
+                   sensitivity_margin=kinds.get("sensitivity"), gm_db_after=gm_after, pm_deg_after=pm_after,
+                   p2p_without_m=ev.steady_state.p2p_without[a],
+                   p2p_change_eq30_percent=ev.steady_state.change_percent[a],
+                   p2p_change_time_percent=ev.time_domain.change_percent[a] if ev.time_domain else None,
+                   stable_with_filter=ev.closed_loop_stable)
+        notes = list(d.get("notes", []))
+        if case.tuning == "nominal":
+            notes.append("controllers tuned for the nominal 25 kg stage")
+        row["reason"] = "; ".join(notes) if notes else ""
+        result_curves = curves
+    except CasapeakError as err:
+        row.update(status="failed", failed_stage=current, reason=f"{type(err).__name__}: {err}")
+        result_curves = None
+        log(f"[{case.name}] FAILED in stage {current}: {type(err).__name__}: {err}")
+    row["wall_time_s"] = time.perf_counter() - t0
+    row["description"] = case.description
+    row["parameters_set"] = dict(case.parameters)
+    return row, result_curves
+
+
+# --- outputs --------------------------------------------------------------------------------------
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.4g}"
+    return str(v)
+
+
+def markdown_table(rows: Sequence[dict]) -> str:
+    """The results as Markdown: the numbers per plant, then the failures and notes with reasons."""
+    cols = [c for c in COLUMNS if c not in ("reason", "failed_stage", "status", "wall_time_s")]
+    heads = {"gm_db_before": "GM w/o F [dB]", "pm_deg_before": "PM w/o F [deg]", "gm_db_after": "GM w/ F [dB]",
+             "pm_deg_after": "PM w/ F [deg]", "p2p_without_m": "p2p w/o F [m]",
+             "p2p_change_eq30_percent": "p2p change eq. 30 [%]", "p2p_change_time_percent": "p2p change time [%]",
+             "crossover_hz": "f_c [Hz]", "f0_hz": "f0 [Hz]", "circle_margin": "circle margin (20)",
+             "gershgorin_margin": "Gershgorin margin (21)", "sensitivity_margin": "sens. margin (22)"}
+    ok = [r for r in rows if r["status"] == "ok"]
+    lines = ["| " + " | ".join(heads.get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
+    for r in ok:
+        lines.append("| " + " | ".join(_fmt(r[c]).replace("|", "/") for c in cols) + " |")
+    lines += ["", "Constraint margins are ``1 - W|U|/|V|`` at the chosen design on the full grid (>= 0: met).", ""]
+    failed = [r for r in rows if r["status"] != "ok"]
+    lines.append("**Plants the recipe fails on**" + (":" if failed else ": none."))
+    for r in failed:
+        lines.append(f"- `{r['plant']}` ({r['description']}): stage `{r['failed_stage']}`: {r['reason']}")
+    noted = [r for r in ok if r["reason"]]
+    if noted:
+        lines += ["", "**Notes per plant**:"]
+        lines += [f"- `{r['plant']}` ({r['description']}): {r['reason']}" for r in noted]
+    return "\n".join(lines) + "\n"
+
+
+def _json_safe(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
+        return _json_safe(v.item())
+    return v
+
+
+def write_tables(rows: Sequence[dict], out_dir: Path, stem: str = "plant_swapping") -> dict[str, Path]:
+    """``<stem>.md``, ``<stem>.csv``, ``<stem>.json`` in ``out_dir`` (atomic writes)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(COLUMNS) + ["description"], extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in list(COLUMNS) + ["description"]})
+    paths = {"markdown": atomic_write_text(out_dir / f"{stem}.md", markdown_table(rows)),
+             "csv": atomic_write_text(out_dir / f"{stem}.csv", buf.getvalue()),
+             "json": atomic_write_text(out_dir / f"{stem}.json", json.dumps(_json_safe(list(rows)), indent=2))}
+    return {k: Path(v) for k, v in paths.items()}
+
+
+def sensitivity_overlay(path: Path, curves: Mapping[str, dict], dpi: int = 150) -> Path:
+    """``|S_ii|`` in dB against frequency (log) per plant: dashed without, solid with the peak filter."""
+    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if not curves:
+        raise SpecificationError("sensitivity_overlay: no plant produced a design; nothing to draw")
+    colours = ("#D55E00", "#0072B2", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000")
+    with matplotlib.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
+        fig = Figure(figsize=(6.4, 4.2), dpi=dpi)
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        ax.set_xscale("log")
+        for k, (name, c) in enumerate(curves.items()):
+            col = colours[k % len(colours)]
+            with np.errstate(divide="ignore"):
+                b = 20 * np.log10(np.abs(c["S_before"]))
+                a = 20 * np.log10(np.abs(c["S_after"]))
+            a[~np.isfinite(a)] = np.nan   # |S| = 0 on the grid point at w0 when eta = 0
+            # earlier plants drawn wider, so that coinciding curves (re-tuned masses) stay visible
+            lw = max(2.6 - 0.35 * k, 0.8)
+            ax.plot(c["freq_hz"], b, color=col, ls="--", lw=0.6 * lw, alpha=0.8)
+            ax.plot(c["freq_hz"], a, color=col, ls="-", lw=lw, alpha=0.85, label=name)
+        ax.plot([], [], color="grey", ls="--", label="without peak filter (dashed)")
+        ax.plot([], [], color="grey", ls="-", label="with peak filter (solid)")
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel("$|S_{ii}|$ [dB]")
+        ax.set_title("Sensitivity of the designed axis per plant")
+        ax.legend(loc="lower right", fontsize=7, framealpha=0.9)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=dpi)
+    return Path(atomic_write_bytes(path, buf.getvalue()))
+
+
+def run(out_dir, plants: Sequence[PlantCase] | None = None, reduced: bool = False, progress: bool = False,
+        log: Callable[[str], None] = print) -> dict:
+    """Run the recipe on every plant and write the table and the overlay figure.
+
+    Parameters
+    ----------
+    out_dir : path
+        Folder for the per-plant results folders, the tables and the figure.
+    plants : sequence of PlantCase, optional
+        Default :func:`default_plants` (``reduced``).
+    reduced : bool
+        Short scan window (0.6 s) and a 300-point grid, for tests.
+    progress : bool
+        Progress bars on the long steps (only on a terminal).
+
+    Returns
+    -------
+    dict
+        ``rows`` (one dict per plant, keys :data:`COLUMNS` + ``description``, ``parameters_set``),
+        ``failures`` (the failed rows), ``files`` (table paths), ``figures`` (PNG paths),
+        ``wall_time_s``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cases = list(default_plants(reduced) if plants is None else plants)
+    names = [c.name for c in cases]
+    if len(set(names)) != len(names):
+        raise SpecificationError(f"plant names must be unique (they are folder names); got {names}")
+    t0 = time.perf_counter()
+    rows, curves = [], {}
+    for case in cases:
+        log(f"=== plant {case.name}: {case.description}")
+        row, c = run_case(case, out, reduced=reduced, progress=progress, log=log)
+        rows.append(row)
+        if c is not None:
+            curves[case.name] = c
+    files = write_tables(rows, out)
+    figures = {"sensitivity_overlay": sensitivity_overlay(out / "sensitivity_overlay.png", curves)} if curves else {}
+    return {"rows": rows, "failures": [r for r in rows if r["status"] != "ok"], "files": files, "figures": figures,
+            "wall_time_s": time.perf_counter() - t0}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m studies.plant_swapping", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="examples:\n  python -m studies.plant_swapping --out results/plant_swapping\n"
+                                        "  python -m studies.plant_swapping --reduced --out /tmp/ps\n"
+                                        "  python -m studies.plant_swapping --fmu my.fmu --inputs F --outputs x "
+                                        "--mass-kg 4 --crossover-hz 10 --line 5:1e-6")
+    ap.add_argument("--out", default="results/plant_swapping", help="output folder (default: %(default)s)")
+    ap.add_argument("--reduced", action="store_true", help="short scans and a coarse grid (quick check)")
+    ap.add_argument("--fmu", help="add a plant: this FMU file")
+    ap.add_argument("--inputs", nargs="+", help="its inputs driven by the controllers")
+    ap.add_argument("--outputs", nargs="+", help="its measured outputs (axis order)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="an FMU parameter (repeatable)")
+    ap.add_argument("--mass-kg", type=float, default=5.0, help="one-axis FMU: mass the controller is tuned for")
+    ap.add_argument("--crossover-hz", type=float, default=8.0, help="one-axis FMU: target crossover")
+    ap.add_argument("--line", action="append", default=[], metavar="FREQ_HZ:AMPLITUDE_M",
+                    help="one-axis FMU: an output disturbance line (repeatable; default 4:1e-6 and 20:1e-7)")
+    ap.add_argument("--only-fmu", action="store_true", help="run only the --fmu plant")
+    args = ap.parse_args(argv)
+    plants = [] if args.only_fmu else default_plants(args.reduced)
+    if args.fmu:
+        if not args.inputs or not args.outputs:
+            ap.error("--fmu needs --inputs and --outputs")
+        try:
+            params = {k: float(v) for k, v in (p.split("=", 1) for p in args.param)}
+            lines = tuple(tuple(float(x) for x in s.split(":", 1)) for s in args.line) or ((4.0, 1e-6), (20.0, 1e-7))
+        except ValueError:
+            ap.error(f"--param expects NAME=VALUE and --line FREQ_HZ:AMPLITUDE_M; got {args.param} {args.line}")
+        name = "user_" + "".join(ch if ch.isalnum() else "_" for ch in Path(args.fmu).stem)
+        if len(args.outputs) == 1 and len(args.inputs) == 1:
+            plants += twomass_cases(args.fmu, args.inputs, args.outputs, params, args.mass_kg, args.crossover_hz,
+                                    lines, name=name)
+        else:
+            plants.append(PlantCase(name, str(Path(args.fmu).resolve()), tuple(args.inputs), tuple(args.outputs),
+                                    params, design_axis=args.outputs[0], description=f"user FMU {args.fmu}"))
+    try:
+        res = run(args.out, plants=plants, reduced=args.reduced, progress=sys.stderr.isatty())
+    except CasapeakError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(markdown_table(res["rows"]))
+    print(f"tables: {', '.join(str(p) for p in res['files'].values())}; figures: "
+          f"{', '.join(str(p) for p in res['figures'].values())}; {res['wall_time_s']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
