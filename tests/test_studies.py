@@ -199,4 +199,5 @@ def test_plant_swapping_refuses_to_design_around_an_unstable_loop(tmp_path):
     row, curves = plant_swapping.run_case(case, tmp_path, reduced=True, log=lambda s: None)
     assert row["status"] == "failed" and row["failed_stage"] == "controllers" and curves is None
     assert row["reason"].startswith("InstabilityError") and "unstable" in row["reason"]
-    assert (tmp_path / "motor_siso" / "controllers.json").is_file()   # the finished stage is kept
+    assert (tmp_path / "motor_siso" / "plant.json").is_file()   # the finished stage is kept
+    assert not (tmp_path / "motor_siso" / "controllers.json").exists()  # the failing stage is not recorded
