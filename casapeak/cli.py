@@ -74,7 +74,7 @@ def cmd_info(args) -> int:
     from casapeak.fmu import check_archive, load_fmu
 
     info = check_archive(args.fmu)
-    model = load_fmu(args.fmu, isolated=not args.trusted)
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
     print(model.describe())
     if args.verbose:
         print(f"\narchive: {info}")
@@ -86,7 +86,7 @@ def cmd_frd(args) -> int:
     from casapeak.fmu import load_fmu
     from casapeak.frd import paper_grid_rad_s
 
-    model = load_fmu(args.fmu, isolated=not args.trusted)
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
     inputs = args.inputs or list(STAGE_COMMANDS)
     outputs = args.outputs or list(STAGE_AXES)
     lin = model.linearise(inputs=inputs, outputs=outputs, parameters=_parse_assignments(args.param, "--param"),
@@ -170,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("fmu", help="path of the FMU")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("-v", "--verbose", action="store_true", help="also show the archive check")
+    p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
 
     p = add("frd", cmd_frd, "linearise an FMU and write its frequency response (FRD, .npz)",
             "casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png")
@@ -186,6 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--delay-s", type=float, default=0.0, help="input delay added to the response")
     p.add_argument("--plot", help="also write a Bode matrix plot (PNG)")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
+    p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
 
     p = add("init", cmd_init, "write a study configuration with the paper's defaults",
             "casapeak init my_study.toml")

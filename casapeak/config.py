@@ -207,7 +207,17 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
             and isinstance(g["f_max_hz"], NUMBER) and not g["f_min_hz"] <= peak <= g["f_max_hz"]:
         problems.append(f"design.peak_frequency_hz: {peak:g} Hz is outside the grid "
                         f"[{g['f_min_hz']:g}, {g['f_max_hz']:g}] Hz")
-    outputs = config["plant"]["outputs"]
+    outputs, inputs = config["plant"]["outputs"], config["plant"]["inputs"]
+    if isinstance(d["axes"], list) and not d["axes"]:
+        problems.append("design.axes: expected at least one axis to design, got []")
+    if isinstance(inputs, list) and isinstance(outputs, list):
+        if len(inputs) != len(outputs):
+            problems.append(f"plant.inputs ({len(inputs)}) and plant.outputs ({len(outputs)}) must pair up one "
+                            "command per measured axis (the loop is square)")
+        for key, names in (("inputs", inputs), ("outputs", outputs)):
+            dupes = sorted({n for n in names if names.count(n) > 1})
+            if dupes:
+                problems.append(f"plant.{key}: names must be unique; {dupes} appear more than once")
     if isinstance(d["axes"], list) and isinstance(outputs, list):
         for axis in d["axes"]:
             if axis not in outputs:
@@ -227,8 +237,21 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
-    config = validate(raw, source=str(path))
-    config["plant"]["fmu"] = str(resolve_fmu_path(config["plant"]["fmu"], base=path.parent))
+    problems: list[str] = []
+    try:
+        config = validate(raw, source=str(path))
+    except ConfigError as err:
+        problems = err.problems
+        config = None
+    fmu = raw.get("plant", {}).get("fmu", SCHEMA["plant"]["fmu"].default) if isinstance(raw.get("plant"), dict) \
+        else SCHEMA["plant"]["fmu"].default
+    if isinstance(fmu, str):
+        resolved = resolve_fmu_path(fmu, base=path.parent)
+        if not resolved.is_file():
+            problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}, relative to the config's folder)")
+    if problems:
+        raise ConfigError(f"{path}: {len(problems)} problem(s) in the study configuration", problems)
+    config["plant"]["fmu"] = str(resolved)
     return config
 
 

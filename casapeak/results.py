@@ -36,8 +36,19 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def run_identity(config: dict) -> dict:
+    """What a run's results depend on beyond the config text: the FMU file's content, so a plant
+    swapped at the same path is noticed."""
+    fmu = Path(str(config.get("plant", {}).get("fmu", "")))
+    return {"fmu_sha256": _sha256(fmu) if fmu.is_file() else None}
+
+
 def config_sha256(config: dict) -> str:
-    return hashlib.sha256(config_io.dumps(config).encode()).hexdigest()
+    """The run's identity: the configuration without ``[output]`` (where and how results are
+    shown does not change them) and :func:`run_identity`."""
+    content = {k: v for k, v in config.items() if k != "output"}
+    text = config_io.dumps({**config_io.default_config(), **content, "output": config_io.default_config()["output"]})
+    return hashlib.sha256((text + json.dumps(run_identity(config), sort_keys=True)).encode()).hexdigest()
 
 
 def _to_json(obj):
@@ -80,13 +91,14 @@ class RunFolder:
                                "choose a writable folder (output.folder or --out)") from err
         existing = self._read_manifest()
         if existing is not None and existing.get("config_sha256") != self.config_hash and not overwrite:
-            raise ResultsError(f"{self.path} holds results of a different configuration "
+            raise ResultsError(f"{self.path} holds results of a different configuration or FMU file "
                                f"(status {existing.get('status')!r}); use another folder or --overwrite")
         if existing is None or overwrite or existing.get("config_sha256") != self.config_hash:
             from casapeak import __version__
 
             self.manifest = {"format_version": FORMAT_VERSION, "status": "running", "config_sha256": self.config_hash,
-                             "casapeak_version": __version__, "started_unix": time.time(), "stages": {}}
+                             "identity": run_identity(config), "casapeak_version": __version__,
+                             "started_unix": time.time(), "stages": {}}
         else:
             self.manifest = existing
             self.manifest["status"] = "running"

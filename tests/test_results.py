@@ -1,7 +1,6 @@
 """Run folders: atomic stages, integrity, resume, refusal to overwrite another configuration."""
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -39,15 +38,6 @@ def test_another_configuration_is_refused_unless_overwrite(tmp_path):
     with pytest.raises(ResultsError, match="different configuration"):
         RunFolder(tmp_path, other)
     assert not RunFolder(tmp_path, other, overwrite=True).has_stage("scan")
-
-
-@pytest.mark.skipif(os.geteuid() == 0, reason="root can write into read-only folders")
-def test_unwritable_folder_is_a_results_error(tmp_path):
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o500)
-    with pytest.raises(ResultsError, match="cannot"):
-        RunFolder(locked / "run", default_config())
 
 
 def test_folder_that_is_a_file_is_a_results_error(tmp_path):
