@@ -47,7 +47,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "inputs": Field(list, list(STAGE_COMMANDS), "FMU inputs used as the 6 control commands", item_kind=str),
         "outputs": Field(list, list(STAGE_AXES), "FMU outputs measured by the loop (paper axis order)", item_kind=str),
         "parameters": Field(dict, {}, "FMU parameters to set, name = value", item_kind=NUMBER),
-        "isolated": Field(bool, False, "run the FMU in a worker process (recommended for untrusted FMUs)"),
+        "isolated": Field(bool, True, "run FMU work (linearise, scan, identify) in a worker process, so a crashing "
+                                      "or hanging FMU cannot take the run down; false only for trusted FMUs"),
         "timeout_s": Field(NUMBER, 300.0, "time limit of one FMU call in the worker", minimum=0, exclusive_minimum=True),
     },
     "operating_point": {

@@ -104,6 +104,27 @@ class Study:
         return summary
 
 
+def _call(context, function, args, kwargs):
+    """Adapter for :meth:`FMUModel.run`: call ``function`` where the FMU lives (context unused)."""
+    return function(*args, **kwargs)
+
+
+def fmu_work(study: Study, function, *args, **kwargs):
+    """Run FMU work (a scan, an identification) in a worker process when ``plant.isolated``.
+
+    A segfault, abort, hang or runaway allocation in the FMU then ends the worker and raises
+    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. Progress bars
+    are not shown from a worker (its output goes to a log).
+    """
+    if not study.config["plant"]["isolated"]:
+        return function(*args, **kwargs)
+    from casapeak.fmu import load_fmu
+
+    kwargs["progress"] = False
+    with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
+        return model.run(_call, function, args, kwargs)
+
+
 # --- stages -------------------------------------------------------------------------------------
 def stage_plant(study: Study) -> tuple[dict, dict]:
     """Load the FMU, linearise it at the operating point, evaluate its FRD (with the loop delay)."""
@@ -192,8 +213,9 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
     v = sc["velocity_m_s"]
     length = v * sc["constant_velocity_s"]
     setpoint = ScanSetpoint(velocity_m_s=v, scan_length_m=length, start_m=-length / 2, axis="x")
-    res = run_scan(study.fmu_path, study.controllers(), setpoint, seed=sc["seed"], parameters=study.parameters,
-                   progress=study.progress, sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+    res = fmu_work(study, run_scan, study.fmu_path, study.controllers(), setpoint, seed=sc["seed"],
+                   parameters=study.parameters, progress=study.progress,
+                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
     window = tuple(float(x) for x in res.constant_velocity_window)
     summary = {"setpoint": {"velocity_m_s": v, "scan_length_m": length, "axis": "x"}, "seed": sc["seed"],
                "constant_velocity_window_s": window, "peak_to_peak": res.peak_to_peak(),
@@ -213,9 +235,9 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
             raise ConfigError("design.frd_source = 'identified' needs identification.enabled = true")
         return {"enabled": False}, {}
     idc = study.config["identification"]
-    res = identify_frd(study.fmu_path, study.controllers(), periods=idc["periods"], seed=idc["seed"],
-                       parameters=study.parameters, progress=study.progress, band_hz=(1.0, 500.0),
-                       sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+    res = fmu_work(study, identify_frd, study.fmu_path, study.controllers(), periods=idc["periods"], seed=idc["seed"],
+                   parameters=study.parameters, progress=study.progress, band_hz=(1.0, 500.0),
+                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
     measured = res.frd  # includes the ZOH and the computation delay, like the linearised P with LOOP_DELAY_S
     inside = (study.omega >= measured.omega[0]) & (study.omega <= measured.omega[-1])
     if inside.sum() < 2:
