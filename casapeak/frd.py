@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from casapeak._atomic import atomic_save_npz
+from casapeak._json import to_jsonable
 from casapeak.exceptions import DataError, DimensionError, GridError
 
 #: Format version written by :meth:`FRD.save`; bump when the file layout changes.
@@ -310,7 +311,7 @@ class FRD:
     def save(self, path) -> Path:
         """Save as ``.npz`` (omega, real, imag, names, JSON metadata), atomically."""
         try:
-            meta = json.dumps(self.metadata, sort_keys=True, default=_json_default)
+            meta = json.dumps(self.metadata, sort_keys=True, default=to_jsonable)
         except (TypeError, ValueError) as err:
             raise DataError(f"FRD metadata must be JSON-serialisable to save: {err}") from err
         return atomic_save_npz(path, format_version=np.array(FRD_FILE_VERSION), omega_rad_s=self.omega,
@@ -340,14 +341,6 @@ class FRD:
         return (f"FRD({self.shape[0]}x{self.shape[1]}, {self.n_freq} points "
                 f"{self.freq_hz[0]:.4g}..{self.freq_hz[-1]:.4g} Hz, inputs={list(self.inputs)}, "
                 f"outputs={list(self.outputs)})")
-
-
-def _json_default(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
 
 
 def _delay(tau, n, w, what) -> np.ndarray:

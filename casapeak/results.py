@@ -26,6 +26,7 @@ import numpy as np
 
 from casapeak import config as config_io
 from casapeak._atomic import atomic_save_npz, atomic_write_text
+from casapeak._json import to_jsonable
 from casapeak.exceptions import ResultsError
 
 MANIFEST = "manifest.json"
@@ -51,20 +52,8 @@ def config_sha256(config: dict) -> str:
     return hashlib.sha256((text + json.dumps(run_identity(config), sort_keys=True)).encode()).hexdigest()
 
 
-def _to_json(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, complex):
-        return {"real": obj.real, "imag": obj.imag}
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
-
-
 def dumps_json(data: Any) -> str:
-    return json.dumps(data, indent=2, sort_keys=True, default=_to_json, allow_nan=True)
+    return json.dumps(data, indent=2, sort_keys=True, default=to_jsonable, allow_nan=True)
 
 
 class RunFolder:

@@ -49,6 +49,8 @@ import numpy as np
 import scipy.linalg
 
 from casapeak._atomic import atomic_save_npz, atomic_write_text
+from casapeak._json import to_jsonable
+from casapeak.controllers._lti import series  # the series algebra is the same in discrete time
 from casapeak.exceptions import (
     DataError,
     DimensionError,
@@ -80,18 +82,6 @@ _FMI_OK_OR_WARNING = 1
 # ---------------------------------------------------------------------------------------------
 # discrete controllers
 # ---------------------------------------------------------------------------------------------
-def _series(first, second):
-    """Discrete series connection: ``first`` then ``second`` (SISO or matching sizes)."""
-    A1, B1, C1, D1 = first
-    A2, B2, C2, D2 = second
-    n1, n2 = A1.shape[0], A2.shape[0]
-    A = np.block([[A1, np.zeros((n1, n2))], [B2 @ C1, A2]])
-    B = np.vstack([B1, B2 @ D1])
-    C = np.hstack([D2 @ C1, C2])
-    D = D2 @ D1
-    return A, B, C, D
-
-
 def _as_abcd(obj, what: str):
     if hasattr(obj, "abcd"):
         obj = obj.abcd
@@ -174,7 +164,7 @@ def discretise_controllers(controllers, axes: Sequence[str], sample_rate_hz: flo
             except (SpecificationError, ValueError) as err:
                 raise ExperimentError(f"sample_rate_hz = {fs:g} Hz does not suit peak filter {i} of axis {a!r}: "
                                       f"{err}") from err
-            sys_d = _series(sys_d, _as_abcd(fd, f"peak filter {i} of axis {a!r}"))
+            sys_d = series(sys_d, _as_abcd(fd, f"peak filter {i} of axis {a!r}"))
         blocks.append(sys_d)
     A = scipy.linalg.block_diag(*[b[0] for b in blocks]) if blocks else np.zeros((0, 0))
     n = A.shape[0]
@@ -994,7 +984,7 @@ class ScanResult:
             path = path.with_suffix(".npz")
         meta = dict(self.metadata, axes=list(self.axes), constant_velocity_window_s=list(self.constant_velocity_window))
         try:
-            text = json.dumps(meta, sort_keys=True, indent=1, default=_json_default)
+            text = json.dumps(meta, sort_keys=True, indent=1, default=to_jsonable)
         except (TypeError, ValueError) as err:
             raise ResultsError(f"scan metadata is not JSON-serialisable: {err}") from err
         atomic_save_npz(path, t_s=self.t_s, reference=self.reference, position=self.position,
@@ -1013,16 +1003,6 @@ class ScanResult:
             return cls(t_s=z["t_s"], axes=tuple(meta["axes"]), reference=z["reference"], position=z["position"],
                        measured=z["measured"], error=z["error"], command_force=z["command_force"],
                        constant_velocity_window=tuple(meta["constant_velocity_window_s"]), metadata=meta)
-
-
-def _json_default(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
 
 
 def _mass_feedforward(plant: _FMUPlant, axis: str, feedforward_mass_kg):
