@@ -10,6 +10,7 @@ known point, exact feasibility on the full grid):
 - the whole design: dense scan + both solvers + cross-check (``design_axis``).
 
 Run from the repository root: ``python benchmarks/bench_design.py [--repeat 5]``.
+``--harmonics 2`` designs two filters (f0 and 2 f0, both fixed) instead of the paper's one.
 Plant: ``fmus/stage_model.linear_model()`` (the FMU's source) with ``default_stage_controllers()``;
 disturbance: a smooth floor plus a line at 6.67 Hz; ``--scan`` takes it from a constant-velocity
 scan of ``fmus/stage6dof.fmu`` instead (eq. 15), ``--disturbance file.npz`` from a file holding
@@ -30,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from casapeak.controllers import default_stage_controllers  # noqa: E402
-from casapeak.design import CCCPSolver, DesignProblem, NLPSolver, PeakFilterSpec, design_axis  # noqa: E402
+from casapeak.design import CCCPSolver, DesignProblem, NLPSolver, design_axis, harmonic_filters  # noqa: E402
 from casapeak.frd import FRD, paper_grid_rad_s  # noqa: E402
 from casapeak.loop import LOOP_DELAY_S  # noqa: E402
 
@@ -85,7 +86,7 @@ class NaiveCCCP(CCCPSolver):
         return rec
 
 
-def stage_problem(disturbance=None, scan=False) -> DesignProblem:
+def stage_problem(disturbance=None, scan=False, harmonics=1) -> DesignProblem:
     from fmus.stage_model import linear_model
 
     w = paper_grid_rad_s()
@@ -111,7 +112,7 @@ def stage_problem(disturbance=None, scan=False) -> DesignProblem:
         print(f"scan: window {res.constant_velocity_window} s, bins {sp.freq_hz[1]:.3g} Hz apart, "
               f"peak of e_x at {f0:.4g} Hz")
         stage_problem.scan_result = res
-    return DesignProblem(P, C, np.vstack([d] * 6), {"x": PeakFilterSpec(f0)})
+    return DesignProblem(P, C, np.vstack([d] * 6), {"x": harmonic_filters(f0, harmonics)})
 
 
 def timed(fn, repeat):
@@ -128,8 +129,9 @@ def main(argv=None):
     ap_.add_argument("--repeat", type=int, default=5)
     ap_.add_argument("--disturbance", default=None)
     ap_.add_argument("--scan", action="store_true", help="|d| from a scan of fmus/stage6dof.fmu (casapeak.scan)")
+    ap_.add_argument("--harmonics", type=int, default=1, help="filters at k f0, k = 1..N (default 1: the paper)")
     args = ap_.parse_args(argv)
-    prob = stage_problem(args.disturbance, args.scan)
+    prob = stage_problem(args.disturbance, args.scan, args.harmonics)
     ap = prob.axis("x")
     t0 = time.perf_counter()
     nlp, cccp = NLPSolver(ap), CCCPSolver(ap)

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from casapeak.design import DesignProblem, PeakFilterSpec, design, design_axis, load_design, recheck, save_design
+from casapeak.design import (CCCPSolver, DesignProblem, PeakFilterSpec, design, design_axis, load_design, recheck,
+                             save_design)
 from casapeak.design.crosscheck import TIE_BREAKS, _batch_eval
 from casapeak.exceptions import ResultsError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
@@ -179,8 +180,14 @@ def test_ipopt_local_optimum_is_detected_and_restarted():
     w = paper_grid_rad_s()
     f = w / 2 / np.pi
     d = 1e-6 / np.sqrt(1 + (f / 20) ** 2) + 3e-5 * np.maximum(0, 1 - abs(f - 6.67) / 0.3)
+    # (the trap depends on IPOPT's path: with the answer projected onto the bounds after every
+    # round, honor_original_bounds = yes, the default here, this start reaches the optimum; the
+    # option 'no' keeps the path that stalls, which is what this test needs)
+    from casapeak.design import NLPSolver
+
     ap = analytic_axis(d=d, filters=[PeakFilterSpec(6.67, rho_init=0.1)])
-    res = design_axis(ap, solvers=("ipopt",))
+    ns = NLPSolver(ap, ipopt_options={"ipopt.honor_original_bounds": "no"})
+    res = design_axis(ap, solvers=("ipopt",), nlp_solver=ns)
     assert res.nlp_paper_start is not None and res.nlp_paper_start.alpha < 0.5 * res.scan.alpha.max()
     assert res.nlp.alpha >= res.scan.alpha.max() * (1 - 1e-9)
     assert any("IPOPT from the paper's start stopped at a local optimum" in n for n in res.notes)
@@ -217,3 +224,154 @@ def test_problem_from_scan_records():
     with pytest.raises(DimensionError, match="another grid"):
         DesignProblem(FRD(w2, R[:, :, ::2], ["F_x", "F_y"], ["x", "y"]), FRD.diagonal(w2, [c2, c2]),
                       rec.disturbance, {"x": PeakFilterSpec(6.67)})
+
+
+# --- the real scan of the shipped stage FMU (the integration cases) -----------------------------------
+@pytest.fixture(scope="module")
+def real_scan(tmp_path_factory):
+    """Plant, controllers and the x-axis error spectrum of the constant-velocity scan of
+    fmus/stage6dof.fmu, made by the pipeline with the paper's settings (identification off)."""
+    from casapeak.config import default_config, validate
+    from casapeak.pipeline import Study, run_study
+    from casapeak.results import RunFolder
+    from casapeak.spectrum import error_spectrum, peak_frequency_hz
+
+    cfg = default_config()
+    cfg["identification"]["enabled"] = False
+    cfg["output"].update(folder=str(tmp_path_factory.mktemp("real_scan") / "run"), progress=False)
+    cfg = validate(cfg, source="test real scan")
+    run_study(cfg, overwrite=True, report=False, stages=("plant", "controllers", "scan", "identification", "spectrum"),
+              log=lambda s: None)
+    study = Study(cfg, RunFolder(cfg["output"]["folder"], cfg), progress=False, log=lambda s: None)
+    scan_summary, scan_arrays = study.run.load_stage("scan")
+    window = tuple(scan_summary["constant_velocity_window_s"])
+    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes)
+    return {"abcd": study.plant_abcd(), "controllers": study.controllers(), "e_spec": e_spec, "window": window,
+            "t_s": scan_arrays["t_s"], "error": scan_arrays["error"],
+            "f0_hz": float(peak_frequency_hz(e_spec, "x", band=(1.0, 100.0)))}
+
+
+def _real_axis(real_scan, n_grid=1000, filters=None, settings=None):
+    from casapeak.design.problem import DesignSettings
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.spectrum import disturbance_spectrum
+
+    a = real_scan["abcd"]
+    w = paper_grid_rad_s(n_grid)
+    P = FRD.from_state_space(a["A"], a["B"], a["C"], a["D"], w, inputs=a["inputs"], outputs=a["outputs"],
+                             input_delay_s=LOOP_DELAY_S)
+    C = real_scan["controllers"].frd(w)
+    d = disturbance_spectrum(real_scan["e_spec"], (P @ C).sensitivity())
+    filters = filters or [PeakFilterSpec(real_scan["f0_hz"])]
+    return DesignProblem(P, C, d.abs, {"x": filters}, settings or DesignSettings()).axis("x")
+
+
+@pytest.fixture(scope="module")
+def real_single(real_scan):
+    ap = _real_axis(real_scan)
+    return ap, design_axis(ap)
+
+
+def test_real_scan_paper_settings_optimum_on_the_rho_bound(real_single):
+    # lead's integration run (casapeak design studies/paper.toml): both solvers alpha = 8.31e5 at
+    # rho = 1 (the upper bound), sensitivity binding at 13.3 Hz (the cogging's 2nd harmonic)
+    from casapeak.controllers import PeakFilter
+
+    ap, res = real_single
+    assert res.agreement["within_tolerance"] and res.agreement["global_check_passed"]
+    for sol in (res.nlp, res.cccp):
+        assert sol.alpha == pytest.approx(8.31e5, rel=0.01)
+        assert sol.params[0]["rho"] <= 1.0 and sol.params[0]["rho"] == pytest.approx(1.0, rel=1e-6)
+        assert sol.check.worst("sensitivity").worst_freq_hz == pytest.approx(13.3, abs=0.1)
+        PeakFilter(**{k: sol.params[0][k] for k in ("freq_hz", "rho", "eta")})   # accepted (0 <= eta < rho <= 1)
+    assert any("upper bound rho_max" in n for n in res.notes)
+
+
+def test_real_scan_2000_points_cccp_stall_is_restarted_and_reported(real_scan):
+    # 2000-point grid: the CCCP from the paper's start stalls on the plateau rho < 1e-3 (alpha
+    # ~1.67e5) while the optimum is ~8.15e5 at rho = 1 (lead's run); design_axis restarts it
+    # and says so in the notes AND the agreement
+    ap = _real_axis(real_scan, n_grid=2000)
+    direct = CCCPSolver(ap).solve()
+    assert direct.params[0]["rho"] < 1e-3 and direct.alpha < 0.3e6         # the stall (the study sees it)
+    res = design_axis(ap)
+    assert res.cccp_paper_start is not None and res.cccp_paper_start.alpha == pytest.approx(direct.alpha, rel=1e-9)
+    assert res.agreement["restarted"] == ["cccp"]
+    r = res.agreement["restarts"][0]
+    assert r["alpha_paper_start"] == pytest.approx(direct.alpha, rel=1e-9) and r["rho_paper_start"] < 1e-3
+    assert "CCCP from the paper's start stalled" in res.agreement["explanation"]
+    assert any("CCCP from the paper's start stopped at a local optimum" in n for n in res.notes)
+    assert res.cccp.alpha == pytest.approx(8.15e5, rel=0.01) and res.agreement["within_tolerance"]
+    assert res.nlp.alpha == pytest.approx(res.cccp.alpha, rel=ap.settings.alpha_rtol)
+
+
+def test_restart_is_reported_in_the_agreement_of_an_analytic_stall():
+    # the triangular line of test_cccp_local_optimum_... : the agreement names the restart
+    w = paper_grid_rad_s()
+    f = w / 2 / np.pi
+    d = 1e-6 / np.sqrt(1 + (f / 20) ** 2) + 3e-5 * np.maximum(0, 1 - abs(f - 6.67) / 0.3)
+    res = design_axis(analytic_axis(d=d))
+    assert res.agreement["restarted"] == ["cccp"]
+    assert res.agreement["restarts"][0]["alpha_restart"] == pytest.approx(res.cccp.alpha_certified)
+    assert res.agreement["explanation"].startswith("CCCP from the paper's start stalled at alpha")
+    quiet = design_axis(analytic_axis())                 # no stall: nothing restarted
+    assert quiet.agreement["restarted"] == [] and quiet.cccp_paper_start is None
+
+
+def test_two_harmonic_filters_on_the_real_scan(real_scan, real_single):
+    # filters at f0 and 2 f0 (both fixed). Known answers: the single-filter optimum embeds in the
+    # two-filter problem (second filter at rho = rho_min, eta = 0: F ~ 1 except within ~1e-6 of
+    # 2 f0, where a grid row sits), so alpha_2 >= alpha_1 up to that row (1e-3); both solvers agree;
+    # eq. (30) p2p on x improves on the single filter; the near-optimal range is finite and
+    # contains the chosen point.
+    from casapeak.design import harmonic_filters
+    from casapeak.evaluate import evaluate_design, peak_filters_from_params
+
+    ap1, res1 = real_single
+    f0 = real_scan["f0_hz"]
+    ap = _real_axis(real_scan, filters=harmonic_filters(f0, 2, f_max_hz=500.0))
+    assert ap.is_multilinear and [s.freq_hz for s in ap.filters] == [f0, 2 * f0]
+    q_embed = ap.q_from_params(res1.chosen["params"] + [{"rho": 1e-6, "eta": 0.0, "freq_hz": 2 * f0}])
+    assert ap.alpha_star(q_embed)[0] >= res1.chosen["alpha"] * (1 - 1e-3)
+    res = design_axis(ap)
+    assert res.nlp.success and res.cccp.success and res.agreement["within_tolerance"]
+    assert res.chosen["alpha"] > 2.0 * res1.chosen["alpha"]          # lead's scan: 3.2e6 against 8.3e5
+    for (r0, r1), p in zip(res.near_optimal.rho_range, res.chosen["params"]):
+        assert np.isfinite(r0) and r0 <= p["rho"] <= r1
+    assert res.local_scan is not None and res.local_scan.alpha.max() <= res.chosen["alpha"] * (1 + 1e-9)
+    ev1 = evaluate_design(real_scan["t_s"], real_scan["error"], real_scan["window"], real_scan["abcd"],
+                          real_scan["controllers"], peak_filters_from_params({"x": res1.chosen["params"]}))
+    ev2 = evaluate_design(real_scan["t_s"], real_scan["error"], real_scan["window"], real_scan["abcd"],
+                          real_scan["controllers"], peak_filters_from_params({"x": res.chosen["params"]}))
+    assert ev2.closed_loop_stable
+    assert ev2.steady_state.p2p_with["x"] < 0.5 * ev1.steady_state.p2p_with["x"]
+    assert ev2.steady_state.p2p_without["x"] == ev1.steady_state.p2p_without["x"]
+
+
+def test_recipe_offers_harmonics_of_the_peak_frequency():
+    from casapeak.design import harmonic_filters, problem_from_scan
+
+    w = paper_grid_rad_s()
+    p, c = analytic_loop(w)
+    P = FRD.from_siso(w, p, input="F_x", output="x")
+    t = np.arange(int(3.5 * 2000)) / 2000.0
+    e = 1e-8 * np.random.default_rng(2).standard_normal((1, t.size))
+    e[0] += 1e-6 * np.sin(2 * np.pi * (20 / 3) * t) + 3e-7 * np.sin(2 * np.pi * (40 / 3) * t)
+    C = FRD.from_siso(w, c, input="x", output="F_x")
+    default = problem_from_scan(P, C, t, e, (0.5, 3.5 - 1 / 2000))
+    assert len(default.problem.filters["x"]) == 1                      # the paper's single filter
+    rec = problem_from_scan(P, C, t, e, (0.5, 3.5 - 1 / 2000), harmonics=2, filter_kwargs={"rho_min": 1e-5})
+    f0 = rec.peak_frequency_hz["x"]
+    assert f0 == pytest.approx(20 / 3, abs=0.01)
+    assert [s.freq_hz for s in rec.problem.filters["x"]] == [f0, 2 * f0]
+    assert all(s.rho_min == 1e-5 and not s.free_freq for s in rec.problem.filters["x"])
+    assert rec.problem.metadata["harmonics"] == 2
+    assert [s.freq_hz for s in harmonic_filters(6.665, 3)] == [6.665, 13.33, 6.665 * 3]
+    with pytest.raises(SpecificationError, match="integer >= 1"):
+        harmonic_filters(6.665, 0)
+    with pytest.raises(SpecificationError, match="integer >= 1"):
+        harmonic_filters(6.665, 2.0)
+    with pytest.raises(SpecificationError, match="above the design grid's end 500 Hz; use at most 75"):
+        harmonic_filters(6.665, 80, f_max_hz=500.0)
+    with pytest.raises(SpecificationError, match="positive number of Hz"):
+        harmonic_filters(float("nan"), 2)

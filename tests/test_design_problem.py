@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from casapeak.design.problem import KINDS, AxisProblem, DesignProblem, DesignSettings, PeakFilterSpec, Variant
-from casapeak.exceptions import DataError, DimensionError, SpecificationError
+from casapeak.exceptions import DataError, DimensionError, SolverError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.margins import circle
 
@@ -216,3 +216,56 @@ def test_problem_level_bad_input():
 _AP_FREE = analytic_axis(filters=[PeakFilterSpec(6.67, free_freq=True, freq_bounds_hz=(5.0, 9.0))],
                          lam=np.where((paper_grid_rad_s() / 2 / np.pi > 25) & (paper_grid_rad_s() / 2 / np.pi < 100),
                                       0.05, 0.0))
+
+
+@pytest.mark.parametrize("freqs", [(6.67, 13.34), (6.67, 13.34, 20.01)])
+def test_multilinear_evaluation_of_several_fixed_filters_equals_the_paper_definitions(freqs):
+    # Several filters with fixed w0: U, V are evaluated from multilinear coefficients taken at the
+    # corners {0,1}^nf of the symbolic row. Reference: numpy_ratios (eqs. 20-22 multiplied through
+    # by Fd, written from the paper's definitions) and the casadi map of the row itself.
+    ap = analytic_axis(filters=[PeakFilterSpec(f) for f in freqs])
+    assert ap.is_multilinear and not ap.is_affine
+    rng = np.random.default_rng(3)
+    Q = np.array([ap.q_from_params([{"rho": 10 ** rng.uniform(-6, 0), "eta": rng.uniform(0, 1e-9)} for _ in freqs])
+                  for _ in range(6)])
+    U_b, V_b = ap.batch_uv(Q)
+    aU2, aV2 = ap.batch_abs2_uv(Q)
+    alpha_b, stab_b = ap.batch_eval(Q)
+    for i, q in enumerate(Q):
+        U, V = ap.uv(q)
+        ure, uim, vre, vim = (np.asarray(x).ravel() for x in ap._map_uv(q, ap._data_dm))
+        np.testing.assert_allclose(U, ure + 1j * uim, rtol=1e-10, atol=1e-13 * np.abs(ure + 1j * uim).max())
+        np.testing.assert_allclose(V, vre + 1j * vim, rtol=1e-10, atol=1e-13 * np.abs(vre + 1j * vim).max())
+        np.testing.assert_allclose(U_b[:, i], U, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(aU2[:, i], np.abs(U) ** 2, rtol=1e-11, atol=1e-28)
+        np.testing.assert_allclose(aV2[:, i], np.abs(V) ** 2, rtol=1e-11)
+        ref = numpy_ratios(ap, ap.params_from_q(q), 1.0)
+        np.testing.assert_allclose(ap.ratios(q, 1.0)[ap.row_kind == 0], ref["circle"][0], rtol=1e-9)
+        np.testing.assert_allclose(ap.ratios(q, 1.0)[ap.row_kind == 2], ref["sensitivity"][0], rtol=1e-9)
+        a, ok = ap.alpha_star(q)
+        assert alpha_b[i] == pytest.approx(a if ok else 0.0, rel=1e-10)
+        assert stab_b[i] == pytest.approx(1 - ref["circle"][0].max(), rel=1e-9, abs=1e-12)
+
+
+def test_affine_batch_squares_equal_single_points():
+    # the real-arithmetic batch path of one filter (einsum over the varying coordinates) against
+    # the complex single-point evaluation and the casadi map of the row
+    ap = analytic_axis()
+    Q = np.array([ap.q_from_params([{"rho": r, "eta": e}]) for r in (1e-6, 1e-3, 0.2, 1.0) for e in (0.0, 1e-9)])
+    aU2, aV2 = ap.batch_abs2_uv(Q)
+    alpha, stab = ap.batch_eval(Q)
+    for i, q in enumerate(Q):
+        ure, uim, vre, vim = (np.asarray(x).ravel() for x in ap._map_uv(q, ap._data_dm))
+        np.testing.assert_allclose(aU2[:, i], ure ** 2 + uim ** 2, rtol=1e-9, atol=1e-30)
+        np.testing.assert_allclose(aV2[:, i], vre ** 2 + vim ** 2, rtol=1e-9)
+        a, ok = ap.alpha_star(q)
+        assert alpha[i] == pytest.approx(a if ok else 0.0, rel=1e-10)
+
+
+def test_require_within_bounds_names_the_coordinate():
+    ap = analytic_axis()
+    q = ap.q_from_params([{"rho": 1.0, "eta": 0.0}])
+    ap.require_within_bounds(q, "test")          # rho = rho_max exactly is inside
+    q[0] = 1.00000001                           # what IPOPT's bound relaxation produced once
+    with pytest.raises(SolverError, match=r"rho0 = 1\.00000001 not in \[1e-06, 1\.0\]"):
+        ap.require_within_bounds(q, "test")

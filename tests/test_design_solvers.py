@@ -181,3 +181,88 @@ def test_conic_solver_failure_is_an_error_not_a_number():
     ap = analytic_axis()
     with pytest.raises(SolverError, match="conic solve failed|conic solver failed"):
         CCCPSolver(ap, solver="NO_SUCH_SOLVER").solve()
+
+
+# --- integration fixes: certifiable IPOPT answers, bounds ------------------------------------------
+def _stage_axis(settings):
+    # the stage FMU's model source (fmus/stage_model.py) with the default controllers and a smooth
+    # disturbance with a line at 6.67 Hz (the benchmark's problem)
+    from casapeak.controllers import default_stage_controllers
+    from casapeak.design.problem import DesignProblem
+    from casapeak.frd import FRD
+    from casapeak.loop import LOOP_DELAY_S
+    from fmus.stage_model import linear_model
+    from test_design_problem import smooth_disturbance
+
+    w = paper_grid_rad_s()
+    lm = linear_model()
+    P = FRD.from_state_space(lm["A"], lm["B"][:, :6], lm["C"], lm["D"][:, :6], w, inputs=lm["inputs"][:6],
+                             outputs=lm["outputs"], input_delay_s=LOOP_DELAY_S)
+    C = default_stage_controllers().frd(w)
+    return DesignProblem(P, C, np.vstack([smooth_disturbance(w)] * 6), {"x": PeakFilterSpec(6.67)},
+                         settings).axis("x")
+
+
+@pytest.fixture(scope="module")
+def strict_margin_axis():
+    # 7 dB / 35 deg: the circle (20) is active at the optimum (about 102 Hz). IPOPT relaxes the
+    # constraint bound by 1e-8, so without the tightening its point broke the exact circle by
+    # ~5e-9: certified alpha 0 from every start and a SolverError (seen in studies/nlp_vs_cccp).
+    return _stage_axis(DesignSettings(gm_db=7.0, pm_deg=35.0))
+
+
+def test_ipopt_answer_with_the_circle_active_is_certified(strict_margin_axis):
+    from casapeak.design import scan
+
+    ap = strict_margin_axis
+    sol = NLPSolver(ap).solve()
+    assert sol.success and sol.status == "Solve_Succeeded" and sol.check.feasible
+    circle = sol.check.worst("circle")
+    assert 0.0 <= circle.worst_margin < 1e-5                  # active, on the feasible side
+    assert sol.alpha == sol.alpha_certified
+    # independent global check: a dense exact scan (2000 rho x both eta ends) finds no better point,
+    # and the tightening (1e-7 relative) costs less than 1e-4 of alpha against that scan's best
+    sc = scan(ap, n_rho=2000)
+    assert sol.alpha >= sc.alpha.max() * (1 - 1e-4)
+    assert sol.stats["stability_margin"] == 1e-7 and sol.stats["backoff"] is None
+
+
+def test_back_off_moves_a_rounding_violation_to_the_feasible_side(strict_margin_axis):
+    ap = strict_margin_axis
+    ns = NLPSolver(ap, stability_margin=0.0)                  # IPOPT on the exact rows
+    good = NLPSolver(ap).solve()
+    q_start = ap.q_start()
+    # a point just beyond the active circle row (away from the start): what IPOPT's rounding gives
+    q_bad = np.clip(good.q + 1e-4 * (good.q - q_start), *ap.q_bounds())
+    assert not ap.alpha_star(q_bad)[1]                        # precondition: (20) broken
+    q_new, rec = ns.back_off(q_bad, q_start, good.alpha)
+    a_new, ok = ap.alpha_star(q_new)
+    assert ok and ap.check(q_new, a_new).feasible
+    assert rec["t"] <= 1e-3 and abs(rec["alpha_lost_rel"]) < 1e-3     # (alpha passed: the tightened optimum)
+    assert rec["alpha_certified"] == a_new
+    # the solve on the exact rows ends certifiable too (margin 0: by the back-off if IPOPT's point
+    # broke a row), and within 1e-4 of the tightened answer
+    sol = ns.solve()
+    assert sol.check.feasible and sol.alpha == pytest.approx(good.alpha, rel=1e-4)
+    if sol.stats["backoff"] is not None:
+        assert any("feasible side" in n for n in sol.notes)
+
+
+def test_every_returned_parameter_lies_within_its_bounds():
+    # rho_max = 0.01 below the optimum's rho (~0.05 for this axis) so that the bound binds; IPOPT
+    # with a large bound relaxation and no projection returns rho > rho_max internally. Every
+    # returned parameter must still satisfy (23), and PeakFilter (0 <= eta < rho <= 1) accept it.
+    from casapeak.controllers import PeakFilter
+    from casapeak.design import design_axis
+
+    ap = analytic_axis(filters=[PeakFilterSpec(6.67, rho_max=0.01)])
+    ns = NLPSolver(ap, ipopt_options={"ipopt.bound_relax_factor": 1e-3, "ipopt.honor_original_bounds": "no"})
+    res = design_axis(ap, nlp_solver=ns)
+    lo, hi = ap.q_bounds()
+    for q, params in ((res.nlp.q, res.nlp.params), (res.cccp.q, res.cccp.params),
+                      (np.asarray(res.chosen["q"]), res.chosen["params"])):
+        assert np.all(q >= lo) and np.all(q <= hi)
+        assert params[0]["rho"] <= 0.01 and 0.0 <= params[0]["eta"] <= 1e-9
+        PeakFilter(params[0]["freq_hz"], params[0]["rho"], params[0]["eta"])
+    assert res.nlp.params[0]["rho"] == pytest.approx(0.01, rel=1e-9)     # the bound binds
+    assert res.nlp.check.feasible and res.cccp.check.feasible

@@ -12,18 +12,18 @@
 """
 
 from casapeak.design.cccp import CCCPSolver, solve_cccp
-from casapeak.design.crosscheck import TIE_BREAKS, AxisDesign, design_axis, near_optimal, scan
+from casapeak.design.crosscheck import TIE_BREAKS, AxisDesign, design_axis, local_scan, near_optimal, scan
 from casapeak.design.export import load_design, recheck, save_design
 from casapeak.design.nlp import NLPSolver, solve_nlp
 from casapeak.design.problem import (AxisProblem, ConstraintCheck, DesignProblem, DesignSettings, PeakFilterSpec,
                                      Variant)
-from casapeak.design.recipe import Recipe, problem_from_scan
+from casapeak.design.recipe import Recipe, harmonic_filters, problem_from_scan
 from casapeak.design.solution import DesignSolution
 
 __all__ = ["AxisDesign", "AxisProblem", "CCCPSolver", "ConstraintCheck", "DesignProblem", "DesignSettings",
            "DesignSolution", "NLPSolver", "PeakFilterSpec", "TIE_BREAKS", "Variant", "design_axis", "load_design",
            "near_optimal", "recheck", "save_design", "scan", "solve_cccp", "solve_nlp", "design", "Recipe",
-           "problem_from_scan"]
+           "harmonic_filters", "problem_from_scan", "local_scan"]
 
 
 def design(problem: DesignProblem, tie_break: str = "max_alpha", **kwargs) -> dict[str, AxisDesign]:

@@ -62,23 +62,31 @@ INNER_TOL = 1e-7
 
 
 class _Group:
-    """Parameters of one group of SOC rows: ``||A0 + A1 x|| <= b0 + B1 x (+ t)``."""
+    """Parameters of one group of SOC rows: ``||A0 + A1 x|| <= b0 + B1 x (+ t)``.
+
+    All the numbers of a group are ONE real Parameter ``(m, 9)`` with columns ``Re a0, Im a0,
+    b0, Re A1 (2), Im A1 (2), B1 (2)``: cvxpy validates every Parameter assignment (about
+    0.15 ms each), so one assignment per group and step instead of six. Slices of a Parameter
+    are parameter-affine, so the problem stays DPP (checked in CCCPSolver).
+    """
 
     def __init__(self, m: int, name: str):
         self.m = m
-        self.a0r, self.a0i, self.b0 = (cp.Parameter(m, name=f"{name}_{k}") for k in ("a0r", "a0i", "b0"))
-        self.a1r, self.a1i, self.b1 = (cp.Parameter((m, 2), name=f"{name}_{k}") for k in ("a1r", "a1i", "b1"))
+        self.data = cp.Parameter((m, 9), name=f"{name}_data")
+        self._buf = np.zeros((m, 9))
 
     def constraint(self, x, slack=None):
-        rhs = self.b0 + self.b1 @ x
+        D = self.data
+        rhs = D[:, 2] + D[:, 7:9] @ x
         if slack is not None:
             rhs = rhs + slack
-        return cp.SOC(rhs, cp.vstack([self.a0r + self.a1r @ x, self.a0i + self.a1i @ x]), axis=0)
+        return cp.SOC(rhs, cp.vstack([D[:, 0] + D[:, 3:5] @ x, D[:, 1] + D[:, 5:7] @ x]), axis=0)
 
     def set(self, a0, a1, b0, b1):
-        self.a0r.value, self.a0i.value = a0.real, a0.imag
-        self.a1r.value, self.a1i.value = a1.real, a1.imag
-        self.b0.value, self.b1.value = b0, b1
+        buf = self._buf
+        buf[:, 0], buf[:, 1], buf[:, 2] = a0.real, a0.imag, b0
+        buf[:, 3:5], buf[:, 5:7], buf[:, 7:9] = a1.real, a1.imag, b1
+        self.data.value = buf
 
 
 class CCCPSolver:
@@ -112,6 +120,7 @@ class CCCPSolver:
             raise SolverError("internal: the CCCP problem is not DPP; it would be re-compiled every solve")
         self.n_solves = 0
         self.solve_time_s = 0.0
+        self._bounds_block = None
 
     # --- one linearised step -------------------------------------------------------------------
     def _jac(self, q, rows):
@@ -136,8 +145,12 @@ class CCCPSolver:
     def _pick(order_rows, ratio, m, force):
         """``m`` rows: the forced ones, then by decreasing ratio (padding repeats the most critical)."""
         ranked = order_rows[np.argsort(-ratio[order_rows], kind="stable")]
-        chosen = list(dict.fromkeys([int(i) for i in force] + [int(i) for i in ranked]))[:m]
-        return np.array(chosen, dtype=int)
+        force = np.asarray(force, dtype=int)
+        if force.size:
+            _, first = np.unique(force, return_index=True)
+            force = force[np.sort(first)]                          # unique, in the order given
+            ranked = ranked[~np.isin(ranked, force)]
+        return np.concatenate([force, ranked[:max(m - force.size, 0)]])[:m].astype(int)
 
     def step(self, q_prev: np.ndarray, block: int, alpha: float, nref: np.ndarray, max_rounds: int = 4) -> dict:
         """One CCCP step on filter ``block`` from ``q_prev`` (exactly feasible for (20)-(21)).
@@ -150,7 +163,9 @@ class CCCPSolver:
         ap = self.problem
         cols = np.array([3 * block, 3 * block + 1])
         lo, hi = ap.q_bounds()
-        self.x_lo.value, self.x_hi.value = lo[cols], hi[cols]
+        if self._bounds_block != block:     # (each Parameter assignment is validated by cvxpy)
+            self.x_lo.value, self.x_hi.value = lo[cols], hi[cols]
+            self._bounds_block = block
         U0, V0 = ap.uv(q_prev)
         W = ap.row_weights(alpha)
         ratio0 = W * np.abs(U0) / np.abs(V0)
@@ -357,6 +372,8 @@ class CCCPSolver:
                          "those alphas were counted as infeasible")
         bracket.update(alpha_ok=alpha_ok, alpha_ng=alpha_ng, steps=step)
         wall = time.perf_counter() - t_start
+        q_ok = np.clip(q_ok, *ap.q_bounds())
+        ap.require_within_bounds(q_ok, "the CCCP")
         a_cert, _ = ap.alpha_star(q_ok)
         alpha = min(alpha_ok, a_cert)
         check = ap.check(q_ok, alpha)

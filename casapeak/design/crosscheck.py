@@ -15,6 +15,13 @@ it by a user-selected tie-break:
 ``"fastest_transient"`` the near-optimal point with the largest ``min_j rho_j w0_j`` (shortest
                         build-up time ``1 / (rho w0)`` of the filter, see eq. 30's caveat);
 ``"narrowest"``         the near-optimal point with the smallest rho (least effect away from w0).
+
+Both solvers are local. When one ends more than ``alpha_rtol`` below the best point known (the
+scan's best or, for the CCCP, IPOPT's answer if higher) it is restarted from that point; the
+first answer is kept (``AxisDesign.nlp_paper_start`` / ``cccp_paper_start``) and the restart is
+named in the notes and in ``agreement['restarts']`` / ``agreement['explanation']``. With several
+filters the global scan is random and rarely comes within ``near_tol`` of the optimum, so the
+near-optimal range and the tie-breaks also use :func:`local_scan` samples around the best answer.
 """
 
 from __future__ import annotations
@@ -90,6 +97,7 @@ class AxisDesign:
     notes: list[str] = field(default_factory=list)
     cccp_paper_start: DesignSolution | None = None
     nlp_paper_start: DesignSolution | None = None
+    local_scan: ScanResult | None = None
     versions: dict = field(default_factory=package_versions)
 
     def to_dict(self) -> dict:
@@ -102,7 +110,12 @@ class AxisDesign:
                 "chosen": self.chosen, "chosen_check": self.chosen_check.to_dict(), "timings_s": self.timings_s,
                 "notes": self.notes, "versions": self.versions,
                 "cccp_paper_start": self.cccp_paper_start.to_dict() if self.cccp_paper_start else None,
-                "nlp_paper_start": self.nlp_paper_start.to_dict() if self.nlp_paper_start else None}
+                "nlp_paper_start": self.nlp_paper_start.to_dict() if self.nlp_paper_start else None,
+                "local_scan": None if self.local_scan is None else {
+                    "kind": self.local_scan.kind, "n_points": int(self.local_scan.alpha.size),
+                    "best_alpha": float(self.local_scan.alpha.max()),
+                    "best_q": self.local_scan.Q[self.local_scan.best].tolist(),
+                    "wall_time_s": self.local_scan.wall_time_s}}
 
     def alpha_profile(self) -> tuple[np.ndarray, np.ndarray]:
         """``(rho, alpha_star)`` along the scan at the best scanned eta (and w0): the alpha-versus-rho
@@ -167,19 +180,35 @@ def scan(problem: AxisProblem, n_rho: int = 200, n_eta: int = 2, n_freq: int = 9
     return ScanResult(Q=Q, alpha=alpha, stability_margin=stab, kind=kind, wall_time_s=time.perf_counter() - t0)
 
 
+def local_scan(problem: AxisProblem, q_center: np.ndarray, n: int = 2000, spread: float = 1.5,
+               seed: int = 0) -> ScanResult:
+    """Random samples of ``alpha_star`` around ``q_center`` (the centre is the first sample).
+
+    Each ``rho_j`` log-uniform in ``[rho_j / spread, rho_j spread]``, each scaled eta uniform in
+    its bounds, a free ``w0_j`` uniform within 1 % of the centre; everything clipped to the
+    bounds (23). Used for the near-optimal range when the global scan is random (several filters).
+    """
+    ap = problem
+    t0 = time.perf_counter()
+    if not spread > 1:
+        raise SpecificationError(f"local_scan: spread must be > 1 (a factor on rho); got {spread!r}")
+    lo, hi = ap.q_bounds()
+    qc = np.asarray(q_center, dtype=float)
+    rng = np.random.default_rng(seed)
+    u = rng.random((n, ap.n_q))
+    Q = np.empty((n, ap.n_q))
+    for j in range(len(ap.filters)):
+        Q[:, 3 * j] = qc[3 * j] * np.exp((2 * u[:, 3 * j] - 1) * np.log(spread))
+        Q[:, 3 * j + 1] = lo[3 * j + 1] + u[:, 3 * j + 1] * (hi[3 * j + 1] - lo[3 * j + 1])
+        Q[:, 3 * j + 2] = qc[3 * j + 2] * (1 + 0.01 * (2 * u[:, 3 * j + 2] - 1))
+    Q = np.vstack([qc[None, :], np.clip(Q, lo, hi)])
+    alpha, stab = _batch_eval(ap, Q)
+    return ScanResult(Q=Q, alpha=alpha, stability_margin=stab, kind="local", wall_time_s=time.perf_counter() - t0)
+
+
 def _batch_eval(ap: AxisProblem, Q: np.ndarray, chunk: int = 512):
-    s, r = ap.stability_rows, ap.sensitivity_rows
-    alpha = np.empty(Q.shape[0])
-    stab = np.empty(Q.shape[0])
-    for i0 in range(0, Q.shape[0], chunk):
-        U, V = ap.batch_uv(Q[i0:i0 + chunk])
-        aU, aV = np.abs(U), np.abs(V)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            st = np.max(ap.row_w0[s, None] * aU[s] / aV[s], axis=0, initial=0.0)
-            a = np.min(aV[r] / (ap.row_w1[r, None] * aU[r]), axis=0) * (1.0 - 1e-12)
-        stab[i0:i0 + chunk] = 1.0 - st
-        alpha[i0:i0 + chunk] = np.where(st <= 1.0, a, 0.0)
-    return alpha, stab
+    """``(alpha_star, stability_margin)`` at many points (see :meth:`AxisProblem.batch_eval`)."""
+    return ap.batch_eval(Q, chunk)
 
 
 def near_optimal(problem: AxisProblem, sc: ScanResult, alpha_best: float, tol: float = 0.01) -> NearOptimal:
@@ -223,7 +252,9 @@ def _refine_edge(ap: AxisProblem, rho_edge: float, thr: float, etas: float, dire
 
 
 def _explain(ap: AxisProblem, nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ScanResult,
-             tol: float) -> dict:
+             tol: float, restarts: list[dict] | None = None) -> dict:
+    """Agreement of the two solvers (after any restart) and why they differ, with the restarts."""
+    restarts = list(restarts or [])
     a_n = nlp.alpha_certified if nlp else np.nan
     a_c = cccp.alpha_certified if cccp else np.nan
     a_s = float(sc.alpha.max())
@@ -244,8 +275,16 @@ def _explain(ap: AxisProblem, nlp: DesignSolution | None, cccp: DesignSolution |
     if within and not reasons:
         reasons.append(f"agree within the bisection tolerance; the scan's best ({a_s:.6g}) confirms the optimum "
                        f"(global check passed)")
+    for r in restarts:
+        who = "CCCP" if r["solver"] == "cccp" else "IPOPT"
+        rhos = ", ".join(f"{x:.4g}" for x in (r.get("rhos_paper_start") or [r["rho_paper_start"]]))
+        first = (f"stalled at alpha {r['alpha_paper_start']:.6g} (rho {rhos})"
+                 if r["alpha_paper_start"] is not None else "failed")
+        reasons.insert(0, f"{who} from the paper's start {first}; the agreement is that of its restart from "
+                          f"{r['from']} (alpha {r['alpha_restart']:.6g})")
     return {"alpha_nlp": a_n, "alpha_cccp": a_c, "alpha_scan": a_s, "alpha_rel_diff": rel, "tolerance": tol,
             "within_tolerance": within, "global_check_passed": bool(a_s <= best_solver * (1 + tol)),
+            "restarted": [r["solver"] for r in restarts], "restarts": restarts,
             "explanation": "; ".join(reasons)}
 
 
@@ -274,7 +313,7 @@ def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ScanResult, thr: flo
 def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: float = 0.01,
                 solvers: tuple[str, ...] = ("ipopt", "cccp"), scan_kwargs: dict | None = None,
                 nlp_solver: NLPSolver | None = None, cccp_solver: CCCPSolver | None = None,
-                restart: bool = True) -> AxisDesign:
+                restart: bool = True, local_scan_kwargs: dict | None = None) -> AxisDesign:
     """Design one axis with both solvers and cross-check them (see module docstring).
 
     Both solvers start from the paper's start (IPOPT also from the scan's best point if that
@@ -298,6 +337,7 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     timings["scan"] = time.perf_counter() - t0
     nlp = cccp = cccp_paper_start = nlp_paper_start = None
     errors = []
+    restarts: list[dict] = []
     if "ipopt" in solvers:
         t0 = time.perf_counter()
         ns = nlp_solver or getattr(ap, "_nlp_solver", None) or NLPSolver(ap)
@@ -316,6 +356,11 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                     notes.append(f"IPOPT from the paper's start stopped at a local optimum (alpha "
                                  f"{nlp.alpha:.6g}, rho {nlp.params[0]['rho']:.4g}); restarted from the scan's "
                                  f"best point: alpha {again.alpha:.6g}")
+                    restarts.append({"solver": "ipopt", "from": "the dense scan's best point",
+                                     "q_start": sc.Q[sc.best].tolist(), "alpha_paper_start": nlp.alpha_certified,
+                                     "rho_paper_start": nlp.params[0]["rho"],
+                                     "rhos_paper_start": [p["rho"] for p in nlp.params],
+                                     "alpha_restart": again.alpha_certified})
                     nlp_paper_start, nlp = nlp, again
             except SolverError as err:
                 notes.append(f"IPOPT restart from the scan's best point failed: {err}")
@@ -330,34 +375,61 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
             errors.append(err)
             notes.append(f"CCCP failed: {type(err).__name__}: {err}")
         tol = ap.settings.alpha_rtol
-        if restart and sc.alpha.max() > (cccp.alpha_certified if cccp else 0.0) * (1 + tol):
-            # The CCCP is local (paper section 5): from the paper's start it can stop at a
-            # stationary point. Restart it from the scan's best point and keep both answers.
-            cccp_paper_start = cccp
-            q_best = sc.Q[sc.best]
+        # The CCCP is local (paper section 5): from the paper's start it can stop at a stationary
+        # point (e.g. the plateau rho < 1e-3 where |V| has no slope in rho). Restart it from the
+        # dense scan's best point (independent of IPOPT), and if it still ends below IPOPT's
+        # answer, from that answer; keep the first answer and record every restart.
+        cands = [(sc.Q[sc.best], float(sc.alpha.max()), "the dense scan's best point")]
+        if nlp is not None:
+            cands.append((np.asarray(nlp.q), nlp.alpha_certified, "IPOPT's answer"))
+        first = cccp
+        for q_from_pt, a_known, label in cands:
+            a_now = cccp.alpha_certified if cccp else 0.0
+            best_known = max(c[1] for c in cands)
+            if not restart or a_now * (1 + tol) >= best_known or a_known <= a_now * (1 + tol):
+                continue
             try:
-                cccp = cs.solve(q_start=q_best)
-                cccp.notes.append("started from the dense scan's best point")
-                if cccp_paper_start is not None:
-                    notes.append(f"CCCP from the paper's start stopped at a local optimum (alpha "
-                                 f"{cccp_paper_start.alpha:.6g}, rho {cccp_paper_start.params[0]['rho']:.4g}); "
-                                 f"restarted from the scan's best point: alpha {cccp.alpha:.6g}")
-                else:
-                    notes.append(f"CCCP from the paper's start failed; from the scan's best point: alpha "
-                                 f"{cccp.alpha:.6g}")
+                again = cs.solve(q_start=q_from_pt)
             except (InfeasibleError, SolverError) as err:
-                notes.append(f"CCCP restart from the scan's best point failed: {err}")
-                cccp = cccp_paper_start
+                notes.append(f"CCCP restart from {label} failed: {err}")
+                continue
+            again.notes.append(f"started from {label}")
+            if first is not None:
+                rhos = ", ".join(f"{p['rho']:.4g}" for p in first.params)
+                notes.append(f"CCCP from the paper's start stopped at a local optimum (alpha {first.alpha:.6g}, "
+                             f"rho {rhos}); restarted from {label}: alpha {again.alpha:.6g}")
+            else:
+                notes.append(f"CCCP from the paper's start failed; from {label}: alpha {again.alpha:.6g}")
+            restarts.append({"solver": "cccp", "from": label, "q_start": np.asarray(q_from_pt).tolist(),
+                             "alpha_paper_start": first.alpha_certified if first else None,
+                             "rho_paper_start": first.params[0]["rho"] if first else None,
+                             "rhos_paper_start": [p["rho"] for p in first.params] if first else None,
+                             "alpha_restart": again.alpha_certified})
+            if cccp is None or again.alpha_certified > cccp.alpha_certified:
+                cccp = again
+        if cccp is not first:
+            cccp_paper_start = first
         timings["cccp"] = time.perf_counter() - t0
     if nlp is None and cccp is None:
         if any(isinstance(e, InfeasibleError) for e in errors) or sc.alpha.max() < ap.settings.alpha_bounds[0]:
             raise InfeasibleError(f"axis {ap.name!r}: no feasible design: " + "; ".join(str(e) for e in errors))
         raise SolverError(f"axis {ap.name!r}: every solver failed: " + "; ".join(str(e) for e in errors))
     t0 = time.perf_counter()
-    agreement = _explain(ap, nlp, cccp, sc, ap.settings.alpha_rtol)
+    agreement = _explain(ap, nlp, cccp, sc, ap.settings.alpha_rtol, restarts)
     alpha_best = max([sc.alpha.max()] + [s.alpha_certified for s in (nlp, cccp) if s is not None])
-    no = near_optimal(ap, sc, alpha_best, near_tol)
-    chosen = _choose(ap, tie_break, nlp, cccp, sc, (1 - near_tol) * alpha_best)
+    local = None
+    sc_near = sc
+    if sc.kind != "grid":
+        # several filters: random samples rarely come within near_tol of the optimum, so the
+        # near-optimal range and the tie-breaks also use samples around the best solver point
+        best_sol = max((s for s in (nlp, cccp) if s is not None), key=lambda s: s.alpha_certified)
+        local = local_scan(ap, np.asarray(best_sol.q), **(local_scan_kwargs or {}))
+        sc_near = ScanResult(Q=np.vstack([sc.Q, local.Q]), alpha=np.concatenate([sc.alpha, local.alpha]),
+                             stability_margin=np.concatenate([sc.stability_margin, local.stability_margin]),
+                             kind="random+local", wall_time_s=sc.wall_time_s + local.wall_time_s)
+    no = near_optimal(ap, sc_near, alpha_best, near_tol)
+    chosen = _choose(ap, tie_break, nlp, cccp, sc_near, (1 - near_tol) * alpha_best)
+    ap.require_within_bounds(np.asarray(chosen["q"]), f"the tie-break {tie_break!r}")
     chosen_check = ap.check(np.asarray(chosen["q"]), chosen["alpha"])
     timings["crosscheck"] = time.perf_counter() - t0 + timings["scan"]
     timings["total"] = sum(timings.get(k, 0.0) for k in ("ipopt", "cccp", "crosscheck"))
@@ -376,7 +448,8 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                          f"[{r0:.4g}, {r1:.4g}]; rho is not determined by alpha alone (tie-break: {tie_break})")
     return AxisDesign(axis=ap.name, nlp=nlp, cccp=cccp, agreement=agreement, scan=sc, near_optimal=no,
                       tie_break=tie_break, chosen=chosen, chosen_check=chosen_check, timings_s=timings, notes=notes,
-                      cccp_paper_start=cccp_paper_start, nlp_paper_start=nlp_paper_start)
+                      cccp_paper_start=cccp_paper_start, nlp_paper_start=nlp_paper_start, local_scan=local)
 
 
-__all__ = ["AxisDesign", "NearOptimal", "ScanResult", "TIE_BREAKS", "design_axis", "near_optimal", "scan", "KINDS"]
+__all__ = ["AxisDesign", "NearOptimal", "ScanResult", "TIE_BREAKS", "design_axis", "local_scan", "near_optimal", "scan",
+           "KINDS"]

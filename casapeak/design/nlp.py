@@ -11,6 +11,14 @@ once); the rows are chosen by constraint generation against the exact constraint
 ``nlpsol`` does not raise when IPOPT fails: ``stats()['success']`` and ``return_status`` are read
 after every solve, the answer is checked on the exact constraints, and when the default start
 fails further starts are tried (``multistart``). A failure of every start raises SolverError.
+
+IPOPT's answer must pass the EXACT check, which is never loosened: IPOPT relaxes the bound
+``g >= 0`` by ``bound_relax_factor`` (1e-8), so where the circle (20) or Gershgorin (21) row is
+active its point can break that row by ~5e-9. IPOPT therefore sees those rows tightened by
+:data:`STABILITY_MARGIN` (relative, costs about 2e-5 of alpha where the circle binds), and a
+point that still breaks (20)/(21) is moved towards its start to the feasible side
+(:meth:`NLPSolver.back_off`; the alpha lost is recorded in ``stats['backoff']`` and the notes).
+Every returned point lies within the bounds (23) (``honor_original_bounds``, clipping, re-check).
 """
 
 from __future__ import annotations
@@ -23,11 +31,23 @@ import numpy as np
 
 from casapeak.design.problem import AxisProblem, casadi_name
 from casapeak.design.solution import DesignSolution
-from casapeak.exceptions import SolverError
+from casapeak.exceptions import SolverError, SpecificationError
 
 #: IPOPT options used unless overridden. Quiet, and a tolerance well below the bisection's 1 %.
+#: ``honor_original_bounds``: IPOPT relaxes every bound by ``bound_relax_factor`` (1e-8) while it
+#: iterates; project the answer back onto the original variable bounds (the answer is clipped to
+#: them once more in :meth:`NLPSolver.q_from` and re-checked).
 DEFAULT_IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
-                         "ipopt.tol": 1e-9, "ipopt.max_iter": 300, "ipopt.mu_strategy": "adaptive"}
+                         "ipopt.tol": 1e-9, "ipopt.max_iter": 300, "ipopt.mu_strategy": "adaptive",
+                         "ipopt.honor_original_bounds": "yes"}
+
+#: Relative tightening of the circle (20) and Gershgorin (21) rows inside IPOPT: IPOPT sees
+#: ``(1 + m) W |U| <= |V|``. IPOPT relaxes the constraint bound ``0`` by ``bound_relax_factor``
+#: (1e-8) and stops within ``tol``, so at an optimum where (20)/(21) is active its point can
+#: break the exact row by ~5e-9 relative; the certified alpha is then 0. With the margin the
+#: point lies on the feasible side; the exact check is never loosened. The alpha this costs is
+#: of order ``m`` (relative) and is reported (``stats['stability_margin']``).
+STABILITY_MARGIN = 1e-7
 
 
 class NLPSolver:
@@ -41,11 +61,21 @@ class NLPSolver:
     alpha_ref : float, optional
         Scale of alpha; default ``alpha_star(q_start)`` (the alpha of the start point), else the
         geometric mean of ``settings.alpha_bounds``.
+    stability_margin : float, optional
+        Relative tightening of the rows (20)/(21) inside IPOPT (default :data:`STABILITY_MARGIN`);
+        0 gives IPOPT the exact rows (its point may then need the back-off of :meth:`solve_from`).
     """
 
-    def __init__(self, problem: AxisProblem, ipopt_options: dict | None = None, alpha_ref: float | None = None):
+    def __init__(self, problem: AxisProblem, ipopt_options: dict | None = None, alpha_ref: float | None = None,
+                 stability_margin: float = STABILITY_MARGIN):
         self.problem = ap = problem
         self.options = {**DEFAULT_IPOPT_OPTIONS, **(ipopt_options or {})}
+        if not (np.isfinite(stability_margin) and 0.0 <= stability_margin < 1e-2):
+            raise SpecificationError(f"stability_margin must be in [0, 1e-2) (a relative tightening); "
+                                     f"got {stability_margin!r}")
+        self.stability_margin = float(stability_margin)
+        # (1 + m) on W for the stability rows (the sensitivity rows are certified by alpha_star)
+        self._w_factor = np.where(ap.row_kind != 2, 1.0 + self.stability_margin, 1.0)
         qs = ap.q_start()
         if alpha_ref is None:
             a0, ok = ap.alpha_star(qs)
@@ -99,14 +129,20 @@ class NLPSolver:
         ap = self.problem
         _, V = ap.uv(q0)
         sc = 1.0 / np.maximum(np.abs(V[rows]) ** 2, 1e-300)
-        return np.concatenate([ap.row_data[rows].ravel(), sc])  # vec(D) is column-major: row data contiguous
+        data = ap.row_data[rows].copy()
+        data[:, 6:8] *= self._w_factor[rows, None]     # the tightened (20)/(21) rows, see STABILITY_MARGIN
+        return np.concatenate([data.ravel(), sc])  # vec(D) is column-major: row data contiguous
 
     def _select(self, ratio: np.ndarray, keep: np.ndarray) -> np.ndarray:
         """K rows: ``keep`` first, then the largest ratios (the violated and near-active rows)."""
         K = self.n_slots
         order = np.argsort(-ratio, kind="stable")
-        chosen = list(dict.fromkeys([int(i) for i in keep[:K]] + [int(i) for i in order]))[:K]
-        return np.array(chosen, dtype=int)
+        keep = np.asarray(keep, dtype=int)[:K]
+        if keep.size:
+            _, first = np.unique(keep, return_index=True)
+            keep = keep[np.sort(first)]                      # unique, in the order given
+            order = order[~np.isin(order, keep)]
+        return np.concatenate([keep, order[:K - keep.size]]).astype(int)
 
     # --- coordinates ------------------------------------------------------------------------
     def z_from(self, q: np.ndarray, alpha: float) -> np.ndarray:
@@ -169,12 +205,40 @@ class NLPSolver:
                 break
             active = rows[ratio[rows] > 1.0 - 1e-6]
             rows = self._select(np.where(viol, ratio + 1.0, ratio), active)
-        dt = time.perf_counter() - t0
         a_star, stab_ok = ap.alpha_star(q)
+        backoff = None
+        if not stab_ok:
+            q, backoff = self.back_off(q, q0, alpha)
+            a_star, stab_ok = ap.alpha_star(q)
+        dt = time.perf_counter() - t0
         return {"q0": q0.tolist(), "alpha0": float(alpha0), "q": q, "alpha": alpha,
                 "alpha_certified": a_star, "stability_ok": stab_ok, "success": success and n_viol == 0,
                 "return_status": statuses[-1] if statuses else "not_run", "statuses": statuses,
-                "rounds": rounds, "violated_rows": n_viol, "iter_count": iters, "wall_time_s": dt}
+                "rounds": rounds, "violated_rows": n_viol, "iter_count": iters, "wall_time_s": dt,
+                "backoff": backoff}
+
+    def back_off(self, q: np.ndarray, q_anchor: np.ndarray, alpha: float) -> tuple[np.ndarray, dict | None]:
+        """Move ``q`` (which breaks (20)/(21), typically by rounding) towards ``q_anchor`` until
+        the exact circle and Gershgorin rows hold; never loosens the exact check.
+
+        The point tried is ``q + t (q_anchor - q)`` for ``t = 2^-40, 2^-39, ..., 1`` (the
+        smallest ``t`` that passes wins; the segment stays inside the box bounds). Returns the
+        point and a record ``{'t', 'alpha', 'alpha_certified', 'alpha_lost', 'alpha_lost_rel'}``
+        (``alpha`` is IPOPT's), or ``(q, None)`` when the anchor itself breaks (20)/(21).
+        """
+        ap = self.problem
+        q, q_anchor = np.asarray(q, float), np.asarray(q_anchor, float)
+        if not ap.alpha_star(q_anchor)[1]:
+            return q, None
+        lo, hi = ap.q_bounds()
+        for k in range(40, -1, -1):
+            t = 2.0 ** -k
+            qt = np.clip(q + t * (q_anchor - q), lo, hi)
+            a_t, ok = ap.alpha_star(qt)
+            if ok:
+                return qt, {"t": t, "alpha": float(alpha), "alpha_certified": a_t, "alpha_lost": float(alpha - a_t),
+                            "alpha_lost_rel": float((alpha - a_t) / alpha) if alpha > 0 else float("nan")}
+        return q, None  # pragma: no cover - t = 1 is the anchor, which passed
 
     def default_starts(self, n: int) -> list[np.ndarray]:
         """The problem's start point, then ``n - 1`` starts with rho log-spaced over its bounds."""
@@ -230,7 +294,13 @@ class NLPSolver:
         spread = [r["alpha"] for r in good]
         if len(good) > 1 and max(spread) > min(spread) * (1 + ap.settings.alpha_rtol):
             notes.append(f"starts found different local optima: alpha in [{min(spread):.4g}, {max(spread):.4g}]")
+        if best.get("backoff"):
+            b = best["backoff"]
+            notes.append(f"IPOPT's point broke the circle/Gershgorin condition by rounding; moved "
+                         f"{b['t']:.3g} of the way to its start to the feasible side: certified alpha "
+                         f"{b['alpha_certified']:.6g}, {100 * b['alpha_lost_rel']:.3g} % below IPOPT's {b['alpha']:.6g}")
         check = ap.check(best["q"], alpha)
+        ap.require_within_bounds(best["q"], "IPOPT")
         iterates = [{**r, "q": np.asarray(r["q"]).tolist()} for r in records]
         return DesignSolution(axis=ap.name, solver="ipopt", alpha=alpha, alpha_certified=best["alpha_certified"],
                               params=ap.params_from_q(best["q"]), q=best["q"], success=bool(check.feasible),
@@ -239,7 +309,8 @@ class NLPSolver:
                                                      "alpha_ref": self.alpha_ref, "n_starts": len(records)},
                               stats={"n_rows": ap.n_rows, "n_slots": self.n_slots, "n_z": self.n_z,
                                      "build_time_s": self.build_time_s, "iter_count": best["iter_count"],
-                                     "rounds": best["rounds"]})
+                                     "rounds": best["rounds"], "stability_margin": self.stability_margin,
+                                     "backoff": best.get("backoff")})
 
 
 def solve_nlp(problem: AxisProblem, **kwargs) -> DesignSolution:

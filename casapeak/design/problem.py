@@ -37,6 +37,13 @@ data are parameters they give IPOPT's constraints and the CCCP's linearisation d
 filter and fixed ``w0`` the rows are affine in ``q`` and are evaluated as ``U0 + J q`` with the
 exact Jacobian of the same row (fast path for scans; tested equal to the casadi map).
 
+With several filters and every ``w0`` fixed, ``U = A(rho) + B(eta)`` with ``A``, ``B``
+multilinear (``Fn`` depends on the rhos only, ``Fd`` on the etas only); their coefficients are
+taken once from the symbolic row at the corners of ``{0, 1}^nf`` (Moebius transform), and
+``U``, ``V`` at any point are small sums of products (:attr:`AxisProblem.is_multilinear`; tested
+equal to the casadi map and to the paper's definitions). Without this a random scan of 3000
+two-filter points took 44 s in casadi's virtual machine; with it 0.2 s.
+
 Each frequency's row is divided by the fixed positive number ``prod_j (|w0_j^2 - w^2| + w0_j w)``
 (from the nominal ``w0``); the constraints are homogeneous in ``(Fn, Fd)`` so this changes no
 feasible set, only the numbers' range (from 1e7 to about 1).
@@ -52,7 +59,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from casapeak.exceptions import DataError, DimensionError, SpecificationError
+from casapeak.exceptions import DataError, DimensionError, SolverError, SpecificationError
 from casapeak.frd import FRD
 
 #: Names of the constraint kinds in row order, and their equation numbers in the paper.
@@ -221,6 +228,22 @@ def _small_matvec(J: np.ndarray, q: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Largest number of filters per axis for the multilinear evaluation (2^nf coefficients per row).
+MAX_MULTILINEAR_FILTERS = 6
+
+
+def _moebius(F: np.ndarray, nf: int) -> np.ndarray:
+    """Coefficients ``c_S`` of the multilinear ``f(x) = sum_S c_S prod_{j in S} x_j`` from its
+    corner values ``F[:, m] = f(bits of m)`` (Moebius transform over the subset lattice)."""
+    c = F.copy()
+    for j in range(nf):
+        bit = 1 << j
+        for m in range(2 ** nf):
+            if m & bit:
+                c[:, m] -= c[:, m ^ bit]
+    return c
+
+
 def _dm(x: np.ndarray) -> ca.DM:
     return ca.DM(np.asarray(x, dtype=float).reshape(-1, 1))
 
@@ -360,6 +383,55 @@ class AxisProblem:
             q0 = self.q_start()
             U0, V0, JU, JV = self.uv_jac(q0)
             self._affine = (U0 - _small_matvec(JU, q0), JU, V0 - _small_matvec(JV, q0), JV)
+        # Several filters, every w0 fixed: Fn = prod_j (a_j + rho_j b_j) and Fd = prod_j (a_j +
+        # eta_j c_j), so U = A(rho) + B(eta) with A, B multilinear (eq. 1). A multilinear
+        # function is fixed by its values at the 2^nf corners of {0, 1}^nf; those values come
+        # from the symbolic row (casadi, exact), the coefficients from the Moebius transform.
+        # Then U, V at any point are two small sums of products (no casadi call per point).
+        self._multi = None
+        if 2 <= nf <= MAX_MULTILINEAR_FILTERS and not any(f.free_freq for f in self.filters):
+            self._multi = self._multilinear_coefficients()
+
+    def _multilinear_coefficients(self):
+        nf = len(self.filters)
+        n_s = 2 ** nf
+        base = self.q_start()
+        base[0::3], base[1::3] = 0.0, 0.0            # w0 of every filter stays at its fixed value
+        vals = {}
+        for part in (0, 1):                           # 0: the rho coordinates, 1: the scaled etas
+            U = np.empty((self.n_rows, n_s), dtype=complex)
+            V = np.empty((self.n_rows, n_s), dtype=complex)
+            for m in range(n_s):
+                q = base.copy()
+                for j in range(nf):
+                    q[3 * j + part] = float((m >> j) & 1)
+                ure, uim, vre, vim = (np.asarray(a).ravel() for a in self._map_uv(q, self._data_dm))
+                U[:, m], V[:, m] = ure + 1j * uim, vre + 1j * vim
+            vals[part] = (_moebius(U, nf), _moebius(V, nf))
+        (cUr, cVr), (cUe, cVe) = vals[0], vals[1]
+        # U(rho, eta) = A(rho) + B(eta) - U(0, 0): the constant is counted once (in A)
+        cUe[:, 0] = 0.0
+        cVe[:, 0] = 0.0
+        return cUr, cUe, cVr, cVe
+
+    def _monomials(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``prod_{j in S} rho_j`` and ``prod_{j in S} eta_j`` for every subset ``S`` (bit ``j`` of
+        the column index), shape (2^nf, n_points) each, for points ``Q`` (n_points, n_q)."""
+        nf = len(self.filters)
+        mr = np.ones((2 ** nf, Q.shape[0]))
+        me = np.ones((2 ** nf, Q.shape[0]))
+        for m in range(2 ** nf):
+            for j in range(nf):
+                if (m >> j) & 1:
+                    mr[m] *= Q[:, 3 * j]
+                    me[m] *= Q[:, 3 * j + 1]
+        return mr, me
+
+    @property
+    def is_multilinear(self) -> bool:
+        """Several filters, every ``w0`` fixed: ``U``, ``V`` are evaluated from their multilinear
+        coefficients in (rho) and (eta) (taken from the symbolic row; tested equal to the casadi map)."""
+        return self._multi is not None
 
     @property
     def is_affine(self) -> bool:
@@ -419,6 +491,23 @@ class AxisProblem:
             hi[3 * j:3 * j + 3] = (s.rho_max, 1.0 if s.eta_max > 0 else 0.0, 2 * np.pi * f1)
         return lo, hi
 
+    def require_within_bounds(self, q: np.ndarray, who: str) -> None:
+        """Raise SolverError naming every coordinate of ``q`` outside the bounds (23) (``q_bounds``).
+
+        Solvers clip their answers to the bounds; this is the re-check that they did (IPOPT
+        relaxes bounds by ``bound_relax_factor`` while it iterates, and a rho of 1.00000001 is
+        refused by ``PeakFilter``)."""
+        lo, hi = self.q_bounds()
+        q = np.asarray(q, dtype=float)
+        if q.shape != lo.shape or not (np.all(q >= lo) and np.all(q <= hi)):
+            if q.shape != lo.shape:
+                raise SolverError(f"internal: {who} returned {q.shape[0] if q.ndim else 0} coordinates on axis "
+                                  f"{self.name!r}; expected {lo.size}")
+            names = [f"{n}{j}" for j in range(len(self.filters)) for n in ("rho", "eta/eta_max", "w0_rad_s")]
+            bad = [f"{names[i]} = {float(q[i])!r} not in [{float(lo[i])!r}, {float(hi[i])!r}]" for i in range(q.size)
+                   if not lo[i] <= q[i] <= hi[i]]
+            raise SolverError(f"{who} returned a point outside the bounds (23) on axis {self.name!r}: " + "; ".join(bad))
+
     # --- exact evaluation --------------------------------------------------------------------
     def row_weights(self, alpha: float) -> np.ndarray:
         """``W_r(alpha) = W0_r + alpha W1_r``, shape (n_rows,)."""
@@ -430,6 +519,11 @@ class AxisProblem:
             U0, JU, V0, JV = self._affine
             q = np.asarray(q, dtype=float)
             return U0 + _small_matvec(JU, q), V0 + _small_matvec(JV, q)
+        if self._multi is not None:
+            cUr, cUe, cVr, cVe = self._multi
+            mr, me = self._monomials(np.asarray(q, dtype=float)[None, :])
+            mr, me = mr[:, 0], me[:, 0]
+            return (_small_matvec(cUr, mr) + _small_matvec(cUe, me), _small_matvec(cVr, mr) + _small_matvec(cVe, me))
         ure, uim, vre, vim = (np.asarray(a).ravel() for a in self._map_uv(np.asarray(q, dtype=float), self._data_dm))
         return ure + 1j * uim, vre + 1j * vim
 
@@ -500,6 +594,11 @@ class AxisProblem:
                 U += JU[:, k, None] * Q[None, :, k]
                 V += JV[:, k, None] * Q[None, :, k]
             return U, V
+        if self._multi is not None:
+            cUr, cUe, cVr, cVe = self._multi
+            mr, me = self._monomials(Q)
+            ein = lambda c, m: np.einsum("ik,kj->ij", c, m)   # noqa: E731 - no BLAS threads
+            return ein(cUr, mr) + ein(cUe, me), ein(cVr, mr) + ein(cVe, me)
         n = Q.shape[0]
         f = self._batch_cache.get(n)
         if f is None:
@@ -508,19 +607,81 @@ class AxisProblem:
                               for a in f(np.repeat(Q.T, self.n_rows, axis=1), ca.repmat(self._data_dm, 1, n)))
         return ure + 1j * uim, vre + 1j * vim
 
-    def batch_alpha_star(self, Q: np.ndarray, chunk: int = 256) -> np.ndarray:
-        """:meth:`alpha_star` for many points (0 where (20)-(21) fail), shape (n_points,)."""
+    def batch_abs2_uv(self, Q: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``|U|^2``, ``|V|^2`` for many points: ``Q`` (n_points, n_q) -> real (n_rows or len(rows), n_points).
+
+        With one filter and fixed ``w0`` (affine rows) the sums ``U0 + sum_k J_k q_k`` are formed
+        in real arithmetic, a coordinate that is the same at every point folded into the
+        constant (the numbers equal :meth:`batch_uv`'s; tested). Squares, because ``np.hypot``
+        and complex ``abs`` are 5-20x slower than the products, and the rows are scaled to O(1)."""
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
-        out = np.empty(Q.shape[0])
+        if self._multi is not None:
+            sel = slice(None) if rows is None else np.asarray(rows)
+            cUr, cUe, cVr, cVe = (c[sel] for c in self._multi)
+            mr, me = self._monomials(Q)
+            out = []
+            for cr, ce in ((cUr, cUe), (cVr, cVe)):
+                re = np.einsum("ik,kj->ij", np.ascontiguousarray(cr.real), mr)
+                re += np.einsum("ik,kj->ij", np.ascontiguousarray(ce.real), me)
+                im = np.einsum("ik,kj->ij", np.ascontiguousarray(cr.imag), mr)
+                im += np.einsum("ik,kj->ij", np.ascontiguousarray(ce.imag), me)
+                re *= re
+                im *= im
+                re += im
+                out.append(re)
+            return out[0], out[1]
+        if self._affine is None:
+            U, V = self.batch_uv(Q)
+            if rows is not None:
+                U, V = U[rows], V[rows]
+            return U.real ** 2 + U.imag ** 2, V.real ** 2 + V.imag ** 2
+        U0, JU, V0, JV = self._affine
+        sel = slice(None) if rows is None else np.asarray(rows)
+        out = []
+        # the coordinates that vary between points; the others are folded into the constant
+        varying = [k for k in range(self.n_q) if not np.all(Q[:, k] == Q[0, k])]
+        fixed = [k for k in range(self.n_q) if k not in varying]
+        P = np.vstack([np.ones(Q.shape[0])] + [Q[:, k] for k in varying])     # (1 + n_varying, n_points)
+        out = []
+        for A0, J in ((U0[sel], JU[sel]), (V0[sel], JV[sel])):
+            base = A0 + (_small_matvec(J[:, fixed], Q[0, fixed]) if fixed else 0.0)
+            coef = np.column_stack([base] + [J[:, k] for k in varying])        # (n, 1 + n_varying) complex
+            # einsum without optimize: numpy's own loop, no BLAS threads (see _small_matvec)
+            re = np.einsum("ik,kj->ij", np.ascontiguousarray(coef.real), P)
+            im = np.einsum("ik,kj->ij", np.ascontiguousarray(coef.imag), P)
+            re *= re
+            im *= im
+            re += im
+            out.append(re)
+        return out[0], out[1]
+
+    def batch_eval(self, Q: np.ndarray, chunk: int = 512) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`alpha_star` for many points and the worst circle/Gershgorin margin.
+
+        Returns ``alpha`` (n_points,), 0 where (20)-(21) fail, and ``stability_margin``
+        ``1 - max W|U|/|V|`` over the circle and Gershgorin rows (>= 0: satisfied)."""
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
         s, r = self.stability_rows, self.sensitivity_rows
+        alpha = np.empty(Q.shape[0])
+        stab = np.empty(Q.shape[0])
+        w0s2, w1r2 = self.row_w0[s, None] ** 2, self.row_w1[r, None] ** 2
         for i0 in range(0, Q.shape[0], chunk):
-            U, V = self.batch_uv(Q[i0:i0 + chunk])
-            aU, aV = np.abs(U), np.abs(V)
+            Qc = Q[i0:i0 + chunk]
             with np.errstate(divide="ignore", invalid="ignore"):
-                stab = np.max(self.row_w0[s, None] * aU[s] / aV[s], axis=0, initial=0.0)
-                a = np.min(aV[r] / (self.row_w1[r, None] * aU[r]), axis=0)
-            out[i0:i0 + chunk] = np.where(stab <= 1.0, a * (1.0 - 1e-12), 0.0)
-        return out
+                if s.size:
+                    aU2, aV2 = self.batch_abs2_uv(Qc, s)
+                    st = np.sqrt(np.max(w0s2 * aU2 / aV2, axis=0))
+                else:
+                    st = np.zeros(Qc.shape[0])
+                aU2, aV2 = self.batch_abs2_uv(Qc, r)
+                a = np.sqrt(np.min(aV2 / (w1r2 * aU2), axis=0)) * (1.0 - 1e-12)   # rounded down as in alpha_star
+            stab[i0:i0 + chunk] = 1.0 - st
+            alpha[i0:i0 + chunk] = np.where(st <= 1.0, a, 0.0)
+        return alpha, stab
+
+    def batch_alpha_star(self, Q: np.ndarray, chunk: int = 512) -> np.ndarray:
+        """:meth:`alpha_star` for many points (0 where (20)-(21) fail), shape (n_points,)."""
+        return self.batch_eval(Q, chunk)[0]
 
     def loop_with_filters(self, q: np.ndarray, variant: int = 0) -> np.ndarray:
         """``L = P_ii C_i F_i`` on the grid for reporting (divides by ``Fd``: inf at ``w0`` when ``eta = 0``)."""
