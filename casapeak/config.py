@@ -86,6 +86,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "gershgorin_band": Field(list, [0.5, 2.0], "band [lo, hi] x f_c where the Gershgorin radii apply",
                                  item_kind=NUMBER),
         "peak_frequency_hz": Field((str, *NUMBER), "auto", "peak-filter frequency, or 'auto' (error-spectrum maximum)"),
+        "harmonics": Field(int, 1, "peak filters per axis at f0, 2 f0, ... (paper: 1; cogging has harmonics)",
+                           minimum=1, maximum=6),
         "spectrum_mapping": Field(str, "interpolate", "how FFT-bin spectra are mapped onto the grid",
                                   choices=("interpolate", "nearest", "band-max")),
         "rho_min": Field(NUMBER, 1e-6, "lower bound of rho (paper: 1e-6)", minimum=0, exclusive_minimum=True),

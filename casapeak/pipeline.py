@@ -292,7 +292,7 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
 
 def stage_design(study: Study) -> tuple[dict, dict]:
     """The design problem, solved by IPOPT and by the CCCP, cross-checked."""
-    from casapeak.design import DesignProblem, DesignSettings, PeakFilterSpec, design, save_design
+    from casapeak.design import DesignProblem, DesignSettings, design, harmonic_filters, save_design
 
     dc = study.config["design"]
     spec_summary, spec = study.run.load_stage("spectrum")
@@ -304,8 +304,9 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     filters = {}
     for axis in dc["axes"]:
         f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
-        filters[axis] = PeakFilterSpec(freq_hz=float(f0), rho_min=dc["rho_min"], eta_max=dc["eta_max"],
-                                       rho_init=dc["rho_start"], eta_init=dc["eta_start"])
+        filters[axis] = harmonic_filters(float(f0), dc["harmonics"], f_max_hz=float(P.freq_hz[-1]),
+                                         rho_min=dc["rho_min"], eta_max=dc["eta_max"], rho_init=dc["rho_start"],
+                                         eta_init=dc["eta_start"])
     settings = DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
                               band_factors=tuple(dc["gershgorin_band"]),
                               alpha_bounds=(dc["alpha_min"], dc["alpha_max"]), alpha_rtol=dc["tolerance"],
@@ -377,9 +378,9 @@ class StudyResult:
             for solver in ("nlp", "cccp"):
                 s = d.get(solver)
                 if s:
-                    p = s["params"][0]
-                    lines.append(f"  {axis} {s['solver']:6s} alpha={s['alpha']:.6g} rho={p['rho']:.4g} "
-                                 f"eta={p['eta']:.3g} f0={p['freq_hz']:.4g} Hz status={s['status']}")
+                    filters = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}"
+                                        for p in s["params"])
+                    lines.append(f"  {axis} {s['solver']:6s} alpha={s['alpha']:.6g} {filters} status={s['status']}")
             lines.append(f"  {axis} agreement: {d['agreement']['explanation']}")
         ev = self.summaries.get("evaluation")
         if ev:

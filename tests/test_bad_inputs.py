@@ -522,10 +522,6 @@ def test_margins_so_strict_that_even_alpha_min_fails(earlier):
     earlier.assert_intact()
 
 
-@pytest.mark.xfail(strict=True, reason="design_axis returns IPOPT's design although its alpha lies below "
-                                       "alpha_min (only a note says 'infeasible spec'); the CCCP's InfeasibleError "
-                                       "for alpha_min is swallowed, so the design stage succeeds instead of exit 4 "
-                                       "whenever IPOPT finds any point")
 def test_alpha_min_above_the_optimum_is_infeasible(earlier):
     from casapeak.design import DesignSettings, design_axis
 

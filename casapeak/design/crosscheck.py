@@ -417,6 +417,11 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     t0 = time.perf_counter()
     agreement = _explain(ap, nlp, cccp, sc, ap.settings.alpha_rtol, restarts)
     alpha_best = max([sc.alpha.max()] + [s.alpha_certified for s in (nlp, cccp) if s is not None])
+    if alpha_best < ap.settings.alpha_bounds[0]:
+        # The specification asks for more than any filter gives: that is infeasibility, not a result.
+        raise InfeasibleError(f"axis {ap.name!r}: no feasible design for alpha >= alpha_min = "
+                              f"{ap.settings.alpha_bounds[0]:.6g}: the best certified alpha (IPOPT, CCCP and the dense "
+                              f"scan) is {alpha_best:.6g}; lower alpha_min or relax the margins")
     local = None
     sc_near = sc
     if sc.kind != "grid":

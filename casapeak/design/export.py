@@ -42,23 +42,12 @@ from typing import Any
 import numpy as np
 
 from casapeak._atomic import atomic_save_npz, atomic_write_text
+from casapeak._json import to_jsonable
 from casapeak.design.problem import DesignProblem
 from casapeak.exceptions import DataError, ResultsError
 
 FORMAT = "casapeak-design"
 FORMAT_VERSION = 1
-
-
-def _json_default(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, complex):
-        return {"re": obj.real, "im": obj.imag}
-    if dataclasses.is_dataclass(obj):
-        return dataclasses.asdict(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
 
 
 def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_spectrum=None,
@@ -109,7 +98,7 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
            "sigma": problem.sigma, "r_m": problem.r_m, "axes": axes_json, "metadata": problem.metadata,
            "variant_count": len(problem.plants)}
     npz = atomic_save_npz(folder / "design_data.npz", **arrays)
-    js = atomic_write_text(folder / "design.json", json.dumps(doc, indent=1, default=_json_default, allow_nan=True))
+    js = atomic_write_text(folder / "design.json", json.dumps(doc, indent=1, default=to_jsonable, allow_nan=True))
     return js, npz
 
 
@@ -128,6 +117,19 @@ def load_design(folder) -> tuple[dict, dict[str, np.ndarray]]:
     return doc, arrays
 
 
+def filter_polynomials(params, omega) -> tuple[np.ndarray, np.ndarray]:
+    """``Fn``, ``Fd`` of eq. (1) multiplied over the filters ``[{freq_hz, rho, eta}, ...]`` at ``s = j omega``
+    (numpy only; never divided, since ``Fd`` vanishes at ``w0`` when ``eta = 0``)."""
+    s = 1j * np.asarray(omega, dtype=float)
+    Fn = np.ones_like(s)
+    Fd = np.ones_like(s)
+    for p in params:
+        w0 = 2 * np.pi * p["freq_hz"]
+        Fn = Fn * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2)
+        Fd = Fd * (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)
+    return Fn, Fd
+
+
 def recheck(folder, which: str = "chosen") -> dict[str, dict]:
     """Re-evaluate the exported design with numpy only (no casadi, no casapeak problem code).
 
@@ -137,18 +139,12 @@ def recheck(folder, which: str = "chosen") -> dict[str, dict]:
     """
     doc, arr = load_design(folder)
     w = arr["omega_rad_s"]
-    s = 1j * w
     sigma, r_m = doc["sigma"], doc["r_m"]
     out = {}
     for k, ax in enumerate(doc["axes"]):
         res = ax["chosen"] if which == "chosen" else ax[which]
         alpha = res["alpha"] if which == "chosen" else res["alpha_certified"]
-        Fn = np.ones_like(s)
-        Fd = np.ones_like(s)
-        for p in res["params"]:
-            w0 = 2 * np.pi * p["freq_hz"]
-            Fn = Fn * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2)
-            Fd = Fd * (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)
+        Fn, Fd = filter_polynomials(res["params"], w)
         d = arr["disturbance_abs"][k]
         worst = {"circle": (np.inf, np.nan), "gershgorin": (np.inf, np.nan), "sensitivity": (np.inf, np.nan)}
         for v in range(len(ax["variants"])):

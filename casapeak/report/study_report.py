@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak.design.export import load_design
+from casapeak.design.export import filter_polynomials, load_design
 from casapeak.exceptions import ResultsError
 from casapeak.frd import FRD
 from casapeak.report import plots
@@ -30,17 +30,6 @@ PLANT_DIFFERENCE = (
     "placement errors, cogging of 30 mm pitch). Its fixed controllers cross over at 50-55 Hz with about "
     "9 dB / 48 deg margins, its cogging amplitude and noise levels are ours, so alpha, rho and the "
     "peak-to-peak values are of the same kind as the paper's but not the same numbers.")
-
-
-def _filter_response(params: list[dict], omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    s = 1j * omega
-    Fn = np.ones_like(s)
-    Fd = np.ones_like(s)
-    for p in params:
-        w0 = 2 * np.pi * p["freq_hz"]
-        Fn = Fn * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2)
-        Fd = Fd * (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)
-    return Fn, Fd
 
 
 def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.ndarray]:
@@ -93,7 +82,7 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
         lam = arr[f"{a}_lambda0"]
         d = arr["disturbance_abs"][k]
         chosen = ax["chosen"]
-        Fn, Fd = _filter_response(chosen["params"], omega)
+        Fn, Fd = filter_polynomials(chosen["params"], omega)
         with np.errstate(divide="ignore", invalid="ignore"):
             L_after = G * Fn / Fd
         band = lam > 0
@@ -112,12 +101,13 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
             res = ax.get(key)
             if not res:
                 continue
-            p = res["params"][0]
-            cols[label] = {"alpha": res["alpha"], "alpha certified": res["alpha_certified"], "rho": p["rho"],
-                           "eta": p["eta"], "f0 [Hz]": p["freq_hz"], "status": res["status"],
-                           "success": res["success"], "wall time [s]": res["wall_time_s"],
-                           "iterates": len(res.get("iterates", []))}
-            Fn_s, Fd_s = _filter_response(res["params"], omega)
+            cols[label] = {"alpha": res["alpha"], "alpha certified": res["alpha_certified"]}
+            for j, p in enumerate(res["params"]):
+                tag = "" if len(res["params"]) == 1 else f" (filter {j + 1})"
+                cols[label].update({f"f0 [Hz]{tag}": p["freq_hz"], f"rho{tag}": p["rho"], f"eta{tag}": p["eta"]})
+            cols[label].update({"status": res["status"], "success": res["success"],
+                                "wall time [s]": res["wall_time_s"], "iterates": len(res.get("iterates", []))})
+            Fn_s, Fd_s = filter_polynomials(res["params"], omega)
             m = constraint_margins(G, lam, d, Fn_s, Fd_s, doc["sigma"], doc["r_m"], res["alpha_certified"])
             margins[f"{label} [{a}]"] = {kind: (float(np.nanmin(v)), float(f[int(np.nanargmin(v))]))
                                          for kind, v in m.items()}
@@ -136,7 +126,8 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
                                 f"CCCP bisection on alpha and the (rho, eta) iterates, axis {a}."))
         solvers.update({f"{k_} [{a}]": v for k_, v in cols.items()})
         if f"{a}_profile_rho" in design_arr:
-            markers = {lab: (c["rho"], c["alpha certified"]) for lab, c in cols.items()}
+            markers = {lab: (ax[key]["params"][0]["rho"], ax[key]["alpha_certified"])
+                       for lab, key in (("NLP (IPOPT)", "nlp"), ("CCCP (Clarabel)", "cccp")) if ax.get(key)}
             no = ax["near_optimal"]
             band_rho = tuple(no["rho_range"][0]) if no.get("rho_range") else None
             figures.append((plots.alpha_profile(fig_dir / f"alpha_profile_{a}.png", design_arr[f"{a}_profile_rho"],
