@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from casapeak.design.export import filter_polynomials, load_design
+from casapeak.design.solution import package_versions
 from casapeak.exceptions import ResultsError
 from casapeak.frd import FRD
 from casapeak.report import plots
@@ -32,6 +33,15 @@ PLANT_DIFFERENCE = (
     "peak-to-peak values are of the same kind as the paper's but not the same numbers.")
 
 
+#: The paper's own answer (section 4), for the reader to set ours beside.
+PAPER_RESULT = ("The paper (x axis, YALMIP + MOSEK, its measured FRD): one filter at 6.67 Hz, rho = 0.0065, eta = 0, "
+                "alpha = 941113; x peak-to-peak error down by about 37 %, the other axes within about 1 %. Where the "
+                "sensitivity condition binds decides rho: where it binds next to the line, a narrow filter is "
+                "optimal; where it binds at another line (here the cogging's 2nd harmonic at 13.3 Hz), only a wide "
+                "filter raises |1 + L| there and rho goes to its bound 1 (studies/paper_two_harmonics.toml adds a "
+                "filter at the harmonic).")
+
+
 def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.ndarray]:
     """Exact margins ``1 - lhs/rhs`` of (24), (26), (28) per grid point (>= 0 met)."""
     rhs = np.abs(G * Fn + Fd)
@@ -39,6 +49,12 @@ def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.nda
         return {"circle (20)": 1 - r_m * np.abs(Fd) / np.abs(G * Fn + sigma * Fd),
                 "Gershgorin (21)": 1 - lam * np.abs(G * Fn) / rhs,
                 "sensitivity (22)": 1 - alpha * d * np.abs(Fd) / rhs}
+
+
+def _plant_side_versions() -> dict[str, str]:
+    from importlib.metadata import version
+
+    return {name: version(name) for name in ("fmpy", "control", "matplotlib")}
 
 
 def _load(folder: Path, stage: str) -> tuple[dict, dict]:
@@ -174,14 +190,14 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
                   "linearisation": plant["method"], "parameters set": plant["parameters_set"] or "(defaults)",
                   "operating point": plant["operating_point"], "results status": manifest["status"],
                   "casapeak": manifest.get("casapeak_version"),
-                  "versions": doc.get("versions") or {}}
+                  "versions": {**(doc.get("versions") or package_versions()), **_plant_side_versions()}}
     settings = {**design["settings"], "frd source": doc.get("metadata", {}).get("frd_source"),
                 "spectrum window": spec["window"], "spectrum mapping": spec["mapping"],
                 "FFT bin spacing [Hz]": spec["bin_spacing_hz"], "peak frequency [Hz]": spec["peak_frequency_hz"],
                 "scan": scan["setpoint"], "scan seed": scan["seed"]}
     ctrl_rows = "; ".join(f"{a}: f_c {m['crossover_hz']:.3g} Hz, GM {m['gain_margin_db']:.3g} dB, "
                           f"PM {m['phase_margin_deg']:.3g} deg" for a, m in ctrl["margins"].items())
-    notes = [f"Fixed controllers without peak filter: {ctrl_rows}.", *notes, PLANT_DIFFERENCE]
+    notes = [f"Fixed controllers without peak filter: {ctrl_rows}.", PAPER_RESULT, *notes, PLANT_DIFFERENCE]
     if ident.get("enabled"):
         worst = max(v["max_magnitude_error_percent"] for v in ident["agreement"]["diagonal"].values())
         worst_ph = max(v["max_phase_error_deg"] for v in ident["agreement"]["diagonal"].values())
