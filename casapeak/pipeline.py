@@ -396,17 +396,26 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
 
     run = RunFolder(config["output"]["folder"], config, overwrite=overwrite)
     progress = bool(config["output"]["progress"]) and sys.stderr.isatty()
-    study = Study(config, run, progress=progress, log=log)
+    from tqdm import tqdm
+
+    # One bar over the stages (shown on a terminal only); the scan's and the identification's own
+    # bars are shown too when the FMU runs in this process (a worker's output goes to its log).
+    bar = tqdm(total=len(stages), desc="casapeak study", unit="stage", disable=not progress, leave=False)
+    study = Study(config, run, progress=progress, log=(lambda text: bar.write(text)) if progress else log)
     summaries = {}
     try:
         for name in stages:
+            bar.set_postfix_str(name)
             summaries[name] = study.stage(name, lambda name=name: STAGE_FUNCTIONS[name](study))
+            bar.update()
         reports = write_report(run.path, fmt=config["output"]["report"]) if report else []
         if tuple(stages) == STAGES:
             run.mark_complete()
     except BaseException as err:
         run.mark_failed(err)
         raise
+    finally:
+        bar.close()
     return StudyResult(run.path, summaries, reports)
 
 
