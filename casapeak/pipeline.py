@@ -49,6 +49,14 @@ class Study:
     log: Callable[[str], None] = print
     timings_s: dict = field(default_factory=dict)
 
+    _loaded: dict = field(default_factory=dict, repr=False)
+
+    def load(self, stage: str) -> tuple[dict, dict]:
+        """A completed stage's (summary, arrays), read from the folder once per study."""
+        if stage not in self._loaded:
+            self._loaded[stage] = self.run.load_stage(stage)
+        return self._loaded[stage]
+
     # --- rebuilt objects -------------------------------------------------------------------------
     @property
     def fmu_path(self) -> Path:
@@ -74,19 +82,19 @@ class Study:
 
     def _model_parameters(self) -> dict[str, float]:
         """The FMU's parameter values (start values overridden by the config), for tuning C."""
-        summary, _ = self.run.load_stage("plant")
+        summary, _ = self.load("plant")
         return dict(summary["parameter_values"])
 
     def plant_abcd(self) -> dict[str, Any]:
-        summary, arrays = self.run.load_stage("plant")
+        summary, arrays = self.load("plant")
         return {"A": arrays["A"], "B": arrays["B"], "C": arrays["C"], "D": arrays["D"],
                 "inputs": summary["inputs"], "outputs": summary["outputs"], "states": summary["states"]}
 
     def design_plant_frd(self) -> FRD:
         """The plant FRD the design uses (linearised or identified, with the loop delay)."""
-        _, arrays = self.run.load_stage("plant")
+        _, arrays = self.load("plant")
         if self.config["design"]["frd_source"] == "identified":
-            _, ident = self.run.load_stage("identification")
+            _, ident = self.load("identification")
             return _frd_from(ident, "P_grid", {"source": "identified"})
         return _frd_from(arrays, "P", {"source": "linearised"})
 
@@ -94,7 +102,7 @@ class Study:
     def stage(self, name: str, compute: Callable[[], tuple[dict, dict]]) -> dict:
         if self.run.has_stage(name):
             self.log(f"[{name}] done earlier, kept ({self.run.path / (name + '.json')})")
-            return self.run.load_stage(name)[0]
+            return self.load(name)[0]
         self.log(f"[{name}] ...")
         t0 = time.perf_counter()
         summary, arrays = compute()
@@ -185,7 +193,7 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
     from casapeak.margins import loop_margins
 
     C = study.controllers()
-    P = _frd_from(study.run.load_stage("plant")[1], "P")
+    P = _frd_from(study.load("plant")[1], "P")
     Cf = C.frd(study.omega)
     margins = {}
     for i, axis in enumerate(study.axes):
@@ -273,7 +281,7 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
     """Error spectra of the constant-velocity window, d = S^-1 e (eq. 15), and the peak frequency."""
     from casapeak.spectrum import disturbance_spectrum, error_spectrum, peak_frequency_hz, psd
 
-    scan_summary, scan_arrays = study.run.load_stage("scan")
+    scan_summary, scan_arrays = study.load("scan")
     window = tuple(scan_summary["constant_velocity_window_s"])
     e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes)
     P = study.design_plant_frd()
@@ -295,7 +303,7 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     from casapeak.design import DesignProblem, DesignSettings, design, harmonic_filters, save_design
 
     dc = study.config["design"]
-    spec_summary, spec = study.run.load_stage("spectrum")
+    spec_summary, spec = study.load("spectrum")
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
     d_abs = spec["d_abs"]
@@ -312,7 +320,7 @@ def stage_design(study: Study) -> tuple[dict, dict]:
                               alpha_bounds=(dc["alpha_min"], dc["alpha_max"]), alpha_rtol=dc["tolerance"],
                               widen_bracket=dc["widen_bracket"])
     problem = DesignProblem(P, C, d_abs, filters, settings,
-                            metadata={"fmu_sha256": study.run.load_stage("plant")[0]["fmu_sha256"],
+                            metadata={"fmu_sha256": study.load("plant")[0]["fmu_sha256"],
                                       "frd_source": dc["frd_source"]})
     solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
                     if on)
@@ -341,8 +349,8 @@ def stage_evaluation(study: Study) -> tuple[dict, dict]:
     """Eq. (30) and the time-domain evaluation with the filters in the loop, Table 1, closed-loop poles."""
     from casapeak.evaluate import evaluate_design, peak_filters_from_params
 
-    design_summary, _ = study.run.load_stage("design")
-    scan_summary, scan_arrays = study.run.load_stage("scan")
+    design_summary, _ = study.load("design")
+    scan_summary, scan_arrays = study.load("scan")
     filters = peak_filters_from_params(design_summary["filters"])
     ev = evaluate_design(scan_arrays["t_s"], scan_arrays["error"], tuple(scan_summary["constant_velocity_window_s"]),
                          study.plant_abcd(), study.controllers(), filters)
