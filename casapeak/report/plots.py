@@ -726,7 +726,7 @@ def alpha_profile(path, rho, alpha, near_optimal_band=None, markers=None, *, axi
                     color=_AFTER[i % len(_AFTER)], ls="none", label=f"{label}: $\\rho$={mr:.4g}, $\\alpha$={ma:.4g}")
         ax.set_xlabel(r"$\rho$ [-]")
         ax.set_ylabel(r"$\alpha$ [-]")
-        ax.legend(loc="lower center", framealpha=0.9)
+        ax.legend(loc="upper left", framealpha=0.9)  # alpha rises with rho: the upper left is empty
         ax.set_title(title or f"$\\alpha$ against $\\rho$ (axis ${_math_sub('', axis_name)}$)")
         return _render(fig, out, dpi)
 
