@@ -128,7 +128,8 @@ def fmu_work(study: Study, function, *args, **kwargs):
         return function(*args, **kwargs)
     from casapeak.fmu import load_fmu
 
-    kwargs["progress"] = False
+    if "progress" in kwargs:
+        kwargs["progress"] = False
     with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
         return model.run(_call, function, args, kwargs)
 
