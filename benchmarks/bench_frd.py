@@ -14,7 +14,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
-import time  # noqa: E402
 
 import control  # noqa: E402
 import numpy as np  # noqa: E402
@@ -22,14 +21,7 @@ import numpy as np  # noqa: E402
 from casapeak.frd import FRD, paper_grid_rad_s  # noqa: E402
 from fmus.stage_model import linear_model  # noqa: E402
 
-
-def best_time(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+from _timing import best_of  # noqa: E402  (benchmarks/ is sys.path[0] when run as a script)
 
 
 def main(argv=None) -> dict:
@@ -43,8 +35,8 @@ def main(argv=None) -> dict:
     ours = FRD.from_state_space(A, B, C, D, omega).response
     ref = control.frequency_response(sys, omega).complex.reshape(ours.shape)
     rel = float(np.max(np.abs(ours - ref) / np.abs(ref)))
-    t_ours = best_time(lambda: FRD.from_state_space(A, B, C, D, omega), args.repeat)
-    t_ref = best_time(lambda: control.frequency_response(sys, omega), max(3, args.repeat // 4))
+    t_ours = best_of(lambda: FRD.from_state_space(A, B, C, D, omega), args.repeat)
+    t_ref = best_of(lambda: control.frequency_response(sys, omega), max(3, args.repeat // 4))
     result = {"casapeak_ms": t_ours * 1e3, "python_control_ms": t_ref * 1e3, "speedup": t_ref / t_ours,
               "max_rel_difference": rel}
     print(f"6x6 stage FRD, {omega.size} points, {A.shape[0]} states (best of {args.repeat}):")

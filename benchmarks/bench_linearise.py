@@ -28,6 +28,9 @@ if str(REPO) not in sys.path:
 
 from casapeak.fmu import load_fmu  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import best_of  # noqa: E402
+
 # label -> (path, linearisation states, simulation kind, force input)
 FMUS = {
     "stage6dof (FMI 3, 16 states, 12 in, 6 out)": (REPO / "fmus" / "stage6dof.fmu", {"pos_x": 0.004},
@@ -54,18 +57,6 @@ def simulate(context, stop_time_s: float, fmi_type: str, force_input: str):
     return len(result)
 
 
-def _best_s(fn, repeat: int) -> float:
-    """Best of ``repeat`` timings (s): on a shared machine the minimum is the stable statistic
-    (what timeit recommends); the median moves with other processes' load."""
-    fn()  # warm-up
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def run(repeat: int = 30) -> dict:
     """Measure; returns {fmu label: {'load_s': {...}, 'linearise_s': {(method, isolated): s}}}."""
     results = {}
@@ -87,9 +78,9 @@ def run(repeat: int = 30) -> dict:
                 methods = ["directional", "finite-difference", "auto"]
             with model:
                 for method in methods:
-                    entry["linearise_s"][(method, isolated)] = _best_s(
+                    entry["linearise_s"][(method, isolated)] = best_of(
                         lambda: model.linearise(states=states, method=method), repeat)
-                entry["sim_s_per_s"][isolated] = _best_s(
+                entry["sim_s_per_s"][isolated] = best_of(
                     lambda: model.run(sim, SIM_STOP_S, sim_kind, force), max(3, repeat // 10)) / SIM_STOP_S
         results[label] = entry
     return results
