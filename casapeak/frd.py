@@ -140,10 +140,17 @@ class FRD:
         for name, m in zip("ABCD", (A, B, C, D)):
             if not np.all(np.isfinite(m)):
                 raise DataError(f"state-space matrix {name} has NaN/inf entries")
-        s = 1j * w
-        resp = _ss_response(A, B, C, D, s)
-        resp *= _delay(input_delay_s, B.shape[1], w, "input_delay_s")[None, :, :]
-        resp *= _delay(output_delay_s, C.shape[0], w, "output_delay_s")[:, None, :]
+        tau_in = _delays(input_delay_s, B.shape[1], "input_delay_s")
+        tau_out = _delays(output_delay_s, C.shape[0], "output_delay_s")
+        common = _common_delay(tau_in, tau_out)
+        if common is not None:
+            # One delay for every element: fold exp(-jw tau) into the modal basis, which is
+            # smaller than the response (n + pairs rows against n_out * n_in).
+            resp = _ss_response(A, B, C, D, 1j * w, _phasor(common, w))
+        else:
+            resp = _ss_response(A, B, C, D, 1j * w)
+            resp *= _phasor(tau_in, w)[None, :, :]
+            resp *= _phasor(tau_out, w)[:, None, :]
         return cls(w, resp, inputs, outputs, metadata)
 
     @classmethod
@@ -343,17 +350,33 @@ class FRD:
                 f"outputs={list(self.outputs)})")
 
 
-def _delay(tau, n, w, what) -> np.ndarray:
+def _delays(tau, n, what) -> np.ndarray:
+    """Delays in seconds as ``n`` values (a scalar is broadcast), checked finite and >= 0."""
     tau = np.broadcast_to(np.asarray(tau, dtype=float), (n,)) if np.ndim(tau) == 0 else np.asarray(tau, float)
     if tau.shape != (n,):
         raise DimensionError(f"{what}: expected a scalar or {n} values, got shape {tau.shape}")
     if np.any(tau < 0) or not np.all(np.isfinite(tau)):
         raise DataError(f"{what} must be finite and >= 0 seconds; got {tau}")
-    return np.exp(-1j * np.outer(tau, w))
+    return tau
 
 
-def _ss_response(A, B, C, D, s) -> np.ndarray:
-    """``C (s I - A)^-1 B + D`` for a vector ``s``; shape (p, m, n_freq).
+def _common_delay(tau_in: np.ndarray, tau_out: np.ndarray) -> float | None:
+    """The delay shared by every element (input plus output delay), or None where they differ."""
+    uniform = all(t.size == 0 or np.ptp(t) == 0 for t in (tau_in, tau_out))
+    return float((tau_in[0] if tau_in.size else 0.0) + (tau_out[0] if tau_out.size else 0.0)) if uniform else None
+
+
+def _phasor(tau, w) -> np.ndarray:
+    """``exp(-j w tau)``: shape ``w.shape`` for a scalar ``tau``, ``(len(tau), len(w))`` otherwise."""
+    wt = np.multiply.outer(tau, w)
+    out = np.empty(wt.shape, dtype=complex)
+    out.real = np.cos(wt)
+    out.imag = -np.sin(wt)
+    return out
+
+
+def _ss_response(A, B, C, D, s, phasor=None) -> np.ndarray:
+    """``(C (s I - A)^-1 B + D) * phasor`` for a vector ``s``; shape (p, m, n_freq).
 
     Modal form ``A = V diag(lambda) V^-1`` with one step of iterative refinement folded into
     the residues. The plain modal sum loses up to ~1e-8 (relative) on elements 1e6 smaller
@@ -362,18 +385,22 @@ def _ss_response(A, B, C, D, s) -> np.ndarray:
     eigen-residual ``F = V^-1 (A V - V Lambda)`` (independent of ``s``) adds
     ``sum_ij r_i F_ij r_j`` terms (``r_i = 1/(s - lambda_i)``); partial fractions
     ``r_i r_j = (r_i - r_j)/(lambda_i - lambda_j)`` fold the well-separated pairs into the
-    residues, and only the (few) close pairs keep their product. The evaluation is then two
-    small contractions, and the error ~1e-11 against a 40-digit solve. Near-defective ``A``
-    falls back to batched LU solves.
+    residues, and only the (few) close pairs keep their product. The evaluation is then one
+    matrix product of the coefficients ``(p m, n + pairs)`` with the basis ``(n + pairs, n_freq)``
+    (``r_i`` and the close pairs' ``r_i r_j``), and the error ~1e-11 against a 40-digit solve.
+    Near-defective ``A`` falls back to batched LU solves. ``phasor`` (shape ``s.shape``), a
+    factor common to every element such as a delay, multiplies the basis.
     """
     n = A.shape[0]
+    p, m = C.shape[0], B.shape[1]
+    common = np.ones(s.size) if phasor is None else phasor
     if n == 0:
-        return np.repeat(D.astype(complex)[:, :, None], s.size, axis=2)
+        return D[:, :, None] * common[None, None, :]
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > 1e8:
         M = s[:, None, None] * np.eye(n)[None] - A[None]
         X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (s.size, *B.shape)))
-        return np.moveaxis(C @ X, 0, -1) + D[:, :, None]
+        return (np.moveaxis(C @ X, 0, -1) + D[:, :, None]) * common[None, None, :]
     VB = np.linalg.solve(V, B)
     VB = VB + np.linalg.solve(V, B - V @ VB)               # what V @ VB misses of B
     CV = C @ V
@@ -382,11 +409,13 @@ def _ss_response(A, B, C, D, s) -> np.ndarray:
     close = gap <= 1e-6 * np.maximum(np.abs(lam[:, None]), 1.0)  # includes i == j
     with np.errstate(divide="ignore", invalid="ignore"):
         W = np.where(close, 0.0, F / np.where(close, 1.0, lam[:, None] - lam[None, :]))
-    residues = (CV[:, :, None] * VB[None, :, :] + CV[:, :, None] * (W @ VB)[None, :, :]
-                - (CV @ W)[:, :, None] * VB[None, :, :])     # (p, n, m)
-    r = 1.0 / (s[None, :] - lam[:, None])                    # (n, k)
-    resp = np.einsum("pim,ik->pmk", residues, r, optimize=True)
+    residues = CV[:, :, None] * (VB + W @ VB)[None, :, :] - (CV @ W)[:, :, None] * VB[None, :, :]  # (p, n, m)
     ii, jj = np.nonzero(close)
     pair_coef = CV[:, ii, None] * (F[ii, jj][:, None] * VB[jj, :])[None, :, :]  # (p, n_pairs, m)
-    resp += np.einsum("pqm,qk->pmk", pair_coef, r[ii] * r[jj], optimize=True)
-    return resp + D[:, :, None]
+    r = 1.0 / (s[None, :] - lam[:, None])                    # (n, k)
+    basis = np.concatenate([r, r[ii] * r[jj]], axis=0)
+    if phasor is not None:
+        basis *= phasor[None, :]
+    coef = np.concatenate([residues, pair_coef], axis=1).transpose(0, 2, 1).reshape(p * m, basis.shape[0])
+    resp = (coef @ basis).reshape(p, m, s.size)
+    return resp + D[:, :, None] * common[None, None, :]

@@ -57,6 +57,24 @@ def test_double_integrator_with_modes_and_delay_matches_closed_form():
     assert np.allclose(frd[0, 0], expected, rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize("tau_in, tau_out", [((1e-4, 3e-4), (2e-4, 5e-5, 0.0)),   # one per channel
+                                              (1.5e-4, 5e-5)])                         # one for all
+def test_delays_per_channel_and_common_multiply_each_element(tau_in, tau_out):
+    # Known answer: element (i, j) of a system with delays is G_ij(jw) exp(-jw (tau_in_j + tau_out_i)),
+    # G from python-control without delays; D != 0 so the feedthrough is delayed too.
+    np.random.seed(7)
+    sys = control.rss(6, 3, 2)
+    sys.D[:] = np.random.default_rng(7).standard_normal(sys.D.shape)
+    w = paper_grid_rad_s(120)
+    ours = FRD.from_state_space(sys.A, sys.B, sys.C, sys.D, w, input_delay_s=tau_in, output_delay_s=tau_out)
+    G = control.frequency_response(sys, w).complex.reshape(ours.response.shape)
+    t_in = np.broadcast_to(tau_in, (2,))
+    t_out = np.broadcast_to(tau_out, (3,))
+    total = t_out[:, None, None] + t_in[None, :, None]
+    expected = G * np.exp(-1j * w[None, None, :] * total)
+    assert np.max(np.abs(ours.response - expected) / np.abs(expected)) < 1e-9
+
+
 def test_near_defective_matrix_uses_solve_and_stays_accurate():
     # A Jordan block: the modal form is ill-conditioned; reference is python-control.
     A = np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0], [0.0, 0.0, -1.0]])
