@@ -388,7 +388,8 @@ def _ss_response(A, B, C, D, s, phasor=None) -> np.ndarray:
     residues, and only the (few) close pairs keep their product. The evaluation is then one
     matrix product of the coefficients ``(p m, n + pairs)`` with the basis ``(n + pairs, n_freq)``
     (``r_i`` and the close pairs' ``r_i r_j``), and the error ~1e-11 against a 40-digit solve.
-    Near-defective ``A`` falls back to batched LU solves. ``phasor`` (shape ``s.shape``), a
+    Near-defective ``A`` (ill-conditioned ``V``, or a spot check at a few frequencies that misses
+    1e-10) falls back to batched LU solves. ``phasor`` (shape ``s.shape``), a
     factor common to every element such as a delay, multiplies the basis.
     """
     n = A.shape[0]
@@ -398,9 +399,7 @@ def _ss_response(A, B, C, D, s, phasor=None) -> np.ndarray:
         return D[:, :, None] * common[None, None, :]
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > 1e8:
-        M = s[:, None, None] * np.eye(n)[None] - A[None]
-        X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (s.size, *B.shape)))
-        return (np.moveaxis(C @ X, 0, -1) + D[:, :, None]) * common[None, None, :]
+        return _solved_response(A, B, C, D, s) * common[None, None, :]
     VB = np.linalg.solve(V, B)
     VB = VB + np.linalg.solve(V, B - V @ VB)               # what V @ VB misses of B
     CV = C @ V
@@ -417,5 +416,32 @@ def _ss_response(A, B, C, D, s, phasor=None) -> np.ndarray:
     if phasor is not None:
         basis *= phasor[None, :]
     coef = np.concatenate([residues, pair_coef], axis=1).transpose(0, 2, 1).reshape(p * m, basis.shape[0])
-    resp = (coef @ basis).reshape(p, m, s.size)
-    return resp + D[:, :, None] * common[None, None, :]
+    resp = (coef @ basis).reshape(p, m, s.size) + D[:, :, None] * common[None, None, :]
+    if not _agrees_with_solves(A, B, C, D, s, common, resp):
+        return _solved_response(A, B, C, D, s) * common[None, None, :]
+    return resp
+
+
+#: Elementwise relative error the modal evaluation must reach at the spot checks.
+_MODAL_RTOL = 1e-10
+
+
+def _agrees_with_solves(A, B, C, D, s, common, resp, n_checks: int = 6) -> bool:
+    """Spot-check the modal evaluation against LU solves at a few frequencies.
+
+    Near-defective ``A`` (a rigid-body double pole at 0 that ``eig`` splits into +-5e-7j, say)
+    can leave ``cond(V)`` moderate while the modal sum loses 1e-7; the check costs a handful
+    of small solves and sends such systems to the solve path.
+    """
+    k = np.unique(np.linspace(0, s.size - 1, min(n_checks, s.size)).round().astype(int))
+    ref = _solved_response(A, B, C, D, s[k]) * common[None, None, k]
+    scale = np.maximum(np.abs(ref), 1e-300)
+    return bool(np.all(np.abs(resp[:, :, k] - ref) <= _MODAL_RTOL * scale))
+
+
+def _solved_response(A, B, C, D, s) -> np.ndarray:
+    """``C (s I - A)^-1 B + D`` by one batched LU solve per frequency; shape (p, m, n_freq)."""
+    n = A.shape[0]
+    M = s[:, None, None] * np.eye(n)[None] - A[None]
+    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (s.size, *B.shape)))
+    return np.moveaxis(C @ X, 0, -1) + D[:, :, None]

@@ -85,6 +85,22 @@ def test_near_defective_matrix_uses_solve_and_stays_accurate():
     assert np.allclose(ours, 1 / (1j * w + 1) ** 3, rtol=1e-10)
 
 
+def test_rigid_body_double_pole_is_exact_where_eig_splits_it():
+    # A two-inertia drivetrain (torque on inertia 1, speed of inertia 2): the rigid-body double
+    # pole at 0 is defective; eig splits it into +-5e-7j with cond(V) ~ 2e6, and the modal sum
+    # alone is off by 2.5e-7. Known answer by hand: w2/tau = (c s + k) / (s (J1 J2 s^2 + c (J1 + J2) s
+    # + k (J1 + J2))).
+    J1, J2, k, c = 0.01, 0.02, 50.0, 0.01
+    A = np.array([[0, 1, 0, 0], [-k / J1, -c / J1, k / J1, c / J1], [0, 0, 0, 1], [k / J2, c / J2, -k / J2, -c / J2]])
+    B = np.array([[0.0], [1 / J1], [0.0], [0.0]])
+    C = np.array([[0.0, 0.0, 0.0, 1.0]])
+    w = paper_grid_rad_s(400, 0.1, 1000.0)
+    s = 1j * w
+    expected = (c * s + k) / (s * (J1 * J2 * s**2 + c * (J1 + J2) * s + k * (J1 + J2)))
+    ours = FRD.from_state_space(A, B, C, np.zeros((1, 1)), w)[0, 0]
+    assert np.max(np.abs(ours - expected) / np.abs(expected)) < 1e-12
+
+
 def test_control_round_trip_keeps_names_and_data():
     w = paper_grid_rad_s(20)
     frd = FRD(w, np.random.default_rng(0).standard_normal((2, 3, 20)) + 0j, ["a", "b", "c"], ["p", "q"])
