@@ -12,7 +12,7 @@ import zipfile
 
 import pytest
 
-from casapeak.exceptions import FMUArchiveError, ModelDescriptionError
+from casapeak.exceptions import CapabilityError, FMUArchiveError, ModelDescriptionError
 from casapeak.fmu import check_archive, load_fmu
 from casapeak.fmu.archive import extract_archive
 from casapeak.fmu.description import parse_model_description
@@ -53,10 +53,10 @@ HOSTILE = {
     "source_only": (FMUArchiveError, ["no binary for this platform", "source-only"]),
     "malformed_xml": (ModelDescriptionError, ["malformed XML", "mismatched tag"]),
     "fmi1": (ModelDescriptionError, ["fmiVersion is '1.0'", "'2.0' and '3.x'"]),
-    "scheduled_only": (ModelDescriptionError, ["ScheduledExecution", "ModelExchange and CoSimulation"]),
+    "scheduled_only": (CapabilityError, ["ScheduledExecution", "scheduled execution", "ModelExchange and CoSimulation"]),
     "doctype": (ModelDescriptionError, ["DOCTYPE/ENTITY"]),
     "directory": (FMUArchiveError, ["not a regular file", "directory"]),
-    "duplicate_entry": (FMUArchiveError, ["'modelDescription.xml' appears twice"]),
+    "duplicate_entry": (FMUArchiveError, ["'modelDescription.xml' appears twice with different content", "duplicate entries"]),
     "backslash": (FMUArchiveError, ["evil.bat", "backslash"]),
 }
 

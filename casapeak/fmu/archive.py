@@ -4,7 +4,8 @@ An FMU is a zip archive that carries native code. Everything here looks only at 
 directory, sizes and ``modelDescription.xml``; no shared library is opened. The checks, in order:
 a regular file; a zip; no unsafe entry names (absolute paths, ``..`` components, drive letters,
 backslashes), no symbolic links, no special files; not too many entries; declared unpacked size
-under a limit and no entry with a zip-bomb compression ratio; ``modelDescription.xml`` present
+under a limit and no entry with a zip-bomb compression ratio; no entry twice with different
+content (byte-identical copies, as some FMU builds write them, are accepted and extracted once); ``modelDescription.xml`` present
 and valid (every problem reported at once, see :mod:`casapeak.fmu.description`); FMI version and
 kind supported; a binary for this platform for each kind.
 
@@ -131,6 +132,19 @@ def _unsafe_reason(name: str) -> str | None:
     return None
 
 
+def _same_content(zf: zipfile.ZipFile, a: zipfile.ZipInfo, b: zipfile.ZipInfo) -> bool:
+    """True where two entries hold the same bytes (compared block by block, sizes first)."""
+    if a.file_size != b.file_size or a.CRC != b.CRC:
+        return False
+    with zf.open(a) as fa, zf.open(b) as fb:
+        while True:
+            block_a, block_b = fa.read(_CHUNK_BYTES), fb.read(_CHUNK_BYTES)
+            if block_a != block_b:
+                return False
+            if not block_a:
+                return True
+
+
 def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) -> ArchiveInfo:
     """Run every archive check on an FMU without loading any of its code.
 
@@ -178,6 +192,7 @@ def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) ->
         unsafe = []
         total = 0
         bombs = []
+        duplicates = []
         names = {}
         for info in infos:
             reason = _unsafe_reason(info.filename)
@@ -202,12 +217,19 @@ def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) ->
                                  f"({info.compress_size} -> {info.file_size} bytes)")
             normalised = _normalise_entry(info.filename)
             if normalised in names and not info.is_dir():
-                unsafe.append(f"{info.filename!r} appears twice (the second copy would replace the first)")
-                continue
+                first = names[normalised]
+                if not _same_content(zf, first, info):
+                    duplicates.append(f"{info.filename!r} appears twice with different content "
+                                      f"({first.file_size} and {info.file_size} bytes, CRC {first.CRC:08x} and "
+                                      f"{info.CRC:08x}): which copy an unzip tool keeps is not defined")
+                continue  # byte-identical copies (some FMU builds write them) extract to the same file
             names[normalised] = info
         if unsafe:
             raise FMUArchiveError(f"FMU {str(p)!r} has unsafe entries that could write outside the "
                                   f"extraction folder; refused:\n" + "\n".join(f"  - {u}" for u in unsafe))
+        if duplicates:
+            raise FMUArchiveError(f"FMU {str(p)!r} has duplicate entries that differ; refused:\n"
+                                  + "\n".join(f"  - {d}" for d in duplicates))
         if total > max_unpacked_bytes:
             raise FMUArchiveError(f"FMU {str(p)!r} unpacks to {total} bytes, more than the limit of "
                                   f"{max_unpacked_bytes} bytes (max_unpacked_bytes); refused as a possible zip bomb")
@@ -275,6 +297,7 @@ def extract_archive(info: ArchiveInfo, destination: os.PathLike | str | None = N
     os.chmod(root, 0o700)
     try:
         written = 0
+        extracted: set[str] = set()
         with zipfile.ZipFile(info.path) as zf:
             for entry in zf.infolist():
                 name = _normalise_entry(entry.filename)
@@ -287,6 +310,9 @@ def extract_archive(info: ArchiveInfo, destination: os.PathLike | str | None = N
                 if entry.is_dir() or name == "" or name.endswith("/"):
                     target.mkdir(parents=True, exist_ok=True)
                     continue
+                if name in extracted:  # a byte-identical duplicate (check_archive refuses others)
+                    continue
+                extracted.add(name)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 entry_written = 0
                 with zf.open(entry) as src, open(target, "xb") as dst:

@@ -18,7 +18,7 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
-from casapeak.exceptions import ModelDescriptionError
+from casapeak.exceptions import CapabilityError, ModelDescriptionError
 
 #: FMI 3.0 variable element names (the FMI 2.0 equivalents are children of ScalarVariable).
 FMI3_TYPES = (
@@ -65,6 +65,18 @@ class VariableInfo:
         FMI type (``'Real'`` in FMI 2.0, ``'Float64'`` etc. in FMI 3.0).
     initial : str or None
         Declared ``initial`` attribute.
+    declared_type : str or None
+        Name of the type definition the variable uses (``declaredType``); its unit and nominal
+        are the variable's where the variable declares none itself.
+    array_name : str or None
+        For one element of an FMI 3 array variable: the array's name (``name`` is then
+        ``'<array>[i]'`` or ``'<array>[i,j]'``, 1-based, row-major as FMI 3 serialises arrays).
+    element : int
+        Flat 0-based position of the element in its array (0 for a scalar).
+    array_size : int
+        Number of elements of the array the variable belongs to (1 for a scalar).
+    clocked : bool
+        True where the variable is governed by FMI 3 clocks (``clocks=`` attribute) or is a clock.
     """
 
     name: str
@@ -77,11 +89,46 @@ class VariableInfo:
     value_reference: int
     type_name: str = "Real"
     initial: str | None = None
+    declared_type: str | None = None
+    array_name: str | None = None
+    element: int = 0
+    array_size: int = 1
+    clocked: bool = False
 
     @property
     def is_real(self) -> bool:
         """True for FMI 2 ``Real`` and FMI 3 ``Float64`` / ``Float32`` variables."""
         return self.type_name in REAL_TYPES
+
+    @property
+    def is_float32(self) -> bool:
+        """True for FMI 3 ``Float32`` variables (single precision on the FMU's side)."""
+        return self.type_name == "Float32"
+
+    @property
+    def is_continuous_real(self) -> bool:
+        """A real variable of variability 'continuous' that no clock governs: what a
+        linearisation in continuous-time mode may use as an input or output."""
+        return self.is_real and self.variability == "continuous" and not self.clocked
+
+    @property
+    def key(self) -> tuple[int, int]:
+        """(value reference, element): identifies the value itself (aliases share it)."""
+        return (self.value_reference, self.element)
+
+    def channel_problem(self) -> str | None:
+        """Why this variable cannot be an input or output of a linear model (None if it can)."""
+        if self.clocked:
+            return ("it is governed by FMI 3 clocks (clocked variables change only at clock ticks; "
+                    "clocks are not supported for linearisation)")
+        if not self.is_real:
+            return (f"it is of type {self.type_name}; only continuous real variables "
+                    f"(Real, Float64, Float32) can be linearised")
+        if self.variability != "continuous":
+            return (f"its variability is {self.variability!r}: a discrete variable changes only at events, "
+                    f"FMI forbids setting discrete inputs in continuous-time mode and a discrete output "
+                    f"has no derivative there")
+        return None
 
 
 @dataclass(frozen=True)
@@ -129,6 +176,11 @@ class ModelDescription:
     def by_name(self) -> dict[str, VariableInfo]:
         return {v.name: v for v in self.variables}
 
+    def elements(self, value_reference: int, type_name: str) -> list[VariableInfo]:
+        """Every element of the (array) variable with this value reference and type, in order."""
+        return [v for v in self.variables if v.value_reference == value_reference
+                and v.type_name == type_name and (v.array_name is not None or v.element == 0)]
+
 
 def _as_float(text: str | None) -> float | None:
     if text is None:
@@ -158,6 +210,103 @@ def _reference_list(text: str | None, what: str, problems: list[str]) -> list[in
         except ValueError:
             problems.append(f"{what}: {token!r} is not an integer")
     return out
+
+
+
+def _type_definitions(root, version: str, problems: list[str]) -> dict[str, dict]:
+    """name -> attributes of each type definition, with its type family under ``'_type'``.
+
+    FMI 2.0 writes ``<SimpleType name=..><Real unit=.. nominal=../></SimpleType>``, FMI 3.0
+    ``<Float64Type name=.. unit=.. nominal=../>``; the family is ``'Real'`` / ``'Float64'`` etc.
+    """
+    out: dict[str, dict] = {}
+    td = root.find("TypeDefinitions")
+    if td is None:
+        return out
+    for el in td:
+        if version == "2.0":
+            typed = [c for c in el if c.tag in FMI2_TYPES]
+            if el.tag != "SimpleType" or len(typed) != 1:
+                problems.append(f"TypeDefinitions: <{el.tag} name={el.get('name')!r}> is not a SimpleType "
+                                f"with one of {', '.join(FMI2_TYPES)}")
+                continue
+            attrs, family = dict(typed[0].attrib), typed[0].tag
+        else:
+            family = el.tag[:-4] if el.tag.endswith("Type") else el.tag
+            if family not in FMI3_TYPES:
+                problems.append(f"TypeDefinitions: unknown element <{el.tag}>")
+                continue
+            attrs = dict(el.attrib)
+        name = el.get("name")
+        if not name:
+            problems.append(f"TypeDefinitions: a <{el.tag}> has no name")
+            continue
+        if name in out:
+            problems.append(f"TypeDefinitions: type {name!r} is defined twice")
+        attrs.pop("name", None)
+        out[name] = dict(attrs, _type=family)
+    return out
+
+
+def _type_family(type_name: str) -> str:
+    return type_name
+
+
+def _array_shape(el, label: str, structural_sizes: dict[int, int], problems: list[str]) -> tuple[int, ...]:
+    """Shape of an FMI 3 array variable from its ``<Dimension>`` children (() for a scalar)."""
+    shape = []
+    for d in el.findall("Dimension"):
+        if d.get("start") is not None:
+            try:
+                n = int(d.get("start"))
+            except ValueError:
+                problems.append(f"{label}: Dimension start {d.get('start')!r} is not an integer")
+                return ()
+        elif d.get("valueReference") is not None:
+            try:
+                n = structural_sizes[int(d.get("valueReference"))]
+            except (ValueError, KeyError):
+                problems.append(f"{label}: Dimension valueReference {d.get('valueReference')!r} is not a "
+                                f"structural parameter with an integer start value")
+                return ()
+        else:
+            problems.append(f"{label}: a <Dimension> needs start or valueReference")
+            return ()
+        if n < 0:
+            problems.append(f"{label}: Dimension of size {n}; sizes are >= 0")
+            return ()
+        shape.append(n)
+    return tuple(shape)
+
+
+def _element_name(name: str, shape: tuple[int, ...], flat: int) -> str:
+    """``'A[i,j]'`` (1-based, row-major) for the flat element ``flat`` of array ``name``."""
+    index = []
+    for n in reversed(shape):
+        index.append(flat % n + 1)
+        flat //= n
+    return f"{name}[{','.join(str(i) for i in reversed(index))}]"
+
+
+def _parse_starts(type_name: str, text: str | None, size: int, is_array: bool, label: str,
+                  problems: list[str]) -> list:
+    """Start values per element (None where there is none)."""
+    if text is None:
+        return [None] * size
+    if type_name in ("String", "Binary"):
+        return [text] * size
+    tokens = text.split() if is_array else [text]
+    if is_array and len(tokens) not in (1, size):
+        problems.append(f"{label}: start has {len(tokens)} values for {size} array elements")
+        return [None] * size
+    try:
+        values = [_parse_start(type_name, t) for t in tokens]
+    except ValueError:
+        problems.append(f"{label}: start {text!r} is not a valid {type_name}")
+        return [None] * size
+    if type_name in REAL_TYPES and not all(math.isfinite(v) for v in values):
+        problems.append(f"{label}: start {text!r} is not finite")
+    return values * size if len(values) == 1 else values
 
 
 def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xml") -> ModelDescription:
@@ -197,6 +346,7 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
         raise ModelDescriptionError(headline, [f"malformed XML: {exc}"]) from None
 
     problems: list[str] = []
+    unsupported: list[str] = []  # valid FMI, but a feature casapeak does not support
     if root.tag != "fmiModelDescription":
         raise ModelDescriptionError(headline, [
             f"root element is <{root.tag}>, expected <fmiModelDescription>"])
@@ -244,8 +394,8 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
     if not declared_kinds:
         problems.append("declares neither <ModelExchange> nor <CoSimulation>")
     elif not model_identifiers and not any(f"<{k}>" in p for p in problems for k in SUPPORTED_KINDS):
-        problems.append(f"declares only {', '.join(declared_kinds)}; casapeak supports "
-                        f"{' and '.join(SUPPORTED_KINDS)}")
+        unsupported.append(f"it declares only {', '.join(declared_kinds)} (scheduled execution); casapeak "
+                           f"supports {' and '.join(SUPPORTED_KINDS)}")
 
     experiment = {}
     de = root.find("DefaultExperiment")
@@ -257,15 +407,27 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                 except ValueError:
                     problems.append(f"DefaultExperiment {key}={de.get(key)!r} is not a number")
 
+    # --- type definitions ------------------------------------------------------------------
+    type_defs = _type_definitions(root, version, problems)
+
     # --- variables -------------------------------------------------------------------------
     mv = root.find("ModelVariables")
     variables: list[VariableInfo] = []
-    derivative_refs: list[tuple[VariableInfo, str]] = []  # (derivative variable, raw reference)
+    derivative_refs: list[tuple[list[VariableInfo], str]] = []  # (derivative elements, raw reference)
     if mv is None:
         problems.append("<ModelVariables> is missing")
         elements = []
     else:
         elements = list(mv)
+    # FMI 3 array sizes may come from structural parameters: their start values, read first
+    structural_sizes: dict[int, int] = {}
+    if version == "3.0":
+        for el in elements:
+            if el.get("causality") == "structuralParameter" and el.get("valueReference") is not None:
+                try:
+                    structural_sizes[int(el.get("valueReference"))] = int(el.get("start", "").split()[0])
+                except (ValueError, IndexError):
+                    pass
     names_seen: dict[str, int] = {}
     vr_seen: dict[tuple[str, int], str] = {}
     allowed_causalities = CAUSALITIES[version]
@@ -291,8 +453,6 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
             type_name = el.tag
             attrs = dict(el.attrib)
             type_attrs = attrs
-            if el.find("Dimension") is not None:
-                problems.append(f"{label} ({attrs.get('name')!r}): array variables (<Dimension>) are not supported")
         name = attrs.get("name")
         if not name:
             problems.append(f"{label}: attribute name is missing")
@@ -303,6 +463,7 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                 problems.append(f"{label}: name used twice (variables #{names_seen[name]} and #{position})")
             else:
                 names_seen[name] = position
+        shape = _array_shape(el, label, structural_sizes, problems) if version == "3.0" else ()
         vr_text = attrs.get("valueReference")
         vr = -1
         if vr_text is None:
@@ -350,39 +511,53 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
             problems.append(f"{label}: a {causality} needs a start value")
         if causality == "independent" and start_text is not None:
             problems.append(f"{label}: the independent variable must not have a start value")
-        try:
-            start = _parse_start(type_name, start_text)
-        except ValueError:
-            problems.append(f"{label}: start {start_text!r} is not a valid {type_name}")
-            start = None
+        size = math.prod(shape) if shape else 1
+        starts = _parse_starts(type_name, start_text, size, bool(shape), label, problems)
+        # a declared type lends its unit and nominal where the variable declares none itself
+        declared = type_attrs.get("declaredType")
+        type_def = {}
+        if declared is not None:
+            type_def = type_defs.get(declared)
+            if type_def is None:
+                problems.append(f"{label}: declaredType {declared!r} is not defined in <TypeDefinitions>")
+                type_def = {}
+            elif type_def["_type"] != _type_family(type_name):
+                problems.append(f"{label}: declaredType {declared!r} is a {type_def['_type']} type, "
+                                f"but the variable is {type_name}")
+        unit = type_attrs.get("unit", type_def.get("unit"))
+        nominal_text = type_attrs.get("nominal", type_def.get("nominal"))
         nominal = None
-        if real and type_attrs.get("nominal") is not None:
+        if real and nominal_text is not None:
             try:
-                nominal = float(type_attrs["nominal"])
+                nominal = float(nominal_text)
                 if not math.isfinite(nominal):
                     raise ValueError
             except ValueError:
-                problems.append(f"{label}: nominal {type_attrs['nominal']!r} is not a finite number")
+                problems.append(f"{label}: nominal {nominal_text!r} is not a finite number")
                 nominal = None
-        if real and start is not None and not math.isfinite(start):
-            problems.append(f"{label}: start {start_text!r} is not finite")
-        var = VariableInfo(
-            name=name, causality=causality, variability=variability,
-            unit=type_attrs.get("unit"), start=start, nominal=nominal,
-            description=attrs.get("description"), value_reference=vr,
-            type_name=type_name, initial=initial,
-        )
-        variables.append(var)
+        clocked = type_name == "Clock" or attrs.get("clocks") is not None
+        element_vars = []
+        for k in range(size):
+            element_vars.append(VariableInfo(
+                name=_element_name(name, shape, k) if shape else name,
+                causality=causality, variability=variability, unit=unit, start=starts[k], nominal=nominal,
+                description=attrs.get("description"), value_reference=vr, type_name=type_name,
+                initial=initial, declared_type=declared, array_name=name if shape else None,
+                element=k, array_size=size, clocked=clocked))
+        variables.extend(element_vars)
         if type_attrs.get("derivative") is not None:
-            derivative_refs.append((var, type_attrs["derivative"]))
+            derivative_refs.append((element_vars, type_attrs["derivative"]))
 
-    # resolution tables for ModelStructure references
-    by_index = {i: v for i, v in enumerate(variables, start=1)}
-    by_vr: dict[int, VariableInfo] = {}
-    for v in variables:
-        by_vr.setdefault(v.value_reference, v)
+    # resolution tables for ModelStructure references (FMI 2: 1-based index of the
+    # ScalarVariable; FMI 3: value reference, which names a whole array)
+    by_index = {i: [v] for i, v in enumerate(variables, start=1)}
+    by_vr: dict[int, list[VariableInfo]] = {}
+    for v in variables:  # FMI 3 value references are unique (a clash is reported above): first wins
+        group = by_vr.setdefault(v.value_reference, [])
+        if not group or (v.array_name is not None and v.array_name == group[0].array_name):
+            group.append(v)
 
-    def resolve(ref: int, what: str) -> VariableInfo | None:
+    def resolve(ref: int, what: str) -> list[VariableInfo] | None:
         if version == "2.0":
             v = by_index.get(ref)
             if v is None:
@@ -394,19 +569,26 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                 problems.append(f"{what} refers to valueReference {ref}, which no variable has")
         return v
 
-    # derivative attribute -> state
+    # derivative attribute -> state (element by element for arrays)
     derivative_of: dict[str, VariableInfo] = {}
-    for var, raw in derivative_refs:
+    for der_elements, raw in derivative_refs:
+        der_name = der_elements[0].array_name or der_elements[0].name
         try:
             ref = int(raw)
         except ValueError:
-            problems.append(f"variable {var.name!r}: derivative {raw!r} is not an integer")
+            problems.append(f"variable {der_name!r}: derivative {raw!r} is not an integer")
             continue
-        state = resolve(ref, f"variable {var.name!r} (derivative=)")
-        if state is not None:
-            if not state.is_real:
-                problems.append(f"variable {var.name!r} is declared the derivative of {state.name!r}, which is not real")
-            derivative_of[var.name] = state
+        state = resolve(ref, f"variable {der_name!r} (derivative=)")
+        if state is None:
+            continue
+        if len(state) != len(der_elements):
+            problems.append(f"variable {der_name!r} has {len(der_elements)} elements but is declared the "
+                            f"derivative of {state[0].array_name or state[0].name!r}, which has {len(state)}")
+            continue
+        if not state[0].is_real:
+            problems.append(f"variable {der_name!r} is declared the derivative of {state[0].name!r}, which is not real")
+        for d, s in zip(der_elements, state):
+            derivative_of[d.name] = s
 
     # --- model structure -------------------------------------------------------------------
     ms = root.find("ModelStructure")
@@ -435,33 +617,37 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                 except ValueError:
                     problems.append(f"{what}: {ref_attr} {raw!r} is not an integer")
                     continue
-                var = resolve(ref, what)
+                group = resolve(ref, what)
                 deps_raw = _reference_list(el.get("dependencies"), f"{what} dependencies", problems)
                 deps = None
                 if deps_raw is not None:
-                    deps = tuple(d for d in (resolve(r, f"{what} dependencies") for r in deps_raw) if d is not None)
+                    deps = tuple(d for r in deps_raw for d in (resolve(r, f"{what} dependencies") or ()))
                 kinds_raw = el.get("dependenciesKind")
                 if kinds_raw is not None and deps_raw is not None and len(kinds_raw.split()) != len(deps_raw):
                     problems.append(f"{what}: {len(deps_raw)} dependencies but {len(kinds_raw.split())} dependenciesKind entries")
-                if var is None:
+                if group is None:
                     continue
-                if kind_label == "Output":
-                    if var.causality != "output":
-                        problems.append(f"{what} is {var.name!r}, whose causality is {var.causality!r}, not 'output'")
-                    outputs.append(OutputInfo(variable=var, dependencies=deps))
-                else:
-                    state = derivative_of.get(var.name)
-                    if state is None:
-                        problems.append(f"{what} is {var.name!r}, which has no derivative= attribute naming its state")
-                        continue
-                    states.append(StateInfo(state=state, derivative=var))
+                for var in group:
+                    if kind_label == "Output":
+                        if var.causality != "output":
+                            problems.append(f"{what} is {var.name!r}, whose causality is {var.causality!r}, not 'output'")
+                        outputs.append(OutputInfo(variable=var, dependencies=deps))
+                    else:
+                        state = derivative_of.get(var.name)
+                        if state is None:
+                            problems.append(f"{what} is {var.name!r}, which has no derivative= attribute naming its state")
+                            continue
+                        states.append(StateInfo(state=state, derivative=var))
         listed = {o.variable.name for o in outputs}
         for v in variables:
-            if v.causality == "output" and v.name not in listed:
-                problems.append(f"variable {v.name!r} has causality 'output' but is not listed in ModelStructure outputs")
-
+            if v.causality == "output" and v.name not in listed and v.element == 0:
+                problems.append(f"variable {v.array_name or v.name!r} has causality 'output' but is not listed "
+                                f"in ModelStructure outputs")
     if problems:
         raise ModelDescriptionError(headline, problems)
+    if unsupported:
+        raise CapabilityError(f"{source} is a valid FMI {version} model description, but uses features "
+                              f"casapeak does not support:\n" + "\n".join(f"  - {u}" for u in unsupported))
     return ModelDescription(
         fmi_version=version, model_name=model_name, guid=guid,
         model_identifiers=model_identifiers, directional_derivatives=dd,
