@@ -168,7 +168,8 @@ def test_bad_names_list_close_matches(casadi_model):
     assert "no input named 'F_1'" in text and "close matches: F1" in text and "valid inputs: F1, F2" in text
     with pytest.raises(UnknownVariableError, match="it exists, with causality 'output'"):
         casadi_model.linearise(inputs=["a2"])
-    with pytest.raises(UnknownVariableError, match="no output named 'x'.*close matches: x1"):
+    # states may be asked for as outputs too, so x2 is as close a match as x1
+    with pytest.raises(UnknownVariableError, match="no output named 'x'.*close matches: x2, x1"):
         casadi_model.linearise(outputs=["x"])
     # difflib ratios against 'k2': k12 0.8, m2 0.5, k1 0.5 (cutoff 0.5), best first
     with pytest.raises(UnknownVariableError, match="no parameter named 'k2'.*close matches: k12, m2, k1"):

@@ -32,6 +32,13 @@ _SETTERS = {
 _MAX_EVENT_ITERATIONS = 100
 
 
+def _entry(var):
+    """(value reference, n_values, name) of a VariableInfo; an entry tuple is kept as it is."""
+    if isinstance(var, VariableInfo):
+        return (var.value_reference, var.array_size, var.array_name or var.name)
+    return var
+
+
 def _pointer(a: np.ndarray):
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
@@ -129,10 +136,17 @@ class MEInstance:
             f.setTime(t)
 
     def _set(self, values: dict[VariableInfo, object], call: str):
+        def starts(groups):  # elements of an array parameter not given keep their start values
+            return {g: [e.start for e in self.description.elements(g[1], g[0])] for g in groups}
+
         for var, value in values.items():
-            setter = getattr(self._fmu, _SETTERS[var.type_name])
-            with self._guarded(f"{call} ({setter.__name__})", [var.name]):
-                setter([var.value_reference], [value])
+            with self._guarded(f"{call} ({_SETTERS[var.type_name]})", [var.name]):
+                if var.array_size == 1:
+                    self._write({var: value}, starts)
+        arrays = {v: x for v, x in values.items() if v.array_size > 1}
+        if arrays:
+            with self._guarded(f"{call} (array parameters)", [v.name for v in arrays]):
+                self._write(arrays, starts)
 
     def free(self):
         """Free the instance (the shared library stays loaded for the next one)."""
@@ -176,33 +190,65 @@ class MEInstance:
             with self._guarded("setting the continuous states", self._state_names()):
                 self._fmu.setContinuousStates(_pointer(x), self.n_states)
 
-    def _real_accessor(self, var: VariableInfo, action: str):
-        if self.version == "2.0":
-            return getattr(self._fmu, f"{action}Real")
-        return getattr(self._fmu, f"{action}{'Float32' if var.type_name == 'Float32' else 'Float64'}")
+    def _accessor(self, type_name: str, action: str):
+        """fmpy's getter or setter for an FMI type (``action`` is 'get' or 'set')."""
+        base = _SETTERS[type_name][3:]
+        return getattr(self._fmu, f"{action}{base}")
+
+    def _read(self, groups) -> dict:
+        """(type, value reference, n_values) -> list of values; scalars of a type in one call."""
+        out = {}
+        scalars: dict[str, list[int]] = {}
+        for type_name, vr, size in groups:
+            if size == 1:
+                scalars.setdefault(type_name, [])
+                if vr not in scalars[type_name]:
+                    scalars[type_name].append(vr)
+            elif (type_name, vr, size) not in out:
+                out[(type_name, vr, size)] = list(self._accessor(type_name, "get")([vr], nValues=size))
+        for type_name, vrs in scalars.items():
+            for vr, value in zip(vrs, self._accessor(type_name, "get")(vrs)):
+                out[(type_name, vr, 1)] = [value]
+        return out
+
+    @staticmethod
+    def _group(var: VariableInfo):
+        return (var.type_name, var.value_reference, var.array_size)
+
+    def _write(self, values: dict, fill):
+        """Set {VariableInfo: value}; an array is set whole, its other elements from ``fill(group)``."""
+        arrays: dict = {}
+        scalars: dict[str, tuple[list, list]] = {}
+        for var, value in values.items():
+            if var.array_size > 1:
+                arrays.setdefault(self._group(var), {})[var.element] = value
+            else:
+                vrs, vals = scalars.setdefault(var.type_name, ([], []))
+                vrs.append(var.value_reference)
+                vals.append(value)
+        for type_name, (vrs, vals) in scalars.items():
+            self._accessor(type_name, "set")(vrs, vals)
+        if arrays:
+            current = fill(list(arrays))
+            for group, given in arrays.items():
+                full = list(current[group])
+                for k, value in given.items():
+                    full[k] = value
+                self._accessor(group[0], "set")([group[1]], full)
 
     def set_reals(self, variables, values):
-        """Set real variables (FMI 2 Real; FMI 3 Float64 or Float32, grouped by type)."""
+        """Set real variables (FMI 2 Real; FMI 3 Float64 or Float32, arrays element-wise)."""
         names = [v.name for v in variables]
         with self._guarded("setting inputs", names):
-            if all(v.type_name != "Float32" for v in variables):  # one call for the usual case
-                self._real_accessor(variables[0], "set")([v.value_reference for v in variables],
-                                                         [float(x) for x in values])
-            else:
-                for var, value in zip(variables, values):
-                    self._real_accessor(var, "set")([var.value_reference], [float(value)])
+            self._write({v: float(x) for v, x in zip(variables, values)}, self._read)
 
     def get_reals(self, variables) -> np.ndarray:
-        """Read real variables; raises FMUCallError on NaN/inf, naming them."""
+        """Read real variables (arrays element-wise); raises FMUCallError on NaN/inf, naming them."""
         names = [v.name for v in variables]
-        call = "fmi3GetFloat64" if self.version == "3.0" else "fmi2GetReal"
-        y = np.zeros(len(variables))
+        call = "fmi3GetFloat64/fmi3GetFloat32" if self.version == "3.0" else "fmi2GetReal"
         with self._guarded("reading outputs", names):
-            if all(v.type_name != "Float32" for v in variables):  # one call for the usual case
-                y[:] = self._real_accessor(variables[0], "get")([v.value_reference for v in variables])
-            else:
-                for i, var in enumerate(variables):
-                    y[i] = self._real_accessor(var, "get")([var.value_reference])[0]
+            got = self._read([self._group(v) for v in variables])
+        y = np.array([got[self._group(v)][v.element] for v in variables], dtype=float)
         self._check_finite(y, names, call)
         return y
 
@@ -220,14 +266,30 @@ class MEInstance:
         return dx
 
     def directional_derivative(self, unknowns, knowns, seed) -> np.ndarray:
-        """Directional derivative of ``unknowns`` (variables) along ``seed`` over ``knowns``."""
-        u_vrs = [v.value_reference for v in unknowns]
-        k_vrs = [v.value_reference for v in knowns]
-        names = [v.name for v in unknowns] + [v.name for v in knowns]
+        """Directional derivative of ``unknowns`` along ``seed`` over ``knowns``.
+
+        ``unknowns`` and ``knowns`` are lists of (value reference, n_values, name): one entry per
+        variable, an FMI 3 array counted with all its elements (a scalar VariableInfo may stand
+        for its entry); ``seed`` has one value per known
+        element. Returns one value per unknown element.
+        """
+        unknowns = [_entry(v) for v in unknowns]
+        knowns = [_entry(v) for v in knowns]
+        n_unknown = sum(n for _, n, _ in unknowns)
+        if n_unknown == 0 or not knowns:
+            return np.zeros(n_unknown)  # nothing to ask: FMUs need not accept empty requests
+        u_vrs = [vr for vr, _, _ in unknowns]
+        k_vrs = [vr for vr, _, _ in knowns]
+        names = [n for _, _, n in unknowns] + [n for _, _, n in knowns]
         with self._guarded("computing directional derivatives (method='finite-difference' avoids them)", names):
-            out = np.array(self._fmu.getDirectionalDerivative(u_vrs, k_vrs, list(map(float, seed))), dtype=float)
+            if self.version == "3.0":
+                raw = self._fmu.getDirectionalDerivative(u_vrs, k_vrs, list(map(float, seed)),
+                                                         nSensitivity=n_unknown)
+            else:
+                raw = self._fmu.getDirectionalDerivative(u_vrs, k_vrs, list(map(float, seed)))
+            out = np.array(raw, dtype=float)
         call = f"fmi{self.version[0]}GetDirectionalDerivative"
-        self._check_finite(out, [f"d {v.name}" for v in unknowns], call)
+        self._check_finite(out, [f"d {n}" for _, size, n in unknowns for _ in range(size)], call)
         return out
 
     def _state_names(self):

@@ -7,7 +7,9 @@ For the ME equations ``dx/dt = f(x, u)``, ``y = g(x, u)`` the Jacobians
 are taken either from the FMU's directional derivatives (one call per known, seed 1) or by
 central finite differences with step ``h_j = rel_step * max(|z_j|, nominal_j)`` (nominal 0 is
 illegal in FMI but occurs: it is clamped to 1), whose truncation error is O(h^2) and whose
-round-off error is O(eps |f| / h); ``rel_step = eps**(1/3)`` balances the two.
+round-off error is O(eps |f| / h); ``rel_step = eps**(1/3)`` balances the two, with eps the
+resolution of the variable's type (float32's where a Float32 value is involved, see
+:func:`relative_step`). The nominal is the variable's own or, failing that, its declared type's.
 
 Exporter traps handled here: an output that *is* a state (same value reference) gets its C row
 from the identity and a zero D row, because some exporters declare such outputs with empty
@@ -30,6 +32,9 @@ DEFAULT_REL_STEP = float(np.finfo(float).eps ** (1.0 / 3.0))
 #: Relative DD-vs-FD difference (each entry against the largest entry of its row) above which
 #: 'auto' warns.
 DEFAULT_CROSSCHECK_RTOL = 1e-4
+
+#: Relative finite-difference step where Float32 values are involved, float32 eps**(1/3).
+FLOAT32_REL_STEP = float(np.finfo(np.float32).eps ** (1.0 / 3.0))
 
 METHODS = ("auto", "directional", "finite-difference")
 
@@ -102,13 +107,34 @@ def _evaluate(inst: MEInstance, point: _Point, x: np.ndarray, u: np.ndarray):
     return dx, y
 
 
+def relative_step(known: VariableInfo | None, outputs, rel_step: float = DEFAULT_REL_STEP) -> float:
+    """Relative step of one finite-difference column.
+
+    A Float32 value carries about 7 digits (eps = 1.2e-7), so a step of float64's eps**(1/3)
+    (6e-6 relative) moves a Float32 input by only some 50 units of its last place and a Float32
+    output's rounding (eps32 |y| / 2h) spoils the quotient by up to 1 %. Where the known or any
+    requested output is Float32 the step is float32's eps**(1/3) = 4.9e-3 instead (the larger of
+    it and ``rel_step``), which balances truncation and round-off at float32 precision.
+    """
+    if (known is not None and known.is_float32) or any(o.is_float32 for o in outputs):
+        return max(rel_step, FLOAT32_REL_STEP)
+    return rel_step
+
+
 def finite_difference(inst: MEInstance, description: ModelDescription, point: _Point,
                       rel_step: float = DEFAULT_REL_STEP):
-    """Central-difference Jacobians (A, B, C, D) and the steps used (per state, per input)."""
+    """Central-difference Jacobians (A, B, C, D) and the steps used (per state, per input).
+
+    Step of column j: ``h_j = relative_step(...) * max(|z_j|, nominal_j)``; for a Float32 input
+    the perturbed values are rounded to float32 first and the quotient uses the step actually
+    applied, ``fl32(u + h) - fl32(u - h)``.
+    """
     nx, nu, ny = len(point.x0), len(point.u0), len(point.outputs)
     state_vars = [s.state for s in description.states]
-    h_x = np.array([rel_step * max(abs(x), _nominal(v)) for x, v in zip(point.x0, state_vars)])
-    h_u = np.array([rel_step * max(abs(u), _nominal(v)) for u, v in zip(point.u0, point.inputs)])
+    h_x = np.array([relative_step(v, point.outputs, rel_step) * max(abs(x), _nominal(v))
+                    for x, v in zip(point.x0, state_vars)])
+    h_u = np.array([relative_step(v, point.outputs, rel_step) * max(abs(u), _nominal(v))
+                    for u, v in zip(point.u0, point.inputs)])
     J = np.zeros((nx + ny, nx + nu))
     for j in range(nx + nu):
         x, u = point.x0.copy(), point.u0.copy()
@@ -117,27 +143,59 @@ def finite_difference(inst: MEInstance, description: ModelDescription, point: _P
             x[j] += h
             dxp, yp = _evaluate(inst, point, x, u)
             x[j] -= 2 * h
+            dxm, ym = _evaluate(inst, point, x, u)
+            span = 2 * h
         else:
-            h = h_u[j - nx]
-            u[j - nx] += h
+            k = j - nx
+            up, um = u[k] + h_u[k], u[k] - h_u[k]
+            if point.inputs[k].is_float32:
+                up, um = float(np.float32(up)), float(np.float32(um))
+            u[k] = up
             dxp, yp = _evaluate(inst, point, x, u)
-            u[j - nx] -= 2 * h
-        dxm, ym = _evaluate(inst, point, x, u)
-        J[:nx, j] = (dxp - dxm) / (2 * h)
-        J[nx:, j] = (yp - ym) / (2 * h)
+            u[k] = um
+            dxm, ym = _evaluate(inst, point, x, u)
+            span = up - um
+        J[:nx, j] = (dxp - dxm) / span
+        J[nx:, j] = (yp - ym) / span
     _evaluate(inst, point, point.x0, point.u0)  # leave the instance at the operating point
     return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:], h_x, h_u
 
 
+def _grouped(variables):
+    """Variables -> (entries, position): one (value reference, n_values, name) entry per distinct
+    FMU variable (an FMI 3 array once, with all its elements), and for each given variable its
+    position in the flattened element vector of those entries."""
+    entries, offsets, position = [], {}, []
+    total = 0
+    for v in variables:
+        group = (v.value_reference, v.type_name)
+        if group not in offsets:
+            offsets[group] = total
+            entries.append((v.value_reference, v.array_size, v.array_name or v.name))
+            total += v.array_size
+        position.append(offsets[group] + v.element)
+    return entries, position, total
+
+
 def directional(inst: MEInstance, description: ModelDescription, point: _Point):
-    """Jacobians (A, B, C, D) from the FMU's directional derivatives, one column per call."""
+    """Jacobians (A, B, C, D) from the FMU's directional derivatives, one column per call.
+
+    FMI 3 arrays are asked for whole (the standard's value references name arrays), seeded one
+    element at a time; a request with no unknowns (no states and no outputs) or no knowns is not
+    sent to the FMU at all.
+    """
     nx = len(point.x0)
     _evaluate(inst, point, point.x0, point.u0)
     unknowns = [s.derivative for s in description.states] + list(point.outputs)
     knowns = [s.state for s in description.states] + list(point.inputs)
     J = np.zeros((len(unknowns), len(knowns)))
-    for j, known in enumerate(knowns):
-        J[:, j] = inst.directional_derivative(unknowns, [known], [1.0])
+    if unknowns and knowns:
+        u_entries, u_pos, _ = _grouped(unknowns)
+        k_entries, k_pos, n_known = _grouped(knowns)
+        for j in range(len(knowns)):
+            seed = np.zeros(n_known)
+            seed[k_pos[j]] = 1.0
+            J[:, j] = inst.directional_derivative(u_entries, k_entries, seed)[u_pos]
     return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
 
 
@@ -168,7 +226,7 @@ def linearise_instance(inst: MEInstance, description: ModelDescription, point: _
                        crosscheck_rtol: float = DEFAULT_CROSSCHECK_RTOL, label: str = "FMU"):
     """Run the chosen method(s); returns (A, B, C, D, method, crosscheck, notes)."""
     notes = []
-    state_index = {s.state.value_reference: i for i, s in enumerate(description.states)}
+    state_index = {s.state.key: i for i, s in enumerate(description.states)}
     deps = {o.variable.name: o.dependencies for o in description.outputs}
     fd = dd = None
     if method in ("auto", "finite-difference") or not provides_dd:
@@ -180,9 +238,9 @@ def linearise_instance(inst: MEInstance, description: ModelDescription, point: _
         C, D = C.copy(), D.copy()
         fd_rows = None
         for i, out in enumerate(point.outputs):
-            if out.is_real and out.value_reference in state_index:
+            if out.is_real and out.key in state_index:
                 C[i, :] = 0.0
-                C[i, state_index[out.value_reference]] = 1.0
+                C[i, state_index[out.key]] = 1.0
                 D[i, :] = 0.0
                 notes.append(f"output {out.name!r} is the state itself: C row from the identity")
             elif deps.get(out.name) == ():

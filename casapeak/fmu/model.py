@@ -126,9 +126,11 @@ class FMUModel:
             lines.append(f"{title} ({len(rows)})")
             if not rows:
                 return
-            head = ("name", "unit", "start", "nominal", "variability", "description")
-            cells = [head] + [(v.name, fmt(v.unit), fmt(v.start), fmt(v.nominal), v.variability,
-                               fmt(v.description)) for v in rows]
+            head = ("name", "type", "unit", "start", "nominal", "variability", "description")
+            cells = [head] + [(v.name, v.type_name + (f" ({v.declared_type})" if v.declared_type else ""),
+                               fmt(v.unit), fmt(v.start), fmt(v.nominal),
+                               v.variability + (", clocked" if v.clocked else ""), fmt(v.description))
+                              for v in rows]
             widths = [max(len(r[i]) for r in cells) for i in range(len(head) - 1)]
             for r in cells:
                 lines.append(("  " + "  ".join(c.ljust(w) for c, w in zip(r[:-1], widths)) + "  " + r[-1]).rstrip())
@@ -150,16 +152,27 @@ class FMUModel:
             f"FMU {str(self.path)!r} has no {what} named {name!r}{why}{hint}; valid {what}s: {shown or '(none)'}")
 
     def _resolve(self, names, causality, what):
-        pool = [v for v in self._info.description.variables if v.causality == causality and v.is_real]
+        """Names of the requested inputs or outputs, each checked to be a usable channel.
+
+        Default (``names`` None): every continuous real variable of that causality. Outputs may
+        also name continuous states (their C row is the identity).
+        """
+        desc = self._info.description
+        pool = [v for v in desc.variables if v.causality == causality]
+        if causality == "output":
+            pool += [s.state for s in desc.states if s.state.causality != "output"]
         by = {v.name: v for v in pool}
         if names is None:
-            return [v.name for v in pool]
+            return [v.name for v in pool if v.is_continuous_real and v.causality == causality]
         if isinstance(names, str):
             names = [names]
         out = []
         for n in names:
             if n not in by:
-                raise self._unknown(n, pool, what)
+                raise self._unknown(n, [v for v in pool if v.is_continuous_real], what)
+            reason = by[n].channel_problem()
+            if reason is not None:
+                raise CapabilityError(f"FMU {str(self.path)!r}: {what} {n!r} cannot be linearised: {reason}")
             if n in out:
                 raise DimensionError(f"{what} {n!r} is listed twice; each {what} once is expected")
             out.append(n)
@@ -252,6 +265,12 @@ class FMUModel:
                 raise DataError(f"{name} must be positive, got {val!r}")
         in_names = self._resolve(inputs, "input", "input")
         out_names = self._resolve(outputs, "output", "output")
+        n_states = len(self.state_names)
+        if n_states == 0 and not (in_names and out_names):
+            raise CapabilityError(
+                f"FMU {str(self.path)!r}: nothing to linearise: {n_states} continuous states, "
+                f"{len(in_names)} inputs and {len(out_names)} outputs give an empty model (a model without "
+                f"states needs at least one input and one output for its D matrix)")
         params = {v.name: v for v in self.variables("parameter")}
         given_params = {}
         for n, v in (parameters or {}).items():
