@@ -251,7 +251,15 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     if isinstance(fmu, str):
         resolved = resolve_fmu_path(fmu, base=path.parent)
         if not resolved.is_file():
-            problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}, relative to the config's folder)")
+            relative = "" if Path(fmu).expanduser().is_absolute() else ", relative to the config's folder"
+            problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}{relative})")
+        elif config is not None:
+            from casapeak.fmu.conformance import check_channels
+
+            plant, point = config["plant"], config["operating_point"]
+            axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
+            problems += check_channels(resolved, plant["inputs"], plant["outputs"], plant["parameters"],
+                                       point["states"], point["inputs"], n_controller_axes=axes)
     if problems:
         raise ConfigError(f"{path}: {len(problems)} problem(s) in the study configuration", problems)
     config["plant"]["fmu"] = str(resolved)
