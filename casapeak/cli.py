@@ -35,8 +35,9 @@ EXIT_CODES_HELP = """exit codes:
 
 EXAMPLES = """examples:
   casapeak info fmus/stage6dof.fmu
-  casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png
+  casapeak frd fmus/stage6dof.fmu --inputs F_x F_y T_z F_z T_x T_y --out stage_frd.npz --plot stage_bode.png
   casapeak frd fmus/stage6dof.fmu --param mass_kg=30 --inputs F_x --outputs x --out x.npz
+  casapeak frd plant.fmu --input torque=0.5 --out plant.npz
   casapeak init studies/my_study.toml
   casapeak design studies/paper.toml --out results/paper
   casapeak report results/paper --format both"""
@@ -70,34 +71,95 @@ def _parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
 
 
 # --- commands ------------------------------------------------------------------------------------
+def _archive_summary(info) -> str:
+    """The archive check's findings, one per line (the description itself is shown above)."""
+    lines = [
+        "archive check:",
+        f"  path            {info.path}",
+        f"  sha256          {info.sha256}",
+        f"  FMI version     {info.fmi_version}",
+        f"  kinds           {', '.join(sorted(info.kinds))}",
+        f"  identifiers     {', '.join(f'{k}: {v}' for k, v in sorted(info.model_identifiers.items()))}",
+        f"  platforms       {', '.join(info.platforms) or '(none)'}",
+        f"  binaries        {', '.join(f'{k}: {v}' for k, v in sorted(info.binaries.items()))}",
+        f"  entries         {info.n_entries}",
+        f"  unpacked bytes  {info.unpacked_bytes}",
+        f"  variables       {len(info.description.variables)} ({len(info.description.states)} continuous states)",
+    ]
+    return "\n".join(lines)
+
+
 def cmd_info(args) -> int:
     from casapeak.fmu import check_archive, load_fmu
 
     info = check_archive(args.fmu)
-    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
-    print(model.describe())
+    with load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s) as model:
+        print(model.describe())
     if args.verbose:
-        print(f"\narchive: {info}")
+        print("\n" + _archive_summary(info))
     return EXIT_OK
 
 
+def _print_matrix(name: str, matrix, rows, columns) -> None:
+    import numpy as np
+
+    print(f"{name} ({matrix.shape[0]}x{matrix.shape[1]}), rows {list(rows)}, columns {list(columns)}:")
+    if matrix.size:
+        print("  " + np.array2string(matrix, precision=6, max_line_width=110).replace("\n", "\n  "))
+
+
+def _write_state_space(path, lin) -> Path:
+    """A linear model without inputs as .npz (A, B, C, D and the names): it has no FRD."""
+    import io
+
+    import numpy as np
+
+    from casapeak._atomic import atomic_write_bytes
+
+    path = Path(path)
+    buf = io.BytesIO()
+    np.savez(buf, A=lin.A, B=lin.B, C=lin.C, D=lin.D, states=np.array(lin.states, dtype=str),
+             inputs=np.array(lin.inputs, dtype=str), outputs=np.array(lin.outputs, dtype=str),
+             eigenvalues_real=lin.eigenvalues.real, eigenvalues_imag=lin.eigenvalues.imag)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError as err:
+        raise ex.ResultsError(f"cannot write {path}: {err}") from None
+    return path
+
+
 def cmd_frd(args) -> int:
-    from casapeak.config import STAGE_AXES, STAGE_COMMANDS
     from casapeak.fmu import load_fmu
+    from casapeak.fmu.conformance import default_channels
     from casapeak.frd import paper_grid_rad_s
 
-    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
-    inputs = args.inputs or list(STAGE_COMMANDS)
-    outputs = args.outputs or list(STAGE_AXES)
-    lin = model.linearise(inputs=inputs, outputs=outputs, parameters=_parse_assignments(args.param, "--param"),
-                          states=_parse_assignments(args.state, "--state") or None, method=args.method)
-    omega = paper_grid_rad_s(args.n, args.f_min_hz, args.f_max_hz)
-    frd = lin.to_frd(omega, input_delay_s=args.delay_s)
-    path = frd.save(args.out)
-    print(f"wrote {path}: {frd}")
+    omega = paper_grid_rad_s(args.n, args.f_min_hz, args.f_max_hz)  # bad grids fail before the FMU runs
+    with load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s) as model:
+        own_inputs, own_outputs = default_channels(args.fmu)
+        inputs = own_inputs if args.inputs is None else args.inputs
+        outputs = own_outputs if args.outputs is None else args.outputs
+        lin = model.linearise(inputs=inputs, outputs=outputs,
+                              parameters=_parse_assignments(args.param, "--param"),
+                              states=_parse_assignments(args.state, "--state") or None,
+                              input_values=_parse_assignments(args.input, "--input") or None, method=args.method)
     if lin.crosscheck:
         print("directional derivatives against finite differences: largest relative difference "
               f"{lin.crosscheck['max_rel']:.3g}")
+    if not lin.inputs:
+        # no inputs, no frequency response: the model is its A (and C), reported with its eigenvalues
+        print(f"{args.fmu}: the linear model has no inputs, so it has no frequency response; "
+              f"it is dx/dt = A x, y = C x")
+        _print_matrix("A (1/s)", lin.A, lin.states, lin.states)
+        _print_matrix("C", lin.C, lin.outputs, lin.states)
+        eig = lin.eigenvalues
+        print("eigenvalues of A (1/s): " + ", ".join(f"{complex(e).real:.6g}{complex(e).imag:+.6g}j"
+                                                       if abs(complex(e).imag) > 0 else f"{complex(e).real:.6g}"
+                                                       for e in eig))
+        print(f"wrote {_write_state_space(args.out, lin)} (A, B, C, D and the eigenvalues)")
+        return EXIT_OK
+    frd = lin.to_frd(omega, input_delay_s=args.delay_s)
+    path = frd.save(args.out)
+    print(f"wrote {path}: {frd}")
     if args.plot:
         from casapeak.report.plots import bode_matrix
 
@@ -169,17 +231,20 @@ def build_parser() -> argparse.ArgumentParser:
             "casapeak info fmus/stage6dof.fmu")
     p.add_argument("fmu", help="path of the FMU")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
-    p.add_argument("-v", "--verbose", action="store_true", help="also show the archive check")
+    p.add_argument("-v", "--verbose", action="store_true", help="also show the archive check's findings")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
 
     p = add("frd", cmd_frd, "linearise an FMU and write its frequency response (FRD, .npz)",
             "casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png")
     p.add_argument("fmu", help="path of the FMU")
     p.add_argument("--out", required=True, help="FRD file to write (.npz)")
-    p.add_argument("--inputs", nargs="+", help="input names (default: the stage's 6 commands)")
-    p.add_argument("--outputs", nargs="+", help="output names (default: the stage's 6 positions)")
+    p.add_argument("--inputs", nargs="*", help="input names (default: the FMU's continuous real inputs; "
+                   "none given: no inputs)")
+    p.add_argument("--outputs", nargs="*", help="output or state names (default: the FMU's continuous real "
+                   "outputs, or its states where it has none)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a parameter (repeatable)")
     p.add_argument("--state", action="append", metavar="NAME=VALUE", help="operating-point state (repeatable)")
+    p.add_argument("--input", action="append", metavar="NAME=VALUE", help="operating-point input (repeatable)")
     p.add_argument("--method", default="auto", choices=["auto", "directional", "finite-difference"])
     p.add_argument("--n", type=int, default=1000, help="grid points (default 1000)")
     p.add_argument("--f-min-hz", type=float, default=1.0)

@@ -31,8 +31,10 @@ def test_frd_writes_the_6x6_linearised_response(tmp_path, capsys):
     # Known answer: the rigid-body diagonal is 1/(m w^2) in the control band (fmus/stage_model.py,
     # |P_xx| m w^2 within 1.5 % over 10-200 Hz for m = 25 kg).
     out = tmp_path / "P.npz"
+    # the six commands named: by default frd takes all of the FMU's continuous inputs (also the
+    # floor accelerations and disturbance forces)
     assert main(["frd", str(SHIPPED_STAGE_FMU), "--trusted", "--out", str(out), "--n", "200",
-                 "--param", "mass_kg=30"]) == 0
+                 "--param", "mass_kg=30", "--inputs", "F_x", "F_y", "T_z", "F_z", "T_x", "T_y"]) == 0
     frd = FRD.load(out)
     assert frd.shape == (6, 6) and frd.inputs[0] == "F_x" and frd.outputs[-1] == "theta_y"
     band = (frd.freq_hz > 10) & (frd.freq_hz < 200)

@@ -121,13 +121,13 @@ class VariableInfo:
         if self.clocked:
             return ("it is governed by FMI 3 clocks (clocked variables change only at clock ticks; "
                     "clocks are not supported for linearisation)")
+        discrete = ("a discrete variable changes only at events: FMI forbids setting discrete inputs in "
+                    "continuous-time mode, and a discrete output has no derivative there")
         if not self.is_real:
-            return (f"it is of type {self.type_name}; only continuous real variables "
-                    f"(Real, Float64, Float32) can be linearised")
+            return (f"it is of type {self.type_name} (variability {self.variability!r}); only continuous real "
+                    f"variables (Real, Float64, Float32) can be linearised, and {discrete}")
         if self.variability != "continuous":
-            return (f"its variability is {self.variability!r}: a discrete variable changes only at events, "
-                    f"FMI forbids setting discrete inputs in continuous-time mode and a discrete output "
-                    f"has no derivative there")
+            return f"its variability is {self.variability!r}; {discrete}"
         return None
 
 

@@ -72,9 +72,27 @@ class LinearModel:
     crosscheck: dict | None = None
     metadata: dict = field(default_factory=dict)
 
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of A (1/s), the poles of the linear model; empty without states."""
+        return np.linalg.eigvals(self.A) if self.A.size else np.zeros(0, dtype=complex)
+
     def to_frd(self, omega, input_delay_s: float = 0.0):
-        """Frequency response on ``omega`` (rad/s), optional input delay (s), as an FRD."""
+        """Frequency response on ``omega`` (rad/s), optional input delay (s), as an FRD.
+
+        Raises
+        ------
+        CapabilityError
+            The model has no inputs or no outputs (its response would be empty).
+        """
+        from casapeak.exceptions import CapabilityError
         from casapeak.frd import FRD
+
+        if not self.inputs or not self.outputs:
+            raise CapabilityError(
+                f"the linear model has {len(self.inputs)} inputs and {len(self.outputs)} outputs, so it has no "
+                f"frequency response; it is described by A (eigenvalues {np.round(self.eigenvalues, 6).tolist()} 1/s)"
+                + (" and C" if self.outputs else ""))
 
         return FRD.from_state_space(self.A, self.B, self.C, self.D, omega, inputs=self.inputs,
                                     outputs=self.outputs, input_delay_s=input_delay_s,
