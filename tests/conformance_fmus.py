@@ -487,23 +487,29 @@ def build_dahlquist(folder: Path, fmi3: bool = False, dd: bool = False) -> Path:
 
 # --- Float32 feedthrough ------------------------------------------------------------------------------
 def feedthrough_matrices():
-    """No states; y32 = u32 (Float32) and y64 = 2 u64 (Float64): D = [[1, 0], [0, 2]]."""
-    return np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), np.array([[1.0, 0.0], [0.0, 2.0]])
+    """No states; y32 = u32 (Float32), y64 = 2 u64 (Float64), z32 = fl32(4 u64) (Float32 output
+    of a Float64 input): D = [[1, 0], [0, 2], [0, 4]]."""
+    return np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((3, 0)), np.array([[1.0, 0.0], [0.0, 2.0], [0.0, 4.0]])
 
 
 def build_feedthrough32(folder: Path) -> Path:
-    """FMI 3: a Float32 input passed through to a Float32 output, and a Float64 pair beside it."""
+    """FMI 3: a Float32 input passed through to a Float32 output, a Float64 pair beside it, and a
+    Float32 output of the Float64 input."""
     name = "feedthrough32"
-    values = [Value(0, "u32", float32=True), Value(1, "y32", float32=True), Value(2, "u64"), Value(3, "y64")]
-    # y32 is stored as float, as a single-precision FMU computes it
-    source = _c_source(values, "    y32 = (double)(float)u32;\n    y64 = 2.0 * u64;", [], [])
+    values = [Value(0, "u32", float32=True), Value(1, "y32", float32=True), Value(2, "u64"), Value(3, "y64"),
+              Value(4, "z32", float32=True)]
+    # the Float32 outputs are computed in float, as a single-precision FMU computes them
+    source = _c_source(values, "    y32 = (double)(float)u32;\n    y64 = 2.0 * u64;\n"
+                               "    z32 = (double)(float)(4.0 * u64);", [], [])
     xml = _fmi3_xml(name, """
     <Float32 name="u32" valueReference="0" causality="input" variability="continuous" start="0"/>
     <Float32 name="y32" valueReference="1" causality="output" variability="continuous"/>
     <Float64 name="u64" valueReference="2" causality="input" variability="continuous" start="0"/>
-    <Float64 name="y64" valueReference="3" causality="output" variability="continuous"/>""", """
+    <Float64 name="y64" valueReference="3" causality="output" variability="continuous"/>
+    <Float32 name="z32" valueReference="4" causality="output" variability="continuous"/>""", """
     <Output valueReference="1" dependencies="0"/>
-    <Output valueReference="3" dependencies="2"/>""")
+    <Output valueReference="3" dependencies="2"/>
+    <Output valueReference="4" dependencies="2"/>""")
     return _build(folder, name, True, xml, source)
 
 
