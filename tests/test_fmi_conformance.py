@@ -146,8 +146,12 @@ def test_array_variables_linearise_element_by_element(conformance_dir, dd):
         assert lin.method == ("directional" if dd else "finite-difference")
         assert lin.states == ("x[1]", "x[2]") and lin.outputs == ("y[1]", "y[2]")
         assert_model(lin, cf.statespace_matrices())
+        # some elements of arrays, out of order: columns u[3], u[1] and row y[2] of B, C, D
+        part = model.linearise(inputs=["u[3]", "u[1]"], outputs=["y[2]"], input_values={"u[1]": 0.5})
         # one element of an array parameter set, the others keep their start values
         changed = model.linearise(parameters={"A[1,2]": 7.0, "D[2,3]": -1.5})
+    A, B, C, D = cf.statespace_matrices()
+    assert_model(part, (A, B[:, [2, 0]], C[[1]], D[[1]][:, [2, 0]]))
     A, B, C, D = cf.statespace_matrices()
     A[0, 1], D[1, 2] = 7.0, -1.5
     assert_model(changed, (A, B, C, D))
