@@ -435,8 +435,18 @@ def _fmi2_xml(name: str, variables: str, outputs: str, derivatives: str, dd: boo
 """
 
 
+#: FMI 3 requires exactly one independent variable (the time); the runtime never reads it.
+_FMI3_TIME = '    <Float64 name="time" valueReference="999" causality="independent" variability="continuous"/>'
+
+
+def _unit_definitions(*units: str) -> str:
+    """<UnitDefinitions> for the units a model uses (the standard requires each to be defined)."""
+    return "<UnitDefinitions>" + "".join(f'<Unit name="{u}"/>' for u in units) + "</UnitDefinitions>"
+
+
 def _fmi3_xml(name: str, variables: str, structure: str, dd: bool = False, types: str = "",
               kinds: str | None = None) -> str:
+    variables = _FMI3_TIME + variables
     flag = ' providesDirectionalDerivatives="true"' if dd else ""
     kinds = kinds if kinds is not None else f'<ModelExchange modelIdentifier="{name}"{flag}/>'
     return f"""<?xml version="1.0" encoding="UTF-8"?>
@@ -653,7 +663,8 @@ def build_drivetrain_fmi2(folder: Path, dd: bool = False, name: str = "drivetrai
     a1 = (tau - shaft) / J1;
     a2 = shaft / J2;"""
     source = _c_source(values, equations, ["phi1", "w1", "phi2", "w2"], ["w1", "a1", "w2", "a2"])
-    types = f"""<TypeDefinitions>
+    types = _unit_definitions("rad", "rad/s", "rad/s2", "N.m", "kg.m2", "N.m/rad", "N.m.s/rad") + f"""
+  <TypeDefinitions>
     <SimpleType name="Modelica.SIunits.Angle"><Real quantity="Angle" unit="rad" nominal="{ANGLE_NOMINAL!r}"/></SimpleType>
     <SimpleType name="Modelica.SIunits.AngularVelocity"><Real quantity="AngularVelocity" unit="rad/s"/></SimpleType>
     <SimpleType name="Modelica.SIunits.AngularAcceleration"><Real unit="rad/s2"/></SimpleType>
@@ -696,7 +707,8 @@ def build_declared_types_fmi3(folder: Path) -> Path:
     values = [Value(0, "p"), Value(1, "v"), Value(2, "a"), Value(3, "F"), Value(4, "m", start=(2.0,)),
               Value(5, "c", start=(0.5,))]
     source = _c_source(values, "    a = F / m - c * v;", ["p", "v"], ["v", "a"])
-    types = """<TypeDefinitions>
+    types = _unit_definitions("m", "m/s", "m/s2", "N", "kg") + """
+  <TypeDefinitions>
     <Float64Type name="Position" quantity="Length" unit="m" nominal="0.001"/>
     <Float64Type name="Velocity" unit="m/s"/>
     <Float64Type name="Force" unit="N" nominal="100"/>

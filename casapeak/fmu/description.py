@@ -1,10 +1,20 @@
 """Read and validate an FMU's ``modelDescription.xml`` (FMI 2.0 and 3.0).
 
-casapeak parses the model description itself instead of relying on fmpy's reader because fmpy
-reads the FMI 3 flag ``providesDirectionalDerivatives`` under its FMI 2 name
-(``providesDirectionalDerivative``) and so always reports ``False`` for FMI 3 FMUs, and because
-every problem of a description is to be reported at once (as FMPy's ``ValidationError`` does),
-before any native code is loaded.
+casapeak reads the model description itself rather than with fmpy's ``read_model_description``,
+for reasons measured with fmpy 0.3.32 on the FMUs of ``tests/conformance_fmus.py``:
+
+* the FMI 3 flag ``providesDirectionalDerivatives`` comes back False for every FMI 3 FMU that
+  declares it true (fmpy reads it under its FMI 2 name, ``providesDirectionalDerivative``);
+* a declared type's unit and nominal are not passed on: ``inertia1.phi`` of type
+  ``Modelica.SIunits.Angle`` (unit rad, nominal 1e-3) has ``unit`` and ``nominal`` None, so the
+  finite-difference step and ``casapeak info`` would lose them;
+* its validation stops at the XML schema: of the seven problems of
+  ``tests/fmu_factory.SEVERAL_PROBLEMS_FMI3`` it reports two, where every problem is to be
+  reported at once, before any native code is loaded.
+
+fmpy's reader does handle FMI 3 arrays (``shape``) and Float32 types; the patches it would need
+(the flag, declared-type inheritance, element-wise arrays, the full problem list) add up to more
+than this reader.
 
 Index conventions (they differ between the versions and are the usual source of confusion):
 in FMI 2.0 the ``ModelStructure`` refers to variables by their 1-based *index* in
