@@ -428,8 +428,8 @@ def _fmi2_xml(name: str, variables: str, outputs: str, derivatives: str, dd: boo
 {variables}
   </ModelVariables>
   <ModelStructure>
-    <Outputs>{outputs}</Outputs>
-    <Derivatives>{derivatives}</Derivatives>
+    {f"<Outputs>{outputs}</Outputs>" if outputs else ""}
+    {f"<Derivatives>{derivatives}</Derivatives>" if derivatives else ""}
   </ModelStructure>
 </fmiModelDescription>
 """

@@ -375,3 +375,18 @@ def test_info_verbose_is_one_finding_per_line(conformance_dir, capsys):
     assert "archive check:" in out and "binaries/linux64/drivetrain2.so" in out
     assert max(len(line) for line in out.splitlines()) < 200
     assert "ModelDescription(" not in out and "VariableInfo(" not in out
+
+
+# --- the FMUs themselves meet the standard -----------------------------------------------------------
+@pytest.mark.parametrize("builder, kwargs", [
+    (cf.build_dahlquist, {}), (cf.build_dahlquist, {"fmi3": True, "dd": True}), (cf.build_feedthrough32, {}),
+    (cf.build_discrete, {}), (cf.build_discrete, {"fmi3": True}), (cf.build_statespace, {}),
+    (cf.build_drivetrain_fmi2, {}), (cf.build_declared_types_fmi3, {}), (cf.build_gain, {}),
+    (cf.build_clocked, {}), (cf.build_empty, {}),
+], ids=lambda x: getattr(x, "__name__", str(x)))
+def test_conformance_fmus_pass_fmpys_schema_validation(conformance_dir, builder, kwargs):
+    # an independent reader (fmpy's, against the FMI XML schemas) accepts each description
+    from fmpy import read_model_description
+
+    md = read_model_description(str(build(conformance_dir, builder, **kwargs)), validate=True)
+    assert md.fmiVersion in ("2.0", "3.0")
