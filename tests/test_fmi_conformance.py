@@ -390,3 +390,25 @@ def test_conformance_fmus_pass_fmpys_schema_validation(conformance_dir, builder,
 
     md = read_model_description(str(build(conformance_dir, builder, **kwargs)), validate=True)
     assert md.fmiVersion in ("2.0", "3.0")
+
+
+def test_an_array_of_size_zero_has_no_elements_and_no_problems():
+    # StateSpace with r = 0 outputs: y and its Output entry have no elements
+    xml = b"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="s" instantiationToken="{t}">
+  <ModelExchange modelIdentifier="s"/>
+  <ModelVariables>
+    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>
+    <UInt64 name="r" valueReference="1" causality="structuralParameter" variability="fixed" start="0"/>
+    <Float64 name="y" valueReference="2" causality="output"><Dimension valueReference="1"/></Float64>
+    <Float64 name="x" valueReference="3" initial="exact" start="1"/>
+    <Float64 name="der(x)" valueReference="4" derivative="3"/>
+  </ModelVariables>
+  <ModelStructure>
+    <Output valueReference="2"/>
+    <ContinuousStateDerivative valueReference="4" dependencies="3"/>
+  </ModelStructure>
+</fmiModelDescription>"""
+    desc = parse_model_description(xml)
+    assert desc.outputs == () and [s.state.name for s in desc.states] == ["x"]
+    assert "y" not in desc.by_name()

@@ -440,6 +440,7 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                     pass
     names_seen: dict[str, int] = {}
     vr_seen: dict[tuple[str, int], str] = {}
+    empty_arrays: set[int] = set()
     allowed_causalities = CAUSALITIES[version]
     for position, el in enumerate(elements, start=1):
         label = f"variable #{position}"
@@ -555,7 +556,9 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                 initial=initial, declared_type=declared, array_name=name if shape else None,
                 element=k, array_size=size, clocked=clocked))
         variables.extend(element_vars)
-        if type_attrs.get("derivative") is not None:
+        if not element_vars and vr >= 0:
+            empty_arrays.add(vr)  # an array of size 0 (a structural parameter of 0): no elements
+        elif type_attrs.get("derivative") is not None:
             derivative_refs.append((element_vars, type_attrs["derivative"]))
 
     # resolution tables for ModelStructure references (FMI 2: 1-based index of the
@@ -575,6 +578,8 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                                 f"{len(variables)} variables (indices 1..{len(variables)})")
         else:
             v = by_vr.get(ref)
+            if v is None and ref in empty_arrays:
+                return []
             if v is None:
                 problems.append(f"{what} refers to valueReference {ref}, which no variable has")
         return v
