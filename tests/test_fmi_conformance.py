@@ -412,3 +412,21 @@ def test_an_array_of_size_zero_has_no_elements_and_no_problems():
     desc = parse_model_description(xml)
     assert desc.outputs == () and [s.state.name for s in desc.states] == ["x"]
     assert "y" not in desc.by_name()
+
+
+def test_frd_with_no_inputs_named_reports_the_drivetrains_eigenvalues(conformance_dir, tmp_path, capsys):
+    fmu = build(conformance_dir, cf.build_drivetrain_fmi2)
+    out = tmp_path / "free.npz"
+    assert main(["frd", str(fmu), "--trusted", "--inputs", "--outputs", "speed", "--out", str(out)]) == 0
+    assert "no inputs" in capsys.readouterr().out
+    saved = np.load(out)
+    eig = saved["eigenvalues_real"] + 1j * saved["eigenvalues_imag"]
+    # by hand from the torque balances: a rigid-body double zero and the torsional pair
+    # -sigma +- j sqrt(w0^2 - sigma^2), sigma = (d / 2)(1/J1 + 1/J2), w0^2 = k (J1 + J2) / (J1 J2)
+    p = cf.DRIVETRAIN
+    sigma = 0.5 * p["d"] * (1 / p["J1"] + 1 / p["J2"])
+    wd = np.sqrt(cf.drivetrain_resonance_rad_s() ** 2 - sigma ** 2)
+    want = np.array([0.0, 0.0, -sigma + 1j * wd, -sigma - 1j * wd])
+    order = np.lexsort((eig.imag, eig.real))
+    np.testing.assert_allclose(eig[order], want[np.lexsort((want.imag, want.real))], atol=1e-4)
+    assert saved["B"].shape == (4, 0) and saved["C"].shape == (1, 4)
