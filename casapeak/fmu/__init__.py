@@ -11,8 +11,10 @@
 """
 
 from casapeak.fmu.archive import ArchiveInfo, check_archive
+from casapeak.fmu.conformance import check_channels, default_channels
 from casapeak.fmu.description import VariableInfo
 from casapeak.fmu.linearise import LinearModel
 from casapeak.fmu.model import FMUModel, load_fmu
 
-__all__ = ["ArchiveInfo", "FMUModel", "LinearModel", "VariableInfo", "check_archive", "load_fmu"]
+__all__ = ["ArchiveInfo", "FMUModel", "LinearModel", "VariableInfo", "check_archive", "check_channels",
+           "default_channels", "load_fmu"]

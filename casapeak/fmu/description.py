@@ -187,7 +187,8 @@ class ModelDescription:
         return {v.name: v for v in self.variables}
 
     def elements(self, value_reference: int, type_name: str) -> list[VariableInfo]:
-        """Every element of the (array) variable with this value reference and type, in order."""
+        """Every element of the FMI 3 array variable with this value reference and type, in order
+        (for a scalar: the variable and, in FMI 2, its aliases)."""
         return [v for v in self.variables if v.value_reference == value_reference
                 and v.type_name == type_name and (v.array_name is not None or v.element == 0)]
 
@@ -256,10 +257,6 @@ def _type_definitions(root, version: str, problems: list[str]) -> dict[str, dict
         attrs.pop("name", None)
         out[name] = dict(attrs, _type=family)
     return out
-
-
-def _type_family(type_name: str) -> str:
-    return type_name
 
 
 def _array_shape(el, label: str, structural_sizes: dict[int, int], problems: list[str]) -> tuple[int, ...]:
@@ -532,7 +529,7 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
             if type_def is None:
                 problems.append(f"{label}: declaredType {declared!r} is not defined in <TypeDefinitions>")
                 type_def = {}
-            elif type_def["_type"] != _type_family(type_name):
+            elif type_def["_type"] != type_name:
                 problems.append(f"{label}: declaredType {declared!r} is a {type_def['_type']} type, "
                                 f"but the variable is {type_name}")
         unit = type_attrs.get("unit", type_def.get("unit"))

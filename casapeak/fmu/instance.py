@@ -193,6 +193,8 @@ class MEInstance:
     def _accessor(self, type_name: str, action: str):
         """fmpy's getter or setter for an FMI type (``action`` is 'get' or 'set')."""
         base = _SETTERS[type_name][3:]
+        if self.version == "3.0" and type_name == "Enumeration":
+            base = "Int64"  # FMI 3 enumerations are accessed as Int64 (FMI 2: as Integer)
         return getattr(self._fmu, f"{action}{base}")
 
     def _read(self, groups) -> dict:

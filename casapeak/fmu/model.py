@@ -214,8 +214,10 @@ class FMUModel:
         Parameters
         ----------
         inputs, outputs : list of str, optional
-            Input and output names, in the column / row order wanted (default: all real
-            inputs / outputs in declaration order).
+            Input and output names, in the column / row order wanted (default: all continuous
+            real inputs / outputs in declaration order). Outputs may also be continuous states;
+            elements of FMI 3 arrays are named ``'u[1]'``, ``'A[2,1]'`` (1-based, row-major).
+            An empty list is allowed: a model without inputs is its A and C.
         parameters : dict, optional
             {parameter name: value} set before initialisation (others keep their start values).
         states : dict or sequence, optional
@@ -240,7 +242,9 @@ class FMUModel:
         Raises
         ------
         CapabilityError
-            Co-Simulation-only FMU, or 'directional' asked of an FMU without them.
+            Co-Simulation-only FMU, 'directional' asked of an FMU without them, a channel that
+            cannot be linearised (discrete, Integer, Boolean or clocked; the message says why),
+            or nothing to linearise (no states and no inputs or no outputs).
         UnknownVariableError, DimensionError, DataError
             Bad names, sizes or values.
         FMUCallError, FMUCrashError, FMUTimeoutError
