@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from casapeak.cli import main
-from casapeak.exceptions import CapabilityError, ConfigError, FMUArchiveError, FMUCallError
+from casapeak.exceptions import CapabilityError, ConfigError, FMUArchiveError, UnknownVariableError
 from casapeak.fmu import check_archive, load_fmu
 from casapeak.fmu.conformance import check_channels, default_channels, read_description
 from casapeak.fmu.description import parse_model_description
@@ -430,3 +430,14 @@ def test_frd_with_no_inputs_named_reports_the_drivetrains_eigenvalues(conformanc
     order = np.lexsort((eig.imag, eig.real))
     np.testing.assert_allclose(eig[order], want[np.lexsort((want.imag, want.real))], atol=1e-4)
     assert saved["B"].shape == (4, 0) and saved["C"].shape == (1, 4)
+
+
+def test_every_bad_channel_is_reported_at_once(conformance_dir):
+    with load_fmu(build(conformance_dir, cf.build_discrete), isolated=False) as model:
+        with pytest.raises(UnknownVariableError) as info:
+            model.linearise(inputs=[f"u{i}" for i in range(6)] + ["gear"], outputs=[f"y{i}" for i in range(6)])
+    text = str(info.value)
+    assert "13 of the requested inputs and outputs cannot be used" in text
+    for name in [f"u{i}" for i in range(6)] + [f"y{i}" for i in range(6)]:
+        assert f"named {name!r}" in text
+    assert "input 'gear' cannot be linearised" in text
