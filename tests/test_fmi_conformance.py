@@ -66,6 +66,7 @@ def test_a_model_without_inputs_linearises_to_A_and_C(conformance_dir, fmi3, dd)
     # FD at x0 = 1 with step 6e-6: round-off ~ eps/h = 4e-11
     assert_model(lin, cf.dahlquist_matrices(), rtol=1e-9)
     np.testing.assert_allclose(lin.eigenvalues, [-cf.DAHLQUIST_K], rtol=1e-9)
+    assert any(n.startswith("no inputs: the model is dx/dt = A x") for n in lin.metadata["notes"])
     with pytest.raises(CapabilityError, match="0 inputs and 1 outputs.*no frequency response.*-2.0"):
         lin.to_frd(np.array([1.0, 2.0]))
 
@@ -253,6 +254,7 @@ def test_a_stateless_model_is_its_D_matrix(conformance_dir, fmi3, dd):
         lin = model.linearise()
     assert lin.method == ("directional" if dd else "finite-difference")
     assert_model(lin, (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[cf.GAIN]]))
+    assert "no continuous states: the model is its D matrix (a static gain)" in lin.metadata["notes"]
     frd = lin.to_frd(np.array([1.0, 10.0]))
     np.testing.assert_allclose(frd.response, np.full((1, 1, 2), cf.GAIN))
 

@@ -14,6 +14,7 @@ one-off worker start-up plus a small per-request overhead (``benchmarks/bench_li
 from __future__ import annotations
 
 import difflib
+import logging
 import math
 from numbers import Real
 
@@ -24,6 +25,8 @@ from casapeak.fmu.archive import DEFAULT_MAX_UNPACKED_BYTES, ArchiveInfo, check_
 from casapeak.fmu.description import VariableInfo
 from casapeak.fmu.linearise import (DEFAULT_CROSSCHECK_RTOL, DEFAULT_REL_STEP, METHODS, LinearModel)
 from casapeak.fmu.worker import DEFAULT_MEMORY_LIMIT_BYTES
+
+logger = logging.getLogger(__name__)
 
 SWEEP_HINT = ("identify its frequency response from a simulated sweep instead with "
               "casapeak.scan.identify")
@@ -151,11 +154,12 @@ class FMUModel:
         return UnknownVariableError(
             f"FMU {str(self.path)!r} has no {what} named {name!r}{why}{hint}; valid {what}s: {shown or '(none)'}")
 
-    def _resolve(self, names, causality, what):
+    def _resolve(self, names, causality, what, errors: list):
         """Names of the requested inputs or outputs, each checked to be a usable channel.
 
         Default (``names`` None): every continuous real variable of that causality. Outputs may
-        also name continuous states (their C row is the identity).
+        also name continuous states (their C row is the identity). Each bad name appends an
+        error to ``errors`` (so that all of them are reported at once) and is left out.
         """
         desc = self._info.description
         pool = [v for v in desc.variables if v.causality == causality]
@@ -169,14 +173,25 @@ class FMUModel:
         out = []
         for n in names:
             if n not in by:
-                raise self._unknown(n, [v for v in pool if v.is_continuous_real], what)
+                errors.append(self._unknown(n, [v for v in pool if v.is_continuous_real], what))
+                continue
             reason = by[n].channel_problem()
             if reason is not None:
-                raise CapabilityError(f"FMU {str(self.path)!r}: {what} {n!r} cannot be linearised: {reason}")
-            if n in out:
-                raise DimensionError(f"{what} {n!r} is listed twice; each {what} once is expected")
-            out.append(n)
+                errors.append(CapabilityError(f"FMU {str(self.path)!r}: {what} {n!r} cannot be linearised: {reason}"))
+            elif n in out:
+                errors.append(DimensionError(f"{what} {n!r} is listed twice; each {what} once is expected"))
+            else:
+                out.append(n)
         return out
+
+    def _raise_all(self, errors: list):
+        """One error for every bad channel: itself where there is one, else all of them listed."""
+        if len(errors) == 1:
+            raise errors[0]
+        if errors:
+            kind = next((type(e) for e in errors if isinstance(e, UnknownVariableError)), type(errors[0]))
+            raise kind(f"FMU {str(self.path)!r}: {len(errors)} of the requested inputs and outputs cannot be used:\n"
+                       + "\n".join(f"  - {e}" for e in errors))
 
     @staticmethod
     def _finite(value, what):
@@ -267,8 +282,10 @@ class FMUModel:
         for name, val in (("rel_step", rel_step), ("crosscheck_rtol", crosscheck_rtol)):
             if self._finite(val, name) <= 0:
                 raise DataError(f"{name} must be positive, got {val!r}")
-        in_names = self._resolve(inputs, "input", "input")
-        out_names = self._resolve(outputs, "output", "output")
+        errors: list = []
+        in_names = self._resolve(inputs, "input", "input", errors)
+        out_names = self._resolve(outputs, "output", "output", errors)
+        self._raise_all(errors)
         n_states = len(self.state_names)
         if n_states == 0 and not (in_names and out_names):
             raise CapabilityError(
@@ -305,7 +322,21 @@ class FMUModel:
             "method": method, "provides_dd": self.provides_directional_derivatives, "t": t,
             "rel_step": float(rel_step), "crosscheck_rtol": float(crosscheck_rtol),
         }
-        return self._session.linearise(request)
+        lin = self._session.linearise(request)
+        for note in self._shape_notes(lin):
+            lin.metadata.setdefault("notes", []).append(note)
+            logger.info("%s: %s", self.path, note)
+        return lin
+
+    @staticmethod
+    def _shape_notes(lin: LinearModel) -> list[str]:
+        """What a linear model of an unusual shape is, said rather than left to be noticed."""
+        notes = []
+        if not lin.states:
+            notes.append("no continuous states: the model is its D matrix (a static gain)")
+        if not lin.inputs:
+            notes.append("no inputs: the model is dx/dt = A x, y = C x; it has no frequency response")
+        return notes
 
     linearize = linearise
 
