@@ -14,6 +14,7 @@ one-off worker start-up plus a small per-request overhead (``benchmarks/bench_li
 from __future__ import annotations
 
 import difflib
+import logging
 import math
 from numbers import Real
 
@@ -24,6 +25,8 @@ from casapeak.fmu.archive import DEFAULT_MAX_UNPACKED_BYTES, ArchiveInfo, check_
 from casapeak.fmu.description import VariableInfo
 from casapeak.fmu.linearise import (DEFAULT_CROSSCHECK_RTOL, DEFAULT_REL_STEP, METHODS, LinearModel)
 from casapeak.fmu.worker import DEFAULT_MEMORY_LIMIT_BYTES
+
+logger = logging.getLogger(__name__)
 
 SWEEP_HINT = ("identify its frequency response from a simulated sweep instead with "
               "casapeak.scan.identify")
@@ -126,9 +129,11 @@ class FMUModel:
             lines.append(f"{title} ({len(rows)})")
             if not rows:
                 return
-            head = ("name", "unit", "start", "nominal", "variability", "description")
-            cells = [head] + [(v.name, fmt(v.unit), fmt(v.start), fmt(v.nominal), v.variability,
-                               fmt(v.description)) for v in rows]
+            head = ("name", "type", "unit", "start", "nominal", "variability", "description")
+            cells = [head] + [(v.name, v.type_name + (f" ({v.declared_type})" if v.declared_type else ""),
+                               fmt(v.unit), fmt(v.start), fmt(v.nominal),
+                               v.variability + (", clocked" if v.clocked else ""), fmt(v.description))
+                              for v in rows]
             widths = [max(len(r[i]) for r in cells) for i in range(len(head) - 1)]
             for r in cells:
                 lines.append(("  " + "  ".join(c.ljust(w) for c, w in zip(r[:-1], widths)) + "  " + r[-1]).rstrip())
@@ -149,21 +154,44 @@ class FMUModel:
         return UnknownVariableError(
             f"FMU {str(self.path)!r} has no {what} named {name!r}{why}{hint}; valid {what}s: {shown or '(none)'}")
 
-    def _resolve(self, names, causality, what):
-        pool = [v for v in self._info.description.variables if v.causality == causality and v.is_real]
+    def _resolve(self, names, causality, what, errors: list):
+        """Names of the requested inputs or outputs, each checked to be a usable channel.
+
+        Default (``names`` None): every continuous real variable of that causality. Outputs may
+        also name continuous states (their C row is the identity). Each bad name appends an
+        error to ``errors`` (so that all of them are reported at once) and is left out.
+        """
+        desc = self._info.description
+        pool = [v for v in desc.variables if v.causality == causality]
+        if causality == "output":
+            pool += [s.state for s in desc.states if s.state.causality != "output"]
         by = {v.name: v for v in pool}
         if names is None:
-            return [v.name for v in pool]
+            return [v.name for v in pool if v.is_continuous_real and v.causality == causality]
         if isinstance(names, str):
             names = [names]
         out = []
         for n in names:
             if n not in by:
-                raise self._unknown(n, pool, what)
-            if n in out:
-                raise DimensionError(f"{what} {n!r} is listed twice; each {what} once is expected")
-            out.append(n)
+                errors.append(self._unknown(n, [v for v in pool if v.is_continuous_real], what))
+                continue
+            reason = by[n].channel_problem()
+            if reason is not None:
+                errors.append(CapabilityError(f"FMU {str(self.path)!r}: {what} {n!r} cannot be linearised: {reason}"))
+            elif n in out:
+                errors.append(DimensionError(f"{what} {n!r} is listed twice; each {what} once is expected"))
+            else:
+                out.append(n)
         return out
+
+    def _raise_all(self, errors: list):
+        """One error for every bad channel: itself where there is one, else all of them listed."""
+        if len(errors) == 1:
+            raise errors[0]
+        if errors:
+            kind = next((type(e) for e in errors if isinstance(e, UnknownVariableError)), type(errors[0]))
+            raise kind(f"FMU {str(self.path)!r}: {len(errors)} of the requested inputs and outputs cannot be used:\n"
+                       + "\n".join(f"  - {e}" for e in errors))
 
     @staticmethod
     def _finite(value, what):
@@ -201,8 +229,10 @@ class FMUModel:
         Parameters
         ----------
         inputs, outputs : list of str, optional
-            Input and output names, in the column / row order wanted (default: all real
-            inputs / outputs in declaration order).
+            Input and output names, in the column / row order wanted (default: all continuous
+            real inputs / outputs in declaration order). Outputs may also be continuous states;
+            elements of FMI 3 arrays are named ``'u[1]'``, ``'A[2,1]'`` (1-based, row-major).
+            An empty list is allowed: a model without inputs is its A and C.
         parameters : dict, optional
             {parameter name: value} set before initialisation (others keep their start values).
         states : dict or sequence, optional
@@ -227,7 +257,9 @@ class FMUModel:
         Raises
         ------
         CapabilityError
-            Co-Simulation-only FMU, or 'directional' asked of an FMU without them.
+            Co-Simulation-only FMU, 'directional' asked of an FMU without them, a channel that
+            cannot be linearised (discrete, Integer, Boolean or clocked; the message says why),
+            or nothing to linearise (no states and no inputs or no outputs).
         UnknownVariableError, DimensionError, DataError
             Bad names, sizes or values.
         FMUCallError, FMUCrashError, FMUTimeoutError
@@ -250,8 +282,16 @@ class FMUModel:
         for name, val in (("rel_step", rel_step), ("crosscheck_rtol", crosscheck_rtol)):
             if self._finite(val, name) <= 0:
                 raise DataError(f"{name} must be positive, got {val!r}")
-        in_names = self._resolve(inputs, "input", "input")
-        out_names = self._resolve(outputs, "output", "output")
+        errors: list = []
+        in_names = self._resolve(inputs, "input", "input", errors)
+        out_names = self._resolve(outputs, "output", "output", errors)
+        self._raise_all(errors)
+        n_states = len(self.state_names)
+        if n_states == 0 and not (in_names and out_names):
+            raise CapabilityError(
+                f"FMU {str(self.path)!r}: nothing to linearise: {n_states} continuous states, "
+                f"{len(in_names)} inputs and {len(out_names)} outputs give an empty model (a model without "
+                f"states needs at least one input and one output for its D matrix)")
         params = {v.name: v for v in self.variables("parameter")}
         given_params = {}
         for n, v in (parameters or {}).items():
@@ -282,7 +322,21 @@ class FMUModel:
             "method": method, "provides_dd": self.provides_directional_derivatives, "t": t,
             "rel_step": float(rel_step), "crosscheck_rtol": float(crosscheck_rtol),
         }
-        return self._session.linearise(request)
+        lin = self._session.linearise(request)
+        for note in self._shape_notes(lin):
+            lin.metadata.setdefault("notes", []).append(note)
+            logger.info("%s: %s", self.path, note)
+        return lin
+
+    @staticmethod
+    def _shape_notes(lin: LinearModel) -> list[str]:
+        """What a linear model of an unusual shape is, said rather than left to be noticed."""
+        notes = []
+        if not lin.states:
+            notes.append("no continuous states: the model is its D matrix (a static gain)")
+        if not lin.inputs:
+            notes.append("no inputs: the model is dx/dt = A x, y = C x; it has no frequency response")
+        return notes
 
     linearize = linearise
 
