@@ -357,9 +357,9 @@ def test_drivetrain_frd_matches_its_closed_form(conformance_dir, tmp_path, capsy
                  "--input", "tau=0.5"]) == 0   # isolated, as a user runs it
     frd = FRD.load(out)
     assert frd.inputs == ("tau",) and frd.outputs == ("speed",)
-    # rtol 1e-6: FRD.from_state_space evaluates in modal form, which loses some 7 digits on the
-    # rigid-body mode's double zero eigenvalue (a direct solve per frequency agrees to 1e-15)
-    np.testing.assert_allclose(frd.response[0, 0], cf.drivetrain_response(frd.omega), rtol=1e-6)
+    # the rigid-body double pole at 0 is defective: FRD.from_state_space's spot checks send it to
+    # the solve path, which agrees with the closed form to rounding
+    np.testing.assert_allclose(frd.response[0, 0], cf.drivetrain_response(frd.omega), rtol=1e-10)
     # the torsional resonance sqrt(k (J1 + J2) / (J1 J2)) = 529 rad/s (84 Hz) is on the grid's peak
     peak = frd.omega[np.argmax(np.abs(frd.response[0, 0]) * frd.omega)]
     assert abs(peak / cf.drivetrain_resonance_rad_s() - 1) < 0.02
