@@ -71,6 +71,10 @@ class FMUCrashError(FMUError, RuntimeError):
     """The worker process running the FMU died (segfault, abort, out of memory)."""
 
 
+class FMUProtocolError(FMUError, RuntimeError):
+    """The worker process running the FMU sent a reply that breaks the protocol; it was killed."""
+
+
 class FMUTimeoutError(FMUError, TimeoutError):
     """The FMU did not finish within its time limit; the worker was killed."""
 

@@ -52,7 +52,7 @@ def test_hang_hits_the_time_limit(factory_dir):
         with pytest.raises(FMUTimeoutError) as info:
             model.linearise()
         elapsed = time.perf_counter() - t0
-        pid = model._session._proc.pid
+        pid = model._session.pid
     assert 1.0 <= elapsed < 10.0
     text = str(info.value)
     assert str(path) in text and "time limit of 1 s" in text and "killed" in text
@@ -119,13 +119,13 @@ def test_worker_restarts_after_a_crash(factory_dir):
     # a crash in one request does not make the model unusable: the next request gets a new worker
     path = bad(factory_dir, "segfault", "derivatives")
     with load_fmu(path, isolated=True) as model:
-        first = model._session._proc.pid
-        folder = Path(model._session._tmp)
+        first = model._session.pid
+        folder = Path(model._session.folder)
         with pytest.raises(FMUCrashError):
             model.linearise()
         with pytest.raises(FMUCrashError):
             model.linearise()
-        assert model._session._proc.pid != first
+        assert model._session.pid != first
         # the dead workers' extraction folders are the caller's to remove: one left at most
         assert len(list(folder.glob("casapeak_fmu_*"))) <= 1
     assert not folder.exists()

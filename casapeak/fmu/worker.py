@@ -1,13 +1,24 @@
-"""Run an FMU in a separate worker process, with a time limit and a memory limit.
+"""Run an FMU in a separate, contained worker process, with a time limit and a memory limit.
 
-An FMU is untrusted native code: a segfault, an abort, a hang or a runaway allocation inside it
-must end a worker, never the caller. :class:`WorkerSession` starts ``python -c "from casapeak.fmu.worker import main; main()"`` as a child process (a fresh interpreter, like multiprocessing's 'spawn'),
-talks to it over a private socket pair with pickled messages (the FMU's own prints go to a log
-file, never into the protocol), and waits for each answer at most ``timeout_s`` seconds. In the
-worker, ``RLIMIT_AS`` caps the address space (so a runaway allocation fails there) and
-``RLIMIT_CORE`` = 0 stops crash dumps. When the worker dies, ``os.wait4`` gives its exit status
-and peak resident memory, from which the error names what happened: the signal (SIGSEGV,
-SIGABRT, ...), the exit code, the time limit or the memory limit.
+An FMU is untrusted native code: a segfault, an abort, a hang, a runaway allocation or an
+attack from inside it must end a worker, never the caller. :class:`WorkerSession` starts
+
+* an isolated interpreter (``python -I -B``: no ``PYTHON*`` variables, no user site, the working
+  folder not on ``sys.path``, no bytecode written) with a minimal environment whose ``TMPDIR`` and
+  ``HOME`` are the worker's own folder;
+* in its own session and process group, so that on a time-out, a crash, a protocol error or
+  close the whole group (the worker and anything the FMU forked) is killed and reaped, and with
+  ``PR_SET_PDEATHSIG`` so it dies with the caller;
+* with its output on a pipe the caller drains into a capped buffer (first and last
+  ``log_limit_bytes / 2``, with a note of what was dropped), so a flood fills no disk;
+* and the limits of :mod:`casapeak.fmu.sandbox` applied before the FMU's library is loaded.
+
+Replies travel in the data-only frames of :mod:`casapeak.fmu.wire`: the caller never unpickles
+what the worker sends, and every read has a deadline; the caller also watches the worker's
+pidfd, so a worker that dies while a forked child holds the connection is reported as the crash
+it is. When the worker dies, ``os.wait4`` gives its exit status and peak resident memory, from
+which the error names what happened: the signal (SIGSEGV, SIGABRT, ...), the exit code, the time
+limit, the memory limit or the broken protocol.
 
 The worker is started once per :class:`~casapeak.fmu.model.FMUModel` (that start-up is the main
 cost of isolation: see ``benchmarks/bench_linearise.py``) and restarted after a crash.
@@ -15,26 +26,39 @@ cost of isolation: see ``benchmarks/bench_linearise.py``) and restarted after a 
 
 from __future__ import annotations
 
-import builtins
+import json
 import os
 import pickle
+import select
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import warnings
-from multiprocessing.connection import Connection
 from pathlib import Path
 
+import numpy as np
+
 from casapeak import exceptions as _exc
-from casapeak.exceptions import FMUCrashError, FMUTimeoutError
+from casapeak.exceptions import FMUCrashError, FMUProtocolError, FMUTimeoutError
+from casapeak.fmu import wire
+
+__all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "WorkerSession", "main"]
 
 #: Default address-space limit of a worker, in bytes.
 DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
+#: Default cap of the worker output kept by the caller, in bytes.
+DEFAULT_LOG_LIMIT_BYTES = 1 << 20
+_OPEN_FILES = 256
 _STDERR_TAIL_BYTES = 2000
+_EXIT_GRACE_S = 2.0
+#: Environment variables a worker keeps from the caller (everything else is dropped).
+_KEPT_ENVIRONMENT = ("PATH", "LANG", "LC_ALL", "LD_LIBRARY_PATH", "SYSTEMROOT")
+_WARNING_CATEGORIES = {c.__name__: c for c in (UserWarning, RuntimeWarning, DeprecationWarning, FutureWarning)}
 
 
 def _describe_exit(status: int) -> str:
@@ -50,167 +74,305 @@ def _describe_exit(status: int) -> str:
     return f"ended with wait status {status}"
 
 
-def _encode_exception(exc: BaseException):
-    return ("error", type(exc).__name__, str(exc), list(getattr(exc, "problems", [])))
-
-
-def _decode_exception(name: str, text: str, problems: list, label: str):
+def _decode_exception(body, label: str):
+    if not (isinstance(body, dict) and isinstance(body.get("name"), str) and isinstance(body.get("message"), str)
+            and isinstance(body.get("problems"), list) and all(isinstance(p, str) for p in body["problems"])):
+        raise wire.ProtocolError("an error message without name, message and problems")
+    name, text, problems = body["name"], body["message"], body["problems"]
     cls = getattr(_exc, name, None)
     if isinstance(cls, type) and issubclass(cls, _exc.CasapeakError):
         if issubclass(cls, _exc.ProblemListMixin):
-            err = cls(text.split("\n", 1)[0], problems)
-        else:
-            err = cls(text)
-        return err
+            return cls(text.split("\n", 1)[0], problems)
+        return cls(text)
     # anything else is a bug or an unexpected failure in the worker: say where it came from
-    return _exc.FMUError(f"FMU {label!r}: the worker raised {name}: {text}")
+    return _exc.FMUError(f"FMU {label!r}: the worker raised {name[:80]}: {text}")
+
+
+class _OutputTail:
+    """Drain a pipe in a thread, keeping its first and last ``limit / 2`` bytes."""
+
+    def __init__(self, fd: int, limit: int):
+        self._fd = fd
+        self._half = max(1, limit // 2)
+        self._head = bytearray()
+        self._tail = bytearray()
+        self.total = 0
+        self._thread = threading.Thread(target=self._drain, name="casapeak-worker-output", daemon=True)
+        self._thread.start()
+
+    def _drain(self):
+        while True:
+            try:
+                chunk = os.read(self._fd, 1 << 16)
+            except OSError:
+                break
+            if not chunk:
+                break
+            self.total += len(chunk)
+            room = self._half - len(self._head)
+            if room > 0:
+                self._head += chunk[:room]
+                chunk = chunk[room:]
+            if chunk:
+                self._tail += chunk
+                if len(self._tail) > 2 * self._half:
+                    del self._tail[:-self._half]
+
+    def text(self) -> str:
+        tail = bytes(self._tail[-self._half:])
+        dropped = self.total - len(self._head) - len(tail)
+        note = f"\n[... {dropped} bytes of worker output dropped ...]\n" if dropped > 0 else ""
+        return (bytes(self._head).decode("utf-8", "replace") + note + tail.decode("utf-8", "replace"))
+
+    def close(self, wait_s: float = 1.0):
+        self._thread.join(wait_s)
+        if not self._thread.is_alive() and self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def _module_root(function) -> str | None:
+    """The sys.path entry from which ``function``'s module is imported, or None."""
+    module = sys.modules.get(getattr(function, "__module__", None) or "")
+    file = getattr(module, "__file__", None)
+    if not file or module.__name__ == "__main__":
+        return None
+    root = Path(file).resolve().parent
+    depth = module.__name__.count(".") + (1 if Path(file).name == "__init__.py" else 0)
+    for _ in range(depth):
+        root = root.parent
+    return str(root)
+
+
+def _caller_paths() -> list[str]:
+    """The caller's sys.path without the working folder (a module planted there must not load)."""
+    cwd = os.getcwd()
+    return [p for p in sys.path if p and os.path.abspath(p) != cwd]
 
 
 class WorkerSession:
-    """A :class:`~casapeak.fmu.session.LocalSession` living in a child process.
+    """A :class:`~casapeak.fmu.session.LocalSession` living in a contained child process.
 
     Parameters
     ----------
     info : ArchiveInfo
         Checked archive (the worker re-verifies its SHA-256 before extracting).
     max_unpacked_bytes : int
-        Extraction limit, bytes.
+        Extraction limit, bytes (also the worker's largest file, ``RLIMIT_FSIZE``).
     timeout_s : float
-        Time limit of each request (load, linearise), in seconds; the worker is killed past it.
+        Time limit of each request (load, linearise, run), in seconds; the worker is killed past it.
     memory_limit_bytes : int
-        ``RLIMIT_AS`` of the worker, in bytes.
+        ``RLIMIT_AS`` of the worker (hard), in bytes.
+    max_message_bytes : int
+        Largest reply accepted from the worker, in bytes.
+    log_limit_bytes : int
+        Worker output kept, in bytes (the rest is dropped with a note).
+    sandbox : bool
+        Apply no_new_privs, Landlock and seccomp where the kernel has them (resource limits,
+        isolation and process-group handling apply always).
+
+    Attributes
+    ----------
+    protections : list of dict
+        What the worker reported as applied: ``name``, ``active``, ``detail`` each.
+    pid : int or None
+        Process id of the running worker.
+    folder : str or None
+        The worker's own folder (extraction, TMPDIR); removed by :meth:`close`.
     """
 
     def __init__(self, info, max_unpacked_bytes: int, timeout_s: float = 60.0,
-                 memory_limit_bytes: int = DEFAULT_MEMORY_LIMIT_BYTES):
+                 memory_limit_bytes: int = DEFAULT_MEMORY_LIMIT_BYTES,
+                 max_message_bytes: int = wire.DEFAULT_MAX_MESSAGE_BYTES,
+                 log_limit_bytes: int = DEFAULT_LOG_LIMIT_BYTES, sandbox: bool = True):
         self.info = info
         self.label = str(info.path)
-        self.max_unpacked_bytes = max_unpacked_bytes
+        self.max_unpacked_bytes = int(max_unpacked_bytes)
         self.timeout_s = float(timeout_s)
         self.memory_limit_bytes = int(memory_limit_bytes)
-        self._proc = None
-        self._conn = None
-        self._log = None
+        self.max_message_bytes = int(max_message_bytes)
+        self.log_limit_bytes = int(log_limit_bytes)
+        self.sandbox = bool(sandbox)
+        self.protections: list[dict] = []
+        self.returncode = None
         self.start_time_s = None
-        # The worker extracts the FMU below this folder and the caller removes it, also when the
-        # worker was killed or crashed and could not clean up after itself.
-        self._tmp = tempfile.mkdtemp(prefix="casapeak_worker_")
+        self.progress = None  # callable(dict) for "progress" messages, set by the caller
+        self._proc = None
+        self._sock = None
+        self._pidfd = None
+        self._output = None
+        self.folder = None
         self._start()
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
 
     # -- process management ------------------------------------------------------------------
     def _start(self):
         t0 = time.perf_counter()
-        self._remove_log()
+        # The worker extracts the FMU below this folder and the caller removes it, also when the
+        # worker was killed or crashed and could not clean up after itself.
+        if self.folder is None:
+            self.folder = tempfile.mkdtemp(prefix="casapeak_worker_")
+        for leftover in Path(self.folder).iterdir():  # from a worker that died
+            shutil.rmtree(leftover, ignore_errors=True) if leftover.is_dir() else leftover.unlink(missing_ok=True)
         parent, child = socket.socketpair()
-        if self._tmp is None:  # closed after a failed restart: a new folder
-            self._tmp = tempfile.mkdtemp(prefix="casapeak_worker_")
-        for leftover in Path(self._tmp).glob("casapeak_fmu_*"):  # from a worker that died
-            shutil.rmtree(leftover, ignore_errors=True)
-        self._log = tempfile.NamedTemporaryFile(prefix="worker_", suffix=".log", dir=self._tmp, delete=False)
-        env = dict(os.environ)
-        # like multiprocessing's 'spawn': the caller's sys.path, so that functions given to run()
-        # are importable in the worker by their module name
-        paths = [str(Path(__file__).resolve().parents[2])] + [p or os.getcwd() for p in sys.path]
-        env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
-        env.setdefault("OPENBLAS_NUM_THREADS", "1")
-        env.setdefault("OMP_NUM_THREADS", "1")
+        out_read, out_write = os.pipe()
+        env = {k: os.environ[k] for k in _KEPT_ENVIRONMENT if k in os.environ}
+        env.update(TMPDIR=self.folder, HOME=self.folder, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+                   MKL_NUM_THREADS="1", PYTHONIOENCODING="utf-8")
+        settings = {"folder": self.folder, "parent_pid": os.getpid(), "memory_limit_bytes": self.memory_limit_bytes,
+                    "file_size_limit_bytes": max(self.max_unpacked_bytes, 1 << 20), "open_files": _OPEN_FILES,
+                    "sandbox": self.sandbox}
+        root = str(Path(__file__).resolve().parents[2])
+        # The package's own folder only while casapeak itself is imported; then the interpreter's.
+        bootstrap = (f"import sys; sys.path.insert(0, {root!r}); import casapeak.fmu.worker as w; "
+                     f"sys.path.remove({root!r}); w.main()")
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-c", "from casapeak.fmu.worker import main; main()",
-                 str(child.fileno()), str(self.memory_limit_bytes)],
-                pass_fds=[child.fileno()], stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log,
-                env=env, close_fds=True)
+                [sys.executable, "-I", "-B", "-c", bootstrap, str(child.fileno()), json.dumps(settings)],
+                pass_fds=[child.fileno()], stdin=subprocess.DEVNULL, stdout=out_write, stderr=out_write,
+                env=env, close_fds=True, start_new_session=True, cwd=self.folder)
+        except BaseException:
+            parent.close()
+            os.close(out_read)
+            raise
         finally:
             child.close()
-        self._conn = Connection(parent.detach())
+            os.close(out_write)
+        self.returncode = None
+        self._sock = parent
+        self._output = _OutputTail(out_read, self.log_limit_bytes)
         try:
-            self._request("load", self.info, self.max_unpacked_bytes, self._tmp, what="loading the FMU")
+            self._pidfd = os.pidfd_open(self._proc.pid)
+        except (AttributeError, OSError):  # not Linux >= 5.3: a dead worker is found by its socket
+            self._pidfd = None
+        try:
+            hello = self._exchange(None, "starting the worker")
+            self.protections = [dict(p) for p in hello.get("protections", [])] if isinstance(hello, dict) else []
+            self._exchange(("load", (self.info, self.max_unpacked_bytes, self.folder), []), "loading the FMU")
         except BaseException:
             self.close()
             raise
         self.start_time_s = time.perf_counter() - t0
 
-    def _stderr_tail(self) -> str:
-        try:
-            with open(self._log.name, "rb") as f:
-                f.seek(0, os.SEEK_END)
-                size = f.tell()
-                f.seek(max(0, size - _STDERR_TAIL_BYTES))
-                text = f.read().decode("utf-8", "replace").strip()
-        except OSError:
+    def stderr_tail(self) -> str:
+        """The last worker output kept (at most 2000 characters)."""
+        if self._output is None:
             return ""
+        return self._output.text()[-_STDERR_TAIL_BYTES:].strip()
+
+    def _tail_note(self) -> str:
+        text = self.stderr_tail()
         return f"; last output of the worker:\n{text}" if text else ""
 
-    def _reap(self, kill: bool):
-        """Wait for the worker to end (killing it first if asked); return (status, maxrss bytes)."""
+    def _alive(self) -> bool:
+        return self._proc is not None and self.returncode is None
+
+    def _end_group(self, kill: bool):
+        """End the worker's process group and reap the worker; return (status, maxrss bytes)."""
         proc = self._proc
-        if proc is None or proc.returncode is not None:
+        if proc is None or self.returncode is not None:
             return None, 0
-        if kill:
-            try:
-                proc.kill()
-            except ProcessLookupError:
-                pass
+        if not kill:  # the worker closed its end: give it a moment to exit by itself
+            deadline = time.monotonic() + _EXIT_GRACE_S
+            while time.monotonic() < deadline and os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOHANG
+                                                            | os.WNOWAIT) is None:
+                time.sleep(0.01)
+        # Kill the group while the (possibly zombie) leader still holds its id, then reap the leader.
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
         try:
             _, status, usage = os.wait4(proc.pid, 0)
         except ChildProcessError:
-            proc.returncode = -1
-            return None, 0
-        proc.returncode = os.waitstatus_to_exitcode(status)
+            status, usage = None, None
+        proc.returncode = self.returncode = os.waitstatus_to_exitcode(status) if status is not None else -1
+        self._drop_connection()
         scale = 1 if sys.platform == "darwin" else 1024  # ru_maxrss: bytes on macOS, KiB on Linux
-        return status, usage.ru_maxrss * scale
+        return status, (usage.ru_maxrss * scale if usage is not None else 0)
 
-    def _request(self, op: str, *args, what: str):
-        if self._proc is None or self._proc.returncode is not None:
-            self._restart()
+    def _drop_connection(self):
+        for closer in (self._sock, ):
+            if closer is not None:
+                try:
+                    closer.close()
+                except OSError:
+                    pass
+        self._sock = None
+        if self._pidfd is not None:
+            os.close(self._pidfd)
+            self._pidfd = None
+        if self._output is not None:
+            self._output.close()
+
+    def _exchange(self, request, what: str):
+        """Send ``request`` (None: only wait for the worker's greeting) and return the decoded reply."""
+        deadline = time.monotonic() + self.timeout_s
         try:
-            self._conn.send((op, args))
-            ready = self._conn.poll(self.timeout_s)
-        except (OSError, EOFError):
-            ready = True  # the worker is gone; recv below finds out
-        if not ready:
-            self._reap(kill=True)
-            self._drop_connection()
+            if request is not None:
+                op, args, paths = request
+                payload = np.frombuffer(pickle.dumps((op, args), protocol=pickle.HIGHEST_PROTOCOL), dtype=np.uint8)
+                wire.write_frame(self._sock, "request", {"paths": paths}, [payload], deadline=deadline)
+            expect = {"hello"} if request is None else {"ok", "error", "progress"}
+            while True:
+                kind, body, arrays = wire.read_frame(self._sock, deadline, self.max_message_bytes,
+                                                     watch_fd=self._pidfd, expect=expect)
+                if kind == "progress":
+                    self._progress(wire.decode(body, arrays))
+                    continue
+                break
+            if kind == "error":
+                fields = wire.decode(body, arrays)
+                error = _decode_exception(fields, self.label)
+                if fields["name"] == "MemoryError":
+                    raise MemoryError(str(error))
+                raise error
+            value = wire.decode(body, arrays)
+        except wire.DeadlineError:
+            self._end_group(kill=True)
             raise FMUTimeoutError(
                 f"FMU {self.label!r} did not finish {what} within the time limit of {self.timeout_s:g} s "
-                f"(timeout_s); the worker process was killed{self._stderr_tail()}")
-        try:
-            reply = self._conn.recv()
-        except (EOFError, OSError, pickle.UnpicklingError):
-            status, maxrss = self._reap(kill=False)
-            self._drop_connection()
+                f"(timeout_s); the worker process was killed{self._tail_note()}") from None
+        except (wire.PeerGone, OSError):
+            status, maxrss = self._end_group(kill=False)
             how = _describe_exit(status) if status is not None else "ended"
             memory = ""
             if maxrss >= 0.5 * self.memory_limit_bytes:
                 memory = (f"; its peak resident memory was {maxrss / 2**20:.0f} MiB against the memory limit "
                           f"of {self.memory_limit_bytes / 2**20:.0f} MiB (RLIMIT_AS): runaway memory use hit the limit")
             raise FMUCrashError(f"FMU {self.label!r} crashed while {what}: the worker process {how}"
-                                f"{memory}{self._stderr_tail()}") from None
-        kind = reply[0]
-        if kind == "ok":
-            for category_name, message in reply[2]:
-                category = getattr(builtins, category_name, RuntimeWarning)
-                if not (isinstance(category, type) and issubclass(category, Warning)):
-                    category = RuntimeWarning
-                warnings.warn(message, category, stacklevel=4)
-            return reply[1]
-        _, name, text, problems = reply
-        if name == "MemoryError":
+                                f"{memory}{self._tail_note()}") from None
+        except wire.ProtocolError as err:
+            self._end_group(kill=True)
+            raise FMUProtocolError(
+                f"FMU {self.label!r}: the worker sent a malformed reply while {what} ({err}); nothing of it was "
+                f"used and the worker process was killed{self._tail_note()}") from None
+        if request is None:
+            return value
+        if not (isinstance(value, dict) and set(value) == {"result", "warnings"}):
+            self._end_group(kill=True)
+            raise FMUProtocolError(f"FMU {self.label!r}: the worker sent a reply without result and warnings "
+                                   f"while {what}; the worker process was killed")
+        for entry in value["warnings"] if isinstance(value["warnings"], list) else []:
+            if isinstance(entry, (list, tuple)) and len(entry) == 2 and all(isinstance(e, str) for e in entry):
+                warnings.warn(entry[1], _WARNING_CATEGORIES.get(entry[0], RuntimeWarning), stacklevel=4)
+        return value["result"]
+
+    def _progress(self, update):
+        if self.progress is not None and isinstance(update, dict):
+            self.progress(update)
+
+    def _request(self, op: str, *args, what: str, paths=()):
+        if not self._alive():
+            self._start()
+        try:
+            return self._exchange((op, args, list(paths)), what)
+        except MemoryError:
             raise FMUCrashError(f"FMU {self.label!r} ran out of memory while {what}: the memory limit is "
-                                f"{self.memory_limit_bytes / 2**20:.0f} MiB (RLIMIT_AS)")
-        raise _decode_exception(name, text, problems, self.label)
-
-    def _drop_connection(self):
-        if self._conn is not None:
-            try:
-                self._conn.close()
-            except OSError:
-                pass
-            self._conn = None
-
-    def _restart(self):
-        self._drop_connection()
-        self._start()
+                                f"{self.memory_limit_bytes / 2**20:.0f} MiB (RLIMIT_AS)") from None
 
     # -- the session interface ---------------------------------------------------------------
     def ping(self) -> str:
@@ -219,37 +381,28 @@ class WorkerSession:
     def linearise(self, request: dict):
         return self._request("linearise", request, what="linearising")
 
-    def run(self, function, args=(), kwargs=None):
-        name = getattr(function, "__qualname__", repr(function))
-        return self._request("run", function, tuple(args), dict(kwargs or {}), what=f"running {name}")
+    def run(self, function, args=(), kwargs=None, what: str | None = None):
+        """Run ``function(context, *args, **kwargs)`` in the worker; ``what`` names the work in errors."""
+        name = what or f"running {getattr(function, '__name__', 'a function')}"
+        roots = [r for r in [_module_root(function)] if r] + _caller_paths()
+        return self._request("run", function, tuple(args), dict(kwargs or {}), what=name, paths=roots)
 
     def close(self):
-        if self._conn is not None and self._proc is not None and self._proc.returncode is None:
+        """End the worker (politely, then its whole process group) and remove its folder."""
+        if self._alive() and self._sock is not None:
             try:
-                self._conn.send(("close", ()))
-                if self._conn.poll(5.0):
-                    self._conn.recv()
-            except (OSError, EOFError):
+                payload = np.frombuffer(pickle.dumps(("close", ())), dtype=np.uint8)
+                deadline = time.monotonic() + min(5.0, self.timeout_s)
+                wire.write_frame(self._sock, "request", {"paths": []}, [payload], deadline=deadline)
+                wire.read_frame(self._sock, deadline, 1 << 16, watch_fd=self._pidfd, expect={"ok"})
+            except (wire.ProtocolError, OSError):
                 pass
+        if self._alive():
+            self._end_group(kill=False)
         self._drop_connection()
-        if self._proc is not None and self._proc.returncode is None:
-            try:
-                self._proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self._reap(kill=True)
-        self._remove_log()
-        if self._tmp is not None:
-            shutil.rmtree(self._tmp, ignore_errors=True)
-            self._tmp = None
-
-    def _remove_log(self):
-        if self._log is not None:
-            self._log.close()
-            try:
-                os.unlink(self._log.name)
-            except OSError:
-                pass
-            self._log = None
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.folder = None
 
     def __del__(self):
         try:
@@ -258,36 +411,61 @@ class WorkerSession:
             pass
 
 
-def _limit_resources(memory_limit_bytes: int):
-    try:
-        import resource
-    except ImportError:  # not on Windows: the time limit still holds
-        return
-    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    if memory_limit_bytes > 0:
-        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-        limit = memory_limit_bytes if hard == resource.RLIM_INFINITY else min(memory_limit_bytes, hard)
-        resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+# --- the worker side ---------------------------------------------------------------------------------
+def _send(sock, kind: str, value) -> None:
+    body, buffers = wire.encode(value)
+    wire.write_frame(sock, kind, body, buffers)
+
+
+def _error_body(exc: BaseException) -> dict:
+    return {"name": type(exc).__name__, "message": str(exc), "problems": [str(p) for p in getattr(exc, "problems", [])]}
 
 
 def main(argv=None):
-    """Worker loop; argv: <socket fd> <memory limit bytes>."""
+    """Worker loop; argv: <socket fd> <settings JSON> (see WorkerSession._start)."""
     argv = sys.argv[1:] if argv is None else argv
-    fd, memory_limit = int(argv[0]), int(argv[1])
-    conn = Connection(fd)
-    from casapeak.fmu.session import LocalSession  # imports numpy/fmpy before the limit applies
+    fd, settings = int(argv[0]), json.loads(argv[1])
+    from casapeak.fmu import sandbox
 
-    _limit_resources(memory_limit)
+    sandbox.die_with_parent(signal.SIGKILL)
+    if os.getppid() != settings["parent_pid"]:  # the caller ended before the line above
+        os._exit(1)
+    protections = []
+    if settings["sandbox"]:
+        protections.append(sandbox.apply_no_new_privs())
+        # Landlock covers only threads started after it: apply it while this is the only thread.
+        threads = len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else 1
+        protections.append(sandbox.apply_landlock(settings["folder"]) if threads == 1 else sandbox.Protection(
+            "landlock", False, f"not applied: the worker already runs {threads} threads"))
+    sock = socket.socket(fileno=fd)
+    from casapeak.fmu.session import LocalSession  # imports numpy/fmpy before the limits apply
+
+    protections += sandbox.apply_rlimits(settings["memory_limit_bytes"], settings["file_size_limit_bytes"],
+                                         settings["open_files"])
+    if settings["sandbox"]:
+        protections.append(sandbox.apply_seccomp())
+    else:
+        protections.append(sandbox.Protection("sandbox", False, "turned off by the caller"))
+    _send(sock, "hello", {"protections": [p.as_dict() for p in protections], "pid": os.getpid()})
     session = None
     while True:
         try:
-            op, args = conn.recv()
-        except EOFError:
+            _, body, arrays = wire.read_frame(sock, time.monotonic() + 1e9, expect={"request"})
+        except (wire.PeerGone, OSError):
             break
+        for path in body["paths"]:  # after the interpreter's own entries: they win over same-named modules
+            if path not in sys.path:
+                sys.path.append(path)
+        try:
+            op, args = pickle.loads(arrays[0].tobytes())  # from the caller, which this process trusts
+        except Exception as exc:
+            _send(sock, "error", {"name": "FMUError", "message": f"the worker could not read the request: "
+                                  f"{type(exc).__name__}: {exc}", "problems": []})
+            continue
         if op == "close":
             if session is not None:
                 session.close()
-            conn.send(("ok", None, []))
+            _send(sock, "ok", {"result": None, "warnings": []})
             break
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -297,15 +475,18 @@ def main(argv=None):
                     result = None
                 else:
                     result = getattr(session, op)(*args)
-                reply = ("ok", result, [(type(w.message).__name__, str(w.message)) for w in caught])
+                kind, value = "ok", {"result": result,
+                                     "warnings": [(type(w.message).__name__, str(w.message)) for w in caught]}
             except BaseException as exc:  # every failure goes back to the caller, typed
-                reply = _encode_exception(exc)
+                kind, value = "error", _error_body(exc)
         try:
-            conn.send(reply)
-        except Exception as exc:  # e.g. a result of run() that cannot be pickled
-            conn.send(("error", "FMUError", f"the worker could not send back the result of {op!r}: "
-                       f"{type(exc).__name__}: {exc}", []))
-    conn.close()
+            _send(sock, kind, value)
+        except wire.EncodeError as exc:  # e.g. a result of run() the protocol cannot carry
+            _send(sock, "error", {"name": "FMUError", "message": f"the worker could not send back the result of "
+                                  f"{op!r}: {exc}", "problems": []})
+        except OSError:
+            break
+    sock.close()
 
 
 if __name__ == "__main__":
