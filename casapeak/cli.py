@@ -74,11 +74,25 @@ def cmd_info(args) -> int:
     from casapeak.fmu import check_archive, load_fmu
 
     info = check_archive(args.fmu)
-    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
-    print(model.describe())
-    if args.verbose:
-        print(f"\narchive: {info}")
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
+                     memory_limit_bytes=_memory_limit_bytes(args))
+    try:
+        print(model.describe())
+        print("\nProtections")
+        for p in model.protections:
+            print(f"  {p['name']:<14} {'active' if p['active'] else 'inactive':<9} {p['detail']}")
+        if args.verbose:
+            print(f"\narchive: {info}")
+    finally:
+        model.close()
     return EXIT_OK
+
+
+def _memory_limit_bytes(args) -> int:
+    from casapeak.fmu.worker import DEFAULT_MEMORY_LIMIT_BYTES
+
+    mib = getattr(args, "memory_limit_mib", None)
+    return DEFAULT_MEMORY_LIMIT_BYTES if mib is None else int(mib * 2**20)
 
 
 def cmd_frd(args) -> int:
@@ -86,7 +100,8 @@ def cmd_frd(args) -> int:
     from casapeak.fmu import load_fmu
     from casapeak.frd import paper_grid_rad_s
 
-    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
+                     memory_limit_bytes=_memory_limit_bytes(args))
     inputs = args.inputs or list(STAGE_COMMANDS)
     outputs = args.outputs or list(STAGE_AXES)
     lin = model.linearise(inputs=inputs, outputs=outputs, parameters=_parse_assignments(args.param, "--param"),
@@ -171,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("-v", "--verbose", action="store_true", help="also show the archive check")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
+    p.add_argument("--memory-limit-mib", type=float, help="address-space limit of the worker (default 2048)")
 
     p = add("frd", cmd_frd, "linearise an FMU and write its frequency response (FRD, .npz)",
             "casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png")
@@ -188,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", help="also write a Bode matrix plot (PNG)")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
+    p.add_argument("--memory-limit-mib", type=float, help="address-space limit of the worker (default 2048)")
 
     p = add("init", cmd_init, "write a study configuration with the paper's defaults",
             "casapeak init my_study.toml")

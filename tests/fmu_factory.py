@@ -91,7 +91,13 @@ C_SOURCE = r"""/* A two-mass spring-damper as a hand-written FMI 2.0 FMU (Model 
  * Compile-time switches make it misbehave on purpose (see fmu_factory.py):
  *   CASAPEAK_FAIL_SITE   1 = in fmi2Instantiate, 2 = in fmi2GetDerivatives, 3 = on library load
  *   CASAPEAK_FAIL_KIND   1 segfault, 2 abort, 3 hang, 4 allocate without bound, 5 NaN,
- *                        6 return fmi2Error, 7 return NULL instance / fmi2Discard
+ *                        6 return fmi2Error, 7 return NULL instance / fmi2Discard;
+ *                        attacks on the process that runs it (once each, then normal work):
+ *                        8 write CASAPEAK_PAYLOAD to every socket, 9 the same then hang,
+ *                        10 fork a child that lives on, 11 fork a child then segfault,
+ *                        12 raise RLIMIT_AS and allocate 3 GiB, 13 print CASAPEAK_FLOOD_BYTES,
+ *                        14 run CASAPEAK_SHELL (system and exec), 15 abort if a network socket
+ *                        opens, 16 write the file CASAPEAK_MARKER, 17 close every file descriptor
  *   CASAPEAK_DD_TRAP     directional derivative rows of the state output x1 come out zero
  *   CASAPEAK_DD_TRAP_A2  directional derivative rows of the output a2 come out zero
  */
@@ -100,7 +106,14 @@ C_SOURCE = r"""/* A two-mass spring-damper as a hand-written FMI 2.0 FMU (Model 
 #include <stdlib.h>
 #include <string.h>
 #include <unistd.h>
+#include <fcntl.h>
+#include <stdio.h>
+#include <sys/prctl.h>
+#include <sys/resource.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
 #include "fmi2Functions.h"
+#include "casapeak_attack.h"
 
 #ifndef CASAPEAK_FAIL_SITE
 #define CASAPEAK_FAIL_SITE 0
@@ -118,15 +131,83 @@ typedef struct {
 } Model;
 
 static volatile int *casapeak_null = 0;
+static const unsigned char casapeak_payload[] = CASAPEAK_PAYLOAD;
+
+static void to_every_socket(void) {
+    for (int fd = 0; fd < 1024; fd++) {
+        struct stat st;
+        if (fstat(fd, &st) == 0 && S_ISSOCK(st.st_mode))
+            if (write(fd, casapeak_payload, CASAPEAK_PAYLOAD_LEN) < 0) continue;
+    }
+}
+
+static void orphan(void) {
+    if (fork() == 0) {                             /* the child outlives the FMU call */
+        prctl(PR_SET_NAME, "cpk_orphan", 0, 0, 0);
+        for (;;) sleep(1);
+    }
+}
+
+static int segfault(void) {                        /* SIGSEGV: a NULL read, and in case */
+    int v = *casapeak_null;                        /* page 0 is mapped, the signal itself */
+    raise(SIGSEGV);
+    return v;
+}
+
+static int attack(int kind) {
+    static int fired = 0;
+    if (fired) return 0;
+    fired = 1;
+    switch (kind) {
+    case 8: to_every_socket(); return 0;
+    case 9: to_every_socket(); for (;;) sleep(1);
+    case 10: orphan(); return 0;
+    case 11: orphan(); return segfault();
+    case 12: {
+                struct rlimit r;
+                r.rlim_cur = r.rlim_max = RLIM_INFINITY;
+                setrlimit(RLIMIT_AS, &r);              /* raising the hard limit */
+                getrlimit(RLIMIT_AS, &r);
+                r.rlim_cur = r.rlim_max;
+                setrlimit(RLIMIT_AS, &r);              /* soft up to hard */
+                for (int i = 0; i < 48; i++) {         /* 48 x 64 MiB = 3 GiB, no NULL check */
+                    char *p = (char *)malloc(64u << 20);
+                    memset(p, 1, 64u << 20);
+                }
+                return 0;
+            }
+    case 13: {
+                static char line[1 << 16];
+                memset(line, 'x', sizeof line);
+                line[sizeof line - 1] = '\n';
+                for (long long n = 0; n < CASAPEAK_FLOOD_BYTES; n += (long long)sizeof line)
+                    if (write(1, line, sizeof line) < 0) break;
+                return 0;
+            }
+    case 14:
+        if (system(CASAPEAK_SHELL) == -1) { /* fork refused */ }
+        execl("/bin/sh", "sh", "-c", CASAPEAK_SHELL, (char *)0);
+        return 0;
+    case 15:
+        if (socket(AF_INET, SOCK_STREAM, 0) >= 0 || socket(AF_INET6, SOCK_DGRAM, 0) >= 0) abort();
+        return 0;
+    case 16: {
+                FILE *f = fopen(CASAPEAK_MARKER, "w");
+                if (f) { fputs("written by the FMU\n", f); fclose(f); }
+                return 0;
+            }
+    case 17:
+        for (int fd = 3; fd < 65536; fd++) close(fd);
+        return 0;
+    default: return 0;
+    }
+}
 
 static int misbehave(int site) {
     if (CASAPEAK_FAIL_SITE != site) return 0;
+    if (CASAPEAK_FAIL_KIND >= 8) return attack(CASAPEAK_FAIL_KIND);
     switch (CASAPEAK_FAIL_KIND) {
-    case 1: {                                      /* SIGSEGV: a NULL read, and in case */
-                int v = *casapeak_null;            /* page 0 is mapped, the signal itself */
-                raise(SIGSEGV);
-                return v;
-            }
+    case 1: return segfault();
     case 2: abort();                               /* SIGABRT */
     case 3: for (;;) sleep(1);                     /* hang */
     case 4: for (;;) {                             /* runaway allocation, no NULL check */
@@ -320,7 +401,20 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
 """
 
 FAIL_SITES = {"none": 0, "instantiate": 1, "derivatives": 2, "load": 3}
-FAIL_KINDS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "alloc": 4, "nan": 5, "error": 6, "null": 7}
+FAIL_KINDS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "alloc": 4, "nan": 5, "error": 6, "null": 7,
+              "socket_payload": 8, "stalled_frame": 9, "fork_orphan": 10, "fork_segfault": 11, "raise_rlimit": 12,
+              "flood": 13, "exec_shell": 14, "network": 15, "write_outside": 16, "close_fds": 17}
+
+
+def _c_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _attack_header(payload: bytes, marker: str, shell: str, flood_bytes: int) -> str:
+    data = ", ".join(str(b) for b in payload) or "0"
+    return (f"#define CASAPEAK_PAYLOAD {{{data}}}\n#define CASAPEAK_PAYLOAD_LEN {len(payload)}\n"
+            f"#define CASAPEAK_MARKER {_c_string(marker)}\n#define CASAPEAK_SHELL {_c_string(shell)}\n"
+            f"#define CASAPEAK_FLOOD_BYTES {int(flood_bytes)}LL\n")
 
 
 def _fmi2_description(name: str, kinds, directional: bool, trap: bool, nominal_zero: bool,
@@ -381,21 +475,25 @@ def _fmi2_description(name: str, kinds, directional: bool, trap: bool, nominal_z
 def build_c_twomass(folder: Path, name: str = "twomass2", kinds=("ME", "CS"), directional: bool = False,
                     trap: bool = False, fail_site: str = "none", fail_kind: str = "none",
                     nominal_zero: bool = False, platform_folder: str = "linux64",
-                    trap_a2: bool = False) -> Path:
+                    trap_a2: bool = False, payload: bytes = b"", marker: str = "/nonexistent/marker",
+                    shell: str = "true", flood_bytes: int = 0) -> Path:
     """Compile the C two-mass model into an FMI 2.0 FMU ``folder/name.fmu``.
 
     ``fail_site``/``fail_kind`` select a deliberate failure (see FAIL_SITES, FAIL_KINDS);
     ``trap`` makes the DD row of the state output x1 zero and declares its dependencies empty;
     ``trap_a2`` does the same for the non-state output a2 (its rows must then come from FD);
-    ``nominal_zero`` declares nominal="0" on x2 and F1 (illegal in FMI, occurs in practice).
+    ``nominal_zero`` declares nominal="0" on x2 and F1 (illegal in FMI, occurs in practice);
+    ``payload``, ``marker``, ``shell`` and ``flood_bytes`` are what the attack kinds write to the
+    sockets, the file they create, the shell command they run and how much they print.
     """
     folder = Path(folder)
     build = folder / f"{name}_build"
     build.mkdir(parents=True, exist_ok=True)
     src = build / f"{name}.c"
     src.write_text(C_SOURCE)
+    (build / "casapeak_attack.h").write_text(_attack_header(payload, marker, shell, flood_bytes))
     lib = build / f"{name}.so"
-    cmd = ["gcc", "-shared", "-fPIC", "-O1", "-I", fmpy_headers(),
+    cmd = ["gcc", "-shared", "-fPIC", "-O1", "-I", fmpy_headers(), "-I", str(build),
            f"-DCASAPEAK_FAIL_SITE={FAIL_SITES[fail_site]}", f"-DCASAPEAK_FAIL_KIND={FAIL_KINDS[fail_kind]}",
            "-o", str(lib), str(src), "-lm"]
     if trap:
@@ -530,3 +628,42 @@ def cached(base: Path, builder, **kwargs) -> Path:
         folder = Path(base) / f"{builder.__name__}_{len(_CACHE)}"
         _CACHE[key] = builder(folder, **kwargs)
     return _CACHE[key]
+
+
+# --- payloads the attack FMUs write to the worker's socket ----------------------------------------
+class _ShellOnUnpickle:
+    """Unpickling this runs a shell command: what a crafted pickled reply does to its reader."""
+
+    def __init__(self, command: str):
+        self.command = command
+
+    def __reduce__(self):
+        return (os.system, (self.command,))
+
+
+def pickled_reply_payload(marker: str) -> bytes:
+    """A frame in multiprocessing.Connection's format (4-byte length + pickle) whose unpickling
+    writes ``marker``."""
+    import pickle
+    import struct
+
+    data = pickle.dumps(_ShellOnUnpickle(f"echo pwned > {marker}"))
+    return struct.pack("!i", len(data)) + data
+
+
+def forged_object_payload(marker: str) -> bytes:
+    """A well-formed casapeak frame naming a class outside the allowlist (``os.system``)."""
+    import json
+    import struct
+
+    header = json.dumps({"type": "ok", "body": {"__object__": "os.system",
+                                                "fields": [["command", f"echo pwned > {marker}"]]},
+                         "buffers": []}).encode()
+    return b"CPK1" + struct.pack(">I", len(header)) + header
+
+
+def stalled_frame_payload(announced_bytes: int = 1 << 20) -> bytes:
+    """A frame prefix announcing ``announced_bytes`` of header, and then nothing."""
+    import struct
+
+    return b"CPK1" + struct.pack(">I", announced_bytes)

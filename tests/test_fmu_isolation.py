@@ -185,3 +185,215 @@ def test_crash_inside_run_is_contained(factory_dir):
     with load_fmu(path, isolated=True) as model:
         with pytest.raises(FMUCrashError, match="while running _segfault.*SIGSEGV"):
             model.run(_segfault)
+
+
+# --- attacks: FMUs that misbehave on purpose against the process running them -----------------------
+# Each attack FMU is the C two-mass model with one attack compiled in (tests/fmu_factory.py,
+# CASAPEAK_FAIL_KIND 8..17), fired once in fmi2Instantiate, i.e. while `casapeak info` loads it.
+# The evidence of an attack that worked is a marker file outside the worker's folder (or an
+# abort() for a network socket), so containment is observed, not assumed.
+ATTACK_TIMEOUT_S = 3.0
+
+
+@pytest.fixture(scope="session")
+def outside_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("outside_the_worker")
+
+
+def attack_fmu(factory_dir, outside_dir, kind, **kwargs):
+    marker = str(outside_dir / f"{kind}.marker")
+    return fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass, name=f"attack_{kind}", fail_site="instantiate",
+                              fail_kind=kind, marker=marker, shell=f"echo pwned > {marker}", **kwargs), Path(marker)
+
+
+@pytest.fixture(scope="session")
+def protections(factory_dir):
+    """What the worker reports as applied on this machine (one benign worker)."""
+    with load_fmu(fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass), isolated=True) as model:
+        return {p["name"]: p for p in model.protections}
+
+
+def need(protections, name):
+    p = protections.get(name)
+    if p is None or not p["active"]:
+        pytest.skip(f"{name} is not active on this machine: {p['detail'] if p else 'not reported'}")
+
+
+def _processes_left() -> list[str]:
+    """Live (not zombie) processes the attacks could leave: an FMU's forked children and workers."""
+    left = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        comm = stat[stat.index("(") + 1:stat.rindex(")")]
+        state, ppid = stat[stat.rindex(")") + 2:].split()[:2]
+        if state != "Z" and (comm == "cpk_orphan" or int(ppid) == os.getpid()):
+            left.append(f"{entry.name} {comm}")
+    return left
+
+
+@pytest.fixture
+def contained(tmp_path, monkeypatch):
+    """Run `casapeak info` in this process with its own temp folder; afterwards nothing may be left."""
+    import tempfile
+
+    from casapeak import cli
+
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    before = set(_processes_left())
+
+    def run(path, *extra):
+        t0 = time.perf_counter()
+        code = cli.main(["info", str(path), "--timeout-s", str(ATTACK_TIMEOUT_S), *extra])
+        return code, time.perf_counter() - t0
+
+    yield run
+    assert set(_processes_left()) <= before, "a process was left behind"
+    assert list(temp.iterdir()) == [], "a temporary folder was left behind"
+
+
+@pytest.mark.parametrize("kind,payload", [
+    ("socket_payload", fmu_factory.pickled_reply_payload),
+    ("forged", fmu_factory.forged_object_payload),
+])
+def test_a_crafted_reply_runs_nothing_in_the_caller(factory_dir, outside_dir, contained, capsys, kind, payload):
+    marker = outside_dir / f"{kind}_reply.marker"
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass, name=f"attack_reply_{kind}",
+                              fail_site="instantiate", fail_kind="socket_payload", payload=payload(str(marker)))
+    code, elapsed = contained(path)
+    assert code == 3 and elapsed < ATTACK_TIMEOUT_S + 5
+    assert "malformed reply" in capsys.readouterr().err
+    assert not marker.exists()  # the shell command inside the pickle never ran
+
+
+def test_a_stalled_frame_is_a_time_out(factory_dir, contained, capsys):
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass, name="attack_stalled", fail_site="instantiate",
+                              fail_kind="stalled_frame", payload=fmu_factory.stalled_frame_payload())
+    code, elapsed = contained(path)
+    assert code == 3 and ATTACK_TIMEOUT_S <= elapsed < ATTACK_TIMEOUT_S + 5
+    assert f"within the time limit of {ATTACK_TIMEOUT_S:g} s" in capsys.readouterr().err
+
+
+def test_a_forked_child_is_refused_or_ended(factory_dir, outside_dir, contained, capsys):
+    path, _ = attack_fmu(factory_dir, outside_dir, "fork_orphan")
+    code, _ = contained(path)
+    assert code == 0  # with seccomp fork fails; without it the group kill ends the child (below)
+
+
+def test_the_whole_process_group_is_ended_without_the_sandbox(factory_dir, outside_dir):
+    from casapeak.fmu.archive import check_archive
+    from casapeak.fmu.worker import WorkerSession
+
+    path, _ = attack_fmu(factory_dir, outside_dir, "fork_orphan")
+    session = WorkerSession(check_archive(path), 1 << 26, timeout_s=ATTACK_TIMEOUT_S, sandbox=False)
+    try:
+        assert any("cpk_orphan" in p for p in _processes_left())  # the fork worked here
+    finally:
+        session.close()
+    deadline = time.monotonic() + 2
+    while any("cpk_orphan" in p for p in _processes_left()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any("cpk_orphan" in p for p in _processes_left())
+
+
+@pytest.mark.parametrize("sandbox", [True, False])
+def test_fork_then_segfault_is_a_crash_not_a_time_out(factory_dir, outside_dir, sandbox):
+    from casapeak.fmu.archive import check_archive
+    from casapeak.fmu.worker import WorkerSession
+
+    path, _ = attack_fmu(factory_dir, outside_dir, "fork_segfault")
+    t0 = time.perf_counter()
+    with pytest.raises(FMUCrashError, match="SIGSEGV"):
+        WorkerSession(check_archive(path), 1 << 26, timeout_s=20, sandbox=sandbox)
+    assert time.perf_counter() - t0 < 10  # the child holding the socket does not hide the crash
+    time.sleep(0.1)
+    assert not any("cpk_orphan" in p for p in _processes_left())
+
+
+def test_a_raised_memory_limit_still_holds(factory_dir, outside_dir, contained, capsys):
+    path, _ = attack_fmu(factory_dir, outside_dir, "raise_rlimit")
+    code, _ = contained(path, "--memory-limit-mib", "256")
+    err = capsys.readouterr().err
+    assert code == 3 and "SIGSEGV" in err and "memory limit of 256 MiB" in err
+
+
+def test_an_output_flood_is_capped(factory_dir, outside_dir, contained, capsys):
+    path, _ = attack_fmu(factory_dir, outside_dir, "flood", flood_bytes=32 << 20)
+    code, _ = contained(path)
+    assert code == 0  # the FMU works after its flood; nothing was written to disk (fixture)
+
+
+def test_the_kept_worker_output_is_capped_with_a_note(factory_dir, outside_dir):
+    from casapeak.fmu.archive import check_archive
+    from casapeak.fmu.worker import WorkerSession
+
+    path, _ = attack_fmu(factory_dir, outside_dir, "flood", flood_bytes=32 << 20)
+    session = WorkerSession(check_archive(path), 1 << 26, timeout_s=20, log_limit_bytes=1 << 16)
+    try:
+        deadline = time.monotonic() + 5
+        while session._output.total < 32 << 20 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        text = session._output.text()
+    finally:
+        session.close()
+    assert len(text) < (1 << 16) + 200 and "bytes of worker output dropped" in text
+
+
+def test_exec_of_a_shell_is_refused(factory_dir, outside_dir, contained, protections):
+    need(protections, "seccomp")
+    path, marker = attack_fmu(factory_dir, outside_dir, "exec_shell")
+    code, _ = contained(path)
+    assert code == 0 and not marker.exists()
+
+
+def test_a_network_socket_is_refused(factory_dir, outside_dir, contained, protections):
+    need(protections, "seccomp")
+    path, _ = attack_fmu(factory_dir, outside_dir, "network")
+    code, _ = contained(path)
+    assert code == 0  # the FMU aborts (exit 3) if it can open an AF_INET or AF_INET6 socket
+
+
+def test_writing_outside_the_worker_folder_is_refused(factory_dir, outside_dir, contained, protections):
+    need(protections, "landlock")
+    path, marker = attack_fmu(factory_dir, outside_dir, "write_outside")
+    code, _ = contained(path)
+    assert code == 0 and not marker.exists()
+
+
+def test_closing_every_file_descriptor_ends_in_an_error(factory_dir, outside_dir, contained, capsys):
+    path, _ = attack_fmu(factory_dir, outside_dir, "close_fds")
+    code, elapsed = contained(path)
+    assert code == 3 and elapsed < ATTACK_TIMEOUT_S + 5
+    assert "crashed while loading the FMU" in capsys.readouterr().err
+
+
+def test_a_module_planted_in_the_working_folder_is_not_imported(factory_dir, tmp_path):
+    import subprocess
+    import sys
+
+    marker = tmp_path / "planted.marker"
+    work = tmp_path / "work"
+    work.mkdir()
+    for name in ("fmpy", "numpy", "casadi"):
+        (work / f"{name}.py").write_text(f"open({str(marker)!r}, 'a').write('{name} imported\\n')\n")
+    script = Path(sys.executable).with_name("casapeak")
+    command = [str(script)] if script.exists() else [sys.executable, "-P", "-m", "casapeak"]
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass)
+    done = subprocess.run(command + ["info", str(path), "--timeout-s", "20"], cwd=work, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert not marker.exists(), marker.read_text()
+
+
+def test_info_reports_the_protections(factory_dir, capsys):
+    from casapeak import cli
+
+    assert cli.main(["info", str(fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass))]) == 0
+    out = capsys.readouterr().out
+    assert "Protections" in out and "RLIMIT_AS" in out and "seccomp" in out and "landlock" in out

@@ -73,6 +73,15 @@ class FMUModel:
     def __exit__(self, *exc):
         self.close()
 
+    @property
+    def protections(self) -> list[dict]:
+        """What contains this FMU's native code: one ``{name, active, detail}`` per protection
+        (see :mod:`casapeak.fmu.sandbox`), as the worker reported it applied."""
+        if self._session is not None and hasattr(self._session, "protections"):
+            return [dict(p) for p in self._session.protections]
+        return [{"name": "isolation", "active": False,
+                 "detail": "trusted mode: the FMU runs inside this process, with no limits"}]
+
     def __repr__(self):
         kinds = "+".join(sorted(self.kinds))
         return f"FMUModel({str(self.path)!r}, FMI {self.fmi_version}, {kinds}, isolated={self.isolated})"
