@@ -16,8 +16,10 @@ Exit codes scripts can rely on (also listed by ``casapeak --help``):
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import textwrap
+import unicodedata
 from pathlib import Path
 
 from casapeak import exceptions as ex
@@ -40,6 +42,26 @@ EXAMPLES = """examples:
   casapeak init studies/my_study.toml
   casapeak design studies/paper.toml --out results/paper
   casapeak report results/paper --format both"""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the manifest says "interrupted", workers end, folders go."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated("terminated by SIGTERM")
+
+
+def printable(text: str) -> str:
+    """``text`` with control and bidirectional-format characters escaped (newlines and tabs
+    kept), so that names from an FMU or a file cannot rewrite what the terminal shows."""
+    out = []
+    for ch in str(text):
+        if ch in "\n\t" or unicodedata.category(ch) not in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"):
+            out.append(ch)
+        else:
+            out.append(ch.encode("unicode_escape").decode("ascii"))
+    return "".join(out)
 
 
 def _error_code(err: BaseException) -> int:
@@ -77,10 +99,10 @@ def cmd_info(args) -> int:
     model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
                      memory_limit_bytes=_memory_limit_bytes(args))
     try:
-        print(model.describe())
+        print(printable(model.describe()))
         print("\nProtections")
         for p in model.protections:
-            print(f"  {p['name']:<14} {'active' if p['active'] else 'inactive':<9} {p['detail']}")
+            print(printable(f"  {p['name']:<14} {'active' if p['active'] else 'inactive':<9} {p['detail']}"))
         if args.verbose:
             print(f"\narchive: {info}")
     finally:
@@ -233,6 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: signals stay as they are
+        pass
     try:
         return args.func(args)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every error becomes an exit code
@@ -241,10 +268,15 @@ def main(argv: list[str] | None = None) -> int:
             import traceback
 
             traceback.print_exc()
-        label = "interrupted" if code == EXIT_INTERRUPTED else f"error ({type(err).__name__})"
-        message = str(err) or repr(err)
-        print(f"casapeak: {label}: " + textwrap.indent(message, "  ").lstrip(), file=sys.stderr)
+        if code == EXIT_INTERRUPTED:
+            label, message = "interrupted", str(err) or "Ctrl-C"
+        else:
+            label, message = f"error ({type(err).__name__})", str(err) or repr(err)
+        print(f"casapeak: {label}: " + textwrap.indent(printable(message), "  ").lstrip(), file=sys.stderr)
         return code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -151,7 +151,8 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
                             if isinstance(v.start, (int, float)) and not isinstance(v.start, bool)}
         sha256 = model.file_sha256
         description = {"fmi_version": model.fmi_version, "kinds": sorted(model.kinds),
-                       "directional_derivatives": bool(model.provides_directional_derivatives)}
+                       "directional_derivatives": bool(model.provides_directional_derivatives),
+                       "protections": model.protections}
     finally:
         close = getattr(model, "close", None)
         if close is not None:
@@ -403,7 +404,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     """Run (or resume) a design study described by a validated configuration."""
     import sys
 
-    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite)
+    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)
     progress = bool(config["output"]["progress"]) and sys.stderr.isatty()
     from tqdm import tqdm
 
@@ -425,6 +426,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
         raise
     finally:
         bar.close()
+        run.close()
     return StudyResult(run.path, summaries, reports)
 
 

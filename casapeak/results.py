@@ -18,7 +18,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
+import weakref
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +33,9 @@ from casapeak._json import to_jsonable
 from casapeak.exceptions import ResultsError
 
 MANIFEST = "manifest.json"
+LOCK = ".lock"
 FORMAT_VERSION = 1
+STATUSES = ("running", "complete", "failed", "interrupted")
 
 
 def _sha256(path: Path) -> str:
@@ -67,19 +72,34 @@ class RunFolder:
         The validated study configuration (``casapeak.config.validate``).
     overwrite : bool
         Start afresh even if the folder holds results of another configuration.
+    lock : bool
+        Hold an exclusive lock on the folder until :meth:`close` (or this process ends), so that
+        a second run on the same folder is refused (ResultsError naming the holder's pid)
+        instead of both writing into it.
     """
 
-    def __init__(self, path, config: dict, overwrite: bool = False):
+    def __init__(self, path, config: dict, overwrite: bool = False, lock: bool = False):
         self.path = Path(path)
         self.config = config
         self.config_hash = config_sha256(config)
+        self._lock = None
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise ResultsError(f"cannot create results folder {self.path}: {err.strerror or err}; "
                                "choose a writable folder (output.folder or --out)") from err
-        existing = self._read_manifest()
+        if lock:
+            self._lock = _acquire_lock(self.path)
+            self._release = weakref.finalize(self, os.close, self._lock)
+        try:
+            existing = self._read_manifest()
+        except ResultsError:
+            if not overwrite:
+                self.close()
+                raise
+            existing = None  # a damaged manifest is replaced when asked to
         if existing is not None and existing.get("config_sha256") != self.config_hash and not overwrite:
+            self.close()
             raise ResultsError(f"{self.path} holds results of a different configuration or FMU file "
                                f"(status {existing.get('status')!r}); use another folder or --overwrite")
         if existing is None or overwrite or existing.get("config_sha256") != self.config_hash:
@@ -94,15 +114,17 @@ class RunFolder:
         atomic_write_text(self.path / "config.toml", config_io.dumps(config))
         self._write_manifest()
 
+    def close(self) -> None:
+        """Release the folder's lock (if held)."""
+        if self._lock is not None:
+            self._release()
+            self._lock = None
+
     # --- manifest ------------------------------------------------------------------------------
     def _read_manifest(self) -> dict | None:
-        file = self.path / MANIFEST
-        if not file.exists():
+        if not (self.path / MANIFEST).exists():
             return None
-        try:
-            return json.loads(file.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise ResultsError(f"{file} is unreadable ({err}); the folder is not a casapeak run") from err
+        return read_manifest(self.path)
 
     def _write_manifest(self) -> None:
         atomic_write_text(self.path / MANIFEST, dumps_json(self.manifest))
@@ -137,12 +159,22 @@ class RunFolder:
     def load_stage(self, name: str) -> tuple[dict, dict[str, np.ndarray]]:
         if not self.has_stage(name):
             raise ResultsError(f"stage {name!r} is not complete in {self.path}")
-        summary = json.loads((self.path / f"{name}.json").read_text())
+        file = self.path / f"{name}.json"
+        try:
+            summary = json.loads(file.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise ResultsError(f"{file} is unreadable ({err}); run the stage again (delete the file)") from err
+        if not isinstance(summary, dict):
+            raise ResultsError(f"{file}: expected a JSON object, got {type(summary).__name__}; run the stage again")
         arrays = {}
         npz = self.path / f"{name}.npz"
         if npz.exists():
-            with np.load(npz, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
+            try:
+                with np.load(npz, allow_pickle=False) as z:
+                    arrays = {k: z[k] for k in z.files}
+            except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+                raise ResultsError(f"{npz} is not a readable array file ({type(err).__name__}: {err}); "
+                                   "run the stage again (delete the file)") from err
         return summary, arrays
 
     def file(self, name: str) -> Path:
@@ -159,12 +191,58 @@ class RunFolder:
         self._write_manifest()
 
 
+def _acquire_lock(folder: Path) -> int:
+    """An exclusive, non-blocking lock on ``folder/.lock`` holding this pid; ResultsError if held."""
+    import fcntl
+
+    file = folder / LOCK
+    try:
+        fd = os.open(file, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as err:
+        raise ResultsError(f"cannot create the lock file {file}: {err.strerror or err}") from err
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+        os.close(fd)
+        raise ResultsError(f"{folder} is in use by pid {holder} (another casapeak run); wait for it to end "
+                           "or choose another folder (output.folder or --out)") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def _manifest_problems(data) -> list[str]:
+    if not isinstance(data, dict):
+        return [f"expected a JSON object, got {type(data).__name__}"]
+    problems = []
+    if data.get("status") not in STATUSES:
+        problems.append(f"status: expected one of {list(STATUSES)}, got {data.get('status')!r}")
+    if not isinstance(data.get("config_sha256"), str):
+        problems.append(f"config_sha256: expected a string, got {data.get('config_sha256')!r}")
+    stages = data.get("stages")
+    if not isinstance(stages, dict):
+        problems.append(f"stages: expected an object, got {type(stages).__name__}")
+        return problems
+    for name, entry in stages.items():
+        files = entry.get("files") if isinstance(entry, dict) else None
+        if not (isinstance(files, dict) and all(isinstance(k, str) and isinstance(v, str) and "/" not in k
+                                                and "\\" not in k and not k.startswith(".") for k, v in files.items())):
+            problems.append(f"stages.{name}: expected {{\"files\": {{file name: sha256}}}}, got {entry!r:.80}")
+    return problems
+
+
 def read_manifest(path) -> dict:
-    """The manifest of a run folder, or ResultsError if it is not one."""
+    """The manifest of a run folder, or ResultsError if it is not one (or is malformed)."""
     file = Path(path) / MANIFEST
     if not file.exists():
         raise ResultsError(f"{path} is not a casapeak results folder (no {MANIFEST})")
     try:
-        return json.loads(file.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise ResultsError(f"{file} is unreadable: {err}") from err
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ResultsError(f"{file} is unreadable ({err}); the folder is not a casapeak run") from err
+    problems = _manifest_problems(data)
+    if problems:
+        raise ResultsError(f"{file} is not a valid casapeak manifest: " + "; ".join(problems)
+                           + "; use another folder or --overwrite")
+    return data

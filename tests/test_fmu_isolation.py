@@ -183,7 +183,7 @@ def test_run_executes_fmu_work_where_the_fmu_lives(factory_dir, isolated):
 def test_crash_inside_run_is_contained(factory_dir):
     path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass)
     with load_fmu(path, isolated=True) as model:
-        with pytest.raises(FMUCrashError, match="while running _segfault.*SIGSEGV"):
+        with pytest.raises(FMUCrashError, match="while running segfault.*SIGSEGV"):
             model.run(_segfault)
 
 

@@ -144,6 +144,16 @@ def _module_root(function) -> str | None:
     return str(root)
 
 
+def _work_name(function, args) -> str:
+    """The name to show for work run in the worker: the function's, or where it is a private
+    adapter (a leading underscore) that calls another function, the first public callable it gets."""
+    for candidate in (function, *args):
+        name = getattr(candidate, "__name__", "")
+        if callable(candidate) and name and not name.startswith("_"):
+            return name
+    return getattr(function, "__name__", "a function").lstrip("_") or "a function"
+
+
 def _caller_paths() -> list[str]:
     """The caller's sys.path without the working folder (a module planted there must not load)."""
     cwd = os.getcwd()
@@ -345,6 +355,9 @@ class WorkerSession:
                           f"of {self.memory_limit_bytes / 2**20:.0f} MiB (RLIMIT_AS): runaway memory use hit the limit")
             raise FMUCrashError(f"FMU {self.label!r} crashed while {what}: the worker process {how}"
                                 f"{memory}{self._tail_note()}") from None
+        except (KeyboardInterrupt, SystemExit):  # Ctrl-C or SIGTERM in the caller: no worker outlives it
+            self._end_group(kill=True)
+            raise
         except wire.ProtocolError as err:
             self._end_group(kill=True)
             raise FMUProtocolError(
@@ -383,7 +396,7 @@ class WorkerSession:
 
     def run(self, function, args=(), kwargs=None, what: str | None = None):
         """Run ``function(context, *args, **kwargs)`` in the worker; ``what`` names the work in errors."""
-        name = what or f"running {getattr(function, '__name__', 'a function')}"
+        name = what or f"running {_work_name(function, args)}"
         roots = [r for r in [_module_root(function)] if r] + _caller_paths()
         return self._request("run", function, tuple(args), dict(kwargs or {}), what=name, paths=roots)
 
