@@ -39,6 +39,13 @@ class Field:
 
 
 NUMBER = (int, float)
+MAX_TIMEOUT_S = 7 * 86400.0   # a week: larger values overflow timers and are no time limit at all
+MAX_SEED = 2**32 - 1          # numpy's SeedSequence takes non-negative integers
+#: Identification band of the study (Hz), which must lie below the Nyquist frequency.
+IDENTIFICATION_BAND_HZ = (1.0, 500.0)
+#: Simulated controller samples a study may ask for (scan plus identification experiments);
+#: ~10 s of simulation per million on this project's machines, ~0.5 kB of records each.
+MAX_SIMULATED_SAMPLES = 20_000_000
 
 #: The schema: section -> key -> Field. Its defaults are the paper's settings (section 4).
 SCHEMA: dict[str, dict[str, Field]] = {
@@ -49,7 +56,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "parameters": Field(dict, {}, "FMU parameters to set, name = value", item_kind=NUMBER),
         "isolated": Field(bool, True, "run FMU work (linearise, scan, identify) in a worker process, so a crashing "
                                       "or hanging FMU cannot take the run down; false only for trusted FMUs"),
-        "timeout_s": Field(NUMBER, 300.0, "time limit of one FMU call in the worker", minimum=0, exclusive_minimum=True),
+        "timeout_s": Field(NUMBER, 300.0, "time limit of one FMU call in the worker, s", minimum=0, exclusive_minimum=True,
+                           maximum=MAX_TIMEOUT_S),
     },
     "operating_point": {
         "states": Field(dict, {}, "state values at the linearisation point", item_kind=NUMBER),
@@ -57,30 +65,32 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "controllers": {
         "preset": Field(str, "stage-default", "fixed controllers C (PID, DOB, lead, notches)", choices=("stage-default",)),
-        "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0),
+        "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0, maximum=100_000.0),
     },
     "scan": {
         "enabled": Field(bool, True, "simulate the constant-velocity scan to measure the error spectra"),
         "velocity_m_s": Field(NUMBER, 0.2, "scan velocity in x (paper: 0.2 m/s -> 6.67 Hz cogging)", minimum=0,
-                              exclusive_minimum=True),
-        "constant_velocity_s": Field(NUMBER, 1.5, "duration of the constant-velocity window", minimum=0.1),
-        "seed": Field(int, 0, "seed of floor vibration and sensor noise"),
+                              exclusive_minimum=True, maximum=10.0),
+        "constant_velocity_s": Field(NUMBER, 1.5, "duration of the constant-velocity window", minimum=0.1,
+                                     maximum=60.0),
+        "seed": Field(int, 0, "seed of floor vibration and sensor noise", minimum=0, maximum=MAX_SEED),
     },
     "identification": {
         "enabled": Field(bool, True, "identify the plant FRD by a closed-loop multisine experiment"),
-        "periods": Field(int, 4, "multisine periods kept per experiment", minimum=2),
-        "seed": Field(int, 1, "seed of the multisine phases and noise"),
+        "periods": Field(int, 4, "multisine periods kept per experiment", minimum=2, maximum=64),
+        "seed": Field(int, 1, "seed of the multisine phases and noise", minimum=0, maximum=MAX_SEED),
     },
     "grid": {
-        "n": Field(int, 1000, "design grid points (paper: 1000)", minimum=10),
-        "f_min_hz": Field(NUMBER, 1.0, "lowest grid frequency (paper: 1 Hz)", minimum=0, exclusive_minimum=True),
-        "f_max_hz": Field(NUMBER, 500.0, "highest grid frequency (paper: 500 Hz)", minimum=0, exclusive_minimum=True),
+        "n": Field(int, 1000, "design grid points (paper: 1000)", minimum=10, maximum=20_000),
+        "f_min_hz": Field(NUMBER, 1.0, "lowest grid frequency (paper: 1 Hz)", minimum=1e-3),
+        "f_max_hz": Field(NUMBER, 500.0, "highest grid frequency (paper: 500 Hz), below the Nyquist frequency",
+                          minimum=0, exclusive_minimum=True, maximum=50_000.0),
     },
     "design": {
         "axes": Field(list, ["x"], "axes that get a peak filter", item_kind=str),
         "frd_source": Field(str, "linearised", "plant FRD used by the design", choices=("linearised", "identified")),
         "gain_margin_db": Field(NUMBER, 4.0, "gain margin of the circle condition (paper: 4 dB)", minimum=0,
-                                exclusive_minimum=True),
+                                exclusive_minimum=True, maximum=40.0),
         "phase_margin_deg": Field(NUMBER, 20.0, "phase margin of the circle condition (paper: 20 deg)", minimum=0,
                                   maximum=90, exclusive_minimum=True),
         "gershgorin_band": Field(list, [0.5, 2.0], "band [lo, hi] x f_c where the Gershgorin radii apply",
@@ -90,14 +100,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
                            minimum=1, maximum=6),
         "spectrum_mapping": Field(str, "interpolate", "how FFT-bin spectra are mapped onto the grid",
                                   choices=("interpolate", "nearest", "band-max")),
-        "rho_min": Field(NUMBER, 1e-6, "lower bound of rho (paper: 1e-6)", minimum=0, exclusive_minimum=True),
-        "eta_max": Field(NUMBER, 1e-9, "upper bound of eta (paper: 1e-9)", minimum=0),
-        "rho_start": Field(NUMBER, 1e-6, "CCCP start rho (paper: 1e-6)", minimum=0, exclusive_minimum=True),
-        "eta_start": Field(NUMBER, 0.0, "CCCP start eta (paper: 0)", minimum=0),
-        "alpha_min": Field(NUMBER, 1e5, "lower end of the alpha bracket (paper: 1e5)", minimum=0, exclusive_minimum=True),
-        "alpha_max": Field(NUMBER, 1e7, "upper end of the alpha bracket (paper: 1e7)", minimum=0, exclusive_minimum=True),
+        "rho_min": Field(NUMBER, 1e-6, "lower bound of rho (paper: 1e-6)", minimum=1e-12, maximum=1.0),
+        "eta_max": Field(NUMBER, 1e-9, "upper bound of eta (paper: 1e-9)", minimum=0, maximum=1.0),
+        "rho_start": Field(NUMBER, 1e-6, "CCCP start rho (paper: 1e-6)", minimum=1e-12, maximum=1.0),
+        "eta_start": Field(NUMBER, 0.0, "CCCP start eta (paper: 0)", minimum=0, maximum=1.0),
+        "alpha_min": Field(NUMBER, 1e5, "lower end of the alpha bracket (paper: 1e5)", minimum=1e-6, maximum=1e15),
+        "alpha_max": Field(NUMBER, 1e7, "upper end of the alpha bracket (paper: 1e7)", minimum=1e-6, maximum=1e15),
         "tolerance": Field(NUMBER, 0.01, "bisection stops when alpha_hi/alpha_lo - 1 < tolerance (paper: 1 %)",
-                           minimum=0, exclusive_minimum=True, maximum=1),
+                           minimum=1e-6, maximum=1),
         "widen_bracket": Field(bool, False, "widen the alpha bracket when it does not contain the optimum"),
         "tie_break": Field(str, "max_alpha", "choice among near-optimal filters (the optimum is often flat in rho)",
                            choices=("max_alpha", "largest_margin", "fastest_transient", "narrowest")),
@@ -105,7 +115,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     "solvers": {
         "nlp": Field(bool, True, "solve the exact NLP with IPOPT"),
         "cccp": Field(bool, True, "solve by the paper's CCCP (cvxpy + Clarabel)"),
-        "multistart": Field(int, 5, "IPOPT starts when the default start fails", minimum=1),
+        "multistart": Field(int, 5, "IPOPT starts when the default start fails", minimum=1, maximum=100),
     },
     "output": {
         "folder": Field(str, "results/paper", "results folder (relative to the current directory)"),
@@ -138,6 +148,14 @@ def _is_kind(value, kind) -> bool:
     return isinstance(value, kinds)
 
 
+def _range_text(f: Field) -> str:
+    if f.minimum is not None and f.maximum is not None:
+        return f"a value in {'(' if f.exclusive_minimum else '['}{f.minimum:g}, {f.maximum:g}]"
+    if f.minimum is not None:
+        return f"{'>' if f.exclusive_minimum else '>='} {f.minimum:g}"
+    return f"<= {f.maximum:g}"
+
+
 def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
     if not _is_kind(value, f.kind):
         problems.append(f"{where}: expected {_type_name(f.kind)}, got {type(value).__name__} {value!r}")
@@ -153,11 +171,9 @@ def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
         if not math.isfinite(value):
             problems.append(f"{where}: expected a finite number, got {value!r}")
             return
-        if f.minimum is not None and (value < f.minimum or (f.exclusive_minimum and value == f.minimum)):
-            sign = ">" if f.exclusive_minimum else ">="
-            problems.append(f"{where}: expected {sign} {f.minimum:g}, got {value!r}")
-        if f.maximum is not None and value > f.maximum:
-            problems.append(f"{where}: expected <= {f.maximum:g}, got {value!r}")
+        low = f.minimum is not None and (value < f.minimum or (f.exclusive_minimum and value == f.minimum))
+        if low or (f.maximum is not None and value > f.maximum):
+            problems.append(f"{where}: expected {_range_text(f)}, got {value!r}")
     if f.choices is not None and value not in f.choices:
         problems.append(f"{where}: expected one of {list(f.choices)}, got {value!r}")
 
@@ -227,8 +243,36 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                 close = difflib.get_close_matches(str(axis), [str(o) for o in outputs], n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 problems.append(f"design.axes: {axis!r} is not one of plant.outputs {outputs}{hint}")
+    _check_sampling(config, problems)
     if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
         problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
+
+
+def _check_sampling(config: dict, problems: list[str]) -> None:
+    """Frequencies against the Nyquist frequency, and the simulation's size before it is allocated."""
+    fs, g = config["controllers"]["sample_rate_hz"], config["grid"]
+    if not (_is_kind(fs, NUMBER) and math.isfinite(fs) and fs > 0):
+        return
+    nyquist = fs / 2
+    if _is_kind(g["f_max_hz"], NUMBER) and g["f_max_hz"] >= nyquist:
+        problems.append(f"grid.f_max_hz ({g['f_max_hz']:g} Hz) must be below the Nyquist frequency "
+                        f"{nyquist:g} Hz of controllers.sample_rate_hz = {fs:g} Hz")
+    ident, scan = config["identification"], config["scan"]
+    if ident["enabled"] is True and IDENTIFICATION_BAND_HZ[1] >= nyquist:
+        problems.append(f"identification excites up to {IDENTIFICATION_BAND_HZ[1]:g} Hz, at or above the Nyquist "
+                        f"frequency {nyquist:g} Hz: controllers.sample_rate_hz must exceed "
+                        f"{2 * IDENTIFICATION_BAND_HZ[1]:g} Hz (or set identification.enabled = false)")
+    samples = 0.0
+    if scan["enabled"] is True and _is_kind(scan["constant_velocity_s"], NUMBER):
+        samples += fs * 2 * scan["constant_velocity_s"]  # the window plus run-up and settling, at most as long
+    if ident["enabled"] is True and _is_kind(ident["periods"], int):
+        n_inputs = len(config["plant"]["inputs"]) if isinstance(config["plant"]["inputs"], list) else 6
+        resolution_hz = IDENTIFICATION_BAND_HZ[0]  # one period lasts 1 / resolution
+        samples += n_inputs * (ident["periods"] + 1) * fs / resolution_hz
+    if samples > MAX_SIMULATED_SAMPLES:
+        problems.append(f"the scan and identification would simulate about {samples:.3g} controller samples, more "
+                        f"than {MAX_SIMULATED_SAMPLES:.3g} (memory and time): lower controllers.sample_rate_hz, "
+                        "scan.constant_velocity_s or identification.periods")
 
 
 def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
@@ -237,7 +281,7 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     if not path.is_file():
         raise ConfigError(f"{path}: no such configuration file")
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        raw = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a byte-order mark is no error
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
     problems: list[str] = []

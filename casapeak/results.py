@@ -90,7 +90,7 @@ class RunFolder:
                                "choose a writable folder (output.folder or --out)") from err
         if lock:
             self._lock = _acquire_lock(self.path)
-            self._release = weakref.finalize(self, os.close, self._lock)
+            self._release = weakref.finalize(self, _release_lock, self._lock, self.path / LOCK)
         try:
             existing = self._read_manifest()
         except ResultsError:
@@ -196,20 +196,39 @@ def _acquire_lock(folder: Path) -> int:
     import fcntl
 
     file = folder / LOCK
-    try:
-        fd = os.open(file, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-    except OSError as err:
-        raise ResultsError(f"cannot create the lock file {file}: {err.strerror or err}") from err
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+    while True:
+        try:
+            fd = os.open(file, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as err:
+            raise ResultsError(f"cannot create the lock file {file}: {err.strerror or err}") from err
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(fd)
+            raise ResultsError(f"{folder} is in use by pid {holder} (another casapeak run); wait for it to end "
+                               "or choose another folder (output.folder or --out)") from None
+        # The holder before us removes the file as it releases it: lock the file that is there now.
+        try:
+            same = os.stat(file).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
         os.close(fd)
-        raise ResultsError(f"{folder} is in use by pid {holder} (another casapeak run); wait for it to end "
-                           "or choose another folder (output.folder or --out)") from None
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
     return fd
+
+
+def _release_lock(fd: int, file: Path) -> None:
+    """Remove the lock file (so the folder is as it was) while still holding it, then release."""
+    try:
+        if os.stat(file).st_ino == os.fstat(fd).st_ino:
+            file.unlink()
+    except OSError:
+        pass
+    os.close(fd)
 
 
 def _manifest_problems(data) -> list[str]:

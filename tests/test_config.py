@@ -52,7 +52,7 @@ n = 3
     assert "design.phase_margin_deg: expected number, got str 'twenty'" in text
     assert "design.alpha_min (1e+07) must be below design.alpha_max (100000)" in text
     assert "'xx' is not one of plant.outputs" in text and "did you mean 'x'" in text
-    assert "grid.n: expected >= 10, got 3" in text
+    assert "grid.n: expected a value in [10, 20000], got 3" in text
 
 
 def test_not_toml_and_missing_file_are_config_errors(tmp_path):
