@@ -149,11 +149,14 @@ def _is_kind(value, kind) -> bool:
 
 
 def _range_text(f: Field) -> str:
+    def num(x):  # integers in full (seeds), floats short
+        return str(x) if isinstance(x, int) else f"{x:g}"
+
     if f.minimum is not None and f.maximum is not None:
-        return f"a value in {'(' if f.exclusive_minimum else '['}{f.minimum:g}, {f.maximum:g}]"
+        return f"a value in {'(' if f.exclusive_minimum else '['}{num(f.minimum)}, {num(f.maximum)}]"
     if f.minimum is not None:
-        return f"{'>' if f.exclusive_minimum else '>='} {f.minimum:g}"
-    return f"<= {f.maximum:g}"
+        return f"{'>' if f.exclusive_minimum else '>='} {num(f.minimum)}"
+    return f"<= {num(f.maximum)}"
 
 
 def _check_value(where: str, value, f: Field, problems: list[str]) -> None:

@@ -170,7 +170,7 @@ class RunFolder:
         npz = self.path / f"{name}.npz"
         if npz.exists():
             try:
-                with np.load(npz, allow_pickle=False) as z:
+                with open(npz, "rb") as stream, np.load(stream, allow_pickle=False) as z:
                     arrays = {k: z[k] for k in z.files}
             except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
                 raise ResultsError(f"{npz} is not a readable array file ({type(err).__name__}: {err}); "

@@ -547,7 +547,7 @@ SEVERAL_PROBLEMS_FMI3 = """<?xml version="1.0" encoding="UTF-8"?>
 HOSTILE_KINDS = (
     "not_zip", "empty_file", "traversal", "absolute", "symlink", "zip_bomb", "no_description",
     "nested_description", "no_binary", "source_only", "malformed_xml", "several_problems",
-    "fmi1", "scheduled_only", "doctype", "directory", "duplicate_entry", "backslash",
+    "fmi1", "scheduled_only", "doctype", "directory", "duplicate_entry", "backslash", "bad_crc",
 )
 
 
@@ -610,6 +610,12 @@ def hostile_archive(folder: Path, kind: str) -> Path:
         with warnings.catch_warnings():  # zipfile warns "Duplicate name"; that is the point here
             warnings.simplefilter("ignore", UserWarning)
             write([("modelDescription.xml", md), binary, ("modelDescription.xml", md.replace("m", "n"))])
+    elif kind == "bad_crc":  # stored (not deflated) so that one byte of the binary can be changed in place
+        with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as zf:
+            zf.writestr("modelDescription.xml", md)
+            zf.writestr(*binary)
+        data = path.read_bytes()
+        path.write_bytes(data.replace(b"not really", b"not REALLY", 1))
     elif kind == "backslash":
         write([("modelDescription.xml", md), binary, ("..\\..\\evil.bat", "echo owned")])
     else:

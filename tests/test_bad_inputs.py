@@ -118,6 +118,7 @@ HOSTILE = {
     "no_binary": (ex.FMUArchiveError, ["no binary for this platform", "x86_64-linux"]),
     "malformed_xml": (ex.ModelDescriptionError, ["malformed XML"]),
     "fmi1": (ex.ModelDescriptionError, ["fmiVersion is '1.0'"]),
+    "bad_crc": (ex.FMUArchiveError, ["damaged zip archive", "binaries/x86_64-linux/m.so"]),
 }
 
 
@@ -654,3 +655,157 @@ def test_zip_with_unsafe_name_is_never_extracted(tmp_path, earlier):
         assert "../../evil.sh" in zf.namelist()  # the archive really holds it
     assert not (tmp_path / "evil.sh").exists() and not (tmp_path.parent / "evil.sh").exists()
     earlier.assert_intact()
+
+
+# --- archives, results folders and values `check` must not let through -------------------------------
+def test_a_damaged_zip_in_trusted_mode_is_exit_3(capsys, tmp_path, earlier):
+    path = fmu_factory.hostile_archive(tmp_path / "hostile", "bad_crc")
+    code, err = cli(capsys, "info", path, "--trusted")
+    assert_cli_error(code, err, 3, ex.FMUArchiveError, "damaged zip archive", "Bad CRC-32")
+    earlier.assert_intact()
+
+
+def test_an_oversized_description_is_refused_at_its_limit(capsys, tmp_path, monkeypatch, earlier):
+    from casapeak.fmu import archive
+
+    monkeypatch.setattr(archive, "MAX_DESCRIPTION_BYTES", 4096)
+    md = fmu_factory.MINIMAL_FMI3.format(t="{big}").replace("<ModelVariables>", "<!--" + "x" * 8000 + "-->\n<ModelVariables>")
+    path = tmp_path / "big.fmu"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("modelDescription.xml", md)
+        zf.writestr("binaries/x86_64-linux/m.so", b"\x7fELF")
+    code, err = cli(capsys, "info", path)
+    assert_cli_error(code, err, 3, ex.ModelDescriptionError, "larger than the limit of 4096 bytes",
+                     "not read beyond that")
+    assert "are read" not in err
+
+
+def _design_config(tmp_path, folder) -> Path:
+    cfg = default_config()
+    cfg["output"]["folder"] = str(folder)
+    cfg["plant"]["fmu"] = str(STAGE_FMU)
+    path = tmp_path / "study.toml"
+    path.write_text(dumps(cfg))
+    return path
+
+
+@pytest.mark.parametrize("manifest,words", [
+    ("[]", ["expected a JSON object, got list"]),
+    ('{"status": 3, "config_sha256": [], "stages": []}', ["status: expected one of", "config_sha256: expected a string",
+                                                          "stages: expected an object"]),
+    ('{"status": "complete", "config_sha256": "x", "stages": {"plant": {"files": {"../x": 1}}}}',
+     ["stages.plant: expected"]),
+])
+def test_a_malformed_manifest_is_exit_5(capsys, tmp_path, earlier, manifest, words):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "manifest.json").write_text(manifest)
+    code, err = cli(capsys, "design", _design_config(tmp_path, folder), "--no-progress")
+    assert_cli_error(code, err, 5, ex.ResultsError, "not a valid casapeak manifest", *words)
+    code, err = cli(capsys, "report", folder)
+    assert_cli_error(code, err, 5, ex.ResultsError, "not a valid casapeak manifest")
+    assert (folder / "manifest.json").read_text() == manifest
+    earlier.assert_intact()
+
+
+def test_a_malformed_stage_file_is_a_results_error(tmp_path, earlier):
+    import hashlib
+
+    run = RunFolder(tmp_path / "run", default_config())
+    run.save_stage("scan", {"p2p": 1.0}, {"e": np.ones(3)})
+    npz = tmp_path / "run" / "scan.npz"
+    npz.write_bytes(b"PK\x03\x04 not an npz")
+    run.manifest["stages"]["scan"]["files"]["scan.npz"] = hashlib.sha256(npz.read_bytes()).hexdigest()
+    with pytest.raises(ex.ResultsError, match="scan.npz is not a readable array file"):
+        run.load_stage("scan")
+    earlier.assert_intact()
+
+
+def test_a_second_run_on_a_folder_in_use_is_exit_5(capsys, tmp_path, earlier):
+    import os
+
+    folder = tmp_path / "run"
+    holder = RunFolder(folder, default_config(), lock=True)
+    try:
+        code, err = cli(capsys, "design", _design_config(tmp_path, folder), "--no-progress")
+    finally:
+        holder.close()
+    assert_cli_error(code, err, 5, ex.ResultsError, f"in use by pid {os.getpid()}")
+    assert not (folder / ".lock").exists()  # released and removed
+    earlier.assert_intact()
+
+
+def test_a_config_with_a_utf8_byte_order_mark_is_valid(capsys, tmp_path, earlier):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + dumps(default_config()).encode())
+    code, _ = cli(capsys, "check", path)
+    assert code == 0
+    earlier.assert_intact()
+
+
+def test_control_characters_in_names_are_escaped(capsys, earlier):
+    name = "F_x\x1b[2J\u202etxt"
+    code, err = cli(capsys, "frd", STAGE_FMU, "--out", "x.npz", "--inputs", name, "--outputs", "x", "--trusted")
+    assert code == 3
+    assert "\x1b" not in err and "\u202e" not in err
+    assert "\\x1b[2J\\u202etxt" in err
+    earlier.assert_intact()
+
+
+def test_a_large_time_limit_runs(capsys, earlier):
+    # 1e7 s overflowed the old poll(); every read now waits at most an hour per wake-up
+    code, err = cli(capsys, "info", STAGE_FMU, "--timeout-s", "1e7")
+    assert code == 0, err
+
+
+# Every numeric bound of the study configuration: a value just outside is refused with the allowed
+# range named; the extreme inside passes `check`.
+BOUNDS = [
+    ("plant", "timeout_s", 1e7, 7 * 86400.0, "(0, 604800]"),
+    ("controllers", "sample_rate_hz", 1e9, 100_000.0, "[100, 100000]"),
+    ("scan", "velocity_m_s", 1e3, 10.0, "(0, 10]"),
+    ("scan", "constant_velocity_s", 1e4, 60.0, "[0.1, 60]"),
+    ("scan", "seed", -1, 2**32 - 1, "[0, 4294967295]"),
+    ("identification", "periods", 10**6, 64, "[2, 64]"),
+    ("identification", "seed", 2**40, 0, "[0, 4294967295]"),
+    ("grid", "n", 10**7, 20_000, "[10, 20000]"),
+    ("grid", "f_min_hz", 0.0, 1e-3, ">= 0.001"),
+    ("design", "gain_margin_db", 1e4, 40.0, "(0, 40]"),
+    ("design", "rho_min", 2.0, 1.0, "[1e-12, 1]"),
+    ("design", "rho_start", 1.5, 1.0, "[1e-12, 1]"),
+    ("design", "eta_max", 1.5, 0.0, "[0, 1]"),
+    ("design", "alpha_max", 1e300, 1e15, "[1e-06, 1e+15]"),
+    ("design", "tolerance", 1e-300, 1e-6, "[1e-06, 1]"),
+    ("solvers", "multistart", 10**6, 100, "[1, 100]"),
+]
+
+
+@pytest.mark.parametrize("section,key,outside,inside,allowed", BOUNDS, ids=[f"{b[0]}.{b[1]}" for b in BOUNDS])
+def test_every_bound_names_its_range(section, key, outside, inside, allowed):
+    from casapeak.config import validate
+
+    with pytest.raises(ex.ConfigError) as info:
+        validate({section: {key: outside}})
+    assert f"{section}.{key}: expected {'a value in ' if allowed[0] in '[(' else ''}{allowed}, got {outside!r}" \
+        in str(info.value)
+    raw = {section: {key: inside}}
+    if key in ("rho_min", "rho_start"):
+        raw["design"]["eta_max"] = 0.0
+    if key == "eta_max":
+        raw["design"]["rho_min"] = 0.5
+    if key == "sample_rate_hz" or (section == "scan" and key == "constant_velocity_s"):
+        raw["identification"] = {"enabled": False}
+    validate(raw)
+
+
+def test_frequencies_against_nyquist_and_simulation_size():
+    from casapeak.config import validate
+
+    with pytest.raises(ex.ConfigError) as info:
+        validate({"controllers": {"sample_rate_hz": 800.0}, "grid": {"f_max_hz": 450.0}})
+    text = str(info.value)
+    assert "grid.f_max_hz (450 Hz) must be below the Nyquist frequency 400 Hz" in text
+    assert "controllers.sample_rate_hz must exceed 1000 Hz" in text
+    with pytest.raises(ex.ConfigError, match="would simulate about 3.9e\\+07 controller samples"):
+        validate({"controllers": {"sample_rate_hz": 100_000.0}, "identification": {"periods": 64},
+                  "scan": {"enabled": False}})

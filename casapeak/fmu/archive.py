@@ -21,11 +21,12 @@ import stat
 import sys
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from casapeak.exceptions import FMUArchiveError, ModelDescriptionError
-from casapeak.fmu.description import ModelDescription, parse_model_description
+from casapeak.fmu.description import MAX_DESCRIPTION_BYTES, ModelDescription, parse_model_description
 
 #: Default limit on the sum of uncompressed entry sizes (bytes).
 DEFAULT_MAX_UNPACKED_BYTES = 1 << 30
@@ -131,6 +132,45 @@ def _unsafe_reason(name: str) -> str | None:
     return None
 
 
+#: Errors a damaged entry raises while it is read (bad CRC, truncated or corrupt data).
+_DAMAGED_ENTRY_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, OSError)
+
+
+def _check_crcs(zf: zipfile.ZipFile, path: Path) -> None:
+    """Read every entry to its end, so that zipfile checks its CRC-32; FMUArchiveError on damage."""
+    for info in zf.infolist():
+        if info.is_dir():
+            continue
+        try:
+            with zf.open(info) as f:
+                while f.read(_CHUNK_BYTES):
+                    pass
+        except _DAMAGED_ENTRY_ERRORS as exc:
+            raise FMUArchiveError(f"FMU {str(path)!r} is a damaged zip archive: entry {info.filename!r} cannot be "
+                                  f"read back ({exc}); get an intact copy of the file") from None
+
+
+def _read_description(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path) -> bytes:
+    """modelDescription.xml, read in blocks and stopped as soon as it passes its size limit."""
+    limit = MAX_DESCRIPTION_BYTES
+    refused = ModelDescriptionError(f"{path}: modelDescription.xml is refused", [
+        f"it is larger than the limit of {limit} bytes ({limit / 2**20:.0f} MiB); it was not read beyond that"])
+    if info.file_size > limit:
+        raise refused
+    blocks, size = [], 0
+    try:
+        with zf.open(info) as f:
+            while block := f.read(min(_CHUNK_BYTES, limit + 1 - size)):
+                blocks.append(block)
+                size += len(block)
+                if size > limit:
+                    raise refused
+    except _DAMAGED_ENTRY_ERRORS as exc:
+        raise FMUArchiveError(f"FMU {str(path)!r} is a damaged zip archive: modelDescription.xml cannot be "
+                              f"read back ({exc})") from None
+    return b"".join(blocks)
+
+
 def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) -> ArchiveInfo:
     """Run every archive check on an FMU without loading any of its code.
 
@@ -220,8 +260,8 @@ def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) ->
             hint = f" (found {near} instead: it must be at the root)" if near else ""
             raise FMUArchiveError(f"FMU {str(p)!r} has no modelDescription.xml at the archive root{hint}; "
                                   f"every FMU needs one")
-        with zf.open(md_info) as f:
-            xml_bytes = f.read(md_info.file_size + 1)
+        _check_crcs(zf, p)
+        xml_bytes = _read_description(zf, md_info, p)
         description = parse_model_description(xml_bytes, source=f"{p}: modelDescription.xml")
 
         platforms = sorted({n.split("/")[1] for n in names
@@ -303,7 +343,7 @@ def extract_archive(info: ArchiveInfo, destination: os.PathLike | str | None = N
                                 f"bytes; refused as a zip bomb")
                         dst.write(block)
                 os.chmod(target, 0o700 if name.startswith("binaries/") else 0o600)
-    except OSError as exc:  # e.g. an entry that is both a file and a folder
+    except _DAMAGED_ENTRY_ERRORS as exc:  # an entry that is both a file and a folder, a bad CRC, ...
         shutil.rmtree(root, ignore_errors=True)
         raise FMUArchiveError(f"FMU {str(info.path)!r} could not be extracted: {exc}") from None
     except BaseException:
