@@ -397,3 +397,46 @@ def test_info_reports_the_protections(factory_dir, capsys):
     assert cli.main(["info", str(fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass))]) == 0
     out = capsys.readouterr().out
     assert "Protections" in out and "RLIMIT_AS" in out and "seccomp" in out and "landlock" in out
+
+
+def test_sigterm_interrupts_a_run_and_leaves_nothing(tmp_path):
+    # SIGTERM while a worker runs (the plant or the scan stage): exit 130, the manifest says
+    # "interrupted", the worker's whole group is gone and no temporary folder is left.
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    from casapeak.config import default_config, dumps
+
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    cfg = default_config()
+    cfg["output"]["folder"] = str(tmp_path / "run")
+    cfg["plant"]["fmu"] = str(Path(__file__).resolve().parents[1] / "fmus" / "stage6dof.fmu")
+    (tmp_path / "study.toml").write_text(dumps(cfg))
+    script = Path(sys.executable).with_name("casapeak")
+    command = [str(script)] if script.exists() else [sys.executable, "-P", "-m", "casapeak"]
+    env = dict(os.environ, TMPDIR=str(temp))
+    proc = subprocess.Popen(command + ["design", str(tmp_path / "study.toml"), "--no-progress", "--no-report"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(temp.glob("casapeak_worker_*")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+        assert list(temp.glob("casapeak_worker_*")), "no worker started"
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert json.loads((tmp_path / "run" / "manifest.json").read_text())["status"] == "interrupted"
+    assert list(temp.iterdir()) == []
+    for entry in Path("/proc").iterdir():  # no process still runs in the worker's folder
+        try:
+            assert str(temp) not in (entry / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue

@@ -9,9 +9,10 @@ library is loaded (:func:`casapeak.fmu.worker.main`):
 * Landlock (Linux >= 5.13): file writes only below the worker's own folder (and ``/dev/null``);
   from ABI 4 no TCP bind/connect, from ABI 6 no signals to processes outside the worker;
 * a seccomp filter (Linux, x86-64 and aarch64) that makes ``execve``, new processes (``fork``,
-  ``clone`` without ``CLONE_THREAD``), sockets other than ``AF_UNIX``, ``setrlimit`` /
-  ``prlimit64`` writes and ``ptrace`` fail with ``EPERM``. ``clone3`` answers ``ENOSYS``, so
-  glibc falls back to ``clone``, whose flags the filter can read; threads keep working.
+  ``clone`` without ``CLONE_THREAD``), new sockets of any family, ``setrlimit`` / ``prlimit64``
+  writes, ``ptrace``, ``process_vm_*``, namespaces, ``mount``, ``bpf`` and a few more kernel
+  interfaces fail with ``EPERM``. ``clone3`` answers ``ENOSYS``, so glibc falls back to
+  ``clone``, whose flags the filter can read; threads keep working.
 
 Each step returns a :class:`Protection` record; the worker sends them to the caller, which
 reports them (``casapeak info``) and keeps them in the results' provenance. Where the kernel
@@ -166,14 +167,26 @@ def apply_landlock(writable_folder: str) -> Protection:
 # Architecture tag (linux/audit.h), syscall numbers, and the number of the seccomp syscall itself.
 _ARCHES = {
     "x86_64": (0xC000003E, {"execve": 59, "execveat": 322, "fork": 57, "vfork": 58, "clone": 56, "clone3": 435,
-                            "socket": 41, "setrlimit": 160, "prlimit64": 302, "ptrace": 101}, 317),
+                            "socket": 41, "setrlimit": 160, "prlimit64": 302, "ptrace": 101,
+                            "process_vm_readv": 310, "process_vm_writev": 311, "unshare": 272, "setns": 308,
+                            "mount": 165, "bpf": 321, "perf_event_open": 298, "userfaultfd": 323,
+                            "keyctl": 250, "kexec_load": 246}, 317),
     "aarch64": (0xC00000B7, {"execve": 221, "execveat": 281, "clone": 220, "clone3": 435, "socket": 198,
-                             "setrlimit": 164, "prlimit64": 261, "ptrace": 117}, 277),
+                             "setrlimit": 164, "prlimit64": 261, "ptrace": 117,
+                             "process_vm_readv": 270, "process_vm_writev": 271, "unshare": 97, "setns": 268,
+                             "mount": 40, "bpf": 280, "perf_event_open": 241, "userfaultfd": 282,
+                             "keyctl": 219, "kexec_load": 104}, 277),
 }
+#: Syscalls that always fail with EPERM: programs, processes, sockets (the worker's socket pair
+#: exists already; a new AF_UNIX socket could reach a daemon's socket file), other processes'
+#: memory, namespaces, and kernel interfaces an FMU has no use for.
+_DENIED = ("execve", "execveat", "fork", "vfork", "socket", "setrlimit", "ptrace", "process_vm_readv",
+           "process_vm_writev", "unshare", "setns", "mount", "bpf", "perf_event_open", "userfaultfd", "keyctl",
+           "kexec_load")
 _LD_ABS_W, _JEQ, _JSET, _JGE, _RET = 0x20, 0x15, 0x45, 0x35, 0x06
 _RET_ALLOW, _RET_KILL = 0x7FFF0000, 0x80000000
 _NR, _ARCH, _ARG0_LO, _ARG2_LO, _ARG2_HI = 0, 4, 16, 32, 36
-_CLONE_THREAD, _AF_UNIX = 0x00010000, 1
+_CLONE_THREAD = 0x00010000
 
 
 def _ret_errno(code: int) -> int:
@@ -206,14 +219,13 @@ def seccomp_program(machine: str | None = None) -> bytes:
     p = [(_LD_ABS_W, 0, 0, _ARCH), (_JEQ, 1, 0, arch), (_RET, 0, 0, _RET_KILL), (_LD_ABS_W, 0, 0, _NR)]
     if machine == "x86_64":  # the x32 ABI shares the arch tag: refuse its syscall numbers
         p += [(_JGE, "deny", 0, 0x40000000)]
-    for name in ("execve", "execveat", "fork", "vfork", "setrlimit", "ptrace"):
+    for name in _DENIED:
         if name in nr:
             p.append((_JEQ, "deny", 0, nr[name]))
     p += [(_JEQ, "nosys", 0, nr["clone3"]), (_JEQ, "clone", 0, nr["clone"]),
-          (_JEQ, "socket", 0, nr["socket"]), (_JEQ, "prlimit", 0, nr["prlimit64"]),
+          (_JEQ, "prlimit", 0, nr["prlimit64"]),
           (_RET, 0, 0, _RET_ALLOW),
           ("label", "clone"), (_LD_ABS_W, 0, 0, _ARG0_LO), (_JSET, "allow", "deny", _CLONE_THREAD),
-          ("label", "socket"), (_LD_ABS_W, 0, 0, _ARG0_LO), (_JEQ, "allow", "deny", _AF_UNIX),
           # prlimit64(pid, resource, new_limit, old_limit): reading (new_limit NULL) only
           ("label", "prlimit"), (_LD_ABS_W, 0, 0, _ARG2_LO), (_JEQ, 0, "deny", 0),
           (_LD_ABS_W, 0, 0, _ARG2_HI), (_JEQ, "allow", "deny", 0),
@@ -246,5 +258,5 @@ def apply_seccomp() -> Protection:
     if rc != 0:
         why = os.strerror(ctypes.get_errno()) if rc < 0 else f"thread {rc} could not be synchronised"
         return Protection("seccomp", False, f"the filter was not installed: {why}")
-    return Protection("seccomp", True, "execve, new processes, network sockets, rlimit changes and ptrace "
-                                       "fail with EPERM")
+    return Protection("seccomp", True, "execve, new processes, new sockets, rlimit changes, ptrace and "
+                                       "access to other processes' memory fail with EPERM")

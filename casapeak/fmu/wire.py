@@ -157,8 +157,10 @@ def decode(body, buffers: list[np.ndarray]):
                 if not isinstance(pair, list) or len(pair) != 2:
                     raise ProtocolError("a dict entry is not a [key, value] pair")
                 key = dec(pair[0], depth + 1)
-                if isinstance(key, (list, dict, np.ndarray)):
-                    raise ProtocolError(f"unhashable dict key of type {type(key).__name__}")
+                try:
+                    hash(key)
+                except TypeError:
+                    raise ProtocolError(f"unhashable dict key of type {type(key).__name__}") from None
                 out[key] = dec(pair[1], depth + 1)
             return out
         if "__complex__" in v and len(v) == 1:
@@ -208,7 +210,7 @@ def write_frame(sock: socket.socket, kind: str, body=None, buffers=(), deadline:
                         separators=(",", ":")).encode()
     if len(header) > MAX_HEADER_BYTES:
         raise EncodeError(f"message header of {len(header)} bytes exceeds {MAX_HEADER_BYTES}")
-    chunks = [_PREFIX.pack(MAGIC, len(header)), header] + [memoryview(b).cast("B") for b in buffers]
+    chunks = [_PREFIX.pack(MAGIC, len(header)), header] + [memoryview(b.reshape(-1).view(np.uint8)) for b in buffers]
     if deadline is None:
         sock.settimeout(None)
     for chunk in chunks:
@@ -288,8 +290,8 @@ def read_frame(sock: socket.socket, deadline: float, max_bytes: int = DEFAULT_MA
     raw = _read_exact(sock, header_len, deadline, watch_fd)
     try:
         header = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as err:
-        raise ProtocolError(f"frame header is not JSON: {err}") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        raise ProtocolError(f"frame header is not JSON: {type(err).__name__}: {str(err)[:200]}") from None
     if not isinstance(header, dict) or set(header) != {"type", "body", "buffers"}:
         raise ProtocolError("frame header must hold exactly type, body and buffers")
     kind = header["type"]

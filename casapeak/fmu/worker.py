@@ -88,6 +88,20 @@ def _decode_exception(body, label: str):
     return _exc.FMUError(f"FMU {label!r}: the worker raised {name[:80]}: {text}")
 
 
+def _checked_protections(hello) -> list[dict]:
+    """The protections listed in the worker's greeting, each ``{name, active, detail}``."""
+    items = hello.get("protections") if isinstance(hello, dict) else None
+    if not isinstance(items, list):
+        raise wire.ProtocolError("the greeting lists no protections")
+    out = []
+    for item in items:
+        if not (isinstance(item, dict) and set(item) == {"name", "active", "detail"} and isinstance(item["name"], str)
+                and isinstance(item["active"], bool) and isinstance(item["detail"], str)):
+            raise wire.ProtocolError("a protection is not {name, active, detail}")
+        out.append(dict(item))
+    return out
+
+
 class _OutputTail:
     """Drain a pipe in a thread, keeping its first and last ``limit / 2`` bytes."""
 
@@ -260,7 +274,7 @@ class WorkerSession:
             self._pidfd = None
         try:
             hello = self._exchange(None, "starting the worker")
-            self.protections = [dict(p) for p in hello.get("protections", [])] if isinstance(hello, dict) else []
+            self.protections = _checked_protections(hello)
             self._exchange(("load", (self.info, self.max_unpacked_bytes, self.folder), []), "loading the FMU")
         except BaseException:
             self.close()
