@@ -121,15 +121,13 @@ def fmu_work(study: Study, function, *args, **kwargs):
     """Run FMU work (a scan, an identification) in a worker process when ``plant.isolated``.
 
     A segfault, abort, hang or runaway allocation in the FMU then ends the worker and raises
-    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. Progress bars
-    are not shown from a worker (its output goes to a log).
+    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. The work's
+    progress bars are forwarded from the worker and drawn here, on a terminal.
     """
     if not study.config["plant"]["isolated"]:
         return function(*args, **kwargs)
     from casapeak.fmu import load_fmu
 
-    if "progress" in kwargs:
-        kwargs["progress"] = False
     with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
         return model.run(_call, function, args, kwargs)
 

@@ -440,3 +440,28 @@ def test_sigterm_interrupts_a_run_and_leaves_nothing(tmp_path):
             assert str(temp) not in (entry / "cmdline").read_bytes().decode(errors="replace")
         except OSError:
             continue
+
+
+def _counting_work(context, steps):
+    """Runs in the worker: a tqdm bar, drawn only where stderr is a terminal (as the scan's is)."""
+    import sys
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=steps, desc="counting", disable=not sys.stderr.isatty())
+    for _ in range(steps):
+        time.sleep(0.12)  # longer than the forwarding interval: every step is sent
+        bar.update(1)
+    bar.close()
+    return steps
+
+
+def test_progress_of_work_in_the_worker_reaches_the_caller(factory_dir):
+    path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass)
+    updates = []
+    with load_fmu(path, isolated=True) as model:
+        model._session.progress = updates.append
+        assert model.run(_counting_work, 4) == 4
+    assert [u["done"] for u in updates] == [1, 2, 3, 4, 4]
+    assert all(u["desc"] == "counting" and u["total"] == 4 for u in updates)
+    assert [u["closed"] for u in updates] == [False] * 4 + [True]

@@ -102,6 +102,17 @@ def _checked_protections(hello) -> list[dict]:
     return out
 
 
+def _checked_progress(update) -> dict:
+    """A progress update from the worker, checked: {id, desc, done, total, closed}."""
+    if not (isinstance(update, dict) and set(update) == {"id", "desc", "done", "total", "closed"}
+            and isinstance(update["id"], int) and isinstance(update["desc"], str)
+            and isinstance(update["done"], (int, float)) and isinstance(update["closed"], bool)
+            and (update["total"] is None or isinstance(update["total"], (int, float)))):
+        raise wire.ProtocolError("a progress message is not {id, desc, done, total, closed}")
+    desc = "".join(ch for ch in update["desc"][:80] if ch.isprintable())
+    return dict(update, desc=desc)
+
+
 class _OutputTail:
     """Drain a pipe in a thread, keeping its first and last ``limit / 2`` bytes."""
 
@@ -220,7 +231,10 @@ class WorkerSession:
         self.protections: list[dict] = []
         self.returncode = None
         self.start_time_s = None
-        self.progress = None  # callable(dict) for "progress" messages, set by the caller
+        #: callable(dict) given each progress update {id, desc, done, total, closed} of work run in
+        #: the worker; None: tqdm bars on a terminal, nothing otherwise
+        self.progress = None
+        self._bars = {}
         self._proc = None
         self._sock = None
         self._pidfd = None
@@ -339,7 +353,9 @@ class WorkerSession:
             if request is not None:
                 op, args, paths = request
                 payload = np.frombuffer(pickle.dumps((op, args), protocol=pickle.HIGHEST_PROTOCOL), dtype=np.uint8)
-                wire.write_frame(self._sock, "request", {"paths": paths}, [payload], deadline=deadline)
+                forward = self.progress is not None or sys.stderr.isatty()
+                wire.write_frame(self._sock, "request", {"paths": paths, "progress": forward}, [payload],
+                                 deadline=deadline)
             expect = {"hello"} if request is None else {"ok", "error", "progress"}
             while True:
                 kind, body, arrays = wire.read_frame(self._sock, deadline, self.max_message_bytes,
@@ -389,8 +405,27 @@ class WorkerSession:
         return value["result"]
 
     def _progress(self, update):
-        if self.progress is not None and isinstance(update, dict):
+        update = _checked_progress(update)
+        if self.progress is not None:
             self.progress(update)
+            return
+        if not sys.stderr.isatty():
+            return
+        from tqdm.auto import tqdm
+
+        bar = self._bars.get(update["id"])
+        if bar is None:
+            bar = self._bars[update["id"]] = tqdm(total=update["total"], desc=update["desc"], leave=False,
+                                                  unit_scale=True)
+        bar.update(update["done"] - bar.n)
+        if update["closed"]:
+            bar.close()
+            del self._bars[update["id"]]
+
+    def _close_bars(self):
+        for bar in self._bars.values():
+            bar.close()
+        self._bars.clear()
 
     def _request(self, op: str, *args, what: str, paths=()):
         if not self._alive():
@@ -400,6 +435,8 @@ class WorkerSession:
         except MemoryError:
             raise FMUCrashError(f"FMU {self.label!r} ran out of memory while {what}: the memory limit is "
                                 f"{self.memory_limit_bytes / 2**20:.0f} MiB (RLIMIT_AS)") from None
+        finally:
+            self._close_bars()
 
     # -- the session interface ---------------------------------------------------------------
     def ping(self) -> str:
@@ -442,6 +479,109 @@ class WorkerSession:
 def _send(sock, kind: str, value) -> None:
     body, buffers = wire.encode(value)
     wire.write_frame(sock, kind, body, buffers)
+
+
+class _ForwardingBar:
+    """Stands in for tqdm inside the worker: sends ``{id, desc, done, total, closed}`` to the
+    caller (at most ten a second per bar), which draws the bar on its own terminal."""
+
+    channel = None
+    _count = 0
+    _min_interval_s = 0.1
+
+    def __init__(self, iterable=None, total=None, desc=None, disable=False, **_):
+        type(self)._count += 1
+        self.id = type(self)._count
+        self.iterable = iterable
+        self.total = total if total is not None or iterable is None or not hasattr(iterable, "__len__") \
+            else len(iterable)
+        self.desc = str(desc or "")
+        self.disable = bool(disable)
+        self.n = 0
+        self._sent = 0.0
+        self._closed = False
+
+    def _report(self, force: bool = False):
+        now = time.monotonic()
+        if self.disable or self.channel is None or (not force and now - self._sent < self._min_interval_s):
+            return
+        self._sent = now
+        try:
+            _send(self.channel, "progress", {"id": self.id, "desc": self.desc, "done": self.n, "total": self.total,
+                                             "closed": self._closed})
+        except OSError:
+            self.disable = True
+
+    def update(self, n=1):
+        self.n += n
+        self._report()
+
+    def __iter__(self):
+        for item in self.iterable:
+            yield item
+            self.update()
+
+    def close(self):
+        if not self._closed:
+            self._closed = True
+            self._report(force=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def set_description(self, desc=None, refresh=True):
+        self.desc = str(desc or "")
+
+    def set_postfix_str(self, s="", refresh=True):
+        pass
+
+    def refresh(self):
+        self._report(force=True)
+
+    @staticmethod
+    def write(text, file=None, end="\n"):
+        print(text, end=end, file=sys.stderr)
+
+
+class _TerminalLike:
+    """sys.stderr as seen by work that draws bars only on a terminal: the caller has one."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def isatty(self):
+        return True
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+class _ForwardedProgress:
+    """While active, ``tqdm`` bars of the work run here are forwarded to the caller."""
+
+    def __init__(self, sock, active: bool):
+        self.sock, self.active = sock, active
+
+    def __enter__(self):
+        if self.active:
+            import tqdm
+            import tqdm.auto
+
+            self._saved = (tqdm.tqdm, tqdm.auto.tqdm, sys.stderr)
+            _ForwardingBar.channel = self.sock
+            tqdm.tqdm = tqdm.auto.tqdm = _ForwardingBar
+            sys.stderr = _TerminalLike(sys.stderr)
+        return self
+
+    def __exit__(self, *exc):
+        if self.active:
+            import tqdm
+            import tqdm.auto
+
+            tqdm.tqdm, tqdm.auto.tqdm, sys.stderr = self._saved
 
 
 def _error_body(exc: BaseException) -> dict:
@@ -494,7 +634,7 @@ def main(argv=None):
                 session.close()
             _send(sock, "ok", {"result": None, "warnings": []})
             break
-        with warnings.catch_warnings(record=True) as caught:
+        with warnings.catch_warnings(record=True) as caught, _ForwardedProgress(sock, bool(body.get("progress"))):
             warnings.simplefilter("always")
             try:
                 if op == "load":
