@@ -110,6 +110,22 @@ def cmd_info(args) -> int:
     return EXIT_OK
 
 
+#: Largest frequency grid of `casapeak frd` (a 6x6 FRD of 100000 points is ~60 MB).
+MAX_FRD_POINTS = 100_000
+
+
+def _check_frd_numbers(args) -> None:
+    """Every number of `casapeak frd` inside its range before any work, all problems at once."""
+    problems = []
+    if not 2 <= args.n <= MAX_FRD_POINTS:
+        problems.append(f"--n: expected a value in [2, {MAX_FRD_POINTS}], got {args.n}")
+    for flag, value in (("--f-min-hz", args.f_min_hz), ("--f-max-hz", args.f_max_hz)):
+        if not (value > 0 and value < float("inf")):
+            problems.append(f"{flag}: expected a positive finite frequency in Hz, got {value!r}")
+    if problems:
+        raise ex.ConfigError("casapeak frd: numbers out of range", problems)
+
+
 def _memory_limit_bytes(args) -> int:
     from casapeak.fmu.worker import DEFAULT_MEMORY_LIMIT_BYTES
 
@@ -122,6 +138,7 @@ def cmd_frd(args) -> int:
     from casapeak.fmu import load_fmu
     from casapeak.frd import paper_grid_rad_s
 
+    _check_frd_numbers(args)
     model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
                      memory_limit_bytes=_memory_limit_bytes(args))
     inputs = args.inputs or list(STAGE_COMMANDS)

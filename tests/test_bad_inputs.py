@@ -809,3 +809,14 @@ def test_frequencies_against_nyquist_and_simulation_size():
     with pytest.raises(ex.ConfigError, match="would simulate about 3.9e\\+07 controller samples"):
         validate({"controllers": {"sample_rate_hz": 100_000.0}, "identification": {"periods": 64},
                   "scan": {"enabled": False}})
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["--n", "10000000"], ["--n: expected a value in [2, 100000], got 10000000"]),
+    (["--f-min-hz", "nan", "--f-max-hz", "inf"], ["--f-min-hz: expected a positive finite", "--f-max-hz"]),
+])
+def test_frd_numbers_out_of_range_are_usage_errors(capsys, tmp_path, earlier, argv, words):
+    code, err = cli(capsys, "frd", STAGE_FMU, "--out", tmp_path / "x.npz", *argv)
+    assert_cli_error(code, err, 2, ex.ConfigError, *words)
+    assert not (tmp_path / "x.npz").exists()
+    earlier.assert_intact()
