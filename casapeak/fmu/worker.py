@@ -56,6 +56,7 @@ DEFAULT_LOG_LIMIT_BYTES = 1 << 20
 _OPEN_FILES = 256
 _STDERR_TAIL_BYTES = 2000
 _EXIT_GRACE_S = 2.0
+_START_LIMIT_S = 60.0
 #: Environment variables a worker keeps from the caller (everything else is dropped).
 _KEPT_ENVIRONMENT = ("PATH", "LANG", "LC_ALL", "LD_LIBRARY_PATH", "SYSTEMROOT")
 _WARNING_CATEGORIES = {c.__name__: c for c in (UserWarning, RuntimeWarning, DeprecationWarning, FutureWarning)}
@@ -348,7 +349,10 @@ class WorkerSession:
 
     def _exchange(self, request, what: str):
         """Send ``request`` (None: only wait for the worker's greeting) and return the decoded reply."""
-        deadline = time.monotonic() + self.timeout_s
+        # No FMU code runs before the greeting (only the interpreter's imports): a slow, busy
+        # machine gets a minute for it whatever the FMU's own time limit.
+        limit_s = self.timeout_s if request is not None else max(self.timeout_s, _START_LIMIT_S)
+        deadline = time.monotonic() + limit_s
         try:
             if request is not None:
                 op, args, paths = request
@@ -374,7 +378,7 @@ class WorkerSession:
         except wire.DeadlineError:
             self._end_group(kill=True)
             raise FMUTimeoutError(
-                f"FMU {self.label!r} did not finish {what} within the time limit of {self.timeout_s:g} s "
+                f"FMU {self.label!r} did not finish {what} within the time limit of {limit_s:g} s "
                 f"(timeout_s); the worker process was killed{self._tail_note()}") from None
         except (wire.PeerGone, OSError):
             status, maxrss = self._end_group(kill=False)
@@ -653,7 +657,10 @@ def main(argv=None):
                                   f"{op!r}: {exc}", "problems": []})
         except OSError:
             break
-    sock.close()
+    try:
+        sock.close()
+    except OSError:  # the FMU closed it already
+        pass
 
 
 if __name__ == "__main__":
