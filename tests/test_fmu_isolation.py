@@ -465,3 +465,21 @@ def test_progress_of_work_in_the_worker_reaches_the_caller(factory_dir):
     assert [u["done"] for u in updates] == [1, 2, 3, 4, 4]
     assert all(u["desc"] == "counting" and u["total"] == 4 for u in updates)
     assert [u["closed"] for u in updates] == [False] * 4 + [True]
+
+
+def test_the_folder_of_a_killed_caller_is_removed_by_the_next(factory_dir, tmp_path, monkeypatch):
+    # A caller killed with SIGKILL cannot clean up; the next worker start removes its folder
+    # (named after its pid), and leaves a folder of a live caller alone.
+    import subprocess
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    ended = subprocess.Popen(["true"])
+    ended.wait()
+    stale = tmp_path / f"casapeak_worker_pid{ended.pid}_abc"
+    live = tmp_path / f"casapeak_worker_pid{os.getppid()}_abc"
+    for folder in (stale, live):
+        (folder / "casapeak_fmu_x").mkdir(parents=True)
+    with load_fmu(fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass), isolated=True):
+        pass
+    assert not stale.exists() and live.exists()

@@ -180,6 +180,24 @@ def _work_name(function, args) -> str:
     return getattr(function, "__name__", "a function").lstrip("_") or "a function"
 
 
+_FOLDER_PREFIX = "casapeak_worker_pid"
+
+
+def _remove_folders_of_ended_callers() -> None:
+    """Remove worker folders left in the temp folder by callers that were killed (SIGKILL leaves
+    no chance to clean up; their workers died with them by PDEATHSIG)."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{_FOLDER_PREFIX}*_*"):
+        pid = folder.name[len(_FOLDER_PREFIX):].split("_", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except PermissionError:  # alive, another user's
+            pass
+
+
 def _caller_paths() -> list[str]:
     """The caller's sys.path without the working folder (a module planted there must not load)."""
     cwd = os.getcwd()
@@ -253,7 +271,8 @@ class WorkerSession:
         # The worker extracts the FMU below this folder and the caller removes it, also when the
         # worker was killed or crashed and could not clean up after itself.
         if self.folder is None:
-            self.folder = tempfile.mkdtemp(prefix="casapeak_worker_")
+            _remove_folders_of_ended_callers()
+            self.folder = tempfile.mkdtemp(prefix=f"{_FOLDER_PREFIX}{os.getpid()}_")
         for leftover in Path(self.folder).iterdir():  # from a worker that died
             shutil.rmtree(leftover, ignore_errors=True) if leftover.is_dir() else leftover.unlink(missing_ok=True)
         parent, child = socket.socketpair()
