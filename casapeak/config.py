@@ -220,8 +220,9 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
         problems.append(f"grid.f_min_hz ({g['f_min_hz']:g}) must be below grid.f_max_hz ({g['f_max_hz']:g})")
     band = d["gershgorin_band"]
     if isinstance(band, list) and (len(band) != 2 or not all(_is_kind(b, NUMBER) for b in band)
-                                   or not 0 < band[0] < band[1]):
-        problems.append(f"design.gershgorin_band: expected [lo, hi] with 0 < lo < hi, got {band!r}")
+                                   or not 0 < band[0] < band[1] <= 100):
+        problems.append(f"design.gershgorin_band: expected [lo, hi] with 0 < lo < hi <= 100 (times the crossover), "
+                        f"got {band!r}")
     peak = d["peak_frequency_hz"]
     if isinstance(peak, str) and peak != "auto":
         problems.append(f"design.peak_frequency_hz: expected a frequency in Hz or 'auto', got {peak!r}")

@@ -820,3 +820,11 @@ def test_frd_numbers_out_of_range_are_usage_errors(capsys, tmp_path, earlier, ar
     assert_cli_error(code, err, 2, ex.ConfigError, *words)
     assert not (tmp_path / "x.npz").exists()
     earlier.assert_intact()
+
+
+def test_the_gershgorin_band_is_bounded():
+    from casapeak.config import validate
+
+    with pytest.raises(ex.ConfigError, match=r"expected \[lo, hi\] with 0 < lo < hi <= 100"):
+        validate({"design": {"gershgorin_band": [0.5, 1e300]}})
+    validate({"design": {"gershgorin_band": [0.5, 100.0]}})

@@ -483,3 +483,17 @@ def test_the_folder_of_a_killed_caller_is_removed_by_the_next(factory_dir, tmp_p
     with load_fmu(fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass), isolated=True):
         pass
     assert not stale.exists() and live.exists()
+
+
+def test_the_protections_are_kept_in_the_plant_stage(tmp_path):
+    from casapeak.config import SHIPPED_STAGE_FMU, default_config
+    from casapeak.pipeline import Study, stage_plant
+    from casapeak.results import RunFolder
+
+    cfg = default_config()
+    cfg["plant"]["fmu"] = str(SHIPPED_STAGE_FMU)
+    cfg["output"]["folder"] = str(tmp_path / "run")
+    summary, _ = stage_plant(Study(cfg, RunFolder(tmp_path / "run", cfg), progress=False, log=lambda s: None))
+    names = {p["name"]: p["active"] for p in summary["protections"]}
+    assert {"RLIMIT_AS", "RLIMIT_CORE", "seccomp", "landlock", "no_new_privs"} <= set(names)
+    assert names["RLIMIT_AS"] is True
