@@ -301,7 +301,9 @@ class FMUModel:
         For FMU work casapeak does not wrap itself, e.g. a simulation with ``fmpy.simulate_fmu``
         on ``context.unzip_dir``; it gets the same time limit, memory limit and crash handling
         as :meth:`linearise`. In isolated mode ``function`` must be importable by name (a
-        module-level function) and its arguments and result picklable.
+        module-level function) and its arguments picklable; its result comes back as data only
+        (numbers, strings, arrays, lists, tuples, dicts and the classes of
+        :data:`casapeak.fmu.wire.WIRE_CLASSES`), never unpickled.
 
         Parameters
         ----------
