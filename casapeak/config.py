@@ -43,9 +43,17 @@ MAX_TIMEOUT_S = 7 * 86400.0   # a week: larger values overflow timers and are no
 MAX_SEED = 2**32 - 1          # numpy's SeedSequence takes non-negative integers
 #: Identification band of the study (Hz), which must lie below the Nyquist frequency.
 IDENTIFICATION_BAND_HZ = (1.0, 500.0)
-#: Simulated controller samples a study may ask for (scan plus identification experiments);
-#: ~10 s of simulation per million on this project's machines, ~0.5 kB of records each.
+#: Simulated controller samples a study may ask for (scan plus identification experiments):
+#: about 10 s of simulation per million on this project's machines.
 MAX_SIMULATED_SAMPLES = 20_000_000
+#: Peak resident memory per simulated sample, measured on the shipped stage (peak RSS of
+#: identify_frd: 302 MiB at 2 periods, 871 MiB at 8, i.e. 1.6 kB per sample of all experiments;
+#: run_scan: 39 MiB for 16801 samples, fixed costs included), rounded up.
+BYTES_PER_IDENTIFICATION_SAMPLE = 1700
+BYTES_PER_SCAN_SAMPLE = 2500
+#: What one FMU worker may use for the records: its 2 GiB address-space limit
+#: (casapeak.fmu.worker.DEFAULT_MEMORY_LIMIT_BYTES) less the interpreter and its libraries.
+WORKER_MEMORY_BUDGET_BYTES = 1.5 * 2**30
 
 #: The schema: section -> key -> Field. Its defaults are the paper's settings (section 4).
 SCHEMA: dict[str, dict[str, Field]] = {
@@ -72,7 +80,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "velocity_m_s": Field(NUMBER, 0.2, "scan velocity in x (paper: 0.2 m/s -> 6.67 Hz cogging)", minimum=0,
                               exclusive_minimum=True, maximum=10.0),
         "constant_velocity_s": Field(NUMBER, 1.5, "duration of the constant-velocity window", minimum=0.1,
-                                     maximum=60.0),
+                                     maximum=10.0),
         "seed": Field(int, 0, "seed of floor vibration and sensor noise", minimum=0, maximum=MAX_SEED),
     },
     "identification": {
@@ -267,12 +275,28 @@ def _check_sampling(config: dict, problems: list[str]) -> None:
                         f"frequency {nyquist:g} Hz: controllers.sample_rate_hz must exceed "
                         f"{2 * IDENTIFICATION_BAND_HZ[1]:g} Hz (or set identification.enabled = false)")
     samples = 0.0
+    budget_gib = WORKER_MEMORY_BUDGET_BYTES / 2**30
     if scan["enabled"] is True and _is_kind(scan["constant_velocity_s"], NUMBER):
-        samples += fs * 2 * scan["constant_velocity_s"]  # the window plus run-up and settling, at most as long
+        scan_samples = fs * 2 * scan["constant_velocity_s"]  # the window plus run-up and settling, at most as long
+        samples += scan_samples
+        if scan_samples * BYTES_PER_SCAN_SAMPLE > WORKER_MEMORY_BUDGET_BYTES:
+            problems.append(f"the scan would need about {scan_samples * BYTES_PER_SCAN_SAMPLE / 2**30:.2f} GiB in its "
+                            f"FMU worker, more than its {budget_gib:g} GiB: lower scan.constant_velocity_s or "
+                            "controllers.sample_rate_hz")
     if ident["enabled"] is True and _is_kind(ident["periods"], int):
         n_inputs = len(config["plant"]["inputs"]) if isinstance(config["plant"]["inputs"], list) else 6
         resolution_hz = IDENTIFICATION_BAND_HZ[0]  # one period lasts 1 / resolution
-        samples += n_inputs * (ident["periods"] + 1) * fs / resolution_hz
+        per_period = max(1, n_inputs) * fs / resolution_hz
+        ident_samples = (ident["periods"] + 1) * per_period  # one transient period per experiment
+        samples += ident_samples
+        if ident_samples * BYTES_PER_IDENTIFICATION_SAMPLE > WORKER_MEMORY_BUDGET_BYTES:
+            most = int(WORKER_MEMORY_BUDGET_BYTES / (BYTES_PER_IDENTIFICATION_SAMPLE * per_period)) - 1
+            problems.append(f"the identification would need about "
+                            f"{ident_samples * BYTES_PER_IDENTIFICATION_SAMPLE / 2**30:.2f} GiB in its FMU worker, more "
+                            f"than its {budget_gib:g} GiB: at controllers.sample_rate_hz = {fs:g} Hz, "
+                            f"identification.periods can be at most {most}" if most >= 2 else
+                            f"the identification would need more than the {budget_gib:g} GiB of its FMU worker even "
+                            f"with 2 periods: lower controllers.sample_rate_hz")
     if samples > MAX_SIMULATED_SAMPLES:
         problems.append(f"the scan and identification would simulate about {samples:.3g} controller samples, more "
                         f"than {MAX_SIMULATED_SAMPLES:.3g} (memory and time): lower controllers.sample_rate_hz, "

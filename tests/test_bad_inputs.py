@@ -764,9 +764,9 @@ BOUNDS = [
     ("plant", "timeout_s", 1e7, 7 * 86400.0, "(0, 604800]"),
     ("controllers", "sample_rate_hz", 1e9, 100_000.0, "[100, 100000]"),
     ("scan", "velocity_m_s", 1e3, 10.0, "(0, 10]"),
-    ("scan", "constant_velocity_s", 1e4, 60.0, "[0.1, 60]"),
+    ("scan", "constant_velocity_s", 1e4, 10.0, "[0.1, 10]"),
     ("scan", "seed", -1, 2**32 - 1, "[0, 4294967295]"),
-    ("identification", "periods", 10**6, 64, "[2, 64]"),
+    ("identification", "periods", 10**6, 14, "[2, 64]"),
     ("identification", "seed", 2**40, 0, "[0, 4294967295]"),
     ("grid", "n", 10**7, 20_000, "[10, 20000]"),
     ("grid", "f_min_hz", 0.0, 1e-3, ">= 0.001"),
@@ -828,3 +828,15 @@ def test_the_gershgorin_band_is_bounded():
     with pytest.raises(ex.ConfigError, match=r"expected \[lo, hi\] with 0 < lo < hi <= 100"):
         validate({"design": {"gershgorin_band": [0.5, 1e300]}})
     validate({"design": {"gershgorin_band": [0.5, 100.0]}})
+
+
+def test_the_identification_memory_is_estimated_before_it_runs():
+    # Measured (see casapeak/config.py): 14 periods at 10 kHz ran in a 2 GiB worker, 17 ran out of
+    # memory; the estimate refuses from 15 on and says how many periods fit.
+    from casapeak.config import validate
+
+    validate({"identification": {"periods": 14}})
+    with pytest.raises(ex.ConfigError, match="identification.periods can be at most 14"):
+        validate({"identification": {"periods": 15}})
+    with pytest.raises(ex.ConfigError, match="even with 2 periods: lower controllers.sample_rate_hz"):
+        validate({"controllers": {"sample_rate_hz": 100_000.0}})
