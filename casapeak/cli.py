@@ -143,8 +143,9 @@ def cmd_frd(args) -> int:
                      memory_limit_bytes=_memory_limit_bytes(args))
     inputs = args.inputs or list(STAGE_COMMANDS)
     outputs = args.outputs or list(STAGE_AXES)
-    lin = model.linearise(inputs=inputs, outputs=outputs, parameters=_parse_assignments(args.param, "--param"),
-                          states=_parse_assignments(args.state, "--state") or None, method=args.method)
+    with model:  # the worker and its folder end here, on every exit path
+        lin = model.linearise(inputs=inputs, outputs=outputs, parameters=_parse_assignments(args.param, "--param"),
+                              states=_parse_assignments(args.state, "--state") or None, method=args.method)
     omega = paper_grid_rad_s(args.n, args.f_min_hz, args.f_max_hz)
     frd = lin.to_frd(omega, input_delay_s=args.delay_s)
     path = frd.save(args.out)
