@@ -291,7 +291,7 @@ class WorkerSession:
             self._proc = subprocess.Popen(
                 [sys.executable, "-I", "-B", "-c", bootstrap, str(child.fileno()), json.dumps(settings)],
                 pass_fds=[child.fileno()], stdin=subprocess.DEVNULL, stdout=out_write, stderr=out_write,
-                env=env, close_fds=True, start_new_session=True, cwd=self.folder)
+                env=env, close_fds=True, start_new_session=True)  # the caller's folder: its relative paths hold
         except BaseException:
             parent.close()
             os.close(out_read)
