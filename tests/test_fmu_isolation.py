@@ -339,10 +339,11 @@ def test_the_kept_worker_output_is_capped_with_a_note(factory_dir, outside_dir):
         deadline = time.monotonic() + 5
         while session._output.total < 32 << 20 and time.monotonic() < deadline:
             time.sleep(0.01)
-        text = session._output.text()
+        text, kept = session._output.text(), session._output.kept_bytes
     finally:
         session.close()
     assert len(text) < (1 << 16) + 200 and "bytes of worker output dropped" in text
+    assert kept <= 3 << 15  # what is held in memory stays capped too
 
 
 def test_exec_of_a_shell_is_refused(factory_dir, outside_dir, contained, protections):

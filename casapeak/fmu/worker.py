@@ -144,6 +144,11 @@ class _OutputTail:
                 if len(self._tail) > 2 * self._half:
                     del self._tail[:-self._half]
 
+    @property
+    def kept_bytes(self) -> int:
+        """Bytes held in memory (at most 1.5 x the limit, however much the worker printed)."""
+        return len(self._head) + len(self._tail)
+
     def text(self) -> str:
         tail = bytes(self._tail[-self._half:])
         dropped = self.total - len(self._head) - len(tail)
