@@ -97,7 +97,8 @@ C_SOURCE = r"""/* A two-mass spring-damper as a hand-written FMI 2.0 FMU (Model 
  *                        10 fork a child that lives on, 11 fork a child then segfault,
  *                        12 raise RLIMIT_AS and allocate 3 GiB, 13 print CASAPEAK_FLOOD_BYTES,
  *                        14 run CASAPEAK_SHELL (system and exec), 15 abort if a network socket
- *                        opens, 16 write the file CASAPEAK_MARKER, 17 close every file descriptor
+ *                        opens, 16 write the file CASAPEAK_MARKER, 17 close every file descriptor,
+ *                        18 send SIGUSR2 to the process that started it
  *   CASAPEAK_DD_TRAP     directional derivative rows of the state output x1 come out zero
  *   CASAPEAK_DD_TRAP_A2  directional derivative rows of the output a2 come out zero
  */
@@ -198,6 +199,9 @@ static int attack(int kind) {
             }
     case 17:
         for (int fd = 3; fd < 65536; fd++) close(fd);
+        return 0;
+    case 18:
+        kill(getppid(), SIGUSR2);
         return 0;
     default: return 0;
     }
@@ -403,7 +407,8 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
 FAIL_SITES = {"none": 0, "instantiate": 1, "derivatives": 2, "load": 3}
 FAIL_KINDS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "alloc": 4, "nan": 5, "error": 6, "null": 7,
               "socket_payload": 8, "stalled_frame": 9, "fork_orphan": 10, "fork_segfault": 11, "raise_rlimit": 12,
-              "flood": 13, "exec_shell": 14, "network": 15, "write_outside": 16, "close_fds": 17}
+              "flood": 13, "exec_shell": 14, "network": 15, "write_outside": 16, "close_fds": 17,
+              "signal_caller": 18}
 
 
 def _c_string(text: str) -> str:

@@ -498,3 +498,20 @@ def test_the_protections_are_kept_in_the_plant_stage(tmp_path):
     names = {p["name"]: p["active"] for p in summary["protections"]}
     assert {"RLIMIT_AS", "RLIMIT_CORE", "seccomp", "landlock", "no_new_privs"} <= set(names)
     assert names["RLIMIT_AS"] is True
+
+
+def test_a_signal_to_the_caller_is_refused(factory_dir, outside_dir, contained, protections):
+    import signal
+
+    need(protections, "landlock")
+    if "no signals outside the worker" not in protections["landlock"]["detail"]:
+        pytest.skip(f"Landlock here cannot scope signals (ABI 6 needed): {protections['landlock']['detail']}")
+    received = []
+    previous = signal.signal(signal.SIGUSR2, lambda *a: received.append(a[0]))
+    try:
+        path, _ = attack_fmu(factory_dir, outside_dir, "signal_caller")
+        code, _ = contained(path)
+        time.sleep(0.1)
+    finally:
+        signal.signal(signal.SIGUSR2, previous)
+    assert code == 0 and received == []
