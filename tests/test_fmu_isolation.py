@@ -503,9 +503,10 @@ def test_the_protections_are_kept_in_the_plant_stage(tmp_path):
 def test_a_signal_to_the_caller_is_refused(factory_dir, outside_dir, contained, protections):
     import signal
 
-    need(protections, "landlock")
-    if "no signals outside the worker" not in protections["landlock"]["detail"]:
-        pytest.skip(f"Landlock here cannot scope signals (ABI 6 needed): {protections['landlock']['detail']}")
+    # seccomp refuses signals to other processes; Landlock from ABI 6 scopes them too
+    scoped = protections.get("landlock", {}).get("active") and "no signals" in protections["landlock"]["detail"]
+    if not (protections.get("seccomp", {}).get("active") or scoped):
+        pytest.skip("neither seccomp nor Landlock's signal scope (ABI 6) is active on this machine")
     received = []
     previous = signal.signal(signal.SIGUSR2, lambda *a: received.append(a[0]))
     try:

@@ -10,8 +10,8 @@ library is loaded (:func:`casapeak.fmu.worker.main`):
   from ABI 4 no TCP bind/connect, from ABI 6 no signals to processes outside the worker;
 * a seccomp filter (Linux, x86-64 and aarch64) that makes ``execve``, new processes (``fork``,
   ``clone`` without ``CLONE_THREAD``), new sockets of any family, ``setrlimit`` / ``prlimit64``
-  writes, ``ptrace``, ``process_vm_*``, namespaces, ``mount``, ``bpf`` and a few more kernel
-  interfaces fail with ``EPERM``. ``clone3`` answers ``ENOSYS``, so glibc falls back to
+  writes, ``ptrace``, ``process_vm_*``, signals to any process but the worker itself,
+  namespaces, ``mount``, ``bpf`` and a few more kernel interfaces fail with ``EPERM``. ``clone3`` answers ``ENOSYS``, so glibc falls back to
   ``clone``, whose flags the filter can read; threads keep working.
 
 Each step returns a :class:`Protection` record; the worker sends them to the caller, which
@@ -170,19 +170,24 @@ _ARCHES = {
                             "socket": 41, "setrlimit": 160, "prlimit64": 302, "ptrace": 101,
                             "process_vm_readv": 310, "process_vm_writev": 311, "unshare": 272, "setns": 308,
                             "mount": 165, "bpf": 321, "perf_event_open": 298, "userfaultfd": 323,
-                            "keyctl": 250, "kexec_load": 246}, 317),
+                            "keyctl": 250, "kexec_load": 246, "kill": 62, "tkill": 200, "tgkill": 234,
+                            "rt_sigqueueinfo": 129, "rt_tgsigqueueinfo": 297, "pidfd_send_signal": 424}, 317),
     "aarch64": (0xC00000B7, {"execve": 221, "execveat": 281, "clone": 220, "clone3": 435, "socket": 198,
                              "setrlimit": 164, "prlimit64": 261, "ptrace": 117,
                              "process_vm_readv": 270, "process_vm_writev": 271, "unshare": 97, "setns": 268,
                              "mount": 40, "bpf": 280, "perf_event_open": 241, "userfaultfd": 282,
-                             "keyctl": 219, "kexec_load": 104}, 277),
+                             "keyctl": 219, "kexec_load": 104, "kill": 129, "tkill": 130, "tgkill": 131,
+                             "rt_sigqueueinfo": 138, "rt_tgsigqueueinfo": 240, "pidfd_send_signal": 424}, 277),
 }
 #: Syscalls that always fail with EPERM: programs, processes, sockets (the worker's socket pair
 #: exists already; a new AF_UNIX socket could reach a daemon's socket file), other processes'
 #: memory, namespaces, and kernel interfaces an FMU has no use for.
 _DENIED = ("execve", "execveat", "fork", "vfork", "socket", "setrlimit", "ptrace", "process_vm_readv",
            "process_vm_writev", "unshare", "setns", "mount", "bpf", "perf_event_open", "userfaultfd", "keyctl",
-           "kexec_load")
+           "kexec_load", "tkill", "pidfd_send_signal")
+#: Signal syscalls whose first argument is a process (or, for kill, a group): allowed only
+#: towards the worker itself (its pid, which is also its process group as a session leader).
+_OWN_SIGNALS = ("kill", "tgkill", "rt_sigqueueinfo", "rt_tgsigqueueinfo")
 _LD_ABS_W, _JEQ, _JSET, _JGE, _RET = 0x20, 0x15, 0x45, 0x35, 0x06
 _RET_ALLOW, _RET_KILL = 0x7FFF0000, 0x80000000
 _NR, _ARCH, _ARG0_LO, _ARG2_LO, _ARG2_HI = 0, 4, 16, 32, 36
@@ -211,9 +216,11 @@ def _assemble(program) -> bytes:
     return out
 
 
-def seccomp_program(machine: str | None = None) -> bytes:
-    """The worker's seccomp filter as BPF bytes for ``machine`` (default: this one's)."""
+def seccomp_program(machine: str | None = None, own_pid: int | None = None) -> bytes:
+    """The worker's seccomp filter as BPF bytes for ``machine`` (default: this one's); signals
+    may go to ``own_pid`` (default: this process) only, so that the FMU cannot signal its caller."""
     machine = machine or platform.machine()
+    own = os.getpid() if own_pid is None else int(own_pid)
     arch, nr, _ = _ARCHES[machine]
     eperm, enosys = _ret_errno(errno.EPERM), _ret_errno(errno.ENOSYS)
     p = [(_LD_ABS_W, 0, 0, _ARCH), (_JEQ, 1, 0, arch), (_RET, 0, 0, _RET_KILL), (_LD_ABS_W, 0, 0, _NR)]
@@ -222,9 +229,14 @@ def seccomp_program(machine: str | None = None) -> bytes:
     for name in _DENIED:
         if name in nr:
             p.append((_JEQ, "deny", 0, nr[name]))
+    for name in _OWN_SIGNALS:
+        p.append((_JEQ, "signal", 0, nr[name]))
     p += [(_JEQ, "nosys", 0, nr["clone3"]), (_JEQ, "clone", 0, nr["clone"]),
           (_JEQ, "prlimit", 0, nr["prlimit64"]),
           (_RET, 0, 0, _RET_ALLOW),
+          # pid_t is an int: the kernel reads the low 32 bits; 0 and -pid are this process's group
+          ("label", "signal"), (_LD_ABS_W, 0, 0, _ARG0_LO), (_JEQ, "allow", 0, own), (_JEQ, "allow", 0, 0),
+          (_JEQ, "allow", "deny", (-own) & 0xFFFFFFFF),
           ("label", "clone"), (_LD_ABS_W, 0, 0, _ARG0_LO), (_JSET, "allow", "deny", _CLONE_THREAD),
           # prlimit64(pid, resource, new_limit, old_limit): reading (new_limit NULL) only
           ("label", "prlimit"), (_LD_ABS_W, 0, 0, _ARG2_LO), (_JEQ, 0, "deny", 0),
@@ -258,5 +270,5 @@ def apply_seccomp() -> Protection:
     if rc != 0:
         why = os.strerror(ctypes.get_errno()) if rc < 0 else f"thread {rc} could not be synchronised"
         return Protection("seccomp", False, f"the filter was not installed: {why}")
-    return Protection("seccomp", True, "execve, new processes, new sockets, rlimit changes, ptrace and "
-                                       "access to other processes' memory fail with EPERM")
+    return Protection("seccomp", True, "execve, new processes, new sockets, rlimit changes, ptrace, signals "
+                                       "to other processes and access to their memory fail with EPERM")
