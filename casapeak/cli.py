@@ -16,8 +16,10 @@ Exit codes scripts can rely on (also listed by ``casapeak --help``):
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import textwrap
+import unicodedata
 from pathlib import Path
 
 from casapeak import exceptions as ex
@@ -41,6 +43,26 @@ EXAMPLES = """examples:
   casapeak init studies/my_study.toml
   casapeak design studies/paper.toml --out results/paper
   casapeak report results/paper --format both"""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the manifest says "interrupted", workers end, folders go."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated("terminated by SIGTERM")
+
+
+def printable(text: str) -> str:
+    """``text`` with control and bidirectional-format characters escaped (newlines and tabs
+    kept), so that names from an FMU or a file cannot rewrite what the terminal shows."""
+    out = []
+    for ch in str(text):
+        if ch in "\n\t" or unicodedata.category(ch) not in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"):
+            out.append(ch)
+        else:
+            out.append(ch.encode("unicode_escape").decode("ascii"))
+    return "".join(out)
 
 
 def _error_code(err: BaseException) -> int:
@@ -93,10 +115,17 @@ def cmd_info(args) -> int:
     from casapeak.fmu import check_archive, load_fmu
 
     info = check_archive(args.fmu)
-    with load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s) as model:
-        print(model.describe())
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
+                     memory_limit_bytes=_memory_limit_bytes(args))
+    try:
+        print(printable(model.describe()))
+        print("\nProtections")
+        for p in model.protections:
+            print(printable(f"  {p['name']:<14} {'active' if p['active'] else 'inactive':<9} {p['detail']}"))
+    finally:
+        model.close()
     if args.verbose:
-        print("\n" + _archive_summary(info))
+        print("\n" + printable(_archive_summary(info)))
     return EXIT_OK
 
 
@@ -128,13 +157,39 @@ def _write_state_space(path, lin) -> Path:
     return path
 
 
+#: Largest frequency grid of `casapeak frd` (a 6x6 FRD of 100000 points is ~60 MB).
+MAX_FRD_POINTS = 100_000
+
+
+def _check_frd_numbers(args) -> None:
+    """Every number of `casapeak frd` inside its range before any work, all problems at once."""
+    problems = []
+    if not 2 <= args.n <= MAX_FRD_POINTS:
+        problems.append(f"--n: expected a value in [2, {MAX_FRD_POINTS}], got {args.n}")
+    for flag, value in (("--f-min-hz", args.f_min_hz), ("--f-max-hz", args.f_max_hz)):
+        if not (value > 0 and value < float("inf")):
+            problems.append(f"{flag}: expected a positive finite frequency in Hz, got {value!r}")
+    if problems:
+        raise ex.ConfigError("casapeak frd: numbers out of range", problems)
+
+
+def _memory_limit_bytes(args) -> int:
+    from casapeak.fmu.worker import DEFAULT_MEMORY_LIMIT_BYTES
+
+    mib = getattr(args, "memory_limit_mib", None)
+    return DEFAULT_MEMORY_LIMIT_BYTES if mib is None else int(mib * 2**20)
+
+
 def cmd_frd(args) -> int:
     from casapeak.fmu import load_fmu
     from casapeak.fmu.conformance import default_channels
     from casapeak.frd import paper_grid_rad_s
 
+    _check_frd_numbers(args)
     omega = paper_grid_rad_s(args.n, args.f_min_hz, args.f_max_hz)  # bad grids fail before the FMU runs
-    with load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s) as model:
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
+                     memory_limit_bytes=_memory_limit_bytes(args))
+    with model:  # the worker and its folder end here, on every exit path
         own_inputs, own_outputs = default_channels(args.fmu)
         inputs = own_inputs if args.inputs is None else args.inputs
         outputs = own_outputs if args.outputs is None else args.outputs
@@ -233,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("-v", "--verbose", action="store_true", help="also show the archive check's findings")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
+    p.add_argument("--memory-limit-mib", type=float, help="address-space limit of the worker (default 2048)")
 
     p = add("frd", cmd_frd, "linearise an FMU and write its frequency response (FRD, .npz)",
             "casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png")
@@ -253,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", help="also write a Bode matrix plot (PNG)")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
+    p.add_argument("--memory-limit-mib", type=float, help="address-space limit of the worker (default 2048)")
 
     p = add("init", cmd_init, "write a study configuration with the paper's defaults",
             "casapeak init my_study.toml")
@@ -281,6 +338,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: signals stay as they are
+        pass
     try:
         return args.func(args)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every error becomes an exit code
@@ -289,10 +351,15 @@ def main(argv: list[str] | None = None) -> int:
             import traceback
 
             traceback.print_exc()
-        label = "interrupted" if code == EXIT_INTERRUPTED else f"error ({type(err).__name__})"
-        message = str(err) or repr(err)
-        print(f"casapeak: {label}: " + textwrap.indent(message, "  ").lstrip(), file=sys.stderr)
+        if code == EXIT_INTERRUPTED:
+            label, message = "interrupted", str(err) or "Ctrl-C"
+        else:
+            label, message = f"error ({type(err).__name__})", str(err) or repr(err)
+        print(f"casapeak: {label}: " + textwrap.indent(printable(message), "  ").lstrip(), file=sys.stderr)
         return code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

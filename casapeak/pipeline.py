@@ -121,15 +121,13 @@ def fmu_work(study: Study, function, *args, **kwargs):
     """Run FMU work (a scan, an identification) in a worker process when ``plant.isolated``.
 
     A segfault, abort, hang or runaway allocation in the FMU then ends the worker and raises
-    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. Progress bars
-    are not shown from a worker (its output goes to a log).
+    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. The work's
+    progress bars are forwarded from the worker and drawn here, on a terminal.
     """
     if not study.config["plant"]["isolated"]:
         return function(*args, **kwargs)
     from casapeak.fmu import load_fmu
 
-    if "progress" in kwargs:
-        kwargs["progress"] = False
     with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
         return model.run(_call, function, args, kwargs)
 
@@ -151,7 +149,8 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
                             if isinstance(v.start, (int, float)) and not isinstance(v.start, bool)}
         sha256 = model.file_sha256
         description = {"fmi_version": model.fmi_version, "kinds": sorted(model.kinds),
-                       "directional_derivatives": bool(model.provides_directional_derivatives)}
+                       "directional_derivatives": bool(model.provides_directional_derivatives),
+                       "protections": model.protections}
     finally:
         close = getattr(model, "close", None)
         if close is not None:
@@ -403,7 +402,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     """Run (or resume) a design study described by a validated configuration."""
     import sys
 
-    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite)
+    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)
     progress = bool(config["output"]["progress"]) and sys.stderr.isatty()
     from tqdm import tqdm
 
@@ -425,6 +424,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
         raise
     finally:
         bar.close()
+        run.close()
     return StudyResult(run.path, summaries, reports)
 
 

@@ -76,6 +76,15 @@ class FMUModel:
     def __exit__(self, *exc):
         self.close()
 
+    @property
+    def protections(self) -> list[dict]:
+        """What contains this FMU's native code: one ``{name, active, detail}`` per protection
+        (see :mod:`casapeak.fmu.sandbox`), as the worker reported it applied."""
+        if self._session is not None and hasattr(self._session, "protections"):
+            return [dict(p) for p in self._session.protections]
+        return [{"name": "isolation", "active": False,
+                 "detail": "trusted mode: the FMU runs inside this process, with no limits"}]
+
     def __repr__(self):
         kinds = "+".join(sorted(self.kinds))
         return f"FMUModel({str(self.path)!r}, FMI {self.fmi_version}, {kinds}, isolated={self.isolated})"
@@ -346,7 +355,9 @@ class FMUModel:
         For FMU work casapeak does not wrap itself, e.g. a simulation with ``fmpy.simulate_fmu``
         on ``context.unzip_dir``; it gets the same time limit, memory limit and crash handling
         as :meth:`linearise`. In isolated mode ``function`` must be importable by name (a
-        module-level function) and its arguments and result picklable.
+        module-level function) and its arguments picklable; its result comes back as data only
+        (numbers, strings, arrays, lists, tuples, dicts and the classes of
+        :data:`casapeak.fmu.wire.WIRE_CLASSES`), never unpickled.
 
         Parameters
         ----------
