@@ -26,7 +26,7 @@ import numpy as np
 
 from casapeak import config as config_io
 from casapeak._atomic import atomic_save_npz, atomic_write_text
-from casapeak._json import to_jsonable
+from casapeak._json import dumps as strict_json_dumps
 from casapeak.exceptions import ResultsError
 
 MANIFEST = "manifest.json"
@@ -53,7 +53,7 @@ def config_sha256(config: dict) -> str:
 
 
 def dumps_json(data: Any) -> str:
-    return json.dumps(data, indent=2, sort_keys=True, default=to_jsonable, allow_nan=True)
+    return strict_json_dumps(data, indent=2, sort_keys=True)
 
 
 class RunFolder:

@@ -346,9 +346,19 @@ class CCCPSolver:
                 notes.append(f"alpha_max = {alpha_ng:.4g} is feasible (a point supports alpha = {alpha_ok:.4g}): "
                              "the bracket does not contain the optimum; widen it (widen_bracket=True) "
                              "or raise alpha_bounds[1]")
+        n_bisect = 0
         while status == "converged" and alpha_ng / alpha_ok - 1.0 > s.alpha_rtol:
-            step += 1
             a = float(np.sqrt(alpha_ok * alpha_ng))
+            if n_bisect >= s.bisection_max_steps or not alpha_ok < a < alpha_ng:
+                # the step cap, or a bracket at float resolution: a tolerance this tight cannot be met
+                notes.append(f"bisection stopped after {n_bisect} steps with alpha_ng / alpha_ok - 1 = "
+                             f"{alpha_ng / alpha_ok - 1:.3g} above the tolerance {s.alpha_rtol:.3g} ("
+                             + ("step cap bisection_max_steps" if n_bisect >= s.bisection_max_steps
+                                else "the bracket is at float resolution") + ")")
+                status = "bisection_step_cap"
+                break
+            n_bisect += 1
+            step += 1
             ok, q, st = self.feasibility(a, q_ok, iterates, step)
             a_star = ap.alpha_star(q)[0]
             if ok:

@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from casapeak.design.cccp import CCCPSolver
+from casapeak.design.global_check import compare_with_global, exact_maximum
+from casapeak.design.near_optimal import near_optimal_ranges
 from casapeak.design.nlp import NLPSolver
 from casapeak.design.problem import KINDS, AxisProblem, ConstraintCheck
 from casapeak.design.solution import DesignSolution, package_versions
@@ -70,14 +72,23 @@ class ScanResult:
 
 @dataclass
 class NearOptimal:
-    """The parameters whose alpha is within ``tol`` of the best known alpha."""
+    """The parameters whose alpha is within ``tol`` of the best known alpha.
+
+    ``rho_range`` is exact (:func:`casapeak.design.near_optimal.near_optimal_range`: root search
+    on the closed form along each filter's rho, the other coordinates at the optimum), never NaN.
+    ``eta_range`` / ``freq_range_hz`` span the sampled points within ``tol`` (the scan, the exact
+    search's samples), always including the optimum.
+    """
 
     tol: float
     alpha_best: float
     n_points: int
-    rho_range: list[tuple[float, float]]      # per filter (min, max) over near-optimal scan points
+    rho_range: list[tuple[float, float]]      # per filter: exact edges where alpha* = (1 - tol) alpha_best
     eta_range: list[tuple[float, float]]
     freq_range_hz: list[tuple[float, float]]
+    rho_at_bound: list[tuple[bool, bool]] = field(default_factory=list)
+    q_best: list[float] = field(default_factory=list)
+    method: str = "root search of alpha*(rho) - (1 - tol) alpha_best on the closed form (Brent), per filter"
 
 
 @dataclass
@@ -98,6 +109,10 @@ class AxisDesign:
     cccp_paper_start: DesignSolution | None = None
     nlp_paper_start: DesignSolution | None = None
     local_scan: ScanResult | None = None
+    global_check: dict = field(default_factory=dict)
+    restarts: list[dict] = field(default_factory=list)
+    cccp_paper_start_outcome: dict | None = None
+    regime: dict = field(default_factory=dict)
     versions: dict = field(default_factory=package_versions)
 
     def to_dict(self) -> dict:
@@ -115,7 +130,9 @@ class AxisDesign:
                     "kind": self.local_scan.kind, "n_points": int(self.local_scan.alpha.size),
                     "best_alpha": float(self.local_scan.alpha.max()),
                     "best_q": self.local_scan.Q[self.local_scan.best].tolist(),
-                    "wall_time_s": self.local_scan.wall_time_s}}
+                    "wall_time_s": self.local_scan.wall_time_s},
+                "global_check": self.global_check, "restarts": self.restarts,
+                "cccp_paper_start_outcome": self.cccp_paper_start_outcome, "regime": self.regime}
 
     def alpha_profile(self) -> tuple[np.ndarray, np.ndarray]:
         """``(rho, alpha_star)`` along the scan at the best scanned eta (and w0): the alpha-versus-rho
@@ -138,12 +155,21 @@ class AxisDesign:
             if s is not None:
                 lines.append("  " + s.summary())
         ag = self.agreement
-        lines.append(f"  agreement: |dalpha|/alpha = {ag['alpha_rel_diff']:.3g} (tolerance {ag['tolerance']:.3g}) "
-                     f"-> {'agree' if ag['within_tolerance'] else 'DISAGREE'}; {ag['explanation']}")
+        if self.cccp_paper_start_outcome:
+            o = self.cccp_paper_start_outcome
+            lines.append(f"  CCCP from the paper's start: {o['status']} ({o['iterations']} iterations, alpha "
+                         f"{o['final_alpha']:.6g}, rho {', '.join(f'{r:.4g}' for r in o['rho'])})")
+        rel = "n/a" if ag["alpha_rel_diff"] is None else f"{ag['alpha_rel_diff']:.3g}"
+        lines.append(f"  agreement (paper starts): |dalpha|/alpha = {rel} (tolerance {ag['tolerance']:.3g}) "
+                     f"-> {ag['verdict']}; {ag['explanation']}")
         no = self.near_optimal
         rr = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in no.rho_range)
-        lines.append(f"  scan best alpha {self.scan.alpha.max():.6g} ({self.scan.alpha.size} points); "
-                     f"alpha within {no.tol:.0%} of {no.alpha_best:.6g} for rho in {rr}")
+        lines.append(f"  scan best alpha {self.scan.alpha.max():.6g} ({self.scan.alpha.size} points); exact maximum "
+                     f"{self.global_check.get('alpha_exact', float('nan')):.6g}; alpha within {no.tol:.0%} of "
+                     f"{no.alpha_best:.6g} for rho in {rr}")
+        if self.regime:
+            lines.append(f"  regime: {self.regime['binding']} binds at {self.regime['frequency_hz']:.4g} Hz; "
+                         f"{self.regime['text']}")
         p = ", ".join(f"rho={x['rho']:.4g} eta={x['eta']:.3g} f0={x['freq_hz']:.4g} Hz" for x in self.chosen["params"])
         lines.append(f"  chosen ({self.tie_break}): alpha={self.chosen['alpha']:.6g} {p}")
         return "\n".join(lines)
@@ -211,81 +237,162 @@ def _batch_eval(ap: AxisProblem, Q: np.ndarray, chunk: int = 512):
     return ap.batch_eval(Q, chunk)
 
 
-def near_optimal(problem: AxisProblem, sc: ScanResult, alpha_best: float, tol: float = 0.01) -> NearOptimal:
-    """Ranges of the parameters over the scanned points with ``alpha >= (1 - tol) alpha_best``.
+def near_optimal(problem: AxisProblem, sc: ScanResult, alpha_best: float, tol: float = 0.01,
+                 q_best: np.ndarray | None = None) -> NearOptimal:
+    """The near-optimal range around ``q_best`` (default: the best point of ``sc``).
 
-    For one filter with fixed w0 the rho edges are refined between grid points (exact 1-D
-    evaluation), so the range is accurate to about 0.1 % rather than the grid spacing.
+    The rho edges are exact (root search on the closed form, see
+    :mod:`casapeak.design.near_optimal`); the eta and w0 ranges span the points of ``sc`` with
+    ``alpha >= (1 - tol) alpha_best`` and the optimum itself.
     """
     ap = problem
-    thr = (1.0 - tol) * alpha_best
-    near = sc.alpha >= thr
-    Qn = sc.Q[near]
-    rho_r, eta_r, f_r = [], [], []
+    q_best = np.asarray(sc.Q[sc.best] if q_best is None else q_best, dtype=float)
+    a_here = float(ap.batch_eval(q_best[None, :])[0][0])
+    alpha_ref = max(float(alpha_best), a_here)
+    ranges = near_optimal_ranges(ap, q_best, alpha_ref, 1.0 - tol)
+    thr = (1.0 - tol) * alpha_ref
+    Qn = np.vstack([sc.Q[sc.alpha >= thr], q_best[None, :]])
+    eta_r, f_r = [], []
     for j, spec in enumerate(ap.filters):
-        if Qn.size == 0:
-            rho_r.append((np.nan, np.nan)); eta_r.append((np.nan, np.nan)); f_r.append((np.nan, np.nan))
-            continue
-        r0, r1 = float(Qn[:, 3 * j].min()), float(Qn[:, 3 * j].max())
-        if sc.kind == "grid" and ap.is_affine:
-            eta_best = sc.Q[sc.best, 1]
-            r0, r1 = _refine_edge(ap, r0, thr, eta_best, -1), _refine_edge(ap, r1, thr, eta_best, +1)
-        rho_r.append((r0, r1))
         eta_r.append((float(Qn[:, 3 * j + 1].min() * spec.eta_max), float(Qn[:, 3 * j + 1].max() * spec.eta_max)))
         f_r.append((float(Qn[:, 3 * j + 2].min() / (2 * np.pi)), float(Qn[:, 3 * j + 2].max() / (2 * np.pi))))
-    return NearOptimal(tol=tol, alpha_best=float(alpha_best), n_points=int(near.sum()), rho_range=rho_r,
-                       eta_range=eta_r, freq_range_hz=f_r)
+    return NearOptimal(tol=tol, alpha_best=alpha_ref, n_points=int(Qn.shape[0]),
+                       rho_range=[(r.rho_lo, r.rho_hi) for r in ranges], eta_range=eta_r, freq_range_hz=f_r,
+                       rho_at_bound=[(r.lo_at_bound, r.hi_at_bound) for r in ranges], q_best=q_best.tolist())
 
 
-def _refine_edge(ap: AxisProblem, rho_edge: float, thr: float, etas: float, direction: int) -> float:
-    spec = ap.filters[0]
-    step = 1.08  # a little more than the grid's spacing
-    a, b = (rho_edge / step, rho_edge) if direction < 0 else (rho_edge, rho_edge * step)
-    a, b = max(a, spec.rho_min), min(b, spec.rho_max)
-    rr = np.logspace(np.log10(a), np.log10(b), 64)
-    Q = np.column_stack([rr, np.full(rr.size, etas), np.full(rr.size, 2 * np.pi * spec.freq_hz)])
-    alpha, _ = _batch_eval(ap, Q)
-    ok = rr[alpha >= thr]
-    if ok.size == 0:
-        return rho_edge
-    return float(ok.min() if direction < 0 else ok.max())
+#: Outcomes of the CCCP bisection from one start (see :func:`cccp_outcome`).
+CCCP_OUTCOMES = ("converged", "stalled", "never_iterated", "bracket_top_feasible")
 
 
-def _explain(ap: AxisProblem, nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ScanResult,
-             tol: float, restarts: list[dict] | None = None) -> dict:
-    """Agreement of the two solvers (after any restart) and why they differ, with the restarts."""
-    restarts = list(restarts or [])
-    a_n = nlp.alpha_certified if nlp else np.nan
-    a_c = cccp.alpha_certified if cccp else np.nan
+def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
+    """What the CCCP bisection from one start did, in the vocabulary of :data:`CCCP_OUTCOMES`.
+
+    ``never_iterated``: not one CCCP step was taken (every alpha tested was feasible at the start
+    point already, e.g. the bracket lies below the start's alpha): such a run proves nothing and
+    is never "converged". ``bracket_top_feasible``: it iterated, but ``alpha_max`` was feasible,
+    so the bracket did not contain the optimum. ``converged``: the bracket closed and the
+    certified alpha lies within ``tol`` of the exact maximum ``alpha_exact``. ``stalled``: the
+    bracket closed (or hit its step cap) more than ``tol`` below it, at a stationary point of
+    the linearisation (paper section 5: a local method).
+    """
+    steps = [r for r in sol.iterates if int(r.get("iteration", 0)) >= 1]
+    n_iter = len(steps)
+    rhos = [p["rho"] for p in sol.params]
+    capped = str(sol.status).startswith("upper_bound_feasible")
+    if n_iter == 0:
+        status = "never_iterated"
+        why = ("no CCCP step was taken: every alpha the bisection tested was already feasible at the start point"
+               + (" and alpha_max was feasible (the bracket lies below the optimum)" if capped else ""))
+    elif capped:
+        status = "bracket_top_feasible"
+        why = (f"alpha_max = {sol.bracket.get('alpha_ng', float('nan')):.4g} was feasible: the bracket does not "
+               "contain the optimum (widen it)")
+    elif sol.alpha_certified >= (1 - tol) * alpha_exact:
+        status = "converged"
+        why = None
+    else:
+        status = "stalled"
+        why = (f"stopped at rho {', '.join(f'{r:.4g}' for r in rhos)} with alpha {sol.alpha_certified:.6g}, "
+               f"{100 * (1 - sol.alpha_certified / alpha_exact):.3g} % below the exact maximum {alpha_exact:.6g}: a "
+               "stationary point of the linearised problem (there |V| has almost no slope in rho, so the step "
+               "sees no gain)")
+    return {"status": status, "iterations": n_iter, "bisection_steps": int(sol.bracket.get("steps", 0)),
+            "final_alpha": float(sol.alpha_certified), "rho": rhos, "bisection_status": sol.status,
+            "bracket": {k: sol.bracket.get(k) for k in ("alpha_min", "alpha_max", "alpha_ok", "alpha_ng")},
+            "wall_time_s": float(sol.wall_time_s), "why": why}
+
+
+def _labelled(label: str, sol: DesignSolution, start: str, independent: bool, outcome: dict | None = None) -> dict:
+    """A solver run as a separate, labelled result (``independent``: started without another
+    solver's or the scan's answer)."""
+    return {"label": label, "solver": sol.solver, "start": start, "independent": bool(independent),
+            "alpha": float(sol.alpha_certified), "params": sol.params, "status": sol.status,
+            "outcome": outcome, "result": sol.to_dict()}
+
+
+def _explain(nlp_first: DesignSolution | None, cccp_first: DesignSolution | None, cccp_first_outcome: dict | None,
+             nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ScanResult, glob: dict, tol: float,
+             restarts: list[dict]) -> dict:
+    """Agreement of the two INDEPENDENT runs (each solver from the paper's start) and why they differ.
+
+    "agree" is said only when both solvers ran from the paper's start, both iterated to an
+    answer (IPOPT succeeded, the CCCP's outcome is "converged") and their certified alphas lie
+    within ``tol`` of each other. Restarts (from the scan's best point or from the other
+    solver's answer) are reported as separate results and never make an agreement.
+    """
+    a_n = nlp_first.alpha_certified if nlp_first else None
+    a_c = cccp_first.alpha_certified if cccp_first else None
     a_s = float(sc.alpha.max())
-    rel = abs(a_n - a_c) / max(a_n, a_c) if nlp and cccp else np.nan
-    within = bool(rel <= tol)
+    a_ex = float(glob["alpha_exact"])
+    rel = abs(a_n - a_c) / max(a_n, a_c) if a_n is not None and a_c is not None and max(a_n, a_c) > 0 else None
     reasons = []
-    if nlp is None or cccp is None:
-        reasons.append("only one solver produced an answer")
-    if cccp is not None and cccp.status == "upper_bound_feasible":
-        reasons.append(f"the CCCP bracket capped alpha at {cccp.bracket.get('alpha_ng', np.nan):.4g} "
-                       "(alpha_max feasible): widen the bracket")
-    best_solver = np.nanmax([a_n, a_c])
-    if a_s > best_solver * (1 + tol):
-        reasons.append(f"the dense scan found alpha {a_s:.6g} above both solvers ({best_solver:.6g}): local optima")
-    if not within and not reasons:
+    comparable = nlp_first is not None and cccp_first is not None
+    if not comparable:
+        reasons.append("only one solver ran from the paper's start: nothing to agree with")
+    c_status = cccp_first_outcome["status"] if cccp_first_outcome else None
+    if cccp_first is not None and c_status != "converged":
+        comparable = False
+        reasons.append(f"the CCCP from the paper's start is {c_status.replace('_', ' ')} "
+                       f"({cccp_first_outcome['iterations']} iterations, alpha {a_c:.6g}): "
+                       f"{cccp_first_outcome['why']}")
+    if nlp_first is not None and not nlp_first.success:
+        comparable = False
+        reasons.append(f"IPOPT from the paper's start did not succeed ({nlp_first.status})")
+    within = bool(comparable and rel is not None and rel <= tol)
+    if comparable and not within:
         lower = "IPOPT" if a_n < a_c else "CCCP"
-        reasons.append(f"{lower} stopped at a lower local optimum")
-    if within and not reasons:
-        reasons.append(f"agree within the bisection tolerance; the scan's best ({a_s:.6g}) confirms the optimum "
-                       f"(global check passed)")
+        reasons.append(f"{lower} stopped at a lower local optimum (|dalpha|/alpha = {rel:.3g})")
+    if within:
+        reasons.append(f"IPOPT and the CCCP, each from the paper's start, agree within {tol:.0%} "
+                       f"(|dalpha|/alpha = {rel:.3g})")
     for r in restarts:
-        who = "CCCP" if r["solver"] == "cccp" else "IPOPT"
-        rhos = ", ".join(f"{x:.4g}" for x in (r.get("rhos_paper_start") or [r["rho_paper_start"]]))
-        first = (f"stalled at alpha {r['alpha_paper_start']:.6g} (rho {rhos})"
-                 if r["alpha_paper_start"] is not None else "failed")
-        reasons.insert(0, f"{who} from the paper's start {first}; the agreement is that of its restart from "
-                          f"{r['from']} (alpha {r['alpha_restart']:.6g})")
-    return {"alpha_nlp": a_n, "alpha_cccp": a_c, "alpha_scan": a_s, "alpha_rel_diff": rel, "tolerance": tol,
-            "within_tolerance": within, "global_check_passed": bool(a_s <= best_solver * (1 + tol)),
+        reasons.append(f"{r['label']}: alpha {r['alpha']:.6g} (a separate result, not part of the agreement)")
+    reasons.append("global check " + ("passed" if glob["passed"] else "FAILED") + f" (exact maximum {a_ex:.6g}): "
+                   + glob["text"])
+    verdict = "agree" if within else ("disagree" if comparable else "not comparable")
+    return {"verdict": verdict, "runs_compared": ["IPOPT from the paper's start", "CCCP from the paper's start"],
+            "alpha_nlp": a_n, "alpha_cccp": a_c, "alpha_scan": a_s, "alpha_exact": a_ex, "alpha_rel_diff": rel,
+            "tolerance": tol, "within_tolerance": within, "global_check_passed": bool(glob["passed"]),
+            "alpha_nlp_final": nlp.alpha_certified if nlp else None,
+            "alpha_cccp_final": cccp.alpha_certified if cccp else None,
             "restarted": [r["solver"] for r in restarts], "restarts": restarts,
             "explanation": "; ".join(reasons)}
+
+
+def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float = 1e-3) -> dict:
+    """Which condition limits alpha at the optimum ``q``, where, and whether rho is interior.
+
+    The circle (20) or Gershgorin (21) condition binds when its worst margin at ``q`` is within
+    ``active_tol`` of zero (a wider or deeper filter would break it); otherwise the sensitivity
+    condition (22) alone sets alpha (the optimum then sits where two of its rows balance, or on
+    a bound of (23)). The frequency is that of the binding constraint's worst row.
+    """
+    ap = problem
+    chk = ap.check(q, alpha)
+    kinds = {k.kind: k for k in chk.kinds}
+    stab = [k for k in ("circle", "gershgorin") if k in kinds and kinds[k].worst_margin <= active_tol]
+    eq = {"circle": "(20)", "gershgorin": "(21)", "sensitivity": "(22)"}
+    binding = min(stab, key=lambda k: kinds[k].worst_margin) if stab else "sensitivity"
+    f_hz = kinds[binding].worst_freq_hz
+    params = ap.params_from_q(q)
+    interior = [bool(s.rho_min * (1 + 1e-6) < p["rho"] < s.rho_max * (1 - 1e-6)) for p, s in zip(params, ap.filters)]
+    rho_txt = ", ".join(f"{p['rho']:.4g}" for p in params)
+    margins = ", ".join(f"{k} {kinds[k].worst_margin:.3g} at {kinds[k].worst_freq_hz:.4g} Hz"
+                        for k in ("circle", "gershgorin") if k in kinds)
+    if binding == "sensitivity":
+        where = ("interior: the filter is as wide as the sensitivity rows around the line allow" if all(interior)
+                 else "on the bound rho = rho_max of (23): a wider filter would still raise alpha")
+        text = (f"the sensitivity condition (22) alone limits alpha (worst row at {f_hz:.4g} Hz); the circle and "
+                f"Gershgorin conditions are slack (worst margins: {margins}); rho = {rho_txt} is {where}")
+    else:
+        text = (f"the {binding} condition {eq[binding]} limits how wide the filter may be: its worst margin is "
+                f"{kinds[binding].worst_margin:.2g} at {f_hz:.4g} Hz at the optimum, rho = {rho_txt} "
+                f"({'interior' if all(interior) else 'on a bound of (23)'}); (22) sets alpha there")
+    return {"binding": eq[binding], "kind": binding, "frequency_hz": float(f_hz), "rho_interior": bool(all(interior)),
+            "rho": [p["rho"] for p in params],
+            "margins": {k: {"worst_margin": kinds[k].worst_margin, "at_hz": kinds[k].worst_freq_hz} for k in kinds},
+            "text": text}
 
 
 def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ScanResult, thr: float) -> dict:
@@ -313,13 +420,17 @@ def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ScanResult, thr: flo
 def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: float = 0.01,
                 solvers: tuple[str, ...] = ("ipopt", "cccp"), scan_kwargs: dict | None = None,
                 nlp_solver: NLPSolver | None = None, cccp_solver: CCCPSolver | None = None,
-                restart: bool = True, local_scan_kwargs: dict | None = None) -> AxisDesign:
+                restart: bool = True, local_scan_kwargs: dict | None = None,
+                global_kwargs: dict | None = None) -> AxisDesign:
     """Design one axis with both solvers and cross-check them (see module docstring).
 
-    Both solvers start from the paper's start (IPOPT also from the scan's best point if that
-    start fails). Both are local: with ``restart``, a solver that ended more than ``alpha_rtol``
-    below the dense scan is run once more from the scan's best point; the first answer is kept
-    in ``AxisDesign.nlp_paper_start`` / ``cccp_paper_start`` and in the notes.
+    Each solver runs first from the paper's start; those two runs are the independent ones
+    whose agreement is reported. Both are local: with ``restart``, a solver that ended more than
+    ``alpha_rtol`` below the best point known (the dense scan's best, then for the CCCP IPOPT's
+    answer) is run again from there, and each restart is a separate, labelled result
+    (``AxisDesign.restarts``). ``nlp`` / ``cccp`` are the best run of each solver; the paper-start
+    runs stay in ``nlp_paper_start`` / ``cccp_paper_start``. The global check compares every run
+    with the exact maximum of ``alpha_star`` (:func:`casapeak.design.global_check.exact_maximum`).
 
     Raises InfeasibleError when the specification has no feasible point (the CCCP's alpha_min
     fails and IPOPT finds nothing feasible), SolverError when every solver failed.
@@ -330,12 +441,19 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     if bad or not solvers:
         raise SpecificationError(f"solvers must be a non-empty subset of ('ipopt', 'cccp'); got {solvers!r}")
     ap = problem
+    tol = ap.settings.alpha_rtol
     timings = {}
     notes = []
     t0 = time.perf_counter()
     sc = scan(ap, **(scan_kwargs or {}))
     timings["scan"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    opt = exact_maximum(ap, **(global_kwargs or {}))
+    timings["global_check"] = time.perf_counter() - t0
+    a_known = max(float(sc.alpha.max()), opt.alpha)
+    q_known = opt.q if opt.alpha >= sc.alpha.max() else sc.Q[sc.best]
     nlp = cccp = cccp_paper_start = nlp_paper_start = None
+    cccp_first_outcome = None
     errors = []
     restarts: list[dict] = []
     if "ipopt" in solvers:
@@ -343,100 +461,113 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
         ns = nlp_solver or getattr(ap, "_nlp_solver", None) or NLPSolver(ap)
         ap._nlp_solver = ns
         try:
-            nlp = ns.solve(extra_starts=[sc.Q[sc.best]] if sc.alpha.max() > 0 else [], always_multistart=False)
+            # no extra start from the scan: this run must be independent of it
+            nlp_paper_start = nlp = ns.solve(always_multistart=False)
         except SolverError as err:
             errors.append(err)
-            notes.append(f"IPOPT failed: {err}")
-        if (nlp is not None and restart
-                and sc.alpha.max() > nlp.alpha_certified * (1 + ap.settings.alpha_rtol)):
-            # IPOPT is local too: restart from the scan's best point, keep the first answer
+            notes.append(f"IPOPT from the paper's start failed: {err}")
+        if restart and (nlp is None or a_known > nlp.alpha_certified * (1 + tol)) and a_known > 0:
+            label = "IPOPT restarted from the dense scan's best point"
+            q_from = sc.Q[sc.best] if sc.alpha.max() > 0 else q_known
             try:
-                again = ns.solve(q0=sc.Q[sc.best], multistart=1)
-                if again.alpha_certified > nlp.alpha_certified:
+                again = ns.solve(q0=q_from, multistart=1)
+                restarts.append(_labelled(label, again, "the dense scan's best point", independent=False))
+                if nlp is not None:
                     notes.append(f"IPOPT from the paper's start stopped at a local optimum (alpha "
                                  f"{nlp.alpha:.6g}, rho {nlp.params[0]['rho']:.4g}); restarted from the scan's "
                                  f"best point: alpha {again.alpha:.6g}")
-                    restarts.append({"solver": "ipopt", "from": "the dense scan's best point",
-                                     "q_start": sc.Q[sc.best].tolist(), "alpha_paper_start": nlp.alpha_certified,
-                                     "rho_paper_start": nlp.params[0]["rho"],
-                                     "rhos_paper_start": [p["rho"] for p in nlp.params],
-                                     "alpha_restart": again.alpha_certified})
-                    nlp_paper_start, nlp = nlp, again
+                if nlp is None or again.alpha_certified > nlp.alpha_certified:
+                    nlp = again
             except SolverError as err:
-                notes.append(f"IPOPT restart from the scan's best point failed: {err}")
+                notes.append(f"{label} failed: {err}")
         timings["ipopt"] = time.perf_counter() - t0
     if "cccp" in solvers:
         t0 = time.perf_counter()
         cs = cccp_solver or getattr(ap, "_cccp_solver", None) or CCCPSolver(ap)
         ap._cccp_solver = cs
         try:
-            cccp = cs.solve()
+            cccp_paper_start = cccp = cs.solve()
+            cccp_first_outcome = cccp_outcome(cccp, a_known, tol)
         except (InfeasibleError, SolverError) as err:
             errors.append(err)
-            notes.append(f"CCCP failed: {type(err).__name__}: {err}")
-        tol = ap.settings.alpha_rtol
+            notes.append(f"CCCP from the paper's start failed: {type(err).__name__}: {err}")
         # The CCCP is local (paper section 5): from the paper's start it can stop at a stationary
         # point (e.g. the plateau rho < 1e-3 where |V| has no slope in rho). Restart it from the
-        # dense scan's best point (independent of IPOPT), and if it still ends below IPOPT's
-        # answer, from that answer; keep the first answer and record every restart.
-        cands = [(sc.Q[sc.best], float(sc.alpha.max()), "the dense scan's best point")]
+        # dense scan's best point, and if it still ends below IPOPT's answer, from that answer;
+        # every restart is a separate, labelled result.
+        cands = [(sc.Q[sc.best], float(sc.alpha.max()), "the dense scan's best point"),
+                 (np.asarray(opt.q), opt.alpha, "the exact search's maximum")]
         if nlp is not None:
             cands.append((np.asarray(nlp.q), nlp.alpha_certified, "IPOPT's answer"))
         first = cccp
-        for q_from_pt, a_known, label in cands:
+        for q_from_pt, a_from, where in cands:
             a_now = cccp.alpha_certified if cccp else 0.0
             best_known = max(c[1] for c in cands)
-            if not restart or a_now * (1 + tol) >= best_known or a_known <= a_now * (1 + tol):
+            if not restart or a_now * (1 + tol) >= best_known or a_from <= a_now * (1 + tol):
                 continue
+            label = f"CCCP restarted from {where}"
             try:
                 again = cs.solve(q_start=q_from_pt)
             except (InfeasibleError, SolverError) as err:
-                notes.append(f"CCCP restart from {label} failed: {err}")
+                notes.append(f"{label} failed: {err}")
                 continue
-            again.notes.append(f"started from {label}")
+            again.notes.append(f"started from {where}")
+            restarts.append(_labelled(label, again, where, independent=False,
+                                      outcome=cccp_outcome(again, a_known, tol)))
             if first is not None:
                 rhos = ", ".join(f"{p['rho']:.4g}" for p in first.params)
                 notes.append(f"CCCP from the paper's start stopped at a local optimum (alpha {first.alpha:.6g}, "
-                             f"rho {rhos}); restarted from {label}: alpha {again.alpha:.6g}")
+                             f"rho {rhos}); restarted from {where}: alpha {again.alpha:.6g}")
             else:
-                notes.append(f"CCCP from the paper's start failed; from {label}: alpha {again.alpha:.6g}")
-            restarts.append({"solver": "cccp", "from": label, "q_start": np.asarray(q_from_pt).tolist(),
-                             "alpha_paper_start": first.alpha_certified if first else None,
-                             "rho_paper_start": first.params[0]["rho"] if first else None,
-                             "rhos_paper_start": [p["rho"] for p in first.params] if first else None,
-                             "alpha_restart": again.alpha_certified})
+                notes.append(f"CCCP from the paper's start failed; from {where}: alpha {again.alpha:.6g}")
             if cccp is None or again.alpha_certified > cccp.alpha_certified:
                 cccp = again
-        if cccp is not first:
-            cccp_paper_start = first
         timings["cccp"] = time.perf_counter() - t0
     if nlp is None and cccp is None:
-        if any(isinstance(e, InfeasibleError) for e in errors) or sc.alpha.max() < ap.settings.alpha_bounds[0]:
+        if any(isinstance(e, InfeasibleError) for e in errors) or a_known < ap.settings.alpha_bounds[0]:
             raise InfeasibleError(f"axis {ap.name!r}: no feasible design: " + "; ".join(str(e) for e in errors))
         raise SolverError(f"axis {ap.name!r}: every solver failed: " + "; ".join(str(e) for e in errors))
     t0 = time.perf_counter()
-    agreement = _explain(ap, nlp, cccp, sc, ap.settings.alpha_rtol, restarts)
-    alpha_best = max([sc.alpha.max()] + [s.alpha_certified for s in (nlp, cccp) if s is not None])
+    answers, reasons = {}, {}
+    for label, sol in (("IPOPT", nlp), ("CCCP", cccp)):
+        if sol is not None:
+            answers[label] = sol.alpha_certified
+            reasons[label] = f"status {sol.status}"
+    if cccp_paper_start is not None:
+        answers["CCCP from the paper's start"] = cccp_paper_start.alpha_certified
+        reasons["CCCP from the paper's start"] = cccp_first_outcome["why"] or ""
+    if nlp_paper_start is not None:
+        answers["IPOPT from the paper's start"] = nlp_paper_start.alpha_certified
+        reasons["IPOPT from the paper's start"] = f"IPOPT status {nlp_paper_start.status} (a local optimum)"
+    glob = compare_with_global(opt, answers, tol, reasons)
+    # passed: the answers the design uses (each solver's best run) are within tol of the maximum
+    glob["passed"] = all(r["within_tolerance"] for r in glob["solvers"] if r["label"] in ("IPOPT", "CCCP"))
+    agreement = _explain(nlp_paper_start, cccp_paper_start, cccp_first_outcome, nlp, cccp, sc, glob, tol, restarts)
+    cands_best = [(opt.alpha, np.asarray(opt.q))] + [(s.alpha_certified, np.asarray(s.q))
+                                                     for s in (nlp, cccp) if s is not None]
+    alpha_best, q_best = max(cands_best, key=lambda c: c[0])
     if alpha_best < ap.settings.alpha_bounds[0]:
         # The specification asks for more than any filter gives: that is infeasibility, not a result.
         raise InfeasibleError(f"axis {ap.name!r}: no feasible design for alpha >= alpha_min = "
-                              f"{ap.settings.alpha_bounds[0]:.6g}: the best certified alpha (IPOPT, CCCP and the dense "
-                              f"scan) is {alpha_best:.6g}; lower alpha_min or relax the margins")
+                              f"{ap.settings.alpha_bounds[0]:.6g}: the best certified alpha (IPOPT, CCCP, the dense "
+                              f"scan and the exact search) is {alpha_best:.6g}; lower alpha_min or relax the margins")
     local = None
-    sc_near = sc
+    parts = [sc, ScanResult(Q=opt.samples_q, alpha=opt.samples_alpha,
+                            stability_margin=ap.batch_eval(opt.samples_q)[1], kind="exact", wall_time_s=0.0)]
     if sc.kind != "grid":
         # several filters: random samples rarely come within near_tol of the optimum, so the
-        # near-optimal range and the tie-breaks also use samples around the best solver point
-        best_sol = max((s for s in (nlp, cccp) if s is not None), key=lambda s: s.alpha_certified)
-        local = local_scan(ap, np.asarray(best_sol.q), **(local_scan_kwargs or {}))
-        sc_near = ScanResult(Q=np.vstack([sc.Q, local.Q]), alpha=np.concatenate([sc.alpha, local.alpha]),
-                             stability_margin=np.concatenate([sc.stability_margin, local.stability_margin]),
-                             kind="random+local", wall_time_s=sc.wall_time_s + local.wall_time_s)
-    no = near_optimal(ap, sc_near, alpha_best, near_tol)
+        # tie-breaks also use samples around the best point
+        local = local_scan(ap, q_best, **(local_scan_kwargs or {}))
+        parts.append(local)
+    sc_near = ScanResult(Q=np.vstack([p.Q for p in parts]), alpha=np.concatenate([p.alpha for p in parts]),
+                         stability_margin=np.concatenate([p.stability_margin for p in parts]),
+                         kind="+".join(p.kind for p in parts), wall_time_s=sum(p.wall_time_s for p in parts))
+    no = near_optimal(ap, sc_near, alpha_best, near_tol, q_best=q_best)
     chosen = _choose(ap, tie_break, nlp, cccp, sc_near, (1 - near_tol) * alpha_best)
     ap.require_within_bounds(np.asarray(chosen["q"]), f"the tie-break {tie_break!r}")
     chosen_check = ap.check(np.asarray(chosen["q"]), chosen["alpha"])
-    timings["crosscheck"] = time.perf_counter() - t0 + timings["scan"]
+    reg = regime(ap, q_best, alpha_best)
+    timings["crosscheck"] = time.perf_counter() - t0 + timings["scan"] + timings["global_check"]
     timings["total"] = sum(timings.get(k, 0.0) for k in ("ipopt", "cccp", "crosscheck"))
     for j, (p, spec) in enumerate(zip(chosen["params"], ap.filters)):
         if p["rho"] >= spec.rho_max * (1 - 1e-6) or p["rho"] <= spec.rho_min * (1 + 1e-6):
@@ -446,15 +577,18 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
             bound = "upper bound rho_max" if upper else "lower bound rho_min"
             notes.append(f"filter {j}: rho = {p['rho']:.4g} sits at its {bound}: "
                          f"the optimum is on the bound of (23), not interior{why}")
-    if ap.filters and len(ap.filters) == 1 and no.rho_range and np.isfinite(no.rho_range[0][0]):
-        r0, r1 = no.rho_range[0]
+    for j, (r0, r1) in enumerate(no.rho_range):
         if r1 > 1.5 * r0:
-            notes.append(f"flat optimum: alpha within {near_tol:.0%} of {alpha_best:.6g} for rho in "
+            notes.append(f"flat optimum: alpha within {near_tol:.0%} of {alpha_best:.6g} for rho{j} in "
                          f"[{r0:.4g}, {r1:.4g}]; rho is not determined by alpha alone (tie-break: {tie_break})")
+    if not glob["passed"]:
+        notes.append("global check failed: " + glob["text"])
     return AxisDesign(axis=ap.name, nlp=nlp, cccp=cccp, agreement=agreement, scan=sc, near_optimal=no,
                       tie_break=tie_break, chosen=chosen, chosen_check=chosen_check, timings_s=timings, notes=notes,
-                      cccp_paper_start=cccp_paper_start, nlp_paper_start=nlp_paper_start, local_scan=local)
+                      cccp_paper_start=cccp_paper_start, nlp_paper_start=nlp_paper_start, local_scan=local,
+                      global_check=glob, restarts=restarts, cccp_paper_start_outcome=cccp_first_outcome,
+                      regime=reg)
 
 
-__all__ = ["AxisDesign", "NearOptimal", "ScanResult", "TIE_BREAKS", "design_axis", "local_scan", "near_optimal", "scan",
-           "KINDS"]
+__all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ScanResult", "TIE_BREAKS", "cccp_outcome", "design_axis",
+           "local_scan", "near_optimal", "regime", "scan", "KINDS"]

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from casapeak._atomic import atomic_save_npz, atomic_write_text
-from casapeak._json import to_jsonable
+from casapeak._json import dumps
 from casapeak.design.problem import DesignProblem
 from casapeak.exceptions import DataError, ResultsError
 
@@ -98,7 +98,7 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
            "sigma": problem.sigma, "r_m": problem.r_m, "axes": axes_json, "metadata": problem.metadata,
            "variant_count": len(problem.plants)}
     npz = atomic_save_npz(folder / "design_data.npz", **arrays)
-    js = atomic_write_text(folder / "design.json", json.dumps(doc, indent=1, default=to_jsonable, allow_nan=True))
+    js = atomic_write_text(folder / "design.json", dumps(doc, indent=1))
     return js, npz
 
 

@@ -148,6 +148,9 @@ class DesignSettings:
         times) until it is not; otherwise report status ``"upper_bound_feasible"``.
     cccp_max_iter, cccp_tol : int, float
         CCCP iterations per alpha, and the slack decrease below which it is taken as converged.
+    bisection_max_steps : int
+        Cap on the bisection's steps (a ``alpha_rtol`` below float resolution, e.g. 1e-300,
+        would otherwise never end; 60 geometric halvings shrink any bracket to 1e-16 relative).
     nlp_rows : int
         Rows IPOPT sees at a time (constraint generation against the full grid).
     cccp_rows : int
@@ -165,6 +168,7 @@ class DesignSettings:
     max_widen: int = 4
     cccp_max_iter: int = 40
     cccp_tol: float = 1e-5
+    bisection_max_steps: int = 60
     cccp_rows: int = 32
     nlp_rows: int = 64
 
@@ -180,6 +184,8 @@ class DesignSettings:
             problems.append(f"band_factors must satisfy 0 <= low < high; got {self.band_factors!r}")
         if self.widen_factor <= 1:
             problems.append(f"widen_factor must be > 1; got {self.widen_factor!r}")
+        if not (isinstance(self.bisection_max_steps, int) and self.bisection_max_steps >= 1):
+            problems.append(f"bisection_max_steps must be an integer >= 1; got {self.bisection_max_steps!r}")
         if self.nlp_rows < 4:
             problems.append(f"nlp_rows must be >= 4; got {self.nlp_rows!r}")
         if self.cccp_rows < 4:

@@ -1,0 +1,273 @@
+"""The two-sided global check: the exact maximum of alpha over the filter parameters.
+
+For any filter parameters ``q`` the largest alpha they support is known in closed form,
+``alpha_star(q) = min_r |V_r(q)| / (|d_r| |U_r(q)|)`` over the sensitivity rows (22)/(28), or 0
+when the circle (20) or Gershgorin (21) condition fails at ``q`` (:meth:`AxisProblem.batch_eval`,
+one pass over the grid per point). The maximum over ``q`` is then a search in few dimensions,
+done here without either solver:
+
+- one filter: a fine 1-D search over rho (log-spaced, every eta of a small grid, every ``w0`` of
+  a small grid when it is free), then a coordinate search from the best grid points, each
+  coordinate refined by a bounded scalar search between its grid neighbours;
+- several filters: coordinate search with multistart, from the best points of a seeded random
+  sample; each coordinate in turn by a fine grid over its bounds and a bounded refinement.
+
+:func:`compare_with_global` then says for every solver answer whether its alpha lies within
+``tol`` of that maximum (two-sided: an answer more than ``tol`` ABOVE it means the search missed
+the maximum, and the check has not confirmed anything), and how far it falls short otherwise.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from casapeak.design.problem import AxisProblem
+from casapeak.exceptions import SpecificationError
+
+__all__ = ["GlobalOptimum", "SolverComparison", "compare_with_global", "exact_maximum"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class GlobalOptimum:
+    """The exact maximum of ``alpha_star`` found by :func:`exact_maximum`.
+
+    Attributes
+    ----------
+    alpha : float
+        ``alpha_star`` at ``q`` (exact, closed form).
+    q : ndarray (n_q,)
+        The maximiser in problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j [rad/s])``.
+    params : list of dict
+        ``[{'freq_hz', 'rho', 'eta'}]`` per filter.
+    method : str
+        How the maximum was searched (plain words, with the sizes).
+    n_evaluations : int
+        Points at which ``alpha_star`` was evaluated.
+    samples_q, samples_alpha : ndarray
+        Every evaluated point and its ``alpha_star`` (used by the tie-breaks and the profile).
+    wall_time_s : float
+    """
+
+    alpha: float
+    q: np.ndarray
+    params: list[dict]
+    method: str
+    n_evaluations: int
+    samples_q: np.ndarray = field(repr=False)
+    samples_alpha: np.ndarray = field(repr=False)
+    wall_time_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"alpha": float(self.alpha), "q": np.asarray(self.q).tolist(), "params": self.params,
+                "method": self.method, "n_evaluations": int(self.n_evaluations), "wall_time_s": self.wall_time_s}
+
+
+@dataclass
+class SolverComparison:
+    """One solver answer against the exact maximum."""
+
+    label: str
+    alpha: float
+    ratio: float              # alpha / alpha_exact
+    shortfall_percent: float  # 100 (1 - ratio); negative when the answer lies above the search's maximum
+    within_tolerance: bool
+    why: str | None
+
+    def to_dict(self) -> dict:
+        return {"label": self.label, "alpha": float(self.alpha), "ratio": float(self.ratio),
+                "shortfall_percent": float(self.shortfall_percent), "within_tolerance": bool(self.within_tolerance),
+                "why": self.why}
+
+
+class _Evaluator:
+    """``alpha_star`` at points, counting evaluations and keeping every sample."""
+
+    def __init__(self, ap: AxisProblem):
+        self.ap = ap
+        self.lo, self.hi = ap.q_bounds()
+        self.Q: list[np.ndarray] = []
+        self.A: list[np.ndarray] = []
+
+    def __call__(self, Q: np.ndarray) -> np.ndarray:
+        Q = np.clip(np.atleast_2d(np.asarray(Q, dtype=float)), self.lo, self.hi)
+        alpha, _ = self.ap.batch_eval(Q)
+        self.Q.append(Q)
+        self.A.append(alpha)
+        return alpha
+
+    @property
+    def n(self) -> int:
+        return int(sum(a.size for a in self.A))
+
+    def samples(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.vstack(self.Q), np.concatenate(self.A)
+
+
+def _coordinate_values(k: int, lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
+    """A fine grid over coordinate ``k``: log-spaced for a rho, linear for eta and w0."""
+    if hi[k] <= lo[k]:
+        return np.array([lo[k]])
+    if k % 3 == 0:
+        return np.logspace(np.log10(lo[k]), np.log10(hi[k]), n)
+    return np.linspace(lo[k], hi[k], max(n // 8, 5))
+
+
+def _refine_coordinate(ev: _Evaluator, q: np.ndarray, a_q: float, k: int, grid: np.ndarray) -> tuple[np.ndarray, float]:
+    """Best value of coordinate ``k`` (others held): grid, then a bounded search between neighbours."""
+    if grid.size == 1:
+        return q, a_q
+    Q = np.repeat(q[None, :], grid.size, axis=0)
+    Q[:, k] = grid
+    a = ev(Q)
+    i = int(np.argmax(a))
+    best_q, best_a = (Q[i].copy(), float(a[i])) if a[i] > a_q else (q.copy(), a_q)
+    lo_i, hi_i = max(i - 1, 0), min(i + 1, grid.size - 1)
+    logscale = k % 3 == 0
+    x0, x1 = grid[lo_i], grid[hi_i]
+    if logscale:
+        x0, x1 = np.log(x0), np.log(x1)
+
+    def neg(x: float) -> float:
+        qq = best_q.copy()
+        qq[k] = np.exp(x) if logscale else x
+        return -float(ev(qq)[0])
+
+    if x1 > x0:
+        res = minimize_scalar(neg, bounds=(x0, x1), method="bounded",
+                              options={"xatol": 1e-10 * max(1.0, abs(x1)), "maxiter": 200})
+        if -res.fun > best_a:
+            best_q = best_q.copy()
+            best_q[k] = np.exp(res.x) if logscale else res.x
+            best_q = np.clip(best_q, ev.lo, ev.hi)
+            best_a = float(ev(best_q)[0])
+    return best_q, best_a
+
+
+def _coordinate_search(ev: _Evaluator, q: np.ndarray, n_grid: int, max_sweeps: int = 8,
+                       rtol: float = 1e-10) -> tuple[np.ndarray, float]:
+    lo, hi = ev.lo, ev.hi
+    a = float(ev(q)[0])
+    for _ in range(max_sweeps):
+        a_before = a
+        for k in range(q.size):
+            q, a = _refine_coordinate(ev, q, a, k, _coordinate_values(k, lo, hi, n_grid))
+        if a <= a_before * (1 + rtol):
+            break
+    return q, a
+
+
+def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_freq: int = 9, n_random: int = 2000,
+                  n_starts: int = 4, seed: int = 0) -> GlobalOptimum:
+    """The largest ``alpha_star`` over the filter parameters, searched in closed form (see module docstring).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+    n_rho : int
+        Points of the fine log-spaced rho grid (the 1-D search, and each rho coordinate of the
+        coordinate search).
+    n_eta, n_freq : int
+        Grid points of eta and of a free ``w0`` in the one-filter search.
+    n_random, n_starts, seed : int
+        Several filters: seeded random sample size and the number of its best points used as
+        starts of the coordinate search.
+
+    Returns
+    -------
+    GlobalOptimum
+    """
+    ap = problem
+    if n_rho < 10 or n_eta < 1 or n_freq < 1 or n_starts < 1:
+        raise SpecificationError(f"exact_maximum: need n_rho >= 10, n_eta, n_freq, n_starts >= 1; got n_rho={n_rho}, "
+                                 f"n_eta={n_eta}, n_freq={n_freq}, n_starts={n_starts}")
+    t0 = time.perf_counter()
+    ev = _Evaluator(ap)
+    lo, hi = ev.lo, ev.hi
+    nf = len(ap.filters)
+    if nf == 1:
+        rho = np.logspace(np.log10(lo[0]), np.log10(hi[0]), n_rho)
+        eta = np.linspace(lo[1], hi[1], n_eta if hi[1] > lo[1] else 1)
+        w0 = np.linspace(lo[2], hi[2], n_freq if hi[2] > lo[2] else 1)
+        R, E, W0 = np.meshgrid(rho, eta, w0, indexing="ij")
+        Q = np.column_stack([R.ravel(), E.ravel(), W0.ravel()])
+        a = ev(Q)
+        starts = Q[np.argsort(-a, kind="stable")[:n_starts]]
+        method = (f"fine 1-D search of the closed-form alpha*(rho, eta) over {n_rho} log-spaced rho x {eta.size} eta"
+                  f" x {w0.size} w0, then coordinate refinement (bounded scalar search) from the best "
+                  f"{len(starts)} grid points")
+    else:
+        rng = np.random.default_rng(seed)
+        u = rng.random((n_random, ap.n_q))
+        Q = lo + u * (hi - lo)
+        for j in range(nf):
+            Q[:, 3 * j] = np.exp(np.log(lo[3 * j]) + u[:, 3 * j] * (np.log(hi[3 * j]) - np.log(lo[3 * j])))
+        Q = np.vstack([ap.q_start()[None, :], Q])
+        a = ev(Q)
+        starts = Q[np.argsort(-a, kind="stable")[:n_starts]]
+        method = (f"coordinate search with multistart over {ap.n_q} coordinates ({nf} filters): starts = the best "
+                  f"{len(starts)} of {Q.shape[0]} seeded random points (seed {seed}); each coordinate by a "
+                  f"{n_rho}-point grid (rho, log-spaced) or a coarse grid (eta, w0) and a bounded refinement")
+    best_q, best_a = starts[0].copy(), -np.inf
+    for q in starts:
+        q, a_q = _coordinate_search(ev, q.copy(), n_rho)
+        if a_q > best_a:
+            best_q, best_a = q, a_q
+    samples_q, samples_a = ev.samples()
+    wall = time.perf_counter() - t0
+    logger.info("axis %s: exact maximum alpha* = %.6g at %s (%d evaluations, %.2f s)", ap.name, best_a,
+                ap.params_from_q(best_q), ev.n, wall)
+    return GlobalOptimum(alpha=float(best_a), q=best_q, params=ap.params_from_q(best_q), method=method,
+                         n_evaluations=ev.n, samples_q=samples_q, samples_alpha=samples_a, wall_time_s=wall)
+
+
+def compare_with_global(optimum: GlobalOptimum, answers: Mapping[str, float], tol: float = 0.01,
+                        reasons: Mapping[str, str] | None = None) -> dict:
+    """Each solver's alpha against the exact maximum, two-sided.
+
+    Parameters
+    ----------
+    optimum : GlobalOptimum
+    answers : mapping label -> alpha
+        Certified alphas of the solver runs (e.g. ``{'IPOPT from the paper's start': 8.3e5}``).
+    tol : float
+        Relative tolerance (1 %).
+    reasons : mapping label -> str, optional
+        Why a run may fall short (its status, where it stopped), used in the ``why`` text.
+
+    Returns
+    -------
+    dict
+        ``passed`` (every answer within ``tol`` of the maximum), ``alpha_exact``, ``tolerance``,
+        ``solvers``: one :class:`SolverComparison` dict per label, and ``text``.
+    """
+    if not 0 < tol < 1:
+        raise SpecificationError(f"compare_with_global: tol must be in (0, 1); got {tol!r}")
+    a_ex = float(optimum.alpha)
+    rows, texts = [], []
+    for label, alpha in answers.items():
+        alpha = float(alpha)
+        ratio = alpha / a_ex if a_ex > 0 else float("inf")
+        short = 100.0 * (1.0 - ratio) if np.isfinite(ratio) else -100.0
+        ok = bool(abs(ratio - 1.0) <= tol)
+        why = None
+        if not ok and ratio < 1:
+            why = (f"{label} ends at alpha {alpha:.6g}, {short:.3g} % below the exact maximum {a_ex:.6g} at "
+                   + ", ".join(f"rho={p['rho']:.4g}" for p in optimum.params))
+            if reasons and reasons.get(label):
+                why += f": {reasons[label]}"
+        elif not ok:
+            why = (f"{label} ends at alpha {alpha:.6g}, {-short:.3g} % ABOVE the exact search's maximum {a_ex:.6g}: "
+                   "the global search missed the maximum, so it confirms nothing (refine it)")
+        rows.append(SolverComparison(label, alpha, ratio, short, ok, why))
+        texts.append(why or f"{label} within {tol:.0%} of the exact maximum ({short:+.3g} %)")
+    passed = bool(rows) and all(r.within_tolerance for r in rows)
+    return {"passed": passed, "alpha_exact": a_ex, "tolerance": tol, "optimum": optimum.to_dict(),
+            "solvers": [r.to_dict() for r in rows], "text": "; ".join(texts)}
