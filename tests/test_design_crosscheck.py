@@ -139,7 +139,12 @@ def test_capped_bracket_is_explained():
     ap = analytic_axis(settings=DesignSettings(alpha_bounds=(1e4, 1e5)))
     res = design_axis(ap)
     assert res.cccp.status == "upper_bound_feasible"
-    assert "bracket capped" in res.agreement["explanation"]
+    # alpha_max is feasible at the start point already: the CCCP never took a step, so it is
+    # not "converged" and its alpha is no agreement with IPOPT (a vacuous comparison)
+    assert res.cccp_paper_start_outcome["status"] == "never_iterated"
+    assert res.cccp_paper_start_outcome["iterations"] == 0
+    assert res.agreement["verdict"] == "not comparable" and not res.agreement["within_tolerance"]
+    assert "bracket lies below the optimum" in res.agreement["explanation"]
     # not silently capped: the certified alpha of the CCCP's point is reported, above alpha_max
     assert res.cccp.alpha_certified > 1e5 and res.cccp.check.feasible
     assert res.nlp.alpha > 1e5
@@ -155,11 +160,17 @@ def test_cccp_local_optimum_from_the_paper_start_is_detected_and_restarted():
     res = design_axis(analytic_axis(d=d))
     first = res.cccp_paper_start
     assert first is not None and first.alpha < 0.5 * res.nlp.alpha
+    assert res.cccp_paper_start_outcome["status"] == "stalled" and res.cccp_paper_start_outcome["iterations"] > 0
     assert any("local optimum" in n for n in res.notes)
-    assert res.agreement["within_tolerance"]
+    # the restart is its own labelled result; it reaches IPOPT's optimum but is no agreement
+    assert [r["label"] for r in res.restarts] == ["CCCP restarted from the dense scan's best point"]
+    assert res.restarts[0]["alpha"] == pytest.approx(res.nlp.alpha, rel=res.nlp.settings["alpha_rtol"])
+    assert not res.restarts[0]["independent"]
+    assert res.agreement["verdict"] == "not comparable" and not res.agreement["within_tolerance"]
+    assert res.agreement["global_check_passed"]                 # the answers used (IPOPT, restarted CCCP)
     no_restart = design_axis(analytic_axis(d=d), restart=False, solvers=("ipopt", "cccp"))
-    assert not no_restart.agreement["within_tolerance"]
-    assert "local optimum" in no_restart.agreement["explanation"] or "local optima" in no_restart.agreement["explanation"]
+    assert not no_restart.agreement["within_tolerance"] and not no_restart.agreement["global_check_passed"]
+    assert "stalled" in no_restart.agreement["explanation"]
 
 
 def test_margin_profile_and_alpha_profile(analytic_design):
@@ -213,7 +224,9 @@ def test_problem_from_scan_records():
     # |d| = |1 + L| |e| at the line (S^-1 of the diagonal loop dominates), up to the coupling
     assert rec.problem.disturbance_abs["x"][k] == pytest.approx(abs(1 + p[k] * c[k]) * 1e-6, rel=0.05)
     res = design(rec.problem)["x"]
-    assert res.nlp.success and res.agreement["within_tolerance"]
+    # alpha* = 4.05e7 lies above the paper's bracket [1e5, 1e7]: the CCCP reports it, no agreement
+    assert res.nlp.success and res.cccp_paper_start_outcome["status"] == "bracket_top_feasible"
+    assert res.agreement["verdict"] == "not comparable" and res.agreement["global_check_passed"]
     # the DisturbanceSpectrum itself is accepted; on another grid it is refused
     prob2 = DesignProblem(P, FRD.diagonal(w, [c, c]), rec.disturbance, {"x": PeakFilterSpec(6.67)})
     np.testing.assert_array_equal(prob2.disturbance_abs["x"], rec.problem.disturbance_abs["x"])
@@ -296,13 +309,19 @@ def test_real_scan_2000_points_cccp_stall_is_restarted_and_reported(real_scan):
     assert direct.params[0]["rho"] < 1e-3 and direct.alpha < 0.3e6         # the stall (the study sees it)
     res = design_axis(ap)
     assert res.cccp_paper_start is not None and res.cccp_paper_start.alpha == pytest.approx(direct.alpha, rel=1e-9)
+    out = res.cccp_paper_start_outcome
+    assert out["status"] == "stalled" and out["rho"][0] < 1e-3
+    assert out["final_alpha"] == pytest.approx(direct.alpha_certified, rel=1e-9)
     assert res.agreement["restarted"] == ["cccp"]
     r = res.agreement["restarts"][0]
-    assert r["alpha_paper_start"] == pytest.approx(direct.alpha, rel=1e-9) and r["rho_paper_start"] < 1e-3
-    assert "CCCP from the paper's start stalled" in res.agreement["explanation"]
+    assert r["label"] == "CCCP restarted from the dense scan's best point" and not r["independent"]
+    assert "the CCCP from the paper's start is stalled" in res.agreement["explanation"]
     assert any("CCCP from the paper's start stopped at a local optimum" in n for n in res.notes)
-    assert res.cccp.alpha == pytest.approx(8.15e5, rel=0.01) and res.agreement["within_tolerance"]
+    # the answer used is the restart's; IPOPT vs the scan-started CCCP is not an agreement
+    assert res.cccp.alpha == pytest.approx(8.15e5, rel=0.01) and not res.agreement["within_tolerance"]
     assert res.nlp.alpha == pytest.approx(res.cccp.alpha, rel=ap.settings.alpha_rtol)
+    shortfall = {s["label"]: s for s in res.global_check["solvers"]}["CCCP from the paper's start"]
+    assert not shortfall["within_tolerance"] and shortfall["shortfall_percent"] > 70
 
 
 def test_restart_is_reported_in_the_agreement_of_an_analytic_stall():
@@ -312,10 +331,11 @@ def test_restart_is_reported_in_the_agreement_of_an_analytic_stall():
     d = 1e-6 / np.sqrt(1 + (f / 20) ** 2) + 3e-5 * np.maximum(0, 1 - abs(f - 6.67) / 0.3)
     res = design_axis(analytic_axis(d=d))
     assert res.agreement["restarted"] == ["cccp"]
-    assert res.agreement["restarts"][0]["alpha_restart"] == pytest.approx(res.cccp.alpha_certified)
-    assert res.agreement["explanation"].startswith("CCCP from the paper's start stalled at alpha")
+    assert res.agreement["restarts"][0]["alpha"] == pytest.approx(res.cccp.alpha_certified)
+    assert res.agreement["explanation"].startswith("the CCCP from the paper's start is stalled")
     quiet = design_axis(analytic_axis())                 # no stall: nothing restarted
-    assert quiet.agreement["restarted"] == [] and quiet.cccp_paper_start is None
+    assert quiet.agreement["restarted"] == [] and quiet.cccp_paper_start is quiet.cccp
+    assert quiet.cccp_paper_start_outcome["status"] == "converged" and quiet.agreement["verdict"] == "agree"
 
 
 def test_two_harmonic_filters_on_the_real_scan(real_scan, real_single):
@@ -334,7 +354,14 @@ def test_two_harmonic_filters_on_the_real_scan(real_scan, real_single):
     q_embed = ap.q_from_params(res1.chosen["params"] + [{"rho": 1e-6, "eta": 0.0, "freq_hz": 2 * f0}])
     assert ap.alpha_star(q_embed)[0] >= res1.chosen["alpha"] * (1 - 1e-3)
     res = design_axis(ap)
-    assert res.nlp.success and res.cccp.success and res.agreement["within_tolerance"]
+    # from the paper's start the CCCP stalls at the single-filter optimum (alpha 8.3e5: the second
+    # filter stays at rho_min, where |V| has no slope); its restart from the exact search's
+    # maximum reaches IPOPT's alpha, which is a separate result, not an agreement
+    assert res.nlp.success and res.cccp.success
+    assert res.cccp_paper_start_outcome["status"] == "stalled"
+    assert res.cccp_paper_start.alpha == pytest.approx(res1.chosen["alpha"], rel=0.01)
+    assert res.agreement["verdict"] == "not comparable" and res.agreement["global_check_passed"]
+    assert res.cccp.alpha == pytest.approx(res.nlp.alpha, rel=0.01)
     assert res.chosen["alpha"] > 2.0 * res1.chosen["alpha"]          # lead's scan: 3.2e6 against 8.3e5
     for (r0, r1), p in zip(res.near_optimal.rho_range, res.chosen["params"]):
         assert np.isfinite(r0) and r0 <= p["rho"] <= r1
