@@ -42,7 +42,14 @@ EXAMPLES = """examples:
   casapeak report results/paper --format both"""
 
 
-def _error_code(err: BaseException) -> int:
+#: Commands whose every input is checked before work starts (the configuration, the results
+#: folder): a data, shape or grid error raised inside them comes from casapeak's own numbers.
+CHECKED_INPUT_COMMANDS = ("design", "report")
+
+
+def _error_code(err: BaseException, command: str | None = None) -> int:
+    if command in CHECKED_INPUT_COMMANDS and isinstance(err, (ex.DataError, ex.DimensionError, ex.GridError)):
+        return EXIT_INTERNAL
     if isinstance(err, KeyboardInterrupt):
         return EXIT_INTERRUPTED
     if isinstance(err, ex.FMUError):
@@ -219,13 +226,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every error becomes an exit code
-        code = _error_code(err)
+        code = _error_code(err, getattr(args, "command", None))
         if args.traceback or code == EXIT_INTERNAL:
             import traceback
 
             traceback.print_exc()
         label = "interrupted" if code == EXIT_INTERRUPTED else f"error ({type(err).__name__})"
         message = str(err) or repr(err)
+        if code == EXIT_INTERNAL:
+            label = f"internal error ({type(err).__name__})"
+            message += ("\nthis is a bug in casapeak, not in your input: please report it with the traceback above "
+                        "(completed stages are kept in the results folder)")
         print(f"casapeak: {label}: " + textwrap.indent(message, "  ").lstrip(), file=sys.stderr)
         return code
 

@@ -2,7 +2,8 @@
 
 ::
 
-    plant --> controllers --> scan --> identification --> spectrum --> design --> evaluation --> report
+    plant --> controllers --> scan --> identification --> spectrum --> design --> evaluation --> verification
+          --> report
 
 Each stage reads what it needs from the stages before it *through the results folder*
 (:class:`casapeak.results.RunFolder`), so a run that is interrupted or fails keeps every
@@ -24,8 +25,9 @@ import numpy as np
 from casapeak.exceptions import ConfigError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.results import RunFolder, read_manifest
+from casapeak.verification import stage_verification
 
-STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation")
+STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification")
 
 
 def _frd_arrays(prefix: str, frd: FRD) -> dict[str, np.ndarray]:
@@ -326,7 +328,11 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
                     if on)
     designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
-    save_design(study.run.path / "design_export", problem, designs)
+    e_spec, d_bins = _design_spectra(study, P)
+    save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
+                peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
+                                    "rule": "the error spectrum's largest line in 1-100 Hz" if dc["peak_frequency_hz"]
+                                    == "auto" else "given in the configuration"} for a in dc["axes"]})
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
@@ -335,6 +341,17 @@ def stage_design(study: Study) -> tuple[dict, dict]:
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
                "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict()}
     return summary, arrays
+
+
+def _design_spectra(study: Study, P: FRD):
+    """The scan's error spectrum and ``d = S^-1 e`` at its bins (before mapping), for the export."""
+    from casapeak.spectrum import disturbance_spectrum, error_spectrum
+
+    scan_summary, scan_arrays = study.load("scan")
+    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"],
+                            t_window_s=tuple(scan_summary["constant_velocity_window_s"]), axes=study.axes)
+    S = (P @ study.controllers().frd(P.omega)).sensitivity()
+    return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
 
 
 def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:
@@ -371,7 +388,7 @@ def _row(row) -> dict:
 
 STAGE_FUNCTIONS = {"plant": stage_plant, "controllers": stage_controllers, "scan": stage_scan,
                    "identification": stage_identification, "spectrum": stage_spectrum, "design": stage_design,
-                   "evaluation": stage_evaluation}
+                   "evaluation": stage_evaluation, "verification": stage_verification}
 
 
 @dataclass

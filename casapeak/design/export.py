@@ -19,7 +19,9 @@ File format (``format = "casapeak-design"``, ``format_version = 1``). A design f
     ``disturbance_abs`` (n_axes_designed, n_freq) ``|d|`` of each designed axis (order of
     ``design.json["axes"]``); ``error_spectrum_re``/``_im``, ``error_spectrum_freq_hz`` and
     ``disturbance_re``/``_im``, ``disturbance_freq_hz`` when given (the scan's spectra on their FFT
-    bins; ``doc["axes"][k]["disturbance_mapping"]`` says how ``|d|`` was put onto the grid);
+    bins; ``disturbance_bins_abs`` is ``|d|`` there, before mapping; ``error_spectrum_axes`` the rows'
+    axes; ``doc["axes"][k]["disturbance_mapping"]`` says how ``|d|`` was put onto the grid and
+    ``doc["axes"][k]["peak_frequency"]`` how the filter frequency was chosen);
     per designed axis ``a``: ``{a}_lambda{v}`` (n_freq,) interaction index with the band mask applied,
     ``{a}_loop{v}_re``/``_im`` ``P_ii C_i``; ``{a}_weight_abs`` ``|W_S| = alpha |d|`` (eq. 17) at the
     chosen alpha; the dense scan ``{a}_scan_q`` (n_points, 3 n_filters)
@@ -51,7 +53,7 @@ FORMAT_VERSION = 1
 
 
 def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_spectrum=None,
-                disturbance=None) -> tuple[Path, Path]:
+                disturbance=None, peak_frequency: dict[str, dict] | None = None) -> tuple[Path, Path]:
     """Write ``design.json`` and ``design_data.npz`` into ``folder`` (atomically; see module docstring).
 
     Parameters
@@ -61,6 +63,9 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
     designs : dict axis -> AxisDesign
     error_spectrum : casapeak.spectrum.Spectrum, optional
     disturbance : casapeak.spectrum.DisturbanceSpectrum, optional
+        ``d = S^-1 e`` at the FFT bins (``|d|`` before it is mapped onto the grid) and the mapping.
+    peak_frequency : dict axis -> dict, optional
+        How each axis's filter frequency was chosen (``freq_hz``, ``choice``, ``rule``).
     """
     folder = Path(folder)
     axes = list(problem.design_axes)
@@ -83,6 +88,7 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
         arrays[f"{a}_scan_stability_margin"] = designs[a].scan.stability_margin
         entry = {"axis": a, "filters": [dataclasses.asdict(f) for f in ap.filters],
                  "disturbance_mapping": getattr(disturbance, "mapping", None),
+                 "peak_frequency": (peak_frequency or {}).get(a),
                  "variants": [{"name": var.name, "crossover_hz": var.crossover_hz} for var in ap.variants]}
         entry.update(designs[a].to_dict())
         axes_json.append(entry)
@@ -90,10 +96,12 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
         arrays["error_spectrum_re"] = np.real(error_spectrum.value)
         arrays["error_spectrum_im"] = np.imag(error_spectrum.value)
         arrays["error_spectrum_freq_hz"] = error_spectrum.freq_hz
+        arrays["error_spectrum_axes"] = np.array(list(getattr(error_spectrum, "axes", ())), dtype=str)
     if disturbance is not None:
         arrays["disturbance_re"] = np.real(disturbance.bins_value)
         arrays["disturbance_im"] = np.imag(disturbance.bins_value)
         arrays["disturbance_freq_hz"] = disturbance.bins_freq_hz
+        arrays["disturbance_bins_abs"] = np.abs(disturbance.bins_value)
     doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "settings": problem.settings.to_dict(),
            "sigma": problem.sigma, "r_m": problem.r_m, "axes": axes_json, "metadata": problem.metadata,
            "variant_count": len(problem.plants)}
