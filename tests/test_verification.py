@@ -1,0 +1,114 @@
+"""The verification stage: the FMU scanned again with the designed filters in its sampled loop."""
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from casapeak.config import default_config, validate
+from casapeak.controllers import PID, AxisController, ControllerSet, PeakFilter
+from casapeak.pipeline import STAGES, Study, run_study
+from casapeak.results import RunFolder
+from casapeak.scan import ScanSetpoint
+from casapeak.verification import explain_difference, stage_verification, verify_on_plant
+
+FMUS = Path(__file__).resolve().parents[1] / "fmus"
+KEYS = {"p2p_without", "p2p_with", "change_percent", "eq30_change_percent", "time_domain_change_percent",
+        "explanation"}
+
+
+def _strict(text: str):
+    def refuse(token):
+        raise AssertionError(f"non-standard JSON token {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.fixture(scope="module")
+def reduced_study(tmp_path_factory):
+    """The paper's study on fmus/stage6dof.fmu with a short scan and a coarse grid, every stage."""
+    cfg = default_config()
+    cfg["identification"]["enabled"] = False
+    cfg["scan"]["constant_velocity_s"] = 0.45
+    cfg["grid"]["n"] = 300
+    cfg["output"].update(folder=str(tmp_path_factory.mktemp("verification") / "run"), progress=False)
+    cfg = validate(cfg, source="test verification")
+    res = run_study(cfg, overwrite=True, report=False, log=lambda s: None)
+    return cfg, res
+
+
+def test_verification_is_a_stage_after_evaluation():
+    assert STAGES.index("verification") == STAGES.index("evaluation") + 1
+
+
+def test_verification_on_the_shipped_fmu(reduced_study):
+    cfg, res = reduced_study
+    folder = Path(cfg["output"]["folder"])
+    doc = _strict((folder / "verification.json").read_text())
+    assert doc["source"] == "fmu" and doc["seed"] == cfg["scan"]["seed"]
+    assert doc["fmu"]["interface"] == "ModelExchange" and doc["fmu"]["sha256"]
+    assert set(doc["axes"]) == {"x", "y", "theta_z", "z", "theta_x", "theta_y"}
+    for a, row in doc["axes"].items():
+        assert set(row) == KEYS, a
+    x = doc["axes"]["x"]
+    # what a machine measures against the linearised loop with build-up (time-domain estimate):
+    # the same filter in the nonlinear, sampled loop changes x by the same amount within 2 points
+    assert x["change_percent"] < -20
+    assert abs(x["change_percent"] - x["time_domain_change_percent"]) < 2.0
+    # the "without" row is the scan stage's own records over the evaluation's window
+    with np.load(folder / "verification.npz") as z:
+        ew0, ew1, tw = z["e_window_without"], z["e_window_with"], z["t_window"]
+    with np.load(folder / "evaluation.npz") as z:
+        np.testing.assert_array_equal(z["e_window"], ew0)
+        np.testing.assert_array_equal(z["t_window"], tw)
+    assert x["p2p_with"] == pytest.approx(float(np.ptp(ew1[0])), rel=1e-12)
+    assert x["p2p_without"] == pytest.approx(float(np.ptp(ew0[0])), rel=1e-12)
+    # same seed, same plant: away from the filtered axis the records barely move
+    assert abs(doc["axes"]["z"]["change_percent"]) < 1.0
+
+
+def test_verification_without_a_plant_says_so(reduced_study):
+    cfg, _ = reduced_study
+    study = Study(cfg, RunFolder(cfg["output"]["folder"], cfg), progress=False, log=lambda s: None)
+    study.config = copy.deepcopy(cfg)
+    study.config["scan"]["enabled"] = False
+    summary, arrays = stage_verification(study)
+    assert summary["source"] == "from data" and summary["fmu"] is None and arrays == {}
+    assert "not verified on a plant" in summary["note"]
+    assert set(summary["axes"]["x"]) == KEYS
+
+
+def _twomass_controller():
+    # PID on the collocated motor position, crossover ~15 Hz on the 5 kg total mass (as in test_identify)
+    m, wc = 5.0, 2 * np.pi * 15
+    kp = m * wc ** 2 / 3
+    return ControllerSet({"x_motor": AxisController("x_motor", [PID(kp=kp, ki=kp * 2 * np.pi * 2, kd=m * wc,
+                                                                    derivative_filter_hz=150.0)])})
+
+
+def test_verification_on_a_co_simulation_only_fmu_matches_model_exchange():
+    # the same two-mass model as a Co-Simulation-only FMU (its own DoStep) and as Model Exchange
+    # (casapeak's RK4): two independent integrations of one loop give the same records
+    sp = ScanSetpoint(velocity_m_s=0.05, scan_length_m=0.02, axis="x_motor", start_m=0.0, settle_s=0.05)
+    filters = {"x_motor": [PeakFilter(5.0, 0.5)]}
+    out = {}
+    for name, solver in (("twomass_fmi2_cs.fmu", "cs"), ("twomass_fmi2.fmu", "rk4")):
+        out[solver] = verify_on_plant(FMUS / name, _twomass_controller(), sp, filters, sp.constant_velocity_window_s,
+                                      seed=0, solver=solver, actuators={"x_motor": "F"}, progress=False)
+    assert out["cs"].metadata["fmu_interface"] == "CoSimulation"
+    assert out["rk4"].metadata["fmu_interface"] == "ModelExchange"
+    cs, me = out["cs"], out["rk4"]
+    assert cs.p2p_with["x_motor"] == pytest.approx(me.p2p_with["x_motor"], rel=1e-6)
+    assert cs.p2p_without["x_motor"] == pytest.approx(me.p2p_without["x_motor"], rel=1e-6)
+    # the filter is in the loop: the records with it differ from those without
+    assert abs(cs.change_percent["x_motor"]) > 5.0
+
+
+def test_explanation_names_build_up_and_nonlinearity_with_numbers():
+    f = [PeakFilter(6.67, 0.0169)]
+    text = explain_difference("x", -14.15, -53.82, -14.16, f, 0.24, 10_000.0)
+    assert "+39.67 points" in text and "1/(rho w0) = 1.41 s" in text and "0.24 s after switch-on" in text
+    assert "the larger part is the build-up" in text
+    assert explain_difference("x", -72.97, -73.16, -72.99, f, 0.24, 10_000.0) is None
