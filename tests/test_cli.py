@@ -97,4 +97,6 @@ def test_design_and_report_end_to_end(tmp_path, capsys):
     assert (run / "report.html").stat().st_size > 100_000
     # re-running the same config resumes: every stage is kept
     assert main(["design", str(config), "--no-progress"]) == 0
-    assert capsys.readouterr().out.count("done earlier, kept") == 7
+    from casapeak.pipeline import STAGES
+
+    assert capsys.readouterr().out.count("done earlier, kept") == len(STAGES)

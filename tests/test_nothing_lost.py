@@ -69,6 +69,12 @@ def fake_evaluation(study):
             {"ptp": np.array([ptp])})
 
 
+def fake_verification(study):
+    """Stands in for the verification stage (a second FMU scan): reads the evaluation back."""
+    evaluation, _ = study.run.load_stage("evaluation")
+    return {"source": "fmu", "filters": evaluation["filters"], "axes": {}}, {}
+
+
 class Stages:
     """Wraps every stage function so that its calls are counted; ``replace`` swaps one in."""
 
@@ -79,6 +85,7 @@ class Stages:
         for name, f in self.original.items():
             self.replace(name, f)
         self.replace("evaluation", fake_evaluation)
+        self.replace("verification", fake_verification)
 
     def replace(self, name, func):
         def counted(study, func=func, name=name):
@@ -93,7 +100,8 @@ class Stages:
         self.replace(name, stop)
 
     def restore(self, name):
-        self.replace(name, fake_evaluation if name == "evaluation" else self.original[name])
+        fakes = {"evaluation": fake_evaluation, "verification": fake_verification}
+        self.replace(name, fakes.get(name, self.original.get(name)))
 
 
 @pytest.fixture
