@@ -1,4 +1,4 @@
-"""Study 3 (issue 5): the exact NLP (IPOPT) against the paper's CCCP over a set of settings.
+"""Study 3: the exact NLP (IPOPT) against the paper's CCCP over a set of settings.
 
 The plant, the controllers, the scan and the error spectrum are made ONCE by the pipeline
 (:func:`casapeak.pipeline.run_study` with the stages up to ``spectrum``, identification off) on
@@ -11,8 +11,13 @@ runs both solvers from the same start:
 - CCCP: :class:`casapeak.design.CCCPSolver`, the bisection on alpha of paper section 4.1, from
   the start ``rho0`` - *without* the restart from the dense scan that
   :func:`casapeak.design.design_axis` adds, so that the CCCP's dependence on its start shows;
-- a dense scan of the exact ``alpha_star`` over rho (:func:`casapeak.design.scan`) as the global
-  reference.
+- a dense scan of the exact ``alpha_star`` over rho (:func:`casapeak.design.scan`), and the exact
+  maximum of ``alpha_star`` (:func:`casapeak.design.global_check.exact_maximum`: fine 1-D search
+  and refinement) as the global reference;
+- the near-optimal range (rho where ``alpha_star >= 0.99 alpha_opt``) from the exact maximum by
+  root search (:func:`casapeak.design.near_optimal.near_optimal_range`), the function the design
+  and the report use; the CCCP's outcome from its start (converged / stalled / never iterated /
+  bracket top feasible, :func:`casapeak.design.crosscheck.cccp_outcome`).
 
 Settings (one at a time from the paper's baseline: 4 dB / 20 deg, 1000 grid points, alpha in
 [1e5, 1e7], rho0 = 1e-6, mapping ``interpolate``): stricter margins (6 dB / 30 deg, 8 dB / 40 deg),
@@ -33,7 +38,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import math
 import sys
 import time
@@ -44,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from casapeak._atomic import atomic_write_text
+from casapeak._json import dumps
 from casapeak.config import default_config, validate
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
 
@@ -51,8 +56,8 @@ from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
 BASE_STAGES = ("plant", "controllers", "scan", "identification", "spectrum")
 
 COLUMNS = ("setting", "gm_db", "pm_deg", "n_grid", "alpha_min", "alpha_max", "rho0", "mapping", "alpha_scan",
-           "alpha_nlp", "rho_nlp", "eta_nlp", "status_nlp", "iter_nlp", "time_nlp_s",
-           "alpha_cccp", "rho_cccp", "eta_cccp", "status_cccp", "bisection_steps_cccp", "iter_cccp",
+           "alpha_exact", "rho_exact", "alpha_nlp", "rho_nlp", "eta_nlp", "status_nlp", "iter_nlp", "time_nlp_s",
+           "alpha_cccp", "rho_cccp", "eta_cccp", "status_cccp", "outcome_cccp", "bisection_steps_cccp", "iter_cccp",
            "conic_solves_cccp", "time_cccp_s", "alpha_rel_diff", "agree", "nlp_gap_to_scan", "cccp_gap_to_scan",
            "alpha_at_rho_min", "flat_rho_lo", "flat_rho_hi", "notes")
 
@@ -163,6 +168,9 @@ def alpha_profile_data(ap, n_rho: int = 300) -> tuple[np.ndarray, np.ndarray]:
 def compare(ap, s: Setting) -> tuple[dict, dict]:
     """Both solvers and the dense scan on one problem; returns ``(row, solutions)``."""
     from casapeak.design import CCCPSolver, NLPSolver, scan
+    from casapeak.design.crosscheck import cccp_outcome
+    from casapeak.design.global_check import exact_maximum
+    from casapeak.design.near_optimal import near_optimal_range
 
     row = {k: None for k in COLUMNS}
     row.update(setting=s.name, gm_db=s.gm_db, pm_deg=s.pm_deg, n_grid=s.n_grid, alpha_min=s.alpha_bounds[0],
@@ -170,6 +178,8 @@ def compare(ap, s: Setting) -> tuple[dict, dict]:
     notes = []
     sc = scan(ap)
     row["alpha_scan"] = float(sc.alpha.max())
+    opt = exact_maximum(ap)
+    row["alpha_exact"], row["rho_exact"] = (opt.alpha, opt.params[0]["rho"]) if opt.alpha > 0 else (0.0, None)
     sols = {}
     t0 = time.perf_counter()
     try:
@@ -188,6 +198,7 @@ def compare(ap, s: Setting) -> tuple[dict, dict]:
         sols["cccp"] = cccp
         row.update(alpha_cccp=cccp.alpha_certified, rho_cccp=cccp.params[0]["rho"], eta_cccp=cccp.params[0]["eta"],
                    status_cccp=cccp.status, bisection_steps_cccp=int(cccp.bracket.get("steps", 0)),
+                   outcome_cccp=cccp_outcome(cccp, max(opt.alpha, row["alpha_scan"]), ap.settings.alpha_rtol)["status"],
                    iter_cccp=int(cccp.stats.get("n_iterates", 0)), conic_solves_cccp=int(cccp.stats.get("n_conic_solves", 0)))
         notes += [f"CCCP: {n}" for n in cccp.notes]
     except (InfeasibleError, SolverError) as err:
@@ -205,20 +216,21 @@ def compare(ap, s: Setting) -> tuple[dict, dict]:
         if a_c is not None:
             row["cccp_gap_to_scan"] = (a_s - a_c) / a_s
     rho, alpha = alpha_profile_data(ap)
-    if np.isfinite(alpha).any():
-        from casapeak.report.plots import near_optimal_range
-
-        row["flat_rho_lo"], row["flat_rho_hi"] = near_optimal_range(rho, alpha, 0.01)
+    band = None
+    if opt.alpha > 0:
+        rng = near_optimal_range(ap, opt.q, opt.alpha, 0.99)
+        band = (rng.rho_lo, rng.rho_hi)
+        row["flat_rho_lo"], row["flat_rho_hi"] = band
         row["alpha_at_rho_min"] = float(alpha[0]) if np.isfinite(alpha[0]) else None
     else:
-        notes.append("no rho satisfies the circle/Gershgorin conditions at eta = 0")
+        notes.append("no rho satisfies the circle/Gershgorin conditions")
     if row["agree"] is False:
         lower = "CCCP" if a_c < a_n else "IPOPT"
         gap = row["cccp_gap_to_scan"] if lower == "CCCP" else row["nlp_gap_to_scan"]
         notes.append(f"{lower} ends {100 * gap:.3g} % below the dense scan's best alpha (a local optimum / "
                      f"stationary point from rho0 = {s.rho0:g})")
     row["notes"] = "; ".join(notes)
-    return row, {**sols, "profile": (rho, alpha)}
+    return row, {**sols, "profile": (rho, alpha), "band": band, "optimum": opt}
 
 
 # --- outputs --------------------------------------------------------------------------------------
@@ -232,16 +244,18 @@ def _fmt(v) -> str:
     return str(v)
 
 
-MD_COLUMNS = ("setting", "alpha_scan", "alpha_nlp", "rho_nlp", "eta_nlp", "iter_nlp", "time_nlp_s", "alpha_cccp",
-              "rho_cccp", "eta_cccp", "bisection_steps_cccp", "iter_cccp", "time_cccp_s", "alpha_rel_diff", "agree",
+MD_COLUMNS = ("setting", "alpha_scan", "alpha_exact", "rho_exact", "alpha_nlp", "rho_nlp", "eta_nlp", "iter_nlp", "time_nlp_s", "alpha_cccp",
+              "rho_cccp", "eta_cccp", "outcome_cccp", "bisection_steps_cccp", "iter_cccp", "time_cccp_s", "alpha_rel_diff", "agree",
               "cccp_gap_to_scan", "alpha_at_rho_min", "flat_rho_lo", "flat_rho_hi")
 
 
 def markdown_table(rows: Sequence[dict], f0_hz: float | None = None) -> str:
-    heads = {"alpha_scan": "alpha (dense scan)", "iter_nlp": "IPOPT iter", "time_nlp_s": "IPOPT time [s]",
+    heads = {"alpha_scan": "alpha (dense scan)", "alpha_exact": "alpha (exact maximum)", "rho_exact": "rho (exact)",
+             "outcome_cccp": "CCCP outcome", "iter_nlp": "IPOPT iter", "time_nlp_s": "IPOPT time [s]",
              "bisection_steps_cccp": "bisection steps", "iter_cccp": "CCCP iterates", "time_cccp_s": "CCCP time [s]",
              "alpha_rel_diff": "|d alpha|/alpha", "cccp_gap_to_scan": "CCCP gap to scan",
-             "alpha_at_rho_min": "alpha at rho_min (plateau)", "flat_rho_lo": "rho lo (alpha within 1 %)", "flat_rho_hi": "rho hi (alpha within 1 %)"}
+             "alpha_at_rho_min": "alpha at rho_min (plateau)", "flat_rho_lo": "rho lo (alpha within 1 %, exact)",
+             "flat_rho_hi": "rho hi (alpha within 1 %, exact)"}
     lines = ["| " + " | ".join(heads.get(c, c) for c in MD_COLUMNS) + " |", "|" + "---|" * len(MD_COLUMNS)]
     lines += ["| " + " | ".join(_fmt(r[c]) for c in MD_COLUMNS) + " |" for r in rows]
     lines.append("")
@@ -260,10 +274,9 @@ def write_tables(rows: Sequence[dict], out_dir: Path, f0_hz: float | None = None
     w.writeheader()
     for r in rows:
         w.writerow({k: ("" if r[k] is None else r[k]) for k in COLUMNS})
-    safe = [{k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
     return {"markdown": Path(atomic_write_text(out_dir / "nlp_vs_cccp.md", markdown_table(rows, f0_hz))),
             "csv": Path(atomic_write_text(out_dir / "nlp_vs_cccp.csv", buf.getvalue())),
-            "json": Path(atomic_write_text(out_dir / "nlp_vs_cccp.json", json.dumps(safe, indent=2)))}
+            "json": Path(atomic_write_text(out_dir / "nlp_vs_cccp.json", dumps(list(rows), indent=2)))}
 
 
 def _slug(name: str) -> str:
@@ -302,8 +315,9 @@ def run(out_dir, reduced: bool = False, progress: bool = False, settings: Sequen
         if s.profile and np.isfinite(alpha).any():
             marks = {lab: (sols[k].params[0]["rho"], sols[k].alpha_certified)
                      for k, lab in (("nlp", "NLP (IPOPT)"), ("cccp", f"CCCP from rho0={s.rho0:g}")) if k in sols}
+            marks["exact maximum"] = (sols["optimum"].params[0]["rho"], sols["optimum"].alpha)
             figures[s.name] = alpha_profile(out / f"alpha_profile_{_slug(s.name)}.png", rho, alpha,
-                                            near_optimal_band=0.01, markers=marks,
+                                            near_optimal_band=sols["band"], markers=marks,
                                             title=f"alpha vs rho: {s.name} (f0 {base.f0_hz:.3g} Hz)")
     files = write_tables(rows, out, base.f0_hz)
     return {"rows": rows, "files": files, "figures": figures, "f0_hz": base.f0_hz, "base_time_s": base.base_time_s,
