@@ -1,6 +1,7 @@
 """studies/binding.py at a reduced size: each of (20), (21), (22) binds in its case."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -38,4 +39,4 @@ def test_binding_outputs(reduced):
     for r in res["rows"]:
         assert set(r["figures"]) == {"profile", "nyquist"}
         for p in r["figures"].values():
-            assert open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+            assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
