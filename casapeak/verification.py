@@ -152,23 +152,31 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
     diff = measured - eq30
     parts = [f"on the FMU the peak-to-peak error of {axis} changes by {measured:+.2f} %, eq. (30) predicts "
              f"{eq30:+.2f} % ({diff:+.2f} points)"]
+    residue = 0.0
     if filters:
         tau = max(1.0 / (f.rho * 2 * np.pi * f.freq_hz) for f in filters)
         residue = float(np.exp(-t_from_switch_on_s / tau))
-        parts.append(f"build-up: the filter settles with 1/(rho w0) = {tau:.3g} s and the window starts "
+        parts.append(f"build-up: the slowest filter settles with 1/(rho w0) = {tau:.3g} s and the window starts "
                      f"{t_from_switch_on_s:.3g} s after switch-on (exp(-t/tau) = {residue:.2g} of its transient left)")
     else:
         parts.append(f"{axis} has no filter of its own: its change comes through the coupling from the filtered axes")
     if time_domain is not None:
         lin = time_domain - eq30
         rest = measured - time_domain
-        parts.append(f"the linear time-domain estimate, which includes the build-up, gives {time_domain:+.2f} % "
-                     f"({lin:+.2f} points from eq. (30))")
-        main = "the build-up" if abs(lin) >= abs(rest) else "what the linear model lacks"
+        parts.append(f"the linear time-domain estimate (same loop, filters on from the start) gives "
+                     f"{time_domain:+.2f} % ({lin:+.2f} points from eq. (30))")
+        if residue > 0.05:
+            linear_cause = "the build-up"
+            parts.append("so the filter has not settled within the window, which eq. (30), a steady state, ignores")
+        else:
+            linear_cause = "eq. (30)'s steady-state reading of a finite window"
+            parts.append("the filter has settled, so that gap is eq. (30)'s steady-state reading of the window as one "
+                         "period of a periodic signal (what is not periodic in it, the error from the acceleration "
+                         "and the floor vibration, is filtered as if it wrapped around)")
         parts.append(f"the remaining {rest:+.2f} points are what the linearised loop lacks: the cogging force is a "
                      f"nonlinear function of position (its harmonics move when the error changes), and the loop is "
-                     f"sampled at {sample_rate_hz:g} Hz with the filter discretised by Tustin, prewarped at f0; "
-                     f"the larger part is {main}")
+                     f"sampled at {sample_rate_hz:g} Hz with the filter discretised by Tustin, prewarped at f0")
+        parts.append("the larger part is " + (linear_cause if abs(lin) >= abs(rest) else "what the linear model lacks"))
     else:
         parts.append("no time-domain estimate to separate the build-up from the nonlinearity (cogging force as a "
                      f"function of position) and the sampling at {sample_rate_hz:g} Hz")
