@@ -7,7 +7,7 @@ sensitivity condition (22)/(28) at a grid frequency ``w`` (``a = w0^2 - w^2``, `
     alpha_r(rho)^2 = (|G + 1|^2 a^2 - 2 a b Im(G) rho + |G|^2 b^2 rho^2) / (d a)^2,
 
 a quadratic in rho. One row rising in rho and one falling make an interior optimum where they
-cross, and the edges of the 99 % range are roots of ``alpha_r(rho)^2 = (0.99 alpha_opt)^2``:
+cross (the falling row turns up again at rho = 0.69, so rho = 1 is a second, lower local maximum), and the edges of the 99 % range are roots of ``alpha_r(rho)^2 = (0.99 alpha_opt)^2``:
 all by the quadratic formula, independent of the code under test.
 """
 
@@ -153,3 +153,18 @@ def test_bisection_tolerance_below_float_resolution_ends_at_the_step_cap():
     assert sol.status == "bisection_step_cap"
     assert any("bisection stopped after" in n for n in sol.notes)
     assert sol.bracket["steps"] <= 6 + 1          # the cap, plus the alpha_max test
+
+
+def test_design_with_a_tolerance_at_float_resolution_ends_and_checks_at_1_percent():
+    # design.tolerance = 1e-300 (a valid configuration): the bisection ends at its step cap, and the
+    # agreement / global check use 1 % rather than calling every answer short of 1e-300
+    ap, _ = _hand_problem()
+    tight = AxisProblem("x", ap.omega, ap.variants, ap.disturbance_abs, ap.filters,
+                        DesignSettings(alpha_rtol=1e-300), ap.sigma, ap.r_m)
+    res = design_axis(tight)
+    assert res.cccp_paper_start.status == "bisection_step_cap"
+    assert res.global_check["tolerance"] == 0.01 and res.global_check["passed"]
+    # from the paper's start the CCCP ends at the lower local maximum on the bound rho = 1
+    assert res.cccp_paper_start_outcome["status"] == "stalled"
+    assert res.cccp_paper_start.params[0]["rho"] == pytest.approx(1.0)
+    assert "a local optimum" in res.cccp_paper_start_outcome["why"]

@@ -293,10 +293,14 @@ def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
         why = None
     else:
         status = "stalled"
+        start = ([float(sol.iterates[0]["q"][3 * j]) for j in range(len(rhos))]
+                 if sol.iterates and "q" in sol.iterates[0] else rhos)
+        stuck = all(r <= 10 * s0 for r, s0 in zip(rhos, start))
         why = (f"stopped at rho {', '.join(f'{r:.4g}' for r in rhos)} with alpha {sol.alpha_certified:.6g}, "
-               f"{100 * (1 - sol.alpha_certified / alpha_exact):.3g} % below the exact maximum {alpha_exact:.6g}: a "
-               "stationary point of the linearised problem (there |V| has almost no slope in rho, so the step "
-               "sees no gain)")
+               f"{100 * (1 - sol.alpha_certified / alpha_exact):.3g} % below the exact maximum {alpha_exact:.6g}: "
+               + ("it barely left its start, a stationary point of the linearised problem (there |V| has almost "
+                  "no slope in rho, so the step sees no gain)" if stuck else
+                  "a local optimum (the CCCP is a local method, paper section 5)"))
     return {"status": status, "iterations": n_iter, "bisection_steps": int(sol.bracket.get("steps", 0)),
             "final_alpha": float(sol.alpha_certified), "rho": rhos, "bisection_status": sol.status,
             "bracket": {k: sol.bracket.get(k) for k in ("alpha_min", "alpha_max", "alpha_ok", "alpha_ng")},
@@ -446,7 +450,10 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     if bad or not solvers:
         raise SpecificationError(f"solvers must be a non-empty subset of ('ipopt', 'cccp'); got {solvers!r}")
     ap = problem
-    tol = ap.settings.alpha_rtol
+    # The checks (agreement, global check, the CCCP's outcome, restarts) use the bisection's
+    # tolerance, but never below near_tol (1 %): a tolerance at float resolution (1e-300) would
+    # otherwise call every solver "stalled" and every comparison failed.
+    tol = max(ap.settings.alpha_rtol, near_tol)
     timings = {}
     notes = []
     t0 = time.perf_counter()
