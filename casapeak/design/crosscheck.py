@@ -1,14 +1,31 @@
-"""Cross-check of the two solvers, the global scan, the near-optimal range and the tie-break.
+"""Cross-check of the two solvers, the global check, the near-optimal range, the tie-break, the regime.
 
 :func:`design_axis` runs the whole design of one axis: a dense scan of ``alpha_star`` (the exact
-largest alpha a parameter point supports, in closed form) over the filter parameters as a global
-check, IPOPT from the paper's start and from the scan's best point, the CCCP bisection from the
-paper's start, and then evaluates both answers on the exact constraints on the full grid.
+largest alpha a parameter point supports, in closed form) over the filter parameters, the exact
+maximum of ``alpha_star`` (:mod:`casapeak.design.global_check`), IPOPT and the CCCP bisection each
+from the paper's start, restarts where a solver stopped short, and the exact constraints on the
+full grid at the answers.
 
-The optimum is often flat in rho (alpha within 1 % of its maximum over a wide rho range), so the
-CCCP's rho depends on its path while alpha agrees. The result therefore reports the near-optimal
-range (every scanned point with ``alpha_star >= (1 - near_tol) alpha_best``) and picks a point in
-it by a user-selected tie-break:
+**Independent runs and their agreement.** IPOPT from the paper's start (no start taken from the
+scan) and the CCCP from the paper's start are the two independent runs; ``agreement`` compares
+only these. The CCCP's outcome (:func:`cccp_outcome`) is one of ``converged``, ``stalled``,
+``never_iterated`` (no step was taken: never "converged") and ``bracket_top_feasible``; "agree"
+is said only when the CCCP converged, IPOPT succeeded and their alphas lie within the tolerance.
+
+**Restarts.** Both solvers are local. One that ends more than the tolerance below the best point
+known (the dense scan's best, the exact maximum, for the CCCP also IPOPT's answer) is run again
+from there; every restart is a separate, labelled result (``AxisDesign.restarts``), never part
+of the agreement. ``nlp`` / ``cccp`` are each solver's best run, ``nlp_paper_start`` /
+``cccp_paper_start`` the independent ones.
+
+**Global check** (two-sided): every run's alpha against the exact maximum, within 1 % or with the
+shortfall and why (``global_check``). **Near-optimal range**: the exact rho interval with
+``alpha_star >= (1 - near_tol) alpha_best`` by root search (:mod:`casapeak.design.near_optimal`).
+**Regime** (:func:`regime`): which of (20), (21), (22) limits alpha at the optimum, where, and
+whether rho is interior.
+
+The optimum is often flat in rho, so the rho of a run depends on its path while alpha agrees.
+A point in the near-optimal set is picked by a user-selected tie-break:
 
 ``"max_alpha"``         the solver answer with the larger certified alpha (default);
 ``"largest_margin"``    the near-optimal point whose worst circle/Gershgorin margin is largest;
@@ -16,12 +33,11 @@ it by a user-selected tie-break:
                         build-up time ``1 / (rho w0)`` of the filter, see eq. 30's caveat);
 ``"narrowest"``         the near-optimal point with the smallest rho (least effect away from w0).
 
-Both solvers are local. When one ends more than ``alpha_rtol`` below the best point known (the
-scan's best or, for the CCCP, IPOPT's answer if higher) it is restarted from that point; the
-first answer is kept (``AxisDesign.nlp_paper_start`` / ``cccp_paper_start``) and the restart is
-named in the notes and in ``agreement['restarts']`` / ``agreement['explanation']``. With several
-filters the global scan is random and rarely comes within ``near_tol`` of the optimum, so the
-near-optimal range and the tie-breaks also use :func:`local_scan` samples around the best answer.
+The candidates are the dense scan's points, the exact search's samples and, with several filters
+(where a random scan rarely comes within ``near_tol`` of the optimum), :func:`local_scan` samples
+around the best answer.
+
+The checks use the bisection's tolerance ``alpha_rtol`` but never less than ``near_tol``.
 """
 
 from __future__ import annotations
