@@ -2,13 +2,16 @@
 
 File format (``format = "casapeak-design"``, ``format_version = 1``). A design folder holds
 
-``design.json``  (UTF-8, written atomically)
+``design.json``  (UTF-8, strict JSON: a NaN or infinity is null, listed under ``non_finite_as_null``; atomic)
     ``format``, ``format_version``; ``settings`` (DesignSettings fields: gm_db, pm_deg, band_factors,
     alpha_bounds, alpha_rtol, ...); ``sigma``, ``r_m`` (the margin circle, eqs. 2-3);
     ``axes``: one entry per designed axis with ``filters`` (PeakFilterSpec fields),
     ``variants`` (name, crossover_hz), the results (``nlp``, ``cccp``: alpha, alpha_certified, params
     ``[{freq_hz, rho, eta}]``, status, success, worst margin per constraint kind and its frequency,
-    timings, every iterate), ``agreement``, ``near_optimal``, ``tie_break``, ``chosen``;
+    timings, every iterate), ``nlp_paper_start`` / ``cccp_paper_start`` (the independent runs) with
+    ``cccp_paper_start_outcome``, ``restarts`` (separate, labelled results), ``agreement``,
+    ``global_check`` (every run against the exact maximum), ``near_optimal`` (exact rho range),
+    ``regime`` (which condition binds), ``tie_break``, ``chosen``, ``peak_frequency`` (how f0 was chosen);
     ``metadata`` (caller's provenance: FMU sha256, operating point, ...), ``versions``.
 
 ``design_data.npz``  (``np.load(..., allow_pickle=False)``; complex arrays as ``_re``/``_im`` pairs)
