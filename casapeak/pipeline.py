@@ -331,7 +331,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     e_spec, d_bins = _design_spectra(study, P)
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
                 peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
-                                    "rule": "the error spectrum's largest line in 1-100 Hz" if dc["peak_frequency_hz"]
+                                    "rule": "the error spectrum's largest line in 1-100 Hz, refined by a parabola through the "
+                                            "log-magnitudes of the peak bin and its neighbours" if dc["peak_frequency_hz"]
                                     == "auto" else "given in the configuration"} for a in dc["axes"]})
     arrays = {}
     for axis, d in designs.items():

@@ -116,3 +116,33 @@ def test_explanation_names_build_up_and_nonlinearity_with_numbers():
     settled = explain_difference("x", -89.19, -94.86, -89.21, [PeakFilter(6.665, 0.97)], 0.24, 10_000.0)
     assert "the filter has settled" in settled
     assert "the larger part is eq. (30)'s steady-state reading of a finite window" in settled
+
+
+def test_design_export_is_recheckable_alone(reduced_study):
+    # the export holds the error spectrum, |d| at the FFT bins before mapping, the mapping and the
+    # peak-frequency choice: the grid's |d| is recomputed from them with numpy alone ('interpolate':
+    # linear in log-frequency between the bins, casapeak.spectrum)
+    cfg, _ = reduced_study
+    folder = Path(cfg["output"]["folder"]) / "design_export"
+    doc = _strict((folder / "design.json").read_text())
+    ax = doc["axes"][0]
+    assert ax["disturbance_mapping"] == "interpolate"
+    assert ax["peak_frequency"]["choice"] == "auto" and ax["peak_frequency"]["freq_hz"] == ax["filters"][0]["freq_hz"]
+    with np.load(folder / "design_data.npz") as z:
+        names = [str(s) for s in z["error_spectrum_axes"]]
+        k = names.index("x")
+        f_grid = z["omega_rad_s"] / (2 * np.pi)
+        d_grid = np.interp(np.log(f_grid), np.log(z["disturbance_freq_hz"]), z["disturbance_bins_abs"][k])
+        np.testing.assert_allclose(d_grid, z["disturbance_abs"][0], rtol=1e-12)
+        np.testing.assert_allclose(z["disturbance_bins_abs"], np.hypot(z["disturbance_re"], z["disturbance_im"]),
+                                   rtol=1e-12)
+        e = np.hypot(z["error_spectrum_re"][k], z["error_spectrum_im"][k])
+        band = (z["error_spectrum_freq_hz"] >= 1.0) & (z["error_spectrum_freq_hz"] <= 100.0)
+        # the filter frequency: the error spectrum's largest line in 1-100 Hz, refined by a parabola
+        # through the log-magnitudes of the peak bin and its neighbours (the rule the export states)
+        fb = z["error_spectrum_freq_hz"]
+        i = np.nonzero(band)[0][np.argmax(e[band])]
+        la, lb, lc = np.log(e[i - 1:i + 2])
+        f_peak = fb[i] + np.clip(0.5 * (la - lc) / (la - 2 * lb + lc), -0.5, 0.5) * (fb[1] - fb[0])
+    assert ax["filters"][0]["freq_hz"] == pytest.approx(f_peak, rel=1e-9)
+    assert "parabola" in ax["peak_frequency"]["rule"]
