@@ -170,9 +170,10 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
             parts.append("so the filter has not settled within the window, which eq. (30), a steady state, ignores")
         else:
             linear_cause = "eq. (30)'s steady-state reading of a finite window"
-            parts.append("the filter has settled, so that gap is eq. (30)'s steady-state reading of the window as one "
-                         "period of a periodic signal (what is not periodic in it, the error from the acceleration "
-                         "and the floor vibration, is filtered as if it wrapped around)")
+            parts.append("the filter's own time constant has passed, so that gap is eq. (30)'s steady-state reading "
+                         "of the window as one period of a periodic signal (what is not periodic in it, the error "
+                         "from the acceleration and the floor vibration, is filtered as if it wrapped around), or a "
+                         "closed-loop mode slower than 1/(rho w0) (see the evaluation's least-damped poles)")
         parts.append(f"the remaining {rest:+.2f} points are what the linearised loop lacks: the cogging force is a "
                      f"nonlinear function of position (its harmonics move when the error changes), and the loop is "
                      f"sampled at {sample_rate_hz:g} Hz with the filter discretised by Tustin, prewarped at f0")

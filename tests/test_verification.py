@@ -114,7 +114,7 @@ def test_explanation_names_build_up_and_nonlinearity_with_numbers():
     assert explain_difference("x", -72.97, -73.16, -72.99, f, 0.24, 10_000.0) is None
     # a settled filter (two harmonics, 1/(rho w0) = 0.025 s): the gap is eq. (30)'s steady-state reading
     settled = explain_difference("x", -89.19, -94.86, -89.21, [PeakFilter(6.665, 0.97)], 0.24, 10_000.0)
-    assert "the filter has settled" in settled
+    assert "the filter's own time constant has passed" in settled
     assert "the larger part is eq. (30)'s steady-state reading of a finite window" in settled
 
 
