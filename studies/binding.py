@@ -9,13 +9,25 @@ of the stage or its loop, never by tuning the stage to the paper's numbers:
   crossover): the circle condition (20) caps rho;
 - stronger coupling of x into the other axes (a CoG offset and actuator placement errors, a
   measured point far from the CoG), with the paper's wide Gershgorin band: condition (21);
-- the cogging's harmonic content: a sweep of the 2nd harmonic's amplitude, which shows where the
-  optimal rho leaves the interior (a narrow filter, as the paper's rho = 0.0065) for the bound
-  rho = 1. It is run with two estimates of the disturbance spectrum: the project's default
+- the cogging's harmonic content: a sweep of the 2nd harmonic's amplitude (3rd off), to find where
+  the optimal rho leaves the interior (a narrow filter, as the paper's rho = 0.0065) for the
+  bound rho = 1. It is run with two estimates of the disturbance spectrum: the project's default
   (Hann window, ``|d|`` interpolated between the FFT bins onto the design grid) and a
   non-leaking one (rectangular window over a whole number of cogging periods, ``|d|`` only at
-  the grid point nearest each FFT bin, "bins only"). Any leakage or a harmonic next to the line
-  makes the widest filter the best; with neither, the optimum is narrow.
+  the grid point nearest each FFT bin, "bins only").
+
+What the sweep shows on this stage (full size, ``python -m studies.binding``): the optimum stays
+on the bound rho = 1 for every amplitude from 0 to 1.5 N under both estimates, and the
+sensitivity condition (22) alone binds; only the binding row moves. With the Hann estimate it is
+the window's main lobe next to the line (5.93 Hz) up to 0.15 N and the 2nd harmonic (13.3 Hz)
+from 0.5 N; with the bins-only estimate the low-frequency floor bin at 1.48 Hz up to 0.05 N and
+13.3 Hz from 0.15 N. Every one of these rows lies off the filter frequency, where a wider filter
+adds loop gain, so a narrow filter never wins through (22) here: the narrow, interior optima of
+this study come from the circle (20) or Gershgorin (21) condition capping the width (7 dB / 35
+deg: rho = 0.0169; strong coupling: rho = 0.21). The paper's interior rho = 0.0065 needs a
+disturbance whose binding rows sit at the line itself (which an undamped filter, eta = 0,
+rejects completely) and nowhere else; with this stage's floor vibration, sensor noise and
+cogging harmonics there is always such a row off the line.
 
 For every case: the exact maximum of ``alpha_star`` over the filter parameters
 (:func:`casapeak.design.global_check.exact_maximum`), the binding constraint and its frequency
