@@ -403,11 +403,11 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
     if binding == "sensitivity":
         f0s = [p["freq_hz"] for p in params]
         near = min(f0s, key=lambda f: abs(f - f_hz))
-        side = (f"at {f_hz / near:.2g} x the filter frequency {near:.4g} Hz, where a wider filter still adds loop gain"
-                if abs(f_hz - near) > 0.02 * near else f"next to the filter frequency {near:.4g} Hz")
+        side = (f"at {f_hz / near:.2g} x the filter frequency {near:.4g} Hz" if abs(f_hz - near) > 0.02 * near
+                else f"next to the filter frequency {near:.4g} Hz")
         where = ("interior: the filter is as wide as the sensitivity rows around the line allow" if all(interior)
-                 else f"on the bound rho = rho_max of (23): the binding row lies {side}, so a wider filter would "
-                      "still raise alpha")
+                 else f"on the bound rho = rho_max of (23): the binding row lies {side}, where a wider filter adds "
+                      "loop gain, so a filter wider than (23) allows would still raise alpha")
         text = (f"the sensitivity condition (22) alone limits alpha (worst row at {f_hz:.4g} Hz); the circle and "
                 f"Gershgorin conditions are slack (worst margins: {margins}); rho = {rho_txt} is {where}")
     else:
