@@ -581,7 +581,7 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                               f"scan and the exact search) is {alpha_best:.6g}; lower alpha_min or relax the margins")
     local = None
     parts = [sc, ScanResult(Q=opt.samples_q, alpha=opt.samples_alpha,
-                            stability_margin=ap.batch_eval(opt.samples_q)[1], kind="exact", wall_time_s=0.0)]
+                            stability_margin=opt.samples_stability_margin, kind="exact", wall_time_s=0.0)]
     if sc.kind != "grid":
         # several filters: random samples rarely come within near_tol of the optimum, so the
         # tie-breaks also use samples around the best point

@@ -51,8 +51,9 @@ class GlobalOptimum:
         How the maximum was searched (plain words, with the sizes).
     n_evaluations : int
         Points at which ``alpha_star`` was evaluated.
-    samples_q, samples_alpha : ndarray
-        Every evaluated point and its ``alpha_star`` (used by the tie-breaks and the profile).
+    samples_q, samples_alpha, samples_stability_margin : ndarray
+        Every evaluated point, its ``alpha_star`` and its worst circle/Gershgorin margin (used by
+        the tie-breaks).
     wall_time_s : float
     """
 
@@ -63,6 +64,7 @@ class GlobalOptimum:
     n_evaluations: int
     samples_q: np.ndarray = field(repr=False)
     samples_alpha: np.ndarray = field(repr=False)
+    samples_stability_margin: np.ndarray = field(repr=False)
     wall_time_s: float = 0.0
 
     def to_dict(self) -> dict:
@@ -95,20 +97,22 @@ class _Evaluator:
         self.lo, self.hi = ap.q_bounds()
         self.Q: list[np.ndarray] = []
         self.A: list[np.ndarray] = []
+        self.S: list[np.ndarray] = []
 
     def __call__(self, Q: np.ndarray) -> np.ndarray:
         Q = np.clip(np.atleast_2d(np.asarray(Q, dtype=float)), self.lo, self.hi)
-        alpha, _ = self.ap.batch_eval(Q)
+        alpha, stab = self.ap.batch_eval(Q)
         self.Q.append(Q)
         self.A.append(alpha)
+        self.S.append(stab)
         return alpha
 
     @property
     def n(self) -> int:
         return int(sum(a.size for a in self.A))
 
-    def samples(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.vstack(self.Q), np.concatenate(self.A)
+    def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.vstack(self.Q), np.concatenate(self.A), np.concatenate(self.S)
 
 
 def _coordinate_values(k: int, lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
@@ -164,8 +168,24 @@ def _coordinate_search(ev: _Evaluator, q: np.ndarray, n_grid: int, max_sweeps: i
     return q, a
 
 
+def _profile_peaks(A: np.ndarray, n: int) -> np.ndarray:
+    """Flat indices (into ``A.ravel()``) of the ``n`` best local maxima along axis 0 of ``A``
+    (n_rho, n_slices): one per rho index (the best slice), so the starts lie in different basins."""
+    up = np.vstack([np.ones((1, A.shape[1]), bool), A[1:] > A[:-1]])
+    down = np.vstack([A[:-1] >= A[1:], np.ones((1, A.shape[1]), bool)])
+    rows, cols = np.nonzero(up & down)
+    best: dict[int, tuple[float, int]] = {}
+    for r, c in zip(rows, cols):
+        if r not in best or A[r, c] > best[r][0]:
+            best[r] = (float(A[r, c]), int(c))
+    ranked = sorted(best.items(), key=lambda kv: -kv[1][0])[:n]
+    if not ranked:                                  # a constant profile: its first point
+        return np.array([0])
+    return np.array([r * A.shape[1] + c for r, (_, c) in ranked])
+
+
 def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_freq: int = 9, n_random: int = 2000,
-                  n_starts: int = 4, seed: int = 0) -> GlobalOptimum:
+                  n_starts: int = 3, seed: int = 0) -> GlobalOptimum:
     """The largest ``alpha_star`` over the filter parameters, searched in closed form (see module docstring).
 
     Parameters
@@ -176,9 +196,11 @@ def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_fre
         coordinate search).
     n_eta, n_freq : int
         Grid points of eta and of a free ``w0`` in the one-filter search.
-    n_random, n_starts, seed : int
-        Several filters: seeded random sample size and the number of its best points used as
-        starts of the coordinate search.
+    n_starts : int
+        Starts of the coordinate search: one filter, the best local maxima of the grid profile
+        along rho (different basins); several filters, the best points of the random sample.
+    n_random, seed : int
+        Several filters: seeded random sample size and its seed.
 
     Returns
     -------
@@ -199,10 +221,10 @@ def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_fre
         R, E, W0 = np.meshgrid(rho, eta, w0, indexing="ij")
         Q = np.column_stack([R.ravel(), E.ravel(), W0.ravel()])
         a = ev(Q)
-        starts = Q[np.argsort(-a, kind="stable")[:n_starts]]
+        starts = Q[_profile_peaks(a.reshape(rho.size, eta.size * w0.size), n_starts)]
         method = (f"fine 1-D search of the closed-form alpha*(rho, eta) over {n_rho} log-spaced rho x {eta.size} eta"
                   f" x {w0.size} w0, then coordinate refinement (bounded scalar search) from the best "
-                  f"{len(starts)} grid points")
+                  f"{len(starts)} local maxima of the grid profile")
     else:
         rng = np.random.default_rng(seed)
         u = rng.random((n_random, ap.n_q))
@@ -220,12 +242,13 @@ def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_fre
         q, a_q = _coordinate_search(ev, q.copy(), n_rho)
         if a_q > best_a:
             best_q, best_a = q, a_q
-    samples_q, samples_a = ev.samples()
+    samples_q, samples_a, samples_s = ev.samples()
     wall = time.perf_counter() - t0
     logger.info("axis %s: exact maximum alpha* = %.6g at %s (%d evaluations, %.2f s)", ap.name, best_a,
                 ap.params_from_q(best_q), ev.n, wall)
     return GlobalOptimum(alpha=float(best_a), q=best_q, params=ap.params_from_q(best_q), method=method,
-                         n_evaluations=ev.n, samples_q=samples_q, samples_alpha=samples_a, wall_time_s=wall)
+                         n_evaluations=ev.n, samples_q=samples_q, samples_alpha=samples_a,
+                         samples_stability_margin=samples_s, wall_time_s=wall)
 
 
 def compare_with_global(optimum: GlobalOptimum, answers: Mapping[str, float], tol: float = 0.01,
