@@ -2,13 +2,16 @@
 
 File format (``format = "casapeak-design"``, ``format_version = 1``). A design folder holds
 
-``design.json``  (UTF-8, written atomically)
+``design.json``  (UTF-8, strict JSON: a NaN or infinity is null, listed under ``non_finite_as_null``; atomic)
     ``format``, ``format_version``; ``settings`` (DesignSettings fields: gm_db, pm_deg, band_factors,
     alpha_bounds, alpha_rtol, ...); ``sigma``, ``r_m`` (the margin circle, eqs. 2-3);
     ``axes``: one entry per designed axis with ``filters`` (PeakFilterSpec fields),
     ``variants`` (name, crossover_hz), the results (``nlp``, ``cccp``: alpha, alpha_certified, params
     ``[{freq_hz, rho, eta}]``, status, success, worst margin per constraint kind and its frequency,
-    timings, every iterate), ``agreement``, ``near_optimal``, ``tie_break``, ``chosen``;
+    timings, every iterate), ``nlp_paper_start`` / ``cccp_paper_start`` (the independent runs) with
+    ``cccp_paper_start_outcome``, ``restarts`` (separate, labelled results), ``agreement``,
+    ``global_check`` (every run against the exact maximum), ``near_optimal`` (exact rho range),
+    ``regime`` (which condition binds), ``tie_break``, ``chosen``, ``peak_frequency`` (how f0 was chosen);
     ``metadata`` (caller's provenance: FMU sha256, operating point, ...), ``versions``.
 
 ``design_data.npz``  (``np.load(..., allow_pickle=False)``; complex arrays as ``_re``/``_im`` pairs)
@@ -19,7 +22,9 @@ File format (``format = "casapeak-design"``, ``format_version = 1``). A design f
     ``disturbance_abs`` (n_axes_designed, n_freq) ``|d|`` of each designed axis (order of
     ``design.json["axes"]``); ``error_spectrum_re``/``_im``, ``error_spectrum_freq_hz`` and
     ``disturbance_re``/``_im``, ``disturbance_freq_hz`` when given (the scan's spectra on their FFT
-    bins; ``doc["axes"][k]["disturbance_mapping"]`` says how ``|d|`` was put onto the grid);
+    bins; ``disturbance_bins_abs`` is ``|d|`` there, before mapping; ``error_spectrum_axes`` the rows'
+    axes; ``doc["axes"][k]["disturbance_mapping"]`` says how ``|d|`` was put onto the grid and
+    ``doc["axes"][k]["peak_frequency"]`` how the filter frequency was chosen);
     per designed axis ``a``: ``{a}_lambda{v}`` (n_freq,) interaction index with the band mask applied,
     ``{a}_loop{v}_re``/``_im`` ``P_ii C_i``; ``{a}_weight_abs`` ``|W_S| = alpha |d|`` (eq. 17) at the
     chosen alpha; the dense scan ``{a}_scan_q`` (n_points, 3 n_filters)
@@ -42,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from casapeak._atomic import atomic_save_npz, atomic_write_text
-from casapeak._json import to_jsonable
+from casapeak._json import dumps
 from casapeak.design.problem import DesignProblem
 from casapeak.exceptions import DataError, ResultsError
 
@@ -51,7 +56,7 @@ FORMAT_VERSION = 1
 
 
 def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_spectrum=None,
-                disturbance=None) -> tuple[Path, Path]:
+                disturbance=None, peak_frequency: dict[str, dict] | None = None) -> tuple[Path, Path]:
     """Write ``design.json`` and ``design_data.npz`` into ``folder`` (atomically; see module docstring).
 
     Parameters
@@ -61,6 +66,9 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
     designs : dict axis -> AxisDesign
     error_spectrum : casapeak.spectrum.Spectrum, optional
     disturbance : casapeak.spectrum.DisturbanceSpectrum, optional
+        ``d = S^-1 e`` at the FFT bins (``|d|`` before it is mapped onto the grid) and the mapping.
+    peak_frequency : dict axis -> dict, optional
+        How each axis's filter frequency was chosen (``freq_hz``, ``choice``, ``rule``).
     """
     folder = Path(folder)
     axes = list(problem.design_axes)
@@ -83,6 +91,7 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
         arrays[f"{a}_scan_stability_margin"] = designs[a].scan.stability_margin
         entry = {"axis": a, "filters": [dataclasses.asdict(f) for f in ap.filters],
                  "disturbance_mapping": getattr(disturbance, "mapping", None),
+                 "peak_frequency": (peak_frequency or {}).get(a),
                  "variants": [{"name": var.name, "crossover_hz": var.crossover_hz} for var in ap.variants]}
         entry.update(designs[a].to_dict())
         axes_json.append(entry)
@@ -90,15 +99,17 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
         arrays["error_spectrum_re"] = np.real(error_spectrum.value)
         arrays["error_spectrum_im"] = np.imag(error_spectrum.value)
         arrays["error_spectrum_freq_hz"] = error_spectrum.freq_hz
+        arrays["error_spectrum_axes"] = np.array(list(getattr(error_spectrum, "axes", ())), dtype=str)
     if disturbance is not None:
         arrays["disturbance_re"] = np.real(disturbance.bins_value)
         arrays["disturbance_im"] = np.imag(disturbance.bins_value)
         arrays["disturbance_freq_hz"] = disturbance.bins_freq_hz
+        arrays["disturbance_bins_abs"] = np.abs(disturbance.bins_value)
     doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "settings": problem.settings.to_dict(),
            "sigma": problem.sigma, "r_m": problem.r_m, "axes": axes_json, "metadata": problem.metadata,
            "variant_count": len(problem.plants)}
     npz = atomic_save_npz(folder / "design_data.npz", **arrays)
-    js = atomic_write_text(folder / "design.json", json.dumps(doc, indent=1, default=to_jsonable, allow_nan=True))
+    js = atomic_write_text(folder / "design.json", dumps(doc, indent=1))
     return js, npz
 
 

@@ -60,6 +60,7 @@ WIRE_CLASSES: dict[str, tuple[str, ...] | None] = {
     "casapeak.scan.identify.IdentificationResult": None,
     "casapeak.scan.identify.MultisineDesign": None,
     "casapeak.frd.FRD": ("omega", "response", "inputs", "outputs", "metadata"),
+    "casapeak.verification.PlantVerification": None,
 }
 
 
