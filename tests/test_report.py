@@ -222,15 +222,15 @@ def test_bode_matrix_square_and_truncated(tmp_path):
     A = -np.diag(rng.uniform(10, 100, 3))
     B, C = rng.normal(size=(3, 3)), np.eye(3) + 0.1 * rng.normal(size=(3, 3))
     frd = FRD.from_state_space(A, B, C, np.zeros((3, 3)), w, inputs=["x", "y", "z"], outputs=["X", "Y", "Z"])
-    # size from the layout rule: width = 1.9 n + 0.9 in, height = 1.35 n + 2.9 in
+    # size from the layout rule: width = 1.5 n + 0.9 in, height = 1.1 n + 2.9 in
     out = run_quietly(P.bode_matrix, tmp_path / "b.png", frd, max_axes=2, dpi=DPI)
-    read_png(out, round((1.9 * 2 + 0.9) * DPI), round((1.35 * 2 + 2.9) * DPI))
+    read_png(out, round((1.5 * 2 + 0.9) * DPI), round((1.1 * 2 + 2.9) * DPI))
     out = run_quietly(P.bode_matrix, tmp_path / "b3.png", frd, dpi=DPI)
-    read_png(out, round((1.9 * 3 + 0.9) * DPI), round((1.35 * 3 + 2.9) * DPI))
+    read_png(out, round((1.5 * 3 + 0.9) * DPI), round((1.1 * 3 + 2.9) * DPI))
     # a diagonal FRD (decentralised controllers) has exact zeros off the diagonal: no log10(0) warning
     diag = FRD.diagonal(w, [frd[0, 0], frd[1, 1]])
     read_png(run_quietly(P.bode_matrix, tmp_path / "bd.png", diag, dpi=DPI),
-             round((1.9 * 2 + 0.9) * DPI), round((1.35 * 2 + 2.9) * DPI))
+             round((1.5 * 2 + 0.9) * DPI), round((1.1 * 2 + 2.9) * DPI))
     with pytest.raises(DataError, match="FRD"):
         P.bode_matrix(tmp_path / "b4.png", frd.response)
     with pytest.raises(DataError, match="max_axes"):

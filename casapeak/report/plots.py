@@ -1,16 +1,20 @@
 """Paper-quality figures of a peak-filter design (paper Figs. 5-10 and the solver diagnostics).
 
-Every function takes plain numpy arrays (or a :class:`casapeak.frd.FRD`), draws on its own
-:class:`matplotlib.figure.Figure` (no pyplot, so no global figure state and no GUI backend),
-renders a PNG with the Agg renderer and writes it atomically (:mod:`casapeak._atomic`), and
-returns the path. The pixel size of every PNG is ``figsize_in * dpi`` exactly (no
-``bbox_inches='tight'``), so a report can lay figures out predictably.
+Each ``draw_*`` function takes plain numpy arrays (or a :class:`casapeak.frd.FRD`), draws on its
+own :class:`matplotlib.figure.Figure` (no pyplot, so no global figure state and no GUI backend)
+and returns a :class:`Plotted`: the figure and the data it plots, every line tagged with a
+``gid`` so that what was drawn can be read back. Saving is separate: :func:`save_png` renders
+with Agg and writes atomically (:mod:`casapeak._atomic`). The functions without the ``draw_``
+prefix do both in one call (``path`` first) and return the path. The pixel size of every PNG
+is ``figsize_in * dpi`` exactly (no ``bbox_inches='tight'``), so a report can lay figures out
+predictably.
 
 Conventions (STYLE.md rule 1): frequencies passed to these functions are in Hz (``freq_hz``),
 times in s (``t_s``); complex loop responses are dimensionless; errors are in SI units and
 scaled to a readable SI prefix on the axis (``4.65e-6 m`` is shown as ``4.65 µm``).
-Sizes and fonts are chosen to stay readable when a figure is printed at half a page width
-(about 8.5 cm): single-panel figures are 4.8 in wide with 9-10 pt text.
+Sizes and fonts are chosen for the report's column: no figure is wider than
+:data:`MAX_WIDTH_IN` (shown at 96 px per inch, its drawn size) and no text is smaller than
+:data:`MIN_TEXT_PT`; legends are placed outside the axes, so they never hide data.
 """
 
 from __future__ import annotations
@@ -20,19 +24,37 @@ import math
 import os
 import re
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.lines
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, PathPatch
 from matplotlib.path import Path as MplPath
+from matplotlib.text import Text
 
 from casapeak._atomic import atomic_write_bytes
 from casapeak.exceptions import DataError, DimensionError
+from casapeak.report.numbers import number
 
 __all__ = [
+    "Plotted",
+    "save_png",
+    "draw_nyquist_margins",
+    "draw_sensitivity_vs_weight",
+    "draw_error_time",
+    "draw_error_spectrum",
+    "draw_bode_matrix",
+    "draw_alpha_profile",
+    "draw_cccp_history",
+    "draw_margin_map",
+    "draw_filter_bode",
+    "filter_bode",
+    "MAX_WIDTH_IN",
+    "MIN_TEXT_PT",
     "nyquist_margins",
     "sensitivity_vs_weight",
     "error_time",
@@ -49,8 +71,16 @@ __all__ = [
     "DEFAULT_DPI",
 ]
 
-#: Resolution of every PNG unless the caller asks otherwise (the brief asks for 150-200 dpi).
-DEFAULT_DPI = 200
+#: Resolution of every PNG unless the caller asks otherwise: twice the 96 px per inch at which the
+#: report shows a figure, so it stays sharp on a high-density screen and when opened alone.
+DEFAULT_DPI = 192
+
+#: Widest figure, in inches: the report's text column (960 CSS px) at 96 px per inch, so that a
+#: figure is shown at its drawn size and its text at its point size (7 pt is 9.3 px).
+MAX_WIDTH_IN = 10.0
+
+#: Smallest font used in any figure, in points.
+MIN_TEXT_PT = 7.0
 
 # Okabe-Ito colour-blind-safe palette; "before" is grey and dashed, "after" curves are coloured.
 _BEFORE = "#555555"
@@ -195,14 +225,73 @@ def _math_sub(symbol: str, axis_name: Any) -> str:
     return f"{symbol}_{{{tex}}}" if symbol else tex
 
 
-def _render(fig: Figure, path: Path, dpi: float) -> Path:
+@dataclass
+class Plotted:
+    """A drawn figure and the data it plots.
+
+    Attributes
+    ----------
+    figure : matplotlib.figure.Figure
+        The figure, not yet rendered to a file (see :func:`save_png`).
+    data : dict
+        The arrays the figure shows, by name (e.g. ``"freq_hz"``, ``"L_after"``), in the units of
+        the drawing function's parameters.
+
+    Every drawn line, band and marker carries a ``gid`` (e.g. ``"L_after"``, ``"inv_W_S"``), so
+    that tests and callers can read back what was drawn with :meth:`artists`.
+    """
+
+    figure: Figure
+    data: dict = field(default_factory=dict)
+
+    def artists(self, gid: str) -> list:
+        """Every artist of the figure whose ``gid`` is ``gid`` (in drawing order)."""
+        return self.figure.findobj(lambda a: a.get_gid() == gid)
+
+    def line_xy(self, gid: str, panel: int = 0) -> np.ndarray:
+        """``(n, 2)`` data of the ``panel``-th line with this ``gid``; DataError if none."""
+        lines = [a for a in self.artists(gid) if hasattr(a, "get_xydata")]
+        if len(lines) <= panel:
+            raise DataError(f"the figure has {len(lines)} lines with gid {gid!r}; asked for number {panel}")
+        return np.asarray(lines[panel].get_xydata(), dtype=float)
+
+    @property
+    def size_in(self) -> tuple[float, float]:
+        """Figure width and height in inches."""
+        w, h = self.figure.get_size_inches()
+        return float(w), float(h)
+
+    def smallest_text_pt(self) -> float:
+        """Font size of the smallest visible, non-empty text of the figure, in points."""
+        sizes = [t.get_fontsize() for t in self.figure.findobj(Text) if t.get_visible() and t.get_text().strip()]
+        return float(min(sizes)) if sizes else float("nan")
+
+
+def save_png(plotted: Plotted, path: str | os.PathLike, dpi: float = DEFAULT_DPI) -> Path:
+    """Render ``plotted`` with Agg at ``dpi`` and write the PNG atomically; return the path.
+
+    The PNG is ``figure size [in] * dpi`` pixels exactly (no tight bounding box).
+    """
+    out = _png_path(path)
+    d = _check_dpi(dpi)
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi)
-    return atomic_write_bytes(path, buffer.getvalue())
+    with matplotlib.rc_context(_RC):
+        plotted.figure.savefig(buffer, format="png", dpi=d)
+    return atomic_write_bytes(out, buffer.getvalue())
 
 
-def _new_figure(figsize_in: tuple[float, float], dpi: float) -> Figure:
-    return Figure(figsize=figsize_in, dpi=dpi, layout="constrained")
+def _new_figure(figsize_in: tuple[float, float]) -> Figure:
+    w, h = (float(x) for x in figsize_in)
+    if not (0 < w <= MAX_WIDTH_IN and 0 < h <= 4 * MAX_WIDTH_IN):
+        raise DataError(f"figure size must be at most {MAX_WIDTH_IN:g} in wide (the report's column) and "
+                        f"positive; got {w:g} x {h:g} in")
+    return Figure(figsize=(w, h), layout="constrained")
+
+
+def _legend_below(fig: Figure, ax, ncol: int = 2, **kwargs):
+    """One legend under the panels, outside every axes, so that it never hides data."""
+    handles, names = ax.get_legend_handles_labels()
+    return fig.legend(handles, names, loc="outside lower center", ncol=ncol, framealpha=0.9, **kwargs)
 
 
 def _log_x_limits(ax, f: np.ndarray) -> None:
@@ -243,12 +332,12 @@ def worst_index(values: np.ndarray, largest: bool = True) -> int:
 
 
 # --- Figs. 5 and 7 ---------------------------------------------------------------------------
-def nyquist_margins(path, L_before, L_after, sigma, r_m, gershgorin_radius_before=None,
+def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before=None,
                     gershgorin_radius_after=None, band_mask=None, axis_name="x", *, freq_hz=None,
-                    wide_radius=None, title=None, dpi=DEFAULT_DPI, figsize_in=(4.8, 9.2)) -> Path:
+                    wide_radius=None, title=None, figsize_in=(9.6, 5.6)) -> Plotted:
     """Nyquist diagram of ``L_i`` with the margin circle and Gershgorin bands (paper Figs. 5, 7).
 
-    Two panels, stacked: a zoom on the critical point -1 (equal aspect) and a wider view.
+    Two panels: a zoom on the critical point -1 (equal aspect) and a wider view.
 
     Parameters
     ----------
@@ -273,15 +362,15 @@ def nyquist_margins(path, L_before, L_after, sigma, r_m, gershgorin_radius_befor
         with its frequency.
     wide_radius : float, optional
         Half-width of the wide view (default: 10, or the curves' extent if smaller).
-    dpi, figsize_in :
-        Resolution and size; the PNG is ``figsize_in * dpi`` pixels.
+    figsize_in : (float, float)
+        Size in inches; wider than tall puts the two panels side by side.
 
     Returns
     -------
-    pathlib.Path
+    Plotted
+        gids: ``L_before``, ``L_after`` (one line per panel), ``band_before``, ``band_after``
+        (compound paths of circles of radius ``r_g`` around ``L``), ``margin_circle``, ``closest``.
     """
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
     # An undamped peak filter (eta = 0) has an infinite loop gain at w0: if w0 is a grid point, L
     # is infinite (or NaN from inf arithmetic) there. Such points are "at infinity": not drawn,
     # and counted in the legend.
@@ -315,10 +404,10 @@ def nyquist_margins(path, L_before, L_after, sigma, r_m, gershgorin_radius_befor
         raise DimensionError(f"freq_hz must have {n} points like L_after; got {f.size}")
 
     sub = _math_sub("L", axis_name)
-    curves = []  # (label, L, rg, colour, linestyle)
+    curves = []  # (label, L, rg, colour, linestyle, gid suffix)
     if Lb is not None:
-        curves.append((f"${sub}$ without peak filter", Lb, rg.get("before"), _BEFORE, "--"))
-    curves.append((f"${sub}$ with peak filter", La, rg.get("after"), _AFTER[0], "-"))
+        curves.append((f"${sub}$ without peak filter", Lb, rg.get("before"), _BEFORE, "--", "before"))
+    curves.append((f"${sub}$ with peak filter", La, rg.get("after"), _AFTER[0], "-", "after"))
 
     h = max(1.5, 1.25 * (abs(sigma - 1.0) + r_m))
     all_L = np.concatenate([c[1] for c in curves])
@@ -326,39 +415,48 @@ def nyquist_margins(path, L_before, L_after, sigma, r_m, gershgorin_radius_befor
     R = float(wide_radius) if wide_radius is not None else min(10.0, 1.05 * extent)
     R = max(R, 1.2 * (sigma + r_m), 1.5)
 
+    data = {"L_before": Lb, "L_after": La, "sigma": sigma, "r_m": r_m, "freq_hz": f,
+            "gershgorin_radius_before": rg.get("before"), "gershgorin_radius_after": rg.get("after"),
+            "band_mask": mask}
     with matplotlib.rc_context(_RC):
-        fig = _new_figure(figsize_in, dpi)
-        axes = fig.subplots(2, 1)
+        fig = _new_figure(figsize_in)
+        wide = figsize_in[0] > figsize_in[1]
+        axes = fig.subplots(1, 2) if wide else fig.subplots(2, 1)
+        k = worst_index(margin_circle_distance(La, sigma, r_m), largest=False)
+        clearance = float(margin_circle_distance(La[k], sigma, r_m))
+        data["clearance"], data["clearance_index"] = clearance, k
         for ax, (cx, half, what) in zip(axes, ((-1.0, h, "zoom on $-1$"), (0.0, R, "wide view"))):
             ax.set_aspect("equal", adjustable="box")
             ax.set_xlim(cx - half, cx + half)
             ax.set_ylim(-half, half)
             th = np.linspace(0, 2 * np.pi, 361)
             ax.plot(np.cos(th), np.sin(th), color="#999999", lw=0.6, ls=":", label="unit circle")
-            for label, L, r, colour, ls in curves:
+            for label, L, r, colour, ls, key in curves:
                 if r is not None:
                     sel = (r > 0) & np.isfinite(r) & np.isfinite(L)
                     if mask is not None:
                         sel &= mask
                     if np.any(sel):
                         band = PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none",
-                                         alpha=0.18, label=f"Gershgorin band ({'after' if ls == '-' else 'before'})")
+                                         alpha=0.18, gid=f"band_{key}",
+                                         label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)")
                         ax.add_patch(band)
                         idx = np.nonzero(sel)[0]
-                        for k in idx[:: max(1, len(idx) // 8)]:
-                            ax.add_patch(Circle((L[k].real, L[k].imag), r[k], fill=False, edgecolor=colour,
+                        for i in idx[:: max(1, len(idx) // 8)]:
+                            ax.add_patch(Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour,
                                                 lw=0.5, alpha=0.7))
                 n_inf = int(np.sum(~np.isfinite(L)))
                 extra = f" ({n_inf} point{'s' if n_inf > 1 else ''} at infinity)" if n_inf else ""
-                ax.plot(L.real, L.imag, color=colour, ls=ls, label=label + extra)
+                ax.plot(L.real, L.imag, color=colour, ls=ls, gid=f"L_{key}", label=label + extra)
             ax.add_patch(Circle((-sigma, 0.0), r_m, fill=False, edgecolor=_MARGIN, lw=1.2, ls="-.",
-                                label=f"margin circle ($\\sigma$={sigma:.4g}, $r_m$={r_m:.4g})"))
+                                gid="margin_circle",
+                                label=f"margin circle (20): centre $-\\sigma$ = {number(-sigma)}, "
+                                      f"radius $r_m$ = {number(r_m)}"))
             ax.plot([-1.0], [0.0], marker="+", color="red", ms=10, mew=1.8, ls="none", label="$-1$")
-            k = worst_index(margin_circle_distance(La, sigma, r_m), largest=False)
-            d = float(margin_circle_distance(La[k], sigma, r_m))
-            note = f"closest to circle: {d:.3g}" + (f" at {f[k]:.3g} Hz" if f is not None else "")
+            note = (f"closest approach: clearance $|L+\\sigma|-r_m$ = {number(clearance, digits=3)}"
+                    + (f" at {number(f[k], 'Hz')}" if f is not None else ""))
             ax.plot([La[k].real], [La[k].imag], marker="o", mfc="none", mec=_AFTER[0], ms=7, ls="none",
-                    label=note)
+                    gid="closest", label=note)
             ax.set_xlabel(f"Re ${sub}(j\\omega)$ [-]")
             ax.set_ylabel(f"Im ${sub}(j\\omega)$ [-]")
             ax.set_title(what, fontsize=9)
@@ -366,12 +464,12 @@ def nyquist_margins(path, L_before, L_after, sigma, r_m, gershgorin_radius_befor
         handles, names = axes[0].get_legend_handles_labels()
         fig.legend(handles, names, loc="outside lower center", ncol=2, fontsize=7.5, framealpha=0.9)
         fig.suptitle(title or f"Nyquist diagram of ${sub}$ with margin circle and Gershgorin bands", fontsize=10)
-        return _render(fig, out, dpi)
+        return Plotted(fig, data)
 
 
 # --- Figs. 6 and 8 ---------------------------------------------------------------------------
-def sensitivity_vs_weight(path, freq_hz, S_before, S_after, W_S, axis_name="x", *, title=None,
-                          dpi=DEFAULT_DPI, figsize_in=(4.8, 3.6)) -> Path:
+def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *, title=None,
+                          figsize_in=(6.4, 4.4)) -> Plotted:
     """``|S_ii|`` before and after the peak filter against ``1/|W_S,i|`` in dB (paper Figs. 6, 8).
 
     The frequency where ``|S W_S|`` is largest is marked on each curve (the design condition is
@@ -385,9 +483,13 @@ def sensitivity_vs_weight(path, freq_hz, S_before, S_after, W_S, axis_name="x", 
         Sensitivity without and with the filter (``S_before`` may be None).
     W_S : complex or magnitude array, shape (n_freq,)
         Sensitivity weight ``|W_S| = alpha |d|`` (eq. 17); zeros are not drawn (``1/0``).
+
+    Returns
+    -------
+    Plotted
+        gids ``inv_W_S`` (``-20 log10 |W_S|`` dB), ``S_before``, ``S_after`` (dB), ``worst_before``,
+        ``worst_after`` (the marks of largest ``|S W_S|``).
     """
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
     f = _freq(freq_hz)
     n = f.size
     # NaN (e.g. 1/(1 + L) where an undamped filter makes L = inf+nanj on a grid point) is "no
@@ -398,13 +500,15 @@ def sensitivity_vs_weight(path, freq_hz, S_before, S_after, W_S, axis_name="x", 
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_w_db = np.where(W > 0, -20 * np.log10(np.where(W > 0, W, 1.0)), np.nan)
     sub = _math_sub("S", axis_name)
+    data = {"freq_hz": f, "S_before": Sb, "S_after": Sa, "W_S": W}
     with matplotlib.rc_context(_RC):
-        fig = _new_figure(figsize_in, dpi)
+        fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
-        ax.plot(f, inv_w_db, color="#000000", ls=":", lw=1.6, label="$1/|W_S|$")
-        for S, label, colour, ls in ((Sb, "without peak filter", _BEFORE, "--"),
-                                     (Sa, "with peak filter", _AFTER[0], "-")):
+        ax.plot(f, inv_w_db, color="#000000", ls=":", lw=1.6, gid="inv_W_S",
+                label=r"$1/|W_S| = 1/(\alpha |d|)$, eq. (17)")
+        for S, label, colour, ls, key in ((Sb, "without peak filter", _BEFORE, "--", "before"),
+                                          (Sa, "with peak filter", _AFTER[0], "-", "after")):
             if S is None:
                 continue
             # |S| = 0 (an undamped filter exactly on a grid point) is -inf dB: not drawn
@@ -413,22 +517,23 @@ def sensitivity_vs_weight(path, freq_hz, S_before, S_after, W_S, axis_name="x", 
             s_db[pos] = 20 * np.log10(S[pos])
             sw = S * W
             k = worst_index(sw)
-            ax.plot(f, s_db, color=colour, ls=ls, label=f"$|{sub}|$ {label}")
+            ax.plot(f, s_db, color=colour, ls=ls, gid=f"S_{key}", label=f"$|{sub}|$ {label}")
             sw_db = 20 * np.log10(sw[k]) if sw[k] > 0 else -np.inf  # NaN compares False: -inf
-            ax.plot([f[k]], [s_db[k]], marker="v", color=colour, ms=7, ls="none",
-                    label=f"max $|{sub} W_S|$ = {sw_db:.2f} dB at {f[k]:.3g} Hz")
+            ax.plot([f[k]], [s_db[k]], marker="v", color=colour, ms=7, ls="none", gid=f"worst_{key}",
+                    label=f"{label}: max $|{sub} W_S|$ = {number(sw_db, 'dB', 3)} at {number(f[k], 'Hz')} "
+                          "(eq. (22) holds where it is at most 0 dB)")
         _log_x_limits(ax, f)
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel("magnitude [dB]")
-        ax.legend(loc="lower right", framealpha=0.9)
+        _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"Sensitivity $|{sub}|$ and weight $1/|W_S|$")
-        return _render(fig, out, dpi)
+        return Plotted(fig, data)
 
 
 # --- Fig. 9 ----------------------------------------------------------------------------------
-def error_time(path, t_s, e_before, e_after, window=None, unit="m", axis_name="x",
-               labels=("without peak filter", "with peak filter"), *, title=None, dpi=DEFAULT_DPI,
-               figsize_in=(4.8, 3.4)) -> Path:
+def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x",
+                    labels=("without peak filter", "with peak filter"), *, title=None,
+                    figsize_in=(6.4, 4.0)) -> Plotted:
     """Position error ``e_i(t)`` without and with the filter in the constant-velocity window (Fig. 9).
 
     Parameters
@@ -446,10 +551,10 @@ def error_time(path, t_s, e_before, e_after, window=None, unit="m", axis_name="x
     labels : (str, str)
         Legend labels of the before curve and of an array ``e_after``.
 
-    The legend gives each curve's peak-to-peak value in the window (the paper's Table 1 metric).
+    The legend gives each curve's peak-to-peak value in the window (the paper's Table 1 metric);
+    it sits below the axes, so the peaks stay visible. gids: ``e_before``, ``e_after_0``, ...
+    (values in the scaled unit shown on the axis, ``data['scale']`` times the SI value).
     """
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
     t = _vector(t_s, "t_s")
     if t.size > 1 and np.any(np.diff(t) <= 0):
         raise DataError("t_s must be strictly increasing (s)")
@@ -480,30 +585,32 @@ def error_time(path, t_s, e_before, e_after, window=None, unit="m", axis_name="x
                             f"[{t[0]:g}, {t[-1]:g}] s; expected at least 2")
     peak = max(float(np.max(np.abs(e[sel]))) for _, e, _ in series)
     factor, shown = si_scale(peak, unit)
+    data = {"t_s": t[sel], "scale": factor, "unit": shown, **{label: e[sel] for label, e, _ in series}}
     with matplotlib.rc_context(_RC):
-        fig = _new_figure(figsize_in, dpi)
+        fig = _new_figure(figsize_in)
         ax = fig.subplots()
         i_after = 0
         for label, e, is_before in series:
             w = e[sel]
             p2p = (float(w.max()) - float(w.min())) * factor
             if is_before:
-                colour, ls = _BEFORE, "--"
+                colour, ls, gid = _BEFORE, "--", "e_before"
             else:
-                colour, ls = _AFTER[i_after % len(_AFTER)], "-"
+                colour, ls, gid = _AFTER[i_after % len(_AFTER)], "-", f"e_after_{i_after}"
                 i_after += 1
-            ax.plot(t[sel], w * factor, color=colour, ls=ls, lw=1.1, label=f"{label} (p2p {p2p:.3g} {shown})")
+            ax.plot(t[sel], w * factor, color=colour, ls=ls, lw=1.1, gid=gid,
+                    label=f"{label} (peak to peak {number(p2p, digits=3)} {shown})")
         ax.set_xlim(float(t[sel][0]), float(t[sel][-1]))
         ax.set_xlabel("time [s]")
         ax.set_ylabel(f"${_math_sub('e', axis_name)}$ [{shown}]")
-        ax.legend(loc="upper right", framealpha=0.9)
+        _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"Position error ${_math_sub('e', axis_name)}$ in the constant-velocity window")
-        return _render(fig, out, dpi)
+        return Plotted(fig, data)
 
 
 # --- Fig. 10 ---------------------------------------------------------------------------------
-def error_spectrum(path, freq_hz, spectra, unit="m", psd=True, axis_name="x", *, mark_hz=None,
-                   title=None, dpi=DEFAULT_DPI, figsize_in=(4.8, 3.4)) -> Path:
+def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, mark_hz=None,
+                        title=None, figsize_in=(6.4, 4.2)) -> Plotted:
     """Power (or amplitude) spectra of the error, log-log (paper Fig. 10).
 
     Parameters
@@ -516,14 +623,13 @@ def error_spectrum(path, freq_hz, spectra, unit="m", psd=True, axis_name="x", *,
     mark_hz : float, optional
         A frequency to mark with a vertical line (e.g. the peak filter's 6.67 Hz).
     """
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
     f = _freq(freq_hz)
     data = {k: _magnitude(v, f"spectra[{k!r}]", f.size) for k, v in _label_dict(spectra, "spectra").items()}
     pos = f > 0
     sub = _math_sub("e", axis_name)
+    plotted = {"freq_hz": f, **data}
     with matplotlib.rc_context(_RC):
-        fig = _new_figure(figsize_in, dpi)
+        fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -534,19 +640,19 @@ def error_spectrum(path, freq_hz, spectra, unit="m", psd=True, axis_name="x", *,
                 colour, ls = _BEFORE, "--"
             else:
                 colour, ls = _AFTER[max(i - 1, 0) % len(_AFTER)], "-"
-            ax.plot(f[pos], y, color=colour, ls=ls, lw=1.1, label=label)
+            ax.plot(f[pos], y, color=colour, ls=ls, lw=1.1, gid=f"spectrum_{i}", label=label)
         if mark_hz is not None:
-            ax.axvline(float(mark_hz), color="#000000", lw=0.8, ls=":", label=f"{float(mark_hz):.3g} Hz")
+            ax.axvline(float(mark_hz), color="#000000", lw=0.8, ls=":", label=number(float(mark_hz), "Hz"))
         _log_x_limits(ax, f)
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel(f"PSD of ${sub}$ [{unit}$^2$/Hz]" if psd else f"amplitude of ${sub}$ [{unit}]")
-        ax.legend(loc="lower left", framealpha=0.9)
+        _legend_below(fig, ax, ncol=2)
         ax.set_title(title or (f"Power spectrum of ${sub}$" if psd else f"Amplitude spectrum of ${sub}$"))
-        return _render(fig, out, dpi)
+        return Plotted(fig, plotted)
 
 
 # --- plant / loop overview -------------------------------------------------------------------
-def bode_matrix(path, frd, max_axes=6, *, title=None, dpi=DEFAULT_DPI, cell_in=(1.9, 1.35)) -> Path:
+def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plotted:
     """Magnitude of every element of ``frd`` in an n x n grid, plus the phases of the diagonal.
 
     Every magnitude cell shares the dB range, so the size of the coupling terms can be read
@@ -560,12 +666,14 @@ def bode_matrix(path, frd, max_axes=6, *, title=None, dpi=DEFAULT_DPI, cell_in=(
     max_axes : int
         Largest number of rows/columns to draw (1..12).
     cell_in : (float, float)
-        Size of one magnitude cell in inches.
+        Size of one magnitude cell in inches (6 columns of 1.5 in fit the report's 10 in column).
+
+    The figure is ``cell_in[0] n_in + 0.9`` in wide and ``cell_in[1] n_out + 2.9`` in tall; the
+    phase legend sits to the right of the phase panel, off the traces. gids: ``mag_{i}_{j}``,
+    ``phase_{k}``.
     """
     from casapeak.frd import FRD
 
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
     if not isinstance(frd, FRD):
         raise DataError(f"bode_matrix expects a casapeak.frd.FRD; got {type(frd).__name__}")
     if not isinstance(max_axes, (int, np.integer)) or not 1 <= max_axes <= 12:
@@ -589,8 +697,8 @@ def bode_matrix(path, frd, max_axes=6, *, title=None, dpi=DEFAULT_DPI, cell_in=(
         # Fixed margins instead of constrained layout: the layout solver costs seconds for 42 axes.
         width_in = cell_in[0] * n_in + 0.9
         height_in = cell_in[1] * n_out + 1.9 + 1.0
-        fig = Figure(figsize=(width_in, height_in), dpi=dpi)
-        outer = fig.add_gridspec(2, 1, height_ratios=[cell_in[1] * n_out, 1.9], left=0.75 / width_in,
+        fig = Figure(figsize=(width_in, height_in))
+        outer = fig.add_gridspec(2, 1, height_ratios=[cell_in[1] * n_out, 1.9], left=0.7 / width_in,
                                  right=1 - 0.15 / width_in, bottom=0.45 / height_in, top=1 - 0.55 / height_in,
                                  hspace=0.55 / (cell_in[1] * n_out / 2 + 0.95))
         gs = outer[0].subgridspec(n_out, n_in, wspace=0.12, hspace=0.42)
@@ -602,14 +710,14 @@ def bode_matrix(path, frd, max_axes=6, *, title=None, dpi=DEFAULT_DPI, cell_in=(
                 ax.set_xscale("log")
                 if i == j:
                     ax.set_facecolor("#FFF4E0")
-                    ax.plot(f, mag[i, j], color=_AFTER[0], lw=1.3)
+                    ax.plot(f, mag[i, j], color=_AFTER[0], lw=1.3, gid=f"mag_{i}_{j}")
                 else:
-                    ax.plot(f, mag[i, j], color=_AFTER[1], lw=0.9)
+                    ax.plot(f, mag[i, j], color=_AFTER[1], lw=0.9, gid=f"mag_{i}_{j}")
                 if not np.any(np.isfinite(mag[i, j])):
                     ax.text(0.5, 0.5, "zero", transform=ax.transAxes, ha="center", va="center", fontsize=8,
                             color="#777777")
-                ax.set_title(f"{frd.outputs[i]} / {frd.inputs[j]}", fontsize=7.5, pad=2)
-                ax.tick_params(labelsize=7)
+                ax.set_title(f"{frd.outputs[i]} / {frd.inputs[j]}", fontsize=8, pad=2)
+                ax.tick_params(labelsize=7.5)
                 if j == 0:
                     ax.set_ylabel("magnitude [dB]", fontsize=7.5)
                 else:
@@ -618,20 +726,23 @@ def bode_matrix(path, frd, max_axes=6, *, title=None, dpi=DEFAULT_DPI, cell_in=(
                     ax.tick_params(labelbottom=False)
         first.set_ylim(*ylim)
         _log_x_limits(first, f)
-        ax_ph = fig.add_subplot(outer[1], sharex=first)
+        # the phase panel takes the left three quarters; its legend the rest, off the traces
+        ph_grid = outer[1].subgridspec(1, 2, width_ratios=[3.0, 1.0], wspace=0.05)
+        ax_ph = fig.add_subplot(ph_grid[0], sharex=first)
         ax_ph.set_xscale("log")
         phase = frd.phase_deg()
         for k in range(n_diag):
-            ax_ph.plot(f, phase[k, k], color=_AFTER[k % len(_AFTER)], lw=1.1,
+            ax_ph.plot(f, phase[k, k], color=_AFTER[k % len(_AFTER)], lw=1.1, gid=f"phase_{k}",
                        label=f"{frd.outputs[k]} / {frd.inputs[k]}")
         _log_x_limits(ax_ph, f)
         ax_ph.set_xlabel("frequency [Hz]")
         ax_ph.set_ylabel("phase [deg]")
         ax_ph.set_title("phase of the diagonal elements", fontsize=9)
-        ax_ph.legend(loc="lower left", ncol=min(n_diag, 3), fontsize=7, framealpha=0.9)
+        ax_ph.legend(loc="center left", bbox_to_anchor=(1.03, 0.5), ncol=1 if n_diag <= 6 else 2, fontsize=8,
+                     framealpha=0.9, title="output / input", title_fontsize=8)
         more = f" (first {n_out}x{n_in} of {frd.shape[0]}x{frd.shape[1]})" if truncated else ""
         fig.suptitle((title or "Magnitude of every element; diagonal highlighted") + more, fontsize=10)
-        return _render(fig, out, dpi)
+        return Plotted(fig, {"freq_hz": f, "magnitude_db": mag, "phase_deg": phase})
 
 
 # --- solver diagnostics ----------------------------------------------------------------------
@@ -652,8 +763,8 @@ def near_optimal_range(rho: np.ndarray, alpha: np.ndarray, fraction: float) -> t
     return float(r[near.min()]), float(r[near.max()])
 
 
-def alpha_profile(path, rho, alpha, near_optimal_band=None, markers=None, *, axis_name="x", title=None,
-                  dpi=DEFAULT_DPI, figsize_in=(4.8, 3.4)) -> Path:
+def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis_name="x", title=None,
+                       figsize_in=(6.4, 4.2)) -> Plotted:
     """Best ``alpha`` against ``rho`` (log x), showing where the optimum is flat.
 
     Parameters
@@ -668,8 +779,6 @@ def alpha_profile(path, rho, alpha, near_optimal_band=None, markers=None, *, axi
     markers : dict label -> (rho, alpha), optional
         Solutions to mark (e.g. ``{'NLP (IPOPT)': (...), 'CCCP': (...)}``).
     """
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
     r = _vector(rho, "rho")
     if np.any(r <= 0) or np.any(np.diff(r) <= 0):
         raise DataError("rho must be positive and strictly increasing (log axis)")
@@ -706,12 +815,12 @@ def alpha_profile(path, rho, alpha, near_optimal_band=None, markers=None, *, axi
     positive = a[ok]
     log_y = bool(np.all(positive > 0) and positive.max() / positive.min() > 30)
     with matplotlib.rc_context(_RC):
-        fig = _new_figure(figsize_in, dpi)
+        fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
         if log_y:
             ax.set_yscale("log")
-        ax.plot(r, a, color="#000000", lw=1.3, marker=".", ms=3, label=r"best $\alpha$ at fixed $\rho$")
+        ax.plot(r, a, color="#000000", lw=1.3, marker=".", ms=3, gid="profile", label=r"best $\alpha$ at fixed $\rho$")
         if band is not None:
             ax.axvspan(band[0], band[1], color=_AFTER[2], alpha=0.25, label=band_label)
         ax.plot([r[k_best]], [a[k_best]], marker="*", color="#000000", ms=9, ls="none",
@@ -726,9 +835,9 @@ def alpha_profile(path, rho, alpha, near_optimal_band=None, markers=None, *, axi
                     color=_AFTER[i % len(_AFTER)], ls="none", label=f"{label}: $\\rho$={mr:.4g}, $\\alpha$={ma:.4g}")
         ax.set_xlabel(r"$\rho$ [-]")
         ax.set_ylabel(r"$\alpha$ [-]")
-        ax.legend(loc="upper left", framealpha=0.9)  # alpha rises with rho: the upper left is empty
+        _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"$\\alpha$ against $\\rho$ (axis ${_math_sub('', axis_name)}$)")
-        return _render(fig, out, dpi)
+        return Plotted(fig, {"rho": r, "alpha": a, "band": band, "markers": marks})
 
 
 def _field(step: Any, name: str, default: Any = None) -> Any:
@@ -772,8 +881,13 @@ def rebuild_bracket(alphas: Sequence[float], feasible: Sequence[bool], alpha_min
     return np.array(out, dtype=float)
 
 
-def _group_flat_records(records: Sequence[Any], params_of) -> list[dict]:
-    """Flat per-iterate records (each with ``bisection_step``) grouped into bisection steps."""
+def _group_flat_records(records: Sequence[Any], params_of, certified_of=None) -> list[dict]:
+    """Flat per-iterate records (each with ``bisection_step``) grouped into bisection steps.
+
+    Each step gets ``alpha``, ``feasible`` (the verdict of its last iterate: the CCCP stops at the
+    first feasible one), ``rho``/``eta`` per iterate and, with ``certified_of``, ``certified``:
+    the largest alpha each iterate's point is feasible for (0 where it violates (20)-(21)).
+    """
     steps: dict[int, dict] = {}
     for k, rec in enumerate(records):
         step = _field(rec, "bisection_step")
@@ -781,24 +895,196 @@ def _group_flat_records(records: Sequence[Any], params_of) -> list[dict]:
         if step is None or alpha is None:
             raise DataError(f"iterates[{k}] needs 'bisection_step' and 'alpha' like the other records; "
                             f"got {rec!r:.120}")
-        g = steps.setdefault(int(step), {"alpha": alpha, "feasible": False, "rho": [], "eta": []})
-        # the step's verdict is that of its last iterate (the CCCP stops at the first feasible one)
+        g = steps.setdefault(int(step), {"alpha": alpha, "feasible": False, "rho": [], "eta": [], "certified": []})
         g["feasible"] = bool(_field(rec, "feasible", False))
         if params_of is not None:
-            pr = params_of(rec)
-            rho_eta = np.asarray(pr, dtype=float).reshape(-1, 2)
+            rho_eta = np.asarray(params_of(rec), dtype=float).reshape(-1, 2)
             g["rho"].append(rho_eta[:, 0])
             g["eta"].append(rho_eta[:, 1])
         elif _field(rec, "rho") is not None:
             g["rho"].append(np.atleast_1d(np.asarray(_field(rec, "rho"), dtype=float)))
             if _field(rec, "eta") is not None:
                 g["eta"].append(np.atleast_1d(np.asarray(_field(rec, "eta"), dtype=float)))
+        if certified_of is not None:
+            g["certified"].append(float(certified_of(rec)))
     return [steps[k] for k in sorted(steps)]
 
 
-def cccp_history(path, iterates, *, bracket=None, params_of=None, midpoint=None, rtol=None, title=None,
-                 dpi=DEFAULT_DPI, figsize_in=(6.4, 9.0)) -> Path:
-    """The bisection on alpha and the CCCP iterates inside it, three stacked panels.
+@dataclass
+class _Bisection:
+    """The bisection steps as arrays: what :func:`draw_cccp_history` draws."""
+
+    tested: np.ndarray                 # (n_steps,) alpha tested in each step
+    feasible: np.ndarray               # (n_steps,) bool, the step's verdict at its tested alpha
+    bracket: np.ndarray                # (n_steps, 2) [alpha_ok, alpha_ng] after each step
+    final: tuple[float, float] | None  # the solver's own final bracket
+    rho_runs: list[np.ndarray]         # per step (n_iter, n_filters)
+    eta_runs: list[np.ndarray]
+    certified_runs: list[np.ndarray]   # per step (n_iter,) certified alpha of each iterate, or empty
+
+    @property
+    def steps(self) -> np.ndarray:
+        return np.arange(1, self.tested.size + 1)
+
+
+def _step_runs(step: Any, k: int, key: str) -> np.ndarray:
+    v = _field(step, key)
+    try:
+        arr = np.zeros((0, 1)) if v is None or len(v) == 0 else np.asarray(v, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise DataError(f"iterates[{k}]['{key}'] must be numbers, one per CCCP iteration") from err
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2 or not np.all(np.isfinite(arr)):
+        raise DataError(f"iterates[{k}]['{key}'] must be finite values, one per CCCP iteration")
+    return arr
+
+
+def _parse_bisection(iterates, bracket, params_of, certified_of, midpoint) -> _Bisection:
+    """Check and normalise the steps (or flat records) and the bracket of :func:`draw_cccp_history`."""
+    if midpoint not in (None, "geometric", "arithmetic"):
+        raise DataError(f"midpoint must be None, 'geometric' or 'arithmetic'; got {midpoint!r}")
+    if isinstance(iterates, (str, bytes)) or not isinstance(iterates, Sequence) or len(iterates) == 0:
+        raise DataError(f"iterates must be a non-empty sequence of bisection steps; got {type(iterates).__name__}")
+    if all(_field(r, "bisection_step") is not None for r in iterates):
+        iterates = _group_flat_records(iterates, params_of, certified_of)
+    final = None
+    if isinstance(bracket, Mapping):
+        if bracket.get("alpha_ok") is not None and bracket.get("alpha_ng") is not None:
+            final = (float(bracket["alpha_ok"]), float(bracket["alpha_ng"]))
+        bracket = (bracket.get("alpha_min"), bracket.get("alpha_max"))
+        if None in bracket:
+            bracket = None
+    tested, feas, given, rho_runs, eta_runs, cert_runs = [], [], [], [], [], []
+    for k, step in enumerate(iterates):
+        a, ok = _field(step, "alpha"), _field(step, "feasible")
+        if a is None or ok is None:
+            raise DataError(f"iterates[{k}] needs 'alpha' and 'feasible'; got {step!r:.120}")
+        a = float(a)
+        if not (np.isfinite(a) and a > 0):
+            raise DataError(f"iterates[{k}]['alpha'] must be positive and finite; got {a:g}")
+        tested.append(a)
+        feas.append(bool(ok))
+        s_lo, s_hi = _field(step, "alpha_lo"), _field(step, "alpha_hi")
+        given.append(None if s_lo is None or s_hi is None else (float(s_lo), float(s_hi)))
+        rho_runs.append(_step_runs(step, k, "rho"))
+        eta_runs.append(_step_runs(step, k, "eta"))
+        cert_runs.append(np.asarray(_field(step, "certified", []) or [], dtype=float))
+    widths = {r.shape[1] for r in rho_runs + eta_runs if r.size}
+    if len(widths) > 1:
+        raise DimensionError("rho/eta iterates must have the same number of filters in every step; "
+                             f"got {sorted(widths)}")
+    if all(g is not None for g in given):
+        lo_hi = np.array(given)
+    elif any(g is not None for g in given):
+        raise DataError("either every bisection step has 'alpha_lo'/'alpha_hi' or none has")
+    elif bracket is None:
+        raise DataError("the steps have no 'alpha_lo'/'alpha_hi'; pass bracket=(alpha_min, alpha_max) to rebuild it")
+    else:
+        lo_hi = rebuild_bracket(tested, feas, float(bracket[0]), float(bracket[1]), midpoint)
+    return _Bisection(np.array(tested), np.array(feas, dtype=bool), lo_hi, final, rho_runs, eta_runs, cert_runs)
+
+
+def _draw_bracket_panel(ax, b: _Bisection) -> None:
+    """Panel 1: the bracket per step, the tested alphas and the alphas the iterates certify."""
+    steps = b.steps
+    ax.set_yscale("log")
+    ax.fill_between(steps, b.bracket[:, 0], b.bracket[:, 1], step="mid", color=_AFTER[1], alpha=0.2, label="bracket")
+    ax.plot(steps, b.bracket[:, 0], color=_AFTER[2], drawstyle="steps-mid", gid="alpha_ok",
+            label=r"$\alpha^{ok}$: largest $\alpha$ shown feasible")
+    ax.plot(steps, b.bracket[:, 1], color=_AFTER[0], drawstyle="steps-mid", gid="alpha_ng",
+            label=r"$\alpha^{ng}$: smallest $\alpha$ judged infeasible")
+    t, fz = b.tested, b.feasible
+    ax.plot(steps[fz], t[fz], "o", color=_AFTER[2], ms=5, ls="none", gid="tested_feasible",
+            label=r"tested $\alpha$: CCCP found a feasible point")
+    ax.plot(steps[~fz], t[~fz], "o", mfc="none", color=_AFTER[0], ms=5, ls="none", gid="tested_infeasible",
+            label=r"tested $\alpha$: no feasible point found")
+    best = np.array([float(np.max(c)) if c.size else np.nan for c in b.certified_runs])
+    has = np.isfinite(best) & (best > 0)
+    if np.any(has):
+        ax.plot(steps[has], best[has], "D", color=_AFTER[3], ms=5, ls="none", gid="certified",
+                label=r"certified: largest $\alpha$ the step's points meet (20)-(22) for")
+    shown = (b.bracket[-1, 0], b.bracket[-1, 1])
+    if b.final is not None:
+        shown = b.final
+        # A solver with certificates raises alpha_ok above the alphas it tested; the final
+        # bracket it reports is the truth, the rebuilt per-step one a lower estimate.
+        ax.axhline(b.final[0], color=_AFTER[2], lw=1.0, ls="--", label=r"final $\alpha^{ok}$ (solver)")
+        ax.axhline(b.final[1], color=_AFTER[0], lw=1.0, ls="--", label=r"final $\alpha^{ng}$ (solver)")
+    ax.set_xlabel("bisection step")
+    ax.set_ylabel(r"$\alpha$ [-]")
+    ax.set_title(f"bisection on $\\alpha$: final bracket [{number(shown[0], digits=6)}, {number(shown[1], digits=6)}]",
+                 fontsize=9)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
+
+
+def _draw_width_panel(ax, b: _Bisection, rtol, xlim) -> None:
+    """Panel 2: the bracket's relative width shrinking towards the tolerance."""
+    steps = b.steps
+    width = b.bracket[:, 1] / b.bracket[:, 0] - 1.0
+    shown = width > 0
+    ax.plot(steps[shown], width[shown], color=_AFTER[1], marker="o", ms=4, gid="width",
+            label=r"$\alpha^{ng}/\alpha^{ok} - 1$")
+    if np.any(shown) and np.max(width[shown]) / np.min(width[shown]) > 10:
+        ax.set_yscale("log")
+    if rtol is not None:
+        ax.axhline(float(rtol), color="#000000", lw=0.8, ls=":", label=f"tolerance {number(float(rtol), digits=3)}")
+    ax.set_xlim(xlim)
+    ax.set_xlabel("bisection step")
+    ax.set_ylabel("relative width [-]")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
+
+
+# iterate colours: feasible at the tested alpha, feasible at a lower certified alpha, neither
+_ITERATE_KINDS = ((_AFTER[2], "feasible at the tested $\\alpha$"), (_AFTER[3], "feasible at a lower $\\alpha$ "
+                  "(certified)"), (_AFTER[0], "violates (20) or (21)"))
+
+
+def _iterate_kind(b: _Bisection, step: int, i: int) -> int:
+    cert = b.certified_runs[step]
+    if cert.size:
+        if cert[i] >= b.tested[step] * (1 - 1e-12):
+            return 0
+        return 1 if cert[i] > 0 else 2
+    return 0 if b.feasible[step] else 2
+
+
+def _draw_iterate_panel(ax, b: _Bisection, runs: list[np.ndarray], name: str, logy: bool, gid: str) -> None:
+    """Panels 3-4: ``rho`` or ``eta`` per CCCP iteration, coloured by what each iterate's point meets."""
+    start = 0
+    drawn = False
+    for k, arr in enumerate(runs):
+        if arr.size == 0:
+            continue
+        x = np.arange(start, start + arr.shape[0])
+        for c in range(arr.shape[1]):
+            ax.plot(x, arr[:, c], color="#999999", lw=0.8, gid=f"{gid}_{c}")
+            kinds = np.array([_iterate_kind(b, k, i) for i in range(arr.shape[0])])
+            for kind, (colour, _) in enumerate(_ITERATE_KINDS):
+                if np.any(kinds == kind):
+                    ax.plot(x[kinds == kind], arr[kinds == kind, c], marker="o", ms=4, ls="none", color=colour)
+        if start > 0:
+            ax.axvline(start - 0.5, color="#999999", lw=0.5, ls=":")
+        start += arr.shape[0]
+        drawn = True
+    if drawn:
+        vals = np.concatenate([a.ravel() for a in runs if a.size])
+        # log only when the values span more than a decade (else the ticks are unreadable)
+        if logy and np.all(vals > 0) and vals.max() / vals.min() > 10:
+            ax.set_yscale("log")
+        ax.set_title(f"{name} per CCCP iteration", fontsize=9)
+        handles = [matplotlib.lines.Line2D([], [], marker="o", ls="none", color=col, label=lab)
+                   for col, lab in _ITERATE_KINDS]
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
+    else:
+        ax.text(0.5, 0.5, f"no {name} iterates recorded", transform=ax.transAxes, ha="center")
+    ax.set_xlabel("CCCP iteration (dotted lines: next bisection step)")
+    ax.set_ylabel(f"{name} [-]")
+
+
+def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=None, midpoint=None, rtol=None,
+                      title=None, figsize_in=(9.6, 9.0)) -> Plotted:
+    """The bisection on alpha and the CCCP iterates inside it, four stacked panels.
 
     Parameters
     ----------
@@ -811,6 +1097,8 @@ def cccp_history(path, iterates, *, bracket=None, params_of=None, midpoint=None,
           they are rebuilt from ``bracket`` and the feasible/infeasible alphas so far;
         - ``rho``, ``eta`` (sequences, optional): the CCCP iterates at this alpha, one value per
           iteration (or shape (n_iter, n_filters) for several filters);
+        - ``certified`` (sequence, optional): per iteration, the largest alpha its point is
+          feasible for (0 where it violates (20) or (21));
 
         or one flat record per CCCP iterate, each with ``bisection_step``, ``alpha`` and
         ``feasible`` (the format of ``casapeak.design`` CCCP results); they are grouped by
@@ -830,126 +1118,29 @@ def cccp_history(path, iterates, *, bracket=None, params_of=None, midpoint=None,
     params_of : callable, optional
         For flat records: ``params_of(record) -> (rho, eta)`` or ``[(rho, eta), ...]`` per filter,
         e.g. ``lambda r: [(p['rho'], p['eta']) for p in problem.params_from_q(r['q'])]``.
+    certified_of : callable, optional
+        For flat records: ``certified_of(record) -> alpha``, the largest alpha the record's point
+        satisfies (20)-(22) for on the full grid (0 where (20) or (21) fails), e.g. the problem's
+        ``alpha_star``. Shown as the "certified" marks that explain a jump of ``alpha_ok``.
 
-    Panel 1: bracket [alpha_lo, alpha_hi] per bisection step (log y) with the tested alphas
-    (filled = feasible, open = infeasible). Panel 2: its relative width ``alpha_hi/alpha_lo - 1``
-    shrinking towards ``rtol``. Panels 3 and 4: rho (log y when it spans a decade) and eta per
-    CCCP iteration, all steps concatenated, with the step boundaries as vertical lines.
+    Panel 1: bracket [alpha_ok, alpha_ng] per bisection step (log y) with the tested alphas
+    (filled = feasible, open = infeasible) and the certified alphas. Panel 2: its relative width
+    ``alpha_ng/alpha_ok - 1`` shrinking towards ``rtol``. Panels 3 and 4: rho (log y when it spans
+    a decade) and eta per CCCP iteration, all steps concatenated, with the step boundaries as
+    vertical lines; each iterate coloured by whether its point is feasible at the tested alpha,
+    only at a lower (certified) alpha, or violates the stability conditions (20)-(21).
     """
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
-    if midpoint not in (None, "geometric", "arithmetic"):
-        raise DataError(f"midpoint must be None, 'geometric' or 'arithmetic'; got {midpoint!r}")
-    if isinstance(iterates, (str, bytes)) or not isinstance(iterates, Sequence) or len(iterates) == 0:
-        raise DataError(f"iterates must be a non-empty sequence of bisection steps; got {type(iterates).__name__}")
-    if all(_field(r, "bisection_step") is not None for r in iterates):
-        iterates = _group_flat_records(iterates, params_of)
-    final = None
-    if isinstance(bracket, Mapping):
-        if bracket.get("alpha_ok") is not None and bracket.get("alpha_ng") is not None:
-            final = (float(bracket["alpha_ok"]), float(bracket["alpha_ng"]))
-        bracket = (bracket.get("alpha_min"), bracket.get("alpha_max"))
-        if None in bracket:
-            bracket = None
-    tested, feas, given = [], [], []
-    rho_runs, eta_runs = [], []
-    for k, step in enumerate(iterates):
-        a = _field(step, "alpha")
-        ok = _field(step, "feasible")
-        if a is None or ok is None:
-            raise DataError(f"iterates[{k}] needs 'alpha' and 'feasible'; got {step!r:.120}")
-        a = float(a)
-        if not (np.isfinite(a) and a > 0):
-            raise DataError(f"iterates[{k}]['alpha'] must be positive and finite; got {a:g}")
-        tested.append(a)
-        feas.append(bool(ok))
-        s_lo, s_hi = _field(step, "alpha_lo"), _field(step, "alpha_hi")
-        given.append(None if s_lo is None or s_hi is None else (float(s_lo), float(s_hi)))
-        for key, runs in (("rho", rho_runs), ("eta", eta_runs)):
-            v = _field(step, key)
-            try:
-                arr = np.zeros((0, 1)) if v is None or len(v) == 0 else np.asarray(v, dtype=float)
-            except (TypeError, ValueError) as err:
-                raise DataError(f"iterates[{k}]['{key}'] must be numbers, one per CCCP iteration") from err
-            if arr.ndim == 1:
-                arr = arr[:, None]
-            if arr.ndim != 2 or not np.all(np.isfinite(arr)):
-                raise DataError(f"iterates[{k}]['{key}'] must be finite values, one per CCCP iteration")
-            runs.append(arr)
-    widths = {r.shape[1] for r in rho_runs + eta_runs if r.size}
-    if len(widths) > 1:
-        raise DimensionError("rho/eta iterates must have the same number of filters in every step; "
-                             f"got {sorted(widths)}")
-    if all(g is not None for g in given):
-        lo_hi_a = np.array(given)
-    elif any(g is not None for g in given):
-        raise DataError("either every bisection step has 'alpha_lo'/'alpha_hi' or none has")
-    elif bracket is None:
-        raise DataError("the steps have no 'alpha_lo'/'alpha_hi'; pass bracket=(alpha_min, alpha_max) to rebuild it")
-    else:
-        lo_hi_a = rebuild_bracket(tested, feas, float(bracket[0]), float(bracket[1]), midpoint)
-    steps = np.arange(1, len(tested) + 1)
+    b = _parse_bisection(iterates, bracket, params_of, certified_of, midpoint)
     with matplotlib.rc_context(_RC):
-        fig = _new_figure(figsize_in, dpi)
+        fig = _new_figure(figsize_in)
         ax_b, ax_w, ax_r, ax_e = fig.subplots(4, 1, height_ratios=[1.2, 0.8, 1.0, 1.0])
-        ax_b.set_yscale("log")
-        ax_b.fill_between(steps, lo_hi_a[:, 0], lo_hi_a[:, 1], step="mid", color=_AFTER[1], alpha=0.2,
-                          label="bracket")
-        ax_b.plot(steps, lo_hi_a[:, 0], color=_AFTER[2], drawstyle="steps-mid", label=r"$\alpha^{ok}$ (feasible)")
-        ax_b.plot(steps, lo_hi_a[:, 1], color=_AFTER[0], drawstyle="steps-mid", label=r"$\alpha^{ng}$ (infeasible)")
-        t, fz = np.array(tested), np.array(feas)
-        ax_b.plot(steps[fz], t[fz], "o", color=_AFTER[2], ms=5, ls="none", label="tested: feasible")
-        ax_b.plot(steps[~fz], t[~fz], "o", mfc="none", color=_AFTER[0], ms=5, ls="none", label="tested: infeasible")
-        ax_b.set_xlabel("bisection step")
-        ax_b.set_ylabel(r"$\alpha$ [-]")
-        shown = (lo_hi_a[-1, 0], lo_hi_a[-1, 1])
-        if final is not None:
-            shown = final
-            # A solver with certificates raises alpha_ok above the alphas it tested; the final
-            # bracket it reports is the truth, the rebuilt per-step one a lower estimate.
-            ax_b.axhline(final[0], color=_AFTER[2], lw=1.0, ls="--", label=r"final $\alpha^{ok}$ (solver)")
-            ax_b.axhline(final[1], color=_AFTER[0], lw=1.0, ls="--", label=r"final $\alpha^{ng}$ (solver)")
-        ax_b.set_title(f"bisection on $\\alpha$: final bracket [{shown[0]:.4g}, {shown[1]:.4g}]", fontsize=9)
-        ax_b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9)
-        width = lo_hi_a[:, 1] / lo_hi_a[:, 0] - 1.0
-        shown_w = width > 0
-        ax_w.plot(steps[shown_w], width[shown_w], color=_AFTER[1], marker="o", ms=4,
-                  label=r"$\alpha^{ng}/\alpha^{ok} - 1$")
-        if np.any(shown_w) and np.max(width[shown_w]) / np.min(width[shown_w]) > 10:
-            ax_w.set_yscale("log")
-        if rtol is not None:
-            ax_w.axhline(float(rtol), color="#000000", lw=0.8, ls=":", label=f"tolerance {float(rtol):.3g}")
-        ax_w.set_xlim(ax_b.get_xlim())
-        ax_w.set_xlabel("bisection step")
-        ax_w.set_ylabel("relative width [-]")
-        ax_w.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9)
-        for ax, runs, name, logy in ((ax_r, rho_runs, r"$\rho$", True), (ax_e, eta_runs, r"$\eta$", False)):
-            start = 0
-            drawn = False
-            for k, arr in enumerate(runs):
-                if arr.size == 0:
-                    continue
-                x = np.arange(start, start + arr.shape[0])
-                for c in range(arr.shape[1]):
-                    colour = _AFTER[2] if feas[k] else _AFTER[0]
-                    ax.plot(x, arr[:, c], color=colour, marker=".", ms=4, lw=1.0)
-                if start > 0:
-                    ax.axvline(start - 0.5, color="#999999", lw=0.5, ls=":")
-                start += arr.shape[0]
-                drawn = True
-            if drawn:
-                vals = np.concatenate([a.ravel() for a in runs if a.size])
-                # log only when the values span more than a decade (else the ticks are unreadable)
-                if logy and np.all(vals > 0) and vals.max() / vals.min() > 10:
-                    ax.set_yscale("log")
-                ax.set_title(f"{name} per CCCP iteration (green: at a feasible $\\alpha$, orange: infeasible)",
-                             fontsize=8.5)
-            else:
-                ax.text(0.5, 0.5, f"no {name} iterates recorded", transform=ax.transAxes, ha="center")
-            ax.set_xlabel("CCCP iteration (dotted lines: next bisection step)")
-            ax.set_ylabel(f"{name} [-]")
+        _draw_bracket_panel(ax_b, b)
+        _draw_width_panel(ax_w, b, rtol, ax_b.get_xlim())
+        _draw_iterate_panel(ax_r, b, b.rho_runs, r"$\rho$", True, "rho")
+        _draw_iterate_panel(ax_e, b, b.eta_runs, r"$\eta$", False, "eta")
         fig.suptitle(title or "CCCP inside the bisection on alpha", fontsize=10)
-        return _render(fig, out, dpi)
+        return Plotted(fig, {"tested": b.tested, "feasible": b.feasible, "bracket": b.bracket, "final": b.final,
+                             "rho": b.rho_runs, "eta": b.eta_runs, "certified": b.certified_runs})
 
 
 def _symlog_threshold(values: np.ndarray) -> float:
@@ -962,7 +1153,7 @@ def _symlog_threshold(values: np.ndarray) -> float:
     return 10.0 ** math.floor(math.log10(small))
 
 
-def margin_map(path, freq_hz, margins, *, title=None, dpi=DEFAULT_DPI, panel_in=(4.8, 2.2)) -> Path:
+def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plotted:
     """Exact constraint margins over the grid, one panel per constraint, one curve per solution.
 
     Parameters
@@ -978,8 +1169,6 @@ def margin_map(path, freq_hz, margins, *, title=None, dpi=DEFAULT_DPI, panel_in=
     violated side (< 0) is shaded red, and each curve's smallest margin is marked and labelled
     with its value and frequency.
     """
-    out = _png_path(path)
-    dpi = _check_dpi(dpi)
     f = _freq(freq_hz)
     top = _label_dict(margins, "margins")
     nested = all(isinstance(v, Mapping) for v in top.values())
@@ -994,7 +1183,7 @@ def margin_map(path, freq_hz, margins, *, title=None, dpi=DEFAULT_DPI, panel_in=
     data = {s: {c: _vector(v, f"margins[{s!r}][{c!r}]" if s else f"margins[{c!r}]", n=f.size, allow_nan=True)
                 for c, v in sol.items()} for s, sol in by_solution.items()}
     with matplotlib.rc_context(_RC):
-        fig = _new_figure((panel_in[0], panel_in[1] * len(constraints) + 0.5), dpi)
+        fig = _new_figure((panel_in[0], panel_in[1] * len(constraints) + 0.5))
         axes = np.atleast_1d(fig.subplots(len(constraints), 1, sharex=True))
         for ax, c in zip(axes, constraints):
             vals = np.concatenate([d[c] for d in data.values() if c in d])
@@ -1011,7 +1200,8 @@ def margin_map(path, freq_hz, margins, *, title=None, dpi=DEFAULT_DPI, panel_in=
                 k = worst_index(m, largest=False)
                 name = f"{s}: " if s else ""
                 ax.plot(f, m, color=colour, lw=1.1, ls=("-", "--", "-.", ":")[i % 4], marker="o", mfc="none",
-                        ms=6, markevery=[k], label=f"{name}min {m[k]:.3g} at {f[k]:.3g} Hz")
+                        ms=6, markevery=[k], gid=f"margin_{c}_{i}",
+                        label=f"{name}smallest {number(m[k], digits=3)}\nat {number(f[k], 'Hz')}")
             ax.axhline(0.0, color="#000000", lw=0.8)
             y0, y1 = ax.get_ylim()
             if y0 < 0:
@@ -1019,8 +1209,98 @@ def margin_map(path, freq_hz, margins, *, title=None, dpi=DEFAULT_DPI, panel_in=
                 ax.set_ylim(y0, y1)
             ax.set_ylabel("margin [-]")
             ax.set_title(f"{c} (>= 0: met)", fontsize=9)
-            ax.legend(loc="best", fontsize=7, framealpha=0.9)
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
         _log_x_limits(axes[-1], f)
         axes[-1].set_xlabel("frequency [Hz]")
         fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)
-        return _render(fig, out, dpi)
+        return Plotted(fig, {"freq_hz": f, "margins": data})
+
+
+# --- the peak filter and the controller with it ---------------------------------------------------
+def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_in=(9.6, 4.6)) -> Plotted:
+    """Bode diagram of the peak filter ``F`` (eq. 1) and, beside it, of ``C`` and ``C F``.
+
+    Parameters
+    ----------
+    freq_hz : real array, shape (n_freq,)
+        Grid in Hz (log axis).
+    F : complex array, shape (n_freq,)
+        The filter's response ``F(j omega)`` (the product over the axis's filters). Non-finite
+        values (an undamped filter exactly on a grid point) are not drawn.
+    C : complex array, shape (n_freq,), optional
+        The fixed controller ``C_i(j omega)`` of the axis; without it only the filter is drawn.
+
+    Magnitudes in dB, phases in degrees (wrapped to (-180, 180]); gids ``F_db``, ``F_deg``,
+    ``C_db``, ``C_deg``, ``CF_db``, ``CF_deg``.
+    """
+    f = _freq(freq_hz)
+    Fv = _vector(F, "F", complex_ok=True, n=f.size, allow_nonfinite=True).astype(complex)
+    Cv = None if C is None else _vector(C, "C", complex_ok=True, n=f.size).astype(complex)
+    if np.sum(np.isfinite(Fv)) < 2:
+        raise DataError("F has fewer than 2 finite points; expected the filter's response on the grid")
+    sub = _math_sub("F", axis_name)
+
+    def db_deg(H):
+        ok = np.isfinite(H) & (np.abs(H) > 0)
+        db = np.full(H.shape, np.nan)
+        deg = np.full(H.shape, np.nan)
+        db[ok] = 20 * np.log10(np.abs(H[ok]))
+        deg[ok] = np.degrees(np.angle(H[ok]))
+        return db, deg
+
+    data = {"freq_hz": f, "F": Fv}
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in if Cv is not None else (figsize_in[0] / 2, figsize_in[1]))
+        cols = 2 if Cv is not None else 1
+        axes = np.atleast_2d(fig.subplots(2, cols, sharex=True).reshape(2, cols))
+        series = [(0, "F", Fv, _AFTER[0], "-", f"${sub}$ (peak filter)")]
+        if Cv is not None:
+            data["C"] = Cv
+            series += [(1, "C", Cv, _BEFORE, "--", f"${_math_sub('C', axis_name)}$ without filter"),
+                       (1, "CF", Cv * Fv, _AFTER[1], "-", f"${_math_sub('C', axis_name)}{sub}$ with filter")]
+        for col, gid, H, colour, ls, label in series:
+            db, deg = db_deg(H)
+            axes[0, col].plot(f, db, color=colour, ls=ls, gid=f"{gid}_db", label=label)
+            axes[1, col].plot(f, deg, color=colour, ls=ls, gid=f"{gid}_deg", label=label)
+        for col in range(cols):
+            axes[0, col].set_xscale("log")
+            axes[0, col].set_ylabel("magnitude [dB]")
+            axes[1, col].set_ylabel("phase [deg]")
+            axes[1, col].set_xlabel("frequency [Hz]")
+            axes[1, col].set_yticks([-180, -90, 0, 90, 180])
+            _log_x_limits(axes[0, col], f)
+        axes[0, 0].set_title(f"peak filter ${sub}$, eq. (1)")
+        if Cv is not None:
+            axes[0, 1].set_title("controller without and with the filter")
+            handles = axes[0, 0].get_legend_handles_labels()[0] + axes[0, 1].get_legend_handles_labels()[0]
+            labels = axes[0, 0].get_legend_handles_labels()[1] + axes[0, 1].get_legend_handles_labels()[1]
+            fig.legend(handles, labels, loc="outside lower center", ncol=3, framealpha=0.9)
+        fig.suptitle(title or f"Bode diagram of the peak filter (axis ${_math_sub('', axis_name)}$)")
+        return Plotted(fig, data)
+
+
+# --- draw and save in one call ---------------------------------------------------------------
+def _draw_and_save(draw):
+    """``name(path, *args, dpi=DEFAULT_DPI, **kwargs)``: ``draw(*args, **kwargs)`` saved as a PNG."""
+
+    def save(path, *args, dpi=DEFAULT_DPI, **kwargs) -> Path:
+        out = _png_path(path)  # a bad path or dpi fails before any drawing
+        _check_dpi(dpi)
+        return save_png(draw(*args, **kwargs), out, dpi)
+
+    save.__name__ = draw.__name__.removeprefix("draw_")
+    save.__qualname__ = save.__name__
+    save.__doc__ = (f"Draw with :func:`{draw.__name__}` and write the PNG to ``path`` at ``dpi`` "
+                    f"(default {DEFAULT_DPI:g}); return the path.")
+    return save
+
+
+nyquist_margins = _draw_and_save(draw_nyquist_margins)
+sensitivity_vs_weight = _draw_and_save(draw_sensitivity_vs_weight)
+error_time = _draw_and_save(draw_error_time)
+error_spectrum = _draw_and_save(draw_error_spectrum)
+bode_matrix = _draw_and_save(draw_bode_matrix)
+alpha_profile = _draw_and_save(draw_alpha_profile)
+cccp_history = _draw_and_save(draw_cccp_history)
+margin_map = _draw_and_save(draw_margin_map)
+filter_bode = _draw_and_save(draw_filter_bode)
