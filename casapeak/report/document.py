@@ -44,6 +44,7 @@ import numpy as np
 
 from casapeak._atomic import atomic_write_text
 from casapeak.exceptions import DataError, ResultsError
+from casapeak.report.numbers import Formatted
 
 __all__ = ["Report", "format_value", "comparison_report", "side_by_side_rows", "table1_rows", "percent_change",
            "PAPER_TABLE1", "PAPER_FIGURES"]
@@ -62,6 +63,13 @@ tr:nth-child(even) td { background: #fafafa; }
 table.kv th { background: #f7f7f7; font-weight: 600; }
 figure { margin: 1.2rem 0; }
 figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
+figure a { display: inline-block; max-width: 100%; }
+div.summary { border: 2px solid #0072B2; border-radius: 6px; padding: .2rem 1rem .6rem; margin: 1rem 0;
+              background: #f4f9fd; }
+div.summary table { width: 100%; }
+div.summary th { width: 14rem; }
+table { max-width: 100%; }
+td, th { overflow-wrap: anywhere; }
 figcaption { font-size: .9rem; color: #444; margin-top: .3rem; }
 pre { background: #f6f8fa; padding: .7rem; overflow-x: auto; font-size: .85rem; border-radius: 4px; }
 """
@@ -187,22 +195,36 @@ class Report:
             raise DataError(f"table rows {bad} do not have {len(headers)} cells (headers {headers}); "
                             f"got lengths {[len(rows[i]) for i in bad]}")
         cells = [[format_value(v, floatfmt) for v in r] for r in rows]
-        numeric = [[isinstance(v, (int, float, complex, np.number)) and not isinstance(v, (bool, np.bool_))
-                    for v in r] for r in rows]
+        numeric = [[(isinstance(v, (int, float, complex, np.number)) and not isinstance(v, (bool, np.bool_)))
+                    or isinstance(v, Formatted) for v in r] for r in rows]
         self._n_tables += 1
         self._blocks.append(_Block("table", {"headers": headers, "cells": cells, "numeric": numeric,
                                              "caption": None if caption is None else _one_line(caption),
                                              "number": self._n_tables}))
         return self
 
-    def figure(self, path: str | os.PathLike, caption: str) -> Report:
-        """A figure file (PNG or JPEG) with a caption; the file must exist now and when written."""
+    def figure(self, path: str | os.PathLike, caption: str, width_in: float | None = None,
+               min_text_pt: float | None = None) -> Report:
+        """A figure file (PNG or JPEG) with a caption; the file must exist now and when written.
+
+        ``width_in`` is the figure's drawn width: the HTML shows it at 96 px per inch (its drawn
+        size, so its text has its point size), never wider than the column, and links it to the
+        full-resolution file. ``min_text_pt`` (its smallest text) is kept as a ``data-`` attribute
+        so that a browser test can check the text size as rendered.
+        """
         p = Path(path)
         if not p.is_file():
             raise ResultsError(f"figure file {str(p)!r} does not exist; expected a PNG written before adding it")
         self._n_figures += 1
         self._blocks.append(_Block("figure", {"path": p.resolve(), "caption": _one_line(caption),
-                                              "number": self._n_figures}))
+                                              "number": self._n_figures, "width_in": width_in,
+                                              "min_text_pt": min_text_pt}))
+        return self
+
+    def summary(self, items: Sequence[tuple[str, str]], caption: str | None = None) -> Report:
+        """A framed box of name-value lines (the report's summary at a glance)."""
+        rows = [(_one_line(k), _one_line(v)) for k, v in items]
+        self._blocks.append(_Block("summary", {"items": rows, "caption": None if caption is None else _one_line(caption)}))
         return self
 
     def code(self, text: str, language: str = "") -> Report:
@@ -262,7 +284,7 @@ class Report:
                 longest = max((len(m) for m in re.findall(r"`+", text)), default=0)
                 fence = "`" * max(3, longest + 1)
                 out += [fence + d["language"], text.rstrip("\n"), fence, ""]
-            elif b.kind == "kv":
+            elif b.kind in ("kv", "summary"):
                 if d["caption"] is not None:
                     out += [f"**{_md_inline(d['caption'])}**", ""]
                 out += ["| name | value |", "| --- | --- |"]
@@ -277,9 +299,14 @@ class Report:
         return atomic_write_text(p, self.to_markdown(base_dir=p.parent))
 
     # --- HTML -----------------------------------------------------------------------------
-    def to_html(self) -> str:
-        """The report as one self-contained HTML document (figures embedded as base64)."""
+    def to_html(self, base_dir: str | os.PathLike | None = None) -> str:
+        """The report as one self-contained HTML document (figures embedded as base64).
+
+        Each figure also links to its PNG by a path relative to ``base_dir`` (the folder the
+        HTML is written to), to open it at full resolution beside the report.
+        """
         e = html.escape
+        base = Path(base_dir).resolve() if base_dir is not None else None
         out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8" />',
                '<meta name="viewport" content="width=device-width, initial-scale=1" />',
                f"<title>{e(_one_line(self.title))}</title>", f"<style>{_CSS}</style>", "</head>", "<body>",
@@ -305,11 +332,26 @@ class Report:
                 data = _read_image(d["path"])
                 mime = _mime(data, d["path"])
                 src = f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
-                out.append(f'<figure><img src="{src}" alt="{e(d["caption"])}" />'
-                           f"<figcaption>Figure {d['number']}. {e(d['caption'])}</figcaption></figure>")
+                attrs = ""
+                if d.get("width_in"):
+                    attrs += f' width="{round(96 * d["width_in"])}" data-width-in="{d["width_in"]:.4g}"'
+                if d.get("min_text_pt"):
+                    attrs += f' data-min-text-pt="{d["min_text_pt"]:.4g}"'
+                img = f'<img src="{src}" alt="Figure {d["number"]}"{attrs} />'
+                if base is not None:
+                    rel = quote(os.path.relpath(d["path"], base).replace(os.sep, "/"), safe="/._-~")
+                    img = f'<a href="{rel}" title="open the full-resolution figure">{img}</a>'
+                out.append(f"<figure>{img}<figcaption>Figure {d['number']}. {e(d['caption'])}</figcaption></figure>")
             elif b.kind == "code":
                 cls = f' class="language-{d["language"]}"' if d["language"] else ""
                 out.append(f"<pre><code{cls}>{e(d['text'])}</code></pre>")
+            elif b.kind == "summary":
+                out.append('<div class="summary">')
+                if d["caption"] is not None:
+                    out.append(f"<h2>{e(d['caption'])}</h2>")
+                out.append('<table class="kv"><tbody>')
+                out += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in d["items"]]
+                out.append("</tbody></table></div>")
             elif b.kind == "kv":
                 out.append('<table class="kv">')
                 if d["caption"] is not None:
@@ -323,7 +365,7 @@ class Report:
     def write_html(self, path: str | os.PathLike) -> Path:
         """Write the self-contained HTML report atomically."""
         self._check_figures()
-        return atomic_write_text(path, self.to_html())
+        return atomic_write_text(path, self.to_html(base_dir=Path(path).parent))
 
     # --- helpers --------------------------------------------------------------------------
     def _check_figures(self) -> None:

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["number", "percent", "DIGITS", "NO_VALUE"]
+__all__ = ["Formatted", "number", "percent", "DIGITS", "NO_VALUE"]
 
 #: Significant digits unless a caller asks otherwise.
 DIGITS = 4
@@ -28,6 +28,10 @@ NO_VALUE = "—"
 # Units that take an SI prefix (the stage's errors are µm and µrad); others are written as given.
 _PREFIXED = ("m", "rad")
 _PREFIXES = ((1e0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"), (1e-12, "p"))
+
+
+class Formatted(str):
+    """Text of a number (from :func:`number`): tables align it to the right like a number."""
 
 
 def _plain(v: float, digits: int) -> str:
@@ -47,7 +51,7 @@ def _trim(text: str) -> str:
     return text.rstrip("0").rstrip(".") if "." in text else text
 
 
-def number(value: Any, unit: str = "", digits: int = DIGITS) -> str:
+def number(value: Any, unit: str = "", digits: int = DIGITS) -> Formatted:
     """``value`` as text with ``digits`` significant digits and its unit.
 
     Parameters
@@ -65,6 +69,10 @@ def number(value: Any, unit: str = "", digits: int = DIGITS) -> str:
     >>> number(6.664544, "Hz"), number(1.337e-05, "m"), number(-0.0001, "dB", 3), number(0.30000000000000004)
     ('6.665 Hz', '13.37 µm', '-1e-4 dB', '0.3')
     """
+    return Formatted(_number(value, unit, digits))
+
+
+def _number(value: Any, unit: str, digits: int) -> str:
     if value is None:
         return NO_VALUE
     if isinstance(value, (bool, np.bool_)):
@@ -91,8 +99,8 @@ def number(value: Any, unit: str = "", digits: int = DIGITS) -> str:
     return text + suffix
 
 
-def percent(before: float | None, after: float | None, digits: int = 3) -> str:
+def percent(before: float | None, after: float | None, digits: int = 3) -> Formatted:
     """The change ``100 (after - before) / before`` as ``-73.2 %``; :data:`NO_VALUE` when undefined."""
     if before is None or after is None or not before:
-        return NO_VALUE
+        return Formatted(NO_VALUE)
     return number(100.0 * (float(after) - float(before)) / float(before), "%", digits)

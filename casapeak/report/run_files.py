@@ -1,0 +1,187 @@
+"""What a report reads from a results folder, read once and defensively.
+
+A results folder (:mod:`casapeak.results`) holds one ``<stage>.json`` / ``<stage>.npz`` pair per
+completed stage, the design export (``design_export/``), a ``manifest.json`` with the run's
+status and the sha256 of every stage file, and optionally ``verification.json`` (the
+peak-to-peak errors measured again on the FMU with the designed filter).
+
+:func:`read_run` loads all of it into a :class:`RunFiles`; :func:`run_status` says what state
+the run is in from the manifest *and* the stages it lists (a report written by the study
+itself is written before the manifest says "complete"); :func:`design_facts` and
+:func:`verification_facts` are the one place that knows the key names of the optional
+design and verification results, so that a renamed key is fixed here only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from casapeak.design.export import load_design
+from casapeak.exceptions import ResultsError
+from casapeak.results import read_manifest
+
+__all__ = ["RunFiles", "read_run", "run_status", "design_facts", "verification_facts", "REPORT_STAGES",
+           "CCCP_START_STATUSES"]
+
+#: The stages a report needs, in the order the study runs them (identification is optional).
+REPORT_STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation")
+_OPTIONAL = ("identification",)
+
+#: What the CCCP started from the paper's initial filter can end in, and how a reader says it.
+CCCP_START_STATUSES = {
+    "converged": "converged",
+    "stalled": "stalled before the bracket closed",
+    "never_iterated": "never iterated (the start was already decided)",
+    "bracket_top_feasible": "found the top of the alpha bracket feasible (the bracket is too narrow)",
+}
+
+
+@dataclass
+class RunFiles:
+    """Everything a report reads from one results folder."""
+
+    folder: Path
+    manifest: dict
+    summaries: dict[str, dict] = field(default_factory=dict)       # stage -> <stage>.json
+    arrays: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # stage -> <stage>.npz
+    design_doc: dict = field(default_factory=dict)                   # design_export/design.json
+    design_arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    verification: dict | None = None                                  # verification.json, when present
+
+    def stage_digests(self, stages) -> dict[str, dict[str, str]]:
+        """sha256 of every file of ``stages`` as the manifest lists them (missing stages: empty)."""
+        listed = self.manifest.get("stages") or {}
+        return {s: dict((listed.get(s) or {}).get("files") or {}) for s in stages}
+
+
+def _load_stage(folder: Path, stage: str) -> tuple[dict, dict]:
+    js = folder / f"{stage}.json"
+    if not js.exists():
+        raise ResultsError(f"{folder} has no completed {stage!r} stage; run 'casapeak design' first")
+    try:
+        summary = json.loads(js.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ResultsError(f"{js} is unreadable ({err}); re-run the study to rewrite it") from err
+    arrays = {}
+    npz = folder / f"{stage}.npz"
+    if npz.exists():
+        with np.load(npz, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    return summary, arrays
+
+
+def read_run(folder) -> RunFiles:
+    """Read the manifest, every stage the report needs, the design export and the verification.
+
+    Raises
+    ------
+    ResultsError
+        When the folder is not a run, or a stage the report needs is missing (naming the first).
+    """
+    folder = Path(folder)
+    run = RunFiles(folder, read_manifest(folder))
+    for stage in REPORT_STAGES:
+        if stage in _OPTIONAL and not (folder / f"{stage}.json").exists():
+            run.summaries[stage], run.arrays[stage] = {}, {}
+            continue
+        run.summaries[stage], run.arrays[stage] = _load_stage(folder, stage)
+    run.design_doc, run.design_arrays = load_design(folder / "design_export")
+    ver = folder / "verification.json"
+    if ver.exists():
+        try:
+            run.verification = json.loads(ver.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ResultsError(f"{ver} is unreadable ({err}); re-run the verification stage") from err
+    return run
+
+
+def run_status(manifest: dict, stages=REPORT_STAGES) -> str:
+    """The run's state in words: ``complete``, ``failed: ...``, ``interrupted``, or ``running``.
+
+    The study writes its report before it marks the run complete, and an older study never did:
+    a manifest that says ``running`` while listing every stage as done is a finished run.
+    """
+    status = str(manifest.get("status", "unknown"))
+    done = set((manifest.get("stages") or {}).keys())
+    needed = {s for s in stages if s not in _OPTIONAL}
+    if status == "running" and needed <= done:
+        return "complete"
+    if status == "failed":
+        err = manifest.get("error")
+        return f"failed: {err}" if err else "failed"
+    if status == "running":
+        missing = [s for s in stages if s not in done and s not in _OPTIONAL]
+        return f"running (stages not yet done: {', '.join(missing)})"
+    return status
+
+
+def _finite(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def design_facts(axis_result: dict) -> dict[str, Any]:
+    """The optional parts of one axis of ``design.json``, under stable names.
+
+    Returns a dict with (each None when the design did not record it):
+
+    - ``regime``: ``{"binding", "frequency_hz", "rho_interior", "text"}``, which constraint binds
+      the optimum and where;
+    - ``agreement_ok`` (bool) and ``agreement_text`` (str): the NLP-against-CCCP cross-check;
+    - ``paper_start``: ``{"status", "status_text", "alpha"}``, the CCCP started from the paper's
+      initial filter (rho = 1e-6, eta = 0);
+    - ``near_optimal_rho``: ``(rho_lo, rho_hi)``, the rho range whose alpha is within the
+      tolerance of the best, and ``near_optimal_tol`` (a fraction).
+    """
+    ag = axis_result.get("agreement") or {}
+    regime = axis_result.get("regime")
+    if isinstance(regime, dict):
+        regime = {"binding": regime.get("binding"), "frequency_hz": _finite(regime.get("frequency_hz")),
+                  "rho_interior": regime.get("rho_interior"), "text": regime.get("text")}
+    else:
+        regime = None
+    start = axis_result.get("cccp_paper_start")
+    paper_start = None
+    if isinstance(start, dict):
+        status = str(start.get("status", "unknown"))
+        key = next((k for k in CCCP_START_STATUSES if status.startswith(k)), None)
+        paper_start = {"status": status, "status_text": CCCP_START_STATUSES.get(key, status),
+                       "alpha": _finite(start.get("alpha_certified", start.get("alpha")))}
+    near = axis_result.get("near_optimal") or {}
+    rng = near.get("rho_range")
+    near_rho = None
+    if rng:
+        first = rng[0] if isinstance(rng[0], (list, tuple)) else rng
+        if len(first) == 2 and all(_finite(v) is not None for v in first):
+            near_rho = (float(first[0]), float(first[1]))
+    return {"regime": regime,
+            "agreement_ok": ag.get("within_tolerance") if "within_tolerance" in ag else ag.get("verdict"),
+            "agreement_text": ag.get("explanation"),
+            "paper_start": paper_start,
+            "near_optimal_rho": near_rho,
+            "near_optimal_tol": _finite(near.get("tol"))}
+
+
+def verification_facts(verification: dict | None, axis: str) -> dict[str, Any] | None:
+    """The FMU verification of one axis: ``{"without", "with", "change_percent", "explanation",
+    "source", "note"}`` (peak-to-peak errors in SI units), or None when it was not run."""
+    if not verification:
+        return None
+    row = (verification.get("axes") or {}).get(axis)
+    if not isinstance(row, dict):
+        return None
+    return {"without": _finite(row.get("p2p_without")), "with": _finite(row.get("p2p_with")),
+            "change_percent": _finite(row.get("change_percent")),
+            "eq30_change_percent": _finite(row.get("eq30_change_percent")),
+            "time_domain_change_percent": _finite(row.get("time_domain_change_percent")),
+            "explanation": row.get("explanation") or None,
+            "source": verification.get("source"), "note": verification.get("note")}

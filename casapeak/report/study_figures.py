@@ -1,0 +1,344 @@
+"""The figures of a study report: what each shows, from which stage files, drawn once.
+
+:func:`axis_loops` rebuilds every designed axis's loop from the design export alone
+(``G = P_ii C_i`` with the loop delay, the interaction index ``lambda``, ``|d|``, each solver's
+filter ``F = Fn / Fd`` of eq. (1)). :func:`figure_specs` lists the report's figures as
+:class:`FigureSpec` (a name, a caption citing the equations its panels show, the stages whose
+files it is drawn from, and a function that draws it). :func:`draw_figures` draws and saves
+them, and skips a figure whose PNG exists and whose key (the sha256 of its stage files as the
+manifest lists them, the drawing code and the resolution) is unchanged: a report re-made from
+unchanged inputs redraws nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from casapeak._atomic import atomic_write_text
+from casapeak.design.export import filter_polynomials
+from casapeak.frd import FRD
+from casapeak.report import plots
+from casapeak.report.document import PAPER_FIGURES
+from casapeak.report.numbers import number
+from casapeak.report.run_files import RunFiles
+from casapeak.spectrum import psd
+
+__all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "axis_loops", "constraint_margins", "alpha_certified",
+           "figure_specs", "draw_figures", "SOLVER_LABELS", "UNITS", "low_frequency_peak_hz"]
+
+log = logging.getLogger(__name__)
+
+UNITS = {"x": "m", "y": "m", "z": "m", "theta_z": "rad", "theta_x": "rad", "theta_y": "rad"}
+
+#: How the report names each solver's result.
+SOLVER_LABELS = {"nlp": "NLP (IPOPT)", "cccp": "CCCP (Clarabel)"}
+
+#: Constraint names as the report shows them, with the equation of the paper each one is.
+CONSTRAINTS = {"circle": "circle (20)", "gershgorin": "Gershgorin (21)", "sensitivity": "sensitivity (22)"}
+
+_INDEX = "index.json"
+_CODE_FILES = ("plots.py", "study_figures.py", "numbers.py")
+
+
+@dataclass
+class AxisLoop:
+    """One designed axis, rebuilt from the design export (arrays on the design grid)."""
+
+    axis: str
+    index: int                    # position in design.json["axes"]
+    result: dict                  # that axis's entry of design.json
+    omega: np.ndarray             # rad/s
+    G: np.ndarray                 # P_ii C_i with the loop delay, complex
+    C: np.ndarray                 # C_i, complex
+    lam: np.ndarray               # interaction index with the band mask (0 outside the band)
+    d: np.ndarray                 # |d|, the disturbance magnitude on the grid
+    sigma: float
+    r_m: float
+    filters: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # key -> (Fn, Fd)
+
+    @property
+    def freq_hz(self) -> np.ndarray:
+        return self.omega / (2 * np.pi)
+
+    def F(self, key: str = "chosen") -> np.ndarray:
+        """``F = Fn / Fd`` of ``key``'s filter (inf where an undamped filter's pole is on the grid)."""
+        Fn, Fd = self.filters[key]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return Fn / Fd
+
+    def L(self, key: str = "chosen") -> np.ndarray:
+        """``L F``, the loop with ``key``'s filter."""
+        return self.G * self.F(key)
+
+
+def axis_loops(run: RunFiles) -> list[AxisLoop]:
+    """Every designed axis of the export, with the chosen filter and each solver's."""
+    doc, arr = run.design_doc, run.design_arrays
+    omega = arr["omega_rad_s"]
+    names = [str(s) for s in arr["axis_names"]]
+    C_all = arr["controllers0_re"] + 1j * arr["controllers0_im"]
+    out = []
+    for k, ax in enumerate(doc["axes"]):
+        a = ax["axis"]
+        i = names.index(a)
+        loop = AxisLoop(a, k, ax, omega, arr[f"{a}_loop0_re"] + 1j * arr[f"{a}_loop0_im"], C_all[i, i],
+                        arr[f"{a}_lambda0"], arr["disturbance_abs"][k], float(doc["sigma"]), float(doc["r_m"]))
+        loop.filters["chosen"] = filter_polynomials(ax["chosen"]["params"], omega)
+        for key in SOLVER_LABELS:
+            if ax.get(key):
+                loop.filters[key] = filter_polynomials(ax[key]["params"], omega)
+        out.append(loop)
+    return out
+
+
+def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.ndarray]:
+    """Normalised margins ``1 - lhs/rhs`` of (20), (21), (22) per grid point (>= 0: met).
+
+    Each condition is multiplied through by ``|Fd|`` (the paper's (24), (26), (28)) so that an
+    undamped filter's pole on the grid is no division by zero:
+    (20) ``r_m |Fd| <= |G Fn + sigma Fd|``, (21) ``lambda |G Fn| <= |G Fn + Fd|``,
+    (22) ``alpha |d| |Fd| <= |G Fn + Fd|``. For (20) the margin is ``1 - r_m / |L F + sigma|``.
+    """
+    rhs = np.abs(G * Fn + Fd)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return {CONSTRAINTS["circle"]: 1 - r_m * np.abs(Fd) / np.abs(G * Fn + sigma * Fd),
+                CONSTRAINTS["gershgorin"]: 1 - lam * np.abs(G * Fn) / rhs,
+                CONSTRAINTS["sensitivity"]: 1 - alpha * d * np.abs(Fd) / rhs}
+
+
+def alpha_certified(loop: AxisLoop, params) -> float:
+    """The largest alpha for which the filter ``params`` meets (20)-(22) on the whole grid; 0 when
+    (20) or (21) fails (eq. (22) solved for alpha: ``min |G Fn + Fd| / (|d| |Fd|)``)."""
+    Fn, Fd = filter_polynomials(params, loop.omega)
+    m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, 0.0)
+    if np.nanmin(m[CONSTRAINTS["circle"]]) < 0 or np.nanmin(m[CONSTRAINTS["gershgorin"]]) < 0:
+        return 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.abs(loop.G * Fn + Fd) / (loop.d * np.abs(Fd))
+    return float(np.nanmin(a))
+
+
+def low_frequency_peak_hz(P: FRD, i: int, below_hz: float = 10.0) -> float | None:
+    """Frequency of an interior maximum of ``|P_ii|`` below ``below_hz`` (a low resonance), or None."""
+    f = P.freq_hz
+    m = np.abs(P.response[i, i])
+    sel = np.nonzero(f < below_hz)[0]
+    if sel.size < 3:
+        return None
+    k = sel[int(np.argmax(m[sel]))]
+    return float(f[k]) if 0 < k < sel[-1] else None
+
+
+@dataclass
+class FigureSpec:
+    """One figure of the report: its file name, caption, source stages and drawing function."""
+
+    name: str
+    caption: str
+    stages: tuple[str, ...]
+    draw: Callable[[], plots.Plotted]
+
+
+@dataclass
+class DrawnFigure:
+    """A figure as the report shows it: the PNG, its caption and its drawn size and smallest text."""
+
+    path: Path
+    caption: str
+    width_in: float
+    height_in: float
+    min_text_pt: float
+    redrawn: bool
+
+
+def _plant_frd(run: RunFiles) -> FRD:
+    a = run.arrays["plant"]
+    return FRD(a["P_omega"], a["P_re"] + 1j * a["P_im"], [str(s) for s in a["P_inputs"]],
+               [str(s) for s in a["P_outputs"]])
+
+
+def _plant_caption(run: RunFiles, P: FRD) -> str:
+    delay_us = 1e6 * float(run.summaries["plant"].get("loop_delay_s", 150e-6))
+    text = (f"Linearised 6x6 plant FRD of the FMU with the {number(delay_us, digits=3)} us loop delay: the "
+            "magnitude of every element (diagonal highlighted; a shared dB range, so the coupling can be read "
+            "against the diagonal) and the phases of the diagonal.")
+    if "x" in P.outputs:
+        f_low = low_frequency_peak_hz(P, P.outputs.index("x"))
+        if f_low is not None:
+            text += (f" The peak of x/F_x at {number(f_low, 'Hz')} is not a mechanical resonance: it is the "
+                     "cogging force's position stiffness, linearised at the operating point x = 0, acting "
+                     "on the chuck's mass.")
+    return text
+
+
+def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
+    a, f = loop.axis, loop.freq_hz
+    ax = loop.result
+    design = ("design",)
+    specs = [FigureSpec(
+        f"filter_bode_{a}",
+        f"Bode diagrams of the chosen peak filter F_{a} (eq. (1), f0 = "
+        f"{number(ax['chosen']['params'][0]['freq_hz'], 'Hz')}) and of the fixed controller C_{a} without and "
+        f"with it (C_{a} F_{a}).",
+        design, lambda: plots.draw_filter_bode(f, loop.F(), loop.C, axis_name=a))]
+    L_after = loop.L()
+    band = loop.lam > 0
+    specs.append(FigureSpec(
+        f"nyquist_{a}",
+        f"Nyquist diagram of L_{a} = P_{a}{a} C_{a} without and with the chosen peak filter: the margin circle of "
+        f"eq. (20) (4 dB / 20 deg: L must stay outside it) and the Gershgorin bands of eq. (21) (circles of "
+        f"radius lambda |L| around L for f_c/2 <= f < 2 f_c, which must not reach -1). The clearance is the "
+        f"distance |L + sigma| - r_m of the curve outside the circle. {PAPER_FIGURES[5]} {PAPER_FIGURES[7]}",
+        design, lambda: plots.draw_nyquist_margins(loop.G, L_after, loop.sigma, loop.r_m, loop.lam * np.abs(loop.G),
+                                                    loop.lam * np.abs(L_after), band, axis_name=a, freq_hz=f)))
+    W = ax["chosen"]["alpha"] * loop.d
+    specs.append(FigureSpec(
+        f"sensitivity_{a}",
+        f"|S_{a}| = |1/(1 + L_{a})| without and with the filter against the bound 1/|W_S| = 1/(alpha |d|) "
+        f"(eqs. (17), (22): |S W_S| <= 1 where |S| stays below the bound). {PAPER_FIGURES[6]} {PAPER_FIGURES[8]}",
+        design, lambda: plots.draw_sensitivity_vs_weight(f, 1 / (1 + loop.G), 1 / (1 + L_after), W, axis_name=a)))
+    per_solver = {}
+    for key, label in SOLVER_LABELS.items():
+        res = ax.get(key)
+        if res:
+            Fn, Fd = loop.filters[key]
+            per_solver[label] = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m,
+                                                   res["alpha_certified"])
+    if per_solver:
+        specs.append(FigureSpec(
+            f"margins_{a}",
+            f"Normalised margins 1 - lhs/rhs of the conditions (20), (21), (22) over the design grid for each "
+            f"solver's filter at its certified alpha (>= 0: met; the smallest is marked): "
+            f"(20) 1 - r_m/|L F + sigma|, (21) 1 - lambda |L F|/|1 + L F|, (22) 1 - alpha |d| / |1 + L F|.",
+            design, lambda: plots.draw_margin_map(f, per_solver, title=f"Normalised constraint margins, axis {a}")))
+    cccp = ax.get("cccp")
+    if cccp and cccp.get("iterates"):
+        eta_max = [flt["eta_max"] for flt in ax["filters"]]
+
+        def params(rec, e=eta_max):
+            q = rec["q"]
+            return [{"rho": q[3 * j], "eta": q[3 * j + 1] * e[j], "freq_hz": q[3 * j + 2] / (2 * np.pi)}
+                    for j in range(len(e))]
+
+        specs.append(FigureSpec(
+            f"cccp_{a}",
+            f"CCCP inside the bisection on alpha, axis {a}: the convexified conditions (24)-(29) are solved at "
+            "each tested alpha. A diamond is the largest alpha the step's points are certified feasible for on "
+            "the whole grid (eq. (22) solved for alpha with (20)-(21) met), which is why alpha_ok can rise above "
+            "the alphas tested; iterates are coloured by what their point meets.",
+            design, lambda: plots.draw_cccp_history(
+                cccp["iterates"], bracket=cccp.get("bracket"), midpoint="geometric",
+                rtol=run.design_doc["settings"]["alpha_rtol"],
+                params_of=lambda r: [(p["rho"], p["eta"]) for p in params(r)],
+                certified_of=lambda r: alpha_certified(loop, params(r)),
+                title=f"CCCP inside the bisection on alpha, axis {a}")))
+    prof_rho, prof_alpha = run.arrays["design"].get(f"{a}_profile_rho"), run.arrays["design"].get(f"{a}_profile_alpha")
+    if prof_rho is not None and prof_alpha is not None:
+        markers = {SOLVER_LABELS[k]: (ax[k]["params"][0]["rho"], ax[k]["alpha_certified"])
+                   for k in SOLVER_LABELS if ax.get(k)}
+        no = ax.get("near_optimal") or {}
+        band_rho = tuple(no["rho_range"][0]) if no.get("rho_range") else None
+        specs.append(FigureSpec(
+            f"alpha_profile_{a}",
+            f"Largest feasible alpha against rho (eta = 0, f0 fixed), axis {a}: where it is flat, alpha does "
+            "not determine rho and the tie-break decides.",
+            design, lambda: plots.draw_alpha_profile(prof_rho, prof_alpha, band_rho, markers, axis_name=a)))
+    return specs
+
+
+def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
+    ev = run.arrays["evaluation"]
+    axes = [str(s) for s in run.summaries["scan"]["axes"]]
+    i = axes.index(a)
+    t_w = ev["t_window"]
+    after = {"eq. (30), steady state": ev["e_steady_state"][i]}
+    if "e_time_domain" in ev:
+        after["time domain, with build-up"] = ev["e_time_domain"][i]
+    stages = ("scan", "evaluation")
+    spectra_in = {"without peak filter": ev["e_window"], "with (eq. (30))": ev["e_steady_state"],
+                  "with (time domain)": ev.get("e_time_domain")}
+
+    def draw_psd():
+        spectra = {}
+        for label, e in spectra_in.items():
+            if e is not None:
+                fp, pp = psd(t_w, e)
+                spectra[label] = pp[i]
+        return plots.draw_error_spectrum(fp, spectra, unit=UNITS.get(a, ""), axis_name=a,
+                                         mark_hz=run.summaries["spectrum"]["peak_frequency_hz"].get(a))
+
+    return [FigureSpec(f"error_time_{a}",
+                       f"e_{a}(t) in the constant-velocity window without and with the filter, the latter by eq. (30) "
+                       f"(steady state) and in the time domain (the filter switched on at 0 s). {PAPER_FIGURES[9]}",
+                       stages, lambda: plots.draw_error_time(t_w, ev["e_window"][i], after, unit=UNITS.get(a, ""),
+                                                             axis_name=a)),
+            FigureSpec(f"error_psd_{a}",
+                       f"Power spectral density of e_{a} in the window (Welch, Hann). {PAPER_FIGURES[10]}",
+                       stages + ("spectrum",), draw_psd)]
+
+
+def figure_specs(run: RunFiles, loops: list[AxisLoop]) -> list[FigureSpec]:
+    """The report's figures in the order they are shown."""
+    P = _plant_frd(run)
+    specs = [FigureSpec("plant_bode", _plant_caption(run, P), ("plant",), lambda: plots.draw_bode_matrix(P))]
+    for loop in loops:
+        specs += _axis_specs(run, loop)
+    for loop in loops:
+        specs += _error_specs(run, loop.axis)
+    return specs
+
+
+def _code_digest() -> str:
+    h = hashlib.sha256()
+    here = Path(__file__).parent
+    for name in _CODE_FILES:
+        h.update((here / name).read_bytes())
+    return h.hexdigest()
+
+
+def _key(run: RunFiles, spec: FigureSpec, code: str, dpi: float) -> str:
+    material = {"name": spec.name, "stages": run.stage_digests(spec.stages), "code": code, "dpi": dpi}
+    return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
+
+
+def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: float = plots.DEFAULT_DPI
+                 ) -> list[DrawnFigure]:
+    """Draw and save each figure, or keep the PNG drawn earlier from the same stage files and code.
+
+    ``fig_dir/index.json`` records each figure's key, size and smallest text; a figure is
+    redrawn when its key differs, its PNG is missing, or the stage files have no sha256 in the
+    manifest (then nothing proves they are unchanged).
+    """
+    fig_dir = Path(fig_dir)
+    index_file = fig_dir / _INDEX
+    try:
+        index = json.loads(index_file.read_text()) if index_file.exists() else {}
+    except (OSError, json.JSONDecodeError):
+        index = {}  # an unreadable index only costs a redraw
+    code = _code_digest()
+    out, n_new = [], 0
+    for spec in specs:
+        key = _key(run, spec, code, dpi)
+        path = fig_dir / f"{spec.name}.png"
+        known = index.get(spec.name) or {}
+        vouched = all(run.stage_digests(spec.stages).values())
+        if known.get("key") == key and path.is_file() and vouched:
+            out.append(DrawnFigure(path, spec.caption, known["width_in"], known["height_in"], known["min_text_pt"],
+                                   False))
+            continue
+        drawn = spec.draw()
+        plots.save_png(drawn, path, dpi)
+        w, h = drawn.size_in
+        index[spec.name] = {"key": key, "width_in": w, "height_in": h, "min_text_pt": drawn.smallest_text_pt()}
+        out.append(DrawnFigure(path, spec.caption, w, h, index[spec.name]["min_text_pt"], True))
+        n_new += 1
+    atomic_write_text(index_file, json.dumps(index, indent=1, sort_keys=True))
+    log.info("report figures: %d drawn, %d kept from an earlier report with the same inputs", n_new, len(specs) - n_new)
+    return out
