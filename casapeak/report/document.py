@@ -58,7 +58,8 @@ table { border-collapse: collapse; margin: .8rem 0; font-size: .92rem; }
 caption { caption-side: top; text-align: left; font-weight: 600; padding-bottom: .3rem; }
 th, td { border: 1px solid #ccc; padding: .25rem .6rem; }
 th { background: #f2f2f2; text-align: left; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; font-family: ui-monospace, Menlo, monospace; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; font-family: ui-monospace, Menlo, monospace;
+         white-space: nowrap; }
 tr:nth-child(even) td { background: #fafafa; }
 table.kv th { background: #f7f7f7; font-weight: 600; }
 figure { margin: 1.2rem 0; }
@@ -69,7 +70,7 @@ div.summary { border: 2px solid #0072B2; border-radius: 6px; padding: .2rem 1rem
 div.summary table { width: 100%; }
 div.summary th { width: 14rem; }
 table { max-width: 100%; }
-td, th { overflow-wrap: anywhere; }
+td, th { overflow-wrap: break-word; }
 figcaption { font-size: .9rem; color: #444; margin-top: .3rem; }
 pre { background: #f6f8fa; padding: .7rem; overflow-x: auto; font-size: .85rem; border-radius: 4px; }
 """

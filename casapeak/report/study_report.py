@@ -1,28 +1,39 @@
 """The comparison report of a results folder written by :func:`casapeak.pipeline.run_study`.
 
 Reads only the folder (stage summaries, arrays and the design export), so a report can be
-re-made later, elsewhere, from the files alone. Figures follow the paper's: Nyquist with the
-margin circle and Gershgorin bands before and after (Figs. 5, 7), ``|S|`` against ``1/|W_S|``
-(Figs. 6, 8), ``e_x(t)`` without and with the filter (Fig. 9) and its power spectrum (Fig. 10),
-plus the plant's Bode matrix, the alpha-versus-rho profile and the exact constraint margins.
+re-made later, elsewhere, from the files alone. It opens with a summary box (the design by each
+solver, the margins before and after, the Table 1 row of the designed axis, the cross-check's
+verdict), defines every margin where it first appears, and then gives the details: classical
+margins with and without the filter, both solvers side by side, the normalised constraint
+margins (checked against the design's own check), the paper's Table 1, provenance, settings
+and the figures of :mod:`casapeak.report.study_figures`.
+
+Every number goes through :func:`casapeak.report.numbers.number`, so the same quantity reads
+the same everywhere.
 """
 
 from __future__ import annotations
 
-import json
+import logging
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from casapeak.design.export import filter_polynomials, load_design
 from casapeak.design.solution import package_versions
-from casapeak.exceptions import ResultsError
-from casapeak.frd import FRD
-from casapeak.report import plots
-from casapeak.report.document import PAPER_FIGURES, PAPER_TABLE1, comparison_report
-from casapeak.results import read_manifest
+from casapeak.margins import loop_margins
+from casapeak.report.document import PAPER_TABLE1, Report
+from casapeak.report.numbers import NO_VALUE, Formatted, number, percent
+from casapeak.report.plots import margin_circle_distance
+from casapeak.report.run_files import RunFiles, design_facts, read_run, run_status, verification_facts
+from casapeak.report.study_figures import (CONSTRAINTS, SOLVER_LABELS, UNITS, AxisLoop, axis_loops,
+                                           constraint_margins, draw_figures, figure_specs)
 
-UNITS = {"x": "m", "y": "m", "z": "m", "theta_z": "rad", "theta_x": "rad", "theta_y": "rad"}
+__all__ = ["study_report", "constraint_margins", "classical_margins", "solver_margins", "UNITS",
+           "PLANT_DIFFERENCE", "PAPER_RESULT", "DEFINITIONS"]
+
+log = logging.getLogger(__name__)
 
 #: How our plant differs from the paper's; printed beside the figures.
 PLANT_DIFFERENCE = (
@@ -32,7 +43,6 @@ PLANT_DIFFERENCE = (
     "9 dB / 48 deg margins, its cogging amplitude and noise levels are ours, so alpha, rho and the "
     "peak-to-peak values are of the same kind as the paper's but not the same numbers.")
 
-
 #: The paper's own answer (section 4), for the reader to set ours beside.
 PAPER_RESULT = ("The paper (x axis, YALMIP + MOSEK, its measured FRD): one filter at 6.67 Hz, rho = 0.0065, eta = 0, "
                 "alpha = 941113; x peak-to-peak error down by about 37 %, the other axes within about 1 %. Where the "
@@ -41,175 +51,380 @@ PAPER_RESULT = ("The paper (x axis, YALMIP + MOSEK, its measured FRD): one filte
                 "filter raises |1 + L| there and rho goes to its bound 1 (studies/paper_two_harmonics.toml adds a "
                 "filter at the harmonic).")
 
-
-def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.ndarray]:
-    """Exact margins ``1 - lhs/rhs`` of (24), (26), (28) per grid point (>= 0 met)."""
-    rhs = np.abs(G * Fn + Fd)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return {"circle (20)": 1 - r_m * np.abs(Fd) / np.abs(G * Fn + sigma * Fd),
-                "Gershgorin (21)": 1 - lam * np.abs(G * Fn) / rhs,
-                "sensitivity (22)": 1 - alpha * d * np.abs(Fd) / rhs}
-
-
-def _plant_side_versions() -> dict[str, str]:
-    from importlib.metadata import version
-
-    return {name: version(name) for name in ("fmpy", "control", "matplotlib")}
+#: Every margin and distance the report uses, defined once, where the summary first uses them.
+DEFINITIONS = (
+    "Definitions. L = P_ii C_i is an axis's open loop (with the 150 us loop delay), L F the loop with the peak "
+    "filter F of eq. (1). Gain margin (GM), phase margin (PM) and crossover are the classical ones of L "
+    "(casapeak.margins.loop_margins: the gain crossover is where |L| = 1; PM = 180 deg + the phase of L "
+    "there; GM = -20 log10 |L| where the phase of L crosses -180 deg). The margin circle of eq. (20) has "
+    "centre -sigma and radius r_m (from 4 dB and 20 deg, eqs. (2)-(3)); its clearance is the distance of "
+    "the Nyquist curve outside it, min |L + sigma| - r_m (> 0: outside, in the units of the Nyquist "
+    "plane). The normalised margin of each condition (20), (21), (22) is 1 - lhs/rhs at each frequency "
+    "(>= 0: met; the summary and Table 3 give its smallest value): for (20) it is 1 - r_m / |L F + sigma|, "
+    "the clearance divided by |L F + sigma|, so the two numbers differ but vanish together.")
 
 
-def _load(folder: Path, stage: str) -> tuple[dict, dict]:
-    js = folder / f"{stage}.json"
-    if not js.exists():
-        raise ResultsError(f"{folder} has no completed {stage!r} stage; run 'casapeak design' first")
-    summary = json.loads(js.read_text())
-    npz = folder / f"{stage}.npz"
-    arrays = {}
-    if npz.exists():
-        with np.load(npz, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    return summary, arrays
+# --- numbers the report computes -------------------------------------------------------------
+def classical_margins(L: np.ndarray, omega: np.ndarray) -> dict[str, float]:
+    """GM [dB], PM [deg], the lowest gain crossover and the one PM is taken at [Hz], and the modulus
+    margin ``min |1 + L|`` of a sampled loop
+    (:func:`casapeak.margins.loop_margins`); non-finite samples (a filter pole on the grid) dropped."""
+    ok = np.isfinite(L)
+    m = loop_margins(L[ok], omega[ok])
+    return {"gain_margin_db": m.gain_margin_db, "phase_margin_deg": m.phase_margin_deg,
+            "crossover_hz": m.crossover_hz, "phase_margin_crossover_hz": m.phase_margin_crossover_hz,
+            "modulus_margin": m.modulus_margin}
 
 
-def study_report(folder: Path, fmt: str = "html") -> list[Path]:
-    """Write the figures into ``folder/figures`` and the report(s); return the written paths."""
-    folder = Path(folder)
-    manifest = read_manifest(folder)
-    fig_dir = folder / "figures"
-    plant, plant_arr = _load(folder, "plant")
-    ctrl, _ = _load(folder, "controllers")
-    scan, scan_arr = _load(folder, "scan")
-    spec, spec_arr = _load(folder, "spectrum")
-    design, design_arr = _load(folder, "design")
-    evaluation, eval_arr = _load(folder, "evaluation")
-    ident, _ = _load(folder, "identification") if (folder / "identification.json").exists() else ({}, {})
-    doc, arr = load_design(folder / "design_export")
-    omega = arr["omega_rad_s"]
-    f = omega / (2 * np.pi)
-    figures = []
-    P = FRD(plant_arr["P_omega"], plant_arr["P_re"] + 1j * plant_arr["P_im"],
-            [str(s) for s in plant_arr["P_inputs"]], [str(s) for s in plant_arr["P_outputs"]])
-    figures.append((plots.bode_matrix(fig_dir / "plant_bode.png", P),
-                    "Linearised 6x6 plant FRD of the FMU (with the 150 us loop delay): magnitudes, diagonal "
-                    "highlighted, and diagonal phases."))
-    solvers, margins, notes = {}, {}, []
-    for k, ax in enumerate(doc["axes"]):
-        a = ax["axis"]
-        G = arr[f"{a}_loop0_re"] + 1j * arr[f"{a}_loop0_im"]
-        lam = arr[f"{a}_lambda0"]
-        d = arr["disturbance_abs"][k]
-        chosen = ax["chosen"]
-        Fn, Fd = filter_polynomials(chosen["params"], omega)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            L_after = G * Fn / Fd
-        band = lam > 0
-        figures.append((plots.nyquist_margins(fig_dir / f"nyquist_{a}.png", G, L_after, doc["sigma"], doc["r_m"],
-                                              lam * np.abs(G), lam * np.abs(L_after), band, axis_name=a,
-                                              freq_hz=f),
-                        f"Nyquist of L_{a} before and after the peak filter with the 4 dB / 20 deg circle and the "
-                        f"Gershgorin bands (f_c/2..2 f_c). {PAPER_FIGURES[5]} {PAPER_FIGURES[7]}"))
-        W = chosen["alpha"] * d
-        figures.append((plots.sensitivity_vs_weight(fig_dir / f"sensitivity_{a}.png", f, 1 / (1 + G),
-                                                    1 / (1 + L_after), W, axis_name=a),
-                        f"|S_{a}| without and with the filter against 1/|W_S| = 1/(alpha |d|). "
-                        f"{PAPER_FIGURES[6]} {PAPER_FIGURES[8]}"))
-        cols = {}
-        for label, key in (("NLP (IPOPT)", "nlp"), ("CCCP (Clarabel)", "cccp")):
+def solver_margins(loop: AxisLoop, key: str) -> dict[str, tuple[float, float]]:
+    """Smallest normalised margin of (20), (21), (22) and its frequency [Hz], for one solver's filter."""
+    res = loop.result[key]
+    Fn, Fd = loop.filters[key]
+    m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, res["alpha_certified"])
+    return {kind: (float(np.nanmin(v)), float(loop.freq_hz[int(np.nanargmin(v))])) for kind, v in m.items()}
+
+
+def _clearance(L: np.ndarray, loop: AxisLoop) -> tuple[float, float]:
+    c = margin_circle_distance(L, loop.sigma, loop.r_m)
+    k = int(np.nanargmin(np.where(np.isfinite(c), c, np.nan)))
+    return float(c[k]), float(loop.freq_hz[k])
+
+
+def _filter_text(params: list[dict], eta_max: list[float]) -> str:
+    parts = []
+    for j, p in enumerate(params):
+        eta = p["eta"]
+        bound = eta_max[min(j, len(eta_max) - 1)] if eta_max else None
+        eta_text = number(eta, digits=3)
+        if bound is not None and bound < 1e-6 and eta:
+            eta_text += f" (at most eta_max = {number(bound, digits=3)}: an undamped filter)"
+        parts.append(f"f0 {number(p['freq_hz'], 'Hz')}, rho {number(p['rho'], digits=3)}, eta {eta_text}")
+    return "; ".join(parts)
+
+
+# --- the sections ---------------------------------------------------------------------------------
+def _summary_items(run: RunFiles, loops: list[AxisLoop], status: str) -> list[tuple[str, str]]:
+    items = [("run status", status)]
+    ev = run.summaries["evaluation"]
+    for loop in loops:
+        a, ax = loop.axis, loop.result
+        eta_max = [f["eta_max"] for f in ax["filters"]]
+        for key, label in SOLVER_LABELS.items():
             res = ax.get(key)
+            if res:
+                items.append((f"design, axis {a}, {label}",
+                              f"alpha {number(res['alpha_certified'], digits=6)} (certified); "
+                              f"{_filter_text(res['params'], eta_max)}; status {res['status']}"))
+        items.append((f"chosen filter, axis {a}",
+                      f"{_filter_text(ax['chosen']['params'], eta_max)} (from {SOLVER_LABELS.get(ax['chosen'].get('source'), ax['chosen'].get('source'))}, "
+                      f"rule: {ax.get('tie_break', 'max_alpha').replace('_', ' ')})"))
+        before, after = classical_margins(loop.G, loop.omega), classical_margins(loop.L(), loop.omega)
+        items.append((f"classical margins of L_{a}, without -> with filter",
+                      f"GM {number(before['gain_margin_db'], 'dB', 3)} -> {number(after['gain_margin_db'], 'dB', 3)}; "
+                      f"PM {number(before['phase_margin_deg'], 'deg', 3)} -> {number(after['phase_margin_deg'], 'deg', 3)}"
+                      f" ({number(after['phase_margin_deg'] - before['phase_margin_deg'], 'deg', 2)}); crossover "
+                      f"{number(before['crossover_hz'], 'Hz')} -> {number(after['crossover_hz'], 'Hz')}"))
+        cb, fb = _clearance(loop.G, loop)
+        ca, fa = _clearance(loop.L(), loop)
+        items.append((f"circle clearance of L_{a} (20), without -> with filter",
+                      f"{number(cb, digits=3)} at {number(fb, 'Hz')} -> {number(ca, digits=3)} at {number(fa, 'Hz')}"))
+        unit = UNITS.get(a, "")
+        b = ev["steady_state"]["without"].get(a)
+        w = ev["steady_state"]["with"].get(a)
+        row = f"{number(b, unit)} -> {number(w, unit)} by eq. (30) ({percent(b, w)})"
+        td = ev.get("time_domain")
+        if td and a in td.get("with", {}):
+            row += f"; {number(td['with'][a], unit)} in the time domain ({percent(b, td['with'][a])})"
+        vf = verification_facts(run.verification, a)
+        if vf:
+            row += (f"; measured on the FMU: {number(vf['without'], unit)} -> {number(vf['with'], unit)} "
+                    f"({percent(vf['without'], vf['with'])})")
+        else:
+            row += "; measured on the FMU: not run"
+        items.append((f"peak-to-peak e_{a} (Table 1)", row))
+        facts = design_facts(ax)
+        verdict = {True: "NLP and CCCP agree", False: "NLP and CCCP DISAGREE", None: "no verdict recorded"}[
+            None if facts["agreement_ok"] is None else bool(facts["agreement_ok"])]
+        rel = ax.get("agreement", {}).get("alpha_rel_diff")
+        tol = ax.get("agreement", {}).get("tolerance")
+        detail = (f": their alphas differ by {number(100 * rel, '%', 2)} of alpha (tolerance {number(100 * tol, '%', 2)})"
+                  if rel is not None and tol is not None else "")
+        items.append((f"cross-check, axis {a}", f"{verdict}{detail}. {facts['agreement_text'] or ''}".strip()))
+    return items
+
+
+def _regime_paragraphs(loops: list[AxisLoop]) -> list[str]:
+    out = []
+    for loop in loops:
+        facts = design_facts(loop.result)
+        reg = facts["regime"]
+        if reg and reg.get("text"):
+            where = f" at {number(reg['frequency_hz'], 'Hz')}" if reg.get("frequency_hz") else ""
+            out.append(f"Which regime axis {loop.axis} is in: {reg['text']} (binding: {reg.get('binding') or NO_VALUE}"
+                       f"{where}).")
+        else:
+            out.append(f"Which regime axis {loop.axis} is in: not recorded by this design (not run).")
+        ps = facts["paper_start"]
+        if ps:
+            alpha = f", alpha {number(ps['alpha'], digits=6)}" if ps["alpha"] is not None else ""
+            out.append(f"CCCP from the paper's start (rho = 1e-6, eta = 0), axis {loop.axis}: {ps['status_text']}{alpha}.")
+        else:
+            out.append(f"CCCP from the paper's start (rho = 1e-6, eta = 0), axis {loop.axis}: not run.")
+        if facts["near_optimal_rho"]:
+            lo, hi = facts["near_optimal_rho"]
+            tol = facts["near_optimal_tol"]
+            out.append(f"Near-optimal rho range, axis {loop.axis}: rho from {number(lo, digits=3)} to {number(hi, digits=3)} "
+                       f"gives an alpha within {number(100 * tol, '%', 2) if tol else 'the tolerance'} of the best.")
+        notes = loop.result.get("notes") or []
+        out += [f"Design note, axis {loop.axis}: {n}" for n in notes]
+    return out
+
+
+def _classical_table(rep: Report, loops: list[AxisLoop]) -> None:
+    rows = []
+    for loop in loops:
+        for label, L in (("without filter", loop.G), ("with filter", loop.L())):
+            m = classical_margins(L, loop.omega)
+            c, fc = _clearance(L, loop)
+            rows.append([loop.axis, label, number(m["crossover_hz"], "Hz"), number(m["gain_margin_db"], "dB", 3),
+                         number(m["phase_margin_deg"], "deg", 3), number(m["modulus_margin"], digits=3),
+                         Formatted(f"{number(c, digits=3)} at {number(fc, 'Hz')}")])
+    rep.table(["axis", "loop", "crossover", "GM", "PM", "modulus margin min |1 + L|", "circle clearance (20)"], rows,
+              caption="Classical margins of each designed axis without and with the chosen filter "
+                      "(casapeak.margins.loop_margins on the design grid)")
+
+
+def _iterations_text(key: str, res: dict) -> str:
+    its = res.get("iterates") or []
+    if key == "nlp":
+        n = sum(int(r.get("iter_count", 0) or 0) for r in its)
+        return f"{n} IPOPT iterations in {len(its)} solve{'s' if len(its) != 1 else ''}"
+    steps = (res.get("bracket") or {}).get("steps")
+    return f"{len(its)} CCCP iterates" + (f" in {steps} bisection steps" if steps else "")
+
+
+def _solver_table(rep: Report, loops: list[AxisLoop]) -> None:
+    for loop in loops:
+        ax = loop.result
+        keys = [k for k in SOLVER_LABELS if ax.get(k)]
+        if not keys:
+            continue
+        eta_max = [f["eta_max"] for f in ax["filters"]]
+        rows = []
+
+        def row(name, values, compare=None):
+            rows.append([name, *values, compare if compare is not None else ""])
+
+        def rel(vals, scale=None):
+            if len(vals) != 2 or None in vals:
+                return ""
+            a, b = (float(v) for v in vals)
+            big = max(abs(a), abs(b))
+            if scale is not None and (big <= scale * (1 + 1e-9)) and scale < 1e-6:
+                # eta's bound is tiny: both are an undamped filter, their ratio means nothing
+                return Formatted(f"both within eta_max = {number(scale, digits=3)}: undamped")
+            if scale is not None and big < 1e-6 * scale:
+                return "both zero to the solver's precision"
+            return Formatted(f"{number(abs(a - b) / big, digits=2)} relative") if big > 0 else "equal"
+
+        alphas = [ax[k]["alpha_certified"] for k in keys]
+        row("alpha (certified on the grid)", [number(v, digits=6) for v in alphas], rel(alphas))
+        for j in range(len(ax["filters"])):
+            tag = "" if len(ax["filters"]) == 1 else f", filter {j + 1}"
+            for name, unit, field in (("f0", "Hz", "freq_hz"), ("rho", "", "rho"), ("eta", "", "eta")):
+                vals = [ax[k]["params"][j][field] for k in keys]
+                row(f"{name}{tag}", [number(v, unit) for v in vals],
+                    rel(vals, scale=eta_max[j] if field == "eta" else None))
+        row("status", [str(ax[k]["status"]) for k in keys])
+        row("success", [number(bool(ax[k]["success"])) for k in keys])
+        row("iterations", [_iterations_text(k, ax[k]) for k in keys])
+        row("wall time", [number(ax[k]["wall_time_s"], "s", 3) for k in keys])
+        headers = ["quantity", *[SOLVER_LABELS[k] for k in keys], "NLP against CCCP"]
+        rep.table(headers, rows, caption=f"Both solvers side by side, axis {loop.axis} (the last column compares "
+                                          "only the design quantities)")
+
+
+def _margin_table(rep: Report, loops: list[AxisLoop]) -> None:
+    rows = []
+    for loop in loops:
+        for key, label in SOLVER_LABELS.items():
+            res = loop.result.get(key)
             if not res:
                 continue
-            cols[label] = {"alpha": res["alpha"], "alpha certified": res["alpha_certified"]}
-            for j, p in enumerate(res["params"]):
-                tag = "" if len(res["params"]) == 1 else f" (filter {j + 1})"
-                cols[label].update({f"f0 [Hz]{tag}": p["freq_hz"], f"rho{tag}": p["rho"], f"eta{tag}": p["eta"]})
-            cols[label].update({"status": res["status"], "success": res["success"],
-                                "wall time [s]": res["wall_time_s"], "iterates": len(res.get("iterates", []))})
-            Fn_s, Fd_s = filter_polynomials(res["params"], omega)
-            m = constraint_margins(G, lam, d, Fn_s, Fd_s, doc["sigma"], doc["r_m"], res["alpha_certified"])
-            margins[f"{label} [{a}]"] = {kind: (float(np.nanmin(v)), float(f[int(np.nanargmin(v))]))
-                                         for kind, v in m.items()}
-            figures.append((plots.margin_map(fig_dir / f"margins_{a}_{key}.png", f, m,
-                                             title=f"exact constraint margins, {label}, axis {a}"),
-                            f"Margins 1 - lhs/rhs of (24), (26), (28) over the grid for the {label} solution "
-                            "(>= 0: met)."))
-            if key == "cccp" and res.get("iterates"):
-                eta_max = [flt["eta_max"] for flt in ax["filters"]]
-                figures.append((plots.cccp_history(fig_dir / f"cccp_{a}.png", res["iterates"],
-                                                   bracket=res.get("bracket"), midpoint="geometric",
-                                                   rtol=doc["settings"]["alpha_rtol"],
-                                                   params_of=lambda r, e=eta_max: [
-                                                       (r["q"][3 * j], r["q"][3 * j + 1] * e[j])
-                                                       for j in range(len(e))]),
-                                f"CCCP bisection on alpha and the (rho, eta) iterates, axis {a}."))
-        solvers.update({f"{k_} [{a}]": v for k_, v in cols.items()})
-        if f"{a}_profile_rho" in design_arr:
-            markers = {lab: (ax[key]["params"][0]["rho"], ax[key]["alpha_certified"])
-                       for lab, key in (("NLP (IPOPT)", "nlp"), ("CCCP (Clarabel)", "cccp")) if ax.get(key)}
-            no = ax["near_optimal"]
-            band_rho = tuple(no["rho_range"][0]) if no.get("rho_range") else None
-            figures.append((plots.alpha_profile(fig_dir / f"alpha_profile_{a}.png", design_arr[f"{a}_profile_rho"],
-                                                design_arr[f"{a}_profile_alpha"], band_rho, markers, axis_name=a),
-                            f"Largest feasible alpha against rho (eta = 0, f0 fixed), axis {a}: where it is flat, rho "
-                            "is not determined by alpha and the tie-break decides."))
-        notes += [f"[{a}] {n}" for n in ax.get("notes", [])]
-        ag = ax["agreement"]
-        notes.append(f"[{a}] NLP vs CCCP: relative alpha difference {ag['alpha_rel_diff']:.3g} "
-                     f"(tolerance {ag['tolerance']:.3g}): {ag['explanation']}")
-    # time domain (Fig. 9) and spectra (Fig. 10), x axis first
-    axes = [str(s) for s in scan["axes"]]
-    t_w = eval_arr["t_window"]
-    for a in [ax["axis"] for ax in doc["axes"]]:
-        i = axes.index(a)
-        after = {"eq. (30), steady state": eval_arr["e_steady_state"][i]}
-        if "e_time_domain" in eval_arr:
-            after["time domain, with build-up"] = eval_arr["e_time_domain"][i]
-        figures.append((plots.error_time(fig_dir / f"error_time_{a}.png", t_w, eval_arr["e_window"][i], after,
-                                         unit=UNITS.get(a, ""), axis_name=a),
-                        f"e_{a}(t) in the constant-velocity window without and with the filter. {PAPER_FIGURES[9]}"))
-        from casapeak.spectrum import psd
+            ours = solver_margins(loop, key)
+            theirs = {k["kind"]: k for k in (res.get("check") or {}).get("kinds", [])}
+            for kind, name in CONSTRAINTS.items():
+                m, f = ours[name]
+                own = theirs.get(kind)
+                rows.append([loop.axis, label, name, number(m, digits=3), number(f, "Hz"),
+                             number(own["worst_margin"], digits=3) if own else NO_VALUE])
+    rep.table(["axis", "solver", "condition", "smallest normalised margin", "at", "the design's own check"], rows,
+              caption="Smallest normalised margin 1 - lhs/rhs of each condition over the design grid at the "
+                      "solver's certified alpha (>= 0: met), recomputed from the exported data, beside the "
+                      "design problem's own check")
 
-        spectra = {}
-        for label, e in (("without peak filter", eval_arr["e_window"]), ("with (eq. 30)", eval_arr["e_steady_state"]),
-                         ("with (time domain)", eval_arr.get("e_time_domain"))):
-            if e is not None:
-                fp, pp = psd(t_w, e)
-                spectra[label] = pp[i]
-        figures.append((plots.error_spectrum(fig_dir / f"error_psd_{a}.png", fp, spectra, unit=UNITS.get(a, ""),
-                                             axis_name=a, mark_hz=spec["peak_frequency_hz"].get(a)),
-                        f"Power spectral density of e_{a} in the window (Welch, Hann). {PAPER_FIGURES[10]}"))
-    table1 = {}
-    td = evaluation.get("time_domain")
+
+def _table1(rep: Report, run: RunFiles) -> None:
+    ev = run.summaries["evaluation"]
+    axes = [str(s) for s in run.summaries["scan"]["axes"]]
+    td = ev.get("time_domain") or {}
+    rows, explanations = [], []
     for a in axes:
-        after = {"eq. (30)": evaluation["steady_state"]["with"][a]}
-        if td:
-            after["time domain"] = td["with"][a]
-        table1[a] = {"unit": UNITS.get(a, ""), "before": evaluation["steady_state"]["without"][a], "after": after}
-    ok = all(ax["agreement"]["within_tolerance"] for ax in doc["axes"])
-    verdict = {"ok": ok, "summary": "; ".join(f"{ax['axis']}: {ax['agreement']['explanation']}" for ax in doc["axes"]),
-               "messages": [evaluation["text"]]}
-    provenance = {"FMU": plant["fmu"], "FMU sha256": plant["fmu_sha256"], "FMI": plant["fmi_version"],
-                  "linearisation": plant["method"], "parameters set": plant["parameters_set"] or "(defaults)",
-                  "operating point": plant["operating_point"], "results status": manifest["status"],
-                  "casapeak": manifest.get("casapeak_version"),
-                  "versions": {**(doc.get("versions") or package_versions()), **_plant_side_versions()}}
-    settings = {**design["settings"], "frd source": doc.get("metadata", {}).get("frd_source"),
-                "spectrum window": spec["window"], "spectrum mapping": spec["mapping"],
-                "FFT bin spacing [Hz]": spec["bin_spacing_hz"], "peak frequency [Hz]": spec["peak_frequency_hz"],
-                "scan": scan["setpoint"], "scan seed": scan["seed"]}
-    ctrl_rows = "; ".join(f"{a}: f_c {m['crossover_hz']:.3g} Hz, GM {m['gain_margin_db']:.3g} dB, "
-                          f"PM {m['phase_margin_deg']:.3g} deg" for a, m in ctrl["margins"].items())
-    notes = [f"Fixed controllers without peak filter: {ctrl_rows}.", PAPER_RESULT, *notes, PLANT_DIFFERENCE]
+        unit = UNITS.get(a, "")
+        b, w = ev["steady_state"]["without"].get(a), ev["steady_state"]["with"].get(a)
+        t = (td.get("with") or {}).get(a)
+        vf = verification_facts(run.verification, a)
+        fmu = (Formatted(f"{number(vf['with'], unit)} ({percent(vf['without'], vf['with'])})") if vf
+               else "not run")
+        if vf and vf["explanation"]:
+            explanations.append(f"Measured on the FMU, axis {a}: {vf['explanation']}")
+        p = PAPER_TABLE1.get(a, {})
+        paper_after = (number(p["after"], unit) if p.get("after") is not None
+                       else ("not in the paper's text (it states about -37 %)" if a == "x" else NO_VALUE))
+        rows.append([a, number(b, unit), number(w, unit), percent(b, w), number(t, unit) if t is not None else "not run",
+                     percent(b, t) if t is not None else NO_VALUE, fmu, number(p.get("before"), unit), paper_after,
+                     percent(p.get("before"), p.get("after"))])
+    rep.table(["axis", "without filter", "with, eq. (30)", "change", "with, time domain", "change",
+               "measured on the FMU", "paper without", "paper with", "paper change"], rows,
+              caption="Peak-to-peak error in the constant-velocity window without and with the peak filter (the "
+                      "paper's Table 1)")
+    if run.verification and run.verification.get("note"):
+        explanations.append(f"FMU verification ({run.verification.get('source', 'source not given')}): "
+                            f"{run.verification['note']}")
+    for text in explanations:
+        rep.paragraph(text)
+
+
+def _human(value: Any) -> str:
+    """A settings value as a reader says it: no JSON braces, no float noise."""
+    if isinstance(value, dict):
+        if not value:
+            return "none"
+        return "; ".join(f"{str(k).replace('_', ' ')}: {_human(v)}" for k, v in value.items())
+    if isinstance(value, (list, tuple)):
+        return ", ".join(_human(v) for v in value) if value else "none"
+    if isinstance(value, float):
+        return number(value)
+    if value is None:
+        return NO_VALUE
+    return str(value)
+
+
+#: Unit suffixes of configuration keys (STYLE.md rule 1) and how a reader writes them.
+_KEY_UNITS = (("_m_s3", "m/s^3"), ("_m_s2", "m/s^2"), ("_m_s", "m/s"), ("_hz", "Hz"), ("_s", "s"), ("_m", "m"),
+              ("_deg", "deg"), ("_db", "dB"))
+
+
+def _label_and_unit(key: str) -> tuple[str, str]:
+    """``'scan_length_m'`` -> ``('scan length', 'm')``; a key without a unit suffix keeps its words."""
+    for suffix, unit in _KEY_UNITS:
+        if key.endswith(suffix):
+            return key[: -len(suffix)].replace("_", " "), unit
+    return key.replace("_", " "), ""
+
+
+def _value_with_unit(value: Any, unit: str) -> str:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return number(value, unit)
+    return _human(value)
+
+
+def _provenance(run: RunFiles, status: str) -> dict[str, str]:
+    plant = run.summaries["plant"]
+    op = plant.get("operating_point") or {}
+    op_text = ("the model's start values" if not any(op.values()) else _human(op))
+    from importlib.metadata import version
+
+    versions = {**(run.design_doc.get("versions") or package_versions()),
+                **{n: version(n) for n in ("fmpy", "control", "matplotlib")}}
+    return {"FMU": str(plant["fmu"]), "FMU sha256": str(plant["fmu_sha256"]), "FMI version": str(plant["fmi_version"]),
+            "linearisation": str(plant["method"]),
+            "parameters set": _human(plant.get("parameters_set")) if plant.get("parameters_set") else "none (defaults)",
+            "operating point": op_text, "results status": status,
+            "casapeak": str(run.manifest.get("casapeak_version")), "package versions": _human(versions)}
+
+
+def _settings(run: RunFiles) -> dict[str, str]:
+    design, spec, scan = run.summaries["design"], run.summaries["spectrum"], run.summaries["scan"]
+    s = design["settings"]
+    out = {"robustness margins (20)": f"{number(s['gm_db'], 'dB')} gain, {number(s['pm_deg'], 'deg')} phase",
+           "alpha bracket": f"{number(s['alpha_bounds'][0])} to {number(s['alpha_bounds'][1])}, relative tolerance "
+                            f"{number(100 * s['alpha_rtol'], '%')}",
+           "Gershgorin band (21)": f"{number(s['band_factors'][0])} f_c to {number(s['band_factors'][1])} f_c"}
+    out.update({str(k).replace("_", " "): _human(v) for k, v in s.items()
+                if k not in ("gm_db", "pm_deg", "alpha_bounds", "alpha_rtol", "band_factors")})
+    out.update({"FRD source": _human(run.design_doc.get("metadata", {}).get("frd_source")),
+                "spectrum window": str(spec["window"]), "spectrum mapping": str(spec["mapping"]),
+                "FFT bin spacing": number(spec["bin_spacing_hz"], "Hz"),
+                "peak frequency": "; ".join(f"{a}: {number(v, 'Hz')}" for a, v in spec["peak_frequency_hz"].items())})
+    sp = scan["setpoint"]
+    out["scan"] = "; ".join(f"{_label_and_unit(k)[0]}: {_value_with_unit(v, _label_and_unit(k)[1])}"
+                            for k, v in sp.items())
+    out["scan seed"] = str(scan["seed"])
+    return out
+
+
+def _notes(run: RunFiles, loops: list[AxisLoop]) -> list[str]:
+    ctrl = run.summaries["controllers"]
+    rows = "; ".join(f"{a}: crossover {number(m['crossover_hz'], 'Hz')}, GM {number(m['gain_margin_db'], 'dB', 3)}, "
+                     f"PM {number(m['phase_margin_deg'], 'deg', 3)}" for a, m in ctrl["margins"].items())
+    notes = [f"Fixed controllers without peak filter, every axis: {rows}.", PAPER_RESULT]
+    ident = run.summaries.get("identification") or {}
     if ident.get("enabled"):
-        worst = max(v["max_magnitude_error_percent"] for v in ident["agreement"]["diagonal"].values())
-        worst_ph = max(v["max_phase_error_deg"] for v in ident["agreement"]["diagonal"].values())
+        diag = ident["agreement"]["diagonal"].values()
+        band = ident["agreement"]["band_hz"]
         notes.append(f"Identified FRD (closed-loop multisine) against the linearised FRD, diagonal, "
-                     f"{ident['agreement']['band_hz'][0]:g}-{ident['agreement']['band_hz'][1]:g} Hz: worst "
-                     f"{worst:.3g} % in magnitude and {worst_ph:.3g} deg in phase.")
-    rep = comparison_report("casapeak design report: NLP against CCCP, before against after", provenance=provenance,
-                            settings=settings, solvers=solvers, margins=margins, verdict=verdict, table1=table1,
-                            paper_table1=PAPER_TABLE1, figures=figures, notes=notes)
+                     f"{number(band[0], 'Hz')} to {number(band[1], 'Hz')}: worst "
+                     f"{number(max(v['max_magnitude_error_percent'] for v in diag), '%', 3)} in magnitude and "
+                     f"{number(max(v['max_phase_error_deg'] for v in diag), 'deg', 3)} in phase.")
+    ev = run.summaries["evaluation"]
+    if "closed_loop_stable" in ev:
+        notes.append(f"Closed loop (all six axes) with the filters: {'stable' if ev['closed_loop_stable'] else 'UNSTABLE'}, "
+                     f"largest pole real part {number(ev.get('max_real_part_1_s'), '1/s', 4)}.")
+    notes.append(PLANT_DIFFERENCE)
+    return notes
+
+
+# --- the report ---------------------------------------------------------------------------------
+def study_report(folder: Path, fmt: str = "html") -> list[Path]:
+    """Write the figures into ``folder/figures`` and the report(s); return the written paths.
+
+    Figures whose stage files are unchanged since the last report are kept, not redrawn.
+    """
+    t0 = time.perf_counter()
+    folder = Path(folder)
+    run = read_run(folder)
+    status = run_status(run.manifest)
+    loops = axis_loops(run)
+    figures = draw_figures(run, figure_specs(run, loops), folder / "figures")
+    rep = Report("casapeak design report: peak filter by NLP and CCCP, before against after")
+    rep.summary(_summary_items(run, loops, status), caption="Summary")
+    rep.paragraph(DEFINITIONS)
+    rep.heading("Margins without and with the filter", 2)
+    _classical_table(rep, loops)
+    rep.heading("Both solvers and the cross-check", 2)
+    _solver_table(rep, loops)
+    for text in _regime_paragraphs(loops):
+        rep.paragraph(text)
+    rep.heading("Constraint margins", 2)
+    _margin_table(rep, loops)
+    rep.heading("Peak-to-peak error (the paper's Table 1)", 2)
+    _table1(rep, run)
+    rep.heading("Figures", 2)
+    for fig in figures:
+        rep.figure(fig.path, fig.caption, width_in=fig.width_in, min_text_pt=fig.min_text_pt)
+    rep.heading("Notes", 2)
+    for n in _notes(run, loops):
+        rep.paragraph(n)
+    rep.heading("Provenance", 2)
+    rep.key_values(_provenance(run, status))
+    rep.heading("Settings", 2)
+    rep.key_values(_settings(run))
     written = []
     if fmt in ("html", "both"):
         written.append(rep.write_html(folder / "report.html"))
     if fmt in ("markdown", "both"):
         written.append(rep.write_markdown(folder / "report.md"))
+    log.info("report of %s written in %.2f s (%d figures, %d redrawn)", folder, time.perf_counter() - t0,
+             len(figures), sum(f.redrawn for f in figures))
     return written
