@@ -492,3 +492,35 @@ def test_rebuild_bracket_from_verdicts_and_from_geometric_midpoints():
     assert np.allclose(wid, [[1e5, 1e7], [1e7, 1e7], [1e7, 1e8]])
     with pytest.raises(DataError, match="midpoint"):
         P.rebuild_bracket(alphas, ok, 1e5, 1e7, midpoint="golden")
+
+
+@pytest.mark.parametrize("value, unit, digits, text", [
+    (6.664544471020583, "Hz", 4, "6.665 Hz"),       # f0 of the shipped study: one way everywhere
+    (1.3369072468332605e-05, "m", 4, "13.37 µm"),  # SI prefix for lengths (BIPM)
+    (8.48e-7, "rad", 3, "848 nrad"),                # paper Table 1, theta_z
+    (0.30000000000000004, "m", 4, "300 mm"),        # float noise of 0.1 + 0.2 does not show
+    (0.30000000000000004, "", 4, "0.3"),
+    (-0.0001, "dB", 3, "-1e-4 dB"),                 # small but not zero: keeps its sign
+    (-4e-9, "dB", 2, "-4e-9 dB"),
+    (-0.0004, "dB", 1, "-4e-4 dB"),
+    (680163.3351609223, "", 6, "680163"),
+    (941113.0, "", 4, "941100"),
+    (1e-12, "", 4, "1e-12"),
+    (48.09438, "deg", 3, "48.1 deg"),
+    (12, "", 4, "12"), (True, "", 4, "yes"), (None, "Hz", 4, "—"), (float("nan"), "", 4, "n/a"),
+])
+def test_number_formatter_known_answers(value, unit, digits, text):
+    from casapeak.report.numbers import number
+
+    assert number(value, unit, digits) == text
+
+
+def test_number_formatter_never_writes_a_signed_zero():
+    # -0.0004 dB at one significant digit in fixed notation would be "-0.000": it must be "0"
+    # or keep its magnitude; any value that rounds to zero at the precision is "0".
+    from casapeak.report.numbers import number, percent
+
+    assert number(-0.0, "dB") == "0 dB"
+    assert number(-1e-300, "", 3) != "-0"
+    assert percent(4.65e-6, 4.65e-6) == "0 %"
+    assert percent(0.0, 1.0) == "—"

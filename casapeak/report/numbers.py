@@ -93,10 +93,9 @@ def _number(value: Any, unit: str, digits: int) -> str:
             if abs(v) >= scale * (1 - 1e-9) or scale == _PREFIXES[-1][0]:
                 v, suffix = v / scale, f" {prefix}{unit}"
                 break
-    text = _plain(float(f"{v:.{digits - 1}e}"), digits)  # round once, then lay out
-    if text.lstrip("-").strip("0.") == "":
-        text = "0"  # "-0.00" says a sign the number does not have
-    return text + suffix
+    # significant digits, not fixed decimals: a small value keeps its digits ("-4e-4 dB"), so no
+    # "-0.00" can appear; -0.0 itself compares equal to 0 and is written "0"
+    return _plain(float(f"{v:.{digits - 1}e}"), digits) + suffix
 
 
 def percent(before: float | None, after: float | None, digits: int = 3) -> Formatted:

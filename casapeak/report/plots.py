@@ -31,6 +31,7 @@ from typing import Any
 import matplotlib
 import matplotlib.lines
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, PathPatch
 from matplotlib.path import Path as MplPath
@@ -261,8 +262,14 @@ class Plotted:
         w, h = self.figure.get_size_inches()
         return float(w), float(h)
 
-    def smallest_text_pt(self) -> float:
-        """Font size of the smallest visible, non-empty text of the figure, in points."""
+    def smallest_text_pt(self, draw: bool = True) -> float:
+        """Font size of the smallest visible, non-empty text of the figure, in points.
+
+        Tick labels get their text only when the figure is drawn, so it is drawn first (with
+        Agg) unless ``draw`` is False because it was just rendered (e.g. by :func:`save_png`).
+        """
+        if draw:
+            FigureCanvasAgg(self.figure).draw()
         sizes = [t.get_fontsize() for t in self.figure.findobj(Text) if t.get_visible() and t.get_text().strip()]
         return float(min(sizes)) if sizes else float("nan")
 

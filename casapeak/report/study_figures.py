@@ -336,7 +336,7 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
         drawn = spec.draw()
         plots.save_png(drawn, path, dpi)
         w, h = drawn.size_in
-        index[spec.name] = {"key": key, "width_in": w, "height_in": h, "min_text_pt": drawn.smallest_text_pt()}
+        index[spec.name] = {"key": key, "width_in": w, "height_in": h, "min_text_pt": drawn.smallest_text_pt(draw=False)}
         out.append(DrawnFigure(path, spec.caption, w, h, index[spec.name]["min_text_pt"], True))
         n_new += 1
     atomic_write_text(index_file, json.dumps(index, indent=1, sort_keys=True))
