@@ -192,6 +192,7 @@ def test_report_numbers_are_formatted_once_with_units(small_study, exported, rep
     # no float noise, no raw dicts, no signed zeros
     assert not re.search(r"\d\.\d{9,}", text)
     assert "{" not in re.sub(r"<style>.*?</style>", "", text, flags=re.S)
+    assert not re.search(r">(True|False)<", text) and not re.search(r"\de[+-]0\d", text)  # Python's e-05 style
     assert not re.search(r"-0(\.0+)?(?![.\d])", text.replace("e-0", "e-"))
     # f0 is written one way everywhere
     f0 = exported["ax"]["chosen"]["params"][0]["freq_hz"]
@@ -216,6 +217,7 @@ def test_summary_box_has_design_margins_table1_and_verdict(report_text):
     for needle in ("run status</th><td>complete", "NLP (IPOPT)", "CCCP (Clarabel)", "GM", "PM", "crossover",
                    "circle clearance", "Table 1", "cross-check"):
         assert needle in box, needle
+    assert re.search(r"chosen filter, axis x</th><td>f0 .*\(from (NLP \(IPOPT\)|CCCP \(Clarabel\)), rule", box)
     assert "Definitions." in html and html.index("Definitions.") > html.index("</div>")
 
 

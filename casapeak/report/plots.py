@@ -808,7 +808,7 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
             band_hi = math.sqrt(r[i1] * r[i1 + 1]) if i1 < r.size - 1 else r[i1]
             band = (float(band_lo), float(band_hi))
             band_label = (f"$\\alpha$ within {100 * frac:.3g} % of max: "
-                          f"$\\rho$ {near_range[0]:.3g}..{near_range[1]:.3g}")
+                          f"$\\rho$ from {number(near_range[0], digits=3)} to {number(near_range[1], digits=3)}")
         else:
             try:
                 band = tuple(float(x) for x in near_optimal_band)
@@ -817,7 +817,7 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
                                 f"got {near_optimal_band!r}") from err
             if len(band) != 2 or not 0 < band[0] <= band[1]:
                 raise DataError(f"near_optimal_band as a range must be 0 < rho_lo <= rho_hi; got {band}")
-            band_label = f"near-optimal range: $\\rho$ {band[0]:.3g}..{band[1]:.3g}"
+            band_label = f"near-optimal range: $\\rho$ from {number(band[0], digits=3)} to {number(band[1], digits=3)}"
     marks = {} if markers is None else _label_dict(markers, "markers")
     positive = a[ok]
     log_y = bool(np.all(positive > 0) and positive.max() / positive.min() > 30)
@@ -831,7 +831,7 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
         if band is not None:
             ax.axvspan(band[0], band[1], color=_AFTER[2], alpha=0.25, label=band_label)
         ax.plot([r[k_best]], [a[k_best]], marker="*", color="#000000", ms=9, ls="none",
-                label=f"profile max $\\alpha$={a_best:.4g} at $\\rho$={r[k_best]:.3g}")
+                label=f"profile max $\\alpha$ = {number(a_best, digits=6)} at $\\rho$ = {number(r[k_best], digits=3)}")
         symbols = ("o", "s", "D", "^", "v", "P")
         for i, (label, value) in enumerate(marks.items()):
             try:
@@ -839,7 +839,7 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
             except (TypeError, ValueError) as err:
                 raise DataError(f"markers[{label!r}] must be (rho, alpha); got {value!r}") from err
             ax.plot([mr], [ma], marker=symbols[i % len(symbols)], mfc="none", mew=1.5, ms=8 + 2 * i,
-                    color=_AFTER[i % len(_AFTER)], ls="none", label=f"{label}: $\\rho$={mr:.4g}, $\\alpha$={ma:.4g}")
+                    color=_AFTER[i % len(_AFTER)], ls="none", label=f"{label}: $\\rho$ = {number(mr, digits=4)}, $\\alpha$ = {number(ma, digits=6)}")
         ax.set_xlabel(r"$\rho$ [-]")
         ax.set_ylabel(r"$\alpha$ [-]")
         _legend_below(fig, ax, ncol=1)

@@ -90,6 +90,12 @@ def _clearance(L: np.ndarray, loop: AxisLoop) -> tuple[float, float]:
     return float(c[k]), float(loop.freq_hz[k])
 
 
+def _solver_label(source: Any) -> str:
+    """``'ipopt'``/``'nlp'`` -> ``'NLP (IPOPT)'``; ``'cccp'`` -> ``'CCCP (Clarabel)'``; else as given."""
+    key = {"ipopt": "nlp"}.get(str(source), str(source))
+    return SOLVER_LABELS.get(key, str(source))
+
+
 def _filter_text(params: list[dict], eta_max: list[float]) -> str:
     parts = []
     for j, p in enumerate(params):
@@ -116,7 +122,7 @@ def _summary_items(run: RunFiles, loops: list[AxisLoop], status: str) -> list[tu
                               f"alpha {number(res['alpha_certified'], digits=6)} (certified); "
                               f"{_filter_text(res['params'], eta_max)}; status {res['status']}"))
         items.append((f"chosen filter, axis {a}",
-                      f"{_filter_text(ax['chosen']['params'], eta_max)} (from {SOLVER_LABELS.get(ax['chosen'].get('source'), ax['chosen'].get('source'))}, "
+                      f"{_filter_text(ax['chosen']['params'], eta_max)} (from {_solver_label(ax['chosen'].get('source'))}, "
                       f"rule: {ax.get('tie_break', 'max_alpha').replace('_', ' ')})"))
         before, after = classical_margins(loop.G, loop.omega), classical_margins(loop.L(), loop.omega)
         items.append((f"classical margins of L_{a}, without -> with filter",
@@ -303,7 +309,7 @@ def _human(value: Any) -> str:
         return "; ".join(f"{str(k).replace('_', ' ')}: {_human(v)}" for k, v in value.items())
     if isinstance(value, (list, tuple)):
         return ", ".join(_human(v) for v in value) if value else "none"
-    if isinstance(value, float):
+    if isinstance(value, (bool, float)):
         return number(value)
     if value is None:
         return NO_VALUE
