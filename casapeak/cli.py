@@ -92,7 +92,10 @@ def cmd_frd(args) -> int:
     lin = model.linearise(inputs=inputs, outputs=outputs, parameters=_parse_assignments(args.param, "--param"),
                           states=_parse_assignments(args.state, "--state") or None, method=args.method)
     omega = paper_grid_rad_s(args.n, args.f_min_hz, args.f_max_hz)
-    frd = lin.to_frd(omega, input_delay_s=args.delay_s)
+    from casapeak.loop import LOOP_DELAY_S
+
+    # the study's plant FRD carries the loop delay; so does this one unless told otherwise
+    frd = lin.to_frd(omega, input_delay_s=LOOP_DELAY_S if args.delay_s is None else args.delay_s)
     path = frd.save(args.out)
     print(f"wrote {path}: {frd}")
     if lin.crosscheck:
@@ -184,7 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, default=1000, help="grid points (default 1000)")
     p.add_argument("--f-min-hz", type=float, default=1.0)
     p.add_argument("--f-max-hz", type=float, default=500.0)
-    p.add_argument("--delay-s", type=float, default=0.0, help="input delay added to the response")
+    p.add_argument("--delay-s", type=float, default=None,
+                   help="input delay e^(-s tau) added to the response, s (default 150 us, casapeak.loop.LOOP_DELAY_S: "
+                        "the 10 kHz loop's one-sample computation delay plus the zero-order hold's half sample, the "
+                        "delay the design study adds; 0 gives the FMU's own response)")
     p.add_argument("--plot", help="also write a Bode matrix plot (PNG)")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")

@@ -524,3 +524,22 @@ def test_number_formatter_never_writes_a_signed_zero():
     assert number(-1e-300, "", 3) != "-0"
     assert percent(4.65e-6, 4.65e-6) == "0 %"
     assert percent(0.0, 1.0) == "—"
+
+
+def test_frd_command_adds_the_study_loop_delay_by_default_and_says_so(tmp_path, capsys):
+    # The study's plant FRD carries casapeak.loop.LOOP_DELAY_S (150 us); `casapeak frd` must too:
+    # its default response is the undelayed one times e^{-j w tau} (known answer of a pure delay).
+    from casapeak.cli import main
+    from casapeak.config import SHIPPED_STAGE_FMU
+    from casapeak.loop import LOOP_DELAY_S
+
+    with pytest.raises(SystemExit):
+        main(["frd", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert f"default {LOOP_DELAY_S * 1e6:g} us" in help_text and "LOOP_DELAY_S" in help_text
+    common = [str(SHIPPED_STAGE_FMU), "--trusted", "--n", "40", "--inputs", "F_x", "--outputs", "x"]
+    assert main(["frd", *common, "--out", str(tmp_path / "d.npz")]) == 0
+    assert main(["frd", *common, "--out", str(tmp_path / "z.npz"), "--delay-s", "0"]) == 0
+    delayed, plain = FRD.load(tmp_path / "d.npz"), FRD.load(tmp_path / "z.npz")
+    ratio = delayed.response[0, 0] / plain.response[0, 0]
+    assert np.allclose(ratio, np.exp(-1j * plain.omega * LOOP_DELAY_S), rtol=1e-9, atol=1e-12)
