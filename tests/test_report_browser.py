@@ -36,15 +36,17 @@ websockets_sync = pytest.importorskip("websockets.sync.client", reason="the brow
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Chromium is not installed (apt-get install chromium; "
                                                          ".ci/run installs it)")
 
-# What the page reports about itself once loaded (run in the page by Runtime.evaluate).
-_PROBE = """JSON.stringify({
+# What the page reports about itself once loaded (run in the page by Runtime.evaluate); decode()
+# fails for an image whose header is readable but whose data is not.
+_PROBE = """Promise.all(Array.from(document.images).map(img => img.decode().then(() => true, () => false)))
+.then(decoded => JSON.stringify({
   scrollWidth: document.documentElement.scrollWidth,
   innerWidth: window.innerWidth,
-  images: Array.from(document.images).map(img => ({
-    alt: img.alt, complete: img.complete, naturalWidth: img.naturalWidth,
+  images: Array.from(document.images).map((img, i) => ({
+    alt: img.alt, complete: img.complete, naturalWidth: img.naturalWidth, decoded: decoded[i],
     shownWidth: img.getBoundingClientRect().width,
     widthIn: parseFloat(img.dataset.widthIn), minTextPt: parseFloat(img.dataset.minTextPt)}))
-})"""
+}))"""
 
 
 class DevTools:
@@ -127,7 +129,7 @@ def test_report_in_headless_chromium(small_study, tmp_path):
     assert errors == [], f"console errors: {errors}"
     images = probe["images"]
     assert len(images) >= 8
-    assert all(img["complete"] and img["naturalWidth"] > 0 for img in images), images
+    assert all(img["complete"] and img["naturalWidth"] > 0 and img["decoded"] for img in images), images
     assert probe["scrollWidth"] <= probe["innerWidth"], f"horizontal scrolling: {probe}"
     for img in images:
         px_per_pt = img["shownWidth"] / img["widthIn"] / 72.0
@@ -142,7 +144,7 @@ def _inspect(dt: DevTools, html: Path, tmp_path: Path) -> tuple[dict, list, Path
             deviceScaleFactor=1, mobile=False)
     dt.call("Page.navigate", url=html.as_uri())
     dt.wait_for("Page.loadEventFired")
-    probe = json.loads(dt.call("Runtime.evaluate", expression=_PROBE, returnByValue=True)["result"]["value"])
+    probe = json.loads(dt.call("Runtime.evaluate", expression=_PROBE, returnByValue=True, awaitPromise=True)["result"]["value"])
     height = dt.call("Page.getLayoutMetrics")["cssContentSize"]["height"]
     shot = dt.call("Page.captureScreenshot", format="png", captureBeyondViewport=True,
                    clip={"x": 0, "y": 0, "width": VIEWPORT_PX[0], "height": height, "scale": 1})
