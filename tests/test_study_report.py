@@ -270,3 +270,48 @@ def test_a_second_report_from_unchanged_stages_redraws_nothing(small_study, tmp_
     study_report(folder)
     changed = {p.name for p in pngs if p.stat().st_mtime_ns != stamp[p.name]}
     assert changed == {n for n in stamp if n.startswith(("error_time_", "error_psd_"))}
+
+
+def test_filter_and_controller_bode_are_eq1_and_c_times_f(drawn, exported, small_study):
+    a = exported["axis"]
+    _, fig = drawn[f"filter_bode_{a}"]
+    with np.load(small_study / "design_export" / "design_data.npz") as z:
+        names = [str(s) for s in z["axis_names"]]
+        i = names.index(a)
+        C = z["controllers0_re"][i, i] + 1j * z["controllers0_im"][i, i]
+    F = exported["F"]
+    ok = np.isfinite(F)
+    assert np.allclose(fig.line_xy("F_db")[ok, 1], 20 * np.log10(np.abs(F[ok])), atol=1e-9)
+    assert np.allclose(fig.line_xy("F_deg")[ok, 1], np.degrees(np.angle(F[ok])), atol=1e-9)
+    assert np.allclose(fig.line_xy("C_db")[:, 1], 20 * np.log10(np.abs(C)), atol=1e-9)
+    assert np.allclose(fig.line_xy("CF_db")[ok, 1], 20 * np.log10(np.abs(C[ok] * F[ok])), atol=1e-9)
+
+
+def test_plant_bode_and_error_traces_are_the_stage_data(drawn, small_study):
+    with np.load(small_study / "plant.npz") as z:
+        P = z["P_re"] + 1j * z["P_im"]
+        f = z["P_omega"] / (2 * np.pi)
+    _, bode = drawn["plant_bode"]
+    for i, j in ((0, 0), (0, 1), (5, 5)):
+        xy = bode.line_xy(f"mag_{i}_{j}")
+        assert np.allclose(xy[:, 0], f) and np.allclose(xy[:, 1], 20 * np.log10(np.abs(P[i, j])), atol=1e-9)
+    with np.load(small_study / "evaluation.npz") as z:
+        e0, e1 = z["e_window"][0], z["e_steady_state"][0]
+    _, et = drawn["error_time_x"]
+    scale = et.data["scale"]
+    assert np.allclose(et.line_xy("e_before")[:, 1], e0 * scale, rtol=1e-12)
+    assert np.allclose(et.line_xy("e_after_0")[:, 1], e1 * scale, rtol=1e-12)
+
+
+def test_cccp_certificates_are_the_closed_form_alpha_of_eq22(small_study, drawn):
+    # The CCCP's own alpha_certified (DesignProblem.alpha_star on the full grid) is the report's
+    # certificate of its final point; the largest certified mark is the solver's final alpha_ok.
+    from casapeak.report.study_figures import alpha_certified
+
+    run = read_run(small_study)
+    loop = axis_loops(run)[0]
+    res = loop.result["cccp"]
+    assert alpha_certified(loop, res["params"]) == pytest.approx(res["alpha_certified"], rel=1e-9)
+    _, fig = drawn[f"cccp_{loop.axis}"]
+    marks = fig.line_xy("certified")[:, 1]
+    assert marks.max() == pytest.approx(res["bracket"]["alpha_ok"], rel=1e-6)
