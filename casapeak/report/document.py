@@ -521,7 +521,7 @@ def comparison_report(title: str, *, provenance: Mapping[str, Any] | None = None
                       paper_table1: Mapping[str, Mapping[str, Any]] | None = PAPER_TABLE1,
                       figures: Sequence[tuple[str | os.PathLike, str]] = (),
                       notes: Sequence[str] = ()) -> Report:
-    """The comparison report of one design run, from plain dicts (issue 5, "Reports").
+    """The comparison report of one design run, from plain dicts.
 
     Sections, each only when its data is given: provenance (FMU file and hash, parameters,
     package versions), settings, both solvers side by side, worst constraint margins, the
