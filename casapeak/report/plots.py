@@ -527,7 +527,8 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
             ax.plot(f, s_db, color=colour, ls=ls, gid=f"S_{key}", label=f"$|{sub}|$ {label}")
             sw_db = 20 * np.log10(sw[k]) if sw[k] > 0 else -np.inf  # NaN compares False: -inf
             ax.plot([f[k]], [s_db[k]], marker="v", color=colour, ms=7, ls="none", gid=f"worst_{key}",
-                    label=f"{label}: max $|{sub} W_S|$ = {number(sw_db, 'dB', 3)} at {number(f[k], 'Hz')} "
+                    label=f"{label}: max $|{sub} W_S|$ = "
+                          f"{'0 dB (binding)' if abs(sw_db) < 1e-3 else number(sw_db, 'dB', 3)} at {number(f[k], 'Hz')} "
                           "(eq. (22) holds where it is at most 0 dB)")
         _log_x_limits(ax, f)
         ax.set_xlabel("frequency [Hz]")
@@ -1010,7 +1011,7 @@ def _draw_bracket_panel(ax, b: _Bisection) -> None:
     has = np.isfinite(best) & (best > 0)
     if np.any(has):
         ax.plot(steps[has], best[has], "D", color=_AFTER[3], ms=5, ls="none", gid="certified",
-                label=r"certified: largest $\alpha$ the step's points meet (20)-(22) for")
+                label=r"certified: largest $\alpha$ at which a point of the step meets (20)-(22)")
     shown = (b.bracket[-1, 0], b.bracket[-1, 1])
     if b.final is not None:
         shown = b.final

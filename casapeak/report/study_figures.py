@@ -190,10 +190,11 @@ def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
         design, lambda: plots.draw_filter_bode(f, loop.F(), loop.C, axis_name=a))]
     L_after = loop.L()
     band = loop.lam > 0
+    gm_db, pm_deg = run.design_doc["settings"]["gm_db"], run.design_doc["settings"]["pm_deg"]
     specs.append(FigureSpec(
         f"nyquist_{a}",
         f"Nyquist diagram of L_{a} = P_{a}{a} C_{a} without and with the chosen peak filter: the margin circle of "
-        f"eq. (20) (4 dB / 20 deg: L must stay outside it) and the Gershgorin bands of eq. (21) (circles of "
+        f"eq. (20) ({number(gm_db, 'dB')} / {number(pm_deg, 'deg')}: L must stay outside it) and the Gershgorin bands of eq. (21) (circles of "
         f"radius lambda |L| around L for f_c/2 <= f < 2 f_c, which must not reach -1). The clearance is the "
         f"distance |L + sigma| - r_m of the curve outside the circle. {PAPER_FIGURES[5]} {PAPER_FIGURES[7]}",
         design, lambda: plots.draw_nyquist_margins(loop.G, L_after, loop.sigma, loop.r_m, loop.lam * np.abs(loop.G),

@@ -57,10 +57,11 @@ DEFINITIONS = (
     "filter F of eq. (1). Gain margin (GM), phase margin (PM) and crossover are the classical ones of L "
     "(casapeak.margins.loop_margins: the gain crossover is where |L| = 1; PM = 180 deg + the phase of L "
     "there; GM = -20 log10 |L| where the phase of L crosses -180 deg). The margin circle of eq. (20) has "
-    "centre -sigma and radius r_m (from 4 dB and 20 deg, eqs. (2)-(3)); its clearance is the distance of "
+    "centre -sigma and radius r_m (from the gain and phase margins asked for, the paper's 4 dB and 20 deg, "
+    "eqs. (2)-(3)); its clearance is the distance of "
     "the Nyquist curve outside it, min |L + sigma| - r_m (> 0: outside, in the units of the Nyquist "
     "plane). The normalised margin of each condition (20), (21), (22) is 1 - lhs/rhs at each frequency "
-    "(>= 0: met; the summary and Table 3 give its smallest value): for (20) it is 1 - r_m / |L F + sigma|, "
+    "(>= 0: met; the constraint-margins table gives its smallest value): for (20) it is 1 - r_m / |L F + sigma|, "
     "the clearance divided by |L F + sigma|, so the two numbers differ but vanish together.")
 
 
