@@ -339,6 +339,57 @@ def worst_index(values: np.ndarray, largest: bool = True) -> int:
 
 
 # --- Figs. 5 and 7 ---------------------------------------------------------------------------
+def _nyquist_inputs(L_before, L_after, sigma, r_m, rg_before, rg_after, band_mask, freq_hz):
+    """Checked inputs of :func:`draw_nyquist_margins`: ``La, Lb, sigma, r_m, {key: r_g}, mask, f``."""
+    # An undamped peak filter (eta = 0) has an infinite loop gain at w0: if w0 is a grid point, L
+    # is infinite (or NaN from inf arithmetic) there. Such points are "at infinity": not drawn,
+    # and counted in the legend.
+    La = _vector(L_after, "L_after", complex_ok=True, allow_nonfinite=True).astype(complex)
+    n = La.size
+    Lb = (None if L_before is None
+          else _vector(L_before, "L_before", complex_ok=True, n=n, allow_nonfinite=True).astype(complex))
+    for name, L in (("L_after", La), ("L_before", Lb)):
+        if L is not None and np.sum(np.isfinite(L)) < 2:
+            raise DataError(f"{name} has {int(np.sum(np.isfinite(L)))} finite points; expected at least 2")
+    sigma = float(sigma)
+    r_m = float(r_m)
+    if not (np.isfinite(sigma) and np.isfinite(r_m) and r_m > 0):
+        raise DataError(f"margin circle needs finite sigma and r_m > 0; got sigma={sigma:g}, r_m={r_m:g}")
+    rg = {}
+    for key, val in (("before", rg_before), ("after", rg_after)):
+        if val is not None:
+            r = _vector(val, f"gershgorin_radius_{key}", n=n, allow_nonfinite=True)  # inf where L is
+            if np.any(r[~np.isnan(r)] < 0):
+                raise DataError(f"gershgorin_radius_{key} must be non-negative; smallest is {np.nanmin(r):g}")
+            rg[key] = r
+    if "before" in rg and Lb is None:
+        raise DataError("gershgorin_radius_before was given without L_before")
+    mask = None
+    if band_mask is not None:
+        mask = np.asarray(band_mask)
+        if mask.dtype != bool or mask.shape != (n,):
+            raise DimensionError(f"band_mask must be a bool array of shape ({n},); got {mask.dtype} {mask.shape}")
+    f = None if freq_hz is None else _freq(freq_hz)
+    if f is not None and f.size != n:
+        raise DimensionError(f"freq_hz must have {n} points like L_after; got {f.size}")
+    return La, Lb, sigma, r_m, rg, mask, f
+
+
+def _draw_band(ax, L: np.ndarray, r: np.ndarray, mask, colour: str, key: str) -> None:
+    """The Gershgorin band of eq. (21): the union of circles of radius ``r`` around ``L`` (shaded),
+    and a few of the circles themselves, where ``r > 0`` (and ``mask``)."""
+    sel = (r > 0) & np.isfinite(r) & np.isfinite(L)
+    if mask is not None:
+        sel &= mask
+    if not np.any(sel):
+        return
+    ax.add_patch(PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none", alpha=0.18,
+                           gid=f"band_{key}", label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)"))
+    idx = np.nonzero(sel)[0]
+    for i in idx[:: max(1, len(idx) // 8)]:
+        ax.add_patch(Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour, lw=0.5, alpha=0.7))
+
+
 def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before=None,
                     gershgorin_radius_after=None, band_mask=None, axis_name="x", *, freq_hz=None,
                     wide_radius=None, title=None, figsize_in=(9.6, 5.6)) -> Plotted:
@@ -378,38 +429,8 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
         gids: ``L_before``, ``L_after`` (one line per panel), ``band_before``, ``band_after``
         (compound paths of circles of radius ``r_g`` around ``L``), ``margin_circle``, ``closest``.
     """
-    # An undamped peak filter (eta = 0) has an infinite loop gain at w0: if w0 is a grid point, L
-    # is infinite (or NaN from inf arithmetic) there. Such points are "at infinity": not drawn,
-    # and counted in the legend.
-    La = _vector(L_after, "L_after", complex_ok=True, allow_nonfinite=True).astype(complex)
-    n = La.size
-    Lb = (None if L_before is None
-          else _vector(L_before, "L_before", complex_ok=True, n=n, allow_nonfinite=True).astype(complex))
-    for name, L in (("L_after", La), ("L_before", Lb)):
-        if L is not None and np.sum(np.isfinite(L)) < 2:
-            raise DataError(f"{name} has {int(np.sum(np.isfinite(L)))} finite points; expected at least 2")
-    sigma = float(sigma)
-    r_m = float(r_m)
-    if not (np.isfinite(sigma) and np.isfinite(r_m) and r_m > 0):
-        raise DataError(f"margin circle needs finite sigma and r_m > 0; got sigma={sigma:g}, r_m={r_m:g}")
-    rg = {}
-    for key, val in (("before", gershgorin_radius_before), ("after", gershgorin_radius_after)):
-        if val is not None:
-            r = _vector(val, f"gershgorin_radius_{key}", n=n, allow_nonfinite=True)  # inf where L is
-            if np.any(r[~np.isnan(r)] < 0):
-                raise DataError(f"gershgorin_radius_{key} must be non-negative; smallest is {np.nanmin(r):g}")
-            rg[key] = r
-    if "before" in rg and Lb is None:
-        raise DataError("gershgorin_radius_before was given without L_before")
-    mask = None
-    if band_mask is not None:
-        mask = np.asarray(band_mask)
-        if mask.dtype != bool or mask.shape != (n,):
-            raise DimensionError(f"band_mask must be a bool array of shape ({n},); got {mask.dtype} {mask.shape}")
-    f = None if freq_hz is None else _freq(freq_hz)
-    if f is not None and f.size != n:
-        raise DimensionError(f"freq_hz must have {n} points like L_after; got {f.size}")
-
+    La, Lb, sigma, r_m, rg, mask, f = _nyquist_inputs(L_before, L_after, sigma, r_m, gershgorin_radius_before,
+                                                       gershgorin_radius_after, band_mask, freq_hz)
     sub = _math_sub("L", axis_name)
     curves = []  # (label, L, rg, colour, linestyle, gid suffix)
     if Lb is not None:
@@ -440,18 +461,7 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
             ax.plot(np.cos(th), np.sin(th), color="#999999", lw=0.6, ls=":", label="unit circle")
             for label, L, r, colour, ls, key in curves:
                 if r is not None:
-                    sel = (r > 0) & np.isfinite(r) & np.isfinite(L)
-                    if mask is not None:
-                        sel &= mask
-                    if np.any(sel):
-                        band = PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none",
-                                         alpha=0.18, gid=f"band_{key}",
-                                         label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)")
-                        ax.add_patch(band)
-                        idx = np.nonzero(sel)[0]
-                        for i in idx[:: max(1, len(idx) // 8)]:
-                            ax.add_patch(Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour,
-                                                lw=0.5, alpha=0.7))
+                    _draw_band(ax, L, r, mask, colour, key)
                 n_inf = int(np.sum(~np.isfinite(L)))
                 extra = f" ({n_inf} point{'s' if n_inf > 1 else ''} at infinity)" if n_inf else ""
                 ax.plot(L.real, L.imag, color=colour, ls=ls, gid=f"L_{key}", label=label + extra)
