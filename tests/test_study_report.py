@@ -315,3 +315,17 @@ def test_cccp_certificates_are_the_closed_form_alpha_of_eq22(small_study, drawn)
     _, fig = drawn[f"cccp_{loop.axis}"]
     marks = fig.line_xy("certified")[:, 1]
     assert marks.max() == pytest.approx(res["bracket"]["alpha_ok"], rel=1e-6)
+
+
+@pytest.mark.parametrize("agreement, ok", [
+    ({"within_tolerance": True, "explanation": "agree"}, True),
+    ({"within_tolerance": False}, False),
+    ({"verdict": "disagree: the CCCP stalled"}, False),   # a verdict in words is read, not truth-tested
+    ({"verdict": "agree within the tolerance"}, True),
+    ({}, None),
+])
+def test_design_facts_read_the_cross_check_verdict_in_any_recorded_form(agreement, ok):
+    facts = design_facts({"agreement": agreement, "cccp_paper_start": {"status": "stalled_at_step_3", "alpha": 5e5}})
+    assert facts["agreement_ok"] is ok
+    assert facts["paper_start"]["status_text"] == "stalled before the bracket closed"
+    assert facts["regime"] is None and facts["near_optimal_rho"] is None

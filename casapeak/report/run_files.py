@@ -163,8 +163,12 @@ def design_facts(axis_result: dict) -> dict[str, Any]:
         first = rng[0] if isinstance(rng[0], (list, tuple)) else rng
         if len(first) == 2 and all(_finite(v) is not None for v in first):
             near_rho = (float(first[0]), float(first[1]))
+    ok = ag.get("within_tolerance")
+    if ok is None and "verdict" in ag:
+        v = ag["verdict"]
+        ok = v.strip().lower().startswith(("agree", "pass", "ok")) if isinstance(v, str) else bool(v)
     return {"regime": regime,
-            "agreement_ok": ag.get("within_tolerance") if "within_tolerance" in ag else ag.get("verdict"),
+            "agreement_ok": ok,
             "agreement_text": ag.get("explanation"),
             "paper_start": paper_start,
             "near_optimal_rho": near_rho,

@@ -185,7 +185,8 @@ def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
     specs = [FigureSpec(
         f"filter_bode_{a}",
         f"Bode diagrams of the chosen peak filter F_{a} (eq. (1), f0 = "
-        f"{number(ax['chosen']['params'][0]['freq_hz'], 'Hz')}) and of the fixed controller C_{a} without and "
+        f"{' and '.join(number(p['freq_hz'], 'Hz') for p in ax['chosen']['params'])}) and of the fixed controller "
+        f"C_{a} without and "
         f"with it (C_{a} F_{a}).",
         design, lambda: plots.draw_filter_bode(f, loop.F(), loop.C, axis_name=a))]
     L_after = loop.L()

@@ -56,7 +56,9 @@ DEFINITIONS = (
     "Definitions. L = P_ii C_i is an axis's open loop (with the 150 us loop delay), L F the loop with the peak "
     "filter F of eq. (1). Gain margin (GM), phase margin (PM) and crossover are the classical ones of L "
     "(casapeak.margins.loop_margins: the gain crossover is where |L| = 1; PM = 180 deg + the phase of L "
-    "there; GM = -20 log10 |L| where the phase of L crosses -180 deg). The margin circle of eq. (20) has "
+    "there; GM = -20 log10 |L| where the phase of L crosses -180 deg, the crossing closest to 0 dB as in "
+    "python-control: a negative GM is a crossing where |L| > 1, so the loop is conditionally stable and the gain "
+    "may shrink, not grow, by that much). The margin circle of eq. (20) has "
     "centre -sigma and radius r_m (from the gain and phase margins asked for, the paper's 4 dB and 20 deg, "
     "eqs. (2)-(3)); its clearance is the distance of "
     "the Nyquist curve outside it, min |L + sigma| - r_m (> 0: outside, in the units of the Nyquist "
@@ -104,7 +106,7 @@ def _filter_text(params: list[dict], eta_max: list[float]) -> str:
         bound = eta_max[min(j, len(eta_max) - 1)] if eta_max else None
         eta_text = number(eta, digits=3)
         if bound is not None and bound < 1e-6 and eta:
-            eta_text += f" (at most eta_max = {number(bound, digits=3)}: an undamped filter)"
+            eta_text += f" (<= eta_max {number(bound, digits=3)}: undamped)"
         parts.append(f"f0 {number(p['freq_hz'], 'Hz')}, rho {number(p['rho'], digits=3)}, eta {eta_text}")
     return "; ".join(parts)
 
