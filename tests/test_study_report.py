@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from pathlib import Path
 from html import unescape
 
 import numpy as np
@@ -47,11 +48,18 @@ def exported(small_study):
 
 
 @pytest.fixture(scope="module")
-def report_text(small_study, tmp_path_factory):
-    """The HTML report of a copy of the small study, as text without the embedded images."""
+def reported(small_study, tmp_path_factory):
+    """A copy of the small study with its report (figures drawn once for the module's tests)."""
     folder = tmp_path_factory.mktemp("report") / "run"
     shutil.copytree(small_study, folder)
-    html = study_report(folder)[0].read_text(encoding="utf-8")
+    study_report(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def report_text(reported):
+    """The HTML report, as text without the embedded images."""
+    html = (reported / "report.html").read_text(encoding="utf-8")
     return unescape(re.sub(r'src="data:[^"]+"', "", html))
 
 
@@ -233,9 +241,9 @@ def test_run_status_from_the_manifest_and_its_stages():
     assert run_status({"status": "interrupted", "stages": partial}) == "interrupted"
 
 
-def test_verification_and_regime_are_rendered_when_present(small_study, tmp_path):
+def test_verification_and_regime_are_rendered_when_present(reported, tmp_path):
     folder = tmp_path / "run"
-    shutil.copytree(small_study, folder)
+    shutil.copytree(reported, folder)
     (folder / "verification.json").write_text(json.dumps({
         "axes": {"x": {"p2p_without": 1.2e-5, "p2p_with": 4.0e-6, "change_percent": -66.7,
                        "eq30_change_percent": -70.0, "time_domain_change_percent": -69.0,
@@ -254,10 +262,9 @@ def test_verification_and_regime_are_rendered_when_present(small_study, tmp_path
     assert facts["regime"]["binding"] == "sensitivity" and facts["near_optimal_rho"] is not None
 
 
-def test_a_second_report_from_unchanged_stages_redraws_nothing(small_study, tmp_path):
+def test_a_second_report_from_unchanged_stages_redraws_nothing(reported, tmp_path):
     folder = tmp_path / "run"
-    shutil.copytree(small_study, folder)
-    study_report(folder)
+    shutil.copytree(reported, folder)  # figures drawn by an earlier report of the same stage files
     pngs = sorted((folder / "figures").glob("*.png"))
     stamp = {p.name: p.stat().st_mtime_ns for p in pngs}
     study_report(folder)
@@ -270,6 +277,13 @@ def test_a_second_report_from_unchanged_stages_redraws_nothing(small_study, tmp_
     study_report(folder)
     changed = {p.name for p in pngs if p.stat().st_mtime_ns != stamp[p.name]}
     assert changed == {n for n in stamp if n.startswith(("error_time_", "error_psd_"))}
+    # so does a changed design export (the figures of the design are drawn from it)
+    stamp = {p.name: p.stat().st_mtime_ns for p in pngs}
+    export = folder / "design_export" / "design.json"
+    export.write_text(export.read_text() + "\n")
+    study_report(folder)
+    changed = {p.name for p in pngs if p.stat().st_mtime_ns != stamp[p.name]}
+    assert changed and "plant_bode.png" not in changed and "nyquist_x.png" in changed
 
 
 def test_filter_and_controller_bode_are_eq1_and_c_times_f(drawn, exported, small_study):
@@ -329,3 +343,13 @@ def test_design_facts_read_the_cross_check_verdict_in_any_recorded_form(agreemen
     assert facts["agreement_ok"] is ok
     assert facts["paper_start"]["status_text"] == "stalled before the bracket closed"
     assert facts["regime"] is None and facts["near_optimal_rho"] is None
+
+
+def test_every_figure_is_shown_at_its_drawn_size_and_links_to_its_png(report_text, drawn):
+    figures = re.findall(r'<figure><a href="([^"]+)"[^>]*><img [^>]*width="(\d+)" data-width-in="([\d.]+)"', report_text)
+    assert len(figures) == len(drawn)
+    for href, width_px, width_in in figures:
+        name = Path(href).stem
+        assert href == f"figures/{name}.png"
+        assert int(width_px) == round(96 * drawn[name][1].size_in[0])  # 96 CSS px per inch: the drawn size
+        assert float(width_in) == pytest.approx(drawn[name][1].size_in[0], rel=1e-3)

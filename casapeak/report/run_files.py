@@ -14,6 +14,7 @@ design and verification results, so that a renamed key is fixed here only.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -53,11 +54,16 @@ class RunFiles:
     design_doc: dict = field(default_factory=dict)                   # design_export/design.json
     design_arrays: dict[str, np.ndarray] = field(default_factory=dict)
     verification: dict | None = None                                  # verification.json, when present
+    export_digests: dict[str, str] = field(default_factory=dict)      # sha256 of design_export's files
 
     def stage_digests(self, stages) -> dict[str, dict[str, str]]:
         """sha256 of every file of ``stages`` as the manifest lists them (missing stages: empty)."""
         listed = self.manifest.get("stages") or {}
-        return {s: dict((listed.get(s) or {}).get("files") or {}) for s in stages}
+        out = {s: dict((listed.get(s) or {}).get("files") or {}) for s in stages}
+        if "design" in out and out["design"]:
+            # the figures are drawn from the design export, which the design stage writes beside its files
+            out["design"].update({f"design_export/{k}": v for k, v in self.export_digests.items()})
+        return out
 
 
 def _load_stage(folder: Path, stage: str) -> tuple[dict, dict]:
@@ -92,6 +98,8 @@ def read_run(folder) -> RunFiles:
             continue
         run.summaries[stage], run.arrays[stage] = _load_stage(folder, stage)
     run.design_doc, run.design_arrays = load_design(folder / "design_export")
+    run.export_digests = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+                          for p in sorted((folder / "design_export").glob("design*")) if p.is_file()}
     ver = folder / "verification.json"
     if ver.exists():
         try:
