@@ -353,3 +353,17 @@ def test_every_figure_is_shown_at_its_drawn_size_and_links_to_its_png(report_tex
         assert href == f"figures/{name}.png"
         assert int(width_px) == round(96 * drawn[name][1].size_in[0])  # 96 CSS px per inch: the drawn size
         assert float(width_in) == pytest.approx(drawn[name][1].size_in[0], rel=1e-3)
+
+
+def test_constraint_margins_of_a_loop_without_filter_by_hand():
+    # With F = 1 (Fn = Fd = 1) the conditions read r_m <= |G + sigma|, lambda |G| <= |1 + G|,
+    # alpha |d| <= |1 + G|; at G = -0.5 + 0j, sigma = 0.9748, r_m = 0.3438 (4 dB / 20 deg):
+    # 1 - 0.3438/0.4748, 1 - 0.2*0.5/0.5 = 0.8 (in the band), 1 - 1e5*2e-6/0.5 = 0.6.
+    from casapeak.report.study_figures import constraint_margins
+
+    G = np.array([-0.5 + 0j, -0.5 + 0j])
+    one = np.ones(2, dtype=complex)
+    m = constraint_margins(G, np.array([0.2, 0.0]), np.full(2, 2e-6), one, one, 0.9748, 0.3438, 1e5)
+    assert m["circle (20)"] == pytest.approx([1 - 0.3438 / 0.4748] * 2)
+    assert m["Gershgorin (21)"][0] == pytest.approx(0.8) and np.isnan(m["Gershgorin (21)"][1])  # out of band
+    assert m["sensitivity (22)"] == pytest.approx([0.6, 0.6])

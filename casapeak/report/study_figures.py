@@ -105,11 +105,13 @@ def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.nda
     undamped filter's pole on the grid is no division by zero:
     (20) ``r_m |Fd| <= |G Fn + sigma Fd|``, (21) ``lambda |G Fn| <= |G Fn + Fd|``,
     (22) ``alpha |d| |Fd| <= |G Fn + Fd|``. For (20) the margin is ``1 - r_m / |L F + sigma|``.
+    (21) is NaN outside the Gershgorin band (``lambda = 0`` there: the condition does not apply).
     """
     rhs = np.abs(G * Fn + Fd)
     with np.errstate(divide="ignore", invalid="ignore"):
         return {CONSTRAINTS["circle"]: 1 - r_m * np.abs(Fd) / np.abs(G * Fn + sigma * Fd),
-                CONSTRAINTS["gershgorin"]: 1 - lam * np.abs(G * Fn) / rhs,
+                # (21) applies only in the band f_c/2 <= f < 2 f_c, where lambda carries the mask
+                CONSTRAINTS["gershgorin"]: np.where(lam > 0, 1 - lam * np.abs(G * Fn) / rhs, np.nan),
                 CONSTRAINTS["sensitivity"]: 1 - alpha * d * np.abs(Fd) / rhs}
 
 
@@ -118,7 +120,7 @@ def alpha_certified(loop: AxisLoop, params) -> float:
     (20) or (21) fails (eq. (22) solved for alpha: ``min |G Fn + Fd| / (|d| |Fd|)``)."""
     Fn, Fd = filter_polynomials(params, loop.omega)
     m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, 0.0)
-    if np.nanmin(m[CONSTRAINTS["circle"]]) < 0 or np.nanmin(m[CONSTRAINTS["gershgorin"]]) < 0:
+    if any(np.any(m[CONSTRAINTS[k]][np.isfinite(m[CONSTRAINTS[k]])] < 0) for k in ("circle", "gershgorin")):
         return 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
         a = np.abs(loop.G * Fn + Fd) / (loop.d * np.abs(Fd))

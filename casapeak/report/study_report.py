@@ -84,7 +84,15 @@ def solver_margins(loop: AxisLoop, key: str) -> dict[str, tuple[float, float]]:
     res = loop.result[key]
     Fn, Fd = loop.filters[key]
     m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, res["alpha_certified"])
-    return {kind: (float(np.nanmin(v)), float(loop.freq_hz[int(np.nanargmin(v))])) for kind, v in m.items()}
+    out = {}
+    for kind, v in m.items():
+        ok = np.isfinite(v)
+        if not ok.any():  # e.g. an empty Gershgorin band: the condition applies nowhere
+            out[kind] = (float("nan"), float("nan"))
+            continue
+        k = int(np.argmin(np.where(ok, v, np.inf)))
+        out[kind] = (float(v[k]), float(loop.freq_hz[k]))
+    return out
 
 
 def _clearance(L: np.ndarray, loop: AxisLoop) -> tuple[float, float]:
