@@ -222,15 +222,15 @@ def test_bode_matrix_square_and_truncated(tmp_path):
     A = -np.diag(rng.uniform(10, 100, 3))
     B, C = rng.normal(size=(3, 3)), np.eye(3) + 0.1 * rng.normal(size=(3, 3))
     frd = FRD.from_state_space(A, B, C, np.zeros((3, 3)), w, inputs=["x", "y", "z"], outputs=["X", "Y", "Z"])
-    # size from the layout rule: width = 1.9 n + 0.9 in, height = 1.35 n + 2.9 in
+    # size from the layout rule: width = 1.5 n + 0.9 in, height = 1.1 n + 2.9 in
     out = run_quietly(P.bode_matrix, tmp_path / "b.png", frd, max_axes=2, dpi=DPI)
-    read_png(out, round((1.9 * 2 + 0.9) * DPI), round((1.35 * 2 + 2.9) * DPI))
+    read_png(out, round((1.5 * 2 + 0.9) * DPI), round((1.1 * 2 + 2.9) * DPI))
     out = run_quietly(P.bode_matrix, tmp_path / "b3.png", frd, dpi=DPI)
-    read_png(out, round((1.9 * 3 + 0.9) * DPI), round((1.35 * 3 + 2.9) * DPI))
+    read_png(out, round((1.5 * 3 + 0.9) * DPI), round((1.1 * 3 + 2.9) * DPI))
     # a diagonal FRD (decentralised controllers) has exact zeros off the diagonal: no log10(0) warning
     diag = FRD.diagonal(w, [frd[0, 0], frd[1, 1]])
     read_png(run_quietly(P.bode_matrix, tmp_path / "bd.png", diag, dpi=DPI),
-             round((1.9 * 2 + 0.9) * DPI), round((1.35 * 2 + 2.9) * DPI))
+             round((1.5 * 2 + 0.9) * DPI), round((1.1 * 2 + 2.9) * DPI))
     with pytest.raises(DataError, match="FRD"):
         P.bode_matrix(tmp_path / "b4.png", frd.response)
     with pytest.raises(DataError, match="max_axes"):
@@ -492,3 +492,54 @@ def test_rebuild_bracket_from_verdicts_and_from_geometric_midpoints():
     assert np.allclose(wid, [[1e5, 1e7], [1e7, 1e7], [1e7, 1e8]])
     with pytest.raises(DataError, match="midpoint"):
         P.rebuild_bracket(alphas, ok, 1e5, 1e7, midpoint="golden")
+
+
+@pytest.mark.parametrize("value, unit, digits, text", [
+    (6.664544471020583, "Hz", 4, "6.665 Hz"),       # f0 of the shipped study: one way everywhere
+    (1.3369072468332605e-05, "m", 4, "13.37 µm"),  # SI prefix for lengths (BIPM)
+    (8.48e-7, "rad", 3, "848 nrad"),                # paper Table 1, theta_z
+    (0.30000000000000004, "m", 4, "300 mm"),        # float noise of 0.1 + 0.2 does not show
+    (0.30000000000000004, "", 4, "0.3"),
+    (-0.0001, "dB", 3, "-1e-4 dB"),                 # small but not zero: keeps its sign
+    (-4e-9, "dB", 2, "-4e-9 dB"),
+    (-0.0004, "dB", 1, "-4e-4 dB"),
+    (680163.3351609223, "", 6, "680163"),
+    (941113.0, "", 4, "941100"),
+    (1e-12, "", 4, "1e-12"),
+    (48.09438, "deg", 3, "48.1 deg"),
+    (12, "", 4, "12"), (True, "", 4, "yes"), (None, "Hz", 4, "—"), (float("nan"), "", 4, "n/a"),
+])
+def test_number_formatter_known_answers(value, unit, digits, text):
+    from casapeak.report.numbers import number
+
+    assert number(value, unit, digits) == text
+
+
+def test_number_formatter_never_writes_a_signed_zero():
+    # -0.0004 dB at one significant digit in fixed notation would be "-0.000": it must be "0"
+    # or keep its magnitude; any value that rounds to zero at the precision is "0".
+    from casapeak.report.numbers import number, percent
+
+    assert number(-0.0, "dB") == "0 dB"
+    assert number(-1e-300, "", 3) != "-0"
+    assert percent(4.65e-6, 4.65e-6) == "0 %"
+    assert percent(0.0, 1.0) == "—"
+
+
+def test_frd_command_adds_the_study_loop_delay_by_default_and_says_so(tmp_path, capsys):
+    # The study's plant FRD carries casapeak.loop.LOOP_DELAY_S (150 us); `casapeak frd` must too:
+    # its default response is the undelayed one times e^{-j w tau} (known answer of a pure delay).
+    from casapeak.cli import main
+    from casapeak.config import SHIPPED_STAGE_FMU
+    from casapeak.loop import LOOP_DELAY_S
+
+    with pytest.raises(SystemExit):
+        main(["frd", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert f"default {LOOP_DELAY_S * 1e6:g} us" in help_text and "LOOP_DELAY_S" in help_text
+    common = [str(SHIPPED_STAGE_FMU), "--trusted", "--n", "40", "--inputs", "F_x", "--outputs", "x"]
+    assert main(["frd", *common, "--out", str(tmp_path / "d.npz")]) == 0
+    assert main(["frd", *common, "--out", str(tmp_path / "z.npz"), "--delay-s", "0"]) == 0
+    delayed, plain = FRD.load(tmp_path / "d.npz"), FRD.load(tmp_path / "z.npz")
+    ratio = delayed.response[0, 0] / plain.response[0, 0]
+    assert np.allclose(ratio, np.exp(-1j * plain.omega * LOOP_DELAY_S), rtol=1e-9, atol=1e-12)
