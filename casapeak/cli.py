@@ -39,7 +39,8 @@ EXAMPLES = """examples:
   casapeak frd fmus/stage6dof.fmu --param mass_kg=30 --inputs F_x --outputs x --out x.npz
   casapeak init studies/my_study.toml
   casapeak design studies/paper.toml --out results/paper
-  casapeak report results/paper --format both"""
+  casapeak report results/paper --format both
+  casapeak init fleet.toml --fleet && casapeak fleet fleet.toml --out results/fleet --workers 2"""
 
 
 def _error_code(err: BaseException) -> int:
@@ -112,6 +113,12 @@ def cmd_init(args) -> int:
     path = Path(args.path)
     if path.exists() and not args.force:
         raise ex.ConfigError(f"{path} exists; use --force to replace it")
+    if getattr(args, "fleet", False):
+        from casapeak.fleet.shipped import shipped_fleet_text
+
+        atomic_write_text(path, shipped_fleet_text())
+        print(f"wrote {path} (a fleet of the shipped stage: run it with 'casapeak fleet {path} --out DIR')")
+        return EXIT_OK
     atomic_write_text(path, "# casapeak design study; defaults are the paper's x-axis case\n" + dumps(default_config()))
     print(f"wrote {path}")
     return EXIT_OK
@@ -137,6 +144,15 @@ def cmd_design(args) -> int:
     result = run_study(config, overwrite=args.overwrite, report=not args.no_report)
     print(result.summary_text())
     return EXIT_OK
+
+
+def cmd_fleet(args) -> int:
+    from casapeak.fleet import load_fleet, run_fleet
+
+    result = run_fleet(load_fleet(args.config), args.out, workers=args.workers, scheduler=args.scheduler,
+                       progress=not args.no_progress, connect_timeout_s=args.connect_timeout_s)
+    print(result.summary_text())
+    return EXIT_OK if result.robust["status"] in ("designed", "skipped") else EXIT_DESIGN
 
 
 def cmd_report(args) -> int:
@@ -193,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
             "casapeak init my_study.toml")
     p.add_argument("path")
     p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.add_argument("--fleet", action="store_true", help="write a fleet of the shipped stage (8 variants) instead")
 
     p = add("check", cmd_check, "validate a study configuration and list every problem",
             "casapeak check studies/paper.toml")
@@ -204,6 +221,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="results folder (overrides output.folder)")
     p.add_argument("--overwrite", action="store_true", help="replace results of a different configuration")
     p.add_argument("--no-report", action="store_true", help="skip the report")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    p = add("fleet", cmd_fleet, "tune a fleet on Dask: every variant's study, one robust filter, held-out check",
+            "casapeak fleet fleet.toml --out results/fleet --workers 2")
+    p.add_argument("config", help="fleet configuration (TOML; 'casapeak init FILE --fleet' writes one)")
+    p.add_argument("--out", required=True, help="fleet results folder (variants in OUT/variants/NAME)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="worker processes of a local Dask cluster (default: CPU count)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--connect-timeout-s", type=float, default=10.0, help="time limit to reach the scheduler")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
     p = add("report", cmd_report, "make the comparison report of a results folder",

@@ -1,0 +1,400 @@
+"""A fleet configuration: one base study and its machine variants, split into training and held out.
+
+A fleet file is TOML::
+
+    [fleet]
+    variant_reports = false          # HTML report per variant study (slower)
+    ship_fmu = false                 # send FMU bytes with the task instead of a shared path
+
+    [split]
+    held_out = ["stage07"]           # names held out of the robust design, or
+    # held_out_count = 2             # that many picked at random (seeded by [split].seed)
+    # seed = 0
+
+    [robust]
+    peak_frequency_hz = "auto"       # median of the training variants' peak frequencies, or Hz
+
+    [study.grid]                     # the base study: any table of a study file, under [study.*]
+    n = 1000
+
+    [[variants]]                     # explicit variants: parameter sets and/or another FMU file
+    name = "heavy"
+    parameters = { mass_kg = 27.5 }
+
+    [[distributions]]                # generated variants: `count` draws, seeded
+    prefix = "stage"
+    count = 8
+    seed = 1
+    [distributions.parameters]
+    mass_kg = { distribution = "uniform", low = 22.5, high = 27.5 }
+    mode1_freq_hz = { distribution = "normal", mean = 450.0, std = 7.5 }
+
+Every problem of a file (unknown keys, bad distributions, a parameter the FMU lacks, names held
+out that no variant has) is reported at once, as :func:`casapeak.config.validate` does for a study.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from casapeak.config import resolve_fmu_path, validate
+from casapeak.exceptions import ConfigError
+
+__all__ = ["FleetConfig", "VariantSpec", "load_fleet", "fleet_from_dict", "variant_study_config",
+           "DISTRIBUTIONS"]
+
+#: Distribution kinds and the keys each needs.
+DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std")}
+
+_TOP_KEYS = ("fleet", "split", "robust", "study", "variants", "distributions")
+_FLEET_KEYS = ("variant_reports", "ship_fmu")
+_SPLIT_KEYS = ("held_out", "held_out_count", "seed")
+_ROBUST_KEYS = ("enabled", "peak_frequency_hz")
+_VARIANT_KEYS = ("name", "fmu", "parameters")
+_DIST_KEYS = ("prefix", "count", "seed", "fmu", "parameters")
+
+
+@dataclass(frozen=True)
+class VariantSpec:
+    """One machine of the fleet.
+
+    Attributes
+    ----------
+    name : str
+        Folder name of its study (``DIR/variants/NAME``); letters, digits, ``-``, ``_``, ``.``.
+    fmu : str
+        Absolute path of its FMU file.
+    parameters : dict
+        FMU parameters set on top of the base study's ``plant.parameters``.
+    held_out : bool
+        True: not used by the robust design, verified with the robust filter instead.
+    """
+
+    name: str
+    fmu: str
+    parameters: dict
+    held_out: bool = False
+
+    @property
+    def role(self) -> str:
+        return "held_out" if self.held_out else "training"
+
+
+@dataclass
+class FleetConfig:
+    """A validated fleet: the base study (a validated study config) and its variants."""
+
+    base: dict
+    variants: list[VariantSpec]
+    variant_reports: bool = False
+    ship_fmu: bool = False
+    robust_enabled: bool = True
+    robust_peak_frequency_hz: float | str = "auto"
+    source: str = "fleet"
+    raw: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def training(self) -> list[VariantSpec]:
+        return [v for v in self.variants if not v.held_out]
+
+    @property
+    def held_out(self) -> list[VariantSpec]:
+        return [v for v in self.variants if v.held_out]
+
+    def variant(self, name: str) -> VariantSpec:
+        for v in self.variants:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+
+def _unknown_keys(where: str, table: dict, allowed, problems: list[str]) -> None:
+    for key in table:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            problems.append(f"{where}.{key}: unknown key{hint}; keys are {list(allowed)}")
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _valid_name(name) -> bool:
+    return isinstance(name, str) and bool(name) and all(c.isalnum() or c in "-_." for c in name) \
+        and name not in (".", "..")
+
+
+def _draw(spec: dict, rng: np.random.Generator, count: int) -> np.ndarray:
+    kind = spec["distribution"]
+    if kind == "uniform":
+        return rng.uniform(spec["low"], spec["high"], count)
+    return rng.normal(spec["mean"], spec["std"], count)
+
+
+def _check_distribution(where: str, spec, problems: list[str]) -> bool:
+    if not isinstance(spec, dict):
+        problems.append(f"{where}: expected a table {{ distribution = \"uniform\", low = .., high = .. }} or "
+                        f"{{ distribution = \"normal\", mean = .., std = .. }}, got {spec!r}")
+        return False
+    kind = spec.get("distribution")
+    if kind not in DISTRIBUTIONS:
+        problems.append(f"{where}.distribution: expected one of {list(DISTRIBUTIONS)}, got {kind!r}")
+        return False
+    needed = DISTRIBUTIONS[kind]
+    _unknown_keys(where, spec, ("distribution", *needed), problems)
+    ok = True
+    for key in needed:
+        if not _is_number(spec.get(key)):
+            problems.append(f"{where}.{key}: expected a finite number, got {spec.get(key)!r}")
+            ok = False
+    if ok and kind == "uniform" and not spec["low"] < spec["high"]:
+        problems.append(f"{where}: expected low < high, got low={spec['low']!r}, high={spec['high']!r}")
+        ok = False
+    if ok and kind == "normal" and not spec["std"] > 0:
+        problems.append(f"{where}.std: expected > 0, got {spec['std']!r}")
+        ok = False
+    return ok
+
+
+def _check_parameters(where: str, params, problems: list[str]) -> dict:
+    if not isinstance(params, dict):
+        problems.append(f"{where}: expected a table name = value, got {params!r}")
+        return {}
+    good = {}
+    for k, v in params.items():
+        if _is_number(v):
+            good[str(k)] = float(v)
+        else:
+            problems.append(f"{where}.{k}: expected a finite number, got {v!r}")
+    return good
+
+
+def _fmu_parameter_names(fmu: str, cache: dict) -> list[str] | None:
+    """Names of the FMU's parameters (from modelDescription.xml, no binary loaded); None if unreadable."""
+    if fmu not in cache:
+        from casapeak.fmu import check_archive
+
+        try:
+            info = check_archive(fmu)
+            cache[fmu] = [v.name for v in info.description.variables if v.causality in ("parameter", "calculatedParameter")]
+        except Exception as err:  # noqa: BLE001 - any archive problem is reported as a config problem
+            cache[fmu] = err
+    return cache[fmu]
+
+
+def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "fleet") -> FleetConfig:
+    """Validate a fleet description (the parsed TOML); raise ConfigError listing every problem.
+
+    Parameters
+    ----------
+    raw : dict
+        The fleet tables (see the module docstring).
+    base_dir : path, optional
+        Folder that relative FMU paths refer to (the fleet file's folder).
+    """
+    problems: list[str] = []
+    _unknown_keys("fleet file", {k: None for k in raw}, _TOP_KEYS, problems)
+    opts = raw.get("fleet", {})
+    split = raw.get("split", {})
+    robust = raw.get("robust", {})
+    for where, table, keys in (("fleet", opts, _FLEET_KEYS), ("split", split, _SPLIT_KEYS),
+                               ("robust", robust, _ROBUST_KEYS)):
+        if not isinstance(table, dict):
+            problems.append(f"[{where}]: expected a table, got {type(table).__name__}")
+        else:
+            _unknown_keys(where, table, keys, problems)
+    opts = opts if isinstance(opts, dict) else {}
+    split = split if isinstance(split, dict) else {}
+    robust = robust if isinstance(robust, dict) else {}
+    for key in _FLEET_KEYS:
+        if key in opts and not isinstance(opts[key], bool):
+            problems.append(f"fleet.{key}: expected true/false, got {opts[key]!r}")
+    if "enabled" in robust and not isinstance(robust["enabled"], bool):
+        problems.append(f"robust.enabled: expected true/false, got {robust['enabled']!r}")
+    peak = robust.get("peak_frequency_hz", "auto")
+    if not (peak == "auto" or (_is_number(peak) and peak > 0)):
+        problems.append(f"robust.peak_frequency_hz: expected 'auto' or a frequency in Hz > 0, got {peak!r}")
+
+    # The base study, validated as a study file is.
+    study_raw = raw.get("study", {})
+    base = None
+    if not isinstance(study_raw, dict):
+        problems.append(f"[study]: expected the base study's tables ([study.plant], [study.grid], ...), "
+                        f"got {type(study_raw).__name__}")
+    else:
+        try:
+            base = validate(copy.deepcopy(study_raw), source="study")
+        except ConfigError as err:
+            problems += [f"study: {p}" for p in err.problems]
+    base_fmu = None
+    if base is not None:
+        base_fmu = str(resolve_fmu_path(base["plant"]["fmu"], base=base_dir))
+        if not Path(base_fmu).is_file():
+            problems.append(f"study.plant.fmu: no FMU file at {base_fmu}")
+            base_fmu = None
+        else:
+            base["plant"]["fmu"] = base_fmu
+
+    specs: list[tuple[str, str | None, dict, str]] = []   # (name, fmu, parameters, where)
+    explicit = raw.get("variants", [])
+    if not isinstance(explicit, list):
+        problems.append("variants: expected an array of tables [[variants]]")
+        explicit = []
+    for i, v in enumerate(explicit):
+        where = f"variants[{i}]"
+        if not isinstance(v, dict):
+            problems.append(f"{where}: expected a table with name, parameters and/or fmu")
+            continue
+        _unknown_keys(where, v, _VARIANT_KEYS, problems)
+        if not _valid_name(v.get("name")):
+            problems.append(f"{where}.name: expected a folder name (letters, digits, '-', '_', '.'), "
+                            f"got {v.get('name')!r}")
+            continue
+        fmu = v.get("fmu")
+        if fmu is not None and not isinstance(fmu, str):
+            problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
+            fmu = None
+        specs.append((v["name"], fmu, _check_parameters(f"{where}.parameters", v.get("parameters", {}), problems),
+                      where))
+    dists = raw.get("distributions", [])
+    if not isinstance(dists, list):
+        problems.append("distributions: expected an array of tables [[distributions]]")
+        dists = []
+    for i, d in enumerate(dists):
+        where = f"distributions[{i}]"
+        if not isinstance(d, dict):
+            problems.append(f"{where}: expected a table with prefix, count, seed and parameters")
+            continue
+        _unknown_keys(where, d, _DIST_KEYS, problems)
+        count, seed, prefix = d.get("count"), d.get("seed", 0), d.get("prefix", "variant")
+        ok = True
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            problems.append(f"{where}.count: expected an integer >= 1, got {count!r}")
+            ok = False
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            problems.append(f"{where}.seed: expected an integer >= 0, got {seed!r}")
+            ok = False
+        if not _valid_name(prefix):
+            problems.append(f"{where}.prefix: expected letters, digits, '-', '_', '.', got {prefix!r}")
+            ok = False
+        params = d.get("parameters", {})
+        if not isinstance(params, dict) or not params:
+            problems.append(f"{where}.parameters: expected a table of distributions, one per parameter name")
+            continue
+        for name, spec in params.items():
+            ok = _check_distribution(f"{where}.parameters.{name}", spec, problems) and ok
+        fmu = d.get("fmu")
+        if fmu is not None and not isinstance(fmu, str):
+            problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
+            fmu = None
+        if not ok:
+            continue
+        # Each parameter gets its own stream (seed, index) so adding one does not change the others.
+        draws = {name: _draw(spec, np.random.default_rng([seed, j]), count)
+                 for j, (name, spec) in enumerate(params.items())}
+        width = max(2, len(str(count)))
+        for k in range(count):
+            specs.append((f"{prefix}{k + 1:0{width}d}", fmu, {n: float(x[k]) for n, x in draws.items()}, where))
+
+    names = [s[0] for s in specs]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        problems.append(f"variants: names must be unique; {dupes} appear more than once")
+    if not specs:
+        problems.append("variants: the fleet has no variant; add [[variants]] or [[distributions]]")
+
+    # Every variant parameter must be a parameter of its FMU (named, with close matches).
+    cache: dict = {}
+    resolved = []
+    for name, fmu, params, where in specs:
+        path = str(resolve_fmu_path(fmu, base=base_dir)) if fmu else base_fmu
+        if fmu and not Path(path).is_file():
+            problems.append(f"{where}.fmu: no FMU file at {path} (variant {name!r})")
+            continue
+        if path is None:
+            continue
+        known = _fmu_parameter_names(path, cache)
+        if isinstance(known, Exception):
+            problems.append(f"{where}: FMU {path} cannot be read: {known}")
+            continue
+        for p in params:
+            if p not in known:
+                close = difflib.get_close_matches(p, known, n=3, cutoff=0.5)
+                hint = f"; close matches: {close}" if close else ""
+                problems.append(f"{where}: variant {name!r} sets parameter {p!r}, which {Path(path).name} "
+                                f"does not have{hint}")
+        resolved.append((name, path, params))
+
+    held = _held_out_names(split, names, problems)
+    if held is not None and names and len(set(held)) >= len(set(names)):
+        problems.append(f"split: every variant is held out ({len(names)}); at least one must be for training")
+    if problems:
+        raise ConfigError(f"{source}: {len(problems)} problem(s) in the fleet configuration", problems)
+    variants = [VariantSpec(name, path, params, name in held) for name, path, params in resolved]
+    return FleetConfig(base=base, variants=variants, variant_reports=opts.get("variant_reports", False),
+                       ship_fmu=opts.get("ship_fmu", False), robust_enabled=robust.get("enabled", True),
+                       robust_peak_frequency_hz=peak, source=source, raw=raw)
+
+
+def _held_out_names(split: dict, names: list[str], problems: list[str]) -> list[str] | None:
+    if "held_out" in split and "held_out_count" in split:
+        problems.append("split: give held_out (names) or held_out_count, not both")
+        return None
+    if "held_out" in split:
+        held = split["held_out"]
+        if not isinstance(held, list) or not all(isinstance(h, str) for h in held):
+            problems.append(f"split.held_out: expected a list of variant names, got {held!r}")
+            return None
+        for h in held:
+            if h not in names:
+                close = difflib.get_close_matches(h, names, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                problems.append(f"split.held_out: no variant is named {h!r}{hint}")
+        return list(held)
+    count = split.get("held_out_count", 0)
+    seed = split.get("seed", 0)
+    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+        problems.append(f"split.held_out_count: expected an integer >= 0, got {count!r}")
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        problems.append(f"split.seed: expected an integer >= 0, got {seed!r}")
+        return None
+    if count > len(names):
+        problems.append(f"split.held_out_count: {count} is more than the {len(names)} variants")
+        return None
+    pick = np.random.default_rng(seed).choice(len(names), size=count, replace=False) if count else []
+    return [names[i] for i in sorted(int(i) for i in pick)]
+
+
+def load_fleet(path) -> FleetConfig:
+    """Read and validate a fleet TOML file; FMU paths are relative to the file's folder."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such fleet configuration file")
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
+    return fleet_from_dict(raw, base_dir=path.parent, source=str(path))
+
+
+def variant_study_config(fleet: FleetConfig, variant: VariantSpec, out_dir) -> dict[str, Any]:
+    """The variant's study: a deep copy of the base with its FMU, parameters and folder.
+
+    The folder is ``out_dir/variants/NAME``; progress bars are off (the study runs in a worker).
+    """
+    config = copy.deepcopy(fleet.base)
+    config["plant"]["fmu"] = variant.fmu
+    config["plant"]["parameters"] = {**config["plant"]["parameters"], **variant.parameters}
+    config["output"]["folder"] = str(Path(out_dir) / "variants" / variant.name)
+    config["output"]["progress"] = False
+    return config

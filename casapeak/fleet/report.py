@@ -1,0 +1,209 @@
+"""The fleet report: spread of alpha, rho and margins over the variants, and the held-out results.
+
+Figure functions draw on a given matplotlib axes and return the arrays they plotted (so tests
+check the data); :func:`write_fleet_report` saves them as PNG files in ``DIR/fleet_figures`` and
+embeds them in one self-contained ``DIR/fleet_report.html`` (:class:`casapeak.report.Report`).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from casapeak._atomic import atomic_write_bytes
+
+__all__ = ["plot_alpha_spread", "plot_rho_spread", "plot_margins", "plot_held_out", "fleet_table_rows",
+           "fleet_table_text", "write_fleet_report", "REPORT_FILE"]
+
+REPORT_FILE = "fleet_report.html"
+_TRAINING, _HELD, _ROBUST = "tab:blue", "tab:orange", "tab:red"
+
+
+def _complete(summary: dict) -> list[dict]:
+    return [v for v in summary["variants"] if v["status"] == "complete"]
+
+
+def _colours(rows) -> list[str]:
+    return [_HELD if r["role"] == "held_out" else _TRAINING for r in rows]
+
+
+def plot_alpha_spread(ax, summary: dict) -> dict:
+    """Each variant's own alpha (bars) and the robust alpha (line), first designed axis."""
+    rows = _complete(summary)
+    names = [r["name"] for r in rows]
+    alpha = np.array([r["alpha"] for r in rows], dtype=float)
+    ax.bar(names, alpha, color=_colours(rows))
+    robust = summary["robust"].get("alpha") or {}
+    axis = rows[0]["axis"] if rows else None
+    line = robust.get(axis) if axis else None
+    if line is not None:
+        ax.axhline(line, color=_ROBUST, linestyle="--", label=f"robust alpha {line:.4g}")
+        ax.legend(loc="lower right")
+    ax.set_yscale("log")
+    ax.set_ylabel("alpha (own design)")
+    ax.set_title(f"alpha per variant, axis {axis} (blue: training, orange: held out)")
+    ax.tick_params(axis="x", rotation=45)
+    return {"names": names, "alpha": alpha, "robust_alpha": line}
+
+
+def plot_rho_spread(ax, summary: dict) -> dict:
+    """Each variant's own rho and the robust filter's rho (first filter of the first axis)."""
+    rows = _complete(summary)
+    names = [r["name"] for r in rows]
+    rho = np.array([r["rho"] for r in rows], dtype=float)
+    ax.scatter(names, rho, c=_colours(rows), zorder=3)
+    filters = summary["robust"].get("filters") or {}
+    axis = rows[0]["axis"] if rows else None
+    robust_rho = filters[axis][0]["rho"] if axis in filters else None
+    if robust_rho is not None:
+        ax.axhline(robust_rho, color=_ROBUST, linestyle="--", label=f"robust rho {robust_rho:.4g}")
+        ax.legend(loc="lower right")
+    ax.set_yscale("log")
+    ax.set_ylabel("rho")
+    ax.set_title("peak-filter width rho per variant")
+    ax.tick_params(axis="x", rotation=45)
+    return {"names": names, "rho": rho, "robust_rho": robust_rho}
+
+
+def plot_margins(ax, summary: dict, key: str = "phase_margin_deg") -> dict:
+    """A margin of each variant's loop with its own filter and with the robust filter."""
+    rows = [r for r in _complete(summary) if r["axes"].get(r["axis"], {}).get("margins")]
+    names = [r["name"] for r in rows]
+    own = np.array([r["axes"][r["axis"]]["margins"][key] for r in rows], dtype=float)
+    robust = np.array([r["axes"][r["axis"]].get("margins_robust_filter", {}).get(key, np.nan) for r in rows],
+                      dtype=float)
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, own, 0.4, label="own filter", color=_TRAINING)
+    ax.bar(x + 0.2, robust, 0.4, label="robust filter", color=_ROBUST)
+    ax.set_xticks(x, names, rotation=45)
+    ax.set_ylabel(key.replace("_", " "))
+    ax.set_title(f"{key.replace('_', ' ')} with the filter in the loop")
+    ax.legend(loc="lower right")
+    return {"names": names, "own": own, "robust": robust}
+
+
+def plot_held_out(ax, summary: dict) -> dict:
+    """Peak-to-peak error of each held-out variant's scan without and with the robust filter."""
+    rows = [r for r in summary["robust"].get("held_out", []) if r["status"] == "complete"]
+    names = [r["name"] for r in rows]
+    without = np.array([r["p2p_without"] for r in rows], dtype=float)
+    with_ = np.array([r["p2p_with"] for r in rows], dtype=float)
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, without * 1e6, 0.4, label="without filter", color="tab:gray")
+    ax.bar(x + 0.2, with_ * 1e6, 0.4, label="robust filter", color=_ROBUST)
+    ax.set_xticks(x, names)
+    axis = rows[0]["axis"] if rows else "x"
+    ax.set_ylabel(f"peak-to-peak error {axis} (µm or µrad)")
+    ax.set_title("held-out variants: nonlinear scan with the robust filter")
+    ax.legend(loc="upper right")
+    return {"names": names, "p2p_without": without, "p2p_with": with_}
+
+
+def _save(draw, summary: dict, path: Path, size=(7.0, 3.4)) -> Path:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=110, layout="constrained")
+    draw(fig.add_subplot(), summary)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def _fmt(x, spec=".4g") -> str:
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
+
+
+def fleet_table_rows(summary: dict) -> list[list[str]]:
+    """One row per variant: name, role, status, own alpha, rho, margins (own filter), p2p change."""
+    rows = []
+    for r in summary["variants"]:
+        m = r.get("margins") or {}
+        mr = (r["axes"].get(r["axis"], {}) if r["status"] == "complete" else {}).get("margins_robust_filter") or {}
+        rows.append([r["name"], r["role"], r["status"], _fmt(r["alpha"]), _fmt(r["rho"]),
+                     _fmt(m.get("gain_margin_db"), ".2f"), _fmt(m.get("phase_margin_deg"), ".1f"),
+                     _fmt(mr.get("gain_margin_db"), ".2f"), _fmt(mr.get("phase_margin_deg"), ".1f"),
+                     _fmt(r.get("change_percent"), "+.1f"), r.get("error") or ""])
+    return rows
+
+
+TABLE_HEADERS = ["variant", "role", "status", "own alpha", "own rho", "GM own [dB]", "PM own [deg]",
+                 "GM robust [dB]", "PM robust [deg]", "p2p change own [%]", "error"]
+
+
+def fleet_table_text(summary: dict) -> str:
+    """The fleet table and the robust result as plain text (the CLI prints it)."""
+    rows = [TABLE_HEADERS] + fleet_table_rows(summary)
+    widths = [max(len(str(r[i])) for r in rows) for i in range(len(TABLE_HEADERS) - 1)]
+    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r[:-1], widths)) + (f"  {r[-1]}" if r[-1] else "")
+             for r in rows]
+    rob = summary["robust"]
+    lines.append("")
+    if rob["status"] == "designed":
+        for axis, alpha in rob["alpha"].items():
+            f = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}" for p in rob["filters"][axis])
+            ag = rob["axes"][axis]["agreement"]
+            lines.append(f"robust filter {axis}: alpha={alpha:.6g} {f} (NLP {_fmt(ag.get('alpha_nlp'), '.6g')}, "
+                         f"CCCP {_fmt(ag.get('alpha_cccp'), '.6g')}: {ag.get('explanation')})")
+        for h in rob["held_out"]:
+            if h["status"] == "complete":
+                lines.append(f"held out {h['name']}: {h['axis']} p2p {h['p2p_without']:.4g} -> {h['p2p_with']:.4g} "
+                             f"({h['change_percent']:+.1f} %)")
+            else:
+                lines.append(f"held out {h['name']}: failed: {h.get('error')}")
+    else:
+        lines.append(f"robust design {rob['status']}: {rob.get('error')}")
+    t = summary["timings_s"]
+    lines.append(f"time: studies {t['studies_s']:.1f} s, robust design {t['robust_design_s']:.1f} s, held-out scans "
+                 f"{t['held_out_s']:.1f} s on {summary['cluster']['workers']} worker(s)")
+    return "\n".join(lines)
+
+
+def write_fleet_report(folder, summary: dict) -> Path:
+    """Write ``fleet_report.html`` (figures embedded) into the fleet folder and return its path."""
+    from casapeak.report import Report
+
+    folder = Path(folder)
+    figs = folder / "fleet_figures"
+    rep = Report("Fleet peak-filter design")
+    rob = summary["robust"]
+    rep.paragraph(f"{len(summary['variants'])} variants: training {', '.join(summary['training'])}; held out "
+                  f"{', '.join(summary['held_out']) or 'none'}. The robust filter satisfies (20)-(22) for every "
+                  "training variant at once, against the envelope of their disturbance spectra; the held-out "
+                  "variants' nonlinear scans are repeated with it in the loop.")
+    rep.heading("Variants", 2)
+    rep.table(TABLE_HEADERS, fleet_table_rows(summary))
+    rep.heading("Robust design", 2)
+    if rob["status"] == "designed":
+        rows = []
+        for axis, alpha in rob["alpha"].items():
+            ag = rob["axes"][axis]["agreement"]
+            for p in rob["filters"][axis]:
+                rows.append([axis, _fmt(alpha, ".6g"), _fmt(p["freq_hz"]), _fmt(p["rho"]), _fmt(p["eta"], ".3g"),
+                             _fmt(ag.get("alpha_nlp"), ".6g"), _fmt(ag.get("alpha_cccp"), ".6g"),
+                             ag.get("explanation", "")])
+        rep.table(["axis", "alpha", "f0 [Hz]", "rho", "eta", "alpha NLP", "alpha CCCP", "cross-check"], rows)
+        rep.table(["held-out variant", "status", "p2p without", "p2p with robust filter", "change [%]"],
+                  [[h["name"], h["status"], _fmt(h.get("p2p_without")), _fmt(h.get("p2p_with")),
+                    _fmt(h.get("change_percent"), "+.1f")] for h in rob["held_out"]])
+    else:
+        rep.paragraph(f"Robust design {rob['status']}: {rob.get('error')}")
+        if rob.get("culprits"):
+            rep.paragraph(f"Variants that make it infeasible: {', '.join(rob['culprits'])}.")
+    if _complete(summary):
+        rep.heading("Spread over the fleet", 2)
+        rep.figure(_save(plot_alpha_spread, summary, figs / "alpha.png"), "Own alpha per variant; dashed: robust alpha")
+        rep.figure(_save(plot_rho_spread, summary, figs / "rho.png"), "Own rho per variant; dashed: robust rho")
+        rep.figure(_save(lambda ax, s: plot_margins(ax, s, "phase_margin_deg"), summary, figs / "phase_margin.png"),
+                   "Phase margin with the own and with the robust filter")
+        rep.figure(_save(lambda ax, s: plot_margins(ax, s, "gain_margin_db"), summary, figs / "gain_margin.png"),
+                   "Gain margin with the own and with the robust filter")
+    if any(h["status"] == "complete" for h in rob.get("held_out", [])):
+        rep.figure(_save(plot_held_out, summary, figs / "held_out.png"),
+                   "Held-out variants: peak-to-peak error without and with the robust filter")
+    t = summary["timings_s"]
+    rep.key_values({"workers": summary["cluster"]["workers"], "studies [s]": t["studies_s"],
+                    "robust design [s]": t["robust_design_s"], "held-out scans [s]": t["held_out_s"],
+                    "mean time per variant study [s]": t["variant_mean_s"]}, caption="Timings")
+    return rep.write_html(folder / REPORT_FILE)

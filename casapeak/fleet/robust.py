@@ -1,0 +1,245 @@
+"""One peak filter per designed axis for a whole fleet: (20)-(22) for every training variant at once.
+
+:class:`casapeak.design.DesignProblem` takes several plants: every constraint row of (24), (26)
+and (28) is written once per variant, each with its own ``G = P_ii C_i`` and Gershgorin index
+``lambda``. The disturbance magnitude of (22) is one per axis; for the fleet it is the envelope
+``|d_i|(w) = max_v |d_i,v|(w)`` over the training variants' scans (eq. 15 per variant). A machine
+not designed on has an unknown plant *and* an unknown disturbance, so the filter is asked to
+give the bound ``alpha`` for every training plant against the largest disturbance seen; the
+robust alpha is therefore at most each variant's own (the price of robustness).
+
+Both solvers (IPOPT and the CCCP) run and are cross-checked by :func:`casapeak.design.design`,
+as for one machine. When no filter is feasible for all training variants, the variants that
+make it so are named: at the best common filter (largest ``min_v alpha_v`` over a dense scan),
+the variants whose own ``alpha_v`` is below ``alpha_min``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from casapeak.exceptions import InfeasibleError, SolverError
+from casapeak.fleet.errors import RobustInfeasibleError
+from casapeak.frd import FRD
+
+__all__ = ["RobustDesign", "design_settings", "axis_filters", "robust_problem", "design_robust",
+           "diagnose_infeasible", "filter_margins", "disturbance_envelope"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class RobustDesign:
+    """The fleet's filter: per axis the cross-checked design on all training variants."""
+
+    status: str                       # "designed", "infeasible", "failed"
+    training: list[str]
+    alpha: dict = field(default_factory=dict)          # axis -> chosen alpha
+    filters: dict = field(default_factory=dict)        # axis -> [{"freq_hz", "rho", "eta"}, ...]
+    axes: dict = field(default_factory=dict)           # axis -> solver summaries and agreement
+    peak_frequency_hz: dict = field(default_factory=dict)
+    error: str | None = None
+    culprits: list[str] = field(default_factory=list)
+    diagnosis: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "training": self.training, "alpha": self.alpha, "filters": self.filters,
+                "axes": self.axes, "peak_frequency_hz": self.peak_frequency_hz, "error": self.error,
+                "culprits": self.culprits, "diagnosis": self.diagnosis,
+                "disturbance": "envelope: max over the training variants of |d_i| (eq. 15)"}
+
+
+def design_settings(config: dict):
+    """:class:`DesignSettings` from a study config's ``[design]`` (as the study's design stage)."""
+    from casapeak.design import DesignSettings
+
+    dc = config["design"]
+    return DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
+                          band_factors=tuple(dc["gershgorin_band"]), alpha_bounds=(dc["alpha_min"], dc["alpha_max"]),
+                          alpha_rtol=dc["tolerance"], widen_bracket=dc["widen_bracket"])
+
+
+def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
+    """The axis's filter specifications (harmonics, bounds, start values) at ``freq_hz``."""
+    from casapeak.design import harmonic_filters
+
+    dc = config["design"]
+    return harmonic_filters(float(freq_hz), dc["harmonics"], f_max_hz=f_max_hz, rho_min=dc["rho_min"],
+                            eta_max=dc["eta_max"], rho_init=dc["rho_start"], eta_init=dc["eta_start"])
+
+
+def disturbance_envelope(inputs: dict[str, dict], axes) -> dict[str, np.ndarray]:
+    """``max_v |d_i,v|`` per axis over the variants' design inputs, on their common grid."""
+    return {a: np.max(np.vstack([inp["d_abs"][a] for inp in inputs.values()]), axis=0) for a in axes}
+
+
+def _named(P: FRD, name: str) -> FRD:
+    return FRD(P.omega, P.response, P.inputs, P.outputs, {**(P.metadata or {}), "variant": name})
+
+
+def _peak_frequencies(inputs: dict[str, dict], axes, peak) -> dict[str, float]:
+    if peak != "auto":
+        return {a: float(peak) for a in axes}
+    return {a: float(np.median([inp["peak_frequency_hz"][a] for inp in inputs.values()])) for a in axes}
+
+
+def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto", d_abs=None):
+    """The design problem on every variant of ``inputs`` at once.
+
+    Parameters
+    ----------
+    inputs : dict name -> design inputs
+        :func:`casapeak.fleet.tasks.design_inputs` of each variant (same grid, same axes).
+    config : dict
+        The base study config (design settings, axes, harmonics).
+    peak_frequency_hz : 'auto' or float
+        Filter frequency: 'auto' takes the median of the variants' error-spectrum peaks.
+    d_abs : dict axis -> ndarray, optional
+        Disturbance magnitude; default :func:`disturbance_envelope` of ``inputs``.
+    """
+    from casapeak.design import DesignProblem
+
+    axes = list(config["design"]["axes"])
+    names = list(inputs)
+    plants = [_named(inputs[n]["plant"], n) for n in names]
+    f_max_hz = float(plants[0].freq_hz[-1])
+    f0 = _peak_frequencies(inputs, axes, peak_frequency_hz)
+    filters = {a: axis_filters(config, f0[a], f_max_hz) for a in axes}
+    d = d_abs if d_abs is not None else disturbance_envelope(inputs, axes)
+    problem = DesignProblem(plants, [inputs[n]["controllers"] for n in names], d, filters, design_settings(config),
+                            metadata={"fleet_training": names,
+                                      "fmu_sha256": sorted({inputs[n]["fmu_sha256"] for n in names})})
+    return problem, f0
+
+
+def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto",
+                  export_to: Path | None = None) -> RobustDesign:
+    """Design the fleet's filter on the training variants' inputs; never raises for infeasibility.
+
+    Returns a :class:`RobustDesign` with status ``"infeasible"`` (and the culprit variants) when
+    no common filter exists, ``"failed"`` when every solver failed.
+    """
+    from casapeak.design import design, save_design
+
+    names = list(inputs)
+    problem, f0 = robust_problem(inputs, config, peak_frequency_hz)
+    solvers = tuple(s for s, on in (("ipopt", config["solvers"]["nlp"]), ("cccp", config["solvers"]["cccp"])) if on)
+    result = RobustDesign(status="designed", training=names, peak_frequency_hz=f0)
+    try:
+        designs = design(problem, tie_break=config["design"]["tie_break"], solvers=solvers)
+    except InfeasibleError as err:
+        diag = diagnose_infeasible(inputs, config, problem)
+        culprits = sorted({v for d in diag.values() for v in d["culprits"]})
+        result.status, result.culprits, result.diagnosis = "infeasible", culprits, diag
+        result.error = (f"no one filter satisfies (20)-(22) for all {len(names)} training variants: {err}; "
+                        + "; ".join(d["explanation"] for d in diag.values()))
+        logger.warning("%s", result.error)
+        return result
+    except SolverError as err:
+        result.status, result.error = "failed", str(err)
+        return result
+    for axis, d in designs.items():
+        logger.info("robust design:\n%s", d.summary())
+        result.alpha[axis] = float(d.chosen["alpha"])
+        result.filters[axis] = [dict(p) for p in d.chosen["params"]]
+        full = d.to_dict()
+        result.axes[axis] = {"nlp": _solver_brief(full["nlp"]), "cccp": _solver_brief(full["cccp"]),
+                             "agreement": full["agreement"], "chosen": full["chosen"],
+                             "chosen_check": full["chosen_check"], "near_optimal": full["near_optimal"],
+                             "notes": full["notes"]}
+    if export_to is not None:
+        save_design(Path(export_to), problem, designs)
+    return result
+
+
+def _solver_brief(s: dict | None) -> dict | None:
+    if s is None:
+        return None
+    return {k: s.get(k) for k in ("solver", "alpha", "alpha_certified", "params", "status", "success", "wall_time_s")}
+
+
+def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[str, dict]:
+    """Which training variants make the common problem infeasible, per axis.
+
+    A dense scan of the filter parameters (:func:`casapeak.design.scan` on the common problem)
+    gives each variant's ``alpha_v(q)`` on its own rows (same filter, same disturbance envelope);
+    the common ``alpha(q) = min_v alpha_v(q)``. At the point where it is largest, the variants
+    with ``alpha_v < alpha_min`` are the culprits; ``alone_feasible`` says whether a variant
+    would be feasible by itself.
+    """
+    from casapeak.design import DesignProblem, scan
+
+    names = list(inputs)
+    alpha_min = problem.settings.alpha_bounds[0]
+    out = {}
+    for axis in problem.design_axes:
+        common = problem.axis(axis)
+        sc = scan(common)
+        per = np.vstack([
+            DesignProblem([_named(inputs[n]["plant"], n)], [inputs[n]["controllers"]],
+                          {axis: problem.disturbance_abs[axis]}, {axis: problem.filters[axis]},
+                          problem.settings).axis(axis).batch_alpha_star(sc.Q)
+            for n in names])
+        worst = per.min(axis=0)
+        b = int(np.argmax(worst))
+        params = common.params_from_q(sc.Q[b])
+        culprits = [n for n, a in zip(names, per[:, b]) if a < alpha_min]
+        alone = {n: bool(per[i].max() >= alpha_min) for i, n in enumerate(names)}
+        at = ", ".join(f"{n}: alpha {per[names.index(n), b]:.4g}" for n in culprits)
+        explanation = (f"axis {axis}: at the best common filter (rho={params[0]['rho']:.3g}, f0={params[0]['freq_hz']:.4g} Hz)"
+                       f" the largest common alpha is {worst[b]:.4g} < alpha_min {alpha_min:.4g}; held back by {at}")
+        lone = [n for n, ok in alone.items() if not ok]
+        if lone:
+            explanation += f"; infeasible even alone: {lone}"
+        out[axis] = {"culprits": culprits, "alpha_common_best": float(worst[b]), "params": params,
+                     "alpha_at_best": {n: float(per[i, b]) for i, n in enumerate(names)},
+                     "alone_feasible": alone, "explanation": explanation}
+    if not any(d["culprits"] for d in out.values()):
+        raise RobustInfeasibleError("the common design is infeasible but no variant is below alpha_min at the "
+                                    "scan's best point; the scan is too coarse to name culprits", [], out)
+    return out
+
+
+def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = None, d_abs=None) -> dict:
+    """Margins of one variant's loops with given filters, per designed axis.
+
+    Parameters
+    ----------
+    inp : dict
+        The variant's design inputs (:func:`casapeak.fleet.tasks.design_inputs`).
+    params : dict axis -> [{"freq_hz", "rho", "eta"}, ...]
+        The filters.
+    alpha : dict axis -> float, optional
+        For the margin of (22) (``d_abs`` default: the variant's own ``|d|``).
+
+    Returns
+    -------
+    dict axis -> dict
+        ``gain_margin_db``, ``phase_margin_deg``, ``modulus_margin`` of ``P_ii C_i F_i`` on the
+        grid, and ``circle``, ``gershgorin``, ``sensitivity``: worst ``1 - W|U|/|V|`` of (24),
+        (26), (28) (>= 0: satisfied).
+    """
+    from casapeak.design import DesignProblem
+    from casapeak.margins import loop_margins
+
+    P = inp["plant"]
+    out = {}
+    for axis, plist in params.items():
+        specs = [dict(p) for p in plist]
+        filters = [f for s in specs for f in axis_filters({"design": {**config["design"], "harmonics": 1}},
+                                                          s["freq_hz"], float(P.freq_hz[-1]))]
+        d = (d_abs or inp["d_abs"])[axis]
+        ap = DesignProblem(P, inp["controllers"], {axis: d}, {axis: filters}, design_settings(config)).axis(axis)
+        q = ap.q_from_params(specs)
+        m = loop_margins(ap.loop_with_filters(q), P.omega)
+        check = ap.check(q, float((alpha or {}).get(axis, 0.0)) or config["design"]["alpha_min"])
+        row = {"gain_margin_db": float(m.gain_margin_db), "phase_margin_deg": float(m.phase_margin_deg),
+               "modulus_margin": float(m.modulus_margin)}
+        for k in check.kinds:
+            row[k.kind] = float(k.worst_margin)
+        out[axis] = row
+    return out

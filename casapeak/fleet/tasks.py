@@ -1,0 +1,247 @@
+"""The work a Dask worker does for the fleet: one variant's study, one held-out verification scan.
+
+Both are module-level functions of plain, picklable arguments (a study config dict, filter
+parameters), so any worker that has casapeak installed can run them. FMU work stays in the
+study's own FMU worker process (``plant.isolated``), one per variant, so a crashing FMU ends
+that process, not the Dask worker. Every file is written atomically (``casapeak._atomic``) and
+a study's stages are vouched for by its manifest, so a worker killed mid-task leaves completed
+stages and no half-written file; the retry resumes from them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import socket
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from casapeak.frd import FRD
+
+__all__ = ["run_variant", "verify_held_out", "design_inputs", "materialise_fmu", "VERIFICATION_FILE"]
+
+logger = logging.getLogger(__name__)
+
+#: Written into a held-out variant's folder: its scan with the robust filter in the loop.
+VERIFICATION_FILE = "robust_verification.json"
+
+
+def _frd(arrays: dict, prefix: str, metadata=None) -> FRD:
+    return FRD(arrays[f"{prefix}_omega"], arrays[f"{prefix}_re"] + 1j * arrays[f"{prefix}_im"],
+               [str(s) for s in arrays[f"{prefix}_inputs"]], [str(s) for s in arrays[f"{prefix}_outputs"]],
+               metadata)
+
+
+def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
+    """Use FMU bytes shipped with the task: write them once per content to this machine's temp folder.
+
+    The path depends only on the content (``casapeak-fleet-fmus/<sha256>.fmu``), so a re-run on
+    the same machine resumes the same study folder.
+    """
+    if fmu_bytes is None:
+        return config
+    digest = hashlib.sha256(fmu_bytes).hexdigest()
+    target = Path(tempfile.gettempdir()) / "casapeak-fleet-fmus" / f"{digest}.fmu"
+    if not target.is_file() or hashlib.sha256(target.read_bytes()).hexdigest() != digest:
+        from casapeak._atomic import atomic_write_bytes
+
+        atomic_write_bytes(target, fmu_bytes)
+    config = {**config, "plant": {**config["plant"], "fmu": str(target)}}
+    return config
+
+
+def design_inputs(folder) -> dict:
+    """What the robust design needs from a completed variant study, read from its folder.
+
+    Returns
+    -------
+    dict
+        ``plant`` (FRD the design used: linearised or identified, on its grid), ``controllers``
+        (FRD on the same grid), ``d_abs`` ``{axis: (n_freq,)}`` (``|d|`` of eq. 15 on that grid),
+        ``peak_frequency_hz`` ``{axis: Hz}``, ``fmu_sha256``.
+    """
+    import tomllib
+
+    from casapeak import config as config_io
+
+    folder = Path(folder)
+    run = _ReadOnlyRun(folder)
+    config = config_io.validate(tomllib.loads((folder / "config.toml").read_text()))
+    plant_summary, plant = run.load("plant")
+    if config["design"]["frd_source"] == "identified":
+        P = _frd(run.load("identification")[1], "P_grid", {"source": "identified"})
+    else:
+        P = _frd(plant, "P", {"source": "linearised"})
+    C_full = _frd(run.load("controllers")[1], "C")
+    inside = np.isin(C_full.omega, P.omega)
+    C = FRD(C_full.omega[inside], C_full.response[:, :, inside], C_full.inputs, C_full.outputs)
+    spec_summary, spec = run.load("spectrum")
+    d_abs = spec["d_abs"]
+    if d_abs.shape[1] != P.n_freq:
+        d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])
+    axes = list(P.outputs)
+    return {"plant": P, "controllers": C, "d_abs": {a: d_abs[i] for i, a in enumerate(axes)},
+            "peak_frequency_hz": dict(spec_summary["peak_frequency_hz"]), "fmu_sha256": plant_summary["fmu_sha256"]}
+
+
+class _ReadOnlyRun:
+    """Read a completed stage's files (checked against the manifest) without re-opening the run."""
+
+    def __init__(self, folder: Path):
+        from casapeak.results import read_manifest
+
+        self.path = folder
+        self.manifest = read_manifest(folder)
+
+    def load(self, stage: str) -> tuple[dict, dict]:
+        import json
+
+        from casapeak.exceptions import ResultsError
+
+        entry = self.manifest["stages"].get(stage)
+        if not entry:
+            raise ResultsError(f"stage {stage!r} is not complete in {self.path}")
+        for filename, digest in entry["files"].items():
+            data = (self.path / filename).read_bytes()
+            if hashlib.sha256(data).hexdigest() != digest:
+                raise ResultsError(f"{self.path / filename} does not match its manifest entry; re-run the fleet")
+        summary = json.loads((self.path / f"{stage}.json").read_text())
+        arrays = {}
+        npz = self.path / f"{stage}.npz"
+        if npz.exists():
+            with np.load(npz, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        return summary, arrays
+
+
+def _where() -> dict:
+    return {"host": socket.gethostname(), "pid": os.getpid()}
+
+
+def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes | None = None) -> dict:
+    """Run (or resume) one variant's study; never raises for a failing study.
+
+    Parameters
+    ----------
+    name : str
+        Variant name (for the record).
+    config : dict
+        The variant's validated study config (:func:`casapeak.fleet.config.variant_study_config`).
+    report : bool
+        Also write the study's HTML report.
+    fmu_bytes : bytes, optional
+        The FMU file's content, when it is shipped with the task instead of reachable by path.
+
+    Returns
+    -------
+    dict
+        ``{"name", "status": "complete" | "failed", "error", "error_type", "folder", "summaries",
+        "design_inputs", "wall_time_s", "worker"}``; ``design_inputs`` (:func:`design_inputs`) only
+        when complete.
+    """
+    from casapeak.pipeline import run_study
+
+    t0 = time.perf_counter()
+    record = {"name": name, "folder": config["output"]["folder"], "worker": _where()}
+    try:
+        config = materialise_fmu(config, fmu_bytes)
+        result = run_study(config, report=report, log=logger.info)
+        record.update(status="complete", summaries=result.summaries, design_inputs=design_inputs(result.folder))
+    except Exception as err:  # noqa: BLE001 - a failing variant is recorded and the fleet goes on
+        logger.warning("variant %s failed: %s: %s", name, type(err).__name__, err)
+        record.update(status="failed", error=str(err) or repr(err), error_type=type(err).__name__,
+                      traceback=traceback.format_exc(limit=8))
+    record["wall_time_s"] = time.perf_counter() - t0
+    return record
+
+
+def _run_in_worker(context, function, args, kwargs):
+    """Adapter for :meth:`FMUModel.run`: call ``function`` where the FMU lives (context unused)."""
+    return function(*args, **kwargs)
+
+
+def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256: str,
+                    fmu_bytes: bytes | None = None) -> dict:
+    """Scan a held-out variant's FMU again with the robust filters in the loop.
+
+    The scan repeats the variant's own ``scan`` stage (same setpoint, seed, controllers and
+    parameters, read from its folder) with ``filters=`` the robust design, so the change of the
+    peak-to-peak error is the filter's alone. The result is written atomically to
+    ``<variant folder>/robust_verification.json`` and reused by a re-run with the same filters
+    (``filters_sha256``).
+
+    Returns
+    -------
+    dict
+        ``{"name", "status", "axes": {axis: {"p2p_without", "p2p_with", "change_percent"}},
+        "change_percent" (first designed axis), "filters_sha256", "wall_time_s", "worker"}``.
+    """
+    import json
+
+    from casapeak._atomic import atomic_write_text
+    from casapeak.results import dumps_json
+
+    t0 = time.perf_counter()
+    folder = Path(config["output"]["folder"])
+    out = folder / VERIFICATION_FILE
+    if out.is_file():
+        try:
+            kept = json.loads(out.read_text())
+            if kept.get("filters_sha256") == filters_sha256 and kept.get("status") == "complete":
+                kept["resumed"] = True
+                return kept
+        except (OSError, json.JSONDecodeError):
+            pass   # damaged: scan again
+    record = {"name": name, "folder": str(folder), "filters_sha256": filters_sha256, "worker": _where(),
+              "filters": filter_params}
+    try:
+        config = materialise_fmu(config, fmu_bytes)
+        record.update(_verification_scan(config, filter_params, folder))
+        record["status"] = "complete"
+    except Exception as err:  # noqa: BLE001 - recorded, the fleet goes on
+        logger.warning("held-out verification of %s failed: %s: %s", name, type(err).__name__, err)
+        record.update(status="failed", error=str(err) or repr(err), error_type=type(err).__name__)
+    record["wall_time_s"] = time.perf_counter() - t0
+    if record["status"] == "complete":
+        atomic_write_text(out, dumps_json(record))
+    return record
+
+
+def _verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
+    """The nonlinear scan with the filters in the loop, against the study's own scan without them."""
+    from casapeak.controllers import default_stage_controllers
+    from casapeak.evaluate import peak_filters_from_params
+    from casapeak.fmu import load_fmu
+    from casapeak.scan import ScanSetpoint, run_scan
+
+    run = _ReadOnlyRun(folder)
+    plant_summary, _ = run.load("plant")
+    scan_summary, _ = run.load("scan")
+    controllers = default_stage_controllers(dict(plant_summary["parameter_values"]))
+    sp = scan_summary["setpoint"]
+    setpoint = ScanSetpoint(velocity_m_s=sp["velocity_m_s"], scan_length_m=sp["scan_length_m"],
+                            start_m=-sp["scan_length_m"] / 2, axis=sp["axis"])
+    filters = peak_filters_from_params(filter_params)
+    kwargs = dict(seed=scan_summary["seed"], parameters=dict(config["plant"]["parameters"]), progress=False,
+                  sample_rate_hz=config["controllers"]["sample_rate_hz"], filters=filters)
+    fmu = Path(config["plant"]["fmu"])
+    if config["plant"]["isolated"]:
+        with load_fmu(fmu, isolated=True, timeout_s=config["plant"]["timeout_s"]) as model:
+            res = model.run(_run_in_worker, run_scan, (fmu, controllers, setpoint), kwargs)
+    else:
+        res = run_scan(fmu, controllers, setpoint, **kwargs)
+    without, with_ = scan_summary["peak_to_peak"], res.peak_to_peak()
+    axes = {}
+    for axis in without:
+        p0, p1 = float(without[axis]), float(with_[axis])
+        axes[axis] = {"p2p_without": p0, "p2p_with": p1,
+                      "change_percent": 100.0 * (p1 - p0) / p0 if p0 > 0 else float("nan")}
+    primary = next(iter(filter_params))
+    return {"axes": axes, "axis": primary, "change_percent": axes[primary]["change_percent"],
+            "p2p_without": axes[primary]["p2p_without"], "p2p_with": axes[primary]["p2p_with"],
+            "constant_velocity_window_s": [float(x) for x in res.constant_velocity_window]}
