@@ -13,6 +13,7 @@ A fleet file is TOML::
 
     [robust]
     peak_frequency_hz = "auto"       # median of the training variants' peak frequencies, or Hz
+    # alpha_min = 1e5                # lower end of the robust bisection (default: study.design.alpha_min)
 
     [study.grid]                     # the base study: any table of a study file, under [study.*]
     n = 1000
@@ -48,7 +49,7 @@ import numpy as np
 from casapeak.config import resolve_fmu_path, validate
 from casapeak.exceptions import ConfigError
 
-__all__ = ["FleetConfig", "VariantSpec", "load_fleet", "fleet_from_dict", "variant_study_config",
+__all__ = ["FleetConfig", "VariantSpec", "load_fleet", "fleet_from_dict", "variant_study_config", "robust_design_config",
            "DISTRIBUTIONS"]
 
 #: Distribution kinds and the keys each needs.
@@ -57,7 +58,7 @@ DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std")}
 _TOP_KEYS = ("fleet", "split", "robust", "study", "variants", "distributions")
 _FLEET_KEYS = ("variant_reports", "ship_fmu")
 _SPLIT_KEYS = ("held_out", "held_out_count", "seed")
-_ROBUST_KEYS = ("enabled", "peak_frequency_hz")
+_ROBUST_KEYS = ("enabled", "peak_frequency_hz", "alpha_min")
 _VARIANT_KEYS = ("name", "fmu", "parameters")
 _DIST_KEYS = ("prefix", "count", "seed", "fmu", "parameters")
 
@@ -98,6 +99,7 @@ class FleetConfig:
     ship_fmu: bool = False
     robust_enabled: bool = True
     robust_peak_frequency_hz: float | str = "auto"
+    robust_alpha_min: float | None = None
     source: str = "fleet"
     raw: dict = field(default_factory=dict, repr=False)
 
@@ -223,6 +225,9 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
     peak = robust.get("peak_frequency_hz", "auto")
     if not (peak == "auto" or (_is_number(peak) and peak > 0)):
         problems.append(f"robust.peak_frequency_hz: expected 'auto' or a frequency in Hz > 0, got {peak!r}")
+    alpha_min = robust.get("alpha_min")
+    if alpha_min is not None and not (_is_number(alpha_min) and alpha_min > 0):
+        problems.append(f"robust.alpha_min: expected a number > 0, got {alpha_min!r}")
 
     # The base study, validated as a study file is.
     study_raw = raw.get("study", {})
@@ -342,7 +347,7 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
     variants = [VariantSpec(name, path, params, name in held) for name, path, params in resolved]
     return FleetConfig(base=base, variants=variants, variant_reports=opts.get("variant_reports", False),
                        ship_fmu=opts.get("ship_fmu", False), robust_enabled=robust.get("enabled", True),
-                       robust_peak_frequency_hz=peak, source=source, raw=raw)
+                       robust_peak_frequency_hz=peak, robust_alpha_min=alpha_min, source=source, raw=raw)
 
 
 def _held_out_names(split: dict, names: list[str], problems: list[str]) -> list[str] | None:
@@ -385,6 +390,16 @@ def load_fleet(path) -> FleetConfig:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
     return fleet_from_dict(raw, base_dir=path.parent, source=str(path))
+
+
+def robust_design_config(fleet: FleetConfig) -> dict[str, Any]:
+    """The base study config with the robust design's own alpha bracket (``robust.alpha_min``)."""
+    config = copy.deepcopy(fleet.base)
+    if fleet.robust_alpha_min is not None:
+        d = config["design"]
+        d["alpha_min"] = float(fleet.robust_alpha_min)
+        d["alpha_max"] = max(d["alpha_max"], 10.0 * d["alpha_min"])
+    return config
 
 
 def variant_study_config(fleet: FleetConfig, variant: VariantSpec, out_dir) -> dict[str, Any]:

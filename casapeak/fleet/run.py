@@ -24,7 +24,7 @@ from pathlib import Path
 
 from casapeak._atomic import atomic_write_text
 from casapeak.exceptions import ResultsError
-from casapeak.fleet.config import FleetConfig, variant_study_config
+from casapeak.fleet.config import FleetConfig, robust_design_config, variant_study_config
 from casapeak.fleet.robust import RobustDesign, design_robust, filter_margins
 from casapeak.fleet.tasks import run_variant, verify_held_out
 from casapeak.results import dumps_json
@@ -84,7 +84,7 @@ def _run_tasks(client, jobs: dict[str, tuple], kind: str, progress: bool, desc: 
             try:
                 record = future.result()
             except Exception as err:  # noqa: BLE001 - a lost worker (KilledWorker) or a task error
-                lost = type(err).__name__ in ("KilledWorker", "CommClosedError", "FutureCancelledError")
+                lost = type(err).__name__ in ("KilledWorker", "CommClosedError")
                 if lost and attempt < MAX_ATTEMPTS:
                     logger.warning("%s %s: worker lost (%s); running it once more", kind, name, type(err).__name__)
                     func, args = jobs[name]
@@ -198,7 +198,8 @@ def _robust(fleet: FleetConfig, training: dict, out: Path) -> RobustDesign:
     if not training:
         return RobustDesign(status="failed", training=names, error=f"no training variant completed its study "
                                                                    f"(failed: {missing})")
-    design = design_robust(training, fleet.base, fleet.robust_peak_frequency_hz, export_to=out / "robust_design")
+    design = design_robust(training, robust_design_config(fleet), fleet.robust_peak_frequency_hz,
+                           export_to=out / "robust_design")
     if missing:
         design.error = ((design.error + "; ") if design.error else "") + \
             f"designed without the training variants whose study failed: {missing}"

@@ -23,7 +23,8 @@ import numpy as np
 
 from casapeak.frd import FRD
 
-__all__ = ["run_variant", "verify_held_out", "design_inputs", "materialise_fmu", "VERIFICATION_FILE"]
+__all__ = ["run_variant", "verify_held_out", "design_inputs", "materialise_fmu", "remove_stale_temporaries",
+           "VERIFICATION_FILE"]
 
 logger = logging.getLogger(__name__)
 
@@ -119,6 +120,20 @@ class _ReadOnlyRun:
         return summary, arrays
 
 
+def remove_stale_temporaries(folder: Path) -> list[Path]:
+    """Delete temporary files a killed writer left behind (``.<name>.<random>.tmp``, see
+    ``casapeak._atomic``); the files they were to replace are intact. Only one task works on a
+    variant's folder at a time, so any such file is stale when a task starts."""
+    removed = []
+    if folder.is_dir():
+        for tmp in folder.rglob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    if removed:
+        logger.info("removed %d temporary file(s) of an interrupted writer in %s", len(removed), folder)
+    return removed
+
+
 def _where() -> dict:
     return {"host": socket.gethostname(), "pid": os.getpid()}
 
@@ -148,6 +163,7 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
 
     t0 = time.perf_counter()
     record = {"name": name, "folder": config["output"]["folder"], "worker": _where()}
+    record["stale_temporaries_removed"] = len(remove_stale_temporaries(Path(config["output"]["folder"])))
     try:
         config = materialise_fmu(config, fmu_bytes)
         result = run_study(config, report=report, log=logger.info)
@@ -188,6 +204,7 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
 
     t0 = time.perf_counter()
     folder = Path(config["output"]["folder"])
+    remove_stale_temporaries(folder)
     out = folder / VERIFICATION_FILE
     if out.is_file():
         try:
