@@ -360,3 +360,49 @@ def test_worker_lost_twice_records_the_variant_as_failed(client, tmp_path):
     assert box["result"].robust["status"] == "failed"          # no training variant left, said so
     if (tmp_path / "variants" / "heavy" / "manifest.json").exists():
         _no_half_written_files(tmp_path / "variants" / "heavy")
+
+
+# --- a scheduler and a worker started with Dask's own commands -------------------------------------
+def test_fleet_on_dask_scheduler_and_worker_commands_with_shipped_fmu(tmp_path):
+    import subprocess
+    import sys
+
+    from casapeak.fleet.tasks import materialise_fmu
+
+    dask_cli = Path(sys.executable).with_name("dask")
+    file = tmp_path / "scheduler.json"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    procs = [subprocess.Popen([str(dask_cli), "scheduler", "--scheduler-file", str(file), "--port", "0",
+                               "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60
+        while not file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        procs.append(subprocess.Popen([str(dask_cli), "worker", "--scheduler-file", str(file), "--nthreads", "1",
+                                       "--no-dashboard"], env=env, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL))
+        address = json.loads(file.read_text())["address"]
+        path = tmp_path / "fleet.toml"
+        lines = ["[fleet]", "ship_fmu = true", "", "[study.grid]", "n = 200", "[study.scan]",
+                 "constant_velocity_s = 0.6", "[study.identification]", "enabled = false", "",
+                 "[[variants]]", 'name = "light"', "parameters = { mass_kg = 23.5, cogging_amp1_N = 5.8 }"]
+        path.write_text("\n".join(lines) + "\n")
+        assert load_fleet(path).ship_fmu
+        code = main(["fleet", str(path), "--out", str(tmp_path / "out"), "--scheduler", address,
+                     "--connect-timeout-s", "30", "--no-progress"])
+        assert code == 0
+        summary = json.loads((tmp_path / "out" / "fleet.json").read_text())
+        (row,) = summary["variants"]
+        assert row["status"] == "complete" and summary["cluster"]["workers"] == 1
+        # The worker ran the study on its own copy of the FMU, named by content.
+        plant = json.loads((tmp_path / "out" / "variants" / "light" / "plant.json").read_text())
+        shipped = materialise_fmu({"plant": {"fmu": "x"}}, SHIPPED_STAGE_FMU.read_bytes())["plant"]["fmu"]
+        assert plant["fmu"] == shipped and plant["fmu"] != str(SHIPPED_STAGE_FMU)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
