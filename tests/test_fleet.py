@@ -261,20 +261,22 @@ def test_infeasible_robust_problem_names_the_variants(fleet_run):
     names = ["light", "heavy", "spare"]      # three plants, so the culprits can be a proper subset
     inputs = {n: design_inputs(out / "variants" / n) for n in names}
     config = copy.deepcopy(fleet.base)
-    own_common = result.robust["alpha"]["x"]
-    config["design"]["alpha_min"] = 1.004 * max(v["alpha"] for v in result.variants if v["name"] in names)
+    d_env = disturbance_envelope(inputs, ["x"])["x"]
+    common = design_robust(inputs, config)
+    # alpha_min between the variants' alphas at the common filter: some can meet it, some cannot.
+    alphas = [_alpha_star_numpy(inputs[n], d_env, common.filters["x"], config) for n in names]
+    config["design"]["alpha_min"] = float(np.sqrt(min(alphas) * max(alphas)))
     config["design"]["alpha_max"] = 10 * config["design"]["alpha_min"]
     rd = design_robust(inputs, config)
     assert rd.status == "infeasible" and rd.culprits
-    assert set(rd.culprits) <= set(names)
+    assert set(rd.culprits) < set(names), (rd.culprits, alphas)       # a proper subset
     assert all(n in rd.error for n in rd.culprits)
     diag = rd.diagnosis["x"]
-    d_env = disturbance_envelope(inputs, ["x"])["x"]
     # Independent check at the reported common filter: culprits below alpha_min, the others not.
     for n in names:
         a = _alpha_star_numpy(inputs[n], d_env, diag["params"], config)
         assert (a < config["design"]["alpha_min"]) == (n in rd.culprits), (n, a, config["design"]["alpha_min"])
-    assert diag["alpha_common_best"] >= own_common * (1 - 0.02)
+    assert diag["alpha_common_best"] == pytest.approx(common.alpha["x"], rel=0.02)
 
 
 def test_fleet_with_infeasible_robust_design_keeps_the_variant_designs(fleet_run, client):
