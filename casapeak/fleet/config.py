@@ -49,8 +49,8 @@ import numpy as np
 from casapeak.config import resolve_fmu_path, validate
 from casapeak.exceptions import ConfigError
 
-__all__ = ["FleetConfig", "VariantSpec", "load_fleet", "fleet_from_dict", "variant_study_config", "robust_design_config",
-           "DISTRIBUTIONS"]
+__all__ = ["FleetConfig", "VariantSpec", "load_fleet", "fleet_from_dict", "variant_study_config",
+           "robust_design_config", "DISTRIBUTIONS"]
 
 #: Distribution kinds and the keys each needs.
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std")}
@@ -187,7 +187,8 @@ def _fmu_parameter_names(fmu: str, cache: dict) -> list[str] | None:
 
         try:
             info = check_archive(fmu)
-            cache[fmu] = [v.name for v in info.description.variables if v.causality in ("parameter", "calculatedParameter")]
+            cache[fmu] = [v.name for v in info.description.variables
+                          if v.causality in ("parameter", "calculatedParameter")]
         except Exception as err:  # noqa: BLE001 - any archive problem is reported as a config problem
             cache[fmu] = err
     return cache[fmu]

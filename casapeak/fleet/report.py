@@ -142,7 +142,8 @@ def fleet_table_text(summary: dict) -> str:
     lines.append("")
     if rob["status"] == "designed":
         for axis, alpha in rob["alpha"].items():
-            f = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}" for p in rob["filters"][axis])
+            f = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}"
+                          for p in rob["filters"][axis])
             ag = rob["axes"][axis]["agreement"]
             lines.append(f"robust filter {axis}: alpha={alpha:.6g} {f} (NLP {_fmt(ag.get('alpha_nlp'), '.6g')}, "
                          f"CCCP {_fmt(ag.get('alpha_cccp'), '.6g')}: {ag.get('explanation')})")

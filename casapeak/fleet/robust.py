@@ -190,8 +190,9 @@ def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[
         culprits = [n for n, a in zip(names, per[:, b]) if a < alpha_min]
         alone = {n: bool(per[i].max() >= alpha_min) for i, n in enumerate(names)}
         at = ", ".join(f"{n}: alpha {per[names.index(n), b]:.4g}" for n in culprits)
-        explanation = (f"axis {axis}: at the best common filter (rho={params[0]['rho']:.3g}, f0={params[0]['freq_hz']:.4g} Hz)"
-                       f" the largest common alpha is {worst[b]:.4g} < alpha_min {alpha_min:.4g}; held back by {at}")
+        explanation = (f"axis {axis}: at the best common filter (rho={params[0]['rho']:.3g}, "
+                       f"f0={params[0]['freq_hz']:.4g} Hz) the largest common alpha is {worst[b]:.4g} "
+                       f"< alpha_min {alpha_min:.4g}; held back by {at}")
         lone = [n for n, ok in alone.items() if not ok]
         if lone:
             explanation += f"; infeasible even alone: {lone}"
