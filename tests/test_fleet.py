@@ -279,8 +279,12 @@ def test_infeasible_robust_problem_names_the_variants(fleet_run):
     assert diag["alpha_common_best"] == pytest.approx(common.alpha["x"], rel=0.02)
 
 
-def test_fleet_with_infeasible_robust_design_keeps_the_variant_designs(fleet_run, client):
-    fleet, out, result = fleet_run
+def test_fleet_with_infeasible_robust_design_keeps_the_variant_designs(fleet_run, client, tmp_path):
+    import shutil
+
+    fleet, first_out, result = fleet_run
+    out = tmp_path / "fleet"
+    shutil.copytree(first_out / "variants", out / "variants")       # resume the studies, keep the original
     raw = copy.deepcopy(fleet.raw)
     raw["robust"] = {"alpha_min": 3.0 * max(v["alpha"] or 0 for v in result.variants)}
     again = run_fleet(fleet_from_dict(raw), out, client=client, progress=False)
@@ -408,3 +412,23 @@ def test_fleet_on_dask_scheduler_and_worker_commands_with_shipped_fmu(tmp_path):
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+def test_report_figures_carry_the_fleet_numbers(fleet_run):
+    from matplotlib.figure import Figure
+
+    from casapeak.fleet.report import plot_alpha_spread, plot_held_out, plot_margins
+
+    _, out, result = fleet_run
+    summary = json.loads((out / "fleet.json").read_text())
+    done = [v for v in summary["variants"] if v["status"] == "complete"]
+    drawn = plot_alpha_spread(Figure().add_subplot(), summary)
+    assert drawn["names"] == [v["name"] for v in done]
+    np.testing.assert_array_equal(drawn["alpha"], [v["alpha"] for v in done])
+    assert drawn["robust_alpha"] == summary["robust"]["alpha"]["x"]
+    held = plot_held_out(Figure().add_subplot(), summary)
+    np.testing.assert_array_equal(held["p2p_with"], [h["p2p_with"] for h in summary["robust"]["held_out"]])
+    margins = plot_margins(Figure().add_subplot(), summary, "phase_margin_deg")
+    np.testing.assert_array_equal(margins["robust"],
+                                  [v["axes"]["x"]["margins_robust_filter"]["phase_margin_deg"] for v in done])
+    assert "broken" in (out / "fleet_report.html").read_text()      # the failed variant is in the table

@@ -40,7 +40,7 @@ def plot_alpha_spread(ax, summary: dict) -> dict:
     line = robust.get(axis) if axis else None
     if line is not None:
         ax.axhline(line, color=_ROBUST, linestyle="--", label=f"robust alpha {line:.4g}")
-        ax.legend(loc="lower right")
+        ax.legend(loc="upper left")
     ax.set_yscale("log")
     ax.set_ylabel("alpha (own design)")
     ax.set_title(f"alpha per variant, axis {axis} (blue: training, orange: held out)")
@@ -95,7 +95,7 @@ def plot_held_out(ax, summary: dict) -> dict:
     ax.bar(x + 0.2, with_ * 1e6, 0.4, label="robust filter", color=_ROBUST)
     ax.set_xticks(x, names)
     axis = rows[0]["axis"] if rows else "x"
-    ax.set_ylabel(f"peak-to-peak error {axis} (µm or µrad)")
+    ax.set_ylabel(f"peak-to-peak error {axis} ({'µrad' if str(axis).startswith('theta') else 'µm'})")
     ax.set_title("held-out variants: nonlinear scan with the robust filter")
     ax.legend(loc="upper right")
     return {"names": names, "p2p_without": without, "p2p_with": with_}
@@ -116,19 +116,21 @@ def _fmt(x, spec=".4g") -> str:
 
 
 def fleet_table_rows(summary: dict) -> list[list[str]]:
-    """One row per variant: name, role, status, own alpha, rho, margins (own filter), p2p change."""
+    """One row per variant: name, role, status, own alpha, robust alpha / own alpha, rho, gain and
+    phase margins with the own and with the robust filter, p2p change by the own filter (eq. 30)."""
     rows = []
     for r in summary["variants"]:
         m = r.get("margins") or {}
         mr = (r["axes"].get(r["axis"], {}) if r["status"] == "complete" else {}).get("margins_robust_filter") or {}
-        rows.append([r["name"], r["role"], r["status"], _fmt(r["alpha"]), _fmt(r["rho"]),
+        price = (r["axes"].get(r["axis"], {}) if r["status"] == "complete" else {}).get("price_of_robustness")
+        rows.append([r["name"], r["role"], r["status"], _fmt(r["alpha"]), _fmt(price, ".3f"), _fmt(r["rho"]),
                      _fmt(m.get("gain_margin_db"), ".2f"), _fmt(m.get("phase_margin_deg"), ".1f"),
                      _fmt(mr.get("gain_margin_db"), ".2f"), _fmt(mr.get("phase_margin_deg"), ".1f"),
                      _fmt(r.get("change_percent"), "+.1f"), r.get("error") or ""])
     return rows
 
 
-TABLE_HEADERS = ["variant", "role", "status", "own alpha", "own rho", "GM own [dB]", "PM own [deg]",
+TABLE_HEADERS = ["variant", "role", "status", "own alpha", "robust/own alpha", "own rho", "GM own [dB]", "PM own [deg]",
                  "GM robust [dB]", "PM robust [deg]", "p2p change own [%]", "error"]
 
 
