@@ -95,6 +95,15 @@ def test_bad_fleet_reports_every_problem_with_close_matches():
     assert len(err.value.problems) >= 7
 
 
+def test_cli_fleet_with_an_unknown_parameter_is_a_usage_error(tmp_path, capsys):
+    path = tmp_path / "fleet.toml"
+    path.write_text('[[variants]]\nname = "a"\nparameters = { cogging_amp_1_N = 5.0 }\n')
+    assert main(["fleet", str(path), "--out", str(tmp_path / "out"), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "'cogging_amp_1_N'" in err and "cogging_amp1_N" in err
+    assert not (tmp_path / "out").exists()          # refused before any cluster or folder
+
+
 def test_every_variant_held_out_is_refused():
     with pytest.raises(ConfigError, match="at least one must be for training"):
         fleet_from_dict(small_fleet(TRAINING, held_out=["light", "heavy"]))
