@@ -104,6 +104,20 @@ def test_cli_fleet_with_an_unknown_parameter_is_a_usage_error(tmp_path, capsys):
     assert not (tmp_path / "out").exists()          # refused before any cluster or folder
 
 
+def test_variant_fmu_files_are_checked_against_their_own_parameters():
+    from casapeak.config import REPO_ROOT
+
+    other = str(REPO_ROOT / "fmus" / "twomass_fmi2.fmu")
+    ok = fleet_from_dict(small_fleet([TRAINING[0], {"name": "tm", "fmu": other, "parameters": {"m1": 2.0}}]))
+    assert ok.variant("tm").fmu == other and ok.variant("light").fmu == str(SHIPPED_STAGE_FMU)
+    with pytest.raises(ConfigError) as err:      # the stage's mass is not a parameter of the two-mass FMU
+        fleet_from_dict(small_fleet([{"name": "tm", "fmu": other, "parameters": {"mass_kg": 2.0}},
+                                     {"name": "gone", "fmu": "no/such.fmu"}]))
+    text = "\n".join(err.value.problems)
+    assert "'mass_kg'" in text and "twomass_fmi2.fmu" in text
+    assert "no FMU file" in text and "'gone'" in text
+
+
 def test_every_variant_held_out_is_refused():
     with pytest.raises(ConfigError, match="at least one must be for training"):
         fleet_from_dict(small_fleet(TRAINING, held_out=["light", "heavy"]))

@@ -23,8 +23,8 @@ import numpy as np
 
 from casapeak.frd import FRD
 
-__all__ = ["run_variant", "verify_held_out", "design_inputs", "materialise_fmu", "remove_stale_temporaries",
-           "VERIFICATION_FILE"]
+__all__ = ["run_variant", "verify_held_out", "verification_scan", "design_inputs", "materialise_fmu",
+           "remove_stale_temporaries", "VERIFICATION_FILE"]
 
 logger = logging.getLogger(__name__)
 
@@ -218,7 +218,7 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
               "filters": filter_params}
     try:
         config = materialise_fmu(config, fmu_bytes)
-        record.update(_verification_scan(config, filter_params, folder))
+        record.update(verification_scan(config, filter_params, folder))
         record["status"] = "complete"
     except Exception as err:  # noqa: BLE001 - recorded, the fleet goes on
         logger.warning("held-out verification of %s failed: %s: %s", name, type(err).__name__, err)
@@ -229,8 +229,16 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     return record
 
 
-def _verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
-    """The nonlinear scan with the filters in the loop, against the study's own scan without them."""
+def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
+    """The nonlinear scan of a completed study's FMU with ``filter_params`` in the loop, against the
+    study's own scan without them.
+
+    This is the verification a study's own verification stage would run with its designed
+    filters; here the filters are the fleet's. Parameters: the study's validated ``config``,
+    ``filter_params`` ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` and the study's ``folder``.
+    Returns ``{"axes": {axis: {"p2p_without", "p2p_with", "change_percent"}}, "axis",
+    "change_percent", "p2p_without", "p2p_with", "constant_velocity_window_s"}`` (m or rad, %).
+    """
     from casapeak.controllers import default_stage_controllers
     from casapeak.evaluate import peak_filters_from_params
     from casapeak.fmu import load_fmu
