@@ -407,6 +407,10 @@ def test_fleet_on_dask_scheduler_and_worker_commands_with_shipped_fmu(tmp_path):
         deadline = time.monotonic() + 60
         while not file.exists() and time.monotonic() < deadline:
             time.sleep(0.1)
+        address = json.loads(file.read_text())["address"]
+        with pytest.raises(ClusterError, match="has no worker"):       # reachable, but nobody to run the tasks
+            with fleet_client(scheduler=address, connect_timeout_s=1.0):
+                pass
         procs.append(subprocess.Popen([str(dask_cli), "worker", "--scheduler-file", str(file), "--nthreads", "1",
                                        "--no-dashboard"], env=env, stdout=subprocess.DEVNULL,
                                       stderr=subprocess.DEVNULL))

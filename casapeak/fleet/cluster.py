@@ -66,8 +66,8 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
     Raises
     ------
     ClusterError
-        The scheduler cannot be reached within ``connect_timeout_s``, or both ``workers`` and
-        ``scheduler`` are given, or ``workers`` < 1.
+        The scheduler cannot be reached, or has no worker, within ``connect_timeout_s``; or both
+        ``workers`` and ``scheduler`` are given, or ``workers`` < 1.
     """
     import dask
     from distributed import Client, LocalCluster
@@ -82,6 +82,12 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
                                f"({type(err).__name__}: {err}); start it with 'dask scheduler' and workers with "
                                f"'dask worker {scheduler}', or check the address") from err
         try:
+            try:
+                client.wait_for_workers(1, timeout=connect_timeout_s)
+            except (OSError, TimeoutError) as err:
+                raise ClusterError(f"the Dask scheduler at {scheduler!r} has no worker after {connect_timeout_s:g} s; "
+                                   f"start workers with 'dask worker {scheduler}' (each with casapeak installed)") \
+                    from err
             yield client
         finally:
             client.close()
