@@ -230,6 +230,14 @@ def test_robust_filter_satisfies_20_to_22_for_every_training_variant(fleet_run):
     for name, inp in inputs.items():
         m = _numpy_conditions(inp, d_env, params, alpha, fleet.base)
         assert m["circle"] >= -1e-9 and m["gershgorin"] >= -1e-9 and m["sensitivity"] >= -1e-6, (name, m)
+    # The alpha the robust filter certifies on each variant's own |d| (fleet.json), against numpy.
+    for row in result.variants:
+        if row["status"] == "complete":
+            inp = design_inputs(out / "variants" / row["name"])
+            expected = _alpha_star_numpy(inp, inp["d_abs"]["x"], params, fleet.base)
+            assert row["axes"]["x"]["margins_robust_filter"]["alpha_star"] == pytest.approx(expected, rel=1e-9)
+            if row["role"] == "training":
+                assert expected >= alpha * (1 - 1e-9)        # its own |d| is inside the envelope
     # ... and the bound binds for some variant: 1 % more alpha fails (22) somewhere (it is the largest).
     worst = min(_numpy_conditions(inp, d_env, params, alpha * 1.011, fleet.base)["sensitivity"]
                 for inp in inputs.values())

@@ -116,22 +116,24 @@ def _fmt(x, spec=".4g") -> str:
 
 
 def fleet_table_rows(summary: dict) -> list[list[str]]:
-    """One row per variant: name, role, status, own alpha, robust alpha / own alpha, rho, gain and
-    phase margins with the own and with the robust filter, p2p change by the own filter (eq. 30)."""
+    """One row per variant: name, role, status, own alpha, robust alpha / own alpha, the alpha the
+    robust filter certifies on the variant's own plant and |d|, own rho, gain and phase margins
+    with the own and with the robust filter, p2p change by the own filter (eq. 30)."""
     rows = []
     for r in summary["variants"]:
         m = r.get("margins") or {}
         mr = (r["axes"].get(r["axis"], {}) if r["status"] == "complete" else {}).get("margins_robust_filter") or {}
         price = (r["axes"].get(r["axis"], {}) if r["status"] == "complete" else {}).get("price_of_robustness")
-        rows.append([r["name"], r["role"], r["status"], _fmt(r["alpha"]), _fmt(price, ".3f"), _fmt(r["rho"]),
+        rows.append([r["name"], r["role"], r["status"], _fmt(r["alpha"]), _fmt(price, ".3f"),
+                     _fmt(mr.get("alpha_star")), _fmt(r["rho"]),
                      _fmt(m.get("gain_margin_db"), ".2f"), _fmt(m.get("phase_margin_deg"), ".1f"),
                      _fmt(mr.get("gain_margin_db"), ".2f"), _fmt(mr.get("phase_margin_deg"), ".1f"),
                      _fmt(r.get("change_percent"), "+.1f"), r.get("error") or ""])
     return rows
 
 
-TABLE_HEADERS = ["variant", "role", "status", "own alpha", "robust/own alpha", "own rho", "GM own [dB]", "PM own [deg]",
-                 "GM robust [dB]", "PM robust [deg]", "p2p change own [%]", "error"]
+TABLE_HEADERS = ["variant", "role", "status", "own alpha", "robust/own alpha", "alpha* robust filter", "own rho",
+                 "GM own [dB]", "PM own [deg]", "GM robust [dB]", "PM robust [deg]", "p2p change own [%]", "error"]
 
 
 def fleet_table_text(summary: dict) -> str:
