@@ -221,8 +221,9 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
     -------
     dict axis -> dict
         ``gain_margin_db``, ``phase_margin_deg``, ``modulus_margin`` of ``P_ii C_i F_i`` on the
-        grid, and ``circle``, ``gershgorin``, ``sensitivity``: worst ``1 - W|U|/|V|`` of (24),
-        (26), (28) (>= 0: satisfied).
+        grid; ``circle``, ``gershgorin``, ``sensitivity``: worst ``1 - W|U|/|V|`` of (24),
+        (26), (28) (>= 0: satisfied); ``alpha_star``: the largest alpha these filters certify
+        for this variant against ``d_abs`` (0 when (20) or (21) fails).
     """
     from casapeak.design import DesignProblem
     from casapeak.margins import loop_margins
@@ -238,8 +239,10 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
         q = ap.q_from_params(specs)
         m = loop_margins(ap.loop_with_filters(q), P.omega)
         check = ap.check(q, float((alpha or {}).get(axis, 0.0)) or config["design"]["alpha_min"])
+        a_star, stable = ap.alpha_star(q)
         row = {"gain_margin_db": float(m.gain_margin_db), "phase_margin_deg": float(m.phase_margin_deg),
-               "modulus_margin": float(m.modulus_margin)}
+               "modulus_margin": float(m.modulus_margin),
+               "alpha_star": float(a_star) if stable else 0.0}
         for k in check.kinds:
             row[k.kind] = float(k.worst_margin)
         out[axis] = row
