@@ -16,8 +16,10 @@ Exit codes scripts can rely on (also listed by ``casapeak --help``):
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import textwrap
+import unicodedata
 from pathlib import Path
 
 from casapeak import exceptions as ex
@@ -35,15 +37,43 @@ EXIT_CODES_HELP = """exit codes:
 
 EXAMPLES = """examples:
   casapeak info fmus/stage6dof.fmu
-  casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png
+  casapeak frd fmus/stage6dof.fmu --inputs F_x F_y T_z F_z T_x T_y --out stage_frd.npz --plot stage_bode.png
   casapeak frd fmus/stage6dof.fmu --param mass_kg=30 --inputs F_x --outputs x --out x.npz
+  casapeak frd plant.fmu --input torque=0.5 --out plant.npz
   casapeak init studies/my_study.toml
   casapeak design studies/paper.toml --out results/paper
   casapeak report results/paper --format both
   casapeak init fleet.toml --fleet && casapeak fleet fleet.toml --out results/fleet --workers 2"""
 
 
-def _error_code(err: BaseException) -> int:
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the manifest says "interrupted", workers end, folders go."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated("terminated by SIGTERM")
+
+
+def printable(text: str) -> str:
+    """``text`` with control and bidirectional-format characters escaped (newlines and tabs
+    kept), so that names from an FMU or a file cannot rewrite what the terminal shows."""
+    out = []
+    for ch in str(text):
+        if ch in "\n\t" or unicodedata.category(ch) not in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"):
+            out.append(ch)
+        else:
+            out.append(ch.encode("unicode_escape").decode("ascii"))
+    return "".join(out)
+
+
+#: Commands whose every input is checked before work starts (the configuration, the results
+#: folder): a data, shape or grid error raised inside them comes from casapeak's own numbers.
+CHECKED_INPUT_COMMANDS = ("design", "report")
+
+
+def _error_code(err: BaseException, command: str | None = None) -> int:
+    if command in CHECKED_INPUT_COMMANDS and isinstance(err, (ex.DataError, ex.DimensionError, ex.GridError)):
+        return EXIT_INTERNAL
     if isinstance(err, KeyboardInterrupt):
         return EXIT_INTERRUPTED
     if isinstance(err, ex.FMUError):
@@ -71,34 +101,128 @@ def _parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
 
 
 # --- commands ------------------------------------------------------------------------------------
+def _archive_summary(info) -> str:
+    """The archive check's findings, one per line (the description itself is shown above)."""
+    lines = [
+        "archive check:",
+        f"  path            {info.path}",
+        f"  sha256          {info.sha256}",
+        f"  FMI version     {info.fmi_version}",
+        f"  kinds           {', '.join(sorted(info.kinds))}",
+        f"  identifiers     {', '.join(f'{k}: {v}' for k, v in sorted(info.model_identifiers.items()))}",
+        f"  platforms       {', '.join(info.platforms) or '(none)'}",
+        f"  binaries        {', '.join(f'{k}: {v}' for k, v in sorted(info.binaries.items()))}",
+        f"  entries         {info.n_entries}",
+        f"  unpacked bytes  {info.unpacked_bytes}",
+        f"  variables       {len(info.description.variables)} ({len(info.description.states)} continuous states)",
+    ]
+    return "\n".join(lines)
+
+
 def cmd_info(args) -> int:
     from casapeak.fmu import check_archive, load_fmu
 
     info = check_archive(args.fmu)
-    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
-    print(model.describe())
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
+                     memory_limit_bytes=_memory_limit_bytes(args))
+    try:
+        print(printable(model.describe()))
+        print("\nProtections")
+        for p in model.protections:
+            print(printable(f"  {p['name']:<14} {'active' if p['active'] else 'inactive':<9} {p['detail']}"))
+    finally:
+        model.close()
     if args.verbose:
-        print(f"\narchive: {info}")
+        print("\n" + printable(_archive_summary(info)))
     return EXIT_OK
 
 
+def _print_matrix(name: str, matrix, rows, columns) -> None:
+    import numpy as np
+
+    print(f"{name} ({matrix.shape[0]}x{matrix.shape[1]}), rows {list(rows)}, columns {list(columns)}:")
+    if matrix.size:
+        print("  " + np.array2string(matrix, precision=6, max_line_width=110).replace("\n", "\n  "))
+
+
+def _write_state_space(path, lin) -> Path:
+    """A linear model without inputs as .npz (A, B, C, D and the names): it has no FRD."""
+    import io
+
+    import numpy as np
+
+    from casapeak._atomic import atomic_write_bytes
+
+    path = Path(path)
+    buf = io.BytesIO()
+    np.savez(buf, A=lin.A, B=lin.B, C=lin.C, D=lin.D, states=np.array(lin.states, dtype=str),
+             inputs=np.array(lin.inputs, dtype=str), outputs=np.array(lin.outputs, dtype=str),
+             eigenvalues_real=lin.eigenvalues.real, eigenvalues_imag=lin.eigenvalues.imag)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError as err:
+        raise ex.ResultsError(f"cannot write {path}: {err}") from None
+    return path
+
+
+#: Largest frequency grid of `casapeak frd` (a 6x6 FRD of 100000 points is ~60 MB).
+MAX_FRD_POINTS = 100_000
+
+
+def _check_frd_numbers(args) -> None:
+    """Every number of `casapeak frd` inside its range before any work, all problems at once."""
+    problems = []
+    if not 2 <= args.n <= MAX_FRD_POINTS:
+        problems.append(f"--n: expected a value in [2, {MAX_FRD_POINTS}], got {args.n}")
+    for flag, value in (("--f-min-hz", args.f_min_hz), ("--f-max-hz", args.f_max_hz)):
+        if not (value > 0 and value < float("inf")):
+            problems.append(f"{flag}: expected a positive finite frequency in Hz, got {value!r}")
+    if problems:
+        raise ex.ConfigError("casapeak frd: numbers out of range", problems)
+
+
+def _memory_limit_bytes(args) -> int:
+    from casapeak.fmu.worker import DEFAULT_MEMORY_LIMIT_BYTES
+
+    mib = getattr(args, "memory_limit_mib", None)
+    return DEFAULT_MEMORY_LIMIT_BYTES if mib is None else int(mib * 2**20)
+
+
 def cmd_frd(args) -> int:
-    from casapeak.config import STAGE_AXES, STAGE_COMMANDS
     from casapeak.fmu import load_fmu
+    from casapeak.fmu.conformance import default_channels
     from casapeak.frd import paper_grid_rad_s
 
-    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s)
-    inputs = args.inputs or list(STAGE_COMMANDS)
-    outputs = args.outputs or list(STAGE_AXES)
-    lin = model.linearise(inputs=inputs, outputs=outputs, parameters=_parse_assignments(args.param, "--param"),
-                          states=_parse_assignments(args.state, "--state") or None, method=args.method)
-    omega = paper_grid_rad_s(args.n, args.f_min_hz, args.f_max_hz)
-    frd = lin.to_frd(omega, input_delay_s=args.delay_s)
-    path = frd.save(args.out)
-    print(f"wrote {path}: {frd}")
+    _check_frd_numbers(args)
+    omega = paper_grid_rad_s(args.n, args.f_min_hz, args.f_max_hz)  # bad grids fail before the FMU runs
+    model = load_fmu(args.fmu, isolated=not args.trusted, timeout_s=args.timeout_s,
+                     memory_limit_bytes=_memory_limit_bytes(args))
+    with model:  # the worker and its folder end here, on every exit path
+        own_inputs, own_outputs = default_channels(args.fmu)
+        inputs = own_inputs if args.inputs is None else args.inputs
+        outputs = own_outputs if args.outputs is None else args.outputs
+        lin = model.linearise(inputs=inputs, outputs=outputs,
+                              parameters=_parse_assignments(args.param, "--param"),
+                              states=_parse_assignments(args.state, "--state") or None,
+                              input_values=_parse_assignments(args.input, "--input") or None, method=args.method)
     if lin.crosscheck:
         print("directional derivatives against finite differences: largest relative difference "
               f"{lin.crosscheck['max_rel']:.3g}")
+    if not lin.inputs:
+        # no inputs, no frequency response: the model is its A (and C), reported with its eigenvalues
+        print(f"{args.fmu}: the linear model has no inputs, so it has no frequency response; "
+              f"it is dx/dt = A x, y = C x")
+        _print_matrix("A (1/s)", lin.A, lin.states, lin.states)
+        _print_matrix("C", lin.C, lin.outputs, lin.states)
+        eig = lin.eigenvalues
+        print("eigenvalues of A (1/s): " + ", ".join(f"{complex(e).real:.6g}{complex(e).imag:+.6g}j"
+                                                       if abs(complex(e).imag) > 0 else f"{complex(e).real:.6g}"
+                                                       for e in eig))
+        print(f"wrote {_write_state_space(args.out, lin)} (A, B, C, D and the eigenvalues)")
+        return EXIT_OK
+    frd = lin.to_frd(omega, input_delay_s=args.delay_s)
+    path = frd.save(args.out)
+    print(f"wrote {path}: {frd}")
     if args.plot:
         from casapeak.report.plots import bode_matrix
 
@@ -185,17 +309,21 @@ def build_parser() -> argparse.ArgumentParser:
             "casapeak info fmus/stage6dof.fmu")
     p.add_argument("fmu", help="path of the FMU")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
-    p.add_argument("-v", "--verbose", action="store_true", help="also show the archive check")
+    p.add_argument("-v", "--verbose", action="store_true", help="also show the archive check's findings")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
+    p.add_argument("--memory-limit-mib", type=float, help="address-space limit of the worker (default 2048)")
 
     p = add("frd", cmd_frd, "linearise an FMU and write its frequency response (FRD, .npz)",
             "casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png")
     p.add_argument("fmu", help="path of the FMU")
     p.add_argument("--out", required=True, help="FRD file to write (.npz)")
-    p.add_argument("--inputs", nargs="+", help="input names (default: the stage's 6 commands)")
-    p.add_argument("--outputs", nargs="+", help="output names (default: the stage's 6 positions)")
+    p.add_argument("--inputs", nargs="*", help="input names (default: the FMU's continuous real inputs; "
+                   "none given: no inputs)")
+    p.add_argument("--outputs", nargs="*", help="output or state names (default: the FMU's continuous real "
+                   "outputs, or its states where it has none)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a parameter (repeatable)")
     p.add_argument("--state", action="append", metavar="NAME=VALUE", help="operating-point state (repeatable)")
+    p.add_argument("--input", action="append", metavar="NAME=VALUE", help="operating-point input (repeatable)")
     p.add_argument("--method", default="auto", choices=["auto", "directional", "finite-difference"])
     p.add_argument("--n", type=int, default=1000, help="grid points (default 1000)")
     p.add_argument("--f-min-hz", type=float, default=1.0)
@@ -204,6 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", help="also write a Bode matrix plot (PNG)")
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
+    p.add_argument("--memory-limit-mib", type=float, help="address-space limit of the worker (default 2048)")
 
     p = add("init", cmd_init, "write a study configuration with the paper's defaults",
             "casapeak init my_study.toml")
@@ -243,18 +372,30 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: signals stay as they are
+        pass
     try:
         return args.func(args)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every error becomes an exit code
-        code = _error_code(err)
+        code = _error_code(err, getattr(args, "command", None))
         if args.traceback or code == EXIT_INTERNAL:
             import traceback
 
             traceback.print_exc()
         label = "interrupted" if code == EXIT_INTERRUPTED else f"error ({type(err).__name__})"
-        message = str(err) or repr(err)
-        print(f"casapeak: {label}: " + textwrap.indent(message, "  ").lstrip(), file=sys.stderr)
+        message = (str(err) or "Ctrl-C") if code == EXIT_INTERRUPTED else (str(err) or repr(err))
+        if code == EXIT_INTERNAL:
+            label = f"internal error ({type(err).__name__})"
+            message += ("\nthis is a bug in casapeak, not in your input: please report it with the traceback above "
+                        "(completed stages are kept in the results folder)")
+        print(f"casapeak: {label}: " + textwrap.indent(printable(message), "  ").lstrip(), file=sys.stderr)
         return code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 ::
 
-    plant --> controllers --> scan --> identification --> spectrum --> design --> evaluation --> report
+    plant --> controllers --> scan --> identification --> spectrum --> design --> evaluation --> verification
+          --> report
 
 Each stage reads what it needs from the stages before it *through the results folder*
 (:class:`casapeak.results.RunFolder`), so a run that is interrupted or fails keeps every
@@ -24,8 +25,9 @@ import numpy as np
 from casapeak.exceptions import ConfigError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.results import RunFolder, read_manifest
+from casapeak.verification import stage_verification
 
-STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation")
+STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification")
 
 
 def _frd_arrays(prefix: str, frd: FRD) -> dict[str, np.ndarray]:
@@ -121,15 +123,13 @@ def fmu_work(study: Study, function, *args, **kwargs):
     """Run FMU work (a scan, an identification) in a worker process when ``plant.isolated``.
 
     A segfault, abort, hang or runaway allocation in the FMU then ends the worker and raises
-    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. Progress bars
-    are not shown from a worker (its output goes to a log).
+    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. The work's
+    progress bars are forwarded from the worker and drawn here, on a terminal.
     """
     if not study.config["plant"]["isolated"]:
         return function(*args, **kwargs)
     from casapeak.fmu import load_fmu
 
-    if "progress" in kwargs:
-        kwargs["progress"] = False
     with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
         return model.run(_call, function, args, kwargs)
 
@@ -151,7 +151,8 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
                             if isinstance(v.start, (int, float)) and not isinstance(v.start, bool)}
         sha256 = model.file_sha256
         description = {"fmi_version": model.fmi_version, "kinds": sorted(model.kinds),
-                       "directional_derivatives": bool(model.provides_directional_derivatives)}
+                       "directional_derivatives": bool(model.provides_directional_derivatives),
+                       "protections": model.protections}
     finally:
         close = getattr(model, "close", None)
         if close is not None:
@@ -326,7 +327,12 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
                     if on)
     designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
-    save_design(study.run.path / "design_export", problem, designs)
+    e_spec, d_bins = _design_spectra(study, P)
+    save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
+                peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
+                                    "rule": "the error spectrum's largest line in 1-100 Hz, refined by a parabola through the "
+                                            "log-magnitudes of the peak bin and its neighbours" if dc["peak_frequency_hz"]
+                                    == "auto" else "given in the configuration"} for a in dc["axes"]})
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
@@ -335,6 +341,17 @@ def stage_design(study: Study) -> tuple[dict, dict]:
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
                "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict()}
     return summary, arrays
+
+
+def _design_spectra(study: Study, P: FRD):
+    """The scan's error spectrum and ``d = S^-1 e`` at its bins (before mapping), for the export."""
+    from casapeak.spectrum import disturbance_spectrum, error_spectrum
+
+    scan_summary, scan_arrays = study.load("scan")
+    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"],
+                            t_window_s=tuple(scan_summary["constant_velocity_window_s"]), axes=study.axes)
+    S = (P @ study.controllers().frd(P.omega)).sensitivity()
+    return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
 
 
 def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:
@@ -371,7 +388,7 @@ def _row(row) -> dict:
 
 STAGE_FUNCTIONS = {"plant": stage_plant, "controllers": stage_controllers, "scan": stage_scan,
                    "identification": stage_identification, "spectrum": stage_spectrum, "design": stage_design,
-                   "evaluation": stage_evaluation}
+                   "evaluation": stage_evaluation, "verification": stage_verification}
 
 
 @dataclass
@@ -403,7 +420,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     """Run (or resume) a design study described by a validated configuration."""
     import sys
 
-    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite)
+    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)
     progress = bool(config["output"]["progress"]) and sys.stderr.isatty()
     from tqdm import tqdm
 
@@ -425,6 +442,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
         raise
     finally:
         bar.close()
+        run.close()
     return StudyResult(run.path, summaries, reports)
 
 
