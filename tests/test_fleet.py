@@ -249,8 +249,9 @@ def test_held_out_variant_scanned_with_the_robust_filter(fleet_run):
     (held,) = result.robust["held_out"]
     assert held["name"] == "spare" and held["status"] == "complete"
     assert held["change_percent"] < 0 and held["p2p_with"] < held["p2p_without"]
-    scan = json.loads((out / "variants" / "spare" / "scan.json").read_text())
-    assert held["p2p_without"] == scan["peak_to_peak"]["x"]          # the study's own scan, without filter
+    # The same baseline and window as the study's own verification stage (its own filter).
+    own = json.loads((out / "variants" / "spare" / "verification.json").read_text())
+    assert held["p2p_without"] == own["axes"]["x"]["p2p_without"]
     stored = json.loads((out / "variants" / "spare" / "robust_verification.json").read_text())
     assert stored["filters"] == result.robust["filters"]
     assert result.robust["held_out_all_lowered"] is True

@@ -118,7 +118,8 @@ def _fmt(x, spec=".4g") -> str:
 def fleet_table_rows(summary: dict) -> list[list[str]]:
     """One row per variant: name, role, status, own alpha, robust alpha / own alpha, the alpha the
     robust filter certifies on the variant's own plant and |d|, own rho, gain and phase margins
-    with the own and with the robust filter, p2p change by the own filter (eq. 30)."""
+    with the own and with the robust filter, p2p change by the own filter (measured on the FMU by
+    the study's verification stage, else eq. 30)."""
     rows = []
     for r in summary["variants"]:
         m = r.get("margins") or {}
@@ -133,7 +134,8 @@ def fleet_table_rows(summary: dict) -> list[list[str]]:
 
 
 TABLE_HEADERS = ["variant", "role", "status", "own alpha", "robust/own alpha", "alpha* robust filter", "own rho",
-                 "GM own [dB]", "PM own [deg]", "GM robust [dB]", "PM robust [deg]", "p2p change own [%]", "error"]
+                 "GM own [dB]", "PM own [deg]", "GM robust [dB]", "PM robust [deg]", "p2p change own [%]",
+                 "error"]
 
 
 def fleet_table_text(summary: dict) -> str:

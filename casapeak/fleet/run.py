@@ -222,8 +222,15 @@ def _variant_row(fleet: FleetConfig, v, record: dict, inp: dict | None, robust: 
         steady = evaluation["steady_state"]
         entry = {"alpha": float(chosen["alpha"]), "filters": chosen["params"],
                  "p2p_without": steady["without"][axis], "p2p_with": steady["with"][axis],
-                 "change_percent": steady["change_percent"][axis],
+                 "change_percent": steady["change_percent"][axis], "change_source": "eq. (30)",
+                 "eq30_change_percent": steady["change_percent"][axis],
                  "margins_without_filter": s["controllers"]["margins"][axis]}
+        measured = (s.get("verification") or {})
+        if measured.get("source") == "fmu" and measured["axes"][axis].get("change_percent") is not None:
+            # The study's own verification stage: its filter on the nonlinear FMU (what a machine measures).
+            m = measured["axes"][axis]
+            entry.update(p2p_without=m["p2p_without"], p2p_with=m["p2p_with"], change_percent=m["change_percent"],
+                         change_source="FMU scan (verification stage)")
         try:
             entry["margins"] = filter_margins(inp, fleet.base, {axis: chosen["params"]}, {axis: chosen["alpha"]})[axis]
             if robust.status == "designed":

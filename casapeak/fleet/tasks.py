@@ -231,42 +231,48 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
 
 def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
     """The nonlinear scan of a completed study's FMU with ``filter_params`` in the loop, against the
-    study's own scan without them.
+    study's own scan without them, as the study's ``verification`` stage does with its own filters.
 
-    This is the verification a study's own verification stage would run with its designed
-    filters; here the filters are the fleet's. Parameters: the study's validated ``config``,
-    ``filter_params`` ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` and the study's ``folder``.
-    Returns ``{"axes": {axis: {"p2p_without", "p2p_with", "change_percent"}}, "axis",
-    "change_percent", "p2p_without", "p2p_with", "constant_velocity_window_s"}`` (m or rad, %).
+    :func:`casapeak.verification.verify_on_plant` with the stage's choices: the same setpoint,
+    seed, controllers and parameters as the ``scan`` stage, that scan's records as the baseline,
+    the ``evaluation`` stage's window (whole periods of ``f0``). Parameters: the study's validated
+    ``config``, ``filter_params`` ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` and the study's
+    ``folder``. Returns ``{"axes": {axis: {"p2p_without", "p2p_with", "change_percent"}}, "axis",
+    "change_percent", "p2p_without", "p2p_with", "t_window_s"}`` (m or rad, %).
     """
     from casapeak.controllers import default_stage_controllers
     from casapeak.evaluate import peak_filters_from_params
     from casapeak.fmu import load_fmu
-    from casapeak.scan import ScanSetpoint, run_scan
+    from casapeak.scan import ScanSetpoint
+    from casapeak.verification import verify_on_plant
 
     run = _ReadOnlyRun(folder)
     plant_summary, _ = run.load("plant")
-    scan_summary, _ = run.load("scan")
+    scan_summary, scan_arrays = run.load("scan")
+    _, ev_arrays = run.load("evaluation")
+    t_win = np.asarray(ev_arrays["t_window"], dtype=float)
+    window = (float(t_win[0]), float(t_win[-1]))
     controllers = default_stage_controllers(dict(plant_summary["parameter_values"]))
     sp = scan_summary["setpoint"]
     setpoint = ScanSetpoint(velocity_m_s=sp["velocity_m_s"], scan_length_m=sp["scan_length_m"],
                             start_m=-sp["scan_length_m"] / 2, axis=sp["axis"])
+    meta = scan_summary.get("metadata", {})
+    solver = "cs" if meta.get("solver") == "FMU DoStep" or meta.get("fmu_interface") == "CoSimulation" else "rk4"
     filters = peak_filters_from_params(filter_params)
-    kwargs = dict(seed=scan_summary["seed"], parameters=dict(config["plant"]["parameters"]), progress=False,
-                  sample_rate_hz=config["controllers"]["sample_rate_hz"], filters=filters)
     fmu = Path(config["plant"]["fmu"])
+    args = (fmu, controllers, setpoint, filters, window)
+    kwargs = dict(seed=scan_summary["seed"], baseline_t_s=scan_arrays["t_s"], baseline_error=scan_arrays["error"],
+                  solver=solver, parameters=dict(config["plant"]["parameters"]), progress=False,
+                  sample_rate_hz=config["controllers"]["sample_rate_hz"])
     if config["plant"]["isolated"]:
         with load_fmu(fmu, isolated=True, timeout_s=config["plant"]["timeout_s"]) as model:
-            res = model.run(_run_in_worker, run_scan, (fmu, controllers, setpoint), kwargs)
+            res = model.run(_run_in_worker, verify_on_plant, args, kwargs)
     else:
-        res = run_scan(fmu, controllers, setpoint, **kwargs)
-    without, with_ = scan_summary["peak_to_peak"], res.peak_to_peak()
-    axes = {}
-    for axis in without:
-        p0, p1 = float(without[axis]), float(with_[axis])
-        axes[axis] = {"p2p_without": p0, "p2p_with": p1,
-                      "change_percent": 100.0 * (p1 - p0) / p0 if p0 > 0 else float("nan")}
+        res = verify_on_plant(*args, **kwargs)
+    change = res.change_percent
+    axes = {a: {"p2p_without": float(res.p2p_without[a]), "p2p_with": float(res.p2p_with[a]),
+                "change_percent": float("nan") if change[a] is None else float(change[a])} for a in res.axes}
     primary = next(iter(filter_params))
     return {"axes": axes, "axis": primary, "change_percent": axes[primary]["change_percent"],
             "p2p_without": axes[primary]["p2p_without"], "p2p_with": axes[primary]["p2p_with"],
-            "constant_velocity_window_s": [float(x) for x in res.constant_velocity_window]}
+            "t_window_s": list(window)}
