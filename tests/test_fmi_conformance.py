@@ -37,6 +37,7 @@ from casapeak.fmu.conformance import check_channels, default_channels, read_desc
 from casapeak.fmu.description import parse_model_description
 from casapeak.fmu.linearise import DEFAULT_REL_STEP
 from casapeak.frd import FRD
+from casapeak.loop import LOOP_DELAY_S
 
 try:
     from tests import conformance_fmus as cf
@@ -359,7 +360,9 @@ def test_drivetrain_frd_matches_its_closed_form(conformance_dir, tmp_path, capsy
     assert frd.inputs == ("tau",) and frd.outputs == ("speed",)
     # the rigid-body double pole at 0 is defective: FRD.from_state_space's spot checks send it to
     # the solve path, which agrees with the closed form to rounding
-    np.testing.assert_allclose(frd.response[0, 0], cf.drivetrain_response(frd.omega), rtol=1e-10)
+    # `casapeak frd` adds the study's loop delay (ZOH + computation) unless --delay-s says otherwise
+    delay = np.exp(-1j * frd.omega * LOOP_DELAY_S)
+    np.testing.assert_allclose(frd.response[0, 0], cf.drivetrain_response(frd.omega) * delay, rtol=1e-10)
     # the torsional resonance sqrt(k (J1 + J2) / (J1 J2)) = 529 rad/s (84 Hz) is on the grid's peak
     peak = frd.omega[np.argmax(np.abs(frd.response[0, 0]) * frd.omega)]
     assert abs(peak / cf.drivetrain_resonance_rad_s() - 1) < 0.02
