@@ -22,6 +22,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
 STAGE_COMMANDS = ("F_x", "F_y", "T_z", "F_z", "T_x", "T_y")
+CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body")
 
 
 @dataclass(frozen=True)
@@ -56,15 +57,44 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "inputs": Field(dict, {}, "input values at the linearisation point", item_kind=NUMBER),
     },
     "controllers": {
-        "preset": Field(str, "stage-default", "fixed controllers C (PID, DOB, lead, notches)", choices=("stage-default",)),
+        "preset": Field(str, "stage-default", "fixed controllers C: 'stage-default' (the shipped stage's hand-tuned "
+                                              "PID, DOB, lead, notches), 'auto' (tuned per axis from the plant's own "
+                                              "FRD), 'rigid-body' (PID + DOB + lead + low-pass per axis for a mass "
+                                              "estimated from the FRD)", choices=CONTROLLER_PRESETS),
         "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0),
+        "target_crossover_hz": Field((str, *NUMBER), "auto", "'auto' and 'rigid-body': target gain crossover, Hz, "
+                                                           "or 'auto' (the preset's own choice)"),
+        "phase_margin_deg": Field(NUMBER, 40.0, "'auto': target phase margin of each unfiltered loop", minimum=0,
+                                  maximum=90, exclusive_minimum=True),
+        "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
+                                           "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },
     "scan": {
-        "enabled": Field(bool, True, "simulate the constant-velocity scan to measure the error spectra"),
-        "velocity_m_s": Field(NUMBER, 0.2, "scan velocity in x (paper: 0.2 m/s -> 6.67 Hz cogging)", minimum=0,
-                              exclusive_minimum=True),
+        "enabled": Field(bool, True, "simulate the constant-velocity scan on the FMU; false: the error records are "
+                                     "the [disturbance] put through the linearised loop (e = -S (d_y + P d_u))"),
+        "axis": Field(str, "x", "the scanned axis: any of plant.outputs"),
+        "velocity_m_s": Field(NUMBER, 0.2, "scan velocity of the scanned axis, its units per s (paper: 0.2 m/s "
+                                           "-> 6.67 Hz cogging)", minimum=0, exclusive_minimum=True),
         "constant_velocity_s": Field(NUMBER, 1.5, "duration of the constant-velocity window", minimum=0.1),
-        "seed": Field(int, 0, "seed of floor vibration and sensor noise"),
+        "accel_m_s2": Field(NUMBER, 5.0, "peak acceleration of the setpoint", minimum=0, exclusive_minimum=True),
+        "start_m": Field((str, *NUMBER), "centre", "position before the scan, or 'centre' (the scan centred on 0)"),
+        "stroke": Field(dict, {}, "half range per axis (output units); the run stops if an axis leaves it. Axes not "
+                                  "listed: the shipped stage's strokes for its axis names, else no limit",
+                        item_kind=NUMBER),
+        "feedforward_mass_kg": Field((str, *NUMBER), "auto", "acceleration feedforward m a on the scanned axis; "
+                                                             "'auto': the FMU's 'mass_kg' parameter for a stage "
+                                                             "translation, else none"),
+        "pitch_parameter": Field(str, "cogging_pitch_m", "FMU parameter holding the position period of a built-in "
+                                                         "position-periodic disturbance (expected frequency v / "
+                                                         "pitch); '' if the plant has none"),
+        "seed": Field(int, 0, "seed of floor vibration, sensor noise and the disturbance's phases"),
+    },
+    "disturbance": {
+        "lines": Field(list, [], "lines {at = 'input:NAME' or 'output:NAME', freq_hz, amplitude, harmonics = 1}; "
+                                 "harmonic k has amplitude / k"),
+        "position_lines": Field(list, [], "lines periodic in the scanned axis's position {at, pitch_m, amplitude, "
+                                          "harmonics = 1} (cogging-like: v / pitch Hz at velocity v)"),
+        "noise": Field(list, [], "broadband white noise {at, rms} (standard deviation per sample)"),
     },
     "identification": {
         "enabled": Field(bool, True, "identify the plant FRD by a closed-loop multisine experiment"),
@@ -108,7 +138,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "multistart": Field(int, 5, "IPOPT starts when the default start fails", minimum=1),
     },
     "output": {
-        "folder": Field(str, "results/paper", "results folder (relative to the current directory)"),
+        "folder": Field(str, "results/paper", "results folder (absolute, or relative to the current directory)"),
         "report": Field(str, "html", "report format", choices=("html", "markdown", "both")),
         "progress": Field(bool, True, "show progress bars on a terminal"),
     },
@@ -227,8 +257,57 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                 close = difflib.get_close_matches(str(axis), [str(o) for o in outputs], n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 problems.append(f"design.axes: {axis!r} is not one of plant.outputs {outputs}{hint}")
+    _check_scan_and_disturbance(config, problems)
     if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
         problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
+
+
+def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
+    from casapeak.scan.disturbance import parse_disturbance
+
+    sc, outputs = config["scan"], config["plant"]["outputs"]
+    if isinstance(outputs, list):
+        if isinstance(sc["axis"], str) and sc["axis"] not in outputs:
+            close = difflib.get_close_matches(sc["axis"], [str(o) for o in outputs], n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            problems.append(f"scan.axis: {sc['axis']!r} is not one of plant.outputs {outputs}{hint}; the scanned "
+                            "axis must be a measured output with its own input")
+        if isinstance(sc["stroke"], dict):
+            for axis, value in sc["stroke"].items():
+                if axis not in outputs:
+                    problems.append(f"scan.stroke[{axis!r}]: not one of plant.outputs {outputs}")
+                elif _is_kind(value, NUMBER) and not value > 0:
+                    problems.append(f"scan.stroke[{axis!r}]: expected > 0, got {value!r}")
+    for key, word in (("start_m", "centre"), ("feedforward_mass_kg", "auto")):
+        value = sc[key]
+        if isinstance(value, str) and value != word:
+            problems.append(f"scan.{key}: expected a number or {word!r}, got {value!r}")
+        elif key == "feedforward_mass_kg" and _is_kind(value, NUMBER) and not isinstance(value, str) and value < 0:
+            problems.append(f"scan.{key}: expected >= 0, got {value!r}")
+    c = config["controllers"]
+    target = c["target_crossover_hz"]
+    if isinstance(target, str) and target != "auto":
+        problems.append(f"controllers.target_crossover_hz: expected a frequency in Hz or 'auto', got {target!r}")
+    elif _is_kind(target, NUMBER) and not isinstance(target, str) and not target > 0:
+        problems.append(f"controllers.target_crossover_hz: expected > 0, got {target!r}")
+    if isinstance(c["rigid_body_mass"], dict) and isinstance(outputs, list):
+        for axis, value in c["rigid_body_mass"].items():
+            if axis not in outputs:
+                problems.append(f"controllers.rigid_body_mass[{axis!r}]: not one of plant.outputs {outputs}")
+            elif _is_kind(value, NUMBER) and not value > 0:
+                problems.append(f"controllers.rigid_body_mass[{axis!r}]: expected > 0, got {value!r}")
+    disturbance = parse_disturbance(config["disturbance"], "disturbance", problems)
+    if disturbance is not None and isinstance(outputs, list):
+        for where, comp in _located(disturbance):
+            kind, _, name = comp.at.partition(":")
+            if kind == "output" and name not in outputs:
+                problems.append(f"{where}.at: {comp.at!r} is not one of plant.outputs {outputs}")
+
+
+def _located(disturbance):
+    for key in ("lines", "position_lines", "noise"):
+        for i, comp in enumerate(getattr(disturbance, key)):
+            yield f"disturbance.{key}[{i}]", comp
 
 
 def load_config(path: str | Path) -> dict[str, dict[str, Any]]:

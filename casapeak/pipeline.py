@@ -23,6 +23,7 @@ import numpy as np
 
 from casapeak.exceptions import ConfigError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
+from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
 
 STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation")
@@ -41,21 +42,40 @@ def _frd_from(arrays: dict, prefix: str, metadata=None) -> FRD:
 
 @dataclass
 class Study:
-    """A design study in progress: its configuration, its folder, and the objects rebuilt from them."""
+    """A design study in progress: its configuration, its folder, and the objects rebuilt from them.
+
+    Extension points (instead of subclassing): ``recipe`` (:class:`casapeak.plant_recipe.PlantRecipe`:
+    names, scan set-up, disturbance, controller factory; default from the configuration) and
+    ``overrides`` (stage name -> function(study) -> (summary, arrays), replacing that stage).
+    """
 
     config: dict
     run: RunFolder
     progress: bool = True
     log: Callable[[str], None] = print
     timings_s: dict = field(default_factory=dict)
+    recipe: PlantRecipe | None = None
+    overrides: dict[str, Callable] = field(default_factory=dict)
 
     _loaded: dict = field(default_factory=dict, repr=False)
+    _controllers: Any = field(default=None, repr=False)
+    tuning_details: dict | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.recipe is None:
+            self.recipe = recipe_from_config(self.config)
+        unknown = sorted(set(self.overrides) - set(STAGES))
+        if unknown:
+            raise SpecificationError(f"stage overrides for unknown stages {unknown}; the stages are {list(STAGES)}")
 
     def load(self, stage: str) -> tuple[dict, dict]:
         """A completed stage's (summary, arrays), read from the folder once per study."""
         if stage not in self._loaded:
             self._loaded[stage] = self.run.load_stage(stage)
         return self._loaded[stage]
+
+    def stage_function(self, name: str) -> Callable:
+        return self.overrides.get(name, STAGE_FUNCTIONS[name])
 
     # --- rebuilt objects -------------------------------------------------------------------------
     @property
@@ -68,7 +88,7 @@ class Study:
 
     @property
     def axes(self) -> list[str]:
-        return list(self.config["plant"]["outputs"])
+        return list(self.recipe.outputs)
 
     @property
     def omega(self) -> np.ndarray:
@@ -76,19 +96,32 @@ class Study:
         return paper_grid_rad_s(g["n"], g["f_min_hz"], g["f_max_hz"])
 
     def controllers(self):
-        from casapeak.controllers import default_stage_controllers
+        """The fixed controllers, from the recipe's factory (built once per study)."""
+        if self._controllers is None:
+            self._controllers = self.recipe.controllers(self)
+            got = list(self._controllers.axis_order)
+            if got != list(self.recipe.outputs):
+                raise SpecificationError(f"the controller factory {self.recipe.controller_label!r} returned "
+                                         f"controllers for {got}; expected one per plant output, in the order "
+                                         f"{list(self.recipe.outputs)}")
+        return self._controllers
 
-        return default_stage_controllers(self._model_parameters())
-
-    def _model_parameters(self) -> dict[str, float]:
+    def model_parameters(self) -> dict[str, float]:
         """The FMU's parameter values (start values overridden by the config), for tuning C."""
         summary, _ = self.load("plant")
         return dict(summary["parameter_values"])
+
+    _model_parameters = model_parameters
 
     def plant_abcd(self) -> dict[str, Any]:
         summary, arrays = self.load("plant")
         return {"A": arrays["A"], "B": arrays["B"], "C": arrays["C"], "D": arrays["D"],
                 "inputs": summary["inputs"], "outputs": summary["outputs"], "states": summary["states"]}
+
+    def tuning_plant_frd(self) -> FRD:
+        """The plant FRD the fixed controllers are tuned from: the plant stage's (with the loop delay)."""
+        _, arrays = self.load("plant")
+        return _frd_from(arrays, "P", {"source": self.load("plant")[0].get("method", "linearised")})
 
     def design_plant_frd(self) -> FRD:
         """The plant FRD the design uses (linearised or identified, with the loop delay)."""
@@ -144,7 +177,7 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
     op = cfg["operating_point"]
     model = load_fmu(study.fmu_path, isolated=cfg["plant"]["isolated"], timeout_s=cfg["plant"]["timeout_s"])
     try:
-        lin = model.linearise(inputs=cfg["plant"]["inputs"], outputs=cfg["plant"]["outputs"],
+        lin = model.linearise(inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs),
                               parameters=study.parameters, states=op["states"] or None,
                               input_values=op["inputs"] or None)
         parameter_values = {v.name: float(v.start) for v in model.variables(causality="parameter")
@@ -208,31 +241,87 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
         raise InstabilityError(f"the nominal closed loop is unstable: the fixed controllers do not stabilise "
                                f"{study.fmu_path.name} (largest real part of the {n}x{n} closed-loop poles "
                                f"{cl.max_real_part:.4g} 1/s); retune the controllers before designing a peak filter")
-    summary = {"preset": study.config["controllers"]["preset"], "margins": margins,
+    summary = {"preset": study.recipe.controller_label, "margins": margins, "tuning": study.tuning_details,
                "closed_loop_stable": bool(cl.is_stable), "closed_loop_max_real_part_1_s": float(cl.max_real_part),
                "controllers": repr(C)}
     return summary, _frd_arrays("C", Cf)
 
 
 def stage_scan(study: Study) -> tuple[dict, dict]:
-    """The constant-velocity scan of the nonlinear FMU in closed loop (error records)."""
-    from casapeak.scan import ScanSetpoint, run_scan
+    """The constant-velocity scan of the nonlinear FMU in closed loop (error records).
 
-    sc = study.config["scan"]
-    v = sc["velocity_m_s"]
-    length = v * sc["constant_velocity_s"]
-    setpoint = ScanSetpoint(velocity_m_s=v, scan_length_m=length, start_m=-length / 2, axis="x")
-    res = fmu_work(study, run_scan, study.fmu_path, study.controllers(), setpoint, seed=sc["seed"],
+    With ``scan.enabled = false`` the records are the recipe's disturbance (and the default sensor
+    noise) put through the linearised loop instead (:func:`linear_scan_record`).
+    """
+    from casapeak.scan import run_scan
+
+    if not study.config["scan"]["enabled"]:
+        return linear_scan_record(study)
+    rec, sc = study.recipe, study.recipe.scan
+    params = study.model_parameters()
+    setpoint = sc.setpoint()
+    res = fmu_work(study, run_scan, study.fmu_path, study.controllers(), setpoint, seed=study.config["scan"]["seed"],
                    parameters=study.parameters, progress=study.progress,
-                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"], axes=list(rec.outputs),
+                   actuators=rec.actuators, stroke=dict(sc.stroke) or None,
+                   feedforward_mass_kg=sc.feedforward_for(params), disturbance=rec.disturbance or None)
     window = tuple(float(x) for x in res.constant_velocity_window)
-    summary = {"setpoint": {"velocity_m_s": v, "scan_length_m": length, "axis": "x"}, "seed": sc["seed"],
-               "constant_velocity_window_s": window, "peak_to_peak": res.peak_to_peak(),
-               "cogging_frequency_hz": v / study._model_parameters().get("cogging_pitch_m", float("nan")),
-               "axes": list(res.axes), "metadata": res.metadata}
+    summary = {**_scan_summary(study, setpoint), "source": "simulated", "constant_velocity_window_s": window,
+               "peak_to_peak": res.peak_to_peak(), "axes": list(res.axes), "metadata": res.metadata}
     arrays = {"t_s": res.t_s, "error": res.error, "reference": res.reference, "position": res.position,
               "command_force": res.command_force}
     return summary, arrays
+
+
+def _scan_summary(study: Study, setpoint) -> dict:
+    """Set-up and expected disturbance frequencies of a scan (the cogging pitch only if the FMU has it)."""
+    sc = study.recipe.scan
+    pitch = sc.expected_pitch_m(study.model_parameters())
+    return {"setpoint": {"velocity_m_s": sc.velocity_m_s, "scan_length_m": sc.scan_length_m, "axis": sc.axis,
+                         "start_m": setpoint.start_m},
+            "seed": study.config["scan"]["seed"],
+            "cogging_frequency_hz": sc.velocity_m_s / pitch if pitch else None,
+            "pitch_parameter": sc.pitch_parameter or None,
+            "disturbance": study.recipe.disturbance.to_dict(),
+            "expected_disturbance_hz": study.recipe.disturbance.expected_frequencies_hz(sc.velocity_m_s)}
+
+
+def linear_scan_record(study: Study) -> tuple[dict, dict]:
+    """Error records without a simulation: ``e = -S (d_y + P d_u)`` of the linearised loop.
+
+    ``P`` is the plant stage's linear model with the loop delay, ``S = (I + P C)^-1``; the
+    disturbance is the recipe's, plus white sensor noise of the simulation's default level on
+    every output. The record has the scan's time base and window (settle time of the setpoint,
+    then the constant-velocity window), so the stages after it run unchanged.
+    """
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.scan.disturbance import linear_error_record
+    from casapeak.scan.noise import default_sensor_rms, disturbance_stream
+
+    rec, sc = study.recipe, study.recipe.scan
+    setpoint = sc.setpoint()
+    fs = float(study.config["controllers"]["sample_rate_hz"])
+    t = np.arange(int(round((setpoint.settle_s + sc.constant_velocity_s) * fs))) / fs
+    position = setpoint.start_m + sc.velocity_m_s * t
+    abcd = study.plant_abcd()
+    C = study.controllers()
+
+    def P_at(w):
+        return FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
+                                    outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S).response
+
+    e = linear_error_record(rec.disturbance, P_at, lambda w: C.frd(w).response, rec.inputs, rec.outputs, t,
+                            position, sc.velocity_m_s, disturbance_stream(study.config["scan"]["seed"]),
+                            noise_std=default_sensor_rms(rec.outputs))
+    window = (float(setpoint.settle_s), float(t[-1]))
+    inside = t >= window[0]
+    reference = np.zeros_like(e)
+    reference[rec.outputs.index(sc.axis)] = position
+    summary = {**_scan_summary(study, setpoint), "source": "linear loop (scan.enabled = false)",
+               "constant_velocity_window_s": window,
+               "peak_to_peak": {a: float(np.ptp(e[i, inside])) for i, a in enumerate(rec.outputs)},
+               "axes": list(rec.outputs), "metadata": {"kind": "disturbance through the linearised loop"}}
+    return summary, {"t_s": t, "error": e, "reference": reference}
 
 
 def stage_identification(study: Study) -> tuple[dict, dict]:
@@ -246,7 +335,8 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
     idc = study.config["identification"]
     res = fmu_work(study, identify_frd, study.fmu_path, study.controllers(), periods=idc["periods"], seed=idc["seed"],
                    parameters=study.parameters, progress=study.progress, band_hz=(1.0, 500.0),
-                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"], axes=list(study.recipe.outputs),
+                   actuators=study.recipe.actuators, stroke=dict(study.recipe.scan.stroke) or None)
     measured = res.frd  # includes the ZOH and the computation delay, like the linearised P with LOOP_DELAY_S
     inside = (study.omega >= measured.omega[0]) & (study.omega <= measured.omega[-1])
     if inside.sum() < 2:
@@ -289,7 +379,10 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
     C = study.controllers().frd(P.omega)
     S = (P @ C).sensitivity()
     d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
-    peaks = {a: float(peak_frequency_hz(e_spec, a, band=(1.0, 100.0))) for a in study.config["design"]["axes"]}
+    # Peaks are looked for below a fifth of the grid's top (1-100 Hz on the paper's 1-500 Hz grid).
+    g = study.config["grid"]
+    band = (float(g["f_min_hz"]), float(g["f_max_hz"]) / 5)
+    peaks = {a: float(peak_frequency_hz(e_spec, a, band=band)) for a in study.config["design"]["axes"]}
     f_psd, p_psd = psd(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window)
     summary = {"window": e_spec.window, "normalisation": e_spec.normalisation, "detrend": e_spec.detrend,
                "t_window_s": list(e_spec.t_window_s), "mapping": d.mapping, "peak_frequency_hz": peaks,
@@ -399,8 +492,12 @@ class StudyResult:
 
 
 def run_study(config: dict, overwrite: bool = False, report: bool = True, stages=STAGES,
-              log: Callable[[str], None] = print) -> StudyResult:
-    """Run (or resume) a design study described by a validated configuration."""
+              log: Callable[[str], None] = print, recipe: PlantRecipe | None = None,
+              overrides: dict[str, Callable] | None = None) -> StudyResult:
+    """Run (or resume) a design study described by a validated configuration.
+
+    ``recipe`` and ``overrides`` are the extension points of :class:`Study`.
+    """
     import sys
 
     run = RunFolder(config["output"]["folder"], config, overwrite=overwrite)
@@ -410,16 +507,22 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     # One bar over the stages (shown on a terminal only); the scan's and the identification's own
     # bars are shown too when the FMU runs in this process (a worker's output goes to its log).
     bar = tqdm(total=len(stages), desc="casapeak study", unit="stage", disable=not progress, leave=False)
-    study = Study(config, run, progress=progress, log=(lambda text: bar.write(text)) if progress else log)
+    study = Study(config, run, progress=progress, log=(lambda text: bar.write(text)) if progress else log,
+                  recipe=recipe, overrides=dict(overrides or {}))
     summaries = {}
     try:
         for name in stages:
             bar.set_postfix_str(name)
-            summaries[name] = study.stage(name, lambda name=name: STAGE_FUNCTIONS[name](study))
+            summaries[name] = study.stage(name, lambda name=name: study.stage_function(name)(study))
             bar.update()
-        reports = write_report(run.path, fmt=config["output"]["report"]) if report else []
         if tuple(stages) == STAGES:
-            run.mark_complete()
+            run.mark_complete()  # before the report, which shows the run's status
+        reports = []
+        if report:
+            study.log("[report] ...")
+            t0 = time.perf_counter()
+            reports = write_report(run.path, fmt=config["output"]["report"])
+            study.log(f"[report] done in {time.perf_counter() - t0:.2f} s: " + ", ".join(str(p) for p in reports))
     except BaseException as err:
         run.mark_failed(err)
         raise

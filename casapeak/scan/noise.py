@@ -108,3 +108,9 @@ def noise_streams(seed: int | None) -> tuple[np.random.Generator, np.random.Gene
     """Independent generators for (floor vibration, sensor noise) from one seed."""
     floor_seq, sensor_seq = np.random.SeedSequence(seed).spawn(2)
     return np.random.default_rng(floor_seq), np.random.default_rng(sensor_seq)
+
+
+def disturbance_stream(seed: int | None) -> np.random.Generator:
+    """The generator of a configured disturbance's phases and noise: the third child of ``seed``
+    (the first two are :func:`noise_streams`'s, which it leaves unchanged)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])

@@ -61,7 +61,8 @@ from casapeak.exceptions import (
     SpecificationError,
     UnknownVariableError,
 )
-from casapeak.scan.noise import FloorVibration, SensorNoise, noise_streams
+from casapeak.scan.disturbance import Disturbance
+from casapeak.scan.noise import FloorVibration, SensorNoise, disturbance_stream, noise_streams
 from casapeak.scan.setpoint import ScanSetpoint
 
 #: Logical actuator input of each stage axis (the shipped stage FMU's names).
@@ -1022,6 +1023,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
              solver: str = "rk4", substeps: int = 1, axes: Sequence[str] | None = None,
              actuators: Mapping[str, str] | None = None, stroke: Mapping[str, float] | None = None,
              feedforward_mass_kg: float | None = None, initial_states: Mapping[str, float] | None = None,
+             disturbance: Disturbance | None = None,
              save_to=None, on_chunk: Callable[[int, int], None] | None = None) -> ScanResult:
     """Simulate a constant-velocity scan of the nonlinear FMU in closed loop.
 
@@ -1061,6 +1063,11 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
     initial_states : mapping, optional
         FMU states at t = 0; by default the scanned axis's ``pos_<axis>`` state (the stage's
         naming) is set to ``setpoint.start_m`` when the FMU has one.
+    disturbance : Disturbance, optional
+        Added in the loop (:mod:`casapeak.scan.disturbance`): at an input driven by an axis's
+        controller it is added to that command, at another FMU input it drives that input, at an
+        output it is added to the measurement. Position lines follow the scanned axis's setpoint.
+        Its phases come from ``seed`` (a stream of its own, so the noise records do not change).
     save_to : path, optional
         Written only after the whole run succeeded, atomically (see :meth:`ScanResult.save`).
     on_chunk : callable(done, total), optional
@@ -1140,6 +1147,17 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
         if sensor_noise is True:
             sensor_noise = SensorNoise()
         noise = sensor_noise.generate(rng_sensor, sim.axes, n) if sensor_noise else None
+        if disturbance:
+            disturbance.check_names(sim.plant.names("input"), sim.axes, where=f"disturbance on {sim.plant.path.name}")
+            for (where, name), signal in disturbance.signals(t, pos, disturbance_stream(seed)).items():
+                if where == "output":
+                    noise = (np.zeros((len(sim.axes), n)) if noise is None else noise)
+                    noise[sim.axes.index(name)] += signal
+                elif name in sim.actuators.values():
+                    driven_by = next(a for a in sim.axes if sim.actuators[a] == name)
+                    ff[sim.axes.index(driven_by)] += signal
+                else:
+                    exo[name] = exo.get(name, 0.0) + signal
         setup_s = time.perf_counter() - t_setup
         rec = sim.run(n, reference=reference, feedforward=ff, exogenous=exo, sensor_noise=noise, progress=progress,
                       on_chunk=on_chunk, description=f"scan {sp.axis} {sp.velocity_m_s:g} m/s")
@@ -1157,6 +1175,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
             "sensor_noise_rms": None if not sensor_noise else dict(zip(sim.axes,
                                                                        sensor_noise.levels(sim.axes).tolist())),
             "filters": {a: [repr(f) for f in fl] for a, fl in (filters or {}).items()},
+            "disturbance": disturbance.to_dict() if disturbance else None,
             "controllers": repr(controllers), "stability": stability,
             "wall_s": rec.wall_s, "setup_s": setup_s, "simulated_s": n / fs,
             "realtime_factor": (n / fs) / rec.wall_s if rec.wall_s > 0 else None,

@@ -1,0 +1,239 @@
+"""What a design study needs to know about its plant, in one place: the extension point of the pipeline.
+
+A :class:`PlantRecipe` holds the plant's names (the input/output pairs, the scanned axis), the
+scan set-up (direction, velocity, length, stroke, feedforward), the disturbance added in the loop,
+and the factory of the fixed controllers. :func:`recipe_from_config` builds it from a study
+configuration; a study script swaps any part (``dataclasses.replace(recipe, controllers=...)``)
+instead of subclassing the pipeline.
+
+Controller factories are called with the :class:`casapeak.pipeline.Study` and return a
+:class:`casapeak.controllers.ControllerSet` keyed by the plant's outputs, in their order:
+
+- ``"stage-default"``: the shipped stage's hand-tuned controllers
+  (:func:`casapeak.controllers.default_stage_controllers`), re-tuned from the FMU's parameter
+  values; only for a plant whose outputs are the stage's six axes;
+- ``"rigid-body"``: per axis PID + disturbance observer + lead + low-pass
+  (:func:`casapeak.controllers.defaults.axis_controller`, no notches) for the mass
+  ``1 / (|P_ii(j w)| w^2)`` read from the plant's own FRD at the lowest grid frequency (or given),
+  crossing over at ``controllers.target_crossover_hz`` (default: a third of the frequency where
+  ``|P_ii|`` leaves the rigid-body line by 3 dB, at most ``sample_rate_hz / 200``);
+- ``"auto"``: loop-shaped per axis from the plant's FRD (:mod:`casapeak.controllers.auto`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from casapeak.exceptions import ConfigError, SpecificationError
+from casapeak.scan.disturbance import Disturbance, parse_disturbance
+
+__all__ = ["ScanSetup", "PlantRecipe", "recipe_from_config", "CONTROLLER_FACTORIES", "rigid_body_controllers",
+           "stage_default_controllers", "auto_controllers", "rigid_body_mass", "rigid_body_crossover_hz"]
+
+log = logging.getLogger(__name__)
+
+#: The shipped stage's axes and the FMU parameter of each axis's mass / inertia.
+_STAGE_TRANSLATIONS = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class ScanSetup:
+    """The constant-velocity scan: which output moves, how fast, how far, within which stroke.
+
+    Parameters
+    ----------
+    axis : str
+        The scanned output.
+    velocity_m_s : float
+        Velocity during the window (output units per s).
+    constant_velocity_s : float
+        Window length, s; the scan length is ``velocity * constant_velocity_s``.
+    accel_m_s2 : float
+    start_m : float or None
+        Rest position before the scan; None centres the constant-velocity part on 0.
+    stroke : mapping axis -> float
+        Half ranges (output units); axes not given keep the simulation's defaults.
+    feedforward_mass_kg : float or None
+        Acceleration feedforward on the scanned axis; None: the FMU's ``mass_kg`` on a stage
+        translation, else 0.
+    pitch_parameter : str
+        FMU parameter holding the pitch of a built-in position-periodic disturbance ('' if none).
+    """
+
+    axis: str
+    velocity_m_s: float = 0.2
+    constant_velocity_s: float = 1.5
+    accel_m_s2: float = 5.0
+    start_m: float | None = None
+    stroke: Mapping[str, float] = field(default_factory=dict)
+    feedforward_mass_kg: float | None = None
+    pitch_parameter: str = ""
+
+    @property
+    def scan_length_m(self) -> float:
+        return self.velocity_m_s * self.constant_velocity_s
+
+    def setpoint(self):
+        from casapeak.scan import ScanSetpoint
+
+        start = -self.scan_length_m / 2 if self.start_m is None else self.start_m
+        return ScanSetpoint(velocity_m_s=self.velocity_m_s, scan_length_m=self.scan_length_m,
+                            accel_m_s2=self.accel_m_s2, start_m=start, axis=self.axis)
+
+    def feedforward_for(self, parameter_values: Mapping[str, float]) -> float:
+        if self.feedforward_mass_kg is not None:
+            return float(self.feedforward_mass_kg)
+        if self.axis in _STAGE_TRANSLATIONS and "mass_kg" in parameter_values:
+            return float(parameter_values["mass_kg"])
+        return 0.0
+
+    def expected_pitch_m(self, parameter_values: Mapping[str, float]) -> float | None:
+        """The pitch named by ``pitch_parameter`` if the FMU has that parameter, else None."""
+        if not self.pitch_parameter:
+            return None
+        value = parameter_values.get(self.pitch_parameter)
+        return float(value) if value is not None and value > 0 else None
+
+    def to_dict(self) -> dict:
+        return {"axis": self.axis, "velocity_m_s": self.velocity_m_s, "scan_length_m": self.scan_length_m,
+                "constant_velocity_s": self.constant_velocity_s, "accel_m_s2": self.accel_m_s2,
+                "start_m": self.setpoint().start_m, "stroke": dict(self.stroke),
+                "feedforward_mass_kg": self.feedforward_mass_kg, "pitch_parameter": self.pitch_parameter}
+
+
+ControllerFactory = Callable[["object"], "object"]
+
+
+@dataclass(frozen=True)
+class PlantRecipe:
+    """Names, scan, disturbance and controllers of one plant (see the module docstring).
+
+    Parameters
+    ----------
+    inputs, outputs : tuple of str
+        Paired in order: ``inputs[i]`` is the command of the loop measuring ``outputs[i]``.
+    scan : ScanSetup
+    disturbance : Disturbance
+    controllers : callable(study) -> ControllerSet
+    controller_label : str
+        How summaries name the controllers (the preset, or a study's own name).
+    """
+
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    scan: ScanSetup
+    disturbance: Disturbance = Disturbance()
+    controllers: ControllerFactory = None
+    controller_label: str = ""
+
+    def __post_init__(self):
+        if len(self.inputs) != len(self.outputs) or not self.outputs:
+            raise SpecificationError(f"a plant recipe pairs one input per output; got inputs {list(self.inputs)}, "
+                                     f"outputs {list(self.outputs)}")
+        if self.scan.axis not in self.outputs:
+            raise SpecificationError(f"the scanned axis {self.scan.axis!r} is not one of the outputs "
+                                     f"{list(self.outputs)}")
+        if self.controllers is None:
+            raise SpecificationError("a plant recipe needs a controller factory")
+
+    @property
+    def actuators(self) -> dict[str, str]:
+        """Output -> the input that drives it."""
+        return dict(zip(self.outputs, self.inputs))
+
+
+# --- controller factories ----------------------------------------------------------------------
+def stage_default_controllers(study):
+    """The stage's hand-tuned controllers, in the plant's output order (stage outputs only)."""
+    from casapeak.config import STAGE_AXES
+    from casapeak.controllers import ControllerSet, default_stage_controllers
+
+    outputs = list(study.recipe.outputs)
+    if sorted(outputs) != sorted(STAGE_AXES):
+        raise ConfigError(f"controllers.preset = 'stage-default' is tuned for the shipped stage's axes "
+                          f"{list(STAGE_AXES)}; plant.outputs are {outputs}. Use preset 'auto' (tuned from "
+                          f"this plant's FRD) or 'rigid-body'")
+    cs = default_stage_controllers(study.model_parameters())
+    return ControllerSet(cs.controllers, outputs)
+
+
+def rigid_body_mass(P, i: int) -> float:
+    """``1 / (|P_ii(j w_0)| w_0^2)`` at the lowest frequency ``w_0`` of the FRD ``P`` (kg or kg m^2)."""
+    w0 = float(P.omega[0])
+    mag = float(abs(P.response[i, i, 0]))
+    if not (mag > 0 and math.isfinite(mag)):
+        raise SpecificationError(f"output {P.outputs[i]!r}: |P_ii| = {mag!r} at {w0 / (2 * np.pi):.4g} Hz; no "
+                                 "rigid-body mass can be read from it")
+    return 1.0 / (mag * w0 ** 2)
+
+
+def rigid_body_crossover_hz(P, i: int, mass: float, sample_rate_hz: float) -> float:
+    """A third of the first frequency where ``|P_ii| m w^2`` leaves 1 by 3 dB, at most ``fs / 200``."""
+    r_db = 20 * np.log10(np.abs(P.response[i, i]) * mass * P.omega ** 2)
+    off = np.nonzero(np.abs(r_db) > 3.0)[0]
+    f_dev = float(P.freq_hz[off[0]]) if off.size else float(P.freq_hz[-1])
+    return min(f_dev / 3.0, sample_rate_hz / 200.0)
+
+
+def rigid_body_controllers(study):
+    """Per axis :func:`~casapeak.controllers.defaults.axis_controller` for the FRD's rigid-body mass."""
+    from casapeak.controllers import ControllerSet
+    from casapeak.controllers.defaults import axis_controller
+
+    cfg = study.config["controllers"]
+    P = study.tuning_plant_frd()
+    given = dict(cfg["rigid_body_mass"])
+    target = cfg["target_crossover_hz"]
+    out = {}
+    for i, axis in enumerate(study.recipe.outputs):
+        mass = float(given[axis]) if axis in given else rigid_body_mass(P, i)
+        fc = float(target) if target != "auto" else rigid_body_crossover_hz(P, i, mass, cfg["sample_rate_hz"])
+        out[axis] = axis_controller(axis, mass, fc, {"mode1_freq_hz": 0.0, "mode2_freq_hz": 0.0})
+    return ControllerSet(out, list(study.recipe.outputs))
+
+
+def auto_controllers(study):
+    """Loop-shaped per axis from the plant's FRD (``casapeak.controllers.auto``)."""
+    try:
+        from casapeak.controllers.auto import AutoTuneSettings, auto_tune
+    except ImportError as err:
+        raise ConfigError("controllers.preset = 'auto' needs casapeak.controllers.auto, which this installation "
+                          "does not have; use 'rigid-body' or 'stage-default'") from err
+    from casapeak.controllers import ControllerSet
+
+    cfg = study.config["controllers"]
+    target = cfg["target_crossover_hz"]
+    settings = AutoTuneSettings(target_crossover_hz=None if target == "auto" else float(target),
+                                phase_margin_deg=float(cfg["phase_margin_deg"]),
+                                sample_rate_hz=float(cfg["sample_rate_hz"]))
+    result = auto_tune(study.tuning_plant_frd(), settings)
+    study.tuning_details = result.axes
+    cs = result.controllers
+    return ControllerSet(cs.controllers, list(study.recipe.outputs))
+
+
+CONTROLLER_FACTORIES: dict[str, ControllerFactory] = {
+    "stage-default": stage_default_controllers,
+    "rigid-body": rigid_body_controllers,
+    "auto": auto_controllers,
+}
+
+
+def recipe_from_config(config: dict) -> PlantRecipe:
+    """The recipe a validated configuration describes."""
+    sc = config["scan"]
+    scan = ScanSetup(axis=sc["axis"], velocity_m_s=float(sc["velocity_m_s"]),
+                     constant_velocity_s=float(sc["constant_velocity_s"]), accel_m_s2=float(sc["accel_m_s2"]),
+                     start_m=None if sc["start_m"] == "centre" else float(sc["start_m"]),
+                     stroke={k: float(v) for k, v in sc["stroke"].items()},
+                     feedforward_mass_kg=None if sc["feedforward_mass_kg"] == "auto" else float(sc["feedforward_mass_kg"]),
+                     pitch_parameter=sc["pitch_parameter"])
+    preset = config["controllers"]["preset"]
+    return PlantRecipe(inputs=tuple(config["plant"]["inputs"]), outputs=tuple(config["plant"]["outputs"]),
+                       scan=scan, disturbance=parse_disturbance(config["disturbance"]),
+                       controllers=CONTROLLER_FACTORIES[preset], controller_label=preset)
