@@ -38,6 +38,7 @@ EXAMPLES = """examples:
   casapeak frd fmus/stage6dof.fmu --out stage_frd.npz --plot stage_bode.png
   casapeak frd fmus/stage6dof.fmu --param mass_kg=30 --inputs F_x --outputs x --out x.npz
   casapeak init studies/my_study.toml
+  casapeak init my.toml --fmu plant.fmu --pair u0:y0 --pair u1:y1 --scan y1
   casapeak design studies/paper.toml --out results/paper
   casapeak report results/paper --format both"""
 
@@ -112,7 +113,21 @@ def cmd_init(args) -> int:
     path = Path(args.path)
     if path.exists() and not args.force:
         raise ex.ConfigError(f"{path} exists; use --force to replace it")
-    atomic_write_text(path, "# casapeak design study; defaults are the paper's x-axis case\n" + dumps(default_config()))
+    if args.fmu is None:
+        if args.pair or args.scan:
+            raise ex.ConfigError("--pair and --scan need --fmu FMU")
+        config = default_config()
+        # the shipped stage by absolute path, results next to the file: it runs from any folder
+        config["plant"]["fmu"] = str(Path(__file__).resolve().parents[1] / "fmus" / "stage6dof.fmu")
+        config["output"]["folder"] = str(path.resolve().parent / "results" / path.stem)
+        header = "# casapeak design study; defaults are the paper's x-axis case\n"
+    else:
+        from casapeak.fmu_config import config_for_fmu
+
+        config = config_for_fmu(args.fmu, path, pairs=args.pair, scan=args.scan)
+        header = (f"# casapeak design study for {Path(args.fmu).name}: inputs and outputs paired as below, "
+                  f"scanned output {config['scan']['axis']!r}\n")
+    atomic_write_text(path, header + dumps(config))
     print(f"wrote {path}")
     return EXIT_OK
 
@@ -189,10 +204,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trusted", action="store_true", help="load in this process instead of a worker")
     p.add_argument("--timeout-s", type=float, default=60.0, help="time limit of each FMU call in the worker")
 
-    p = add("init", cmd_init, "write a study configuration with the paper's defaults",
-            "casapeak init my_study.toml")
+    p = add("init", cmd_init, "write a study configuration: the paper's defaults, or one that runs unchanged "
+                               "for a given FMU", "casapeak init my_study.toml --fmu plant.fmu --scan y0")
     p.add_argument("path")
     p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.add_argument("--fmu", help="write the configuration for this FMU (names, FRD source, controllers 'auto')")
+    p.add_argument("--pair", action="append", metavar="IN:OUT",
+                   help="pair an FMU input with the output it controls (repeatable; default: declared order)")
+    p.add_argument("--scan", metavar="OUT", help="the scanned output (default: the first pair's)")
 
     p = add("check", cmd_check, "validate a study configuration and list every problem",
             "casapeak check studies/paper.toml")

@@ -83,7 +83,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         item_kind=NUMBER),
         "feedforward_mass_kg": Field((str, *NUMBER), "auto", "acceleration feedforward m a on the scanned axis; "
                                                              "'auto': the FMU's 'mass_kg' parameter for a stage "
-                                                             "translation, else none"),
+                                                             "translation, else the rigid-body mass of the plant FRD"),
         "pitch_parameter": Field(str, "cogging_pitch_m", "FMU parameter holding the position period of a built-in "
                                                          "position-periodic disturbance (expected frequency v / "
                                                          "pitch); '' if the plant has none"),

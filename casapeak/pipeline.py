@@ -253,7 +253,7 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
     With ``scan.enabled = false`` the records are the recipe's disturbance (and the default sensor
     noise) put through the linearised loop instead (:func:`linear_scan_record`).
     """
-    from casapeak.scan import run_scan
+    from casapeak.scan import ScanSetpoint, run_scan
 
     if not study.config["scan"]["enabled"]:
         return linear_scan_record(study)
@@ -264,8 +264,11 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
                    parameters=study.parameters, progress=study.progress,
                    sample_rate_hz=study.config["controllers"]["sample_rate_hz"], axes=list(rec.outputs),
                    actuators=rec.actuators, stroke=dict(sc.stroke) or None,
-                   feedforward_mass_kg=sc.feedforward_for(params), disturbance=rec.disturbance or None)
+                   feedforward_mass_kg=sc.feedforward_for(params, study.tuning_plant_frd()), disturbance=rec.disturbance or None,
+                   start_where_fmu_starts=sc.start_m is None)
     window = tuple(float(x) for x in res.constant_velocity_window)
+    setpoint = ScanSetpoint(**{k: v for k, v in res.metadata["setpoint"].items()
+                               if k in ScanSetpoint.__dataclass_fields__})
     summary = {**_scan_summary(study, setpoint), "source": "simulated", "constant_velocity_window_s": window,
                "peak_to_peak": res.peak_to_peak(), "axes": list(res.axes), "metadata": res.metadata}
     arrays = {"t_s": res.t_s, "error": res.error, "reference": res.reference, "position": res.position,

@@ -55,12 +55,13 @@ class ScanSetup:
         Window length, s; the scan length is ``velocity * constant_velocity_s``.
     accel_m_s2 : float
     start_m : float or None
-        Rest position before the scan; None centres the constant-velocity part on 0.
+        Rest position before the scan; None centres the constant-velocity part on 0 where the FMU
+        has a ``pos_<axis>`` state to place it there, else the scan starts where the FMU starts.
     stroke : mapping axis -> float
         Half ranges (output units); axes not given keep the simulation's defaults.
     feedforward_mass_kg : float or None
         Acceleration feedforward on the scanned axis; None: the FMU's ``mass_kg`` on a stage
-        translation, else 0.
+        translation, else the rigid-body mass read from the plant's FRD.
     pitch_parameter : str
         FMU parameter holding the pitch of a built-in position-periodic disturbance ('' if none).
     """
@@ -85,11 +86,15 @@ class ScanSetup:
         return ScanSetpoint(velocity_m_s=self.velocity_m_s, scan_length_m=self.scan_length_m,
                             accel_m_s2=self.accel_m_s2, start_m=start, axis=self.axis)
 
-    def feedforward_for(self, parameter_values: Mapping[str, float]) -> float:
+    def feedforward_for(self, parameter_values: Mapping[str, float], plant_frd=None) -> float:
+        """The feedforward mass: as given; the FMU's ``mass_kg`` on a stage translation; else the
+        rigid-body mass of the scanned axis read from ``plant_frd`` (:func:`rigid_body_mass`), else 0."""
         if self.feedforward_mass_kg is not None:
             return float(self.feedforward_mass_kg)
         if self.axis in _STAGE_TRANSLATIONS and "mass_kg" in parameter_values:
             return float(parameter_values["mass_kg"])
+        if plant_frd is not None and self.axis in plant_frd.outputs:
+            return rigid_body_mass(plant_frd, list(plant_frd.outputs).index(self.axis))
         return 0.0
 
     def expected_pitch_m(self, parameter_values: Mapping[str, float]) -> float | None:

@@ -32,6 +32,7 @@ circle. That is the exact sampled-data loop the simulation runs, not a Pade appr
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import difflib
 import json
 import math
@@ -1023,7 +1024,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
              solver: str = "rk4", substeps: int = 1, axes: Sequence[str] | None = None,
              actuators: Mapping[str, str] | None = None, stroke: Mapping[str, float] | None = None,
              feedforward_mass_kg: float | None = None, initial_states: Mapping[str, float] | None = None,
-             disturbance: Disturbance | None = None,
+             disturbance: Disturbance | None = None, start_where_fmu_starts: bool = False,
              save_to=None, on_chunk: Callable[[int, int], None] | None = None) -> ScanResult:
     """Simulate a constant-velocity scan of the nonlinear FMU in closed loop.
 
@@ -1068,6 +1069,10 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
         controller it is added to that command, at another FMU input it drives that input, at an
         output it is added to the measurement. Position lines follow the scanned axis's setpoint.
         Its phases come from ``seed`` (a stream of its own, so the noise records do not change).
+    start_where_fmu_starts : bool
+        When the FMU has no ``pos_<axis>`` state to place the scanned axis at ``setpoint.start_m``
+        (and no ``initial_states`` are given), start the setpoint where the FMU's output starts
+        instead of raising.
     save_to : path, optional
         Written only after the whole run succeeded, atomically (see :meth:`ScanResult.save`).
     on_chunk : callable(done, total), optional
@@ -1113,6 +1118,8 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
             sim.set_initial_states(states)
         ia = sim.axes.index(sp.axis)
         y0 = float(sim.initial_outputs[ia])
+        if start_where_fmu_starts and not states:
+            sp = dataclasses.replace(sp, start_m=y0)
         if abs(y0 - sp.start_m) > 1e-6 * max(1.0, abs(sp.start_m)):
             raise ExperimentError(f"the FMU starts at {sp.axis} = {y0:.6g} but the setpoint at start_m = "
                                   f"{sp.start_m:g}; set start_m = {y0:.6g} or give initial_states")
