@@ -9,7 +9,7 @@ The FMU's model description is read (nothing of its code is loaded) and the conf
   Co-Simulation-only one (identification switched on);
 - ``controllers.preset``: ``"auto"`` (tuned from the plant's own FRD) where
   :mod:`casapeak.controllers.auto` is installed, else ``"rigid-body"``;
-- a default disturbance: a line with one harmonic at the scanned output (see
+- a default disturbance: one line at the scanned output (see
   :data:`DEFAULT_LINE`), so the design has a peak to work on even for a plant without cogging;
 - ``scan.pitch_parameter`` only if the FMU has a parameter of that name;
 - an absolute FMU path and an absolute results folder next to the configuration file, so the
@@ -27,8 +27,8 @@ from casapeak.exceptions import ConfigError
 
 __all__ = ["config_for_fmu", "pair_names", "DEFAULT_LINE"]
 
-#: The default disturbance line: 5 Hz with its second harmonic, 1 micro-unit of the scanned output.
-DEFAULT_LINE = {"freq_hz": 5.0, "amplitude": 1e-6, "harmonics": 2}
+#: The default disturbance line: 5 Hz, 1 micro-unit of the scanned output (a designer edits it).
+DEFAULT_LINE = {"freq_hz": 5.0, "amplitude": 1e-6, "harmonics": 1}
 
 
 def _kind_of(name: str, variables: dict) -> str:
