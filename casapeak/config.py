@@ -64,7 +64,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0),
         "target_crossover_hz": Field((str, *NUMBER), "auto", "'auto' and 'rigid-body': target gain crossover, Hz, "
                                                            "or 'auto' (the preset's own choice)"),
-        "phase_margin_deg": Field(NUMBER, 40.0, "'auto': target phase margin of each unfiltered loop", minimum=0,
+        "phase_margin_deg": Field(NUMBER, 45.0, "'auto': target phase margin of each unfiltered loop", minimum=0,
                                   maximum=90, exclusive_minimum=True),
         "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
                                            "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),

@@ -213,9 +213,13 @@ def auto_controllers(study):
 
     cfg = study.config["controllers"]
     target = cfg["target_crossover_hz"]
+    design = study.config["design"]
+    # the unfiltered loops must clear the design's own margin circle (the pre-condition of the design)
     settings = AutoTuneSettings(target_crossover_hz=None if target == "auto" else float(target),
                                 phase_margin_deg=float(cfg["phase_margin_deg"]),
-                                sample_rate_hz=float(cfg["sample_rate_hz"]))
+                                sample_rate_hz=float(cfg["sample_rate_hz"]),
+                                circle_gm_db=float(design["gain_margin_db"]),
+                                circle_pm_deg=float(design["phase_margin_deg"]))
     result = auto_tune(study.tuning_plant_frd(), settings)
     study.tuning_details = result.axes
     cs = result.controllers
