@@ -1,4 +1,9 @@
-"""Study 2 (issue 5): the same peak-filter design recipe on several plants.
+"""Study 2: the same peak-filter design recipe on several plants, swapped by FMU file and by parameters.
+
+Every plant runs the pipeline of :mod:`casapeak.pipeline` unchanged; what differs per plant is its
+configuration and, where the case asks for it, the controller factory of its
+:class:`casapeak.plant_recipe.PlantRecipe` (no subclass of the pipeline, no copied stage code).
+Cases with ``recipe = "auto"`` use the configuration ``casapeak init --fmu`` writes for the FMU.
 
 The recipe is the paper's x-axis chain of :mod:`casapeak.pipeline`: linearise the FMU at its
 operating point and evaluate its FRD with the loop delay, fixed controllers, constant-velocity
@@ -49,7 +54,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -58,20 +63,20 @@ from casapeak._atomic import atomic_write_bytes, atomic_write_text
 from casapeak.config import REPO_ROOT, STAGE_AXES, STAGE_COMMANDS, default_config, validate
 from casapeak.exceptions import CasapeakError, InstabilityError, SpecificationError
 from casapeak.frd import FRD
-from casapeak.pipeline import STAGE_FUNCTIONS, Study
+from casapeak.pipeline import STAGES, Study
+from casapeak.plant_recipe import recipe_from_config
 from casapeak.results import RunFolder
 
 STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 TWOMASS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2.fmu"
+TWOMASS_CS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2_cs.fmu"
 
-#: Stages of the recipe, in order (evaluation is done here, see :func:`_evaluate`).
-RECIPE_STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design")
 
 #: Columns of the table, in order (the CSV header and the Markdown columns).
-COLUMNS = ("plant", "status", "recipe", "tuning", "fmi_version", "axis", "parameters", "crossover_hz",
+COLUMNS = ("plant", "status", "recipe", "tuning", "fmi_version", "frd_source", "axis", "parameters", "crossover_hz",
            "gm_db_before", "pm_deg_before", "f0_hz", "alpha_nlp", "alpha_cccp", "alpha", "rho", "eta",
-           "solvers_agree", "circle_margin", "gershgorin_margin", "sensitivity_margin", "gm_db_after",
-           "pm_deg_after", "p2p_without_m", "p2p_change_eq30_percent", "p2p_change_time_percent",
+           "solvers_agree", "binding", "circle_margin", "gershgorin_margin", "sensitivity_margin", "gm_db_after",
+           "pm_deg_after", "p2p_without_m", "p2p_with_m", "p2p_change_eq30_percent", "p2p_change_time_percent",
            "stable_with_filter", "failed_stage", "reason", "wall_time_s")
 
 
@@ -89,9 +94,13 @@ class PlantCase:
         FMU inputs driven by the controllers and outputs they measure (axis order).
     parameters : mapping str -> float
         FMU parameters set on this plant.
-    recipe : ``"stage"`` or ``"siso"``
+    recipe : ``"stage"``, ``"siso"`` or ``"auto"``
         ``"stage"``: the pipeline as it is (stage-default controllers, cogging scan).
-        ``"siso"``: one-axis controller and a configured disturbance (see module docstring).
+        ``"siso"``: one-axis rigid-body controller and a configured disturbance through the
+        linearised loop (see module docstring).
+        ``"auto"``: the configuration ``casapeak init --fmu`` writes for the FMU (pairs from
+        ``inputs``/``outputs`` or declared order when they are empty, controllers ``auto``, the
+        default disturbance, FRD ``identified`` for a Co-Simulation-only FMU).
     tuning : ``"retuned"`` or ``"nominal"``
         Controllers from this plant's parameters, or from the nominal stage's (``"stage"`` only).
     design_axis : str
@@ -123,11 +132,11 @@ class PlantCase:
         problems = []
         if not self.name or any(not (c.isalnum() or c in "_-") for c in self.name):
             problems.append(f"name must be letters, digits, '_' or '-'; got {self.name!r}")
-        if self.recipe not in ("stage", "siso"):
-            problems.append(f"recipe must be 'stage' or 'siso'; got {self.recipe!r}")
+        if self.recipe not in ("stage", "siso", "auto"):
+            problems.append(f"recipe must be 'stage', 'siso' or 'auto'; got {self.recipe!r}")
         if self.tuning not in ("retuned", "nominal"):
             problems.append(f"tuning must be 'retuned' or 'nominal'; got {self.tuning!r}")
-        if self.design_axis not in self.outputs:
+        if self.outputs and self.design_axis not in self.outputs:
             problems.append(f"design_axis {self.design_axis!r} is not one of the outputs {list(self.outputs)}")
         if self.recipe == "siso":
             if len(self.inputs) != 1 or len(self.outputs) != 1:
@@ -193,90 +202,57 @@ def default_plants(reduced: bool = False) -> list[PlantCase]:
             PlantCase("stage_coupling_x20", stage, parameters=_scaled_coupling(20.0),
                       description="actuator placement errors and CoG offset x20"),
         ]
+    cases += [PlantCase("stage_auto", stage, inputs=(), outputs=(), design_axis="x", recipe="auto",
+                        description="shipped stage, the configuration 'casapeak init --fmu' writes (auto controllers)"),
+              PlantCase("twomass_fmi2_auto", str(TWOMASS_FMU), inputs=("F",), outputs=("x_load",),
+                        design_axis="x_load", recipe="auto",
+                        description="FMI 2.0 two-mass ME+CS, 'casapeak init --fmu --pair F:x_load'")]
+    if TWOMASS_CS_FMU.is_file():
+        cases.append(PlantCase("twomass_fmi2_cs_auto", str(TWOMASS_CS_FMU), inputs=("F",), outputs=("x_load",),
+                               design_axis="x_load", recipe="auto",
+                               description="FMI 2.0 two-mass Co-Simulation only (FRD identified)"))
     return cases + twomass_cases()
 
 
 # --- the recipe -----------------------------------------------------------------------------------
-class _SwapStudy(Study):
-    """A pipeline :class:`Study` whose controllers follow the plant case (re-tuned, nominal, siso)."""
+def _nominal_stage_controllers(study: Study):
+    """The stage's controllers tuned for the nominal 25 kg (the FMU's parameters ignored)."""
+    from casapeak.controllers import ControllerSet, default_stage_controllers
 
-    case: PlantCase
-
-    def controllers(self):
-        from casapeak.controllers import ControllerSet, default_stage_controllers
-        from casapeak.controllers.defaults import axis_controller
-
-        c = self.case
-        if c.recipe == "siso":
-            axis = c.outputs[0]
-            # no flexible modes known to the recipe: the notches are switched off
-            return ControllerSet({axis: axis_controller(axis, c.siso_mass_kg, c.siso_crossover_hz,
-                                                        {"mode1_freq_hz": 0.0, "mode2_freq_hz": 0.0})})
-        if c.tuning == "nominal":
-            return default_stage_controllers(None)
-        return super().controllers()
-
-
-def configured_disturbance_record(study: _SwapStudy) -> tuple[dict, dict]:
-    """The ``scan`` stage of the ``siso`` recipe: ``e = S d`` for the case's disturbance lines.
-
-    ``S = 1 / (1 + P C)`` of the linearised loop (plant stage, with the loop delay) at each line,
-    exactly; white sensor noise ``noise_std_m`` (seeded by ``scan.seed``) is added to ``e``. The
-    record has the shape of a scan record, so the spectrum and design stages run unchanged.
-    """
-    from casapeak.loop import LOOP_DELAY_S
-
-    c = study.case
-    cfg = study.config
-    fs = float(cfg["controllers"]["sample_rate_hz"])
-    settle_s = 0.15
-    duration_s = settle_s + float(cfg["scan"]["constant_velocity_s"])
-    t = np.arange(int(round(duration_s * fs))) / fs
-    f_lines = np.array([f for f, _ in c.disturbance_lines], dtype=float)
-    a_lines = np.array([a for _, a in c.disturbance_lines], dtype=float)
-    abcd = study.plant_abcd()
-    w = 2 * np.pi * np.sort(f_lines)
-    order = np.argsort(f_lines)
-    P = FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
-                             outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S)
-    C = study.controllers().frd(w)
-    S = 1.0 / (1.0 + P.response[0, 0] * C.response[0, 0])
-    rng = np.random.default_rng(cfg["scan"]["seed"])
-    phases = rng.uniform(0, 2 * np.pi, f_lines.size)
-    e = np.zeros_like(t)
-    for k, i in enumerate(order):
-        e += abs(S[k]) * a_lines[i] * np.sin(w[k] * t + phases[i] + np.angle(S[k]))
-    e += c.noise_std_m * rng.standard_normal(t.size)
-    window = (settle_s, float(t[-1]))
-    summary = {"kind": "configured disturbance (no scan: the plant has no cogging)",
-               "disturbance_lines": [list(x) for x in c.disturbance_lines], "noise_std_m": c.noise_std_m,
-               "seed": cfg["scan"]["seed"], "constant_velocity_window_s": window, "axes": [c.outputs[0]],
-               "S_at_lines_db": [float(20 * np.log10(abs(s))) for s in S]}
-    return summary, {"t_s": t, "error": e[None, :]}
+    cs = default_stage_controllers(None)
+    return ControllerSet(cs.controllers, list(study.recipe.outputs))
 
 
 def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
-    cfg = default_config()
-    cfg["plant"].update(fmu=str(case.fmu), inputs=list(case.inputs), outputs=list(case.outputs),
-                        parameters=dict(case.parameters))
-    cfg["identification"]["enabled"] = False
-    cfg["design"]["axes"] = [case.design_axis]
+    """The case's study configuration: the one ``casapeak init --fmu`` writes (``auto``), or the stage's."""
+    if case.recipe == "auto":
+        from casapeak.fmu_config import config_for_fmu
+
+        pairs = [f"{i}:{o}" for i, o in zip(case.inputs, case.outputs)] if case.inputs else None
+        cfg = config_for_fmu(case.fmu, out_dir / f"{case.name}.toml", pairs=pairs, scan=case.design_axis or None)
+        cfg["plant"]["parameters"] = dict(case.parameters)
+    else:
+        cfg = default_config()
+        cfg["plant"].update(fmu=str(case.fmu), inputs=list(case.inputs), outputs=list(case.outputs),
+                            parameters=dict(case.parameters))
+        cfg["identification"]["enabled"] = False
+        cfg["design"]["axes"] = [case.design_axis]
+        cfg["scan"]["axis"] = case.design_axis
+    if case.recipe == "siso":
+        # one-axis controller for the given mass and crossover; the error records are the given
+        # output disturbance lines through the linearised loop (the plant has no cogging to scan)
+        axis = case.design_axis
+        cfg["controllers"].update(preset="rigid-body", rigid_body_mass={axis: case.siso_mass_kg},
+                                  target_crossover_hz=case.siso_crossover_hz)
+        cfg["scan"].update(enabled=False, pitch_parameter="")
+        cfg["disturbance"]["lines"] = [{"at": f"output:{axis}", "freq_hz": f, "amplitude": a}
+                                       for f, a in case.disturbance_lines]
     cfg["output"].update(folder=str(out_dir / case.name), progress=False)
     if reduced:
         cfg["grid"]["n"] = 300
         cfg["scan"]["constant_velocity_s"] = 0.6
+        cfg["identification"]["periods"] = 2
     return validate(cfg, source=f"plant case {case.name}")
-
-
-def _evaluate(study: Study):
-    """Eq. (30) and the time-domain evaluation of the chosen filters (as the pipeline's evaluation stage)."""
-    from casapeak.evaluate import evaluate_design, peak_filters_from_params
-
-    design_summary, _ = study.run.load_stage("design")
-    scan_summary, scan_arrays = study.run.load_stage("scan")
-    filters = peak_filters_from_params(design_summary["filters"])
-    return evaluate_design(scan_arrays["t_s"], scan_arrays["error"], tuple(scan_summary["constant_velocity_window_s"]),
-                           study.plant_abcd(), study.controllers(), filters)
 
 
 def _sensitivity_curves(study: Study, axis: str) -> dict[str, np.ndarray]:
@@ -331,49 +307,48 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
     try:
         config = _config_for(case, out_dir, reduced)
         current = "results folder"
-        study = _SwapStudy(config, RunFolder(config["output"]["folder"], config, overwrite=True),
-                           progress=progress, log=log)
-        study.case = case
-        functions = dict(STAGE_FUNCTIONS)
-        if case.recipe == "siso":
-            functions["scan"] = configured_disturbance_record
-        for current in RECIPE_STAGES:
-            summary = study.stage(current, lambda name=current: functions[name](study))
-            if current == "controllers" and not summary["closed_loop_stable"]:
-                # the conditions (20)-(22) are sufficient only around a stable nominal loop
-                raise InstabilityError(
-                    f"the closed loop without peak filter is unstable (max Re(pole) = "
-                    f"{summary['closed_loop_max_real_part_1_s']:.4g} 1/s; axis margins {summary['margins']}); "
-                    "the design presumes a stable loop: re-tune the controllers (siso_mass_kg, siso_crossover_hz)")
-        current = "evaluation"
-        ev = _evaluate(study)
-        current = "report"
-        plant, _ = study.run.load_stage("plant")
-        ctrl, _ = study.run.load_stage("controllers")
-        design, _ = study.run.load_stage("design")
-        d = design["axes"][case.design_axis]
+        recipe = recipe_from_config(config)
+        if case.tuning == "nominal":
+            recipe = replace(recipe, controllers=_nominal_stage_controllers, controller_label="stage-default, 25 kg")
+        study = Study(config, RunFolder(config["output"]["folder"], config, overwrite=True), progress=progress,
+                      log=log, recipe=recipe)
+        for current in STAGES:
+            study.stage(current, lambda name=current: study.stage_function(name)(study))
+        current = "table"
+        plant, _ = study.load("plant")
+        ctrl, _ = study.load("controllers")
+        design, _ = study.load("design")
+        ev, _ = study.load("evaluation")
+        a = case.design_axis or config["scan"]["axis"]
+        row["axis"] = a
+        d = design["axes"][a]
         chosen = d["chosen"]
         p = chosen["params"][0]
         kinds = {k["kind"]: k["worst_margin"] for k in d["chosen_check"]["kinds"]}
-        m0 = ctrl["margins"][case.design_axis]
-        curves = _sensitivity_curves(study, case.design_axis)
+        m0 = ctrl["margins"][a]
+        curves = _sensitivity_curves(study, a)
         gm_after, pm_after = _margins_after(curves)
-        a = case.design_axis
-        row.update(fmi_version=plant["fmi_version"], crossover_hz=m0["crossover_hz"], gm_db_before=m0["gain_margin_db"],
+        td = ev.get("time_domain")
+        row.update(fmi_version=plant["fmi_version"], tuning=ctrl["preset"], frd_source=config["design"]["frd_source"],
+                   crossover_hz=m0["crossover_hz"], gm_db_before=m0["gain_margin_db"],
                    pm_deg_before=m0["phase_margin_deg"], f0_hz=p["freq_hz"],
                    alpha_nlp=d["nlp"]["alpha_certified"] if d["nlp"] else None,
                    alpha_cccp=d["cccp"]["alpha_certified"] if d["cccp"] else None,
                    alpha=chosen["alpha"], rho=p["rho"], eta=p["eta"],
                    solvers_agree=bool(d["agreement"]["within_tolerance"]),
+                   binding=min(kinds, key=kinds.get) if kinds else None,
                    circle_margin=kinds.get("circle"), gershgorin_margin=kinds.get("gershgorin"),
                    sensitivity_margin=kinds.get("sensitivity"), gm_db_after=gm_after, pm_deg_after=pm_after,
-                   p2p_without_m=ev.steady_state.p2p_without[a],
-                   p2p_change_eq30_percent=ev.steady_state.change_percent[a],
-                   p2p_change_time_percent=ev.time_domain.change_percent[a] if ev.time_domain else None,
-                   stable_with_filter=ev.closed_loop_stable)
+                   p2p_without_m=ev["steady_state"]["without"][a],
+                   p2p_with_m=ev["steady_state"]["with"][a],
+                   p2p_change_eq30_percent=ev["steady_state"]["change_percent"][a],
+                   p2p_change_time_percent=td["change_percent"][a] if td else None,
+                   stable_with_filter=ev["closed_loop_stable"])
         notes = list(d.get("notes", []))
         if case.tuning == "nominal":
             notes.append("controllers tuned for the nominal 25 kg stage")
+        if case.recipe == "siso":
+            notes.append("error records: the disturbance lines through the linearised loop (no scan)")
         row["reason"] = "; ".join(notes) if notes else ""
         result_curves = curves
     except CasapeakError as err:
@@ -542,10 +517,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--crossover-hz", type=float, default=8.0, help="one-axis FMU: target crossover")
     ap.add_argument("--line", action="append", default=[], metavar="FREQ_HZ:AMPLITUDE_M",
                     help="one-axis FMU: an output disturbance line (repeatable; default 4:1e-6 and 20:1e-7)")
+    ap.add_argument("--pair", action="append", default=[], metavar="IN:OUT",
+                    help="with --fmu: run the configuration 'casapeak init --fmu' writes, with these pairs "
+                         "(repeatable; declared order when --inputs/--outputs/--pair are not given)")
+    ap.add_argument("--scan", help="with --fmu --pair: the scanned output")
     ap.add_argument("--only-fmu", action="store_true", help="run only the --fmu plant")
     args = ap.parse_args(argv)
     plants = [] if args.only_fmu else default_plants(args.reduced)
-    if args.fmu:
+    if args.fmu and (args.pair or not (args.inputs or args.outputs)):
+        try:
+            ins, outs = zip(*(p.split(":", 1) for p in args.pair)) if args.pair else ((), ())
+        except ValueError:
+            ap.error(f"--pair expects IN:OUT; got {args.pair}")
+        name = "user_" + "".join(ch if ch.isalnum() else "_" for ch in Path(args.fmu).stem)
+        plants.append(PlantCase(name, str(Path(args.fmu).resolve()), tuple(ins), tuple(outs), recipe="auto",
+                                design_axis=args.scan or (outs[0] if outs else ""),
+                                description=f"user FMU {args.fmu}, auto configuration"))
+    elif args.fmu:
         if not args.inputs or not args.outputs:
             ap.error("--fmu needs --inputs and --outputs")
         try:
