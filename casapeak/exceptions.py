@@ -39,6 +39,11 @@ class DataError(CasapeakError, ValueError):
     """Values that cannot be used: NaN or inf, negative where positive is required."""
 
 
+class MeasuredDataError(ProblemListMixin, DataError):
+    """A measured-data file (plant FRD, error records, controller coefficients) that cannot be used;
+    the message names the file and where in it, ``.problems`` lists every problem found."""
+
+
 # --- FMUs --------------------------------------------------------------------------------------
 class FMUError(CasapeakError):
     """Anything wrong with an FMU; the message names the FMU file."""
@@ -91,6 +96,17 @@ class SpecificationError(CasapeakError, ValueError):
 
 class InfeasibleError(CasapeakError, RuntimeError):
     """No feasible design exists for the specification (e.g. even alpha_min fails)."""
+
+
+class PreconditionError(ProblemListMixin, InfeasibleError):
+    """The fixed controllers miss the paper's pre-condition before any design: an unfiltered loop
+    inside the margin circle, a Gershgorin band over -1, or an unstable closed loop. ``.problems``
+    names every failing axis with its frequency, margins and what to change; ``.report`` holds the
+    numbers (``casapeak.precondition.PreconditionReport``)."""
+
+    def __init__(self, headline: str, problems=(), report=None):
+        super().__init__(headline, problems)
+        self.report = report
 
 
 class SolverError(CasapeakError, RuntimeError):

@@ -1,0 +1,345 @@
+"""The paper's pre-condition, checked before any design: the fixed controllers alone (``F = 1``)
+must already meet what the peak filter will be asked to keep.
+
+- every unfiltered loop ``L_i = P_ii C_i`` is outside the margin circle, eq. (20) with ``F = 1``
+  (circle of eqs. 2-3);
+- the generalized Gershgorin bands, eq. (21) with ``F = 1``, stay clear of -1 in
+  ``band_factors[0] f_c <= f < band_factors[1] f_c`` (paper eq. 11);
+- the n x n closed loop is stable: from the state-space closed loop when the caller has it,
+  else by the generalized Nyquist criterion on the FRD (:func:`nyquist_unstable_poles`).
+
+:func:`check_unfiltered_loops` returns a :class:`PreconditionReport` or raises
+:class:`~casapeak.exceptions.PreconditionError` naming every failing axis at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from casapeak.exceptions import DimensionError, GridError, PreconditionError, SpecificationError
+from casapeak.margins import circle, interaction_index, loop_margins
+
+__all__ = ["PreconditionReport", "NyquistCount", "check_unfiltered_loops", "nyquist_unstable_poles"]
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class NyquistCount:
+    """Result of the generalized Nyquist count on a frequency grid.
+
+    Attributes
+    ----------
+    unstable_poles : int
+        Closed-loop poles in the right half plane, ``Z = P - N`` (rounded).
+    raw_count : float
+        The same before rounding (far from an integer means the grid misses part of the curve).
+    origin_poles : int
+        Poles of ``det(I + L)`` at ``s = 0`` read from the low-frequency slope (integrators).
+    reliable : bool
+        False when the grid cannot support the count (see ``notes``).
+    notes : tuple of str
+    """
+
+    unstable_poles: int
+    raw_count: float
+    origin_poles: int
+    reliable: bool
+    notes: tuple = ()
+
+
+def nyquist_unstable_poles(L: np.ndarray, omega: np.ndarray, open_loop_unstable_poles: int = 0) -> NyquistCount:
+    """Closed-loop right-half-plane poles of ``(I + L)^-1`` by the generalized Nyquist criterion.
+
+    The Nyquist D-contour (indented to the right around ``s = 0``) maps through
+    ``f(s) = det(I + L(s))``; the number of clockwise encirclements of the origin is
+    ``Z - P`` (``Z`` closed-loop, ``P`` open-loop right-half-plane poles). For a real system
+    ``f(-j w) = conj f(j w)``, so the whole contour follows from the positive frequencies:
+    ``Z = P - (2 D - Q pi) / (2 pi)``, with ``D`` the continuous change of ``arg f`` from
+    ``w = 0+`` to ``w = inf`` and ``Q`` the order of the pole of ``f`` at the origin (the
+    indentation turns its phase by ``-Q pi``).
+
+    What the grid cannot see, and how it is closed:
+
+    - below ``omega[0]`` the loop is taken to follow its local power law there,
+      ``f ~ c (j w)^-Q`` with ``Q`` from the slope of ``log |det(I + L)|`` at the first grid
+      points and ``c`` real. Lightly damped stable poles below the grid (a suspension mode)
+      count the same as poles at the origin, so the count stays right as long as the loop
+      gain is large below the grid (no gain crossover there); ``reliable`` is False when the
+      smallest singular value of ``L(j omega[0])`` is not above 1;
+    - above ``omega[-1]`` every eigenvalue of ``L`` is taken to stay inside the unit circle,
+      so ``arg f`` returns to 0 without a turn; ``reliable`` is False when ``L(j omega[-1])``
+      has an eigenvalue of modulus >= 1 (a resonance beyond the grid cannot be seen at all);
+    - between grid points ``arg f`` is unwrapped: a step over 90 deg (a lightly damped mode or
+      ``f`` passing close to 0 between two points) makes the count ``reliable = False``.
+
+    Parameters
+    ----------
+    L : array_like of complex, shape (n, n, n_freq)
+        Open loop ``P C`` on the grid.
+    omega : array_like, shape (n_freq,)
+        rad/s, strictly increasing.
+    open_loop_unstable_poles : int
+        ``P``: open-loop poles with positive real part (poles at the origin do not count).
+
+    Returns
+    -------
+    NyquistCount
+    """
+    L = np.asarray(L, dtype=complex)
+    w = np.asarray(omega, dtype=float)
+    if L.ndim != 3 or L.shape[0] != L.shape[1] or L.shape[2] != w.size:
+        raise DimensionError(f"nyquist_unstable_poles: L must be (n, n, n_freq={w.size}); got {L.shape}")
+    if w.size < 3 or np.any(np.diff(w) <= 0) or np.any(w <= 0):
+        raise GridError("nyquist_unstable_poles: omega must be positive, strictly increasing, >= 3 points")
+    n = L.shape[0]
+    Lk = np.moveaxis(L, -1, 0)
+    f = np.linalg.det(np.eye(n)[None] + Lk)
+    notes = []
+    if np.any(f == 0):
+        k = int(np.argmax(f == 0))
+        return NyquistCount(int(open_loop_unstable_poles) + 1, math.nan, 0, False,
+                            (f"det(I + L) = 0 at {w[k] / TWO_PI:.4g} Hz: a closed-loop pole on the imaginary axis",))
+    ph = np.unwrap(np.angle(f))
+    step = np.max(np.abs(np.diff(ph)))
+    if step > math.pi / 2:
+        k = int(np.argmax(np.abs(np.diff(ph))))
+        notes.append(f"arg det(I + L) turns by {math.degrees(step):.0f} deg between {w[k] / TWO_PI:.4g} and "
+                     f"{w[k + 1] / TWO_PI:.4g} Hz: the grid is too coarse there for the count")
+    # low end: f ~ c (j w)^-Q with c real
+    slope = -(np.log(np.abs(f[2])) - np.log(np.abs(f[0]))) / (np.log(w[2]) - np.log(w[0]))
+    q = int(round(slope))
+    if abs(slope - q) > 0.25:
+        notes.append(f"det(I + L) falls like w^-{slope:.2f} at the grid's start: no whole number of integrators; "
+                     "start the grid lower")
+    sv_min = float(np.linalg.svd(Lk[0], compute_uv=False).min())
+    if q > 0 and not sv_min > 1.0:
+        notes.append(f"the loop gain at the grid's start {w[0] / TWO_PI:.4g} Hz is not above 1 (smallest singular "
+                     f"value {sv_min:.3g}): what happens below the grid is unknown")
+    a0 = ph[0] + q * math.pi / 2
+    closure_low = a0 - math.pi * round(a0 / math.pi)
+    # high end: arg f returns to 0 through the eigenvalue factors, each inside the right half plane
+    lam = np.linalg.eigvals(Lk[-1])
+    if np.max(np.abs(lam)) >= 1.0:
+        notes.append(f"the loop gain at the grid's end {w[-1] / TWO_PI:.4g} Hz is >= 1 (|eig L| up to "
+                     f"{np.max(np.abs(lam)):.3g}): what happens above the grid is unknown")
+    closure_high = -float(np.sum(np.angle(1.0 + lam)))
+    D = (ph[-1] - ph[0]) + closure_low + closure_high
+    raw = int(open_loop_unstable_poles) - (2.0 * D - q * math.pi) / TWO_PI
+    z = int(round(raw))
+    if abs(raw - z) > 0.25:
+        notes.append(f"the count {raw:.2f} is not close to a whole number")
+    elif z < 0:
+        notes.append(f"the count is {z}: fewer closed-loop than zero unstable poles, so the open loop has more "
+                     f"than the {open_loop_unstable_poles} unstable pole(s) given")
+    return NyquistCount(max(z, 0), float(raw), q, not notes, tuple(notes))
+
+
+@dataclass
+class PreconditionReport:
+    """The pre-condition's numbers, per axis and for the n x n loop.
+
+    Attributes
+    ----------
+    axes : dict axis -> dict
+        ``crossover_hz``, ``phase_margin_deg`` (smallest over the gain crossovers),
+        ``gain_margin_db`` (least at phase crossovers above the crossover),
+        ``circle_clearance`` (``min |L + sigma| - r_m``) and ``circle_clearance_hz`` (where),
+        ``gershgorin_clearance`` (``min |1 + L| - lambda |L|`` over the band) and
+        ``gershgorin_hz``, ``passed``, ``problems``.
+    closed_loop_stable : bool
+    stability_source : str
+        ``"state space"`` (given by the caller) or ``"generalized Nyquist"``.
+    nyquist : NyquistCount or None
+    gm_db, pm_deg, sigma, r_m : float
+        The circle (paper eqs. 2-3).
+    band_factors : tuple of float
+    problems : list of str
+    """
+
+    axes: dict
+    closed_loop_stable: bool
+    stability_source: str
+    nyquist: NyquistCount | None
+    gm_db: float
+    pm_deg: float
+    sigma: float
+    r_m: float
+    band_factors: tuple
+    problems: list = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return not self.problems
+
+    def as_dict(self) -> dict:
+        return {"axes": self.axes, "closed_loop_stable": self.closed_loop_stable,
+                "stability_source": self.stability_source,
+                "nyquist": None if self.nyquist is None else {
+                    "unstable_poles": self.nyquist.unstable_poles, "raw_count": self.nyquist.raw_count,
+                    "origin_poles": self.nyquist.origin_poles, "reliable": self.nyquist.reliable,
+                    "notes": list(self.nyquist.notes)},
+                "gm_db": self.gm_db, "pm_deg": self.pm_deg, "sigma": self.sigma, "r_m": self.r_m,
+                "band_factors": list(self.band_factors), "passed": self.passed, "problems": list(self.problems)}
+
+
+def _controller_diagonal(C, P) -> np.ndarray:
+    """Diagonal controller responses (n, n_freq) from a ControllerSet or a diagonal FRD on P's grid."""
+    n = P.shape[0]
+    if hasattr(C, "axis_order") and hasattr(C, "frequency_responses"):
+        c = C.frequency_responses(P.omega)
+    elif hasattr(C, "response") and hasattr(C, "omega"):
+        if C.shape != (n, n):
+            raise DimensionError(f"check_unfiltered_loops: C must be {n}x{n} like the plant; got {C.shape}")
+        if C.omega.shape != P.omega.shape or not np.allclose(C.omega, P.omega, rtol=1e-12, atol=0):
+            raise GridError("check_unfiltered_loops: P and C must be on the same frequency grid")
+        off = C.response.copy()
+        off[np.arange(n), np.arange(n), :] = 0
+        if np.any(off != 0):
+            raise DimensionError("check_unfiltered_loops: C must be diagonal (decentralised controllers, C = diag(C_i))")
+        c = np.diagonal(C.response, axis1=0, axis2=1).T
+    else:
+        raise DimensionError(f"check_unfiltered_loops: C must be an FRD or a ControllerSet; got {type(C).__name__}")
+    if c.shape != (n, P.n_freq):
+        raise DimensionError(f"check_unfiltered_loops: controllers give {c.shape}; the plant needs ({n}, {P.n_freq})")
+    return c
+
+
+def _advice(name, m, clear, f, fc, gm_up, gm_db, pm_deg, L) -> str:
+    """What to change, from where the loop enters the circle."""
+    k = int(np.argmin(clear))
+    fk = f[k]
+    if fk > 2.0 * fc:
+        # a local peak of |L| beyond the band: a resonance, cut it out
+        lo, hi = max(k - 3, 0), min(k + 4, L.size)
+        if np.abs(L[k]) >= np.max(np.abs(L[lo:hi])) * 0.999 or gm_up < gm_db:
+            return f"add a notch at {fk:.4g} Hz (the loop gain peaks there) or lower the crossover"
+        return f"lower the crossover ({fc:.4g} Hz) or roll off more above it"
+    if m.phase_margin_deg < pm_deg + 10.0:
+        return f"more phase lead at the crossover {fc:.4g} Hz (PM {m.phase_margin_deg:.1f} deg) or a lower crossover"
+    return f"lower the crossover ({fc:.4g} Hz) to raise the gain margin"
+
+
+def check_unfiltered_loops(P, C, *, gm_db: float, pm_deg: float, band_factors=(0.5, 2.0),
+                           closed_loop_stable: bool | None = None, open_loop_unstable_poles: int = 0
+                           ) -> PreconditionReport:
+    """The paper's pre-condition on the loops without peak filter (``F = 1``).
+
+    Parameters
+    ----------
+    P : casapeak.frd.FRD, n x n
+        Plant with the loop delay, on the design grid; axis ``i`` pairs input ``i`` with output ``i``.
+    C : casapeak.frd.FRD (n x n, diagonal) or ControllerSet
+        The fixed controllers on the same grid.
+    gm_db, pm_deg : float
+        The design's margins (circle of eqs. 2-3), dB and deg.
+    band_factors : (float, float)
+        The Gershgorin band ``[a f_c, b f_c)`` of each axis (paper: 0.5, 2).
+    closed_loop_stable : bool, optional
+        Stability of the n x n closed loop from its state-space model (e.g.
+        ``casapeak.loop.closed_loop(...).is_stable``); when None it is counted on the FRD by
+        :func:`nyquist_unstable_poles` (read its limits).
+    open_loop_unstable_poles : int
+        Right-half-plane poles of ``P C`` (for the Nyquist count).
+
+    Returns
+    -------
+    PreconditionReport
+        When every check passes.
+
+    Raises
+    ------
+    PreconditionError
+        Naming every failing axis: frequency, GM/PM found, circle clearance, what to change;
+        ``.report`` holds the numbers.
+    """
+    sigma, r_m = circle(gm_db, pm_deg)
+    try:
+        a, b = (float(v) for v in band_factors)
+    except (TypeError, ValueError):
+        raise SpecificationError(f"band_factors must be two numbers (a, b); got {band_factors!r}") from None
+    if not (0 < a < b and math.isfinite(b)):
+        raise SpecificationError(f"band_factors must satisfy 0 < a < b; got {band_factors!r}")
+    if not (isinstance(open_loop_unstable_poles, int) and open_loop_unstable_poles >= 0):
+        raise SpecificationError(f"open_loop_unstable_poles must be an integer >= 0; got {open_loop_unstable_poles!r}")
+    n_out, n_in = P.shape
+    if n_out != n_in:
+        raise DimensionError(f"check_unfiltered_loops: P must be square; got {n_out}x{n_in}")
+    c = _controller_diagonal(C, P)
+    omega = P.omega
+    f = omega / TWO_PI
+    lam = interaction_index(P)
+    diag = np.diagonal(P.response, axis1=0, axis2=1).T
+    axes, problems = {}, []
+    for i, name in enumerate(P.outputs):
+        L = diag[i] * c[i]
+        m = loop_margins(L, omega)
+        fc = m.crossover_hz
+        above = m.phase_crossovers_hz > (fc if math.isfinite(fc) else 0.0)
+        gm_up = float(np.min(m.gain_margins_db[above])) if np.any(above) else math.inf
+        clear = np.abs(L + sigma) - r_m
+        k = int(np.argmin(clear))
+        row = {"crossover_hz": float(fc), "phase_margin_deg": float(m.phase_margin_deg), "gain_margin_db": gm_up,
+               "circle_clearance": float(clear[k]), "circle_clearance_hz": float(f[k]),
+               "gershgorin_clearance": math.nan, "gershgorin_hz": math.nan}
+        axis_problems = []
+        if not math.isfinite(fc):
+            axis_problems.append(f"axis {name!r}: the loop P_ii C_i never crosses 0 dB on the grid "
+                                 f"[{f[0]:.4g}, {f[-1]:.4g}] Hz; check the controller's gain and the plant's units")
+        else:
+            found = f"GM {gm_up:.2f} dB, PM {m.phase_margin_deg:.1f} deg at crossover {fc:.4g} Hz"
+            if clear[k] < 0:
+                axis_problems.append(
+                    f"axis {name!r}: the unfiltered loop enters the {gm_db:g} dB / {pm_deg:g} deg margin circle "
+                    f"(eq. 20, F = 1) at {f[k]:.4g} Hz (clearance {clear[k]:.3f}); {found}; "
+                    + _advice(name, m, clear, f, fc, gm_up, gm_db, pm_deg, L))
+            band = (f >= a * fc) & (f < b * fc)
+            if np.any(band):
+                g = np.abs(1.0 + L[band]) - lam[band] * np.abs(L[band])
+                j = int(np.argmin(g))
+                row["gershgorin_clearance"] = float(g[j])
+                row["gershgorin_hz"] = float(f[band][j])
+                if g[j] < 0:
+                    axis_problems.append(
+                        f"axis {name!r}: the Gershgorin band (eq. 21, F = 1) covers -1 at {f[band][j]:.4g} Hz "
+                        f"(|1 + L| - lambda |L| = {g[j]:.3f}, interaction index lambda {lam[band][j]:.3g}); {found}; "
+                        "lower the crossover or more phase margin there, or decouple the axes")
+            else:
+                axis_problems.append(f"axis {name!r}: no grid point in the Gershgorin band [{a * fc:.4g}, "
+                                     f"{b * fc:.4g}) Hz; extend the grid")
+        row["passed"] = not axis_problems
+        row["problems"] = axis_problems
+        axes[name] = row
+        problems.extend(axis_problems)
+
+    nyq = None
+    if closed_loop_stable is None:
+        Lmat = np.einsum("ijk,jk->ijk", P.response, c)
+        nyq = nyquist_unstable_poles(Lmat, omega, open_loop_unstable_poles)
+        stable = nyq.unstable_poles == 0
+        source = "generalized Nyquist"
+        if not nyq.reliable:
+            problems.append("the closed-loop stability cannot be told from the FRD (generalized Nyquist): "
+                            + "; ".join(nyq.notes) + "; give closed_loop_stable from the state-space closed loop")
+            stable = False
+        elif not stable:
+            problems.append(f"the {n_out}x{n_out} closed loop is unstable: the generalized Nyquist count of "
+                            f"det(I + P C) gives {nyq.unstable_poles} right-half-plane pole(s) "
+                            f"({open_loop_unstable_poles} open-loop); lower the crossovers or add phase lead")
+    else:
+        stable = bool(closed_loop_stable)
+        source = "state space"
+        if not stable:
+            problems.append(f"the {n_out}x{n_out} closed loop (state space) is unstable; lower the crossovers or "
+                            "add phase lead, check the plant's sign and units")
+    report = PreconditionReport(axes, bool(stable), source, nyq, float(gm_db), float(pm_deg), sigma, r_m,
+                                (a, b), problems)
+    if problems:
+        failing = [n for n, r in axes.items() if not r["passed"]]
+        head = (f"the fixed controllers miss the pre-condition (paper eqs. 20-21 with F = 1 and closed-loop "
+                f"stability) before any design" + (f"; failing axes {failing}" if failing else ""))
+        raise PreconditionError(head, problems, report)
+    return report
