@@ -13,6 +13,7 @@ configuration; everything measured or optimised is stored.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from casapeak._json import to_jsonable
 from casapeak.exceptions import ConfigError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.plant_recipe import PlantRecipe, recipe_from_config
@@ -241,10 +243,25 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
         raise InstabilityError(f"the nominal closed loop is unstable: the fixed controllers do not stabilise "
                                f"{study.fmu_path.name} (largest real part of the {n}x{n} closed-loop poles "
                                f"{cl.max_real_part:.4g} 1/s); retune the controllers before designing a peak filter")
+    precondition = check_precondition(study, P, C, closed_loop_stable=bool(cl.is_stable))
     summary = {"preset": study.recipe.controller_label, "margins": margins, "tuning": study.tuning_details,
+               "precondition": precondition,
                "closed_loop_stable": bool(cl.is_stable), "closed_loop_max_real_part_1_s": float(cl.max_real_part),
                "controllers": repr(C)}
     return summary, _frd_arrays("C", Cf)
+
+
+def check_precondition(study: Study, P: FRD, C, closed_loop_stable: bool | None) -> dict:
+    """The paper's pre-condition on the unfiltered loops (circle, Gershgorin bands, stability), before
+    any design; raises PreconditionError (exit 4) naming the failing axes. Returns its summary."""
+    from casapeak.precondition import check_unfiltered_loops
+
+    dc = study.config["design"]
+    report = check_unfiltered_loops(P, C.frd(P.omega), gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
+                                    band_factors=tuple(dc["gershgorin_band"]), closed_loop_stable=closed_loop_stable)
+    return json.loads(json.dumps({"passed": bool(report.passed), "axes": report.axes,
+                                  "closed_loop_stable": report.closed_loop_stable,
+                                  "stability_source": report.stability_source}, default=to_jsonable))
 
 
 def stage_scan(study: Study) -> tuple[dict, dict]:
@@ -403,6 +420,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     spec_summary, spec = study.load("spectrum")
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
+    if dc["frd_source"] != "linearised":  # the controllers stage checked the linearised plant
+        check_precondition(study, P, study.controllers(), closed_loop_stable=None)
     d_abs = spec["d_abs"]
     if d_abs.shape[1] != P.n_freq:  # identified FRD covers part of the grid: map |d| onto it
         d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])

@@ -1,0 +1,176 @@
+"""Any plant, any names: the disturbance, the plant recipe, ``casapeak init --fmu`` and a full run on
+FMUs built here with their own names, declaration order and units (``tests/plant_factory.py``)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from casapeak.cli import main
+from casapeak.config import default_config, validate
+from casapeak.exceptions import ConfigError, SpecificationError
+from casapeak.scan.disturbance import Disturbance, Line, PositionLine, linear_error_record, parse_disturbance
+from tests.plant_factory import PLANT_2X2, PLANT_3X3, build_mass_chain, chain_matrices, declared
+
+
+@pytest.fixture(scope="module")
+def chains(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("chains")
+    return {"chain2": build_mass_chain(folder, "chain2", PLANT_2X2),
+            "chain3": build_mass_chain(folder, "chain3", PLANT_3X3)}
+
+
+# --- the disturbance --------------------------------------------------------------------------
+def test_output_line_through_the_loop_has_the_hand_derived_sensitivity():
+    # P = 1/(m s^2), C = kp + kd s (a PD on a double integrator): S = m s^2 / (m s^2 + kd s + kp)
+    m, kp, kd, f, a = 2.0, 4.0e4, 300.0, 7.0, 1e-6
+    fs = 2000.0
+    t = np.arange(int(2.0 * fs)) / fs
+    P_at = lambda w: (1.0 / (m * (1j * w) ** 2))[None, None, :]  # noqa: E731
+    C_at = lambda w: (kp + kd * 1j * w)[None, None, :]  # noqa: E731
+    d = Disturbance(lines=(Line("output:y", f, a),))
+    e = linear_error_record(d, P_at, C_at, ["u"], ["y"], t, None, None, np.random.default_rng(0))
+    s = 2j * np.pi * f
+    S = m * s ** 2 / (m * s ** 2 + kd * s + kp)
+    amplitude = 2 * abs(np.fft.rfft(e[0])[int(f * t.size / fs)]) / t.size  # 14 whole periods: exact bin
+    assert amplitude == pytest.approx(abs(S) * a, rel=1e-9)
+
+
+def test_input_line_reaches_the_error_through_s_p():
+    # e = -S P d_u for a force line on the double integrator with the same PD
+    m, kp, kd, f, a = 2.0, 4.0e4, 300.0, 5.0, 0.3
+    fs = 1000.0
+    t = np.arange(int(2.0 * fs)) / fs
+    P_at = lambda w: (1.0 / (m * (1j * w) ** 2))[None, None, :]  # noqa: E731
+    C_at = lambda w: (kp + kd * 1j * w)[None, None, :]  # noqa: E731
+    d = Disturbance(lines=(Line("input:u", f, a),))
+    e = linear_error_record(d, P_at, C_at, ["u"], ["y"], t, None, None, np.random.default_rng(0))
+    s = 2j * np.pi * f
+    SP = 1.0 / (m * s ** 2 + kd * s + kp)
+    amplitude = 2 * abs(np.fft.rfft(e[0])[int(f * t.size / fs)]) / t.size
+    assert amplitude == pytest.approx(abs(SP) * a, rel=1e-9)
+
+
+def test_position_line_has_frequency_velocity_over_pitch_and_harmonics_fall_as_one_over_k():
+    fs, v, pitch = 1000.0, 0.2, 0.04          # 5 Hz fundamental, 10 Hz second harmonic
+    t = np.arange(int(2.0 * fs)) / fs
+    d = Disturbance(position_lines=(PositionLine("input:F", pitch, 2.0, harmonics=2),))
+    sig = d.signals(t, -0.1 + v * t, np.random.default_rng(1))[("input", "F")]
+    spec = 2 * np.abs(np.fft.rfft(sig)) / t.size
+    freqs = np.fft.rfftfreq(t.size, 1 / fs)
+    assert spec[freqs == 5.0][0] == pytest.approx(2.0, rel=1e-9)
+    assert spec[freqs == 10.0][0] == pytest.approx(1.0, rel=1e-9)
+    assert d.expected_frequencies_hz(v) == [5.0, 10.0]
+
+
+def test_disturbance_table_problems_are_all_reported_with_their_location():
+    table = {"lines": [{"at": "plant:x", "freq_hz": 5.0, "amplitude": 1.0}, {"at": "output:x", "freq_hz": -1}],
+             "position_lines": [{"at": "input:F", "pitch_m": 0.0, "amplitude": 1.0, "harmonics": 0}],
+             "noise": ["loud"]}
+    with pytest.raises(SpecificationError) as err:
+        parse_disturbance(table)
+    text = str(err.value)
+    for where in ("disturbance.lines[0].at", "disturbance.lines[1].freq_hz", "disturbance.lines[1].amplitude",
+                  "disturbance.position_lines[0].pitch_m", "disturbance.position_lines[0].harmonics",
+                  "disturbance.noise[0]"):
+        assert where in text
+
+
+# --- the configuration ------------------------------------------------------------------------
+def test_scan_axis_stroke_and_disturbance_outputs_are_checked_against_the_plant_outputs():
+    cfg = default_config()
+    cfg["scan"].update(axis="q", stroke={"qq": 1.0}, start_m="left")
+    cfg["disturbance"]["lines"] = [{"at": "output:nope", "freq_hz": 5.0, "amplitude": 1e-6}]
+    cfg["controllers"]["target_crossover_hz"] = -3.0
+    with pytest.raises(ConfigError) as err:
+        validate(cfg)
+    text = "\n".join(err.value.problems)
+    for where in ("scan.axis", "scan.stroke['qq']", "scan.start_m", "disturbance.lines[0].at",
+                  "controllers.target_crossover_hz"):
+        assert where in text
+    assert len(err.value.problems) == 5
+
+
+# --- casapeak init --fmu ------------------------------------------------------------------------
+def test_init_pairs_in_declared_order_with_absolute_paths(chains, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["init", "my.toml", "--fmu", str(chains["chain3"])]) == 0
+    cfg = tomllib.loads((tmp_path / "my.toml").read_text())
+    assert cfg["plant"]["inputs"] == declared(PLANT_3X3, "inputs")
+    assert cfg["plant"]["outputs"] == declared(PLANT_3X3, "outputs")
+    assert cfg["scan"]["axis"] == declared(PLANT_3X3, "outputs")[0] == cfg["design"]["axes"][0]
+    assert Path(cfg["plant"]["fmu"]).is_absolute() and Path(cfg["output"]["folder"]).is_absolute()
+    assert cfg["controllers"]["preset"] == "auto" and cfg["design"]["frd_source"] == "linearised"
+    assert cfg["scan"]["pitch_parameter"] == ""          # the chain has no cogging parameter
+    assert cfg["disturbance"]["lines"][0]["at"] == f"output:{cfg['scan']['axis']}"
+
+
+def test_init_without_fmu_still_writes_the_paper_study_runnable_from_anywhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["init", "paper.toml"]) == 0
+    cfg = tomllib.loads((tmp_path / "paper.toml").read_text())
+    assert Path(cfg["plant"]["fmu"]).is_file() and cfg["output"]["folder"] != "results/paper"
+    assert cfg["plant"]["outputs"] == ["x", "y", "theta_z", "z", "theta_x", "theta_y"]
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--pair", "k_c:enc_alpha"], "not a real input"),
+    (["--pair", "drive_alpha:q0"], "not a real output"),
+    (["--pair", "drive_alpha:enc_alpha", "--scan", "enc_beta"], "the scanned output must be one of the paired"),
+])
+def test_init_bad_pairs_exit_2_and_write_nothing(chains, tmp_path, capsys, args, expected):
+    target = tmp_path / "bad.toml"
+    assert main(["init", str(target), "--fmu", str(chains["chain2"]), *args]) == 2
+    assert expected in capsys.readouterr().err
+    assert not target.exists()
+
+
+# --- the known answer of the test plants ---------------------------------------------------------
+def test_chain_fmu_linearises_to_the_hand_derived_matrices(chains):
+    from casapeak.fmu import load_fmu
+
+    A, B, C, D = chain_matrices(PLANT_2X2)
+    with load_fmu(chains["chain2"], isolated=False) as model:
+        lin = model.linearise(inputs=list(PLANT_2X2.input_names), outputs=list(PLANT_2X2.output_names),
+                              method="directional")
+    order = [lin.states.index(n) for n in ("q0", "w0", "q1", "w1")]
+    np.testing.assert_allclose(lin.A[np.ix_(order, order)], A, atol=1e-9)
+    np.testing.assert_allclose(lin.B[order], B, atol=1e-12)
+    np.testing.assert_allclose(lin.C[:, order], C, atol=1e-9)
+
+
+# --- a whole study from an empty folder ----------------------------------------------------------
+def _reduce(path: Path, **scan):
+    text = path.read_text().replace("n = 1000", "n = 200").replace("constant_velocity_s = 1.5",
+                                                                    "constant_velocity_s = 0.5")
+    for k, v in scan.items():
+        text = text.replace(f"{k} = true", f"{k} = {v}")
+    path.write_text(text)
+
+
+@pytest.mark.parametrize("enabled", ["true", "false"])
+def test_init_then_design_runs_to_the_report_on_a_strangers_plant(chains, tmp_path, monkeypatch, enabled):
+    from casapeak.design.export import recheck
+    from casapeak.results import read_manifest
+
+    monkeypatch.chdir(tmp_path)
+    pairs = sum((["--pair", p] for p in PLANT_3X3.pairs()), [])
+    assert main(["init", "my.toml", "--fmu", str(chains["chain3"]), *pairs, "--scan", "pos_mid_mm"]) == 0
+    _reduce(tmp_path / "my.toml", enabled=enabled)
+    assert main(["design", "my.toml", "--out", "R", "--no-progress"]) == 0
+    run = tmp_path / "R"
+    assert read_manifest(run)["status"] == "complete"
+    scan = json.loads((run / "scan.json").read_text())
+    assert scan["setpoint"]["axis"] == "pos_mid_mm" and scan["cogging_frequency_hz"] is None
+    assert scan["source"] == ("simulated" if enabled == "true" else "linear loop (scan.enabled = false)")
+    ctrl = json.loads((run / "controllers.json").read_text())
+    assert list(ctrl["margins"]) == list(PLANT_3X3.output_names) and ctrl["precondition"]["passed"]
+    spectrum = json.loads((run / "spectrum.json").read_text())
+    assert spectrum["peak_frequency_hz"]["pos_mid_mm"] == pytest.approx(5.0, abs=1.0)   # the default line
+    checked = recheck(run / "design_export")
+    assert checked["pos_mid_mm"]["feasible"]
+    assert "complete" in (run / "report.html").read_text()
