@@ -263,3 +263,37 @@ def evaluate_design(t_s, e, t_window_s, plant_abcd, controllers, filters: Mappin
         table = sorted(cl.pole_table(), key=lambda r: r[1])
         ev.least_damped_poles = [r for r in table if r[0] > 0][:8]
     return ev
+
+
+def evaluate_design_frd(t_s, e, t_window_s, P: FRD, controllers, filters: Mapping[str, Sequence],
+                        whole_periods: bool = True) -> Evaluation:
+    """Eq. (30) from a plant FRD alone (no state space: a measured or identified plant).
+
+    ``P`` is the plant with its loop delay on its own grid; at FFT bins outside that grid the
+    error transfer is taken as ``I`` (the peak filters act well inside it, where ``F ~ 1`` no
+    longer holds). There is no time-domain estimate and no closed-loop pole table.
+    """
+    axes = tuple(controllers.axis_order)
+    t, x, dt = _check_records(t_s, e, len(axes))
+    freqs = [f.freq_hz for fl in filters.values() for f in (fl or [])]
+    if whole_periods and freqs:
+        t_window_s = whole_periods_window(t_window_s, min(freqs), dt)
+    m = _window(t, t_window_s)
+
+    def transfer(w):
+        T = np.repeat(np.eye(len(axes), dtype=complex)[:, :, None], w.size, axis=2)
+        inside = (w >= P.omega[0]) & (w <= P.omega[-1])
+        if inside.any():
+            wi = w[inside]
+            Pi = P.interpolate(wi).response
+            Fn, Fd = filter_parts(filters, axes, wi)
+            T[:, :, inside] = _error_transfer_arrays(Pi, np.asarray(controllers.frequency_responses(wi)), Fn, Fd)
+        return T
+
+    e_ss = steady_state_error(t, x, t_window_s, transfer)
+    p0 = dict(zip(axes, peak_to_peak(x[:, m])))
+    ss = Table1Row("eq. (30), steady state (FFT of the window, plant FRD)", p0, dict(zip(axes, peak_to_peak(e_ss))))
+    ev = Evaluation(axes=axes, t_window_s=(float(t[m][0]), float(t[m][-1])), steady_state=ss, time_domain=None,
+                    e_window=x[:, m], e_steady_state=e_ss, e_time_domain=None, t_window=t[m])
+    ev.build_up_time_s = {a: max(1.0 / (f.rho * 2 * np.pi * f.freq_hz) for f in fl) for a, fl in filters.items() if fl}
+    return ev

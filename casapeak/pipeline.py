@@ -115,8 +115,15 @@ class Study:
 
     _model_parameters = model_parameters
 
+    @property
+    def has_state_space(self) -> bool:
+        return "A" in self.load("plant")[1]
+
     def plant_abcd(self) -> dict[str, Any]:
         summary, arrays = self.load("plant")
+        if "A" not in arrays:
+            raise SpecificationError(f"{self.fmu_path.name}: the plant stage has no state-space model "
+                                     f"({summary['method']}); this step needs one")
         return {"A": arrays["A"], "B": arrays["B"], "C": arrays["C"], "D": arrays["D"],
                 "inputs": summary["inputs"], "outputs": summary["outputs"], "states": summary["states"]}
 
@@ -171,10 +178,16 @@ def fmu_work(study: Study, function, *args, **kwargs):
 
 # --- stages -------------------------------------------------------------------------------------
 def stage_plant(study: Study) -> tuple[dict, dict]:
-    """Load the FMU, linearise it at the operating point, evaluate its FRD (with the loop delay)."""
-    from casapeak.fmu import load_fmu
+    """Load the FMU, linearise it at the operating point, evaluate its FRD (with the loop delay).
+
+    A Co-Simulation-only FMU has no equations to linearise: its FRD is identified open loop
+    (:func:`plant_from_open_loop`), and the stages that need a state-space model say so.
+    """
+    from casapeak.fmu import check_archive, load_fmu
     from casapeak.loop import LOOP_DELAY_S
 
+    if "ModelExchange" not in check_archive(study.fmu_path).kinds:
+        return plant_from_open_loop(study)
     cfg = study.config
     op = cfg["operating_point"]
     model = load_fmu(study.fmu_path, isolated=cfg["plant"]["isolated"], timeout_s=cfg["plant"]["timeout_s"])
@@ -208,6 +221,45 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
     return summary, arrays
 
 
+def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
+    """The plant FRD of an FMU without Model Exchange, by the open-loop multisine of
+    :func:`casapeak.scan.open_loop.identify_open_loop` over the design grid's band (no state space)."""
+    from casapeak.fmu import check_archive
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.scan.open_loop import identify_open_loop
+
+    cfg = study.config
+    info = check_archive(study.fmu_path)
+    g = cfg["grid"]
+    res = fmu_work(study, identify_open_loop, study.fmu_path, list(study.recipe.inputs), list(study.recipe.outputs),
+                   band_hz=(g["f_min_hz"], g["f_max_hz"]), resolution_hz=min(1.0, g["f_min_hz"]),
+                   periods=max(cfg["identification"]["periods"], 2), rms=cfg["identification"]["open_loop_rms"],
+                   seed=cfg["identification"]["seed"], sample_rate_hz=cfg["controllers"]["sample_rate_hz"],
+                   parameters=study.parameters, stroke=dict(study.recipe.scan.stroke) or None,
+                   progress=study.progress)
+    measured = res.frd
+    inside = (study.omega >= measured.omega[0] * (1 - 1e-12)) & (study.omega <= measured.omega[-1] * (1 + 1e-12))
+    if inside.sum() < study.omega.size:
+        raise SpecificationError(f"the open-loop identification covers {measured.freq_hz[0]:g}-"
+                                 f"{measured.freq_hz[-1]:g} Hz, less than the design grid "
+                                 f"{g['f_min_hz']:g}-{g['f_max_hz']:g} Hz")
+    P = measured.interpolate(study.omega)
+    parameter_values = {v.name: float(v.start) for v in info.description.variables
+                        if v.causality == "parameter" and isinstance(v.start, (int, float))
+                        and not isinstance(v.start, bool)}
+    parameter_values.update(study.parameters)
+    summary = {"fmu": str(study.fmu_path), "fmu_sha256": info.sha256, "fmi_version": info.fmi_version,
+               "kinds": sorted(info.kinds), "directional_derivatives": False,
+               "method": "identified open loop (Co-Simulation only: no equations to linearise)",
+               "state_space": False, "crosscheck": None, "inputs": list(study.recipe.inputs),
+               "outputs": list(study.recipe.outputs), "states": [], "parameters_set": study.parameters,
+               "parameter_values": parameter_values, "operating_point": cfg["operating_point"],
+               "loop_delay_s": LOOP_DELAY_S, "open_loop_identification": res.metadata, "open_loop_modes_hz": [],
+               "max_interaction_index": float(np.max(_interaction(P))), "coupling_db": _coupling_table_db(P)}
+    arrays = {**_frd_arrays("P", P), **_frd_arrays("P_bins", measured), "P_bins_noise_std": res.noise_std}
+    return summary, arrays
+
+
 def _interaction(P: FRD) -> np.ndarray:
     from casapeak.margins import interaction_index
 
@@ -236,17 +288,19 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
         m = loop_margins(P.response[i, i] * Cf.response[i, i], study.omega)
         margins[axis] = {"crossover_hz": float(m.crossover_hz), "gain_margin_db": float(m.gain_margin_db),
                          "phase_margin_deg": float(m.phase_margin_deg)}
-    cl = closed_loop(study.plant_abcd(), C, None, LOOP_DELAY_S)
-    if not cl.is_stable:
+    cl = closed_loop(study.plant_abcd(), C, None, LOOP_DELAY_S) if study.has_state_space else None
+    if cl is not None and not cl.is_stable:
         # Conditions (20)-(22) are sufficient only around a stable nominal loop: stop here.
         n = len(study.axes)
         raise InstabilityError(f"the nominal closed loop is unstable: the fixed controllers do not stabilise "
                                f"{study.fmu_path.name} (largest real part of the {n}x{n} closed-loop poles "
                                f"{cl.max_real_part:.4g} 1/s); retune the controllers before designing a peak filter")
-    precondition = check_precondition(study, P, C, closed_loop_stable=bool(cl.is_stable))
+    precondition = check_precondition(study, P, C, closed_loop_stable=bool(cl.is_stable) if cl else None)
     summary = {"preset": study.recipe.controller_label, "margins": margins, "tuning": study.tuning_details,
                "precondition": precondition,
-               "closed_loop_stable": bool(cl.is_stable), "closed_loop_max_real_part_1_s": float(cl.max_real_part),
+               "closed_loop_stable": bool(cl.is_stable) if cl else precondition["closed_loop_stable"],
+               "closed_loop_max_real_part_1_s": float(cl.max_real_part) if cl else None,
+               "stability_source": "state space" if cl else precondition["stability_source"],
                "controllers": repr(C)}
     return summary, _frd_arrays("C", Cf)
 
@@ -282,7 +336,8 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
                    sample_rate_hz=study.config["controllers"]["sample_rate_hz"], axes=list(rec.outputs),
                    actuators=rec.actuators, stroke=dict(sc.stroke) or None,
                    feedforward_mass_kg=sc.feedforward_for(params, study.tuning_plant_frd()), disturbance=rec.disturbance or None,
-                   start_where_fmu_starts=sc.start_m is None)
+                   start_where_fmu_starts=sc.start_m is None,
+                   solver="rk4" if "ModelExchange" in study.load("plant")[0]["kinds"] else "cs")
     window = tuple(float(x) for x in res.constant_velocity_window)
     setpoint = ScanSetpoint(**{k: v for k, v in res.metadata["setpoint"].items()
                                if k in ScanSetpoint.__dataclass_fields__})
@@ -362,11 +417,21 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
     if inside.sum() < 2:
         raise SpecificationError("the identified band does not overlap the design grid")
     P_grid = measured.interpolate(study.omega[inside])
-    abcd = study.plant_abcd()
-    reference = sampled_plant_frd(abcd["A"], abcd["B"], abcd["C"], abcd["D"], measured.omega,
-                                  study.config["controllers"]["sample_rate_hz"], res.metadata.get("delay_samples", 1),
-                                  inputs=measured.inputs, outputs=measured.outputs)
-    summary = {"enabled": True, "periods": idc["periods"], "seed": idc["seed"],
+    if study.has_state_space:
+        abcd = study.plant_abcd()
+        reference = sampled_plant_frd(abcd["A"], abcd["B"], abcd["C"], abcd["D"], measured.omega,
+                                      study.config["controllers"]["sample_rate_hz"],
+                                      res.metadata.get("delay_samples", 1), inputs=measured.inputs,
+                                      outputs=measured.outputs)
+        against = "the sampled linear model"
+    else:  # against the plant stage's open-loop identification, on the bins both cover
+        open_loop = _frd_from(study.load("plant")[1], "P_bins")
+        sel = (measured.omega >= open_loop.omega[0]) & (measured.omega <= open_loop.omega[-1])
+        measured_common = FRD(measured.omega[sel], measured.response[:, :, sel], measured.inputs, measured.outputs)
+        reference = open_loop.interpolate(measured_common.omega)
+        measured = measured_common
+        against = "the open-loop identification"
+    summary = {"enabled": True, "periods": idc["periods"], "seed": idc["seed"], "reference": against,
                "agreement": _agreement(measured, reference, band_hz=(1.0, 300.0)),
                "grid_covered_hz": [float(P_grid.freq_hz[0]), float(P_grid.freq_hz[-1])],
                "metadata": res.metadata}
@@ -463,13 +528,18 @@ def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:
 
 def stage_evaluation(study: Study) -> tuple[dict, dict]:
     """Eq. (30) and the time-domain evaluation with the filters in the loop, Table 1, closed-loop poles."""
-    from casapeak.evaluate import evaluate_design, peak_filters_from_params
+    from casapeak.evaluate import evaluate_design, evaluate_design_frd, peak_filters_from_params
 
     design_summary, _ = study.load("design")
     scan_summary, scan_arrays = study.load("scan")
     filters = peak_filters_from_params(design_summary["filters"])
-    ev = evaluate_design(scan_arrays["t_s"], scan_arrays["error"], tuple(scan_summary["constant_velocity_window_s"]),
-                         study.plant_abcd(), study.controllers(), filters)
+    window = tuple(scan_summary["constant_velocity_window_s"])
+    if study.has_state_space:
+        ev = evaluate_design(scan_arrays["t_s"], scan_arrays["error"], window, study.plant_abcd(),
+                             study.controllers(), filters)
+    else:  # eq. (30) on the measured FRD; no time-domain estimate or poles without a state space
+        ev = evaluate_design_frd(scan_arrays["t_s"], scan_arrays["error"], window, study.design_plant_frd(),
+                                 study.controllers(), filters)
     summary = {"steady_state": _row(ev.steady_state), "time_domain": _row(ev.time_domain) if ev.time_domain else None,
                "closed_loop_stable": ev.closed_loop_stable, "max_real_part_1_s": ev.max_real_part_1_s,
                "least_damped_poles": ev.least_damped_poles, "build_up_time_s": ev.build_up_time_s,

@@ -146,6 +146,8 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
                        for lab, key in (("NLP (IPOPT)", "nlp"), ("CCCP (Clarabel)", "cccp")) if ax.get(key)}
             no = ax["near_optimal"]
             band_rho = tuple(no["rho_range"][0]) if no.get("rho_range") else None
+            if band_rho is not None and not all(np.isfinite(band_rho)):
+                band_rho = None  # no scan point within the tolerance of the best alpha: no band to shade
             figures.append((plots.alpha_profile(fig_dir / f"alpha_profile_{a}.png", design_arr[f"{a}_profile_rho"],
                                                 design_arr[f"{a}_profile_alpha"], band_rho, markers, axis_name=a),
                             f"Largest feasible alpha against rho (eta = 0, f0 fixed), axis {a}: where it is flat, rho "
