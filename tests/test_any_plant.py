@@ -174,3 +174,38 @@ def test_init_then_design_runs_to_the_report_on_a_strangers_plant(chains, tmp_pa
     checked = recheck(run / "design_export")
     assert checked["pos_mid_mm"]["feasible"]
     assert "complete" in (run / "report.html").read_text()
+
+
+# --- Co-Simulation only ------------------------------------------------------------------------
+def test_open_loop_identification_of_the_cs_only_fmu_matches_the_hand_derived_model():
+    # Known answer: fmus/twomass.py's hand-derived matrices (the C model of twomass_fmi2_cs.fmu),
+    # sampled with the same zero-order hold and one-sample delay (casapeak.scan.sampled_plant_frd).
+    from casapeak.config import REPO_ROOT
+    from casapeak.scan import sampled_plant_frd
+    from casapeak.scan.open_loop import identify_open_loop
+    from fmus import twomass
+
+    res = identify_open_loop(REPO_ROOT / "fmus" / "twomass_fmi2_cs.fmu", ["F"], ["x_load"], band_hz=(1.0, 300.0),
+                             periods=2, rms=20.0, seed=3)
+    lm = twomass.linear_model()
+    ref = sampled_plant_frd(lm["A"], lm["B"][:, :1], lm["C"][1:2], lm["D"][1:2, :1], res.frd.omega, 10_000.0, 1)
+    rel = np.abs(res.frd.response[0, 0] / ref.response[0, 0] - 1)
+    assert res.metadata["interface"] == "CoSimulation"
+    assert np.median(rel) < 0.01 and rel.max() < 0.05
+    # the free mass's drift is removed exactly: the lowest bin (1 Hz, 1/(m w^2) = 5.07 mm/N) is right
+    assert rel[0] < 1e-3
+
+
+def test_plant_swapping_study_on_the_strangers_plants(chains, tmp_path):
+    from studies import plant_swapping
+
+    cases = [plant_swapping.PlantCase(name, str(chains[name]), tuple(plant.input_names), tuple(plant.output_names),
+                                      recipe="auto", design_axis=plant.output_names[-1], description=name)
+             for name, plant in (("chain2", PLANT_2X2), ("chain3", PLANT_3X3))]
+    res = plant_swapping.run(tmp_path, plants=cases, reduced=True, log=lambda s: None)
+    rows = {r["plant"]: r for r in res["rows"]}
+    assert [r["status"] for r in res["rows"]] == ["ok", "ok"], res["failures"]
+    assert rows["chain3"]["axis"] == "pos_right_mm" and rows["chain3"]["tuning"] == "auto"
+    for r in rows.values():
+        assert r["circle_margin"] >= -1e-9 and r["sensitivity_margin"] >= -1e-9 and r["gershgorin_margin"] >= -1e-9
+        assert r["binding"] in ("circle", "gershgorin", "sensitivity")

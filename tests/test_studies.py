@@ -45,20 +45,23 @@ def test_plant_swapping_table_has_every_plant(plants):
     _, res = plants
     names = [r["plant"] for r in res["rows"]]
     assert names == [c.name for c in plant_swapping.default_plants(reduced=True)]
-    assert set(names) == {"stage_nominal", "stage_mass35", "twomass_fmi2_stage_recipe", "twomass_fmi2_siso"}
+    assert set(names) == {"stage_nominal", "stage_mass35", "stage_auto", "twomass_fmi2_auto", "twomass_fmi2_cs_auto",
+                          "twomass_fmi2_stage_recipe", "twomass_fmi2_siso"}
 
 
 def test_plant_swapping_numbers_finite_and_constraints_met(plants):
     _, res = plants
     ok = [r for r in res["rows"] if r["status"] == "ok"]
-    assert len(ok) == 3
+    assert len(ok) == 6
     for r in ok:
         assert _finite(r["alpha"], r["rho"], r["eta"], r["f0_hz"], r["circle_margin"], r["sensitivity_margin"],
-                       r["p2p_without_m"], r["p2p_change_eq30_percent"], r["p2p_change_time_percent"]), r
+                       r["p2p_without_m"], r["p2p_change_eq30_percent"]), r
         # bounds (23) of the paper: 0 <= eta <= eta_max = 1e-9 < rho_min = 1e-6 <= rho <= 1
         assert 1e-6 <= r["rho"] <= 1.0 and 0.0 <= r["eta"] <= 1e-9
         # the exact constraints (20), (22) hold at the chosen design (margin 1 - W|U|/|V| >= 0)
         assert r["circle_margin"] >= -1e-9 and r["sensitivity_margin"] >= -1e-9
+        if r["recipe"] == "auto" and r["plant"] != "stage_auto":
+            continue   # the default disturbance line of 'casapeak init --fmu' need not dominate the error
         assert r["stable_with_filter"] is True
         # a peak filter at the error-spectrum maximum lowers the peak-to-peak error (paper Table 1)
         assert r["p2p_change_eq30_percent"] < -10.0 and r["p2p_change_time_percent"] < -10.0
@@ -81,14 +84,14 @@ def test_plant_swapping_mass_scaling(plants):
 
 
 def test_plant_swapping_reports_the_failure_with_its_reason(plants):
-    # Known answer: the stage-default preset has six axes (casapeak.controllers.defaults.STAGE_AXES)
-    # and fmus/twomass.py's plant driven by F and measured at x_load has one input and one output.
+    # Known answer: the stage-default preset is for the six axes of casapeak.config.STAGE_AXES and
+    # fmus/twomass.py's plant driven by F and measured at x_load has one output, x_load.
     _, res = plants
     failures = {r["plant"]: r for r in res["failures"]}
     assert list(failures) == ["twomass_fmi2_stage_recipe"]
     f = failures["twomass_fmi2_stage_recipe"]
     assert f["status"] == "failed" and f["failed_stage"] == "controllers"
-    assert "DimensionError" in f["reason"] and "1 inputs" in f["reason"] and "6" in f["reason"]
+    assert "ConfigError" in f["reason"] and "'stage-default'" in f["reason"] and "['x_load']" in f["reason"]
     assert f["alpha"] is None
 
 
@@ -102,7 +105,21 @@ def test_plant_swapping_siso_recipe_on_the_fmi2_plant(plants):
     # one axis: no off-diagonal plant terms, so no Gershgorin rows (eq. 21 is void)
     assert r["gershgorin_margin"] is None
     scan = json.loads((out / "twomass_fmi2_siso" / "scan.json").read_text())
-    assert scan["disturbance_lines"] == [[4.0, 1e-6], [20.0, 1e-7]]
+    assert [(x["freq_hz"], x["amplitude"]) for x in scan["disturbance"]["lines"]] == [(4.0, 1e-6), (20.0, 1e-7)]
+    assert scan["source"] == "linear loop (scan.enabled = false)"
+
+
+def test_plant_swapping_cs_only_fmu_matches_its_model_exchange_twin(plants):
+    # Known answer: twomass_fmi2_cs.fmu is the same binary as twomass_fmi2.fmu without its Model
+    # Exchange interface (fmus/README.md); its FRD identified open loop and then in closed loop
+    # must give the design of the linearised twin within the identification's error.
+    _, res = plants
+    r = {x["plant"]: x for x in res["rows"]}
+    cs, me = r["twomass_fmi2_cs_auto"], r["twomass_fmi2_auto"]
+    assert cs["status"] == "ok" and cs["frd_source"] == "identified" and me["frd_source"] == "linearised"
+    assert cs["crossover_hz"] == pytest.approx(me["crossover_hz"], rel=0.02)
+    assert cs["alpha"] == pytest.approx(me["alpha"], rel=0.05)
+    assert cs["p2p_change_time_percent"] is None          # no state space: eq. (30) from the FRD only
 
 
 def test_plant_swapping_files(plants):
