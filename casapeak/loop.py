@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg
 
 from casapeak.controllers import _lti
-from casapeak.controllers.axis import ControllerSet
+from casapeak.controllers.axis import ControllerSet, DiscreteControllerSet
 from casapeak.exceptions import DataError, DimensionError, InstabilityError, SpecificationError
 
 #: Loop delay of the 10 kHz digital loop: one sample of computation delay (100 us) plus the
@@ -365,6 +365,11 @@ class DiscreteClosedLoop:
     poles: np.ndarray = field(repr=False)
     sample_rate_hz: float
     delay_samples: int
+    #: x+ = A x + B_command r, y = C_output x, command = U_command x + r, for an additive command
+    #: input r (feedforward, excitation) and deviations from the operating point.
+    B_command: np.ndarray | None = field(default=None, repr=False)
+    C_output: np.ndarray | None = field(default=None, repr=False)
+    U_command: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def max_pole_magnitude(self) -> float:
@@ -386,10 +391,20 @@ def discrete_closed_loop(plant_abcd, controllers: ControllerSet, sample_rate_hz:
     computation delay (the command computed from sample k is applied at sample k + delay).
 
     With one sample of computation delay and the ZOH this is the loop that ``LOOP_DELAY_S``
-    approximates in continuous time.
+    approximates in continuous time. ``controllers`` may also be a
+    :class:`~casapeak.controllers.axis.DiscreteControllerSet` already at ``sample_rate_hz`` (with
+    any filters in it), as the sample loop of :mod:`casapeak.scan.simulate` runs it.
     """
-    cs = _controllers_with_filters(controllers, filters)
-    axes = cs.axis_order
+    if isinstance(controllers, DiscreteControllerSet):
+        if filters:
+            raise SpecificationError("filters go into a DiscreteControllerSet before it is discretised")
+        if not np.isclose(controllers.sample_rate_hz, sample_rate_hz, rtol=1e-12):
+            raise SpecificationError(f"the discrete controllers run at {controllers.sample_rate_hz:g} Hz, "
+                                     f"not at sample_rate_hz = {sample_rate_hz:g}")
+        axes, discrete = controllers.axis_order, controllers
+    else:
+        cs = _controllers_with_filters(controllers, filters)
+        axes, discrete = cs.axis_order, None
     n = len(axes)
     plant = _plant(plant_abcd, axes, control_inputs, measured_outputs)
     if not (isinstance(delay_samples, (int, np.integer)) and delay_samples >= 0):
@@ -397,7 +412,7 @@ def discrete_closed_loop(plant_abcd, controllers: ControllerSet, sample_rate_hz:
     if np.any(plant.D_u != 0):
         raise SpecificationError("discrete_closed_loop needs a strictly proper plant (D from control inputs = 0)")
     Ap, Bp = zoh((plant.A, plant.B_u, plant.C, plant.D_u), sample_rate_hz)[:2]
-    Ak, Bk, Ck, Dk = cs.discretise(sample_rate_hz).block_diagonal.abcd
+    Ak, Bk, Ck, Dk = (discrete or cs.discretise(sample_rate_hz)).block_diagonal.abcd
     nxp, nk, nd = Ap.shape[0], Ak.shape[0], n * delay_samples
     N = nxp + nk + nd
     A = np.zeros((N, N))
@@ -422,7 +437,14 @@ def discrete_closed_loop(plant_abcd, controllers: ControllerSet, sample_rate_hz:
         for j in range(1, delay_samples):
             r0 = nxp + nk + n * j
             A[r0: r0 + n, r0 - n: r0] = np.eye(n)
-    return DiscreteClosedLoop(A, np.linalg.eigvals(A), float(sample_rate_hz), int(delay_samples))
+    B_cmd = np.zeros((N, n))
+    if delay_samples == 0:
+        B_cmd[ip] = Bp
+    else:
+        B_cmd[nxp + nk: nxp + nk + n] = np.eye(n)
+    C_y = np.zeros((n, N))
+    C_y[:, ip] = Cp
+    return DiscreteClosedLoop(A, np.linalg.eigvals(A), float(sample_rate_hz), int(delay_samples), B_cmd, C_y, U_x)
 
 
 def discrete_loop_response(plant_abcd, controllers: ControllerSet, omega, sample_rate_hz: float = SAMPLE_RATE_HZ,

@@ -160,26 +160,31 @@ def test_cli_exit_130_on_interrupt_then_resume(tmp_path, stages, capsys):
 
 
 def test_cli_exit_4_for_an_infeasible_design_keeps_earlier_stages(tmp_path, stages, capsys):
-    # 10 dB / 60 deg asks more than the loop without peak filter has: the start point already
-    # violates the circle (20), so no alpha is feasible -> InfeasibleError -> exit 4
+    # 10 dB / 60 deg asks more than the loop without peak filter has: the unfiltered loop already
+    # violates the circle (20), the pre-condition fails in the controllers stage, before any design
+    # -> PreconditionError (an InfeasibleError) -> exit 4, nothing designed
+    from casapeak.exceptions import PreconditionError
+
     folder = tmp_path / "run"
     toml = write_toml(tmp_path / "strict.toml", small_config(folder, gain_margin_db=10.0, phase_margin_deg=60.0))
     code = main(["design", str(toml), "--no-report", "--no-progress"])
     err = capsys.readouterr().err
     assert code == 4, err
-    assert "error (InfeasibleError)" in err and "no feasible design" in err
+    assert "error (PreconditionError)" in err and "axis 'x'" in err and "phase" in err
     manifest = read_manifest(folder)
-    assert manifest["status"] == "failed" and manifest["error"].startswith("InfeasibleError")
-    assert sorted(manifest["stages"]) == sorted(BEFORE_DESIGN)
-    kept = stage_files(folder, BEFORE_DESIGN)
+    assert manifest["status"] == "failed" and manifest["error"].startswith("PreconditionError")
+    assert sorted(manifest["stages"]) == ["plant"]
+    assert stages.calls["design"] == 0 and not (folder / "design_export").exists()
+    kept = stage_files(folder, ("plant",))
 
-    stages.calls.clear()   # the same spec again: the earlier stages are reused, the answer is the same
+    stages.calls.clear()   # the same spec again: the plant stage is reused, the answer is the same
     assert main(["design", str(toml), "--no-report", "--no-progress"]) == 4
-    assert "error (InfeasibleError)" in capsys.readouterr().err
-    assert all(stages.calls[s] == 0 for s in BEFORE_DESIGN) and stages.calls["design"] == 1
-    assert stage_files(folder, BEFORE_DESIGN) == kept
-    with pytest.raises(InfeasibleError):   # and from the API, the same error type
+    assert "error (PreconditionError)" in capsys.readouterr().err
+    assert stages.calls["plant"] == 0 and stages.calls["design"] == 0
+    assert stage_files(folder, ("plant",)) == kept
+    with pytest.raises(InfeasibleError) as info:   # and from the API, the same error type
         pipeline.run_study(small_config(folder, gain_margin_db=10.0, phase_margin_deg=60.0), report=False, log=quiet)
+    assert isinstance(info.value, PreconditionError)
 
 
 # --- atomic writes ---------------------------------------------------------------------------

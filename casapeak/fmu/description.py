@@ -90,6 +90,8 @@ class StateInfo:
 
     state: VariableInfo
     derivative: VariableInfo
+    #: What the derivative depends on (None: everything, as for an output).
+    dependencies: tuple[VariableInfo, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -121,6 +123,11 @@ class ModelDescription:
     outputs: tuple[OutputInfo, ...]
     #: Default experiment attributes, if any (startTime, stopTime, tolerance, stepSize) in s.
     default_experiment: dict[str, float] = field(default_factory=dict)
+    #: Number of event indicators (FMI 2 attribute; FMI 3 <EventIndicator> elements).
+    event_indicators: int = 0
+    #: Model Exchange: must fmiCompletedIntegratorStep be called (FMI 2: unless
+    #: completedIntegratorStepNotNeeded; FMI 3: needsCompletedIntegratorStep).
+    needs_completed_integrator_step: bool = False
 
     @property
     def kinds(self) -> frozenset[str]:
@@ -223,6 +230,7 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
     # --- kinds -----------------------------------------------------------------------------
     model_identifiers: dict[str, str] = {}
     dd: dict[str, bool] = {}
+    completed_step = False
     dd_attr = "providesDirectionalDerivative" if version == "2.0" else "providesDirectionalDerivatives"
     declared_kinds = []
     for kind in KINDS:
@@ -241,6 +249,10 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
             continue
         model_identifiers[kind] = ident
         dd[kind] = el.get(dd_attr, "false").strip() in ("true", "1")
+        if kind == "ModelExchange":
+            flag = (el.get("completedIntegratorStepNotNeeded", "false").strip() not in ("true", "1")
+                    if version == "2.0" else el.get("needsCompletedIntegratorStep", "false").strip() in ("true", "1"))
+            completed_step = flag
     if not declared_kinds:
         problems.append("declares neither <ModelExchange> nor <CoSimulation>")
     elif not model_identifiers and not any(f"<{k}>" in p for p in problems for k in SUPPORTED_KINDS):
@@ -454,7 +466,7 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                     if state is None:
                         problems.append(f"{what} is {var.name!r}, which has no derivative= attribute naming its state")
                         continue
-                    states.append(StateInfo(state=state, derivative=var))
+                    states.append(StateInfo(state=state, derivative=var, dependencies=deps))
         listed = {o.variable.name for o in outputs}
         for v in variables:
             if v.causality == "output" and v.name not in listed:
@@ -466,5 +478,17 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
         fmi_version=version, model_name=model_name, guid=guid,
         model_identifiers=model_identifiers, directional_derivatives=dd,
         variables=tuple(variables), states=tuple(states), outputs=tuple(outputs),
-        default_experiment=experiment,
+        default_experiment=experiment, event_indicators=_event_indicators(root, version),
+        needs_completed_integrator_step=completed_step,
     )
+
+
+def _event_indicators(root, version: str) -> int:
+    """The number of event indicators (unparsable counts read as 0; the FMU's own call decides)."""
+    if version == "2.0":
+        try:
+            return max(int(root.get("numberOfEventIndicators", "0")), 0)
+        except ValueError:
+            return 0
+    ms = root.find("ModelStructure")
+    return 0 if ms is None else len(ms.findall("EventIndicator"))

@@ -232,3 +232,16 @@ class MEInstance:
 
     def _state_names(self):
         return [s.state.name for s in self.description.states]
+
+    # -- raw access for sample loops (casapeak.fmu.simulation) -----------------------------------
+    @property
+    def component(self) -> ctypes.c_void_p:
+        """The instance handle, for :meth:`native` calls."""
+        return ctypes.c_void_p(self._fmu.component)
+
+    def native(self, name: str):
+        """A raw function pointer of the FMU's library (``fmi2GetReal``...), without fmpy's wrapper,
+        returning the status as an int: for loops that call the FMU millions of times."""
+        f = self._fmu.dll[name]
+        f.restype = ctypes.c_int
+        return f

@@ -23,10 +23,11 @@ mode (720 Hz) has ``omega h = 0.45``, where the RK4 amplification factor differs
 one by ~1e-5 per step.
 
 Before anything long runs, :meth:`ClosedLoopSimulator.check_stability` linearises the FMU at its
-initial state (central differences on the live instance), discretises it exactly (ZOH, matrix
-exponential), closes the loop with the same discrete controllers and delay line, and raises
-:class:`~casapeak.exceptions.InstabilityError` if an eigenvalue lies on or outside the unit
-circle. That is the exact sampled-data loop the simulation runs, not a Pade approximation.
+initial state (the central differences of :mod:`casapeak.fmu.linearise`, on the live instance),
+and closes the exact sampled-data loop (ZOH, the same discrete controllers and delay line) with
+:func:`casapeak.loop.discrete_closed_loop`; it raises :class:`~casapeak.exceptions.InstabilityError`
+if an eigenvalue lies on or outside the unit circle. That is the loop the simulation runs, not a
+Pade approximation. The FMU instance itself is :class:`casapeak.fmu.simulation.SimulationPlant`.
 """
 
 from __future__ import annotations
@@ -38,10 +39,8 @@ import json
 import math
 import os
 import platform
-import shutil
 import sys
 import time
-import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +61,9 @@ from casapeak.exceptions import (
     SpecificationError,
     UnknownVariableError,
 )
+from casapeak.controllers.axis import DiscreteControllerSet, DiscreteStateSpace
+from casapeak.fmu.simulation import SimulationPlant
+from casapeak.loop import discrete_closed_loop
 from casapeak.scan.disturbance import Disturbance
 from casapeak.scan.noise import FloorVibration, SensorNoise, disturbance_stream, noise_streams
 from casapeak.scan.setpoint import ScanSetpoint
@@ -185,248 +187,6 @@ def _close_names(name, pool):
     return f"; did you mean {close}?" if close else ""
 
 
-class _FMUPlant:
-    """One instance of an FMU prepared for the sample loop (Model Exchange or Co-Simulation)."""
-
-    def __init__(self, fmu_path, kind: str = "auto", parameters: Mapping[str, float] | None = None,
-                 label: str = "casapeak_scan"):
-        from fmpy import read_model_description
-
-        from casapeak.fmu.archive import check_archive, extract_archive
-
-        self.path = Path(fmu_path)
-        if not self.path.is_file():
-            raise ExperimentError(f"no FMU file at {str(self.path)!r}; expected the path of a .fmu archive")
-        self.info = check_archive(self.path)
-        self.description = self.info.description
-        self.sha256 = self.info.sha256
-        kinds = set(self.info.kinds)
-        if kind == "auto":
-            # The own RK4 loop over a Model Exchange FMU is the fast path; CS only when it must.
-            kind = "ModelExchange" if "ModelExchange" in kinds else "CoSimulation"
-        if kind not in ("ModelExchange", "CoSimulation"):
-            raise ExperimentError(f"kind must be 'auto', 'ModelExchange' or 'CoSimulation'; got {kind!r}")
-        if kind not in kinds:
-            raise ExperimentError(f"FMU {self.path.name} does not support {kind}; it supports {sorted(kinds)}")
-        self.kind = kind
-        self.fmi_version = self.info.fmi_version
-        md_fmpy = read_model_description(str(self.path), validate=False)
-        self.n_event_indicators = int(md_fmpy.numberOfEventIndicators or 0)
-        me = md_fmpy.modelExchange
-        # FMI 3: call CompletedIntegratorStep only if needsCompletedIntegratorStep="true"; FMI 2:
-        # unless completedIntegratorStepNotNeeded="true" (fmpy maps both onto one flag).
-        self.needs_completed_integrator_step = bool(me.needsCompletedIntegratorStep) if me is not None else False
-        # Time-invariant if every derivative and output declares its dependencies and none is time.
-        unknowns = list(md_fmpy.derivatives) + list(md_fmpy.outputs)
-        self.time_dependent = any(u.dependencies is None or any(v.causality == "independent" for v in u.dependencies)
-                                  for u in unknowns)
-        if kind == "ModelExchange" and self.n_event_indicators > 0:
-            raise ExperimentError(
-                f"FMU {self.path.name} has {self.n_event_indicators} event indicators; the fixed-step loop does "
-                f"not locate events. Use its Co-Simulation interface (kind='CoSimulation') if it has one")
-        self.variables = {v.name: v for v in self.description.variables}
-        self.state_names = tuple(s.state.name for s in self.description.states)
-        self.nx = len(self.state_names) if kind == "ModelExchange" else 0
-        self._unzip = extract_archive(self.info)
-        # The extraction folder goes when this object does, even if close() is never called.
-        self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._unzip), True)
-        try:
-            self._instantiate(label, parameters or {})
-        except BaseException as err:
-            self.close()
-            from fmpy.fmi1 import FMICallException
-
-            if isinstance(err, FMICallException):
-                raise FMUCallError(f"FMU {self.path.name} failed during set-up: {err}") from err
-            raise
-
-    # --- names ---------------------------------------------------------------------------
-    def variable(self, name: str, causality: str | tuple):
-        causalities = (causality,) if isinstance(causality, str) else causality
-        pool = [n for n, v in self.variables.items() if v.causality in causalities]
-        v = self.variables.get(name)
-        if v is None or v.causality not in causalities:
-            raise UnknownVariableError(
-                f"FMU {self.path.name} has no {'/'.join(causalities)} named {name!r}{_close_names(name, pool)} "
-                f"its {'/'.join(causalities)}s are {pool}")
-        if not v.is_real:
-            raise ExperimentError(f"{name!r} of FMU {self.path.name} is of type {v.type_name}; the loop needs real "
-                                  f"(Float64/Real) variables")
-        return v
-
-    def has(self, name: str, causality: str) -> bool:
-        v = self.variables.get(name)
-        return v is not None and v.causality == causality
-
-    def names(self, causality: str) -> list[str]:
-        return [n for n, v in self.variables.items() if v.causality == causality]
-
-    # --- set up --------------------------------------------------------------------------
-    def _instantiate(self, label, parameters):
-        ident = self.description.model_identifiers[self.kind]
-        common = dict(guid=self.description.guid, unzipDirectory=str(self._unzip), modelIdentifier=ident,
-                      instanceName=label)
-        v3 = self.fmi_version.startswith("3")
-        if v3:
-            from fmpy.fmi3 import FMU3Model, FMU3Slave
-
-            self.fmu = FMU3Model(**common) if self.kind == "ModelExchange" else FMU3Slave(**common)
-        else:
-            from fmpy.fmi2 import FMU2Model, FMU2Slave
-
-            self.fmu = FMU2Model(**common) if self.kind == "ModelExchange" else FMU2Slave(**common)
-        self.fmu.instantiate()
-        self.inst = ctypes.c_void_p(self.fmu.component)
-        dll = self.fmu.dll
-
-        def raw(name):
-            f = dll[name]  # a fresh function pointer without fmpy's argtypes and logging wrapper
-            f.restype = ctypes.c_int
-            return f
-
-        if v3:
-            self._set_real = raw("fmi3SetFloat64")
-            self._get_real = raw("fmi3GetFloat64")
-        else:
-            self._set_real = raw("fmi2SetReal")
-            self._get_real = raw("fmi2GetReal")
-        if self.kind == "ModelExchange":
-            p = "fmi3" if v3 else "fmi2"
-            self._set_states = raw(f"{p}SetContinuousStates")
-            self._get_states = raw(f"{p}GetContinuousStates")
-            self._get_derivatives = raw("fmi3GetContinuousStateDerivatives" if v3 else "fmi2GetDerivatives")
-            self._set_time = raw(f"{p}SetTime")
-            self._completed_step = raw(f"{p}CompletedIntegratorStep")
-        else:
-            self._do_step = raw("fmi3DoStep" if v3 else "fmi2DoStep")
-        # parameters before initialisation
-        self.parameters = {}
-        for name, value in dict(parameters).items():
-            v = self.variable(name, ("parameter",))
-            value = float(value)
-            if not math.isfinite(value):
-                raise DataError(f"parameter {name!r} must be finite; got {value!r}")
-            self.set_reals([v.value_reference], [value])
-            self.parameters[name] = value
-        if v3:
-            self.fmu.enterInitializationMode(startTime=0.0)
-            self.fmu.exitInitializationMode()
-            if self.kind == "ModelExchange":
-                for _ in range(100):
-                    if not self.fmu.updateDiscreteStates()[0]:
-                        break
-                self.fmu.enterContinuousTimeMode()
-            # A Co-Simulation FMU instantiated without event mode is in step mode now.
-        else:
-            self.fmu.setupExperiment(startTime=0.0)
-            self.fmu.enterInitializationMode()
-            self.fmu.exitInitializationMode()
-            if self.kind == "ModelExchange":
-                for _ in range(100):
-                    if not self.fmu.newDiscreteStates()[0]:
-                        break
-                self.fmu.enterContinuousTimeMode()
-        self.x0 = self.get_states() if self.kind == "ModelExchange" else np.zeros(0)
-
-    # --- slow-path access (set-up, linearisation) ----------------------------------------
-    def _check(self, status, call, names=()):
-        if status > _FMI_OK_OR_WARNING:
-            raise FMUCallError(f"{call} returned status {status} on FMU {self.path.name}"
-                               + (f" (variables {list(names)})" if names else ""))
-
-    def set_reals(self, vrs, values):
-        n = len(vrs)
-        vr = (ctypes.c_uint * n)(*vrs)
-        val = (ctypes.c_double * n)(*values)
-        if self.fmi_version.startswith("3"):
-            st = self._set_real(self.inst, vr, ctypes.c_size_t(n), val, ctypes.c_size_t(n))
-        else:
-            st = self._set_real(self.inst, vr, ctypes.c_size_t(n), val)
-        self._check(st, "SetReal", vrs)
-
-    def get_reals(self, vrs) -> np.ndarray:
-        n = len(vrs)
-        vr = (ctypes.c_uint * n)(*vrs)
-        val = (ctypes.c_double * n)()
-        if self.fmi_version.startswith("3"):
-            st = self._get_real(self.inst, vr, ctypes.c_size_t(n), val, ctypes.c_size_t(n))
-        else:
-            st = self._get_real(self.inst, vr, ctypes.c_size_t(n), val)
-        self._check(st, "GetReal", vrs)
-        return np.array(val[:], dtype=float)
-
-    def get_states(self) -> np.ndarray:
-        buf = (ctypes.c_double * self.nx)()
-        self._check(self._get_states(self.inst, buf, ctypes.c_size_t(self.nx)), "GetContinuousStates")
-        return np.array(buf[:], dtype=float)
-
-    def set_states(self, x):
-        buf = (ctypes.c_double * self.nx)(*np.asarray(x, dtype=float))
-        self._check(self._set_states(self.inst, buf, ctypes.c_size_t(self.nx)), "SetContinuousStates")
-
-    def derivatives(self) -> np.ndarray:
-        buf = (ctypes.c_double * self.nx)()
-        self._check(self._get_derivatives(self.inst, buf, ctypes.c_size_t(self.nx)), "GetDerivatives")
-        return np.array(buf[:], dtype=float)
-
-    def linearise(self, x, input_vrs, output_vrs, u0, step=1e-6):
-        """Central-difference ``(A, B, C, D)`` at states ``x`` and inputs ``u0`` (ME only)."""
-        nx, nu = self.nx, len(input_vrs)
-        A = np.zeros((nx, nx))
-        B = np.zeros((nx, nu))
-        C = np.zeros((len(output_vrs), nx))
-        D = np.zeros((len(output_vrs), nu))
-        self.set_reals(input_vrs, u0)
-
-        def evaluate(xv, uv):
-            self.set_reals(input_vrs, uv)
-            self.set_states(xv)
-            return self.derivatives(), self.get_reals(output_vrs)
-
-        for i in range(nx):
-            d = step * max(1.0, abs(x[i]))
-            xp, xm = x.copy(), x.copy()
-            xp[i] += d
-            xm[i] -= d
-            fp, yp = evaluate(xp, u0)
-            fm, ym = evaluate(xm, u0)
-            A[:, i] = (fp - fm) / (2 * d)
-            C[:, i] = (yp - ym) / (2 * d)
-        for j in range(nu):
-            d = step * max(1.0, abs(u0[j]))
-            up, um = np.array(u0, float), np.array(u0, float)
-            up[j] += d
-            um[j] -= d
-            fp, yp = evaluate(x, up)
-            fm, ym = evaluate(x, um)
-            B[:, j] = (fp - fm) / (2 * d)
-            D[:, j] = (yp - ym) / (2 * d)
-        self.set_reals(input_vrs, u0)
-        self.set_states(x)
-        for name, m in zip("ABCD", (A, B, C, D)):
-            if not np.all(np.isfinite(m)):
-                raise FMUCallError(f"linearisation of FMU {self.path.name}: {name} has NaN/inf entries")
-        return A, B, C, D
-
-    def close(self):
-        try:
-            fmu = getattr(self, "fmu", None)
-            if fmu is not None:
-                try:
-                    fmu.terminate()
-                except Exception:  # noqa: BLE001 - cleaning up after an error must not mask it
-                    pass
-                try:
-                    fmu.freeInstance()
-                except Exception:  # noqa: BLE001
-                    pass
-                self.fmu = None
-        finally:
-            unzip = getattr(self, "_unzip", None)
-            if unzip is not None:
-                shutil.rmtree(unzip, ignore_errors=True)
-
-
 # ---------------------------------------------------------------------------------------------
 # the engine
 # ---------------------------------------------------------------------------------------------
@@ -512,10 +272,10 @@ class ClosedLoopSimulator:
         self.delay_samples = int(delay_samples)
         self.substeps = int(substeps)
         self.controller_abcd, self.controller_states = discretise_controllers(controllers, self.axes, fs, filters)
-        self.plant = _FMUPlant(fmu_path, kind=kind, parameters=parameters)
+        self.plant = SimulationPlant(fmu_path, kind=kind, parameters=parameters)
         try:
             self._resolve_names(actuators, stroke)
-            self.initial_outputs = self.plant.get_reals(self._output_vrs)
+            self.initial_outputs = self.plant.get_reals(self._output_vars)
             if initial_states:
                 self.set_initial_states(initial_states)
             self.stability = None
@@ -542,13 +302,14 @@ class ClosedLoopSimulator:
                 raise DataError(f"initial state {name!r} must be finite; got {value!r}")
             x0[plant.state_names.index(name)] = value
         plant.x0 = x0
-        plant.set_states(x0)
-        self.initial_outputs = plant.get_reals(self._output_vrs)
+        plant.set_state_vector(x0)
+        self.initial_outputs = plant.get_reals(self._output_vars)
 
     # --- names ---------------------------------------------------------------------------
     def _resolve_names(self, actuators, stroke):
         plant = self.plant
-        self._output_vrs = [plant.variable(a, "output").value_reference for a in self.axes]
+        self._output_vars = [plant.variable(a, "output") for a in self.axes]
+        self._output_vrs = [v.value_reference for v in self._output_vars]
         if actuators is None:
             if all(a in STAGE_ACTUATORS for a in self.axes) and all(plant.has(STAGE_ACTUATORS[a], "input")
                                                                     for a in self.axes):
@@ -561,7 +322,8 @@ class ClosedLoopSimulator:
         if sorted(actuators) != sorted(self.axes):
             raise ExperimentError(f"actuators must name one input per axis {list(self.axes)}; got {actuators}")
         self.actuators = actuators
-        self._actuator_vrs = [plant.variable(actuators[a], "input").value_reference for a in self.axes]
+        self._actuator_vars = [plant.variable(actuators[a], "input") for a in self.axes]
+        self._actuator_vrs = [v.value_reference for v in self._actuator_vars]
         if len(set(self._actuator_vrs)) != len(self._actuator_vrs):
             raise ExperimentError(f"two axes drive the same FMU input: {actuators}")
         if stroke is None:
@@ -597,52 +359,28 @@ class ClosedLoopSimulator:
             self.stability = {"checked": False, "reason": "Co-Simulation FMU: no state vector to linearise; "
                                                           "divergence is caught during the run (stroke, NaN)"}
             return self.stability
-        na, d, h = len(self.axes), self.delay_samples, 1.0 / self.sample_rate_hz
-        A, B, C, D = self.plant.linearise(self.plant.x0, self._actuator_vrs, self._output_vrs, np.zeros(na))
+        na, d = len(self.axes), self.delay_samples
+        A, B, C, D = self.plant.linearise(self._actuator_vars, self._output_vars, np.zeros(na))
         if np.max(np.abs(D)) > 1e-9 * max(1.0, np.max(np.abs(C))):
             raise ExperimentError("the plant's outputs depend directly on its inputs (D != 0); the sampled loop "
                                   "here assumes a strictly proper plant")
-        nx = A.shape[0]
-        M = scipy.linalg.expm(np.block([[A, B], [np.zeros((na, nx + na))]]) * h)
-        Ad, Bd = M[:nx, :nx], M[:nx, nx:]
         Ac, Bc, Cc, Dc = self.controller_abcd
-        nc = Ac.shape[0]
-        n = nx + nc + d * na
-        F = np.zeros((n, n))
-        ix, ic = slice(0, nx), slice(nx, nx + nc)
-        F[ic, ix] = -Bc @ C
-        F[ic, ic] = Ac
-        cmd_x, cmd_c = -Dc @ C, Cc
-        if d == 0:
-            F[ix, ix] = Ad + Bd @ cmd_x
-            F[ix, ic] = Bd @ cmd_c
-        else:
-            F[ix, ix] = Ad
-            last = slice(nx + nc + (d - 1) * na, nx + nc + d * na)
-            F[ix, last] = Bd
-            first = slice(nx + nc, nx + nc + na)
-            F[first, ix] = cmd_x
-            F[first, ic] = cmd_c
-            for i in range(1, d):
-                F[nx + nc + i * na: nx + nc + (i + 1) * na, nx + nc + (i - 1) * na: nx + nc + i * na] = np.eye(na)
-        B_cmd = np.zeros((n, na))
-        C_y = np.zeros((na, n))
-        C_y[:, ix] = C
-        U_x = np.zeros((na, n))       # command = U_x x + (feedforward / excitation)
-        U_x[:, ix] = cmd_x
-        U_x[:, ic] = cmd_c
-        if d == 0:
-            B_cmd[ix] = Bd
-        else:
-            B_cmd[nx + nc: nx + nc + na] = np.eye(na)
+        fs = self.sample_rate_hz
+        discrete = DiscreteControllerSet({}, self.axes, fs, DiscreteStateSpace(Ac, Bc, Cc, Dc, fs))
+        plant_abcd = {"A": A, "B": B, "C": C, "D": np.zeros_like(D), "outputs": list(self.axes),
+                      "inputs": [self.actuators[a] for a in self.axes]}
+        cl = discrete_closed_loop(plant_abcd, discrete, fs, delay_samples=d, control_inputs=plant_abcd["inputs"],
+                                  measured_outputs=list(self.axes))
+        F, n = cl.A, cl.A.shape[0]
         #: x+ = F x + B_cmd r, y = C_y x, command = U_x x + r (r: the additive command input;
         #: deviations from the initial point).
-        self.closed_loop_matrices = (F, B_cmd, C_y, U_x)
+        self.closed_loop_matrices = (cl.A, cl.B_command, cl.C_output, cl.U_command)
         lam = np.linalg.eigvals(F)
         radius = float(np.max(np.abs(lam))) if lam.size else 0.0
         self.stability = {"checked": True, "spectral_radius": radius, "n_states": int(n),
-                          "method": "central-difference linearisation at the initial state, ZOH "
-                                    f"(expm), discrete controllers, {d}-sample delay line"}
+                          "method": "central-difference linearisation at the initial state "
+                                    "(casapeak.fmu.linearise), ZOH, discrete controllers, "
+                                    f"{d}-sample delay line (casapeak.loop.discrete_closed_loop)"}
         if radius >= 1.0:
             bad = lam[np.abs(lam) >= 1.0]
             shown = bad[bad.imag >= 0]          # one of each conjugate pair
@@ -726,7 +464,7 @@ class ClosedLoopSimulator:
         plant = self.plant
         plant_state = plant.x0.copy() if plant.kind == "ModelExchange" else None
         if plant.kind == "ModelExchange":
-            plant.set_states(plant_state)
+            plant.set_state_vector(plant_state)
 
         from tqdm.auto import tqdm
 
@@ -775,7 +513,7 @@ class ClosedLoopSimulator:
         self.close()
 
 
-def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z, nc, RN, FFE, U, Y_log, d,
+def _make_loop(plant: SimulationPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z, nc, RN, FFE, U, Y_log, d,
                x_state):
     """The hot loop, with every object it touches bound once (see the module docstring).
 
@@ -784,7 +522,7 @@ def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z,
     is written straight into input row ``k + d``, which is its log as well.
     """
     v3 = plant.fmi_version.startswith("3")
-    inst = plant.inst
+    inst = plant.component
     c_size = ctypes.c_size_t
     c_double = ctypes.c_double
     c_void_p = ctypes.c_void_p
@@ -792,7 +530,7 @@ def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z,
     n_in = c_size(nu)
     vr_out = (ctypes.c_uint * len(out_vrs))(*out_vrs)
     vr_in = (ctypes.c_uint * nu)(*in_vrs)
-    get_real, set_real = plant._get_real, plant._set_real
+    get_real, set_real = plant.get_real, plant.set_real
     n = Y_log.shape[0]
     u_base, u_stride = U.ctypes.data, U.strides[0]
     y_base, y_stride = Y_log.ctypes.data, Y_log.strides[0]
@@ -808,7 +546,7 @@ def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z,
     dot, subtract, add, copyto = np.dot, np.subtract, np.add, np.copyto
 
     if plant.kind == "CoSimulation":
-        do_step = plant._do_step
+        do_step = plant.do_step
         true_ = ctypes.c_bool(True) if v3 else ctypes.c_int(1)
         if v3:
             ev, term, early = ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()
@@ -830,7 +568,7 @@ def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z,
                 st |= set_real(inst, vr_in, n_in, p_u[k], n_in) if v3 else set_real(inst, vr_in, n_in, p_u[k])
                 st |= do_step(inst, c_double(k * h), c_h, true_, *extra)
                 if st > 1:
-                    plant._check(st, "GetReal/SetReal/DoStep", ())
+                    plant.check(st, "GetReal/SetReal/DoStep", ())
         return loop
 
     nx = plant.nx
@@ -847,9 +585,9 @@ def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z,
     w3 = np.array([1.0, 0.0, hs / 2, 0.0, 0.0])
     w4 = np.array([1.0, 0.0, 0.0, hs, 0.0])
     w5 = np.array([1.0, hs / 6, hs / 3, hs / 3, hs / 6])
-    set_states, get_der, set_time = plant._set_states, plant._get_derivatives, plant._set_time
+    set_states, get_der, set_time = plant.set_states, plant.get_derivatives, plant.set_time
     time_dependent = plant.time_dependent
-    completed = plant._completed_step if plant.needs_completed_integrator_step else None
+    completed = plant.completed_step if plant.needs_completed_integrator_step else None
     if v3:
         flag_t, ev, term = ctypes.c_bool(True), ctypes.c_bool(), ctypes.c_bool()
     else:
@@ -897,7 +635,7 @@ def _make_loop(plant: _FMUPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z,
                                           f"{'termination' if term.value else 'event mode'} at t = {t + h:.6g} s; "
                                           f"the fixed-step loop handles neither (use kind='CoSimulation')")
             if st > 1:
-                plant._check(st, "RK4 step (SetContinuousStates/GetDerivatives/SetTime)", ())
+                plant.check(st, "RK4 step (SetContinuousStates/GetDerivatives/SetTime)", ())
     return loop
 
 
@@ -1007,7 +745,7 @@ class ScanResult:
                        constant_velocity_window=tuple(meta["constant_velocity_window_s"]), metadata=meta)
 
 
-def _mass_feedforward(plant: _FMUPlant, axis: str, feedforward_mass_kg):
+def _mass_feedforward(plant: SimulationPlant, axis: str, feedforward_mass_kg):
     if feedforward_mass_kg is not None:
         return float(feedforward_mass_kg)
     name = "mass_kg" if not axis.startswith("theta") else f"J{axis[-1] * 2}_kg_m2"

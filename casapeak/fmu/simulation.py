@@ -1,0 +1,235 @@
+"""An FMU instance prepared for a sample loop: Model Exchange or Co-Simulation, in-process.
+
+The closed-loop simulation of :mod:`casapeak.scan.simulate` steps the FMU millions of times, so it
+calls the FMU's C functions through raw pointers (:meth:`MEInstance.native`). Everything else is
+the one FMU layer of :mod:`casapeak.fmu`:
+
+- the archive check and extraction (:mod:`casapeak.fmu.archive`),
+- the model description (:mod:`casapeak.fmu.description`: event indicators, the
+  ``CompletedIntegratorStep`` flag and the dependencies that tell whether the model depends on
+  time are read there, not a second time),
+- instantiation, parameters and initialisation by :class:`casapeak.fmu.instance.MEInstance`
+  (Model Exchange) or :class:`CSInstance` (Co-Simulation, the same life cycle and error
+  handling with the slave's calls),
+- the linearisation at the initial point by :func:`casapeak.fmu.linearise.finite_difference`
+  (the same central differences and step rule as ``casapeak frd``).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import shutil
+import weakref
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from casapeak.exceptions import DataError, ExperimentError, FMUCallError, UnknownVariableError
+from casapeak.fmu.archive import check_archive, extract_archive
+from casapeak.fmu.description import ModelDescription, VariableInfo
+from casapeak.fmu.instance import MEInstance
+
+__all__ = ["CSInstance", "SimulationPlant"]
+
+_FMI_OK_OR_WARNING = 1
+
+
+class CSInstance(MEInstance):
+    """A Co-Simulation instance, initialised and in step mode at time ``t`` (see :class:`MEInstance`)."""
+
+    def __init__(self, description: ModelDescription, unzip_dir: Path, label: str):
+        self.description = description
+        self.label = label
+        self.version = description.fmi_version
+        ident = description.model_identifiers.get("CoSimulation")
+        if ident is None:
+            raise FMUCallError(f"FMU {label!r} has no Co-Simulation interface")
+        with self._guarded("loading the shared library", ()):
+            if self.version == "2.0":
+                from fmpy.fmi2 import FMU2Slave
+                self._fmu = FMU2Slave(guid=description.guid, modelIdentifier=ident,
+                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
+            else:
+                from fmpy.fmi3 import FMU3Slave
+                self._fmu = FMU3Slave(guid=description.guid, modelIdentifier=ident,
+                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
+        self.n_states = 0          # a Co-Simulation FMU exposes no state vector
+        self.state_vrs = []
+        self.derivative_vrs = []
+        self._active = False
+
+    def start(self, parameters: dict[VariableInfo, object], t: float = 0.0):
+        """Instantiate, set parameters and initialise; the slave is then in step mode at ``t`` (s)."""
+        f = self._fmu
+        with self._guarded(f"fmi{self.version[0]}Instantiate (Co-Simulation)", ()):
+            f.instantiate()
+        self._active = True
+        names = [v.name for v in parameters]
+        if self.version == "3.0":
+            self._set(parameters, "setting parameters")
+            with self._guarded("entering initialization mode", names):
+                f.enterInitializationMode(startTime=t)
+        else:
+            with self._guarded("setting up the experiment", names):
+                f.setupExperiment(startTime=t)
+            self._set(parameters, "setting parameters")
+            with self._guarded("entering initialization mode", names):
+                f.enterInitializationMode()
+        with self._guarded("exiting initialization mode", names):
+            f.exitInitializationMode()
+
+
+def _close_names(name, pool):
+    close = difflib.get_close_matches(str(name), list(pool), n=3)
+    return f"; did you mean {close}?" if close else ""
+
+
+class SimulationPlant:
+    """One FMU instance for the sample loop, with the raw calls the loop uses.
+
+    Parameters
+    ----------
+    fmu_path : path
+    kind : 'auto', 'ModelExchange' or 'CoSimulation'
+        'auto': Model Exchange where the FMU has it (the fast fixed-step path), else Co-Simulation.
+    parameters : mapping name -> float, optional
+        Real parameters set before initialisation.
+
+    Attributes
+    ----------
+    kind, fmi_version, sha256, description, variables (name -> VariableInfo), state_names, nx,
+    x0 (initial states, ME), parameters (those set), needs_completed_integrator_step,
+    time_dependent (a derivative or output depends on time, or does not declare its
+    dependencies), component (the instance handle) and the raw calls ``set_real``, ``get_real``
+    and, ME, ``set_states``, ``get_states``, ``get_derivatives``, ``set_time``, ``completed_step``
+    or, CS, ``do_step``.
+    """
+
+    def __init__(self, fmu_path, kind: str = "auto", parameters: Mapping[str, float] | None = None):
+        self.path = Path(fmu_path)
+        if not self.path.is_file():
+            raise ExperimentError(f"no FMU file at {str(self.path)!r}; expected the path of a .fmu archive")
+        self.info = check_archive(self.path)
+        self.description = self.info.description
+        self.sha256 = self.info.sha256
+        kinds = set(self.info.kinds)
+        if kind == "auto":
+            kind = "ModelExchange" if "ModelExchange" in kinds else "CoSimulation"
+        if kind not in ("ModelExchange", "CoSimulation"):
+            raise ExperimentError(f"kind must be 'auto', 'ModelExchange' or 'CoSimulation'; got {kind!r}")
+        if kind not in kinds:
+            raise ExperimentError(f"FMU {self.path.name} does not support {kind}; it supports {sorted(kinds)}")
+        self.kind = kind
+        self.fmi_version = self.info.fmi_version
+        d = self.description
+        if kind == "ModelExchange" and d.event_indicators > 0:
+            raise ExperimentError(
+                f"FMU {self.path.name} has {d.event_indicators} event indicators; the fixed-step loop does not "
+                f"locate events. Use its Co-Simulation interface (kind='CoSimulation') if it has one")
+        self.needs_completed_integrator_step = bool(d.needs_completed_integrator_step) and kind == "ModelExchange"
+        dependencies = [s.dependencies for s in d.states] + [o.dependencies for o in d.outputs]
+        self.time_dependent = any(deps is None or any(v.causality == "independent" for v in deps)
+                                  for deps in dependencies)
+        self.variables = {v.name: v for v in d.variables}
+        self.state_names = tuple(s.state.name for s in d.states)
+        self.nx = len(self.state_names) if kind == "ModelExchange" else 0
+        self._unzip = extract_archive(self.info)
+        # the extraction folder goes when this object does, even if close() is never called
+        self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._unzip), True)
+        self.instance = None
+        try:
+            cls = MEInstance if kind == "ModelExchange" else CSInstance
+            self.instance = cls(d, self._unzip, str(self.path))
+            values = {}
+            self.parameters = {}
+            for name, value in dict(parameters or {}).items():
+                var = self.variable(name, ("parameter",))
+                value = float(value)
+                if not math.isfinite(value):
+                    raise DataError(f"parameter {name!r} must be finite; got {value!r}")
+                values[var] = value
+                self.parameters[name] = value
+            self.instance.start(values, 0.0)
+            self._bind_native()
+            self.x0 = self.instance.get_states() if kind == "ModelExchange" else np.zeros(0)
+        except BaseException:
+            self.close()
+            raise
+
+    def _bind_native(self):
+        inst, v3 = self.instance, self.fmi_version.startswith("3")
+        self.component = inst.component
+        p = "fmi3" if v3 else "fmi2"
+        self.set_real = inst.native("fmi3SetFloat64" if v3 else "fmi2SetReal")
+        self.get_real = inst.native("fmi3GetFloat64" if v3 else "fmi2GetReal")
+        if self.kind == "ModelExchange":
+            self.set_states = inst.native(f"{p}SetContinuousStates")
+            self.get_states = inst.native(f"{p}GetContinuousStates")
+            self.get_derivatives = inst.native("fmi3GetContinuousStateDerivatives" if v3 else "fmi2GetDerivatives")
+            self.set_time = inst.native(f"{p}SetTime")
+            self.completed_step = inst.native(f"{p}CompletedIntegratorStep")
+        else:
+            self.do_step = inst.native(f"{p}DoStep")
+
+    # --- names -----------------------------------------------------------------------------
+    def variable(self, name: str, causality: str | tuple) -> VariableInfo:
+        causalities = (causality,) if isinstance(causality, str) else causality
+        pool = [n for n, v in self.variables.items() if v.causality in causalities]
+        v = self.variables.get(name)
+        if v is None or v.causality not in causalities:
+            raise UnknownVariableError(
+                f"FMU {self.path.name} has no {'/'.join(causalities)} named {name!r}{_close_names(name, pool)} "
+                f"its {'/'.join(causalities)}s are {pool}")
+        if not v.is_real:
+            raise ExperimentError(f"{name!r} of FMU {self.path.name} is of type {v.type_name}; the loop needs real "
+                                  f"(Float64/Real) variables")
+        return v
+
+    def has(self, name: str, causality: str) -> bool:
+        v = self.variables.get(name)
+        return v is not None and v.causality == causality
+
+    def names(self, causality: str) -> list[str]:
+        return [n for n, v in self.variables.items() if v.causality == causality]
+
+    # --- slow-path access (set-up, linearisation) ------------------------------------------
+    def check(self, status, call, names=()):
+        if status > _FMI_OK_OR_WARNING:
+            raise FMUCallError(f"{call} returned status {status} on FMU {self.path.name}"
+                               + (f" (variables {list(names)})" if names else ""))
+
+    def set_reals(self, variables: Sequence[VariableInfo], values) -> None:
+        self.instance.set_reals(list(variables), list(values))
+
+    def get_reals(self, variables: Sequence[VariableInfo]) -> np.ndarray:
+        return self.instance.get_reals(list(variables))
+
+    def set_state_vector(self, x) -> None:
+        self.instance.set_states(np.asarray(x, dtype=float))
+
+    def linearise(self, inputs: Sequence[VariableInfo], outputs: Sequence[VariableInfo], u0):
+        """``(A, B, C, D)`` at the initial states ``x0`` and inputs ``u0`` (Model Exchange), by the
+        central differences of :func:`casapeak.fmu.linearise.finite_difference`."""
+        from casapeak.fmu.linearise import _Point, finite_difference
+
+        if self.kind != "ModelExchange":
+            raise ExperimentError(f"FMU {self.path.name}: a Co-Simulation instance has no equations to linearise")
+        point = _Point(inputs=list(inputs), outputs=list(outputs), x0=self.x0.copy(),
+                       u0=np.asarray(u0, dtype=float))
+        A, B, C, D = finite_difference(self.instance, self.description, point)[:4]
+        for name, m in zip("ABCD", (A, B, C, D)):
+            if not np.all(np.isfinite(m)):
+                raise FMUCallError(f"linearisation of FMU {self.path.name}: {name} has NaN/inf entries")
+        return A, B, C, D
+
+    def close(self):
+        try:
+            if self.instance is not None:
+                self.instance.close()
+                self.instance = None
+        finally:
+            unzip = getattr(self, "_unzip", None)
+            if unzip is not None:
+                shutil.rmtree(unzip, ignore_errors=True)
