@@ -43,10 +43,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 
 from casapeak.exceptions import DataError, DimensionError, ExperimentError
 from casapeak.frd import FRD, check_grid
+from casapeak.loop import zoh
 from casapeak.scan.noise import FloorVibration, SensorNoise, noise_streams
 from casapeak.scan.simulate import ClosedLoopSimulator, _mass_feedforward, _package_versions
 
@@ -215,8 +215,7 @@ def sampled_plant_frd(A, B, C, D, omega, sample_rate_hz: float, delay_samples: i
     n, m = B.shape
     w = check_grid(omega)
     T = 1.0 / float(sample_rate_hz)
-    M = scipy.linalg.expm(np.block([[A, B], [np.zeros((m, n + m))]]) * T)
-    Ad, Bd = M[:n, :n], M[:n, n:]
+    Ad, Bd = zoh((A, B, C, D), sample_rate_hz)[:2]
     z = np.exp(1j * w * T)
     X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - Ad[None],
                         np.broadcast_to(Bd.astype(complex), (z.size, n, m)))
