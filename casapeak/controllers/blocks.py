@@ -497,7 +497,97 @@ class DisturbanceObserver(Block):
         return (self.q_cutoff_hz,)
 
 
-_KINDS = {c.kind: c for c in (PID, PhaseLead, LowPass, Notch, PeakFilter, DisturbanceObserver)}
+class TransferFunction(Block):
+    """A proper rational block given by its coefficients: continuous ``num(s)/den(s)``, or discrete
+    ``num(z)/den(z)`` with its sample rate (e.g. a controller exported from a real machine).
+
+    A discrete block responds as ``num(e^{j w T}) / den(e^{j w T})`` (exact, warping included);
+    its continuous realisation (``coefficients``, ``state_space``) is the inverse Tustin image
+    ``z = (1 + s T/2)/(1 - s T/2)``, so :meth:`discretise` at its own sample rate gives the
+    original discrete controller back (and any other rate is refused).
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        Coefficients, highest power first (of ``s``, or of ``z`` when ``sample_rate_hz`` is given);
+        ``den`` not all zero, ``deg num <= deg den``.
+    sample_rate_hz : float, optional
+        Sample rate of a discrete block, Hz.
+    """
+
+    kind = "TransferFunction"
+
+    def __init__(self, num, den, sample_rate_hz: float | None = None):
+        num_a, den_a = (np.trim_zeros(np.atleast_1d(np.asarray(v, dtype=float)), "f") for v in (num, den))
+        if num_a.ndim != 1 or den_a.ndim != 1:
+            raise SpecificationError("TransferFunction: num and den must be 1-D coefficient lists")
+        if not (np.all(np.isfinite(num_a)) and np.all(np.isfinite(den_a))):
+            raise SpecificationError("TransferFunction: num and den must be finite numbers")
+        if den_a.size == 0 or num_a.size == 0:
+            raise SpecificationError("TransferFunction: num and den need at least one non-zero coefficient")
+        if num_a.size > den_a.size:
+            raise SpecificationError(f"TransferFunction: improper (numerator degree {num_a.size - 1} > denominator "
+                                     f"degree {den_a.size - 1}); a controller must be proper")
+        self.num = [float(v) for v in num_a]
+        self.den = [float(v) for v in den_a]
+        self.sample_rate_hz = None if sample_rate_hz is None else _check_positive(
+            "sample_rate_hz", sample_rate_hz, "TransferFunction")
+
+    def __repr__(self) -> str:
+        fs = "" if self.sample_rate_hz is None else f", sample_rate_hz={self.sample_rate_hz:g}"
+        return f"TransferFunction(order {len(self.den) - 1}{fs})"
+
+    def coefficients(self):
+        num, den = np.array(self.num), np.array(self.den)
+        if self.sample_rate_hz is None:
+            return num, den
+        # z = (1 + s h)/(1 - s h), h = T/2: multiply num(z), den(z) by (1 - s h)^n
+        n = den.size - 1
+        h = 0.5 / self.sample_rate_hz
+        zp, zm = np.array([h, 1.0]), np.array([-h, 1.0])  # 1 + s h, 1 - s h
+
+        def image(c):
+            out = np.zeros(n + 1)
+            deg = c.size - 1
+            for k, ck in enumerate(c):
+                p = deg - k  # power of z
+                term = np.array([ck])
+                for _ in range(p):
+                    term = np.polymul(term, zp)
+                for _ in range(n - p):
+                    term = np.polymul(term, zm)
+                out = np.polyadd(out, term)
+            return out
+
+        num_s, den_s = image(num), image(den)
+        lead = den_s[np.nonzero(den_s)[0][0]]
+        return num_s / lead, den_s / lead
+
+    def frequency_response(self, omega):
+        if self.sample_rate_hz is None:
+            return super().frequency_response(omega)
+        z = np.exp(1j * np.asarray(omega, dtype=float) / self.sample_rate_hz)
+        return np.polyval(self.num, z) / np.polyval(self.den, z)
+
+    def characteristic_frequencies_hz(self):
+        if self.sample_rate_hz is not None:
+            return ()
+        roots = np.concatenate([np.roots(self.num), np.roots(self.den)]) if len(self.den) > 1 else np.zeros(0)
+        mags = np.abs(roots[np.abs(roots) > 0]) / TWO_PI
+        return tuple(float(m) for m in mags)
+
+    def check_sample_rate(self, sample_rate_hz: float, min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD) -> float:
+        if self.sample_rate_hz is None:
+            return super().check_sample_rate(sample_rate_hz, min_samples_per_period)
+        fs = _check_positive("sample_rate_hz", sample_rate_hz, repr(self))
+        if not math.isclose(fs, self.sample_rate_hz, rel_tol=1e-9):
+            raise SpecificationError(f"{self!r}: a discrete controller at {self.sample_rate_hz:g} Hz cannot run at "
+                                     f"{fs:g} Hz; give its coefficients at {fs:g} Hz or run the loop at "
+                                     f"{self.sample_rate_hz:g} Hz")
+        return fs
+
+
+_KINDS = {c.kind: c for c in (PID, PhaseLead, LowPass, Notch, PeakFilter, DisturbanceObserver, TransferFunction)}
 
 
 def block_from_description(description: dict) -> Block:
