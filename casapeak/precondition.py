@@ -69,7 +69,10 @@ def nyquist_unstable_poles(L: np.ndarray, omega: np.ndarray, open_loop_unstable_
       points and ``c`` real. Lightly damped stable poles below the grid (a suspension mode)
       count the same as poles at the origin, so the count stays right as long as the loop
       gain is large below the grid (no gain crossover there); ``reliable`` is False when the
-      smallest singular value of ``L(j omega[0])`` is not above 1;
+      smallest singular value of ``L(j omega[0])`` is not above 1, or when the slope is not
+      close to a whole number or the phase is more than 30 deg off that power law (a mode
+      right at the grid's start, as the stage's 0.35-1.23 Hz suspension on a grid from 1 Hz
+      can be: then give the stability from the state space, or start the grid lower);
     - above ``omega[-1]`` every eigenvalue of ``L`` is taken to stay inside the unit circle,
       so ``arg f`` returns to 0 without a turn; ``reliable`` is False when ``L(j omega[-1])``
       has an eigenvalue of modulus >= 1 (a resonance beyond the grid cannot be seen at all);
@@ -121,6 +124,10 @@ def nyquist_unstable_poles(L: np.ndarray, omega: np.ndarray, open_loop_unstable_
                      f"value {sv_min:.3g}): what happens below the grid is unknown")
     a0 = ph[0] + q * math.pi / 2
     closure_low = a0 - math.pi * round(a0 / math.pi)
+    if abs(closure_low) > math.radians(30.0):
+        notes.append(f"the phase of det(I + L) at the grid's start is {math.degrees(closure_low):+.0f} deg off a "
+                     f"real c (j w)^-{q}: the low-frequency dynamics (e.g. a suspension mode near "
+                     f"{w[0] / TWO_PI:.4g} Hz) are not resolved; start the grid lower")
     # high end: arg f returns to 0 through the eigenvalue factors, each inside the right half plane
     lam = np.linalg.eigvals(Lk[-1])
     if np.max(np.abs(lam)) >= 1.0:

@@ -182,3 +182,23 @@ def test_strong_coupling_fails_the_gershgorin_band():
     band = (f >= 0.5 * row["crossover_hz"]) & (f < 2.0 * row["crossover_hz"])
     assert row["gershgorin_clearance"] == pytest.approx(np.min(np.abs(1 + L[band]) - 0.9 * np.abs(L[band])), rel=1e-9)
     assert row["gershgorin_clearance"] < 0
+
+
+def test_nyquist_says_when_the_grid_cannot_tell():
+    # the stage's suspension (0.35-1.23 Hz) sits at the paper grid's start (1 Hz): with the auto
+    # controllers (integral action only, no observer) the count on that grid is not trusted; the
+    # state-space closed loop (stable) passes, and a grid from 10 mHz counts 0 unstable poles.
+    omega = paper_grid_rad_s()
+    plant, P = stage_frd(omega)
+    cs = auto_tune(P).controllers
+    with pytest.raises(PreconditionError, match="cannot be told from the FRD") as err:
+        check_unfiltered_loops(P, cs, gm_db=4.0, pm_deg=20.0)
+    assert not err.value.report.nyquist.reliable
+    assert all(row["passed"] for row in err.value.report.axes.values())  # only the stability was unknown
+    stable = closed_loop(plant, cs).is_stable
+    assert stable
+    assert check_unfiltered_loops(P, cs, gm_db=4.0, pm_deg=20.0, closed_loop_stable=stable).passed
+    wide = 2 * np.pi * np.logspace(-2, np.log10(500.0), 1500)
+    _, Pw = stage_frd(wide)
+    count = nyquist_unstable_poles(np.einsum("ijk,jk->ijk", Pw.response, cs.frequency_responses(wide)), wide)
+    assert count.reliable and count.unstable_poles == 0 and count.origin_poles == 6
