@@ -98,12 +98,12 @@ def _fail(path, problems: list[str], what: str) -> None:
 
 
 def _check_frequencies(freq, where: str, unit: str, row_offset: int | None = None) -> list[str]:
-    """Problems of a frequency vector: NaN/inf, <= 0, unsorted, duplicates (with the row or index)."""
+    """Problems of a frequency vector: NaN/inf, <= 0, unsorted, duplicates (with the file line or array index)."""
     problems = []
     f = np.asarray(freq, dtype=float)
 
     def loc(k):
-        return f"row {k + row_offset}" if row_offset is not None else f"index {k}"
+        return f"line {k + row_offset}" if row_offset is not None else f"index {k}"
 
     bad = np.nonzero(~np.isfinite(f))[0]
     if bad.size:

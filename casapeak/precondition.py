@@ -206,7 +206,8 @@ def _controller_diagonal(C, P) -> np.ndarray:
         off = C.response.copy()
         off[np.arange(n), np.arange(n), :] = 0
         if np.any(off != 0):
-            raise DimensionError("check_unfiltered_loops: C must be diagonal (decentralised controllers, C = diag(C_i))")
+            raise DimensionError("check_unfiltered_loops: C must be diagonal (decentralised controllers, "
+                                 "C = diag(C_i))")
         c = np.diagonal(C.response, axis1=0, axis2=1).T
     else:
         raise DimensionError(f"check_unfiltered_loops: C must be an FRD or a ControllerSet; got {type(C).__name__}")

@@ -15,7 +15,7 @@ import control
 import numpy as np
 import pytest
 
-from casapeak.controllers import PID, AxisController, LowPass, TransferFunction, default_stage_controllers
+from casapeak.controllers import PID, AxisController, LowPass, default_stage_controllers
 from casapeak.controllers import _lti
 from casapeak.design import design_axis, problem_from_scan
 from casapeak.exceptions import DataError, MeasuredDataError
@@ -248,10 +248,11 @@ GOOD_CSV = "freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n2.0,0.5,0.25\n3.0,0.2,0.1\n"
 
 
 @pytest.mark.parametrize("text, expected", [
-    ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n2.0,nan,0.25\n3.0,0.2,0.1\n", r"NaN/inf values, first at line 3, column 'x/F_re'"),
+    ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n2.0,nan,0.25\n3.0,0.2,0.1\n",
+     r"NaN/inf values, first at line 3, column 'x/F_re'"),
     ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n2.0,inf,0.25\n3.0,0.2,0.1\n", r"NaN/inf"),
-    ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n3.0,0.5,0.25\n2.0,0.2,0.1\n", r"not sorted: 3 Hz at row 3"),
-    ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n2.0,0.5,0.25\n2.0,0.2,0.1\n", r"duplicate frequency 2 Hz at row 3 and row 4"),
+    ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n3.0,0.5,0.25\n2.0,0.2,0.1\n", r"not sorted: 3 Hz at line 3"),
+    ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n2.0,0.5,0.25\n2.0,0.2,0.1\n", r"duplicate frequency 2 Hz at line 3 and line 4"),
     ("freq_hz,x/F_re,x/F_im\n1.0,1.0,0.5\n2.0,0.5\n", r"line 3: 2 values for 3 columns"),
     ("f,x/F_re,x/F_im\n1.0,1.0,0.5\n", r"no column 'freq_hz'.*columns found: \['f', 'x/F_re', 'x/F_im'\]"),
     ("freq_hz,x/F_re\n1.0,1.0\n", r"element x/F has columns \['x/F_re'\]; expected either _re and _im"),
