@@ -504,7 +504,12 @@ class TransferFunction(Block):
     A discrete block responds as ``num(e^{j w T}) / den(e^{j w T})`` (exact, warping included);
     its continuous realisation (``coefficients``, ``state_space``) is the inverse Tustin image
     ``z = (1 + s T/2)/(1 - s T/2)``, so :meth:`discretise` at its own sample rate gives the
-    original discrete controller back (and any other rate is refused).
+    original discrete controller back (and any other rate is refused). A continuous block is
+    discretised by plain Tustin as one piece: a chain of casapeak blocks prewarps each notch and
+    lead at its own frequency, so the two differ near a notch (about 1 % below 300 Hz for the
+    stage preset at 10 kHz) though their continuous responses agree to rounding. High-order
+    discrete coefficients (poles crowded near ``z = 1`` at a high sample rate) are ill-conditioned
+    as polynomials; give such a controller in continuous form or as an FRD.
 
     Parameters
     ----------
