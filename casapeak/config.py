@@ -22,7 +22,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
 STAGE_COMMANDS = ("F_x", "F_y", "T_z", "F_z", "T_x", "T_y")
-CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body")
+CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body", "coefficients")
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,12 @@ NUMBER = (int, float)
 #: The schema: section -> key -> Field. Its defaults are the paper's settings (section 4).
 SCHEMA: dict[str, dict[str, Field]] = {
     "plant": {
+        "source": Field(str, "fmu", "'fmu' (the plant FMU) or 'measured' (design from data: plant.frd, "
+                                    "scan.error_records; the stages that need an FMU are marked 'from data')",
+                        choices=("fmu", "measured")),
         "fmu": Field(str, "fmus/stage6dof.fmu", "path of the plant FMU (relative to the config file, or the repo)"),
+        "frd": Field(str, "", "'measured': the plant FRD file (casapeak .npz, python-control FRD data .npz, or "
+                              "CSV; with the loop delay), relative to the config file"),
         "inputs": Field(list, list(STAGE_COMMANDS), "FMU inputs used as the 6 control commands", item_kind=str),
         "outputs": Field(list, list(STAGE_AXES), "FMU outputs measured by the loop (paper axis order)", item_kind=str),
         "parameters": Field(dict, {}, "FMU parameters to set, name = value", item_kind=NUMBER),
@@ -60,7 +65,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "preset": Field(str, "stage-default", "fixed controllers C: 'stage-default' (the shipped stage's hand-tuned "
                                               "PID, DOB, lead, notches), 'auto' (tuned per axis from the plant's own "
                                               "FRD), 'rigid-body' (PID + DOB + lead + low-pass per axis for a mass "
-                                              "estimated from the FRD)", choices=CONTROLLER_PRESETS),
+                                              "estimated from the FRD), 'coefficients' (controllers.coefficients "
+                                              "or controllers.frd)", choices=CONTROLLER_PRESETS),
+        "coefficients": Field(dict, {}, "'coefficients': per axis {num, den} (continuous, powers of s), {num, den, "
+                                        "sample_rate_hz} (discrete, powers of z) or {frd = path}"),
+        "frd": Field(str, "", "'coefficients': one diagonal controller FRD file for every axis, instead"),
         "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0),
         "target_crossover_hz": Field((str, *NUMBER), "auto", "'auto' and 'rigid-body': target gain crossover, Hz, "
                                                            "or 'auto' (the preset's own choice)"),
@@ -70,8 +79,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                            "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },
     "scan": {
+        "source": Field(str, "fmu", "'fmu' (simulated on the FMU, or see scan.enabled) or 'measured' "
+                                    "(scan.error_records)", choices=("fmu", "measured")),
         "enabled": Field(bool, True, "simulate the constant-velocity scan on the FMU; false: the error records are "
                                      "the [disturbance] put through the linearised loop (e = -S (d_y + P d_u))"),
+        "error_records": Field(str, "", "'measured': the error-records file (CSV or NPZ: t_s and one column per "
+                                        "axis), relative to the config file"),
+        "constant_velocity_window_s": Field(list, [], "'measured': [start, end] of the constant-velocity window, s "
+                                                      "(default: the file's)", item_kind=NUMBER),
         "axis": Field(str, "x", "the scanned axis: any of plant.outputs"),
         "velocity_m_s": Field(NUMBER, 0.2, "scan velocity of the scanned axis, its units per s (paper: 0.2 m/s "
                                            "-> 6.67 Hz cogging)", minimum=0, exclusive_minimum=True),
@@ -111,7 +126,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "design": {
         "axes": Field(list, ["x"], "axes that get a peak filter", item_kind=str),
-        "frd_source": Field(str, "linearised", "plant FRD used by the design", choices=("linearised", "identified")),
+        "frd_source": Field(str, "linearised", "plant FRD used by the design ('measured': plant.frd)",
+                            choices=("linearised", "identified", "measured")),
         "gain_margin_db": Field(NUMBER, 4.0, "gain margin of the circle condition (paper: 4 dB)", minimum=0,
                                 exclusive_minimum=True),
         "phase_margin_deg": Field(NUMBER, 20.0, "phase margin of the circle condition (paper: 20 deg)", minimum=0,
@@ -261,6 +277,7 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 problems.append(f"design.axes: {axis!r} is not one of plant.outputs {outputs}{hint}")
     _check_scan_and_disturbance(config, problems)
+    _check_measured(config, problems)
     if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
         problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
 
@@ -307,6 +324,33 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
                 problems.append(f"{where}.at: {comp.at!r} is not one of plant.outputs {outputs}")
 
 
+def _check_measured(config: dict, problems: list[str]) -> None:
+    plant, scan, c, d = config["plant"], config["scan"], config["controllers"], config["design"]
+    measured = plant["source"] == "measured"
+    if measured:
+        if not plant["frd"]:
+            problems.append("plant.frd: plant.source = 'measured' needs the plant FRD file")
+        if scan["source"] != "measured":
+            problems.append("scan.source: plant.source = 'measured' has no FMU to scan; set scan.source = 'measured' "
+                            "and scan.error_records")
+        if config["identification"]["enabled"]:
+            problems.append("identification.enabled: plant.source = 'measured' has no FMU to identify; set it false")
+        if d["frd_source"] != "measured":
+            problems.append(f"design.frd_source: plant.source = 'measured' designs on plant.frd; set 'measured', "
+                            f"got {d['frd_source']!r}")
+    elif d["frd_source"] == "measured":
+        problems.append("design.frd_source = 'measured' needs plant.source = 'measured' and plant.frd")
+    if scan["source"] == "measured" and not scan["error_records"]:
+        problems.append("scan.error_records: scan.source = 'measured' needs the error-records file")
+    window = scan["constant_velocity_window_s"]
+    if isinstance(window, list) and window and (len(window) != 2 or not all(_is_kind(w, NUMBER) for w in window)
+                                                or not window[0] < window[1]):
+        problems.append(f"scan.constant_velocity_window_s: expected [start, end] with start < end, got {window!r}")
+    if c["preset"] == "coefficients" and not (c["coefficients"] or c["frd"]):
+        problems.append("controllers.coefficients: preset 'coefficients' needs controllers.coefficients (per-axis "
+                        "num/den) or controllers.frd")
+
+
 def _located(disturbance):
     for key in ("lines", "position_lines", "noise"):
         for i, comp in enumerate(getattr(disturbance, key)):
@@ -328,20 +372,38 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     except ConfigError as err:
         problems = err.problems
         config = None
-    fmu = raw.get("plant", {}).get("fmu", SCHEMA["plant"]["fmu"].default) if isinstance(raw.get("plant"), dict) \
-        else SCHEMA["plant"]["fmu"].default
-    if isinstance(fmu, str):
+    plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant"), dict) else {}
+    measured = plant_raw.get("source", "fmu") == "measured"
+    fmu = plant_raw.get("fmu", SCHEMA["plant"]["fmu"].default)
+    resolved = None
+    if isinstance(fmu, str) and not measured:
         resolved = resolve_fmu_path(fmu, base=path.parent)
         if not resolved.is_file():
             problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}, relative to the config's folder)")
+    files = {}
+    for section, key in (("plant", "frd"), ("scan", "error_records"), ("controllers", "frd")):
+        table = raw.get(section, {})
+        value = table.get(key) if isinstance(table, dict) else None
+        if isinstance(value, str) and value:
+            files[(section, key)] = resolve_fmu_path(value, base=path.parent)
+            if not files[(section, key)].is_file():
+                problems.append(f"{section}.{key}: no file at {files[(section, key)]} (given as {value!r}, relative "
+                                "to the config's folder)")
     if problems:
         raise ConfigError(f"{path}: {len(problems)} problem(s) in the study configuration", problems)
-    config["plant"]["fmu"] = str(resolved)
+    if resolved is not None:
+        config["plant"]["fmu"] = str(resolved)
+    for (section, key), file in files.items():
+        config[section][key] = str(file)
+    for axis, spec in config["controllers"]["coefficients"].items():
+        if isinstance(spec, dict) and isinstance(spec.get("frd"), str):
+            spec["frd"] = str(resolve_fmu_path(spec["frd"], base=path.parent))
     return config
 
 
 def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
-    """An absolute FMU path: as given, relative to ``base`` (the config's folder), or to the repo."""
+    """An absolute path of an FMU (or data file): as given, relative to ``base`` (the config's
+    folder), or to the repo."""
     candidate = Path(fmu).expanduser()
     if candidate.is_absolute():
         return candidate

@@ -93,7 +93,15 @@ class Study:
         return list(self.recipe.outputs)
 
     @property
+    def from_data(self) -> bool:
+        """True for a study from measured data (no FMU)."""
+        return self.config["plant"]["source"] == "measured"
+
+    @property
     def omega(self) -> np.ndarray:
+        """The design grid, rad/s: the config's, or the measured FRD's."""
+        if self.from_data:
+            return self.load("plant")[1]["P_omega"]
         g = self.config["grid"]
         return paper_grid_rad_s(g["n"], g["f_min_hz"], g["f_max_hz"])
 
@@ -135,6 +143,8 @@ class Study:
     def design_plant_frd(self) -> FRD:
         """The plant FRD the design uses (linearised or identified, with the loop delay)."""
         _, arrays = self.load("plant")
+        if self.config["design"]["frd_source"] == "measured":
+            return _frd_from(arrays, "P", {"source": "measured"})
         if self.config["design"]["frd_source"] == "identified":
             _, ident = self.load("identification")
             return _frd_from(ident, "P_grid", {"source": "identified"})
@@ -186,6 +196,8 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
     from casapeak.fmu import check_archive, load_fmu
     from casapeak.loop import LOOP_DELAY_S
 
+    if study.from_data:
+        return plant_from_data(study)
     if "ModelExchange" not in check_archive(study.fmu_path).kinds:
         return plant_from_open_loop(study)
     cfg = study.config
@@ -219,6 +231,28 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
                "coupling_db": _coupling_table_db(P)}
     arrays = {"A": lin.A, "B": lin.B, "C": lin.C, "D": lin.D, **_frd_arrays("P", P)}
     return summary, arrays
+
+
+def plant_from_data(study: Study) -> tuple[dict, dict]:
+    """The plant FRD from ``plant.frd`` (:func:`casapeak.measured.load_frd`): the design grid is the
+    file's, there is no state space and no FMU ("from data")."""
+    import hashlib
+
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.measured import load_frd
+
+    cfg = study.config
+    path = Path(cfg["plant"]["frd"])
+    P = load_frd(path, inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs))
+    summary = {"fmu": f"from data: {path.name}", "from_data": True, "frd_file": str(path),
+               "fmu_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "fmi_version": "from data",
+               "kinds": [], "directional_derivatives": False, "method": f"from data (measured FRD {path.name})",
+               "state_space": False, "crosscheck": None, "inputs": list(P.inputs), "outputs": list(P.outputs),
+               "states": [], "parameters_set": {}, "parameter_values": {}, "operating_point": cfg["operating_point"],
+               "loop_delay_s": LOOP_DELAY_S, "loop_delay_note": "as measured (the file's FRD is used as it is)",
+               "open_loop_modes_hz": [], "max_interaction_index": float(np.max(_interaction(P))),
+               "coupling_db": _coupling_table_db(P)}
+    return summary, _frd_arrays("P", P)
 
 
 def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
@@ -326,6 +360,8 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
     """
     from casapeak.scan import ScanSetpoint, run_scan
 
+    if study.config["scan"]["source"] == "measured":
+        return measured_scan_record(study)
     if not study.config["scan"]["enabled"]:
         return linear_scan_record(study)
     rec, sc = study.recipe, study.recipe.scan
@@ -359,6 +395,32 @@ def _scan_summary(study: Study, setpoint) -> dict:
             "pitch_parameter": sc.pitch_parameter or None,
             "disturbance": study.recipe.disturbance.to_dict(),
             "expected_disturbance_hz": study.recipe.disturbance.expected_frequencies_hz(sc.velocity_m_s)}
+
+
+def measured_scan_record(study: Study) -> tuple[dict, dict]:
+    """Error records from ``scan.error_records`` (:func:`casapeak.measured.load_error_records`), "from data"."""
+    from casapeak.exceptions import MeasuredDataError
+    from casapeak.measured import load_error_records
+
+    sc = study.config["scan"]
+    rec = load_error_records(sc["error_records"], list(study.recipe.outputs))
+    window = tuple(float(v) for v in sc["constant_velocity_window_s"]) or rec.t_window_s
+    if window is None:
+        raise MeasuredDataError(f"{sc['error_records']}: the file gives no constant-velocity window; set "
+                                "scan.constant_velocity_window_s = [start, end] (s)")
+    if not (rec.t_s[0] <= window[0] < window[1] <= rec.t_s[-1]):
+        raise MeasuredDataError(f"scan.constant_velocity_window_s = {list(window)} must lie inside the records "
+                                f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {sc['error_records']}")
+    inside = (rec.t_s >= window[0]) & (rec.t_s <= window[1])
+    axis = study.recipe.scan.axis
+    summary = {"source": f"from data: {Path(sc['error_records']).name}", "from_data": True,
+               "error_records": sc["error_records"], "setpoint": {"axis": axis, "from_data": True},
+               "seed": None, "cogging_frequency_hz": None, "expected_disturbance_hz": [],
+               "constant_velocity_window_s": list(window),
+               "peak_to_peak": {a: float(np.ptp(rec.error[i, inside])) for i, a in enumerate(rec.axes)},
+               "axes": list(rec.axes), "metadata": {"kind": "measured error records", "file": sc["error_records"],
+                                                    "sample_rate_hz": rec.sample_rate_hz}}
+    return summary, {"t_s": rec.t_s, "error": rec.error}
 
 
 def linear_scan_record(study: Study) -> tuple[dict, dict]:

@@ -17,7 +17,9 @@ Controller factories are called with the :class:`casapeak.pipeline.Study` and re
   ``1 / (|P_ii(j w)| w^2)`` read from the plant's own FRD at the lowest grid frequency (or given),
   crossing over at ``controllers.target_crossover_hz`` (default: a third of the frequency where
   ``|P_ii|`` leaves the rigid-body line by 3 dB, at most ``sample_rate_hz / 200``);
-- ``"auto"``: loop-shaped per axis from the plant's FRD (:mod:`casapeak.controllers.auto`).
+- ``"auto"``: loop-shaped per axis from the plant's FRD (:mod:`casapeak.controllers.auto`);
+- ``"coefficients"``: given in the configuration as transfer-function coefficients or a measured
+  FRD (:func:`casapeak.measured.controllers_from_spec`).
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ from casapeak.exceptions import ConfigError, SpecificationError
 from casapeak.scan.disturbance import Disturbance, parse_disturbance
 
 __all__ = ["ScanSetup", "PlantRecipe", "recipe_from_config", "CONTROLLER_FACTORIES", "rigid_body_controllers",
-           "stage_default_controllers", "auto_controllers", "rigid_body_mass", "rigid_body_crossover_hz"]
+           "stage_default_controllers", "auto_controllers", "coefficient_controllers", "MeasuredControllers",
+           "rigid_body_mass", "rigid_body_crossover_hz"]
 
 log = logging.getLogger(__name__)
 
@@ -226,10 +229,47 @@ def auto_controllers(study):
     return ControllerSet(cs.controllers, list(study.recipe.outputs))
 
 
+class MeasuredControllers:
+    """Fixed controllers known only as a measured diagonal FRD: the part of the
+    :class:`~casapeak.controllers.ControllerSet` interface the frequency-domain stages use,
+    by interpolation on the file's grid (no discretisation, no state space)."""
+
+    def __init__(self, frd):
+        self._frd = frd
+        self.axis_order = tuple(o[len("u_"):] if o.startswith("u_") else o for o in frd.outputs)
+
+    def __repr__(self) -> str:
+        return f"MeasuredControllers(axes={list(self.axis_order)}, {self._frd.n_freq} points)"
+
+    def frequency_responses(self, omega) -> np.ndarray:
+        return self._frd.interpolate(np.asarray(omega, dtype=float)).diagonal_elements()
+
+    def frd(self, omega, inputs=None, outputs=None):
+        from casapeak.frd import FRD
+
+        ins = tuple(inputs) if inputs is not None else tuple(f"e_{a}" for a in self.axis_order)
+        outs = tuple(outputs) if outputs is not None else tuple(f"u_{a}" for a in self.axis_order)
+        return FRD.diagonal(omega, self.frequency_responses(omega), inputs=ins, outputs=outs,
+                            metadata={"kind": "controllers", "source": "measured FRD"})
+
+
+def coefficient_controllers(study):
+    """``controllers.coefficients`` (per-axis transfer functions or FRD files) or ``controllers.frd``
+    (:func:`casapeak.measured.controllers_from_spec`)."""
+    from casapeak.frd import FRD
+    from casapeak.measured import controllers_from_spec
+
+    cfg = study.config["controllers"]
+    spec = {"frd": cfg["frd"]} if cfg["frd"] else cfg["coefficients"]
+    C = controllers_from_spec(spec, list(study.recipe.outputs))
+    return MeasuredControllers(C) if isinstance(C, FRD) else C
+
+
 CONTROLLER_FACTORIES: dict[str, ControllerFactory] = {
     "stage-default": stage_default_controllers,
     "rigid-body": rigid_body_controllers,
     "auto": auto_controllers,
+    "coefficients": coefficient_controllers,
 }
 
 
