@@ -70,6 +70,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "coefficients": Field(dict, {}, "'coefficients': per axis {num, den} (continuous, powers of s), {num, den, "
                                         "sample_rate_hz} (discrete, powers of z) or {frd = path}"),
         "frd": Field(str, "", "'coefficients': one diagonal controller FRD file for every axis, instead"),
+        "closed_loop_stable": Field((str, bool), "auto", "stability of the n x n loop without peak filter where there "
+                                                        "is no state space (data, Co-Simulation): 'auto' counts it on "
+                                                        "the FRD (generalized Nyquist); true when known, e.g. the "
+                                                        "error records were measured with these controllers"),
         "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0),
         "target_crossover_hz": Field((str, *NUMBER), "auto", "'auto' and 'rigid-body': target gain crossover, Hz, "
                                                            "or 'auto' (the preset's own choice)"),
@@ -287,7 +291,7 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
 
     sc, outputs = config["scan"], config["plant"]["outputs"]
     if isinstance(outputs, list):
-        if isinstance(sc["axis"], str) and sc["axis"] not in outputs:
+        if isinstance(sc["axis"], str) and sc["axis"] not in outputs and sc["source"] != "measured":
             close = difflib.get_close_matches(sc["axis"], [str(o) for o in outputs], n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
             problems.append(f"scan.axis: {sc['axis']!r} is not one of plant.outputs {outputs}{hint}; the scanned "
@@ -305,6 +309,8 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
         elif key == "feedforward_mass_kg" and _is_kind(value, NUMBER) and not isinstance(value, str) and value < 0:
             problems.append(f"scan.{key}: expected >= 0, got {value!r}")
     c = config["controllers"]
+    if isinstance(c["closed_loop_stable"], str) and c["closed_loop_stable"] != "auto":
+        problems.append(f"controllers.closed_loop_stable: expected true, false or 'auto', got {c['closed_loop_stable']!r}")
     target = c["target_crossover_hz"]
     if isinstance(target, str) and target != "auto":
         problems.append(f"controllers.target_crossover_hz: expected a frequency in Hz or 'auto', got {target!r}")

@@ -336,6 +336,8 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
                "closed_loop_max_real_part_1_s": float(cl.max_real_part) if cl else None,
                "stability_source": "state space" if cl else precondition["stability_source"],
                "controllers": repr(C)}
+    if hasattr(C, "describe"):  # the blocks, so that the controllers can be rebuilt from the folder
+        summary["description"] = C.describe()
     return summary, _frd_arrays("C", Cf)
 
 
@@ -345,6 +347,9 @@ def check_precondition(study: Study, P: FRD, C, closed_loop_stable: bool | None)
     from casapeak.precondition import check_unfiltered_loops
 
     dc = study.config["design"]
+    declared = study.config["controllers"]["closed_loop_stable"]
+    if closed_loop_stable is None and declared != "auto":
+        closed_loop_stable = bool(declared)
     report = check_unfiltered_loops(P, C.frd(P.omega), gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
                                     band_factors=tuple(dc["gershgorin_band"]), closed_loop_stable=closed_loop_stable)
     return json.loads(json.dumps({"passed": bool(report.passed), "axes": report.axes,

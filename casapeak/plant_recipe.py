@@ -276,7 +276,10 @@ CONTROLLER_FACTORIES: dict[str, ControllerFactory] = {
 def recipe_from_config(config: dict) -> PlantRecipe:
     """The recipe a validated configuration describes."""
     sc = config["scan"]
-    scan = ScanSetup(axis=sc["axis"], velocity_m_s=float(sc["velocity_m_s"]),
+    axis = sc["axis"]
+    if sc["source"] == "measured" and axis not in config["plant"]["outputs"]:
+        axis = config["design"]["axes"][0]  # measured records: no scan to set up, the axis only names the records
+    scan = ScanSetup(axis=axis, velocity_m_s=float(sc["velocity_m_s"]),
                      constant_velocity_s=float(sc["constant_velocity_s"]), accel_m_s2=float(sc["accel_m_s2"]),
                      start_m=None if sc["start_m"] == "centre" else float(sc["start_m"]),
                      stroke={k: float(v) for k, v in sc["stroke"].items()},

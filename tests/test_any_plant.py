@@ -209,3 +209,46 @@ def test_plant_swapping_study_on_the_strangers_plants(chains, tmp_path):
     for r in rows.values():
         assert r["circle_margin"] >= -1e-9 and r["sensitivity_margin"] >= -1e-9 and r["gershgorin_margin"] >= -1e-9
         assert r["binding"] in ("circle", "gershgorin", "sensitivity")
+
+
+# --- from measured data ------------------------------------------------------------------------
+def test_measured_data_route_fed_the_fmu_routes_own_frd_and_errors_gives_its_alpha(chains, tmp_path, monkeypatch):
+    # The FMU route on a stranger's plant, its FRD and error records exported as files
+    # (studies/export_measured.py), and the route from data: the same alpha (within 1 %).
+    from casapeak.config import load_config
+    from casapeak.pipeline import run_study
+    from studies import export_measured
+
+    monkeypatch.chdir(tmp_path)
+    pairs = sum((["--pair", p] for p in PLANT_2X2.pairs()), [])
+    assert main(["init", "fmu.toml", "--fmu", str(chains["chain2"]), *pairs]) == 0
+    _reduce(tmp_path / "fmu.toml")
+    assert main(["design", "fmu.toml", "--out", "R_fmu", "--no-progress", "--no-report"]) == 0
+    export_measured.run(tmp_path / "R_fmu", out_dir=tmp_path / "data", config_path=tmp_path / "data.toml",
+                        log=lambda s: None)
+    config = load_config(tmp_path / "data.toml")
+    config["output"].update(folder=str(tmp_path / "R_data"), progress=False)
+    # the records were measured with these controllers in closed loop, so that loop is stable (the
+    # 200-point test grid does not resolve the chain's sub-1 Hz modes for a count on the FRD)
+    config["controllers"]["closed_loop_stable"] = True
+    res = run_study(config, report=False, log=lambda s: None)
+    axis = PLANT_2X2.output_names[0]
+    fmu_alpha = json.loads((tmp_path / "R_fmu" / "design.json").read_text())["axes"][axis]["chosen"]["alpha"]
+    data_alpha = res.summaries["design"]["axes"][axis]["chosen"]["alpha"]
+    assert data_alpha == pytest.approx(fmu_alpha, rel=0.01)
+    plant = res.summaries["plant"]
+    assert plant["from_data"] and plant["fmi_version"] == "from data" and res.summaries["scan"]["from_data"]
+    assert res.summaries["evaluation"]["time_domain"] is None        # no state space from data
+
+
+def test_measured_config_problems_are_listed_together(tmp_path):
+    cfg = default_config()
+    cfg["plant"]["source"] = "measured"
+    cfg["design"]["frd_source"] = "linearised"
+    cfg["controllers"]["preset"] = "coefficients"
+    with pytest.raises(ConfigError) as err:
+        validate(cfg)
+    text = "\n".join(err.value.problems)
+    for where in ("plant.frd", "scan.source", "identification.enabled", "design.frd_source",
+                  "controllers.coefficients"):
+        assert where in text
