@@ -134,8 +134,9 @@ def cmd_init(args) -> int:
 
 def cmd_check(args) -> int:
     from casapeak.config import load_config
+    from casapeak.fmu_config import check_names_against_fmu
 
-    load_config(args.config)
+    check_names_against_fmu(load_config(args.config))
     print(f"{args.config}: configuration is valid")
     return EXIT_OK
 
@@ -145,6 +146,9 @@ def cmd_design(args) -> int:
     from casapeak.pipeline import run_study
 
     config = load_config(args.config)
+    from casapeak.fmu_config import check_names_against_fmu
+
+    check_names_against_fmu(config)
     if args.out:
         config["output"]["folder"] = args.out
     if args.no_progress:

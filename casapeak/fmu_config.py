@@ -25,7 +25,7 @@ from pathlib import Path
 from casapeak.config import default_config, validate
 from casapeak.exceptions import ConfigError
 
-__all__ = ["config_for_fmu", "pair_names", "DEFAULT_LINE"]
+__all__ = ["config_for_fmu", "pair_names", "check_names_against_fmu", "DEFAULT_LINE"]
 
 #: The default disturbance line: 5 Hz, 1 micro-unit of the scanned output (a designer edits it).
 DEFAULT_LINE = {"freq_hz": 5.0, "amplitude": 1e-6, "harmonics": 1}
@@ -108,3 +108,41 @@ def config_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: s
     config["disturbance"]["lines"] = [{"at": f"output:{scan}", **DEFAULT_LINE}]
     config["output"]["folder"] = str(config_path.parent / "results" / config_path.stem)
     return validate(config, source=f"configuration for {fmu.name}")
+
+
+def check_names_against_fmu(config: dict) -> None:
+    """Check a validated configuration's names against its FMU's model description (no code loaded).
+
+    Every ``plant.inputs`` entry must be a real input, every ``plant.outputs`` entry a real output,
+    every parameter a parameter and every ``input:NAME`` of the disturbance an input; all problems
+    are raised at once as a ConfigError (exit 2), before anything runs.
+    """
+    from casapeak.fmu import check_archive
+
+    if config["plant"]["source"] != "fmu":
+        return
+    description = check_archive(config["plant"]["fmu"]).description
+    variables = {v.name: v for v in description.variables}
+    problems = []
+
+    def expect(where, name, causality, real=True):
+        v = variables.get(name)
+        if v is None or v.causality != causality or (real and not v.is_real):
+            pool = [n for n, x in variables.items() if x.causality == causality and (x.is_real or not real)]
+            problems.append(f"{where}: {name!r} is not a {'real ' if real else ''}{causality} of "
+                            f"{Path(config['plant']['fmu']).name} ({_kind_of(name, variables)}); its "
+                            f"{causality}s are {pool}")
+
+    for i, name in enumerate(config["plant"]["inputs"]):
+        expect(f"plant.inputs[{i}]", name, "input")
+    for i, name in enumerate(config["plant"]["outputs"]):
+        expect(f"plant.outputs[{i}]", name, "output")
+    for name in config["plant"]["parameters"]:
+        expect(f"plant.parameters[{name!r}]", name, "parameter", real=False)
+    for key in ("lines", "position_lines", "noise"):
+        for i, comp in enumerate(config["disturbance"][key]):
+            kind, _, name = comp["at"].partition(":")
+            if kind == "input":
+                expect(f"disturbance.{key}[{i}].at", name, "input")
+    if problems:
+        raise ConfigError(f"{config['plant']['fmu']}: {len(problems)} name(s) the FMU does not have", problems)

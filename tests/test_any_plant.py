@@ -252,3 +252,32 @@ def test_measured_config_problems_are_listed_together(tmp_path):
     for where in ("plant.frd", "scan.source", "identification.enabled", "design.frd_source",
                   "controllers.coefficients"):
         assert where in text
+
+
+def test_check_lists_every_name_the_fmu_does_not_have(chains, tmp_path, capsys):
+    cfg = default_config()
+    cfg["plant"].update(fmu=str(chains["chain2"]), inputs=["drive_alpha", "k_c"], outputs=["enc_alpha", "x"],
+                        parameters={"mass": 1.0})
+    cfg["scan"]["axis"] = "enc_alpha"
+    cfg["design"]["axes"] = ["enc_alpha"]
+    cfg["disturbance"]["lines"] = [{"at": "input:F_q", "freq_hz": 5.0, "amplitude": 1.0}]
+    from casapeak.config import dumps
+
+    (tmp_path / "c.toml").write_text(dumps(cfg))
+    assert main(["check", str(tmp_path / "c.toml")]) == 2
+    err = capsys.readouterr().err
+    for where in ("plant.inputs[1]", "plant.outputs[1]", "plant.parameters['mass']", "disturbance.lines[0].at"):
+        assert where in err
+    assert "plant.inputs[0]" not in err and "4 name(s)" in err
+
+
+def test_init_refuses_an_fmu_with_nothing_to_pair():
+    from types import SimpleNamespace
+
+    from casapeak.fmu.description import VariableInfo
+    from casapeak.fmu_config import pair_names
+
+    only_outputs = SimpleNamespace(variables=[VariableInfo("y", "output", "continuous", "m", None, None, None, 1),
+                                              VariableInfo("k", "parameter", "fixed", None, 1.0, None, None, 2)])
+    with pytest.raises(ConfigError, match="nothing to pair"):
+        pair_names(only_outputs)
