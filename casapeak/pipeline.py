@@ -265,8 +265,11 @@ def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
     cfg = study.config
     info = check_archive(study.fmu_path)
     g = cfg["grid"]
+    # measured from a quarter of the grid's lowest frequency: the Nyquist count of the loop's
+    # stability needs the loop's low-frequency power law, which the grid's start may not show
+    f_lo = g["f_min_hz"] / 4
     res = fmu_work(study, identify_open_loop, study.fmu_path, list(study.recipe.inputs), list(study.recipe.outputs),
-                   band_hz=(g["f_min_hz"], g["f_max_hz"]), resolution_hz=min(1.0, g["f_min_hz"]),
+                   band_hz=(f_lo, g["f_max_hz"]), resolution_hz=f_lo,
                    periods=max(cfg["identification"]["periods"], 2), rms=cfg["identification"]["open_loop_rms"],
                    seed=cfg["identification"]["seed"], sample_rate_hz=cfg["controllers"]["sample_rate_hz"],
                    parameters=study.parameters, stroke=dict(study.recipe.scan.stroke) or None,
@@ -329,16 +332,34 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
         raise InstabilityError(f"the nominal closed loop is unstable: the fixed controllers do not stabilise "
                                f"{study.fmu_path.name} (largest real part of the {n}x{n} closed-loop poles "
                                f"{cl.max_real_part:.4g} 1/s); retune the controllers before designing a peak filter")
-    precondition = check_precondition(study, P, C, closed_loop_stable=bool(cl.is_stable) if cl else None)
+    stable = bool(cl.is_stable) if cl else _stability_from_bins(study, C)
+    precondition = check_precondition(study, P, C, closed_loop_stable=stable)
     summary = {"preset": study.recipe.controller_label, "margins": margins, "tuning": study.tuning_details,
                "precondition": precondition,
                "closed_loop_stable": bool(cl.is_stable) if cl else precondition["closed_loop_stable"],
                "closed_loop_max_real_part_1_s": float(cl.max_real_part) if cl else None,
-               "stability_source": "state space" if cl else precondition["stability_source"],
+               "stability_source": "state space" if cl else (
+                   "generalized Nyquist on the open-loop bins (from a quarter of the grid's start)"
+                   if stable is not None else precondition["stability_source"]),
                "controllers": repr(C)}
     if hasattr(C, "describe"):  # the blocks, so that the controllers can be rebuilt from the folder
         summary["description"] = C.describe()
     return summary, _frd_arrays("C", Cf)
+
+
+def _stability_from_bins(study: Study, C) -> bool | None:
+    """Stability of the unfiltered loop by the generalized Nyquist count on the plant stage's
+    open-loop bins (they start below the design grid); None where there are none or the count
+    is not reliable (the pre-condition then counts on the design grid and says why it cannot)."""
+    from casapeak.precondition import nyquist_unstable_poles
+
+    arrays = study.load("plant")[1]
+    if "P_bins_omega" not in arrays:
+        return None
+    bins = _frd_from(arrays, "P_bins")
+    L = bins.response * C.frequency_responses(bins.omega)[None, :, :]
+    count = nyquist_unstable_poles(L, bins.omega)
+    return count.unstable_poles == 0 if count.reliable else None
 
 
 def check_precondition(study: Study, P: FRD, C, closed_loop_stable: bool | None) -> dict:
@@ -552,8 +573,10 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     spec_summary, spec = study.load("spectrum")
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
-    if dc["frd_source"] != "linearised":  # the controllers stage checked the linearised plant
-        check_precondition(study, P, study.controllers(), closed_loop_stable=None)
+    if dc["frd_source"] == "identified":  # the controllers stage checked the plant stage's FRD
+        # the loop is the same one (same plant, same controllers): its stability as found there
+        check_precondition(study, P, study.controllers(),
+                           closed_loop_stable=study.load("controllers")[0]["closed_loop_stable"])
     d_abs = spec["d_abs"]
     if d_abs.shape[1] != P.n_freq:  # identified FRD covers part of the grid: map |d| onto it
         d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])

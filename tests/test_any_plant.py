@@ -281,3 +281,22 @@ def test_init_refuses_an_fmu_with_nothing_to_pair():
                                               VariableInfo("k", "parameter", "fixed", None, 1.0, None, None, 2)])
     with pytest.raises(ConfigError, match="nothing to pair"):
         pair_names(only_outputs)
+
+
+@pytest.mark.parametrize("fmu, error", [("twomass_fmi2.fmu", "InstabilityError"),
+                                        ("twomass_fmi2_cs.fmu", "PreconditionError")])
+def test_unstable_loop_is_found_with_and_without_a_state_space(tmp_path, capsys, fmu, error):
+    # Known answer: the ME twin's state-space closed loop (casapeak.loop.closed_loop) is unstable
+    # with a 60 Hz rigid-body crossover on the non-collocated load position; the Co-Simulation-only
+    # FMU has no state space, and the Nyquist count on its open-loop bins must find the same.
+    from casapeak.config import REPO_ROOT
+
+    cfg_path = tmp_path / "c.toml"
+    assert main(["init", str(cfg_path), "--fmu", str(REPO_ROOT / "fmus" / fmu), "--pair", "F:x_load"]) == 0
+    text = cfg_path.read_text().replace('preset = "auto"', 'preset = "rigid-body"')
+    cfg_path.write_text(text.replace('target_crossover_hz = "auto"', "target_crossover_hz = 60.0"))
+    capsys.readouterr()
+    assert main(["design", str(cfg_path), "--out", str(tmp_path / "R"), "--no-progress"]) == 4
+    err = capsys.readouterr().err
+    assert f"error ({error})" in err and "unstable" in err
+    assert not (tmp_path / "R" / "design.json").exists()
