@@ -12,6 +12,8 @@ The FMU's model description is read (nothing of its code is loaded) and the conf
 - a default disturbance: one line at the scanned output (see
   :data:`DEFAULT_LINE`), so the design has a peak to work on even for a plant without cogging;
 - ``scan.pitch_parameter`` only if the FMU has a parameter of that name;
+- ``scan.stroke`` of the scanned axis twice the scan's travel (unless it is a stage axis name),
+  so that a loop that diverges stops the run early;
 - an absolute FMU path and an absolute results folder next to the configuration file, so the
   file runs from any folder.
 """
@@ -22,7 +24,7 @@ import importlib.util
 from collections.abc import Sequence
 from pathlib import Path
 
-from casapeak.config import default_config, validate
+from casapeak.config import STAGE_AXES, default_config, validate
 from casapeak.exceptions import ConfigError
 
 __all__ = ["config_for_fmu", "pair_names", "check_names_against_fmu", "DEFAULT_LINE"]
@@ -100,6 +102,15 @@ def config_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: s
     auto = importlib.util.find_spec("casapeak.controllers.auto") is not None
     config["controllers"]["preset"] = "auto" if auto else "rigid-body"
     config["scan"].update(axis=scan, pitch_parameter="cogging_pitch_m" if "cogging_pitch_m" in parameters else "")
+    if scan not in STAGE_AXES:
+        # a stroke for the scanned axis (twice the scan's travel), so that a diverging loop stops
+        # the run early; a stage axis keeps the stage's strokes
+        from casapeak.scan import ScanSetpoint
+
+        sc = config["scan"]
+        travel = ScanSetpoint(velocity_m_s=sc["velocity_m_s"], scan_length_m=sc["velocity_m_s"] * sc["constant_velocity_s"],
+                              accel_m_s2=sc["accel_m_s2"]).travel_m
+        sc["stroke"] = {scan: float(f"{2 * travel:.3g}")}
     config["identification"]["enabled"] = not model_exchange
     # alpha scales with 1 / |d|, in the units of a plant's outputs: the paper's bracket [1e5, 1e7]
     # need not hold a new plant's optimum, so the bracket is wide (bisection is logarithmic in it)

@@ -300,3 +300,10 @@ def test_unstable_loop_is_found_with_and_without_a_state_space(tmp_path, capsys,
     err = capsys.readouterr().err
     assert f"error ({error})" in err and "unstable" in err
     assert not (tmp_path / "R" / "design.json").exists()
+
+
+@pytest.mark.parametrize("name", ["paper.toml", "twomass_cs.toml", "measured_data.toml"])
+def test_shipped_study_configs_check(name, capsys):
+    from casapeak.config import REPO_ROOT
+
+    assert main(["check", str(REPO_ROOT / "studies" / name)]) == 0, capsys.readouterr().err
