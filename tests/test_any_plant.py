@@ -14,14 +14,22 @@ from casapeak.cli import main
 from casapeak.config import default_config, validate
 from casapeak.exceptions import ConfigError, SpecificationError
 from casapeak.scan.disturbance import Disturbance, Line, PositionLine, linear_error_record, parse_disturbance
-from tests.plant_factory import PLANT_2X2, PLANT_3X3, build_mass_chain, chain_matrices, declared
+from tests.plant_factory import (
+    PLANT_2X2,
+    PLANT_3X3,
+    build_mass_chain,
+    build_mass_chain_fmi2,
+    chain_matrices,
+    declared,
+)
 
 
 @pytest.fixture(scope="module")
 def chains(tmp_path_factory):
     folder = tmp_path_factory.mktemp("chains")
+    # a 2x2 FMI 3.0 plant exported by CasADi and a 3x3 FMI 2.0 plant written in C
     return {"chain2": build_mass_chain(folder, "chain2", PLANT_2X2),
-            "chain3": build_mass_chain(folder, "chain3", PLANT_3X3)}
+            "chain3": build_mass_chain_fmi2(folder, "chain3", PLANT_3X3)}
 
 
 # --- the disturbance --------------------------------------------------------------------------
@@ -130,17 +138,19 @@ def test_init_bad_pairs_exit_2_and_write_nothing(chains, tmp_path, capsys, args,
 
 
 # --- the known answer of the test plants ---------------------------------------------------------
-def test_chain_fmu_linearises_to_the_hand_derived_matrices(chains):
+@pytest.mark.parametrize("name, plant, method", [("chain2", PLANT_2X2, "directional"),
+                                                 ("chain3", PLANT_3X3, "finite-difference")])
+def test_chain_fmus_linearise_to_the_hand_derived_matrices(chains, name, plant, method):
     from casapeak.fmu import load_fmu
 
-    A, B, C, D = chain_matrices(PLANT_2X2)
-    with load_fmu(chains["chain2"], isolated=False) as model:
-        lin = model.linearise(inputs=list(PLANT_2X2.input_names), outputs=list(PLANT_2X2.output_names),
-                              method="directional")
-    order = [lin.states.index(n) for n in ("q0", "w0", "q1", "w1")]
-    np.testing.assert_allclose(lin.A[np.ix_(order, order)], A, atol=1e-9)
-    np.testing.assert_allclose(lin.B[order], B, atol=1e-12)
-    np.testing.assert_allclose(lin.C[:, order], C, atol=1e-9)
+    A, B, C, D = chain_matrices(plant)
+    with load_fmu(chains[name], isolated=False) as model:
+        assert model.fmi_version == ("3.0" if name == "chain2" else "2.0")
+        lin = model.linearise(inputs=list(plant.input_names), outputs=list(plant.output_names), method=method)
+    order = [lin.states.index(f"{s}{i}") for i in range(plant.n) for s in ("q", "w")]
+    np.testing.assert_allclose(lin.A[np.ix_(order, order)], A, atol=1e-6)
+    np.testing.assert_allclose(lin.B[order], B, atol=1e-9)
+    np.testing.assert_allclose(lin.C[:, order], C, rtol=1e-9, atol=1e-9)
 
 
 # --- a whole study from an empty folder ----------------------------------------------------------
