@@ -255,6 +255,12 @@ def plant_from_data(study: Study) -> tuple[dict, dict]:
     return summary, _frd_arrays("P", P)
 
 
+def _open_loop_stroke(study: Study) -> dict[str, float]:
+    """No stroke limit in the open-loop experiment: scan.stroke bounds the scan (a free mass driven
+    open loop drifts, and the drift is part of the measurement); NaN/inf still stop the run."""
+    return {a: float("inf") for a in study.recipe.outputs}
+
+
 def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
     """The plant FRD of an FMU without Model Exchange, by the open-loop multisine of
     :func:`casapeak.scan.open_loop.identify_open_loop` over the design grid's band (no state space)."""
@@ -270,10 +276,10 @@ def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
     f_lo = g["f_min_hz"] / 4
     res = fmu_work(study, identify_open_loop, study.fmu_path, list(study.recipe.inputs), list(study.recipe.outputs),
                    band_hz=(f_lo, g["f_max_hz"]), resolution_hz=f_lo,
+                   transient_periods=max(1, int(np.ceil(cfg["identification"]["open_loop_settle_s"] * f_lo - 1e-9))),
                    periods=max(cfg["identification"]["periods"], 2), rms=cfg["identification"]["open_loop_rms"],
                    seed=cfg["identification"]["seed"], sample_rate_hz=cfg["controllers"]["sample_rate_hz"],
-                   parameters=study.parameters, stroke=dict(study.recipe.scan.stroke) or None,
-                   progress=study.progress)
+                   parameters=study.parameters, stroke=_open_loop_stroke(study), progress=study.progress)
     measured = res.frd
     inside = (study.omega >= measured.omega[0] * (1 - 1e-12)) & (study.omega <= measured.omega[-1] * (1 + 1e-12))
     if inside.sum() < study.omega.size:
@@ -365,14 +371,24 @@ def _stability_from_bins(study: Study, C) -> bool | None:
 def check_precondition(study: Study, P: FRD, C, closed_loop_stable: bool | None) -> dict:
     """The paper's pre-condition on the unfiltered loops (circle, Gershgorin bands, stability), before
     any design; raises PreconditionError (exit 4) naming the failing axes. Returns its summary."""
+    from casapeak.exceptions import PreconditionError
     from casapeak.precondition import check_unfiltered_loops
 
     dc = study.config["design"]
     declared = study.config["controllers"]["closed_loop_stable"]
     if closed_loop_stable is None and declared != "auto":
         closed_loop_stable = bool(declared)
-    report = check_unfiltered_loops(P, C.frd(P.omega), gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
-                                    band_factors=tuple(dc["gershgorin_band"]), closed_loop_stable=closed_loop_stable)
+    try:
+        report = check_unfiltered_loops(P, C.frd(P.omega), gm_db=dc["gain_margin_db"],
+                                        pm_deg=dc["phase_margin_deg"], band_factors=tuple(dc["gershgorin_band"]),
+                                        closed_loop_stable=closed_loop_stable)
+    except PreconditionError as err:
+        if closed_loop_stable is not None or not any("Nyquist" in p for p in err.problems):
+            raise
+        # no state space: the stability came from a count on the FRD; say how to state it instead
+        hint = ("no state-space model here (data or a Co-Simulation-only FMU): if this loop is known to be stable "
+                "(it runs on the machine, or on the FMU in closed loop), set controllers.closed_loop_stable = true")
+        raise PreconditionError(str(err).split("\n")[0], [*err.problems, hint], getattr(err, "report", None)) from err
     return json.loads(json.dumps({"passed": bool(report.passed), "axes": report.axes,
                                   "closed_loop_stable": report.closed_loop_stable,
                                   "stability_source": report.stability_source}, default=to_jsonable))
