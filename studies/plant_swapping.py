@@ -14,34 +14,33 @@ by the CCCP (cross-checked), and eq. (30) / time-domain evaluation. The plants:
 - the stage with stronger coupling: actuator placement errors ``act_*_err_*_m`` and the CoG
   offsets ``cog_offset_*_m`` scaled by a factor (default 5);
 - the 35 kg stage with the controllers tuned for the nominal 25 kg (not re-tuned);
-- a different FMU file, the FMI 2.0 two-mass plant ``fmus/twomass_fmi2.fmu`` (one axis, no
-  cogging), or any FMU a user passes with ``--fmu PATH --inputs ... --outputs ...``.
+- the stage, the FMI 2.0 two-mass plant (Model Exchange + Co-Simulation) and its
+  Co-Simulation-only twin with the configuration ``casapeak init --fmu`` writes (``recipe =
+  "auto"``: controllers tuned from each plant's own FRD, the default disturbance line; the
+  Co-Simulation-only FMU's FRD identified, open loop and then in closed loop);
+- any FMU a user passes with ``--fmu PATH [--pair IN:OUT ...] [--scan OUT]`` (the ``auto`` route),
+  and in the tests the stranger plants of ``tests/plant_factory.py`` (2x2 FMI 3.0, 3x3 FMI 2.0).
 
-Controllers. The fixed controllers are **re-tuned per plant** by default: the pipeline builds
-them with :func:`casapeak.controllers.default_stage_controllers` from the plant's parameter
-values (the FMU's start values overridden by the plant's parameters), so ``mass_kg = 35`` gives a
-``kp`` 1.4 times the nominal and the crossover stays at 55 Hz. This is what a user of the recipe
-would do on a new payload. The case ``stage_mass35_nominal_tuning`` keeps the 25 kg tuning on the
-35 kg plant to show what the recipe does without re-tuning (crossover and margins move).
+Controllers. The stage's hand-tuned controllers are **re-tuned per plant** by default: built with
+:func:`casapeak.controllers.default_stage_controllers` from the plant's parameter values (the FMU's
+start values overridden by the plant's parameters), so ``mass_kg = 35`` gives a ``kp`` 1.4 times
+the nominal and the crossover stays at 55 Hz. The case ``stage_mass35_nominal_tuning`` keeps the
+25 kg tuning on the 35 kg plant: its controller factory is swapped in the plant recipe.
 
-The two-mass plant. The recipe's preset controllers are the stage's six axes; on a plant with one
-input and one output the pipeline stops at its ``controllers`` stage (the 6x6 controllers need six
-inputs and outputs) - that failure is a row of the table, with its reason. The plant also has no
-cogging, so the scan stage would measure only noise. The adapted ``siso`` recipe keeps every
-other stage of the pipeline and changes two things, both stated in the table: a one-axis
-controller of the same structure (:func:`casapeak.controllers.defaults.axis_controller`, PID +
-disturbance observer + lead + low-pass, no notches) tuned for the total mass and a crossover given
-by the plant case, and an error record made from a disturbance given by the plant case (output
-disturbance lines ``(freq_hz, amplitude_m)`` plus white sensor noise, ``e = S d`` through the
-linearised loop) in place of the cogging scan.
+The two-mass plant. The stage's preset is for the stage's six axes; on the one-axis plant the
+pipeline stops at its ``controllers`` stage with that reason - a row of the table. The ``siso``
+case runs the same plant with the ``rigid-body`` preset (PID + disturbance observer + lead +
+low-pass for a given mass and crossover) and ``scan.enabled = false``: its error records are
+output disturbance lines ``(freq_hz, amplitude_m)`` and sensor noise through the linearised loop
+(``e = -S d``), in place of the cogging scan.
 
 Results: ``out_dir/<plant>/`` is each plant's results folder (stage summaries as in the pipeline);
 ``out_dir/plant_swapping.{md,csv,json}`` the table; ``out_dir/sensitivity_overlay.png`` ``|S_ii|``
 before and after per plant, overlaid.
 
 Run: ``python -m studies.plant_swapping --out results/plant_swapping`` (``--reduced`` for the
-quick version; ``--fmu PATH --inputs F --outputs x_load --mass-kg 5 --crossover-hz 8`` to add a
-plant of your own).
+quick version; ``--fmu PATH --pair IN:OUT`` to add a plant of your own by the ``auto`` route, or
+``--fmu PATH --inputs F --outputs x_load --mass-kg 5 --crossover-hz 8`` by the ``siso`` one).
 """
 
 from __future__ import annotations
