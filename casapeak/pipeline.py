@@ -513,7 +513,8 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
         return {"enabled": False}, {}
     idc = study.config["identification"]
     res = fmu_work(study, identify_frd, study.fmu_path, study.controllers(), periods=idc["periods"], seed=idc["seed"],
-                   parameters=study.parameters, progress=study.progress, band_hz=(1.0, 500.0),
+                   parameters=study.parameters, progress=study.progress,
+                   band_hz=(float(study.config["grid"]["f_min_hz"]), float(study.config["grid"]["f_max_hz"])),
                    sample_rate_hz=study.config["controllers"]["sample_rate_hz"], axes=list(study.recipe.outputs),
                    actuators=study.recipe.actuators, stroke=dict(study.recipe.scan.stroke) or None)
     measured = res.frd  # includes the ZOH and the computation delay, like the linearised P with LOOP_DELAY_S
