@@ -480,7 +480,9 @@ def linear_scan_record(study: Study) -> tuple[dict, dict]:
     rec, sc = study.recipe, study.recipe.scan
     setpoint = sc.setpoint()
     fs = float(study.config["controllers"]["sample_rate_hz"])
-    t = np.arange(int(round((setpoint.settle_s + sc.constant_velocity_s) * fs))) / fs
+    # the scan's own window: constant velocity for constant_velocity_s, the first settle_s left out
+    t0_cv, t1_cv = setpoint.constant_velocity_interval_s
+    t = np.arange(int(round((t1_cv - t0_cv) * fs))) / fs
     position = setpoint.start_m + sc.velocity_m_s * t
     abcd = study.plant_abcd()
     C = study.controllers()
@@ -492,8 +494,8 @@ def linear_scan_record(study: Study) -> tuple[dict, dict]:
     e = linear_error_record(rec.disturbance, P_at, lambda w: C.frd(w).response, rec.inputs, rec.outputs, t,
                             position, sc.velocity_m_s, disturbance_stream(study.config["scan"]["seed"]),
                             noise_std=default_sensor_rms(rec.outputs))
-    window = (float(setpoint.settle_s), float(t[-1]))
-    inside = t >= window[0]
+    window = (float(setpoint.settle_s), float(t[-1]) + 0.5 / fs)
+    inside = (t >= window[0]) & (t < window[1])
     reference = np.zeros_like(e)
     reference[rec.outputs.index(sc.axis)] = position
     summary = {**_scan_summary(study, setpoint), "source": "linear loop (scan.enabled = false)",

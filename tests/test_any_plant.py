@@ -317,3 +317,40 @@ def test_shipped_study_configs_check(name, capsys):
     from casapeak.config import REPO_ROOT
 
     assert main(["check", str(REPO_ROOT / "studies" / name)]) == 0, capsys.readouterr().err
+
+
+def test_disturbance_lines_in_the_simulated_scan_match_the_linear_loop(chains, tmp_path):
+    # The chain is linear, so the simulated scan (run_scan, the disturbance added in the sampled
+    # loop) and scan.enabled = false (e = -S (d_y + P d_u) on the linearised loop) must give the same
+    # lines in the error spectrum: a force line on the scanned axis's input and a line at another
+    # output, on exact bins of the 1.35 s window (10 and 15 bins), where the scan's own error is small.
+    import copy
+
+    from casapeak.config import load_config
+    from casapeak.pipeline import run_study
+
+    cfg_path = tmp_path / "my.toml"
+    pairs = sum((["--pair", p] for p in PLANT_3X3.pairs()), [])
+    assert main(["init", str(cfg_path), "--fmu", str(chains["chain3"]), *pairs, "--scan", "pos_mid_mm"]) == 0
+    cfg = load_config(cfg_path)
+    cfg["grid"]["n"] = 200
+    f_in, f_out = 10 / 1.35, 15 / 1.35
+    cfg["disturbance"]["lines"] = [{"at": "input:u_mid", "freq_hz": f_in, "amplitude": 0.5},
+                                   {"at": "output:pos_left_mm", "freq_hz": f_out, "amplitude": 1e-3}]
+    spectra = {}
+    for enabled in (True, False):
+        c = copy.deepcopy(cfg)
+        c["scan"]["enabled"] = enabled
+        c["output"].update(folder=str(tmp_path / f"R_{enabled}"), progress=False)
+        run_study(c, report=False, stages=("plant", "controllers", "scan", "identification", "spectrum"),
+                  log=lambda s: None)
+        z = np.load(tmp_path / f"R_{enabled}" / "spectrum.npz")
+        spectra[enabled] = (z["e_freq_hz"], np.abs(z["e_re"] + 1j * z["e_im"]))
+    for f0, row in ((f_in, PLANT_3X3.output_names.index("pos_mid_mm")), (f_out, 0)):
+        values = []
+        for enabled in (True, False):
+            f, a = spectra[enabled]
+            k = int(np.argmin(np.abs(f - f0)))
+            assert abs(f[k] - f0) < 0.01 * (f[1] - f[0])   # the line sits on a bin of both windows
+            values.append(a[row, k])
+        assert values[0] == pytest.approx(values[1], rel=0.03), (f0, values)
