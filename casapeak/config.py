@@ -97,6 +97,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "constant_velocity_s": Field(NUMBER, 1.5, "duration of the constant-velocity window", minimum=0.1),
         "accel_m_s2": Field(NUMBER, 5.0, "peak acceleration of the setpoint", minimum=0, exclusive_minimum=True),
         "start_m": Field((str, *NUMBER), "centre", "position before the scan, or 'centre' (the scan centred on 0)"),
+        "settle_s": Field((str, *NUMBER), "auto", "time after the acceleration left out of the window; 'auto': "
+                                                   "max(0.15 s, 40 / (2 pi f_c)) with f_c the scanned axis's "
+                                                   "crossover (the loop's transient, integrator included), at "
+                                                   "most half of constant_velocity_s"),
         "stroke": Field(dict, {}, "half range per axis (output units); the run stops if an axis leaves it. Axes not "
                                   "listed: the shipped stage's strokes for its axis names, else no limit",
                         item_kind=NUMBER),
@@ -305,11 +309,12 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
                     problems.append(f"scan.stroke[{axis!r}]: not one of plant.outputs {outputs}")
                 elif _is_kind(value, NUMBER) and not value > 0:
                     problems.append(f"scan.stroke[{axis!r}]: expected > 0, got {value!r}")
-    for key, word in (("start_m", "centre"), ("feedforward_mass_kg", "auto")):
+    for key, word in (("start_m", "centre"), ("feedforward_mass_kg", "auto"), ("settle_s", "auto")):
         value = sc[key]
         if isinstance(value, str) and value != word:
             problems.append(f"scan.{key}: expected a number or {word!r}, got {value!r}")
-        elif key == "feedforward_mass_kg" and _is_kind(value, NUMBER) and not isinstance(value, str) and value < 0:
+        elif key in ("feedforward_mass_kg", "settle_s") and _is_kind(value, NUMBER) and not isinstance(value, str) \
+                and value < 0:
             problems.append(f"scan.{key}: expected >= 0, got {value!r}")
     c = config["controllers"]
     if isinstance(c["closed_loop_stable"], str) and c["closed_loop_stable"] != "auto":

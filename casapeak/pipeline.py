@@ -406,7 +406,7 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
         return measured_scan_record(study)
     if not study.config["scan"]["enabled"]:
         return linear_scan_record(study)
-    rec, sc = study.recipe, study.recipe.scan
+    rec, sc = study.recipe, scan_setup(study)
     params = study.model_parameters()
     setpoint = sc.setpoint()
     res = fmu_work(study, run_scan, study.fmu_path, study.controllers(), setpoint, seed=study.config["scan"]["seed"],
@@ -426,12 +426,26 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
     return summary, arrays
 
 
+def scan_setup(study: Study):
+    """The recipe's scan set-up with its settle time resolved (``settle_s`` None: from the scanned
+    axis's crossover in the controllers stage, :meth:`ScanSetup.settle_for`, at most half of
+    ``constant_velocity_s``)."""
+    import dataclasses
+
+    sc = study.recipe.scan
+    if sc.settle_s is not None:
+        return sc
+    fc = study.load("controllers")[0]["margins"].get(sc.axis, {}).get("crossover_hz", float("nan"))
+    # at most half the constant-velocity time, so that a window remains
+    return dataclasses.replace(sc, settle_s=min(sc.settle_for(float(fc)), 0.5 * sc.constant_velocity_s))
+
+
 def _scan_summary(study: Study, setpoint) -> dict:
     """Set-up and expected disturbance frequencies of a scan (the cogging pitch only if the FMU has it)."""
     sc = study.recipe.scan
     pitch = sc.expected_pitch_m(study.model_parameters())
     return {"setpoint": {"velocity_m_s": sc.velocity_m_s, "scan_length_m": sc.scan_length_m, "axis": sc.axis,
-                         "start_m": setpoint.start_m},
+                         "start_m": setpoint.start_m, "settle_s": setpoint.settle_s},
             "seed": study.config["scan"]["seed"],
             "cogging_frequency_hz": sc.velocity_m_s / pitch if pitch else None,
             "pitch_parameter": sc.pitch_parameter or None,
@@ -477,7 +491,7 @@ def linear_scan_record(study: Study) -> tuple[dict, dict]:
     from casapeak.scan.disturbance import linear_error_record
     from casapeak.scan.noise import default_sensor_rms, disturbance_stream
 
-    rec, sc = study.recipe, study.recipe.scan
+    rec, sc = study.recipe, scan_setup(study)
     setpoint = sc.setpoint()
     fs = float(study.config["controllers"]["sample_rate_hz"])
     # the scan's own window: constant velocity for constant_velocity_s, the first settle_s left out

@@ -67,6 +67,8 @@ class ScanSetup:
         translation, else the rigid-body mass read from the plant's FRD.
     pitch_parameter : str
         FMU parameter holding the pitch of a built-in position-periodic disturbance ('' if none).
+    settle_s : float or None
+        Time after the acceleration left out of the window, s; None: :meth:`settle_for`.
     """
 
     axis: str
@@ -77,6 +79,7 @@ class ScanSetup:
     stroke: Mapping[str, float] = field(default_factory=dict)
     feedforward_mass_kg: float | None = None
     pitch_parameter: str = ""
+    settle_s: float | None = None
 
     @property
     def scan_length_m(self) -> float:
@@ -86,8 +89,17 @@ class ScanSetup:
         from casapeak.scan import ScanSetpoint
 
         start = -self.scan_length_m / 2 if self.start_m is None else self.start_m
+        settle = {} if self.settle_s is None else {"settle_s": self.settle_s}
         return ScanSetpoint(velocity_m_s=self.velocity_m_s, scan_length_m=self.scan_length_m,
-                            accel_m_s2=self.accel_m_s2, start_m=start, axis=self.axis)
+                            accel_m_s2=self.accel_m_s2, start_m=start, axis=self.axis, **settle)
+
+    @staticmethod
+    def settle_for(crossover_hz: float) -> float:
+        """``max(0.15 s, 40 / (2 pi f_c))``: the paper's 0.15 s, or five time constants of the
+        slowest part of a PID loop's transient (its integral corner near ``f_c / 8``)."""
+        if not (crossover_hz > 0 and math.isfinite(crossover_hz)):
+            return 0.15
+        return max(0.15, 40.0 / (2 * math.pi * crossover_hz))
 
     def feedforward_for(self, parameter_values: Mapping[str, float], plant_frd=None) -> float:
         """The feedforward mass: as given; the FMU's ``mass_kg`` on a stage translation; else the
@@ -284,7 +296,8 @@ def recipe_from_config(config: dict) -> PlantRecipe:
                      start_m=None if sc["start_m"] == "centre" else float(sc["start_m"]),
                      stroke={k: float(v) for k, v in sc["stroke"].items()},
                      feedforward_mass_kg=None if sc["feedforward_mass_kg"] == "auto" else float(sc["feedforward_mass_kg"]),
-                     pitch_parameter=sc["pitch_parameter"])
+                     pitch_parameter=sc["pitch_parameter"],
+                     settle_s=None if sc["settle_s"] == "auto" else float(sc["settle_s"]))
     preset = config["controllers"]["preset"]
     return PlantRecipe(inputs=tuple(config["plant"]["inputs"]), outputs=tuple(config["plant"]["outputs"]),
                        scan=scan, disturbance=parse_disturbance(config["disturbance"]),

@@ -354,3 +354,13 @@ def test_disturbance_lines_in_the_simulated_scan_match_the_linear_loop(chains, t
             assert abs(f[k] - f0) < 0.01 * (f[1] - f[0])   # the line sits on a bin of both windows
             values.append(a[row, k])
         assert values[0] == pytest.approx(values[1], rel=0.03), (f0, values)
+
+
+def test_settle_time_follows_the_scanned_axis_crossover_and_keeps_the_papers_on_the_stage():
+    from casapeak.plant_recipe import ScanSetup
+
+    # the stage's x loop crosses over at 55 Hz: 40 / (2 pi 55) = 0.116 s < 0.15 s, the paper's value stays
+    assert ScanSetup.settle_for(54.98) == 0.15
+    # a 9.2 Hz loop (the two-mass plant): five time constants of its integral corner, 0.692 s
+    assert ScanSetup.settle_for(9.2) == pytest.approx(40 / (2 * np.pi * 9.2), rel=1e-12)
+    assert ScanSetup.settle_for(float("nan")) == 0.15
