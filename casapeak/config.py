@@ -123,7 +123,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "enabled": Field(bool, True, "identify the plant FRD by a closed-loop multisine experiment"),
         "periods": Field(int, 4, "multisine periods kept per experiment", minimum=2),
         "seed": Field(int, 1, "seed of the multisine phases and noise"),
-        "open_loop_settle_s": Field(NUMBER, 4.0, "Co-Simulation-only plant: time discarded before the open-loop "
+        "open_loop_settle_s": Field(NUMBER, 40.0, "Co-Simulation-only plant: time discarded before the open-loop "
                                                  "multisine's measured periods (lightly damped slow modes need "
                                                  "several of their decay times)", minimum=0),
         "open_loop_rms": Field(NUMBER, 20.0, "RMS of the open-loop multisine per input (input units) that gives the "
