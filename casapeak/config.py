@@ -22,6 +22,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
 STAGE_COMMANDS = ("F_x", "F_y", "T_z", "F_z", "T_x", "T_y")
+CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body", "coefficients")
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,12 @@ WORKER_MEMORY_BUDGET_BYTES = 1.5 * 2**30
 #: The schema: section -> key -> Field. Its defaults are the paper's settings (section 4).
 SCHEMA: dict[str, dict[str, Field]] = {
     "plant": {
+        "source": Field(str, "fmu", "'fmu' (the plant FMU) or 'measured' (design from data: plant.frd, "
+                                    "scan.error_records; the stages that need an FMU are marked 'from data')",
+                        choices=("fmu", "measured")),
         "fmu": Field(str, "fmus/stage6dof.fmu", "path of the plant FMU (relative to the config file, or the repo)"),
+        "frd": Field(str, "", "'measured': the plant FRD file (casapeak .npz, python-control FRD data .npz, or "
+                              "CSV; with the loop delay), relative to the config file"),
         "inputs": Field(list, list(STAGE_COMMANDS), "FMU inputs used as the 6 control commands", item_kind=str),
         "outputs": Field(list, list(STAGE_AXES), "FMU outputs measured by the loop (paper axis order)", item_kind=str),
         "parameters": Field(dict, {}, "FMU parameters to set, name = value", item_kind=NUMBER),
@@ -72,21 +78,75 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "inputs": Field(dict, {}, "input values at the linearisation point", item_kind=NUMBER),
     },
     "controllers": {
-        "preset": Field(str, "stage-default", "fixed controllers C (PID, DOB, lead, notches)", choices=("stage-default",)),
+        "preset": Field(str, "stage-default", "fixed controllers C: 'stage-default' (the shipped stage's hand-tuned "
+                                              "PID, DOB, lead, notches), 'auto' (tuned per axis from the plant's own "
+                                              "FRD), 'rigid-body' (PID + DOB + lead + low-pass per axis for a mass "
+                                              "estimated from the FRD), 'coefficients' (controllers.coefficients "
+                                              "or controllers.frd)", choices=CONTROLLER_PRESETS),
+        "coefficients": Field(dict, {}, "'coefficients': per axis {num, den} (continuous, powers of s), {num, den, "
+                                        "sample_rate_hz} (discrete, powers of z) or {frd = path}"),
+        "frd": Field(str, "", "'coefficients': one diagonal controller FRD file for every axis, instead"),
+        "closed_loop_stable": Field((str, bool), "auto", "stability of the n x n loop without peak filter where there "
+                                                        "is no state space (data, Co-Simulation): 'auto' counts it on "
+                                                        "the FRD (generalized Nyquist); true when known, e.g. the "
+                                                        "error records were measured with these controllers"),
         "sample_rate_hz": Field(NUMBER, 10_000.0, "controller sample rate", minimum=100.0, maximum=100_000.0),
+        "target_crossover_hz": Field((str, *NUMBER), "auto", "'auto' and 'rigid-body': target gain crossover, Hz, "
+                                                           "or 'auto' (the preset's own choice)"),
+        "phase_margin_deg": Field(NUMBER, 45.0, "'auto': target phase margin of each unfiltered loop", minimum=0,
+                                  maximum=90, exclusive_minimum=True),
+        "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
+                                           "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },
     "scan": {
-        "enabled": Field(bool, True, "simulate the constant-velocity scan to measure the error spectra"),
-        "velocity_m_s": Field(NUMBER, 0.2, "scan velocity in x (paper: 0.2 m/s -> 6.67 Hz cogging)", minimum=0,
-                              exclusive_minimum=True, maximum=10.0),
+        "source": Field(str, "fmu", "'fmu' (simulated on the FMU, or see scan.enabled) or 'measured' "
+                                    "(scan.error_records)", choices=("fmu", "measured")),
+        "enabled": Field(bool, True, "simulate the constant-velocity scan on the FMU; false: the error records are "
+                                     "the [disturbance] put through the linearised loop (e = -S (d_y + P d_u))"),
+        "error_records": Field(str, "", "'measured': the error-records file (CSV or NPZ: t_s and one column per "
+                                        "axis), relative to the config file"),
+        "constant_velocity_window_s": Field(list, [], "'measured': [start, end] of the constant-velocity window, s "
+                                                      "(default: the file's)", item_kind=NUMBER),
+        "axis": Field(str, "x", "the scanned axis: any of plant.outputs"),
+        "velocity_m_s": Field(NUMBER, 0.2, "scan velocity of the scanned axis, its units per s (paper: 0.2 m/s "
+                                           "-> 6.67 Hz cogging)", minimum=0, exclusive_minimum=True, maximum=10.0),
         "constant_velocity_s": Field(NUMBER, 1.5, "duration of the constant-velocity window", minimum=0.1,
                                      maximum=10.0),
-        "seed": Field(int, 0, "seed of floor vibration and sensor noise", minimum=0, maximum=MAX_SEED),
+        "accel_m_s2": Field(NUMBER, 5.0, "peak acceleration of the setpoint", minimum=0, exclusive_minimum=True),
+        "start_m": Field((str, *NUMBER), "centre", "position before the scan, or 'centre' (the scan centred on 0)"),
+        "settle_s": Field((str, *NUMBER), "auto", "time after the acceleration left out of the window; 'auto': "
+                                                   "max(0.15 s, 40 / (2 pi f_c)) with f_c the scanned axis's "
+                                                   "crossover (the loop's transient, integrator included), at "
+                                                   "most half of constant_velocity_s"),
+        "stroke": Field(dict, {}, "half range per axis (output units); the run stops if an axis leaves it. Axes not "
+                                  "listed: the shipped stage's strokes for its axis names, else no limit",
+                        item_kind=NUMBER),
+        "feedforward_mass_kg": Field((str, *NUMBER), "auto", "acceleration feedforward m a on the scanned axis; "
+                                                             "'auto': the FMU's 'mass_kg' parameter for a stage "
+                                                             "translation, else the rigid-body mass of the plant FRD"),
+        "pitch_parameter": Field(str, "cogging_pitch_m", "FMU parameter holding the position period of a built-in "
+                                                         "position-periodic disturbance (expected frequency v / "
+                                                         "pitch); '' if the plant has none"),
+        "seed": Field(int, 0, "seed of floor vibration, sensor noise and the disturbance's phases", minimum=0,
+                      maximum=MAX_SEED),
+    },
+    "disturbance": {
+        "lines": Field(list, [], "lines {at = 'input:NAME' or 'output:NAME', freq_hz, amplitude, harmonics = 1}; "
+                                 "harmonic k has amplitude / k"),
+        "position_lines": Field(list, [], "lines periodic in the scanned axis's position {at, pitch_m, amplitude, "
+                                          "harmonics = 1} (cogging-like: v / pitch Hz at velocity v)"),
+        "noise": Field(list, [], "broadband white noise {at, rms} (standard deviation per sample)"),
     },
     "identification": {
         "enabled": Field(bool, True, "identify the plant FRD by a closed-loop multisine experiment"),
         "periods": Field(int, 4, "multisine periods kept per experiment", minimum=2, maximum=64),
         "seed": Field(int, 1, "seed of the multisine phases and noise", minimum=0, maximum=MAX_SEED),
+        "open_loop_settle_s": Field(NUMBER, 40.0, "Co-Simulation-only plant: time discarded before the open-loop "
+                                                 "multisine's measured periods (lightly damped slow modes need "
+                                                 "several of their decay times)", minimum=0),
+        "open_loop_rms": Field(NUMBER, 20.0, "RMS of the open-loop multisine per input (input units) that gives the "
+                                             "plant FRD of a Co-Simulation-only FMU (no equations to linearise)",
+                               minimum=0, exclusive_minimum=True),
     },
     "grid": {
         "n": Field(int, 1000, "design grid points (paper: 1000)", minimum=10, maximum=20_000),
@@ -96,7 +156,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "design": {
         "axes": Field(list, ["x"], "axes that get a peak filter", item_kind=str),
-        "frd_source": Field(str, "linearised", "plant FRD used by the design", choices=("linearised", "identified")),
+        "frd_source": Field(str, "linearised", "plant FRD used by the design ('measured': plant.frd)",
+                            choices=("linearised", "identified", "measured")),
         "gain_margin_db": Field(NUMBER, 4.0, "gain margin of the circle condition (paper: 4 dB)", minimum=0,
                                 exclusive_minimum=True, maximum=40.0),
         "phase_margin_deg": Field(NUMBER, 20.0, "phase margin of the circle condition (paper: 20 deg)", minimum=0,
@@ -126,7 +187,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "multistart": Field(int, 5, "IPOPT starts when the default start fails", minimum=1, maximum=100),
     },
     "output": {
-        "folder": Field(str, "results/paper", "results folder (relative to the current directory)"),
+        "folder": Field(str, "results/paper", "results folder (absolute, or relative to the current directory)"),
         "report": Field(str, "html", "report format", choices=("html", "markdown", "both")),
         "progress": Field(bool, True, "show progress bars on a terminal"),
     },
@@ -256,6 +317,8 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 problems.append(f"design.axes: {axis!r} is not one of plant.outputs {outputs}{hint}")
     _check_sampling(config, problems)
+    _check_scan_and_disturbance(config, problems)
+    _check_measured(config, problems)
     if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
         problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
 
@@ -303,6 +366,84 @@ def _check_sampling(config: dict, problems: list[str]) -> None:
                         "scan.constant_velocity_s or identification.periods")
 
 
+def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
+    from casapeak.scan.disturbance import parse_disturbance
+
+    sc, outputs = config["scan"], config["plant"]["outputs"]
+    if isinstance(outputs, list):
+        if isinstance(sc["axis"], str) and sc["axis"] not in outputs and sc["source"] != "measured":
+            close = difflib.get_close_matches(sc["axis"], [str(o) for o in outputs], n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            problems.append(f"scan.axis: {sc['axis']!r} is not one of plant.outputs {outputs}{hint}; the scanned "
+                            "axis must be a measured output with its own input")
+        if isinstance(sc["stroke"], dict):
+            for axis, value in sc["stroke"].items():
+                if axis not in outputs:
+                    problems.append(f"scan.stroke[{axis!r}]: not one of plant.outputs {outputs}")
+                elif _is_kind(value, NUMBER) and not value > 0:
+                    problems.append(f"scan.stroke[{axis!r}]: expected > 0, got {value!r}")
+    for key, word in (("start_m", "centre"), ("feedforward_mass_kg", "auto"), ("settle_s", "auto")):
+        value = sc[key]
+        if isinstance(value, str) and value != word:
+            problems.append(f"scan.{key}: expected a number or {word!r}, got {value!r}")
+        elif key in ("feedforward_mass_kg", "settle_s") and _is_kind(value, NUMBER) and not isinstance(value, str) \
+                and value < 0:
+            problems.append(f"scan.{key}: expected >= 0, got {value!r}")
+    c = config["controllers"]
+    if isinstance(c["closed_loop_stable"], str) and c["closed_loop_stable"] != "auto":
+        problems.append(f"controllers.closed_loop_stable: expected true, false or 'auto', got {c['closed_loop_stable']!r}")
+    target = c["target_crossover_hz"]
+    if isinstance(target, str) and target != "auto":
+        problems.append(f"controllers.target_crossover_hz: expected a frequency in Hz or 'auto', got {target!r}")
+    elif _is_kind(target, NUMBER) and not isinstance(target, str) and not target > 0:
+        problems.append(f"controllers.target_crossover_hz: expected > 0, got {target!r}")
+    if isinstance(c["rigid_body_mass"], dict) and isinstance(outputs, list):
+        for axis, value in c["rigid_body_mass"].items():
+            if axis not in outputs:
+                problems.append(f"controllers.rigid_body_mass[{axis!r}]: not one of plant.outputs {outputs}")
+            elif _is_kind(value, NUMBER) and not value > 0:
+                problems.append(f"controllers.rigid_body_mass[{axis!r}]: expected > 0, got {value!r}")
+    disturbance = parse_disturbance(config["disturbance"], "disturbance", problems)
+    if disturbance is not None and isinstance(outputs, list):
+        for where, comp in _located(disturbance):
+            kind, _, name = comp.at.partition(":")
+            if kind == "output" and name not in outputs:
+                problems.append(f"{where}.at: {comp.at!r} is not one of plant.outputs {outputs}")
+
+
+def _check_measured(config: dict, problems: list[str]) -> None:
+    plant, scan, c, d = config["plant"], config["scan"], config["controllers"], config["design"]
+    measured = plant["source"] == "measured"
+    if measured:
+        if not plant["frd"]:
+            problems.append("plant.frd: plant.source = 'measured' needs the plant FRD file")
+        if scan["source"] != "measured":
+            problems.append("scan.source: plant.source = 'measured' has no FMU to scan; set scan.source = 'measured' "
+                            "and scan.error_records")
+        if config["identification"]["enabled"]:
+            problems.append("identification.enabled: plant.source = 'measured' has no FMU to identify; set it false")
+        if d["frd_source"] != "measured":
+            problems.append(f"design.frd_source: plant.source = 'measured' designs on plant.frd; set 'measured', "
+                            f"got {d['frd_source']!r}")
+    elif d["frd_source"] == "measured":
+        problems.append("design.frd_source = 'measured' needs plant.source = 'measured' and plant.frd")
+    if scan["source"] == "measured" and not scan["error_records"]:
+        problems.append("scan.error_records: scan.source = 'measured' needs the error-records file")
+    window = scan["constant_velocity_window_s"]
+    if isinstance(window, list) and window and (len(window) != 2 or not all(_is_kind(w, NUMBER) for w in window)
+                                                or not window[0] < window[1]):
+        problems.append(f"scan.constant_velocity_window_s: expected [start, end] with start < end, got {window!r}")
+    if c["preset"] == "coefficients" and not (c["coefficients"] or c["frd"]):
+        problems.append("controllers.coefficients: preset 'coefficients' needs controllers.coefficients (per-axis "
+                        "num/den) or controllers.frd")
+
+
+def _located(disturbance):
+    for key in ("lines", "position_lines", "noise"):
+        for i, comp in enumerate(getattr(disturbance, key)):
+            yield f"disturbance.{key}[{i}]", comp
+
+
 def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     """Read and validate a study TOML file; the FMU path is resolved against the file's folder."""
     path = Path(path)
@@ -318,28 +459,49 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     except ConfigError as err:
         problems = err.problems
         config = None
-    fmu = raw.get("plant", {}).get("fmu", SCHEMA["plant"]["fmu"].default) if isinstance(raw.get("plant"), dict) \
-        else SCHEMA["plant"]["fmu"].default
-    if isinstance(fmu, str):
+    plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant"), dict) else {}
+    measured = plant_raw.get("source", "fmu") == "measured"
+    fmu = plant_raw.get("fmu", SCHEMA["plant"]["fmu"].default)
+    resolved = None
+    if isinstance(fmu, str) and not measured:
         resolved = resolve_fmu_path(fmu, base=path.parent)
         if not resolved.is_file():
             relative = "" if Path(fmu).expanduser().is_absolute() else ", relative to the config's folder"
             problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}{relative})")
         elif config is not None:
             from casapeak.fmu.conformance import check_channels
+            from casapeak.fmu_config import disturbance_name_problems
 
             plant, point = config["plant"], config["operating_point"]
             axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
             problems += check_channels(resolved, plant["inputs"], plant["outputs"], plant["parameters"],
-                                       point["states"], point["inputs"], n_controller_axes=axes)
+                                       point["states"], point["inputs"], n_controller_axes=axes,
+                                       needs_model_exchange=False)
+            problems += disturbance_name_problems(config, resolved)
+    files = {}
+    for section, key in (("plant", "frd"), ("scan", "error_records"), ("controllers", "frd")):
+        table = raw.get(section, {})
+        value = table.get(key) if isinstance(table, dict) else None
+        if isinstance(value, str) and value:
+            files[(section, key)] = resolve_fmu_path(value, base=path.parent)
+            if not files[(section, key)].is_file():
+                relative = "" if Path(value).expanduser().is_absolute() else ", relative to the config's folder"
+                problems.append(f"{section}.{key}: no file at {files[(section, key)]} (given as {value!r}{relative})")
     if problems:
         raise ConfigError(f"{path}: {len(problems)} problem(s) in the study configuration", problems)
-    config["plant"]["fmu"] = str(resolved)
+    if resolved is not None:
+        config["plant"]["fmu"] = str(resolved)
+    for (section, key), file in files.items():
+        config[section][key] = str(file)
+    for axis, spec in config["controllers"]["coefficients"].items():
+        if isinstance(spec, dict) and isinstance(spec.get("frd"), str):
+            spec["frd"] = str(resolve_fmu_path(spec["frd"], base=path.parent))
     return config
 
 
 def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
-    """An absolute FMU path: as given, relative to ``base`` (the config's folder), or to the repo."""
+    """An absolute path of an FMU (or data file): as given, relative to ``base`` (the config's
+    folder), or to the repo."""
     candidate = Path(fmu).expanduser()
     if candidate.is_absolute():
         return candidate

@@ -14,6 +14,7 @@ configuration; everything measured or optimised is stored.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,8 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from casapeak._json import to_jsonable
 from casapeak.exceptions import ConfigError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
+from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
 from casapeak.verification import stage_verification
 
@@ -43,21 +46,40 @@ def _frd_from(arrays: dict, prefix: str, metadata=None) -> FRD:
 
 @dataclass
 class Study:
-    """A design study in progress: its configuration, its folder, and the objects rebuilt from them."""
+    """A design study in progress: its configuration, its folder, and the objects rebuilt from them.
+
+    Extension points (instead of subclassing): ``recipe`` (:class:`casapeak.plant_recipe.PlantRecipe`:
+    names, scan set-up, disturbance, controller factory; default from the configuration) and
+    ``overrides`` (stage name -> function(study) -> (summary, arrays), replacing that stage).
+    """
 
     config: dict
     run: RunFolder
     progress: bool = True
     log: Callable[[str], None] = print
     timings_s: dict = field(default_factory=dict)
+    recipe: PlantRecipe | None = None
+    overrides: dict[str, Callable] = field(default_factory=dict)
 
     _loaded: dict = field(default_factory=dict, repr=False)
+    _controllers: Any = field(default=None, repr=False)
+    tuning_details: dict | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.recipe is None:
+            self.recipe = recipe_from_config(self.config)
+        unknown = sorted(set(self.overrides) - set(STAGES))
+        if unknown:
+            raise SpecificationError(f"stage overrides for unknown stages {unknown}; the stages are {list(STAGES)}")
 
     def load(self, stage: str) -> tuple[dict, dict]:
         """A completed stage's (summary, arrays), read from the folder once per study."""
         if stage not in self._loaded:
             self._loaded[stage] = self.run.load_stage(stage)
         return self._loaded[stage]
+
+    def stage_function(self, name: str) -> Callable:
+        return self.overrides.get(name, STAGE_FUNCTIONS[name])
 
     # --- rebuilt objects -------------------------------------------------------------------------
     @property
@@ -70,31 +92,61 @@ class Study:
 
     @property
     def axes(self) -> list[str]:
-        return list(self.config["plant"]["outputs"])
+        return list(self.recipe.outputs)
+
+    @property
+    def from_data(self) -> bool:
+        """True for a study from measured data (no FMU)."""
+        return self.config["plant"]["source"] == "measured"
 
     @property
     def omega(self) -> np.ndarray:
+        """The design grid, rad/s: the config's, or the measured FRD's."""
+        if self.from_data:
+            return self.load("plant")[1]["P_omega"]
         g = self.config["grid"]
         return paper_grid_rad_s(g["n"], g["f_min_hz"], g["f_max_hz"])
 
     def controllers(self):
-        from casapeak.controllers import default_stage_controllers
+        """The fixed controllers, from the recipe's factory (built once per study)."""
+        if self._controllers is None:
+            self._controllers = self.recipe.controllers(self)
+            got = list(self._controllers.axis_order)
+            if got != list(self.recipe.outputs):
+                raise SpecificationError(f"the controller factory {self.recipe.controller_label!r} returned "
+                                         f"controllers for {got}; expected one per plant output, in the order "
+                                         f"{list(self.recipe.outputs)}")
+        return self._controllers
 
-        return default_stage_controllers(self._model_parameters())
-
-    def _model_parameters(self) -> dict[str, float]:
+    def model_parameters(self) -> dict[str, float]:
         """The FMU's parameter values (start values overridden by the config), for tuning C."""
         summary, _ = self.load("plant")
         return dict(summary["parameter_values"])
 
+    _model_parameters = model_parameters
+
+    @property
+    def has_state_space(self) -> bool:
+        return "A" in self.load("plant")[1]
+
     def plant_abcd(self) -> dict[str, Any]:
         summary, arrays = self.load("plant")
+        if "A" not in arrays:
+            raise SpecificationError(f"{self.fmu_path.name}: the plant stage has no state-space model "
+                                     f"({summary['method']}); this step needs one")
         return {"A": arrays["A"], "B": arrays["B"], "C": arrays["C"], "D": arrays["D"],
                 "inputs": summary["inputs"], "outputs": summary["outputs"], "states": summary["states"]}
+
+    def tuning_plant_frd(self) -> FRD:
+        """The plant FRD the fixed controllers are tuned from: the plant stage's (with the loop delay)."""
+        _, arrays = self.load("plant")
+        return _frd_from(arrays, "P", {"source": self.load("plant")[0].get("method", "linearised")})
 
     def design_plant_frd(self) -> FRD:
         """The plant FRD the design uses (linearised or identified, with the loop delay)."""
         _, arrays = self.load("plant")
+        if self.config["design"]["frd_source"] == "measured":
+            return _frd_from(arrays, "P", {"source": "measured"})
         if self.config["design"]["frd_source"] == "identified":
             _, ident = self.load("identification")
             return _frd_from(ident, "P_grid", {"source": "identified"})
@@ -136,15 +188,23 @@ def fmu_work(study: Study, function, *args, **kwargs):
 
 # --- stages -------------------------------------------------------------------------------------
 def stage_plant(study: Study) -> tuple[dict, dict]:
-    """Load the FMU, linearise it at the operating point, evaluate its FRD (with the loop delay)."""
-    from casapeak.fmu import load_fmu
+    """Load the FMU, linearise it at the operating point, evaluate its FRD (with the loop delay).
+
+    A Co-Simulation-only FMU has no equations to linearise: its FRD is identified open loop
+    (:func:`plant_from_open_loop`), and the stages that need a state-space model say so.
+    """
+    from casapeak.fmu import check_archive, load_fmu
     from casapeak.loop import LOOP_DELAY_S
 
+    if study.from_data:
+        return plant_from_data(study)
+    if "ModelExchange" not in check_archive(study.fmu_path).kinds:
+        return plant_from_open_loop(study)
     cfg = study.config
     op = cfg["operating_point"]
     model = load_fmu(study.fmu_path, isolated=cfg["plant"]["isolated"], timeout_s=cfg["plant"]["timeout_s"])
     try:
-        lin = model.linearise(inputs=cfg["plant"]["inputs"], outputs=cfg["plant"]["outputs"],
+        lin = model.linearise(inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs),
                               parameters=study.parameters, states=op["states"] or None,
                               input_values=op["inputs"] or None)
         parameter_values = {v.name: float(v.start) for v in model.variables(causality="parameter")
@@ -171,6 +231,76 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
                "max_interaction_index": float(np.max(lam_full)),
                "coupling_db": _coupling_table_db(P)}
     arrays = {"A": lin.A, "B": lin.B, "C": lin.C, "D": lin.D, **_frd_arrays("P", P)}
+    return summary, arrays
+
+
+def plant_from_data(study: Study) -> tuple[dict, dict]:
+    """The plant FRD from ``plant.frd`` (:func:`casapeak.measured.load_frd`): the design grid is the
+    file's, there is no state space and no FMU ("from data")."""
+    import hashlib
+
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.measured import load_frd
+
+    cfg = study.config
+    path = Path(cfg["plant"]["frd"])
+    P = load_frd(path, inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs))
+    summary = {"fmu": f"from data: {path.name}", "from_data": True, "frd_file": str(path),
+               "fmu_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "fmi_version": "from data",
+               "kinds": [], "directional_derivatives": False, "method": f"from data (measured FRD {path.name})",
+               "state_space": False, "crosscheck": None, "inputs": list(P.inputs), "outputs": list(P.outputs),
+               "states": [], "parameters_set": {}, "parameter_values": {}, "operating_point": cfg["operating_point"],
+               "loop_delay_s": LOOP_DELAY_S, "loop_delay_note": "as measured (the file's FRD is used as it is)",
+               "open_loop_modes_hz": [], "max_interaction_index": float(np.max(_interaction(P))),
+               "coupling_db": _coupling_table_db(P)}
+    return summary, _frd_arrays("P", P)
+
+
+def _open_loop_stroke(study: Study) -> dict[str, float]:
+    """No stroke limit in the open-loop experiment: scan.stroke bounds the scan (a free mass driven
+    open loop drifts, and the drift is part of the measurement); NaN/inf still stop the run."""
+    return {a: float("inf") for a in study.recipe.outputs}
+
+
+def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
+    """The plant FRD of an FMU without Model Exchange, by the open-loop multisine of
+    :func:`casapeak.scan.open_loop.identify_open_loop` over the design grid's band (no state space)."""
+    from casapeak.fmu import check_archive
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.scan.open_loop import identify_open_loop
+
+    cfg = study.config
+    info = check_archive(study.fmu_path)
+    g = cfg["grid"]
+    # measured from a quarter of the grid's lowest frequency: the Nyquist count of the loop's
+    # stability needs the loop's low-frequency power law, which the grid's start may not show
+    f_lo = g["f_min_hz"] / 4
+    res = fmu_work(study, identify_open_loop, study.fmu_path, list(study.recipe.inputs), list(study.recipe.outputs),
+                   band_hz=(f_lo, g["f_max_hz"]), resolution_hz=f_lo,
+                   transient_periods=max(1, int(np.ceil(cfg["identification"]["open_loop_settle_s"] * f_lo - 1e-9))),
+                   periods=max(cfg["identification"]["periods"], 2), rms=cfg["identification"]["open_loop_rms"],
+                   seed=cfg["identification"]["seed"], sample_rate_hz=cfg["controllers"]["sample_rate_hz"],
+                   parameters=study.parameters, stroke=_open_loop_stroke(study), progress=study.progress)
+    measured = res.frd
+    inside = (study.omega >= measured.omega[0] * (1 - 1e-12)) & (study.omega <= measured.omega[-1] * (1 + 1e-12))
+    if inside.sum() < study.omega.size:
+        raise SpecificationError(f"the open-loop identification covers {measured.freq_hz[0]:g}-"
+                                 f"{measured.freq_hz[-1]:g} Hz, less than the design grid "
+                                 f"{g['f_min_hz']:g}-{g['f_max_hz']:g} Hz")
+    P = measured.interpolate(study.omega)
+    parameter_values = {v.name: float(v.start) for v in info.description.variables
+                        if v.causality == "parameter" and isinstance(v.start, (int, float))
+                        and not isinstance(v.start, bool)}
+    parameter_values.update(study.parameters)
+    summary = {"fmu": str(study.fmu_path), "fmu_sha256": info.sha256, "fmi_version": info.fmi_version,
+               "kinds": sorted(info.kinds), "directional_derivatives": False,
+               "method": "identified open loop (Co-Simulation only: no equations to linearise)",
+               "state_space": False, "crosscheck": None, "inputs": list(study.recipe.inputs),
+               "outputs": list(study.recipe.outputs), "states": [], "parameters_set": study.parameters,
+               "parameter_values": parameter_values, "operating_point": cfg["operating_point"],
+               "loop_delay_s": LOOP_DELAY_S, "open_loop_identification": res.metadata, "open_loop_modes_hz": [],
+               "max_interaction_index": float(np.max(_interaction(P))), "coupling_db": _coupling_table_db(P)}
+    arrays = {**_frd_arrays("P", P), **_frd_arrays("P_bins", measured), "P_bins_noise_std": res.noise_std}
     return summary, arrays
 
 
@@ -202,38 +332,201 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
         m = loop_margins(P.response[i, i] * Cf.response[i, i], study.omega)
         margins[axis] = {"crossover_hz": float(m.crossover_hz), "gain_margin_db": float(m.gain_margin_db),
                          "phase_margin_deg": float(m.phase_margin_deg)}
-    cl = closed_loop(study.plant_abcd(), C, None, LOOP_DELAY_S)
-    if not cl.is_stable:
+    cl = closed_loop(study.plant_abcd(), C, None, LOOP_DELAY_S) if study.has_state_space else None
+    if cl is not None and not cl.is_stable:
         # Conditions (20)-(22) are sufficient only around a stable nominal loop: stop here.
         n = len(study.axes)
         raise InstabilityError(f"the nominal closed loop is unstable: the fixed controllers do not stabilise "
                                f"{study.fmu_path.name} (largest real part of the {n}x{n} closed-loop poles "
                                f"{cl.max_real_part:.4g} 1/s); retune the controllers before designing a peak filter")
-    summary = {"preset": study.config["controllers"]["preset"], "margins": margins,
-               "closed_loop_stable": bool(cl.is_stable), "closed_loop_max_real_part_1_s": float(cl.max_real_part),
+    stable = bool(cl.is_stable) if cl else _stability_from_bins(study, C)
+    precondition = check_precondition(study, P, C, closed_loop_stable=stable)
+    summary = {"preset": study.recipe.controller_label, "margins": margins, "tuning": study.tuning_details,
+               "precondition": precondition,
+               "closed_loop_stable": bool(cl.is_stable) if cl else precondition["closed_loop_stable"],
+               "closed_loop_max_real_part_1_s": float(cl.max_real_part) if cl else None,
+               "stability_source": "state space" if cl else (
+                   "generalized Nyquist on the open-loop bins (from a quarter of the grid's start)"
+                   if stable is not None else precondition["stability_source"]),
                "controllers": repr(C)}
+    if hasattr(C, "describe"):  # the blocks, so that the controllers can be rebuilt from the folder
+        summary["description"] = C.describe()
     return summary, _frd_arrays("C", Cf)
 
 
+def _stability_from_bins(study: Study, C) -> bool | None:
+    """Stability of the unfiltered loop by the generalized Nyquist count on the plant stage's
+    open-loop bins (they start below the design grid); None where there are none or the count
+    is not reliable (the pre-condition then counts on the design grid and says why it cannot)."""
+    from casapeak.precondition import nyquist_unstable_poles
+
+    arrays = study.load("plant")[1]
+    if "P_bins_omega" not in arrays:
+        return None
+    bins = _frd_from(arrays, "P_bins")
+    L = bins.response * C.frequency_responses(bins.omega)[None, :, :]
+    count = nyquist_unstable_poles(L, bins.omega)
+    return count.unstable_poles == 0 if count.reliable else None
+
+
+def check_precondition(study: Study, P: FRD, C, closed_loop_stable: bool | None) -> dict:
+    """The paper's pre-condition on the unfiltered loops (circle, Gershgorin bands, stability), before
+    any design; raises PreconditionError (exit 4) naming the failing axes. Returns its summary."""
+    from casapeak.exceptions import PreconditionError
+    from casapeak.precondition import check_unfiltered_loops
+
+    dc = study.config["design"]
+    declared = study.config["controllers"]["closed_loop_stable"]
+    if closed_loop_stable is None and declared != "auto":
+        closed_loop_stable = bool(declared)
+    try:
+        report = check_unfiltered_loops(P, C.frd(P.omega), gm_db=dc["gain_margin_db"],
+                                        pm_deg=dc["phase_margin_deg"], band_factors=tuple(dc["gershgorin_band"]),
+                                        closed_loop_stable=closed_loop_stable)
+    except PreconditionError as err:
+        if closed_loop_stable is not None or not any("Nyquist" in p for p in err.problems):
+            raise
+        # no state space: the stability came from a count on the FRD; say how to state it instead
+        hint = ("no state-space model here (data or a Co-Simulation-only FMU): if this loop is known to be stable "
+                "(it runs on the machine, or on the FMU in closed loop), set controllers.closed_loop_stable = true")
+        raise PreconditionError(str(err).split("\n")[0], [*err.problems, hint], getattr(err, "report", None)) from err
+    return json.loads(json.dumps({"passed": bool(report.passed), "axes": report.axes,
+                                  "closed_loop_stable": report.closed_loop_stable,
+                                  "stability_source": report.stability_source}, default=to_jsonable))
+
+
 def stage_scan(study: Study) -> tuple[dict, dict]:
-    """The constant-velocity scan of the nonlinear FMU in closed loop (error records)."""
+    """The constant-velocity scan of the nonlinear FMU in closed loop (error records).
+
+    With ``scan.enabled = false`` the records are the recipe's disturbance (and the default sensor
+    noise) put through the linearised loop instead (:func:`linear_scan_record`).
+    """
     from casapeak.scan import ScanSetpoint, run_scan
 
-    sc = study.config["scan"]
-    v = sc["velocity_m_s"]
-    length = v * sc["constant_velocity_s"]
-    setpoint = ScanSetpoint(velocity_m_s=v, scan_length_m=length, start_m=-length / 2, axis="x")
-    res = fmu_work(study, run_scan, study.fmu_path, study.controllers(), setpoint, seed=sc["seed"],
-                   parameters=study.parameters, progress=study.progress,
-                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+    if study.config["scan"]["source"] == "measured":
+        return measured_scan_record(study)
+    if not study.config["scan"]["enabled"]:
+        return linear_scan_record(study)
+    setpoint, kwargs = scan_call(study)
+    res = fmu_work(study, run_scan, study.fmu_path, study.controllers(), setpoint, **kwargs)
     window = tuple(float(x) for x in res.constant_velocity_window)
-    summary = {"setpoint": {"velocity_m_s": v, "scan_length_m": length, "axis": "x"}, "seed": sc["seed"],
-               "constant_velocity_window_s": window, "peak_to_peak": res.peak_to_peak(),
-               "cogging_frequency_hz": v / study._model_parameters().get("cogging_pitch_m", float("nan")),
-               "axes": list(res.axes), "metadata": res.metadata}
+    setpoint = ScanSetpoint(**{k: v for k, v in res.metadata["setpoint"].items()
+                               if k in ScanSetpoint.__dataclass_fields__})
+    summary = {**_scan_summary(study, setpoint), "source": "simulated", "constant_velocity_window_s": window,
+               "peak_to_peak": res.peak_to_peak(), "axes": list(res.axes), "metadata": res.metadata}
     arrays = {"t_s": res.t_s, "error": res.error, "reference": res.reference, "position": res.position,
               "command_force": res.command_force}
     return summary, arrays
+
+
+def scan_call(study: Study) -> tuple[Any, dict]:
+    """The setpoint and keyword arguments of :func:`casapeak.scan.run_scan` for this study's scan.
+
+    One place for the plant's names, the scan set-up and the disturbance, so that every scan of
+    the study (the scan stage, the verification stage's scan with the filters) runs the same
+    experiment.
+    """
+    rec, sc = study.recipe, scan_setup(study)
+    kwargs = {"seed": study.config["scan"]["seed"], "parameters": study.parameters, "progress": study.progress,
+              "sample_rate_hz": study.config["controllers"]["sample_rate_hz"], "axes": list(rec.outputs),
+              "actuators": rec.actuators, "stroke": dict(sc.stroke) or None,
+              "feedforward_mass_kg": sc.feedforward_for(study.model_parameters(), study.tuning_plant_frd()),
+              "disturbance": rec.disturbance or None, "start_where_fmu_starts": sc.start_m is None,
+              "solver": "rk4" if "ModelExchange" in study.load("plant")[0]["kinds"] else "cs"}
+    return sc.setpoint(), kwargs
+
+
+def scan_setup(study: Study):
+    """The recipe's scan set-up with its settle time resolved (``settle_s`` None: from the scanned
+    axis's crossover in the controllers stage, :meth:`ScanSetup.settle_for`, at most half of
+    ``constant_velocity_s``)."""
+    import dataclasses
+
+    sc = study.recipe.scan
+    if sc.settle_s is not None:
+        return sc
+    fc = study.load("controllers")[0]["margins"].get(sc.axis, {}).get("crossover_hz", float("nan"))
+    # at most half the constant-velocity time, so that a window remains
+    return dataclasses.replace(sc, settle_s=min(sc.settle_for(float(fc)), 0.5 * sc.constant_velocity_s))
+
+
+def _scan_summary(study: Study, setpoint) -> dict:
+    """Set-up and expected disturbance frequencies of a scan (the cogging pitch only if the FMU has it)."""
+    sc = study.recipe.scan
+    pitch = sc.expected_pitch_m(study.model_parameters())
+    return {"setpoint": {"velocity_m_s": sc.velocity_m_s, "scan_length_m": sc.scan_length_m, "axis": sc.axis,
+                         "start_m": setpoint.start_m, "settle_s": setpoint.settle_s},
+            "seed": study.config["scan"]["seed"],
+            "cogging_frequency_hz": sc.velocity_m_s / pitch if pitch else None,
+            "pitch_parameter": sc.pitch_parameter or None,
+            "disturbance": study.recipe.disturbance.to_dict(),
+            "expected_disturbance_hz": study.recipe.disturbance.expected_frequencies_hz(sc.velocity_m_s)}
+
+
+def measured_scan_record(study: Study) -> tuple[dict, dict]:
+    """Error records from ``scan.error_records`` (:func:`casapeak.measured.load_error_records`), "from data"."""
+    from casapeak.exceptions import MeasuredDataError
+    from casapeak.measured import load_error_records
+
+    sc = study.config["scan"]
+    rec = load_error_records(sc["error_records"], list(study.recipe.outputs))
+    window = tuple(float(v) for v in sc["constant_velocity_window_s"]) or rec.t_window_s
+    if window is None:
+        raise MeasuredDataError(f"{sc['error_records']}: the file gives no constant-velocity window; set "
+                                "scan.constant_velocity_window_s = [start, end] (s)")
+    if not (rec.t_s[0] <= window[0] < window[1] <= rec.t_s[-1]):
+        raise MeasuredDataError(f"scan.constant_velocity_window_s = {list(window)} must lie inside the records "
+                                f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {sc['error_records']}")
+    inside = (rec.t_s >= window[0]) & (rec.t_s <= window[1])
+    axis = study.recipe.scan.axis
+    summary = {"source": f"from data: {Path(sc['error_records']).name}", "from_data": True,
+               "error_records": sc["error_records"], "setpoint": {"axis": axis, "from_data": True},
+               "seed": None, "cogging_frequency_hz": None, "expected_disturbance_hz": [],
+               "constant_velocity_window_s": list(window),
+               "peak_to_peak": {a: float(np.ptp(rec.error[i, inside])) for i, a in enumerate(rec.axes)},
+               "axes": list(rec.axes), "metadata": {"kind": "measured error records", "file": sc["error_records"],
+                                                    "sample_rate_hz": rec.sample_rate_hz}}
+    return summary, {"t_s": rec.t_s, "error": rec.error}
+
+
+def linear_scan_record(study: Study) -> tuple[dict, dict]:
+    """Error records without a simulation: ``e = -S (d_y + P d_u)`` of the linearised loop.
+
+    ``P`` is the plant stage's linear model with the loop delay, ``S = (I + P C)^-1``; the
+    disturbance is the recipe's, plus white sensor noise of the simulation's default level on
+    every output. The record has the scan's time base and window (settle time of the setpoint,
+    then the constant-velocity window), so the stages after it run unchanged.
+    """
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.scan.disturbance import linear_error_record
+    from casapeak.scan.noise import default_sensor_rms, disturbance_stream
+
+    rec, sc = study.recipe, scan_setup(study)
+    setpoint = sc.setpoint()
+    fs = float(study.config["controllers"]["sample_rate_hz"])
+    # the scan's own window: constant velocity for constant_velocity_s, the first settle_s left out
+    t0_cv, t1_cv = setpoint.constant_velocity_interval_s
+    t = np.arange(int(round((t1_cv - t0_cv) * fs))) / fs
+    position = setpoint.start_m + sc.velocity_m_s * t
+    abcd = study.plant_abcd()
+    C = study.controllers()
+
+    def P_at(w):
+        return FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
+                                    outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S).response
+
+    e = linear_error_record(rec.disturbance, P_at, lambda w: C.frd(w).response, rec.inputs, rec.outputs, t,
+                            position, sc.velocity_m_s, disturbance_stream(study.config["scan"]["seed"]),
+                            noise_std=default_sensor_rms(rec.outputs))
+    window = (float(setpoint.settle_s), float(t[-1]) + 0.5 / fs)
+    inside = (t >= window[0]) & (t < window[1])
+    reference = np.zeros_like(e)
+    reference[rec.outputs.index(sc.axis)] = position
+    summary = {**_scan_summary(study, setpoint), "source": "linear loop (scan.enabled = false)",
+               "constant_velocity_window_s": window,
+               "peak_to_peak": {a: float(np.ptp(e[i, inside])) for i, a in enumerate(rec.outputs)},
+               "axes": list(rec.outputs), "metadata": {"kind": "disturbance through the linearised loop"}}
+    return summary, {"t_s": t, "error": e, "reference": reference}
 
 
 def stage_identification(study: Study) -> tuple[dict, dict]:
@@ -246,18 +539,30 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
         return {"enabled": False}, {}
     idc = study.config["identification"]
     res = fmu_work(study, identify_frd, study.fmu_path, study.controllers(), periods=idc["periods"], seed=idc["seed"],
-                   parameters=study.parameters, progress=study.progress, band_hz=(1.0, 500.0),
-                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"])
+                   parameters=study.parameters, progress=study.progress,
+                   band_hz=(float(study.config["grid"]["f_min_hz"]), float(study.config["grid"]["f_max_hz"])),
+                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"], axes=list(study.recipe.outputs),
+                   actuators=study.recipe.actuators, stroke=dict(study.recipe.scan.stroke) or None)
     measured = res.frd  # includes the ZOH and the computation delay, like the linearised P with LOOP_DELAY_S
     inside = (study.omega >= measured.omega[0]) & (study.omega <= measured.omega[-1])
     if inside.sum() < 2:
         raise SpecificationError("the identified band does not overlap the design grid")
     P_grid = measured.interpolate(study.omega[inside])
-    abcd = study.plant_abcd()
-    reference = sampled_plant_frd(abcd["A"], abcd["B"], abcd["C"], abcd["D"], measured.omega,
-                                  study.config["controllers"]["sample_rate_hz"], res.metadata.get("delay_samples", 1),
-                                  inputs=measured.inputs, outputs=measured.outputs)
-    summary = {"enabled": True, "periods": idc["periods"], "seed": idc["seed"],
+    if study.has_state_space:
+        abcd = study.plant_abcd()
+        reference = sampled_plant_frd(abcd["A"], abcd["B"], abcd["C"], abcd["D"], measured.omega,
+                                      study.config["controllers"]["sample_rate_hz"],
+                                      res.metadata.get("delay_samples", 1), inputs=measured.inputs,
+                                      outputs=measured.outputs)
+        against = "the sampled linear model"
+    else:  # against the plant stage's open-loop identification, on the bins both cover
+        open_loop = _frd_from(study.load("plant")[1], "P_bins")
+        sel = (measured.omega >= open_loop.omega[0]) & (measured.omega <= open_loop.omega[-1])
+        measured_common = FRD(measured.omega[sel], measured.response[:, :, sel], measured.inputs, measured.outputs)
+        reference = open_loop.interpolate(measured_common.omega)
+        measured = measured_common
+        against = "the open-loop identification"
+    summary = {"enabled": True, "periods": idc["periods"], "seed": idc["seed"], "reference": against,
                "agreement": _agreement(measured, reference, band_hz=(1.0, 300.0)),
                "grid_covered_hz": [float(P_grid.freq_hz[0]), float(P_grid.freq_hz[-1])],
                "metadata": res.metadata}
@@ -290,7 +595,10 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
     C = study.controllers().frd(P.omega)
     S = (P @ C).sensitivity()
     d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
-    peaks = {a: float(peak_frequency_hz(e_spec, a, band=(1.0, 100.0))) for a in study.config["design"]["axes"]}
+    # Peaks are looked for below a fifth of the grid's top (1-100 Hz on the paper's 1-500 Hz grid).
+    g = study.config["grid"]
+    band = (float(g["f_min_hz"]), float(g["f_max_hz"]) / 5)
+    peaks = {a: float(peak_frequency_hz(e_spec, a, band=band)) for a in study.config["design"]["axes"]}
     f_psd, p_psd = psd(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window)
     summary = {"window": e_spec.window, "normalisation": e_spec.normalisation, "detrend": e_spec.detrend,
                "t_window_s": list(e_spec.t_window_s), "mapping": d.mapping, "peak_frequency_hz": peaks,
@@ -308,6 +616,10 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     spec_summary, spec = study.load("spectrum")
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
+    if dc["frd_source"] == "identified":  # the controllers stage checked the plant stage's FRD
+        # the loop is the same one (same plant, same controllers): its stability as found there
+        check_precondition(study, P, study.controllers(),
+                           closed_loop_stable=study.load("controllers")[0]["closed_loop_stable"])
     d_abs = spec["d_abs"]
     if d_abs.shape[1] != P.n_freq:  # identified FRD covers part of the grid: map |d| onto it
         d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])
@@ -365,13 +677,18 @@ def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:
 
 def stage_evaluation(study: Study) -> tuple[dict, dict]:
     """Eq. (30) and the time-domain evaluation with the filters in the loop, Table 1, closed-loop poles."""
-    from casapeak.evaluate import evaluate_design, peak_filters_from_params
+    from casapeak.evaluate import evaluate_design, evaluate_design_frd, peak_filters_from_params
 
     design_summary, _ = study.load("design")
     scan_summary, scan_arrays = study.load("scan")
     filters = peak_filters_from_params(design_summary["filters"])
-    ev = evaluate_design(scan_arrays["t_s"], scan_arrays["error"], tuple(scan_summary["constant_velocity_window_s"]),
-                         study.plant_abcd(), study.controllers(), filters)
+    window = tuple(scan_summary["constant_velocity_window_s"])
+    if study.has_state_space:
+        ev = evaluate_design(scan_arrays["t_s"], scan_arrays["error"], window, study.plant_abcd(),
+                             study.controllers(), filters)
+    else:  # eq. (30) on the measured FRD; no time-domain estimate or poles without a state space
+        ev = evaluate_design_frd(scan_arrays["t_s"], scan_arrays["error"], window, study.design_plant_frd(),
+                                 study.controllers(), filters)
     summary = {"steady_state": _row(ev.steady_state), "time_domain": _row(ev.time_domain) if ev.time_domain else None,
                "closed_loop_stable": ev.closed_loop_stable, "max_real_part_1_s": ev.max_real_part_1_s,
                "least_damped_poles": ev.least_damped_poles, "build_up_time_s": ev.build_up_time_s,
@@ -416,8 +733,12 @@ class StudyResult:
 
 
 def run_study(config: dict, overwrite: bool = False, report: bool = True, stages=STAGES,
-              log: Callable[[str], None] = print) -> StudyResult:
-    """Run (or resume) a design study described by a validated configuration."""
+              log: Callable[[str], None] = print, recipe: PlantRecipe | None = None,
+              overrides: dict[str, Callable] | None = None) -> StudyResult:
+    """Run (or resume) a design study described by a validated configuration.
+
+    ``recipe`` and ``overrides`` are the extension points of :class:`Study`.
+    """
     import sys
 
     run = RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)
@@ -427,16 +748,22 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     # One bar over the stages (shown on a terminal only); the scan's and the identification's own
     # bars are shown too when the FMU runs in this process (a worker's output goes to its log).
     bar = tqdm(total=len(stages), desc="casapeak study", unit="stage", disable=not progress, leave=False)
-    study = Study(config, run, progress=progress, log=(lambda text: bar.write(text)) if progress else log)
+    study = Study(config, run, progress=progress, log=(lambda text: bar.write(text)) if progress else log,
+                  recipe=recipe, overrides=dict(overrides or {}))
     summaries = {}
     try:
         for name in stages:
             bar.set_postfix_str(name)
-            summaries[name] = study.stage(name, lambda name=name: STAGE_FUNCTIONS[name](study))
+            summaries[name] = study.stage(name, lambda name=name: study.stage_function(name)(study))
             bar.update()
-        reports = write_report(run.path, fmt=config["output"]["report"]) if report else []
         if tuple(stages) == STAGES:
-            run.mark_complete()
+            run.mark_complete()  # before the report, which shows the run's status
+        reports = []
+        if report:
+            study.log("[report] ...")
+            t0 = time.perf_counter()
+            reports = write_report(run.path, fmt=config["output"]["report"])
+            study.log(f"[report] done in {time.perf_counter() - t0:.2f} s: " + ", ".join(str(p) for p in reports))
     except BaseException as err:
         run.mark_failed(err)
         raise

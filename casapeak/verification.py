@@ -187,8 +187,7 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
 def stage_verification(study) -> tuple[dict, dict]:
     """The ``verification`` stage: the FMU scanned again with the designed filters (see module docstring)."""
     from casapeak.evaluate import peak_filters_from_params
-    from casapeak.pipeline import fmu_work
-    from casapeak.scan import ScanSetpoint
+    from casapeak.pipeline import fmu_work, scan_call
 
     design_summary, _ = study.load("design")
     ev_summary, ev_arrays = study.load("evaluation")
@@ -203,8 +202,10 @@ def stage_verification(study) -> tuple[dict, dict]:
           for a in study.axes}
     fmu = Path(study.fmu_path)
     fs = float(study.config["controllers"]["sample_rate_hz"])
-    if not fmu.is_file() or not study.config["scan"].get("enabled", True):
-        why = ("no FMU file at " + str(fmu)) if not fmu.is_file() else "the scan is disabled (scan.enabled = false)"
+    measured = "measured" in (study.config["plant"].get("source"), study.config["scan"].get("source"))
+    if measured or not fmu.is_file() or not study.config["scan"].get("enabled", True):
+        why = ("the plant or its error records are measured data" if measured else
+               ("no FMU file at " + str(fmu)) if not fmu.is_file() else "the scan is disabled (scan.enabled = false)")
         axes = {a: {"p2p_without": ev_summary["steady_state"]["without"][a],
                     "p2p_with": ev_summary["steady_state"]["with"][a], "change_percent": eq30[a],
                     "eq30_change_percent": eq30[a], "time_domain_change_percent": td[a],
@@ -214,15 +215,10 @@ def stage_verification(study) -> tuple[dict, dict]:
                    "note": f"not verified on a plant ({why}): the design rests on measured data alone; the "
                            "'with' values are eq. (30)'s"}
         return summary, {}
-    meta = scan_summary.get("metadata", {})
-    solver = "cs" if meta.get("solver") == "FMU DoStep" or meta.get("fmu_interface") == "CoSimulation" else "rk4"
-    sp = scan_summary["setpoint"]
-    length = float(sp["scan_length_m"])
-    setpoint = ScanSetpoint(velocity_m_s=float(sp["velocity_m_s"]), scan_length_m=length, start_m=-length / 2,
-                            axis=sp.get("axis", "x"))
+    # the scan stage's own experiment (setpoint, names, disturbance, seed), now with the filters
+    setpoint, kwargs = scan_call(study)
     res = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint, filters, window,
-                   seed=seed, baseline_t_s=scan_arrays["t_s"], baseline_error=scan_arrays["error"], solver=solver,
-                   parameters=study.parameters, progress=study.progress, sample_rate_hz=fs)
+                   baseline_t_s=scan_arrays["t_s"], baseline_error=scan_arrays["error"], **kwargs)
     change = res.change_percent
     t_in = window[0] - float(res.t_s[0])
     axes = {}

@@ -305,14 +305,14 @@ def test_check_channels_lists_every_problem(conformance_dir):
     text = "\n".join(problems)
     for name in bad_inputs + bad_outputs:
         assert f"{name!r}" in text   # all twelve bad names, not only the first
-    assert "plant.parameters: the FMU has no parameter named 'spring.k'" in text
+    assert "plant.parameters['spring.k']: the FMU has no parameter named 'spring.k'" in text
     assert "parameter 'damper.d' is Real; got 'x'" in text
-    assert "operating_point.states: the FMU has no state named 'inertia3.w'" in text
+    assert "operating_point.states['inertia3.w']: the FMU has no state named 'inertia3.w'" in text
     assert "plant.inputs: 6 inputs given, but the fixed controllers have 4 axes" in text
     assert len(problems) == 12 + 2 + 1 + 2
     # a parameter or a state in the wrong role is named for what it is
     problems = check_channels(fmu, ["inertia1.J"], ["inertia1.w"], locations={"inputs": "[plant] inputs"})
-    assert problems == ["[plant] inputs: 'inertia1.J' is not an input of the FMU (it is a parameter variable); "
+    assert problems == ["[plant] inputs[0]: 'inertia1.J' is not an input of the FMU (it is a parameter variable); "
                         "inputs are: tau"]
 
 

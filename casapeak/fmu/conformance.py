@@ -112,7 +112,7 @@ def _check_channel(where: str, name: str, pool: dict[str, VariableInfo], everyth
 def check_channels(path, inputs: Sequence[str], outputs: Sequence[str], parameters: Mapping | Sequence = (),
                    states: Mapping | Sequence = (), input_values: Mapping | Sequence = (),
                    n_controller_axes: int | None = None,
-                   locations: Mapping[str, str] | None = None) -> list[str]:
+                   locations: Mapping[str, str] | None = None, needs_model_exchange: bool = True) -> list[str]:
     """Every problem of a plant's channels against its FMU, reading only the description.
 
     Parameters
@@ -131,6 +131,9 @@ def check_channels(path, inputs: Sequence[str], outputs: Sequence[str], paramete
     locations : mapping, optional
         Where each argument comes from, as messages should name it (keys as in
         :data:`DEFAULT_LOCATIONS`, whose values are the default).
+    needs_model_exchange : bool
+        Whether the FMU must be linearisable (a Model Exchange binary for this platform); a study
+        can also identify a Co-Simulation-only FMU's FRD, so it passes False.
 
     Returns
     -------
@@ -144,7 +147,7 @@ def check_channels(path, inputs: Sequence[str], outputs: Sequence[str], paramete
     except (FMUError, ValueError) as exc:  # the archive itself: platform, layout, description
         problems.append(f"{where['fmu']}: {exc}")
         info = None
-    if info is not None and "ModelExchange" not in info.kinds:
+    if info is not None and needs_model_exchange and "ModelExchange" not in info.kinds:
         problems.append(f"{where['fmu']}: the FMU has no Model Exchange binary for this platform, so it cannot be "
                         f"linearised (kinds with a binary: {', '.join(sorted(info.kinds))})")
     try:
@@ -159,8 +162,8 @@ def check_channels(path, inputs: Sequence[str], outputs: Sequence[str], paramete
     output_pool = {v.name: v for v in desc.variables if v.causality == "output"}
     output_pool.update({n: v for n, v in state_pool.items() if n not in output_pool})
     for key, names, pool, what in (("inputs", inputs, input_pool, "input"), ("outputs", outputs, output_pool, "output")):
-        for n in names:
-            problem = _check_channel(where[key], n, pool, everything, what)
+        for i, n in enumerate(names):
+            problem = _check_channel(f"{where[key]}[{i}]", n, pool, everything, what)
             if problem:
                 problems.append(problem)
     if n_controller_axes is not None:
@@ -175,7 +178,7 @@ def check_channels(path, inputs: Sequence[str], outputs: Sequence[str], paramete
         if var is None:
             other = everything.get(n)
             why = f" (it is a {other.causality} variable)" if other is not None else _close(n, param_pool)
-            problems.append(f"{where['parameters']}: the FMU has no parameter named {n!r}{why}")
+            problems.append(f"{where['parameters']}[{n!r}]: the FMU has no parameter named {n!r}{why}")
             continue
         if value is None:
             continue
@@ -188,13 +191,13 @@ def check_channels(path, inputs: Sequence[str], outputs: Sequence[str], paramete
         else:
             ok = isinstance(value, int) and not isinstance(value, bool)
         if not ok:
-            problems.append(f"{where['parameters']}: parameter {n!r} is {var.type_name}; "
+            problems.append(f"{where['parameters']}[{n!r}]: parameter {n!r} is {var.type_name}; "
                             f"got {value!r} ({type(value).__name__})")
     for key, names, pool, what in (("states", states, state_pool, "state"),
                                    ("input_values", input_values, input_pool, "input")):
         for n in (names.keys() if isinstance(names, Mapping) else names):
             if n not in pool:
-                problems.append(f"{where[key]}: the FMU has no {what} named {n!r}{_close(n, pool)}")
+                problems.append(f"{where[key]}[{n!r}]: the FMU has no {what} named {n!r}{_close(n, pool)}")
             elif key == "input_values" and n not in inputs:
                 problems.append(f"{where[key]}: {n!r} is not one of {where['inputs']} {list(inputs)}")
     logger.debug("checked %d inputs, %d outputs against %s: %d problems", len(inputs), len(outputs), path,

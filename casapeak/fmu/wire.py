@@ -61,6 +61,7 @@ WIRE_CLASSES: dict[str, tuple[str, ...] | None] = {
     "casapeak.scan.identify.MultisineDesign": None,
     "casapeak.frd.FRD": ("omega", "response", "inputs", "outputs", "metadata"),
     "casapeak.verification.PlantVerification": None,
+    "casapeak.scan.open_loop.OpenLoopIdentification": None,
 }
 
 
