@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -186,12 +187,27 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "cccp": Field(bool, True, "solve by the paper's CCCP (cvxpy + Clarabel)"),
         "multistart": Field(int, 5, "IPOPT starts when the default start fails", minimum=1, maximum=100),
     },
+    "robust": {
+        "plants": Field(list, [], "more plants for one robust filter: {name, fmu = path (default plant.fmu), "
+                                  "parameters = {...} (over plant.parameters)}; the [plant] is the first",
+                        item_kind=dict),
+        "base_name": Field(str, "base", "name of the [plant] among the robust design's plants"),
+        "disturbance": Field(str, "envelope", "|d| of (22) for every plant: 'envelope' (max over the plants' "
+                                              "error spectra, eq. 15 each) or 'base' (the [plant]'s)",
+                             choices=("envelope", "base")),
+        "own_designs": Field(bool, True, "also design each plant alone (same filter frequency), for the price "
+                                         "of robustness"),
+    },
     "output": {
         "folder": Field(str, "results/paper", "results folder (absolute, or relative to the current directory)"),
         "report": Field(str, "html", "report format", choices=("html", "markdown", "both")),
         "progress": Field(bool, True, "show progress bars on a terminal"),
     },
 }
+
+
+#: Sections written by :func:`dumps` only when they differ from their defaults.
+OPTIONAL_SECTIONS = {"robust": {key: f.default for key, f in SCHEMA["robust"].items()}}
 
 
 def default_config() -> dict[str, dict[str, Any]]:
@@ -319,6 +335,7 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
     _check_sampling(config, problems)
     _check_scan_and_disturbance(config, problems)
     _check_measured(config, problems)
+    _check_robust(config, problems)
     if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
         problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
 
@@ -438,6 +455,57 @@ def _check_measured(config: dict, problems: list[str]) -> None:
                         "num/den) or controllers.frd")
 
 
+#: Keys of one entry of ``robust.plants``.
+ROBUST_PLANT_KEYS = ("name", "fmu", "parameters")
+
+
+def _check_robust(config: dict, problems: list[str]) -> None:
+    """``[robust]``: each plant's keys, a unique folder-safe name, numeric parameters."""
+    rb = config["robust"]
+    if not isinstance(rb["plants"], list) or not rb["plants"]:
+        return
+    if config["plant"]["source"] == "measured":
+        problems.append("robust.plants: a robust design scans every plant on its FMU; plant.source = 'measured' "
+                        "has none")
+    base = rb["base_name"] if isinstance(rb["base_name"], str) else "base"
+    seen = [base]
+    for i, entry in enumerate(rb["plants"]):
+        where = f"robust.plants[{i}]"
+        if not isinstance(entry, dict):
+            continue  # reported by the item check
+        for key in entry:
+            if key not in ROBUST_PLANT_KEYS:
+                close = difflib.get_close_matches(str(key), ROBUST_PLANT_KEYS, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                problems.append(f"{where}.{key}: unknown key{hint}; keys are {list(ROBUST_PLANT_KEYS)}")
+        name = entry.get("name")
+        if not (isinstance(name, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name)):
+            problems.append(f"{where}.name: expected a folder name (letters, digits, '-', '_', '.'), got {name!r}")
+        elif name in seen:
+            problems.append(f"{where}.name: {name!r} is used already (names so far: {seen}, robust.base_name "
+                            "first); each plant needs its own")
+        else:
+            seen.append(name)
+        if "fmu" in entry and not (isinstance(entry["fmu"], str) and entry["fmu"]):
+            problems.append(f"{where}.fmu: expected the path of an FMU file, got {entry['fmu']!r}")
+        params = entry.get("parameters", {})
+        if not isinstance(params, dict):
+            problems.append(f"{where}.parameters: expected a table name = value, got {params!r}")
+        else:
+            for key, value in params.items():
+                if not (_is_kind(value, NUMBER) and math.isfinite(value)):
+                    problems.append(f"{where}.parameters[{key!r}]: expected a finite number, got {value!r}")
+        if "fmu" not in entry and not params:
+            problems.append(f"{where}: neither fmu nor parameters: the plant would be the [plant] itself")
+
+
+def robust_plant_configs(config: dict) -> list[dict]:
+    """``robust.plants`` with their defaults: ``{name, fmu, parameters}``, parameters over ``plant.parameters``."""
+    return [{"name": e["name"], "fmu": e.get("fmu", config["plant"]["fmu"]),
+             "parameters": {**config["plant"]["parameters"], **e.get("parameters", {})}}
+            for e in config["robust"]["plants"]]
+
+
 def _located(disturbance):
     for key in ("lines", "position_lines", "noise"):
         for i, comp in enumerate(getattr(disturbance, key)):
@@ -478,6 +546,8 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
                                        point["states"], point["inputs"], n_controller_axes=axes,
                                        needs_model_exchange=False)
             problems += disturbance_name_problems(config, resolved)
+    if config is not None and resolved is not None:
+        problems += _robust_fmu_problems(config, resolved, path.parent)
     files = {}
     for section, key in (("plant", "frd"), ("scan", "error_records"), ("controllers", "frd")):
         table = raw.get(section, {})
@@ -499,6 +569,32 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     return config
 
 
+def _robust_fmu_problems(config: dict, base_fmu: Path, base: Path) -> list[str]:
+    """Each robust plant's FMU resolved (in place) and its names checked against that FMU's description."""
+    from casapeak.fmu.conformance import DEFAULT_LOCATIONS, check_channels
+
+    problems: list[str] = []
+    plant, point = config["plant"], config["operating_point"]
+    axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
+    for i, entry in enumerate(config["robust"]["plants"]):
+        where = f"robust.plants[{i}]"
+        fmu = resolve_fmu_path(entry["fmu"], base=base) if "fmu" in entry else base_fmu
+        if not fmu.is_file():
+            problems.append(f"{where}.fmu: no FMU file at {fmu} (given as {entry['fmu']!r}, relative to the "
+                            "config's folder)")
+            continue
+        locations = {**DEFAULT_LOCATIONS, "fmu": f"{where}.fmu" if "fmu" in entry else "plant.fmu",
+                     "parameters": f"{where}.parameters (over plant.parameters)"}
+        found = check_channels(fmu, plant["inputs"], plant["outputs"],
+                               {**plant["parameters"], **entry.get("parameters", {})}, point["states"],
+                               point["inputs"], n_controller_axes=axes, locations=locations,
+                               needs_model_exchange=False)
+        problems += [f"{where} ({entry['name']}): {p}" for p in found]
+        if "fmu" in entry:
+            entry["fmu"] = str(fmu)
+    return problems
+
+
 def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
     """An absolute path of an FMU (or data file): as given, relative to ``base`` (the config's
     folder), or to the repo."""
@@ -515,6 +611,8 @@ def dumps(config: dict[str, dict[str, Any]]) -> str:
     """Write a config as TOML (the subset this schema uses), so that ``validate(loads(dumps(c))) == c``."""
     lines: list[str] = []
     for section, fields in SCHEMA.items():
+        if section in OPTIONAL_SECTIONS and config.get(section, OPTIONAL_SECTIONS[section]) == OPTIONAL_SECTIONS[section]:
+            continue  # a study without it reads (and hashes) as it did before the section existed
         lines.append(f"[{section}]")
         for key in fields:
             lines.append(f"{key} = {_toml_value(config[section][key])}")

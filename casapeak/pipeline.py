@@ -737,9 +737,18 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
               overrides: dict[str, Callable] | None = None) -> StudyResult:
     """Run (or resume) a design study described by a validated configuration.
 
-    ``recipe`` and ``overrides`` are the extension points of :class:`Study`.
+    ``recipe`` and ``overrides`` are the extension points of :class:`Study`. A config with
+    ``robust.plants`` is a robust study (:func:`casapeak.robust_study.run_robust_study`).
     """
     import sys
+
+    if config.get("robust", {}).get("plants"):
+        from casapeak.robust_study import check_robust_call, run_robust_study
+
+        check_robust_call(recipe, overrides)
+        if tuple(stages) != STAGES:
+            raise SpecificationError("robust.plants: a robust study runs every stage")
+        return run_robust_study(config, overwrite=overwrite, report=report, log=log)
 
     run = RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)
     progress = bool(config["output"]["progress"]) and sys.stderr.isatty()

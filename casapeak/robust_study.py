@@ -1,0 +1,351 @@
+"""One peak filter per designed axis for several plants of one study (``[robust] plants``).
+
+::
+
+    [plant] + robust.plants --(each: plant, controllers, scan, identification, spectrum)-->
+        robust design (one problem on every plant: IPOPT + CCCP, cross-checked) -->
+        (each: evaluation, verification with the robust filter) --> robustness.json, report
+
+:class:`casapeak.design.DesignProblem` takes several plants: every constraint row of (24), (26)
+and (28) is written once per plant, each with its own ``G = P_ii C_i`` and Gershgorin index
+``lambda``, so the filter satisfies (20)-(22) on every plant at once. ``|d_i|`` of (22) is one per
+axis: ``robust.disturbance = 'envelope'`` takes ``max_v |d_i,v|(w)`` over the plants' own error
+spectra (eq. 15 each), ``'base'`` the [plant]'s. With the envelope each plant's own problem
+(its own ``|d|``, the same filter frequency) contains the robust one, so the robust alpha is at
+most each plant's own: their ratio is the price of robustness, reported per plant.
+
+The [plant]'s stages are the results folder's own (its report is the study's); every other plant
+has a study folder ``variants/NAME`` (its config is the [plant]'s with that FMU and parameters),
+resumable like the main one. Its ``design`` stage holds the robust filter, so its evaluation and
+verification are the robust filter's on that plant. :func:`robust_problem` is also the fleet's
+builder (:mod:`casapeak.fleet.robust`).
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from casapeak.exceptions import InfeasibleError, ResultsError, SpecificationError
+from casapeak.frd import FRD
+
+__all__ = ["VARIANTS_FOLDER", "ROBUSTNESS_FILE", "RobustStudyResult", "design_settings", "axis_filters",
+           "disturbance_envelope", "robust_problem", "study_design_inputs", "variant_config",
+           "stage_robust_design", "stage_robust_filter", "run_robust_study", "check_robust_call"]
+
+logger = logging.getLogger(__name__)
+
+#: Sub-folder of the results folder holding each further plant's study.
+VARIANTS_FOLDER = "variants"
+#: The price-of-robustness table, written into the results folder.
+ROBUSTNESS_FILE = "robustness.json"
+
+
+def design_settings(config: dict):
+    """:class:`casapeak.design.DesignSettings` from a study config's ``[design]``."""
+    from casapeak.design import DesignSettings
+
+    dc = config["design"]
+    return DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
+                          band_factors=tuple(dc["gershgorin_band"]), alpha_bounds=(dc["alpha_min"], dc["alpha_max"]),
+                          alpha_rtol=dc["tolerance"], widen_bracket=dc["widen_bracket"])
+
+
+def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
+    """The axis's filter specifications (harmonics, bounds, start values) at ``freq_hz`` (Hz)."""
+    from casapeak.design import harmonic_filters
+
+    dc = config["design"]
+    return harmonic_filters(float(freq_hz), dc["harmonics"], f_max_hz=f_max_hz, rho_min=dc["rho_min"],
+                            eta_max=dc["eta_max"], rho_init=dc["rho_start"], eta_init=dc["eta_start"])
+
+
+def disturbance_envelope(inputs: dict[str, dict], axes) -> dict[str, np.ndarray]:
+    """``max_v |d_i,v|`` per axis over the plants' design inputs, on their common grid."""
+    return {a: np.max(np.vstack([inp["d_abs"][a] for inp in inputs.values()]), axis=0) for a in axes}
+
+
+def _named(P: FRD, name: str) -> FRD:
+    return FRD(P.omega, P.response, P.inputs, P.outputs, {**(P.metadata or {}), "variant": name})
+
+
+def _peak_frequencies(inputs: dict[str, dict], axes, peak) -> dict[str, float]:
+    if peak != "auto":
+        return {a: float(peak) for a in axes}
+    return {a: float(np.median([inp["peak_frequency_hz"][a] for inp in inputs.values()])) for a in axes}
+
+
+def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto", d_abs=None,
+                   metadata: dict | None = None):
+    """The design problem on every plant of ``inputs`` at once.
+
+    Parameters
+    ----------
+    inputs : dict name -> design inputs
+        ``plant`` (FRD the design uses), ``controllers`` (FRD on its grid), ``d_abs`` ``{axis:
+        (n_freq,)}``, ``peak_frequency_hz`` ``{axis: Hz}``, ``fmu_sha256`` of each plant (same
+        grid, same axes): :func:`study_design_inputs` or :func:`casapeak.fleet.tasks.design_inputs`.
+    config : dict
+        The base study config (design settings, axes, harmonics).
+    peak_frequency_hz : 'auto' or float
+        Filter frequency, Hz: 'auto' takes the median of the plants' error-spectrum peaks.
+    d_abs : dict axis -> ndarray, optional
+        Disturbance magnitude; default :func:`disturbance_envelope` of ``inputs``.
+    metadata : dict, optional
+        Added to the problem's metadata (which names the plants and their FMU hashes).
+
+    Returns
+    -------
+    (DesignProblem, dict axis -> float)
+        The problem and each axis's filter frequency, Hz.
+    """
+    from casapeak.design import DesignProblem
+
+    axes = list(config["design"]["axes"])
+    names = list(inputs)
+    plants = [_named(inputs[n]["plant"], n) for n in names]
+    f_max_hz = float(plants[0].freq_hz[-1])
+    f0 = _peak_frequencies(inputs, axes, peak_frequency_hz)
+    filters = {a: axis_filters(config, f0[a], f_max_hz) for a in axes}
+    d = d_abs if d_abs is not None else disturbance_envelope(inputs, axes)
+    meta = {"plants": names, "fmu_sha256": sorted({inputs[n]["fmu_sha256"] for n in names}), **(metadata or {})}
+    problem = DesignProblem(plants, [inputs[n]["controllers"] for n in names], d, filters, design_settings(config),
+                            metadata=meta)
+    return problem, f0
+
+
+def study_design_inputs(study) -> dict:
+    """What the robust design needs from one plant's study (its stages up to the spectrum)."""
+    P = study.design_plant_frd()
+    C = study.controllers().frd(P.omega)
+    spec_summary, spec = study.load("spectrum")
+    d_abs = spec["d_abs"]
+    if d_abs.shape[1] != P.n_freq:  # identified FRD covers part of the grid: map |d| onto it
+        d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])
+    return {"plant": P, "controllers": C, "d_abs": {a: d_abs[i] for i, a in enumerate(P.outputs)},
+            "peak_frequency_hz": dict(spec_summary["peak_frequency_hz"]),
+            "fmu_sha256": study.load("plant")[0]["fmu_sha256"]}
+
+
+def variant_config(config: dict, plant: dict) -> dict:
+    """The study config of one further plant: the [plant]'s with its FMU, parameters and folder.
+
+    ``plant`` is an entry of :func:`casapeak.config.robust_plant_configs` (parameters already over
+    ``plant.parameters``); the result has no ``robust.plants`` (it is a single-plant study).
+    """
+    from casapeak.config import default_config
+
+    vc = copy.deepcopy(config)
+    vc["plant"]["fmu"] = plant["fmu"]
+    vc["plant"]["parameters"] = dict(plant["parameters"])
+    vc["robust"] = default_config()["robust"]
+    vc["output"]["folder"] = str(Path(config["output"]["folder"]) / VARIANTS_FOLDER / plant["name"])
+    return vc
+
+
+def _solvers(config: dict) -> tuple[str, ...]:
+    return tuple(s for s, on in (("ipopt", config["solvers"]["nlp"]), ("cccp", config["solvers"]["cccp"])) if on)
+
+
+def _disturbance(config: dict, inputs: dict[str, dict]) -> dict[str, np.ndarray]:
+    axes = list(config["design"]["axes"])
+    if config["robust"]["disturbance"] == "base":
+        base = inputs[config["robust"]["base_name"]]
+        return {a: np.asarray(base["d_abs"][a]) for a in axes}
+    return disturbance_envelope(inputs, axes)
+
+
+def stage_robust_design(study, studies: dict) -> tuple[dict, dict]:
+    """The ``design`` stage of a robust study: one problem on every plant, both solvers, cross-checked.
+
+    ``studies`` maps each plant's name to its :class:`casapeak.pipeline.Study` (the [plant] first),
+    whose stages up to the spectrum are complete. Raises InfeasibleError naming the plants that
+    hold the common design back when no filter satisfies (20)-(22) on all of them.
+    """
+    from casapeak.design import design, save_design
+    from casapeak.pipeline import _alpha_profile, _design_spectra
+
+    config = study.config
+    dc = config["design"]
+    inputs = {n: study_design_inputs(s) for n, s in studies.items()}
+    d_abs = _disturbance(config, inputs)
+    problem, f0 = robust_problem(inputs, config, dc["peak_frequency_hz"], d_abs=d_abs,
+                                 metadata={"frd_source": dc["frd_source"],
+                                           "disturbance": config["robust"]["disturbance"]})
+    try:
+        designs = design(problem, tie_break=dc["tie_break"], solvers=_solvers(config))
+    except InfeasibleError as err:
+        from casapeak.fleet.robust import diagnose_infeasible
+
+        try:
+            diagnosis = "; ".join(d["explanation"] for d in diagnose_infeasible(inputs, config, problem).values())
+        except InfeasibleError as inner:  # the scan could not name the plants
+            diagnosis = str(inner)
+        raise InfeasibleError(f"no one filter satisfies (20)-(22) on all {len(inputs)} plants {list(inputs)}: "
+                              f"{err}; {diagnosis}") from err
+    e_spec, d_bins = _design_spectra(study, inputs[config["robust"]["base_name"]]["plant"])
+    rule = ("the median over the plants of each error spectrum's largest line in 1-100 Hz"
+            if dc["peak_frequency_hz"] == "auto" else "given in the configuration")
+    save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
+                peak_frequency={a: {"freq_hz": f0[a], "choice": dc["peak_frequency_hz"], "rule": rule}
+                                for a in dc["axes"]})
+    arrays = {}
+    for axis, d in designs.items():
+        study.log(d.summary())
+        arrays.update(_alpha_profile(problem.axis(axis), d))
+    filters = {a: d.chosen["params"] for a, d in designs.items()}
+    robust = {"plants": list(inputs), "base": config["robust"]["base_name"],
+              "disturbance": config["robust"]["disturbance"], "peak_frequency_hz": f0,
+              "alpha": {a: float(d.chosen["alpha"]) for a, d in designs.items()},
+              "per_plant": _price_of_robustness(config, inputs, filters, designs, f0)}
+    summary = {"axes": {a: d.to_dict() for a, d in designs.items()}, "filters": filters,
+               "sigma": problem.sigma, "r_m": problem.r_m, "settings": problem.settings.to_dict(), "robust": robust}
+    return summary, arrays
+
+
+def _price_of_robustness(config: dict, inputs: dict, filters: dict, designs: dict, f0: dict) -> dict:
+    """Per plant and axis: the alpha the robust filter certifies on that plant with its own ``|d|``,
+    and (``robust.own_designs``) the plant's own design at the same filter frequency."""
+    from casapeak.design import DesignProblem, design
+
+    settings = design_settings(config)
+    out = {}
+    for name, inp in inputs.items():
+        row = {}
+        for axis in config["design"]["axes"]:
+            specs = axis_filters(config, f0[axis], float(inp["plant"].freq_hz[-1]))
+            problem = DesignProblem(_named(inp["plant"], name), inp["controllers"], {axis: inp["d_abs"][axis]},
+                                    {axis: specs}, settings)
+            ap = problem.axis(axis)
+            a_star, stable = ap.alpha_star(ap.q_from_params(filters[axis]))
+            entry = {"robust_alpha": float(designs[axis].chosen["alpha"]),
+                     "robust_filter_alpha_own_d": float(a_star) if stable else 0.0}
+            if config["robust"]["own_designs"]:
+                try:
+                    own = design(problem, tie_break=config["design"]["tie_break"], solvers=_solvers(config))[axis]
+                    entry["own_alpha"] = float(own.chosen["alpha"])
+                    entry["own_filters"] = own.chosen["params"]
+                    entry["price_of_robustness"] = entry["robust_alpha"] / entry["own_alpha"]
+                except InfeasibleError as err:
+                    entry["own_alpha"], entry["own_error"] = None, str(err)
+            row[axis] = entry
+        out[name] = row
+    return out
+
+
+def stage_robust_filter(study, main) -> tuple[dict, dict]:
+    """The ``design`` stage of a further plant's study: the robust design's filters (from ``main``)."""
+    summary, _ = main.load("design")
+    return {"source": f"robust design of {main.run.path}", "filters": summary["filters"],
+            "robust_alpha": summary["robust"]["alpha"], "plants": summary["robust"]["plants"]}, {}
+
+
+@dataclass
+class RobustStudyResult:
+    """A robust study's folder, each plant's stage summaries and the price-of-robustness table."""
+
+    folder: Path
+    summaries: dict[str, dict[str, dict]]
+    robustness: dict
+    reports: list[Path] = field(default_factory=list)
+
+    def summary_text(self) -> str:
+        lines = [f"robust results: {self.folder} (plants {list(self.summaries)})"]
+        for axis, alpha in self.robustness["alpha"].items():
+            filt = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}"
+                             for p in self.robustness["filters"][axis])
+            lines.append(f"  {axis} robust alpha={alpha:.6g} {filt}")
+            for name, row in self.robustness["plants"].items():
+                r = row["axes"][axis]
+                own = "" if r.get("own_alpha") is None else (f" own alpha={r['own_alpha']:.6g} "
+                                                             f"(price {r['price_of_robustness']:.3f})")
+                change = row.get("steady_state_change_percent", {}).get(axis)
+                lines.append(f"    {name:12s}{own} robust filter on own |d|: alpha={r['robust_filter_alpha_own_d']:.6g}"
+                             + ("" if change is None else f", p2p change (eq. 30) {change:+.1f} %"))
+        lines += [f"report: {p}" for p in self.reports]
+        return "\n".join(lines)
+
+
+def _robustness_table(studies: dict, summaries: dict) -> dict:
+    design = summaries[next(iter(studies))]["design"]
+    plants = {}
+    for name, s in studies.items():
+        ev = summaries[name].get("evaluation", {})
+        ver = summaries[name].get("verification", {})
+        plants[name] = {"folder": str(s.run.path), "fmu": str(s.fmu_path), "parameters": s.parameters,
+                        "axes": design["robust"]["per_plant"][name],
+                        "steady_state_change_percent": (ev.get("steady_state") or {}).get("change_percent"),
+                        "verification": {k: ver.get(k) for k in ("change_percent", "source", "note") if k in ver}}
+    return {"alpha": design["robust"]["alpha"], "filters": design["filters"],
+            "disturbance": design["robust"]["disturbance"], "peak_frequency_hz": design["robust"]["peak_frequency_hz"],
+            "plants": plants}
+
+
+def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
+                     log: Callable[[str], None] = print) -> RobustStudyResult:
+    """Run (or resume) a study with ``robust.plants``: see the module docstring."""
+    from casapeak._atomic import atomic_write_text
+    from casapeak.config import robust_plant_configs
+    from casapeak.pipeline import STAGES, Study, write_report
+    from casapeak.results import RunFolder, dumps_json
+
+    base_name = config["robust"]["base_name"]
+    progress = bool(config["output"]["progress"]) and sys.stderr.isatty()
+    studies: dict = {}
+    runs = [RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)]
+    try:
+        main = Study(config, runs[0], progress=progress, log=log,
+                     overrides={"design": lambda s: stage_robust_design(s, studies)})
+        studies[base_name] = main
+        for plant in robust_plant_configs(config):
+            vc = variant_config(config, plant)
+            runs.append(RunFolder(vc["output"]["folder"], vc, overwrite=overwrite, lock=True))
+            studies[plant["name"]] = Study(vc, runs[-1], progress=progress,
+                                           log=lambda text, n=plant["name"]: log(f"({n}) {text}"),
+                                           overrides={"design": lambda s: stage_robust_filter(s, main)})
+        summaries: dict[str, dict] = {n: {} for n in studies}
+        for stage in STAGES:  # stage by stage over the plants: the design needs every spectrum
+            for name, s in studies.items():
+                summaries[name][stage] = s.stage(stage, lambda s=s, stage=stage: s.stage_function(stage)(s))
+            if stage == "design":
+                _check_copies(main, studies)
+        robustness = _robustness_table(studies, summaries)
+        atomic_write_text(runs[0].path / ROBUSTNESS_FILE, dumps_json(robustness))
+        for r in runs:
+            r.mark_complete()
+        reports = []
+        if report:
+            t0 = time.perf_counter()
+            reports = write_report(runs[0].path, fmt=config["output"]["report"])
+            log(f"[report] done in {time.perf_counter() - t0:.2f} s: " + ", ".join(str(p) for p in reports))
+    except BaseException as err:
+        for r in runs:
+            r.mark_failed(err)
+        raise
+    finally:
+        for r in runs:
+            r.close()
+    return RobustStudyResult(runs[0].path, summaries, robustness, reports)
+
+
+def _check_copies(main, studies: dict) -> None:
+    """A further plant's kept design stage must hold the robust design's filters (a resumed run)."""
+    filters = main.load("design")[0]["filters"]
+    stale = [n for n, s in studies.items() if s is not main and s.load("design")[0]["filters"] != filters]
+    if stale:
+        raise ResultsError(f"the studies of {stale} were evaluated with other filters than the robust design's "
+                           f"in {main.run.path}; re-run with --overwrite")
+
+
+def check_robust_call(recipe, overrides) -> None:
+    """A robust study builds its plants from the config; recipes and stage overrides are single-plant."""
+    if recipe is not None or overrides:
+        raise SpecificationError("robust.plants: a robust study takes no recipe or stage overrides (each plant's "
+                                 "study is built from the configuration)")
