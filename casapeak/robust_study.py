@@ -37,7 +37,7 @@ from casapeak.exceptions import InfeasibleError, ResultsError, SpecificationErro
 from casapeak.frd import FRD
 
 __all__ = ["VARIANTS_FOLDER", "ROBUSTNESS_FILE", "RobustStudyResult", "design_settings", "axis_filters",
-           "disturbance_envelope", "robust_problem", "study_design_inputs", "variant_config",
+           "disturbance_envelope", "named_plant", "robust_problem", "study_design_inputs", "variant_config",
            "stage_robust_design", "stage_robust_filter", "run_robust_study", "check_robust_call"]
 
 logger = logging.getLogger(__name__)
@@ -72,7 +72,8 @@ def disturbance_envelope(inputs: dict[str, dict], axes) -> dict[str, np.ndarray]
     return {a: np.max(np.vstack([inp["d_abs"][a] for inp in inputs.values()]), axis=0) for a in axes}
 
 
-def _named(P: FRD, name: str) -> FRD:
+def named_plant(P: FRD, name: str) -> FRD:
+    """``P`` with ``name`` as its variant name (the design's rows and messages name it)."""
     return FRD(P.omega, P.response, P.inputs, P.outputs, {**(P.metadata or {}), "variant": name})
 
 
@@ -110,7 +111,7 @@ def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="aut
 
     axes = list(config["design"]["axes"])
     names = list(inputs)
-    plants = [_named(inputs[n]["plant"], n) for n in names]
+    plants = [named_plant(inputs[n]["plant"], n) for n in names]
     f_max_hz = float(plants[0].freq_hz[-1])
     f0 = _peak_frequencies(inputs, axes, peak_frequency_hz)
     filters = {a: axis_filters(config, f0[a], f_max_hz) for a in axes}
@@ -221,7 +222,7 @@ def _price_of_robustness(config: dict, inputs: dict, filters: dict, designs: dic
         row = {}
         for axis in config["design"]["axes"]:
             specs = axis_filters(config, f0[axis], float(inp["plant"].freq_hz[-1]))
-            problem = DesignProblem(_named(inp["plant"], name), inp["controllers"], {axis: inp["d_abs"][axis]},
+            problem = DesignProblem(named_plant(inp["plant"], name), inp["controllers"], {axis: inp["d_abs"][axis]},
                                     {axis: specs}, settings)
             ap = problem.axis(axis)
             a_star, stable = ap.alpha_star(ap.q_from_params(filters[axis]))

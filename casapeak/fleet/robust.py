@@ -24,7 +24,8 @@ import numpy as np
 
 from casapeak.exceptions import InfeasibleError, SolverError
 from casapeak.fleet.errors import RobustInfeasibleError
-from casapeak.frd import FRD
+from casapeak.robust_study import axis_filters, design_settings, disturbance_envelope, named_plant
+from casapeak.robust_study import robust_problem as _study_robust_problem
 
 __all__ = ["RobustDesign", "design_settings", "axis_filters", "robust_problem", "design_robust",
            "diagnose_infeasible", "filter_margins", "disturbance_envelope"]
@@ -53,67 +54,10 @@ class RobustDesign:
                 "disturbance": "envelope: max over the training variants of |d_i| (eq. 15)"}
 
 
-def design_settings(config: dict):
-    """:class:`DesignSettings` from a study config's ``[design]`` (as the study's design stage)."""
-    from casapeak.design import DesignSettings
-
-    dc = config["design"]
-    return DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
-                          band_factors=tuple(dc["gershgorin_band"]), alpha_bounds=(dc["alpha_min"], dc["alpha_max"]),
-                          alpha_rtol=dc["tolerance"], widen_bracket=dc["widen_bracket"])
-
-
-def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
-    """The axis's filter specifications (harmonics, bounds, start values) at ``freq_hz``."""
-    from casapeak.design import harmonic_filters
-
-    dc = config["design"]
-    return harmonic_filters(float(freq_hz), dc["harmonics"], f_max_hz=f_max_hz, rho_min=dc["rho_min"],
-                            eta_max=dc["eta_max"], rho_init=dc["rho_start"], eta_init=dc["eta_start"])
-
-
-def disturbance_envelope(inputs: dict[str, dict], axes) -> dict[str, np.ndarray]:
-    """``max_v |d_i,v|`` per axis over the variants' design inputs, on their common grid."""
-    return {a: np.max(np.vstack([inp["d_abs"][a] for inp in inputs.values()]), axis=0) for a in axes}
-
-
-def _named(P: FRD, name: str) -> FRD:
-    return FRD(P.omega, P.response, P.inputs, P.outputs, {**(P.metadata or {}), "variant": name})
-
-
-def _peak_frequencies(inputs: dict[str, dict], axes, peak) -> dict[str, float]:
-    if peak != "auto":
-        return {a: float(peak) for a in axes}
-    return {a: float(np.median([inp["peak_frequency_hz"][a] for inp in inputs.values()])) for a in axes}
-
-
 def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto", d_abs=None):
-    """The design problem on every variant of ``inputs`` at once.
-
-    Parameters
-    ----------
-    inputs : dict name -> design inputs
-        :func:`casapeak.fleet.tasks.design_inputs` of each variant (same grid, same axes).
-    config : dict
-        The base study config (design settings, axes, harmonics).
-    peak_frequency_hz : 'auto' or float
-        Filter frequency: 'auto' takes the median of the variants' error-spectrum peaks.
-    d_abs : dict axis -> ndarray, optional
-        Disturbance magnitude; default :func:`disturbance_envelope` of ``inputs``.
-    """
-    from casapeak.design import DesignProblem
-
-    axes = list(config["design"]["axes"])
-    names = list(inputs)
-    plants = [_named(inputs[n]["plant"], n) for n in names]
-    f_max_hz = float(plants[0].freq_hz[-1])
-    f0 = _peak_frequencies(inputs, axes, peak_frequency_hz)
-    filters = {a: axis_filters(config, f0[a], f_max_hz) for a in axes}
-    d = d_abs if d_abs is not None else disturbance_envelope(inputs, axes)
-    problem = DesignProblem(plants, [inputs[n]["controllers"] for n in names], d, filters, design_settings(config),
-                            metadata={"fleet_training": names,
-                                      "fmu_sha256": sorted({inputs[n]["fmu_sha256"] for n in names})})
-    return problem, f0
+    """The design problem on every training variant of ``inputs`` at once: the study's robust
+    builder (:func:`casapeak.robust_study.robust_problem`) with the training names recorded."""
+    return _study_robust_problem(inputs, config, peak_frequency_hz, d_abs, metadata={"fleet_training": list(inputs)})
 
 
 def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto",
@@ -180,7 +124,7 @@ def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[
         common = problem.axis(axis)
         sc = scan(common)
         per = np.vstack([
-            DesignProblem([_named(inputs[n]["plant"], n)], [inputs[n]["controllers"]],
+            DesignProblem([named_plant(inputs[n]["plant"], n)], [inputs[n]["controllers"]],
                           {axis: problem.disturbance_abs[axis]}, {axis: problem.filters[axis]},
                           problem.settings).axis(axis).batch_alpha_star(sc.Q)
             for n in names])
