@@ -546,8 +546,8 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
                                        point["states"], point["inputs"], n_controller_axes=axes,
                                        needs_model_exchange=False)
             problems += disturbance_name_problems(config, resolved)
-    if config is not None and resolved is not None:
-        problems += _robust_fmu_problems(config, resolved, path.parent)
+    if resolved is not None and resolved.is_file():  # even when other keys are wrong: all problems at once
+        problems += _robust_fmu_problems(config if config is not None else _lenient(raw), resolved, path.parent)
     files = {}
     for section, key in (("plant", "frd"), ("scan", "error_records"), ("controllers", "frd")):
         table = raw.get(section, {})
@@ -569,29 +569,56 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     return config
 
 
+def _lenient(raw: dict) -> dict:
+    """The defaults with every value of ``raw`` that has the right type (for checks that can run
+    on a config with problems elsewhere)."""
+    config = default_config()
+    for section in ("plant", "operating_point", "controllers", "robust"):
+        table = raw.get(section)
+        for key, value in (table.items() if isinstance(table, dict) else ()):
+            if key in SCHEMA[section] and _is_kind(value, SCHEMA[section][key].kind):
+                config[section][key] = value
+    return config
+
+
 def _robust_fmu_problems(config: dict, base_fmu: Path, base: Path) -> list[str]:
-    """Each robust plant's FMU resolved (in place) and its names checked against that FMU's description."""
+    """Each robust plant's FMU resolved (in place) and its names checked against that FMU's description.
+
+    A plant on the [plant]'s FMU has its own parameters checked (the [plant]'s check covers the
+    rest); a plant on another FMU has every name checked. Entries whose own keys are malformed
+    are skipped: :func:`_check_robust` reports them.
+    """
     from casapeak.fmu.conformance import DEFAULT_LOCATIONS, check_channels
 
     problems: list[str] = []
     plant, point = config["plant"], config["operating_point"]
     axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
-    for i, entry in enumerate(config["robust"]["plants"]):
+    plants = config["robust"]["plants"] if isinstance(config["robust"]["plants"], list) else []
+    for i, entry in enumerate(plants):
         where = f"robust.plants[{i}]"
-        fmu = resolve_fmu_path(entry["fmu"], base=base) if "fmu" in entry else base_fmu
+        if not (isinstance(entry, dict) and isinstance(entry.get("fmu", ""), str) and entry.get("fmu", "x")
+                and isinstance(entry.get("parameters", {}), dict)):
+            continue
+        own = {k: v for k, v in entry.get("parameters", {}).items() if _is_kind(v, NUMBER)}
+        if "fmu" not in entry:
+            found = check_channels(base_fmu, plant["inputs"], plant["outputs"], own,
+                                   locations={**DEFAULT_LOCATIONS, "parameters": f"{where}.parameters"},
+                                   needs_model_exchange=False)
+            problems += [p for p in found if p.startswith(f"{where}.parameters")]
+            continue
+        fmu = resolve_fmu_path(entry["fmu"], base=base)
         if not fmu.is_file():
             problems.append(f"{where}.fmu: no FMU file at {fmu} (given as {entry['fmu']!r}, relative to the "
                             "config's folder)")
             continue
-        locations = {**DEFAULT_LOCATIONS, "fmu": f"{where}.fmu" if "fmu" in entry else "plant.fmu",
+        params = {k: v for k, v in plant["parameters"].items() if _is_kind(v, NUMBER)} | own
+        locations = {**DEFAULT_LOCATIONS, "fmu": f"{where}.fmu",
                      "parameters": f"{where}.parameters (over plant.parameters)"}
-        found = check_channels(fmu, plant["inputs"], plant["outputs"],
-                               {**plant["parameters"], **entry.get("parameters", {})}, point["states"],
-                               point["inputs"], n_controller_axes=axes, locations=locations,
-                               needs_model_exchange=False)
-        problems += [f"{where} ({entry['name']}): {p}" for p in found]
-        if "fmu" in entry:
-            entry["fmu"] = str(fmu)
+        found = check_channels(fmu, plant["inputs"], plant["outputs"], params, point["states"], point["inputs"],
+                               n_controller_axes=axes, locations=locations, needs_model_exchange=False)
+        problems += [p if p.startswith(where) else f"{where} ({entry.get('name')}), its FMU {fmu.name}: {p}"
+                     for p in found]
+        entry["fmu"] = str(fmu)
     return problems
 
 

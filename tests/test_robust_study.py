@@ -174,33 +174,31 @@ def test_single_plant_config_is_written_without_a_robust_section(tmp_path):
 
 
 def test_robust_config_problems_are_reported_at_once(tmp_path):
-    text = STUDY.read_text().replace('fmu = "../fmus/stage6dof.fmu"', f'fmu = "{REPO_ROOT / "fmus" / "stage6dof.fmu"}"')
-    text = text.replace('''plants = [
+    """The table's own problems, names against the [plant]'s FMU and against another FMU, all in one error."""
+    base = STUDY.read_text().replace('fmu = "../fmus/stage6dof.fmu"', f'fmu = "{REPO_ROOT / "fmus" / "stage6dof.fmu"}"')
+    other = REPO_ROOT / "fmus" / "twomass_fmi2.fmu"
+    text = base.replace('''plants = [
     { name = "mass_20kg", parameters = { mass_kg = 20.0 } },
     { name = "mass_30kg", parameters = { mass_kg = 30.0 } },
-]''', '''plants = [
-    { name = "mass_20kg", parameters = { mas_kg = 20.0 } },
-    { name = "mass_20kg", parameters = { mass_kg = 30.0 }, colour = "red" },
-    { name = "other", fmu = "nowhere.fmu" },
-    { name = "bad name", parameters = { mass_kg = "heavy" } },
+]''', f'''plants = [
+    {{ name = "mass_20kg", parameters = {{ mas_kg = 20.0 }} }},
+    {{ name = "mass_20kg", parameters = {{ mass_kg = 30.0 }}, colour = "red" }},
+    {{ name = "nowhere", fmu = "nowhere.fmu" }},
+    {{ name = "bad name", parameters = {{ mass_kg = "heavy" }} }},
+    {{ name = "two_mass", fmu = "{other}" }},
 ]''')
     path = tmp_path / "robust.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as err:
         load_config(path)
-    text = "\n".join(err.value.problems)
-    assert "robust.plants[1].name: 'mass_20kg' is used already" in text
-    assert "robust.plants[1].colour: unknown key" in text
-    assert "robust.plants[3].name" in text and "robust.plants[3].parameters['mass_kg']" in text
-    # checked against the FMU once the file is otherwise valid: fix the table's own problems
-    path.write_text(text_fixed := STUDY.read_text().replace(
-        'fmu = "../fmus/stage6dof.fmu"', f'fmu = "{REPO_ROOT / "fmus" / "stage6dof.fmu"}"').replace(
-        '{ name = "mass_30kg", parameters = { mass_kg = 30.0 } },',
-        '{ name = "mass_30kg", parameters = { mas_kg = 30.0 } },\n    { name = "other", fmu = "nowhere.fmu" },'))
-    assert "mas_kg" in text_fixed
-    with pytest.raises(ConfigError) as err:
-        load_config(path)
-    text = "\n".join(err.value.problems)
-    assert "robust.plants[1] (mass_30kg)" in text and "mas_kg" in text
-    assert "robust.plants[2].fmu: no FMU file at" in text
-    assert len(err.value.problems) == 2
+    problems = err.value.problems
+    found = "\n".join(problems)
+    assert "robust.plants[1].name: 'mass_20kg' is used already" in found
+    assert "robust.plants[1].colour: unknown key" in found
+    assert "robust.plants[3].name" in found and "robust.plants[3].parameters['mass_kg']: expected a finite number" in found
+    # against the FMUs, although the table has problems of its own
+    assert any(p.startswith("robust.plants[0].parameters['mas_kg']: the FMU has no parameter") for p in problems)
+    assert any(p.startswith("robust.plants[2].fmu: no FMU file at") for p in problems)
+    assert any(p.startswith("robust.plants[4] (two_mass), its FMU twomass_fmi2.fmu: plant.inputs[0]") for p in problems)
+    # the [plant]'s own parameters are checked once, under plant.parameters, not again per plant
+    assert not any("robust.plants[1].parameters" in p for p in problems)
