@@ -202,3 +202,16 @@ def test_robust_config_problems_are_reported_at_once(tmp_path):
     assert any(p.startswith("robust.plants[4] (two_mass), its FMU twomass_fmi2.fmu: plant.inputs[0]") for p in problems)
     # the [plant]'s own parameters are checked once, under plant.parameters, not again per plant
     assert not any("robust.plants[1].parameters" in p for p in problems)
+
+
+def test_base_plants_own_design_is_the_single_plant_studys(robust_run, small_study):
+    """The [plant] of the robust study is the reduced single-plant study of conftest (same settings,
+    and its peak is the median of the three): its own design there is that study's design."""
+    _, out, _ = robust_run
+    single = json.loads((small_study / "design.json").read_text())
+    table = json.loads((out / "robustness.json").read_text())
+    base = table["plants"]["mass_25kg"]["axes"]["x"]
+    assert table["peak_frequency_hz"]["x"] == single["filters"]["x"][0]["freq_hz"]
+    assert base["own_alpha"] == pytest.approx(single["axes"]["x"]["chosen"]["alpha"], rel=1e-9)
+    for own, ref in zip(base["own_filters"], single["filters"]["x"], strict=True):
+        assert own["rho"] == pytest.approx(ref["rho"], rel=1e-6) and own["freq_hz"] == ref["freq_hz"]
