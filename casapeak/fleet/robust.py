@@ -8,8 +8,9 @@ not designed on has an unknown plant *and* an unknown disturbance, so the filter
 give the bound ``alpha`` for every training plant against the largest disturbance seen; the
 robust alpha is therefore at most each variant's own (the price of robustness).
 
-Both solvers (IPOPT and the CCCP) run and are cross-checked by :func:`casapeak.design.design`,
-as for one machine. When no filter is feasible for all training variants, the variants that
+The problem is built by the study's robust builder (:func:`casapeak.robust_study.robust_problem`,
+what a study with ``[robust] plants`` designs on). Both solvers (IPOPT and the CCCP) run and are
+cross-checked by :func:`casapeak.design.design`, as for one machine. When no filter is feasible for all training variants, the variants that
 make it so are named: at the best common filter (largest ``min_v alpha_v`` over a dense scan),
 the variants whose own ``alpha_v`` is below ``alpha_min``.
 """
