@@ -284,7 +284,7 @@ def _robustness_table(studies: dict, summaries: dict) -> dict:
                         "axes": design["robust"]["per_plant"][name],
                         "steady_state_change_percent": (ev.get("steady_state") or {}).get("change_percent"),
                         "verification": {k: ver.get(k) for k in ("change_percent", "source", "note") if k in ver}}
-    return {"alpha": design["robust"]["alpha"], "filters": design["filters"],
+    return {"plant_order": list(studies), "alpha": design["robust"]["alpha"], "filters": design["filters"],
             "disturbance": design["robust"]["disturbance"], "peak_frequency_hz": design["robust"]["peak_frequency_hz"],
             "plants": plants}
 

@@ -127,7 +127,7 @@ def test_price_of_robustness(robust_run):
     table = json.loads((out / "robustness.json").read_text())
     alpha = table["alpha"]["x"]
     assert alpha == doc["axes"][0]["chosen"]["alpha"] == result.robustness["alpha"]["x"]
-    assert sorted(table["plants"]) == sorted(PLANTS)
+    assert table["plant_order"] == doc["metadata"]["plants"] == list(PLANTS)
     for name, row in table["plants"].items():
         v = doc["metadata"]["plants"].index(name)          # the JSON table is sorted by name
         x = row["axes"]["x"]
