@@ -173,6 +173,11 @@ class SimulationPlant:
         else:
             self.do_step = inst.native(f"{p}DoStep")
 
+    @property
+    def unzip_dir(self) -> Path:
+        """The folder the archive is extracted to (removed by :meth:`close`)."""
+        return self._unzip
+
     # --- names -----------------------------------------------------------------------------
     def variable(self, name: str, causality: str | tuple) -> VariableInfo:
         causalities = (causality,) if isinstance(causality, str) else causality

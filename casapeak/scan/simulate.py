@@ -40,6 +40,7 @@ import math
 import os
 import platform
 import sys
+import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -68,6 +69,8 @@ from casapeak.scan.disturbance import Disturbance
 from casapeak.scan.noise import FloorVibration, SensorNoise, disturbance_stream, noise_streams
 from casapeak.scan.setpoint import ScanSetpoint
 
+log = logging.getLogger(__name__)
+
 #: Logical actuator input of each stage axis (the shipped stage FMU's names).
 STAGE_ACTUATORS = {"x": "F_x", "y": "F_y", "theta_z": "T_z", "z": "F_z", "theta_x": "T_x", "theta_y": "T_y"}
 
@@ -75,6 +78,11 @@ STAGE_ACTUATORS = {"x": "F_x", "y": "F_y", "theta_z": "T_z", "z": "F_z", "theta_
 #: no end stops, so the simulation enforces these limits itself. A 300 mm wafer stage travels
 #: about +-0.2 m in x and y; z and the tilts are short-stroke axes.
 STAGE_STROKE = {"x": 0.2, "y": 0.2, "theta_z": 5e-3, "z": 1e-3, "theta_x": 5e-3, "theta_y": 5e-3}
+
+#: Engines of the sample loop: 'auto' (the C loop where it applies, else the baseline), 'c' (the
+#: loop in C, :mod:`casapeak.scan.c_loop`), 'casadi' (one CasADi Function per sample over CasADi's
+#: own FMU import, :mod:`casapeak.scan.casadi_loop`), 'ctypes' (the Python loop, the baseline).
+ENGINES = ("auto", "c", "casadi", "ctypes")
 
 #: Samples per chunk of the simulation loop: progress, Ctrl-C, finiteness and stroke are checked
 #: between chunks (0.1 s of simulated time at 10 kHz).
@@ -244,13 +252,23 @@ class ClosedLoopSimulator:
     kind : 'auto', 'ModelExchange' or 'CoSimulation'
     stroke : mapping axis -> half range, optional
         Default :data:`STAGE_STROKE` for stage axes, no limit otherwise.
+    engine : 'auto', 'c', 'casadi' or 'ctypes'
+        How the sample loop runs (:data:`ENGINES`): 'ctypes' is the Python loop over the FMU's C
+        calls (the baseline); 'c' the same loop in C, one call per chunk; 'casadi' the sample as
+        one CasADi Function run with ``mapaccum``; 'c' and 'casadi' raise where they do not
+        apply; 'auto' runs 'c' where it applies and the baseline otherwise. :attr:`engine_info`
+        says which ran and why.
     """
 
     def __init__(self, fmu_path, controllers, *, axes: Sequence[str] | None = None,
                  actuators: Mapping[str, str] | None = None, sample_rate_hz: float = 10_000.0,
                  delay_samples: int = 1, parameters: Mapping[str, float] | None = None, filters=None,
                  initial_states: Mapping[str, float] | None = None, substeps: int = 1, kind: str = "auto",
-                 stroke: Mapping[str, float] | None = None):
+                 stroke: Mapping[str, float] | None = None, engine: str = "auto"):
+        if engine not in ENGINES:
+            raise ExperimentError(f"engine must be one of {list(ENGINES)}; got {engine!r}")
+        self.engine = engine
+        self._fast = {}
         fs = float(sample_rate_hz)
         if not (math.isfinite(fs) and fs > 0):
             raise ExperimentError(f"sample_rate_hz must be a finite number > 0; got {sample_rate_hz!r}")
@@ -279,6 +297,7 @@ class ClosedLoopSimulator:
             if initial_states:
                 self.set_initial_states(initial_states)
             self.stability = None
+            self.engine_info = None
             self.closed_loop_matrices = None
             self._runs = 0
         except BaseException:
@@ -470,8 +489,17 @@ class ClosedLoopSimulator:
 
         bar = tqdm(total=n, desc=description, unit="sample", unit_scale=True, leave=False,
                    disable=(not progress) or not sys.stderr.isatty())
-        loop = _make_loop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, nu, na, h, self.substeps,
-                          Mc, V, Z, nc, RN, ffe, U, Y_log, d, plant_state)
+        engine, fast = self._engine_for([self.actuators[a] for a in self.axes] + ex_names)
+        if engine == "c":
+            from casapeak.scan.c_loop import CSampleLoop
+
+            loop = CSampleLoop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, h, self.substeps, Mc, RN, ffe,
+                               U, Y_log, d, plant_state)
+        elif engine == "casadi":
+            loop = _fast_chunks(fast, fast.initial(plant_state), RN, ffe, U, Y_log, na, d)
+        else:
+            loop = _make_loop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, nu, na, h, self.substeps,
+                              Mc, V, Z, nc, RN, ffe, U, Y_log, d, plant_state)
         t_wall = time.perf_counter()
         try:
             k = 0
@@ -503,6 +531,37 @@ class ClosedLoopSimulator:
                           reference=ref.T.copy(), error=(RN - Y_log).T.copy(), command=command,
                           applied=applied, wall_s=wall)
 
+    def _engine_for(self, input_names: list[str]):
+        """``('c' | 'ctypes', None)`` or ``('casadi', CasadiSampleLoop)`` for these driven inputs."""
+        from casapeak.scan.c_loop import c_loop_unavailable
+
+        key = tuple(input_names)
+        if key in self._fast:
+            return self._fast[key]
+        engine, fast, reason = "ctypes", None, None
+        wanted = "c" if self.engine == "auto" else self.engine
+        if wanted == "c":
+            reason = c_loop_unavailable(self.plant)
+            engine = "c" if reason is None else "ctypes"
+        elif wanted == "casadi":
+            from casapeak.scan.casadi_loop import CasadiSampleLoop, fast_loop_unavailable
+
+            reason = fast_loop_unavailable(self.plant, self.axes, input_names)
+            if reason is None:
+                Ac, Bc, Cc, Dc = self.controller_abcd
+                fast = CasadiSampleLoop(self.plant, self.axes, input_names, 1.0 / self.sample_rate_hz,
+                                        self.substeps, np.block([[Ac, Bc], [Cc, Dc]]), self.delay_samples,
+                                        CHUNK_SAMPLES)
+                engine = "casadi"
+        if reason is not None:
+            if self.engine != "auto":
+                raise ExperimentError(f"engine={self.engine!r} does not apply to FMU {self.plant.path.name}: "
+                                      f"{reason}; use engine='auto' or 'ctypes'")
+            log.info("FMU %s: the sample loop runs on the ctypes engine: %s", self.plant.path.name, reason)
+        self.engine_info = {"requested": self.engine, "engine": engine, "fallback_reason": reason}
+        self._fast[key] = (engine, fast)
+        return engine, fast
+
     def close(self):
         self.plant.close()
 
@@ -511,6 +570,19 @@ class ClosedLoopSimulator:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _fast_chunks(fast, acc0, RN, FFE, U, Y_log, na, d):
+    """The chunk callable of :meth:`ClosedLoopSimulator.run` on the CasADi engine: fills ``Y_log``
+    and the command rows ``U[k + d, :na]`` as the baseline loop does."""
+    state = {"acc": acc0}
+
+    def loop(k0, k1):
+        acc, y, cmd = fast.run(state["acc"], k0, RN[k0:k1], FFE[k0:k1], U[k0:k1, na:])
+        Y_log[k0:k1] = y
+        U[k0 + d:k1 + d, :na] = cmd
+        state["acc"] = acc
+    return loop
 
 
 def _make_loop(plant: SimulationPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z, nc, RN, FFE, U, Y_log, d,
@@ -763,7 +835,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
              actuators: Mapping[str, str] | None = None, stroke: Mapping[str, float] | None = None,
              feedforward_mass_kg: float | None = None, initial_states: Mapping[str, float] | None = None,
              disturbance: Disturbance | None = None, start_where_fmu_starts: bool = False,
-             save_to=None, on_chunk: Callable[[int, int], None] | None = None) -> ScanResult:
+             save_to=None, on_chunk: Callable[[int, int], None] | None = None, engine: str = "auto") -> ScanResult:
     """Simulate a constant-velocity scan of the nonlinear FMU in closed loop.
 
     Parameters
@@ -815,6 +887,9 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
         Written only after the whole run succeeded, atomically (see :meth:`ScanResult.save`).
     on_chunk : callable(done, total), optional
         Called between chunks of 1000 samples (progress hooks; raising stops the run).
+    engine : 'auto', 'c', 'casadi' or 'ctypes'
+        The sample loop's engine (see :class:`ClosedLoopSimulator`); the metadata's ``engine``
+        says which ran and, on a fall-back, why.
 
     Raises
     ------
@@ -846,7 +921,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
     sim = ClosedLoopSimulator(fmu_path, controllers, axes=axes, actuators=actuators, sample_rate_hz=sample_rate_hz,
                               delay_samples=delay_samples, parameters=parameters, filters=filters,
                               initial_states=None, substeps=substeps, kind=kind,
-                              stroke=stroke)
+                              stroke=stroke, engine=engine)
     try:
         states = dict(initial_states)
         auto_state = f"pos_{sp.axis}"
@@ -922,7 +997,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
             "filters": {a: [repr(f) for f in fl] for a, fl in (filters or {}).items()},
             "disturbance": disturbance.to_dict() if disturbance else None,
             "controllers": repr(controllers), "stability": stability,
-            "wall_s": rec.wall_s, "setup_s": setup_s, "simulated_s": n / fs,
+            "engine": sim.engine_info, "wall_s": rec.wall_s, "setup_s": setup_s, "simulated_s": n / fs,
             "realtime_factor": (n / fs) / rec.wall_s if rec.wall_s > 0 else None,
             "versions": _package_versions(), "machine": platform.machine(), "pid": os.getpid(),
         }
