@@ -62,6 +62,7 @@ class Study:
     overrides: dict[str, Callable] = field(default_factory=dict)
 
     _loaded: dict = field(default_factory=dict, repr=False)
+    _fmu_model: Any = field(default=None, repr=False)
     _controllers: Any = field(default=None, repr=False)
     tuning_details: dict | None = field(default=None, repr=False)
 
@@ -71,6 +72,25 @@ class Study:
         unknown = sorted(set(self.overrides) - set(STAGES))
         if unknown:
             raise SpecificationError(f"stage overrides for unknown stages {unknown}; the stages are {list(STAGES)}")
+
+    def fmu_model(self):
+        """The study's FMU, loaded once for all its FMU stages (one worker when ``plant.isolated``).
+
+        The worker's start (an interpreter, numpy, fmpy, the sandbox) is paid once per study, not
+        once per stage; :meth:`close` ends it. A worker that crashed is restarted by its session.
+        """
+        if self._fmu_model is None:
+            from casapeak.fmu import load_fmu
+
+            cfg = self.config["plant"]
+            self._fmu_model = load_fmu(self.fmu_path, isolated=cfg["isolated"], timeout_s=cfg["timeout_s"])
+        return self._fmu_model
+
+    def close(self) -> None:
+        """End the study's FMU worker (if one runs)."""
+        model, self._fmu_model = self._fmu_model, None
+        if model is not None:
+            model.close()
 
     def load(self, stage: str) -> tuple[dict, dict]:
         """A completed stage's (summary, arrays), read from the folder once per study."""
@@ -180,10 +200,10 @@ def fmu_work(study: Study, function, *args, **kwargs):
     """
     if not study.config["plant"]["isolated"]:
         return function(*args, **kwargs)
-    from casapeak.fmu import load_fmu
+    from casapeak.scan.c_loop import library
 
-    with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
-        return model.run(_call, function, args, kwargs)
+    library()  # built here: the worker may not start a compiler, and loads it from the caller's cache
+    return study.fmu_model().run(_call, function, args, kwargs)
 
 
 # --- stages -------------------------------------------------------------------------------------
@@ -193,7 +213,7 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
     A Co-Simulation-only FMU has no equations to linearise: its FRD is identified open loop
     (:func:`plant_from_open_loop`), and the stages that need a state-space model say so.
     """
-    from casapeak.fmu import check_archive, load_fmu
+    from casapeak.fmu import check_archive
     from casapeak.loop import LOOP_DELAY_S
 
     if study.from_data:
@@ -202,21 +222,16 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
         return plant_from_open_loop(study)
     cfg = study.config
     op = cfg["operating_point"]
-    model = load_fmu(study.fmu_path, isolated=cfg["plant"]["isolated"], timeout_s=cfg["plant"]["timeout_s"])
-    try:
-        lin = model.linearise(inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs),
-                              parameters=study.parameters, states=op["states"] or None,
-                              input_values=op["inputs"] or None)
-        parameter_values = {v.name: float(v.start) for v in model.variables(causality="parameter")
-                            if isinstance(v.start, (int, float)) and not isinstance(v.start, bool)}
-        sha256 = model.file_sha256
-        description = {"fmi_version": model.fmi_version, "kinds": sorted(model.kinds),
-                       "directional_derivatives": bool(model.provides_directional_derivatives),
-                       "protections": model.protections}
-    finally:
-        close = getattr(model, "close", None)
-        if close is not None:
-            close()
+    model = study.fmu_model()  # kept for the study's other FMU stages
+    lin = model.linearise(inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs),
+                          parameters=study.parameters, states=op["states"] or None,
+                          input_values=op["inputs"] or None)
+    parameter_values = {v.name: float(v.start) for v in model.variables(causality="parameter")
+                        if isinstance(v.start, (int, float)) and not isinstance(v.start, bool)}
+    sha256 = model.file_sha256
+    description = {"fmi_version": model.fmi_version, "kinds": sorted(model.kinds),
+                   "directional_derivatives": bool(model.provides_directional_derivatives),
+                   "protections": model.protections}
     parameter_values.update(study.parameters)
     omega = study.omega
     P = FRD.from_state_space(lin.A, lin.B, lin.C, lin.D, omega, inputs=lin.inputs, outputs=lin.outputs,
@@ -769,6 +784,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
         raise
     finally:
         bar.close()
+        study.close()
         run.close()
     return StudyResult(run.path, summaries, reports)
 

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from casapeak import exceptions as _exc
+from casapeak.cache import cache_dir
 from casapeak.exceptions import FMUCrashError, FMUProtocolError, FMUTimeoutError
 from casapeak.fmu import wire
 
@@ -284,7 +285,9 @@ class WorkerSession:
         out_read, out_write = os.pipe()
         env = {k: os.environ[k] for k in _KEPT_ENVIRONMENT if k in os.environ}
         env.update(TMPDIR=self.folder, HOME=self.folder, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
-                   MKL_NUM_THREADS="1", PYTHONIOENCODING="utf-8")
+                   MKL_NUM_THREADS="1", PYTHONIOENCODING="utf-8",
+                   # the caller's cache (the compiled sample loop): readable, not writable, there
+                   CASAPEAK_CACHE=str(cache_dir()))
         settings = {"folder": self.folder, "parent_pid": os.getpid(), "memory_limit_bytes": self.memory_limit_bytes,
                     "file_size_limit_bytes": max(self.max_unpacked_bytes, 1 << 20), "open_files": _OPEN_FILES,
                     "sandbox": self.sandbox}

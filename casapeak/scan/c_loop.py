@@ -12,7 +12,7 @@ left to right, against numpy's BLAS products), which stays at a few ulps of the 
 stable loop (``tests/test_fast_loop.py`` states and checks the tolerance).
 
 The library is compiled by the system C compiler (``$CC``, else ``cc``) on first use into a
-cache folder (``$CASAPEAK_CACHE`` or ``~/.cache/casapeak``), named by the hash of the source,
+cache folder (:func:`casapeak.cache.cache_dir`), named by the hash of the source,
 and reused. An isolated FMU worker may not start a compiler (its seccomp filter forbids
 ``execve``), so :func:`casapeak.pipeline.fmu_work` builds it in the parent first; where it cannot
 be built or loaded, :func:`library` says why and the simulator runs the ctypes baseline.
@@ -30,6 +30,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from casapeak.cache import cache_dir
 
 __all__ = ["C_SOURCE", "CSampleLoop", "c_loop_unavailable", "library"]
 
@@ -150,21 +152,17 @@ class _Loop(ctypes.Structure):
 _LIBRARY: dict[str, object] = {}
 
 
-def _cache_dir() -> Path:
-    root = os.environ.get("CASAPEAK_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "casapeak")
-    return Path(root)
-
-
 def library():
     """``(ctypes library, None)`` or ``(None, reason)``: the compiled loop, built on first use."""
     if "lib" in _LIBRARY:
         return _LIBRARY["lib"], _LIBRARY["reason"]
     lib, reason = None, None
     digest = hashlib.sha256(C_SOURCE.encode()).hexdigest()[:16]
-    target = _cache_dir() / f"sample_loop_{digest}.so"
+    target = cache_dir() / f"sample_loop_{digest}.so"
     try:
         if not target.is_file():
             _compile(target)
+            log.info("compiled the C sample loop into %s", target)
         lib = ctypes.CDLL(str(target))
         lib.casapeak_sample_loop.restype = ctypes.c_int
         lib.casapeak_sample_loop.argtypes = [ctypes.POINTER(_Loop), ctypes.c_long, ctypes.c_long, _long_p]
