@@ -15,6 +15,7 @@ configuration; everything measured or optimised is stored.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,6 +30,10 @@ from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
 from casapeak.verification import stage_verification
+
+#: ``1``: a new FMU worker for each FMU stage (the baseline of ``benchmarks/bench_all.py``)
+#: instead of one worker kept for the study (:meth:`Study.fmu_model`).
+WORKER_PER_STAGE_VARIABLE = "CASAPEAK_WORKER_PER_STAGE"
 
 STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification")
 
@@ -79,10 +84,10 @@ class Study:
         The worker's start (an interpreter, numpy, fmpy, the sandbox) is paid once per study, not
         once per stage; :meth:`close` ends it. A worker that crashed is restarted by its session.
         """
-        if self._fmu_model is None:
-            from casapeak.fmu import load_fmu
+        from casapeak.fmu import load_fmu
 
-            cfg = self.config["plant"]
+        cfg = self.config["plant"]
+        if self._fmu_model is None:
             self._fmu_model = load_fmu(self.fmu_path, isolated=cfg["isolated"], timeout_s=cfg["timeout_s"])
         return self._fmu_model
 
@@ -203,6 +208,11 @@ def fmu_work(study: Study, function, *args, **kwargs):
     from casapeak.scan.c_loop import library
 
     library()  # built here: the worker may not start a compiler, and loads it from the caller's cache
+    if os.environ.get(WORKER_PER_STAGE_VARIABLE) == "1":
+        from casapeak.fmu import load_fmu
+
+        with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
+            return model.run(_call, function, args, kwargs)
     return study.fmu_model().run(_call, function, args, kwargs)
 
 

@@ -313,7 +313,8 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
                  inputs: Sequence[str] | None = None, axes: Sequence[str] | None = None,
                  actuators: Mapping[str, str] | None = None, floor_vibration="auto", sensor_noise=True,
                  parameters: Mapping[str, float] | None = None, filters=None, kind: str = "auto",
-                 stroke: Mapping[str, float] | None = None, progress: bool = True) -> IdentificationResult:
+                 stroke: Mapping[str, float] | None = None, progress: bool = True,
+                 engine: str | None = None) -> IdentificationResult:
     """Identify the plant FRD from a closed-loop multisine experiment on the FMU.
 
     Parameters
@@ -345,6 +346,9 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
     axes, actuators, stroke, floor_vibration, sensor_noise, parameters, filters, kind :
         As in :func:`casapeak.scan.run_scan`; ``floor_vibration='auto'`` switches it on when the FMU
         has the stage's floor inputs.
+    engine : str, optional
+        The sample loop's engine (:class:`casapeak.scan.ClosedLoopSimulator`); the metadata's
+        ``engine`` says which ran.
 
     Raises
     ------
@@ -357,7 +361,7 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
     t_setup = time.perf_counter()
     sim = ClosedLoopSimulator(fmu_path, controllers, axes=axes, actuators=actuators, sample_rate_hz=sample_rate_hz,
                               delay_samples=delay_samples, parameters=parameters, filters=filters, kind=kind,
-                              stroke=stroke)
+                              stroke=stroke, engine=engine)
     try:
         loop_axes = list(sim.axes)
         exc_axes = list(inputs) if inputs is not None else loop_axes
@@ -449,7 +453,7 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
                                                                  "band_hz": list(floor_vibration.band_hz)},
             "sensor_noise_rms": None if not sensor_noise else dict(zip(sim.axes,
                                                                        sensor_noise.levels(sim.axes).tolist())),
-            "simulated_s": n / sim.sample_rate_hz, "wall_s": rec.wall_s, "setup_s": setup_s, "estimate_s": estimate_s,
+            "engine": sim.engine_info, "simulated_s": n / sim.sample_rate_hz, "wall_s": rec.wall_s, "setup_s": setup_s, "estimate_s": estimate_s,
             "versions": _package_versions()}
     frd = FRD(design.omega, est, inputs=[sim.actuators[a] for a in exc_axes], outputs=loop_axes,
               metadata={"source": "identify_frd", "fmu_sha256": sim.plant.sha256,

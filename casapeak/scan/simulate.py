@@ -83,6 +83,9 @@ STAGE_STROKE = {"x": 0.2, "y": 0.2, "theta_z": 5e-3, "z": 1e-3, "theta_x": 5e-3,
 #: loop in C, :mod:`casapeak.scan.c_loop`), 'casadi' (one CasADi Function per sample over CasADi's
 #: own FMU import, :mod:`casapeak.scan.casadi_loop`), 'ctypes' (the Python loop, the baseline).
 ENGINES = ("auto", "c", "casadi", "ctypes")
+#: Environment variable giving the engine where none is passed (e.g. ``ctypes`` for the
+#: baseline of ``benchmarks/bench_all.py``); an isolated FMU worker keeps it.
+ENGINE_VARIABLE = "CASAPEAK_SAMPLE_LOOP"
 
 #: Samples per chunk of the simulation loop: progress, Ctrl-C, finiteness and stroke are checked
 #: between chunks (0.1 s of simulated time at 10 kHz).
@@ -256,17 +259,20 @@ class ClosedLoopSimulator:
         How the sample loop runs (:data:`ENGINES`): 'ctypes' is the Python loop over the FMU's C
         calls (the baseline); 'c' the same loop in C, one call per chunk; 'casadi' the sample as
         one CasADi Function run with ``mapaccum``; 'c' and 'casadi' raise where they do not
-        apply; 'auto' runs 'c' where it applies and the baseline otherwise. :attr:`engine_info`
-        says which ran and why.
+        apply; 'auto' runs 'c' where it applies and the baseline otherwise; None (default):
+        ``$CASAPEAK_SAMPLE_LOOP``, else 'auto'. :attr:`engine_info` says which ran and why.
     """
 
     def __init__(self, fmu_path, controllers, *, axes: Sequence[str] | None = None,
                  actuators: Mapping[str, str] | None = None, sample_rate_hz: float = 10_000.0,
                  delay_samples: int = 1, parameters: Mapping[str, float] | None = None, filters=None,
                  initial_states: Mapping[str, float] | None = None, substeps: int = 1, kind: str = "auto",
-                 stroke: Mapping[str, float] | None = None, engine: str = "auto"):
+                 stroke: Mapping[str, float] | None = None, engine: str | None = None):
+        if engine is None:
+            engine = os.environ.get(ENGINE_VARIABLE) or "auto"
         if engine not in ENGINES:
-            raise ExperimentError(f"engine must be one of {list(ENGINES)}; got {engine!r}")
+            raise ExperimentError(f"engine must be one of {list(ENGINES)}; got {engine!r}"
+                                  + (f" (from ${ENGINE_VARIABLE})" if engine == os.environ.get(ENGINE_VARIABLE) else ""))
         self.engine = engine
         self._fast = {}
         fs = float(sample_rate_hz)
@@ -835,7 +841,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
              actuators: Mapping[str, str] | None = None, stroke: Mapping[str, float] | None = None,
              feedforward_mass_kg: float | None = None, initial_states: Mapping[str, float] | None = None,
              disturbance: Disturbance | None = None, start_where_fmu_starts: bool = False,
-             save_to=None, on_chunk: Callable[[int, int], None] | None = None, engine: str = "auto") -> ScanResult:
+             save_to=None, on_chunk: Callable[[int, int], None] | None = None, engine: str | None = None) -> ScanResult:
     """Simulate a constant-velocity scan of the nonlinear FMU in closed loop.
 
     Parameters
@@ -887,7 +893,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
         Written only after the whole run succeeded, atomically (see :meth:`ScanResult.save`).
     on_chunk : callable(done, total), optional
         Called between chunks of 1000 samples (progress hooks; raising stops the run).
-    engine : 'auto', 'c', 'casadi' or 'ctypes'
+    engine : 'auto', 'c', 'casadi', 'ctypes' or None
         The sample loop's engine (see :class:`ClosedLoopSimulator`); the metadata's ``engine``
         says which ran and, on a fall-back, why.
 
