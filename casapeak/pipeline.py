@@ -201,7 +201,8 @@ def fmu_work(study: Study, function, *args, **kwargs):
 
     A segfault, abort, hang or runaway allocation in the FMU then ends the worker and raises
     FMUCrashError / FMUTimeoutError here; the stages already finished are kept. The work's
-    progress bars are forwarded from the worker and drawn here, on a terminal.
+    progress bars are forwarded from the worker and drawn here, on a terminal. The worker is the
+    study's (:meth:`Study.fmu_model`), started once for all its FMU stages.
     """
     if not study.config["plant"]["isolated"]:
         return function(*args, **kwargs)
