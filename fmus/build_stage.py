@@ -57,6 +57,10 @@ from fmus._buildtools import (
 MODEL_IDENTIFIER = "stage6dof"
 SOURCES = [FMUS_DIR / "stage_model.py", Path(__file__).resolve(), FMUS_DIR / "_buildtools.py"]
 FMU_PATH = FMUS_DIR / "stage6dof.fmu"
+#: casadi's "shell" compiler builds without optimisation by default; -O2 makes the FMU's
+#: derivative calls ~2.6x faster (the closed-loop scan's cost) with the same bits: no fast-math,
+#: and baseline x86-64 has no fused multiply-add to contract into
+COMPILER_OPTIONS = {"compiler_flags": ["-O2"]}
 
 _EVENT_FATAL = """#else
   // No zero crossings
@@ -192,7 +196,7 @@ def build(out_path: Path = FMU_PATH, keep_dir: Path | None = None) -> Path:
             files = dae.export_fmu(dict(no_warning=True, with_serialization=False))
             _patch_wrapper(Path(tmp) / f"{MODEL_IDENTIFIER}_wrap.c")
             _patch_model_description(Path(tmp) / "modelDescription.xml", token)
-            files = dae.compile_fmu(files, dict(include_dirs=[fmpy_include_dir()]))
+            files = dae.compile_fmu(files, dict(include_dirs=[fmpy_include_dir()], compiler_options=COMPILER_OPTIONS))
             Path(tmp, "casapeak_build.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
             files["casapeak_build.json"] = BUILD_RECORD_PATH
             packed = Path(tmp) / dae.pack_fmu(files, dict(path=os.path.join(tmp, "packed.fmu")))
