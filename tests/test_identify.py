@@ -143,3 +143,28 @@ def test_excitation_beyond_stroke_found_before_simulating():
     with pytest.raises(ExperimentError, match="left its stroke"):
         identify_frd(TWOMASS_CS_FMU, _twomass_controller(), actuators={"x_motor": "F"}, band_hz=(2, 100),
                      resolution_hz=2.0, amplitude=2.0, stroke={"x_motor": 1e-7}, progress=False)
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_closed_loop_responses_by_blocks_equal_the_whole_loop(delay):
+    """T_y = (I + G K)^-1 G and T_u = (I + K G)^-1 (G = P_zoh z^-d) against (zI - F)^-1 of the
+    whole sampled loop of casapeak.loop.discrete_closed_loop, the matrices check_stability builds."""
+    from casapeak.scan import ClosedLoopSimulator
+    from casapeak.scan.identify import _closed_loop_responses
+
+    omega = 2 * np.pi * np.array([1.0, 6.67, 47.0, 120.0, 449.0, 452.0, 720.0, 2000.0])
+    with ClosedLoopSimulator(STAGE_FMU, default_stage_controllers(), delay_samples=delay) as sim:
+        sim.check_stability()
+        T_y, T_u = _closed_loop_responses(sim, omega)
+        F, B_cmd, C_y, U_x = sim.closed_loop_matrices
+    z = np.exp(1j * omega / sim.sample_rate_hz)
+    X = np.linalg.solve(z[:, None, None] * np.eye(F.shape[0])[None] - F[None],
+                        np.broadcast_to(B_cmd.astype(complex), (z.size, *B_cmd.shape)))
+    ref_y = np.moveaxis(C_y @ X, 0, -1)
+    ref_u = np.moveaxis(U_x @ X, 0, -1) + np.eye(B_cmd.shape[1])[:, :, None]
+    # Both are rounding-level solutions of the same equations; at 1 Hz, where |K G| ~ 1e4,
+    # T_u = (I + K G)^-1 loses about four digits in either form: 1e-7 of the largest entry per
+    # frequency (1.4e-8 measured), far below what the excitation's shaping could notice.
+    for got, ref in ((T_y, ref_y), (T_u, ref_u)):
+        scale = np.max(np.abs(ref), axis=(0, 1), keepdims=True)   # per frequency
+        assert np.max(np.abs(got - ref) / scale) < 1e-7

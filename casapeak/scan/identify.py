@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg
 
 from casapeak.exceptions import DataError, DimensionError, ExperimentError
 from casapeak.frd import FRD, check_grid
@@ -521,17 +522,41 @@ def _ratio(Y: np.ndarray, U: np.ndarray) -> np.ndarray:
 
 def _closed_loop_responses(sim: ClosedLoopSimulator, omega: np.ndarray):
     """``(T_y, T_u)`` of the linearised sampled loop at ``omega``: additive command input r ->
-    outputs y and -> command u, each ``(n_axes, n_axes, n_freq)``; None without a linearisation."""
-    cl = getattr(sim, "closed_loop_matrices", None)
-    if cl is None:
+    outputs y and -> command u, each ``(n_axes, n_axes, n_freq)``; None without a linearisation.
+
+    The loop of :func:`casapeak.loop.discrete_closed_loop` (command ``u + r`` through the
+    ``d``-sample delay line, ``u = -K y``) by its blocks: with the ZOH-sampled plant ``P(z)`` and the
+    discrete controllers ``K(z)`` (block diagonal), ``G = P z^-d``, ``T_y = (I + G K)^-1 G`` and
+    ``T_u = (I + K G)^-1``. The same numbers as ``(zI - F)^-1`` of the whole closed loop (to
+    rounding: ``tests/test_identify.py``), with solves of the plant's and each axis controller's
+    size instead of the whole loop's.
+    """
+    if getattr(sim, "linearisation", None) is None:
         return None
-    F, B_cmd, C_y, U_x = cl
-    z = np.exp(1j * np.asarray(omega) / sim.sample_rate_hz)
-    n = F.shape[0]
-    X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - F[None],
-                        np.broadcast_to(B_cmd.astype(complex), (z.size, *B_cmd.shape)))
-    T_y = np.moveaxis(C_y @ X, 0, -1)
-    T_u = np.moveaxis(U_x @ X, 0, -1) + np.eye(B_cmd.shape[1])[:, :, None]
+    A, B, C = sim.linearisation
+    fs, d, na = sim.sample_rate_hz, sim.delay_samples, len(sim.axes)
+    nx = A.shape[0]
+    M = scipy.linalg.expm(np.block([[A, B], [np.zeros((B.shape[1], nx + B.shape[1]))]]) / fs)
+    Ap, Bp = M[:nx, :nx], M[:nx, nx:]
+    z = np.exp(1j * np.asarray(omega) / fs)
+    P = np.moveaxis(C @ np.linalg.solve(z[:, None, None] * np.eye(nx)[None] - Ap[None],
+                                        np.broadcast_to(Bp.astype(complex), (z.size, nx, na))), 0, -1)
+    K = np.zeros((na, na, z.size), dtype=complex)
+    Ac, Bc, Cc, Dc = sim.controller_abcd
+    i0 = 0
+    for i, n_i in enumerate(sim.controller_states):
+        blk = slice(i0, i0 + n_i)
+        K[i, i] = Dc[i, i]
+        if n_i:
+            x = np.linalg.solve(z[:, None, None] * np.eye(n_i)[None] - Ac[blk, blk][None],
+                                np.broadcast_to(Bc[blk, i:i + 1].astype(complex), (z.size, n_i, 1)))
+            K[i, i] += (Cc[i:i + 1, blk] @ x)[:, 0, 0]
+        i0 += n_i
+    G = P * z[None, None, :] ** (-d)
+    GK = np.einsum("ijf,jkf->fik", G, K)
+    KG = np.einsum("ijf,jkf->fik", K, G)
+    T_y = np.moveaxis(np.linalg.solve(np.eye(na)[None] + GK, np.moveaxis(G, -1, 0)), 0, -1)
+    T_u = np.moveaxis(np.linalg.inv(np.eye(na)[None] + KG), 0, -1)
     return T_y, T_u
 
 

@@ -303,6 +303,7 @@ class ClosedLoopSimulator:
             if initial_states:
                 self.set_initial_states(initial_states)
             self.stability = None
+            self.linearisation = None
             self.engine_info = None
             self.closed_loop_matrices = None
             self._runs = 0
@@ -400,6 +401,8 @@ class ClosedLoopSimulator:
         #: x+ = F x + B_cmd r, y = C_y x, command = U_x x + r (r: the additive command input;
         #: deviations from the initial point).
         self.closed_loop_matrices = (cl.A, cl.B_command, cl.C_output, cl.U_command)
+        #: the linearisation (A, B, C) the loop was closed on (control inputs -> loop outputs)
+        self.linearisation = (A, B, C)
         lam = np.linalg.eigvals(F)
         radius = float(np.max(np.abs(lam))) if lam.size else 0.0
         self.stability = {"checked": True, "spectral_radius": radius, "n_states": int(n),
