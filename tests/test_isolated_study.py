@@ -32,3 +32,27 @@ def test_isolated_and_in_process_give_the_same_answer(tmp_path):
     # a pure function of its arguments: the worker returns exactly what the caller would compute
     assert fmu_work(study(tmp_path / "a", True), sum, [1.5, 2.25]) == fmu_work(study(tmp_path / "b", False), sum,
                                                                                 [1.5, 2.25]) == 3.75
+
+
+def test_one_worker_serves_every_fmu_stage_and_runs_the_c_loop(tmp_path):
+    """The study keeps one worker (one pid for all its FMU work), restarts it after a crash, and
+    the worker, which may not start a compiler, runs the C sample loop the caller built."""
+    import os
+
+    from casapeak.controllers import default_stage_controllers
+    from casapeak.scan import ScanSetpoint, run_scan
+    from casapeak.scan.c_loop import library
+
+    st = study(tmp_path, isolated=True)
+    try:
+        first, second = fmu_work(st, os.getpid), fmu_work(st, os.getpid)
+        assert first == second != os.getpid()
+        with pytest.raises(ex.FMUCrashError):
+            fmu_work(st, ctypes.string_at, 0)
+        assert fmu_work(st, os.getpid) not in (first, os.getpid())   # a new worker after the crash
+        sp = ScanSetpoint(velocity_m_s=0.2, scan_length_m=0.02, accel_m_s2=20.0, start_m=-0.01, settle_s=0.01)
+        res = fmu_work(st, run_scan, SHIPPED_STAGE_FMU, default_stage_controllers(), sp, progress=False)
+        expected = "c" if library()[0] is not None else "ctypes"
+        assert res.metadata["engine"]["engine"] == expected, res.metadata["engine"]
+    finally:
+        st.close()

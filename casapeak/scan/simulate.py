@@ -16,6 +16,12 @@ Python per step. Per sample ``k`` (period ``h = 1 / sample_rate_hz``, ``t_k = k 
    ``GetContinuousStateDerivatives``, ctypes buffers reused, raw C function pointers, no Python
    objects created per step but the time arguments), a Co-Simulation FMU by one ``DoStep``.
 
+The loop runs on one of :data:`ENGINES`: the Python loop over ctypes described here (the
+baseline), the same loop in C (:mod:`casapeak.scan.c_loop`, the default for a Model Exchange
+FMU) or the sample as one CasADi Function (:mod:`casapeak.scan.casadi_loop`); they make the
+same FMU calls and agree to rounding (``tests/test_fast_loop.py``). A Co-Simulation FMU runs
+on the baseline, and the run's :attr:`ClosedLoopSimulator.engine_info` says so.
+
 With ``delay_samples = 1`` the command computed from ``y_k`` acts from ``t_k+1``: one sample of
 computation delay plus the hold's half sample, the 150 us ``LOOP_DELAY_S`` of
 :mod:`casapeak.loop` at 10 kHz. The RK4 error at 10 kHz is negligible for the stage: its fastest
