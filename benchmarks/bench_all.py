@@ -17,7 +17,8 @@ Rows (each measured here, in this run, with the load average at the time beside 
    per wall second of the loop, engines 'ctypes', 'casadi' and 'c'; and against fmpy's
    ``simulate_fmu`` (Euler at the same 100 us step, open loop with the scan's commands, the same
    FMU and horizon) both for the loop alone and for the whole ``run_scan`` call. Goals >= 30x
-   real time, >= 3x fmpy.
+   real time, >= 3x fmpy. Also both engines on the stage FMU built without ``-O2`` (as it was
+   shipped before ``fmus/build_stage.py`` passed it), rebuilt here into a temporary folder.
 4. report: every figure drawn against a re-made report from unchanged stage files (cached by
    the stage hashes), on a copy of the after-run's folder. Goal <= 1 s, not rebuilt.
 5. design stage: the main jobs' ``design`` stage wall time (both solvers, cross-check, global
@@ -28,16 +29,23 @@ Rows (each measured here, in this run, with the load average at the time beside 
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import re
-import shutil
-import subprocess
-import sys
-import tempfile
-import time
-from pathlib import Path
+
+# Small matrices: BLAS threads only add contention on a shared 2-core machine (as bench_frd.py);
+# set before numpy loads, for both sides of every comparison here; the main jobs get the
+# caller's own setting.
+_CALLER_BLAS_THREADS = os.environ.get("OPENBLAS_NUM_THREADS")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -55,6 +63,9 @@ def load() -> str:
 def main_job(out: Path, baseline: bool) -> dict:
     """Wall time of the whole process and its stages' wall times."""
     env = dict(os.environ, MPLBACKEND="Agg")
+    env.pop("OPENBLAS_NUM_THREADS", None)
+    if _CALLER_BLAS_THREADS is not None:
+        env["OPENBLAS_NUM_THREADS"] = _CALLER_BLAS_THREADS
     env.pop("CASAPEAK_SAMPLE_LOOP", None)
     env.pop("CASAPEAK_WORKER_PER_STAGE", None)
     if baseline:
@@ -106,14 +117,26 @@ def identification(engine: str) -> dict:
             "engine": res.metadata["engine"]["engine"]}
 
 
-def scan(engine: str) -> dict:
+def unoptimised_stage_fmu(folder: Path) -> Path:
+    """The stage FMU as it was built before ``-O2`` (casadi's shell compiler's default flags)."""
+    from fmus import build_stage
+
+    kept = build_stage.COMPILER_OPTIONS
+    build_stage.COMPILER_OPTIONS = {}
+    try:
+        return build_stage.build(folder / "stage6dof.fmu")
+    finally:
+        build_stage.COMPILER_OPTIONS = kept
+
+
+def scan(engine: str, fmu: Path = STAGE_FMU) -> dict:
     from casapeak.controllers import default_stage_controllers
     from casapeak.scan import ScanSetpoint, run_scan
 
     sp = ScanSetpoint(velocity_m_s=0.2, scan_length_m=0.3, accel_m_s2=5.0, start_m=-0.15)
     before = load()
     t0 = time.perf_counter()
-    res = run_scan(STAGE_FMU, default_stage_controllers(), sp, seed=0, progress=False, engine=engine)
+    res = run_scan(fmu, default_stage_controllers(), sp, seed=0, progress=False, engine=engine)
     total = time.perf_counter() - t0
     m = res.metadata
     return {"loop_s": m["wall_s"], "total_s": total, "simulated_s": m["simulated_s"], "result": res,
@@ -135,6 +158,12 @@ def report_times(folder: Path) -> dict:
         study_report(run)
         cached = time.perf_counter() - t0
     return {"drawn_s": drawn, "cached_s": cached, "load": before}
+
+
+def np_equal(a, b) -> bool:
+    import numpy as np
+
+    return bool(np.array_equal(a, b))
 
 
 def rel_diff(a, b) -> float:
@@ -181,6 +210,10 @@ def main(argv=None) -> int:
             f"{ident_a['engine']}; FRD max |diff|/|P| {rel_diff(ident_a['frd'], ident_b['frd']):.1e}")
 
         scans = {e: scan(e) for e in ("ctypes", "casadi", "c")}
+        o0 = Path(tmp) / "unoptimised"
+        o0.mkdir()
+        scans["ctypes O0"] = scan("ctypes", unoptimised_stage_fmu(o0))
+        scans["c O0"] = scan("c", o0 / "stage6dof.fmu")
         from bench_scan import _fmpy_baseline
 
         t_fmpy = _fmpy_baseline(scans["ctypes"]["result"], "Euler")
@@ -194,6 +227,12 @@ def main(argv=None) -> int:
         rt_cas = sim_s / scans["casadi"]["loop_s"]
         row("  scan loop, CasADi mapaccum engine", f"{rt_b:.1f}x", f"{rt_cas:.1f}x", rt_cas / rt_b, rt_cas >= 30.0,
             scans["casadi"]["load"])
+        rt_o0, rt_o0c = sim_s / scans["ctypes O0"]["loop_s"], sim_s / scans["c O0"]["loop_s"]
+        same = all(np_equal(getattr(scans["ctypes O0"]["result"], f), getattr(b["result"], f))
+                   for f in ("position", "error", "command_force"))
+        row("  scan loop, FMU without -O2 (as shipped before)", f"{rt_o0:.1f}x", f"{rt_o0c:.1f}x", rt_o0c / rt_o0,
+            None, f"{scans['c O0']['load']}; before = ctypes, after = c; after (-O2, c) / before (no -O2, ctypes) "
+                  f"= {rt_a / rt_o0:.1f}x; records of both binaries bit-identical: {same}")
         rt_fmpy = sim_s / t_fmpy
         row("scan loop >= 3x fmpy simulate_fmu", f"{rt_b / rt_fmpy:.2f}", f"{rt_a / rt_fmpy:.2f}", rt_a / rt_b,
             rt_a / rt_fmpy >= 3.0, f"fmpy Euler {t_fmpy:.3f} s ({rt_fmpy:.1f}x real time, {fmpy_load})")
