@@ -211,7 +211,9 @@ def test_base_plants_own_design_is_the_single_plant_studys(robust_run, small_stu
     single = json.loads((small_study / "design.json").read_text())
     table = json.loads((out / "robustness.json").read_text())
     base = table["plants"]["mass_25kg"]["axes"]["x"]
-    assert table["peak_frequency_hz"]["x"] == single["filters"]["x"][0]["freq_hz"]
+    # the same scan (to rounding: 1e-12 of the records, casapeak/scan engines) gives the same peak
+    assert table["peak_frequency_hz"]["x"] == pytest.approx(single["filters"]["x"][0]["freq_hz"], rel=1e-12)
     assert base["own_alpha"] == pytest.approx(single["axes"]["x"]["chosen"]["alpha"], rel=1e-9)
     for own, ref in zip(base["own_filters"], single["filters"]["x"], strict=True):
-        assert own["rho"] == pytest.approx(ref["rho"], rel=1e-6) and own["freq_hz"] == ref["freq_hz"]
+        assert own["rho"] == pytest.approx(ref["rho"], rel=1e-6)
+        assert own["freq_hz"] == pytest.approx(ref["freq_hz"], rel=1e-12)
