@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from casapeak.controllers import _lti
 from casapeak.controllers.axis import ControllerSet
@@ -120,19 +121,17 @@ def _plant(plant_abcd, axes: Sequence[str], control_inputs=None, measured_output
 
 
 def pade_coefficients(delay_s: float, order: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(num, den)`` of the diagonal ``[n/n]`` Pade approximation of ``e^{-s delay_s}``.
+    """``(num, den)`` of the diagonal ``[n/n]`` Pade approximation of ``e^{-s delay_s}`` (python-control's
+    ``pade``), highest power first, ``den`` monic.
 
-    ``den = sum_k c_k (delay_s s)^k``, ``num = sum_k (-1)^k c_k (delay_s s)^k`` with
-    ``c_k = (2n - k)! n! / ((2n)! k! (n - k)!)``; highest power first, ``den`` monic (the same as
-    python-control's ``pade``, without importing it on the simulation path).
+    python-control is imported here, not at module level: it costs 1.1 s of import on this
+    machine (``python -X importtime -c "import control"``), which the modules that import
+    ``casapeak.loop`` without building a delay need not pay.
     """
-    n = int(order)
-    c = np.array([math.factorial(2 * n - k) * math.factorial(n)
-                  / (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k)) for k in range(n + 1)])
-    powers = delay_s ** np.arange(n + 1)
-    den = (c * powers)[::-1]
-    num = (c * powers * (-1.0) ** np.arange(n + 1))[::-1]
-    return num / den[0], den / den[0]
+    import control
+
+    num, den = control.pade(float(delay_s), int(order))
+    return np.asarray(num, dtype=float), np.asarray(den, dtype=float)
 
 
 def pade_delay(delay_s: float, order: int) -> _lti.StateSpace:
@@ -143,7 +142,12 @@ def pade_delay(delay_s: float, order: int) -> _lti.StateSpace:
         raise SpecificationError(f"pade_order must be an integer in 0..10; got {order!r}")
     if delay_s == 0 or order == 0:
         return _lti.static_gain(1.0)
-    return _lti.tf_to_ss(*pade_coefficients(delay_s, order))
+    # Realised for a unit delay and then time-scaled, H(s) = H_1(s tau) = C (s I - A/tau)^-1 B/tau + D:
+    # the companion matrix of the tau-delay itself holds 120/tau^3 = 3.6e13 next to 1 (order 3,
+    # 150 us), and a one-ulp change of its coefficients moved the time-domain error filter
+    # (apply_error_filter) by 1e-5 relative; the scaled one has entries of order 1 to 1e2.
+    A, B, C, D = _lti.tf_to_ss(*pade_coefficients(1.0, order))
+    return A / delay_s, B / delay_s, C, D
 
 
 # --- the closed loop --------------------------------------------------------------------------
@@ -346,15 +350,9 @@ def check_closed_loop_stable(plant_abcd, controllers: ControllerSet, filters=Non
 
 # --- discrete closed loop -------------------------------------------------------------------
 def zoh(sys: _lti.StateSpace, sample_rate_hz: float) -> _lti.StateSpace:
-    """Exact zero-order-hold discretisation of a continuous ``(A, B, C, D)``."""
-    A, B, C, D = sys
-    n, m = B.shape
-    T = 1.0 / sample_rate_hz
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A * T
-    M[:n, n:] = B * T
-    E = scipy.linalg.expm(M)
-    return E[:n, :n], E[:n, n:], C, D
+    """Exact zero-order-hold discretisation of a continuous ``(A, B, C, D)`` (``scipy.signal.cont2discrete``)."""
+    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete(sys, 1.0 / sample_rate_hz, method="zoh")
+    return Ad, Bd, Cd, Dd
 
 
 @dataclass(frozen=True)

@@ -266,3 +266,55 @@ def test_description_round_trip():
     assert np.array_equal(back.frequency_responses(w), cs.frequency_responses(w))
     with pytest.raises(SpecificationError, match="unknown block kind"):
         ControllerSet.from_description({"axis_order": ["x"], "axes": {"x": {"name": "x", "blocks": [{"kind": "PIDX"}]}}})
+
+
+def _textbook_tustin(sys, fs, prewarp):
+    """Bilinear map written out (Franklin, Powell & Workman, Digital Control, sec. 6.3.2): step
+    ``h = 2/c``, ``Ad = (I - hA/2)^-1 (I + hA/2)``, ``Bd = (I - hA/2)^-1 h B``,
+    ``Cd = C (I - hA/2)^-1``, ``Dd = D + C Bd / 2``."""
+    A, B, C, D = sys
+    c = 2 * fs if prewarp is None else prewarp / math.tan(prewarp / (2 * fs))
+    h = 2 / c
+    ima = np.eye(A.shape[0]) - 0.5 * h * A
+    Bd = np.linalg.solve(ima, h * B)
+    return np.linalg.solve(ima, np.eye(A.shape[0]) + 0.5 * h * A), Bd, np.linalg.solve(ima.T, C.T).T, D + 0.5 * C @ Bd
+
+
+def _textbook_tf2ss(num, den):
+    """Controllable canonical form (Kailath, Linear Systems, sec. 2.1): first row ``-a``, ones
+    below the diagonal, ``B = e_1``, ``C`` the strictly proper remainder, ``D`` the direct term."""
+    num, den = np.asarray(num, float) / den[0], np.asarray(den, float) / den[0]
+    num = np.concatenate([np.zeros(den.size - num.size), num])
+    n = den.size - 1
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[0]]])
+    A = np.zeros((n, n))
+    A[0], A[1:, :-1] = -den[1:], np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    return A, B, (num[1:] - num[0] * den[1:]).reshape(1, n), np.array([[num[0]]])
+
+
+@pytest.mark.parametrize("case", range(9))
+def test_library_realisation_and_tustin_equal_the_textbook_formulas(case):
+    # casapeak's tf_to_ss and tustin call scipy.signal.tf2ss / cont2discrete; the same numbers
+    # as the formulas written out, to 1e-14 relative, for every reference block
+    block, _ = reference_tfs()[case]
+    num, den = block.coefficients()
+    ss = _lti.tf_to_ss(num, den)
+    pairs = list(zip(ss, _textbook_tf2ss(num, den)))
+    pairs += zip(_lti.tustin(ss, FS, block.prewarp_rad_s), _textbook_tustin(ss, FS, block.prewarp_rad_s))
+    for got, ref in pairs:
+        assert got.shape == ref.shape
+        assert np.max(np.abs(got - ref), initial=0.0) <= 1e-14 * np.max(np.abs(ref), initial=0.0)
+
+
+def test_tf_to_ss_edge_cases():
+    # a static gain has no states (scipy's tf2ss would add one at s = 0); zero is static; improper is refused
+    A, B, C, D = _lti.tf_to_ss([6.0], [2.0])
+    assert A.shape == (0, 0) and D[0, 0] == 3.0
+    assert _lti.tf_to_ss([0.0, 0.0], [1.0, 1.0])[0].shape == (0, 0)
+    from casapeak.exceptions import DimensionError
+
+    with pytest.raises(DimensionError, match="improper"):
+        _lti.tf_to_ss([1.0, 0.0, 0.0], [1.0, 1.0])

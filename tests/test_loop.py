@@ -269,3 +269,36 @@ def test_default_controllers_keep_margins_for_20_percent_inertia_errors(variant)
         assert m.gain_margin_db >= 6.0 and m.phase_margin_deg >= 30.0, (a, m)
         assert 30.0 <= m.crossover_hz <= 100.0
     assert check_closed_loop_stable(plant, cs).is_stable
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 5, 8])
+def test_pade_coefficients_equal_the_closed_form(order):
+    # [n/n] Pade of e^{-s tau} (Baker & Graves-Morris, Pade Approximants, eq. 1.2.8):
+    # den = sum_k c_k (tau s)^k, num = sum_k (-1)^k c_k (tau s)^k, c_k = (2n-k)! n! / ((2n)! k! (n-k)!)
+    from casapeak.loop import pade_coefficients
+
+    n, tau = order, LOOP_DELAY_S
+    c = np.array([math.factorial(2 * n - k) * math.factorial(n)
+                  / (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k)) for k in range(n + 1)])
+    den = (c * tau ** np.arange(n + 1))[::-1]
+    num = (c * (-tau) ** np.arange(n + 1))[::-1]
+    got_num, got_den = pade_coefficients(tau, order)
+    np.testing.assert_allclose(got_num, num / den[0], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(got_den, den / den[0], rtol=1e-14, atol=0)
+
+
+def test_zoh_equals_the_augmented_matrix_exponential(plant):
+    # exact ZOH (Franklin, Powell & Workman, Digital Control, eq. 4.59):
+    # expm([[A, B], [0, 0]] T) = [[Ad, Bd], [0, I]]; C and D unchanged
+    import scipy.linalg
+
+    from casapeak.loop import zoh
+
+    A, B = np.asarray(plant["A"], float), np.asarray(plant["B"], float)
+    C, D = np.asarray(plant["C"], float), np.asarray(plant["D"], float)
+    n, m, T = A.shape[0], B.shape[1], 1e-4
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A * T, B * T
+    E = scipy.linalg.expm(M)
+    for got, ref in zip(zoh((A, B, C, D), 1 / T), (E[:n, :n], E[:n, n:], C, D)):
+        assert np.max(np.abs(got - ref)) <= 1e-14 * np.max(np.abs(ref))

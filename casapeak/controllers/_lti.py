@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from casapeak.exceptions import DimensionError
 
@@ -34,34 +35,26 @@ def as_ss(A, B, C, D) -> StateSpace:
 
 
 def tf_to_ss(num, den) -> StateSpace:
-    """Controllable canonical realisation of a proper SISO ``num(s)/den(s)``.
+    """Controllable canonical realisation of a proper SISO ``num(s)/den(s)`` (``scipy.signal.tf2ss``).
 
     Coefficients highest power first. Minimal when ``num`` and ``den`` are coprime (the blocks
-    only build coprime pairs).
+    only build coprime pairs). Kept by hand around scipy: the improper case raises
+    :class:`DimensionError` (scipy raises a bare ValueError), a static gain has zero states
+    (scipy returns one state with ``A = 0``, which would add a pole at 0 to every loop built from
+    it), and leading zeros of ``num`` are trimmed first (scipy warns ``BadCoefficients`` on them).
     """
     num = np.atleast_1d(np.asarray(num, dtype=float))
-    den = np.atleast_1d(np.asarray(den, dtype=float))
-    den = np.trim_zeros(den, "f")
-    lead = den[0]
-    den = den / lead
-    num = num / lead
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
     n = den.size - 1
-    if num.size > den.size:
-        num = np.trim_zeros(num, "f")
+    num = np.trim_zeros(num, "f")
     if num.size > den.size:
         raise DimensionError(f"improper transfer function: numerator degree {num.size - 1} > denominator degree {n}")
-    num = np.concatenate([np.zeros(den.size - num.size), num])
-    d = num[0]
+    if num.size == 0:                     # the zero transfer function: its minimal realisation is static
+        return static_gain(0.0)
     if n == 0:
-        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[d]])
-    r = num[1:] - d * den[1:]  # strictly proper remainder, coefficients of s^(n-1) .. s^0
-    A = np.zeros((n, n))
-    A[0, :] = -den[1:]
-    A[1:, :-1] = np.eye(n - 1)
-    B = np.zeros((n, 1))
-    B[0, 0] = 1.0
-    C = r.reshape(1, n)
-    return A, B, C, np.array([[d]])
+        return static_gain(num[0] / den[0])
+    A, B, C, D = scipy.signal.tf2ss(num, den)
+    return A, B, C, D
 
 
 def series(first: StateSpace, second: StateSpace) -> StateSpace:
@@ -105,16 +98,11 @@ def tustin(sys: StateSpace, sample_rate_hz: float, prewarp_rad_s: float | None =
         c = 2.0 / T
     else:
         c = prewarp_rad_s / np.tan(prewarp_rad_s * T / 2.0)
-    n = A.shape[0]
-    if n == 0:
+    if A.shape[0] == 0:
         return A.copy(), B.copy(), C.copy(), D.copy()
-    # Generalised bilinear transform written with the equivalent step h = 2/c (alpha = 1/2).
-    h = 2.0 / c
-    ima = np.eye(n) - 0.5 * h * A
-    Ad = np.linalg.solve(ima, np.eye(n) + 0.5 * h * A)
-    Bd = np.linalg.solve(ima, h * B)
-    Cd = np.linalg.solve(ima.T, C.T).T
-    Dd = D + 0.5 * C @ Bd
+    # scipy's generalised bilinear transform (alpha = 1/2) with the equivalent step h = 2/c, so
+    # the prewarp is the step's choice; identical to the textbook formulas (tests/test_controllers.py)
+    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((A, B, C, D), 2.0 / c, method="bilinear")
     return Ad, Bd, Cd, Dd
 
 
