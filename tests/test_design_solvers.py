@@ -43,7 +43,7 @@ def test_closed_form_optimum_nlp_and_cccp():
     ap, alpha_opt, rho_opt = _closed_form_problem()
     assert 1e-3 < rho_opt < 0.9                     # the optimum is interior (a crossing), not a bound
     nlp = NLPSolver(ap).solve()
-    assert nlp.success and nlp.status == "Solve_Succeeded"
+    assert nlp.success and nlp.status == "optimal" and nlp.stats["return_status"] == "Solve_Succeeded"
     assert nlp.alpha == pytest.approx(alpha_opt, rel=1e-6)
     assert nlp.params[0]["rho"] == pytest.approx(rho_opt, rel=1e-4)
     cccp = CCCPSolver(ap).solve()
@@ -216,7 +216,7 @@ def test_ipopt_answer_with_the_circle_active_is_certified(strict_margin_axis):
 
     ap = strict_margin_axis
     sol = NLPSolver(ap).solve()
-    assert sol.success and sol.status == "Solve_Succeeded" and sol.check.feasible
+    assert sol.success and sol.status == "optimal" and sol.check.feasible
     circle = sol.check.worst("circle")
     assert 0.0 <= circle.worst_margin < 1e-5                  # active, on the feasible side
     assert sol.alpha == sol.alpha_certified

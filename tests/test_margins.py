@@ -151,3 +151,25 @@ def test_bad_input():
         loop_margins(np.full(10, np.nan), w)
     with pytest.raises(GridError):
         loop_margins(np.ones(10))
+
+
+def test_modulus_margin_and_its_frequency_against_python_control():
+    # python-control's stability_margins on the same FRD: sm = min |1 + L| and its frequency wms
+    # (rad/s); python-control refines between grid points, casapeak reads the grid point
+    k, a, tau = (2 * np.pi * 40) ** 2, 2 * np.pi * 15, 1e-3
+    w = paper_grid_rad_s()
+    s = 1j * w
+    L = k * np.exp(-s * tau) / (s * (s + a))
+    m = loop_margins(L, w)
+    _, _, sm, _, _, wms = control.stability_margins(control.frd(L, w))
+    assert m.modulus_margin == pytest.approx(sm, rel=1e-4)
+    assert m.modulus_margin_hz == pytest.approx(wms / (2 * np.pi), rel=1e-3)
+
+
+def test_gershgorin_band_edges_are_those_of_eq_11():
+    # eq. (11): f_c/2 <= f < 2 f_c, the lower edge in the band and the upper edge out of it
+    # (f_c = 32 Hz: powers of two make 2 pi f / (2 pi) exact, so the edges sit on the grid)
+    f = np.array([15.0, 16.0, 32.0, 63.0, 64.0, 65.0])
+    w = 2 * np.pi * f
+    assert np.array_equal((w / (2 * np.pi))[[1, 4]], [16.0, 64.0])
+    assert gershgorin_band(w, 32.0).tolist() == [False, True, True, True, False, False]

@@ -135,3 +135,44 @@ def test_any_sine_on_a_bin_reads_its_amplitude_and_phase(amp, phase, k, window):
     sp = error_spectrum(T, e, window=window, detrend="none")
     assert abs(sp.value[0, k]) == pytest.approx(amp, rel=1e-9)
     assert np.angle(sp.value[0, k] * np.exp(-1j * phase)) == pytest.approx(0.0, abs=1e-7)
+
+
+@pytest.mark.parametrize("window", ["hann", "boxcar"])
+def test_dc_and_nyquist_bins_read_their_amplitude(window):
+    # a constant c reads c at DC, and c_N cos(pi k) (the Nyquist line of an even record) reads
+    # c_N at the last bin: both bins have no mirror image, so the one-sided factor 2 is not applied
+    # there (module docstring); an odd record has no Nyquist bin and its last bin keeps the 2
+    t = np.arange(400) / FS
+    e = 3e-6 + 2e-7 * np.cos(np.pi * np.arange(400))
+    sp = error_spectrum(t, e, window=window, detrend="none")
+    assert sp.freq_hz[-1] == pytest.approx(FS / 2)
+    assert sp.value[0, 0].real == pytest.approx(3e-6, rel=1e-12)
+    assert sp.value[0, -1].real == pytest.approx(2e-7, rel=1e-9)
+    t_odd = np.arange(401) / FS
+    k = 200                                           # bin 200 of 401 samples: 200 FS / 401 Hz, below FS / 2
+    odd = error_spectrum(t_odd, 2e-7 * np.cos(2 * np.pi * k / 401 * np.arange(401)), window=window, detrend="none")
+    assert abs(odd.value[0, -1]) == pytest.approx(2e-7 if window == "boxcar" else 1e-7, rel=1e-9)
+
+
+def test_band_max_against_its_definition():
+    # 'band-max': grid point k owns [sqrt(f_{k-1} f_k), sqrt(f_k f_{k+1})] (the first and last cells
+    # end at the grid's ends) and takes max(interpolated, largest bin in its band); written here
+    # as a plain loop over the grid
+    w = paper_grid_rad_s(n=120)
+    S, _ = _mimo_sensitivity(w)
+    rng = np.random.default_rng(3)
+    e = 1e-7 * rng.standard_normal((2, T.size))
+    sp = error_spectrum(T, e, detrend="none")
+    ds = disturbance_spectrum(sp, S, "band-max")
+    fb, mag = ds.bins_freq_hz, np.abs(ds.bins_value)
+    f = w / (2 * np.pi)
+    interp = np.interp(np.log(f), np.log(fb), mag[0])
+    ref = interp.copy()
+    for k in range(f.size):
+        lo = f[0] if k == 0 else np.sqrt(f[k - 1] * f[k])
+        hi = f[-1] if k == f.size - 1 else np.sqrt(f[k] * f[k + 1])
+        inside = (fb >= lo) & (fb <= hi)
+        if inside.any():
+            ref[k] = max(ref[k], mag[0, inside].max())
+    np.testing.assert_allclose(ds.abs[0], ref, rtol=1e-12)
+    assert np.any(ds.abs[0] > interp * (1 + 1e-6))   # the bands do matter on this grid

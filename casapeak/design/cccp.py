@@ -51,12 +51,11 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
+from casapeak.design import status as statuses
 from casapeak.design.problem import AxisProblem, _small_matvec
 from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
 
-#: cvxpy statuses accepted as a solved step.
-_OK = {cp.OPTIMAL, cp.OPTIMAL_INACCURATE}
 #: Tolerance of the exact inner-approximation check (solver accuracy of Clarabel is ~1e-8).
 INNER_TOL = 1e-7
 
@@ -185,15 +184,16 @@ class CCCPSolver:
                 with warnings.catch_warnings(record=True) as caught:
                     warnings.simplefilter("always")
                     self.cvx.solve(solver=self.solver_name)
-                status = self.cvx.status
+                status = statuses.from_cvxpy(self.cvx.status)
                 if caught:
                     rec["warnings"] = [str(w.message) for w in caught]
             except cp.error.SolverError as err:
-                status = f"solver_error: {err}"
+                status = statuses.SOLVER_ERROR
+                rec["solver_message"] = str(err)
             self.solve_time_s += time.perf_counter() - t0
             self.n_solves += 1
             rec["status"] = status
-            if status not in _OK:
+            if status not in statuses.SOLVED:
                 rec.update(q=q_prev, t=np.nan, accepted=False)
                 return rec
             q_new = q_prev.copy()
@@ -222,7 +222,7 @@ class CCCPSolver:
             U, V = ap.uv(q_new)
             excess = W * np.abs(U) - np.abs(V)
         else:
-            rec.update(q=q_prev, t=np.nan, accepted=False, status="backtracking_failed")
+            rec.update(q=q_prev, t=np.nan, accepted=False, status=statuses.BACKTRACKING_FAILED)
             return rec
         merit = float(np.max(excess[d_rows] / nref[d_rows]))
         rec.update(q=q_new, t=t_lin, merit=merit, accepted=True, inner_ok=bool(lam < 1.0 or merit <= t_lin + INNER_TOL),
@@ -245,9 +245,9 @@ class CCCPSolver:
         if a_star >= alpha:
             if iterates is not None:
                 iterates.append({"alpha": alpha, "bisection_step": bisection_step, "iteration": 0, "block": -1,
-                                 "q": q.tolist(), "t": np.nan, "feasible": True, "status": "start_feasible",
+                                 "q": q.tolist(), "t": np.nan, "feasible": True, "status": statuses.START_FEASIBLE,
                                  "inner_ok": True, "solve_time_s": 0.0})
-            return True, q, "start_feasible"
+            return True, q, statuses.START_FEASIBLE
         nf = len(ap.filters)
         _, V = ap.uv(q)
         nref = np.abs(V)
@@ -255,7 +255,7 @@ class CCCPSolver:
         U, _ = ap.uv(q)
         t_prev = float(np.max((W * np.abs(U) - nref)[ap.sensitivity_rows] / nref[ap.sensitivity_rows]))
         stalled = 0
-        status = "max_iter"
+        status = statuses.MAX_ITER
         for it in range(1, s.cccp_max_iter + 1):
             block = (it - 1) % nf
             t0 = time.perf_counter()
@@ -269,22 +269,23 @@ class CCCPSolver:
                 iterates.append({"alpha": alpha, "bisection_step": bisection_step, "iteration": it, "block": block,
                                  "q": np.asarray(rec["q"]).tolist(), "t": rec["t"], "merit": rec.get("merit", np.nan),
                                  "merit_prev": t_prev, "feasible": feasible,
-                                 "status": rec["status"], "inner_ok": rec.get("inner_ok", False),
+                                 "status": rec["status"], "solver_message": rec.get("solver_message"),
+                                 "inner_ok": rec.get("inner_ok", False),
                                  "max_stab_ratio": rec.get("max_stab_ratio", np.nan),
                                  "max_sens_ratio": rec.get("max_sens_ratio", np.nan),
                                  "rounds": rec["rounds"], "backtracks": rec["backtracks"], "solve_time_s": dt})
             if not rec["accepted"]:
-                status = f"step_failed: {rec['status']}"
+                status = statuses.STEP_FAILED
                 break
             if feasible:
-                return True, q, "feasible"
+                return True, q, statuses.FEASIBLE
             # Converged: the merit no longer decreases (absolutely, or after a few iterations by
             # less than 1 % of itself while positive: linear convergence that will not reach zero).
             rel = 0.01 * rec["merit"] if it > 3 else 0.0
             if t_prev - rec["merit"] < max(s.cccp_tol, rel):
                 stalled += 1
                 if stalled >= nf:
-                    status = "converged_infeasible"
+                    status = statuses.CONVERGED_INFEASIBLE
                     break
             else:
                 stalled = 0
@@ -314,14 +315,16 @@ class CCCPSolver:
         bracket = {"alpha_min": lo, "alpha_max": hi, "widenings": []}
         step = 0
         ok, q_ok, st = self.feasibility(lo, q0, iterates, step)
-        if not ok and st.startswith("step_failed"):
-            raise SolverError(f"axis {ap.name!r}: the conic solver failed at alpha_min = {lo:.4g}: {st}")
+        if not ok and st == statuses.STEP_FAILED:
+            last = iterates[-1]
+            raise SolverError(f"axis {ap.name!r}: the conic solver failed at alpha_min = {lo:.4g}: {last['status']}"
+                              + (f" ({last['solver_message']})" if last.get("solver_message") else ""))
         if not ok:
             raise InfeasibleError(f"axis {ap.name!r}: even alpha_min = {lo:.4g} is infeasible for the CCCP "
                                   f"from {ap.params_from_q(q0)} ({st}); lower alpha_bounds[0] or relax the margins")
         alpha_ok = max(lo, ap.alpha_star(q_ok)[0]) if certificates else lo
         alpha_ng = hi
-        status = "converged"
+        status = statuses.CONVERGED
         if alpha_ok < hi:
             step += 1
             ok, q, st = self.feasibility(hi, q_ok, iterates, step)
@@ -342,12 +345,12 @@ class CCCPSolver:
                     q_ok, alpha_ok = q, max(new_hi, ap.alpha_star(q)[0])
                 alpha_ng = new_hi
             if alpha_ok >= alpha_ng:
-                status = "upper_bound_feasible"
+                status = statuses.UPPER_BOUND_FEASIBLE
                 notes.append(f"alpha_max = {alpha_ng:.4g} is feasible (a point supports alpha = {alpha_ok:.4g}): "
                              "the bracket does not contain the optimum; widen it (widen_bracket=True) "
                              "or raise alpha_bounds[1]")
         n_bisect = 0
-        while status == "converged" and alpha_ng / alpha_ok - 1.0 > s.alpha_rtol:
+        while status == statuses.CONVERGED and alpha_ng / alpha_ok - 1.0 > s.alpha_rtol:
             a = float(np.sqrt(alpha_ok * alpha_ng))
             if n_bisect >= s.bisection_max_steps or not alpha_ok < a < alpha_ng:
                 # the step cap, or a bracket at float resolution: a tolerance this tight cannot be met
@@ -355,7 +358,7 @@ class CCCPSolver:
                              f"{alpha_ng / alpha_ok - 1:.3g} above the tolerance {s.alpha_rtol:.3g} ("
                              + ("step cap bisection_max_steps" if n_bisect >= s.bisection_max_steps
                                 else "the bracket is at float resolution") + ")")
-                status = "bisection_step_cap"
+                status = statuses.BISECTION_STEP_CAP
                 break
             n_bisect += 1
             step += 1
@@ -370,14 +373,12 @@ class CCCPSolver:
                 alpha_ng = a
                 if certificates and a_star > alpha_ok:
                     alpha_ok, q_ok = a_star, q
-        failed = [r for r in iterates if str(r.get("status", "")).startswith("solver_error")
-                  or r.get("status") not in _OK | {"start_feasible", "backtracking_failed"}]
+        failed = [r for r in iterates if r.get("status") not in statuses.SOLVED | {statuses.START_FEASIBLE, statuses.BACKTRACKING_FAILED}]
         if failed:
-            n_ok = sum(1 for r in iterates if r.get("status") in _OK)
+            n_ok = sum(1 for r in iterates if r.get("status") in statuses.SOLVED)
             if n_ok == 0:
                 raise SolverError(f"axis {ap.name!r}: every conic solve failed ({len(failed)}); first status: "
                                   f"{failed[0]['status']}")
-            status = f"{status}_with_solver_failures"
             notes.append(f"{len(failed)} CCCP steps failed in the conic solver (first: {failed[0]['status']}); "
                          "those alphas were counted as infeasible")
         bracket.update(alpha_ok=alpha_ok, alpha_ng=alpha_ng, steps=step)
@@ -387,7 +388,7 @@ class CCCPSolver:
         a_cert, _ = ap.alpha_star(q_ok)
         alpha = min(alpha_ok, a_cert)
         check = ap.check(q_ok, alpha)
-        n_inner_bad = sum(1 for r in iterates if r.get("status") not in ("start_feasible",) and not r.get("inner_ok", True))
+        n_inner_bad = sum(1 for r in iterates if r.get("status") != statuses.START_FEASIBLE and not r.get("inner_ok", True))
         if n_inner_bad:
             notes.append(f"{n_inner_bad} iterates broke the inner-approximation check (tolerance {INNER_TOL})")
         return DesignSolution(axis=ap.name, solver="cccp", alpha=alpha, alpha_certified=a_cert,
@@ -396,7 +397,8 @@ class CCCPSolver:
                               settings={**s.to_dict(), "cvxpy_solver": self.solver_name, "rows_stab": self.m_stab,
                                         "rows_sens": self.m_sens},
                               stats={"n_conic_solves": self.n_solves, "conic_solve_time_s": self.solve_time_s,
-                                     "n_iterates": len(iterates), "n_rows": ap.n_rows})
+                                     "n_iterates": len(iterates), "n_rows": ap.n_rows,
+                                     "n_failed_conic_solves": len(failed)})
 
 
 def solve_cccp(problem: AxisProblem, **kwargs) -> DesignSolution:

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from casapeak.design import status as statuses
 from casapeak.design.cccp import CCCPSolver
 from casapeak.design.global_check import compare_with_global, exact_maximum
 from casapeak.design.near_optimal import near_optimal_ranges
@@ -295,7 +296,7 @@ def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
     steps = [r for r in sol.iterates if int(r.get("iteration", 0)) >= 1]
     n_iter = len(steps)
     rhos = [p["rho"] for p in sol.params]
-    capped = str(sol.status).startswith("upper_bound_feasible")
+    capped = sol.status == statuses.UPPER_BOUND_FEASIBLE
     if n_iter == 0:
         status = "never_iterated"
         why = ("no CCCP step was taken: every alpha the bisection tested was already feasible at the start point"

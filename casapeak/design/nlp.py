@@ -29,6 +29,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from casapeak.design import status as statuses
 from casapeak.design.problem import AxisProblem, casadi_name
 from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import SolverError, SpecificationError
@@ -180,7 +181,7 @@ class NLPSolver:
         z = self.z_from(q0, alpha0)
         rows = self._select(ap.ratios(q0, alpha0), np.array([], dtype=int))
         t0 = time.perf_counter()
-        rounds, iters, statuses, success = 0, 0, [], False
+        rounds, iters, returned, success = 0, 0, [], False
         q, alpha, n_viol = q0, alpha0, -1  # q: current point (scales the rows)
         while rounds < max_rounds:
             rounds += 1
@@ -189,7 +190,7 @@ class NLPSolver:
             sol = self.solver(x0=z, p=self._params(rows, q), lbx=self.lbz, ubx=self.ubz, lbg=0.0, ubg=np.inf)
             st = self.solver.stats()
             success = bool(st.get("success", False))
-            statuses.append(str(st.get("return_status", "unknown")))
+            returned.append(str(st.get("return_status", "unknown")))
             iters += int(st.get("iter_count", 0))
             z = np.asarray(sol["x"]).ravel()
             q = self.q_from(z)
@@ -213,7 +214,8 @@ class NLPSolver:
         dt = time.perf_counter() - t0
         return {"q0": q0.tolist(), "alpha0": float(alpha0), "q": q, "alpha": alpha,
                 "alpha_certified": a_star, "stability_ok": stab_ok, "success": success and n_viol == 0,
-                "return_status": statuses[-1] if statuses else "not_run", "statuses": statuses,
+                "status": statuses.from_ipopt(returned[-1] if returned else None),
+                "return_status": returned[-1] if returned else statuses.NOT_RUN, "statuses": returned,
                 "rounds": rounds, "violated_rows": n_viol, "iter_count": iters, "wall_time_s": dt,
                 "backoff": backoff}
 
@@ -304,13 +306,13 @@ class NLPSolver:
         iterates = [{**r, "q": np.asarray(r["q"]).tolist()} for r in records]
         return DesignSolution(axis=ap.name, solver="ipopt", alpha=alpha, alpha_certified=best["alpha_certified"],
                               params=ap.params_from_q(best["q"]), q=best["q"], success=bool(check.feasible),
-                              status=best["return_status"], check=check, wall_time_s=wall, iterates=iterates,
+                              status=best["status"], check=check, wall_time_s=wall, iterates=iterates,
                               notes=notes, settings={**ap.settings.to_dict(), "ipopt_options": dict(self.options),
                                                      "alpha_ref": self.alpha_ref, "n_starts": len(records)},
                               stats={"n_rows": ap.n_rows, "n_slots": self.n_slots, "n_z": self.n_z,
                                      "build_time_s": self.build_time_s, "iter_count": best["iter_count"],
                                      "rounds": best["rounds"], "stability_margin": self.stability_margin,
-                                     "backoff": best.get("backoff")})
+                                     "backoff": best.get("backoff"), "return_status": best["return_status"]})
 
 
 def solve_nlp(problem: AxisProblem, **kwargs) -> DesignSolution:

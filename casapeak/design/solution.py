@@ -48,7 +48,9 @@ class DesignSolution:
     success : bool
         The solver reported success AND the exact check passed at ``alpha``.
     status : str
-        Solver status (IPOPT ``return_status``; CCCP: ``"converged"``, ``"upper_bound_feasible"``, ...).
+        Status in the vocabulary of :mod:`casapeak.design.status`: for IPOPT its ``return_status``
+        mapped (``"optimal"``, ...; the raw one in ``stats["return_status"]``), for the CCCP the
+        bisection's outcome (``"converged"``, ``"upper_bound_feasible"``, ...).
     check : ConstraintCheck
         Exact constraints on the full grid at ``(q, alpha)``.
     wall_time_s : float

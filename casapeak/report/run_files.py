@@ -166,9 +166,8 @@ def design_facts(axis_result: dict) -> dict[str, Any]:
     if isinstance(outcome, dict) or isinstance(start, dict):
         source = outcome if isinstance(outcome, dict) else start
         status = str(source.get("status", "unknown"))
-        key = next((k for k in CCCP_START_STATUSES if status.startswith(k)), None)
         alpha = source.get("final_alpha", source.get("alpha_certified", source.get("alpha")))
-        paper_start = {"status": status, "status_text": CCCP_START_STATUSES.get(key, status),
+        paper_start = {"status": status, "status_text": CCCP_START_STATUSES.get(status, status),
                        "alpha": _finite(alpha), "why": plain_exponents(source.get("why"))}
     near = axis_result.get("near_optimal") or {}
     rng = near.get("rho_range")
