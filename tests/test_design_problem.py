@@ -269,3 +269,16 @@ def test_require_within_bounds_names_the_coordinate():
     q[0] = 1.00000001                           # what IPOPT's bound relaxation produced once
     with pytest.raises(SolverError, match=r"rho0 = 1\.00000001 not in \[1e-06, 1\.0\]"):
         ap.require_within_bounds(q, "test")
+
+
+def test_loop_with_filters_is_g_times_the_peak_filters():
+    # L F for the report: G times the product of the filters' responses, eq. (1), here through the
+    # controller block PeakFilter (the time-domain code's own realisation of eq. 1)
+    from casapeak.controllers import PeakFilter
+
+    ap = analytic_axis(filters=[PeakFilterSpec(6.67, eta_max=1e-2, rho_min=0.011, rho_init=0.011),
+                                PeakFilterSpec(20.0, eta_max=1e-2, rho_min=0.011, rho_init=0.011)])
+    params = [{"freq_hz": 6.67, "rho": 0.05, "eta": 2e-3}, {"freq_hz": 20.0, "rho": 0.02, "eta": 1e-3}]
+    L = ap.loop_with_filters(ap.q_from_params(params))
+    F = np.prod([PeakFilter(p["freq_hz"], p["rho"], p["eta"]).frequency_response(ap.omega) for p in params], axis=0)
+    np.testing.assert_allclose(L, ap.variants[0].loop * F, rtol=1e-12)

@@ -94,3 +94,38 @@ def test_whole_periods_window():
         assert n * dt * f == pytest.approx(round(n * dt * f), abs=0.02)
     with pytest.raises(SpecificationError, match="shorter than one period"):
         whole_periods_window((0.0, 0.1), 5.0, dt)
+
+
+def test_transfer_at_is_eq_30_of_the_delayed_mimo_plant(stage):
+    # T = (I + P F C)^-1 (I + P C) (eq. 30) written with plain numpy per frequency: P from the
+    # state space by a dense solve times exp(-j w tau) (the loop delay), C and F diagonal. The
+    # stage couples x and theta_z etc., and the axes' controllers differ, so P C != C P.
+    from casapeak.loop import LOOP_DELAY_S
+
+    lm, cs = stage
+    n = len(cs.axis_order)
+    filt = {"x": [PeakFilter(6.67, 0.05, 1e-3)], "z": [PeakFilter(12.0, 0.1, 2e-3)]}
+    w = 2 * np.pi * np.array([3.0, 6.67, 12.0, 40.0, 150.0])
+    A, B, Cm, D = (np.asarray(lm[k], float) for k in "ABCD")
+    c = np.asarray(cs.frequency_responses(w))
+    T = transfer_at(lm, cs, filt, w)
+    for k, wk in enumerate(w):
+        P = (Cm[:n] @ np.linalg.solve(1j * wk * np.eye(A.shape[0]) - A, B[:, :n]) + D[:n, :n]) * np.exp(-1j * wk * LOOP_DELAY_S)
+        F = np.ones(n, complex)
+        for i, a in enumerate(cs.axis_order):
+            for f in filt.get(a, []):
+                F[i] *= f.frequency_response(np.array([wk]))[0]
+        PC, PFC = P @ np.diag(c[:, k]), P @ np.diag(F * c[:, k])
+        ref = np.linalg.solve(np.eye(n) + PFC, np.eye(n) + PC)
+        np.testing.assert_allclose(T[:, :, k], ref, rtol=1e-9, atol=1e-12)
+    assert np.max(np.abs(T[1:, 0, :])) > 1e-6             # the coupling is really there
+
+
+def test_steady_state_keeps_the_mean(stage):
+    # T(0) = I (F(0) = 1): a constant offset in the window passes unchanged
+    lm, cs = stage
+    t = np.arange(2000) / 2000.0
+    e = np.zeros((6, t.size))
+    e[0] = 3e-7 + 1e-6 * np.cos(2 * np.pi * 10.0 * t)
+    out = steady_state_error(t, e, (0.0, t[-1]), lambda w: transfer_at(lm, cs, {"x": [PeakFilter(6.0, 0.05, 0.0)]}, w))
+    assert np.mean(out[0]) == pytest.approx(3e-7, rel=1e-9)

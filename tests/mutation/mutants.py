@@ -144,9 +144,7 @@ MUTANTS: list[Mutant] = [
     Mutant(_P, '"gershgorin": (np.nonzero(var.lam > 0)[0], (0.0, 1.0, 1.0)',
            '"gershgorin": (np.nonzero(var.lam > 0)[0], (0.0, 1.0, 0.0)', "Gershgorin row (26): Fd dropped from 1 + L F"),
     Mutant(_P, '"gershgorin": (np.nonzero(var.lam > 0)[0],', '"gershgorin": (np.nonzero(var.lam >= 0)[0],',
-           "Gershgorin rows kept outside the band",
-           equivalent="outside the band lambda = 0, so the kept rows read 0 <= |V| and never bind; only the "
-                      "row count changes"),
+           "Gershgorin rows kept outside the band (they read 0 <= |V|; the row set is what changes)"),
     Mutant(_P, '"sensitivity": (np.nonzero(self.disturbance_abs > 0)[0], (1.0, 0.0, 1.0)',
            '"sensitivity": (np.nonzero(self.disturbance_abs > 0)[0], (0.0, 1.0, 1.0)',
            "sensitivity row (28): |G Fn| instead of |Fd| (T instead of S)"),
