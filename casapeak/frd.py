@@ -3,7 +3,9 @@
 Layout follows python-control's ``FRD``: ``omega`` in rad/s, strictly increasing and positive,
 ``response`` complex with shape ``(n_out, n_in, n_freq)``, inputs and outputs named.
 All algebra is per frequency and vectorised over the frequency axis (no Python loop over
-frequencies): series product ``a @ b``, sums, per-frequency inverse, sensitivity.
+frequencies): series product ``a @ b``, sums, per-frequency inverse, sensitivity. ``*`` is
+only scalar times FRD (python-control's ``*`` of two systems is ``@`` here); the element-wise
+product is :meth:`FRD.elementwise`.
 """
 
 from __future__ import annotations
@@ -264,10 +266,27 @@ class FRD:
         return (-1.0 * self).__add__(other)
 
     def __mul__(self, other):
-        """Scalar times FRD, or element-wise product of two FRDs of the same shape."""
+        """Scalar times FRD. Two FRDs do not multiply with ``*``: python-control's ``*`` is the
+        series connection, which here is ``a @ b``; the element-wise product is
+        :meth:`elementwise`. Raises DimensionError for two FRDs, saying so."""
+        if isinstance(other, FRD):
+            raise DimensionError("a * b of two FRDs is ambiguous: write a @ b for the series connection "
+                                 "(python-control's *) or a.elementwise(b) for the element-wise product")
         return self._elementwise(other, np.multiply, "*")
 
     __rmul__ = __mul__
+
+    def elementwise(self, other: FRD) -> FRD:
+        """Element-wise product ``self[i, j](jw) other[i, j](jw)`` of two FRDs of the same shape and grid.
+
+        Parameters
+        ----------
+        other : FRD
+            Same shape and frequency grid (rad/s) as ``self``.
+        """
+        if not isinstance(other, FRD):
+            raise DimensionError(f"elementwise() takes an FRD; got {type(other).__name__}")
+        return self._elementwise(other, np.multiply, "elementwise")
 
     def __neg__(self):
         return -1.0 * self
@@ -287,8 +306,12 @@ class FRD:
         self._require_square("sensitivity()")
         return (FRD.identity(self.omega, self.outputs) + self).inv()
 
-    def feedback(self) -> FRD:
-        """Complementary sensitivity ``(I + L)^-1 L`` of a square loop ``L`` (self)."""
+    def complementary_sensitivity(self) -> FRD:
+        """Complementary sensitivity ``T = (I + L)^-1 L`` of a square loop ``L`` (self).
+
+        Not named ``feedback``: python-control's ``feedback(sys1, sys2)`` closes a loop around two
+        systems; this is the one closed-loop map ``T`` of the loop itself (``S + T = I``).
+        """
         return self.sensitivity() @ self
 
     def interpolate(self, omega_new, method: str = "polar") -> FRD:

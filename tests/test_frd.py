@@ -130,8 +130,8 @@ def test_algebra_identities(a, b):
     A, B = FRD(w, a + 3 * np.eye(3)[:, :, None]), FRD(w, b + 3 * np.eye(3)[:, :, None])
     assert np.allclose(((A @ B).inv()).response, (B.inv() @ A.inv()).response, atol=1e-9)
     eye = FRD.identity(w, A.outputs)
-    assert np.allclose((A.sensitivity() + A.feedback()).response, eye.response, atol=1e-9)
-    assert np.allclose((A @ A.sensitivity()).response, A.feedback().response, atol=1e-9)
+    assert np.allclose((A.sensitivity() + A.complementary_sensitivity()).response, eye.response, atol=1e-9)
+    assert np.allclose((A @ A.sensitivity()).response, A.complementary_sensitivity().response, atol=1e-9)
 
 
 @pytest.mark.parametrize("omega, match", [
@@ -159,3 +159,18 @@ def test_bad_shapes_and_values_are_rejected():
         FRD(w, np.ones((1, 1, 5)), ["F_x"], ["x"])["xx", "F_x"]
     with pytest.raises(DataError, match="singular"):
         FRD(w, np.zeros((2, 2, 5))).inv()
+
+
+def test_star_is_scalar_only_and_elementwise_is_named():
+    # python-control's sys1 * sys2 is the series connection; here that is @, and two FRDs refuse *
+    w = paper_grid_rad_s(5)
+    a = FRD(w, np.arange(1, 21, dtype=complex).reshape(2, 2, 5))
+    b = FRD(w, np.full((2, 2, 5), 2.0 + 1.0j))
+    with pytest.raises(DimensionError, match="a @ b for the series connection"):
+        a * b
+    np.testing.assert_array_equal(a.elementwise(b).response, a.response * b.response)
+    np.testing.assert_array_equal((3.0 * a).response, 3.0 * a.response)
+    np.testing.assert_array_equal((a * 3.0).response, 3.0 * a.response)
+    np.testing.assert_allclose((a @ b).response, np.einsum("ijk,jlk->ilk", a.response, b.response))
+    with pytest.raises(DimensionError, match="takes an FRD"):
+        a.elementwise(2.0)

@@ -87,7 +87,7 @@ def test_inverse_of_a_product(seed, n, n_freq):
 def test_sensitivity_identities(seed, n, n_freq):
     rng = np.random.default_rng(seed)
     L = _random_frd(rng, n, n, n_freq, diag_boost=3.0)     # I + L well conditioned
-    S, T = L.sensitivity(), L.feedback()
+    S, T = L.sensitivity(), L.complementary_sensitivity()
     eye = np.broadcast_to(np.eye(n), (n_freq, n, n))
     np.testing.assert_allclose(_per_freq(S) + _per_freq(T), eye, atol=1e-12)          # S + T = I
     np.testing.assert_allclose(_per_freq(S) @ (eye + _per_freq(L)), eye, atol=1e-12)  # S (I + L) = I

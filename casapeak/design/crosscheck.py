@@ -61,7 +61,7 @@ TIE_BREAKS = ("max_alpha", "largest_margin", "fastest_transient", "narrowest")
 
 
 @dataclass
-class ScanResult:
+class ParameterScan:
     """Dense scan of ``alpha_star`` over the filter parameters.
 
     Attributes
@@ -116,7 +116,7 @@ class AxisDesign:
     nlp: DesignSolution | None
     cccp: DesignSolution | None
     agreement: dict
-    scan: ScanResult
+    scan: ParameterScan
     near_optimal: NearOptimal
     tie_break: str
     chosen: dict
@@ -125,7 +125,7 @@ class AxisDesign:
     notes: list[str] = field(default_factory=list)
     cccp_paper_start: DesignSolution | None = None
     nlp_paper_start: DesignSolution | None = None
-    local_scan: ScanResult | None = None
+    local_scan: ParameterScan | None = None
     global_check: dict = field(default_factory=dict)
     restarts: list[dict] = field(default_factory=list)
     cccp_paper_start_outcome: dict | None = None
@@ -193,7 +193,7 @@ class AxisDesign:
 
 
 def scan(problem: AxisProblem, n_rho: int = 200, n_eta: int = 2, n_freq: int = 9, n_random: int = 3000,
-         seed: int = 0) -> ScanResult:
+         seed: int = 0) -> ParameterScan:
     """Dense scan of ``alpha_star`` (exact, closed form) over the filter parameters.
 
     One filter: ``n_rho`` log-spaced rho over its bounds x ``n_eta`` etas in ``[0, eta_max]``
@@ -220,11 +220,11 @@ def scan(problem: AxisProblem, n_rho: int = 200, n_eta: int = 2, n_freq: int = 9
         Q = np.vstack([ap.q_start()[None, :], Q])
         kind = "random"
     alpha, stab = _batch_eval(ap, Q)
-    return ScanResult(Q=Q, alpha=alpha, stability_margin=stab, kind=kind, wall_time_s=time.perf_counter() - t0)
+    return ParameterScan(Q=Q, alpha=alpha, stability_margin=stab, kind=kind, wall_time_s=time.perf_counter() - t0)
 
 
 def local_scan(problem: AxisProblem, q_center: np.ndarray, n: int = 2000, spread: float = 1.5,
-               seed: int = 0) -> ScanResult:
+               seed: int = 0) -> ParameterScan:
     """Random samples of ``alpha_star`` around ``q_center`` (the centre is the first sample).
 
     Each ``rho_j`` log-uniform in ``[rho_j / spread, rho_j spread]``, each scaled eta uniform in
@@ -246,7 +246,7 @@ def local_scan(problem: AxisProblem, q_center: np.ndarray, n: int = 2000, spread
         Q[:, 3 * j + 2] = qc[3 * j + 2] * (1 + 0.01 * (2 * u[:, 3 * j + 2] - 1))
     Q = np.vstack([qc[None, :], np.clip(Q, lo, hi)])
     alpha, stab = _batch_eval(ap, Q)
-    return ScanResult(Q=Q, alpha=alpha, stability_margin=stab, kind="local", wall_time_s=time.perf_counter() - t0)
+    return ParameterScan(Q=Q, alpha=alpha, stability_margin=stab, kind="local", wall_time_s=time.perf_counter() - t0)
 
 
 def _batch_eval(ap: AxisProblem, Q: np.ndarray, chunk: int = 512):
@@ -254,7 +254,7 @@ def _batch_eval(ap: AxisProblem, Q: np.ndarray, chunk: int = 512):
     return ap.batch_eval(Q, chunk)
 
 
-def near_optimal(problem: AxisProblem, sc: ScanResult, alpha_best: float, tol: float = 0.01,
+def near_optimal(problem: AxisProblem, sc: ParameterScan, alpha_best: float, tol: float = 0.01,
                  q_best: np.ndarray | None = None) -> NearOptimal:
     """The near-optimal range around ``q_best`` (default: the best point of ``sc``).
 
@@ -333,7 +333,7 @@ def _labelled(label: str, sol: DesignSolution, start: str, independent: bool, ou
 
 
 def _explain(nlp_first: DesignSolution | None, cccp_first: DesignSolution | None, cccp_first_outcome: dict | None,
-             nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ScanResult, glob: dict, tol: float,
+             nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ParameterScan, glob: dict, tol: float,
              restarts: list[dict]) -> dict:
     """Agreement of the two INDEPENDENT runs (each solver from the paper's start) and why they differ.
 
@@ -421,7 +421,7 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
             "text": text}
 
 
-def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ScanResult, thr: float) -> dict:
+def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ParameterScan, thr: float) -> dict:
     if tie_break == "max_alpha":
         cands = [s for s in (nlp, cccp) if s is not None]
         best = max(cands, key=lambda s: s.alpha_certified)
@@ -581,14 +581,14 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                               f"{ap.settings.alpha_bounds[0]:.6g}: the best certified alpha (IPOPT, CCCP, the dense "
                               f"scan and the exact search) is {alpha_best:.6g}; lower alpha_min or relax the margins")
     local = None
-    parts = [sc, ScanResult(Q=opt.samples_q, alpha=opt.samples_alpha,
+    parts = [sc, ParameterScan(Q=opt.samples_q, alpha=opt.samples_alpha,
                             stability_margin=opt.samples_stability_margin, kind="exact", wall_time_s=0.0)]
     if sc.kind != "grid":
         # several filters: random samples rarely come within near_tol of the optimum, so the
         # tie-breaks also use samples around the best point
         local = local_scan(ap, q_best, **(local_scan_kwargs or {}))
         parts.append(local)
-    sc_near = ScanResult(Q=np.vstack([p.Q for p in parts]), alpha=np.concatenate([p.alpha for p in parts]),
+    sc_near = ParameterScan(Q=np.vstack([p.Q for p in parts]), alpha=np.concatenate([p.alpha for p in parts]),
                          stability_margin=np.concatenate([p.stability_margin for p in parts]),
                          kind="+".join(p.kind for p in parts), wall_time_s=sum(p.wall_time_s for p in parts))
     no = near_optimal(ap, sc_near, alpha_best, near_tol, q_best=q_best)
@@ -619,5 +619,5 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                       regime=reg)
 
 
-__all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ScanResult", "TIE_BREAKS", "cccp_outcome", "design_axis",
+__all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ParameterScan", "TIE_BREAKS", "cccp_outcome", "design_axis",
            "local_scan", "near_optimal", "regime", "scan", "KINDS"]

@@ -166,8 +166,11 @@ def design_facts(axis_result: dict) -> dict[str, Any]:
     if isinstance(outcome, dict) or isinstance(start, dict):
         source = outcome if isinstance(outcome, dict) else start
         status = str(source.get("status", "unknown"))
+        # a prefix, not a lookup: results folders record suffixed forms (e.g. "stalled_at_step_3"),
+        # and the report reads every recorded form
+        key = next((k for k in CCCP_START_STATUSES if status.startswith(k)), None)
         alpha = source.get("final_alpha", source.get("alpha_certified", source.get("alpha")))
-        paper_start = {"status": status, "status_text": CCCP_START_STATUSES.get(status, status),
+        paper_start = {"status": status, "status_text": CCCP_START_STATUSES.get(key, status),
                        "alpha": _finite(alpha), "why": plain_exponents(source.get("why"))}
     near = axis_result.get("near_optimal") or {}
     rng = near.get("rho_range")
