@@ -1,1 +1,1 @@
-"""Study scripts (issue 5): each importable with run(...) and a __main__ guard."""
+"""Study scripts (STYLE.md rule 8): each importable with run(...) and a __main__ guard."""

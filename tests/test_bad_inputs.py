@@ -1,4 +1,4 @@
-"""The bad-input suite of issue 6: every bad input gets a clear error, the right exit code, and
+"""The bad-input suite: every bad input gets a clear error, the right exit code, and
 costs no earlier result.
 
 Each test hands casapeak one distinct bad input, through the public API or the command line
@@ -11,8 +11,6 @@ Known answers: the hostile and broken FMUs are built by ``tests/fmu_factory.py``
 defect each, so the error and the words of its message follow from how the file was made; the
 design problems are a double integrator with lead + PI control (analytic loop, paper-like numbers),
 for which the margin circle of eqs. (2)-(3) and the start point's feasibility follow in closed form.
-Tests marked ``xfail(strict=True)`` are bad inputs casapeak does not yet handle as issue 6 asks;
-each carries the reason and the lead removes the mark with the fix.
 """
 
 from __future__ import annotations

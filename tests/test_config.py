@@ -9,7 +9,7 @@ from casapeak.exceptions import ConfigError
 
 
 def test_defaults_are_the_papers_settings():
-    # Paper section 4 (NOTES.md): 1000 points 1-500 Hz, 4 dB / 20 deg, rho_min 1e-6, eta_max 1e-9,
+    # Paper section 4: 1000 points 1-500 Hz, 4 dB / 20 deg, rho_min 1e-6, eta_max 1e-9,
     # start rho 1e-6 / eta 0, alpha in [1e5, 1e7], stop at 1 %.
     c = default_config()
     assert (c["grid"]["n"], c["grid"]["f_min_hz"], c["grid"]["f_max_hz"]) == (1000, 1.0, 500.0)

@@ -71,7 +71,7 @@ def numpy_ratios(ap, params, alpha):
 
 
 def test_circle_numbers_of_the_paper():
-    # NOTES.md / paper eqs. (2)-(3): 4 dB, 20 deg -> sigma = 0.9748, r_m = 0.3438
+    # paper eqs. (2)-(3): 4 dB, 20 deg -> sigma = 0.9748, r_m = 0.3438
     w = paper_grid_rad_s(n=50)
     P, C = analytic_loop(w)
     prob = DesignProblem(FRD.from_siso(w, P, "F_x", "x"), FRD.from_siso(w, C, "e_x", "u_x"),

@@ -151,7 +151,7 @@ def test_good_archives_report_what_they_contain(casadi_fmu, c_fmu):
 
 
 def test_fmpy_misreads_the_fmi3_directional_derivative_flag(casadi_fmu):
-    # The trap the brief names: fmpy reads the FMI 2 attribute name and reports False for FMI 3;
+    # fmpy reads the FMI 2 attribute name and reports False for FMI 3;
     # casapeak reads the XML itself. If fmpy ever fixes this, the first assert tells us.
     import warnings
 

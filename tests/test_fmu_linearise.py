@@ -4,9 +4,9 @@ Known answers:
 * the two-mass spring-damper of tests/fmu_factory.py, whose A, B, C, D are derived by hand from
   its two force balances (fmu_factory.twomass_matrices), exported two independent ways: by
   CasADi's DaeBuilder (FMI 3.0 ME, directional derivatives) and hand-written C (FMI 2.0);
-* helper A's fmus/twomass_fmi2.fmu against its own hand-derived fmus/twomass.py;
+* fmus/twomass_fmi2.fmu (built by fmus/build_twomass.py) against its own hand-derived fmus/twomass.py;
 * the stage FMU: directional derivatives against central finite differences (independent
-  methods), and against helper A's independent linear model fmus/stage_model.py where present.
+  methods), and against the independent linear model fmus/stage_model.py where present.
 """
 
 from pathlib import Path
@@ -198,7 +198,7 @@ def test_bad_operating_points(casadi_model):
     assert lin.metadata["operating_point"]["states"]["x2"] == 2e-3
 
 
-@pytest.mark.skipif(not TWOMASS_FMI2.is_file(), reason="fmus/twomass_fmi2.fmu not built (helper A)")
+@pytest.mark.skipif(not TWOMASS_FMI2.is_file(), reason="fmus/twomass_fmi2.fmu not built (fmus/build_twomass.py)")
 def test_shipped_fmi2_twomass_against_its_hand_derivation():
     import importlib.util
 
@@ -215,7 +215,7 @@ def test_shipped_fmi2_twomass_against_its_hand_derivation():
         np.testing.assert_allclose(getattr(lin, name), want[name], rtol=1e-7, atol=1e-9 * scale, err_msg=name)
 
 
-@pytest.mark.skipif(not TWOMASS_FMI2_CS.is_file(), reason="fmus/twomass_fmi2_cs.fmu not built (helper A)")
+@pytest.mark.skipif(not TWOMASS_FMI2_CS.is_file(), reason="fmus/twomass_fmi2_cs.fmu not built (fmus/build_twomass.py)")
 def test_cosimulation_only_fmu_cannot_be_linearised():
     with load_fmu(TWOMASS_FMI2_CS, isolated=False) as model:
         assert model.kinds == {"CoSimulation"}
@@ -239,7 +239,7 @@ def _row_relative(a, b):
     return float(np.max(np.divide(np.abs(a - b), scale, out=np.zeros_like(a), where=scale > 0)))
 
 
-@pytest.mark.skipif(not STAGE_FMU.is_file(), reason="fmus/stage6dof.fmu not built yet (helper A)")
+@pytest.mark.skipif(not STAGE_FMU.is_file(), reason="fmus/stage6dof.fmu not built yet (fmus/build_stage.py)")
 def test_stage_directional_derivatives_agree_with_finite_differences():
     import warnings
 
@@ -258,7 +258,7 @@ def test_stage_directional_derivatives_agree_with_finite_differences():
     for name in "ABCD":
         assert _row_relative(getattr(lin, name), getattr(fd, name)) < 1e-5, name
         assert lin.crosscheck[f"{name}_max_rel"] < 1e-5
-    # independent reference: helper A's CasADi-Jacobian linear model of the same equations
+    # independent reference: fmus/stage_model.py's CasADi-Jacobian linear model of the same equations
     stage_model = pytest.importorskip("fmus.stage_model")
     ref = stage_model.linear_model(x_op=0.004)
     assert list(lin.states) == list(ref["states"]) and list(lin.inputs) == list(ref["inputs"])

@@ -33,7 +33,7 @@ def test_state_space_response_matches_python_control(seed):
 def test_stage_plant_matches_python_control_elementwise():
     # The shipped stage's 6x6 plant: couplings 1e6 below the diagonal at 1 Hz, two equal
     # suspension eigenvalues; the plain modal sum is off by 2e-8 there. Reference: python-control
-    # (LU solve per frequency), elementwise relative 1e-9 (issue 2's benchmark goal).
+    # (LU solve per frequency), elementwise relative 1e-9 (benchmarks/bench_frd.py's accuracy target).
     from fmus.stage_model import linear_model
 
     lin = linear_model()

@@ -3,7 +3,7 @@
 References: python-control ``feedback`` / ``sample_system`` on SISO loops (independent closed-loop
 poles), FRD algebra ``(I + P C)^-1`` and ``(I + P F C)^-1 (I + P C)`` with the exact delay
 ``e^{-j w tau}`` (casapeak.frd), steady-state sine response = ``T(j w)`` (linear systems), and
-the margin targets of the brief (GM >= 6 dB, PM >= 30 deg, crossover 30-100 Hz, x 50-60 Hz).
+the margin targets the default controllers are tuned to (GM >= 6 dB, PM >= 30 deg, crossover 30-100 Hz, x 50-60 Hz).
 """
 
 import math

@@ -1,4 +1,4 @@
-"""Nothing lost (issue 6): an interrupted or failed design run keeps every completed stage, says so
+"""Nothing lost: an interrupted or failed design run keeps every completed stage, says so
 in its manifest, and a re-run resumes from the stages it kept; atomic writes never leave a half
 file; a stage file damaged later is computed again instead of trusted.
 

@@ -26,7 +26,7 @@ from casapeak.report.document import format_value
 
 DPI = 100  # small files for speed; pixel size = figsize_in * dpi is what is checked
 
-# Paper eqs. (2)-(3) for 4 dB and 20 deg (NOTES.md): sigma = 0.9748, r_m = 0.3438.
+# Paper eqs. (2)-(3) for 4 dB and 20 deg: sigma = 0.9748, r_m = 0.3438.
 GM = 10 ** (4 / 20)
 PM = np.radians(20.0)
 SIGMA = (GM**2 - 1) / (2 * GM * (GM * np.cos(PM) - 1))
@@ -88,7 +88,7 @@ def test_si_scale_known_prefixes(value, unit, factor, shown):
 
 
 def test_margin_circle_passes_through_minus_one_over_g_and_the_phase_margin_point():
-    # Known answer (paper eqs. 2-3, NOTES.md): the circle passes through -1/g and e^{j(pi + phi)}.
+    # Known answer (paper eqs. 2-3): the circle passes through -1/g and e^{j(pi + phi)}.
     assert SIGMA == pytest.approx(0.9748, abs=5e-5) and R_M == pytest.approx(0.3438, abs=5e-5)
     on_circle = np.array([-1 / GM, np.exp(1j * (np.pi + PM))])
     assert np.allclose(P.margin_circle_distance(on_circle, SIGMA, R_M), 0.0, atol=1e-12)

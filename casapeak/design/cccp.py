@@ -4,8 +4,8 @@ Each row of the problem (see ``casapeak.design.problem``) reads ``W |U(q)| - |V(
 ``U``, ``V`` affine in the parameters ``x = (rho_j, eta_j / eta_max_j)`` of one filter ``j`` when
 the others are held (and ``w0`` fixed). ``W |U|`` is convex; the subtracted ``|V|`` is replaced by
 its linearisation at the previous iterate, ``|V| >= Re(conj(V_prev) V) / |V_prev|`` (eqs. 25, 27,
-29, with the plain modulus in the denominator and ``Fd(eta_l)`` in the new term of (29), see
-NOTES.md). The linearised row is a second-order cone and an inner approximation: a point it
+29, with the plain modulus in the denominator where (25) prints ``|...|^*``, and ``Fd(eta_l)``
+in the new term of (29) where the paper prints ``Fd(eta_{l-1})``, by the pattern of (25) and (27)). The linearised row is a second-order cone and an inner approximation: a point it
 accepts satisfies the exact row.
 
 Feasibility of one alpha (the inner loop) is a phase-1 problem
