@@ -31,6 +31,9 @@ import numpy as np
 from casapeak.exceptions import DataError, DimensionError, GridError, SpecificationError
 from casapeak.frd import FRD
 
+__all__ = ["peak_filters_from_params", "filter_parts", "error_transfer", "transfer_at", "steady_state_error",
+           "Table1Row", "peak_to_peak", "Evaluation", "whole_periods_window", "evaluate_design"]
+
 
 def peak_filters_from_params(params: Mapping[str, Sequence[Mapping[str, float]]]):
     """``{axis: [PeakFilter, ...]}`` from ``{axis: [{'freq_hz', 'rho', 'eta'}, ...]}`` (design results)."""

@@ -10,6 +10,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+__all__ = ["CasapeakError", "ProblemListMixin", "DimensionError", "GridError", "DataError", "FMUError",
+           "FMUArchiveError", "ModelDescriptionError", "UnknownVariableError", "CapabilityError",
+           "FMUCallError", "FMUCrashError", "FMUProtocolError", "FMUTimeoutError", "InstabilityError",
+           "ExperimentError", "SpecificationError", "InfeasibleError", "SolverError", "ConfigError",
+           "ResultsError"]
+
 
 class CasapeakError(Exception):
     """Base class of every error raised by casapeak."""

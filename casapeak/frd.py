@@ -17,9 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from casapeak._atomic import atomic_save_npz
-from casapeak._json import to_jsonable
+from casapeak.atomic import atomic_save_npz
+from casapeak.strict_json import to_jsonable
 from casapeak.exceptions import DataError, DimensionError, GridError
+
+__all__ = ["FRD_FILE_VERSION", "paper_grid_rad_s", "check_grid", "FRD"]
 
 #: Format version written by :meth:`FRD.save`; bump when the file layout changes.
 FRD_FILE_VERSION = 1

@@ -23,9 +23,13 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from casapeak.controllers import _lti
+from casapeak.controllers import statespace
 from casapeak.controllers.axis import ControllerSet
 from casapeak.exceptions import DataError, DimensionError, InstabilityError, SpecificationError
+
+__all__ = ["LOOP_DELAY_S", "SAMPLE_RATE_HZ", "pade_coefficients", "pade_delay", "ClosedLoop", "closed_loop",
+           "check_closed_loop_stable", "zoh", "DiscreteClosedLoop", "discrete_closed_loop",
+           "discrete_loop_response", "error_filter", "foh_discretise", "apply_error_filter"]
 
 #: Loop delay of the 10 kHz digital loop: one sample of computation delay (100 us) plus the
 #: zero-order hold's half sample (50 us). Used as the FRD input delay ``e^{-s tau}``.
@@ -74,7 +78,7 @@ def _plant(plant_abcd, axes: Sequence[str], control_inputs=None, measured_output
         if any(m is None for m in (A, B, C, D)):
             raise DimensionError("plant_abcd must have A, B, C, D (a dict, an object with attributes, or a tuple)")
         in_names, out_names = _get(plant_abcd, "inputs"), _get(plant_abcd, "outputs")
-    A, B, C, D = _lti.as_ss(A, B, C, D)
+    A, B, C, D = statespace.as_ss(A, B, C, D)
     for name, m in zip("ABCD", (A, B, C, D)):
         if not np.all(np.isfinite(m)):
             raise DataError(f"plant matrix {name} has NaN/inf entries")
@@ -134,19 +138,19 @@ def pade_coefficients(delay_s: float, order: int) -> tuple[np.ndarray, np.ndarra
     return np.asarray(num, dtype=float), np.asarray(den, dtype=float)
 
 
-def pade_delay(delay_s: float, order: int) -> _lti.StateSpace:
+def pade_delay(delay_s: float, order: int) -> statespace.StateSpace:
     """SISO Pade approximation of ``e^{-s delay_s}`` of ``order``, as state space."""
     if not (math.isfinite(delay_s) and delay_s >= 0):
         raise SpecificationError(f"delay_s must be >= 0 seconds; got {delay_s!r}")
     if not (isinstance(order, (int, np.integer)) and 0 <= order <= 10):
         raise SpecificationError(f"pade_order must be an integer in 0..10; got {order!r}")
     if delay_s == 0 or order == 0:
-        return _lti.static_gain(1.0)
+        return statespace.static_gain(1.0)
     # Realised for a unit delay and then time-scaled, H(s) = H_1(s tau) = C (s I - A/tau)^-1 B/tau + D:
     # the companion matrix of the tau-delay itself holds 120/tau^3 = 3.6e13 next to 1 (order 3,
     # 150 us), and a one-ulp change of its coefficients moved the time-domain error filter
     # (apply_error_filter) by 1e-5 relative; the scaled one has entries of order 1 to 1e2.
-    A, B, C, D = _lti.tf_to_ss(*pade_coefficients(1.0, order))
+    A, B, C, D = statespace.tf_to_ss(*pade_coefficients(1.0, order))
     return A / delay_s, B / delay_s, C, D
 
 
@@ -220,7 +224,7 @@ def _controllers_with_filters(controllers: ControllerSet, filters) -> Controller
     return controllers.with_filters(filters)
 
 
-def _loop_matrices(plant: _Plant, K: _lti.StateSpace, Dl: _lti.StateSpace):
+def _loop_matrices(plant: _Plant, K: statespace.StateSpace, Dl: statespace.StateSpace):
     """Close ``e = r - y``, ``u_p = Delay(K e + v)`` around the plant.
 
     Returns ``(A, B, C, D)`` with inputs ``[r, v, w]`` and outputs ``[e, y, u]``.
@@ -318,7 +322,7 @@ def closed_loop(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Se
     axes = cs.axis_order
     plant = _plant(plant_abcd, axes, control_inputs, measured_outputs)
     K = cs.state_space()
-    Dl = _lti.block_diag([pade_delay(delay_s, pade_order)] * len(axes))
+    Dl = statespace.block_diag([pade_delay(delay_s, pade_order)] * len(axes))
     A, B, C, D = _loop_matrices(plant, K, Dl)
     poles = np.linalg.eigvals(A) if A.size else np.zeros(0, dtype=complex)
     inputs = tuple(f"r_{a}" for a in axes) + tuple(f"du_{a}" for a in axes) + plant.other_inputs
@@ -349,7 +353,7 @@ def check_closed_loop_stable(plant_abcd, controllers: ControllerSet, filters=Non
 
 
 # --- discrete closed loop -------------------------------------------------------------------
-def zoh(sys: _lti.StateSpace, sample_rate_hz: float) -> _lti.StateSpace:
+def zoh(sys: statespace.StateSpace, sample_rate_hz: float) -> statespace.StateSpace:
     """Exact zero-order-hold discretisation of a continuous ``(A, B, C, D)`` (``scipy.signal.cont2discrete``)."""
     Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete(sys, 1.0 / sample_rate_hz, method="zoh")
     return Ad, Bd, Cd, Dd
@@ -438,8 +442,8 @@ def discrete_loop_response(plant_abcd, controllers: ControllerSet, omega, sample
     if np.any(w >= math.pi * sample_rate_hz):
         raise SpecificationError(f"omega must stay below the Nyquist frequency {sample_rate_hz / 2:g} Hz")
     Ap, Bp = zoh((plant.A, plant.B_u, plant.C, plant.D_u), sample_rate_hz)[:2]
-    Pz = _lti.discrete_response((Ap, Bp, plant.C, plant.D_u), w, sample_rate_hz)
-    Cz = _lti.discrete_response(cs.discretise(sample_rate_hz).block_diagonal.abcd, w, sample_rate_hz)
+    Pz = statespace.discrete_response((Ap, Bp, plant.C, plant.D_u), w, sample_rate_hz)
+    Cz = statespace.discrete_response(cs.discretise(sample_rate_hz).block_diagonal.abcd, w, sample_rate_hz)
     delay = np.exp(-1j * w * delay_samples / sample_rate_hz)
     L = np.einsum("ijf,jkf->ikf", Pz, Cz) * delay[None, None, :]
     return FRD(w, L, inputs=tuple(f"e_{a}" for a in cs.axis_order), outputs=plant.outputs,
@@ -450,7 +454,7 @@ def discrete_loop_response(plant_abcd, controllers: ControllerSet, omega, sample
 # --- eq. (30): the error filter ---------------------------------------------------------------
 def error_filter(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Sequence],
                  delay_s: float = LOOP_DELAY_S, pade_order: int = 3, control_inputs=None,
-                 measured_outputs=None) -> _lti.StateSpace:
+                 measured_outputs=None) -> statespace.StateSpace:
     """A realisation ``(A, B, C, D)`` of ``T = (I + P F C)^-1 (I + P C)`` (paper eq. 30).
 
     ``P`` includes the loop delay (Pade). Written as ``T = I + (I + P F C)^-1 P (I - F) C``, which
@@ -472,24 +476,24 @@ def error_filter(plant_abcd, controllers: ControllerSet, filters: Mapping[str, S
     for a in axes:
         fl = list(filters.get(a) or [])
         if fl:
-            F = _lti.static_gain(1.0)
+            F = statespace.static_gain(1.0)
             for f in fl:
-                F = _lti.series(F, f.state_space())
+                F = statespace.series(F, f.state_space())
             Af, Bf, Cf, Df = F
             one_minus_F = (Af, Bf, -Cf, 1.0 - Df)
-            pre.append(_lti.series(one_minus_F, cs[a].state_space()))
+            pre.append(statespace.series(one_minus_F, cs[a].state_space()))
         else:
-            pre.append(_lti.static_gain(0.0))
-    G = _lti.block_diag(pre)
+            pre.append(statespace.static_gain(0.0))
+    G = statespace.block_diag(pre)
     cl = closed_loop(plant_abcd, controllers, filters, delay_s, pade_order, control_inputs, measured_outputs)
     iv = [cl.inputs.index(f"du_{a}") for a in axes]
     iy = [cl.outputs.index(f"y_{a}") for a in axes]
     Z = (cl.A, cl.B[:, iv], cl.C[iy, :], cl.D[np.ix_(iy, iv)])
-    A, B, C, D = _lti.series(G, Z)
+    A, B, C, D = statespace.series(G, Z)
     return A, B, C, D + np.eye(n)
 
 
-def foh_discretise(sys: _lti.StateSpace, dt_s: float):
+def foh_discretise(sys: statespace.StateSpace, dt_s: float):
     """First-order-hold (linear interpolation of the input) discretisation.
 
     Returns ``(Ad, Bd0, Bd1)`` with ``x[k+1] = Ad x[k] + Bd0 u[k] + Bd1 u[k+1]``.

@@ -16,6 +16,9 @@ import numpy as np
 
 from casapeak.exceptions import DataError, DimensionError, GridError, SpecificationError
 
+__all__ = ["Margins", "loop_margins", "axis_margins", "circle", "interaction_matrix", "interaction_index",
+           "gershgorin_band", "gershgorin_clearance"]
+
 
 @dataclass(frozen=True)
 class Margins:

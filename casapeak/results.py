@@ -28,9 +28,12 @@ from typing import Any
 import numpy as np
 
 from casapeak import config as config_io
-from casapeak._atomic import atomic_save_npz, atomic_write_text
-from casapeak._json import dumps as strict_json_dumps
+from casapeak.atomic import atomic_save_npz, atomic_write_text
+from casapeak.strict_json import dumps as strict_json_dumps
 from casapeak.exceptions import ResultsError
+
+__all__ = ["MANIFEST", "LOCK", "FORMAT_VERSION", "STATUSES", "run_identity", "config_sha256", "dumps_json",
+           "RunFolder", "read_manifest"]
 
 MANIFEST = "manifest.json"
 LOCK = ".lock"

@@ -37,6 +37,9 @@ import scipy.signal
 from casapeak.exceptions import DataError, DimensionError, GridError, SpecificationError
 from casapeak.frd import FRD
 
+__all__ = ["MAPPINGS", "Spectrum", "DisturbanceSpectrum", "error_spectrum", "psd", "disturbance_spectrum",
+           "peak_frequency_hz"]
+
 MAPPINGS = ("interpolate", "nearest", "band-max")
 
 

@@ -51,8 +51,8 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak._atomic import atomic_write_text
-from casapeak._json import dumps
+from casapeak.atomic import atomic_write_text
+from casapeak.strict_json import dumps
 from casapeak.exceptions import SpecificationError
 
 __all__ = ["Case", "binding_cases", "harmonic_sweep_cases", "markdown_table", "run"]

@@ -47,8 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak._atomic import atomic_write_text
-from casapeak._json import dumps
+from casapeak.atomic import atomic_write_text
+from casapeak.strict_json import dumps
 from casapeak.config import default_config, validate
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
 

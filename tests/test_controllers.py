@@ -26,7 +26,7 @@ from casapeak.controllers import (
     PhaseLead,
     default_stage_controllers,
 )
-from casapeak.controllers import _lti
+from casapeak.controllers import statespace
 from casapeak.exceptions import ExperimentError, SpecificationError
 
 W = 2 * np.pi * np.logspace(-1, 3.5, 400)  # 0.1 Hz .. 3.2 kHz, rad/s
@@ -96,7 +96,7 @@ def test_dob_equivalent_block_has_textbook_disturbance_rejection():
     assert rel_err(dob.q_response(W), h_q) < 1e-12
     # the two-input realisation: inputs (u_c, e) -> u = (u_c + Q m s^2 e)/(1 - Q)
     A, B, C, D = dob.two_input_state_space()
-    h2 = _lti.ss_response((A, B, C, D), 1j * W)
+    h2 = statespace.ss_response((A, B, C, D), 1j * W)
     s = 1j * W
     assert rel_err(h2[0, 0], 1 / (1 - h_q)) < 1e-9
     assert rel_err(h2[0, 1], h_q * m * s ** 2 / (1 - h_q)) < 1e-9
@@ -157,12 +157,12 @@ def test_tustin_equals_warped_continuous(case):
     block, _ = reference_tfs()[case]
     w = 2 * np.pi * np.logspace(-1, math.log10(0.45 * FS), 300)
     Ad, Bd, Cd, Dd = block.discretise(FS)
-    hd = _lti.discrete_response((Ad, Bd, Cd, Dd), w, FS)[0, 0]
+    hd = statespace.discrete_response((Ad, Bd, Cd, Dd), w, FS)[0, 0]
     # exact identity of the bilinear map (any c): H_d(e^{jwT}) = H_c(j c tan(wT/2))
     assert rel_err(hd, block.frequency_response(_warped(block, w, FS))) < 1e-8
     if block.prewarp_rad_s is not None:  # exact at the prewarp frequency
         wp = np.array([block.prewarp_rad_s])
-        hd0 = _lti.discrete_response((Ad, Bd, Cd, Dd), wp, FS)[0, 0]
+        hd0 = statespace.discrete_response((Ad, Bd, Cd, Dd), wp, FS)[0, 0]
         assert rel_err(hd0, block.frequency_response(wp)) < 1e-9
 
 
@@ -191,7 +191,7 @@ def test_axis_discrete_close_to_continuous_below_tenth_of_fs():
         ref = post * dob.equivalent_response(_warped(dob, w, FS), pre)
         assert rel_err(hd, ref) < 1e-8
     # block diagonal = per axis
-    hbd = _lti.discrete_response(d.block_diagonal.abcd, w[:5], FS)
+    hbd = statespace.discrete_response(d.block_diagonal.abcd, w[:5], FS)
     assert np.allclose(np.diagonal(hbd, axis1=0, axis2=1).T,
                        [d.axes[a].frequency_response(w[:5])[0, 0] for a in cs.axis_order], rtol=1e-9)
     assert np.count_nonzero(np.abs(hbd[0, 1]) > 0) == 0
@@ -206,7 +206,7 @@ def test_controller_set_frd_and_state_space():
     off = C.response.copy()
     off[np.arange(6), np.arange(6)] = 0
     assert np.all(off == 0)
-    h = _lti.ss_response(cs.state_space(), 1j * w)
+    h = statespace.ss_response(cs.state_space(), 1j * w)
     for i in range(6):
         for j in range(6):
             if i == j:
@@ -301,9 +301,9 @@ def test_library_realisation_and_tustin_equal_the_textbook_formulas(case):
     # as the formulas written out, to 1e-14 relative, for every reference block
     block, _ = reference_tfs()[case]
     num, den = block.coefficients()
-    ss = _lti.tf_to_ss(num, den)
+    ss = statespace.tf_to_ss(num, den)
     pairs = list(zip(ss, _textbook_tf2ss(num, den)))
-    pairs += zip(_lti.tustin(ss, FS, block.prewarp_rad_s), _textbook_tustin(ss, FS, block.prewarp_rad_s))
+    pairs += zip(statespace.tustin(ss, FS, block.prewarp_rad_s), _textbook_tustin(ss, FS, block.prewarp_rad_s))
     for got, ref in pairs:
         assert got.shape == ref.shape
         assert np.max(np.abs(got - ref), initial=0.0) <= 1e-14 * np.max(np.abs(ref), initial=0.0)
@@ -311,10 +311,10 @@ def test_library_realisation_and_tustin_equal_the_textbook_formulas(case):
 
 def test_tf_to_ss_edge_cases():
     # a static gain has no states (scipy's tf2ss would add one at s = 0); zero is static; improper is refused
-    A, B, C, D = _lti.tf_to_ss([6.0], [2.0])
+    A, B, C, D = statespace.tf_to_ss([6.0], [2.0])
     assert A.shape == (0, 0) and D[0, 0] == 3.0
-    assert _lti.tf_to_ss([0.0, 0.0], [1.0, 1.0])[0].shape == (0, 0)
+    assert statespace.tf_to_ss([0.0, 0.0], [1.0, 1.0])[0].shape == (0, 0)
     from casapeak.exceptions import DimensionError
 
     with pytest.raises(DimensionError, match="improper"):
-        _lti.tf_to_ss([1.0, 0.0, 0.0], [1.0, 1.0])
+        statespace.tf_to_ss([1.0, 0.0, 0.0], [1.0, 1.0])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from casapeak.controllers import AxisController, ControllerSet, PeakFilter, default_stage_controllers
-from casapeak.controllers import _lti
+from casapeak.controllers import statespace
 from casapeak.exceptions import DimensionError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.loop import (
@@ -47,7 +47,7 @@ def rigid_plant(axes):
     for a in axes:
         blocks.append((np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0 / MASS[a]]]),
                        np.array([[1.0, 0.0]]), np.zeros((1, 1))))
-    return _lti.block_diag(blocks)
+    return statespace.block_diag(blocks)
 
 
 def test_default_controllers_margins_on_stage(plant, controllers):
@@ -148,7 +148,7 @@ def test_error_filter_matches_frd_and_time_domain(plant, controllers):
                              input_delay_s=LOOP_DELAY_S)
     I6 = FRD.identity(w, list(P.outputs))
     T_frd = (I6 + P @ controllers.with_filters(filt).frd(w)).inv() @ (I6 + P @ controllers.frd(w))
-    T_ss = _lti.ss_response(T, 1j * w)
+    T_ss = statespace.ss_response(T, 1j * w)
     assert np.max(np.abs(T_ss - T_frd.response)) < 1e-6
     # the peak filter cuts the error at its frequency by ~ the filter gain (rho/eta = 10)
     assert abs(T_frd[0, 0][1]) < 0.15
@@ -216,7 +216,7 @@ def test_pade_matches_python_control(order):
     rnum, rden = control.pade(LOOP_DELAY_S, order)
     assert np.allclose(num, rnum, rtol=1e-12) and np.allclose(den, rden, rtol=1e-12)
     w = 2 * np.pi * np.array([10.0, 100.0, 500.0])
-    h = _lti.ss_response(pade_delay(LOOP_DELAY_S, order), 1j * w)[0, 0]
+    h = statespace.ss_response(pade_delay(LOOP_DELAY_S, order), 1j * w)[0, 0]
     assert np.allclose(np.abs(h), 1.0, rtol=1e-12)  # all-pass
     # phase error of the [n/n] approximant grows like (w tau)^(2n+1)
     assert abs(np.angle(h[0] * np.exp(1j * w[0] * LOOP_DELAY_S))) < (w[0] * LOOP_DELAY_S) ** (2 * order + 1) + 1e-14

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from casapeak import _atomic, pipeline
+from casapeak import atomic, pipeline
 from casapeak.cli import main
 from casapeak.config import default_config, dumps
 from casapeak.exceptions import InfeasibleError, ResultsError

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from casapeak import exceptions as ex
-from casapeak._json import NON_FINITE_KEY, dumps
+from casapeak.strict_json import NON_FINITE_KEY, dumps
 from casapeak.cli import main
 from casapeak.config import default_config, dumps as config_dumps
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from casapeak.controllers import _lti
+from casapeak.controllers import statespace
 from casapeak.controllers.blocks import (
     MIN_SAMPLES_PER_PERIOD,
     Block,
@@ -24,6 +24,8 @@ from casapeak.controllers.blocks import (
     block_from_description,
 )
 from casapeak.exceptions import SpecificationError
+
+__all__ = ["DiscreteStateSpace", "AxisController", "DiscreteControllerSet", "ControllerSet"]
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,7 @@ class DiscreteStateSpace:
     sample_rate_hz: float
 
     @property
-    def abcd(self) -> _lti.StateSpace:
+    def abcd(self) -> statespace.StateSpace:
         return self.A, self.B, self.C, self.D
 
     @property
@@ -53,7 +55,7 @@ class DiscreteStateSpace:
 
     def frequency_response(self, omega) -> np.ndarray:
         """Response at ``z = exp(j omega / fs)``, complex ``(p, m, n_freq)`` (``omega`` in rad/s)."""
-        return _lti.discrete_response(self.abcd, omega, self.sample_rate_hz)
+        return statespace.discrete_response(self.abcd, omega, self.sample_rate_hz)
 
 
 class AxisController:
@@ -153,13 +155,13 @@ class AxisController:
         return control.tf(*self.coefficients())
 
     @staticmethod
-    def _chain(systems: list[_lti.StateSpace]) -> _lti.StateSpace:
-        sys = _lti.static_gain(1.0)
+    def _chain(systems: list[statespace.StateSpace]) -> statespace.StateSpace:
+        sys = statespace.static_gain(1.0)
         for s in systems:
-            sys = _lti.series(sys, s)
+            sys = statespace.series(sys, s)
         return sys
 
-    def _compose(self, pre_sys, dob_sys, post_sys) -> _lti.StateSpace:
+    def _compose(self, pre_sys, dob_sys, post_sys) -> statespace.StateSpace:
         """Interconnect ``e -> C_pre -> DOB(u_c, e) -> C_post`` (same algebra in continuous and discrete time)."""
         pre = self._chain(pre_sys)
         if dob_sys is None:
@@ -173,9 +175,9 @@ class AxisController:
         B = np.vstack([B1, B2c @ D1 + B2e])
         C = np.hstack([D2c @ C1, C2])
         D = D2c @ D1 + D2e
-        return _lti.series((A, B, C, D), self._chain(post_sys))
+        return statespace.series((A, B, C, D), self._chain(post_sys))
 
-    def state_space(self) -> _lti.StateSpace:
+    def state_space(self) -> statespace.StateSpace:
         """Continuous realisation ``(A, B, C, D)`` of the axis controller (series of minimal blocks)."""
         pre, dob, post = self._split()
         if dob is None:
@@ -193,7 +195,7 @@ class AxisController:
         return fs
 
     def discretise(self, sample_rate_hz: float, min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD
-                   ) -> _lti.StateSpace:
+                   ) -> statespace.StateSpace:
         """Tustin ``(Ad, Bd, Cd, Dd)``: every block discretised with its own prewarp, then interconnected.
 
         The bilinear map is an algebra homomorphism of transfer functions, so the discrete chain
@@ -202,11 +204,11 @@ class AxisController:
         """
         fs = self.check_sample_rate(sample_rate_hz, min_samples_per_period)
         pre, dob, post = self._split()
-        pre_d = [_lti.tustin(b.state_space(), fs, b.prewarp_rad_s) for b in pre]
+        pre_d = [statespace.tustin(b.state_space(), fs, b.prewarp_rad_s) for b in pre]
         if dob is None:
             return self._chain(pre_d)
-        dob_d = _lti.tustin(dob.two_input_state_space(), fs, dob.prewarp_rad_s)
-        post_d = [_lti.tustin(b.state_space(), fs, b.prewarp_rad_s) for b in post]
+        dob_d = statespace.tustin(dob.two_input_state_space(), fs, dob.prewarp_rad_s)
+        post_d = [statespace.tustin(b.state_space(), fs, b.prewarp_rad_s) for b in post]
         return self._compose(pre_d, dob_d, post_d)
 
 
@@ -316,9 +318,9 @@ class ControllerSet:
         return FRD.diagonal(omega, self.frequency_responses(omega), inputs=ins, outputs=outs,
                             metadata={"kind": "controllers", **self.describe()})
 
-    def state_space(self) -> _lti.StateSpace:
+    def state_space(self) -> statespace.StateSpace:
         """Block-diagonal continuous realisation (inputs errors, outputs commands, in ``axis_order``)."""
-        return _lti.block_diag([self.controllers[a].state_space() for a in self.axis_order])
+        return statespace.block_diag([self.controllers[a].state_space() for a in self.axis_order])
 
     def discretise(self, sample_rate_hz: float, min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD
                    ) -> DiscreteControllerSet:
@@ -327,7 +329,7 @@ class ControllerSet:
         for a in self.axis_order:
             Ad, Bd, Cd, Dd = self.controllers[a].discretise(sample_rate_hz, min_samples_per_period)
             per_axis[a] = DiscreteStateSpace(Ad, Bd, Cd, Dd, float(sample_rate_hz))
-        bd = _lti.block_diag([per_axis[a].abcd for a in self.axis_order])
+        bd = statespace.block_diag([per_axis[a].abcd for a in self.axis_order])
         return DiscreteControllerSet(per_axis, self.axis_order, float(sample_rate_hz),
                                      DiscreteStateSpace(*bd, float(sample_rate_hz)))
 

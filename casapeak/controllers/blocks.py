@@ -19,8 +19,11 @@ import math
 
 import numpy as np
 
-from casapeak.controllers import _lti
+from casapeak.controllers import statespace
 from casapeak.exceptions import ExperimentError, SpecificationError
+
+__all__ = ["MIN_SAMPLES_PER_PERIOD", "TWO_PI", "Block", "PID", "PhaseLead", "LowPass", "Notch", "PeakFilter",
+           "DisturbanceObserver", "block_from_description"]
 
 #: ``discretise`` refuses sample rates below this multiple of a block's highest characteristic
 #: frequency: with fewer than ~10 samples per period Tustin warps the response around the
@@ -87,9 +90,9 @@ class Block:
         s = 1j * np.asarray(omega, dtype=float)
         return np.polyval(num, s) / np.polyval(den, s)
 
-    def state_space(self) -> _lti.StateSpace:
+    def state_space(self) -> statespace.StateSpace:
         """Minimal continuous realisation ``(A, B, C, D)`` (controllable canonical form)."""
-        return _lti.tf_to_ss(*self.coefficients())
+        return statespace.tf_to_ss(*self.coefficients())
 
     def to_transfer_function(self):
         """The block as a ``control.TransferFunction`` (continuous)."""
@@ -118,13 +121,13 @@ class Block:
         return fs
 
     def discretise(self, sample_rate_hz: float, min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD
-                   ) -> _lti.StateSpace:
+                   ) -> statespace.StateSpace:
         """Tustin discretisation ``(Ad, Bd, Cd, Dd)`` at ``sample_rate_hz`` (Hz).
 
         Prewarped at :attr:`prewarp_rad_s` when the block has one (exact response there).
         """
         fs = self.check_sample_rate(sample_rate_hz, min_samples_per_period)
-        return _lti.tustin(self.state_space(), fs, self.prewarp_rad_s)
+        return statespace.tustin(self.state_space(), fs, self.prewarp_rad_s)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -466,7 +469,7 @@ class DisturbanceObserver(Block):
     def coefficients(self):
         return self.equivalent_coefficients([1.0], [1.0])
 
-    def two_input_state_space(self) -> _lti.StateSpace:
+    def two_input_state_space(self) -> statespace.StateSpace:
         """Realisation with inputs ``(u_c, e)`` and output ``u`` (2 states, one at ``s = 0``).
 
         The ``Q`` filter of ``u`` and ``Q m s^2`` of ``e`` share one denominator (observable
@@ -489,7 +492,7 @@ class DisturbanceObserver(Block):
         D_cl = np.array([[1.0, D_e]])
         return A_cl, B_cl, C_cl, D_cl
 
-    def state_space(self) -> _lti.StateSpace:
+    def state_space(self) -> statespace.StateSpace:
         A, B, C, D = self.two_input_state_space()
         return A, B[:, :1] + B[:, 1:], C, D[:, :1] + D[:, 1:]
 

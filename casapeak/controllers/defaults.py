@@ -37,6 +37,8 @@ from casapeak.controllers.axis import AxisController, ControllerSet
 from casapeak.controllers.blocks import PID, DisturbanceObserver, LowPass, Notch, PhaseLead
 from casapeak.exceptions import SpecificationError
 
+__all__ = ["STAGE_AXES", "DEFAULT_TUNING", "axis_controller", "default_stage_controllers"]
+
 #: Axis order used everywhere (the paper's order).
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
 

@@ -52,9 +52,11 @@ import cvxpy as cp
 import numpy as np
 
 from casapeak.design import status as statuses
-from casapeak.design.problem import AxisProblem, _small_matvec
+from casapeak.design.problem import AxisProblem, small_matvec
 from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
+
+__all__ = ["INNER_TOL", "CCCPSolver", "solve_cccp"]
 
 #: Tolerance of the exact inner-approximation check (solver accuracy of Clarabel is ~1e-8).
 INNER_TOL = 1e-7
@@ -134,10 +136,10 @@ class CCCPSolver:
         xb = q[cols]
         JUb, JVb = JU[:, cols], JV[:, cols]
         a1 = (W / n)[:, None] * JUb
-        a0 = W * U / n - _small_matvec(a1, xb)
+        a0 = W * U / n - small_matvec(a1, xb)
         G = np.real(np.conj(V / nv)[:, None] * JVb)         # gradient of |V| at the previous iterate
         b1 = G / n[:, None]
-        b0 = nv / n - _small_matvec(b1, xb)                              # |V_prev| + G (x - x_prev), over nref
+        b0 = nv / n - small_matvec(b1, xb)                              # |V_prev| + G (x - x_prev), over nref
         group.set(a0, a1, b0, b1)
 
     @staticmethod

@@ -54,8 +54,9 @@ from casapeak.design.global_check import compare_with_global, exact_maximum
 from casapeak.design.near_optimal import near_optimal_ranges
 from casapeak.design.nlp import NLPSolver
 from casapeak.design.problem import KINDS, AxisProblem, ConstraintCheck
-from casapeak.design.solution import DesignSolution, package_versions
+from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
+from casapeak.provenance import package_versions
 
 TIE_BREAKS = ("max_alpha", "largest_margin", "fastest_transient", "narrowest")
 

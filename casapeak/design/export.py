@@ -46,10 +46,12 @@ from typing import Any
 
 import numpy as np
 
-from casapeak._atomic import atomic_save_npz, atomic_write_text
-from casapeak._json import dumps
+from casapeak.atomic import atomic_save_npz, atomic_write_text
+from casapeak.strict_json import dumps
 from casapeak.design.problem import DesignProblem
 from casapeak.exceptions import DataError, ResultsError
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "save_design", "load_design", "filter_polynomials", "recheck"]
 
 FORMAT = "casapeak-design"
 FORMAT_VERSION = 1

@@ -34,6 +34,8 @@ from casapeak.design.problem import AxisProblem, casadi_name
 from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import SolverError, SpecificationError
 
+__all__ = ["DEFAULT_IPOPT_OPTIONS", "STABILITY_MARGIN", "NLPSolver", "solve_nlp"]
+
 #: IPOPT options used unless overridden. Quiet, and a tolerance well below the bisection's 1 %.
 #: ``honor_original_bounds``: IPOPT relaxes every bound by ``bound_relax_factor`` (1e-8) while it
 #: iterates; project the answer back onto the original variable bounds (the answer is clipped to

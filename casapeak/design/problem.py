@@ -62,6 +62,10 @@ import numpy as np
 from casapeak.exceptions import DataError, DimensionError, SolverError, SpecificationError
 from casapeak.frd import FRD
 
+__all__ = ["KINDS", "KIND_EQUATIONS", "PeakFilterSpec", "DesignSettings", "circle_condition", "casadi_name",
+           "small_matvec", "MAX_MULTILINEAR_FILTERS", "Variant", "AxisProblem", "KindCheck", "ConstraintCheck",
+           "DesignProblem"]
+
 #: Names of the constraint kinds in row order, and their equation numbers in the paper.
 KINDS = ("circle", "gershgorin", "sensitivity")
 KIND_EQUATIONS = {"circle": "(20)/(24)", "gershgorin": "(21)/(26)", "sensitivity": "(22)/(28)"}
@@ -225,7 +229,7 @@ def casadi_name(prefix: str, name: str) -> str:
     return f"{prefix}_{clean}" if clean else prefix
 
 
-def _small_matvec(J: np.ndarray, q: np.ndarray) -> np.ndarray:
+def small_matvec(J: np.ndarray, q: np.ndarray) -> np.ndarray:
     """``J @ q`` for a tall complex ``J`` with a handful of columns, without BLAS (whose
     threads make this 1000x slower on a loaded 2-core machine)."""
     out = J[:, 0] * q[0]
@@ -388,7 +392,7 @@ class AxisProblem:
         if nf == 1 and not self.filters[0].free_freq:
             q0 = self.q_start()
             U0, V0, JU, JV = self.uv_jac(q0)
-            self._affine = (U0 - _small_matvec(JU, q0), JU, V0 - _small_matvec(JV, q0), JV)
+            self._affine = (U0 - small_matvec(JU, q0), JU, V0 - small_matvec(JV, q0), JV)
         # Several filters, every w0 fixed: Fn = prod_j (a_j + rho_j b_j) and Fd = prod_j (a_j +
         # eta_j c_j), so U = A(rho) + B(eta) with A, B multilinear (eq. 1). A multilinear
         # function is fixed by its values at the 2^nf corners of {0, 1}^nf; those values come
@@ -452,7 +456,7 @@ class AxisProblem:
             U0, JU, V0, JV = self._affine
             sel = slice(None) if rows is None else np.asarray(rows)
             JUs, JVs = JU[sel], JV[sel]
-            return U0[sel] + _small_matvec(JUs, q), V0[sel] + _small_matvec(JVs, q), JUs, JVs
+            return U0[sel] + small_matvec(JUs, q), V0[sel] + small_matvec(JVs, q), JUs, JVs
         if rows is None:
             res = self._map_jac(q, self._data_dm)
             n = self.n_rows
@@ -524,12 +528,12 @@ class AxisProblem:
         if self._affine is not None:
             U0, JU, V0, JV = self._affine
             q = np.asarray(q, dtype=float)
-            return U0 + _small_matvec(JU, q), V0 + _small_matvec(JV, q)
+            return U0 + small_matvec(JU, q), V0 + small_matvec(JV, q)
         if self._multi is not None:
             cUr, cUe, cVr, cVe = self._multi
             mr, me = self._monomials(np.asarray(q, dtype=float)[None, :])
             mr, me = mr[:, 0], me[:, 0]
-            return (_small_matvec(cUr, mr) + _small_matvec(cUe, me), _small_matvec(cVr, mr) + _small_matvec(cVe, me))
+            return (small_matvec(cUr, mr) + small_matvec(cUe, me), small_matvec(cVr, mr) + small_matvec(cVe, me))
         ure, uim, vre, vim = (np.asarray(a).ravel() for a in self._map_uv(np.asarray(q, dtype=float), self._data_dm))
         return ure + 1j * uim, vre + 1j * vim
 
@@ -650,9 +654,9 @@ class AxisProblem:
         P = np.vstack([np.ones(Q.shape[0])] + [Q[:, k] for k in varying])     # (1 + n_varying, n_points)
         out = []
         for A0, J in ((U0[sel], JU[sel]), (V0[sel], JV[sel])):
-            base = A0 + (_small_matvec(J[:, fixed], Q[0, fixed]) if fixed else 0.0)
+            base = A0 + (small_matvec(J[:, fixed], Q[0, fixed]) if fixed else 0.0)
             coef = np.column_stack([base] + [J[:, k] for k in varying])        # (n, 1 + n_varying) complex
-            # einsum without optimize: numpy's own loop, no BLAS threads (see _small_matvec)
+            # einsum without optimize: numpy's own loop, no BLAS threads (see small_matvec)
             re = np.einsum("ik,kj->ij", np.ascontiguousarray(coef.real), P)
             im = np.einsum("ik,kj->ij", np.ascontiguousarray(coef.imag), P)
             re *= re

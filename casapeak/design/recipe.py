@@ -16,6 +16,8 @@ from casapeak.exceptions import SpecificationError
 from casapeak.frd import FRD
 from casapeak.spectrum import DisturbanceSpectrum, Spectrum, disturbance_spectrum, error_spectrum, peak_frequency_hz
 
+__all__ = ["harmonic_filters", "Recipe", "problem_from_scan"]
+
 
 def harmonic_filters(freq_hz: float, harmonics: int = 1, f_max_hz: float | None = None,
                      **spec_kwargs) -> list[PeakFilterSpec]:

@@ -3,29 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
-import platform
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from casapeak.design.problem import ConstraintCheck
+from casapeak.provenance import package_versions
 
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages a design result depends on."""
-    import casadi
-    import clarabel
-    import cvxpy
-    import scipy
-
-    try:
-        from casapeak import __version__ as cp_version
-    except ImportError:  # pragma: no cover - casapeak always importable here
-        cp_version = "unknown"
-    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-            "casadi": casadi.__version__, "cvxpy": cvxpy.__version__, "clarabel": clarabel.__version__,
-            "casapeak": cp_version}
+__all__ = ["DesignSolution"]
 
 
 @dataclass

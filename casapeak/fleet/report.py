@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak._atomic import atomic_write_bytes
+from casapeak.atomic import atomic_write_bytes
 
 __all__ = ["plot_alpha_spread", "plot_rho_spread", "plot_margins", "plot_held_out", "fleet_table_rows",
            "fleet_table_text", "write_fleet_report", "REPORT_FILE"]

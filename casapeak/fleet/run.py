@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from casapeak._atomic import atomic_write_text
+from casapeak.atomic import atomic_write_text
 from casapeak.exceptions import ResultsError
 from casapeak.fleet.config import FleetConfig, robust_design_config, variant_study_config
 from casapeak.fleet.robust import RobustDesign, design_robust, filter_margins

@@ -3,7 +3,7 @@
 Both are module-level functions of plain, picklable arguments (a study config dict, filter
 parameters), so any worker that has casapeak installed can run them. FMU work stays in the
 study's own FMU worker process (``plant.isolated``), one per variant, so a crashing FMU ends
-that process, not the Dask worker. Every file is written atomically (``casapeak._atomic``) and
+that process, not the Dask worker. Every file is written atomically (``casapeak.atomic``) and
 a study's stages are vouched for by its manifest, so a worker killed mid-task leaves completed
 stages and no half-written file; the retry resumes from them.
 """
@@ -49,7 +49,7 @@ def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
     digest = hashlib.sha256(fmu_bytes).hexdigest()
     target = Path(tempfile.gettempdir()) / "casapeak-fleet-fmus" / f"{digest}.fmu"
     if not target.is_file() or hashlib.sha256(target.read_bytes()).hexdigest() != digest:
-        from casapeak._atomic import atomic_write_bytes
+        from casapeak.atomic import atomic_write_bytes
 
         atomic_write_bytes(target, fmu_bytes)
     config = {**config, "plant": {**config["plant"], "fmu": str(target)}}
@@ -122,7 +122,7 @@ class _ReadOnlyRun:
 
 def remove_stale_temporaries(folder: Path) -> list[Path]:
     """Delete temporary files a killed writer left behind (``.<name>.<random>.tmp``, see
-    ``casapeak._atomic``); the files they were to replace are intact. Only one task works on a
+    ``casapeak.atomic``); the files they were to replace are intact. Only one task works on a
     variant's folder at a time, so any such file is stale when a task starts."""
     removed = []
     if folder.is_dir():
@@ -199,7 +199,7 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     """
     import json
 
-    from casapeak._atomic import atomic_write_text
+    from casapeak.atomic import atomic_write_text
     from casapeak.results import dumps_json
 
     t0 = time.perf_counter()

@@ -30,6 +30,10 @@ from dataclasses import dataclass, field
 
 from casapeak.exceptions import CapabilityError, ModelDescriptionError
 
+__all__ = ["FMI3_TYPES", "FMI2_TYPES", "REAL_TYPES", "CAUSALITIES", "VARIABILITIES", "INITIALS", "KINDS",
+           "SUPPORTED_KINDS", "MAX_DESCRIPTION_BYTES", "VariableInfo", "StateInfo", "OutputInfo",
+           "ModelDescription", "parse_model_description"]
+
 #: FMI 3.0 variable element names (the FMI 2.0 equivalents are children of ScalarVariable).
 FMI3_TYPES = (
     "Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64",

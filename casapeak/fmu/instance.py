@@ -20,6 +20,8 @@ import numpy as np
 from casapeak.exceptions import FMUCallError
 from casapeak.fmu.description import ModelDescription, VariableInfo
 
+__all__ = ["MEInstance"]
+
 _STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
 # FMI type -> (fmpy FMI 2 setter, fmpy FMI 3 setter)

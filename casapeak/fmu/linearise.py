@@ -27,6 +27,9 @@ import numpy as np
 from casapeak.fmu.description import ModelDescription, VariableInfo
 from casapeak.fmu.instance import MEInstance
 
+__all__ = ["DEFAULT_REL_STEP", "DEFAULT_CROSSCHECK_RTOL", "FLOAT32_REL_STEP", "METHODS", "LinearModel",
+           "relative_step", "finite_difference", "directional", "linearise_instance"]
+
 #: Default relative finite-difference step, eps**(1/3).
 DEFAULT_REL_STEP = float(np.finfo(float).eps ** (1.0 / 3.0))
 #: Relative DD-vs-FD difference (each entry against the largest entry of its row) above which

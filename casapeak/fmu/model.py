@@ -26,6 +26,8 @@ from casapeak.fmu.description import VariableInfo
 from casapeak.fmu.linearise import (DEFAULT_CROSSCHECK_RTOL, DEFAULT_REL_STEP, METHODS, LinearModel)
 from casapeak.fmu.worker import DEFAULT_MEMORY_LIMIT_BYTES
 
+__all__ = ["SWEEP_HINT", "FMUModel", "load_fmu"]
+
 logger = logging.getLogger(__name__)
 
 SWEEP_HINT = ("identify its frequency response from a simulated sweep instead with "

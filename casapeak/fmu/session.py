@@ -21,6 +21,8 @@ from casapeak.fmu.description import ModelDescription
 from casapeak.fmu.instance import MEInstance
 from casapeak.fmu.linearise import LinearModel, _Point, linearise_instance
 
+__all__ = ["FMUContext", "LocalSession"]
+
 
 @dataclass(frozen=True)
 class FMUContext:

@@ -12,7 +12,7 @@ key-value lists) and renders them twice:
 side by side, constraint margins, cross-check verdict, Table-1 rows, figures) from plain dicts,
 so it does not depend on the design package's classes.
 
-Both are written atomically (:mod:`casapeak._atomic`). All user text is escaped: in HTML with
+Both are written atomically (:mod:`casapeak.atomic`). All user text is escaped: in HTML with
 :func:`html.escape`; in Markdown ``<`` and ``&`` (which could start raw HTML) are written as
 entities, Markdown syntax characters (emphasis, code, links, block markers at a line start) get
 a backslash, and ``|`` is escaped inside table cells. The HTML output is
@@ -42,7 +42,7 @@ from urllib.parse import quote
 
 import numpy as np
 
-from casapeak._atomic import atomic_write_text
+from casapeak.atomic import atomic_write_text
 from casapeak.exceptions import DataError, ResultsError
 from casapeak.report.numbers import Formatted
 

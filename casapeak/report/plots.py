@@ -4,7 +4,7 @@ Each ``draw_*`` function takes plain numpy arrays (or a :class:`casapeak.frd.FRD
 own :class:`matplotlib.figure.Figure` (no pyplot, so no global figure state and no GUI backend)
 and returns a :class:`Plotted`: the figure and the data it plots, every line tagged with a
 ``gid`` so that what was drawn can be read back. Saving is separate: :func:`save_png` renders
-with Agg and writes atomically (:mod:`casapeak._atomic`). The functions without the ``draw_``
+with Agg and writes atomically (:mod:`casapeak.atomic`). The functions without the ``draw_``
 prefix do both in one call (``path`` first) and return the path. The pixel size of every PNG
 is ``figsize_in * dpi`` exactly (no ``bbox_inches='tight'``), so a report can lay figures out
 predictably.
@@ -37,7 +37,7 @@ from matplotlib.patches import Circle, PathPatch
 from matplotlib.path import Path as MplPath
 from matplotlib.text import Text
 
-from casapeak._atomic import atomic_write_bytes
+from casapeak.atomic import atomic_write_bytes
 from casapeak.exceptions import DataError, DimensionError
 from casapeak.report.numbers import number
 

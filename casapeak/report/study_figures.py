@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak._atomic import atomic_write_text
+from casapeak.atomic import atomic_write_text
 from casapeak.design.export import filter_polynomials
 from casapeak.frd import FRD
 from casapeak.report import plots

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from casapeak.design.solution import package_versions
+from casapeak.provenance import package_versions
 from casapeak.margins import loop_margins
 from casapeak.report.document import PAPER_TABLE1, Report
 from casapeak.report.numbers import NO_VALUE, Formatted, number, percent
@@ -352,10 +352,8 @@ def _provenance(run: RunFiles, status: str) -> dict[str, str]:
     plant = run.summaries["plant"]
     op = plant.get("operating_point") or {}
     op_text = ("the model's start values" if not any(op.values()) else _human(op))
-    from importlib.metadata import version
-
     versions = {**(run.design_doc.get("versions") or package_versions()),
-                **{n: version(n) for n in ("fmpy", "control", "matplotlib")}}
+                **package_versions(("fmpy", "control", "matplotlib"))}
     return {"FMU": str(plant["fmu"]), "FMU sha256": str(plant["fmu_sha256"]), "FMI version": str(plant["fmi_version"]),
             "linearisation": str(plant["method"]),
             "parameters set": _human(plant.get("parameters_set")) if plant.get("parameters_set") else "none (defaults)",

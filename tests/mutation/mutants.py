@@ -178,7 +178,7 @@ MUTANTS: list[Mutant] = [
            "batch stability margin from the best row instead of the worst"),
     Mutant(_P, "cUe[:, 0] = 0.0", "cUe[:, 0] *= 1.0", "multilinear U: constant counted twice"),
     Mutant(_P, "c[:, m] -= c[:, m ^ bit]", "c[:, m] += c[:, m ^ bit]", "Moebius transform with the wrong sign"),
-    Mutant(_P, "self._affine = (U0 - _small_matvec(JU, q0), JU,", "self._affine = (U0 + _small_matvec(JU, q0), JU,",
+    Mutant(_P, "self._affine = (U0 - small_matvec(JU, q0), JU,", "self._affine = (U0 + small_matvec(JU, q0), JU,",
            "affine fast path: constant of U with the wrong sign"),
     Mutant(_P, 'F = F * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2) / (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)',
            'F = F * (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2) / (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2)',
