@@ -694,13 +694,24 @@ class AxisProblem:
         return self.batch_eval(Q, chunk)[0]
 
     def loop_with_filters(self, q: np.ndarray, variant: int = 0) -> np.ndarray:
-        """``L = P_ii C_i F_i`` on the grid for reporting (divides by ``Fd``: inf at ``w0`` when ``eta = 0``)."""
-        s = 1j * self.omega
-        F = np.ones_like(s)
-        for p in self.params_from_q(q):
-            w0 = 2 * np.pi * p["freq_hz"]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                F = F * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2) / (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)
+        """``L = P_ii C_i F_i`` on the grid for reporting (divides by ``Fd``: inf at ``w0`` when ``eta = 0``).
+
+        ``F`` is eq. (1) as the controller block :class:`casapeak.controllers.PeakFilter` defines it
+        (the one numeric definition; the symbolic row above is its CasADi form, tested equal).
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates (:meth:`q_from_params`).
+        variant : int
+            Index of the plant variant whose ``G = P_ii C_i`` is used.
+        """
+        from casapeak.controllers import PeakFilter
+
+        F = np.ones(self.omega.size, dtype=complex)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for p in self.params_from_q(q):
+                F = F * PeakFilter(p["freq_hz"], p["rho"], p["eta"]).frequency_response(self.omega)
         return self.variants[variant].loop * F
 
     def data(self) -> dict[str, Any]:

@@ -180,9 +180,9 @@ MUTANTS: list[Mutant] = [
     Mutant(_P, "c[:, m] -= c[:, m ^ bit]", "c[:, m] += c[:, m ^ bit]", "Moebius transform with the wrong sign"),
     Mutant(_P, "self._affine = (U0 - small_matvec(JU, q0), JU,", "self._affine = (U0 + small_matvec(JU, q0), JU,",
            "affine fast path: constant of U with the wrong sign"),
-    Mutant(_P, 'F = F * (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2) / (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2)',
-           'F = F * (s ** 2 + 2 * p["eta"] * w0 * s + w0 ** 2) / (s ** 2 + 2 * p["rho"] * w0 * s + w0 ** 2)',
-           "reported L F with the filter inverted (rho and eta swapped)"),
+    Mutant(_P, 'F = F * PeakFilter(p["freq_hz"], p["rho"], p["eta"]).frequency_response(self.omega)',
+           'F = F / PeakFilter(p["freq_hz"], p["rho"], p["eta"]).frequency_response(self.omega)',
+           "reported L F with the filter inverted"),
 
     # --- casapeak/evaluate.py: eq. (30) T = (I + P F C)^-1 (I + P C) ----------------------------------
     Mutant(_E, "M = Dd + PC * Fn[None, :, :]", "M = Dd + PC * Fd[None, :, :]", "eq. (30): F dropped from I + P F C"),
