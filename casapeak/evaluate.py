@@ -36,7 +36,13 @@ __all__ = ["peak_filters_from_params", "filter_parts", "error_transfer", "transf
 
 
 def peak_filters_from_params(params: Mapping[str, Sequence[Mapping[str, float]]]):
-    """``{axis: [PeakFilter, ...]}`` from ``{axis: [{'freq_hz', 'rho', 'eta'}, ...]}`` (design results)."""
+    """``{axis: [PeakFilter, ...]}`` from ``{axis: [{'freq_hz', 'rho', 'eta'}, ...]}`` (design results).
+
+    Parameters
+    ----------
+    params : {axis: [{'freq_hz', 'rho', 'eta'}, ...]}
+        Filter frequency (Hz) and dampings per filter.
+    """
     from casapeak.controllers import PeakFilter
 
     return {a: [PeakFilter(p["freq_hz"], p["rho"], p["eta"]) for p in plist] for a, plist in params.items()}
@@ -46,6 +52,15 @@ def filter_parts(filters: Mapping[str, Sequence], axes: Sequence[str], omega: np
     """Diagonal numerators and denominators ``Fn``, ``Fd`` of the filters, each ``(n, n_freq)``.
 
     Axes without filters get ``Fn = Fd = 1``; several filters per axis multiply.
+
+    Parameters
+    ----------
+    filters : {axis: [PeakFilter, ...]}
+        The peak filters of each filtered axis (in series with its controller).
+    axes : sequence of str
+        Axis order of the rows.
+    omega : ndarray (n_freq,)
+        Frequencies, rad/s.
     """
     w = np.asarray(omega, dtype=float)
     unknown = [a for a in filters if a not in axes]
@@ -79,7 +94,17 @@ def _error_transfer_arrays(P: np.ndarray, Cd: np.ndarray, Fn: np.ndarray, Fd: np
 
 
 def error_transfer(P: FRD, C: FRD, filters: Mapping[str, Sequence]) -> FRD:
-    """``T = (I + P F C)^-1 (I + P C)`` (eq. 30) on ``P``'s grid; ``F`` in series with ``C`` per axis."""
+    """``T = (I + P F C)^-1 (I + P C)`` (eq. 30) on ``P``'s grid; ``F`` in series with ``C`` per axis.
+
+    Parameters
+    ----------
+    P : FRD (n x n)
+        Plant with the loop delay; its outputs name the axes.
+    C : FRD (n x n)
+        Diagonal controllers on the same grid.
+    filters : {axis: [PeakFilter, ...]}
+        The peak filters of each filtered axis (in series with its controller).
+    """
     if P.shape[0] != P.shape[1] or C.shape != P.shape:
         raise DimensionError(f"P and C must be square of the same size; got {P.shape} and {C.shape}")
     Fn, Fd = filter_parts(filters, list(P.outputs), P.omega)
@@ -89,7 +114,20 @@ def error_transfer(P: FRD, C: FRD, filters: Mapping[str, Sequence]) -> FRD:
 
 def transfer_at(plant_abcd, controllers, filters: Mapping[str, Sequence], omega: np.ndarray,
                 delay_s: float | None = None) -> np.ndarray:
-    """``T(j omega)`` (n, n, n_freq) from the plant's state space (first n inputs/outputs = the axes)."""
+    """``T(j omega)`` (n, n, n_freq) from the plant's state space (first n inputs/outputs = the axes).
+
+    Parameters
+    ----------
+    plant_abcd : dict with A, B, C, D
+        Linear plant; its first n inputs and outputs are the axes, in ``controllers.axis_order``.
+    controllers : ControllerSet
+    filters : {axis: [PeakFilter, ...]}
+        The peak filters of each filtered axis (in series with its controller).
+    omega : ndarray (n_freq,)
+        Frequencies, rad/s.
+    delay_s : float, optional
+        Loop delay at the plant's inputs, s (default ``casapeak.loop.LOOP_DELAY_S``).
+    """
     from casapeak.loop import LOOP_DELAY_S
 
     delay = LOOP_DELAY_S if delay_s is None else delay_s
@@ -129,6 +167,17 @@ def steady_state_error(t_s, e, t_window_s, transfer) -> np.ndarray:
     """Eq. (30) on the window's FFT bins: ``irfft(T(bins) rfft(e_window))``, shape (n_axes, n_window).
 
     ``transfer(omega_rad_s) -> (n, n, n_bins)``; called on the positive bins (DC gets ``I``).
+
+    Parameters
+    ----------
+    t_s : array_like (n_t,)
+        Uniform time base, s.
+    e : array_like (n_axes, n_t)
+        Error records without filters (m, rad).
+    t_window_s : (float, float)
+        The window, s (taken as one period).
+    transfer : callable
+        ``omega (rad/s) -> T (n, n, n_bins)``, e.g. :func:`transfer_at`.
     """
     e = np.asarray(e, dtype=float)
     t, x, dt = _check_records(t_s, e, e.shape[0])
@@ -146,7 +195,15 @@ def steady_state_error(t_s, e, t_window_s, transfer) -> np.ndarray:
 
 @dataclass
 class Table1Row:
-    """One row pair of Table 1 for one estimate: peak-to-peak without and with the filters."""
+    """One row pair of Table 1 for one estimate: peak-to-peak without and with the filters.
+
+    Attributes
+    ----------
+    estimate : str
+        How the "with" row was estimated.
+    p2p_without, p2p_with : {axis: float}
+        Peak-to-peak error per axis without and with the filters (m, rad).
+    """
 
     estimate: str
     p2p_without: dict[str, float]
@@ -166,12 +223,37 @@ class Table1Row:
 
 
 def peak_to_peak(x: np.ndarray) -> np.ndarray:
+    """``max - min`` along the last axis.
+
+    Parameters
+    ----------
+    x : ndarray (..., n_t)
+        Records.
+    """
     return np.max(x, axis=-1) - np.min(x, axis=-1)
 
 
 @dataclass
 class Evaluation:
-    """Eq. (30) in the frequency and the time domain, and the closed-loop poles with the filters."""
+    """Eq. (30) in the frequency and the time domain, and the closed-loop poles with the filters.
+
+    Attributes
+    ----------
+    axes : tuple of str
+    t_window_s : (float, float)
+        First and last sample time of the compared window, s.
+    steady_state, time_domain : Table1Row, Table1Row or None
+        The rows of eq. (30) in steady state and of the time-domain estimate.
+    e_window, e_steady_state, e_time_domain : ndarray (n_axes, n_window)
+        The error in the window without filters, and its two estimates with them (m, rad).
+    t_window : ndarray (n_window,)
+        Sample times of the window, s.
+    closed_loop_stable, max_real_part_1_s : bool, float
+        The full closed loop with the filters: stable, and its largest pole real part, 1/s.
+    least_damped_poles : list of (freq_hz, zeta, real_1_s)
+    build_up_time_s : {axis: float}
+        ``1 / (rho w0)`` of each axis's slowest filter, s.
+    """
 
     axes: tuple[str, ...]
     t_window_s: tuple[float, float]
@@ -201,7 +283,17 @@ class Evaluation:
 
 def whole_periods_window(t_window_s, freq_hz: float, dt_s: float) -> tuple[float, float]:
     """The window (first and last sample times) shortened at its end so that its samples span a
-    whole number of periods of ``freq_hz`` (``n_samples dt = k / freq_hz``, to the nearest sample)."""
+    whole number of periods of ``freq_hz`` (``n_samples dt = k / freq_hz``, to the nearest sample).
+
+    Parameters
+    ----------
+    t_window_s : (float, float)
+        The window, s.
+    freq_hz : float
+        The frequency whose periods the window spans, Hz.
+    dt_s : float
+        Sample time, s.
+    """
     t0, t1 = (float(x) for x in t_window_s)
     k = int(np.floor((t1 - t0 + dt_s) * freq_hz + 1e-6))
     if k < 1:
@@ -217,15 +309,25 @@ def evaluate_design(t_s, e, t_window_s, plant_abcd, controllers, filters: Mappin
 
     Parameters
     ----------
-    t_s : (n_t,) ; e : (n_axes, n_t)
+    t_s : array_like (n_t,)
+        Uniform time base, s.
+    e : array_like (n_axes, n_t)
         The scan's error records without peak filters, axes in ``controllers.axis_order``.
     t_window_s : (float, float)
         Constant-velocity window, s.
     plant_abcd : dict with A, B, C, D (e.g. ``fmus.stage_model.linear_model()``)
     controllers : ControllerSet
     filters : {axis: [PeakFilter, ...]}
+    time_domain : bool
+        Also estimate in time (the build-up included).
     switch_on_s : float, optional
         Time at which the filters are switched on for the time-domain estimate (default ``t_s[0]``).
+    delay_s : float, optional
+        Loop delay, s (default ``casapeak.loop.LOOP_DELAY_S``).
+    pade_order : int
+        Order of the Pade approximation of the delay in time.
+    poles : bool
+        Also compute the closed-loop poles with the filters.
     whole_periods : bool
         Shorten the window's end to a whole number of periods of the lowest filter frequency
         (the steady-state estimate treats the window as one period; see module docstring). Both

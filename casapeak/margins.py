@@ -64,7 +64,13 @@ class Margins:
     gain_margins_db: np.ndarray = field(repr=False)
 
     def meets(self, gm_db: float, pm_deg: float) -> bool:
-        """True when ``gain_margin_db >= gm_db`` and ``phase_margin_deg >= pm_deg``."""
+        """True when ``gain_margin_db >= gm_db`` and ``phase_margin_deg >= pm_deg``.
+
+        Parameters
+        ----------
+        gm_db, pm_deg : float
+            Required gain margin (dB) and phase margin (deg).
+        """
         return bool(self.gain_margin_db >= gm_db and self.phase_margin_deg >= pm_deg)
 
     def as_dict(self) -> dict:
@@ -221,6 +227,13 @@ def circle(gm_db: float, pm_deg: float) -> tuple[float, float]:
     The circle passes through ``-1/g`` and the unit-circle point at angle ``-180 + pm``; a loop
     outside it has at least these margins. Reference: 4 dB, 20 deg -> (0.9748, 0.3438).
 
+    Parameters
+    ----------
+    gm_db : float
+        Gain margin, dB (> 0).
+    pm_deg : float
+        Phase margin, deg (in (0, 90)).
+
     Raises
     ------
     SpecificationError
@@ -254,7 +267,13 @@ def _square_response(P) -> np.ndarray:
 
 
 def interaction_matrix(P) -> np.ndarray:
-    """``M_ij = |P_ij / P_jj|`` off the diagonal, 0 on it (paper eq. 9); shape ``(n, n, n_freq)``."""
+    """``M_ij = |P_ij / P_jj|`` off the diagonal, 0 on it (paper eq. 9); shape ``(n, n, n_freq)``.
+
+    Parameters
+    ----------
+    P : FRD (n x n) or array_like (n, n, n_freq)
+        Square plant response.
+    """
     r = _square_response(P)
     diag = np.diagonal(r, axis1=0, axis2=1).T  # (n, n_freq)
     if np.any(diag == 0):
@@ -271,6 +290,11 @@ def interaction_index(P) -> np.ndarray:
 
     Invariant to the units of the axes (a diagonal scaling of inputs and outputs is a similarity
     transform of ``M``).
+
+    Parameters
+    ----------
+    P : FRD (n x n) or array_like (n, n, n_freq)
+        Square plant response.
     """
     M = interaction_matrix(P)
     ev = np.linalg.eigvals(np.moveaxis(M, -1, 0))
@@ -278,7 +302,15 @@ def interaction_index(P) -> np.ndarray:
 
 
 def gershgorin_band(omega, crossover_hz: float) -> np.ndarray:
-    """Boolean mask of the paper's band ``f_c/2 <= f < 2 f_c`` (eq. 11) on ``omega`` (rad/s)."""
+    """Boolean mask of the paper's band ``f_c/2 <= f < 2 f_c`` (eq. 11) on ``omega`` (rad/s).
+
+    Parameters
+    ----------
+    omega : array_like (n_freq,)
+        Grid, rad/s.
+    crossover_hz : float
+        The loop's crossover ``f_c``, Hz (> 0).
+    """
     f = np.asarray(omega, dtype=float) / (2 * math.pi)
     if not (math.isfinite(crossover_hz) and crossover_hz > 0):
         raise SpecificationError(f"gershgorin_band: crossover_hz must be > 0; got {crossover_hz!r}")

@@ -70,6 +70,13 @@ class Spectrum:
     sample_rate_hz: float
 
     def axis_index(self, axis) -> int:
+        """Row of ``axis`` in :attr:`value`.
+
+        Parameters
+        ----------
+        axis : str or int
+            Axis name, or its index (checked against the number of axes).
+        """
         if isinstance(axis, (int, np.integer)):
             if not 0 <= axis < len(self.axes):
                 raise DimensionError(f"axis index {axis} out of range for {len(self.axes)} axes {list(self.axes)}")
@@ -95,6 +102,8 @@ class DisturbanceSpectrum:
         ``d`` at those bins.
     mapping : str
     axes : tuple of str
+    metadata : dict
+        The error spectrum's window and analysed time span.
     """
 
     omega_rad_s: np.ndarray
@@ -188,7 +197,21 @@ def error_spectrum(t_s, e, window: str = "hann", t_window_s=None, detrend: str =
 
 
 def psd(t_s, e, t_window_s=None, nperseg: int | None = None, window: str = "hann") -> tuple[np.ndarray, np.ndarray]:
-    """Welch power spectral density for plots: ``(freq_hz (n_bins,), psd (n_axes, n_bins))`` in unit^2/Hz."""
+    """Welch power spectral density for plots: ``(freq_hz (n_bins,), psd (n_axes, n_bins))`` in unit^2/Hz.
+
+    Parameters
+    ----------
+    t_s : array_like (n_t,)
+        Uniform time base, s.
+    e : array_like (n_axes, n_t) or (n_t,)
+        Records (m, rad).
+    t_window_s : (float, float) or bool mask (n_t,), optional
+        Analysed window; default the whole record.
+    nperseg : int, optional
+        Welch segment length, samples (default one second, at most the window).
+    window : str
+        ``scipy.signal.get_window`` name.
+    """
     t, x, fs = _records(t_s, e)
     mask = _window_mask(t, t_window_s)
     seg = x[:, mask]
@@ -267,6 +290,17 @@ def peak_frequency_hz(e_spec: Spectrum, axis, band: tuple[float, float] = (1.0, 
     ``refine='parabolic'`` fits a parabola through the log-magnitudes of the peak bin and its two
     neighbours (for a Hann window the bias is below 0.1 bin); ``'none'`` returns the bin itself.
     Paper section 4: 6.67 Hz on x.
+
+    Parameters
+    ----------
+    e_spec : Spectrum
+        Error spectra (:func:`error_spectrum`).
+    axis : str or int
+        The axis searched.
+    band : (float, float)
+        Frequencies searched, Hz (bins within, ends included).
+    refine : {'parabolic', 'none'}
+        Sub-bin refinement.
     """
     i = e_spec.axis_index(axis)
     f0, f1 = band

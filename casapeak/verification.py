@@ -140,12 +140,18 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
 
     Parameters
     ----------
+    axis : str
+        Axis name, for the text.
     measured, eq30, time_domain : float or None
         Changes of the peak-to-peak error, percent (FMU; eq. 30; linear time domain with build-up).
     filters : list of PeakFilter
         The axis's filters (none: the axis has no filter of its own, it sees the others' through coupling).
     t_from_switch_on_s : float
         Time from switching the filters on to the start of the compared window, s.
+    sample_rate_hz : float
+        Sample rate of the records, Hz.
+    threshold_points : float
+        Differences up to this many percentage points need no explanation.
     """
     if measured is None or eq30 is None or abs(measured - eq30) <= threshold_points:
         return None
@@ -185,7 +191,18 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
 
 
 def stage_verification(study) -> tuple[dict, dict]:
-    """The ``verification`` stage: the FMU scanned again with the designed filters (see module docstring)."""
+    """The ``verification`` stage: the FMU scanned again with the designed filters (see module docstring).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The running study (its config, plant, controllers, scan and design stages).
+
+    Returns
+    -------
+    (summary, arrays) : (dict, dict)
+        The stage's JSON summary and its arrays.
+    """
     from casapeak.evaluate import peak_filters_from_params
     from casapeak.pipeline import fmu_work
     from casapeak.scan import ScanSetpoint

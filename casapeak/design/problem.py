@@ -102,7 +102,13 @@ class PeakFilterSpec:
     eta_init: float = 0.0
 
     def check(self, f_grid_hz: tuple[float, float]) -> None:
-        """Raise SpecificationError naming every bound of (23) that does not hold."""
+        """Raise SpecificationError naming every bound of (23) that does not hold.
+
+        Parameters
+        ----------
+        f_grid_hz : (float, float)
+            Lowest and highest grid frequency, Hz.
+        """
         problems = []
         f_lo, f_hi = f_grid_hz
         if not (np.isfinite(self.freq_hz) and f_lo <= self.freq_hz <= f_hi):
@@ -147,7 +153,7 @@ class DesignSettings:
         Bisection bracket for alpha (paper: 1e5, 1e7).
     alpha_rtol : float
         Bisection stops when ``alpha_ng / alpha_ok - 1 <= alpha_rtol`` (paper: 1 %).
-    widen_bracket : bool
+    widen_bracket, widen_factor, max_widen : bool, float, int
         When alpha_max turns out feasible, multiply it by ``widen_factor`` (at most ``max_widen``
         times) until it is not; otherwise report status ``"upper_bound_feasible"``.
     cccp_max_iter, cccp_tol : int, float
@@ -202,7 +208,15 @@ class DesignSettings:
 
 
 def circle_condition(gm_db: float, pm_deg: float) -> tuple[float, float]:
-    """Centre ``-sigma`` and radius ``r_m`` of the margin circle (eqs. 2-3), via casapeak.margins."""
+    """Centre ``-sigma`` and radius ``r_m`` of the margin circle (eqs. 2-3), via casapeak.margins.
+
+    Parameters
+    ----------
+    gm_db : float
+        Gain margin, dB.
+    pm_deg : float
+        Phase margin, deg.
+    """
     from casapeak.margins import circle
 
     return circle(gm_db, pm_deg)
@@ -222,7 +236,15 @@ def _cscale(c: float, a):
 
 
 def casadi_name(prefix: str, name: str) -> str:
-    """A valid casadi Function name from an axis name (letters, digits, single underscores)."""
+    """A valid casadi Function name from an axis name (letters, digits, single underscores).
+
+    Parameters
+    ----------
+    prefix : str
+        Name's start (the Function's role).
+    name : str
+        Axis name, cleaned to letters, digits and single underscores.
+    """
     import re
 
     clean = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9]", "_", str(name))).strip("_")
@@ -231,7 +253,15 @@ def casadi_name(prefix: str, name: str) -> str:
 
 def small_matvec(J: np.ndarray, q: np.ndarray) -> np.ndarray:
     """``J @ q`` for a tall complex ``J`` with a handful of columns, without BLAS (whose
-    threads make this 1000x slower on a loaded 2-core machine)."""
+    threads make this 1000x slower on a loaded 2-core machine).
+
+    Parameters
+    ----------
+    J : ndarray (n, k)
+        Tall matrix (complex or real), few columns.
+    q : ndarray (k,)
+        Vector.
+    """
     out = J[:, 0] * q[0]
     for k in range(1, q.size):
         out = out + J[:, k] * q[k]
@@ -260,7 +290,21 @@ def _dm(x: np.ndarray) -> ca.DM:
 
 @dataclass
 class Variant:
-    """The numbers of one plant variant for one axis: ``G = P_ii C_i`` and ``lambda`` on the grid."""
+    """The numbers of one plant variant for one axis: ``G = P_ii C_i`` and ``lambda`` on the grid.
+
+    Attributes
+    ----------
+    name : str
+        Variant name.
+    loop : ndarray complex (n_freq,)
+        ``G = P_ii C_i`` without peak filter.
+    lam : ndarray (n_freq,)
+        Interaction index (eq. 10), 0 outside the Gershgorin band.
+    lam_full : ndarray (n_freq,)
+        Interaction index before the band mask.
+    crossover_hz : float
+        Gain crossover of ``G``, Hz.
+    """
 
     name: str
     loop: np.ndarray          # complex (n_freq,): P_ii C_i without peak filter
@@ -450,7 +494,15 @@ class AxisProblem:
         return self._affine is not None
 
     def uv_jac(self, q: np.ndarray, rows: np.ndarray | None = None):
-        """Complex ``U``, ``V`` (n,) and Jacobians ``dU/dq``, ``dV/dq`` (n, n_q) at ``q`` (all rows or ``rows``)."""
+        """Complex ``U``, ``V`` (n,) and Jacobians ``dU/dq``, ``dV/dq`` (n, n_q) at ``q`` (all rows or ``rows``).
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
+        rows : ndarray of int, optional
+            Row indices (default all rows).
+        """
         q = np.asarray(q, dtype=float)
         if self._affine is not None:
             U0, JU, V0, JV = self._affine
@@ -473,7 +525,13 @@ class AxisProblem:
 
     # --- coordinates ------------------------------------------------------------------------
     def q_from_params(self, params: Sequence[Mapping[str, float]]) -> np.ndarray:
-        """Problem coordinates from ``[{'rho':, 'eta':, 'freq_hz':}, ...]`` (one dict per filter)."""
+        """Problem coordinates from ``[{'rho':, 'eta':, 'freq_hz':}, ...]`` (one dict per filter).
+
+        Parameters
+        ----------
+        params : sequence of {'rho', 'eta', 'freq_hz'}
+            One dict per filter (``freq_hz`` optional: the spec's).
+        """
         if len(params) != len(self.filters):
             raise DimensionError(f"axis {self.name!r}: expected {len(self.filters)} filter parameter sets, got {len(params)}")
         q = np.empty(self.n_q)
@@ -484,7 +542,13 @@ class AxisProblem:
         return q
 
     def params_from_q(self, q: np.ndarray) -> list[dict]:
-        """``[{'freq_hz':, 'rho':, 'eta':}, ...]`` from problem coordinates."""
+        """``[{'freq_hz':, 'rho':, 'eta':}, ...]`` from problem coordinates.
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
+        """
         q = np.asarray(q, dtype=float)
         return [{"freq_hz": float(q[3 * j + 2] / (2 * np.pi)), "rho": float(q[3 * j]),
                  "eta": float(q[3 * j + 1] * spec.eta_max)} for j, spec in enumerate(self.filters)]
@@ -506,7 +570,15 @@ class AxisProblem:
 
         Solvers clip their answers to the bounds; this is the re-check that they did (IPOPT
         relaxes bounds by ``bound_relax_factor`` while it iterates, and a rho of 1.00000001 is
-        refused by ``PeakFilter``)."""
+        refused by ``PeakFilter``).
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
+        who : str
+            The solver, named in the error.
+        """
         lo, hi = self.q_bounds()
         q = np.asarray(q, dtype=float)
         if q.shape != lo.shape or not (np.all(q >= lo) and np.all(q <= hi)):
@@ -520,11 +592,23 @@ class AxisProblem:
 
     # --- exact evaluation --------------------------------------------------------------------
     def row_weights(self, alpha: float) -> np.ndarray:
-        """``W_r(alpha) = W0_r + alpha W1_r``, shape (n_rows,)."""
+        """``W_r(alpha) = W0_r + alpha W1_r``, shape (n_rows,).
+
+        Parameters
+        ----------
+        alpha : float
+            Weight scale of the sensitivity rows.
+        """
         return self.row_w0 + float(alpha) * self.row_w1
 
     def uv(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Complex ``U(q)``, ``V(q)`` of every row, shape (n_rows,)."""
+        """Complex ``U(q)``, ``V(q)`` of every row, shape (n_rows,).
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
+        """
         if self._affine is not None:
             U0, JU, V0, JV = self._affine
             q = np.asarray(q, dtype=float)
@@ -538,7 +622,15 @@ class AxisProblem:
         return ure + 1j * uim, vre + 1j * vim
 
     def ratios(self, q: np.ndarray, alpha: float) -> np.ndarray:
-        """Exact constraint ratios ``W |U| / |V|`` per row; feasible means all <= 1."""
+        """Exact constraint ratios ``W |U| / |V|`` per row; feasible means all <= 1.
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
+        alpha : float
+            Weight scale of the sensitivity rows, ``|W_S| = alpha |d|`` (eq. 17).
+        """
         U, V = self.uv(q)
         with np.errstate(divide="ignore", invalid="ignore"):
             r = self.row_weights(alpha) * np.abs(U) / np.abs(V)
@@ -549,6 +641,11 @@ class AxisProblem:
 
         Closed form: ``min_r |V_r| / (|d_r| |U_r|)`` over the sensitivity rows (eq. 28 solved for alpha).
         Returns ``(0.0, False)`` when the circle or Gershgorin condition is violated at ``q``.
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
         """
         U, V = self.uv(q)
         s = self.stability_rows
@@ -562,7 +659,15 @@ class AxisProblem:
         return float(np.min(a)) * (1.0 - 1e-12), True
 
     def check(self, q: np.ndarray, alpha: float) -> ConstraintCheck:
-        """Every constraint on the full grid: worst margin ``1 - W|U|/|V|`` per kind and where."""
+        """Every constraint on the full grid: worst margin ``1 - W|U|/|V|`` per kind and where.
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
+        alpha : float
+            Weight scale of the sensitivity rows, ``|W_S| = alpha |d|`` (eq. 17).
+        """
         ratio = self.ratios(q, alpha)
         kinds = []
         for k_i, k in enumerate(KINDS):
@@ -579,7 +684,15 @@ class AxisProblem:
 
     def margin_profile(self, q: np.ndarray, alpha: float) -> dict[str, np.ndarray]:
         """Exact margin ``1 - W|U|/|V|`` of each constraint kind over the grid, worst over the
-        variants; shape (n_freq,) each, NaN where the kind has no row (e.g. outside the band)."""
+        variants; shape (n_freq,) each, NaN where the kind has no row (e.g. outside the band).
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
+        alpha : float
+            Weight scale of the sensitivity rows, ``|W_S| = alpha |d|`` (eq. 17).
+        """
         ratio = self.ratios(q, alpha)
         out = {}
         for k_i, k in enumerate(KINDS):
@@ -594,7 +707,13 @@ class AxisProblem:
         return out
 
     def batch_uv(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``U``, ``V`` for many points: ``Q`` (n_points, n_q) -> complex (n_rows, n_points) each."""
+        """``U``, ``V`` for many points: ``Q`` (n_points, n_q) -> complex (n_rows, n_points) each.
+
+        Parameters
+        ----------
+        Q : ndarray (n_points, n_q)
+            Points in problem coordinates.
+        """
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         if self._affine is not None:
             U0, JU, V0, JV = self._affine
@@ -623,7 +742,15 @@ class AxisProblem:
         With one filter and fixed ``w0`` (affine rows) the sums ``U0 + sum_k J_k q_k`` are formed
         in real arithmetic, a coordinate that is the same at every point folded into the
         constant (the numbers equal :meth:`batch_uv`'s; tested). Squares, because ``np.hypot``
-        and complex ``abs`` are 5-20x slower than the products, and the rows are scaled to O(1)."""
+        and complex ``abs`` are 5-20x slower than the products, and the rows are scaled to O(1).
+
+        Parameters
+        ----------
+        Q : ndarray (n_points, n_q)
+            Points in problem coordinates.
+        rows : ndarray of int, optional
+            Row indices (default all rows).
+        """
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         if self._multi is not None:
             sel = slice(None) if rows is None else np.asarray(rows)
@@ -669,7 +796,15 @@ class AxisProblem:
         """:meth:`alpha_star` for many points and the worst circle/Gershgorin margin.
 
         Returns ``alpha`` (n_points,), 0 where (20)-(21) fail, and ``stability_margin``
-        ``1 - max W|U|/|V|`` over the circle and Gershgorin rows (>= 0: satisfied)."""
+        ``1 - max W|U|/|V|`` over the circle and Gershgorin rows (>= 0: satisfied).
+
+        Parameters
+        ----------
+        Q : ndarray (n_points, n_q)
+            Points in problem coordinates.
+        chunk : int
+            Points evaluated at a time (memory).
+        """
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         s, r = self.stability_rows, self.sensitivity_rows
         alpha = np.empty(Q.shape[0])
@@ -690,7 +825,15 @@ class AxisProblem:
         return alpha, stab
 
     def batch_alpha_star(self, Q: np.ndarray, chunk: int = 512) -> np.ndarray:
-        """:meth:`alpha_star` for many points (0 where (20)-(21) fail), shape (n_points,)."""
+        """:meth:`alpha_star` for many points (0 where (20)-(21) fail), shape (n_points,).
+
+        Parameters
+        ----------
+        Q : ndarray (n_points, n_q)
+            Points in problem coordinates.
+        chunk : int
+            Points evaluated at a time (memory).
+        """
         return self.batch_eval(Q, chunk)[0]
 
     def loop_with_filters(self, q: np.ndarray, variant: int = 0) -> np.ndarray:
@@ -727,7 +870,23 @@ class AxisProblem:
 
 @dataclass
 class KindCheck:
-    """Worst row of one constraint kind: ``worst_margin = 1 - max W|U|/|V|`` (>= 0 when satisfied)."""
+    """Worst row of one constraint kind: ``worst_margin = 1 - max W|U|/|V|`` (>= 0 when satisfied).
+
+    Attributes
+    ----------
+    kind : str
+        ``'circle'``, ``'gershgorin'`` or ``'sensitivity'``.
+    equation : str
+        Its equations in the paper.
+    worst_margin : float
+        ``1 - max W|U|/|V|`` over its rows.
+    worst_freq_hz : float
+        Where, Hz.
+    worst_variant : str
+        In which plant variant.
+    n_rows : int
+        Rows of this kind.
+    """
 
     kind: str
     equation: str
@@ -739,7 +898,21 @@ class KindCheck:
 
 @dataclass
 class ConstraintCheck:
-    """The exact constraints (20)-(22) on the full grid at one design point."""
+    """The exact constraints (20)-(22) on the full grid at one design point.
+
+    Attributes
+    ----------
+    alpha : float
+        The alpha checked.
+    feasible : bool
+        Every row holds.
+    kinds : list of KindCheck
+        Worst row per kind.
+    alpha_star : float
+        Largest alpha the point supports (eq. 28 solved for alpha).
+    stability_ok : bool
+        (20)-(21) hold at the point.
+    """
 
     alpha: float
     feasible: bool
@@ -748,6 +921,13 @@ class ConstraintCheck:
     stability_ok: bool = False
 
     def worst(self, kind: str) -> KindCheck:
+        """The :class:`KindCheck` of one kind; KeyError naming the kinds there are.
+
+        Parameters
+        ----------
+        kind : str
+            A constraint kind (:data:`KINDS`).
+        """
         for k in self.kinds:
             if k.kind == kind:
                 return k
@@ -787,6 +967,8 @@ class DesignProblem:
     settings : DesignSettings
     crossover_hz : mapping axis -> float, optional
         Gain crossover per axis without peak filter (overrides the computation from the loop).
+    metadata : mapping, optional
+        Provenance kept with the problem (FMU hash, operating point, ...).
     """
 
     def __init__(self, plants, controllers, disturbance_abs, filters: Mapping[str, Any],
@@ -874,7 +1056,13 @@ class DesignProblem:
                        crossover_hz=fc)
 
     def axis(self, name: str) -> AxisProblem:
-        """The (cached) symbolic problem of one axis."""
+        """The (cached) symbolic problem of one axis.
+
+        Parameters
+        ----------
+        name : str
+            A designed axis.
+        """
         if name not in self.filters:
             raise SpecificationError(f"axis {name!r} is not designed; designed axes are {self.design_axes}")
         if name not in self._axes:
