@@ -25,7 +25,15 @@ def _umask() -> int:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically and return the path."""
+    """Write ``data`` to ``path`` atomically and return the path.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Target file (its folder must exist).
+    data : bytes
+        Content.
+    """
     target = Path(path)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -50,12 +58,28 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write UTF-8 ``text`` to ``path`` atomically."""
+    """Write UTF-8 ``text`` to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Target file (its folder must exist).
+    text : str
+        Content, written as UTF-8.
+    """
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
-    """Save arrays as an uncompressed ``.npz`` atomically (``np.load`` reads it back)."""
+    """Save arrays as an uncompressed ``.npz`` atomically (``np.load`` reads it back).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Target ``.npz`` file.
+    **arrays : ndarray
+        The arrays, by name.
+    """
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     return atomic_write_bytes(path, buffer.getvalue())

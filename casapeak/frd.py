@@ -31,6 +31,13 @@ def paper_grid_rad_s(n: int = 1000, f_min_hz: float = 1.0, f_max_hz: float = 500
     """The paper's design grid: ``n`` log-spaced points from ``f_min_hz`` to ``f_max_hz``, in rad/s.
 
     Paper section 4: 1000 points, 1 Hz to 500 Hz.
+
+    Parameters
+    ----------
+    n : int
+        Number of points.
+    f_min_hz, f_max_hz : float
+        Ends of the grid, Hz.
     """
     if n < 2 or not (0 < f_min_hz < f_max_hz) or not np.isfinite(f_max_hz):
         raise GridError(f"a grid needs n >= 2 and 0 < f_min_hz < f_max_hz; got n={n}, "
@@ -39,7 +46,13 @@ def paper_grid_rad_s(n: int = 1000, f_min_hz: float = 1.0, f_max_hz: float = 500
 
 
 def check_grid(omega: Any) -> np.ndarray:
-    """Return ``omega`` as a float array after checking it is a valid frequency grid (rad/s)."""
+    """Return ``omega`` as a float array after checking it is a valid frequency grid (rad/s).
+
+    Parameters
+    ----------
+    omega : array_like (n_freq,)
+        Frequencies, rad/s: positive, finite, strictly increasing.
+    """
     try:
         w = np.asarray(omega, dtype=float)
     except (TypeError, ValueError) as err:
@@ -207,7 +220,13 @@ class FRD:
         return self.response[i, j, :]
 
     def select(self, outputs=None, inputs=None) -> FRD:
-        """A sub-system with the given outputs and inputs (names or indices), in that order."""
+        """A sub-system with the given outputs and inputs (names or indices), in that order.
+
+        Parameters
+        ----------
+        outputs, inputs : sequence of str or int
+            The outputs and inputs kept, by name or index.
+        """
         oi = [self._index(k, self.outputs, "output") for k in (outputs if outputs is not None else self.outputs)]
         ii = [self._index(k, self.inputs, "input") for k in (inputs if inputs is not None else self.inputs)]
         return FRD(self.omega, self.response[np.ix_(oi, ii)], [self.inputs[k] for k in ii],
@@ -322,6 +341,13 @@ class FRD:
         ``method='polar'`` (default) interpolates log-magnitude and unwrapped phase, which is
         exact for power laws such as ``1/(m s^2)`` and suits sparse measured bins;
         ``'cartesian'`` interpolates real and imaginary parts (for responses that cross zero).
+
+        Parameters
+        ----------
+        omega_new : array_like (n_new,)
+            New grid, rad/s, inside the data's range.
+        method : {'polar', 'cartesian'}
+            What is interpolated (see above).
         """
         if method not in ("polar", "cartesian"):
             raise DataError(f"interpolate(): method must be 'polar' or 'cartesian'; got {method!r}")
@@ -341,7 +367,13 @@ class FRD:
 
     # --- persistence -----------------------------------------------------------------------
     def save(self, path) -> Path:
-        """Save as ``.npz`` (omega, real, imag, names, JSON metadata), atomically."""
+        """Save as ``.npz`` (omega, real, imag, names, JSON metadata), atomically.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            Target ``.npz`` file.
+        """
         try:
             meta = json.dumps(self.metadata, sort_keys=True, default=to_jsonable)
         except (TypeError, ValueError) as err:

@@ -26,7 +26,13 @@ MAX_LISTED = 20
 
 
 def to_jsonable(obj):
-    """``json.dumps(..., default=to_jsonable)``: what the standard encoder does not know."""
+    """``json.dumps(..., default=to_jsonable)``: what the standard encoder does not know.
+
+    Parameters
+    ----------
+    obj : object
+        What ``json`` could not encode.
+    """
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):
@@ -44,6 +50,15 @@ def finite(obj: Any, path: str = "", found: list[str] | None = None) -> Any:
     """A copy of ``obj`` in plain JSON types with every NaN / +-inf replaced by None.
 
     ``found`` (if given) receives the location of each replaced value.
+
+    Parameters
+    ----------
+    obj : object
+        A JSON-able structure.
+    path : str
+        Location of ``obj`` in the document (for the note).
+    found : list of str, optional
+        Collects the locations of the values replaced.
     """
     if isinstance(obj, bool) or obj is None or isinstance(obj, (str, int)):
         return obj
@@ -61,7 +76,15 @@ def finite(obj: Any, path: str = "", found: list[str] | None = None) -> Any:
 
 
 def dumps(obj: Any, **kwargs) -> str:
-    """Strict JSON text of ``obj`` (see the module's policy); ``kwargs`` go to :func:`json.dumps`."""
+    """Strict JSON text of ``obj`` (see the module's policy); ``kwargs`` go to :func:`json.dumps`.
+
+    Parameters
+    ----------
+    obj : object
+        The document.
+    **kwargs
+        Passed to ``json.dumps``.
+    """
     found: list[str] = []
     clean = finite(obj, "", found)
     if found and isinstance(clean, dict):

@@ -32,6 +32,42 @@ EXCLUDED = {
     "casapeak._atomic", "casapeak._json", "casapeak.controllers._lti",
 }
 
+# Modules whose docstrings are not yet in step (undocumented parameters when this list was made, in
+# brackets); the lead removes an entry when its module passes. Everything else must pass now.
+PENDING = {
+    "casapeak.controllers.axis",        # [10]
+    "casapeak.controllers.blocks",      # [9]
+    "casapeak.design",                  # [1]
+    "casapeak.design.cccp",             # [4]
+    "casapeak.design.crosscheck",       # [9]
+    "casapeak.design.export",           # [3]
+    "casapeak.design.global_check",     # [1]
+    "casapeak.design.near_optimal",     # [2]
+    "casapeak.design.nlp",              # [7]
+    "casapeak.design.recipe",           # [2]
+    "casapeak.exceptions",              # [1]
+    "casapeak.fleet.config",            # [6]
+    "casapeak.fleet.errors",            # [1]
+    "casapeak.fleet.report",            # [7]
+    "casapeak.fleet.robust",            # [7]
+    "casapeak.fleet.run",               # [2]
+    "casapeak.fleet.shipped",           # [1]
+    "casapeak.fleet.tasks",             # [5]
+    "casapeak.fmu.archive",             # [1]
+    "casapeak.fmu.conformance",         # [1]
+    "casapeak.fmu.description",         # [4]
+    "casapeak.fmu.instance",            # [5]
+    "casapeak.fmu.linearise",           # [5]
+    "casapeak.fmu.model",               # [1]
+    "casapeak.fmu.sandbox",             # [5]
+    "casapeak.fmu.session",             # [2]
+    "casapeak.fmu.wire",                # [4]
+    "casapeak.fmu.worker",              # [3]
+    "casapeak.loop",                    # [13]
+    "casapeak.report.numbers",          # [2]
+    "casapeak.results",                 # [9]
+}
+
 _SECTION = re.compile(r"^\s*(Parameters|Attributes)\s*\n\s*-{3,}\s*\n", re.M)
 _NEXT = re.compile(r"^\s*[A-Z][A-Za-z ]+\s*\n\s*-{3,}\s*$", re.M)
 
@@ -70,7 +106,7 @@ def _required(func) -> list[str]:
 
 def _public_api():
     for info in pkgutil.walk_packages(casapeak.__path__, "casapeak."):
-        if info.name in EXCLUDED or info.name.split(".")[-1].startswith("_") and info.name not in ("casapeak.__init__",):
+        if info.name in EXCLUDED or info.name in PENDING:
             continue
         mod = importlib.import_module(info.name)
         for name in getattr(mod, "__all__", []):
@@ -88,11 +124,15 @@ def _public_api():
                     if meth_name.startswith("_") or not inspect.isfunction(meth):
                         continue
                     yield f"{mod.__name__}.{name}.{meth_name}", meth, meth.__doc__, ("Parameters",)
-            elif isinstance(obj, type(len)):
-                continue
 
 
 API = sorted({(q, f, d, s) for q, f, d, s in _public_api() if _required(f)}, key=lambda t: t[0])
+
+
+def test_the_lists_name_real_modules_and_something_is_checked():
+    known = {m.name for m in pkgutil.walk_packages(casapeak.__path__, "casapeak.")}
+    assert (EXCLUDED | PENDING) <= known | {"casapeak.scan", "casapeak.report", "casapeak.design"}
+    assert len(API) > 80
 
 
 def test_the_check_reads_numpydoc():

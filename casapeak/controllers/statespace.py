@@ -21,7 +21,13 @@ StateSpace = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def as_ss(A, B, C, D) -> StateSpace:
-    """Return ``(A, B, C, D)`` as 2-D float arrays with checked shapes (zero states allowed)."""
+    """Return ``(A, B, C, D)`` as 2-D float arrays with checked shapes (zero states allowed).
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        State-space matrices (``A`` n x n, ``B`` n x m, ``C`` p x n, ``D`` p x m).
+    """
     D = np.atleast_2d(np.asarray(D, dtype=float))
     p, m = D.shape
     A = np.asarray(A, dtype=float)
@@ -45,6 +51,11 @@ def tf_to_ss(num, den) -> StateSpace:
     :class:`DimensionError` (scipy raises a bare ValueError), a static gain has zero states
     (scipy returns one state with ``A = 0``, which would add a pole at 0 to every loop built from
     it), and leading zeros of ``num`` are trimmed first (scipy warns ``BadCoefficients`` on them).
+
+    Parameters
+    ----------
+    num, den : array_like
+        Polynomial coefficients in ``s``, highest power first.
     """
     num = np.atleast_1d(np.asarray(num, dtype=float))
     den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
@@ -61,7 +72,13 @@ def tf_to_ss(num, den) -> StateSpace:
 
 
 def series(first: StateSpace, second: StateSpace) -> StateSpace:
-    """``y = second(first(u))``: the output of ``first`` drives ``second``."""
+    """``y = second(first(u))``: the output of ``first`` drives ``second``.
+
+    Parameters
+    ----------
+    first, second : (A, B, C, D)
+        The systems, ``first``'s outputs feeding ``second``'s inputs.
+    """
     A1, B1, C1, D1 = first
     A2, B2, C2, D2 = second
     if C1.shape[0] != B2.shape[1]:
@@ -75,7 +92,13 @@ def series(first: StateSpace, second: StateSpace) -> StateSpace:
 
 
 def block_diag(systems: list[StateSpace]) -> StateSpace:
-    """Block-diagonal (parallel, independent channels) interconnection."""
+    """Block-diagonal (parallel, independent channels) interconnection.
+
+    Parameters
+    ----------
+    systems : list of (A, B, C, D)
+        Independent channels, in order.
+    """
     A = scipy.linalg.block_diag(*[s[0] for s in systems]) if systems else np.zeros((0, 0))
     B = scipy.linalg.block_diag(*[s[1] for s in systems])
     C = scipy.linalg.block_diag(*[s[2] for s in systems])
@@ -85,6 +108,13 @@ def block_diag(systems: list[StateSpace]) -> StateSpace:
 
 
 def static_gain(k: float) -> StateSpace:
+    """A gain without states, ``(0x0, 0x1, 1x0, [[k]])``.
+
+    Parameters
+    ----------
+    k : float
+        The gain.
+    """
     return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(k)]])
 
 
@@ -94,6 +124,15 @@ def tustin(sys: StateSpace, sample_rate_hz: float, prewarp_rad_s: float | None =
     ``c = 2 fs`` without prewarping; with ``prewarp_rad_s = w_p``, ``c = w_p / tan(w_p T / 2)`` so
     the discrete response equals the continuous one exactly at ``w_p`` (a notch or peak then sits
     at its design frequency).
+
+    Parameters
+    ----------
+    sys : (A, B, C, D)
+        State space, 2-D float arrays.
+    sample_rate_hz : float
+        Sample rate, Hz.
+    prewarp_rad_s : float, optional
+        Frequency matched exactly, rad/s (none or <= 0: no prewarping).
     """
     A, B, C, D = sys
     T = 1.0 / sample_rate_hz
@@ -113,6 +152,13 @@ def ss_response(sys: StateSpace, s: np.ndarray) -> np.ndarray:
     """``C (s I - A)^-1 B + D`` for a vector of complex ``s``; shape ``(p, m, n)``.
 
     Batched solves (no python loop over frequencies); the blocks and axis controllers are small.
+
+    Parameters
+    ----------
+    sys : (A, B, C, D)
+        State space, 2-D float arrays.
+    s : array_like of complex (n,)
+        Points of the complex plane (``j omega`` for a frequency response).
     """
     A, B, C, D = sys
     s = np.asarray(s, dtype=complex).ravel()
@@ -125,6 +171,16 @@ def ss_response(sys: StateSpace, s: np.ndarray) -> np.ndarray:
 
 
 def discrete_response(sys: StateSpace, omega: np.ndarray, sample_rate_hz: float) -> np.ndarray:
-    """Discrete ``Cd (z I - Ad)^-1 Bd + Dd`` at ``z = exp(j omega T)``; shape ``(p, m, n_freq)``."""
+    """Discrete ``Cd (z I - Ad)^-1 Bd + Dd`` at ``z = exp(j omega T)``; shape ``(p, m, n_freq)``.
+
+    Parameters
+    ----------
+    sys : (Ad, Bd, Cd, Dd)
+        Discrete state space.
+    omega : array_like (n_freq,)
+        Frequencies, rad/s.
+    sample_rate_hz : float
+        Sample rate, Hz.
+    """
     z = np.exp(1j * np.asarray(omega, dtype=float) / sample_rate_hz)
     return ss_response(sys, z)
