@@ -160,6 +160,19 @@ class CCCPSolver:
         that the merit ``max_r (W|U| - |V|)_r / nref_r`` over the sensitivity rows decreases
         monotonically (each step's slack ``t`` is at most the previous merit, and the new merit
         at most ``t``).
+
+        Parameters
+        ----------
+        q_prev : ndarray (n_q,)
+            The current iterate, problem coordinates (``AxisProblem.q_from_params``).
+        block : int
+            Index of the filter whose ``(rho, eta)`` move (the others are held).
+        alpha : float
+            The alpha being tested.
+        nref : ndarray (n_rows,)
+            Row normalisation (above).
+        max_rounds : int
+            Rounds of adding violated rows to the conic problem.
         """
         ap = self.problem
         cols = np.array([3 * block, 3 * block + 1])
@@ -235,7 +248,19 @@ class CCCPSolver:
     # --- feasibility of one alpha -------------------------------------------------------------
     def feasibility(self, alpha: float, q_start: np.ndarray, iterates: list | None = None,
                     bisection_step: int = 0) -> tuple[bool, np.ndarray, str]:
-        """CCCP iterations for one alpha from ``q_start``; returns (feasible, q, status)."""
+        """CCCP iterations for one alpha from ``q_start``; returns (feasible, q, status).
+
+        Parameters
+        ----------
+        alpha : float
+            The alpha tested.
+        q_start : ndarray (n_q,)
+            Start point, problem coordinates (``AxisProblem.q_from_params``); must meet (20)-(21).
+        iterates : list, optional
+            Receives one record per iteration.
+        bisection_step : int
+            The bisection step, recorded with the iterates.
+        """
         ap = self.problem
         s = ap.settings
         q = np.asarray(q_start, dtype=float).copy()
@@ -302,6 +327,17 @@ class CCCPSolver:
         With ``certificates`` (default) every point the CCCP ends at, feasible or not for the
         alpha being tested, raises ``alpha_ok`` to ``alpha_star(q)`` (exact, closed form) and
         becomes the start of the next test; without, the plain bisection of the paper.
+
+        Parameters
+        ----------
+        q_start : ndarray (n_q,), optional
+            Start point, problem coordinates (``AxisProblem.q_from_params``) (default the problem's start).
+        alpha_bounds : (float, float), optional
+            The bracket (default the settings').
+        widen : bool, optional
+            Widen the bracket when its top is feasible (default the settings').
+        certificates : bool
+            Use ``alpha_star`` of every point reached (above).
         """
         ap = self.problem
         s = ap.settings
@@ -404,7 +440,15 @@ class CCCPSolver:
 
 
 def solve_cccp(problem: AxisProblem, **kwargs) -> DesignSolution:
-    """Convenience: ``CCCPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem)."""
+    """Convenience: ``CCCPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    **kwargs
+        Passed to :meth:`CCCPSolver.solve`.
+    """
     solver = getattr(problem, "_cccp_solver", None)
     if solver is None:
         solver = problem._cccp_solver = CCCPSolver(problem)

@@ -149,6 +149,15 @@ class NLPSolver:
 
     # --- coordinates ------------------------------------------------------------------------
     def z_from(self, q: np.ndarray, alpha: float) -> np.ndarray:
+        """IPOPT's variables ``z`` (module docstring) of the problem point ``q`` and ``alpha``.
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            A point, problem coordinates (``AxisProblem.q_from_params``).
+        alpha : float
+            Its alpha.
+        """
         ap = self.problem
         z = [np.log(alpha / self.alpha_ref)]
         for j, spec in enumerate(ap.filters):
@@ -158,7 +167,13 @@ class NLPSolver:
         return np.clip(np.array(z, dtype=float), self.lbz, self.ubz)
 
     def q_from(self, z: np.ndarray) -> np.ndarray:
-        """Problem coordinates of ``z``, clipped to the bounds (IPOPT may overstep them by ~1e-8)."""
+        """Problem coordinates of ``z``, clipped to the bounds (IPOPT may overstep them by ~1e-8).
+
+        Parameters
+        ----------
+        z : ndarray
+            IPOPT's variables.
+        """
         lo, hi = self.problem.q_bounds()
         return np.clip(np.asarray(self._z_to_q(z)).ravel(), lo, hi)
 
@@ -174,6 +189,17 @@ class NLPSolver:
         ``alpha_star(q)``).
         ``alpha0`` defaults to ``alpha_fraction * alpha_star(q0)``: 0.5 for a cold start (IPOPT
         is robust from there), 0.9 for a warm start near the optimum (a few iterations).
+
+        Parameters
+        ----------
+        q0 : ndarray (n_q,)
+            Start point, problem coordinates (``AxisProblem.q_from_params``).
+        alpha0 : float, optional
+            Start alpha (default below).
+        max_rounds : int
+            Rounds of constraint generation.
+        alpha_fraction : float
+            Fraction of ``alpha_star(q0)`` to start from.
         """
         ap = self.problem
         q0 = np.asarray(q0, dtype=float)
@@ -229,6 +255,15 @@ class NLPSolver:
         smallest ``t`` that passes wins; the segment stays inside the box bounds). Returns the
         point and a record ``{'t', 'alpha', 'alpha_certified', 'alpha_lost', 'alpha_lost_rel'}``
         (``alpha`` is IPOPT's), or ``(q, None)`` when the anchor itself breaks (20)/(21).
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            IPOPT's point, problem coordinates (``AxisProblem.q_from_params``).
+        q_anchor : ndarray (n_q,)
+            A point that meets (20)-(21) (the start).
+        alpha : float
+            IPOPT's alpha.
         """
         ap = self.problem
         q, q_anchor = np.asarray(q, float), np.asarray(q_anchor, float)
@@ -245,7 +280,13 @@ class NLPSolver:
         return q, None  # pragma: no cover - t = 1 is the anchor, which passed
 
     def default_starts(self, n: int) -> list[np.ndarray]:
-        """The problem's start point, then ``n - 1`` starts with rho log-spaced over its bounds."""
+        """The problem's start point, then ``n - 1`` starts with rho log-spaced over its bounds.
+
+        Parameters
+        ----------
+        n : int
+            Number of starts.
+        """
         ap = self.problem
         starts = [ap.q_start()]
         if n > 1:
@@ -263,6 +304,17 @@ class NLPSolver:
         A start counts as good when IPOPT reports success and its point satisfies the exact
         constraints at the returned alpha (to 1e-6 relative). The best good start wins.
         Raises SolverError (with every start's status) when no start is good.
+
+        Parameters
+        ----------
+        q0 : ndarray (n_q,), optional
+            First start, problem coordinates (``AxisProblem.q_from_params``) (default the problem's start).
+        multistart : int
+            Starts tried when the first fails (or always).
+        always_multistart : bool
+            Try every start even when the first is good.
+        extra_starts : sequence of ndarray (n_q,)
+            Warm starts tried after the first (e.g. the CCCP's answer).
         """
         ap = self.problem
         t0 = time.perf_counter()
@@ -318,7 +370,15 @@ class NLPSolver:
 
 
 def solve_nlp(problem: AxisProblem, **kwargs) -> DesignSolution:
-    """Convenience: ``NLPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem)."""
+    """Convenience: ``NLPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    **kwargs
+        Passed to :meth:`NLPSolver.solve`.
+    """
     solver = getattr(problem, "_nlp_solver", None)
     if solver is None:
         solver = problem._nlp_solver = NLPSolver(problem)
