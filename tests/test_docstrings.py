@@ -38,7 +38,6 @@ PENDING = {
     "casapeak.controllers.axis",        # [10]
     "casapeak.controllers.blocks",      # [9]
     "casapeak.design",                  # [1]
-    "casapeak.design.crosscheck",       # [9]
     "casapeak.design.export",           # [3]
     "casapeak.design.global_check",     # [1]
     "casapeak.design.near_optimal",     # [2]

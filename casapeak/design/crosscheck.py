@@ -75,6 +75,8 @@ class ParameterScan:
         ``1 - max W|U|/|V|`` over the circle and Gershgorin rows (>= 0: satisfied).
     kind : str
         ``"grid"`` (one filter: rho log-grid x eta x w0 grid) or ``"random"`` (several filters).
+    wall_time_s : float
+        Time the scan took, s.
     """
 
     Q: np.ndarray
@@ -96,6 +98,22 @@ class NearOptimal:
     on the closed form along each filter's rho, the other coordinates at the optimum), never NaN.
     ``eta_range`` / ``freq_range_hz`` span the sampled points within ``tol`` (the scan, the exact
     search's samples), always including the optimum.
+
+    Attributes
+    ----------
+    tol : float
+        Relative distance below the best alpha.
+    alpha_best : float
+    n_points : int
+        Sampled points within ``tol``.
+    rho_range, eta_range, freq_range_hz : list of (float, float)
+        Per filter (see above).
+    rho_at_bound : list of (bool, bool)
+        Whether each rho edge is a bound (23).
+    q_best : list of float
+        The optimum, problem coordinates.
+    method : str
+        How ``rho_range`` was found.
     """
 
     tol: float
@@ -111,7 +129,42 @@ class NearOptimal:
 
 @dataclass
 class AxisDesign:
-    """Everything about one axis: both solvers, their agreement, the scan and the chosen point."""
+    """Everything about one axis: both solvers, their agreement, the scan and the chosen point.
+
+    Attributes
+    ----------
+    axis : str
+    nlp, cccp : DesignSolution or None
+        The two solvers' answers (None when not run).
+    agreement : dict
+        How the answers compare with each other and with the exact maximum.
+    scan : ParameterScan
+        The dense scan of ``alpha_star``.
+    near_optimal : NearOptimal
+    tie_break : str
+        How the chosen point was picked among the near-optimal ones (:data:`TIE_BREAKS`).
+    chosen : dict
+        The chosen filter parameters and alpha.
+    chosen_check : ConstraintCheck
+        The exact constraints at the chosen point.
+    timings_s : dict
+        Wall time per part, s.
+    notes : list of str
+    cccp_paper_start, nlp_paper_start : DesignSolution or None
+        The solvers from the paper's start point.
+    local_scan : ParameterScan or None
+        Samples around the optimum.
+    global_check : dict
+        The exact maximum and each solver's comparison with it.
+    restarts : list of dict
+        Solver restarts and why.
+    cccp_paper_start_outcome : dict or None
+        :func:`cccp_outcome` of the CCCP from the paper's start.
+    regime : dict
+        :func:`regime` at the chosen point.
+    versions : dict
+        Package versions (``casapeak.provenance.package_versions``).
+    """
 
     axis: str
     nlp: DesignSolution | None
@@ -200,6 +253,17 @@ def scan(problem: AxisProblem, n_rho: int = 200, n_eta: int = 2, n_freq: int = 9
     One filter: ``n_rho`` log-spaced rho over its bounds x ``n_eta`` etas in ``[0, eta_max]``
     (x ``n_freq`` frequencies across the bounds when w0 is free). Several filters: ``n_random``
     points, rho log-uniform, eta uniform, w0 uniform within bounds (seeded).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    n_rho, n_eta, n_freq : int
+        Grid sizes of a one-filter scan (above).
+    n_random : int
+        Random samples of a several-filter scan.
+    seed : int
+        Random seed.
     """
     ap = problem
     t0 = time.perf_counter()
@@ -231,6 +295,19 @@ def local_scan(problem: AxisProblem, q_center: np.ndarray, n: int = 2000, spread
     Each ``rho_j`` log-uniform in ``[rho_j / spread, rho_j spread]``, each scaled eta uniform in
     its bounds, a free ``w0_j`` uniform within 1 % of the centre; everything clipped to the
     bounds (23). Used for the near-optimal range when the global scan is random (several filters).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    q_center : ndarray (n_q,)
+        The centre, problem coordinates.
+    n : int
+        Samples.
+    spread : float
+        Factor of the rho interval around the centre.
+    seed : int
+        Random seed.
     """
     ap = problem
     t0 = time.perf_counter()
@@ -262,6 +339,19 @@ def near_optimal(problem: AxisProblem, sc: ParameterScan, alpha_best: float, tol
     The rho edges are exact (root search on the closed form, see
     :mod:`casapeak.design.near_optimal`); the eta and w0 ranges span the points of ``sc`` with
     ``alpha >= (1 - tol) alpha_best`` and the optimum itself.
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    sc : ParameterScan
+        The scan whose points are sampled.
+    alpha_best : float
+        The best known alpha.
+    tol : float
+        Relative distance below it.
+    q_best : ndarray (n_q,), optional
+        The optimum (default the scan's best point).
     """
     ap = problem
     q_best = np.asarray(sc.Q[sc.best] if q_best is None else q_best, dtype=float)
@@ -293,6 +383,15 @@ def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
     certified alpha lies within ``tol`` of the exact maximum ``alpha_exact``. ``stalled``: the
     bracket closed (or hit its step cap) more than ``tol`` below it, at a stationary point of
     the linearisation (paper section 5: a local method).
+
+    Parameters
+    ----------
+    sol : DesignSolution
+        The CCCP's answer.
+    alpha_exact : float
+        The exact maximum of alpha.
+    tol : float
+        Relative shortfall accepted as converged.
     """
     steps = [r for r in sol.iterates if int(r.get("iteration", 0)) >= 1]
     n_iter = len(steps)
@@ -389,6 +488,17 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
     ``active_tol`` of zero (a wider or deeper filter would break it); otherwise the sensitivity
     condition (22) alone sets alpha (the optimum then sits where two of its rows balance, or on
     a bound of (23)). The frequency is that of the binding constraint's worst row.
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    q : ndarray (n_q,)
+        The optimum, problem coordinates.
+    alpha : float
+        Its alpha.
+    active_tol : float
+        Margin within which a condition counts as binding.
     """
     ap = problem
     chk = ap.check(q, alpha)
@@ -461,6 +571,23 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
 
     Raises InfeasibleError when the specification has no feasible point (the CCCP's alpha_min
     fails and IPOPT finds nothing feasible), SolverError when every solver failed.
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    tie_break : str
+        How to pick among near-optimal points (:data:`TIE_BREAKS`).
+    near_tol : float
+        Relative distance below the best alpha that counts as near-optimal.
+    solvers : tuple of str
+        ``"ipopt"`` and/or ``"cccp"``.
+    scan_kwargs, local_scan_kwargs, global_kwargs : dict, optional
+        Passed to :func:`scan`, :func:`local_scan` and the exact search.
+    nlp_solver, cccp_solver : NLPSolver, CCCPSolver, optional
+        Solvers to reuse (default built on the problem).
+    restart : bool
+        Run a solver again from the best known point when it ended below it (above).
     """
     if tie_break not in TIE_BREAKS:
         raise SpecificationError(f"tie_break must be one of {TIE_BREAKS}; got {tie_break!r}")
