@@ -37,11 +37,6 @@ EXCLUDED = {
 PENDING = {
     "casapeak.controllers.axis",        # [10]
     "casapeak.controllers.blocks",      # [9]
-    "casapeak.design",                  # [1]
-    "casapeak.design.export",           # [3]
-    "casapeak.design.global_check",     # [1]
-    "casapeak.design.near_optimal",     # [2]
-    "casapeak.design.recipe",           # [2]
     "casapeak.exceptions",              # [1]
     "casapeak.fleet.config",            # [6]
     "casapeak.fleet.errors",            # [1]

@@ -33,5 +33,15 @@ __all__ = ["AxisDesign", "AxisProblem", "CCCPSolver", "ConstraintCheck", "Design
 
 
 def design(problem: DesignProblem, tie_break: str = "max_alpha", **kwargs) -> dict[str, AxisDesign]:
-    """Design every axis of ``problem`` (see :func:`design_axis`); returns ``{axis: AxisDesign}``."""
+    """Design every axis of ``problem`` (see :func:`design_axis`); returns ``{axis: AxisDesign}``.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+        The whole design problem.
+    tie_break : str
+        See :func:`design_axis`.
+    **kwargs
+        Passed to :func:`design_axis`.
+    """
     return {a: design_axis(problem.axis(a), tie_break=tie_break, **kwargs) for a in problem.design_axes}

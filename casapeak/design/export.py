@@ -116,7 +116,13 @@ def save_design(folder, problem: DesignProblem, designs: dict[str, Any], error_s
 
 
 def load_design(folder) -> tuple[dict, dict[str, np.ndarray]]:
-    """Read a design folder back: ``(design.json as dict, arrays)``; ResultsError if it is not one."""
+    """Read a design folder back: ``(design.json as dict, arrays)``; ResultsError if it is not one.
+
+    Parameters
+    ----------
+    folder : str or PathLike
+        A folder written by :func:`save_design`.
+    """
     folder = Path(folder)
     try:
         doc = json.loads((folder / "design.json").read_text())
@@ -132,7 +138,15 @@ def load_design(folder) -> tuple[dict, dict[str, np.ndarray]]:
 
 def filter_polynomials(params, omega) -> tuple[np.ndarray, np.ndarray]:
     """``Fn``, ``Fd`` of eq. (1) multiplied over the filters ``[{freq_hz, rho, eta}, ...]`` at ``s = j omega``
-    (numpy only; never divided, since ``Fd`` vanishes at ``w0`` when ``eta = 0``)."""
+    (numpy only; never divided, since ``Fd`` vanishes at ``w0`` when ``eta = 0``).
+
+    Parameters
+    ----------
+    params : sequence of {'freq_hz', 'rho', 'eta'}
+        The filters.
+    omega : array_like (n_freq,)
+        Frequencies, rad/s.
+    """
     s = 1j * np.asarray(omega, dtype=float)
     Fn = np.ones_like(s)
     Fd = np.ones_like(s)
@@ -149,6 +163,13 @@ def recheck(folder, which: str = "chosen") -> dict[str, dict]:
     Returns per axis ``{'alpha', 'worst': {kind: (margin, freq_hz)}, 'feasible'}`` where margin is
     ``1 - lhs/rhs`` of the multiplied-through constraints (24), (26), (28).
     ``which``: ``"chosen"``, ``"nlp"`` or ``"cccp"``.
+
+    Parameters
+    ----------
+    folder : str or PathLike
+        A folder written by :func:`save_design`.
+    which : {'chosen', 'nlp', 'cccp'}
+        The design re-evaluated.
     """
     doc, arr = load_design(folder)
     w = arr["omega_rad_s"]

@@ -74,7 +74,22 @@ class GlobalOptimum:
 
 @dataclass
 class SolverComparison:
-    """One solver answer against the exact maximum."""
+    """One solver answer against the exact maximum.
+
+    Attributes
+    ----------
+    label : str
+        Which run.
+    alpha : float
+        Its certified alpha.
+    ratio : float
+        ``alpha / alpha_exact``.
+    shortfall_percent : float
+        ``100 (1 - ratio)``; negative when the answer lies above the search's maximum.
+    within_tolerance : bool
+    why : str or None
+        The explanation of a shortfall.
+    """
 
     label: str
     alpha: float

@@ -70,6 +70,8 @@ def near_optimal_range(problem: AxisProblem, q_opt, alpha_opt: float, fraction: 
         The optimal alpha (the exact maximum, see :func:`casapeak.design.global_check.exact_maximum`).
     fraction : float in (0, 1)
         0.99: within 1 % of the optimum.
+    filter_index : int
+        The filter whose rho interval is sought.
     n_grid : int
         Log-spaced grid points over the rho bounds used to bracket each edge.
     xtol_rel : float
@@ -132,5 +134,18 @@ def near_optimal_range(problem: AxisProblem, q_opt, alpha_opt: float, fraction: 
 
 def near_optimal_ranges(problem: AxisProblem, q_opt, alpha_opt: float, fraction: float = 0.99,
                         n_grid: int = 2000) -> list[RhoRange]:
-    """:func:`near_optimal_range` for every filter of the axis (each with the others at the optimum)."""
+    """:func:`near_optimal_range` for every filter of the axis (each with the others at the optimum).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+    q_opt : array (n_q,)
+        The optimum (problem coordinates).
+    alpha_opt : float
+        The optimal alpha.
+    fraction : float in (0, 1)
+        0.99: within 1 % of the optimum.
+    n_grid : int
+        Grid points bracketing each edge.
+    """
     return [near_optimal_range(problem, q_opt, alpha_opt, fraction, j, n_grid) for j in range(len(problem.filters))]

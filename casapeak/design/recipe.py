@@ -56,7 +56,18 @@ def harmonic_filters(freq_hz: float, harmonics: int = 1, f_max_hz: float | None 
 
 @dataclass
 class Recipe:
-    """What :func:`problem_from_scan` built, with the intermediate spectra."""
+    """What :func:`problem_from_scan` built, with the intermediate spectra.
+
+    Attributes
+    ----------
+    problem : DesignProblem
+    error_spectrum : Spectrum
+        Amplitude spectrum of the error records in the window.
+    disturbance : DisturbanceSpectrum
+        ``d = S^-1 e`` (eq. 15) and ``|d|`` on the grid.
+    peak_frequency_hz : {axis: float}
+        Where each designed axis's filter was put, Hz.
+    """
 
     problem: DesignProblem
     error_spectrum: Spectrum
@@ -77,13 +88,21 @@ def problem_from_scan(plant: FRD, controllers, t_s, e, t_window_s, axes: Sequenc
     controllers : FRD or ControllerSet
         The fixed controllers.
     t_s, e : (n_t,), (n_axes, n_t)
-        Error records without peak filters (m, rad).
+        Time base (s) and error records without peak filters (m, rad).
     t_window_s : (float, float)
         Constant-velocity window, s.
     axes : sequence of str
         Axes to design; each gets one filter at the maximum of its error spectrum in ``peak_band_hz``.
     mapping : str
         How ``|d|`` is mapped onto the grid (see ``casapeak.spectrum``).
+    settings : DesignSettings, optional
+        Design settings (default the paper's).
+    peak_band_hz : (float, float)
+        Band searched for each axis's peak frequency, Hz.
+    window : str
+        Window of the error spectrum (``casapeak.spectrum.error_spectrum``).
+    metadata : dict, optional
+        Provenance kept with the problem.
     filter_kwargs : dict, optional
         Further PeakFilterSpec fields (bounds, start values, free_freq, ...).
     harmonics : int
