@@ -195,15 +195,15 @@ def test_cli_exit_4_for_an_infeasible_design_keeps_earlier_stages(tmp_path, stag
 @pytest.mark.parametrize("error", [OSError(28, "No space left on device"), KeyboardInterrupt()])
 def test_crash_inside_an_atomic_write_keeps_the_old_file(tmp_path, monkeypatch, where, error):
     target = tmp_path / "result.json"
-    _atomic.atomic_write_text(target, '{"alpha": 1.0}')
+    atomic.atomic_write_text(target, '{"alpha": 1.0}')
 
     def crash(*args, **kwargs):
         raise error
 
-    monkeypatch.setattr(_atomic.os, where, crash)
+    monkeypatch.setattr(atomic.os, where, crash)
     expected = ResultsError if isinstance(error, OSError) else KeyboardInterrupt
     with pytest.raises(expected) as info:
-        _atomic.atomic_write_text(target, '{"alpha": 2.0, "half": "writ')
+        atomic.atomic_write_text(target, '{"alpha": 2.0, "half": "writ')
     if expected is ResultsError:
         assert f"cannot write {target}" in str(info.value) and "No space left on device" in str(info.value)
     monkeypatch.undo()
@@ -221,7 +221,7 @@ def test_crash_while_saving_a_stage_keeps_the_previous_stage(tmp_path, monkeypat
             raise OSError(5, "Input/output error")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(_atomic.os, "replace", crash_on_npz)
+    monkeypatch.setattr(atomic.os, "replace", crash_on_npz)
     with pytest.raises(ResultsError, match="scan.npz: Input/output error"):
         run.save_stage("scan", {"version": 2}, {"e": np.zeros(3)})
     monkeypatch.undo()
@@ -244,10 +244,10 @@ def test_interrupt_inside_a_stage_write_during_a_run(tmp_path, monkeypatch, stag
             raise KeyboardInterrupt
         return real_replace(src, dst)
 
-    monkeypatch.setattr(_atomic.os, "replace", interrupt_scan)
+    monkeypatch.setattr(atomic.os, "replace", interrupt_scan)
     with pytest.raises(KeyboardInterrupt):
         pipeline.run_study(cfg, stages=("plant", "controllers", "scan"), report=False, log=quiet)
-    monkeypatch.setattr(_atomic.os, "replace", real_replace)
+    monkeypatch.setattr(atomic.os, "replace", real_replace)
     manifest = read_manifest(folder)
     assert manifest["status"] == "interrupted" and sorted(manifest["stages"]) == ["controllers", "plant"]
     assert not (folder / "scan.npz").exists() and not list(folder.glob(".*.tmp"))
