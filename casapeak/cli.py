@@ -152,7 +152,7 @@ def _write_state_space(path, lin) -> Path:
 
     import numpy as np
 
-    from casapeak._atomic import atomic_write_bytes
+    from casapeak.atomic import atomic_write_bytes
 
     path = Path(path)
     buf = io.BytesIO()
@@ -235,7 +235,7 @@ def cmd_frd(args) -> int:
 
 
 def cmd_init(args) -> int:
-    from casapeak._atomic import atomic_write_text
+    from casapeak.atomic import atomic_write_text
     from casapeak.config import default_config, dumps
 
     path = Path(args.path)

@@ -3,7 +3,9 @@
 Layout follows python-control's ``FRD``: ``omega`` in rad/s, strictly increasing and positive,
 ``response`` complex with shape ``(n_out, n_in, n_freq)``, inputs and outputs named.
 All algebra is per frequency and vectorised over the frequency axis (no Python loop over
-frequencies): series product ``a @ b``, sums, per-frequency inverse, sensitivity.
+frequencies): series product ``a @ b``, sums, per-frequency inverse, sensitivity. ``*`` is
+only scalar times FRD (python-control's ``*`` of two systems is ``@`` here); the element-wise
+product is :meth:`FRD.elementwise`.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from casapeak._atomic import atomic_save_npz
-from casapeak._json import to_jsonable
+from casapeak.atomic import atomic_save_npz
+from casapeak.strict_json import to_jsonable
 from casapeak.exceptions import DataError, DimensionError, GridError
+
+__all__ = ["FRD_FILE_VERSION", "paper_grid_rad_s", "check_grid", "FRD"]
 
 #: Format version written by :meth:`FRD.save`; bump when the file layout changes.
 FRD_FILE_VERSION = 1
@@ -27,6 +31,13 @@ def paper_grid_rad_s(n: int = 1000, f_min_hz: float = 1.0, f_max_hz: float = 500
     """The paper's design grid: ``n`` log-spaced points from ``f_min_hz`` to ``f_max_hz``, in rad/s.
 
     Paper section 4: 1000 points, 1 Hz to 500 Hz.
+
+    Parameters
+    ----------
+    n : int
+        Number of points.
+    f_min_hz, f_max_hz : float
+        Ends of the grid, Hz.
     """
     if n < 2 or not (0 < f_min_hz < f_max_hz) or not np.isfinite(f_max_hz):
         raise GridError(f"a grid needs n >= 2 and 0 < f_min_hz < f_max_hz; got n={n}, "
@@ -35,7 +46,13 @@ def paper_grid_rad_s(n: int = 1000, f_min_hz: float = 1.0, f_max_hz: float = 500
 
 
 def check_grid(omega: Any) -> np.ndarray:
-    """Return ``omega`` as a float array after checking it is a valid frequency grid (rad/s)."""
+    """Return ``omega`` as a float array after checking it is a valid frequency grid (rad/s).
+
+    Parameters
+    ----------
+    omega : array_like (n_freq,)
+        Frequencies, rad/s: positive, finite, strictly increasing.
+    """
     try:
         w = np.asarray(omega, dtype=float)
     except (TypeError, ValueError) as err:
@@ -203,7 +220,13 @@ class FRD:
         return self.response[i, j, :]
 
     def select(self, outputs=None, inputs=None) -> FRD:
-        """A sub-system with the given outputs and inputs (names or indices), in that order."""
+        """A sub-system with the given outputs and inputs (names or indices), in that order.
+
+        Parameters
+        ----------
+        outputs, inputs : sequence of str or int
+            The outputs and inputs kept, by name or index.
+        """
         oi = [self._index(k, self.outputs, "output") for k in (outputs if outputs is not None else self.outputs)]
         ii = [self._index(k, self.inputs, "input") for k in (inputs if inputs is not None else self.inputs)]
         return FRD(self.omega, self.response[np.ix_(oi, ii)], [self.inputs[k] for k in ii],
@@ -264,10 +287,27 @@ class FRD:
         return (-1.0 * self).__add__(other)
 
     def __mul__(self, other):
-        """Scalar times FRD, or element-wise product of two FRDs of the same shape."""
+        """Scalar times FRD. Two FRDs do not multiply with ``*``: python-control's ``*`` is the
+        series connection, which here is ``a @ b``; the element-wise product is
+        :meth:`elementwise`. Raises DimensionError for two FRDs, saying so."""
+        if isinstance(other, FRD):
+            raise DimensionError("a * b of two FRDs is ambiguous: write a @ b for the series connection "
+                                 "(python-control's *) or a.elementwise(b) for the element-wise product")
         return self._elementwise(other, np.multiply, "*")
 
     __rmul__ = __mul__
+
+    def elementwise(self, other: FRD) -> FRD:
+        """Element-wise product ``self[i, j](jw) other[i, j](jw)`` of two FRDs of the same shape and grid.
+
+        Parameters
+        ----------
+        other : FRD
+            Same shape and frequency grid (rad/s) as ``self``.
+        """
+        if not isinstance(other, FRD):
+            raise DimensionError(f"elementwise() takes an FRD; got {type(other).__name__}")
+        return self._elementwise(other, np.multiply, "elementwise")
 
     def __neg__(self):
         return -1.0 * self
@@ -287,8 +327,12 @@ class FRD:
         self._require_square("sensitivity()")
         return (FRD.identity(self.omega, self.outputs) + self).inv()
 
-    def feedback(self) -> FRD:
-        """Complementary sensitivity ``(I + L)^-1 L`` of a square loop ``L`` (self)."""
+    def complementary_sensitivity(self) -> FRD:
+        """Complementary sensitivity ``T = (I + L)^-1 L`` of a square loop ``L`` (self).
+
+        Not named ``feedback``: python-control's ``feedback(sys1, sys2)`` closes a loop around two
+        systems; this is the one closed-loop map ``T`` of the loop itself (``S + T = I``).
+        """
         return self.sensitivity() @ self
 
     def interpolate(self, omega_new, method: str = "polar") -> FRD:
@@ -297,6 +341,13 @@ class FRD:
         ``method='polar'`` (default) interpolates log-magnitude and unwrapped phase, which is
         exact for power laws such as ``1/(m s^2)`` and suits sparse measured bins;
         ``'cartesian'`` interpolates real and imaginary parts (for responses that cross zero).
+
+        Parameters
+        ----------
+        omega_new : array_like (n_new,)
+            New grid, rad/s, inside the data's range.
+        method : {'polar', 'cartesian'}
+            What is interpolated (see above).
         """
         if method not in ("polar", "cartesian"):
             raise DataError(f"interpolate(): method must be 'polar' or 'cartesian'; got {method!r}")
@@ -316,7 +367,13 @@ class FRD:
 
     # --- persistence -----------------------------------------------------------------------
     def save(self, path) -> Path:
-        """Save as ``.npz`` (omega, real, imag, names, JSON metadata), atomically."""
+        """Save as ``.npz`` (omega, real, imag, names, JSON metadata), atomically.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            Target ``.npz`` file.
+        """
         try:
             meta = json.dumps(self.metadata, sort_keys=True, default=to_jsonable)
         except (TypeError, ValueError) as err:

@@ -370,7 +370,7 @@ def write_frd_csv(frd: FRD, path, form: str = "re_im", header_comment: str | Non
     lines = [] if header_comment is None else [f"# {line}" for line in header_comment.splitlines()]
     lines.append(",".join(cols))
     lines += [",".join(f"{v:.17g}" for v in row) for row in table]
-    from casapeak._atomic import atomic_write_text
+    from casapeak.atomic import atomic_write_text
 
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path
@@ -490,7 +490,7 @@ def load_error_records(path, axes: Sequence[str] | None = None) -> ErrorRecords:
 
 def write_error_records_npz(records: ErrorRecords, path) -> Path:
     """Write records in the ``.npz`` layout :func:`load_error_records` reads (float64, atomically)."""
-    from casapeak._atomic import atomic_save_npz
+    from casapeak.atomic import atomic_save_npz
 
     arrays = {"t_s": np.asarray(records.t_s, dtype=float), "error": np.asarray(records.error, dtype=float),
               "axes": np.array(records.axes)}

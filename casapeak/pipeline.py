@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from casapeak._json import to_jsonable
+from casapeak.strict_json import to_jsonable
 from casapeak.exceptions import ConfigError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.plant_recipe import PlantRecipe, recipe_from_config

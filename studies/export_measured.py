@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak._atomic import atomic_write_text
+from casapeak.atomic import atomic_write_text
 from casapeak.controllers import ControllerSet, default_stage_controllers
 from casapeak.exceptions import ResultsError
 from casapeak.frd import FRD

@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak._atomic import atomic_write_bytes, atomic_write_text
+from casapeak.atomic import atomic_write_bytes, atomic_write_text
 from casapeak.config import REPO_ROOT, STAGE_AXES, STAGE_COMMANDS, default_config, validate
 from casapeak.exceptions import CasapeakError, InstabilityError, SpecificationError
 from casapeak.frd import FRD

@@ -3,7 +3,7 @@
 References: python-control ``feedback`` / ``sample_system`` on SISO loops (independent closed-loop
 poles), FRD algebra ``(I + P C)^-1`` and ``(I + P F C)^-1 (I + P C)`` with the exact delay
 ``e^{-j w tau}`` (casapeak.frd), steady-state sine response = ``T(j w)`` (linear systems), and
-the margin targets of the brief (GM >= 6 dB, PM >= 30 deg, crossover 30-100 Hz, x 50-60 Hz).
+the margin targets the default controllers are tuned to (GM >= 6 dB, PM >= 30 deg, crossover 30-100 Hz, x 50-60 Hz).
 """
 
 import math
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from casapeak.controllers import AxisController, ControllerSet, PeakFilter, default_stage_controllers
-from casapeak.controllers import _lti
+from casapeak.controllers import statespace
 from casapeak.exceptions import DimensionError, InstabilityError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.loop import (
@@ -47,7 +47,7 @@ def rigid_plant(axes):
     for a in axes:
         blocks.append((np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0 / MASS[a]]]),
                        np.array([[1.0, 0.0]]), np.zeros((1, 1))))
-    return _lti.block_diag(blocks)
+    return statespace.block_diag(blocks)
 
 
 def test_default_controllers_margins_on_stage(plant, controllers):
@@ -148,7 +148,7 @@ def test_error_filter_matches_frd_and_time_domain(plant, controllers):
                              input_delay_s=LOOP_DELAY_S)
     I6 = FRD.identity(w, list(P.outputs))
     T_frd = (I6 + P @ controllers.with_filters(filt).frd(w)).inv() @ (I6 + P @ controllers.frd(w))
-    T_ss = _lti.ss_response(T, 1j * w)
+    T_ss = statespace.ss_response(T, 1j * w)
     assert np.max(np.abs(T_ss - T_frd.response)) < 1e-6
     # the peak filter cuts the error at its frequency by ~ the filter gain (rho/eta = 10)
     assert abs(T_frd[0, 0][1]) < 0.15
@@ -216,7 +216,7 @@ def test_pade_matches_python_control(order):
     rnum, rden = control.pade(LOOP_DELAY_S, order)
     assert np.allclose(num, rnum, rtol=1e-12) and np.allclose(den, rden, rtol=1e-12)
     w = 2 * np.pi * np.array([10.0, 100.0, 500.0])
-    h = _lti.ss_response(pade_delay(LOOP_DELAY_S, order), 1j * w)[0, 0]
+    h = statespace.ss_response(pade_delay(LOOP_DELAY_S, order), 1j * w)[0, 0]
     assert np.allclose(np.abs(h), 1.0, rtol=1e-12)  # all-pass
     # phase error of the [n/n] approximant grows like (w tau)^(2n+1)
     assert abs(np.angle(h[0] * np.exp(1j * w[0] * LOOP_DELAY_S))) < (w[0] * LOOP_DELAY_S) ** (2 * order + 1) + 1e-14
@@ -269,3 +269,36 @@ def test_default_controllers_keep_margins_for_20_percent_inertia_errors(variant)
         assert m.gain_margin_db >= 6.0 and m.phase_margin_deg >= 30.0, (a, m)
         assert 30.0 <= m.crossover_hz <= 100.0
     assert check_closed_loop_stable(plant, cs).is_stable
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 5, 8])
+def test_pade_coefficients_equal_the_closed_form(order):
+    # [n/n] Pade of e^{-s tau} (Baker & Graves-Morris, Pade Approximants, eq. 1.2.8):
+    # den = sum_k c_k (tau s)^k, num = sum_k (-1)^k c_k (tau s)^k, c_k = (2n-k)! n! / ((2n)! k! (n-k)!)
+    from casapeak.loop import pade_coefficients
+
+    n, tau = order, LOOP_DELAY_S
+    c = np.array([math.factorial(2 * n - k) * math.factorial(n)
+                  / (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k)) for k in range(n + 1)])
+    den = (c * tau ** np.arange(n + 1))[::-1]
+    num = (c * (-tau) ** np.arange(n + 1))[::-1]
+    got_num, got_den = pade_coefficients(tau, order)
+    np.testing.assert_allclose(got_num, num / den[0], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(got_den, den / den[0], rtol=1e-14, atol=0)
+
+
+def test_zoh_equals_the_augmented_matrix_exponential(plant):
+    # exact ZOH (Franklin, Powell & Workman, Digital Control, eq. 4.59):
+    # expm([[A, B], [0, 0]] T) = [[Ad, Bd], [0, I]]; C and D unchanged
+    import scipy.linalg
+
+    from casapeak.loop import zoh
+
+    A, B = np.asarray(plant["A"], float), np.asarray(plant["B"], float)
+    C, D = np.asarray(plant["C"], float), np.asarray(plant["D"], float)
+    n, m, T = A.shape[0], B.shape[1], 1e-4
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A * T, B * T
+    E = scipy.linalg.expm(M)
+    for got, ref in zip(zoh((A, B, C, D), 1 / T), (E[:n, :n], E[:n, n:], C, D)):
+        assert np.max(np.abs(got - ref)) <= 1e-14 * np.max(np.abs(ref))

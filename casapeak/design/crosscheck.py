@@ -48,19 +48,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from casapeak.design import status as statuses
 from casapeak.design.cccp import CCCPSolver
 from casapeak.design.global_check import compare_with_global, exact_maximum
 from casapeak.design.near_optimal import near_optimal_ranges
 from casapeak.design.nlp import NLPSolver
 from casapeak.design.problem import KINDS, AxisProblem, ConstraintCheck
-from casapeak.design.solution import DesignSolution, package_versions
+from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
+from casapeak.provenance import package_versions
 
 TIE_BREAKS = ("max_alpha", "largest_margin", "fastest_transient", "narrowest")
 
 
 @dataclass
-class ScanResult:
+class ParameterScan:
     """Dense scan of ``alpha_star`` over the filter parameters.
 
     Attributes
@@ -73,6 +75,8 @@ class ScanResult:
         ``1 - max W|U|/|V|`` over the circle and Gershgorin rows (>= 0: satisfied).
     kind : str
         ``"grid"`` (one filter: rho log-grid x eta x w0 grid) or ``"random"`` (several filters).
+    wall_time_s : float
+        Time the scan took, s.
     """
 
     Q: np.ndarray
@@ -94,6 +98,22 @@ class NearOptimal:
     on the closed form along each filter's rho, the other coordinates at the optimum), never NaN.
     ``eta_range`` / ``freq_range_hz`` span the sampled points within ``tol`` (the scan, the exact
     search's samples), always including the optimum.
+
+    Attributes
+    ----------
+    tol : float
+        Relative distance below the best alpha.
+    alpha_best : float
+    n_points : int
+        Sampled points within ``tol``.
+    rho_range, eta_range, freq_range_hz : list of (float, float)
+        Per filter (see above).
+    rho_at_bound : list of (bool, bool)
+        Whether each rho edge is a bound (23).
+    q_best : list of float
+        The optimum, problem coordinates.
+    method : str
+        How ``rho_range`` was found.
     """
 
     tol: float
@@ -109,13 +129,48 @@ class NearOptimal:
 
 @dataclass
 class AxisDesign:
-    """Everything about one axis: both solvers, their agreement, the scan and the chosen point."""
+    """Everything about one axis: both solvers, their agreement, the scan and the chosen point.
+
+    Attributes
+    ----------
+    axis : str
+    nlp, cccp : DesignSolution or None
+        The two solvers' answers (None when not run).
+    agreement : dict
+        How the answers compare with each other and with the exact maximum.
+    scan : ParameterScan
+        The dense scan of ``alpha_star``.
+    near_optimal : NearOptimal
+    tie_break : str
+        How the chosen point was picked among the near-optimal ones (:data:`TIE_BREAKS`).
+    chosen : dict
+        The chosen filter parameters and alpha.
+    chosen_check : ConstraintCheck
+        The exact constraints at the chosen point.
+    timings_s : dict
+        Wall time per part, s.
+    notes : list of str
+    cccp_paper_start, nlp_paper_start : DesignSolution or None
+        The solvers from the paper's start point.
+    local_scan : ParameterScan or None
+        Samples around the optimum.
+    global_check : dict
+        The exact maximum and each solver's comparison with it.
+    restarts : list of dict
+        Solver restarts and why.
+    cccp_paper_start_outcome : dict or None
+        :func:`cccp_outcome` of the CCCP from the paper's start.
+    regime : dict
+        :func:`regime` at the chosen point.
+    versions : dict
+        Package versions (``casapeak.provenance.package_versions``).
+    """
 
     axis: str
     nlp: DesignSolution | None
     cccp: DesignSolution | None
     agreement: dict
-    scan: ScanResult
+    scan: ParameterScan
     near_optimal: NearOptimal
     tie_break: str
     chosen: dict
@@ -124,7 +179,7 @@ class AxisDesign:
     notes: list[str] = field(default_factory=list)
     cccp_paper_start: DesignSolution | None = None
     nlp_paper_start: DesignSolution | None = None
-    local_scan: ScanResult | None = None
+    local_scan: ParameterScan | None = None
     global_check: dict = field(default_factory=dict)
     restarts: list[dict] = field(default_factory=list)
     cccp_paper_start_outcome: dict | None = None
@@ -192,12 +247,23 @@ class AxisDesign:
 
 
 def scan(problem: AxisProblem, n_rho: int = 200, n_eta: int = 2, n_freq: int = 9, n_random: int = 3000,
-         seed: int = 0) -> ScanResult:
+         seed: int = 0) -> ParameterScan:
     """Dense scan of ``alpha_star`` (exact, closed form) over the filter parameters.
 
     One filter: ``n_rho`` log-spaced rho over its bounds x ``n_eta`` etas in ``[0, eta_max]``
     (x ``n_freq`` frequencies across the bounds when w0 is free). Several filters: ``n_random``
     points, rho log-uniform, eta uniform, w0 uniform within bounds (seeded).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    n_rho, n_eta, n_freq : int
+        Grid sizes of a one-filter scan (above).
+    n_random : int
+        Random samples of a several-filter scan.
+    seed : int
+        Random seed.
     """
     ap = problem
     t0 = time.perf_counter()
@@ -219,16 +285,29 @@ def scan(problem: AxisProblem, n_rho: int = 200, n_eta: int = 2, n_freq: int = 9
         Q = np.vstack([ap.q_start()[None, :], Q])
         kind = "random"
     alpha, stab = _batch_eval(ap, Q)
-    return ScanResult(Q=Q, alpha=alpha, stability_margin=stab, kind=kind, wall_time_s=time.perf_counter() - t0)
+    return ParameterScan(Q=Q, alpha=alpha, stability_margin=stab, kind=kind, wall_time_s=time.perf_counter() - t0)
 
 
 def local_scan(problem: AxisProblem, q_center: np.ndarray, n: int = 2000, spread: float = 1.5,
-               seed: int = 0) -> ScanResult:
+               seed: int = 0) -> ParameterScan:
     """Random samples of ``alpha_star`` around ``q_center`` (the centre is the first sample).
 
     Each ``rho_j`` log-uniform in ``[rho_j / spread, rho_j spread]``, each scaled eta uniform in
     its bounds, a free ``w0_j`` uniform within 1 % of the centre; everything clipped to the
     bounds (23). Used for the near-optimal range when the global scan is random (several filters).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    q_center : ndarray (n_q,)
+        The centre, problem coordinates.
+    n : int
+        Samples.
+    spread : float
+        Factor of the rho interval around the centre.
+    seed : int
+        Random seed.
     """
     ap = problem
     t0 = time.perf_counter()
@@ -245,7 +324,7 @@ def local_scan(problem: AxisProblem, q_center: np.ndarray, n: int = 2000, spread
         Q[:, 3 * j + 2] = qc[3 * j + 2] * (1 + 0.01 * (2 * u[:, 3 * j + 2] - 1))
     Q = np.vstack([qc[None, :], np.clip(Q, lo, hi)])
     alpha, stab = _batch_eval(ap, Q)
-    return ScanResult(Q=Q, alpha=alpha, stability_margin=stab, kind="local", wall_time_s=time.perf_counter() - t0)
+    return ParameterScan(Q=Q, alpha=alpha, stability_margin=stab, kind="local", wall_time_s=time.perf_counter() - t0)
 
 
 def _batch_eval(ap: AxisProblem, Q: np.ndarray, chunk: int = 512):
@@ -253,13 +332,26 @@ def _batch_eval(ap: AxisProblem, Q: np.ndarray, chunk: int = 512):
     return ap.batch_eval(Q, chunk)
 
 
-def near_optimal(problem: AxisProblem, sc: ScanResult, alpha_best: float, tol: float = 0.01,
+def near_optimal(problem: AxisProblem, sc: ParameterScan, alpha_best: float, tol: float = 0.01,
                  q_best: np.ndarray | None = None) -> NearOptimal:
     """The near-optimal range around ``q_best`` (default: the best point of ``sc``).
 
     The rho edges are exact (root search on the closed form, see
     :mod:`casapeak.design.near_optimal`); the eta and w0 ranges span the points of ``sc`` with
     ``alpha >= (1 - tol) alpha_best`` and the optimum itself.
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    sc : ParameterScan
+        The scan whose points are sampled.
+    alpha_best : float
+        The best known alpha.
+    tol : float
+        Relative distance below it.
+    q_best : ndarray (n_q,), optional
+        The optimum (default the scan's best point).
     """
     ap = problem
     q_best = np.asarray(sc.Q[sc.best] if q_best is None else q_best, dtype=float)
@@ -291,11 +383,20 @@ def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
     certified alpha lies within ``tol`` of the exact maximum ``alpha_exact``. ``stalled``: the
     bracket closed (or hit its step cap) more than ``tol`` below it, at a stationary point of
     the linearisation (paper section 5: a local method).
+
+    Parameters
+    ----------
+    sol : DesignSolution
+        The CCCP's answer.
+    alpha_exact : float
+        The exact maximum of alpha.
+    tol : float
+        Relative shortfall accepted as converged.
     """
     steps = [r for r in sol.iterates if int(r.get("iteration", 0)) >= 1]
     n_iter = len(steps)
     rhos = [p["rho"] for p in sol.params]
-    capped = str(sol.status).startswith("upper_bound_feasible")
+    capped = sol.status == statuses.UPPER_BOUND_FEASIBLE
     if n_iter == 0:
         status = "never_iterated"
         why = ("no CCCP step was taken: every alpha the bisection tested was already feasible at the start point"
@@ -332,7 +433,7 @@ def _labelled(label: str, sol: DesignSolution, start: str, independent: bool, ou
 
 
 def _explain(nlp_first: DesignSolution | None, cccp_first: DesignSolution | None, cccp_first_outcome: dict | None,
-             nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ScanResult, glob: dict, tol: float,
+             nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ParameterScan, glob: dict, tol: float,
              restarts: list[dict]) -> dict:
     """Agreement of the two INDEPENDENT runs (each solver from the paper's start) and why they differ.
 
@@ -387,6 +488,17 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
     ``active_tol`` of zero (a wider or deeper filter would break it); otherwise the sensitivity
     condition (22) alone sets alpha (the optimum then sits where two of its rows balance, or on
     a bound of (23)). The frequency is that of the binding constraint's worst row.
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    q : ndarray (n_q,)
+        The optimum, problem coordinates.
+    alpha : float
+        Its alpha.
+    active_tol : float
+        Margin within which a condition counts as binding.
     """
     ap = problem
     chk = ap.check(q, alpha)
@@ -420,7 +532,7 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
             "text": text}
 
 
-def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ScanResult, thr: float) -> dict:
+def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ParameterScan, thr: float) -> dict:
     if tie_break == "max_alpha":
         cands = [s for s in (nlp, cccp) if s is not None]
         best = max(cands, key=lambda s: s.alpha_certified)
@@ -459,6 +571,23 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
 
     Raises InfeasibleError when the specification has no feasible point (the CCCP's alpha_min
     fails and IPOPT finds nothing feasible), SolverError when every solver failed.
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    tie_break : str
+        How to pick among near-optimal points (:data:`TIE_BREAKS`).
+    near_tol : float
+        Relative distance below the best alpha that counts as near-optimal.
+    solvers : tuple of str
+        ``"ipopt"`` and/or ``"cccp"``.
+    scan_kwargs, local_scan_kwargs, global_kwargs : dict, optional
+        Passed to :func:`scan`, :func:`local_scan` and the exact search.
+    nlp_solver, cccp_solver : NLPSolver, CCCPSolver, optional
+        Solvers to reuse (default built on the problem).
+    restart : bool
+        Run a solver again from the best known point when it ended below it (above).
     """
     if tie_break not in TIE_BREAKS:
         raise SpecificationError(f"tie_break must be one of {TIE_BREAKS}; got {tie_break!r}")
@@ -580,14 +709,14 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                               f"{ap.settings.alpha_bounds[0]:.6g}: the best certified alpha (IPOPT, CCCP, the dense "
                               f"scan and the exact search) is {alpha_best:.6g}; lower alpha_min or relax the margins")
     local = None
-    parts = [sc, ScanResult(Q=opt.samples_q, alpha=opt.samples_alpha,
+    parts = [sc, ParameterScan(Q=opt.samples_q, alpha=opt.samples_alpha,
                             stability_margin=opt.samples_stability_margin, kind="exact", wall_time_s=0.0)]
     if sc.kind != "grid":
         # several filters: random samples rarely come within near_tol of the optimum, so the
         # tie-breaks also use samples around the best point
         local = local_scan(ap, q_best, **(local_scan_kwargs or {}))
         parts.append(local)
-    sc_near = ScanResult(Q=np.vstack([p.Q for p in parts]), alpha=np.concatenate([p.alpha for p in parts]),
+    sc_near = ParameterScan(Q=np.vstack([p.Q for p in parts]), alpha=np.concatenate([p.alpha for p in parts]),
                          stability_margin=np.concatenate([p.stability_margin for p in parts]),
                          kind="+".join(p.kind for p in parts), wall_time_s=sum(p.wall_time_s for p in parts))
     no = near_optimal(ap, sc_near, alpha_best, near_tol, q_best=q_best)
@@ -618,5 +747,5 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                       regime=reg)
 
 
-__all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ScanResult", "TIE_BREAKS", "cccp_outcome", "design_axis",
+__all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ParameterScan", "TIE_BREAKS", "cccp_outcome", "design_axis",
            "local_scan", "near_optimal", "regime", "scan", "KINDS"]

@@ -29,9 +29,12 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from casapeak.design import status as statuses
 from casapeak.design.problem import AxisProblem, casadi_name
 from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import SolverError, SpecificationError
+
+__all__ = ["DEFAULT_IPOPT_OPTIONS", "STABILITY_MARGIN", "NLPSolver", "solve_nlp"]
 
 #: IPOPT options used unless overridden. Quiet, and a tolerance well below the bisection's 1 %.
 #: ``honor_original_bounds``: IPOPT relaxes every bound by ``bound_relax_factor`` (1e-8) while it
@@ -146,6 +149,15 @@ class NLPSolver:
 
     # --- coordinates ------------------------------------------------------------------------
     def z_from(self, q: np.ndarray, alpha: float) -> np.ndarray:
+        """IPOPT's variables ``z`` (module docstring) of the problem point ``q`` and ``alpha``.
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            A point, problem coordinates (``AxisProblem.q_from_params``).
+        alpha : float
+            Its alpha.
+        """
         ap = self.problem
         z = [np.log(alpha / self.alpha_ref)]
         for j, spec in enumerate(ap.filters):
@@ -155,7 +167,13 @@ class NLPSolver:
         return np.clip(np.array(z, dtype=float), self.lbz, self.ubz)
 
     def q_from(self, z: np.ndarray) -> np.ndarray:
-        """Problem coordinates of ``z``, clipped to the bounds (IPOPT may overstep them by ~1e-8)."""
+        """Problem coordinates of ``z``, clipped to the bounds (IPOPT may overstep them by ~1e-8).
+
+        Parameters
+        ----------
+        z : ndarray
+            IPOPT's variables.
+        """
         lo, hi = self.problem.q_bounds()
         return np.clip(np.asarray(self._z_to_q(z)).ravel(), lo, hi)
 
@@ -171,6 +189,17 @@ class NLPSolver:
         ``alpha_star(q)``).
         ``alpha0`` defaults to ``alpha_fraction * alpha_star(q0)``: 0.5 for a cold start (IPOPT
         is robust from there), 0.9 for a warm start near the optimum (a few iterations).
+
+        Parameters
+        ----------
+        q0 : ndarray (n_q,)
+            Start point, problem coordinates (``AxisProblem.q_from_params``).
+        alpha0 : float, optional
+            Start alpha (default below).
+        max_rounds : int
+            Rounds of constraint generation.
+        alpha_fraction : float
+            Fraction of ``alpha_star(q0)`` to start from.
         """
         ap = self.problem
         q0 = np.asarray(q0, dtype=float)
@@ -180,7 +209,7 @@ class NLPSolver:
         z = self.z_from(q0, alpha0)
         rows = self._select(ap.ratios(q0, alpha0), np.array([], dtype=int))
         t0 = time.perf_counter()
-        rounds, iters, statuses, success = 0, 0, [], False
+        rounds, iters, returned, success = 0, 0, [], False
         q, alpha, n_viol = q0, alpha0, -1  # q: current point (scales the rows)
         while rounds < max_rounds:
             rounds += 1
@@ -189,7 +218,7 @@ class NLPSolver:
             sol = self.solver(x0=z, p=self._params(rows, q), lbx=self.lbz, ubx=self.ubz, lbg=0.0, ubg=np.inf)
             st = self.solver.stats()
             success = bool(st.get("success", False))
-            statuses.append(str(st.get("return_status", "unknown")))
+            returned.append(str(st.get("return_status", "unknown")))
             iters += int(st.get("iter_count", 0))
             z = np.asarray(sol["x"]).ravel()
             q = self.q_from(z)
@@ -213,7 +242,8 @@ class NLPSolver:
         dt = time.perf_counter() - t0
         return {"q0": q0.tolist(), "alpha0": float(alpha0), "q": q, "alpha": alpha,
                 "alpha_certified": a_star, "stability_ok": stab_ok, "success": success and n_viol == 0,
-                "return_status": statuses[-1] if statuses else "not_run", "statuses": statuses,
+                "status": statuses.from_ipopt(returned[-1] if returned else None),
+                "return_status": returned[-1] if returned else statuses.NOT_RUN, "statuses": returned,
                 "rounds": rounds, "violated_rows": n_viol, "iter_count": iters, "wall_time_s": dt,
                 "backoff": backoff}
 
@@ -225,6 +255,15 @@ class NLPSolver:
         smallest ``t`` that passes wins; the segment stays inside the box bounds). Returns the
         point and a record ``{'t', 'alpha', 'alpha_certified', 'alpha_lost', 'alpha_lost_rel'}``
         (``alpha`` is IPOPT's), or ``(q, None)`` when the anchor itself breaks (20)/(21).
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            IPOPT's point, problem coordinates (``AxisProblem.q_from_params``).
+        q_anchor : ndarray (n_q,)
+            A point that meets (20)-(21) (the start).
+        alpha : float
+            IPOPT's alpha.
         """
         ap = self.problem
         q, q_anchor = np.asarray(q, float), np.asarray(q_anchor, float)
@@ -241,7 +280,13 @@ class NLPSolver:
         return q, None  # pragma: no cover - t = 1 is the anchor, which passed
 
     def default_starts(self, n: int) -> list[np.ndarray]:
-        """The problem's start point, then ``n - 1`` starts with rho log-spaced over its bounds."""
+        """The problem's start point, then ``n - 1`` starts with rho log-spaced over its bounds.
+
+        Parameters
+        ----------
+        n : int
+            Number of starts.
+        """
         ap = self.problem
         starts = [ap.q_start()]
         if n > 1:
@@ -259,6 +304,17 @@ class NLPSolver:
         A start counts as good when IPOPT reports success and its point satisfies the exact
         constraints at the returned alpha (to 1e-6 relative). The best good start wins.
         Raises SolverError (with every start's status) when no start is good.
+
+        Parameters
+        ----------
+        q0 : ndarray (n_q,), optional
+            First start, problem coordinates (``AxisProblem.q_from_params``) (default the problem's start).
+        multistart : int
+            Starts tried when the first fails (or always).
+        always_multistart : bool
+            Try every start even when the first is good.
+        extra_starts : sequence of ndarray (n_q,)
+            Warm starts tried after the first (e.g. the CCCP's answer).
         """
         ap = self.problem
         t0 = time.perf_counter()
@@ -304,17 +360,25 @@ class NLPSolver:
         iterates = [{**r, "q": np.asarray(r["q"]).tolist()} for r in records]
         return DesignSolution(axis=ap.name, solver="ipopt", alpha=alpha, alpha_certified=best["alpha_certified"],
                               params=ap.params_from_q(best["q"]), q=best["q"], success=bool(check.feasible),
-                              status=best["return_status"], check=check, wall_time_s=wall, iterates=iterates,
+                              status=best["status"], check=check, wall_time_s=wall, iterates=iterates,
                               notes=notes, settings={**ap.settings.to_dict(), "ipopt_options": dict(self.options),
                                                      "alpha_ref": self.alpha_ref, "n_starts": len(records)},
                               stats={"n_rows": ap.n_rows, "n_slots": self.n_slots, "n_z": self.n_z,
                                      "build_time_s": self.build_time_s, "iter_count": best["iter_count"],
                                      "rounds": best["rounds"], "stability_margin": self.stability_margin,
-                                     "backoff": best.get("backoff")})
+                                     "backoff": best.get("backoff"), "return_status": best["return_status"]})
 
 
 def solve_nlp(problem: AxisProblem, **kwargs) -> DesignSolution:
-    """Convenience: ``NLPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem)."""
+    """Convenience: ``NLPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem).
+
+    Parameters
+    ----------
+    problem : AxisProblem
+        The axis problem.
+    **kwargs
+        Passed to :meth:`NLPSolver.solve`.
+    """
     solver = getattr(problem, "_nlp_solver", None)
     if solver is None:
         solver = problem._nlp_solver = NLPSolver(problem)

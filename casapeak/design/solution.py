@@ -3,29 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
-import platform
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from casapeak.design.problem import ConstraintCheck
+from casapeak.provenance import package_versions
 
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages a design result depends on."""
-    import casadi
-    import clarabel
-    import cvxpy
-    import scipy
-
-    try:
-        from casapeak import __version__ as cp_version
-    except ImportError:  # pragma: no cover - casapeak always importable here
-        cp_version = "unknown"
-    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-            "casadi": casadi.__version__, "cvxpy": cvxpy.__version__, "clarabel": clarabel.__version__,
-            "casapeak": cp_version}
+__all__ = ["DesignSolution"]
 
 
 @dataclass
@@ -48,7 +34,9 @@ class DesignSolution:
     success : bool
         The solver reported success AND the exact check passed at ``alpha``.
     status : str
-        Solver status (IPOPT ``return_status``; CCCP: ``"converged"``, ``"upper_bound_feasible"``, ...).
+        Status in the vocabulary of :mod:`casapeak.design.status`: for IPOPT its ``return_status``
+        mapped (``"optimal"``, ...; the raw one in ``stats["return_status"]``), for the CCCP the
+        bisection's outcome (``"converged"``, ``"upper_bound_feasible"``, ...).
     check : ConstraintCheck
         Exact constraints on the full grid at ``(q, alpha)``.
     wall_time_s : float

@@ -49,7 +49,8 @@ from casapeak.exceptions import DataError, DimensionError, ExperimentError
 from casapeak.frd import FRD, check_grid
 from casapeak.loop import zoh
 from casapeak.scan.noise import FloorVibration, SensorNoise, noise_streams
-from casapeak.scan.simulate import ClosedLoopSimulator, _mass_feedforward, _package_versions
+from casapeak.provenance import package_versions
+from casapeak.scan.simulate import SCAN_PACKAGES, ClosedLoopSimulator, mass_feedforward
 
 
 # --- excitation design --------------------------------------------------------------------
@@ -300,7 +301,7 @@ def _stage_default_rms(sim: ClosedLoopSimulator, accel_rms_m_s2: float, angular_
     ``mass_kg`` / ``J.._kg_m2`` parameters; 1 N where the FMU has none."""
     out = []
     for a in sim.axes:
-        m = _mass_feedforward(sim.plant, a, None)
+        m = mass_feedforward(sim.plant, a, None)
         acc = angular_accel_rms_rad_s2 if a.startswith("theta") else accel_rms_m_s2
         out.append(m * acc if m > 0 else 1.0)
     return np.array(out)
@@ -455,7 +456,7 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
             "sensor_noise_rms": None if not sensor_noise else dict(zip(sim.axes,
                                                                        sensor_noise.levels(sim.axes).tolist())),
             "engine": sim.engine_info, "simulated_s": n / sim.sample_rate_hz, "wall_s": rec.wall_s, "setup_s": setup_s, "estimate_s": estimate_s,
-            "versions": _package_versions()}
+            "versions": package_versions(SCAN_PACKAGES)}
     frd = FRD(design.omega, est, inputs=[sim.actuators[a] for a in exc_axes], outputs=loop_axes,
               metadata={"source": "identify_frd", "fmu_sha256": sim.plant.sha256,
                         "sample_rate_hz": sim.sample_rate_hz, "delay_samples": sim.delay_samples,

@@ -55,9 +55,10 @@ from pathlib import Path
 import numpy as np
 import scipy.linalg
 
-from casapeak._atomic import atomic_save_npz, atomic_write_text
-from casapeak._json import to_jsonable
-from casapeak.controllers._lti import series  # the series algebra is the same in discrete time
+from casapeak.atomic import atomic_save_npz, atomic_write_text
+from casapeak.controllers.statespace import series  # the series algebra is the same in discrete time
+from casapeak.provenance import package_versions
+from casapeak.strict_json import to_jsonable
 from casapeak.exceptions import (
     DataError,
     DimensionError,
@@ -729,16 +730,8 @@ def _make_loop(plant: SimulationPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc,
 # ---------------------------------------------------------------------------------------------
 # the scan
 # ---------------------------------------------------------------------------------------------
-def _package_versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"python": platform.python_version()}
-    for pkg in ("numpy", "scipy", "fmpy", "casadi", "casapeak"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = None
-    return out
+#: Packages whose versions a scan's metadata records.
+SCAN_PACKAGES = ("numpy", "scipy", "fmpy", "casadi", "casapeak")
 
 
 @dataclass
@@ -832,7 +825,12 @@ class ScanResult:
                        constant_velocity_window=tuple(meta["constant_velocity_window_s"]), metadata=meta)
 
 
-def _mass_feedforward(plant: SimulationPlant, axis: str, feedforward_mass_kg):
+def mass_feedforward(plant: SimulationPlant, axis: str, feedforward_mass_kg) -> float:
+    """The acceleration feedforward gain of ``axis`` (kg, or kg m^2 for a rotation).
+
+    ``feedforward_mass_kg`` where given; else the FMU's ``mass_kg`` (``Jxx_kg_m2`` ... for
+    ``theta_*``) parameter, the shipped stage's names; else 0 (no feedforward).
+    """
     if feedforward_mass_kg is not None:
         return float(feedforward_mass_kg)
     name = "mass_kg" if not axis.startswith("theta") else f"J{axis[-1] * 2}_kg_m2"
@@ -961,7 +959,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
         for i, a in enumerate(sim.axes):
             if i != ia:
                 reference[i] = sim.initial_outputs[i]
-        mass = _mass_feedforward(sim.plant, sp.axis, feedforward_mass_kg)
+        mass = mass_feedforward(sim.plant, sp.axis, feedforward_mass_kg)
         ff = np.zeros_like(reference)
         ff[ia] = mass * acc
         rng_floor, rng_sensor = noise_streams(seed)
@@ -1014,7 +1012,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
             "controllers": repr(controllers), "stability": stability,
             "engine": sim.engine_info, "wall_s": rec.wall_s, "setup_s": setup_s, "simulated_s": n / fs,
             "realtime_factor": (n / fs) / rec.wall_s if rec.wall_s > 0 else None,
-            "versions": _package_versions(), "machine": platform.machine(), "pid": os.getpid(),
+            "versions": package_versions(SCAN_PACKAGES), "machine": platform.machine(), "pid": os.getpid(),
         }
         result = ScanResult(t_s=rec.t_s, axes=sim.axes, reference=rec.reference, position=rec.position,
                             measured=rec.measured, error=rec.error, command_force=rec.command,
