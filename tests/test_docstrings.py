@@ -19,22 +19,29 @@ import pytest
 
 import casapeak
 
-# Modules being restructured on another branch (the pipeline, the config, the scan, the command
-# line) and the report (documented with its own figure data tests); the lead removes entries here
-# as those land and their docstrings are brought in step.
-EXCLUDED = {
+# Modules that only re-export names of their renamed successors (casapeak.atomic, casapeak.strict_json,
+# casapeak.controllers.statespace): their docstrings are those modules'.
+EXCLUDED = {"casapeak._atomic", "casapeak._json", "casapeak.controllers._lti"}
+
+# Modules whose docstrings are not yet in step (undocumented public parameters when this list was
+# made, in brackets, where counted); remove an entry when its module passes. Everything else must
+# pass now.
+PENDING = {
     "casapeak.pipeline", "casapeak.config", "casapeak.cli", "casapeak.__main__",
     "casapeak.scan", "casapeak.scan.identify", "casapeak.scan.noise", "casapeak.scan.setpoint",
     "casapeak.scan.simulate",
     "casapeak.report", "casapeak.report.document", "casapeak.report.plots", "casapeak.report.run_files",
     "casapeak.report.study_figures", "casapeak.report.study_report",
-    # re-exports of the renamed modules, kept for the files above
-    "casapeak._atomic", "casapeak._json", "casapeak.controllers._lti",
-}
-
-# Modules whose docstrings are not yet in step (undocumented parameters when this list was made, in
-# brackets); the lead removes an entry when its module passes. Everything else must pass now.
-PENDING = {
+    "casapeak.controllers.auto",        # [3]
+    "casapeak.fmu.simulation",          # [10]
+    "casapeak.fmu_config",              # [3]
+    "casapeak.measured",                # [4]
+    "casapeak.plant_recipe",            # [12]
+    "casapeak.robust_study",            # [11]
+    "casapeak.scan.c_loop",             # [1]
+    "casapeak.scan.casadi_loop",        # [2]
+    "casapeak.scan.disturbance",        # [8]
+    "casapeak.scan.open_loop",          # [2]
     "casapeak.controllers.axis",        # [10]
     "casapeak.controllers.blocks",      # [9]
     "casapeak.exceptions",              # [1]

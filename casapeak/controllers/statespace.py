@@ -142,10 +142,17 @@ def tustin(sys: StateSpace, sample_rate_hz: float, prewarp_rad_s: float | None =
         c = prewarp_rad_s / np.tan(prewarp_rad_s * T / 2.0)
     if A.shape[0] == 0:
         return A.copy(), B.copy(), C.copy(), D.copy()
+    # A high-order realisation from transfer-function coefficients (a whole controller as one
+    # transfer function) has entries spread over tens of decades, and the solve in the bilinear
+    # transform sees rcond ~ 1e-49. Balancing first (a diagonal similarity by powers of 2, exact
+    # in floating point, scipy.linalg.matrix_balance) and undoing it after keeps the state basis and
+    # leaves well-scaled systems untouched (scale 1).
+    _, (scale, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    Ab, Bb, Cb = A / scale[:, None] * scale[None, :], B / scale[:, None], C * scale[None, :]
     # scipy's generalised bilinear transform (alpha = 1/2) with the equivalent step h = 2/c, so
     # the prewarp is the step's choice; identical to the textbook formulas (tests/test_controllers.py)
-    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((A, B, C, D), 2.0 / c, method="bilinear")
-    return Ad, Bd, Cd, Dd
+    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((Ab, Bb, Cb, D), 2.0 / c, method="bilinear")
+    return Ad * scale[:, None] / scale[None, :], Bd * scale[:, None], Cd / scale[None, :], Dd
 
 
 def ss_response(sys: StateSpace, s: np.ndarray) -> np.ndarray:
