@@ -198,7 +198,8 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
 
     if study.from_data:
         return plant_from_data(study)
-    if "ModelExchange" not in check_archive(study.fmu_path).kinds:
+    info = check_archive(study.fmu_path)
+    if "ModelExchange" not in info.kinds:
         return plant_from_open_loop(study)
     cfg = study.config
     op = cfg["operating_point"]
@@ -225,13 +226,22 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
     lam_full = _interaction(P)
     summary = {"fmu": str(study.fmu_path), "fmu_sha256": sha256, **description, "method": lin.method,
                "crosscheck": lin.crosscheck, "inputs": list(lin.inputs), "outputs": list(lin.outputs),
-               "states": list(lin.states), "parameters_set": study.parameters, "parameter_values": parameter_values,
+               "states": list(lin.states), "units": declared_units(info, lin.inputs, lin.outputs),
+               "parameters_set": study.parameters, "parameter_values": parameter_values,
                "operating_point": op, "loop_delay_s": LOOP_DELAY_S,
                "open_loop_modes_hz": sorted({round(abs(p) / (2 * np.pi), 3) for p in poles if abs(p) > 2 * np.pi * 100}),
                "max_interaction_index": float(np.max(lam_full)),
                "coupling_db": _coupling_table_db(P)}
     arrays = {"A": lin.A, "B": lin.B, "C": lin.C, "D": lin.D, **_frd_arrays("P", P)}
     return summary, arrays
+
+
+def declared_units(info, inputs, outputs) -> dict[str, dict[str, str | None]]:
+    """The units the FMU's model description declares for the plant's inputs and outputs (its own or
+    its declared type's), ``{"inputs": {name: unit}, "outputs": {name: unit}}``; None where it declares none."""
+    unit_of = {v.name: v.unit for v in info.description.variables}
+    return {"inputs": {str(n): unit_of.get(str(n)) for n in inputs},
+            "outputs": {str(n): unit_of.get(str(n)) for n in outputs}}
 
 
 def plant_from_data(study: Study) -> tuple[dict, dict]:
@@ -296,7 +306,9 @@ def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
                "kinds": sorted(info.kinds), "directional_derivatives": False,
                "method": "identified open loop (Co-Simulation only: no equations to linearise)",
                "state_space": False, "crosscheck": None, "inputs": list(study.recipe.inputs),
-               "outputs": list(study.recipe.outputs), "states": [], "parameters_set": study.parameters,
+               "outputs": list(study.recipe.outputs), "states": [],
+               "units": declared_units(info, study.recipe.inputs, study.recipe.outputs),
+               "parameters_set": study.parameters,
                "parameter_values": parameter_values, "operating_point": cfg["operating_point"],
                "loop_delay_s": LOOP_DELAY_S, "open_loop_identification": res.metadata, "open_loop_modes_hz": [],
                "max_interaction_index": float(np.max(_interaction(P))), "coupling_db": _coupling_table_db(P)}

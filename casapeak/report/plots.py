@@ -1227,7 +1227,8 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
                 ax.set_ylim(y0, y1)
             ax.set_ylabel("margin [-]")
             ax.set_title(f"{c} (>= 0: met)", fontsize=9)
-            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
+            if ax.get_legend_handles_labels()[0]:  # a 1x1 plant has no Gershgorin band: nothing to label
+                ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
         _log_x_limits(axes[-1], f)
         axes[-1].set_xlabel("frequency [Hz]")
         fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)

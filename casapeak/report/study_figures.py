@@ -27,15 +27,18 @@ from casapeak.frd import FRD
 from casapeak.report import plots
 from casapeak.report.document import PAPER_FIGURES
 from casapeak.report.numbers import number
+from casapeak.report.plant_facts import STAGE_UNITS, PlantFacts, plant_facts
 from casapeak.report.run_files import RunFiles
 from casapeak.spectrum import psd
 
 __all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "axis_loops", "constraint_margins", "alpha_certified",
-           "figure_specs", "draw_figures", "SOLVER_LABELS", "UNITS", "low_frequency_peak_hz"]
+           "figure_specs", "draw_figures", "SOLVER_LABELS", "UNITS", "low_frequency_peak_hz", "run_plant_facts",
+           "bode_cell_in"]
 
 log = logging.getLogger(__name__)
 
-UNITS = {"x": "m", "y": "m", "z": "m", "theta_z": "rad", "theta_x": "rad", "theta_y": "rad"}
+#: The shipped stage's units by axis name; a report takes each plant's own from :func:`run_plant_facts`.
+UNITS = STAGE_UNITS
 
 #: How the report names each solver's result.
 SOLVER_LABELS = {"nlp": "NLP (IPOPT)", "cccp": "CCCP (Clarabel)"}
@@ -166,12 +169,40 @@ def _plant_frd(run: RunFiles) -> FRD:
                [str(s) for s in a["P_outputs"]])
 
 
+def run_plant_facts(run: RunFiles) -> PlantFacts:
+    """The plant of ``run``: its size, names, units and sources (:func:`casapeak.report.plant_facts.plant_facts`)."""
+    return plant_facts(run.summaries["plant"], run.summaries.get("scan"))
+
+
+def bode_cell_in(n: int) -> tuple[float, float]:
+    """Size of one Bode-matrix cell, inches, for an n x n plant: 1.5 x 1.1 in for the 6x6 stage
+    (6 columns fit the report's 10 in column), larger for a smaller plant so that its figure is as
+    readable (a 1x1 plant gets one 5.4 x 2.6 in panel)."""
+    n = max(int(n), 1)
+    return max(1.5, 5.4 / n), max(1.1, 2.6 / n)
+
+
 def _plant_caption(run: RunFiles, P: FRD) -> str:
-    delay_us = 1e6 * float(run.summaries["plant"].get("loop_delay_s", 150e-6))
-    text = (f"Linearised 6x6 plant FRD of the FMU with the {number(delay_us, digits=3)} us loop delay: the "
-            "magnitude of every element (diagonal highlighted; a shared dB range, so the coupling can be read "
-            "against the diagonal) and the phases of the diagonal.")
-    if "x" in P.outputs:
+    facts = run_plant_facts(run)
+    n_out, n_in = P.shape
+    if facts.plant_file:
+        what = (f"Measured {n_out}x{n_in} plant FRD, from data ({facts.plant_file}, used as measured: any loop "
+                "delay is in the data)")
+    else:
+        how = ("identified open loop on the Co-Simulation-only FMU " + facts.fmu_name +
+               " (multisine; there are no equations to linearise)" if facts.identified_open_loop
+               else f"linearised from the FMU {facts.fmu_name}")
+        delay_us = 1e6 * float(run.summaries["plant"].get("loop_delay_s", 150e-6))
+        what = f"{n_out}x{n_in} plant FRD {how}, with the {number(delay_us, digits=3)} us loop delay"
+    units = {facts.element_unit(a, c) for a in P.outputs for c in P.inputs}
+    unit_text = (f" (magnitude in dB of {units.pop()})" if len(units) == 1 and "" not in units else
+                 " (magnitude in dB of each element's output unit per input unit)" if "" not in units else "")
+    if n_out * n_in == 1:
+        text = f"{what}: its magnitude{unit_text} and phase."
+    else:
+        text = (f"{what}: the magnitude of every element{unit_text} (diagonal highlighted; a shared dB range, so "
+                "the coupling can be read against the diagonal) and the phases of the diagonal.")
+    if facts.shipped_stage and "x" in P.outputs:
         f_low = low_frequency_peak_hz(P, P.outputs.index("x"))
         if f_low is not None:
             text += (f" The peak of x/F_x at {number(f_low, 'Hz')} is not a mechanical resonance: it is the "
@@ -196,7 +227,7 @@ def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
     gm_db, pm_deg = run.design_doc["settings"]["gm_db"], run.design_doc["settings"]["pm_deg"]
     specs.append(FigureSpec(
         f"nyquist_{a}",
-        f"Nyquist diagram of L_{a} = P_{a}{a} C_{a} without and with the chosen peak filter: the margin circle of "
+        f"Nyquist diagram of L_{a} = P_ii C_i (i = {a}) without and with the chosen peak filter: the margin circle of "
         f"eq. (20) ({number(gm_db, 'dB')} / {number(pm_deg, 'deg')}: L must stay outside it) and the Gershgorin bands of eq. (21) (circles of "
         f"radius lambda |L| around L for f_c/2 <= f < 2 f_c, which must not reach -1). The clearance is the "
         f"distance |L + sigma| - r_m of the curve outside the circle. {PAPER_FIGURES[5]} {PAPER_FIGURES[7]}",
@@ -259,6 +290,7 @@ def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
 
 def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
     ev = run.arrays["evaluation"]
+    unit = run_plant_facts(run).unit(a)
     axes = [str(s) for s in run.summaries["scan"]["axes"]]
     i = axes.index(a)
     t_w = ev["t_window"]
@@ -275,13 +307,13 @@ def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
             if e is not None:
                 fp, pp = psd(t_w, e)
                 spectra[label] = pp[i]
-        return plots.draw_error_spectrum(fp, spectra, unit=UNITS.get(a, ""), axis_name=a,
+        return plots.draw_error_spectrum(fp, spectra, unit=unit, axis_name=a,
                                          mark_hz=run.summaries["spectrum"]["peak_frequency_hz"].get(a))
 
     return [FigureSpec(f"error_time_{a}",
                        f"e_{a}(t) in the constant-velocity window without and with the filter, the latter by eq. (30) "
                        f"(steady state) and in the time domain (the filter switched on at 0 s). {PAPER_FIGURES[9]}",
-                       stages, lambda: plots.draw_error_time(t_w, ev["e_window"][i], after, unit=UNITS.get(a, ""),
+                       stages, lambda: plots.draw_error_time(t_w, ev["e_window"][i], after, unit=unit,
                                                              axis_name=a)),
             FigureSpec(f"error_psd_{a}",
                        f"Power spectral density of e_{a} in the window (Welch, Hann). {PAPER_FIGURES[10]}",
@@ -291,7 +323,8 @@ def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
 def figure_specs(run: RunFiles, loops: list[AxisLoop]) -> list[FigureSpec]:
     """The report's figures in the order they are shown."""
     P = _plant_frd(run)
-    specs = [FigureSpec("plant_bode", _plant_caption(run, P), ("plant",), lambda: plots.draw_bode_matrix(P))]
+    specs = [FigureSpec("plant_bode", _plant_caption(run, P), ("plant",),
+                        lambda: plots.draw_bode_matrix(P, cell_in=bode_cell_in(max(P.shape))))]
     for loop in loops:
         specs += _axis_specs(run, loop)
     for loop in loops:

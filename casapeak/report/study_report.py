@@ -26,12 +26,13 @@ from casapeak.margins import loop_margins
 from casapeak.report.document import PAPER_TABLE1, Report
 from casapeak.report.numbers import NO_VALUE, Formatted, number, percent
 from casapeak.report.plots import margin_circle_distance
+from casapeak.report.plant_facts import PlantFacts
 from casapeak.report.run_files import RunFiles, design_facts, read_run, run_status, verification_facts
 from casapeak.report.study_figures import (CONSTRAINTS, SOLVER_LABELS, UNITS, AxisLoop, axis_loops,
-                                           constraint_margins, draw_figures, figure_specs)
+                                           constraint_margins, draw_figures, figure_specs, run_plant_facts)
 
 __all__ = ["study_report", "constraint_margins", "classical_margins", "solver_margins", "UNITS",
-           "PLANT_DIFFERENCE", "PAPER_RESULT", "DEFINITIONS"]
+           "PLANT_DIFFERENCE", "PAPER_RESULT", "DEFINITIONS", "PAPER_OWN_STAGE", "definitions"]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,20 @@ DEFINITIONS = (
     "plane). The normalised margin of each condition (20), (21), (22) is 1 - lhs/rhs at each frequency "
     "(>= 0: met; the constraint-margins table gives its smallest value): for (20) it is 1 - r_m / |L F + sigma|, "
     "the clearance divided by |L F + sigma|, so the two numbers differ but vanish together.")
+
+#: Said instead of the paper's numbers where the plant is not the shipped stage.
+PAPER_OWN_STAGE = ("The paper's values (its Table 1: peak-to-peak errors of x, y, theta_z, z, theta_x, theta_y; its "
+                   "filter at 6.67 Hz, alpha = 941113) are for its own 6-DOF stage, so they are not set beside this "
+                   "plant's: alpha, rho and the peak-to-peak errors here are this plant's own.")
+
+
+def definitions(facts: PlantFacts) -> str:
+    """:data:`DEFINITIONS` with the loop delay this plant's FRD carries (none added to measured data)."""
+    if facts.loop_delay_s is None:
+        delay = "the FRD as measured, any loop delay included"
+    else:
+        delay = f"with the {number(1e6 * facts.loop_delay_s, digits=3)} us loop delay"
+    return DEFINITIONS.replace("with the 150 us loop delay", delay)
 
 
 # --- numbers the report computes -------------------------------------------------------------
@@ -120,8 +135,74 @@ def _filter_text(params: list[dict], eta_max: list[float]) -> str:
 
 
 # --- the sections ---------------------------------------------------------------------------------
-def _summary_items(run: RunFiles, loops: list[AxisLoop], status: str) -> list[tuple[str, str]]:
-    items = [("run status", status)]
+def _verification_text(vf: dict | None, unit: str) -> str:
+    """The FMU verification of one axis in words: measured on the FMU, "from data", or not run."""
+    if not vf:
+        return "measured on the FMU: not run"
+    if str(vf.get("source") or "").startswith("from data"):
+        return "verification: from data (no plant to run the filter on; the 'with' value is eq. (30)'s)"
+    return (f"measured on the FMU: {number(vf['without'], unit)} -> {number(vf['with'], unit)} "
+            f"({percent(vf['without'], vf['with'])})")
+
+
+def _plant_items(run: RunFiles, facts: PlantFacts) -> list[tuple[str, str]]:
+    pairs = ", ".join(f"{c} -> {a}" for c, a in zip(facts.inputs, facts.outputs))
+    items = [("plant", f"{facts.size} ({pairs}): {facts.plant_source}"),
+             ("scan (error records)", facts.scan_source),
+             ("units of the outputs", facts.units_text)]
+    ctrl = run.summaries["controllers"]
+    pre = ctrl.get("precondition")
+    if isinstance(pre, dict):
+        items.append(("pre-condition (unfiltered loops)", _precondition_text(pre)))
+    tuning = ctrl.get("tuning")
+    if isinstance(tuning, dict) and tuning:
+        items.append((f"controller tuning (preset {ctrl.get('preset', NO_VALUE)})",
+                      "; ".join(f"{a}: {_tuning_text(t)}" for a, t in tuning.items())))
+    elif ctrl.get("preset"):
+        items.append(("controllers", f"preset {ctrl['preset']}"))
+    return items
+
+
+def _precondition_text(pre: dict) -> str:
+    """The paper's pre-condition (circle (20) and Gershgorin bands (21) on the unfiltered loops, a
+    stable nominal loop) in words and numbers."""
+    verdict = "met" if pre.get("passed") else "NOT met"
+    stable = pre.get("closed_loop_stable")
+    stable_text = {True: "stable", False: "UNSTABLE", None: "stability not known"}[
+        None if stable is None else bool(stable)]
+    parts = []
+    for a, row in (pre.get("axes") or {}).items():
+        text = (f"{a}: circle clearance {number(row.get('circle_clearance'), digits=3)} at "
+                f"{number(row.get('circle_clearance_hz'), 'Hz')}, Gershgorin clearance "
+                f"{number(row.get('gershgorin_clearance'), digits=3)} at {number(row.get('gershgorin_hz'), 'Hz')}")
+        if row.get("problems"):
+            text += f" ({'; '.join(str(p) for p in row['problems'])})"
+        parts.append(text)
+    return (f"{verdict}: nominal closed loop {stable_text} (by {pre.get('stability_source', NO_VALUE)}); "
+            + "; ".join(parts))
+
+
+def _tuning_text(t: dict) -> str:
+    """One axis of the automatic controller tuning (preset "auto") in words and numbers."""
+    if not isinstance(t, dict):
+        return _human(t)
+    text = (f"crossover {number(t.get('crossover_hz'), 'Hz')} (target {number(t.get('target_crossover_hz'), 'Hz')}), "
+            f"PM {number(t.get('phase_margin_deg'), 'deg', 3)}, GM {number(t.get('gain_margin_db'), 'dB', 3)}")
+    if t.get("phase_lead_deg") is not None:
+        text += f", lead {number(t['phase_lead_deg'], 'deg', 3)}"
+    mass = (t.get("plant") or {}).get("fitted_mass")
+    if mass is not None:
+        text += f", fitted rigid-body gain 1/(|P| w^2) {number(mass, digits=4)}"
+    notches = t.get("notches_hz") or []
+    res = t.get("resonances_hz") or []
+    text += (f", notches at {', '.join(str(number(f, 'Hz')) for f in notches)}" if notches else ", no notches")
+    if res:
+        text += f" (resonances found at {', '.join(str(number(f, 'Hz')) for f in res)})"
+    return text
+
+
+def _summary_items(run: RunFiles, loops: list[AxisLoop], status: str, pf: PlantFacts) -> list[tuple[str, str]]:
+    items = [("run status", status), *_plant_items(run, pf)]
     ev = run.summaries["evaluation"]
     for loop in loops:
         a, ax = loop.axis, loop.result
@@ -145,20 +226,16 @@ def _summary_items(run: RunFiles, loops: list[AxisLoop], status: str) -> list[tu
         ca, fa = _clearance(loop.L(), loop)
         items.append((f"circle clearance of L_{a} (20), without -> with filter",
                       f"{number(cb, digits=3)} at {number(fb, 'Hz')} -> {number(ca, digits=3)} at {number(fa, 'Hz')}"))
-        unit = UNITS.get(a, "")
+        unit = pf.unit(a)
         b = ev["steady_state"]["without"].get(a)
         w = ev["steady_state"]["with"].get(a)
         row = f"{number(b, unit)} -> {number(w, unit)} by eq. (30) ({percent(b, w)})"
         td = ev.get("time_domain")
         if td and a in td.get("with", {}):
             row += f"; {number(td['with'][a], unit)} in the time domain ({percent(b, td['with'][a])})"
-        vf = verification_facts(run.verification, a)
-        if vf:
-            row += (f"; measured on the FMU: {number(vf['without'], unit)} -> {number(vf['with'], unit)} "
-                    f"({percent(vf['without'], vf['with'])})")
-        else:
-            row += "; measured on the FMU: not run"
-        items.append((f"peak-to-peak e_{a} (Table 1)", row))
+        row += "; " + _verification_text(verification_facts(run.verification, a), unit)
+        table = "Table 1" if pf.shipped_stage else "as in the paper's Table 1"
+        items.append((f"peak-to-peak e_{a} ({table})", row))
         facts = design_facts(ax)
         verdict = {True: "NLP and CCCP agree", False: "NLP and CCCP DISAGREE", None: "no verdict recorded"}[
             None if facts["agreement_ok"] is None else bool(facts["agreement_ok"])]
@@ -283,33 +360,51 @@ def _margin_table(rep: Report, loops: list[AxisLoop]) -> None:
                       "design problem's own check")
 
 
-def _table1(rep: Report, run: RunFiles) -> None:
+def _table1(rep: Report, run: RunFiles, facts: PlantFacts) -> None:
+    """Peak-to-peak errors before and after; the paper's Table 1 beside them only for the shipped stage."""
     ev = run.summaries["evaluation"]
     axes = [str(s) for s in run.summaries["scan"]["axes"]]
     td = ev.get("time_domain") or {}
+    from_data = str((run.verification or {}).get("source") or "").startswith("from data")
     rows, explanations = [], []
     for a in axes:
-        unit = UNITS.get(a, "")
+        unit = facts.unit(a)
         b, w = ev["steady_state"]["without"].get(a), ev["steady_state"]["with"].get(a)
         t = (td.get("with") or {}).get(a)
         vf = verification_facts(run.verification, a)
-        fmu = (Formatted(f"{number(vf['with'], unit)} ({percent(vf['without'], vf['with'])})") if vf
-               else "not run")
+        if vf and from_data:
+            checked = "from data (no plant to run)"
+        elif vf:
+            checked = Formatted(f"{number(vf['with'], unit)} ({percent(vf['without'], vf['with'])})")
+        else:
+            checked = "not run"
         if vf and vf["explanation"]:
-            explanations.append(f"Measured on the FMU, axis {a}: {vf['explanation']}")
-        p = PAPER_TABLE1.get(a, {})
-        paper_after = (number(p["after"], unit) if p.get("after") is not None
-                       else ("not in the paper's text (it states about -37 %)" if a == "x" else NO_VALUE))
-        rows.append([a, number(b, unit), number(w, unit), percent(b, w), number(t, unit) if t is not None else "not run",
-                     percent(b, t) if t is not None else NO_VALUE, fmu, number(p.get("before"), unit), paper_after,
-                     percent(p.get("before"), p.get("after"))])
-    rep.table(["axis", "without filter", "with, eq. (30)", "change", "with, time domain", "change",
-               "measured on the FMU", "paper without", "paper with", "paper change"], rows,
-              caption="Peak-to-peak error in the constant-velocity window without and with the peak filter (the "
-                      "paper's Table 1)")
+            explanations.append(f"{'Verification' if from_data else 'Measured on the FMU'}, axis {a}: "
+                                f"{vf['explanation']}")
+        row = [a, number(b, unit), number(w, unit), percent(b, w), number(t, unit) if t is not None else "not run",
+               percent(b, t) if t is not None else NO_VALUE, checked]
+        if facts.shipped_stage:
+            p = PAPER_TABLE1.get(a, {})
+            paper_after = (number(p["after"], unit) if p.get("after") is not None
+                           else ("not in the paper's text (it states about -37 %)" if a == "x" else NO_VALUE))
+            row += [number(p.get("before"), unit), paper_after, percent(p.get("before"), p.get("after"))]
+        rows.append(row)
+    headers = ["axis", "without filter", "with, eq. (30)", "change", "with, time domain", "change",
+               "verification: from data" if from_data else "measured on the FMU"]
+    if facts.shipped_stage:
+        headers += ["paper without", "paper with", "paper change"]
+        caption = ("Peak-to-peak error in the constant-velocity window without and with the peak filter (the "
+                   "paper's Table 1)")
+    else:
+        caption = (f"Peak-to-peak error in the constant-velocity window without and with the peak filter, every "
+                   f"axis of the {facts.size} plant (as in the paper's Table 1)")
+    rep.table(headers, rows, caption=caption)
+    if not facts.shipped_stage:
+        rep.paragraph(PAPER_OWN_STAGE)
     if run.verification and run.verification.get("note"):
-        explanations.append(f"FMU verification ({run.verification.get('source', 'source not given')}): "
-                            f"{run.verification['note']}")
+        label = "Verification (from data)" if from_data else (
+            f"FMU verification ({run.verification.get('source', 'source not given')})")
+        explanations.append(f"{label}: {run.verification['note']}")
     for text in explanations:
         rep.paragraph(text)
 
@@ -342,13 +437,22 @@ def _label_and_unit(key: str) -> tuple[str, str]:
     return key.replace("_", " "), ""
 
 
+def _output_unit(key_unit: str, axis_unit: str) -> str:
+    """A scan key's unit in the scanned output's own unit: the ``_m``, ``_m_s``, ``_m_s2`` keys are in
+    output units (:class:`casapeak.plant_recipe.ScanSetup`), m only on a plant measured in m."""
+    if key_unit not in ("m", "m/s", "m/s^2", "m/s^3"):
+        return key_unit
+    base = axis_unit or "output units"
+    return base + key_unit[1:] if axis_unit else (base + (" per " + key_unit[2:].replace("^", "") if key_unit != "m" else ""))
+
+
 def _value_with_unit(value: Any, unit: str) -> str:
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return number(value, unit)
     return _human(value)
 
 
-def _provenance(run: RunFiles, status: str) -> dict[str, str]:
+def _provenance(run: RunFiles, status: str, facts: PlantFacts) -> dict[str, str]:
     plant = run.summaries["plant"]
     op = plant.get("operating_point") or {}
     op_text = ("the model's start values" if not any(op.values()) else _human(op))
@@ -356,8 +460,14 @@ def _provenance(run: RunFiles, status: str) -> dict[str, str]:
 
     versions = {**(run.design_doc.get("versions") or package_versions()),
                 **{n: version(n) for n in ("fmpy", "control", "matplotlib")}}
-    return {"FMU": str(plant["fmu"]), "FMU sha256": str(plant["fmu_sha256"]), "FMI version": str(plant["fmi_version"]),
-            "linearisation": str(plant["method"]),
+    if facts.plant_file:
+        source = {"plant FRD": f"from data: {plant.get('frd_file', facts.plant_file)}",
+                  "plant FRD sha256": str(plant["fmu_sha256"]), "plant FRD by": str(plant["method"])}
+    else:
+        source = {"FMU": str(plant["fmu"]), "FMU sha256": str(plant["fmu_sha256"]),
+                  "FMI version": str(plant["fmi_version"]), "plant FRD by": str(plant["method"])}
+    source["error records"] = facts.scan_source
+    return {**source,
             "parameters set": _human(plant.get("parameters_set")) if plant.get("parameters_set") else "none (defaults)",
             "operating point": op_text, "results status": status,
             "casapeak": str(run.manifest.get("casapeak_version")), "package versions": _human(versions)}
@@ -376,31 +486,43 @@ def _settings(run: RunFiles) -> dict[str, str]:
                 "spectrum window": str(spec["window"]), "spectrum mapping": str(spec["mapping"]),
                 "FFT bin spacing": number(spec["bin_spacing_hz"], "Hz"),
                 "peak frequency": "; ".join(f"{a}: {number(v, 'Hz')}" for a, v in spec["peak_frequency_hz"].items())})
-    sp = scan["setpoint"]
-    out["scan"] = "; ".join(f"{_label_and_unit(k)[0]}: {_value_with_unit(v, _label_and_unit(k)[1])}"
-                            for k, v in sp.items())
-    out["scan seed"] = str(scan["seed"])
+    sp = scan.get("setpoint")
+    if sp:
+        axis_unit = run_plant_facts(run).unit(str(sp.get("axis", "")))
+        out["scan"] = "; ".join(f"{_label_and_unit(k)[0]}: {_value_with_unit(v, _output_unit(_label_and_unit(k)[1], axis_unit))}"
+                                for k, v in sp.items())
+    else:
+        out["scan"] = _human(scan.get("source"))
+    out["scan seed"] = _human(scan.get("seed"))
     return out
 
 
-def _notes(run: RunFiles, loops: list[AxisLoop]) -> list[str]:
+def _notes(run: RunFiles, loops: list[AxisLoop], facts: PlantFacts) -> list[str]:
     ctrl = run.summaries["controllers"]
     rows = "; ".join(f"{a}: crossover {number(m['crossover_hz'], 'Hz')}, GM {number(m['gain_margin_db'], 'dB', 3)}, "
                      f"PM {number(m['phase_margin_deg'], 'deg', 3)}" for a, m in ctrl["margins"].items())
-    notes = [f"Fixed controllers without peak filter, every axis: {rows}.", PAPER_RESULT]
+    notes = [f"Fixed controllers without peak filter (preset {ctrl.get('preset', NO_VALUE)}), every axis: {rows}."]
+    notes.append(PAPER_RESULT if facts.shipped_stage else PAPER_OWN_STAGE)
     ident = run.summaries.get("identification") or {}
     if ident.get("enabled"):
         diag = ident["agreement"]["diagonal"].values()
         band = ident["agreement"]["band_hz"]
-        notes.append(f"Identified FRD (closed-loop multisine) against the linearised FRD, diagonal, "
+        reference = ident.get("reference") or "the linearised FRD"
+        notes.append(f"Identified FRD (closed-loop multisine) against {reference}, diagonal, "
                      f"{number(band[0], 'Hz')} to {number(band[1], 'Hz')}: worst "
                      f"{number(max(v['max_magnitude_error_percent'] for v in diag), '%', 3)} in magnitude and "
                      f"{number(max(v['max_phase_error_deg'] for v in diag), 'deg', 3)} in phase.")
     ev = run.summaries["evaluation"]
-    if "closed_loop_stable" in ev:
-        notes.append(f"Closed loop (all six axes) with the filters: {'stable' if ev['closed_loop_stable'] else 'UNSTABLE'}, "
+    if ev.get("closed_loop_stable") is not None:
+        notes.append(f"Closed loop (all {facts.n} axes, {facts.size}) with the filters: "
+                     f"{'stable' if ev['closed_loop_stable'] else 'UNSTABLE'}, "
                      f"largest pole real part {number(ev.get('max_real_part_1_s'), '1/s', 4)}.")
-    notes.append(PLANT_DIFFERENCE)
+    elif "closed_loop_stable" in ev:
+        notes.append(f"Closed loop (all {facts.n} axes, {facts.size}) with the filters: poles not computed (no "
+                     "state-space model of this plant); conditions (20)-(22) hold on the design grid around the "
+                     "nominal loop the pre-condition found stable.")
+    if facts.shipped_stage:
+        notes.append(PLANT_DIFFERENCE)
     return notes
 
 
@@ -415,10 +537,11 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
     run = read_run(folder)
     status = run_status(run.manifest)
     loops = axis_loops(run)
+    facts = run_plant_facts(run)
     figures = draw_figures(run, figure_specs(run, loops), folder / "figures")
     rep = Report("casapeak design report: peak filter by NLP and CCCP, before against after")
-    rep.summary(_summary_items(run, loops, status), caption="Summary")
-    rep.paragraph(DEFINITIONS)
+    rep.summary(_summary_items(run, loops, status, facts), caption="Summary")
+    rep.paragraph(definitions(facts))
     rep.heading("Margins without and with the filter", 2)
     _classical_table(rep, loops)
     rep.heading("Both solvers and the cross-check", 2)
@@ -427,16 +550,16 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
         rep.paragraph(text)
     rep.heading("Constraint margins", 2)
     _margin_table(rep, loops)
-    rep.heading("Peak-to-peak error (the paper's Table 1)", 2)
-    _table1(rep, run)
+    rep.heading("Peak-to-peak error (the paper's Table 1)" if facts.shipped_stage else "Peak-to-peak error", 2)
+    _table1(rep, run, facts)
     rep.heading("Figures", 2)
     for fig in figures:
         rep.figure(fig.path, fig.caption, width_in=fig.width_in, min_text_pt=fig.min_text_pt)
     rep.heading("Notes", 2)
-    for n in _notes(run, loops):
+    for n in _notes(run, loops, facts):
         rep.paragraph(n)
     rep.heading("Provenance", 2)
-    rep.key_values(_provenance(run, status))
+    rep.key_values(_provenance(run, status, facts))
     rep.heading("Settings", 2)
     rep.key_values(_settings(run))
     written = []
