@@ -744,8 +744,11 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                     ax.tick_params(labelbottom=False)
         first.set_ylim(*ylim)
         _log_x_limits(first, f)
-        # the phase panel takes the left three quarters; its legend the rest, off the traces
-        ph_grid = outer[1].subgridspec(1, 2, width_ratios=[3.0, 1.0], wspace=0.05)
+        # the phase panel takes the left part; its legend the rest, off the traces, as wide as its
+        # longest label needs (about 0.075 in a character at 8 pt, plus the line sample)
+        longest = max(len(f"{frd.outputs[k]} / {frd.inputs[k]}") for k in range(n_diag))
+        legend_in = min(0.5 * width_in, 0.075 * longest * (1 if n_diag <= 6 else 2) + 0.75)
+        ph_grid = outer[1].subgridspec(1, 2, width_ratios=[max(width_in - legend_in, 1.0), legend_in], wspace=0.05)
         ax_ph = fig.add_subplot(ph_grid[0], sharex=first)
         ax_ph.set_xscale("log")
         phase = frd.phase_deg()

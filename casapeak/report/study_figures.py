@@ -298,6 +298,8 @@ def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
     if "e_time_domain" in ev:
         after["time domain, with build-up"] = ev["e_time_domain"][i]
     stages = ("scan", "evaluation")
+    td_text = (" and in the time domain (the filter switched on at 0 s)" if "e_time_domain" in ev
+               else " (no time-domain run: there is no state-space model of this plant)")
     spectra_in = {"without peak filter": ev["e_window"], "with (eq. (30))": ev["e_steady_state"],
                   "with (time domain)": ev.get("e_time_domain")}
 
@@ -312,7 +314,7 @@ def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
 
     return [FigureSpec(f"error_time_{a}",
                        f"e_{a}(t) in the constant-velocity window without and with the filter, the latter by eq. (30) "
-                       f"(steady state) and in the time domain (the filter switched on at 0 s). {PAPER_FIGURES[9]}",
+                       f"(steady state){td_text}. {PAPER_FIGURES[9]}",
                        stages, lambda: plots.draw_error_time(t_w, ev["e_window"][i], after, unit=unit,
                                                              axis_name=a)),
             FigureSpec(f"error_psd_{a}",

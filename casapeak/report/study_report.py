@@ -378,9 +378,10 @@ def _table1(rep: Report, run: RunFiles, facts: PlantFacts) -> None:
             checked = Formatted(f"{number(vf['with'], unit)} ({percent(vf['without'], vf['with'])})")
         else:
             checked = "not run"
-        if vf and vf["explanation"]:
-            explanations.append(f"{'Verification' if from_data else 'Measured on the FMU'}, axis {a}: "
-                                f"{vf['explanation']}")
+        if vf and vf["explanation"] and from_data:
+            explanations.append(f"Verification, every axis: {vf['explanation']}")  # the same words for each
+        elif vf and vf["explanation"]:
+            explanations.append(f"Measured on the FMU, axis {a}: {vf['explanation']}")
         row = [a, number(b, unit), number(w, unit), percent(b, w), number(t, unit) if t is not None else "not run",
                percent(b, t) if t is not None else NO_VALUE, checked]
         if facts.shipped_stage:
@@ -405,7 +406,7 @@ def _table1(rep: Report, run: RunFiles, facts: PlantFacts) -> None:
         label = "Verification (from data)" if from_data else (
             f"FMU verification ({run.verification.get('source', 'source not given')})")
         explanations.append(f"{label}: {run.verification['note']}")
-    for text in explanations:
+    for text in dict.fromkeys(explanations):
         rep.paragraph(text)
 
 
@@ -502,7 +503,7 @@ def _notes(run: RunFiles, loops: list[AxisLoop], facts: PlantFacts) -> list[str]
     rows = "; ".join(f"{a}: crossover {number(m['crossover_hz'], 'Hz')}, GM {number(m['gain_margin_db'], 'dB', 3)}, "
                      f"PM {number(m['phase_margin_deg'], 'deg', 3)}" for a, m in ctrl["margins"].items())
     notes = [f"Fixed controllers without peak filter (preset {ctrl.get('preset', NO_VALUE)}), every axis: {rows}."]
-    notes.append(PAPER_RESULT if facts.shipped_stage else PAPER_OWN_STAGE)
+    notes.append(PAPER_RESULT if facts.shipped_stage else f"This plant: {facts.size}, {facts.plant_source}.")
     ident = run.summaries.get("identification") or {}
     if ident.get("enabled"):
         diag = ident["agreement"]["diagonal"].values()
