@@ -68,7 +68,7 @@ DEFINITIONS = (
     "the clearance divided by |L F + sigma|, so the two numbers differ but vanish together.")
 
 #: Said instead of the paper's numbers where the plant is not the shipped stage.
-PAPER_OWN_STAGE = ("The paper's values (its Table 1: peak-to-peak errors of x, y, theta_z, z, theta_x, theta_y; its "
+PAPER_OWN_STAGE = ("The paper's values (the peak-to-peak errors of its Table 1, its "
                    "filter at 6.67 Hz, alpha = 941113) are for its own 6-DOF stage, so they are not set beside this "
                    "plant's: alpha, rho and the peak-to-peak errors here are this plant's own.")
 
