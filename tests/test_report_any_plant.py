@@ -24,8 +24,8 @@ from casapeak.report.numbers import number
 from casapeak.report.plant_facts import UNIT_DECLARED, UNIT_STAGE_NAME, UNIT_UNKNOWN, plant_facts
 from casapeak.report.study_figures import bode_cell_in, figure_specs, axis_loops
 from casapeak.report.run_files import read_run
-from casapeak.report.study_report import PAPER_OWN_STAGE
-from tests.plant_factory import PLANT_2X2, build_mass_chain
+from casapeak.report.study_report import PAPER_OWN_STAGE, study_report
+from tests.plant_factory import PLANT_2X2
 
 #: Words that belong to the shipped stage only (its names, its notes, the paper's Table 1 columns).
 STAGE_WORDS = ("theta_z", "F_x", "stage6dof", "25 kg chuck", "paper without", "cogging&#x27;s 2nd harmonic", "6x6")
@@ -54,15 +54,11 @@ def _table(html: str, caption_start: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def chain2_run(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("report_chain2")
-    fmu = build_mass_chain(folder, "chain2", PLANT_2X2)
-    pairs = sum((["--pair", p] for p in PLANT_2X2.pairs()), [])
-    cfg = folder / "my.toml"
-    assert main(["init", str(cfg), "--fmu", str(fmu), *pairs]) == 0
-    _reduce(cfg)
-    assert main(["design", str(cfg), "--out", str(folder / "R"), "--no-progress"]) == 0
-    return folder / "R"
+def chain2_run(stranger_study, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("report_chain2") / "R"
+    shutil.copytree(stranger_study, folder)
+    study_report(folder)
+    return folder
 
 
 @pytest.fixture(scope="module")
@@ -142,6 +138,11 @@ def test_2x2_report_states_the_precondition_and_the_auto_tuning(chain2_run):
     tune = ctrl["tuning"]["enc_alpha"]
     assert "controller tuning (preset auto)" in box
     assert f"enc_alpha: crossover {number(tune['crossover_hz'], 'Hz')}" in box
+    # the rigid-body mass in the plant's own units: N s^2/mm, i.e. the chain's first mass (4 kg,
+    # tests/plant_factory.py) over 1000 mm/m
+    mass = tune["plant"]["fitted_mass"]
+    assert f"fitted rigid-body mass 1/(|P| w^2) {number(mass, 'N s^2/mm', digits=4)}" in box
+    assert mass * 1000 == pytest.approx(PLANT_2X2.masses_kg[0], rel=0.01)
 
 
 def test_2x2_figures_are_sized_by_the_plant(chain2_run):

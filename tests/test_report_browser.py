@@ -109,8 +109,17 @@ def _start_chromium(profile: Path) -> tuple[subprocess.Popen, str]:
 
 
 def test_report_in_headless_chromium(small_study, tmp_path):
+    _check_in_browser(small_study, tmp_path, min_figures=8)
+
+
+def test_report_of_a_2x2_plant_in_mm_in_headless_chromium(stranger_study, tmp_path):
+    # a plant that is not the stage: its own names (enc_alpha, drive_beta, ...), a 2x2 Bode matrix
+    _check_in_browser(stranger_study, tmp_path, min_figures=8)
+
+
+def _check_in_browser(run: Path, tmp_path: Path, min_figures: int) -> None:
     folder = tmp_path / "run"
-    shutil.copytree(small_study, folder)
+    shutil.copytree(run, folder)
     html = study_report(folder)[0]
     profile = tmp_path / "chromium-profile"
     profile.mkdir()
@@ -128,7 +137,7 @@ def test_report_in_headless_chromium(small_study, tmp_path):
     print(f"\nscreenshot of the report at {VIEWPORT_PX[0]} px: {screenshot}")
     assert errors == [], f"console errors: {errors}"
     images = probe["images"]
-    assert len(images) >= 8
+    assert len(images) >= min_figures
     assert all(img["complete"] and img["naturalWidth"] > 0 and img["decoded"] for img in images), images
     assert probe["scrollWidth"] <= probe["innerWidth"], f"horizontal scrolling: {probe}"
     for img in images:

@@ -24,7 +24,7 @@ import numpy as np
 from casapeak.design.solution import package_versions
 from casapeak.margins import loop_margins
 from casapeak.report.document import PAPER_TABLE1, Report
-from casapeak.report.numbers import NO_VALUE, Formatted, number, percent
+from casapeak.report.numbers import NO_VALUE, Formatted, number, percent, plain_exponents
 from casapeak.report.plots import margin_circle_distance
 from casapeak.report.plant_facts import PlantFacts
 from casapeak.report.run_files import RunFiles, design_facts, read_run, run_status, verification_facts
@@ -157,7 +157,7 @@ def _plant_items(run: RunFiles, facts: PlantFacts) -> list[tuple[str, str]]:
     tuning = ctrl.get("tuning")
     if isinstance(tuning, dict) and tuning:
         items.append((f"controller tuning (preset {ctrl.get('preset', NO_VALUE)})",
-                      "; ".join(f"{a}: {_tuning_text(t)}" for a, t in tuning.items())))
+                      "; ".join(f"{a}: {_tuning_text(t, _mass_unit(facts, a))}" for a, t in tuning.items())))
     elif ctrl.get("preset"):
         items.append(("controllers", f"preset {ctrl['preset']}"))
     return items
@@ -182,7 +182,18 @@ def _precondition_text(pre: dict) -> str:
             + "; ".join(parts))
 
 
-def _tuning_text(t: dict) -> str:
+def _mass_unit(facts: PlantFacts, axis: str) -> str:
+    """Unit of the rigid-body gain 1/(|P| w^2) of ``axis``: input unit s^2 per output unit (kg for N
+    and m); '' where either unit is not known."""
+    if axis not in facts.outputs or len(facts.inputs) != len(facts.outputs):
+        return ""
+    out, inp = facts.unit(axis), facts.input_units.get(facts.inputs[facts.outputs.index(axis)], "")
+    if not out or not inp:
+        return ""
+    return "kg" if (out, inp) == ("m", "N") else f"{inp} s^2/{out}"
+
+
+def _tuning_text(t: dict, mass_unit: str = "") -> str:
     """One axis of the automatic controller tuning (preset "auto") in words and numbers."""
     if not isinstance(t, dict):
         return _human(t)
@@ -192,7 +203,7 @@ def _tuning_text(t: dict) -> str:
         text += f", lead {number(t['phase_lead_deg'], 'deg', 3)}"
     mass = (t.get("plant") or {}).get("fitted_mass")
     if mass is not None:
-        text += f", fitted rigid-body gain 1/(|P| w^2) {number(mass, digits=4)}"
+        text += f", fitted rigid-body mass 1/(|P| w^2) {number(mass, mass_unit, digits=4)}"
     notches = t.get("notches_hz") or []
     res = t.get("resonances_hz") or []
     text += (f", notches at {', '.join(str(number(f, 'Hz')) for f in notches)}" if notches else ", no notches")
@@ -243,7 +254,8 @@ def _summary_items(run: RunFiles, loops: list[AxisLoop], status: str, pf: PlantF
         tol = ax.get("agreement", {}).get("tolerance")
         detail = (f": their alphas differ by {number(100 * rel, '%', 2)} of alpha (tolerance {number(100 * tol, '%', 2)})"
                   if rel is not None and tol is not None else "")
-        items.append((f"cross-check, axis {a}", f"{verdict}{detail}. {facts['agreement_text'] or ''}".strip()))
+        more = " Each finding is listed under 'Both solvers and the cross-check'." if facts["agreement_text"] else ""
+        items.append((f"cross-check, axis {a}", f"{verdict}{detail}.{more}"))
     return items
 
 
@@ -261,7 +273,7 @@ def _regime_paragraphs(loops: list[AxisLoop]) -> list[str]:
         ps = facts["paper_start"]
         if ps:
             alpha = f", alpha {number(ps['alpha'], digits=6)}" if ps["alpha"] is not None else ""
-            why = f" ({ps['why']})" if ps.get("why") else ""
+            why = f". Why: {ps['why']}" if ps.get("why") else ""
             out.append(f"CCCP from the paper's start (rho = 1e-6, eta = 0), axis {loop.axis}: {ps['status_text']}{alpha}"
                        f"{why}.")
         else:
@@ -272,7 +284,7 @@ def _regime_paragraphs(loops: list[AxisLoop]) -> list[str]:
             out.append(f"Near-optimal rho range, axis {loop.axis}: rho from {number(lo, digits=3)} to {number(hi, digits=3)} "
                        f"gives an alpha within {number(100 * tol, '%', 2) if tol else 'the tolerance'} of the best.")
         notes = loop.result.get("notes") or []
-        out += [f"Design note, axis {loop.axis}: {n}" for n in notes]
+        out += [f"Design note, axis {loop.axis}: {plain_exponents(n)}" for n in notes]
     return out
 
 
@@ -288,6 +300,19 @@ def _classical_table(rep: Report, loops: list[AxisLoop]) -> None:
     rep.table(["axis", "loop", "crossover", "GM", "PM", "modulus margin min |1 + L|", "circle clearance (20)"], rows,
               caption="Classical margins of each designed axis without and with the chosen filter "
                       "(casapeak.margins.loop_margins on the design grid)")
+
+
+def _crosscheck_table(rep: Report, loops: list[AxisLoop]) -> None:
+    """The cross-check's findings (``agreement.explanation`` of design.json), one per row: the
+    design writes them as one run-on text of '; '-separated clauses."""
+    for loop in loops:
+        text = design_facts(loop.result)["agreement_text"]
+        if not text:
+            continue
+        clauses = [c.strip() for c in text.split("; ") if c.strip()]
+        rows = [[k + 1, c[0].upper() + c[1:]] for k, c in enumerate(dict.fromkeys(clauses))]
+        rep.table(["#", "what the cross-check found"], rows,
+                  caption=f"The NLP-against-CCCP cross-check and the global check, axis {loop.axis}")
 
 
 def _iterations_text(key: str, res: dict) -> str:
@@ -547,6 +572,7 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
     _classical_table(rep, loops)
     rep.heading("Both solvers and the cross-check", 2)
     _solver_table(rep, loops)
+    _crosscheck_table(rep, loops)
     for text in _regime_paragraphs(loops):
         rep.paragraph(text)
     rep.heading("Constraint margins", 2)
