@@ -79,6 +79,10 @@ def run_quietly(fn, *args, **kwargs):
     (2.5e-3, "m", 1e3, "mm"),
     (3.0, "m", 1.0, "m"),
     (0.0, "m", 1.0, "m"),
+    (4.467e-5, "mm", 1e6, "nm"),    # an output declared in mm: 44.67 nm, never "nmm"
+    (2.0, "mm", 1.0, "mm"),         # 2 mm = 2e-3 m: stays in mm
+    (5e-4, "mrad", 1e6, "nrad"),    # 5e-4 mrad = 5e-7 rad = 500 nrad
+    (2e-6, "N", 1e6, "µN"),
 ])
 def test_si_scale_known_prefixes(value, unit, factor, shown):
     # Known answer: SI prefixes (BIPM), chosen so that the scaled value is in [1, 1000).

@@ -153,6 +153,12 @@ def test_2x2_figures_are_sized_by_the_plant(chain2_run):
     assert bode.data["magnitude_db"].shape[:2] == (2, 2)
     assert bode.size_in[0] == pytest.approx(2 * bode_cell_in(2)[0] + 0.9)
     assert "2x2" in specs["plant_bode"].caption and "6x6" not in specs["plant_bode"].caption
+    # the error in the plant's unit: mm re-prefixed from the metre (4.467e-8 mm = 44.67 pm), never "pmm"
+    et = specs["error_time_enc_alpha"].draw()
+    ev = json.loads((chain2_run / "evaluation.json").read_text())["steady_state"]["without"]["enc_alpha"]
+    assert et.data["unit"] == "pm" and et.data["scale"] == pytest.approx(1e9)
+    e = et.data["without peak filter"] * et.data["scale"]
+    assert float(e.max() - e.min()) == pytest.approx(ev * 1e9, rel=1e-9)
 
 
 # --- the Co-Simulation-only FMU -----------------------------------------------------------------------

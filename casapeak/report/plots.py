@@ -191,15 +191,33 @@ def _label_dict(x: Any, name: str) -> dict[str, Any]:
 
 
 # --- helpers ---------------------------------------------------------------------------------
+_PREFIX_VALUES = {"k": 1e3, "c": 1e-2, "m": 1e-3, "µ": 1e-6, "u": 1e-6, "n": 1e-9, "p": 1e-12, "f": 1e-15}
+
+
+def _split_prefixed(unit: str) -> tuple[float, str]:
+    """``'mm'`` -> ``(1e-3, 'm')``, ``'µrad'`` -> ``(1e-6, 'rad')``; any other unit -> ``(1.0, unit)``."""
+    for base in ("rad", "m"):
+        if len(unit) == len(base) + 1 and unit.endswith(base) and unit[0] in _PREFIX_VALUES:
+            return _PREFIX_VALUES[unit[0]], base
+    return 1.0, unit
+
+
 def si_scale(max_abs: float, unit: str) -> tuple[float, str]:
     """The SI prefix that shows ``max_abs`` (in ``unit``) as a number from 1 to 1000.
 
     Returns ``(factor, scaled_unit)``: multiply values by ``factor`` to express them in
     ``scaled_unit``; e.g. ``si_scale(4.65e-6, 'm') == (1e6, 'µm')``. Prefixes from ``''`` down to
-    femto; values of 1 or more keep the base unit; zero or non-finite keeps the base unit.
+    femto; values of 1 or more keep the base unit; zero or non-finite keeps the base unit. A
+    prefixed length or angle (``'mm'``, ``'µrad'``) is re-prefixed from its base unit:
+    ``si_scale(4.47e-5, 'mm') == (1e6, 'nm')``.
     """
     if not unit or not np.isfinite(max_abs) or max_abs <= 0:
         return 1.0, unit
+    prefixed, base = _split_prefixed(unit)
+    if prefixed != 1.0:
+        # an output declared in mm (or mrad): re-prefix from the base unit, never "nmm"
+        factor, shown = si_scale(max_abs * prefixed, base)
+        return factor * prefixed, shown
     for scale, prefix in _SI_PREFIXES:
         # a tiny relative slack so that 1e-6 m is "1 µm", not "1000 nm"
         if max_abs >= scale * (1 - 1e-9):

@@ -251,7 +251,9 @@ def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
             f"margins_{a}",
             f"Normalised margins 1 - lhs/rhs of the conditions (20), (21), (22) over the design grid for each "
             f"solver's filter at its certified alpha (>= 0: met; the smallest is marked): "
-            f"(20) 1 - r_m/|L F + sigma|, (21) 1 - lambda |L F|/|1 + L F|, (22) 1 - alpha |d| / |1 + L F|.",
+            f"(20) 1 - r_m/|L F + sigma|, (21) 1 - lambda |L F|/|1 + L F|, (22) 1 - alpha |d| / |1 + L F|."
+            + (" lambda = 0 on the whole grid (a 1x1 plant, or no coupling), so (21) applies nowhere and its panel is empty."
+               if not np.any(loop.lam > 0) else ""),
             design, lambda: plots.draw_margin_map(f, per_solver, title=f"Normalised constraint margins, axis {a}")))
     cccp = ax.get("cccp")
     if cccp and cccp.get("iterates"):
