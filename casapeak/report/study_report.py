@@ -153,7 +153,7 @@ def _plant_items(run: RunFiles, facts: PlantFacts) -> list[tuple[str, str]]:
     ctrl = run.summaries["controllers"]
     pre = ctrl.get("precondition")
     if isinstance(pre, dict):
-        items.append(("pre-condition (unfiltered loops)", _precondition_text(pre)))
+        items.append(("pre-condition (unfiltered loops)", _precondition_text(pre, facts.outputs)))
     tuning = ctrl.get("tuning")
     if isinstance(tuning, dict) and tuning:
         items.append((f"controller tuning (preset {ctrl.get('preset', NO_VALUE)})",
@@ -163,7 +163,7 @@ def _plant_items(run: RunFiles, facts: PlantFacts) -> list[tuple[str, str]]:
     return items
 
 
-def _precondition_text(pre: dict) -> str:
+def _precondition_text(pre: dict, order=()) -> str:
     """The paper's pre-condition (circle (20) and Gershgorin bands (21) on the unfiltered loops, a
     stable nominal loop) in words and numbers."""
     verdict = "met" if pre.get("passed") else "NOT met"
@@ -171,7 +171,10 @@ def _precondition_text(pre: dict) -> str:
     stable_text = {True: "stable", False: "UNSTABLE", None: "stability not known"}[
         None if stable is None else bool(stable)]
     parts = []
-    for a, row in (pre.get("axes") or {}).items():
+    axes = pre.get("axes") or {}
+    # in the plant's output order (the stage file's keys are sorted)
+    for a in [*(o for o in order if o in axes), *(o for o in axes if o not in order)]:
+        row = axes[a]
         text = (f"{a}: circle clearance {number(row.get('circle_clearance'), digits=3)} at "
                 f"{number(row.get('circle_clearance_hz'), 'Hz')}, Gershgorin clearance "
                 f"{number(row.get('gershgorin_clearance'), digits=3)} at {number(row.get('gershgorin_hz'), 'Hz')}")
