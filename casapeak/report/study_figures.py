@@ -232,7 +232,10 @@ def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
         f"radius lambda |L| around L for f_c/2 <= f < 2 f_c, which must not reach -1). The clearance is the "
         f"distance |L + sigma| - r_m of the curve outside the circle. {PAPER_FIGURES[5]} {PAPER_FIGURES[7]}",
         design, lambda: plots.draw_nyquist_margins(loop.G, L_after, loop.sigma, loop.r_m, loop.lam * np.abs(loop.G),
-                                                    loop.lam * np.abs(L_after), band, axis_name=a, freq_hz=f)))
+                                                    loop.lam * np.abs(L_after), band, axis_name=a, freq_hz=f,
+                                                    title=None if band.any() else
+                                                    f"Nyquist diagram of L_{a} with the margin circle (no Gershgorin "
+                                                    "band: lambda = 0, no coupling)")))
     W = ax["chosen"]["alpha"] * loop.d
     specs.append(FigureSpec(
         f"sensitivity_{a}",
