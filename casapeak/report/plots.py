@@ -191,15 +191,33 @@ def _label_dict(x: Any, name: str) -> dict[str, Any]:
 
 
 # --- helpers ---------------------------------------------------------------------------------
+_PREFIX_VALUES = {"k": 1e3, "c": 1e-2, "m": 1e-3, "µ": 1e-6, "u": 1e-6, "n": 1e-9, "p": 1e-12, "f": 1e-15}
+
+
+def _split_prefixed(unit: str) -> tuple[float, str]:
+    """``'mm'`` -> ``(1e-3, 'm')``, ``'µrad'`` -> ``(1e-6, 'rad')``; any other unit -> ``(1.0, unit)``."""
+    for base in ("rad", "m"):
+        if len(unit) == len(base) + 1 and unit.endswith(base) and unit[0] in _PREFIX_VALUES:
+            return _PREFIX_VALUES[unit[0]], base
+    return 1.0, unit
+
+
 def si_scale(max_abs: float, unit: str) -> tuple[float, str]:
     """The SI prefix that shows ``max_abs`` (in ``unit``) as a number from 1 to 1000.
 
     Returns ``(factor, scaled_unit)``: multiply values by ``factor`` to express them in
     ``scaled_unit``; e.g. ``si_scale(4.65e-6, 'm') == (1e6, 'µm')``. Prefixes from ``''`` down to
-    femto; values of 1 or more keep the base unit; zero or non-finite keeps the base unit.
+    femto; values of 1 or more keep the base unit; zero or non-finite keeps the base unit. A
+    prefixed length or angle (``'mm'``, ``'µrad'``) is re-prefixed from its base unit:
+    ``si_scale(4.47e-5, 'mm') == (1e6, 'nm')``.
     """
     if not unit or not np.isfinite(max_abs) or max_abs <= 0:
         return 1.0, unit
+    prefixed, base = _split_prefixed(unit)
+    if prefixed != 1.0:
+        # an output declared in mm (or mrad): re-prefix from the base unit, never "nmm"
+        factor, shown = si_scale(max_abs * prefixed, base)
+        return factor * prefixed, shown
     for scale, prefix in _SI_PREFIXES:
         # a tiny relative slack so that 1e-6 m is "1 µm", not "1000 nm"
         if max_abs >= scale * (1 - 1e-9):
@@ -744,8 +762,11 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                     ax.tick_params(labelbottom=False)
         first.set_ylim(*ylim)
         _log_x_limits(first, f)
-        # the phase panel takes the left three quarters; its legend the rest, off the traces
-        ph_grid = outer[1].subgridspec(1, 2, width_ratios=[3.0, 1.0], wspace=0.05)
+        # the phase panel takes the left part; its legend the rest, off the traces, as wide as its
+        # longest label needs (about 0.075 in a character at 8 pt, plus the line sample)
+        longest = max(len(f"{frd.outputs[k]} / {frd.inputs[k]}") for k in range(n_diag))
+        legend_in = min(0.5 * width_in, 0.075 * longest * (1 if n_diag <= 6 else 2) + 0.75)
+        ph_grid = outer[1].subgridspec(1, 2, width_ratios=[max(width_in - legend_in, 1.0), legend_in], wspace=0.05)
         ax_ph = fig.add_subplot(ph_grid[0], sharex=first)
         ax_ph.set_xscale("log")
         phase = frd.phase_deg()
@@ -1227,7 +1248,8 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
                 ax.set_ylim(y0, y1)
             ax.set_ylabel("margin [-]")
             ax.set_title(f"{c} (>= 0: met)", fontsize=9)
-            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
+            if ax.get_legend_handles_labels()[0]:  # a 1x1 plant has no Gershgorin band: nothing to label
+                ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
         _log_x_limits(axes[-1], f)
         axes[-1].set_xlabel("frequency [Hz]")
         fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)
