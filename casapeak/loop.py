@@ -27,7 +27,7 @@ from casapeak.controllers import statespace
 from casapeak.controllers.axis import ControllerSet, DiscreteControllerSet
 from casapeak.exceptions import DataError, DimensionError, InstabilityError, SpecificationError
 
-__all__ = ["LOOP_DELAY_S", "SAMPLE_RATE_HZ", "pade_coefficients", "pade_delay", "ClosedLoop", "closed_loop",
+__all__ = ["unseen_zero_modes", "LOOP_DELAY_S", "SAMPLE_RATE_HZ", "pade_coefficients", "pade_delay", "ClosedLoop", "closed_loop",
            "check_closed_loop_stable", "zoh", "DiscreteClosedLoop", "discrete_closed_loop",
            "discrete_loop_response", "error_filter", "foh_discretise", "apply_error_filter"]
 
@@ -184,18 +184,28 @@ class ClosedLoop:
     axes: tuple
     delay_s: float
     pade_order: int
+    #: Poles at 0 whose modes the measured outputs do not see (a free inertia's angle under a speed
+    #: loop): they neither grow nor reach the error, so stability is judged without them.
+    unseen: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def _judged(self) -> np.ndarray:
+        return self.poles if self.unseen is None else self.poles[~self.unseen]
 
     @property
     def max_real_part(self) -> float:
-        """Largest real part of the poles, 1/s (< 0 for a stable loop)."""
-        return float(np.max(self.poles.real)) if self.poles.size else -math.inf
+        """Largest real part of the poles (those at 0 the outputs do not see left out), 1/s (< 0 for a
+        stable loop)."""
+        judged = self._judged
+        return float(np.max(judged.real)) if judged.size else -math.inf
 
     @property
     def is_stable(self) -> bool:
         return bool(self.max_real_part < 0.0)
 
     def unstable_poles(self) -> np.ndarray:
-        return self.poles[self.poles.real >= 0.0]
+        judged = self._judged
+        return judged[judged.real >= 0.0]
 
     def pole_table(self, poles=None) -> list[tuple[float, float, float]]:
         """``(frequency_hz, damping, real_part_1_s)`` per pole (one per conjugate pair)."""
@@ -324,10 +334,40 @@ def closed_loop(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Se
     K = cs.state_space()
     Dl = statespace.block_diag([pade_delay(delay_s, pade_order)] * len(axes))
     A, B, C, D = _loop_matrices(plant, K, Dl)
-    poles = np.linalg.eigvals(A) if A.size else np.zeros(0, dtype=complex)
+    if A.size:
+        poles, vecs = np.linalg.eig(A)
+        measured = C[len(axes):2 * len(axes)]   # the y_<axis> rows
+        unseen = unseen_zero_modes(poles, vecs, measured, np.linalg.norm(A, np.inf))
+    else:
+        poles, unseen = np.zeros(0, dtype=complex), np.zeros(0, dtype=bool)
     inputs = tuple(f"r_{a}" for a in axes) + tuple(f"du_{a}" for a in axes) + plant.other_inputs
     outputs = tuple(f"e_{a}" for a in axes) + tuple(f"y_{a}" for a in axes) + tuple(f"u_{a}" for a in axes)
-    return ClosedLoop(A, B, C, D, inputs, outputs, poles, axes, float(delay_s), int(pade_order))
+    return ClosedLoop(A, B, C, D, inputs, outputs, poles, axes, float(delay_s), int(pade_order), unseen)
+
+
+def unseen_zero_modes(poles: np.ndarray, vecs: np.ndarray, C_measured: np.ndarray, scale: float,
+                      rtol: float = 1e-10) -> np.ndarray:
+    """Mask of poles at 0 (``|lambda| <= rtol max(1, scale)``) whose modes ``C_measured`` does not
+    see (PBH test: ``C v = 0``, to ``1e-9`` of ``|C| |v|``).
+
+    Parameters
+    ----------
+    poles : ndarray of complex (n,)
+    vecs : ndarray (n, n)
+        Right eigenvectors, one column per pole.
+    C_measured : ndarray (p, n)
+        Rows of the measured outputs.
+    scale : float
+        A norm of the matrix the poles belong to, 1/s.
+    rtol : float
+        Relative size of a pole counted as 0.
+    """
+    at_zero = np.abs(poles) <= rtol * max(1.0, float(scale))
+    if not at_zero.any():
+        return at_zero
+    seen = np.linalg.norm(C_measured @ vecs, axis=0)
+    limit = 1e-9 * max(float(np.linalg.norm(C_measured)), 1e-300) * np.linalg.norm(vecs, axis=0)
+    return at_zero & (seen <= limit)
 
 
 def _describe_poles(cl: ClosedLoop, poles) -> str:

@@ -24,6 +24,7 @@ check against the description      yes        -          every problem at once, 
 
 from __future__ import annotations
 
+import json
 import re
 import tomllib
 
@@ -446,3 +447,25 @@ def test_every_bad_channel_is_reported_at_once(conformance_dir):
     for name in [f"u{i}" for i in range(6)] + [f"y{i}" for i in range(6)]:
         assert f"named {name!r}" in text
     assert "input 'gear' cannot be linearised" in text
+
+
+def test_drivetrain_runs_from_init_to_the_report(conformance_dir, tmp_path, monkeypatch):
+    # The 1x1 FMI 2.0 drivetrain (torque in, speed out, torsional resonance 84 Hz) from an empty
+    # folder: `init --fmu` pairs tau -> speed, and the study runs to the report. Its angle is a mode
+    # on the unit circle that the speed loop does not see (z = 1): the scan's stability check must
+    # not call that unstable.
+    from casapeak.design.export import recheck
+    from casapeak.results import read_manifest
+
+    fmu = build(conformance_dir, cf.build_drivetrain_fmi2)
+    monkeypatch.chdir(tmp_path)
+    assert main(["init", "my.toml", "--fmu", str(fmu)]) == 0
+    text = (tmp_path / "my.toml").read_text()
+    (tmp_path / "my.toml").write_text(text.replace("n = 1000", "n = 200"))
+    assert main(["design", "my.toml", "--out", "R", "--no-progress"]) == 0
+    run = tmp_path / "R"
+    assert read_manifest(run)["status"] == "complete" and (run / "report.html").is_file()
+    scan = json.loads((run / "scan.json").read_text())
+    assert scan["setpoint"]["axis"] == "speed"
+    assert 0.0 in scan["metadata"]["stability"]["marginal_unseen_modes_hz"]
+    assert recheck(run / "design_export")["speed"]["feasible"]

@@ -71,7 +71,7 @@ from casapeak.exceptions import (
 )
 from casapeak.controllers.axis import DiscreteControllerSet, DiscreteStateSpace
 from casapeak.fmu.simulation import SimulationPlant
-from casapeak.loop import discrete_closed_loop
+from casapeak.loop import discrete_closed_loop, unseen_zero_modes
 from casapeak.scan.disturbance import Disturbance
 from casapeak.scan.noise import FloorVibration, SensorNoise, disturbance_stream, noise_streams
 from casapeak.scan.setpoint import ScanSetpoint
@@ -410,14 +410,19 @@ class ClosedLoopSimulator:
         self.closed_loop_matrices = (cl.A, cl.B_command, cl.C_output, cl.U_command)
         #: the linearisation (A, B, C) the loop was closed on (control inputs -> loop outputs)
         self.linearisation = (A, B, C)
-        lam = np.linalg.eigvals(F)
-        radius = float(np.max(np.abs(lam))) if lam.size else 0.0
+        lam, vecs = np.linalg.eig(F)
+        # z = 1 modes the outputs do not see (a free inertia's angle under a speed loop) neither grow
+        # nor reach the error: stability is judged without them (casapeak.loop.unseen_zero_modes)
+        unseen = unseen_zero_modes(lam - 1.0, vecs, cl.C_output, 1.0, rtol=1e-9)
+        radius = float(np.max(np.abs(lam[~unseen]))) if (~unseen).any() else 0.0
         self.stability = {"checked": True, "spectral_radius": radius, "n_states": int(n),
                           "method": "central-difference linearisation at the initial state "
                                     "(casapeak.fmu.linearise), ZOH, discrete controllers, "
-                                    f"{d}-sample delay line (casapeak.loop.discrete_closed_loop)"}
+                                    f"{d}-sample delay line (casapeak.loop.discrete_closed_loop)",
+                          "marginal_unseen_modes_hz": sorted({round(abs(float(np.angle(z))) * fs / (2 * np.pi), 6)
+                                                              for z in lam[unseen]})}
         if radius >= 1.0:
-            bad = lam[np.abs(lam) >= 1.0]
+            bad = lam[(np.abs(lam) >= 1.0) & ~unseen]
             shown = bad[bad.imag >= 0]          # one of each conjugate pair
             desc = ", ".join(f"|z| = {abs(z):.6f} at {abs(np.angle(z)) * self.sample_rate_hz / (2 * np.pi):.4g} Hz"
                              for z in sorted(shown, key=lambda z: -abs(z))[:6])
