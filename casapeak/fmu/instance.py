@@ -57,26 +57,33 @@ class MEInstance:
         How messages name the FMU (its path).
     """
 
+    #: The FMI interface this instance drives, and fmpy's class for it per FMI version.
+    INTERFACE = "ModelExchange"
+    FMPY_CLASSES = {"2.0": ("fmpy.fmi2", "FMU2Model"), "3.0": ("fmpy.fmi3", "FMU3Model")}
+
     def __init__(self, description: ModelDescription, unzip_dir: Path, label: str):
-        self.description = description
-        self.label = label
-        self.version = description.fmi_version
-        ident = description.model_identifiers.get("ModelExchange")
-        if ident is None:
-            raise FMUCallError(f"FMU {label!r} has no Model Exchange interface")
-        with self._guarded("loading the shared library", ()):
-            if self.version == "2.0":
-                from fmpy.fmi2 import FMU2Model
-                self._fmu = FMU2Model(guid=description.guid, modelIdentifier=ident,
-                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
-            else:
-                from fmpy.fmi3 import FMU3Model
-                self._fmu = FMU3Model(guid=description.guid, modelIdentifier=ident,
-                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
+        self._load(description, unzip_dir, label)
         self.n_states = len(description.states)
         self.state_vrs = [s.state.value_reference for s in description.states]
         self.derivative_vrs = [s.derivative.value_reference for s in description.states]
         self._active = False
+
+    def _load(self, description: ModelDescription, unzip_dir: Path, label: str) -> None:
+        """Load the shared library through fmpy's class for :attr:`INTERFACE` (no instance yet)."""
+        import importlib
+
+        self.description = description
+        self.label = label
+        self.version = description.fmi_version
+        ident = description.model_identifiers.get(self.INTERFACE)
+        if ident is None:
+            kind = "Model Exchange" if self.INTERFACE == "ModelExchange" else "Co-Simulation"
+            raise FMUCallError(f"FMU {label!r} has no {kind} interface")
+        module, name = self.FMPY_CLASSES["2.0" if self.version == "2.0" else "3.0"]
+        with self._guarded("loading the shared library", ()):
+            cls = getattr(importlib.import_module(module), name)
+            self._fmu = cls(guid=description.guid, modelIdentifier=ident, unzipDirectory=str(unzip_dir),
+                            instanceName="casapeak")
 
     # -- error handling ---------------------------------------------------------------------
     @contextmanager

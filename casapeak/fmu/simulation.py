@@ -39,22 +39,11 @@ _FMI_OK_OR_WARNING = 1
 class CSInstance(MEInstance):
     """A Co-Simulation instance, initialised and in step mode at time ``t`` (see :class:`MEInstance`)."""
 
+    INTERFACE = "CoSimulation"
+    FMPY_CLASSES = {"2.0": ("fmpy.fmi2", "FMU2Slave"), "3.0": ("fmpy.fmi3", "FMU3Slave")}
+
     def __init__(self, description: ModelDescription, unzip_dir: Path, label: str):
-        self.description = description
-        self.label = label
-        self.version = description.fmi_version
-        ident = description.model_identifiers.get("CoSimulation")
-        if ident is None:
-            raise FMUCallError(f"FMU {label!r} has no Co-Simulation interface")
-        with self._guarded("loading the shared library", ()):
-            if self.version == "2.0":
-                from fmpy.fmi2 import FMU2Slave
-                self._fmu = FMU2Slave(guid=description.guid, modelIdentifier=ident,
-                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
-            else:
-                from fmpy.fmi3 import FMU3Slave
-                self._fmu = FMU3Slave(guid=description.guid, modelIdentifier=ident,
-                                      unzipDirectory=str(unzip_dir), instanceName="casapeak")
+        self._load(description, unzip_dir, label)
         self.n_states = 0          # a Co-Simulation FMU exposes no state vector
         self.state_vrs = []
         self.derivative_vrs = []

@@ -82,11 +82,25 @@ class PlantFacts:
         return f"{len(self.outputs)}x{len(self.inputs)}"
 
     def unit(self, axis: str) -> str:
-        """Unit of output ``axis`` ('' where not known)."""
+        """Unit of output ``axis`` ('' where not known).
+
+        Parameters
+        ----------
+        axis : str
+            A plant output's name.
+        """
         return self.output_units.get(axis, "")
 
     def element_unit(self, axis: str, command: str) -> str:
-        """Unit of the FRD element ``axis / command`` ('' unless both units are known)."""
+        """Unit of the FRD element ``axis / command`` ('' unless both units are known).
+
+        Parameters
+        ----------
+        axis : str
+            A plant output's name.
+        command : str
+            A plant input's name.
+        """
         out, inp = self.unit(axis), self.input_units.get(command, "")
         return f"{out}/{inp}" if out and inp else ""
 
