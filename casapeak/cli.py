@@ -73,6 +73,8 @@ CHECKED_INPUT_COMMANDS = ("design", "report")
 
 
 def _error_code(err: BaseException, command: str | None = None) -> int:
+    if ex.interrupted(err):
+        return EXIT_INTERRUPTED
     if command in CHECKED_INPUT_COMMANDS and isinstance(err, (ex.DataError, ex.DimensionError, ex.GridError)):
         return EXIT_INTERNAL
     if isinstance(err, KeyboardInterrupt):

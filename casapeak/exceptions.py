@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-__all__ = ["CasapeakError", "ProblemListMixin", "DimensionError", "GridError", "DataError", "FMUError",
+__all__ = ["interrupted", "CasapeakError", "ProblemListMixin", "DimensionError", "GridError", "DataError", "FMUError",
            "FMUArchiveError", "ModelDescriptionError", "UnknownVariableError", "CapabilityError",
            "FMUCallError", "FMUCrashError", "FMUProtocolError", "FMUTimeoutError", "InstabilityError",
            "ExperimentError", "SpecificationError", "InfeasibleError", "SolverError", "ConfigError",
@@ -130,3 +130,19 @@ class ConfigError(ProblemListMixin, CasapeakError, ValueError):
 
 class ResultsError(CasapeakError, OSError):
     """A results folder that cannot be written or read back."""
+
+
+def interrupted(error: BaseException) -> bool:
+    """True where ``error`` is, or was caused by, an interrupt (Ctrl-C, or SIGTERM handled as one).
+
+    An interrupt that arrives while a compiled extension initialises comes back as that import's
+    error (pybind11: ``ImportError: initialization failed``, raised from the interrupt); the run was
+    still interrupted, not broken.
+    """
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False

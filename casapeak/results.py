@@ -30,7 +30,7 @@ import numpy as np
 from casapeak import config as config_io
 from casapeak.atomic import atomic_save_npz, atomic_write_text
 from casapeak.strict_json import dumps as strict_json_dumps
-from casapeak.exceptions import ResultsError
+from casapeak.exceptions import ResultsError, interrupted
 
 __all__ = ["MANIFEST", "LOCK", "FORMAT_VERSION", "STATUSES", "run_identity", "config_sha256", "dumps_json",
            "RunFolder", "read_manifest"]
@@ -189,7 +189,7 @@ class RunFolder:
         self._write_manifest()
 
     def mark_failed(self, error: BaseException) -> None:
-        self.manifest["status"] = "failed" if not isinstance(error, KeyboardInterrupt) else "interrupted"
+        self.manifest["status"] = "interrupted" if interrupted(error) else "failed"
         self.manifest["error"] = f"{type(error).__name__}: {error}"
         self._write_manifest()
 

@@ -339,3 +339,26 @@ def test_fmu_replaced_at_the_same_path_is_not_trusted(tmp_path, stages):
         assert "FMU" in str(err) or "fmu" in str(err)
     else:
         assert stages.calls["plant"] == 1, "the plant stage of the old FMU was reused"
+
+
+def test_an_interrupt_inside_an_import_is_an_interrupt(tmp_path):
+    # SIGTERM handled as Ctrl-C can arrive while a compiled extension initialises; pybind11 then
+    # raises ImportError("initialization failed") from the interrupt. The run was interrupted: the
+    # manifest and the exit code must say so, not "failed" / internal error.
+    from casapeak.cli import EXIT_INTERRUPTED, _error_code
+    from casapeak.exceptions import interrupted
+    from casapeak.config import default_config
+    from casapeak.results import RunFolder, read_manifest
+
+    try:
+        try:
+            raise KeyboardInterrupt("terminated by SIGTERM")
+        except KeyboardInterrupt as stop:
+            raise ImportError("initialization failed") from stop
+    except ImportError as err:
+        wrapped = err
+    assert interrupted(wrapped) and not interrupted(ImportError("initialization failed"))
+    assert _error_code(wrapped, "design") == EXIT_INTERRUPTED
+    run = RunFolder(tmp_path / "run", default_config())
+    run.mark_failed(wrapped)
+    assert read_manifest(tmp_path / "run")["status"] == "interrupted"
