@@ -54,6 +54,7 @@ import numpy as np
 from casapeak.atomic import atomic_write_text
 from casapeak.strict_json import dumps
 from casapeak.exceptions import SpecificationError
+from studies.tables import cell
 
 __all__ = ["Case", "binding_cases", "harmonic_sweep_cases", "markdown_table", "run"]
 
@@ -245,16 +246,6 @@ def analyse(stage: _Stage, case: Case, out_dir: Path | None = None, figures: boo
     return row
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, list):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return str(v)
 
 
 def markdown_table(rows: Sequence[dict]) -> str:
@@ -268,7 +259,7 @@ def markdown_table(rows: Sequence[dict]) -> str:
         if not sel:
             continue
         lines += [f"## {title}", "", "| " + " | ".join(heads.get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
-        lines += ["| " + " | ".join(_fmt(r[c]) for c in cols) + " |" for r in sel]
+        lines += ["| " + " | ".join(cell(r[c]) for c in cols) + " |" for r in sel]
         lines.append("")
     lines.append("alpha and rho: the exact maximum of alpha*(rho, eta) (closed form, fine 1-D search and refinement); "
                  "binding: the condition whose worst margin is 0 at the optimum ((22): the circle and Gershgorin "
@@ -301,8 +292,8 @@ def run(out_dir, reduced: bool = False, cases: Sequence[Case] | None = None, fig
             stages[key] = _Stage(c.parameters, c.tuning, scan_s, grid_n)
         row = analyse(stages[key], c, out, figures)
         rows.append(row)
-        log(f"[{c.name}] {row['binding']} binds at {_fmt(row['binding_frequency_hz'])} Hz; alpha "
-            f"{row['alpha']:.6g}, rho {_fmt(row['rho'])} ({'interior' if row['rho_interior'] else 'bound'})")
+        log(f"[{c.name}] {row['binding']} binds at {cell(row['binding_frequency_hz'])} Hz; alpha "
+            f"{row['alpha']:.6g}, rho {cell(row['rho'])} ({'interior' if row['rho_interior'] else 'bound'})")
     files = {"markdown": Path(atomic_write_text(out / "binding.md", markdown_table(rows))),
              "json": Path(atomic_write_text(out / "binding.json", dumps({"rows": rows}, indent=1)))}
     return {"rows": rows, "files": files, "wall_time_s": time.perf_counter() - t0}

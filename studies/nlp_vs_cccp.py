@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -51,6 +50,7 @@ from casapeak.atomic import atomic_write_text
 from casapeak.strict_json import dumps
 from casapeak.config import default_config, validate
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
+from studies.tables import cell
 
 #: Stages the pipeline runs once for the whole study.
 BASE_STAGES = ("plant", "controllers", "scan", "identification", "spectrum")
@@ -234,14 +234,6 @@ def compare(ap, s: Setting) -> tuple[dict, dict]:
 
 
 # --- outputs --------------------------------------------------------------------------------------
-def _fmt(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.4g}" if math.isfinite(v) else str(v)
-    return str(v)
 
 
 MD_COLUMNS = ("setting", "alpha_scan", "alpha_exact", "rho_exact", "alpha_nlp", "rho_nlp", "eta_nlp", "iter_nlp", "time_nlp_s", "alpha_cccp",
@@ -257,7 +249,7 @@ def markdown_table(rows: Sequence[dict], f0_hz: float | None = None) -> str:
              "alpha_at_rho_min": "alpha at rho_min (plateau)", "flat_rho_lo": "rho lo (alpha within 1 %, exact)",
              "flat_rho_hi": "rho hi (alpha within 1 %, exact)"}
     lines = ["| " + " | ".join(heads.get(c, c) for c in MD_COLUMNS) + " |", "|" + "---|" * len(MD_COLUMNS)]
-    lines += ["| " + " | ".join(_fmt(r[c]) for c in MD_COLUMNS) + " |" for r in rows]
+    lines += ["| " + " | ".join(cell(r[c]) for c in MD_COLUMNS) + " |" for r in rows]
     lines.append("")
     if f0_hz is not None:
         lines.append(f"x axis, peak filter at f0 = {f0_hz:.4g} Hz (error-spectrum maximum), eta_max = 1e-9, "
@@ -309,8 +301,8 @@ def run(out_dir, reduced: bool = False, progress: bool = False, settings: Sequen
         ap = base.problem(s)
         row, sols = compare(ap, s)
         rows.append(row)
-        log(f"[{s.name}] scan {row['alpha_scan']:.6g}; IPOPT {_fmt(row['alpha_nlp'])} (rho {_fmt(row['rho_nlp'])}); "
-            f"CCCP {_fmt(row['alpha_cccp'])} (rho {_fmt(row['rho_cccp'])}); agree {_fmt(row['agree'])}")
+        log(f"[{s.name}] scan {row['alpha_scan']:.6g}; IPOPT {cell(row['alpha_nlp'])} (rho {cell(row['rho_nlp'])}); "
+            f"CCCP {cell(row['alpha_cccp'])} (rho {cell(row['rho_cccp'])}); agree {cell(row['agree'])}")
         rho, alpha = sols["profile"]
         if s.profile and np.isfinite(alpha).any():
             marks = {lab: (sols[k].params[0]["rho"], sols[k].alpha_certified)

@@ -65,6 +65,7 @@ from casapeak.frd import FRD
 from casapeak.pipeline import STAGES, Study
 from casapeak.plant_recipe import recipe_from_config
 from casapeak.results import RunFolder
+from studies.tables import cell
 
 STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 TWOMASS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2.fmu"
@@ -361,16 +362,6 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
 
 
 # --- outputs --------------------------------------------------------------------------------------
-def _fmt(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            return str(v)
-        return f"{v:.4g}"
-    return str(v)
 
 
 def markdown_table(rows: Sequence[dict]) -> str:
@@ -384,7 +375,7 @@ def markdown_table(rows: Sequence[dict]) -> str:
     ok = [r for r in rows if r["status"] == "ok"]
     lines = ["| " + " | ".join(heads.get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
     for r in ok:
-        lines.append("| " + " | ".join(_fmt(r[c]).replace("|", "/") for c in cols) + " |")
+        lines.append("| " + " | ".join(cell(r[c]).replace("|", "/") for c in cols) + " |")
     lines += ["", "Constraint margins are ``1 - W|U|/|V|`` at the chosen design on the full grid (>= 0: met).", ""]
     failed = [r for r in rows if r["status"] != "ok"]
     lines.append("**Plants the recipe fails on**" + (":" if failed else ": none."))
