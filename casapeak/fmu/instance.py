@@ -77,13 +77,37 @@ class MEInstance:
         self.version = description.fmi_version
         ident = description.model_identifiers.get(self.INTERFACE)
         if ident is None:
-            kind = "Model Exchange" if self.INTERFACE == "ModelExchange" else "Co-Simulation"
-            raise FMUCallError(f"FMU {label!r} has no {kind} interface")
+            raise FMUCallError(f"FMU {label!r} has no {self._interface_words} interface")
         module, name = self.FMPY_CLASSES["2.0" if self.version == "2.0" else "3.0"]
         with self._guarded("loading the shared library", ()):
             cls = getattr(importlib.import_module(module), name)
             self._fmu = cls(guid=description.guid, modelIdentifier=ident, unzipDirectory=str(unzip_dir),
                             instanceName="casapeak")
+
+    @property
+    def _interface_words(self) -> str:
+        return "Model Exchange" if self.INTERFACE == "ModelExchange" else "Co-Simulation"
+
+    def _initialise(self, parameters: dict[VariableInfo, object], t: float) -> None:
+        """Instantiate, set ``parameters`` and run initialization mode at ``t`` (s), as FMI 2 and 3
+        order those calls; the same for Model Exchange and Co-Simulation."""
+        f = self._fmu
+        with self._guarded(f"fmi{self.version[0]}Instantiate ({self._interface_words})", ()):
+            f.instantiate()
+        self._active = True
+        names = [v.name for v in parameters]
+        if self.version == "3.0":
+            self._set(parameters, "setting parameters")
+            with self._guarded("entering initialization mode", names):
+                f.enterInitializationMode(startTime=t)
+        else:
+            with self._guarded("setting up the experiment", names):
+                f.setupExperiment(startTime=t)
+            self._set(parameters, "setting parameters")
+            with self._guarded("entering initialization mode", names):
+                f.enterInitializationMode()
+        with self._guarded("exiting initialization mode", names):
+            f.exitInitializationMode()
 
     # -- error handling ---------------------------------------------------------------------
     @contextmanager
@@ -115,22 +139,7 @@ class MEInstance:
         """Instantiate, set parameters, initialise and enter continuous-time mode at ``t`` (s)."""
         f = self._fmu
         v3 = self.version == "3.0"
-        with self._guarded(f"fmi{self.version[0]}Instantiate (Model Exchange)", ()):
-            f.instantiate()
-        self._active = True
-        names = [v.name for v in parameters]
-        if v3:
-            self._set(parameters, "setting parameters")
-            with self._guarded("entering initialization mode", names):
-                f.enterInitializationMode(startTime=t)
-        else:
-            with self._guarded("setting up the experiment", names):
-                f.setupExperiment(startTime=t)
-            self._set(parameters, "setting parameters")
-            with self._guarded("entering initialization mode", names):
-                f.enterInitializationMode()
-        with self._guarded("exiting initialization mode", names):
-            f.exitInitializationMode()
+        self._initialise(parameters, t)
         with self._guarded("the initial event iteration", ()):
             for _ in range(_MAX_EVENT_ITERATIONS):
                 if v3:

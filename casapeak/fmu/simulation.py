@@ -51,23 +51,7 @@ class CSInstance(MEInstance):
 
     def start(self, parameters: dict[VariableInfo, object], t: float = 0.0):
         """Instantiate, set parameters and initialise; the slave is then in step mode at ``t`` (s)."""
-        f = self._fmu
-        with self._guarded(f"fmi{self.version[0]}Instantiate (Co-Simulation)", ()):
-            f.instantiate()
-        self._active = True
-        names = [v.name for v in parameters]
-        if self.version == "3.0":
-            self._set(parameters, "setting parameters")
-            with self._guarded("entering initialization mode", names):
-                f.enterInitializationMode(startTime=t)
-        else:
-            with self._guarded("setting up the experiment", names):
-                f.setupExperiment(startTime=t)
-            self._set(parameters, "setting parameters")
-            with self._guarded("entering initialization mode", names):
-                f.enterInitializationMode()
-        with self._guarded("exiting initialization mode", names):
-            f.exitInitializationMode()
+        self._initialise(parameters, t)
 
 
 def _close_names(name, pool):
