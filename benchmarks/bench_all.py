@@ -9,8 +9,9 @@ Rows (each measured here, in this run, with the load average at the time beside 
 
 1. main job: ``casapeak design studies/paper.toml --out TMP`` as a subprocess, the FMU isolated
    as by default, report included. Before: ``CASAPEAK_SAMPLE_LOOP=ctypes`` (the Python sample
-   loop) and ``CASAPEAK_WORKER_PER_STAGE=1`` (a worker started for each FMU stage); after: the
-   defaults (the C sample loop, one worker for the study). Goal <= 6 s.
+   loop), ``CASAPEAK_WORKER_PER_STAGE=1`` (a worker started for each FMU stage) and
+   ``CASAPEAK_NO_BACKGROUND_IMPORTS=1`` (the design's and report's imports not overlapped with the
+   FMU stages); after: the defaults. Goal <= 6 s.
 2. 6x6 identification (the paper study's settings: 1-500 Hz, 1 Hz bins, 1 + 4 periods, seed 1),
    in-process, engine 'ctypes' against the default. Goal <= 1.5 s.
 3. the closed-loop scan loop (0.2 m/s over 0.3 m, 10 kHz, 1.68 s simulated), simulated seconds
@@ -52,7 +53,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 STAGE_FMU = ROOT / "fmus" / "stage6dof.fmu"
-BASELINE_ENV = {"CASAPEAK_SAMPLE_LOOP": "ctypes", "CASAPEAK_WORKER_PER_STAGE": "1"}
+BASELINE_ENV = {"CASAPEAK_SAMPLE_LOOP": "ctypes", "CASAPEAK_WORKER_PER_STAGE": "1",
+                "CASAPEAK_NO_BACKGROUND_IMPORTS": "1"}
 
 
 def load() -> str:
@@ -68,6 +70,7 @@ def main_job(out: Path, baseline: bool) -> dict:
         env["OPENBLAS_NUM_THREADS"] = _CALLER_BLAS_THREADS
     env.pop("CASAPEAK_SAMPLE_LOOP", None)
     env.pop("CASAPEAK_WORKER_PER_STAGE", None)
+    env.pop("CASAPEAK_NO_BACKGROUND_IMPORTS", None)
     if baseline:
         env.update(BASELINE_ENV)
     casapeak = Path(sys.executable).with_name("casapeak")

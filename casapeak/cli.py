@@ -16,6 +16,8 @@ Exit codes scripts can rely on (also listed by ``casapeak --help``):
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import signal
 import sys
 import textwrap
@@ -398,9 +400,66 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The logger whose INFO lines are a command's progress (``[stage] done in 0.64 s``).
+PROGRESS_LOGGER = "casapeak.pipeline"
+
+
+class _StdoutProgress(logging.Handler):
+    """Progress lines on the stdout of the moment (so pytest's capsys sees them), between tqdm's
+    bars when a bar is shown (``tqdm.write`` moves them out of the way)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            from tqdm import tqdm
+
+            tqdm.write(self.format(record), file=sys.stdout)
+        except Exception:  # noqa: BLE001 - logging's own policy for a handler that fails
+            self.handleError(record)
+
+
+class _StderrWarnings(logging.StreamHandler):
+    """casapeak's warnings and errors on the stderr of the moment."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):  # StreamHandler.__init__ assigns one; the property always uses sys.stderr
+        pass
+
+
+@contextlib.contextmanager
+def _command_logging():
+    """While a command runs: the pipeline's INFO lines on stdout, every casapeak WARNING and above on
+    stderr, other INFO records (solver details) not shown. Restored afterwards, so that calling
+    :func:`main` twice in one process does not print twice."""
+    package = logging.getLogger("casapeak")
+    progress = _StdoutProgress(logging.INFO)
+    progress.addFilter(lambda r: r.name == PROGRESS_LOGGER and r.levelno < logging.WARNING)
+    warnings = _StderrWarnings()
+    warnings.setLevel(logging.WARNING)
+    for h in (progress, warnings):
+        h.setFormatter(logging.Formatter("%(message)s"))
+        package.addHandler(h)
+    level = package.level
+    package.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        package.setLevel(level)
+        for h in (progress, warnings):
+            package.removeHandler(h)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    with _command_logging():
+        return _run_command(args)
+
+
+def _run_command(args) -> int:
     previous = None
     try:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)

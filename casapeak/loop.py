@@ -125,17 +125,29 @@ def _plant(plant_abcd, axes: Sequence[str], control_inputs=None, measured_output
 
 
 def pade_coefficients(delay_s: float, order: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(num, den)`` of the diagonal ``[n/n]`` Pade approximation of ``e^{-s delay_s}`` (python-control's
-    ``pade``), highest power first, ``den`` monic.
+    """``(num, den)`` of the diagonal ``[n/n]`` Pade approximation of ``e^{-s delay_s}``.
 
-    python-control is imported here, not at module level: it costs 1.1 s of import on this
-    machine (``python -X importtime -c "import control"``), which the modules that import
-    ``casapeak.loop`` without building a delay need not pay.
+    Highest power first, ``den`` monic: ``den = sum_k c_k (tau s)^k``, ``num = sum_k (-1)^k c_k (tau s)^k``
+    with ``c_k = (2n-k)! n! / ((2n)! k! (n-k)!)`` (Baker & Graves-Morris, Pade Approximants, eq. 1.2.8;
+    the formula of python-control's ``pade``, equal to it to rounding, ``tests/test_loop.py``). The
+    ``c_k`` are exact rationals here; python-control itself is not imported for it: it costs 0.36 s of
+    the main job's import (``python -X importtime``), and nothing else of the job needs it.
+
+    Parameters
+    ----------
+    delay_s : float
+        The delay ``tau`` [s], > 0.
+    order : int
+        ``n``, the degree of numerator and denominator (>= 1).
     """
-    import control
+    from fractions import Fraction
 
-    num, den = control.pade(float(delay_s), int(order))
-    return np.asarray(num, dtype=float), np.asarray(den, dtype=float)
+    n, tau = int(order), float(delay_s)
+    c = [Fraction(math.factorial(2 * n - k) * math.factorial(n), math.factorial(2 * n) * math.factorial(k)
+                  * math.factorial(n - k)) for k in range(n + 1)]
+    den = np.array([float(c[k]) * tau ** k for k in range(n, -1, -1)])
+    num = np.array([float(c[k]) * (-tau) ** k for k in range(n, -1, -1)])
+    return num / den[0], den / den[0]
 
 
 def pade_delay(delay_s: float, order: int) -> statespace.StateSpace:

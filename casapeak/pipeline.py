@@ -14,8 +14,11 @@ configuration; everything measured or optimised is stored.
 
 from __future__ import annotations
 
+import importlib
 import json
+import logging
 import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +37,21 @@ from casapeak.verification import stage_verification
 #: ``1``: a new FMU worker for each FMU stage (the baseline of ``benchmarks/bench_all.py``)
 #: instead of one worker kept for the study (:meth:`Study.fmu_model`).
 WORKER_PER_STAGE_VARIABLE = "CASAPEAK_WORKER_PER_STAGE"
+
+logger = logging.getLogger(__name__)
+
+#: ``1``: no :func:`import_in_background` (the baseline of ``benchmarks/bench_all.py``).
+NO_BACKGROUND_IMPORTS_VARIABLE = "CASAPEAK_NO_BACKGROUND_IMPORTS"
+
+#: Third-party modules the design and the report need, imported in a background thread while
+#: the early stages run: during the scan and the identification the main process only waits for
+#: the FMU worker, and these imports cost 0.5-0.8 s of the main job (``python -X importtime -m
+#: casapeak.cli design studies/paper.toml``: cvxpy 0.23 s, matplotlib's figure and Agg 0.37 s, at load 2).
+#: Only modules that never import casapeak, so the thread and the stages cannot wait on each
+#: other's import locks.
+DESIGN_MODULES = ("casadi", "cvxpy", "clarabel", "scipy.optimize")
+REPORT_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.collections",
+                  "matplotlib.patches")
 
 STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification")
 
@@ -61,7 +79,7 @@ class Study:
     config: dict
     run: RunFolder
     progress: bool = True
-    log: Callable[[str], None] = print
+    log: Callable[[str], None] = logger.info
     timings_s: dict = field(default_factory=dict)
     recipe: PlantRecipe | None = None
     overrides: dict[str, Callable] = field(default_factory=dict)
@@ -770,16 +788,55 @@ class StudyResult:
         return "\n".join(lines)
 
 
+def import_in_background(modules) -> threading.Thread | None:
+    """Import ``modules`` in a daemon thread; return it (None when switched off by
+    ``CASAPEAK_NO_BACKGROUND_IMPORTS=1``).
+
+    The thread only fills ``sys.modules`` earlier: a module that fails to import here is left for
+    the stage that needs it, which then raises the error itself.
+    """
+    if not modules or os.environ.get(NO_BACKGROUND_IMPORTS_VARIABLE) == "1":
+        return None
+
+    def work():
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except Exception as err:  # noqa: BLE001 - reported by the stage that imports it
+                logger.debug("background import of %s failed (%s); the stage that needs it imports it", name, err)
+
+    thread = threading.Thread(target=work, name="casapeak-imports", daemon=True)
+    thread.start()
+    return thread
+
+
 def run_study(config: dict, overwrite: bool = False, report: bool = True, stages=STAGES,
-              log: Callable[[str], None] = print, recipe: PlantRecipe | None = None,
+              log: Callable[[str], None] | None = None, recipe: PlantRecipe | None = None,
               overrides: dict[str, Callable] | None = None) -> StudyResult:
     """Run (or resume) a design study described by a validated configuration.
 
-    ``recipe`` and ``overrides`` are the extension points of :class:`Study`. A config with
-    ``robust.plants`` is a robust study (:func:`casapeak.robust_study.run_robust_study`).
+    Parameters
+    ----------
+    config : dict
+        A configuration as :func:`casapeak.config.load_config` returns it; ``output.folder`` is
+        the results folder.
+    overwrite : bool
+        Start again in a folder that holds another study's results (else ResultsFolderError).
+    report : bool
+        Write the report (``output.report``: html, markdown or both) after the stages.
+    stages : sequence of str
+        The stages to run, in :data:`STAGES` order (the run is complete only with all of them).
+    log : callable(str), optional
+        Receives each progress line (``[stage] ...``, ``[stage] done in 0.64 s``); default: the
+        ``casapeak.pipeline`` logger at INFO (the command line shows these on stdout).
+    recipe, overrides
+        The extension points of :class:`Study`.
+
+    A config with ``robust.plants`` is a robust study (:func:`casapeak.robust_study.run_robust_study`).
     """
     import sys
 
+    log = logger.info if log is None else log
     if config.get("robust", {}).get("plants"):
         from casapeak.robust_study import check_robust_call, run_robust_study
 
@@ -795,8 +852,8 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     # One bar over the stages (shown on a terminal only); the scan's and the identification's own
     # bars are shown too when the FMU runs in this process (a worker's output goes to its log).
     bar = tqdm(total=len(stages), desc="casapeak study", unit="stage", disable=not progress, leave=False)
-    study = Study(config, run, progress=progress, log=(lambda text: bar.write(text)) if progress else log,
-                  recipe=recipe, overrides=dict(overrides or {}))
+    study = Study(config, run, progress=progress, log=log, recipe=recipe, overrides=dict(overrides or {}))
+    imports = import_in_background(DESIGN_MODULES * ("design" in stages) + REPORT_MODULES * bool(report))
     summaries = {}
     try:
         for name in stages:
@@ -818,6 +875,8 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
         bar.close()
         study.close()
         run.close()
+        if imports is not None:
+            imports.join(timeout=30.0)  # not left importing into an interpreter that shuts down
     return StudyResult(run.path, summaries, reports)
 
 

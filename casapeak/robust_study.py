@@ -290,13 +290,18 @@ def _robustness_table(studies: dict, summaries: dict) -> dict:
 
 
 def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
-                     log: Callable[[str], None] = print) -> RobustStudyResult:
-    """Run (or resume) a study with ``robust.plants``: see the module docstring."""
+                     log: Callable[[str], None] | None = None) -> RobustStudyResult:
+    """Run (or resume) a study with ``robust.plants``: see the module docstring.
+
+    ``log`` receives each progress line; default: the ``casapeak.pipeline`` logger at INFO.
+    """
     from casapeak._atomic import atomic_write_text
     from casapeak.config import robust_plant_configs
     from casapeak.pipeline import STAGES, Study, write_report
     from casapeak.results import RunFolder, dumps_json
 
+    if log is None:
+        log = logging.getLogger("casapeak.pipeline").info
     base_name = config["robust"]["base_name"]
     progress = bool(config["output"]["progress"]) and sys.stderr.isatty()
     studies: dict = {}
