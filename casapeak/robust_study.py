@@ -295,7 +295,7 @@ def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
 
     ``log`` receives each progress line; default: the ``casapeak.pipeline`` logger at INFO.
     """
-    from casapeak._atomic import atomic_write_text
+    from casapeak.atomic import atomic_write_text
     from casapeak.config import robust_plant_configs
     from casapeak.pipeline import STAGES, Study, write_report
     from casapeak.results import RunFolder, dumps_json

@@ -16,7 +16,7 @@ import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
-from casapeak._atomic import atomic_write_bytes
+from casapeak.atomic import atomic_write_bytes
 from casapeak.exceptions import FMUError
 
 FMUS_DIR = Path(__file__).resolve().parent

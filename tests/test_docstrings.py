@@ -19,9 +19,8 @@ import pytest
 
 import casapeak
 
-# Modules that only re-export names of their renamed successors (casapeak.atomic, casapeak.strict_json,
-# casapeak.controllers.statespace): their docstrings are those modules'.
-EXCLUDED = {"casapeak._atomic", "casapeak._json", "casapeak.controllers._lti"}
+# Modules with no public API of their own to document (none today).
+EXCLUDED: set[str] = set()
 
 # Modules whose docstrings are not yet in step (undocumented public parameters when this list was
 # made, in brackets, where counted); remove an entry when its module passes. Everything else must

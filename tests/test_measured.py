@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from casapeak.controllers import PID, AxisController, LowPass, default_stage_controllers
-from casapeak.controllers import _lti
+from casapeak.controllers import statespace
 from casapeak.design import design_axis, problem_from_scan
 from casapeak.exceptions import DataError, MeasuredDataError
 from casapeak.frd import FRD, paper_grid_rad_s
@@ -136,7 +136,7 @@ def test_controllers_from_discrete_coefficients():
     assert np.allclose(got["x"].frequency_response(w), ref, rtol=1e-12)
     # discretised again at its own rate it is the same controller
     Ad, Bd, Cd, Dd = got["x"].discretise(10_000.0)
-    assert np.allclose(_lti.discrete_response((Ad, Bd, Cd, Dd), w, 1e4)[0, 0], ref, rtol=1e-8)
+    assert np.allclose(statespace.discrete_response((Ad, Bd, Cd, Dd), w, 1e4)[0, 0], ref, rtol=1e-8)
     with pytest.raises(ValueError, match="cannot run at 5000 Hz"):
         got["x"].check_sample_rate(5000.0)
 
