@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from casapeak.controllers import statespace
 from casapeak.controllers.axis import ControllerSet, DiscreteControllerSet
@@ -407,7 +406,9 @@ def check_closed_loop_stable(plant_abcd, controllers: ControllerSet, filters=Non
 # --- discrete closed loop -------------------------------------------------------------------
 def zoh(sys: statespace.StateSpace, sample_rate_hz: float) -> statespace.StateSpace:
     """Exact zero-order-hold discretisation of a continuous ``(A, B, C, D)`` (``scipy.signal.cont2discrete``)."""
-    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete(sys, 1.0 / sample_rate_hz, method="zoh")
+    from scipy.signal import cont2discrete  # here, not at import: the plant stage imports this module
+
+    Ad, Bd, Cd, Dd, _ = cont2discrete(sys, 1.0 / sample_rate_hz, method="zoh")
     return Ad, Bd, Cd, Dd
 
 

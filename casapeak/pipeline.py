@@ -43,15 +43,24 @@ logger = logging.getLogger(__name__)
 #: ``1``: no :func:`import_in_background` (the baseline of ``benchmarks/bench_all.py``).
 NO_BACKGROUND_IMPORTS_VARIABLE = "CASAPEAK_NO_BACKGROUND_IMPORTS"
 
-#: Third-party modules the design and the report need, imported in a background thread while
-#: the early stages run: during the scan and the identification the main process only waits for
-#: the FMU worker, and these imports cost 0.5-0.8 s of the main job (``python -X importtime -m
-#: casapeak.cli design studies/paper.toml``: cvxpy 0.23 s, matplotlib's figure and Agg 0.37 s, at load 2).
-#: Only modules that never import casapeak, so the thread and the stages cannot wait on each
-#: other's import locks.
+#: Third-party modules the later stages need, imported in a background thread while the plant
+#: stage and the FMU stages run: then the main process only waits for the FMU worker, and these
+#: imports cost 1-1.5 s of the main job (``python -X importtime -m casapeak.cli design
+#: studies/paper.toml`` at load 2: scipy.signal 0.66 s, cvxpy 0.23 s, matplotlib's figure and Agg
+#: 0.37 s). Only modules that never import casapeak, so that the thread and the stages cannot wait
+#: on each other's import locks.
+SIGNAL_MODULES = ("scipy.signal",)                   # controllers, scan, spectrum, evaluation
 DESIGN_MODULES = ("casadi", "cvxpy", "clarabel", "scipy.optimize")
 REPORT_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.collections",
                   "matplotlib.patches")
+
+
+def _later_stage_modules(stages, report: bool) -> tuple[str, ...]:
+    """The modules of :data:`SIGNAL_MODULES`, :data:`DESIGN_MODULES` and :data:`REPORT_MODULES` that
+    the stages to run (and the report) will import."""
+    return (SIGNAL_MODULES * any(s != "plant" for s in stages) + DESIGN_MODULES * ("design" in stages)
+            + REPORT_MODULES * bool(report))
+
 
 STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification")
 
@@ -853,7 +862,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     # bars are shown too when the FMU runs in this process (a worker's output goes to its log).
     bar = tqdm(total=len(stages), desc="casapeak study", unit="stage", disable=not progress, leave=False)
     study = Study(config, run, progress=progress, log=log, recipe=recipe, overrides=dict(overrides or {}))
-    imports = import_in_background(DESIGN_MODULES * ("design" in stages) + REPORT_MODULES * bool(report))
+    imports = import_in_background(_later_stage_modules(stages, report))
     summaries = {}
     try:
         for name in stages:

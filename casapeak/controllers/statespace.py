@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
+
+# scipy.signal (0.3-0.6 s of import, most of it scipy.stats) is imported in the two functions that
+# use it: the plant stage imports this module through casapeak.loop and needs neither.
 
 from casapeak.exceptions import DimensionError
 
@@ -67,7 +69,9 @@ def tf_to_ss(num, den) -> StateSpace:
         return static_gain(0.0)
     if n == 0:
         return static_gain(num[0] / den[0])
-    A, B, C, D = scipy.signal.tf2ss(num, den)
+    from scipy.signal import tf2ss
+
+    A, B, C, D = tf2ss(num, den)
     return A, B, C, D
 
 
@@ -151,7 +155,9 @@ def tustin(sys: StateSpace, sample_rate_hz: float, prewarp_rad_s: float | None =
     Ab, Bb, Cb = A / scale[:, None] * scale[None, :], B / scale[:, None], C * scale[None, :]
     # scipy's generalised bilinear transform (alpha = 1/2) with the equivalent step h = 2/c, so
     # the prewarp is the step's choice; identical to the textbook formulas (tests/test_controllers.py)
-    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((Ab, Bb, Cb, D), 2.0 / c, method="bilinear")
+    from scipy.signal import cont2discrete
+
+    Ad, Bd, Cd, Dd, _ = cont2discrete((Ab, Bb, Cb, D), 2.0 / c, method="bilinear")
     return Ad * scale[:, None] / scale[None, :], Bd * scale[:, None], Cd / scale[None, :], Dd
 
 

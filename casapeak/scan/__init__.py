@@ -15,18 +15,32 @@
 - :mod:`casapeak.scan.identify`: multisine identification of the plant FRD in closed loop.
 """
 
-from casapeak.scan.identify import (
-    IdentificationResult,
-    MultisineDesign,
-    compare_frd,
-    design_multisine,
-    identify_frd,
-    sampled_plant_frd,
-)
-from casapeak.scan.noise import FloorVibration, SensorNoise
-from casapeak.scan.setpoint import ScanSetpoint
-from casapeak.scan.simulate import ClosedLoopSimulator, LoopRecord, ScanResult, discretise_controllers, run_scan
+import importlib
+
+#: Where each public name lives. Imported on first use (PEP 562), not with the package: the
+#: scan's engine pulls scipy.signal (0.3-0.6 s), which ``casapeak.scan.disturbance`` - read by
+#: every configuration - does not need.
+_HOMES = {
+    "IdentificationResult": "identify", "MultisineDesign": "identify", "compare_frd": "identify",
+    "design_multisine": "identify", "identify_frd": "identify", "sampled_plant_frd": "identify",
+    "FloorVibration": "noise", "SensorNoise": "noise", "ScanSetpoint": "setpoint",
+    "ClosedLoopSimulator": "simulate", "LoopRecord": "simulate", "ScanResult": "simulate",
+    "discretise_controllers": "simulate", "run_scan": "simulate",
+}
 
 __all__ = ["ScanSetpoint", "FloorVibration", "SensorNoise", "ClosedLoopSimulator", "LoopRecord", "ScanResult",
            "discretise_controllers", "run_scan", "identify_frd", "IdentificationResult", "MultisineDesign",
            "design_multisine", "sampled_plant_frd", "compare_frd"]
+
+
+def __getattr__(name: str):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'casapeak.scan' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"casapeak.scan.{home}"), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
