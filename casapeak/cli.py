@@ -24,6 +24,9 @@ from pathlib import Path
 
 from casapeak import exceptions as ex
 
+__all__ = ["main", "build_parser", "printable", "Terminated", "EXIT_OK", "EXIT_INTERNAL", "EXIT_USAGE", "EXIT_FMU",
+           "EXIT_DESIGN", "EXIT_RESULTS", "EXIT_INTERRUPTED"]
+
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_FMU, EXIT_DESIGN, EXIT_RESULTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 5, 130
 
 EXIT_CODES_HELP = """exit codes:
@@ -57,7 +60,19 @@ def _on_sigterm(signum, frame):
 
 def printable(text: str) -> str:
     """``text`` with control and bidirectional-format characters escaped (newlines and tabs
-    kept), so that names from an FMU or a file cannot rewrite what the terminal shows."""
+    kept), so that names from an FMU or a file cannot rewrite what the terminal shows.
+
+    Parameters
+    ----------
+    text : str
+        Text to show on the terminal; any other object is shown as its ``str``.
+
+    Returns
+    -------
+    str
+        The text, each control, format, surrogate, private-use, unassigned or line/paragraph
+        separator character (other than newline and tab) replaced by its ``unicode_escape`` form.
+    """
     out = []
     for ch in str(text):
         if ch in "\n\t" or unicodedata.category(ch) not in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"):
@@ -310,6 +325,8 @@ def cmd_report(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``casapeak`` and its commands (info, frd, init, check, design, fleet,
+    report), each command's function in its ``func`` default."""
     parser = argparse.ArgumentParser(
         prog="casapeak", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Peak-filter tuning for multi-axis precision stages from FRD of FMU plants.",
@@ -399,6 +416,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one ``casapeak`` command and turn every error into an exit code (table in the module
+    docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments without the program name; ``None`` reads ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit code: 0 success, 1 internal error, 2 usage or configuration, 3 FMU problem,
+        4 design without a result, 5 results folder, 130 interrupted (Ctrl-C or SIGTERM). Errors are
+        printed to stderr (with the traceback for internal errors or ``--traceback``).
+
+    Raises
+    ------
+    SystemExit
+        From argparse, for ``--help``, ``--version`` or arguments it cannot parse (code 2).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     previous = None

@@ -19,6 +19,9 @@ from typing import Any
 
 from casapeak.exceptions import ConfigError
 
+__all__ = ["REPO_ROOT", "SHIPPED_STAGE_FMU", "STAGE_AXES", "STAGE_COMMANDS", "CONTROLLER_PRESETS", "default_config",
+           "validate", "load_config", "dumps", "robust_plant_configs", "resolve_fmu_path"]
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
@@ -267,7 +270,27 @@ def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
 
 
 def validate(raw: dict[str, Any], source: str = "config") -> dict[str, dict[str, Any]]:
-    """Merge ``raw`` over the defaults and check it; raise ConfigError listing every problem."""
+    """Merge ``raw`` over the defaults and check it.
+
+    Parameters
+    ----------
+    raw : dict
+        The study as read from TOML: ``{section: {key: value}}``; missing sections and keys take
+        their defaults (:func:`default_config`).
+    source : str, optional
+        Name of where ``raw`` came from (a file path), the start of the error message.
+
+    Returns
+    -------
+    dict
+        The full configuration, every section and key present.
+
+    Raises
+    ------
+    ConfigError
+        Listing every problem at once: unknown sections or keys (with the closest known name),
+        wrong types, values out of range or not among the choices, and inconsistent values.
+    """
     problems: list[str] = []
     config = default_config()
     for section, table in raw.items():
@@ -500,7 +523,19 @@ def _check_robust(config: dict, problems: list[str]) -> None:
 
 
 def robust_plant_configs(config: dict) -> list[dict]:
-    """``robust.plants`` with their defaults: ``{name, fmu, parameters}``, parameters over ``plant.parameters``."""
+    """``robust.plants`` with their defaults: ``{name, fmu, parameters}``, parameters over ``plant.parameters``.
+
+    Parameters
+    ----------
+    config : dict
+        A validated study configuration (:func:`validate` or :func:`load_config`).
+
+    Returns
+    -------
+    list of dict
+        One entry per robust plant: its ``name``, its ``fmu`` (the [plant]'s where it names none)
+        and its ``parameters`` (its own over ``plant.parameters``).
+    """
     return [{"name": e["name"], "fmu": e.get("fmu", config["plant"]["fmu"]),
              "parameters": {**config["plant"]["parameters"], **e.get("parameters", {})}}
             for e in config["robust"]["plants"]]
@@ -513,7 +548,27 @@ def _located(disturbance):
 
 
 def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Read and validate a study TOML file; the FMU path is resolved against the file's folder."""
+    """Read and validate a study TOML file; the FMU path is resolved against the file's folder.
+
+    Parameters
+    ----------
+    path : str or Path
+        The study's TOML file (UTF-8, a byte-order mark allowed).
+
+    Returns
+    -------
+    dict
+        The validated configuration, its FMU and data-file paths (``plant.fmu``, ``plant.frd``,
+        ``scan.error_records``, ``controllers.frd`` and the coefficients' ``frd``) made absolute.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing or not TOML, and otherwise listing every problem at once: those of
+        :func:`validate`, FMU or data files that do not exist, and input, output, parameter, state
+        and disturbance names the FMU's model description does not have (robust plants' FMUs
+        included).
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such configuration file")
@@ -623,8 +678,22 @@ def _robust_fmu_problems(config: dict, base_fmu: Path, base: Path) -> list[str]:
 
 
 def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
-    """An absolute path of an FMU (or data file): as given, relative to ``base`` (the config's
-    folder), or to the repo."""
+    """An absolute path of an FMU (or data file): as given if absolute, else the first existing
+    one relative to ``base`` (the config's folder), the current folder or the repo.
+
+    Parameters
+    ----------
+    fmu : str
+        The path as written in the configuration (``~`` expanded).
+    base : Path, optional
+        The configuration file's folder, tried first.
+
+    Returns
+    -------
+    Path
+        The resolved absolute path; where no candidate exists, the path relative to ``base`` (or
+        the current folder without one), so the caller can report it as missing.
+    """
     candidate = Path(fmu).expanduser()
     if candidate.is_absolute():
         return candidate
@@ -635,7 +704,24 @@ def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
 
 
 def dumps(config: dict[str, dict[str, Any]]) -> str:
-    """Write a config as TOML (the subset this schema uses), so that ``validate(loads(dumps(c))) == c``."""
+    """Write a config as TOML (the subset this schema uses), so that ``validate(loads(dumps(c))) == c``.
+
+    Parameters
+    ----------
+    config : dict
+        A full configuration (every section and key of the schema; optional sections such as
+        ``robust`` may be missing and are left out while at their defaults).
+
+    Returns
+    -------
+    str
+        The TOML text.
+
+    Raises
+    ------
+    TypeError
+        If a value is not a bool, number, string, list or table.
+    """
     lines: list[str] = []
     for section, fields in SCHEMA.items():
         if section in OPTIONAL_SECTIONS and config.get(section, OPTIONAL_SECTIONS[section]) == OPTIONAL_SECTIONS[section]:

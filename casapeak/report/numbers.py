@@ -100,7 +100,16 @@ def _number(value: Any, unit: str, digits: int) -> str:
 
 
 def percent(before: float | None, after: float | None, digits: int = 3) -> Formatted:
-    """The change ``100 (after - before) / before`` as ``-73.2 %``; :data:`NO_VALUE` when undefined."""
+    """The change ``100 (after - before) / before`` as ``-73.2 %``; :data:`NO_VALUE` when undefined.
+
+    Parameters
+    ----------
+    before, after : float or None
+        The value before and after (same unit); the change is undefined when either is None or
+        ``before`` is zero.
+    digits : int, optional
+        Significant digits of the percentage (as :func:`number`).
+    """
     if before is None or after is None or not before:
         return Formatted(NO_VALUE)
     return number(100.0 * (float(after) - float(before)) / float(before), "%", digits)
@@ -111,7 +120,13 @@ _PYTHON_EXPONENT = re.compile(r"(\d)e([+-])0*(\d)")
 
 def plain_exponents(text: str | None) -> str | None:
     """Free text from a stage file (an explanation, a regime) with Python's ``2.9e-09`` written
-    ``2.9e-9`` and ``1e+06`` written ``1e6``, as :func:`number` writes them."""
+    ``2.9e-9`` and ``1e+06`` written ``1e6``, as :func:`number` writes them.
+
+    Parameters
+    ----------
+    text : str or None
+        The text (any other object is taken as its ``str``); None stays None.
+    """
     if text is None:
         return None
     return _PYTHON_EXPONENT.sub(lambda m: f"{m.group(1)}e{'-' if m.group(2) == '-' else ''}{m.group(3)}", str(text))

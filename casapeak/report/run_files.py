@@ -46,7 +46,27 @@ CCCP_START_STATUSES = {
 
 @dataclass
 class RunFiles:
-    """Everything a report reads from one results folder."""
+    """Everything a report reads from one results folder.
+
+    Attributes
+    ----------
+    folder : Path
+        The results folder.
+    manifest : dict
+        Its ``manifest.json`` (status, stages and the sha256 of their files).
+    summaries : dict of str to dict
+        Each stage's ``<stage>.json``, by stage name (empty for an optional stage not run).
+    arrays : dict of str to dict of str to ndarray
+        Each stage's ``<stage>.npz`` arrays, by stage name then array name (empty without one).
+    design_doc : dict
+        ``design_export/design.json``: the designed filters and their solver records.
+    design_arrays : dict of str to ndarray
+        The design export's arrays.
+    verification : dict or None
+        ``verification.json`` (peak-to-peak errors measured again on the FMU), None when absent.
+    export_digests : dict of str to str
+        sha256 (hex) of each ``design_export/design*`` file, by file name.
+    """
 
     folder: Path
     manifest: dict
@@ -58,7 +78,19 @@ class RunFiles:
     export_digests: dict[str, str] = field(default_factory=dict)      # sha256 of design_export's files
 
     def stage_digests(self, stages) -> dict[str, dict[str, str]]:
-        """sha256 of every file of ``stages`` as the manifest lists them (missing stages: empty)."""
+        """sha256 of every file of ``stages`` as the manifest lists them (missing stages: empty).
+
+        Parameters
+        ----------
+        stages : iterable of str
+            Stage names.
+
+        Returns
+        -------
+        dict of str to dict of str to str
+            For each stage, file name to sha256 (hex); the design stage's entry also lists the
+            design export's files (``design_export/<name>``), from which the figures are drawn.
+        """
         listed = self.manifest.get("stages") or {}
         out = {s: dict((listed.get(s) or {}).get("files") or {}) for s in stages}
         if "design" in out and out["design"]:
@@ -86,10 +118,21 @@ def _load_stage(folder: Path, stage: str) -> tuple[dict, dict]:
 def read_run(folder) -> RunFiles:
     """Read the manifest, every stage the report needs, the design export and the verification.
 
+    Parameters
+    ----------
+    folder : str or Path
+        A results folder written by ``casapeak design``.
+
+    Returns
+    -------
+    RunFiles
+        Its files, the stages of :data:`REPORT_STAGES` (``identification`` empty when not run).
+
     Raises
     ------
     ResultsError
-        When the folder is not a run, or a stage the report needs is missing (naming the first).
+        When the folder is not a run, a stage the report needs is missing (naming the first), or a
+        stage's or the verification's JSON cannot be read.
     """
     folder = Path(folder)
     run = RunFiles(folder, read_manifest(folder))
@@ -115,6 +158,20 @@ def run_status(manifest: dict, stages=REPORT_STAGES) -> str:
 
     The study writes its report before it marks the run complete, and an older study never did:
     a manifest that says ``running`` while listing every stage as done is a finished run.
+
+    Parameters
+    ----------
+    manifest : dict
+        The run's ``manifest.json`` (:func:`casapeak.results.read_manifest`).
+    stages : sequence of str, optional
+        The stages a finished run has (default :data:`REPORT_STAGES`; optional stages such as
+        ``identification`` need not be done).
+
+    Returns
+    -------
+    str
+        ``"complete"``, ``"failed"`` or ``"failed: <error>"``, ``"running (stages not yet done:
+        ...)"``, or the manifest's own status otherwise (e.g. ``"interrupted"``).
     """
     status = str(manifest.get("status", "unknown"))
     done = set((manifest.get("stages") or {}).keys())
@@ -141,15 +198,23 @@ def _finite(x: Any) -> float | None:
 def design_facts(axis_result: dict) -> dict[str, Any]:
     """The optional parts of one axis of ``design.json``, under stable names.
 
-    Returns a dict with (each None when the design did not record it):
+    Parameters
+    ----------
+    axis_result : dict
+        One axis's entry of the design export's results.
 
-    - ``regime``: ``{"binding", "frequency_hz", "rho_interior", "text"}``, which constraint binds
-      the optimum and where;
-    - ``agreement_ok`` (bool) and ``agreement_text`` (str): the NLP-against-CCCP cross-check;
-    - ``paper_start``: ``{"status", "status_text", "alpha"}``, the CCCP started from the paper's
-      initial filter (rho = 1e-6, eta = 0);
-    - ``near_optimal_rho``: ``(rho_lo, rho_hi)``, the rho range whose alpha is within the
-      tolerance of the best, and ``near_optimal_tol`` (a fraction).
+    Returns
+    -------
+    dict
+        With these keys, each None when the design did not record it:
+
+        - ``regime``: ``{"binding", "frequency_hz", "rho_interior", "text"}``, which constraint
+          binds the optimum and where;
+        - ``agreement_ok`` (bool) and ``agreement_text`` (str): the NLP-against-CCCP cross-check;
+        - ``paper_start``: ``{"status", "status_text", "alpha", "why"}``, the CCCP started from
+          the paper's initial filter (rho = 1e-6, eta = 0);
+        - ``near_optimal_rho``: ``(rho_lo, rho_hi)``, the rho range whose alpha is within the
+          tolerance of the best, and ``near_optimal_tol`` (a fraction).
     """
     ag = axis_result.get("agreement") or {}
     regime = axis_result.get("regime")
@@ -192,8 +257,23 @@ def design_facts(axis_result: dict) -> dict[str, Any]:
 
 
 def verification_facts(verification: dict | None, axis: str) -> dict[str, Any] | None:
-    """The FMU verification of one axis: ``{"without", "with", "change_percent", "explanation",
-    "source", "note"}`` (peak-to-peak errors in SI units), or None when it was not run."""
+    """The FMU verification of one axis, or None when it was not run.
+
+    Parameters
+    ----------
+    verification : dict or None
+        The run's ``verification.json`` (:attr:`RunFiles.verification`).
+    axis : str
+        The axis (output name).
+
+    Returns
+    -------
+    dict or None
+        ``{"without", "with", "change_percent", "eq30_change_percent",
+        "time_domain_change_percent", "explanation", "source", "note"}``: the peak-to-peak errors
+        without and with the filter (SI units of the axis: m or rad) and their changes in percent
+        (non-finite numbers as None); None when there is no verification or no row for ``axis``.
+    """
     if not verification:
         return None
     row = (verification.get("axes") or {}).get(axis)

@@ -74,7 +74,13 @@ PAPER_OWN_STAGE = ("The paper's values (the peak-to-peak errors of its Table 1, 
 
 
 def definitions(facts: PlantFacts) -> str:
-    """:data:`DEFINITIONS` with the loop delay this plant's FRD carries (none added to measured data)."""
+    """:data:`DEFINITIONS` with the loop delay this plant's FRD carries (none added to measured data).
+
+    Parameters
+    ----------
+    facts : PlantFacts
+        The run's plant facts; its ``loop_delay_s`` (s, None for measured data) goes into the text.
+    """
     if facts.loop_delay_s is None:
         delay = "the FRD as measured, any loop delay included"
     else:
@@ -86,7 +92,21 @@ def definitions(facts: PlantFacts) -> str:
 def classical_margins(L: np.ndarray, omega: np.ndarray) -> dict[str, float]:
     """GM [dB], PM [deg], the lowest gain crossover and the one PM is taken at [Hz], and the modulus
     margin ``min |1 + L|`` of a sampled loop
-    (:func:`casapeak.margins.loop_margins`); non-finite samples (a filter pole on the grid) dropped."""
+    (:func:`casapeak.margins.loop_margins`); non-finite samples (a filter pole on the grid) dropped.
+
+    Parameters
+    ----------
+    L : ndarray of complex
+        The open loop sampled on ``omega`` (1-D).
+    omega : ndarray
+        Its frequencies, rad/s (1-D, increasing, as long as ``L``).
+
+    Returns
+    -------
+    dict of str to float
+        ``gain_margin_db``, ``phase_margin_deg``, ``crossover_hz``, ``phase_margin_crossover_hz`` and
+        ``modulus_margin``.
+    """
     ok = np.isfinite(L)
     m = loop_margins(L[ok], omega[ok])
     return {"gain_margin_db": m.gain_margin_db, "phase_margin_deg": m.phase_margin_deg,
@@ -95,7 +115,22 @@ def classical_margins(L: np.ndarray, omega: np.ndarray) -> dict[str, float]:
 
 
 def solver_margins(loop: AxisLoop, key: str) -> dict[str, tuple[float, float]]:
-    """Smallest normalised margin of (20), (21), (22) and its frequency [Hz], for one solver's filter."""
+    """Smallest normalised margin of (20), (21), (22) and its frequency [Hz], for one solver's filter.
+
+    Parameters
+    ----------
+    loop : AxisLoop
+        One designed axis, rebuilt from the design export.
+    key : str
+        Which filter: a solver (``"nlp"``, ``"cccp"``) or ``"chosen"``; its result's
+        ``alpha_certified`` scales condition (22).
+
+    Returns
+    -------
+    dict of str to tuple of float
+        For each condition (its name in the report), ``(smallest margin, frequency in Hz)``; both
+        NaN where the condition applies at no grid point.
+    """
     res = loop.result[key]
     Fn, Fd = loop.filters[key]
     m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, res["alpha_certified"])
@@ -558,6 +593,25 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
     """Write the figures into ``folder/figures`` and the report(s); return the written paths.
 
     Figures whose stage files are unchanged since the last report are kept, not redrawn.
+
+    Parameters
+    ----------
+    folder : str or Path
+        A results folder written by :func:`casapeak.pipeline.run_study`.
+    fmt : {"html", "markdown", "both"}, optional
+        Which report to write: ``report.html``, ``report.md`` or both (any other value writes the
+        figures only).
+
+    Returns
+    -------
+    list of Path
+        The report files written.
+
+    Raises
+    ------
+    ResultsError
+        If the folder is not a run or a stage the report needs is missing or unreadable
+        (:func:`casapeak.report.run_files.read_run`).
     """
     t0 = time.perf_counter()
     folder = Path(folder)

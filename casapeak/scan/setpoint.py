@@ -16,6 +16,8 @@ import numpy as np
 
 from casapeak.exceptions import ExperimentError
 
+__all__ = ["ScanSetpoint", "STAGE_AXES"]
+
 #: Axis order of the stage (paper): the setpoint moves one of them, the others stay at zero.
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
 
@@ -46,6 +48,15 @@ class ScanSetpoint:
         window (the loop's transient from the acceleration), s. The defaults (0.3 m at 0.2 m/s,
         0.15 s) leave a 1.35 s window, exactly 9 periods of the 6.67 Hz cogging of a 30 mm pitch,
         so the cogging line and its harmonics fall on FFT bins (no scalloping loss).
+
+    Raises
+    ------
+    ExperimentError
+        If velocity, length or acceleration is not a finite number > 0, the jerk limit is not
+        ``None`` or > 0, a dwell or ``settle_s`` is negative, ``start_m`` is not finite (all listed
+        at once); if the jerk limit is too low to reach ``accel_m_s2`` before ``velocity_m_s``
+        (needs ``jerk_m_s3 >= accel_m_s2**2 / velocity_m_s``); or if ``settle_s`` is not shorter
+        than the constant-velocity time ``scan_length_m / velocity_m_s``.
     """
 
     velocity_m_s: float = 0.2
@@ -139,7 +150,17 @@ class ScanSetpoint:
         """Position (m), velocity (m/s) and acceleration (m/s^2) at the times ``t_s`` (1-D, s).
 
         Exact: each constant-jerk segment is integrated in closed form. Times past the end
-        stay at the final rest position.
+        stay at the final rest position (before 0, at ``start_m``).
+
+        Parameters
+        ----------
+        t_s : array_like
+            Sample times, s (any shape; the profile's time starts at 0).
+
+        Returns
+        -------
+        position, velocity, acceleration : ndarray
+            Arrays of the shape of ``t_s``: m, m/s and m/s^2 (rad, rad/s, rad/s^2 on a rotation axis).
         """
         t = np.asarray(t_s, dtype=float)
         pos = np.full(t.shape, self.start_m)
@@ -165,4 +186,5 @@ class ScanSetpoint:
         return pos, vel, acc
 
     def to_dict(self) -> dict:
+        """The setpoint's fields as a plain dict (``ScanSetpoint(**d)`` rebuilds it)."""
         return asdict(self)
