@@ -41,11 +41,25 @@ def _kind_of(name: str, variables: dict) -> str:
 def pair_names(description, pairs: Sequence[str] | None = None) -> tuple[list[str], list[str]]:
     """``(inputs, outputs)`` paired in declared order, or from ``IN:OUT`` strings.
 
+    Parameters
+    ----------
+    description : ModelDescription
+        The FMU's model description.
+    pairs : sequence of str, optional
+        ``"INPUT:OUTPUT"`` pairs; none given: the first ``min(n_inputs, n_outputs)`` real inputs
+        and real outputs in declared order.
+
+    Returns
+    -------
+    inputs, outputs : list of str
+        The paired input and output names, pair ``i`` at position ``i``.
+
     Raises
     ------
     ConfigError
         No real inputs/outputs to pair, or a pair naming something that is not a real input /
-        output (a parameter, a local, an unknown name); every bad pair is listed.
+        output (a parameter, a local, an unknown name), or an input or output paired twice;
+        every bad pair is listed.
     """
     variables = {v.name: v for v in description.variables}
     real_in = [v.name for v in description.variables if v.causality == "input" and v.is_real]
@@ -81,7 +95,34 @@ def pair_names(description, pairs: Sequence[str] | None = None) -> tuple[list[st
 
 
 def config_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str | None = None) -> dict:
-    """A validated study configuration for ``fmu``, to be written at ``config_path``."""
+    """A validated study configuration for ``fmu``, to be written at ``config_path``.
+
+    Parameters
+    ----------
+    fmu : str or Path
+        The FMU archive; only its model description is read.
+    config_path : str or Path
+        Where the configuration will be written: the results folder is
+        ``<its folder>/results/<its stem>``.
+    pairs : sequence of str, optional
+        ``"INPUT:OUTPUT"`` pairs (see :func:`pair_names`); default: declared order.
+    scan : str, optional
+        The scanned output, one of the paired outputs; default: the first pair's.
+
+    Returns
+    -------
+    dict
+        The configuration, validated by :func:`casapeak.config.validate`.
+
+    Raises
+    ------
+    ConfigError
+        If there is no file at ``fmu``, the pairs are bad (:func:`pair_names`) or ``scan`` is not a
+        paired output.
+    FMUArchiveError, ModelDescriptionError
+        If the archive or its model description fails the archive check
+        (:func:`casapeak.fmu.archive.check_archive`).
+    """
     from casapeak.fmu import check_archive
 
     fmu = Path(fmu).expanduser().resolve()
@@ -127,6 +168,19 @@ def disturbance_name_problems(config: dict, fmu_path) -> list[str]:
     The plant's own channels, parameters and operating point are checked by
     :func:`casapeak.fmu.conformance.check_channels`; this adds the disturbance's inputs, so that
     :func:`casapeak.config.load_config` reports every name problem at once (no code is loaded).
+
+    Parameters
+    ----------
+    config : dict
+        A validated study configuration; nothing is checked unless ``plant.source`` is ``"fmu"``.
+    fmu_path : str or Path
+        The FMU whose model description the names are checked against.
+
+    Returns
+    -------
+    list of str
+        One message per disturbance component whose ``at`` is ``input:NAME`` with ``NAME`` not a
+        real input of the FMU (empty: no problems).
     """
     from casapeak.fmu import check_archive
 

@@ -105,6 +105,23 @@ class ArchiveInfo:
 
 
 def file_sha256(path: os.PathLike | str) -> str:
+    """The sha256 of a file's bytes, read in blocks.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+
+    Returns
+    -------
+    str
+        The digest, 64 hex characters.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be read.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(_CHUNK_BYTES), b""):

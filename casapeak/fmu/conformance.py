@@ -38,6 +38,16 @@ DEFAULT_LOCATIONS = {
 def read_description(path) -> ModelDescription:
     """The model description of an FMU archive, read without extracting or loading anything.
 
+    Parameters
+    ----------
+    path : str or Path
+        The FMU archive (.fmu).
+
+    Returns
+    -------
+    ModelDescription
+        Its parsed ``modelDescription.xml``.
+
     Raises
     ------
     FMUError

@@ -51,10 +51,16 @@ class MEInstance:
     Parameters
     ----------
     description : ModelDescription
+        The FMU's model description (its variables, states and model identifiers).
     unzip_dir : path
         Extraction folder of the FMU (see :func:`casapeak.fmu.archive.extract_archive`).
     label : str
         How messages name the FMU (its path).
+
+    Raises
+    ------
+    FMUCallError
+        If the FMU has no interface of this kind or its shared library cannot be loaded.
     """
 
     #: The FMI interface this instance drives, and fmpy's class for it per FMI version.
@@ -136,7 +142,22 @@ class MEInstance:
 
     # -- life cycle --------------------------------------------------------------------------
     def start(self, parameters: dict[VariableInfo, object], t: float = 0.0):
-        """Instantiate, set parameters, initialise and enter continuous-time mode at ``t`` (s)."""
+        """Instantiate, set parameters, initialise and enter continuous-time mode at ``t`` (s).
+
+        Parameters
+        ----------
+        parameters : dict of VariableInfo to value
+            Values set before initialisation, each with its type's setter (elements of an array
+            parameter not given keep their start values).
+        t : float, optional
+            Start time, s.
+
+        Raises
+        ------
+        FMUCallError
+            If a call fails (naming the call and the variables) or the FMU asks to terminate
+            during the initial event iteration.
+        """
         f = self._fmu
         v3 = self.version == "3.0"
         self._initialise(parameters, t)
@@ -203,6 +224,13 @@ class MEInstance:
         return x
 
     def set_states(self, x: np.ndarray):
+        """Set the continuous state vector.
+
+        Parameters
+        ----------
+        x : array_like
+            One value per continuous state, in the model description's order (SI units of each).
+        """
         x = np.ascontiguousarray(x, dtype=float)
         if self.n_states:
             with self._guarded("setting the continuous states", self._state_names()):
@@ -257,13 +285,32 @@ class MEInstance:
                 self._accessor(group[0], "set")([group[1]], full)
 
     def set_reals(self, variables, values):
-        """Set real variables (FMI 2 Real; FMI 3 Float64 or Float32, arrays element-wise)."""
+        """Set real variables (FMI 2 Real; FMI 3 Float64 or Float32, arrays element-wise).
+
+        Parameters
+        ----------
+        variables : sequence of VariableInfo
+            The variables (inputs, or parameters before initialisation).
+        values : sequence of float
+            One value per variable.
+        """
         names = [v.name for v in variables]
         with self._guarded("setting inputs", names):
             self._write({v: float(x) for v, x in zip(variables, values)}, self._read)
 
     def get_reals(self, variables) -> np.ndarray:
-        """Read real variables (arrays element-wise); raises FMUCallError on NaN/inf, naming them."""
+        """Read real variables (arrays element-wise); raises FMUCallError on NaN/inf, naming them.
+
+        Parameters
+        ----------
+        variables : sequence of VariableInfo
+            The variables to read (an FMI 3 array element is read from its array).
+
+        Returns
+        -------
+        ndarray
+            One value per variable.
+        """
         names = [v.name for v in variables]
         call = "fmi3GetFloat64/fmi3GetFloat32" if self.version == "3.0" else "fmi2GetReal"
         with self._guarded("reading outputs", names):
@@ -288,10 +335,25 @@ class MEInstance:
     def directional_derivative(self, unknowns, knowns, seed) -> np.ndarray:
         """Directional derivative of ``unknowns`` along ``seed`` over ``knowns``.
 
-        ``unknowns`` and ``knowns`` are lists of (value reference, n_values, name): one entry per
-        variable, an FMI 3 array counted with all its elements (a scalar VariableInfo may stand
-        for its entry); ``seed`` has one value per known
-        element. Returns one value per unknown element.
+        Parameters
+        ----------
+        unknowns, knowns : list of tuple or VariableInfo
+            Entries ``(value reference, n_values, name)``, one per variable, an FMI 3 array counted
+            with all its elements (a scalar VariableInfo may stand for its entry): the derivatives
+            or outputs differentiated, and the states or inputs they are differentiated over.
+        seed : sequence of float
+            One value per known element: the direction.
+
+        Returns
+        -------
+        ndarray
+            One value per unknown element (zeros, without calling the FMU, when either list is
+            empty).
+
+        Raises
+        ------
+        FMUCallError
+            If the FMU's call fails or returns NaN/inf.
         """
         unknowns = [_entry(v) for v in unknowns]
         knowns = [_entry(v) for v in knowns]
@@ -323,7 +385,13 @@ class MEInstance:
 
     def native(self, name: str):
         """A raw function pointer of the FMU's library (``fmi2GetReal``...), without fmpy's wrapper,
-        returning the status as an int: for loops that call the FMU millions of times."""
+        returning the status as an int: for loops that call the FMU millions of times.
+
+        Parameters
+        ----------
+        name : str
+            The FMI function's C name, e.g. ``"fmi2GetReal"`` or ``"fmi3DoStep"``.
+        """
         f = self._fmu.dll[name]
         f.restype = ctypes.c_int
         return f

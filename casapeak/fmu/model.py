@@ -37,6 +37,15 @@ SWEEP_HINT = ("identify its frequency response from a simulated sweep instead wi
 class FMUModel:
     """A checked and loaded FMU. Create it with :func:`load_fmu`.
 
+    Parameters
+    ----------
+    info : ArchiveInfo
+        The archive check's result (:func:`casapeak.fmu.archive.check_archive`).
+    session : LocalSession or WorkerSession
+        Where the FMU's native code runs; closed by :meth:`close`.
+    isolated : bool
+        Whether ``session`` is a worker process.
+
     Attributes
     ----------
     path : pathlib.Path

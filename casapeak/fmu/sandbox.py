@@ -39,13 +39,24 @@ __all__ = ["Protection", "apply_landlock", "apply_no_new_privs", "apply_rlimits"
 
 @dataclass(frozen=True)
 class Protection:
-    """One protection: its name, whether it is active, and what it does or why it is not."""
+    """One protection: its name, whether it is active, and what it does or why it is not.
+
+    Attributes
+    ----------
+    name : str
+        The protection (``"landlock"``, ``"seccomp"``, ``"RLIMIT_AS"``, ...).
+    active : bool
+        Whether it was applied.
+    detail : str
+        What it does, or why it is not active.
+    """
 
     name: str
     active: bool
     detail: str
 
     def as_dict(self) -> dict:
+        """``{name, active, detail}``, as the worker's greeting carries it."""
         return {"name": self.name, "active": self.active, "detail": self.detail}
 
 
@@ -55,7 +66,25 @@ def _libc():
 
 # --- resource limits --------------------------------------------------------------------------------
 def apply_rlimits(memory_limit_bytes: int, file_size_limit_bytes: int, open_files: int) -> list[Protection]:
-    """Set hard limits (soft = hard): address space, core dumps, file size, open files."""
+    """Set hard limits (soft = hard): address space, core dumps, file size, open files.
+
+    Each limit is the value asked for, or the existing hard limit where that is lower; core dumps
+    are limited to 0.
+
+    Parameters
+    ----------
+    memory_limit_bytes : int
+        ``RLIMIT_AS``, bytes.
+    file_size_limit_bytes : int
+        ``RLIMIT_FSIZE``: the largest file the process may write, bytes.
+    open_files : int
+        ``RLIMIT_NOFILE``: the number of open file descriptors.
+
+    Returns
+    -------
+    list of Protection
+        One per limit, inactive (with the reason) where it does not exist or could not be set.
+    """
     try:
         import resource
     except ImportError:
@@ -96,7 +125,18 @@ def apply_no_new_privs() -> Protection:
 
 
 def die_with_parent(signal_number: int) -> bool:
-    """Ask the kernel to send ``signal_number`` to this process when its parent ends (Linux)."""
+    """Ask the kernel to send ``signal_number`` to this process when its parent ends (Linux).
+
+    Parameters
+    ----------
+    signal_number : int
+        The signal, e.g. ``signal.SIGKILL``.
+
+    Returns
+    -------
+    bool
+        Whether the kernel accepted it (False off Linux).
+    """
     if not sys.platform.startswith("linux"):
         return False
     return _libc().prctl(_PR_SET_PDEATHSIG, signal_number, 0, 0, 0) == 0
@@ -128,6 +168,16 @@ def apply_landlock(writable_folder: str) -> Protection:
 
     Applies to the calling thread and the threads and processes it starts later, so it must be
     called before any other thread exists.
+
+    Parameters
+    ----------
+    writable_folder : str
+        The one folder (with everything below it) that may be written.
+
+    Returns
+    -------
+    Protection
+        Inactive, with the reason, where the kernel has no Landlock or a call fails.
     """
     abi = landlock_abi()
     if abi <= 0:
@@ -218,7 +268,20 @@ def _assemble(program) -> bytes:
 
 def seccomp_program(machine: str | None = None, own_pid: int | None = None) -> bytes:
     """The worker's seccomp filter as BPF bytes for ``machine`` (default: this one's); signals
-    may go to ``own_pid`` (default: this process) only, so that the FMU cannot signal its caller."""
+    may go to ``own_pid`` (default: this process) only, so that the FMU cannot signal its caller.
+
+    Parameters
+    ----------
+    machine : str, optional
+        ``platform.machine()`` name of the architecture: ``"x86_64"`` or ``"aarch64"``.
+    own_pid : int, optional
+        The process id signals may be sent to (also 0 and its own group); default this process.
+
+    Raises
+    ------
+    KeyError
+        For an architecture without a filter.
+    """
     machine = machine or platform.machine()
     own = os.getpid() if own_pid is None else int(own_pid)
     arch, nr, _ = _ARCHES[machine]

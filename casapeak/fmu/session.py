@@ -80,13 +80,40 @@ class LocalSession:
         return "ok"
 
     def run(self, function, args=(), kwargs=None):
-        """``function(context, *args, **kwargs)`` with an :class:`FMUContext` of this FMU."""
+        """``function(context, *args, **kwargs)`` with an :class:`FMUContext` of this FMU.
+
+        Parameters
+        ----------
+        function : callable
+            Called with the :class:`FMUContext` first; its result is returned.
+        args : tuple, optional
+            Further positional arguments.
+        kwargs : dict, optional
+            Keyword arguments.
+        """
         context = FMUContext(path=self.label, sha256=self.info.sha256, unzip_dir=self._dir,
                              description=self.info.description)
         return function(context, *args, **(kwargs or {}))
 
     def linearise(self, request: dict) -> LinearModel:
-        """Linearise at the operating point in ``request`` (see FMUModel.linearise)."""
+        """Linearise at the operating point in ``request`` (see FMUModel.linearise), on a fresh
+        instance that is freed afterwards.
+
+        Parameters
+        ----------
+        request : dict
+            The operating point, validated by :meth:`casapeak.fmu.model.FMUModel.linearise`:
+            ``inputs`` and ``outputs`` (names), ``parameters`` (name -> value, set before
+            initialisation), ``all_parameters`` (recorded in the metadata), ``states`` (name ->
+            value, or None for the initial states), ``input_values`` (name -> value of every
+            input), ``method`` (``'auto'``, ``'directional'`` or ``'finite-difference'``),
+            ``provides_dd`` (bool), ``t`` (s), ``rel_step`` and ``crosscheck_rtol``.
+
+        Returns
+        -------
+        LinearModel
+            ``A, B, C, D`` with their names, the method used, the cross-check and the metadata.
+        """
         desc = self.info.description
         by_name = desc.by_name()
         inst = self._instance

@@ -37,7 +37,22 @@ _FMI_OK_OR_WARNING = 1
 
 
 class CSInstance(MEInstance):
-    """A Co-Simulation instance, initialised and in step mode at time ``t`` (see :class:`MEInstance`)."""
+    """A Co-Simulation instance, initialised and in step mode at time ``t`` (see :class:`MEInstance`).
+
+    Parameters
+    ----------
+    description : ModelDescription
+        The FMU's model description.
+    unzip_dir : path
+        Extraction folder of the FMU (see :func:`casapeak.fmu.archive.extract_archive`).
+    label : str
+        How messages name the FMU (its path).
+
+    Raises
+    ------
+    FMUCallError
+        If the FMU has no Co-Simulation interface or its shared library cannot be loaded.
+    """
 
     INTERFACE = "CoSimulation"
     FMPY_CLASSES = {"2.0": ("fmpy.fmi2", "FMU2Slave"), "3.0": ("fmpy.fmi3", "FMU3Slave")}
@@ -50,7 +65,15 @@ class CSInstance(MEInstance):
         self._active = False
 
     def start(self, parameters: dict[VariableInfo, object], t: float = 0.0):
-        """Instantiate, set parameters and initialise; the slave is then in step mode at ``t`` (s)."""
+        """Instantiate, set parameters and initialise; the slave is then in step mode at ``t`` (s).
+
+        Parameters
+        ----------
+        parameters : dict of VariableInfo to value
+            Values set before initialisation.
+        t : float, optional
+            Start time, s.
+        """
         self._initialise(parameters, t)
 
 
@@ -65,6 +88,7 @@ class SimulationPlant:
     Parameters
     ----------
     fmu_path : path
+        The FMU archive (.fmu); it is checked and extracted to a temporary folder.
     kind : 'auto', 'ModelExchange' or 'CoSimulation'
         'auto': Model Exchange where the FMU has it (the fast fixed-step path), else Co-Simulation.
     parameters : mapping name -> float, optional
@@ -78,6 +102,19 @@ class SimulationPlant:
     dependencies), component (the instance handle) and the raw calls ``set_real``, ``get_real``
     and, ME, ``set_states``, ``get_states``, ``get_derivatives``, ``set_time``, ``completed_step``
     or, CS, ``do_step``.
+
+    Raises
+    ------
+    ExperimentError
+        If there is no file at ``fmu_path``, ``kind`` is not one of the three or not supported by
+        the FMU, or a Model Exchange FMU has event indicators (the fixed-step loop does not locate
+        events).
+    UnknownVariableError
+        If a parameter name is not a parameter of the FMU (with the closest names).
+    DataError
+        If a parameter value is not finite.
+    FMUCallError
+        If loading, instantiating or initialising the FMU fails.
     """
 
     def __init__(self, fmu_path, kind: str = "auto", parameters: Mapping[str, float] | None = None):
@@ -153,6 +190,22 @@ class SimulationPlant:
 
     # --- names -----------------------------------------------------------------------------
     def variable(self, name: str, causality: str | tuple) -> VariableInfo:
+        """The real variable ``name`` of one of the causalities ``causality``.
+
+        Parameters
+        ----------
+        name : str
+            The variable's name in the model description.
+        causality : str or tuple of str
+            The causality (``"input"``, ``"output"``, ``"parameter"``, ...) or causalities it may have.
+
+        Raises
+        ------
+        UnknownVariableError
+            If the FMU has no such variable of those causalities (listing the ones it has).
+        ExperimentError
+            If the variable is not real (FMI 2 Real, FMI 3 Float64/Float32).
+        """
         causalities = (causality,) if isinstance(causality, str) else causality
         pool = [n for n, v in self.variables.items() if v.causality in causalities]
         v = self.variables.get(name)
@@ -166,30 +219,106 @@ class SimulationPlant:
         return v
 
     def has(self, name: str, causality: str) -> bool:
+        """Whether the FMU has a variable ``name`` of causality ``causality``.
+
+        Parameters
+        ----------
+        name : str
+            The variable's name.
+        causality : str
+            Its causality, e.g. ``"input"``.
+        """
         v = self.variables.get(name)
         return v is not None and v.causality == causality
 
     def names(self, causality: str) -> list[str]:
+        """The names of the FMU's variables of causality ``causality``, in declared order.
+
+        Parameters
+        ----------
+        causality : str
+            The causality, e.g. ``"output"``.
+        """
         return [n for n, v in self.variables.items() if v.causality == causality]
 
     # --- slow-path access (set-up, linearisation) ------------------------------------------
     def check(self, status, call, names=()):
+        """Raise if a raw call's FMI status is worse than warning.
+
+        Parameters
+        ----------
+        status : int
+            The status a :meth:`MEInstance.native` call returned (0 ok, 1 warning, 2 discard,
+            3 error, 4 fatal).
+        call : str
+            The call's name, for the message.
+        names : sequence of str, optional
+            The variables involved, for the message.
+
+        Raises
+        ------
+        FMUCallError
+            If ``status`` is discard, error or fatal.
+        """
         if status > _FMI_OK_OR_WARNING:
             raise FMUCallError(f"{call} returned status {status} on FMU {self.path.name}"
                                + (f" (variables {list(names)})" if names else ""))
 
     def set_reals(self, variables: Sequence[VariableInfo], values) -> None:
+        """Set real variables through the checked (slow) path.
+
+        Parameters
+        ----------
+        variables : sequence of VariableInfo
+            The variables (see :meth:`variable`).
+        values : sequence of float
+            One value per variable.
+        """
         self.instance.set_reals(list(variables), list(values))
 
     def get_reals(self, variables: Sequence[VariableInfo]) -> np.ndarray:
+        """Read real variables through the checked (slow) path; FMUCallError on NaN/inf.
+
+        Parameters
+        ----------
+        variables : sequence of VariableInfo
+            The variables (see :meth:`variable`).
+        """
         return self.instance.get_reals(list(variables))
 
     def set_state_vector(self, x) -> None:
+        """Set the continuous states (Model Exchange).
+
+        Parameters
+        ----------
+        x : array_like
+            One value per state, in the order of :attr:`state_names`.
+        """
         self.instance.set_states(np.asarray(x, dtype=float))
 
     def linearise(self, inputs: Sequence[VariableInfo], outputs: Sequence[VariableInfo], u0):
         """``(A, B, C, D)`` at the initial states ``x0`` and inputs ``u0`` (Model Exchange), by the
-        central differences of :func:`casapeak.fmu.linearise.finite_difference`."""
+        central differences of :func:`casapeak.fmu.linearise.finite_difference`.
+
+        Parameters
+        ----------
+        inputs, outputs : sequence of VariableInfo
+            The linear model's inputs (columns of B, D) and outputs (rows of C, D).
+        u0 : array_like
+            The operating-point input values, one per input.
+
+        Returns
+        -------
+        A, B, C, D : ndarray
+            The state-space matrices (SI units of the variables; A in 1/s).
+
+        Raises
+        ------
+        ExperimentError
+            For a Co-Simulation instance (no equations to linearise).
+        FMUCallError
+            If a matrix has NaN/inf entries.
+        """
         from casapeak.fmu.linearise import _Point, finite_difference
 
         if self.kind != "ModelExchange":
@@ -203,6 +332,7 @@ class SimulationPlant:
         return A, B, C, D
 
     def close(self):
+        """Free the instance and remove the extraction folder (safe to call twice)."""
         try:
             if self.instance is not None:
                 self.instance.close()

@@ -87,7 +87,27 @@ def _class_name(cls) -> str:
 
 
 def encode(value) -> tuple[object, list[np.ndarray]]:
-    """Split ``value`` into a JSON-able body and a list of arrays (see :data:`WIRE_CLASSES`)."""
+    """Split ``value`` into a JSON-able body and a list of arrays (see :data:`WIRE_CLASSES`).
+
+    Parameters
+    ----------
+    value : object
+        None, bools, numbers (numpy scalars and complex included), strings, paths, arrays of
+        :data:`DTYPES` or unicode, lists, tuples, dicts and objects of :data:`WIRE_CLASSES`,
+        nested at most ``MAX_DEPTH`` levels.
+
+    Returns
+    -------
+    body : object
+        JSON values, with tagged objects for what JSON lacks.
+    buffers : list of ndarray
+        The arrays the body refers to by index, contiguous and little-endian.
+
+    Raises
+    ------
+    EncodeError
+        For a value of any other type, an array dtype that cannot be sent, or nesting too deep.
+    """
     buffers: list[np.ndarray] = []
 
     def enc(v, depth):
@@ -135,7 +155,20 @@ def encode(value) -> tuple[object, list[np.ndarray]]:
 
 
 def decode(body, buffers: list[np.ndarray]):
-    """Inverse of :func:`encode`; raises ProtocolError on anything not produced by it."""
+    """Inverse of :func:`encode`; raises ProtocolError on anything not produced by it.
+
+    Parameters
+    ----------
+    body : object
+        A frame's decoded JSON body.
+    buffers : list of ndarray
+        The frame's arrays, in order (as :func:`read_frame` returns them).
+
+    Returns
+    -------
+    object
+        The value; objects are rebuilt only for classes of :data:`WIRE_CLASSES`.
+    """
 
     def dec(v, depth):
         if depth > MAX_DEPTH:
@@ -204,7 +237,28 @@ def _construct(name, fields, dec, depth):
 
 # --- frames on a socket ---------------------------------------------------------------------------
 def write_frame(sock: socket.socket, kind: str, body=None, buffers=(), deadline: float | None = None) -> None:
-    """Send one frame; ``deadline`` is a ``time.monotonic()`` value (None: block)."""
+    """Send one frame; ``deadline`` is a ``time.monotonic()`` value (None: block).
+
+    Parameters
+    ----------
+    sock : socket.socket
+        A connected stream socket.
+    kind : str
+        The message type, one of :data:`MESSAGE_TYPES`.
+    body : object, optional
+        JSON-able header body (an :func:`encode` body).
+    buffers : sequence of ndarray, optional
+        Arrays sent raw after the header, in order.
+    deadline : float, optional
+        ``time.monotonic()`` by which the whole frame must have been sent; None blocks.
+
+    Raises
+    ------
+    EncodeError
+        For an unknown message type or a header larger than ``MAX_HEADER_BYTES``.
+    DeadlineError
+        If the other end did not take the frame before ``deadline``.
+    """
     if kind not in MESSAGE_TYPES:
         raise EncodeError(f"unknown message type {kind!r}")
     meta = [{"dtype": b.dtype.str, "shape": list(b.shape), "nbytes": int(b.nbytes)} for b in buffers]
@@ -273,6 +327,8 @@ def read_frame(sock: socket.socket, deadline: float, max_bytes: int = DEFAULT_MA
 
     Parameters
     ----------
+    sock : socket.socket
+        A connected stream socket.
     deadline : float
         ``time.monotonic()`` by which the whole frame must have arrived.
     max_bytes : int
@@ -282,6 +338,15 @@ def read_frame(sock: socket.socket, deadline: float, max_bytes: int = DEFAULT_MA
         once when it ends, even if another process still holds the connection open.
     expect : set of str
         Message types accepted here.
+
+    Raises
+    ------
+    DeadlineError
+        If the frame did not arrive whole before ``deadline``.
+    PeerGone
+        If the connection closed, or the watched process ended, before a whole frame.
+    ProtocolError
+        For a bad magic, header, message type, buffer description or a size over ``max_bytes``.
     """
     prefix = bytes(_read_exact(sock, _PREFIX.size, deadline, watch_fd))
     magic, header_len = _PREFIX.unpack(prefix)

@@ -474,10 +474,48 @@ class WorkerSession:
         return self._request("ping", what="answering a ping")
 
     def linearise(self, request: dict):
+        """Linearise in the worker (:meth:`casapeak.fmu.session.LocalSession.linearise`).
+
+        Parameters
+        ----------
+        request : dict
+            The operating point, validated by :meth:`casapeak.fmu.model.FMUModel.linearise`:
+            ``inputs`` and ``outputs`` (names), ``parameters`` (name -> value, set before
+            initialisation), ``all_parameters`` (recorded in the metadata), ``states`` (name ->
+            value, or None for the initial states), ``input_values`` (name -> value of every
+            input), ``method`` (``'auto'``, ``'directional'`` or ``'finite-difference'``),
+            ``provides_dd`` (bool), ``t`` (s), ``rel_step`` and ``crosscheck_rtol``.
+
+        Raises
+        ------
+        FMUTimeoutError, FMUCrashError, FMUProtocolError
+            If the worker passes the time limit, dies or sends a malformed reply (it is then
+            killed and restarted on the next request); errors raised in the worker come back as
+            their casapeak type.
+        """
         return self._request("linearise", request, what="linearising")
 
     def run(self, function, args=(), kwargs=None, what: str | None = None):
-        """Run ``function(context, *args, **kwargs)`` in the worker; ``what`` names the work in errors."""
+        """Run ``function(context, *args, **kwargs)`` in the worker; ``what`` names the work in errors.
+
+        Parameters
+        ----------
+        function : callable
+            A module-level function (importable by name in the worker), called with a
+            :class:`~casapeak.fmu.session.FMUContext` first; its result must be data the wire
+            carries (:mod:`casapeak.fmu.wire`).
+        args : tuple, optional
+            Further positional arguments (picklable).
+        kwargs : dict, optional
+            Keyword arguments (picklable).
+        what : str, optional
+            What the work is, for error messages (default ``"running <function name>"``).
+
+        Raises
+        ------
+        FMUTimeoutError, FMUCrashError, FMUProtocolError
+            As :meth:`linearise`.
+        """
         name = what or f"running {_work_name(function, args)}"
         roots = [r for r in [_module_root(function)] if r] + _caller_paths()
         return self._request("run", function, tuple(args), dict(kwargs or {}), what=name, paths=roots)
@@ -620,7 +658,14 @@ def _error_body(exc: BaseException) -> dict:
 
 
 def main(argv=None):
-    """Worker loop; argv: <socket fd> <settings JSON> (see WorkerSession._start)."""
+    """Worker loop: apply the protections, greet the caller, then serve its requests until close.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        ``[<socket fd>, <settings JSON>]`` as :class:`WorkerSession` starts the worker; None reads
+        ``sys.argv[1:]``.
+    """
     argv = sys.argv[1:] if argv is None else argv
     fd, settings = int(argv[0]), json.loads(argv[1])
     from casapeak.fmu import sandbox
