@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-__all__ = ["interrupted", "CasapeakError", "ProblemListMixin", "DimensionError", "GridError", "DataError", "FMUError",
+__all__ = ["interrupted", "CasapeakError", "ProblemListMixin", "DimensionError", "GridError", "DataError",
+           "MeasuredDataError", "PreconditionError", "FMUError",
            "FMUArchiveError", "ModelDescriptionError", "UnknownVariableError", "CapabilityError",
            "FMUCallError", "FMUCrashError", "FMUProtocolError", "FMUTimeoutError", "InstabilityError",
            "ExperimentError", "SpecificationError", "InfeasibleError", "SolverError", "ConfigError",
@@ -22,7 +23,15 @@ class CasapeakError(Exception):
 
 
 class ProblemListMixin:
-    """An error that reports several problems at once (one per line)."""
+    """An error that reports several problems at once (one per line).
+
+    Parameters
+    ----------
+    headline : str
+        What failed, the message's first line.
+    problems : iterable of str, optional
+        Each problem, kept in ``.problems`` and listed below the headline as ``  - <problem>``.
+    """
 
     def __init__(self, headline: str, problems: Iterable[str] = ()):
         self.problems = list(problems)
@@ -112,7 +121,17 @@ class PreconditionError(ProblemListMixin, InfeasibleError):
     """The fixed controllers miss the paper's pre-condition before any design: an unfiltered loop
     inside the margin circle, a Gershgorin band over -1, or an unstable closed loop. ``.problems``
     names every failing axis with its frequency, margins and what to change; ``.report`` holds the
-    numbers (``casapeak.precondition.PreconditionReport``)."""
+    numbers (``casapeak.precondition.PreconditionReport``).
+
+    Parameters
+    ----------
+    headline : str
+        What failed, the message's first line.
+    problems : iterable of str, optional
+        One per failing axis, kept in ``.problems``.
+    report : PreconditionReport, optional
+        The numbers of the check, kept in ``.report``.
+    """
 
     def __init__(self, headline: str, problems=(), report=None):
         super().__init__(headline, problems)
@@ -138,6 +157,16 @@ def interrupted(error: BaseException) -> bool:
     An interrupt that arrives while a compiled extension initialises comes back as that import's
     error (pybind11: ``ImportError: initialization failed``, raised from the interrupt); the run was
     still interrupted, not broken.
+
+    Parameters
+    ----------
+    error : BaseException or None
+        The error; its chain of ``__cause__`` / ``__context__`` is followed (each error once).
+
+    Returns
+    -------
+    bool
+        Whether a KeyboardInterrupt (or subclass) is in the chain.
     """
     seen = set()
     while error is not None and id(error) not in seen:

@@ -49,7 +49,14 @@ ROBUSTNESS_FILE = "robustness.json"
 
 
 def design_settings(config: dict):
-    """:class:`casapeak.design.DesignSettings` from a study config's ``[design]``."""
+    """:class:`casapeak.design.DesignSettings` from a study config's ``[design]``.
+
+    Parameters
+    ----------
+    config : dict
+        A validated study configuration: its margins (dB, deg), Gershgorin band, alpha bracket,
+        tolerance and ``widen_bracket`` are used.
+    """
     from casapeak.design import DesignSettings
 
     dc = config["design"]
@@ -59,7 +66,28 @@ def design_settings(config: dict):
 
 
 def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
-    """The axis's filter specifications (harmonics, bounds, start values) at ``freq_hz`` (Hz)."""
+    """The axis's filter specifications (harmonics, bounds, start values) at ``freq_hz`` (Hz).
+
+    Parameters
+    ----------
+    config : dict
+        A study configuration; its ``[design]`` gives ``harmonics``, ``rho_min``, ``eta_max``,
+        ``rho_start`` and ``eta_start``.
+    freq_hz : float
+        The fundamental, Hz.
+    f_max_hz : float
+        The design grid's highest frequency, Hz.
+
+    Returns
+    -------
+    list of PeakFilterSpec
+        One per harmonic (:func:`casapeak.design.harmonic_filters`).
+
+    Raises
+    ------
+    SpecificationError
+        For a harmonic above ``f_max_hz`` or a bad ``freq_hz`` or ``harmonics``.
+    """
     from casapeak.design import harmonic_filters
 
     dc = config["design"]
@@ -68,12 +96,34 @@ def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
 
 
 def disturbance_envelope(inputs: dict[str, dict], axes) -> dict[str, np.ndarray]:
-    """``max_v |d_i,v|`` per axis over the plants' design inputs, on their common grid."""
+    """``max_v |d_i,v|`` per axis over the plants' design inputs, on their common grid.
+
+    Parameters
+    ----------
+    inputs : dict of str to dict
+        Each plant's design inputs (:func:`study_design_inputs`); their ``d_abs`` ``{axis:
+        (n_freq,)}`` is used.
+    axes : iterable of str
+        The designed axes.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Per axis, the largest ``|d|`` over the plants at each frequency (the axis's units).
+    """
     return {a: np.max(np.vstack([inp["d_abs"][a] for inp in inputs.values()]), axis=0) for a in axes}
 
 
 def named_plant(P: FRD, name: str) -> FRD:
-    """``P`` with ``name`` as its variant name (the design's rows and messages name it)."""
+    """``P`` with ``name`` as its variant name (the design's rows and messages name it).
+
+    Parameters
+    ----------
+    P : FRD
+        A plant FRD.
+    name : str
+        Its variant (plant) name, stored as ``metadata["variant"]``.
+    """
     return FRD(P.omega, P.response, P.inputs, P.outputs, {**(P.metadata or {}), "variant": name})
 
 
@@ -123,7 +173,20 @@ def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="aut
 
 
 def study_design_inputs(study) -> dict:
-    """What the robust design needs from one plant's study (its stages up to the spectrum)."""
+    """What the robust design needs from one plant's study (its stages up to the spectrum).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        A plant's study whose stages up to ``spectrum`` are complete.
+
+    Returns
+    -------
+    dict
+        ``plant`` (the FRD the design uses), ``controllers`` (their FRD on its grid), ``d_abs``
+        ``{axis: (n_freq,)}`` (mapped onto the plant's grid), ``peak_frequency_hz`` ``{axis: Hz}``
+        and ``fmu_sha256``.
+    """
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
     spec_summary, spec = study.load("spectrum")
@@ -140,6 +203,19 @@ def variant_config(config: dict, plant: dict) -> dict:
 
     ``plant`` is an entry of :func:`casapeak.config.robust_plant_configs` (parameters already over
     ``plant.parameters``); the result has no ``robust.plants`` (it is a single-plant study).
+
+    Parameters
+    ----------
+    config : dict
+        The robust study's configuration (not changed).
+    plant : dict
+        ``{name, fmu, parameters}`` of the further plant.
+
+    Returns
+    -------
+    dict
+        A copy of ``config`` with that FMU and those parameters, ``[robust]`` at its defaults and
+        the results folder ``<output.folder>/variants/<name>``.
     """
     from casapeak.config import default_config
 
@@ -169,6 +245,19 @@ def stage_robust_design(study, studies: dict) -> tuple[dict, dict]:
     ``studies`` maps each plant's name to its :class:`casapeak.pipeline.Study` (the [plant] first),
     whose stages up to the spectrum are complete. Raises InfeasibleError naming the plants that
     hold the common design back when no filter satisfies (20)-(22) on all of them.
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The [plant]'s study, whose results folder receives the design export.
+    studies : dict of str to Study
+        Every plant's study by name, the [plant]'s first.
+
+    Returns
+    -------
+    summary, arrays : dict
+        The stage summary (per-axis designs, filters, sigma, r_m, settings and the ``robust``
+        record with the price of robustness per plant) and its arrays (alpha profiles).
     """
     from casapeak.design import design, save_design
     from casapeak.pipeline import _alpha_profile, _design_spectra
@@ -242,7 +331,20 @@ def _price_of_robustness(config: dict, inputs: dict, filters: dict, designs: dic
 
 
 def stage_robust_filter(study, main) -> tuple[dict, dict]:
-    """The ``design`` stage of a further plant's study: the robust design's filters (from ``main``)."""
+    """The ``design`` stage of a further plant's study: the robust design's filters (from ``main``).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The further plant's study (its stage gets no arrays of its own).
+    main : casapeak.pipeline.Study
+        The [plant]'s study, whose ``design`` stage is complete.
+
+    Returns
+    -------
+    summary, arrays : dict
+        The filters, the robust alpha per axis, the plants and the source; no arrays.
+    """
     summary, _ = main.load("design")
     return {"source": f"robust design of {main.run.path}", "filters": summary["filters"],
             "robust_alpha": summary["robust"]["alpha"], "plants": summary["robust"]["plants"]}, {}
@@ -250,7 +352,19 @@ def stage_robust_filter(study, main) -> tuple[dict, dict]:
 
 @dataclass
 class RobustStudyResult:
-    """A robust study's folder, each plant's stage summaries and the price-of-robustness table."""
+    """A robust study's folder, each plant's stage summaries and the price-of-robustness table.
+
+    Attributes
+    ----------
+    folder : Path
+        The [plant]'s results folder (further plants in ``variants/NAME`` below it).
+    summaries : dict of str to dict of str to dict
+        Plant name -> stage name -> that stage's summary.
+    robustness : dict
+        The table written to ``robustness.json``: alpha and filters per axis, per-plant rows.
+    reports : list of Path
+        The report files written (empty without a report).
+    """
 
     folder: Path
     summaries: dict[str, dict[str, dict]]
@@ -258,6 +372,7 @@ class RobustStudyResult:
     reports: list[Path] = field(default_factory=list)
 
     def summary_text(self) -> str:
+        """The robust alpha and filters per axis and each plant's row, as printed by the CLI."""
         lines = [f"robust results: {self.folder} (plants {list(self.summaries)})"]
         for axis, alpha in self.robustness["alpha"].items():
             filt = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}"
@@ -291,7 +406,31 @@ def _robustness_table(studies: dict, summaries: dict) -> dict:
 
 def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
                      log: Callable[[str], None] = print) -> RobustStudyResult:
-    """Run (or resume) a study with ``robust.plants``: see the module docstring."""
+    """Run (or resume) a study with ``robust.plants``: see the module docstring.
+
+    Parameters
+    ----------
+    config : dict
+        A validated study configuration with ``robust.plants``.
+    overwrite : bool, optional
+        Replace results folders written for a different configuration.
+    report : bool, optional
+        Write the report (format ``output.report``) at the end.
+    log : callable, optional
+        Called with each progress line (a further plant's lines prefixed with its name).
+
+    Returns
+    -------
+    RobustStudyResult
+
+    Raises
+    ------
+    InfeasibleError
+        When no filter satisfies (20)-(22) on every plant (naming the plants that hold it back).
+    ResultsError
+        When a results folder cannot be used, or a resumed plant's study holds other filters
+        than the robust design's.
+    """
     from casapeak._atomic import atomic_write_text
     from casapeak.config import robust_plant_configs
     from casapeak.pipeline import STAGES, Study, write_report
@@ -346,7 +485,20 @@ def _check_copies(main, studies: dict) -> None:
 
 
 def check_robust_call(recipe, overrides) -> None:
-    """A robust study builds its plants from the config; recipes and stage overrides are single-plant."""
+    """A robust study builds its plants from the config; recipes and stage overrides are single-plant.
+
+    Parameters
+    ----------
+    recipe : object or None
+        The plant recipe passed to the study.
+    overrides : dict or None
+        Stage overrides passed to the study.
+
+    Raises
+    ------
+    SpecificationError
+        If either is given.
+    """
     if recipe is not None or overrides:
         raise SpecificationError("robust.plants: a robust study takes no recipe or stage overrides (each plant's "
                                  "study is built from the configuration)")

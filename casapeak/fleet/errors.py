@@ -12,7 +12,17 @@ class ClusterError(CasapeakError, ConnectionError):
 
 
 class RobustInfeasibleError(InfeasibleError):
-    """No one filter satisfies (20)-(22) for every training variant; ``.variants`` names the culprits."""
+    """No one filter satisfies (20)-(22) for every training variant; ``.variants`` names the culprits.
+
+    Parameters
+    ----------
+    message : str
+        What failed.
+    variants : list of str
+        The culprit variants (empty where they could not be named), kept in ``.variants``.
+    details : dict, optional
+        Per-axis findings of the diagnosis, kept in ``.details``.
+    """
 
     def __init__(self, message: str, variants: list[str], details: dict | None = None):
         super().__init__(message)

@@ -36,7 +36,29 @@ logger = logging.getLogger(__name__)
 
 @dataclass
 class RobustDesign:
-    """The fleet's filter: per axis the cross-checked design on all training variants."""
+    """The fleet's filter: per axis the cross-checked design on all training variants.
+
+    Attributes
+    ----------
+    status : str
+        ``"designed"``, ``"infeasible"`` (no common filter) or ``"failed"`` (every solver failed).
+    training : list of str
+        The training variants designed on.
+    alpha : dict of str to float
+        Per axis, the chosen alpha.
+    filters : dict of str to list of dict
+        Per axis, the filters ``[{"freq_hz", "rho", "eta"}, ...]`` (Hz, dimensionless).
+    axes : dict of str to dict
+        Per axis, both solvers' summaries, their agreement, the chosen design and its check.
+    peak_frequency_hz : dict of str to float
+        Per axis, the filter frequency designed at, Hz.
+    error : str or None
+        Why there is no design (infeasible or failed).
+    culprits : list of str
+        The variants that make the common design infeasible.
+    diagnosis : dict
+        Per axis, :func:`diagnose_infeasible`'s findings.
+    """
 
     status: str                       # "designed", "infeasible", "failed"
     training: list[str]
@@ -49,6 +71,7 @@ class RobustDesign:
     diagnosis: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
+        """The fields as a plain dict (for JSON), with a note of the disturbance used."""
         return {"status": self.status, "training": self.training, "alpha": self.alpha, "filters": self.filters,
                 "axes": self.axes, "peak_frequency_hz": self.peak_frequency_hz, "error": self.error,
                 "culprits": self.culprits, "diagnosis": self.diagnosis,
@@ -57,7 +80,25 @@ class RobustDesign:
 
 def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto", d_abs=None):
     """The design problem on every training variant of ``inputs`` at once: the study's robust
-    builder (:func:`casapeak.robust_study.robust_problem`) with the training names recorded."""
+    builder (:func:`casapeak.robust_study.robust_problem`) with the training names recorded.
+
+    Parameters
+    ----------
+    inputs : dict of str to dict
+        Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
+        ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
+    config : dict
+        The fleet's base study configuration (design settings, axes, solvers).
+    peak_frequency_hz : 'auto' or float, optional
+        Filter frequency, Hz; 'auto' takes the median of the variants' error-spectrum peaks.
+    d_abs : dict of str to ndarray, optional
+        Disturbance magnitude per axis; default the envelope over the variants.
+
+    Returns
+    -------
+    (DesignProblem, dict of str to float)
+        The problem and each axis's filter frequency, Hz.
+    """
     return _study_robust_problem(inputs, config, peak_frequency_hz, d_abs, metadata={"fleet_training": list(inputs)})
 
 
@@ -67,6 +108,24 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
 
     Returns a :class:`RobustDesign` with status ``"infeasible"`` (and the culprit variants) when
     no common filter exists, ``"failed"`` when every solver failed.
+
+    Parameters
+    ----------
+    inputs : dict of str to dict
+        Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
+        ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
+    config : dict
+        The fleet's base study configuration (design settings, axes, solvers).
+    peak_frequency_hz : 'auto' or float, optional
+        Filter frequency, Hz; 'auto' takes the median of the variants' error-spectrum peaks.
+    export_to : Path, optional
+        Folder to write the design export to (:func:`casapeak.design.save_design`), when designed.
+
+    Raises
+    ------
+    RobustInfeasibleError
+        When the design is infeasible but the scan of :func:`diagnose_infeasible` cannot name
+        the variants that make it so.
     """
     from casapeak.design import design, save_design
 
@@ -115,6 +174,29 @@ def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[
     the common ``alpha(q) = min_v alpha_v(q)``. At the point where it is largest, the variants
     with ``alpha_v < alpha_min`` are the culprits; ``alone_feasible`` says whether a variant
     would be feasible by itself.
+
+    Parameters
+    ----------
+    inputs : dict of str to dict
+        Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
+        ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
+    config : dict
+        The fleet's base study configuration (design settings, axes, solvers).
+    problem : DesignProblem
+        The common problem (:func:`robust_problem`), whose disturbance and filters each
+        variant's own rows use.
+
+    Returns
+    -------
+    dict of str to dict
+        Per axis: ``culprits``, ``alpha_common_best``, ``params`` (the best common filter),
+        ``alpha_at_best`` per variant, ``alone_feasible`` per variant and ``explanation``.
+
+    Raises
+    ------
+    RobustInfeasibleError
+        When no variant is below ``alpha_min`` at the scan's best point (the scan is too coarse
+        to name culprits); ``.details`` holds the per-axis findings.
     """
     from casapeak.design import DesignProblem, scan
 
@@ -157,10 +239,14 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
     ----------
     inp : dict
         The variant's design inputs (:func:`casapeak.fleet.tasks.design_inputs`).
+    config : dict
+        The fleet's base study configuration (its ``[design]`` settings).
     params : dict axis -> [{"freq_hz", "rho", "eta"}, ...]
         The filters.
     alpha : dict axis -> float, optional
-        For the margin of (22) (``d_abs`` default: the variant's own ``|d|``).
+        For the margin of (22); an axis without one uses ``design.alpha_min``.
+    d_abs : dict axis -> ndarray, optional
+        Disturbance magnitude for (22) and ``alpha_star``; default the variant's own ``|d|``.
 
     Returns
     -------

@@ -83,6 +83,19 @@ class LinearModel:
     def to_frd(self, omega, input_delay_s: float = 0.0):
         """Frequency response on ``omega`` (rad/s), optional input delay (s), as an FRD.
 
+        Parameters
+        ----------
+        omega : array_like
+            Frequencies, rad/s (1-D, strictly increasing, as :class:`casapeak.frd.FRD` requires).
+        input_delay_s : float, optional
+            A delay ``e^(-s tau)`` on every input, s (0: the FMU's own response).
+
+        Returns
+        -------
+        FRD
+            ``C (j omega I - A)^-1 B + D`` with the delay, shape (n_y, n_u, n_freq), the
+            linearisation's metadata kept.
+
         Raises
         ------
         CapabilityError
@@ -136,6 +149,21 @@ def relative_step(known: VariableInfo | None, outputs, rel_step: float = DEFAULT
     output's rounding (eps32 |y| / 2h) spoils the quotient by up to 1 %. Where the known or any
     requested output is Float32 the step is float32's eps**(1/3) = 4.9e-3 instead (the larger of
     it and ``rel_step``), which balances truncation and round-off at float32 precision.
+
+    Parameters
+    ----------
+    known : VariableInfo or None
+        The state or input perturbed in this column.
+    outputs : sequence of VariableInfo
+        The requested outputs.
+    rel_step : float, optional
+        The relative step asked for (dimensionless).
+
+    Returns
+    -------
+    float
+        The relative step (dimensionless): ``rel_step``, or at least :data:`FLOAT32_REL_STEP`
+        where a Float32 value is involved.
     """
     if (known is not None and known.is_float32) or any(o.is_float32 for o in outputs):
         return max(rel_step, FLOAT32_REL_STEP)
@@ -149,6 +177,25 @@ def finite_difference(inst: MEInstance, description: ModelDescription, point: _P
     Step of column j: ``h_j = relative_step(...) * max(|z_j|, nominal_j)``; for a Float32 input
     the perturbed values are rounded to float32 first and the quotient uses the step actually
     applied, ``fl32(u + h) - fl32(u - h)``.
+
+    Parameters
+    ----------
+    inst : MEInstance
+        A started Model Exchange instance; it is left at the operating point.
+    description : ModelDescription
+        The FMU's model description (its states, in state-vector order).
+    point : _Point
+        The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
+        order), ``x0`` and ``u0`` (state and input values).
+    rel_step : float, optional
+        Relative step (dimensionless), see :func:`relative_step`.
+
+    Returns
+    -------
+    A, B, C, D : ndarray
+        The Jacobians, shapes (n_x, n_x), (n_x, n_u), (n_y, n_x), (n_y, n_u).
+    h_x, h_u : ndarray
+        The absolute steps per state and per input (in their units).
     """
     nx, nu, ny = len(point.x0), len(point.u0), len(point.outputs)
     state_vars = [s.state for s in description.states]
@@ -204,6 +251,21 @@ def directional(inst: MEInstance, description: ModelDescription, point: _Point):
     FMI 3 arrays are asked for whole (the standard's value references name arrays), seeded one
     element at a time; a request with no unknowns (no states and no outputs) or no knowns is not
     sent to the FMU at all.
+
+    Parameters
+    ----------
+    inst : MEInstance
+        A started Model Exchange instance; it is left at the operating point.
+    description : ModelDescription
+        The FMU's model description (its states, in state-vector order).
+    point : _Point
+        The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
+        order), ``x0`` and ``u0`` (state and input values).
+
+    Returns
+    -------
+    A, B, C, D : ndarray
+        The Jacobians, shapes (n_x, n_x), (n_x, n_u), (n_y, n_x), (n_y, n_u).
     """
     nx = len(point.x0)
     _evaluate(inst, point, point.x0, point.u0)
@@ -245,7 +307,44 @@ def _difference(dd, fd) -> dict:
 def linearise_instance(inst: MEInstance, description: ModelDescription, point: _Point,
                        method: str, provides_dd: bool, rel_step: float = DEFAULT_REL_STEP,
                        crosscheck_rtol: float = DEFAULT_CROSSCHECK_RTOL, label: str = "FMU"):
-    """Run the chosen method(s); returns (A, B, C, D, method, crosscheck, notes)."""
+    """Run the chosen method(s); returns (A, B, C, D, method, crosscheck, notes).
+
+    With directional derivatives, an output that is a state gets its C row from the identity,
+    and an output declaring no dependencies its C and D rows by finite differences.
+
+    Parameters
+    ----------
+    inst : MEInstance
+        A started Model Exchange instance; it is left at the operating point.
+    description : ModelDescription
+        The FMU's model description (its states, in state-vector order).
+    point : _Point
+        The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
+        order), ``x0`` and ``u0`` (state and input values).
+    method : {"auto", "directional", "finite-difference"}
+        ``"auto"``: directional derivatives where the FMU provides them, cross-checked against
+        finite differences; otherwise finite differences (also for ``"directional"`` on an FMU
+        without directional derivatives).
+    provides_dd : bool
+        Whether the FMU declares directional derivatives.
+    rel_step : float, optional
+        Relative finite-difference step (dimensionless).
+    crosscheck_rtol : float, optional
+        Relative difference between the two methods above which a RuntimeWarning is issued.
+    label : str, optional
+        How the warning names the FMU.
+
+    Returns
+    -------
+    A, B, C, D : ndarray
+        The Jacobians.
+    method : str
+        ``"directional"`` or ``"finite-difference"``: where the matrices come from.
+    crosscheck : dict or None
+        The differences of :attr:`LinearModel.crosscheck` where both methods ran.
+    notes : list of str
+        The steps used and the rows taken from the identity or finite differences.
+    """
     notes = []
     state_index = {s.state.key: i for i, s in enumerate(description.states)}
     deps = {o.variable.name: o.dependencies for o in description.outputs}

@@ -191,7 +191,19 @@ def _compile(target: Path) -> None:
 
 
 def c_loop_unavailable(plant) -> str | None:
-    """Why the C engine cannot run this plant, or None when it can."""
+    """Why the C engine cannot run this plant, or None when it can.
+
+    Parameters
+    ----------
+    plant : SimulationPlant
+        The plant instance of the scan.
+
+    Returns
+    -------
+    str or None
+        The reason (a Co-Simulation FMU, one that needs ``CompletedIntegratorStep``, or a C loop
+        that could not be built or loaded), or None.
+    """
     if plant.kind != "ModelExchange":
         return f"{plant.kind} FMU: the C sample loop integrates a Model Exchange FMU's derivatives"
     if plant.needs_completed_integrator_step:

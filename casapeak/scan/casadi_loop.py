@@ -93,6 +93,7 @@ class CasadiSampleLoop:
     Mc : (nc + na, nc + na) ndarray
         ``[[A_c, B_c], [C_c, D_c]]`` of the discrete controllers.
     delay_samples : int
+        Computation delay, samples: a command is applied that many samples after it is computed.
     chunk : int
         Samples per call.
     """
@@ -163,7 +164,13 @@ class CasadiSampleLoop:
         self.label = plant.path.name
 
     def initial(self, x0: np.ndarray) -> np.ndarray:
-        """The accumulator at t = 0: plant states, zero controller states and delay line, the held inputs."""
+        """The accumulator at t = 0: plant states, zero controller states and delay line, the held inputs.
+
+        Parameters
+        ----------
+        x0 : array_like
+            The plant's initial states, in the DAE's state order.
+        """
         return np.concatenate([np.asarray(x0, dtype=float), np.zeros(self.nc + self.d * self.na), self._u_start])
 
     def run(self, acc: np.ndarray, k0: int, rn: np.ndarray, ff: np.ndarray, exo: np.ndarray):
@@ -171,14 +178,29 @@ class CasadiSampleLoop:
 
         Parameters
         ----------
-        rn, ff : (m, na) reference minus noise (m or rad), feedforward (N or N m)
-        exo : (m, nu - na) exogenous inputs
+        acc : ndarray
+            The accumulator before sample ``k0`` (:meth:`initial`, or the one a previous call
+            returned): plant states, controller states, delay line, held inputs.
+        k0 : int
+            Index of the first sample; its time is ``k0 * h`` s.
+        rn, ff : (m, na) ndarray
+            Reference minus noise (m or rad) and feedforward (N or N m) at the samples.
+        exo : (m, nu - na) ndarray
+            Exogenous inputs at the samples.
 
         Returns
         -------
-        acc : the accumulator after the last sample
-        y : (m, na) outputs at the samples (m or rad)
-        cmd : (m, na) commands computed at the samples (N or N m)
+        acc : ndarray
+            The accumulator after the last sample.
+        y : (m, na) ndarray
+            Outputs at the samples (m or rad).
+        cmd : (m, na) ndarray
+            Commands computed at the samples (N or N m).
+
+        Raises
+        ------
+        FMUCallError
+            If CasADi's evaluation fails (naming the time span).
         """
         m = rn.shape[0]
         inputs = np.zeros((self.chunk, 2 * self.na + self.nu - self.na + 1))

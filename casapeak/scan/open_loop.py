@@ -55,7 +55,28 @@ class OpenLoopIdentification:
 
 def multisine_period(n_samples: int, bins: np.ndarray, freq_hz: np.ndarray, rms: float, knee_hz: float,
                      rng: np.random.Generator) -> np.ndarray:
-    """One period of ``sum_k a_k cos(2 pi k n / N + phi_k)`` with ``a_k ~ max(f_k, knee)^2``, RMS ``rms``."""
+    """One period of ``sum_k a_k cos(2 pi k n / N + phi_k)`` with ``a_k ~ max(f_k, knee)^2``, RMS ``rms``.
+
+    Parameters
+    ----------
+    n_samples : int
+        ``N``, samples per period.
+    bins : ndarray of int
+        The excited bins ``k`` (``0 < k <= N / 2``).
+    freq_hz : ndarray
+        Their frequencies, Hz (``k`` times the sample rate over ``N``).
+    rms : float
+        RMS of the period, in the input's units.
+    knee_hz : float
+        Frequency above which the amplitude rises as ``(f / knee_hz)^2``, Hz (flat below).
+    rng : numpy.random.Generator
+        Draws the phases ``phi_k``, uniform in ``[0, 2 pi)``.
+
+    Returns
+    -------
+    ndarray
+        The ``N`` samples of one period.
+    """
     a = (np.maximum(freq_hz, knee_hz) / knee_hz) ** 2
     phases = rng.uniform(0, 2 * np.pi, bins.size)
     spectrum = np.zeros(n_samples // 2 + 1, dtype=complex)
@@ -85,17 +106,21 @@ def identify_open_loop(fmu_path, inputs: Sequence[str], outputs: Sequence[str], 
     rms : float
         RMS of the excitation, input units.
     knee_hz : float
+        The excitation's amplitude rises as ``(f / knee_hz)^2`` above it (flat below), Hz.
     seed : int or None
         Phases and sensor noise.
     sample_rate_hz, delay_samples : float, int
         The sampled loop's rate and computation delay (as the scan's).
     parameters, stroke, sensor_noise, kind :
         As in :class:`casapeak.scan.ClosedLoopSimulator` / :func:`casapeak.scan.run_scan`.
+    progress : bool, optional
+        Show a progress bar per experiment.
 
     Raises
     ------
     ExperimentError
-        A band without bins, too few periods, an axis leaving its stroke (an unstable or
+        A band with fewer than 2 bins, fewer than 2 periods, ``rms``, ``resolution_hz`` or
+        ``knee_hz`` not > 0, not one input per output, an axis leaving its stroke (an unstable or
         drifting plant driven too hard: lower ``rms`` or raise ``band_hz[0]``).
     """
     from casapeak.scan.noise import SensorNoise, noise_streams
