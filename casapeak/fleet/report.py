@@ -30,7 +30,20 @@ def _colours(rows) -> list[str]:
 
 
 def plot_alpha_spread(ax, summary: dict) -> dict:
-    """Each variant's own alpha (bars) and the robust alpha (line), first designed axis."""
+    """Each variant's own alpha (bars) and the robust alpha (line), first designed axis.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes to draw on.
+    summary : dict
+        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+
+    Returns
+    -------
+    dict
+        ``names``, ``alpha`` (complete variants) and ``robust_alpha`` (None without a design).
+    """
     rows = _complete(summary)
     names = [r["name"] for r in rows]
     alpha = np.array([r["alpha"] for r in rows], dtype=float)
@@ -49,7 +62,21 @@ def plot_alpha_spread(ax, summary: dict) -> dict:
 
 
 def plot_rho_spread(ax, summary: dict) -> dict:
-    """Each variant's own rho and the robust filter's rho (first filter of the first axis)."""
+    """Each variant's own rho and the robust filter's rho (first filter of the first axis).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes to draw on.
+    summary : dict
+        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+
+    Returns
+    -------
+    dict
+        ``names``, ``rho`` (complete variants, dimensionless) and ``robust_rho`` (None without a
+        design).
+    """
     rows = _complete(summary)
     names = [r["name"] for r in rows]
     rho = np.array([r["rho"] for r in rows], dtype=float)
@@ -68,7 +95,24 @@ def plot_rho_spread(ax, summary: dict) -> dict:
 
 
 def plot_margins(ax, summary: dict, key: str = "phase_margin_deg") -> dict:
-    """A margin of each variant's loop with its own filter and with the robust filter."""
+    """A margin of each variant's loop with its own filter and with the robust filter.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes to draw on.
+    summary : dict
+        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    key : str, optional
+        The margin: ``"phase_margin_deg"`` (deg), ``"gain_margin_db"`` (dB) or
+        ``"modulus_margin"``.
+
+    Returns
+    -------
+    dict
+        ``names`` (complete variants with margins), ``own`` and ``robust`` (NaN where the robust
+        filter's margins are missing).
+    """
     rows = [r for r in _complete(summary) if r["axes"].get(r["axis"], {}).get("margins")]
     names = [r["name"] for r in rows]
     own = np.array([r["axes"][r["axis"]]["margins"][key] for r in rows], dtype=float)
@@ -85,7 +129,23 @@ def plot_margins(ax, summary: dict, key: str = "phase_margin_deg") -> dict:
 
 
 def plot_held_out(ax, summary: dict) -> dict:
-    """Peak-to-peak error of each held-out variant's scan without and with the robust filter."""
+    """Peak-to-peak error of each held-out variant's scan without and with the robust filter.
+
+    Drawn in µm (µrad for a rotation axis).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes to draw on.
+    summary : dict
+        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+
+    Returns
+    -------
+    dict
+        ``names``, ``p2p_without`` and ``p2p_with`` of the complete held-out scans, in SI units
+        (m or rad).
+    """
     rows = [r for r in summary["robust"].get("held_out", []) if r["status"] == "complete"]
     names = [r["name"] for r in rows]
     without = np.array([r["p2p_without"] for r in rows], dtype=float)
@@ -119,7 +179,18 @@ def fleet_table_rows(summary: dict) -> list[list[str]]:
     """One row per variant: name, role, status, own alpha, robust alpha / own alpha, the alpha the
     robust filter certifies on the variant's own plant and |d|, own rho, gain and phase margins
     with the own and with the robust filter, p2p change by the own filter (measured on the FMU by
-    the study's verification stage, else eq. 30)."""
+    the study's verification stage, else eq. 30), and the error of a failed variant.
+
+    Parameters
+    ----------
+    summary : dict
+        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+
+    Returns
+    -------
+    list of list of str
+        The rows, in the columns of ``TABLE_HEADERS`` (``-`` for a missing number).
+    """
     rows = []
     for r in summary["variants"]:
         m = r.get("margins") or {}
@@ -139,7 +210,13 @@ TABLE_HEADERS = ["variant", "role", "status", "own alpha", "robust/own alpha", "
 
 
 def fleet_table_text(summary: dict) -> str:
-    """The fleet table and the robust result as plain text (the CLI prints it)."""
+    """The fleet table and the robust result as plain text (the CLI prints it).
+
+    Parameters
+    ----------
+    summary : dict
+        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    """
     rows = [TABLE_HEADERS] + fleet_table_rows(summary)
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(TABLE_HEADERS) - 1)]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(r[:-1], widths)) + (f"  {r[-1]}" if r[-1] else "")
@@ -168,7 +245,15 @@ def fleet_table_text(summary: dict) -> str:
 
 
 def write_fleet_report(folder, summary: dict) -> Path:
-    """Write ``fleet_report.html`` (figures embedded) into the fleet folder and return its path."""
+    """Write ``fleet_report.html`` (figures embedded) into the fleet folder and return its path.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The fleet results folder; the figures go to ``folder/fleet_figures``.
+    summary : dict
+        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    """
     from casapeak.report import Report
 
     folder = Path(folder)

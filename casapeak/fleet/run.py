@@ -40,7 +40,18 @@ MAX_ATTEMPTS = 2
 
 @dataclass
 class FleetResult:
-    """What :func:`run_fleet` wrote: the folder, the fleet summary (``fleet.json``) and the report."""
+    """What :func:`run_fleet` wrote: the folder, the fleet summary (``fleet.json``) and the report.
+
+    Attributes
+    ----------
+    folder : Path
+        The fleet results folder.
+    summary : dict
+        The fleet summary as written to ``fleet.json``: variants, robust design, held-out scans,
+        cluster and timings.
+    report : Path or None
+        The fleet report (``fleet_report.html``), None when no report was asked for.
+    """
 
     folder: Path
     summary: dict
@@ -55,6 +66,7 @@ class FleetResult:
         return self.summary["robust"]
 
     def summary_text(self) -> str:
+        """The fleet table, the robust result and the report's path, as the CLI prints them."""
         from casapeak.fleet.report import fleet_table_text
 
         return fleet_table_text(self.summary) + (f"\nreport: {self.report}" if self.report else "")
@@ -131,8 +143,28 @@ def run_fleet(fleet: FleetConfig, out_dir, client=None, workers: int | None = No
     client : distributed.Client, optional
         Use this client; otherwise a local cluster of ``workers`` processes is started, or the
         scheduler at ``scheduler`` is used (see :func:`casapeak.fleet.cluster.fleet_client`).
+    workers : int, optional
+        Worker processes of the local cluster (default: the CPU count); not with ``scheduler``.
+    scheduler : str, optional
+        Address of a running Dask scheduler, e.g. ``tcp://host:8786``.
     progress : bool
         Progress bars over the variants on a terminal.
+    report : bool
+        Write the fleet report (``fleet_report.html``).
+    connect_timeout_s : float, optional
+        Time limit to reach the scheduler, s (default
+        :data:`casapeak.fleet.cluster.DEFAULT_CONNECT_TIMEOUT_S`).
+
+    Returns
+    -------
+    FleetResult
+
+    Raises
+    ------
+    ResultsError
+        If the fleet folder cannot be created.
+    ClusterError
+        If the cluster cannot be started or reached (:func:`casapeak.fleet.cluster.fleet_client`).
     """
     from casapeak.fleet.cluster import DEFAULT_CONNECT_TIMEOUT_S, fleet_client
 

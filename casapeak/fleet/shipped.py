@@ -36,7 +36,26 @@ def _start_values(fmu) -> dict[str, float]:
 
 
 def shipped_fleet_text(fmu=SHIPPED_STAGE_FMU, seed: int = 2026) -> str:
-    """The fleet TOML of the shipped stage (see the module docstring)."""
+    """The fleet TOML of the shipped stage (see the module docstring).
+
+    Parameters
+    ----------
+    fmu : str or Path, optional
+        The stage FMU whose start values centre the distributions (default the shipped one);
+        the fleet's study still names the shipped FMU.
+    seed : int, optional
+        Seed of the variants' draw and of the training / held-out split.
+
+    Returns
+    -------
+    str
+        The fleet configuration as TOML.
+
+    Raises
+    ------
+    ConfigError
+        If the FMU lacks a parameter of :data:`SHIPPED_TOLERANCES`.
+    """
     start = _start_values(fmu)
     missing = sorted(set(SHIPPED_TOLERANCES) - set(start))
     if missing:

@@ -43,6 +43,18 @@ def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
 
     The path depends only on the content (``casapeak-fleet-fmus/<sha256>.fmu``), so a re-run on
     the same machine resumes the same study folder.
+
+    Parameters
+    ----------
+    config : dict
+        A variant's study configuration (not changed).
+    fmu_bytes : bytes or None
+        The FMU file's content; None: the config's own ``plant.fmu`` is used.
+
+    Returns
+    -------
+    dict
+        ``config``, or a copy whose ``plant.fmu`` is the written file.
     """
     if fmu_bytes is None:
         return config
@@ -59,12 +71,23 @@ def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
 def design_inputs(folder) -> dict:
     """What the robust design needs from a completed variant study, read from its folder.
 
+    Parameters
+    ----------
+    folder : str or Path
+        The variant's study folder (its ``config.toml`` and stage files, checked against the
+        manifest).
+
     Returns
     -------
     dict
         ``plant`` (FRD the design used: linearised or identified, on its grid), ``controllers``
         (FRD on the same grid), ``d_abs`` ``{axis: (n_freq,)}`` (``|d|`` of eq. 15 on that grid),
         ``peak_frequency_hz`` ``{axis: Hz}``, ``fmu_sha256``.
+
+    Raises
+    ------
+    ResultsError
+        If a stage is not complete or a file does not match its manifest entry.
     """
     import tomllib
 
@@ -123,7 +146,18 @@ class _ReadOnlyRun:
 def remove_stale_temporaries(folder: Path) -> list[Path]:
     """Delete temporary files a killed writer left behind (``.<name>.<random>.tmp``, see
     ``casapeak.atomic``); the files they were to replace are intact. Only one task works on a
-    variant's folder at a time, so any such file is stale when a task starts."""
+    variant's folder at a time, so any such file is stale when a task starts.
+
+    Parameters
+    ----------
+    folder : Path
+        A variant's study folder, searched recursively (nothing happens if it does not exist).
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
     removed = []
     if folder.is_dir():
         for tmp in folder.rglob(".*.tmp"):
@@ -189,13 +223,28 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     parameters, read from its folder) with ``filters=`` the robust design, so the change of the
     peak-to-peak error is the filter's alone. The result is written atomically to
     ``<variant folder>/robust_verification.json`` and reused by a re-run with the same filters
-    (``filters_sha256``).
+    (``filters_sha256``). Never raises for a failing scan: the record says ``"failed"``.
+
+    Parameters
+    ----------
+    name : str
+        Variant name (for the record).
+    config : dict
+        The variant's validated study configuration; its ``output.folder`` holds the completed study.
+    filter_params : dict
+        The robust filters, ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` (Hz, dimensionless).
+    filters_sha256 : str
+        Digest of ``filter_params``: a kept result with the same digest is reused.
+    fmu_bytes : bytes, optional
+        The FMU file's content, when it is shipped with the task instead of reachable by path.
 
     Returns
     -------
     dict
         ``{"name", "status", "axes": {axis: {"p2p_without", "p2p_with", "change_percent"}},
-        "change_percent" (first designed axis), "filters_sha256", "wall_time_s", "worker"}``.
+        "change_percent" (first designed axis), "filters_sha256", "wall_time_s", "worker"}`` and
+        the rest of :func:`verification_scan`'s record (``"error"``, ``"error_type"`` when
+        failed; ``"resumed"`` when reused).
     """
     import json
 
@@ -233,12 +282,27 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
     """The nonlinear scan of a completed study's FMU with ``filter_params`` in the loop, against the
     study's own scan without them, as the study's ``verification`` stage does with its own filters.
 
-    :func:`casapeak.verification.verify_on_plant` with the stage's choices: the same setpoint,
-    seed, controllers and parameters as the ``scan`` stage, that scan's records as the baseline,
-    the ``evaluation`` stage's window (whole periods of ``f0``). Parameters: the study's validated
-    ``config``, ``filter_params`` ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` and the study's
-    ``folder``. Returns ``{"axes": {axis: {"p2p_without", "p2p_with", "change_percent"}}, "axis",
-    "change_percent", "p2p_without", "p2p_with", "t_window_s"}`` (m or rad, %).
+    :func:`casapeak.verification.verify_on_plant` with the stage's choices: the ``scan`` stage's
+    velocity, scan length, axis (start at minus half the length; the other setpoint fields at their
+    defaults) and seed, the stage-default controllers at the plant stage's parameter values, the
+    config's plant parameters and sample rate, that scan's records as the baseline, and the
+    ``evaluation`` stage's window (whole periods of ``f0``).
+
+    Parameters
+    ----------
+    config : dict
+        The study's validated configuration (its FMU, parameters, isolation and time limit).
+    filter_params : dict
+        ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` (Hz, dimensionless).
+    folder : Path
+        The completed study's folder.
+
+    Returns
+    -------
+    dict
+        ``{"axes": {axis: {"p2p_without", "p2p_with", "change_percent"}}, "axis",
+        "change_percent", "p2p_without", "p2p_with", "t_window_s"}`` (m or rad, %, s), the
+        unnamed entries those of the first axis of ``filter_params``.
     """
     from casapeak.controllers import default_stage_controllers
     from casapeak.evaluate import peak_filters_from_params
