@@ -131,6 +131,13 @@ def pade_coefficients(delay_s: float, order: int) -> tuple[np.ndarray, np.ndarra
     python-control is imported here, not at module level: it costs 1.1 s of import on this
     machine (``python -X importtime -c "import control"``), which the modules that import
     ``casapeak.loop`` without building a delay need not pay.
+
+    Parameters
+    ----------
+    delay_s : float
+        The delay, s.
+    order : int
+        Degree ``n`` of numerator and denominator.
     """
     import control
 
@@ -139,7 +146,25 @@ def pade_coefficients(delay_s: float, order: int) -> tuple[np.ndarray, np.ndarra
 
 
 def pade_delay(delay_s: float, order: int) -> statespace.StateSpace:
-    """SISO Pade approximation of ``e^{-s delay_s}`` of ``order``, as state space."""
+    """SISO Pade approximation of ``e^{-s delay_s}`` of ``order``, as state space.
+
+    Parameters
+    ----------
+    delay_s : float
+        The delay, s (>= 0; 0 gives the unit gain).
+    order : int
+        Pade order, 0..10 (0 gives the unit gain).
+
+    Returns
+    -------
+    (A, B, C, D)
+        A realisation with ``order`` states (A in 1/s).
+
+    Raises
+    ------
+    SpecificationError
+        For a negative or non-finite delay or an order outside 0..10.
+    """
     if not (math.isfinite(delay_s) and delay_s >= 0):
         raise SpecificationError(f"delay_s must be >= 0 seconds; got {delay_s!r}")
     if not (isinstance(order, (int, np.integer)) and 0 <= order <= 10):
@@ -162,6 +187,7 @@ class ClosedLoop:
     Attributes
     ----------
     A, B, C, D : ndarray
+        The closed loop's state-space matrices (A in 1/s).
     inputs : tuple of str
         ``r_<axis>`` (setpoint), ``du_<axis>`` (added to the controller output, before the delay),
         then the plant's other inputs by name.
@@ -171,7 +197,12 @@ class ClosedLoop:
     poles : ndarray of complex
         Eigenvalues of ``A`` (rad/s).
     axes : tuple of str
+        The loop axes, in controller order.
     delay_s, pade_order : float, int
+        The loop delay (s) and the order of its Pade approximation.
+    unseen : ndarray of bool or None
+        Mask of the poles at 0 whose modes the measured outputs do not see
+        (:func:`unseen_zero_modes`); stability is judged without them.
     """
 
     A: np.ndarray = field(repr=False)
@@ -201,14 +232,23 @@ class ClosedLoop:
 
     @property
     def is_stable(self) -> bool:
+        """Whether every judged pole has a negative real part."""
         return bool(self.max_real_part < 0.0)
 
     def unstable_poles(self) -> np.ndarray:
+        """The judged poles with real part >= 0, rad/s."""
         judged = self._judged
         return judged[judged.real >= 0.0]
 
     def pole_table(self, poles=None) -> list[tuple[float, float, float]]:
-        """``(frequency_hz, damping, real_part_1_s)`` per pole (one per conjugate pair)."""
+        """``(frequency_hz, damping, real_part_1_s)`` per pole (one per conjugate pair).
+
+        Parameters
+        ----------
+        poles : array_like of complex, optional
+            The poles to tabulate, rad/s (default all of :attr:`poles`); those with negative
+            imaginary part are left out (their conjugates stand for them).
+        """
         p = self.poles if poles is None else np.asarray(poles)
         p = p[p.imag >= 0]
         out = []
@@ -218,7 +258,15 @@ class ClosedLoop:
         return out
 
     def frd(self, omega, outputs: Sequence[str] | None = None, inputs: Sequence[str] | None = None):
-        """The closed loop (or a selection of it) as a ``casapeak.frd.FRD`` on ``omega`` (rad/s)."""
+        """The closed loop (or a selection of it) as a ``casapeak.frd.FRD`` on ``omega`` (rad/s).
+
+        Parameters
+        ----------
+        omega : array_like
+            Frequencies, rad/s (1-D, strictly increasing).
+        outputs, inputs : sequence of str, optional
+            Names of :attr:`outputs` / :attr:`inputs` to keep (default all).
+        """
         from casapeak.frd import FRD
 
         f = FRD.from_state_space(self.A, self.B, self.C, self.D, omega, inputs=self.inputs, outputs=self.outputs)
@@ -316,10 +364,13 @@ def closed_loop(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Se
         ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
         ``fmus.stage_model.linear_model()``.
     controllers : ControllerSet
+        The fixed controllers, one per axis.
     filters : dict axis -> list of PeakFilter, optional
         Appended in series to the axis controllers (``C_i F_i``).
     delay_s : float
         Loop delay at each plant control input, s (Pade approximation of order ``pade_order``).
+    pade_order : int
+        Order of the Pade approximation, 0..10.
     control_inputs, measured_outputs : sequence of str (or int), optional
         Plant input/output names in axis order; default: outputs named like the axes and inputs
         named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
@@ -327,6 +378,16 @@ def closed_loop(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Se
     Returns
     -------
     ClosedLoop
+
+    Raises
+    ------
+    SpecificationError
+        If ``controllers`` is not a ControllerSet, a named input or output is not the plant's, or
+        the delay or Pade order is out of range.
+    DimensionError, DataError
+        If the plant's matrices do not fit or hold NaN/inf.
+    InstabilityError
+        If the loop's algebraic part ``I + D_plant D_controller`` is singular.
     """
     cs = _controllers_with_filters(controllers, filters)
     axes = cs.axis_order
@@ -380,6 +441,25 @@ def check_closed_loop_stable(plant_abcd, controllers: ControllerSet, filters=Non
     """Return the closed loop if stable; else raise ``InstabilityError`` naming the unstable poles.
 
     Call before a long simulation. ``kwargs`` go to :func:`closed_loop`.
+
+    Parameters
+    ----------
+    plant_abcd : dict, object or tuple
+        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
+        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
+    controllers : ControllerSet
+        The fixed controllers, one per axis.
+    filters : dict axis -> list of PeakFilter, optional
+        Appended in series to the axis controllers (``C_i F_i``).
+    delay_s : float, optional
+        Loop delay at each plant control input, s (default :data:`LOOP_DELAY_S`).
+    pade_order : int, optional
+        Order of its Pade approximation, 0..10 (0: no delay).
+
+    Raises
+    ------
+    InstabilityError
+        If a judged pole has real part >= 0 (each named with its frequency and damping).
     """
     cl = closed_loop(plant_abcd, controllers, filters, delay_s, pade_order, **kwargs)
     if not cl.is_stable:
@@ -394,14 +474,37 @@ def check_closed_loop_stable(plant_abcd, controllers: ControllerSet, filters=Non
 
 # --- discrete closed loop -------------------------------------------------------------------
 def zoh(sys: statespace.StateSpace, sample_rate_hz: float) -> statespace.StateSpace:
-    """Exact zero-order-hold discretisation of a continuous ``(A, B, C, D)`` (``scipy.signal.cont2discrete``)."""
+    """Exact zero-order-hold discretisation of a continuous ``(A, B, C, D)`` (``scipy.signal.cont2discrete``).
+
+    Parameters
+    ----------
+    sys : (A, B, C, D)
+        The continuous system (A in 1/s).
+    sample_rate_hz : float
+        Sample rate, Hz (period ``1 / sample_rate_hz`` s).
+    """
     Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete(sys, 1.0 / sample_rate_hz, method="zoh")
     return Ad, Bd, Cd, Dd
 
 
 @dataclass(frozen=True)
 class DiscreteClosedLoop:
-    """Sampled closed loop; ``poles`` are eigenvalues in the z-plane."""
+    """Sampled closed loop; ``poles`` are eigenvalues in the z-plane.
+
+    Attributes
+    ----------
+    A : ndarray
+        State matrix of the loop, per sample: plant, controller and delay-line states.
+    poles : ndarray of complex
+        Eigenvalues of ``A`` (z-plane; stable inside the unit circle).
+    sample_rate_hz : float
+        Sample rate, Hz.
+    delay_samples : int
+        Computation delay, samples.
+    B_command, C_output, U_command : ndarray or None
+        ``x+ = A x + B_command r``, ``y = C_output x``, ``command = U_command x + r`` for an
+        additive command input ``r``.
+    """
 
     A: np.ndarray = field(repr=False)
     poles: np.ndarray = field(repr=False)
@@ -415,10 +518,12 @@ class DiscreteClosedLoop:
 
     @property
     def max_pole_magnitude(self) -> float:
+        """Largest ``|z|`` of the poles (0 without states)."""
         return float(np.max(np.abs(self.poles))) if self.poles.size else 0.0
 
     @property
     def is_stable(self) -> bool:
+        """Whether every pole is inside the unit circle."""
         return bool(self.max_pole_magnitude < 1.0)
 
     def continuous_equivalent_poles(self) -> np.ndarray:
@@ -436,6 +541,29 @@ def discrete_closed_loop(plant_abcd, controllers: ControllerSet, sample_rate_hz:
     approximates in continuous time. ``controllers`` may also be a
     :class:`~casapeak.controllers.axis.DiscreteControllerSet` already at ``sample_rate_hz`` (with
     any filters in it), as the sample loop of :mod:`casapeak.scan.simulate` runs it.
+
+    Parameters
+    ----------
+    plant_abcd : dict, object or tuple
+        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
+        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
+    controllers : ControllerSet or DiscreteControllerSet
+        The controllers (continuous ones are discretised by Tustin at ``sample_rate_hz``).
+    sample_rate_hz : float, optional
+        Sample rate of the digital loop, Hz (default :data:`SAMPLE_RATE_HZ`).
+    delay_samples : int, optional
+        Computation delay, whole samples (>= 0).
+    filters : dict axis -> list of PeakFilter, optional
+        Appended in series to the axis controllers; not with a DiscreteControllerSet.
+    control_inputs, measured_outputs : sequence of str (or int), optional
+        Plant input/output names in axis order; default: outputs named like the axes and inputs
+        named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
+
+    Raises
+    ------
+    SpecificationError
+        For filters with a DiscreteControllerSet, one at another sample rate, a negative or
+        non-integer delay, or a plant with direct feedthrough from its control inputs.
     """
     if isinstance(controllers, DiscreteControllerSet):
         if filters:
@@ -495,6 +623,30 @@ def discrete_loop_response(plant_abcd, controllers: ControllerSet, omega, sample
     (outputs: the measured outputs; inputs: the errors), for margins of the digital loop itself.
 
     ``P_zoh`` is the exact ZOH sampling of the plant's control channels.
+
+    Parameters
+    ----------
+    plant_abcd : dict, object or tuple
+        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
+        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
+    controllers : ControllerSet
+        The fixed controllers (discretised by Tustin at ``sample_rate_hz``).
+    omega : array_like
+        Frequencies, rad/s, below the Nyquist frequency ``pi * sample_rate_hz``.
+    sample_rate_hz : float, optional
+        Sample rate of the digital loop, Hz (default :data:`SAMPLE_RATE_HZ`).
+    delay_samples : int, optional
+        Computation delay, whole samples (>= 0).
+    filters : dict axis -> list of PeakFilter, optional
+        Appended in series to the axis controllers (``C_i F_i``).
+    control_inputs, measured_outputs : sequence of str (or int), optional
+        Plant input/output names in axis order; default: outputs named like the axes and inputs
+        named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
+
+    Raises
+    ------
+    SpecificationError
+        If a frequency is at or above the Nyquist frequency.
     """
     from casapeak.frd import FRD
 
@@ -524,6 +676,28 @@ def error_filter(plant_abcd, controllers: ControllerSet, filters: Mapping[str, S
     see a zero-mean signal) and ``(I + P F C)^-1 P`` is the filtered closed loop from an added
     command to the output. Inputs: the measured errors ``e_<axis>``; outputs: the errors with the
     filters in the loop.
+
+    Parameters
+    ----------
+    plant_abcd : dict, object or tuple
+        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
+        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
+    controllers : ControllerSet
+        The fixed controllers, one per axis.
+    filters : dict axis -> list of PeakFilter
+        The peak filters (at least one axis).
+    delay_s : float, optional
+        Loop delay at each plant control input, s (default :data:`LOOP_DELAY_S`).
+    pade_order : int, optional
+        Order of its Pade approximation, 0..10 (0: no delay).
+    control_inputs, measured_outputs : sequence of str (or int), optional
+        Plant input/output names in axis order; default: outputs named like the axes and inputs
+        named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
+
+    Raises
+    ------
+    SpecificationError
+        With no filters, or filters for axes the controllers do not have.
     """
     if not filters:
         raise SpecificationError("error_filter needs at least one peak filter: with none, T = I")
@@ -559,6 +733,13 @@ def foh_discretise(sys: statespace.StateSpace, dt_s: float):
     """First-order-hold (linear interpolation of the input) discretisation.
 
     Returns ``(Ad, Bd0, Bd1)`` with ``x[k+1] = Ad x[k] + Bd0 u[k] + Bd1 u[k+1]``.
+
+    Parameters
+    ----------
+    sys : (A, B, C, D)
+        The continuous system (only A, in 1/s, and B are used).
+    dt_s : float
+        Sample period, s.
     """
     A, B = sys[0], sys[1]
     n, m = B.shape
@@ -587,10 +768,29 @@ def apply_error_filter(t_s, e, plant_abcd, controllers: ControllerSet, filters: 
         Uniform time base, s.
     e : array_like, shape (n_axes, n_t)
         Errors measured without peak filters, axes in ``controllers.axis_order`` (m, rad).
+    plant_abcd : dict, object or tuple
+        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
+        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
+    controllers : ControllerSet
+        The fixed controllers, one per axis.
+    filters : dict axis -> list of PeakFilter
+        The peak filters (at least one axis).
+    delay_s : float, optional
+        Loop delay at each plant control input, s (default :data:`LOOP_DELAY_S`).
+    pade_order : int, optional
+        Order of its Pade approximation, 0..10 (0: no delay).
 
     Returns
     -------
     ndarray, shape (n_axes, n_t)
+        The errors with the filters in the loop (units of ``e``).
+
+    Raises
+    ------
+    DimensionError
+        If ``t_s`` is not 1-D with >= 2 samples or ``e`` is not ``(n_axes, n_t)``.
+    DataError
+        If ``t_s`` is not strictly increasing and uniform, or ``e`` has NaN/inf.
     """
     t = np.asarray(t_s, dtype=float)
     e = np.asarray(e, dtype=float)

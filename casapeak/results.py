@@ -2,7 +2,7 @@
 
 Layout of a run folder::
 
-    manifest.json         status ("running", "complete", "failed"), config hash, stages done, versions
+    manifest.json         status ("running", "complete", "failed", "interrupted"), config hash, stages done, versions
     config.toml           the validated configuration the run used
     <stage>.json          the stage's summary (numbers a person reads)
     <stage>.npz           the stage's arrays
@@ -47,20 +47,50 @@ def _sha256(path: Path) -> str:
 
 def run_identity(config: dict) -> dict:
     """What a run's results depend on beyond the config text: the FMU file's content, so a plant
-    swapped at the same path is noticed."""
+    swapped at the same path is noticed.
+
+    Parameters
+    ----------
+    config : dict
+        A study configuration; its ``plant.fmu`` path is read.
+
+    Returns
+    -------
+    dict
+        ``{"fmu_sha256": hex digest, or None when there is no file at that path}``.
+    """
     fmu = Path(str(config.get("plant", {}).get("fmu", "")))
     return {"fmu_sha256": _sha256(fmu) if fmu.is_file() else None}
 
 
 def config_sha256(config: dict) -> str:
     """The run's identity: the configuration without ``[output]`` (where and how results are
-    shown does not change them) and :func:`run_identity`."""
+    shown does not change them) and :func:`run_identity`.
+
+    Parameters
+    ----------
+    config : dict
+        The validated study configuration.
+
+    Returns
+    -------
+    str
+        The sha256 (hex) of its TOML text (with ``[output]`` at its defaults) and its identity.
+    """
     content = {k: v for k, v in config.items() if k != "output"}
     text = config_io.dumps({**config_io.default_config(), **content, "output": config_io.default_config()["output"]})
     return hashlib.sha256((text + json.dumps(run_identity(config), sort_keys=True)).encode()).hexdigest()
 
 
 def dumps_json(data: Any) -> str:
+    """Strict JSON of ``data``, indented and with sorted keys, as every results file is written.
+
+    Parameters
+    ----------
+    data : object
+        The document (numpy values, paths and dataclasses allowed; non-finite numbers become
+        ``null`` with a note, see :func:`casapeak.strict_json.dumps`).
+    """
     return strict_json_dumps(data, indent=2, sort_keys=True)
 
 
@@ -134,11 +164,18 @@ class RunFolder:
 
     @property
     def status(self) -> str:
+        """The manifest's status: one of :data:`STATUSES`."""
         return self.manifest["status"]
 
     # --- stages --------------------------------------------------------------------------------
     def has_stage(self, name: str) -> bool:
-        """True when the stage was completed and its files are intact."""
+        """True when the stage was completed and its files are intact.
+
+        Parameters
+        ----------
+        name : str
+            The stage, e.g. ``"plant"``.
+        """
         entry = self.manifest["stages"].get(name)
         if not entry:
             return False
@@ -149,7 +186,17 @@ class RunFolder:
         return True
 
     def save_stage(self, name: str, summary: dict, arrays: dict[str, np.ndarray] | None = None) -> None:
-        """Write a completed stage: arrays and summary first, then the manifest that vouches for them."""
+        """Write a completed stage: arrays and summary first, then the manifest that vouches for them.
+
+        Parameters
+        ----------
+        name : str
+            The stage; its files are ``<name>.json`` and ``<name>.npz``.
+        summary : dict
+            The stage's summary, written as strict JSON (:func:`dumps_json`).
+        arrays : dict of str to ndarray, optional
+            The stage's arrays; none given: no ``.npz`` is written.
+        """
         files = {}
         if arrays:
             npz = atomic_save_npz(self.path / f"{name}.npz", **{k: np.asarray(v) for k, v in arrays.items()})
@@ -160,6 +207,25 @@ class RunFolder:
         self._write_manifest()
 
     def load_stage(self, name: str) -> tuple[dict, dict[str, np.ndarray]]:
+        """The summary and arrays of a completed stage.
+
+        Parameters
+        ----------
+        name : str
+            The stage.
+
+        Returns
+        -------
+        summary : dict
+        arrays : dict of str to ndarray
+            Empty when the stage wrote no arrays.
+
+        Raises
+        ------
+        ResultsError
+            If the stage is not complete or its files do not match the manifest, or a file
+            cannot be read.
+        """
         if not self.has_stage(name):
             raise ResultsError(f"stage {name!r} is not complete in {self.path}")
         file = self.path / f"{name}.json"
@@ -181,14 +247,29 @@ class RunFolder:
         return summary, arrays
 
     def file(self, name: str) -> Path:
+        """The path of ``name`` in the folder.
+
+        Parameters
+        ----------
+        name : str
+            A file name (relative to the folder).
+        """
         return self.path / name
 
     def mark_complete(self) -> None:
+        """Record the run as complete in the manifest."""
         self.manifest["status"] = "complete"
         self.manifest["finished_unix"] = time.time()
         self._write_manifest()
 
     def mark_failed(self, error: BaseException) -> None:
+        """Record the run as failed, or interrupted when ``error`` is an interrupt, with the error.
+
+        Parameters
+        ----------
+        error : BaseException
+            Why the run ended; its type and message go into the manifest's ``error``.
+        """
         self.manifest["status"] = "interrupted" if interrupted(error) else "failed"
         self.manifest["error"] = f"{type(error).__name__}: {error}"
         self._write_manifest()
@@ -255,7 +336,19 @@ def _manifest_problems(data) -> list[str]:
 
 
 def read_manifest(path) -> dict:
-    """The manifest of a run folder, or ResultsError if it is not one (or is malformed)."""
+    """The manifest of a run folder, or ResultsError if it is not one (or is malformed).
+
+    Parameters
+    ----------
+    path : str or Path
+        The results folder.
+
+    Raises
+    ------
+    ResultsError
+        If the folder has no manifest, it cannot be read as JSON, or it is not a valid manifest
+        (status, config hash or stage entries; every problem listed).
+    """
     file = Path(path) / MANIFEST
     if not file.exists():
         raise ResultsError(f"{path} is not a casapeak results folder (no {MANIFEST})")
