@@ -21,50 +21,25 @@ import casapeak
 
 # Modules that only re-export names of their renamed successors (casapeak.atomic, casapeak.strict_json,
 # casapeak.controllers.statespace): their docstrings are those modules'.
-EXCLUDED = {"casapeak._atomic", "casapeak._json", "casapeak.controllers._lti"}
+# casapeak.__main__ is ``python -m casapeak``: importing it runs the command line (and exits), and
+# it has no public names of its own (``main`` is casapeak.cli's).
+EXCLUDED = {"casapeak._atomic", "casapeak._json", "casapeak.controllers._lti", "casapeak.__main__"}
 
 # Modules whose docstrings are not yet in step (undocumented public parameters when this list was
 # made, in brackets, where counted); remove an entry when its module passes. Everything else must
 # pass now.
 PENDING = {
-    "casapeak.pipeline", "casapeak.config", "casapeak.cli", "casapeak.__main__",
-    "casapeak.scan", "casapeak.scan.identify", "casapeak.scan.noise", "casapeak.scan.setpoint",
-    "casapeak.scan.simulate",
-    "casapeak.report", "casapeak.report.document", "casapeak.report.plots", "casapeak.report.run_files",
-    "casapeak.report.study_figures", "casapeak.report.study_report",
+    "casapeak.pipeline",
+    "casapeak.scan.identify", "casapeak.scan.noise", "casapeak.scan.simulate",
+    "casapeak.report.document", "casapeak.report.plots", "casapeak.report.study_figures",
     "casapeak.controllers.auto",        # [3]
-    "casapeak.fmu.simulation",          # [10]
-    "casapeak.fmu_config",              # [3]
     "casapeak.measured",                # [4]
     "casapeak.plant_recipe",            # [12]
-    "casapeak.robust_study",            # [11]
-    "casapeak.scan.c_loop",             # [1]
-    "casapeak.scan.casadi_loop",        # [2]
     "casapeak.scan.disturbance",        # [8]
-    "casapeak.scan.open_loop",          # [2]
     "casapeak.controllers.axis",        # [10]
     "casapeak.controllers.blocks",      # [9]
-    "casapeak.exceptions",              # [1]
     "casapeak.fleet.config",            # [6]
-    "casapeak.fleet.errors",            # [1]
-    "casapeak.fleet.report",            # [7]
-    "casapeak.fleet.robust",            # [7]
-    "casapeak.fleet.run",               # [2]
-    "casapeak.fleet.shipped",           # [1]
-    "casapeak.fleet.tasks",             # [5]
-    "casapeak.fmu.archive",             # [1]
-    "casapeak.fmu.conformance",         # [1]
     "casapeak.fmu.description",         # [4]
-    "casapeak.fmu.instance",            # [5]
-    "casapeak.fmu.linearise",           # [5]
-    "casapeak.fmu.model",               # [1]
-    "casapeak.fmu.sandbox",             # [5]
-    "casapeak.fmu.session",             # [2]
-    "casapeak.fmu.wire",                # [4]
-    "casapeak.fmu.worker",              # [3]
-    "casapeak.loop",                    # [13]
-    "casapeak.report.numbers",          # [2]
-    "casapeak.results",                 # [9]
 }
 
 _SECTION = re.compile(r"^\s*(Parameters|Attributes)\s*\n\s*-{3,}\s*\n", re.M)
