@@ -434,7 +434,8 @@ def main(argv: list[str] | None = None) -> int:
     Raises
     ------
     SystemExit
-        From argparse, for ``--help``, ``--version`` or arguments it cannot parse (code 2).
+        From argparse: code 0 after ``--help`` or ``--version``, code 2 for arguments it cannot
+        parse.
     """
     parser = build_parser()
     args = parser.parse_args(argv)

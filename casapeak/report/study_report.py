@@ -121,9 +121,8 @@ def solver_margins(loop: AxisLoop, key: str) -> dict[str, tuple[float, float]]:
     ----------
     loop : AxisLoop
         One designed axis, rebuilt from the design export.
-    key : str
-        Which filter: a solver (``"nlp"``, ``"cccp"``) or ``"chosen"``; its result's
-        ``alpha_certified`` scales condition (22).
+    key : {"nlp", "cccp"}
+        Which solver's filter; that solver's ``alpha_certified`` scales condition (22).
 
     Returns
     -------
