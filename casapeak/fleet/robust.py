@@ -104,7 +104,8 @@ def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="aut
 
 def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto",
                   export_to: Path | None = None) -> RobustDesign:
-    """Design the fleet's filter on the training variants' inputs; never raises for infeasibility.
+    """Design the fleet's filter on the training variants' inputs; infeasibility is a status, not an error
+    (unless its culprits cannot be named, see Raises).
 
     Returns a :class:`RobustDesign` with status ``"infeasible"`` (and the culprit variants) when
     no common filter exists, ``"failed"`` when every solver failed.
