@@ -29,7 +29,10 @@ from casapeak.fleet.config import load_fleet
 from casapeak.fleet.robust import design_robust, disturbance_envelope
 from casapeak.fleet.tasks import design_inputs
 
-SMALL_STUDY = {"grid": {"n": 200}, "scan": {"constant_velocity_s": 0.6}, "identification": {"enabled": False}}
+# accel_m_s2 is not ScanSetpoint's default (5 m/s^2), so a held-out scan that rebuilt the setpoint
+# from defaults would be another experiment (test_held_out_scan_is_the_studys_own_experiment)
+SMALL_STUDY = {"grid": {"n": 200}, "scan": {"constant_velocity_s": 0.6, "accel_m_s2": 4.0},
+               "identification": {"enabled": False}}
 
 
 def small_fleet(variants, held_out=(), **extra) -> dict:
@@ -468,3 +471,22 @@ def test_report_figures_carry_the_fleet_numbers(fleet_run):
     np.testing.assert_array_equal(margins["robust"],
                                   [v["axes"]["x"]["margins_robust_filter"]["phase_margin_deg"] for v in done])
     assert "broken" in (out / "fleet_report.html").read_text()      # the failed variant is in the table
+
+
+def test_held_out_scan_is_the_studys_own_experiment(fleet_run):
+    # verification_scan with a study's own designed filters must give that study's own verification
+    # stage result to the bit: the same setpoint (settle time, start), controllers, disturbance and
+    # seed (casapeak.pipeline.scan_call), only run from the fleet's task instead of the stage.
+    from casapeak.config import load_config
+    from casapeak.fleet.tasks import verification_scan
+
+    _, out, _ = fleet_run
+    folder = out / "variants" / "spare"
+    config = load_config(folder / "config.toml")
+    config["output"]["folder"] = str(folder)
+    own = json.loads((folder / "verification.json").read_text())
+    filters = json.loads((folder / "design.json").read_text())["filters"]
+    again = verification_scan(config, filters, folder)
+    for axis, row in own["axes"].items():
+        assert again["axes"][axis]["p2p_with"] == pytest.approx(row["p2p_with"], rel=1e-12, abs=0), axis
+        assert again["axes"][axis]["p2p_without"] == row["p2p_without"]

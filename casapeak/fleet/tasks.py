@@ -142,6 +142,8 @@ class _ReadOnlyRun:
                 arrays = {k: z[k] for k in z.files}
         return summary, arrays
 
+    load_stage = load  # what casapeak.pipeline.Study reads a stage with
+
 
 def remove_stale_temporaries(folder: Path) -> list[Path]:
     """Delete temporary files a killed writer left behind (``.<name>.<random>.tmp``, see
@@ -208,11 +210,6 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
                       traceback=traceback.format_exc(limit=8))
     record["wall_time_s"] = time.perf_counter() - t0
     return record
-
-
-def _run_in_worker(context, function, args, kwargs):
-    """Adapter for :meth:`FMUModel.run`: call ``function`` where the FMU lives (context unused)."""
-    return function(*args, **kwargs)
 
 
 def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256: str,
@@ -282,11 +279,11 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
     """The nonlinear scan of a completed study's FMU with ``filter_params`` in the loop, against the
     study's own scan without them, as the study's ``verification`` stage does with its own filters.
 
-    :func:`casapeak.verification.verify_on_plant` with the stage's choices: the ``scan`` stage's
-    velocity, scan length, axis (start at minus half the length; the other setpoint fields at their
-    defaults) and seed, the stage-default controllers at the plant stage's parameter values, the
-    config's plant parameters and sample rate, that scan's records as the baseline, and the
-    ``evaluation`` stage's window (whole periods of ``f0``).
+    :func:`casapeak.verification.verify_on_plant` with the study's own experiment: the setpoint,
+    names, actuators, stroke, feedforward, disturbance and seed of :func:`casapeak.pipeline.scan_call`
+    (the scan stage's), the controllers from the study's recipe, that scan's records as the
+    baseline, and the ``evaluation`` stage's window (whole periods of ``f0``). With the study's own
+    filters it gives its ``verification`` stage's numbers.
 
     Parameters
     ----------
@@ -304,35 +301,22 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
         "change_percent", "p2p_without", "p2p_with", "t_window_s"}`` (m or rad, %, s), the
         unnamed entries those of the first axis of ``filter_params``.
     """
-    from casapeak.controllers import default_stage_controllers
     from casapeak.evaluate import peak_filters_from_params
-    from casapeak.fmu import load_fmu
-    from casapeak.scan import ScanSetpoint
+    from casapeak.pipeline import Study, fmu_work, scan_call
     from casapeak.verification import verify_on_plant
 
-    run = _ReadOnlyRun(folder)
-    plant_summary, _ = run.load("plant")
-    scan_summary, scan_arrays = run.load("scan")
-    _, ev_arrays = run.load("evaluation")
-    t_win = np.asarray(ev_arrays["t_window"], dtype=float)
-    window = (float(t_win[0]), float(t_win[-1]))
-    controllers = default_stage_controllers(dict(plant_summary["parameter_values"]))
-    sp = scan_summary["setpoint"]
-    setpoint = ScanSetpoint(velocity_m_s=sp["velocity_m_s"], scan_length_m=sp["scan_length_m"],
-                            start_m=-sp["scan_length_m"] / 2, axis=sp["axis"])
-    meta = scan_summary.get("metadata", {})
-    solver = "cs" if meta.get("solver") == "FMU DoStep" or meta.get("fmu_interface") == "CoSimulation" else "rk4"
-    filters = peak_filters_from_params(filter_params)
-    fmu = Path(config["plant"]["fmu"])
-    args = (fmu, controllers, setpoint, filters, window)
-    kwargs = dict(seed=scan_summary["seed"], baseline_t_s=scan_arrays["t_s"], baseline_error=scan_arrays["error"],
-                  solver=solver, parameters=dict(config["plant"]["parameters"]), progress=False,
-                  sample_rate_hz=config["controllers"]["sample_rate_hz"])
-    if config["plant"]["isolated"]:
-        with load_fmu(fmu, isolated=True, timeout_s=config["plant"]["timeout_s"]) as model:
-            res = model.run(_run_in_worker, verify_on_plant, args, kwargs)
-    else:
-        res = verify_on_plant(*args, **kwargs)
+    study = Study(config, _ReadOnlyRun(folder), progress=False, log=logger.debug)
+    try:
+        _, scan_arrays = study.load("scan")
+        _, ev_arrays = study.load("evaluation")
+        t_win = np.asarray(ev_arrays["t_window"], dtype=float)
+        window = (float(t_win[0]), float(t_win[-1]))
+        setpoint, kwargs = scan_call(study)
+        res = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint,
+                       peak_filters_from_params(filter_params), window, baseline_t_s=scan_arrays["t_s"],
+                       baseline_error=scan_arrays["error"], **kwargs)
+    finally:
+        study.close()
     change = res.change_percent
     axes = {a: {"p2p_without": float(res.p2p_without[a]), "p2p_with": float(res.p2p_with[a]),
                 "change_percent": float("nan") if change[a] is None else float(change[a])} for a in res.axes}
