@@ -871,6 +871,11 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
             bar.update()
         if tuple(stages) == STAGES:
             run.mark_complete()  # before the report, which shows the run's status
+        # Neither the FMU worker nor the imports are needed by the report; ended first, so that the
+        # report draws in a process with no other thread (it may fork to draw figures in parallel).
+        study.close()
+        if imports is not None:
+            imports.join()
         reports = []
         if report:
             study.log("[report] ...")
