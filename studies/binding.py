@@ -53,7 +53,8 @@ import numpy as np
 
 from casapeak.atomic import atomic_write_text
 from casapeak.strict_json import dumps
-from casapeak.exceptions import SpecificationError
+
+from studies.cases import unique_cases
 from studies.tables import cell
 
 __all__ = ["Case", "binding_cases", "harmonic_sweep_cases", "markdown_table", "run"]
@@ -278,10 +279,7 @@ def run(out_dir, reduced: bool = False, cases: Sequence[Case] | None = None, fig
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cases = list(binding_cases() + harmonic_sweep_cases() if cases is None else cases)
-    names = [c.name for c in cases]
-    if len(set(names)) != len(names):
-        raise SpecificationError(f"case names must be unique; got {names}")
+    cases = unique_cases(binding_cases() + harmonic_sweep_cases() if cases is None else cases, "case")
     scan_s, grid_n = (0.45, 300) if reduced else (1.5, 1000)
     t0 = time.perf_counter()
     stages: dict = {}

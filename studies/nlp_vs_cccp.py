@@ -49,7 +49,8 @@ import numpy as np
 from casapeak.atomic import atomic_write_text
 from casapeak.strict_json import dumps
 from casapeak.config import default_config, validate
-from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
+from casapeak.exceptions import InfeasibleError, SolverError
+from studies.cases import unique_cases
 from studies.tables import cell
 
 #: Stages the pipeline runs once for the whole study.
@@ -290,10 +291,7 @@ def run(out_dir, reduced: bool = False, progress: bool = False, settings: Sequen
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cases = list(default_settings(reduced) if settings is None else settings)
-    names = [c.name for c in cases]
-    if len(set(names)) != len(names):
-        raise SpecificationError(f"setting names must be unique; got {names}")
+    cases = unique_cases(default_settings(reduced) if settings is None else settings, "setting")
     t0 = time.perf_counter()
     base = Base(out, reduced, progress and sys.stderr.isatty(), log)
     rows, figures = [], {}

@@ -65,6 +65,7 @@ from casapeak.frd import FRD
 from casapeak.pipeline import STAGES, Study
 from casapeak.plant_recipe import recipe_from_config
 from casapeak.results import RunFolder
+from studies.cases import unique_cases
 from studies.tables import cell
 
 STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
@@ -472,10 +473,7 @@ def run(out_dir, plants: Sequence[PlantCase] | None = None, reduced: bool = Fals
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cases = list(default_plants(reduced) if plants is None else plants)
-    names = [c.name for c in cases]
-    if len(set(names)) != len(names):
-        raise SpecificationError(f"plant names must be unique (they are folder names); got {names}")
+    cases = unique_cases(default_plants(reduced) if plants is None else plants, "plant")
     t0 = time.perf_counter()
     rows, curves = [], {}
     for case in cases:

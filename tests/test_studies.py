@@ -218,3 +218,17 @@ def test_plant_swapping_refuses_to_design_around_an_unstable_loop(tmp_path):
     assert row["reason"].startswith("InstabilityError") and "unstable" in row["reason"]
     assert (tmp_path / "motor_siso" / "plant.json").is_file()   # the finished stage is kept
     assert not (tmp_path / "motor_siso" / "controllers.json").exists()  # the failing stage is not recorded
+
+
+def test_studies_refuse_two_cases_of_one_name_before_any_work(tmp_path):
+    # Two settings of one name would write the same alpha-profile and table rows: refused up front.
+    from casapeak.exceptions import SpecificationError
+    from studies.cases import unique_cases
+
+    twins = [nlp_vs_cccp.Setting("baseline"), nlp_vs_cccp.Setting("strict", gm_db=6.0),
+             nlp_vs_cccp.Setting("baseline", pm_deg=30.0)]
+    with pytest.raises(SpecificationError, match=r"setting names must be unique.*\['baseline'\] appear"):
+        nlp_vs_cccp.run(tmp_path / "nvc", settings=twins, log=lambda s: None)
+    assert not any((tmp_path / "nvc").glob("*.csv"))
+    distinct = twins[:2]
+    assert unique_cases(iter(distinct), "setting") == distinct

@@ -40,6 +40,7 @@ import copy
 import difflib
 import math
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -124,6 +125,34 @@ def _unknown_keys(where: str, table: dict, allowed, problems: list[str]) -> None
             close = difflib.get_close_matches(str(key), allowed, n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
             problems.append(f"{where}.{key}: unknown key{hint}; keys are {list(allowed)}")
+
+
+def _array_of_tables(raw: dict, key: str, fields: str, allowed, problems: list[str]) -> Iterator[tuple[str, dict]]:
+    """``(location, table)`` for each table of the array of tables ``[[key]]`` that is a table.
+
+    A ``key`` that is not an array, an entry that is not a table (``fields`` names what it should
+    hold) and unknown keys of a table are appended to ``problems``; bad entries are skipped.
+    """
+    entries = raw.get(key, [])
+    if not isinstance(entries, list):
+        problems.append(f"{key}: expected an array of tables [[{key}]]")
+        return
+    for i, table in enumerate(entries):
+        where = f"{key}[{i}]"
+        if not isinstance(table, dict):
+            problems.append(f"{where}: expected a table with {fields}")
+            continue
+        _unknown_keys(where, table, allowed, problems)
+        yield where, table
+
+
+def _fmu_entry(where: str, table: dict, problems: list[str]) -> str | None:
+    """The table's optional ``fmu`` path; None (and a problem) where it is not a string."""
+    fmu = table.get("fmu")
+    if fmu is not None and not isinstance(fmu, str):
+        problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
+        return None
+    return fmu
 
 
 def _is_number(x) -> bool:
@@ -251,36 +280,16 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
             base["plant"]["fmu"] = base_fmu
 
     specs: list[tuple[str, str | None, dict, str]] = []   # (name, fmu, parameters, where)
-    explicit = raw.get("variants", [])
-    if not isinstance(explicit, list):
-        problems.append("variants: expected an array of tables [[variants]]")
-        explicit = []
-    for i, v in enumerate(explicit):
-        where = f"variants[{i}]"
-        if not isinstance(v, dict):
-            problems.append(f"{where}: expected a table with name, parameters and/or fmu")
-            continue
-        _unknown_keys(where, v, _VARIANT_KEYS, problems)
+    for where, v in _array_of_tables(raw, "variants", "name, parameters and/or fmu", _VARIANT_KEYS, problems):
         if not _valid_name(v.get("name")):
             problems.append(f"{where}.name: expected a folder name (letters, digits, '-', '_', '.'), "
                             f"got {v.get('name')!r}")
             continue
-        fmu = v.get("fmu")
-        if fmu is not None and not isinstance(fmu, str):
-            problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
-            fmu = None
+        fmu = _fmu_entry(where, v, problems)
         specs.append((v["name"], fmu, _check_parameters(f"{where}.parameters", v.get("parameters", {}), problems),
                       where))
-    dists = raw.get("distributions", [])
-    if not isinstance(dists, list):
-        problems.append("distributions: expected an array of tables [[distributions]]")
-        dists = []
-    for i, d in enumerate(dists):
-        where = f"distributions[{i}]"
-        if not isinstance(d, dict):
-            problems.append(f"{where}: expected a table with prefix, count, seed and parameters")
-            continue
-        _unknown_keys(where, d, _DIST_KEYS, problems)
+    for where, d in _array_of_tables(raw, "distributions", "prefix, count, seed and parameters", _DIST_KEYS,
+                                     problems):
         count, seed, prefix = d.get("count"), d.get("seed", 0), d.get("prefix", "variant")
         ok = True
         if isinstance(count, bool) or not isinstance(count, int) or count < 1:
@@ -298,10 +307,7 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
             continue
         for name, spec in params.items():
             ok = _check_distribution(f"{where}.parameters.{name}", spec, problems) and ok
-        fmu = d.get("fmu")
-        if fmu is not None and not isinstance(fmu, str):
-            problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
-            fmu = None
+        fmu = _fmu_entry(where, d, problems)
         if not ok:
             continue
         # Each parameter gets its own stream (seed, index) so adding one does not change the others.
