@@ -163,6 +163,25 @@ def _check_records(t_s, e, n_axes: int):
     return t, x, float(dt[0])
 
 
+def _records_in_window(t_s, e, t_window_s, n_axes: int, filters: Mapping[str, Sequence], whole_periods: bool):
+    """The checked records and the window both estimates of eq. (30) use.
+
+    Returns ``(t, e, t_window_s, mask)``: times (s), errors ``(n_axes, n_t)``, the window (s),
+    shortened to whole periods of the lowest filter frequency where ``whole_periods`` asks for
+    it, and the mask of its samples.
+    """
+    t, x, dt = _check_records(t_s, e, n_axes)
+    freqs = [f.freq_hz for fl in filters.values() for f in (fl or [])]
+    if whole_periods and freqs:
+        t_window_s = whole_periods_window(t_window_s, min(freqs), dt)
+    return t, x, t_window_s, _window(t, t_window_s)
+
+
+def _build_up_times_s(filters: Mapping[str, Sequence]) -> dict[str, float]:
+    """Per axis with filters: the slowest filter's build-up time ``1 / (rho 2 pi f)``, s."""
+    return {a: max(1.0 / (f.rho * 2 * np.pi * f.freq_hz) for f in fl) for a, fl in filters.items() if fl}
+
+
 def steady_state_error(t_s, e, t_window_s, transfer) -> np.ndarray:
     """Eq. (30) on the window's FFT bins: ``irfft(T(bins) rfft(e_window))``, shape (n_axes, n_window).
 
@@ -337,11 +356,7 @@ def evaluate_design(t_s, e, t_window_s, plant_abcd, controllers, filters: Mappin
 
     delay = LOOP_DELAY_S if delay_s is None else delay_s
     axes = tuple(controllers.axis_order)
-    t, x, dt = _check_records(t_s, e, len(axes))
-    freqs = [f.freq_hz for fl in filters.values() for f in (fl or [])]
-    if whole_periods and freqs:
-        t_window_s = whole_periods_window(t_window_s, min(freqs), dt)
-    m = _window(t, t_window_s)
+    t, x, t_window_s, m = _records_in_window(t_s, e, t_window_s, len(axes), filters, whole_periods)
     e_ss = steady_state_error(t, x, t_window_s, lambda w: transfer_at(plant_abcd, controllers, filters, w, delay))
     p0 = dict(zip(axes, peak_to_peak(x[:, m])))
     ss = Table1Row("eq. (30), steady state (FFT of the window)", p0, dict(zip(axes, peak_to_peak(e_ss))))
@@ -360,7 +375,7 @@ def evaluate_design(t_s, e, t_window_s, plant_abcd, controllers, filters: Mappin
                            dict(zip(axes, peak_to_peak(e_td))))
     ev = Evaluation(axes=axes, t_window_s=(float(t[m][0]), float(t[m][-1])), steady_state=ss, time_domain=td_row,
                     e_window=x[:, m], e_steady_state=e_ss, e_time_domain=e_td, t_window=t[m])
-    ev.build_up_time_s = {a: max(1.0 / (f.rho * 2 * np.pi * f.freq_hz) for f in fl) for a, fl in filters.items() if fl}
+    ev.build_up_time_s = _build_up_times_s(filters)
     if poles:
         cl = closed_loop(plant_abcd, controllers, filters, delay, pade_order)
         ev.closed_loop_stable = cl.is_stable
@@ -379,11 +394,7 @@ def evaluate_design_frd(t_s, e, t_window_s, P: FRD, controllers, filters: Mappin
     longer holds). There is no time-domain estimate and no closed-loop pole table.
     """
     axes = tuple(controllers.axis_order)
-    t, x, dt = _check_records(t_s, e, len(axes))
-    freqs = [f.freq_hz for fl in filters.values() for f in (fl or [])]
-    if whole_periods and freqs:
-        t_window_s = whole_periods_window(t_window_s, min(freqs), dt)
-    m = _window(t, t_window_s)
+    t, x, t_window_s, m = _records_in_window(t_s, e, t_window_s, len(axes), filters, whole_periods)
 
     def transfer(w):
         T = np.repeat(np.eye(len(axes), dtype=complex)[:, :, None], w.size, axis=2)
@@ -400,5 +411,5 @@ def evaluate_design_frd(t_s, e, t_window_s, P: FRD, controllers, filters: Mappin
     ss = Table1Row("eq. (30), steady state (FFT of the window, plant FRD)", p0, dict(zip(axes, peak_to_peak(e_ss))))
     ev = Evaluation(axes=axes, t_window_s=(float(t[m][0]), float(t[m][-1])), steady_state=ss, time_domain=None,
                     e_window=x[:, m], e_steady_state=e_ss, e_time_domain=None, t_window=t[m])
-    ev.build_up_time_s = {a: max(1.0 / (f.rho * 2 * np.pi * f.freq_hz) for f in fl) for a, fl in filters.items() if fl}
+    ev.build_up_time_s = _build_up_times_s(filters)
     return ev

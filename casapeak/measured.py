@@ -231,6 +231,21 @@ def _parse_numbers(path, header, rows, first_line) -> tuple[np.ndarray, list[str
     return data, problems
 
 
+def _csv_numbers(path, header: list[str], rows: list[list[str]], first_line: int, problems: list[str],
+                 what: str) -> np.ndarray:
+    """The data rows as numbers ``(n_rows, n_columns)``, or MeasuredDataError.
+
+    ``problems`` found in the header so far, no data rows, and then cells that are not numbers
+    are each reported at once (``what`` names the file kind in the message).
+    """
+    if not rows:
+        problems.append("no data rows")
+    _fail(path, problems, what)
+    data, problems = _parse_numbers(path, header, rows, first_line)
+    _fail(path, problems, what)
+    return data
+
+
 def _split_element(column: str):
     for suffix in sorted(ELEMENT_SUFFIXES, key=len, reverse=True):
         if column.endswith(suffix):
@@ -276,11 +291,7 @@ def _load_csv_frd(path: Path) -> FRD:
                                 f"expected {expected_hint}")
     if not elements and "freq_hz" in header:
         problems.append(f"no element columns; columns found: {header}; expected e.g. freq_hz, x/F_x_re, x/F_x_im")
-    if not rows:
-        problems.append("no data rows")
-    _fail(path, problems, "FRD CSV")
-    data, problems = _parse_numbers(path, header, rows, first_line)
-    _fail(path, problems, "FRD CSV")
+    data = _csv_numbers(path, header, rows, first_line, problems, "FRD CSV")
     f = data[:, header.index("freq_hz")]
     problems = _check_frequencies(f, "column 'freq_hz'", "Hz", row_offset=first_line)
     bad = ~np.isfinite(data)
@@ -436,14 +447,10 @@ def load_error_records(path, axes: Sequence[str] | None = None) -> ErrorRecords:
             problems.append(f"no axis columns next to 't_s'; columns found: {header}")
         if len(set(names)) != len(names):
             problems.append(f"axis columns repeat: {names}")
-        if not rows:
-            problems.append("no data rows")
-        _fail(path, problems, "error-records CSV")
-        data, problems = _parse_numbers(path, header, rows, first_line)
-        _fail(path, problems, "error-records CSV")
+        data = _csv_numbers(path, header, rows, first_line, problems, "error-records CSV")
         t = data[:, header.index("t_s")]
         e = np.array([data[:, header.index(n)] for n in names])
-        problems += _check_time(t, "column 't_s'", first_line)
+        problems = _check_time(t, "column 't_s'", first_line)
         bad = ~np.isfinite(e)
         if bad.any():
             a, r = (int(v[0]) for v in np.nonzero(bad))

@@ -346,20 +346,8 @@ class Report:
             elif b.kind == "code":
                 cls = f' class="language-{d["language"]}"' if d["language"] else ""
                 out.append(f"<pre><code{cls}>{e(d['text'])}</code></pre>")
-            elif b.kind == "summary":
-                out.append('<div class="summary">')
-                if d["caption"] is not None:
-                    out.append(f"<h2>{e(d['caption'])}</h2>")
-                out.append('<table class="kv"><tbody>')
-                out += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in d["items"]]
-                out.append("</tbody></table></div>")
-            elif b.kind == "kv":
-                out.append('<table class="kv">')
-                if d["caption"] is not None:
-                    out.append(f"<caption>{e(d['caption'])}</caption>")
-                out.append("<tbody>")
-                out += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in d["items"]]
-                out.append("</tbody></table>")
+            elif b.kind in ("summary", "kv"):
+                out += _key_value_html(d["caption"], d["items"], e, summary=b.kind == "summary")
         out += ["</body>", "</html>"]
         return "\n".join(out) + "\n"
 
@@ -373,6 +361,28 @@ class Report:
         missing = [str(b.data["path"]) for b in self._blocks if b.kind == "figure" and not b.data["path"].is_file()]
         if missing:
             raise ResultsError(f"figure files disappeared before the report was written: {missing}")
+
+
+def _key_value_html(caption: str | None, items: Sequence[tuple[str, str]], escape, summary: bool) -> list[str]:
+    """HTML lines of a key/value table: a summary box (caption as its heading) or a plain table.
+
+    Parameters
+    ----------
+    caption : str or None
+        Heading of a summary, caption of a plain table; None for none.
+    items : sequence of (str, str)
+        The rows, key then value, already formatted.
+    escape : callable
+        HTML escaping of text.
+    summary : bool
+        True: the report's summary box (``<div class="summary">``).
+    """
+    rows = [f"<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>" for k, v in items]
+    if summary:
+        title = [] if caption is None else [f"<h2>{escape(caption)}</h2>"]
+        return ['<div class="summary">', *title, '<table class="kv"><tbody>', *rows, "</tbody></table></div>"]
+    title = [] if caption is None else [f"<caption>{escape(caption)}</caption>"]
+    return ['<table class="kv">', *title, "<tbody>", *rows, "</tbody></table>"]
 
 
 def _read_image(path: Path) -> bytes:
