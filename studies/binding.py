@@ -64,6 +64,7 @@ INPUTS = ["F_x", "F_y", "T_z", "F_z", "T_x", "T_y"]
 OUTPUTS = ["x", "y", "theta_z", "z", "theta_x", "theta_y"]
 
 
+# The numpydoc layout of a record class; its fields are this study's own.
 @dataclass(frozen=True)
 class Case:
     """One physical variant of the stage or its loop.

@@ -104,6 +104,7 @@ class AutoTuneSettings:
         margin within a degree or two when the delay grows by a sample.
     """
 
+    # One field per requirement (documented above): a list of settings, alike only in its shape.
     target_crossover_hz: float | None = None
     phase_margin_deg: float = 45.0
     gain_margin_db: float = 8.0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from operator import attrgetter
 
 import numpy as np
 
@@ -221,21 +222,11 @@ class DiscreteControllerSet:
     sample_rate_hz: float
     block_diagonal: DiscreteStateSpace = field(repr=False)
 
-    @property
-    def A(self):
-        return self.block_diagonal.A
-
-    @property
-    def B(self):
-        return self.block_diagonal.B
-
-    @property
-    def C(self):
-        return self.block_diagonal.C
-
-    @property
-    def D(self):
-        return self.block_diagonal.D
+    # The state-space matrices of the block-diagonal system, read through.
+    A = property(attrgetter("block_diagonal.A"), doc="State matrix of the block-diagonal system.")
+    B = property(attrgetter("block_diagonal.B"), doc="Input matrix of the block-diagonal system.")
+    C = property(attrgetter("block_diagonal.C"), doc="Output matrix of the block-diagonal system.")
+    D = property(attrgetter("block_diagonal.D"), doc="Feedthrough matrix of the block-diagonal system.")
 
 
 class ControllerSet:

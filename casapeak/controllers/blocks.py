@@ -45,6 +45,16 @@ def _check_positive(name: str, value: float, block: str, allow_zero: bool = Fals
     return v
 
 
+def _optional_positive(name: str, value: float | None, block: str) -> float | None:
+    """None for an attribute left out, else ``value`` checked as :func:`_check_positive` does."""
+    return None if value is None else _check_positive(name, value, block)
+
+
+def _optional_keyword(name: str, value: float | None) -> str:
+    """``', name=value'`` for a block's repr, or '' for an attribute left out."""
+    return "" if value is None else f", {name}={value:g}"
+
+
 class Block:
     """Base class: a proper SISO rational block ``num(s)/den(s)``."""
 
@@ -162,11 +172,10 @@ class PID(Block):
                                          "controller proper); e.g. 3-10x the crossover frequency")
             self.derivative_filter_hz = _check_positive("derivative_filter_hz", derivative_filter_hz, "PID")
         else:
-            self.derivative_filter_hz = None if derivative_filter_hz is None else _check_positive(
-                "derivative_filter_hz", derivative_filter_hz, "PID")
+            self.derivative_filter_hz = _optional_positive("derivative_filter_hz", derivative_filter_hz, "PID")
 
     def __repr__(self) -> str:
-        f = "" if self.derivative_filter_hz is None else f", derivative_filter_hz={self.derivative_filter_hz:g}"
+        f = _optional_keyword("derivative_filter_hz", self.derivative_filter_hz)
         return f"PID(kp={self.kp:g}, ki={self.ki:g}, kd={self.kd:g}{f})"
 
     def coefficients(self):
@@ -538,11 +547,10 @@ class TransferFunction(Block):
                                      f"degree {den_a.size - 1}); a controller must be proper")
         self.num = [float(v) for v in num_a]
         self.den = [float(v) for v in den_a]
-        self.sample_rate_hz = None if sample_rate_hz is None else _check_positive(
-            "sample_rate_hz", sample_rate_hz, "TransferFunction")
+        self.sample_rate_hz = _optional_positive("sample_rate_hz", sample_rate_hz, "TransferFunction")
 
     def __repr__(self) -> str:
-        fs = "" if self.sample_rate_hz is None else f", sample_rate_hz={self.sample_rate_hz:g}"
+        fs = _optional_keyword("sample_rate_hz", self.sample_rate_hz)
         return f"TransferFunction(order {len(self.den) - 1}{fs})"
 
     def coefficients(self):

@@ -56,6 +56,7 @@ SUPPORTED_KINDS = ("ModelExchange", "CoSimulation")
 MAX_DESCRIPTION_BYTES = 64 * 1024 * 1024
 
 
+# The numpydoc layout of a record class; its fields are the model description's own.
 @dataclass(frozen=True)
 class VariableInfo:
     """One scalar variable of an FMU, as its model description declares it.

@@ -68,6 +68,7 @@ class Line:
         return self.freq_hz * np.arange(1, self.harmonics + 1)
 
 
+# A line in position, not in time: alike in its fields to Line, distinct in what it is and does.
 @dataclass(frozen=True)
 class PositionLine:
     """A line periodic in the scanned axis's position (cogging-like).

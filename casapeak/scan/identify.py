@@ -54,6 +54,7 @@ from casapeak.scan.simulate import SCAN_PACKAGES, ClosedLoopSimulator, mass_feed
 
 
 # --- excitation design --------------------------------------------------------------------
+# The numpydoc layout of a record class; its fields are the excitation's own.
 @dataclass(frozen=True)
 class MultisineDesign:
     """A periodic random-phase multisine per input.

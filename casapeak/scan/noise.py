@@ -20,6 +20,7 @@ from casapeak.exceptions import ExperimentError
 FLOOR_INPUTS = ("floor_acc_x", "floor_acc_y", "floor_acc_z")
 
 
+# The numpydoc layout of a settings class; its fields are the floor's own.
 @dataclass(frozen=True)
 class FloorVibration:
     """Band-limited Gaussian floor acceleration, the same level on each floor input.

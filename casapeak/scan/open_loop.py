@@ -35,6 +35,7 @@ __all__ = ["OpenLoopIdentification", "identify_open_loop", "multisine_period"]
 log = logging.getLogger(__name__)
 
 
+# The numpydoc layout of a result class; its fields are this module's own.
 @dataclass
 class OpenLoopIdentification:
     """The identified FRD on the excited bins and how it was measured.

@@ -687,6 +687,8 @@ def _make_loop(plant: SimulationPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc,
         flag_t, ev, term = ctypes.c_int(1), ctypes.c_int(), ctypes.c_int()
     p_ev, p_term = ctypes.byref(ev), ctypes.byref(term)
 
+    # The controller update below stands again in the Co-Simulation loop above on purpose: both are
+    # inlined per sample (no call in the hot loop), as the baseline benchmarks/ times the engines by.
     def loop(k0, k1):
         for k in range(k0, k1):
             st = set_states(inst, p_x, c_nx)
