@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from casapeak.exceptions import CapabilityError, ModelDescriptionError
@@ -331,6 +332,11 @@ def _parse_starts(type_name: str, text: str | None, size: int, is_array: bool, l
 def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xml") -> ModelDescription:
     """Parse and validate a model description, reporting every problem at once.
 
+    The steps run in the order the description is read: the XML itself (:func:`_xml_root`), the
+    FMI version, the model's identity, its interfaces, the default experiment, the type
+    definitions, the variables, and the model structure that refers to them; each step appends
+    its problems, and all of them are raised together.
+
     Parameters
     ----------
     xml_bytes : bytes
@@ -348,8 +354,55 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
         With ``.problems`` listing each problem found (malformed XML, missing or bad required
         attributes, duplicate names or value references, invalid causality/variability
         combinations, ``ModelStructure`` references to variables that do not exist, ...).
+    CapabilityError
+        For a valid description that uses only features casapeak does not support (an FMU
+        declaring only scheduled execution).
     """
     headline = f"{source} is not a valid FMI 2.0/3.0 model description"
+    root = _xml_root(xml_bytes, headline)
+    version = _fmi_version(root, headline)
+    problems: list[str] = []
+    unsupported: list[str] = []  # valid FMI, but a feature casapeak does not support
+    model_name, guid = _model_identity(root, version, problems)
+    interfaces = _interfaces(root, version, problems, unsupported)
+    experiment = _default_experiment(root, problems)
+    type_defs = _type_definitions(root, version, problems)
+    variables, derivative_refs, empty_arrays = _model_variables(root, version, type_defs, problems)
+    resolve = _reference_resolver(variables, version, empty_arrays, problems)
+    derivative_of = _derivative_states(derivative_refs, resolve, problems)
+    states, outputs = _model_structure(root, version, variables, resolve, derivative_of, problems)
+    if problems:
+        raise ModelDescriptionError(headline, problems)
+    if unsupported:
+        raise CapabilityError(f"{source} is a valid FMI {version} model description, but uses features "
+                              f"casapeak does not support:\n" + "\n".join(f"  - {u}" for u in unsupported))
+    return ModelDescription(
+        fmi_version=version, model_name=model_name, guid=guid,
+        model_identifiers=interfaces.model_identifiers, directional_derivatives=interfaces.directional_derivatives,
+        variables=tuple(variables), states=tuple(states), outputs=tuple(outputs),
+        default_experiment=experiment, event_indicators=_event_indicators(root, version),
+        needs_completed_integrator_step=interfaces.needs_completed_integrator_step,
+    )
+
+
+# --- the steps of parse_model_description, in the order it runs them -----------------------------
+# They share these arguments, by name: ``root``, the <fmiModelDescription> element; ``version``,
+# '2.0' or '3.0'; ``headline``, the first line of a ModelDescriptionError; ``label``, how messages
+# name a variable; ``problems``, the list each step appends what it finds wrong to.
+def _xml_root(xml_bytes: bytes, headline: str) -> ET.Element:
+    """The ``<fmiModelDescription>`` element of the XML text, read safely.
+
+    Parameters
+    ----------
+    xml_bytes : bytes
+        The content of ``modelDescription.xml``, at most :data:`MAX_DESCRIPTION_BYTES` long.
+
+    Raises
+    ------
+    ModelDescriptionError
+        For a text too long, a DTD or entity declaration, malformed XML or another root element:
+        nothing else can be read then, so this problem comes alone.
+    """
     if len(xml_bytes) > MAX_DESCRIPTION_BYTES:
         raise ModelDescriptionError(headline, [
             f"it is {len(xml_bytes)} bytes long; at most {MAX_DESCRIPTION_BYTES} are read"])
@@ -363,24 +416,40 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
         root = ET.fromstring(xml_bytes)
     except ET.ParseError as exc:
         raise ModelDescriptionError(headline, [f"malformed XML: {exc}"]) from None
-
-    problems: list[str] = []
-    unsupported: list[str] = []  # valid FMI, but a feature casapeak does not support
     if root.tag != "fmiModelDescription":
         raise ModelDescriptionError(headline, [
             f"root element is <{root.tag}>, expected <fmiModelDescription>"])
+    return root
 
+
+def _fmi_version(root: ET.Element, headline: str) -> str:
+    """``'2.0'`` or ``'3.0'`` (any ``3.x``) from the ``fmiVersion`` attribute.
+
+    Raises
+    ------
+    ModelDescriptionError
+        Without the attribute or for another version: the rest is read by the version's rules,
+        so this problem comes alone.
+    """
     raw_version = root.get("fmiVersion")
     if raw_version is None:
         raise ModelDescriptionError(headline, ["attribute fmiVersion is missing on <fmiModelDescription>"])
     if raw_version == "2.0":
-        version = "2.0"
-    elif raw_version.startswith("3."):
-        version = "3.0"
-    else:
-        raise ModelDescriptionError(headline, [
-            f"fmiVersion is {raw_version!r}; casapeak supports '2.0' and '3.x'"])
+        return "2.0"
+    if raw_version.startswith("3."):
+        return "3.0"
+    raise ModelDescriptionError(headline, [
+        f"fmiVersion is {raw_version!r}; casapeak supports '2.0' and '3.x'"])
 
+
+def _model_identity(root: ET.Element, version: str, problems: list[str]) -> tuple[str | None, str | None]:
+    """``(modelName, guid)``; the guid is FMI 3's ``instantiationToken``.
+
+    Parameters
+    ----------
+    problems : list of str
+        Each missing attribute is appended here.
+    """
     model_name = root.get("modelName")
     if not model_name:
         problems.append("attribute modelName is missing on <fmiModelDescription>")
@@ -388,8 +457,30 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
     guid = root.get(guid_attr)
     if not guid:
         problems.append(f"attribute {guid_attr} is missing on <fmiModelDescription> (required in FMI {version})")
+    return model_name, guid
 
-    # --- kinds -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Interfaces:
+    """What the ``<ModelExchange>`` / ``<CoSimulation>`` elements declare (see ModelDescription)."""
+
+    model_identifiers: dict[str, str]
+    directional_derivatives: dict[str, bool]
+    needs_completed_integrator_step: bool
+
+
+def _interfaces(root: ET.Element, version: str, problems: list[str], unsupported: list[str]) -> _Interfaces:
+    """The interfaces (kinds) the FMU declares: model identifiers and capability flags.
+
+    Parameters
+    ----------
+    version : str
+        ``'2.0'`` or ``'3.0'``; the flags' names differ between the versions.
+    problems : list of str
+        A kind without a plain-file-name ``modelIdentifier``, or no kind at all, is appended here.
+    unsupported : list of str
+        A description declaring only scheduled execution is appended here.
+    """
     model_identifiers: dict[str, str] = {}
     dd: dict[str, bool] = {}
     completed_step = False
@@ -420,7 +511,17 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
     elif not model_identifiers and not any(f"<{k}>" in p for p in problems for k in SUPPORTED_KINDS):
         unsupported.append(f"it declares only {', '.join(declared_kinds)} (scheduled execution); casapeak "
                            f"supports {' and '.join(SUPPORTED_KINDS)}")
+    return _Interfaces(model_identifiers, dd, completed_step)
 
+
+def _default_experiment(root: ET.Element, problems: list[str]) -> dict[str, float]:
+    """The ``<DefaultExperiment>`` attributes present (startTime, stopTime, tolerance, stepSize; s).
+
+    Parameters
+    ----------
+    problems : list of str
+        Each attribute that is not a number is appended here.
+    """
     experiment = {}
     de = root.find("DefaultExperiment")
     if de is not None:
@@ -430,156 +531,326 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                     experiment[key] = float(de.get(key))
                 except ValueError:
                     problems.append(f"DefaultExperiment {key}={de.get(key)!r} is not a number")
+    return experiment
 
-    # --- type definitions ------------------------------------------------------------------
-    type_defs = _type_definitions(root, version, problems)
 
-    # --- variables -------------------------------------------------------------------------
+def _model_variables(root: ET.Element, version: str, type_defs: dict[str, dict], problems: list[str]
+                     ) -> tuple[list[VariableInfo], list[tuple[list[VariableInfo], str]], set[int]]:
+    """Every variable of ``<ModelVariables>``, one :class:`VariableInfo` per array element.
+
+    Parameters
+    ----------
+    type_defs : dict
+        The type definitions (:func:`_type_definitions`) that lend unit and nominal.
+    problems : list of str
+        Each problem of each variable is appended here.
+
+    Returns
+    -------
+    variables : list of VariableInfo
+        In declaration order.
+    derivative_refs : list of (list of VariableInfo, str)
+        The elements of each variable with a ``derivative`` attribute, and the attribute's text.
+    empty_arrays : set of int
+        Value references of FMI 3 arrays with no element (a structural size of 0).
+    """
     mv = root.find("ModelVariables")
-    variables: list[VariableInfo] = []
-    derivative_refs: list[tuple[list[VariableInfo], str]] = []  # (derivative elements, raw reference)
     if mv is None:
         problems.append("<ModelVariables> is missing")
         elements = []
     else:
         elements = list(mv)
-    # FMI 3 array sizes may come from structural parameters: their start values, read first
-    structural_sizes: dict[int, int] = {}
+    reader = _VariableReader(version, type_defs, _structural_sizes(elements, version), problems)
+    variables: list[VariableInfo] = []
+    derivative_refs: list[tuple[list[VariableInfo], str]] = []  # (derivative elements, raw reference)
+    empty_arrays: set[int] = set()
+    for position, el in enumerate(elements, start=1):
+        read = reader.read(el, position)
+        if read is None:
+            continue
+        element_vars, vr, derivative = read
+        variables.extend(element_vars)
+        if not element_vars and vr >= 0:
+            empty_arrays.add(vr)  # an array of size 0 (a structural parameter of 0): no elements
+        elif derivative is not None:
+            derivative_refs.append((element_vars, derivative))
+    return variables, derivative_refs, empty_arrays
+
+
+def _structural_sizes(elements: list[ET.Element], version: str) -> dict[int, int]:
+    """Value reference -> integer start of each FMI 3 structural parameter (array sizes come from
+    them, so they are read before any variable); unreadable ones are left to the variable checks."""
+    sizes: dict[int, int] = {}
     if version == "3.0":
         for el in elements:
             if el.get("causality") == "structuralParameter" and el.get("valueReference") is not None:
                 try:
-                    structural_sizes[int(el.get("valueReference"))] = int(el.get("start", "").split()[0])
+                    sizes[int(el.get("valueReference"))] = int(el.get("start", "").split()[0])
                 except (ValueError, IndexError):
                     pass
-    names_seen: dict[str, int] = {}
-    vr_seen: dict[tuple[str, int], str] = {}
-    empty_arrays: set[int] = set()
-    allowed_causalities = CAUSALITIES[version]
-    for position, el in enumerate(elements, start=1):
-        label = f"variable #{position}"
-        if version == "2.0":
-            if el.tag != "ScalarVariable":
-                problems.append(f"{label}: element <{el.tag}> in <ModelVariables>, expected <ScalarVariable>")
-                continue
-            typed = [c for c in el if c.tag in FMI2_TYPES]
-            if len(typed) != 1:
-                problems.append(f"{label} ({el.get('name')!r}): expected exactly one type element "
-                                f"({', '.join(FMI2_TYPES)}), found {len(typed)}")
-                continue
-            type_el = typed[0]
-            type_name = type_el.tag
-            attrs = dict(el.attrib)
-            type_attrs = dict(type_el.attrib)
-        else:
-            if el.tag not in FMI3_TYPES:
-                problems.append(f"{label}: unknown element <{el.tag}> in <ModelVariables>")
-                continue
-            type_name = el.tag
-            attrs = dict(el.attrib)
-            type_attrs = attrs
-        name = attrs.get("name")
-        if not name:
-            problems.append(f"{label}: attribute name is missing")
-            name = f"<unnamed #{position}>"
-        else:
-            label = f"variable {name!r}"
-            if name in names_seen:
-                problems.append(f"{label}: name used twice (variables #{names_seen[name]} and #{position})")
-            else:
-                names_seen[name] = position
-        shape = _array_shape(el, label, structural_sizes, problems) if version == "3.0" else ()
-        vr_text = attrs.get("valueReference")
-        vr = -1
-        if vr_text is None:
-            problems.append(f"{label}: attribute valueReference is missing")
-        else:
-            try:
-                vr = int(vr_text)
-                if vr < 0 or vr > 0xFFFFFFFF:
-                    raise ValueError
-            except ValueError:
-                problems.append(f"{label}: valueReference {vr_text!r} is not an unsigned 32-bit integer")
-                vr = -1
+    return sizes
+
+
+class _VariableReader:
+    """Reads one variable element after the other, checking names and value references across them.
+
+    Parameters
+    ----------
+    type_defs : dict
+        The type definitions (:func:`_type_definitions`).
+    structural_sizes : dict of int to int
+        FMI 3 structural parameters' values by value reference (:func:`_structural_sizes`).
+    problems : list of str
+        Each problem found is appended here.
+    """
+
+    def __init__(self, version: str, type_defs: dict[str, dict], structural_sizes: dict[int, int],
+                 problems: list[str]):
+        self.version = version
+        self.type_defs = type_defs
+        self.structural_sizes = structural_sizes
+        self.problems = problems
+        self.names_seen: dict[str, int] = {}
+        self.vr_seen: dict[tuple[str, int], str] = {}
+
+    def read(self, el: ET.Element, position: int) -> tuple[list[VariableInfo], int, str | None] | None:
+        """``(elements, value reference, derivative attribute)`` of the variable ``el``, or None
+        where its element or type cannot be read at all.
+
+        Parameters
+        ----------
+        el : Element
+            The variable's element (FMI 2 ``<ScalarVariable>``, FMI 3 ``<Float64>`` etc.).
+        position : int
+            Its 1-based position in ``<ModelVariables>`` (the FMI 2 index).
+        """
+        problems = self.problems
+        typed = _typed_attributes(el, f"variable #{position}", self.version, problems)
+        if typed is None:
+            return None
+        type_name, attrs, type_attrs = typed
+        name, label = self._name(attrs, position)
+        shape = _array_shape(el, label, self.structural_sizes, problems) if self.version == "3.0" else ()
+        vr = _value_reference(attrs.get("valueReference"), label, problems)
         if vr >= 0:
             # FMI 3: unique over all variables; FMI 2: shared only by aliases of the same type
-            key = ("*", vr) if version == "3.0" else (type_name, vr)
-            if key in vr_seen and version == "3.0":
-                problems.append(f"{label}: valueReference {vr} is also used by {vr_seen[key]!r}")
-            vr_seen.setdefault(key, name)
-        causality = attrs.get("causality", "local")
-        if causality not in allowed_causalities:
-            problems.append(f"{label}: causality {causality!r} is not one of {', '.join(allowed_causalities)}")
-        real = type_name in REAL_TYPES
-        default_variability = "continuous" if real else "discrete"
-        if causality in ("parameter", "calculatedParameter", "structuralParameter"):
-            default_variability = "fixed"
-        variability = attrs.get("variability", default_variability)
-        if variability not in VARIABILITIES:
-            problems.append(f"{label}: variability {variability!r} is not one of {', '.join(VARIABILITIES)}")
-        else:
-            if causality in ("parameter", "calculatedParameter", "structuralParameter") and variability not in ("fixed", "tunable"):
-                problems.append(f"{label}: causality {causality!r} needs variability 'fixed' or 'tunable', not {variability!r}")
-            if causality == "independent" and variability != "continuous":
-                problems.append(f"{label}: causality 'independent' needs variability 'continuous', not {variability!r}")
-            if causality in ("input", "independent") and variability in ("constant", "fixed", "tunable"):
-                problems.append(f"{label}: causality {causality!r} cannot have variability {variability!r}")
-            if variability == "continuous" and not real:
-                problems.append(f"{label}: variability 'continuous' is only allowed for real variables, not {type_name}")
+            key = ("*", vr) if self.version == "3.0" else (type_name, vr)
+            if key in self.vr_seen and self.version == "3.0":
+                problems.append(f"{label}: valueReference {vr} is also used by {self.vr_seen[key]!r}")
+            self.vr_seen.setdefault(key, name)
+        causality, variability = _causality_and_variability(attrs, type_name, self.version, label, problems)
         initial = attrs.get("initial")
         start_text = type_attrs.get("start")
-        if initial is not None and initial not in INITIALS:
-            problems.append(f"{label}: initial {initial!r} is not one of {', '.join(INITIALS)}")
-        if initial == "calculated" and start_text is not None:
-            problems.append(f"{label}: initial='calculated' must not have a start value (has start={start_text!r})")
-        if causality in ("parameter", "structuralParameter") and start_text is None:
-            problems.append(f"{label}: a {causality} needs a start value")
-        if causality == "independent" and start_text is not None:
-            problems.append(f"{label}: the independent variable must not have a start value")
+        _check_initial_and_start(initial, start_text, causality, label, problems)
         size = math.prod(shape) if shape else 1
         starts = _parse_starts(type_name, start_text, size, bool(shape), label, problems)
-        # a declared type lends its unit and nominal where the variable declares none itself
         declared = type_attrs.get("declaredType")
-        type_def = {}
-        if declared is not None:
-            type_def = type_defs.get(declared)
-            if type_def is None:
-                problems.append(f"{label}: declaredType {declared!r} is not defined in <TypeDefinitions>")
-                type_def = {}
-            elif type_def["_type"] != type_name:
-                problems.append(f"{label}: declaredType {declared!r} is a {type_def['_type']} type, "
-                                f"but the variable is {type_name}")
-        unit = type_attrs.get("unit", type_def.get("unit"))
-        nominal_text = type_attrs.get("nominal", type_def.get("nominal"))
-        nominal = None
-        if real and nominal_text is not None:
-            try:
-                nominal = float(nominal_text)
-                if not math.isfinite(nominal):
-                    raise ValueError
-            except ValueError:
-                problems.append(f"{label}: nominal {nominal_text!r} is not a finite number")
-                nominal = None
+        unit, nominal = _unit_and_nominal(type_name, type_attrs, self.type_defs, label, problems)
         clocked = type_name == "Clock" or attrs.get("clocks") is not None
-        element_vars = []
-        for k in range(size):
-            element_vars.append(VariableInfo(
-                name=_element_name(name, shape, k) if shape else name,
-                causality=causality, variability=variability, unit=unit, start=starts[k], nominal=nominal,
-                description=attrs.get("description"), value_reference=vr, type_name=type_name,
-                initial=initial, declared_type=declared, array_name=name if shape else None,
-                element=k, array_size=size, clocked=clocked))
-        variables.extend(element_vars)
-        if not element_vars and vr >= 0:
-            empty_arrays.add(vr)  # an array of size 0 (a structural parameter of 0): no elements
-        elif type_attrs.get("derivative") is not None:
-            derivative_refs.append((element_vars, type_attrs["derivative"]))
+        element_vars = [VariableInfo(
+            name=_element_name(name, shape, k) if shape else name,
+            causality=causality, variability=variability, unit=unit, start=starts[k], nominal=nominal,
+            description=attrs.get("description"), value_reference=vr, type_name=type_name,
+            initial=initial, declared_type=declared, array_name=name if shape else None,
+            element=k, array_size=size, clocked=clocked) for k in range(size)]
+        return element_vars, vr, type_attrs.get("derivative")
 
-    # resolution tables for ModelStructure references (FMI 2: 1-based index of the
-    # ScalarVariable; FMI 3: value reference, which names a whole array)
+    def _name(self, attrs: dict, position: int) -> tuple[str, str]:
+        """``(name, label for messages)``; a missing or repeated name is a problem."""
+        name = attrs.get("name")
+        if not name:
+            self.problems.append(f"variable #{position}: attribute name is missing")
+            return f"<unnamed #{position}>", f"variable #{position}"
+        label = f"variable {name!r}"
+        if name in self.names_seen:
+            self.problems.append(f"{label}: name used twice (variables #{self.names_seen[name]} and #{position})")
+        else:
+            self.names_seen[name] = position
+        return name, label
+
+
+def _typed_attributes(el: ET.Element, label: str, version: str, problems: list[str]
+                      ) -> tuple[str, dict, dict] | None:
+    """``(type name, variable attributes, type attributes)`` of a variable element, or None.
+
+    FMI 2 keeps ``start``, ``unit``, ``declaredType``, ... on the one type child of a
+    ``<ScalarVariable>``; FMI 3 keeps everything on the element named after its type.
+
+    Parameters
+    ----------
+    el : Element
+        The variable's element.
+    label : str
+        How messages name it (``'variable #3'``).
+    problems : list of str
+        An element of the wrong kind, or one without exactly one type, is appended here.
+    """
+    if version == "2.0":
+        if el.tag != "ScalarVariable":
+            problems.append(f"{label}: element <{el.tag}> in <ModelVariables>, expected <ScalarVariable>")
+            return None
+        typed = [c for c in el if c.tag in FMI2_TYPES]
+        if len(typed) != 1:
+            problems.append(f"{label} ({el.get('name')!r}): expected exactly one type element "
+                            f"({', '.join(FMI2_TYPES)}), found {len(typed)}")
+            return None
+        return typed[0].tag, dict(el.attrib), dict(typed[0].attrib)
+    if el.tag not in FMI3_TYPES:
+        problems.append(f"{label}: unknown element <{el.tag}> in <ModelVariables>")
+        return None
+    attrs = dict(el.attrib)
+    return el.tag, attrs, attrs
+
+
+def _value_reference(text: str | None, label: str, problems: list[str]) -> int:
+    """The ``valueReference`` as an unsigned 32-bit integer; -1 (and a problem) where it is not one.
+
+    Parameters
+    ----------
+    text : str or None
+        The attribute's text (None where it is missing).
+    problems : list of str
+        A missing or bad value reference is appended here.
+    """
+    if text is None:
+        problems.append(f"{label}: attribute valueReference is missing")
+        return -1
+    try:
+        vr = int(text)
+        if vr < 0 or vr > 0xFFFFFFFF:
+            raise ValueError
+    except ValueError:
+        problems.append(f"{label}: valueReference {text!r} is not an unsigned 32-bit integer")
+        return -1
+    return vr
+
+
+_PARAMETER_CAUSALITIES = ("parameter", "calculatedParameter", "structuralParameter")
+
+
+def _causality_and_variability(attrs: dict, type_name: str, version: str, label: str, problems: list[str]
+                               ) -> tuple[str, str]:
+    """``(causality, variability)`` with the standard's defaults, and their combination checked.
+
+    Parameters
+    ----------
+    attrs : dict
+        The variable's attributes.
+    type_name : str
+        Its FMI type (a real variable defaults to 'continuous', any other to 'discrete').
+    version : str
+        ``'2.0'`` or ``'3.0'`` (FMI 3 adds the causality 'structuralParameter').
+    problems : list of str
+        A value outside the standard's, or a combination the standard forbids, is appended here.
+    """
+    allowed_causalities = CAUSALITIES[version]
+    causality = attrs.get("causality", "local")
+    if causality not in allowed_causalities:
+        problems.append(f"{label}: causality {causality!r} is not one of {', '.join(allowed_causalities)}")
+    real = type_name in REAL_TYPES
+    default_variability = "continuous" if real else "discrete"
+    if causality in _PARAMETER_CAUSALITIES:
+        default_variability = "fixed"
+    variability = attrs.get("variability", default_variability)
+    if variability not in VARIABILITIES:
+        problems.append(f"{label}: variability {variability!r} is not one of {', '.join(VARIABILITIES)}")
+        return causality, variability
+    if causality in _PARAMETER_CAUSALITIES and variability not in ("fixed", "tunable"):
+        problems.append(f"{label}: causality {causality!r} needs variability 'fixed' or 'tunable', not {variability!r}")
+    if causality == "independent" and variability != "continuous":
+        problems.append(f"{label}: causality 'independent' needs variability 'continuous', not {variability!r}")
+    if causality in ("input", "independent") and variability in ("constant", "fixed", "tunable"):
+        problems.append(f"{label}: causality {causality!r} cannot have variability {variability!r}")
+    if variability == "continuous" and not real:
+        problems.append(f"{label}: variability 'continuous' is only allowed for real variables, not {type_name}")
+    return causality, variability
+
+
+def _check_initial_and_start(initial: str | None, start_text: str | None, causality: str, label: str,
+                             problems: list[str]) -> None:
+    """Check ``initial`` and whether a start value is present where the standard wants one.
+
+    Parameters
+    ----------
+    initial : str or None
+        The ``initial`` attribute.
+    start_text : str or None
+        The ``start`` attribute's text.
+    causality : str
+        The variable's causality (parameters need a start value, the independent variable has none).
+    problems : list of str
+        Each problem is appended here.
+    """
+    if initial is not None and initial not in INITIALS:
+        problems.append(f"{label}: initial {initial!r} is not one of {', '.join(INITIALS)}")
+    if initial == "calculated" and start_text is not None:
+        problems.append(f"{label}: initial='calculated' must not have a start value (has start={start_text!r})")
+    if causality in ("parameter", "structuralParameter") and start_text is None:
+        problems.append(f"{label}: a {causality} needs a start value")
+    if causality == "independent" and start_text is not None:
+        problems.append(f"{label}: the independent variable must not have a start value")
+
+
+def _unit_and_nominal(type_name: str, type_attrs: dict, type_defs: dict[str, dict], label: str,
+                      problems: list[str]) -> tuple[str | None, float | None]:
+    """``(unit, nominal)`` of a variable: its own, else its declared type's.
+
+    Parameters
+    ----------
+    type_name : str
+        The variable's FMI type (a nominal is read for real variables only).
+    type_attrs : dict
+        The attributes that carry ``unit``, ``nominal`` and ``declaredType``.
+    type_defs : dict
+        The type definitions (:func:`_type_definitions`).
+    problems : list of str
+        An undefined declared type, one of another type family, or a nominal that is not a
+        finite number is appended here.
+    """
+    # a declared type lends its unit and nominal where the variable declares none itself
+    declared = type_attrs.get("declaredType")
+    type_def = {}
+    if declared is not None:
+        type_def = type_defs.get(declared)
+        if type_def is None:
+            problems.append(f"{label}: declaredType {declared!r} is not defined in <TypeDefinitions>")
+            type_def = {}
+        elif type_def["_type"] != type_name:
+            problems.append(f"{label}: declaredType {declared!r} is a {type_def['_type']} type, "
+                            f"but the variable is {type_name}")
+    unit = type_attrs.get("unit", type_def.get("unit"))
+    nominal_text = type_attrs.get("nominal", type_def.get("nominal"))
+    if type_name not in REAL_TYPES or nominal_text is None:
+        return unit, None
+    try:
+        nominal = float(nominal_text)
+        if not math.isfinite(nominal):
+            raise ValueError
+    except ValueError:
+        problems.append(f"{label}: nominal {nominal_text!r} is not a finite number")
+        return unit, None
+    return unit, nominal
+
+
+def _reference_resolver(variables: list[VariableInfo], version: str, empty_arrays: set[int],
+                        problems: list[str]) -> Callable[[int, str], list[VariableInfo] | None]:
+    """``resolve(ref, what)``: the variables a ``ModelStructure`` reference names, or None.
+
+    FMI 2 refers by the 1-based index of the ScalarVariable, FMI 3 by value reference, which
+    names a whole array (its elements in order; an array of no element resolves to none).
+
+    Parameters
+    ----------
+    variables : list of VariableInfo
+        All variables, in declaration order.
+    empty_arrays : set of int
+        Value references of FMI 3 arrays with no element.
+    problems : list of str
+        A reference to no variable is appended here (``what`` says where it stands).
+    """
     by_index = {i: [v] for i, v in enumerate(variables, start=1)}
     by_vr: dict[int, list[VariableInfo]] = {}
-    for v in variables:  # FMI 3 value references are unique (a clash is reported above): first wins
+    for v in variables:  # FMI 3 value references are unique (a clash is reported already): first wins
         group = by_vr.setdefault(v.value_reference, [])
         if not group or (v.array_name is not None and v.array_name == group[0].array_name):
             group.append(v)
@@ -598,7 +869,23 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
                 problems.append(f"{what} refers to valueReference {ref}, which no variable has")
         return v
 
-    # derivative attribute -> state (element by element for arrays)
+    return resolve
+
+
+def _derivative_states(derivative_refs: list[tuple[list[VariableInfo], str]], resolve, problems: list[str]
+                       ) -> dict[str, VariableInfo]:
+    """Derivative name -> the state it is the derivative of (element by element for arrays).
+
+    Parameters
+    ----------
+    derivative_refs : list of (list of VariableInfo, str)
+        Each derivative's elements and its ``derivative`` attribute (:func:`_model_variables`).
+    resolve : callable
+        From :func:`_reference_resolver`.
+    problems : list of str
+        A reference that is not an integer, names no variable, a state of another size or one
+        that is not real is appended here.
+    """
     derivative_of: dict[str, VariableInfo] = {}
     for der_elements, raw in derivative_refs:
         der_name = der_elements[0].array_name or der_elements[0].name
@@ -618,72 +905,105 @@ def parse_model_description(xml_bytes: bytes, source: str = "modelDescription.xm
             problems.append(f"variable {der_name!r} is declared the derivative of {state[0].name!r}, which is not real")
         for d, s in zip(der_elements, state):
             derivative_of[d.name] = s
+    return derivative_of
 
-    # --- model structure -------------------------------------------------------------------
+
+def _model_structure(root: ET.Element, version: str, variables: list[VariableInfo], resolve,
+                     derivative_of: dict[str, VariableInfo], problems: list[str]
+                     ) -> tuple[list[StateInfo], list[OutputInfo]]:
+    """The states (from the derivatives listed) and outputs of ``<ModelStructure>``.
+
+    Parameters
+    ----------
+    version : str
+        ``'2.0'`` (``<Outputs>/<Unknown index=..>``) or ``'3.0'`` (``<Output valueReference=..>``).
+    variables : list of VariableInfo
+        All variables (every output must be listed).
+    resolve : callable
+        From :func:`_reference_resolver`.
+    derivative_of : dict
+        From :func:`_derivative_states`.
+    problems : list of str
+        Each problem of each entry, and each output variable not listed, is appended here.
+    """
     ms = root.find("ModelStructure")
     states: list[StateInfo] = []
     outputs: list[OutputInfo] = []
     if ms is None:
         problems.append("<ModelStructure> is missing")
+        return states, outputs
+    if version == "2.0":
+        out_els = [] if ms.find("Outputs") is None else list(ms.find("Outputs"))
+        der_els = [] if ms.find("Derivatives") is None else list(ms.find("Derivatives"))
+        ref_attr = "index"
     else:
-        if version == "2.0":
-            out_els = [] if ms.find("Outputs") is None else list(ms.find("Outputs"))
-            der_els = [] if ms.find("Derivatives") is None else list(ms.find("Derivatives"))
-            ref_attr = "index"
-        else:
-            out_els = ms.findall("Output")
-            der_els = ms.findall("ContinuousStateDerivative")
-            ref_attr = "valueReference"
-        for kind_label, els in (("Output", out_els), ("Derivative", der_els)):
-            for n, el in enumerate(els, start=1):
-                what = f"ModelStructure {kind_label} #{n}"
-                raw = el.get(ref_attr)
-                if raw is None:
-                    problems.append(f"{what}: attribute {ref_attr} is missing")
-                    continue
-                try:
-                    ref = int(raw)
-                except ValueError:
-                    problems.append(f"{what}: {ref_attr} {raw!r} is not an integer")
-                    continue
-                group = resolve(ref, what)
-                deps_raw = _reference_list(el.get("dependencies"), f"{what} dependencies", problems)
-                deps = None
-                if deps_raw is not None:
-                    deps = tuple(d for r in deps_raw for d in (resolve(r, f"{what} dependencies") or ()))
-                kinds_raw = el.get("dependenciesKind")
-                if kinds_raw is not None and deps_raw is not None and len(kinds_raw.split()) != len(deps_raw):
-                    problems.append(f"{what}: {len(deps_raw)} dependencies but {len(kinds_raw.split())} dependenciesKind entries")
-                if group is None:
-                    continue
-                for var in group:
-                    if kind_label == "Output":
-                        if var.causality != "output":
-                            problems.append(f"{what} is {var.name!r}, whose causality is {var.causality!r}, not 'output'")
-                        outputs.append(OutputInfo(variable=var, dependencies=deps))
-                    else:
-                        state = derivative_of.get(var.name)
-                        if state is None:
-                            problems.append(f"{what} is {var.name!r}, which has no derivative= attribute naming its state")
-                            continue
-                        states.append(StateInfo(state=state, derivative=var, dependencies=deps))
-        listed = {o.variable.name for o in outputs}
-        for v in variables:
-            if v.causality == "output" and v.name not in listed and v.element == 0:
-                problems.append(f"variable {v.array_name or v.name!r} has causality 'output' but is not listed "
-                                f"in ModelStructure outputs")
-    if problems:
-        raise ModelDescriptionError(headline, problems)
-    if unsupported:
-        raise CapabilityError(f"{source} is a valid FMI {version} model description, but uses features "
-                              f"casapeak does not support:\n" + "\n".join(f"  - {u}" for u in unsupported))
-    return ModelDescription(
-        fmi_version=version, model_name=model_name, guid=guid,
-        model_identifiers=model_identifiers, directional_derivatives=dd,
-        variables=tuple(variables), states=tuple(states), outputs=tuple(outputs),
-        default_experiment=experiment, event_indicators=_event_indicators(root, version),
-        needs_completed_integrator_step=completed_step,
-    )
+        out_els = ms.findall("Output")
+        der_els = ms.findall("ContinuousStateDerivative")
+        ref_attr = "valueReference"
+    for kind_label, els in (("Output", out_els), ("Derivative", der_els)):
+        for n, el in enumerate(els, start=1):
+            what = f"ModelStructure {kind_label} #{n}"
+            entry = _structure_entry(el, what, ref_attr, resolve, problems)
+            if entry is None:
+                continue
+            group, deps = entry
+            for var in group:
+                if kind_label == "Output":
+                    if var.causality != "output":
+                        problems.append(f"{what} is {var.name!r}, whose causality is {var.causality!r}, not 'output'")
+                    outputs.append(OutputInfo(variable=var, dependencies=deps))
+                else:
+                    state = derivative_of.get(var.name)
+                    if state is None:
+                        problems.append(f"{what} is {var.name!r}, which has no derivative= attribute naming its state")
+                        continue
+                    states.append(StateInfo(state=state, derivative=var, dependencies=deps))
+    listed = {o.variable.name for o in outputs}
+    for v in variables:
+        if v.causality == "output" and v.name not in listed and v.element == 0:
+            problems.append(f"variable {v.array_name or v.name!r} has causality 'output' but is not listed "
+                            f"in ModelStructure outputs")
+    return states, outputs
+
+
+def _structure_entry(el: ET.Element, what: str, ref_attr: str, resolve, problems: list[str]
+                     ) -> tuple[list[VariableInfo], tuple[VariableInfo, ...] | None] | None:
+    """``(variables, dependencies)`` of one ``ModelStructure`` entry, or None where it names none.
+
+    Parameters
+    ----------
+    el : Element
+        The entry (an output or a derivative).
+    what : str
+        How messages name it (``'ModelStructure Output #2'``).
+    ref_attr : str
+        The attribute that refers to the variable (``'index'`` in FMI 2, ``'valueReference'`` in FMI 3).
+    resolve : callable
+        From :func:`_reference_resolver`.
+    problems : list of str
+        A missing or bad reference, bad dependencies and a dependenciesKind of another length
+        are appended here.
+    """
+    raw = el.get(ref_attr)
+    if raw is None:
+        problems.append(f"{what}: attribute {ref_attr} is missing")
+        return None
+    try:
+        ref = int(raw)
+    except ValueError:
+        problems.append(f"{what}: {ref_attr} {raw!r} is not an integer")
+        return None
+    group = resolve(ref, what)
+    deps_raw = _reference_list(el.get("dependencies"), f"{what} dependencies", problems)
+    deps = None
+    if deps_raw is not None:
+        deps = tuple(d for r in deps_raw for d in (resolve(r, f"{what} dependencies") or ()))
+    kinds_raw = el.get("dependenciesKind")
+    if kinds_raw is not None and deps_raw is not None and len(kinds_raw.split()) != len(deps_raw):
+        problems.append(f"{what}: {len(deps_raw)} dependencies but {len(kinds_raw.split())} dependenciesKind entries")
+    if group is None:
+        return None
+    return group, deps
 
 
 def _event_indicators(root, version: str) -> int:
