@@ -32,7 +32,6 @@ PENDING = {
     "casapeak.scan.simulate",
     "casapeak.report", "casapeak.report.document", "casapeak.report.plots", "casapeak.report.run_files",
     "casapeak.report.study_figures", "casapeak.report.study_report",
-    "casapeak.controllers.auto",        # [3]
     "casapeak.fmu.simulation",          # [10]
     "casapeak.fmu_config",              # [3]
     "casapeak.measured",                # [4]
@@ -54,7 +53,6 @@ PENDING = {
     "casapeak.fleet.tasks",             # [5]
     "casapeak.fmu.archive",             # [1]
     "casapeak.fmu.conformance",         # [1]
-    "casapeak.fmu.description",         # [4]
     "casapeak.fmu.instance",            # [5]
     "casapeak.fmu.linearise",           # [5]
     "casapeak.fmu.model",               # [1]

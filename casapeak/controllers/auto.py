@@ -175,7 +175,17 @@ class AutoTuneSettings:
 
 @dataclass(frozen=True)
 class Resonance:
-    """A lightly damped peak of ``|P_ii|``: frequency (Hz), damping estimate, height above trend (dB)."""
+    """A lightly damped peak of ``|P_ii|`` (:func:`find_resonances`).
+
+    Attributes
+    ----------
+    freq_hz : float
+        Frequency of the peak, Hz.
+    damping : float
+        Damping ratio estimated from the peak's half-power width (dimensionless).
+    prominence_db : float
+        Height of the peak above the local trend of ``|P_ii|``, dB.
+    """
 
     freq_hz: float
     damping: float
@@ -217,7 +227,15 @@ class AutoTuneResult:
 
 # --- loop measures -------------------------------------------------------------------------------
 def upper_gain_margin_db(margins, crossover_hz: float) -> float:
-    """Least gain margin (dB) over the phase crossovers above ``crossover_hz``; ``inf`` without one."""
+    """Least gain margin (dB) over the phase crossovers above ``crossover_hz``; ``inf`` without one.
+
+    Parameters
+    ----------
+    margins : casapeak.margins.Margins
+        The loop's margins (:func:`casapeak.margins.loop_margins`).
+    crossover_hz : float
+        The gain crossover, Hz; phase crossovers at or below it are not counted.
+    """
     gm = margins.gain_margins_db[margins.phase_crossovers_hz > crossover_hz]
     return float(np.min(gm)) if gm.size else math.inf
 
@@ -228,7 +246,15 @@ def _lower_gain_margin_db(margins, crossover_hz: float) -> float:
 
 
 def circle_clearance(L, gm_db: float, pm_deg: float) -> np.ndarray:
-    """``|L + sigma| - r_m`` per frequency (paper eq. 20 with ``F = 1``); > 0 outside the circle."""
+    """``|L + sigma| - r_m`` per frequency (paper eq. 20 with ``F = 1``); > 0 outside the circle.
+
+    Parameters
+    ----------
+    L : array_like of complex, shape (n_freq,)
+        The loop's response ``P_ii C_i`` on a frequency grid.
+    gm_db, pm_deg : float
+        The margin circle's gain margin (dB) and phase margin (deg), paper eqs. (2)-(3).
+    """
     sigma, r_m = circle(gm_db, pm_deg)
     return np.abs(np.asarray(L) + sigma) - r_m
 

@@ -149,11 +149,20 @@ class VariableInfo:
 
 @dataclass(frozen=True)
 class StateInfo:
-    """A continuous state and its derivative, in the FMU's state-vector order."""
+    """A continuous state and its derivative, in the FMU's state-vector order.
+
+    Attributes
+    ----------
+    state : VariableInfo
+        The state variable (the one the derivative's ``derivative`` attribute names).
+    derivative : VariableInfo
+        Its derivative, as listed in ``ModelStructure``.
+    dependencies : tuple of VariableInfo or None
+        What the derivative depends on (None: everything, as for an output).
+    """
 
     state: VariableInfo
     derivative: VariableInfo
-    #: What the derivative depends on (None: everything, as for an output).
     dependencies: tuple[VariableInfo, ...] | None = None
 
 
@@ -161,9 +170,14 @@ class StateInfo:
 class OutputInfo:
     """An output listed in ``ModelStructure``.
 
-    ``dependencies`` is None where the attribute is absent (depends on everything, per the
-    standard) and a tuple of variables where it is present (empty: declared to depend on
-    nothing, which some exporters write for outputs that are states).
+    Attributes
+    ----------
+    variable : VariableInfo
+        The output variable.
+    dependencies : tuple of VariableInfo or None
+        None where the attribute is absent (depends on everything, per the standard), a tuple
+        of variables where it is present (empty: declared to depend on nothing, which some
+        exporters write for outputs that are states).
     """
 
     variable: VariableInfo
@@ -172,24 +186,46 @@ class OutputInfo:
 
 @dataclass(frozen=True)
 class ModelDescription:
-    """The parts of a model description casapeak uses, validated."""
+    """The parts of a model description casapeak uses, validated.
+
+    Attributes
+    ----------
+    fmi_version : str
+        ``'2.0'`` or ``'3.0'`` (any FMI 3.x).
+    model_name : str
+        The ``modelName`` attribute.
+    guid : str
+        FMI 2 ``guid``, FMI 3 ``instantiationToken``.
+    model_identifiers : dict of str to str
+        Kind -> ``modelIdentifier``, for the kinds the FMU declares (``'ModelExchange'``,
+        ``'CoSimulation'``).
+    directional_derivatives : dict of str to bool
+        Kind -> whether that kind provides directional derivatives (read with the version's name).
+    variables : tuple of VariableInfo
+        Every variable, one per element of an FMI 3 array, in declaration order.
+    states : tuple of StateInfo
+        The continuous states, in the FMU's state-vector order.
+    outputs : tuple of OutputInfo
+        The outputs listed in ``ModelStructure``, in its order.
+    default_experiment : dict of str to float
+        Default experiment attributes, if any (startTime, stopTime, tolerance, stepSize), s.
+    event_indicators : int
+        Number of event indicators (FMI 2 attribute; FMI 3 ``<EventIndicator>`` elements).
+    needs_completed_integrator_step : bool
+        Model Exchange: must fmiCompletedIntegratorStep be called (FMI 2: unless
+        completedIntegratorStepNotNeeded; FMI 3: needsCompletedIntegratorStep).
+    """
 
     fmi_version: str
     model_name: str
     guid: str
-    #: kind -> modelIdentifier, for the kinds the FMU declares ('ModelExchange', 'CoSimulation').
     model_identifiers: dict[str, str]
-    #: kind -> whether that kind provides directional derivatives (read with the version's name).
     directional_derivatives: dict[str, bool]
     variables: tuple[VariableInfo, ...]
     states: tuple[StateInfo, ...]
     outputs: tuple[OutputInfo, ...]
-    #: Default experiment attributes, if any (startTime, stopTime, tolerance, stepSize) in s.
     default_experiment: dict[str, float] = field(default_factory=dict)
-    #: Number of event indicators (FMI 2 attribute; FMI 3 <EventIndicator> elements).
     event_indicators: int = 0
-    #: Model Exchange: must fmiCompletedIntegratorStep be called (FMI 2: unless
-    #: completedIntegratorStepNotNeeded; FMI 3: needsCompletedIntegratorStep).
     needs_completed_integrator_step: bool = False
 
     @property
@@ -201,7 +237,16 @@ class ModelDescription:
 
     def elements(self, value_reference: int, type_name: str) -> list[VariableInfo]:
         """Every element of the FMI 3 array variable with this value reference and type, in order
-        (for a scalar: the variable and, in FMI 2, its aliases)."""
+        (for a scalar: the variable and, in FMI 2, its aliases).
+
+        Parameters
+        ----------
+        value_reference : int
+            The variable's value reference.
+        type_name : str
+            Its FMI type (``'Real'``, ``'Float64'``, ...): FMI 2 aliases share a value
+            reference only within one type.
+        """
         return [v for v in self.variables if v.value_reference == value_reference
                 and v.type_name == type_name and (v.array_name is not None or v.element == 0)]
 
