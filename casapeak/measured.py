@@ -344,7 +344,15 @@ def load_frd(path, inputs: Sequence[str] | None = None, outputs: Sequence[str] |
 
 
 def frd_from_control(obj, inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None) -> FRD:
-    """A casapeak FRD from a python-control ``FRD`` object (its ``omega`` and ``fresp``, its names)."""
+    """A casapeak FRD from a python-control ``FRD`` object (its ``omega`` and ``fresp``, its names).
+
+    Parameters
+    ----------
+    obj : control.FrequencyResponseData
+        omega in rad/s, response ``(n_outputs, n_inputs, n_freq)``, labelled inputs and outputs.
+    inputs, outputs : sequence of str, optional
+        Select and order the channels by label (default: all, in the object's order).
+    """
     where = f"python-control {type(obj).__name__}"
     try:
         omega = np.asarray(obj.omega, dtype=float)
@@ -363,6 +371,18 @@ def write_frd_csv(frd: FRD, path, form: str = "re_im", header_comment: str | Non
 
     Values are written with 17 significant digits, so a float64 FRD reads back bit for bit
     (``re_im``) or to rounding (``mag_db_phase``).
+
+    Parameters
+    ----------
+    frd : FRD
+        The response to write; its frequencies go out in Hz (column ``freq_hz``).
+    path : str or PathLike
+        Target ``.csv`` file (written atomically).
+    form : str
+        ``'re_im'`` (columns ``o/i_re``, ``o/i_im``) or ``'mag_db_phase'`` (``o/i_mag_db`` in dB,
+        ``o/i_phase_deg`` in deg).
+    header_comment : str, optional
+        Written before the header, each line behind ``#``.
     """
     if form not in ("re_im", "mag_db_phase"):
         raise MeasuredDataError(f"write_frd_csv: form must be 're_im' or 'mag_db_phase'; got {form!r}")
@@ -496,7 +516,16 @@ def load_error_records(path, axes: Sequence[str] | None = None) -> ErrorRecords:
 
 
 def write_error_records_npz(records: ErrorRecords, path) -> Path:
-    """Write records in the ``.npz`` layout :func:`load_error_records` reads (float64, atomically)."""
+    """Write records in the ``.npz`` layout :func:`load_error_records` reads (float64, atomically).
+
+    Parameters
+    ----------
+    records : ErrorRecords
+        Times (s), errors ``(n_axes, n_t)`` in the outputs' units, axis names and the optional
+        window (s).
+    path : str or PathLike
+        Target ``.npz`` file.
+    """
     from casapeak.atomic import atomic_save_npz
 
     arrays = {"t_s": np.asarray(records.t_s, dtype=float), "error": np.asarray(records.error, dtype=float),
@@ -647,7 +676,19 @@ def _diagonal_controller_frd(frd: FRD, axes, key: str) -> FRD:
 # --- the study's measured inputs, from its configuration tables ------------------------------------
 @dataclass
 class MeasuredInputs:
-    """What a study from measured data starts from: the plant FRD, the error records, the controllers."""
+    """What a study from measured data starts from: the plant FRD, the error records, the controllers.
+
+    Attributes
+    ----------
+    plant : FRD
+        The measured plant, with its loop delay; omega in rad/s.
+    records : ErrorRecords
+        The measured tracking-error records of the scan.
+    controllers : ControllerSet or FRD
+        The fixed controllers, as blocks or as a diagonal FRD.
+    t_window_s : (float, float)
+        The constant-velocity window (start, end), s.
+    """
 
     plant: FRD
     records: ErrorRecords
