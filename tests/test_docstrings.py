@@ -43,7 +43,6 @@ PENDING = {
     "casapeak.controllers.axis",        # [10]
     "casapeak.controllers.blocks",      # [9]
     "casapeak.exceptions",              # [1]
-    "casapeak.fleet.config",            # [6]
     "casapeak.fleet.errors",            # [1]
     "casapeak.fleet.report",            # [7]
     "casapeak.fleet.robust",            # [7]

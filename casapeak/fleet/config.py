@@ -92,7 +92,29 @@ class VariantSpec:
 
 @dataclass
 class FleetConfig:
-    """A validated fleet: the base study (a validated study config) and its variants."""
+    """A validated fleet: the base study (a validated study config) and its variants.
+
+    Attributes
+    ----------
+    base : dict
+        The base study's config, validated as a study file is (FMU path absolute).
+    variants : list of VariantSpec
+        Every variant, explicit ones first, then the drawn ones.
+    variant_reports : bool
+        Write an HTML report per variant study.
+    ship_fmu : bool
+        Send the FMU bytes with each task instead of a shared path.
+    robust_enabled : bool
+        Run the robust design over the training variants.
+    robust_peak_frequency_hz : float or 'auto'
+        The robust filter's frequency, Hz, or ``'auto'`` (median of the training variants').
+    robust_alpha_min : float or None
+        Lower end of the robust bisection over alpha (None: the base study's ``design.alpha_min``).
+    source : str
+        Where the fleet came from (its file), for messages.
+    raw : dict
+        The fleet tables as read.
+    """
 
     base: dict
     variants: list[VariantSpec]
@@ -113,6 +135,13 @@ class FleetConfig:
         return [v for v in self.variants if v.held_out]
 
     def variant(self, name: str) -> VariantSpec:
+        """The variant called ``name`` (KeyError for none).
+
+        Parameters
+        ----------
+        name : str
+            The variant's name (its folder name).
+        """
         for v in self.variants:
             if v.name == name:
                 return v
@@ -232,6 +261,8 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
         The fleet tables (see the module docstring).
     base_dir : path, optional
         Folder that relative FMU paths refer to (the fleet file's folder).
+    source : str
+        Where the tables came from (the file's path), for messages.
     """
     problems: list[str] = []
     _unknown_keys("fleet file", {k: None for k in raw}, _TOP_KEYS, problems)
@@ -388,7 +419,13 @@ def _held_out_names(split: dict, names: list[str], problems: list[str]) -> list[
 
 
 def load_fleet(path) -> FleetConfig:
-    """Read and validate a fleet TOML file; FMU paths are relative to the file's folder."""
+    """Read and validate a fleet TOML file; FMU paths are relative to the file's folder.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The fleet file (TOML, see the module docstring).
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such fleet configuration file")
@@ -400,7 +437,13 @@ def load_fleet(path) -> FleetConfig:
 
 
 def robust_design_config(fleet: FleetConfig) -> dict[str, Any]:
-    """The base study config with the robust design's own alpha bracket (``robust.alpha_min``)."""
+    """The base study config with the robust design's own alpha bracket (``robust.alpha_min``).
+
+    Parameters
+    ----------
+    fleet : FleetConfig
+        The validated fleet.
+    """
     config = copy.deepcopy(fleet.base)
     if fleet.robust_alpha_min is not None:
         d = config["design"]
@@ -413,6 +456,15 @@ def variant_study_config(fleet: FleetConfig, variant: VariantSpec, out_dir) -> d
     """The variant's study: a deep copy of the base with its FMU, parameters and folder.
 
     The folder is ``out_dir/variants/NAME``; progress bars are off (the study runs in a worker).
+
+    Parameters
+    ----------
+    fleet : FleetConfig
+        The validated fleet.
+    variant : VariantSpec
+        One of its variants.
+    out_dir : str or PathLike
+        The fleet's results folder.
     """
     config = copy.deepcopy(fleet.base)
     config["plant"]["fmu"] = variant.fmu
