@@ -40,8 +40,6 @@ PENDING = {
     "casapeak.scan.casadi_loop",        # [2]
     "casapeak.scan.disturbance",        # [8]
     "casapeak.scan.open_loop",          # [2]
-    "casapeak.controllers.axis",        # [10]
-    "casapeak.controllers.blocks",      # [9]
     "casapeak.exceptions",              # [1]
     "casapeak.fleet.errors",            # [1]
     "casapeak.fleet.report",            # [7]

@@ -38,6 +38,7 @@ class DiscreteStateSpace:
     A, B, C, D : ndarray
         Shapes (n, n), (n, m), (p, n), (p, m).
     sample_rate_hz : float
+        The rate the realisation runs at, Hz (one step ``k`` is ``1 / sample_rate_hz`` s).
     """
 
     A: np.ndarray
@@ -55,7 +56,13 @@ class DiscreteStateSpace:
         return self.A.shape[0]
 
     def frequency_response(self, omega) -> np.ndarray:
-        """Response at ``z = exp(j omega / fs)``, complex ``(p, m, n_freq)`` (``omega`` in rad/s)."""
+        """Response at ``z = exp(j omega / fs)``, complex ``(p, m, n_freq)``.
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s (below the Nyquist frequency ``pi fs`` to be meaningful).
+        """
         return statespace.discrete_response(self.abcd, omega, self.sample_rate_hz)
 
 
@@ -111,7 +118,13 @@ class AxisController:
         return list(self.blocks[:i]), self.blocks[i], list(self.blocks[i + 1:])
 
     def with_filters(self, filters: Sequence[PeakFilter] | None) -> AxisController:
-        """A copy with peak filters appended in series at the output (``C_i F_i``)."""
+        """A copy with peak filters appended in series at the output (``C_i F_i``).
+
+        Parameters
+        ----------
+        filters : sequence of PeakFilter or None
+            The axis's peak filters (None or empty: this controller itself).
+        """
         if not filters:
             return self
         for f in filters:
@@ -124,7 +137,13 @@ class AxisController:
 
     # --- the block interface --------------------------------------------------------------
     def frequency_response(self, omega) -> np.ndarray:
-        """``C(j omega)``, complex ``(n_freq,)``; ``omega`` in rad/s."""
+        """``C(j omega)``, complex ``(n_freq,)``.
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s.
+        """
         omega = np.asarray(omega, dtype=float)
         pre, dob, post = self._split()
         h = np.ones(omega.shape, dtype=complex)
@@ -187,6 +206,15 @@ class AxisController:
                              [b.state_space() for b in post])
 
     def check_sample_rate(self, sample_rate_hz: float, min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD) -> float:
+        """Raise if one of the axis's blocks cannot run at ``sample_rate_hz``; return the rate as float.
+
+        Parameters
+        ----------
+        sample_rate_hz : float
+            The loop's sample rate, Hz.
+        min_samples_per_period : float
+            Samples the rate must give per period of each block's highest characteristic frequency.
+        """
         fs = float(sample_rate_hz)
         for b in self.blocks:
             try:
@@ -202,6 +230,13 @@ class AxisController:
         The bilinear map is an algebra homomorphism of transfer functions, so the discrete chain
         equals the Tustin image of the continuous chain block by block (each block exact at its
         own prewarp frequency).
+
+        Parameters
+        ----------
+        sample_rate_hz : float
+            Sample rate of the discrete controller, Hz.
+        min_samples_per_period : float
+            As :meth:`check_sample_rate`, which runs first.
         """
         fs = self.check_sample_rate(sample_rate_hz, min_samples_per_period)
         pre, dob, post = self._split()
@@ -215,7 +250,19 @@ class AxisController:
 
 @dataclass(frozen=True)
 class DiscreteControllerSet:
-    """The discretised controllers: per axis and as one block-diagonal system (axes in ``axis_order``)."""
+    """The discretised controllers: per axis and as one block-diagonal system (axes in ``axis_order``).
+
+    Attributes
+    ----------
+    axes : dict of str to DiscreteStateSpace
+        Each axis's discrete controller.
+    axis_order : tuple of str
+        The axes in the order of the block-diagonal system's inputs and outputs.
+    sample_rate_hz : float
+        Sample rate of all of them, Hz.
+    block_diagonal : DiscreteStateSpace
+        The axes' controllers as one system (inputs errors, outputs commands).
+    """
 
     axes: dict
     axis_order: tuple
@@ -289,18 +336,35 @@ class ControllerSet:
         return filters
 
     def with_filters(self, filters: Mapping[str, Sequence[PeakFilter]] | None) -> ControllerSet:
-        """A copy with ``filters[axis]`` appended to each axis (``C F``)."""
+        """A copy with ``filters[axis]`` appended to each axis (``C F``).
+
+        Parameters
+        ----------
+        filters : mapping of str to sequence of PeakFilter, or None
+            Peak filters by axis name; axes left out keep their controller as it is.
+        """
         filters = self._check_filter_axes(filters)
         return ControllerSet({a: c.with_filters(filters.get(a)) for a, c in self.controllers.items()}, self.axis_order)
 
     def frequency_responses(self, omega) -> np.ndarray:
-        """Diagonal responses, complex ``(n_axes, n_freq)``."""
+        """Diagonal responses, complex ``(n_axes, n_freq)``, axes in ``axis_order``.
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s.
+        """
         return np.array([self.controllers[a].frequency_response(omega) for a in self.axis_order])
 
     def frd(self, omega, inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None):
         """The diagonal controller FRD ``C(j omega)`` (``casapeak.frd.FRD``, n_axes x n_axes).
 
-        Default names: inputs ``e_<axis>``, outputs ``u_<axis>``.
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s, strictly increasing.
+        inputs, outputs : sequence of str, optional
+            Channel names, one per axis (default: inputs ``e_<axis>``, outputs ``u_<axis>``).
         """
         from casapeak.frd import FRD
 
@@ -315,7 +379,15 @@ class ControllerSet:
 
     def discretise(self, sample_rate_hz: float, min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD
                    ) -> DiscreteControllerSet:
-        """Tustin-discretised controllers per axis and block diagonal (see :meth:`AxisController.discretise`)."""
+        """Tustin-discretised controllers per axis and block diagonal (see :meth:`AxisController.discretise`).
+
+        Parameters
+        ----------
+        sample_rate_hz : float
+            The loop's sample rate, Hz; every axis is checked against it first.
+        min_samples_per_period : float
+            Least samples per period of any block's highest characteristic frequency.
+        """
         per_axis = {}
         for a in self.axis_order:
             Ad, Bd, Cd, Dd = self.controllers[a].discretise(sample_rate_hz, min_samples_per_period)

@@ -112,7 +112,17 @@ class Block:
         return control.tf(num, den)
 
     def check_sample_rate(self, sample_rate_hz: float, min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD) -> float:
-        """Raise if ``sample_rate_hz`` cannot implement this block; return it as float."""
+        """Raise if ``sample_rate_hz`` cannot implement this block; return it as float.
+
+        Parameters
+        ----------
+        sample_rate_hz : float
+            The rate the block would run at, Hz; its characteristic frequencies must lie below
+            the Nyquist frequency.
+        min_samples_per_period : float
+            Least samples per period of the block's highest characteristic frequency (below it
+            the Tustin map distorts the response too much).
+        """
         fs = _check_positive("sample_rate_hz", sample_rate_hz, repr(self))
         freqs = self.characteristic_frequencies_hz()
         if not freqs:
@@ -135,6 +145,13 @@ class Block:
         """Tustin discretisation ``(Ad, Bd, Cd, Dd)`` at ``sample_rate_hz`` (Hz).
 
         Prewarped at :attr:`prewarp_rad_s` when the block has one (exact response there).
+
+        Parameters
+        ----------
+        sample_rate_hz : float
+            Sample rate, Hz.
+        min_samples_per_period : float
+            As :meth:`check_sample_rate`, which runs first.
         """
         fs = self.check_sample_rate(sample_rate_hz, min_samples_per_period)
         return statespace.tustin(self.state_space(), fs, self.prewarp_rad_s)
@@ -390,13 +407,24 @@ class PeakFilter(_SecondOrderRatio):
 
         Affine in ``rho``: the real part does not depend on it, the imaginary part is ``rho`` times
         ``2 w0 omega`` (what the CCCP step of paper eqs. 24-29 uses).
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s.
         """
         w0 = self.omega0_rad_s
         w = np.asarray(omega, dtype=float)
         return w0 * w0 - w * w, 2.0 * self.rho * w0 * w
 
     def denominator_response(self, omega) -> tuple[np.ndarray, np.ndarray]:
-        """``Fd(j omega) = w0^2 - omega^2 + j 2 eta w0 omega`` as (real, imag) arrays ``(n_freq,)``."""
+        """``Fd(j omega) = w0^2 - omega^2 + j 2 eta w0 omega`` as (real, imag) arrays ``(n_freq,)``.
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s.
+        """
         w0 = self.omega0_rad_s
         w = np.asarray(omega, dtype=float)
         return w0 * w0 - w * w, 2.0 * self.eta * w0 * w
@@ -451,13 +479,27 @@ class DisturbanceObserver(Block):
         return np.array([1.0, 2.0 * self.q_damping * w, w * w])
 
     def q_response(self, omega) -> np.ndarray:
-        """The observer filter ``Q(j omega)``, complex ``(n_freq,)``."""
+        """The observer filter ``Q(j omega)``, complex ``(n_freq,)``.
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s.
+        """
         w = TWO_PI * self.q_cutoff_hz
         s = 1j * np.asarray(omega, dtype=float)
         return w * w / np.polyval(self._q_den(), s)
 
     def equivalent_response(self, omega, upstream) -> np.ndarray:
-        """``(C_pre + Q m s^2)/(1 - Q)`` for the upstream response ``C_pre(j omega)`` (complex, (n_freq,))."""
+        """``(C_pre + Q m s^2)/(1 - Q)`` for the upstream response ``C_pre(j omega)`` (complex, (n_freq,)).
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s.
+        upstream : complex or array_like of complex, shape (n_freq,)
+            ``C_pre(j omega)``, the blocks before the observer (1 for none).
+        """
         w = TWO_PI * self.q_cutoff_hz
         s = 1j * np.asarray(omega, dtype=float)
         dq = np.polyval(self._q_den(), s)
@@ -465,10 +507,23 @@ class DisturbanceObserver(Block):
         return (np.asarray(upstream) * dq + w * w * self.nominal_mass * s * s) / (dq - w * w)
 
     def frequency_response(self, omega) -> np.ndarray:
+        """The observer alone, ``(1 + Q m s^2)/(1 - Q)`` (:meth:`equivalent_response` with ``C_pre = 1``).
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s.
+        """
         return self.equivalent_response(omega, 1.0)
 
     def equivalent_coefficients(self, num_pre, den_pre) -> tuple[np.ndarray, np.ndarray]:
-        """Polynomials of ``(C_pre + Q m s^2)/(1 - Q)`` for ``C_pre = num_pre/den_pre``."""
+        """Polynomials of ``(C_pre + Q m s^2)/(1 - Q)`` for ``C_pre = num_pre/den_pre``.
+
+        Parameters
+        ----------
+        num_pre, den_pre : array_like
+            Numerator and denominator of ``C_pre(s)``, highest power first (numpy.polyval order).
+        """
         w2 = (TWO_PI * self.q_cutoff_hz) ** 2
         dq = self._q_den()
         num = np.polyadd(np.polymul(num_pre, dq), np.polymul([w2 * self.nominal_mass, 0.0, 0.0], den_pre))
@@ -607,7 +662,13 @@ _KINDS = {c.kind: c for c in (PID, PhaseLead, LowPass, Notch, PeakFilter, Distur
 
 
 def block_from_description(description: dict) -> Block:
-    """Rebuild a block from :meth:`Block.describe` output."""
+    """Rebuild a block from :meth:`Block.describe` output.
+
+    Parameters
+    ----------
+    description : dict
+        ``kind`` (the block's :attr:`Block.kind`, e.g. ``"PID"``) and its constructor arguments.
+    """
     d = dict(description)
     kind = d.pop("kind", None)
     if kind not in _KINDS:
