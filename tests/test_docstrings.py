@@ -38,7 +38,6 @@ PENDING = {
     "casapeak.robust_study",            # [11]
     "casapeak.scan.c_loop",             # [1]
     "casapeak.scan.casadi_loop",        # [2]
-    "casapeak.scan.disturbance",        # [8]
     "casapeak.scan.open_loop",          # [2]
     "casapeak.exceptions",              # [1]
     "casapeak.fleet.errors",            # [1]

@@ -90,12 +90,27 @@ class PositionLine:
     harmonics: int = 1
 
     def frequencies_hz(self, velocity_m_s: float) -> np.ndarray:
+        """The lines' frequencies at a constant velocity, ``k |v| / pitch_m``, Hz.
+
+        Parameters
+        ----------
+        velocity_m_s : float
+            Velocity of the scanned axis, m/s (rad/s for a rotation axis); its sign does not matter.
+        """
         return abs(velocity_m_s) / self.pitch_m * np.arange(1, self.harmonics + 1)
 
 
 @dataclass(frozen=True)
 class BroadbandNoise:
-    """White noise of standard deviation ``rms`` per sample at ``at``."""
+    """White noise of standard deviation ``rms`` per sample at ``at``.
+
+    Parameters
+    ----------
+    at : str
+        ``"input:NAME"`` or ``"output:NAME"``.
+    rms : float
+        Standard deviation per sample, in the units of the signal it is added to.
+    """
 
     at: str
     rms: float
@@ -103,7 +118,17 @@ class BroadbandNoise:
 
 @dataclass(frozen=True)
 class Disturbance:
-    """The disturbance added in the loop: lines, position-periodic lines and broadband noise."""
+    """The disturbance added in the loop: lines, position-periodic lines and broadband noise.
+
+    Parameters
+    ----------
+    lines : tuple of Line
+        Lines at fixed frequencies.
+    position_lines : tuple of PositionLine
+        Lines periodic in the scanned axis's position.
+    noise : tuple of BroadbandNoise
+        White noise sources.
+    """
 
     lines: tuple[Line, ...] = ()
     position_lines: tuple[PositionLine, ...] = ()
@@ -117,7 +142,15 @@ class Disturbance:
         return bool(self.components)
 
     def check_names(self, inputs: Sequence[str], outputs: Sequence[str], where: str = "disturbance") -> None:
-        """Raise SpecificationError if a component acts at a signal the plant does not have."""
+        """Raise SpecificationError if a component acts at a signal the plant does not have.
+
+        Parameters
+        ----------
+        inputs, outputs : sequence of str
+            The plant's input and output names.
+        where : str
+            Where the disturbance was given, for the message (``'disturbance'``: the config table).
+        """
         problems = []
         pools = {"input": list(inputs), "output": list(outputs)}
         for c in self.components:
@@ -128,7 +161,13 @@ class Disturbance:
             raise SpecificationError("; ".join(problems))
 
     def expected_frequencies_hz(self, velocity_m_s: float | None = None) -> list[float]:
-        """Frequencies of every line (position lines at ``velocity_m_s``), Hz, sorted."""
+        """Frequencies of every line (position lines at ``velocity_m_s``), Hz, sorted.
+
+        Parameters
+        ----------
+        velocity_m_s : float, optional
+            Scan velocity, m/s; without it the position lines are left out.
+        """
         f = [float(x) for line in self.lines for x in line.frequencies_hz()]
         if velocity_m_s is not None:
             f += [float(x) for line in self.position_lines for x in line.frequencies_hz(velocity_m_s)]
@@ -138,7 +177,14 @@ class Disturbance:
                 ) -> dict[tuple[str, str], np.ndarray]:
         """Time signals per ``(kind, name)`` on the time base ``t_s`` (s).
 
-        ``position`` is the scanned axis's position at ``t_s`` (needed by position lines).
+        Parameters
+        ----------
+        t_s : ndarray, shape (n_t,)
+            Sample times, s.
+        position : ndarray, shape (n_t,), or None
+            The scanned axis's position at ``t_s``, m (needed by position lines only).
+        rng : numpy.random.Generator
+            Draws the lines' phases and the noise (one seed, one record).
         """
         t = np.asarray(t_s, dtype=float)
         out: dict[tuple[str, str], np.ndarray] = {}
@@ -183,6 +229,16 @@ def parse_disturbance(table: Mapping, where: str = "disturbance", problems: list
 
     Every problem is appended to ``problems`` with its location (``disturbance.lines[0].freq_hz``);
     without a list, a SpecificationError lists them all. Returns None when there were problems.
+
+    Parameters
+    ----------
+    table : mapping
+        ``lines``, ``position_lines`` and ``noise``: arrays of tables with the fields of
+        :class:`Line`, :class:`PositionLine` and :class:`BroadbandNoise`.
+    where : str
+        The table's location in the config, the prefix of each problem.
+    problems : list of str, optional
+        Where the problems go (the config check passes its own list).
     """
     own = problems is None
     problems = [] if own else problems
@@ -249,9 +305,23 @@ def linear_error_record(disturbance: Disturbance, P_at, C_at, inputs: Sequence[s
 
     Parameters
     ----------
+    disturbance : Disturbance
+        What acts on the loop.
     P_at, C_at : callable(omega) -> (n, n, n_w) complex
         Plant (with its loop delay) and controller responses at ``omega`` (rad/s), inputs and
         outputs in the order of ``inputs`` / ``outputs``.
+    inputs, outputs : sequence of str
+        The plant's input and output names, in the order of the responses' columns and rows.
+    t_s : ndarray, shape (n_t,)
+        Uniform sample times of the record, s.
+    position : ndarray, shape (n_t,), or None
+        The scanned axis's position at ``t_s``, m (position lines act through it).
+    velocity_m_s : float or None
+        Scan velocity, m/s, that sets the position lines' frequencies.
+    rng : numpy.random.Generator
+        Draws the phases and the noise.
+    noise_std : mapping of str to float, optional
+        Sensor-noise standard deviation per output name, in the output's units.
     """
     t = np.asarray(t_s, dtype=float)
     n = len(outputs)
