@@ -30,7 +30,7 @@ PENDING = {
     "casapeak.pipeline", "casapeak.config", "casapeak.cli", "casapeak.__main__",
     "casapeak.scan", "casapeak.scan.identify", "casapeak.scan.noise", "casapeak.scan.setpoint",
     "casapeak.scan.simulate",
-    "casapeak.report", "casapeak.report.document", "casapeak.report.plots", "casapeak.report.run_files",
+    "casapeak.report", "casapeak.report.plots", "casapeak.report.run_files",
     "casapeak.report.study_figures", "casapeak.report.study_report",
     "casapeak.fmu.simulation",          # [10]
     "casapeak.fmu_config",              # [3]

@@ -83,6 +83,13 @@ def format_value(value: Any, floatfmt: str = ".4g") -> str:
 
     numpy scalars are treated as the Python numbers they hold; complex numbers are written as
     ``a+bj`` with both parts formatted; bools as ``yes``/``no``; anything else with ``str``.
+
+    Parameters
+    ----------
+    value : object
+        The cell's value.
+    floatfmt : str
+        Format spec of real numbers and of both parts of complex ones (e.g. ``'.4g'``).
     """
     if value is None:
         return "—"
@@ -164,23 +171,46 @@ class Report:
 
     # --- building -------------------------------------------------------------------------
     def heading(self, text: str, level: int = 2) -> Report:
-        """A section heading; ``level`` 1..6 (1 is the title's level)."""
+        """A section heading.
+
+        Parameters
+        ----------
+        text : str
+            The heading, on one line.
+        level : int
+            1..6 (1 is the title's level).
+        """
         if not isinstance(level, int) or isinstance(level, bool) or not 1 <= level <= 6:
             raise DataError(f"heading level must be an integer from 1 to 6; got {level!r}")
         self._blocks.append(_Block("heading", {"text": _one_line(text), "level": level}))
         return self
 
     def paragraph(self, text: str) -> Report:
-        """A paragraph of plain text (no markup is interpreted; it is escaped)."""
+        """A paragraph of plain text (no markup is interpreted; it is escaped).
+
+        Parameters
+        ----------
+        text : str
+            The paragraph.
+        """
         self._blocks.append(_Block("paragraph", {"text": str(text)}))
         return self
 
     def table(self, headers: Sequence[Any], rows: Sequence[Sequence[Any]], caption: str | None = None,
               floatfmt: str = ".4g") -> Report:
-        """A table; every row must have ``len(headers)`` cells. Numbers use ``floatfmt``.
+        """A table, numbered in the order tables are added.
 
-        ``floatfmt`` is a format spec such as ``'.4g'`` or ``'.3e'`` (checked here, so a bad spec
-        fails when the table is added rather than when the report is written).
+        Parameters
+        ----------
+        headers : sequence
+            Column headers (written with ``str``).
+        rows : sequence of sequences
+            Every row has ``len(headers)`` cells; numbers are right-aligned.
+        caption : str, optional
+            Written after "Table N.".
+        floatfmt : str
+            Format spec of the numbers, such as ``'.4g'`` or ``'.3e'`` (checked here, so a bad
+            spec fails when the table is added rather than when the report is written).
         """
         headers = [str(h) for h in headers]
         if not headers:
@@ -208,10 +238,19 @@ class Report:
                min_text_pt: float | None = None) -> Report:
         """A figure file (PNG or JPEG) with a caption; the file must exist now and when written.
 
-        ``width_in`` is the figure's drawn width: the HTML shows it at 96 px per inch (its drawn
-        size, so its text has its point size), never wider than the column, and links it to the
-        full-resolution file. ``min_text_pt`` (its smallest text) is kept as a ``data-`` attribute
-        so that a browser test can check the text size as rendered.
+        Parameters
+        ----------
+        path : str or PathLike
+            The image file.
+        caption : str
+            Written after "Figure N.".
+        width_in : float, optional
+            The figure's drawn width, inches: the HTML shows it at 96 px per inch (its drawn
+            size, so its text has its point size), never wider than the column, and links it to
+            the full-resolution file.
+        min_text_pt : float, optional
+            Its smallest text, pt, kept as a ``data-`` attribute so that a browser test can check
+            the text size as rendered.
         """
         p = Path(path)
         if not p.is_file():
@@ -223,13 +262,29 @@ class Report:
         return self
 
     def summary(self, items: Sequence[tuple[str, str]], caption: str | None = None) -> Report:
-        """A framed box of name-value lines (the report's summary at a glance)."""
+        """A framed box of name-value lines (the report's summary at a glance).
+
+        Parameters
+        ----------
+        items : sequence of (str, str)
+            Name and value of each line, as text.
+        caption : str, optional
+            The box's heading.
+        """
         rows = [(_one_line(k), _one_line(v)) for k, v in items]
         self._blocks.append(_Block("summary", {"items": rows, "caption": None if caption is None else _one_line(caption)}))
         return self
 
     def code(self, text: str, language: str = "") -> Report:
-        """A preformatted block (configuration, command line, log)."""
+        """A preformatted block (configuration, command line, log).
+
+        Parameters
+        ----------
+        text : str
+            The block's text, kept as it is.
+        language : str
+            A plain word naming its language for highlighting (``'toml'``), or ''.
+        """
         if not re.fullmatch(r"[A-Za-z0-9_+-]*", language):
             raise DataError(f"code language must be a plain word like 'toml'; got {language!r}")
         self._blocks.append(_Block("code", {"text": str(text), "language": language}))
@@ -238,7 +293,14 @@ class Report:
     def key_values(self, mapping: Mapping[str, Any], caption: str | None = None, floatfmt: str = ".6g") -> Report:
         """A two-column list of names and values (provenance, settings).
 
-        Nested mappings and sequences are written as compact JSON.
+        Parameters
+        ----------
+        mapping : mapping
+            Names and values; nested mappings and sequences are written as compact JSON.
+        caption : str, optional
+            The table's caption.
+        floatfmt : str
+            Format spec of the numbers (see :func:`format_value`).
         """
         if not isinstance(mapping, Mapping):
             raise DataError(f"key_values expects a mapping; got {type(mapping).__name__}")
@@ -258,7 +320,13 @@ class Report:
 
     # --- Markdown -------------------------------------------------------------------------
     def to_markdown(self, base_dir: str | os.PathLike | None = None) -> str:
-        """The report as Markdown; figure links are relative to ``base_dir`` (default: cwd)."""
+        """The report as Markdown.
+
+        Parameters
+        ----------
+        base_dir : str or PathLike, optional
+            The folder figure links are relative to (default: the working directory).
+        """
         base = Path(base_dir).resolve() if base_dir is not None else Path.cwd().resolve()
         out = [f"# {_md_inline(_one_line(self.title))}", ""]
         for b in self._blocks:
@@ -294,7 +362,13 @@ class Report:
         return "\n".join(out).rstrip("\n") + "\n"
 
     def write_markdown(self, path: str | os.PathLike) -> Path:
-        """Write the Markdown report atomically; figure links are relative to its folder."""
+        """Write the Markdown report atomically; figure links are relative to its folder.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            The ``.md`` file.
+        """
         p = Path(path)
         self._check_figures()
         return atomic_write_text(p, self.to_markdown(base_dir=p.parent))
@@ -303,8 +377,11 @@ class Report:
     def to_html(self, base_dir: str | os.PathLike | None = None) -> str:
         """The report as one self-contained HTML document (figures embedded as base64).
 
-        Each figure also links to its PNG by a path relative to ``base_dir`` (the folder the
-        HTML is written to), to open it at full resolution beside the report.
+        Parameters
+        ----------
+        base_dir : str or PathLike, optional
+            The folder the HTML is written to: each figure also links to its PNG by a path
+            relative to it, to open it at full resolution beside the report (None: no links).
         """
         e = html.escape
         base = Path(base_dir).resolve() if base_dir is not None else None
@@ -352,7 +429,13 @@ class Report:
         return "\n".join(out) + "\n"
 
     def write_html(self, path: str | os.PathLike) -> Path:
-        """Write the self-contained HTML report atomically."""
+        """Write the self-contained HTML report atomically.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            The ``.html`` file; figure links are relative to its folder.
+        """
         self._check_figures()
         return atomic_write_text(path, self.to_html(base_dir=Path(path).parent))
 
@@ -438,7 +521,13 @@ PAPER_FIGURES = {
 
 
 def percent_change(before: float | None, after: float | None) -> float | None:
-    """``100 (after - before) / before``; None when either is missing or ``before`` is zero."""
+    """``100 (after - before) / before``, %; None when either is missing or ``before`` is zero.
+
+    Parameters
+    ----------
+    before, after : float or None
+        The value without and with the change, in one unit.
+    """
     if before is None or after is None:
         return None
     b, a = float(before), float(after)
@@ -452,8 +541,15 @@ def side_by_side_rows(columns: Mapping[str, Mapping[str, Any]], relative_differe
     """Headers and rows of a table with one column per result and one row per field.
 
     Fields are taken in first-seen order over all columns; a field a result lacks is None (an
-    em dash). With exactly two columns and ``relative_difference``, a last column gives
-    ``|a - b| / max(|a|, |b|)`` for fields that are numbers in both.
+    em dash).
+
+    Parameters
+    ----------
+    columns : mapping label -> {field: value}
+        One result per column.
+    relative_difference : bool
+        With exactly two columns, a last column gives ``|a - b| / max(|a|, |b|)`` for fields
+        that are numbers in both.
     """
     if not isinstance(columns, Mapping) or not columns:
         raise DataError("side-by-side table needs a non-empty mapping label -> {field: value}")
@@ -540,6 +636,8 @@ def comparison_report(title: str, *, provenance: Mapping[str, Any] | None = None
 
     Parameters
     ----------
+    title : str
+        The report's title.
     provenance, settings : mapping name -> value
     solvers : mapping solver label -> {field: value}
         E.g. ``{'NLP (IPOPT)': {'alpha': ..., 'rho': ..., 'eta': ..., 'iterations': ...,
