@@ -103,7 +103,20 @@ class ScanSetup:
 
     def feedforward_for(self, parameter_values: Mapping[str, float], plant_frd=None) -> float:
         """The feedforward mass: as given; the FMU's ``mass_kg`` on a stage translation; else the
-        rigid-body mass of the scanned axis read from ``plant_frd`` (:func:`rigid_body_mass`), else 0."""
+        rigid-body mass of the scanned axis read from ``plant_frd`` (:func:`rigid_body_mass`), else 0.
+
+        Parameters
+        ----------
+        parameter_values : mapping of str to float
+            The FMU's parameter values (by name) the study runs with.
+        plant_frd : FRD, optional
+            The plant's FRD (omega in rad/s), for a plant without ``mass_kg``.
+
+        Returns
+        -------
+        float
+            Input units per (output unit s^-2): kg on a translation, kg m^2 on a rotation.
+        """
         if self.feedforward_mass_kg is not None:
             return float(self.feedforward_mass_kg)
         if self.axis in _STAGE_TRANSLATIONS and "mass_kg" in parameter_values:
@@ -113,7 +126,13 @@ class ScanSetup:
         return 0.0
 
     def expected_pitch_m(self, parameter_values: Mapping[str, float]) -> float | None:
-        """The pitch named by ``pitch_parameter`` if the FMU has that parameter, else None."""
+        """The pitch named by ``pitch_parameter`` if the FMU has that parameter (> 0), else None.
+
+        Parameters
+        ----------
+        parameter_values : mapping of str to float
+            The FMU's parameter values by name; the pitch is in m (rad on a rotation axis).
+        """
         if not self.pitch_parameter:
             return None
         value = parameter_values.get(self.pitch_parameter)
@@ -169,7 +188,13 @@ class PlantRecipe:
 
 # --- controller factories ----------------------------------------------------------------------
 def stage_default_controllers(study):
-    """The stage's hand-tuned controllers, in the plant's output order (stage outputs only)."""
+    """The stage's hand-tuned controllers, in the plant's output order (stage outputs only).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The study; its recipe names the outputs and its FMU parameters re-tune the controllers.
+    """
     from casapeak.config import STAGE_AXES
     from casapeak.controllers import ControllerSet, default_stage_controllers
 
@@ -183,7 +208,15 @@ def stage_default_controllers(study):
 
 
 def rigid_body_mass(P, i: int) -> float:
-    """``1 / (|P_ii(j w_0)| w_0^2)`` at the lowest frequency ``w_0`` of the FRD ``P`` (kg or kg m^2)."""
+    """``1 / (|P_ii(j w_0)| w_0^2)`` at the lowest frequency ``w_0`` of the FRD ``P`` (kg or kg m^2).
+
+    Parameters
+    ----------
+    P : FRD
+        The plant, omega in rad/s; at ``w_0`` its diagonal follows the rigid-body line ``1 / (m s^2)``.
+    i : int
+        The axis: index of the output (and of the input paired with it).
+    """
     w0 = float(P.omega[0])
     mag = float(abs(P.response[i, i, 0]))
     if not (mag > 0 and math.isfinite(mag)):
@@ -193,7 +226,19 @@ def rigid_body_mass(P, i: int) -> float:
 
 
 def rigid_body_crossover_hz(P, i: int, mass: float, sample_rate_hz: float) -> float:
-    """A third of the first frequency where ``|P_ii| m w^2`` leaves 1 by 3 dB, at most ``fs / 200``."""
+    """A third of the first frequency where ``|P_ii| m w^2`` leaves 1 by 3 dB, at most ``fs / 200``; Hz.
+
+    Parameters
+    ----------
+    P : FRD
+        The plant, omega in rad/s.
+    i : int
+        Index of the axis's output (and paired input).
+    mass : float
+        The axis's rigid-body mass, input units per (output unit s^-2) (:func:`rigid_body_mass`).
+    sample_rate_hz : float
+        The loop's sample rate, Hz.
+    """
     r_db = 20 * np.log10(np.abs(P.response[i, i]) * mass * P.omega ** 2)
     off = np.nonzero(np.abs(r_db) > 3.0)[0]
     f_dev = float(P.freq_hz[off[0]]) if off.size else float(P.freq_hz[-1])
@@ -201,7 +246,14 @@ def rigid_body_crossover_hz(P, i: int, mass: float, sample_rate_hz: float) -> fl
 
 
 def rigid_body_controllers(study):
-    """Per axis :func:`~casapeak.controllers.defaults.axis_controller` for the FRD's rigid-body mass."""
+    """Per axis :func:`~casapeak.controllers.defaults.axis_controller` for the FRD's rigid-body mass.
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The study; ``controllers.rigid_body_mass`` and ``target_crossover_hz`` of its config,
+        where given, replace what is read from its plant's FRD.
+    """
     from casapeak.controllers import ControllerSet
     from casapeak.controllers.defaults import axis_controller
 
@@ -218,7 +270,13 @@ def rigid_body_controllers(study):
 
 
 def auto_controllers(study):
-    """Loop-shaped per axis from the plant's FRD (``casapeak.controllers.auto``)."""
+    """Loop-shaped per axis from the plant's FRD (``casapeak.controllers.auto``).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The study; the tuning's details per axis are kept as its ``tuning_details``.
+    """
     try:
         from casapeak.controllers.auto import AutoTuneSettings, auto_tune
     except ImportError as err:
@@ -244,7 +302,13 @@ def auto_controllers(study):
 class MeasuredControllers:
     """Fixed controllers known only as a measured diagonal FRD: the part of the
     :class:`~casapeak.controllers.ControllerSet` interface the frequency-domain stages use,
-    by interpolation on the file's grid (no discretisation, no state space)."""
+    by interpolation on the file's grid (no discretisation, no state space).
+
+    Parameters
+    ----------
+    frd : FRD
+        The diagonal controller FRD, omega in rad/s; output ``u_<axis>`` (or ``<axis>``) per axis.
+    """
 
     def __init__(self, frd):
         self._frd = frd
@@ -254,9 +318,25 @@ class MeasuredControllers:
         return f"MeasuredControllers(axes={list(self.axis_order)}, {self._frd.n_freq} points)"
 
     def frequency_responses(self, omega) -> np.ndarray:
+        """Diagonal responses, complex ``(n_axes, n_freq)``, interpolated on the file's grid.
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s, within the file's grid.
+        """
         return self._frd.interpolate(np.asarray(omega, dtype=float)).diagonal_elements()
 
     def frd(self, omega, inputs=None, outputs=None):
+        """The diagonal controller FRD on ``omega``, as :meth:`casapeak.controllers.ControllerSet.frd`.
+
+        Parameters
+        ----------
+        omega : array_like, shape (n_freq,)
+            Frequencies, rad/s, within the file's grid.
+        inputs, outputs : sequence of str, optional
+            Channel names (default: ``e_<axis>`` and ``u_<axis>``).
+        """
         from casapeak.frd import FRD
 
         ins = tuple(inputs) if inputs is not None else tuple(f"e_{a}" for a in self.axis_order)
@@ -267,7 +347,13 @@ class MeasuredControllers:
 
 def coefficient_controllers(study):
     """``controllers.coefficients`` (per-axis transfer functions or FRD files) or ``controllers.frd``
-    (:func:`casapeak.measured.controllers_from_spec`)."""
+    (:func:`casapeak.measured.controllers_from_spec`).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The study whose ``[controllers]`` table gives them.
+    """
     from casapeak.frd import FRD
     from casapeak.measured import controllers_from_spec
 
@@ -286,7 +372,13 @@ CONTROLLER_FACTORIES: dict[str, ControllerFactory] = {
 
 
 def recipe_from_config(config: dict) -> PlantRecipe:
-    """The recipe a validated configuration describes."""
+    """The recipe a validated configuration describes.
+
+    Parameters
+    ----------
+    config : dict
+        A study configuration as :func:`casapeak.config.validate` returns it.
+    """
     sc = config["scan"]
     axis = sc["axis"]
     if sc["source"] == "measured" and axis not in config["plant"]["outputs"]:

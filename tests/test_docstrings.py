@@ -34,7 +34,6 @@ PENDING = {
     "casapeak.report.study_figures", "casapeak.report.study_report",
     "casapeak.fmu.simulation",          # [10]
     "casapeak.fmu_config",              # [3]
-    "casapeak.plant_recipe",            # [12]
     "casapeak.robust_study",            # [11]
     "casapeak.scan.c_loop",             # [1]
     "casapeak.scan.casadi_loop",        # [2]
