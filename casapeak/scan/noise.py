@@ -16,6 +16,9 @@ from scipy import signal
 
 from casapeak.exceptions import ExperimentError
 
+__all__ = ["FLOOR_INPUTS", "FloorVibration", "SensorNoise", "default_sensor_rms", "noise_streams",
+           "disturbance_stream"]
+
 #: Floor-acceleration input names of the shipped stage FMU, in order.
 FLOOR_INPUTS = ("floor_acc_x", "floor_acc_y", "floor_acc_z")
 
@@ -55,6 +58,15 @@ class FloorVibration:
         White Gaussian noise through the band-pass, scaled by the filter's noise gain
         (the root of its impulse response energy) so that the expected RMS is ``rms_m_s2``
         whatever the record length.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The floor's stream (the first of :func:`noise_streams`).
+        n_samples : int
+            Samples per record.
+        sample_rate_hz : float
+            The loop's sample rate, Hz; ``band_hz`` must lie below its Nyquist frequency.
         """
         lo, hi = self.band_hz
         nyquist_hz = sample_rate_hz / 2
@@ -73,7 +85,13 @@ class FloorVibration:
 
 
 def default_sensor_rms(axes) -> dict[str, float]:
-    """Default sensor noise RMS per axis: 1 nm on translations, 5 nrad on rotations."""
+    """Default sensor noise RMS per axis: 1 nm on translations, 5 nrad on rotations.
+
+    Parameters
+    ----------
+    axes : iterable of str
+        Measured output names; ``theta*`` names are rotations (rad), the others translations (m).
+    """
     return {a: (5e-9 if a.startswith("theta") else 1e-9) for a in axes}
 
 
@@ -90,6 +108,13 @@ class SensorNoise:
     rms: Mapping[str, float] | None = field(default=None)
 
     def levels(self, axes) -> np.ndarray:
+        """RMS per axis in ``axes`` order (m or rad), 0 for an axis not given.
+
+        Parameters
+        ----------
+        axes : sequence of str
+            The measured outputs; noise given for another name is an error.
+        """
         rms = default_sensor_rms(axes) if self.rms is None else dict(self.rms)
         unknown = sorted(set(rms) - set(axes))
         if unknown:
@@ -101,17 +126,39 @@ class SensorNoise:
         return values
 
     def generate(self, rng: np.random.Generator, axes, n_samples: int) -> np.ndarray:
-        """Records of shape ``(len(axes), n_samples)`` (m or rad)."""
+        """Records of shape ``(len(axes), n_samples)`` (m or rad).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The sensors' stream (the second of :func:`noise_streams`).
+        axes : sequence of str
+            The measured outputs, in record order.
+        n_samples : int
+            Samples per record.
+        """
         return rng.standard_normal((len(axes), n_samples)) * self.levels(axes)[:, None]
 
 
 def noise_streams(seed: int | None) -> tuple[np.random.Generator, np.random.Generator]:
-    """Independent generators for (floor vibration, sensor noise) from one seed."""
+    """Independent generators for (floor vibration, sensor noise) from one seed.
+
+    Parameters
+    ----------
+    seed : int or None
+        Root of the ``numpy.random.SeedSequence`` (None: fresh entropy, not reproducible).
+    """
     floor_seq, sensor_seq = np.random.SeedSequence(seed).spawn(2)
     return np.random.default_rng(floor_seq), np.random.default_rng(sensor_seq)
 
 
 def disturbance_stream(seed: int | None) -> np.random.Generator:
     """The generator of a configured disturbance's phases and noise: the third child of ``seed``
-    (the first two are :func:`noise_streams`'s, which it leaves unchanged)."""
+    (the first two are :func:`noise_streams`'s, which it leaves unchanged).
+
+    Parameters
+    ----------
+    seed : int or None
+        The same root seed as :func:`noise_streams` takes.
+    """
     return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
