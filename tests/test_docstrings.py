@@ -28,7 +28,7 @@ EXCLUDED = {"casapeak._atomic", "casapeak._json", "casapeak.controllers._lti"}
 # pass now.
 PENDING = {
     "casapeak.pipeline", "casapeak.config", "casapeak.cli", "casapeak.__main__",
-    "casapeak.scan", "casapeak.scan.identify", "casapeak.scan.setpoint",
+    "casapeak.scan", "casapeak.scan.setpoint",
     "casapeak.scan.simulate",
     "casapeak.report", "casapeak.report.plots", "casapeak.report.run_files",
     "casapeak.report.study_figures", "casapeak.report.study_report",

@@ -52,6 +52,9 @@ from casapeak.scan.noise import FloorVibration, SensorNoise, noise_streams
 from casapeak.provenance import package_versions
 from casapeak.scan.simulate import SCAN_PACKAGES, ClosedLoopSimulator, mass_feedforward
 
+__all__ = ["MultisineDesign", "design_multisine", "excitation_stream", "sampled_plant_frd", "compare_frd",
+           "IdentificationResult", "identify_frd"]
+
 
 # --- excitation design --------------------------------------------------------------------
 # The numpydoc layout of a record class; its fields are the excitation's own.
@@ -76,6 +79,11 @@ class MultisineDesign:
     phases_rad : (n_inputs, n_bins)
     transient_periods, periods : int
     knee_hz : float
+    compensated : bool
+        True once ``amplitudes`` are compensated by the input sensitivity (:meth:`compensate`).
+    max_output_per_bin : list of float or None
+        Per input, the cap on the excited output's amplitude per bin (m or rad) where
+        :meth:`capped` lowered bins; None where no bin was lowered.
     """
 
     sample_rate_hz: float
@@ -108,13 +116,25 @@ class MultisineDesign:
         return self.period_samples * (self.transient_periods + self.periods)
 
     def period_signal(self, j: int) -> np.ndarray:
-        """One period of input ``j``'s excitation, ``(N,)``, by inverse FFT (exact on the bins)."""
+        """One period of input ``j``'s excitation, ``(N,)``, by inverse FFT (exact on the bins).
+
+        Parameters
+        ----------
+        j : int
+            Index of the excited input.
+        """
         spec = np.zeros(self.period_samples // 2 + 1, dtype=complex)
         spec[self.bins] = self.amplitudes[j] * np.exp(1j * self.phases_rad[j]) * self.period_samples / 2
         return np.fft.irfft(spec, n=self.period_samples)
 
     def compensate(self, input_sensitivity: np.ndarray) -> "MultisineDesign":
-        """A copy whose excitation is ``input_amplitudes / |input_sensitivity|`` ((n_inputs, n_bins))."""
+        """A copy whose excitation is ``input_amplitudes / |input_sensitivity|``.
+
+        Parameters
+        ----------
+        input_sensitivity : ndarray of complex, shape (n_inputs, n_bins)
+            ``T_ur,jj`` on the bins: excitation of input ``j`` -> its command, from the linearised loop.
+        """
         mag = np.abs(np.asarray(input_sensitivity))
         if mag.shape != self.amplitudes.shape or not np.all(np.isfinite(mag)) or np.any(mag <= 0):
             raise DataError("input sensitivity for the excitation must be finite, non-zero, shape (n_inputs, n_bins)")
@@ -125,8 +145,12 @@ class MultisineDesign:
     def capped(self, output_response: np.ndarray, max_amplitude: np.ndarray) -> "MultisineDesign":
         """A copy whose bins are scaled down where ``|output_response| amplitudes`` exceeds ``max_amplitude``.
 
-        ``output_response`` (n_inputs, n_bins): excitation -> the excited axis's own output;
-        ``max_amplitude`` (n_inputs,): largest output amplitude allowed per bin (m or rad).
+        Parameters
+        ----------
+        output_response : ndarray of complex, shape (n_inputs, n_bins)
+            Excitation -> the excited axis's own output, on the bins (output units per input unit).
+        max_amplitude : array_like, shape (n_inputs,)
+            Largest output amplitude allowed per bin, m or rad.
         """
         y = np.abs(np.asarray(output_response)) * self.amplitudes
         factor = np.minimum(1.0, np.asarray(max_amplitude, dtype=float)[:, None] / np.maximum(y, 1e-300))
@@ -156,8 +180,30 @@ def design_multisine(n_inputs: int, sample_rate_hz: float, band_hz=(1.0, 500.0),
     above it: a double-integrator plant then gives an output falling only as ``1/f`` there, so
     the sensor noise does not swamp the highest bins, while the low bins, where the loop
     suppresses everything, keep the amplitude they need against the floor vibration.
-    ``omega`` (rad/s), when given, replaces ``band_hz``: each frequency is rounded to the nearest
-    bin of the period and duplicates are merged (the result is on the bins, not on ``omega``).
+    Parameters
+    ----------
+    n_inputs : int
+        Number of excited inputs (one experiment each).
+    sample_rate_hz : float
+        The loop's sample rate, Hz.
+    band_hz : (float, float)
+        Excited band, Hz (below the Nyquist frequency).
+    resolution_hz : float
+        Bin spacing, Hz; it must divide ``sample_rate_hz`` into whole samples per period.
+    rms : float or array_like, shape (n_inputs,)
+        RMS of each input's multisine at the plant input, in the input's units (N or N m).
+    periods : int
+        Measured periods per experiment (>= 2: the noise estimate needs their variation).
+    transient_periods : int
+        Periods run first and discarded (the loop's transient).
+    omega : array_like, optional
+        Wanted frequencies, rad/s; when given it replaces ``band_hz``: each frequency is rounded
+        to the nearest bin of the period and duplicates are merged (the result is on the bins,
+        not on ``omega``).
+    knee_hz : float
+        Corner of the plant-input spectrum, Hz.
+    rng : numpy.random.Generator, optional
+        Draws the phases (default: a generator seeded with 0).
     """
     fs = float(sample_rate_hz)
     n_period = fs / float(resolution_hz)
@@ -201,7 +247,13 @@ def design_multisine(n_inputs: int, sample_rate_hz: float, band_hz=(1.0, 500.0),
 
 
 def excitation_stream(seed: int | None) -> np.random.Generator:
-    """The generator of the multisine phases: child 2 of ``SeedSequence(seed)`` (0, 1 are the noise)."""
+    """The generator of the multisine phases: child 2 of ``SeedSequence(seed)`` (0, 1 are the noise).
+
+    Parameters
+    ----------
+    seed : int or None
+        The experiment's seed (None: fresh entropy, not reproducible).
+    """
     return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
 
 
@@ -213,6 +265,19 @@ def sampled_plant_frd(A, B, C, D, omega, sample_rate_hz: float, delay_samples: i
     ``z^-d (C (zI - A_d)^-1 B_d + D)`` at ``z = exp(j omega / fs)`` with ``A_d = e^{A T}``,
     ``B_d = int_0^T e^{A s} ds B`` (exact ZOH, by the matrix exponential of the augmented matrix).
     This is the response from the sampled command to the sampled output of the digital loop.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        The continuous plant, shapes (n, n), (n, m), (p, n), (p, m); time in s.
+    omega : array_like, shape (n_freq,)
+        Frequencies, rad/s, strictly increasing.
+    sample_rate_hz : float
+        Sample rate ``fs = 1 / T`` of the hold and sampler, Hz.
+    delay_samples : int
+        Whole samples of computation delay ``d``.
+    inputs, outputs, metadata : optional
+        Names and metadata of the FRD (as :class:`casapeak.frd.FRD` takes them).
     """
     A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (A, B, C, D))
     n, m = B.shape
@@ -233,6 +298,17 @@ def compare_frd(measured: FRD, reference: FRD, f_range_hz=(1.0, 300.0), mag_tol=
     Returns ``{(out, in): {'max_mag_error': ..., 'max_phase_error_deg': ..., 'worst_mag_hz': ...,
     'worst_phase_hz': ..., 'first_over_tol_hz': f or None, 'ok': bool}}``; the reference is
     interpolated onto nothing: both FRDs must be on the same grid.
+
+    Parameters
+    ----------
+    measured, reference : FRD
+        Same shape, same grid (omega in rad/s).
+    f_range_hz : (float, float)
+        The band compared, Hz.
+    mag_tol : float
+        Tolerated relative magnitude error ``||a| / |b| - 1|``.
+    phase_tol_deg : float
+        Tolerated phase error, deg.
     """
     if measured.shape != reference.shape:
         raise DimensionError(f"compare_frd: shapes differ, {measured.shape} vs {reference.shape}")
@@ -335,6 +411,9 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
     amplitude : float or mapping axis -> float, optional
         RMS of each input's multisine (N or N m). Default: ``mass * accel_rms_m_s2`` from the FMU's
         ``mass_kg``/``J.._kg_m2`` parameters (1 N without them).
+    accel_rms_m_s2, angular_accel_rms_rad_s2 : float
+        RMS acceleration the default amplitude aims for on translations (m/s^2) and rotations
+        (rad/s^2).
     knee_hz : float
         Corner of the plant-input spectrum (flat below, rising as f above).
     max_output_per_bin : float, (translation, rotation) or mapping axis -> float, optional
@@ -344,11 +423,17 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
         cogging's quadratic term would otherwise bias the lowest bins by a few %. None: no cap.
     seed : int or None
         Seeds the phases (stream 2) and the noise (streams 0, 1).
+    sample_rate_hz : float
+        The loop's sample rate, Hz.
+    delay_samples : int
+        Computation delay of the loop, whole samples.
     inputs : sequence of str, optional
         Axes whose actuators are excited (default: all loop axes; the FRD has these columns).
     axes, actuators, stroke, floor_vibration, sensor_noise, parameters, filters, kind :
         As in :func:`casapeak.scan.run_scan`; ``floor_vibration='auto'`` switches it on when the FMU
         has the stage's floor inputs.
+    progress : bool
+        Progress bar over the simulated samples (shown on a terminal only).
     engine : str, optional
         The sample loop's engine (:class:`casapeak.scan.ClosedLoopSimulator`); the metadata's
         ``engine`` says which ran.
