@@ -29,7 +29,6 @@ EXCLUDED = {"casapeak._atomic", "casapeak._json", "casapeak.controllers._lti"}
 PENDING = {
     "casapeak.pipeline", "casapeak.config", "casapeak.cli", "casapeak.__main__",
     "casapeak.scan", "casapeak.scan.setpoint",
-    "casapeak.scan.simulate",
     "casapeak.report", "casapeak.report.plots", "casapeak.report.run_files",
     "casapeak.report.study_figures", "casapeak.report.study_report",
     "casapeak.fmu.simulation",          # [10]

@@ -76,6 +76,10 @@ from casapeak.scan.disturbance import Disturbance
 from casapeak.scan.noise import FloorVibration, SensorNoise, disturbance_stream, noise_streams
 from casapeak.scan.setpoint import ScanSetpoint
 
+__all__ = ["STAGE_ACTUATORS", "STAGE_STROKE", "ENGINES", "ENGINE_VARIABLE", "CHUNK_SAMPLES", "SCAN_PACKAGES",
+           "discretise_controllers", "LoopRecord", "ClosedLoopSimulator", "ScanResult", "mass_feedforward",
+           "run_scan"]
+
 log = logging.getLogger(__name__)
 
 #: Logical actuator input of each stage axis (the shipped stage FMU's names).
@@ -319,7 +323,13 @@ class ClosedLoopSimulator:
             raise
 
     def set_initial_states(self, states: Mapping[str, float]) -> None:
-        """Set named states of the initial state (Model Exchange only), with SetContinuousStates."""
+        """Set named states of the initial state (Model Exchange only), with SetContinuousStates.
+
+        Parameters
+        ----------
+        states : mapping of str to float
+            State name -> value, in the state's own unit (m, rad, m/s, ...).
+        """
         plant = self.plant
         if plant.kind != "ModelExchange":
             raise ExperimentError("initial states can only be set on a Model Exchange FMU (a Co-Simulation FMU "
@@ -370,6 +380,13 @@ class ClosedLoopSimulator:
             raise ExperimentError(f"stroke limits must be > 0; got {stroke}")
 
     def exogenous_vrs(self, names: Sequence[str]) -> list[int]:
+        """Value references of FMU inputs that signals other than the controllers drive.
+
+        Parameters
+        ----------
+        names : sequence of str
+            FMU input names; an input a controller drives is refused.
+        """
         control = set(self.actuators.values())
         vrs = []
         for n in names:
@@ -455,6 +472,8 @@ class ClosedLoopSimulator:
             Show a tqdm bar (only on a terminal).
         on_chunk : callable(done, total), optional
             Called between chunks; an exception it raises stops the run (nothing is kept).
+        description : str
+            The progress bar's label.
         """
         n = int(n_samples)
         if n < 1:
@@ -797,6 +816,13 @@ class ScanResult:
         a Hann window by default, and amplitude normalisation (a sine's bin reads its peak
         amplitude; ``2 |FFT(w e)| / sum(w)``). A line at an exact bin keeps its amplitude; choose
         the window as a whole number of cogging periods (``settle_s``, ``scan_length_m``) for that.
+
+        Parameters
+        ----------
+        window : str
+            The taper, a :func:`scipy.signal.get_window` name.
+        detrend : str
+            ``'linear'``, ``'constant'`` or ``'none'``, removed from each axis before the taper.
         """
         from casapeak.spectrum import error_spectrum
 
@@ -805,7 +831,13 @@ class ScanResult:
 
     # --- persistence --------------------------------------------------------------------
     def save(self, path) -> Path:
-        """Write ``<path>`` (.npz: arrays and the metadata as JSON) and ``<path>.json`` (metadata), atomically."""
+        """Write ``<path>`` (.npz: arrays and the metadata as JSON) and ``<path>.json`` (metadata), atomically.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            Target file; its suffix becomes ``.npz``.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
@@ -835,8 +867,16 @@ class ScanResult:
 def mass_feedforward(plant: SimulationPlant, axis: str, feedforward_mass_kg) -> float:
     """The acceleration feedforward gain of ``axis`` (kg, or kg m^2 for a rotation).
 
-    ``feedforward_mass_kg`` where given; else the FMU's ``mass_kg`` (``Jxx_kg_m2`` ... for
-    ``theta_*``) parameter, the shipped stage's names; else 0 (no feedforward).
+    Parameters
+    ----------
+    plant : SimulationPlant
+        The loaded FMU (its parameters and their values).
+    axis : str
+        The scanned output; ``theta_*`` axes are rotations.
+    feedforward_mass_kg : float or None
+        The gain where given, kg (kg m^2 on a rotation); None: the FMU's ``mass_kg``
+        (``Jxx_kg_m2`` ... for ``theta_*``) parameter, the shipped stage's names, else 0 (no
+        feedforward).
     """
     if feedforward_mass_kg is not None:
         return float(feedforward_mass_kg)
