@@ -413,9 +413,7 @@ class PeakFilter(_SecondOrderRatio):
         omega : array_like, shape (n_freq,)
             Frequencies, rad/s.
         """
-        w0 = self.omega0_rad_s
-        w = np.asarray(omega, dtype=float)
-        return w0 * w0 - w * w, 2.0 * self.rho * w0 * w
+        return self._quadratic_parts(omega, self.rho)
 
     def denominator_response(self, omega) -> tuple[np.ndarray, np.ndarray]:
         """``Fd(j omega) = w0^2 - omega^2 + j 2 eta w0 omega`` as (real, imag) arrays ``(n_freq,)``.
@@ -425,9 +423,14 @@ class PeakFilter(_SecondOrderRatio):
         omega : array_like, shape (n_freq,)
             Frequencies, rad/s.
         """
+        return self._quadratic_parts(omega, self.eta)
+
+    def _quadratic_parts(self, omega, damping: float) -> tuple[np.ndarray, np.ndarray]:
+        """Real and imaginary parts of ``w0^2 - omega^2 + j 2 damping w0 omega`` (numerator: rho,
+        denominator: eta)."""
         w0 = self.omega0_rad_s
         w = np.asarray(omega, dtype=float)
-        return w0 * w0 - w * w, 2.0 * self.eta * w0 * w
+        return w0 * w0 - w * w, 2.0 * damping * w0 * w
 
 
 # ----------------------------------------------------------------------------------------------

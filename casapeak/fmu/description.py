@@ -166,6 +166,7 @@ class StateInfo:
     dependencies: tuple[VariableInfo, ...] | None = None
 
 
+# The numpydoc layout of a record class, as StateInfo's above; its fields are its own.
 @dataclass(frozen=True)
 class OutputInfo:
     """An output listed in ``ModelStructure``.

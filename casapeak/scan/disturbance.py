@@ -68,7 +68,8 @@ class Line:
         return self.freq_hz * np.arange(1, self.harmonics + 1)
 
 
-# A line in position, not in time: alike in its fields to Line, distinct in what it is and does.
+# A line in position, not in time: its fields' docs are alike to Line's (and BroadbandNoise's 'at'),
+# what it is and does is its own.
 @dataclass(frozen=True)
 class PositionLine:
     """A line periodic in the scanned axis's position (cogging-like).
