@@ -129,3 +129,18 @@ def test_steady_state_keeps_the_mean(stage):
     e[0] = 3e-7 + 1e-6 * np.cos(2 * np.pi * 10.0 * t)
     out = steady_state_error(t, e, (0.0, t[-1]), lambda w: transfer_at(lm, cs, {"x": [PeakFilter(6.0, 0.05, 0.0)]}, w))
     assert np.mean(out[0]) == pytest.approx(3e-7, rel=1e-9)
+
+
+def test_both_estimates_use_a_window_of_whole_filter_periods(stage):
+    # whole_periods_window: a 6.67 Hz filter (0.15 s period) cuts the 1.45 s window to 9 periods,
+    # 1.35 s = 2700 samples at 2 kHz, so the window's last sample is 1.5 + 2699 / 2000 s.
+    lm, cs = stage
+    fs = 2000.0
+    t = np.arange(int(3.0 * fs)) / fs
+    e = 1e-8 * np.random.default_rng(1).standard_normal((6, t.size))
+    filt = peak_filters_from_params({"x": [{"freq_hz": 20 / 3, "rho": 0.05, "eta": 0.0}]})
+    whole = evaluate_design(t, e, (1.5, 2.95), lm, cs, filt, time_domain=False, poles=False)
+    assert whole.t_window_s == pytest.approx((1.5, 1.5 + 2699 / fs))
+    assert whole.e_window.shape == (6, 2700)
+    as_given = evaluate_design(t, e, (1.5, 2.95), lm, cs, filt, time_domain=False, poles=False, whole_periods=False)
+    assert as_given.t_window_s == pytest.approx((1.5, 2.95))

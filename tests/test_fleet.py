@@ -468,3 +468,24 @@ def test_report_figures_carry_the_fleet_numbers(fleet_run):
     np.testing.assert_array_equal(margins["robust"],
                                   [v["axes"]["x"]["margins_robust_filter"]["phase_margin_deg"] for v in done])
     assert "broken" in (out / "fleet_report.html").read_text()      # the failed variant is in the table
+
+
+def test_every_entry_of_variants_and_distributions_is_checked_at_once():
+    # Each [[variants]] / [[distributions]] entry: a table, with known keys, an fmu that is a path.
+    uniform = {"distribution": "uniform", "low": 22.5, "high": 27.5}
+    raw = small_fleet([TRAINING[0], {"name": "b", "parameters": {"mass_kg": 25.0}, "colour": "red"}])
+    raw["variants"] += [7, {"name": "c", "fmu": 3}]
+    raw["distributions"] = [{"prefix": "d", "count": 1, "sed": 2, "fmu": ["x"], "parameters": {"mass_kg": uniform}},
+                            "x"]
+    with pytest.raises(ConfigError) as err:
+        fleet_from_dict(raw)
+    problems = err.value.problems
+    for expected in ("variants[1].colour: unknown key",
+                     "variants[2]: expected a table with name, parameters and/or fmu",
+                     "variants[3].fmu: expected a path, got 3",
+                     "distributions[0].sed: unknown key (did you mean 'seed'?)",
+                     "distributions[0].fmu: expected a path, got ['x']",
+                     "distributions[1]: expected a table with prefix, count, seed and parameters"):
+        assert any(p.startswith(expected) for p in problems), (expected, problems)
+    with pytest.raises(ConfigError, match=r"variants: expected an array of tables \[\[variants\]\]"):
+        fleet_from_dict({"study": SMALL_STUDY, "variants": {"name": "a"}})

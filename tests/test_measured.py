@@ -357,3 +357,15 @@ def test_bad_controller_specs(tmp_path):
         controllers_from_spec({"frd": str(tmp_path / "C.npz")}, ["x", "y", "z"])
     with pytest.raises(MeasuredDataError, match="scan.error_records"):
         load_measured_inputs({"frd": "P.csv"}, {}, {"coefficients": {}})
+
+
+@pytest.mark.parametrize("name, text, loader", [
+    ("P.csv", "# measured\nfreq_hz,x/F_re,x/F_im\n", load_frd),
+    ("e.csv", "t_s,x,y\n", load_error_records),
+])
+def test_a_csv_with_a_header_and_no_rows_says_so(tmp_path, name, text, loader):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(MeasuredDataError) as err:
+        loader(path)
+    assert err.value.problems == ["no data rows"]

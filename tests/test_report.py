@@ -547,3 +547,21 @@ def test_frd_command_adds_the_study_loop_delay_by_default_and_says_so(tmp_path, 
     delayed, plain = FRD.load(tmp_path / "d.npz"), FRD.load(tmp_path / "z.npz")
     ratio = delayed.response[0, 0] / plain.response[0, 0]
     assert np.allclose(ratio, np.exp(-1j * plain.omega * LOOP_DELAY_S), rtol=1e-9, atol=1e-12)
+
+
+def test_summary_and_key_values_are_kv_tables_in_html():
+    # summary: a box with its caption as heading; key_values: a table with a <caption>.
+    rep = Report("kv")
+    rep.summary([("alpha", "9.4e5"), ("status <ok>", "yes")], caption="At a glance")
+    rep.key_values({"rho": 0.0065}, caption="Design & run")
+    rep.key_values({"n": 3})
+    root = ET.fromstring(rep.to_html().replace("<!DOCTYPE html>", "", 1))
+    box = root.find(".//div[@class='summary']")
+    assert box.find("h2").text == "At a glance"
+    assert [(tr.find("th").text, tr.find("td").text) for tr in box.iter("tr")] == [
+        ("alpha", "9.4e5"), ("status <ok>", "yes")]
+    plain = [t for t in root.iter("table") if t not in list(box.iter("table"))]
+    assert [t.get("class") for t in plain] == ["kv", "kv"]
+    assert plain[0].find("caption").text == "Design & run" and plain[1].find("caption") is None
+    assert [(tr.find("th").text, tr.find("td").text) for t in plain for tr in t.iter("tr")] == [
+        ("rho", "0.0065"), ("n", "3")]
