@@ -53,7 +53,8 @@ import numpy as np
 
 from casapeak.atomic import atomic_write_text
 from casapeak.strict_json import dumps
-from casapeak.exceptions import SpecificationError
+
+from studies.cases import unique_cases
 from studies.tables import cell
 
 __all__ = ["Case", "binding_cases", "harmonic_sweep_cases", "markdown_table", "run"]
@@ -63,6 +64,7 @@ INPUTS = ["F_x", "F_y", "T_z", "F_z", "T_x", "T_y"]
 OUTPUTS = ["x", "y", "theta_z", "z", "theta_x", "theta_y"]
 
 
+# The numpydoc layout of a record class; its fields are this study's own.
 @dataclass(frozen=True)
 class Case:
     """One physical variant of the stage or its loop.
@@ -278,10 +280,7 @@ def run(out_dir, reduced: bool = False, cases: Sequence[Case] | None = None, fig
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cases = list(binding_cases() + harmonic_sweep_cases() if cases is None else cases)
-    names = [c.name for c in cases]
-    if len(set(names)) != len(names):
-        raise SpecificationError(f"case names must be unique; got {names}")
+    cases = unique_cases(binding_cases() + harmonic_sweep_cases() if cases is None else cases, "case")
     scan_s, grid_n = (0.45, 300) if reduced else (1.5, 1000)
     t0 = time.perf_counter()
     stages: dict = {}

@@ -27,17 +27,7 @@ EXCLUDED = {"casapeak.__main__"}
 # made, in brackets, where counted); remove an entry when its module passes. Everything else must
 # pass now.
 PENDING = {
-    "casapeak.pipeline",
-    "casapeak.scan.identify", "casapeak.scan.noise", "casapeak.scan.simulate",
-    "casapeak.report.document", "casapeak.report.plots", "casapeak.report.study_figures",
-    "casapeak.controllers.auto",        # [3]
-    "casapeak.measured",                # [4]
-    "casapeak.plant_recipe",            # [12]
-    "casapeak.scan.disturbance",        # [8]
-    "casapeak.controllers.axis",        # [10]
-    "casapeak.controllers.blocks",      # [9]
-    "casapeak.fleet.config",            # [6]
-    "casapeak.fmu.description",         # [4]
+    "casapeak.pipeline", "casapeak.report.plots", "casapeak.report.study_figures",
 }
 
 _SECTION = re.compile(r"^\s*(Parameters|Attributes)\s*\n\s*-{3,}\s*\n", re.M)

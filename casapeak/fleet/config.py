@@ -40,6 +40,7 @@ import copy
 import difflib
 import math
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,7 +92,29 @@ class VariantSpec:
 
 @dataclass
 class FleetConfig:
-    """A validated fleet: the base study (a validated study config) and its variants."""
+    """A validated fleet: the base study (a validated study config) and its variants.
+
+    Attributes
+    ----------
+    base : dict
+        The base study's config, validated as a study file is (FMU path absolute).
+    variants : list of VariantSpec
+        Every variant, explicit ones first, then the drawn ones.
+    variant_reports : bool
+        Write an HTML report per variant study.
+    ship_fmu : bool
+        Send the FMU bytes with each task instead of a shared path.
+    robust_enabled : bool
+        Run the robust design over the training variants.
+    robust_peak_frequency_hz : float or 'auto'
+        The robust filter's frequency, Hz, or ``'auto'`` (median of the training variants').
+    robust_alpha_min : float or None
+        Lower end of the robust bisection over alpha (None: the base study's ``design.alpha_min``).
+    source : str
+        Where the fleet came from (its file), for messages.
+    raw : dict
+        The fleet tables as read.
+    """
 
     base: dict
     variants: list[VariantSpec]
@@ -112,6 +135,13 @@ class FleetConfig:
         return [v for v in self.variants if v.held_out]
 
     def variant(self, name: str) -> VariantSpec:
+        """The variant called ``name`` (KeyError for none).
+
+        Parameters
+        ----------
+        name : str
+            The variant's name (its folder name).
+        """
         for v in self.variants:
             if v.name == name:
                 return v
@@ -124,6 +154,34 @@ def _unknown_keys(where: str, table: dict, allowed, problems: list[str]) -> None
             close = difflib.get_close_matches(str(key), allowed, n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
             problems.append(f"{where}.{key}: unknown key{hint}; keys are {list(allowed)}")
+
+
+def _array_of_tables(raw: dict, key: str, fields: str, allowed, problems: list[str]) -> Iterator[tuple[str, dict]]:
+    """``(location, table)`` for each table of the array of tables ``[[key]]`` that is a table.
+
+    A ``key`` that is not an array, an entry that is not a table (``fields`` names what it should
+    hold) and unknown keys of a table are appended to ``problems``; bad entries are skipped.
+    """
+    entries = raw.get(key, [])
+    if not isinstance(entries, list):
+        problems.append(f"{key}: expected an array of tables [[{key}]]")
+        return
+    for i, table in enumerate(entries):
+        where = f"{key}[{i}]"
+        if not isinstance(table, dict):
+            problems.append(f"{where}: expected a table with {fields}")
+            continue
+        _unknown_keys(where, table, allowed, problems)
+        yield where, table
+
+
+def _fmu_entry(where: str, table: dict, problems: list[str]) -> str | None:
+    """The table's optional ``fmu`` path; None (and a problem) where it is not a string."""
+    fmu = table.get("fmu")
+    if fmu is not None and not isinstance(fmu, str):
+        problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
+        return None
+    return fmu
 
 
 def _is_number(x) -> bool:
@@ -203,6 +261,8 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
         The fleet tables (see the module docstring).
     base_dir : path, optional
         Folder that relative FMU paths refer to (the fleet file's folder).
+    source : str
+        Where the tables came from (the file's path), for messages.
     """
     problems: list[str] = []
     _unknown_keys("fleet file", {k: None for k in raw}, _TOP_KEYS, problems)
@@ -251,36 +311,16 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
             base["plant"]["fmu"] = base_fmu
 
     specs: list[tuple[str, str | None, dict, str]] = []   # (name, fmu, parameters, where)
-    explicit = raw.get("variants", [])
-    if not isinstance(explicit, list):
-        problems.append("variants: expected an array of tables [[variants]]")
-        explicit = []
-    for i, v in enumerate(explicit):
-        where = f"variants[{i}]"
-        if not isinstance(v, dict):
-            problems.append(f"{where}: expected a table with name, parameters and/or fmu")
-            continue
-        _unknown_keys(where, v, _VARIANT_KEYS, problems)
+    for where, v in _array_of_tables(raw, "variants", "name, parameters and/or fmu", _VARIANT_KEYS, problems):
         if not _valid_name(v.get("name")):
             problems.append(f"{where}.name: expected a folder name (letters, digits, '-', '_', '.'), "
                             f"got {v.get('name')!r}")
             continue
-        fmu = v.get("fmu")
-        if fmu is not None and not isinstance(fmu, str):
-            problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
-            fmu = None
+        fmu = _fmu_entry(where, v, problems)
         specs.append((v["name"], fmu, _check_parameters(f"{where}.parameters", v.get("parameters", {}), problems),
                       where))
-    dists = raw.get("distributions", [])
-    if not isinstance(dists, list):
-        problems.append("distributions: expected an array of tables [[distributions]]")
-        dists = []
-    for i, d in enumerate(dists):
-        where = f"distributions[{i}]"
-        if not isinstance(d, dict):
-            problems.append(f"{where}: expected a table with prefix, count, seed and parameters")
-            continue
-        _unknown_keys(where, d, _DIST_KEYS, problems)
+    for where, d in _array_of_tables(raw, "distributions", "prefix, count, seed and parameters", _DIST_KEYS,
+                                     problems):
         count, seed, prefix = d.get("count"), d.get("seed", 0), d.get("prefix", "variant")
         ok = True
         if isinstance(count, bool) or not isinstance(count, int) or count < 1:
@@ -298,10 +338,7 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
             continue
         for name, spec in params.items():
             ok = _check_distribution(f"{where}.parameters.{name}", spec, problems) and ok
-        fmu = d.get("fmu")
-        if fmu is not None and not isinstance(fmu, str):
-            problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
-            fmu = None
+        fmu = _fmu_entry(where, d, problems)
         if not ok:
             continue
         # Each parameter gets its own stream (seed, index) so adding one does not change the others.
@@ -382,7 +419,13 @@ def _held_out_names(split: dict, names: list[str], problems: list[str]) -> list[
 
 
 def load_fleet(path) -> FleetConfig:
-    """Read and validate a fleet TOML file; FMU paths are relative to the file's folder."""
+    """Read and validate a fleet TOML file; FMU paths are relative to the file's folder.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The fleet file (TOML, see the module docstring).
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such fleet configuration file")
@@ -394,7 +437,13 @@ def load_fleet(path) -> FleetConfig:
 
 
 def robust_design_config(fleet: FleetConfig) -> dict[str, Any]:
-    """The base study config with the robust design's own alpha bracket (``robust.alpha_min``)."""
+    """The base study config with the robust design's own alpha bracket (``robust.alpha_min``).
+
+    Parameters
+    ----------
+    fleet : FleetConfig
+        The validated fleet.
+    """
     config = copy.deepcopy(fleet.base)
     if fleet.robust_alpha_min is not None:
         d = config["design"]
@@ -407,6 +456,15 @@ def variant_study_config(fleet: FleetConfig, variant: VariantSpec, out_dir) -> d
     """The variant's study: a deep copy of the base with its FMU, parameters and folder.
 
     The folder is ``out_dir/variants/NAME``; progress bars are off (the study runs in a worker).
+
+    Parameters
+    ----------
+    fleet : FleetConfig
+        The validated fleet.
+    variant : VariantSpec
+        One of its variants.
+    out_dir : str or PathLike
+        The fleet's results folder.
     """
     config = copy.deepcopy(fleet.base)
     config["plant"]["fmu"] = variant.fmu
