@@ -38,6 +38,10 @@ from casapeak.verification import stage_verification
 #: instead of one worker kept for the study (:meth:`Study.fmu_model`).
 WORKER_PER_STAGE_VARIABLE = "CASAPEAK_WORKER_PER_STAGE"
 
+__all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",
+           "scan_setup", "import_in_background", "check_precondition", "WORKER_PER_STAGE_VARIABLE",
+           "NO_BACKGROUND_IMPORTS_VARIABLE"]
+
 logger = logging.getLogger(__name__)
 
 #: ``1``: no :func:`import_in_background` (the baseline of ``benchmarks/bench_all.py``).
@@ -83,6 +87,26 @@ class Study:
     Extension points (instead of subclassing): ``recipe`` (:class:`casapeak.plant_recipe.PlantRecipe`:
     names, scan set-up, disturbance, controller factory; default from the configuration) and
     ``overrides`` (stage name -> function(study) -> (summary, arrays), replacing that stage).
+
+    Attributes
+    ----------
+    config : dict
+        The validated configuration (:func:`casapeak.config.load_config`).
+    run : casapeak.results.RunFolder
+        The results folder the stages read from and write to.
+    progress : bool
+        Draw the scan's and the identification's progress bars (a terminal only).
+    log : callable(str)
+        Receives the progress lines (default: the ``casapeak.pipeline`` logger at INFO).
+    timings_s : dict
+        Free for callers' own timings, s (the stages record theirs in their summaries).
+    recipe : casapeak.plant_recipe.PlantRecipe, optional
+        The plant's names, scan set-up, disturbance and controller factory.
+    overrides : dict
+        Stage name -> function(study) -> (summary, arrays), used instead of
+        :data:`STAGE_FUNCTIONS`' entry.
+    tuning_details : dict, optional
+        What the controller factory reported about its tuning (the "auto" preset's numbers).
     """
 
     config: dict
@@ -93,9 +117,9 @@ class Study:
     recipe: PlantRecipe | None = None
     overrides: dict[str, Callable] = field(default_factory=dict)
 
-    _loaded: dict = field(default_factory=dict, repr=False)
-    _fmu_model: Any = field(default=None, repr=False)
-    _controllers: Any = field(default=None, repr=False)
+    _loaded: dict = field(default_factory=dict, repr=False, init=False)
+    _fmu_model: Any = field(default=None, repr=False, init=False)
+    _controllers: Any = field(default=None, repr=False, init=False)
     tuning_details: dict | None = field(default=None, repr=False)
 
     def __post_init__(self):
@@ -125,12 +149,26 @@ class Study:
             model.close()
 
     def load(self, stage: str) -> tuple[dict, dict]:
-        """A completed stage's (summary, arrays), read from the folder once per study."""
+        """A completed stage's (summary, arrays), read from the folder once per study.
+
+        Parameters
+        ----------
+        stage : str
+            One of :data:`STAGES`; ResultsError when it is not complete in the folder.
+        """
         if stage not in self._loaded:
             self._loaded[stage] = self.run.load_stage(stage)
         return self._loaded[stage]
 
     def stage_function(self, name: str) -> Callable:
+        """The function that computes stage ``name``: the override if one is given, else the
+        pipeline's own (:data:`STAGE_FUNCTIONS`).
+
+        Parameters
+        ----------
+        name : str
+            One of :data:`STAGES`.
+        """
         return self.overrides.get(name, STAGE_FUNCTIONS[name])
 
     # --- rebuilt objects -------------------------------------------------------------------------
@@ -206,6 +244,16 @@ class Study:
 
     # --- stage machinery -------------------------------------------------------------------------
     def stage(self, name: str, compute: Callable[[], tuple[dict, dict]]) -> dict:
+        """Stage ``name``'s summary: kept from the folder when it is complete there, else computed
+        and saved (with its wall time, ``wall_time_s``).
+
+        Parameters
+        ----------
+        name : str
+            One of :data:`STAGES`.
+        compute : callable() -> (dict, dict)
+            Computes the stage's (summary, arrays) when it has to run.
+        """
         if self.run.has_stage(name):
             self.log(f"[{name}] done earlier, kept ({self.run.path / (name + '.json')})")
             return self.load(name)[0]
@@ -230,6 +278,17 @@ def fmu_work(study: Study, function, *args, **kwargs):
     FMUCrashError / FMUTimeoutError here; the stages already finished are kept. The work's
     progress bars are forwarded from the worker and drawn here, on a terminal. The worker is the
     study's (:meth:`Study.fmu_model`), started once for all its FMU stages.
+
+    Parameters
+    ----------
+    study : Study
+        The running study (its ``plant.isolated``, FMU path and time limit).
+    function : callable
+        A module-level function (the worker imports it by name), called as
+        ``function(*args, **kwargs)``; its first argument is usually the FMU path.
+    *args, **kwargs
+        Data only (arrays, numbers, strings, casapeak's wire classes): they cross the process
+        boundary by :mod:`casapeak.fmu.wire`.
     """
     if not study.config["plant"]["isolated"]:
         return function(*args, **kwargs)
@@ -436,7 +495,20 @@ def _stability_from_bins(study: Study, C) -> bool | None:
 
 def check_precondition(study: Study, P: FRD, C, closed_loop_stable: bool | None) -> dict:
     """The paper's pre-condition on the unfiltered loops (circle, Gershgorin bands, stability), before
-    any design; raises PreconditionError (exit 4) naming the failing axes. Returns its summary."""
+    any design; raises PreconditionError (exit 4) naming the failing axes. Returns its summary.
+
+    Parameters
+    ----------
+    study : Study
+        The running study (its margins, Gershgorin band and ``controllers.closed_loop_stable``).
+    P : casapeak.frd.FRD
+        The plant FRD (with the loop delay) on the design grid.
+    C : casapeak.controllers.ControllerSet
+        The fixed controllers.
+    closed_loop_stable : bool or None
+        The n x n closed loop's stability when known (from the state space); None: from the
+        configuration, else a generalized Nyquist count on ``P``.
+    """
     from casapeak.exceptions import PreconditionError
     from casapeak.precondition import check_unfiltered_loops
 
@@ -488,8 +560,13 @@ def scan_call(study: Study) -> tuple[Any, dict]:
     """The setpoint and keyword arguments of :func:`casapeak.scan.run_scan` for this study's scan.
 
     One place for the plant's names, the scan set-up and the disturbance, so that every scan of
-    the study (the scan stage, the verification stage's scan with the filters) runs the same
-    experiment.
+    the study (the scan stage, the verification stage's scan with the filters, a fleet's scan of a
+    held-out machine) runs the same experiment.
+
+    Parameters
+    ----------
+    study : Study
+        A study whose plant and controllers stages are complete.
     """
     rec, sc = study.recipe, scan_setup(study)
     kwargs = {"seed": study.config["scan"]["seed"], "parameters": study.parameters, "progress": study.progress,
@@ -504,7 +581,13 @@ def scan_call(study: Study) -> tuple[Any, dict]:
 def scan_setup(study: Study):
     """The recipe's scan set-up with its settle time resolved (``settle_s`` None: from the scanned
     axis's crossover in the controllers stage, :meth:`ScanSetup.settle_for`, at most half of
-    ``constant_velocity_s``)."""
+    ``constant_velocity_s``).
+
+    Parameters
+    ----------
+    study : Study
+        A study whose controllers stage is complete (when the settle time is ``auto``).
+    """
     import dataclasses
 
     sc = study.recipe.scan
@@ -775,6 +858,18 @@ STAGE_FUNCTIONS = {"plant": stage_plant, "controllers": stage_controllers, "scan
 
 @dataclass
 class StudyResult:
+    """What :func:`run_study` returns.
+
+    Attributes
+    ----------
+    folder : Path
+        The results folder.
+    summaries : dict
+        Stage name -> the stage's JSON summary, for the stages run or kept.
+    reports : list of Path
+        The report files written (none with ``report=False``).
+    """
+
     folder: Path
     summaries: dict[str, dict]
     reports: list[Path]
@@ -798,8 +893,13 @@ class StudyResult:
 
 
 def import_in_background(modules) -> threading.Thread | None:
-    """Import ``modules`` in a daemon thread; return it (None when switched off by
-    ``CASAPEAK_NO_BACKGROUND_IMPORTS=1``).
+    """Import ``modules`` in a daemon thread; return it (None when there are none, or when switched
+    off by ``CASAPEAK_NO_BACKGROUND_IMPORTS=1``).
+
+    Parameters
+    ----------
+    modules : sequence of str
+        Module names, imported in this order.
 
     The thread only fills ``sys.modules`` earlier: a module that fails to import here is left for
     the stage that needs it, which then raises the error itself.
@@ -895,7 +995,15 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
 
 
 def write_report(folder, fmt: str = "html") -> list[Path]:
-    """Figures and the comparison report of a results folder."""
+    """Figures and the comparison report of a results folder; return the written report files.
+
+    Parameters
+    ----------
+    folder : str or Path
+        A results folder with every stage the report needs (ResultsError otherwise).
+    fmt : {"html", "markdown", "both"}
+        Which report files to write.
+    """
     from casapeak.report.study_report import study_report
 
     return study_report(Path(folder), fmt=fmt)

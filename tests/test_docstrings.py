@@ -27,7 +27,7 @@ EXCLUDED = {"casapeak.__main__"}
 # made, in brackets, where counted); remove an entry when its module passes. Everything else must
 # pass now.
 PENDING = {
-    "casapeak.pipeline", "casapeak.report.plots", "casapeak.report.study_figures",
+    "casapeak.report.plots", "casapeak.report.study_figures",
 }
 
 _SECTION = re.compile(r"^\s*(Parameters|Attributes)\s*\n\s*-{3,}\s*\n", re.M)
