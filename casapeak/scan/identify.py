@@ -48,9 +48,8 @@ import scipy.linalg
 from casapeak.exceptions import DataError, DimensionError, ExperimentError
 from casapeak.frd import FRD, check_grid
 from casapeak.loop import zoh
-from casapeak.scan.noise import FloorVibration, SensorNoise, noise_streams
 from casapeak.provenance import package_versions
-from casapeak.scan.simulate import SCAN_PACKAGES, ClosedLoopSimulator, mass_feedforward
+from casapeak.scan.simulate import SCAN_PACKAGES, ClosedLoopSimulator, mass_feedforward, seeded_noise
 
 __all__ = ["MultisineDesign", "design_multisine", "excitation_stream", "sampled_plant_frd", "compare_frd",
            "IdentificationResult", "identify_frd"]
@@ -457,79 +456,22 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
         if bad or len(set(exc_axes)) != len(exc_axes):
             raise ExperimentError(f"inputs must be distinct loop axes {loop_axes}; got {exc_axes}")
         stability = sim.check_stability()
-        if amplitude is None:
-            rms_all = _stage_default_rms(sim, accel_rms_m_s2, angular_accel_rms_rad_s2)
-            rms = np.array([rms_all[loop_axes.index(a)] for a in exc_axes])
-        elif isinstance(amplitude, Mapping):
-            unknown = sorted(set(amplitude) - set(exc_axes))
-            if unknown or set(amplitude) != set(exc_axes):
-                raise ExperimentError(f"amplitude must give one RMS per excited axis {exc_axes}; got {dict(amplitude)}")
-            rms = np.array([float(amplitude[a]) for a in exc_axes])
-        else:
-            rms = float(amplitude)
+        rms = _excitation_rms(sim, exc_axes, amplitude, accel_rms_m_s2, angular_accel_rms_rad_s2)
         design = design_multisine(len(exc_axes), sim.sample_rate_hz, band_hz=band_hz, resolution_hz=resolution_hz,
                                   rms=rms, periods=periods, transient_periods=transient_periods, omega=omega,
                                   knee_hz=knee_hz, rng=excitation_stream(seed))
-        responses = _closed_loop_responses(sim, design.omega)
-        predicted = None
-        if responses is not None:
-            T_y, T_u = responses
-            cols = [loop_axes.index(a) for a in exc_axes]
-            design = design.compensate(np.stack([T_u[c, c, :] for c in cols]))
-            if max_output_per_bin is not None:
-                caps = _per_axis(max_output_per_bin, exc_axes, "max_output_per_bin")
-                design = design.capped(np.stack([T_y[c, c, :] for c in cols]), caps)
-            predicted = _predict_peaks(sim, design, exc_axes, T_y)
-        if predicted is not None:
-            room = np.maximum(sim.stroke - np.abs(sim.initial_outputs), 1e-300)
-            ratio = predicted / room[:, None]
-            if np.any(ratio > 1.0):
-                i, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-                raise ExperimentError(
-                    f"excitation of {exc_axes[j]!r} with {design.rms[j]:.4g} rms would move {loop_axes[i]!r} by up to "
-                    f"{predicted[i, j]:.4g} (linearised closed loop), beyond its stroke "
-                    f"+-{sim.stroke[i]:g} (from {sim.initial_outputs[i]:.4g}); reduce "
-                    f"its amplitude below {design.rms[j] / ratio[i, j]:.4g} or raise the band's lower end")
-        N, n_exp = design.period_samples, len(exc_axes)
-        n_seg = design.samples_per_experiment
-        n = n_seg * n_exp
+        design = _shaped_to_the_loop(sim, design, exc_axes, max_output_per_bin)
+        n = design.samples_per_experiment * len(exc_axes)
         excitation = _excitation_records(design, [loop_axes.index(a) for a in exc_axes], len(loop_axes))
-        rng_floor, rng_sensor = noise_streams(seed)
-        if floor_vibration == "auto":
-            floor_vibration = FloorVibration() if all(sim.plant.has(i, "input")
-                                                      for i in FloorVibration().inputs) else None
-        elif floor_vibration is True:
-            floor_vibration = FloorVibration()
-        exo = {}
-        if floor_vibration:
-            acc = floor_vibration.generate(rng_floor, n, sim.sample_rate_hz)
-            exo = {name: acc[i] for i, name in enumerate(floor_vibration.inputs)}
-        if sensor_noise is True:
-            sensor_noise = SensorNoise()
-        noise = sensor_noise.generate(rng_sensor, sim.axes, n) if sensor_noise else None
+        exo, noise, floor_vibration, sensor_noise = seeded_noise(sim, n, seed, floor_vibration, sensor_noise)
         reference = np.repeat(sim.initial_outputs[:, None], n, axis=1)
         setup_s = time.perf_counter() - t_setup
         rec = sim.run(n, reference=reference, feedforward=excitation, exogenous=exo, sensor_noise=noise,
                       progress=progress, description="multisine identification")
     finally:
         sim.close()
-    # --- estimate ---------------------------------------------------------------------------
     t_est = time.perf_counter()
-    P = design.periods
-    Yp = np.zeros((len(loop_axes), n_exp, P, design.bins.size), dtype=complex)
-    Up = np.zeros((n_exp, n_exp, P, design.bins.size), dtype=complex)
-    in_rows = [loop_axes.index(a) for a in exc_axes]
-    for e in range(n_exp):
-        start = e * n_seg + design.transient_periods * N
-        seg_y = rec.measured[:, start:start + P * N].reshape(len(loop_axes), P, N)
-        seg_u = rec.command[in_rows, start:start + P * N].reshape(n_exp, P, N)
-        Yp[:, e] = np.fft.rfft(seg_y, axis=-1)[..., design.bins]
-        Up[:, e] = np.fft.rfft(seg_u, axis=-1)[..., design.bins]
-    # per bin: Y (n_out, n_exp) = P (n_out, n_in) U (n_in, n_exp)  ->  P = Y U^-1
-    Ym, Um = Yp.mean(axis=2), Up.mean(axis=2)
-    est = _ratio(Ym, Um)
-    per_period = np.stack([_ratio(Yp[:, :, p], Up[:, :, p]) for p in range(P)])
-    noise_std = per_period.std(axis=0, ddof=1) / math.sqrt(P)
+    est, noise_std = _estimate_frd(rec, design, loop_axes, exc_axes)
     estimate_s = time.perf_counter() - t_est
     meta = {"kind": "closed-loop multisine identification", "fmu": str(Path(fmu_path).resolve()),
             "fmu_sha256": sim.plant.sha256, "fmu_interface": sim.plant.kind, "fmi_version": sim.plant.fmi_version,
@@ -541,13 +483,77 @@ def identify_frd(fmu_path, controllers, omega=None, *, band_hz=(1.0, 500.0), res
                                                                  "band_hz": list(floor_vibration.band_hz)},
             "sensor_noise_rms": None if not sensor_noise else dict(zip(sim.axes,
                                                                        sensor_noise.levels(sim.axes).tolist())),
-            "engine": sim.engine_info, "simulated_s": n / sim.sample_rate_hz, "wall_s": rec.wall_s, "setup_s": setup_s, "estimate_s": estimate_s,
-            "versions": package_versions(SCAN_PACKAGES)}
+            "engine": sim.engine_info, "simulated_s": n / sim.sample_rate_hz, "wall_s": rec.wall_s, "setup_s": setup_s,
+            "estimate_s": estimate_s, "versions": package_versions(SCAN_PACKAGES)}
     frd = FRD(design.omega, est, inputs=[sim.actuators[a] for a in exc_axes], outputs=loop_axes,
               metadata={"source": "identify_frd", "fmu_sha256": sim.plant.sha256,
                         "sample_rate_hz": sim.sample_rate_hz, "delay_samples": sim.delay_samples,
                         "includes_zoh_and_delay": True, "seed": seed})
     return IdentificationResult(frd=frd, noise_std=noise_std, design=design, metadata=meta)
+
+
+# --- the steps of identify_frd -----------------------------------------------------------------
+def _excitation_rms(sim, exc_axes: list[str], amplitude, accel_rms_m_s2, angular_accel_rms_rad_s2):
+    """The multisine RMS per excited axis: the stage's default levels, one per axis from a mapping
+    (ExperimentError unless it names exactly the excited axes), or one number for all."""
+    loop_axes = list(sim.axes)
+    if amplitude is None:
+        rms_all = _stage_default_rms(sim, accel_rms_m_s2, angular_accel_rms_rad_s2)
+        return np.array([rms_all[loop_axes.index(a)] for a in exc_axes])
+    if isinstance(amplitude, Mapping):
+        unknown = sorted(set(amplitude) - set(exc_axes))
+        if unknown or set(amplitude) != set(exc_axes):
+            raise ExperimentError(f"amplitude must give one RMS per excited axis {exc_axes}; got {dict(amplitude)}")
+        return np.array([float(amplitude[a]) for a in exc_axes])
+    return float(amplitude)
+
+
+def _shaped_to_the_loop(sim, design: MultisineDesign, exc_axes: list[str], max_output_per_bin) -> MultisineDesign:
+    """The design compensated by the linearised loop's command response, capped per bin at the
+    outputs (``max_output_per_bin``), and checked against the stroke: ExperimentError when an
+    excitation would move an axis beyond it (the linearised closed loop's predicted peak). A plant
+    without a linear model keeps the design as it is."""
+    loop_axes = list(sim.axes)
+    responses = _closed_loop_responses(sim, design.omega)
+    if responses is None:
+        return design
+    T_y, T_u = responses
+    cols = [loop_axes.index(a) for a in exc_axes]
+    design = design.compensate(np.stack([T_u[c, c, :] for c in cols]))
+    if max_output_per_bin is not None:
+        caps = _per_axis(max_output_per_bin, exc_axes, "max_output_per_bin")
+        design = design.capped(np.stack([T_y[c, c, :] for c in cols]), caps)
+    predicted = _predict_peaks(sim, design, exc_axes, T_y)
+    if predicted is not None:
+        room = np.maximum(sim.stroke - np.abs(sim.initial_outputs), 1e-300)
+        ratio = predicted / room[:, None]
+        if np.any(ratio > 1.0):
+            i, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+            raise ExperimentError(
+                f"excitation of {exc_axes[j]!r} with {design.rms[j]:.4g} rms would move {loop_axes[i]!r} by up to "
+                f"{predicted[i, j]:.4g} (linearised closed loop), beyond its stroke "
+                f"+-{sim.stroke[i]:g} (from {sim.initial_outputs[i]:.4g}); reduce "
+                f"its amplitude below {design.rms[j] / ratio[i, j]:.4g} or raise the band's lower end")
+    return design
+
+
+def _estimate_frd(rec, design: MultisineDesign, loop_axes: list[str], exc_axes: list[str]):
+    """The plant FRD ``P = Y U^-1`` per bin from the period-averaged spectra of each experiment
+    (the transient periods skipped), and its standard error from the spread over the periods."""
+    N, n_exp, n_seg, P = design.period_samples, len(exc_axes), design.samples_per_experiment, design.periods
+    Yp = np.zeros((len(loop_axes), n_exp, P, design.bins.size), dtype=complex)
+    Up = np.zeros((n_exp, n_exp, P, design.bins.size), dtype=complex)
+    in_rows = [loop_axes.index(a) for a in exc_axes]
+    for e in range(n_exp):
+        start = e * n_seg + design.transient_periods * N
+        seg_y = rec.measured[:, start:start + P * N].reshape(len(loop_axes), P, N)
+        seg_u = rec.command[in_rows, start:start + P * N].reshape(n_exp, P, N)
+        Yp[:, e] = np.fft.rfft(seg_y, axis=-1)[..., design.bins]
+        Up[:, e] = np.fft.rfft(seg_u, axis=-1)[..., design.bins]
+    # per bin: Y (n_out, n_exp) = P (n_out, n_in) U (n_in, n_exp)  ->  P = Y U^-1
+    est = _ratio(Yp.mean(axis=2), Up.mean(axis=2))
+    per_period = np.stack([_ratio(Yp[:, :, p], Up[:, :, p]) for p in range(P)])
+    return est, per_period.std(axis=0, ddof=1) / math.sqrt(P)
 
 
 def _per_axis(value, axes, what) -> np.ndarray:

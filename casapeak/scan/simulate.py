@@ -78,7 +78,7 @@ from casapeak.scan.setpoint import ScanSetpoint
 
 __all__ = ["STAGE_ACTUATORS", "STAGE_STROKE", "ENGINES", "ENGINE_VARIABLE", "CHUNK_SAMPLES", "SCAN_PACKAGES",
            "discretise_controllers", "LoopRecord", "ClosedLoopSimulator", "ScanResult", "mass_feedforward",
-           "run_scan"]
+           "run_scan", "seeded_noise"]
 
 log = logging.getLogger(__name__)
 
@@ -959,10 +959,42 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
         The sampled closed loop is unstable (found before simulating).
     """
     sp = setpoint if setpoint is not None else ScanSetpoint(start_m=-0.15)
+    kind = _check_scan_request(sp, controllers, solver, axes, stroke)
+    t_setup = time.perf_counter()
+    sim = ClosedLoopSimulator(fmu_path, controllers, axes=axes, actuators=actuators, sample_rate_hz=sample_rate_hz,
+                              delay_samples=delay_samples, parameters=parameters, filters=filters,
+                              initial_states=None, substeps=substeps, kind=kind,
+                              stroke=stroke, engine=engine)
+    try:
+        sp, states = _place_at_start(sim, sp, initial_states or {}, start_where_fmu_starts)
+        stability = sim.check_stability()
+        n = int(round(sp.duration_s * sim.sample_rate_hz)) + 1
+        t, pos, reference, ff, mass = _scan_commands(sim, sp, n, feedforward_mass_kg)
+        exo, noise, floor_vibration, sensor_noise = _scan_inputs(sim, t, pos, ff, seed, floor_vibration,
+                                                                 sensor_noise, disturbance)
+        setup_s = time.perf_counter() - t_setup
+        rec = sim.run(n, reference=reference, feedforward=ff, exogenous=exo, sensor_noise=noise, progress=progress,
+                      on_chunk=on_chunk, description=f"scan {sp.axis} {sp.velocity_m_s:g} m/s")
+        meta = _scan_metadata(sim, fmu_path, sp, rec, seed=seed, states=states, mass=mass,
+                              floor_vibration=floor_vibration, sensor_noise=sensor_noise, filters=filters,
+                              disturbance=disturbance, controllers=controllers, stability=stability, setup_s=setup_s)
+        result = ScanResult(t_s=rec.t_s, axes=sim.axes, reference=rec.reference, position=rec.position,
+                            measured=rec.measured, error=rec.error, command_force=rec.command,
+                            constant_velocity_window=sp.constant_velocity_window_s, metadata=meta)
+    finally:
+        sim.close()
+    if save_to is not None:
+        result.save(save_to)
+    return result
+
+
+# --- the steps of run_scan ---------------------------------------------------------------------
+def _check_scan_request(sp: ScanSetpoint, controllers, solver: str, axes, stroke) -> str:
+    """The FMU interface for ``solver``; ExperimentError for an unknown solver, a setpoint axis that
+    is not a loop axis, or a scan (with its ramps) beyond the scanned axis's stroke."""
     if solver not in ("rk4", "cs"):
         raise ExperimentError(f"solver must be 'rk4' (own RK4 on Model Exchange) or 'cs' (the FMU's DoStep); "
                               f"got {solver!r}")
-    kind = "ModelExchange" if solver == "rk4" else "CoSimulation"
     loop_axes = axes if axes is not None else (list(controllers.axis_order) if hasattr(controllers, "axis_order")
                                                else list(controllers) if isinstance(controllers, Mapping) else None)
     if loop_axes is not None and sp.axis not in loop_axes:
@@ -975,97 +1007,133 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
             f"the scan travels {sp.axis} from {lo:.4g} to {hi:.4g} (scan {sp.scan_length_m:g} + ramps "
             f"{sp.travel_m - sp.scan_length_m:.4g}), beyond the stroke +-{limit:g}; shorten scan_length_m to at "
             f"most {2 * limit - (sp.travel_m - sp.scan_length_m):.4g} and centre it with start_m")
-    if initial_states is None:
-        initial_states = {}
-    t_setup = time.perf_counter()
-    sim = ClosedLoopSimulator(fmu_path, controllers, axes=axes, actuators=actuators, sample_rate_hz=sample_rate_hz,
-                              delay_samples=delay_samples, parameters=parameters, filters=filters,
-                              initial_states=None, substeps=substeps, kind=kind,
-                              stroke=stroke, engine=engine)
-    try:
-        states = dict(initial_states)
-        auto_state = f"pos_{sp.axis}"
-        if not states and auto_state in sim.plant.state_names and sp.start_m != 0.0:
-            states = {auto_state: sp.start_m}
-        if states:
-            sim.set_initial_states(states)
-        ia = sim.axes.index(sp.axis)
-        y0 = float(sim.initial_outputs[ia])
-        if start_where_fmu_starts and not states:
-            sp = dataclasses.replace(sp, start_m=y0)
-        if abs(y0 - sp.start_m) > 1e-6 * max(1.0, abs(sp.start_m)):
-            raise ExperimentError(f"the FMU starts at {sp.axis} = {y0:.6g} but the setpoint at start_m = "
-                                  f"{sp.start_m:g}; set start_m = {y0:.6g} or give initial_states")
-        stability = sim.check_stability()
-        fs = sim.sample_rate_hz
-        n = int(round(sp.duration_s * fs)) + 1
-        t = np.arange(n) / fs
-        pos, vel, acc = sp.profile(t)
-        reference = np.zeros((len(sim.axes), n))
-        reference[ia] = pos
-        for i, a in enumerate(sim.axes):
-            if i != ia:
-                reference[i] = sim.initial_outputs[i]
-        mass = mass_feedforward(sim.plant, sp.axis, feedforward_mass_kg)
-        ff = np.zeros_like(reference)
-        ff[ia] = mass * acc
-        rng_floor, rng_sensor = noise_streams(seed)
-        exo = {}
-        if floor_vibration == "auto":
-            floor_vibration = FloorVibration() if all(sim.plant.has(i, "input")
-                                                      for i in FloorVibration().inputs) else None
-        elif floor_vibration is True:
-            floor_vibration = FloorVibration()
-        if floor_vibration:
-            missing = [i for i in floor_vibration.inputs if not sim.plant.has(i, "input")]
-            if missing:
-                raise ExperimentError(f"floor vibration drives inputs {missing} that FMU {sim.plant.path.name} "
-                                      f"does not have (its inputs: {sim.plant.names('input')}); pass floor_vibration=None or "
-                                      f"FloorVibration(inputs=...)")
-            acc_floor = floor_vibration.generate(rng_floor, n, fs)
-            exo = {name: acc_floor[i] for i, name in enumerate(floor_vibration.inputs)}
-        if sensor_noise is True:
-            sensor_noise = SensorNoise()
-        noise = sensor_noise.generate(rng_sensor, sim.axes, n) if sensor_noise else None
-        if disturbance:
-            disturbance.check_names(sim.plant.names("input"), sim.axes, where=f"disturbance on {sim.plant.path.name}")
-            for (where, name), signal in disturbance.signals(t, pos, disturbance_stream(seed)).items():
-                if where == "output":
-                    noise = (np.zeros((len(sim.axes), n)) if noise is None else noise)
-                    noise[sim.axes.index(name)] += signal
-                elif name in sim.actuators.values():
-                    driven_by = next(a for a in sim.axes if sim.actuators[a] == name)
-                    ff[sim.axes.index(driven_by)] += signal
-                else:
-                    exo[name] = exo.get(name, 0.0) + signal
-        setup_s = time.perf_counter() - t_setup
-        rec = sim.run(n, reference=reference, feedforward=ff, exogenous=exo, sensor_noise=noise, progress=progress,
-                      on_chunk=on_chunk, description=f"scan {sp.axis} {sp.velocity_m_s:g} m/s")
-        meta = {
-            "kind": "constant-velocity scan",
-            "fmu": str(Path(fmu_path).resolve()), "fmu_sha256": sim.plant.sha256, "fmi_version": sim.plant.fmi_version,
-            "fmu_interface": sim.plant.kind, "solver": "own RK4" if kind == "ModelExchange" else "FMU DoStep",
-            "substeps": sim.substeps, "sample_rate_hz": fs, "delay_samples": sim.delay_samples,
-            "seed": seed, "parameters": dict(sim.plant.parameters), "initial_states": states,
-            "setpoint": sp.to_dict(), "feedforward_mass_kg": mass, "actuators": sim.actuators,
-            "stroke": {a: float(s) for a, s in zip(sim.axes, sim.stroke)},
-            "floor_vibration": None if not floor_vibration else {"rms_m_s2": floor_vibration.rms_m_s2,
-                                                                 "band_hz": list(floor_vibration.band_hz),
-                                                                 "inputs": list(floor_vibration.inputs)},
-            "sensor_noise_rms": None if not sensor_noise else dict(zip(sim.axes,
-                                                                       sensor_noise.levels(sim.axes).tolist())),
-            "filters": {a: [repr(f) for f in fl] for a, fl in (filters or {}).items()},
-            "disturbance": disturbance.to_dict() if disturbance else None,
-            "controllers": repr(controllers), "stability": stability,
-            "engine": sim.engine_info, "wall_s": rec.wall_s, "setup_s": setup_s, "simulated_s": n / fs,
-            "realtime_factor": (n / fs) / rec.wall_s if rec.wall_s > 0 else None,
-            "versions": package_versions(SCAN_PACKAGES), "machine": platform.machine(), "pid": os.getpid(),
-        }
-        result = ScanResult(t_s=rec.t_s, axes=sim.axes, reference=rec.reference, position=rec.position,
-                            measured=rec.measured, error=rec.error, command_force=rec.command,
-                            constant_velocity_window=sp.constant_velocity_window_s, metadata=meta)
-    finally:
-        sim.close()
-    if save_to is not None:
-        result.save(save_to)
-    return result
+    return "ModelExchange" if solver == "rk4" else "CoSimulation"
+
+
+def _place_at_start(sim: ClosedLoopSimulator, sp: ScanSetpoint, initial_states: Mapping[str, float],
+                    start_where_fmu_starts: bool) -> tuple[ScanSetpoint, dict]:
+    """The FMU's initial states (given, or the stage's ``pos_<axis>`` at ``start_m``) and the
+    setpoint (moved to where the FMU starts when asked); ExperimentError when the two disagree."""
+    states = dict(initial_states)
+    auto_state = f"pos_{sp.axis}"
+    if not states and auto_state in sim.plant.state_names and sp.start_m != 0.0:
+        states = {auto_state: sp.start_m}
+    if states:
+        sim.set_initial_states(states)
+    y0 = float(sim.initial_outputs[sim.axes.index(sp.axis)])
+    if start_where_fmu_starts and not states:
+        sp = dataclasses.replace(sp, start_m=y0)
+    if abs(y0 - sp.start_m) > 1e-6 * max(1.0, abs(sp.start_m)):
+        raise ExperimentError(f"the FMU starts at {sp.axis} = {y0:.6g} but the setpoint at start_m = "
+                              f"{sp.start_m:g}; set start_m = {y0:.6g} or give initial_states")
+    return sp, states
+
+
+def _scan_commands(sim: ClosedLoopSimulator, sp: ScanSetpoint, n: int, feedforward_mass_kg: float | None):
+    """Time base, scanned-axis position, references of every axis (the others held where they
+    start) and the acceleration feedforward ``m a`` on the scanned axis."""
+    ia = sim.axes.index(sp.axis)
+    t = np.arange(n) / sim.sample_rate_hz
+    pos, _vel, acc = sp.profile(t)
+    reference = np.zeros((len(sim.axes), n))
+    reference[ia] = pos
+    for i in range(len(sim.axes)):
+        if i != ia:
+            reference[i] = sim.initial_outputs[i]
+    mass = mass_feedforward(sim.plant, sp.axis, feedforward_mass_kg)
+    ff = np.zeros_like(reference)
+    ff[ia] = mass * acc
+    return t, pos, reference, ff, mass
+
+
+def seeded_noise(sim: ClosedLoopSimulator, n: int, seed, floor_vibration, sensor_noise):
+    """Floor vibration (as exogenous FMU inputs) and sensor noise for ``n`` samples of ``sim``'s loop,
+    from the seeded streams of :func:`casapeak.scan.noise.noise_streams` (floor first, then sensor),
+    so that a seed gives the same records in every experiment.
+
+    Parameters
+    ----------
+    sim : ClosedLoopSimulator
+        The loop (its FMU's inputs, axes and sample rate).
+    n : int
+        Samples.
+    seed : int or None
+        Seed of both streams.
+    floor_vibration : FloorVibration, True, 'auto', False or None
+        True: the default level; 'auto': the default level if the FMU has the stage's floor
+        inputs, else off; False/None: off. ExperimentError when it drives inputs the FMU lacks.
+    sensor_noise : SensorNoise, True, False or None
+        True: the default levels; False/None: off.
+
+    Returns
+    -------
+    (exogenous, noise, floor_vibration, sensor_noise)
+        ``{input name: (n,) m/s^2}``, ``(n_axes, n)`` noise in the outputs' units or None, and the
+        two settings as resolved (None when off).
+    """
+    rng_floor, rng_sensor = noise_streams(seed)
+    exo = {}
+    if floor_vibration == "auto":
+        floor_vibration = FloorVibration() if all(sim.plant.has(i, "input")
+                                                  for i in FloorVibration().inputs) else None
+    elif floor_vibration is True:
+        floor_vibration = FloorVibration()
+    if floor_vibration:
+        missing = [i for i in floor_vibration.inputs if not sim.plant.has(i, "input")]
+        if missing:
+            raise ExperimentError(f"floor vibration drives inputs {missing} that FMU {sim.plant.path.name} "
+                                  f"does not have (its inputs: {sim.plant.names('input')}); pass floor_vibration=None or "
+                                  f"FloorVibration(inputs=...)")
+        acc_floor = floor_vibration.generate(rng_floor, n, sim.sample_rate_hz)
+        exo = {name: acc_floor[i] for i, name in enumerate(floor_vibration.inputs)}
+    if sensor_noise is True:
+        sensor_noise = SensorNoise()
+    noise = sensor_noise.generate(rng_sensor, sim.axes, n) if sensor_noise else None
+    return exo, noise, floor_vibration or None, sensor_noise or None
+
+
+def _scan_inputs(sim: ClosedLoopSimulator, t: np.ndarray, pos: np.ndarray, ff: np.ndarray, seed, floor_vibration,
+                 sensor_noise, disturbance):
+    """:func:`seeded_noise`, plus the disturbance: at undriven FMU inputs (exogenous), at outputs
+    (into the noise) and at driven inputs (added to the commands ``ff``, in place), from its own
+    stream after the noise's. Returns ``(exogenous, noise, floor_vibration, sensor_noise)``."""
+    n = t.size
+    exo, noise, floor_vibration, sensor_noise = seeded_noise(sim, n, seed, floor_vibration, sensor_noise)
+    if disturbance:
+        disturbance.check_names(sim.plant.names("input"), sim.axes, where=f"disturbance on {sim.plant.path.name}")
+        for (where, name), signal in disturbance.signals(t, pos, disturbance_stream(seed)).items():
+            if where == "output":
+                noise = (np.zeros((len(sim.axes), n)) if noise is None else noise)
+                noise[sim.axes.index(name)] += signal
+            elif name in sim.actuators.values():
+                driven_by = next(a for a in sim.axes if sim.actuators[a] == name)
+                ff[sim.axes.index(driven_by)] += signal
+            else:
+                exo[name] = exo.get(name, 0.0) + signal
+    return exo, noise, floor_vibration, sensor_noise
+
+
+def _scan_metadata(sim: ClosedLoopSimulator, fmu_path, sp: ScanSetpoint, rec, *, seed, states, mass, floor_vibration,
+                   sensor_noise, filters, disturbance, controllers, stability, setup_s) -> dict:
+    """Everything a scan's records depend on, and how fast it ran (:attr:`ScanResult.metadata`)."""
+    n, fs = rec.t_s.size, sim.sample_rate_hz
+    return {
+        "kind": "constant-velocity scan",
+        "fmu": str(Path(fmu_path).resolve()), "fmu_sha256": sim.plant.sha256, "fmi_version": sim.plant.fmi_version,
+        "fmu_interface": sim.plant.kind, "solver": "own RK4" if sim.plant.kind == "ModelExchange" else "FMU DoStep",
+        "substeps": sim.substeps, "sample_rate_hz": fs, "delay_samples": sim.delay_samples,
+        "seed": seed, "parameters": dict(sim.plant.parameters), "initial_states": states,
+        "setpoint": sp.to_dict(), "feedforward_mass_kg": mass, "actuators": sim.actuators,
+        "stroke": {a: float(s) for a, s in zip(sim.axes, sim.stroke)},
+        "floor_vibration": None if not floor_vibration else {"rms_m_s2": floor_vibration.rms_m_s2,
+                                                             "band_hz": list(floor_vibration.band_hz),
+                                                             "inputs": list(floor_vibration.inputs)},
+        "sensor_noise_rms": None if not sensor_noise else dict(zip(sim.axes,
+                                                                   sensor_noise.levels(sim.axes).tolist())),
+        "filters": {a: [repr(f) for f in fl] for a, fl in (filters or {}).items()},
+        "disturbance": disturbance.to_dict() if disturbance else None,
+        "controllers": repr(controllers), "stability": stability,
+        "engine": sim.engine_info, "wall_s": rec.wall_s, "setup_s": setup_s, "simulated_s": n / fs,
+        "realtime_factor": (n / fs) / rec.wall_s if rec.wall_s > 0 else None,
+        "versions": package_versions(SCAN_PACKAGES), "machine": platform.machine(), "pid": os.getpid(),
+    }
