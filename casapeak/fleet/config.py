@@ -266,18 +266,42 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
     """
     problems: list[str] = []
     _unknown_keys("fleet file", {k: None for k in raw}, _TOP_KEYS, problems)
-    opts = raw.get("fleet", {})
-    split = raw.get("split", {})
-    robust = raw.get("robust", {})
-    for where, table, keys in (("fleet", opts, _FLEET_KEYS), ("split", split, _SPLIT_KEYS),
-                               ("robust", robust, _ROBUST_KEYS)):
+    opts, split, robust = _option_tables(raw, problems)
+    base, base_fmu = _base_study(raw.get("study", {}), base_dir, problems)
+    specs = _listed_variants(raw, problems) + _drawn_variants(raw, problems)
+    names = [s[0] for s in specs]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        problems.append(f"variants: names must be unique; {dupes} appear more than once")
+    if not specs:
+        problems.append("variants: the fleet has no variant; add [[variants]] or [[distributions]]")
+    resolved = _variants_on_their_fmus(specs, base_fmu, base_dir, problems)
+    held = _held_out_names(split, names, problems)
+    if held is not None and names and len(set(held)) >= len(set(names)):
+        problems.append(f"split: every variant is held out ({len(names)}); at least one must be for training")
+    if problems:
+        raise ConfigError(f"{source}: {len(problems)} problem(s) in the fleet configuration", problems)
+    variants = [VariantSpec(name, path, params, name in held) for name, path, params in resolved]
+    return FleetConfig(base=base, variants=variants, variant_reports=opts.get("variant_reports", False),
+                       ship_fmu=opts.get("ship_fmu", False), robust_enabled=robust.get("enabled", True),
+                       robust_peak_frequency_hz=robust.get("peak_frequency_hz", "auto"),
+                       robust_alpha_min=robust.get("alpha_min"), source=source, raw=raw)
+
+
+# --- the steps of fleet_from_dict (each appends what is wrong to ``problems``) ------------------
+def _option_tables(raw: dict, problems: list[str]) -> tuple[dict, dict, dict]:
+    """The ``[fleet]``, ``[split]`` and ``[robust]`` tables (empty where missing or not a table),
+    their keys and values checked."""
+    tables = []
+    for where, keys in (("fleet", _FLEET_KEYS), ("split", _SPLIT_KEYS), ("robust", _ROBUST_KEYS)):
+        table = raw.get(where, {})
         if not isinstance(table, dict):
             problems.append(f"[{where}]: expected a table, got {type(table).__name__}")
+            table = {}
         else:
             _unknown_keys(where, table, keys, problems)
-    opts = opts if isinstance(opts, dict) else {}
-    split = split if isinstance(split, dict) else {}
-    robust = robust if isinstance(robust, dict) else {}
+        tables.append(table)
+    opts, split, robust = tables
     for key in _FLEET_KEYS:
         if key in opts and not isinstance(opts[key], bool):
             problems.append(f"fleet.{key}: expected true/false, got {opts[key]!r}")
@@ -289,28 +313,32 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
     alpha_min = robust.get("alpha_min")
     if alpha_min is not None and not (_is_number(alpha_min) and alpha_min > 0):
         problems.append(f"robust.alpha_min: expected a number > 0, got {alpha_min!r}")
+    return opts, split, robust
 
-    # The base study, validated as a study file is.
-    study_raw = raw.get("study", {})
-    base = None
+
+def _base_study(study_raw, base_dir: Path | None, problems: list[str]) -> tuple[dict | None, str | None]:
+    """The base study validated as a study file is, and its FMU's resolved path (None where either
+    is wrong)."""
     if not isinstance(study_raw, dict):
         problems.append(f"[study]: expected the base study's tables ([study.plant], [study.grid], ...), "
                         f"got {type(study_raw).__name__}")
-    else:
-        try:
-            base = validate(copy.deepcopy(study_raw), source="study")
-        except ConfigError as err:
-            problems += [f"study: {p}" for p in err.problems]
-    base_fmu = None
-    if base is not None:
-        base_fmu = str(resolve_fmu_path(base["plant"]["fmu"], base=base_dir))
-        if not Path(base_fmu).is_file():
-            problems.append(f"study.plant.fmu: no FMU file at {base_fmu}")
-            base_fmu = None
-        else:
-            base["plant"]["fmu"] = base_fmu
+        return None, None
+    try:
+        base = validate(copy.deepcopy(study_raw), source="study")
+    except ConfigError as err:
+        problems += [f"study: {p}" for p in err.problems]
+        return None, None
+    base_fmu = str(resolve_fmu_path(base["plant"]["fmu"], base=base_dir))
+    if not Path(base_fmu).is_file():
+        problems.append(f"study.plant.fmu: no FMU file at {base_fmu}")
+        return base, None
+    base["plant"]["fmu"] = base_fmu
+    return base, base_fmu
 
-    specs: list[tuple[str, str | None, dict, str]] = []   # (name, fmu, parameters, where)
+
+def _listed_variants(raw: dict, problems: list[str]) -> list[tuple[str, str | None, dict, str]]:
+    """``(name, fmu, parameters, where)`` of each ``[[variants]]`` entry."""
+    specs = []
     for where, v in _array_of_tables(raw, "variants", "name, parameters and/or fmu", _VARIANT_KEYS, problems):
         if not _valid_name(v.get("name")):
             problems.append(f"{where}.name: expected a folder name (letters, digits, '-', '_', '.'), "
@@ -319,6 +347,14 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
         fmu = _fmu_entry(where, v, problems)
         specs.append((v["name"], fmu, _check_parameters(f"{where}.parameters", v.get("parameters", {}), problems),
                       where))
+    return specs
+
+
+def _drawn_variants(raw: dict, problems: list[str]) -> list[tuple[str, str | None, dict, str]]:
+    """``(name, fmu, parameters, where)`` of the variants each ``[[distributions]]`` entry draws:
+    ``count`` of them, named ``prefix01``..., each parameter from its own seeded stream ``(seed, j)``
+    so that adding a parameter does not change the others' draws."""
+    specs = []
     for where, d in _array_of_tables(raw, "distributions", "prefix, count, seed and parameters", _DIST_KEYS,
                                      problems):
         count, seed, prefix = d.get("count"), d.get("seed", 0), d.get("prefix", "variant")
@@ -341,21 +377,18 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
         fmu = _fmu_entry(where, d, problems)
         if not ok:
             continue
-        # Each parameter gets its own stream (seed, index) so adding one does not change the others.
         draws = {name: _draw(spec, np.random.default_rng([seed, j]), count)
                  for j, (name, spec) in enumerate(params.items())}
         width = max(2, len(str(count)))
         for k in range(count):
             specs.append((f"{prefix}{k + 1:0{width}d}", fmu, {n: float(x[k]) for n, x in draws.items()}, where))
+    return specs
 
-    names = [s[0] for s in specs]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        problems.append(f"variants: names must be unique; {dupes} appear more than once")
-    if not specs:
-        problems.append("variants: the fleet has no variant; add [[variants]] or [[distributions]]")
 
-    # Every variant parameter must be a parameter of its FMU (named, with close matches).
+def _variants_on_their_fmus(specs, base_fmu: str | None, base_dir: Path | None,
+                            problems: list[str]) -> list[tuple[str, str, dict]]:
+    """``(name, fmu path, parameters)`` of each variant whose FMU exists and has every parameter it
+    sets (a missing one named, with close matches)."""
     cache: dict = {}
     resolved = []
     for name, fmu, params, where in specs:
@@ -376,16 +409,7 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
                 problems.append(f"{where}: variant {name!r} sets parameter {p!r}, which {Path(path).name} "
                                 f"does not have{hint}")
         resolved.append((name, path, params))
-
-    held = _held_out_names(split, names, problems)
-    if held is not None and names and len(set(held)) >= len(set(names)):
-        problems.append(f"split: every variant is held out ({len(names)}); at least one must be for training")
-    if problems:
-        raise ConfigError(f"{source}: {len(problems)} problem(s) in the fleet configuration", problems)
-    variants = [VariantSpec(name, path, params, name in held) for name, path, params in resolved]
-    return FleetConfig(base=base, variants=variants, variant_reports=opts.get("variant_reports", False),
-                       ship_fmu=opts.get("ship_fmu", False), robust_enabled=robust.get("enabled", True),
-                       robust_peak_frequency_hz=peak, robust_alpha_min=alpha_min, source=source, raw=raw)
+    return resolved
 
 
 def _held_out_names(split: dict, names: list[str], problems: list[str]) -> list[str] | None:
