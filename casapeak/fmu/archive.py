@@ -226,6 +226,39 @@ def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) ->
         ``modelDescription.xml`` is malformed, invalid, or declares an unsupported FMI version
         or kind; ``.problems`` lists every problem.
     """
+    p = _zip_file(path)
+    try:
+        zf = zipfile.ZipFile(p)
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise FMUArchiveError(f"FMU {str(p)!r} is a damaged zip archive: {exc}") from None
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_ENTRIES:
+            raise FMUArchiveError(f"FMU {str(p)!r} has {len(infos)} entries; at most {MAX_ENTRIES} are accepted")
+        names, total = _safe_entries(zf, infos, p, max_unpacked_bytes)
+        md_info = names.get("modelDescription.xml")
+        if md_info is None:
+            near = [n for n in names if n.lower().endswith("modeldescription.xml")]
+            hint = f" (found {near} instead: it must be at the root)" if near else ""
+            raise FMUArchiveError(f"FMU {str(p)!r} has no modelDescription.xml at the archive root{hint}; "
+                                  f"every FMU needs one")
+        _check_crcs(zf, p)
+        xml_bytes = _read_description(zf, md_info, p)
+        description = parse_model_description(xml_bytes, source=f"{p}: modelDescription.xml")
+        platforms, binaries = _binaries_for_this_platform(names, description, p)
+        kinds = frozenset(binaries)
+    return ArchiveInfo(
+        path=p, sha256=file_sha256(p), fmi_version=description.fmi_version, kinds=kinds,
+        model_identifiers={k: description.model_identifiers[k] for k in kinds},
+        platforms=tuple(platforms), binaries=binaries, n_entries=len(infos), unpacked_bytes=total,
+        description=description,
+    )
+
+
+# --- the steps of check_archive ----------------------------------------------------------------
+def _zip_file(path) -> Path:
+    """``path`` resolved, when it is a regular file that is a zip archive; FMUArchiveError saying
+    what it is otherwise."""
     p = Path(path)
     if not p.exists():
         raise FMUArchiveError(f"FMU {str(p)!r} does not exist; expected the path of a .fmu file")
@@ -238,95 +271,86 @@ def check_archive(path, max_unpacked_bytes: int = DEFAULT_MAX_UNPACKED_BYTES) ->
             magic = f.read(4)
         raise FMUArchiveError(f"FMU {str(p)!r} is not a zip archive (starts with {magic!r}, a zip starts "
                               f"with b'PK\\x03\\x04'); an FMU is a zip file with modelDescription.xml at its root")
-    try:
-        zf = zipfile.ZipFile(p)
-    except (zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise FMUArchiveError(f"FMU {str(p)!r} is a damaged zip archive: {exc}") from None
-    with zf:
-        infos = zf.infolist()
-        if len(infos) > MAX_ENTRIES:
-            raise FMUArchiveError(f"FMU {str(p)!r} has {len(infos)} entries; at most {MAX_ENTRIES} are accepted")
-        unsafe = []
-        total = 0
-        bombs = []
-        duplicates = []
-        names = {}
-        for info in infos:
-            reason = _unsafe_reason(info.filename)
-            mode = info.external_attr >> 16
-            # unix attributes, where present (many writers leave the file-type bits at 0)
-            if reason is None and info.create_system == 3 and stat.S_IFMT(mode):
-                if stat.S_ISLNK(mode):
-                    reason = "is a symbolic link"
-                elif not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
-                    reason = "is a special file (device, fifo or socket)"
-            if reason is not None:
-                unsafe.append(f"{info.filename!r} {reason}")
-                continue
-            if info.flag_bits & 0x1:
-                unsafe.append(f"{info.filename!r} is encrypted")
-                continue
-            total += info.file_size
-            if info.file_size > MIN_BOMB_BYTES:
-                ratio = info.file_size / max(info.compress_size, 1)
-                if ratio > MAX_COMPRESSION_RATIO:
-                    bombs.append(f"{info.filename!r} expands {ratio:.0f}x "
-                                 f"({info.compress_size} -> {info.file_size} bytes)")
-            normalised = _normalise_entry(info.filename)
-            if normalised in names and not info.is_dir():
-                first = names[normalised]
-                if not _same_content(zf, first, info):
-                    duplicates.append(f"{info.filename!r} appears twice with different content "
-                                      f"({first.file_size} and {info.file_size} bytes, CRC {first.CRC:08x} and "
-                                      f"{info.CRC:08x}): which copy an unzip tool keeps is not defined")
-                continue  # byte-identical copies (some FMU builds write them) extract to the same file
-            names[normalised] = info
-        if unsafe:
-            raise FMUArchiveError(f"FMU {str(p)!r} has unsafe entries that could write outside the "
-                                  f"extraction folder; refused:\n" + "\n".join(f"  - {u}" for u in unsafe))
-        if duplicates:
-            raise FMUArchiveError(f"FMU {str(p)!r} has duplicate entries that differ; refused:\n"
-                                  + "\n".join(f"  - {d}" for d in duplicates))
-        if total > max_unpacked_bytes:
-            raise FMUArchiveError(f"FMU {str(p)!r} unpacks to {total} bytes, more than the limit of "
-                                  f"{max_unpacked_bytes} bytes (max_unpacked_bytes); refused as a possible zip bomb")
-        if bombs:
-            raise FMUArchiveError(f"FMU {str(p)!r} has entries with a compression ratio above "
-                                  f"{MAX_COMPRESSION_RATIO:.0f} (zip bomb); refused:\n" + "\n".join(f"  - {b}" for b in bombs))
-        md_info = names.get("modelDescription.xml")
-        if md_info is None:
-            near = [n for n in names if n.lower().endswith("modeldescription.xml")]
-            hint = f" (found {near} instead: it must be at the root)" if near else ""
-            raise FMUArchiveError(f"FMU {str(p)!r} has no modelDescription.xml at the archive root{hint}; "
-                                  f"every FMU needs one")
-        _check_crcs(zf, p)
-        xml_bytes = _read_description(zf, md_info, p)
-        description = parse_model_description(xml_bytes, source=f"{p}: modelDescription.xml")
+    return p
 
-        platforms = sorted({n.split("/")[1] for n in names
-                            if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]})
-        folder = platform_folders()[description.fmi_version]
-        suffix = shared_library_suffix()
-        binaries = {}
-        missing = []
-        for kind, ident in description.model_identifiers.items():
-            entry = f"binaries/{folder}/{ident}{suffix}"
-            if entry in names:
-                binaries[kind] = entry
-            else:
-                missing.append(f"{kind}: {entry}")
-        if not binaries:
-            have = ", ".join(platforms) if platforms else "none (no binaries/ folder: a source-only FMU)"
-            raise FMUArchiveError(
-                f"FMU {str(p)!r} has no binary for this platform ({folder}): expected "
-                f"{'; '.join(missing)}. Platforms in the archive: {have}")
-        kinds = frozenset(binaries)
-    return ArchiveInfo(
-        path=p, sha256=file_sha256(p), fmi_version=description.fmi_version, kinds=kinds,
-        model_identifiers={k: description.model_identifiers[k] for k in kinds},
-        platforms=tuple(platforms), binaries=binaries, n_entries=len(infos), unpacked_bytes=total,
-        description=description,
-    )
+
+def _entry_refusal(info: zipfile.ZipInfo) -> str | None:
+    """Why one entry may not be extracted (absolute, ``..``, a link, a special file, encrypted), or None."""
+    reason = _unsafe_reason(info.filename)
+    mode = info.external_attr >> 16
+    # unix attributes, where present (many writers leave the file-type bits at 0)
+    if reason is None and info.create_system == 3 and stat.S_IFMT(mode):
+        if stat.S_ISLNK(mode):
+            reason = "is a symbolic link"
+        elif not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+            reason = "is a special file (device, fifo or socket)"
+    if reason is None and info.flag_bits & 0x1:
+        reason = "is encrypted"
+    return reason
+
+
+def _safe_entries(zf: zipfile.ZipFile, infos: list[zipfile.ZipInfo], p: Path,
+                  max_unpacked_bytes: int) -> tuple[dict[str, zipfile.ZipInfo], int]:
+    """The entries by normalised name and their unpacked size in bytes; FMUArchiveError listing every
+    unsafe entry, else every differing duplicate, else the size or compression-ratio excess."""
+    unsafe, bombs, duplicates = [], [], []
+    names: dict[str, zipfile.ZipInfo] = {}
+    total = 0
+    for info in infos:
+        reason = _entry_refusal(info)
+        if reason is not None:
+            unsafe.append(f"{info.filename!r} {reason}")
+            continue
+        total += info.file_size
+        if info.file_size > MIN_BOMB_BYTES:
+            ratio = info.file_size / max(info.compress_size, 1)
+            if ratio > MAX_COMPRESSION_RATIO:
+                bombs.append(f"{info.filename!r} expands {ratio:.0f}x "
+                             f"({info.compress_size} -> {info.file_size} bytes)")
+        normalised = _normalise_entry(info.filename)
+        if normalised in names and not info.is_dir():
+            first = names[normalised]
+            if not _same_content(zf, first, info):
+                duplicates.append(f"{info.filename!r} appears twice with different content "
+                                  f"({first.file_size} and {info.file_size} bytes, CRC {first.CRC:08x} and "
+                                  f"{info.CRC:08x}): which copy an unzip tool keeps is not defined")
+            continue  # byte-identical copies (some FMU builds write them) extract to the same file
+        names[normalised] = info
+    if unsafe:
+        raise FMUArchiveError(f"FMU {str(p)!r} has unsafe entries that could write outside the "
+                              f"extraction folder; refused:\n" + "\n".join(f"  - {u}" for u in unsafe))
+    if duplicates:
+        raise FMUArchiveError(f"FMU {str(p)!r} has duplicate entries that differ; refused:\n"
+                              + "\n".join(f"  - {d}" for d in duplicates))
+    if total > max_unpacked_bytes:
+        raise FMUArchiveError(f"FMU {str(p)!r} unpacks to {total} bytes, more than the limit of "
+                              f"{max_unpacked_bytes} bytes (max_unpacked_bytes); refused as a possible zip bomb")
+    if bombs:
+        raise FMUArchiveError(f"FMU {str(p)!r} has entries with a compression ratio above "
+                              f"{MAX_COMPRESSION_RATIO:.0f} (zip bomb); refused:\n" + "\n".join(f"  - {b}" for b in bombs))
+    return names, total
+
+
+def _binaries_for_this_platform(names: dict, description, p: Path) -> tuple[list[str], dict[str, str]]:
+    """The platforms the archive has binaries for, and the entry of each interface's binary for this
+    platform; FMUArchiveError when there is none (naming what was expected and what is there)."""
+    platforms = sorted({n.split("/")[1] for n in names
+                        if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]})
+    folder = platform_folders()[description.fmi_version]
+    suffix = shared_library_suffix()
+    binaries, missing = {}, []
+    for kind, ident in description.model_identifiers.items():
+        entry = f"binaries/{folder}/{ident}{suffix}"
+        if entry in names:
+            binaries[kind] = entry
+        else:
+            missing.append(f"{kind}: {entry}")
+    if not binaries:
+        have = ", ".join(platforms) if platforms else "none (no binaries/ folder: a source-only FMU)"
+        raise FMUArchiveError(
+            f"FMU {str(p)!r} has no binary for this platform ({folder}): expected "
+            f"{'; '.join(missing)}. Platforms in the archive: {have}")
+    return platforms, binaries
 
 
 def extract_archive(info: ArchiveInfo, destination: os.PathLike | str | None = None,
