@@ -105,7 +105,13 @@ class SolverComparison:
 
 
 class _Evaluator:
-    """``alpha_star`` at points, counting evaluations and keeping every sample."""
+    """``alpha_star`` at points, counting evaluations and keeping every sample.
+
+    :meth:`screened` skips the full evaluation of points that an upper bound from a few
+    sensitivity rows (the rows that set ``alpha_star`` at the points evaluated so far,
+    :meth:`AxisProblem.batch_alpha_bound`) proves below a level: the search needs exact values
+    only where the maximum, or a sample the near-optimal set keeps, can be.
+    """
 
     def __init__(self, ap: AxisProblem):
         self.ap = ap
@@ -113,14 +119,33 @@ class _Evaluator:
         self.Q: list[np.ndarray] = []
         self.A: list[np.ndarray] = []
         self.S: list[np.ndarray] = []
+        self.bound_rows = np.empty(0, dtype=int)
+        self.n_screened = 0
 
     def __call__(self, Q: np.ndarray) -> np.ndarray:
         Q = np.clip(np.atleast_2d(np.asarray(Q, dtype=float)), self.lo, self.hi)
-        alpha, stab = self.ap.batch_eval(Q)
+        alpha, stab, binding = self.ap.batch_eval_binding(Q)
+        self.bound_rows = np.union1d(self.bound_rows, binding)
         self.Q.append(Q)
         self.A.append(alpha)
         self.S.append(stab)
         return alpha
+
+    def screened(self, Q: np.ndarray, level: float) -> np.ndarray:
+        """``alpha_star`` at ``Q`` where it may reach ``level``; ``-inf`` where the bound proves it below.
+
+        Every point with ``alpha_star >= level`` gets its exact value (the bound is never below
+        it), so the maximum over ``Q`` is exact whenever it reaches ``level``.
+        """
+        Q = np.clip(np.atleast_2d(np.asarray(Q, dtype=float)), self.lo, self.hi)
+        if not level > 0 or self.bound_rows.size == 0:
+            return self(Q)
+        keep = ~(self.ap.batch_alpha_bound(Q, self.bound_rows) < level)   # NaN bound: evaluate
+        self.n_screened += int(Q.shape[0] - np.count_nonzero(keep))
+        out = np.full(Q.shape[0], -np.inf)
+        if np.any(keep):
+            out[keep] = self(Q[keep])
+        return out
 
     @property
     def n(self) -> int:
@@ -139,13 +164,23 @@ def _coordinate_values(k: int, lo: np.ndarray, hi: np.ndarray, n: int) -> np.nda
     return np.linspace(lo[k], hi[k], max(n // 8, 5))
 
 
-def _refine_coordinate(ev: _Evaluator, q: np.ndarray, a_q: float, k: int, grid: np.ndarray) -> tuple[np.ndarray, float]:
-    """Best value of coordinate ``k`` (others held): grid, then a bounded search between neighbours."""
+def _refine_coordinate(ev: _Evaluator, q: np.ndarray, a_q: float, k: int, grid: np.ndarray,
+                       floor: float) -> tuple[np.ndarray, float]:
+    """Best value of coordinate ``k`` (others held): grid, then a bounded search between neighbours.
+
+    The grid is screened at ``floor * a_q`` (:meth:`_Evaluator.screened`); when no grid point
+    reaches that level the rest of the grid is evaluated too, so the grid's argmax (whose
+    neighbours bracket the bounded search) is always exact.
+    """
     if grid.size == 1:
         return q, a_q
     Q = np.repeat(q[None, :], grid.size, axis=0)
     Q[:, k] = grid
-    a = ev(Q)
+    level = floor * a_q
+    a = ev.screened(Q, level)
+    if not np.max(a) >= level:
+        skipped = a == -np.inf
+        a[skipped] = ev(Q[skipped])
     i = int(np.argmax(a))
     best_q, best_a = (Q[i].copy(), float(a[i])) if a[i] > a_q else (q.copy(), a_q)
     lo_i, hi_i = max(i - 1, 0), min(i + 1, grid.size - 1)
@@ -170,14 +205,14 @@ def _refine_coordinate(ev: _Evaluator, q: np.ndarray, a_q: float, k: int, grid: 
     return best_q, best_a
 
 
-def _coordinate_search(ev: _Evaluator, q: np.ndarray, n_grid: int, max_sweeps: int = 8,
+def _coordinate_search(ev: _Evaluator, q: np.ndarray, n_grid: int, floor: float, max_sweeps: int = 8,
                        rtol: float = 1e-10) -> tuple[np.ndarray, float]:
     lo, hi = ev.lo, ev.hi
     a = float(ev(q)[0])
     for _ in range(max_sweeps):
         a_before = a
         for k in range(q.size):
-            q, a = _refine_coordinate(ev, q, a, k, _coordinate_values(k, lo, hi, n_grid))
+            q, a = _refine_coordinate(ev, q, a, k, _coordinate_values(k, lo, hi, n_grid), floor)
         if a <= a_before * (1 + rtol):
             break
     return q, a
@@ -199,8 +234,54 @@ def _profile_peaks(A: np.ndarray, n: int) -> np.ndarray:
     return np.array([r * A.shape[1] + c for r, (_, c) in ranked])
 
 
+def _one_filter_grid(ev: _Evaluator, lo: np.ndarray, hi: np.ndarray, n_rho: int, n_eta: int, n_freq: int,
+                     n_starts: int, floor: float, coarse_stride: int) -> tuple[np.ndarray, str]:
+    """The fine grid rho x eta x w0 of one filter and the starts of the coordinate search.
+
+    Every ``coarse_stride``-th rho (and the last) is evaluated first; its best ``alpha_star``
+    sets the screening level ``floor * best`` for the rest of the grid, so every grid point at or
+    above the level gets its exact value and the grid's maximum is exact. The starts are the best
+    local maxima of the profile along rho that reach the level.
+    """
+    rho = np.logspace(np.log10(lo[0]), np.log10(hi[0]), n_rho)
+    eta = np.linspace(lo[1], hi[1], n_eta if hi[1] > lo[1] else 1)
+    w0 = np.linspace(lo[2], hi[2], n_freq if hi[2] > lo[2] else 1)
+    R, E, W0 = np.meshgrid(rho, eta, w0, indexing="ij")
+    Q = np.column_stack([R.ravel(), E.ravel(), W0.ravel()])
+    coarse_rho = np.zeros(n_rho, dtype=bool)
+    coarse_rho[::coarse_stride] = True
+    coarse_rho[-1] = True
+    coarse = np.repeat(coarse_rho, eta.size * w0.size)
+    a = np.empty(Q.shape[0])
+    a[coarse] = ev(Q[coarse])
+    level = floor * float(np.max(a[coarse]))
+    a[~coarse] = ev.screened(Q[~coarse], level)
+    peaks = _profile_peaks(a.reshape(rho.size, eta.size * w0.size), n_starts)
+    peaks = peaks[a[peaks] >= level] if np.any(a[peaks] >= level) else peaks[:1]
+    method = (f"fine 1-D search of the closed-form alpha*(rho, eta) over {n_rho} log-spaced rho x {eta.size} eta"
+              f" x {w0.size} w0 (exact wherever alpha* may reach {floor:g} x the grid's best: elsewhere an upper "
+              f"bound from the binding sensitivity rows proves it below), then coordinate refinement (bounded "
+              f"scalar search) from the best {len(peaks)} local maxima of the grid profile")
+    return Q[peaks], method
+
+
+def _random_starts(ev: _Evaluator, ap: AxisProblem, n_random: int, n_starts: int, seed: int) -> tuple[np.ndarray, str]:
+    """Several filters: a seeded random sample (rho log-uniform), all evaluated; the best points start."""
+    lo, hi = ev.lo, ev.hi
+    rng = np.random.default_rng(seed)
+    u = rng.random((n_random, ap.n_q))
+    Q = lo + u * (hi - lo)
+    for j in range(len(ap.filters)):
+        Q[:, 3 * j] = np.exp(np.log(lo[3 * j]) + u[:, 3 * j] * (np.log(hi[3 * j]) - np.log(lo[3 * j])))
+    Q = np.vstack([ap.q_start()[None, :], Q])
+    a = ev(Q)
+    starts = Q[np.argsort(-a, kind="stable")[:n_starts]]
+    return starts, (f"{Q.shape[0]} seeded random points (seed {seed})")
+
+
 def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_freq: int = 9, n_random: int = 2000,
-                  n_starts: int = 3, seed: int = 0) -> GlobalOptimum:
+                  n_starts: int = 3, seed: int = 0, sample_floor: float = 0.99,
+                  coarse_stride: int = 20) -> GlobalOptimum:
     """The largest ``alpha_star`` over the filter parameters, searched in closed form (see module docstring).
 
     Parameters
@@ -213,54 +294,49 @@ def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_fre
         Grid points of eta and of a free ``w0`` in the one-filter search.
     n_starts : int
         Starts of the coordinate search: one filter, the best local maxima of the grid profile
-        along rho (different basins); several filters, the best points of the random sample.
+        along rho (different basins) that reach ``sample_floor`` x the grid's best; several
+        filters, the best points of the random sample.
     n_random, seed : int
         Several filters: seeded random sample size and its seed.
+    sample_floor : float in [0, 1)
+        Grid points proved below ``sample_floor`` x the best value known at the time (by an
+        upper bound from the binding sensitivity rows) are not evaluated in full and not kept
+        as samples; 0 evaluates every point. Every sample at or above it is kept, so the
+        near-optimal set ``alpha >= (1 - tol) alpha_best`` is complete for
+        ``tol <= 1 - sample_floor``.
+    coarse_stride : int
+        One filter: every ``coarse_stride``-th rho of the grid is evaluated before the rest
+        (its best sets the first screening level).
 
     Returns
     -------
     GlobalOptimum
     """
     ap = problem
-    if n_rho < 10 or n_eta < 1 or n_freq < 1 or n_starts < 1:
-        raise SpecificationError(f"exact_maximum: need n_rho >= 10, n_eta, n_freq, n_starts >= 1; got n_rho={n_rho}, "
-                                 f"n_eta={n_eta}, n_freq={n_freq}, n_starts={n_starts}")
+    if n_rho < 10 or n_eta < 1 or n_freq < 1 or n_starts < 1 or coarse_stride < 1 or not 0 <= sample_floor < 1:
+        raise SpecificationError(f"exact_maximum: need n_rho >= 10, n_eta, n_freq, n_starts, coarse_stride >= 1 and "
+                                 f"0 <= sample_floor < 1; got n_rho={n_rho}, n_eta={n_eta}, n_freq={n_freq}, "
+                                 f"n_starts={n_starts}, coarse_stride={coarse_stride}, sample_floor={sample_floor}")
     t0 = time.perf_counter()
     ev = _Evaluator(ap)
-    lo, hi = ev.lo, ev.hi
     nf = len(ap.filters)
     if nf == 1:
-        rho = np.logspace(np.log10(lo[0]), np.log10(hi[0]), n_rho)
-        eta = np.linspace(lo[1], hi[1], n_eta if hi[1] > lo[1] else 1)
-        w0 = np.linspace(lo[2], hi[2], n_freq if hi[2] > lo[2] else 1)
-        R, E, W0 = np.meshgrid(rho, eta, w0, indexing="ij")
-        Q = np.column_stack([R.ravel(), E.ravel(), W0.ravel()])
-        a = ev(Q)
-        starts = Q[_profile_peaks(a.reshape(rho.size, eta.size * w0.size), n_starts)]
-        method = (f"fine 1-D search of the closed-form alpha*(rho, eta) over {n_rho} log-spaced rho x {eta.size} eta"
-                  f" x {w0.size} w0, then coordinate refinement (bounded scalar search) from the best "
-                  f"{len(starts)} local maxima of the grid profile")
+        starts, method = _one_filter_grid(ev, ev.lo, ev.hi, n_rho, n_eta, n_freq, n_starts, sample_floor,
+                                          coarse_stride)
     else:
-        rng = np.random.default_rng(seed)
-        u = rng.random((n_random, ap.n_q))
-        Q = lo + u * (hi - lo)
-        for j in range(nf):
-            Q[:, 3 * j] = np.exp(np.log(lo[3 * j]) + u[:, 3 * j] * (np.log(hi[3 * j]) - np.log(lo[3 * j])))
-        Q = np.vstack([ap.q_start()[None, :], Q])
-        a = ev(Q)
-        starts = Q[np.argsort(-a, kind="stable")[:n_starts]]
+        starts, sample = _random_starts(ev, ap, n_random, n_starts, seed)
         method = (f"coordinate search with multistart over {ap.n_q} coordinates ({nf} filters): starts = the best "
-                  f"{len(starts)} of {Q.shape[0]} seeded random points (seed {seed}); each coordinate by a "
-                  f"{n_rho}-point grid (rho, log-spaced) or a coarse grid (eta, w0) and a bounded refinement")
+                  f"{len(starts)} of {sample}; each coordinate by a {n_rho}-point grid (rho, log-spaced) or a "
+                  f"coarse grid (eta, w0) and a bounded refinement")
     best_q, best_a = starts[0].copy(), -np.inf
     for q in starts:
-        q, a_q = _coordinate_search(ev, q.copy(), n_rho)
+        q, a_q = _coordinate_search(ev, q.copy(), n_rho, sample_floor)
         if a_q > best_a:
             best_q, best_a = q, a_q
     samples_q, samples_a, samples_s = ev.samples()
     wall = time.perf_counter() - t0
-    logger.info("axis %s: exact maximum alpha* = %.6g at %s (%d evaluations, %.2f s)", ap.name, best_a,
-                ap.params_from_q(best_q), ev.n, wall)
+    logger.info("axis %s: exact maximum alpha* = %.6g at %s (%d evaluations, %d points screened out, %.2f s)",
+                ap.name, best_a, ap.params_from_q(best_q), ev.n, ev.n_screened, wall)
     return GlobalOptimum(alpha=float(best_a), q=best_q, params=ap.params_from_q(best_q), method=method,
                          n_evaluations=ev.n, samples_q=samples_q, samples_alpha=samples_a,
                          samples_stability_margin=samples_s, wall_time_s=wall)

@@ -3,7 +3,8 @@
 ``alpha_star`` is the closed-form largest alpha a filter supports (eq. 28 solved for alpha; 0
 where (20)/(21) fail). Along rho (filter ``j``; the other coordinates held at the optimum) the
 interval around the optimum where it stays within ``1 - fraction`` of ``alpha_opt`` is found by
-walking a fine log-spaced grid outwards from the optimum and locating each edge by a root search
+walking a fine log-spaced grid outwards from the optimum (in growing blocks, so a near edge costs
+a few points) and locating each edge by a root search
 (Brent) of ``alpha_star(rho) - fraction alpha_opt`` between the last grid point inside and the
 first outside. An edge that reaches a bound of (23) is that bound. The interval always contains
 the optimum, so it is never empty and never NaN.
@@ -57,6 +58,23 @@ def _alpha_along(ap: AxisProblem, q_opt: np.ndarray, k: int, rho: np.ndarray) ->
     return ap.batch_eval(Q)[0]
 
 
+def _first_below(alpha_at, side: np.ndarray, level: float, block: int = 16) -> int | None:
+    """Index of the first point of ``side`` where ``alpha_at`` is below ``level`` (None: nowhere).
+
+    Evaluated in blocks growing 4x from the optimum outwards: an edge near the optimum costs a
+    few points instead of the whole side of the grid. A block never leaves a single point for
+    the next one (a lone point would be evaluated with its coordinates folded differently).
+    """
+    start = 0
+    while start < side.size:
+        stop = start + block if side.size - (start + block) != 1 else side.size
+        below = np.nonzero(alpha_at(side[start:stop]) < level)[0]
+        if below.size:
+            return start + int(below[0])
+        start, block = stop, 4 * block
+    return None
+
+
 def near_optimal_range(problem: AxisProblem, q_opt, alpha_opt: float, fraction: float = 0.99, filter_index: int = 0,
                        n_grid: int = 2000, xtol_rel: float = 1e-10) -> RhoRange:
     """The rho interval of filter ``filter_index`` around ``q_opt`` with ``alpha_star >= fraction alpha_opt``.
@@ -108,11 +126,9 @@ def near_optimal_range(problem: AxisProblem, q_opt, alpha_opt: float, fraction: 
         """Walk ``side`` (ordered away from the optimum) until alpha drops below thr."""
         if side.size == 0:
             return r_opt, True
-        a = _alpha_along(ap, q_opt, k, side)
-        out = np.nonzero(a < thr)[0]
-        if out.size == 0:
+        i = _first_below(lambda rho: _alpha_along(ap, q_opt, k, rho), side, thr)
+        if i is None:
             return float(side[-1]), True
-        i = int(out[0])
         inside = r_opt if i == 0 else float(side[i - 1])
         x_in, x_out = np.log(inside), np.log(float(side[i]))
         root = brentq(g, min(x_in, x_out), max(x_in, x_out), xtol=xtol_rel, rtol=4 * np.finfo(float).eps)

@@ -792,6 +792,21 @@ class AxisProblem:
             out.append(re)
         return out[0], out[1]
 
+    def _point_abs2_uv(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``|U|^2``, ``|V|^2`` of every row at one point of an affine problem, shape (n_rows, 1) each.
+
+        The same numbers as :meth:`batch_abs2_uv` for one point (there every coordinate is
+        folded into the constant, ``U0 + J q`` as :meth:`uv` forms it), without slicing the
+        Jacobians per row set: a bounded scalar search evaluates single points many times.
+        """
+        U, V = self.uv(q)
+        out = []
+        for Z in (U, V):
+            re, im = Z.real[:, None] ** 2, Z.imag[:, None] ** 2
+            re += im
+            out.append(re)
+        return out[0], out[1]
+
     def batch_eval(self, Q: np.ndarray, chunk: int = 512) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`alpha_star` for many points and the worst circle/Gershgorin margin.
 
@@ -805,24 +820,76 @@ class AxisProblem:
         chunk : int
             Points evaluated at a time (memory).
         """
+        alpha, stab, _ = self.batch_eval_binding(Q, chunk)
+        return alpha, stab
+
+    def batch_eval_binding(self, Q: np.ndarray, chunk: int = 512) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`batch_eval` and, per point, the sensitivity row (22) that sets ``alpha_star``.
+
+        Returns ``alpha`` and ``stability_margin`` as :meth:`batch_eval`, and ``binding_row``
+        (n_points,) of int: the index (into all rows) of the sensitivity row with the smallest
+        ``|V| / (|d| |U|)`` at each point, whether or not (20)-(21) hold there. A search uses
+        these rows for :meth:`batch_alpha_bound`.
+
+        Parameters
+        ----------
+        Q : ndarray (n_points, n_q)
+            Points in problem coordinates.
+        chunk : int
+            Points evaluated at a time (memory).
+        """
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         s, r = self.stability_rows, self.sensitivity_rows
         alpha = np.empty(Q.shape[0])
         stab = np.empty(Q.shape[0])
+        binding = np.empty(Q.shape[0], dtype=int)
         w0s2, w1r2 = self.row_w0[s, None] ** 2, self.row_w1[r, None] ** 2
         for i0 in range(0, Q.shape[0], chunk):
             Qc = Q[i0:i0 + chunk]
+            abs2 = self._point_abs2_uv(Qc[0]) if Qc.shape[0] == 1 and self._affine is not None else None
             with np.errstate(divide="ignore", invalid="ignore"):
                 if s.size:
-                    aU2, aV2 = self.batch_abs2_uv(Qc, s)
+                    aU2, aV2 = (abs2[0][s], abs2[1][s]) if abs2 else self.batch_abs2_uv(Qc, s)
                     st = np.sqrt(np.max(w0s2 * aU2 / aV2, axis=0))
                 else:
                     st = np.zeros(Qc.shape[0])
-                aU2, aV2 = self.batch_abs2_uv(Qc, r)
-                a = np.sqrt(np.min(aV2 / (w1r2 * aU2), axis=0)) * (1.0 - 1e-12)   # rounded down as in alpha_star
+                aU2, aV2 = (abs2[0][r], abs2[1][r]) if abs2 else self.batch_abs2_uv(Qc, r)
+                ratio2 = aV2 / (w1r2 * aU2)
+                worst = np.argmin(ratio2, axis=0)
+                # np.min propagates NaN (0/0), argmin's pick would hide it: keep min's value
+                a = np.sqrt(np.min(ratio2, axis=0)) * (1.0 - 1e-12)   # rounded down as in alpha_star
             stab[i0:i0 + chunk] = 1.0 - st
             alpha[i0:i0 + chunk] = np.where(st <= 1.0, a, 0.0)
-        return alpha, stab
+            binding[i0:i0 + chunk] = r[worst]
+        return alpha, stab, binding
+
+    def batch_alpha_bound(self, Q: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """An upper bound of :meth:`alpha_star` at many points from some of the sensitivity rows.
+
+        ``min_{r in rows} |V_r| / (|d_r| |U_r|)``: the minimum over fewer rows of (22)/(28) is at
+        least the minimum over all of them, and (20)-(21) can only lower ``alpha_star`` to 0.
+        A point whose bound lies below a level is proved below it without the other rows.
+
+        Parameters
+        ----------
+        Q : ndarray (n_points, n_q)
+            Points in problem coordinates.
+        rows : ndarray of int
+            Sensitivity row indices (into all rows, e.g. :meth:`batch_eval_binding`'s).
+
+        Returns
+        -------
+        ndarray (n_points,)
+            The bound (NaN where a row gives 0/0: no bound there).
+        """
+        rows = np.asarray(rows, dtype=int)
+        if rows.size == 0 or np.any(self.row_kind[rows] != 2):
+            raise SpecificationError(f"batch_alpha_bound: rows must be a non-empty set of sensitivity rows; got "
+                                     f"{rows.size} rows of kinds {sorted(set(self.row_kind[rows].tolist()))}")
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
+        aU2, aV2 = self.batch_abs2_uv(Q, rows)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.sqrt(np.min(aV2 / (self.row_w1[rows, None] ** 2 * aU2), axis=0))
 
     def batch_alpha_star(self, Q: np.ndarray, chunk: int = 512) -> np.ndarray:
         """:meth:`alpha_star` for many points (0 where (20)-(21) fail), shape (n_points,).
