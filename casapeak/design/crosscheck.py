@@ -54,9 +54,8 @@ from casapeak.design.global_check import compare_with_global, exact_maximum
 from casapeak.design.near_optimal import near_optimal_ranges
 from casapeak.design.nlp import NLPSolver
 from casapeak.design.problem import KINDS, AxisProblem, ConstraintCheck
-from casapeak.design.solution import DesignSolution
+from casapeak.design.solution import DesignSolution, recorded_versions
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
-from casapeak.provenance import package_versions
 
 TIE_BREAKS = ("max_alpha", "largest_margin", "fastest_transient", "narrowest")
 
@@ -163,7 +162,7 @@ class AxisDesign:
     regime : dict
         :func:`regime` at the chosen point.
     versions : dict
-        Package versions (``casapeak.provenance.package_versions``).
+        Package versions (:func:`casapeak.design.solution.recorded_versions`).
     """
 
     axis: str
@@ -184,7 +183,7 @@ class AxisDesign:
     restarts: list[dict] = field(default_factory=list)
     cccp_paper_start_outcome: dict | None = None
     regime: dict = field(default_factory=dict)
-    versions: dict = field(default_factory=package_versions)
+    versions: dict = field(default_factory=recorded_versions)
 
     def to_dict(self) -> dict:
         return {"axis": self.axis, "nlp": self.nlp.to_dict() if self.nlp else None,
@@ -554,6 +553,203 @@ def _choose(ap: AxisProblem, tie_break: str, nlp, cccp, sc: ParameterScan, thr: 
     return {"source": f"scan:{tie_break}", "q": q.tolist(), "alpha": float(sc.alpha[k]), "params": ap.params_from_q(q)}
 
 
+@dataclass
+class _SolverRuns:
+    """One solver's runs on an axis: the run from the paper's start, the best run, the restarts.
+
+    Attributes
+    ----------
+    best, paper_start : DesignSolution or None
+        The best certified run and the independent one from the paper's start.
+    paper_start_outcome : dict or None
+        :func:`cccp_outcome` of the CCCP's paper-start run (None for IPOPT).
+    restarts : list of dict
+        :func:`_labelled` restarts.
+    notes : list of str
+    errors : list of Exception
+        Failures of the paper-start run.
+    seconds : float
+        Wall time of all the runs, s.
+    """
+
+    best: DesignSolution | None = None
+    paper_start: DesignSolution | None = None
+    paper_start_outcome: dict | None = None
+    restarts: list[dict] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    errors: list[Exception] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def _check_design_arguments(tie_break: str, solvers: tuple[str, ...]) -> None:
+    """SpecificationError for an unknown tie-break or solver set (before anything is computed)."""
+    if tie_break not in TIE_BREAKS:
+        raise SpecificationError(f"tie_break must be one of {TIE_BREAKS}; got {tie_break!r}")
+    bad = [s for s in solvers if s not in ("ipopt", "cccp")]
+    if bad or not solvers:
+        raise SpecificationError(f"solvers must be a non-empty subset of ('ipopt', 'cccp'); got {solvers!r}")
+
+
+def _run_ipopt(ap: AxisProblem, ns: NLPSolver, sc: ParameterScan, q_known: np.ndarray, a_known: float, tol: float,
+               restart: bool) -> _SolverRuns:
+    """IPOPT from the paper's start (no start from the scan: this run must be independent of
+    it), then, with ``restart``, from the dense scan's best point when it ended more than ``tol``
+    below the best alpha known."""
+    t0 = time.perf_counter()
+    runs = _SolverRuns()
+    try:
+        runs.paper_start = runs.best = ns.solve(always_multistart=False)
+    except SolverError as err:
+        runs.errors.append(err)
+        runs.notes.append(f"IPOPT from the paper's start failed: {err}")
+    nlp = runs.best
+    if restart and (nlp is None or a_known > nlp.alpha_certified * (1 + tol)) and a_known > 0:
+        label = "IPOPT restarted from the dense scan's best point"
+        q_from = sc.Q[sc.best] if sc.alpha.max() > 0 else q_known
+        try:
+            again = ns.solve(q0=q_from, multistart=1)
+            runs.restarts.append(_labelled(label, again, "the dense scan's best point", independent=False))
+            if nlp is not None:
+                runs.notes.append(f"IPOPT from the paper's start stopped at a local optimum (alpha "
+                                  f"{nlp.alpha:.6g}, rho {nlp.params[0]['rho']:.4g}); restarted from the scan's "
+                                  f"best point: alpha {again.alpha:.6g}")
+            if nlp is None or again.alpha_certified > nlp.alpha_certified:
+                runs.best = again
+        except SolverError as err:
+            runs.notes.append(f"{label} failed: {err}")
+    runs.seconds = time.perf_counter() - t0
+    return runs
+
+
+def _run_cccp(cs: CCCPSolver, sc: ParameterScan, opt, nlp: DesignSolution | None, a_known: float, tol: float,
+              restart: bool) -> _SolverRuns:
+    """The CCCP from the paper's start, then restarts from better points known.
+
+    The CCCP is local (paper section 5): from the paper's start it can stop at a stationary
+    point (e.g. the plateau rho < 1e-3 where |V| has no slope in rho). With ``restart`` it is run
+    again from the dense scan's best point, the exact search's maximum and IPOPT's answer, each
+    while it still ends more than ``tol`` below the best of them; every restart is a separate,
+    labelled result.
+    """
+    t0 = time.perf_counter()
+    runs = _SolverRuns()
+    try:
+        runs.paper_start = runs.best = cs.solve()
+        runs.paper_start_outcome = cccp_outcome(runs.best, a_known, tol)
+    except (InfeasibleError, SolverError) as err:
+        runs.errors.append(err)
+        runs.notes.append(f"CCCP from the paper's start failed: {type(err).__name__}: {err}")
+    cands = [(sc.Q[sc.best], float(sc.alpha.max()), "the dense scan's best point"),
+             (np.asarray(opt.q), opt.alpha, "the exact search's maximum")]
+    if nlp is not None:
+        cands.append((np.asarray(nlp.q), nlp.alpha_certified, "IPOPT's answer"))
+    best_known = max(c[1] for c in cands)
+    first = runs.best
+    for q_from_pt, a_from, where in cands:
+        a_now = runs.best.alpha_certified if runs.best else 0.0
+        if not restart or a_now * (1 + tol) >= best_known or a_from <= a_now * (1 + tol):
+            continue
+        label = f"CCCP restarted from {where}"
+        try:
+            again = cs.solve(q_start=q_from_pt)
+        except (InfeasibleError, SolverError) as err:
+            runs.notes.append(f"{label} failed: {err}")
+            continue
+        again.notes.append(f"started from {where}")
+        runs.restarts.append(_labelled(label, again, where, independent=False,
+                                       outcome=cccp_outcome(again, a_known, tol)))
+        if first is not None:
+            rhos = ", ".join(f"{p['rho']:.4g}" for p in first.params)
+            runs.notes.append(f"CCCP from the paper's start stopped at a local optimum (alpha {first.alpha:.6g}, "
+                              f"rho {rhos}); restarted from {where}: alpha {again.alpha:.6g}")
+        else:
+            runs.notes.append(f"CCCP from the paper's start failed; from {where}: alpha {again.alpha:.6g}")
+        if runs.best is None or again.alpha_certified > runs.best.alpha_certified:
+            runs.best = again
+    runs.seconds = time.perf_counter() - t0
+    return runs
+
+
+def _raise_without_answer(ap: AxisProblem, ipopt: _SolverRuns, cccp: _SolverRuns, a_known: float) -> None:
+    """InfeasibleError (no feasible point) or SolverError (every solver failed) when no run answered."""
+    if ipopt.best is not None or cccp.best is not None:
+        return
+    errors = ipopt.errors + cccp.errors
+    if any(isinstance(e, InfeasibleError) for e in errors) or a_known < ap.settings.alpha_bounds[0]:
+        raise InfeasibleError(f"axis {ap.name!r}: no feasible design: " + "; ".join(str(e) for e in errors))
+    raise SolverError(f"axis {ap.name!r}: every solver failed: " + "; ".join(str(e) for e in errors))
+
+
+def _global_comparison(opt, ipopt: _SolverRuns, cccp: _SolverRuns, tol: float) -> dict:
+    """Every run (each solver's best and its paper-start run) against the exact maximum;
+    ``passed`` says whether the answers the design uses (each solver's best) are within ``tol``."""
+    answers, reasons = {}, {}
+    for label, sol in (("IPOPT", ipopt.best), ("CCCP", cccp.best)):
+        if sol is not None:
+            answers[label] = sol.alpha_certified
+            reasons[label] = f"status {sol.status}"
+    if cccp.paper_start is not None:
+        answers["CCCP from the paper's start"] = cccp.paper_start.alpha_certified
+        reasons["CCCP from the paper's start"] = cccp.paper_start_outcome["why"] or ""
+    if ipopt.paper_start is not None:
+        answers["IPOPT from the paper's start"] = ipopt.paper_start.alpha_certified
+        reasons["IPOPT from the paper's start"] = f"IPOPT status {ipopt.paper_start.status} (a local optimum)"
+    glob = compare_with_global(opt, answers, tol, reasons)
+    glob["passed"] = all(r["within_tolerance"] for r in glob["solvers"] if r["label"] in ("IPOPT", "CCCP"))
+    return glob
+
+
+def _best_point(ap: AxisProblem, opt, nlp: DesignSolution | None, cccp: DesignSolution | None):
+    """The best certified ``(alpha, q)`` of the exact search and the solvers; InfeasibleError when
+    even it lies below ``alpha_min`` (the specification asks for more than any filter gives)."""
+    cands = [(opt.alpha, np.asarray(opt.q))] + [(s.alpha_certified, np.asarray(s.q)) for s in (nlp, cccp)
+                                                if s is not None]
+    alpha_best, q_best = max(cands, key=lambda c: c[0])
+    if alpha_best < ap.settings.alpha_bounds[0]:
+        raise InfeasibleError(f"axis {ap.name!r}: no feasible design for alpha >= alpha_min = "
+                              f"{ap.settings.alpha_bounds[0]:.6g}: the best certified alpha (IPOPT, CCCP, the dense "
+                              f"scan and the exact search) is {alpha_best:.6g}; lower alpha_min or relax the margins")
+    return alpha_best, q_best
+
+
+def _near_optimal_candidates(ap: AxisProblem, sc: ParameterScan, opt, q_best: np.ndarray,
+                             local_scan_kwargs: dict | None) -> tuple[ParameterScan, ParameterScan | None]:
+    """The sampled points the near-optimal set and the tie-breaks choose from: the dense scan, the
+    exact search's samples and, with several filters (where random samples rarely come within
+    ``near_tol`` of the optimum), a :func:`local_scan` around the best point (also returned)."""
+    local = None
+    parts = [sc, ParameterScan(Q=opt.samples_q, alpha=opt.samples_alpha,
+                               stability_margin=opt.samples_stability_margin, kind="exact", wall_time_s=0.0)]
+    if sc.kind != "grid":
+        local = local_scan(ap, q_best, **(local_scan_kwargs or {}))
+        parts.append(local)
+    merged = ParameterScan(Q=np.vstack([p.Q for p in parts]), alpha=np.concatenate([p.alpha for p in parts]),
+                           stability_margin=np.concatenate([p.stability_margin for p in parts]),
+                           kind="+".join(p.kind for p in parts), wall_time_s=sum(p.wall_time_s for p in parts))
+    return merged, local
+
+
+def _design_notes(ap: AxisProblem, chosen: dict, no: NearOptimal, alpha_best: float, near_tol: float,
+                  tie_break: str, glob: dict) -> list[str]:
+    """Notes on the chosen point: a rho on a bound of (23), a flat optimum, a failed global check."""
+    notes = []
+    for j, (p, spec) in enumerate(zip(chosen["params"], ap.filters)):
+        if p["rho"] >= spec.rho_max * (1 - 1e-6) or p["rho"] <= spec.rho_min * (1 + 1e-6):
+            upper = p["rho"] >= spec.rho_max * (1 - 1e-6)
+            why = (" (the binding rows ask for a wider filter than (23) allows)" if upper
+                   else " (the filter does not help: it only narrows towards an internal model)")
+            bound = "upper bound rho_max" if upper else "lower bound rho_min"
+            notes.append(f"filter {j}: rho = {p['rho']:.4g} sits at its {bound}: "
+                         f"the optimum is on the bound of (23), not interior{why}")
+    for j, (r0, r1) in enumerate(no.rho_range):
+        if r1 > 1.5 * r0:
+            notes.append(f"flat optimum: alpha within {near_tol:.0%} of {alpha_best:.6g} for rho{j} in "
+                         f"[{r0:.4g}, {r1:.4g}]; rho is not determined by alpha alone (tie-break: {tie_break})")
+    if not glob["passed"]:
+        notes.append("global check failed: " + glob["text"])
+    return notes
+
+
 def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: float = 0.01,
                 solvers: tuple[str, ...] = ("ipopt", "cccp"), scan_kwargs: dict | None = None,
                 nlp_solver: NLPSolver | None = None, cccp_solver: CCCPSolver | None = None,
@@ -569,6 +765,11 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     runs stay in ``nlp_paper_start`` / ``cccp_paper_start``. The global check compares every run
     with the exact maximum of ``alpha_star`` (:func:`casapeak.design.global_check.exact_maximum`).
 
+    The steps: the dense scan (:func:`scan`), the exact maximum, :func:`_run_ipopt`,
+    :func:`_run_cccp`, :func:`_global_comparison`, :func:`_best_point`, the near-optimal set
+    (:func:`_near_optimal_candidates`, :func:`near_optimal`), the tie-break, the exact check and
+    :func:`regime` at the chosen point, :func:`_design_notes`.
+
     Raises InfeasibleError when the specification has no feasible point (the CCCP's alpha_min
     fails and IPOPT finds nothing feasible), SolverError when every solver failed.
 
@@ -583,142 +784,48 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     solvers : tuple of str
         ``"ipopt"`` and/or ``"cccp"``.
     scan_kwargs, local_scan_kwargs, global_kwargs : dict, optional
-        Passed to :func:`scan`, :func:`local_scan` and the exact search.
+        Passed to :func:`scan`, :func:`local_scan` and the exact search (whose ``sample_floor``
+        defaults to ``1 - near_tol``, so that its samples hold the whole near-optimal set).
     nlp_solver, cccp_solver : NLPSolver, CCCPSolver, optional
         Solvers to reuse (default built on the problem).
     restart : bool
         Run a solver again from the best known point when it ended below it (above).
     """
-    if tie_break not in TIE_BREAKS:
-        raise SpecificationError(f"tie_break must be one of {TIE_BREAKS}; got {tie_break!r}")
-    bad = [s for s in solvers if s not in ("ipopt", "cccp")]
-    if bad or not solvers:
-        raise SpecificationError(f"solvers must be a non-empty subset of ('ipopt', 'cccp'); got {solvers!r}")
+    _check_design_arguments(tie_break, solvers)
     ap = problem
     # The checks (agreement, global check, the CCCP's outcome, restarts) use the bisection's
     # tolerance, but never below near_tol (1 %): a tolerance at float resolution (1e-300) would
     # otherwise call every solver "stalled" and every comparison failed.
     tol = max(ap.settings.alpha_rtol, near_tol)
     timings = {}
-    notes = []
     t0 = time.perf_counter()
     sc = scan(ap, **(scan_kwargs or {}))
     timings["scan"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    opt = exact_maximum(ap, **(global_kwargs or {}))
+    opt = exact_maximum(ap, **{"sample_floor": 1.0 - near_tol, **(global_kwargs or {})})
     timings["global_check"] = time.perf_counter() - t0
     a_known = max(float(sc.alpha.max()), opt.alpha)
     q_known = opt.q if opt.alpha >= sc.alpha.max() else sc.Q[sc.best]
-    nlp = cccp = cccp_paper_start = nlp_paper_start = None
-    cccp_first_outcome = None
-    errors = []
-    restarts: list[dict] = []
+    ipopt_runs, cccp_runs = _SolverRuns(), _SolverRuns()   # empty: that solver is not run
     if "ipopt" in solvers:
-        t0 = time.perf_counter()
         ns = nlp_solver or getattr(ap, "_nlp_solver", None) or NLPSolver(ap)
         ap._nlp_solver = ns
-        try:
-            # no extra start from the scan: this run must be independent of it
-            nlp_paper_start = nlp = ns.solve(always_multistart=False)
-        except SolverError as err:
-            errors.append(err)
-            notes.append(f"IPOPT from the paper's start failed: {err}")
-        if restart and (nlp is None or a_known > nlp.alpha_certified * (1 + tol)) and a_known > 0:
-            label = "IPOPT restarted from the dense scan's best point"
-            q_from = sc.Q[sc.best] if sc.alpha.max() > 0 else q_known
-            try:
-                again = ns.solve(q0=q_from, multistart=1)
-                restarts.append(_labelled(label, again, "the dense scan's best point", independent=False))
-                if nlp is not None:
-                    notes.append(f"IPOPT from the paper's start stopped at a local optimum (alpha "
-                                 f"{nlp.alpha:.6g}, rho {nlp.params[0]['rho']:.4g}); restarted from the scan's "
-                                 f"best point: alpha {again.alpha:.6g}")
-                if nlp is None or again.alpha_certified > nlp.alpha_certified:
-                    nlp = again
-            except SolverError as err:
-                notes.append(f"{label} failed: {err}")
-        timings["ipopt"] = time.perf_counter() - t0
+        ipopt_runs = _run_ipopt(ap, ns, sc, q_known, a_known, tol, restart)
+        timings["ipopt"] = ipopt_runs.seconds
     if "cccp" in solvers:
-        t0 = time.perf_counter()
         cs = cccp_solver or getattr(ap, "_cccp_solver", None) or CCCPSolver(ap)
         ap._cccp_solver = cs
-        try:
-            cccp_paper_start = cccp = cs.solve()
-            cccp_first_outcome = cccp_outcome(cccp, a_known, tol)
-        except (InfeasibleError, SolverError) as err:
-            errors.append(err)
-            notes.append(f"CCCP from the paper's start failed: {type(err).__name__}: {err}")
-        # The CCCP is local (paper section 5): from the paper's start it can stop at a stationary
-        # point (e.g. the plateau rho < 1e-3 where |V| has no slope in rho). Restart it from the
-        # dense scan's best point, and if it still ends below IPOPT's answer, from that answer;
-        # every restart is a separate, labelled result.
-        cands = [(sc.Q[sc.best], float(sc.alpha.max()), "the dense scan's best point"),
-                 (np.asarray(opt.q), opt.alpha, "the exact search's maximum")]
-        if nlp is not None:
-            cands.append((np.asarray(nlp.q), nlp.alpha_certified, "IPOPT's answer"))
-        first = cccp
-        for q_from_pt, a_from, where in cands:
-            a_now = cccp.alpha_certified if cccp else 0.0
-            best_known = max(c[1] for c in cands)
-            if not restart or a_now * (1 + tol) >= best_known or a_from <= a_now * (1 + tol):
-                continue
-            label = f"CCCP restarted from {where}"
-            try:
-                again = cs.solve(q_start=q_from_pt)
-            except (InfeasibleError, SolverError) as err:
-                notes.append(f"{label} failed: {err}")
-                continue
-            again.notes.append(f"started from {where}")
-            restarts.append(_labelled(label, again, where, independent=False,
-                                      outcome=cccp_outcome(again, a_known, tol)))
-            if first is not None:
-                rhos = ", ".join(f"{p['rho']:.4g}" for p in first.params)
-                notes.append(f"CCCP from the paper's start stopped at a local optimum (alpha {first.alpha:.6g}, "
-                             f"rho {rhos}); restarted from {where}: alpha {again.alpha:.6g}")
-            else:
-                notes.append(f"CCCP from the paper's start failed; from {where}: alpha {again.alpha:.6g}")
-            if cccp is None or again.alpha_certified > cccp.alpha_certified:
-                cccp = again
-        timings["cccp"] = time.perf_counter() - t0
-    if nlp is None and cccp is None:
-        if any(isinstance(e, InfeasibleError) for e in errors) or a_known < ap.settings.alpha_bounds[0]:
-            raise InfeasibleError(f"axis {ap.name!r}: no feasible design: " + "; ".join(str(e) for e in errors))
-        raise SolverError(f"axis {ap.name!r}: every solver failed: " + "; ".join(str(e) for e in errors))
+        cccp_runs = _run_cccp(cs, sc, opt, ipopt_runs.best, a_known, tol, restart)
+        timings["cccp"] = cccp_runs.seconds
+    _raise_without_answer(ap, ipopt_runs, cccp_runs, a_known)
+    nlp, cccp = ipopt_runs.best, cccp_runs.best
+    restarts = ipopt_runs.restarts + cccp_runs.restarts
     t0 = time.perf_counter()
-    answers, reasons = {}, {}
-    for label, sol in (("IPOPT", nlp), ("CCCP", cccp)):
-        if sol is not None:
-            answers[label] = sol.alpha_certified
-            reasons[label] = f"status {sol.status}"
-    if cccp_paper_start is not None:
-        answers["CCCP from the paper's start"] = cccp_paper_start.alpha_certified
-        reasons["CCCP from the paper's start"] = cccp_first_outcome["why"] or ""
-    if nlp_paper_start is not None:
-        answers["IPOPT from the paper's start"] = nlp_paper_start.alpha_certified
-        reasons["IPOPT from the paper's start"] = f"IPOPT status {nlp_paper_start.status} (a local optimum)"
-    glob = compare_with_global(opt, answers, tol, reasons)
-    # passed: the answers the design uses (each solver's best run) are within tol of the maximum
-    glob["passed"] = all(r["within_tolerance"] for r in glob["solvers"] if r["label"] in ("IPOPT", "CCCP"))
-    agreement = _explain(nlp_paper_start, cccp_paper_start, cccp_first_outcome, nlp, cccp, sc, glob, tol, restarts)
-    cands_best = [(opt.alpha, np.asarray(opt.q))] + [(s.alpha_certified, np.asarray(s.q))
-                                                     for s in (nlp, cccp) if s is not None]
-    alpha_best, q_best = max(cands_best, key=lambda c: c[0])
-    if alpha_best < ap.settings.alpha_bounds[0]:
-        # The specification asks for more than any filter gives: that is infeasibility, not a result.
-        raise InfeasibleError(f"axis {ap.name!r}: no feasible design for alpha >= alpha_min = "
-                              f"{ap.settings.alpha_bounds[0]:.6g}: the best certified alpha (IPOPT, CCCP, the dense "
-                              f"scan and the exact search) is {alpha_best:.6g}; lower alpha_min or relax the margins")
-    local = None
-    parts = [sc, ParameterScan(Q=opt.samples_q, alpha=opt.samples_alpha,
-                            stability_margin=opt.samples_stability_margin, kind="exact", wall_time_s=0.0)]
-    if sc.kind != "grid":
-        # several filters: random samples rarely come within near_tol of the optimum, so the
-        # tie-breaks also use samples around the best point
-        local = local_scan(ap, q_best, **(local_scan_kwargs or {}))
-        parts.append(local)
-    sc_near = ParameterScan(Q=np.vstack([p.Q for p in parts]), alpha=np.concatenate([p.alpha for p in parts]),
-                         stability_margin=np.concatenate([p.stability_margin for p in parts]),
-                         kind="+".join(p.kind for p in parts), wall_time_s=sum(p.wall_time_s for p in parts))
+    glob = _global_comparison(opt, ipopt_runs, cccp_runs, tol)
+    agreement = _explain(ipopt_runs.paper_start, cccp_runs.paper_start, cccp_runs.paper_start_outcome, nlp, cccp,
+                         sc, glob, tol, restarts)
+    alpha_best, q_best = _best_point(ap, opt, nlp, cccp)
+    sc_near, local = _near_optimal_candidates(ap, sc, opt, q_best, local_scan_kwargs)
     no = near_optimal(ap, sc_near, alpha_best, near_tol, q_best=q_best)
     chosen = _choose(ap, tie_break, nlp, cccp, sc_near, (1 - near_tol) * alpha_best)
     ap.require_within_bounds(np.asarray(chosen["q"]), f"the tie-break {tie_break!r}")
@@ -726,25 +833,13 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     reg = regime(ap, q_best, alpha_best)
     timings["crosscheck"] = time.perf_counter() - t0 + timings["scan"] + timings["global_check"]
     timings["total"] = sum(timings.get(k, 0.0) for k in ("ipopt", "cccp", "crosscheck"))
-    for j, (p, spec) in enumerate(zip(chosen["params"], ap.filters)):
-        if p["rho"] >= spec.rho_max * (1 - 1e-6) or p["rho"] <= spec.rho_min * (1 + 1e-6):
-            upper = p["rho"] >= spec.rho_max * (1 - 1e-6)
-            why = (" (the binding rows ask for a wider filter than (23) allows)" if upper
-                   else " (the filter does not help: it only narrows towards an internal model)")
-            bound = "upper bound rho_max" if upper else "lower bound rho_min"
-            notes.append(f"filter {j}: rho = {p['rho']:.4g} sits at its {bound}: "
-                         f"the optimum is on the bound of (23), not interior{why}")
-    for j, (r0, r1) in enumerate(no.rho_range):
-        if r1 > 1.5 * r0:
-            notes.append(f"flat optimum: alpha within {near_tol:.0%} of {alpha_best:.6g} for rho{j} in "
-                         f"[{r0:.4g}, {r1:.4g}]; rho is not determined by alpha alone (tie-break: {tie_break})")
-    if not glob["passed"]:
-        notes.append("global check failed: " + glob["text"])
+    notes = ipopt_runs.notes + cccp_runs.notes
+    notes += _design_notes(ap, chosen, no, alpha_best, near_tol, tie_break, glob)
     return AxisDesign(axis=ap.name, nlp=nlp, cccp=cccp, agreement=agreement, scan=sc, near_optimal=no,
                       tie_break=tie_break, chosen=chosen, chosen_check=chosen_check, timings_s=timings, notes=notes,
-                      cccp_paper_start=cccp_paper_start, nlp_paper_start=nlp_paper_start, local_scan=local,
-                      global_check=glob, restarts=restarts, cccp_paper_start_outcome=cccp_first_outcome,
-                      regime=reg)
+                      cccp_paper_start=cccp_runs.paper_start, nlp_paper_start=ipopt_runs.paper_start,
+                      local_scan=local, global_check=glob, restarts=restarts,
+                      cccp_paper_start_outcome=cccp_runs.paper_start_outcome, regime=reg)
 
 
 __all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ParameterScan", "TIE_BREAKS", "cccp_outcome", "design_axis",

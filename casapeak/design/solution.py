@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -11,7 +12,21 @@ import numpy as np
 from casapeak.design.problem import ConstraintCheck
 from casapeak.provenance import package_versions
 
-__all__ = ["DesignSolution"]
+__all__ = ["DesignSolution", "recorded_versions"]
+
+
+@functools.cache
+def _versions_of_this_process() -> tuple[tuple[str, str | None], ...]:
+    return tuple(package_versions().items())
+
+
+def recorded_versions() -> dict[str, str | None]:
+    """The package versions every design result records (``casapeak.provenance.package_versions``).
+
+    Read once per process: the installed distributions do not change while it runs, and reading
+    their metadata costs about 8 ms, once per solver answer and axis otherwise.
+    """
+    return dict(_versions_of_this_process())
 
 
 @dataclass
@@ -65,7 +80,7 @@ class DesignSolution:
     notes: list[str] = field(default_factory=list)
     settings: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
-    versions: dict = field(default_factory=package_versions)
+    versions: dict = field(default_factory=recorded_versions)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
