@@ -439,6 +439,7 @@ class CCCPSolver:
                                      "n_failed_conic_solves": len(failed)})
 
 
+# The same convenience as casapeak.design.nlp.solve_nlp: one per solver, so that each module's API stands alone.
 def solve_cccp(problem: AxisProblem, **kwargs) -> DesignSolution:
     """Convenience: ``CCCPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem).
 
@@ -449,7 +450,4 @@ def solve_cccp(problem: AxisProblem, **kwargs) -> DesignSolution:
     **kwargs
         Passed to :meth:`CCCPSolver.solve`.
     """
-    solver = getattr(problem, "_cccp_solver", None)
-    if solver is None:
-        solver = problem._cccp_solver = CCCPSolver(problem)
-    return solver.solve(**kwargs)
+    return problem.solver("cccp", CCCPSolver).solve(**kwargs)

@@ -266,23 +266,10 @@ def scan(problem: AxisProblem, n_rho: int = 200, n_eta: int = 2, n_freq: int = 9
     """
     ap = problem
     t0 = time.perf_counter()
-    lo, hi = ap.q_bounds()
     if len(ap.filters) == 1:
-        spec = ap.filters[0]
-        rho = np.logspace(np.log10(spec.rho_min), np.log10(spec.rho_max), n_rho)
-        eta = np.linspace(lo[1], hi[1], n_eta if hi[1] > lo[1] else 1)
-        w0 = np.linspace(lo[2], hi[2], n_freq) if spec.free_freq else np.array([lo[2]])
-        R, E, W0 = np.meshgrid(rho, eta, w0, indexing="ij")
-        Q = np.column_stack([R.ravel(), E.ravel(), W0.ravel()])
-        kind = "grid"
+        Q, kind = ap.grid_points(n_rho, n_eta, n_freq)[0], "grid"
     else:
-        rng = np.random.default_rng(seed)
-        u = rng.random((n_random, ap.n_q))
-        Q = lo + u * (hi - lo)
-        for j in range(len(ap.filters)):
-            Q[:, 3 * j] = np.exp(np.log(lo[3 * j]) + u[:, 3 * j] * (np.log(hi[3 * j]) - np.log(lo[3 * j])))
-        Q = np.vstack([ap.q_start()[None, :], Q])
-        kind = "random"
+        Q, kind = ap.random_points(n_random, seed), "random"
     alpha, stab = _batch_eval(ap, Q)
     return ParameterScan(Q=Q, alpha=alpha, stability_margin=stab, kind=kind, wall_time_s=time.perf_counter() - t0)
 
@@ -808,14 +795,11 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     q_known = opt.q if opt.alpha >= sc.alpha.max() else sc.Q[sc.best]
     ipopt_runs, cccp_runs = _SolverRuns(), _SolverRuns()   # empty: that solver is not run
     if "ipopt" in solvers:
-        ns = nlp_solver or getattr(ap, "_nlp_solver", None) or NLPSolver(ap)
-        ap._nlp_solver = ns
-        ipopt_runs = _run_ipopt(ap, ns, sc, q_known, a_known, tol, restart)
+        ipopt_runs = _run_ipopt(ap, ap.solver("ipopt", NLPSolver, nlp_solver), sc, q_known, a_known, tol, restart)
         timings["ipopt"] = ipopt_runs.seconds
     if "cccp" in solvers:
-        cs = cccp_solver or getattr(ap, "_cccp_solver", None) or CCCPSolver(ap)
-        ap._cccp_solver = cs
-        cccp_runs = _run_cccp(cs, sc, opt, ipopt_runs.best, a_known, tol, restart)
+        cccp_runs = _run_cccp(ap.solver("cccp", CCCPSolver, cccp_solver), sc, opt, ipopt_runs.best, a_known, tol,
+                              restart)
         timings["cccp"] = cccp_runs.seconds
     _raise_without_answer(ap, ipopt_runs, cccp_runs, a_known)
     nlp, cccp = ipopt_runs.best, cccp_runs.best

@@ -234,8 +234,8 @@ def _profile_peaks(A: np.ndarray, n: int) -> np.ndarray:
     return np.array([r * A.shape[1] + c for r, (_, c) in ranked])
 
 
-def _one_filter_grid(ev: _Evaluator, lo: np.ndarray, hi: np.ndarray, n_rho: int, n_eta: int, n_freq: int,
-                     n_starts: int, floor: float, coarse_stride: int) -> tuple[np.ndarray, str]:
+def _one_filter_grid(ev: _Evaluator, n_rho: int, n_eta: int, n_freq: int, n_starts: int, floor: float,
+                     coarse_stride: int) -> tuple[np.ndarray, str]:
     """The fine grid rho x eta x w0 of one filter and the starts of the coordinate search.
 
     Every ``coarse_stride``-th rho (and the last) is evaluated first; its best ``alpha_star``
@@ -243,23 +243,19 @@ def _one_filter_grid(ev: _Evaluator, lo: np.ndarray, hi: np.ndarray, n_rho: int,
     above the level gets its exact value and the grid's maximum is exact. The starts are the best
     local maxima of the profile along rho that reach the level.
     """
-    rho = np.logspace(np.log10(lo[0]), np.log10(hi[0]), n_rho)
-    eta = np.linspace(lo[1], hi[1], n_eta if hi[1] > lo[1] else 1)
-    w0 = np.linspace(lo[2], hi[2], n_freq if hi[2] > lo[2] else 1)
-    R, E, W0 = np.meshgrid(rho, eta, w0, indexing="ij")
-    Q = np.column_stack([R.ravel(), E.ravel(), W0.ravel()])
+    Q, (_, n_eta, n_w0) = ev.ap.grid_points(n_rho, n_eta, n_freq)
     coarse_rho = np.zeros(n_rho, dtype=bool)
     coarse_rho[::coarse_stride] = True
     coarse_rho[-1] = True
-    coarse = np.repeat(coarse_rho, eta.size * w0.size)
+    coarse = np.repeat(coarse_rho, n_eta * n_w0)
     a = np.empty(Q.shape[0])
     a[coarse] = ev(Q[coarse])
     level = floor * float(np.max(a[coarse]))
     a[~coarse] = ev.screened(Q[~coarse], level)
-    peaks = _profile_peaks(a.reshape(rho.size, eta.size * w0.size), n_starts)
+    peaks = _profile_peaks(a.reshape(n_rho, n_eta * n_w0), n_starts)
     peaks = peaks[a[peaks] >= level] if np.any(a[peaks] >= level) else peaks[:1]
-    method = (f"fine 1-D search of the closed-form alpha*(rho, eta) over {n_rho} log-spaced rho x {eta.size} eta"
-              f" x {w0.size} w0 (exact wherever alpha* may reach {floor:g} x the grid's best: elsewhere an upper "
+    method = (f"fine 1-D search of the closed-form alpha*(rho, eta) over {n_rho} log-spaced rho x {n_eta} eta"
+              f" x {n_w0} w0 (exact wherever alpha* may reach {floor:g} x the grid's best: elsewhere an upper "
               f"bound from the binding sensitivity rows proves it below), then coordinate refinement (bounded "
               f"scalar search) from the best {len(peaks)} local maxima of the grid profile")
     return Q[peaks], method
@@ -267,13 +263,7 @@ def _one_filter_grid(ev: _Evaluator, lo: np.ndarray, hi: np.ndarray, n_rho: int,
 
 def _random_starts(ev: _Evaluator, ap: AxisProblem, n_random: int, n_starts: int, seed: int) -> tuple[np.ndarray, str]:
     """Several filters: a seeded random sample (rho log-uniform), all evaluated; the best points start."""
-    lo, hi = ev.lo, ev.hi
-    rng = np.random.default_rng(seed)
-    u = rng.random((n_random, ap.n_q))
-    Q = lo + u * (hi - lo)
-    for j in range(len(ap.filters)):
-        Q[:, 3 * j] = np.exp(np.log(lo[3 * j]) + u[:, 3 * j] * (np.log(hi[3 * j]) - np.log(lo[3 * j])))
-    Q = np.vstack([ap.q_start()[None, :], Q])
+    Q = ap.random_points(n_random, seed)
     a = ev(Q)
     starts = Q[np.argsort(-a, kind="stable")[:n_starts]]
     return starts, (f"{Q.shape[0]} seeded random points (seed {seed})")
@@ -321,8 +311,7 @@ def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_fre
     ev = _Evaluator(ap)
     nf = len(ap.filters)
     if nf == 1:
-        starts, method = _one_filter_grid(ev, ev.lo, ev.hi, n_rho, n_eta, n_freq, n_starts, sample_floor,
-                                          coarse_stride)
+        starts, method = _one_filter_grid(ev, n_rho, n_eta, n_freq, n_starts, sample_floor, coarse_stride)
     else:
         starts, sample = _random_starts(ev, ap, n_random, n_starts, seed)
         method = (f"coordinate search with multistart over {ap.n_q} coordinates ({nf} filters): starts = the best "

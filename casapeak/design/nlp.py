@@ -369,6 +369,7 @@ class NLPSolver:
                                      "backoff": best.get("backoff"), "return_status": best["return_status"]})
 
 
+# The same convenience as casapeak.design.cccp.solve_cccp: one per solver, so that each module's API stands alone.
 def solve_nlp(problem: AxisProblem, **kwargs) -> DesignSolution:
     """Convenience: ``NLPSolver(problem).solve(**kwargs)`` (the solver is cached on the problem).
 
@@ -379,7 +380,4 @@ def solve_nlp(problem: AxisProblem, **kwargs) -> DesignSolution:
     **kwargs
         Passed to :meth:`NLPSolver.solve`.
     """
-    solver = getattr(problem, "_nlp_solver", None)
-    if solver is None:
-        solver = problem._nlp_solver = NLPSolver(problem)
-    return solver.solve(**kwargs)
+    return problem.solver("ipopt", NLPSolver).solve(**kwargs)

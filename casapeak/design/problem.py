@@ -52,7 +52,7 @@ feasible set, only the numbers' range (from 1e7 to about 1).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -400,6 +400,9 @@ class AxisProblem:
         self.n_rows = self.row_kind.size
         self.stability_rows = np.nonzero(self.row_kind != 2)[0]
         self.sensitivity_rows = np.nonzero(self.row_kind == 2)[0]
+        #: (kind, row indices) for every kind that has rows, in the order of KINDS
+        self.kind_rows = [(k, np.nonzero(self.row_kind == k_i)[0]) for k_i, k in enumerate(KINDS)
+                          if np.any(self.row_kind == k_i)]
 
         # The symbolic row: the one place where (24), (26), (28) are written.
         q = ca.SX.sym("q", 3 * nf)
@@ -429,6 +432,7 @@ class AxisProblem:
         self._map_jac = self.f_row_jac.map(self.n_rows, "serial")
         self._data_dm = ca.DM(self.row_data.T)
         self._batch_cache: dict[int, ca.Function] = {}
+        self._solvers: dict[str, Any] = {}
         # With one filter and w0 fixed, U and V are affine in q (eq. 1): a dense scan is then two
         # matrix products with the exact Jacobian (taken from the same symbolic row).
         self._affine = None
@@ -523,6 +527,27 @@ class AxisProblem:
         jur, jui, jvr, jvi = (np.asarray(a).reshape(n, self.n_q) for a in res[4:])
         return ure + 1j * uim, vre + 1j * vim, jur + 1j * jui, jvr + 1j * jvi
 
+    def solver(self, name: str, build: Callable[[AxisProblem], Any], given: Any = None) -> Any:
+        """The solver ``name`` of this axis, built once by ``build(self)`` and kept for later calls.
+
+        A solver holds compiled problems (casadi ``nlpsol``, the cvxpy problem): building it costs
+        more than a solve, so one axis keeps one of each.
+
+        Parameters
+        ----------
+        name : str
+            Which solver (e.g. ``"ipopt"``, ``"cccp"``).
+        build : callable
+            ``build(axis_problem) -> solver`` when none is kept yet.
+        given : solver, optional
+            Use this one and keep it instead.
+        """
+        if given is not None:
+            self._solvers[name] = given
+        elif name not in self._solvers:
+            self._solvers[name] = build(self)
+        return self._solvers[name]
+
     # --- coordinates ------------------------------------------------------------------------
     def q_from_params(self, params: Sequence[Mapping[str, float]]) -> np.ndarray:
         """Problem coordinates from ``[{'rho':, 'eta':, 'freq_hz':}, ...]`` (one dict per filter).
@@ -564,6 +589,53 @@ class AxisProblem:
             lo[3 * j:3 * j + 3] = (s.rho_min, 0.0, 2 * np.pi * f0)
             hi[3 * j:3 * j + 3] = (s.rho_max, 1.0 if s.eta_max > 0 else 0.0, 2 * np.pi * f1)
         return lo, hi
+
+    def grid_points(self, n_rho: int, n_eta: int, n_freq: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+        """One filter: the grid of ``n_rho`` log-spaced rho x ``n_eta`` etas x ``n_freq`` ``w0`` over the bounds (23).
+
+        A coordinate whose bounds coincide (eta with ``eta_max = 0``, a fixed ``w0``) has one value.
+
+        Parameters
+        ----------
+        n_rho, n_eta, n_freq : int
+            Grid points of rho (log-spaced), of the scaled eta and of ``w0`` (linear).
+
+        Returns
+        -------
+        Q : ndarray (n_points, 3)
+            The points, rho slowest, ``w0`` fastest.
+        shape : (int, int, int)
+            Points per coordinate.
+        """
+        if len(self.filters) != 1:
+            raise SpecificationError(f"axis {self.name!r}: grid_points is for one filter; the axis has "
+                                     f"{len(self.filters)} (use random_points)")
+        lo, hi = self.q_bounds()
+        rho = np.logspace(np.log10(lo[0]), np.log10(hi[0]), n_rho)
+        eta = np.linspace(lo[1], hi[1], n_eta if hi[1] > lo[1] else 1)
+        w0 = np.linspace(lo[2], hi[2], n_freq if hi[2] > lo[2] else 1)
+        R, E, W0 = np.meshgrid(rho, eta, w0, indexing="ij")
+        return np.column_stack([R.ravel(), E.ravel(), W0.ravel()]), (rho.size, eta.size, w0.size)
+
+    def random_points(self, n: int, seed: int) -> np.ndarray:
+        """The start point, then ``n`` seeded random points within the bounds (23), shape (n + 1, n_q).
+
+        Each rho log-uniform over its bounds (it spans six decades), the scaled eta and ``w0``
+        uniform.
+
+        Parameters
+        ----------
+        n : int
+            Random points.
+        seed : int
+            Seed of ``numpy.random.default_rng``.
+        """
+        lo, hi = self.q_bounds()
+        u = np.random.default_rng(seed).random((n, self.n_q))
+        Q = lo + u * (hi - lo)
+        for j in range(len(self.filters)):
+            Q[:, 3 * j] = np.exp(np.log(lo[3 * j]) + u[:, 3 * j] * (np.log(hi[3 * j]) - np.log(lo[3 * j])))
+        return np.vstack([self.q_start()[None, :], Q])
 
     def require_within_bounds(self, q: np.ndarray, who: str) -> None:
         """Raise SolverError naming every coordinate of ``q`` outside the bounds (23) (``q_bounds``).
@@ -663,17 +735,12 @@ class AxisProblem:
 
         Parameters
         ----------
-        q : ndarray (n_q,)
-            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
-        alpha : float
-            Weight scale of the sensitivity rows, ``|W_S| = alpha |d|`` (eq. 17).
+        q, alpha : ndarray (n_q,), float
+            As in :meth:`ratios`.
         """
         ratio = self.ratios(q, alpha)
         kinds = []
-        for k_i, k in enumerate(KINDS):
-            rows = np.nonzero(self.row_kind == k_i)[0]
-            if rows.size == 0:
-                continue
+        for k, rows in self.kind_rows:
             r = rows[int(np.argmax(ratio[rows]))]
             kinds.append(KindCheck(kind=k, equation=KIND_EQUATIONS[k], worst_margin=float(1.0 - ratio[r]),
                                    worst_freq_hz=float(self.freq_hz[self.row_freq_index[r]]),
@@ -688,22 +755,16 @@ class AxisProblem:
 
         Parameters
         ----------
-        q : ndarray (n_q,)
-            Problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)`` per filter.
-        alpha : float
-            Weight scale of the sensitivity rows, ``|W_S| = alpha |d|`` (eq. 17).
+        q, alpha : ndarray (n_q,), float
+            As in :meth:`ratios`.
         """
         ratio = self.ratios(q, alpha)
-        out = {}
-        for k_i, k in enumerate(KINDS):
-            m = np.full(self.omega.size, np.nan)
-            rows = np.nonzero(self.row_kind == k_i)[0]
-            if rows.size:
-                worst = np.full(self.omega.size, -np.inf)
-                np.maximum.at(worst, self.row_freq_index[rows], ratio[rows])
-                has = np.isfinite(worst)
-                m[has] = 1.0 - worst[has]
-            out[k] = m
+        out = {k: np.full(self.omega.size, np.nan) for k in KINDS}
+        for k, rows in self.kind_rows:
+            worst = np.full(self.omega.size, -np.inf)
+            np.maximum.at(worst, self.row_freq_index[rows], ratio[rows])
+            has = np.isfinite(worst)
+            out[k][has] = 1.0 - worst[has]
         return out
 
     def batch_uv(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -833,10 +894,8 @@ class AxisProblem:
 
         Parameters
         ----------
-        Q : ndarray (n_points, n_q)
-            Points in problem coordinates.
-        chunk : int
-            Points evaluated at a time (memory).
+        Q, chunk : ndarray (n_points, n_q), int
+            As in :meth:`batch_eval`.
         """
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         s, r = self.stability_rows, self.sensitivity_rows
@@ -896,10 +955,8 @@ class AxisProblem:
 
         Parameters
         ----------
-        Q : ndarray (n_points, n_q)
-            Points in problem coordinates.
-        chunk : int
-            Points evaluated at a time (memory).
+        Q, chunk : ndarray (n_points, n_q), int
+            As in :meth:`batch_eval`.
         """
         return self.batch_eval(Q, chunk)[0]
 
