@@ -688,9 +688,14 @@ def _global_comparison(opt, ipopt: _SolverRuns, cccp: _SolverRuns, tol: float) -
 
 def _best_point(ap: AxisProblem, opt, nlp: DesignSolution | None, cccp: DesignSolution | None):
     """The best certified ``(alpha, q)`` of the exact search and the solvers; InfeasibleError when
-    even it lies below ``alpha_min`` (the specification asks for more than any filter gives)."""
-    cands = [(opt.alpha, np.asarray(opt.q))] + [(s.alpha_certified, np.asarray(s.q)) for s in (nlp, cccp)
-                                                if s is not None]
+    even it lies below ``alpha_min`` (the specification asks for more than any filter gives).
+
+    A solver's alpha counts for no more than ``alpha_star`` at its point, evaluated here (the
+    solvers certify exactly that number, so this changes nothing for them): a certificate above
+    it is for the global check to report, not for the near-optimal range to start from.
+    """
+    cands = [(opt.alpha, np.asarray(opt.q))] + [(min(s.alpha_certified, ap.alpha_star(np.asarray(s.q))[0]),
+                                                 np.asarray(s.q)) for s in (nlp, cccp) if s is not None]
     alpha_best, q_best = max(cands, key=lambda c: c[0])
     if alpha_best < ap.settings.alpha_bounds[0]:
         raise InfeasibleError(f"axis {ap.name!r}: no feasible design for alpha >= alpha_min = "
