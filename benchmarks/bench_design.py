@@ -7,7 +7,9 @@ known point, exact feasibility on the full grid):
 - the CCCP bisection with the cvxpy problem compiled once (real Parameters, DPP, row slots);
 - a straightforward cvxpy loop that rebuilds the CCCP problem at every iteration, with complex
   expressions and all rows of the grid (what one writes first);
-- the whole design: dense scan + both solvers + cross-check (``design_axis``).
+- the whole design: dense scan + both solvers + cross-check (``design_axis``);
+- the exact maximum (``exact_maximum``) as the design runs it, screened by an upper bound from the
+  binding rows, against the same search evaluating every point in full (``sample_floor=0``).
 
 Run from the repository root: ``python benchmarks/bench_design.py [--repeat 5]``.
 ``--harmonics 2`` designs two filters (f0 and 2 f0, both fixed) instead of the paper's one.
@@ -31,7 +33,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from casapeak.controllers import default_stage_controllers  # noqa: E402
-from casapeak.design import CCCPSolver, DesignProblem, NLPSolver, design_axis, harmonic_filters  # noqa: E402
+from casapeak.design import (CCCPSolver, DesignProblem, NLPSolver, design_axis, exact_maximum,  # noqa: E402
+                             harmonic_filters)
 from casapeak.frd import FRD, paper_grid_rad_s  # noqa: E402
 from casapeak.loop import LOOP_DELAY_S  # noqa: E402
 
@@ -153,7 +156,16 @@ def main(argv=None):
           f"  ({s_naive.stats['n_conic_solves']} conic solves)")
     print(f"design_axis (scan + both + cross-check) median {t_all * 1e3:8.1f} ms (min {t_all_min * 1e3:.1f}); "
           f"parts: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in res.timings_s.items()))
+    # the exact maximum as the design runs it (screened by the row bound) against the same search
+    # evaluating every point in full (sample_floor = 0): same answer, the ratio is the screening's gain
+    t_ex, t_ex_min, ex = timed(lambda: exact_maximum(ap), args.repeat)
+    t_full, t_full_min, full = timed(lambda: exact_maximum(ap, sample_floor=0.0), max(1, args.repeat // 2))
+    for name, (t_med, t_min, o) in (("screened", (t_ex, t_ex_min, ex)), ("every point", (t_full, t_full_min, full))):
+        print(f"exact maximum ({name:11s}) median {t_med * 1e3:7.1f} ms (min {t_min * 1e3:.1f})  alpha "
+              f"{o.alpha:.9g}  ({o.n_evaluations} points in full)")
     print(f"ratio naive / compiled CCCP: {t_naive / t_cccp:.1f}x (goal >= 4x)")
+    print(f"ratio exact maximum every point / screened: {t_full / t_ex:.1f}x "
+          f"(same alpha: {ex.alpha == full.alpha})")
     print(f"both solvers + cross-check: {t_all:.3f} s (goal < 0.3 s)")
     print(res.summary())
     for n in res.notes:
@@ -169,7 +181,8 @@ def main(argv=None):
         print(ev.format())
         print(f"evaluation (eq. 30 + time domain + poles): {time.perf_counter() - t0:.2f} s")
     return {"ipopt_s": t_nlp, "cccp_s": t_cccp, "naive_s": t_naive, "design_s": t_all,
-            "ratio_naive_cccp": t_naive / t_cccp}
+            "ratio_naive_cccp": t_naive / t_cccp, "exact_s": t_ex, "exact_full_s": t_full,
+            "ratio_exact_full_screened": t_full / t_ex}
 
 
 if __name__ == "__main__":
