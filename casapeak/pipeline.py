@@ -694,12 +694,20 @@ def stage_design(study: Study) -> tuple[dict, dict]:
 
 
 def _design_spectra(study: Study, P: FRD):
-    """The scan's error spectrum and ``d = S^-1 e`` at its bins (before mapping), for the export."""
-    from casapeak.spectrum import disturbance_spectrum, error_spectrum
+    """The scan's error spectrum and ``d = S^-1 e`` at its bins (before mapping), for the export.
 
-    scan_summary, scan_arrays = study.load("scan")
-    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"],
-                            t_window_s=tuple(scan_summary["constant_velocity_window_s"]), axes=study.axes)
+    The error spectrum is the spectrum stage's, as it saved it (the same numbers; computing it
+    again from the scan's records took a third of this function's time).
+    """
+    from casapeak.spectrum import Spectrum, disturbance_spectrum
+
+    spec_summary, spec = study.load("spectrum")
+    t_s = study.load("scan")[1]["t_s"]
+    value = np.empty(spec["e_re"].shape, dtype=complex)
+    value.real, value.imag = spec["e_re"], spec["e_im"]
+    e_spec = Spectrum(freq_hz=spec["e_freq_hz"], value=value, axes=tuple(study.axes), window=spec_summary["window"],
+                      normalisation=spec_summary["normalisation"], detrend=spec_summary["detrend"],
+                      t_window_s=tuple(spec_summary["t_window_s"]), sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
     S = (P @ study.controllers().frd(P.omega)).sensitivity()
     return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
 
