@@ -697,17 +697,25 @@ def _design_spectra(study: Study, P: FRD):
     """The scan's error spectrum and ``d = S^-1 e`` at its bins (before mapping), for the export.
 
     The error spectrum is the spectrum stage's, as it saved it (the same numbers; computing it
-    again from the scan's records took a third of this function's time).
+    again from the scan's records took a third of this function's time); a spectrum stage that
+    saved no error spectrum (an override) gets it computed from the records.
     """
-    from casapeak.spectrum import Spectrum, disturbance_spectrum
+    from casapeak.spectrum import Spectrum, disturbance_spectrum, error_spectrum
 
     spec_summary, spec = study.load("spectrum")
-    t_s = study.load("scan")[1]["t_s"]
-    value = np.empty(spec["e_re"].shape, dtype=complex)
-    value.real, value.imag = spec["e_re"], spec["e_im"]
-    e_spec = Spectrum(freq_hz=spec["e_freq_hz"], value=value, axes=tuple(study.axes), window=spec_summary["window"],
-                      normalisation=spec_summary["normalisation"], detrend=spec_summary["detrend"],
-                      t_window_s=tuple(spec_summary["t_window_s"]), sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
+    scan_summary, scan_arrays = study.load("scan")
+    t_s = scan_arrays["t_s"]
+    if {"e_freq_hz", "e_re", "e_im"} <= set(spec) and {"window", "normalisation", "detrend", "t_window_s"} <= set(
+            spec_summary):
+        value = np.empty(spec["e_re"].shape, dtype=complex)
+        value.real, value.imag = spec["e_re"], spec["e_im"]
+        e_spec = Spectrum(freq_hz=spec["e_freq_hz"], value=value, axes=tuple(study.axes),
+                          window=spec_summary["window"], normalisation=spec_summary["normalisation"],
+                          detrend=spec_summary["detrend"], t_window_s=tuple(spec_summary["t_window_s"]),
+                          sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
+    else:
+        e_spec = error_spectrum(t_s, scan_arrays["error"], t_window_s=tuple(scan_summary["constant_velocity_window_s"]),
+                                axes=study.axes)
     S = (P @ study.controllers().frd(P.omega)).sensitivity()
     return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
 
