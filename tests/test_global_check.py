@@ -19,6 +19,7 @@ interior and narrow (alpha within 1 % of it for about 1 % of rho), and the coars
 point lies more than 10 % below it. All by the quadratic formula, independent of the code.
 """
 
+import inspect
 import math
 
 import numpy as np
@@ -34,7 +35,8 @@ K1 = 1000.0                       # b / a at f1: the filter's effect on row 1 is
 G1 = 1.0 + 0.0j
 D1 = 5e-5                         # alpha* ~ 1e6, inside the paper's bracket [1e5, 1e7]
 EPS_CIRCLE = 0.05                 # |G2 + sigma| = (1 + EPS) r_m: L2 starts just outside the circle
-N_RHO, STRIDE = 2000, 20          # exact_maximum's defaults: fine grid and coarse pass
+_DEFAULTS = inspect.signature(exact_maximum).parameters
+N_RHO, STRIDE = _DEFAULTS["n_rho"].default, _DEFAULTS["coarse_stride"].default   # fine grid, coarse pass
 SIGMA, R_M = circle_condition(4.0, 20.0)
 
 
@@ -101,11 +103,41 @@ def test_exact_maximum_finds_a_narrow_interior_maximum_the_coarse_pass_misses():
     assert opt.alpha == pytest.approx(alpha_opt, rel=1e-7)
     assert opt.params[0]["rho"] == pytest.approx(rho_c, rel=1e-7)
     # 99 % range: from the root of alpha_1(rho) = 0.99 alpha_opt (quadratic formula) to the circle's edge
-    c2, c1, c0 = (K1 * abs(G1)) ** 2, 2 * K1 * (np.conj(1 + G1) * 1j * G1).real, abs(1 + G1) ** 2
-    c0 -= (0.99 * alpha_opt * D1) ** 2
-    lo = (-c1 + math.sqrt(c1 * c1 - 4 * c2 * c0)) / (2 * c2)
     rng = near_optimal_range(ap, opt.q, opt.alpha, fraction=0.99)
-    assert rng.rho_lo == pytest.approx(lo, rel=1e-7) and rng.rho_hi == pytest.approx(rho_c, rel=1e-7)
+    assert rng.rho_lo == pytest.approx(_alpha_1_root(0.99 * opt.alpha), rel=1e-7)
+    assert rng.rho_hi == pytest.approx(rho_c, rel=1e-7)
+
+
+def _alpha_1_root(level):
+    """rho where ``alpha_1(rho) = level`` (quadratic formula, the positive root)."""
+    c2, c1, c0 = (K1 * abs(G1)) ** 2, 2 * K1 * (np.conj(1 + G1) * 1j * G1).real, abs(1 + G1) ** 2
+    c0 -= (level * D1) ** 2
+    return (-c1 + math.sqrt(c1 * c1 - 4 * c2 * c0)) / (2 * c2)
+
+
+@pytest.mark.parametrize("fraction", [0.99, 0.5, 0.1])
+def test_near_optimal_edges_near_and_far_from_the_maximum(fraction):
+    # 0.99: the edge within the first block of the walk; 0.5 and 0.1: tens and hundreds of grid points away
+    ap, rho_c, alpha_opt = _narrow_problem()
+    q = ap.q_from_params([{"rho": rho_c, "eta": 0.0}])
+    rng = near_optimal_range(ap, q, alpha_opt * (1 - 1e-12), fraction=fraction)
+    assert rng.rho_lo == pytest.approx(_alpha_1_root(fraction * alpha_opt * (1 - 1e-12)), rel=1e-8)
+    assert rng.rho_hi == pytest.approx(rho_c, rel=1e-7) and not rng.lo_at_bound and not rng.hi_at_bound
+
+
+@pytest.mark.parametrize("first_out", [15, 16, 17, 80])
+def test_near_optimal_edge_at_the_walks_block_boundaries(first_out):
+    # near_optimal_range walks the grid below the optimum in blocks of 16, 64, ... points: an
+    # edge whose first grid point outside is the last of a block, the first of the next (16, 80)
+    # or just after it must be found between the right neighbours
+    ap, rho_c, alpha_opt = _narrow_problem()
+    grid = np.logspace(np.log10(ap.filters[0].rho_min), np.log10(ap.filters[0].rho_max), 2000)
+    side = grid[grid < rho_c][::-1]
+    level = math.sqrt(_alpha_1(side[first_out]) * _alpha_1(side[first_out - 1]))
+    q = ap.q_from_params([{"rho": rho_c, "eta": 0.0}])
+    rng = near_optimal_range(ap, q, alpha_opt * (1 - 1e-12), fraction=level / (alpha_opt * (1 - 1e-12)))
+    assert side[first_out] < rng.rho_lo < side[first_out - 1]
+    assert rng.rho_lo == pytest.approx(_alpha_1_root(level), rel=1e-8)
 
 
 def test_screening_keeps_the_path_and_every_sample_near_the_maximum():
