@@ -12,6 +12,16 @@ done here without either solver:
 - several filters: coordinate search with multistart, from the best points of a seeded random
   sample; each coordinate in turn by a fine grid over its bounds and a bounded refinement.
 
+The search never starts from a solver's answer, so it can contradict one. Its grids are
+screened: the minimum over a few sensitivity rows is an upper bound of ``alpha_star`` (the
+minimum over all of them is ``alpha_star``, and (20)/(21) can only lower it to 0), so a grid point
+whose bound from the rows that bind at the points evaluated so far lies below
+``sample_floor x`` the best value known cannot be the maximum nor a near-optimal sample, and is
+not evaluated on every row (:meth:`AxisProblem.batch_alpha_bound`). Every point at or above that
+level keeps its exact value: the grids' maxima, the brackets of the refinements and the samples
+near the optimum are the ones the unscreened search (``sample_floor=0``) gives, for a fraction
+of the evaluations (paper study: 634 points in full instead of 8326).
+
 :func:`compare_with_global` then says for every solver answer whether its alpha lies within
 ``tol`` of that maximum (two-sided: an answer more than ``tol`` ABOVE it means the search missed
 the maximum, and the check has not confirmed anything), and how far it falls short otherwise.
