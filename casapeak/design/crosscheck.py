@@ -555,8 +555,6 @@ class _SolverRuns:
     notes : list of str
     errors : list of Exception
         Failures of the paper-start run.
-    seconds : float
-        Wall time of all the runs, s.
     """
 
     best: DesignSolution | None = None
@@ -565,7 +563,6 @@ class _SolverRuns:
     restarts: list[dict] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     errors: list[Exception] = field(default_factory=list)
-    seconds: float = 0.0
 
 
 def _check_design_arguments(tie_break: str, solvers: tuple[str, ...]) -> None:
@@ -582,7 +579,6 @@ def _run_ipopt(ap: AxisProblem, ns: NLPSolver, sc: ParameterScan, q_known: np.nd
     """IPOPT from the paper's start (no start from the scan: this run must be independent of
     it), then, with ``restart``, from the dense scan's best point when it ended more than ``tol``
     below the best alpha known."""
-    t0 = time.perf_counter()
     runs = _SolverRuns()
     try:
         runs.paper_start = runs.best = ns.solve(always_multistart=False)
@@ -604,7 +600,6 @@ def _run_ipopt(ap: AxisProblem, ns: NLPSolver, sc: ParameterScan, q_known: np.nd
                 runs.best = again
         except SolverError as err:
             runs.notes.append(f"{label} failed: {err}")
-    runs.seconds = time.perf_counter() - t0
     return runs
 
 
@@ -618,7 +613,6 @@ def _run_cccp(cs: CCCPSolver, sc: ParameterScan, opt, nlp: DesignSolution | None
     while it still ends more than ``tol`` below the best of them; every restart is a separate,
     labelled result.
     """
-    t0 = time.perf_counter()
     runs = _SolverRuns()
     try:
         runs.paper_start = runs.best = cs.solve()
@@ -653,7 +647,6 @@ def _run_cccp(cs: CCCPSolver, sc: ParameterScan, opt, nlp: DesignSolution | None
             runs.notes.append(f"CCCP from the paper's start failed; from {where}: alpha {again.alpha:.6g}")
         if runs.best is None or again.alpha_certified > runs.best.alpha_certified:
             runs.best = again
-    runs.seconds = time.perf_counter() - t0
     return runs
 
 
@@ -800,12 +793,14 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     q_known = opt.q if opt.alpha >= sc.alpha.max() else sc.Q[sc.best]
     ipopt_runs, cccp_runs = _SolverRuns(), _SolverRuns()   # empty: that solver is not run
     if "ipopt" in solvers:
+        t0 = time.perf_counter()        # with the solver's build when this axis has none yet
         ipopt_runs = _run_ipopt(ap, ap.solver("ipopt", NLPSolver, nlp_solver), sc, q_known, a_known, tol, restart)
-        timings["ipopt"] = ipopt_runs.seconds
+        timings["ipopt"] = time.perf_counter() - t0
     if "cccp" in solvers:
+        t0 = time.perf_counter()
         cccp_runs = _run_cccp(ap.solver("cccp", CCCPSolver, cccp_solver), sc, opt, ipopt_runs.best, a_known, tol,
                               restart)
-        timings["cccp"] = cccp_runs.seconds
+        timings["cccp"] = time.perf_counter() - t0
     _raise_without_answer(ap, ipopt_runs, cccp_runs, a_known)
     nlp, cccp = ipopt_runs.best, cccp_runs.best
     restarts = ipopt_runs.restarts + cccp_runs.restarts
