@@ -282,3 +282,26 @@ def test_loop_with_filters_is_g_times_the_peak_filters():
     L = ap.loop_with_filters(ap.q_from_params(params))
     F = np.prod([PeakFilter(p["freq_hz"], p["rho"], p["eta"]).frequency_response(ap.omega) for p in params], axis=0)
     np.testing.assert_allclose(L, ap.variants[0].loop * F, rtol=1e-12)
+
+
+@pytest.mark.parametrize("ap", [_AP_FREE, analytic_axis(), analytic_axis(filters=[PeakFilterSpec(6.67),
+                                                                                  PeakFilterSpec(13.34)])],
+                         ids=["casadi map (free w0)", "affine", "multilinear"])
+def test_some_rows_at_many_points_are_those_rows_of_all_rows(ap):
+    # the exact search evaluates a few sensitivity rows at many points (an upper bound of alpha*):
+    # each evaluation path must give the rows asked for, in the order asked, as the rows of the
+    # full evaluation; and the bound is never below alpha* (the minimum over fewer rows)
+    rng = np.random.default_rng(5)
+    lo, hi = ap.q_bounds()
+    Q = lo + rng.random((7, ap.n_q)) * (hi - lo)
+    rows = ap.sensitivity_rows[[40, 3, 17, 200]]
+    aU2, aV2 = ap.batch_abs2_uv(Q)
+    sU2, sV2 = ap.batch_abs2_uv(Q, rows)
+    np.testing.assert_allclose(sU2, aU2[rows], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(sV2, aV2[rows], rtol=1e-12, atol=0)
+    alpha, _, binding = ap.batch_eval_binding(Q)
+    assert np.all(ap.batch_alpha_bound(Q, rows) >= alpha)
+    np.testing.assert_allclose(ap.batch_alpha_bound(Q, binding), np.sqrt(np.min(aV2[ap.sensitivity_rows] / (
+        ap.row_w1[ap.sensitivity_rows, None] ** 2 * aU2[ap.sensitivity_rows]), axis=0)), rtol=1e-12)
+    with pytest.raises(SpecificationError, match="sensitivity rows"):
+        ap.batch_alpha_bound(Q, ap.stability_rows[:2])
