@@ -906,17 +906,21 @@ class AxisProblem:
         for i0 in range(0, Q.shape[0], chunk):
             Qc = Q[i0:i0 + chunk]
             abs2 = self._point_abs2_uv(Qc[0]) if Qc.shape[0] == 1 and self._affine is not None else None
+            # in place: the arrays are (rows x points) and fresh from batch_abs2_uv or the fancy index
             with np.errstate(divide="ignore", invalid="ignore"):
                 if s.size:
                     aU2, aV2 = (abs2[0][s], abs2[1][s]) if abs2 else self.batch_abs2_uv(Qc, s)
-                    st = np.sqrt(np.max(w0s2 * aU2 / aV2, axis=0))
+                    aU2 *= w0s2
+                    aU2 /= aV2
+                    st = np.sqrt(np.max(aU2, axis=0))
                 else:
                     st = np.zeros(Qc.shape[0])
                 aU2, aV2 = (abs2[0][r], abs2[1][r]) if abs2 else self.batch_abs2_uv(Qc, r)
-                ratio2 = aV2 / (w1r2 * aU2)
-                worst = np.argmin(ratio2, axis=0)
-                # np.min propagates NaN (0/0), argmin's pick would hide it: keep min's value
-                a = np.sqrt(np.min(ratio2, axis=0)) * (1.0 - 1e-12)   # rounded down as in alpha_star
+                aU2 *= w1r2
+                aV2 /= aU2                                   # |V|^2 / (|d|^2 |U|^2)
+                worst = np.argmin(aV2, axis=0)
+                # argmin picks the first NaN (0/0) if there is one, as np.min returns it
+                a = np.sqrt(aV2[worst, np.arange(aV2.shape[1])]) * (1.0 - 1e-12)   # rounded down as in alpha_star
             stab[i0:i0 + chunk] = 1.0 - st
             alpha[i0:i0 + chunk] = np.where(st <= 1.0, a, 0.0)
             binding[i0:i0 + chunk] = r[worst]
