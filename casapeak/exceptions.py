@@ -15,7 +15,7 @@ __all__ = ["interrupted", "CasapeakError", "ProblemListMixin", "DimensionError",
            "FMUArchiveError", "ModelDescriptionError", "UnknownVariableError", "CapabilityError",
            "FMUCallError", "FMUCrashError", "FMUProtocolError", "FMUTimeoutError", "InstabilityError",
            "ExperimentError", "SpecificationError", "InfeasibleError", "SolverError", "ConfigError",
-           "ResultsError"]
+           "ResultsError", "DocstringError"]
 
 
 class CasapeakError(Exception):
@@ -149,6 +149,12 @@ class ConfigError(ProblemListMixin, CasapeakError, ValueError):
 
 class ResultsError(CasapeakError, OSError):
     """A results folder that cannot be written or read back."""
+
+
+# --- the package's own source ------------------------------------------------------------------
+class DocstringError(ProblemListMixin, CasapeakError, ValueError):
+    """A docstring whose shared parameter texts cannot be put in place
+    (:func:`casapeak.docstrings.shared_parameters`); raised at import, ``.problems`` lists each."""
 
 
 def interrupted(error: BaseException) -> bool:

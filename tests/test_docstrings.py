@@ -119,3 +119,27 @@ def test_the_check_reads_numpydoc():
 def test_every_parameter_is_documented(qualname, func, doc, sections):
     missing = [p for p in _required(func) if p not in documented_names(doc, sections)]
     assert not missing, f"{qualname}: parameters {missing} are not in its numpydoc {' / '.join(sections)}"
+
+
+def test_the_check_reads_parameters_put_in_by_shared_parameters():
+    # casapeak.docstrings fills {{name}} lines at import; this check reads __doc__, so it sees the filled text
+    from casapeak.docstrings import shared_parameters
+
+    doc = """Summary.
+
+    Parameters
+    ----------
+    {{plant}}
+    gain : float
+    """
+    assert documented_names(doc) == {"gain"}
+    f = shared_parameters(plant="plant : tuple\n    ``(A, B, C, D)``.")(type("F", (), {"__doc__": doc}))
+    assert documented_names(f.__doc__) == {"plant", "gain"}
+
+
+def test_no_public_docstring_keeps_a_shared_parameter_token():
+    kept = [q for q, _, doc, _ in API if doc and "{{" in doc]
+    assert not kept, f"docstrings with a {{{{name}}}} line left in: {kept}"
+    from casapeak.loop import error_filter
+    assert {"plant_abcd", "controllers", "filters", "delay_s", "pade_order", "control_inputs",
+            "measured_outputs"} <= documented_names(error_filter.__doc__)
