@@ -24,6 +24,7 @@ import scipy.linalg
 
 from casapeak.controllers import statespace
 from casapeak.controllers.axis import ControllerSet, DiscreteControllerSet
+from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import DataError, DimensionError, InstabilityError, SpecificationError
 
 __all__ = ["unseen_zero_modes", "LOOP_DELAY_S", "SAMPLE_RATE_HZ", "pade_coefficients", "pade_delay", "ClosedLoop", "closed_loop",
@@ -36,6 +37,37 @@ LOOP_DELAY_S = 150e-6
 
 #: Sample rate the default loop runs at, Hz.
 SAMPLE_RATE_HZ = 10_000.0
+
+
+# Parameter texts shared by the loop functions' docstrings (casapeak.docstrings), written once.
+_PLANT_ABCD = """\
+plant_abcd : dict, object or tuple
+    ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
+    ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``."""
+_CONTROLLERS = """\
+controllers : ControllerSet
+    The fixed controllers, one per axis."""
+_PLANT_AND_CONTROLLERS = _PLANT_ABCD + "\n" + _CONTROLLERS
+_FILTERS_IN_SERIES = """\
+filters : dict axis -> list of PeakFilter, optional
+    Appended in series to the axis controllers (``C_i F_i``)."""
+_PEAK_FILTERS = """\
+filters : dict axis -> list of PeakFilter
+    The peak filters (at least one axis)."""
+_LOOP_DELAY = """\
+delay_s : float, optional
+    Loop delay at each plant control input, s (default :data:`LOOP_DELAY_S`).
+pade_order : int, optional
+    Order of its Pade approximation, 0..10 (0: no delay)."""
+_PLANT_CHANNELS = """\
+control_inputs, measured_outputs : sequence of str (or int), optional
+    Plant input/output names in axis order; default: outputs named like the axes and inputs
+    named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each."""
+_DIGITAL_LOOP = """\
+sample_rate_hz : float, optional
+    Sample rate of the digital loop, Hz (default :data:`SAMPLE_RATE_HZ`).
+delay_samples : int, optional
+    Computation delay, whole samples (>= 0)."""
 
 
 # --- the plant --------------------------------------------------------------------------------
@@ -357,6 +389,8 @@ def _loop_matrices(plant: _Plant, K: statespace.StateSpace, Dl: statespace.State
     return A, Bm, Cm, Dm
 
 
+@shared_parameters(plant_and_controllers=_PLANT_AND_CONTROLLERS, filters=_FILTERS_IN_SERIES,
+                   loop_delay=_LOOP_DELAY, plant_channels=_PLANT_CHANNELS)
 def closed_loop(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Sequence] | None = None,
                 delay_s: float = LOOP_DELAY_S, pade_order: int = 3, control_inputs: Sequence[str] | None = None,
                 measured_outputs: Sequence[str] | None = None) -> ClosedLoop:
@@ -364,20 +398,10 @@ def closed_loop(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Se
 
     Parameters
     ----------
-    plant_abcd : dict, object or tuple
-        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
-        ``fmus.stage_model.linear_model()``.
-    controllers : ControllerSet
-        The fixed controllers, one per axis.
-    filters : dict axis -> list of PeakFilter, optional
-        Appended in series to the axis controllers (``C_i F_i``).
-    delay_s : float
-        Loop delay at each plant control input, s (Pade approximation of order ``pade_order``).
-    pade_order : int
-        Order of the Pade approximation, 0..10.
-    control_inputs, measured_outputs : sequence of str (or int), optional
-        Plant input/output names in axis order; default: outputs named like the axes and inputs
-        named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
+    {{plant_and_controllers}}
+    {{filters}}
+    {{loop_delay}}
+    {{plant_channels}}
 
     Returns
     -------
@@ -440,6 +464,8 @@ def _describe_poles(cl: ClosedLoop, poles) -> str:
     return "; ".join(f"{f:.4g} Hz, damping {z:+.3g} (real part {re:+.3g} 1/s)" for f, z, re in rows)
 
 
+@shared_parameters(plant_and_controllers=_PLANT_AND_CONTROLLERS, filters=_FILTERS_IN_SERIES,
+                   loop_delay=_LOOP_DELAY)
 def check_closed_loop_stable(plant_abcd, controllers: ControllerSet, filters=None, delay_s: float = LOOP_DELAY_S,
                              pade_order: int = 3, **kwargs) -> ClosedLoop:
     """Return the closed loop if stable; else raise ``InstabilityError`` naming the unstable poles.
@@ -448,17 +474,9 @@ def check_closed_loop_stable(plant_abcd, controllers: ControllerSet, filters=Non
 
     Parameters
     ----------
-    plant_abcd : dict, object or tuple
-        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
-        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
-    controllers : ControllerSet
-        The fixed controllers, one per axis.
-    filters : dict axis -> list of PeakFilter, optional
-        Appended in series to the axis controllers (``C_i F_i``).
-    delay_s : float, optional
-        Loop delay at each plant control input, s (default :data:`LOOP_DELAY_S`).
-    pade_order : int, optional
-        Order of its Pade approximation, 0..10 (0: no delay).
+    {{plant_and_controllers}}
+    {{filters}}
+    {{loop_delay}}
 
     Raises
     ------
@@ -537,6 +555,7 @@ class DiscreteClosedLoop:
         return np.log(self.poles.astype(complex)) * self.sample_rate_hz
 
 
+@shared_parameters(plant_abcd=_PLANT_ABCD, digital_loop=_DIGITAL_LOOP, plant_channels=_PLANT_CHANNELS)
 def discrete_closed_loop(plant_abcd, controllers: ControllerSet, sample_rate_hz: float = SAMPLE_RATE_HZ,
                          filters=None, delay_samples: int = 1, control_inputs=None,
                          measured_outputs=None) -> DiscreteClosedLoop:
@@ -550,20 +569,13 @@ def discrete_closed_loop(plant_abcd, controllers: ControllerSet, sample_rate_hz:
 
     Parameters
     ----------
-    plant_abcd : dict, object or tuple
-        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
-        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
+    {{plant_abcd}}
     controllers : ControllerSet or DiscreteControllerSet
         The controllers (continuous ones are discretised by Tustin at ``sample_rate_hz``).
-    sample_rate_hz : float, optional
-        Sample rate of the digital loop, Hz (default :data:`SAMPLE_RATE_HZ`).
-    delay_samples : int, optional
-        Computation delay, whole samples (>= 0).
+    {{digital_loop}}
     filters : dict axis -> list of PeakFilter, optional
         Appended in series to the axis controllers; not with a DiscreteControllerSet.
-    control_inputs, measured_outputs : sequence of str (or int), optional
-        Plant input/output names in axis order; default: outputs named like the axes and inputs
-        named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
+    {{plant_channels}}
 
     Raises
     ------
@@ -623,6 +635,8 @@ def discrete_closed_loop(plant_abcd, controllers: ControllerSet, sample_rate_hz:
     return DiscreteClosedLoop(A, np.linalg.eigvals(A), float(sample_rate_hz), int(delay_samples), B_cmd, C_y, U_x)
 
 
+@shared_parameters(plant_abcd=_PLANT_ABCD, digital_loop=_DIGITAL_LOOP, filters=_FILTERS_IN_SERIES,
+                   plant_channels=_PLANT_CHANNELS)
 def discrete_loop_response(plant_abcd, controllers: ControllerSet, omega, sample_rate_hz: float = SAMPLE_RATE_HZ,
                            filters=None, delay_samples: int = 1, control_inputs=None, measured_outputs=None):
     """The sampled open loop ``P_zoh(z) z^-delay C_d(z)`` at ``z = exp(j omega / fs)`` as an FRD
@@ -632,22 +646,14 @@ def discrete_loop_response(plant_abcd, controllers: ControllerSet, omega, sample
 
     Parameters
     ----------
-    plant_abcd : dict, object or tuple
-        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
-        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
+    {{plant_abcd}}
     controllers : ControllerSet
         The fixed controllers (discretised by Tustin at ``sample_rate_hz``).
     omega : array_like
         Frequencies, rad/s, below the Nyquist frequency ``pi * sample_rate_hz``.
-    sample_rate_hz : float, optional
-        Sample rate of the digital loop, Hz (default :data:`SAMPLE_RATE_HZ`).
-    delay_samples : int, optional
-        Computation delay, whole samples (>= 0).
-    filters : dict axis -> list of PeakFilter, optional
-        Appended in series to the axis controllers (``C_i F_i``).
-    control_inputs, measured_outputs : sequence of str (or int), optional
-        Plant input/output names in axis order; default: outputs named like the axes and inputs
-        named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
+    {{digital_loop}}
+    {{filters}}
+    {{plant_channels}}
 
     Raises
     ------
@@ -672,6 +678,8 @@ def discrete_loop_response(plant_abcd, controllers: ControllerSet, omega, sample
 
 
 # --- eq. (30): the error filter ---------------------------------------------------------------
+@shared_parameters(plant_and_controllers=_PLANT_AND_CONTROLLERS, peak_filters=_PEAK_FILTERS,
+                   loop_delay=_LOOP_DELAY, plant_channels=_PLANT_CHANNELS)
 def error_filter(plant_abcd, controllers: ControllerSet, filters: Mapping[str, Sequence],
                  delay_s: float = LOOP_DELAY_S, pade_order: int = 3, control_inputs=None,
                  measured_outputs=None) -> statespace.StateSpace:
@@ -685,20 +693,10 @@ def error_filter(plant_abcd, controllers: ControllerSet, filters: Mapping[str, S
 
     Parameters
     ----------
-    plant_abcd : dict, object or tuple
-        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
-        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
-    controllers : ControllerSet
-        The fixed controllers, one per axis.
-    filters : dict axis -> list of PeakFilter
-        The peak filters (at least one axis).
-    delay_s : float, optional
-        Loop delay at each plant control input, s (default :data:`LOOP_DELAY_S`).
-    pade_order : int, optional
-        Order of its Pade approximation, 0..10 (0: no delay).
-    control_inputs, measured_outputs : sequence of str (or int), optional
-        Plant input/output names in axis order; default: outputs named like the axes and inputs
-        named ``F_<axis>`` / ``T_<q>`` (for ``theta_<q>``), else the first ``n_axes`` of each.
+    {{plant_and_controllers}}
+    {{peak_filters}}
+    {{loop_delay}}
+    {{plant_channels}}
 
     Raises
     ------
@@ -760,6 +758,8 @@ def foh_discretise(sys: statespace.StateSpace, dt_s: float):
     return Ad, Bd0, Bd1
 
 
+@shared_parameters(plant_and_controllers=_PLANT_AND_CONTROLLERS, peak_filters=_PEAK_FILTERS,
+                   loop_delay=_LOOP_DELAY)
 def apply_error_filter(t_s, e, plant_abcd, controllers: ControllerSet, filters: Mapping[str, Sequence],
                        delay_s: float = LOOP_DELAY_S, pade_order: int = 3, **kwargs) -> np.ndarray:
     """Filter a measured error record by eq. (30): the error with the peak filters in the loop.
@@ -774,17 +774,9 @@ def apply_error_filter(t_s, e, plant_abcd, controllers: ControllerSet, filters: 
         Uniform time base, s.
     e : array_like, shape (n_axes, n_t)
         Errors measured without peak filters, axes in ``controllers.axis_order`` (m, rad).
-    plant_abcd : dict, object or tuple
-        ``A, B, C, D`` (+ ``inputs``/``outputs`` names) of the linear plant, e.g.
-        ``fmus.stage_model.linear_model()``, or a tuple ``(A, B, C, D)``.
-    controllers : ControllerSet
-        The fixed controllers, one per axis.
-    filters : dict axis -> list of PeakFilter
-        The peak filters (at least one axis).
-    delay_s : float, optional
-        Loop delay at each plant control input, s (default :data:`LOOP_DELAY_S`).
-    pade_order : int, optional
-        Order of its Pade approximation, 0..10 (0: no delay).
+    {{plant_and_controllers}}
+    {{peak_filters}}
+    {{loop_delay}}
 
     Returns
     -------
