@@ -13,12 +13,23 @@ from pathlib import Path
 import numpy as np
 
 from casapeak.atomic import atomic_write_bytes
+from casapeak.docstrings import shared_parameters
 
 __all__ = ["plot_alpha_spread", "plot_rho_spread", "plot_margins", "plot_held_out", "fleet_table_rows",
            "fleet_table_text", "write_fleet_report", "REPORT_FILE"]
 
 REPORT_FILE = "fleet_report.html"
 _TRAINING, _HELD, _ROBUST = "tab:blue", "tab:orange", "tab:red"
+
+# Parameter texts of the figure and table functions' docstrings (casapeak.docstrings), written once.
+_AXES = """\
+ax : matplotlib.axes.Axes
+    The axes to draw on."""
+_SUMMARY = """\
+summary : dict
+    The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`)."""
+# The whole Parameters section of a figure function that takes only the axes and the summary.
+_FIGURE_PARAMETERS = "Parameters\n----------\n" + _AXES + "\n" + _SUMMARY
 
 
 def _complete(summary: dict) -> list[dict]:
@@ -29,15 +40,11 @@ def _colours(rows) -> list[str]:
     return [_HELD if r["role"] == "held_out" else _TRAINING for r in rows]
 
 
+@shared_parameters(figure_parameters=_FIGURE_PARAMETERS)
 def plot_alpha_spread(ax, summary: dict) -> dict:
     """Each variant's own alpha (bars) and the robust alpha (line), first designed axis.
 
-    Parameters
-    ----------
-    ax : matplotlib.axes.Axes
-        The axes to draw on.
-    summary : dict
-        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    {{figure_parameters}}
 
     Returns
     -------
@@ -61,15 +68,12 @@ def plot_alpha_spread(ax, summary: dict) -> dict:
     return {"names": names, "alpha": alpha, "robust_alpha": line}
 
 
+# Alike to plot_alpha_spread in layout only (the same inputs and a dict of what was drawn); it draws rho.
+@shared_parameters(figure_parameters=_FIGURE_PARAMETERS)
 def plot_rho_spread(ax, summary: dict) -> dict:
     """Each variant's own rho and the robust filter's rho (first filter of the first axis).
 
-    Parameters
-    ----------
-    ax : matplotlib.axes.Axes
-        The axes to draw on.
-    summary : dict
-        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    {{figure_parameters}}
 
     Returns
     -------
@@ -94,15 +98,14 @@ def plot_rho_spread(ax, summary: dict) -> dict:
     return {"names": names, "rho": rho, "robust_rho": robust_rho}
 
 
+@shared_parameters(ax=_AXES, summary=_SUMMARY)
 def plot_margins(ax, summary: dict, key: str = "phase_margin_deg") -> dict:
     """A margin of each variant's loop with its own filter and with the robust filter.
 
     Parameters
     ----------
-    ax : matplotlib.axes.Axes
-        The axes to draw on.
-    summary : dict
-        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    {{ax}}
+    {{summary}}
     key : str, optional
         The margin: ``"phase_margin_deg"`` (deg), ``"gain_margin_db"`` (dB) or
         ``"modulus_margin"``.
@@ -128,17 +131,13 @@ def plot_margins(ax, summary: dict, key: str = "phase_margin_deg") -> dict:
     return {"names": names, "own": own, "robust": robust}
 
 
+@shared_parameters(figure_parameters=_FIGURE_PARAMETERS)
 def plot_held_out(ax, summary: dict) -> dict:
     """Peak-to-peak error of each held-out variant's scan without and with the robust filter.
 
     Drawn in µm (µrad for a rotation axis).
 
-    Parameters
-    ----------
-    ax : matplotlib.axes.Axes
-        The axes to draw on.
-    summary : dict
-        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    {{figure_parameters}}
 
     Returns
     -------
@@ -175,6 +174,7 @@ def _fmt(x, spec=".4g") -> str:
     return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
 
 
+@shared_parameters(summary=_SUMMARY)
 def fleet_table_rows(summary: dict) -> list[list[str]]:
     """One row per variant: name, role, status, own alpha, robust alpha / own alpha, the alpha the
     robust filter certifies on the variant's own plant and |d|, own rho, gain and phase margins
@@ -183,8 +183,7 @@ def fleet_table_rows(summary: dict) -> list[list[str]]:
 
     Parameters
     ----------
-    summary : dict
-        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    {{summary}}
 
     Returns
     -------
@@ -209,13 +208,13 @@ TABLE_HEADERS = ["variant", "role", "status", "own alpha", "robust/own alpha", "
                  "error"]
 
 
+@shared_parameters(summary=_SUMMARY)
 def fleet_table_text(summary: dict) -> str:
     """The fleet table and the robust result as plain text (the CLI prints it).
 
     Parameters
     ----------
-    summary : dict
-        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    {{summary}}
     """
     rows = [TABLE_HEADERS] + fleet_table_rows(summary)
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(TABLE_HEADERS) - 1)]
@@ -244,6 +243,7 @@ def fleet_table_text(summary: dict) -> str:
     return "\n".join(lines)
 
 
+@shared_parameters(summary=_SUMMARY)
 def write_fleet_report(folder, summary: dict) -> Path:
     """Write ``fleet_report.html`` (figures embedded) into the fleet folder and return its path.
 
@@ -251,8 +251,7 @@ def write_fleet_report(folder, summary: dict) -> Path:
     ----------
     folder : str or Path
         The fleet results folder; the figures go to ``folder/fleet_figures``.
-    summary : dict
-        The fleet summary (``fleet.json``, :attr:`casapeak.fleet.run.FleetResult.summary`).
+    {{summary}}
     """
     from casapeak.report import Report
 
