@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from casapeak.docstrings import shared_parameters
 from casapeak.fmu.description import ModelDescription, VariableInfo
 from casapeak.fmu.instance import MEInstance
 
@@ -40,6 +41,19 @@ DEFAULT_CROSSCHECK_RTOL = 1e-4
 FLOAT32_REL_STEP = float(np.finfo(np.float32).eps ** (1.0 / 3.0))
 
 METHODS = ("auto", "directional", "finite-difference")
+
+# Texts shared by the linearisation functions' docstrings (casapeak.docstrings), written once.
+_AT_POINT = """\
+inst : MEInstance
+    A started Model Exchange instance; it is left at the operating point.
+description : ModelDescription
+    The FMU's model description (its states, in state-vector order).
+point : _Point
+    The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
+    order), ``x0`` and ``u0`` (state and input values)."""
+_JACOBIANS = """\
+A, B, C, D : ndarray
+    The Jacobians, shapes (n_x, n_x), (n_x, n_u), (n_y, n_x), (n_y, n_u)."""
 
 
 @dataclass
@@ -170,6 +184,7 @@ def relative_step(known: VariableInfo | None, outputs, rel_step: float = DEFAULT
     return rel_step
 
 
+@shared_parameters(at_point=_AT_POINT, jacobians=_JACOBIANS)
 def finite_difference(inst: MEInstance, description: ModelDescription, point: _Point,
                       rel_step: float = DEFAULT_REL_STEP):
     """Central-difference Jacobians (A, B, C, D) and the steps used (per state, per input).
@@ -180,20 +195,13 @@ def finite_difference(inst: MEInstance, description: ModelDescription, point: _P
 
     Parameters
     ----------
-    inst : MEInstance
-        A started Model Exchange instance; it is left at the operating point.
-    description : ModelDescription
-        The FMU's model description (its states, in state-vector order).
-    point : _Point
-        The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
-        order), ``x0`` and ``u0`` (state and input values).
+    {{at_point}}
     rel_step : float, optional
         Relative step (dimensionless), see :func:`relative_step`.
 
     Returns
     -------
-    A, B, C, D : ndarray
-        The Jacobians, shapes (n_x, n_x), (n_x, n_u), (n_y, n_x), (n_y, n_u).
+    {{jacobians}}
     h_x, h_u : ndarray
         The absolute steps per state and per input (in their units).
     """
@@ -245,6 +253,7 @@ def _grouped(variables):
     return entries, position, total
 
 
+@shared_parameters(at_point=_AT_POINT, jacobians=_JACOBIANS)
 def directional(inst: MEInstance, description: ModelDescription, point: _Point):
     """Jacobians (A, B, C, D) from the FMU's directional derivatives, one column per call.
 
@@ -254,18 +263,11 @@ def directional(inst: MEInstance, description: ModelDescription, point: _Point):
 
     Parameters
     ----------
-    inst : MEInstance
-        A started Model Exchange instance; it is left at the operating point.
-    description : ModelDescription
-        The FMU's model description (its states, in state-vector order).
-    point : _Point
-        The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
-        order), ``x0`` and ``u0`` (state and input values).
+    {{at_point}}
 
     Returns
     -------
-    A, B, C, D : ndarray
-        The Jacobians, shapes (n_x, n_x), (n_x, n_u), (n_y, n_x), (n_y, n_u).
+    {{jacobians}}
     """
     nx = len(point.x0)
     _evaluate(inst, point, point.x0, point.u0)
@@ -304,6 +306,7 @@ def _difference(dd, fd) -> dict:
     return out
 
 
+@shared_parameters(at_point=_AT_POINT, jacobians=_JACOBIANS)
 def linearise_instance(inst: MEInstance, description: ModelDescription, point: _Point,
                        method: str, provides_dd: bool, rel_step: float = DEFAULT_REL_STEP,
                        crosscheck_rtol: float = DEFAULT_CROSSCHECK_RTOL, label: str = "FMU"):
@@ -314,13 +317,7 @@ def linearise_instance(inst: MEInstance, description: ModelDescription, point: _
 
     Parameters
     ----------
-    inst : MEInstance
-        A started Model Exchange instance; it is left at the operating point.
-    description : ModelDescription
-        The FMU's model description (its states, in state-vector order).
-    point : _Point
-        The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
-        order), ``x0`` and ``u0`` (state and input values).
+    {{at_point}}
     method : {"auto", "directional", "finite-difference"}
         ``"auto"``: directional derivatives where the FMU provides them, cross-checked against
         finite differences; otherwise finite differences (also for ``"directional"`` on an FMU
@@ -336,8 +333,7 @@ def linearise_instance(inst: MEInstance, description: ModelDescription, point: _
 
     Returns
     -------
-    A, B, C, D : ndarray
-        The Jacobians.
+    {{jacobians}}
     method : str
         ``"directional"`` or ``"finite-difference"``: where the matrices come from.
     crosscheck : dict or None
