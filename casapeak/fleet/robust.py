@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import InfeasibleError, SolverError
 from casapeak.fleet.errors import RobustInfeasibleError
 from casapeak.robust_study import axis_filters, design_settings, disturbance_envelope, named_plant
@@ -32,6 +33,17 @@ __all__ = ["RobustDesign", "design_settings", "axis_filters", "robust_problem", 
            "diagnose_infeasible", "filter_margins", "disturbance_envelope"]
 
 logger = logging.getLogger(__name__)
+
+# Parameter texts shared by the fleet design functions' docstrings (casapeak.docstrings), written once.
+_TRAINING_INPUTS = """\
+inputs : dict of str to dict
+    Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
+    ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
+config : dict
+    The fleet's base study configuration (design settings, axes, solvers)."""
+_PEAK_FREQUENCY = """\
+peak_frequency_hz : 'auto' or float, optional
+    Filter frequency, Hz; 'auto' takes the median of the variants' error-spectrum peaks."""
 
 
 @dataclass
@@ -78,19 +90,15 @@ class RobustDesign:
                 "disturbance": "envelope: max over the training variants of |d_i| (eq. 15)"}
 
 
+@shared_parameters(training_inputs=_TRAINING_INPUTS, peak_frequency=_PEAK_FREQUENCY)
 def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto", d_abs=None):
     """The design problem on every training variant of ``inputs`` at once: the study's robust
     builder (:func:`casapeak.robust_study.robust_problem`) with the training names recorded.
 
     Parameters
     ----------
-    inputs : dict of str to dict
-        Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
-        ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
-    config : dict
-        The fleet's base study configuration (design settings, axes, solvers).
-    peak_frequency_hz : 'auto' or float, optional
-        Filter frequency, Hz; 'auto' takes the median of the variants' error-spectrum peaks.
+    {{training_inputs}}
+    {{peak_frequency}}
     d_abs : dict of str to ndarray, optional
         Disturbance magnitude per axis; default the envelope over the variants.
 
@@ -102,6 +110,7 @@ def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="aut
     return _study_robust_problem(inputs, config, peak_frequency_hz, d_abs, metadata={"fleet_training": list(inputs)})
 
 
+@shared_parameters(training_inputs=_TRAINING_INPUTS, peak_frequency=_PEAK_FREQUENCY)
 def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto",
                   export_to: Path | None = None) -> RobustDesign:
     """Design the fleet's filter on the training variants' inputs; infeasibility is a status, not an error
@@ -112,13 +121,8 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
 
     Parameters
     ----------
-    inputs : dict of str to dict
-        Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
-        ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
-    config : dict
-        The fleet's base study configuration (design settings, axes, solvers).
-    peak_frequency_hz : 'auto' or float, optional
-        Filter frequency, Hz; 'auto' takes the median of the variants' error-spectrum peaks.
+    {{training_inputs}}
+    {{peak_frequency}}
     export_to : Path, optional
         Folder to write the design export to (:func:`casapeak.design.save_design`), when designed.
 
@@ -167,6 +171,7 @@ def _solver_brief(s: dict | None) -> dict | None:
     return {k: s.get(k) for k in ("solver", "alpha", "alpha_certified", "params", "status", "success", "wall_time_s")}
 
 
+@shared_parameters(training_inputs=_TRAINING_INPUTS)
 def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[str, dict]:
     """Which training variants make the common problem infeasible, per axis.
 
@@ -178,11 +183,7 @@ def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[
 
     Parameters
     ----------
-    inputs : dict of str to dict
-        Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
-        ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
-    config : dict
-        The fleet's base study configuration (design settings, axes, solvers).
+    {{training_inputs}}
     problem : DesignProblem
         The common problem (:func:`robust_problem`), whose disturbance and filters each
         variant's own rows use.
