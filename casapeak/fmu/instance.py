@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import FMUCallError
 from casapeak.fmu.description import ModelDescription, VariableInfo
 
@@ -33,6 +34,13 @@ _SETTERS = {
 }
 _MAX_EVENT_ITERATIONS = 100
 
+# The unpacked FMU an instance is made from, as its constructor's docstring (and CSInstance's) names it.
+_UNZIPPED_FMU = """\
+unzip_dir : path
+    Extraction folder of the FMU (see :func:`casapeak.fmu.archive.extract_archive`).
+label : str
+    How messages name the FMU (its path)."""
+
 
 def _entry(var):
     """(value reference, n_values, name) of a VariableInfo; an entry tuple is kept as it is."""
@@ -45,6 +53,7 @@ def _pointer(a: np.ndarray):
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
+@shared_parameters(unzipped_fmu=_UNZIPPED_FMU)
 class MEInstance:
     """A Model Exchange instance driven to continuous-time mode at time ``t``.
 
@@ -52,10 +61,7 @@ class MEInstance:
     ----------
     description : ModelDescription
         The FMU's model description (its variables, states and model identifiers).
-    unzip_dir : path
-        Extraction folder of the FMU (see :func:`casapeak.fmu.archive.extract_archive`).
-    label : str
-        How messages name the FMU (its path).
+    {{unzipped_fmu}}
 
     Raises
     ------

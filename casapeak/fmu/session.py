@@ -16,10 +16,12 @@ import numpy as np
 from dataclasses import dataclass
 from pathlib import Path
 
+from casapeak.docstrings import shared_parameters
 from casapeak.fmu.archive import ArchiveInfo, extract_archive
 from casapeak.fmu.description import ModelDescription
 from casapeak.fmu.instance import MEInstance
 from casapeak.fmu.linearise import LinearModel, _Point, linearise_instance
+from casapeak.fmu.worker import _LINEARISE_REQUEST
 
 __all__ = ["FMUContext", "LocalSession"]
 
@@ -95,19 +97,14 @@ class LocalSession:
                              description=self.info.description)
         return function(context, *args, **(kwargs or {}))
 
+    @shared_parameters(linearise_request=_LINEARISE_REQUEST)
     def linearise(self, request: dict) -> LinearModel:
         """Linearise at the operating point in ``request`` (see FMUModel.linearise), on a fresh
         instance that is freed afterwards.
 
         Parameters
         ----------
-        request : dict
-            The operating point, validated by :meth:`casapeak.fmu.model.FMUModel.linearise`:
-            ``inputs`` and ``outputs`` (names), ``parameters`` (name -> value, set before
-            initialisation), ``all_parameters`` (recorded in the metadata), ``states`` (name ->
-            value, or None for the initial states), ``input_values`` (name -> value of every
-            input), ``method`` (``'auto'``, ``'directional'`` or ``'finite-difference'``),
-            ``provides_dd`` (bool), ``t`` (s), ``rel_step`` and ``crosscheck_rtol``.
+        {{linearise_request}}
 
         Returns
         -------

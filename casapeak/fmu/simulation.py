@@ -26,16 +26,18 @@ from pathlib import Path
 
 import numpy as np
 
+from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import DataError, ExperimentError, FMUCallError, UnknownVariableError
 from casapeak.fmu.archive import check_archive, extract_archive
 from casapeak.fmu.description import ModelDescription, VariableInfo
-from casapeak.fmu.instance import MEInstance
+from casapeak.fmu.instance import _UNZIPPED_FMU, MEInstance
 
 __all__ = ["CSInstance", "SimulationPlant"]
 
 _FMI_OK_OR_WARNING = 1
 
 
+@shared_parameters(unzipped_fmu=_UNZIPPED_FMU)
 class CSInstance(MEInstance):
     """A Co-Simulation instance, initialised and in step mode at time ``t`` (see :class:`MEInstance`).
 
@@ -43,10 +45,7 @@ class CSInstance(MEInstance):
     ----------
     description : ModelDescription
         The FMU's model description.
-    unzip_dir : path
-        Extraction folder of the FMU (see :func:`casapeak.fmu.archive.extract_archive`).
-    label : str
-        How messages name the FMU (its path).
+    {{unzipped_fmu}}
 
     Raises
     ------
