@@ -20,6 +20,7 @@ __all__ = ["Margins", "loop_margins", "axis_margins", "circle", "interaction_mat
            "gershgorin_band", "gershgorin_clearance"]
 
 
+# The numpydoc layout of a record class; its fields are the loop's own margins.
 @dataclass(frozen=True)
 class Margins:
     """Stability margins of a SISO loop ``L`` sampled on a grid.

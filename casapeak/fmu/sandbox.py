@@ -37,6 +37,7 @@ __all__ = ["Protection", "apply_landlock", "apply_no_new_privs", "apply_rlimits"
            "landlock_abi", "seccomp_program"]
 
 
+# The numpydoc layout of a record class; its fields are one protection's own.
 @dataclass(frozen=True)
 class Protection:
     """One protection: its name, whether it is active, and what it does or why it is not.
