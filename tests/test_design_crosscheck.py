@@ -10,7 +10,7 @@ from casapeak.design import (CCCPSolver, DesignProblem, PeakFilterSpec, design, 
 from casapeak.design.crosscheck import TIE_BREAKS, _batch_eval
 from casapeak.exceptions import ResultsError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
-from test_design_problem import analytic_axis, analytic_loop, numpy_ratios, smooth_disturbance
+from analytic_design import analytic_axis, analytic_loop, numpy_ratios, smooth_disturbance
 
 
 @pytest.fixture(scope="module")

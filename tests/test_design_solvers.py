@@ -8,7 +8,7 @@ from casapeak.design.nlp import NLPSolver
 from casapeak.design.problem import AxisProblem, DesignSettings, PeakFilterSpec, Variant
 from casapeak.exceptions import InfeasibleError, SolverError
 from casapeak.frd import paper_grid_rad_s
-from test_design_problem import R_M, SIGMA, analytic_axis, numpy_ratios
+from analytic_design import R_M, SIGMA, analytic_axis, numpy_ratios
 
 
 # --- a problem whose optimum is known in closed form -----------------------------------------------
@@ -192,7 +192,7 @@ def _stage_axis(settings):
     from casapeak.frd import FRD
     from casapeak.loop import LOOP_DELAY_S
     from fmus.stage_model import linear_model
-    from test_design_problem import smooth_disturbance
+    from analytic_design import smooth_disturbance
 
     w = paper_grid_rad_s()
     lm = linear_model()

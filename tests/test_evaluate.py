@@ -8,7 +8,7 @@ from casapeak.evaluate import (Table1Row, error_transfer, evaluate_design, peak_
                                steady_state_error, transfer_at)
 from casapeak.exceptions import DimensionError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
-from test_design_problem import analytic_loop
+from analytic_design import analytic_loop
 
 
 def test_error_transfer_siso_closed_form():
