@@ -44,7 +44,9 @@ class Mutant:
 MODULE_TESTS = {
     "casapeak/margins.py": ["tests/test_margins.py", "tests/test_design_problem.py"],
     "casapeak/spectrum.py": ["tests/test_spectrum.py"],
-    "casapeak/design/problem.py": ["tests/test_design_problem.py", "tests/test_design_exact.py"],
+    "casapeak/design/problem.py": ["tests/test_design_problem.py", "tests/test_design_exact.py",
+                                   "tests/test_global_check.py"],
+    "casapeak/design/global_check.py": ["tests/test_global_check.py"],
     "casapeak/evaluate.py": ["tests/test_evaluate.py"],
 }
 
@@ -52,6 +54,7 @@ _M = "casapeak/margins.py"
 _S = "casapeak/spectrum.py"
 _P = "casapeak/design/problem.py"
 _E = "casapeak/evaluate.py"
+_G = "casapeak/design/global_check.py"
 
 MUTANTS: list[Mutant] = [
     # --- casapeak/margins.py: crossings, margins, circle (eqs. 2-3), Gershgorin (eqs. 9-11) ----------
@@ -174,8 +177,14 @@ MUTANTS: list[Mutant] = [
            "alpha* refuses the feasible and accepts the infeasible"),
     Mutant(_P, "return self.row_w0 + float(alpha) * self.row_w1", "return self.row_w0 - float(alpha) * self.row_w1",
            "W(alpha) with alpha subtracted"),
-    Mutant(_P, "st = np.sqrt(np.max(w0s2 * aU2 / aV2, axis=0))", "st = np.sqrt(np.min(w0s2 * aU2 / aV2, axis=0))",
+    Mutant(_P, "st = np.sqrt(np.max(aU2, axis=0))", "st = np.sqrt(np.min(aU2, axis=0))",
            "batch stability margin from the best row instead of the worst"),
+    Mutant(_P, "return np.sqrt(np.min(aV2 / (self.row_w1[rows, None] ** 2 * aU2), axis=0))",
+           "return 0.5 * np.sqrt(np.min(aV2 / (self.row_w1[rows, None] ** 2 * aU2), axis=0))",
+           "screening bound of alpha* halved (no longer an upper bound)"),
+    Mutant(_G, "keep = ~(self.ap.batch_alpha_bound(Q, self.bound_rows) < level)",
+           "keep = ~(self.ap.batch_alpha_bound(Q, self.bound_rows) < 2.0 * level)",
+           "global search screens out points that may reach the level"),
     Mutant(_P, "cUe[:, 0] = 0.0", "cUe[:, 0] *= 1.0", "multilinear U: constant counted twice"),
     Mutant(_P, "c[:, m] -= c[:, m ^ bit]", "c[:, m] += c[:, m ^ bit]", "Moebius transform with the wrong sign"),
     Mutant(_P, "self._affine = (U0 - small_matvec(JU, q0), JU,", "self._affine = (U0 + small_matvec(JU, q0), JU,",
