@@ -39,6 +39,7 @@ from matplotlib.text import Text
 
 from casapeak.atomic import atomic_write_bytes
 from casapeak.exceptions import DataError, DimensionError
+from casapeak.report import figure_layout
 from casapeak.report.numbers import number
 
 __all__ = [
@@ -105,6 +106,13 @@ _RC = {
     "figure.facecolor": "white",
     "axes.formatter.use_mathtext": True,
 }
+
+
+
+def _rc() -> dict:
+    """The rc settings of a figure being built or saved: :data:`_RC` and those of the measured layout."""
+    return _RC if figure_layout.is_classic() else {**_RC, **figure_layout.LAYOUT_RC}
+
 
 _SI_PREFIXES = ((1e0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"), (1e-12, "p"), (1e-15, "f"))
 
@@ -300,7 +308,7 @@ def save_png(plotted: Plotted, path: str | os.PathLike, dpi: float = DEFAULT_DPI
     out = _png_path(path)
     d = _check_dpi(dpi)
     buffer = io.BytesIO()
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         plotted.figure.savefig(buffer, format="png", dpi=d)
     return atomic_write_bytes(out, buffer.getvalue())
 
@@ -310,7 +318,9 @@ def _new_figure(figsize_in: tuple[float, float]) -> Figure:
     if not (0 < w <= MAX_WIDTH_IN and 0 < h <= 4 * MAX_WIDTH_IN):
         raise DataError(f"figure size must be at most {MAX_WIDTH_IN:g} in wide (the report's column) and "
                         f"positive; got {w:g} x {h:g} in")
-    return Figure(figsize=(w, h), layout="constrained")
+    # the figure's own measured layout (figure_layout.finish) replaces constrained layout, which
+    # re-measured every tick label at each save
+    return Figure(figsize=(w, h), layout="constrained" if figure_layout.is_classic() else None)
 
 
 def _legend_below(fig: Figure, ax, ncol: int = 2, **kwargs):
@@ -401,8 +411,14 @@ def _draw_band(ax, L: np.ndarray, r: np.ndarray, mask, colour: str, key: str) ->
         sel &= mask
     if not np.any(sel):
         return
-    ax.add_patch(PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none", alpha=0.18,
-                           gid=f"band_{key}", label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)"))
+    band = PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none", alpha=0.18,
+                     gid=f"band_{key}", label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)")
+    # add_patch would walk every Bezier segment of the compound path to update the data limits,
+    # which the Nyquist axes set explicitly: add it as an artist of the axes instead
+    if figure_layout.is_classic():
+        ax.add_patch(band)
+    else:
+        ax.add_artist(band)
     idx = np.nonzero(sel)[0]
     for i in idx[:: max(1, len(idx) // 8)]:
         ax.add_patch(Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour, lw=0.5, alpha=0.7))
@@ -464,7 +480,7 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
     data = {"L_before": Lb, "L_after": La, "sigma": sigma, "r_m": r_m, "freq_hz": f,
             "gershgorin_radius_before": rg.get("before"), "gershgorin_radius_after": rg.get("after"),
             "band_mask": mask}
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure(figsize_in)
         wide = figsize_in[0] > figsize_in[1]
         axes = fig.subplots(1, 2) if wide else fig.subplots(2, 1)
@@ -497,8 +513,10 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
             ax.set_title(what, fontsize=9)
         # one legend below both panels, so that it never hides the curve near -1
         handles, names = axes[0].get_legend_handles_labels()
-        fig.legend(handles, names, loc="outside lower center", ncol=2, fontsize=7.5, framealpha=0.9)
-        fig.suptitle(title or f"Nyquist diagram of ${sub}$ with margin circle and Gershgorin bands", fontsize=10)
+        legend = fig.legend(handles, names, loc="outside lower center", ncol=2, fontsize=7.5, framealpha=0.9)
+        head = fig.suptitle(title or f"Nyquist diagram of ${sub}$ with margin circle and Gershgorin bands",
+                            fontsize=10)
+        figure_layout.finish(fig, [axes] if wide else [[a] for a in axes], legend_below=legend, suptitle=head)
         return Plotted(fig, data)
 
 
@@ -536,7 +554,7 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
         inv_w_db = np.where(W > 0, -20 * np.log10(np.where(W > 0, W, 1.0)), np.nan)
     sub = _math_sub("S", axis_name)
     data = {"freq_hz": f, "S_before": Sb, "S_after": Sa, "W_S": W}
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
@@ -561,8 +579,9 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
         _log_x_limits(ax, f)
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel("magnitude [dB]")
-        _legend_below(fig, ax, ncol=1)
+        legend = _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"Sensitivity $|{sub}|$ and weight $1/|W_S|$")
+        figure_layout.finish(fig, [[ax]], legend_below=legend)
         return Plotted(fig, data)
 
 
@@ -622,7 +641,7 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
     peak = max(float(np.max(np.abs(e[sel]))) for _, e, _ in series)
     factor, shown = si_scale(peak, unit)
     data = {"t_s": t[sel], "scale": factor, "unit": shown, **{label: e[sel] for label, e, _ in series}}
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         i_after = 0
@@ -639,8 +658,9 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
         ax.set_xlim(float(t[sel][0]), float(t[sel][-1]))
         ax.set_xlabel("time [s]")
         ax.set_ylabel(f"${_math_sub('e', axis_name)}$ [{shown}]")
-        _legend_below(fig, ax, ncol=1)
+        legend = _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"Position error ${_math_sub('e', axis_name)}$ in the constant-velocity window")
+        figure_layout.finish(fig, [[ax]], legend_below=legend)
         return Plotted(fig, data)
 
 
@@ -664,7 +684,7 @@ def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, 
     pos = f > 0
     sub = _math_sub("e", axis_name)
     plotted = {"freq_hz": f, **data}
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
@@ -682,8 +702,9 @@ def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, 
         _log_x_limits(ax, f)
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel(f"PSD of ${sub}$ [{unit}$^2$/Hz]" if psd else f"amplitude of ${sub}$ [{unit}]")
-        _legend_below(fig, ax, ncol=2)
+        legend = _legend_below(fig, ax, ncol=2)
         ax.set_title(title or (f"Power spectrum of ${sub}$" if psd else f"Amplitude spectrum of ${sub}$"))
+        figure_layout.finish(fig, [[ax]], legend_below=legend)
         return Plotted(fig, plotted)
 
 
@@ -729,7 +750,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
     ylim = (lo - 0.05 * span, hi + 0.05 * span)
     n_diag = min(n_out, n_in)
     truncated = frd.shape != (n_out, n_in)
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         # Fixed margins instead of constrained layout: the layout solver costs seconds for 42 axes.
         width_in = cell_in[0] * n_in + 0.9
         height_in = cell_in[1] * n_out + 1.9 + 1.0
@@ -781,6 +802,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                      framealpha=0.9, title="output / input", title_fontsize=8)
         more = f" (first {n_out}x{n_in} of {frd.shape[0]}x{frd.shape[1]})" if truncated else ""
         fig.suptitle((title or "Magnitude of every element; diagonal highlighted") + more, fontsize=10)
+        figure_layout.finish(fig)  # the grid above has its fixed margins; only the log ticks
         return Plotted(fig, {"freq_hz": f, "magnitude_db": mag, "phase_deg": phase})
 
 
@@ -853,7 +875,7 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
     marks = {} if markers is None else _label_dict(markers, "markers")
     positive = a[ok]
     log_y = bool(np.all(positive > 0) and positive.max() / positive.min() > 30)
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
@@ -874,8 +896,9 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
                     color=_AFTER[i % len(_AFTER)], ls="none", label=f"{label}: $\\rho$ = {number(mr, digits=4)}, $\\alpha$ = {number(ma, digits=6)}")
         ax.set_xlabel(r"$\rho$ [-]")
         ax.set_ylabel(r"$\alpha$ [-]")
-        _legend_below(fig, ax, ncol=1)
+        legend = _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"$\\alpha$ against $\\rho$ (axis ${_math_sub('', axis_name)}$)")
+        figure_layout.finish(fig, [[ax]], legend_below=legend)
         return Plotted(fig, {"rho": r, "alpha": a, "band": band, "markers": marks})
 
 
@@ -1170,14 +1193,15 @@ def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=No
     only at a lower (certified) alpha, or violates the stability conditions (20)-(21).
     """
     b = _parse_bisection(iterates, bracket, params_of, certified_of, midpoint)
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure(figsize_in)
         ax_b, ax_w, ax_r, ax_e = fig.subplots(4, 1, height_ratios=[1.2, 0.8, 1.0, 1.0])
         _draw_bracket_panel(ax_b, b)
         _draw_width_panel(ax_w, b, rtol, ax_b.get_xlim())
         _draw_iterate_panel(ax_r, b, b.rho_runs, r"$\rho$", True, "rho")
         _draw_iterate_panel(ax_e, b, b.eta_runs, r"$\eta$", False, "eta")
-        fig.suptitle(title or "CCCP inside the bisection on alpha", fontsize=10)
+        head = fig.suptitle(title or "CCCP inside the bisection on alpha", fontsize=10)
+        figure_layout.finish(fig, [[ax_b], [ax_w], [ax_r], [ax_e]], suptitle=head)
         return Plotted(fig, {"tested": b.tested, "feasible": b.feasible, "bracket": b.bracket, "final": b.final,
                              "rho": b.rho_runs, "eta": b.eta_runs, "certified": b.certified_runs})
 
@@ -1221,7 +1245,7 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
                 constraints.append(c)
     data = {s: {c: _vector(v, f"margins[{s!r}][{c!r}]" if s else f"margins[{c!r}]", n=f.size, allow_nan=True)
                 for c, v in sol.items()} for s, sol in by_solution.items()}
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure((panel_in[0], panel_in[1] * len(constraints) + 0.5))
         axes = np.atleast_1d(fig.subplots(len(constraints), 1, sharex=True))
         for ax, c in zip(axes, constraints):
@@ -1252,7 +1276,8 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
                 ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
         _log_x_limits(axes[-1], f)
         axes[-1].set_xlabel("frequency [Hz]")
-        fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)
+        head = fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)
+        figure_layout.finish(fig, [[ax] for ax in axes], suptitle=head)
         return Plotted(fig, {"freq_hz": f, "margins": data})
 
 
@@ -1289,7 +1314,7 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
         return db, deg
 
     data = {"freq_hz": f, "F": Fv}
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(_rc()):
         fig = _new_figure(figsize_in if Cv is not None else (figsize_in[0] / 2, figsize_in[1]))
         cols = 2 if Cv is not None else 1
         axes = np.atleast_2d(fig.subplots(2, cols, sharex=True).reshape(2, cols))
@@ -1314,8 +1339,11 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
             axes[0, 1].set_title("controller without and with the filter")
             handles = axes[0, 0].get_legend_handles_labels()[0] + axes[0, 1].get_legend_handles_labels()[0]
             labels = axes[0, 0].get_legend_handles_labels()[1] + axes[0, 1].get_legend_handles_labels()[1]
-            fig.legend(handles, labels, loc="outside lower center", ncol=3, framealpha=0.9)
-        fig.suptitle(title or f"Bode diagram of the peak filter (axis ${_math_sub('', axis_name)}$)")
+            legend = fig.legend(handles, labels, loc="outside lower center", ncol=3, framealpha=0.9)
+        else:
+            legend = None
+        head = fig.suptitle(title or f"Bode diagram of the peak filter (axis ${_math_sub('', axis_name)}$)")
+        figure_layout.finish(fig, axes, legend_below=legend, suptitle=head)
         return Plotted(fig, data)
 
 
