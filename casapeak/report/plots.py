@@ -320,7 +320,20 @@ def _new_figure(figsize_in: tuple[float, float]) -> Figure:
                         f"positive; got {w:g} x {h:g} in")
     # the figure's own measured layout (figure_layout.finish) replaces constrained layout, which
     # re-measured every tick label at each save
-    return Figure(figsize=(w, h), layout="constrained" if figure_layout.is_classic() else None)
+    if figure_layout.is_classic():
+        return Figure(figsize=(w, h), layout="constrained")
+    return _fixed_figure((w, h))
+
+
+def _fixed_figure(figsize_in: tuple[float, float]) -> Figure:
+    """A figure without a layout engine, at the resolution it is saved at (:data:`DEFAULT_DPI`).
+
+    Its layout is measured at the figure's dpi, and matplotlib caches laid-out text (and parsed
+    mathtext) per resolution: at the saving resolution the save reuses what the layout measured.
+    """
+    if figure_layout.is_classic():
+        return Figure(figsize=figsize_in)
+    return Figure(figsize=figsize_in, dpi=DEFAULT_DPI)
 
 
 def _legend_below(fig: Figure, ax, ncol: int = 2, **kwargs):
@@ -754,7 +767,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
         # Fixed margins instead of constrained layout: the layout solver costs seconds for 42 axes.
         width_in = cell_in[0] * n_in + 0.9
         height_in = cell_in[1] * n_out + 1.9 + 1.0
-        fig = Figure(figsize=(width_in, height_in))
+        fig = _fixed_figure((width_in, height_in))
         outer = fig.add_gridspec(2, 1, height_ratios=[cell_in[1] * n_out, 1.9], left=0.7 / width_in,
                                  right=1 - 0.15 / width_in, bottom=0.45 / height_in, top=1 - 0.55 / height_in,
                                  hspace=0.55 / (cell_in[1] * n_out / 2 + 0.95))
