@@ -1,18 +1,15 @@
-"""Cheap figure furniture: one measured layout per figure, log-axis ticks without thousands of Tick objects.
+"""A layout measured once per figure, in place of matplotlib's constrained layout.
 
-Matplotlib's constrained layout runs two solver passes at every save and measures the tight
-bounding box of every tick label; on log axes each minor tick is a ``Tick`` object (two lines,
-two texts and a grid line, each a deep copy of the line properties) and each decade label is
-parsed as mathtext. For the report's figures that was most of the drawing time. This module
-replaces them with what the figures need, computed once when the figure is built:
+Constrained layout runs two solver passes at every save and measures the tight bounding box of
+every tick label (on log axes a ``Tick`` object per minor tick, each decade label parsed as
+mathtext); for the report's figures that was most of the drawing time. Here the figure is laid
+out once, when it is built:
 
 - :func:`place_grid` sets fixed margins and gaps (``Figure.subplots_adjust``) from the measured
   extents of the titles, axis labels, tick labels and the legends outside the axes, so that
   nothing overlaps and no layout engine runs at save time;
-- :func:`cheap_log_ticks` keeps matplotlib's own minor tick positions on log and symlog axes but
-  draws them as one collection of tick marks per axis (same length, width and colour as a minor
-  ``Tick``), and labels the decades with plain text (``0.1``, ``1``, ``10``, ``100`` or
-  ``10⁻²⁰`` with Unicode superscripts) instead of mathtext.
+- :func:`finish`, the last step of every figure, lays it out and then draws its ticks as a few
+  artists (:mod:`casapeak.report.flat_ticks`), with the decades of log axes in plain text.
 
 :func:`classic_drawing` switches both off (constrained layout and matplotlib's own ticks, the
 drawing path before this module) for comparisons such as ``benchmarks/bench_report.py``.
@@ -27,24 +24,16 @@ from collections.abc import Iterator, Sequence
 import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import PathCollection
 from matplotlib.figure import Figure
 from matplotlib.font_manager import FontProperties
 from matplotlib.legend import Legend
-from matplotlib.markers import TICKDOWN, TICKLEFT, TICKRIGHT, TICKUP, MarkerStyle
 from matplotlib.text import Text
-from matplotlib.ticker import Formatter, NullLocator
-from matplotlib.transforms import IdentityTransform
 
-__all__ = ["classic_drawing", "is_classic", "place_grid", "cheap_log_ticks", "finish", "DecadeFormatter", "decade_text",
-           "MINOR_TICKS_GID", "LAYOUT_RC"]
+from casapeak.report.flat_ticks import DecadeFormatter, flatten_ticks
 
-#: gid prefix of the minor tick marks drawn by :func:`cheap_log_ticks` (``minor_ticks_x``, ``minor_ticks_y``).
-MINOR_TICKS_GID = "minor_ticks"
+__all__ = ["classic_drawing", "is_classic", "place_grid", "finish", "LAYOUT_RC"]
 
 _PAD_IN = 0.04          # clearance between neighbouring pieces, inches
-_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
-_MINUS = "\N{MINUS SIGN}"
 
 _state = threading.local()
 
@@ -71,132 +60,52 @@ def classic_drawing() -> Iterator[None]:
         _state.classic = before
 
 
-# --- decade labels -----------------------------------------------------------------------------
-def decade_text(exponent: int, plain: bool) -> str:
-    """The label of ``10**exponent``: ``'0.01'`` ... ``'1000'`` when ``plain``, else ``'10⁻²⁰'``."""
-    if plain:
-        return f"{10.0 ** exponent:g}"
-    return "10" + str(int(exponent)).translate(_SUPERSCRIPT)
-
-
-class DecadeFormatter(Formatter):
-    """Plain-text labels of the decades of a log or symlog axis (no mathtext).
-
-    The decades of one axis are written alike: as decimals (``0.01`` to ``1000``) when every
-    labelled decade lies in that range, else all as ``10`` with a Unicode-superscript exponent.
-    Zero (symlog) is ``0``, negative values carry a minus sign. A tick that is not a power of ten
-    is written with ``%g``.
-    """
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._plain = True
-
-    def set_locs(self, locs) -> None:
-        super().set_locs(locs)
-        lo, hi = self.axis.get_view_interval() if self.axis is not None else (-np.inf, np.inf)
-        lo, hi = min(lo, hi), max(lo, hi)
-        shown = [abs(x) for x in locs if x != 0 and lo <= x <= hi]
-        self._plain = all(1e-2 * (1 - 1e-9) <= x <= 1e3 * (1 + 1e-9) for x in shown)
-
-    def __call__(self, x, pos=None) -> str:
-        if x == 0:
-            return "0"
-        sign = _MINUS if x < 0 else ""
-        e = np.log10(abs(x))
-        k = int(round(e))
-        if abs(e - k) > 1e-9:
-            return sign + f"{abs(x):g}"
-        return sign + decade_text(k, self._plain)
-
-
-# --- minor ticks -------------------------------------------------------------------------------
-def _minor_positions(axis) -> np.ndarray:
-    """The minor tick positions matplotlib would draw on ``axis`` now (inside the view, not on a major)."""
-    lo, hi = sorted(axis.get_view_interval())
-    minor = np.asarray(axis.get_minor_locator()(), dtype=float)
-    major = np.asarray(axis.get_major_locator()(), dtype=float)
-    inside = (minor >= lo * (1 - 1e-12) if lo > 0 else minor >= lo) & (minor <= hi * (1 + 1e-12) if hi > 0
-                                                                      else minor <= hi)
-    minor = minor[inside]
-    if major.size:
-        on_major = np.isclose(minor[:, None], major[None, :], rtol=1e-10, atol=0).any(axis=1)
-        minor = minor[~on_major]
-    return minor
-
-
+# --- ticks --------------------------------------------------------------------------------------
 def _n_major_in_view(axis) -> int:
     lo, hi = sorted(axis.get_view_interval())
     major = np.asarray(axis.get_major_locator()(), dtype=float)
     return int(np.sum((major >= lo * (1 - 1e-12)) & (major <= hi * (1 + 1e-12))))
 
 
-def _tick_marks(ax, name: str, positions: np.ndarray) -> PathCollection:
-    """One collection of minor tick marks along ``ax``'s ``name`` ('x' or 'y') axis, sized in points."""
-    rc = matplotlib.rcParams
-    size, width = rc[f"{name}tick.minor.size"], rc[f"{name}tick.minor.width"]
-    inward = rc[f"{name}tick.direction"] == "in"
-    if name == "x":
-        marker = TICKUP if inward else TICKDOWN
-        offsets = np.column_stack([positions, np.zeros_like(positions)])
-        transform = ax.get_xaxis_transform()
-    else:
-        marker = TICKRIGHT if inward else TICKLEFT
-        offsets = np.column_stack([np.zeros_like(positions), positions])
-        transform = ax.get_yaxis_transform()
-    style = MarkerStyle(marker)
-    path = style.get_path().transformed(style.get_transform())
-    # sizes are points squared: a unit-long mark path scaled by sqrt(size**2) is ``size`` points long
-    marks = PathCollection([path], sizes=[size ** 2], offsets=offsets, offset_transform=transform,
-                           facecolors="none", edgecolors=rc[f"{name}tick.color"], linewidths=width,
-                           clip_on=False, zorder=2.5, gid=f"{MINOR_TICKS_GID}_{name}")
-    marks.set_transform(IdentityTransform())
-    ax.add_collection(marks, autolim=False)
-    return marks
-
-
-def _log_axes(fig: Figure) -> list:
-    """``(axes, 'x' or 'y', axis)`` of every log or symlog axis of ``fig`` with two labelled decades in view."""
-    out = []
+def _flat_axes(fig: Figure) -> tuple[list, list]:
+    """``(axes, 'x' or 'y', axis)`` of every axis whose ticks :func:`flatten_ticks` draws, and those of
+    them that are log or symlog. A log axis with fewer than two decades in view keeps matplotlib's
+    ticks (there matplotlib labels minor ticks too)."""
+    flat, log = [], []
     for ax in fig.axes:
+        if not ax.axison:
+            continue
         for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
-            if axis.get_scale() in ("log", "symlog") and _n_major_in_view(axis) >= 2:
-                out.append((ax, name, axis))
-    return out
-
-
-def cheap_log_ticks(fig: Figure, log_axes: list | None = None) -> None:
-    """On every log or symlog axis of ``fig``: minor ticks as one collection of marks, decades as plain text.
-
-    Call it once the axes' limits and positions are final (the minor positions depend on both).
-    An axis with fewer than two labelled decades in view keeps matplotlib's ticks (there the
-    minor ticks carry labels).
-    """
-    if is_classic():
-        return
-    todo = _log_axes(fig) if log_axes is None else log_axes
-    # shared axes share their locators: read every position before replacing any locator
-    found = [(ax, name, axis, _minor_positions(axis)) for ax, name, axis in todo]
-    for ax, name, axis, positions in found:
-        if positions.size:
-            _tick_marks(ax, name, positions)
-    for ax, name, axis, positions in found:
-        axis.set_minor_locator(NullLocator())
-        axis.set_major_formatter(DecadeFormatter())
+            if not axis.get_visible():
+                continue
+            if axis.get_scale() in ("log", "symlog"):
+                if _n_major_in_view(axis) < 2:
+                    continue
+                log.append((ax, name, axis))
+            flat.append((ax, name, axis))
+    return flat, log
 
 
 def finish(fig: Figure, grid: Sequence[Sequence] | None = None, *, legend_below: Legend | None = None,
            suptitle: Text | None = None) -> None:
-    """Lay out ``grid`` with :func:`place_grid` (unless None: the figure placed its axes itself) and
-    give its log axes :func:`cheap_log_ticks`; the last step of building a figure."""
+    """The last step of building a figure: decade labels in plain text, the layout, the ticks.
+
+    Log axes get a :class:`~casapeak.report.flat_ticks.DecadeFormatter` first (the labels
+    measured for the margins are the ones drawn); ``grid`` is laid out by :func:`place_grid`
+    (None: the figure placed its axes itself); then every axis's ticks are drawn as a few
+    artists (:func:`~casapeak.report.flat_ticks.flatten_ticks`). Does nothing under
+    :func:`classic_drawing`.
+    """
     if is_classic():
         return
-    log_axes = _log_axes(fig)
-    for _, _, axis in log_axes:
-        axis.set_major_formatter(DecadeFormatter())  # the labels measured for the margins are the ones drawn
+    flat, log = _flat_axes(fig)
+    for _, _, axis in log:
+        axis.set_major_formatter(DecadeFormatter())
     if grid is not None:
         place_grid(fig, grid, legend_below=legend_below, suptitle=suptitle)
-    cheap_log_ticks(fig, log_axes)
+    for ax in fig.axes:
+        ax.apply_aspect()  # an equal-aspect axes takes its final box now: the ticks are read from it
+    flatten_ticks(fig, flat, _renderer(fig))
 
 
 # --- layout ------------------------------------------------------------------------------------
@@ -214,25 +123,35 @@ def _extent_in(artist, renderer, dpi: float) -> tuple[float, float]:
     return box.width / dpi, box.height / dpi
 
 
-def _tick_label_extent_in(axis, name: str, renderer, dpi: float) -> tuple[float, float]:
-    """Width and height (inches) of the widest and tallest major tick label of ``axis``, 0 if hidden."""
+def _tick_labels_in(ax, axis, name: str, renderer, dpi: float) -> tuple[float, float, float, float]:
+    """Extent of ``axis``'s major tick labels, inches: the widest and tallest label, and how far the
+    first and last reach past the ends of the axis (labels are centred on their ticks); zeros
+    when the labels are hidden."""
     params = axis.get_tick_params(which="major")
     shown = params.get("labelbottom", True) if name == "x" else params.get("labelleft", True)
     if not shown:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0
     lo, hi = sorted(axis.get_view_interval())
     locs = [x for x in axis.get_major_locator()() if lo - 1e-12 * abs(lo) <= x <= hi + 1e-12 * abs(hi)]
     if not locs:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0
     size = params.get("labelsize", matplotlib.rcParams[f"{name}tick.labelsize"])
     prop = FontProperties(size=size)
-    w = h = 0.0
-    for text in axis.get_major_formatter().format_ticks(locs):
+    scale = axis.get_transform()
+    t_lo, t_hi, *t_locs = scale.transform(np.reshape([lo, hi, *locs], (-1, 1))).ravel()
+    box = ax.get_position()
+    length_in = box.width * ax.figure.get_figwidth() if name == "x" else box.height * ax.figure.get_figheight()
+    w = h = before = after = 0.0
+    for text, t in zip(axis.get_major_formatter().format_ticks(locs), t_locs):
         if not text:
             continue
         tw, th, _ = renderer.get_text_width_height_descent(text, prop, ismath="$" in text)
+        tw, th = 1.05 * tw / dpi, 1.05 * th / dpi
         w, h = max(w, tw), max(h, th)
-    return w / dpi * 1.05, h / dpi * 1.05
+        along = (tw if name == "x" else th) / 2
+        at_in = (t - t_lo) / (t_hi - t_lo) * length_in if t_hi != t_lo else 0.0
+        before, after = max(before, along - at_in), max(after, along - (length_in - at_in))
+    return w, h, before, after
 
 
 def _tick_room_in(name: str) -> float:
@@ -241,11 +160,18 @@ def _tick_room_in(name: str) -> float:
     return (max(rc[f"{name}tick.major.size"], 0) + rc[f"{name}tick.major.pad"]) / 72
 
 
+def _tick_length_in(name: str) -> float:
+    """How far the major tick marks reach out of the axes, inches (0 for ticks drawn inward)."""
+    rc = matplotlib.rcParams
+    reach = {"out": 1.0, "inout": 0.5}.get(rc[f"{name}tick.direction"], 0.0)
+    return reach * max(rc[f"{name}tick.major.size"], 0) / 72
+
+
 def _axes_needs(ax, renderer, dpi: float) -> dict[str, float]:
     """Room (inches) the axes needs outside its box on each side for its labels, title and own legends."""
     label_pad = matplotlib.rcParams["axes.labelpad"] / 72
-    xw, xh = _tick_label_extent_in(ax.xaxis, "x", renderer, dpi)
-    yw, yh = _tick_label_extent_in(ax.yaxis, "y", renderer, dpi)
+    xw, xh, x_before, x_after = _tick_labels_in(ax, ax.xaxis, "x", renderer, dpi)
+    yw, yh, y_before, y_after = _tick_labels_in(ax, ax.yaxis, "y", renderer, dpi)
     _, xlabel_h = _extent_in(ax.xaxis.label, renderer, dpi)
     ylabel_w, _ = _extent_in(ax.yaxis.label, renderer, dpi)
     _, title_h = _extent_in(ax.title, renderer, dpi)
@@ -256,10 +182,14 @@ def _axes_needs(ax, renderer, dpi: float) -> dict[str, float]:
         lw, _ = _extent_in(legend, renderer, dpi)
         # anchored at x = 1.01 of the axes width, plus its border pad
         right = lw + 0.02 * ax.get_position().width * ax.figure.get_figwidth() + _PAD_IN if lw else 0.0
-    return {"left": (yw + _tick_room_in("y") if yw else 0.0) + (ylabel_w + label_pad if ylabel_w else 0.0),
-            "bottom": (xh + _tick_room_in("x") if xh else 0.0) + (xlabel_h + label_pad if xlabel_h else 0.0),
-            "top": title_h + title_pad if title_h else 0.0,
-            "right": right}
+    # without tick labels the tick marks still reach out of the axes
+    y_ticks = yw + _tick_room_in("y") if yw else _tick_length_in("y")
+    x_ticks = xh + _tick_room_in("x") if xh else _tick_length_in("x")
+    # a tick label centred on a tick near an end of the axis reaches past it
+    return {"left": max(y_ticks + (ylabel_w + label_pad if ylabel_w else 0.0), x_before),
+            "bottom": max(x_ticks + (xlabel_h + label_pad if xlabel_h else 0.0), y_before),
+            "top": max(title_h + title_pad if title_h else 0.0, y_after),
+            "right": max(right, x_after)}
 
 
 def place_grid(fig: Figure, axes: Sequence[Sequence], *, legend_below: Legend | None = None,
@@ -304,8 +234,9 @@ def place_grid(fig: Figure, axes: Sequence[Sequence], *, legend_below: Legend | 
     legend_room = (legend_h + (legend_below.borderaxespad * legend_below.prop.get_size_in_points()) / 72 + _PAD_IN
                    if legend_h else 0.0)
     margin_b = bottom[-1] + _PAD_IN + legend_room
-    gap_w = max([right[c - 1] + left[c] + _PAD_IN for c in range(1, n_cols)], default=0.0)
-    gap_h = max([bottom[r - 1] + top[r] + _PAD_IN for r in range(1, n_rows)], default=0.0)
+    # a gap is padded on both sides, as constrained layout pads every axes
+    gap_w = max([right[c - 1] + left[c] + 2 * _PAD_IN for c in range(1, n_cols)], default=0.0)
+    gap_h = max([bottom[r - 1] + top[r] + 2 * _PAD_IN for r in range(1, n_rows)], default=0.0)
     axes_w = (W - margin_l - margin_r - (n_cols - 1) * gap_w) / n_cols
     axes_h = (H - margin_t - margin_b - (n_rows - 1) * gap_h) / n_rows
     if axes_w <= 0.2 or axes_h <= 0.2:
