@@ -29,7 +29,7 @@ from matplotlib.font_manager import FontProperties
 from matplotlib.legend import Legend
 from matplotlib.text import Text
 
-from casapeak.report.flat_ticks import DecadeFormatter, flatten_ticks
+from casapeak.report.flat_ticks import DecadeFormatter, flatten_ticks, plain_label
 
 __all__ = ["classic_drawing", "is_classic", "place_grid", "finish", "LAYOUT_RC"]
 
@@ -143,6 +143,7 @@ def _tick_labels_in(ax, axis, name: str, renderer, dpi: float) -> tuple[float, f
     length_in = box.width * ax.figure.get_figwidth() if name == "x" else box.height * ax.figure.get_figheight()
     w = h = before = after = 0.0
     for text, t in zip(axis.get_major_formatter().format_ticks(locs), t_locs):
+        text = plain_label(text)  # as flatten_ticks draws it
         if not text:
             continue
         tw, th, _ = renderer.get_text_width_height_descent(text, prop, ismath="$" in text)

@@ -16,6 +16,7 @@ the axis label is put outside the labels as matplotlib would. The axis's locator
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import matplotlib
@@ -26,7 +27,7 @@ from matplotlib.text import Text
 from matplotlib.ticker import Formatter, NullLocator
 from matplotlib.transforms import IdentityTransform, ScaledTranslation
 
-__all__ = ["DecadeFormatter", "decade_text", "flatten_ticks", "plain_decades", "MAJOR_TICKS_GID",
+__all__ = ["DecadeFormatter", "decade_text", "flatten_ticks", "plain_decades", "plain_label", "MAJOR_TICKS_GID",
            "MINOR_TICKS_GID", "GRID_GID", "TICK_LABEL_GID"]
 
 #: gids of what :func:`flatten_ticks` draws, followed by ``_x`` or ``_y``.
@@ -80,6 +81,17 @@ class DecadeFormatter(Formatter):
 def plain_decades(values) -> bool:
     """True when every non-zero value lies between 0.01 and 1000 in magnitude (decimals read well)."""
     return all(1e-2 * (1 - 1e-9) <= abs(x) <= 1e3 * (1 + 1e-9) for x in values if x != 0)
+
+
+_MATHDEFAULT = re.compile(r"^\$\\mathdefault\{([-−+.,0-9 ]*)\}\$$")
+
+
+def plain_label(text: str) -> str:
+    """A tick label as plain text: ScalarFormatter's ``$\\mathdefault{-200}$`` (mathtext in the regular
+    font, for ``axes.formatter.use_mathtext``) is written ``-200`` in that font, without parsing
+    mathtext; anything else is returned as it is."""
+    match = _MATHDEFAULT.match(text)
+    return match.group(1) if match else text
 
 
 # --- what the axis would draw --------------------------------------------------------------------
@@ -224,6 +236,7 @@ def _labels(t: _AxisTicks, renderer) -> float:
     extent = 0.0
     dpi = ax.figure.dpi
     for pos, text in zip(t.major, t.labels):
+        text = plain_label(text)
         if not text:
             continue
         xy = (pos, 0.0) if name == "x" else (0.0, pos)

@@ -40,6 +40,7 @@ from matplotlib.text import Text
 from casapeak.atomic import atomic_write_bytes
 from casapeak.exceptions import DataError, DimensionError
 from casapeak.report import figure_layout
+from casapeak.report.png import figure_png
 from casapeak.report.numbers import number
 
 __all__ = [
@@ -307,10 +308,14 @@ def save_png(plotted: Plotted, path: str | os.PathLike, dpi: float = DEFAULT_DPI
     """
     out = _png_path(path)
     d = _check_dpi(dpi)
-    buffer = io.BytesIO()
     with matplotlib.rc_context(_rc()):
-        plotted.figure.savefig(buffer, format="png", dpi=d)
-    return atomic_write_bytes(out, buffer.getvalue())
+        if figure_layout.is_classic():
+            buffer = io.BytesIO()
+            plotted.figure.savefig(buffer, format="png", dpi=d)
+            data = buffer.getvalue()
+        else:
+            data = figure_png(plotted.figure, d)
+    return atomic_write_bytes(out, data)
 
 
 def _new_figure(figsize_in: tuple[float, float]) -> Figure:
@@ -772,11 +777,16 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                                  right=1 - 0.15 / width_in, bottom=0.45 / height_in, top=1 - 0.55 / height_in,
                                  hspace=0.55 / (cell_in[1] * n_out / 2 + 0.95))
         gs = outer[0].subgridspec(n_out, n_in, wspace=0.12, hspace=0.42)
+        # Every cell gets the same limits. Sharing them makes each limit change walk all the
+        # cells (quadratic in their number), so the cells are given the limits one by one instead.
+        share = figure_layout.is_classic()
         first = None
+        cells = []
         for i in range(n_out):
             for j in range(n_in):
-                ax = fig.add_subplot(gs[i, j], sharex=first, sharey=first)
+                ax = fig.add_subplot(gs[i, j], sharex=first if share else None, sharey=first if share else None)
                 first = first or ax
+                cells.append(ax)
                 ax.set_xscale("log")
                 if i == j:
                     ax.set_facecolor("#FFF4E0")
@@ -794,14 +804,15 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                     ax.tick_params(labelleft=False)
                 if i != n_out - 1:
                     ax.tick_params(labelbottom=False)
-        first.set_ylim(*ylim)
-        _log_x_limits(first, f)
+        for ax in [first] if share else cells:
+            ax.set_ylim(*ylim)
+            _log_x_limits(ax, f)
         # the phase panel takes the left part; its legend the rest, off the traces, as wide as its
         # longest label needs (about 0.075 in a character at 8 pt, plus the line sample)
         longest = max(len(f"{frd.outputs[k]} / {frd.inputs[k]}") for k in range(n_diag))
         legend_in = min(0.5 * width_in, 0.075 * longest * (1 if n_diag <= 6 else 2) + 0.75)
         ph_grid = outer[1].subgridspec(1, 2, width_ratios=[max(width_in - legend_in, 1.0), legend_in], wspace=0.05)
-        ax_ph = fig.add_subplot(ph_grid[0], sharex=first)
+        ax_ph = fig.add_subplot(ph_grid[0], sharex=first if share else None)
         ax_ph.set_xscale("log")
         phase = frd.phase_deg()
         for k in range(n_diag):
@@ -815,7 +826,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                      framealpha=0.9, title="output / input", title_fontsize=8)
         more = f" (first {n_out}x{n_in} of {frd.shape[0]}x{frd.shape[1]})" if truncated else ""
         fig.suptitle((title or "Magnitude of every element; diagonal highlighted") + more, fontsize=10)
-        figure_layout.finish(fig)  # the grid above has its fixed margins; only the log ticks
+        figure_layout.finish(fig)  # the grid above has its fixed margins: only the ticks
         return Plotted(fig, {"freq_hz": f, "magnitude_db": mag, "phase_deg": phase})
 
 

@@ -24,8 +24,9 @@ import numpy as np
 from casapeak.atomic import atomic_write_text
 from casapeak.design.export import filter_polynomials
 from casapeak.frd import FRD
-from casapeak.report import plots
+from casapeak.report import figure_layout, plots
 from casapeak.report.document import PAPER_FIGURES
+from casapeak.report.figure_pool import FigureJob, FigureResult, draw_all
 from casapeak.report.numbers import number
 from casapeak.report.plant_facts import STAGE_UNITS, PlantFacts, plant_facts
 from casapeak.report.run_files import RunFiles
@@ -47,7 +48,7 @@ SOLVER_LABELS = {"nlp": "NLP (IPOPT)", "cccp": "CCCP (Clarabel)"}
 CONSTRAINTS = {"circle": "circle (20)", "gershgorin": "Gershgorin (21)", "sensitivity": "sensitivity (22)"}
 
 _INDEX = "index.json"
-_CODE_FILES = ("plots.py", "study_figures.py", "numbers.py")
+_CODE_FILES = ("plots.py", "study_figures.py", "numbers.py", "figure_layout.py", "flat_ticks.py", "png.py")
 
 
 @dataclass
@@ -352,13 +353,22 @@ def _key(run: RunFiles, spec: FigureSpec, code: str, dpi: float) -> str:
     return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 
 
-def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: float = plots.DEFAULT_DPI
-                 ) -> list[DrawnFigure]:
+def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: float = plots.DEFAULT_DPI,
+                 workers: int | None = None) -> list[DrawnFigure]:
     """Draw and save each figure, or keep the PNG drawn earlier from the same stage files and code.
 
     ``fig_dir/index.json`` records each figure's key, size and smallest text; a figure is
     redrawn when its key differs, its PNG is missing, or the stage files have no sha256 in the
-    manifest (then nothing proves they are unchanged).
+    manifest (then nothing proves they are unchanged). The figures to draw are drawn on up to
+    ``workers`` cores (None: every core this process may use; 1: one after the other here), see
+    :mod:`casapeak.report.figure_pool`; under :func:`casapeak.report.figure_layout.classic_drawing`
+    they are drawn one after the other, the former way.
+
+    Raises
+    ------
+    CasapeakError or RuntimeError
+        When figures fail: the first failure's type, with every failed figure's name and message;
+        the figures drawn and the index are written first.
     """
     fig_dir = Path(fig_dir)
     index_file = fig_dir / _INDEX
@@ -366,23 +376,45 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
         index = json.loads(index_file.read_text()) if index_file.exists() else {}
     except (OSError, json.JSONDecodeError):
         index = {}  # an unreadable index only costs a redraw
-    code = _code_digest()
-    out, n_new = [], 0
+    code = _code_digest() + ("+classic" if figure_layout.is_classic() else "")
+    keys, jobs = {}, []
     for spec in specs:
-        key = _key(run, spec, code, dpi)
+        keys[spec.name] = key = _key(run, spec, code, dpi)
         path = fig_dir / f"{spec.name}.png"
         known = index.get(spec.name) or {}
         vouched = all(run.stage_digests(spec.stages).values())
-        if known.get("key") == key and path.is_file() and vouched:
-            out.append(DrawnFigure(path, spec.caption, known["width_in"], known["height_in"], known["min_text_pt"],
-                                   False))
-            continue
-        drawn = spec.draw()
-        plots.save_png(drawn, path, dpi)
-        w, h = drawn.size_in
-        index[spec.name] = {"key": key, "width_in": w, "height_in": h, "min_text_pt": drawn.smallest_text_pt(draw=False)}
-        out.append(DrawnFigure(path, spec.caption, w, h, index[spec.name]["min_text_pt"], True))
-        n_new += 1
+        if not (known.get("key") == key and path.is_file() and vouched):
+            jobs.append(FigureJob(spec.name, spec.draw, path, dpi))
+    results = draw_all(jobs, 1 if figure_layout.is_classic() else workers)
+    failed = [r for r in results if r.error is not None]
+    for r in results:
+        if r.error is None:
+            index[r.name] = {"key": keys[r.name], "width_in": r.width_in, "height_in": r.height_in,
+                             "min_text_pt": r.min_text_pt}
     atomic_write_text(index_file, json.dumps(index, indent=1, sort_keys=True))
-    log.info("report figures: %d drawn, %d kept from an earlier report with the same inputs", n_new, len(specs) - n_new)
+    if failed:
+        _raise_failures(failed)
+    redrawn = {r.name for r in results}
+    out = []
+    for spec in specs:
+        entry = index[spec.name]
+        out.append(DrawnFigure(fig_dir / f"{spec.name}.png", spec.caption, entry["width_in"], entry["height_in"],
+                               entry["min_text_pt"], spec.name in redrawn))
+    log.info("report figures: %d drawn, %d kept from an earlier report with the same inputs", len(results),
+             len(specs) - len(results))
     return out
+
+
+def _raise_failures(failed: list[FigureResult]) -> None:
+    """Raise the first failure's type with every failed figure's name and message."""
+    first = failed[0].error
+    text = "; ".join(f"figure {r.name}: {r.error}" for r in failed)
+    headline = f"{len(failed)} figure{'s' if len(failed) > 1 else ''} could not be drawn: {text}"
+    try:
+        err = type(first)(headline)
+    except Exception:  # noqa: BLE001 - a type that does not take a message
+        err = RuntimeError(headline)
+    for r in failed:
+        if r.traceback:
+            err.add_note(f"drawing {r.name}:\n{r.traceback}")
+    raise err from first
