@@ -90,11 +90,20 @@ def finish(fig: Figure, grid: Sequence[Sequence] | None = None, *, legend_below:
            suptitle: Text | None = None) -> None:
     """The last step of building a figure: decade labels in plain text, the layout, the ticks.
 
+    Parameters
+    ----------
+    fig : Figure
+        The figure, its limits final.
+    grid : 2-D sequence of Axes, optional
+        The figure's grid of subplots, laid out by :func:`place_grid`; None when the figure placed
+        its axes itself.
+    legend_below, suptitle : Legend, Text, optional
+        As for :func:`place_grid`.
+
     Log axes get a :class:`~casapeak.report.flat_ticks.DecadeFormatter` first (the labels
-    measured for the margins are the ones drawn); ``grid`` is laid out by :func:`place_grid`
-    (None: the figure placed its axes itself); then every axis's ticks are drawn as a few
-    artists (:func:`~casapeak.report.flat_ticks.flatten_ticks`). Does nothing under
-    :func:`classic_drawing`.
+    measured for the margins are the ones drawn); then the layout; then every axis's ticks are
+    drawn as a few artists (:func:`~casapeak.report.flat_ticks.flatten_ticks`). Does nothing
+    under :func:`classic_drawing`.
     """
     if is_classic():
         return
@@ -105,7 +114,7 @@ def finish(fig: Figure, grid: Sequence[Sequence] | None = None, *, legend_below:
         place_grid(fig, grid, legend_below=legend_below, suptitle=suptitle)
     for ax in fig.axes:
         ax.apply_aspect()  # an equal-aspect axes takes its final box now: the ticks are read from it
-    flatten_ticks(fig, flat, _renderer(fig))
+    flatten_ticks(flat, _renderer(fig))
 
 
 # --- layout ------------------------------------------------------------------------------------

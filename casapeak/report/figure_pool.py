@@ -7,9 +7,8 @@ figure index records (the drawn size and the smallest text) or the error it met,
 traceback. Children ignore Ctrl-C and end on SIGTERM, so an interrupt is the parent's alone: it
 stops waiting, and each child ends after the figure it is drawing.
 
-Forking is used only where it is safe: on Linux, from a process with no other thread (a fork
-copies only the calling thread, and a lock held by another would stay locked in the child).
-Anywhere else, and for a single figure or worker, the figures are drawn one after the other in
+Forking is used only where it is safe (:func:`fork_is_safe`): on Linux, from the main thread,
+with no other thread but daemons that hold nothing the drawing needs. Anywhere else, and for a single figure or worker, the figures are drawn one after the other in
 the calling process, by the same function.
 """
 
@@ -22,6 +21,7 @@ import pickle
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -38,7 +38,19 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class FigureJob:
-    """One figure to draw: its name, the function that draws it, the PNG to write and the resolution."""
+    """One figure to draw.
+
+    Attributes
+    ----------
+    name : str
+        The figure's name (its PNG's stem), used in messages.
+    draw : callable
+        ``draw() -> Plotted``, builds the figure.
+    path : Path
+        The PNG to write.
+    dpi : float
+        Resolution of the PNG, pixels per inch.
+    """
 
     name: str
     draw: Callable[[], plots.Plotted]
@@ -48,7 +60,25 @@ class FigureJob:
 
 @dataclass
 class FigureResult:
-    """What drawing a figure gave: its size (inches) and smallest text (points), or the error met."""
+    """What drawing a figure gave.
+
+    Attributes
+    ----------
+    name : str
+        The figure's name.
+    width_in, height_in : float
+        Its drawn size, inches (NaN if it failed).
+    min_text_pt : float
+        Its smallest text, points (NaN if it failed).
+    error : Exception or None
+        The error met while drawing or saving it.
+    traceback : str
+        That error's traceback, as text ('' without error).
+    cpu_s : float
+        CPU time drawing and saving took, s.
+    pid : int
+        The process that drew it.
+    """
 
     name: str
     width_in: float = float("nan")
@@ -56,23 +86,47 @@ class FigureResult:
     min_text_pt: float = float("nan")
     error: Exception | None = None
     traceback: str = ""
+    cpu_s: float = float("nan")
+    pid: int = 0
 
 
 def draw_and_save(job: FigureJob) -> FigureResult:
-    """Draw ``job``'s figure and write its PNG; an error is returned in the result, not raised."""
+    """Draw ``job``'s figure and write its PNG; an error is returned in the result, not raised.
+
+    Parameters
+    ----------
+    job : FigureJob
+        The figure to draw and where to write it.
+    """
+    start = time.process_time()
     try:
         drawn = job.draw()
         plots.save_png(drawn, job.path, job.dpi)
         w, h = drawn.size_in
-        return FigureResult(job.name, w, h, drawn.smallest_text_pt(draw=False))
+        result = FigureResult(job.name, w, h, drawn.smallest_text_pt(draw=False))
     except Exception as err:  # noqa: BLE001 - reported by the caller with the figure's name
-        return FigureResult(job.name, error=err, traceback=traceback.format_exc())
+        result = FigureResult(job.name, error=err, traceback=traceback.format_exc())
+    result.cpu_s, result.pid = time.process_time() - start, os.getpid()
+    return result
 
 
 def fork_is_safe() -> bool:
-    """True where a fork-based pool may be used: Linux, and no thread but the calling one."""
-    return (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
-            and threading.active_count() == 1)
+    """True where a fork-based pool may be used: Linux, from the main thread, and every other thread
+    a daemon (before CPython 3.12; from 3.12 on, none at all).
+
+    A fork copies only the calling thread; a lock another thread holds at that moment stays held in
+    the child. The children only draw and write files: they take no lock of the program's daemon
+    threads (pipe drains, progress monitors, which wait in ``read`` or on their own events), and
+    the locks they do take (the import lock, logging's) are re-created after a fork by CPython
+    and by ``logging``. CPython 3.12 deprecates forking a process with threads (with a warning), so
+    there any other thread means drawing serially.
+    """
+    if not (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()):
+        return False
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    others = [t for t in threading.enumerate() if t is not threading.current_thread()]
+    return not others or (sys.version_info < (3, 12) and all(t.daemon for t in others))
 
 
 def default_workers() -> int:
@@ -106,7 +160,14 @@ def _child_draw(k: int) -> tuple[int, FigureResult]:
 
 
 def draw_all(jobs: Sequence[FigureJob], workers: int | None = None) -> list[FigureResult]:
-    """Draw and save every job, on up to ``workers`` forked children (None: one per core).
+    """Draw and save every job, on up to ``workers`` forked children.
+
+    Parameters
+    ----------
+    jobs : sequence of FigureJob
+        The figures, costliest first (they are handed out in this order).
+    workers : int, optional
+        Largest number of children; None: one per core this process may use (:func:`default_workers`).
 
     Returns one result per job, in the order of ``jobs``; errors are in the results (a figure
     that fails, or whose child dies, does not stop the others). Serial in this process when
@@ -129,7 +190,11 @@ def draw_all(jobs: Sequence[FigureJob], workers: int | None = None) -> list[Figu
                     results.append(future.result()[1])
                 except BrokenProcessPool as err:
                     results.append(FigureResult(jobs[k].name, error=RuntimeError(
-                        f"the process drawing figure {jobs[k].name} ended before it was drawn ({err})")))
+                        f"not drawn: a drawing process ended unexpectedly ({err})")))
     finally:
         _JOBS.clear()
+    for pid in sorted({r.pid for r in results}):
+        mine = [r for r in results if r.pid == pid]
+        log.debug("worker %d drew %s in %.2f s of CPU", pid, ", ".join(r.name for r in mine),
+                  sum(r.cpu_s for r in mine))
     return results

@@ -28,13 +28,15 @@ from matplotlib.ticker import Formatter, NullLocator
 from matplotlib.transforms import IdentityTransform, ScaledTranslation
 
 __all__ = ["DecadeFormatter", "decade_text", "flatten_ticks", "plain_decades", "plain_label", "MAJOR_TICKS_GID",
-           "MINOR_TICKS_GID", "GRID_GID", "TICK_LABEL_GID"]
+           "MINOR_TICKS_GID", "GRID_GID", "TICK_LABEL_GID",
+           "OFFSET_TEXT_GID"]
 
 #: gids of what :func:`flatten_ticks` draws, followed by ``_x`` or ``_y``.
 MAJOR_TICKS_GID = "major_ticks"
 MINOR_TICKS_GID = "minor_ticks"
 GRID_GID = "grid"
 TICK_LABEL_GID = "tick_label"
+OFFSET_TEXT_GID = "offset_text"
 
 _SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
 _MINUS = "\N{MINUS SIGN}"
@@ -43,7 +45,15 @@ _OFFSET_TEXT_PAD_PT = 3.0  # matplotlib's Axis.OFFSETTEXTPAD
 
 # --- decade labels -----------------------------------------------------------------------------
 def decade_text(exponent: int, plain: bool) -> str:
-    """The label of ``10**exponent``: ``'0.01'`` ... ``'1000'`` when ``plain``, else ``'10⁻²⁰'``."""
+    """The label of ``10**exponent``: ``'0.01'`` ... ``'1000'`` when ``plain``, else ``'10⁻²⁰'``.
+
+    Parameters
+    ----------
+    exponent : int
+        The decade.
+    plain : bool
+        Write it as a decimal number (for exponents from -2 to 3) rather than as a power of ten.
+    """
     if plain:
         return f"{10.0 ** exponent:g}"
     return "10" + str(int(exponent)).translate(_SUPERSCRIPT)
@@ -63,6 +73,13 @@ class DecadeFormatter(Formatter):
         self._plain = True
 
     def set_locs(self, locs) -> None:
+        """Take the tick positions of the axis and choose decimals or powers of ten for all of them.
+
+        Parameters
+        ----------
+        locs : sequence of float
+            The major tick positions (data units); those inside the view decide.
+        """
         super().set_locs(locs)
         lo, hi = sorted(self.axis.get_view_interval()) if self.axis is not None else (-np.inf, np.inf)
         self._plain = plain_decades([x for x in locs if lo <= x <= hi])
@@ -79,7 +96,13 @@ class DecadeFormatter(Formatter):
 
 
 def plain_decades(values) -> bool:
-    """True when every non-zero value lies between 0.01 and 1000 in magnitude (decimals read well)."""
+    """True when every non-zero value lies between 0.01 and 1000 in magnitude (decimals read well).
+
+    Parameters
+    ----------
+    values : iterable of float
+        Tick positions.
+    """
     return all(1e-2 * (1 - 1e-9) <= abs(x) <= 1e3 * (1 + 1e-9) for x in values if x != 0)
 
 
@@ -87,9 +110,17 @@ _MATHDEFAULT = re.compile(r"^\$\\mathdefault\{([-−+.,0-9 ]*)\}\$$")
 
 
 def plain_label(text: str) -> str:
-    """A tick label as plain text: ScalarFormatter's ``$\\mathdefault{-200}$`` (mathtext in the regular
-    font, for ``axes.formatter.use_mathtext``) is written ``-200`` in that font, without parsing
-    mathtext; anything else is returned as it is."""
+    """A tick label as plain text.
+
+    ScalarFormatter's ``$\\mathdefault{-200}$`` (mathtext in the regular font, for
+    ``axes.formatter.use_mathtext``) is written ``-200`` in that font, without parsing mathtext;
+    anything else is returned as it is.
+
+    Parameters
+    ----------
+    text : str
+        A label from the axis's formatter.
+    """
     match = _MATHDEFAULT.match(text)
     return match.group(1) if match else text
 
@@ -262,7 +293,7 @@ def _offset_text(t: _AxisTicks, label_extent_pt: float) -> None:
         transform = ax.transAxes + ScaledTranslation(0, -below, fig.dpi_scale_trans)
         xy, va, ha = (1.0, 0.0), "top", "right"
     ax.add_artist(Text(*xy, t.offset_text, fontsize=p["labelsize"], color=p["labelcolor"], va=va, ha=ha,
-                       transform=transform, clip_on=False))
+                       transform=transform, clip_on=False, gid=f"{OFFSET_TEXT_GID}_{t.name}"))
 
 
 def _axis_label(t: _AxisTicks, label_extent_pt: float) -> None:
@@ -279,8 +310,15 @@ def _axis_label(t: _AxisTicks, label_extent_pt: float) -> None:
                                                                                   fig.dpi_scale_trans))
 
 
-def flatten_ticks(fig, axes_and_names, renderer) -> None:
+def flatten_ticks(axes_and_names, renderer) -> None:
     """Draw the ticks of each ``(axes, 'x' or 'y', axis)`` as a few artists and remove its ``Tick`` objects.
+
+    Parameters
+    ----------
+    axes_and_names : sequence of (Axes, str, Axis)
+        The axes, ``'x'`` or ``'y'``, and that axis.
+    renderer : RendererAgg
+        Measures the tick labels (to put the axis label outside them).
 
     Call it once the axes' limits and positions are final: the positions come from the axis's
     locators as they would be at drawing time. Shared axes share their locators, so every axis is
@@ -297,3 +335,5 @@ def flatten_ticks(fig, axes_and_names, renderer) -> None:
     for ax, name, axis in axes_and_names:
         axis.set_major_locator(NullLocator())
         axis.set_minor_locator(NullLocator())
+        # a ScalarFormatter given no ticks keeps its last offset: the axis would draw it a second time
+        axis.offsetText.set_visible(False)

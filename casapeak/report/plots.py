@@ -429,17 +429,25 @@ def _draw_band(ax, L: np.ndarray, r: np.ndarray, mask, colour: str, key: str) ->
         sel &= mask
     if not np.any(sel):
         return
-    band = PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none", alpha=0.18,
-                     gid=f"band_{key}", label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)")
-    # add_patch would walk every Bezier segment of the compound path to update the data limits,
-    # which the Nyquist axes set explicitly: add it as an artist of the axes instead
-    if figure_layout.is_classic():
-        ax.add_patch(band)
-    else:
-        ax.add_artist(band)
+    _add_within_limits(ax, PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none", alpha=0.18,
+                                     gid=f"band_{key}",
+                                     label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)"))
     idx = np.nonzero(sel)[0]
     for i in idx[:: max(1, len(idx) // 8)]:
-        ax.add_patch(Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour, lw=0.5, alpha=0.7))
+        _add_within_limits(ax, Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour, lw=0.5,
+                                      alpha=0.7))
+
+
+def _add_within_limits(ax, patch) -> None:
+    """Add ``patch`` to axes whose limits are set explicitly (the Nyquist views).
+
+    ``add_patch`` would walk every Bezier segment of the patch's path to update data limits that
+    are not used; ``add_artist`` adds it (clipped to the axes) without that walk.
+    """
+    if figure_layout.is_classic():
+        ax.add_patch(patch)
+    else:
+        ax.add_artist(patch)
 
 
 def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before=None,

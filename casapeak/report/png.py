@@ -23,7 +23,15 @@ COMPRESS_LEVEL = 3
 
 
 def figure_png(figure: Figure, dpi: float) -> bytes:
-    """The PNG of ``figure`` at ``dpi``: ``int(size_in * dpi)`` pixels, as ``savefig`` would draw them."""
+    """The PNG of ``figure`` at ``dpi``: ``int(size_in * dpi)`` pixels, as ``savefig`` would draw them.
+
+    Parameters
+    ----------
+    figure : Figure
+        The figure (rc settings as the caller has them).
+    dpi : float
+        Pixels per inch.
+    """
     raw = io.BytesIO()
     figure.savefig(raw, format="rgba", dpi=dpi)
     width = int(figure.get_figwidth() * dpi)
