@@ -141,16 +141,23 @@ def test_tick_labels_axis_labels_titles_and_legends_do_not_overlap(small_study):
         notes = {id(t) for ax in fig.axes for t in ax.texts if not (t.get_gid() or "").startswith(("tick_", "offset_"))}
         texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()
                  and id(t) not in in_legend and id(t) not in notes]
-        boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in texts]
-        boxes += [("legend", leg.get_window_extent(renderer)) for leg in legends]
+        boxes = [(t.get_text(), t.get_window_extent(renderer), t.axes) for t in texts]
+        boxes += [("legend", leg.get_window_extent(renderer), None) for leg in legends]
         W, H = fig.bbox.width, fig.bbox.height
-        for label, b in boxes:
+        for label, b, _ in boxes:
             assert b.x0 >= -0.5 and b.y0 >= -0.5 and b.x1 <= W + 0.5 and b.y1 <= H + 0.5, (spec.name, label)
-        for i, (la, a) in enumerate(boxes):
-            for lb, b in boxes[i + 1:]:
-                overlap_w = min(a.x1, b.x1) - max(a.x0, b.x0)
-                overlap_h = min(a.y1, b.y1) - max(a.y0, b.y0)
-                assert overlap_w <= 0.5 or overlap_h <= 0.5, f"{spec.name}: {la!r} overlaps {lb!r}"
+        for i, (la, a, _) in enumerate(boxes):
+            for lb, b, _ in boxes[i + 1:]:
+                assert not _overlap(a, b), f"{spec.name}: {la!r} overlaps {lb!r}"
+        # nor does any of them reach into another panel (a tick label into the panel above, ...)
+        for label, b, owner in boxes:
+            for ax in fig.axes:
+                if ax is not owner:
+                    assert not _overlap(b, ax.get_window_extent(renderer)), f"{spec.name}: {label!r} is in a panel"
+
+
+def _overlap(a, b, px=0.5) -> bool:
+    return min(a.x1, b.x1) - max(a.x0, b.x0) > px and min(a.y1, b.y1) - max(a.y0, b.y0) > px
 
 
 def test_classic_drawing_keeps_matplotlibs_own_ticks_and_constrained_layout():
@@ -220,3 +227,32 @@ def test_a_child_that_dies_is_an_error_naming_the_figure(small_study, tmp_path):
     with pytest.raises(RuntimeError, match=r"figure dies_x: not drawn: a drawing process ended unexpectedly"):
         draw_figures(run, [dying, specs[1]], tmp_path, workers=2)
     shutil.rmtree(tmp_path)
+
+
+def test_a_tick_label_on_the_end_of_an_axis_gets_room_from_the_panel_above():
+    # Two stacked panels whose y limits are tick values: the top label of the lower panel and the
+    # bottom label of the upper one are centred on the panels' edges, half a label beyond them.
+    from matplotlib.figure import Figure
+
+    from casapeak.report.figure_layout import finish
+
+    with matplotlib.rc_context(plots._rc()):
+        fig = Figure(figsize=(4.0, 3.0), dpi=100)
+        top, low = fig.subplots(2, 1, sharex=True)
+        for ax in (top, low):
+            ax.plot([0.0, 1.0], [0.0, 100.0])
+            ax.set_ylim(0.0, 100.0)
+            ax.tick_params(labelsize=14)  # labels large against the gaps' padding
+        finish(fig, [[top], [low]])
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    labels = [t for t in low.texts if t.get_gid() == "tick_label_y"]
+    assert [t.get_text() for t in labels][-1] == "100"
+    assert not any(_overlap(t.get_window_extent(renderer), top.get_window_extent(renderer)) for t in labels)
+    labels = [t for t in top.texts if t.get_gid() == "tick_label_y"]
+    assert labels[0].get_text() == "0"
+    assert not any(_overlap(t.get_window_extent(renderer), low.get_window_extent(renderer)) for t in labels)
+    low_top = next(t for t in low.texts if t.get_text() == "100").get_window_extent(renderer)
+    top_bottom = next(t for t in top.texts if t.get_text() == "0").get_window_extent(renderer)
+    assert low_top.y1 < top_bottom.y0  # the two labels meeting in the gap do not touch
