@@ -29,11 +29,16 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
+from casapeak.exceptions import ConfigError
 from casapeak.report import plots
 
-__all__ = ["FigureJob", "FigureResult", "draw_and_save", "draw_all", "fork_is_safe", "default_workers"]
+__all__ = ["FigureJob", "FigureResult", "draw_and_save", "draw_all", "fork_is_safe", "default_workers",
+           "WORKERS_ENV"]
 
 log = logging.getLogger(__name__)
+
+#: Environment variable with the number of processes that draw a report's figures (default: one per core).
+WORKERS_ENV = "CASAPEAK_REPORT_WORKERS"
 
 
 @dataclass
@@ -130,7 +135,24 @@ def fork_is_safe() -> bool:
 
 
 def default_workers() -> int:
-    """The cores this process may run on."""
+    """How many children draw figures when the caller does not say: ``CASAPEAK_REPORT_WORKERS`` if
+    set (1: one figure after the other, in this process), else the cores this process may run on.
+
+    Raises
+    ------
+    ConfigError
+        When ``CASAPEAK_REPORT_WORKERS`` is not a whole number of at least 1.
+    """
+    given = os.environ.get(WORKERS_ENV, "").strip()
+    if given:
+        try:
+            n = int(given)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ConfigError(f"{WORKERS_ENV} must be a whole number of at least 1 (1: draw the report's figures "
+                              f"one after the other); got {given!r}")
+        return n
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -167,7 +189,7 @@ def draw_all(jobs: Sequence[FigureJob], workers: int | None = None) -> list[Figu
     jobs : sequence of FigureJob
         The figures, costliest first (they are handed out in this order).
     workers : int, optional
-        Largest number of children; None: one per core this process may use (:func:`default_workers`).
+        Largest number of children; None: :func:`default_workers`.
 
     Returns one result per job, in the order of ``jobs``; errors are in the results (a figure
     that fails, or whose child dies, does not stop the others). Serial in this process when
