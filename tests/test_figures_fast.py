@@ -256,3 +256,18 @@ def test_a_tick_label_on_the_end_of_an_axis_gets_room_from_the_panel_above():
     low_top = next(t for t in low.texts if t.get_text() == "100").get_window_extent(renderer)
     top_bottom = next(t for t in top.texts if t.get_text() == "0").get_window_extent(renderer)
     assert low_top.y1 < top_bottom.y0  # the two labels meeting in the gap do not touch
+
+
+def test_png_writer_round_trips_through_an_independent_decoder():
+    from PIL import Image
+
+    from casapeak.report.png import png_bytes
+
+    rng = np.random.default_rng(7)
+    for channels, mode in ((3, "RGB"), (4, "RGBA")):
+        pixels = rng.integers(0, 256, size=(5, 7, channels), dtype=np.uint8)
+        image = Image.open(io.BytesIO(png_bytes(pixels, software="casapeak test")))
+        assert image.mode == mode and image.size == (7, 5) and image.info["Software"] == "casapeak test"
+        assert np.array_equal(np.asarray(image), pixels)
+    with pytest.raises(DataError, match="uint8 of shape"):
+        png_bytes(np.zeros((5, 7, 2), dtype=np.uint8))

@@ -313,8 +313,8 @@ def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
         spectra = {}
         for label, e in spectra_in.items():
             if e is not None:
-                fp, pp = psd(t_w, e)
-                spectra[label] = pp[i]
+                fp, pp = psd(t_w, e[i])  # this axis's record only
+                spectra[label] = pp[0]
         return plots.draw_error_spectrum(fp, spectra, unit=unit, axis_name=a,
                                          mark_hz=run.summaries["spectrum"]["peak_frequency_hz"].get(a))
 
