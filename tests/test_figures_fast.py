@@ -271,3 +271,19 @@ def test_png_writer_round_trips_through_an_independent_decoder():
         assert np.array_equal(np.asarray(image), pixels)
     with pytest.raises(DataError, match="uint8 of shape"):
         png_bytes(np.zeros((5, 7, 2), dtype=np.uint8))
+
+
+def test_worker_count_from_the_environment_and_the_load(monkeypatch):
+    from casapeak.exceptions import ConfigError
+
+    monkeypatch.setattr(figure_pool.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(figure_pool.os, "getloadavg", lambda: (1.2, 1.0, 1.0))  # this process and a little
+    assert figure_pool.default_workers() == 2
+    monkeypatch.setattr(figure_pool.os, "getloadavg", lambda: (3.0, 3.0, 3.0))  # both cores busy elsewhere
+    assert figure_pool.default_workers() == 1
+    monkeypatch.setenv(figure_pool.WORKERS_ENV, "3")
+    assert figure_pool.default_workers() == 3
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv(figure_pool.WORKERS_ENV, bad)
+        with pytest.raises(ConfigError, match=f"CASAPEAK_REPORT_WORKERS must be a whole number of at least 1.*{bad}"):
+            figure_pool.default_workers()

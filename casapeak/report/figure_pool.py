@@ -14,6 +14,8 @@ the calling process, by the same function.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import logging
 import multiprocessing
 import os
@@ -135,8 +137,14 @@ def fork_is_safe() -> bool:
 
 
 def default_workers() -> int:
-    """How many children draw figures when the caller does not say: ``CASAPEAK_REPORT_WORKERS`` if
-    set (1: one figure after the other, in this process), else the cores this process may run on.
+    """How many children draw figures when the caller does not say.
+
+    ``CASAPEAK_REPORT_WORKERS`` if set (1: one figure after the other, in this process). Else the
+    cores this process may run on, unless the machine is busy: when the 1-minute load average,
+    less this process's own 1, leaves less than half a core idle, the figures are drawn in this
+    process (measured on the shared 2-core machine at a load of 3: two children took 10-20 %
+    longer than one process, as they only compete with the other work and pay for the fork's
+    copied pages; at a load below 2 they took 40 % less).
 
     Raises
     ------
@@ -154,9 +162,14 @@ def default_workers() -> int:
                               f"one after the other); got {given!r}")
         return n
     try:
-        return len(os.sched_getaffinity(0))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    try:
+        others = os.getloadavg()[0] - 1.0
+    except OSError:  # no load average on this platform
+        others = 0.0
+    return cores if cores - others >= 0.5 else 1
 
 
 # The jobs of the running pool: set before the children are forked, so that each inherits them.
@@ -191,14 +204,43 @@ def draw_all(jobs: Sequence[FigureJob], workers: int | None = None) -> list[Figu
     workers : int, optional
         Largest number of children; None: :func:`default_workers`.
 
-    Returns one result per job, in the order of ``jobs``; errors are in the results (a figure
-    that fails, or whose child dies, does not stop the others). Serial in this process when
-    forking is not safe (:func:`fork_is_safe`), or for fewer than two jobs or workers.
+    Returns
+    -------
+    list of FigureResult
+        One per job, in the order of ``jobs``; errors are in the results (a figure that fails, or
+        whose child dies, does not stop the others).
+
+    Serial in this process when forking is not safe (:func:`fork_is_safe`), or for fewer than two
+    jobs or workers.
     """
     jobs = list(jobs)
     n = min(default_workers() if workers is None else int(workers), len(jobs))
-    if n < 2 or not fork_is_safe():
-        return [draw_and_save(job) for job in jobs]
+    with _old_objects_frozen():
+        if n < 2 or not fork_is_safe():
+            return [draw_and_save(job) for job in jobs]
+        return _draw_forked(jobs, n)
+
+
+@contextlib.contextmanager
+def _old_objects_frozen():
+    """The objects that exist now are left out of the cyclic garbage collector's passes meanwhile.
+
+    Drawing allocates enough to trigger full collections, and each would walk every object of the
+    process (the whole study's heap) for the figures' few cycles; in a forked child that walk also
+    writes to every inherited page, which the kernel then copies. Nothing is done when someone
+    else has frozen objects already (their ``gc.unfreeze`` stays theirs).
+    """
+    mine = gc.get_freeze_count() == 0
+    if mine:
+        gc.freeze()
+    try:
+        yield
+    finally:
+        if mine:
+            gc.unfreeze()
+
+
+def _draw_forked(jobs: list[FigureJob], n: int) -> list[FigureResult]:
     log.debug("drawing %d figures on %d forked workers", len(jobs), n)
     _JOBS[:] = jobs
     results: list[FigureResult] = []
