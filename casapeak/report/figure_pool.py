@@ -244,17 +244,22 @@ def _draw_forked(jobs: list[FigureJob], n: int) -> list[FigureResult]:
     log.debug("drawing %d figures on %d forked workers", len(jobs), n)
     _JOBS[:] = jobs
     results: list[FigureResult] = []
+    pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"), initializer=_child_start)
     try:
-        with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"),
-                                 initializer=_child_start) as pool:
-            # submitted in the given order: the costliest figure (the plant's Bode matrix) first
-            futures = [pool.submit(_child_draw, k) for k in range(len(jobs))]
-            for k, future in enumerate(futures):
-                try:
-                    results.append(future.result()[1])
-                except BrokenProcessPool as err:
-                    results.append(FigureResult(jobs[k].name, error=RuntimeError(
-                        f"not drawn: a drawing process ended unexpectedly ({err})")))
+        # submitted in the given order: the costliest figure (the plant's Bode matrix) first
+        futures = [pool.submit(_child_draw, k) for k in range(len(jobs))]
+        for k, future in enumerate(futures):
+            try:
+                results.append(future.result()[1])
+            except BrokenProcessPool as err:
+                results.append(FigureResult(jobs[k].name, error=RuntimeError(
+                    f"not drawn: a drawing process ended unexpectedly ({err})")))
+    except BaseException:
+        # an interrupt: the figures not started are dropped, those being drawn end on their own
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    else:
+        pool.shutdown(wait=True)
     finally:
         _JOBS.clear()
     for pid in sorted({r.pid for r in results}):
