@@ -186,6 +186,7 @@ def _child_start() -> None:
 def _child_draw(k: int) -> tuple[int, FigureResult]:
     """In a child: draw and save figure ``k`` of :data:`_JOBS`; its error as one that can be pickled."""
     result = draw_and_save(_JOBS[k])
+    _collect_figure()  # the collector is paused in the child too (forked from a paused parent)
     if result.error is not None:
         try:
             pickle.dumps(result.error)
@@ -215,29 +216,44 @@ def draw_all(jobs: Sequence[FigureJob], workers: int | None = None) -> list[Figu
     """
     jobs = list(jobs)
     n = min(default_workers() if workers is None else int(workers), len(jobs))
-    with _old_objects_frozen():
+    with _collector_paused():
         if n < 2 or not fork_is_safe():
-            return [draw_and_save(job) for job in jobs]
+            results = []
+            for job in jobs:
+                results.append(draw_and_save(job))
+                _collect_figure()
+            return results
         return _draw_forked(jobs, n)
 
 
 @contextlib.contextmanager
-def _old_objects_frozen():
-    """The objects that exist now are left out of the cyclic garbage collector's passes meanwhile.
+def _collector_paused():
+    """The cyclic garbage collector paused meanwhile, and the objects that exist now left out of it.
 
-    Drawing allocates enough to trigger full collections, and each would walk every object of the
-    process (the whole study's heap) for the figures' few cycles; in a forked child that walk also
-    writes to every inherited page, which the kernel then copies. Nothing is done when someone
-    else has frozen objects already (their ``gc.unfreeze`` stays theirs).
+    Drawing allocates enough to trigger many collections, and each full one would walk every object
+    of the process (the whole study's heap) for the figures' own cycles; in a forked child that walk
+    also writes to every inherited page, which the kernel then copies. Instead the garbage of each
+    figure is collected once it is saved (:func:`_collect_figure`), a pass over the objects made
+    since. Frozen objects are left alone when someone else froze them (their ``gc.unfreeze``
+    stays theirs), and a collector that was off stays off.
     """
-    mine = gc.get_freeze_count() == 0
-    if mine:
+    freeze = gc.get_freeze_count() == 0
+    was_enabled = gc.isenabled()
+    if freeze:
         gc.freeze()
+    gc.disable()
     try:
         yield
     finally:
-        if mine:
+        if was_enabled:
+            gc.enable()
+        if freeze:
             gc.unfreeze()
+
+
+def _collect_figure() -> None:
+    """Free a drawn figure's reference cycles (its canvas holds the rendered pixels)."""
+    gc.collect()
 
 
 def _draw_forked(jobs: list[FigureJob], n: int) -> list[FigureResult]:
