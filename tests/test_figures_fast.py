@@ -281,6 +281,8 @@ def test_worker_count_from_the_environment_and_the_load(monkeypatch):
     assert figure_pool.default_workers() == 2
     monkeypatch.setattr(figure_pool.os, "getloadavg", lambda: (3.0, 3.0, 3.0))  # both cores busy elsewhere
     assert figure_pool.default_workers() == 1
+    monkeypatch.setattr(figure_pool.os, "getloadavg", lambda: (2.1, 2.0, 2.0))  # less than a core idle
+    assert figure_pool.default_workers() == 1
     monkeypatch.setenv(figure_pool.WORKERS_ENV, "3")
     assert figure_pool.default_workers() == 3
     for bad in ("0", "two", "-1"):

@@ -141,10 +141,10 @@ def default_workers() -> int:
 
     ``CASAPEAK_REPORT_WORKERS`` if set (1: one figure after the other, in this process). Else the
     cores this process may run on, unless the machine is busy: when the 1-minute load average,
-    less this process's own 1, leaves less than half a core idle, the figures are drawn in this
-    process (measured on the shared 2-core machine at a load of 3: two children took 10-20 %
-    longer than one process, as they only compete with the other work and pay for the fork's
-    copied pages; at a load below 2 they took 40 % less).
+    less this process's own 1, leaves less than one core idle, the figures are drawn in this
+    process (measured on the shared 2-core machine, the paper study's 9 figures: at a load of 2
+    to 3 two children took 10-20 % longer than one process, as they only compete with the other
+    work and pay for the fork's copied pages; at a load of 1.4 they took 40 % less).
 
     Raises
     ------
@@ -169,7 +169,7 @@ def default_workers() -> int:
         others = os.getloadavg()[0] - 1.0
     except OSError:  # no load average on this platform
         others = 0.0
-    return cores if cores - others >= 0.5 else 1
+    return cores if cores - others >= 1.0 else 1
 
 
 # The jobs of the running pool: set before the children are forked, so that each inherits them.
