@@ -11,7 +11,8 @@ Rows (each measured here, in this run, with the load average at the time beside 
    as by default, report included. Before: ``CASAPEAK_SAMPLE_LOOP=ctypes`` (the Python sample
    loop), ``CASAPEAK_WORKER_PER_STAGE=1`` (a worker started for each FMU stage) and
    ``CASAPEAK_NO_BACKGROUND_IMPORTS=1`` (the design's and report's imports not overlapped with the
-   FMU stages); after: the defaults. Goal <= 6 s.
+   FMU stages), ``CASAPEAK_REPORT_CLASSIC=1`` with ``CASAPEAK_REPORT_WORKERS=1`` (the figures drawn
+   as before: constrained layout, matplotlib's ticks, one process); after: the defaults. Goal <= 6 s.
 2. 6x6 identification (the paper study's settings: 1-500 Hz, 1 Hz bins, 1 + 4 periods, seed 1),
    in-process, engine 'ctypes' against the default. Goal <= 1.5 s.
 3. the closed-loop scan loop (0.2 m/s over 0.3 m, 10 kHz, 1.68 s simulated), simulated seconds
@@ -20,8 +21,9 @@ Rows (each measured here, in this run, with the load average at the time beside 
    FMU and horizon) both for the loop alone and for the whole ``run_scan`` call. Goals >= 30x
    real time, >= 3x fmpy. Also both engines on the stage FMU built without ``-O2`` (as it was
    shipped before ``fmus/build_stage.py`` passed it), rebuilt here into a temporary folder.
-4. report: every figure drawn against a re-made report from unchanged stage files (cached by
-   the stage hashes), on a copy of the after-run's folder. Goal <= 1 s, not rebuilt.
+4. report: every figure drawn the former way (constrained layout, matplotlib's ticks, serial)
+   against the default drawing, and a re-made report from unchanged stage files (cached by the
+   stage hashes), on a copy of the after-run's folder. Goal <= 1 s, not rebuilt.
 5. design stage: the main jobs' ``design`` stage wall time (both solvers, cross-check, global
    check, export). Goal <= 0.15 s.
 6. FRD of the 6x6 stage on 1000 points against python-control (``bench_frd.py``). Goal >= 20x,
@@ -39,6 +41,7 @@ _CALLER_BLAS_THREADS = os.environ.get("OPENBLAS_NUM_THREADS")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import re  # noqa: E402
 import shutil  # noqa: E402
@@ -54,7 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 STAGE_FMU = ROOT / "fmus" / "stage6dof.fmu"
 BASELINE_ENV = {"CASAPEAK_SAMPLE_LOOP": "ctypes", "CASAPEAK_WORKER_PER_STAGE": "1",
-                "CASAPEAK_NO_BACKGROUND_IMPORTS": "1"}
+                "CASAPEAK_NO_BACKGROUND_IMPORTS": "1", "CASAPEAK_REPORT_CLASSIC": "1", "CASAPEAK_REPORT_WORKERS": "1"}
 
 
 def load() -> str:
@@ -70,7 +73,8 @@ def main_job(out: Path, baseline: bool) -> dict:
         env["OPENBLAS_NUM_THREADS"] = _CALLER_BLAS_THREADS
     env.pop("CASAPEAK_SAMPLE_LOOP", None)
     env.pop("CASAPEAK_WORKER_PER_STAGE", None)
-    env.pop("CASAPEAK_NO_BACKGROUND_IMPORTS", None)
+    for name in ("CASAPEAK_NO_BACKGROUND_IMPORTS", "CASAPEAK_REPORT_CLASSIC", "CASAPEAK_REPORT_WORKERS"):
+        env.pop(name, None)
     if baseline:
         env.update(BASELINE_ENV)
     casapeak = Path(sys.executable).with_name("casapeak")
@@ -147,20 +151,27 @@ def scan(engine: str, fmu: Path = STAGE_FMU) -> dict:
 
 
 def report_times(folder: Path) -> dict:
+    from casapeak.report.figure_layout import classic_drawing
     from casapeak.report.study_report import study_report
 
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
         shutil.copytree(folder, run)
-        shutil.rmtree(run / "figures", ignore_errors=True)
+
+        def drawn(classic: bool) -> float:
+            shutil.rmtree(run / "figures", ignore_errors=True)
+            t0 = time.perf_counter()
+            with classic_drawing() if classic else contextlib.nullcontext():
+                study_report(run)
+            return time.perf_counter() - t0
+
         before = load()
-        t0 = time.perf_counter()
-        study_report(run)
-        drawn = time.perf_counter() - t0
+        classic = drawn(classic=True)
+        fast = drawn(classic=False)
         t0 = time.perf_counter()
         study_report(run)
         cached = time.perf_counter() - t0
-    return {"drawn_s": drawn, "cached_s": cached, "load": before}
+    return {"classic_s": classic, "drawn_s": fast, "cached_s": cached, "load": before}
 
 
 def np_equal(a, b) -> bool:
@@ -245,8 +256,10 @@ def main(argv=None) -> int:
 
         if after_folder is not None:
             rep = report_times(after_folder)
-            row("report <= 1 s, not rebuilt", f"{rep['drawn_s']:.2f} s drawn", f"{rep['cached_s']:.2f} s cached",
-                rep["drawn_s"] / rep["cached_s"], rep["drawn_s"] <= 1.0 and rep["cached_s"] <= 1.0, rep["load"])
+            row("report <= 1 s (every figure drawn)", f"{rep['classic_s']:.2f} s", f"{rep['drawn_s']:.2f} s",
+                rep["classic_s"] / rep["drawn_s"], rep["drawn_s"] <= 1.0, rep["load"])
+            row("  report not rebuilt (same stage files)", f"{rep['drawn_s']:.2f} s drawn",
+                f"{rep['cached_s']:.2f} s cached", rep["drawn_s"] / rep["cached_s"], rep["cached_s"] <= 1.0, rep["load"])
 
         import bench_frd
 

@@ -163,7 +163,7 @@ class FRD:
         if common is not None:
             # One delay for every element: fold exp(-jw tau) into the modal basis, which is
             # smaller than the response (n + pairs rows against n_out * n_in).
-            resp = _ss_response(A, B, C, D, 1j * w, _phasor(common, w))
+            resp = _ss_response(A, B, C, D, 1j * w, _phasor(common, w) if common else None)
         else:
             resp = _ss_response(A, B, C, D, 1j * w)
             resp *= _phasor(tau_in, w)[None, :, :]
@@ -469,11 +469,17 @@ def _ss_response(A, B, C, D, s, phasor=None) -> np.ndarray:
     ii, jj = np.nonzero(close)
     pair_coef = CV[:, ii, None] * (F[ii, jj][:, None] * VB[jj, :])[None, :, :]  # (p, n_pairs, m)
     r = 1.0 / (s[None, :] - lam[:, None])                    # (n, k)
-    basis = np.concatenate([r, r[ii] * r[jj]], axis=0)
     if phasor is not None:
-        basis *= phasor[None, :]
-    coef = np.concatenate([residues, pair_coef], axis=1).transpose(0, 2, 1).reshape(p * m, basis.shape[0])
-    resp = (coef @ basis).reshape(p, m, s.size) + D[:, :, None] * common[None, None, :]
+        r *= phasor[None, :]
+    # two products (residues with r, the close pairs with r_i r_j) instead of one over a
+    # concatenated basis: the copy of the basis cost as much as the second product
+    resp = residues.transpose(0, 2, 1).reshape(p * m, n) @ r
+    if ii.size:
+        pairs = r[ii] * (r[jj] if phasor is None else r[jj] / phasor[None, :])
+        resp += pair_coef.transpose(0, 2, 1).reshape(p * m, ii.size) @ pairs
+    resp = resp.reshape(p, m, s.size)
+    if np.any(D):  # most plants are strictly proper: no product for a zero D
+        resp += D[:, :, None] * common[None, None, :]
     if not _agrees_with_solves(A, B, C, D, s, common, resp):
         return _solved_response(A, B, C, D, s) * common[None, None, :]
     return resp

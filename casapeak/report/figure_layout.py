@@ -18,6 +18,7 @@ drawing path before this module) for comparisons such as ``benchmarks/bench_repo
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 from collections.abc import Iterator, Sequence
 
@@ -43,9 +44,15 @@ _state = threading.local()
 LAYOUT_RC = {"axes.titley": 1.0}
 
 
+#: ``1``: every figure drawn as in :func:`classic_drawing` (the baseline of ``benchmarks/bench_all.py``'s
+#: main job).
+CLASSIC_VARIABLE = "CASAPEAK_REPORT_CLASSIC"
+
+
 def is_classic() -> bool:
-    """True inside :func:`classic_drawing`: figures use constrained layout and matplotlib's own ticks."""
-    return getattr(_state, "classic", False)
+    """True inside :func:`classic_drawing` or with ``CASAPEAK_REPORT_CLASSIC=1``: figures use
+    constrained layout and matplotlib's own ticks."""
+    return getattr(_state, "classic", False) or os.environ.get(CLASSIC_VARIABLE) == "1"
 
 
 @contextlib.contextmanager

@@ -349,7 +349,8 @@ def _code_digest() -> str:
 
 
 def _key(run: RunFiles, spec: FigureSpec, code: str, dpi: float) -> str:
-    material = {"name": spec.name, "stages": run.stage_digests(spec.stages), "code": code, "dpi": dpi}
+    material = {"name": spec.name, "stages": run.stage_digests(spec.stages), "code": code, "dpi": dpi,
+                "classic": figure_layout.is_classic()}   # the two drawing paths give other pixels
     return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 
 
