@@ -19,6 +19,7 @@ Sizes and fonts are chosen for the report's column: no figure is wider than
 
 from __future__ import annotations
 
+import inspect
 import io
 import math
 import os
@@ -38,6 +39,7 @@ from matplotlib.path import Path as MplPath
 from matplotlib.text import Text
 
 from casapeak.atomic import atomic_write_bytes
+from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import DataError, DimensionError
 from casapeak.report import figure_layout
 from casapeak.report.png import figure_png
@@ -113,6 +115,31 @@ _RC = {
 def _rc() -> dict:
     """The rc settings of a figure being built or saved: :data:`_RC` and those of the measured layout."""
     return _RC if figure_layout.is_classic() else {**_RC, **figure_layout.LAYOUT_RC}
+
+
+# Parameter texts shared by the draw_* functions' docstrings (casapeak.docstrings), written once.
+_AXIS_NAME = """\
+axis_name : str
+    Name of the stage axis (``'x'``, ``'theta_z'``, ...), shown as the subscript of the plotted
+    quantity in the title, labels and legend (``'x'`` gives ``L_x``; Greek names become symbols,
+    characters other than letters, digits and ``_`` are dropped)."""
+_TITLE = """\
+title : str, optional
+    Title of the figure; None (default) gives one that says what is drawn."""
+_FIGSIZE_IN = """\
+figsize_in : (float, float)
+    Width and height of the figure in inches; at most :data:`MAX_WIDTH_IN` wide and
+    ``4 * MAX_WIDTH_IN`` tall (DataError otherwise)."""
+
+
+_PNG_PATH = """\
+path : str or os.PathLike
+    The PNG file to write; its name must end in ``.png``. It is written atomically: a reader
+    sees the old file or the whole new one."""
+_PNG_DPI = """\
+dpi : float
+    Resolution in pixels per inch, 50 to 600 (default :data:`DEFAULT_DPI`); the PNG is
+    ``figure size [in] * dpi`` pixels."""
 
 
 _SI_PREFIXES = ((1e0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"), (1e-12, "p"), (1e-15, "f"))
@@ -214,11 +241,26 @@ def _split_prefixed(unit: str) -> tuple[float, str]:
 def si_scale(max_abs: float, unit: str) -> tuple[float, str]:
     """The SI prefix that shows ``max_abs`` (in ``unit``) as a number from 1 to 1000.
 
-    Returns ``(factor, scaled_unit)``: multiply values by ``factor`` to express them in
-    ``scaled_unit``; e.g. ``si_scale(4.65e-6, 'm') == (1e6, 'µm')``. Prefixes from ``''`` down to
-    femto; values of 1 or more keep the base unit; zero or non-finite keeps the base unit. A
-    prefixed length or angle (``'mm'``, ``'µrad'``) is re-prefixed from its base unit:
-    ``si_scale(4.47e-5, 'mm') == (1e6, 'nm')``.
+    E.g. ``si_scale(4.65e-6, 'm') == (1e6, 'µm')``. Prefixes from ``''`` down to femto; values of
+    1 or more keep the base unit; zero, a negative or a non-finite value, or an empty unit, keeps
+    the unit as given (factor 1). A prefixed length or angle (``'mm'``, ``'µrad'``) is re-prefixed
+    from its base unit: ``si_scale(4.47e-5, 'mm') == (1e6, 'nm')``; any other unit is taken as a
+    base unit (``'mN'`` would become ``'µmN'``), so pass the SI unit itself.
+
+    Parameters
+    ----------
+    max_abs : float
+        The largest absolute value to be shown, in ``unit``.
+    unit : str
+        Its unit: an SI unit such as ``'m'``, ``'rad'``, or a prefixed length or angle
+        (``'mm'``, ``'µrad'``, ``'urad'``).
+
+    Returns
+    -------
+    factor : float
+        Multiply values in ``unit`` by it to express them in ``scaled_unit``.
+    scaled_unit : str
+        The prefixed unit, e.g. ``'µm'``.
     """
     if not unit or not np.isfinite(max_abs) or max_abs <= 0:
         return 1.0, unit
@@ -257,6 +299,9 @@ def _math_sub(symbol: str, axis_name: Any) -> str:
 class Plotted:
     """A drawn figure and the data it plots.
 
+    Every drawn line, band and marker carries a ``gid`` (e.g. ``"L_after"``, ``"inv_W_S"``), so
+    that tests and callers can read back what was drawn with :meth:`artists`.
+
     Attributes
     ----------
     figure : matplotlib.figure.Figure
@@ -264,20 +309,47 @@ class Plotted:
     data : dict
         The arrays the figure shows, by name (e.g. ``"freq_hz"``, ``"L_after"``), in the units of
         the drawing function's parameters.
-
-    Every drawn line, band and marker carries a ``gid`` (e.g. ``"L_after"``, ``"inv_W_S"``), so
-    that tests and callers can read back what was drawn with :meth:`artists`.
     """
 
     figure: Figure
     data: dict = field(default_factory=dict)
 
     def artists(self, gid: str) -> list:
-        """Every artist of the figure whose ``gid`` is ``gid`` (in drawing order)."""
+        """Every artist of the figure whose ``gid`` is ``gid`` (in drawing order).
+
+        Parameters
+        ----------
+        gid : str
+            The group id the drawing function gave the artists (listed in its docstring).
+
+        Returns
+        -------
+        list of matplotlib.artist.Artist
+            Empty when none has it.
+        """
         return self.figure.findobj(lambda a: a.get_gid() == gid)
 
     def line_xy(self, gid: str, panel: int = 0) -> np.ndarray:
-        """``(n, 2)`` data of the ``panel``-th line with this ``gid``; DataError if none."""
+        """``(n, 2)`` data of the ``panel``-th line with this ``gid``.
+
+        Parameters
+        ----------
+        gid : str
+            The group id of the line.
+        panel : int
+            Which of the lines with this ``gid``, in drawing order (0, the default, is the first;
+            the Nyquist figure draws each curve once per panel).
+
+        Returns
+        -------
+        ndarray, shape (n, 2)
+            The line's x and y, in the units drawn on the axes.
+
+        Raises
+        ------
+        DataError
+            When there are not ``panel + 1`` lines with this ``gid``.
+        """
         lines = [a for a in self.artists(gid) if hasattr(a, "get_xydata")]
         if len(lines) <= panel:
             raise DataError(f"the figure has {len(lines)} lines with gid {gid!r}; asked for number {panel}")
@@ -292,8 +364,16 @@ class Plotted:
     def smallest_text_pt(self, draw: bool = True) -> float:
         """Font size of the smallest visible, non-empty text of the figure, in points.
 
-        Tick labels get their text only when the figure is drawn, so it is drawn first (with
-        Agg) unless ``draw`` is False because it was just rendered (e.g. by :func:`save_png`).
+        Parameters
+        ----------
+        draw : bool
+            Draw the figure with Agg first (default). Tick labels get their text only when the
+            figure is drawn; pass False only when it was just rendered (e.g. by :func:`save_png`).
+
+        Returns
+        -------
+        float
+            The size in points; NaN when the figure has no visible text.
         """
         if draw:
             FigureCanvasAgg(self.figure).draw()
@@ -301,10 +381,30 @@ class Plotted:
         return float(min(sizes)) if sizes else float("nan")
 
 
+@shared_parameters(path=_PNG_PATH, dpi=_PNG_DPI)
 def save_png(plotted: Plotted, path: str | os.PathLike, dpi: float = DEFAULT_DPI) -> Path:
     """Render ``plotted`` with Agg at ``dpi`` and write the PNG atomically; return the path.
 
     The PNG is ``figure size [in] * dpi`` pixels exactly (no tight bounding box).
+
+    Parameters
+    ----------
+    plotted : Plotted
+        The figure to render (a ``draw_*`` function's result).
+    {{path}}
+    {{dpi}}
+
+    Returns
+    -------
+    pathlib.Path
+        The file written (its folder is made if missing).
+
+    Raises
+    ------
+    DataError
+        When ``path`` does not end in ``.png`` or ``dpi`` is not a number from 50 to 600.
+    ResultsError
+        When the file cannot be written.
     """
     out = _png_path(path)
     d = _check_dpi(dpi)
@@ -374,12 +474,38 @@ def _circles_path(centres: np.ndarray, radii: np.ndarray, n_vertices: int = 48) 
 
 
 def margin_circle_distance(L: np.ndarray, sigma: float, r_m: float) -> np.ndarray:
-    """Exact distance of ``L`` outside the margin circle, ``|L + sigma| - r_m`` (eq. 20; >= 0 is met)."""
+    """Exact distance of ``L`` outside the margin circle, ``|L + sigma| - r_m`` (eq. 20; >= 0 is met).
+
+    Parameters
+    ----------
+    L : complex array_like, any shape
+        Open-loop response ``L(j omega)`` (dimensionless).
+    sigma, r_m : float
+        The margin circle of eqs. (2)-(3): centre ``-sigma``, radius ``r_m`` (dimensionless).
+
+    Returns
+    -------
+    ndarray
+        Real, the shape of ``L``; negative inside the circle.
+    """
     return np.abs(np.asarray(L) + sigma) - r_m
 
 
 def worst_index(values: np.ndarray, largest: bool = True) -> int:
-    """Index of the largest (or smallest) finite value; ties go to the first."""
+    """Index of the largest (or smallest) finite value; ties go to the first.
+
+    Parameters
+    ----------
+    values : real array_like, shape (n,)
+        The values; NaN and infinities are passed over.
+    largest : bool
+        True (default): the largest value; False: the smallest.
+
+    Returns
+    -------
+    int
+        Its index (0 when no value is finite).
+    """
     v = np.where(np.isfinite(values), values, -np.inf if largest else np.inf)
     return int(np.argmax(v) if largest else np.argmin(v))
 
@@ -450,17 +576,19 @@ def _add_within_limits(ax, patch) -> None:
         ax.add_artist(patch)
 
 
+@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
 def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before=None,
                     gershgorin_radius_after=None, band_mask=None, axis_name="x", *, freq_hz=None,
                     wide_radius=None, title=None, figsize_in=(9.6, 5.6)) -> Plotted:
     """Nyquist diagram of ``L_i`` with the margin circle and Gershgorin bands (paper Figs. 5, 7).
 
-    Two panels: a zoom on the critical point -1 (equal aspect) and a wider view.
+    Two panels, both with equal aspect: a zoom on the critical point -1 (half-width
+    ``max(1.5, 1.25 (|sigma - 1| + r_m))``) and a wider view centred on 0; side by side when the
+    figure is wider than tall, else one above the other. The point of ``L_after`` closest to the
+    margin circle is marked in both.
 
     Parameters
     ----------
-    path : str or PathLike
-        Output ``.png``.
     L_before, L_after : complex array, shape (n_freq,)
         Open loop ``P_ii C_i`` without and ``P_ii C_i F_i`` with the peak filter, on the grid.
         ``L_before`` may be None (only the "after" curve is drawn). Non-finite values (an
@@ -473,21 +601,24 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
         ``L`` at every in-band frequency, the union shaded.
     band_mask : bool array, shape (n_freq,), optional
         Frequencies where the band applies (paper: ``f_c/2 <= f < 2 f_c``); default where ``r_g > 0``.
-    axis_name : str
-        Axis label used in the title and legend (``x`` gives ``L_x``).
+    {{axis_name}}
     freq_hz : real array, shape (n_freq,), optional
-        The grid in Hz; if given, the point of closest approach to the margin circle is labelled
-        with its frequency.
+        The grid in Hz, strictly increasing; if given, the point of closest approach to the margin
+        circle is labelled with its frequency.
     wide_radius : float, optional
-        Half-width of the wide view (default: 10, or the curves' extent if smaller).
-    figsize_in : (float, float)
-        Size in inches; wider than tall puts the two panels side by side.
+        Half-width of the wide view (dimensionless). Default: ``min(10, 1.05 max |L|)`` over the
+        finite points of both curves. Either way at least ``1.5`` and ``1.2 (sigma + r_m)``, so
+        that the whole circle is in view.
+    {{title}}
+    {{figsize_in}}
 
     Returns
     -------
     Plotted
         gids: ``L_before``, ``L_after`` (one line per panel), ``band_before``, ``band_after``
         (compound paths of circles of radius ``r_g`` around ``L``), ``margin_circle``, ``closest``.
+        ``data`` holds the checked inputs by parameter name and ``clearance``, the smallest
+        ``|L_after + sigma| - r_m``, at index ``clearance_index``.
     """
     La, Lb, sigma, r_m, rg, mask, f = _nyquist_inputs(L_before, L_after, sigma, r_m, gershgorin_radius_before,
                                                        gershgorin_radius_after, band_mask, freq_hz)
@@ -547,6 +678,7 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
 
 
 # --- Figs. 6 and 8 ---------------------------------------------------------------------------
+@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
 def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *, title=None,
                           figsize_in=(6.4, 4.4)) -> Plotted:
     """``|S_ii|`` before and after the peak filter against ``1/|W_S,i|`` in dB (paper Figs. 6, 8).
@@ -557,11 +689,15 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
     Parameters
     ----------
     freq_hz : real array, shape (n_freq,)
-        Grid in Hz (log axis).
+        Grid in Hz, strictly increasing (log axis).
     S_before, S_after : complex or magnitude array, shape (n_freq,)
-        Sensitivity without and with the filter (``S_before`` may be None).
+        Sensitivity ``1/(1 + L_i)`` without and with the filter (dimensionless; ``S_before`` may
+        be None). NaN (an undamped filter exactly on a grid point) and zero are not drawn.
     W_S : complex or magnitude array, shape (n_freq,)
-        Sensitivity weight ``|W_S| = alpha |d|`` (eq. 17); zeros are not drawn (``1/0``).
+        Sensitivity weight ``|W_S| = alpha |d|`` (eq. 17); zeros and NaN are not drawn (``1/0``).
+    {{axis_name}}
+    {{title}}
+    {{figsize_in}}
 
     Returns
     -------
@@ -612,10 +748,14 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
 
 
 # --- Fig. 9 ----------------------------------------------------------------------------------
+@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
 def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x",
                     labels=("without peak filter", "with peak filter"), *, title=None,
                     figsize_in=(6.4, 4.0)) -> Plotted:
     """Position error ``e_i(t)`` without and with the filter in the constant-velocity window (Fig. 9).
+
+    The legend gives each curve's peak-to-peak value in the window (the paper's Table 1 metric);
+    it sits below the axes, so the peaks stay visible.
 
     Parameters
     ----------
@@ -624,17 +764,27 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
     e_before : real array, shape (n_t,), or None
         Error without the filter, in ``unit``.
     e_after : real array, shape (n_t,), or dict label -> array, or None
-        Error(s) with the filter, e.g. ``{'eq. (30)': e1, 'time domain': e2}``.
+        Error(s) with the filter, in ``unit``, e.g. ``{'eq. (30)': e1, 'time domain': e2}``. At
+        least one of ``e_before`` and ``e_after`` must be given.
     window : (t0_s, t1_s), optional
-        Constant-velocity window; only samples with ``t0 <= t <= t1`` are drawn. Default: all.
+        Constant-velocity window in s; only samples with ``t0 <= t <= t1`` are drawn (at least 2).
+        Default: all.
     unit : str
-        SI unit of the error (``'m'`` or ``'rad'``); the axis is scaled to µm, nm, ... automatically.
+        Unit of the error (``'m'`` or ``'rad'``, or a prefixed one such as ``'mm'``); the axis is
+        scaled to µm, nm, ... by :func:`si_scale`.
+    {{axis_name}}
     labels : (str, str)
-        Legend labels of the before curve and of an array ``e_after``.
+        Legend labels of the before curve and of an array ``e_after`` (a dict ``e_after`` is
+        labelled by its keys).
+    {{title}}
+    {{figsize_in}}
 
-    The legend gives each curve's peak-to-peak value in the window (the paper's Table 1 metric);
-    it sits below the axes, so the peaks stay visible. gids: ``e_before``, ``e_after_0``, ...
-    (values in the scaled unit shown on the axis, ``data['scale']`` times the SI value).
+    Returns
+    -------
+    Plotted
+        gids: ``e_before``, ``e_after_0``, ``e_after_1``, ... (values in the scaled unit shown on
+        the axis, ``data['scale']`` times the value in ``unit``). ``data`` holds ``t_s``, ``scale``,
+        ``unit`` (the scaled unit) and each curve's samples in the window, in ``unit``, by label.
     """
     t = _vector(t_s, "t_s")
     if t.size > 1 and np.any(np.diff(t) <= 0):
@@ -691,19 +841,38 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
 
 
 # --- Fig. 10 ---------------------------------------------------------------------------------
+@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
 def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, mark_hz=None,
                         title=None, figsize_in=(6.4, 4.2)) -> Plotted:
     """Power (or amplitude) spectra of the error, log-log (paper Fig. 10).
 
+    When several spectra are given, the first is the reference (grey, dashed), e.g. the error
+    without the peak filter.
+
     Parameters
     ----------
     freq_hz : real array, shape (n_bins,)
-        Frequencies in Hz; non-positive bins (DC) are left out of the log axis.
+        Frequencies in Hz, non-negative and strictly increasing; the zero bin (DC) is left out of
+        the log axis.
     spectra : dict label -> array, shape (n_bins,)
-        PSD in ``unit**2/Hz`` (``psd=True``) or amplitude in ``unit`` (``psd=False``); a complex
-        amplitude spectrum is drawn as its modulus. Zero values are not drawn.
+        PSD in ``unit**2/Hz`` (``psd=True``) or amplitude in ``unit`` (``psd=False``), finite and
+        non-negative; a complex amplitude spectrum is drawn as its modulus. Zero values are not
+        drawn.
+    unit : str
+        Unit of the error, used in the y label only (the values are not rescaled).
+    psd : bool
+        True (default): the spectra are power spectral densities; False: amplitude spectra.
+    {{axis_name}}
     mark_hz : float, optional
-        A frequency to mark with a vertical line (e.g. the peak filter's 6.67 Hz).
+        A frequency in Hz to mark with a vertical line (e.g. the peak filter's 6.67 Hz).
+    {{title}}
+    {{figsize_in}}
+
+    Returns
+    -------
+    Plotted
+        gids ``spectrum_0``, ``spectrum_1``, ... in the order of ``spectra``; ``data`` holds
+        ``freq_hz`` and each spectrum's magnitude by label.
     """
     f = _freq(freq_hz)
     data = {k: _magnitude(v, f"spectra[{k!r}]", f.size) for k, v in _label_dict(spectra, "spectra").items()}
@@ -735,25 +904,36 @@ def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, 
 
 
 # --- plant / loop overview -------------------------------------------------------------------
+@shared_parameters(title=_TITLE)
 def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plotted:
     """Magnitude of every element of ``frd`` in an n x n grid, plus the phases of the diagonal.
 
     Every magnitude cell shares the dB range, so the size of the coupling terms can be read
-    against the diagonal (highlighted). Only the first ``max_axes`` outputs and inputs are
-    drawn; the title says when the FRD was larger.
+    against the diagonal (highlighted); exact zeros are not drawn (a cell with nothing else says
+    "zero"). Only the first ``max_axes`` outputs and inputs are drawn; the title says when the FRD
+    was larger. The figure is ``cell_in[0] n_in + 0.9`` in wide and ``cell_in[1] n_out + 2.9`` in
+    tall (``n_in``, ``n_out`` as drawn), with fixed margins; this width is not checked against
+    :data:`MAX_WIDTH_IN` (more than 6 columns of the default cell are wider). The phase legend
+    sits to the right of the phase panel, off the traces.
 
     Parameters
     ----------
     frd : casapeak.frd.FRD
-        Any FRD (square or not); frequencies shown in Hz.
+        Any FRD (square or not); frequencies shown in Hz, magnitudes in dB of its output unit per
+        input unit.
     max_axes : int
         Largest number of rows/columns to draw (1..12).
+    {{title}}
     cell_in : (float, float)
-        Size of one magnitude cell in inches (6 columns of 1.5 in fit the report's 10 in column).
+        Width and height of one magnitude cell in inches (6 columns of 1.5 in fit the report's
+        10 in column).
 
-    The figure is ``cell_in[0] n_in + 0.9`` in wide and ``cell_in[1] n_out + 2.9`` in tall; the
-    phase legend sits to the right of the phase panel, off the traces. gids: ``mag_{i}_{j}``,
-    ``phase_{k}``.
+    Returns
+    -------
+    Plotted
+        gids: ``mag_{i}_{j}`` (dB), ``phase_{k}`` (deg, unwrapped, diagonal element ``k``).
+        ``data`` holds ``freq_hz``, ``magnitude_db`` (n_out, n_in, n_freq) as drawn (NaN where
+        zero) and ``phase_deg`` of the whole FRD.
     """
     from casapeak.frd import FRD
 
@@ -843,6 +1023,26 @@ def near_optimal_range(rho: np.ndarray, alpha: np.ndarray, fraction: float) -> t
     """Smallest and largest ``rho`` of the grid points whose ``alpha >= (1 - fraction) max(alpha)``.
 
     NaN alphas (infeasible) are ignored. The set need not be connected; the range spans it.
+
+    Parameters
+    ----------
+    rho : real array_like, shape (n,)
+        Peak-filter numerator damping at each profile point (dimensionless).
+    alpha : real array_like, shape (n,)
+        Best feasible alpha at each ``rho`` (NaN where none is feasible).
+    fraction : float
+        Relative distance from the largest alpha, in (0, 1): ``0.01`` keeps the points within
+        1 % of it.
+
+    Returns
+    -------
+    (float, float)
+        ``(rho_lo, rho_hi)``.
+
+    Raises
+    ------
+    DataError
+        When ``fraction`` is outside (0, 1), the shapes differ or no alpha is finite.
     """
     frac = float(fraction)
     if not 0 < frac < 1:
@@ -856,21 +1056,35 @@ def near_optimal_range(rho: np.ndarray, alpha: np.ndarray, fraction: float) -> t
     return float(r[near.min()]), float(r[near.max()])
 
 
+@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
 def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis_name="x", title=None,
                        figsize_in=(6.4, 4.2)) -> Plotted:
     """Best ``alpha`` against ``rho`` (log x), showing where the optimum is flat.
 
+    The profile's largest alpha is starred; the y axis is logarithmic when the finite alphas are
+    positive and span more than a factor of 30.
+
     Parameters
     ----------
     rho : real array, shape (n,)
-        Peak-filter numerator damping values, positive, increasing.
+        Peak-filter numerator damping values (dimensionless), positive, strictly increasing.
     alpha : real array, shape (n,)
-        Best feasible ``alpha`` at each ``rho`` (NaN where no alpha is feasible).
+        Best feasible ``alpha`` at each ``rho`` (NaN where no alpha is feasible; not all NaN).
     near_optimal_band : float in (0, 1) or (rho_lo, rho_hi), optional
         A fraction (``0.01``: alpha within 1 % of the largest value) whose rho range is computed
-        from the profile, or the rho range itself; it is shaded.
+        from the profile with :func:`near_optimal_range` and shaded half a grid step beyond its
+        outermost points, or the rho range itself (``0 < rho_lo <= rho_hi``), shaded as given.
     markers : dict label -> (rho, alpha), optional
         Solutions to mark (e.g. ``{'NLP (IPOPT)': (...), 'CCCP': (...)}``).
+    {{axis_name}}
+    {{title}}
+    {{figsize_in}}
+
+    Returns
+    -------
+    Plotted
+        gid ``profile``; ``data`` holds ``rho``, ``alpha``, ``band`` (the shaded rho range, or
+        None) and ``markers``.
     """
     r = _vector(rho, "rho")
     if np.any(r <= 0) or np.any(np.diff(r) <= 0):
@@ -949,7 +1163,30 @@ def rebuild_bracket(alphas: Sequence[float], feasible: Sequence[bool], alpha_min
     current bracket is taken as the midpoint of the true bracket before it, which gives that
     bracket's lower end: ``a**2 / alpha_ng`` or ``2 a - alpha_ng`` (a solver with certificates may
     have raised ``alpha_ok`` above every alpha it tested). A test above ``alpha_ng`` is taken as a
-    widening of the bracket. Returns shape ``(n_steps, 2)``.
+    widening of the bracket.
+
+    Parameters
+    ----------
+    alphas : sequence of float
+        The alpha tested in each bisection step, in order.
+    feasible : sequence of bool
+        Each step's verdict at its tested alpha (True: a feasible point was found).
+    alpha_min, alpha_max : float
+        The initial bracket, ``0 < alpha_min < alpha_max`` (paper: 1e5, 1e7).
+    midpoint : {None, 'geometric', 'arithmetic'}
+        The rule the bisection used for its next alpha; None (default): the verdicts only.
+
+    Returns
+    -------
+    ndarray, shape (n_steps, 2)
+        ``[alpha_ok, alpha_ng]`` after each step (as many steps as the shorter of ``alphas`` and
+        ``feasible``).
+
+    Raises
+    ------
+    DataError
+        When the bracket is not ``0 < alpha_min < alpha_max`` or ``midpoint`` is not one of the
+        rules.
     """
     if not 0 < alpha_min < alpha_max:
         raise DataError(f"bracket must satisfy 0 < alpha_min < alpha_max; got ({alpha_min:g}, {alpha_max:g})")
@@ -1176,9 +1413,18 @@ def _draw_iterate_panel(ax, b: _Bisection, runs: list[np.ndarray], name: str, lo
     ax.set_ylabel(f"{name} [-]")
 
 
+@shared_parameters(title=_TITLE, figsize_in=_FIGSIZE_IN)
 def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=None, midpoint=None, rtol=None,
                       title=None, figsize_in=(9.6, 9.0)) -> Plotted:
     """The bisection on alpha and the CCCP iterates inside it, four stacked panels.
+
+    Panel 1: bracket [alpha_ok, alpha_ng] per bisection step (log y) with the tested alphas
+    (filled = feasible, open = infeasible) and the certified alphas. Panel 2: its relative width
+    ``alpha_ng/alpha_ok - 1`` shrinking towards ``rtol``. Panels 3 and 4: rho (log y when it spans
+    more than a decade) and eta per CCCP iteration, all steps concatenated, with the step
+    boundaries as vertical lines; each iterate coloured by whether its point is feasible at the
+    tested alpha, only at a lower (certified) alpha, or violates the stability conditions
+    (20)-(21).
 
     Parameters
     ----------
@@ -1216,13 +1462,16 @@ def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=No
         For flat records: ``certified_of(record) -> alpha``, the largest alpha the record's point
         satisfies (20)-(22) for on the full grid (0 where (20) or (21) fails), e.g. the problem's
         ``alpha_star``. Shown as the "certified" marks that explain a jump of ``alpha_ok``.
+    {{title}}
+    {{figsize_in}}
 
-    Panel 1: bracket [alpha_ok, alpha_ng] per bisection step (log y) with the tested alphas
-    (filled = feasible, open = infeasible) and the certified alphas. Panel 2: its relative width
-    ``alpha_ng/alpha_ok - 1`` shrinking towards ``rtol``. Panels 3 and 4: rho (log y when it spans
-    a decade) and eta per CCCP iteration, all steps concatenated, with the step boundaries as
-    vertical lines; each iterate coloured by whether its point is feasible at the tested alpha,
-    only at a lower (certified) alpha, or violates the stability conditions (20)-(21).
+    Returns
+    -------
+    Plotted
+        gids: ``alpha_ok``, ``alpha_ng`` (the bracket), ``tested_feasible``, ``tested_infeasible``,
+        ``certified``, ``width``, ``rho_{c}`` and ``eta_{c}`` (filter ``c``). ``data`` holds
+        ``tested``, ``feasible``, ``bracket`` (n_steps, 2), ``final`` (the solver's final bracket
+        or None) and per step ``rho``, ``eta`` (n_iter, n_filters) and ``certified``.
     """
     b = _parse_bisection(iterates, bracket, params_of, certified_of, midpoint)
     with matplotlib.rc_context(_rc()):
@@ -1248,21 +1497,34 @@ def _symlog_threshold(values: np.ndarray) -> float:
     return 10.0 ** math.floor(math.log10(small))
 
 
+@shared_parameters(title=_TITLE)
 def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plotted:
     """Exact constraint margins over the grid, one panel per constraint, one curve per solution.
-
-    Parameters
-    ----------
-    freq_hz : real array, shape (n_freq,)
-        Grid in Hz.
-    margins : dict constraint -> array, or dict solution -> (dict constraint -> array)
-        Margin of each constraint at each frequency, with the convention ``>= 0`` means met
-        (e.g. ``|L + sigma| - r_m`` for eq. 20). NaN where a constraint does not apply
-        (e.g. the Gershgorin band outside its frequency range).
 
     The y axis is symmetric-logarithmic, so margins of 1e-6 and of 1e3 are both readable; the
     violated side (< 0) is shaded red, and each curve's smallest margin is marked and labelled
     with its value and frequency.
+
+    Parameters
+    ----------
+    freq_hz : real array, shape (n_freq,)
+        Grid in Hz, strictly increasing (log axis).
+    margins : dict constraint -> array, or dict solution -> (dict constraint -> array)
+        Margin of each constraint at each frequency, with the convention ``>= 0`` means met
+        (e.g. ``|L + sigma| - r_m`` for eq. 20). NaN where a constraint does not apply
+        (e.g. the Gershgorin band outside its frequency range). A solution's label is shown in
+        the legend; the constraint's is the panel's title.
+    {{title}}
+    panel_in : (float, float)
+        Width and height of one constraint's panel in inches; the figure is ``panel_in[0]`` wide
+        and ``panel_in[1] * n_constraints + 0.5`` tall.
+
+    Returns
+    -------
+    Plotted
+        gids ``margin_{constraint}_{k}`` (solution ``k`` in the order of ``margins``); ``data``
+        holds ``freq_hz`` and ``margins`` as solution -> constraint -> array (solution ``''`` when
+        ``margins`` was not nested).
     """
     f = _freq(freq_hz)
     top = _label_dict(margins, "margins")
@@ -1314,21 +1576,33 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
 
 
 # --- the peak filter and the controller with it ---------------------------------------------------
+@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
 def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_in=(9.6, 4.6)) -> Plotted:
     """Bode diagram of the peak filter ``F`` (eq. 1) and, beside it, of ``C`` and ``C F``.
+
+    Magnitudes in dB, phases in degrees (wrapped to [-180, 180]). Without ``C`` the figure has
+    one column, half the width of ``figsize_in``.
 
     Parameters
     ----------
     freq_hz : real array, shape (n_freq,)
-        Grid in Hz (log axis).
+        Grid in Hz, strictly increasing (log axis).
     F : complex array, shape (n_freq,)
-        The filter's response ``F(j omega)`` (the product over the axis's filters). Non-finite
-        values (an undamped filter exactly on a grid point) are not drawn.
+        The filter's response ``F(j omega)`` (the product over the axis's filters; at least 2
+        finite points). Non-finite values (an undamped filter exactly on a grid point) and zeros
+        are not drawn.
     C : complex array, shape (n_freq,), optional
-        The fixed controller ``C_i(j omega)`` of the axis; without it only the filter is drawn.
+        The fixed controller ``C_i(j omega)`` of the axis, finite; without it only the filter is
+        drawn.
+    {{axis_name}}
+    {{title}}
+    {{figsize_in}}
 
-    Magnitudes in dB, phases in degrees (wrapped to (-180, 180]); gids ``F_db``, ``F_deg``,
-    ``C_db``, ``C_deg``, ``CF_db``, ``CF_deg``.
+    Returns
+    -------
+    Plotted
+        gids ``F_db``, ``F_deg``, ``C_db``, ``C_deg``, ``CF_db``, ``CF_deg``; ``data`` holds
+        ``freq_hz``, ``F`` and ``C`` (when given).
     """
     f = _freq(freq_hz)
     Fv = _vector(F, "F", complex_ok=True, n=f.size, allow_nonfinite=True).astype(complex)
@@ -1380,8 +1654,29 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
 
 
 # --- draw and save in one call ---------------------------------------------------------------
+_SECTION_HEAD = re.compile(r"^(\w[\w ]*)\n-{3,}\n", re.M)
+
+
+def _parameters_entries(doc: str | None) -> str:
+    """The entries of a numpydoc docstring's ``Parameters`` section, flush left ('' if none)."""
+    if not doc:
+        return ""
+    text = inspect.cleandoc(doc) + "\n"
+    heads = list(_SECTION_HEAD.finditer(text))
+    for k, head in enumerate(heads):
+        if head.group(1) == "Parameters":
+            end = heads[k + 1].start() if k + 1 < len(heads) else len(text)
+            return text[head.end():end].strip("\n")
+    return ""
+
+
 def _draw_and_save(draw):
-    """``name(path, *args, dpi=DEFAULT_DPI, **kwargs)``: ``draw(*args, **kwargs)`` saved as a PNG."""
+    """The function ``name(path, *args, dpi=DEFAULT_DPI, **kwargs)``: ``draw(*args, **kwargs)`` saved as a PNG.
+
+    Its name is ``draw``'s without the ``draw_`` prefix; its signature is ``draw``'s with ``path``
+    first and ``dpi`` keyword-only, and its docstring lists ``path``, ``draw``'s own Parameters
+    entries and ``dpi``, so that ``help`` and the docstring checks see every parameter.
+    """
 
     def save(path, *args, dpi=DEFAULT_DPI, **kwargs) -> Path:
         out = _png_path(path)  # a bad path or dpi fails before any drawing
@@ -1390,8 +1685,24 @@ def _draw_and_save(draw):
 
     save.__name__ = draw.__name__.removeprefix("draw_")
     save.__qualname__ = save.__name__
-    save.__doc__ = (f"Draw with :func:`{draw.__name__}` and write the PNG to ``path`` at ``dpi`` "
-                    f"(default {DEFAULT_DPI:g}); return the path.")
+    drawn = inspect.signature(draw)
+    first = [p for p in drawn.parameters.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    rest = [p for p in drawn.parameters.values() if p.kind is p.KEYWORD_ONLY]
+    save.__signature__ = inspect.Signature(
+        [inspect.Parameter("path", inspect.Parameter.POSITIONAL_OR_KEYWORD), *first,
+         inspect.Parameter("dpi", inspect.Parameter.KEYWORD_ONLY, default=DEFAULT_DPI), *rest],
+        return_annotation="Path")
+    if draw.__doc__ is not None:  # None under python -OO
+        entries = "\n".join(part for part in (_PNG_PATH, _parameters_entries(draw.__doc__), _PNG_DPI) if part)
+        summary = inspect.cleandoc(draw.__doc__).splitlines()[0]
+        save.__doc__ = (f"Draw with :func:`{draw.__name__}` and write the PNG to ``path``; return the path.\n\n"
+                        f"The figure: {summary}\n\n"
+                        f"Parameters\n----------\n{entries}\n\n"
+                        "Returns\n-------\npathlib.Path\n    The file written.\n\n"
+                        "Raises\n------\nDataError\n    When ``path`` does not end in ``.png`` or ``dpi`` is not a "
+                        "number from 50 to 600\n    (before anything is drawn).\n"
+                        "DataError or DimensionError\n    When the drawing function refuses its arguments.\n"
+                        "ResultsError\n    When the file cannot be written.\n")
     return save
 
 
