@@ -23,10 +23,9 @@ import casapeak
 # it has no public names of its own (``main`` is casapeak.cli's).
 EXCLUDED = {"casapeak.__main__"}
 
-# Modules whose docstrings are not yet in step (undocumented public parameters when this list was
-# made, in brackets, where counted); remove an entry when its module passes. Everything else must
-# pass now.
-PENDING = {"casapeak.report.study_figures"}
+# Modules whose docstrings are not yet in step (none now); remove an entry when its module passes.
+# Everything else must pass now.
+PENDING: set[str] = set()
 
 _SECTION = re.compile(r"^\s*(Parameters|Attributes)\s*\n\s*-{3,}\s*\n", re.M)
 _NEXT = re.compile(r"^\s*[A-Z][A-Za-z ]+\s*\n\s*-{3,}\s*$", re.M)

@@ -176,7 +176,8 @@ def test_no_docstring_is_an_error_unless_python_stripped_them():
     with pytest.raises(DocstringError, match="has no docstring"):
         shared_parameters(gain=GAIN)(f)
     # under -OO every docstring is None; importing the package must still work
-    code = ("import casapeak.loop, casapeak.fleet.report, casapeak.fmu.session, casapeak.fmu.simulation; "
-            "assert casapeak.loop.closed_loop.__doc__ is None")
+    code = ("import casapeak.loop, casapeak.fleet.report, casapeak.fmu.session, casapeak.fmu.simulation, "
+            "casapeak.report.plots, casapeak.report.study_figures; "
+            "assert casapeak.loop.closed_loop.__doc__ is None and casapeak.report.plots.nyquist_margins.__doc__ is None")
     done = subprocess.run([sys.executable, "-OO", "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr

@@ -23,6 +23,7 @@ import numpy as np
 
 from casapeak.atomic import atomic_write_text
 from casapeak.design.export import filter_polynomials
+from casapeak.docstrings import shared_parameters
 from casapeak.frd import FRD
 from casapeak.report import figure_layout, plots
 from casapeak.report.document import PAPER_FIGURES
@@ -48,12 +49,48 @@ SOLVER_LABELS = {"nlp": "NLP (IPOPT)", "cccp": "CCCP (Clarabel)"}
 CONSTRAINTS = {"circle": "circle (20)", "gershgorin": "Gershgorin (21)", "sensitivity": "sensitivity (22)"}
 
 _INDEX = "index.json"
+
+# Texts shared by the docstrings (casapeak.docstrings), written once: the loop terms of an axis
+# (AxisLoop's attributes and constraint_margins' parameters) and the results folder read.
+_LOOP_TERMS = """\
+G : complex ndarray, shape (n_freq,)
+    ``P_ii C_i``, the axis's open loop without peak filter, with the loop delay (dimensionless).
+lam : ndarray, shape (n_freq,)
+    The interaction index ``lambda`` of eqs. (9)-(11) with the band mask applied: 0 outside
+    ``f_c/2 <= f < 2 f_c``, where (21) does not apply.
+d : ndarray, shape (n_freq,)
+    ``|d|``, the disturbance magnitude of eq. (15) on the grid (``alpha`` carries the scale,
+    ``|W_S| = alpha |d|``, eq. (17)).
+sigma, r_m : float
+    The margin circle of eqs. (2)-(3): centre ``-sigma``, radius ``r_m`` (dimensionless)."""
+_RUN = """\
+run : casapeak.report.run_files.RunFiles
+    The results folder's files, as read by :class:`~casapeak.report.run_files.RunFiles`."""
 _CODE_FILES = ("plots.py", "study_figures.py", "numbers.py", "figure_layout.py", "flat_ticks.py", "png.py")
 
 
 @dataclass
+@shared_parameters(loop_terms=_LOOP_TERMS)
 class AxisLoop:
-    """One designed axis, rebuilt from the design export (arrays on the design grid)."""
+    """One designed axis, rebuilt from the design export (arrays on the design grid).
+
+    Attributes
+    ----------
+    axis : str
+        The axis name (e.g. ``'x'``).
+    index : int
+        Its position in ``design.json["axes"]`` (and the row of ``disturbance_abs``).
+    result : dict
+        That axis's entry of ``design.json`` (filters, each solver's result, the chosen one).
+    omega : ndarray, shape (n_freq,)
+        The design grid, rad/s.
+    {{loop_terms}}
+    C : complex ndarray, shape (n_freq,)
+        ``C_i``, the axis's fixed controller.
+    filters : dict of str to (ndarray, ndarray)
+        ``Fn``, ``Fd`` of eq. (1) on the grid (complex, products over the axis's filters) by key:
+        ``'chosen'`` and each solver that ran (``'nlp'``, ``'cccp'``).
+    """
 
     axis: str
     index: int                    # position in design.json["axes"]
@@ -69,21 +106,56 @@ class AxisLoop:
 
     @property
     def freq_hz(self) -> np.ndarray:
+        """The design grid in Hz, shape (n_freq,)."""
         return self.omega / (2 * np.pi)
 
     def F(self, key: str = "chosen") -> np.ndarray:
-        """``F = Fn / Fd`` of ``key``'s filter (inf where an undamped filter's pole is on the grid)."""
+        """``F = Fn / Fd`` of ``key``'s filter (inf where an undamped filter's pole is on the grid).
+
+        Parameters
+        ----------
+        key : str
+            ``'chosen'`` (default) or a solver that ran (``'nlp'``, ``'cccp'``); a key of
+            :attr:`filters` (KeyError otherwise).
+
+        Returns
+        -------
+        complex ndarray, shape (n_freq,)
+            ``F(j omega)`` on the design grid (dimensionless).
+        """
         Fn, Fd = self.filters[key]
         with np.errstate(divide="ignore", invalid="ignore"):
             return Fn / Fd
 
     def L(self, key: str = "chosen") -> np.ndarray:
-        """``L F``, the loop with ``key``'s filter."""
+        """``G F``, the open loop ``P_ii C_i F_i`` with ``key``'s filter.
+
+        Parameters
+        ----------
+        key : str
+            ``'chosen'`` (default) or a solver that ran (``'nlp'``, ``'cccp'``), as for :meth:`F`.
+
+        Returns
+        -------
+        complex ndarray, shape (n_freq,)
+            The loop on the design grid (dimensionless; non-finite where :meth:`F` is).
+        """
         return self.G * self.F(key)
 
 
+@shared_parameters(run=_RUN)
 def axis_loops(run: RunFiles) -> list[AxisLoop]:
-    """Every designed axis of the export, with the chosen filter and each solver's."""
+    """Every designed axis of the export, with the chosen filter and each solver's.
+
+    Parameters
+    ----------
+    {{run}}
+
+    Returns
+    -------
+    list of AxisLoop
+        In the order of ``design.json["axes"]``, each from the first plant variant's loop.
+    """
     doc, arr = run.design_doc, run.design_arrays
     omega = arr["omega_rad_s"]
     names = [str(s) for s in arr["axis_names"]]
@@ -102,6 +174,7 @@ def axis_loops(run: RunFiles) -> list[AxisLoop]:
     return out
 
 
+@shared_parameters(loop_terms=_LOOP_TERMS)
 def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.ndarray]:
     """Normalised margins ``1 - lhs/rhs`` of (20), (21), (22) per grid point (>= 0: met).
 
@@ -110,6 +183,21 @@ def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.nda
     (20) ``r_m |Fd| <= |G Fn + sigma Fd|``, (21) ``lambda |G Fn| <= |G Fn + Fd|``,
     (22) ``alpha |d| |Fd| <= |G Fn + Fd|``. For (20) the margin is ``1 - r_m / |L F + sigma|``.
     (21) is NaN outside the Gershgorin band (``lambda = 0`` there: the condition does not apply).
+
+    Parameters
+    ----------
+    {{loop_terms}}
+    Fn, Fd : complex ndarray, shape (n_freq,)
+        The filter's numerator and denominator of eq. (1) on the grid
+        (:func:`casapeak.design.export.filter_polynomials`).
+    alpha : float
+        The sensitivity weight's scale in (22) (dimensionless).
+
+    Returns
+    -------
+    dict of str to ndarray
+        The margins by constraint name as the report shows it (:data:`CONSTRAINTS`' values),
+        each shape (n_freq,), dimensionless.
     """
     rhs = np.abs(G * Fn + Fd)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -121,7 +209,22 @@ def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.nda
 
 def alpha_certified(loop: AxisLoop, params) -> float:
     """The largest alpha for which the filter ``params`` meets (20)-(22) on the whole grid; 0 when
-    (20) or (21) fails (eq. (22) solved for alpha: ``min |G Fn + Fd| / (|d| |Fd|)``)."""
+    (20) or (21) fails (eq. (22) solved for alpha: ``min |G Fn + Fd| / (|d| |Fd|)``).
+
+    Parameters
+    ----------
+    loop : AxisLoop
+        The axis whose loop, ``lambda``, ``|d|`` and margin circle are checked against.
+    params : sequence of dict
+        The axis's filters ``[{'freq_hz', 'rho', 'eta'}, ...]`` (f0 in Hz, rho and eta
+        dimensionless), as in ``design.json``.
+
+    Returns
+    -------
+    float
+        The certified alpha (dimensionless): the minimum over the grid points where the ratio is
+        defined (NaN points are passed over).
+    """
     Fn, Fd = filter_polynomials(params, loop.omega)
     m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, 0.0)
     if any(np.any(m[CONSTRAINTS[k]][np.isfinite(m[CONSTRAINTS[k]])] < 0) for k in ("circle", "gershgorin")):
@@ -132,7 +235,23 @@ def alpha_certified(loop: AxisLoop, params) -> float:
 
 
 def low_frequency_peak_hz(P: FRD, i: int, below_hz: float = 10.0) -> float | None:
-    """Frequency of an interior maximum of ``|P_ii|`` below ``below_hz`` (a low resonance), or None."""
+    """Frequency of an interior maximum of ``|P_ii|`` below ``below_hz`` (a low resonance), or None.
+
+    Parameters
+    ----------
+    P : casapeak.frd.FRD
+        The plant.
+    i : int
+        The diagonal element (axis) to look at.
+    below_hz : float
+        Upper end of the search, Hz (default 10 Hz).
+
+    Returns
+    -------
+    float or None
+        The frequency in Hz of the largest ``|P_ii|`` among the grid points below ``below_hz``,
+        when it is neither the first nor the last of them (and there are at least 3); else None.
+    """
     f = P.freq_hz
     m = np.abs(P.response[i, i])
     sel = np.nonzero(f < below_hz)[0]
@@ -144,7 +263,19 @@ def low_frequency_peak_hz(P: FRD, i: int, below_hz: float = 10.0) -> float | Non
 
 @dataclass
 class FigureSpec:
-    """One figure of the report: its file name, caption, source stages and drawing function."""
+    """One figure of the report: its file name, caption, source stages and drawing function.
+
+    Attributes
+    ----------
+    name : str
+        File name without ``.png``, e.g. ``'nyquist_x'``; also the figure's key in the index.
+    caption : str
+        The caption, citing the paper's equations its panels show.
+    stages : tuple of str
+        The stages whose files it is drawn from (their sha256 enter the figure's key).
+    draw : callable
+        ``draw() -> Plotted``: draws the figure (:mod:`casapeak.report.plots`).
+    """
 
     name: str
     caption: str
@@ -154,7 +285,21 @@ class FigureSpec:
 
 @dataclass
 class DrawnFigure:
-    """A figure as the report shows it: the PNG, its caption and its drawn size and smallest text."""
+    """A figure as the report shows it: the PNG, its caption and its drawn size and smallest text.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The PNG.
+    caption : str
+        Its caption.
+    width_in, height_in : float
+        The figure's size in inches.
+    min_text_pt : float
+        Its smallest visible text, in points.
+    redrawn : bool
+        True when it was drawn by this call; False when the PNG of an earlier report was kept.
+    """
 
     path: Path
     caption: str
@@ -170,15 +315,37 @@ def _plant_frd(run: RunFiles) -> FRD:
                [str(s) for s in a["P_outputs"]])
 
 
+@shared_parameters(run=_RUN)
 def run_plant_facts(run: RunFiles) -> PlantFacts:
-    """The plant of ``run``: its size, names, units and sources (:func:`casapeak.report.plant_facts.plant_facts`)."""
+    """The plant of ``run``: its size, names, units and sources (:func:`casapeak.report.plant_facts.plant_facts`).
+
+    Parameters
+    ----------
+    {{run}}
+
+    Returns
+    -------
+    PlantFacts
+        From the plant stage's summary and, when the scan ran, the scan's.
+    """
     return plant_facts(run.summaries["plant"], run.summaries.get("scan"))
 
 
 def bode_cell_in(n: int) -> tuple[float, float]:
     """Size of one Bode-matrix cell, inches, for an n x n plant: 1.5 x 1.1 in for the 6x6 stage
     (6 columns fit the report's 10 in column), larger for a smaller plant so that its figure is as
-    readable (a 1x1 plant gets one 5.4 x 2.6 in panel)."""
+    readable (a 1x1 plant gets one 5.4 x 2.6 in panel).
+
+    Parameters
+    ----------
+    n : int
+        The number of rows or columns drawn (values below 1 are taken as 1).
+
+    Returns
+    -------
+    (float, float)
+        Width and height of a cell in inches: ``(max(1.5, 5.4 / n), max(1.1, 2.6 / n))``.
+    """
     n = max(int(n), 1)
     return max(1.5, 5.4 / n), max(1.1, 2.6 / n)
 
@@ -328,8 +495,25 @@ def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
                        stages + ("spectrum",), draw_psd)]
 
 
+@shared_parameters(run=_RUN)
 def figure_specs(run: RunFiles, loops: list[AxisLoop]) -> list[FigureSpec]:
-    """The report's figures in the order they are shown."""
+    """The report's figures in the order they are shown.
+
+    The plant's Bode matrix; per designed axis its filter's Bode diagram, Nyquist diagram,
+    sensitivity, and, where the export holds them, the constraint margins, the CCCP history and
+    the alpha profile; then per axis the error in time and its power spectrum.
+
+    Parameters
+    ----------
+    {{run}}
+    loops : list of AxisLoop
+        The designed axes (:func:`axis_loops` of ``run``).
+
+    Returns
+    -------
+    list of FigureSpec
+        Not yet drawn: each one's ``draw`` draws it.
+    """
     P = _plant_frd(run)
     specs = [FigureSpec("plant_bode", _plant_caption(run, P), ("plant",),
                         lambda: plots.draw_bode_matrix(P, cell_in=bode_cell_in(max(P.shape))))]
@@ -353,6 +537,7 @@ def _key(run: RunFiles, spec: FigureSpec, code: str, dpi: float) -> str:
     return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 
 
+@shared_parameters(run=_RUN)
 def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: float = plots.DEFAULT_DPI,
                  workers: int | None = None) -> list[DrawnFigure]:
     """Draw and save each figure, or keep the PNG drawn earlier from the same stage files and code.
@@ -363,6 +548,24 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
     ``workers`` cores (None: every core this process may use; 1: one after the other here), see
     :mod:`casapeak.report.figure_pool`; under :func:`casapeak.report.figure_layout.classic_drawing`
     they are drawn one after the other, the former way.
+
+    Parameters
+    ----------
+    {{run}}
+    specs : list of FigureSpec
+        The figures (:func:`figure_specs`); each is saved as ``fig_dir/<name>.png``.
+    fig_dir : str or os.PathLike
+        The folder of the PNGs and of ``index.json`` (made if missing).
+    dpi : float
+        Resolution in pixels per inch (default :data:`casapeak.report.plots.DEFAULT_DPI`); part of
+        each figure's key.
+    workers : int, optional
+        Largest number of cores to draw on (None: :func:`casapeak.report.figure_pool.default_workers`).
+
+    Returns
+    -------
+    list of DrawnFigure
+        One per spec, in their order.
 
     Raises
     ------
