@@ -130,6 +130,8 @@ _FIGSIZE_IN = """\
 figsize_in : (float, float)
     Width and height of the figure in inches; at most :data:`MAX_WIDTH_IN` wide and
     ``4 * MAX_WIDTH_IN`` tall (DataError otherwise)."""
+_TITLE_AND_SIZE = _TITLE + "\n" + _FIGSIZE_IN
+_AXIS_TITLE_AND_SIZE = _AXIS_NAME + "\n" + _TITLE_AND_SIZE
 
 
 _PNG_PATH = """\
@@ -576,7 +578,7 @@ def _add_within_limits(ax, patch) -> None:
         ax.add_artist(patch)
 
 
-@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
+@shared_parameters(axis_name=_AXIS_NAME, title_and_size=_TITLE_AND_SIZE)
 def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before=None,
                     gershgorin_radius_after=None, band_mask=None, axis_name="x", *, freq_hz=None,
                     wide_radius=None, title=None, figsize_in=(9.6, 5.6)) -> Plotted:
@@ -609,8 +611,7 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
         Half-width of the wide view (dimensionless). Default: ``min(10, 1.05 max |L|)`` over the
         finite points of both curves. Either way at least ``1.5`` and ``1.2 (sigma + r_m)``, so
         that the whole circle is in view.
-    {{title}}
-    {{figsize_in}}
+    {{title_and_size}}
 
     Returns
     -------
@@ -678,7 +679,7 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
 
 
 # --- Figs. 6 and 8 ---------------------------------------------------------------------------
-@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
+@shared_parameters(axis_title_and_size=_AXIS_TITLE_AND_SIZE)
 def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *, title=None,
                           figsize_in=(6.4, 4.4)) -> Plotted:
     """``|S_ii|`` before and after the peak filter against ``1/|W_S,i|`` in dB (paper Figs. 6, 8).
@@ -695,9 +696,7 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
         be None). NaN (an undamped filter exactly on a grid point) and zero are not drawn.
     W_S : complex or magnitude array, shape (n_freq,)
         Sensitivity weight ``|W_S| = alpha |d|`` (eq. 17); zeros and NaN are not drawn (``1/0``).
-    {{axis_name}}
-    {{title}}
-    {{figsize_in}}
+    {{axis_title_and_size}}
 
     Returns
     -------
@@ -748,7 +747,7 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
 
 
 # --- Fig. 9 ----------------------------------------------------------------------------------
-@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
+@shared_parameters(axis_name=_AXIS_NAME, title_and_size=_TITLE_AND_SIZE)
 def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x",
                     labels=("without peak filter", "with peak filter"), *, title=None,
                     figsize_in=(6.4, 4.0)) -> Plotted:
@@ -776,8 +775,7 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
     labels : (str, str)
         Legend labels of the before curve and of an array ``e_after`` (a dict ``e_after`` is
         labelled by its keys).
-    {{title}}
-    {{figsize_in}}
+    {{title_and_size}}
 
     Returns
     -------
@@ -841,7 +839,7 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
 
 
 # --- Fig. 10 ---------------------------------------------------------------------------------
-@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
+@shared_parameters(axis_name=_AXIS_NAME, title_and_size=_TITLE_AND_SIZE)
 def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, mark_hz=None,
                         title=None, figsize_in=(6.4, 4.2)) -> Plotted:
     """Power (or amplitude) spectra of the error, log-log (paper Fig. 10).
@@ -865,8 +863,7 @@ def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, 
     {{axis_name}}
     mark_hz : float, optional
         A frequency in Hz to mark with a vertical line (e.g. the peak filter's 6.67 Hz).
-    {{title}}
-    {{figsize_in}}
+    {{title_and_size}}
 
     Returns
     -------
@@ -1056,7 +1053,7 @@ def near_optimal_range(rho: np.ndarray, alpha: np.ndarray, fraction: float) -> t
     return float(r[near.min()]), float(r[near.max()])
 
 
-@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
+@shared_parameters(axis_title_and_size=_AXIS_TITLE_AND_SIZE)
 def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis_name="x", title=None,
                        figsize_in=(6.4, 4.2)) -> Plotted:
     """Best ``alpha`` against ``rho`` (log x), showing where the optimum is flat.
@@ -1076,9 +1073,7 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
         outermost points, or the rho range itself (``0 < rho_lo <= rho_hi``), shaded as given.
     markers : dict label -> (rho, alpha), optional
         Solutions to mark (e.g. ``{'NLP (IPOPT)': (...), 'CCCP': (...)}``).
-    {{axis_name}}
-    {{title}}
-    {{figsize_in}}
+    {{axis_title_and_size}}
 
     Returns
     -------
@@ -1413,7 +1408,7 @@ def _draw_iterate_panel(ax, b: _Bisection, runs: list[np.ndarray], name: str, lo
     ax.set_ylabel(f"{name} [-]")
 
 
-@shared_parameters(title=_TITLE, figsize_in=_FIGSIZE_IN)
+@shared_parameters(title_and_size=_TITLE_AND_SIZE)
 def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=None, midpoint=None, rtol=None,
                       title=None, figsize_in=(9.6, 9.0)) -> Plotted:
     """The bisection on alpha and the CCCP iterates inside it, four stacked panels.
@@ -1446,8 +1441,9 @@ def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=No
     bracket : (alpha_min, alpha_max) or mapping, optional
         The initial bracket (paper: 1e5, 1e7), needed when the steps lack ``alpha_lo``/``alpha_hi``.
         A mapping may carry ``alpha_min``, ``alpha_max`` and the final ``alpha_ok``, ``alpha_ng``;
-        the final pair is then shown in the title (with certificates a solver may raise
-        ``alpha_ok`` above the alphas it tested, which the rebuilt bracket cannot know).
+        the final pair is then shown in the first panel's title and as dashed lines (with
+        certificates a solver may raise ``alpha_ok`` above the alphas it tested, which the rebuilt
+        bracket cannot know).
     midpoint : {None, 'geometric', 'arithmetic'}
         When the bracket is rebuilt: the rule the bisection used for its next alpha. Each test
         strictly inside the bracket then reveals the bracket's lower end (``alpha_ok = a^2 /
@@ -1462,8 +1458,7 @@ def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=No
         For flat records: ``certified_of(record) -> alpha``, the largest alpha the record's point
         satisfies (20)-(22) for on the full grid (0 where (20) or (21) fails), e.g. the problem's
         ``alpha_star``. Shown as the "certified" marks that explain a jump of ``alpha_ok``.
-    {{title}}
-    {{figsize_in}}
+    {{title_and_size}}
 
     Returns
     -------
@@ -1576,7 +1571,7 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
 
 
 # --- the peak filter and the controller with it ---------------------------------------------------
-@shared_parameters(axis_name=_AXIS_NAME, title=_TITLE, figsize_in=_FIGSIZE_IN)
+@shared_parameters(axis_title_and_size=_AXIS_TITLE_AND_SIZE)
 def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_in=(9.6, 4.6)) -> Plotted:
     """Bode diagram of the peak filter ``F`` (eq. 1) and, beside it, of ``C`` and ``C F``.
 
@@ -1594,9 +1589,7 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
     C : complex array, shape (n_freq,), optional
         The fixed controller ``C_i(j omega)`` of the axis, finite; without it only the filter is
         drawn.
-    {{axis_name}}
-    {{title}}
-    {{figsize_in}}
+    {{axis_title_and_size}}
 
     Returns
     -------
