@@ -13,8 +13,8 @@ Conventions (STYLE.md rule 1): frequencies passed to these functions are in Hz (
 times in s (``t_s``); complex loop responses are dimensionless; errors are in SI units and
 scaled to a readable SI prefix on the axis (``4.65e-6 m`` is shown as ``4.65 µm``).
 Sizes and fonts are chosen for the report's column: no figure is wider than
-:data:`MAX_WIDTH_IN` (shown at 96 px per inch, its drawn size) and no text is smaller than
-:data:`MIN_TEXT_PT`; legends are placed outside the axes, so they never hide data.
+:data:`MAX_WIDTH_IN` (shown at 96 px per inch, its drawn size; the Bode matrix only up to its
+default of 6 columns) and no text is smaller than :data:`MIN_TEXT_PT`; legends are placed outside the axes, so they never hide data.
 """
 
 from __future__ import annotations
@@ -120,9 +120,9 @@ def _rc() -> dict:
 # Parameter texts shared by the draw_* functions' docstrings (casapeak.docstrings), written once.
 _AXIS_NAME = """\
 axis_name : str
-    Name of the stage axis (``'x'``, ``'theta_z'``, ...), shown as the subscript of the plotted
-    quantity in the title, labels and legend (``'x'`` gives ``L_x``; Greek names become symbols,
-    characters other than letters, digits and ``_`` are dropped)."""
+    Name of the stage axis (``'x'``, ``'theta_z'``, ...), shown in the title, labels and legend,
+    as the subscript of the plotted quantity (``'x'`` gives ``L_x``, ``S_x``, ``e_x``); Greek
+    names become symbols, characters other than letters, digits and ``_`` are dropped."""
 _TITLE = """\
 title : str, optional
     Title of the figure; None (default) gives one that says what is drawn."""
@@ -243,11 +243,12 @@ def _split_prefixed(unit: str) -> tuple[float, str]:
 def si_scale(max_abs: float, unit: str) -> tuple[float, str]:
     """The SI prefix that shows ``max_abs`` (in ``unit``) as a number from 1 to 1000.
 
-    E.g. ``si_scale(4.65e-6, 'm') == (1e6, 'µm')``. Prefixes from ``''`` down to femto; values of
-    1 or more keep the base unit; zero, a negative or a non-finite value, or an empty unit, keeps
-    the unit as given (factor 1). A prefixed length or angle (``'mm'``, ``'µrad'``) is re-prefixed
-    from its base unit: ``si_scale(4.47e-5, 'mm') == (1e6, 'nm')``; any other unit is taken as a
-    base unit (``'mN'`` would become ``'µmN'``), so pass the SI unit itself.
+    E.g. ``si_scale(4.65e-6, 'm') == (1e6, 'µm')``. Prefixes from ``''`` down to femto (smaller
+    values get femto too); values of 1 or more keep the base unit; zero, a negative or a
+    non-finite value, or an empty unit, keeps the unit as given (factor 1). A prefixed length or
+    angle (``'mm'``, ``'µrad'``) is re-prefixed from its base unit: ``si_scale(4.47e-5, 'mm')`` is
+    ``(1e6, 'nm')`` up to rounding; any other unit is taken as a base unit
+    (``si_scale(1e-6, 'mN') == (1e6, 'µmN')``), so pass the SI unit itself.
 
     Parameters
     ----------

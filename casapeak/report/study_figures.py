@@ -56,8 +56,8 @@ _LOOP_TERMS = """\
 G : complex ndarray, shape (n_freq,)
     ``P_ii C_i``, the axis's open loop without peak filter, with the loop delay (dimensionless).
 lam : ndarray, shape (n_freq,)
-    The interaction index ``lambda`` of eqs. (9)-(11) with the band mask applied: 0 outside
-    ``f_c/2 <= f < 2 f_c``, where (21) does not apply.
+    The interaction index ``lambda`` of eqs. (9)-(11) with the band mask applied: 0 outside the
+    Gershgorin band (paper: ``f_c/2 <= f < 2 f_c``), where (21) does not apply.
 d : ndarray, shape (n_freq,)
     ``|d|``, the disturbance magnitude of eq. (15) on the grid (``alpha`` carries the scale,
     ``|W_S| = alpha |d|``, eq. (17)).
@@ -545,7 +545,7 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
     ``fig_dir/index.json`` records each figure's key, size and smallest text; a figure is
     redrawn when its key differs, its PNG is missing, or the stage files have no sha256 in the
     manifest (then nothing proves they are unchanged). The figures to draw are drawn on up to
-    ``workers`` cores (None: every core this process may use; 1: one after the other here), see
+    ``workers`` cores (1: one after the other, in this process), see
     :mod:`casapeak.report.figure_pool`; under :func:`casapeak.report.figure_layout.classic_drawing`
     they are drawn one after the other, the former way.
 
@@ -560,7 +560,9 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
         Resolution in pixels per inch (default :data:`casapeak.report.plots.DEFAULT_DPI`); part of
         each figure's key.
     workers : int, optional
-        Largest number of cores to draw on (None: :func:`casapeak.report.figure_pool.default_workers`).
+        Largest number of cores to draw on. None (default): as many as
+        :func:`casapeak.report.figure_pool.default_workers` says (``CASAPEAK_REPORT_WORKERS`` if
+        set, else the usable cores unless the machine's load leaves no core idle).
 
     Returns
     -------
