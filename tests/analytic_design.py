@@ -47,6 +47,8 @@ def analytic_axis(filters=None, settings=None, masses=(25.0,), d=None, lam=None)
                        filters or [PeakFilterSpec(6.67)], settings or DesignSettings(), SIGMA, R_M)
 
 
+# The filter polynomials are written out again here on purpose (casapeak/design/export.py has the
+# same lines): the reference must not share code with what it checks.
 def numpy_ratios(ap, params, alpha):
     """Exact ratios lhs/rhs per kind and variant from the paper's definitions, numpy only."""
     s = 1j * ap.omega
