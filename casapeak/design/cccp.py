@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
@@ -348,95 +349,136 @@ class CCCPSolver:
             raise SpecificationError(f"alpha bounds must satisfy 0 < alpha_min < alpha_max; got ({lo}, {hi})")
         widen = s.widen_bracket if widen is None else widen
         q0 = ap.q_start() if q_start is None else np.asarray(q_start, dtype=float)
-        iterates: list[dict] = []
-        notes: list[str] = []
-        bracket = {"alpha_min": lo, "alpha_max": hi, "widenings": []}
-        step = 0
-        ok, q_ok, st = self.feasibility(lo, q0, iterates, step)
+        b = _Bisection(alpha_ok=lo, alpha_ng=hi, q_ok=q0, bracket={"alpha_min": lo, "alpha_max": hi, "widenings": []})
+        self._test_the_bracket(b, lo, hi, q0, certificates)
+        if b.alpha_ok >= hi:
+            self._widen_the_bracket(b, widen)
+        self._bisect(b, certificates)
+        failed = self._failed_solves(b)
+        b.bracket.update(alpha_ok=b.alpha_ok, alpha_ng=b.alpha_ng, steps=b.step)
+        return self._solution(b, failed, time.perf_counter() - t_start)
+
+    # --- the steps of solve (each updates the bisection record b) ------------------------------
+    def _test_the_bracket(self, b: _Bisection, lo: float, hi: float, q0: np.ndarray, certificates: bool) -> None:
+        """The CCCP at ``alpha_min`` (SolverError when its conic solve fails, InfeasibleError when it
+        finds no point) and then at ``alpha_max`` from the point found."""
+        ap = self.problem
+        ok, q_ok, st = self.feasibility(lo, q0, b.iterates, b.step)
         if not ok and st == statuses.STEP_FAILED:
-            last = iterates[-1]
+            last = b.iterates[-1]
             raise SolverError(f"axis {ap.name!r}: the conic solver failed at alpha_min = {lo:.4g}: {last['status']}"
                               + (f" ({last['solver_message']})" if last.get("solver_message") else ""))
         if not ok:
             raise InfeasibleError(f"axis {ap.name!r}: even alpha_min = {lo:.4g} is infeasible for the CCCP "
                                   f"from {ap.params_from_q(q0)} ({st}); lower alpha_bounds[0] or relax the margins")
-        alpha_ok = max(lo, ap.alpha_star(q_ok)[0]) if certificates else lo
-        alpha_ng = hi
-        status = statuses.CONVERGED
-        if alpha_ok < hi:
-            step += 1
-            ok, q, st = self.feasibility(hi, q_ok, iterates, step)
+        b.q_ok, b.alpha_ok = q_ok, (max(lo, ap.alpha_star(q_ok)[0]) if certificates else lo)
+        if b.alpha_ok < hi:
+            b.step += 1
+            ok, q, st = self.feasibility(hi, b.q_ok, b.iterates, b.step)
             a_star = ap.alpha_star(q)[0]
             if ok:
-                q_ok, alpha_ok = q, max(hi, a_star) if certificates else hi
-            elif certificates and a_star > alpha_ok:
-                q_ok, alpha_ok = q, a_star
-        if alpha_ok >= hi:
-            n_w = 0
-            while widen and alpha_ok >= alpha_ng and n_w < s.max_widen:
-                n_w += 1
-                new_hi = alpha_ng * s.widen_factor
-                bracket["widenings"].append(new_hi)
-                step += 1
-                ok, q, st = self.feasibility(new_hi, q_ok, iterates, step)
-                if ok:
-                    q_ok, alpha_ok = q, max(new_hi, ap.alpha_star(q)[0])
-                alpha_ng = new_hi
-            if alpha_ok >= alpha_ng:
-                status = statuses.UPPER_BOUND_FEASIBLE
-                notes.append(f"alpha_max = {alpha_ng:.4g} is feasible (a point supports alpha = {alpha_ok:.4g}): "
-                             "the bracket does not contain the optimum; widen it (widen_bracket=True) "
-                             "or raise alpha_bounds[1]")
+                b.q_ok, b.alpha_ok = q, max(hi, a_star) if certificates else hi
+            elif certificates and a_star > b.alpha_ok:
+                b.q_ok, b.alpha_ok = q, a_star
+
+    def _widen_the_bracket(self, b: _Bisection, widen: bool) -> None:
+        """The top of the bracket is feasible: raise it by ``widen_factor`` (at most ``max_widen``
+        times, when ``widen``); still feasible at the end: UPPER_BOUND_FEASIBLE, with a note."""
+        ap, s = self.problem, self.problem.settings
+        n_w = 0
+        while widen and b.alpha_ok >= b.alpha_ng and n_w < s.max_widen:
+            n_w += 1
+            new_hi = b.alpha_ng * s.widen_factor
+            b.bracket["widenings"].append(new_hi)
+            b.step += 1
+            ok, q, st = self.feasibility(new_hi, b.q_ok, b.iterates, b.step)
+            if ok:
+                b.q_ok, b.alpha_ok = q, max(new_hi, ap.alpha_star(q)[0])
+            b.alpha_ng = new_hi
+        if b.alpha_ok >= b.alpha_ng:
+            b.status = statuses.UPPER_BOUND_FEASIBLE
+            b.notes.append(f"alpha_max = {b.alpha_ng:.4g} is feasible (a point supports alpha = {b.alpha_ok:.4g}): "
+                           "the bracket does not contain the optimum; widen it (widen_bracket=True) "
+                           "or raise alpha_bounds[1]")
+
+    def _bisect(self, b: _Bisection, certificates: bool) -> None:
+        """The paper's bisection (geometric midpoints) until ``alpha_ng / alpha_ok - 1 <= alpha_rtol``,
+        the step cap, or a bracket at float resolution (BISECTION_STEP_CAP, with a note)."""
+        ap, s = self.problem, self.problem.settings
         n_bisect = 0
-        while status == statuses.CONVERGED and alpha_ng / alpha_ok - 1.0 > s.alpha_rtol:
-            a = float(np.sqrt(alpha_ok * alpha_ng))
-            if n_bisect >= s.bisection_max_steps or not alpha_ok < a < alpha_ng:
+        while b.status == statuses.CONVERGED and b.alpha_ng / b.alpha_ok - 1.0 > s.alpha_rtol:
+            a = float(np.sqrt(b.alpha_ok * b.alpha_ng))
+            if n_bisect >= s.bisection_max_steps or not b.alpha_ok < a < b.alpha_ng:
                 # the step cap, or a bracket at float resolution: a tolerance this tight cannot be met
-                notes.append(f"bisection stopped after {n_bisect} steps with alpha_ng / alpha_ok - 1 = "
-                             f"{alpha_ng / alpha_ok - 1:.3g} above the tolerance {s.alpha_rtol:.3g} ("
-                             + ("step cap bisection_max_steps" if n_bisect >= s.bisection_max_steps
-                                else "the bracket is at float resolution") + ")")
-                status = statuses.BISECTION_STEP_CAP
+                b.notes.append(f"bisection stopped after {n_bisect} steps with alpha_ng / alpha_ok - 1 = "
+                               f"{b.alpha_ng / b.alpha_ok - 1:.3g} above the tolerance {s.alpha_rtol:.3g} ("
+                               + ("step cap bisection_max_steps" if n_bisect >= s.bisection_max_steps
+                                  else "the bracket is at float resolution") + ")")
+                b.status = statuses.BISECTION_STEP_CAP
                 break
             n_bisect += 1
-            step += 1
-            ok, q, st = self.feasibility(a, q_ok, iterates, step)
+            b.step += 1
+            ok, q, st = self.feasibility(a, b.q_ok, b.iterates, b.step)
             a_star = ap.alpha_star(q)[0]
             if ok:
-                alpha_ok, q_ok = (max(a, a_star), q) if certificates else (a, q)
-                if a_star >= alpha_ng:
-                    notes.append(f"a point found at alpha = {a:.4g} supports alpha = {a_star:.4g} above the "
-                                 f"alpha judged infeasible ({alpha_ng:.4g}): the CCCP's infeasible verdict is local")
+                b.alpha_ok, b.q_ok = (max(a, a_star), q) if certificates else (a, q)
+                if a_star >= b.alpha_ng:
+                    b.notes.append(f"a point found at alpha = {a:.4g} supports alpha = {a_star:.4g} above the "
+                                   f"alpha judged infeasible ({b.alpha_ng:.4g}): the CCCP's infeasible verdict is local")
             else:
-                alpha_ng = a
-                if certificates and a_star > alpha_ok:
-                    alpha_ok, q_ok = a_star, q
-        failed = [r for r in iterates if r.get("status") not in statuses.SOLVED | {statuses.START_FEASIBLE, statuses.BACKTRACKING_FAILED}]
+                b.alpha_ng = a
+                if certificates and a_star > b.alpha_ok:
+                    b.alpha_ok, b.q_ok = a_star, q
+
+    def _failed_solves(self, b: _Bisection) -> list[dict]:
+        """The iterates whose conic solve failed (counted as infeasible, with a note); SolverError when
+        every solve failed."""
+        failed = [r for r in b.iterates
+                  if r.get("status") not in statuses.SOLVED | {statuses.START_FEASIBLE, statuses.BACKTRACKING_FAILED}]
         if failed:
-            n_ok = sum(1 for r in iterates if r.get("status") in statuses.SOLVED)
+            n_ok = sum(1 for r in b.iterates if r.get("status") in statuses.SOLVED)
             if n_ok == 0:
-                raise SolverError(f"axis {ap.name!r}: every conic solve failed ({len(failed)}); first status: "
+                raise SolverError(f"axis {self.problem.name!r}: every conic solve failed ({len(failed)}); first status: "
                                   f"{failed[0]['status']}")
-            notes.append(f"{len(failed)} CCCP steps failed in the conic solver (first: {failed[0]['status']}); "
-                         "those alphas were counted as infeasible")
-        bracket.update(alpha_ok=alpha_ok, alpha_ng=alpha_ng, steps=step)
-        wall = time.perf_counter() - t_start
-        q_ok = np.clip(q_ok, *ap.q_bounds())
+            b.notes.append(f"{len(failed)} CCCP steps failed in the conic solver (first: {failed[0]['status']}); "
+                           "those alphas were counted as infeasible")
+        return failed
+
+    def _solution(self, b: _Bisection, failed: list[dict], wall: float) -> DesignSolution:
+        """The answer: the last feasible point (clipped to the bounds), its alpha capped by the
+        certified ``alpha_star`` there, and the exact check of (20)-(22) at it."""
+        ap, s = self.problem, self.problem.settings
+        q_ok = np.clip(b.q_ok, *ap.q_bounds())
         ap.require_within_bounds(q_ok, "the CCCP")
         a_cert, _ = ap.alpha_star(q_ok)
-        alpha = min(alpha_ok, a_cert)
+        alpha = min(b.alpha_ok, a_cert)
         check = ap.check(q_ok, alpha)
-        n_inner_bad = sum(1 for r in iterates if r.get("status") != statuses.START_FEASIBLE and not r.get("inner_ok", True))
+        n_inner_bad = sum(1 for r in b.iterates
+                          if r.get("status") != statuses.START_FEASIBLE and not r.get("inner_ok", True))
         if n_inner_bad:
-            notes.append(f"{n_inner_bad} iterates broke the inner-approximation check (tolerance {INNER_TOL})")
+            b.notes.append(f"{n_inner_bad} iterates broke the inner-approximation check (tolerance {INNER_TOL})")
         return DesignSolution(axis=ap.name, solver="cccp", alpha=alpha, alpha_certified=a_cert,
-                              params=ap.params_from_q(q_ok), q=q_ok, success=bool(check.feasible), status=status,
-                              check=check, wall_time_s=wall, iterates=iterates, bracket=bracket, notes=notes,
+                              params=ap.params_from_q(q_ok), q=q_ok, success=bool(check.feasible), status=b.status,
+                              check=check, wall_time_s=wall, iterates=b.iterates, bracket=b.bracket, notes=b.notes,
                               settings={**s.to_dict(), "cvxpy_solver": self.solver_name, "rows_stab": self.m_stab,
                                         "rows_sens": self.m_sens},
                               stats={"n_conic_solves": self.n_solves, "conic_solve_time_s": self.solve_time_s,
-                                     "n_iterates": len(iterates), "n_rows": ap.n_rows,
+                                     "n_iterates": len(b.iterates), "n_rows": ap.n_rows,
                                      "n_failed_conic_solves": len(failed)})
+
+
+@dataclass
+class _Bisection:
+    """The state of :meth:`CCCPSolver.solve`'s bisection on alpha, shared by its steps."""
+
+    alpha_ok: float          # largest alpha shown feasible (certified by alpha_star where used)
+    alpha_ng: float          # smallest alpha judged infeasible
+    q_ok: np.ndarray         # the point that shows alpha_ok
+    bracket: dict
+    step: int = 0
+    status: str = statuses.CONVERGED
+    iterates: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
 
 
 # The same convenience as casapeak.design.nlp.solve_nlp: one per solver, so that each module's API stands alone.
