@@ -39,12 +39,13 @@ from casapeak.verification import stage_verification
 WORKER_PER_STAGE_VARIABLE = "CASAPEAK_WORKER_PER_STAGE"
 
 __all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",
-           "scan_setup", "import_in_background", "check_precondition", "WORKER_PER_STAGE_VARIABLE",
+           "scan_setup", "import_in_background", "draw_plant_figure_in_background", "check_precondition", "WORKER_PER_STAGE_VARIABLE",
            "NO_BACKGROUND_IMPORTS_VARIABLE"]
 
 logger = logging.getLogger(__name__)
 
-#: ``1``: no :func:`import_in_background` (the baseline of ``benchmarks/bench_all.py``).
+#: ``1``: no :func:`import_in_background` and no :func:`draw_plant_figure_in_background` (the
+#: baseline of ``benchmarks/bench_all.py``).
 NO_BACKGROUND_IMPORTS_VARIABLE = "CASAPEAK_NO_BACKGROUND_IMPORTS"
 
 #: Third-party modules the later stages need, imported in a background thread while the plant
@@ -935,6 +936,35 @@ def import_in_background(modules) -> threading.Thread | None:
     return thread
 
 
+def draw_plant_figure_in_background(folder: Path) -> threading.Thread | None:
+    """Draw the report's plant figure (:func:`casapeak.report.study_figures.draw_plant_figure`) in a
+    daemon thread, while the FMU worker runs the scan and the identification and this process only
+    waits; return the thread (None when switched off by ``CASAPEAK_NO_BACKGROUND_IMPORTS=1``).
+
+    The report module is imported here, in the calling thread, so that the thread imports nothing of
+    casapeak while a stage may (no two threads waiting on each other's import locks). A failure is
+    only logged: the report draws the figure itself then, and raises what is wrong.
+
+    Parameters
+    ----------
+    folder : Path
+        The results folder, its plant stage complete.
+    """
+    if os.environ.get(NO_BACKGROUND_IMPORTS_VARIABLE) == "1":
+        return None
+    from casapeak.report.study_figures import draw_plant_figure
+
+    def work():
+        try:
+            draw_plant_figure(folder)
+        except Exception as err:  # noqa: BLE001 - the report draws it again and reports the error
+            logger.debug("the plant figure was not drawn ahead of the report (%s: %s)", type(err).__name__, err)
+
+    thread = threading.Thread(target=work, name="casapeak-plant-figure", daemon=True)
+    thread.start()
+    return thread
+
+
 def run_study(config: dict, overwrite: bool = False, report: bool = True, stages=STAGES,
               log: Callable[[str], None] | None = None, recipe: PlantRecipe | None = None,
               overrides: dict[str, Callable] | None = None) -> StudyResult:
@@ -979,19 +1009,23 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     bar = tqdm(total=len(stages), desc="casapeak study", unit="stage", disable=not progress, leave=False)
     study = Study(config, run, progress=progress, log=log, recipe=recipe, overrides=dict(overrides or {}))
     imports = import_in_background(_later_stage_modules(stages, report))
+    plant_figure = None
     summaries = {}
     try:
         for name in stages:
             bar.set_postfix_str(name)
+            if name == "scan" and report and run.has_stage("plant") and not run.has_stage("scan"):
+                plant_figure = draw_plant_figure_in_background(run.path)
             summaries[name] = study.stage(name, lambda name=name: study.stage_function(name)(study))
             bar.update()
         if tuple(stages) == STAGES:
             run.mark_complete()  # before the report, which shows the run's status
-        # Neither the FMU worker nor the imports are needed by the report; ended first, so that the
-        # report draws in a process with no other thread (it may fork to draw figures in parallel).
+        # Neither the FMU worker nor the background threads are needed by the report; ended first, so
+        # that the report draws in a process with no other thread (it may fork to draw in parallel).
         study.close()
-        if imports is not None:
-            imports.join()
+        for thread in (imports, plant_figure):
+            if thread is not None:
+                thread.join()
         reports = []
         if report:
             study.log("[report] ...")
@@ -1005,8 +1039,9 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
         bar.close()
         study.close()
         run.close()
-        if imports is not None:
-            imports.join(timeout=30.0)  # not left importing into an interpreter that shuts down
+        for thread in (imports, plant_figure):
+            if thread is not None:
+                thread.join(timeout=30.0)  # not left working in an interpreter that shuts down
     return StudyResult(run.path, summaries, reports)
 
 

@@ -35,3 +35,28 @@ def test_background_import_fills_sys_modules_and_leaves_failures_to_the_stage(mo
     monkeypatch.setenv(pipeline.NO_BACKGROUND_IMPORTS_VARIABLE, "1")
     assert pipeline.import_in_background(("json.tool",)) is None
     assert pipeline.import_in_background(()) is None
+
+
+def test_the_plant_figure_drawn_ahead_is_the_one_the_report_keeps(small_study, tmp_path, caplog):
+    # draw_plant_figure (run by the study while the FMU worker scans) must give the key the report's
+    # draw_figures computes for the same figure, so that the report keeps it instead of redrawing it
+    import logging
+    import shutil
+
+    from casapeak.report.study_figures import draw_plant_figure
+    from casapeak.report.study_report import study_report
+
+    folder = tmp_path / "run"
+    shutil.copytree(small_study, folder, ignore=shutil.ignore_patterns("figures", "report.*"))
+    (drawn,) = draw_plant_figure(folder)
+    assert drawn.redrawn and drawn.path == folder / "figures" / "plant_bode.png"
+    stamp = drawn.path.stat().st_mtime_ns
+    with caplog.at_level(logging.INFO, logger="casapeak.report.study_figures"):
+        study_report(folder)
+    assert drawn.path.stat().st_mtime_ns == stamp  # kept, not drawn again
+    assert any("1 kept" in r.getMessage() for r in caplog.records)
+
+
+def test_the_plant_figure_is_not_drawn_ahead_when_switched_off(monkeypatch, tmp_path):
+    monkeypatch.setenv(pipeline.NO_BACKGROUND_IMPORTS_VARIABLE, "1")
+    assert pipeline.draw_plant_figure_in_background(tmp_path) is None

@@ -30,12 +30,13 @@ from casapeak.report.document import PAPER_FIGURES
 from casapeak.report.figure_pool import FigureJob, FigureResult, draw_all
 from casapeak.report.numbers import number
 from casapeak.report.plant_facts import STAGE_UNITS, PlantFacts, plant_facts
-from casapeak.report.run_files import RunFiles
+from casapeak.report.run_files import RunFiles, _load_stage
+from casapeak.results import read_manifest
 from casapeak.spectrum import psd
 
 __all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "axis_loops", "constraint_margins", "alpha_certified",
            "figure_specs", "draw_figures", "SOLVER_LABELS", "UNITS", "low_frequency_peak_hz", "run_plant_facts",
-           "bode_cell_in"]
+           "bode_cell_in", "plant_figure_spec", "draw_plant_figure"]
 
 log = logging.getLogger(__name__)
 
@@ -514,14 +515,56 @@ def figure_specs(run: RunFiles, loops: list[AxisLoop]) -> list[FigureSpec]:
     list of FigureSpec
         Not yet drawn: each one's ``draw`` draws it.
     """
-    P = _plant_frd(run)
-    specs = [FigureSpec("plant_bode", _plant_caption(run, P), ("plant",),
-                        lambda: plots.draw_bode_matrix(P, cell_in=bode_cell_in(max(P.shape))))]
+    specs = [plant_figure_spec(run)]
     for loop in loops:
         specs += _axis_specs(run, loop)
     for loop in loops:
         specs += _error_specs(run, loop.axis)
     return specs
+
+
+@shared_parameters(run=_RUN)
+def plant_figure_spec(run: RunFiles) -> FigureSpec:
+    """The report's first figure: the plant FRD's Bode matrix (from the plant stage alone).
+
+    Its key depends on the plant stage's files only, so it can be drawn before the other stages
+    have run (:func:`draw_plant_figure`).
+
+    Parameters
+    ----------
+    {{run}}
+
+    Returns
+    -------
+    FigureSpec
+        ``plant_bode``, drawn from the plant stage's FRD.
+    """
+    P = _plant_frd(run)
+    return FigureSpec("plant_bode", _plant_caption(run, P), ("plant",),
+                      lambda: plots.draw_bode_matrix(P, cell_in=bode_cell_in(max(P.shape))))
+
+
+def draw_plant_figure(folder) -> list[DrawnFigure]:
+    """Draw the plant's Bode matrix into ``folder/figures`` as soon as the plant stage is complete,
+    so that the report, later, finds it drawn (same key as :func:`draw_figures` gives it there).
+
+    The study draws it in a thread while the FMU worker runs the scan and the identification,
+    when this process would only wait. Nothing else of the folder is read.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        A results folder whose plant stage is complete (ResultsError otherwise).
+
+    Returns
+    -------
+    list of DrawnFigure
+        The one figure.
+    """
+    folder = Path(folder)
+    run = RunFiles(folder, read_manifest(folder))
+    run.summaries["plant"], run.arrays["plant"] = _load_stage(folder, "plant")
+    return draw_figures(run, [plant_figure_spec(run)], folder / "figures", workers=1)
 
 
 def _code_digest() -> str:
