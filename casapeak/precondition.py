@@ -231,6 +231,78 @@ def _advice(name, m, clear, f, fc, gm_up, gm_db, pm_deg, L) -> str:
     return f"lower the crossover ({fc:.4g} Hz) to raise the gain margin"
 
 
+def _axis_precondition(name: str, L: np.ndarray, omega: np.ndarray, lam: np.ndarray, sigma: float, r_m: float,
+                       gm_db: float, pm_deg: float, band: tuple[float, float]) -> dict:
+    """One axis's loop ``L = P_ii C_i`` against the circle (20) and its Gershgorin band (21) with
+    ``F = 1``: its margins, clearances and ``problems`` (each naming frequency, margins and what to
+    change; none when it passes)."""
+    a, b = band
+    f = omega / TWO_PI
+    m = loop_margins(L, omega)
+    fc = m.crossover_hz
+    above = m.phase_crossovers_hz > (fc if math.isfinite(fc) else 0.0)
+    gm_up = float(np.min(m.gain_margins_db[above])) if np.any(above) else math.inf
+    clear = np.abs(L + sigma) - r_m
+    k = int(np.argmin(clear))
+    row = {"crossover_hz": float(fc), "phase_margin_deg": float(m.phase_margin_deg), "gain_margin_db": gm_up,
+           "circle_clearance": float(clear[k]), "circle_clearance_hz": float(f[k]),
+           "gershgorin_clearance": math.nan, "gershgorin_hz": math.nan}
+    problems = []
+    if not math.isfinite(fc):
+        problems.append(f"axis {name!r}: the loop P_ii C_i never crosses 0 dB on the grid "
+                        f"[{f[0]:.4g}, {f[-1]:.4g}] Hz; check the controller's gain and the plant's units")
+    else:
+        found = f"GM {gm_up:.2f} dB, PM {m.phase_margin_deg:.1f} deg at crossover {fc:.4g} Hz"
+        if clear[k] < 0:
+            problems.append(
+                f"axis {name!r}: the unfiltered loop enters the {gm_db:g} dB / {pm_deg:g} deg margin circle "
+                f"(eq. 20, F = 1) at {f[k]:.4g} Hz (clearance {clear[k]:.3f}); {found}; "
+                + _advice(name, m, clear, f, fc, gm_up, gm_db, pm_deg, L))
+        in_band = (f >= a * fc) & (f < b * fc)
+        if np.any(in_band):
+            g = np.abs(1.0 + L[in_band]) - lam[in_band] * np.abs(L[in_band])
+            j = int(np.argmin(g))
+            row["gershgorin_clearance"] = float(g[j])
+            row["gershgorin_hz"] = float(f[in_band][j])
+            if g[j] < 0:
+                problems.append(
+                    f"axis {name!r}: the Gershgorin band (eq. 21, F = 1) covers -1 at {f[in_band][j]:.4g} Hz "
+                    f"(|1 + L| - lambda |L| = {g[j]:.3f}, interaction index lambda {lam[in_band][j]:.3g}); {found}; "
+                    "lower the crossover or more phase margin there, or decouple the axes")
+        else:
+            problems.append(f"axis {name!r}: no grid point in the Gershgorin band [{a * fc:.4g}, "
+                            f"{b * fc:.4g}) Hz; extend the grid")
+    row["passed"] = not problems
+    row["problems"] = problems
+    return row
+
+
+def _closed_loop_stability(P, c: np.ndarray, closed_loop_stable: bool | None, open_loop_unstable_poles: int,
+                           problems: list[str]):
+    """``(stable, source, nyquist)`` of the n x n closed loop without filters: as given (from the
+    state space), else counted on the FRD by :func:`nyquist_unstable_poles`; what is wrong is appended
+    to ``problems`` (an unreliable count is a problem too)."""
+    n = P.shape[0]
+    if closed_loop_stable is not None:
+        stable = bool(closed_loop_stable)
+        if not stable:
+            problems.append(f"the {n}x{n} closed loop (state space) is unstable; lower the crossovers or "
+                            "add phase lead, check the plant's sign and units")
+        return stable, "state space", None
+    Lmat = np.einsum("ijk,jk->ijk", P.response, c)
+    nyq = nyquist_unstable_poles(Lmat, P.omega, open_loop_unstable_poles)
+    stable = nyq.unstable_poles == 0
+    if not nyq.reliable:
+        problems.append("the closed-loop stability cannot be told from the FRD (generalized Nyquist): "
+                        + "; ".join(nyq.notes) + "; give closed_loop_stable from the state-space closed loop")
+        stable = False
+    elif not stable:
+        problems.append(f"the {n}x{n} closed loop is unstable: the generalized Nyquist count of "
+                        f"det(I + P C) gives {nyq.unstable_poles} right-half-plane pole(s) "
+                        f"({open_loop_unstable_poles} open-loop); lower the crossovers or add phase lead")
+    return stable, "generalized Nyquist", nyq
+
+
 def check_unfiltered_loops(P, C, *, gm_db: float, pm_deg: float, band_factors=(0.5, 2.0),
                            closed_loop_stable: bool | None = None, open_loop_unstable_poles: int = 0
                            ) -> PreconditionReport:
@@ -277,72 +349,15 @@ def check_unfiltered_loops(P, C, *, gm_db: float, pm_deg: float, band_factors=(0
     if n_out != n_in:
         raise DimensionError(f"check_unfiltered_loops: P must be square; got {n_out}x{n_in}")
     c = _controller_diagonal(C, P)
-    omega = P.omega
-    f = omega / TWO_PI
+    f = P.omega / TWO_PI
     lam = interaction_index(P)
     diag = np.diagonal(P.response, axis1=0, axis2=1).T
     axes, problems = {}, []
     for i, name in enumerate(P.outputs):
-        L = diag[i] * c[i]
-        m = loop_margins(L, omega)
-        fc = m.crossover_hz
-        above = m.phase_crossovers_hz > (fc if math.isfinite(fc) else 0.0)
-        gm_up = float(np.min(m.gain_margins_db[above])) if np.any(above) else math.inf
-        clear = np.abs(L + sigma) - r_m
-        k = int(np.argmin(clear))
-        row = {"crossover_hz": float(fc), "phase_margin_deg": float(m.phase_margin_deg), "gain_margin_db": gm_up,
-               "circle_clearance": float(clear[k]), "circle_clearance_hz": float(f[k]),
-               "gershgorin_clearance": math.nan, "gershgorin_hz": math.nan}
-        axis_problems = []
-        if not math.isfinite(fc):
-            axis_problems.append(f"axis {name!r}: the loop P_ii C_i never crosses 0 dB on the grid "
-                                 f"[{f[0]:.4g}, {f[-1]:.4g}] Hz; check the controller's gain and the plant's units")
-        else:
-            found = f"GM {gm_up:.2f} dB, PM {m.phase_margin_deg:.1f} deg at crossover {fc:.4g} Hz"
-            if clear[k] < 0:
-                axis_problems.append(
-                    f"axis {name!r}: the unfiltered loop enters the {gm_db:g} dB / {pm_deg:g} deg margin circle "
-                    f"(eq. 20, F = 1) at {f[k]:.4g} Hz (clearance {clear[k]:.3f}); {found}; "
-                    + _advice(name, m, clear, f, fc, gm_up, gm_db, pm_deg, L))
-            band = (f >= a * fc) & (f < b * fc)
-            if np.any(band):
-                g = np.abs(1.0 + L[band]) - lam[band] * np.abs(L[band])
-                j = int(np.argmin(g))
-                row["gershgorin_clearance"] = float(g[j])
-                row["gershgorin_hz"] = float(f[band][j])
-                if g[j] < 0:
-                    axis_problems.append(
-                        f"axis {name!r}: the Gershgorin band (eq. 21, F = 1) covers -1 at {f[band][j]:.4g} Hz "
-                        f"(|1 + L| - lambda |L| = {g[j]:.3f}, interaction index lambda {lam[band][j]:.3g}); {found}; "
-                        "lower the crossover or more phase margin there, or decouple the axes")
-            else:
-                axis_problems.append(f"axis {name!r}: no grid point in the Gershgorin band [{a * fc:.4g}, "
-                                     f"{b * fc:.4g}) Hz; extend the grid")
-        row["passed"] = not axis_problems
-        row["problems"] = axis_problems
+        row = _axis_precondition(name, diag[i] * c[i], P.omega, lam, sigma, r_m, gm_db, pm_deg, (a, b))
         axes[name] = row
-        problems.extend(axis_problems)
-
-    nyq = None
-    if closed_loop_stable is None:
-        Lmat = np.einsum("ijk,jk->ijk", P.response, c)
-        nyq = nyquist_unstable_poles(Lmat, omega, open_loop_unstable_poles)
-        stable = nyq.unstable_poles == 0
-        source = "generalized Nyquist"
-        if not nyq.reliable:
-            problems.append("the closed-loop stability cannot be told from the FRD (generalized Nyquist): "
-                            + "; ".join(nyq.notes) + "; give closed_loop_stable from the state-space closed loop")
-            stable = False
-        elif not stable:
-            problems.append(f"the {n_out}x{n_out} closed loop is unstable: the generalized Nyquist count of "
-                            f"det(I + P C) gives {nyq.unstable_poles} right-half-plane pole(s) "
-                            f"({open_loop_unstable_poles} open-loop); lower the crossovers or add phase lead")
-    else:
-        stable = bool(closed_loop_stable)
-        source = "state space"
-        if not stable:
-            problems.append(f"the {n_out}x{n_out} closed loop (state space) is unstable; lower the crossovers or "
-                            "add phase lead, check the plant's sign and units")
+        problems.extend(row["problems"])
+    stable, source, nyq = _closed_loop_stability(P, c, closed_loop_stable, open_loop_unstable_poles, problems)
     report = PreconditionReport(axes, bool(stable), source, nyq, float(gm_db), float(pm_deg), sigma, r_m,
                                 (a, b), problems)
     if problems:
