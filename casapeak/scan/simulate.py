@@ -484,6 +484,35 @@ class ClosedLoopSimulator:
         self._runs += 1
         na, d = len(self.axes), self.delay_samples
         h = 1.0 / self.sample_rate_hz
+        ref, ffe, noise, U, ex_names, ex_vrs = self._input_rows(n, reference, feedforward, sensor_noise, exogenous)
+        RN = np.ascontiguousarray(ref - noise)
+        Y_log = np.zeros((n, na))
+        loop = self._sample_loop(RN, ffe, U, Y_log, ex_names, ex_vrs)
+
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n, desc=description, unit="sample", unit_scale=True, leave=False,
+                   disable=(not progress) or not sys.stderr.isatty())
+        t_wall = time.perf_counter()
+        try:
+            self._run_chunks(loop, n, Y_log, bar, on_chunk)
+        finally:
+            bar.close()
+        wall = time.perf_counter() - t_wall
+        t = np.arange(n) * h
+        applied = U[:n, :na].T.copy()
+        command = U[d:d + n, :na].T.copy()
+        return LoopRecord(t_s=t, position=Y_log.T.copy(), measured=(Y_log + noise).T.copy(),
+                          reference=ref.T.copy(), error=(RN - Y_log).T.copy(), command=command,
+                          applied=applied, wall_s=wall)
+
+    # --- the steps of run ------------------------------------------------------------------------
+    def _input_rows(self, n: int, reference, feedforward, sensor_noise, exogenous):
+        """``(reference, feedforward, noise)`` as ``(n, n_axes)`` rows (zeros where not given), the
+        input rows ``U`` (``n + delay`` rows: the commands land ``delay`` rows down, the exogenous
+        inputs in their columns), the exogenous inputs' names and value references; an error for an
+        unknown input name, DimensionError / DataError for a wrong shape or NaN."""
+        na, d = len(self.axes), self.delay_samples
 
         def rows(arr, what, unit):
             if arr is None:
@@ -501,9 +530,8 @@ class ClosedLoopSimulator:
         exogenous = dict(exogenous or {})
         ex_names = list(exogenous)
         ex_vrs = self.exogenous_vrs(ex_names)
-        nu = na + len(ex_names)
         # Input rows: sample k's held inputs; the command of sample k lands in row k + d.
-        U = np.zeros((n + d, nu))
+        U = np.zeros((n + d, na + len(ex_names)))
         for j, name in enumerate(ex_names):
             col = np.asarray(exogenous[name], dtype=float)
             if col.shape != (n,):
@@ -511,65 +539,57 @@ class ClosedLoopSimulator:
             if not np.all(np.isfinite(col)):
                 raise DataError(f"exogenous input {name!r} has NaN/inf values")
             U[:n, na + j] = col
-        RN = np.ascontiguousarray(ref - noise)
-        Y_log = np.zeros((n, na))
+        return ref, ffe, noise, U, ex_names, ex_vrs
 
+    def _sample_loop(self, RN: np.ndarray, ffe: np.ndarray, U: np.ndarray, Y_log: np.ndarray,
+                     ex_names: list[str], ex_vrs: list[int]) -> Callable[[int, int], None]:
+        """The chunk function ``loop(k0, k1)`` of the engine chosen for these inputs (the C loop, the
+        CasADi loop or the Python loop over ctypes), the plant put at its initial state."""
+        na, d, h = len(self.axes), self.delay_samples, 1.0 / self.sample_rate_hz
         Ac, Bc, Cc, Dc = self.controller_abcd
         nc = Ac.shape[0]
         Mc = np.ascontiguousarray(np.block([[Ac, Bc], [Cc, Dc]]))
-        V = np.zeros(nc + na)      # [x_c; e]
-        Z = np.zeros(nc + na)      # [x_c+; u]
-
         plant = self.plant
         plant_state = plant.x0.copy() if plant.kind == "ModelExchange" else None
         if plant.kind == "ModelExchange":
             plant.set_state_vector(plant_state)
-
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n, desc=description, unit="sample", unit_scale=True, leave=False,
-                   disable=(not progress) or not sys.stderr.isatty())
         engine, fast = self._engine_for([self.actuators[a] for a in self.axes] + ex_names)
         if engine == "c":
             from casapeak.scan.c_loop import CSampleLoop
 
-            loop = CSampleLoop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, h, self.substeps, Mc, RN, ffe,
+            return CSampleLoop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, h, self.substeps, Mc, RN, ffe,
                                U, Y_log, d, plant_state)
-        elif engine == "casadi":
-            loop = _fast_chunks(fast, fast.initial(plant_state), RN, ffe, U, Y_log, na, d)
-        else:
-            loop = _make_loop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, nu, na, h, self.substeps,
-                              Mc, V, Z, nc, RN, ffe, U, Y_log, d, plant_state)
-        t_wall = time.perf_counter()
-        try:
-            k = 0
-            while k < n:
-                k1 = min(n, k + CHUNK_SAMPLES)
-                loop(k, k1)
-                block = Y_log[k:k1]
-                if not np.all(np.isfinite(block)):
-                    bad = k + int(np.argmax(~np.all(np.isfinite(block), axis=1)))
-                    raise FMUCallError(f"FMU {plant.path.name} returned NaN/inf outputs at t = {bad * h:.6g} s")
-                over = np.abs(block) > self.stroke
-                if over.any():
-                    i, j = (int(v[0]) for v in np.nonzero(over))
-                    raise ExperimentError(
-                        f"axis {self.axes[j]!r} left its stroke +-{self.stroke[j]:g} at t = {(k + i) * h:.6g} s "
-                        f"(value {block[i, j]:.4g}); the loop diverges or the excitation/setpoint is too large. "
-                        f"Reduce the excitation amplitude or the scan length, or check stability")
-                bar.update(k1 - k)
-                if on_chunk is not None:
-                    on_chunk(k1, n)
-                k = k1
-        finally:
-            bar.close()
-        wall = time.perf_counter() - t_wall
-        t = np.arange(n) * h
-        applied = U[:n, :na].T.copy()
-        command = U[d:d + n, :na].T.copy()
-        return LoopRecord(t_s=t, position=Y_log.T.copy(), measured=(Y_log + noise).T.copy(),
-                          reference=ref.T.copy(), error=(RN - Y_log).T.copy(), command=command,
-                          applied=applied, wall_s=wall)
+        if engine == "casadi":
+            return _fast_chunks(fast, fast.initial(plant_state), RN, ffe, U, Y_log, na, d)
+        V = np.zeros(nc + na)      # [x_c; e]
+        Z = np.zeros(nc + na)      # [x_c+; u]
+        return _make_loop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, U.shape[1], na, h, self.substeps,
+                          Mc, V, Z, nc, RN, ffe, U, Y_log, d, plant_state)
+
+    def _run_chunks(self, loop, n: int, Y_log: np.ndarray, bar, on_chunk) -> None:
+        """``loop`` over chunks of :data:`CHUNK_SAMPLES` samples; after each, FMUCallError for NaN/inf
+        outputs and ExperimentError for an axis outside its stroke, then the progress bar and
+        ``on_chunk``."""
+        h = 1.0 / self.sample_rate_hz
+        k = 0
+        while k < n:
+            k1 = min(n, k + CHUNK_SAMPLES)
+            loop(k, k1)
+            block = Y_log[k:k1]
+            if not np.all(np.isfinite(block)):
+                bad = k + int(np.argmax(~np.all(np.isfinite(block), axis=1)))
+                raise FMUCallError(f"FMU {self.plant.path.name} returned NaN/inf outputs at t = {bad * h:.6g} s")
+            over = np.abs(block) > self.stroke
+            if over.any():
+                i, j = (int(v[0]) for v in np.nonzero(over))
+                raise ExperimentError(
+                    f"axis {self.axes[j]!r} left its stroke +-{self.stroke[j]:g} at t = {(k + i) * h:.6g} s "
+                    f"(value {block[i, j]:.4g}); the loop diverges or the excitation/setpoint is too large. "
+                    f"Reduce the excitation amplitude or the scan length, or check stability")
+            bar.update(k1 - k)
+            if on_chunk is not None:
+                on_chunk(k1, n)
+            k = k1
 
     def _engine_for(self, input_names: list[str]):
         """``('c' | 'ctypes', None)`` or ``('casadi', CasadiSampleLoop)`` for these driven inputs."""
