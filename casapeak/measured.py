@@ -598,45 +598,53 @@ def controllers_from_spec(spec: Mapping, axes: Sequence[str], base_dir=None) -> 
     blocks: dict[str, TransferFunction] = {}
     frds: dict[str, FRD] = {}
     for a in axes:
-        entry = spec.get(a)
-        if entry is None:
-            continue
-        key = f"{where}.{a}"
-        if not isinstance(entry, Mapping):
-            problems.append(f"{key}: expected a table with num/den (and sample_rate_hz) or frd; got {entry!r:.60}")
-            continue
-        keys = set(entry)
-        if keys == {"frd"}:
-            try:
-                frds[a] = load_frd(resolve(entry["frd"]))
-            except MeasuredDataError as err:
-                problems.append(f"{key}.frd: {err}")
-            continue
-        if keys not in ({"num", "den"}, {"num", "den", "sample_rate_hz"}):
-            problems.append(f"{key}: keys {sorted(keys)}; expected num and den (continuous), num, den and "
-                            "sample_rate_hz (discrete), or frd")
-            continue
-        num = _coefficients(entry["num"], f"{key}.num", problems)
-        den = _coefficients(entry["den"], f"{key}.den", problems)
-        fs = entry.get("sample_rate_hz")
-        if fs is not None and (isinstance(fs, bool) or not isinstance(fs, (int, float)) or not fs > 0
-                               or not math.isfinite(fs)):
-            problems.append(f"{key}.sample_rate_hz must be a number > 0 (Hz); got {fs!r}")
-            continue
-        if num is None or den is None:
-            continue
-        try:
-            blocks[a] = TransferFunction(num, den, fs)
-        except CasapeakError as err:
-            problems.append(f"{key}: {err}")
+        if spec.get(a) is not None:
+            _axis_controller(spec[a], f"{where}.{a}", resolve, blocks, frds, a, problems)
     if problems:
         raise MeasuredDataError("the controllers cannot be built", problems)
     if not frds:
         return ControllerSet({a: AxisController(a, [blocks[a]]) for a in axes}, axes)
-    # at least one measured controller: everything on that grid
-    first = next(iter(frds.values()))
-    omega = first.omega
-    rows = []
+    return _controllers_on_the_frd_grid(axes, blocks, frds, where)
+
+
+def _axis_controller(entry, key: str, resolve, blocks: dict, frds: dict, axis: str, problems: list[str]) -> None:
+    """One axis's entry of the controllers table: an FRD file (into ``frds``) or the coefficients of
+    a continuous or discrete transfer function (into ``blocks``); what is wrong goes to ``problems``."""
+    if not isinstance(entry, Mapping):
+        problems.append(f"{key}: expected a table with num/den (and sample_rate_hz) or frd; got {entry!r:.60}")
+        return
+    keys = set(entry)
+    if keys == {"frd"}:
+        try:
+            frds[axis] = load_frd(resolve(entry["frd"]))
+        except MeasuredDataError as err:
+            problems.append(f"{key}.frd: {err}")
+        return
+    if keys not in ({"num", "den"}, {"num", "den", "sample_rate_hz"}):
+        problems.append(f"{key}: keys {sorted(keys)}; expected num and den (continuous), num, den and "
+                        "sample_rate_hz (discrete), or frd")
+        return
+    num = _coefficients(entry["num"], f"{key}.num", problems)
+    den = _coefficients(entry["den"], f"{key}.den", problems)
+    fs = entry.get("sample_rate_hz")
+    if fs is not None and (isinstance(fs, bool) or not isinstance(fs, (int, float)) or not fs > 0
+                           or not math.isfinite(fs)):
+        problems.append(f"{key}.sample_rate_hz must be a number > 0 (Hz); got {fs!r}")
+        return
+    if num is None or den is None:
+        return
+    try:
+        blocks[axis] = TransferFunction(num, den, fs)
+    except CasapeakError as err:
+        problems.append(f"{key}: {err}")
+
+
+def _controllers_on_the_frd_grid(axes, blocks: dict, frds: dict, where: str) -> FRD:
+    """At least one measured controller: every axis on that file's grid (the transfer functions
+    evaluated there) as one diagonal FRD; MeasuredDataError for a file that is not 1x1 or whose
+    grid differs from the others'."""
+    omega = next(iter(frds.values())).omega
+    rows, problems = [], []
     for a in axes:
         if a in frds:
             f = frds[a]
