@@ -381,36 +381,57 @@ def _plant_caption(run: RunFiles, P: FRD) -> str:
 
 
 def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
-    a, f = loop.axis, loop.freq_hz
-    ax = loop.result
-    design = ("design",)
-    specs = [FigureSpec(
+    """A designed axis's figures: filter Bode, Nyquist, sensitivity, and where the results hold
+    them, the constraint margins, the CCCP history and the alpha profile."""
+    specs = [_filter_bode_spec(loop), _nyquist_spec(run, loop), _sensitivity_spec(loop),
+             _margins_spec(loop), _cccp_spec(run, loop), _alpha_profile_spec(run, loop)]
+    return [spec for spec in specs if spec is not None]
+
+
+def _filter_bode_spec(loop: AxisLoop) -> FigureSpec:
+    a, ax = loop.axis, loop.result
+    return FigureSpec(
         f"filter_bode_{a}",
         f"Bode diagrams of the chosen peak filter F_{a} (eq. (1), f0 = "
         f"{' and '.join(number(p['freq_hz'], 'Hz') for p in ax['chosen']['params'])}) and of the fixed controller "
         f"C_{a} without and "
         f"with it (C_{a} F_{a}).",
-        design, lambda: plots.draw_filter_bode(f, loop.F(), loop.C, axis_name=a))]
+        ("design",), lambda: plots.draw_filter_bode(loop.freq_hz, loop.F(), loop.C, axis_name=a))
+
+
+def _nyquist_spec(run: RunFiles, loop: AxisLoop) -> FigureSpec:
+    a = loop.axis
     L_after = loop.L()
     band = loop.lam > 0
     gm_db, pm_deg = run.design_doc["settings"]["gm_db"], run.design_doc["settings"]["pm_deg"]
-    specs.append(FigureSpec(
+    return FigureSpec(
         f"nyquist_{a}",
         f"Nyquist diagram of L_{a} = P_ii C_i (i = {a}) without and with the chosen peak filter: the margin circle of "
         f"eq. (20) ({number(gm_db, 'dB')} / {number(pm_deg, 'deg')}: L must stay outside it) and the Gershgorin bands of eq. (21) (circles of "
         f"radius lambda |L| around L for f_c/2 <= f < 2 f_c, which must not reach -1). The clearance is the "
         f"distance |L + sigma| - r_m of the curve outside the circle. {PAPER_FIGURES[5]} {PAPER_FIGURES[7]}",
-        design, lambda: plots.draw_nyquist_margins(loop.G, L_after, loop.sigma, loop.r_m, loop.lam * np.abs(loop.G),
-                                                    loop.lam * np.abs(L_after), band, axis_name=a, freq_hz=f,
-                                                    title=None if band.any() else
-                                                    f"Nyquist diagram of L_{a} with the margin circle (no Gershgorin "
-                                                    "band: lambda = 0, no coupling)")))
-    W = ax["chosen"]["alpha"] * loop.d
-    specs.append(FigureSpec(
+        ("design",), lambda: plots.draw_nyquist_margins(loop.G, L_after, loop.sigma, loop.r_m, loop.lam * np.abs(loop.G),
+                                                         loop.lam * np.abs(L_after), band, axis_name=a,
+                                                         freq_hz=loop.freq_hz,
+                                                         title=None if band.any() else
+                                                         f"Nyquist diagram of L_{a} with the margin circle (no "
+                                                         "Gershgorin band: lambda = 0, no coupling)"))
+
+
+def _sensitivity_spec(loop: AxisLoop) -> FigureSpec:
+    a = loop.axis
+    L_after = loop.L()
+    W = loop.result["chosen"]["alpha"] * loop.d
+    return FigureSpec(
         f"sensitivity_{a}",
         f"|S_{a}| = |1/(1 + L_{a})| without and with the filter against the bound 1/|W_S| = 1/(alpha |d|) "
         f"(eqs. (17), (22): |S W_S| <= 1 where |S| stays below the bound). {PAPER_FIGURES[6]} {PAPER_FIGURES[8]}",
-        design, lambda: plots.draw_sensitivity_vs_weight(f, 1 / (1 + loop.G), 1 / (1 + L_after), W, axis_name=a)))
+        ("design",), lambda: plots.draw_sensitivity_vs_weight(loop.freq_hz, 1 / (1 + loop.G), 1 / (1 + L_after), W,
+                                                              axis_name=a))
+
+
+def _margins_spec(loop: AxisLoop) -> FigureSpec | None:
+    a, ax = loop.axis, loop.result
     per_solver = {}
     for key, label in SOLVER_LABELS.items():
         res = ax.get(key)
@@ -418,48 +439,59 @@ def _axis_specs(run: RunFiles, loop: AxisLoop) -> list[FigureSpec]:
             Fn, Fd = loop.filters[key]
             per_solver[label] = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m,
                                                    res["alpha_certified"])
-    if per_solver:
-        specs.append(FigureSpec(
-            f"margins_{a}",
-            f"Normalised margins 1 - lhs/rhs of the conditions (20), (21), (22) over the design grid for each "
-            f"solver's filter at its certified alpha (>= 0: met; the smallest is marked): "
-            f"(20) 1 - r_m/|L F + sigma|, (21) 1 - lambda |L F|/|1 + L F|, (22) 1 - alpha |d| / |1 + L F|."
-            + (" lambda = 0 on the whole grid (a 1x1 plant, or no coupling), so (21) applies nowhere and its panel is empty."
-               if not np.any(loop.lam > 0) else ""),
-            design, lambda: plots.draw_margin_map(f, per_solver, title=f"Normalised constraint margins, axis {a}")))
+    if not per_solver:
+        return None
+    return FigureSpec(
+        f"margins_{a}",
+        f"Normalised margins 1 - lhs/rhs of the conditions (20), (21), (22) over the design grid for each "
+        f"solver's filter at its certified alpha (>= 0: met; the smallest is marked): "
+        f"(20) 1 - r_m/|L F + sigma|, (21) 1 - lambda |L F|/|1 + L F|, (22) 1 - alpha |d| / |1 + L F|."
+        + (" lambda = 0 on the whole grid (a 1x1 plant, or no coupling), so (21) applies nowhere and its panel is empty."
+           if not np.any(loop.lam > 0) else ""),
+        ("design",), lambda: plots.draw_margin_map(loop.freq_hz, per_solver,
+                                                   title=f"Normalised constraint margins, axis {a}"))
+
+
+def _cccp_spec(run: RunFiles, loop: AxisLoop) -> FigureSpec | None:
+    a, ax = loop.axis, loop.result
     cccp = ax.get("cccp")
-    if cccp and cccp.get("iterates"):
-        eta_max = [flt["eta_max"] for flt in ax["filters"]]
+    if not (cccp and cccp.get("iterates")):
+        return None
+    eta_max = [flt["eta_max"] for flt in ax["filters"]]
 
-        def params(rec, e=eta_max):
-            q = rec["q"]
-            return [{"rho": q[3 * j], "eta": q[3 * j + 1] * e[j], "freq_hz": q[3 * j + 2] / (2 * np.pi)}
-                    for j in range(len(e))]
+    def params(rec, e=eta_max):
+        q = rec["q"]
+        return [{"rho": q[3 * j], "eta": q[3 * j + 1] * e[j], "freq_hz": q[3 * j + 2] / (2 * np.pi)}
+                for j in range(len(e))]
 
-        specs.append(FigureSpec(
-            f"cccp_{a}",
-            f"CCCP inside the bisection on alpha, axis {a}: the convexified conditions (24)-(29) are solved at "
-            "each tested alpha. A diamond is the largest alpha the step's points are certified feasible for on "
-            "the whole grid (eq. (22) solved for alpha with (20)-(21) met), which is why alpha_ok can rise above "
-            "the alphas tested; iterates are coloured by what their point meets.",
-            design, lambda: plots.draw_cccp_history(
-                cccp["iterates"], bracket=cccp.get("bracket"), midpoint="geometric",
-                rtol=run.design_doc["settings"]["alpha_rtol"],
-                params_of=lambda r: [(p["rho"], p["eta"]) for p in params(r)],
-                certified_of=lambda r: alpha_certified(loop, params(r)),
-                title=f"CCCP inside the bisection on alpha, axis {a}")))
+    return FigureSpec(
+        f"cccp_{a}",
+        f"CCCP inside the bisection on alpha, axis {a}: the convexified conditions (24)-(29) are solved at "
+        "each tested alpha. A diamond is the largest alpha the step's points are certified feasible for on "
+        "the whole grid (eq. (22) solved for alpha with (20)-(21) met), which is why alpha_ok can rise above "
+        "the alphas tested; iterates are coloured by what their point meets.",
+        ("design",), lambda: plots.draw_cccp_history(
+            cccp["iterates"], bracket=cccp.get("bracket"), midpoint="geometric",
+            rtol=run.design_doc["settings"]["alpha_rtol"],
+            params_of=lambda r: [(p["rho"], p["eta"]) for p in params(r)],
+            certified_of=lambda r: alpha_certified(loop, params(r)),
+            title=f"CCCP inside the bisection on alpha, axis {a}"))
+
+
+def _alpha_profile_spec(run: RunFiles, loop: AxisLoop) -> FigureSpec | None:
+    a, ax = loop.axis, loop.result
     prof_rho, prof_alpha = run.arrays["design"].get(f"{a}_profile_rho"), run.arrays["design"].get(f"{a}_profile_alpha")
-    if prof_rho is not None and prof_alpha is not None:
-        markers = {SOLVER_LABELS[k]: (ax[k]["params"][0]["rho"], ax[k]["alpha_certified"])
-                   for k in SOLVER_LABELS if ax.get(k)}
-        no = ax.get("near_optimal") or {}
-        band_rho = tuple(no["rho_range"][0]) if no.get("rho_range") else None
-        specs.append(FigureSpec(
-            f"alpha_profile_{a}",
-            f"Largest feasible alpha against rho (eta = 0, f0 fixed), axis {a}: where it is flat, alpha does "
-            "not determine rho and the tie-break decides.",
-            design, lambda: plots.draw_alpha_profile(prof_rho, prof_alpha, band_rho, markers, axis_name=a)))
-    return specs
+    if prof_rho is None or prof_alpha is None:
+        return None
+    markers = {SOLVER_LABELS[k]: (ax[k]["params"][0]["rho"], ax[k]["alpha_certified"])
+               for k in SOLVER_LABELS if ax.get(k)}
+    no = ax.get("near_optimal") or {}
+    band_rho = tuple(no["rho_range"][0]) if no.get("rho_range") else None
+    return FigureSpec(
+        f"alpha_profile_{a}",
+        f"Largest feasible alpha against rho (eta = 0, f0 fixed), axis {a}: where it is flat, alpha does "
+        "not determine rho and the tie-break decides.",
+        ("design",), lambda: plots.draw_alpha_profile(prof_rho, prof_alpha, band_rho, markers, axis_name=a))
 
 
 def _error_specs(run: RunFiles, a: str) -> list[FigureSpec]:
