@@ -805,14 +805,5 @@ def with_duplicate_entry(fmu: Path, out: Path, identical: bool) -> Path:
     return out
 
 
-# --- per-session cache ------------------------------------------------------------------------------
-_CACHE: dict = {}
-
-
-def cached(base: Path, builder, **kwargs) -> Path:
-    """Build once per test session (keyed by builder and arguments) under ``base``."""
-    key = (builder.__name__, tuple(sorted(kwargs.items())))
-    if key not in _CACHE:
-        folder = Path(base) / f"{builder.__name__}_{len(_CACHE)}"
-        _CACHE[key] = builder(folder, **kwargs)
-    return _CACHE[key]
+# --- per-session cache: the one of tests/fmu_factory.py (keyed by the builder's module and name) ----
+from fmu_factory import cached  # noqa: E402,F401

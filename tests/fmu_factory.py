@@ -83,6 +83,28 @@ def build_casadi_twomass(folder: Path, name: str = "twomass3") -> Path:
 
 
 # --- hand-written FMI 2.0 C ----------------------------------------------------------------------
+#: FMI 2.0 functions every hand-written test FMU (only real variables, no saved state) answers
+#: the same way: integer/boolean/string writes only when empty, FMU states refused; and the
+#: Co-Simulation status queries refused. Shared with tests/plant_factory.py.
+FMI2_NO_STATE_C = r"""fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) { return n ? fmi2Error : fmi2OK; }
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { return fmi2Error; }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { return fmi2Error; }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { return fmi2Error; }
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { return fmi2Error; }
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { return fmi2Error; }
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { return fmi2Error; }
+"""
+
+FMI2_NO_STATUS_C = r"""fmi2Status fmi2CancelStep(fmi2Component c) { return fmi2Error; }
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) { return fmi2Error; }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) { return fmi2Error; }
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) { return fmi2Error; }
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) { return fmi2Error; }
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) { return fmi2Error; }
+"""
+
 C_SOURCE = r"""/* A two-mass spring-damper as a hand-written FMI 2.0 FMU (Model Exchange + Co-Simulation),
  * built by tests/fmu_factory.py for the import tests.  Equations (SI units):
  *   m1 x1'' = F1 - k1 x1 - c1 x1' - k12 (x1 - x2) - c12 (x1' - x2')
@@ -317,16 +339,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     }
     return fmi2OK;
 }
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) { return n ? fmi2Error : fmi2OK; }
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { return fmi2Error; }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { return fmi2Error; }
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { return fmi2Error; }
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { return fmi2Error; }
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { return fmi2Error; }
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { return fmi2Error; }
-
+""" + FMI2_NO_STATE_C + r"""
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
                                         const fmi2ValueReference k[], size_t nk, const fmi2Real dk[], fmi2Real du[]) {
     Model *m = (Model *)c;
@@ -396,13 +409,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     m->time = t + h;
     return fmi2OK;
 }
-fmi2Status fmi2CancelStep(fmi2Component c) { return fmi2Error; }
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) { return fmi2Error; }
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) { return fmi2Error; }
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) { return fmi2Error; }
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) { return fmi2Error; }
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) { return fmi2Error; }
-"""
+""" + FMI2_NO_STATUS_C
 
 FAIL_SITES = {"none": 0, "instantiate": 1, "derivatives": 2, "load": 3}
 FAIL_KINDS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "alloc": 4, "nan": 5, "error": 6, "null": 7,
@@ -633,8 +640,9 @@ _CACHE: dict = {}
 
 
 def cached(base: Path, builder, **kwargs) -> Path:
-    """Build once per test session (keyed by builder and arguments) under ``base``."""
-    key = (builder.__name__, tuple(sorted(kwargs.items())))
+    """Build once per test session (keyed by builder and arguments) under ``base``; the FMU factories
+    of ``tests/conformance_fmus.py`` share it."""
+    key = (builder.__module__, builder.__name__, tuple(sorted(kwargs.items())))
     if key not in _CACHE:
         folder = Path(base) / f"{builder.__name__}_{len(_CACHE)}"
         _CACHE[key] = builder(folder, **kwargs)
