@@ -199,20 +199,27 @@ def test_robust_alpha_is_at_most_each_training_variants_own(fleet_run):
     assert agreement["within_tolerance"] and agreement["alpha_nlp"] and agreement["alpha_cccp"]
 
 
-def _numpy_conditions(inp: dict, d_abs: np.ndarray, params: list, alpha: float, config: dict) -> dict:
-    """Worst margins of (24), (26), (28) on one variant, written out in numpy (paper eqs. 20-22)."""
+def _filter_polynomials(params: list, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fn(jw), Fd(jw) of the product of the peak filters (casapeak.controllers.PeakFilter, eq. 1)."""
     from casapeak.controllers import PeakFilter
-    from casapeak.margins import circle, interaction_index, loop_margins
 
-    P, C = inp["plant"], inp["controllers"]
-    w = P.omega
-    G = P.response[0, 0] * C.response[0, 0]
     Fn, Fd = np.ones(w.size, complex), np.ones(w.size, complex)
     for p in params:
         f = PeakFilter(p["freq_hz"], p["rho"], p["eta"])
         nr, ni = f.numerator_response(w)
         dr, di = f.denominator_response(w)
         Fn, Fd = Fn * (nr + 1j * ni), Fd * (dr + 1j * di)
+    return Fn, Fd
+
+
+def _numpy_conditions(inp: dict, d_abs: np.ndarray, params: list, alpha: float, config: dict) -> dict:
+    """Worst margins of (24), (26), (28) on one variant, written out in numpy (paper eqs. 20-22)."""
+    from casapeak.margins import circle, interaction_index, loop_margins
+
+    P, C = inp["plant"], inp["controllers"]
+    w = P.omega
+    G = P.response[0, 0] * C.response[0, 0]
+    Fn, Fd = _filter_polynomials(params, w)
     sigma, r_m = circle(config["design"]["gain_margin_db"], config["design"]["phase_margin_deg"])
     fc = loop_margins(G, w).crossover_hz
     lo, hi = config["design"]["gershgorin_band"]
@@ -277,16 +284,9 @@ def _alpha_star_numpy(inp, d_abs, params, config) -> float:
     m = _numpy_conditions(inp, d_abs, params, 1.0, config)
     if m["circle"] < 0 or m["gershgorin"] < 0:
         return 0.0
-    from casapeak.controllers import PeakFilter
-
     w = inp["plant"].omega
     G = inp["plant"].response[0, 0] * inp["controllers"].response[0, 0]
-    Fn, Fd = np.ones(w.size, complex), np.ones(w.size, complex)
-    for p in params:
-        f = PeakFilter(p["freq_hz"], p["rho"], p["eta"])
-        nr, ni = f.numerator_response(w)
-        dr, di = f.denominator_response(w)
-        Fn, Fd = Fn * (nr + 1j * ni), Fd * (dr + 1j * di)
+    Fn, Fd = _filter_polynomials(params, w)
     keep = d_abs > 0
     return float(np.min(np.abs(G * Fn + Fd)[keep] / (d_abs[keep] * np.abs(Fd)[keep])))
 
