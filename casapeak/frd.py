@@ -469,13 +469,14 @@ def _ss_response(A, B, C, D, s, phasor=None) -> np.ndarray:
     ii, jj = np.nonzero(close)
     pair_coef = CV[:, ii, None] * (F[ii, jj][:, None] * VB[jj, :])[None, :, :]  # (p, n_pairs, m)
     r = 1.0 / (s[None, :] - lam[:, None])                    # (n, k)
+    pairs = r[ii] * r[jj]
     if phasor is not None:
         r *= phasor[None, :]
+        pairs *= phasor[None, :]
     # two products (residues with r, the close pairs with r_i r_j) instead of one over a
     # concatenated basis: the copy of the basis cost as much as the second product
     resp = residues.transpose(0, 2, 1).reshape(p * m, n) @ r
     if ii.size:
-        pairs = r[ii] * (r[jj] if phasor is None else r[jj] / phasor[None, :])
         resp += pair_coef.transpose(0, 2, 1).reshape(p * m, ii.size) @ pairs
     resp = resp.reshape(p, m, s.size)
     if np.any(D):  # most plants are strictly proper: no product for a zero D
