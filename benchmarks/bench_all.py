@@ -10,7 +10,7 @@ Rows (each measured here, in this run, with the load average at the time beside 
 1. main job: ``casapeak design studies/paper.toml --out TMP`` as a subprocess, the FMU isolated
    as by default, report included. Before: ``CASAPEAK_SAMPLE_LOOP=ctypes`` (the Python sample
    loop), ``CASAPEAK_WORKER_PER_STAGE=1`` (a worker started for each FMU stage) and
-   ``CASAPEAK_NO_BACKGROUND_IMPORTS=1`` (the design's and report's imports not overlapped with the
+   ``CASAPEAK_NO_BACKGROUND=1`` (the design's and report's imports not overlapped with the
    FMU stages), ``CASAPEAK_REPORT_CLASSIC=1`` with ``CASAPEAK_REPORT_WORKERS=1`` (the figures drawn
    as before: constrained layout, matplotlib's ticks, one process); after: the defaults. Goal <= 6 s.
 2. 6x6 identification (the paper study's settings: 1-500 Hz, 1 Hz bins, 1 + 4 periods, seed 1),
@@ -57,7 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 STAGE_FMU = ROOT / "fmus" / "stage6dof.fmu"
 BASELINE_ENV = {"CASAPEAK_SAMPLE_LOOP": "ctypes", "CASAPEAK_WORKER_PER_STAGE": "1",
-                "CASAPEAK_NO_BACKGROUND_IMPORTS": "1", "CASAPEAK_REPORT_CLASSIC": "1", "CASAPEAK_REPORT_WORKERS": "1"}
+                "CASAPEAK_NO_BACKGROUND": "1", "CASAPEAK_REPORT_CLASSIC": "1", "CASAPEAK_REPORT_WORKERS": "1"}
 
 
 def load() -> str:
@@ -73,7 +73,7 @@ def main_job(out: Path, baseline: bool) -> dict:
         env["OPENBLAS_NUM_THREADS"] = _CALLER_BLAS_THREADS
     env.pop("CASAPEAK_SAMPLE_LOOP", None)
     env.pop("CASAPEAK_WORKER_PER_STAGE", None)
-    for name in ("CASAPEAK_NO_BACKGROUND_IMPORTS", "CASAPEAK_REPORT_CLASSIC", "CASAPEAK_REPORT_WORKERS"):
+    for name in ("CASAPEAK_NO_BACKGROUND", "CASAPEAK_REPORT_CLASSIC", "CASAPEAK_REPORT_WORKERS"):
         env.pop(name, None)
     if baseline:
         env.update(BASELINE_ENV)

@@ -14,6 +14,7 @@ configuration; everything measured or optimised is stored.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import logging
@@ -40,13 +41,13 @@ WORKER_PER_STAGE_VARIABLE = "CASAPEAK_WORKER_PER_STAGE"
 
 __all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",
            "scan_setup", "import_in_background", "draw_plant_figure_in_background", "check_precondition", "WORKER_PER_STAGE_VARIABLE",
-           "NO_BACKGROUND_IMPORTS_VARIABLE"]
+           "NO_BACKGROUND_VARIABLE"]
 
 logger = logging.getLogger(__name__)
 
 #: ``1``: no :func:`import_in_background` and no :func:`draw_plant_figure_in_background` (the
 #: baseline of ``benchmarks/bench_all.py``).
-NO_BACKGROUND_IMPORTS_VARIABLE = "CASAPEAK_NO_BACKGROUND_IMPORTS"
+NO_BACKGROUND_VARIABLE = "CASAPEAK_NO_BACKGROUND"
 
 #: Third-party modules the later stages need, imported in a background thread while the plant
 #: stage and the FMU stages run: then the main process only waits for the FMU worker, and these
@@ -909,37 +910,48 @@ class StudyResult:
         return "\n".join(lines)
 
 
+def _in_background(name: str, tasks) -> threading.Thread | None:
+    """Run ``tasks`` (``(label, callable)`` pairs) one after the other in a daemon thread and return
+    it; None when switched off by ``CASAPEAK_NO_BACKGROUND=1`` or when there is nothing to do. A task
+    that fails is only logged: the stage that needs its result does the work itself and raises what
+    is wrong."""
+    tasks = list(tasks)
+    if not tasks or os.environ.get(NO_BACKGROUND_VARIABLE) == "1":
+        return None
+
+    def work():
+        for label, task in tasks:
+            try:
+                task()
+            except Exception as err:  # noqa: BLE001 - reported by the stage that needs it
+                logger.debug("background %s failed (%s: %s); the stage that needs it does it", label,
+                             type(err).__name__, err)
+
+    thread = threading.Thread(target=work, name=name, daemon=True)
+    thread.start()
+    return thread
+
+
 def import_in_background(modules) -> threading.Thread | None:
     """Import ``modules`` in a daemon thread; return it (None when there are none, or when switched
-    off by ``CASAPEAK_NO_BACKGROUND_IMPORTS=1``).
+    off by ``CASAPEAK_NO_BACKGROUND=1``).
+
+    The thread only fills ``sys.modules`` earlier: a module that fails to import here is left for
+    the stage that needs it, which then raises the error itself.
 
     Parameters
     ----------
     modules : sequence of str
         Module names, imported in this order.
-
-    The thread only fills ``sys.modules`` earlier: a module that fails to import here is left for
-    the stage that needs it, which then raises the error itself.
     """
-    if not modules or os.environ.get(NO_BACKGROUND_IMPORTS_VARIABLE) == "1":
-        return None
-
-    def work():
-        for name in modules:
-            try:
-                importlib.import_module(name)
-            except Exception as err:  # noqa: BLE001 - reported by the stage that imports it
-                logger.debug("background import of %s failed (%s); the stage that needs it imports it", name, err)
-
-    thread = threading.Thread(target=work, name="casapeak-imports", daemon=True)
-    thread.start()
-    return thread
+    return _in_background("casapeak-imports", ((f"import of {name}", functools.partial(importlib.import_module, name))
+                                               for name in modules))
 
 
 def draw_plant_figure_in_background(folder: Path) -> threading.Thread | None:
     """Draw the report's plant figure (:func:`casapeak.report.study_figures.draw_plant_figure`) in a
     daemon thread, while the FMU worker runs the scan and the identification and this process only
-    waits; return the thread (None when switched off by ``CASAPEAK_NO_BACKGROUND_IMPORTS=1``).
+    waits; return the thread (None when switched off by ``CASAPEAK_NO_BACKGROUND=1``).
 
     The report module is imported here, in the calling thread, so that the thread imports nothing of
     casapeak while a stage may (no two threads waiting on each other's import locks). A failure is
@@ -950,19 +962,12 @@ def draw_plant_figure_in_background(folder: Path) -> threading.Thread | None:
     folder : Path
         The results folder, its plant stage complete.
     """
-    if os.environ.get(NO_BACKGROUND_IMPORTS_VARIABLE) == "1":
+    if os.environ.get(NO_BACKGROUND_VARIABLE) == "1":
         return None
     from casapeak.report.study_figures import draw_plant_figure
 
-    def work():
-        try:
-            draw_plant_figure(folder)
-        except Exception as err:  # noqa: BLE001 - the report draws it again and reports the error
-            logger.debug("the plant figure was not drawn ahead of the report (%s: %s)", type(err).__name__, err)
-
-    thread = threading.Thread(target=work, name="casapeak-plant-figure", daemon=True)
-    thread.start()
-    return thread
+    return _in_background("casapeak-plant-figure",
+                          [("drawing of the plant figure", functools.partial(draw_plant_figure, folder))])
 
 
 def run_study(config: dict, overwrite: bool = False, report: bool = True, stages=STAGES,

@@ -32,7 +32,7 @@ def test_background_import_fills_sys_modules_and_leaves_failures_to_the_stage(mo
     thread = pipeline.import_in_background(("casapeak_no_such_module", "json.tool"))
     thread.join(10.0)
     assert not thread.is_alive() and "json.tool" in sys.modules  # the failure before it did not stop it
-    monkeypatch.setenv(pipeline.NO_BACKGROUND_IMPORTS_VARIABLE, "1")
+    monkeypatch.setenv(pipeline.NO_BACKGROUND_VARIABLE, "1")
     assert pipeline.import_in_background(("json.tool",)) is None
     assert pipeline.import_in_background(()) is None
 
@@ -58,5 +58,5 @@ def test_the_plant_figure_drawn_ahead_is_the_one_the_report_keeps(small_study, t
 
 
 def test_the_plant_figure_is_not_drawn_ahead_when_switched_off(monkeypatch, tmp_path):
-    monkeypatch.setenv(pipeline.NO_BACKGROUND_IMPORTS_VARIABLE, "1")
+    monkeypatch.setenv(pipeline.NO_BACKGROUND_VARIABLE, "1")
     assert pipeline.draw_plant_figure_in_background(tmp_path) is None
