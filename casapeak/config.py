@@ -184,6 +184,19 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "widen_bracket": Field(bool, False, "widen the alpha bracket when it does not contain the optimum"),
         "tie_break": Field(str, "max_alpha", "choice among near-optimal filters (the optimum is often flat in rho)",
                            choices=("max_alpha", "largest_margin", "fastest_transient", "narrowest")),
+        "window_condition": Field(bool, True, "judge every filter by the scan window's predicted error (the loop "
+                                              "simulated over the scan's own record) as well as by (20)-(22)"),
+        "window_objective": Field(str, "auto", "when the window condition binds: 'window' minimises the predicted "
+                                               "window error subject to (20)-(21), 'alpha' maximises alpha subject "
+                                               "to (20)-(22) and the window; 'auto': the steady-state optimum while "
+                                               "the window holds, else 'window'",
+                                  choices=("auto", "window", "alpha")),
+        "window_max_ratio": Field(NUMBER, 1.0, "window condition: predicted peak-to-peak with the filters at most "
+                                               "this times the one without", minimum=0, exclusive_minimum=True,
+                                  maximum=10.0),
+        "min_improvement_percent": Field(NUMBER, 1.0, "a filter is offered, and a study succeeds, only when the "
+                                                      "scanned axis's peak-to-peak falls by more than this (points)",
+                                         minimum=0, maximum=100.0),
     },
     "solvers": {
         "nlp": Field(bool, True, "solve the exact NLP with IPOPT"),

@@ -789,6 +789,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
                     if on)
     designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
+    if dc["window_condition"]:
+        _judge_in_window(study, problem, designs)
     e_spec, d_bins = _design_spectra(study, P)
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
                 peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
@@ -803,6 +805,36 @@ def stage_design(study: Study) -> tuple[dict, dict]:
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
                "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict()}
     return summary, arrays
+
+
+def _judge_in_window(study: Study, problem, designs) -> None:
+    """Each designed axis's filter judged by the scan window's predicted error, chosen again where
+    the window condition binds (:func:`casapeak.design.window_choice.choose_in_window`).
+
+    The window is the evaluation's: the constant-velocity window shortened to whole periods of the
+    axis's lowest filter frequency. Without a state space (a measured FRD) there is no loop to
+    simulate: the record says so and the design stays the steady-state one.
+    """
+    from casapeak.design.window import window_loop
+    from casapeak.design.window_choice import choose_in_window
+    from casapeak.evaluate import whole_periods_window
+
+    dc = study.config["design"]
+    if not study.has_state_space:
+        for d in designs.values():
+            d.window = {"judged": False, "offered": True, "reason": "no state-space model of the plant (measured "
+                        "FRD): the window's error cannot be predicted; the design is judged by eq. (30) alone"}
+        return
+    scan_summary, scan_arrays = study.load("scan")
+    t = scan_arrays["t_s"]
+    for axis, d in designs.items():
+        ap = problem.axis(axis)
+        window = whole_periods_window(tuple(scan_summary["constant_velocity_window_s"]),
+                                      min(f.freq_hz for f in ap.filters), float(t[1] - t[0]))
+        wl = window_loop(study.plant_abcd(), study.controllers(), axis, t, scan_arrays["error"], window)
+        d.window = choose_in_window(ap, d, wl, objective=dc["window_objective"], max_ratio=dc["window_max_ratio"],
+                                    min_improvement=dc["min_improvement_percent"] / 100.0)
+        d.window["judged"] = True
 
 
 def _design_spectra(study: Study, P: FRD):

@@ -161,6 +161,9 @@ class AxisDesign:
         :func:`cccp_outcome` of the CCCP from the paper's start.
     regime : dict
         :func:`regime` at the chosen point.
+    window : dict
+        The scan window's verdict on the chosen filter
+        (:func:`casapeak.design.window_choice.choose_in_window`); empty when not judged.
     versions : dict
         Package versions (:func:`casapeak.design.solution.recorded_versions`).
     """
@@ -183,6 +186,7 @@ class AxisDesign:
     restarts: list[dict] = field(default_factory=list)
     cccp_paper_start_outcome: dict | None = None
     regime: dict = field(default_factory=dict)
+    window: dict = field(default_factory=dict)
     versions: dict = field(default_factory=recorded_versions)
 
     def to_dict(self) -> dict:
@@ -202,7 +206,8 @@ class AxisDesign:
                     "best_q": self.local_scan.Q[self.local_scan.best].tolist(),
                     "wall_time_s": self.local_scan.wall_time_s},
                 "global_check": self.global_check, "restarts": self.restarts,
-                "cccp_paper_start_outcome": self.cccp_paper_start_outcome, "regime": self.regime}
+                "cccp_paper_start_outcome": self.cccp_paper_start_outcome, "regime": self.regime,
+                "window": self.window}
 
     def alpha_profile(self) -> tuple[np.ndarray, np.ndarray]:
         """``(rho, alpha_star)`` along the scan at the best scanned eta (and w0): the alpha-versus-rho
@@ -241,7 +246,12 @@ class AxisDesign:
             lines.append(f"  regime: {self.regime['binding']} binds at {self.regime['frequency_hz']:.4g} Hz; "
                          f"{self.regime['text']}")
         p = ", ".join(f"rho={x['rho']:.4g} eta={x['eta']:.3g} f0={x['freq_hz']:.4g} Hz" for x in self.chosen["params"])
-        lines.append(f"  chosen ({self.tie_break}): alpha={self.chosen['alpha']:.6g} {p}")
+        lines.append(f"  chosen ({self.chosen.get('source', self.tie_break)}): alpha={self.chosen['alpha']:.6g} {p}")
+        if self.window:
+            w = self.window
+            lines.append(f"  scan window: predicted peak-to-peak {w['ratio']:.4g} x the one without the filter "
+                         f"({'window condition binds' if w['binds'] else 'window condition slack'}); "
+                         + ("filter offered" if w["offered"] else "no filter offered: " + w["reason"]))
         return "\n".join(lines)
 
 
