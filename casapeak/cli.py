@@ -306,7 +306,8 @@ def cmd_design(args) -> int:
         config["output"]["progress"] = False
     result = run_study(config, overwrite=args.overwrite, report=not args.no_report)
     print(result.summary_text())
-    return EXIT_OK
+    # a filter that leaves the scanned axis worse (or no better) on the plant is not a success
+    return EXIT_OK if result.succeeded else EXIT_DESIGN
 
 
 def cmd_fleet(args) -> int:

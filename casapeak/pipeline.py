@@ -68,7 +68,8 @@ def _later_stage_modules(stages, report: bool) -> tuple[str, ...]:
             + REPORT_MODULES * bool(report))
 
 
-STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification")
+STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification",
+          "verdict")
 
 
 def _frd_arrays(prefix: str, frd: FRD) -> dict[str, np.ndarray]:
@@ -897,13 +898,22 @@ def stage_evaluation(study: Study) -> tuple[dict, dict]:
     return summary, arrays
 
 
+def stage_verdict(study: Study) -> tuple[dict, dict]:
+    """Did the filter lower the error the machine measures? (:func:`casapeak.verdict.judge`)."""
+    from casapeak.verdict import judge
+
+    return judge(study.recipe.scan.axis, study.load("design")[0], study.load("evaluation")[0],
+                 study.load("verification")[0], study.config["design"]["min_improvement_percent"],
+                 bool(study.config["disturbance"].get("placeholder", False))), {}
+
+
 def _row(row) -> dict:
     return {"label": row.estimate, "without": row.p2p_without, "with": row.p2p_with, "change_percent": row.change_percent}
 
 
 STAGE_FUNCTIONS = {"plant": stage_plant, "controllers": stage_controllers, "scan": stage_scan,
                    "identification": stage_identification, "spectrum": stage_spectrum, "design": stage_design,
-                   "evaluation": stage_evaluation, "verification": stage_verification}
+                   "evaluation": stage_evaluation, "verification": stage_verification, "verdict": stage_verdict}
 
 
 @dataclass
@@ -926,6 +936,11 @@ class StudyResult:
 
     def summary_text(self) -> str:
         lines = [f"results: {self.folder} ({read_manifest(self.folder)['status']})"]
+        verdict = self.summaries.get("verdict")
+        if verdict:
+            from casapeak.verdict import verdict_line
+
+            lines.insert(0, verdict_line(verdict))
         design = self.summaries.get("design", {})
         for axis, d in design.get("axes", {}).items():
             for solver in ("nlp", "cccp"):
@@ -939,7 +954,16 @@ class StudyResult:
         if ev:
             lines.append(ev["text"])
         lines += [f"report: {p}" for p in self.reports]
+        if verdict:
+            lines.append(verdict_line(verdict))   # first and last: the line a reader sees
         return "\n".join(lines)
+
+    @property
+    def succeeded(self) -> bool:
+        """The verdict is ``improved`` (a study without a verdict stage has not succeeded)."""
+        from casapeak.verdict import SUCCESS
+
+        return (self.summaries.get("verdict") or {}).get("status") == SUCCESS
 
 
 def _in_background(name: str, tasks) -> threading.Thread | None:

@@ -385,8 +385,20 @@ class RobustStudyResult:
                 change = row.get("steady_state_change_percent", {}).get(axis)
                 lines.append(f"    {name:12s}{own} robust filter on own |d|: alpha={r['robust_filter_alpha_own_d']:.6g}"
                              + ("" if change is None else f", p2p change (eq. 30) {change:+.1f} %"))
+        from casapeak.verdict import verdict_line
+
+        for name, stages in self.summaries.items():
+            if stages.get("verdict"):
+                lines.append(f"  ({name}) " + verdict_line(stages["verdict"]))
         lines += [f"report: {p}" for p in self.reports]
         return "\n".join(lines)
+
+    @property
+    def succeeded(self) -> bool:
+        """Every plant's verdict is ``improved`` (the robust filter lowers each one's scanned axis)."""
+        from casapeak.verdict import SUCCESS
+
+        return all((stages.get("verdict") or {}).get("status") == SUCCESS for stages in self.summaries.values())
 
 
 def _robustness_table(studies: dict, summaries: dict) -> dict:
