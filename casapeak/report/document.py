@@ -50,6 +50,9 @@ __all__ = ["Report", "format_value", "comparison_report", "side_by_side_rows", "
            "PAPER_TABLE1", "PAPER_FIGURES"]
 
 _CSS = """
+.verdict { border: 2px solid; border-radius: 4px; padding: .6rem .9rem; margin: 1rem 0; font-weight: 600; }
+.verdict.good { border-color: #009E73; background: #e8f6f1; color: #00573f; }
+.verdict.bad { border-color: #C00000; background: #fdeaea; color: #8b0000; }
 body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; max-width: 62rem;
        margin: 2rem auto; padding: 0 1rem; color: #1d1d1f; line-height: 1.45; }
 h1 { border-bottom: 2px solid #D55E00; padding-bottom: .3rem; }
@@ -275,6 +278,19 @@ class Report:
         self._blocks.append(_Block("summary", {"items": rows, "caption": None if caption is None else _one_line(caption)}))
         return self
 
+    def verdict(self, text: str, good: bool) -> Report:
+        """A verdict box: green when ``good``, red otherwise (plain text, escaped).
+
+        Parameters
+        ----------
+        text : str
+            The verdict, with its numbers.
+        good : bool
+            Whether it is a success.
+        """
+        self._blocks.append(_Block("verdict", {"text": str(text), "good": bool(good)}))
+        return self
+
     def code(self, text: str, language: str = "") -> Report:
         """A preformatted block (configuration, command line, log).
 
@@ -348,6 +364,8 @@ class Report:
                 rel = quote(os.path.relpath(d["path"], base).replace(os.sep, "/"), safe="/._-~")
                 out += [f"![Figure {d['number']}]({rel})", "",
                         f"*Figure {d['number']}.* {_md_inline(d['caption'])}", ""]
+            elif b.kind == "verdict":
+                out += [f"> **{'' if d['good'] else 'WARNING: '}{_md_inline(_one_line(d['text']))}**", ""]
             elif b.kind == "code":
                 text = d["text"]
                 longest = max((len(m) for m in re.findall(r"`+", text)), default=0)
@@ -420,6 +438,8 @@ class Report:
                     rel = quote(os.path.relpath(d["path"], base).replace(os.sep, "/"), safe="/._-~")
                     img = f'<a href="{rel}" title="open the full-resolution figure">{img}</a>'
                 out.append(f"<figure>{img}<figcaption>Figure {d['number']}. {e(d['caption'])}</figcaption></figure>")
+            elif b.kind == "verdict":
+                out.append(f'<div class="verdict {"good" if d["good"] else "bad"}">{e(d["text"])}</div>')
             elif b.kind == "code":
                 cls = f' class="language-{d["language"]}"' if d["language"] else ""
                 out.append(f"<pre><code{cls}>{e(d['text'])}</code></pre>")

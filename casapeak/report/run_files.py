@@ -64,6 +64,8 @@ class RunFiles:
         The design export's arrays.
     verification : dict or None
         ``verification.json`` (peak-to-peak errors measured again on the FMU), None when absent.
+    verdict : dict or None
+        ``verdict.json`` (:mod:`casapeak.verdict`), None when absent.
     export_digests : dict of str to str
         sha256 (hex) of each ``design_export/design*`` file, by file name.
     """
@@ -75,6 +77,7 @@ class RunFiles:
     design_doc: dict = field(default_factory=dict)                   # design_export/design.json
     design_arrays: dict[str, np.ndarray] = field(default_factory=dict)
     verification: dict | None = None                                  # verification.json, when present
+    verdict: dict | None = None                                       # verdict.json, when present
     export_digests: dict[str, str] = field(default_factory=dict)      # sha256 of design_export's files
 
     def stage_digests(self, stages) -> dict[str, dict[str, str]]:
@@ -144,6 +147,12 @@ def read_run(folder) -> RunFiles:
     run.design_doc, run.design_arrays = load_design(folder / "design_export")
     run.export_digests = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
                           for p in sorted((folder / "design_export").glob("design*")) if p.is_file()}
+    verdict = folder / "verdict.json"
+    if verdict.exists():
+        try:
+            run.verdict = json.loads(verdict.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ResultsError(f"{verdict} is unreadable ({err}); re-run the verdict stage") from err
     ver = folder / "verification.json"
     if ver.exists():
         try:

@@ -620,6 +620,10 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
     facts = run_plant_facts(run)
     figures = draw_figures(run, figure_specs(run, loops), folder / "figures")
     rep = Report("casapeak design report: peak filter by NLP and CCCP, before against after")
+    if run.verdict:
+        from casapeak.verdict import SUCCESS, verdict_line
+
+        rep.verdict(verdict_line(run.verdict), good=run.verdict["status"] == SUCCESS)
     rep.summary(_summary_items(run, loops, status, facts), caption="Summary")
     rep.paragraph(definitions(facts))
     rep.heading("Margins without and with the filter", 2)
