@@ -766,14 +766,12 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     dc = study.config["design"]
     spec_summary, spec = study.load("spectrum")
     P = study.design_plant_frd()
-    C = study.controllers().frd(P.omega)
     if dc["frd_source"] == "identified":  # the controllers stage checked the plant stage's FRD
         # the loop is the same one (same plant, same controllers): its stability as found there
         check_precondition(study, P, study.controllers(),
                            closed_loop_stable=study.load("controllers")[0]["closed_loop_stable"])
-    d_abs = spec["d_abs"]
-    if d_abs.shape[1] != P.n_freq:  # identified FRD covers part of the grid: map |d| onto it
-        d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])
+    P, d_abs, e_spec, d_bins = _grid_with_bins(study, P)
+    C = study.controllers().frd(P.omega)
     filters = {}
     for axis in dc["axes"]:
         f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
@@ -792,7 +790,6 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
     if dc["window_condition"]:
         _judge_in_window(study, problem, designs)
-    e_spec, d_bins = _design_spectra(study, P)
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
                 peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
                                     "rule": "the error spectrum's largest line in 1-100 Hz, refined by a parabola through the "
@@ -806,6 +803,34 @@ def stage_design(study: Study) -> tuple[dict, dict]:
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
                "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict()}
     return summary, arrays
+
+
+def _grid_with_bins(study: Study, P: FRD):
+    """The design grid with every FFT bin of the error spectrum inside it, and ``|d|`` there.
+
+    Condition (22) holds only where it is imposed; the error spectrum is known exactly at its bins
+    and only interpolated between them, so the certificate is taken at every bin in the grid's band
+    as well as at the grid's own points. The plant there: from its state space (the linearised
+    FRD, with the loop delay), else the FRD interpolated (an identified or measured one).
+    Returns ``(P, |d|, error spectrum, d)`` on the combined grid.
+    """
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.spectrum import disturbance_spectrum
+
+    e_spec = _error_spectrum(study)
+    fb = e_spec.freq_hz[(e_spec.freq_hz >= P.freq_hz[0]) & (e_spec.freq_hz <= P.freq_hz[-1])]
+    w = np.unique(np.concatenate([P.omega, 2 * np.pi * fb]))
+    w = w[np.concatenate([[True], np.diff(w) > 1e-9 * w[1:]])]   # a bin on a grid point counts once
+    if study.has_state_space and study.config["design"]["frd_source"] == "linearised":
+        abcd = study.plant_abcd()
+        Pw = FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
+                                  outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S)
+        Pw = FRD(w, Pw.response, P.inputs, P.outputs, P.metadata)
+    else:
+        Pw = P.interpolate(w)
+    S = (Pw @ study.controllers().frd(w)).sensitivity()
+    d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+    return Pw, d.abs, e_spec, d
 
 
 def _judge_in_window(study: Study, problem, designs) -> None:
@@ -845,7 +870,17 @@ def _design_spectra(study: Study, P: FRD):
     again from the scan's records took a third of this function's time); a spectrum stage that
     saved no error spectrum (an override) gets it computed from the records.
     """
-    from casapeak.spectrum import Spectrum, disturbance_spectrum, error_spectrum
+    from casapeak.spectrum import disturbance_spectrum
+
+    S = (P @ study.controllers().frd(P.omega)).sensitivity()
+    e_spec = _error_spectrum(study)
+    return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+
+
+def _error_spectrum(study: Study):
+    """The scan's error spectrum as the spectrum stage saved it (computed from the records when an
+    override saved none)."""
+    from casapeak.spectrum import Spectrum, error_spectrum
 
     spec_summary, spec = study.load("spectrum")
     scan_summary, scan_arrays = study.load("scan")
@@ -861,8 +896,7 @@ def _design_spectra(study: Study, P: FRD):
     else:
         e_spec = error_spectrum(t_s, scan_arrays["error"], t_window_s=tuple(scan_summary["constant_velocity_window_s"]),
                                 axes=study.axes)
-    S = (P @ study.controllers().frd(P.omega)).sensitivity()
-    return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+    return e_spec
 
 
 def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:

@@ -243,9 +243,13 @@ def test_measured_data_route_fed_the_fmu_routes_own_frd_and_errors_gives_its_alp
     config["controllers"]["closed_loop_stable"] = True
     res = run_study(config, report=False, log=lambda s: None)
     axis = PLANT_2X2.output_names[0]
-    fmu_alpha = json.loads((tmp_path / "R_fmu" / "design.json").read_text())["axes"][axis]["chosen"]["alpha"]
-    data_alpha = res.summaries["design"]["axes"][axis]["chosen"]["alpha"]
-    assert data_alpha == pytest.approx(fmu_alpha, rel=0.01)
+    # The data route has no state space to predict the scan window with, so it answers for the
+    # steady-state problem alone: the FMU route's steady-state optimum (before its window judged it).
+    fmu_axis = json.loads((tmp_path / "R_fmu" / "design.json").read_text())["axes"][axis]
+    fmu_alpha = fmu_axis["window"]["steady_state_choice"]["alpha"]
+    data_axis = res.summaries["design"]["axes"][axis]
+    assert data_axis["chosen"]["alpha"] == pytest.approx(fmu_alpha, rel=0.01)
+    assert data_axis["window"]["judged"] is False and "state-space" in data_axis["window"]["reason"]
     plant = res.summaries["plant"]
     assert plant["from_data"] and plant["fmi_version"] == "from data" and res.summaries["scan"]["from_data"]
     assert res.summaries["evaluation"]["time_domain"] is None        # no state space from data

@@ -247,7 +247,9 @@ class AxisDesign:
                          f"{self.regime['text']}")
         p = ", ".join(f"rho={x['rho']:.4g} eta={x['eta']:.3g} f0={x['freq_hz']:.4g} Hz" for x in self.chosen["params"])
         lines.append(f"  chosen ({self.chosen.get('source', self.tie_break)}): alpha={self.chosen['alpha']:.6g} {p}")
-        if self.window:
+        if self.window.get("judged") is False:
+            lines.append(f"  scan window: not judged ({self.window['reason']})")
+        elif self.window:
             w = self.window
             lines.append(f"  scan window: predicted peak-to-peak {w['ratio']:.4g} x the one without the filter "
                          f"({'window condition binds' if w['binds'] else 'window condition slack'}); "
