@@ -135,7 +135,7 @@ def verify_on_plant(fmu_path, controllers, setpoint, filters: Mapping[str, Seque
 
 def explain_difference(axis: str, measured: float | None, eq30: float | None, time_domain: float | None,
                        filters: Sequence, t_from_switch_on_s: float, sample_rate_hz: float,
-                       threshold_points: float = EXPLAIN_ABOVE_POINTS) -> str | None:
+                       threshold_points: float = EXPLAIN_ABOVE_POINTS, cogging: bool = True) -> str | None:
     """Why the change measured on the FMU differs from eq. (30)'s, or None when within the threshold.
 
     Parameters
@@ -152,6 +152,8 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
         Sample rate of the records, Hz.
     threshold_points : float
         Differences up to this many percentage points need no explanation.
+    cogging : bool
+        The plant has a position-periodic (cogging) force; without one the text does not name it.
     """
     if measured is None or eq30 is None or abs(measured - eq30) <= threshold_points:
         return None
@@ -178,16 +180,26 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
             linear_cause = "eq. (30)'s steady-state reading of a finite window"
             parts.append("the filter's own time constant has passed, so that gap is eq. (30)'s steady-state reading "
                          "of the window as one period of a periodic signal (what is not periodic in it, the error "
-                         "from the acceleration and the floor vibration, is filtered as if it wrapped around), or a "
+                         "from the acceleration and any broadband disturbance, is filtered as if it wrapped around), or a "
                          "closed-loop mode slower than 1/(rho w0) (see the evaluation's least-damped poles)")
-        parts.append(f"the remaining {rest:+.2f} points are what the linearised loop lacks: the cogging force is a "
-                     f"nonlinear function of position (its harmonics move when the error changes), and the loop is "
+        lacks = ("the cogging force is a nonlinear function of position (its harmonics move when the error "
+                 "changes)" if cogging else "the FMU's own nonlinear terms, if it has any")
+        parts.append(f"the remaining {rest:+.2f} points are what the linearised loop lacks: {lacks}, and the loop is "
                      f"sampled at {sample_rate_hz:g} Hz with the filter discretised by Tustin, prewarped at f0")
         parts.append("the larger part is " + (linear_cause if abs(lin) >= abs(rest) else "what the linear model lacks"))
     else:
-        parts.append("no time-domain estimate to separate the build-up from the nonlinearity (cogging force as a "
-                     f"function of position) and the sampling at {sample_rate_hz:g} Hz")
+        parts.append("no time-domain estimate to separate the build-up from the nonlinearity"
+                     + (" (cogging force as a function of position)" if cogging else "")
+                     + f" and the sampling at {sample_rate_hz:g} Hz")
     return "; ".join(parts)
+
+
+def _has_cogging(study) -> bool:
+    """A position-periodic force in the plant: the FMU's own (``scan.pitch_parameter`` is one of its
+    parameters) or the study's ``disturbance.position_lines``."""
+    pitch = study.config["scan"].get("pitch_parameter") or ""
+    own = bool(pitch) and pitch in study.load("plant")[0].get("parameter_values", {})
+    return own or bool(study.config["disturbance"].get("position_lines"))
 
 
 def stage_verification(study) -> tuple[dict, dict]:
@@ -242,7 +254,8 @@ def stage_verification(study) -> tuple[dict, dict]:
     for a in study.axes:
         axes[a] = {"p2p_without": res.p2p_without[a], "p2p_with": res.p2p_with[a], "change_percent": change[a],
                    "eq30_change_percent": eq30[a], "time_domain_change_percent": td[a],
-                   "explanation": explain_difference(a, change[a], eq30[a], td[a], filters.get(a, []), t_in, fs)}
+                   "explanation": explain_difference(a, change[a], eq30[a], td[a], filters.get(a, []), t_in, fs,
+                                                     cogging=_has_cogging(study))}
     explained = [a for a in study.axes if axes[a]["explanation"]]
     note = (f"the nonlinear FMU scanned again with seed {seed} and the designed filters (Tustin, prewarped at f0) in "
             f"the {fs:g} Hz loop from t = {float(res.t_s[0]):g} s; peak-to-peak over {window[0]:.4g}-{window[1]:.4g} s, "

@@ -116,6 +116,10 @@ def test_explanation_names_build_up_and_nonlinearity_with_numbers():
     settled = explain_difference("x", -89.19, -94.86, -89.21, [PeakFilter(6.665, 0.97)], 0.24, 10_000.0)
     assert "the filter's own time constant has passed" in settled
     assert "the larger part is eq. (30)'s steady-state reading of a finite window" in settled
+    assert "cogging" in text
+    # a plant without a position-periodic force is not told about cogging
+    plain = explain_difference("x", -14.15, -53.82, -14.16, f, 0.24, 10_000.0, cogging=False)
+    assert "cogging" not in plain and "the FMU's own nonlinear terms" in plain
 
 
 def test_design_export_is_recheckable_alone(reduced_study):
