@@ -50,6 +50,10 @@ class Margins:
         All gain crossovers and the phase margin at each.
     phase_crossovers_hz, gain_margins_db : ndarray
         All phase crossovers and the gain margin at each.
+
+    The two directions are named apart by :attr:`upper_gain_margin_db` (how much the gain may
+    grow: the smallest positive margin) and :attr:`lower_gain_margin_db` (how much it may shrink:
+    the smallest magnitude of the negative ones), each ``inf`` when there is none.
     """
 
     gain_margin_db: float
@@ -63,6 +67,16 @@ class Margins:
     phase_margins_deg: np.ndarray = field(repr=False)
     phase_crossovers_hz: np.ndarray = field(repr=False)
     gain_margins_db: np.ndarray = field(repr=False)
+
+    @property
+    def upper_gain_margin_db(self) -> float:
+        up = self.gain_margins_db[self.gain_margins_db >= 0]
+        return float(up.min()) if up.size else math.inf
+
+    @property
+    def lower_gain_margin_db(self) -> float:
+        down = self.gain_margins_db[self.gain_margins_db < 0]
+        return float(-down.max()) if down.size else math.inf
 
     def meets(self, gm_db: float, pm_deg: float) -> bool:
         """True when ``gain_margin_db >= gm_db`` and ``phase_margin_deg >= pm_deg``.
@@ -78,6 +92,7 @@ class Margins:
         return {"gain_margin_db": self.gain_margin_db, "phase_margin_deg": self.phase_margin_deg,
                 "crossover_hz": self.crossover_hz, "phase_crossover_hz": self.phase_crossover_hz,
                 "phase_margin_crossover_hz": self.phase_margin_crossover_hz,
+                "upper_gain_margin_db": self.upper_gain_margin_db, "lower_gain_margin_db": self.lower_gain_margin_db,
                 "modulus_margin": self.modulus_margin, "modulus_margin_hz": self.modulus_margin_hz,
                 "gain_crossovers_hz": self.gain_crossovers_hz.tolist(),
                 "phase_margins_deg": self.phase_margins_deg.tolist(),

@@ -801,8 +801,27 @@ def stage_design(study: Study) -> tuple[dict, dict]:
         arrays.update(_alpha_profile(problem.axis(axis), d))
     summary = {"axes": {a: d.to_dict() for a, d in designs.items()},
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
-               "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict()}
+               "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict(),
+               "dense_check": _dense_check(study, problem, designs)}
     return summary, arrays
+
+
+def _dense_check(study: Study, problem, designs) -> dict | None:
+    """(20), (21) and the margins with the chosen filters from well below the grid to Nyquist
+    (:func:`casapeak.dense_check.dense_check`); None without a state space (the FRD is all there is)."""
+    from casapeak.dense_check import dense_check, dense_grid_hz
+    from casapeak.evaluate import peak_filters_from_params
+    from casapeak.loop import LOOP_DELAY_S
+
+    if not study.has_state_space:
+        return None
+    abcd = study.plant_abcd()
+    f_range = dense_grid_hz(float(problem.axis(next(iter(designs))).freq_hz[0]),
+                            float(study.config["controllers"]["sample_rate_hz"]), abcd["A"])
+    filters = peak_filters_from_params({a: d.chosen["params"] for a, d in designs.items()})
+    crossover = {a: problem.axis(a).variants[0].crossover_hz for a in designs}
+    return dense_check(abcd, study.controllers(), filters, list(designs), problem.sigma, problem.r_m,
+                       tuple(problem.settings.band_factors), crossover, f_range, LOOP_DELAY_S)
 
 
 def _grid_with_bins(study: Study, P: FRD):

@@ -9,7 +9,8 @@ state space, said so). With ``tol`` = ``design.min_improvement_percent`` points:
 - ``improved``: the scanned axis falls by more than ``tol`` (exit 0);
 - ``worse_on_plant``: it rises by more than ``tol`` (exit 4);
 - ``no_filter``: no filter was offered (:mod:`casapeak.design.window_choice`: none lowers the
-  predicted window error enough) or the change lies within ``tol`` (exit 4).
+  predicted window error enough), the chosen one breaks (20) or (21) on the dense grid
+  (:mod:`casapeak.dense_check`), or the change lies within ``tol`` (exit 4).
 
 Other axes that get worse by more than ``tol`` through the coupling are named in every case.
 
@@ -62,6 +63,14 @@ def judge(scanned_axis: str, design: Mapping, evaluation: Mapping, verification:
                          else ("eq30", eq30))
     windows = {ax: (d.get("window") or {}) for ax, d in (design.get("axes") or {}).items()}
     refused = {ax: w.get("reason", "") for ax, w in windows.items() if w.get("offered") is False}
+    dense = design.get("dense_check") or {}
+    for ax, row in (dense.get("axes") or {}).items():
+        if not row.get("holds", True):
+            broken = [f"({eq}) margin {row[k]['margin']:+.3g} at {row[k]['at_hz']:.4g} Hz"
+                      for eq, k in (("20", "circle"), ("21", "gershgorin"))
+                      if row[k].get("margin") is not None and row[k]["margin"] < 0]
+            refused[ax] = (f"the filter breaks {', '.join(broken)} on the dense grid "
+                           f"{dense['f_min_hz']:.3g}-{dense['f_max_hz']:.4g} Hz")
     measured_by = {"fmu": "on the FMU's verification scan", "time_domain": "by the linear time-domain evaluation",
                    "eq30": "by eq. (30) alone (no state space to simulate the loop)"}[judged_on]
     if on_fmu:

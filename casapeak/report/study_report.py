@@ -104,14 +104,15 @@ def classical_margins(L: np.ndarray, omega: np.ndarray) -> dict[str, float]:
     Returns
     -------
     dict of str to float
-        ``gain_margin_db``, ``phase_margin_deg``, ``crossover_hz``, ``phase_margin_crossover_hz`` and
-        ``modulus_margin``.
+        ``gain_margin_db``, ``phase_margin_deg``, ``crossover_hz``, ``phase_margin_crossover_hz``,
+        ``modulus_margin``, ``upper_gain_margin_db`` and ``lower_gain_margin_db``.
     """
     ok = np.isfinite(L)
     m = loop_margins(L[ok], omega[ok])
     return {"gain_margin_db": m.gain_margin_db, "phase_margin_deg": m.phase_margin_deg,
             "crossover_hz": m.crossover_hz, "phase_margin_crossover_hz": m.phase_margin_crossover_hz,
-            "modulus_margin": m.modulus_margin}
+            "modulus_margin": m.modulus_margin, "upper_gain_margin_db": m.upper_gain_margin_db,
+            "lower_gain_margin_db": m.lower_gain_margin_db}
 
 
 def solver_margins(loop: AxisLoop, key: str) -> dict[str, tuple[float, float]]:
@@ -266,7 +267,9 @@ def _summary_items(run: RunFiles, loops: list[AxisLoop], status: str, pf: PlantF
                       f"rule: {ax.get('tie_break', 'max_alpha').replace('_', ' ')})"))
         before, after = classical_margins(loop.G, loop.omega), classical_margins(loop.L(), loop.omega)
         items.append((f"classical margins of L_{a}, without -> with filter",
-                      f"GM {number(before['gain_margin_db'], 'dB', 3)} -> {number(after['gain_margin_db'], 'dB', 3)}; "
+                      f"GM up {number(before['upper_gain_margin_db'], 'dB', 3)} -> "
+                      f"{number(after['upper_gain_margin_db'], 'dB', 3)}, GM down "
+                      f"{number(before['lower_gain_margin_db'], 'dB', 3)} -> {number(after['lower_gain_margin_db'], 'dB', 3)}; "
                       f"PM {number(before['phase_margin_deg'], 'deg', 3)} -> {number(after['phase_margin_deg'], 'deg', 3)}"
                       f" ({number(after['phase_margin_deg'] - before['phase_margin_deg'], 'deg', 2)}); crossover "
                       f"{number(before['crossover_hz'], 'Hz')} -> {number(after['crossover_hz'], 'Hz')}"))
@@ -331,12 +334,38 @@ def _classical_table(rep: Report, loops: list[AxisLoop]) -> None:
         for label, L in (("without filter", loop.G), ("with filter", loop.L())):
             m = classical_margins(L, loop.omega)
             c, fc = _clearance(L, loop)
-            rows.append([loop.axis, label, number(m["crossover_hz"], "Hz"), number(m["gain_margin_db"], "dB", 3),
+            rows.append([loop.axis, label, number(m["crossover_hz"], "Hz"), number(m["upper_gain_margin_db"], "dB", 3),
+                         number(m["lower_gain_margin_db"], "dB", 3),
                          number(m["phase_margin_deg"], "deg", 3), number(m["modulus_margin"], digits=3),
                          Formatted(f"{number(c, digits=3)} at {number(fc, 'Hz')}")])
-    rep.table(["axis", "loop", "crossover", "GM", "PM", "modulus margin min |1 + L|", "circle clearance (20)"], rows,
+    rep.table(["axis", "loop", "crossover", "GM up", "GM down", "PM", "modulus margin min |1 + L|",
+               "circle clearance (20)"], rows,
               caption="Classical margins of each designed axis without and with the chosen filter "
-                      "(casapeak.margins.loop_margins on the design grid)")
+                      "(casapeak.margins.loop_margins on the design grid; GM up: how much the gain may grow, "
+                      "GM down: how much it may shrink, inf when the phase never crosses -180 deg that way)")
+
+
+def _dense_table(rep: Report, run) -> None:
+    """(20), (21) and the margins with the chosen filter on the dense grid (casapeak.dense_check)."""
+    dense = run.summaries["design"].get("dense_check")
+    if not dense:
+        rep.paragraph("No dense-grid check: the plant has no state-space model (a measured FRD), so (20) and (21) "
+                      "are known on the design grid only.")
+        return
+    rows = []
+    for axis, r in dense["axes"].items():
+        m, g = r["margins"], r["gershgorin"]
+        rows.append([axis, "holds" if r["holds"] else "BROKEN",
+                     Formatted(f"{number(r['circle']['margin'], digits=3)} at {number(r['circle']['at_hz'], 'Hz')}"),
+                     Formatted("n/a" if g["margin"] is None else
+                               f"{number(g['margin'], digits=3)} at {number(g['at_hz'], 'Hz')}"),
+                     number(m["upper_gain_margin_db"], "dB", 3), number(m["lower_gain_margin_db"], "dB", 3),
+                     number(m["phase_margin_deg"], "deg", 3), number(m["crossover_hz"], "Hz")])
+    rep.table(["axis", "(20), (21)", "circle margin (20)", "Gershgorin margin (21)", "GM up", "GM down", "PM",
+               "crossover"], rows,
+              caption=f"The chosen filter on a dense grid of {dense['n']} points from {dense['f_min_hz']:.3g} Hz to "
+                      f"the Nyquist frequency {dense['f_max_hz']:.4g} Hz (plant from its state space, loop delay "
+                      "included); margins 1 - lhs/rhs, >= 0 holds")
 
 
 def _crosscheck_table(rep: Report, loops: list[AxisLoop]) -> None:
@@ -628,6 +657,7 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
     rep.paragraph(definitions(facts))
     rep.heading("Margins without and with the filter", 2)
     _classical_table(rep, loops)
+    _dense_table(rep, run)
     rep.heading("Both solvers and the cross-check", 2)
     _solver_table(rep, loops)
     _crosscheck_table(rep, loops)
