@@ -874,8 +874,11 @@ def _judge_in_window(study: Study, problem, designs) -> None:
     t = scan_arrays["t_s"]
     for axis, d in designs.items():
         ap = problem.axis(axis)
-        window = whole_periods_window(tuple(scan_summary["constant_velocity_window_s"]),
-                                      min(f.freq_hz for f in ap.filters), float(t[1] - t[0]))
+        window = tuple(scan_summary["constant_velocity_window_s"])
+        try:
+            window = whole_periods_window(window, min(f.freq_hz for f in ap.filters), float(t[1] - t[0]))
+        except SpecificationError:      # shorter than a period: eq. (30) refuses it, the time domain need not
+            pass
         wl = window_loop(study.plant_abcd(), study.controllers(), axis, t, scan_arrays["error"], window)
         d.window = choose_in_window(ap, d, wl, objective=dc["window_objective"], max_ratio=dc["window_max_ratio"],
                                     min_improvement=dc["min_improvement_percent"] / 100.0)
@@ -989,8 +992,8 @@ class StudyResult:
 
     def summary_text(self) -> str:
         lines = [f"results: {self.folder} ({read_manifest(self.folder)['status']})"]
-        verdict = self.summaries.get("verdict")
-        if verdict:
+        verdict = self.summaries.get("verdict") or {}
+        if "status" in verdict:
             from casapeak.verdict import verdict_line
 
             lines.insert(0, verdict_line(verdict))
@@ -1007,7 +1010,7 @@ class StudyResult:
         if ev:
             lines.append(ev["text"])
         lines += [f"report: {p}" for p in self.reports]
-        if verdict:
+        if "status" in verdict:
             lines.append(verdict_line(verdict))   # first and last: the line a reader sees
         return "\n".join(lines)
 
@@ -1133,6 +1136,8 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
             summaries[name] = study.stage(name, lambda name=name: study.stage_function(name)(study))
             bar.update()
         if tuple(stages) == STAGES:
+            # the run is complete; whether it succeeded is the verdict's (scripts read both here)
+            run.manifest["verdict"] = summaries["verdict"].get("status")
             run.mark_complete()  # before the report, which shows the run's status
         # Neither the FMU worker nor the background threads are needed by the report; ended first, so
         # that the report draws in a process with no other thread (it may fork to draw in parallel).

@@ -107,7 +107,13 @@ def judge(scanned_axis: str, design: Mapping, evaluation: Mapping, verification:
 
 
 def verdict_line(verdict: Mapping) -> str:
-    """One line for the command's summary: status, the signed numbers and the reason."""
+    """One line for the command's summary: status, the signed numbers and the reason.
+
+    Parameters
+    ----------
+    verdict : dict
+        What :func:`judge` returns (``verdict.json``).
+    """
     c = verdict["change_percent"]
 
     def pc(v):

@@ -462,9 +462,13 @@ def test_drivetrain_runs_from_init_to_the_report(conformance_dir, tmp_path, monk
     assert main(["init", "my.toml", "--fmu", str(fmu)]) == 0
     text = (tmp_path / "my.toml").read_text()
     (tmp_path / "my.toml").write_text(text.replace("n = 1000", "n = 200"))
-    assert main(["design", "my.toml", "--out", "R", "--no-progress"]) == 0
+    code = main(["design", "my.toml", "--out", "R", "--no-progress"])
     run = tmp_path / "R"
     assert read_manifest(run)["status"] == "complete" and (run / "report.html").is_file()
+    # the command's exit follows the verdict on the plant: 0 only when the filter lowers the error
+    verdict = json.loads((run / "verdict.json").read_text())
+    assert code == (0 if verdict["status"] == "improved" else 4), verdict
+    assert verdict["status"] != "worse_on_plant" and verdict["reason"]
     scan = json.loads((run / "scan.json").read_text())
     assert scan["setpoint"]["axis"] == "speed"
     assert 0.0 in scan["metadata"]["stability"]["marginal_unseen_modes_hz"]

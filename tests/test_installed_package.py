@@ -64,7 +64,8 @@ def test_pip_install_then_init_and_design_from_an_empty_folder(tmp_path):
     assert json.loads((results / "manifest.json").read_text())["status"] == "complete"
     assert (results / "report.html").is_file()
     x = json.loads((results / "design.json").read_text())["axes"]["x"]
-    # the paper study (studies/paper.toml, which init writes): alpha 831239 with rho = 1 on the
-    # editable install (README's main job); the installed package must give the same design
-    assert x["nlp"]["alpha"] == pytest.approx(831239.3, rel=1e-6)
+    # the paper study (studies/paper.toml, which init writes): alpha 810597 with rho = 1 on the
+    # editable install (README's main job, (22) certified at every FFT bin too); the installed
+    # package must give the same design
+    assert x["nlp"]["alpha"] == pytest.approx(810596.8, rel=1e-6)
     assert x["agreement"]["verdict"] == "agree" and x["agreement"]["global_check_passed"] is True

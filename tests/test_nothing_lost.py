@@ -65,14 +65,14 @@ def fake_evaluation(study):
     design, _ = study.run.load_stage("design")
     _, scan = study.run.load_stage("scan")
     ptp = float(np.ptp(scan["error"][0]))
-    return ({"filters": design["filters"], "x_peak_to_peak_m": ptp, "text": f"x peak-to-peak {ptp:.3g} m"},
-            {"ptp": np.array([ptp])})
+    return ({"filters": design["filters"], "x_peak_to_peak_m": ptp, "text": f"x peak-to-peak {ptp:.3g} m",
+             "steady_state": {"change_percent": {"x": -50.0}}, "time_domain": None}, {"ptp": np.array([ptp])})
 
 
 def fake_verification(study):
     """Stands in for the verification stage (a second FMU scan): reads the evaluation back."""
     evaluation, _ = study.run.load_stage("evaluation")
-    return {"source": "fmu", "filters": evaluation["filters"], "axes": {}}, {}
+    return {"source": "fmu", "filters": evaluation["filters"], "axes": {"x": {"change_percent": -50.0}}}, {}
 
 
 class Stages:
@@ -268,6 +268,9 @@ def _fake(name):
         if name != "plant":   # each stage reads the one before it, as the real ones do
             study.run.load_stage(pipeline.STAGES[pipeline.STAGES.index(name) - 1])
         summary = {"stage": name, "text": f"{name} done"}   # "text": what summary_text prints of evaluation
+        if name == "verdict":     # a success, so that the command exits 0 (casapeak.verdict's fields)
+            summary.update(status="improved", scanned_axis="x", reason="fake",
+                           change_percent={"eq30": -50.0, "time_domain": None, "plant": -50.0})
         return summary, {"value": np.arange(4.0) * (1 + pipeline.STAGES.index(name))}
     return compute
 

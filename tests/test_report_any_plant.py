@@ -68,7 +68,10 @@ def twomass_run(tmp_path_factory):
     cfg.write_text((REPO_ROOT / "studies" / "twomass_cs.toml").read_text()
                    .replace('"../fmus/', f'"{REPO_ROOT / "fmus"}/'))
     _reduce(cfg)
-    assert main(["design", str(cfg), "--out", str(folder / "R"), "--no-progress"]) == 0
+    code = main(["design", str(cfg), "--out", str(folder / "R"), "--no-progress"])
+    # no state space to predict the window with: judged on the FMU afterwards (exit 4 when not improved)
+    verdict = json.loads((folder / "R" / "verdict.json").read_text())
+    assert code == (0 if verdict["status"] == "improved" else 4)
     return folder / "R"
 
 
@@ -174,6 +177,11 @@ def test_cs_only_report_says_the_plant_frd_is_identified(twomass_run):
     assert ev["closed_loop_stable"] is None and "poles not computed" in html and "UNSTABLE" not in html
     ident = json.loads((twomass_run / "identification.json").read_text())
     assert f"against {ident['reference']}" in html
+    # the verdict on the plant leads the report, in its colour, with its signed numbers
+    verdict = json.loads((twomass_run / "verdict.json").read_text())
+    box = "verdict good" if verdict["status"] == "improved" else "verdict bad"
+    assert box in html and f"VERDICT {verdict['status'].upper()}" in html
+    assert html.index(box) < html.index("Summary")
     _no_stage_words(html)
 
 
