@@ -49,6 +49,7 @@ EXAMPLES = """examples:
   casapeak init my.toml --fmu plant.fmu --pair u0:y0 --pair u1:y1 --scan y1
   casapeak design studies/paper.toml --out results/paper
   casapeak report results/paper --format both
+  casapeak export results/paper --out E --format sos,json,c,fmu --precision float
   casapeak init fleet.toml --fleet && casapeak fleet fleet.toml --out results/fleet --workers 2"""
 
 
@@ -326,9 +327,20 @@ def cmd_report(args) -> int:
     return EXIT_OK
 
 
+def cmd_export(args) -> int:
+    from casapeak.export import export_results
+
+    result = export_results(args.run, args.out, sample_rate_hz=args.sample_rate_hz, formats=args.format,
+                            precision=args.precision, what=args.what, structure=args.structure,
+                            max_error_db=args.max_error_db, max_error_deg=args.max_error_deg,
+                            verify=not args.no_verify)
+    print(result.summary_text())
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``casapeak`` and its commands (info, frd, init, check, design, fleet,
-    report), each command's function in its ``func`` default."""
+    report, export), each command's function in its ``func`` default."""
     parser = argparse.ArgumentParser(
         prog="casapeak", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Peak-filter tuning for multi-axis precision stages from FRD of FMU plants.",
@@ -414,6 +426,25 @@ def build_parser() -> argparse.ArgumentParser:
             "casapeak report results/paper --format both")
     p.add_argument("run", help="results folder written by 'casapeak design'")
     p.add_argument("--format", default="html", choices=["html", "markdown", "both"])
+
+    p = add("export", cmd_export, "export the designed peak filters (or C_i F_i) as SOS, JSON, CSV, C99, FMU or .mat, "
+                                  "each export verified", "casapeak export results/paper --out E --format sos,json,c,fmu")
+    p.add_argument("run", help="results folder written by 'casapeak design'")
+    p.add_argument("--out", required=True, help="folder to write the export into")
+    p.add_argument("--sample-rate-hz", type=float, help="the controller's rate (default: the study's)")
+    p.add_argument("--format", default="sos,json,c", help="comma-separated: sos, json, csv, c, fmu, mat "
+                   "(default sos,json,c)")
+    p.add_argument("--precision", default="double", choices=["double", "float", "q31"],
+                   help="coefficients and arithmetic of the C code and the FMU (default double)")
+    p.add_argument("--what", default="filter", choices=["filter", "loop"],
+                   help="the peak filters alone, or the whole discrete controller C_i F_i")
+    p.add_argument("--structure", default="auto", choices=["auto", "df2t", "delta"],
+                   help="realisation: transposed direct form II, the delta operator, or the first that holds (auto)")
+    p.add_argument("--max-error-db", type=float, default=0.1,
+                   help="magnitude error the precision may add on the design grid, dB (default 0.1)")
+    p.add_argument("--max-error-deg", type=float, default=1.0,
+                   help="phase error the precision may add on the design grid, degrees (default 1)")
+    p.add_argument("--no-verify", action="store_true", help="skip the re-check of (20)-(22) and the plant scan")
     return parser
 
 
