@@ -180,7 +180,7 @@ def measure(realisation: Realisation, sections, continuous_response, omega, *, m
 
 def choose_realisation(sections, continuous_response, omega, precision: str, structure: str = "auto", *,
                        max_error_db: float = MAX_ERROR_DB, max_error_deg: float = MAX_ERROR_DEG,
-                       what: str = "filter") -> tuple[Realisation, Accuracy, list[Accuracy]]:
+                       what: str = "the filter") -> tuple[Realisation, Accuracy, list[Accuracy]]:
     """The realisation of ``sections`` in ``precision`` that holds the filter, its numbers, and every one tried.
 
     Parameters

@@ -360,5 +360,5 @@ def _frds(exported, src, what) -> dict:
             f_x = f_x / C[j, j]
         L[:, j, :] = L[:, j, :] * f_c
         L_exp[:, j, :] = L_exp[:, j, :] * f_x
-    return {"omega_rad_s": omega, "axis_names": np.array(names, dtype=object), "P": P, "C": C, "L": L,
+    return {"omega_rad_s": omega, "axis_names": np.array(names, dtype=str), "P": P, "C": C, "L": L,
             "L_exported": L_exp}
