@@ -211,6 +211,22 @@ def test_exported_filter_verified_on_the_plant_and_by_the_conditions(exported, s
         assert rc["alpha_ratio"] == pytest.approx(1.0, abs=1e-4)
 
 
+@pytest.mark.parametrize("kind", ["loop", "double"])
+def test_the_block_the_scan_runs_is_the_realisation(exported, kind):
+    """The state space the scan puts in its loop has the realisation's response (its gain and structure)."""
+    from casapeak.controllers.statespace import discrete_response
+    from casapeak.export.verify import ExportedSections, split_loop
+
+    for ax in exported[kind].axes.values():
+        r = ax.realisation
+        h = discrete_response(ExportedSections(r).discretise(FS), GRID, FS)[0, 0]
+        np.testing.assert_allclose(h, r.frequency_response(GRID), rtol=1e-7)
+        c_part, f_part = split_loop(r, ax.sections.filter_sections)
+        np.testing.assert_allclose(c_part.frequency_response(GRID) * f_part.frequency_response(GRID), h, rtol=1e-7)
+    with pytest.raises(Exception, match="runs at 10000 Hz; the loop runs at 5000 Hz"):
+        ExportedSections(r).discretise(FS / 2)
+
+
 def test_plant_scan_runs_the_exported_coefficients(small_study):
     """A filter exported 10 % off its frequency fails the 0.5-point check on the plant: the scan runs what it
     is given (the wide rho = 1 filter moves the change by about 1.6 points)."""
