@@ -50,7 +50,9 @@ class AxisExport:
     realisation : Realisation
         What the C code and the FMU run.
     accuracy : Accuracy
-        Its numbers; ``tried`` those of every structure measured.
+        Its numbers.
+    tried : list of Accuracy
+        The numbers of every structure measured (the refused ones first).
     """
 
     params: list

@@ -79,6 +79,8 @@ class SecondOrderSections:
         What they hold, e.g. ``"peak filters"`` or ``"controller and peak filters"``.
     filter_sections : int
         How many of the last sections are the peak filters (the rest is the controller).
+    prewarp_hz : tuple of float
+        The peak filters' frequencies ``f0``, Hz (each is exact there).
     """
 
     sos: np.ndarray
