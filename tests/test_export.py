@@ -107,7 +107,7 @@ def test_float_direct_form_is_refused_with_its_numbers_and_the_delta_operator_ho
     # the float delta form is the exact discretisation to 1e-3 dB; the float direct form loses its peak
     assert acc.error_db - acc.exact_error_db < 1e-3
     assert tried[0].gain_at_f0_db[0]["realised"] < 100 < 200 < tried[0].gain_at_f0_db[0]["exact"]
-    assert acc.max_pole_radius <= 1.0 and acc.time_error < 2e-6
+    assert acc.max_pole_radius <= 1.0 and acc.time_error < acc.time_error_bound < 2e-6
 
 
 def test_q31_coefficients_quantised_poles_inside_and_a_pole_outside_refused():
@@ -161,15 +161,15 @@ def test_api_gives_scipy_sos_and_a_discrete_python_control_transfer_function(exp
 def test_c_compiles_and_matches_sosfilt_within_the_stated_bound(exported, kind, tmp_path):
     e = exported[kind]
     for axis, ax in e.axes.items():
-        u = reference_signal(ax.sections)
+        u = reference_signal(ax.sections, seed=5)  # not one of the signals the bound was measured on
         y = _run_c(e.folder, axis, u, tmp_path)
         ref = sosfilt(ax.scipy_sos(), u)
         err = np.max(np.abs(y - ref)) / np.max(np.abs(ref))
+        stated = json.loads((e.folder / "export.json").read_text())["axes"][axis]["accuracy"]["time_error_bound"]
         if kind == "double":
-            assert err <= 1e-12
+            assert err <= 1e-12 and stated == 1e-12
         else:
             # the bound export.json states is met, and the C is the emulation bit for bit
-            stated = json.loads((e.folder / "export.json").read_text())["axes"][axis]["accuracy"]["time_error"]
             assert 0 < err <= stated
             np.testing.assert_array_equal(y, ax.realisation.simulate(u))
         assert (e.folder / HEADER_NAME).read_text().count(f"double casapeak_{axis}_step(") == 1
@@ -192,7 +192,7 @@ def test_fmu_loads_in_fmpy_and_one_step_is_one_sosfilt_sample(exported, kind):
     for a in axes:
         ref = sosfilt(e.axes[a].scipy_sos(), u)
         y = res[f"{a}_out"][1:u.size + 1]  # the output after the step from t_k is y_k
-        bound = 1e-12 if kind == "double" else e.axes[a].accuracy.time_error
+        bound = 1e-12 if kind == "double" else e.axes[a].accuracy.time_error_bound
         assert np.max(np.abs(y - ref)) / np.max(np.abs(ref)) <= bound
 
 

@@ -10,7 +10,11 @@ Each realisation (:mod:`casapeak.export.realisation`) is measured three ways:
 - **poles**: the largest ``|z|`` of the stored sections (exactly for complex pairs);
 - **arithmetic**: the realisation run in its precision on the reference signal
   (:func:`reference_signal`) against ``scipy.signal.sosfilt`` of the exact sections in double:
-  the largest difference relative to the largest output. This is the bound the export states.
+  the largest difference relative to the largest output (``time_error``, seed 0). The bound the
+  export states, ``time_error_bound``, is twice the largest of that over the seeds
+  :data:`BOUND_SEEDS`, rounded up to two digits: an empirical bound (rounding noise driven through
+  a filter with a pole pair on the unit circle has no finite worst case), which signals of other
+  seeds are tested against.
 
 A realisation *holds* the filter when its response errors exceed the exact discretisation's by at
 most ``max_error_db`` and ``max_error_deg`` and no pole lies outside the unit circle.
@@ -29,7 +33,7 @@ import numpy as np
 from casapeak.exceptions import SpecificationError
 from casapeak.export.realisation import PRECISIONS, STRUCTURES, Realisation, realise
 
-__all__ = ["MAX_ERROR_DB", "MAX_ERROR_DEG", "REFERENCE_SECONDS", "PrecisionError", "Accuracy", "reference_signal",
+__all__ = ["MAX_ERROR_DB", "MAX_ERROR_DEG", "REFERENCE_SECONDS", "BOUND_SEEDS", "PrecisionError", "Accuracy", "reference_signal",
            "measure", "choose_realisation"]
 
 #: Largest magnitude error (dB) a precision may add to the exact discretisation's on the design grid.
@@ -38,6 +42,10 @@ MAX_ERROR_DB = 0.1
 MAX_ERROR_DEG = 1.0
 #: Length of the reference signal, s.
 REFERENCE_SECONDS = 1.0
+#: The least bound stated for double precision (relative to the output's peak).
+DOUBLE_BOUND = 1e-12
+#: Seeds of the reference signals the stated arithmetic bound is measured on.
+BOUND_SEEDS = (0, 1, 2, 3)
 
 
 class PrecisionError(SpecificationError):
@@ -85,7 +93,9 @@ class Accuracy:
         Per filter: ``freq_hz``, ``continuous``, ``exact``, ``realised`` (dB).
     max_pole_radius, exact_max_pole_radius : float
     time_error : float
-        Largest ``|y - y_sosfilt| / max |y_sosfilt|`` on the reference signal.
+        Largest ``|y - y_sosfilt| / max |y_sosfilt|`` on the reference signal (seed 0).
+    time_error_bound : float
+        The stated bound of that ratio (module docstring).
     holds : bool
     reasons : list of str
         Why it does not hold (empty when it does).
@@ -101,6 +111,7 @@ class Accuracy:
     max_pole_radius: float
     exact_max_pole_radius: float
     time_error: float
+    time_error_bound: float
     holds: bool
     reasons: list = field(default_factory=list)
 
@@ -114,11 +125,12 @@ class Accuracy:
         return (f"{self.structure}/{self.precision}: largest error on the design grid {self.error_db:.3g} dB and "
                 f"{self.error_deg:.3g} deg (exact discretisation {self.exact_error_db:.3g} dB, {self.exact_error_deg:.3g} "
                 f"deg); {g}; largest pole radius 1 {self.max_pole_radius - 1:+.3g}; arithmetic error "
-                f"{self.time_error:.3g} of the output's peak on the reference signal")
+                f"{self.time_error:.3g} of the output's peak on the reference signal (stated bound "
+                f"{self.time_error_bound:.2g})")
 
 
 def measure(realisation: Realisation, sections, continuous_response, omega, *, max_error_db: float = MAX_ERROR_DB,
-            max_error_deg: float = MAX_ERROR_DEG, reference=None) -> Accuracy:
+            max_error_deg: float = MAX_ERROR_DEG) -> Accuracy:
     """Measure ``realisation`` against the continuous filter (module docstring).
 
     Parameters
@@ -133,8 +145,6 @@ def measure(realisation: Realisation, sections, continuous_response, omega, *, m
         The design grid, rad/s.
     max_error_db, max_error_deg : float
         What the precision may add to the exact discretisation's error (dB, degrees).
-    reference : ndarray, optional
-        Input samples of the arithmetic check (default :func:`reference_signal`).
     """
     from scipy.signal import sosfilt
 
@@ -158,11 +168,20 @@ def measure(realisation: Realisation, sections, continuous_response, omega, *, m
                       "realised": _db(np.abs(realisation.frequency_response(w0))[0])})
     radius = float(np.max(realisation.pole_radii()))
     exact_radius = float(np.max(realise(sections, "df2t", "double").pole_radii()))
-    u = reference_signal(sections) if reference is None else np.asarray(reference, dtype=float)
-    y_ref = sosfilt(sections.scipy_sos(), u)
-    y = realisation.simulate(u)
-    with np.errstate(invalid="ignore", over="ignore"):
-        t_err = float(np.max(np.abs(y - y_ref)) / np.max(np.abs(y_ref)))
+    t_errs = []
+    for seed in BOUND_SEEDS:
+        u = reference_signal(sections, seed=seed)
+        y_ref = sosfilt(sections.scipy_sos(), u)
+        with np.errstate(invalid="ignore", over="ignore"):
+            t_errs.append(float(np.max(np.abs(realisation.simulate(u) - y_ref)) / np.max(np.abs(y_ref))))
+    t_err = t_errs[0]
+    worst = 2.0 * max(t_errs)
+    bound = float(f"{worst:.1e}")
+    if bound < worst:  # round up, in the second digit
+        bound = float(f"{bound + 10 ** (math.floor(math.log10(worst)) - 1):.1e}")
+    if realisation.precision == "double":
+        # sosfilt runs the same recursion in double: room for another compiler's rounding only
+        bound = max(bound, DOUBLE_BOUND)
     reasons = []
     if not e_db <= x_db + max_error_db:
         reasons.append(f"its magnitude error {e_db:.3g} dB exceeds the exact discretisation's {x_db:.3g} dB by more "
@@ -172,10 +191,10 @@ def measure(realisation: Realisation, sections, continuous_response, omega, *, m
                        f"than {max_error_deg:g} deg")
     if not radius <= 1.0:
         reasons.append(f"a pole lies outside the unit circle (|z| = 1 {radius - 1:+.3g})")
-    if not math.isfinite(t_err):
+    if not math.isfinite(worst):
         reasons.append("its output overflows on the reference signal")
     return Accuracy(realisation.structure, realisation.precision, e_db, e_deg, x_db, x_deg, gains, radius,
-                    exact_radius, t_err, not reasons, reasons)
+                    exact_radius, t_err, bound, not reasons, reasons)
 
 
 def choose_realisation(sections, continuous_response, omega, precision: str, structure: str = "auto", *,

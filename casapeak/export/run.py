@@ -98,7 +98,7 @@ class ExportResult:
             lines.append(f"  {a}: {acc['structure']}/{acc['precision']}, error on the design grid "
                          f"{acc['error_db']:.3g} dB / {acc['error_deg']:.3g} deg (exact discretisation "
                          f"{acc['exact_error_db']:.3g} dB / {acc['exact_error_deg']:.3g} deg), arithmetic error "
-                         f"{acc['time_error']:.3g} of the output's peak")
+                         f"{acc['time_error']:.3g} of the output's peak (stated bound {acc['time_error_bound']:.2g})")
             rc = e.get("conditions")
             if rc:
                 lines.append(f"  {a}: (20)-(22) with the exported response: "
@@ -186,13 +186,14 @@ def _markdown(summary: dict) -> str:
     out = [f"# Exported {s['what']} of {', '.join(s['axes'])}", "",
            f"Sample rate {s['sample_rate_hz']:g} Hz, precision {s['precision']}, from `{s['results']}`.", "",
            "| axis | structure | error dB | error deg | exact discretisation dB / deg | gain at f0 (designed / exact / "
-           "exported) dB | largest pole radius - 1 | arithmetic error (of peak) |", "|---|---|---|---|---|---|---|---|"]
+           "exported) dB | largest pole radius - 1 | arithmetic error (of peak) | stated bound |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for a, e in s["axes"].items():
         acc = e["accuracy"]
         g = "; ".join(f"{d['continuous']:.4g} / {d['exact']:.4g} / {d['realised']:.4g}" for d in acc["gain_at_f0_db"])
         out.append(f"| {a} | {acc['structure']}/{acc['precision']} | {acc['error_db']:.3g} | {acc['error_deg']:.3g} | "
                    f"{acc['exact_error_db']:.3g} / {acc['exact_error_deg']:.3g} | {g} | {acc['max_pole_radius'] - 1:+.3g} "
-                   f"| {acc['time_error']:.3g} |")
+                   f"| {acc['time_error']:.3g} | {acc['time_error_bound']:.2g} |")
     out += ["", "Refused structures (the numbers that refused them):", ""]
     refused = [(a, t) for a, e in s["axes"].items() for t in e["tried"] if not t["holds"]]
     out += [f"- {a}: {t['structure']}/{t['precision']}: {'; '.join(t['reasons'])}" for a, t in refused] or ["- none"]
@@ -323,8 +324,9 @@ def _write_formats(out: Path, fmts, exported, fs, what, precision, src) -> list[
     from casapeak.export import writers
 
     files: list[Path] = []
-    notes = {a: f"{e.sections.structure}, {e.sections.discretisation}; arithmetic error {e.accuracy.time_error:.3g} "
-                f"of the output's peak on the reference signal" for a, e in exported.items()}
+    notes = {a: f"{e.sections.structure}, {e.sections.discretisation}; output within {e.accuracy.time_error_bound:.2g} "
+                "of its peak from the exact sections in double (measured bound, white-noise reference signals)"
+             for a, e in exported.items()}
     if "json" in fmts:
         files.append(writers.write_json(out / "filters.json", exported, fs, what, precision))
     if "sos" in fmts:
