@@ -125,6 +125,18 @@ def test_q31_coefficients_quantised_poles_inside_and_a_pole_outside_refused():
     assert acc.max_pole_radius == pytest.approx(np.sqrt(1 + 1e-6), rel=1e-12)
 
 
+def test_delta_operator_keeps_an_internal_model_on_or_inside_the_unit_circle():
+    """eta = 0 puts the poles on the unit circle; rounding alpha1 to nearest would put about a quarter of
+    these 120 cases outside (measured), the stable-side rounding none."""
+    for f0 in np.geomspace(1.0, 400.0, 60):
+        sec = filter_sections([{"freq_hz": f0, "rho": 0.5, "eta": 0.0}], FS)
+        for precision in ("float", "double"):
+            r = realise(sec, "delta", precision)
+            assert r.pole_radii().max() <= 1.0, (f0, precision)
+            w = 2 * np.pi * f0 * np.array([0.5, 2.0])
+            np.testing.assert_allclose(r.frequency_response(w), sec.frequency_response(w), rtol=1e-5)
+
+
 # --- the files -------------------------------------------------------------------------------------
 def test_json_csv_sos_and_mat_hold_the_prewarped_sections(exported):
     e = exported["double"]
