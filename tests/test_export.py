@@ -187,6 +187,19 @@ def test_c_compiles_and_matches_sosfilt_within_the_stated_bound(exported, kind, 
         assert (e.folder / HEADER_NAME).read_text().count(f"double casapeak_{axis}_step(") == 1
 
 
+@pytest.mark.skipif(CC is None, reason="no system C compiler (cc) to compile the exported C")
+def test_q31_saturates_at_full_scale_as_its_emulation(exported, tmp_path):
+    """A sine at f0 drives the internal model (eta ~ 0) past full scale: the output holds at the Q31 limits."""
+    e = exported["q31"]
+    for axis, ax in e.axes.items():
+        f0 = ax.params[0]["freq_hz"]
+        u = 0.4 * np.sin(2 * np.pi * f0 * np.arange(20_000) / FS)
+        y = _run_c(e.folder, axis, u, tmp_path)
+        np.testing.assert_array_equal(y, ax.realisation.simulate(u))
+        assert y.max() == (2 ** 31 - 1) / 2 ** 31 and y.min() == -1.0
+        assert np.max(np.abs(sosfilt(ax.scipy_sos(), u))) > 2.0  # in double it would have left the range
+
+
 @pytest.mark.parametrize("kind", ["double", "float"])
 def test_fmu_loads_in_fmpy_and_one_step_is_one_sosfilt_sample(exported, kind):
     import fmpy
