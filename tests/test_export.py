@@ -137,6 +137,37 @@ def test_delta_operator_keeps_an_internal_model_on_or_inside_the_unit_circle():
             np.testing.assert_allclose(r.frequency_response(w), sec.frequency_response(w), rtol=1e-5)
 
 
+def test_an_integrator_stays_on_z_1_in_every_precision():
+    """The auto-tuned controller of tests/plant_factory.py's 2x2 chain (casapeak init --fmu, preset auto):
+    its integrator's pole, paired with a real one, rounded to |z| = 1 + 2.2e-15 before it was kept on z = 1."""
+    from casapeak.controllers import PID, AxisController, LowPass, PhaseLead
+    from casapeak.export import loop_sections
+
+    ctrl = AxisController("enc_alpha", [PID(kp=153.172, ki=6382.18, kd=1.22538, derivative_filter_hz=159.155),
+                                        PhaseLead(center_hz=53.0516, phase_deg=6.25396),
+                                        LowPass(cutoff_hz=424.413, order=2, damping=0.7)])
+    sec = loop_sections(ctrl, [dict(PAPER_FILTER, eta=0.0)], FS)
+    for structure in ("df2t", "delta"):
+        for precision in ("double", "float"):
+            radii = realise(sec, structure, precision).pole_radii()
+            # the integrator on z = 1 exactly; the peak filter's pair (eta = 0) on or just inside the circle
+            assert radii.max() == 1.0 and radii[2] == 1.0 and 1.0 - radii[-1] < 1e-12, (structure, precision, radii - 1)
+
+
+def test_rounding_keeps_a_pole_at_z_1_in_float_and_q31():
+    """(z - 1)(z - p2) for 200 values of p2: plain rounding of a1 and a2 to float32 puts the pole outside
+    the unit circle in 52 of them (measured; Q2.30 rounding keeps a1 + a2 = -1 by itself); kept on z = 1, none."""
+    from casapeak.export import SecondOrderSections
+
+    p2 = np.random.default_rng(3).uniform(0.5, 0.999, 200)
+    a1 = -(1.0 + p2)
+    sos = np.column_stack([np.ones(200), np.zeros(200), np.zeros(200), np.ones(200), a1, -1.0 - a1])
+    for row in sos:
+        sec = SecondOrderSections(sos=row[None, :], gain=1.0, sample_rate_hz=FS)
+        for precision in ("float", "q31"):
+            assert realise(sec, "df2t", precision).pole_radii().max() == 1.0, precision
+
+
 # --- the files -------------------------------------------------------------------------------------
 def test_json_csv_sos_and_mat_hold_the_prewarped_sections(exported):
     e = exported["double"]

@@ -113,26 +113,30 @@ class Realisation:
     def pole_radii(self) -> np.ndarray:
         """Largest ``|z|`` of each section's poles, from the stored coefficients (n_sections,).
 
-        A complex pair's ``|z|^2`` is computed exactly (rational arithmetic on the stored values):
-        ``a2`` (df2t) or ``1 - Delta alpha1 + Delta^2 alpha0`` (delta); real poles numerically.
+        Whether a pole lies outside the unit circle is decided exactly, in rational arithmetic on the
+        stored values, from the section's monic ``z``-polynomial ``z^2 + a1 z + a2`` (delta operator:
+        ``a1 = Delta alpha1 - 2``, ``a2 = 1 - Delta alpha1 + Delta^2 alpha0``): a complex pair has
+        ``|z|^2 = a2``; real roots lie in ``[-1, 1]`` when ``p(1) >= 0``, ``p(-1) >= 0`` and
+        ``|a1| <= 2``. The radius is ``sqrt(a2)`` for a pair, ``max(1, |a2|)`` for a root at ``z = +-1``
+        (an integrator), else the roots' numerically (capped at 1 when the exact test finds them inside).
         """
         out = []
         for row in self.values:
             if self.structure == "df2t":
                 a1, a2 = Fraction(row[3]), Fraction(row[4])
-                disc = a1 * a1 - 4 * a2
-                if disc < 0:
-                    out.append(float(a2) ** 0.5)
-                else:
-                    out.append(float(np.max(np.abs(np.roots([1.0, float(a1), float(a2)])))))
             else:
-                a1, a0, dl = Fraction(row[3]), Fraction(row[4]), Fraction(self.delta)
-                disc = a1 * a1 - 4 * a0
-                if disc < 0:
-                    out.append(float(1 - dl * a1 + dl * dl * a0) ** 0.5)
-                else:
-                    r = np.roots([1.0, float(a1), float(a0)])
-                    out.append(float(np.max(np.abs(1.0 + float(dl) * r))))
+                dl = Fraction(self.delta)
+                a1 = dl * Fraction(row[3]) - 2
+                a2 = 1 - dl * Fraction(row[3]) + dl * dl * Fraction(row[4])
+            if a1 * a1 - 4 * a2 < 0:
+                out.append(float(a2) ** 0.5)
+                continue
+            if 1 + a1 + a2 == 0 or 1 - a1 + a2 == 0:  # a root at z = +-1 exactly, the other one a2 or -a2
+                out.append(max(1.0, abs(float(a2))))
+                continue
+            inside = (1 + a1 + a2 >= 0) and (1 - a1 + a2 >= 0) and abs(a1) <= 2
+            r = float(np.max(np.abs(np.roots([1.0, float(a1), float(a2)]))))
+            out.append(min(r, 1.0) if inside else max(r, float(np.nextafter(1.0, 2.0))))
         return np.array(out)
 
     # --- the arithmetic of the C code ----------------------------------------------------------
@@ -221,6 +225,15 @@ def _stable_alpha1(row: np.ndarray, delta, t) -> np.ndarray:
     return row
 
 
+def _pole_at_one(coef: np.ndarray) -> np.ndarray:
+    """Sections ``[b0, b1, b2, a1, a2]`` with a pole exactly at ``z = 1`` (an integrator): ``1 + a1 + a2 == 0``.
+
+    Their rounded ``a2`` is replaced by ``-1 - a1`` (exact in each precision), so the integrator
+    stays an integrator instead of a pole a rounding step outside or inside the unit circle.
+    """
+    return (1.0 + coef[:, 3] + coef[:, 4] == 0.0) & (coef[:, 3] >= -2.0) & (coef[:, 3] <= -1.0)
+
+
 def realise(sections, structure: str, precision: str) -> Realisation:
     """The sections in ``structure`` with their coefficients stored in ``precision``.
 
@@ -255,11 +268,16 @@ def realise(sections, structure: str, precision: str) -> Realisation:
             raise SpecificationError(f"precision 'q31': coefficient {['b0', 'b1', 'b2', 'a1', 'a2'][j]} of section {i} "
                                      f"is {coef[i, j]:.9g}, outside the Q2.30 range [-2, 2)")
         q = np.rint(coef * float(1 << Q_COEFF_BITS)).astype(np.int64)
+        on_one = _pole_at_one(coef)
+        q[on_one, 4] = -(1 << Q_COEFF_BITS) - q[on_one, 3]  # exact in integers
         return Realisation("df2t", "q31", q, 1.0, 0.0, fs)
     t = _dtype(precision)
     if structure == "df2t":
         coef = np.column_stack([sos[:, 0], sos[:, 1], sos[:, 2], sos[:, 4], sos[:, 5]]) / sos[:, 3:4]
-        return Realisation("df2t", precision, coef.astype(t), float(t(sections.gain)), 0.0, fs)
+        on_one = _pole_at_one(coef)
+        coef = coef.astype(t)
+        coef[on_one, 4] = t(-1.0) - coef[on_one, 3]  # exact (Sterbenz: 1 <= -a1 <= 2)
+        return Realisation("df2t", precision, coef, float(t(sections.gain)), 0.0, fs)
     delta = float(t(1.0 / fs))
     coef = _delta_coefficients(sos, delta).astype(t)
     coef = np.vstack([_stable_alpha1(row, delta, t) for row in coef]).astype(t)

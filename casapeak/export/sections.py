@@ -258,6 +258,13 @@ def loop_sections(controller, params: Sequence[dict], sample_rate_hz: float, ome
     z, p, k = controller_zpk(controller, fs)
     # the gain kept apart so that the sections' coefficients stay of order one (~1e6 N/m for the stage)
     sos_c = zpk2sos(z, p, 1.0, pairing="nearest")
+    if np.any(p == 1.0):
+        # an integrator's pole is z = 1 exactly (s = 0 maps to it); the rounded product
+        # (z - 1)(z - p2) = z^2 - (1 + p2) z + p2 can leave it at 1 + 1e-15, outside the unit circle.
+        # a2 = -1 - a1 is exact (Sterbenz, 1 <= -a1 <= 2) and puts the pole back on z = 1.
+        for row in sos_c:
+            if abs(row[3] + row[4] + row[5]) <= 8 * np.finfo(float).eps and -2.0 <= row[4] <= -1.0:
+                row[5] = -1.0 - row[4]
     w = 2 * np.pi * np.geomspace(1.0, min(500.0, 0.4 * fs), 400) if omega is None else np.asarray(omega, float)
     ref = discrete_response(controller.discretise(fs), w, fs)[0, 0]
     err = float(np.max(np.abs(sections_response(sos_c, k, w, fs) / ref - 1.0)))
