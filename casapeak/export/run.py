@@ -109,8 +109,10 @@ class ExportResult:
         if v and v.get("axes"):
             for a in s["axes"]:
                 r = v["axes"][a]
+                ok = v.get("within", {}).get(a)
                 lines.append(f"  {a} on the plant: change {r['change_percent']:+.2f} % (verification stage "
-                             f"{r['design_change_percent']:+.2f} %, {r['difference_points']:+.3g} points)")
+                             f"{r['design_change_percent']:+.2f} %, {r['difference_points']:+.3g} points: "
+                             + ("within" if ok else "NOT within") + f" {VERIFY_WITHIN_POINTS:g} points)")
         elif v:
             lines.append(f"  plant: {v['note']}")
         lines.append("  files: " + ", ".join(p.name for p in self.files))
