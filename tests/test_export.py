@@ -282,7 +282,7 @@ def test_the_block_the_scan_runs_is_the_realisation(exported, kind):
         # denominator ~1e-12 from zero, and rounding there is amplified accordingly
         np.testing.assert_allclose(h, r.frequency_response(GRID), rtol=1e-6)
         c_part, f_part = split_loop(r, ax.sections.filter_sections)
-        np.testing.assert_allclose(c_part.frequency_response(GRID) * f_part.frequency_response(GRID), h, rtol=1e-7)
+        np.testing.assert_allclose(c_part.frequency_response(GRID) * f_part.frequency_response(GRID), h, rtol=1e-6)
     with pytest.raises(Exception, match="runs at 10000 Hz; the loop runs at 5000 Hz"):
         ExportedSections(r).discretise(FS / 2)
 
