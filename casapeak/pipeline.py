@@ -1005,7 +1005,12 @@ class StudyResult:
                     filters = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}"
                                         for p in s["params"])
                     lines.append(f"  {axis} {s['solver']:6s} alpha={s['alpha']:.6g} {filters} status={s['status']}")
-            lines.append(f"  {axis} agreement: {d['agreement']['explanation']}")
+            ag = d["agreement"]
+            lines.append(f"  {axis} agreement: {ag['verdict']}: {ag['explanation']}")   # design.json's words
+            w = d.get("window") or {}
+            if w.get("judged"):
+                lines.append(f"  {axis} scan window: predicted peak-to-peak x {w['ratio']:.4g} with the filter "
+                             f"({'the window condition binds' if w['binds'] else 'the window condition is slack'})")
         ev = self.summaries.get("evaluation")
         if ev:
             lines.append(ev["text"])
