@@ -247,10 +247,22 @@ def _impulse_response(A, B, C, D, dt_s: float, n: int) -> np.ndarray:
     c = C[0]
     h = np.empty(n)
     h[0] = float(c @ Bd1[:, 0] + D[0, 0])
+    # h[k] = c Ad^(k-1) b, a block of m samples per matrix product: V holds Ad^j b for j < m, and
+    # each next block is Ad^m times the last (far fewer Python steps than one product per sample)
+    m = min(64, max(n - 1, 1))
+    V = np.empty((b.size, m))
     v = b.copy()
-    for k in range(1, n):      # h[k] = c Ad^(k-1) b
-        h[k] = c @ v
+    for j in range(m):
+        V[:, j] = v
         v = Ad @ v
+    Am = np.linalg.matrix_power(Ad, m)
+    k = 1
+    while k < n:
+        block = c @ V
+        take = min(m, n - k)
+        h[k:k + take] = block[:take]
+        k += take
+        V = Am @ V
     return h
 
 
