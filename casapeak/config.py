@@ -184,6 +184,16 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "widen_bracket": Field(bool, False, "widen the alpha bracket when it does not contain the optimum"),
         "tie_break": Field(str, "max_alpha", "choice among near-optimal filters (the optimum is often flat in rho)",
                            choices=("max_alpha", "largest_margin", "fastest_transient", "narrowest")),
+        "filters": Field(str, "harmonics", "how many filters, and where: 'harmonics' (design.harmonics filters at f0, "
+                                           "2 f0, ...) or 'auto' (lines of the error spectrum added one at a time, "
+                                           "each kept when it lowers the predicted window error by more than "
+                                           "design.filter_threshold_percent)", choices=("harmonics", "auto")),
+        "filter_threshold_percent": Field(NUMBER, 2.0, "'auto' filters: least fall of the predicted window "
+                                                       "peak-to-peak (points) a further filter must bring",
+                                          minimum=0, maximum=100.0),
+        "max_filters": Field(int, 4, "'auto' filters: at most this many per axis", minimum=1, maximum=6),
+        "line_floor_db": Field(NUMBER, 10.0, "'auto' filters: a candidate line stands this far above the error "
+                                             "spectrum's local floor (running median)", minimum=0, maximum=120.0),
         "window_condition": Field(bool, True, "judge every filter by the scan window's predicted error (the loop "
                                               "simulated over the scan's own record) as well as by (20)-(22)"),
         "window_objective": Field(str, "auto", "when the window condition binds: 'window' minimises the predicted "

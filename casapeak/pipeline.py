@@ -772,29 +772,30 @@ def stage_design(study: Study) -> tuple[dict, dict]:
                            closed_loop_stable=study.load("controllers")[0]["closed_loop_stable"])
     P, d_abs, e_spec, d_bins = _grid_with_bins(study, P)
     C = study.controllers().frd(P.omega)
-    filters = {}
-    for axis in dc["axes"]:
-        f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
-        filters[axis] = harmonic_filters(float(f0), dc["harmonics"], f_max_hz=float(P.freq_hz[-1]),
-                                         rho_min=dc["rho_min"], eta_max=dc["eta_max"], rho_init=dc["rho_start"],
-                                         eta_init=dc["eta_start"])
     settings = DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
                               band_factors=tuple(dc["gershgorin_band"]),
                               alpha_bounds=(dc["alpha_min"], dc["alpha_max"]), alpha_rtol=dc["tolerance"],
                               widen_bracket=dc["widen_bracket"])
-    problem = DesignProblem(P, C, d_abs, filters, settings,
-                            metadata={"fmu_sha256": study.load("plant")[0]["fmu_sha256"],
-                                      "frd_source": dc["frd_source"]})
+    metadata = {"fmu_sha256": study.load("plant")[0]["fmu_sha256"], "frd_source": dc["frd_source"]}
     solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
                     if on)
+    filters, selection = {}, {}
+    for axis in dc["axes"]:
+        if dc["filters"] == "auto":
+            filters[axis], selection[axis] = _selected_filters(study, axis, P, C, d_abs, e_spec, settings, solvers)
+            continue
+        f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
+        filters[axis] = harmonic_filters(float(f0), dc["harmonics"], f_max_hz=float(P.freq_hz[-1]),
+                                         **_filter_spec_options(dc))
+    problem = DesignProblem(P, C, d_abs, filters, settings, metadata=metadata)
     designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
     if dc["window_condition"]:
         _judge_in_window(study, problem, designs)
+    for axis, table in selection.items():
+        designs[axis].window["filter_selection"] = table
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
                 peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
-                                    "rule": "the error spectrum's largest line in 1-100 Hz, refined by a parabola through the "
-                                            "log-magnitudes of the peak bin and its neighbours" if dc["peak_frequency_hz"]
-                                    == "auto" else "given in the configuration"} for a in dc["axes"]})
+                                    "rule": _frequency_rule(dc)} for a in dc["axes"]})
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
@@ -822,6 +823,61 @@ def _dense_check(study: Study, problem, designs) -> dict | None:
     crossover = {a: problem.axis(a).variants[0].crossover_hz for a in designs}
     return dense_check(abcd, study.controllers(), filters, list(designs), problem.sigma, problem.r_m,
                        tuple(problem.settings.band_factors), crossover, f_range, LOOP_DELAY_S)
+
+
+def _frequency_rule(dc: dict) -> str:
+    """How the filter frequencies were chosen, in words (for the design export)."""
+    if dc["filters"] == "auto":
+        return ("forward selection over the error spectrum's lines (design.filters = 'auto'): each kept when it "
+                "lowers the predicted window error by more than design.filter_threshold_percent")
+    if dc["peak_frequency_hz"] == "auto":
+        return ("the error spectrum's largest line in 1-100 Hz, refined by a parabola through the log-magnitudes "
+                "of the peak bin and its neighbours")
+    return "given in the configuration"
+
+
+def _filter_spec_options(dc: dict) -> dict:
+    """The bounds (23) and start values of every filter, from ``[design]``."""
+    return {"rho_min": dc["rho_min"], "eta_max": dc["eta_max"], "rho_init": dc["rho_start"], "eta_init": dc["eta_start"]}
+
+
+def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, settings, solvers):
+    """``design.filters = "auto"``: the axis's filter frequencies by forward selection
+    (:mod:`casapeak.design.filter_selection`), each trial set designed in full and judged by the
+    scan window; returns the chosen filters' specs and the selection table."""
+    from casapeak.design import DesignProblem, PeakFilterSpec, design
+    from casapeak.design.filter_selection import candidate_lines, select_filters
+
+    dc = study.config["design"]
+    if not (dc["window_condition"] and study.has_state_space):
+        raise ConfigError("design.filters = 'auto' judges each filter by the scan window's predicted error, which "
+                          "needs design.window_condition = true and a state-space model of the plant; use "
+                          "design.filters = 'harmonics' here")
+    scan_summary = study.load("scan")[0]
+    g = study.config["grid"]
+    band = (float(g["f_min_hz"]), float(g["f_max_hz"]) / 5)
+    lines = candidate_lines(e_spec, axis, band, expected_hz=scan_summary.get("cogging_frequency_hz"),
+                            floor_db=dc["line_floor_db"], max_lines=2 * dc["max_filters"])
+    if not lines:
+        raise SpecificationError(f"design.filters = 'auto': axis {axis!r} has no line more than "
+                                 f"{dc['line_floor_db']:g} dB above its error spectrum's floor in {band} Hz; lower "
+                                 "design.line_floor_db or give design.peak_frequency_hz")
+    options = _filter_spec_options(dc)
+
+    def design_set(freqs):
+        specs = {axis: [PeakFilterSpec(float(f), **options) for f in freqs]}
+        problem = DesignProblem(P, C, d_abs, specs, settings, metadata={"frd_source": dc["frd_source"]})
+        designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
+        _judge_in_window(study, problem, designs)
+        return designs[axis], designs[axis].window
+
+    chosen, _, rows = select_filters([x["freq_hz"] for x in lines], design_set,
+                                     threshold=dc["filter_threshold_percent"] / 100.0, max_filters=dc["max_filters"])
+    if not chosen:      # no set was worth keeping: the largest line alone, judged (and refused) as any other
+        chosen = [lines[0]["freq_hz"]]
+    table = {"candidates": lines, "rows": rows, "chosen_hz": chosen,
+             "threshold_percent": dc["filter_threshold_percent"], "max_filters": dc["max_filters"]}
+    return [PeakFilterSpec(float(f), **options) for f in sorted(chosen)], table
 
 
 def _grid_with_bins(study: Study, P: FRD):
