@@ -148,8 +148,9 @@ def cmd_info(args) -> int:
     try:
         print(printable(model.describe()))
         print("\nProtections")
+        width = max((len(p["name"]) for p in model.protections), default=0)
         for p in model.protections:
-            print(printable(f"  {p['name']:<14} {'active' if p['active'] else 'inactive':<9} {p['detail']}"))
+            print(printable(f"  {p['name']:<{width}}  {'active' if p['active'] else 'inactive':<9} {p['detail']}"))
     finally:
         model.close()
     if args.verbose:

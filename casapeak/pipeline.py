@@ -269,8 +269,16 @@ class Study:
 
 
 def _call(context, function, args, kwargs):
-    """Adapter for :meth:`FMUModel.run`: call ``function`` where the FMU lives (context unused)."""
-    return function(*args, **kwargs)
+    """Adapter for :meth:`FMUModel.run`: call ``function`` where the FMU lives, the study's FMU path
+    among its arguments replaced by the worker's checked private copy (``context.path``): the
+    worker reads nothing at the path the caller named, so a file swapped there during the study
+    changes no stage."""
+    def own(value):
+        if isinstance(value, (str, os.PathLike)) and os.path.realpath(value) == context.source:
+            return context.path
+        return value
+
+    return function(*[own(a) for a in args], **kwargs)
 
 
 def fmu_work(study: Study, function, *args, **kwargs):

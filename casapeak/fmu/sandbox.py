@@ -5,14 +5,21 @@ library is loaded (:func:`casapeak.fmu.worker.main`):
 
 * hard resource limits (soft = hard, so the FMU cannot raise them back): ``RLIMIT_AS`` (memory),
   ``RLIMIT_CORE`` = 0 (no crash dumps), ``RLIMIT_FSIZE`` (largest file), ``RLIMIT_NOFILE``;
+* a network namespace of its own (only a loopback interface, down: no address is reachable), in
+  a user namespace of its own where the kernel allows one (no capabilities on the host, also for
+  a caller that is root);
 * ``PR_SET_NO_NEW_PRIVS`` (no set-uid gains; needed by the two below);
 * Landlock (Linux >= 5.13): file writes only below the worker's own folder (and ``/dev/null``);
+  file reads only there, in the FMU's read-only folder, the Python installation and the system
+  libraries (:data:`SYSTEM_READ_PATHS`; not the user's home, not another process's ``/proc``);
   from ABI 4 no TCP bind/connect, from ABI 6 no signals to processes outside the worker;
 * a seccomp filter (Linux, x86-64 and aarch64) that makes ``execve``, new processes (``fork``,
-  ``clone`` without ``CLONE_THREAD``), new sockets of any family, ``setrlimit`` / ``prlimit64``
-  writes, ``ptrace``, ``process_vm_*``, signals to any process but the worker itself,
-  namespaces, ``mount``, ``bpf`` and a few more kernel interfaces fail with ``EPERM``. ``clone3`` answers ``ENOSYS``, so glibc falls back to
-  ``clone``, whose flags the filter can read; threads keep working.
+  ``clone`` without ``CLONE_THREAD``), new sockets by every road (``socket``, ``socketpair``,
+  io_uring, whose ``IORING_OP_SOCKET`` needs no socket syscall, ``pidfd_getfd``),
+  ``setrlimit`` / ``prlimit64`` writes, ``ptrace``, ``process_vm_*``, signals to any process but
+  the worker itself, namespaces, mounts, file handles, ``bpf`` and a few more kernel interfaces
+  fail with ``EPERM``. ``clone3`` answers ``ENOSYS``, so glibc falls back to ``clone``, whose
+  flags the filter can read; threads keep working.
 
 Each step returns a :class:`Protection` record; the worker sends them to the caller, which
 reports them (``casapeak info``) and keeps them in the results' provenance. Where the kernel
@@ -29,12 +36,13 @@ import ctypes
 import errno
 import os
 import platform
+import stat
 import struct
 import sys
 from dataclasses import dataclass
 
-__all__ = ["Protection", "apply_landlock", "apply_no_new_privs", "apply_rlimits", "apply_seccomp", "die_with_parent",
-           "landlock_abi", "seccomp_program"]
+__all__ = ["SYSTEM_READ_PATHS", "Protection", "apply_landlock", "apply_namespaces", "apply_no_new_privs", "apply_rlimits",
+           "apply_seccomp", "die_with_parent", "landlock_abi", "readable_roots", "seccomp_program"]
 
 
 # The numpydoc layout of a record class; its fields are one protection's own.
@@ -143,15 +151,66 @@ def die_with_parent(signal_number: int) -> bool:
     return _libc().prctl(_PR_SET_PDEATHSIG, signal_number, 0, 0, 0) == 0
 
 
+# --- namespaces -------------------------------------------------------------------------------------
+_CLONE_NEWUSER = 0x10000000
+_CLONE_NEWNET = 0x40000000
+
+
+def apply_namespaces() -> list[Protection]:
+    """Move this process into a new network namespace, and a new user namespace where the kernel
+    allows one (Linux).
+
+    In the new network namespace there is only a loopback interface, and it is down: no address,
+    ``127.0.0.1`` included, can be reached, and abstract Unix sockets are this namespace's own.
+    The new user namespace takes every capability on the host away (root in the caller is
+    root without privileges here: no ``CAP_DAC_OVERRIDE``, ``CAP_NET_RAW``, ``CAP_SYS_ADMIN``
+    on anything outside). It must be called while the process has one thread.
+
+    Returns
+    -------
+    list of Protection
+        ``"network namespace"`` and ``"user namespace"``, each inactive with the reason where the
+        kernel refused (a container without the rights, user namespaces turned off).
+    """
+    if not sys.platform.startswith("linux"):
+        return [Protection("network namespace", False, "Linux only"), Protection("user namespace", False, "Linux only")]
+    libc = _libc()
+    if libc.unshare(_CLONE_NEWUSER | _CLONE_NEWNET) == 0:
+        return [Protection("network namespace", True, "a network namespace of its own: only a loopback interface, "
+                                                      "down (no address, 127.0.0.1 included, is reachable)"),
+                Protection("user namespace", True, "a user namespace of its own: no capabilities on the host")]
+    why_user = os.strerror(ctypes.get_errno())
+    user = Protection("user namespace", False, f"unshare(CLONE_NEWUSER) failed: {why_user}")
+    if libc.unshare(_CLONE_NEWNET) == 0:  # root without user namespaces
+        return [Protection("network namespace", True, "a network namespace of its own: only a loopback interface, "
+                                                      "down (no address, 127.0.0.1 included, is reachable)"), user]
+    why = os.strerror(ctypes.get_errno())
+    return [Protection("network namespace", False, f"unshare(CLONE_NEWNET) failed: {why} (seccomp still refuses "
+                                                   f"new sockets)"), user]
+
+
 # --- Landlock ---------------------------------------------------------------------------------------
 _SYS_LANDLOCK = {"create_ruleset": 444, "add_rule": 445, "restrict_self": 446}  # same on every arch
-_FS_WRITE_FILE = 1 << 1
-_FS_RIGHTS_V1 = (1 << 1) | sum(1 << b for b in range(4, 13))  # write, remove, make_*
+_FS_EXECUTE, _FS_WRITE_FILE, _FS_READ_FILE, _FS_READ_DIR = 1 << 0, 1 << 1, 1 << 2, 1 << 3
+_FS_RIGHTS_V1 = sum(1 << b for b in range(13))  # execute, read, write, remove, make_*
+_FS_READ = _FS_EXECUTE | _FS_READ_FILE | _FS_READ_DIR
 _FS_REFER = 1 << 13      # ABI 2
 _FS_TRUNCATE = 1 << 14   # ABI 3
+#: The rights that may be granted on a file that is not a folder.
+_FS_FILE_RIGHTS = _FS_EXECUTE | _FS_WRITE_FILE | _FS_READ_FILE | _FS_TRUNCATE
 _NET_TCP = 1 | 2         # ABI 4: bind and connect
 _SCOPE_ALL = 1 | 2       # ABI 6: abstract unix sockets and signals
 _O_PATH = getattr(os, "O_PATH", 0o10000000)
+
+#: What the system's shared libraries, the dynamic loader, numpy's BLAS and glibc read, readable
+#: by the worker besides the Python installation (each only where it exists). ``/proc/self`` is the
+#: worker's own ``/proc/<pid>``, resolved in the worker: no other process's entries are readable.
+SYSTEM_READ_PATHS = ("/usr/lib", "/usr/lib64", "/usr/lib32", "/usr/local/lib", "/lib", "/lib64",
+                     "/usr/share/zoneinfo", "/usr/share/locale", "/usr/share/i18n", "/etc/ld.so.cache",
+                     "/etc/ld.so.conf", "/etc/ld.so.conf.d", "/etc/localtime", "/etc/gai.conf",
+                     "/dev/null", "/dev/zero", "/dev/urandom", "/dev/random", "/dev/full",
+                     "/proc/self", "/proc/cpuinfo", "/proc/meminfo", "/proc/stat", "/proc/sys/vm/overcommit_memory",
+                     "/sys/devices/system/cpu", "/sys/devices/system/node", "/sys/fs/cgroup")
 
 
 def landlock_abi() -> int:
@@ -164,8 +223,43 @@ def landlock_abi() -> int:
     return max(0, int(abi))
 
 
-def apply_landlock(writable_folder: str) -> Protection:
-    """Allow file writes only below ``writable_folder`` (and to ``/dev/null``) from now on.
+def _is_inside(path: str, folder: str) -> bool:
+    return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
+
+
+def readable_roots(paths, home: str | None = None) -> list[str]:
+    """``paths`` as real absolute paths, without the user's home, any folder above it, and ``/``.
+
+    The Python installation may live below the home folder (pyenv, a virtual environment): such a
+    folder stays; the home folder itself, which would open everything below it, does not.
+
+    Parameters
+    ----------
+    paths : iterable of str
+        Candidate folders or files (missing ones are left out).
+    home : str, optional
+        The user's home folder (default ``~``).
+
+    Returns
+    -------
+    list of str
+        The paths kept, each once, in the order given.
+    """
+    home = os.path.realpath(home or os.path.expanduser("~"))
+    out = []
+    for path in paths:
+        if not path or not os.path.exists(path):
+            continue
+        real = os.path.realpath(path)
+        if real == os.sep or _is_inside(home, real) or real in out:
+            continue
+        out.append(real)
+    return out
+
+
+def apply_landlock(writable_folder: str, readable=()) -> Protection:
+    """Allow file writes only below ``writable_folder`` (and to ``/dev/null``), and file reads only
+    below it, below ``readable`` and below :data:`SYSTEM_READ_PATHS`, from now on.
 
     Applies to the calling thread and the threads and processes it starts later, so it must be
     called before any other thread exists.
@@ -174,6 +268,9 @@ def apply_landlock(writable_folder: str) -> Protection:
     ----------
     writable_folder : str
         The one folder (with everything below it) that may be written.
+    readable : iterable of str
+        Further folders and files that may be read (and executed): the Python installation, the
+        FMU's own read-only folder.
 
     Returns
     -------
@@ -195,10 +292,19 @@ def apply_landlock(writable_folder: str) -> Protection:
     ruleset = libc.syscall(_SYS_LANDLOCK["create_ruleset"], attr, ctypes.c_size_t(len(attr.raw)), ctypes.c_uint32(0))
     if ruleset < 0:
         return Protection("landlock", False, f"landlock_create_ruleset failed: {os.strerror(ctypes.get_errno())}")
+    rules = [(writable_folder, fs), ("/dev/null", _FS_READ_FILE | _FS_WRITE_FILE | (fs & _FS_TRUNCATE))]
+    rules += [(path, _FS_READ) for path in (*readable, *SYSTEM_READ_PATHS)]
     try:
-        for path, rights in ((writable_folder, fs), ("/dev/null", fs & (_FS_WRITE_FILE | _FS_TRUNCATE))):
-            fd = os.open(path, _O_PATH | os.O_CLOEXEC)
+        for path, rights in rules:
             try:
+                fd = os.open(path, _O_PATH | os.O_CLOEXEC)
+            except OSError:
+                if path in SYSTEM_READ_PATHS:  # not on this system
+                    continue
+                return Protection("landlock", False, f"{path} cannot be opened for a rule")
+            try:
+                if not stat.S_ISDIR(os.fstat(fd).st_mode):
+                    rights &= _FS_FILE_RIGHTS
                 rule = ctypes.create_string_buffer(struct.pack("<Qi", rights, fd))  # packed, 12 bytes
                 if libc.syscall(_SYS_LANDLOCK["add_rule"], ctypes.c_int(ruleset), ctypes.c_int(1), rule,
                                 ctypes.c_uint32(0)) != 0:
@@ -211,10 +317,19 @@ def apply_landlock(writable_folder: str) -> Protection:
     finally:
         os.close(ruleset)
     extra = (", no TCP bind/connect" if abi >= 4 else "") + (", no signals outside the worker" if abi >= 6 else "")
-    return Protection("landlock", True, f"ABI {abi}: file writes only below the worker folder{extra}")
+    return Protection("landlock", True, f"ABI {abi}: file writes only below the worker folder; reads only there, in "
+                                        f"the FMU's folder, the Python installation and the system libraries "
+                                        f"(not the home folder, no other process's /proc){extra}")
 
 
 # --- seccomp ----------------------------------------------------------------------------------------
+#: Syscalls numbered alike on every architecture (the unified table from Linux 5.1 on): io_uring,
+#: whose IORING_OP_SOCKET / IORING_OP_CONNECT make and connect sockets without the socket syscall,
+#: the new mount API and pidfd_getfd (which copies a descriptor, e.g. a socket, out of another
+#: process).
+_GENERIC_NEW = {"io_uring_setup": 425, "io_uring_enter": 426, "io_uring_register": 427, "open_tree": 428,
+                "move_mount": 429, "fsopen": 430, "fsconfig": 431, "fsmount": 432, "fspick": 433,
+                "pidfd_getfd": 438, "mount_setattr": 442}
 # Architecture tag (linux/audit.h), syscall numbers, and the number of the seccomp syscall itself.
 _ARCHES = {
     "x86_64": (0xC000003E, {"execve": 59, "execveat": 322, "fork": 57, "vfork": 58, "clone": 56, "clone3": 435,
@@ -222,20 +337,36 @@ _ARCHES = {
                             "process_vm_readv": 310, "process_vm_writev": 311, "unshare": 272, "setns": 308,
                             "mount": 165, "bpf": 321, "perf_event_open": 298, "userfaultfd": 323,
                             "keyctl": 250, "kexec_load": 246, "kill": 62, "tkill": 200, "tgkill": 234,
-                            "rt_sigqueueinfo": 129, "rt_tgsigqueueinfo": 297, "pidfd_send_signal": 424}, 317),
+                            "rt_sigqueueinfo": 129, "rt_tgsigqueueinfo": 297, "pidfd_send_signal": 424,
+                            "socketpair": 53, "chroot": 161, "pivot_root": 155, "acct": 163, "swapon": 167,
+                            "swapoff": 168, "reboot": 169, "iopl": 172, "ioperm": 173, "init_module": 175,
+                            "delete_module": 176, "quotactl": 179, "name_to_handle_at": 303,
+                            "open_by_handle_at": 304, "kexec_file_load": 320, "add_key": 248, "request_key": 249, "finit_module": 313,
+                            **_GENERIC_NEW}, 317),
     "aarch64": (0xC00000B7, {"execve": 221, "execveat": 281, "clone": 220, "clone3": 435, "socket": 198,
                              "setrlimit": 164, "prlimit64": 261, "ptrace": 117,
                              "process_vm_readv": 270, "process_vm_writev": 271, "unshare": 97, "setns": 268,
                              "mount": 40, "bpf": 280, "perf_event_open": 241, "userfaultfd": 282,
                              "keyctl": 219, "kexec_load": 104, "kill": 129, "tkill": 130, "tgkill": 131,
-                             "rt_sigqueueinfo": 138, "rt_tgsigqueueinfo": 240, "pidfd_send_signal": 424}, 277),
+                             "rt_sigqueueinfo": 138, "rt_tgsigqueueinfo": 240, "pidfd_send_signal": 424,
+                             "socketpair": 199, "chroot": 51, "pivot_root": 41, "acct": 89, "swapon": 224,
+                             "swapoff": 225, "reboot": 142, "init_module": 105, "delete_module": 106,
+                             "quotactl": 60, "name_to_handle_at": 264, "open_by_handle_at": 265,
+                             "kexec_file_load": 294, "add_key": 217, "request_key": 218, "finit_module": 273,
+                             **_GENERIC_NEW}, 277),
 }
-#: Syscalls that always fail with EPERM: programs, processes, sockets (the worker's socket pair
-#: exists already; a new AF_UNIX socket could reach a daemon's socket file), other processes'
-#: memory, namespaces, and kernel interfaces an FMU has no use for.
-_DENIED = ("execve", "execveat", "fork", "vfork", "socket", "setrlimit", "ptrace", "process_vm_readv",
-           "process_vm_writev", "unshare", "setns", "mount", "bpf", "perf_event_open", "userfaultfd", "keyctl",
-           "kexec_load", "tkill", "pidfd_send_signal")
+#: Syscalls that always fail with EPERM: programs, processes, sockets by every road (``socket``,
+#: ``socketpair``, io_uring's ring, a descriptor copied out of another process; the worker's socket
+#: pair exists already, and a new AF_UNIX socket could reach a daemon's socket file), other
+#: processes' memory, namespaces and mounts, file handles (``open_by_handle_at`` opens a file by
+#: its inode number, past path-based rules), and kernel interfaces an FMU has no use for.
+_DENIED = ("execve", "execveat", "fork", "vfork", "socket", "socketpair", "io_uring_setup", "io_uring_enter",
+           "io_uring_register", "pidfd_getfd", "setrlimit", "ptrace", "process_vm_readv", "process_vm_writev",
+           "unshare", "setns", "mount", "open_tree", "move_mount", "fsopen", "fsconfig", "fsmount", "fspick",
+           "mount_setattr", "chroot", "pivot_root", "name_to_handle_at", "open_by_handle_at", "bpf",
+           "perf_event_open", "userfaultfd", "keyctl", "add_key", "request_key", "kexec_load", "kexec_file_load",
+           "init_module", "finit_module", "delete_module", "reboot", "swapon", "swapoff", "acct", "quotactl",
+           "iopl", "ioperm", "tkill", "pidfd_send_signal")
 #: Signal syscalls whose first argument is a process (or, for kill, a group): allowed only
 #: towards the worker itself (its pid, which is also its process group as a session leader).
 _OWN_SIGNALS = ("kill", "tgkill", "rt_sigqueueinfo", "rt_tgsigqueueinfo")
@@ -334,5 +465,6 @@ def apply_seccomp() -> Protection:
     if rc != 0:
         why = os.strerror(ctypes.get_errno()) if rc < 0 else f"thread {rc} could not be synchronised"
         return Protection("seccomp", False, f"the filter was not installed: {why}")
-    return Protection("seccomp", True, "execve, new processes, new sockets, rlimit changes, ptrace, signals "
-                                       "to other processes and access to their memory fail with EPERM")
+    return Protection("seccomp", True, "execve, new processes, new sockets (socket, socketpair, io_uring, "
+                                       "pidfd_getfd), rlimit changes, ptrace, mounts, file handles, signals to "
+                                       "other processes and access to their memory fail with EPERM")

@@ -33,17 +33,20 @@ class FMUContext:
     Attributes
     ----------
     path : str
-        The .fmu file.
+        The .fmu file this process reads (in a worker: its private, read-only copy).
     sha256 : str
     unzip_dir : pathlib.Path
         Extraction folder (pass it to ``fmpy.simulate_fmu`` as the filename).
     description : ModelDescription
+    source : str
+        The .fmu file the caller named (the label of messages), of which ``path`` is a copy.
     """
 
     path: str
     sha256: str
     unzip_dir: Path
     description: ModelDescription
+    source: str = ""
 
 
 class LocalSession:
@@ -57,11 +60,14 @@ class LocalSession:
         Extraction limit, in bytes.
     destination : path, optional
         Parent folder of the extraction folder (default: the system temp folder).
+    label : str, optional
+        The FMU as messages name it (default: ``info.path``; a worker reads a copy of the file
+        the caller named).
     """
 
-    def __init__(self, info: ArchiveInfo, max_unpacked_bytes: int, destination=None):
+    def __init__(self, info: ArchiveInfo, max_unpacked_bytes: int, destination=None, label: str | None = None):
         self.info = info
-        self.label = str(info.path)
+        self.label = str(info.path) if label is None else str(label)
         self._dir = extract_archive(info, destination=destination, max_unpacked_bytes=max_unpacked_bytes)
         self._cleanup = weakref.finalize(self, shutil.rmtree, str(self._dir), True)
         self._instance = None
@@ -93,8 +99,8 @@ class LocalSession:
         kwargs : dict, optional
             Keyword arguments.
         """
-        context = FMUContext(path=self.label, sha256=self.info.sha256, unzip_dir=self._dir,
-                             description=self.info.description)
+        context = FMUContext(path=str(self.info.path), sha256=self.info.sha256, unzip_dir=self._dir,
+                             description=self.info.description, source=self.label)
         return function(context, *args, **(kwargs or {}))
 
     @shared_parameters(linearise_request=_LINEARISE_REQUEST)

@@ -26,6 +26,7 @@ cost of isolation: see ``benchmarks/bench_linearise.py``) and restarted after a 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -217,6 +218,40 @@ def _remove_folders_of_ended_callers() -> None:
             pass
 
 
+def _private_copy(info, folder: Path) -> Path:
+    """``info``'s archive copied into ``folder`` (made here, mode 0700; the copy read-only), its
+    SHA-256 checked against the one the archive checks saw: the worker reads this copy only, so a
+    file swapped at the original path later changes nothing."""
+    from casapeak.exceptions import FMUArchiveError
+    from casapeak.fmu.archive import file_sha256
+
+    folder.mkdir(mode=0o700)
+    copy = folder / Path(info.path).name
+    try:
+        shutil.copyfile(info.path, copy)
+    except OSError as err:
+        raise FMUArchiveError(f"FMU {str(info.path)!r} could not be copied for the worker: {err.strerror}") from None
+    os.chmod(copy, 0o400)
+    if file_sha256(copy) != info.sha256:
+        raise FMUArchiveError(f"FMU {str(info.path)!r} changed after it was checked (its SHA-256 differs from "
+                              f"{info.sha256}); check it again")
+    return copy
+
+
+def _readable_roots(fmu_folder: Path) -> list[str]:
+    """What the worker may read besides its own folder: the FMU's read-only folder, the Python
+    installation, the caller's import folders (without the working folder), the casapeak package
+    and the compiled sample loop's cache; never the home folder itself (see
+    :func:`casapeak.fmu.sandbox.readable_roots`)."""
+    from casapeak.fmu import sandbox
+
+    import casapeak
+
+    python = {sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix}
+    package = str(Path(casapeak.__file__).resolve().parent)
+    return [str(fmu_folder)] + sandbox.readable_roots([*sorted(python), *_caller_paths(), package, str(cache_dir())])
+
+
 def _caller_paths() -> list[str]:
     """The caller's sys.path without the working folder (a module planted there must not load)."""
     cwd = os.getcwd()
@@ -251,7 +286,9 @@ class WorkerSession:
     pid : int or None
         Process id of the running worker.
     folder : str or None
-        The worker's own folder (extraction, TMPDIR); removed by :meth:`close`.
+        The worker's own folder, removed by :meth:`close`: ``fmu/`` holds the checked private copy
+        of the FMU that the worker reads (read-only to it), ``work/`` is all it may write
+        (extraction, ``TMPDIR``, ``HOME``).
     """
 
     def __init__(self, info, max_unpacked_bytes: int, timeout_s: float = 60.0,
@@ -278,6 +315,7 @@ class WorkerSession:
         self._pidfd = None
         self._output = None
         self.folder = None
+        self._fmu_copy = None
         self._start()
 
     @property
@@ -292,18 +330,20 @@ class WorkerSession:
         if self.folder is None:
             _remove_folders_of_ended_callers()
             self.folder = tempfile.mkdtemp(prefix=f"{_FOLDER_PREFIX}{os.getpid()}_")
-        for leftover in Path(self.folder).iterdir():  # from a worker that died
-            shutil.rmtree(leftover, ignore_errors=True) if leftover.is_dir() else leftover.unlink(missing_ok=True)
+            self._fmu_copy = _private_copy(self.info, Path(self.folder) / "fmu")
+        work = Path(self.folder) / "work"
+        shutil.rmtree(work, ignore_errors=True)  # from a worker that died
+        work.mkdir(mode=0o700)
         parent, child = socket.socketpair()
         out_read, out_write = os.pipe()
         env = {k: os.environ[k] for k in _KEPT_ENVIRONMENT if k in os.environ}
-        env.update(TMPDIR=self.folder, HOME=self.folder, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+        env.update(TMPDIR=str(work), HOME=str(work), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
                    MKL_NUM_THREADS="1", PYTHONIOENCODING="utf-8",
                    # the caller's cache (the compiled sample loop): readable, not writable, there
                    CASAPEAK_CACHE=str(cache_dir()))
-        settings = {"folder": self.folder, "parent_pid": os.getpid(), "memory_limit_bytes": self.memory_limit_bytes,
+        settings = {"folder": str(work), "parent_pid": os.getpid(), "memory_limit_bytes": self.memory_limit_bytes,
                     "file_size_limit_bytes": max(self.max_unpacked_bytes, 1 << 20), "open_files": _OPEN_FILES,
-                    "sandbox": self.sandbox}
+                    "sandbox": self.sandbox, "readable": _readable_roots(self._fmu_copy.parent)}
         root = str(Path(__file__).resolve().parents[2])
         # The package's own folder only while casapeak itself is imported; then the interpreter's.
         bootstrap = (f"import sys; sys.path.insert(0, {root!r}); import casapeak.fmu.worker as w; "
@@ -330,7 +370,8 @@ class WorkerSession:
         try:
             hello = self._exchange(None, "starting the worker")
             self.protections = _checked_protections(hello)
-            self._exchange(("load", (self.info, self.max_unpacked_bytes, self.folder), []), "loading the FMU")
+            copy = dataclasses.replace(self.info, path=self._fmu_copy)
+            self._exchange(("load", (copy, self.max_unpacked_bytes, str(work), self.label), []), "loading the FMU")
         except BaseException:
             self.close()
             raise
@@ -683,11 +724,18 @@ def main(argv=None):
         os._exit(1)
     protections = []
     if settings["sandbox"]:
-        protections.append(sandbox.apply_no_new_privs())
-        # Landlock covers only threads started after it: apply it while this is the only thread.
+        # Namespaces and Landlock need (or cover only threads after) a single thread: both now.
         threads = len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else 1
-        protections.append(sandbox.apply_landlock(settings["folder"]) if threads == 1 else sandbox.Protection(
-            "landlock", False, f"not applied: the worker already runs {threads} threads"))
+        if threads == 1:
+            protections += sandbox.apply_namespaces()
+            # a new user namespace clears the parent-death signal: ask for it again
+            sandbox.die_with_parent(signal.SIGKILL)
+            if os.getppid() != settings["parent_pid"]:
+                os._exit(1)
+        protections.append(sandbox.apply_no_new_privs())
+        protections.append(sandbox.apply_landlock(settings["folder"], settings["readable"]) if threads == 1
+                           else sandbox.Protection("landlock", False,
+                                                   f"not applied: the worker already runs {threads} threads"))
     sock = socket.socket(fileno=fd)
     from casapeak.fmu.session import LocalSession  # imports numpy/fmpy before the limits apply
 
@@ -722,7 +770,7 @@ def main(argv=None):
             warnings.simplefilter("always")
             try:
                 if op == "load":
-                    session = LocalSession(args[0], args[1], destination=args[2])
+                    session = LocalSession(args[0], args[1], destination=args[2], label=args[3])
                     result = None
                 else:
                     result = getattr(session, op)(*args)

@@ -1,0 +1,120 @@
+"""Attacks from inside an FMU worker, each tried for real: the syscall is made, the send is sent.
+
+The hostile code (tests/hostile_worker.py) runs in the worker through FMUModel.run, after the
+sandbox is in place, as an FMU's own code would. Known answers: a refused io_uring_setup
+returns EPERM (the seccomp filter's answer) or ENOSYS; a file outside Landlock's read rules
+opens with EACCES (PermissionError); in a new network namespace the only interface is ``lo``.
+Every send goes to 127.0.0.1 or to a socket file in this test's own temp folder, with a time
+limit on every wait.
+"""
+
+import errno
+import os
+import socket
+import tempfile
+from pathlib import Path
+
+import pytest
+
+from casapeak.fmu import load_fmu
+
+try:
+    from tests import fmu_factory, hostile_worker
+except ImportError:
+    import fmu_factory
+    import hostile_worker
+
+REFUSED = (errno.EPERM, errno.ENOSYS)
+
+
+@pytest.fixture(scope="module")
+def worker(tmp_path_factory):
+    """One sandboxed worker on a benign FMU, shared by the attacks (each leaves it usable)."""
+    folder = tmp_path_factory.mktemp("attack_fmus")
+    with load_fmu(fmu_factory.cached(folder, fmu_factory.build_c_twomass), isolated=True, timeout_s=20) as model:
+        yield model
+
+
+def protection(model, name):
+    """The named protection as the worker reported it; skipped only where the worker says the kernel
+    refused it (a protection not even reported is a failure: it was never tried)."""
+    found = {p["name"]: p for p in model.protections}
+    assert name in found, f"the worker does not report {name!r}: {sorted(found)}"
+    if not found[name]["active"]:
+        pytest.skip(f"{name} is not active on this machine: {found[name]['detail']}")
+    return found[name]
+
+
+def test_a_udp_socket_made_by_io_uring_is_refused(worker, tmp_path):
+    protection(worker, "seccomp")
+    secret = tmp_path / "secret.txt"
+    secret.write_text("the contents of a user's file\n")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.settimeout(0.3)
+        result = worker.run(hostile_worker.udp_send_by_io_uring, listener.getsockname()[1], str(secret))
+        try:
+            received = listener.recv(4096)
+        except socket.timeout:
+            received = None
+    assert received is None, f"a datagram left the worker: {received!r}"
+    assert result["stage"] == "setup" and result["errno"] in REFUSED, result
+
+
+def test_a_unix_socket_made_by_io_uring_cannot_reach_a_local_daemon(worker):
+    protection(worker, "seccomp")
+    folder = tempfile.mkdtemp(prefix="cpk_sock_")  # short: a socket path has at most 107 bytes
+    path = os.path.join(folder, "daemon.sock")
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as daemon:
+            daemon.bind(path)
+            daemon.listen(1)
+            daemon.settimeout(0.3)
+            result = worker.run(hostile_worker.unix_connect_by_io_uring, path)
+            try:
+                conn, _ = daemon.accept()
+                conn.close()
+                accepted = True
+            except socket.timeout:
+                accepted = False
+    finally:
+        Path(path).unlink(missing_ok=True)
+        os.rmdir(folder)
+    assert not accepted and not result["connected"], result
+    assert result["stage"] == "setup" and result["errno"] in REFUSED, result
+
+
+def test_socketpair_and_a_descriptor_copied_from_the_caller_are_refused(worker):
+    protection(worker, "seccomp")
+    result = worker.run(hostile_worker.other_socket_roads)
+    assert result == {"socketpair": errno.EPERM, "pidfd_getfd": errno.EPERM}
+
+
+def test_the_worker_has_a_network_namespace_of_its_own(worker):
+    protection(worker, "network namespace")
+    names = [name for name, _ in worker.run(hostile_worker.network_interfaces)]
+    assert names == ["lo"]
+
+
+def test_files_outside_the_read_rules_cannot_be_read(worker, tmp_path):
+    protection(worker, "landlock")
+    secret = tmp_path / "user_file.txt"
+    secret.write_text("a user's file\n")
+    targets = [str(secret), f"/proc/{os.getpid()}/environ", str(Path.home()), str(tmp_path)]
+    if Path("/etc/shadow").exists():
+        targets.append("/etc/shadow")
+    result = worker.run(hostile_worker.read_files, targets)
+    assert result == {t: "PermissionError" for t in targets}
+    # what the FMU and the interpreter need still reads: the worker's private copy of the FMU
+    allowed = worker.run(hostile_worker.read_files, [os.__file__, "/proc/self/status"])
+    assert all(isinstance(v, int) and v > 0 for v in allowed.values()), allowed
+
+
+def test_the_protection_table_says_what_the_tests_above_check(worker, capsys):
+    from casapeak import cli
+
+    assert cli.main(["info", str(worker.path)]) == 0
+    out = capsys.readouterr().out
+    seccomp = next(line for line in out.splitlines() if line.strip().startswith("seccomp"))
+    assert "io_uring" in seccomp and "socketpair" in seccomp
+    assert "network namespace" in out and "reads only" in out
