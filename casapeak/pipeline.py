@@ -1031,8 +1031,6 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
                 plant_figure = draw_plant_figure_in_background(run.path)
             summaries[name] = study.stage(name, lambda name=name: study.stage_function(name)(study))
             bar.update()
-        if tuple(stages) == STAGES:
-            run.mark_complete()  # before the report, which shows the run's status
         # Neither the FMU worker nor the background threads are needed by the report; ended first, so
         # that the report draws in a process with no other thread (it may fork to draw in parallel).
         study.close()
@@ -1045,6 +1043,8 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
             t0 = time.perf_counter()
             reports = write_report(run.path, fmt=config["output"]["report"])
             study.log(f"[report] done in {time.perf_counter() - t0:.2f} s: " + ", ".join(str(p) for p in reports))
+        if tuple(stages) == STAGES:
+            run.mark_complete()  # only once the report exists (it reads "every stage done" as complete)
     except BaseException as err:
         run.mark_failed(err)
         raise

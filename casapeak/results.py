@@ -16,9 +16,12 @@ folder resumes from the completed stages; a different configuration is refused u
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import re
+import stat
 import time
 import weakref
 import zipfile
@@ -33,7 +36,7 @@ from casapeak.strict_json import dumps as strict_json_dumps
 from casapeak.exceptions import ResultsError, interrupted
 
 __all__ = ["MANIFEST", "LOCK", "FORMAT_VERSION", "STATUSES", "run_identity", "config_sha256", "dumps_json",
-           "RunFolder", "read_manifest"]
+           "RunFolder", "STAGE_FOLDERS", "mismatched_files", "read_manifest", "verify_files"]
 
 MANIFEST = "manifest.json"
 LOCK = ".lock"
@@ -41,8 +44,88 @@ FORMAT_VERSION = 1
 STATUSES = ("running", "complete", "failed", "interrupted")
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+#: Sub-folders a stage writes besides its ``<stage>.json`` / ``.npz``: their files are the stage's
+#: files too, listed in the manifest as ``<folder>/<name>`` with their sha256.
+STAGE_FOLDERS = {"design": "design_export"}
+#: Names the folder may hold before a run without being anyone else's: the lock, atomic writes' temporaries.
+_OWN_LEFTOVERS = re.compile(r"\.lock\Z|\..+\.tmp\Z")
+_LISTED_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
+
+
+def _read_no_follow(folder: Path, relative: str) -> bytes:
+    """The bytes of ``folder/relative``, every component below ``folder`` opened relative to the one
+    above with ``O_NOFOLLOW`` (``openat``): a symbolic link inside the folder is never followed."""
+    parts = relative.split("/")
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        for part in parts[:-1]:
+            inner = os.open(part, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=fd)
+            os.close(fd)
+            fd = inner
+        leaf = os.open(parts[-1], os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=fd)
+    finally:
+        os.close(fd)
+    with os.fdopen(leaf, "rb") as stream:
+        if not stat.S_ISREG(os.fstat(stream.fileno()).st_mode):
+            raise OSError(errno.EINVAL, "not a regular file")
+        return stream.read()
+
+
+def _sha256(path: Path, relative: str | None = None) -> str:
+    data = path.read_bytes() if relative is None else _read_no_follow(path, relative)
+    return hashlib.sha256(data).hexdigest()
+
+
+def mismatched_files(folder, manifest: dict) -> list[str]:
+    """The files the manifest lists whose sha256 differs, or that are missing or are not plain files.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The results folder.
+    manifest : dict
+        Its manifest (:func:`read_manifest`).
+
+    Returns
+    -------
+    list of str
+        ``"<file>: <what is wrong>"`` for each, in the manifest's order; empty when all match.
+    """
+    folder = Path(folder)
+    listed = [(name, digest) for entry in manifest.get("stages", {}).values() for name, digest in entry["files"].items()]
+    listed += list((manifest.get("files") or {}).items())
+    out = []
+    for name, digest in listed:
+        try:
+            actual = _sha256(folder, name)
+        except OSError as err:
+            out.append(f"{name}: cannot be read as a plain file ({err.strerror or err})")
+            continue
+        if actual != digest:
+            out.append(f"{name}: sha256 {actual[:16]}... differs from the manifest's {digest[:16]}...")
+    return out
+
+
+def verify_files(folder, manifest: dict) -> None:
+    """Check every file the manifest lists against its sha256 (:func:`mismatched_files`).
+
+    Parameters
+    ----------
+    folder : str or Path
+        The results folder.
+    manifest : dict
+        Its manifest.
+
+    Raises
+    ------
+    ResultsError
+        Naming each file that differs (exit code 5): the folder was changed after the run wrote it.
+    """
+    bad = mismatched_files(folder, manifest)
+    if bad:
+        raise ResultsError(f"{folder}: {len(bad)} file{'s' if len(bad) > 1 else ''} differ from what the run wrote "
+                           f"(manifest.json): " + "; ".join(bad) + "; run 'casapeak design' again on the folder "
+                           "to recompute the stages concerned")
 
 
 def run_identity(config: dict) -> dict:
@@ -112,7 +195,7 @@ class RunFolder:
     """
 
     def __init__(self, path, config: dict, overwrite: bool = False, lock: bool = False):
-        self.path = Path(path)
+        self.path = _results_folder(Path(path))
         self.config = config
         self.config_hash = config_sha256(config)
         self._lock = None
@@ -121,6 +204,7 @@ class RunFolder:
         except OSError as err:
             raise ResultsError(f"cannot create results folder {self.path}: {err.strerror or err}; "
                                "choose a writable folder (output.folder or --out)") from err
+        self.path = self.path.resolve()  # from here on every file is opened below it, links not followed
         if lock:
             self._lock = _acquire_lock(self.path)
             self._release = weakref.finalize(self, _release_lock, self._lock, self.path / LOCK)
@@ -131,6 +215,14 @@ class RunFolder:
                 self.close()
                 raise
             existing = None  # a damaged manifest is replaced when asked to
+        if existing is None and not overwrite:
+            foreign = _foreign_entries(self.path)
+            if foreign:
+                self.close()
+                shown = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
+                raise ResultsError(f"{self.path} is not empty ({shown}) and is not a casapeak results folder (no "
+                                   f"{MANIFEST}); its files would be replaced: choose an empty or new folder, or "
+                                   f"--overwrite to write into it anyway")
         if existing is not None and existing.get("config_sha256") != self.config_hash and not overwrite:
             self.close()
             raise ResultsError(f"{self.path} holds results of a different configuration or FMU file "
@@ -144,7 +236,8 @@ class RunFolder:
         else:
             self.manifest = existing
             self.manifest["status"] = "running"
-        atomic_write_text(self.path / "config.toml", config_io.dumps(config))
+        config_file = atomic_write_text(self.path / "config.toml", config_io.dumps(config))
+        self.manifest["files"] = {config_file.name: _sha256(self.path, config_file.name)}
         self._write_manifest()
 
     def close(self) -> None:
@@ -180,8 +273,10 @@ class RunFolder:
         if not entry:
             return False
         for filename, digest in entry["files"].items():
-            file = self.path / filename
-            if not file.exists() or _sha256(file) != digest:
+            try:
+                if _sha256(self.path, filename) != digest:
+                    return False
+            except OSError:  # missing, or a link planted in its place
                 return False
         return True
 
@@ -191,7 +286,8 @@ class RunFolder:
         Parameters
         ----------
         name : str
-            The stage; its files are ``<name>.json`` and ``<name>.npz``.
+            The stage; its files are ``<name>.json`` and ``<name>.npz``, and every file of its
+            folder in :data:`STAGE_FOLDERS` (the design stage's ``design_export/``).
         summary : dict
             The stage's summary, written as strict JSON (:func:`dumps_json`).
         arrays : dict of str to ndarray, optional
@@ -200,11 +296,27 @@ class RunFolder:
         files = {}
         if arrays:
             npz = atomic_save_npz(self.path / f"{name}.npz", **{k: np.asarray(v) for k, v in arrays.items()})
-            files[npz.name] = _sha256(npz)
+            files[npz.name] = _sha256(self.path, npz.name)
         js = atomic_write_text(self.path / f"{name}.json", dumps_json(summary))
-        files[js.name] = _sha256(js)
+        files[js.name] = _sha256(self.path, js.name)
+        files.update(self._folder_files(STAGE_FOLDERS.get(name)))
         self.manifest["stages"][name] = {"files": files, "finished_unix": time.time()}
         self._write_manifest()
+
+    def _folder_files(self, sub: str | None) -> dict[str, str]:
+        """``{"<sub>/<name>": sha256}`` of every file a stage wrote into its sub-folder ``sub``."""
+        if sub is None or not (self.path / sub).is_dir():
+            return {}
+        out = {}
+        with os.scandir(self.path / sub) as entries:
+            for entry in sorted(entries, key=lambda e: e.name):
+                if entry.name.startswith("."):  # an atomic write's temporary file
+                    continue
+                if not entry.is_file(follow_symlinks=False) or not _LISTED_NAME.match(entry.name):
+                    raise ResultsError(f"{self.path / sub / entry.name} is not a plain file of the run (a link, a "
+                                       f"folder or an unexpected name); remove it and run again")
+                out[f"{sub}/{entry.name}"] = _sha256(self.path, f"{sub}/{entry.name}")
+        return out
 
     def load_stage(self, name: str) -> tuple[dict, dict[str, np.ndarray]]:
         """The summary and arrays of a completed stage.
@@ -275,16 +387,43 @@ class RunFolder:
         self._write_manifest()
 
 
+def _results_folder(path: Path) -> Path:
+    """``path``, refused with a clear message where it is a symbolic link to nothing."""
+    if path.is_symlink() and not path.exists():
+        raise ResultsError(f"results folder {path} is a symbolic link to {os.readlink(path)!r}, which does not "
+                           f"exist; remove the link or choose another folder (output.folder or --out)")
+    return path
+
+
+def _foreign_entries(folder: Path) -> list[str]:
+    """What ``folder`` holds besides the leftovers of a casapeak run (its lock, temporary files)."""
+    try:
+        return sorted(n for n in os.listdir(folder) if not _OWN_LEFTOVERS.match(n))
+    except OSError as err:
+        raise ResultsError(f"cannot list results folder {folder}: {err.strerror or err}") from err
+
+
 def _acquire_lock(folder: Path) -> int:
-    """An exclusive, non-blocking lock on ``folder/.lock`` holding this pid; ResultsError if held."""
+    """An exclusive, non-blocking lock on ``folder/.lock`` holding this pid; ResultsError if held.
+
+    The lock file is opened with ``O_NOFOLLOW`` and refused unless it is a plain file with one
+    link: a symbolic or hard link planted as ``.lock`` in a handed-over folder would otherwise make
+    the truncation below empty a file elsewhere."""
     import fcntl
 
     file = folder / LOCK
     while True:
         try:
-            fd = os.open(file, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            fd = os.open(file, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as err:
-            raise ResultsError(f"cannot create the lock file {file}: {err.strerror or err}") from err
+            why = "it is a symbolic link" if err.errno == errno.ELOOP else (err.strerror or str(err))
+            raise ResultsError(f"cannot use the lock file {file}: {why}; remove it if no casapeak run uses "
+                               f"the folder") from err
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+            os.close(fd)
+            raise ResultsError(f"cannot use the lock file {file}: it is not a plain file of this folder "
+                               f"({info.st_nlink} links); remove it if no casapeak run uses the folder")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -294,7 +433,7 @@ def _acquire_lock(folder: Path) -> int:
                                "or choose another folder (output.folder or --out)") from None
         # The holder before us removes the file as it releases it: lock the file that is there now.
         try:
-            same = os.stat(file).st_ino == os.fstat(fd).st_ino
+            same = os.stat(file, follow_symlinks=False).st_ino == info.st_ino
         except FileNotFoundError:
             same = False
         if same:
@@ -308,7 +447,7 @@ def _acquire_lock(folder: Path) -> int:
 def _release_lock(fd: int, file: Path) -> None:
     """Remove the lock file (so the folder is as it was) while still holding it, then release."""
     try:
-        if os.stat(file).st_ino == os.fstat(fd).st_ino:
+        if os.stat(file, follow_symlinks=False).st_ino == os.fstat(fd).st_ino:
             file.unlink()
     except OSError:
         pass
@@ -329,10 +468,20 @@ def _manifest_problems(data) -> list[str]:
         return problems
     for name, entry in stages.items():
         files = entry.get("files") if isinstance(entry, dict) else None
-        if not (isinstance(files, dict) and all(isinstance(k, str) and isinstance(v, str) and "/" not in k
-                                                and "\\" not in k and not k.startswith(".") for k, v in files.items())):
+        if not (isinstance(files, dict) and all(isinstance(v, str) and _listed(k) for k, v in files.items())):
             problems.append(f"stages.{name}: expected {{\"files\": {{file name: sha256}}}}, got {entry!r:.80}")
+    top = data.get("files", {})
+    if not (isinstance(top, dict) and all(isinstance(v, str) and _listed(k) for k, v in top.items())):
+        problems.append(f"files: expected {{file name: sha256}}, got {top!r:.80}")
     return problems
+
+
+def _listed(name) -> bool:
+    """A file name a manifest may list: a plain name, or ``<stage folder>/<plain name>``."""
+    if not isinstance(name, str):
+        return False
+    folder, _, leaf = name.rpartition("/")
+    return bool(_LISTED_NAME.match(leaf)) and (folder == "" or folder in STAGE_FOLDERS.values())
 
 
 def read_manifest(path) -> dict:

@@ -461,13 +461,13 @@ def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
                 _check_copies(main, studies)
         robustness = _robustness_table(studies, summaries)
         atomic_write_text(runs[0].path / ROBUSTNESS_FILE, dumps_json(robustness))
-        for r in runs:
-            r.mark_complete()
         reports = []
         if report:
             t0 = time.perf_counter()
             reports = write_report(runs[0].path, fmt=config["output"]["report"])
             log(f"[report] done in {time.perf_counter() - t0:.2f} s: " + ", ".join(str(p) for p in reports))
+        for r in runs:
+            r.mark_complete()  # only once the report exists
     except BaseException as err:
         for r in runs:
             r.mark_failed(err)

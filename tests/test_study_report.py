@@ -244,6 +244,18 @@ def test_run_status_from_the_manifest_and_its_stages():
     assert run_status({"status": "interrupted", "stages": partial}) == "interrupted"
 
 
+def _record_as_written(folder):
+    """The manifest's sha256 of every file it lists made those of the files as they are now, as
+    if the run had written the edited files (the report refuses files the run did not write)."""
+    import hashlib
+
+    manifest = json.loads((folder / "manifest.json").read_text())
+    for files in [e["files"] for e in manifest["stages"].values()] + [manifest.get("files", {})]:
+        for name in files:
+            files[name] = hashlib.sha256((folder / name).read_bytes()).hexdigest()
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+
+
 def test_verification_and_regime_are_rendered_when_present(reported, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(reported, folder)
@@ -257,6 +269,7 @@ def test_verification_and_regime_are_rendered_when_present(reported, tmp_path):
     doc["axes"][0]["regime"] = {"binding": "sensitivity", "frequency_hz": 13.33, "rho_interior": False,
                                 "text": "the sensitivity condition binds at the 2nd harmonic"}
     design.write_text(json.dumps(doc))
+    _record_as_written(folder)
     html = study_report(folder)[0].read_text(encoding="utf-8")
     assert "measured on the FMU: 12 µm -&gt; 4 µm (-66.7 %)" in html
     assert "the FMU&#x27;s cogging is not linear in the error" in html
@@ -273,10 +286,9 @@ def test_a_second_report_from_unchanged_stages_redraws_nothing(reported, tmp_pat
     study_report(folder)
     assert {p.name: p.stat().st_mtime_ns for p in pngs} == stamp
     # a changed evaluation stage (its digest in the manifest) redraws exactly the figures drawn from it
-    manifest = json.loads((folder / "manifest.json").read_text())
-    files = manifest["stages"]["evaluation"]["files"]
-    files["evaluation.json"] = "f" * 64
-    (folder / "manifest.json").write_text(json.dumps(manifest))
+    evaluation = folder / "evaluation.json"
+    evaluation.write_text(evaluation.read_text() + "\n")
+    _record_as_written(folder)
     study_report(folder)
     changed = {p.name for p in pngs if p.stat().st_mtime_ns != stamp[p.name]}
     assert changed == {n for n in stamp if n.startswith(("error_time_", "error_psd_"))}
@@ -284,6 +296,7 @@ def test_a_second_report_from_unchanged_stages_redraws_nothing(reported, tmp_pat
     stamp = {p.name: p.stat().st_mtime_ns for p in pngs}
     export = folder / "design_export" / "design.json"
     export.write_text(export.read_text() + "\n")
+    _record_as_written(folder)
     study_report(folder)
     changed = {p.name for p in pngs if p.stat().st_mtime_ns != stamp[p.name]}
     assert changed and "plant_bode.png" not in changed and "nyquist_x.png" in changed

@@ -26,7 +26,7 @@ import numpy as np
 from casapeak.design.export import load_design
 from casapeak.exceptions import ResultsError
 from casapeak.report.numbers import plain_exponents
-from casapeak.results import read_manifest
+from casapeak.results import read_manifest, verify_files
 
 __all__ = ["RunFiles", "read_run", "run_status", "design_facts", "verification_facts", "REPORT_STAGES",
            "CCCP_START_STATUSES"]
@@ -131,11 +131,13 @@ def read_run(folder) -> RunFiles:
     Raises
     ------
     ResultsError
-        When the folder is not a run, a stage the report needs is missing (naming the first), or a
-        stage's or the verification's JSON cannot be read.
+        When the folder is not a run, a file the manifest lists differs from its sha256 (naming
+        it; the design export included), a stage the report needs is missing (naming the first),
+        or a stage's or the verification's JSON cannot be read.
     """
-    folder = Path(folder)
+    folder = Path(folder).resolve()
     run = RunFiles(folder, read_manifest(folder))
+    verify_files(folder, run.manifest)  # nothing is reported from a file the run did not write
     for stage in REPORT_STAGES:
         if stage in _OPTIONAL and not (folder / f"{stage}.json").exists():
             run.summaries[stage], run.arrays[stage] = {}, {}

@@ -32,9 +32,10 @@ from casapeak.report.numbers import number
 from casapeak.report.plant_facts import STAGE_UNITS, PlantFacts, plant_facts
 from casapeak.report.run_files import RunFiles, _load_stage
 from casapeak.results import read_manifest
+from casapeak.safe_names import file_stem, inside
 from casapeak.spectrum import psd
 
-__all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "axis_loops", "constraint_margins", "alpha_certified",
+__all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "figure_path", "axis_loops", "constraint_margins", "alpha_certified",
            "figure_specs", "draw_figures", "SOLVER_LABELS", "UNITS", "low_frequency_peak_hz", "run_plant_facts",
            "bode_cell_in", "plant_figure_spec", "draw_plant_figure"]
 
@@ -661,7 +662,7 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
     keys, jobs = {}, []
     for spec in specs:
         keys[spec.name] = key = _key(run, spec, code, dpi)
-        path = fig_dir / f"{spec.name}.png"
+        path = figure_path(fig_dir, spec.name)
         known = index.get(spec.name) or {}
         vouched = all(run.stage_digests(spec.stages).values())
         if not (known.get("key") == key and path.is_file() and vouched):
@@ -679,11 +680,25 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
     out = []
     for spec in specs:
         entry = index[spec.name]
-        out.append(DrawnFigure(fig_dir / f"{spec.name}.png", spec.caption, entry["width_in"], entry["height_in"],
+        out.append(DrawnFigure(figure_path(fig_dir, spec.name), spec.caption, entry["width_in"], entry["height_in"],
                                entry["min_text_pt"], spec.name in redrawn))
     log.info("report figures: %d drawn, %d kept from an earlier report with the same inputs", len(results),
              len(specs) - len(results))
     return out
+
+
+def figure_path(fig_dir, name: str) -> Path:
+    """The PNG of the figure ``name`` in ``fig_dir``: its file name from :func:`casapeak.safe_names.file_stem`
+    (an axis name from an FMU never becomes a path), checked to lie inside ``fig_dir``.
+
+    Parameters
+    ----------
+    fig_dir : path-like
+        The figures folder.
+    name : str
+        The figure's name, e.g. ``'nyquist_x'`` (``kind_axis``).
+    """
+    return inside(fig_dir, Path(fig_dir) / f"{file_stem(name)}.png")
 
 
 def _raise_failures(failed: list[FigureResult]) -> None:
