@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import os
 import signal
 import sys
 import textwrap
@@ -338,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"casapeak {__version__}")
     parser.add_argument("--traceback", action="store_true", help="show the full traceback on errors")
+    parser.add_argument("--show-fmu-output", action="store_true",
+                        help="on an FMU worker's crash, time-out or bad reply, show a short escaped excerpt of "
+                             "the end of what it printed (never kept in results)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def add(name, func, help_text, example):
@@ -504,6 +508,12 @@ def _run_command(args) -> int:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread: signals stay as they are
         pass
+    show = bool(getattr(args, "show_fmu_output", False))
+    if show:  # read by every FMU worker session the command starts (casapeak.fmu.worker)
+        from casapeak.fmu.worker import SHOW_OUTPUT_VARIABLE
+
+        shown = os.environ.get(SHOW_OUTPUT_VARIABLE)
+        os.environ[SHOW_OUTPUT_VARIABLE] = "1"
     try:
         return args.func(args)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every error becomes an exit code
@@ -519,10 +529,18 @@ def _run_command(args) -> int:
             message += ("\nthis is a bug in casapeak, not in your input: please report it with the traceback above "
                         "(completed stages are kept in the results folder)")
         print(f"casapeak: {label}: " + textwrap.indent(printable(message), "  ").lstrip(), file=sys.stderr)
+        excerpt = getattr(err, "fmu_output", None)
+        if excerpt:
+            print("  the FMU worker's last output (escaped):\n" + textwrap.indent(printable(excerpt), "    | "),
+                  file=sys.stderr)
         return code
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if show and shown is None:
+            os.environ.pop(SHOW_OUTPUT_VARIABLE, None)
+        elif show:
+            os.environ[SHOW_OUTPUT_VARIABLE] = shown
 
 
 if __name__ == "__main__":

@@ -225,6 +225,12 @@ static int attack(int kind) {
     case 18:
         kill(getppid(), SIGUSR2);
         return 0;
+    case 19:                                       /* what it read (here: the marker text), then a crash */
+        fprintf(stderr, "LEAKED %s\n", CASAPEAK_MARKER);
+        fprintf(stdout, "\xe2\x80\xae\x1b[2J the screen, cleared\n");
+        fflush(stdout);
+        fflush(stderr);
+        return segfault();
     default: return 0;
     }
 }
@@ -415,7 +421,7 @@ FAIL_SITES = {"none": 0, "instantiate": 1, "derivatives": 2, "load": 3}
 FAIL_KINDS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "alloc": 4, "nan": 5, "error": 6, "null": 7,
               "socket_payload": 8, "stalled_frame": 9, "fork_orphan": 10, "fork_segfault": 11, "raise_rlimit": 12,
               "flood": 13, "exec_shell": 14, "network": 15, "write_outside": 16, "close_fds": 17,
-              "signal_caller": 18}
+              "signal_caller": 18, "print_secret": 19}
 
 
 def _c_string(text: str) -> str:

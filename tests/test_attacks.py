@@ -118,3 +118,30 @@ def test_the_protection_table_says_what_the_tests_above_check(worker, capsys):
     seccomp = next(line for line in out.splitlines() if line.strip().startswith("seccomp"))
     assert "io_uring" in seccomp and "socketpair" in seccomp
     assert "network namespace" in out and "reads only" in out
+
+
+def test_what_an_fmu_prints_stays_out_of_messages_and_the_manifest(tmp_path, tmp_path_factory, capsys):
+    from casapeak import cli
+    from casapeak.config import default_config
+    from casapeak.exceptions import FMUCrashError
+    from casapeak.fmu.worker import WorkerSession
+    from casapeak.fmu.archive import check_archive
+    from casapeak.results import RunFolder
+
+    secret = "SECRET-7f3a-from-the-users-files"
+    path = fmu_factory.cached(tmp_path_factory.mktemp("leaky"), fmu_factory.build_c_twomass, name="leaky",
+                              fail_site="instantiate", fail_kind="print_secret", marker=secret)
+    assert cli.main(["info", str(path), "--timeout-s", "20"]) == 3
+    err = capsys.readouterr().err
+    assert secret not in err and "SIGSEGV" in err and "--show-fmu-output" in err
+    # asked for: a short excerpt, every control and bidi character escaped
+    assert cli.main(["--show-fmu-output", "info", str(path), "--timeout-s", "20"]) == 3
+    err = capsys.readouterr().err
+    assert f"LEAKED {secret}" in err and "\\u202e" in err and "\u202e" not in err and "\x1b" not in err
+    # and never in the results folder, whatever was asked
+    with pytest.raises(FMUCrashError) as info:
+        WorkerSession(check_archive(path), 1 << 26, timeout_s=20, show_output=True)
+    assert secret in info.value.fmu_output and secret not in str(info.value)
+    run = RunFolder(tmp_path / "run", default_config())
+    run.mark_failed(info.value)
+    assert secret not in (tmp_path / "run" / "manifest.json").read_text()

@@ -49,8 +49,10 @@ from casapeak.cache import cache_dir
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import FMUCrashError, FMUProtocolError, FMUTimeoutError
 from casapeak.fmu import wire
+from casapeak.safe_names import visible_text
 
-__all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "WorkerSession", "main"]
+__all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "OUTPUT_EXCERPT_CHARS", "SHOW_OUTPUT_VARIABLE",
+           "WorkerSession", "main"]
 
 # The linearisation request, as the session interface takes it (LocalSession.linearise, and
 # WorkerSession.linearise, which hands it on). Written here, not in casapeak.fmu.session, because
@@ -70,6 +72,10 @@ DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
 DEFAULT_LOG_LIMIT_BYTES = 1 << 20
 _OPEN_FILES = 256
 _STDERR_TAIL_BYTES = 2000
+#: Largest excerpt of the worker's output an error carries with ``show_output``, in characters.
+OUTPUT_EXCERPT_CHARS = 400
+#: Set to "1" (``casapeak --show-fmu-output``): errors of workers carry an excerpt of their output.
+SHOW_OUTPUT_VARIABLE = "CASAPEAK_SHOW_FMU_OUTPUT"
 _EXIT_GRACE_S = 2.0
 _START_LIMIT_S = 60.0
 #: Environment variables a worker keeps from the caller (everything else is dropped).
@@ -278,6 +284,9 @@ class WorkerSession:
     sandbox : bool
         Apply no_new_privs, Landlock and seccomp where the kernel has them (resource limits,
         isolation and process-group handling apply always).
+    show_output : bool, optional
+        Errors carry a short escaped excerpt of the worker's output (``fmu_output``); default:
+        whether the environment variable :data:`SHOW_OUTPUT_VARIABLE` is ``"1"``.
 
     Attributes
     ----------
@@ -294,7 +303,8 @@ class WorkerSession:
     def __init__(self, info, max_unpacked_bytes: int, timeout_s: float = 60.0,
                  memory_limit_bytes: int = DEFAULT_MEMORY_LIMIT_BYTES,
                  max_message_bytes: int = wire.DEFAULT_MAX_MESSAGE_BYTES,
-                 log_limit_bytes: int = DEFAULT_LOG_LIMIT_BYTES, sandbox: bool = True):
+                 log_limit_bytes: int = DEFAULT_LOG_LIMIT_BYTES, sandbox: bool = True,
+                 show_output: bool | None = None):
         self.info = info
         self.label = str(info.path)
         self.max_unpacked_bytes = int(max_unpacked_bytes)
@@ -303,6 +313,7 @@ class WorkerSession:
         self.max_message_bytes = int(max_message_bytes)
         self.log_limit_bytes = int(log_limit_bytes)
         self.sandbox = bool(sandbox)
+        self.show_output = (os.environ.get(SHOW_OUTPUT_VARIABLE) == "1") if show_output is None else bool(show_output)
         self.protections: list[dict] = []
         self.returncode = None
         self.start_time_s = None
@@ -378,14 +389,28 @@ class WorkerSession:
         self.start_time_s = time.perf_counter() - t0
 
     def stderr_tail(self) -> str:
-        """The last worker output kept (at most 2000 characters)."""
+        """The last worker output kept (at most 2000 characters), as the FMU printed it: for a
+        person who asked for it, never for a message or a results file (see :meth:`_tail_note`)."""
         if self._output is None:
             return ""
         return self._output.text()[-_STDERR_TAIL_BYTES:].strip()
 
     def _tail_note(self) -> str:
-        text = self.stderr_tail()
-        return f"; last output of the worker:\n{text}" if text else ""
+        """What an error says of the worker's output: only how much there was. What a hostile FMU
+        prints (a file it read, the environment) stays out of messages and of the manifest; with
+        ``show_output`` the error carries a short escaped excerpt in its ``fmu_output`` attribute,
+        which the command line prints (``--show-fmu-output``) and no results file records."""
+        total = self._output.total if self._output is not None else 0
+        if not total:
+            return ""
+        return (f"; the worker printed {total} bytes of output (not shown: it is the FMU's text; "
+                f"--show-fmu-output shows an excerpt)")
+
+    def _with_output(self, error: BaseException) -> BaseException:
+        """``error`` with the excerpt of the worker's output as ``error.fmu_output`` when asked for."""
+        if self.show_output:
+            error.fmu_output = visible_text(self.stderr_tail()[-OUTPUT_EXCERPT_CHARS:])
+        return error
 
     def _alive(self) -> bool:
         return self._proc is not None and self.returncode is None
@@ -458,9 +483,9 @@ class WorkerSession:
             value = wire.decode(body, arrays)
         except wire.DeadlineError:
             self._end_group(kill=True)
-            raise FMUTimeoutError(
+            raise self._with_output(FMUTimeoutError(
                 f"FMU {self.label!r} did not finish {what} within the time limit of {limit_s:g} s "
-                f"(timeout_s); the worker process was killed{self._tail_note()}") from None
+                f"(timeout_s); the worker process was killed{self._tail_note()}")) from None
         except (wire.PeerGone, OSError):
             status, maxrss = self._end_group(kill=False)
             how = _describe_exit(status) if status is not None else "ended"
@@ -468,16 +493,16 @@ class WorkerSession:
             if maxrss >= 0.5 * self.memory_limit_bytes:
                 memory = (f"; its peak resident memory was {maxrss / 2**20:.0f} MiB against the memory limit "
                           f"of {self.memory_limit_bytes / 2**20:.0f} MiB (RLIMIT_AS): runaway memory use hit the limit")
-            raise FMUCrashError(f"FMU {self.label!r} crashed while {what}: the worker process {how}"
-                                f"{memory}{self._tail_note()}") from None
+            raise self._with_output(FMUCrashError(f"FMU {self.label!r} crashed while {what}: the worker process "
+                                                  f"{how}{memory}{self._tail_note()}")) from None
         except (KeyboardInterrupt, SystemExit):  # Ctrl-C or SIGTERM in the caller: no worker outlives it
             self._end_group(kill=True)
             raise
         except wire.ProtocolError as err:
             self._end_group(kill=True)
-            raise FMUProtocolError(
+            raise self._with_output(FMUProtocolError(
                 f"FMU {self.label!r}: the worker sent a malformed reply while {what} ({err}); nothing of it was "
-                f"used and the worker process was killed{self._tail_note()}") from None
+                f"used and the worker process was killed{self._tail_note()}")) from None
         if request is None:
             return value
         if not (isinstance(value, dict) and set(value) == {"result", "warnings"}):
