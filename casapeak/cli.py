@@ -105,7 +105,17 @@ def _error_code(err: BaseException, command: str | None = None) -> int:
         return EXIT_RESULTS
     if isinstance(err, (ex.CasapeakError, FileNotFoundError)):
         return EXIT_USAGE
+    if isinstance(err, OSError) and err.filename is not None:
+        return EXIT_USAGE  # a path the command was given that the system cannot take (too long, a loop, ...)
     return EXIT_INTERNAL
+
+
+def _path_error_text(err: OSError) -> str:
+    """An OSError on a path in one line, the path shortened to its start and end past 200 characters."""
+    name = str(err.filename)
+    if len(name) > 200:
+        name = f"{name[:100]}...{name[-60:]} ({len(name)} characters)"
+    return f"cannot use the path {name!r}: {err.strerror or err}"
 
 
 def _parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
@@ -524,6 +534,8 @@ def _run_command(args) -> int:
             traceback.print_exc()
         label = "interrupted" if code == EXIT_INTERRUPTED else f"error ({type(err).__name__})"
         message = (str(err) or "Ctrl-C") if code == EXIT_INTERRUPTED else (str(err) or repr(err))
+        if isinstance(err, OSError) and not isinstance(err, ex.CasapeakError) and err.filename is not None:
+            message = _path_error_text(err)
         if code == EXIT_INTERNAL:
             label = f"internal error ({type(err).__name__})"
             message += ("\nthis is a bug in casapeak, not in your input: please report it with the traceback above "

@@ -143,7 +143,10 @@ def run_identity(config: dict) -> dict:
         ``{"fmu_sha256": hex digest, or None when there is no file at that path}``.
     """
     fmu = Path(str(config.get("plant", {}).get("fmu", "")))
-    return {"fmu_sha256": _sha256(fmu) if fmu.is_file() else None}
+    try:
+        return {"fmu_sha256": _sha256(fmu) if fmu.is_file() else None}
+    except OSError:  # a path the system cannot take: no file there (loading it says why)
+        return {"fmu_sha256": None}
 
 
 def config_sha256(config: dict) -> str:
@@ -388,11 +391,25 @@ class RunFolder:
 
 
 def _results_folder(path: Path) -> Path:
-    """``path``, refused with a clear message where it is a symbolic link to nothing."""
+    """``path``, refused with a clear message where it is a symbolic link to nothing or a path the
+    system cannot take (too long, a loop)."""
+    try:
+        path.lstat()
+    except (FileNotFoundError, NotADirectoryError):  # to be made (which says why it cannot be)
+        return path
+    except OSError as err:
+        raise ResultsError(f"results folder {_shown(path)} cannot be used: {err.strerror or err}; choose "
+                           f"another folder (output.folder or --out)") from None
     if path.is_symlink() and not path.exists():
         raise ResultsError(f"results folder {path} is a symbolic link to {os.readlink(path)!r}, which does not "
                            f"exist; remove the link or choose another folder (output.folder or --out)")
     return path
+
+
+def _shown(path) -> str:
+    """A path for a message: whole up to 200 characters, else its start and end with its length."""
+    text = str(path)
+    return text if len(text) <= 200 else f"{text[:100]}...{text[-60:]} ({len(text)} characters)"
 
 
 def _foreign_entries(folder: Path) -> list[str]:
@@ -499,8 +516,12 @@ def read_manifest(path) -> dict:
         (status, config hash or stage entries; every problem listed).
     """
     file = Path(path) / MANIFEST
-    if not file.exists():
-        raise ResultsError(f"{path} is not a casapeak results folder (no {MANIFEST})")
+    try:
+        file.stat()
+    except FileNotFoundError:
+        raise ResultsError(f"{_shown(path)} is not a casapeak results folder (no {MANIFEST})") from None
+    except OSError as err:
+        raise ResultsError(f"results folder {_shown(path)} cannot be read: {err.strerror or err}") from None
     try:
         data = json.loads(file.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as err:

@@ -566,6 +566,7 @@ HOSTILE_KINDS = (
     "not_zip", "empty_file", "traversal", "absolute", "symlink", "zip_bomb", "no_description",
     "nested_description", "no_binary", "source_only", "malformed_xml", "several_problems",
     "fmi1", "scheduled_only", "doctype", "directory", "duplicate_entry", "backslash", "bad_crc",
+    "small_bombs", "huge_array",
 )
 
 
@@ -634,6 +635,14 @@ def hostile_archive(folder: Path, kind: str) -> Path:
             zf.writestr(*binary)
         data = path.read_bytes()
         path.write_bytes(data.replace(b"not really", b"not REALLY", 1))
+    elif kind == "small_bombs":  # 300 entries of 64 KiB of zeros: each ~1000x, none above 1 MiB
+        write([("modelDescription.xml", md), binary]
+              + [(f"resources/zeros{i:03d}.bin", b"\0" * (64 << 10)) for i in range(300)])
+    elif kind == "huge_array":  # one FMI 3 array declared with 10^6 elements, in a few hundred bytes
+        write([("modelDescription.xml", md.replace(
+            '<Float64 name="y" valueReference="3" causality="output"/>',
+            '<Float64 name="y" valueReference="3" causality="output"/>\n'
+            '    <Float64 name="big" valueReference="4"><Dimension start="1000000"/></Float64>')), binary])
     elif kind == "backslash":
         write([("modelDescription.xml", md), binary, ("..\\..\\evil.bat", "echo owned")])
     else:

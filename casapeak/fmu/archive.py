@@ -4,7 +4,7 @@ An FMU is a zip archive that carries native code. Everything here looks only at 
 directory, sizes and ``modelDescription.xml``; no shared library is opened. The checks, in order:
 a regular file; a zip; no unsafe entry names (absolute paths, ``..`` components, drive letters,
 backslashes), no symbolic links, no special files; not too many entries; declared unpacked size
-under a limit and no entry with a zip-bomb compression ratio; no entry twice with different
+under a limit and no zip-bomb compression ratio, of any entry above 4 KiB or of all of them together; no entry twice with different
 content (byte-identical copies, as some FMU builds write them, are accepted and extracted once); ``modelDescription.xml`` present
 and valid (every problem reported at once, see :mod:`casapeak.fmu.description`); FMI version and
 kind supported; a binary for this platform for each kind.
@@ -15,6 +15,7 @@ into a fresh private temporary folder (mode 0700).
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import shutil
@@ -26,14 +27,19 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-from casapeak.exceptions import FMUArchiveError, ModelDescriptionError
+from casapeak.exceptions import ConfigError, FMUArchiveError, ModelDescriptionError
 from casapeak.fmu.description import MAX_DESCRIPTION_BYTES, ModelDescription, parse_model_description
 
 #: Default limit on the sum of uncompressed entry sizes (bytes).
 DEFAULT_MAX_UNPACKED_BYTES = 1 << 30
-#: An entry larger than MIN_BOMB_BYTES whose size/compressed-size ratio exceeds this is refused.
+#: An entry larger than MIN_BOMB_BYTES whose size/compressed-size ratio exceeds this is refused,
+#: and so is an archive whose entries together exceed it (many small entries add up: 1000 of
+#: 1 MiB at ratio 1000 unpack to 1 GB from 1 MB). FMUs compress 3-10x (binaries, XML).
 MAX_COMPRESSION_RATIO = 200.0
-MIN_BOMB_BYTES = 1 << 20
+#: Below this an entry's ratio says nothing (a few bytes of zip header per entry); the total counts it.
+MIN_BOMB_BYTES = 4096
+#: The archive's total ratio is checked once its entries unpack to more than this, in bytes.
+MIN_TOTAL_BOMB_BYTES = 1 << 20
 #: Most entries an FMU may have.
 MAX_ENTRIES = 20000
 
@@ -260,6 +266,15 @@ def _zip_file(path) -> Path:
     """``path`` resolved, when it is a regular file that is a zip archive; FMUArchiveError saying
     what it is otherwise."""
     p = Path(path)
+    try:
+        p.stat()
+    except FileNotFoundError:
+        pass  # said below
+    except OSError as err:  # a path the system cannot take (too long, a loop, no permission): bad usage
+        shown = str(p) if len(str(p)) <= 200 else f"{str(p)[:100]}...{str(p)[-60:]} ({len(str(p))} characters)"
+        raise ConfigError(f"FMU path {shown!r} cannot be used", [
+            f"{err.strerror or err} ({errno.errorcode.get(err.errno, err.errno)}); expected the path of a "
+            f"readable .fmu file"]) from None
     if not p.exists():
         raise FMUArchiveError(f"FMU {str(p)!r} does not exist; expected the path of a .fmu file")
     if not p.is_file():
@@ -295,13 +310,14 @@ def _safe_entries(zf: zipfile.ZipFile, infos: list[zipfile.ZipInfo], p: Path,
     unsafe entry, else every differing duplicate, else the size or compression-ratio excess."""
     unsafe, bombs, duplicates = [], [], []
     names: dict[str, zipfile.ZipInfo] = {}
-    total = 0
+    total = compressed = 0
     for info in infos:
         reason = _entry_refusal(info)
         if reason is not None:
             unsafe.append(f"{info.filename!r} {reason}")
             continue
         total += info.file_size
+        compressed += info.compress_size
         if info.file_size > MIN_BOMB_BYTES:
             ratio = info.file_size / max(info.compress_size, 1)
             if ratio > MAX_COMPRESSION_RATIO:
@@ -325,6 +341,9 @@ def _safe_entries(zf: zipfile.ZipFile, infos: list[zipfile.ZipInfo], p: Path,
     if total > max_unpacked_bytes:
         raise FMUArchiveError(f"FMU {str(p)!r} unpacks to {total} bytes, more than the limit of "
                               f"{max_unpacked_bytes} bytes (max_unpacked_bytes); refused as a possible zip bomb")
+    if total > MIN_TOTAL_BOMB_BYTES and total / max(compressed, 1) > MAX_COMPRESSION_RATIO:
+        bombs.append(f"all {len(infos)} entries together expand {total / max(compressed, 1):.0f}x "
+                     f"({compressed} -> {total} bytes)")
     if bombs:
         raise FMUArchiveError(f"FMU {str(p)!r} has entries with a compression ratio above "
                               f"{MAX_COMPRESSION_RATIO:.0f} (zip bomb); refused:\n" + "\n".join(f"  - {b}" for b in bombs))
@@ -419,5 +438,5 @@ def extract_archive(info: ArchiveInfo, destination: os.PathLike | str | None = N
     return root
 
 
-__all__ = ["ArchiveInfo", "check_archive", "extract_archive", "file_sha256",
-           "DEFAULT_MAX_UNPACKED_BYTES", "ModelDescriptionError"]
+__all__ = ["ArchiveInfo", "check_archive", "extract_archive", "file_sha256", "DEFAULT_MAX_UNPACKED_BYTES",
+           "MAX_COMPRESSION_RATIO", "MIN_BOMB_BYTES", "MIN_TOTAL_BOMB_BYTES", "ModelDescriptionError"]

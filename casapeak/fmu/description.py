@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 from casapeak.exceptions import CapabilityError, ModelDescriptionError
 
 __all__ = ["FMI3_TYPES", "FMI2_TYPES", "REAL_TYPES", "CAUSALITIES", "VARIABILITIES", "INITIALS", "KINDS",
-           "SUPPORTED_KINDS", "MAX_DESCRIPTION_BYTES", "VariableInfo", "StateInfo", "OutputInfo",
+           "SUPPORTED_KINDS", "MAX_DESCRIPTION_BYTES", "MAX_XML_ELEMENTS", "MAX_XML_DEPTH", "MAX_VARIABLES",
+           "MAX_ARRAY_ELEMENTS", "VariableInfo", "StateInfo", "OutputInfo",
            "ModelDescription", "parse_model_description"]
 
 #: FMI 3.0 variable element names (the FMI 2.0 equivalents are children of ScalarVariable).
@@ -55,6 +56,15 @@ SUPPORTED_KINDS = ("ModelExchange", "CoSimulation")
 
 #: Size limit of the XML text itself (bytes); a description larger than this is not read.
 MAX_DESCRIPTION_BYTES = 64 * 1024 * 1024
+#: Most XML elements a description may have; the parse stops past it (each variable is 1-3).
+MAX_XML_ELEMENTS = 1_000_000
+#: Deepest nesting of XML elements (an FMI description nests about 5 levels).
+MAX_XML_DEPTH = 32
+#: Most variables a description may declare, each element of an FMI 3 array counted (the
+#: stage FMU has under 100); checked before any of them is made.
+MAX_VARIABLES = 200_000
+#: Most elements of one FMI 3 array (the product of its dimensions), checked dimension by dimension.
+MAX_ARRAY_ELEMENTS = 100_000
 
 
 # The numpydoc layout of a record class; its fields are the model description's own.
@@ -318,6 +328,75 @@ def _type_definitions(root, version: str, problems: list[str]) -> dict[str, dict
     return out
 
 
+class _LimitedParser:
+    """expat, with no DTD processing at all, building an ElementTree while it counts.
+
+    The parser itself refuses: a document type declaration ends the parse as it starts (before
+    any of its internal subset is read: no entity is declared, no ATTLIST default applies), so do
+    an entity declaration, an external entity and a reference to an undeclared entity; parameter
+    entities are never parsed. expat reads the encoding from the byte order mark and the XML
+    declaration, so UTF-16 or a DOCTYPE after any number of bytes is refused alike. Elements and
+    nesting are counted as they are opened, and the parse stops at :data:`MAX_XML_ELEMENTS` or
+    :data:`MAX_XML_DEPTH`, before the tree holds more.
+    """
+
+    def __init__(self, headline: str):
+        self.headline = headline
+        self.builder = ET.TreeBuilder()
+        self.elements = 0
+        self.depth = 0
+        self.refusal: str | None = None
+
+    def _refuse(self, text: str):
+        self.refusal = text
+        raise _Refused
+
+    def _doctype(self, *_):
+        self._refuse("it contains a DOCTYPE/ENTITY declaration; FMI model descriptions have none and DTDs "
+                     "are not processed (no entity is expanded, no attribute default applied)")
+
+    def _start(self, tag, attrs):
+        self.elements += 1
+        self.depth += 1
+        if self.elements > MAX_XML_ELEMENTS:
+            self._refuse(f"it has more than {MAX_XML_ELEMENTS} XML elements (the limit MAX_XML_ELEMENTS); "
+                         f"it was not read beyond that")
+        if self.depth > MAX_XML_DEPTH:
+            self._refuse(f"its elements nest deeper than {MAX_XML_DEPTH} levels (the limit MAX_XML_DEPTH); "
+                         f"an FMI description nests about 5")
+        self.builder.start(tag, attrs)
+
+    def _end(self, tag):
+        self.depth -= 1
+        self.builder.end(tag)
+
+    def parse(self, xml_bytes: bytes) -> ET.Element:
+        from xml.parsers import expat
+
+        parser = expat.ParserCreate()
+        parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
+        parser.StartDoctypeDeclHandler = self._doctype
+        parser.EntityDeclHandler = self._doctype
+        parser.UnparsedEntityDeclHandler = self._doctype
+        parser.ExternalEntityRefHandler = self._doctype
+        parser.SkippedEntityHandler = self._doctype
+        parser.StartElementHandler = self._start
+        parser.EndElementHandler = self._end
+        parser.CharacterDataHandler = self.builder.data
+        parser.buffer_text = True
+        try:
+            parser.Parse(xml_bytes, True)
+        except _Refused:
+            raise ModelDescriptionError(self.headline, [self.refusal]) from None
+        except expat.ExpatError as exc:
+            raise ModelDescriptionError(self.headline, [f"malformed XML: {exc}"]) from None
+        return self.builder.close()
+
+
+class _Refused(Exception):
+    """Raised in an expat handler to end the parse; :class:`_LimitedParser` says why."""
+
+
 def _array_shape(el, label: str, structural_sizes: dict[int, int], problems: list[str]) -> tuple[int, ...]:
     """Shape of an FMI 3 array variable from its ``<Dimension>`` children (() for a scalar)."""
     shape = []
@@ -342,6 +421,10 @@ def _array_shape(el, label: str, structural_sizes: dict[int, int], problems: lis
             problems.append(f"{label}: Dimension of size {n}; sizes are >= 0")
             return ()
         shape.append(n)
+        if math.prod(shape) > MAX_ARRAY_ELEMENTS:  # checked before anything of that size exists
+            problems.append(f"{label}: an array of {' x '.join(map(str, shape))} elements so far, more than the "
+                            f"limit of {MAX_ARRAY_ELEMENTS} (MAX_ARRAY_ELEMENTS); read as a scalar")
+            return ()
     return tuple(shape)
 
 
@@ -446,22 +529,14 @@ def _xml_root(xml_bytes: bytes, headline: str) -> ET.Element:
     Raises
     ------
     ModelDescriptionError
-        For a text too long, a DTD or entity declaration, malformed XML or another root element:
+        For a text too long, a DTD or entity declaration, more elements or deeper nesting than
+        :data:`MAX_XML_ELEMENTS` / :data:`MAX_XML_DEPTH`, malformed XML or another root element:
         nothing else can be read then, so this problem comes alone.
     """
     if len(xml_bytes) > MAX_DESCRIPTION_BYTES:
         raise ModelDescriptionError(headline, [
             f"it is {len(xml_bytes)} bytes long; at most {MAX_DESCRIPTION_BYTES} are read"])
-    # A DTD is never needed in an FMI description and entity expansion is the classic XML bomb.
-    head = xml_bytes[:4096].upper()
-    if b"<!DOCTYPE" in head or b"<!ENTITY" in xml_bytes.upper():
-        raise ModelDescriptionError(headline, [
-            "it contains a DOCTYPE/ENTITY declaration; FMI model descriptions have none "
-            "and entity expansion is not allowed"])
-    try:
-        root = ET.fromstring(xml_bytes)
-    except ET.ParseError as exc:
-        raise ModelDescriptionError(headline, [f"malformed XML: {exc}"]) from None
+    root = _LimitedParser(headline).parse(xml_bytes)
     if root.tag != "fmiModelDescription":
         raise ModelDescriptionError(headline, [
             f"root element is <{root.tag}>, expected <fmiModelDescription>"])
@@ -610,8 +685,14 @@ def _model_variables(root: ET.Element, version: str, type_defs: dict[str, dict],
     variables: list[VariableInfo] = []
     derivative_refs: list[tuple[list[VariableInfo], str]] = []  # (derivative elements, raw reference)
     empty_arrays: set[int] = set()
+    if len(elements) > MAX_VARIABLES:
+        problems.append(f"<ModelVariables> lists {len(elements)} variables, more than the limit of {MAX_VARIABLES} "
+                        f"(MAX_VARIABLES); none was read")
+        elements = []
     for position, el in enumerate(elements, start=1):
         read = reader.read(el, position)
+        if reader.remaining < 0:
+            break
         if read is None:
             continue
         element_vars, vr, derivative = read
@@ -657,6 +738,8 @@ class _VariableReader:
         self.structural_sizes = structural_sizes
         self.problems = problems
         self.names_seen: dict[str, int] = {}
+        #: variables (array elements counted) that may still be made; < 0 once the limit is passed
+        self.remaining = MAX_VARIABLES
         self.vr_seen: dict[tuple[str, int], str] = {}
 
     def read(self, el: ET.Element, position: int) -> tuple[list[VariableInfo], int, str | None] | None:
@@ -689,6 +772,13 @@ class _VariableReader:
         start_text = type_attrs.get("start")
         _check_initial_and_start(initial, start_text, causality, label, problems)
         size = math.prod(shape) if shape else 1
+        if size > self.remaining:
+            problems.append(f"{label}: with its {size} elements the description declares more than "
+                            f"{MAX_VARIABLES} variables (array elements counted; the limit MAX_VARIABLES); "
+                            f"the variables from here on were not read")
+            self.remaining = -1
+            return None
+        self.remaining -= size
         starts = _parse_starts(type_name, start_text, size, bool(shape), label, problems)
         declared = type_attrs.get("declaredType")
         unit, nominal = _unit_and_nominal(type_name, type_attrs, self.type_defs, label, problems)

@@ -12,7 +12,9 @@ key-value lists) and renders them twice:
 side by side, constraint margins, cross-check verdict, Table-1 rows, figures) from plain dicts,
 so it does not depend on the design package's classes.
 
-Both are written atomically (:mod:`casapeak.atomic`). All user text is escaped: in HTML with
+Both are written atomically (:mod:`casapeak.atomic`). All user text is escaped: control and
+bidirectional characters (U+202E and the like, which would reorder what a reader sees) are spelled
+out as ``\\uXXXX`` (:func:`casapeak.safe_names.visible_text`) in both; in HTML then with
 :func:`html.escape`; in Markdown ``<`` and ``&`` (which could start raw HTML) are written as
 entities, Markdown syntax characters (emphasis, code, links, block markers at a line start) get
 a backslash, and ``|`` is escaped inside table cells. The HTML output is
@@ -43,6 +45,7 @@ from urllib.parse import quote
 import numpy as np
 
 from casapeak.atomic import atomic_write_text
+from casapeak.safe_names import visible_text
 from casapeak.exceptions import DataError, ResultsError
 from casapeak.report.numbers import Formatted
 
@@ -123,7 +126,7 @@ _MD_NUMBERED = re.compile(r"^(\s*\d+)([.)])(\s|$)")
 def _md_inline(text: str) -> str:
     """User text for inline Markdown: no raw HTML (``<script>`` -> ``&lt;script&gt;``), no emphasis."""
     # '&' and '<' are all that raw HTML needs; '>' only matters at a line start (handled there)
-    escaped = str(text).replace("&", "&amp;").replace("<", "&lt;")
+    escaped = visible_text(text).replace("&", "&amp;").replace("<", "&lt;")
     return _MD_INLINE.sub(r"\\\1", escaped)
 
 
@@ -383,7 +386,9 @@ class Report:
             The folder the HTML is written to: each figure also links to its PNG by a path
             relative to it, to open it at full resolution beside the report (None: no links).
         """
-        e = html.escape
+        def e(text) -> str:  # every control and bidi character spelled out, then HTML-escaped
+            return html.escape(visible_text(text))
+
         base = Path(base_dir).resolve() if base_dir is not None else None
         out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8" />',
                '<meta name="viewport" content="width=device-width, initial-scale=1" />',
