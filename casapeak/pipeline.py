@@ -136,12 +136,21 @@ class Study:
 
         The worker's start (an interpreter, numpy, fmpy, the sandbox) is paid once per study, not
         once per stage; :meth:`close` ends it. A worker that crashed is restarted by its session.
+        The worker reads a private copy of the FMU made as it starts; its SHA-256 must be the one
+        the results folder's manifest recorded (FMUArchiveError otherwise), so that every stage
+        of a run, a resumed one too, works on the same file.
         """
         from casapeak.fmu import load_fmu
 
         cfg = self.config["plant"]
         if self._fmu_model is None:
-            self._fmu_model = load_fmu(self.fmu_path, isolated=cfg["isolated"], timeout_s=cfg["timeout_s"])
+            model = load_fmu(self.fmu_path, isolated=cfg["isolated"], timeout_s=cfg["timeout_s"])
+            # the file the run folder was opened for (its manifest's identity), and no other
+            expected = (getattr(self.run, "manifest", {}).get("identity") or {}).get("fmu_sha256")
+            if expected is not None and model.file_sha256 != expected:
+                model.close()
+                _same_fmu(self, expected, model.file_sha256)
+            self._fmu_model = model
         return self._fmu_model
 
     def close(self) -> None:
@@ -313,6 +322,16 @@ def fmu_work(study: Study, function, *args, **kwargs):
     return study.fmu_model().run(_call, function, args, kwargs)
 
 
+def _same_fmu(study: Study, checked: str, loaded: str) -> None:
+    """FMUArchiveError where the FMU the stage checked is not the one its worker loaded (the file
+    at the study's path was replaced in between): a stage never mixes two files."""
+    from casapeak.exceptions import FMUArchiveError
+
+    if checked != loaded:
+        raise FMUArchiveError(f"FMU {str(study.fmu_path)!r} changed while the study opened it (SHA-256 {checked[:16]}... "
+                              f"checked, {loaded[:16]}... loaded); leave the file alone while a study runs")
+
+
 # --- stages -------------------------------------------------------------------------------------
 def stage_plant(study: Study) -> tuple[dict, dict]:
     """Load the FMU, linearise it at the operating point, evaluate its FRD (with the loop delay).
@@ -331,6 +350,7 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
     cfg = study.config
     op = cfg["operating_point"]
     model = study.fmu_model()  # kept for the study's other FMU stages
+    _same_fmu(study, info.sha256, model.file_sha256)
     lin = model.linearise(inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs),
                           parameters=study.parameters, states=op["states"] or None,
                           input_values=op["inputs"] or None)
