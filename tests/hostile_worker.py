@@ -157,3 +157,24 @@ def network_interfaces(context) -> list:
             state = "unknown"
         out.append((name, state))
     return out
+
+
+def file_handle_and_link(context, secret_path: str) -> dict:
+    """errno of ``name_to_handle_at`` on ``secret_path`` (the first half of ``open_by_handle_at``, which
+    opens a file by inode number past path-based rules) and of a hard link of it into the worker's
+    own folder (0 where it worked)."""
+    libc = _libc()
+    handle = ctypes.create_string_buffer(8 + 128)
+    struct.pack_into("<I", handle, 0, 128)  # handle_bytes
+    mount_id = ctypes.c_int()
+    at_fdcwd = -100
+    rc = libc.syscall(303 if os.uname().machine == "x86_64" else 264, ctypes.c_int(at_fdcwd),
+                      secret_path.encode(), handle, ctypes.byref(mount_id), ctypes.c_int(0))
+    out = {"name_to_handle_at": 0 if rc == 0 else ctypes.get_errno()}
+    target = os.path.join(os.environ.get("TMPDIR", "/tmp"), "linked")
+    try:
+        os.link(secret_path, target)
+        out["link"] = 0
+    except OSError as err:
+        out["link"] = err.errno
+    return out

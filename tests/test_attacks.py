@@ -100,7 +100,8 @@ def test_files_outside_the_read_rules_cannot_be_read(worker, tmp_path):
     protection(worker, "landlock")
     secret = tmp_path / "user_file.txt"
     secret.write_text("a user's file\n")
-    targets = [str(secret), f"/proc/{os.getpid()}/environ", str(Path.home()), str(tmp_path)]
+    targets = [str(secret), f"/proc/{os.getpid()}/environ", str(Path.home()), str(tmp_path),
+               f"/proc/self/root{secret}", f"/proc/{os.getpid()}/root{secret}"]
     if Path("/etc/shadow").exists():
         targets.append("/etc/shadow")
     result = worker.run(hostile_worker.read_files, targets)
@@ -108,6 +109,16 @@ def test_files_outside_the_read_rules_cannot_be_read(worker, tmp_path):
     # what the FMU and the interpreter need still reads: the worker's private copy of the FMU
     allowed = worker.run(hostile_worker.read_files, [os.__file__, "/proc/self/status"])
     assert all(isinstance(v, int) and v > 0 for v in allowed.values()), allowed
+
+
+def test_no_file_handle_and_no_hard_link_reach_a_file_outside(worker, tmp_path):
+    protection(worker, "seccomp")
+    protection(worker, "landlock")
+    secret = tmp_path / "user_file.txt"
+    secret.write_text("a user's file\n")
+    result = worker.run(hostile_worker.file_handle_and_link, str(secret))
+    assert result["name_to_handle_at"] == errno.EPERM          # the filter
+    assert result["link"] in (errno.EACCES, errno.EPERM, errno.EXDEV)  # Landlock (no refer right outside)
 
 
 def test_the_protection_table_says_what_the_tests_above_check(worker, capsys):
