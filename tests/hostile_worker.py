@@ -178,3 +178,26 @@ def file_handle_and_link(context, secret_path: str) -> dict:
     except OSError as err:
         out["link"] = err.errno
     return out
+
+
+def host_capabilities(context) -> dict:
+    """errno of what only a process with capabilities on the host may do, harmless here: raise its
+    own priority (CAP_SYS_NICE) and read a file of its own folder with mode 000 (CAP_DAC_OVERRIDE);
+    0 where it worked."""
+    out = {}
+    try:
+        os.nice(-1)
+        out["nice"] = 0
+    except OSError as err:
+        out["nice"] = err.errno
+    path = os.path.join(os.environ.get("TMPDIR", "/tmp"), "mode000")
+    with open(path, "w") as f:
+        f.write("x")
+    os.chmod(path, 0)
+    try:
+        with open(path) as f:
+            f.read()
+        out["mode 000"] = 0
+    except OSError as err:
+        out["mode 000"] = err.errno
+    return out

@@ -121,6 +121,12 @@ def test_no_file_handle_and_no_hard_link_reach_a_file_outside(worker, tmp_path):
     assert result["link"] in (errno.EACCES, errno.EPERM, errno.EXDEV)  # Landlock (no refer right outside)
 
 
+def test_root_in_the_caller_has_no_capabilities_in_the_worker(worker):
+    protection(worker, "user namespace")
+    result = worker.run(hostile_worker.host_capabilities)
+    assert result["nice"] in (errno.EPERM, errno.EACCES) and result["mode 000"] == errno.EACCES, result
+
+
 def test_the_protection_table_says_what_the_tests_above_check(worker, capsys):
     from casapeak import cli
 
