@@ -127,6 +127,24 @@ def test_root_in_the_caller_has_no_capabilities_in_the_worker(worker):
     assert result["nice"] in (errno.EPERM, errno.EACCES) and result["mode 000"] == errno.EACCES, result
 
 
+def test_namespaces_refused_by_the_kernel_are_reported_inactive_with_the_reason():
+    # a process in which unshare fails (here: the worker's own seccomp filter, applied first)
+    import json
+    import subprocess
+    import sys
+
+    code = ("import json; from casapeak.fmu import sandbox as s; s.apply_seccomp(); "
+            "print(json.dumps([p.as_dict() for p in s.apply_namespaces()]))")
+    root = str(Path(__file__).resolve().parents[1])
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": root})
+    assert done.returncode == 0, done.stderr
+    report = {p["name"]: p for p in json.loads(done.stdout)}
+    assert set(report) == {"network namespace", "user namespace"}
+    assert not any(p["active"] for p in report.values())
+    assert "Operation not permitted" in report["network namespace"]["detail"]
+
+
 def test_the_protection_table_says_what_the_tests_above_check(worker, capsys):
     from casapeak import cli
 
