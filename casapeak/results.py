@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import io
 import json
 import os
 import re
@@ -36,7 +37,7 @@ from casapeak.strict_json import dumps as strict_json_dumps
 from casapeak.exceptions import ResultsError, interrupted
 
 __all__ = ["MANIFEST", "LOCK", "FORMAT_VERSION", "STATUSES", "run_identity", "config_sha256", "dumps_json",
-           "RunFolder", "STAGE_FOLDERS", "mismatched_files", "read_manifest", "verify_files"]
+           "RunFolder", "STAGE_FOLDERS", "mismatched_files", "read_inside", "read_manifest", "verify_files"]
 
 MANIFEST = "manifest.json"
 LOCK = ".lock"
@@ -52,9 +53,22 @@ _OWN_LEFTOVERS = re.compile(r"\.lock\Z|\..+\.tmp\Z")
 _LISTED_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
 
 
-def _read_no_follow(folder: Path, relative: str) -> bytes:
+def read_inside(folder, relative: str) -> bytes:
     """The bytes of ``folder/relative``, every component below ``folder`` opened relative to the one
-    above with ``O_NOFOLLOW`` (``openat``): a symbolic link inside the folder is never followed."""
+    above with ``O_NOFOLLOW`` (``openat``): a symbolic link inside the folder is never followed.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The results folder (itself followed, as the user named it).
+    relative : str
+        The file below it, ``/``-separated (``"scan.npz"``, ``"design_export/design.json"``).
+
+    Raises
+    ------
+    OSError
+        If a component is a symbolic link (``ELOOP``), missing, or the file is not a plain file.
+    """
     parts = relative.split("/")
     fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     try:
@@ -72,7 +86,7 @@ def _read_no_follow(folder: Path, relative: str) -> bytes:
 
 
 def _sha256(path: Path, relative: str | None = None) -> str:
-    data = path.read_bytes() if relative is None else _read_no_follow(path, relative)
+    data = path.read_bytes() if relative is None else read_inside(path, relative)
     return hashlib.sha256(data).hexdigest()
 
 
@@ -345,16 +359,16 @@ class RunFolder:
             raise ResultsError(f"stage {name!r} is not complete in {self.path}")
         file = self.path / f"{name}.json"
         try:
-            summary = json.loads(file.read_text(encoding="utf-8"))
+            summary = json.loads(read_inside(self.path, file.name).decode("utf-8"))
         except (OSError, UnicodeDecodeError, ValueError) as err:
             raise ResultsError(f"{file} is unreadable ({err}); run the stage again (delete the file)") from err
         if not isinstance(summary, dict):
             raise ResultsError(f"{file}: expected a JSON object, got {type(summary).__name__}; run the stage again")
         arrays = {}
         npz = self.path / f"{name}.npz"
-        if npz.exists():
+        if npz.name in self.manifest["stages"][name]["files"]:
             try:
-                with open(npz, "rb") as stream, np.load(stream, allow_pickle=False) as z:
+                with io.BytesIO(read_inside(self.path, npz.name)) as stream, np.load(stream, allow_pickle=False) as z:
                     arrays = {k: z[k] for k in z.files}
             except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
                 raise ResultsError(f"{npz} is not a readable array file ({type(err).__name__}: {err}); "

@@ -15,8 +15,10 @@ design and verification results, so that a renamed key is fixed here only.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,7 @@ import numpy as np
 from casapeak.design.export import load_design
 from casapeak.exceptions import ResultsError
 from casapeak.report.numbers import plain_exponents
-from casapeak.results import read_manifest, verify_files
+from casapeak.results import read_inside, read_manifest, verify_files
 
 __all__ = ["RunFiles", "read_run", "run_status", "design_facts", "verification_facts", "REPORT_STAGES",
            "CCCP_START_STATUSES"]
@@ -104,14 +106,18 @@ def _load_stage(folder: Path, stage: str) -> tuple[dict, dict]:
     if not js.exists():
         raise ResultsError(f"{folder} has no completed {stage!r} stage; run 'casapeak design' first")
     try:
-        summary = json.loads(js.read_text())
-    except (OSError, json.JSONDecodeError) as err:
+        summary = json.loads(read_inside(folder, js.name).decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ResultsError(f"{js} is unreadable ({err}); re-run the study to rewrite it") from err
     arrays = {}
     npz = folder / f"{stage}.npz"
     if npz.exists():
-        with np.load(npz, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        try:
+            with io.BytesIO(read_inside(folder, npz.name)) as stream, np.load(stream, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise ResultsError(f"{npz} is not a readable array file ({type(err).__name__}: {err}); re-run the "
+                               f"study to rewrite it") from err
     return summary, arrays
 
 
