@@ -170,3 +170,20 @@ def test_the_run_is_complete_only_once_the_report_exists(study, tmp_path, monkey
     assert main(["design", str(folder / "config.toml"), "--out", str(folder), "--no-progress"]) == 0
     assert seen == ["running"]
     assert json.loads((folder / "manifest.json").read_text())["status"] == "complete"
+
+
+@pytest.mark.parametrize("sub", ["design_export", "figures"])
+def test_a_planted_folder_link_is_not_written_through(study, tmp_path, capsys, sub):
+    folder = copy_of(study, tmp_path)
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(folder / sub, elsewhere)
+    shutil.rmtree(folder / sub)
+    (folder / sub).symlink_to(elsewhere, target_is_directory=True)
+    if sub == "design_export":  # the stage no longer matches its manifest: computed again, and written
+        export = elsewhere / "design.json"
+        export.write_text(export.read_text().replace('"alpha":', '"alpha": 123456.7, "was":', 1))
+    before = {p.name: p.read_bytes() for p in elsewhere.iterdir()}
+    (folder / "report.html").unlink()
+    assert main(["design", str(folder / "config.toml"), "--out", str(folder), "--no-progress"]) == 5
+    assert "symbolic link" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in elsewhere.iterdir()} == before
