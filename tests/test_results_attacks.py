@@ -187,3 +187,15 @@ def test_a_planted_folder_link_is_not_written_through(study, tmp_path, capsys, s
     assert main(["design", str(folder / "config.toml"), "--out", str(folder), "--no-progress"]) == 5
     assert "symbolic link" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in elsewhere.iterdir()} == before
+
+
+def test_file_stems_keep_safe_names_and_never_collide_on_unsafe_ones():
+    from casapeak.safe_names import MAX_STEM_CHARS, file_stem
+
+    assert file_stem("nyquist_x") == "nyquist_x" and file_stem("theta_z.2") == "theta_z.2"
+    stems = {n: file_stem(n) for n in ("x/y", "x_y", "x y", "x\\y", "..", ".hidden", "x" * 300, "é", "")}
+    assert len(set(stems.values())) == len(stems)  # x_y is kept; the others get their hash suffix
+    for name, stem in stems.items():
+        assert "/" not in stem and "\\" not in stem and ".." not in stem and not stem.startswith(".")
+        assert 0 < len(stem) <= MAX_STEM_CHARS and stem.isascii(), (name, stem)
+    assert file_stem("x/y") == file_stem("x/y")  # the same name, the same file
