@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import os
 import signal
 import sys
 import textwrap
@@ -105,7 +106,17 @@ def _error_code(err: BaseException, command: str | None = None) -> int:
         return EXIT_RESULTS
     if isinstance(err, (ex.CasapeakError, FileNotFoundError)):
         return EXIT_USAGE
+    if isinstance(err, OSError) and err.filename is not None:
+        return EXIT_USAGE  # a path the command was given that the system cannot take (too long, a loop, ...)
     return EXIT_INTERNAL
+
+
+def _path_error_text(err: OSError) -> str:
+    """An OSError on a path in one line, the path shortened to its start and end past 200 characters."""
+    name = str(err.filename)
+    if len(name) > 200:
+        name = f"{name[:100]}...{name[-60:]} ({len(name)} characters)"
+    return f"cannot use the path {name!r}: {err.strerror or err}"
 
 
 def _parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
@@ -149,8 +160,9 @@ def cmd_info(args) -> int:
     try:
         print(printable(model.describe()))
         print("\nProtections")
+        width = max((len(p["name"]) for p in model.protections), default=0)
         for p in model.protections:
-            print(printable(f"  {p['name']:<14} {'active' if p['active'] else 'inactive':<9} {p['detail']}"))
+            print(printable(f"  {p['name']:<{width}}  {'active' if p['active'] else 'inactive':<9} {p['detail']}"))
     finally:
         model.close()
     if args.verbose:
@@ -350,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"casapeak {__version__}")
     parser.add_argument("--traceback", action="store_true", help="show the full traceback on errors")
+    parser.add_argument("--show-fmu-output", action="store_true",
+                        help="on an FMU worker's crash, time-out or bad reply, show a short escaped excerpt of "
+                             "the end of what it printed (never kept in results)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def add(name, func, help_text, example):
@@ -535,6 +550,12 @@ def _run_command(args) -> int:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread: signals stay as they are
         pass
+    show = bool(getattr(args, "show_fmu_output", False))
+    if show:  # read by every FMU worker session the command starts (casapeak.fmu.worker)
+        from casapeak.fmu.worker import SHOW_OUTPUT_VARIABLE
+
+        shown = os.environ.get(SHOW_OUTPUT_VARIABLE)
+        os.environ[SHOW_OUTPUT_VARIABLE] = "1"
     try:
         return args.func(args)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every error becomes an exit code
@@ -545,15 +566,25 @@ def _run_command(args) -> int:
             traceback.print_exc()
         label = "interrupted" if code == EXIT_INTERRUPTED else f"error ({type(err).__name__})"
         message = (str(err) or "Ctrl-C") if code == EXIT_INTERRUPTED else (str(err) or repr(err))
+        if isinstance(err, OSError) and not isinstance(err, ex.CasapeakError) and err.filename is not None:
+            message = _path_error_text(err)
         if code == EXIT_INTERNAL:
             label = f"internal error ({type(err).__name__})"
             message += ("\nthis is a bug in casapeak, not in your input: please report it with the traceback above "
                         "(completed stages are kept in the results folder)")
         print(f"casapeak: {label}: " + textwrap.indent(printable(message), "  ").lstrip(), file=sys.stderr)
+        excerpt = getattr(err, "fmu_output", None)
+        if excerpt:
+            print("  the FMU worker's last output (escaped):\n" + textwrap.indent(printable(excerpt), "    | "),
+                  file=sys.stderr)
         return code
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if show and shown is None:
+            os.environ.pop(SHOW_OUTPUT_VARIABLE, None)
+        elif show:
+            os.environ[SHOW_OUTPUT_VARIABLE] = shown
 
 
 if __name__ == "__main__":

@@ -225,6 +225,12 @@ static int attack(int kind) {
     case 18:
         kill(getppid(), SIGUSR2);
         return 0;
+    case 19:                                       /* what it read (here: the marker text), then a crash */
+        fprintf(stderr, "LEAKED %s\n", CASAPEAK_MARKER);
+        fprintf(stdout, "\xe2\x80\xae\x1b[2J the screen, cleared\n");
+        fflush(stdout);
+        fflush(stderr);
+        return segfault();
     default: return 0;
     }
 }
@@ -415,7 +421,7 @@ FAIL_SITES = {"none": 0, "instantiate": 1, "derivatives": 2, "load": 3}
 FAIL_KINDS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "alloc": 4, "nan": 5, "error": 6, "null": 7,
               "socket_payload": 8, "stalled_frame": 9, "fork_orphan": 10, "fork_segfault": 11, "raise_rlimit": 12,
               "flood": 13, "exec_shell": 14, "network": 15, "write_outside": 16, "close_fds": 17,
-              "signal_caller": 18}
+              "signal_caller": 18, "print_secret": 19}
 
 
 def _c_string(text: str) -> str:
@@ -560,6 +566,7 @@ HOSTILE_KINDS = (
     "not_zip", "empty_file", "traversal", "absolute", "symlink", "zip_bomb", "no_description",
     "nested_description", "no_binary", "source_only", "malformed_xml", "several_problems",
     "fmi1", "scheduled_only", "doctype", "directory", "duplicate_entry", "backslash", "bad_crc",
+    "small_bombs", "huge_array",
 )
 
 
@@ -628,6 +635,14 @@ def hostile_archive(folder: Path, kind: str) -> Path:
             zf.writestr(*binary)
         data = path.read_bytes()
         path.write_bytes(data.replace(b"not really", b"not REALLY", 1))
+    elif kind == "small_bombs":  # 300 entries of 64 KiB of zeros: each ~1000x, none above 1 MiB
+        write([("modelDescription.xml", md), binary]
+              + [(f"resources/zeros{i:03d}.bin", b"\0" * (64 << 10)) for i in range(300)])
+    elif kind == "huge_array":  # one FMI 3 array declared with 10^6 elements, in a few hundred bytes
+        write([("modelDescription.xml", md.replace(
+            '<Float64 name="y" valueReference="3" causality="output"/>',
+            '<Float64 name="y" valueReference="3" causality="output"/>\n'
+            '    <Float64 name="big" valueReference="4"><Dimension start="1000000"/></Float64>')), binary])
     elif kind == "backslash":
         write([("modelDescription.xml", md), binary, ("..\\..\\evil.bat", "echo owned")])
     else:

@@ -26,6 +26,7 @@ cost of isolation: see ``benchmarks/bench_linearise.py``) and restarted after a 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -48,8 +49,10 @@ from casapeak.cache import cache_dir
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import FMUCrashError, FMUProtocolError, FMUTimeoutError
 from casapeak.fmu import wire
+from casapeak.safe_names import visible_text
 
-__all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "WorkerSession", "main"]
+__all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "OUTPUT_EXCERPT_CHARS", "SHOW_OUTPUT_VARIABLE",
+           "WorkerSession", "main"]
 
 # The linearisation request, as the session interface takes it (LocalSession.linearise, and
 # WorkerSession.linearise, which hands it on). Written here, not in casapeak.fmu.session, because
@@ -69,6 +72,10 @@ DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
 DEFAULT_LOG_LIMIT_BYTES = 1 << 20
 _OPEN_FILES = 256
 _STDERR_TAIL_BYTES = 2000
+#: Largest excerpt of the worker's output an error carries with ``show_output``, in characters.
+OUTPUT_EXCERPT_CHARS = 400
+#: Set to "1" (``casapeak --show-fmu-output``): errors of workers carry an excerpt of their output.
+SHOW_OUTPUT_VARIABLE = "CASAPEAK_SHOW_FMU_OUTPUT"
 _EXIT_GRACE_S = 2.0
 _START_LIMIT_S = 60.0
 #: Environment variables a worker keeps from the caller (everything else is dropped).
@@ -217,6 +224,40 @@ def _remove_folders_of_ended_callers() -> None:
             pass
 
 
+def _private_copy(info, folder: Path) -> Path:
+    """``info``'s archive copied into ``folder`` (made here, mode 0700; the copy read-only), its
+    SHA-256 checked against the one the archive checks saw: the worker reads this copy only, so a
+    file swapped at the original path later changes nothing."""
+    from casapeak.exceptions import FMUArchiveError
+    from casapeak.fmu.archive import file_sha256
+
+    folder.mkdir(mode=0o700)
+    copy = folder / Path(info.path).name
+    try:
+        shutil.copyfile(info.path, copy)
+    except OSError as err:
+        raise FMUArchiveError(f"FMU {str(info.path)!r} could not be copied for the worker: {err.strerror}") from None
+    os.chmod(copy, 0o400)
+    if file_sha256(copy) != info.sha256:
+        raise FMUArchiveError(f"FMU {str(info.path)!r} changed after it was checked (its SHA-256 differs from "
+                              f"{info.sha256}); check it again")
+    return copy
+
+
+def _readable_roots(fmu_folder: Path) -> list[str]:
+    """What the worker may read besides its own folder: the FMU's read-only folder, the Python
+    installation, the caller's import folders (without the working folder), the casapeak package
+    and the compiled sample loop's cache; never the home folder itself (see
+    :func:`casapeak.fmu.sandbox.readable_roots`)."""
+    from casapeak.fmu import sandbox
+
+    import casapeak
+
+    python = {sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix}
+    package = str(Path(casapeak.__file__).resolve().parent)
+    return [str(fmu_folder)] + sandbox.readable_roots([*sorted(python), *_caller_paths(), package, str(cache_dir())])
+
+
 def _caller_paths() -> list[str]:
     """The caller's sys.path without the working folder (a module planted there must not load)."""
     cwd = os.getcwd()
@@ -243,6 +284,9 @@ class WorkerSession:
     sandbox : bool
         Apply no_new_privs, Landlock and seccomp where the kernel has them (resource limits,
         isolation and process-group handling apply always).
+    show_output : bool, optional
+        Errors carry a short escaped excerpt of the worker's output (``fmu_output``); default:
+        whether the environment variable :data:`SHOW_OUTPUT_VARIABLE` is ``"1"``.
 
     Attributes
     ----------
@@ -251,13 +295,16 @@ class WorkerSession:
     pid : int or None
         Process id of the running worker.
     folder : str or None
-        The worker's own folder (extraction, TMPDIR); removed by :meth:`close`.
+        The worker's own folder, removed by :meth:`close`: ``fmu/`` holds the checked private copy
+        of the FMU that the worker reads (read-only to it), ``work/`` is all it may write
+        (extraction, ``TMPDIR``, ``HOME``).
     """
 
     def __init__(self, info, max_unpacked_bytes: int, timeout_s: float = 60.0,
                  memory_limit_bytes: int = DEFAULT_MEMORY_LIMIT_BYTES,
                  max_message_bytes: int = wire.DEFAULT_MAX_MESSAGE_BYTES,
-                 log_limit_bytes: int = DEFAULT_LOG_LIMIT_BYTES, sandbox: bool = True):
+                 log_limit_bytes: int = DEFAULT_LOG_LIMIT_BYTES, sandbox: bool = True,
+                 show_output: bool | None = None):
         self.info = info
         self.label = str(info.path)
         self.max_unpacked_bytes = int(max_unpacked_bytes)
@@ -266,6 +313,7 @@ class WorkerSession:
         self.max_message_bytes = int(max_message_bytes)
         self.log_limit_bytes = int(log_limit_bytes)
         self.sandbox = bool(sandbox)
+        self.show_output = (os.environ.get(SHOW_OUTPUT_VARIABLE) == "1") if show_output is None else bool(show_output)
         self.protections: list[dict] = []
         self.returncode = None
         self.start_time_s = None
@@ -278,6 +326,7 @@ class WorkerSession:
         self._pidfd = None
         self._output = None
         self.folder = None
+        self._fmu_copy = None
         self._start()
 
     @property
@@ -292,18 +341,20 @@ class WorkerSession:
         if self.folder is None:
             _remove_folders_of_ended_callers()
             self.folder = tempfile.mkdtemp(prefix=f"{_FOLDER_PREFIX}{os.getpid()}_")
-        for leftover in Path(self.folder).iterdir():  # from a worker that died
-            shutil.rmtree(leftover, ignore_errors=True) if leftover.is_dir() else leftover.unlink(missing_ok=True)
+            self._fmu_copy = _private_copy(self.info, Path(self.folder) / "fmu")
+        work = Path(self.folder) / "work"
+        shutil.rmtree(work, ignore_errors=True)  # from a worker that died
+        work.mkdir(mode=0o700)
         parent, child = socket.socketpair()
         out_read, out_write = os.pipe()
         env = {k: os.environ[k] for k in _KEPT_ENVIRONMENT if k in os.environ}
-        env.update(TMPDIR=self.folder, HOME=self.folder, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+        env.update(TMPDIR=str(work), HOME=str(work), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
                    MKL_NUM_THREADS="1", PYTHONIOENCODING="utf-8",
                    # the caller's cache (the compiled sample loop): readable, not writable, there
                    CASAPEAK_CACHE=str(cache_dir()))
-        settings = {"folder": self.folder, "parent_pid": os.getpid(), "memory_limit_bytes": self.memory_limit_bytes,
+        settings = {"folder": str(work), "parent_pid": os.getpid(), "memory_limit_bytes": self.memory_limit_bytes,
                     "file_size_limit_bytes": max(self.max_unpacked_bytes, 1 << 20), "open_files": _OPEN_FILES,
-                    "sandbox": self.sandbox}
+                    "sandbox": self.sandbox, "readable": _readable_roots(self._fmu_copy.parent)}
         root = str(Path(__file__).resolve().parents[2])
         # The package's own folder only while casapeak itself is imported; then the interpreter's.
         bootstrap = (f"import sys; sys.path.insert(0, {root!r}); import casapeak.fmu.worker as w; "
@@ -330,21 +381,36 @@ class WorkerSession:
         try:
             hello = self._exchange(None, "starting the worker")
             self.protections = _checked_protections(hello)
-            self._exchange(("load", (self.info, self.max_unpacked_bytes, self.folder), []), "loading the FMU")
+            copy = dataclasses.replace(self.info, path=self._fmu_copy)
+            self._exchange(("load", (copy, self.max_unpacked_bytes, str(work), self.label), []), "loading the FMU")
         except BaseException:
             self.close()
             raise
         self.start_time_s = time.perf_counter() - t0
 
     def stderr_tail(self) -> str:
-        """The last worker output kept (at most 2000 characters)."""
+        """The last worker output kept (at most 2000 characters), as the FMU printed it: for a
+        person who asked for it, never for a message or a results file (see :meth:`_tail_note`)."""
         if self._output is None:
             return ""
         return self._output.text()[-_STDERR_TAIL_BYTES:].strip()
 
     def _tail_note(self) -> str:
-        text = self.stderr_tail()
-        return f"; last output of the worker:\n{text}" if text else ""
+        """What an error says of the worker's output: only how much there was. What a hostile FMU
+        prints (a file it read, the environment) stays out of messages and of the manifest; with
+        ``show_output`` the error carries a short escaped excerpt in its ``fmu_output`` attribute,
+        which the command line prints (``--show-fmu-output``) and no results file records."""
+        total = self._output.total if self._output is not None else 0
+        if not total:
+            return ""
+        return (f"; the worker printed {total} bytes of output (not shown: it is the FMU's text; "
+                f"--show-fmu-output shows an excerpt)")
+
+    def _with_output(self, error: BaseException) -> BaseException:
+        """``error`` with the excerpt of the worker's output as ``error.fmu_output`` when asked for."""
+        if self.show_output:
+            error.fmu_output = visible_text(self.stderr_tail()[-OUTPUT_EXCERPT_CHARS:])
+        return error
 
     def _alive(self) -> bool:
         return self._proc is not None and self.returncode is None
@@ -417,9 +483,9 @@ class WorkerSession:
             value = wire.decode(body, arrays)
         except wire.DeadlineError:
             self._end_group(kill=True)
-            raise FMUTimeoutError(
+            raise self._with_output(FMUTimeoutError(
                 f"FMU {self.label!r} did not finish {what} within the time limit of {limit_s:g} s "
-                f"(timeout_s); the worker process was killed{self._tail_note()}") from None
+                f"(timeout_s); the worker process was killed{self._tail_note()}")) from None
         except (wire.PeerGone, OSError):
             status, maxrss = self._end_group(kill=False)
             how = _describe_exit(status) if status is not None else "ended"
@@ -427,16 +493,16 @@ class WorkerSession:
             if maxrss >= 0.5 * self.memory_limit_bytes:
                 memory = (f"; its peak resident memory was {maxrss / 2**20:.0f} MiB against the memory limit "
                           f"of {self.memory_limit_bytes / 2**20:.0f} MiB (RLIMIT_AS): runaway memory use hit the limit")
-            raise FMUCrashError(f"FMU {self.label!r} crashed while {what}: the worker process {how}"
-                                f"{memory}{self._tail_note()}") from None
+            raise self._with_output(FMUCrashError(f"FMU {self.label!r} crashed while {what}: the worker process "
+                                                  f"{how}{memory}{self._tail_note()}")) from None
         except (KeyboardInterrupt, SystemExit):  # Ctrl-C or SIGTERM in the caller: no worker outlives it
             self._end_group(kill=True)
             raise
         except wire.ProtocolError as err:
             self._end_group(kill=True)
-            raise FMUProtocolError(
+            raise self._with_output(FMUProtocolError(
                 f"FMU {self.label!r}: the worker sent a malformed reply while {what} ({err}); nothing of it was "
-                f"used and the worker process was killed{self._tail_note()}") from None
+                f"used and the worker process was killed{self._tail_note()}")) from None
         if request is None:
             return value
         if not (isinstance(value, dict) and set(value) == {"result", "warnings"}):
@@ -683,11 +749,18 @@ def main(argv=None):
         os._exit(1)
     protections = []
     if settings["sandbox"]:
-        protections.append(sandbox.apply_no_new_privs())
-        # Landlock covers only threads started after it: apply it while this is the only thread.
+        # Namespaces and Landlock need (or cover only threads after) a single thread: both now.
         threads = len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else 1
-        protections.append(sandbox.apply_landlock(settings["folder"]) if threads == 1 else sandbox.Protection(
-            "landlock", False, f"not applied: the worker already runs {threads} threads"))
+        if threads == 1:
+            protections += sandbox.apply_namespaces()
+            # a new user namespace clears the parent-death signal: ask for it again
+            sandbox.die_with_parent(signal.SIGKILL)
+            if os.getppid() != settings["parent_pid"]:
+                os._exit(1)
+        protections.append(sandbox.apply_no_new_privs())
+        protections.append(sandbox.apply_landlock(settings["folder"], settings["readable"]) if threads == 1
+                           else sandbox.Protection("landlock", False,
+                                                   f"not applied: the worker already runs {threads} threads"))
     sock = socket.socket(fileno=fd)
     from casapeak.fmu.session import LocalSession  # imports numpy/fmpy before the limits apply
 
@@ -722,7 +795,7 @@ def main(argv=None):
             warnings.simplefilter("always")
             try:
                 if op == "load":
-                    session = LocalSession(args[0], args[1], destination=args[2])
+                    session = LocalSession(args[0], args[1], destination=args[2], label=args[3])
                     result = None
                 else:
                     result = getattr(session, op)(*args)
