@@ -26,6 +26,8 @@ __all__ = ["DENSE_POINTS", "dense_check"]
 
 #: Points of the dense log grid.
 DENSE_POINTS = 20_000
+#: At most this many frequencies where a condition breaks are returned (the worst).
+MAX_BROKEN = 200
 
 
 def dense_grid_hz(f_min_hz: float, sample_rate_hz: float, plant_A: np.ndarray | None = None) -> tuple[float, float]:
@@ -81,8 +83,9 @@ def dense_check(plant_abcd: Mapping, controllers, filters: Mapping[str, Sequence
     -------
     dict
         ``{"f_min_hz", "f_max_hz", "n", "holds", "axes": {AXIS: {"circle": {"margin", "at_hz"},
-        "gershgorin": {"margin", "at_hz"}, "holds", "margins": Margins.as_dict() without arrays}}}``,
-        each margin ``1 - lhs / rhs`` (>= 0: holds).
+        "gershgorin": {"margin", "at_hz"}, "holds", "broken_hz", "margins": Margins.as_dict() without
+        arrays}}}``, each margin ``1 - lhs / rhs`` (>= 0: holds); ``broken_hz`` the dense grid's
+        frequencies where (20) or (21) breaks, worst first (at most :data:`MAX_BROKEN`).
     """
     from casapeak.evaluate import filter_parts
     from casapeak.margins import interaction_index, loop_margins
@@ -113,6 +116,10 @@ def dense_check(plant_abcd: Mapping, controllers, filters: Mapping[str, Sequence
                               else {"margin": None, "at_hz": None}),
                "margins": margins}
         row["holds"] = bool(row["circle"]["margin"] >= 0 and (g is None or row["gershgorin"]["margin"] >= 0))
+        # where either condition breaks: the frequencies a design grid would have to hold (worst first)
+        bad = np.concatenate([f[ok][circle < 0], f[band][gersh < 0]])
+        worst = np.concatenate([circle[circle < 0], gersh[gersh < 0]])
+        row["broken_hz"] = bad[np.argsort(worst)][:MAX_BROKEN].tolist()
         out["axes"][a] = row
     out["holds"] = all(r["holds"] for r in out["axes"].values())
     return out

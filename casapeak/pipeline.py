@@ -68,6 +68,9 @@ def _later_stage_modules(stages, report: bool) -> tuple[str, ...]:
             + REPORT_MODULES * bool(report))
 
 
+#: Times the design grid takes the dense check's broken frequencies and the design runs again.
+MAX_GRID_REFINEMENTS = 2
+
 STAGES = ("plant", "controllers", "scan", "identification", "spectrum", "design", "evaluation", "verification",
           "verdict")
 
@@ -798,7 +801,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
         # the loop is the same one (same plant, same controllers): its stability as found there
         check_precondition(study, P, study.controllers(),
                            closed_loop_stable=study.load("controllers")[0]["closed_loop_stable"])
-    P, d_abs, e_spec, d_bins = _grid_with_bins(study, P)
+    P0 = P
+    P, d_abs, e_spec, d_bins = _grid_with_bins(study, P0)
     C = study.controllers().frd(P.omega)
     settings = DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
                               band_factors=tuple(dc["gershgorin_band"]),
@@ -815,10 +819,23 @@ def stage_design(study: Study) -> tuple[dict, dict]:
         f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
         filters[axis] = harmonic_filters(float(f0), dc["harmonics"], f_max_hz=float(P.freq_hz[-1]),
                                          **_filter_spec_options(dc))
-    problem = DesignProblem(P, C, d_abs, filters, settings, metadata=metadata)
-    designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
-    if dc["window_condition"]:
-        _judge_in_window(study, problem, designs)
+    extra_hz: list[float] = []
+    for _ in range(MAX_GRID_REFINEMENTS + 1):
+        problem = DesignProblem(P, C, d_abs, filters, settings, metadata=metadata)
+        designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
+        if dc["window_condition"]:
+            _judge_in_window(study, problem, designs)
+        dense = _dense_check(study, problem, designs)
+        broken = sorted({f for row in (dense or {}).get("axes", {}).values() for f in row["broken_hz"]
+                         if P0.freq_hz[0] <= f <= P0.freq_hz[-1]})    # outside the band: the verdict says so
+        if not broken or set(broken) <= set(extra_hz):
+            break
+        # (20) or (21) breaks between the grid's points: the design grid takes those frequencies too
+        extra_hz = sorted(set(extra_hz) | set(broken))
+        study.log(f"[design] (20)/(21) break at {len(broken)} dense-grid frequencies between the grid's points "
+                  f"({broken[0]:.4g}-{broken[-1]:.4g} Hz): designing again with them in the grid")
+        P, d_abs, e_spec, d_bins = _grid_with_bins(study, P0, extra_hz)
+        C = study.controllers().frd(P.omega)
     for axis, table in selection.items():
         designs[axis].window["filter_selection"] = table
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
@@ -831,7 +848,7 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     summary = {"axes": {a: d.to_dict() for a, d in designs.items()},
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
                "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict(),
-               "dense_check": _dense_check(study, problem, designs)}
+               "dense_check": dense, "grid_refined_hz": extra_hz}
     return summary, arrays
 
 
@@ -908,12 +925,13 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
     return [PeakFilterSpec(float(f), **options) for f in sorted(chosen)], table
 
 
-def _grid_with_bins(study: Study, P: FRD):
+def _grid_with_bins(study: Study, P: FRD, extra_hz=()):
     """The design grid with every FFT bin of the error spectrum inside it, and ``|d|`` there.
 
     Condition (22) holds only where it is imposed; the error spectrum is known exactly at its bins
     and only interpolated between them, so the certificate is taken at every bin in the grid's band
-    as well as at the grid's own points. The plant there: from its state space (the linearised
+    as well as at the grid's own points (and at ``extra_hz``: the dense check's frequencies where
+    (20) or (21) broke between the grid's points). The plant there: from its state space (the linearised
     FRD, with the loop delay), else the FRD interpolated (an identified or measured one).
     Returns ``(P, |d|, error spectrum, d)`` on the combined grid.
     """
@@ -922,7 +940,9 @@ def _grid_with_bins(study: Study, P: FRD):
 
     e_spec = _error_spectrum(study)
     fb = e_spec.freq_hz[(e_spec.freq_hz >= P.freq_hz[0]) & (e_spec.freq_hz <= P.freq_hz[-1])]
-    w = np.unique(np.concatenate([P.omega, 2 * np.pi * fb]))
+    fx = np.asarray(extra_hz, dtype=float)
+    fx = fx[(fx >= P.freq_hz[0]) & (fx <= P.freq_hz[-1])]       # (22) and |d| live on the grid's band
+    w = np.unique(np.concatenate([P.omega, 2 * np.pi * fb, 2 * np.pi * fx]))
     w = w[np.concatenate([[True], np.diff(w) > 1e-9 * w[1:]])]   # a bin on a grid point counts once
     if study.has_state_space and study.config["design"]["frd_source"] == "linearised":
         abcd = study.plant_abcd()
