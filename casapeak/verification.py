@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak.exceptions import SpecificationError
+from casapeak.exceptions import InstabilityError, SpecificationError
 
 __all__ = ["EXPLAIN_ABOVE_POINTS", "PlantVerification", "explain_difference", "stage_verification", "verify_on_plant"]
 
@@ -194,6 +194,38 @@ def explain_difference(axis: str, measured: float | None, eq30: float | None, ti
     return "; ".join(parts)
 
 
+def _selection_on_plant(study, design_summary: dict, setpoint, kwargs: dict, window, scan_arrays) -> dict:
+    """Each filter set tried by ``design.filters = "auto"`` (:mod:`casapeak.design.filter_selection`)
+    scanned on the FMU too: per axis, per row of the selection table, the axis's change measured
+    (the other axes keep their chosen filters). Empty when no axis's filters were selected."""
+    from casapeak.evaluate import peak_filters_from_params
+    from casapeak.pipeline import fmu_work
+
+    out = {}
+    for axis, d in design_summary["axes"].items():
+        table = (d.get("window") or {}).get("filter_selection")
+        if not table:
+            continue
+        measured = []
+        for row in table["rows"]:
+            if row.get("predicted_ratio") is None:        # the set had no design
+                measured.append(None)
+                continue
+            params = dict(design_summary["filters"])
+            if not row["chosen"]:
+                params[axis] = row["params"]
+            try:
+                res = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint,
+                               peak_filters_from_params(params), window, baseline_t_s=scan_arrays["t_s"],
+                               baseline_error=scan_arrays["error"], **kwargs)
+            except InstabilityError as err:     # a rejected set may not even run on the sampled loop
+                measured.append(f"not run: {err}")
+                continue
+            measured.append(res.change_percent[axis])
+        out[axis] = {"change_percent": measured}
+    return out
+
+
 def _has_cogging(study) -> bool:
     """A position-periodic force in the plant: the FMU's own (``scan.pitch_parameter`` is one of its
     parameters) or the study's ``disturbance.position_lines``."""
@@ -262,7 +294,8 @@ def stage_verification(study) -> tuple[dict, dict]:
             "the evaluation's window. "
             + (f"Differs from eq. (30) by more than {EXPLAIN_ABOVE_POINTS:g} points on: {', '.join(explained)}."
                if explained else f"Every axis within {EXPLAIN_ABOVE_POINTS:g} points of eq. (30)."))
-    summary = {"axes": axes, "source": "fmu",
+    selection = _selection_on_plant(study, design_summary, setpoint, kwargs, window, scan_arrays)
+    summary = {"axes": axes, "source": "fmu", "filter_selection": selection,
                "fmu": {"path": str(study.fmu_path), "sha256": res.metadata.get("fmu_sha256"),
                        "interface": res.metadata.get("fmu_interface"), "solver": res.metadata.get("solver"),
                        "fmi_version": res.metadata.get("fmi_version")},

@@ -113,7 +113,8 @@ def select_filters(candidates: Sequence[float], design_set: Callable[[list[float
     -------
     (frequencies, result, rows)
         The chosen frequencies and their design result (None when no set was kept), and one row per
-        trial: ``{"filters_hz", "alpha", "predicted_ratio", "offered", "kept", "why"}``.
+        trial: ``{"filters_hz", "alpha", "predicted_ratio", "params", "offered", "kept", "why", "chosen"}``
+        (``params`` the trial's chosen filters, as :class:`casapeak.design.solution.DesignSolution` gives them).
     """
     if max_filters < 1:
         raise SpecificationError(f"design.max_filters must be >= 1; got {max_filters!r}")
@@ -138,7 +139,8 @@ def select_filters(candidates: Sequence[float], design_set: Callable[[list[float
                f"lowers the predicted window peak-to-peak by {100 * gain:.3g} points, not more than "
                f"{100 * threshold:.3g}")
         rows.append({"filters_hz": trial, "alpha": float(result.chosen["alpha"]), "predicted_ratio": ratio,
-                     "offered": bool(window["offered"]), "kept": kept, "why": why})
+                     "params": result.chosen["params"], "offered": bool(window["offered"]), "kept": kept,
+                     "why": why})
         if kept:
             chosen, best, best_ratio = trial, result, ratio
     for r in rows:
