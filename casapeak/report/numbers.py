@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Formatted", "number", "percent", "plain_exponents", "DIGITS", "NO_VALUE"]
+__all__ = ["Formatted", "number", "percent", "plain_exponents", "decade_labels", "DIGITS", "NO_VALUE"]
 
 #: Significant digits unless a caller asks otherwise.
 DIGITS = 4
@@ -130,3 +130,38 @@ def plain_exponents(text: str | None) -> str | None:
     if text is None:
         return None
     return _PYTHON_EXPONENT.sub(lambda m: f"{m.group(1)}e{'-' if m.group(2) == '-' else ''}{m.group(3)}", str(text))
+
+
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def decade_labels(values) -> list[str]:
+    """Tick labels of a log axis in plain text: ``0.01`` to ``1000``, or ``10⁻²⁰`` (no mathtext).
+
+    The decades of one axis are written alike: as decimals when every non-zero value lies between
+    0.01 and 1000 in magnitude, else all as ``10`` with a superscript exponent. Zero (a symlog
+    axis) is ``0``, a negative value carries a minus sign, a value that is not a power of ten is
+    written by :func:`number`.
+
+    Parameters
+    ----------
+    values : sequence of float
+        The tick positions of one axis.
+
+    Examples
+    --------
+    >>> decade_labels([0.1, 1, 10, 100]), decade_labels([1e-20, 1e-19]), decade_labels([-10, 0, 10])
+    (['0.1', '1', '10', '100'], ['10⁻²⁰', '10⁻¹⁹'], ['-10', '0', '10'])
+    """
+    values = [float(v) for v in values]
+    plain = all(1e-2 * (1 - 1e-9) <= abs(v) <= 1e3 * (1 + 1e-9) for v in values if v != 0)
+    labels = []
+    for v in values:
+        exponent = round(math.log10(abs(v))) if v != 0 and math.isfinite(v) else None
+        if exponent is None or not math.isclose(abs(v), 10.0 ** exponent, rel_tol=1e-9):
+            labels.append(str(number(v)))
+        elif plain:
+            labels.append(("-" if v < 0 else "") + f"{10.0 ** exponent:g}")
+        else:
+            labels.append(("-" if v < 0 else "") + "10" + str(exponent).translate(_SUPERSCRIPT))
+    return labels

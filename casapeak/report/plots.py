@@ -9,7 +9,7 @@ prefix do both in one call (``path`` first) and return the path. The pixel size 
 is ``figsize_in * dpi`` exactly (no ``bbox_inches='tight'``), so a report can lay figures out
 predictably.
 
-Conventions (STYLE.md rule 1): frequencies passed to these functions are in Hz (``freq_hz``),
+Conventions: frequencies passed to these functions are in Hz (``freq_hz``),
 times in s (``t_s``); complex loop responses are dimensionless; errors are in SI units and
 scaled to a readable SI prefix on the axis (``4.65e-6 m`` is shown as ``4.65 µm``).
 Sizes and fonts are chosen for the report's column: no figure is wider than
@@ -37,13 +37,12 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, PathPatch
 from matplotlib.path import Path as MplPath
 from matplotlib.text import Text
+from matplotlib.ticker import Formatter, NullLocator
 
 from casapeak.atomic import atomic_write_bytes
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import DataError, DimensionError
-from casapeak.report import figure_layout
-from casapeak.report.png import figure_png
-from casapeak.report.numbers import number
+from casapeak.report.numbers import decade_labels, number
 
 __all__ = [
     "Plotted",
@@ -107,14 +106,17 @@ _RC = {
     "lines.linewidth": 1.4,
     "savefig.facecolor": "white",
     "figure.facecolor": "white",
-    "axes.formatter.use_mathtext": True,
+    # tick labels in plain text: with mathtext every label of every axis is parsed at each draw
+    "axes.formatter.use_mathtext": False,
+    # minor ticks cost a Tick object each at every draw (eight a decade on a log axis) and carry
+    # no label: off on linear axes here, on log axes by _finish
+    "xtick.minor.visible": False,
+    "ytick.minor.visible": False,
+    # a title at a fixed height above its axes: left unset, matplotlib searches every axes of the
+    # figure for top tick labels the title must clear, at every draw (these figures have none)
+    "axes.titley": 1.0,
 }
 
-
-
-def _rc() -> dict:
-    """The rc settings of a figure being built or saved: :data:`_RC` and those of the measured layout."""
-    return _RC if figure_layout.is_classic() else {**_RC, **figure_layout.LAYOUT_RC}
 
 
 # Parameter texts shared by the draw_* functions' docstrings (casapeak.docstrings), written once.
@@ -411,13 +413,11 @@ def save_png(plotted: Plotted, path: str | os.PathLike, dpi: float = DEFAULT_DPI
     """
     out = _png_path(path)
     d = _check_dpi(dpi)
-    with matplotlib.rc_context(_rc()):
-        if figure_layout.is_classic():
-            buffer = io.BytesIO()
-            plotted.figure.savefig(buffer, format="png", dpi=d)
-            data = buffer.getvalue()
-        else:
-            data = figure_png(plotted.figure, d)
+    buffer = io.BytesIO()
+    with matplotlib.rc_context(_RC):
+        # zlib level 1: a third of the time of the default level 6, files about 10 % larger
+        plotted.figure.savefig(buffer, format="png", dpi=d, pil_kwargs={"compress_level": 1})
+    data = buffer.getvalue()
     return atomic_write_bytes(out, data)
 
 
@@ -426,22 +426,44 @@ def _new_figure(figsize_in: tuple[float, float]) -> Figure:
     if not (0 < w <= MAX_WIDTH_IN and 0 < h <= 4 * MAX_WIDTH_IN):
         raise DataError(f"figure size must be at most {MAX_WIDTH_IN:g} in wide (the report's column) and "
                         f"positive; got {w:g} x {h:g} in")
-    # the figure's own measured layout (figure_layout.finish) replaces constrained layout, which
-    # re-measured every tick label at each save
-    if figure_layout.is_classic():
-        return Figure(figsize=(w, h), layout="constrained")
-    return _fixed_figure((w, h))
+    # made at the resolution it is saved at: matplotlib caches laid-out text (and parsed mathtext)
+    # per resolution, so the save reuses what the constrained layout measured
+    return Figure(figsize=(w, h), dpi=DEFAULT_DPI, layout="constrained")
 
 
 def _fixed_figure(figsize_in: tuple[float, float]) -> Figure:
-    """A figure without a layout engine, at the resolution it is saved at (:data:`DEFAULT_DPI`).
-
-    Its layout is measured at the figure's dpi, and matplotlib caches laid-out text (and parsed
-    mathtext) per resolution: at the saving resolution the save reuses what the layout measured.
-    """
-    if figure_layout.is_classic():
-        return Figure(figsize=figsize_in)
+    """A figure whose axes are placed with fixed margins (no layout engine), at :data:`DEFAULT_DPI`."""
     return Figure(figsize=figsize_in, dpi=DEFAULT_DPI)
+
+
+class _DecadeFormatter(Formatter):
+    """A log axis's tick labels in plain text (:func:`casapeak.report.numbers.decade_labels`)."""
+
+    def format_ticks(self, values):
+        """Labels of the ticks at ``values``, written alike (see ``decade_labels``)."""
+        return decade_labels(values)
+
+    def __call__(self, x, pos=None):
+        """The label of one tick at ``x`` (the cursor read-out)."""
+        return decade_labels([x])[0]
+
+
+def _finish(fig: Figure) -> None:
+    """The last step of building a figure: plain-text decades and no minor ticks on its log axes.
+
+    A log axis's eight minor ticks a decade are most of the ``Tick`` objects a figure draws and
+    measures, and its default decade labels are mathtext, parsed at every draw. An axis that shows
+    less than two decades keeps matplotlib's ticks (there matplotlib labels the minor ticks).
+    """
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            if axis.get_scale() not in ("log", "symlog"):
+                continue
+            lo, hi = sorted(axis.get_view_interval())
+            major = np.asarray(axis.get_major_locator()(), dtype=float)
+            if np.sum((major >= lo - 1e-12 * abs(lo)) & (major <= hi + 1e-12 * abs(hi))) >= 2:
+                axis.set_minor_locator(NullLocator())
+                axis.set_major_formatter(_DecadeFormatter())
 
 
 def _legend_below(fig: Figure, ax, ncol: int = 2, **kwargs):
@@ -573,10 +595,7 @@ def _add_within_limits(ax, patch) -> None:
     ``add_patch`` would walk every Bezier segment of the patch's path to update data limits that
     are not used; ``add_artist`` adds it (clipped to the axes) without that walk.
     """
-    if figure_layout.is_classic():
-        ax.add_patch(patch)
-    else:
-        ax.add_artist(patch)
+    ax.add_artist(patch)
 
 
 @shared_parameters(axis_name=_AXIS_NAME, title_and_size=_TITLE_AND_SIZE)
@@ -639,7 +658,7 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
     data = {"L_before": Lb, "L_after": La, "sigma": sigma, "r_m": r_m, "freq_hz": f,
             "gershgorin_radius_before": rg.get("before"), "gershgorin_radius_after": rg.get("after"),
             "band_mask": mask}
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in)
         wide = figsize_in[0] > figsize_in[1]
         axes = fig.subplots(1, 2) if wide else fig.subplots(2, 1)
@@ -672,10 +691,10 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
             ax.set_title(what, fontsize=9)
         # one legend below both panels, so that it never hides the curve near -1
         handles, names = axes[0].get_legend_handles_labels()
-        legend = fig.legend(handles, names, loc="outside lower center", ncol=2, fontsize=7.5, framealpha=0.9)
-        head = fig.suptitle(title or f"Nyquist diagram of ${sub}$ with margin circle and Gershgorin bands",
+        fig.legend(handles, names, loc="outside lower center", ncol=2, fontsize=7.5, framealpha=0.9)
+        fig.suptitle(title or f"Nyquist diagram of ${sub}$ with margin circle and Gershgorin bands",
                             fontsize=10)
-        figure_layout.finish(fig, [axes] if wide else [[a] for a in axes], legend_below=legend, suptitle=head)
+        _finish(fig)
         return Plotted(fig, data)
 
 
@@ -716,7 +735,7 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
         inv_w_db = np.where(W > 0, -20 * np.log10(np.where(W > 0, W, 1.0)), np.nan)
     sub = _math_sub("S", axis_name)
     data = {"freq_hz": f, "S_before": Sb, "S_after": Sa, "W_S": W}
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
@@ -741,9 +760,9 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
         _log_x_limits(ax, f)
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel("magnitude [dB]")
-        legend = _legend_below(fig, ax, ncol=1)
+        _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"Sensitivity $|{sub}|$ and weight $1/|W_S|$")
-        figure_layout.finish(fig, [[ax]], legend_below=legend)
+        _finish(fig)
         return Plotted(fig, data)
 
 
@@ -816,7 +835,7 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
     peak = max(float(np.max(np.abs(e[sel]))) for _, e, _ in series)
     factor, shown = si_scale(peak, unit)
     data = {"t_s": t[sel], "scale": factor, "unit": shown, **{label: e[sel] for label, e, _ in series}}
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         i_after = 0
@@ -833,9 +852,9 @@ def draw_error_time(t_s, e_before, e_after, window=None, unit="m", axis_name="x"
         ax.set_xlim(float(t[sel][0]), float(t[sel][-1]))
         ax.set_xlabel("time [s]")
         ax.set_ylabel(f"${_math_sub('e', axis_name)}$ [{shown}]")
-        legend = _legend_below(fig, ax, ncol=1)
+        _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"Position error ${_math_sub('e', axis_name)}$ in the constant-velocity window")
-        figure_layout.finish(fig, [[ax]], legend_below=legend)
+        _finish(fig)
         return Plotted(fig, data)
 
 
@@ -877,7 +896,7 @@ def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, 
     pos = f > 0
     sub = _math_sub("e", axis_name)
     plotted = {"freq_hz": f, **data}
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
@@ -895,9 +914,9 @@ def draw_error_spectrum(freq_hz, spectra, unit="m", psd=True, axis_name="x", *, 
         _log_x_limits(ax, f)
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel(f"PSD of ${sub}$ [{unit}$^2$/Hz]" if psd else f"amplitude of ${sub}$ [{unit}]")
-        legend = _legend_below(fig, ax, ncol=2)
+        _legend_below(fig, ax, ncol=2)
         ax.set_title(title or (f"Power spectrum of ${sub}$" if psd else f"Amplitude spectrum of ${sub}$"))
-        figure_layout.finish(fig, [[ax]], legend_below=legend)
+        _finish(fig)
         return Plotted(fig, plotted)
 
 
@@ -954,7 +973,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
     ylim = (lo - 0.05 * span, hi + 0.05 * span)
     n_diag = min(n_out, n_in)
     truncated = frd.shape != (n_out, n_in)
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         # Fixed margins instead of constrained layout: the layout solver costs seconds for 42 axes.
         width_in = cell_in[0] * n_in + 0.9
         height_in = cell_in[1] * n_out + 1.9 + 1.0
@@ -965,13 +984,10 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
         gs = outer[0].subgridspec(n_out, n_in, wspace=0.12, hspace=0.42)
         # Every cell gets the same limits. Sharing them makes each limit change walk all the
         # cells (quadratic in their number), so the cells are given the limits one by one instead.
-        share = figure_layout.is_classic()
-        first = None
         cells = []
         for i in range(n_out):
             for j in range(n_in):
-                ax = fig.add_subplot(gs[i, j], sharex=first if share else None, sharey=first if share else None)
-                first = first or ax
+                ax = fig.add_subplot(gs[i, j], )
                 cells.append(ax)
                 ax.set_xscale("log")
                 if i == j:
@@ -990,7 +1006,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                     ax.tick_params(labelleft=False)
                 if i != n_out - 1:
                     ax.tick_params(labelbottom=False)
-        for ax in [first] if share else cells:
+        for ax in cells:
             ax.set_ylim(*ylim)
             _log_x_limits(ax, f)
         # the phase panel takes the left part; its legend the rest, off the traces, as wide as its
@@ -998,7 +1014,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
         longest = max(len(f"{frd.outputs[k]} / {frd.inputs[k]}") for k in range(n_diag))
         legend_in = min(0.5 * width_in, 0.075 * longest * (1 if n_diag <= 6 else 2) + 0.75)
         ph_grid = outer[1].subgridspec(1, 2, width_ratios=[max(width_in - legend_in, 1.0), legend_in], wspace=0.05)
-        ax_ph = fig.add_subplot(ph_grid[0], sharex=first if share else None)
+        ax_ph = fig.add_subplot(ph_grid[0])
         ax_ph.set_xscale("log")
         phase = frd.phase_deg()
         for k in range(n_diag):
@@ -1012,7 +1028,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
                      framealpha=0.9, title="output / input", title_fontsize=8)
         more = f" (first {n_out}x{n_in} of {frd.shape[0]}x{frd.shape[1]})" if truncated else ""
         fig.suptitle((title or "Magnitude of every element; diagonal highlighted") + more, fontsize=10)
-        figure_layout.finish(fig)  # the grid above has its fixed margins: only the ticks
+        _finish(fig)
         return Plotted(fig, {"freq_hz": f, "magnitude_db": mag, "phase_deg": phase})
 
 
@@ -1117,7 +1133,7 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
     marks = {} if markers is None else _label_dict(markers, "markers")
     positive = a[ok]
     log_y = bool(np.all(positive > 0) and positive.max() / positive.min() > 30)
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in)
         ax = fig.subplots()
         ax.set_xscale("log")
@@ -1138,9 +1154,9 @@ def draw_alpha_profile(rho, alpha, near_optimal_band=None, markers=None, *, axis
                     color=_AFTER[i % len(_AFTER)], ls="none", label=f"{label}: $\\rho$ = {number(mr, digits=4)}, $\\alpha$ = {number(ma, digits=6)}")
         ax.set_xlabel(r"$\rho$ [-]")
         ax.set_ylabel(r"$\alpha$ [-]")
-        legend = _legend_below(fig, ax, ncol=1)
+        _legend_below(fig, ax, ncol=1)
         ax.set_title(title or f"$\\alpha$ against $\\rho$ (axis ${_math_sub('', axis_name)}$)")
-        figure_layout.finish(fig, [[ax]], legend_below=legend)
+        _finish(fig)
         return Plotted(fig, {"rho": r, "alpha": a, "band": band, "markers": marks})
 
 
@@ -1470,15 +1486,15 @@ def draw_cccp_history(iterates, *, bracket=None, params_of=None, certified_of=No
         or None) and per step ``rho``, ``eta`` (n_iter, n_filters) and ``certified``.
     """
     b = _parse_bisection(iterates, bracket, params_of, certified_of, midpoint)
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in)
         ax_b, ax_w, ax_r, ax_e = fig.subplots(4, 1, height_ratios=[1.2, 0.8, 1.0, 1.0])
         _draw_bracket_panel(ax_b, b)
         _draw_width_panel(ax_w, b, rtol, ax_b.get_xlim())
         _draw_iterate_panel(ax_r, b, b.rho_runs, r"$\rho$", True, "rho")
         _draw_iterate_panel(ax_e, b, b.eta_runs, r"$\eta$", False, "eta")
-        head = fig.suptitle(title or "CCCP inside the bisection on alpha", fontsize=10)
-        figure_layout.finish(fig, [[ax_b], [ax_w], [ax_r], [ax_e]], suptitle=head)
+        fig.suptitle(title or "CCCP inside the bisection on alpha", fontsize=10)
+        _finish(fig)
         return Plotted(fig, {"tested": b.tested, "feasible": b.feasible, "bracket": b.bracket, "final": b.final,
                              "rho": b.rho_runs, "eta": b.eta_runs, "certified": b.certified_runs})
 
@@ -1535,7 +1551,7 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
                 constraints.append(c)
     data = {s: {c: _vector(v, f"margins[{s!r}][{c!r}]" if s else f"margins[{c!r}]", n=f.size, allow_nan=True)
                 for c, v in sol.items()} for s, sol in by_solution.items()}
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure((panel_in[0], panel_in[1] * len(constraints) + 0.5))
         axes = np.atleast_1d(fig.subplots(len(constraints), 1, sharex=True))
         for ax, c in zip(axes, constraints):
@@ -1566,8 +1582,8 @@ def draw_margin_map(freq_hz, margins, *, title=None, panel_in=(8.0, 2.2)) -> Plo
                 ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5, framealpha=0.9)
         _log_x_limits(axes[-1], f)
         axes[-1].set_xlabel("frequency [Hz]")
-        head = fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)
-        figure_layout.finish(fig, [[ax] for ax in axes], suptitle=head)
+        fig.suptitle(title or "Exact constraint margins on the design grid", fontsize=10)
+        _finish(fig)
         return Plotted(fig, {"freq_hz": f, "margins": data})
 
 
@@ -1614,7 +1630,7 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
         return db, deg
 
     data = {"freq_hz": f, "F": Fv}
-    with matplotlib.rc_context(_rc()):
+    with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in if Cv is not None else (figsize_in[0] / 2, figsize_in[1]))
         cols = 2 if Cv is not None else 1
         axes = np.atleast_2d(fig.subplots(2, cols, sharex=True).reshape(2, cols))
@@ -1639,11 +1655,9 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
             axes[0, 1].set_title("controller without and with the filter")
             handles = axes[0, 0].get_legend_handles_labels()[0] + axes[0, 1].get_legend_handles_labels()[0]
             labels = axes[0, 0].get_legend_handles_labels()[1] + axes[0, 1].get_legend_handles_labels()[1]
-            legend = fig.legend(handles, labels, loc="outside lower center", ncol=3, framealpha=0.9)
-        else:
-            legend = None
-        head = fig.suptitle(title or f"Bode diagram of the peak filter (axis ${_math_sub('', axis_name)}$)")
-        figure_layout.finish(fig, axes, legend_below=legend, suptitle=head)
+            fig.legend(handles, labels, loc="outside lower center", ncol=3, framealpha=0.9)
+        fig.suptitle(title or f"Bode diagram of the peak filter (axis ${_math_sub('', axis_name)}$)")
+        _finish(fig)
         return Plotted(fig, data)
 
 

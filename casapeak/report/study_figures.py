@@ -6,8 +6,8 @@ filter ``F = Fn / Fd`` of eq. (1)). :func:`figure_specs` lists the report's figu
 :class:`FigureSpec` (a name, a caption citing the equations its panels show, the stages whose
 files it is drawn from, and a function that draws it). :func:`draw_figures` draws and saves
 them, and skips a figure whose PNG exists and whose key (the sha256 of its stage files as the
-manifest lists them, the drawing code and the resolution) is unchanged: a report re-made from
-unchanged inputs redraws nothing.
+manifest lists them, the versions of casapeak and matplotlib, and the resolution) is unchanged: a
+report re-made from unchanged inputs redraws nothing.
 """
 
 from __future__ import annotations
@@ -15,19 +15,21 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
+import casapeak
 from casapeak.atomic import atomic_write_text
 from casapeak.design.export import filter_polynomials
 from casapeak.docstrings import shared_parameters
 from casapeak.frd import FRD
-from casapeak.report import figure_layout, plots
+from casapeak.report import plots
 from casapeak.report.document import PAPER_FIGURES
-from casapeak.report.figure_pool import FigureJob, FigureResult, draw_all
 from casapeak.report.numbers import number
 from casapeak.report.plant_facts import STAGE_UNITS, PlantFacts, plant_facts
 from casapeak.report.run_files import RunFiles, _load_stage
@@ -67,7 +69,6 @@ sigma, r_m : float
 _RUN = """\
 run : casapeak.report.run_files.RunFiles
     The results folder's files, as read by :class:`~casapeak.report.run_files.RunFiles`."""
-_CODE_FILES = ("plots.py", "study_figures.py", "numbers.py", "figure_layout.py", "flat_ticks.py", "png.py")
 
 
 @dataclass
@@ -596,34 +597,34 @@ def draw_plant_figure(folder) -> list[DrawnFigure]:
     folder = Path(folder)
     run = RunFiles(folder, read_manifest(folder))
     run.summaries["plant"], run.arrays["plant"] = _load_stage(folder, "plant")
-    return draw_figures(run, [plant_figure_spec(run)], folder / "figures", workers=1)
+    return draw_figures(run, [plant_figure_spec(run)], folder / "figures")
 
 
-def _code_digest() -> str:
-    h = hashlib.sha256()
-    here = Path(__file__).parent
-    for name in _CODE_FILES:
-        h.update((here / name).read_bytes())
-    return h.hexdigest()
-
-
-def _key(run: RunFiles, spec: FigureSpec, code: str, dpi: float) -> str:
-    material = {"name": spec.name, "stages": run.stage_digests(spec.stages), "code": code, "dpi": dpi,
-                "classic": figure_layout.is_classic()}   # the two drawing paths give other pixels
+def _key(run: RunFiles, spec: FigureSpec, dpi: float) -> str:
+    """The figure's cache key: its stage files' sha256, the versions of the code that computes and
+    draws it (casapeak, matplotlib) and the resolution."""
+    material = {"name": spec.name, "stages": run.stage_digests(spec.stages), "dpi": dpi,
+                "casapeak": casapeak.__version__, "matplotlib": matplotlib.__version__}
     return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 
 
+@dataclass
+class _Failure:
+    name: str
+    error: Exception
+    traceback: str
+
+
 @shared_parameters(run=_RUN)
-def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: float = plots.DEFAULT_DPI,
-                 workers: int | None = None) -> list[DrawnFigure]:
-    """Draw and save each figure, or keep the PNG drawn earlier from the same stage files and code.
+def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path,
+                 dpi: float = plots.DEFAULT_DPI) -> list[DrawnFigure]:
+    """Draw and save each figure, or keep the PNG drawn earlier from the same stage files.
 
     ``fig_dir/index.json`` records each figure's key, size and smallest text; a figure is
-    redrawn when its key differs, its PNG is missing, or the stage files have no sha256 in the
-    manifest (then nothing proves they are unchanged). The figures to draw are drawn on up to
-    ``workers`` cores (1: one after the other, in this process), see
-    :mod:`casapeak.report.figure_pool`; under :func:`casapeak.report.figure_layout.classic_drawing`
-    they are drawn one after the other, the former way.
+    redrawn when its key differs (the sha256 of its stage files, the versions of casapeak and
+    matplotlib, the resolution), its PNG is missing, or the stage files have no sha256 in the
+    manifest (then nothing proves they are unchanged). The figures are drawn one after the other
+    in this process.
 
     Parameters
     ----------
@@ -635,10 +636,6 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
     dpi : float
         Resolution in pixels per inch (default :data:`casapeak.report.plots.DEFAULT_DPI`); part of
         each figure's key.
-    workers : int, optional
-        Largest number of cores to draw on. None (default): as many as
-        :func:`casapeak.report.figure_pool.default_workers` says (``CASAPEAK_REPORT_WORKERS`` if
-        set, else the usable cores unless the machine's load leaves no core idle).
 
     Returns
     -------
@@ -657,36 +654,38 @@ def draw_figures(run: RunFiles, specs: list[FigureSpec], fig_dir: Path, dpi: flo
         index = json.loads(index_file.read_text()) if index_file.exists() else {}
     except (OSError, json.JSONDecodeError):
         index = {}  # an unreadable index only costs a redraw
-    code = _code_digest() + ("+classic" if figure_layout.is_classic() else "")
-    keys, jobs = {}, []
+    redrawn, failed = set(), []
     for spec in specs:
-        keys[spec.name] = key = _key(run, spec, code, dpi)
+        key = _key(run, spec, dpi)
         path = fig_dir / f"{spec.name}.png"
         known = index.get(spec.name) or {}
         vouched = all(run.stage_digests(spec.stages).values())
-        if not (known.get("key") == key and path.is_file() and vouched):
-            jobs.append(FigureJob(spec.name, spec.draw, path, dpi))
-    results = draw_all(jobs, 1 if figure_layout.is_classic() else workers)
-    failed = [r for r in results if r.error is not None]
-    for r in results:
-        if r.error is None:
-            index[r.name] = {"key": keys[r.name], "width_in": r.width_in, "height_in": r.height_in,
-                             "min_text_pt": r.min_text_pt}
+        if known.get("key") == key and path.is_file() and vouched:
+            continue
+        try:
+            drawn = spec.draw()
+            plots.save_png(drawn, path, dpi)
+        except Exception as err:  # noqa: BLE001 - every failed figure is reported below, by name
+            failed.append(_Failure(spec.name, err, traceback.format_exc()))
+            continue
+        w, h = drawn.size_in
+        index[spec.name] = {"key": key, "width_in": w, "height_in": h,
+                            "min_text_pt": drawn.smallest_text_pt(draw=False)}
+        redrawn.add(spec.name)
     atomic_write_text(index_file, json.dumps(index, indent=1, sort_keys=True))
     if failed:
         _raise_failures(failed)
-    redrawn = {r.name for r in results}
     out = []
     for spec in specs:
         entry = index[spec.name]
         out.append(DrawnFigure(fig_dir / f"{spec.name}.png", spec.caption, entry["width_in"], entry["height_in"],
                                entry["min_text_pt"], spec.name in redrawn))
-    log.info("report figures: %d drawn, %d kept from an earlier report with the same inputs", len(results),
-             len(specs) - len(results))
+    log.info("report figures: %d drawn, %d kept from an earlier report with the same inputs", len(redrawn),
+             len(specs) - len(redrawn))
     return out
 
 
-def _raise_failures(failed: list[FigureResult]) -> None:
+def _raise_failures(failed: list[_Failure]) -> None:
     """Raise the first failure's type with every failed figure's name and message."""
     first = failed[0].error
     text = "; ".join(f"figure {r.name}: {r.error}" for r in failed)
