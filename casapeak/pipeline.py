@@ -18,7 +18,6 @@ import functools
 import importlib
 import json
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -35,19 +34,10 @@ from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
 from casapeak.verification import stage_verification
 
-#: ``1``: a new FMU worker for each FMU stage (the baseline of ``benchmarks/bench_all.py``)
-#: instead of one worker kept for the study (:meth:`Study.fmu_model`).
-WORKER_PER_STAGE_VARIABLE = "CASAPEAK_WORKER_PER_STAGE"
-
 __all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",
-           "scan_setup", "import_in_background", "draw_plant_figure_in_background", "check_precondition", "WORKER_PER_STAGE_VARIABLE",
-           "NO_BACKGROUND_VARIABLE"]
+           "scan_setup", "import_in_background", "draw_plant_figure_in_background", "check_precondition"]
 
 logger = logging.getLogger(__name__)
-
-#: ``1``: no :func:`import_in_background` and no :func:`draw_plant_figure_in_background` (the
-#: baseline of ``benchmarks/bench_all.py``).
-NO_BACKGROUND_VARIABLE = "CASAPEAK_NO_BACKGROUND"
 
 #: Third-party modules the later stages need, imported in a background thread while the plant
 #: stage and the FMU stages run: then the main process only waits for the FMU worker, and these
@@ -297,11 +287,6 @@ def fmu_work(study: Study, function, *args, **kwargs):
     from casapeak.scan.c_loop import library
 
     library()  # built here: the worker may not start a compiler, and loads it from the caller's cache
-    if os.environ.get(WORKER_PER_STAGE_VARIABLE) == "1":
-        from casapeak.fmu import load_fmu
-
-        with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
-            return model.run(_call, function, args, kwargs)
     return study.fmu_model().run(_call, function, args, kwargs)
 
 
@@ -912,11 +897,11 @@ class StudyResult:
 
 def _in_background(name: str, tasks) -> threading.Thread | None:
     """Run ``tasks`` (``(label, callable)`` pairs) one after the other in a daemon thread and return
-    it; None when switched off by ``CASAPEAK_NO_BACKGROUND=1`` or when there is nothing to do. A task
+    it; None when there is nothing to do. A task
     that fails is only logged: the stage that needs its result does the work itself and raises what
     is wrong."""
     tasks = list(tasks)
-    if not tasks or os.environ.get(NO_BACKGROUND_VARIABLE) == "1":
+    if not tasks:
         return None
 
     def work():
@@ -933,8 +918,7 @@ def _in_background(name: str, tasks) -> threading.Thread | None:
 
 
 def import_in_background(modules) -> threading.Thread | None:
-    """Import ``modules`` in a daemon thread; return it (None when there are none, or when switched
-    off by ``CASAPEAK_NO_BACKGROUND=1``).
+    """Import ``modules`` in a daemon thread; return it (None when there are none).
 
     The thread only fills ``sys.modules`` earlier: a module that fails to import here is left for
     the stage that needs it, which then raises the error itself.
@@ -951,7 +935,7 @@ def import_in_background(modules) -> threading.Thread | None:
 def draw_plant_figure_in_background(folder: Path) -> threading.Thread | None:
     """Draw the report's plant figure (:func:`casapeak.report.study_figures.draw_plant_figure`) in a
     daemon thread, while the FMU worker runs the scan and the identification and this process only
-    waits; return the thread (None when switched off by ``CASAPEAK_NO_BACKGROUND=1``).
+    waits; return the thread.
 
     The report module is imported here, in the calling thread, so that the thread imports nothing of
     casapeak while a stage may (no two threads waiting on each other's import locks). A failure is
@@ -962,8 +946,6 @@ def draw_plant_figure_in_background(folder: Path) -> threading.Thread | None:
     folder : Path
         The results folder, its plant stage complete.
     """
-    if os.environ.get(NO_BACKGROUND_VARIABLE) == "1":
-        return None
     from casapeak.report.study_figures import draw_plant_figure
 
     return _in_background("casapeak-plant-figure",

@@ -27,13 +27,11 @@ def test_handlers_are_removed_after_the_command():
     assert (list(package.handlers), package.level) == before
 
 
-def test_background_import_fills_sys_modules_and_leaves_failures_to_the_stage(monkeypatch):
+def test_background_import_fills_sys_modules_and_leaves_failures_to_the_stage():
     sys.modules.pop("json.tool", None)
     thread = pipeline.import_in_background(("casapeak_no_such_module", "json.tool"))
     thread.join(10.0)
     assert not thread.is_alive() and "json.tool" in sys.modules  # the failure before it did not stop it
-    monkeypatch.setenv(pipeline.NO_BACKGROUND_VARIABLE, "1")
-    assert pipeline.import_in_background(("json.tool",)) is None
     assert pipeline.import_in_background(()) is None
 
 
@@ -56,7 +54,3 @@ def test_the_plant_figure_drawn_ahead_is_the_one_the_report_keeps(small_study, t
     assert drawn.path.stat().st_mtime_ns == stamp  # kept, not drawn again
     assert any("1 kept" in r.getMessage() for r in caplog.records)
 
-
-def test_the_plant_figure_is_not_drawn_ahead_when_switched_off(monkeypatch, tmp_path):
-    monkeypatch.setenv(pipeline.NO_BACKGROUND_VARIABLE, "1")
-    assert pipeline.draw_plant_figure_in_background(tmp_path) is None

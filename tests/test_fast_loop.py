@@ -1,9 +1,7 @@
-"""The sample loop's engines against the ctypes baseline (casapeak.scan.simulate.ENGINES).
+"""The sample loop in C against its fall-back, the Python loop over ctypes (casapeak.scan.simulate.ENGINES).
 
-The 'c' engine (casapeak/scan/c_loop.py) and the 'casadi' engine (casapeak/scan/casadi_loop.py)
-make the same FMU calls as the baseline; the FMU's derivatives and outputs are the same bits
-(CasADi's FMU import against fmpy's calls: bit-identical at 20 random points, see the module
-docstring of casapeak/scan/casadi_loop.py). What may differ is the rounding of the sums (the
+The 'c' engine (casapeak/scan/c_loop.py) makes the same FMU calls as the ctypes loop, so the FMU's
+derivatives and outputs are the same bits. What may differ is the rounding of the sums (the
 controller product, the RK4 combination): the stated tolerance is 1e-9 of each axis's
 peak-to-peak record, far above the few ulps measured (4e-12 on the paper's 1.68 s scan) and far
 below anything the error spectrum or the design could see.
@@ -64,7 +62,7 @@ def _assert_within_tolerance(rec, base):
 
 
 @needs_c
-@pytest.mark.parametrize("engine", ["c", "casadi"])
+@pytest.mark.parametrize("engine", ["c"])
 @pytest.mark.parametrize("delay, substeps", [(1, 1), (2, 2), (0, 1)])
 def test_engine_matches_baseline_on_stage(controllers, engine, delay, substeps):
     axes = list(controllers.axis_order)
@@ -105,9 +103,8 @@ def test_co_simulation_falls_back_to_baseline():
     assert info["engine"] == "ctypes" and "CoSimulation FMU" in info["fallback_reason"]
     np.testing.assert_array_equal(rec.position, base.position)
     np.testing.assert_array_equal(rec.command, base.command)
-    for engine in ("c", "casadi"):
-        with pytest.raises(ExperimentError, match=f"engine='{engine}' does not apply .*CoSimulation"):
-            _run(TWOMASS_CS, ctrl, engine, signals, 400, **kwargs)
+    with pytest.raises(ExperimentError, match="engine='c' does not apply .*CoSimulation"):
+        _run(TWOMASS_CS, ctrl, "c", signals, 400, **kwargs)
 
 
 def test_unknown_engine(controllers):

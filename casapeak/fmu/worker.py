@@ -72,7 +72,7 @@ _STDERR_TAIL_BYTES = 2000
 _EXIT_GRACE_S = 2.0
 _START_LIMIT_S = 60.0
 #: Environment variables a worker keeps from the caller (everything else is dropped).
-_KEPT_ENVIRONMENT = ("PATH", "LANG", "LC_ALL", "LD_LIBRARY_PATH", "SYSTEMROOT", "CASAPEAK_SAMPLE_LOOP")
+_KEPT_ENVIRONMENT = ("PATH", "LANG", "LC_ALL", "LD_LIBRARY_PATH", "SYSTEMROOT")
 _WARNING_CATEGORIES = {c.__name__: c for c in (UserWarning, RuntimeWarning, DeprecationWarning, FutureWarning)}
 
 

@@ -1,7 +1,8 @@
 """The closed-loop sample loop in C: one ctypes crossing per chunk instead of ~10 per sample.
 
-:class:`casapeak.scan.simulate.ClosedLoopSimulator` runs its sample loop on one of three engines
-(:data:`casapeak.scan.simulate.ENGINES`). This module is the ``'c'`` engine: the loop of the
+:class:`casapeak.scan.simulate.ClosedLoopSimulator` runs its sample loop in C where it applies, with
+the Python loop over ctypes as its fall-back (:data:`casapeak.scan.simulate.ENGINES`). This module
+is the ``'c'`` engine: the loop of the
 module docstring of :mod:`casapeak.scan.simulate` (set states, read outputs, ``e = r - n - y``,
 ``[x_c+; u] = M_c [x_c; e]``, command into the delay line, inputs set, ``substeps`` classical
 RK4 steps), written once in C (:data:`C_SOURCE`) and called once per chunk of samples with the

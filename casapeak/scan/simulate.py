@@ -16,11 +16,10 @@ Python per step. Per sample ``k`` (period ``h = 1 / sample_rate_hz``, ``t_k = k 
    ``GetContinuousStateDerivatives``, ctypes buffers reused, raw C function pointers, no Python
    objects created per step but the time arguments), a Co-Simulation FMU by one ``DoStep``.
 
-The loop runs on one of :data:`ENGINES`: the Python loop over ctypes described here (the
-baseline), the same loop in C (:mod:`casapeak.scan.c_loop`, the default for a Model Exchange
-FMU) or the sample as one CasADi Function (:mod:`casapeak.scan.casadi_loop`); they make the
-same FMU calls and agree to rounding (``tests/test_fast_loop.py``). A Co-Simulation FMU runs
-on the baseline, and the run's :attr:`ClosedLoopSimulator.engine_info` says so.
+The loop runs in C (:mod:`casapeak.scan.c_loop`) wherever it applies (a Model Exchange FMU and
+a C compiler), else as the Python loop over ctypes described here (:data:`ENGINES`); the two make
+the same FMU calls and agree to rounding (``tests/test_fast_loop.py``). The run's
+:attr:`ClosedLoopSimulator.engine_info` says which ran and, on the fall-back, why.
 
 With ``delay_samples = 1`` the command computed from ``y_k`` acts from ``t_k+1``: one sample of
 computation delay plus the hold's half sample, the 150 us ``LOOP_DELAY_S`` of
@@ -76,7 +75,7 @@ from casapeak.scan.disturbance import Disturbance
 from casapeak.scan.noise import FloorVibration, SensorNoise, disturbance_stream, noise_streams
 from casapeak.scan.setpoint import ScanSetpoint
 
-__all__ = ["STAGE_ACTUATORS", "STAGE_STROKE", "ENGINES", "ENGINE_VARIABLE", "CHUNK_SAMPLES", "SCAN_PACKAGES",
+__all__ = ["STAGE_ACTUATORS", "STAGE_STROKE", "ENGINES", "CHUNK_SAMPLES", "SCAN_PACKAGES",
            "discretise_controllers", "LoopRecord", "ClosedLoopSimulator", "ScanResult", "mass_feedforward",
            "run_scan", "seeded_noise"]
 
@@ -90,13 +89,10 @@ STAGE_ACTUATORS = {"x": "F_x", "y": "F_y", "theta_z": "T_z", "z": "F_z", "theta_
 #: about +-0.2 m in x and y; z and the tilts are short-stroke axes.
 STAGE_STROKE = {"x": 0.2, "y": 0.2, "theta_z": 5e-3, "z": 1e-3, "theta_x": 5e-3, "theta_y": 5e-3}
 
-#: Engines of the sample loop: 'auto' (the C loop where it applies, else the baseline), 'c' (the
-#: loop in C, :mod:`casapeak.scan.c_loop`), 'casadi' (one CasADi Function per sample over CasADi's
-#: own FMU import, :mod:`casapeak.scan.casadi_loop`), 'ctypes' (the Python loop, the baseline).
-ENGINES = ("auto", "c", "casadi", "ctypes")
-#: Environment variable giving the engine where none is passed (e.g. ``ctypes`` for the
-#: baseline of ``benchmarks/bench_all.py``); an isolated FMU worker keeps it.
-ENGINE_VARIABLE = "CASAPEAK_SAMPLE_LOOP"
+#: Engines of the sample loop: 'auto' (the C loop where it applies, else the ctypes loop), 'c' (the
+#: loop in C, :mod:`casapeak.scan.c_loop`), 'ctypes' (the Python loop over the FMU's C calls, the
+#: fall-back).
+ENGINES = ("auto", "c", "ctypes")
 
 #: Samples per chunk of the simulation loop: progress, Ctrl-C, finiteness and stroke are checked
 #: between chunks (0.1 s of simulated time at 10 kHz).
@@ -266,12 +262,11 @@ class ClosedLoopSimulator:
     kind : 'auto', 'ModelExchange' or 'CoSimulation'
     stroke : mapping axis -> half range, optional
         Default :data:`STAGE_STROKE` for stage axes, no limit otherwise.
-    engine : 'auto', 'c', 'casadi' or 'ctypes'
-        How the sample loop runs (:data:`ENGINES`): 'ctypes' is the Python loop over the FMU's C
-        calls (the baseline); 'c' the same loop in C, one call per chunk; 'casadi' the sample as
-        one CasADi Function run with ``mapaccum``; 'c' and 'casadi' raise where they do not
-        apply; 'auto' runs 'c' where it applies and the baseline otherwise; None (default):
-        ``$CASAPEAK_SAMPLE_LOOP``, else 'auto'. :attr:`engine_info` says which ran and why.
+    engine : 'auto', 'c' or 'ctypes'
+        How the sample loop runs (:data:`ENGINES`): 'c' the loop in C, one call per chunk (raises
+        where it does not apply); 'ctypes' the Python loop over the FMU's C calls; 'auto' (default,
+        also for None) runs 'c' where it applies and 'ctypes' otherwise. :attr:`engine_info` says
+        which ran and why.
     """
 
     def __init__(self, fmu_path, controllers, *, axes: Sequence[str] | None = None,
@@ -279,13 +274,10 @@ class ClosedLoopSimulator:
                  delay_samples: int = 1, parameters: Mapping[str, float] | None = None, filters=None,
                  initial_states: Mapping[str, float] | None = None, substeps: int = 1, kind: str = "auto",
                  stroke: Mapping[str, float] | None = None, engine: str | None = None):
-        if engine is None:
-            engine = os.environ.get(ENGINE_VARIABLE) or "auto"
+        engine = "auto" if engine is None else engine
         if engine not in ENGINES:
-            raise ExperimentError(f"engine must be one of {list(ENGINES)}; got {engine!r}"
-                                  + (f" (from ${ENGINE_VARIABLE})" if engine == os.environ.get(ENGINE_VARIABLE) else ""))
+            raise ExperimentError(f"engine must be one of {list(ENGINES)}; got {engine!r}")
         self.engine = engine
-        self._fast = {}
         fs = float(sample_rate_hz)
         if not (math.isfinite(fs) and fs > 0):
             raise ExperimentError(f"sample_rate_hz must be a finite number > 0; got {sample_rate_hz!r}")
@@ -543,8 +535,8 @@ class ClosedLoopSimulator:
 
     def _sample_loop(self, RN: np.ndarray, ffe: np.ndarray, U: np.ndarray, Y_log: np.ndarray,
                      ex_names: list[str], ex_vrs: list[int]) -> Callable[[int, int], None]:
-        """The chunk function ``loop(k0, k1)`` of the engine chosen for these inputs (the C loop, the
-        CasADi loop or the Python loop over ctypes), the plant put at its initial state."""
+        """The chunk function ``loop(k0, k1)`` of the engine chosen for this plant (the C loop or the
+        Python loop over ctypes), the plant put at its initial state."""
         na, d, h = len(self.axes), self.delay_samples, 1.0 / self.sample_rate_hz
         Ac, Bc, Cc, Dc = self.controller_abcd
         nc = Ac.shape[0]
@@ -553,14 +545,11 @@ class ClosedLoopSimulator:
         plant_state = plant.x0.copy() if plant.kind == "ModelExchange" else None
         if plant.kind == "ModelExchange":
             plant.set_state_vector(plant_state)
-        engine, fast = self._engine_for([self.actuators[a] for a in self.axes] + ex_names)
-        if engine == "c":
+        if self._engine() == "c":
             from casapeak.scan.c_loop import CSampleLoop
 
             return CSampleLoop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, h, self.substeps, Mc, RN, ffe,
                                U, Y_log, d, plant_state)
-        if engine == "casadi":
-            return _fast_chunks(fast, fast.initial(plant_state), RN, ffe, U, Y_log, na, d)
         V = np.zeros(nc + na)      # [x_c; e]
         Z = np.zeros(nc + na)      # [x_c+; u]
         return _make_loop(plant, self._output_vrs, self._actuator_vrs + ex_vrs, U.shape[1], na, h, self.substeps,
@@ -591,36 +580,21 @@ class ClosedLoopSimulator:
                 on_chunk(k1, n)
             k = k1
 
-    def _engine_for(self, input_names: list[str]):
-        """``('c' | 'ctypes', None)`` or ``('casadi', CasadiSampleLoop)`` for these driven inputs."""
-        from casapeak.scan.c_loop import c_loop_unavailable
+    def _engine(self) -> str:
+        """``'c'`` or ``'ctypes'`` for this plant; :attr:`engine_info` records it with the reason of a
+        fall-back."""
+        if self.engine_info is None:
+            from casapeak.scan.c_loop import c_loop_unavailable
 
-        key = tuple(input_names)
-        if key in self._fast:
-            return self._fast[key]
-        engine, fast, reason = "ctypes", None, None
-        wanted = "c" if self.engine == "auto" else self.engine
-        if wanted == "c":
-            reason = c_loop_unavailable(self.plant)
-            engine = "c" if reason is None else "ctypes"
-        elif wanted == "casadi":
-            from casapeak.scan.casadi_loop import CasadiSampleLoop, fast_loop_unavailable
-
-            reason = fast_loop_unavailable(self.plant, self.axes, input_names)
-            if reason is None:
-                Ac, Bc, Cc, Dc = self.controller_abcd
-                fast = CasadiSampleLoop(self.plant, self.axes, input_names, 1.0 / self.sample_rate_hz,
-                                        self.substeps, np.block([[Ac, Bc], [Cc, Dc]]), self.delay_samples,
-                                        CHUNK_SAMPLES)
-                engine = "casadi"
-        if reason is not None:
-            if self.engine != "auto":
-                raise ExperimentError(f"engine={self.engine!r} does not apply to FMU {self.plant.path.name}: "
-                                      f"{reason}; use engine='auto' or 'ctypes'")
-            log.info("FMU %s: the sample loop runs on the ctypes engine: %s", self.plant.path.name, reason)
-        self.engine_info = {"requested": self.engine, "engine": engine, "fallback_reason": reason}
-        self._fast[key] = (engine, fast)
-        return engine, fast
+            reason = None if self.engine == "ctypes" else c_loop_unavailable(self.plant)
+            engine = "c" if self.engine != "ctypes" and reason is None else "ctypes"
+            if reason is not None:
+                if self.engine == "c":
+                    raise ExperimentError(f"engine='c' does not apply to FMU {self.plant.path.name}: "
+                                          f"{reason}; use engine='auto' or 'ctypes'")
+                log.info("FMU %s: the sample loop runs on the ctypes engine: %s", self.plant.path.name, reason)
+            self.engine_info = {"requested": self.engine, "engine": engine, "fallback_reason": reason}
+        return self.engine_info["engine"]
 
     def close(self):
         self.plant.close()
@@ -630,19 +604,6 @@ class ClosedLoopSimulator:
 
     def __exit__(self, *exc):
         self.close()
-
-
-def _fast_chunks(fast, acc0, RN, FFE, U, Y_log, na, d):
-    """The chunk callable of :meth:`ClosedLoopSimulator.run` on the CasADi engine: fills ``Y_log``
-    and the command rows ``U[k + d, :na]`` as the baseline loop does."""
-    state = {"acc": acc0}
-
-    def loop(k0, k1):
-        acc, y, cmd = fast.run(state["acc"], k0, RN[k0:k1], FFE[k0:k1], U[k0:k1, na:])
-        Y_log[k0:k1] = y
-        U[k0 + d:k1 + d, :na] = cmd
-        state["acc"] = acc
-    return loop
 
 
 def _make_loop(plant: SimulationPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc, V, Z, nc, RN, FFE, U, Y_log, d,
@@ -727,7 +688,7 @@ def _make_loop(plant: SimulationPlant, out_vrs, in_vrs, nu, na, h, substeps, Mc,
     p_ev, p_term = ctypes.byref(ev), ctypes.byref(term)
 
     # The controller update below stands again in the Co-Simulation loop above on purpose: both are
-    # inlined per sample (no call in the hot loop), as the baseline benchmarks/ times the engines by.
+    # inlined per sample (no Python call in the hot loop of the fall-back engine).
     def loop(k0, k1):
         for k in range(k0, k1):
             st = set_states(inst, p_x, c_nx)
@@ -967,7 +928,7 @@ def run_scan(fmu_path, controllers, setpoint: ScanSetpoint | None = None, *, sam
         Written only after the whole run succeeded, atomically (see :meth:`ScanResult.save`).
     on_chunk : callable(done, total), optional
         Called between chunks of 1000 samples (progress hooks; raising stops the run).
-    engine : 'auto', 'c', 'casadi', 'ctypes' or None
+    engine : 'auto', 'c', 'ctypes' or None
         The sample loop's engine (see :class:`ClosedLoopSimulator`); the metadata's ``engine``
         says which ran and, on a fall-back, why.
 
