@@ -7,15 +7,15 @@ embeds them in one self-contained ``DIR/fleet_report.html`` (:class:`casapeak.re
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
-from casapeak.atomic import atomic_write_bytes
 from casapeak.docstrings import shared_parameters
+from casapeak.report import plots
+from casapeak.report.numbers import NO_VALUE, number
 
-__all__ = ["plot_alpha_spread", "plot_rho_spread", "plot_margins", "plot_held_out", "fleet_table_rows",
+__all__ = ["plot_alpha_spread", "plot_rho_spread", "plot_margins", "plot_held_out", "decade_limits", "fleet_table_rows",
            "fleet_table_text", "write_fleet_report", "REPORT_FILE"]
 
 REPORT_FILE = "fleet_report.html"
@@ -40,9 +40,46 @@ def _colours(rows) -> list[str]:
     return [_HELD if r["role"] == "held_out" else _TRAINING for r in rows]
 
 
+def _legend_beside(ax) -> None:
+    """The legend right of the axes, outside them: it never hides a bar or a point (the constrained
+    layout of :func:`casapeak.report.plots.draw_on_axes` makes room for it)."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+
+
+def decade_limits(values) -> tuple[float, float]:
+    """Limits of a log axis that shows ``values`` with at least a quarter decade of room on each side,
+    at whole decades.
+
+    Values that differ by rounding only (a rho of 0.99999999997 beside 1) share one view instead of
+    an axis zoomed into the difference, whose every tick would read the same.
+
+    Parameters
+    ----------
+    values : sequence of float
+        The positive values shown (others are ignored).
+
+    Returns
+    -------
+    (float, float)
+        ``10**floor(log10(min) - 0.25)`` and ``10**ceil(log10(max) + 0.25)``; ``(0.1, 10)``
+        without a positive finite value.
+
+    Examples
+    --------
+    >>> decade_limits([1.0]), decade_limits([0.99999999997, 1.0]), decade_limits([2e-3, 0.5])
+    ((0.1, 10.0), (0.1, 10.0), (0.001, 1.0))
+    """
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size == 0:
+        return 0.1, 10.0
+    lo, hi = np.log10(v.min()), np.log10(v.max())
+    return float(10.0 ** np.floor(lo - 0.25)), float(10.0 ** np.ceil(hi + 0.25))
+
+
 @shared_parameters(figure_parameters=_FIGURE_PARAMETERS)
 def plot_alpha_spread(ax, summary: dict) -> dict:
-    """Each variant's own alpha (bars) and the robust alpha (line), first designed axis.
+    """Each variant's own alpha (bars from 0) and the robust alpha (line), first designed axis.
 
     {{figure_parameters}}
 
@@ -54,14 +91,15 @@ def plot_alpha_spread(ax, summary: dict) -> dict:
     rows = _complete(summary)
     names = [r["name"] for r in rows]
     alpha = np.array([r["alpha"] for r in rows], dtype=float)
-    ax.bar(names, alpha, color=_colours(rows))
+    ax.bar(names, alpha, color=_colours(rows), gid="alpha")
     robust = summary["robust"].get("alpha") or {}
     axis = rows[0]["axis"] if rows else None
     line = robust.get(axis) if axis else None
     if line is not None:
-        ax.axhline(line, color=_ROBUST, linestyle="--", label=f"robust alpha {line:.4g}")
-        ax.legend(loc="upper left")
-    ax.set_yscale("log")
+        ax.axhline(line, color=_ROBUST, linestyle="--", label=f"robust alpha {number(line)}")
+        _legend_beside(ax)
+    top = np.nanmax(np.append(alpha, line if line is not None else np.nan)) if alpha.size else 1.0
+    ax.set_ylim(0.0, 1.08 * top)  # bars start at 0: their heights compare
     ax.set_ylabel("alpha (own design)")
     ax.set_title(f"alpha per variant, axis {axis} (blue: training, orange: held out)")
     ax.tick_params(axis="x", rotation=45)
@@ -72,6 +110,8 @@ def plot_alpha_spread(ax, summary: dict) -> dict:
 @shared_parameters(figure_parameters=_FIGURE_PARAMETERS)
 def plot_rho_spread(ax, summary: dict) -> dict:
     """Each variant's own rho and the robust filter's rho (first filter of the first axis).
+
+    The log axis spans whole decades around the values (:func:`decade_limits`).
 
     {{figure_parameters}}
 
@@ -84,14 +124,15 @@ def plot_rho_spread(ax, summary: dict) -> dict:
     rows = _complete(summary)
     names = [r["name"] for r in rows]
     rho = np.array([r["rho"] for r in rows], dtype=float)
-    ax.scatter(names, rho, c=_colours(rows), zorder=3)
+    ax.scatter(names, rho, c=_colours(rows), zorder=3, gid="rho")
     filters = summary["robust"].get("filters") or {}
     axis = rows[0]["axis"] if rows else None
     robust_rho = filters[axis][0]["rho"] if axis in filters else None
     if robust_rho is not None:
-        ax.axhline(robust_rho, color=_ROBUST, linestyle="--", label=f"robust rho {robust_rho:.4g}")
-        ax.legend(loc="lower right")
+        ax.axhline(robust_rho, color=_ROBUST, linestyle="--", label=f"robust rho {number(robust_rho)}")
+        _legend_beside(ax)
     ax.set_yscale("log")
+    ax.set_ylim(*decade_limits([*rho, robust_rho]))
     ax.set_ylabel("rho")
     ax.set_title("peak-filter width rho per variant")
     ax.tick_params(axis="x", rotation=45)
@@ -127,7 +168,7 @@ def plot_margins(ax, summary: dict, key: str = "phase_margin_deg") -> dict:
     ax.set_xticks(x, names, rotation=45)
     ax.set_ylabel(key.replace("_", " "))
     ax.set_title(f"{key.replace('_', ' ')} with the filter in the loop")
-    ax.legend(loc="lower right")
+    _legend_beside(ax)
     return {"names": names, "own": own, "robust": robust}
 
 
@@ -156,22 +197,25 @@ def plot_held_out(ax, summary: dict) -> dict:
     axis = rows[0]["axis"] if rows else "x"
     ax.set_ylabel(f"peak-to-peak error {axis} ({'µrad' if str(axis).startswith('theta') else 'µm'})")
     ax.set_title("held-out variants: nonlinear scan with the robust filter")
-    ax.legend(loc="upper right")
+    _legend_beside(ax)
     return {"names": names, "p2p_without": without, "p2p_with": with_}
 
 
-def _save(draw, summary: dict, path: Path, size=(7.0, 3.4)) -> Path:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, dpi=110, layout="constrained")
-    draw(fig.add_subplot(), summary)
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    return atomic_write_bytes(path, buffer.getvalue())
+def _save(rep, draw, summary: dict, path: Path, caption: str) -> None:
+    """Draw ``draw(ax, summary)`` as the study report's figures are drawn, save it, add it to ``rep``."""
+    drawn = plots.draw_on_axes(lambda ax: draw(ax, summary))
+    plots.save_png(drawn, path)
+    rep.figure(path, caption, width_in=drawn.size_in[0], min_text_pt=drawn.smallest_text_pt(draw=False))
 
 
-def _fmt(x, spec=".4g") -> str:
-    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
+def _num(x, digits: int = 4, unit: str = "") -> str:
+    """:func:`casapeak.report.numbers.number`, NaN as a missing value."""
+    return NO_VALUE if x is None or (isinstance(x, float) and not np.isfinite(x)) else number(x, unit, digits)
+
+
+def _unit(axis) -> str:
+    """SI unit of an axis's error: rad for a rotation (``theta_*``), else m."""
+    return "rad" if str(axis).startswith("theta") else "m"
 
 
 @shared_parameters(summary=_SUMMARY)
@@ -188,18 +232,20 @@ def fleet_table_rows(summary: dict) -> list[list[str]]:
     Returns
     -------
     list of list of str
-        The rows, in the columns of ``TABLE_HEADERS`` (``-`` for a missing number).
+        The rows, in the columns of ``TABLE_HEADERS``, numbers written by
+        :func:`casapeak.report.numbers.number` (:data:`~casapeak.report.numbers.NO_VALUE` for a
+        missing one).
     """
     rows = []
     for r in summary["variants"]:
         m = r.get("margins") or {}
         mr = (r["axes"].get(r["axis"], {}) if r["status"] == "complete" else {}).get("margins_robust_filter") or {}
         price = (r["axes"].get(r["axis"], {}) if r["status"] == "complete" else {}).get("price_of_robustness")
-        rows.append([r["name"], r["role"], r["status"], _fmt(r["alpha"]), _fmt(price, ".3f"),
-                     _fmt(mr.get("alpha_star")), _fmt(r["rho"]),
-                     _fmt(m.get("gain_margin_db"), ".2f"), _fmt(m.get("phase_margin_deg"), ".1f"),
-                     _fmt(mr.get("gain_margin_db"), ".2f"), _fmt(mr.get("phase_margin_deg"), ".1f"),
-                     _fmt(r.get("change_percent"), "+.1f"), r.get("error") or ""])
+        rows.append([r["name"], r["role"], r["status"], _num(r["alpha"]), _num(price, 3),
+                     _num(mr.get("alpha_star")), _num(r["rho"]),
+                     _num(m.get("gain_margin_db"), 3), _num(m.get("phase_margin_deg"), 3),
+                     _num(mr.get("gain_margin_db"), 3), _num(mr.get("phase_margin_deg"), 3),
+                     _num(r.get("change_percent"), 3), r.get("error") or ""])
     return rows
 
 
@@ -224,22 +270,23 @@ def fleet_table_text(summary: dict) -> str:
     lines.append("")
     if rob["status"] == "designed":
         for axis, alpha in rob["alpha"].items():
-            f = "; ".join(f"f0={p['freq_hz']:.4g} Hz rho={p['rho']:.4g} eta={p['eta']:.3g}"
+            f = "; ".join(f"f0={_num(p['freq_hz'], unit='Hz')} rho={_num(p['rho'])} eta={_num(p['eta'], 3)}"
                           for p in rob["filters"][axis])
             ag = rob["axes"][axis]["agreement"]
-            lines.append(f"robust filter {axis}: alpha={alpha:.6g} {f} (NLP {_fmt(ag.get('alpha_nlp'), '.6g')}, "
-                         f"CCCP {_fmt(ag.get('alpha_cccp'), '.6g')}: {ag.get('explanation')})")
+            lines.append(f"robust filter {axis}: alpha={_num(alpha, 6)} {f} (NLP {_num(ag.get('alpha_nlp'), 6)}, "
+                         f"CCCP {_num(ag.get('alpha_cccp'), 6)}: {ag.get('explanation')})")
         for h in rob["held_out"]:
             if h["status"] == "complete":
-                lines.append(f"held out {h['name']}: {h['axis']} p2p {h['p2p_without']:.4g} -> {h['p2p_with']:.4g} "
-                             f"({h['change_percent']:+.1f} %)")
+                unit = _unit(h["axis"])
+                lines.append(f"held out {h['name']}: {h['axis']} p2p {_num(h['p2p_without'], unit=unit)} -> "
+                             f"{_num(h['p2p_with'], unit=unit)} ({_num(h['change_percent'], 3, '%')})")
             else:
                 lines.append(f"held out {h['name']}: failed: {h.get('error')}")
     else:
         lines.append(f"robust design {rob['status']}: {rob.get('error')}")
     t = summary["timings_s"]
-    lines.append(f"time: studies {t['studies_s']:.1f} s, robust design {t['robust_design_s']:.1f} s, held-out scans "
-                 f"{t['held_out_s']:.1f} s on {summary['cluster']['workers']} worker(s)")
+    lines.append(f"time: studies {_num(t['studies_s'], 3, 's')}, robust design {_num(t['robust_design_s'], 3, 's')}, "
+                 f"held-out scans {_num(t['held_out_s'], 3, 's')} on {summary['cluster']['workers']} worker(s)")
     return "\n".join(lines)
 
 
@@ -271,30 +318,32 @@ def write_fleet_report(folder, summary: dict) -> Path:
         for axis, alpha in rob["alpha"].items():
             ag = rob["axes"][axis]["agreement"]
             for p in rob["filters"][axis]:
-                rows.append([axis, _fmt(alpha, ".6g"), _fmt(p["freq_hz"]), _fmt(p["rho"]), _fmt(p["eta"], ".3g"),
-                             _fmt(ag.get("alpha_nlp"), ".6g"), _fmt(ag.get("alpha_cccp"), ".6g"),
+                rows.append([axis, _num(alpha, 6), _num(p["freq_hz"]), _num(p["rho"]), _num(p["eta"], 3),
+                             _num(ag.get("alpha_nlp"), 6), _num(ag.get("alpha_cccp"), 6),
                              ag.get("explanation", "")])
         rep.table(["axis", "alpha", "f0 [Hz]", "rho", "eta", "alpha NLP", "alpha CCCP", "cross-check"], rows)
         rep.table(["held-out variant", "status", "p2p without", "p2p with robust filter", "change [%]"],
-                  [[h["name"], h["status"], _fmt(h.get("p2p_without")), _fmt(h.get("p2p_with")),
-                    _fmt(h.get("change_percent"), "+.1f")] for h in rob["held_out"]])
+                  [[h["name"], h["status"], _num(h.get("p2p_without"), unit=_unit(h.get("axis"))),
+                    _num(h.get("p2p_with"), unit=_unit(h.get("axis"))),
+                    _num(h.get("change_percent"), 3)] for h in rob["held_out"]])
     else:
         rep.paragraph(f"Robust design {rob['status']}: {rob.get('error')}")
         if rob.get("culprits"):
             rep.paragraph(f"Variants that make it infeasible: {', '.join(rob['culprits'])}.")
     if _complete(summary):
         rep.heading("Spread over the fleet", 2)
-        rep.figure(_save(plot_alpha_spread, summary, figs / "alpha.png"), "Own alpha per variant; dashed: robust alpha")
-        rep.figure(_save(plot_rho_spread, summary, figs / "rho.png"), "Own rho per variant; dashed: robust rho")
-        rep.figure(_save(lambda ax, s: plot_margins(ax, s, "phase_margin_deg"), summary, figs / "phase_margin.png"),
-                   "Phase margin with the own and with the robust filter")
-        rep.figure(_save(lambda ax, s: plot_margins(ax, s, "gain_margin_db"), summary, figs / "gain_margin.png"),
-                   "Gain margin with the own and with the robust filter")
+        _save(rep, plot_alpha_spread, summary, figs / "alpha.png", "Own alpha per variant; dashed: robust alpha")
+        _save(rep, plot_rho_spread, summary, figs / "rho.png", "Own rho per variant; dashed: robust rho")
+        _save(rep, lambda ax, s: plot_margins(ax, s, "phase_margin_deg"), summary, figs / "phase_margin.png",
+              "Phase margin with the own and with the robust filter")
+        _save(rep, lambda ax, s: plot_margins(ax, s, "gain_margin_db"), summary, figs / "gain_margin.png",
+              "Gain margin with the own and with the robust filter")
     if any(h["status"] == "complete" for h in rob.get("held_out", [])):
-        rep.figure(_save(plot_held_out, summary, figs / "held_out.png"),
-                   "Held-out variants: peak-to-peak error without and with the robust filter")
+        _save(rep, plot_held_out, summary, figs / "held_out.png",
+              "Held-out variants: peak-to-peak error without and with the robust filter")
     t = summary["timings_s"]
-    rep.key_values({"workers": summary["cluster"]["workers"], "studies [s]": t["studies_s"],
-                    "robust design [s]": t["robust_design_s"], "held-out scans [s]": t["held_out_s"],
-                    "mean time per variant study [s]": t["variant_mean_s"]}, caption="Timings")
+    rep.key_values({"workers": summary["cluster"]["workers"], "studies": _num(t["studies_s"], 3, "s"),
+                    "robust design": _num(t["robust_design_s"], 3, "s"),
+                    "held-out scans": _num(t["held_out_s"], 3, "s"),
+                    "mean time per variant study": _num(t["variant_mean_s"], 3, "s")}, caption="Timings")
     return rep.write_html(folder / REPORT_FILE)

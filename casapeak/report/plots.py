@@ -24,7 +24,7 @@ import io
 import math
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -73,6 +73,7 @@ __all__ = [
     "margin_circle_distance",
     "worst_index",
     "DEFAULT_DPI",
+    "draw_on_axes",
 ]
 
 #: Resolution of every PNG unless the caller asks otherwise: twice the 96 px per inch at which the
@@ -1659,6 +1660,32 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
         fig.suptitle(title or f"Bode diagram of the peak filter (axis ${_math_sub('', axis_name)}$)")
         _finish(fig)
         return Plotted(fig, data)
+
+
+# --- a figure of one axes for other reports ------------------------------------------------------
+def draw_on_axes(draw: Callable[[Any], Mapping | None], figsize_in: tuple[float, float] = (7.0, 3.4)) -> Plotted:
+    """A figure of one axes drawn by ``draw`` in the style of this module's figures.
+
+    The same rc settings, constrained layout, resolution and plain-text log axes as the study
+    report's figures, for a figure another report draws on a given axes (the fleet report).
+
+    Parameters
+    ----------
+    draw : callable
+        ``draw(ax) -> dict or None``: draws on the axes and returns what it plotted.
+    figsize_in : (float, float)
+        Width and height of the figure in inches; at most :data:`MAX_WIDTH_IN` wide.
+
+    Returns
+    -------
+    Plotted
+        The figure, with ``draw``'s dict as its data.
+    """
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in)
+        data = draw(fig.add_subplot())
+        _finish(fig)
+    return Plotted(fig, dict(data or {}))
 
 
 # --- draw and save in one call ---------------------------------------------------------------
