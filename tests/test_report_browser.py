@@ -1,4 +1,4 @@
-"""The HTML report of a small study opened in a real browser, as a new reader would open it.
+"""The HTML reports (a small study's and a fleet's) opened in a real browser, as a new reader would open them.
 
 Headless Chromium (Debian's ``chromium`` package, installed by ``.ci/run``) is driven over the
 DevTools protocol (a websocket, with the ``websockets`` package): the page is loaded at 1280 x 900
@@ -117,10 +117,22 @@ def test_report_of_a_2x2_plant_in_mm_in_headless_chromium(stranger_study, tmp_pa
     _check_in_browser(stranger_study, tmp_path, min_figures=8)
 
 
+def test_fleet_report_in_headless_chromium(tmp_path):
+    # the fleet summary of tests/test_fleet_report.py, one variant's rho off 1 by rounding
+    from casapeak.fleet.report import write_fleet_report
+
+    summary = json.loads((Path(__file__).parent / "data" / "fleet_summary.json").read_text())
+    summary["variants"][1]["rho"] = 0.99999999997
+    _check_html_in_browser(write_fleet_report(tmp_path / "fleet", summary), tmp_path, min_figures=5)
+
+
 def _check_in_browser(run: Path, tmp_path: Path, min_figures: int) -> None:
     folder = tmp_path / "run"
     shutil.copytree(run, folder)
-    html = study_report(folder)[0]
+    _check_html_in_browser(study_report(folder)[0], tmp_path, min_figures)
+
+
+def _check_html_in_browser(html: Path, tmp_path: Path, min_figures: int) -> None:
     profile = tmp_path / "chromium-profile"
     profile.mkdir()
     proc, ws_url = _start_chromium(profile)
