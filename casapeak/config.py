@@ -592,8 +592,7 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
             relative = "" if Path(fmu).expanduser().is_absolute() else ", relative to the config's folder"
             problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}{relative})")
         elif config is not None:
-            from casapeak.fmu.conformance import check_channels
-            from casapeak.fmu_config import disturbance_name_problems
+            from casapeak.fmu.conformance import check_channels, disturbance_name_problems
 
             plant, point = config["plant"], config["operating_point"]
             axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None

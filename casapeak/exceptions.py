@@ -14,7 +14,7 @@ __all__ = ["interrupted", "CasapeakError", "ProblemListMixin", "DimensionError",
            "MeasuredDataError", "PreconditionError", "FMUError",
            "FMUArchiveError", "ModelDescriptionError", "UnknownVariableError", "CapabilityError",
            "FMUCallError", "FMUCrashError", "FMUProtocolError", "FMUTimeoutError", "InstabilityError",
-           "ExperimentError", "SpecificationError", "InfeasibleError", "SolverError", "ConfigError",
+           "ExperimentError", "SpecificationError", "InfeasibleError", "RobustInfeasibleError", "SolverError", "ConfigError",
            "ResultsError", "DocstringError"]
 
 
@@ -115,6 +115,25 @@ class SpecificationError(CasapeakError, ValueError):
 
 class InfeasibleError(CasapeakError, RuntimeError):
     """No feasible design exists for the specification (e.g. even alpha_min fails)."""
+
+
+class RobustInfeasibleError(InfeasibleError):
+    """No one filter satisfies (20)-(22) for every training variant; ``.variants`` names the culprits.
+
+    Parameters
+    ----------
+    message : str
+        What failed.
+    variants : list of str
+        The culprit variants (empty where they could not be named), kept in ``.variants``.
+    details : dict, optional
+        Per-axis findings of the diagnosis, kept in ``.details``.
+    """
+
+    def __init__(self, message: str, variants: list[str], details: dict | None = None):
+        super().__init__(message)
+        self.variants = list(variants)
+        self.details = dict(details or {})
 
 
 class PreconditionError(ProblemListMixin, InfeasibleError):

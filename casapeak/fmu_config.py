@@ -26,16 +26,12 @@ from pathlib import Path
 
 from casapeak.config import STAGE_AXES, default_config, validate
 from casapeak.exceptions import ConfigError
+from casapeak.fmu.conformance import disturbance_name_problems, variable_kind
 
 __all__ = ["config_for_fmu", "pair_names", "disturbance_name_problems", "DEFAULT_LINE"]
 
 #: The default disturbance line: 5 Hz, 1 micro-unit of the scanned output (a designer edits it).
 DEFAULT_LINE = {"freq_hz": 5.0, "amplitude": 1e-6, "harmonics": 1}
-
-
-def _kind_of(name: str, variables: dict) -> str:
-    v = variables.get(name)
-    return "the FMU has no such variable" if v is None else f"it is a {v.causality} of type {v.type_name}"
 
 
 def pair_names(description, pairs: Sequence[str] | None = None) -> tuple[list[str], list[str]]:
@@ -78,10 +74,10 @@ def pair_names(description, pairs: Sequence[str] | None = None) -> tuple[list[st
             problems.append(f"--pair {text!r}: expected INPUT:OUTPUT")
             continue
         if name_in not in real_in:
-            problems.append(f"--pair {text!r}: {name_in!r} is not a real input ({_kind_of(name_in, variables)}); "
+            problems.append(f"--pair {text!r}: {name_in!r} is not a real input ({variable_kind(name_in, variables)}); "
                             f"the inputs are {real_in}")
         if name_out not in real_out:
-            problems.append(f"--pair {text!r}: {name_out!r} is not a real output ({_kind_of(name_out, variables)}); "
+            problems.append(f"--pair {text!r}: {name_out!r} is not a real output ({variable_kind(name_out, variables)}); "
                             f"the outputs are {real_out}")
         inputs.append(name_in)
         outputs.append(name_out)
@@ -160,40 +156,3 @@ def config_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: s
     config["disturbance"]["lines"] = [{"at": f"output:{scan}", **DEFAULT_LINE}]
     config["output"]["folder"] = str(config_path.parent / "results" / config_path.stem)
     return validate(config, source=f"configuration for {fmu.name}")
-
-
-def disturbance_name_problems(config: dict, fmu_path) -> list[str]:
-    """Problems of the ``[disturbance]`` table's ``input:NAME`` signals against the FMU's description.
-
-    The plant's own channels, parameters and operating point are checked by
-    :func:`casapeak.fmu.conformance.check_channels`; this adds the disturbance's inputs, so that
-    :func:`casapeak.config.load_config` reports every name problem at once (no code is loaded).
-
-    Parameters
-    ----------
-    config : dict
-        A validated study configuration; nothing is checked unless ``plant.source`` is ``"fmu"``.
-    fmu_path : str or Path
-        The FMU whose model description the names are checked against.
-
-    Returns
-    -------
-    list of str
-        One message per disturbance component whose ``at`` is ``input:NAME`` with ``NAME`` not a
-        real input of the FMU (empty: no problems).
-    """
-    from casapeak.fmu import check_archive
-
-    if config["plant"]["source"] != "fmu":
-        return []
-    variables = {v.name: v for v in check_archive(fmu_path).description.variables}
-    pool = [n for n, x in variables.items() if x.causality == "input" and x.is_real]
-    problems = []
-    for key in ("lines", "position_lines", "noise"):
-        for i, comp in enumerate(config["disturbance"][key]):
-            kind, _, name = comp["at"].partition(":")
-            v = variables.get(name)
-            if kind == "input" and (v is None or v.causality != "input" or not v.is_real):
-                problems.append(f"disturbance.{key}[{i}].at: {name!r} is not a real input of {Path(fmu_path).name} "
-                                f"({_kind_of(name, variables)}); its inputs are {pool}")
-    return problems

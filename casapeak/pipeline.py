@@ -32,6 +32,7 @@ from casapeak.exceptions import ConfigError, InstabilityError, SpecificationErro
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
+from casapeak.study.context import design_spectra, fmu_work, scan_call, scan_setup
 from casapeak.verification import stage_verification
 
 __all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",
@@ -256,38 +257,6 @@ class Study:
         self.run.save_stage(name, summary, arrays)
         self.log(f"[{name}] done in {summary['wall_time_s']:.2f} s")
         return summary
-
-
-def _call(context, function, args, kwargs):
-    """Adapter for :meth:`FMUModel.run`: call ``function`` where the FMU lives (context unused)."""
-    return function(*args, **kwargs)
-
-
-def fmu_work(study: Study, function, *args, **kwargs):
-    """Run FMU work (a scan, an identification) in a worker process when ``plant.isolated``.
-
-    A segfault, abort, hang or runaway allocation in the FMU then ends the worker and raises
-    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. The work's
-    progress bars are forwarded from the worker and drawn here, on a terminal. The worker is the
-    study's (:meth:`Study.fmu_model`), started once for all its FMU stages.
-
-    Parameters
-    ----------
-    study : Study
-        The running study (its ``plant.isolated``, FMU path and time limit).
-    function : callable
-        A module-level function (the worker imports it by name), called as
-        ``function(*args, **kwargs)``; its first argument is usually the FMU path.
-    *args, **kwargs
-        Data only (arrays, numbers, strings, casapeak's wire classes): they cross the process
-        boundary by :mod:`casapeak.fmu.wire`.
-    """
-    if not study.config["plant"]["isolated"]:
-        return function(*args, **kwargs)
-    from casapeak.scan.c_loop import library
-
-    library()  # built here: the worker may not start a compiler, and loads it from the caller's cache
-    return study.fmu_model().run(_call, function, args, kwargs)
 
 
 # --- stages -------------------------------------------------------------------------------------
@@ -543,48 +512,6 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
     return summary, arrays
 
 
-def scan_call(study: Study) -> tuple[Any, dict]:
-    """The setpoint and keyword arguments of :func:`casapeak.scan.run_scan` for this study's scan.
-
-    One place for the plant's names, the scan set-up and the disturbance, so that every scan of
-    the study (the scan stage, the verification stage's scan with the filters, a fleet's scan of a
-    held-out machine) runs the same experiment.
-
-    Parameters
-    ----------
-    study : Study
-        A study whose plant and controllers stages are complete.
-    """
-    rec, sc = study.recipe, scan_setup(study)
-    kwargs = {"seed": study.config["scan"]["seed"], "parameters": study.parameters, "progress": study.progress,
-              "sample_rate_hz": study.config["controllers"]["sample_rate_hz"], "axes": list(rec.outputs),
-              "actuators": rec.actuators, "stroke": dict(sc.stroke) or None,
-              "feedforward_mass_kg": sc.feedforward_for(study.model_parameters(), study.tuning_plant_frd()),
-              "disturbance": rec.disturbance or None, "start_where_fmu_starts": sc.start_m is None,
-              "solver": "rk4" if "ModelExchange" in study.load("plant")[0]["kinds"] else "cs"}
-    return sc.setpoint(), kwargs
-
-
-def scan_setup(study: Study):
-    """The recipe's scan set-up with its settle time resolved (``settle_s`` None: from the scanned
-    axis's crossover in the controllers stage, :meth:`ScanSetup.settle_for`, at most half of
-    ``constant_velocity_s``).
-
-    Parameters
-    ----------
-    study : Study
-        A study whose controllers stage is complete (when the settle time is ``auto``).
-    """
-    import dataclasses
-
-    sc = study.recipe.scan
-    if sc.settle_s is not None:
-        return sc
-    fc = study.load("controllers")[0]["margins"].get(sc.axis, {}).get("crossover_hz", float("nan"))
-    # at most half the constant-velocity time, so that a window remains
-    return dataclasses.replace(sc, settle_s=min(sc.settle_for(float(fc)), 0.5 * sc.constant_velocity_s))
-
-
 def _scan_summary(study: Study, setpoint) -> dict:
     """Set-up and expected disturbance frequencies of a scan (the cogging pitch only if the FMU has it)."""
     sc = study.recipe.scan
@@ -745,7 +672,7 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
 
 def stage_design(study: Study) -> tuple[dict, dict]:
     """The design problem, solved by IPOPT and by the CCCP, cross-checked."""
-    from casapeak.design import DesignProblem, DesignSettings, design, harmonic_filters, save_design
+    from casapeak.design import DesignProblem, DesignSettings, alpha_profile, design, harmonic_filters, save_design
 
     dc = study.config["design"]
     spec_summary, spec = study.load("spectrum")
@@ -774,7 +701,7 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
                     if on)
     designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
-    e_spec, d_bins = _design_spectra(study, P)
+    e_spec, d_bins = design_spectra(study, P)
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
                 peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
                                     "rule": "the error spectrum's largest line in 1-100 Hz, refined by a parabola through the "
@@ -783,47 +710,11 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
-        arrays.update(_alpha_profile(problem.axis(axis), d))
+        arrays.update(alpha_profile(problem.axis(axis), d))
     summary = {"axes": {a: d.to_dict() for a, d in designs.items()},
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
                "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict()}
     return summary, arrays
-
-
-def _design_spectra(study: Study, P: FRD):
-    """The scan's error spectrum and ``d = S^-1 e`` at its bins (before mapping), for the export.
-
-    The error spectrum is the spectrum stage's, as it saved it (the same numbers; computing it
-    again from the scan's records took a third of this function's time); a spectrum stage that
-    saved no error spectrum (an override) gets it computed from the records.
-    """
-    from casapeak.spectrum import Spectrum, disturbance_spectrum, error_spectrum
-
-    spec_summary, spec = study.load("spectrum")
-    scan_summary, scan_arrays = study.load("scan")
-    t_s = scan_arrays["t_s"]
-    if {"e_freq_hz", "e_re", "e_im"} <= set(spec) and {"window", "normalisation", "detrend", "t_window_s"} <= set(
-            spec_summary):
-        value = np.empty(spec["e_re"].shape, dtype=complex)
-        value.real, value.imag = spec["e_re"], spec["e_im"]
-        e_spec = Spectrum(freq_hz=spec["e_freq_hz"], value=value, axes=tuple(study.axes),
-                          window=spec_summary["window"], normalisation=spec_summary["normalisation"],
-                          detrend=spec_summary["detrend"], t_window_s=tuple(spec_summary["t_window_s"]),
-                          sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
-    else:
-        e_spec = error_spectrum(t_s, scan_arrays["error"], t_window_s=tuple(scan_summary["constant_velocity_window_s"]),
-                                axes=study.axes)
-    S = (P @ study.controllers().frd(P.omega)).sensitivity()
-    return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
-
-
-def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:
-    """Largest feasible alpha against rho (first filter; eta and f0 of the chosen design)."""
-    chosen = axis_design.chosen["params"]
-    spec = ap.filters[0]
-    rho = np.logspace(np.log10(spec.rho_min), np.log10(spec.rho_max), n_rho)
-    Q = np.array([ap.q_from_params([dict(chosen[0], rho=r)] + list(chosen[1:])) for r in rho])
-    return {f"{ap.name}_profile_rho": rho, f"{ap.name}_profile_alpha": ap.batch_alpha_star(Q)}
 
 
 def stage_evaluation(study: Study) -> tuple[dict, dict]:

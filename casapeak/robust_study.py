@@ -33,12 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak.exceptions import InfeasibleError, ResultsError, SpecificationError
+from casapeak.exceptions import InfeasibleError, ResultsError, RobustInfeasibleError, SpecificationError
 from casapeak.frd import FRD
 
 __all__ = ["VARIANTS_FOLDER", "ROBUSTNESS_FILE", "RobustStudyResult", "design_settings", "axis_filters",
            "disturbance_envelope", "named_plant", "robust_problem", "study_design_inputs", "variant_config",
-           "stage_robust_design", "stage_robust_filter", "run_robust_study", "check_robust_call"]
+           "stage_robust_design", "stage_robust_filter", "run_robust_study", "check_robust_call",
+           "diagnose_infeasible"]
 
 logger = logging.getLogger(__name__)
 
@@ -239,6 +240,72 @@ def _disturbance(config: dict, inputs: dict[str, dict]) -> dict[str, np.ndarray]
     return disturbance_envelope(inputs, axes)
 
 
+def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[str, dict]:
+    """Which training variants make the common problem infeasible, per axis.
+
+    A dense scan of the filter parameters (:func:`casapeak.design.scan` on the common problem)
+    gives each variant's ``alpha_v(q)`` on its own rows (same filter, same disturbance envelope);
+    the common ``alpha(q) = min_v alpha_v(q)``. At the point where it is largest, the variants
+    with ``alpha_v < alpha_min`` are the culprits; ``alone_feasible`` says whether a variant
+    would be feasible by itself.
+
+    Parameters
+    ----------
+    inputs : dict of str to dict
+        Each plant's design inputs by name (:func:`study_design_inputs`, or a fleet's
+        :func:`casapeak.fleet.tasks.design_inputs`): ``plant``, ``controllers``, ``d_abs``, ...
+    config : dict
+        The base study configuration (design settings, axes, solvers).
+    problem : DesignProblem
+        The common problem (:func:`robust_problem`), whose disturbance and filters each
+        variant's own rows use.
+
+    Returns
+    -------
+    dict of str to dict
+        Per axis: ``culprits``, ``alpha_common_best``, ``params`` (the best common filter),
+        ``alpha_at_best`` per variant, ``alone_feasible`` per variant and ``explanation``.
+
+    Raises
+    ------
+    RobustInfeasibleError
+        When no variant is below ``alpha_min`` at the scan's best point (the scan is too coarse
+        to name culprits); ``.details`` holds the per-axis findings.
+    """
+    from casapeak.design import DesignProblem, scan
+
+    names = list(inputs)
+    alpha_min = problem.settings.alpha_bounds[0]
+    out = {}
+    for axis in problem.design_axes:
+        common = problem.axis(axis)
+        sc = scan(common)
+        per = np.vstack([
+            DesignProblem([named_plant(inputs[n]["plant"], n)], [inputs[n]["controllers"]],
+                          {axis: problem.disturbance_abs[axis]}, {axis: problem.filters[axis]},
+                          problem.settings).axis(axis).batch_alpha_star(sc.Q)
+            for n in names])
+        worst = per.min(axis=0)
+        b = int(np.argmax(worst))
+        params = common.params_from_q(sc.Q[b])
+        culprits = [n for n, a in zip(names, per[:, b]) if a < alpha_min]
+        alone = {n: bool(per[i].max() >= alpha_min) for i, n in enumerate(names)}
+        at = ", ".join(f"{n}: alpha {per[names.index(n), b]:.4g}" for n in culprits)
+        explanation = (f"axis {axis}: at the best common filter (rho={params[0]['rho']:.3g}, "
+                       f"f0={params[0]['freq_hz']:.4g} Hz) the largest common alpha is {worst[b]:.4g} "
+                       f"< alpha_min {alpha_min:.4g}; held back by {at}")
+        lone = [n for n, ok in alone.items() if not ok]
+        if lone:
+            explanation += f"; infeasible even alone: {lone}"
+        out[axis] = {"culprits": culprits, "alpha_common_best": float(worst[b]), "params": params,
+                     "alpha_at_best": {n: float(per[i, b]) for i, n in enumerate(names)},
+                     "alone_feasible": alone, "explanation": explanation}
+    if not any(d["culprits"] for d in out.values()):
+        raise RobustInfeasibleError("the common design is infeasible but no variant is below alpha_min at the "
+                                    "scan's best point; the scan is too coarse to name culprits", [], out)
+    return out
+
+
 def stage_robust_design(study, studies: dict) -> tuple[dict, dict]:
     """The ``design`` stage of a robust study: one problem on every plant, both solvers, cross-checked.
 
@@ -259,8 +326,8 @@ def stage_robust_design(study, studies: dict) -> tuple[dict, dict]:
         The stage summary (per-axis designs, filters, sigma, r_m, settings and the ``robust``
         record with the price of robustness per plant) and its arrays (alpha profiles).
     """
-    from casapeak.design import design, save_design
-    from casapeak.pipeline import _alpha_profile, _design_spectra
+    from casapeak.design import alpha_profile, design, save_design
+    from casapeak.study.context import design_spectra
 
     config = study.config
     dc = config["design"]
@@ -272,15 +339,13 @@ def stage_robust_design(study, studies: dict) -> tuple[dict, dict]:
     try:
         designs = design(problem, tie_break=dc["tie_break"], solvers=_solvers(config))
     except InfeasibleError as err:
-        from casapeak.fleet.robust import diagnose_infeasible
-
         try:
             diagnosis = "; ".join(d["explanation"] for d in diagnose_infeasible(inputs, config, problem).values())
         except InfeasibleError as inner:  # the scan could not name the plants
             diagnosis = str(inner)
         raise InfeasibleError(f"no one filter satisfies (20)-(22) on all {len(inputs)} plants {list(inputs)}: "
                               f"{err}; {diagnosis}") from err
-    e_spec, d_bins = _design_spectra(study, inputs[config["robust"]["base_name"]]["plant"])
+    e_spec, d_bins = design_spectra(study, inputs[config["robust"]["base_name"]]["plant"])
     rule = ("the median over the plants of each error spectrum's largest line in 1-100 Hz"
             if dc["peak_frequency_hz"] == "auto" else "given in the configuration")
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
@@ -289,7 +354,7 @@ def stage_robust_design(study, studies: dict) -> tuple[dict, dict]:
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
-        arrays.update(_alpha_profile(problem.axis(axis), d))
+        arrays.update(alpha_profile(problem.axis(axis), d))
     filters = {a: d.chosen["params"] for a, d in designs.items()}
     robust = {"plants": list(inputs), "base": config["robust"]["base_name"],
               "disturbance": config["robust"]["disturbance"], "peak_frequency_hz": f0,

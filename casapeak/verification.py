@@ -204,7 +204,7 @@ def stage_verification(study) -> tuple[dict, dict]:
         The stage's JSON summary and its arrays.
     """
     from casapeak.evaluate import peak_filters_from_params
-    from casapeak.pipeline import fmu_work, scan_call
+    from casapeak.study.context import fmu_work, scan_call
 
     design_summary, _ = study.load("design")
     ev_summary, ev_arrays = study.load("evaluation")

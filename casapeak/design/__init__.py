@@ -15,7 +15,7 @@
 """
 
 from casapeak.design.cccp import CCCPSolver, solve_cccp
-from casapeak.design.crosscheck import TIE_BREAKS, AxisDesign, design_axis, local_scan, near_optimal, scan
+from casapeak.design.crosscheck import TIE_BREAKS, AxisDesign, alpha_profile, design_axis, local_scan, near_optimal, scan
 from casapeak.design.export import load_design, recheck, save_design
 from casapeak.design.global_check import GlobalOptimum, compare_with_global, exact_maximum
 from casapeak.design.near_optimal import RhoRange, near_optimal_range, near_optimal_ranges
@@ -29,7 +29,7 @@ __all__ = ["AxisDesign", "AxisProblem", "CCCPSolver", "ConstraintCheck", "Design
            "DesignSolution", "NLPSolver", "PeakFilterSpec", "TIE_BREAKS", "Variant", "design_axis", "load_design",
            "near_optimal", "recheck", "save_design", "scan", "solve_cccp", "solve_nlp", "design", "Recipe",
            "harmonic_filters", "problem_from_scan", "local_scan", "GlobalOptimum", "compare_with_global",
-           "exact_maximum", "RhoRange", "near_optimal_range", "near_optimal_ranges"]
+           "exact_maximum", "RhoRange", "near_optimal_range", "near_optimal_ranges", "alpha_profile"]
 
 
 def design(problem: DesignProblem, tie_break: str = "max_alpha", **kwargs) -> dict[str, AxisDesign]:

@@ -827,4 +827,28 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
 
 
 __all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ParameterScan", "TIE_BREAKS", "cccp_outcome", "design_axis",
-           "local_scan", "near_optimal", "regime", "scan", "KINDS"]
+           "local_scan", "near_optimal", "regime", "scan", "KINDS", "alpha_profile"]
+
+
+def alpha_profile(ap, axis_design: AxisDesign, n_rho: int = 200) -> dict[str, np.ndarray]:
+    """Largest feasible alpha against rho of the first filter, eta and f0 held at the chosen design's.
+
+    Parameters
+    ----------
+    ap : AxisProblem
+        The axis's problem (its filters' rho bounds and its batch evaluation of alpha*).
+    axis_design : AxisDesign
+        The axis's design; its chosen filter parameters give eta, f0 and the other filters.
+    n_rho : int
+        Points of the profile, log-spaced over the first filter's ``[rho_min, rho_max]``.
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``<axis>_profile_rho`` and ``<axis>_profile_alpha`` (the study's design arrays).
+    """
+    chosen = axis_design.chosen["params"]
+    spec = ap.filters[0]
+    rho = np.logspace(np.log10(spec.rho_min), np.log10(spec.rho_max), n_rho)
+    Q = np.array([ap.q_from_params([dict(chosen[0], rho=r)] + list(chosen[1:])) for r in rho])
+    return {f"{ap.name}_profile_rho": rho, f"{ap.name}_profile_alpha": ap.batch_alpha_star(Q)}

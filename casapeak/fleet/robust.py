@@ -26,7 +26,7 @@ import numpy as np
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import InfeasibleError, SolverError
 from casapeak.fleet.errors import RobustInfeasibleError
-from casapeak.robust_study import axis_filters, design_settings, disturbance_envelope, named_plant
+from casapeak.robust_study import axis_filters, design_settings, diagnose_infeasible, disturbance_envelope, named_plant
 from casapeak.robust_study import robust_problem as _study_robust_problem
 
 __all__ = ["RobustDesign", "design_settings", "axis_filters", "robust_problem", "design_robust",
@@ -169,69 +169,6 @@ def _solver_brief(s: dict | None) -> dict | None:
     if s is None:
         return None
     return {k: s.get(k) for k in ("solver", "alpha", "alpha_certified", "params", "status", "success", "wall_time_s")}
-
-
-@shared_parameters(training_inputs=_TRAINING_INPUTS)
-def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[str, dict]:
-    """Which training variants make the common problem infeasible, per axis.
-
-    A dense scan of the filter parameters (:func:`casapeak.design.scan` on the common problem)
-    gives each variant's ``alpha_v(q)`` on its own rows (same filter, same disturbance envelope);
-    the common ``alpha(q) = min_v alpha_v(q)``. At the point where it is largest, the variants
-    with ``alpha_v < alpha_min`` are the culprits; ``alone_feasible`` says whether a variant
-    would be feasible by itself.
-
-    Parameters
-    ----------
-    {{training_inputs}}
-    problem : DesignProblem
-        The common problem (:func:`robust_problem`), whose disturbance and filters each
-        variant's own rows use.
-
-    Returns
-    -------
-    dict of str to dict
-        Per axis: ``culprits``, ``alpha_common_best``, ``params`` (the best common filter),
-        ``alpha_at_best`` per variant, ``alone_feasible`` per variant and ``explanation``.
-
-    Raises
-    ------
-    RobustInfeasibleError
-        When no variant is below ``alpha_min`` at the scan's best point (the scan is too coarse
-        to name culprits); ``.details`` holds the per-axis findings.
-    """
-    from casapeak.design import DesignProblem, scan
-
-    names = list(inputs)
-    alpha_min = problem.settings.alpha_bounds[0]
-    out = {}
-    for axis in problem.design_axes:
-        common = problem.axis(axis)
-        sc = scan(common)
-        per = np.vstack([
-            DesignProblem([named_plant(inputs[n]["plant"], n)], [inputs[n]["controllers"]],
-                          {axis: problem.disturbance_abs[axis]}, {axis: problem.filters[axis]},
-                          problem.settings).axis(axis).batch_alpha_star(sc.Q)
-            for n in names])
-        worst = per.min(axis=0)
-        b = int(np.argmax(worst))
-        params = common.params_from_q(sc.Q[b])
-        culprits = [n for n, a in zip(names, per[:, b]) if a < alpha_min]
-        alone = {n: bool(per[i].max() >= alpha_min) for i, n in enumerate(names)}
-        at = ", ".join(f"{n}: alpha {per[names.index(n), b]:.4g}" for n in culprits)
-        explanation = (f"axis {axis}: at the best common filter (rho={params[0]['rho']:.3g}, "
-                       f"f0={params[0]['freq_hz']:.4g} Hz) the largest common alpha is {worst[b]:.4g} "
-                       f"< alpha_min {alpha_min:.4g}; held back by {at}")
-        lone = [n for n, ok in alone.items() if not ok]
-        if lone:
-            explanation += f"; infeasible even alone: {lone}"
-        out[axis] = {"culprits": culprits, "alpha_common_best": float(worst[b]), "params": params,
-                     "alpha_at_best": {n: float(per[i, b]) for i, n in enumerate(names)},
-                     "alone_feasible": alone, "explanation": explanation}
-    if not any(d["culprits"] for d in out.values()):
-        raise RobustInfeasibleError("the common design is infeasible but no variant is below alpha_min at the "
-                                    "scan's best point; the scan is too coarse to name culprits", [], out)
-    return out
 
 
 def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = None, d_abs=None) -> dict:

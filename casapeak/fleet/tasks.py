@@ -280,7 +280,7 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
     study's own scan without them, as the study's ``verification`` stage does with its own filters.
 
     :func:`casapeak.verification.verify_on_plant` with the study's own experiment: the setpoint,
-    names, actuators, stroke, feedforward, disturbance and seed of :func:`casapeak.pipeline.scan_call`
+    names, actuators, stroke, feedforward, disturbance and seed of :func:`casapeak.study.context.scan_call`
     (the scan stage's), the controllers from the study's recipe, that scan's records as the
     baseline, and the ``evaluation`` stage's window (whole periods of ``f0``). With the study's own
     filters it gives its ``verification`` stage's numbers.
@@ -302,7 +302,8 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
         unnamed entries those of the first axis of ``filter_params``.
     """
     from casapeak.evaluate import peak_filters_from_params
-    from casapeak.pipeline import Study, fmu_work, scan_call
+    from casapeak.pipeline import Study
+    from casapeak.study.context import fmu_work, scan_call
     from casapeak.verification import verify_on_plant
 
     study = Study(config, _ReadOnlyRun(folder), progress=False, log=logger.debug)

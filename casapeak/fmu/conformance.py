@@ -23,7 +23,8 @@ from casapeak.exceptions import FMUError
 from casapeak.fmu.archive import check_archive
 from casapeak.fmu.description import ModelDescription, VariableInfo, parse_model_description
 
-__all__ = ["DEFAULT_LOCATIONS", "check_channels", "default_channels", "read_description"]
+__all__ = ["DEFAULT_LOCATIONS", "check_channels", "default_channels", "read_description", "variable_kind",
+           "disturbance_name_problems"]
 
 logger = logging.getLogger(__name__)
 
@@ -214,3 +215,51 @@ def check_channels(path, inputs: Sequence[str], outputs: Sequence[str], paramete
                  len(problems))
     return problems
 
+
+def variable_kind(name: str, variables: dict) -> str:
+    """What the FMU's variable ``name`` is, for a message saying why it cannot be used.
+
+    Parameters
+    ----------
+    name : str
+        The variable's name.
+    variables : dict of str to VariableInfo
+        The FMU's variables by name.
+    """
+    v = variables.get(name)
+    return "the FMU has no such variable" if v is None else f"it is a {v.causality} of type {v.type_name}"
+
+
+def disturbance_name_problems(config: dict, fmu_path) -> list[str]:
+    """Problems of the ``[disturbance]`` table's ``input:NAME`` signals against the FMU's description.
+
+    The plant's own channels, parameters and operating point are checked by
+    :func:`casapeak.fmu.conformance.check_channels`; this adds the disturbance's inputs, so that
+    :func:`casapeak.config.load_config` reports every name problem at once (no code is loaded).
+
+    Parameters
+    ----------
+    config : dict
+        A validated study configuration; nothing is checked unless ``plant.source`` is ``"fmu"``.
+    fmu_path : str or Path
+        The FMU whose model description the names are checked against.
+
+    Returns
+    -------
+    list of str
+        One message per disturbance component whose ``at`` is ``input:NAME`` with ``NAME`` not a
+        real input of the FMU (empty: no problems).
+    """
+    if config["plant"]["source"] != "fmu":
+        return []
+    variables = {v.name: v for v in check_archive(fmu_path).description.variables}
+    pool = [n for n, x in variables.items() if x.causality == "input" and x.is_real]
+    problems = []
+    for key in ("lines", "position_lines", "noise"):
+        for i, comp in enumerate(config["disturbance"][key]):
+            kind, _, name = comp["at"].partition(":")
+            v = variables.get(name)
+            if kind == "input" and (v is None or v.causality != "input" or not v.is_real):
+                problems.append(f"disturbance.{key}[{i}].at: {name!r} is not a real input of {Path(fmu_path).name} "
+                                f"({variable_kind(name, variables)}); its inputs are {pool}")
+    return problems

@@ -34,8 +34,8 @@ _SETTERS = {
 }
 _MAX_EVENT_ITERATIONS = 100
 
-# The unpacked FMU an instance is made from, as its constructor's docstring (and CSInstance's) names it.
-_UNZIPPED_FMU = """\
+#: The unpacked FMU an instance is made from, as its constructor's docstring (and CSInstance's) names it.
+UNZIPPED_FMU = """\
 unzip_dir : path
     Extraction folder of the FMU (see :func:`casapeak.fmu.archive.extract_archive`).
 label : str
@@ -53,7 +53,7 @@ def _pointer(a: np.ndarray):
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
-@shared_parameters(unzipped_fmu=_UNZIPPED_FMU)
+@shared_parameters(unzipped_fmu=UNZIPPED_FMU)
 class MEInstance:
     """A Model Exchange instance driven to continuous-time mode at time ``t``.
 

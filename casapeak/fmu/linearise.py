@@ -29,7 +29,7 @@ from casapeak.fmu.description import ModelDescription, VariableInfo
 from casapeak.fmu.instance import MEInstance
 
 __all__ = ["DEFAULT_REL_STEP", "DEFAULT_CROSSCHECK_RTOL", "FLOAT32_REL_STEP", "METHODS", "LinearModel",
-           "relative_step", "finite_difference", "directional", "linearise_instance"]
+           "LinearisationPoint", "relative_step", "finite_difference", "directional", "linearise_instance"]
 
 #: Default relative finite-difference step, eps**(1/3).
 DEFAULT_REL_STEP = float(np.finfo(float).eps ** (1.0 / 3.0))
@@ -48,7 +48,7 @@ inst : MEInstance
     A started Model Exchange instance; it is left at the operating point.
 description : ModelDescription
     The FMU's model description (its states, in state-vector order).
-point : _Point
+point : LinearisationPoint
     The operating point: ``inputs`` and ``outputs`` (VariableInfo, in column and row
     order), ``x0`` and ``u0`` (state and input values)."""
 _JACOBIANS = """\
@@ -137,8 +137,17 @@ def _nominal(var: VariableInfo) -> float:
 
 
 @dataclass
-class _Point:
-    """Resolved operating point of one linearisation."""
+class LinearisationPoint:
+    """Resolved operating point of one linearisation (made by the sessions of :mod:`casapeak.fmu.session`
+    and by :class:`casapeak.fmu.simulation.SimulationPlant`).
+
+    Attributes
+    ----------
+    inputs, outputs : list of VariableInfo
+        The inputs in the column order of B and D, the outputs in the row order of C and D.
+    x0, u0 : ndarray
+        The state and input values.
+    """
 
     inputs: list          # VariableInfo, in B/D column order
     outputs: list         # VariableInfo, in C/D row order
@@ -146,7 +155,7 @@ class _Point:
     u0: np.ndarray        # input values
 
 
-def _evaluate(inst: MEInstance, point: _Point, x: np.ndarray, u: np.ndarray):
+def _evaluate(inst: MEInstance, point: LinearisationPoint, x: np.ndarray, u: np.ndarray):
     inst.set_states(x)
     if point.inputs:
         inst.set_reals(point.inputs, u)
@@ -185,7 +194,7 @@ def relative_step(known: VariableInfo | None, outputs, rel_step: float = DEFAULT
 
 
 @shared_parameters(at_point=_AT_POINT, jacobians=_JACOBIANS)
-def finite_difference(inst: MEInstance, description: ModelDescription, point: _Point,
+def finite_difference(inst: MEInstance, description: ModelDescription, point: LinearisationPoint,
                       rel_step: float = DEFAULT_REL_STEP):
     """Central-difference Jacobians (A, B, C, D) and the steps used (per state, per input).
 
@@ -254,7 +263,7 @@ def _grouped(variables):
 
 
 @shared_parameters(at_point=_AT_POINT, jacobians=_JACOBIANS)
-def directional(inst: MEInstance, description: ModelDescription, point: _Point):
+def directional(inst: MEInstance, description: ModelDescription, point: LinearisationPoint):
     """Jacobians (A, B, C, D) from the FMU's directional derivatives, one column per call.
 
     FMI 3 arrays are asked for whole (the standard's value references name arrays), seeded one
@@ -307,7 +316,7 @@ def _difference(dd, fd) -> dict:
 
 
 @shared_parameters(at_point=_AT_POINT, jacobians=_JACOBIANS)
-def linearise_instance(inst: MEInstance, description: ModelDescription, point: _Point,
+def linearise_instance(inst: MEInstance, description: ModelDescription, point: LinearisationPoint,
                        method: str, provides_dd: bool, rel_step: float = DEFAULT_REL_STEP,
                        crosscheck_rtol: float = DEFAULT_CROSSCHECK_RTOL, label: str = "FMU"):
     """Run the chosen method(s); returns (A, B, C, D, method, crosscheck, notes).

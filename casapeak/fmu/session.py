@@ -20,8 +20,8 @@ from casapeak.docstrings import shared_parameters
 from casapeak.fmu.archive import ArchiveInfo, extract_archive
 from casapeak.fmu.description import ModelDescription
 from casapeak.fmu.instance import MEInstance
-from casapeak.fmu.linearise import LinearModel, _Point, linearise_instance
-from casapeak.fmu.worker import _LINEARISE_REQUEST
+from casapeak.fmu.linearise import LinearisationPoint, LinearModel, linearise_instance
+from casapeak.fmu.wire import LINEARISE_REQUEST
 
 __all__ = ["FMUContext", "LocalSession"]
 
@@ -97,7 +97,7 @@ class LocalSession:
                              description=self.info.description)
         return function(context, *args, **(kwargs or {}))
 
-    @shared_parameters(linearise_request=_LINEARISE_REQUEST)
+    @shared_parameters(linearise_request=LINEARISE_REQUEST)
     def linearise(self, request: dict) -> LinearModel:
         """Linearise at the operating point in ``request`` (see FMUModel.linearise), on a fresh
         instance that is freed afterwards.
@@ -128,7 +128,7 @@ class LocalSession:
             inputs = [by_name[n] for n in request["inputs"]]
             outputs = [by_name[n] for n in request["outputs"]]
             u0 = np.array([request["input_values"][n] for n in request["inputs"]], dtype=float)
-            point = _Point(inputs=inputs, outputs=outputs, x0=x0, u0=u0)
+            point = LinearisationPoint(inputs=inputs, outputs=outputs, x0=x0, u0=u0)
             A, B, C, D, method, crosscheck, notes = linearise_instance(
                 inst, desc, point, request["method"], request["provides_dd"],
                 rel_step=request["rel_step"], crosscheck_rtol=request["crosscheck_rtol"], label=self.label)

@@ -30,14 +30,14 @@ from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import DataError, ExperimentError, FMUCallError, UnknownVariableError
 from casapeak.fmu.archive import check_archive, extract_archive
 from casapeak.fmu.description import ModelDescription, VariableInfo
-from casapeak.fmu.instance import _UNZIPPED_FMU, MEInstance
+from casapeak.fmu.instance import UNZIPPED_FMU, MEInstance
 
 __all__ = ["CSInstance", "SimulationPlant"]
 
 _FMI_OK_OR_WARNING = 1
 
 
-@shared_parameters(unzipped_fmu=_UNZIPPED_FMU)
+@shared_parameters(unzipped_fmu=UNZIPPED_FMU)
 class CSInstance(MEInstance):
     """A Co-Simulation instance, initialised and in step mode at time ``t`` (see :class:`MEInstance`).
 
@@ -318,11 +318,11 @@ class SimulationPlant:
         FMUCallError
             If a matrix has NaN/inf entries.
         """
-        from casapeak.fmu.linearise import _Point, finite_difference
+        from casapeak.fmu.linearise import LinearisationPoint, finite_difference
 
         if self.kind != "ModelExchange":
             raise ExperimentError(f"FMU {self.path.name}: a Co-Simulation instance has no equations to linearise")
-        point = _Point(inputs=list(inputs), outputs=list(outputs), x0=self.x0.copy(),
+        point = LinearisationPoint(inputs=list(inputs), outputs=list(outputs), x0=self.x0.copy(),
                        u0=np.asarray(u0, dtype=float))
         A, B, C, D = finite_difference(self.instance, self.description, point)[:4]
         for name, m in zip("ABCD", (A, B, C, D)):

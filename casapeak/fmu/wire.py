@@ -33,9 +33,21 @@ import time
 import numpy as np
 
 __all__ = ["DTYPES", "MESSAGE_TYPES", "WIRE_CLASSES", "DeadlineError", "EncodeError", "PeerGone",
-           "ProtocolError", "decode", "encode", "read_frame", "write_frame"]
+           "ProtocolError", "decode", "encode", "read_frame", "write_frame", "LINEARISE_REQUEST"]
 
 MAGIC = b"CPK1"
+
+#: The linearisation request as it crosses the wire, in the words of the docstrings of the session
+#: interface that takes it (``LocalSession.linearise`` in :mod:`casapeak.fmu.session`, and
+#: ``WorkerSession.linearise`` in :mod:`casapeak.fmu.worker`, which hands it on).
+LINEARISE_REQUEST = """\
+request : dict
+    The operating point, validated by :meth:`casapeak.fmu.model.FMUModel.linearise`:
+    ``inputs`` and ``outputs`` (names), ``parameters`` (name -> value, set before
+    initialisation), ``all_parameters`` (recorded in the metadata), ``states`` (name ->
+    value, or None for the initial states), ``input_values`` (name -> value of every
+    input), ``method`` (``'auto'``, ``'directional'`` or ``'finite-difference'``),
+    ``provides_dd`` (bool), ``t`` (s), ``rel_step`` and ``crosscheck_rtol``."""
 _PREFIX = struct.Struct(">4sI")
 
 #: Message types a frame may carry.

@@ -51,18 +51,6 @@ from casapeak.fmu import wire
 
 __all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "WorkerSession", "main"]
 
-# The linearisation request, as the session interface takes it (LocalSession.linearise, and
-# WorkerSession.linearise, which hands it on). Written here, not in casapeak.fmu.session, because
-# the worker imports that module only once its sandbox is in place.
-_LINEARISE_REQUEST = """\
-request : dict
-    The operating point, validated by :meth:`casapeak.fmu.model.FMUModel.linearise`:
-    ``inputs`` and ``outputs`` (names), ``parameters`` (name -> value, set before
-    initialisation), ``all_parameters`` (recorded in the metadata), ``states`` (name ->
-    value, or None for the initial states), ``input_values`` (name -> value of every
-    input), ``method`` (``'auto'``, ``'directional'`` or ``'finite-difference'``),
-    ``provides_dd`` (bool), ``t`` (s), ``rel_step`` and ``crosscheck_rtol``."""
-
 #: Default address-space limit of a worker, in bytes.
 DEFAULT_MEMORY_LIMIT_BYTES = 2 << 30
 #: Default cap of the worker output kept by the caller, in bytes.
@@ -486,7 +474,7 @@ class WorkerSession:
     def ping(self) -> str:
         return self._request("ping", what="answering a ping")
 
-    @shared_parameters(linearise_request=_LINEARISE_REQUEST)
+    @shared_parameters(linearise_request=wire.LINEARISE_REQUEST)
     def linearise(self, request: dict):
         """Linearise in the worker (:meth:`casapeak.fmu.session.LocalSession.linearise`).
 

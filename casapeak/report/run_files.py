@@ -99,7 +99,21 @@ class RunFiles:
         return out
 
 
-def _load_stage(folder: Path, stage: str) -> tuple[dict, dict]:
+def load_stage(folder: Path, stage: str) -> tuple[dict, dict]:
+    """A completed stage's summary (``STAGE.json``) and arrays (``STAGE.npz``, empty if none).
+
+    Parameters
+    ----------
+    folder : Path
+        The results folder.
+    stage : str
+        The stage name, e.g. ``'plant'``.
+
+    Raises
+    ------
+    ResultsError
+        When the stage has no summary or a file is unreadable.
+    """
     js = folder / f"{stage}.json"
     if not js.exists():
         raise ResultsError(f"{folder} has no completed {stage!r} stage; run 'casapeak design' first")
@@ -140,7 +154,7 @@ def read_run(folder) -> RunFiles:
         if stage in _OPTIONAL and not (folder / f"{stage}.json").exists():
             run.summaries[stage], run.arrays[stage] = {}, {}
             continue
-        run.summaries[stage], run.arrays[stage] = _load_stage(folder, stage)
+        run.summaries[stage], run.arrays[stage] = load_stage(folder, stage)
     run.design_doc, run.design_arrays = load_design(folder / "design_export")
     run.export_digests = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
                           for p in sorted((folder / "design_export").glob("design*")) if p.is_file()}

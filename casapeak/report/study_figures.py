@@ -32,7 +32,7 @@ from casapeak.report import plots
 from casapeak.report.document import PAPER_FIGURES
 from casapeak.report.numbers import number
 from casapeak.report.plant_facts import STAGE_UNITS, PlantFacts, plant_facts
-from casapeak.report.run_files import RunFiles, _load_stage
+from casapeak.report.run_files import RunFiles, load_stage
 from casapeak.results import read_manifest
 from casapeak.spectrum import psd
 
@@ -596,7 +596,7 @@ def draw_plant_figure(folder) -> list[DrawnFigure]:
     """
     folder = Path(folder)
     run = RunFiles(folder, read_manifest(folder))
-    run.summaries["plant"], run.arrays["plant"] = _load_stage(folder, "plant")
+    run.summaries["plant"], run.arrays["plant"] = load_stage(folder, "plant")
     return draw_figures(run, [plant_figure_spec(run)], folder / "figures")
 
 

@@ -15,7 +15,7 @@ stable loop (``tests/test_fast_loop.py`` states and checks the tolerance).
 The library is compiled by the system C compiler (``$CC``, else ``cc``) on first use into a
 cache folder (:func:`casapeak.cache.cache_dir`), named by the hash of the source,
 and reused. An isolated FMU worker may not start a compiler (its seccomp filter forbids
-``execve``), so :func:`casapeak.pipeline.fmu_work` builds it in the parent first; where it cannot
+``execve``), so :func:`casapeak.study.context.fmu_work` builds it in the parent first; where it cannot
 be built or loaded, :func:`library` says why and the simulator runs the ctypes baseline.
 """
 
