@@ -1,4 +1,5 @@
-"""Versions of the packages a result depends on, recorded with every result (STYLE.md rule 9)."""
+"""Versions of the packages a result depends on, recorded with every result (results keep their
+provenance: CONTRIBUTING.md, conventions)."""
 
 from __future__ import annotations
 

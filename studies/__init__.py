@@ -1,1 +1,1 @@
-"""Study scripts (STYLE.md rule 8): each importable with run(...) and a __main__ guard."""
+"""Study scripts (CONTRIBUTING.md, conventions: studies are code): each importable with run(...) and a __main__ guard."""

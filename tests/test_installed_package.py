@@ -1,16 +1,23 @@
 """The package as a user gets it: ``pip install .`` (not editable) into a fresh environment, then
 ``casapeak init`` and ``casapeak design`` from an empty folder, with nothing of the source tree.
 
-The environment sees this interpreter's installed dependencies (``--system-site-packages``) and
-installs only casapeak itself (``--no-deps``), so the test needs no network beyond the build
-backend pip fetches (setuptools, from ``pyproject.toml``'s ``build-system``).
+The fresh environment sees the site-packages of the environment running this test, where the
+project's dependencies are installed (a ``.pth`` file lists them; never the base interpreter's
+system site-packages, which need not hold them), and installs only casapeak itself
+(``--no-deps``), so the test needs no network beyond the build backend pip fetches (setuptools,
+from ``pyproject.toml``'s ``build-system``). Every dependency ``pyproject.toml`` declares is
+checked to be found there before anything runs.
 """
 
 import json
 import os
+import re
 import shutil
+import site
 import subprocess
 import sys
+import sysconfig
+import tomllib
 import venv
 from pathlib import Path
 
@@ -31,16 +38,38 @@ def _copy_source(dest: Path) -> None:
             shutil.copy2(src, dest / name)
 
 
+def _environment_with_this_sites_packages(env_dir: Path) -> Path:
+    """A venv (no system site-packages) whose ``sys.path`` ends with this environment's site-packages."""
+    venv.EnvBuilder(system_site_packages=False, with_pip=False).create(env_dir)
+    python = env_dir / "bin" / "python"
+    purelib = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             check=True, capture_output=True, text=True).stdout.strip()
+    ours = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()]
+    ours = list(dict.fromkeys(str(Path(p).resolve()) for p in ours if Path(p).is_dir()))
+    (Path(purelib) / "casapeak_test_environment.pth").write_text("\n".join(ours) + "\n")
+    return python
+
+
+def _declared_dependencies() -> list[str]:
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    return [re.split(r"[\[<>=!~; ]", d, maxsplit=1)[0] for d in deps]
+
+
 @pytest.mark.slow
 def test_pip_install_then_init_and_design_from_an_empty_folder(tmp_path):
     source, env_dir, work = tmp_path / "source", tmp_path / "env", tmp_path / "empty"
     source.mkdir()
     work.mkdir()
     _copy_source(source)
-    venv.EnvBuilder(system_site_packages=True, with_pip=False).create(env_dir)
-    python = env_dir / "bin" / "python"
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    python = _environment_with_this_sites_packages(env_dir)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
     env["MPLBACKEND"] = "Agg"
+    missing = subprocess.run([str(python), "-c", "import importlib.metadata as m, sys\n"
+                              "for d in sys.argv[1:]:\n"
+                              "    try: m.distribution(d)\n"
+                              "    except m.PackageNotFoundError: print(d)", *_declared_dependencies()],
+                             check=True, env=env, cwd=work, capture_output=True, text=True).stdout.split()
+    assert missing == [], f"declared dependencies not installed in the test environment: {missing}"
     subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps",
                     "--disable-pip-version-check", str(source)], check=True, env=env, cwd=work,
                    capture_output=True, text=True)

@@ -1,4 +1,4 @@
-"""A re-run with the same configuration and seed gives the same numbers (results keep their provenance, STYLE.md rule 9)."""
+"""A re-run with the same configuration and seed gives the same numbers (results keep their provenance, CONTRIBUTING.md, conventions)."""
 
 import json
 

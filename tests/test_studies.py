@@ -1,4 +1,4 @@
-"""The study scripts at reduced size (STYLE.md rule 8: studies are code).
+"""The study scripts at reduced size (CONTRIBUTING.md, conventions: studies are code).
 
 studies.plant_swapping (study 2) and studies.nlp_vs_cccp (study 3) each run once into a
 temporary folder (module-scoped fixtures, about 7 s each here); the tests check what they

@@ -487,7 +487,7 @@ def _human(value: Any) -> str:
     return str(value)
 
 
-#: Unit suffixes of configuration keys (STYLE.md rule 1) and how a reader writes them.
+#: Unit suffixes of configuration keys (CONTRIBUTING.md, conventions: units in names) and how a reader writes them.
 _KEY_UNITS = (("_m_s3", "m/s^3"), ("_m_s2", "m/s^2"), ("_m_s", "m/s"), ("_hz", "Hz"), ("_s", "s"), ("_m", "m"),
               ("_deg", "deg"), ("_db", "dB"))
 
