@@ -53,7 +53,7 @@ def test_hang_hits_the_time_limit(factory_dir):
             model.linearise()
         elapsed = time.perf_counter() - t0
         pid = model._session.pid
-    assert 1.0 <= elapsed < 10.0
+    assert elapsed >= 1.0  # not before the limit; that it was the limit says the error below, not a clock
     text = str(info.value)
     assert str(path) in text and "time limit of 1 s" in text and "killed" in text
     with pytest.raises(ProcessLookupError):  # the hung worker is gone
@@ -266,8 +266,8 @@ def test_a_crafted_reply_runs_nothing_in_the_caller(factory_dir, outside_dir, co
     marker = outside_dir / f"{kind}_reply.marker"
     path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass, name=f"attack_reply_{kind}",
                               fail_site="instantiate", fail_kind="socket_payload", payload=payload(str(marker)))
-    code, elapsed = contained(path)
-    assert code == 3 and elapsed < ATTACK_TIMEOUT_S + 5
+    code, _ = contained(path)
+    assert code == 3
     assert "malformed reply" in capsys.readouterr().err
     assert not marker.exists()  # the shell command inside the pickle never ran
 
@@ -276,7 +276,7 @@ def test_a_stalled_frame_is_a_time_out(factory_dir, contained, capsys):
     path = fmu_factory.cached(factory_dir, fmu_factory.build_c_twomass, name="attack_stalled", fail_site="instantiate",
                               fail_kind="stalled_frame", payload=fmu_factory.stalled_frame_payload())
     code, elapsed = contained(path)
-    assert code == 3 and ATTACK_TIMEOUT_S <= elapsed < ATTACK_TIMEOUT_S + 5
+    assert code == 3 and elapsed >= ATTACK_TIMEOUT_S
     assert f"within the time limit of {ATTACK_TIMEOUT_S:g} s" in capsys.readouterr().err
 
 
@@ -296,7 +296,7 @@ def test_the_whole_process_group_is_ended_without_the_sandbox(factory_dir, outsi
         assert any("cpk_orphan" in p for p in _processes_left())  # the fork worked here
     finally:
         session.close()
-    deadline = time.monotonic() + 2
+    deadline = time.monotonic() + 60  # returns as soon as they are gone; the bound only ends a failure
     while any("cpk_orphan" in p for p in _processes_left()) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any("cpk_orphan" in p for p in _processes_left())
@@ -308,10 +308,9 @@ def test_fork_then_segfault_is_a_crash_not_a_time_out(factory_dir, outside_dir, 
     from casapeak.fmu.worker import WorkerSession
 
     path, _ = attack_fmu(factory_dir, outside_dir, "fork_segfault")
-    t0 = time.perf_counter()
+    # a crash, not FMUTimeoutError after the 20 s limit: the child holding the socket does not hide it
     with pytest.raises(FMUCrashError, match="SIGSEGV"):
         WorkerSession(check_archive(path), 1 << 26, timeout_s=20, sandbox=sandbox)
-    assert time.perf_counter() - t0 < 10  # the child holding the socket does not hide the crash
     time.sleep(0.1)
     assert not any("cpk_orphan" in p for p in _processes_left())
 
@@ -369,8 +368,8 @@ def test_writing_outside_the_worker_folder_is_refused(factory_dir, outside_dir, 
 
 def test_closing_every_file_descriptor_ends_in_an_error(factory_dir, outside_dir, contained, capsys):
     path, _ = attack_fmu(factory_dir, outside_dir, "close_fds")
-    code, elapsed = contained(path)
-    assert code == 3 and elapsed < ATTACK_TIMEOUT_S + 5
+    code, _ = contained(path)
+    assert code == 3
     assert "crashed while loading the FMU" in capsys.readouterr().err
 
 

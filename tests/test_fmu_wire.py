@@ -110,10 +110,10 @@ def test_a_frame_that_breaks_the_protocol_is_refused(name):
 
 def test_the_size_limit_applies_before_any_buffer_is_read():
     header = {"type": "ok", "body": None, "buffers": [{"dtype": "|u1", "shape": [1 << 30], "nbytes": 1 << 30}]}
-    t0 = time.perf_counter()
+    # the frame holds the header only: a reader that went on to read the 1 GiB buffer would wait out
+    # _read_raw's deadline (DeadlineError), so this error says it refused from the header
     with pytest.raises(wire.ProtocolError, match="exceeds the limit of 1048576 bytes"):
         _read_raw(_raw_frame(header), max_bytes=1 << 20)
-    assert time.perf_counter() - t0 < 1.0  # refused from the header, not after waiting for 1 GiB
 
 
 @pytest.mark.parametrize("raw", [b"CP", b"CPK1" + struct.pack(">I", 1 << 20), _raw_frame(
