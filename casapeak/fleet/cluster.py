@@ -96,7 +96,9 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ClusterError(f"--workers: expected an integer >= 1, got {workers!r}")
     with _restored_environment(), dask.config.set(LOCAL_CLUSTER_CONFIG):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        # the scheduler's HTTP server on a free port (":0"): None means dask's default 8787, and where
+        # another cluster holds it dask warns (an error under warnings-as-errors) and moves anyway
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         try:
             client = Client(cluster)

@@ -21,12 +21,9 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import InfeasibleError, SolverError
-from casapeak.fleet.errors import RobustInfeasibleError
-from casapeak.robust_study import axis_filters, design_settings, diagnose_infeasible, disturbance_envelope, named_plant
+from casapeak.robust_study import axis_filters, design_settings, diagnose_infeasible, disturbance_envelope
 from casapeak.robust_study import robust_problem as _study_robust_problem
 
 __all__ = ["RobustDesign", "design_settings", "axis_filters", "robust_problem", "design_robust",
@@ -128,7 +125,7 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
 
     Raises
     ------
-    RobustInfeasibleError
+    casapeak.exceptions.RobustInfeasibleError
         When the design is infeasible but the scan of :func:`diagnose_infeasible` cannot name
         the variants that make it so.
     """
