@@ -12,7 +12,7 @@ processes (:mod:`_probe`); the ratio is baseline / this tree (above 1: this tree
 load average before each run is printed beside it. Rows:
 
 1. main job: ``casapeak design studies/paper.toml --out TMP`` as a subprocess, the FMU isolated as
-   by default, report included, and its stages' times. Goal <= 10 s quiet.
+   by default, report included, and its stages' times. Goal <= 6 s quiet.
 2. 6x6 identification (the paper study's settings: 1-500 Hz, 1 Hz bins, 1 + 4 periods, seed 1).
    Goal <= 1.5 s.
 3. the closed-loop scan loop (0.2 m/s over 0.3 m, 10 kHz, 1.68 s simulated), simulated seconds
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     print(f"casapeak bench_all against {ref}, {time.strftime('%Y-%m-%d %H:%M:%S')}, {load()}", flush=True)
     with checked_out(ref) as tree, tempfile.TemporaryDirectory() as tmp:
         if not args.skip_main:
-            base, ours = pair("main", "wall_s", "{:.2f} s", str(Path(tmp) / "ours"), goal=lambda t: t <= 10.0,
+            base, ours = pair("main", "wall_s", "{:.2f} s", str(Path(tmp) / "ours"), goal=lambda t: t <= 6.0,
                               base_args=[str(Path(tmp) / "base")])
             for stage in ("plant", "scan", "identification", "verification", "design", "report"):
                 b, o = base["stages"].get(stage), ours["stages"].get(stage)
