@@ -18,7 +18,6 @@ import functools
 import importlib
 import json
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -33,21 +32,13 @@ from casapeak.exceptions import ConfigError, InstabilityError, SpecificationErro
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
+from casapeak.study.context import design_spectra, error_spectrum_of, fmu_work, scan_call, scan_setup
 from casapeak.verification import stage_verification
 
-#: ``1``: a new FMU worker for each FMU stage (the baseline of ``benchmarks/bench_all.py``)
-#: instead of one worker kept for the study (:meth:`Study.fmu_model`).
-WORKER_PER_STAGE_VARIABLE = "CASAPEAK_WORKER_PER_STAGE"
-
 __all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",
-           "scan_setup", "import_in_background", "draw_plant_figure_in_background", "check_precondition", "WORKER_PER_STAGE_VARIABLE",
-           "NO_BACKGROUND_VARIABLE"]
+           "scan_setup", "import_in_background", "draw_plant_figure_in_background", "check_precondition"]
 
 logger = logging.getLogger(__name__)
-
-#: ``1``: no :func:`import_in_background` and no :func:`draw_plant_figure_in_background` (the
-#: baseline of ``benchmarks/bench_all.py``).
-NO_BACKGROUND_VARIABLE = "CASAPEAK_NO_BACKGROUND"
 
 #: Third-party modules the later stages need, imported in a background thread while the plant
 #: stage and the FMU stages run: then the main process only waits for the FMU worker, and these
@@ -279,51 +270,6 @@ class Study:
         self.run.save_stage(name, summary, arrays)
         self.log(f"[{name}] done in {summary['wall_time_s']:.2f} s")
         return summary
-
-
-def _call(context, function, args, kwargs):
-    """Adapter for :meth:`FMUModel.run`: call ``function`` where the FMU lives, the study's FMU path
-    among its arguments replaced by the worker's checked private copy (``context.path``): the
-    worker reads nothing at the path the caller named, so a file swapped there during the study
-    changes no stage."""
-    def own(value):
-        if isinstance(value, (str, os.PathLike)) and os.path.realpath(value) == context.source:
-            return context.path
-        return value
-
-    return function(*[own(a) for a in args], **kwargs)
-
-
-def fmu_work(study: Study, function, *args, **kwargs):
-    """Run FMU work (a scan, an identification) in a worker process when ``plant.isolated``.
-
-    A segfault, abort, hang or runaway allocation in the FMU then ends the worker and raises
-    FMUCrashError / FMUTimeoutError here; the stages already finished are kept. The work's
-    progress bars are forwarded from the worker and drawn here, on a terminal. The worker is the
-    study's (:meth:`Study.fmu_model`), started once for all its FMU stages.
-
-    Parameters
-    ----------
-    study : Study
-        The running study (its ``plant.isolated``, FMU path and time limit).
-    function : callable
-        A module-level function (the worker imports it by name), called as
-        ``function(*args, **kwargs)``; its first argument is usually the FMU path.
-    *args, **kwargs
-        Data only (arrays, numbers, strings, casapeak's wire classes): they cross the process
-        boundary by :mod:`casapeak.fmu.wire`.
-    """
-    if not study.config["plant"]["isolated"]:
-        return function(*args, **kwargs)
-    from casapeak.scan.c_loop import library
-
-    library()  # built here: the worker may not start a compiler, and loads it from the caller's cache
-    if os.environ.get(WORKER_PER_STAGE_VARIABLE) == "1":
-        from casapeak.fmu import load_fmu
-
-        with load_fmu(study.fmu_path, isolated=True, timeout_s=study.config["plant"]["timeout_s"]) as model:
-            return model.run(_call, function, args, kwargs)
-    return study.fmu_model().run(_call, function, args, kwargs)
 
 
 def _same_fmu(study: Study, checked: str, loaded: str) -> None:
@@ -590,48 +536,6 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
     return summary, arrays
 
 
-def scan_call(study: Study) -> tuple[Any, dict]:
-    """The setpoint and keyword arguments of :func:`casapeak.scan.run_scan` for this study's scan.
-
-    One place for the plant's names, the scan set-up and the disturbance, so that every scan of
-    the study (the scan stage, the verification stage's scan with the filters, a fleet's scan of a
-    held-out machine) runs the same experiment.
-
-    Parameters
-    ----------
-    study : Study
-        A study whose plant and controllers stages are complete.
-    """
-    rec, sc = study.recipe, scan_setup(study)
-    kwargs = {"seed": study.config["scan"]["seed"], "parameters": study.parameters, "progress": study.progress,
-              "sample_rate_hz": study.config["controllers"]["sample_rate_hz"], "axes": list(rec.outputs),
-              "actuators": rec.actuators, "stroke": dict(sc.stroke) or None,
-              "feedforward_mass_kg": sc.feedforward_for(study.model_parameters(), study.tuning_plant_frd()),
-              "disturbance": rec.disturbance or None, "start_where_fmu_starts": sc.start_m is None,
-              "solver": "rk4" if "ModelExchange" in study.load("plant")[0]["kinds"] else "cs"}
-    return sc.setpoint(), kwargs
-
-
-def scan_setup(study: Study):
-    """The recipe's scan set-up with its settle time resolved (``settle_s`` None: from the scanned
-    axis's crossover in the controllers stage, :meth:`ScanSetup.settle_for`, at most half of
-    ``constant_velocity_s``).
-
-    Parameters
-    ----------
-    study : Study
-        A study whose controllers stage is complete (when the settle time is ``auto``).
-    """
-    import dataclasses
-
-    sc = study.recipe.scan
-    if sc.settle_s is not None:
-        return sc
-    fc = study.load("controllers")[0]["margins"].get(sc.axis, {}).get("crossover_hz", float("nan"))
-    # at most half the constant-velocity time, so that a window remains
-    return dataclasses.replace(sc, settle_s=min(sc.settle_for(float(fc)), 0.5 * sc.constant_velocity_s))
-
-
 def _scan_summary(study: Study, setpoint) -> dict:
     """Set-up and expected disturbance frequencies of a scan (the cogging pitch only if the FMU has it)."""
     sc = study.recipe.scan
@@ -792,7 +696,7 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
 
 def stage_design(study: Study) -> tuple[dict, dict]:
     """The design problem, solved by IPOPT and by the CCCP, cross-checked."""
-    from casapeak.design import DesignProblem, DesignSettings, design, harmonic_filters, save_design
+    from casapeak.design import DesignProblem, DesignSettings, alpha_profile, design, harmonic_filters, save_design
 
     dc = study.config["design"]
     spec_summary, spec = study.load("spectrum")
@@ -844,7 +748,7 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
-        arrays.update(_alpha_profile(problem.axis(axis), d))
+        arrays.update(alpha_profile(problem.axis(axis), d))
     summary = {"axes": {a: d.to_dict() for a, d in designs.items()},
                "filters": {a: d.chosen["params"] for a, d in designs.items()},
                "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict(),
@@ -938,7 +842,7 @@ def _grid_with_bins(study: Study, P: FRD, extra_hz=()):
     from casapeak.loop import LOOP_DELAY_S
     from casapeak.spectrum import disturbance_spectrum
 
-    e_spec = _error_spectrum(study)
+    e_spec = error_spectrum_of(study)
     fb = e_spec.freq_hz[(e_spec.freq_hz >= P.freq_hz[0]) & (e_spec.freq_hz <= P.freq_hz[-1])]
     fx = np.asarray(extra_hz, dtype=float)
     fx = fx[(fx >= P.freq_hz[0]) & (fx <= P.freq_hz[-1])]       # (22) and |d| live on the grid's band
@@ -987,51 +891,6 @@ def _judge_in_window(study: Study, problem, designs) -> None:
         d.window = choose_in_window(ap, d, wl, objective=dc["window_objective"], max_ratio=dc["window_max_ratio"],
                                     min_improvement=dc["min_improvement_percent"] / 100.0)
         d.window["judged"] = True
-
-
-def _design_spectra(study: Study, P: FRD):
-    """The scan's error spectrum and ``d = S^-1 e`` at its bins (before mapping), for the export.
-
-    The error spectrum is the spectrum stage's, as it saved it (the same numbers; computing it
-    again from the scan's records took a third of this function's time); a spectrum stage that
-    saved no error spectrum (an override) gets it computed from the records.
-    """
-    from casapeak.spectrum import disturbance_spectrum
-
-    S = (P @ study.controllers().frd(P.omega)).sensitivity()
-    e_spec = _error_spectrum(study)
-    return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
-
-
-def _error_spectrum(study: Study):
-    """The scan's error spectrum as the spectrum stage saved it (computed from the records when an
-    override saved none)."""
-    from casapeak.spectrum import Spectrum, error_spectrum
-
-    spec_summary, spec = study.load("spectrum")
-    scan_summary, scan_arrays = study.load("scan")
-    t_s = scan_arrays["t_s"]
-    if {"e_freq_hz", "e_re", "e_im"} <= set(spec) and {"window", "normalisation", "detrend", "t_window_s"} <= set(
-            spec_summary):
-        value = np.empty(spec["e_re"].shape, dtype=complex)
-        value.real, value.imag = spec["e_re"], spec["e_im"]
-        e_spec = Spectrum(freq_hz=spec["e_freq_hz"], value=value, axes=tuple(study.axes),
-                          window=spec_summary["window"], normalisation=spec_summary["normalisation"],
-                          detrend=spec_summary["detrend"], t_window_s=tuple(spec_summary["t_window_s"]),
-                          sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
-    else:
-        e_spec = error_spectrum(t_s, scan_arrays["error"], t_window_s=tuple(scan_summary["constant_velocity_window_s"]),
-                                axes=study.axes)
-    return e_spec
-
-
-def _alpha_profile(ap, axis_design, n_rho: int = 200) -> dict[str, np.ndarray]:
-    """Largest feasible alpha against rho (first filter; eta and f0 of the chosen design)."""
-    chosen = axis_design.chosen["params"]
-    spec = ap.filters[0]
-    rho = np.logspace(np.log10(spec.rho_min), np.log10(spec.rho_max), n_rho)
-    Q = np.array([ap.q_from_params([dict(chosen[0], rho=r)] + list(chosen[1:])) for r in rho])
-    return {f"{ap.name}_profile_rho": rho, f"{ap.name}_profile_alpha": ap.batch_alpha_star(Q)}
 
 
 def stage_evaluation(study: Study) -> tuple[dict, dict]:
@@ -1133,11 +992,11 @@ class StudyResult:
 
 def _in_background(name: str, tasks) -> threading.Thread | None:
     """Run ``tasks`` (``(label, callable)`` pairs) one after the other in a daemon thread and return
-    it; None when switched off by ``CASAPEAK_NO_BACKGROUND=1`` or when there is nothing to do. A task
+    it; None when there is nothing to do. A task
     that fails is only logged: the stage that needs its result does the work itself and raises what
     is wrong."""
     tasks = list(tasks)
-    if not tasks or os.environ.get(NO_BACKGROUND_VARIABLE) == "1":
+    if not tasks:
         return None
 
     def work():
@@ -1154,8 +1013,7 @@ def _in_background(name: str, tasks) -> threading.Thread | None:
 
 
 def import_in_background(modules) -> threading.Thread | None:
-    """Import ``modules`` in a daemon thread; return it (None when there are none, or when switched
-    off by ``CASAPEAK_NO_BACKGROUND=1``).
+    """Import ``modules`` in a daemon thread; return it (None when there are none).
 
     The thread only fills ``sys.modules`` earlier: a module that fails to import here is left for
     the stage that needs it, which then raises the error itself.
@@ -1172,7 +1030,7 @@ def import_in_background(modules) -> threading.Thread | None:
 def draw_plant_figure_in_background(folder: Path) -> threading.Thread | None:
     """Draw the report's plant figure (:func:`casapeak.report.study_figures.draw_plant_figure`) in a
     daemon thread, while the FMU worker runs the scan and the identification and this process only
-    waits; return the thread (None when switched off by ``CASAPEAK_NO_BACKGROUND=1``).
+    waits; return the thread.
 
     The report module is imported here, in the calling thread, so that the thread imports nothing of
     casapeak while a stage may (no two threads waiting on each other's import locks). A failure is
@@ -1183,8 +1041,6 @@ def draw_plant_figure_in_background(folder: Path) -> threading.Thread | None:
     folder : Path
         The results folder, its plant stage complete.
     """
-    if os.environ.get(NO_BACKGROUND_VARIABLE) == "1":
-        return None
     from casapeak.report.study_figures import draw_plant_figure
 
     return _in_background("casapeak-plant-figure",
