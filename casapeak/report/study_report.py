@@ -345,6 +345,28 @@ def _classical_table(rep: Report, loops: list[AxisLoop]) -> None:
                       "GM down: how much it may shrink, inf when the phase never crosses -180 deg that way)")
 
 
+def _selection_table(rep: Report, run) -> None:
+    """``design.filters = "auto"``: every filter set tried, predicted and measured on the plant."""
+    measured = (run.verification or {}).get("filter_selection") or {}
+    for axis, d in run.summaries["design"]["axes"].items():
+        table = (d.get("window") or {}).get("filter_selection")
+        if not table:
+            continue
+        on_plant = (measured.get(axis) or {}).get("change_percent") or [None] * len(table["rows"])
+        rows = []
+        for k, (r, m) in enumerate(zip(table["rows"], on_plant)):
+            pred = None if r["predicted_ratio"] is None else 100 * (r["predicted_ratio"] - 1)
+            rows.append([k + 1, ", ".join(number(f, "Hz") for f in r["filters_hz"]),
+                         "-" if r["alpha"] is None else number(r["alpha"], digits=4),
+                         "-" if pred is None else Formatted(f"{pred:+.2f} %"),
+                         Formatted(f"{m:+.2f} %") if isinstance(m, (int, float)) else Formatted(str(m or "-")),
+                         "chosen" if r["chosen"] else ("kept" if r["kept"] else "refused"), r["why"]])
+        rep.table(["#", "filters", "alpha", "window change predicted", "on the plant", "", "why"], rows,
+                  caption=f"Filters chosen for axis {axis} (design.filters = 'auto'): lines of the error spectrum "
+                          f"added one at a time, each kept when the predicted window peak-to-peak falls by more than "
+                          f"{table['threshold_percent']:g} points")
+
+
 def _dense_table(rep: Report, run) -> None:
     """(20), (21) and the margins with the chosen filter on the dense grid (casapeak.dense_check)."""
     dense = run.summaries["design"].get("dense_check")
@@ -658,6 +680,7 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
     rep.heading("Margins without and with the filter", 2)
     _classical_table(rep, loops)
     _dense_table(rep, run)
+    _selection_table(rep, run)
     rep.heading("Both solvers and the cross-check", 2)
     _solver_table(rep, loops)
     _crosscheck_table(rep, loops)
