@@ -192,7 +192,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                                        "peak-to-peak (points) a further filter must bring",
                                           minimum=0, maximum=100.0),
         "max_filters": Field(int, 4, "'auto' filters: at most this many per axis", minimum=1, maximum=6),
-        "line_floor_db": Field(NUMBER, 10.0, "'auto' filters: a candidate line stands this far above the error "
+        "line_floor_db": Field(NUMBER, 20.0, "'auto' filters: a candidate line stands this far above the error "
                                              "spectrum's local floor (running median)", minimum=0, maximum=120.0),
         "window_condition": Field(bool, True, "judge every filter by the scan window's predicted error (the loop "
                                               "simulated over the scan's own record) as well as by (20)-(22)"),

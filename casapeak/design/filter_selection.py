@@ -32,7 +32,7 @@ FLOOR_BINS = 31
 
 
 def candidate_lines(e_spec, axis: str, band_hz: tuple[float, float], expected_hz: float | None = None,
-                    floor_db: float = 10.0, max_lines: int = 6) -> list[dict]:
+                    floor_db: float = 20.0, max_lines: int = 6) -> list[dict]:
     """The lines of one axis's error spectrum a peak filter could be put on (module docstring).
 
     Parameters
