@@ -550,14 +550,12 @@ def _run_command(args) -> int:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread: signals stay as they are
         pass
-    show = bool(getattr(args, "show_fmu_output", False))
-    if show:  # read by every FMU worker session the command starts (casapeak.fmu.worker)
-        from casapeak.fmu.worker import SHOW_OUTPUT_VARIABLE
+    from casapeak.fmu.worker import showing_fmu_output
 
-        shown = os.environ.get(SHOW_OUTPUT_VARIABLE)
-        os.environ[SHOW_OUTPUT_VARIABLE] = "1"
     try:
-        return args.func(args)
+        # read by every FMU worker session the command starts (casapeak.fmu.worker)
+        with showing_fmu_output(bool(getattr(args, "show_fmu_output", False))):
+            return args.func(args)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every error becomes an exit code
         code = _error_code(err, getattr(args, "command", None))
         if args.traceback or code == EXIT_INTERNAL:
@@ -581,10 +579,6 @@ def _run_command(args) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-        if show and shown is None:
-            os.environ.pop(SHOW_OUTPUT_VARIABLE, None)
-        elif show:
-            os.environ[SHOW_OUTPUT_VARIABLE] = shown
 
 
 if __name__ == "__main__":

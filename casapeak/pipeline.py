@@ -32,7 +32,8 @@ from casapeak.exceptions import ConfigError, InstabilityError, SpecificationErro
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
-from casapeak.study.context import design_spectra, error_spectrum_of, fmu_work, scan_call, scan_setup
+from casapeak.study.context import (design_spectra, error_spectrum_of, fmu_work, grid_with_bins, scan_call,
+                                    scan_setup)
 from casapeak.verification import stage_verification
 
 __all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",
@@ -706,7 +707,7 @@ def stage_design(study: Study) -> tuple[dict, dict]:
         check_precondition(study, P, study.controllers(),
                            closed_loop_stable=study.load("controllers")[0]["closed_loop_stable"])
     P0 = P
-    P, d_abs, e_spec, d_bins = _grid_with_bins(study, P0)
+    P, d_abs, e_spec, d_bins = grid_with_bins(study, P0)
     C = study.controllers().frd(P.omega)
     settings = DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
                               band_factors=tuple(dc["gershgorin_band"]),
@@ -738,7 +739,7 @@ def stage_design(study: Study) -> tuple[dict, dict]:
         extra_hz = sorted(set(extra_hz) | set(broken))
         study.log(f"[design] (20)/(21) break at {len(broken)} dense-grid frequencies between the grid's points "
                   f"({broken[0]:.4g}-{broken[-1]:.4g} Hz): designing again with them in the grid")
-        P, d_abs, e_spec, d_bins = _grid_with_bins(study, P0, extra_hz)
+        P, d_abs, e_spec, d_bins = grid_with_bins(study, P0, extra_hz)
         C = study.controllers().frd(P.omega)
     for axis, table in selection.items():
         designs[axis].window["filter_selection"] = table
@@ -827,37 +828,6 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
     table = {"candidates": lines, "rows": rows, "chosen_hz": chosen,
              "threshold_percent": dc["filter_threshold_percent"], "max_filters": dc["max_filters"]}
     return [PeakFilterSpec(float(f), **options) for f in sorted(chosen)], table
-
-
-def _grid_with_bins(study: Study, P: FRD, extra_hz=()):
-    """The design grid with every FFT bin of the error spectrum inside it, and ``|d|`` there.
-
-    Condition (22) holds only where it is imposed; the error spectrum is known exactly at its bins
-    and only interpolated between them, so the certificate is taken at every bin in the grid's band
-    as well as at the grid's own points (and at ``extra_hz``: the dense check's frequencies where
-    (20) or (21) broke between the grid's points). The plant there: from its state space (the linearised
-    FRD, with the loop delay), else the FRD interpolated (an identified or measured one).
-    Returns ``(P, |d|, error spectrum, d)`` on the combined grid.
-    """
-    from casapeak.loop import LOOP_DELAY_S
-    from casapeak.spectrum import disturbance_spectrum
-
-    e_spec = error_spectrum_of(study)
-    fb = e_spec.freq_hz[(e_spec.freq_hz >= P.freq_hz[0]) & (e_spec.freq_hz <= P.freq_hz[-1])]
-    fx = np.asarray(extra_hz, dtype=float)
-    fx = fx[(fx >= P.freq_hz[0]) & (fx <= P.freq_hz[-1])]       # (22) and |d| live on the grid's band
-    w = np.unique(np.concatenate([P.omega, 2 * np.pi * fb, 2 * np.pi * fx]))
-    w = w[np.concatenate([[True], np.diff(w) > 1e-9 * w[1:]])]   # a bin on a grid point counts once
-    if study.has_state_space and study.config["design"]["frd_source"] == "linearised":
-        abcd = study.plant_abcd()
-        Pw = FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
-                                  outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S)
-        Pw = FRD(w, Pw.response, P.inputs, P.outputs, P.metadata)
-    else:
-        Pw = P.interpolate(w)
-    S = (Pw @ study.controllers().frd(w)).sensitivity()
-    d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
-    return Pw, d.abs, e_spec, d
 
 
 def _judge_in_window(study: Study, problem, designs) -> None:

@@ -188,12 +188,12 @@ def study_design_inputs(study) -> dict:
         ``{axis: (n_freq,)}`` (mapped onto the plant's grid), ``peak_frequency_hz`` ``{axis: Hz}``
         and ``fmu_sha256``.
     """
-    P = study.design_plant_frd()
+    from casapeak.study.context import grid_with_bins
+
+    # the single-plant design's grid: the config's points and the error spectrum's FFT bins
+    P, d_abs, _, _ = grid_with_bins(study, study.design_plant_frd())
     C = study.controllers().frd(P.omega)
-    spec_summary, spec = study.load("spectrum")
-    d_abs = spec["d_abs"]
-    if d_abs.shape[1] != P.n_freq:  # identified FRD covers part of the grid: map |d| onto it
-        d_abs = np.vstack([np.interp(np.log(P.omega), np.log(spec["d_omega"]), row) for row in d_abs])
+    spec_summary, _ = study.load("spectrum")
     return {"plant": P, "controllers": C, "d_abs": {a: d_abs[i] for i, a in enumerate(P.outputs)},
             "peak_frequency_hz": dict(spec_summary["peak_frequency_hz"]),
             "fmu_sha256": study.load("plant")[0]["fmu_sha256"]}
@@ -355,6 +355,8 @@ def stage_robust_design(study, studies: dict) -> tuple[dict, dict]:
     for axis, d in designs.items():
         study.log(d.summary())
         arrays.update(alpha_profile(problem.axis(axis), d))
+        for name, inp in inputs.items():   # each plant's own |d| on the design grid (its eq. 15)
+            arrays[f"{axis}_own_d_abs_{list(inputs).index(name)}"] = np.asarray(inp["d_abs"][axis])
     filters = {a: d.chosen["params"] for a, d in designs.items()}
     robust = {"plants": list(inputs), "base": config["robust"]["base_name"],
               "disturbance": config["robust"]["disturbance"], "peak_frequency_hz": f0,

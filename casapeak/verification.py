@@ -199,10 +199,10 @@ def _selection_on_plant(study, design_summary: dict, setpoint, kwargs: dict, win
     scanned on the FMU too: per axis, per row of the selection table, the axis's change measured
     (the other axes keep their chosen filters). Empty when no axis's filters were selected."""
     from casapeak.evaluate import peak_filters_from_params
-    from casapeak.pipeline import fmu_work
+    from casapeak.study.context import fmu_work
 
     out = {}
-    for axis, d in design_summary["axes"].items():
+    for axis, d in (design_summary.get("axes") or {}).items():   # a robust design has no per-axis rows
         table = (d.get("window") or {}).get("filter_selection")
         if not table:
             continue

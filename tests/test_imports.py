@@ -181,7 +181,9 @@ def test_no_private_name_of_another_module_is_imported():
 def test_no_environment_switch_but_the_cache_folder():
     found = {}
     for name, path in modules().items():
-        for variable in re.findall(r"CASAPEAK_[A-Z0-9_]+", path.read_text()):
+        # an environment switch is named by a whole string literal ("CASAPEAK_X"); the same prefix
+        # inside longer strings is the exported C code's macros (casapeak.export), not a switch
+        for variable in re.findall(r"""["'](CASAPEAK_[A-Z0-9_]+)["']""", path.read_text()):
             if variable not in ALLOWED_VARIABLES:
                 found.setdefault(variable, set()).add(name)
     assert found == {}, f"CASAPEAK_* variables besides {sorted(ALLOWED_VARIABLES)}: {found}"

@@ -109,10 +109,21 @@ def test_robust_filter_satisfies_20_to_22_on_every_plant(robust_run):
     _, out, _ = robust_run
     doc, arrays = _exported(out)
     assert doc["variant_count"] == 3 and doc["metadata"]["plants"] == list(PLANTS)
-    # the envelope of the plants' own |d| (each spectrum stage's eq. 15), on the design grid
-    own_d = {n: np.load(f / "spectrum.npz")["d_abs"][0] for n, f in _folders(out).items()}
-    envelope = np.max(np.vstack(list(own_d.values())), axis=0)
-    np.testing.assert_allclose(arrays["disturbance_abs"][0], envelope, rtol=1e-12)
+    # the envelope of the plants' own |d| (each spectrum stage's eq. 15): the design grid is the
+    # config's grid with the error spectrum's FFT bins added, where |d| is known exactly; at the
+    # config's points it is the spectrum stages' envelope up to their interpolation of S^-1
+    # between grid points (the design forms S^-1 at the bins themselves)
+    spectra = {n: np.load(f / "spectrum.npz") for n, f in _folders(out).items()}
+    grid = next(iter(spectra.values()))["d_omega"]
+    at_grid = np.searchsorted(arrays["omega_rad_s"], grid)
+    np.testing.assert_allclose(arrays["omega_rad_s"][at_grid], grid, rtol=1e-12)
+    own_d = {n: z["d_abs"][0] for n, z in spectra.items()}
+    np.testing.assert_allclose(arrays["disturbance_abs"][0][at_grid], np.max(np.vstack(list(own_d.values())), axis=0),
+                               rtol=1e-3)
+    bins = next(iter(spectra.values()))["e_freq_hz"]
+    bins = bins[(bins >= grid[0] / (2 * np.pi)) & (bins <= grid[-1] / (2 * np.pi))]
+    assert np.all(np.min(np.abs(arrays["omega_rad_s"][:, None] / (2 * np.pi) - bins[None, :]), axis=0) < 1e-9 * bins)
+    envelope = arrays["disturbance_abs"][0]
     alpha = doc["axes"][0]["chosen"]["alpha"]
     margins = [_margins(doc, arrays, v, alpha, envelope) for v in range(3)]
     for m in margins:
@@ -134,7 +145,8 @@ def test_price_of_robustness(robust_run):
         assert alpha <= x["own_alpha"], (name, alpha, x["own_alpha"])
         assert x["price_of_robustness"] == pytest.approx(alpha / x["own_alpha"], rel=1e-12)
         # the alpha the robust filter certifies on this plant against its own |d|, in numpy
-        own_d = np.load(_folders(out)[name] / "spectrum.npz")["d_abs"][0]
+        # its own |d| on the design grid (the config's points and the FFT bins), as the design stage kept it
+        own_d = np.load(out / "design.npz")[f"x_own_d_abs_{v}"]
         expected = _margins(doc, arrays, v, alpha, own_d)["alpha_star"]
         assert x["robust_filter_alpha_own_d"] == pytest.approx(expected, rel=1e-9)
         assert expected >= alpha * (1 - 1e-9)       # its own |d| is inside the envelope

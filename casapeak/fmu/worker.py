@@ -26,6 +26,8 @@ cost of isolation: see ``benchmarks/bench_linearise.py``) and restarted after a 
 
 from __future__ import annotations
 
+import contextlib
+
 import dataclasses
 import json
 import os
@@ -51,7 +53,7 @@ from casapeak.exceptions import FMUCrashError, FMUProtocolError, FMUTimeoutError
 from casapeak.fmu import wire
 from casapeak.safe_names import visible_text
 
-__all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "OUTPUT_EXCERPT_CHARS", "SHOW_OUTPUT_VARIABLE",
+__all__ = ["DEFAULT_LOG_LIMIT_BYTES", "DEFAULT_MEMORY_LIMIT_BYTES", "OUTPUT_EXCERPT_CHARS", "showing_fmu_output",
            "WorkerSession", "main"]
 
 #: Default address-space limit of a worker, in bytes.
@@ -63,7 +65,25 @@ _STDERR_TAIL_BYTES = 2000
 #: Largest excerpt of the worker's output an error carries with ``show_output``, in characters.
 OUTPUT_EXCERPT_CHARS = 400
 #: Set to "1" (``casapeak --show-fmu-output``): errors of workers carry an excerpt of their output.
-SHOW_OUTPUT_VARIABLE = "CASAPEAK_SHOW_FMU_OUTPUT"
+_SHOWING_OUTPUT = {"on": False}
+
+
+@contextlib.contextmanager
+def showing_fmu_output(on: bool = True):
+    """Within the block, errors of every FMU worker started carry an escaped excerpt of what the
+    FMU printed (``casapeak --show-fmu-output``); outside it, only how many bytes it printed.
+
+    Parameters
+    ----------
+    on : bool
+        Show the excerpt.
+    """
+    before = _SHOWING_OUTPUT["on"]
+    _SHOWING_OUTPUT["on"] = bool(on)
+    try:
+        yield
+    finally:
+        _SHOWING_OUTPUT["on"] = before
 _EXIT_GRACE_S = 2.0
 _START_LIMIT_S = 60.0
 #: Environment variables a worker keeps from the caller (everything else is dropped).
@@ -274,7 +294,7 @@ class WorkerSession:
         isolation and process-group handling apply always).
     show_output : bool, optional
         Errors carry a short escaped excerpt of the worker's output (``fmu_output``); default:
-        whether the environment variable :data:`SHOW_OUTPUT_VARIABLE` is ``"1"``.
+        whether the caller is inside :func:`showing_fmu_output`.
 
     Attributes
     ----------
@@ -301,7 +321,7 @@ class WorkerSession:
         self.max_message_bytes = int(max_message_bytes)
         self.log_limit_bytes = int(log_limit_bytes)
         self.sandbox = bool(sandbox)
-        self.show_output = (os.environ.get(SHOW_OUTPUT_VARIABLE) == "1") if show_output is None else bool(show_output)
+        self.show_output = _SHOWING_OUTPUT["on"] if show_output is None else bool(show_output)
         self.protections: list[dict] = []
         self.returncode = None
         self.start_time_s = None

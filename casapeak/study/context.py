@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from casapeak.frd import FRD
     from casapeak.pipeline import Study
 
-__all__ = ["fmu_work", "scan_call", "scan_setup", "design_spectra", "error_spectrum_of"]
+__all__ = ["fmu_work", "scan_call", "scan_setup", "design_spectra", "error_spectrum_of", "grid_with_bins"]
 
 
 def _call(context, function, args, kwargs):
@@ -150,3 +150,44 @@ def design_spectra(study: Study, P: FRD):
     e_spec = error_spectrum_of(study)
     S = (P @ study.controllers().frd(P.omega)).sensitivity()
     return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+
+
+def grid_with_bins(study: Study, P: FRD, extra_hz=()):
+    """The design grid with every FFT bin of the error spectrum inside it, and ``|d|`` there.
+
+    Condition (22) holds only where it is imposed; the error spectrum is known exactly at its bins
+    and only interpolated between them, so the certificate is taken at every bin in the grid's band
+    as well as at the grid's own points (and at ``extra_hz``: the dense check's frequencies where
+    (20) or (21) broke between the grid's points). The plant there: from its state space (the linearised
+    FRD, with the loop delay), else the FRD interpolated (an identified or measured one).
+    Returns ``(P, |d|, error spectrum, d)`` on the combined grid.
+
+    Parameters
+    ----------
+    study : Study
+        A study whose plant, scan and spectrum stages are complete.
+    P : FRD
+        The plant FRD the design would use (its grid is the design grid).
+    extra_hz : sequence of float
+        Further frequencies the grid must hold, Hz (those outside ``P``'s band are left out).
+    """
+    from casapeak.frd import FRD
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.spectrum import disturbance_spectrum
+
+    e_spec = error_spectrum_of(study)
+    fb = e_spec.freq_hz[(e_spec.freq_hz >= P.freq_hz[0]) & (e_spec.freq_hz <= P.freq_hz[-1])]
+    fx = np.asarray(extra_hz, dtype=float)
+    fx = fx[(fx >= P.freq_hz[0]) & (fx <= P.freq_hz[-1])]       # (22) and |d| live on the grid's band
+    w = np.unique(np.concatenate([P.omega, 2 * np.pi * fb, 2 * np.pi * fx]))
+    w = w[np.concatenate([[True], np.diff(w) > 1e-9 * w[1:]])]   # a bin on a grid point counts once
+    if study.has_state_space and study.config["design"]["frd_source"] == "linearised":
+        abcd = study.plant_abcd()
+        Pw = FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
+                                  outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S)
+        Pw = FRD(w, Pw.response, P.inputs, P.outputs, P.metadata)
+    else:
+        Pw = P.interpolate(w)
+    S = (Pw @ study.controllers().frd(w)).sensitivity()
+    d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+    return Pw, d.abs, e_spec, d
