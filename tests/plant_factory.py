@@ -265,43 +265,92 @@ def _c_array(name: str, m: np.ndarray) -> str:
     return f"static const double {name}[] = {{{values}}};\n"
 
 
-def _linear_fmi2_description(name: str, plant: MassChain, kinds) -> str:
-    n, nx = plant.n, 2 * plant.n
-    in_order = plant.input_order or tuple(range(n))
-    out_order = plant.output_order or tuple(range(n))
-    rows = []      # (name, vr, causality, type xml); the XML index is the position + 1
-    for i in range(n):
-        rows.append((f"q{i}", 2 * i, "local", '<Real start="0" unit="m"/>', "exact"))
-        rows.append((f"w{i}", 2 * i + 1, "local", '<Real start="0" unit="m/s"/>', "exact"))
+@dataclass(frozen=True)
+class LinearPlant:
+    """A linear plant ``x' = A x + B u``, ``y = C x`` with its own names and units (an FMI 2.0 test FMU).
+
+    Parameters
+    ----------
+    A, B, C : ndarray
+        ``(nx, nx)``, ``(nx, nu)``, ``(ny, nx)``, SI units inside.
+    state_names : tuple of str
+        One per state; state ``2 i`` is a position whose derivative is state ``2 i + 1`` only when
+        the model says so (units per state in ``state_units``).
+    input_names, output_names : tuple of str
+    input_units, output_units, state_units : tuple of str
+    input_order, output_order : tuple of int
+        Declaration order in the model description (indices into the names).
+    descriptions : mapping of str to str
+        Variable descriptions (an FMU may declare an input a disturbance there).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    input_units: tuple[str, ...]
+    output_units: tuple[str, ...]
+    state_units: tuple[str, ...]
+    input_order: tuple[int, ...] = ()
+    output_order: tuple[int, ...] = ()
+    descriptions: dict = field(default_factory=dict)
+
+    def matrices(self):
+        """``(A, B, C, D)`` with ``D = 0``."""
+        return self.A, self.B, self.C, np.zeros((self.C.shape[0], self.B.shape[1]))
+
+
+def chain_as_linear(plant: MassChain) -> LinearPlant:
+    """The chain's hand-derived model (:func:`chain_matrices`) with its names, units and order."""
+    A, B, C, _ = chain_matrices(plant)
+    n = plant.n
+    return LinearPlant(A, B, C, tuple(f"{s}{i}" for i in range(n) for s in ("q", "w")), plant.input_names,
+                       plant.output_names, ("N",) * n, (plant.output_unit,) * n, ("m", "m/s") * n,
+                       plant.input_order, plant.output_order)
+
+
+def _linear_fmi2_description(name: str, plant: LinearPlant, kinds) -> str:
+    A, B, C, _ = plant.matrices()
+    nx, nu, ny = A.shape[0], B.shape[1], C.shape[0]
+    in_order = plant.input_order or tuple(range(nu))
+    out_order = plant.output_order or tuple(range(ny))
+    rows = []      # (name, vr, causality, type xml, initial); the XML index is the position + 1
+    for j in range(nx):
+        rows.append((plant.state_names[j], j, "local", f'<Real start="0" unit="{plant.state_units[j]}"/>', "exact"))
     index_of_state = {r[1]: k + 1 for k, r in enumerate(rows)}
     for j in range(nx):
-        unit = "m/s" if j % 2 == 0 else "m/s2"
-        rows.append((f"der({rows[j][0]})", nx + j, "local", f'<Real derivative="{index_of_state[j]}" unit="{unit}"/>',
-                     None))
+        rows.append((f"der({plant.state_names[j]})", nx + j, "local",
+                     f'<Real derivative="{index_of_state[j]}" unit="{plant.state_units[j]}/s"/>', None))
     for i in in_order:
-        rows.append((plant.input_names[i], nx + nx + i, "input", '<Real start="0" unit="N"/>', None))
+        rows.append((plant.input_names[i], nx + nx + i, "input", f'<Real start="0" unit="{plant.input_units[i]}"/>',
+                     None))
     for i in out_order:
-        rows.append((plant.output_names[i], nx + nx + n + i, "output", f'<Real unit="{plant.output_unit}"/>', None))
+        rows.append((plant.output_names[i], nx + nx + nu + i, "output", f'<Real unit="{plant.output_units[i]}"/>', None))
     index = {r[1]: k + 1 for k, r in enumerate(rows)}
     lines = []
     for nm, vr, caus, typ, init in rows:
-        var = "continuous"
         ini = f' initial="{init}"' if init else ""
+        text = plant.descriptions.get(nm)
+        desc = f' description="{text}"' if text else ""
         lines.append(f'    <ScalarVariable name="{nm}" valueReference="{vr}" causality="{caus}" '
-                     f'variability="{var}"{ini}>{typ}</ScalarVariable>')
-    A, B, C, _ = chain_matrices(plant)
-    outputs = "".join(f'      <Unknown index="{index[nx + nx + n + i]}" dependencies="{index[2 * i]}"/>\n'
-                      for i in out_order)
+                     f'variability="continuous"{desc}{ini}>{typ}</ScalarVariable>')
+    outputs = "".join(
+        f'      <Unknown index="{index[nx + nx + nu + i]}" '
+        f'dependencies="{" ".join(str(index[k]) for k in range(nx) if C[i, k] != 0)}"/>\n' for i in out_order)
     derivs = []
     for j in range(nx):
-        deps = [index[k] for k in range(nx) if A[j, k] != 0] + [index[nx + nx + k] for k in range(n) if B[j, k] != 0]
+        deps = [index[k] for k in range(nx) if A[j, k] != 0] + [index[nx + nx + k] for k in range(nu) if B[j, k] != 0]
         derivs.append(f'      <Unknown index="{index[nx + j]}" dependencies="{" ".join(map(str, sorted(deps)))}"/>\n')
     kind_xml = ""
     if "ME" in kinds:
         kind_xml += f'  <ModelExchange modelIdentifier="{name}" completedIntegratorStepNotNeeded="true"/>\n'
     if "CS" in kinds:
         kind_xml += f'  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true"/>\n'
-    units = "".join(f'    <Unit name="{u}"/>\n' for u in sorted({"m", "m/s", "m/s2", "N", plant.output_unit}))
+    all_units = set(plant.state_units) | {f"{u}/s" for u in plant.state_units} | set(plant.input_units) \
+        | set(plant.output_units)
+    units = "".join(f'    <Unit name="{u}"/>\n' for u in sorted(all_units))
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{{casapeak-linear-{name}}}"
   generationTool="casapeak tests/plant_factory.py" numberOfEventIndicators="0">
@@ -322,6 +371,11 @@ def _linear_fmi2_description(name: str, plant: MassChain, kinds) -> str:
 
 def build_mass_chain_fmi2(folder: Path, name: str, plant: MassChain, kinds=("ME", "CS")) -> Path:
     """The chain as a hand-written FMI 2.0 FMU (ME and/or CS) ``folder/name.fmu``, compiled with gcc."""
+    return build_linear_fmi2(folder, name, chain_as_linear(plant), kinds)
+
+
+def build_linear_fmi2(folder: Path, name: str, plant: LinearPlant, kinds=("ME", "CS")) -> Path:
+    """``plant`` as a hand-written FMI 2.0 FMU (ME and/or CS) ``folder/name.fmu``, compiled with gcc."""
     import subprocess
     import zipfile
 
@@ -330,7 +384,7 @@ def build_mass_chain_fmi2(folder: Path, name: str, plant: MassChain, kinds=("ME"
     folder = Path(folder)
     build = folder / f"{name}_build"
     build.mkdir(parents=True, exist_ok=True)
-    A, B, C, _ = chain_matrices(plant)
+    A, B, C, _ = plant.matrices()
     header = (f"#define NX {A.shape[0]}\n#define NU {B.shape[1]}\n#define NY {C.shape[0]}\n"
               + _c_array("A_", A) + _c_array("B_", B) + _c_array("C_", C))
     (build / "plant_matrices.h").write_text(header)
@@ -344,3 +398,79 @@ def build_mass_chain_fmi2(folder: Path, name: str, plant: MassChain, kinds=("ME"
         zf.writestr("modelDescription.xml", _linear_fmi2_description(name, plant, kinds))
         zf.write(lib, f"binaries/linux64/{name}.so")
     return fmu
+
+
+# --- plants that are not mass chains ------------------------------------------------------------
+def springs_plant(m_a: float = 4.0, m_b: float = 2.5, f_a_hz: float = 2.0, f_b_hz: float = 3.0,
+                  k_ab: float = 100.0, zeta: float = 0.02) -> LinearPlant:
+    """Two carriages on springs (a stable type-0 plant), with a disturbance force on both.
+
+    Carriage ``a`` (``m_a`` kg) and ``b`` sit on suspension springs to the ground tuned so that each
+    alone rings at ``f_a_hz`` / ``f_b_hz`` (``k = m (2 pi f)^2``, damping ratio ``zeta``), coupled by a
+    spring ``k_ab`` (N/m). Inputs: the forces ``F_a``, ``F_b`` and ``d_F`` (N, a floor force acting on
+    both carriages, declared a disturbance in its description); outputs ``pa``, ``pb`` (m)::
+
+        m_a xa'' = F_a + d_F - k_a xa - c_a xa' - k_ab (xa - xb)
+        m_b xb'' = F_b + d_F - k_b xb - c_b xb' - k_ab (xb - xa)
+    """
+    k_a, k_b = m_a * (2 * np.pi * f_a_hz) ** 2, m_b * (2 * np.pi * f_b_hz) ** 2
+    c_a, c_b = 2 * zeta * m_a * 2 * np.pi * f_a_hz, 2 * zeta * m_b * 2 * np.pi * f_b_hz
+    A = np.array([[0.0, 1.0, 0.0, 0.0],
+                  [-(k_a + k_ab) / m_a, -c_a / m_a, k_ab / m_a, 0.0],
+                  [0.0, 0.0, 0.0, 1.0],
+                  [k_ab / m_b, 0.0, -(k_b + k_ab) / m_b, -c_b / m_b]])
+    B = np.array([[0.0, 0.0, 0.0], [1 / m_a, 0.0, 1 / m_a], [0.0, 0.0, 0.0], [0.0, 1 / m_b, 1 / m_b]])
+    C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    return LinearPlant(A, B, C, ("xa", "va", "xb", "vb"), ("F_a", "F_b", "d_F"), ("pa", "pb"), ("N", "N", "N"),
+                       ("m", "m"), ("m", "m/s", "m", "m/s"), input_order=(2, 0, 1),
+                       descriptions={"d_F": "disturbance force from the floor on both carriages"})
+
+
+def drivetrain_plant(j_motor: float = 0.02, j_load: float = 0.06, k_shaft: float = 400.0,
+                     c_shaft: float = 0.2) -> LinearPlant:
+    """A drivetrain with a rigid-body mode: motor and load inertias (kg m^2) on a shaft (N m/rad, N m s/rad).
+
+    Input the motor torque ``tau`` (N m); outputs the speeds ``w_motor``, ``w_load`` (rad/s): from
+    ``tau`` to ``w_motor`` the plant is ``1 / ((J_m + J_l) s)`` at low frequency (an integrator), with an
+    anti-resonance at ``sqrt(k / J_l)`` and a resonance at ``sqrt(k (J_m + J_l) / (J_m J_l))`` (defaults:
+    12.99 Hz and 25.99 Hz)::
+
+        J_m phi_m'' = tau - k (phi_m - phi_l) - c (w_m - w_l)
+        J_l phi_l'' =       k (phi_m - phi_l) + c (w_m - w_l)
+    """
+    A = np.array([[0.0, 1.0, 0.0, 0.0],
+                  [-k_shaft / j_motor, -c_shaft / j_motor, k_shaft / j_motor, c_shaft / j_motor],
+                  [0.0, 0.0, 0.0, 1.0],
+                  [k_shaft / j_load, c_shaft / j_load, -k_shaft / j_load, -c_shaft / j_load]])
+    B = np.array([[0.0], [1 / j_motor], [0.0], [0.0]])
+    C = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    return LinearPlant(A, B, C, ("phi_m", "w_m", "phi_l", "w_l"), ("tau",), ("w_motor", "w_load"), ("N.m",),
+                       ("rad/s", "rad/s"), ("rad", "rad/s", "rad", "rad/s"))
+
+
+def current_loop_plant(inductance_h: float = 2e-3, resistance_ohm: float = 0.5) -> LinearPlant:
+    """A current loop ``i / v = 1 / (L s + R)`` (A/V): one state, corner ``R / (2 pi L)`` (39.8 Hz)."""
+    A = np.array([[-resistance_ohm / inductance_h]])
+    B = np.array([[1.0 / inductance_h]])
+    C = np.array([[1.0]])
+    return LinearPlant(A, B, C, ("i_coil",), ("v_coil",), ("i_meas",), ("V",), ("A",), ("A",))
+
+
+#: The plant-swapping study's test plants by name: chains by the two chain builders, the others in C.
+SWAPPING_PLANTS = ("chain2", "chain3", "springs", "drivetrain", "current_loop")
+
+
+def build_swapping_plant(folder: Path, name: str) -> Path:
+    """One of :data:`SWAPPING_PLANTS` as an FMU ``folder/name.fmu`` (the 2x2 chain FMI 3.0, the rest FMI 2.0)."""
+    if name == "chain2":
+        return build_mass_chain(folder, name, PLANT_2X2)
+    if name == "chain3":
+        return build_mass_chain_fmi2(folder, name, PLANT_3X3)
+    plants = {"springs": springs_plant, "drivetrain": drivetrain_plant, "current_loop": current_loop_plant}
+    return build_linear_fmi2(folder, name, plants[name]())
+
+
+def swapping_plants(folder: Path, names=SWAPPING_PLANTS) -> dict[str, Path]:
+    """The test plants of the plant-swapping study (:data:`SWAPPING_PLANTS`), each built once per test
+    session under ``folder`` (the shared cache :func:`fmu_factory.cached`)."""
+    return {n: fmu_factory.cached(folder, build_swapping_plant, name=n) for n in names}
