@@ -92,6 +92,8 @@ CHECKED_INPUT_COMMANDS = ("design", "report")
 def _error_code(err: BaseException, command: str | None = None) -> int:
     if ex.interrupted(err):
         return EXIT_INTERRUPTED
+    if isinstance(err, ex.MeasuredDataError):  # a file the user gave: its message names the file, line and column
+        return EXIT_USAGE
     if command in CHECKED_INPUT_COMMANDS and isinstance(err, (ex.DataError, ex.DimensionError, ex.GridError)):
         return EXIT_INTERNAL
     if isinstance(err, KeyboardInterrupt):
@@ -287,10 +289,49 @@ def cmd_init(args) -> int:
     return EXIT_OK
 
 
+def _measured_data_problems(config: dict) -> list[str]:
+    """Every problem of the data files and coefficient tables a valid configuration names: the
+    measured plant FRD, the error records (with their constant-velocity window) and the controllers
+    given as coefficients or FRD files, each read as the design reads it."""
+    from casapeak.measured import controllers_from_spec, load_error_records, load_frd
+
+    plant, scan, ctrl = config["plant"], config["scan"], config["controllers"]
+    problems: list[str] = []
+
+    def attempt(key, read):
+        try:
+            return read()
+        except ex.MeasuredDataError as err:
+            problems.append(f"{key}: {err}")
+        return None
+
+    if plant["source"] == "measured":
+        attempt("plant.frd", lambda: load_frd(plant["frd"], inputs=list(plant["inputs"]),
+                                              outputs=list(plant["outputs"])))
+    if scan["source"] == "measured":
+        rec = attempt("scan.error_records", lambda: load_error_records(scan["error_records"], list(plant["outputs"])))
+        if rec is not None:
+            window = tuple(float(v) for v in scan["constant_velocity_window_s"]) or rec.t_window_s
+            if window is None:
+                problems.append(f"scan.constant_velocity_window_s: {scan['error_records']} gives no constant-velocity "
+                                "window; set scan.constant_velocity_window_s = [start, end] (s)")
+            elif not (rec.t_s[0] <= window[0] < window[1] <= rec.t_s[-1]):
+                problems.append(f"scan.constant_velocity_window_s = {list(window)} must lie inside the records "
+                                f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {scan['error_records']}")
+    if ctrl["preset"] == "coefficients":
+        key = "controllers.frd" if ctrl["frd"] else "controllers.coefficients"
+        spec = {"frd": ctrl["frd"]} if ctrl["frd"] else ctrl["coefficients"]
+        attempt(key, lambda: controllers_from_spec(spec, list(plant["outputs"]), where=key))
+    return problems
+
+
 def cmd_check(args) -> int:
     from casapeak.config import load_config
 
-    load_config(args.config)  # names are checked against the FMU's description there
+    config = load_config(args.config)  # names are checked against the FMU's description there
+    problems = _measured_data_problems(config)
+    if problems:
+        raise ex.MeasuredDataError(f"{args.config}: {len(problems)} problem(s) in the data files it names", problems)
     print(f"{args.config}: configuration is valid")
     return EXIT_OK
 
@@ -304,7 +345,10 @@ def cmd_design(args) -> int:
         config["output"]["folder"] = args.out
     if args.no_progress:
         config["output"]["progress"] = False
-    result = run_study(config, overwrite=args.overwrite, report=not args.no_report)
+    try:
+        result = run_study(config, overwrite=args.overwrite, report=not args.no_report)
+    except ex.MeasuredDataError as err:  # the data files' problems, under the study that names them
+        raise ex.MeasuredDataError(f"{args.config}: the data it names cannot be used: {err}") from err
     print(result.summary_text())
     return EXIT_OK
 

@@ -549,7 +549,8 @@ def _coefficients(value, where: str, problems: list[str]):
     return out
 
 
-def controllers_from_spec(spec: Mapping, axes: Sequence[str], base_dir=None) -> ControllerSet | FRD:
+def controllers_from_spec(spec: Mapping, axes: Sequence[str], base_dir=None,
+                          where: str = "controllers") -> ControllerSet | FRD:
     """The fixed controllers from a configuration table (see the module docstring).
 
     Parameters
@@ -561,6 +562,8 @@ def controllers_from_spec(spec: Mapping, axes: Sequence[str], base_dir=None) -> 
         The axes, in loop order; ``spec`` must name each exactly once.
     base_dir : path, optional
         Folder relative FRD paths are resolved against (e.g. the config file's).
+    where : str, optional
+        The table's key in messages (a study configuration's is ``controllers.coefficients``).
 
     Returns
     -------
@@ -573,11 +576,10 @@ def controllers_from_spec(spec: Mapping, axes: Sequence[str], base_dir=None) -> 
     Raises
     ------
     MeasuredDataError
-        Every problem, with its key (``controllers.<axis>.den``).
+        Every problem, with its key (``<where>.<axis>.den``).
     """
     axes = tuple(axes)
     base = Path(base_dir) if base_dir is not None else Path.cwd()
-    where = "controllers"
     if not isinstance(spec, Mapping):
         raise MeasuredDataError(f"{where}: expected a table of axes; got {type(spec).__name__}")
 

@@ -359,7 +359,8 @@ def coefficient_controllers(study):
 
     cfg = study.config["controllers"]
     spec = {"frd": cfg["frd"]} if cfg["frd"] else cfg["coefficients"]
-    C = controllers_from_spec(spec, list(study.recipe.outputs))
+    C = controllers_from_spec(spec, list(study.recipe.outputs),
+                              where="controllers" if cfg["frd"] else "controllers.coefficients")
     return MeasuredControllers(C) if isinstance(C, FRD) else C
 
 
