@@ -140,6 +140,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "position_lines": Field(list, [], "lines periodic in the scanned axis's position {at, pitch_m, amplitude, "
                                           "harmonics = 1} (cogging-like: v / pitch Hz at velocity v)"),
         "noise": Field(list, [], "broadband white noise {at, rms} (standard deviation per sample)"),
+        "placeholder": Field(bool, False, "true: these lines are invented ('casapeak init --fmu' writes one so the "
+                                          "design has a line to work on), not the plant's disturbance; the report "
+                                          "says so. Replace them with the measured lines and set false"),
     },
     "identification": {
         "enabled": Field(bool, True, "identify the plant FRD by a closed-loop multisine experiment"),
@@ -704,7 +707,10 @@ def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
 
 
 def dumps(config: dict[str, dict[str, Any]]) -> str:
-    """Write a config as TOML (the subset this schema uses), so that ``validate(loads(dumps(c))) == c``.
+    """Write a config as TOML with ``tomli_w``, so that ``validate(tomllib.loads(dumps(c))) == c``.
+
+    Every string round-trips, whatever it holds (quotes, backslashes, newlines, form feeds,
+    non-ASCII): the TOML is written by the library, not by hand.
 
     Parameters
     ----------
@@ -715,33 +721,18 @@ def dumps(config: dict[str, dict[str, Any]]) -> str:
     Returns
     -------
     str
-        The TOML text.
+        The TOML text, sections and keys in the schema's order.
 
     Raises
     ------
     TypeError
         If a value is not a bool, number, string, list or table.
     """
-    lines: list[str] = []
+    import tomli_w
+
+    doc: dict[str, dict[str, Any]] = {}
     for section, fields in SCHEMA.items():
         if section in OPTIONAL_SECTIONS and config.get(section, OPTIONAL_SECTIONS[section]) == OPTIONAL_SECTIONS[section]:
             continue  # a study without it reads (and hashes) as it did before the section existed
-        lines.append(f"[{section}]")
-        for key in fields:
-            lines.append(f"{key} = {_toml_value(config[section][key])}")
-        lines.append("")
-    return "\n".join(lines)
-
-
-def _toml_value(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f'"{k}" = {_toml_value(v)}' for k, v in value.items()) + "}"
-    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+        doc[section] = {key: config[section][key] for key in fields}
+    return tomli_w.dumps(doc)

@@ -283,13 +283,24 @@ def disturbance_spectrum(e_spec: Spectrum, S: FRD, mapping: str = "interpolate",
                                axes=axes, metadata={"window": e_spec.window, "t_window_s": e_spec.t_window_s})
 
 
+#: Periods of a line the window must hold for :func:`peak_frequency_hz` to take it: below, the
+#: window's transient (the settling after the acceleration) and the lowest bins' leakage dominate.
+MIN_PERIODS_IN_WINDOW = 2.0
+#: How far a line stands above the spectrum around it (scipy's peak prominence, of ``|e|``): 6 dB.
+LINE_PROMINENCE_DB = 6.0
+
+
 def peak_frequency_hz(e_spec: Spectrum, axis, band: tuple[float, float] = (1.0, 500.0),
-                      refine: str = "parabolic") -> float:
-    """Frequency of the largest amplitude of one axis's error spectrum within ``band`` (Hz).
+                      refine: str = "parabolic", min_periods: float = MIN_PERIODS_IN_WINDOW) -> float:
+    """Frequency of the largest line of one axis's error spectrum within ``band`` (Hz).
+
+    A line is a local maximum of ``|e|`` standing :data:`LINE_PROMINENCE_DB` above the spectrum
+    on both sides within four bins (scipy's peak prominence), at a frequency the window holds at
+    least ``min_periods`` periods of: the smooth, falling spectrum of the window's transient and
+    the lowest bins are no line, however large. Paper section 4: 6.67 Hz on x.
 
     ``refine='parabolic'`` fits a parabola through the log-magnitudes of the peak bin and its two
     neighbours (for a Hann window the bias is below 0.1 bin); ``'none'`` returns the bin itself.
-    Paper section 4: 6.67 Hz on x.
 
     Parameters
     ----------
@@ -301,20 +312,43 @@ def peak_frequency_hz(e_spec: Spectrum, axis, band: tuple[float, float] = (1.0, 
         Frequencies searched, Hz (bins within, ends included).
     refine : {'parabolic', 'none'}
         Sub-bin refinement.
+    min_periods : float
+        Least number of periods of a line inside the window ``e_spec.t_window_s``.
+
+    Raises
+    ------
+    SpecificationError
+        No bin in the band, or no line in it (the message names the keys that change the band
+        and the window, and ``design.peak_frequency_hz``, which gives the frequency instead).
     """
+    if refine not in ("parabolic", "none"):
+        raise SpecificationError(f"refine must be 'parabolic' or 'none'; got {refine!r}")
     i = e_spec.axis_index(axis)
-    f0, f1 = band
+    df = float(e_spec.freq_hz[1] - e_spec.freq_hz[0])
+    span_s = float(e_spec.t_window_s[1] - e_spec.t_window_s[0]) + 1.0 / float(e_spec.sample_rate_hz)
+    f0 = max(float(band[0]), min_periods / span_s)
+    f1 = float(band[1])
     sel = np.nonzero((e_spec.freq_hz >= f0) & (e_spec.freq_hz <= f1))[0]
     if sel.size == 0:
-        raise SpecificationError(f"no FFT bin in band {band} Hz (bins {e_spec.freq_hz[1]:.3g} Hz apart)")
+        raise SpecificationError(f"no FFT bin in band ({f0:.4g}, {f1:.4g}) Hz (bins {df:.3g} Hz apart; the band "
+                                 f"starts where the {span_s:.4g} s window holds {min_periods:g} periods): widen "
+                                 "grid.f_min_hz / grid.f_max_hz or lengthen the window (scan.constant_velocity_s, "
+                                 "or scan.constant_velocity_window_s for measured records)")
     mag = np.abs(e_spec.value[i])
-    k = sel[int(np.argmax(mag[sel]))]
+    peaks, props = scipy.signal.find_peaks(mag, prominence=0.0, wlen=9)
+    # the prominence of a peak against the larger of its two bases: the line's height over what is around it
+    height_db = 20 * np.log10(np.maximum(mag[peaks], 1e-300) / np.maximum(mag[peaks] - props["prominences"], 1e-300))
+    lines = peaks[(height_db >= LINE_PROMINENCE_DB) & (peaks >= sel[0]) & (peaks <= sel[-1])]
+    if lines.size == 0:
+        raise SpecificationError(
+            f"axis {e_spec.axes[i]!r}: no line in its error spectrum between {f0:.4g} and {f1:.4g} Hz (no local "
+            f"maximum {LINE_PROMINENCE_DB:g} dB above its surroundings; the lowest {min_periods:g} periods of the "
+            f"{span_s:.4g} s window are left out): give the line's frequency as design.peak_frequency_hz, or "
+            "lengthen the window (scan.constant_velocity_s, or scan.constant_velocity_window_s for measured records)")
+    k = int(lines[np.argmax(mag[lines])])
     if refine == "none" or k == 0 or k == mag.size - 1:
         return float(e_spec.freq_hz[k])
-    if refine != "parabolic":
-        raise SpecificationError(f"refine must be 'parabolic' or 'none'; got {refine!r}")
     a, b, c = np.log(np.maximum(mag[k - 1:k + 2], 1e-300))
     den = a - 2 * b + c
     delta = 0.5 * (a - c) / den if den != 0 else 0.0
-    df = e_spec.freq_hz[1] - e_spec.freq_hz[0]
     return float(e_spec.freq_hz[k] + np.clip(delta, -0.5, 0.5) * df)

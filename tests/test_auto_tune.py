@@ -199,3 +199,49 @@ def test_bad_input():
     # a crossover the delay cannot allow: PM 45 deg needs more lead than allowed at 2 kHz of 1 ms delay
     with pytest.raises(InfeasibleError, match="axis 'y'"):
         auto_tune(siso(np.exp(-S * 1e-3) / S ** 2), AutoTuneSettings(target_crossover_hz=300.0))
+
+
+# --- plants that are not masses ------------------------------------------------------------------
+def _python_control_margins(h, ctrl):
+    """python-control's stability margins of ``h C`` on the FRD grid (an independent reference)."""
+    L = control.frd(h * ctrl.frequency_response(OMEGA), OMEGA)
+    gm, pm, _, _ = control.stability_margins(L)[:4]
+    return 20 * np.log10(gm) if np.isfinite(gm) else math.inf, pm
+
+
+def test_current_loop_gets_an_integral_structure_that_clears_the_circle():
+    # i / v = 1 / (L s + R), L = 2 mH, R = 0.5 Ohm (corner 39.8 Hz), with the loop delay: a mass-line
+    # PID would need ~190 deg of lead here; an integrating structure meets 45 deg and the circle
+    delay = np.exp(-S * LOOP_DELAY_S)
+    h = delay / (2e-3 * S + 0.5)
+    res = auto_tune(siso(h))
+    ax = res.axes["y"]
+    assert ax["plant_type"] == 0 and ax["structure"] in ("PI", "I")
+    sigma, r_m = circle(4.0, 20.0)                       # paper eqs. (2)-(3)
+    L = h * res.controllers["y"].frequency_response(OMEGA)
+    assert np.min(np.abs(L + sigma) - r_m) > 0.05
+    gm_db, pm = _python_control_margins(h, res.controllers["y"])
+    assert pm >= 44.0 and gm_db >= 8.0
+    assert ax["phase_margin_deg"] == pytest.approx(pm, abs=0.5)
+
+
+@pytest.mark.parametrize("h, kind, structure", [
+    # two carriages on springs: 4 kg at 2 Hz (type 0), the mass line above the mode -> PID
+    (1 / (4.0 * S ** 2 + 2 * 0.02 * 4.0 * (2 * np.pi * 2) * S + 4.0 * (2 * np.pi * 2) ** 2), 0, "PID"),
+    # torque -> speed of a free inertia 0.08 kg m^2 (type 1) -> PI
+    (1 / (0.08 * S), 1, "PI"),
+    # a rigid body 25 kg (type 2) -> PID, as on the stage
+    (1 / (25.0 * S ** 2), 2, "PID"),
+])
+def test_the_plant_type_from_its_low_frequency_phase_picks_the_structure(h, kind, structure):
+    h = h * np.exp(-S * LOOP_DELAY_S)
+    ax = auto_tune(siso(h)).axes["y"]
+    assert (ax["plant_type"], ax["structure"]) == (kind, structure)
+    assert ax["phase_margin_deg"] >= 44.0 and ax["circle_clearance"] > 0.05
+
+
+def test_a_differentiating_plant_is_refused_with_a_reason():
+    # a velocity against a stiff spring: s / k at low frequency, +90 deg
+    h = S / (1e4 + 0.01 * S ** 2) * np.exp(-S * LOOP_DELAY_S)
+    with pytest.raises(InfeasibleError, match=r"\+90 deg.*differentiating.*--pair IN:OUT"):
+        auto_tune(siso(h))

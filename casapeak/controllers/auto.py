@@ -43,7 +43,7 @@ from casapeak.loop import LOOP_DELAY_S
 from casapeak.margins import circle, loop_margins
 
 __all__ = ["AutoTuneSettings", "AutoTuneResult", "Resonance", "auto_tune", "find_resonances", "upper_gain_margin_db",
-           "circle_clearance"]
+           "circle_clearance", "plant_type", "structure_at", "PLANT_TYPES", "STRUCTURES"]
 
 logger = logging.getLogger(__name__)
 
@@ -312,15 +312,101 @@ def _at(h, omega, w0: float) -> complex:
     return complex(np.exp(mag + 1j * ph))
 
 
+#: What the plant's phase at the grid's lowest frequency says it is: ``-90 n`` deg for ``n``
+#: integrations (a lightly damped mode above that frequency leaves the phase there near it).
+PLANT_TYPES = {0: "a stable type-0 plant (a static gain at low frequency: springs, a current loop, a "
+                  "stable state-space model)",
+               1: "an integrating plant (type 1, 1/(J s) at low frequency: a speed driven by a force or torque)",
+               2: "a rigid body (type 2, 1/(m s^2) at low frequency), with its flexible modes"}
+
+#: Controller structures by the slope of ``|P_ii|``'s trend at the crossover (dB/decade):
+#: about -40 (a mass line) PID + lead, about -20 PI, about 0 a pure integral action; every one with
+#: the low-pass and the notches.
+STRUCTURES = {"PID": "PID + lead + low-pass (+ notches)", "PI": "PI + low-pass (+ notches)",
+              "I": "I + low-pass (+ notches)"}
+
+
+def plant_type(h, omega, delay_s: float = 0.0) -> tuple[int | None, float]:
+    """The plant's type from its phase at the lowest grid frequency: ``(n, phase_deg)``.
+
+    ``n`` integrations give ``-90 n`` deg there (``n`` = 0, 1, 2); anything else (a
+    differentiating response, +90 deg) gives ``None``.
+
+    Parameters
+    ----------
+    h : array_like of complex, shape (n_freq,)
+        The axis's ``P_ii`` on ``omega``.
+    omega : array_like, shape (n_freq,)
+        rad/s, increasing.
+    delay_s : float
+        The loop delay included in ``h``, s; its phase is put back before the type is read.
+    """
+    h0 = complex(np.asarray(h)[0]) * complex(np.exp(1j * float(np.asarray(omega)[0]) * delay_s))
+    phase = math.degrees(np.angle(h0))
+    n = int(round((-phase % 360.0) / 90.0)) % 4
+    return (n if n in PLANT_TYPES else None), phase
+
+
+def _trend(h, omega):
+    """Running median of ``log |h|`` over a factor 1.5 in frequency (the resonances taken out)."""
+    x = np.log(np.asarray(omega, dtype=float))
+    step = float(np.median(np.diff(x))) if x.size > 1 else 1.0
+    win = max(5, int(round(math.log(1.5) / step)) | 1)
+    return median_filter(np.log(np.abs(h)), size=win, mode="nearest")
+
+
+def structure_at(h, omega, fc: float, trend=None) -> tuple[str | None, float]:
+    """The structure (a key of :data:`STRUCTURES`) for a crossover at ``fc`` Hz, and the slope there.
+
+    The slope is that of the trend of ``log |h|`` (a running median, so a resonance does not count)
+    over a factor 1.5 around ``fc``, in decades of magnitude per decade (``-2`` for a mass line).
+    ``None`` where the trend rises (slope above +0.5): no integrating controller crosses there.
+
+    Parameters
+    ----------
+    h : array_like of complex, shape (n_freq,)
+    omega : array_like, shape (n_freq,)
+        rad/s, increasing.
+    fc : float
+        The crossover, Hz.
+    trend : ndarray, optional
+        The running median of ``log |h|`` on ``omega`` (computed when not given).
+    """
+    y = _trend(h, omega) if trend is None else trend
+    x = np.log(np.asarray(omega, dtype=float))
+    w = TWO_PI * fc
+    lo, hi = math.log(w / math.sqrt(1.5)), math.log(w * math.sqrt(1.5))
+    lo, hi = max(lo, x[0]), min(hi, x[-1])
+    slope = float((np.interp(hi, x, y) - np.interp(lo, x, y)) / (hi - lo)) if hi > lo else 0.0
+    if slope <= -1.5:
+        return "PID", slope
+    if slope <= -0.5:
+        return "PI", slope
+    if slope <= 0.5:
+        return "I", slope
+    return None, slope
+
+
 # --- one axis ------------------------------------------------------------------------------------
-def _controller(name, fc, h, omega, notches, s: AutoTuneSettings):
-    """The axis controller crossing over at ``fc`` with ``phase_margin_deg`` there; ``None`` when the
-    phase lead it needs exceeds ``max_phase_lead_deg``. Returns (controller, lead_deg, P(j wc))."""
+def _controller(name, fc, h, omega, notches, s: AutoTuneSettings, structure: str = "PID"):
+    """The axis controller crossing over at ``fc`` with ``phase_margin_deg`` there (or more, where the
+    structure gives more without a lead); ``None`` when the phase lead it needs exceeds
+    ``max_phase_lead_deg``. ``structure``: ``"PID"`` (tamed derivative), ``"PI"`` or ``"I"`` (see
+    :data:`STRUCTURES`). Returns (controller, lead_deg, P(j wc))."""
     wc = TWO_PI * fc
     beta = s.lead_beta
-    kd_per_kp = beta / wc - 1.0 / (beta * wc)  # zero at wc/beta, pole at beta wc
-    ki_per_kp = wc / s.integral_ratio if s.integral_ratio > 0 else 0.0
-    pid1 = PID(1.0, ki_per_kp, kd_per_kp, beta * fc)
+    if structure == "PID":
+        kd_per_kp = beta / wc - 1.0 / (beta * wc)  # zero at wc/beta, pole at beta wc
+        ki_per_kp = wc / s.integral_ratio if s.integral_ratio > 0 else 0.0
+        pid1 = PID(1.0, ki_per_kp, kd_per_kp, beta * fc)
+    elif structure == "PI":
+        # the integral zero at fc / integral_ratio, as the PID's; no derivative on a plant already at -90 deg
+        kd_per_kp, ki_per_kp = 0.0, wc / max(s.integral_ratio, 1.0)
+        pid1 = PID(1.0, ki_per_kp)
+    else:
+        # a pure integrator on a flat plant: the loop falls at -20 dB/decade through the crossover
+        kd_per_kp, ki_per_kp = 0.0, 1.0
+        pid1 = PID(0.0, 1.0)
     post = []
     if s.lowpass_ratio > 0:
         post.append(LowPass(s.lowpass_ratio * fc, 2, s.lowpass_damping))
@@ -335,9 +421,9 @@ def _controller(name, fc, h, omega, notches, s: AutoTuneSettings):
         return None, lead, p_c
     if lead >= 0.5:
         blocks_lead = [PhaseLead(fc, lead)]
-    # the lead has unit gain at its centre: kp alone sets |L(j wc)| = 1
-    kp = 1.0 / abs(p_c * c1)
-    pid = PID(kp, ki_per_kp * kp, kd_per_kp * kp, beta * fc)
+    # the lead has unit gain at its centre: one gain factor alone sets |L(j wc)| = 1
+    k = 1.0 / abs(p_c * c1)
+    pid = PID(pid1.kp * k, ki_per_kp * k, kd_per_kp * k, beta * fc if kd_per_kp > 0 else None)
     return AxisController(name, [pid, *blocks_lead, *post]), max(lead, 0.0), p_c
 
 
@@ -373,11 +459,15 @@ def _violations(m, clear, gm_up, fc, omega, s: AutoTuneSettings) -> tuple[list[s
     return problems, where
 
 
-def _tune_at(name, fc, h, omega, resonances, s: AutoTuneSettings):
+def _tune_at(name, fc, h, omega, resonances, s: AutoTuneSettings, trend=None):
     """Tune one axis at crossover ``fc``; returns (controller, info) or (None, reason)."""
+    structure, slope = structure_at(h, omega, fc, trend)
+    if structure is None:
+        return None, (f"the plant's magnitude rises at {fc:.4g} Hz ({20 * slope:+.0f} dB/decade): no PI or PID "
+                      "crossing fits there")
     notches: list[Notch] = []
     for _ in range(s.max_notches + 1):
-        ctrl, lead, p_c = _controller(name, fc, h, omega, notches, s)
+        ctrl, lead, p_c = _controller(name, fc, h, omega, notches, s, structure)
         if ctrl is None:
             return None, f"needs {lead:.1f} deg of phase lead at {fc:.4g} Hz (max_phase_lead_deg " \
                          f"{s.max_phase_lead_deg:g})"
@@ -388,7 +478,8 @@ def _tune_at(name, fc, h, omega, resonances, s: AutoTuneSettings):
         L, m, clear, gm_up = _evaluate(ctrl, h, omega, fc, s)
         problems, where = _violations(m, clear, gm_up, fc, omega, s)
         if not problems:
-            return ctrl, dict(margins=m, clear=clear, gm_up=gm_up, lead=lead, p_c=p_c, notches=notches)
+            return ctrl, dict(margins=m, clear=clear, gm_up=gm_up, lead=lead, p_c=p_c, notches=notches,
+                              structure=structure, slope_at_crossover=slope)
         # a miss above the crossover near a lightly damped resonance gets a notch there
         have = {n.freq_hz for n in notches}
         new = []
@@ -410,16 +501,25 @@ def _tune_at(name, fc, h, omega, resonances, s: AutoTuneSettings):
 
 def _tune_axis(name, h, omega, s: AutoTuneSettings):
     f = omega / TWO_PI
+    kind, phase0 = plant_type(h, omega, s.loop_delay_s)
+    if kind is None:
+        raise InfeasibleError(
+            f"axis {name!r}: the plant's phase at {f[0]:.4g} Hz is {phase0:+.0f} deg, not 0, -90 or -180 deg "
+            "(a static gain, an integrator or a rigid body): a differentiating response (a speed or an acceleration "
+            "against a spring?) that no PI or PID with integral action fits; pair this input with a position "
+            "output (casapeak init --pair IN:OUT), or give the controllers (controllers.preset = 'coefficients')")
     resonances = find_resonances(h, omega, s.resonance_prominence_db, s.resonance_damping_max)
+    trend = _trend(h, omega)
     if s.target_crossover_hz is not None:
         fc = float(s.target_crossover_hz)
         if not (f[0] < fc < f[-1]):
             raise SpecificationError(f"axis {name!r}: target_crossover_hz {fc:g} Hz is outside the FRD's grid "
                                      f"[{f[0]:.4g}, {f[-1]:.4g}] Hz")
-        ctrl, info = _tune_at(name, fc, h, omega, resonances, s)
+        ctrl, info = _tune_at(name, fc, h, omega, resonances, s, trend)
         if ctrl is None:
             raise InfeasibleError(f"axis {name!r}: at the target crossover {fc:g} Hz the auto-tuned loop misses its "
                                   f"requirements: {info}; lower target_crossover_hz, or ask for smaller margins")
+        info.update(plant_type=kind, low_frequency_phase_deg=phase0)
         return ctrl, info, fc, False, resonances
     # candidates: the integral zero above the grid's start, the phase crossover (~3 f_c) inside it
     lo = f[0] * max(2.0, s.integral_ratio / 2.0)
@@ -434,7 +534,7 @@ def _tune_axis(name, h, omega, s: AutoTuneSettings):
                                  f"sample rate {s.sample_rate_hz:g} Hz leave [{lo:.4g}, {hi:.4g}] Hz")
     best, reasons = None, []
     for fc in np.geomspace(lo, hi, s.crossover_candidates):
-        ctrl, info = _tune_at(name, float(fc), h, omega, resonances, s)
+        ctrl, info = _tune_at(name, float(fc), h, omega, resonances, s, trend)
         if ctrl is not None:
             best = (ctrl, info, float(fc))
         else:
@@ -448,6 +548,8 @@ def _tune_axis(name, h, omega, s: AutoTuneSettings):
                               f"{s.circle_gm_db:g} dB / {s.circle_pm_deg:g} deg circle; e.g. at {fc:.4g} Hz: {why}. "
                               "Ask for smaller margins, allow more phase lead or more notches, or give "
                               "target_crossover_hz")
+    best[1]["plant_type"] = kind
+    best[1]["low_frequency_phase_deg"] = phase0
     return best[0], best[1], best[2], True, resonances
 
 
@@ -508,6 +610,11 @@ def auto_tune(P, settings: AutoTuneSettings | None = None) -> AutoTuneResult:
             "notches_hz": [n.freq_hz for n in info["notches"]],
             "resonances_hz": [r.freq_hz for r in resonances],
             "phase_lead_deg": float(info["lead"]),
+            "plant_type": int(info["plant_type"]),
+            "plant_type_text": PLANT_TYPES[info["plant_type"]],
+            "low_frequency_phase_deg": float(info["low_frequency_phase_deg"]),
+            "structure": info["structure"],
+            "slope_at_crossover_db_per_decade": 20.0 * float(info["slope_at_crossover"]),
             "plant": {"gain_at_crossover": abs(info["p_c"]),
                       "phase_at_crossover_deg": math.degrees(np.angle(info["p_c"])),
                       "fitted_mass": 1.0 / (abs(info["p_c"]) * wc * wc)},
