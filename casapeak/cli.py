@@ -279,11 +279,15 @@ def cmd_init(args) -> int:
         config["output"]["folder"] = str(path.resolve().parent / "results" / path.stem)
         header = "# casapeak design study; defaults are the paper's x-axis case\n"
     else:
-        from casapeak.fmu_config import config_for_fmu
+        import json
 
-        config = config_for_fmu(args.fmu, path, pairs=args.pair, scan=args.scan)
-        header = (f"# casapeak design study for {Path(args.fmu).name}: inputs and outputs paired as below, "
-                  f"scanned output {config['scan']['axis']!r}\n")
+        from casapeak.fmu_config import init_for_fmu
+
+        config, notes = init_for_fmu(args.fmu, path, pairs=args.pair, scan=args.scan)
+        # names from the FMU are JSON-quoted in the notes: no newline can end a comment early
+        header = "".join(f"# {printable(line)}\n" for line in
+                         [f"casapeak design study for {json.dumps(Path(args.fmu).name)}, scanned output "
+                          f"{json.dumps(config['scan']['axis'])}", *notes])
     atomic_write_text(path, header + dumps(config))
     print(f"wrote {path}")
     return EXIT_OK

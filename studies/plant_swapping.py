@@ -73,8 +73,15 @@ TWOMASS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2.fmu"
 TWOMASS_CS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2_cs.fmu"
 
 
-#: Columns of the table, in order (the CSV header and the Markdown columns).
-COLUMNS = ("plant", "status", "recipe", "tuning", "fmi_version", "frd_source", "axis", "parameters", "crossover_hz",
+#: The Markdown table's columns, what a reader asks first: the verdict, the scanned axis's signed
+#: change measured on the FMU, eq. (30) and the linear time domain side by side, the margins with
+#: the filter; the rest is in the CSV and the JSON.
+LEADING_COLUMNS = ("plant", "verdict", "exit_code", "axis", "fmu_change_percent", "p2p_change_eq30_percent",
+                   "p2p_change_time_percent", "gm_db_after", "pm_deg_after")
+
+#: Columns of the CSV (and keys of each JSON row), in order.
+COLUMNS = ("plant", "verdict", "exit_code", "fmu_change_percent", "worse_axes", "verdict_reason", "exit_code_init",
+           "status", "recipe", "tuning", "fmi_version", "frd_source", "axis", "parameters", "crossover_hz",
            "gm_db_before", "pm_deg_before", "f0_hz", "alpha_nlp", "alpha_cccp", "alpha", "rho", "eta",
            "solvers_agree", "binding", "circle_margin", "gershgorin_margin", "sensitivity_margin", "gm_db_after",
            "pm_deg_after", "p2p_without_m", "p2p_with_m", "p2p_change_eq30_percent", "p2p_change_time_percent",
@@ -215,6 +222,13 @@ def default_plants(reduced: bool = False) -> list[PlantCase]:
     return cases + twomass_cases()
 
 
+def init_cases(fmus: Mapping[str, str | Path]) -> list[PlantCase]:
+    """One ``auto`` case per FMU, ``{name: path}``: what ``casapeak init --fmu`` pairs and scans, no edits."""
+    return [PlantCase(name, str(Path(path).resolve()), inputs=(), outputs=(), design_axis="", recipe="auto",
+                      description=f"{Path(path).name}: 'casapeak init --fmu' + 'casapeak design', no edits")
+            for name, path in fmus.items()]
+
+
 # --- the recipe -----------------------------------------------------------------------------------
 def _nominal_stage_controllers(study: Study):
     """The stage's controllers tuned for the nominal 25 kg (the FMU's parameters ignored)."""
@@ -227,11 +241,9 @@ def _nominal_stage_controllers(study: Study):
 def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
     """The case's study configuration: the one ``casapeak init --fmu`` writes (``auto``), or the stage's."""
     if case.recipe == "auto":
-        from casapeak.fmu_config import config_for_fmu
+        from casapeak.config import load_config
 
-        pairs = [f"{i}:{o}" for i, o in zip(case.inputs, case.outputs)] if case.inputs else None
-        cfg = config_for_fmu(case.fmu, out_dir / f"{case.name}.toml", pairs=pairs, scan=case.design_axis or None)
-        cfg["plant"]["parameters"] = dict(case.parameters)
+        cfg = load_config(out_dir / f"{case.name}.toml")   # as ``casapeak init --fmu`` wrote it (_init_case)
     else:
         cfg = default_config()
         cfg["plant"].update(fmu=str(case.fmu), inputs=list(case.inputs), outputs=list(case.outputs),
@@ -251,9 +263,60 @@ def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
     cfg["output"].update(folder=str(out_dir / case.name), progress=False)
     if reduced:
         cfg["grid"]["n"] = 300
-        cfg["scan"]["constant_velocity_s"] = 0.6
         cfg["identification"]["periods"] = 2
+        if case.recipe != "auto":   # init's scan holds its lowest line's periods: kept as written
+            cfg["scan"]["constant_velocity_s"] = 0.6
     return validate(cfg, source=f"plant case {case.name}")
+
+
+def _init_case(case: PlantCase, out_dir: Path, reduced: bool) -> tuple[int, int, str]:
+    """``casapeak init CASE.toml --fmu FMU [--pair ...]`` and ``casapeak design CASE.toml --out FOLDER``,
+    with no edits (``reduced``: a coarser grid and fewer identification periods written into the file
+    between the two). Returns the two exit codes and the command's error message ('' on success)."""
+    import contextlib
+    import tomllib
+
+    import tomli_w
+
+    from casapeak.cli import main as cli
+
+    path = out_dir / f"{case.name}.toml"
+    pairs = sum((["--pair", f"{i}:{o}"] for i, o in zip(case.inputs, case.outputs)), []) if case.inputs else []
+    scan = ["--scan", case.design_axis] if case.inputs and case.design_axis else []
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code_init = cli(["init", str(path), "--fmu", str(case.fmu), "--force", *pairs, *scan])
+    if code_init != 0:
+        return code_init, None, err.getvalue().strip()
+    if reduced or case.parameters:
+        header = "".join(line + "\n" for line in path.read_text().splitlines() if line.startswith("#"))
+        doc = tomllib.loads(path.read_text())
+        doc["plant"]["parameters"] = dict(case.parameters)
+        if reduced:
+            doc["grid"]["n"] = 300
+            doc["identification"]["periods"] = 2
+        path.write_text(header + tomli_w.dumps(doc))
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code = cli(["design", str(path), "--out", str(out_dir / case.name), "--no-progress", "--no-report",
+                    "--overwrite"])
+    return code_init, code, err.getvalue().strip()
+
+
+def _verdict(folder: Path, axis: str) -> dict:
+    """The verdict of a results folder (``verdict.json``; "n/a" where the folder has none) and the
+    scanned axis's change measured on the FMU (``verification.json``)."""
+    out = {"verdict": "n/a", "worse_axes": None, "verdict_reason": None, "fmu_change_percent": None}
+    v = folder / "verdict.json"
+    if v.is_file():
+        doc = json.loads(v.read_text())
+        out.update(verdict=doc.get("status", "n/a"), worse_axes=doc.get("worse_axes"), verdict_reason=doc.get("reason"))
+        plant_change = (doc.get("change_percent") or {}).get("plant")
+        if plant_change is not None:
+            out["fmu_change_percent"] = plant_change
+    ver = folder / "verification.json"
+    if out["fmu_change_percent"] is None and ver.is_file():
+        out["fmu_change_percent"] = (json.loads(ver.read_text()).get("axes", {}).get(axis) or {}).get("change_percent")
+    return out
 
 
 def _sensitivity_curves(study: Study, axis: str) -> dict[str, np.ndarray]:
@@ -305,14 +368,24 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
     row.update(plant=case.name, recipe=case.recipe, tuning=case.tuning if case.recipe == "stage" else "siso",
                axis=case.design_axis, parameters=_param_text(case.parameters), status="ok")
     current = "config"
+    message = ""
+    if case.recipe == "auto":
+        current = "init"
+        row["exit_code_init"], row["exit_code"], message = _init_case(case, out_dir, reduced)
+        if row["exit_code_init"] != 0:
+            row.update(status="failed", failed_stage="init", reason=message, wall_time_s=time.perf_counter() - t0,
+                       description=case.description, parameters_set=dict(case.parameters),
+                       **_verdict(out_dir / case.name, case.design_axis))
+            return row, None
     try:
         config = _config_for(case, out_dir, reduced)
         current = "results folder"
         recipe = recipe_from_config(config)
         if case.tuning == "nominal":
             recipe = replace(recipe, controllers=_nominal_stage_controllers, controller_label="stage-default, 25 kg")
-        study = Study(config, RunFolder(config["output"]["folder"], config, overwrite=True), progress=progress,
-                      log=log, recipe=recipe)
+        # the init route's folder holds what 'casapeak design' left: its finished stages are resumed
+        study = Study(config, RunFolder(config["output"]["folder"], config, overwrite=case.recipe != "auto"),
+                      progress=progress, log=log, recipe=recipe)
         for current in STAGES:
             study.stage(current, lambda name=current: study.stage_function(name)(study))
         current = "table"
@@ -356,6 +429,10 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
         row.update(status="failed", failed_stage=current, reason=f"{type(err).__name__}: {err}")
         result_curves = None
         log(f"[{case.name}] FAILED in stage {current}: {type(err).__name__}: {err}")
+    if message and row["exit_code"]:
+        row["reason"] = "; ".join(x for x in (row["reason"], f"casapeak design (exit {row['exit_code']}): {message}")
+                                  if x)
+    row.update(_verdict(out_dir / case.name, row["axis"]))
     row["wall_time_s"] = time.perf_counter() - t0
     row["description"] = case.description
     row["parameters_set"] = dict(case.parameters)
@@ -367,22 +444,27 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
 
 def markdown_table(rows: Sequence[dict]) -> str:
     """The results as Markdown: the numbers per plant, then the failures and notes with reasons."""
-    cols = [c for c in COLUMNS if c not in ("reason", "failed_stage", "status", "wall_time_s")]
-    heads = {"gm_db_before": "GM w/o F [dB]", "pm_deg_before": "PM w/o F [deg]", "gm_db_after": "GM w/ F [dB]",
-             "pm_deg_after": "PM w/ F [deg]", "p2p_without_m": "p2p w/o F [m]",
-             "p2p_change_eq30_percent": "p2p change eq. 30 [%]", "p2p_change_time_percent": "p2p change time [%]",
-             "crossover_hz": "f_c [Hz]", "f0_hz": "f0 [Hz]", "circle_margin": "circle margin (20)",
-             "gershgorin_margin": "Gershgorin margin (21)", "sensitivity_margin": "sens. margin (22)"}
-    ok = [r for r in rows if r["status"] == "ok"]
+    cols = list(LEADING_COLUMNS)
+    heads = {"exit_code": "exit", "axis": "scanned axis", "fmu_change_percent": "change on the FMU [%]",
+             "p2p_change_eq30_percent": "eq. (30) [%]", "p2p_change_time_percent": "time domain [%]",
+             "gm_db_after": "GM w/ F [dB]", "pm_deg_after": "PM w/ F [deg]"}
+
+    def signed(v):
+        return f"{v:+.1f}" if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else cell(v)
+
     lines = ["| " + " | ".join(heads.get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
-    for r in ok:
-        lines.append("| " + " | ".join(cell(r[c]).replace("|", "/") for c in cols) + " |")
-    lines += ["", "Constraint margins are ``1 - W|U|/|V|`` at the chosen design on the full grid (>= 0: met).", ""]
+    for r in rows:
+        values = [signed(r.get(c)) if c.endswith("_percent") else cell(r.get(c)) for c in cols]
+        lines.append("| " + " | ".join(v.replace("|", "/") for v in values) + " |")
+    lines += ["", "Changes are the scanned axis's peak-to-peak error with the filter against without it (signed: "
+              "negative is better); the verdict is the results folder's own (verdict.json, n/a where it has none); "
+              "exit is that of 'casapeak design' on the configuration 'casapeak init --fmu' wrote (auto cases). "
+              "Everything else is in the CSV and the JSON.", ""]
     failed = [r for r in rows if r["status"] != "ok"]
     lines.append("**Plants the recipe fails on**" + (":" if failed else ": none."))
     for r in failed:
         lines.append(f"- `{r['plant']}` ({r['description']}): stage `{r['failed_stage']}`: {r['reason']}")
-    noted = [r for r in ok if r["reason"]]
+    noted = [r for r in rows if r["status"] == "ok" and r["reason"]]
     if noted:
         lines += ["", "**Notes per plant**:"]
         lines += [f"- `{r['plant']}` ({r['description']}): {r['reason']}" for r in noted]
