@@ -7,8 +7,8 @@ measure its responses; the configuration gets:
   response (:func:`pair_by_response`: from the linearisation's band gains for a Model Exchange
   FMU, from an open-loop multisine identification for a Co-Simulation-only one), or the pairs
   given as ``IN:OUT``. A pair whose response is zero is never made; inputs that are disturbance
-  channels (named ``d_*``, ``dist_*``, ``disturbance*``, or with "disturbance" in their
-  description) are left out, and the configuration's header says which and why;
+  channels (:func:`disturbance_inputs`: named ``d_*``, ``floor_*``, ``disturbance*``..., or so
+  described) are left out, and the configuration's header says which and why;
 - ``scan.axis`` (and ``design.axes``): the first pair's output, or the one given;
 - ``design.frd_source``: ``"linearised"`` for a Model Exchange FMU, ``"identified"`` for a
   Co-Simulation-only one (identification switched on);
@@ -59,7 +59,10 @@ WEAK_PAIR = 1e-2
 #: Band of the response strengths, Hz (the design band's lines).
 GAIN_BAND_HZ = (1.0, 100.0)
 
-_DISTURBANCE_NAME = re.compile(r"^(d|dist|disturbance|dist[a-z]*)(_|\[|$)|disturbance", re.IGNORECASE)
+#: Names of disturbance channels: ``d_F``, ``dist_x``, ``disturbance_force``, ``floor_acc_x``, ``noise_y``.
+_DISTURBANCE_NAME = re.compile(r"^(d|dist|disturbance|floor|ground|noise)(_|\[|$)|disturbance", re.IGNORECASE)
+#: Words of a description that declare an input a disturbance (an exogenous excitation, not a command).
+_DISTURBANCE_WORDS = re.compile(r"\b(disturbance|floor|ground|noise|vibration)s?\b", re.IGNORECASE)
 
 
 def _kind_of(name: str, variables: dict) -> str:
@@ -75,8 +78,9 @@ def _quoted(name: str) -> str:
 def disturbance_inputs(description) -> dict[str, str]:
     """The real inputs that are disturbance channels, with the reason: ``{name: reason}``.
 
-    An input is one when its name says so (``d_F``, ``dist_x``, ``disturbance_force``) or its
-    description in the model description has the word "disturbance".
+    An input is one when its name says so (``d_F``, ``dist_x``, ``disturbance_force``,
+    ``floor_acc_x``, ``noise_y``) or its description in the model description names an exogenous
+    excitation ("disturbance", "floor", "ground", "noise", "vibration").
 
     Parameters
     ----------
@@ -89,7 +93,7 @@ def disturbance_inputs(description) -> dict[str, str]:
             continue
         if _DISTURBANCE_NAME.search(v.name):
             out[v.name] = "named as a disturbance input"
-        elif v.description and "disturbance" in v.description.lower():
+        elif v.description and _DISTURBANCE_WORDS.search(v.description):
             out[v.name] = f"declared a disturbance in its description ({_quoted(v.description)})"
     return out
 
@@ -159,8 +163,8 @@ class Pairing:
     inputs, outputs : list of str
         The pairs, pair ``i`` at position ``i``, in the outputs' declared order.
     relative : list of float
-        Each pair's response relative to its output's strongest response to any input (1: the
-        output responds most to its own input).
+        Each pair's response relative to its output's strongest response to an input that is not a
+        disturbance (1: the output responds most to its own input).
     left_out_inputs, left_out_outputs : dict of str to str
         What was not paired, with the reason.
     gains : ndarray, shape (n_outputs, n_inputs)
@@ -198,9 +202,9 @@ def pair_by_response(gains, inputs: Sequence[str], outputs: Sequence[str],
                      disturbances: dict[str, str] | None = None) -> Pairing:
     """Pair inputs with outputs by the strength of their response, never where it is zero.
 
-    Each output's gains are divided by its strongest gain to any input (disturbance inputs
-    included), so that outputs in different units compare: ``R_ij = 1`` where output ``i``
-    responds most to input ``j``. The pairs maximise ``prod R_ij`` over one-to-one matchings of
+    Each output's gains are divided by its strongest gain to an input that is not a disturbance,
+    so that outputs in different units compare: ``R_ij = 1`` where output ``i`` responds most to
+    input ``j``. The pairs maximise ``prod R_ij`` over one-to-one matchings of
     outputs with the inputs that are not disturbances (``scipy.optimize.linear_sum_assignment``;
     ties go to the output and input declared first). A pair with ``R_ij < WEAK_PAIR`` (the output
     is another input's) or a zero response (``R_ij < ZERO_RESPONSE``, or an output that responds
@@ -230,10 +234,15 @@ def pair_by_response(gains, inputs: Sequence[str], outputs: Sequence[str],
     inputs, outputs = list(inputs), list(outputs)
     disturbances = dict(disturbances or {})
     G = np.where(np.isfinite(G), np.abs(G), 0.0)
-    row_max = G.max(axis=1) if G.size else np.zeros(len(outputs))
-    left_out_outputs = {o: "its response to every input is zero" for o, m in zip(outputs, row_max) if not m > 0}
-    R = np.divide(G, row_max[:, None], out=np.zeros_like(G), where=row_max[:, None] > 0)
     actuators = [j for j, n in enumerate(inputs) if n not in disturbances]
+    # each output's responses relative to its strongest to an actuator (disturbance inputs, often in
+    # other units, e.g. a floor acceleration against a force, take no part in it)
+    row_max = G[:, actuators].max(axis=1) if actuators and G.size else np.zeros(len(outputs))
+    left_out_outputs = {o: "its response to every input is zero" for o, m in zip(outputs, row_max)
+                        if not m > 0 and not np.any(G[outputs.index(o)] > 0)}
+    left_out_outputs.update({o: "it responds to the disturbance inputs only" for o, m in zip(outputs, row_max)
+                             if not m > 0 and o not in left_out_outputs})
+    R = np.divide(G, row_max[:, None], out=np.zeros_like(G), where=row_max[:, None] > 0)
     rows = [i for i, o in enumerate(outputs) if o not in left_out_outputs]
     pairs: list[tuple[int, int]] = []
     if actuators and rows:
@@ -261,9 +270,8 @@ def pair_by_response(gains, inputs: Sequence[str], outputs: Sequence[str],
             left_out_inputs[inputs[j]] = "every output it drives is paired with an input it responds to more"
     for i, o in enumerate(outputs):
         if i not in paired_out and o not in left_out_outputs:
-            strongest = inputs[int(np.argmax(G[i]))]
-            left_out_outputs[o] = (f"it responds most to {_quoted(strongest)}, "
-                                   + ("a disturbance input" if strongest in disturbances else "paired elsewhere"))
+            strongest = inputs[actuators[int(np.argmax(G[i, actuators]))]]
+            left_out_outputs[o] = f"the input it responds to most, {_quoted(strongest)}, is paired with another output"
     if not pairs:
         raise ConfigError("no input can be paired with an output: every response is zero or every input a "
                           "disturbance; give the pairs with --pair IN:OUT",
@@ -379,9 +387,11 @@ def plant_responses(fmu, description, parameters=None, isolated: bool = True, gr
                {"source": "open-loop multisine"}), "open-loop identification"
 
 
-def _scan_length(config: dict, P, notes: list[str]) -> None:
+def _scan_length(config: dict, P, notes: list[str], stage_mass: bool = False) -> None:
     """``scan.constant_velocity_s`` for :data:`LINE_PERIODS` periods of the lowest line after the settling
-    time of the scanned axis's auto-tuned loop; ``scan.feedforward_mass_kg = 0`` off a rigid body."""
+    time of the scanned axis's auto-tuned loop, and the acceleration feedforward: "auto" on a rigid body
+    (or a stage translation with its ``mass_kg``, ``stage_mass``), the mass line's mass at the crossover
+    where the plant is a mass there only (above its springs), 0 where it is not a mass at all."""
     from casapeak.controllers.auto import PLANT_TYPES, AutoTuneSettings, auto_tune, plant_type
     from casapeak.loop import LOOP_DELAY_S
     from casapeak.plant_recipe import ScanSetup
@@ -389,10 +399,7 @@ def _scan_length(config: dict, P, notes: list[str]) -> None:
     sc = config["scan"]
     scan = P.outputs[0]
     kind, phase = plant_type(P.response[0, 0], P.omega, LOOP_DELAY_S)
-    if kind != 2:
-        sc["feedforward_mass_kg"] = 0.0
-        what = PLANT_TYPES.get(kind, f"a plant whose phase at {P.freq_hz[0]:.3g} Hz is {phase:+.0f} deg")
-        notes.append(f"scan.feedforward_mass_kg = 0: the scanned axis is {what}, not a mass (no m a feedforward)")
+    what = PLANT_TYPES.get(kind, f"a plant whose phase at {P.freq_hz[0]:.3g} Hz is {phase:+.0f} deg")
     lowest = min(line["freq_hz"] for line in config["disturbance"]["lines"])
     dc, cc = config["design"], config["controllers"]
     try:
@@ -400,18 +407,30 @@ def _scan_length(config: dict, P, notes: list[str]) -> None:
                                             sample_rate_hz=float(cc["sample_rate_hz"]),
                                             circle_gm_db=float(dc["gain_margin_db"]),
                                             circle_pm_deg=float(dc["phase_margin_deg"])))
-        fc = float(res.axes[scan]["crossover_hz"])
     except CasapeakError as err:
+        if kind != 2 and not stage_mass:
+            sc["feedforward_mass_kg"] = 0.0
+            notes.append(f"scan.feedforward_mass_kg = 0: the scanned axis is {what}, not a mass")
         notes.append(f"scan.constant_velocity_s kept at {sc['constant_velocity_s']:g} s: the scanned axis's loop "
                      f"could not be tuned here ({str(err).splitlines()[0][:200]})")
         return
+    axis = res.axes[scan]
+    fc = float(axis["crossover_hz"])
+    if axis["structure"] != "PID":
+        sc["feedforward_mass_kg"] = 0.0
+        notes.append(f"scan.feedforward_mass_kg = 0: the scanned axis is {what}, not a mass at its crossover "
+                     f"({axis['slope_at_crossover_db_per_decade']:+.0f} dB/decade there): no m a feedforward")
+    elif kind != 2 and not stage_mass:
+        sc["feedforward_mass_kg"] = float(f"{axis['plant']['fitted_mass']:.4g}")
+        notes.append(f"scan.feedforward_mass_kg = {sc['feedforward_mass_kg']:g}: the scanned axis is {what}, a "
+                     f"mass line at its crossover {fc:.3g} Hz only; its mass read there")
     settle = ScanSetup.settle_for(fc)
     needed = settle + LINE_PERIODS / lowest
     if needed > sc["constant_velocity_s"]:
         sc["constant_velocity_s"] = math.ceil(needed * 10.0) / 10.0
-    notes.append(f"scan.constant_velocity_s = {sc['constant_velocity_s']:g} s: the scanned axis's tuned loop crosses "
-                 f"over at {fc:.3g} Hz (settling {settle:.3g} s), then {LINE_PERIODS} periods of the lowest line "
-                 f"({lowest:g} Hz)")
+    notes.append(f"scan.constant_velocity_s = {sc['constant_velocity_s']:g} s: the scanned axis's tuned loop "
+                 f"({axis['structure']}) crosses over at {fc:.3g} Hz (settling {settle:.3g} s), then {LINE_PERIODS} "
+                 f"periods of the lowest line ({lowest:g} Hz)")
 
 
 def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str | None = None,
@@ -484,7 +503,9 @@ def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str
     from casapeak.frd import FRD
 
     i, j = list(P.outputs).index(scan), list(P.inputs).index(inputs[outputs.index(scan)])
-    _scan_length(config, FRD(P.omega, P.response[i:i + 1, j:j + 1], [P.inputs[j]], [scan], dict(P.metadata)), notes)
+    stage_mass = scan in ("x", "y", "z") and "mass_kg" in parameters   # ScanSetup.feedforward_for reads it
+    _scan_length(config, FRD(P.omega, P.response[i:i + 1, j:j + 1], [P.inputs[j]], [scan], dict(P.metadata)), notes,
+                 stage_mass)
     if scan not in STAGE_AXES:
         # a stroke for the scanned axis (twice the scan's travel), so that a diverging loop stops
         # the run early; a stage axis keeps the stage's strokes

@@ -34,7 +34,8 @@ def small_study(tmp_path_factory):
 def stranger_study(tmp_path_factory):
     """A complete results folder, without a report, of a plant that is not the shipped stage: the 2x2
     mass chain of tests/plant_factory.py (its own names, outputs in mm) set up by ``casapeak init
-    --fmu`` and designed at a reduced size (200 grid points, 0.5 s at constant velocity)."""
+    --fmu`` and designed at a reduced size (200 grid points, 0.6 s at constant velocity: two periods of
+    its 5 Hz line after the settling)."""
     from casapeak.cli import main
     from tests.plant_factory import PLANT_2X2, build_mass_chain
 
@@ -43,6 +44,6 @@ def stranger_study(tmp_path_factory):
     cfg = folder / "my.toml"
     assert main(["init", str(cfg), "--fmu", str(fmu), *sum((["--pair", p] for p in PLANT_2X2.pairs()), [])]) == 0
     cfg.write_text(cfg.read_text().replace("n = 1000", "n = 200").replace("constant_velocity_s = 1.5",
-                                                                           "constant_velocity_s = 0.5"))
+                                                                           "constant_velocity_s = 0.6"))
     assert main(["design", str(cfg), "--out", str(folder / "run"), "--no-progress", "--no-report"]) == 0
     return folder / "run"

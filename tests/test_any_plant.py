@@ -104,12 +104,16 @@ def test_scan_axis_stroke_and_disturbance_outputs_are_checked_against_the_plant_
 
 
 # --- casapeak init --fmu ------------------------------------------------------------------------
-def test_init_pairs_in_declared_order_with_absolute_paths(chains, tmp_path, monkeypatch):
+def test_init_pairs_each_mass_with_its_own_force_with_absolute_paths(chains, tmp_path, monkeypatch):
+    # Known answer: chain_matrices; each output responds most to the force on its own mass (the
+    # couplings are soft), whatever order the inputs and outputs are declared in
     monkeypatch.chdir(tmp_path)
     assert main(["init", "my.toml", "--fmu", str(chains["chain3"])]) == 0
     cfg = tomllib.loads((tmp_path / "my.toml").read_text())
-    assert cfg["plant"]["inputs"] == declared(PLANT_3X3, "inputs")
-    assert cfg["plant"]["outputs"] == declared(PLANT_3X3, "outputs")
+    outputs = declared(PLANT_3X3, "outputs")
+    assert cfg["plant"]["outputs"] == outputs
+    assert cfg["plant"]["inputs"] == [PLANT_3X3.input_names[PLANT_3X3.output_names.index(o)] for o in outputs]
+    assert cfg["plant"]["inputs"] != declared(PLANT_3X3, "inputs")
     assert cfg["scan"]["axis"] == declared(PLANT_3X3, "outputs")[0] == cfg["design"]["axes"][0]
     assert Path(cfg["plant"]["fmu"]).is_absolute() and Path(cfg["output"]["folder"]).is_absolute()
     assert cfg["controllers"]["preset"] == "auto" and cfg["design"]["frd_source"] == "linearised"
@@ -156,7 +160,7 @@ def test_chain_fmus_linearise_to_the_hand_derived_matrices(chains, name, plant, 
 # --- a whole study from an empty folder ----------------------------------------------------------
 def _reduce(path: Path, **scan):
     text = path.read_text().replace("n = 1000", "n = 200").replace("constant_velocity_s = 1.5",
-                                                                    "constant_velocity_s = 0.5")
+                                                                    "constant_velocity_s = 0.6")
     for k, v in scan.items():
         text = text.replace(f"{k} = true", f"{k} = {v}")
     path.write_text(text)

@@ -38,7 +38,7 @@ def _no_stage_words(html: str) -> None:
 
 def _reduce(path: Path) -> None:
     text = path.read_text().replace("n = 1000", "n = 200").replace("constant_velocity_s = 1.5",
-                                                                    "constant_velocity_s = 0.5")
+                                                                    "constant_velocity_s = 0.6")
     path.write_text(text)
 
 

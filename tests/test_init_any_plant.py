@@ -1,0 +1,112 @@
+"""``casapeak init --fmu`` writes a configuration that runs on any plant: inputs paired with outputs by
+the strength of their response (never a zero one), disturbance inputs left out and named, the scan
+long enough for its lowest line, the invented disturbance marked a placeholder, the TOML written by a
+library (every string round-trips). Plants: tests/plant_factory.py, their matrices the known answers."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from casapeak.cli import main
+from casapeak.config import REPO_ROOT, default_config, dumps, validate
+from casapeak.exceptions import ConfigError
+from casapeak.fmu_config import LINE_PERIODS, WEAK_PAIR, pair_by_response
+from tests.plant_factory import LinearPlant, build_linear_fmi2, current_loop_plant, drivetrain_plant, swapping_plants
+
+
+@pytest.fixture(scope="module")
+def plants(tmp_path_factory):
+    return swapping_plants(tmp_path_factory.mktemp("swapping_plants"), names=("springs", "drivetrain"))
+
+
+def _init(tmp_path, fmu, *args):
+    path = tmp_path / "my.toml"
+    assert main(["init", str(path), "--fmu", str(fmu), *args]) == 0
+    return tomllib.loads(path.read_text()), path.read_text()
+
+
+# --- pairing by the strength of the response ------------------------------------------------------
+def test_pairs_follow_the_strongest_responses_not_the_declared_order():
+    # outputs y0, y1, y2 respond most to u2, u0, u1 (units differ per output: rows are scaled)
+    G = np.array([[1e-3, 2e-4, 5e-2], [3.0, 0.2, 0.1], [1e-6, 4e-5, 1e-7]])
+    p = pair_by_response(G, ["u0", "u1", "u2"], ["y0", "y1", "y2"])
+    assert list(zip(p.inputs, p.outputs)) == [("u2", "y0"), ("u0", "y1"), ("u1", "y2")]
+    assert p.relative == [1.0, 1.0, 1.0]
+
+
+def test_a_zero_response_is_never_paired_and_disturbances_are_left_out_named():
+    # y1 responds to nothing (an output identically zero); d_F is what y0 responds to most
+    G = np.array([[1.0, 0.0, 4.0], [0.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    p = pair_by_response(G, ["F", "T", "d_F"], ["y0", "y1", "y2"], {"d_F": "named as a disturbance input"})
+    assert list(zip(p.inputs, p.outputs)) == [("F", "y0"), ("T", "y2")]
+    assert "zero" in p.left_out_outputs["y1"] and p.left_out_inputs == {"d_F": "named as a disturbance input"}
+    assert p.relative[0] == pytest.approx(0.25)
+    # an output that responds to its only candidate less than WEAK_PAIR of its strongest is not paired
+    with pytest.raises(ConfigError, match="no input can be paired") as err:
+        pair_by_response(np.array([[WEAK_PAIR / 2, 1.0]]), ["F", "d_F"], ["y"], {"d_F": "named"})
+    assert any("input d_F: named" in p for p in err.value.problems)
+
+
+def test_init_on_an_fmu_with_an_output_identically_zero(tmp_path):
+    # the current loop with a second output whose C row is zero (an estimate the model never sets):
+    # the pair is the coil current, the zero output is left out and said so
+    base = current_loop_plant()
+    plant = LinearPlant(base.A, base.B, np.array([[0.0], [1.0]]), base.state_names, base.input_names,
+                        ("torque_est", "i_meas"), base.input_units, ("N.m", "A"), base.state_units)
+    fmu = build_linear_fmi2(tmp_path, "zero_out", plant, kinds=("ME",))
+    cfg, text = _init(tmp_path, fmu)
+    assert cfg["plant"]["inputs"] == ["v_coil"] and cfg["plant"]["outputs"] == ["i_meas"]
+    assert '# left out: output "torque_est": its response to every input is zero' in text
+
+
+def test_init_on_carriages_on_springs_leaves_the_disturbance_input_out(plants, tmp_path):
+    cfg, text = _init(tmp_path, plants["springs"])
+    assert cfg["plant"]["inputs"] == ["F_a", "F_b"] and cfg["plant"]["outputs"] == ["pa", "pb"]
+    assert '# left out: input "d_F": named as a disturbance input' in text
+    assert cfg["disturbance"]["placeholder"] is True and "disturbance.placeholder = true" in text
+    # a type-0 plant: no acceleration feedforward of a mass
+    assert cfg["scan"]["feedforward_mass_kg"] == 0.0
+    validate(cfg)
+
+
+def test_init_on_the_cs_only_fmu_pairs_by_its_open_loop_response(tmp_path):
+    # Known answer: fmus/twomass.py; d_F is the load's disturbance force, F the motor's
+    cfg, text = _init(tmp_path, REPO_ROOT / "fmus" / "twomass_fmi2_cs.fmu")
+    assert cfg["plant"]["inputs"] == ["F"] and "d_F" not in cfg["plant"]["inputs"]
+    assert "open-loop identification" in text and cfg["design"]["frd_source"] == "identified"
+
+
+def test_the_scan_holds_the_lowest_line_after_the_settling(plants, tmp_path):
+    # the drivetrain's PI loop crosses over low (its anti-resonance at 13 Hz): the settling time
+    # max(0.15, 40 / (2 pi f_c)) s is long, and the window after it holds LINE_PERIODS of 5 Hz
+    from casapeak.controllers.auto import auto_tune
+    from casapeak.frd import FRD, paper_grid_rad_s
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.plant_recipe import ScanSetup
+
+    cfg, text = _init(tmp_path, plants["drivetrain"])
+    A, B, C, D = drivetrain_plant().matrices()
+    P = FRD.from_state_space(A, B, C[:1], D[:1], paper_grid_rad_s(400), inputs=["tau"], outputs=["w_motor"],
+                             input_delay_s=LOOP_DELAY_S)
+    fc = auto_tune(P).axes["w_motor"]["crossover_hz"]
+    settle = ScanSetup.settle_for(fc)
+    line = cfg["disturbance"]["lines"][0]["freq_hz"]
+    assert settle > 0.5      # this plant's loop is slow: the paper's 1.5 s would not do
+    assert cfg["scan"]["constant_velocity_s"] == pytest.approx(math.ceil((settle + LINE_PERIODS / line) * 10) / 10)
+    # the stroke follows the longer scan (twice its travel)
+    assert cfg["scan"]["stroke"]["w_motor"] > 2 * 0.2 * cfg["scan"]["constant_velocity_s"]
+
+
+# --- the TOML is the library's ---------------------------------------------------------------------
+@pytest.mark.parametrize("text", ['a "quoted" name', "line one\nline two", "form\ffeed", "back\\slash \\u0041",
+                                  "tab\tand \u00e9\u4e2d", "trailing quote\""])
+def test_every_string_round_trips(text):
+    c = default_config()
+    c["output"]["folder"] = f"/tmp/{text}"
+    c["scan"]["pitch_parameter"] = text
+    c["plant"]["parameters"] = {text: 1.5}
+    assert validate(tomllib.loads(dumps(c))) == c
