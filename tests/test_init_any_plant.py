@@ -39,15 +39,21 @@ def test_pairs_follow_the_strongest_responses_not_the_declared_order():
 
 
 def test_a_zero_response_is_never_paired_and_disturbances_are_left_out_named():
-    # y1 responds to nothing (an output identically zero); d_F is what y0 responds to most
-    G = np.array([[1.0, 0.0, 4.0], [0.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
-    p = pair_by_response(G, ["F", "T", "d_F"], ["y0", "y1", "y2"], {"d_F": "named as a disturbance input"})
+    # y1 responds to nothing (an output identically zero), y3 to the disturbance only; d_F is what
+    # y0 responds to most, and takes no part in the relative responses (its units are its own)
+    G = np.array([[1.0, 0.25, 4.0], [0.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]])
+    p = pair_by_response(G, ["F", "T", "d_F"], ["y0", "y1", "y2", "y3"], {"d_F": "named as a disturbance input"})
     assert list(zip(p.inputs, p.outputs)) == [("F", "y0"), ("T", "y2")]
-    assert "zero" in p.left_out_outputs["y1"] and p.left_out_inputs == {"d_F": "named as a disturbance input"}
-    assert p.relative[0] == pytest.approx(0.25)
-    # an output that responds to its only candidate less than WEAK_PAIR of its strongest is not paired
+    assert p.left_out_outputs == {"y1": "its response to every input is zero",
+                                  "y3": "it responds to the disturbance inputs only"}
+    assert p.left_out_inputs == {"d_F": "named as a disturbance input"}
+    assert p.relative == [1.0, 1.0]
+    # an input no output responds to by more than WEAK_PAIR of its strongest response is no actuator of it
+    weak = pair_by_response(np.array([[1.0, WEAK_PAIR / 2], [2.0, WEAK_PAIR / 4]]), ["F", "T"], ["y0", "y1"])
+    assert list(zip(weak.inputs, weak.outputs)) == [("F", "y0")]
+    assert "no output responds mainly to it" in weak.left_out_inputs["T"]
     with pytest.raises(ConfigError, match="no input can be paired") as err:
-        pair_by_response(np.array([[WEAK_PAIR / 2, 1.0]]), ["F", "d_F"], ["y"], {"d_F": "named"})
+        pair_by_response(np.zeros((1, 2)), ["F", "d_F"], ["y"], {"d_F": "named"})
     assert any("input d_F: named" in p for p in err.value.problems)
 
 
@@ -68,8 +74,9 @@ def test_init_on_carriages_on_springs_leaves_the_disturbance_input_out(plants, t
     assert cfg["plant"]["inputs"] == ["F_a", "F_b"] and cfg["plant"]["outputs"] == ["pa", "pb"]
     assert '# left out: input "d_F": named as a disturbance input' in text
     assert cfg["disturbance"]["placeholder"] is True and "disturbance.placeholder = true" in text
-    # a type-0 plant: no acceleration feedforward of a mass
-    assert cfg["scan"]["feedforward_mass_kg"] == 0.0
+    # a type-0 plant (springs), a mass line above its 2-3 Hz modes: the feedforward is carriage a's
+    # 4 kg (springs_plant), read at the crossover, not 1 / (|P| w^2) at 1 Hz (12 kg, below the mode)
+    assert cfg["scan"]["feedforward_mass_kg"] == pytest.approx(4.0, rel=0.01)
     validate(cfg)
 
 
@@ -89,6 +96,7 @@ def test_the_scan_holds_the_lowest_line_after_the_settling(plants, tmp_path):
     from casapeak.plant_recipe import ScanSetup
 
     cfg, text = _init(tmp_path, plants["drivetrain"])
+    assert cfg["scan"]["feedforward_mass_kg"] == 0.0     # a speed: no m a feedforward
     A, B, C, D = drivetrain_plant().matrices()
     P = FRD.from_state_space(A, B, C[:1], D[:1], paper_grid_rad_s(400), inputs=["tau"], outputs=["w_motor"],
                              input_delay_s=LOOP_DELAY_S)
