@@ -328,7 +328,8 @@ def peak_frequency_hz(e_spec: Spectrum, axis, band: tuple[float, float] = (1.0, 
     span_s = float(e_spec.t_window_s[1] - e_spec.t_window_s[0]) + 1.0 / float(e_spec.sample_rate_hz)
     f0 = max(float(band[0]), min_periods / span_s)
     f1 = float(band[1])
-    sel = np.nonzero((e_spec.freq_hz >= f0) & (e_spec.freq_hz <= f1))[0]
+    # bins on the band's ends belong to it (a relative 1e-9: the bin spacing of a resampled record)
+    sel = np.nonzero((e_spec.freq_hz >= f0 * (1 - 1e-9)) & (e_spec.freq_hz <= f1 * (1 + 1e-9)))[0]
     if sel.size == 0:
         raise SpecificationError(f"no FFT bin in band ({f0:.4g}, {f1:.4g}) Hz (bins {df:.3g} Hz apart; the band "
                                  f"starts where the {span_s:.4g} s window holds {min_periods:g} periods): widen "
