@@ -316,7 +316,9 @@ def whole_periods_window(t_window_s, freq_hz: float, dt_s: float) -> tuple[float
     t0, t1 = (float(x) for x in t_window_s)
     k = int(np.floor((t1 - t0 + dt_s) * freq_hz + 1e-6))
     if k < 1:
-        raise SpecificationError(f"the window {t_window_s} s is shorter than one period of {freq_hz:g} Hz")
+        raise SpecificationError(f"the window {t_window_s} s is shorter than one period of {freq_hz:g} Hz: lengthen "
+                                 "scan.constant_velocity_s (scan.constant_velocity_window_s for measured records) "
+                                 "or give a higher design.peak_frequency_hz")
     n = int(round(k / freq_hz / dt_s))
     return t0, t0 + (n - 1) * dt_s + 0.5 * dt_s
 

@@ -44,13 +44,15 @@ def harmonic_filters(freq_hz: float, harmonics: int = 1, f_max_hz: float | None 
         ``f_max_hz``.
     """
     if isinstance(harmonics, bool) or not isinstance(harmonics, int) or harmonics < 1:
-        raise SpecificationError(f"harmonics must be an integer >= 1 (1 = the paper's single filter); got {harmonics!r}")
+        raise SpecificationError(f"design.harmonics must be an integer >= 1 (1 = the paper's single filter); got "
+                                 f"{harmonics!r}")
     if isinstance(freq_hz, bool) or not (isinstance(freq_hz, numbers.Real) and math.isfinite(freq_hz) and freq_hz > 0):
-        raise SpecificationError(f"the peak frequency must be a positive number of Hz; got {freq_hz!r}")
+        raise SpecificationError(f"the peak frequency (design.peak_frequency_hz) must be a positive number of Hz; got "
+                                 f"{freq_hz!r}")
     if f_max_hz is not None and harmonics * freq_hz > f_max_hz:
         raise SpecificationError(f"harmonic {harmonics} of {freq_hz:.4g} Hz is {harmonics * freq_hz:.4g} Hz, above the "
-                                 f"design grid's end {f_max_hz:.4g} Hz; use at most "
-                                 f"{int(f_max_hz // freq_hz)} harmonics")
+                                 f"design grid's end {f_max_hz:.4g} Hz; use at most {int(f_max_hz // freq_hz)} "
+                                 "harmonics (design.harmonics), or raise grid.f_max_hz")
     return [PeakFilterSpec(k * float(freq_hz), **spec_kwargs) for k in range(1, harmonics + 1)]
 
 
