@@ -223,6 +223,11 @@ def test_plant_swapping_study_on_the_strangers_plants(chains, tmp_path):
     for r in rows.values():
         assert r["circle_margin"] >= -1e-9 and r["sensitivity_margin"] >= -1e-9 and r["gershgorin_margin"] >= -1e-9
         assert r["binding"] in ("circle", "gershgorin", "sensitivity")
+        # the commands themselves ran: 'casapeak init --fmu' (exit 0) and 'casapeak design' (0, or 4 with a
+        # verdict that is not "improved"); the scanned axis's change measured on the FMU is in the row
+        assert r["exit_code_init"] == 0 and r["exit_code"] in (0, 4) and r["fmu_change_percent"] is not None
+        assert (r["exit_code"] == 4) == (r["verdict"] not in ("improved", "n/a"))
+        assert (tmp_path / f"{r['plant']}.toml").read_text().startswith("# casapeak design study for")
 
 
 # --- from measured data ------------------------------------------------------------------------

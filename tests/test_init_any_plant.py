@@ -118,3 +118,35 @@ def test_every_string_round_trips(text):
     c["scan"]["pitch_parameter"] = text
     c["plant"]["parameters"] = {text: 1.5}
     assert validate(tomllib.loads(dumps(c))) == c
+
+
+# --- the plant-swapping table ------------------------------------------------------------------------
+def test_plant_swapping_table_leads_with_the_verdict_and_the_signed_changes(tmp_path):
+    import json
+
+    from studies import plant_swapping
+
+    folder = tmp_path / "p1"
+    folder.mkdir()
+    (folder / "verdict.json").write_text(json.dumps({
+        "status": "worse_on_plant", "scanned_axis": "y0", "judged_on": "fmu", "tolerance_points": 1.0,
+        "change_percent": {"eq30": -81.7, "time_domain": 1244.0, "plant": 1243.9}, "worse_axes": {"y1": 12.5},
+        "reason": "the filter slows the settling in the window"}))
+    (tmp_path / "p2").mkdir()
+    (tmp_path / "p2" / "verification.json").write_text(json.dumps({"axes": {"y0": {"change_percent": -36.0}}}))
+    v1, v2 = plant_swapping._verdict(folder, "y0"), plant_swapping._verdict(tmp_path / "p2", "y0")
+    assert v1 == {"verdict": "worse_on_plant", "worse_axes": {"y1": 12.5}, "fmu_change_percent": 1243.9,
+                  "verdict_reason": "the filter slows the settling in the window"}
+    assert v2["verdict"] == "n/a" and v2["fmu_change_percent"] == -36.0
+    rows = []
+    for name, v, eq30, td in (("p1", v1, -81.7, 1244.0), ("p2", v2, -35.8, -36.0)):
+        row = {k: None for k in plant_swapping.COLUMNS}
+        row.update(plant=name, axis="y0", status="ok", exit_code=4 if name == "p1" else 0, reason="",
+                   p2p_change_eq30_percent=eq30, p2p_change_time_percent=td, gm_db_after=9.1, pm_deg_after=33.0,
+                   description=name, **v)
+        rows.append(row)
+    md = plant_swapping.markdown_table(rows).splitlines()
+    assert md[0] == ("| plant | verdict | exit | scanned axis | change on the FMU [%] | eq. (30) [%] | time domain [%] "
+                     "| GM w/ F [dB] | PM w/ F [deg] |")
+    assert md[2].startswith("| p1 | worse_on_plant | 4 | y0 | +1243.9 | -81.7 | +1244.0 |")
+    assert md[3].startswith("| p2 | n/a | 0 | y0 | -36.0 | -35.8 | -36.0 |")
