@@ -34,7 +34,7 @@ import logging
 import math
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -185,7 +185,6 @@ class Pairing:
     all_inputs: list[str]
     all_outputs: list[str]
     source: str = ""
-    frd: object = field(default=None, repr=False)
 
     def notes(self) -> list[str]:
         """What the pairing did, one line per fact (the configuration's header)."""

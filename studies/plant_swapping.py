@@ -34,9 +34,16 @@ low-pass for a given mass and crossover) and ``scan.enabled = false``: its error
 output disturbance lines ``(freq_hz, amplitude_m)`` and sensor noise through the linearised loop
 (``e = -S d``), in place of the cogging scan.
 
+The ``auto`` cases run the commands a new user runs, ``casapeak init CASE.toml --fmu FMU`` and
+``casapeak design CASE.toml --out FOLDER``, with no edits (:func:`init_cases` makes one per FMU);
+their exit codes are in the table.
+
 Results: ``out_dir/<plant>/`` is each plant's results folder (stage summaries as in the pipeline);
-``out_dir/plant_swapping.{md,csv,json}`` the table; ``out_dir/sensitivity_overlay.png`` ``|S_ii|``
-before and after per plant, overlaid.
+``out_dir/plant_swapping.md`` the table, leading with what a reader asks (:data:`LEADING_COLUMNS`:
+the verdict of the folder's ``verdict.json``, the exit code, the scanned axis's signed change
+measured on the FMU, eq. (30) and the linear time domain side by side, the margins with the
+filter), ``out_dir/plant_swapping.{csv,json}`` every column; ``out_dir/sensitivity_overlay.png``
+``|S_ii|`` before and after per plant, overlaid.
 
 Run: ``python -m studies.plant_swapping --out results/plant_swapping`` (``--reduced`` for the
 quick version; ``--fmu PATH --pair IN:OUT`` to add a plant of your own by the ``auto`` route, or
@@ -264,8 +271,10 @@ def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
     if reduced:
         cfg["grid"]["n"] = 300
         cfg["identification"]["periods"] = 2
-        if case.recipe != "auto":   # init's scan holds its lowest line's periods: kept as written
-            cfg["scan"]["constant_velocity_s"] = 0.6
+        # init's scan holds its lowest line's periods: kept as written; the siso records' 4 Hz line
+        # needs two periods after the 0.3 s settling (the peak search's least), the cogging's 6.67 Hz fewer
+        if case.recipe != "auto":
+            cfg["scan"]["constant_velocity_s"] = 1.0 if case.recipe == "siso" else 0.6
     return validate(cfg, source=f"plant case {case.name}")
 
 
@@ -542,7 +551,8 @@ def run(out_dir, plants: Sequence[PlantCase] | None = None, reduced: bool = Fals
     plants : sequence of PlantCase, optional
         Default :func:`default_plants` (``reduced``).
     reduced : bool
-        Short scan window (0.6 s) and a 300-point grid, for tests.
+        Short scan windows (0.6 s; 1 s for the siso records; init's own for the ``auto`` cases) and
+        a 300-point grid, for tests.
     progress : bool
         Progress bars on the long steps (only on a terminal).
 
