@@ -37,7 +37,7 @@ def small_config(folder: Path, **design) -> dict:
     cfg = default_config()
     cfg["plant"]["fmu"] = str(STAGE_FMU)
     cfg["grid"]["n"] = 60
-    cfg["scan"]["constant_velocity_s"] = 0.3
+    cfg["scan"]["constant_velocity_s"] = 0.45   # two periods of the 6.67 Hz line after the settling
     cfg["identification"]["enabled"] = False
     cfg["output"]["folder"] = str(folder)
     cfg["output"]["progress"] = False

@@ -81,6 +81,7 @@ def shipped_fleet_text(fmu=SHIPPED_STAGE_FMU, seed: int = 2026) -> str:
         lines.append(f'{name} = {{ distribution = "uniform", low = {low!r}, high = {high!r} }}  # {note}')
     lines.append("")
     study = dumps(base).splitlines()
-    for line in study:
-        lines.append(f"[study.{line[1:]}" if line.startswith("[") else line)
+    for line in study:  # every table header of the study under [study] (arrays of tables too)
+        lines.append(f"[[study.{line[2:]}" if line.startswith("[[") else f"[study.{line[1:]}" if line.startswith("[")
+                     else line)
     return "\n".join(lines) + "\n"
