@@ -37,8 +37,9 @@ def _no_stage_words(html: str) -> None:
 
 
 def _reduce(path: Path) -> None:
+    # 0.9 s: after the two-mass loop's 0.3 s settling, the window holds three periods of the 5 Hz line
     text = path.read_text().replace("n = 1000", "n = 200").replace("constant_velocity_s = 1.5",
-                                                                    "constant_velocity_s = 0.6")
+                                                                    "constant_velocity_s = 0.9")
     path.write_text(text)
 
 
