@@ -30,6 +30,7 @@ import tomllib
 
 import numpy as np
 import pytest
+import tomli_w
 
 from casapeak.cli import main
 from casapeak.exceptions import CapabilityError, ConfigError, FMUArchiveError, UnknownVariableError
@@ -331,11 +332,9 @@ def test_config_check_uses_the_fmu_description(conformance_dir, tmp_path, capsys
     fmu = build(conformance_dir, cf.build_drivetrain_fmi2)
     path = tmp_path / "study.toml"
     assert main(["init", str(path)]) == 0
-    text = path.read_text()
-    text = re.sub(r'(?m)^fmu = .*$', f'fmu = "{fmu}"', text, count=1)
-    text = re.sub(r'(?m)^inputs = \[.*\]$', 'inputs = ["tau", "torque", "F_y", "T_z", "F_z", "T_x"]', text, count=1)
-    path.write_text(text)
-    tomllib.loads(text)
+    doc = tomllib.loads(path.read_text())
+    doc["plant"].update(fmu=str(fmu), inputs=["tau", "torque", "F_y", "T_z", "F_z", "T_x"])
+    path.write_text(tomli_w.dumps(doc))
     capsys.readouterr()
     assert main(["check", str(path)]) == 2
     err = capsys.readouterr().err
