@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from casapeak.exceptions import ConfigError, SpecificationError
+from casapeak.exceptions import ConfigError, InfeasibleError, SpecificationError
 from casapeak.scan.disturbance import Disturbance, parse_disturbance
 
 __all__ = ["ScanSetup", "PlantRecipe", "recipe_from_config", "CONTROLLER_FACTORIES", "rigid_body_controllers",
@@ -293,7 +293,13 @@ def auto_controllers(study):
                                 sample_rate_hz=float(cfg["sample_rate_hz"]),
                                 circle_gm_db=float(design["gain_margin_db"]),
                                 circle_pm_deg=float(design["phase_margin_deg"]))
-    result = auto_tune(study.tuning_plant_frd(), settings)
+    try:
+        result = auto_tune(study.tuning_plant_frd(), settings)
+    except InfeasibleError as err:  # the keys of this study's configuration that change the tuning
+        raise InfeasibleError(f"{err}\n(in the configuration: controllers.target_crossover_hz gives the crossover, "
+                              "controllers.phase_margin_deg the phase margin, design.gain_margin_db and "
+                              "design.phase_margin_deg the circle; or set controllers.preset = 'rigid-body' or "
+                              "'coefficients')") from err
     study.tuning_details = result.axes
     cs = result.controllers
     return ControllerSet(cs.controllers, list(study.recipe.outputs))

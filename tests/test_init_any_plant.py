@@ -13,7 +13,7 @@ import pytest
 
 from casapeak.cli import main
 from casapeak.config import REPO_ROOT, default_config, dumps, validate
-from casapeak.exceptions import ConfigError
+from casapeak.exceptions import ConfigError, SpecificationError
 from casapeak.fmu_config import LINE_PERIODS, WEAK_PAIR, pair_by_response
 from tests.plant_factory import LinearPlant, build_linear_fmi2, current_loop_plant, drivetrain_plant, swapping_plants
 
@@ -150,3 +150,30 @@ def test_plant_swapping_table_leads_with_the_verdict_and_the_signed_changes(tmp_
                      "| GM w/ F [dB] | PM w/ F [deg] |")
     assert md[2].startswith("| p1 | worse_on_plant | 4 | y0 | +1243.9 | -81.7 | +1244.0 |")
     assert md[3].startswith("| p2 | n/a | 0 | y0 | -36.0 | -35.8 | -36.0 |")
+
+
+# --- the peak and the window ------------------------------------------------------------------------
+def test_auto_peak_is_the_disturbance_line_not_the_transient_or_the_lowest_bin():
+    # a settling transient 25x the line at the window's start (its spectrum falls from the lowest
+    # bins) and a 5 Hz line of 0.2 um: the line is found, as the largest local maximum 6 dB up
+    from casapeak.spectrum import error_spectrum, peak_frequency_hz
+
+    fs = 10_000.0
+    t = np.arange(0.0, 1.0, 1 / fs)
+    e = 5e-6 * np.exp(-t / 0.05) + 2e-7 * np.sin(2 * np.pi * 5.0 * t)
+    sp = error_spectrum(t, e[None], axes=["x"])
+    mag = np.abs(sp.value[0])
+    assert np.argmax(mag[1:101]) + 1 == 1          # the largest bin in 1-100 Hz is the lowest one
+    assert peak_frequency_hz(sp, "x", band=(1.0, 100.0)) == pytest.approx(5.0, abs=0.1)
+    # a line of fewer than two periods in the window is no line: the message names the keys
+    short = error_spectrum(t[:3000], (2e-7 * np.sin(2 * np.pi * 0.5 * t[:3000]))[None], axes=["x"])
+    with pytest.raises(SpecificationError, match="design.peak_frequency_hz.*scan.constant_velocity_s"):
+        peak_frequency_hz(short, "x", band=(0.1, 100.0))
+
+
+def test_a_window_too_short_for_its_line_names_the_keys_to_change():
+    # the numbers of a drivetrain run whose "auto" peak was the refined lowest bin
+    from casapeak.evaluate import whole_periods_window
+
+    with pytest.raises(SpecificationError, match=r"scan\.constant_velocity_s.*design\.peak_frequency_hz"):
+        whole_periods_window((0.84, 1.59), 1.20009, 1e-4)
