@@ -17,7 +17,8 @@ measure its responses; the configuration gets:
 - a default disturbance: one line at the scanned output (see :data:`DEFAULT_LINE`), so the design
   has a peak to work on even for a plant without cogging, marked ``disturbance.placeholder = true``;
 - ``scan.constant_velocity_s``: long enough for :data:`LINE_PERIODS` periods of the lowest line
-  after the settling time of the scanned axis's tuned loop (:meth:`ScanSetup.settle_for`);
+  after the settling time of the scanned axis's tuned loop (:meth:`ScanSetup.settle_for`), and a
+  design grid from half the lowest line to five times the highest (the peak search's band);
 - ``scan.feedforward_mass_kg = 0`` where the scanned axis is not a rigid body (its acceleration
   feedforward ``m a`` is a mass's);
 - ``scan.pitch_parameter`` only if the FMU has a parameter of that name;
@@ -432,6 +433,21 @@ def _scan_length(config: dict, P, notes: list[str], stage_mass: bool = False) ->
                  f"periods of the lowest line ({lowest:g} Hz)")
 
 
+def _grid_covers_the_lines(config: dict, notes: list[str]) -> None:
+    """The design grid reaches a factor 2 below the lowest line and holds every line's harmonics in the
+    peak search's band (its lower fifth: the pipeline searches up to ``grid.f_max_hz / 5``)."""
+    g = config["grid"]
+    lines = config["disturbance"]["lines"]
+    lowest = min(line["freq_hz"] for line in lines)
+    highest = max(line["freq_hz"] * line.get("harmonics", 1) for line in lines)
+    if g["f_min_hz"] > lowest / 2:
+        g["f_min_hz"] = float(f"{lowest / 2:.3g}")
+        notes.append(f"grid.f_min_hz = {g['f_min_hz']:g}: half the lowest line")
+    if g["f_max_hz"] < 5 * highest:
+        g["f_max_hz"] = float(f"{min(5 * highest, 0.45 * config['controllers']['sample_rate_hz']):.3g}")
+        notes.append(f"grid.f_max_hz = {g['f_max_hz']:g}: five times the highest line's harmonic")
+
+
 def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str | None = None,
                  isolated: bool = True) -> tuple[dict, list[str]]:
     """A validated study configuration for ``fmu`` and the notes on how it was made (its header).
@@ -514,6 +530,7 @@ def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str
         travel = ScanSetpoint(velocity_m_s=sc["velocity_m_s"], scan_length_m=sc["velocity_m_s"] * sc["constant_velocity_s"],
                               accel_m_s2=sc["accel_m_s2"]).travel_m
         sc["stroke"] = {scan: float(f"{2 * travel:.3g}")}
+    _grid_covers_the_lines(config, notes)
     config["identification"]["enabled"] = not model_exchange
     # alpha scales with 1 / |d|, in the units of a plant's outputs: the paper's bracket [1e5, 1e7]
     # need not hold a new plant's optimum, so the bracket is wide (bisection is logarithmic in it)
