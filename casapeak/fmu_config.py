@@ -17,7 +17,8 @@ measure its responses; the configuration gets:
 - a default disturbance: one line at the scanned output (see :data:`DEFAULT_LINE`), so the design
   has a peak to work on even for a plant without cogging, marked ``disturbance.placeholder = true``;
 - ``scan.constant_velocity_s``: long enough for :data:`LINE_PERIODS` periods of the lowest line
-  after the settling time of the scanned axis's tuned loop (:meth:`ScanSetup.settle_for`), and a
+  after the settling time of the scanned axis's tuned loop (:meth:`ScanSetup.settle_for`; a PI
+  loop's ``scan.settle_s`` is :data:`PI_SETTLE_TIME_CONSTANTS` of its integral zero), and a
   design grid from half the lowest line to five times the highest (the peak search's band);
 - ``scan.feedforward_mass_kg = 0`` where the scanned axis is not a rigid body (its acceleration
   feedforward ``m a`` is a mass's);
@@ -44,7 +45,7 @@ from casapeak.config import STAGE_AXES, default_config, validate
 from casapeak.exceptions import CasapeakError, ConfigError
 
 __all__ = ["config_for_fmu", "init_for_fmu", "pair_names", "pair_by_response", "Pairing", "disturbance_inputs",
-           "disturbance_name_problems", "DEFAULT_LINE", "LINE_PERIODS", "ZERO_RESPONSE"]
+           "disturbance_name_problems", "DEFAULT_LINE", "LINE_PERIODS", "PI_SETTLE_TIME_CONSTANTS", "ZERO_RESPONSE"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +53,8 @@ log = logging.getLogger(__name__)
 DEFAULT_LINE = {"freq_hz": 5.0, "amplitude": 1e-6, "harmonics": 1}
 #: Periods of the lowest line the constant-velocity window holds after the settling time.
 LINE_PERIODS = 5
+#: Time constants of a PI loop's integral zero left out of the window after the acceleration.
+PI_SETTLE_TIME_CONSTANTS = 20.0
 #: A response below this fraction of the output's strongest response (to any input) is zero.
 ZERO_RESPONSE = 1e-6
 #: A pair is made only where the output responds at least this much, relative to its strongest
@@ -425,11 +428,21 @@ def _scan_length(config: dict, P, notes: list[str], stage_mass: bool = False) ->
         notes.append(f"scan.feedforward_mass_kg = {sc['feedforward_mass_kg']:g}: the scanned axis is {what}, a "
                      f"mass line at its crossover {fc:.3g} Hz only; its mass read there")
     settle = ScanSetup.settle_for(fc)
+    if axis["structure"] == "PI":
+        # a PI loop's slowest pole lies below its integral zero fc / integral_ratio (on a current loop
+        # 1/(L s + R) at 53 Hz: -27 1/s against the zero's 42 rad/s), and on a type-0 or type-1 plant the
+        # ramp-tracking transient it carries is many times a line's share of the error: wait
+        # PI_SETTLE_TIME_CONSTANTS of the zero's time constant (settle_for's five suit a PID on a mass)
+        tau_i = res.settings.integral_ratio / (2 * math.pi * fc)
+        settle = max(settle, math.ceil(PI_SETTLE_TIME_CONSTANTS * tau_i * 100.0) / 100.0)
+        sc["settle_s"] = settle
     needed = settle + LINE_PERIODS / lowest
     if needed > sc["constant_velocity_s"]:
         sc["constant_velocity_s"] = math.ceil(needed * 10.0) / 10.0
+    settled = (f"scan.settle_s = {settle:g} s, {PI_SETTLE_TIME_CONSTANTS:g} time constants of its integral zero"
+               if axis["structure"] == "PI" else f"settling {settle:.3g} s")
     notes.append(f"scan.constant_velocity_s = {sc['constant_velocity_s']:g} s: the scanned axis's tuned loop "
-                 f"({axis['structure']}) crosses over at {fc:.3g} Hz (settling {settle:.3g} s), then {LINE_PERIODS} "
+                 f"({axis['structure']}) crosses over at {fc:.3g} Hz ({settled}), then {LINE_PERIODS} "
                  f"periods of the lowest line ({lowest:g} Hz)")
 
 

@@ -14,7 +14,7 @@ import pytest
 from casapeak.cli import main
 from casapeak.config import REPO_ROOT, default_config, dumps, validate
 from casapeak.exceptions import ConfigError, SpecificationError
-from casapeak.fmu_config import LINE_PERIODS, WEAK_PAIR, pair_by_response
+from casapeak.fmu_config import LINE_PERIODS, PI_SETTLE_TIME_CONSTANTS, WEAK_PAIR, pair_by_response
 from tests.plant_factory import LinearPlant, build_linear_fmi2, current_loop_plant, drivetrain_plant, swapping_plants
 
 
@@ -100,10 +100,14 @@ def test_the_scan_holds_the_lowest_line_after_the_settling(plants, tmp_path):
     A, B, C, D = drivetrain_plant().matrices()
     P = FRD.from_state_space(A, B, C[:1], D[:1], paper_grid_rad_s(400), inputs=["tau"], outputs=["w_motor"],
                              input_delay_s=LOOP_DELAY_S)
-    fc = auto_tune(P).axes["w_motor"]["crossover_hz"]
-    settle = ScanSetup.settle_for(fc)
+    tuned = auto_tune(P).axes["w_motor"]
+    fc = tuned["crossover_hz"]
+    # a PI loop (an integrating plant): PI_SETTLE_TIME_CONSTANTS of its integral zero at fc / 8
+    assert tuned["structure"] == "PI"
+    settle = max(ScanSetup.settle_for(fc), math.ceil(PI_SETTLE_TIME_CONSTANTS * 8 / (2 * math.pi * fc) * 100) / 100)
     line = cfg["disturbance"]["lines"][0]["freq_hz"]
-    assert settle > 0.5      # this plant's loop is slow: the paper's 1.5 s would not do
+    assert settle > 1.5      # this plant's loop is slow: the paper's 1.5 s would not do
+    assert cfg["scan"]["settle_s"] == pytest.approx(settle)
     assert cfg["scan"]["constant_velocity_s"] == pytest.approx(math.ceil((settle + LINE_PERIODS / line) * 10) / 10)
     # the stroke follows the longer scan (twice its travel)
     assert cfg["scan"]["stroke"]["w_motor"] > 2 * 0.2 * cfg["scan"]["constant_velocity_s"]
