@@ -296,14 +296,16 @@ def _band_gains(frd) -> np.ndarray:
     return np.where(peak > 0, np.exp(logs.mean(axis=2)), 0.0)
 
 
-def _open_loop_response(context, fmu_path, inputs, outputs, sample_rate_hz, rms, seed):
-    """Open-loop FRD of every output to every input (a Co-Simulation-only FMU), in the worker.
+def _open_loop_response(context, inputs, outputs, sample_rate_hz, rms, seed):
+    """Open-loop FRD of every output to every input (a Co-Simulation-only FMU), in the worker, on the
+    FMU file the worker holds (``context.path``: the worker may read nothing else).
 
     identify_open_loop pairs one input per output: the outputs are measured in groups of
     ``len(inputs)`` (the last group padded with the first outputs), each group a full experiment.
     Returns ``(omega, real, imag)`` of the ``(n_out, n_in, n_freq)`` response."""
     from casapeak.scan.open_loop import identify_open_loop
 
+    fmu_path = context.path
     n_in = len(inputs)
     outputs = list(outputs)
     rows = {}
@@ -385,7 +387,7 @@ def plant_responses(fmu, description, parameters=None, isolated: bool = True, gr
         from casapeak.scan.c_loop import library
 
         library()  # built here: the worker may not start a compiler
-        w, re_, im = model.run(_open_loop_response, str(fmu), inputs, outputs, sample_rate_hz, rms, seed)
+        w, re_, im = model.run(_open_loop_response, inputs, outputs, sample_rate_hz, rms, seed)
     return FRD(np.asarray(w), np.asarray(re_) + 1j * np.asarray(im), inputs, outputs,
                {"source": "open-loop multisine"}), "open-loop identification"
 
