@@ -84,13 +84,14 @@ TWOMASS_CS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2_cs.fmu"
 #: change measured on the FMU, eq. (30) and the linear time domain side by side, the margins with
 #: the filter; the rest is in the CSV and the JSON.
 LEADING_COLUMNS = ("plant", "verdict", "exit_code", "axis", "fmu_change_percent", "p2p_change_eq30_percent",
-                   "p2p_change_time_percent", "gm_db_after", "pm_deg_after")
+                   "p2p_change_time_percent", "gm_up_db_after", "gm_down_db_after", "pm_deg_after")
 
 #: Columns of the CSV (and keys of each JSON row), in order.
 COLUMNS = ("plant", "verdict", "exit_code", "fmu_change_percent", "worse_axes", "verdict_reason", "exit_code_init",
            "status", "recipe", "tuning", "fmi_version", "frd_source", "axis", "parameters", "crossover_hz",
            "gm_db_before", "pm_deg_before", "f0_hz", "alpha_nlp", "alpha_cccp", "alpha", "rho", "eta",
            "solvers_agree", "binding", "circle_margin", "gershgorin_margin", "sensitivity_margin", "gm_db_after",
+           "gm_up_db_after", "gm_down_db_after", "margins_band_hz",
            "pm_deg_after", "p2p_without_m", "p2p_with_m", "p2p_change_eq30_percent", "p2p_change_time_percent",
            "stable_with_filter", "failed_stage", "reason", "wall_time_s")
 
@@ -346,14 +347,20 @@ def _sensitivity_curves(study: Study, axis: str) -> dict[str, np.ndarray]:
             "L_before": L, "Fn": Fn[0], "Fd": Fd[0]}
 
 
-def _margins_after(curves: dict[str, np.ndarray]) -> tuple[float, float]:
-    """Gain/phase margin of ``L F`` (grid points where ``Fd = 0`` are left out: ``|L F|`` infinite)."""
+def _margins_after(curves: dict[str, np.ndarray]) -> tuple[float, float, float, float]:
+    """Margins of ``L F`` on the design grid (points where ``Fd = 0`` left out: ``|L F|`` infinite):
+    ``(gm_db, gm_up_db, gm_down_db, pm_deg)``, the least gain margin at any phase crossover and,
+    named apart, the upper one (phase crossovers above the gain crossover: a gain increase) and the
+    lower one (below it: a gain decrease, positive dB); ``inf`` where there is no such crossover."""
     from casapeak.margins import loop_margins
 
     ok = np.abs(curves["Fd"]) > 0
     LF = curves["L_before"][ok] * curves["Fn"][ok] / curves["Fd"][ok]
     m = loop_margins(LF, 2 * np.pi * curves["freq_hz"][ok])
-    return float(m.gain_margin_db), float(m.phase_margin_deg)
+    up = m.gain_margins_db[m.phase_crossovers_hz > m.crossover_hz]
+    down = m.gain_margins_db[m.phase_crossovers_hz < m.crossover_hz]
+    return (float(m.gain_margin_db), float(np.min(up)) if up.size else math.inf,
+            float(np.min(-down)) if down.size else math.inf, float(m.phase_margin_deg))
 
 
 def _param_text(parameters: Mapping[str, float]) -> str:
@@ -410,7 +417,14 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
         kinds = {k["kind"]: k["worst_margin"] for k in d["chosen_check"]["kinds"]}
         m0 = ctrl["margins"][a]
         curves = _sensitivity_curves(study, a)
-        gm_after, pm_after = _margins_after(curves)
+        gm_after, gm_up, gm_down, pm_after = _margins_after(curves)
+        band = [float(study.omega[0] / (2 * np.pi)), float(study.omega[-1] / (2 * np.pi))]
+        dense = (design.get("dense_check") or {})
+        dense_axis = ((dense.get("axes") or {}).get(a) or {}).get("margins")
+        if dense_axis:  # the design's own check on its dense grid (beyond the design grid) where it has one
+            gm_up, gm_down = dense_axis["upper_gain_margin_db"], dense_axis["lower_gain_margin_db"]
+            pm_after = dense_axis["phase_margin_deg"]
+            band = [dense["f_min_hz"], dense["f_max_hz"]]
         td = ev.get("time_domain")
         row.update(fmi_version=plant["fmi_version"], tuning=ctrl["preset"], frd_source=config["design"]["frd_source"],
                    crossover_hz=m0["crossover_hz"], gm_db_before=m0["gain_margin_db"],
@@ -421,7 +435,8 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
                    solvers_agree=bool(d["agreement"]["within_tolerance"]),
                    binding=min(kinds, key=kinds.get) if kinds else None,
                    circle_margin=kinds.get("circle"), gershgorin_margin=kinds.get("gershgorin"),
-                   sensitivity_margin=kinds.get("sensitivity"), gm_db_after=gm_after, pm_deg_after=pm_after,
+                   sensitivity_margin=kinds.get("sensitivity"), gm_db_after=gm_after, gm_up_db_after=gm_up,
+                   gm_down_db_after=gm_down, margins_band_hz=band, pm_deg_after=pm_after,
                    p2p_without_m=ev["steady_state"]["without"][a],
                    p2p_with_m=ev["steady_state"]["with"][a],
                    p2p_change_eq30_percent=ev["steady_state"]["change_percent"][a],
@@ -456,7 +471,8 @@ def markdown_table(rows: Sequence[dict]) -> str:
     cols = list(LEADING_COLUMNS)
     heads = {"exit_code": "exit", "axis": "scanned axis", "fmu_change_percent": "change on the FMU [%]",
              "p2p_change_eq30_percent": "eq. (30) [%]", "p2p_change_time_percent": "time domain [%]",
-             "gm_db_after": "GM w/ F [dB]", "pm_deg_after": "PM w/ F [deg]"}
+             "gm_up_db_after": "GM up w/ F [dB]", "gm_down_db_after": "GM down w/ F [dB]",
+             "pm_deg_after": "PM w/ F [deg]"}
 
     def signed(v):
         return f"{v:+.1f}" if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else cell(v)
@@ -468,6 +484,8 @@ def markdown_table(rows: Sequence[dict]) -> str:
     lines += ["", "Changes are the scanned axis's peak-to-peak error with the filter against without it (signed: "
               "negative is better); the verdict is the results folder's own (verdict.json, n/a where it has none); "
               "exit is that of 'casapeak design' on the configuration 'casapeak init --fmu' wrote (auto cases). "
+              "GM up / down: the least gain margin for a gain increase / decrease, with the filter, on the design's "
+              "dense check grid where it has one, else on the design grid (margins_band_hz in the JSON). "
               "Everything else is in the CSV and the JSON.", ""]
     failed = [r for r in rows if r["status"] != "ok"]
     lines.append("**Plants the recipe fails on**" + (":" if failed else ": none."))
