@@ -479,7 +479,8 @@ def markdown_table(rows: Sequence[dict]) -> str:
 
     lines = ["| " + " | ".join(heads.get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        values = [signed(r.get(c)) if c.endswith("_percent") else cell(r.get(c)) for c in cols]
+        values = [signed(r.get(c)) if c.endswith("_percent") else
+                  "inf" if isinstance(r.get(c), float) and math.isinf(r.get(c)) else cell(r.get(c)) for c in cols]
         lines.append("| " + " | ".join(v.replace("|", "/") for v in values) + " |")
     lines += ["", "Changes are the scanned axis's peak-to-peak error with the filter against without it (signed: "
               "negative is better); the verdict is the results folder's own (verdict.json, n/a where it has none); "

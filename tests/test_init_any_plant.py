@@ -147,14 +147,14 @@ def test_plant_swapping_table_leads_with_the_verdict_and_the_signed_changes(tmp_
         row = {k: None for k in plant_swapping.COLUMNS}
         row.update(plant=name, axis="y0", status="ok", exit_code=4 if name == "p1" else 0, reason="",
                    p2p_change_eq30_percent=eq30, p2p_change_time_percent=td, gm_up_db_after=9.1,
-                   gm_down_db_after=10.5, pm_deg_after=33.0,
+                   gm_down_db_after=10.5 if name == "p1" else math.inf, pm_deg_after=33.0,
                    description=name, **v)
         rows.append(row)
     md = plant_swapping.markdown_table(rows).splitlines()
     assert md[0] == ("| plant | verdict | exit | scanned axis | change on the FMU [%] | eq. (30) [%] | time domain [%] "
                      "| GM up w/ F [dB] | GM down w/ F [dB] | PM w/ F [deg] |")
     assert md[2].startswith("| p1 | worse_on_plant | 4 | y0 | +1243.9 | -81.7 | +1244.0 |")
-    assert md[3].startswith("| p2 | n/a | 0 | y0 | -36.0 | -35.8 | -36.0 |")
+    assert md[3].startswith("| p2 | n/a | 0 | y0 | -36.0 | -35.8 | -36.0 | 9.1 | inf | 33 |")
 
 
 # --- the peak and the window ------------------------------------------------------------------------
