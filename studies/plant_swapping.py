@@ -34,9 +34,16 @@ low-pass for a given mass and crossover) and ``scan.enabled = false``: its error
 output disturbance lines ``(freq_hz, amplitude_m)`` and sensor noise through the linearised loop
 (``e = -S d``), in place of the cogging scan.
 
+The ``auto`` cases run the commands a new user runs, ``casapeak init CASE.toml --fmu FMU`` and
+``casapeak design CASE.toml --out FOLDER``, with no edits (:func:`init_cases` makes one per FMU);
+their exit codes are in the table.
+
 Results: ``out_dir/<plant>/`` is each plant's results folder (stage summaries as in the pipeline);
-``out_dir/plant_swapping.{md,csv,json}`` the table; ``out_dir/sensitivity_overlay.png`` ``|S_ii|``
-before and after per plant, overlaid.
+``out_dir/plant_swapping.md`` the table, leading with what a reader asks (:data:`LEADING_COLUMNS`:
+the verdict of the folder's ``verdict.json``, the exit code, the scanned axis's signed change
+measured on the FMU, eq. (30) and the linear time domain side by side, the margins with the
+filter), ``out_dir/plant_swapping.{csv,json}`` every column; ``out_dir/sensitivity_overlay.png``
+``|S_ii|`` before and after per plant, overlaid.
 
 Run: ``python -m studies.plant_swapping --out results/plant_swapping`` (``--reduced`` for the
 quick version; ``--fmu PATH --pair IN:OUT`` to add a plant of your own by the ``auto`` route, or
@@ -73,10 +80,18 @@ TWOMASS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2.fmu"
 TWOMASS_CS_FMU = REPO_ROOT / "fmus" / "twomass_fmi2_cs.fmu"
 
 
-#: Columns of the table, in order (the CSV header and the Markdown columns).
-COLUMNS = ("plant", "status", "recipe", "tuning", "fmi_version", "frd_source", "axis", "parameters", "crossover_hz",
+#: The Markdown table's columns, what a reader asks first: the verdict, the scanned axis's signed
+#: change measured on the FMU, eq. (30) and the linear time domain side by side, the margins with
+#: the filter; the rest is in the CSV and the JSON.
+LEADING_COLUMNS = ("plant", "verdict", "exit_code", "axis", "fmu_change_percent", "p2p_change_eq30_percent",
+                   "p2p_change_time_percent", "gm_up_db_after", "gm_down_db_after", "pm_deg_after")
+
+#: Columns of the CSV (and keys of each JSON row), in order.
+COLUMNS = ("plant", "verdict", "exit_code", "fmu_change_percent", "worse_axes", "verdict_reason", "exit_code_init",
+           "status", "recipe", "tuning", "fmi_version", "frd_source", "axis", "parameters", "crossover_hz",
            "gm_db_before", "pm_deg_before", "f0_hz", "alpha_nlp", "alpha_cccp", "alpha", "rho", "eta",
            "solvers_agree", "binding", "circle_margin", "gershgorin_margin", "sensitivity_margin", "gm_db_after",
+           "gm_up_db_after", "gm_down_db_after", "margins_band_hz",
            "pm_deg_after", "p2p_without_m", "p2p_with_m", "p2p_change_eq30_percent", "p2p_change_time_percent",
            "stable_with_filter", "failed_stage", "reason", "wall_time_s")
 
@@ -215,6 +230,13 @@ def default_plants(reduced: bool = False) -> list[PlantCase]:
     return cases + twomass_cases()
 
 
+def init_cases(fmus: Mapping[str, str | Path]) -> list[PlantCase]:
+    """One ``auto`` case per FMU, ``{name: path}``: what ``casapeak init --fmu`` pairs and scans, no edits."""
+    return [PlantCase(name, str(Path(path).resolve()), inputs=(), outputs=(), design_axis="", recipe="auto",
+                      description=f"{Path(path).name}: 'casapeak init --fmu' + 'casapeak design', no edits")
+            for name, path in fmus.items()]
+
+
 # --- the recipe -----------------------------------------------------------------------------------
 def _nominal_stage_controllers(study: Study):
     """The stage's controllers tuned for the nominal 25 kg (the FMU's parameters ignored)."""
@@ -227,11 +249,9 @@ def _nominal_stage_controllers(study: Study):
 def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
     """The case's study configuration: the one ``casapeak init --fmu`` writes (``auto``), or the stage's."""
     if case.recipe == "auto":
-        from casapeak.fmu_config import config_for_fmu
+        from casapeak.config import load_config
 
-        pairs = [f"{i}:{o}" for i, o in zip(case.inputs, case.outputs)] if case.inputs else None
-        cfg = config_for_fmu(case.fmu, out_dir / f"{case.name}.toml", pairs=pairs, scan=case.design_axis or None)
-        cfg["plant"]["parameters"] = dict(case.parameters)
+        cfg = load_config(out_dir / f"{case.name}.toml")   # as ``casapeak init --fmu`` wrote it (_init_case)
     else:
         cfg = default_config()
         cfg["plant"].update(fmu=str(case.fmu), inputs=list(case.inputs), outputs=list(case.outputs),
@@ -251,9 +271,62 @@ def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
     cfg["output"].update(folder=str(out_dir / case.name), progress=False)
     if reduced:
         cfg["grid"]["n"] = 300
-        cfg["scan"]["constant_velocity_s"] = 0.6
         cfg["identification"]["periods"] = 2
+        # init's scan holds its lowest line's periods: kept as written; the siso records' 4 Hz line
+        # needs two periods after the 0.3 s settling (the peak search's least), the cogging's 6.67 Hz fewer
+        if case.recipe != "auto":
+            cfg["scan"]["constant_velocity_s"] = 1.0 if case.recipe == "siso" else 0.6
     return validate(cfg, source=f"plant case {case.name}")
+
+
+def _init_case(case: PlantCase, out_dir: Path, reduced: bool) -> tuple[int, int, str]:
+    """``casapeak init CASE.toml --fmu FMU [--pair ...]`` and ``casapeak design CASE.toml --out FOLDER``,
+    with no edits (``reduced``: a coarser grid and fewer identification periods written into the file
+    between the two). Returns the two exit codes and the command's error message ('' on success)."""
+    import contextlib
+    import tomllib
+
+    import tomli_w
+
+    from casapeak.cli import main as cli
+
+    path = out_dir / f"{case.name}.toml"
+    pairs = sum((["--pair", f"{i}:{o}"] for i, o in zip(case.inputs, case.outputs)), []) if case.inputs else []
+    scan = ["--scan", case.design_axis] if case.inputs and case.design_axis else []
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code_init = cli(["init", str(path), "--fmu", str(case.fmu), "--force", *pairs, *scan])
+    if code_init != 0:
+        return code_init, None, err.getvalue().strip()
+    if reduced or case.parameters:
+        header = "".join(line + "\n" for line in path.read_text().splitlines() if line.startswith("#"))
+        doc = tomllib.loads(path.read_text())
+        doc["plant"]["parameters"] = dict(case.parameters)
+        if reduced:
+            doc["grid"]["n"] = 300
+            doc["identification"]["periods"] = 2
+        path.write_text(header + tomli_w.dumps(doc))
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code = cli(["design", str(path), "--out", str(out_dir / case.name), "--no-progress", "--no-report",
+                    "--overwrite"])
+    return code_init, code, err.getvalue().strip()
+
+
+def _verdict(folder: Path, axis: str) -> dict:
+    """The verdict of a results folder (``verdict.json``; "n/a" where the folder has none) and the
+    scanned axis's change measured on the FMU (``verification.json``)."""
+    out = {"verdict": "n/a", "worse_axes": None, "verdict_reason": None, "fmu_change_percent": None}
+    v = folder / "verdict.json"
+    if v.is_file():
+        doc = json.loads(v.read_text())
+        out.update(verdict=doc.get("status", "n/a"), worse_axes=doc.get("worse_axes"), verdict_reason=doc.get("reason"))
+        plant_change = (doc.get("change_percent") or {}).get("plant")
+        if plant_change is not None:
+            out["fmu_change_percent"] = plant_change
+    ver = folder / "verification.json"
+    if out["fmu_change_percent"] is None and ver.is_file():
+        out["fmu_change_percent"] = (json.loads(ver.read_text()).get("axes", {}).get(axis) or {}).get("change_percent")
+    return out
 
 
 def _sensitivity_curves(study: Study, axis: str) -> dict[str, np.ndarray]:
@@ -274,14 +347,20 @@ def _sensitivity_curves(study: Study, axis: str) -> dict[str, np.ndarray]:
             "L_before": L, "Fn": Fn[0], "Fd": Fd[0]}
 
 
-def _margins_after(curves: dict[str, np.ndarray]) -> tuple[float, float]:
-    """Gain/phase margin of ``L F`` (grid points where ``Fd = 0`` are left out: ``|L F|`` infinite)."""
+def _margins_after(curves: dict[str, np.ndarray]) -> tuple[float, float, float, float]:
+    """Margins of ``L F`` on the design grid (points where ``Fd = 0`` left out: ``|L F|`` infinite):
+    ``(gm_db, gm_up_db, gm_down_db, pm_deg)``, the least gain margin at any phase crossover and,
+    named apart, the upper one (phase crossovers above the gain crossover: a gain increase) and the
+    lower one (below it: a gain decrease, positive dB); ``inf`` where there is no such crossover."""
     from casapeak.margins import loop_margins
 
     ok = np.abs(curves["Fd"]) > 0
     LF = curves["L_before"][ok] * curves["Fn"][ok] / curves["Fd"][ok]
     m = loop_margins(LF, 2 * np.pi * curves["freq_hz"][ok])
-    return float(m.gain_margin_db), float(m.phase_margin_deg)
+    up = m.gain_margins_db[m.phase_crossovers_hz > m.crossover_hz]
+    down = m.gain_margins_db[m.phase_crossovers_hz < m.crossover_hz]
+    return (float(m.gain_margin_db), float(np.min(up)) if up.size else math.inf,
+            float(np.min(-down)) if down.size else math.inf, float(m.phase_margin_deg))
 
 
 def _param_text(parameters: Mapping[str, float]) -> str:
@@ -305,14 +384,24 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
     row.update(plant=case.name, recipe=case.recipe, tuning=case.tuning if case.recipe == "stage" else "siso",
                axis=case.design_axis, parameters=_param_text(case.parameters), status="ok")
     current = "config"
+    message = ""
+    if case.recipe == "auto":
+        current = "init"
+        row["exit_code_init"], row["exit_code"], message = _init_case(case, out_dir, reduced)
+        if row["exit_code_init"] != 0:
+            row.update(status="failed", failed_stage="init", reason=message, wall_time_s=time.perf_counter() - t0,
+                       description=case.description, parameters_set=dict(case.parameters),
+                       **_verdict(out_dir / case.name, case.design_axis))
+            return row, None
     try:
         config = _config_for(case, out_dir, reduced)
         current = "results folder"
         recipe = recipe_from_config(config)
         if case.tuning == "nominal":
             recipe = replace(recipe, controllers=_nominal_stage_controllers, controller_label="stage-default, 25 kg")
-        study = Study(config, RunFolder(config["output"]["folder"], config, overwrite=True), progress=progress,
-                      log=log, recipe=recipe)
+        # the init route's folder holds what 'casapeak design' left: its finished stages are resumed
+        study = Study(config, RunFolder(config["output"]["folder"], config, overwrite=case.recipe != "auto"),
+                      progress=progress, log=log, recipe=recipe)
         for current in STAGES:
             study.stage(current, lambda name=current: study.stage_function(name)(study))
         current = "table"
@@ -328,7 +417,14 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
         kinds = {k["kind"]: k["worst_margin"] for k in d["chosen_check"]["kinds"]}
         m0 = ctrl["margins"][a]
         curves = _sensitivity_curves(study, a)
-        gm_after, pm_after = _margins_after(curves)
+        gm_after, gm_up, gm_down, pm_after = _margins_after(curves)
+        band = [float(study.omega[0] / (2 * np.pi)), float(study.omega[-1] / (2 * np.pi))]
+        dense = (design.get("dense_check") or {})
+        dense_axis = ((dense.get("axes") or {}).get(a) or {}).get("margins")
+        if dense_axis:  # the design's own check on its dense grid (beyond the design grid) where it has one
+            gm_up, gm_down = dense_axis["upper_gain_margin_db"], dense_axis["lower_gain_margin_db"]
+            pm_after = dense_axis["phase_margin_deg"]
+            band = [dense["f_min_hz"], dense["f_max_hz"]]
         td = ev.get("time_domain")
         row.update(fmi_version=plant["fmi_version"], tuning=ctrl["preset"], frd_source=config["design"]["frd_source"],
                    crossover_hz=m0["crossover_hz"], gm_db_before=m0["gain_margin_db"],
@@ -339,7 +435,8 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
                    solvers_agree=bool(d["agreement"]["within_tolerance"]),
                    binding=min(kinds, key=kinds.get) if kinds else None,
                    circle_margin=kinds.get("circle"), gershgorin_margin=kinds.get("gershgorin"),
-                   sensitivity_margin=kinds.get("sensitivity"), gm_db_after=gm_after, pm_deg_after=pm_after,
+                   sensitivity_margin=kinds.get("sensitivity"), gm_db_after=gm_after, gm_up_db_after=gm_up,
+                   gm_down_db_after=gm_down, margins_band_hz=band, pm_deg_after=pm_after,
                    p2p_without_m=ev["steady_state"]["without"][a],
                    p2p_with_m=ev["steady_state"]["with"][a],
                    p2p_change_eq30_percent=ev["steady_state"]["change_percent"][a],
@@ -356,6 +453,10 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
         row.update(status="failed", failed_stage=current, reason=f"{type(err).__name__}: {err}")
         result_curves = None
         log(f"[{case.name}] FAILED in stage {current}: {type(err).__name__}: {err}")
+    if message and row["exit_code"]:
+        row["reason"] = "; ".join(x for x in (row["reason"], f"casapeak design (exit {row['exit_code']}): {message}")
+                                  if x)
+    row.update(_verdict(out_dir / case.name, row["axis"]))
     row["wall_time_s"] = time.perf_counter() - t0
     row["description"] = case.description
     row["parameters_set"] = dict(case.parameters)
@@ -367,22 +468,31 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
 
 def markdown_table(rows: Sequence[dict]) -> str:
     """The results as Markdown: the numbers per plant, then the failures and notes with reasons."""
-    cols = [c for c in COLUMNS if c not in ("reason", "failed_stage", "status", "wall_time_s")]
-    heads = {"gm_db_before": "GM w/o F [dB]", "pm_deg_before": "PM w/o F [deg]", "gm_db_after": "GM w/ F [dB]",
-             "pm_deg_after": "PM w/ F [deg]", "p2p_without_m": "p2p w/o F [m]",
-             "p2p_change_eq30_percent": "p2p change eq. 30 [%]", "p2p_change_time_percent": "p2p change time [%]",
-             "crossover_hz": "f_c [Hz]", "f0_hz": "f0 [Hz]", "circle_margin": "circle margin (20)",
-             "gershgorin_margin": "Gershgorin margin (21)", "sensitivity_margin": "sens. margin (22)"}
-    ok = [r for r in rows if r["status"] == "ok"]
+    cols = list(LEADING_COLUMNS)
+    heads = {"exit_code": "exit", "axis": "scanned axis", "fmu_change_percent": "change on the FMU [%]",
+             "p2p_change_eq30_percent": "eq. (30) [%]", "p2p_change_time_percent": "time domain [%]",
+             "gm_up_db_after": "GM up w/ F [dB]", "gm_down_db_after": "GM down w/ F [dB]",
+             "pm_deg_after": "PM w/ F [deg]"}
+
+    def signed(v):
+        return f"{v:+.1f}" if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else cell(v)
+
     lines = ["| " + " | ".join(heads.get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
-    for r in ok:
-        lines.append("| " + " | ".join(cell(r[c]).replace("|", "/") for c in cols) + " |")
-    lines += ["", "Constraint margins are ``1 - W|U|/|V|`` at the chosen design on the full grid (>= 0: met).", ""]
+    for r in rows:
+        values = [signed(r.get(c)) if c.endswith("_percent") else
+                  "inf" if isinstance(r.get(c), float) and math.isinf(r.get(c)) else cell(r.get(c)) for c in cols]
+        lines.append("| " + " | ".join(v.replace("|", "/") for v in values) + " |")
+    lines += ["", "Changes are the scanned axis's peak-to-peak error with the filter against without it (signed: "
+              "negative is better); the verdict is the results folder's own (verdict.json, n/a where it has none); "
+              "exit is that of 'casapeak design' on the configuration 'casapeak init --fmu' wrote (auto cases). "
+              "GM up / down: the least gain margin for a gain increase / decrease, with the filter, on the design's "
+              "dense check grid where it has one, else on the design grid (margins_band_hz in the JSON). "
+              "Everything else is in the CSV and the JSON.", ""]
     failed = [r for r in rows if r["status"] != "ok"]
     lines.append("**Plants the recipe fails on**" + (":" if failed else ": none."))
     for r in failed:
         lines.append(f"- `{r['plant']}` ({r['description']}): stage `{r['failed_stage']}`: {r['reason']}")
-    noted = [r for r in ok if r["reason"]]
+    noted = [r for r in rows if r["status"] == "ok" and r["reason"]]
     if noted:
         lines += ["", "**Notes per plant**:"]
         lines += [f"- `{r['plant']}` ({r['description']}): {r['reason']}" for r in noted]
@@ -460,7 +570,8 @@ def run(out_dir, plants: Sequence[PlantCase] | None = None, reduced: bool = Fals
     plants : sequence of PlantCase, optional
         Default :func:`default_plants` (``reduced``).
     reduced : bool
-        Short scan window (0.6 s) and a 300-point grid, for tests.
+        Short scan windows (0.6 s; 1 s for the siso records; init's own for the ``auto`` cases) and
+        a 300-point grid, for tests.
     progress : bool
         Progress bars on the long steps (only on a terminal).
 
