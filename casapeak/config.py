@@ -171,6 +171,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "peak_frequency_hz": Field((str, *NUMBER), "auto", "peak-filter frequency, or 'auto' (error-spectrum maximum)"),
         "harmonics": Field(int, 1, "peak filters per axis at f0, 2 f0, ... (paper: 1; cogging has harmonics)",
                            minimum=1, maximum=6),
+        "free_frequency": Field(bool, False, "let both solvers tune each filter's w0 within its band (paper: w0 "
+                                             "fixed at the line)"),
+        "frequency_band_percent": Field(NUMBER, 10.0, "half-width of a free w0's band, percent of its start",
+                                        minimum=0, exclusive_minimum=True, maximum=50.0),
         "spectrum_mapping": Field(str, "interpolate", "how FFT-bin spectra are mapped onto the grid",
                                   choices=("interpolate", "nearest", "band-max")),
         "rho_min": Field(NUMBER, 1e-6, "lower bound of rho (paper: 1e-6)", minimum=1e-12, maximum=1.0),

@@ -778,7 +778,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
         f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
         filters[axis] = harmonic_filters(float(f0), dc["harmonics"], f_max_hz=float(P.freq_hz[-1]),
                                          rho_min=dc["rho_min"], eta_max=dc["eta_max"], rho_init=dc["rho_start"],
-                                         eta_init=dc["eta_start"])
+                                         eta_init=dc["eta_start"], free_freq=dc["free_frequency"],
+                                         band_percent=float(dc["frequency_band_percent"]))
     settings = DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
                               band_factors=tuple(dc["gershgorin_band"]),
                               alpha_bounds=(dc["alpha_min"], dc["alpha_max"]), alpha_rtol=dc["tolerance"],

@@ -64,35 +64,135 @@ INNER_TOL = 1e-7
 
 
 class _Group:
-    """Parameters of one group of SOC rows: ``||A0 + A1 x|| <= b0 + B1 x (+ t)``.
+    """Parameters of one group of SOC rows: ``||A0 + A1 x|| <= b0 + B1 x (+ t)``, ``x`` of size ``k``.
 
-    All the numbers of a group are ONE real Parameter ``(m, 9)`` with columns ``Re a0, Im a0,
-    b0, Re A1 (2), Im A1 (2), B1 (2)``: cvxpy validates every Parameter assignment (about
+    All the numbers of a group are ONE real Parameter ``(m, 3 + 3 k)`` with columns ``Re a0, Im a0,
+    b0, Re A1 (k), Im A1 (k), B1 (k)``: cvxpy validates every Parameter assignment (about
     0.15 ms each), so one assignment per group and step instead of six. Slices of a Parameter
     are parameter-affine, so the problem stays DPP (checked in CCCPSolver).
     """
 
-    def __init__(self, m: int, name: str):
-        self.m = m
-        self.data = cp.Parameter((m, 9), name=f"{name}_data")
-        self._buf = np.zeros((m, 9))
+    def __init__(self, m: int, name: str, k: int = 2):
+        self.m, self.k = m, k
+        self.data = cp.Parameter((m, 3 + 3 * k), name=f"{name}_data")
+        self._buf = np.zeros((m, 3 + 3 * k))
 
     def constraint(self, x, slack=None):
-        D = self.data
-        rhs = D[:, 2] + D[:, 7:9] @ x
+        D, k = self.data, self.k
+        rhs = D[:, 2] + D[:, 3 + 2 * k:3 + 3 * k] @ x
         if slack is not None:
             rhs = rhs + slack
-        return cp.SOC(rhs, cp.vstack([D[:, 0] + D[:, 3:5] @ x, D[:, 1] + D[:, 5:7] @ x]), axis=0)
+        return cp.SOC(rhs, cp.vstack([D[:, 0] + D[:, 3:3 + k] @ x, D[:, 1] + D[:, 3 + k:3 + 2 * k] @ x]), axis=0)
 
     def set(self, a0, a1, b0, b1):
-        buf = self._buf
+        buf, k = self._buf, self.k
         buf[:, 0], buf[:, 1], buf[:, 2] = a0.real, a0.imag, b0
-        buf[:, 3:5], buf[:, 5:7], buf[:, 7:9] = a1.real, a1.imag, b1
+        buf[:, 3:3 + k], buf[:, 3 + k:3 + 2 * k], buf[:, 3 + 2 * k:] = a1.real, a1.imag, b1
         self.data.value = buf
 
 
+class _Step:
+    """One compiled cvxpy problem: minimise ``t`` over one filter's coordinates under the
+    linearised rows (a stability group and a sensitivity group) and that filter's bounds.
+
+    ``k = 2``, a fixed ``w0``: ``x = (rho, eta / eta_max)`` in a box. ``k = 3``, a free ``w0``:
+    the filter coordinates ``x = (x0, x1, x2)`` of :meth:`AxisProblem.x_from_q` (``x0 = (w0 /
+    w0n)^2``, ``x1 = rho w0 / w0n``, ``x2 = (eta / eta_max) w0 / w0n``), in which ``Fn`` and ``Fd``
+    are affine, with the bounds (23) and the frequency band written in them:
+
+    - band ``w_lo <= w0 <= w_hi``: ``(w_lo / w0n)^2 <= x0 <= (w_hi / w0n)^2`` (linear);
+    - ``rho <= rho_max``: ``x1 <= rho_max sqrt(x0)`` (``sqrt`` is concave: a convex constraint);
+    - ``eta <= eta_max``: ``x2 <= sqrt(x0)`` (convex; ``x2 <= 0`` when ``eta_max = 0``), ``eta >= 0``: ``x2 >= 0``;
+    - ``rho >= rho_min``: ``x1 >= rho_min sqrt(x0)`` is the reverse (a concave function bounded
+      below, not convex); it is linearised in the CCCP manner, ``sqrt(x0) <= sqrt(x0p) + (x0 -
+      x0p) / (2 sqrt(x0p))`` at the previous iterate ``x0p`` (the tangent lies above the concave
+      ``sqrt``), so ``x1 >= rho_min (sqrt(x0p) + (x0 - x0p) / (2 sqrt(x0p)))`` implies the exact
+      bound: an inner approximation, holding at the previous iterate.
+    """
+
+    def __init__(self, m_stab: int, m_sens: int, k: int):
+        self.k = k
+        self.x = cp.Variable(k, name="x")
+        self.t = cp.Variable(name="t")
+        self.stab = _Group(m_stab, "stab", k)
+        self.sens = _Group(m_sens, "sens", k)
+        self.x_lo = cp.Parameter(k, name="x_lo")
+        self.x_hi = cp.Parameter(k, name="x_hi")
+        cons = [self.stab.constraint(self.x), self.sens.constraint(self.x, self.t), self.x >= self.x_lo,
+                self.x <= self.x_hi, self.t >= -1.0]
+        if k == 3:
+            self.rho_max = cp.Parameter(nonneg=True, name="rho_max")
+            self.eta_hi = cp.Parameter(nonneg=True, name="eta_hi")
+            self.tangent = cp.Parameter(2, name="rho_min_tangent")     # x1 >= c0 + c1 x0
+            root = cp.sqrt(self.x[0])
+            cons += [self.x[1] <= self.rho_max * root, self.x[2] <= self.eta_hi * root,
+                     self.x[1] >= self.tangent[0] + self.tangent[1] * self.x[0]]
+        self.cvx = cp.Problem(cp.Minimize(self.t), cons)
+        if not self.cvx.is_dpp():  # pragma: no cover - guards the compile-once property
+            raise SolverError("internal: the CCCP problem is not DPP; it would be re-compiled every solve")
+        self.bounds_block = None
+
+
+class _Block:
+    """The coordinates one CCCP step moves: filter ``j``'s ``(rho, eta / eta_max)`` (fixed ``w0``, k = 2)
+    or its filter coordinates ``x`` (free ``w0``, k = 3, :meth:`AxisProblem.x_from_q`), at the
+    previous iterate ``q_prev``, with the map back to problem coordinates and the Jacobian's chain rule."""
+
+    def __init__(self, ap: AxisProblem, q_prev: np.ndarray, j: int):
+        self.ap, self.j, self.q_prev = ap, j, np.asarray(q_prev, dtype=float)
+        self.spec = ap.filters[j]
+        self.free = bool(self.spec.free_freq)
+        self.k = 3 if self.free else 2
+        self.cols = np.arange(3 * j, 3 * j + self.k)
+        if self.free:
+            self.x_prev = ap.x_from_q(self.q_prev)[self.cols]
+            self._dq_dx = ap.dq_dx(self.q_prev, j)
+        else:
+            self.x_prev = self.q_prev[self.cols]
+
+    def jacobian(self, J: np.ndarray) -> np.ndarray:
+        """``d(.)/dx`` of the block from ``d(.)/dq`` (n, n_q) (exact: U, V are affine in the block's x)."""
+        if not self.free:
+            return J[:, self.cols]
+        Jb = J[:, self.cols]
+        return Jb[:, 0:1] * self._dq_dx[0] + Jb[:, 1:2] * self._dq_dx[1] + Jb[:, 2:3] * self._dq_dx[2]
+
+    def point(self, x: np.ndarray) -> np.ndarray:
+        """The problem point with the block at ``x``, clipped to the bounds (23) (rounding only)."""
+        lo, hi = self.ap.q_bounds()
+        q = self.q_prev.copy()
+        if self.free:
+            xs = np.asarray(x, dtype=float).copy()
+            xs[0] = max(xs[0], 1e-300)
+            full = self.ap.x_from_q(self.q_prev)
+            full[self.cols] = xs
+            q[self.cols] = self.ap.q_from_x(full)[self.cols]
+        else:
+            q[self.cols] = x
+        q[self.cols] = np.clip(q[self.cols], lo[self.cols], hi[self.cols])
+        return q
+
+    def set_bounds(self, st: "_Step") -> None:
+        lo, hi = self.ap.q_bounds()
+        if not self.free:
+            if st.bounds_block != self.j:    # (each Parameter assignment is validated by cvxpy)
+                st.x_lo.value, st.x_hi.value = lo[self.cols], hi[self.cols]
+                st.bounds_block = self.j
+            return
+        w0n = 2 * np.pi * self.spec.freq_hz
+        x0_lo, x0_hi = (lo[3 * self.j + 2] / w0n) ** 2, (hi[3 * self.j + 2] / w0n) ** 2
+        eta_hi = 1.0 if self.spec.eta_max > 0 else 0.0
+        if st.bounds_block != self.j:
+            st.x_lo.value = np.array([x0_lo, 0.0, 0.0])
+            st.x_hi.value = np.array([x0_hi, self.spec.rho_max * np.sqrt(x0_hi), eta_hi * np.sqrt(x0_hi)])
+            st.rho_max.value, st.eta_hi.value = self.spec.rho_max, eta_hi
+            st.bounds_block = self.j
+        r = np.sqrt(self.x_prev[0])        # tangent of sqrt(x0) at the previous iterate (rho >= rho_min)
+        st.tangent.value = np.array([self.spec.rho_min * r / 2, self.spec.rho_min / (2 * r)])
+
+
 class CCCPSolver:
-    """CCCP bisection on one :class:`AxisProblem`; the cvxpy problem is compiled once.
+    """CCCP bisection on one :class:`AxisProblem`; the cvxpy problems are compiled once.
 
     Parameters
     ----------
@@ -109,33 +209,24 @@ class CCCPSolver:
         m = int(rows or ap.settings.cccp_rows)
         self.m_stab = min(m, ap.stability_rows.size)
         self.m_sens = min(m, ap.sensitivity_rows.size)
-        self.x = cp.Variable(2, name="x")          # (rho_j, eta_j / eta_max_j) of the active filter
-        self.t = cp.Variable(name="t")
-        self.stab = _Group(self.m_stab, "stab")
-        self.sens = _Group(self.m_sens, "sens")
-        self.x_lo = cp.Parameter(2, name="x_lo")
-        self.x_hi = cp.Parameter(2, name="x_hi")
-        cons = [self.stab.constraint(self.x), self.sens.constraint(self.x, self.t),
-                self.x >= self.x_lo, self.x <= self.x_hi, self.t >= -1.0]
-        self.cvx = cp.Problem(cp.Minimize(self.t), cons)
-        if not self.cvx.is_dpp():  # pragma: no cover - guards the compile-once property
-            raise SolverError("internal: the CCCP problem is not DPP; it would be re-compiled every solve")
+        # one compiled problem per block size: 2 (fixed w0), 3 (free w0), only those needed
+        self._steps = {k: _Step(self.m_stab, self.m_sens, k) for k in sorted({3 if f.free_freq else 2
+                                                                             for f in ap.filters})}
         self.n_solves = 0
         self.solve_time_s = 0.0
-        self._bounds_block = None
 
     # --- one linearised step -------------------------------------------------------------------
     def _jac(self, q, rows):
         return self.problem.uv_jac(q, rows)
 
-    def _fill(self, group: _Group, rows, q, cols, alpha, nref):
+    def _fill(self, group: _Group, rows, q, block: "_Block", alpha, nref):
         ap = self.problem
         U, V, JU, JV = self._jac(q, rows)
         W = ap.row_weights(alpha)[rows]
         nv = np.abs(V)
         n = nref[rows]
-        xb = q[cols]
-        JUb, JVb = JU[:, cols], JV[:, cols]
+        xb = block.x_prev
+        JUb, JVb = block.jacobian(JU), block.jacobian(JV)     # d/dx of the block's coordinates
         a1 = (W / n)[:, None] * JUb
         a0 = W * U / n - small_matvec(a1, xb)
         G = np.real(np.conj(V / nv)[:, None] * JVb)         # gradient of |V| at the previous iterate
@@ -167,7 +258,8 @@ class CCCPSolver:
         q_prev : ndarray (n_q,)
             The current iterate, problem coordinates (``AxisProblem.q_from_params``).
         block : int
-            Index of the filter whose ``(rho, eta)`` move (the others are held).
+            Index of the filter whose parameters move (the others are held): ``(rho, eta)``, or
+            with a free ``w0`` its filter coordinates (:class:`_Step`).
         alpha : float
             The alpha being tested.
         nref : ndarray (n_rows,)
@@ -176,11 +268,10 @@ class CCCPSolver:
             Rounds of adding violated rows to the conic problem.
         """
         ap = self.problem
-        cols = np.array([3 * block, 3 * block + 1])
         lo, hi = ap.q_bounds()
-        if self._bounds_block != block:     # (each Parameter assignment is validated by cvxpy)
-            self.x_lo.value, self.x_hi.value = lo[cols], hi[cols]
-            self._bounds_block = block
+        blk = _Block(ap, q_prev, block)
+        st = self._steps[blk.k]
+        blk.set_bounds(st)
         U0, V0 = ap.uv(q_prev)
         W = ap.row_weights(alpha)
         ratio0 = W * np.abs(U0) / np.abs(V0)
@@ -191,16 +282,16 @@ class CCCPSolver:
             rec["rounds"] = rnd + 1
             sel_s = self._pick(s_rows, ratio0, self.m_stab, force_s)
             sel_d = self._pick(d_rows, ratio0, self.m_sens, force_d)
-            self._fill(self.stab, sel_s, q_prev, cols, alpha, nref)
-            self._fill(self.sens, sel_d, q_prev, cols, alpha, nref)
+            self._fill(st.stab, sel_s, q_prev, blk, alpha, nref)
+            self._fill(st.sens, sel_d, q_prev, blk, alpha, nref)
             t0 = time.perf_counter()
             try:
                 # cvxpy warns (UserWarning) on inaccurate solutions; record it with the iterate
                 # instead of letting a warnings filter turn it into an exception mid-bisection.
                 with warnings.catch_warnings(record=True) as caught:
                     warnings.simplefilter("always")
-                    self.cvx.solve(solver=self.solver_name)
-                status = statuses.from_cvxpy(self.cvx.status)
+                    st.cvx.solve(solver=self.solver_name)
+                status = statuses.from_cvxpy(st.cvx.status)
                 if caught:
                     rec["warnings"] = [str(w.message) for w in caught]
             except cp.error.SolverError as err:
@@ -212,9 +303,9 @@ class CCCPSolver:
             if status not in statuses.SOLVED:
                 rec.update(q=q_prev, t=np.nan, accepted=False)
                 return rec
-            q_new = q_prev.copy()
-            q_new[cols] = np.clip(self.x.value, lo[cols], hi[cols])
-            t_lin = float(self.t.value)
+            x_new = np.asarray(st.x.value, dtype=float)
+            q_new = blk.point(x_new)
+            t_lin = float(st.t.value)
             U, V = ap.uv(q_new)
             excess = W * np.abs(U) - np.abs(V)
             viol_s = s_rows[excess[s_rows] > 0]
@@ -234,7 +325,7 @@ class CCCPSolver:
                 break
             lam *= 0.5
             rec["backtracks"] += 1
-            q_new = q_prev + lam * (q_new - q_prev)
+            q_new = blk.point(blk.x_prev + lam * (x_new - blk.x_prev))
             U, V = ap.uv(q_new)
             excess = W * np.abs(U) - np.abs(V)
         else:

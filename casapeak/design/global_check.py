@@ -279,7 +279,7 @@ def _random_starts(ev: _Evaluator, ap: AxisProblem, n_random: int, n_starts: int
     return starts, (f"{Q.shape[0]} seeded random points (seed {seed})")
 
 
-def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_freq: int = 9, n_random: int = 2000,
+def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_freq: int = 21, n_random: int = 2000,
                   n_starts: int = 3, seed: int = 0, sample_floor: float = 0.99,
                   coarse_stride: int = 20) -> GlobalOptimum:
     """The largest ``alpha_star`` over the filter parameters, searched in closed form (see module docstring).

@@ -81,10 +81,14 @@ class PeakFilterSpec:
         Filter frequency ``w0 / (2 pi)`` in Hz: the value when ``free_freq`` is False, the start
         value (and the scale) when it is True.
     free_freq : bool
-        Let the NLP move ``w0`` within ``freq_bounds_hz``. The CCCP keeps ``w0`` at its start
-        value (``Fn``/``Fd`` are not affine in ``w0``; the convex step needs affinity).
+        Let both solvers move ``w0`` within ``freq_bounds_hz``: IPOPT on the same rows, the CCCP
+        in the filter coordinates ``(w0^2, 2 rho w0, 2 eta w0)`` in which ``Fn`` and ``Fd`` are
+        affine (:meth:`AxisProblem.x_from_q`; the bounds (23) and the band in them:
+        ``casapeak.design.cccp``).
     freq_bounds_hz : (float, float) or None
-        Bounds of a free frequency, Hz; default ``freq_hz`` +- 10 %.
+        Bounds of a free frequency, Hz; default ``freq_hz`` +- ``band_percent`` %.
+    band_percent : float
+        Half-width of the default band of a free frequency, percent of ``freq_hz`` (0 < p < 100).
     rho_min, rho_max, eta_max : float
         Bounds (23): ``0 <= eta <= eta_max < rho_min <= rho <= rho_max <= 1``.
         Paper section 4: ``rho_min = 1e-6``, ``eta_max = 1e-9``.
@@ -95,6 +99,7 @@ class PeakFilterSpec:
     freq_hz: float
     free_freq: bool = False
     freq_bounds_hz: tuple[float, float] | None = None
+    band_percent: float = 10.0
     rho_min: float = 1e-6
     rho_max: float = 1.0
     eta_max: float = 1e-9
@@ -121,7 +126,9 @@ class PeakFilterSpec:
             problems.append(f"rho_init = {self.rho_init!r} is outside [rho_min, rho_max] = [{self.rho_min}, {self.rho_max}]")
         if not 0 <= self.eta_init <= self.eta_max:
             problems.append(f"eta_init = {self.eta_init!r} is outside [0, eta_max] = [0, {self.eta_max}]")
-        if self.free_freq:
+        if not (np.isfinite(self.band_percent) and 0 < self.band_percent < 100):
+            problems.append(f"band_percent = {self.band_percent!r} must lie in (0, 100) (percent of freq_hz)")
+        elif self.free_freq:
             lo, hi = self.bounds_hz
             if not (f_lo <= lo <= self.freq_hz <= hi <= f_hi):
                 problems.append(f"freq_bounds_hz = ({lo:.4g}, {hi:.4g}) must contain freq_hz = {self.freq_hz:.4g} "
@@ -134,7 +141,8 @@ class PeakFilterSpec:
         if not self.free_freq:
             return (self.freq_hz, self.freq_hz)
         if self.freq_bounds_hz is None:
-            return (0.9 * self.freq_hz, 1.1 * self.freq_hz)
+            p = self.band_percent / 100.0
+            return ((1 - p) * self.freq_hz, (1 + p) * self.freq_hz)
         return (float(self.freq_bounds_hz[0]), float(self.freq_bounds_hz[1]))
 
 
@@ -270,6 +278,9 @@ def small_matvec(J: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 #: Largest number of filters per axis for the multilinear evaluation (2^nf coefficients per row).
 MAX_MULTILINEAR_FILTERS = 6
+#: Largest number of filters per axis with a free ``w0`` for the multi-affine evaluation in the
+#: filter coordinates (4^nf coefficients per row).
+MAX_FREE_FREQUENCY_FILTERS = 3
 
 
 def _moebius(F: np.ndarray, nf: int) -> np.ndarray:
@@ -404,24 +415,32 @@ class AxisProblem:
         self.kind_rows = [(k, np.nonzero(self.row_kind == k_i)[0]) for k_i, k in enumerate(KINDS)
                           if np.any(self.row_kind == k_i)]
 
-        # The symbolic row: the one place where (24), (26), (28) are written.
+        # The symbolic row: the one place where (24), (26), (28) are written, in the filter
+        # coordinates x (module docstring: Fn, Fd affine in each filter's x), and in the problem
+        # coordinates q through the polynomial x(q).
         q = ca.SX.sym("q", 3 * nf)
+        x = ca.SX.sym("x", 3 * nf)
         d = ca.SX.sym("d", 8)
         wk = d[2]
         fn = (ca.SX(1.0), ca.SX(0.0))
         fd = (ca.SX(1.0), ca.SX(0.0))
+        x_of_q = []
         for j, spec in enumerate(self.filters):
-            rho, etas, w0 = q[3 * j], q[3 * j + 1], q[3 * j + 2]
-            eta = spec.eta_max * etas
+            a0, a1, b1 = x[3 * j], x[3 * j + 1], x[3 * j + 2]
             w0n = 2 * np.pi * spec.freq_hz
             sc = 1.0 / (ca.fabs(w0n ** 2 - wk ** 2) + w0n * wk)   # fixed positive scale, see module docstring
-            real = (w0 ** 2 - wk ** 2) * sc
-            fn = _cmul(fn, (real, 2 * rho * w0 * wk * sc))
-            fd = _cmul(fd, (real, 2 * eta * w0 * wk * sc))
+            real = (w0n ** 2 * a0 - wk ** 2) * sc                  # w0^2 - w^2
+            fn = _cmul(fn, (real, 2 * w0n * a1 * wk * sc))          # + j 2 rho w0 w
+            fd = _cmul(fd, (real, 2 * w0n * spec.eta_max * b1 * wk * sc))   # + j 2 eta w0 w
+            rho, etas, w0 = q[3 * j], q[3 * j + 1], q[3 * j + 2]
+            x_of_q += [(w0 / w0n) ** 2, rho * w0 / w0n, etas * w0 / w0n]
         gfn = _cmul((d[0], d[1]), fn)
         U = _cadd(_cscale(d[3], fd), _cscale(d[4], gfn))
         V = _cadd(gfn, _cscale(d[5], fd))
-        out = [U[0], U[1], V[0], V[1]]
+        #: (x, row data) -> (U_re, U_im, V_re, V_im) of one row in the filter coordinates x
+        self.f_row_x = ca.Function(casadi_name("row_x", self.name), [x, d], [U[0], U[1], V[0], V[1]], ["x", "d"],
+                                   ["U_re", "U_im", "V_re", "V_im"])
+        out = list(self.f_row_x(ca.vertcat(*x_of_q), d))
         #: (q, row data) -> (U_re, U_im, V_re, V_im) of one row
         self.f_row = ca.Function(casadi_name("row", self.name), [q, d], out, ["q", "d"], ["U_re", "U_im", "V_re", "V_im"])
         jac = [ca.jacobian(o, q) for o in out]
@@ -449,6 +468,98 @@ class AxisProblem:
         self._multi = None
         if 2 <= nf <= MAX_MULTILINEAR_FILTERS and not any(f.free_freq for f in self.filters):
             self._multi = self._multilinear_coefficients()
+        # A free w0: U, V are affine in each filter's x = (a0, a1, b1) (scaled) separately, so
+        # multi-affine in (x_1, ..., x_nf): sum over k in {0..3}^nf of c_k prod_j phi_{k_j}(x_j)
+        # with phi_0 = 1, phi_i = x_j[i-1]; the coefficients come from the symbolic row f_row_x
+        # at the points x_j in {0, e_1, e_2, e_3} (one casadi map per point, exact).
+        self._xaffine = None
+        if self._affine is None and self._multi is None and nf <= MAX_FREE_FREQUENCY_FILTERS:
+            self._xaffine = self._block_affine_coefficients()
+
+    def _block_affine_coefficients(self):
+        nf = len(self.filters)
+        n_k = 4 ** nf
+        map_x = self.f_row_x.map(self.n_rows, "serial")
+        U = np.empty((self.n_rows, n_k), dtype=complex)
+        V = np.empty((self.n_rows, n_k), dtype=complex)
+        for k in range(n_k):
+            xk = np.zeros(3 * nf)
+            for j in range(nf):
+                i = (k // 4 ** j) % 4
+                if i:
+                    xk[3 * j + i - 1] = 1.0
+            ure, uim, vre, vim = (np.asarray(a).ravel() for a in map_x(xk, self._data_dm))
+            U[:, k], V[:, k] = ure + 1j * uim, vre + 1j * vim
+        for c in (U, V):                 # per block: c_{..i..} = f(..e_i..) - f(..0..)
+            for j in range(nf):
+                for k in range(n_k):
+                    if (k // 4 ** j) % 4:
+                        c[:, k] -= c[:, k - ((k // 4 ** j) % 4) * 4 ** j]
+        return U, V
+
+    def _x_monomials(self, Q: np.ndarray) -> np.ndarray:
+        """``prod_j phi_{k_j}(x_j)`` for every ``k`` in ``{0..3}^nf`` (base-4 digits of the row
+        index), shape (4^nf, n_points), for points ``Q`` (n_points, n_q) in problem coordinates."""
+        X = self.x_from_q(Q)
+        nf = len(self.filters)
+        m = np.ones((4 ** nf, X.shape[0]))
+        for k in range(4 ** nf):
+            for j in range(nf):
+                i = (k // 4 ** j) % 4
+                if i:
+                    m[k] *= X[:, 3 * j + i - 1]
+        return m
+
+    def x_from_q(self, Q: np.ndarray) -> np.ndarray:
+        """Filter coordinates ``x_j = ((w0/w0n)^2, rho w0/w0n, (eta/eta_max) w0/w0n)`` of points in problem
+        coordinates (``w0n`` the spec's ``freq_hz`` in rad/s): ``a0 = w0n^2 x0``, ``a1 = 2 w0n x1``,
+        ``b1 = 2 w0n eta_max x2`` are the coefficients of ``Fn = s^2 + a1 s + a0``, ``Fd = s^2 + b1 s + a0``.
+
+        Parameters
+        ----------
+        Q : ndarray (n_q,) or (n_points, n_q)
+            Points, problem coordinates ``(rho_j, eta_j / eta_max_j, w0_j)``.
+        """
+        Q = np.asarray(Q, dtype=float)
+        X = np.empty_like(Q)
+        for j, spec in enumerate(self.filters):
+            r = Q[..., 3 * j + 2] / (2 * np.pi * spec.freq_hz)
+            X[..., 3 * j], X[..., 3 * j + 1], X[..., 3 * j + 2] = r * r, Q[..., 3 * j] * r, Q[..., 3 * j + 1] * r
+        return X
+
+    def q_from_x(self, X: np.ndarray) -> np.ndarray:
+        """Problem coordinates of points in filter coordinates (the inverse of :meth:`x_from_q`, ``x0 > 0``).
+
+        Parameters
+        ----------
+        X : ndarray (n_q,) or (n_points, n_q)
+            Points, filter coordinates.
+        """
+        X = np.asarray(X, dtype=float)
+        Q = np.empty_like(X)
+        for j, spec in enumerate(self.filters):
+            r = np.sqrt(X[..., 3 * j])
+            Q[..., 3 * j], Q[..., 3 * j + 1], Q[..., 3 * j + 2] = X[..., 3 * j + 1] / r, X[..., 3 * j + 2] / r, \
+                2 * np.pi * spec.freq_hz * r
+        return Q
+
+    def dq_dx(self, q: np.ndarray, block: int) -> np.ndarray:
+        """Jacobian (3, 3) of filter ``block``'s problem coordinates ``(rho, eta/eta_max, w0)`` with
+        respect to its filter coordinates ``x = (x0, x1, x2)`` at ``q`` (:meth:`x_from_q`):
+        ``rho = x1 / sqrt(x0)``, ``eta/eta_max = x2 / sqrt(x0)``, ``w0 = w0n sqrt(x0)``.
+
+        Parameters
+        ----------
+        q : ndarray (n_q,)
+            The point, problem coordinates.
+        block : int
+            Index of the filter.
+        """
+        rho, etas, w0 = (float(v) for v in np.asarray(q, dtype=float)[3 * block:3 * block + 3])
+        w0n = 2 * np.pi * self.filters[block].freq_hz
+        r = w0 / w0n
+        x0 = r * r
+        return np.array([[-rho / (2 * x0), 1 / r, 0.0], [-etas / (2 * x0), 0.0, 1 / r], [w0n / (2 * r), 0.0, 0.0]])
 
     def _multilinear_coefficients(self):
         nf = len(self.filters)
@@ -690,6 +801,10 @@ class AxisProblem:
             mr, me = self._monomials(np.asarray(q, dtype=float)[None, :])
             mr, me = mr[:, 0], me[:, 0]
             return (small_matvec(cUr, mr) + small_matvec(cUe, me), small_matvec(cVr, mr) + small_matvec(cVe, me))
+        if self._xaffine is not None:
+            cU, cV = self._xaffine
+            m = self._x_monomials(np.asarray(q, dtype=float)[None, :])[:, 0]
+            return small_matvec(cU, m), small_matvec(cV, m)
         ure, uim, vre, vim = (np.asarray(a).ravel() for a in self._map_uv(np.asarray(q, dtype=float), self._data_dm))
         return ure + 1j * uim, vre + 1j * vim
 
@@ -789,6 +904,9 @@ class AxisProblem:
             mr, me = self._monomials(Q)
             ein = lambda c, m: np.einsum("ik,kj->ij", c, m)   # noqa: E731 - no BLAS threads
             return ein(cUr, mr) + ein(cUe, me), ein(cVr, mr) + ein(cVe, me)
+        if self._xaffine is not None:
+            m = self._x_monomials(Q)
+            return tuple(np.einsum("ik,kj->ij", c, m) for c in self._xaffine)
         n = Q.shape[0]
         f = self._batch_cache.get(n)
         if f is None:
@@ -823,6 +941,18 @@ class AxisProblem:
                 re += np.einsum("ik,kj->ij", np.ascontiguousarray(ce.real), me)
                 im = np.einsum("ik,kj->ij", np.ascontiguousarray(cr.imag), mr)
                 im += np.einsum("ik,kj->ij", np.ascontiguousarray(ce.imag), me)
+                re *= re
+                im *= im
+                re += im
+                out.append(re)
+            return out[0], out[1]
+        if self._xaffine is not None:
+            sel = slice(None) if rows is None else np.asarray(rows)
+            m = self._x_monomials(Q)
+            out = []
+            for c in self._xaffine:
+                re = np.einsum("ik,kj->ij", np.ascontiguousarray(c[sel].real), m)
+                im = np.einsum("ik,kj->ij", np.ascontiguousarray(c[sel].imag), m)
                 re *= re
                 im *= im
                 re += im
