@@ -148,9 +148,13 @@ def test_two_filters_and_free_frequency():
     assert max(r.max() for r in ref.values()) <= 1 + 1e-9
     # an internal model belongs at the line: w0 moves from 6.67 Hz to the 7.0 Hz line
     assert nlp.params[0]["freq_hz"] == pytest.approx(7.0, abs=0.02)
-    cccp = CCCPSolver(ap).solve()                    # block-coordinate CCCP, w0 held at 6.67 Hz
-    assert cccp.success and cccp.params[0]["freq_hz"] == pytest.approx(6.67)
-    assert cccp.alpha <= nlp.alpha * (1 + 1e-9)       # the NLP has the extra freedom of w0
+    # block-coordinate CCCP, w0 free in filter 1's coordinates: from the paper's start it stops at
+    # a local optimum (measured 1.487e6 against IPOPT's 1.967e6); from IPOPT's answer it holds it
+    cccp = CCCPSolver(ap).solve()
+    assert cccp.success and 6.0 <= cccp.params[0]["freq_hz"] <= 7.5 and cccp.params[1]["freq_hz"] == 13.5
+    warm = CCCPSolver(ap).solve(q_start=nlp.q)
+    assert warm.success and warm.alpha_certified >= nlp.alpha * (1 - 0.01)
+    assert warm.params[0]["freq_hz"] == pytest.approx(7.0, abs=0.02)
 
 
 def test_plant_variants_all_satisfy_the_constraints():
