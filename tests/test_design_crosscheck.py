@@ -138,7 +138,8 @@ def test_capped_bracket_is_explained():
 
     ap = analytic_axis(settings=DesignSettings(alpha_bounds=(1e4, 1e5)))
     res = design_axis(ap)
-    assert res.cccp.status == "upper_bound_feasible"
+    assert res.cccp.bracket["bisection_status"] == "upper_bound_feasible"
+    assert res.cccp.status == "never_iterated"          # one status per run: the outcome's
     # alpha_max is feasible at the start point already: the CCCP never took a step, so it is
     # not "converged" and its alpha is no agreement with IPOPT (a vacuous comparison)
     assert res.cccp_paper_start_outcome["status"] == "never_iterated"

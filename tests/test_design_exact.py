@@ -162,9 +162,10 @@ def test_design_with_a_tolerance_at_float_resolution_ends_and_checks_at_1_percen
     tight = AxisProblem("x", ap.omega, ap.variants, ap.disturbance_abs, ap.filters,
                         DesignSettings(alpha_rtol=1e-300), ap.sigma, ap.r_m)
     res = design_axis(tight)
-    assert res.cccp_paper_start.status == "bisection_step_cap"
+    assert res.cccp_paper_start.bracket["bisection_status"] == "bisection_step_cap"
     assert res.global_check["tolerance"] == 0.01 and res.global_check["passed"]
-    # from the paper's start the CCCP ends at the lower local maximum on the bound rho = 1
-    assert res.cccp_paper_start_outcome["status"] == "stalled"
+    # from the paper's start the CCCP ends at the lower local maximum on the bound rho = 1; one
+    # status per run: the run's status is its outcome's
+    assert res.cccp_paper_start_outcome["status"] == "stalled" == res.cccp_paper_start.status
     assert res.cccp_paper_start.params[0]["rho"] == pytest.approx(1.0)
     assert "a local optimum" in res.cccp_paper_start_outcome["why"]

@@ -57,7 +57,10 @@ from casapeak.design.problem import AxisProblem, small_matvec
 from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import InfeasibleError, SolverError, SpecificationError
 
-__all__ = ["INNER_TOL", "CCCPSolver", "solve_cccp"]
+__all__ = ["INNER_TOL", "CCCP_MODES", "CCCPSolver", "solve_cccp"]
+
+#: The CCCP's procedures (:meth:`CCCPSolver.solve`): the certified variant and the paper's own.
+CCCP_MODES = ("certified", "paper")
 
 #: Tolerance of the exact inner-approximation check (solver accuracy of Clarabel is ~1e-8).
 INNER_TOL = 1e-7
@@ -413,12 +416,21 @@ class CCCPSolver:
 
     # --- bisection ----------------------------------------------------------------------------
     def solve(self, q_start: np.ndarray | None = None, alpha_bounds: tuple[float, float] | None = None,
-              widen: bool | None = None, certificates: bool = True) -> DesignSolution:
-        """The paper's bisection on alpha around the CCCP; every iterate is recorded.
+              widen: bool | None = None, certificates: bool = True, mode: str = "certified") -> DesignSolution:
+        """The bisection on alpha around the CCCP; every iterate and every test's decision is recorded.
 
-        With ``certificates`` (default) every point the CCCP ends at, feasible or not for the
-        alpha being tested, raises ``alpha_ok`` to ``alpha_star(q)`` (exact, closed form) and
-        becomes the start of the next test; without, the plain bisection of the paper.
+        ``mode="certified"`` (default): each test starts from the best point so far, and with
+        ``certificates`` every point the CCCP ends at, feasible or not for the alpha tested,
+        raises ``alpha_ok`` to ``alpha_star(q)`` (exact, closed form); ``certificates=False`` is
+        the plain bisection from the best point. ``mode="paper"``: the procedure exactly as
+        paper section 4.1 states it: each tested alpha is decided by the sequence of convex inner
+        approximations from the start ``q_start`` (the paper's start by default), and
+        ``alpha_ok`` is raised only to an alpha at which that sequence reached a feasible point.
+
+        ``bracket["decisions"]`` lists every test: the alpha, the verdict, what decided it
+        (``"start point"`` already feasible, ``"feasible step"``, ``"certificate"``: infeasible at
+        the alpha tested but the end point's ``alpha_star`` raised ``alpha_ok``, or
+        ``"infeasible"``), the end point's ``alpha_star`` and the bracket after it.
 
         Parameters
         ----------
@@ -429,8 +441,12 @@ class CCCPSolver:
         widen : bool, optional
             Widen the bracket when its top is feasible (default the settings').
         certificates : bool
-            Use ``alpha_star`` of every point reached (above).
+            Certified mode: use ``alpha_star`` of every point reached (above); ignored in paper mode.
+        mode : {"certified", "paper"}
+            Which procedure (above).
         """
+        if mode not in CCCP_MODES:
+            raise SpecificationError(f"CCCP mode must be one of {CCCP_MODES}; got {mode!r}")
         ap = self.problem
         s = ap.settings
         t_start = time.perf_counter()
@@ -440,19 +456,48 @@ class CCCPSolver:
             raise SpecificationError(f"alpha bounds must satisfy 0 < alpha_min < alpha_max; got ({lo}, {hi})")
         widen = s.widen_bracket if widen is None else widen
         q0 = ap.q_start() if q_start is None else np.asarray(q_start, dtype=float)
-        b = _Bisection(alpha_ok=lo, alpha_ng=hi, q_ok=q0, bracket={"alpha_min": lo, "alpha_max": hi, "widenings": []})
+        paper = mode == "paper"
+        certificates = certificates and not paper
+        b = _Bisection(alpha_ok=lo, alpha_ng=hi, q_ok=q0, q0=q0, paper=paper,
+                       bracket={"alpha_min": lo, "alpha_max": hi, "widenings": [], "mode": mode,
+                                "certificates": bool(certificates)})
         self._test_the_bracket(b, lo, hi, q0, certificates)
         if b.alpha_ok >= hi:
             self._widen_the_bracket(b, widen)
         self._bisect(b, certificates)
         failed = self._failed_solves(b)
-        b.bracket.update(alpha_ok=b.alpha_ok, alpha_ng=b.alpha_ng, steps=b.step)
+        b.bracket.update(alpha_ok=b.alpha_ok, alpha_ng=b.alpha_ng, steps=b.step, decisions=b.decisions)
         return self._solution(b, failed, time.perf_counter() - t_start)
 
     # --- the steps of solve (each updates the bisection record b) ------------------------------
+    def _test(self, b: _Bisection, alpha: float, certificates: bool) -> tuple[bool, np.ndarray, float]:
+        """One test of ``alpha`` (from the paper's start in paper mode, else from the best point so
+        far); updates ``alpha_ok`` / ``alpha_ng`` and records what decided it."""
+        ap = self.problem
+        start = b.q0 if b.paper else b.q_ok
+        n0 = len(b.iterates)
+        ok, q, st = self.feasibility(alpha, start, b.iterates, b.step)
+        a_star = ap.alpha_star(q)[0]
+        before = b.alpha_ok
+        if ok:
+            b.q_ok, b.alpha_ok = q, (max(alpha, a_star) if certificates else alpha)
+            by = "start point" if st == statuses.START_FEASIBLE else "feasible step"
+        else:
+            b.alpha_ng = min(b.alpha_ng, alpha)
+            by = "infeasible"
+            if certificates and a_star > b.alpha_ok:
+                b.alpha_ok, b.q_ok = a_star, q
+                by = "certificate"
+        b.decisions.append({"step": b.step, "alpha": float(alpha), "feasible": bool(ok), "decided_by": by,
+                            "feasibility_status": st, "iterations": len(b.iterates) - n0,
+                            "alpha_star_end": float(a_star), "raised_by_certificate": bool(b.alpha_ok > max(before, alpha)
+                                                                                           if ok else by == "certificate"),
+                            "alpha_ok": float(b.alpha_ok), "alpha_ng": float(b.alpha_ng)})
+        return ok, q, a_star
+
     def _test_the_bracket(self, b: _Bisection, lo: float, hi: float, q0: np.ndarray, certificates: bool) -> None:
         """The CCCP at ``alpha_min`` (SolverError when its conic solve fails, InfeasibleError when it
-        finds no point) and then at ``alpha_max`` from the point found."""
+        finds no point) and then at ``alpha_max``."""
         ap = self.problem
         ok, q_ok, st = self.feasibility(lo, q0, b.iterates, b.step)
         if not ok and st == statuses.STEP_FAILED:
@@ -462,30 +507,29 @@ class CCCPSolver:
         if not ok:
             raise InfeasibleError(f"axis {ap.name!r}: even alpha_min = {lo:.4g} is infeasible for the CCCP "
                                   f"from {ap.params_from_q(q0)} ({st}); lower alpha_bounds[0] or relax the margins")
-        b.q_ok, b.alpha_ok = q_ok, (max(lo, ap.alpha_star(q_ok)[0]) if certificates else lo)
+        a_star = ap.alpha_star(q_ok)[0]
+        b.q_ok, b.alpha_ok = q_ok, (max(lo, a_star) if certificates else lo)
+        b.decisions.append({"step": b.step, "alpha": float(lo), "feasible": True,
+                            "decided_by": "start point" if st == statuses.START_FEASIBLE else "feasible step",
+                            "feasibility_status": st, "iterations": len(b.iterates), "alpha_star_end": float(a_star),
+                            "raised_by_certificate": bool(b.alpha_ok > lo), "alpha_ok": float(b.alpha_ok),
+                            "alpha_ng": float(b.alpha_ng)})
         if b.alpha_ok < hi:
             b.step += 1
-            ok, q, st = self.feasibility(hi, b.q_ok, b.iterates, b.step)
-            a_star = ap.alpha_star(q)[0]
-            if ok:
-                b.q_ok, b.alpha_ok = q, max(hi, a_star) if certificates else hi
-            elif certificates and a_star > b.alpha_ok:
-                b.q_ok, b.alpha_ok = q, a_star
+            self._test(b, hi, certificates)
 
     def _widen_the_bracket(self, b: _Bisection, widen: bool) -> None:
         """The top of the bracket is feasible: raise it by ``widen_factor`` (at most ``max_widen``
         times, when ``widen``); still feasible at the end: UPPER_BOUND_FEASIBLE, with a note."""
-        ap, s = self.problem, self.problem.settings
+        s = self.problem.settings
         n_w = 0
         while widen and b.alpha_ok >= b.alpha_ng and n_w < s.max_widen:
             n_w += 1
             new_hi = b.alpha_ng * s.widen_factor
             b.bracket["widenings"].append(new_hi)
             b.step += 1
-            ok, q, st = self.feasibility(new_hi, b.q_ok, b.iterates, b.step)
-            if ok:
-                b.q_ok, b.alpha_ok = q, max(new_hi, ap.alpha_star(q)[0])
             b.alpha_ng = new_hi
+            self._test(b, new_hi, not b.paper)
         if b.alpha_ok >= b.alpha_ng:
             b.status = statuses.UPPER_BOUND_FEASIBLE
             b.notes.append(f"alpha_max = {b.alpha_ng:.4g} is feasible (a point supports alpha = {b.alpha_ok:.4g}): "
@@ -495,7 +539,7 @@ class CCCPSolver:
     def _bisect(self, b: _Bisection, certificates: bool) -> None:
         """The paper's bisection (geometric midpoints) until ``alpha_ng / alpha_ok - 1 <= alpha_rtol``,
         the step cap, or a bracket at float resolution (BISECTION_STEP_CAP, with a note)."""
-        ap, s = self.problem, self.problem.settings
+        s = self.problem.settings
         n_bisect = 0
         while b.status == statuses.CONVERGED and b.alpha_ng / b.alpha_ok - 1.0 > s.alpha_rtol:
             a = float(np.sqrt(b.alpha_ok * b.alpha_ng))
@@ -509,17 +553,11 @@ class CCCPSolver:
                 break
             n_bisect += 1
             b.step += 1
-            ok, q, st = self.feasibility(a, b.q_ok, b.iterates, b.step)
-            a_star = ap.alpha_star(q)[0]
-            if ok:
-                b.alpha_ok, b.q_ok = (max(a, a_star), q) if certificates else (a, q)
-                if a_star >= b.alpha_ng:
-                    b.notes.append(f"a point found at alpha = {a:.4g} supports alpha = {a_star:.4g} above the "
-                                   f"alpha judged infeasible ({b.alpha_ng:.4g}): the CCCP's infeasible verdict is local")
-            else:
-                b.alpha_ng = a
-                if certificates and a_star > b.alpha_ok:
-                    b.alpha_ok, b.q_ok = a_star, q
+            ng_before = b.alpha_ng
+            ok, q, a_star = self._test(b, a, certificates)
+            if ok and a_star >= ng_before:
+                b.notes.append(f"a point found at alpha = {a:.4g} supports alpha = {a_star:.4g} above the "
+                               f"alpha judged infeasible ({ng_before:.4g}): the CCCP's infeasible verdict is local")
 
     def _failed_solves(self, b: _Bisection) -> list[dict]:
         """The iterates whose conic solve failed (counted as infeasible, with a note); SolverError when
@@ -551,7 +589,8 @@ class CCCPSolver:
         return DesignSolution(axis=ap.name, solver="cccp", alpha=alpha, alpha_certified=a_cert,
                               params=ap.params_from_q(q_ok), q=q_ok, success=bool(check.feasible), status=b.status,
                               check=check, wall_time_s=wall, iterates=b.iterates, bracket=b.bracket, notes=b.notes,
-                              settings={**s.to_dict(), "cvxpy_solver": self.solver_name, "rows_stab": self.m_stab,
+                              settings={**s.to_dict(), "cvxpy_solver": self.solver_name, "mode": b.bracket["mode"],
+                                        "rows_stab": self.m_stab,
                                         "rows_sens": self.m_sens},
                               stats={"n_conic_solves": self.n_solves, "conic_solve_time_s": self.solve_time_s,
                                      "n_iterates": len(b.iterates), "n_rows": ap.n_rows,
@@ -566,8 +605,11 @@ class _Bisection:
     alpha_ng: float          # smallest alpha judged infeasible
     q_ok: np.ndarray         # the point that shows alpha_ok
     bracket: dict
+    q0: np.ndarray | None = None   # the start of every test in paper mode
+    paper: bool = False            # paper mode (CCCPSolver.solve)
     step: int = 0
     status: str = statuses.CONVERGED
+    decisions: list = field(default_factory=list)
     iterates: list = field(default_factory=list)
     notes: list = field(default_factory=list)
 

@@ -159,6 +159,12 @@ class AxisDesign:
         Solver restarts and why.
     cccp_paper_start_outcome : dict or None
         :func:`cccp_outcome` of the CCCP from the paper's start.
+    cccp_paper_mode : DesignSolution or None
+        The CCCP exactly as the paper states it (``CCCPSolver.solve(mode="paper")``: every alpha
+        tested from the paper's start, ``alpha_ok`` raised only by a feasible step); its own result,
+        never used for the chosen design.
+    cccp_paper_mode_outcome : dict or None
+        :func:`cccp_outcome` of that run (``"infeasible"`` when even ``alpha_min`` failed).
     regime : dict
         :func:`regime` at the chosen point.
     versions : dict
@@ -183,6 +189,8 @@ class AxisDesign:
     restarts: list[dict] = field(default_factory=list)
     cccp_paper_start_outcome: dict | None = None
     regime: dict = field(default_factory=dict)
+    cccp_paper_mode: DesignSolution | None = None
+    cccp_paper_mode_outcome: dict | None = None
     versions: dict = field(default_factory=recorded_versions)
 
     def to_dict(self) -> dict:
@@ -202,7 +210,9 @@ class AxisDesign:
                     "best_q": self.local_scan.Q[self.local_scan.best].tolist(),
                     "wall_time_s": self.local_scan.wall_time_s},
                 "global_check": self.global_check, "restarts": self.restarts,
-                "cccp_paper_start_outcome": self.cccp_paper_start_outcome, "regime": self.regime}
+                "cccp_paper_start_outcome": self.cccp_paper_start_outcome, "regime": self.regime,
+                "cccp_paper_mode": self.cccp_paper_mode.to_dict() if self.cccp_paper_mode else None,
+                "cccp_paper_mode_outcome": self.cccp_paper_mode_outcome}
 
     def alpha_profile(self) -> tuple[np.ndarray, np.ndarray]:
         """``(rho, alpha_star)`` along the scan at the best scanned eta (and w0): the alpha-versus-rho
@@ -229,6 +239,10 @@ class AxisDesign:
             o = self.cccp_paper_start_outcome
             lines.append(f"  CCCP from the paper's start: {o['status']} ({o['iterations']} iterations, alpha "
                          f"{o['final_alpha']:.6g}, rho {', '.join(f'{r:.4g}' for r in o['rho'])})")
+        if self.cccp_paper_mode_outcome:
+            o = self.cccp_paper_mode_outcome
+            lines.append(f"  CCCP as the paper states it: {o['status']} (alpha {o['final_alpha']:.6g}, "
+                         f"{o['iterations']} iterations)")
         rel = "n/a" if ag["alpha_rel_diff"] is None else f"{ag['alpha_rel_diff']:.3g}"
         lines.append(f"  agreement (paper starts): |dalpha|/alpha = {rel} (tolerance {ag['tolerance']:.3g}) "
                      f"-> {ag['verdict']}; {ag['explanation']}")
@@ -355,8 +369,9 @@ def near_optimal(problem: AxisProblem, sc: ParameterScan, alpha_best: float, tol
                        rho_at_bound=[(r.lo_at_bound, r.hi_at_bound) for r in ranges], q_best=q_best.tolist())
 
 
-#: Outcomes of the CCCP bisection from one start (see :func:`cccp_outcome`).
-CCCP_OUTCOMES = ("converged", "stalled", "never_iterated", "bracket_top_feasible")
+#: Outcomes of the CCCP bisection from one start (see :func:`cccp_outcome`); ``"infeasible"``
+#: only for a run that found no feasible alpha (no solution, :func:`infeasible_outcome`).
+CCCP_OUTCOMES = ("converged", "stalled", "never_iterated", "bracket_top_feasible", "infeasible")
 
 
 def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
@@ -382,7 +397,9 @@ def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
     steps = [r for r in sol.iterates if int(r.get("iteration", 0)) >= 1]
     n_iter = len(steps)
     rhos = [p["rho"] for p in sol.params]
-    capped = sol.status == statuses.UPPER_BOUND_FEASIBLE
+    capped = sol.bracket.get("bisection_status", sol.status) == statuses.UPPER_BOUND_FEASIBLE
+    # the paper's procedure is judged by the alpha its feasible steps reached, not by a certificate
+    a_run = sol.alpha if sol.bracket.get("mode") == "paper" else sol.alpha_certified
     if n_iter == 0:
         status = "never_iterated"
         why = ("no CCCP step was taken: every alpha the bisection tested was already feasible at the start point"
@@ -391,7 +408,7 @@ def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
         status = "bracket_top_feasible"
         why = (f"alpha_max = {sol.bracket.get('alpha_ng', float('nan')):.4g} was feasible: the bracket does not "
                "contain the optimum (widen it)")
-    elif sol.alpha_certified >= (1 - tol) * alpha_exact:
+    elif a_run >= (1 - tol) * alpha_exact:
         status = "converged"
         why = None
     else:
@@ -399,15 +416,56 @@ def cccp_outcome(sol: DesignSolution, alpha_exact: float, tol: float) -> dict:
         start = ([float(sol.iterates[0]["q"][3 * j]) for j in range(len(rhos))]
                  if sol.iterates and "q" in sol.iterates[0] else rhos)
         stuck = all(r <= 10 * s0 for r, s0 in zip(rhos, start))
-        why = (f"stopped at rho {', '.join(f'{r:.4g}' for r in rhos)} with alpha {sol.alpha_certified:.6g}, "
-               f"{100 * (1 - sol.alpha_certified / alpha_exact):.3g} % below the exact maximum {alpha_exact:.6g}: "
+        why = (f"stopped at rho {', '.join(f'{r:.4g}' for r in rhos)} with alpha {a_run:.6g}, "
+               f"{100 * (1 - a_run / alpha_exact):.3g} % below the exact maximum {alpha_exact:.6g}: "
                + ("it barely left its start, a stationary point of the linearised problem (there |V| has almost "
                   "no slope in rho, so the step sees no gain)" if stuck else
                   "a local optimum (the CCCP is a local method, paper section 5)"))
     return {"status": status, "iterations": n_iter, "bisection_steps": int(sol.bracket.get("steps", 0)),
-            "final_alpha": float(sol.alpha_certified), "rho": rhos, "bisection_status": sol.status,
+            "final_alpha": float(a_run), "rho": rhos,
+            "bisection_status": sol.bracket.get("bisection_status", sol.status), "mode": sol.bracket.get("mode"),
+            "decided_by": _decision_counts(sol),
             "bracket": {k: sol.bracket.get(k) for k in ("alpha_min", "alpha_max", "alpha_ok", "alpha_ng")},
             "wall_time_s": float(sol.wall_time_s), "why": why}
+
+
+def _decision_counts(sol: DesignSolution) -> dict:
+    """How many bisection tests each reason decided (``bracket['decisions']``, :meth:`CCCPSolver.solve`)."""
+    out: dict[str, int] = {}
+    for d in sol.bracket.get("decisions", []):
+        out[d["decided_by"]] = out.get(d["decided_by"], 0) + 1
+    return out
+
+
+def one_status(sol: DesignSolution, outcome: dict) -> DesignSolution:
+    """Give a CCCP run ONE status, its outcome's (:func:`cccp_outcome`); the bisection's own word
+    (``"converged"`` means only that the bracket closed) stays in ``bracket['bisection_status']``.
+
+    Parameters
+    ----------
+    sol : DesignSolution
+        A CCCP run.
+    outcome : dict
+        Its :func:`cccp_outcome`.
+    """
+    sol.bracket.setdefault("bisection_status", sol.status)
+    sol.status = outcome["status"]
+    return sol
+
+
+def infeasible_outcome(err: Exception, mode: str) -> dict:
+    """The outcome of a CCCP run that found no feasible alpha (InfeasibleError or SolverError).
+
+    Parameters
+    ----------
+    err : Exception
+        What the solver raised.
+    mode : str
+        The CCCP's mode.
+    """
+    return {"status": "infeasible", "iterations": 0, "bisection_steps": 0, "final_alpha": 0.0, "rho": [],
+            "bisection_status": None, "mode": mode, "decided_by": {}, "bracket": {}, "wall_time_s": 0.0,
+            "why": f"{type(err).__name__}: {err}"}
 
 
 def _labelled(label: str, sol: DesignSolution, start: str, independent: bool, outcome: dict | None = None) -> dict:
@@ -563,6 +621,8 @@ class _SolverRuns:
     restarts: list[dict] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     errors: list[Exception] = field(default_factory=list)
+    paper_mode: DesignSolution | None = None
+    paper_mode_outcome: dict | None = None
 
 
 def _check_design_arguments(tie_break: str, solvers: tuple[str, ...]) -> None:
@@ -617,9 +677,16 @@ def _run_cccp(cs: CCCPSolver, sc: ParameterScan, opt, nlp: DesignSolution | None
     try:
         runs.paper_start = runs.best = cs.solve()
         runs.paper_start_outcome = cccp_outcome(runs.best, a_known, tol)
+        one_status(runs.paper_start, runs.paper_start_outcome)
     except (InfeasibleError, SolverError) as err:
         runs.errors.append(err)
         runs.notes.append(f"CCCP from the paper's start failed: {type(err).__name__}: {err}")
+    try:                  # the paper's own procedure, its own result (never the chosen design)
+        runs.paper_mode = cs.solve(mode="paper")
+        runs.paper_mode_outcome = cccp_outcome(runs.paper_mode, a_known, tol)
+        one_status(runs.paper_mode, runs.paper_mode_outcome)
+    except (InfeasibleError, SolverError) as err:
+        runs.paper_mode_outcome = infeasible_outcome(err, "paper")
     cands = [(sc.Q[sc.best], float(sc.alpha.max()), "the dense scan's best point"),
              (np.asarray(opt.q), opt.alpha, "the exact search's maximum")]
     if nlp is not None:
@@ -637,8 +704,9 @@ def _run_cccp(cs: CCCPSolver, sc: ParameterScan, opt, nlp: DesignSolution | None
             runs.notes.append(f"{label} failed: {err}")
             continue
         again.notes.append(f"started from {where}")
-        runs.restarts.append(_labelled(label, again, where, independent=False,
-                                       outcome=cccp_outcome(again, a_known, tol)))
+        outcome = cccp_outcome(again, a_known, tol)
+        one_status(again, outcome)
+        runs.restarts.append(_labelled(label, again, where, independent=False, outcome=outcome))
         if first is not None:
             rhos = ", ".join(f"{p['rho']:.4g}" for p in first.params)
             runs.notes.append(f"CCCP from the paper's start stopped at a local optimum (alpha {first.alpha:.6g}, "
@@ -668,6 +736,9 @@ def _global_comparison(opt, ipopt: _SolverRuns, cccp: _SolverRuns, tol: float) -
         if sol is not None:
             answers[label] = sol.alpha_certified
             reasons[label] = f"status {sol.status}"
+    if cccp.paper_mode is not None:
+        answers["CCCP as the paper states it"] = cccp.paper_mode.alpha
+        reasons["CCCP as the paper states it"] = cccp.paper_mode_outcome["why"] or ""
     if cccp.paper_start is not None:
         answers["CCCP from the paper's start"] = cccp.paper_start.alpha_certified
         reasons["CCCP from the paper's start"] = cccp.paper_start_outcome["why"] or ""
@@ -823,8 +894,10 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                       tie_break=tie_break, chosen=chosen, chosen_check=chosen_check, timings_s=timings, notes=notes,
                       cccp_paper_start=cccp_runs.paper_start, nlp_paper_start=ipopt_runs.paper_start,
                       local_scan=local, global_check=glob, restarts=restarts,
-                      cccp_paper_start_outcome=cccp_runs.paper_start_outcome, regime=reg)
+                      cccp_paper_start_outcome=cccp_runs.paper_start_outcome, regime=reg,
+                      cccp_paper_mode=cccp_runs.paper_mode, cccp_paper_mode_outcome=cccp_runs.paper_mode_outcome)
 
 
 __all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ParameterScan", "TIE_BREAKS", "cccp_outcome", "design_axis",
+           "infeasible_outcome", "one_status",
            "local_scan", "near_optimal", "regime", "scan", "KINDS"]

@@ -41,6 +41,7 @@ CCCP_START_STATUSES = {
     "stalled": "stalled before the bracket closed",
     "never_iterated": "never iterated (the start was already decided)",
     "bracket_top_feasible": "found the top of the alpha bracket feasible (the bracket is too narrow)",
+    "infeasible": "found no feasible alpha (not even alpha_min)",
 }
 
 
