@@ -62,8 +62,18 @@ __all__ = ["INNER_TOL", "CCCP_MODES", "CCCPSolver", "solve_cccp"]
 #: The CCCP's procedures (:meth:`CCCPSolver.solve`): the certified variant and the paper's own.
 CCCP_MODES = ("certified", "paper")
 
-#: Tolerance of the exact inner-approximation check (solver accuracy of Clarabel is ~1e-8).
+#: Tolerance of the exact inner-approximation check, relative to ``max(1, |t|)``: Clarabel's
+#: accuracy is ~1e-8 RELATIVE to the size of the numbers. An absolute 1e-7 was broken at large
+#: slacks by rounding alone (studies/nlp_vs_cccp.py, measured: grid 2000 at alpha 1e7, t =
+#: 59.033997773 against the exact merit 59.033997981, 3.5e-9 relative; alpha bracket [1e3, 1e9]
+#: at alpha 1e9, t = 5745.433092 against 5745.433126, 5.9e-9 relative; both iterates had every
+#: row in its slots after constraint generation).
 INNER_TOL = 1e-7
+
+
+def _inner_tol(t: float) -> float:
+    """The absolute tolerance of the inner-approximation check at slack ``t`` (:data:`INNER_TOL`)."""
+    return INNER_TOL * max(1.0, abs(float(t)))
 
 
 class _Group:
@@ -312,9 +322,10 @@ class CCCPSolver:
             U, V = ap.uv(q_new)
             excess = W * np.abs(U) - np.abs(V)
             viol_s = s_rows[excess[s_rows] > 0]
-            viol_d = d_rows[excess[d_rows] / nref[d_rows] > t_lin + INNER_TOL]
+            viol_d = d_rows[excess[d_rows] / nref[d_rows] > t_lin + _inner_tol(t_lin)]
             new_s = np.setdiff1d(viol_s, sel_s)
             new_d = np.setdiff1d(viol_d, sel_d)
+            rec["rows_outside_violated"] = int(new_s.size + new_d.size)   # 0: every violated row in the slots
             if new_s.size == 0 and new_d.size == 0:
                 break
             force_s = np.concatenate([force_s, new_s[np.argsort(-excess[new_s])][: self.m_stab // 2]])
@@ -335,7 +346,7 @@ class CCCPSolver:
             rec.update(q=q_prev, t=np.nan, accepted=False, status=statuses.BACKTRACKING_FAILED)
             return rec
         merit = float(np.max(excess[d_rows] / nref[d_rows]))
-        rec.update(q=q_new, t=t_lin, merit=merit, accepted=True, inner_ok=bool(lam < 1.0 or merit <= t_lin + INNER_TOL),
+        rec.update(q=q_new, t=t_lin, merit=merit, accepted=True, inner_ok=bool(lam < 1.0 or merit <= t_lin + _inner_tol(t_lin)),
                    max_stab_ratio=float(np.max(W[s_rows] * np.abs(U[s_rows]) / np.abs(V[s_rows]))),
                    max_sens_ratio=float(np.max(W[d_rows] * np.abs(U[d_rows]) / np.abs(V[d_rows]))))
         return rec
@@ -395,7 +406,8 @@ class CCCPSolver:
                                  "inner_ok": rec.get("inner_ok", False),
                                  "max_stab_ratio": rec.get("max_stab_ratio", np.nan),
                                  "max_sens_ratio": rec.get("max_sens_ratio", np.nan),
-                                 "rounds": rec["rounds"], "backtracks": rec["backtracks"], "solve_time_s": dt})
+                                 "rounds": rec["rounds"], "backtracks": rec["backtracks"],
+                                 "rows_outside_violated": rec.get("rows_outside_violated", 0), "solve_time_s": dt})
             if not rec["accepted"]:
                 status = statuses.STEP_FAILED
                 break
@@ -585,7 +597,8 @@ class CCCPSolver:
         n_inner_bad = sum(1 for r in b.iterates
                           if r.get("status") != statuses.START_FEASIBLE and not r.get("inner_ok", True))
         if n_inner_bad:
-            b.notes.append(f"{n_inner_bad} iterates broke the inner-approximation check (tolerance {INNER_TOL})")
+            b.notes.append(f"{n_inner_bad} iterates broke the inner-approximation check (tolerance {INNER_TOL} "
+                           "relative): a row outside the slots or the conic solver's accuracy")
         return DesignSolution(axis=ap.name, solver="cccp", alpha=alpha, alpha_certified=a_cert,
                               params=ap.params_from_q(q_ok), q=q_ok, success=bool(check.feasible), status=b.status,
                               check=check, wall_time_s=wall, iterates=b.iterates, bracket=b.bracket, notes=b.notes,
