@@ -12,6 +12,15 @@ done here without either solver:
 - several filters: coordinate search with multistart, from the best points of a seeded random
   sample; each coordinate in turn by a fine grid over its bounds and a bounded refinement.
 
+A search alone can miss the maximum (with several filters a coordinate search follows one
+coordinate at a time: on studies/paper_two_harmonics.toml it stopped 0.67 % below IPOPT). So with
+every ``w0`` fixed the search's best is then bounded from above over all the filters' parameters
+(:func:`casapeak.design.global_bound.bound_maximum`, a branch and bound on a vertex bound of the
+multilinear rows); the bound's best box centre, when higher, starts one more coordinate search.
+``GlobalOptimum.exact`` says whether the maximum is PROVED within the tolerance (every box's
+bound at most ``1 + tol`` times it); otherwise it is the best found and ``upper_bound`` says how
+far above it the exact maximum may lie (NaN with a free ``w0``: no bound).
+
 The search never starts from a solver's answer, so it can contradict one. Its grids are
 screened: the minimum over a few sensitivity rows is an upper bound of ``alpha_star`` (the
 minimum over all of them is ``alpha_star``, and (20)/(21) can only lower it to 0), so a grid point
@@ -76,10 +85,20 @@ class GlobalOptimum:
     samples_alpha: np.ndarray = field(repr=False)
     samples_stability_margin: np.ndarray = field(repr=False)
     wall_time_s: float = 0.0
+    exact: bool = False
+    upper_bound: float = float("nan")
+    bound: dict = field(default_factory=dict)
+
+    @property
+    def gap_percent(self) -> float:
+        """How far above ``alpha`` the exact maximum may lie, percent (NaN without a bound)."""
+        return 100.0 * (self.upper_bound / self.alpha - 1.0) if self.alpha > 0 else float("nan")
 
     def to_dict(self) -> dict:
         return {"alpha": float(self.alpha), "q": np.asarray(self.q).tolist(), "params": self.params,
-                "method": self.method, "n_evaluations": int(self.n_evaluations), "wall_time_s": self.wall_time_s}
+                "method": self.method, "n_evaluations": int(self.n_evaluations), "wall_time_s": self.wall_time_s,
+                "exact": bool(self.exact), "upper_bound": float(self.upper_bound),
+                "gap_percent": float(self.gap_percent), "bound": self.bound}
 
 
 @dataclass
@@ -228,6 +247,33 @@ def _coordinate_search(ev: _Evaluator, q: np.ndarray, n_grid: int, floor: float,
     return q, a
 
 
+def _polish_rhos(ev: _Evaluator, q: np.ndarray, a_q: float) -> tuple[np.ndarray, float]:
+    """Several filters: Nelder-Mead on every log(rho_j) at once from ``q`` (the others held).
+
+    A coordinate search moves one rho at a time and stops on a ridge that runs across the
+    coordinates (paper_two_harmonics.toml: rho1 up needs rho2 up, or the circle (20) breaks);
+    the simplex follows it."""
+    from scipy.optimize import minimize
+
+    cols = np.arange(0, q.size, 3)
+    lo, hi = np.log(ev.lo[cols]), np.log(ev.hi[cols])
+
+    def neg(z: np.ndarray) -> float:
+        qq = q.copy()
+        qq[cols] = np.exp(np.clip(z, lo, hi))
+        return -float(ev(qq)[0])
+
+    z0 = np.log(q[cols])
+    simplex = np.vstack([z0] + [z0 + np.where(np.arange(z0.size) == k, -0.05, 0.0) for k in range(z0.size)])
+    res = minimize(neg, z0, method="Nelder-Mead",
+                   options={"initial_simplex": simplex, "xatol": 1e-7, "fatol": 1e-9 * a_q, "maxfev": 400})
+    if -res.fun > a_q:
+        qq = q.copy()
+        qq[cols] = np.exp(np.clip(res.x, lo, hi))
+        return np.clip(qq, ev.lo, ev.hi), float(-res.fun)
+    return q, a_q
+
+
 def _profile_peaks(A: np.ndarray, n: int) -> np.ndarray:
     """Flat indices (into ``A.ravel()``) of the ``n`` best local maxima along axis 0 of ``A``
     (n_rho, n_slices): one per rho index (the best slice), so the starts lie in different basins."""
@@ -281,7 +327,7 @@ def _random_starts(ev: _Evaluator, ap: AxisProblem, n_random: int, n_starts: int
 
 def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_freq: int = 21, n_random: int = 2000,
                   n_starts: int = 3, seed: int = 0, sample_floor: float = 0.99,
-                  coarse_stride: int = 20) -> GlobalOptimum:
+                  coarse_stride: int = 20, prove_tol: float | None = 0.01) -> GlobalOptimum:
     """The largest ``alpha_star`` over the filter parameters, searched in closed form (see module docstring).
 
     Parameters
@@ -307,6 +353,9 @@ def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_fre
     coarse_stride : int
         One filter: every ``coarse_stride``-th rho of the grid is evaluated before the rest
         (its best sets the first screening level).
+    prove_tol : float or None
+        Every ``w0`` fixed: bound the maximum from above and prove the result within this
+        relative tolerance (:func:`casapeak.design.global_bound.bound_maximum`); None: no bound.
 
     Returns
     -------
@@ -332,13 +381,29 @@ def exact_maximum(problem: AxisProblem, n_rho: int = 2000, n_eta: int = 3, n_fre
         q, a_q = _coordinate_search(ev, q.copy(), n_rho, sample_floor)
         if a_q > best_a:
             best_q, best_a = q, a_q
+    if nf >= 2 and best_a > 0:
+        best_q, best_a = _polish_rhos(ev, best_q, best_a)
+    exact, upper, bound = False, float("nan"), {}
+    if prove_tol is not None and not any(f.free_freq for f in ap.filters) and best_a > 0:
+        from casapeak.design.global_bound import bound_maximum
+
+        gb = bound_maximum(ap, best_a, best_q, tol=prove_tol, sens_rows=ev.bound_rows)
+        if gb.alpha_lb > best_a:                  # a box centre above the search's best: refine from it
+            q, a_q = _coordinate_search(ev, gb.q_lb.copy(), n_rho, sample_floor)
+            if a_q > best_a:
+                best_q, best_a = _polish_rhos(ev, q, a_q)
+        exact, upper, bound = gb.proved, max(gb.upper_bound, best_a), gb.to_dict()
+        method += "; then " + gb.method
+    elif prove_tol is not None:
+        method += "; no upper bound with a free w0: the best found"
     samples_q, samples_a, samples_s = ev.samples()
     wall = time.perf_counter() - t0
     logger.info("axis %s: exact maximum alpha* = %.6g at %s (%d evaluations, %d points screened out, %.2f s)",
                 ap.name, best_a, ap.params_from_q(best_q), ev.n, ev.n_screened, wall)
     return GlobalOptimum(alpha=float(best_a), q=best_q, params=ap.params_from_q(best_q), method=method,
                          n_evaluations=ev.n, samples_q=samples_q, samples_alpha=samples_a,
-                         samples_stability_margin=samples_s, wall_time_s=wall)
+                         samples_stability_margin=samples_s, wall_time_s=wall, exact=exact, upper_bound=upper,
+                         bound=bound)
 
 
 def compare_with_global(optimum: GlobalOptimum, answers: Mapping[str, float], tol: float = 0.01,
@@ -382,5 +447,14 @@ def compare_with_global(optimum: GlobalOptimum, answers: Mapping[str, float], to
         rows.append(SolverComparison(label, alpha, ratio, short, ok, why))
         texts.append(why or f"{label} within {tol:.0%} of the exact maximum ({short:+.3g} %)")
     passed = bool(rows) and all(r.within_tolerance for r in rows)
+    if optimum.exact:
+        what = (f"the maximum {a_ex:.6g} is proved within {optimum.gap_percent:.3g} % of the exact maximum "
+                f"(upper bound {optimum.upper_bound:.6g})")
+    elif np.isfinite(optimum.upper_bound):
+        what = (f"the maximum {a_ex:.6g} is the best found: the exact maximum may lie up to "
+                f"{optimum.gap_percent:.3g} % above it (upper bound {optimum.upper_bound:.6g})")
+    else:
+        what = f"the maximum {a_ex:.6g} is the best found (no upper bound: how far from exact is not known)"
     return {"passed": passed, "alpha_exact": a_ex, "tolerance": tol, "optimum": optimum.to_dict(),
-            "solvers": [r.to_dict() for r in rows], "text": "; ".join(texts)}
+            "exact": bool(optimum.exact), "upper_bound": float(optimum.upper_bound), "maximum": what,
+            "solvers": [r.to_dict() for r in rows], "text": "; ".join(texts + [what])}
