@@ -88,3 +88,17 @@ def test_exact_maximum_of_two_filters_is_proved_and_reported_so(two):
     o2 = exact_maximum(free, n_rho=200)
     assert not o2.exact and np.isnan(o2.upper_bound)
     assert "best found" in compare_with_global(o2, {"IPOPT": o2.alpha})["text"]
+
+
+def test_the_simplex_polish_moves_every_rho_at_once(two):
+    from casapeak.design.global_check import _Evaluator, _polish_rhos
+
+    ap, nlp = two["ap"], two["nlp"]
+    q = np.asarray(nlp.q).copy()
+    q[0] *= 1.3                              # off the optimum in both rhos
+    q[3] /= 1.3
+    ev = _Evaluator(ap)
+    a0 = float(ev(q)[0])
+    assert a0 < nlp.alpha_certified * 0.999
+    q1, a1 = _polish_rhos(ev, q, a0)
+    assert a1 == pytest.approx(nlp.alpha_certified, rel=1e-4) and a1 == pytest.approx(ap.alpha_star(q1)[0], rel=1e-9)
