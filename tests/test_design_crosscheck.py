@@ -366,7 +366,10 @@ def test_two_harmonic_filters_on_the_real_scan(real_scan, real_single):
     assert res.chosen["alpha"] > 2.0 * res1.chosen["alpha"]          # lead's scan: 3.2e6 against 8.3e5
     for (r0, r1), p in zip(res.near_optimal.rho_range, res.chosen["params"]):
         assert np.isfinite(r0) and r0 <= p["rho"] <= r1
-    assert res.local_scan is not None and res.local_scan.alpha.max() <= res.chosen["alpha"] * (1 + 1e-9)
+    # the local scan is centred on the best point known, here the exact search's (its simplex polish
+    # ends 1.1e-7 above IPOPT's answer, the chosen one): nothing it finds is better beyond that
+    assert res.local_scan is not None and res.local_scan.alpha.max() <= res.chosen["alpha"] * (1 + 1e-6)
+    assert res.global_check["exact"]
     ev1 = evaluate_design(real_scan["t_s"], real_scan["error"], real_scan["window"], real_scan["abcd"],
                           real_scan["controllers"], peak_filters_from_params({"x": res1.chosen["params"]}))
     ev2 = evaluate_design(real_scan["t_s"], real_scan["error"], real_scan["window"], real_scan["abcd"],
