@@ -131,6 +131,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "pitch_parameter": Field(str, "cogging_pitch_m", "FMU parameter holding the position period of a built-in "
                                                          "position-periodic disturbance (expected frequency v / "
                                                          "pitch); '' if the plant has none"),
+        "floor_vibration_rms_m_s2": Field((str, *NUMBER), "auto", "RMS floor acceleration of each floor input, "
+                                                                 "m/s^2 (0: off); 'auto': 1e-4 where the FMU has "
+                                                                 "the floor inputs, else off"),
         "seed": Field(int, 0, "seed of floor vibration, sensor noise and the disturbance's phases", minimum=0,
                       maximum=MAX_SEED),
     },
@@ -176,7 +179,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "frequency_band_percent": Field(NUMBER, 10.0, "half-width of a free w0's band, percent of its start",
                                         minimum=0, exclusive_minimum=True, maximum=50.0),
         "spectrum_mapping": Field(str, "interpolate", "how FFT-bin spectra are mapped onto the grid",
-                                  choices=("interpolate", "nearest", "band-max")),
+                                  choices=("interpolate", "nearest", "band-max", "bins")),
+        "spectrum_detrend": Field(str, "linear", "trend removed from the window before the FFT ('constant' with "
+                                                 "'boxcar' over whole line periods: a linear fit of a sine adds a "
+                                                 "ramp that leaks as 1/f)", choices=("linear", "constant", "none")),
+        "spectrum_window": Field(str, "hann", "window of the error spectrum ('boxcar': no leakage of a line over a "
+                                              "whole number of its periods)", choices=("hann", "boxcar")),
         "rho_min": Field(NUMBER, 1e-6, "lower bound of rho (paper: 1e-6)", minimum=1e-12, maximum=1.0),
         "eta_max": Field(NUMBER, 1e-9, "upper bound of eta (paper: 1e-9)", minimum=0, maximum=1.0),
         "rho_start": Field(NUMBER, 1e-6, "CCCP start rho (paper: 1e-6)", minimum=1e-12, maximum=1.0),
@@ -335,6 +343,10 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                                    or not 0 < band[0] < band[1] <= 100):
         problems.append(f"design.gershgorin_band: expected [lo, hi] with 0 < lo < hi <= 100 (times the crossover), "
                         f"got {band!r}")
+    floor = config["scan"]["floor_vibration_rms_m_s2"]
+    if (isinstance(floor, str) and floor != "auto") or (_is_kind(floor, NUMBER) and not isinstance(floor, str)
+                                                        and not floor >= 0):
+        problems.append(f"scan.floor_vibration_rms_m_s2: expected 'auto' or an RMS >= 0 in m/s^2, got {floor!r}")
     peak = d["peak_frequency_hz"]
     if isinstance(peak, str) and peak != "auto":
         problems.append(f"design.peak_frequency_hz: expected a frequency in Hz or 'auto', got {peak!r}")

@@ -577,6 +577,11 @@ def scan_call(study: Study) -> tuple[Any, dict]:
               "feedforward_mass_kg": sc.feedforward_for(study.model_parameters(), study.tuning_plant_frd()),
               "disturbance": rec.disturbance or None, "start_where_fmu_starts": sc.start_m is None,
               "solver": "rk4" if "ModelExchange" in study.load("plant")[0]["kinds"] else "cs"}
+    floor = study.config["scan"].get("floor_vibration_rms_m_s2", "auto")
+    if not isinstance(floor, str):      # a level given: that level (0 = off) instead of the default
+        from casapeak.scan.noise import FloorVibration
+
+        kwargs["floor_vibration"] = FloorVibration(rms_m_s2=float(floor)) if floor > 0 else None
     return sc.setpoint(), kwargs
 
 
@@ -740,7 +745,9 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
 
     scan_summary, scan_arrays = study.load("scan")
     window = tuple(scan_summary["constant_velocity_window_s"])
-    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes)
+    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes,
+                            window=study.config["design"]["spectrum_window"],
+                            detrend=study.config["design"]["spectrum_detrend"])
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
     S = (P @ C).sensitivity()
@@ -828,7 +835,8 @@ def _design_spectra(study: Study, P: FRD):
                           sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
     else:
         e_spec = error_spectrum(t_s, scan_arrays["error"], t_window_s=tuple(scan_summary["constant_velocity_window_s"]),
-                                axes=study.axes)
+                                axes=study.axes, window=study.config["design"]["spectrum_window"],
+                                detrend=study.config["design"]["spectrum_detrend"])
     S = (P @ study.controllers().frd(P.omega)).sensitivity()
     return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
 

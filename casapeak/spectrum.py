@@ -24,6 +24,10 @@ Choices (the design's weight ``|W_S| = alpha |d|`` is only as good as these):
   point's band (between the geometric midpoints to its neighbours): conservative, never below
   ``'interpolate'`` and never misses a line between grid points at high frequency. alpha and the
   optimal rho move with this choice (a wider plateau around the line asks for a wider filter).
+  ``'bins'``: ``|d|`` only at the grid point nearest to each bin (the largest bin where several
+  share one), zero elsewhere: the spectrum as known, at its bins and nowhere between; the rows
+  of (22) without a bin are dropped. With a rectangular window over a whole number of line
+  periods a line does not leak, and this is the paper's situation of one line above a floor.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ from casapeak.frd import FRD
 __all__ = ["MAPPINGS", "Spectrum", "DisturbanceSpectrum", "error_spectrum", "psd", "disturbance_spectrum",
            "peak_frequency_hz"]
 
-MAPPINGS = ("interpolate", "nearest", "band-max")
+MAPPINGS = ("interpolate", "nearest", "band-max", "bins")
 
 
 @dataclass
@@ -222,6 +226,12 @@ def psd(t_s, e, t_window_s=None, nperseg: int | None = None, window: str = "hann
 
 def _map_to_grid(fb: np.ndarray, mag: np.ndarray, f_grid: np.ndarray, mapping: str) -> np.ndarray:
     x_b, x_g = np.log(fb), np.log(f_grid)
+    if mapping == "bins":
+        out = np.zeros(f_grid.size)
+        idx = np.clip(np.searchsorted(f_grid, fb), 1, f_grid.size - 1)
+        nearest = np.where(fb - f_grid[idx - 1] <= f_grid[idx] - fb, idx - 1, idx)
+        np.maximum.at(out, nearest, mag)
+        return out
     interp = np.interp(x_g, x_b, mag)
     if mapping == "interpolate":
         return interp
@@ -251,7 +261,7 @@ def disturbance_spectrum(e_spec: Spectrum, S: FRD, mapping: str = "interpolate",
         Error spectra of all ``n`` axes (the order of ``S``'s outputs).
     S : FRD
         Sensitivity ``(I + P C)^-1`` (n x n) on the design grid, without peak filter.
-    mapping : {'interpolate', 'nearest', 'band-max'}
+    mapping : {'interpolate', 'nearest', 'band-max', 'bins'}
         How ``|d|`` at the bins is put onto the grid (see module docstring).
     axes : sequence of str, optional
         Axis names of ``d`` (default: the error spectrum's axes).
