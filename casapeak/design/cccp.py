@@ -481,6 +481,51 @@ class CCCPSolver:
         b.bracket.update(alpha_ok=b.alpha_ok, alpha_ng=b.alpha_ng, steps=b.step, decisions=b.decisions)
         return self._solution(b, failed, time.perf_counter() - t_start)
 
+    def solve_multistart(self, n_random: int = 4, seed: int = 0, mode: str = "certified",
+                         starts: np.ndarray | None = None) -> DesignSolution:
+        """The bisection from several starts (:meth:`AxisProblem.start_points`: the paper's start,
+        the box's corners, random points); the best certified answer, every start's result in
+        ``stats['multistart']``. A start that breaks (20)-(21) is skipped and recorded.
+
+        Parameters
+        ----------
+        n_random : int
+            Random starts besides the paper's start and the corners.
+        seed : int
+            Their seed.
+        mode : {"certified", "paper"}
+            As in :meth:`solve`.
+        starts : ndarray (n, n_q), optional
+            The starts instead (problem coordinates).
+        """
+        ap = self.problem
+        if starts is None:
+            Q, labels = ap.start_points(n_random, seed)
+        else:
+            Q = np.atleast_2d(np.asarray(starts, dtype=float))
+            labels = [f"start {i}" for i in range(Q.shape[0])]
+        best, records = None, []
+        t0 = time.perf_counter()
+        for q, label in zip(Q, labels):
+            try:
+                sol = self.solve(q_start=q, mode=mode)
+            except (InfeasibleError, SolverError) as err:
+                records.append({"start": label, "q0": q.tolist(), "alpha": 0.0, "error": f"{type(err).__name__}: {err}"})
+                continue
+            records.append({"start": label, "q0": q.tolist(), "alpha": float(sol.alpha_certified if mode == "certified"
+                                                                             else sol.alpha),
+                            "status": sol.status, "n_iterates": int(sol.stats["n_iterates"]),
+                            "wall_time_s": float(sol.wall_time_s)})
+            if best is None or records[-1]["alpha"] > (best.alpha_certified if mode == "certified" else best.alpha):
+                best = sol
+        if best is None:
+            raise InfeasibleError(f"axis {ap.name!r}: the CCCP found no feasible alpha from any of {len(records)} "
+                                  f"starts: " + "; ".join(r["error"] for r in records[:3]))
+        best.stats["multistart"] = records
+        best.wall_time_s = time.perf_counter() - t0
+        best.notes.append(f"multistart: best of {len(records)} starts ({sum('error' in r for r in records)} failed)")
+        return best
+
     # --- the steps of solve (each updates the bisection record b) ------------------------------
     def _test(self, b: _Bisection, alpha: float, certificates: bool) -> tuple[bool, np.ndarray, float]:
         """One test of ``alpha`` (from the paper's start in paper mode, else from the best point so

@@ -750,6 +750,45 @@ def _global_comparison(opt, ipopt: _SolverRuns, cccp: _SolverRuns, tol: float) -
     return glob
 
 
+def local_mark(alpha: float, alpha_exact: float, tol: float) -> str | None:
+    """The mark of a run that ends more than ``tol`` below the global check's maximum (else None).
+
+    Parameters
+    ----------
+    alpha : float
+        The run's certified alpha.
+    alpha_exact : float
+        The global check's maximum.
+    tol : float
+        Relative tolerance.
+    """
+    if alpha_exact > 0 and alpha < (1 - tol) * alpha_exact:
+        return f"local: {100 * (1 - alpha / alpha_exact):.3g} % below the global check's maximum {alpha_exact:.6g}"
+    return None
+
+
+#: Statuses that already say a run fell short (the CCCP's outcomes): no mark needed.
+_SAYS_SHORT = frozenset({"stalled", "never_iterated", "bracket_top_feasible", "infeasible"})
+
+
+def _mark_local_optima(ipopt: _SolverRuns, cccp: _SolverRuns, restarts: list[dict], alpha_exact: float,
+                       tol: float) -> None:
+    """No run that ends far below the global check's maximum keeps a bare "optimal" (or "converged"):
+    its status carries the mark :func:`local_mark` (and ``below_global`` in its record)."""
+    sols = {id(s): s for s in (ipopt.best, ipopt.paper_start, cccp.best, cccp.paper_start, cccp.paper_mode)
+            if s is not None}
+    for sol in sols.values():
+        mark = local_mark(sol.alpha if sol.bracket.get("mode") == "paper" else sol.alpha_certified, alpha_exact, tol)
+        if mark and "local:" not in sol.status and sol.status not in _SAYS_SHORT:
+            sol.status = f"{sol.status} ({mark})"
+            sol.stats["below_global"] = mark
+    for r in restarts:
+        mark = local_mark(r["alpha"], alpha_exact, tol)
+        if mark and "local:" not in str(r["status"]) and r["status"] not in _SAYS_SHORT:
+            r["status"] = f"{r['status']} ({mark})"
+            r["below_global"] = mark
+
+
 def _best_point(ap: AxisProblem, opt, nlp: DesignSolution | None, cccp: DesignSolution | None):
     """The best certified ``(alpha, q)`` of the exact search and the solvers; InfeasibleError when
     even it lies below ``alpha_min`` (the specification asks for more than any filter gives).
@@ -879,6 +918,7 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     glob = _global_comparison(opt, ipopt_runs, cccp_runs, tol)
     agreement = _explain(ipopt_runs.paper_start, cccp_runs.paper_start, cccp_runs.paper_start_outcome, nlp, cccp,
                          sc, glob, tol, restarts)
+    _mark_local_optima(ipopt_runs, cccp_runs, restarts, glob["alpha_exact"], tol)
     alpha_best, q_best = _best_point(ap, opt, nlp, cccp)
     sc_near, local = _near_optimal_candidates(ap, sc, opt, q_best, local_scan_kwargs)
     no = near_optimal(ap, sc_near, alpha_best, near_tol, q_best=q_best)
@@ -899,5 +939,5 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
 
 
 __all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ParameterScan", "TIE_BREAKS", "cccp_outcome", "design_axis",
-           "infeasible_outcome", "one_status",
+           "infeasible_outcome", "local_mark", "one_status",
            "local_scan", "near_optimal", "regime", "scan", "KINDS"]

@@ -51,7 +51,8 @@ from casapeak.strict_json import dumps
 from casapeak.design.problem import DesignProblem
 from casapeak.exceptions import DataError, ResultsError
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "save_design", "load_design", "filter_polynomials", "recheck"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "save_design", "load_design", "filter_polynomials", "recheck",
+           "axis_problem_from_export"]
 
 FORMAT = "casapeak-design"
 FORMAT_VERSION = 1
@@ -197,3 +198,39 @@ def recheck(folder, which: str = "chosen") -> dict[str, dict]:
         out[ax["axis"]] = {"alpha": alpha, "worst": worst,
                            "feasible": all(m >= -1e-9 for m, _ in worst.values())}
     return out
+
+
+def axis_problem_from_export(folder, axis: str | None = None):
+    """The :class:`casapeak.design.problem.AxisProblem` of one designed axis, rebuilt from a design folder.
+
+    The rows are those the design solved: each variant's ``P_ii C_i`` and masked interaction index,
+    ``|d|``, the filters, the settings and the margin circle as saved.
+
+    Parameters
+    ----------
+    folder : path
+        A ``design_export`` folder (:func:`save_design`).
+    axis : str, optional
+        The axis (default the first designed).
+    """
+    from casapeak.design.problem import AxisProblem, DesignSettings, PeakFilterSpec, Variant
+
+    doc, arrays = load_design(folder)
+    names = [a["axis"] for a in doc["axes"]]
+    axis = names[0] if axis is None else axis
+    if axis not in names:
+        raise DataError(f"{folder}: axis {axis!r} was not designed; designed axes are {names}")
+    k = names.index(axis)
+    entry = doc["axes"][k]
+    variants = []
+    for v, var in enumerate(entry["variants"]):
+        loop = arrays[f"{axis}_loop{v}_re"] + 1j * arrays[f"{axis}_loop{v}_im"]
+        lam = arrays[f"{axis}_lambda{v}"]
+        variants.append(Variant(var.get("name", f"plant{v}"), loop, lam, lam, float(var.get("crossover_hz", 1.0))))
+    fields = set(DesignSettings.__dataclass_fields__)
+    st = {key: (tuple(val) if isinstance(val, list) else val) for key, val in doc["settings"].items() if key in fields}
+    spec_fields = set(PeakFilterSpec.__dataclass_fields__)
+    filters = [PeakFilterSpec(**{key: (tuple(val) if isinstance(val, list) else val) for key, val in f.items()
+                                 if key in spec_fields}) for f in entry["filters"]]
+    return AxisProblem(axis, arrays["omega_rad_s"], variants, arrays["disturbance_abs"][k], filters,
+                       DesignSettings(**st), float(doc["sigma"]), float(doc["r_m"]))

@@ -748,6 +748,32 @@ class AxisProblem:
             Q[:, 3 * j] = np.exp(np.log(lo[3 * j]) + u[:, 3 * j] * (np.log(hi[3 * j]) - np.log(lo[3 * j])))
         return np.vstack([self.q_start()[None, :], Q])
 
+    def start_points(self, n_random: int = 0, seed: int = 0, max_corners: int = 64) -> tuple[np.ndarray, list[str]]:
+        """Starts of a multistart: the problem's start, the corners of the box (23) (rho at its
+        bounds, eta at 0 and eta_max, a free ``w0`` at its band's ends; at most ``max_corners``),
+        then ``n_random`` seeded random points (:meth:`random_points`); with a label for each.
+
+        Parameters
+        ----------
+        n_random : int
+            Random starts.
+        seed : int
+            Their seed.
+        max_corners : int
+            At most this many corners (the first in lexicographic order).
+        """
+        import itertools
+
+        lo, hi = self.q_bounds()
+        axes = [sorted({lo[k], hi[k]}) for k in range(self.n_q)]
+        corners = [np.array(c) for c in itertools.islice(itertools.product(*axes), max_corners)]
+        Q = [self.q_start()] + corners
+        labels = ["paper start"] + [f"corner {i}" for i in range(len(corners))]
+        if n_random:
+            Q += list(self.random_points(n_random, seed)[1:])
+            labels += [f"random {i} (seed {seed})" for i in range(n_random)]
+        return np.vstack(Q), labels
+
     def require_within_bounds(self, q: np.ndarray, who: str) -> None:
         """Raise SolverError naming every coordinate of ``q`` outside the bounds (23) (``q_bounds``).
 
