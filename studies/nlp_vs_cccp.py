@@ -24,8 +24,12 @@ Settings (one at a time from the paper's baseline: 4 dB / 20 deg, 1000 grid poin
 grid density 250 / 2000, a wider alpha bracket [1e3, 1e9], CCCP/IPOPT start rho0 = 1e-3, 1e-1,
 mapping ``nearest`` / ``band-max``.
 
-Outputs in ``out_dir``: ``nlp_vs_cccp.{md,csv,json}`` (alpha, rho, eta, iterations, wall time
-and agreement of both solvers per setting) and ``alpha_profile_<setting>.png``, the largest
+The CCCP runs twice: the certified variant and, as its own result, the paper's procedure
+(``CCCPSolver.solve(mode="paper")``).
+
+Outputs in ``out_dir``: ``nlp_vs_cccp.html`` (the report: a verdict per setting in words, short
+tables, the profiles inline), ``nlp_vs_cccp.{md,csv,json}`` (alpha, rho, eta, iterations, wall time
+and agreement of the solvers per setting) and ``alpha_profile_<setting>.png``, the largest
 feasible alpha against rho (:meth:`AxisProblem.batch_alpha_star`, ``eta = 0``, ``w0`` fixed) with
 both solutions marked, for the baseline and the margin settings. The profile shows where the
 optimum is flat, which is why the two solvers can return different rho at the same alpha.
@@ -60,7 +64,9 @@ COLUMNS = ("setting", "gm_db", "pm_deg", "n_grid", "alpha_min", "alpha_max", "rh
            "alpha_exact", "rho_exact", "alpha_nlp", "rho_nlp", "eta_nlp", "status_nlp", "iter_nlp", "time_nlp_s",
            "alpha_cccp", "rho_cccp", "eta_cccp", "status_cccp", "outcome_cccp", "bisection_steps_cccp", "iter_cccp",
            "conic_solves_cccp", "time_cccp_s", "alpha_rel_diff", "agree", "nlp_gap_to_scan", "cccp_gap_to_scan",
-           "alpha_at_rho_min", "flat_rho_lo", "flat_rho_hi", "notes")
+           "alpha_at_rho_min", "flat_rho_lo", "flat_rho_hi", "alpha_cccp_paper", "rho_cccp_paper",
+           "outcome_cccp_paper", "iter_cccp_paper", "time_cccp_paper_s", "decided_by_cccp", "exact_proved", "verdict",
+           "notes")
 
 
 @dataclass(frozen=True)
@@ -206,6 +212,23 @@ def compare(ap, s: Setting) -> tuple[dict, dict]:
         row["status_cccp"] = f"failed ({type(err).__name__})"
         notes.append(f"CCCP failed: {err}")
     row["time_cccp_s"] = time.perf_counter() - t0   # includes compiling the cvxpy problem
+    a_ref = max(opt.alpha, row["alpha_scan"])
+    if "cccp" in sols:
+        from casapeak.design.crosscheck import _decision_counts
+
+        row["decided_by_cccp"] = ", ".join(f"{k} {v}" for k, v in _decision_counts(sols["cccp"]).items())
+    t0 = time.perf_counter()
+    try:                    # the CCCP exactly as the paper states it (every alpha from the start, no certificate)
+        paper = CCCPSolver(ap).solve(mode="paper")
+        sols["cccp_paper"] = paper
+        row.update(alpha_cccp_paper=paper.alpha, rho_cccp_paper=paper.params[0]["rho"],
+                   outcome_cccp_paper=cccp_outcome(paper, a_ref, ap.settings.alpha_rtol)["status"],
+                   iter_cccp_paper=sum(1 for r in paper.iterates if int(r.get("iteration", 0)) >= 1))
+    except (InfeasibleError, SolverError) as err:
+        row["outcome_cccp_paper"] = "infeasible"
+        notes.append(f"CCCP (paper's procedure) found no feasible alpha: {err}")
+    row["time_cccp_paper_s"] = time.perf_counter() - t0
+    row["exact_proved"] = bool(opt.exact)
     a_n, a_c, a_s = row["alpha_nlp"], row["alpha_cccp"], row["alpha_scan"]
     tol = ap.settings.alpha_rtol
     if a_n is not None and a_c is not None:
@@ -231,7 +254,35 @@ def compare(ap, s: Setting) -> tuple[dict, dict]:
         notes.append(f"{lower} ends {100 * gap:.3g} % below the dense scan's best alpha (a local optimum / "
                      f"stationary point from rho0 = {s.rho0:g})")
     row["notes"] = "; ".join(notes)
+    row["verdict"] = verdict(row)
     return row, {**sols, "profile": (rho, alpha), "band": band, "optimum": opt}
+
+
+def verdict(row: dict) -> str:
+    """One sentence per setting: who reaches the global check's maximum, who does not and why.
+
+    Parameters
+    ----------
+    row : dict
+        A row of :func:`compare` (keys :data:`COLUMNS`).
+    """
+    a_ex = row["alpha_exact"] or 0.0
+    if not a_ex:
+        return ("No filter satisfies the circle and Gershgorin conditions (20)-(21) here: "
+                + ("both solvers say so." if row["alpha_nlp"] is None and row["alpha_cccp"] is None
+                   else "a solver still answered (see the notes)."))
+    parts = []
+    for key, label in (("alpha_nlp", "IPOPT"), ("alpha_cccp", "the certified CCCP"),
+                       ("alpha_cccp_paper", "the CCCP as the paper states it")):
+        a = row[key]
+        if a is None:
+            parts.append(f"{label} gave no answer")
+        elif a >= 0.99 * a_ex:
+            parts.append(f"{label} reaches it ({100 * (a / a_ex - 1):+.2g} %)")
+        else:
+            parts.append(f"{label} stops {100 * (1 - a / a_ex):.3g} % below it")
+    proved = "proved within 1 %" if row.get("exact_proved") else "best found"
+    return f"Global maximum alpha {a_ex:.4g} ({proved}) at rho {cell(row['rho_exact'])}: " + "; ".join(parts) + "."
 
 
 # --- outputs --------------------------------------------------------------------------------------
@@ -287,14 +338,14 @@ def run(out_dir, reduced: bool = False, progress: bool = False, settings: Sequen
         ``figures`` (alpha-profile PNGs by setting), ``f0_hz``, ``base_time_s`` (pipeline stages),
         ``wall_time_s``.
     """
-    from casapeak.report.plots import alpha_profile
+    from casapeak.report.plots import draw_alpha_profile, save_png
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cases = unique_cases(default_settings(reduced) if settings is None else settings, "setting")
     t0 = time.perf_counter()
     base = Base(out, reduced, progress and sys.stderr.isatty(), log)
-    rows, figures = [], {}
+    rows, figures, sizes = [], {}, {}
     for s in cases:
         ap = base.problem(s)
         row, sols = compare(ap, s)
@@ -304,14 +355,79 @@ def run(out_dir, reduced: bool = False, progress: bool = False, settings: Sequen
         rho, alpha = sols["profile"]
         if s.profile and np.isfinite(alpha).any():
             marks = {lab: (sols[k].params[0]["rho"], sols[k].alpha_certified)
-                     for k, lab in (("nlp", "NLP (IPOPT)"), ("cccp", f"CCCP from rho0={s.rho0:g}")) if k in sols}
+                     for k, lab in (("nlp", "NLP (IPOPT)"), ("cccp", f"CCCP from rho0={s.rho0:g}"),
+                                    ("cccp_paper", "CCCP, paper's procedure")) if k in sols}
+            if "cccp_paper" in marks:         # its alpha is the one its feasible steps reached
+                marks["CCCP, paper's procedure"] = (sols["cccp_paper"].params[0]["rho"], sols["cccp_paper"].alpha)
             marks["exact maximum"] = (sols["optimum"].params[0]["rho"], sols["optimum"].alpha)
-            figures[s.name] = alpha_profile(out / f"alpha_profile_{_slug(s.name)}.png", rho, alpha,
-                                            near_optimal_band=sols["band"], markers=marks,
-                                            title=f"alpha vs rho: {s.name} (f0 {base.f0_hz:.3g} Hz)")
+            drawn = draw_alpha_profile(rho, alpha, near_optimal_band=sols["band"], markers=marks,
+                                       title=f"alpha vs rho: {s.name} (f0 {base.f0_hz:.3g} Hz)")
+            figures[s.name] = save_png(drawn, out / f"alpha_profile_{_slug(s.name)}.png")
+            sizes[s.name] = (drawn.size_in[0], drawn.smallest_text_pt(draw=False))
     files = write_tables(rows, out, base.f0_hz)
+    files["html"] = write_report(rows, figures, out / "nlp_vs_cccp.html", base.f0_hz, sizes)
     return {"rows": rows, "files": files, "figures": figures, "f0_hz": base.f0_hz, "base_time_s": base.base_time_s,
             "wall_time_s": time.perf_counter() - t0}
+
+
+def write_report(rows: Sequence[dict], figures: dict, path: Path, f0_hz: float | None = None,
+                 sizes: dict | None = None) -> Path:
+    """The comparison as one self-contained HTML report (``casapeak.report.document.Report``): a verdict
+    per setting in words, four short tables (alpha, the filter, effort, what decided the certified
+    CCCP's tests) and the alpha profiles inline.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        :func:`compare`'s rows.
+    figures : dict
+        Setting name -> alpha-profile PNG.
+    path : Path
+        The HTML file.
+    f0_hz : float, optional
+        The filter frequency, Hz.
+    sizes : dict, optional
+        Setting name -> (drawn width in inches, smallest text in pt) of its figure.
+    """
+    from casapeak.report.document import Report
+
+    rep = Report("IPOPT against the CCCP: the certified variant and the paper's own procedure")
+    rep.paragraph("Each setting changes one thing from the paper's baseline (4 dB / 20 deg, 1000 grid points, alpha "
+                  "in [1e5, 1e7], start rho = 1e-6, |d| interpolated between FFT bins) on the shipped stage's x "
+                  f"axis{'' if f0_hz is None else f', one peak filter at f0 = {f0_hz:.4g} Hz'}. Three runs per "
+                  "setting, each from the paper's start and none restarted: IPOPT on the exact NLP; the certified "
+                  "CCCP (each bisection test starts from the best point so far, and the closed-form alpha*(q) of "
+                  "the point a test ends at may raise the bracket's lower end); and the CCCP exactly as the paper "
+                  "states it (every tested alpha decided by the convex inner approximations from the paper's "
+                  "start; the lower end raised only by a feasible step). The reference is the global check's "
+                  "maximum of the closed-form alpha*.")
+    rep.heading("Verdict per setting", 2)
+    rep.summary([(r["setting"], r["verdict"]) for r in rows], caption="In words")
+    rep.heading("Tables", 2)
+    rep.table(["setting", "global maximum", "IPOPT", "CCCP certified", "CCCP paper's procedure", "paper's outcome"],
+              [[r["setting"], r["alpha_exact"], r["alpha_nlp"], r["alpha_cccp"], r["alpha_cccp_paper"],
+                r["outcome_cccp_paper"]] for r in rows], caption="alpha of each run (certified) and the global maximum")
+    rep.table(["setting", "rho (global)", "rho IPOPT", "rho CCCP", "rho CCCP paper", "rho within 1 % of the maximum"],
+              [[r["setting"], r["rho_exact"], r["rho_nlp"], r["rho_cccp"], r["rho_cccp_paper"],
+                "" if r["flat_rho_lo"] is None else f"[{r['flat_rho_lo']:.3g}, {r['flat_rho_hi']:.3g}]"] for r in rows],
+              caption="the filter's rho: where the optimum is flat the runs may differ in rho at the same alpha")
+    rep.table(["setting", "IPOPT iterations", "IPOPT s", "CCCP steps", "CCCP s", "CCCP paper steps", "CCCP paper s"],
+              [[r["setting"], r["iter_nlp"], r["time_nlp_s"], r["iter_cccp"], r["time_cccp_s"], r["iter_cccp_paper"],
+                r["time_cccp_paper_s"]] for r in rows], caption="effort (times include building each solver)")
+    rep.table(["setting", "bisection tests decided by"], [[r["setting"], r["decided_by_cccp"] or ""] for r in rows],
+              caption="the certified CCCP: what decided each bisection test (start point, feasible step, "
+                      "certificate, infeasible)")
+    notes = [(r["setting"], r["notes"]) for r in rows if r["notes"]]
+    if notes:
+        rep.heading("Notes", 2)
+        rep.summary(notes, caption="What the runs reported")
+    if figures:
+        rep.heading("alpha against rho", 2)
+        for name, p in figures.items():
+            w_in, text_pt = (sizes or {}).get(name, (None, None))
+            rep.figure(p, f"{name}: the largest feasible alpha per rho (eta = 0, w0 fixed), the runs marked",
+                       width_in=w_in, min_text_pt=text_pt)
+    return Path(rep.write_html(path))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -117,10 +117,37 @@ def test_report_of_a_2x2_plant_in_mm_in_headless_chromium(stranger_study, tmp_pa
     _check_in_browser(stranger_study, tmp_path, min_figures=8)
 
 
+def test_nlp_vs_cccp_report_in_headless_chromium(tmp_path):
+    # the study's report (studies/nlp_vs_cccp.py) from two made-up rows and one profile figure
+    import numpy as np
+
+    from casapeak.report.plots import draw_alpha_profile, save_png
+    from studies import nlp_vs_cccp
+
+    rho = np.logspace(-6, 0, 60)
+    drawn = draw_alpha_profile(rho, 8e5 * (1 + 0.1 * np.log10(rho) / 6), markers={"NLP (IPOPT)": (1.0, 8e5)},
+                               title="alpha vs rho: baseline")
+    png = save_png(drawn, tmp_path / "alpha_profile_baseline.png")
+    rows = []
+    for name, a in (("baseline", 8.3e5), ("grid 2000", 8.4e5)):
+        r = {k: None for k in nlp_vs_cccp.COLUMNS}
+        r.update(setting=name, alpha_exact=a, rho_exact=1.0, alpha_nlp=a, alpha_cccp=a, alpha_cccp_paper=0.996 * a,
+                 outcome_cccp_paper="converged", exact_proved=True, notes="", decided_by_cccp="certificate 1")
+        r["verdict"] = nlp_vs_cccp.verdict(r)
+        rows.append(r)
+    html = nlp_vs_cccp.write_report(rows, {"baseline": png}, tmp_path / "nlp_vs_cccp.html", 6.665,
+                                    {"baseline": (drawn.size_in[0], drawn.smallest_text_pt(draw=False))})
+    assert "the CCCP as the paper states it reaches it (-0.4 %)" in html.read_text()
+    _check_html_in_browser(html, tmp_path, min_figures=1)
+
+
 def _check_in_browser(run: Path, tmp_path: Path, min_figures: int) -> None:
     folder = tmp_path / "run"
     shutil.copytree(run, folder)
-    html = study_report(folder)[0]
+    _check_html_in_browser(study_report(folder)[0], tmp_path, min_figures)
+
+
+def _check_html_in_browser(html: Path, tmp_path: Path, min_figures: int) -> None:
     profile = tmp_path / "chromium-profile"
     profile.mkdir()
     proc, ws_url = _start_chromium(profile)

@@ -232,3 +232,17 @@ def test_studies_refuse_two_cases_of_one_name_before_any_work(tmp_path):
     assert not any((tmp_path / "nvc").glob("*.csv"))
     distinct = twins[:2]
     assert unique_cases(iter(distinct), "setting") == distinct
+
+
+def test_nlp_vs_cccp_report_and_the_paper_mode(solvers):
+    # the HTML report holds each setting's verdict in words and both profiles inline; the CCCP as the
+    # paper states it runs beside the certified variant, and no iterate breaks the inner check
+    _, res = solvers
+    html = res["files"]["html"].read_text()
+    for r in res["rows"]:
+        assert r["verdict"] and r["verdict"] in html.replace("&#x27;", "'")
+        assert r["outcome_cccp_paper"] in ("converged", "stalled", "bracket_top_feasible", "never_iterated")
+        assert r["alpha_cccp_paper"] <= r["alpha_cccp"] * (1 + 1e-9)
+        assert "inner-approximation" not in r["notes"]
+        assert r["decided_by_cccp"]
+    assert html.count("data:image/png;base64,") == len(res["figures"])
