@@ -74,6 +74,13 @@ class GlobalOptimum:
         Every evaluated point, its ``alpha_star`` and its worst circle/Gershgorin margin (used by
         the tie-breaks).
     wall_time_s : float
+    exact : bool
+        The maximum is PROVED within the tolerance by an upper bound over all the filters'
+        parameters (:mod:`casapeak.design.global_bound`); False: the best found.
+    upper_bound : float
+        That upper bound of the exact maximum (NaN with a free ``w0``: no bound).
+    bound : dict
+        :meth:`casapeak.design.global_bound.GapBound.to_dict` (empty without a bound).
     """
 
     alpha: float

@@ -48,6 +48,8 @@ MODULE_TESTS = {
                                    "tests/test_global_check.py"],
     "casapeak/design/global_check.py": ["tests/test_global_check.py"],
     "casapeak/evaluate.py": ["tests/test_evaluate.py"],
+    "casapeak/design/cccp.py": ["tests/test_cccp_modes.py", "tests/test_free_frequency.py"],
+    "casapeak/design/global_bound.py": ["tests/test_global_bound.py"],
 }
 
 _M = "casapeak/margins.py"
@@ -55,6 +57,8 @@ _S = "casapeak/spectrum.py"
 _P = "casapeak/design/problem.py"
 _E = "casapeak/evaluate.py"
 _G = "casapeak/design/global_check.py"
+_C = "casapeak/design/cccp.py"
+_B = "casapeak/design/global_bound.py"
 
 MUTANTS: list[Mutant] = [
     # --- casapeak/margins.py: crossings, margins, circle (eqs. 2-3), Gershgorin (eqs. 9-11) ----------
@@ -153,14 +157,22 @@ MUTANTS: list[Mutant] = [
            "sensitivity row (28): |G Fn| instead of |Fd| (T instead of S)"),
     Mutant(_P, "block[:, 6], block[:, 7] = w0c[idx], w1c[idx]", "block[:, 6], block[:, 7] = w1c[idx], w0c[idx]",
            "W0 and W1 swapped (alpha on the stability rows)"),
-    Mutant(_P, "eta = spec.eta_max * etas", "eta = etas", "eta not unscaled from the solver coordinate"),
-    Mutant(_P, "real = (w0 ** 2 - wk ** 2) * sc", "real = (w0 ** 2 + wk ** 2) * sc", "eq. (1): sign of s^2"),
-    Mutant(_P, "fn = _cmul(fn, (real, 2 * rho * w0 * wk * sc))", "fn = _cmul(fn, (real, rho * w0 * wk * sc))",
+    Mutant(_P, "fd = _cmul(fd, (real, 2 * w0n * spec.eta_max * b1 * wk * sc))",
+           "fd = _cmul(fd, (real, 2 * w0n * b1 * wk * sc))", "eta not unscaled from the solver coordinate"),
+    Mutant(_P, "real = (w0n ** 2 * a0 - wk ** 2) * sc", "real = (w0n ** 2 * a0 + wk ** 2) * sc", "eq. (1): sign of s^2"),
+    Mutant(_P, "fn = _cmul(fn, (real, 2 * w0n * a1 * wk * sc))", "fn = _cmul(fn, (real, w0n * a1 * wk * sc))",
            "eq. (1): factor 2 dropped in the numerator damping"),
-    Mutant(_P, "fd = _cmul(fd, (real, 2 * eta * w0 * wk * sc))", "fd = _cmul(fd, (real, -2 * eta * w0 * wk * sc))",
+    Mutant(_P, "fd = _cmul(fd, (real, 2 * w0n * spec.eta_max * b1 * wk * sc))",
+           "fd = _cmul(fd, (real, -2 * w0n * spec.eta_max * b1 * wk * sc))",
            "eq. (1): denominator conjugated (unstable filter)"),
-    Mutant(_P, "fn = _cmul(fn, (real, 2 * rho * w0 * wk * sc))", "fn = _cmul(fn, (real, 2 * rho * w0n * wk * sc))",
-           "eq. (1): numerator at the nominal w0, not the free one"),
+    Mutant(_P, "x_of_q += [(w0 / w0n) ** 2, rho * w0 / w0n, etas * w0 / w0n]",
+           "x_of_q += [(w0 / w0n) ** 2, rho, etas * w0 / w0n]",
+           "eq. (1): numerator damping at the nominal w0, not the free one"),
+    Mutant(_P, "return np.array([[-rho / (2 * x0), 1 / r, 0.0]", "return np.array([[rho / (2 * x0), 1 / r, 0.0]",
+           "free w0: chain rule d rho / d x0 with the wrong sign"),
+    Mutant(_P, "                        c[:, k] -= c[:, k - ((k // 4 ** j) % 4) * 4 ** j]",
+           "                        c[:, k] += c[:, k - ((k // 4 ** j) % 4) * 4 ** j]",
+           "free w0: multi-affine coefficients with the wrong sign"),
     Mutant(_P, "sc = 1.0 / (ca.fabs(w0n ** 2 - wk ** 2) + w0n * wk)", "sc = 1.0 / (w0n ** 2 - wk ** 2 + w0n * wk)",
            "row scale without the absolute value (negative above 1.6 w0)",
            equivalent="every row is homogeneous in (Fn, Fd): a negative scale multiplies U and V by the same "
@@ -192,6 +204,22 @@ MUTANTS: list[Mutant] = [
     Mutant(_P, 'F = F * PeakFilter(p["freq_hz"], p["rho"], p["eta"]).frequency_response(self.omega)',
            'F = F / PeakFilter(p["freq_hz"], p["rho"], p["eta"]).frequency_response(self.omega)',
            "reported L F with the filter inverted"),
+
+    # --- casapeak/design/cccp.py: the paper's procedure, a free w0's bounds ------------------------------
+    Mutant(_C, "start = b.q0 if b.paper else b.q_ok", "start = b.q_ok", "paper mode: tests start from the best point"),
+    Mutant(_C, "certificates = certificates and not paper", "certificates = certificates",
+           "paper mode: certificates raise alpha_ok"),
+    Mutant(_C, "self.x[1] >= self.tangent[0] + self.tangent[1] * self.x[0]]", "self.x[1] >= 0]",
+           "free w0: rho >= rho_min dropped from the convex step"),
+    Mutant(_C, "    return INNER_TOL * max(1.0, abs(float(t)))", "    return INNER_TOL",
+           "inner-approximation check absolute (broken by the solver's relative accuracy)"),
+
+    # --- casapeak/design/global_bound.py: the vertex bound ----------------------------------------------
+    Mutant(_B, "vmax = np.sqrt(np.max(aV2.reshape(rows.size, nb, nc), axis=2))",
+           "vmax = np.sqrt(np.min(aV2.reshape(rows.size, nb, nc), axis=2))", "max |V| over a box from its best vertex"),
+    Mutant(_B, "infeasible = np.any(ap.row_w0[circle_rows, None] * umin[ns:, None] > vmax[ns:], axis=0)",
+           "infeasible = np.any(ap.row_w0[circle_rows, None] * umin[ns:, None] < vmax[ns:], axis=0)",
+           "circle pruning reversed (feasible boxes cut)"),
 
     # --- casapeak/evaluate.py: eq. (30) T = (I + P F C)^-1 (I + P C) ----------------------------------
     Mutant(_E, "M = Dd + PC * Fn[None, :, :]", "M = Dd + PC * Fd[None, :, :]", "eq. (30): F dropped from I + P F C"),
