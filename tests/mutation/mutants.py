@@ -45,7 +45,7 @@ MODULE_TESTS = {
     "casapeak/margins.py": ["tests/test_margins.py", "tests/test_design_problem.py"],
     "casapeak/spectrum.py": ["tests/test_spectrum.py"],
     "casapeak/design/problem.py": ["tests/test_design_problem.py", "tests/test_design_exact.py",
-                                   "tests/test_global_check.py"],
+                                   "tests/test_global_check.py", "tests/test_free_frequency.py"],
     "casapeak/design/global_check.py": ["tests/test_global_check.py"],
     "casapeak/evaluate.py": ["tests/test_evaluate.py"],
     "casapeak/design/cccp.py": ["tests/test_cccp_modes.py", "tests/test_free_frequency.py"],
