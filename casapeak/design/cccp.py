@@ -2,7 +2,7 @@
 
 Each row of the problem (see ``casapeak.design.problem``) reads ``W |U(q)| - |V(q)| <= 0`` with
 ``U``, ``V`` affine in the parameters ``x = (rho_j, eta_j / eta_max_j)`` of one filter ``j`` when
-the others are held (and ``w0`` fixed). ``W |U|`` is convex; the subtracted ``|V|`` is replaced by
+the others are held (``w0`` fixed; a free ``w0``: below). ``W |U|`` is convex; the subtracted ``|V|`` is replaced by
 its linearisation at the previous iterate, ``|V| >= Re(conj(V_prev) V) / |V_prev|`` (eqs. 25, 27,
 29, with the plain modulus in the denominator where (25) prints ``|...|^*``, and ``Fd(eta_l)``
 in the new term of (29) where the paper prints ``Fd(eta_{l-1})``, by the pattern of (25) and (27)). The linearised row is a second-order cone and an inner approximation: a point it
@@ -22,7 +22,12 @@ normalisation ``n_r = |V_r|`` fixed at the start of each alpha, so the merit
 when the exact check on the full grid passes (never on the linearised slack). The inner loop
 stops as converged-infeasible when the merit stops decreasing (by ``cccp_tol``, or after three
 iterations by less than 1 % of itself). Several filters per axis are updated one at a time
-(block coordinate). A free ``w0`` is held at its start value here (the NLP moves it).
+(block coordinate). A filter with a free ``w0`` moves in its filter coordinates
+``x = ((w0/w0n)^2, rho w0/w0n, (eta/eta_max) w0/w0n)``, i.e. ``(a0, a1, b1) = (w0^2, 2 rho w0, 2 eta w0)``
+scaled, in which ``Fn = s^2 + a1 s + a0`` and ``Fd = s^2 + b1 s + a0`` are affine jointly, so the step
+stays a cone program; the bounds (23) and the band in these coordinates are in :class:`_Step`
+(``rho = a1 / (2 sqrt(a0))`` is not linear: ``rho <= rho_max`` is ``a1 <= 2 rho_max sqrt(a0)``, convex;
+``rho >= rho_min`` is concave and linearised at the previous iterate, an inner approximation).
 
 The CCCP is local (paper section 5): from the paper's start ``rho = 1e-6`` it can stop at a
 stationary point where ``|V|`` has zero slope in rho at the binding row (then the linearisation

@@ -166,8 +166,7 @@ def _split(boxes: np.ndarray) -> np.ndarray:
 def _rows_for_bound(ap: AxisProblem, Q: np.ndarray, extra_sens: np.ndarray, per_point: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """The sensitivity rows that bind and the circle rows that fail worst at sample points ``Q``."""
     U, V = ap.batch_abs2_uv(Q)
-    s_rows, c_rows = ap.sensitivity_rows, ap.kind_rows[0][1] if ap.kind_rows and ap.kind_rows[0][0] == "circle" \
-        else np.array([], dtype=int)
+    s_rows, c_rows = ap.sensitivity_rows, np.nonzero(ap.row_kind == 0)[0]
     with np.errstate(divide="ignore", invalid="ignore"):
         a = V[s_rows] / (ap.row_w1[s_rows, None] ** 2 * U[s_rows])
         order = np.argsort(np.where(np.isnan(a), np.inf, a), axis=0)[:per_point]
@@ -244,7 +243,9 @@ def bound_maximum(problem: AxisProblem, alpha_lb: float, q_lb: np.ndarray, tol: 
         a_c = ap.batch_alpha_star(centres)
         if a_c.max() > best_a:
             best_a, best_q = float(a_c.max()), centres[int(np.argmax(a_c))]
-    upper = max(best_a, ub_done, float(np.max(ub[open_], initial=0.0)) if not proved else ub_done)
+    # the exact maximum lies below the largest bound of the final partition (the boxes pruned and,
+    # when the budget ran out, the boxes still open)
+    upper = max(best_a, ub_done, 0.0 if proved else float(np.max(ub[open_], initial=0.0)))
     gap = 100.0 * (upper / best_a - 1.0) if best_a > 0 else float("inf")
     method = (f"branch and bound over {nf} filters' rho (log-spaced boxes, {n_init}^{nf} to start, eta over "
               f"[0, eta_max]): a box's bound is min over {sens.size} sensitivity rows of max|V| at its vertices / "

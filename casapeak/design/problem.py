@@ -23,7 +23,12 @@ For (26) ``r_g |Fd| = lambda |G Fn|`` because ``r_g`` itself contains ``Fn / Fd`
 Rows with ``W = 0`` (Gershgorin outside its band, zero disturbance) are dropped: they cannot bind.
 
 Each filter ``j`` contributes the problem coordinates ``q[3j:3j+3] = (rho_j, eta_j / eta_max_j,
-w0_j)``; the middle one is scaled so that the solvers see a number of order one, not 1e-9.
+w0_j)``; the middle one is scaled so that the solvers see a number of order one, not 1e-9. The
+row itself is written in the filter coordinates ``x_j = ((w0_j/w0n_j)^2, rho_j w0_j/w0n_j,
+(eta_j/eta_max_j) w0_j/w0n_j)`` (``w0n_j`` the spec's frequency), the scaled coefficients
+``(a0, a1, b1) = (w0^2, 2 rho w0, 2 eta w0)`` of ``Fn = s^2 + a1 s + a0`` and ``Fd = s^2 + b1 s + a0``:
+``U``, ``V`` are affine in each ``x_j`` (jointly in its three entries), even with ``w0`` free
+(:meth:`AxisProblem.x_from_q`; ``f_row`` is ``f_row_x`` at the polynomial ``x(q)``).
 With ``w0`` fixed, ``U`` and ``V`` are affine in ``(rho_j, eta_j)`` for each filter separately,
 which is what the CCCP (``casapeak.design.cccp``) uses; the IPOPT NLP (``casapeak.design.nlp``)
 uses the squared, smooth form ``|V|^2 - W^2 |U|^2 >= 0``. Both are generated from the casadi
