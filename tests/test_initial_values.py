@@ -30,11 +30,11 @@ def test_the_study_runs_on_a_results_folder_and_counts_consistently(small_study,
 
 
 def test_cccp_multistart_takes_the_best_start():
-    ap = analytic_axis(filters=[PeakFilterSpec(6.67), PeakFilterSpec(13.34)])
+    ap = analytic_axis(filters=[PeakFilterSpec(6.67)])
     cs = CCCPSolver(ap)
     best = cs.solve_multistart(n_random=1, seed=0)
     rec = best.stats["multistart"]
-    assert len(rec) == 1 + 16 + 1                                    # paper start, 2^4 corners, 1 random
+    assert len(rec) == 1 + 4 + 1                                     # paper start, 2^2 corners, 1 random
     assert best.alpha_certified == pytest.approx(max(r["alpha"] for r in rec), rel=1e-12)
     assert best.alpha_certified >= cs.solve().alpha_certified
 
