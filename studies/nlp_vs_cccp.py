@@ -272,15 +272,18 @@ def verdict(row: dict) -> str:
                 + ("both solvers say so." if row["alpha_nlp"] is None and row["alpha_cccp"] is None
                    else "a solver still answered (see the notes)."))
     parts = []
-    for key, label in (("alpha_nlp", "IPOPT"), ("alpha_cccp", "the certified CCCP"),
-                       ("alpha_cccp_paper", "the CCCP as the paper states it")):
-        a = row[key]
+    for key, rho_key, label in (("alpha_nlp", "rho_nlp", "IPOPT"), ("alpha_cccp", "rho_cccp", "the certified CCCP"),
+                                ("alpha_cccp_paper", "rho_cccp_paper", "the CCCP as the paper states it")):
+        a, rho = row[key], row[rho_key]
         if a is None:
             parts.append(f"{label} gave no answer")
         elif a >= 0.99 * a_ex:
             parts.append(f"{label} reaches it ({100 * (a / a_ex - 1):+.2g} %)")
         else:
-            parts.append(f"{label} stops {100 * (1 - a / a_ex):.3g} % below it")
+            why = ("it barely left its start: a stationary point of the linearisation, where |V| has almost no "
+                   "slope in rho" if rho is not None and row.get("rho0") and rho <= 10 * row["rho0"]
+                   else "a local optimum")
+            parts.append(f"{label} stops {100 * (1 - a / a_ex):.3g} % below it at rho {cell(rho)} ({why})")
     proved = "proved within 1 %" if row.get("exact_proved") else "best found"
     return f"Global maximum alpha {a_ex:.4g} ({proved}) at rho {cell(row['rho_exact'])}: " + "; ".join(parts) + "."
 
