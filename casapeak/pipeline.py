@@ -677,7 +677,9 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
 
     scan_summary, scan_arrays = study.load("scan")
     window = tuple(scan_summary["constant_velocity_window_s"])
-    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes)
+    e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes,
+                            window=study.config["design"]["spectrum_window"],
+                            detrend=study.config["design"]["spectrum_detrend"])
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
     S = (P @ C).sensitivity()
@@ -788,7 +790,8 @@ def _frequency_rule(dc: dict) -> str:
 
 def _filter_spec_options(dc: dict) -> dict:
     """The bounds (23) and start values of every filter, from ``[design]``."""
-    return {"rho_min": dc["rho_min"], "eta_max": dc["eta_max"], "rho_init": dc["rho_start"], "eta_init": dc["eta_start"]}
+    return {"rho_min": dc["rho_min"], "eta_max": dc["eta_max"], "rho_init": dc["rho_start"], "eta_init": dc["eta_start"],
+            "free_freq": dc["free_frequency"], "band_percent": float(dc["frequency_band_percent"])}
 
 
 def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, settings, solvers):

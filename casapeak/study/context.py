@@ -81,6 +81,11 @@ def scan_call(study: Study) -> tuple[Any, dict]:
               "feedforward_mass_kg": sc.feedforward_for(study.model_parameters(), study.tuning_plant_frd()),
               "disturbance": rec.disturbance or None, "start_where_fmu_starts": sc.start_m is None,
               "solver": "rk4" if "ModelExchange" in study.load("plant")[0]["kinds"] else "cs"}
+    floor = study.config["scan"].get("floor_vibration_rms_m_s2", "auto")
+    if not isinstance(floor, str):      # a level given: that level (0 = off) instead of the default
+        from casapeak.scan.noise import FloorVibration
+
+        kwargs["floor_vibration"] = FloorVibration(rms_m_s2=float(floor)) if floor > 0 else None
     return sc.setpoint(), kwargs
 
 
@@ -126,7 +131,8 @@ def error_spectrum_of(study: Study):
                         detrend=spec_summary["detrend"], t_window_s=tuple(spec_summary["t_window_s"]),
                         sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
     return error_spectrum(t_s, scan_arrays["error"], t_window_s=tuple(scan_summary["constant_velocity_window_s"]),
-                          axes=study.axes)
+                          axes=study.axes, window=study.config["design"]["spectrum_window"],
+                          detrend=study.config["design"]["spectrum_detrend"])
 
 
 def design_spectra(study: Study, P: FRD):
