@@ -138,7 +138,7 @@ MUTANTS: list[Mutant] = [
     Mutant(_S, "out[k] = max(out[k], mag[i0[k]:i1[k]].max())", "out[k] = min(out[k], mag[i0[k]:i1[k]].max())",
            "'band-max' takes the smaller value"),
     Mutant(_S, "delta = 0.5 * (a - c) / den", "delta = 0.5 * (c - a) / den", "parabolic peak refinement mirrored"),
-    Mutant(_S, "df = e_spec.freq_hz[1] - e_spec.freq_hz[0]", "df = e_spec.freq_hz[2] - e_spec.freq_hz[0]",
+    Mutant(_S, "df = float(e_spec.freq_hz[1] - e_spec.freq_hz[0])", "df = float(e_spec.freq_hz[2] - e_spec.freq_hz[0])",
            "parabolic refinement in units of two bins"),
 
     # --- casapeak/design/problem.py: the rows (24), (26), (28) and eq. (1) in them --------------------
