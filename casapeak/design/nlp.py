@@ -34,7 +34,7 @@ from casapeak.design.problem import AxisProblem, casadi_name
 from casapeak.design.solution import DesignSolution
 from casapeak.exceptions import SolverError, SpecificationError
 
-__all__ = ["DEFAULT_IPOPT_OPTIONS", "STABILITY_MARGIN", "NLPSolver", "solve_nlp"]
+__all__ = ["DEFAULT_IPOPT_OPTIONS", "STABILITY_MARGIN", "NLPSolver", "solve_nlp", "filter_variables"]
 
 #: IPOPT options used unless overridden. Quiet, and a tolerance well below the bisection's 1 %.
 #: ``honor_original_bounds``: IPOPT relaxes every bound by ``bound_relax_factor`` (1e-8) while it
@@ -51,6 +51,46 @@ DEFAULT_IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time"
 #: point lies on the feasible side; the exact check is never loosened. The alpha this costs is
 #: of order ``m`` (relative) and is reported (``stats['stability_margin']``).
 STABILITY_MARGIN = 1e-7
+
+
+def filter_variables(ap: AxisProblem, sym=ca.SX):
+    """IPOPT's scaled variables of the axis's filters (module docstring) and what they map to.
+
+    Per filter ``log rho``, ``eta / eta_max`` and, for a free frequency, ``log(w0 / w0_nominal)``.
+
+    Parameters
+    ----------
+    ap : AxisProblem
+        The axis problem (its filters and bounds (23)).
+    sym : casadi.SX or casadi.MX
+        The symbol type (MX where a ``casadi.Callback`` is called on them).
+
+    Returns
+    -------
+    (z, lb, ub, q, theta) : lists
+        The variables and their bounds; the problem coordinates ``(rho, eta / eta_max, w0)`` and the
+        physical ``(rho, eta, w0)`` per filter as expressions of them.
+    """
+    q_lo, q_hi = ap.q_bounds()
+    z, lb, ub, q, theta = [], [], [], [], []
+    for j, spec in enumerate(ap.filters):
+        lr, es = sym.sym(f"log_rho{j}"), sym.sym(f"eta_scaled{j}")
+        z += [lr, es]
+        lb += [np.log(spec.rho_min), 0.0]
+        ub += [np.log(spec.rho_max), q_hi[3 * j + 1]]
+        w0n = 2 * np.pi * spec.freq_hz
+        if spec.free_freq:
+            lw = sym.sym(f"log_w0{j}")
+            z.append(lw)
+            lb.append(np.log(q_lo[3 * j + 2] / w0n))
+            ub.append(np.log(q_hi[3 * j + 2] / w0n))
+            w0 = w0n * ca.exp(lw)
+        else:
+            w0 = sym(w0n)
+        rho = ca.exp(lr)
+        q += [rho, es, w0]
+        theta += [rho, es * spec.eta_max, w0]
+    return z, lb, ub, q, theta
 
 
 class NLPSolver:
@@ -91,23 +131,10 @@ class NLPSolver:
         lo_a, hi_a = ap.settings.alpha_bounds
         lbz.append(np.log(lo_a / self.alpha_ref) - np.log(1e3))
         ubz.append(np.log(hi_a / self.alpha_ref) + np.log(1e3))
-        q_lo, q_hi = ap.q_bounds()
-        for j, spec in enumerate(ap.filters):
-            lr = ca.SX.sym(f"log_rho{j}")
-            es = ca.SX.sym(f"eta_scaled{j}")
-            z_parts += [lr, es]
-            lbz += [np.log(spec.rho_min), 0.0]
-            ubz += [np.log(spec.rho_max), q_hi[3 * j + 1]]
-            w0n = 2 * np.pi * spec.freq_hz
-            if spec.free_freq:
-                lw = ca.SX.sym(f"log_w0{j}")
-                z_parts.append(lw)
-                lbz.append(np.log(q_lo[3 * j + 2] / w0n))
-                ubz.append(np.log(q_hi[3 * j + 2] / w0n))
-                w0 = w0n * ca.exp(lw)
-            else:
-                w0 = ca.SX(w0n)
-            q_parts += [ca.exp(lr), es, w0]
+        zf, lbf, ubf, q_parts, _ = filter_variables(ap, ca.SX)
+        z_parts += zf
+        lbz += lbf
+        ubz += ubf
         z = ca.vertcat(*z_parts)
         q = ca.vertcat(*q_parts)
         self.n_z = z.numel()

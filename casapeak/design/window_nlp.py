@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from casapeak.design import status as statuses
+from casapeak.design.nlp import filter_variables
 from casapeak.design.problem import AxisProblem, casadi_name
 from casapeak.design.window import WindowLoop
 from casapeak.exceptions import SpecificationError
@@ -117,26 +118,9 @@ class WindowSolve(dict):
 
 
 def _z_layout(ap: AxisProblem):
-    """Scaled variables per filter, as :class:`casapeak.design.nlp.NLPSolver`: log rho, eta / eta_max, log(w0 / w0n)."""
-    q_lo, q_hi = ap.q_bounds()
-    z, lb, ub, theta, q = [], [], [], [], []
-    for j, spec in enumerate(ap.filters):
-        lr, es = ca.MX.sym(f"log_rho{j}"), ca.MX.sym(f"eta_scaled{j}")
-        z += [lr, es]
-        lb += [np.log(spec.rho_min), 0.0]
-        ub += [np.log(spec.rho_max), q_hi[3 * j + 1]]
-        w0n = 2 * np.pi * spec.freq_hz
-        if spec.free_freq:
-            lw = ca.MX.sym(f"log_w0{j}")
-            z.append(lw)
-            lb.append(np.log(q_lo[3 * j + 2] / w0n))
-            ub.append(np.log(q_hi[3 * j + 2] / w0n))
-            w0 = w0n * ca.exp(lw)
-        else:
-            w0 = ca.MX(w0n)
-        rho = ca.exp(lr)
-        q += [rho, es, w0]
-        theta += [rho, es * spec.eta_max, w0]
+    """IPOPT's filter variables as :class:`casapeak.design.nlp.NLPSolver` scales them, in MX (the window's
+    ``Callback`` takes MX only)."""
+    z, lb, ub, q, theta = filter_variables(ap, ca.MX)
     return z, lb, ub, ca.vertcat(*q), ca.vertcat(*theta)
 
 

@@ -170,19 +170,20 @@ def read_run(folder) -> RunFiles:
     run.design_doc, run.design_arrays = load_design(folder / "design_export")
     run.export_digests = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
                           for p in sorted((folder / "design_export").glob("design*")) if p.is_file()}
-    verdict = folder / "verdict.json"
-    if verdict.exists():
-        try:
-            run.verdict = json.loads(verdict.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise ResultsError(f"{verdict} is unreadable ({err}); re-run the verdict stage") from err
-    ver = folder / "verification.json"
-    if ver.exists():
-        try:
-            run.verification = json.loads(ver.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise ResultsError(f"{ver} is unreadable ({err}); re-run the verification stage") from err
+    run.verdict = _optional_json(folder, "verdict")
+    run.verification = _optional_json(folder, "verification")
     return run
+
+
+def _optional_json(folder: Path, stage: str) -> dict | None:
+    """``folder/<stage>.json`` when present (None otherwise); ResultsError when it cannot be read."""
+    path = folder / f"{stage}.json"
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ResultsError(f"{path} is unreadable ({err}); re-run the {stage} stage") from err
 
 
 def run_status(manifest: dict, stages=REPORT_STAGES) -> str:
