@@ -1,0 +1,764 @@
+"""Fixed controllers tuned from the plant's FRD under the paper's MIMO conditions (preset "designed").
+
+Per axis ``i`` the structure is chosen from the diagonal element ``P_ii`` (loop delay included)::
+
+    PID (tamed D: a first-order lead in series with a PI) -> low-pass -> notch(es)
+
+- the plant's *type* (the slope of the trend of ``|P_ii|`` over the grid's lowest decade, in
+  multiples of -20 dB/decade) and its *steepest roll-off* (the trend's largest slope anywhere)
+  choose the structure: a plant whose trend never falls faster than -30 dB/decade (a current loop
+  ``1/(L s + R)``, a first-order lag) gets a PI (``kd = 0``); any other (a mass ``1/(m s^2)``, a
+  plant on springs above its suspension, a drivetrain) gets the PID with its tamed derivative;
+- lightly damped resonances of ``P_ii`` (:func:`casapeak.controllers.auto.find_resonances`) above
+  the start crossover get a notch with the resonance's own depth;
+- the gains ``kp, ki, kd`` and (for IPOPT) the corners of the derivative filter and of the
+  second-order low-pass are the variables of ONE symbolic CasADi problem.
+
+The problem of one axis, at every frequency ``w_k`` of the tuning grid (the design grid, extended
+to the sampled loop's Nyquist frequency where the plant has a state space), with
+``L = P_ii C_i`` carried as real and imaginary parts (no complex numbers reach the solvers):
+
+- (20) ``|L + sigma| >= r_m`` for the paper's margin circle (eqs. 2-3), and again for a *reserve*
+  circle (``reserve_gm_db`` / ``reserve_pm_deg``, larger margins) that leaves room for the peak
+  filters designed afterwards on these controllers;
+- (21) ``|1 + L| >= lambda |L|`` in the Gershgorin band ``[f_c / 2, 2 f_c)`` around the loop's
+  crossover (eqs. 9-11, ``lambda`` the interaction index of the n x n plant); the band follows the
+  crossover in an outer loop (solve, re-read ``f_c``, solve again while it moves);
+- realisability: every corner at most ``fs / min_samples_per_period``
+  (:meth:`casapeak.controllers.Block.check_sample_rate` then holds), gains >= 0.
+
+Each row is written as a logarithm (``log |L + sigma| - log r_m >= 0``), which keeps rows at
+``|L| ~ 1e3`` and at ``|L| ~ 1e-3`` on one scale. Objective (``objective``): ``"integral"``,
+the integral gain ``ki`` (low-frequency disturbance rejection; Hast, Astrom, Bernhardsson and Boyd
+2013 maximise it under the same kind of circle conditions), or ``"crossover"``, the loop gain at
+the start's crossover projected on its direction, ``Re(conj(L0) L) / |L0|`` (raises ``|L|`` near
+``f_c`` and with it the crossover).
+
+Solved by IPOPT with the corners free (nonlinear) and with them fixed (the gains only, a linear
+parametrisation), the latter also by the convex-concave procedure of
+:mod:`casapeak.controllers.designed_cccp`; the two fixed-corner answers are compared (the
+cross-check). After every solve the n x n closed loop is checked (:func:`casapeak.loop.closed_loop`
+on the state space, or the generalized Nyquist count on the FRD,
+:func:`casapeak.precondition.nyquist_unstable_poles`); an axis that makes it unstable is backed off
+toward its (stable) start point, ``x0 + t (x - x0)`` with ``t`` halved, until the loop is stable.
+The start point is the highest crossover, on a log-spaced set of candidates, at which the
+classical rule (integral zero at ``f_c / 8``; derivative zero at ``f_c / 3``, filter pole at
+``3 f_c``; low-pass at ``8 f_c``; ``|L(j w_c)| = 1``) meets every row: it is feasible, so the
+convex-concave procedure starts inside its inner approximation.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from casapeak.controllers.auto import find_resonances
+from casapeak.controllers.axis import AxisController, ControllerSet
+from casapeak.controllers.blocks import MIN_SAMPLES_PER_PERIOD, PID, LowPass, Notch
+from casapeak.exceptions import DimensionError, InfeasibleError, SpecificationError
+from casapeak.margins import circle, interaction_index, loop_margins
+
+__all__ = ["DesignedSettings", "AxisStructure", "AxisProblem", "DesignedResult", "design_controllers",
+           "choose_structure", "loop_rows"]
+
+logger = logging.getLogger(__name__)
+
+TWO_PI = 2.0 * math.pi
+OBJECTIVES = ("integral", "crossover")
+
+
+@dataclass(frozen=True)
+class DesignedSettings:
+    """What :func:`design_controllers` aims for, validated on construction.
+
+    Attributes
+    ----------
+    objective : {"integral", "crossover"}
+        Maximised: the integral gain ``ki``, or the loop gain at the start's crossover (module docstring).
+    circle_gm_db, circle_pm_deg : float
+        The paper's margin circle (eqs. 2-3), dB and deg.
+    reserve_gm_db, reserve_pm_deg : float
+        A second, larger circle the unfiltered loop also clears (room for the peak filters), dB and deg.
+    band_factors : (float, float)
+        The Gershgorin band ``[lo f_c, hi f_c)`` of eq. (21).
+    row_clearance : float
+        Each row holds with this much room in its logarithm (``1e-3``: 0.1 % in ``|.|``), so
+        that it holds between grid points too.
+    sample_rate_hz : float
+        The loop's sample rate, Hz.
+    min_samples_per_period : float
+        Every corner at most ``sample_rate_hz / min_samples_per_period``.
+    lowpass_damping : float
+        ``zeta`` of the second-order low-pass.
+    notch_zeta_pole, notch_zeta_zero_min : float
+        Width of a notch, and the least damping of its zeros.
+    max_notches : int
+        Per axis.
+    resonance_prominence_db, resonance_damping_max : float
+        A lightly damped resonance (:func:`casapeak.controllers.auto.find_resonances`).
+    free_corners : bool
+        IPOPT also moves the derivative filter's and the low-pass's corners.
+    crossover_candidates : int
+        Log-spaced candidates for the start point.
+    band_iterations : int
+        Outer solves while the Gershgorin band follows the crossover.
+    max_backoffs : int
+        Halvings of the step toward the solver's answer when the n x n loop is unstable.
+    gain_ratio_max : float
+        Each gain at most this multiple of its start value (keeps the linear steps bounded).
+    """
+
+    # One field per requirement (documented above).
+    objective: str = "integral"
+    circle_gm_db: float = 4.0
+    circle_pm_deg: float = 20.0
+    reserve_gm_db: float = 9.0
+    reserve_pm_deg: float = 40.0
+    band_factors: tuple = (0.5, 2.0)
+    row_clearance: float = 1e-3
+    sample_rate_hz: float = 10_000.0
+    min_samples_per_period: float = MIN_SAMPLES_PER_PERIOD
+    lowpass_damping: float = 0.7
+    notch_zeta_pole: float = 0.25
+    notch_zeta_zero_min: float = 0.01
+    max_notches: int = 4
+    resonance_prominence_db: float = 3.0
+    resonance_damping_max: float = 0.1
+    free_corners: bool = True
+    crossover_candidates: int = 60
+    band_iterations: int = 3
+    max_backoffs: int = 12
+    gain_ratio_max: float = 1e3
+
+    def __post_init__(self):
+        problems = []
+        if self.objective not in OBJECTIVES:
+            problems.append(f"objective must be one of {list(OBJECTIVES)}; got {self.objective!r}")
+        for name in ("sample_rate_hz", "min_samples_per_period", "lowpass_damping", "notch_zeta_pole",
+                     "gain_ratio_max"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                problems.append(f"{name} must be a finite number > 0; got {v!r}")
+        if not (0 <= self.row_clearance < 0.5):
+            problems.append(f"row_clearance must be in [0, 0.5); got {self.row_clearance!r}")
+        lo, hi = self.band_factors
+        if not (0 < lo < 1 < hi):
+            problems.append(f"band_factors must be (lo, hi) with 0 < lo < 1 < hi; got {self.band_factors!r}")
+        for gm, pm in ((self.circle_gm_db, self.circle_pm_deg), (self.reserve_gm_db, self.reserve_pm_deg)):
+            try:
+                circle(gm, pm)
+            except SpecificationError as err:
+                problems.append(str(err))
+        if problems:
+            raise SpecificationError("DesignedSettings: " + "; ".join(problems))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def max_corner_hz(self) -> float:
+        """The highest corner a block may have at the sample rate, Hz (0.1 % inside the limit of
+        :meth:`casapeak.controllers.Block.check_sample_rate`, so a corner on its bound passes)."""
+        return 0.999 * self.sample_rate_hz / self.min_samples_per_period
+
+
+# --- the structure ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AxisStructure:
+    """The fixed structure of one axis, chosen from its plant (:func:`choose_structure`).
+
+    Attributes
+    ----------
+    kind : {"PI", "PID"}
+    plant_type : int
+        Slope of the trend of ``|P_ii|`` over the grid's lowest decade, in -20 dB/decade (0: a
+        current loop or a plant on springs, 2: a mass).
+    steepest_rolloff : float
+        Largest slope of the trend anywhere on the grid, in -20 dB/decade.
+    resonances_hz : tuple of float
+        The lightly damped resonances found.
+    """
+
+    kind: str
+    plant_type: int
+    steepest_rolloff: float
+    resonances_hz: tuple
+
+
+def _trend_slopes(h, omega):
+    """Slope of the running-median trend of ``log |h|`` against ``log w`` (in -20 dB/decade units)."""
+    from scipy.ndimage import median_filter
+
+    x = np.log(omega)
+    y = np.log(np.abs(h))
+    step = float(np.median(np.diff(x)))
+    win = max(5, int(round(math.log(2.0) / step)) | 1)
+    trend = median_filter(y, size=win, mode="nearest")
+    # slopes over a factor 2 in frequency, so a notch-like dip does not read as a roll-off
+    k = max(1, int(round(math.log(2.0) / step)))
+    return -(trend[k:] - trend[:-k]) / (x[k:] - x[:-k]), x
+
+
+def choose_structure(h, omega, settings: DesignedSettings | None = None) -> AxisStructure:
+    """The structure of one axis from its plant response (module docstring).
+
+    Parameters
+    ----------
+    h : array_like of complex, shape (n_freq,)
+        ``P_ii(j w)`` with the loop delay.
+    omega : array_like, shape (n_freq,)
+        rad/s, strictly increasing.
+    settings : DesignedSettings, optional
+        Its resonance detection settings.
+    """
+    s = DesignedSettings() if settings is None else settings
+    h = np.asarray(h, dtype=complex)
+    w = np.asarray(omega, dtype=float)
+    slopes, x = _trend_slopes(h, w)
+    low = x[: slopes.size] <= x[0] + math.log(10.0)
+    plant_type = int(np.clip(round(float(np.median(slopes[low]))), 0, 2))
+    steepest = float(np.max(slopes))
+    res = find_resonances(h, w, s.resonance_prominence_db, s.resonance_damping_max)
+    kind = "PI" if steepest < 1.5 else "PID"
+    return AxisStructure(kind, plant_type, steepest, tuple(r.freq_hz for r in res))
+
+
+# --- the rows -----------------------------------------------------------------------------------
+def loop_rows(Lr, Li, sigma_rm: list[tuple[float, float]], lam, band, log):
+    """The rows of one axis, each ``>= 0`` where it holds: (20) per circle at every frequency, then
+    (21) in the band. Works on numpy arrays and on CasADi expressions alike (``log`` is the
+    module's ``log``: ``np.log`` or ``casadi.log``).
+
+    Parameters
+    ----------
+    Lr, Li : array or CasADi expression, shape (n_freq,)
+        Real and imaginary part of ``L = P_ii C_i``.
+    sigma_rm : list of (float, float)
+        ``(sigma, r_m)`` of each circle (eqs. 2-3).
+    lam : ndarray, shape (n_freq,)
+        The interaction index (eq. 10).
+    band : ndarray of bool, shape (n_freq,)
+        The Gershgorin band.
+    log : callable
+        Elementwise logarithm.
+
+    Returns
+    -------
+    list of expressions
+        ``0.5 log((Lr + sigma)^2 + Li^2) - log r_m`` per circle, then
+        ``0.5 log((1 + Lr)^2 + Li^2) - 0.5 log(Lr^2 + Li^2) - log lambda`` at the band's points.
+    """
+    numeric = isinstance(Lr, np.ndarray)
+    if numeric:
+        const = np.asarray
+    else:
+        import casadi as ca
+
+        const = ca.DM
+    rows = []
+    for sigma, r_m in sigma_rm:
+        rows.append(0.5 * log((Lr + sigma) ** 2 + Li ** 2) - math.log(r_m))
+    idx = np.nonzero(band)[0]
+    if idx.size:
+        lr = Lr[idx] if numeric else Lr[idx.tolist()]
+        li = Li[idx] if numeric else Li[idx.tolist()]
+        lam_b = np.maximum(np.asarray(lam, dtype=float)[idx], 1e-12)
+        rows.append(0.5 * log((1 + lr) ** 2 + li ** 2) - 0.5 * log(lr ** 2 + li ** 2) - const(np.log(lam_b)))
+    return rows
+
+
+@dataclass
+class AxisProblem:
+    """One axis's data: the fixed part of its loop and the parametrised blocks.
+
+    ``L(j w) = G(j w) PID(j w; kp, ki, kd, w_d) LP(j w; w_lp)``, ``G = P_ii prod(notches)``.
+
+    Attributes
+    ----------
+    name : str
+    omega : ndarray
+        The tuning grid, rad/s.
+    G : ndarray of complex
+        ``P_ii`` times the notches on the grid.
+    lam : ndarray
+        The interaction index on the grid.
+    structure : AxisStructure
+    notches : list of Notch
+    settings : DesignedSettings
+    """
+
+    name: str
+    omega: np.ndarray
+    G: np.ndarray
+    lam: np.ndarray
+    structure: AxisStructure
+    notches: list
+    settings: DesignedSettings
+
+    @property
+    def circles(self) -> list[tuple[float, float]]:
+        s = self.settings
+        return [circle(s.circle_gm_db, s.circle_pm_deg), circle(s.reserve_gm_db, s.reserve_pm_deg)]
+
+    def band(self, crossover_hz: float) -> np.ndarray:
+        f = self.omega / TWO_PI
+        lo, hi = self.settings.band_factors
+        return (f >= lo * crossover_hz) & (f < hi * crossover_hz)
+
+    # numeric responses ---------------------------------------------------------------------
+    def pid_basis(self, wd: float) -> np.ndarray:
+        """Complex ``(3, n_freq)``: the responses of ``kp = 1``, ``ki = 1``, ``kd = 1`` with the
+        derivative filter at ``wd`` rad/s (the PID is linear in its gains)."""
+        w = self.omega
+        return np.vstack([np.ones_like(w, dtype=complex), -1j / w, 1j * w / (1.0 + 1j * w / wd)])
+
+    def lowpass(self, wlp: float) -> np.ndarray:
+        w = self.omega
+        z = self.settings.lowpass_damping
+        return wlp * wlp / (wlp * wlp - w * w + 2j * z * wlp * w)
+
+    def loop(self, gains, wd: float, wlp: float) -> np.ndarray:
+        """``L`` on the grid for the gains ``(kp, ki, kd)`` and corners (rad/s)."""
+        return self.G * self.lowpass(wlp) * (np.asarray(gains, dtype=float) @ self.pid_basis(wd))
+
+    def controller(self, gains, wd: float, wlp: float) -> AxisController:
+        """The realisable :class:`AxisController` (blocks checked at the sample rate)."""
+        kp, ki, kd = (float(max(g, 0.0)) for g in gains)
+        if self.structure.kind == "PI":
+            kd = 0.0
+        fd = wd / TWO_PI
+        pid = PID(kp, ki, kd, fd if kd > 0 else None)
+        ctrl = AxisController(self.name, [pid, LowPass(wlp / TWO_PI, 2, self.settings.lowpass_damping),
+                                          *self.notches])
+        ctrl.check_sample_rate(self.settings.sample_rate_hz, self.settings.min_samples_per_period)
+        return ctrl
+
+    def rows_numeric(self, gains, wd, wlp, crossover_hz) -> np.ndarray:
+        L = self.loop(gains, wd, wlp)
+        return np.concatenate(loop_rows(L.real, L.imag, self.circles, self.lam, self.band(crossover_hz), np.log))
+
+
+def crossover_hz(L, omega) -> float:
+    """The highest gain crossover of ``L`` on the grid, Hz (nan without one)."""
+    m = loop_margins(L, omega)
+    return float(m.crossover_hz)
+
+
+# --- start point --------------------------------------------------------------------------------
+def _rule_point(prob: AxisProblem, fc: float, beta: float = 3.0, integral_ratio: float = 8.0):
+    """The classical rule's gains and corners at crossover ``fc`` (module docstring): derivative
+    zero at ``fc / beta``, its filter pole at ``beta fc``, integral zero at ``fc / integral_ratio``."""
+    s = prob.settings
+    wc = TWO_PI * fc
+    wmax = TWO_PI * s.max_corner_hz
+    wlp = min(8.0 * wc, wmax)
+    wd = min(beta * wc, wmax)
+    if prob.structure.kind == "PID":
+        kd_per_kp = beta / wc - 1.0 / (beta * wc)
+        unit = np.array([1.0, wc / integral_ratio, kd_per_kp])
+    else:
+        unit = np.array([1.0, wc / (integral_ratio / 2.0), 0.0])
+    k = np.argmin(np.abs(prob.omega - wc))
+    Lu = prob.loop(unit, wd, wlp)[k]
+    return unit / abs(Lu), wd, wlp
+
+
+#: The rule's shapes tried for the start point: (beta, integral_ratio).
+RULE_SHAPES = ((3.0, 8.0), (4.0, 8.0), (5.0, 10.0), (4.0, 16.0), (6.0, 16.0))
+
+
+def start_point(prob: AxisProblem, circles=None):
+    """Among the rule's points (every crossover candidate and :data:`RULE_SHAPES`) that meet every
+    row, the one with the best objective: ``(gains, wd, wlp, f_c)``.
+
+    Parameters
+    ----------
+    prob : AxisProblem
+    circles : list of (sigma, r_m), optional
+        Instead of the problem's own circles (the notch choice starts from the paper's circle only).
+    """
+    s = prob.settings
+    f = prob.omega / TWO_PI
+    hi = min(f[-1] / 3.0, s.max_corner_hz / 3.0)
+    lo = f[0] * 8.0
+    circles = prob.circles if circles is None else circles
+    best, best_obj, why = None, -math.inf, "no candidate"
+    shapes = RULE_SHAPES if prob.structure.kind == "PID" else ((3.0, 8.0), (3.0, 16.0))
+    for beta, ratio in shapes:
+        for fc in np.geomspace(lo, hi, s.crossover_candidates):
+            gains, wd, wlp = _rule_point(prob, float(fc), beta, ratio)
+            L = prob.loop(gains, wd, wlp)
+            fcl = crossover_hz(L, prob.omega)
+            if not math.isfinite(fcl):
+                continue
+            r = np.concatenate(loop_rows(L.real, L.imag, circles, prob.lam, prob.band(fcl), np.log))
+            if np.min(r) >= s.row_clearance:
+                cand = (gains, wd, wlp, fcl)
+                obj = objective_value(prob, gains, wd, wlp, cand)
+                if s.objective == "crossover":
+                    obj = fcl
+                if obj > best_obj:
+                    best, best_obj = cand, obj
+            else:
+                why = f"at {fc:.4g} Hz the worst row is {np.min(r):.3g}"
+    if best is None:
+        raise InfeasibleError(f"axis {prob.name!r}: no start point: the {prob.structure.kind} rule meets the circles "
+                              f"and the Gershgorin band at no crossover in [{lo:.4g}, {hi:.4g}] Hz ({why}); ask "
+                              "for smaller reserve margins")
+    return best
+
+
+# --- IPOPT ---------------------------------------------------------------------------------------
+def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
+    """One IPOPT solve; returns ``(gains, wd, wlp, objective, status)``.
+
+    Parameters
+    ----------
+    prob : AxisProblem
+    start : (gains, wd, wlp)
+        The start point (its gains scale the variables).
+    crossover : float
+        The Gershgorin band's centre, Hz.
+    free_corners : bool
+        Move ``wd`` and ``wlp`` too (nonlinear), else only the gains.
+    """
+    import casadi as ca
+
+    s = prob.settings
+    g0, wd0, wlp0 = np.asarray(start[0], dtype=float), float(start[1]), float(start[2])
+    scale = np.where(g0 > 0, g0, 1.0)
+    pid_on = np.array([1.0, 1.0, 1.0 if prob.structure.kind == "PID" else 0.0])
+    xg = ca.SX.sym("g", 3)
+    gains = xg * ca.DM(scale)
+    w = ca.DM(prob.omega)
+    if free_corners:
+        xc = ca.SX.sym("c", 2)  # log(w / w0)
+        wd = wd0 * ca.exp(xc[0])
+        wlp = wlp0 * ca.exp(xc[1])
+        x = ca.vertcat(xg, xc)
+    else:
+        wd, wlp, x = wd0, wlp0, xg
+    # PID: kp + kd (w^2/wd + j w)/(1 + w^2/wd^2) - j ki / w
+    den_d = 1 + (w / wd) ** 2
+    pr = gains[0] + gains[2] * (w ** 2 / wd) / den_d
+    pi = -gains[1] / w + gains[2] * w / den_d
+    # low-pass wlp^2 / (a + j b)
+    z = s.lowpass_damping
+    a = wlp ** 2 - w ** 2
+    b = 2 * z * wlp * w
+    den = a ** 2 + b ** 2
+    lr_, li_ = wlp ** 2 * a / den, -wlp ** 2 * b / den
+    cr, ci = pr * lr_ - pi * li_, pr * li_ + pi * lr_
+    Gr, Gi = ca.DM(prob.G.real), ca.DM(prob.G.imag)
+    Lr, Li = Gr * cr - Gi * ci, Gr * ci + Gi * cr
+    rows = loop_rows(Lr, Li, prob.circles, prob.lam, prob.band(crossover), ca.log)
+    g = ca.vertcat(*rows)
+    objective = _objective_expr(prob, gains, Lr, Li, start, ca)
+    lbx = [0.0, 0.0, 0.0]
+    ubx = [s.gain_ratio_max, s.gain_ratio_max, s.gain_ratio_max * pid_on[2]]
+    x0 = [1.0, 1.0, pid_on[2]]
+    if free_corners:
+        wmax = TWO_PI * s.max_corner_hz
+        lbx += [math.log(0.2), math.log(0.2)]
+        ubx += [math.log(wmax / wd0) if prob.structure.kind == "PID" else 0.0, math.log(wmax / wlp0)]
+        ubx = [max(u, 0.0) for u in ubx]
+        x0 += [0.0, 0.0]
+    solver = ca.nlpsol("designed", "ipopt", {"x": x, "f": -objective / _objective_scale(prob, start), "g": g},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500,
+                        "ipopt.tol": 1e-9})
+    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=s.row_clearance, ubg=ca.inf)
+    xv = np.asarray(sol["x"]).ravel()
+    gains_v = xv[:3] * scale
+    if free_corners:
+        wd_v, wlp_v = wd0 * math.exp(xv[3]), wlp0 * math.exp(xv[4])
+    else:
+        wd_v, wlp_v = wd0, wlp0
+    status = solver.stats()["return_status"]
+    return gains_v, wd_v, wlp_v, float(-sol["f"]) * _objective_scale(prob, start), status
+
+
+def _objective_scale(prob: AxisProblem, start) -> float:
+    return max(objective_value(prob, start[0], start[1], start[2], start), 1e-300)
+
+
+def _objective_expr(prob: AxisProblem, gains, Lr, Li, start, lib):
+    if prob.settings.objective == "integral":
+        return gains[1]
+    L0 = prob.loop(*start[:3])
+    k = int(np.argmin(np.abs(prob.omega - TWO_PI * start[3]))) if len(start) > 3 else int(np.argmax(np.abs(L0) < 1))
+    u = np.conj(L0[k]) / abs(L0[k])
+    return u.real * Lr[k] - u.imag * Li[k]
+
+
+def objective_value(prob: AxisProblem, gains, wd, wlp, start) -> float:
+    """The objective at a point (numeric twin of the solvers' objective).
+
+    Parameters
+    ----------
+    prob : AxisProblem
+    gains : (kp, ki, kd)
+    wd, wlp : float
+        Corners, rad/s.
+    start : tuple
+        The start point ``(gains, wd, wlp, f_c)`` (the crossover objective's direction).
+    """
+    L = prob.loop(gains, wd, wlp)
+    return float(_objective_expr(prob, np.asarray(gains, dtype=float), L.real, L.imag, start, np))
+
+
+# --- stability ----------------------------------------------------------------------------------
+def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float):
+    """(stable?, how): the n x n loop from the state space, else the Nyquist count on ``P``."""
+    cs = ControllerSet(controllers, list(axes))
+    if plant_abcd is not None:
+        from casapeak.loop import closed_loop
+
+        cl = closed_loop(plant_abcd, cs, None, delay_s)
+        return bool(cl.is_stable), f"state space (largest real part {cl.max_real_part:.4g} 1/s)"
+    from casapeak.precondition import nyquist_unstable_poles
+
+    L = P.response * cs.frequency_responses(P.omega)[None, :, :]
+    count = nyquist_unstable_poles(L, P.omega)
+    return bool(count.unstable_poles == 0), f"generalized Nyquist on the FRD (reliable: {count.reliable})"
+
+
+# --- the result ---------------------------------------------------------------------------------
+@dataclass
+class DesignedResult:
+    """What :func:`design_controllers` built.
+
+    Attributes
+    ----------
+    controllers : ControllerSet
+    axes : dict axis -> dict
+        Per axis: ``structure``, ``start``, ``ipopt_free``, ``ipopt_fixed``, ``cccp`` (each
+        ``gains``, ``corners_hz``, ``objective``, ``status``), ``crosscheck`` (the fixed-corner
+        objectives' relative difference), ``chosen``, ``backoff``, ``margins``, the worst row of
+        each kind, the controller's ``parameters``, ``transfer_function`` (num, den in s) and
+        ``state_space`` (A, B, C, D).
+    stability : dict
+        ``stable`` and ``source`` of the n x n loop with the chosen controllers.
+    settings : DesignedSettings
+    """
+
+    controllers: ControllerSet
+    axes: dict
+    stability: dict
+    settings: DesignedSettings = field(repr=False)
+
+
+def _point_dict(gains, wd, wlp, objective, status) -> dict:
+    return {"gains": {"kp": float(gains[0]), "ki": float(gains[1]), "kd": float(gains[2])},
+            "corners_hz": {"derivative_filter": wd / TWO_PI, "lowpass": wlp / TWO_PI},
+            "objective": float(objective), "status": status}
+
+
+def _rows_summary(prob: AxisProblem, gains, wd, wlp, fc) -> dict:
+    L = prob.loop(gains, wd, wlp)
+    rows = loop_rows(L.real, L.imag, prob.circles, prob.lam, prob.band(fc), np.log)
+    f = prob.omega / TWO_PI
+    out = {}
+    names = ["circle (20)", "reserve circle", "gershgorin (21)"]
+    for name, r, fk in zip(names, rows, [f, f, f[prob.band(fc)]]):
+        if r.size:
+            j = int(np.argmin(r))
+            out[name] = {"worst_log_margin": float(r[j]), "at_hz": float(fk[j])}
+    return out
+
+
+def _export(ctrl: AxisController) -> dict:
+    num, den = ctrl.coefficients()
+    A, B, C, D = ctrl.state_space()
+    return {"parameters": ctrl.describe(), "transfer_function": {"num": np.asarray(num).tolist(),
+                                                                 "den": np.asarray(den).tolist()},
+            "state_space": {"A": np.asarray(A).tolist(), "B": np.asarray(B).tolist(),
+                            "C": np.asarray(C).tolist(), "D": np.asarray(D).tolist()}}
+
+
+def _axis_problem(name, h, omega, lam, s: DesignedSettings) -> AxisProblem:
+    structure = choose_structure(h, omega, s)
+    prob = AxisProblem(name, omega, h.copy(), lam, structure, [], s)
+    # notches: resonances above the start crossover (found without notches), deepest first
+    fc0 = _start_or_nan(prob)[3]
+    if not math.isfinite(fc0):
+        raise InfeasibleError(f"axis {name!r}: the {structure.kind} rule meets the paper's circle and the Gershgorin "
+                              "band at no crossover candidate")
+    res = find_resonances(h, omega, s.resonance_prominence_db, s.resonance_damping_max)
+    above = [r for r in res if not math.isfinite(fc0) or r.freq_hz > 1.5 * fc0]
+    above = [r for r in above if r.freq_hz < s.max_corner_hz]
+    above = sorted(above, key=lambda r: -r.prominence_db)[: s.max_notches]
+    notches = [Notch(r.freq_hz, max(min(r.damping, 0.5 * s.notch_zeta_pole), s.notch_zeta_zero_min),
+                     s.notch_zeta_pole) for r in sorted(above, key=lambda r: r.freq_hz)]
+    G = h * np.prod([n.frequency_response(omega) for n in notches], axis=0) if notches else h.copy()
+    return AxisProblem(name, omega, G, lam, structure, notches, s)
+
+
+def _start_or_nan(prob):
+    try:
+        return start_point(prob, circles=prob.circles[:1])
+    except InfeasibleError:
+        return None, None, None, math.nan
+
+
+def design_axis(prob: AxisProblem) -> dict:
+    """Start point, IPOPT (corners free and fixed), the CCCP (fixed), the band's outer loop; the
+    point each gives (not yet checked for the n x n loop's stability).
+
+    Parameters
+    ----------
+    prob : AxisProblem
+    """
+    from casapeak.controllers.designed_cccp import solve_cccp
+
+    s = prob.settings
+    g0, wd0, wlp0, fc0 = start_point(prob)
+    start = (g0, wd0, wlp0, fc0)
+    out = {"start": {**_point_dict(g0, wd0, wlp0, objective_value(prob, g0, wd0, wlp0, start), "rule"),
+                     "crossover_hz": fc0}}
+    fc = fc0
+    candidates = {}
+    for label, free in (("ipopt_free", s.free_corners), ("ipopt_fixed", False)):
+        if label == "ipopt_free" and not free:
+            continue
+        fc = fc0
+        for _ in range(s.band_iterations):
+            gains, wd, wlp, obj, status = solve_ipopt(prob, start, fc, free)
+            fc_new = crossover_hz(prob.loop(gains, wd, wlp), prob.omega)
+            moved = not math.isclose(fc_new, fc, rel_tol=0.02)
+            fc = fc_new
+            if not moved:
+                break
+        candidates[label] = (gains, wd, wlp, fc)
+        out[label] = {**_point_dict(gains, wd, wlp, obj, status), "crossover_hz": fc,
+                      "rows_hold": bool(np.min(prob.rows_numeric(gains, wd, wlp, fc)) >= 0)}
+    # the CCCP on the fixed-corner problem, with the band of IPOPT's fixed-corner answer
+    fc_fixed = candidates["ipopt_fixed"][3]
+    cc = solve_cccp(prob, start, fc_fixed)
+    candidates["cccp"] = (cc["gains"], wd0, wlp0, crossover_hz(prob.loop(cc["gains"], wd0, wlp0), prob.omega))
+    out["cccp"] = {**_point_dict(cc["gains"], wd0, wlp0, cc["objective"], cc["status"]),
+                   "iterations": cc["iterations"], "crossover_hz": candidates["cccp"][3],
+                   "rows_hold": bool(np.min(prob.rows_numeric(cc["gains"], wd0, wlp0, fc_fixed)) >= 0)}
+    # cross-check of the linear case: both answers on the same problem (IPOPT's band)
+    a, b = out["ipopt_fixed"]["objective"], out["cccp"]["objective"]
+    out["crosscheck"] = {"objective_ipopt_fixed": a, "objective_cccp": b,
+                         "relative_difference": abs(a - b) / max(abs(a), abs(b), 1e-300),
+                         "agree": bool(abs(a - b) <= 0.01 * max(abs(a), abs(b)))}
+    out["_candidates"] = candidates
+    out["_start"] = start
+    return out
+
+
+def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=None, delay_s: float | None = None
+                       ) -> DesignedResult:
+    """Design the fixed controller of every axis (module docstring) and check the n x n loop.
+
+    Parameters
+    ----------
+    P : casapeak.frd.FRD, n x n
+        The plant with the loop delay on the tuning grid (axis ``i`` pairs input ``i`` with output
+        ``i``); the controllers are named after ``P.outputs``.
+    settings : DesignedSettings, optional
+    plant_abcd : dict with A, B, C, D, optional
+        The plant's state space (its first n inputs and outputs are the axes): the n x n loop's
+        stability is then judged from its poles, else by the Nyquist count on ``P``.
+    delay_s : float, optional
+        The loop delay for the state-space check, s (default :data:`casapeak.loop.LOOP_DELAY_S`).
+
+    Returns
+    -------
+    DesignedResult
+
+    Raises
+    ------
+    DimensionError
+        ``P`` is not square.
+    InfeasibleError
+        An axis has no start point, or no back-off makes the n x n loop stable.
+    """
+    from casapeak.loop import LOOP_DELAY_S
+
+    s = DesignedSettings() if settings is None else settings
+    if not isinstance(s, DesignedSettings):
+        raise SpecificationError(f"design_controllers: settings must be DesignedSettings; got {type(s).__name__}")
+    if not (hasattr(P, "response") and hasattr(P, "omega")):
+        raise DimensionError(f"design_controllers: P must be a casapeak FRD; got {type(P).__name__}")
+    n_out, n_in = P.shape
+    if n_out != n_in:
+        raise DimensionError(f"design_controllers: P must be square (one input per output); got {n_out}x{n_in}")
+    delay = LOOP_DELAY_S if delay_s is None else float(delay_s)
+    omega = P.omega
+    lam = np.asarray(interaction_index(P), dtype=float) if n_out > 1 else np.zeros(omega.size)
+    axes = list(P.outputs)
+    probs, results, failures = {}, {}, []
+    for i, name in enumerate(axes):
+        h = P.response[i, i]
+        if np.any(h == 0):
+            failures.append(f"axis {name!r}: P[{i}, {i}] is zero at some frequency; no loop to shape")
+            continue
+        try:
+            probs[name] = _axis_problem(name, h, omega, lam, s)
+            results[name] = design_axis(probs[name])
+        except InfeasibleError as err:
+            failures.append(str(err))
+    if failures:
+        raise InfeasibleError("design_controllers: " + "\n".join(failures))
+
+    def pick(name):
+        c = results[name]["_candidates"]
+        feasible = [k for k in ("ipopt_free", "ipopt_fixed", "cccp") if k in c and results[name][k]["rows_hold"]]
+        if not feasible:
+            return "start", results[name]["_start"]
+        best = max(feasible, key=lambda k: results[name][k]["objective"])
+        return best, c[best]
+
+    chosen = {a: pick(a) for a in axes}
+    t = {a: 1.0 for a in axes}
+
+    def blend(a):
+        g0, wd0, wlp0, _ = results[a]["_start"]
+        g1, wd1, wlp1, _ = chosen[a][1]
+        ta = t[a]
+        # corners blended in log: the back-off path stays between two realisable points
+        return (g0 + ta * (np.asarray(g1) - g0), wd0 * (wd1 / wd0) ** ta, wlp0 * (wlp1 / wlp0) ** ta)
+
+    def build():
+        return {a: probs[a].controller(*blend(a)) for a in axes}
+
+    ctrls = build()
+    stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
+    backoffs = 0
+    while not stable and backoffs < s.max_backoffs:
+        backoffs += 1
+        for a in axes:
+            t[a] *= 0.5
+        ctrls = build()
+        stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
+    if not stable:
+        raise InfeasibleError(f"design_controllers: the n x n closed loop stays unstable after {backoffs} back-offs "
+                              f"toward the start points ({how})")
+    summary = {}
+    for a in axes:
+        r = results[a]
+        prob = probs[a]
+        g, wd, wlp = blend(a)
+        L = prob.loop(g, wd, wlp)
+        m = loop_margins(L, omega)
+        fc = float(m.crossover_hz)
+        gm_up = m.gain_margins_db[m.phase_crossovers_hz > fc * 0.999]
+        summary[a] = {
+            "structure": asdict(prob.structure),
+            "notches_hz": [n.freq_hz for n in prob.notches],
+            **{k: r[k] for k in ("start", "ipopt_free", "ipopt_fixed", "cccp", "crosscheck") if k in r},
+            "chosen": chosen[a][0], "backoff_fraction": t[a],
+            "crossover_hz": fc, "phase_margin_deg": float(m.phase_margin_deg),
+            "gain_margin_db": float(np.min(gm_up)) if gm_up.size else math.inf,
+            "rows": _rows_summary(prob, g, wd, wlp, fc),
+            **_export(ctrls[a]),
+        }
+        logger.info("designed axis %s: %s, f_c %.3g Hz, PM %.1f deg, chosen %s", a, prob.structure.kind, fc,
+                    m.phase_margin_deg, chosen[a][0])
+    return DesignedResult(ControllerSet(ctrls, axes), summary, {"stable": stable, "source": how,
+                                                               "backoffs": backoffs}, s)
