@@ -26,7 +26,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
 STAGE_COMMANDS = ("F_x", "F_y", "T_z", "F_z", "T_x", "T_y")
-CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body", "coefficients")
+CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body", "coefficients", "designed")
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                               "PID, DOB, lead, notches), 'auto' (tuned per axis from the plant's own "
                                               "FRD), 'rigid-body' (PID + DOB + lead + low-pass per axis for a mass "
                                               "estimated from the FRD), 'coefficients' (controllers.coefficients "
-                                              "or controllers.frd)", choices=CONTROLLER_PRESETS),
+                                              "or controllers.frd), 'designed' (tuned from the FRD under "
+                                              "the circle and Gershgorin conditions)", choices=CONTROLLER_PRESETS),
         "coefficients": Field(dict, {}, "'coefficients': per axis {num, den} (continuous, powers of s), {num, den, "
                                         "sample_rate_hz} (discrete, powers of z) or {frd = path}"),
         "frd": Field(str, "", "'coefficients': one diagonal controller FRD file for every axis, instead"),

@@ -18,6 +18,8 @@ Controller factories are called with the :class:`casapeak.pipeline.Study` and re
   crossing over at ``controllers.target_crossover_hz`` (default: a third of the frequency where
   ``|P_ii|`` leaves the rigid-body line by 3 dB, at most ``sample_rate_hz / 200``);
 - ``"auto"``: loop-shaped per axis from the plant's FRD (:mod:`casapeak.controllers.auto`);
+- ``"designed"``: tuned per axis from the plant's FRD under (20) and (21) by IPOPT and a CCCP
+  (:mod:`casapeak.controllers.designed`);
 - ``"coefficients"``: given in the configuration as transfer-function coefficients or a measured
   FRD (:func:`casapeak.measured.controllers_from_spec`).
 """
@@ -363,11 +365,25 @@ def coefficient_controllers(study):
     return MeasuredControllers(C) if isinstance(C, FRD) else C
 
 
+def designed_controllers(study):
+    """Tuned per axis from the plant's FRD under (20) and (21) (``casapeak.controllers.designed``).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The study; the tuning's numbers per axis are kept as its ``tuning_details``.
+    """
+    from casapeak.controllers.designed import designed_controllers as factory
+
+    return factory(study)
+
+
 CONTROLLER_FACTORIES: dict[str, ControllerFactory] = {
     "stage-default": stage_default_controllers,
     "rigid-body": rigid_body_controllers,
     "auto": auto_controllers,
     "coefficients": coefficient_controllers,
+    "designed": designed_controllers,
 }
 
 

@@ -67,6 +67,9 @@ __all__ = ["DesignedSettings", "AxisStructure", "AxisProblem", "DesignedResult",
 logger = logging.getLogger(__name__)
 
 TWO_PI = 2.0 * math.pi
+#: What a (21) row outside the Gershgorin band is lifted by in the compiled problem (it then
+#: never binds: the rows are logarithms of ratios of order 1).
+OFF_BAND = 1e3
 OBJECTIVES = ("integral", "crossover")
 
 
@@ -128,7 +131,7 @@ class DesignedSettings:
     resonance_prominence_db: float = 3.0
     resonance_damping_max: float = 0.1
     free_corners: bool = True
-    crossover_candidates: int = 60
+    crossover_candidates: int = 40
     band_iterations: int = 3
     max_backoffs: int = 12
     gain_ratio_max: float = 1e3
@@ -311,18 +314,51 @@ class AxisProblem:
     # numeric responses ---------------------------------------------------------------------
     def pid_basis(self, wd: float) -> np.ndarray:
         """Complex ``(3, n_freq)``: the responses of ``kp = 1``, ``ki = 1``, ``kd = 1`` with the
-        derivative filter at ``wd`` rad/s (the PID is linear in its gains)."""
+        derivative filter at ``wd`` rad/s (the PID is linear in its gains).
+
+        Parameters
+        ----------
+        wd : float
+            The derivative filter's corner, rad/s.
+        """
         w = self.omega
         return np.vstack([np.ones_like(w, dtype=complex), -1j / w, 1j * w / (1.0 + 1j * w / wd)])
 
     def lowpass(self, wlp: float) -> np.ndarray:
+        """The second-order low-pass at ``wlp`` rad/s on the grid, complex ``(n_freq,)``.
+
+        Parameters
+        ----------
+        wlp : float
+            Its corner, rad/s.
+        """
         w = self.omega
         z = self.settings.lowpass_damping
         return wlp * wlp / (wlp * wlp - w * w + 2j * z * wlp * w)
 
+    def _fixed_and_basis(self, wd: float, wlp: float):
+        """``G LP`` and the PID basis, kept for the last corners asked (the start-point scan and
+        the solvers ask for the same corners many times)."""
+        key = (float(wd), float(wlp))
+        cache = self.__dict__.setdefault("_cache", {})
+        if key not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            cache[key] = (self.G * self.lowpass(wlp), self.pid_basis(wd))
+        return cache[key]
+
     def loop(self, gains, wd: float, wlp: float) -> np.ndarray:
-        """``L`` on the grid for the gains ``(kp, ki, kd)`` and corners (rad/s)."""
-        return self.G * self.lowpass(wlp) * (np.asarray(gains, dtype=float) @ self.pid_basis(wd))
+        """``L`` on the grid for the gains ``(kp, ki, kd)`` and corners (rad/s).
+
+        Parameters
+        ----------
+        gains : (kp, ki, kd)
+        wd, wlp : float
+            The derivative filter's and the low-pass's corners, rad/s.
+        """
+        fixed, b = self._fixed_and_basis(wd, wlp)
+        kp, ki, kd = (float(g) for g in gains)
+        return fixed * (kp * b[0] + ki * b[1] + kd * b[2])
 
     def controller(self, gains, wd: float, wlp: float) -> AxisController:
         """The realisable :class:`AxisController` (blocks checked at the sample rate)."""
@@ -367,7 +403,7 @@ def _rule_point(prob: AxisProblem, fc: float, beta: float = 3.0, integral_ratio:
 
 
 #: The rule's shapes tried for the start point: (beta, integral_ratio).
-RULE_SHAPES = ((3.0, 8.0), (4.0, 8.0), (5.0, 10.0), (4.0, 16.0), (6.0, 16.0))
+RULE_SHAPES = ((3.0, 8.0), (4.0, 10.0), (6.0, 16.0))
 
 
 def start_point(prob: AxisProblem, circles=None):
@@ -431,11 +467,11 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
     g0, wd0, wlp0 = np.asarray(start[0], dtype=float), float(start[1]), float(start[2])
     scale = np.where(g0 > 0, g0, 1.0)
     pid_on = np.array([1.0, 1.0, 1.0 if prob.structure.kind == "PID" else 0.0])
-    xg = ca.SX.sym("g", 3)
+    xg = ca.MX.sym("g", 3)
     gains = xg * ca.DM(scale)
     w = ca.DM(prob.omega)
     if free_corners:
-        xc = ca.SX.sym("c", 2)  # log(w / w0)
+        xc = ca.MX.sym("c", 2)  # log(w / w0)
         wd = wd0 * ca.exp(xc[0])
         wlp = wlp0 * ca.exp(xc[1])
         x = ca.vertcat(xg, xc)
@@ -454,7 +490,11 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
     cr, ci = pr * lr_ - pi * li_, pr * li_ + pi * lr_
     Gr, Gi = ca.DM(prob.G.real), ca.DM(prob.G.imag)
     Lr, Li = Gr * cr - Gi * ci, Gr * ci + Gi * cr
-    rows = loop_rows(Lr, Li, prob.circles, prob.lam, prob.band(crossover), ca.log)
+    # (21) at every frequency, lifted by OFF_BAND where the band parameter is 0: one compiled
+    # problem serves every band of the outer loop
+    band_p = ca.MX.sym("band", prob.omega.size)
+    rows = loop_rows(Lr, Li, prob.circles, prob.lam, np.ones(prob.omega.size, dtype=bool), ca.log)
+    rows[-1] = rows[-1] + (1 - band_p) * OFF_BAND
     g = ca.vertcat(*rows)
     objective = _objective_expr(prob, gains, Lr, Li, start, ca)
     lbx = [0.0, 0.0, 0.0]
@@ -466,10 +506,16 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         ubx += [math.log(wmax / wd0) if prob.structure.kind == "PID" else 0.0, math.log(wmax / wlp0)]
         ubx = [max(u, 0.0) for u in ubx]
         x0 += [0.0, 0.0]
-    solver = ca.nlpsol("designed", "ipopt", {"x": x, "f": -objective / _objective_scale(prob, start), "g": g},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500,
-                        "ipopt.tol": 1e-9})
-    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=s.row_clearance, ubg=ca.inf)
+    key = ("ipopt", free_corners, id(start))
+    cache = prob.__dict__.setdefault("_solvers", {})
+    if key not in cache:
+        cache[key] = ca.nlpsol("designed", "ipopt",
+                               {"x": x, "p": band_p, "f": -objective / _objective_scale(prob, start), "g": g},
+                               {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                                "ipopt.max_iter": 500, "ipopt.tol": 1e-8,
+                                "ipopt.mu_strategy": "adaptive"})
+    solver = cache[key]
+    sol = solver(x0=x0, p=prob.band(crossover).astype(float), lbx=lbx, ubx=ubx, lbg=s.row_clearance, ubg=ca.inf)
     xv = np.asarray(sol["x"]).ravel()
     gains_v = xv[:3] * scale
     if free_corners:
@@ -477,6 +523,7 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
     else:
         wd_v, wlp_v = wd0, wlp0
     status = solver.stats()["return_status"]
+    logger.debug("IPOPT %s: %d iterations, %.3g s", status, solver.stats()["iter_count"], solver.stats().get("t_wall_total", float("nan")))
     return gains_v, wd_v, wlp_v, float(-sol["f"]) * _objective_scale(prob, start), status
 
 
@@ -762,3 +809,67 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
                     m.phase_margin_deg, chosen[a][0])
     return DesignedResult(ControllerSet(ctrls, axes), summary, {"stable": stable, "source": how,
                                                                "backoffs": backoffs}, s)
+
+
+#: Points of the tuning grid when the plant's state space extends it to the Nyquist frequency.
+TUNING_POINTS = 1500
+
+
+def tuning_frd(P, plant_abcd=None, sample_rate_hz: float = 10_000.0, delay_s: float | None = None,
+               n: int = TUNING_POINTS):
+    """The FRD the controllers are tuned on: ``P`` itself (the measured route), or, with a state
+    space, the plant from ``P``'s lowest frequency to the sampled loop's Nyquist frequency (modes
+    above the design grid, where a phase crossover of the designed loop may lie, are then seen).
+
+    Parameters
+    ----------
+    P : casapeak.frd.FRD
+        The plant on the design grid, with the loop delay.
+    plant_abcd : dict with A, B, C, D, optional
+        Its state space (first n inputs and outputs are the axes).
+    sample_rate_hz : float
+        The loop's sample rate, Hz.
+    delay_s : float, optional
+        The loop delay, s (default :data:`casapeak.loop.LOOP_DELAY_S`).
+    n : int
+        Points of the extended grid.
+    """
+    from casapeak.frd import FRD
+    from casapeak.loop import LOOP_DELAY_S
+
+    if plant_abcd is None:
+        return P
+    k = P.shape[0]
+    A, B, C, D = (np.asarray(plant_abcd[x], dtype=float) for x in ("A", "B", "C", "D"))
+    f_hi = max(sample_rate_hz / 2.0, float(P.freq_hz[-1]))
+    w = TWO_PI * np.logspace(math.log10(float(P.freq_hz[0])), math.log10(f_hi), int(n))
+    return FRD.from_state_space(A, B[:, :k], C[:k], D[:k, :k], w, inputs=P.inputs, outputs=P.outputs,
+                                input_delay_s=LOOP_DELAY_S if delay_s is None else delay_s)
+
+
+def designed_controllers(study):
+    """The controller factory of preset "designed" (:data:`casapeak.plant_recipe.CONTROLLER_FACTORIES`).
+
+    The paper's circle and Gershgorin band are the study's own (``design.gain_margin_db``,
+    ``phase_margin_deg``, ``gershgorin_band``); the sample rate is ``controllers.sample_rate_hz``.
+    The tuning's numbers per axis (the solvers' answers, the cross-check, the chosen point, its
+    margins, the controller's parameters, transfer function and state space, the n x n loop's
+    stability) are kept as the study's ``tuning_details`` (written into ``controllers.json``).
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The running study.
+    """
+    cfg, dc = study.config["controllers"], study.config["design"]
+    fs = float(cfg["sample_rate_hz"])
+    settings = DesignedSettings(sample_rate_hz=fs, circle_gm_db=float(dc["gain_margin_db"]),
+                                circle_pm_deg=float(dc["phase_margin_deg"]),
+                                band_factors=tuple(float(v) for v in dc["gershgorin_band"]))
+    abcd = study.plant_abcd() if study.has_state_space else None
+    P = tuning_frd(study.tuning_plant_frd(), abcd, fs)
+    result = design_controllers(P, settings, abcd)
+    study.tuning_details = {a: {**row, "closed_loop": result.stability, "tuning_grid_hz": [float(P.freq_hz[0]),
+                                                                                           float(P.freq_hz[-1])]}
+                            for a, row in result.axes.items()}
+    return ControllerSet(result.controllers.controllers, list(study.recipe.outputs))
