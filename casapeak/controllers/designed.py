@@ -20,7 +20,9 @@ to the sampled loop's Nyquist frequency where the plant has a state space), with
 
 - (20) ``|L + sigma| >= r_m`` for the paper's margin circle (eqs. 2-3), and again for a *reserve*
   circle (``reserve_gm_db`` / ``reserve_pm_deg``, larger margins) that leaves room for the peak
-  filters designed afterwards on these controllers;
+  filters designed afterwards on these controllers, and for a circle on the real axis from
+  ``-1/g`` to ``-10^(lower_gm_db/20)`` (the gain-reduction margin of the conditionally stable
+  loop that integral action on a mass makes);
 - (21) ``|1 + L| >= lambda |L|`` in the Gershgorin band ``[f_c / 2, 2 f_c)`` around the loop's
   crossover (eqs. 9-11, ``lambda`` the interaction index of the n x n plant); the band follows the
   crossover in an outer loop (solve, re-read ``f_c``, solve again while it moves);
@@ -85,6 +87,10 @@ class DesignedSettings:
         The paper's margin circle (eqs. 2-3), dB and deg.
     reserve_gm_db, reserve_pm_deg : float
         A second, larger circle the unfiltered loop also clears (room for the peak filters), dB and deg.
+    lower_gm_db : float
+        A third circle, on the real axis from ``-1/g`` of the paper's circle to ``-10^(lower_gm_db/20)``:
+        the gain-reduction margin of a conditionally stable loop (integral action on a mass
+        crosses -180 deg below the crossover), dB; 0 leaves it out.
     band_factors : (float, float)
         The Gershgorin band ``[lo f_c, hi f_c)`` of eq. (21).
     row_clearance : float
@@ -120,6 +126,7 @@ class DesignedSettings:
     circle_pm_deg: float = 20.0
     reserve_gm_db: float = 9.0
     reserve_pm_deg: float = 40.0
+    lower_gm_db: float = 10.0
     band_factors: tuple = (0.5, 2.0)
     row_clearance: float = 1e-3
     sample_rate_hz: float = 10_000.0
@@ -303,8 +310,13 @@ class AxisProblem:
 
     @property
     def circles(self) -> list[tuple[float, float]]:
+        """``(sigma, r_m)`` of the paper's circle, the reserve circle and the lower-margin circle."""
         s = self.settings
-        return [circle(s.circle_gm_db, s.circle_pm_deg), circle(s.reserve_gm_db, s.reserve_pm_deg)]
+        out = [circle(s.circle_gm_db, s.circle_pm_deg), circle(s.reserve_gm_db, s.reserve_pm_deg)]
+        if s.lower_gm_db > 0:
+            right, left = 10.0 ** (-s.circle_gm_db / 20.0), 10.0 ** (s.lower_gm_db / 20.0)
+            out.append(((left + right) / 2.0, (left - right) / 2.0))
+        return out
 
     def band(self, crossover_hz: float) -> np.ndarray:
         f = self.omega / TWO_PI
@@ -608,8 +620,8 @@ def _rows_summary(prob: AxisProblem, gains, wd, wlp, fc) -> dict:
     rows = loop_rows(L.real, L.imag, prob.circles, prob.lam, prob.band(fc), np.log)
     f = prob.omega / TWO_PI
     out = {}
-    names = ["circle (20)", "reserve circle", "gershgorin (21)"]
-    for name, r, fk in zip(names, rows, [f, f, f[prob.band(fc)]]):
+    names = ["circle (20)", "reserve circle", "lower-margin circle"][:len(prob.circles)] + ["gershgorin (21)"]
+    for name, r, fk in zip(names, rows, [f] * len(prob.circles) + [f[prob.band(fc)]]):
         if r.size:
             j = int(np.argmin(r))
             out[name] = {"worst_log_margin": float(r[j]), "at_hz": float(fk[j])}
