@@ -1,0 +1,141 @@
+"""Preset "designed": the rows of the problem, the block realisation, both solvers, and the margins.
+
+Plants (known answers by construction): a current loop ``1 / (L s + R)`` (L = 2 mH, R = 1 ohm, pole
+at 79.6 Hz) and a mass ``1 / (m s^2)`` (m = 25 kg, the shipped stage's x mass), each with the
+study's 150 us loop delay. The circle's reference values (0.9748, 0.3438) for 4 dB / 20 deg are
+the paper's eqs. (2)-(3) (checked in ``tests/test_margins.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from casapeak.controllers.auto import auto_tune, circle_clearance
+from casapeak.controllers.designed import (AxisProblem, AxisStructure, DesignedSettings, choose_structure,
+                                           design_controllers, loop_rows, tuning_frd)
+from casapeak.exceptions import InfeasibleError, SpecificationError
+from casapeak.frd import FRD
+from casapeak.loop import LOOP_DELAY_S
+from casapeak.margins import circle, loop_margins
+
+TWO_PI = 2 * math.pi
+
+
+def _siso(A, B, C, D, name, n=300):
+    w = TWO_PI * np.logspace(0, math.log10(500), 200)
+    P = FRD.from_state_space(A, B, C, D, w, input_delay_s=LOOP_DELAY_S, inputs=[f"u_{name}"], outputs=[name])
+    abcd = {"A": np.atleast_2d(A), "B": np.atleast_2d(B), "C": np.atleast_2d(C), "D": np.atleast_2d(D)}
+    return tuning_frd(P, abcd, 10_000.0, n=n), abcd
+
+
+@pytest.fixture(scope="module")
+def current_loop():
+    L, R = 2e-3, 1.0
+    P, abcd = _siso(np.array([[-R / L]]), np.array([[1 / L]]), np.array([[1.0]]), np.array([[0.0]]), "i")
+    return P, abcd, design_controllers(P, DesignedSettings(), abcd)
+
+
+@pytest.fixture(scope="module")
+def mass():
+    m = 25.0
+    P, abcd = _siso(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1 / m]]), np.array([[1.0, 0.0]]),
+                    np.array([[0.0]]), "x")
+    return P, abcd, design_controllers(P, DesignedSettings(free_corners=False), abcd)
+
+
+def test_rows_known_answers():
+    sigma, r_m = circle(4.0, 20.0)
+    assert (sigma, r_m) == pytest.approx((0.9748, 0.3438), abs=1e-4)
+    # L = -1 + 0.5j: |L + sigma| = |(-0.0252) + 0.5j|; L = 1: |1 + L| / |L| = 2, lambda = 0.5 -> log 4
+    Lr, Li = np.array([-1.0, 1.0]), np.array([0.5, 0.0])
+    rows = loop_rows(Lr, Li, [(sigma, r_m)], np.array([0.3, 0.5]), np.array([False, True]), np.log)
+    assert rows[0] == pytest.approx(np.log(np.hypot(Lr + sigma, Li) / r_m), rel=1e-12)
+    assert rows[0][0] == pytest.approx(math.log(math.hypot(-1 + 0.9747717148630882, 0.5) / 0.34381437038289503))
+    assert rows[1] == pytest.approx([math.log(4.0)])
+
+
+def test_rows_casadi_equal_numpy():
+    import casadi as ca
+
+    Lr, Li = np.array([-0.3, 2.0, 40.0]), np.array([-0.9, -1.0, 3.0])
+    lam = np.array([0.1, 0.4, 0.2])
+    band = np.array([True, True, False])
+    circles = [circle(4.0, 20.0), circle(9.0, 40.0)]
+    x = ca.MX.sym("x", 3)
+    y = ca.MX.sym("y", 3)
+    f = ca.Function("rows", [x, y], [ca.vertcat(*loop_rows(x, y, circles, lam, band, ca.log))])
+    got = np.asarray(f(Lr, Li)).ravel()
+    assert got == pytest.approx(np.concatenate(loop_rows(Lr, Li, circles, lam, band, np.log)), rel=1e-12)
+
+
+def test_structure_from_plant_type(current_loop, mass):
+    assert current_loop[2].axes["i"]["structure"]["kind"] == "PI"
+    assert current_loop[2].axes["i"]["structure"]["plant_type"] == 0
+    assert mass[2].axes["x"]["structure"]["kind"] == "PID"
+    assert mass[2].axes["x"]["structure"]["plant_type"] == 2
+
+
+def test_realised_controller_is_the_parametrised_one(current_loop, mass):
+    """The blocks the factory returns respond exactly as the solvers' L (Hz vs rad/s, the D filter)."""
+    for P, abcd, res in (current_loop, mass):
+        a = P.outputs[0]
+        row = res.axes[a]
+        s = res.settings
+        prob = AxisProblem(a, P.omega, P.response[0, 0], np.zeros(P.n_freq),
+                           AxisStructure(row["structure"]["kind"], 0, 0.0, ()), [], s)
+        g = row[row["chosen"]]["gains"]
+        c = row[row["chosen"]]["corners_hz"]
+        L_param = prob.loop((g["kp"], g["ki"], g["kd"]), TWO_PI * c["derivative_filter"], TWO_PI * c["lowpass"])
+        L_real = P.response[0, 0] * res.controllers[a].frequency_response(P.omega)
+        assert np.max(np.abs(L_real / L_param - 1)) < 1e-9
+        # realisable at the sample rate: every corner within fs / min_samples_per_period
+        res.controllers[a].check_sample_rate(s.sample_rate_hz, s.min_samples_per_period)
+        assert max(res.controllers[a].characteristic_frequencies_hz()) <= s.sample_rate_hz / s.min_samples_per_period
+
+
+def test_designed_loop_meets_every_row_and_margin(current_loop, mass):
+    for P, abcd, res in (current_loop, mass):
+        a = P.outputs[0]
+        L = P.response[0, 0] * res.controllers[a].frequency_response(P.omega)
+        assert np.min(circle_clearance(L, 4.0, 20.0)) > 0           # (20), the paper's circle
+        assert np.min(circle_clearance(L, 9.0, 40.0)) > 0           # the reserve circle
+        m = loop_margins(L, P.omega)
+        assert m.phase_margin_deg >= 40.0 - 1e-6
+        assert m.upper_gain_margin_db >= 9.0 - 1e-6
+        assert m.lower_gain_margin_db >= 10.0 - 0.05 or not np.isfinite(m.lower_gain_margin_db)
+        assert res.stability["stable"]
+        # the optimum sits on a row (IPOPT's rows are the numpy rows): the worst row is the clearance
+        worst = min(r["worst_log_margin"] for r in res.axes[a]["rows"].values())
+        assert worst == pytest.approx(res.settings.row_clearance, abs=1e-5)
+
+
+def test_current_loop_designed_where_auto_fails(current_loop):
+    P, abcd, res = current_loop
+    with pytest.raises(InfeasibleError):
+        auto_tune(P)
+    row = res.axes["i"]
+    assert row["crossover_hz"] > 50.0
+    assert row["start"]["objective"] < row[row["chosen"]]["objective"]
+
+
+def test_both_solvers_within_one_percent(current_loop, mass):
+    for res, a in ((current_loop[2], "i"), (mass[2], "x")):
+        cc = res.axes[a]["crosscheck"]
+        assert cc["agree"] and cc["relative_difference"] < 0.01
+        assert res.axes[a]["cccp"]["status"] == "converged"
+
+
+def test_choose_structure_of_a_lag_and_a_mass():
+    w = TWO_PI * np.logspace(0, 3, 300)
+    assert choose_structure(1 / (1 + 1j * w / 50.0), w).kind == "PI"
+    assert choose_structure(1 / (25.0 * (1j * w) ** 2), w).kind == "PID"
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(SpecificationError, match="objective"):
+        DesignedSettings(objective="fastest")
+    with pytest.raises(SpecificationError, match="band_factors"):
+        DesignedSettings(band_factors=(2.0, 0.5))
