@@ -39,10 +39,13 @@ the start's crossover projected on its direction, ``Re(conj(L0) L) / |L0|`` (rai
 Solved by IPOPT with the corners free (nonlinear) and with them fixed (the gains only, a linear
 parametrisation), the latter also by the convex-concave procedure of
 :mod:`casapeak.controllers.designed_cccp`; the two fixed-corner answers are compared (the
-cross-check). After every solve the n x n closed loop is checked (:func:`casapeak.loop.closed_loop`
-on the state space, or the generalized Nyquist count on the FRD,
-:func:`casapeak.precondition.nyquist_unstable_poles`); an axis that makes it unstable is backed off
-toward its (stable) start point, ``x0 + t (x - x0)`` with ``t`` halved, until the loop is stable.
+cross-check). The rows on a grid cannot see an encirclement of -1 (a crossover pushed above a
+non-collocated mode meets every row and is unstable), so each answer's own loop is checked by the
+generalized Nyquist count (:func:`casapeak.precondition.nyquist_unstable_poles`) and the best
+stable answer per axis is taken; then the n x n closed loop is checked
+(:func:`casapeak.loop.closed_loop` on the state space, or the Nyquist count on the FRD) and, while
+it is unstable, every axis falls back to its next-best answer, down to its start point (stable by
+construction).
 The start point is the highest crossover, on a log-spaced set of candidates, at which the
 classical rule (integral zero at ``f_c / 8``; derivative zero at ``f_c / 3``, filter pole at
 ``3 f_c``; low-pass at ``8 f_c``; ``|L(j w_c)| = 1``) meets every row: it is feasible, so the
@@ -431,9 +434,9 @@ def start_point(prob: AxisProblem, circles=None):
     s = prob.settings
     f = prob.omega / TWO_PI
     hi = min(f[-1] / 3.0, s.max_corner_hz / 3.0)
-    lo = f[0] * 8.0
+    lo = f[0] * 2.0
     circles = prob.circles if circles is None else circles
-    best, best_obj, why = None, -math.inf, "no candidate"
+    feasible, why = [], "no candidate"
     shapes = RULE_SHAPES if prob.structure.kind == "PID" else ((3.0, 8.0), (3.0, 16.0))
     for beta, ratio in shapes:
         for fc in np.geomspace(lo, hi, s.crossover_candidates):
@@ -445,18 +448,33 @@ def start_point(prob: AxisProblem, circles=None):
             r = np.concatenate(loop_rows(L.real, L.imag, circles, prob.lam, prob.band(fcl), np.log))
             if np.min(r) >= s.row_clearance:
                 cand = (gains, wd, wlp, fcl)
-                obj = objective_value(prob, gains, wd, wlp, cand)
-                if s.objective == "crossover":
-                    obj = fcl
-                if obj > best_obj:
-                    best, best_obj = cand, obj
+                obj = fcl if s.objective == "crossover" else objective_value(prob, gains, wd, wlp, cand)
+                feasible.append((obj, cand))
             else:
                 why = f"at {fc:.4g} Hz the worst row is {np.min(r):.3g}"
+    # the rows on the grid do not see an encirclement of -1 (a crossover above a non-collocated
+    # mode): the best candidate whose own loop is stable by the Nyquist count
+    best = None
+    for _, cand in sorted(feasible, key=lambda oc: -oc[0]):
+        if _siso_stable(prob, cand):
+            best = cand
+            break
+        why = f"the loop at {cand[3]:.4g} Hz meets the rows but is unstable"
     if best is None:
         raise InfeasibleError(f"axis {prob.name!r}: no start point: the {prob.structure.kind} rule meets the circles "
                               f"and the Gershgorin band at no crossover in [{lo:.4g}, {hi:.4g}] Hz ({why}); ask "
                               "for smaller reserve margins")
     return best
+
+
+def _siso_stable(prob: AxisProblem, point) -> bool:
+    """The axis's own loop is stable by the generalized Nyquist count on the grid (True where the
+    count is not reliable: the n x n check after the solve decides then)."""
+    from casapeak.precondition import nyquist_unstable_poles
+
+    L = prob.loop(*point[:3])
+    count = nyquist_unstable_poles(L[None, None, :], prob.omega)
+    return bool(count.unstable_poles == 0 or not count.reliable)
 
 
 # --- IPOPT ---------------------------------------------------------------------------------------
@@ -595,7 +613,8 @@ class DesignedResult:
     axes : dict axis -> dict
         Per axis: ``structure``, ``start``, ``ipopt_free``, ``ipopt_fixed``, ``cccp`` (each
         ``gains``, ``corners_hz``, ``objective``, ``status``), ``crosscheck`` (the fixed-corner
-        objectives' relative difference), ``chosen``, ``backoff``, ``margins``, the worst row of
+        objectives' relative difference), ``chosen`` and ``fallbacks`` (answers passed over for the
+        n x n loop's stability), ``margins``, the worst row of
         each kind, the controller's ``parameters``, ``transfer_function`` (num, den in s) and
         ``state_space`` (A, B, C, D).
     stability : dict
@@ -765,44 +784,38 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
     if failures:
         raise InfeasibleError("design_controllers: " + "\n".join(failures))
 
-    def pick(name):
-        c = results[name]["_candidates"]
-        feasible = [k for k in ("ipopt_free", "ipopt_fixed", "cccp") if k in c and results[name][k]["rows_hold"]]
-        if not feasible:
-            return "start", results[name]["_start"]
-        best = max(feasible, key=lambda k: results[name][k]["objective"])
-        return best, c[best]
-
-    chosen = {a: pick(a) for a in axes}
-    t = {a: 1.0 for a in axes}
-
-    def blend(a):
-        g0, wd0, wlp0, _ = results[a]["_start"]
-        g1, wd1, wlp1, _ = chosen[a][1]
-        ta = t[a]
-        # corners blended in log: the back-off path stays between two realisable points
-        return (g0 + ta * (np.asarray(g1) - g0), wd0 * (wd1 / wd0) ** ta, wlp0 * (wlp1 / wlp0) ** ta)
+    # per axis, the answers whose rows hold and whose own loop is stable (Nyquist count), best
+    # first, the start point last; the n x n loop falls back one answer at a time while unstable
+    ranked = {}
+    for a in axes:
+        r, c = results[a], results[a]["_candidates"]
+        ok = [k for k in ("ipopt_free", "ipopt_fixed", "cccp") if k in c and r[k]["rows_hold"]]
+        for k in ok:
+            r[k]["own_loop_stable"] = _siso_stable(probs[a], c[k])
+        ok = sorted((k for k in ok if r[k]["own_loop_stable"]), key=lambda k: -r[k]["objective"])
+        ranked[a] = [(k, c[k]) for k in ok] + [("start", r["_start"])]
+    level = {a: 0 for a in axes}
 
     def build():
-        return {a: probs[a].controller(*blend(a)) for a in axes}
+        return {a: probs[a].controller(*ranked[a][level[a]][1][:3]) for a in axes}
 
     ctrls = build()
     stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
     backoffs = 0
-    while not stable and backoffs < s.max_backoffs:
+    while not stable and any(level[a] < len(ranked[a]) - 1 for a in axes):
         backoffs += 1
         for a in axes:
-            t[a] *= 0.5
+            level[a] = min(level[a] + 1, len(ranked[a]) - 1)
         ctrls = build()
         stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
     if not stable:
-        raise InfeasibleError(f"design_controllers: the n x n closed loop stays unstable after {backoffs} back-offs "
-                              f"toward the start points ({how})")
+        raise InfeasibleError(f"design_controllers: the n x n closed loop is unstable even with every axis at its "
+                              f"start point ({how})")
     summary = {}
     for a in axes:
         r = results[a]
         prob = probs[a]
-        g, wd, wlp = blend(a)
+        g, wd, wlp = ranked[a][level[a]][1][:3]
         L = prob.loop(g, wd, wlp)
         m = loop_margins(L, omega)
         fc = float(m.crossover_hz)
@@ -811,14 +824,14 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
             "structure": asdict(prob.structure),
             "notches_hz": [n.freq_hz for n in prob.notches],
             **{k: r[k] for k in ("start", "ipopt_free", "ipopt_fixed", "cccp", "crosscheck") if k in r},
-            "chosen": chosen[a][0], "backoff_fraction": t[a],
+            "chosen": ranked[a][level[a]][0], "fallbacks": level[a],
             "crossover_hz": fc, "phase_margin_deg": float(m.phase_margin_deg),
             "gain_margin_db": float(np.min(gm_up)) if gm_up.size else math.inf,
             "rows": _rows_summary(prob, g, wd, wlp, fc),
             **_export(ctrls[a]),
         }
         logger.info("designed axis %s: %s, f_c %.3g Hz, PM %.1f deg, chosen %s", a, prob.structure.kind, fc,
-                    m.phase_margin_deg, chosen[a][0])
+                    m.phase_margin_deg, ranked[a][level[a]][0])
     return DesignedResult(ControllerSet(ctrls, axes), summary, {"stable": stable, "source": how,
                                                                "backoffs": backoffs}, s)
 

@@ -1,0 +1,216 @@
+"""The whole loop from data: hand-tuned, "auto" and "designed" fixed controllers, each with its peak filter.
+
+For every plant and every controller preset the study runs the ordinary pipeline (``casapeak
+design``), unchanged: the controllers stage builds the preset's fixed controllers, and the design
+stage then designs the peak filters ON those controllers (the peak filters are not in the
+controllers' problem: they are designed afterwards, as for every preset), and the verification
+scans the nonlinear FMU again with them. Side by side per plant and preset: the scanned axis's
+loop with its filter (crossover, upper and lower gain margin, phase margin, the margin circle's
+clearance, all from the design stage's dense-grid check, ``casapeak.dense_check``), the filter's
+alpha, the scanned axis's peak-to-peak error measured on the FMU without and with the filter
+(``verification.json``) and the verdict (``verdict.json``); on the shipped stage also every
+axis's unfiltered margins from the controllers stage.
+
+Plants:
+
+- the shipped stage ``fmus/stage6dof.fmu`` with ``studies/paper.toml`` (hand preset
+  ``stage-default``);
+- a current loop ``L di/dt = V - R i`` (L = 2 mH, R = 1 ohm), built here as an FMI 3.0 Model
+  Exchange FMU with CasADi's DaeBuilder; configuration from ``casapeak init --fmu`` (hand preset
+  ``rigid-body``);
+- two masses on springs ``fmus/twomass_fmi2.fmu`` (``F -> x_load``, type 0: a spring to the
+  ground); configuration from ``casapeak init --fmu`` (hand preset ``rigid-body``).
+
+Run: ``python -m studies.whole_loop --out results/whole_loop`` (writes ``whole_loop.json`` and
+``whole_loop.md`` there, one results folder per plant and preset).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+PRESETS = {"stage": ("stage-default", "auto", "designed"), "current_loop": ("rigid-body", "auto", "designed"),
+           "springs": ("rigid-body", "auto", "designed")}
+
+
+def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:
+    """A current loop ``L di/dt = V - R i`` as an FMI 3.0 ME FMU (input ``V`` in V, output ``i`` in A).
+
+    Parameters
+    ----------
+    folder : Path
+        Where the FMU is written.
+    inductance_h, resistance_ohm : float
+        ``L`` (H) and ``R`` (ohm): the plant's pole at ``R / (2 pi L)`` Hz.
+    """
+    import casadi as ca
+    import fmpy
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / "current_loop.fmu"
+    if target.is_file():
+        return target
+    dae = ca.DaeBuilder("current_loop")
+    i = dae.add("i", "output", "continuous", dict(unit="A", description="coil current"))
+    v = dae.add("V", "input", dict(unit="V", description="coil voltage"))
+    L = dae.add("L_H", "parameter", "tunable", dict(start=inductance_h))
+    R = dae.add("R_ohm", "parameter", "tunable", dict(start=resistance_ohm))
+    dae.eq(dae.der(i), (v - R * i) / L)
+    headers = os.path.join(os.path.dirname(fmpy.__file__), "c-code")
+    with contextlib.chdir(folder):
+        files = dae.export_fmu(dict(no_warning=True))
+        files = dae.compile_fmu(files, dict(include_dirs=[headers]))
+        out = dae.pack_fmu(files, dict(path="current_loop.fmu"))
+    return folder / Path(out).name
+
+
+def _run(args, log):
+    t = time.perf_counter()
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.run([sys.executable, "-m", "casapeak.cli", *args], capture_output=True, text=True, env=env)
+    log(f"  exit {proc.returncode} in {time.perf_counter() - t:.1f} s")
+    return proc
+
+
+def _configs(out: Path) -> dict[str, str]:
+    """Each plant's configuration text (its preset replaced per run)."""
+    out.mkdir(parents=True, exist_ok=True)
+    paper = (REPO / "studies" / "paper.toml").read_text()
+    stage = paper.replace('"../fmus/stage6dof.fmu"', json.dumps(str(REPO / "fmus" / "stage6dof.fmu")))
+    texts = {"stage": stage}
+    for name, fmu, pair, scan in (("current_loop", build_current_loop(out / "fmus"), "V:i", "i"),
+                                  ("springs", REPO / "fmus" / "twomass_fmi2.fmu", "F:x_load", "x_load")):
+        path = out / f"{name}_init.toml"
+        proc = _run(["init", str(path), "--fmu", str(fmu), "--pair", pair, "--scan", scan, "--force"], print)
+        if proc.returncode != 0:
+            raise RuntimeError(f"casapeak init failed for {fmu}: {proc.stderr[-2000:]}")
+        texts[name] = path.read_text()
+    return texts
+
+
+def _with_preset(text: str, preset: str) -> str:
+    new, n = re.subn(r'(?m)^preset = "[^"]*"', f'preset = "{preset}"', text, count=1)
+    if n != 1:
+        raise RuntimeError("the configuration has no controllers.preset line")
+    return new
+
+
+def _load(path: Path):
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _row(folder: Path, plant: str, preset: str, proc) -> dict:
+    row = {"plant": plant, "preset": preset, "exit_code": proc.returncode, "folder": str(folder)}
+    ctrl, design = _load(folder / "controllers.json"), _load(folder / "design.json")
+    ver, verdict = _load(folder / "verification.json"), _load(folder / "verdict.json")
+    if ctrl is None:
+        row["status"] = "failed in the controllers stage"
+        row["reason"] = (proc.stderr.strip().splitlines() or [""])[-1][:400]
+        return row
+    row["unfiltered_margins"] = ctrl.get("margins")
+    row["closed_loop_stable"] = ctrl.get("closed_loop_stable")
+    if design is None:
+        row["status"] = "failed before the design's end"
+        row["reason"] = (proc.stderr.strip().splitlines() or [""])[-1][:400]
+        return row
+    axis = next(iter(design["axes"]))
+    row["axis"] = axis
+    row["filters"] = design.get("filters", {}).get(axis)
+    row["alpha"] = (design["axes"][axis].get("agreement") or {}).get("alpha_nlp")
+    dense = (design.get("dense_check") or {})
+    drow = (dense.get("axes") or {}).get(axis) or {}
+    m = drow.get("margins") or {}
+    row.update(dense_holds=dense.get("holds"), circle_margin=(drow.get("circle") or {}).get("margin"),
+               gershgorin_margin=(drow.get("gershgorin") or {}).get("margin"),
+               crossover_hz=m.get("crossover_hz"), gm_up_db=m.get("upper_gain_margin_db"),
+               gm_down_db=m.get("lower_gain_margin_db"), pm_deg=m.get("phase_margin_deg"))
+    if ver and "axes" in ver and axis in ver["axes"]:
+        v = ver["axes"][axis]
+        row.update(p2p_without=v.get("p2p_without"), p2p_with=v.get("p2p_with"), change_percent=v.get("change_percent"),
+                   source=ver.get("source", "fmu"))
+    row["verdict"] = (verdict or {}).get("status")
+    row["status"] = "completed"
+    return row
+
+
+def _fmt(v, spec=".3g"):
+    return "-" if v is None else (format(v, spec) if isinstance(v, (int, float)) else str(v))
+
+
+def markdown(rows) -> str:
+    """The side-by-side table (one line per plant and preset) and the stage's six axes."""
+    lines = ["| plant | preset | f_c [Hz] | GM up [dB] | GM down [dB] | PM [deg] | circle margin | alpha | "
+             "p2p without | p2p with (FMU) | change | verdict |", "|" + "---|" * 12]
+    for r in rows:
+        if r.get("status") != "completed":
+            lines.append(f"| {r['plant']} | {r['preset']} | {r.get('status')}: {r.get('reason', '')} |" + " |" * 9)
+            continue
+        lines.append(f"| {r['plant']} | {r['preset']} | {_fmt(r['crossover_hz'], '.1f')} | {_fmt(r['gm_up_db'], '.2f')} | "
+                     f"{_fmt(r['gm_down_db'], '.2f')} | {_fmt(r['pm_deg'], '.1f')} | {_fmt(r['circle_margin'])} | "
+                     f"{_fmt(r['alpha'])} | {_fmt(r.get('p2p_without'))} | {_fmt(r.get('p2p_with'))} | "
+                     f"{_fmt(r.get('change_percent'), '.1f')} % | {r.get('verdict')} |")
+    lines += ["", "Loops with the peak filter (dense grid, `design.json`); errors measured on the FMU "
+              "(`verification.json`). The peak filters are designed by the design stage on each preset's "
+              "controllers (not in the controllers' problem).", "",
+              "Shipped stage, every axis without filter (controllers stage): f_c [Hz] / GM [dB] / PM [deg]", "",
+              "| preset | " + " | ".join(("x", "y", "theta_z", "z", "theta_x", "theta_y")) + " |", "|---|" + "---|" * 6]
+    for r in rows:
+        if r["plant"] == "stage" and r.get("unfiltered_margins"):
+            um = r["unfiltered_margins"]
+            lines.append(f"| {r['preset']} | " + " | ".join(
+                f"{um[a]['crossover_hz']:.1f} / {um[a]['gain_margin_db']:.2f} / {um[a]['phase_margin_deg']:.1f}"
+                for a in ("x", "y", "theta_z", "z", "theta_x", "theta_y")) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run(out: Path, plants=None, log=print) -> list[dict]:
+    """Every plant with every preset (module docstring); returns the rows and writes the tables.
+
+    Parameters
+    ----------
+    out : Path
+        The study's folder.
+    plants : sequence of str, optional
+        A subset of ``("stage", "current_loop", "springs")``.
+    log : callable(str)
+        Progress lines.
+    """
+    out = Path(out)
+    texts = _configs(out)
+    rows = []
+    for plant in plants or PRESETS:
+        for preset in PRESETS[plant]:
+            folder = out / f"{plant}_{preset}"
+            cfg = out / f"{plant}_{preset}.toml"
+            cfg.write_text(_with_preset(texts[plant], preset))
+            log(f"{plant} with {preset}")
+            proc = _run(["design", str(cfg), "--out", str(folder)], log)
+            rows.append(_row(folder, plant, preset, proc))
+    (out / "whole_loop.json").write_text(json.dumps(rows, indent=1, default=str))
+    (out / "whole_loop.md").write_text(markdown(rows))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results/whole_loop", help="the study's folder")
+    ap.add_argument("--plants", nargs="*", choices=tuple(PRESETS), help="a subset of the plants")
+    a = ap.parse_args(argv)
+    rows = run(Path(a.out), a.plants)
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
