@@ -322,6 +322,13 @@ class AxisProblem:
         return out
 
     def band(self, crossover_hz: float) -> np.ndarray:
+        """The Gershgorin band's mask on the grid, ``[lo f_c, hi f_c)``.
+
+        Parameters
+        ----------
+        crossover_hz : float
+            ``f_c``, Hz.
+        """
         f = self.omega / TWO_PI
         lo, hi = self.settings.band_factors
         return (f >= lo * crossover_hz) & (f < hi * crossover_hz)
@@ -376,7 +383,15 @@ class AxisProblem:
         return fixed * (kp * b[0] + ki * b[1] + kd * b[2])
 
     def controller(self, gains, wd: float, wlp: float) -> AxisController:
-        """The realisable :class:`AxisController` (blocks checked at the sample rate)."""
+        """The realisable :class:`AxisController` (blocks checked at the sample rate).
+
+        Parameters
+        ----------
+        gains : (kp, ki, kd)
+            ``kd`` is dropped for a PI.
+        wd, wlp : float
+            The derivative filter's and the low-pass's corners, rad/s.
+        """
         kp, ki, kd = (float(max(g, 0.0)) for g in gains)
         if self.structure.kind == "PI":
             kd = 0.0
@@ -388,6 +403,16 @@ class AxisProblem:
         return ctrl
 
     def rows_numeric(self, gains, wd, wlp, crossover_hz) -> np.ndarray:
+        """Every row (:func:`loop_rows`) at a point, concatenated; ``>= 0`` where it holds.
+
+        Parameters
+        ----------
+        gains : (kp, ki, kd)
+        wd, wlp : float
+            Corners, rad/s.
+        crossover_hz : float
+            The Gershgorin band's centre, Hz.
+        """
         L = self.loop(gains, wd, wlp)
         return np.concatenate(loop_rows(L.real, L.imag, self.circles, self.lam, self.band(crossover_hz), np.log))
 
