@@ -613,7 +613,8 @@ def objective_value(prob: AxisProblem, gains, wd, wlp, start) -> float:
 
 # --- stability ----------------------------------------------------------------------------------
 def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float):
-    """(stable?, how): the n x n loop from the state space, else the Nyquist count on ``P``."""
+    """(stable?, how): the n x n loop from the state space, else the Nyquist count on ``P``
+    (``None``: not known, where the count is not reliable, e.g. a mode at the grid's start)."""
     cs = ControllerSet(controllers, list(axes))
     if plant_abcd is not None:
         from casapeak.loop import closed_loop
@@ -624,7 +625,10 @@ def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float):
 
     L = P.response * cs.frequency_responses(P.omega)[None, :, :]
     count = nyquist_unstable_poles(L, P.omega)
-    return bool(count.unstable_poles == 0), f"generalized Nyquist on the FRD (reliable: {count.reliable})"
+    if not count.reliable:
+        return None, "not known: the generalized Nyquist count on the FRD is not reliable (" + "; ".join(
+            count.notes or ("see casapeak.precondition.nyquist_unstable_poles",)) + ")"
+    return bool(count.unstable_poles == 0), "generalized Nyquist on the FRD"
 
 
 # --- the result ---------------------------------------------------------------------------------
@@ -643,7 +647,8 @@ class DesignedResult:
         each kind, the controller's ``parameters``, ``transfer_function`` (num, den in s) and
         ``state_space`` (A, B, C, D).
     stability : dict
-        ``stable`` and ``source`` of the n x n loop with the chosen controllers.
+        ``stable`` (True, False, or None where the FRD-only count cannot tell), ``source`` and
+        ``backoffs`` (fallback rounds) of the n x n loop with the chosen controllers.
     settings : DesignedSettings
     """
 
@@ -827,13 +832,13 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
     ctrls = build()
     stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
     backoffs = 0
-    while not stable and any(level[a] < len(ranked[a]) - 1 for a in axes):
+    while stable is False and any(level[a] < len(ranked[a]) - 1 for a in axes):
         backoffs += 1
         for a in axes:
             level[a] = min(level[a] + 1, len(ranked[a]) - 1)
         ctrls = build()
         stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
-    if not stable:
+    if stable is False:
         raise InfeasibleError(f"design_controllers: the n x n closed loop is unstable even with every axis at its "
                               f"start point ({how})")
     summary = {}
