@@ -139,3 +139,19 @@ def test_bad_settings_are_named():
         DesignedSettings(objective="fastest")
     with pytest.raises(SpecificationError, match="band_factors"):
         DesignedSettings(band_factors=(2.0, 0.5))
+
+
+def test_unstable_answer_is_passed_over_for_a_stable_one():
+    """Force on mass 1, position of mass 2 (non-collocated, mode at 46 Hz, as fmus/twomass_fmi2.fmu):
+    the rows on the grid cannot see an encirclement of -1, and IPOPT's answer with the corners free
+    crosses over above the mode, meeting every row yet unstable; the factory must take a stable one."""
+    m1, m2, k, c = 2.0, 3.0, 1.0e5, 20.0
+    A = np.array([[0, 1, 0, 0], [-k / m1, -c / m1, k / m1, c / m1], [0, 0, 0, 1], [k / m2, c / m2, -k / m2, -c / m2]])
+    B = np.array([[0.0], [1 / m1], [0.0], [0.0]])
+    C = np.array([[0.0, 0.0, 1.0, 0.0]])
+    P, abcd = _siso(A, B, C, np.zeros((1, 1)), "x_load")
+    res = design_controllers(P, DesignedSettings(), abcd)
+    row = res.axes["x_load"]
+    assert row["ipopt_free"]["rows_hold"] and not row["ipopt_free"]["own_loop_stable"]
+    assert row["chosen"] != "ipopt_free"
+    assert res.stability["stable"] is True and res.stability["source"].startswith("state space")
