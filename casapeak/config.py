@@ -100,6 +100,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                                            "or 'auto' (the preset's own choice)"),
         "phase_margin_deg": Field(NUMBER, 45.0, "'auto': target phase margin of each unfiltered loop", minimum=0,
                                   maximum=90, exclusive_minimum=True),
+        "designed_reserve": Field(list, [9.0, 40.0, 10.0], "'designed': [GM dB, PM deg, gain-reduction margin dB] the "
+                                  "unfiltered loops keep, room for the peak filters", item_kind=NUMBER),
         "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
                                            "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },

@@ -39,8 +39,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-PRESETS = {"stage": ("stage-default", "auto", "designed"), "current_loop": ("rigid-body", "auto", "designed"),
-           "springs": ("rigid-body", "auto", "designed")}
+#: Per plant, the runs: (label, preset, extra lines of the [controllers] table).
+PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""), ("designed", "designed", "")),
+           "current_loop": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", "")),
+           "springs": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", ""),
+                       # the default reserve (40 deg) holds the crossover at 6.3 Hz, just above the 5 Hz line
+                       ("designed 6 dB/25 deg", "designed", "designed_reserve = [6.0, 25.0, 6.0]"))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:
@@ -99,8 +103,12 @@ def _configs(out: Path) -> dict[str, str]:
     return texts
 
 
-def _with_preset(text: str, preset: str) -> str:
-    new, n = re.subn(r'(?m)^preset = "[^"]*"', f'preset = "{preset}"', text, count=1)
+def _with_preset(text: str, preset: str, extra: str = "") -> str:
+    key = extra.split("=")[0].strip() if extra else ""
+    if key:  # a key the configuration already has (casapeak init writes every default) is replaced
+        text = re.sub(rf"(?m)^{re.escape(key)} = .*\n", "", text)
+    line = f'preset = "{preset}"' + (f"\n{extra}" if extra else "")
+    new, n = re.subn(r'(?m)^preset = "[^"]*"', line, text, count=1)
     if n != 1:
         raise RuntimeError("the configuration has no controllers.preset line")
     return new
@@ -190,13 +198,13 @@ def run(out: Path, plants=None, log=print) -> list[dict]:
     texts = _configs(out)
     rows = []
     for plant in plants or PRESETS:
-        for preset in PRESETS[plant]:
-            folder = out / f"{plant}_{preset}"
-            cfg = out / f"{plant}_{preset}.toml"
-            cfg.write_text(_with_preset(texts[plant], preset))
-            log(f"{plant} with {preset}")
+        for label, preset, extra in PRESETS[plant]:
+            stem = f"{plant}_" + re.sub(r"[^A-Za-z0-9_-]+", "_", label)
+            folder, cfg = out / stem, out / f"{stem}.toml"
+            cfg.write_text(_with_preset(texts[plant], preset, extra))
+            log(f"{plant} with {label}")
             proc = _run(["design", str(cfg), "--out", str(folder)], log)
-            rows.append(_row(folder, plant, preset, proc))
+            rows.append(_row(folder, plant, label, proc))
     (out / "whole_loop.json").write_text(json.dumps(rows, indent=1, default=str))
     (out / "whole_loop.md").write_text(markdown(rows))
     return rows

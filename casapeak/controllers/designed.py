@@ -63,7 +63,7 @@ import numpy as np
 from casapeak.controllers.auto import find_resonances
 from casapeak.controllers.axis import AxisController, ControllerSet
 from casapeak.controllers.blocks import MIN_SAMPLES_PER_PERIOD, PID, LowPass, Notch
-from casapeak.exceptions import DimensionError, InfeasibleError, SpecificationError
+from casapeak.exceptions import ConfigError, DimensionError, InfeasibleError, SpecificationError
 from casapeak.margins import circle, interaction_index, loop_margins
 
 __all__ = ["DesignedSettings", "AxisStructure", "AxisProblem", "DesignedResult", "design_controllers",
@@ -906,7 +906,9 @@ def designed_controllers(study):
     """The controller factory of preset "designed" (:data:`casapeak.plant_recipe.CONTROLLER_FACTORIES`).
 
     The paper's circle and Gershgorin band are the study's own (``design.gain_margin_db``,
-    ``phase_margin_deg``, ``gershgorin_band``); the sample rate is ``controllers.sample_rate_hz``.
+    ``phase_margin_deg``, ``gershgorin_band``); the reserve circle and the gain-reduction margin
+    are ``controllers.designed_reserve`` ([GM dB, PM deg, lower GM dB], default [9, 40, 10]); the
+    sample rate is ``controllers.sample_rate_hz``.
     The tuning's numbers per axis (the solvers' answers, the cross-check, the chosen point, its
     margins, the controller's parameters, transfer function and state space, the n x n loop's
     stability) are kept as the study's ``tuning_details`` (written into ``controllers.json``).
@@ -918,9 +920,18 @@ def designed_controllers(study):
     """
     cfg, dc = study.config["controllers"], study.config["design"]
     fs = float(cfg["sample_rate_hz"])
-    settings = DesignedSettings(sample_rate_hz=fs, circle_gm_db=float(dc["gain_margin_db"]),
-                                circle_pm_deg=float(dc["phase_margin_deg"]),
-                                band_factors=tuple(float(v) for v in dc["gershgorin_band"]))
+    reserve = cfg.get("designed_reserve", [9.0, 40.0, 10.0])
+    if not (isinstance(reserve, list) and len(reserve) == 3):
+        raise ConfigError(f"controllers.designed_reserve: expected [GM dB, PM deg, gain-reduction margin dB]; "
+                          f"got {reserve!r}")
+    try:
+        settings = DesignedSettings(sample_rate_hz=fs, circle_gm_db=float(dc["gain_margin_db"]),
+                                    circle_pm_deg=float(dc["phase_margin_deg"]),
+                                    band_factors=tuple(float(v) for v in dc["gershgorin_band"]),
+                                    reserve_gm_db=float(reserve[0]), reserve_pm_deg=float(reserve[1]),
+                                    lower_gm_db=float(reserve[2]))
+    except SpecificationError as err:
+        raise ConfigError(f"controllers.designed_reserve = {reserve!r}: {err}") from None
     abcd = study.plant_abcd() if study.has_state_space else None
     P = tuning_frd(study.tuning_plant_frd(), abcd, fs)
     result = design_controllers(P, settings, abcd)
