@@ -46,10 +46,11 @@ stable answer per axis is taken; then the n x n closed loop is checked
 (:func:`casapeak.loop.closed_loop` on the state space, or the Nyquist count on the FRD) and, while
 it is unstable, every axis falls back to its next-best answer, down to its start point (stable by
 construction).
-The start point is the highest crossover, on a log-spaced set of candidates, at which the
-classical rule (integral zero at ``f_c / 8``; derivative zero at ``f_c / 3``, filter pole at
-``3 f_c``; low-pass at ``8 f_c``; ``|L(j w_c)| = 1``) meets every row: it is feasible, so the
-convex-concave procedure starts inside its inner approximation.
+The start point is, among the classical rule's points (log-spaced crossovers from twice the
+grid's start; integral zero at ``f_c / 8`` to ``f_c / 16``, derivative zero at ``f_c / beta`` and
+its filter pole at ``beta f_c`` for ``beta`` in 3-6, low-pass at ``8 f_c``, ``|L(j w_c)| = 1``) that
+meet every row and whose own loop is stable, the one with the best objective: it is feasible, so
+the convex-concave procedure starts inside its inner approximation.
 """
 
 from __future__ import annotations
