@@ -26,7 +26,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
 STAGE_AXES = ("x", "y", "theta_z", "z", "theta_x", "theta_y")
 STAGE_COMMANDS = ("F_x", "F_y", "T_z", "F_z", "T_x", "T_y")
-CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body", "coefficients")
+CONTROLLER_PRESETS = ("stage-default", "auto", "rigid-body", "coefficients", "designed")
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                               "PID, DOB, lead, notches), 'auto' (tuned per axis from the plant's own "
                                               "FRD), 'rigid-body' (PID + DOB + lead + low-pass per axis for a mass "
                                               "estimated from the FRD), 'coefficients' (controllers.coefficients "
-                                              "or controllers.frd)", choices=CONTROLLER_PRESETS),
+                                              "or controllers.frd), 'designed' (tuned from the FRD under "
+                                              "the circle and Gershgorin conditions)", choices=CONTROLLER_PRESETS),
         "coefficients": Field(dict, {}, "'coefficients': per axis {num, den} (continuous, powers of s), {num, den, "
                                         "sample_rate_hz} (discrete, powers of z) or {frd = path}"),
         "frd": Field(str, "", "'coefficients': one diagonal controller FRD file for every axis, instead"),
@@ -99,6 +100,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                                            "or 'auto' (the preset's own choice)"),
         "phase_margin_deg": Field(NUMBER, 45.0, "'auto': target phase margin of each unfiltered loop", minimum=0,
                                   maximum=90, exclusive_minimum=True),
+        "designed_reserve": Field(list, [9.0, 40.0, 10.0], "'designed': [GM dB, PM deg, gain-reduction margin dB] the "
+                                  "unfiltered loops keep, room for the peak filters", item_kind=NUMBER),
         "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
                                            "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },
