@@ -16,7 +16,7 @@ import pytest
 from casapeak.controllers.auto import auto_tune, circle_clearance
 from casapeak.controllers.designed import (AxisProblem, AxisStructure, DesignedSettings, choose_structure,
                                            design_controllers, loop_rows, tuning_frd)
-from casapeak.exceptions import InfeasibleError, SpecificationError
+from casapeak.exceptions import SpecificationError
 from casapeak.frd import FRD
 from casapeak.loop import LOOP_DELAY_S
 from casapeak.margins import circle, loop_margins
@@ -112,12 +112,13 @@ def test_designed_loop_meets_every_row_and_margin(current_loop, mass):
         assert worst == pytest.approx(res.settings.row_clearance, abs=1e-5)
 
 
-def test_current_loop_designed_where_auto_fails(current_loop):
+def test_current_loop_designed_beyond_the_rule_based_pi(current_loop):
+    # 'auto' reads the current loop's type and tunes a PI by its rules; 'designed' tunes the same
+    # structure by the problem and goes further (crossover above 50 Hz, objective above its start)
     P, abcd, res = current_loop
-    with pytest.raises(InfeasibleError):
-        auto_tune(P)
+    rule = auto_tune(P).axes["i"]
     row = res.axes["i"]
-    assert row["crossover_hz"] > 50.0
+    assert row["crossover_hz"] > 50.0 and row["crossover_hz"] > rule["crossover_hz"]
     assert row["start"]["objective"] < row[row["chosen"]]["objective"]
 
 

@@ -383,6 +383,19 @@ class AxisProblem:
         kp, ki, kd = (float(g) for g in gains)
         return fixed * (kp * b[0] + ki * b[1] + kd * b[2])
 
+    def objective(self, gains, wd: float, wlp: float, start) -> float:
+        """The objective at a point (:func:`objective_value`; the CCCP calls it through the problem).
+
+        Parameters
+        ----------
+        gains : (kp, ki, kd)
+        wd, wlp : float
+            Corners, rad/s.
+        start : tuple
+            The start point ``(gains, wd, wlp, f_c)``.
+        """
+        return objective_value(self, gains, wd, wlp, start)
+
     def controller(self, gains, wd: float, wlp: float) -> AxisController:
         """The realisable :class:`AxisController` (blocks checked at the sample rate).
 

@@ -59,7 +59,6 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
     """
     import cvxpy as cp
 
-    from casapeak.controllers.designed import objective_value
 
     s = prob.settings
     g0, wd, wlp = np.asarray(start[0], dtype=float), float(start[1]), float(start[2])
@@ -95,7 +94,7 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
         k = int(np.argmin(np.abs(prob.omega - 2 * math.pi * start[3])))
         u = np.conj(L0[k]) / abs(L0[k])
         obj_expr = u.real * (Br[k] @ x) - u.imag * (Bi[k] @ x)
-    obj_scale = max(abs(objective_value(prob, g0, wd, wlp, start)), 1e-300)
+    obj_scale = max(abs(prob.objective(g0, wd, wlp, start)), 1e-300)
     problem = cp.Problem(cp.Maximize(obj_expr / obj_scale), cons)
 
     def linearise(xv):
@@ -119,7 +118,7 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
         raise InfeasibleError(f"axis {prob.name!r}: the CCCP's start point violates a row (worst "
                               f"{np.min(prob.rows_numeric(xv * scale, wd, wlp, crossover_hz)):.3g}); it needs a "
                               "feasible start")
-    history = [objective_value(prob, xv * scale, wd, wlp, start)]
+    history = [prob.objective(xv * scale, wd, wlp, start)]
     status = "iteration limit"
     it = 0
     for it in range(1, max_iterations + 1):
@@ -138,7 +137,7 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
             status = "stalled (solver tolerance)"
             break
         xv = x_new
-        history.append(objective_value(prob, xv * scale, wd, wlp, start))
+        history.append(prob.objective(xv * scale, wd, wlp, start))
         if abs(history[-1] - history[-2]) <= rtol * max(abs(history[-1]), 1e-300):
             status = "converged"
             break
