@@ -32,8 +32,7 @@ from casapeak.exceptions import ConfigError, InstabilityError, SpecificationErro
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.plant_recipe import PlantRecipe, recipe_from_config
 from casapeak.results import RunFolder, read_manifest
-from casapeak.study.context import (design_spectra, error_spectrum_of, fmu_work, grid_with_bins, scan_call,
-                                    scan_setup)
+from casapeak.study.context import fmu_work, grid_with_bins, scan_call, scan_setup
 from casapeak.verification import stage_verification
 
 __all__ = ["STAGES", "STAGE_FUNCTIONS", "Study", "StudyResult", "run_study", "write_report", "fmu_work", "scan_call",

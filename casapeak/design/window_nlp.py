@@ -20,8 +20,6 @@ either is reported as such, never as a result.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-
 import casadi as ca
 import numpy as np
 
