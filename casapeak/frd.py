@@ -366,6 +366,49 @@ class FRD:
         return FRD(w, out.reshape(*self.shape, w.size), self.inputs, self.outputs, self.metadata)
 
     # --- persistence -----------------------------------------------------------------------
+    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        """The FRD as named arrays of a stage's ``.npz``: ``{prefix}_omega`` (rad/s), ``{prefix}_re``
+        and ``{prefix}_im`` (the response's real and imaginary parts, ``(n_out, n_in, n_freq)``),
+        ``{prefix}_inputs`` and ``{prefix}_outputs`` (names); the inverse of :meth:`from_arrays`.
+
+        Real and imaginary parts are stored apart: the files and the solvers that read them see no
+        complex numbers. The metadata is not stored (the stage's JSON summary holds provenance).
+
+        Parameters
+        ----------
+        prefix : str
+            Name prefix of the arrays (``"P"``, ``"C"``, ``"P_grid"``, ...).
+        """
+        return {f"{prefix}_omega": self.omega, f"{prefix}_re": self.response.real, f"{prefix}_im": self.response.imag,
+                f"{prefix}_inputs": np.array(self.inputs), f"{prefix}_outputs": np.array(self.outputs)}
+
+    @classmethod
+    def from_arrays(cls, arrays, prefix: str, metadata=None) -> FRD:
+        """The FRD that :meth:`to_arrays` stored under ``prefix`` in ``arrays``.
+
+        Parameters
+        ----------
+        arrays : mapping of str to ndarray
+            A stage's arrays (e.g. :meth:`casapeak.results.RunFolder.load_stage`'s second item).
+        prefix : str
+            Name prefix the FRD was stored under.
+        metadata : dict, optional
+            Provenance to attach (not stored in the arrays).
+
+        Raises
+        ------
+        DataError
+            When an array of ``prefix`` is missing (naming the missing ones and those present).
+        """
+        names = [f"{prefix}_{k}" for k in ("omega", "re", "im", "inputs", "outputs")]
+        missing = [n for n in names if n not in arrays]
+        if missing:
+            raise DataError(f"no FRD {prefix!r} in these arrays: {missing} missing; expected {names} "
+                            f"(FRD.to_arrays), found {sorted(arrays)}")
+        return cls(arrays[f"{prefix}_omega"], arrays[f"{prefix}_re"] + 1j * arrays[f"{prefix}_im"],
+                   [str(s) for s in arrays[f"{prefix}_inputs"]], [str(s) for s in arrays[f"{prefix}_outputs"]],
+                   metadata)
+
     def save(self, path) -> Path:
         """Save as ``.npz`` (omega, real, imag, names, JSON metadata), atomically.
 

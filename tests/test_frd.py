@@ -118,6 +118,21 @@ def test_save_load_round_trip(tmp_path):
     assert not list(tmp_path.glob(".*tmp"))  # atomic write left no temporary file
 
 
+def test_stage_arrays_round_trip_keeps_parts_names_and_no_complex_array():
+    w = paper_grid_rad_s(20)
+    rng = np.random.default_rng(1)
+    frd = FRD(w, rng.standard_normal((2, 3, 20)) + 1j * rng.standard_normal((2, 3, 20)), ["a", "b", "c"], ["p", "q"])
+    arrays = frd.to_arrays("P_grid")
+    assert sorted(arrays) == ["P_grid_im", "P_grid_inputs", "P_grid_omega", "P_grid_outputs", "P_grid_re"]
+    assert not any(np.iscomplexobj(v) for v in arrays.values())      # what a stage's .npz holds
+    assert np.array_equal(arrays["P_grid_im"], frd.response.imag)
+    back = FRD.from_arrays({**arrays, "other": np.zeros(1)}, "P_grid", {"source": "identified"})
+    assert np.array_equal(back.response, frd.response) and np.array_equal(back.omega, w)
+    assert back.inputs == ("a", "b", "c") and back.outputs == ("p", "q") and back.metadata == {"source": "identified"}
+    with pytest.raises(DataError, match=r"'C'.*C_omega"):
+        FRD.from_arrays(arrays, "C")
+
+
 complex_matrices = st.integers(min_value=0, max_value=2**31 - 1).map(
     lambda seed: np.random.default_rng(seed).standard_normal((3, 3, 7, 2)) @ np.array([1, 1j]))
 
