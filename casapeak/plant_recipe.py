@@ -6,7 +6,7 @@ and the factory of the fixed controllers. :func:`recipe_from_config` builds it f
 configuration; a study script swaps any part (``dataclasses.replace(recipe, controllers=...)``)
 instead of subclassing the pipeline.
 
-Controller factories are called with the :class:`casapeak.pipeline.Study` and return a
+Controller factories are called with the :class:`casapeak.study.study.Study` and return a
 :class:`casapeak.controllers.ControllerSet` keyed by the plant's outputs, in their order:
 
 - ``"stage-default"``: the shipped stage's hand-tuned controllers
@@ -194,7 +194,7 @@ def stage_default_controllers(study):
 
     Parameters
     ----------
-    study : casapeak.pipeline.Study
+    study : casapeak.study.study.Study
         The study; its recipe names the outputs and its FMU parameters re-tune the controllers.
     """
     from casapeak.config import STAGE_AXES
@@ -252,7 +252,7 @@ def rigid_body_controllers(study):
 
     Parameters
     ----------
-    study : casapeak.pipeline.Study
+    study : casapeak.study.study.Study
         The study; ``controllers.rigid_body_mass`` and ``target_crossover_hz`` of its config,
         where given, replace what is read from its plant's FRD.
     """
@@ -276,7 +276,7 @@ def auto_controllers(study):
 
     Parameters
     ----------
-    study : casapeak.pipeline.Study
+    study : casapeak.study.study.Study
         The study; the tuning's details per axis are kept as its ``tuning_details``.
     """
     try:
@@ -359,7 +359,7 @@ def coefficient_controllers(study):
 
     Parameters
     ----------
-    study : casapeak.pipeline.Study
+    study : casapeak.study.study.Study
         The study whose ``[controllers]`` table gives them.
     """
     from casapeak.frd import FRD
@@ -377,7 +377,7 @@ def designed_controllers(study):
 
     Parameters
     ----------
-    study : casapeak.pipeline.Study
+    study : casapeak.study.study.Study
         The study; the tuning's numbers per axis are kept as its ``tuning_details``.
     """
     from casapeak.controllers.designed import designed_controllers as factory

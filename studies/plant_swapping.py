@@ -69,7 +69,7 @@ from casapeak.atomic import atomic_write_bytes, atomic_write_text
 from casapeak.config import REPO_ROOT, STAGE_AXES, STAGE_COMMANDS, default_config, validate
 from casapeak.exceptions import CasapeakError, InstabilityError, SpecificationError
 from casapeak.frd import FRD
-from casapeak.pipeline import STAGES, Study
+from casapeak.pipeline import STAGE_FUNCTIONS, STAGES, Study
 from casapeak.plant_recipe import recipe_from_config
 from casapeak.results import RunFolder
 from studies.cases import unique_cases
@@ -401,7 +401,7 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
             recipe = replace(recipe, controllers=_nominal_stage_controllers, controller_label="stage-default, 25 kg")
         # the init route's folder holds what 'casapeak design' left: its finished stages are resumed
         study = Study(config, RunFolder(config["output"]["folder"], config, overwrite=case.recipe != "auto"),
-                      progress=progress, log=log, recipe=recipe)
+                      progress=progress, log=log, recipe=recipe, stage_functions=STAGE_FUNCTIONS)
         for current in STAGES:
             study.stage(current, lambda name=current: study.stage_function(name)(study))
         current = "table"

@@ -1,10 +1,10 @@
 """The command line's logging (progress on stdout, warnings on stderr, nothing left behind) and the
-pipeline's background imports."""
+runner's background imports."""
 
 import logging
 import sys
 
-from casapeak import pipeline
+from casapeak.study import runner
 from casapeak.cli import _command_logging
 
 
@@ -29,10 +29,10 @@ def test_handlers_are_removed_after_the_command():
 
 def test_background_import_fills_sys_modules_and_leaves_failures_to_the_stage():
     sys.modules.pop("json.tool", None)
-    thread = pipeline.import_in_background(("casapeak_no_such_module", "json.tool"))
+    thread = runner.import_in_background(("casapeak_no_such_module", "json.tool"))
     thread.join(10.0)
     assert not thread.is_alive() and "json.tool" in sys.modules  # the failure before it did not stop it
-    assert pipeline.import_in_background(()) is None
+    assert runner.import_in_background(()) is None
 
 
 def test_the_plant_figure_drawn_ahead_is_the_one_the_report_keeps(small_study, tmp_path, caplog):

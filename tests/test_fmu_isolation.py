@@ -487,7 +487,8 @@ def test_the_folder_of_a_killed_caller_is_removed_by_the_next(factory_dir, tmp_p
 
 def test_the_protections_are_kept_in_the_plant_stage(tmp_path):
     from casapeak.config import SHIPPED_STAGE_FMU, default_config
-    from casapeak.pipeline import Study, stage_plant
+    from casapeak.pipeline import Study
+    from casapeak.study.plant import stage_plant
     from casapeak.results import RunFolder
 
     cfg = default_config()

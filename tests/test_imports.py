@@ -16,11 +16,9 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "casapeak"
 ALLOWED_VARIABLES = {"CASAPEAK_CACHE"}
-#: The one circle left, until the study runner runs a robust study itself: ``pipeline.run_study``
-#: hands a config with ``robust.plants`` to ``robust_study.run_robust_study``, which runs its plants'
-#: studies with the pipeline's ``Study``, ``STAGES`` and ``write_report`` (both imports inside
-#: functions). The test fails when it is gone too, so that this entry goes with it.
-PENDING_CIRCLES = [["casapeak.pipeline", "casapeak.robust_study"]]
+#: Import circles known and not yet broken (none now); the test fails when one listed is gone too,
+#: so that its entry goes with it.
+PENDING_CIRCLES: list[list[str]] = []
 
 
 def _module_name(path: Path) -> str:
@@ -138,9 +136,10 @@ def _path(graph: dict[str, set[str]], component: list[str]) -> str:
 
 
 def test_the_walk_sees_module_and_function_level_imports():
-    # known edges (read in the source): pipeline imports verification at module level; the report's
-    # study_figures imports the design export; cli imports the fleet inside a function
+    # known edges (read in the source): the study runner imports the verification stage at module
+    # level; the report's study_figures imports the design export; cli imports the fleet inside a function
     graph = {m: _edges(m) for m in modules()}
+    assert "casapeak.study.verification" in graph["casapeak.study.runner"]
     assert "casapeak.design.export" in graph["casapeak.report.study_figures"]
     assert "casapeak.fleet" in graph["casapeak.cli"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
@@ -153,6 +152,16 @@ def test_no_import_circle():
     circles = [f"{' <-> '.join(c)}: e.g. {_path(graph, c)}" for c in found if c not in PENDING_CIRCLES]
     assert circles == [], "import circles:\n" + "\n".join(circles)
     assert [c for c in PENDING_CIRCLES if c not in found] == [], "a pending circle is gone: drop it from the list"
+
+
+def test_the_runner_knows_the_stages_and_no_stage_knows_the_runner():
+    # casapeak.study.runner runs every stage (its table imports them); a stage module that imported
+    # the runner, or the public modules that re-export it, would close a circle through it
+    graph = {m: _edges(m) for m in modules()}
+    above = {"casapeak.study.runner", "casapeak.pipeline", "casapeak.robust_study"}
+    stages = sorted(m for m in modules() if m.startswith("casapeak.study.") and m not in above)
+    assert {"casapeak.study.plant", "casapeak.study.design", "casapeak.study.robust"} <= graph["casapeak.study.runner"]
+    assert [m for m in stages if graph[m] & above] == []
 
 
 def test_no_private_name_of_another_module_is_imported():

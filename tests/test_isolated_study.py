@@ -6,7 +6,8 @@ import pytest
 
 from casapeak import exceptions as ex
 from casapeak.config import SHIPPED_STAGE_FMU, default_config
-from casapeak.pipeline import Study, fmu_work
+from casapeak.pipeline import Study
+from casapeak.study.context import fmu_work
 from casapeak.results import RunFolder
 
 

@@ -31,7 +31,8 @@ def study(tmp_path_factory):
     """The study's folders: ``base`` (four levels deep, so the name's ``..`` reach ``base``'s
     parent), the results folder ``run``, the FMU path and its two sha256 (original, swapped in)."""
     from casapeak.config import load_config
-    from casapeak.pipeline import run_study, stage_scan
+    from casapeak.pipeline import run_study
+    from casapeak.study.scan import stage_scan
 
     base = tmp_path_factory.mktemp("names_as_paths")
     deep = base / "a" / "b" / "c" / "d"
@@ -155,18 +156,18 @@ def test_a_dangling_results_link_is_named(study, tmp_path, capsys):
 
 
 def test_the_run_is_complete_only_once_the_report_exists(study, tmp_path, monkeypatch):
-    from casapeak import pipeline
+    from casapeak.study import runner
 
     folder = copy_of(study, tmp_path)
     (folder / "report.html").unlink()
     seen = []
-    real = pipeline.write_report
+    real = runner.write_report
 
     def watching(path, fmt="html"):
         seen.append(json.loads((Path(path) / "manifest.json").read_text())["status"])
         return real(path, fmt=fmt)
 
-    monkeypatch.setattr(pipeline, "write_report", watching)
+    monkeypatch.setattr(runner, "write_report", watching)
     assert main(["design", str(folder / "config.toml"), "--out", str(folder), "--no-progress"]) == 0
     assert seen == ["running"]
     assert json.loads((folder / "manifest.json").read_text())["status"] == "complete"

@@ -12,7 +12,8 @@ from casapeak.controllers import PID, AxisController, ControllerSet, PeakFilter
 from casapeak.pipeline import STAGES, Study, run_study
 from casapeak.results import RunFolder
 from casapeak.scan import ScanSetpoint
-from casapeak.verification import explain_difference, stage_verification, verify_on_plant
+from casapeak.study.verification import stage_verification
+from casapeak.verification import explain_difference, verify_on_plant
 
 FMUS = Path(__file__).resolve().parents[1] / "fmus"
 KEYS = {"p2p_without", "p2p_with", "change_percent", "eq30_change_percent", "time_domain_change_percent",

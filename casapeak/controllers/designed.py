@@ -929,7 +929,7 @@ def designed_controllers(study):
 
     Parameters
     ----------
-    study : casapeak.pipeline.Study
+    study : casapeak.study.study.Study
         The running study.
     """
     cfg, dc = study.config["controllers"], study.config["design"]

@@ -215,7 +215,8 @@ def verify_exported_on_plant(folder, config: dict, filters: dict, controllers: d
         ``{"axes": {axis: {"p2p_without", "p2p_with", "change_percent", "design_change_percent",
         "difference_points"}}, "t_window_s", "note"}`` (m or rad, %, percentage points, s).
     """
-    from casapeak.pipeline import Study, fmu_work, scan_call
+    from casapeak.study.context import fmu_work, scan_call
+    from casapeak.study.study import Study
     from casapeak.verification import verify_on_plant
 
     folder = Path(folder)

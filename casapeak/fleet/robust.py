@@ -8,7 +8,7 @@ not designed on has an unknown plant *and* an unknown disturbance, so the filter
 give the bound ``alpha`` for every training plant against the largest disturbance seen; the
 robust alpha is therefore at most each variant's own (the price of robustness).
 
-The problem is built by the study's robust builder (:func:`casapeak.robust_study.robust_problem`,
+The problem is built by the study's robust builder (:func:`casapeak.design.robust.robust_problem`,
 what a study with ``[robust] plants`` designs on). Both solvers (IPOPT and the CCCP) run and are
 cross-checked by :func:`casapeak.design.design`, as for one machine. When no filter is feasible for all training variants, the variants that
 make it so are named: at the best common filter (largest ``min_v alpha_v`` over a dense scan),
@@ -23,8 +23,8 @@ from pathlib import Path
 
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import InfeasibleError, SolverError
-from casapeak.robust_study import axis_filters, design_settings, diagnose_infeasible, disturbance_envelope
-from casapeak.robust_study import robust_problem as _study_robust_problem
+from casapeak.design.robust import axis_filters, design_settings, diagnose_infeasible, disturbance_envelope, solver_names
+from casapeak.design.robust import robust_problem as _study_robust_problem
 
 __all__ = ["RobustDesign", "design_settings", "axis_filters", "robust_problem", "design_robust",
            "diagnose_infeasible", "filter_margins", "disturbance_envelope"]
@@ -90,7 +90,7 @@ class RobustDesign:
 @shared_parameters(training_inputs=_TRAINING_INPUTS, peak_frequency=_PEAK_FREQUENCY)
 def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto", d_abs=None):
     """The design problem on every training variant of ``inputs`` at once: the study's robust
-    builder (:func:`casapeak.robust_study.robust_problem`) with the training names recorded.
+    builder (:func:`casapeak.design.robust.robust_problem`) with the training names recorded.
 
     Parameters
     ----------
@@ -133,7 +133,7 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
 
     names = list(inputs)
     problem, f0 = robust_problem(inputs, config, peak_frequency_hz)
-    solvers = tuple(s for s, on in (("ipopt", config["solvers"]["nlp"]), ("cccp", config["solvers"]["cccp"])) if on)
+    solvers = solver_names(config)
     result = RobustDesign(status="designed", training=names, peak_frequency_hz=f0)
     try:
         designs = design(problem, tie_break=config["design"]["tie_break"], solvers=solvers)

@@ -32,12 +32,6 @@ logger = logging.getLogger(__name__)
 VERIFICATION_FILE = "robust_verification.json"
 
 
-def _frd(arrays: dict, prefix: str, metadata=None) -> FRD:
-    return FRD(arrays[f"{prefix}_omega"], arrays[f"{prefix}_re"] + 1j * arrays[f"{prefix}_im"],
-               [str(s) for s in arrays[f"{prefix}_inputs"]], [str(s) for s in arrays[f"{prefix}_outputs"]],
-               metadata)
-
-
 def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
     """Use FMU bytes shipped with the task: write them once per content to this machine's temp folder.
 
@@ -98,10 +92,10 @@ def design_inputs(folder) -> dict:
     config = config_io.validate(tomllib.loads((folder / "config.toml").read_text()))
     plant_summary, plant = run.load("plant")
     if config["design"]["frd_source"] == "identified":
-        P = _frd(run.load("identification")[1], "P_grid", {"source": "identified"})
+        P = FRD.from_arrays(run.load("identification")[1], "P_grid", {"source": "identified"})
     else:
-        P = _frd(plant, "P", {"source": "linearised"})
-    C_full = _frd(run.load("controllers")[1], "C")
+        P = FRD.from_arrays(plant, "P", {"source": "linearised"})
+    C_full = FRD.from_arrays(run.load("controllers")[1], "C")
     inside = np.isin(C_full.omega, P.omega)
     C = FRD(C_full.omega[inside], C_full.response[:, :, inside], C_full.inputs, C_full.outputs)
     spec_summary, spec = run.load("spectrum")
@@ -142,7 +136,7 @@ class _ReadOnlyRun:
                 arrays = {k: z[k] for k in z.files}
         return summary, arrays
 
-    load_stage = load  # what casapeak.pipeline.Study reads a stage with
+    load_stage = load  # what casapeak.study.study.Study reads a stage with
 
 
 def remove_stale_temporaries(folder: Path) -> list[Path]:
@@ -195,7 +189,7 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
         "design_inputs", "wall_time_s", "worker"}``; ``design_inputs`` (:func:`design_inputs`) only
         when complete.
     """
-    from casapeak.pipeline import run_study
+    from casapeak.study.runner import run_study
 
     t0 = time.perf_counter()
     record = {"name": name, "folder": config["output"]["folder"], "worker": _where()}
@@ -302,8 +296,8 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
         unnamed entries those of the first axis of ``filter_params``.
     """
     from casapeak.evaluate import peak_filters_from_params
-    from casapeak.pipeline import Study
     from casapeak.study.context import fmu_work, scan_call
+    from casapeak.study.study import Study
     from casapeak.verification import verify_on_plant
 
     study = Study(config, _ReadOnlyRun(folder), progress=False, log=logger.debug)

@@ -1,9 +1,9 @@
 """The study context the stages share: FMU work in the study's worker, the scan's experiment, the
 spectra the design exports.
 
-Below the stage modules (:mod:`casapeak.pipeline`, :mod:`casapeak.verification`,
-:mod:`casapeak.robust_study`, :mod:`casapeak.fleet.tasks`), which all import it and none of which it
-imports: a study is passed in (:class:`casapeak.pipeline.Study`), only its attributes are used.
+Below the stage modules (:mod:`casapeak.study.plant` ... :mod:`casapeak.study.verification`,
+:mod:`casapeak.study.robust`) and :mod:`casapeak.fleet.tasks`, which all import it and none of which it
+imports: a study is passed in (:class:`casapeak.study.study.Study`), only its attributes are used.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from casapeak.frd import FRD
-    from casapeak.pipeline import Study
+    from casapeak.study.study import Study
 
 __all__ = ["fmu_work", "scan_call", "scan_setup", "design_spectra", "error_spectrum_of", "grid_with_bins"]
 

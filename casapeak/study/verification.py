@@ -1,0 +1,129 @@
+"""The ``verification`` stage: the nonlinear FMU scanned again with the designed filters
+(:func:`casapeak.verification.verify_on_plant`, the check itself and the file format of
+``verification.json`` / ``verification.npz``), next to eq. (30)'s and the time-domain estimate's
+change; its summary is :class:`casapeak.study.summaries.VerificationSummary`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from casapeak.exceptions import InstabilityError
+from casapeak.study.context import fmu_work, scan_call
+from casapeak.verification import EXPLAIN_ABOVE_POINTS, explain_difference, verify_on_plant
+
+if TYPE_CHECKING:
+    from casapeak.study.study import Study
+
+__all__ = ["stage_verification"]
+
+
+def _selection_on_plant(study, design_summary: dict, setpoint, kwargs: dict, window, scan_arrays) -> dict:
+    """Each filter set tried by ``design.filters = "auto"`` (:mod:`casapeak.design.filter_selection`)
+    scanned on the FMU too: per axis, per row of the selection table, the axis's change measured
+    (the other axes keep their chosen filters). Empty when no axis's filters were selected."""
+    from casapeak.evaluate import peak_filters_from_params
+
+    out = {}
+    for axis, d in (design_summary.get("axes") or {}).items():   # a robust design has no per-axis rows
+        table = (d.get("window") or {}).get("filter_selection")
+        if not table:
+            continue
+        measured = []
+        for row in table["rows"]:
+            if row.get("predicted_ratio") is None:        # the set had no design
+                measured.append(None)
+                continue
+            params = dict(design_summary["filters"])
+            if not row["chosen"]:
+                params[axis] = row["params"]
+            try:
+                res = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint,
+                               peak_filters_from_params(params), window, baseline_t_s=scan_arrays["t_s"],
+                               baseline_error=scan_arrays["error"], **kwargs)
+            except InstabilityError as err:     # a rejected set may not even run on the sampled loop
+                measured.append(f"not run: {err}")
+                continue
+            measured.append(res.change_percent[axis])
+        out[axis] = {"change_percent": measured}
+    return out
+
+
+def _has_cogging(study) -> bool:
+    """A position-periodic force in the plant: the FMU's own (``scan.pitch_parameter`` is one of its
+    parameters) or the study's ``disturbance.position_lines``."""
+    pitch = study.config["scan"].get("pitch_parameter") or ""
+    own = bool(pitch) and pitch in study.load("plant")[0].get("parameter_values", {})
+    return own or bool(study.config["disturbance"].get("position_lines"))
+
+
+def stage_verification(study: Study) -> tuple[dict, dict]:
+    """The ``verification`` stage: the FMU scanned again with the designed filters (see module docstring).
+
+    Parameters
+    ----------
+    study : casapeak.study.study.Study
+        The running study (its config, plant, controllers, scan and design stages).
+
+    Returns
+    -------
+    (summary, arrays) : (dict, dict)
+        The stage's JSON summary and its arrays.
+    """
+    from casapeak.evaluate import peak_filters_from_params
+
+    design_summary, _ = study.load("design")
+    ev_summary, ev_arrays = study.load("evaluation")
+    scan_summary, scan_arrays = study.load("scan")
+    filters = peak_filters_from_params(design_summary["filters"])
+    filters_json = {a: [dict(p) for p in ps] for a, ps in design_summary["filters"].items()}
+    seed = scan_summary.get("seed")
+    t_win = np.asarray(ev_arrays["t_window"], dtype=float)
+    window = (float(t_win[0]), float(t_win[-1]))
+    eq30 = {a: ev_summary["steady_state"]["change_percent"].get(a) for a in study.axes}
+    td = {a: (ev_summary["time_domain"]["change_percent"].get(a) if ev_summary.get("time_domain") else None)
+          for a in study.axes}
+    fmu = Path(study.fmu_path)
+    fs = float(study.config["controllers"]["sample_rate_hz"])
+    measured = "measured" in (study.config["plant"].get("source"), study.config["scan"].get("source"))
+    if measured or not fmu.is_file() or not study.config["scan"].get("enabled", True):
+        why = ("the plant or its error records are measured data" if measured else
+               ("no FMU file at " + str(fmu)) if not fmu.is_file() else "the scan is disabled (scan.enabled = false)")
+        axes = {a: {"p2p_without": ev_summary["steady_state"]["without"][a],
+                    "p2p_with": ev_summary["steady_state"]["with"][a], "change_percent": eq30[a],
+                    "eq30_change_percent": eq30[a], "time_domain_change_percent": td[a],
+                    "explanation": "no plant to run: the value is eq. (30)'s on the measured records"}
+                for a in study.axes}
+        summary = {"axes": axes, "source": "from data", "fmu": None, "seed": seed, "filters": filters_json,
+                   "note": f"not verified on a plant ({why}): the design rests on measured data alone; the "
+                           "'with' values are eq. (30)'s"}
+        return summary, {}
+    # the scan stage's own experiment (setpoint, names, disturbance, seed), now with the filters
+    setpoint, kwargs = scan_call(study)
+    res = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint, filters, window,
+                   baseline_t_s=scan_arrays["t_s"], baseline_error=scan_arrays["error"], **kwargs)
+    change = res.change_percent
+    t_in = window[0] - float(res.t_s[0])
+    axes = {}
+    for a in study.axes:
+        axes[a] = {"p2p_without": res.p2p_without[a], "p2p_with": res.p2p_with[a], "change_percent": change[a],
+                   "eq30_change_percent": eq30[a], "time_domain_change_percent": td[a],
+                   "explanation": explain_difference(a, change[a], eq30[a], td[a], filters.get(a, []), t_in, fs,
+                                                     cogging=_has_cogging(study))}
+    explained = [a for a in study.axes if axes[a]["explanation"]]
+    note = (f"the nonlinear FMU scanned again with seed {seed} and the designed filters (Tustin, prewarped at f0) in "
+            f"the {fs:g} Hz loop from t = {float(res.t_s[0]):g} s; peak-to-peak over {window[0]:.4g}-{window[1]:.4g} s, "
+            "the evaluation's window. "
+            + (f"Differs from eq. (30) by more than {EXPLAIN_ABOVE_POINTS:g} points on: {', '.join(explained)}."
+               if explained else f"Every axis within {EXPLAIN_ABOVE_POINTS:g} points of eq. (30)."))
+    selection = _selection_on_plant(study, design_summary, setpoint, kwargs, window, scan_arrays)
+    summary = {"axes": axes, "source": "fmu", "filter_selection": selection,
+               "fmu": {"path": str(study.fmu_path), "sha256": res.metadata.get("fmu_sha256"),
+                       "interface": res.metadata.get("fmu_interface"), "solver": res.metadata.get("solver"),
+                       "fmi_version": res.metadata.get("fmi_version")},
+               "seed": seed, "filters": filters_json, "t_window_s": list(window), "sample_rate_hz": fs, "note": note}
+    arrays = {"t_s": res.t_s, "error_with": res.error_with, "t_window": res.t_window,
+              "e_window_without": res.e_window_without, "e_window_with": res.e_window_with}
+    return summary, arrays
