@@ -2,6 +2,11 @@
 
 error records of a constant-velocity scan -> error spectrum -> peak frequency per axis ->
 ``d = S^-1 e`` (eq. 15) mapped onto the design grid -> :class:`DesignProblem`.
+
+One recipe for every caller: :func:`problem_from_scan` composes the steps, and a study's spectrum
+and design stages (:mod:`casapeak.study.spectrum`, :mod:`casapeak.study.design`) call the same
+steps (:func:`peak_search_band_hz`, :func:`peak_frequencies`, :func:`disturbance_from_errors`,
+:func:`harmonic_filters`) on the records and FRDs they keep in the results folder.
 """
 
 from __future__ import annotations
@@ -16,7 +21,62 @@ from casapeak.exceptions import SpecificationError
 from casapeak.frd import FRD
 from casapeak.spectrum import DisturbanceSpectrum, Spectrum, disturbance_spectrum, error_spectrum, peak_frequency_hz
 
-__all__ = ["harmonic_filters", "Recipe", "problem_from_scan"]
+__all__ = ["PEAK_BAND_TOP_DIVISOR", "peak_search_band_hz", "peak_frequencies", "disturbance_from_errors",
+           "harmonic_filters", "Recipe", "problem_from_scan"]
+
+#: Peaks are looked for up to the design grid's top divided by this (1-100 Hz on the paper's
+#: 1-500 Hz grid), from the grid's start.
+PEAK_BAND_TOP_DIVISOR = 5
+
+
+def peak_search_band_hz(f_min_hz: float, f_max_hz: float) -> tuple[float, float]:
+    """The band searched for each axis's peak frequency, Hz: from the design grid's start to a
+    :data:`PEAK_BAND_TOP_DIVISOR`-th of its top (1-100 Hz on the paper's 1-500 Hz grid).
+
+    Parameters
+    ----------
+    f_min_hz, f_max_hz : float
+        The design grid's lowest and highest frequency, Hz (``grid.f_min_hz``, ``grid.f_max_hz``).
+    """
+    return float(f_min_hz), float(f_max_hz) / PEAK_BAND_TOP_DIVISOR
+
+
+def peak_frequencies(e_spec: Spectrum, axes: Sequence[str], band_hz: tuple[float, float]) -> dict[str, float]:
+    """Each axis's filter frequency: the largest line of its error spectrum in ``band_hz``
+    (:func:`casapeak.spectrum.peak_frequency_hz`, parabolic refinement), Hz.
+
+    Parameters
+    ----------
+    e_spec : Spectrum
+        The error spectra of the records (:func:`casapeak.spectrum.error_spectrum`).
+    axes : sequence of str
+        The designed axes.
+    band_hz : (float, float)
+        The band searched, Hz (:func:`peak_search_band_hz`).
+    """
+    return {a: float(peak_frequency_hz(e_spec, a, band=band_hz)) for a in axes}
+
+
+def disturbance_from_errors(e_spec: Spectrum, plant: FRD, controllers: FRD, mapping: str = "interpolate",
+                            axes: Sequence[str] | None = None) -> DisturbanceSpectrum:
+    """``d = S^-1 e`` (eq. 15) with ``S = (I + P C)^-1`` of the unfiltered loop, ``|d|`` mapped onto
+    the plant's grid (:func:`casapeak.spectrum.disturbance_spectrum`).
+
+    Parameters
+    ----------
+    e_spec : Spectrum
+        The error spectra of all the loop's axes, in the order of the plant's outputs.
+    plant : FRD
+        Square plant FRD on the design grid.
+    controllers : FRD
+        The fixed controllers on the same grid.
+    mapping : str
+        How ``|d|`` at the FFT bins is put onto the grid (see ``casapeak.spectrum``).
+    axes : sequence of str, optional
+        Axis names of ``d`` (default: the error spectrum's).
+    """
+    S = (plant @ controllers).sensitivity()
+    return disturbance_spectrum(e_spec, S, mapping=mapping, axes=axes)
 
 
 def harmonic_filters(freq_hz: float, harmonics: int = 1, f_max_hz: float | None = None,
@@ -79,7 +139,7 @@ class Recipe:
 
 def problem_from_scan(plant: FRD, controllers, t_s, e, t_window_s, axes: Sequence[str] = ("x",),
                       mapping: str = "interpolate", settings: DesignSettings | None = None,
-                      peak_band_hz: tuple[float, float] = (1.0, 500.0), filter_kwargs: dict | None = None,
+                      peak_band_hz: tuple[float, float] | None = None, filter_kwargs: dict | None = None,
                       window: str = "hann", metadata: dict | None = None, harmonics: int = 1) -> Recipe:
     """Build the design problem from a scan's error records (by default one peak filter per axis).
 
@@ -99,8 +159,9 @@ def problem_from_scan(plant: FRD, controllers, t_s, e, t_window_s, axes: Sequenc
         How ``|d|`` is mapped onto the grid (see ``casapeak.spectrum``).
     settings : DesignSettings, optional
         Design settings (default the paper's).
-    peak_band_hz : (float, float)
-        Band searched for each axis's peak frequency, Hz.
+    peak_band_hz : (float, float), optional
+        Band searched for each axis's peak frequency, Hz; default the study's,
+        :func:`peak_search_band_hz` of the plant's grid (1-100 Hz on the paper's 1-500 Hz grid).
     window : str
         Window of the error spectrum (``casapeak.spectrum.error_spectrum``).
     metadata : dict, optional
@@ -113,9 +174,10 @@ def problem_from_scan(plant: FRD, controllers, t_s, e, t_window_s, axes: Sequenc
     """
     C = controllers if isinstance(controllers, FRD) else controllers.frd(plant.omega)
     spec = error_spectrum(t_s, e, window=window, t_window_s=t_window_s, axes=list(plant.outputs))
-    S = (plant @ C).sensitivity()
-    dist = disturbance_spectrum(spec, S, mapping, axes=list(plant.outputs))
-    f0 = {a: peak_frequency_hz(spec, a, band=peak_band_hz) for a in axes}
+    dist = disturbance_from_errors(spec, plant, C, mapping, axes=list(plant.outputs))
+    if peak_band_hz is None:
+        peak_band_hz = peak_search_band_hz(plant.freq_hz[0], plant.freq_hz[-1])
+    f0 = peak_frequencies(spec, axes, peak_band_hz)
     f_max_hz = float(plant.omega[-1] / (2 * math.pi))
     filters = {a: harmonic_filters(f0[a], harmonics, f_max_hz=f_max_hz, **(filter_kwargs or {})) for a in axes}
     meta = {"disturbance_mapping": mapping, "spectrum_window": window, "t_window_s": list(spec.t_window_s),

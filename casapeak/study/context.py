@@ -151,11 +151,11 @@ def design_spectra(study: Study, P: FRD):
     (Spectrum, Spectrum)
         The error spectrum and the disturbance spectrum ``d = S^-1 e``.
     """
-    from casapeak.spectrum import disturbance_spectrum
+    from casapeak.design.recipe import disturbance_from_errors
 
     e_spec = error_spectrum_of(study)
-    S = (P @ study.controllers().frd(P.omega)).sensitivity()
-    return e_spec, disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+    return e_spec, disturbance_from_errors(e_spec, P, study.controllers().frd(P.omega),
+                                           mapping=study.config["design"]["spectrum_mapping"])
 
 
 def grid_with_bins(study: Study, P: FRD, extra_hz=()):
@@ -177,9 +177,9 @@ def grid_with_bins(study: Study, P: FRD, extra_hz=()):
     extra_hz : sequence of float
         Further frequencies the grid must hold, Hz (those outside ``P``'s band are left out).
     """
+    from casapeak.design.recipe import disturbance_from_errors
     from casapeak.frd import FRD
     from casapeak.loop import LOOP_DELAY_S
-    from casapeak.spectrum import disturbance_spectrum
 
     e_spec = error_spectrum_of(study)
     fb = e_spec.freq_hz[(e_spec.freq_hz >= P.freq_hz[0]) & (e_spec.freq_hz <= P.freq_hz[-1])]
@@ -194,6 +194,5 @@ def grid_with_bins(study: Study, P: FRD, extra_hz=()):
         Pw = FRD(w, Pw.response, P.inputs, P.outputs, P.metadata)
     else:
         Pw = P.interpolate(w)
-    S = (Pw @ study.controllers().frd(w)).sensitivity()
-    d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
+    d = disturbance_from_errors(e_spec, Pw, study.controllers().frd(w), mapping=study.config["design"]["spectrum_mapping"])
     return Pw, d.abs, e_spec, d

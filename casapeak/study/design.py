@@ -28,7 +28,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     study : casapeak.study.study.Study
         The running study (its configuration, results folder and earlier stages).
     """
-    from casapeak.design import DesignProblem, DesignSettings, alpha_profile, design, harmonic_filters, save_design
+    from casapeak.design import DesignProblem, alpha_profile, design, harmonic_filters, save_design
+    from casapeak.design.robust import design_settings, solver_names
 
     dc = study.config["design"]
     spec_summary, spec = study.load("spectrum")
@@ -40,13 +41,9 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     P0 = P
     P, d_abs, e_spec, d_bins = grid_with_bins(study, P0)
     C = study.controllers().frd(P.omega)
-    settings = DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
-                              band_factors=tuple(dc["gershgorin_band"]),
-                              alpha_bounds=(dc["alpha_min"], dc["alpha_max"]), alpha_rtol=dc["tolerance"],
-                              widen_bracket=dc["widen_bracket"])
+    settings = design_settings(study.config)
     metadata = {"fmu_sha256": study.load("plant")[0]["fmu_sha256"], "frd_source": dc["frd_source"]}
-    solvers = tuple(s for s, on in (("ipopt", study.config["solvers"]["nlp"]), ("cccp", study.config["solvers"]["cccp"]))
-                    if on)
+    solvers = solver_names(study.config)
     filters, selection = {}, {}
     for axis in dc["axes"]:
         if dc["filters"] == "auto":
@@ -129,6 +126,7 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
     scan window; returns the chosen filters' specs and the selection table."""
     from casapeak.design import DesignProblem, PeakFilterSpec, design
     from casapeak.design.filter_selection import candidate_lines, select_filters
+    from casapeak.design.recipe import peak_search_band_hz
 
     dc = study.config["design"]
     if not (dc["window_condition"] and study.has_state_space):
@@ -137,7 +135,7 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
                           "design.filters = 'harmonics' here")
     scan_summary = study.load("scan")[0]
     g = study.config["grid"]
-    band = (float(g["f_min_hz"]), float(g["f_max_hz"]) / 5)
+    band = peak_search_band_hz(g["f_min_hz"], g["f_max_hz"])
     lines = candidate_lines(e_spec, axis, band, expected_hz=scan_summary.get("cogging_frequency_hz"),
                             floor_db=dc["line_floor_db"], max_lines=2 * dc["max_filters"])
     if not lines:

@@ -19,7 +19,8 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
     study : casapeak.study.study.Study
         The running study (its configuration, results folder and earlier stages).
     """
-    from casapeak.spectrum import disturbance_spectrum, error_spectrum, peak_frequency_hz, psd
+    from casapeak.design.recipe import disturbance_from_errors, peak_frequencies, peak_search_band_hz
+    from casapeak.spectrum import error_spectrum, psd
 
     scan_summary, scan_arrays = study.load("scan")
     window = tuple(scan_summary["constant_velocity_window_s"])
@@ -28,12 +29,10 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
                             detrend=study.config["design"]["spectrum_detrend"])
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
-    S = (P @ C).sensitivity()
-    d = disturbance_spectrum(e_spec, S, mapping=study.config["design"]["spectrum_mapping"])
-    # Peaks are looked for below a fifth of the grid's top (1-100 Hz on the paper's 1-500 Hz grid).
+    d = disturbance_from_errors(e_spec, P, C, mapping=study.config["design"]["spectrum_mapping"])
+    # the config's grid (not a measured FRD's own): the band the paper study's peaks come from
     g = study.config["grid"]
-    band = (float(g["f_min_hz"]), float(g["f_max_hz"]) / 5)
-    peaks = {a: float(peak_frequency_hz(e_spec, a, band=band)) for a in study.config["design"]["axes"]}
+    peaks = peak_frequencies(e_spec, study.config["design"]["axes"], peak_search_band_hz(g["f_min_hz"], g["f_max_hz"]))
     f_psd, p_psd = psd(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window)
     summary = {"window": e_spec.window, "normalisation": e_spec.normalisation, "detrend": e_spec.detrend,
                "t_window_s": list(e_spec.t_window_s), "mapping": d.mapping, "peak_frequency_hz": peaks,
