@@ -10,6 +10,7 @@ from casapeak.exceptions import ConfigError, SpecificationError
 from casapeak.frd import FRD
 from casapeak.study.context import grid_with_bins
 from casapeak.study.controllers import check_precondition
+from casapeak.study.summaries import DesignSummary
 
 if TYPE_CHECKING:
     from casapeak.study.study import Study
@@ -78,11 +79,11 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     for axis, d in designs.items():
         study.log(d.summary())
         arrays.update(alpha_profile(problem.axis(axis), d))
-    summary = {"axes": {a: d.to_dict() for a, d in designs.items()},
-               "filters": {a: d.chosen["params"] for a, d in designs.items()},
-               "sigma": problem.sigma, "r_m": problem.r_m, "settings": settings.to_dict(),
-               "dense_check": dense, "grid_refined_hz": extra_hz}
-    return summary, arrays
+    summary = DesignSummary(axes={a: d.to_dict() for a, d in designs.items()},
+                            filters={a: d.chosen["params"] for a, d in designs.items()},
+                            sigma=problem.sigma, r_m=problem.r_m, settings=settings.to_dict(),
+                            dense_check=dense, grid_refined_hz=extra_hz)
+    return summary.to_json(), arrays
 
 
 def _dense_check(study: Study, problem, designs) -> dict | None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from casapeak.study.summaries import design_summary_from_json
+
 if TYPE_CHECKING:
     from casapeak.study.study import Study
 
@@ -23,7 +25,7 @@ def stage_evaluation(study: Study) -> tuple[dict, dict]:
 
     design_summary, _ = study.load("design")
     scan_summary, scan_arrays = study.load("scan")
-    filters = peak_filters_from_params(design_summary["filters"])
+    filters = peak_filters_from_params(design_summary_from_json(design_summary).filters)
     window = tuple(scan_summary["constant_velocity_window_s"])
     if study.has_state_space:
         ev = evaluate_design(scan_arrays["t_s"], scan_arrays["error"], window, study.plant_abcd(),

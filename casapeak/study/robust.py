@@ -35,6 +35,7 @@ from casapeak.design.robust import (diagnose_infeasible, disturbance_envelope, p
                                     solver_names)
 from casapeak.exceptions import InfeasibleError, ResultsError, SpecificationError
 from casapeak.study.context import design_spectra, grid_with_bins
+from casapeak.study.summaries import RobustDesignSummary, RobustFilterSummary, design_summary_from_json
 
 if TYPE_CHECKING:
     from casapeak.study.study import Study
@@ -162,9 +163,10 @@ def stage_robust_design(study: Study, studies: dict) -> tuple[dict, dict]:
               "disturbance": config["robust"]["disturbance"], "peak_frequency_hz": f0,
               "alpha": {a: float(d.chosen["alpha"]) for a, d in designs.items()},
               "per_plant": price_of_robustness(config, inputs, filters, designs, f0)}
-    summary = {"axes": {a: d.to_dict() for a, d in designs.items()}, "filters": filters,
-               "sigma": problem.sigma, "r_m": problem.r_m, "settings": problem.settings.to_dict(), "robust": robust}
-    return summary, arrays
+    summary = RobustDesignSummary(axes={a: d.to_dict() for a, d in designs.items()}, filters=filters,
+                                  sigma=problem.sigma, r_m=problem.r_m, settings=problem.settings.to_dict(), robust=robust)
+    return summary.to_json(), arrays
+
 
 def stage_robust_filter(study: Study, main: Study) -> tuple[dict, dict]:
     """The ``design`` stage of a further plant's study: the robust design's filters (from ``main``).
@@ -181,9 +183,9 @@ def stage_robust_filter(study: Study, main: Study) -> tuple[dict, dict]:
     summary, arrays : dict
         The filters, the robust alpha per axis, the plants and the source; no arrays.
     """
-    summary, _ = main.load("design")
-    return {"source": f"robust design of {main.run.path}", "filters": summary["filters"],
-            "robust_alpha": summary["robust"]["alpha"], "plants": summary["robust"]["plants"]}, {}
+    design = RobustDesignSummary.from_json(main.load("design")[0])
+    return RobustFilterSummary(source=f"robust design of {main.run.path}", filters=design.filters,
+                               robust_alpha=design.robust["alpha"], plants=design.robust["plants"]).to_json(), {}
 
 
 @dataclass
@@ -273,8 +275,9 @@ def check_copies(main: Study, studies: dict) -> None:
     studies : dict of str to Study
         Every plant's study by name (``main`` among them).
     """
-    filters = main.load("design")[0]["filters"]
-    stale = [n for n, s in studies.items() if s is not main and s.load("design")[0]["filters"] != filters]
+    filters = RobustDesignSummary.from_json(main.load("design")[0]).filters
+    stale = [n for n, s in studies.items()
+             if s is not main and design_summary_from_json(s.load("design")[0]).filters != filters]
     if stale:
         raise ResultsError(f"the studies of {stale} were evaluated with other filters than the robust design's "
                            f"in {main.run.path}; re-run with --overwrite")

@@ -236,8 +236,7 @@ class Study:
         name : str
             One of :data:`STAGES`.
         compute : callable() -> (dict, dict)
-            Computes the stage's (summary, arrays) when it has to run; a typed summary (one with
-            ``to_json()``, e.g. :class:`casapeak.study.summaries.DesignSummary`) is saved as its JSON.
+            Computes the stage's (summary, arrays) when it has to run.
         """
         if self.run.has_stage(name):
             self.log(f"[{name}] done earlier, kept ({self.run.path / (name + '.json')})")
@@ -245,8 +244,6 @@ class Study:
         self.log(f"[{name}] ...")
         t0 = time.perf_counter()
         summary, arrays = compute()
-        if not isinstance(summary, dict):
-            summary = summary.to_json()
         summary["wall_time_s"] = time.perf_counter() - t0
         self.run.save_stage(name, summary, arrays)
         self.log(f"[{name}] done in {summary['wall_time_s']:.2f} s")

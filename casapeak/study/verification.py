@@ -12,6 +12,7 @@ import numpy as np
 
 from casapeak.exceptions import InstabilityError
 from casapeak.study.context import fmu_work, scan_call
+from casapeak.study.summaries import VerificationSummary, VerifiedAxis, design_summary_from_json
 from casapeak.verification import EXPLAIN_ABOVE_POINTS, explain_difference, verify_on_plant
 
 if TYPE_CHECKING:
@@ -75,10 +76,11 @@ def stage_verification(study: Study) -> tuple[dict, dict]:
     from casapeak.evaluate import peak_filters_from_params
 
     design_summary, _ = study.load("design")
+    designed = design_summary_from_json(design_summary).filters
     ev_summary, ev_arrays = study.load("evaluation")
     scan_summary, scan_arrays = study.load("scan")
-    filters = peak_filters_from_params(design_summary["filters"])
-    filters_json = {a: [dict(p) for p in ps] for a, ps in design_summary["filters"].items()}
+    filters = peak_filters_from_params(designed)
+    filters_json = {a: [dict(p) for p in ps] for a, ps in designed.items()}
     seed = scan_summary.get("seed")
     t_win = np.asarray(ev_arrays["t_window"], dtype=float)
     window = (float(t_win[0]), float(t_win[-1]))
@@ -91,15 +93,15 @@ def stage_verification(study: Study) -> tuple[dict, dict]:
     if measured or not fmu.is_file() or not study.config["scan"].get("enabled", True):
         why = ("the plant or its error records are measured data" if measured else
                ("no FMU file at " + str(fmu)) if not fmu.is_file() else "the scan is disabled (scan.enabled = false)")
-        axes = {a: {"p2p_without": ev_summary["steady_state"]["without"][a],
-                    "p2p_with": ev_summary["steady_state"]["with"][a], "change_percent": eq30[a],
-                    "eq30_change_percent": eq30[a], "time_domain_change_percent": td[a],
-                    "explanation": "no plant to run: the value is eq. (30)'s on the measured records"}
+        axes = {a: VerifiedAxis(p2p_without=ev_summary["steady_state"]["without"][a],
+                                p2p_with=ev_summary["steady_state"]["with"][a], change_percent=eq30[a],
+                                eq30_change_percent=eq30[a], time_domain_change_percent=td[a],
+                                explanation="no plant to run: the value is eq. (30)'s on the measured records")
                 for a in study.axes}
-        summary = {"axes": axes, "source": "from data", "fmu": None, "seed": seed, "filters": filters_json,
-                   "note": f"not verified on a plant ({why}): the design rests on measured data alone; the "
-                           "'with' values are eq. (30)'s"}
-        return summary, {}
+        summary = VerificationSummary(axes=axes, source="from data", fmu=None, seed=seed, filters=filters_json,
+                                      note=f"not verified on a plant ({why}): the design rests on measured data "
+                                           "alone; the 'with' values are eq. (30)'s")
+        return summary.to_json(), {}
     # the scan stage's own experiment (setpoint, names, disturbance, seed), now with the filters
     setpoint, kwargs = scan_call(study)
     res = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint, filters, window,
@@ -108,22 +110,23 @@ def stage_verification(study: Study) -> tuple[dict, dict]:
     t_in = window[0] - float(res.t_s[0])
     axes = {}
     for a in study.axes:
-        axes[a] = {"p2p_without": res.p2p_without[a], "p2p_with": res.p2p_with[a], "change_percent": change[a],
-                   "eq30_change_percent": eq30[a], "time_domain_change_percent": td[a],
-                   "explanation": explain_difference(a, change[a], eq30[a], td[a], filters.get(a, []), t_in, fs,
-                                                     cogging=_has_cogging(study))}
-    explained = [a for a in study.axes if axes[a]["explanation"]]
+        axes[a] = VerifiedAxis(p2p_without=res.p2p_without[a], p2p_with=res.p2p_with[a], change_percent=change[a],
+                               eq30_change_percent=eq30[a], time_domain_change_percent=td[a],
+                               explanation=explain_difference(a, change[a], eq30[a], td[a], filters.get(a, []), t_in,
+                                                              fs, cogging=_has_cogging(study)))
+    explained = [a for a in study.axes if axes[a].explanation]
     note = (f"the nonlinear FMU scanned again with seed {seed} and the designed filters (Tustin, prewarped at f0) in "
             f"the {fs:g} Hz loop from t = {float(res.t_s[0]):g} s; peak-to-peak over {window[0]:.4g}-{window[1]:.4g} s, "
             "the evaluation's window. "
             + (f"Differs from eq. (30) by more than {EXPLAIN_ABOVE_POINTS:g} points on: {', '.join(explained)}."
                if explained else f"Every axis within {EXPLAIN_ABOVE_POINTS:g} points of eq. (30)."))
     selection = _selection_on_plant(study, design_summary, setpoint, kwargs, window, scan_arrays)
-    summary = {"axes": axes, "source": "fmu", "filter_selection": selection,
-               "fmu": {"path": str(study.fmu_path), "sha256": res.metadata.get("fmu_sha256"),
-                       "interface": res.metadata.get("fmu_interface"), "solver": res.metadata.get("solver"),
-                       "fmi_version": res.metadata.get("fmi_version")},
-               "seed": seed, "filters": filters_json, "t_window_s": list(window), "sample_rate_hz": fs, "note": note}
+    summary = VerificationSummary(axes=axes, source="fmu", filter_selection=selection,
+                                  fmu={"path": str(study.fmu_path), "sha256": res.metadata.get("fmu_sha256"),
+                                       "interface": res.metadata.get("fmu_interface"),
+                                       "solver": res.metadata.get("solver"),
+                                       "fmi_version": res.metadata.get("fmi_version")},
+                                  seed=seed, filters=filters_json, t_window_s=list(window), sample_rate_hz=fs, note=note)
     arrays = {"t_s": res.t_s, "error_with": res.error_with, "t_window": res.t_window,
               "e_window_without": res.e_window_without, "e_window_with": res.e_window_with}
-    return summary, arrays
+    return summary.to_json(), arrays
