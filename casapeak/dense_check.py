@@ -12,6 +12,9 @@ and there
 - (21): ``|1 + L| >= lambda |L|`` in the Gershgorin band ``[f_c / 2, 2 f_c)`` (eqs. 9-11);
 - the classical margins (:func:`casapeak.margins.loop_margins`), the upper and the lower gain
   margin named apart.
+
+The conditions are the registry's stability conditions (:mod:`casapeak.design.conditions`), their
+margins evaluated with ``G = L`` and ``Fn = Fd = 1``; (22) needs ``|d|``, known on the design grid only.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ def dense_grid_hz(f_min_hz: float, sample_rate_hz: float, plant_A: np.ndarray | 
 
 def dense_check(plant_abcd: Mapping, controllers, filters: Mapping[str, Sequence], axes_designed: Sequence[str],
                 sigma: float, r_m: float, band_factors: tuple[float, float], crossover_hz: Mapping[str, float],
-                f_range_hz: tuple[float, float], delay_s: float, n: int = DENSE_POINTS) -> dict:
+                f_range_hz: tuple[float, float], delay_s: float, n: int = DENSE_POINTS, conditions=None) -> dict:
     """(20), (21) and the margins of each designed axis on the dense grid (module docstring).
 
     Parameters
@@ -78,17 +81,24 @@ def dense_check(plant_abcd: Mapping, controllers, filters: Mapping[str, Sequence
         The loop delay, s.
     n : int
         Grid points.
+    conditions : sequence of Condition, optional
+        The registry whose stability conditions are checked (default
+        :data:`casapeak.design.conditions.CONDITIONS`: (20) and (21)).
 
     Returns
     -------
     dict
         ``{"f_min_hz", "f_max_hz", "n", "holds", "axes": {AXIS: {"circle": {"margin", "at_hz"},
         "gershgorin": {"margin", "at_hz"}, "holds", "broken_hz", "margins": Margins.as_dict() without
-        arrays}}}``, each margin ``1 - lhs / rhs`` (>= 0: holds); ``broken_hz`` the dense grid's
+        arrays}}}`` (one entry per stability condition, by name; ``None`` where it has no point),
+        each margin ``1 - lhs / rhs`` (>= 0: holds); ``broken_hz`` the dense grid's
         frequencies where (20) or (21) breaks, worst first (at most :data:`MAX_BROKEN`).
     """
+    from casapeak.design.conditions import LoopData, margins, stability_conditions
     from casapeak.evaluate import filter_parts
     from casapeak.margins import interaction_index, loop_margins
+
+    conds = stability_conditions(conditions)
 
     axes = list(controllers.axis_order)
     w = 2 * np.pi * np.logspace(np.log10(f_range_hz[0]), np.log10(f_range_hz[1]), int(n))
@@ -104,21 +114,23 @@ def dense_check(plant_abcd: Mapping, controllers, filters: Mapping[str, Sequence
         L = P[i, i] * Cd[i] * Fn[i] / Fd[i]
         ok = np.isfinite(L)        # a filter pole (eta = 0) exactly on a grid point
         f = w / (2 * np.pi)
-        circle = 1.0 - r_m / np.abs(L[ok] + sigma)
-        j = int(np.argmin(circle))
-        band = ok & (f >= band_factors[0] * crossover_hz[a]) & (f < band_factors[1] * crossover_hz[a])
-        gersh = 1.0 - lam[band] * np.abs(L[band]) / np.abs(1.0 + L[band])
-        g = int(np.argmin(gersh)) if gersh.size else None
+        band = (f >= band_factors[0] * crossover_hz[a]) & (f < band_factors[1] * crossover_hz[a])
+        # the loop with its filters as G, Fn = Fd = 1; lambda carries the band mask as in the design
+        data = LoopData(omega=w[ok], G=L[ok], lam=np.where(band, lam, 0.0)[ok], d=None, sigma=sigma, r_m=r_m)
+        one = np.ones(int(ok.sum()), dtype=complex)
+        cond_m = margins(data, one, one, 0.0, conds)
         m = loop_margins(L[ok], w[ok]).as_dict()
-        margins = {key: v for key, v in m.items() if not isinstance(v, list)}
-        row = {"circle": {"margin": float(circle[j]), "at_hz": float(f[ok][j])},
-               "gershgorin": ({"margin": float(gersh[g]), "at_hz": float(f[band][g])} if g is not None
-                              else {"margin": None, "at_hz": None}),
-               "margins": margins}
-        row["holds"] = bool(row["circle"]["margin"] >= 0 and (g is None or row["gershgorin"]["margin"] >= 0))
-        # where either condition breaks: the frequencies a design grid would have to hold (worst first)
-        bad = np.concatenate([f[ok][circle < 0], f[band][gersh < 0]])
-        worst = np.concatenate([circle[circle < 0], gersh[gersh < 0]])
+        row = {}
+        for c in conds:
+            mc, fin = cond_m[c.name], np.isfinite(cond_m[c.name])
+            j = int(np.flatnonzero(fin)[np.argmin(mc[fin])]) if fin.any() else None
+            row[c.name] = ({"margin": float(mc[j]), "at_hz": float(f[ok][j])} if j is not None
+                           else {"margin": None, "at_hz": None})
+        row["margins"] = {key: v for key, v in m.items() if not isinstance(v, list)}
+        row["holds"] = bool(all(row[c.name]["margin"] is None or row[c.name]["margin"] >= 0 for c in conds))
+        # where any condition breaks: the frequencies a design grid would have to hold (worst first)
+        bad = np.concatenate([f[ok][cond_m[c.name] < 0] for c in conds])
+        worst = np.concatenate([cond_m[c.name][cond_m[c.name] < 0] for c in conds])
         row["broken_hz"] = bad[np.argsort(worst)][:MAX_BROKEN].tolist()
         out["axes"][a] = row
     out["holds"] = all(r["holds"] for r in out["axes"].values())

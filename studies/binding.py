@@ -201,13 +201,13 @@ def analyse(stage: _Stage, case: Case, out_dir: Path | None = None, figures: boo
 
     prob, ap, f0 = _axis_problem(stage, case)
     opt = exact_maximum(ap)
+    # "<name>_margin" of every stability condition of the problem's registry (None: no rows)
+    stab = [c.name for c in ap.conditions if c.stability]
     if not opt.alpha > 0:
-        chk = ap.check(ap.q_start(), 1.0)
+        worst = {k.kind: k.worst_margin for k in ap.check(ap.q_start(), 1.0).kinds}
         return {"case": case.name, "group": case.group, "change": case.change, "f0_hz": f0, "alpha": 0.0, "rho": None,
                 "binding": "infeasible", "binding_frequency_hz": None, "rho_interior": None, "rho_range_99": None,
-                "circle_margin": chk.worst("circle").worst_margin,
-                "gershgorin_margin": (chk.worst("gershgorin").worst_margin
-                                      if any(k.kind == "gershgorin" for k in chk.kinds) else None),
+                **{f"{k}_margin": worst.get(k) for k in stab},
                 "text": "the loop without peak filter already violates (20) or (21): no filter is feasible",
                 "parameters": dict(case.parameters), "tuning": dict(case.tuning), "figures": {}}
     reg = regime(ap, opt.q, opt.alpha)
@@ -220,8 +220,7 @@ def analyse(stage: _Stage, case: Case, out_dir: Path | None = None, figures: boo
     row = {"case": case.name, "group": case.group, "change": case.change, "f0_hz": f0, "alpha": opt.alpha,
            "rho": opt.params[0]["rho"], "binding": reg["binding"], "binding_frequency_hz": reg["frequency_hz"],
            "rho_interior": reg["rho_interior"], "rho_range_99": [rng.rho_lo, rng.rho_hi],
-           "circle_margin": reg["margins"].get("circle", {}).get("worst_margin"),
-           "gershgorin_margin": reg["margins"].get("gershgorin", {}).get("worst_margin"),
+           **{f"{k}_margin": reg["margins"].get(k, {}).get("worst_margin") for k in stab},
            "text": reg["text"], "parameters": dict(case.parameters), "tuning": dict(case.tuning),
            "gm_db": case.gm_db, "pm_deg": case.pm_deg, "band": list(case.band), "window": case.window,
            "mapping": case.mapping, "profile": {"rho": rho, "alpha": alpha}, "figures": {}}
@@ -251,10 +250,13 @@ def analyse(stage: _Stage, case: Case, out_dir: Path | None = None, figures: boo
 
 
 def markdown_table(rows: Sequence[dict]) -> str:
+    from casapeak.design.conditions import stability_conditions
+
+    margins = tuple(f"{c.name}_margin" for c in stability_conditions())
     cols = ("case", "binding", "binding_frequency_hz", "alpha", "rho", "rho_interior", "rho_range_99",
-            "circle_margin", "gershgorin_margin", "change")
+            *margins, "change")
     heads = {"binding_frequency_hz": "at [Hz]", "rho_range_99": "rho within 1 %", "rho_interior": "interior",
-             "circle_margin": "circle margin", "gershgorin_margin": "Gershgorin margin"}
+             **{m: m.replace("_", " ") for m in margins}, "gershgorin_margin": "Gershgorin margin"}
     lines = []
     for group, title in (("binding", "Where each condition binds"), ("sweep", "Sweep of the 2nd cogging harmonic")):
         sel = [r for r in rows if r["group"] == group]

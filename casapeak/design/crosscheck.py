@@ -558,16 +558,19 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
     ap = problem
     chk = ap.check(q, alpha)
     kinds = {k.kind: k for k in chk.kinds}
-    stab = [k for k in ("circle", "gershgorin") if k in kinds and kinds[k].worst_margin <= active_tol]
-    eq = {"circle": "(20)", "gershgorin": "(21)", "sensitivity": "(22)"}
-    binding = min(stab, key=lambda k: kinds[k].worst_margin) if stab else "sensitivity"
+    # the registry's stability conditions can bind; otherwise the one that scales with alpha does
+    names = [c.name for c in ap.conditions if c.stability]
+    sens = next(c.name for c in ap.conditions if c.scales_with_alpha)
+    stab = [k for k in names if k in kinds and kinds[k].worst_margin <= active_tol]
+    eq = {c.name: c.equation for c in ap.conditions}
+    binding = min(stab, key=lambda k: kinds[k].worst_margin) if stab else sens
     f_hz = kinds[binding].worst_freq_hz
     params = ap.params_from_q(q)
     interior = [bool(s.rho_min * (1 + 1e-6) < p["rho"] < s.rho_max * (1 - 1e-6)) for p, s in zip(params, ap.filters)]
     rho_txt = ", ".join(f"{p['rho']:.4g}" for p in params)
     margins = ", ".join(f"{k} {kinds[k].worst_margin:.3g} at {kinds[k].worst_freq_hz:.4g} Hz"
-                        for k in ("circle", "gershgorin") if k in kinds)
-    if binding == "sensitivity":
+                        for k in names if k in kinds)
+    if binding == sens:
         f0s = [p["freq_hz"] for p in params]
         near = min(f0s, key=lambda f: abs(f - f_hz))
         side = (f"at {f_hz / near:.2g} x the filter frequency {near:.4g} Hz" if abs(f_hz - near) > 0.02 * near

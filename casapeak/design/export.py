@@ -158,11 +158,13 @@ def filter_polynomials(params, omega) -> tuple[np.ndarray, np.ndarray]:
     return Fn, Fd
 
 
-def recheck(folder, which: str = "chosen") -> dict[str, dict]:
-    """Re-evaluate the exported design with numpy only (no casadi, no casapeak problem code).
+def recheck(folder, which: str = "chosen", conditions=None) -> dict[str, dict]:
+    """Re-evaluate the exported design with numpy only (no casadi, no casapeak problem code: the
+    numpy margins of the registry of conditions, :func:`casapeak.design.conditions.margins`).
 
     Returns per axis ``{'alpha', 'worst': {kind: (margin, freq_hz)}, 'feasible'}`` where margin is
-    ``1 - lhs/rhs`` of the multiplied-through constraints (24), (26), (28).
+    ``1 - lhs/rhs`` of the multiplied-through constraints (24), (26), (28) (worst over the variants;
+    ``(inf, nan)`` for a condition without rows).
     ``which``: ``"chosen"``, ``"nlp"`` or ``"cccp"``.
 
     Parameters
@@ -171,7 +173,11 @@ def recheck(folder, which: str = "chosen") -> dict[str, dict]:
         A folder written by :func:`save_design`.
     which : {'chosen', 'nlp', 'cccp'}
         The design re-evaluated.
+    conditions : sequence of Condition, optional
+        The conditions checked (default :data:`casapeak.design.conditions.CONDITIONS`).
     """
+    from casapeak.design.conditions import LoopData, margins, worst_margins
+
     doc, arr = load_design(folder)
     w = arr["omega_rad_s"]
     sigma, r_m = doc["sigma"], doc["r_m"]
@@ -181,20 +187,13 @@ def recheck(folder, which: str = "chosen") -> dict[str, dict]:
         alpha = res["alpha"] if which == "chosen" else res["alpha_certified"]
         Fn, Fd = filter_polynomials(res["params"], w)
         d = arr["disturbance_abs"][k]
-        worst = {"circle": (np.inf, np.nan), "gershgorin": (np.inf, np.nan), "sensitivity": (np.inf, np.nan)}
+        worst = None
         for v in range(len(ax["variants"])):
             a = ax["axis"]
             G = arr[f"{a}_loop{v}_re"] + 1j * arr[f"{a}_loop{v}_im"]
-            lam = arr[f"{a}_lambda{v}"]
-            rhs1 = np.abs(G * Fn + Fd)
-            checks = {"circle": (r_m * np.abs(Fd), np.abs(G * Fn + sigma * Fd)),
-                      "gershgorin": (lam * np.abs(G * Fn), rhs1),
-                      "sensitivity": (alpha * d * np.abs(Fd), rhs1)}
-            for kind, (lhs, rhs) in checks.items():
-                m = 1.0 - lhs / rhs
-                i = int(np.argmin(m))
-                if m[i] < worst[kind][0]:
-                    worst[kind] = (float(m[i]), float(w[i] / (2 * np.pi)))
+            loop = LoopData(omega=w, G=G, lam=arr[f"{a}_lambda{v}"], d=d, sigma=sigma, r_m=r_m)
+            worst = worst_margins(margins(loop, Fn, Fd, alpha, conditions), w / (2 * np.pi), worst)
+        worst = {kind: tuple(mf) for kind, mf in worst.items()}
         out[ax["axis"]] = {"alpha": alpha, "worst": worst,
                            "feasible": all(m >= -1e-9 for m, _ in worst.values())}
     return out

@@ -40,7 +40,7 @@ import numpy as np
 from casapeak.design.problem import AxisProblem
 from casapeak.exceptions import SpecificationError
 
-__all__ = ["GapBound", "bound_maximum", "box_upper_bounds"]
+__all__ = ["GapBound", "bound_maximum", "box_upper_bounds", "fd_stability_rows"]
 
 
 @dataclass
@@ -102,6 +102,23 @@ def _vertices(ap: AxisProblem, boxes: np.ndarray) -> np.ndarray:
     return V
 
 
+def fd_stability_rows(ap: AxisProblem) -> np.ndarray:
+    """The stability rows whose ``U`` is ``Fd`` times a constant (the circle (24) rows and any such
+    condition of the registry): the rows that can prove a box infeasible (module docstring).
+
+    Parameters
+    ----------
+    ap : AxisProblem
+        The axis problem.
+    """
+    return np.nonzero(ap.row_stability & _u_is_fd(ap))[0]
+
+
+def _u_is_fd(ap: AxisProblem) -> np.ndarray:
+    """Per row: ``U = cu_fd Fd`` with ``cu_fd > 0`` (row data columns 3, 4)."""
+    return (ap.row_data[:, 4] == 0) & (ap.row_data[:, 3] > 0)
+
+
 def box_upper_bounds(ap: AxisProblem, boxes: np.ndarray, sens_rows: np.ndarray,
                      circle_rows: np.ndarray | None = None) -> np.ndarray:
     """Upper bounds of ``alpha_star`` over each box (module docstring), 0 where a circle row proves it infeasible.
@@ -124,11 +141,14 @@ def box_upper_bounds(ap: AxisProblem, boxes: np.ndarray, sens_rows: np.ndarray,
     if any(f.free_freq for f in ap.filters):
         raise SpecificationError("box_upper_bounds: the bound needs every w0 fixed (the rows multilinear in rho, eta)")
     sens_rows = np.asarray(sens_rows, dtype=int)
-    if sens_rows.size == 0 or np.any(ap.row_kind[sens_rows] != 2):
+    if sens_rows.size == 0 or not np.all(ap.row_alpha[sens_rows]):
         raise SpecificationError("box_upper_bounds: sens_rows must be a non-empty set of sensitivity rows")
+    if not np.all(_u_is_fd(ap)[sens_rows]):
+        raise SpecificationError("box_upper_bounds: the bound needs sensitivity rows with U = Fd (eq. 28); a "
+                                 "condition that scales with alpha has another U")
     circle_rows = np.asarray([] if circle_rows is None else circle_rows, dtype=int)
-    if np.any(ap.row_kind[circle_rows] != 0):
-        raise SpecificationError("box_upper_bounds: circle_rows must be circle rows")
+    if not np.all(np.isin(circle_rows, fd_stability_rows(ap))):
+        raise SpecificationError("box_upper_bounds: circle_rows must be stability rows with U = Fd (circle rows)")
     rows = np.concatenate([sens_rows, circle_rows])
     V = _vertices(ap, boxes)
     nb, nc, nq = V.shape
@@ -166,7 +186,7 @@ def _split(boxes: np.ndarray) -> np.ndarray:
 def _rows_for_bound(ap: AxisProblem, Q: np.ndarray, extra_sens: np.ndarray, per_point: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """The sensitivity rows that bind and the circle rows that fail worst at sample points ``Q``."""
     U, V = ap.batch_abs2_uv(Q)
-    s_rows, c_rows = ap.sensitivity_rows, np.nonzero(ap.row_kind == 0)[0]
+    s_rows, c_rows = ap.sensitivity_rows, fd_stability_rows(ap)
     with np.errstate(divide="ignore", invalid="ignore"):
         a = V[s_rows] / (ap.row_w1[s_rows, None] ** 2 * U[s_rows])
         order = np.argsort(np.where(np.isnan(a), np.inf, a), axis=0)[:per_point]

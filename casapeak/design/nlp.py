@@ -118,7 +118,7 @@ class NLPSolver:
                                      f"got {stability_margin!r}")
         self.stability_margin = float(stability_margin)
         # (1 + m) on W for the stability rows (the sensitivity rows are certified by alpha_star)
-        self._w_factor = np.where(ap.row_kind != 2, 1.0 + self.stability_margin, 1.0)
+        self._w_factor = np.where(ap.row_stability, 1.0 + self.stability_margin, 1.0)
         qs = ap.q_start()
         if alpha_ref is None:
             a0, ok = ap.alpha_star(qs)

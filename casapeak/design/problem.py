@@ -19,6 +19,8 @@ sensitivity(28)``alpha |d|``                  ``Fd``               ``G Fn + Fd``
 =============  =============================  ===================  ==========================
 
 where ``G = P_ii C_i`` and ``Fn``, ``Fd`` are the products over the axis's peak filters (eq. 1).
+Each kind's coefficients and weights are written once, in the registry of conditions
+(:mod:`casapeak.design.conditions`); the problem stacks the rows of the conditions it is given.
 For (26) ``r_g |Fd| = lambda |G Fn|`` because ``r_g`` itself contains ``Fn / Fd``.
 Rows with ``W = 0`` (Gershgorin outside its band, zero disturbance) are dropped: they cannot bind.
 
@@ -64,6 +66,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from casapeak.design.conditions import Condition, LoopData, frequency_conditions, row_block
 from casapeak.exceptions import DataError, DimensionError, SolverError, SpecificationError
 from casapeak.frd import FRD
 
@@ -71,9 +74,10 @@ __all__ = ["KINDS", "KIND_EQUATIONS", "PeakFilterSpec", "DesignSettings", "circl
            "small_matvec", "MAX_MULTILINEAR_FILTERS", "Variant", "AxisProblem", "KindCheck", "ConstraintCheck",
            "DesignProblem"]
 
-#: Names of the constraint kinds in row order, and their equation numbers in the paper.
-KINDS = ("circle", "gershgorin", "sensitivity")
-KIND_EQUATIONS = {"circle": "(20)/(24)", "gershgorin": "(21)/(26)", "sensitivity": "(22)/(28)"}
+#: Names of the constraint kinds in row order, and their equation numbers in the paper (from the
+#: registry, :data:`casapeak.design.conditions.CONDITIONS`).
+KINDS = tuple(c.name for c in frequency_conditions())
+KIND_EQUATIONS = {c.name: c.equations for c in frequency_conditions()}
 
 
 @dataclass(frozen=True)
@@ -349,11 +353,17 @@ class AxisProblem:
     settings : DesignSettings
     sigma, r_m : float
         The margin circle (eqs. 2-3).
+    conditions : sequence of Condition, optional
+        The conditions whose rows the problem has (its per-frequency entries, in order); default
+        :data:`casapeak.design.conditions.CONDITIONS`.
     """
 
     def __init__(self, name: str, omega: np.ndarray, variants: list[Variant], disturbance_abs: np.ndarray,
-                 filters: Sequence[PeakFilterSpec], settings: DesignSettings, sigma: float, r_m: float):
+                 filters: Sequence[PeakFilterSpec], settings: DesignSettings, sigma: float, r_m: float,
+                 conditions: Sequence[Condition] | None = None):
         self.name = str(name)
+        #: the per-frequency conditions, in row order (``row_kind`` indexes this tuple)
+        self.conditions = frequency_conditions(conditions)
         self.omega = np.asarray(omega, dtype=float)
         self.freq_hz = self.omega / (2 * np.pi)
         self.variants = list(variants)
@@ -385,26 +395,17 @@ class AxisProblem:
     def _build(self) -> None:
         w = self.omega
         nf = len(self.filters)
-        # One row = one frequency of one variant of one kind, described by 8 numbers:
+        # One row = one frequency of one variant of one condition, described by 8 numbers:
         # [Re G, Im G, w (rad/s), cu_fd, cu_gfn, cv_fd, W0, W1] with
-        # U = cu_fd Fd + cu_gfn G Fn,  V = G Fn + cv_fd Fd,  W = W0 + alpha W1.
+        # U = cu_fd Fd + cu_gfn G Fn,  V = G Fn + cv_fd Fd,  W = W0 + alpha W1
+        # (casapeak.design.conditions writes each condition's coefficients and weights once).
         data, kind, variant, freq_index = [], [], [], []
-        idx_all = np.arange(w.size)
         for v_i, var in enumerate(self.variants):
-            spec = {
-                "circle": (idx_all, (1.0, 0.0, self.sigma), np.full(w.size, self.r_m), np.zeros(w.size)),
-                "gershgorin": (np.nonzero(var.lam > 0)[0], (0.0, 1.0, 1.0), var.lam, np.zeros(w.size)),
-                "sensitivity": (np.nonzero(self.disturbance_abs > 0)[0], (1.0, 0.0, 1.0), np.zeros(w.size),
-                                self.disturbance_abs),
-            }
-            for k_i, k in enumerate(KINDS):
-                idx, (cu_fd, cu_gfn, cv_fd), w0c, w1c = spec[k]
+            loop = LoopData(omega=w, G=var.loop, lam=var.lam, d=self.disturbance_abs, sigma=self.sigma, r_m=self.r_m)
+            for k_i, cond in enumerate(self.conditions):
+                idx, block = row_block(cond, loop)
                 if idx.size == 0:
                     continue
-                block = np.empty((idx.size, 8))
-                block[:, 0], block[:, 1], block[:, 2] = var.loop[idx].real, var.loop[idx].imag, w[idx]
-                block[:, 3], block[:, 4], block[:, 5] = cu_fd, cu_gfn, cv_fd
-                block[:, 6], block[:, 7] = w0c[idx], w1c[idx]
                 data.append(block)
                 kind.append(np.full(idx.size, k_i)); variant.append(np.full(idx.size, v_i)); freq_index.append(idx)
         self.row_data = np.concatenate(data)
@@ -414,10 +415,17 @@ class AxisProblem:
         self.row_w0 = self.row_data[:, 6].copy()
         self.row_w1 = self.row_data[:, 7].copy()
         self.n_rows = self.row_kind.size
-        self.stability_rows = np.nonzero(self.row_kind != 2)[0]
-        self.sensitivity_rows = np.nonzero(self.row_kind == 2)[0]
-        #: (kind, row indices) for every kind that has rows, in the order of KINDS
-        self.kind_rows = [(k, np.nonzero(self.row_kind == k_i)[0]) for k_i, k in enumerate(KINDS)
+        #: per row: its condition is a stability condition (fixed weight; the NLP's margin factor)
+        self.row_stability = np.array([c.stability for c in self.conditions], dtype=bool)[self.row_kind]
+        self.stability_rows = np.nonzero(self.row_stability)[0]
+        #: per row: its condition scales with alpha (the rows alpha_star is solved from)
+        self.row_alpha = np.array([c.scales_with_alpha for c in self.conditions], dtype=bool)[self.row_kind]
+        self.sensitivity_rows = np.nonzero(self.row_alpha)[0]
+        if self.sensitivity_rows.size == 0:
+            raise SpecificationError(f"axis {self.name!r}: no condition scales with alpha (no sensitivity row); "
+                                     f"conditions are {[c.name for c in self.conditions]}")
+        #: (kind, row indices) for every condition that has rows, in the order of self.conditions
+        self.kind_rows = [(c.name, np.nonzero(self.row_kind == k_i)[0]) for k_i, c in enumerate(self.conditions)
                           if np.any(self.row_kind == k_i)]
 
         # The symbolic row: the one place where (24), (26), (28) are written, in the filter
@@ -886,9 +894,10 @@ class AxisProblem:
         """
         ratio = self.ratios(q, alpha)
         kinds = []
+        equations = {c.name: c.equations for c in self.conditions}
         for k, rows in self.kind_rows:
             r = rows[int(np.argmax(ratio[rows]))]
-            kinds.append(KindCheck(kind=k, equation=KIND_EQUATIONS[k], worst_margin=float(1.0 - ratio[r]),
+            kinds.append(KindCheck(kind=k, equation=equations[k], worst_margin=float(1.0 - ratio[r]),
                                    worst_freq_hz=float(self.freq_hz[self.row_freq_index[r]]),
                                    worst_variant=self.variants[self.row_variant[r]].name, n_rows=int(rows.size)))
         a_star, stab_ok = self.alpha_star(q)
@@ -905,7 +914,7 @@ class AxisProblem:
             As in :meth:`ratios`.
         """
         ratio = self.ratios(q, alpha)
-        out = {k: np.full(self.omega.size, np.nan) for k in KINDS}
+        out = {c.name: np.full(self.omega.size, np.nan) for c in self.conditions}
         for k, rows in self.kind_rows:
             worst = np.full(self.omega.size, -np.inf)
             np.maximum.at(worst, self.row_freq_index[rows], ratio[rows])
@@ -1107,9 +1116,10 @@ class AxisProblem:
             The bound (NaN where a row gives 0/0: no bound there).
         """
         rows = np.asarray(rows, dtype=int)
-        if rows.size == 0 or np.any(self.row_kind[rows] != 2):
+        if rows.size == 0 or not np.all(self.row_alpha[rows]):
+            kinds = sorted({self.conditions[k].name for k in self.row_kind[rows].tolist()})
             raise SpecificationError(f"batch_alpha_bound: rows must be a non-empty set of sensitivity rows; got "
-                                     f"{rows.size} rows of kinds {sorted(set(self.row_kind[rows].tolist()))}")
+                                     f"{rows.size} rows of kinds {kinds}")
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         aU2, aV2 = self.batch_abs2_uv(Q, rows)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -1258,11 +1268,14 @@ class DesignProblem:
         Gain crossover per axis without peak filter (overrides the computation from the loop).
     metadata : mapping, optional
         Provenance kept with the problem (FMU hash, operating point, ...).
+    conditions : sequence of Condition, optional
+        The conditions of every axis problem (default :data:`casapeak.design.conditions.CONDITIONS`).
     """
 
     def __init__(self, plants, controllers, disturbance_abs, filters: Mapping[str, Any],
                  settings: DesignSettings | None = None, crossover_hz: Mapping[str, float] | None = None,
-                 metadata: Mapping[str, Any] | None = None):
+                 metadata: Mapping[str, Any] | None = None, conditions: Sequence[Condition] | None = None):
+        self.conditions = frequency_conditions(conditions)
         self.settings = settings or DesignSettings()
         self.settings.check()
         self.plants = _as_list(plants)
@@ -1357,5 +1370,6 @@ class DesignProblem:
         if name not in self._axes:
             variants = [self._variant(name, v) for v in range(len(self.plants))]
             self._axes[name] = AxisProblem(name, self.omega, variants, self.disturbance_abs[name],
-                                           self.filters[name], self.settings, self.sigma, self.r_m)
+                                           self.filters[name], self.settings, self.sigma, self.r_m,
+                                           conditions=self.conditions)
         return self._axes[name]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from casapeak.design.conditions import WINDOW
 from casapeak.design.problem import AxisProblem
 from casapeak.design.window import WindowLoop
 from casapeak.design.window_nlp import solve_in_window
@@ -28,6 +29,11 @@ __all__ = ["WINDOW_OBJECTIVES", "choose_in_window"]
 
 #: ``design.window_objective`` (see :mod:`casapeak.design.window_nlp`; ``auto``: the module docstring).
 WINDOW_OBJECTIVES = ("auto", "window", "alpha")
+
+
+def _meets(ratio, max_ratio: float):
+    """The window condition of the registry (:data:`casapeak.design.conditions.WINDOW`) holds."""
+    return WINDOW.evaluate(ratio, max_ratio) >= 0
 
 
 def _describe(params) -> str:
@@ -42,7 +48,7 @@ def _scan_start(ap: AxisProblem, axis_design, wl: WindowLoop, objective: str, ma
         return None
     ratios = wl.batch_ratio([ap.params_from_q(q) for q in sc.Q[keep]])
     if objective == "alpha":
-        ok = ratios <= max_ratio
+        ok = _meets(ratios, max_ratio)
         if not ok.any():
             k = int(np.argmin(ratios))
         else:
@@ -86,9 +92,9 @@ def choose_in_window(ap: AxisProblem, axis_design, wl: WindowLoop, objective: st
            "objective": objective, "min_improvement": float(min_improvement), "predicted_ratio": predicted,
            "steady_state_choice": {"params": chosen["params"], "alpha": chosen["alpha"],
                                    "ratio": predicted["chosen_steady_state"]}}
-    rec["binds"] = binds = predicted["chosen_steady_state"] > max_ratio
+    rec["binds"] = binds = not _meets(predicted["chosen_steady_state"], max_ratio)
     if "cccp" in predicted:
-        rec["cccp_meets_window"] = bool(predicted["cccp"] <= max_ratio)
+        rec["cccp_meets_window"] = bool(_meets(predicted["cccp"], max_ratio))
     if not binds and objective != "window":
         rec.update(source="steady_state", ratio=predicted["chosen_steady_state"])
         return _offer(rec, ad)

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from casapeak.design import status as statuses
+from casapeak.design.conditions import WINDOW
 from casapeak.design.nlp import filter_variables
 from casapeak.design.problem import AxisProblem, casadi_name
 from casapeak.design.window import WindowLoop
@@ -146,7 +147,7 @@ def _build(ap: AxisProblem, wl: WindowLoop, objective: str, max_ratio: float, in
     cb = _WindowSamples(casadi_name("window", ap.name), wl, len(ap.filters), index)
     e = cb(theta)
     e_hi, e_lo = ca.MX.sym("e_max"), ca.MX.sym("e_min")
-    stab = ap.row_kind != 2
+    stab = ap.row_stability
     rows = np.arange(ap.n_rows) if objective == "alpha" else np.nonzero(stab)[0]
     D = ap.row_data[rows].copy()
     D[:, 6:8] *= np.where(stab[rows], 1.0 + STABILITY_MARGIN, 1.0)[:, None]
@@ -205,8 +206,7 @@ def solve_in_window(ap: AxisProblem, wl: WindowLoop, q0: np.ndarray, objective: 
     """
     if objective not in OBJECTIVES:
         raise SpecificationError(f"window objective {objective!r}: expected one of {list(OBJECTIVES)}")
-    if not (np.isfinite(max_ratio) and max_ratio > 0):
-        raise SpecificationError(f"window condition: max_ratio must be > 0; got {max_ratio!r}")
+    WINDOW.evaluate(1.0, max_ratio)    # the registry's window condition checks max_ratio
     options = {**_OPTIONS, **(ipopt_options or {})}
     q0 = np.asarray(q0, dtype=float)
     a0, _ = ap.alpha_star(q0)
@@ -246,7 +246,7 @@ def solve_in_window(ap: AxisProblem, wl: WindowLoop, q0: np.ndarray, objective: 
     a_cert, stab_ok = ap.alpha_star(q_sol)
     params = ap.params_from_q(q_sol)
     ratio = float(np.ptp(e_full))
-    ok_window = objective == "window" or ratio <= max_ratio * (1 + 1e-6)
+    ok_window = objective == "window" or WINDOW.evaluate(ratio, max_ratio) >= -1e-6
     return WindowSolve(objective=objective, q=q_sol, params=params, alpha_certified=a_cert, stability_ok=stab_ok,
                        ratio=ratio, status=statuses.from_ipopt(returned[-1] if returned else None),
                        return_status=returned[-1] if returned else statuses.NOT_RUN,

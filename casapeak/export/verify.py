@@ -108,7 +108,8 @@ def split_loop(realisation: Realisation, filter_sections: int) -> tuple[Realisat
             dataclasses.replace(realisation, coefficients=c[k:], gain=one))
 
 
-def recheck_exported(design_folder, responses: dict, continuous_controller: dict | None = None) -> dict:
+def recheck_exported(design_folder, responses: dict, continuous_controller: dict | None = None,
+                     conditions=None) -> dict:
     """Margins of (20)-(22) with the exported responses, beside the continuous filter's.
 
     Parameters
@@ -119,6 +120,9 @@ def recheck_exported(design_folder, responses: dict, continuous_controller: dict
         The exported filter's (or ``C_i F_i``'s) response on the design grid.
     continuous_controller : dict axis -> bool, optional
         True where the response is the whole ``C_i F_i`` (divided by the design's ``C_i`` here).
+    conditions : sequence of Condition, optional
+        The conditions checked (default :data:`casapeak.design.conditions.CONDITIONS`): their margins
+        with ``Fn`` the exported response and ``Fd = 1`` (:func:`casapeak.design.conditions.margins`).
 
     Returns
     -------
@@ -128,10 +132,11 @@ def recheck_exported(design_folder, responses: dict, continuous_controller: dict
         response (the design sits on (22), so a discretisation that lowers ``|1 + L|`` there by a
         part in 1e6 makes ``feasible`` false at the design's alpha by that much).
     """
+    from casapeak.design.conditions import LoopData, alpha_limit, margins, worst_margins
     from casapeak.design.export import load_design, recheck
 
     doc, arr = load_design(design_folder)
-    designed = recheck(design_folder)
+    designed = recheck(design_folder, conditions=conditions)
     names = [str(n) for n in arr["axis_names"]]
     w = arr["omega_rad_s"]
     sigma, r_m = doc["sigma"], doc["r_m"]
@@ -145,22 +150,20 @@ def recheck_exported(design_folder, responses: dict, continuous_controller: dict
         if (continuous_controller or {}).get(a):
             i = names.index(a)
             h = h / (arr["controllers0_re"][i, i] + 1j * arr["controllers0_im"][i, i])
-        worst = {"circle": [np.inf, np.nan], "gershgorin": [np.inf, np.nan], "sensitivity": [np.inf, np.nan]}
+        worst = None
         d = arr["disturbance_abs"][k]
         alpha_x = np.inf
+        one = np.ones(w.size, dtype=complex)
         for v in range(len(ax["variants"])):
-            L = (arr[f"{a}_loop{v}_re"] + 1j * arr[f"{a}_loop{v}_im"]) * h
-            lam = arr[f"{a}_lambda{v}"]
-            rhs = np.abs(1.0 + L)
-            margins = {"circle": 1.0 - r_m / np.abs(L + sigma), "gershgorin": 1.0 - lam * np.abs(L) / rhs,
-                       "sensitivity": 1.0 - alpha * d / rhs}
-            pos = d > 0
-            if pos.any():  # the largest alpha for which (22) holds with the exported response
-                alpha_x = min(alpha_x, float(np.min(rhs[pos] / d[pos])))
-            for kind, m in margins.items():
-                i = int(np.argmin(m))
-                if m[i] < worst[kind][0]:
-                    worst[kind] = [float(m[i]), float(w[i] / (2 * np.pi))]
+            G = arr[f"{a}_loop{v}_re"] + 1j * arr[f"{a}_loop{v}_im"]
+            loop = LoopData(omega=w, G=G, lam=arr[f"{a}_lambda{v}"], d=d, sigma=sigma, r_m=r_m)
+            # the exported response as Fn over Fd = 1: L = G h
+            worst = worst_margins(margins(loop, h, one, alpha, conditions), w / (2 * np.pi), worst)
+            # the largest alpha for which (22) holds with the exported response
+            lim = alpha_limit(loop, h, one, conditions)
+            pos = ~np.isnan(lim)
+            if pos.any():
+                alpha_x = min(alpha_x, float(np.min(lim[pos])))
         out[a] = {"alpha": alpha, "alpha_certified": alpha_x, "alpha_ratio": alpha_x / alpha, "worst": worst,
                   "feasible": all(m >= -1e-9 for m, _ in worst.values()),
                   "designed": {"worst": {kk: list(vv) for kk, vv in designed[a]["worst"].items()},

@@ -37,7 +37,8 @@ from casapeak.results import read_manifest
 from casapeak.safe_names import file_stem, inside
 from casapeak.spectrum import psd
 
-__all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "figure_path", "axis_loops", "constraint_margins", "alpha_certified",
+__all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "figure_path", "axis_loops", "constraint_margins", "constraint_label",
+           "alpha_certified",
            "figure_specs", "draw_figures", "SOLVER_LABELS", "UNITS", "low_frequency_peak_hz", "run_plant_facts",
            "bode_cell_in", "plant_figure_spec", "draw_plant_figure"]
 
@@ -178,14 +179,16 @@ def axis_loops(run: RunFiles) -> list[AxisLoop]:
 
 
 @shared_parameters(loop_terms=_LOOP_TERMS)
-def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.ndarray]:
+def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha, conditions=None) -> dict[str, np.ndarray]:
     """Normalised margins ``1 - lhs/rhs`` of (20), (21), (22) per grid point (>= 0: met).
 
     Each condition is multiplied through by ``|Fd|`` (the paper's (24), (26), (28)) so that an
     undamped filter's pole on the grid is no division by zero:
     (20) ``r_m |Fd| <= |G Fn + sigma Fd|``, (21) ``lambda |G Fn| <= |G Fn + Fd|``,
     (22) ``alpha |d| |Fd| <= |G Fn + Fd|``. For (20) the margin is ``1 - r_m / |L F + sigma|``.
-    (21) is NaN outside the Gershgorin band (``lambda = 0`` there: the condition does not apply).
+    A margin is NaN where its condition has no row: (21) outside the Gershgorin band (``lambda = 0``
+    there: the condition does not apply), (22) where ``|d| = 0``. The conditions are those of the
+    registry (:func:`casapeak.design.conditions.margins`).
 
     Parameters
     ----------
@@ -195,19 +198,31 @@ def constraint_margins(G, lam, d, Fn, Fd, sigma, r_m, alpha) -> dict[str, np.nda
         (:func:`casapeak.design.export.filter_polynomials`).
     alpha : float
         The sensitivity weight's scale in (22) (dimensionless).
+    conditions : sequence of Condition, optional
+        The conditions (default :data:`casapeak.design.conditions.CONDITIONS`).
 
     Returns
     -------
     dict of str to ndarray
-        The margins by constraint name as the report shows it (:data:`CONSTRAINTS`' values),
-        each shape (n_freq,), dimensionless.
+        The margins by constraint name as the report shows it (:data:`CONSTRAINTS`' values; a
+        condition without one as ``"name (eq)"``), each shape (n_freq,), dimensionless.
     """
-    rhs = np.abs(G * Fn + Fd)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return {CONSTRAINTS["circle"]: 1 - r_m * np.abs(Fd) / np.abs(G * Fn + sigma * Fd),
-                # (21) applies only in the band f_c/2 <= f < 2 f_c, where lambda carries the mask
-                CONSTRAINTS["gershgorin"]: np.where(lam > 0, 1 - lam * np.abs(G * Fn) / rhs, np.nan),
-                CONSTRAINTS["sensitivity"]: 1 - alpha * d * np.abs(Fd) / rhs}
+    from casapeak.design.conditions import LoopData, frequency_conditions, margins
+
+    loop = LoopData(omega=None, G=np.asarray(G), lam=np.asarray(lam), d=np.asarray(d), sigma=sigma, r_m=r_m)
+    m = margins(loop, np.asarray(Fn), np.asarray(Fd), alpha, conditions)
+    return {constraint_label(c): m[c.name] for c in frequency_conditions(conditions)}
+
+
+def constraint_label(cond) -> str:
+    """The report's name of a condition: :data:`CONSTRAINTS`' entry, else ``"name (eq)"``.
+
+    Parameters
+    ----------
+    cond : Condition
+        A condition of the registry (:mod:`casapeak.design.conditions`).
+    """
+    return CONSTRAINTS.get(cond.name, f"{cond.name} {cond.equation}")
 
 
 def alpha_certified(loop: AxisLoop, params) -> float:
@@ -228,13 +243,14 @@ def alpha_certified(loop: AxisLoop, params) -> float:
         The certified alpha (dimensionless): the minimum over the grid points where the ratio is
         defined (NaN points are passed over).
     """
+    from casapeak.design.conditions import LoopData, alpha_limit, stability_conditions
+
     Fn, Fd = filter_polynomials(params, loop.omega)
     m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, 0.0)
-    if any(np.any(m[CONSTRAINTS[k]][np.isfinite(m[CONSTRAINTS[k]])] < 0) for k in ("circle", "gershgorin")):
+    if any(np.any(m[constraint_label(c)][np.isfinite(m[constraint_label(c)])] < 0) for c in stability_conditions()):
         return 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.abs(loop.G * Fn + Fd) / (loop.d * np.abs(Fd))
-    return float(np.nanmin(a))
+    data = LoopData(omega=loop.omega, G=loop.G, lam=loop.lam, d=loop.d, sigma=loop.sigma, r_m=loop.r_m)
+    return float(np.nanmin(alpha_limit(data, Fn, Fd)))
 
 
 def low_frequency_peak_hz(P: FRD, i: int, below_hz: float = 10.0) -> float | None:
