@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from casapeak.design import DesignProblem, PeakFilterSpec, design, recheck, save_design
-from casapeak.design.conditions import (CONDITIONS, Condition, LoopData, Rows, SENSITIVITY, WINDOW, condition,
-                                        frequency_conditions, margins, row_block, window_margin)
+from casapeak.design.conditions import (CONDITIONS, SENSITIVITY, WINDOW, Condition, LoopData, Rows, clearance,
+                                        condition, frequency_conditions, margins, row_block, window_margin)
 from casapeak.design.export import filter_polynomials
 from casapeak.design.problem import AxisProblem
 from casapeak.exceptions import SpecificationError
@@ -83,6 +83,12 @@ def test_the_registrys_rows_are_the_paper_definitions():
     np.testing.assert_allclose(m["sensitivity"], 1 - ref["sensitivity"][0], rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(m["gershgorin"][band], 1 - ref["gershgorin"][0][band], rtol=1e-13, atol=1e-15)
     assert np.all(np.isnan(m["gershgorin"][~band]))
+    # the same conditions in the Nyquist plane of L = G F: distances outside the circles
+    L = var.loop * Fn / Fd
+    d = clearance(LoopData(None, L, var.lam, ap.disturbance_abs, ap.sigma, ap.r_m), 2e5)
+    np.testing.assert_allclose(d["circle"], np.abs(L + ap.sigma) - ap.r_m, rtol=1e-12)
+    np.testing.assert_allclose(d["gershgorin"][band], np.abs(1 + L[band]) - lam[band] * np.abs(L[band]), rtol=1e-12)
+    np.testing.assert_allclose(d["sensitivity"], np.abs(1 + L) - 2e5 * ap.disturbance_abs, rtol=1e-12)
 
 
 def test_a_toy_condition_is_seen_by_the_rows_the_check_and_alpha_star():

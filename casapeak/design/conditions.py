@@ -48,7 +48,7 @@ from casapeak.exceptions import SpecificationError
 
 __all__ = ["LoopData", "Rows", "Condition", "CIRCLE", "GERSHGORIN", "SENSITIVITY", "WINDOW", "CONDITIONS",
            "frequency_conditions", "stability_conditions", "condition", "row_block", "margins",
-           "alpha_limit", "worst_margins", "window_margin"]
+           "alpha_limit", "clearance", "worst_margins", "window_margin"]
 
 
 @dataclass(frozen=True)
@@ -297,6 +297,16 @@ def row_block(cond: Condition, loop: LoopData) -> tuple[np.ndarray, np.ndarray]:
     return idx, block
 
 
+def _comb(a: float, x: np.ndarray, b: float, y: np.ndarray) -> np.ndarray:
+    """``a x + b y``, a term with a zero coefficient left out (so an infinite ``L`` at a filter pole
+    on the grid does not turn a term that is not there into NaN)."""
+    if b == 0:
+        return a * x
+    if a == 0:
+        return b * y
+    return a * x + b * y
+
+
 def margins(loop: LoopData, Fn: np.ndarray, Fd: np.ndarray, alpha: float,
             conditions: Sequence[Condition] | None = None) -> dict[str, np.ndarray]:
     """The margin ``1 - W |U| / |V|`` of each per-frequency condition on the grid (>= 0: met).
@@ -330,7 +340,7 @@ def margins(loop: LoopData, Fn: np.ndarray, Fd: np.ndarray, alpha: float,
         i = np.asarray(r.index, dtype=int)
         with np.errstate(divide="ignore", invalid="ignore"):
             W = r.w0[i] + alpha * r.w1[i]
-            m[i] = 1 - W * np.abs(r.cu_fd * Fd[i] + r.cu_gfn * gfn[i]) / np.abs(gfn[i] + r.cv_fd * Fd[i])
+            m[i] = 1 - W * np.abs(_comb(r.cu_fd, Fd[i], r.cu_gfn, gfn[i])) / np.abs(_comb(1.0, gfn[i], r.cv_fd, Fd[i]))
         out[c.name] = m
     return out
 
@@ -362,8 +372,42 @@ def alpha_limit(loop: LoopData, Fn: np.ndarray, Fd: np.ndarray,
         r = c.rows(loop)
         i = np.asarray(r.index, dtype=int)
         with np.errstate(divide="ignore", invalid="ignore"):
-            a = np.abs(gfn[i] + r.cv_fd * Fd[i]) / (r.w1[i] * np.abs(r.cu_fd * Fd[i] + r.cu_gfn * gfn[i]))
+            a = np.abs(_comb(1.0, gfn[i], r.cv_fd, Fd[i])) / (r.w1[i] * np.abs(_comb(r.cu_fd, Fd[i], r.cu_gfn, gfn[i])))
         out[i] = np.fmin(out[i], a)
+    return out
+
+
+def clearance(loop: LoopData, alpha: float = 0.0,
+              conditions: Sequence[Condition] | None = None) -> dict[str, np.ndarray]:
+    """Each condition in the Nyquist plane of ``L = G``: ``|L + cv_fd| - W |cu_fd + cu_gfn L|``
+    (>= 0: met), e.g. the distance of ``L`` outside the margin circle ``|L + sigma| - r_m`` (20).
+
+    NaN where a condition has no row.
+
+    Parameters
+    ----------
+    loop : LoopData
+        ``G`` is the loop with its filters, ``L`` (any 1-D shape).
+    alpha : float
+        The sensitivity weight's scale (dimensionless).
+    conditions : sequence of Condition, optional
+        A registry (default :data:`CONDITIONS`).
+
+    Returns
+    -------
+    dict of str to ndarray
+        By condition name, the shape of ``G``, dimensionless.
+    """
+    L = loop.G
+    out = {}
+    for c in frequency_conditions(conditions):
+        r = c.rows(loop)
+        i = np.asarray(r.index, dtype=int)
+        m = np.full(np.size(L), np.nan)
+        with np.errstate(invalid="ignore"):
+            W = r.w0[i] + alpha * r.w1[i]
+            m[i] = np.abs(_comb(1.0, L[i], r.cv_fd, 1.0)) - W * np.abs(_comb(r.cu_fd, 1.0, r.cu_gfn, L[i]))
+        out[c.name] = m
     return out
 
 

@@ -34,7 +34,8 @@ File format (``format = "casapeak-design"``, ``format_version = 1``). A design f
 Re-checking needs nothing from casapeak: with ``s = j omega``, ``Fn = s^2 + 2 rho w0 s + w0^2``,
 ``Fd = s^2 + 2 eta w0 s + w0^2`` (products over the axis's filters), ``G = P_ii C_i``, the design is
 feasible when at every grid point ``r_m |Fd| <= |G Fn + sigma Fd|``, ``lambda |G Fn| <= |G Fn + Fd|``
-and ``alpha |d| |Fd| <= |G Fn + Fd|``. :func:`recheck` does exactly that, in numpy only.
+and ``alpha |d| |Fd| <= |G Fn + Fd|``. :func:`recheck` does exactly that, in numpy only (the margins of
+the registry of conditions, :mod:`casapeak.design.conditions`; no casadi).
 """
 
 from __future__ import annotations

@@ -428,7 +428,8 @@ class AxisProblem:
         self.kind_rows = [(c.name, np.nonzero(self.row_kind == k_i)[0]) for k_i, c in enumerate(self.conditions)
                           if np.any(self.row_kind == k_i)]
 
-        # The symbolic row: the one place where (24), (26), (28) are written, in the filter
+        # The symbolic row: the one place where the row shape of (24), (26), (28) is written (their
+        # coefficients and weights: casapeak.design.conditions), in the filter
         # coordinates x (module docstring: Fn, Fd affine in each filter's x), and in the problem
         # coordinates q through the polynomial x(q).
         q = ca.SX.sym("q", 3 * nf)

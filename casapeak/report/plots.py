@@ -514,7 +514,12 @@ def margin_circle_distance(L: np.ndarray, sigma: float, r_m: float) -> np.ndarra
     ndarray
         Real, the shape of ``L``; negative inside the circle.
     """
-    return np.abs(np.asarray(L) + sigma) - r_m
+    from casapeak.design.conditions import CIRCLE, LoopData, clearance
+
+    L = np.asarray(L)
+    flat = L.reshape(-1).astype(complex)
+    d = clearance(LoopData(omega=None, G=flat, lam=None, d=None, sigma=sigma, r_m=r_m), conditions=(CIRCLE,))
+    return d["circle"].reshape(L.shape)[()]
 
 
 def worst_index(values: np.ndarray, largest: bool = True) -> int:

@@ -46,6 +46,9 @@ MODULE_TESTS = {
     "casapeak/spectrum.py": ["tests/test_spectrum.py"],
     "casapeak/design/problem.py": ["tests/test_design_problem.py", "tests/test_design_exact.py",
                                    "tests/test_global_check.py", "tests/test_free_frequency.py"],
+    "casapeak/design/conditions.py": ["tests/test_design_problem.py", "tests/test_design_exact.py",
+                                      "tests/test_global_check.py", "tests/test_free_frequency.py",
+                                      "tests/test_conditions.py"],
     "casapeak/design/global_check.py": ["tests/test_global_check.py"],
     "casapeak/evaluate.py": ["tests/test_evaluate.py"],
     "casapeak/design/cccp.py": ["tests/test_cccp_modes.py", "tests/test_free_frequency.py"],
@@ -59,6 +62,7 @@ _E = "casapeak/evaluate.py"
 _G = "casapeak/design/global_check.py"
 _C = "casapeak/design/cccp.py"
 _B = "casapeak/design/global_bound.py"
+_K = "casapeak/design/conditions.py"
 
 MUTANTS: list[Mutant] = [
     # --- casapeak/margins.py: crossings, margins, circle (eqs. 2-3), Gershgorin (eqs. 9-11) ----------
@@ -141,22 +145,22 @@ MUTANTS: list[Mutant] = [
     Mutant(_S, "df = float(e_spec.freq_hz[1] - e_spec.freq_hz[0])", "df = float(e_spec.freq_hz[2] - e_spec.freq_hz[0])",
            "parabolic refinement in units of two bins"),
 
-    # --- casapeak/design/problem.py: the rows (24), (26), (28) and eq. (1) in them --------------------
-    Mutant(_P, '"circle": (idx_all, (1.0, 0.0, self.sigma),', '"circle": (idx_all, (1.0, 0.0, -self.sigma),',
-           "circle row (24): centre at +sigma"),
-    Mutant(_P, "(idx_all, (1.0, 0.0, self.sigma), np.full(w.size, self.r_m)",
-           "(idx_all, (1.0, 0.0, self.sigma), np.full(w.size, self.sigma)", "circle row (24): sigma as the radius"),
-    Mutant(_P, '"gershgorin": (np.nonzero(var.lam > 0)[0], (0.0, 1.0, 1.0)',
-           '"gershgorin": (np.nonzero(var.lam > 0)[0], (1.0, 0.0, 1.0)', "Gershgorin row (26): |Fd| instead of |G Fn|"),
-    Mutant(_P, '"gershgorin": (np.nonzero(var.lam > 0)[0], (0.0, 1.0, 1.0)',
-           '"gershgorin": (np.nonzero(var.lam > 0)[0], (0.0, 1.0, 0.0)', "Gershgorin row (26): Fd dropped from 1 + L F"),
-    Mutant(_P, '"gershgorin": (np.nonzero(var.lam > 0)[0],', '"gershgorin": (np.nonzero(var.lam >= 0)[0],',
+    # --- casapeak/design/conditions.py: the rows (24), (26), (28), written once for the problem and the margins
+    Mutant(_K, "1.0, 0.0, loop.sigma, np.full", "1.0, 0.0, -loop.sigma, np.full", "circle row (24): centre at +sigma"),
+    Mutant(_K, "np.full(np.size(loop.G), loop.r_m)", "np.full(np.size(loop.G), loop.sigma)",
+           "circle row (24): sigma as the radius"),
+    Mutant(_K, "Rows(np.nonzero(lam > 0)[0], 0.0, 1.0, 1.0, lam", "Rows(np.nonzero(lam > 0)[0], 1.0, 0.0, 1.0, lam",
+           "Gershgorin row (26): |Fd| instead of |G Fn|"),
+    Mutant(_K, "Rows(np.nonzero(lam > 0)[0], 0.0, 1.0, 1.0, lam", "Rows(np.nonzero(lam > 0)[0], 0.0, 1.0, 0.0, lam",
+           "Gershgorin row (26): Fd dropped from 1 + L F"),
+    Mutant(_K, "Rows(np.nonzero(lam > 0)[0],", "Rows(np.nonzero(lam >= 0)[0],",
            "Gershgorin rows kept outside the band (they read 0 <= |V|; the row set is what changes)"),
-    Mutant(_P, '"sensitivity": (np.nonzero(self.disturbance_abs > 0)[0], (1.0, 0.0, 1.0)',
-           '"sensitivity": (np.nonzero(self.disturbance_abs > 0)[0], (0.0, 1.0, 1.0)',
+    Mutant(_K, "Rows(np.nonzero(d > 0)[0], 1.0, 0.0, 1.0", "Rows(np.nonzero(d > 0)[0], 0.0, 1.0, 1.0",
            "sensitivity row (28): |G Fn| instead of |Fd| (T instead of S)"),
-    Mutant(_P, "block[:, 6], block[:, 7] = w0c[idx], w1c[idx]", "block[:, 6], block[:, 7] = w1c[idx], w0c[idx]",
+    Mutant(_K, "block[:, 6], block[:, 7] = r.w0[idx], r.w1[idx]", "block[:, 6], block[:, 7] = r.w1[idx], r.w0[idx]",
            "W0 and W1 swapped (alpha on the stability rows)"),
+
+    # --- casapeak/design/problem.py: eq. (1) in the rows
     Mutant(_P, "fd = _cmul(fd, (real, 2 * w0n * spec.eta_max * b1 * wk * sc))",
            "fd = _cmul(fd, (real, 2 * w0n * b1 * wk * sc))", "eta not unscaled from the solver coordinate"),
     Mutant(_P, "real = (w0n ** 2 * a0 - wk ** 2) * sc", "real = (w0n ** 2 * a0 + wk ** 2) * sc", "eq. (1): sign of s^2"),
