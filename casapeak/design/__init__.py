@@ -1,5 +1,7 @@
 """The peak-filter design of paper sections 3-4: one symbolic problem, two solvers, a cross-check.
 
+- :mod:`casapeak.design.conditions`: the registry of conditions ((20), (21), (22), the scan window),
+  each written once: its rows, its numpy margin, whether it is a stability condition.
 - :mod:`casapeak.design.problem`: :class:`DesignProblem` / :class:`AxisProblem`, the constraints
   (24), (26), (28) as one CasADi row function; exact evaluation on the full grid.
 - :mod:`casapeak.design.nlp`: IPOPT (casadi ``nlpsol``) on the exact problem.
@@ -15,6 +17,7 @@
 """
 
 from casapeak.design.cccp import CCCPSolver, solve_cccp
+from casapeak.design.conditions import CONDITIONS, Condition
 from casapeak.design.crosscheck import TIE_BREAKS, AxisDesign, alpha_profile, design_axis, local_scan, near_optimal, scan
 from casapeak.design.export import load_design, recheck, save_design
 from casapeak.design.global_check import GlobalOptimum, compare_with_global, exact_maximum
@@ -25,7 +28,7 @@ from casapeak.design.problem import (AxisProblem, ConstraintCheck, DesignProblem
 from casapeak.design.recipe import Recipe, harmonic_filters, problem_from_scan
 from casapeak.design.solution import DesignSolution
 
-__all__ = ["AxisDesign", "AxisProblem", "CCCPSolver", "ConstraintCheck", "DesignProblem", "DesignSettings",
+__all__ = ["AxisDesign", "AxisProblem", "CCCPSolver", "CONDITIONS", "Condition", "ConstraintCheck", "DesignProblem", "DesignSettings",
            "DesignSolution", "NLPSolver", "PeakFilterSpec", "TIE_BREAKS", "Variant", "design_axis", "load_design",
            "near_optimal", "recheck", "save_design", "scan", "solve_cccp", "solve_nlp", "design", "Recipe",
            "harmonic_filters", "problem_from_scan", "local_scan", "GlobalOptimum", "compare_with_global",
