@@ -38,7 +38,8 @@ def test_near_optimal_range_edges_are_exact(analytic_design):
     thr = (1 - no.tol) * no.alpha_best
     # at the edges alpha is within 1 %; 1 % beyond them it is not (independent numpy evaluation)
     for rho, inside in ((r0, True), (r1, True), (r0 / 1.01, False), (r1 * 1.01, False)):
-        params = [{"freq_hz": 6.67, "rho": rho, "eta": res.scan.Q[res.scan.best, 1] * 1e-9}]
+        # the range is of alpha*(rho) at the best point's eta (the multistart may end beside the scan's best)
+        params = [{"freq_hz": 6.67, "rho": rho, "eta": no.q_best[1] * 1e-9}]
         a = 1.0 / max(numpy_ratios(ap, params, 1.0)["sensitivity"].max(), 1e-300)
         assert (a >= thr) == inside, (rho, a, thr)
     for s in (res.nlp, res.cccp):
@@ -169,9 +170,33 @@ def test_cccp_local_optimum_from_the_paper_start_is_detected_and_restarted():
     assert not res.restarts[0]["independent"]
     assert res.agreement["verdict"] == "not comparable" and not res.agreement["within_tolerance"]
     assert res.agreement["global_check_passed"]                 # the answers used (IPOPT, restarted CCCP)
-    no_restart = design_axis(analytic_axis(d=d), restart=False, solvers=("ipopt", "cccp"))
+    no_restart = design_axis(analytic_axis(d=d), restart=False, solvers=("ipopt", "cccp"), multistart=())
     assert not no_restart.agreement["within_tolerance"] and not no_restart.agreement["global_check_passed"]
     assert "stalled" in no_restart.agreement["explanation"]
+
+
+def test_multistart_recovers_a_stall_without_restarts_and_keeps_it_reported():
+    # the stall above (CCCP from the paper's start at rho ~ 1e-6): with no restart, the CCCP's small
+    # multistart alone (grid corner rho = 1, the global check's best point) reaches the maximum,
+    # while the paper-start run stays what it was (stalled)
+    w = paper_grid_rad_s()
+    f = w / 2 / np.pi
+    d = 1e-6 / np.sqrt(1 + (f / 20) ** 2) + 3e-5 * np.maximum(0, 1 - abs(f - 6.67) / 0.3)
+    res = design_axis(analytic_axis(d=d), restart=False, solvers=("cccp",), multistart=("cccp",))
+    exact, tol = res.global_check["alpha_exact"], 0.01
+    assert res.restarts == []
+    assert res.cccp.alpha_certified >= (1 - tol) * exact and res.global_check["passed"]
+    assert res.cccp_paper_start.alpha_certified < 0.5 * exact and res.cccp_paper_start.status == "stalled"
+    # the paper's start itself (rho_min, eta_start) is a corner: left out, not run twice
+    assert [r["start"] for r in res.multistart] == ["the grid corner rho 1", "the global check's best point"]
+    assert all(r["solver"] == "cccp" and not r["independent"] for r in res.multistart)
+    assert "CCCP multistart (2 starts)" in res.agreement["explanation"]
+    assert res.agreement["verdict"] == "not comparable"          # a multistart never makes an agreement
+
+
+def test_multistart_names_are_checked():
+    with pytest.raises(SpecificationError, match="multistart must be a subset"):
+        design_axis(analytic_axis(), multistart=("newton",))
 
 
 def test_margin_profile_and_alpha_profile(analytic_design):

@@ -18,6 +18,12 @@ from there; every restart is a separate, labelled result (``AxisDesign.restarts`
 of the agreement. ``nlp`` / ``cccp`` are each solver's best run, ``nlp_paper_start`` /
 ``cccp_paper_start`` the independent ones.
 
+**Multistart.** After the restarts, each solver in ``multistart`` (default both,
+:data:`MULTISTART_SOLVERS`) also runs from the grid's corners and the global check's best point
+(:func:`multistart_starts`); the best certified run of all is the solver's answer, every run a
+labelled result (``AxisDesign.multistart``), never part of the agreement; a run far below the
+global check's maximum carries "local: N % below" (:func:`local_mark`).
+
 **Global check** (two-sided): every run's alpha against the exact maximum, within 1 % or with the
 shortfall and why (``global_check``). **Near-optimal range**: the exact rho interval with
 ``alpha_star >= (1 - near_tol) alpha_best`` by root search (:mod:`casapeak.design.near_optimal`).
@@ -157,6 +163,8 @@ class AxisDesign:
         The exact maximum and each solver's comparison with it.
     restarts : list of dict
         Solver restarts and why.
+    multistart : list of dict
+        The small multistart's runs (:func:`multistart_starts`), each labelled like a restart.
     cccp_paper_start_outcome : dict or None
         :func:`cccp_outcome` of the CCCP from the paper's start.
     cccp_paper_mode : DesignSolution or None
@@ -196,6 +204,7 @@ class AxisDesign:
     cccp_paper_mode_outcome: dict | None = None
     window: dict = field(default_factory=dict)
     versions: dict = field(default_factory=recorded_versions)
+    multistart: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"axis": self.axis, "nlp": self.nlp.to_dict() if self.nlp else None,
@@ -216,7 +225,8 @@ class AxisDesign:
                 "global_check": self.global_check, "restarts": self.restarts,
                 "cccp_paper_start_outcome": self.cccp_paper_start_outcome, "regime": self.regime,
                 "cccp_paper_mode": self.cccp_paper_mode.to_dict() if self.cccp_paper_mode else None,
-                "cccp_paper_mode_outcome": self.cccp_paper_mode_outcome, "window": self.window}
+                "cccp_paper_mode_outcome": self.cccp_paper_mode_outcome, "window": self.window,
+                "multistart": self.multistart}
 
     def alpha_profile(self) -> tuple[np.ndarray, np.ndarray]:
         """``(rho, alpha_star)`` along the scan at the best scanned eta (and w0): the alpha-versus-rho
@@ -489,7 +499,7 @@ def _labelled(label: str, sol: DesignSolution, start: str, independent: bool, ou
 
 def _explain(nlp_first: DesignSolution | None, cccp_first: DesignSolution | None, cccp_first_outcome: dict | None,
              nlp: DesignSolution | None, cccp: DesignSolution | None, sc: ParameterScan, glob: dict, tol: float,
-             restarts: list[dict]) -> dict:
+             restarts: list[dict], multistart: list[dict] = ()) -> dict:
     """Agreement of the two INDEPENDENT runs (each solver from the paper's start) and why they differ.
 
     "agree" is said only when both solvers ran from the paper's start, both iterated to an
@@ -524,6 +534,12 @@ def _explain(nlp_first: DesignSolution | None, cccp_first: DesignSolution | None
                        f"(|dalpha|/alpha = {rel:.3g})")
     for r in restarts:
         reasons.append(f"{r['label']}: alpha {r['alpha']:.6g} (a separate result, not part of the agreement)")
+    multi: dict[str, list[float]] = {}
+    for r in multistart:                 # one line per solver's multistart, not per start
+        multi.setdefault(r["solver"], []).append(r["alpha"])
+    for name, alphas in multi.items():
+        reasons.append(f"{'IPOPT' if name == 'ipopt' else 'CCCP'} multistart ({len(alphas)} starts): alpha in "
+                       f"[{min(alphas):.6g}, {max(alphas):.6g}] (separate results, not part of the agreement)")
     reasons.append("global check " + ("passed" if glob["passed"] else "FAILED") + f" (exact maximum {a_ex:.6g}): "
                    + glob["text"])
     verdict = "agree" if within else ("disagree" if comparable else "not comparable")
@@ -624,6 +640,10 @@ class _SolverRuns:
     notes : list of str
     errors : list of Exception
         Failures of the paper-start run.
+    paper_mode, paper_mode_outcome : DesignSolution or None, dict or None
+        The CCCP as the paper states it and its :func:`cccp_outcome`.
+    multistart : list of dict
+        :func:`_labelled` runs of the small multistart.
     """
 
     best: DesignSolution | None = None
@@ -634,6 +654,7 @@ class _SolverRuns:
     errors: list[Exception] = field(default_factory=list)
     paper_mode: DesignSolution | None = None
     paper_mode_outcome: dict | None = None
+    multistart: list[dict] = field(default_factory=list)
 
 
 def _check_design_arguments(tie_break: str, solvers: tuple[str, ...]) -> None:
@@ -645,11 +666,77 @@ def _check_design_arguments(tie_break: str, solvers: tuple[str, ...]) -> None:
         raise SpecificationError(f"solvers must be a non-empty subset of ('ipopt', 'cccp'); got {solvers!r}")
 
 
+#: Solvers that run the small multistart (:func:`multistart_starts`) by default: both, since on
+#: studies/paper.toml (x axis; one start besides the paper's there, the corner rho = 1) it cost
+#: IPOPT about 0.05 s and the CCCP about 0.13 s (medians of 5 design_axis runs, 2026-12-23).
+MULTISTART_SOLVERS: tuple[str, ...] = ("ipopt", "cccp")
+
+
+def multistart_starts(ap: AxisProblem, opt, max_corners: int = 16) -> list[tuple[np.ndarray, str]]:
+    """The starts of the small multistart besides the paper's (which is the independent run's):
+    the corners of the grid box (each rho and each free ``w0`` at its bounds (23), eta at its
+    start: eta <= eta_max = 1e-9 moves no answer, so its corners would only double the cost), then
+    the global check's best point; a start equal to the paper's start or to an earlier one is left out.
+
+    Parameters
+    ----------
+    ap : AxisProblem
+        The axis problem.
+    opt : GlobalOptimum
+        The global check's result (its ``q``: problem coordinates).
+    max_corners : int
+        At most this many corners (the first in lexicographic order).
+    """
+    import itertools
+
+    lo, hi = ap.q_bounds()
+    q0 = ap.q_start()
+    ends = [sorted({lo[k], hi[k]}) if k % 3 != 1 else [q0[k]] for k in range(ap.n_q)]
+    corners = [np.array(c, dtype=float) for c in itertools.islice(itertools.product(*ends), max_corners)]
+    def corner(i, q):
+        if ap.n_q != 3:
+            return f"the grid corner {i}"
+        return f"the grid corner rho {q[0]:.3g}" + (f", f0 {q[2] / (2 * np.pi):.5g} Hz" if hi[2] > lo[2] else "")
+
+    labelled = [(q, corner(i, q)) for i, q in enumerate(corners)]
+    labelled.append((np.asarray(opt.q, dtype=float), "the global check's best point"))
+    starts, seen = [], [q0]
+    scale = np.where(hi > lo, hi - lo, 1.0)
+    for q, where in labelled:
+        if all(np.max(np.abs(q - s) / scale) > 1e-9 for s in seen):
+            starts.append((q, where))
+            seen.append(q)
+    return starts
+
+
+def _multistart(runs: _SolverRuns, name: str, solve, starts: list[tuple[np.ndarray, str]], failures,
+                tol: float) -> None:
+    """Run ``solve(q)`` from every start; each run a labelled result in ``runs.multistart``; one
+    that ends more than ``tol`` above ``runs.best`` replaces it (within ``tol`` the answer already
+    found is kept: the paper start's stays the independent answer). A run far below the global
+    check's maximum is marked later (:func:`local_mark`)."""
+    t0, found = time.perf_counter(), []
+    for q, where in starts:
+        try:
+            sol = solve(q)
+        except failures as err:
+            runs.notes.append(f"{name} multistart from {where} failed: {type(err).__name__}: {err}")
+            continue
+        sol.notes.append(f"started from {where} (multistart)")
+        runs.multistart.append(_labelled(f"{name} multistart from {where}", sol, where, independent=False))
+        found.append(sol.alpha_certified)
+        if runs.best is None or sol.alpha_certified > runs.best.alpha_certified * (1 + tol):
+            runs.best = sol
+    if found:
+        runs.notes.append(f"{name} multistart: {len(found)} of {len(starts)} starts answered, alpha in "
+                          f"[{min(found):.6g}, {max(found):.6g}] ({time.perf_counter() - t0:.2f} s)")
+
+
 def _run_ipopt(ap: AxisProblem, ns: NLPSolver, sc: ParameterScan, q_known: np.ndarray, a_known: float, tol: float,
-               restart: bool) -> _SolverRuns:
+               restart: bool, starts: list[tuple[np.ndarray, str]] = ()) -> _SolverRuns:
     """IPOPT from the paper's start (no start from the scan: this run must be independent of
     it), then, with ``restart``, from the dense scan's best point when it ended more than ``tol``
-    below the best alpha known."""
+    below the best alpha known, then from each of ``starts`` (the multistart, ``runs.multistart``)."""
     runs = _SolverRuns()
     try:
         runs.paper_start = runs.best = ns.solve(always_multistart=False)
@@ -671,12 +758,14 @@ def _run_ipopt(ap: AxisProblem, ns: NLPSolver, sc: ParameterScan, q_known: np.nd
                 runs.best = again
         except SolverError as err:
             runs.notes.append(f"{label} failed: {err}")
+    _multistart(runs, "IPOPT", lambda q: ns.solve(q0=q, multistart=1), list(starts), SolverError, tol)
     return runs
 
 
 def _run_cccp(cs: CCCPSolver, sc: ParameterScan, opt, nlp: DesignSolution | None, a_known: float, tol: float,
-              restart: bool) -> _SolverRuns:
-    """The CCCP from the paper's start, then restarts from better points known.
+              restart: bool, starts: list[tuple[np.ndarray, str]] = ()) -> _SolverRuns:
+    """The CCCP from the paper's start, then restarts from better points known, then from each
+    of ``starts`` (the multistart, ``runs.multistart``).
 
     The CCCP is local (paper section 5): from the paper's start it can stop at a stationary
     point (e.g. the plateau rho < 1e-3 where |V| has no slope in rho). With ``restart`` it is run
@@ -726,6 +815,13 @@ def _run_cccp(cs: CCCPSolver, sc: ParameterScan, opt, nlp: DesignSolution | None
             runs.notes.append(f"CCCP from the paper's start failed; from {where}: alpha {again.alpha:.6g}")
         if runs.best is None or again.alpha_certified > runs.best.alpha_certified:
             runs.best = again
+
+    def from_start(q):
+        sol = cs.solve(q_start=q)
+        one_status(sol, cccp_outcome(sol, a_known, tol))
+        return sol
+
+    _multistart(runs, "CCCP", from_start, list(starts), (InfeasibleError, SolverError), tol)
     return runs
 
 
@@ -860,7 +956,7 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                 solvers: tuple[str, ...] = ("ipopt", "cccp"), scan_kwargs: dict | None = None,
                 nlp_solver: NLPSolver | None = None, cccp_solver: CCCPSolver | None = None,
                 restart: bool = True, local_scan_kwargs: dict | None = None,
-                global_kwargs: dict | None = None) -> AxisDesign:
+                global_kwargs: dict | None = None, multistart: tuple[str, ...] | None = None) -> AxisDesign:
     """Design one axis with both solvers and cross-check them (see module docstring).
 
     Each solver runs first from the paper's start; those two runs are the independent ones
@@ -896,8 +992,16 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
         Solvers to reuse (default built on the problem).
     restart : bool
         Run a solver again from the best known point when it ended below it (above).
+    multistart : tuple of str, optional
+        Solvers that also run from every start of :func:`multistart_starts` (the box's corners,
+        the global check's best point), each run a labelled restart, the best kept; default
+        :data:`MULTISTART_SOLVERS` (both; ``()`` turns it off). Each start costs one solve: a
+        free ``w0`` doubles the corners.
     """
     _check_design_arguments(tie_break, solvers)
+    multistart = MULTISTART_SOLVERS if multistart is None else tuple(multistart)
+    if any(m not in ("ipopt", "cccp") for m in multistart):
+        raise SpecificationError(f"multistart must be a subset of ('ipopt', 'cccp'); got {multistart!r}")
     ap = problem
     # The checks (agreement, global check, the CCCP's outcome, restarts) use the bisection's
     # tolerance, but never below near_tol (1 %): a tolerance at float resolution (1e-300) would
@@ -912,24 +1016,27 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     timings["global_check"] = time.perf_counter() - t0
     a_known = max(float(sc.alpha.max()), opt.alpha)
     q_known = opt.q if opt.alpha >= sc.alpha.max() else sc.Q[sc.best]
+    starts = multistart_starts(ap, opt) if multistart else []
     ipopt_runs, cccp_runs = _SolverRuns(), _SolverRuns()   # empty: that solver is not run
     if "ipopt" in solvers:
         t0 = time.perf_counter()        # with the solver's build when this axis has none yet
-        ipopt_runs = _run_ipopt(ap, ap.solver("ipopt", NLPSolver, nlp_solver), sc, q_known, a_known, tol, restart)
+        ipopt_runs = _run_ipopt(ap, ap.solver("ipopt", NLPSolver, nlp_solver), sc, q_known, a_known, tol, restart,
+                                starts if "ipopt" in multistart else [])
         timings["ipopt"] = time.perf_counter() - t0
     if "cccp" in solvers:
         t0 = time.perf_counter()
         cccp_runs = _run_cccp(ap.solver("cccp", CCCPSolver, cccp_solver), sc, opt, ipopt_runs.best, a_known, tol,
-                              restart)
+                              restart, starts if "cccp" in multistart else [])
         timings["cccp"] = time.perf_counter() - t0
     _raise_without_answer(ap, ipopt_runs, cccp_runs, a_known)
     nlp, cccp = ipopt_runs.best, cccp_runs.best
     restarts = ipopt_runs.restarts + cccp_runs.restarts
+    multistart_runs = ipopt_runs.multistart + cccp_runs.multistart
     t0 = time.perf_counter()
     glob = _global_comparison(opt, ipopt_runs, cccp_runs, tol)
     agreement = _explain(ipopt_runs.paper_start, cccp_runs.paper_start, cccp_runs.paper_start_outcome, nlp, cccp,
-                         sc, glob, tol, restarts)
-    _mark_local_optima(ipopt_runs, cccp_runs, restarts, glob["alpha_exact"], tol)
+                         sc, glob, tol, restarts, multistart_runs)
+    _mark_local_optima(ipopt_runs, cccp_runs, restarts + multistart_runs, glob["alpha_exact"], tol)
     alpha_best, q_best = _best_point(ap, opt, nlp, cccp)
     sc_near, local = _near_optimal_candidates(ap, sc, opt, q_best, local_scan_kwargs)
     no = near_optimal(ap, sc_near, alpha_best, near_tol, q_best=q_best)
@@ -946,12 +1053,14 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                       cccp_paper_start=cccp_runs.paper_start, nlp_paper_start=ipopt_runs.paper_start,
                       local_scan=local, global_check=glob, restarts=restarts,
                       cccp_paper_start_outcome=cccp_runs.paper_start_outcome, regime=reg,
-                      cccp_paper_mode=cccp_runs.paper_mode, cccp_paper_mode_outcome=cccp_runs.paper_mode_outcome)
+                      cccp_paper_mode=cccp_runs.paper_mode, cccp_paper_mode_outcome=cccp_runs.paper_mode_outcome,
+                      multistart=multistart_runs)
 
 
 __all__ = ["AxisDesign", "CCCP_OUTCOMES", "NearOptimal", "ParameterScan", "TIE_BREAKS", "cccp_outcome", "design_axis",
            "infeasible_outcome", "local_mark", "one_status",
-           "local_scan", "near_optimal", "regime", "scan", "KINDS", "alpha_profile"]
+           "local_scan", "near_optimal", "regime", "scan", "KINDS", "alpha_profile", "MULTISTART_SOLVERS",
+           "multistart_starts"]
 
 
 def alpha_profile(ap, axis_design: AxisDesign, n_rho: int = 200) -> dict[str, np.ndarray]:
