@@ -558,7 +558,10 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
     The circle (20) or Gershgorin (21) condition binds when its worst margin at ``q`` is within
     ``active_tol`` of zero (a wider or deeper filter would break it); otherwise the sensitivity
     condition (22) alone sets alpha (the optimum then sits where two of its rows balance, or on
-    a bound of (23)). The frequency is that of the binding constraint's worst row.
+    a bound of (23)). The frequency is that of the binding constraint's worst row;
+    ``sensitivity_rows_hz`` lists every row of (22) within ``active_tol`` of binding (an interior
+    optimum of (22) alone has at least two: e.g. the grid points beside the line and a row near
+    crossover, paper section 4).
 
     Parameters
     ----------
@@ -578,6 +581,8 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
     eq = {"circle": "(20)", "gershgorin": "(21)", "sensitivity": "(22)"}
     binding = min(stab, key=lambda k: kinds[k].worst_margin) if stab else "sensitivity"
     f_hz = kinds[binding].worst_freq_hz
+    sens = ap.margin_profile(q, alpha)["sensitivity"]
+    rows_hz = [float(f) for f in ap.freq_hz[np.isfinite(sens) & (sens <= active_tol)]]
     params = ap.params_from_q(q)
     interior = [bool(s.rho_min * (1 + 1e-6) < p["rho"] < s.rho_max * (1 - 1e-6)) for p, s in zip(params, ap.filters)]
     rho_txt = ", ".join(f"{p['rho']:.4g}" for p in params)
@@ -588,7 +593,19 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
         near = min(f0s, key=lambda f: abs(f - f_hz))
         side = (f"at {f_hz / near:.2g} x the filter frequency {near:.4g} Hz" if abs(f_hz - near) > 0.02 * near
                 else f"next to the filter frequency {near:.4g} Hz")
-        where = ("interior: the filter is as wide as the sensitivity rows around the line allow" if all(interior)
+
+        def hz(fs):
+            return ", ".join(f"{f:.4g}" for f in fs[:6]) + (", ..." if len(fs) > 6 else "") + " Hz"
+
+        beside = [f for f in rows_hz if any(abs(f - f0) <= 0.02 * f0 for f0 in f0s)]
+        away = [f for f in rows_hz if f not in beside]
+        if beside and away:        # the paper's situation: the line's neighbours against a row elsewhere
+            inner = (f"(22) binds beside the line at {hz(beside)}, where a wider filter adds loop gain, and at "
+                     f"{hz(away)}, away from it: the optimum is their balance")
+        else:
+            inner = f"rows of (22) binding at {hz(rows_hz)}"
+        where = (f"interior: the filter is as wide as the sensitivity rows around the line allow ({inner})"
+                 if all(interior)
                  else f"on the bound rho = rho_max of (23): the binding row lies {side}, where a wider filter adds "
                       "loop gain, so a filter wider than (23) allows would still raise alpha")
         text = (f"the sensitivity condition (22) alone limits alpha (worst row at {f_hz:.4g} Hz); the circle and "
@@ -598,6 +615,7 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
                 f"{kinds[binding].worst_margin:.2g} at {f_hz:.4g} Hz at the optimum, rho = {rho_txt} "
                 f"({'interior' if all(interior) else 'on a bound of (23)'}); (22) sets alpha there")
     return {"binding": eq[binding], "kind": binding, "frequency_hz": float(f_hz), "rho_interior": bool(all(interior)),
+            "sensitivity_rows_hz": rows_hz,
             "rho": [p["rho"] for p in params],
             "margins": {k: {"worst_margin": kinds[k].worst_margin, "at_hz": kinds[k].worst_freq_hz} for k in kinds},
             "text": text}

@@ -241,8 +241,8 @@ def design_facts(axis_result: dict) -> dict[str, Any]:
     dict
         With these keys, each None when the design did not record it:
 
-        - ``regime``: ``{"binding", "frequency_hz", "rho_interior", "text"}``, which constraint
-          binds the optimum and where;
+        - ``regime``: ``{"binding", "frequency_hz", "rho_interior", "text", "rows_hz"}``, which
+          constraint binds the optimum and where (``rows_hz``: every binding row of (22), may be empty);
         - ``agreement_ok`` (bool) and ``agreement_text`` (str): the NLP-against-CCCP cross-check;
         - ``paper_start``: ``{"status", "status_text", "alpha", "why"}``, the CCCP started from
           the paper's initial filter (rho = 1e-6, eta = 0);
@@ -253,7 +253,8 @@ def design_facts(axis_result: dict) -> dict[str, Any]:
     regime = axis_result.get("regime")
     if isinstance(regime, dict):
         regime = {"binding": regime.get("binding"), "frequency_hz": _finite(regime.get("frequency_hz")),
-                  "rho_interior": regime.get("rho_interior"), "text": plain_exponents(regime.get("text"))}
+                  "rho_interior": regime.get("rho_interior"), "text": plain_exponents(regime.get("text")),
+                  "rows_hz": [f for f in (_finite(v) for v in regime.get("sensitivity_rows_hz") or []) if f is not None]}
     else:
         regime = None
     # The CCCP from the paper's start: its judged outcome (converged / stalled / never iterated /

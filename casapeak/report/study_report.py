@@ -306,6 +306,10 @@ def _regime_paragraphs(loops: list[AxisLoop]) -> list[str]:
         reg = facts["regime"]
         if reg and reg.get("text"):
             where = f" at {number(reg['frequency_hz'], 'Hz')}" if reg.get("frequency_hz") else ""
+            if len(reg.get("rows_hz") or []) > 1:      # an interior optimum of (22): rows that balance
+                where = " at " + ", ".join(number(f, "Hz") for f in reg["rows_hz"][:6])
+            if reg.get("rho_interior") is not None:
+                where += "; rho interior" if reg["rho_interior"] else "; rho on a bound of (23)"
             out.append(f"Which regime axis {loop.axis} is in: {reg['text']} (binding: {reg.get('binding') or NO_VALUE}"
                        f"{where}).")
         else:
