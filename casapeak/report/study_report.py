@@ -48,9 +48,10 @@ PLANT_DIFFERENCE = (
 PAPER_RESULT = ("The paper (x axis, YALMIP + MOSEK, its measured FRD): one filter at 6.67 Hz, rho = 0.0065, eta = 0, "
                 "alpha = 941113; x peak-to-peak error down by about 37 %, the other axes within about 1 %. Where the "
                 "sensitivity condition binds decides rho: where it binds next to the line, a narrow filter is "
-                "optimal; where it binds at another line (here the cogging's 2nd harmonic at 13.3 Hz), only a wide "
+                "optimal (studies/paper_regime.toml calibrates the stage to that case); where it binds at another line "
+                "(on the stage as shipped, studies/paper.toml, the cogging's 2nd harmonic at 13.3 Hz), only a wide "
                 "filter raises |1 + L| there and rho goes to its bound 1 (studies/paper_two_harmonics.toml adds a "
-                "filter at the harmonic).")
+                "filter at the harmonic). Which case this study is in: 'Which regime axis ... is in'.")
 
 #: Every margin and distance the report uses, defined once, where the summary first uses them.
 DEFINITIONS = (
