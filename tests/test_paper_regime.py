@@ -68,3 +68,17 @@ def test_22_binds_beside_the_line_and_near_crossover(rows):
     assert "binds beside the line" in reg["text"]
     facts = design_facts({"regime": reg})
     assert facts["regime"]["rows_hz"] == pytest.approx(list(rows_hz))
+
+
+def test_the_side_by_side_table_has_a_column_per_regime_and_the_papers():
+    row = {"alpha": 375590.72, "rho": 0.006747, "eta": 5e-10, "f0_hz": 6.665, "binding": "(22)",
+           "binding_rows_hz": [6.627, 6.71, 98.24], "pm_without_deg": 48.08, "pm_with_deg": 47.98,
+           "alpha_ipopt": 375590.72, "alpha_cccp": 375499.04, "alpha_global": 375590.01, "fmu_percent": -13.37}
+    md = paper_reproduction.side_by_side_markdown({"paper_regime": row})
+    head = next(line for line in md.splitlines() if line.startswith("| |"))
+    assert head == "| | paper_regime | paper (section 4) |"
+    lines = {line.split(" | ")[0]: line for line in md.splitlines() if line.startswith("| ")}
+    assert "| 375590.72 | 941113 |" in lines["| alpha"]                 # alpha to 8 digits, the paper's 941113
+    assert "| 0.006747 | 0.0065 |" in lines["| rho"]
+    assert "48.08 / 47.98" in lines["| PM without / with filter, deg"]
+    assert "[6.627, 6.71, 98.24]" in lines["| rows of (22) within 0.1 %, Hz"]
