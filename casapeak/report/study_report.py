@@ -48,9 +48,10 @@ PLANT_DIFFERENCE = (
 PAPER_RESULT = ("The paper (x axis, YALMIP + MOSEK, its measured FRD): one filter at 6.67 Hz, rho = 0.0065, eta = 0, "
                 "alpha = 941113; x peak-to-peak error down by about 37 %, the other axes within about 1 %. Where the "
                 "sensitivity condition binds decides rho: where it binds next to the line, a narrow filter is "
-                "optimal; where it binds at another line (here the cogging's 2nd harmonic at 13.3 Hz), only a wide "
+                "optimal (studies/paper_regime.toml calibrates the stage to that case); where it binds at another line "
+                "(on the stage as shipped, studies/paper.toml, the cogging's 2nd harmonic at 13.3 Hz), only a wide "
                 "filter raises |1 + L| there and rho goes to its bound 1 (studies/paper_two_harmonics.toml adds a "
-                "filter at the harmonic).")
+                "filter at the harmonic). Which case this study is in: 'Which regime axis ... is in'.")
 
 #: Every margin and distance the report uses, defined once, where the summary first uses them.
 DEFINITIONS = (
@@ -306,6 +307,10 @@ def _regime_paragraphs(loops: list[AxisLoop]) -> list[str]:
         reg = facts["regime"]
         if reg and reg.get("text"):
             where = f" at {number(reg['frequency_hz'], 'Hz')}" if reg.get("frequency_hz") else ""
+            if len(reg.get("rows_hz") or []) > 1:      # an interior optimum of (22): rows that balance
+                where = " at " + ", ".join(number(f, "Hz") for f in reg["rows_hz"][:6])
+            if reg.get("rho_interior") is not None:
+                where += "; rho interior" if reg["rho_interior"] else "; rho on a bound of (23)"
             out.append(f"Which regime axis {loop.axis} is in: {reg['text']} (binding: {reg.get('binding') or NO_VALUE}"
                        f"{where}).")
         else:
