@@ -19,8 +19,8 @@ from casapeak.design.recipe import peak_search_band_hz, problem_from_scan
 from casapeak.exceptions import ResultsError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.strict_json import NON_FINITE_KEY
-from casapeak.study.summaries import (DesignSummary, RobustDesignSummary, RobustFilterSummary, VerificationSummary,
-                                      VerifiedAxis, design_summary_from_json)
+from casapeak.study.summaries import (DesignSummary, EvaluationSummary, RobustDesignSummary, RobustFilterSummary,
+                                      VerificationSummary, VerifiedAxis, design_summary_from_json)
 
 
 def _doc(folder, stage: str) -> dict:
@@ -32,6 +32,8 @@ def test_design_and_verification_files_read_back_to_the_same_document(small_stud
     typed = DesignSummary.from_json(design)
     assert design_summary_from_json(design) == typed and typed.to_json() == design
     assert typed.filters["x"][0]["freq_hz"] == pytest.approx(6.67, abs=0.05)    # the paper's line on x
+    evaluation = _doc(small_study, "evaluation")
+    assert EvaluationSummary.from_json(evaluation).to_json() == evaluation
     verification = _doc(small_study, "verification")
     read = VerificationSummary.from_json(verification)
     assert read.source == "fmu" and isinstance(read.axes["x"], VerifiedAxis)
@@ -69,6 +71,10 @@ def test_a_document_of_another_form_is_refused_with_what_is_wrong(small_study):
         VerificationSummary.from_json(verification)
     with pytest.raises(ResultsError, match="expected a JSON object"):
         VerificationSummary.from_json([])
+    evaluation = _doc(small_study, "evaluation")
+    del evaluation["steady_state"]["with"]
+    with pytest.raises(ResultsError, match=r"'steady_state' row lacks \['with'\]"):
+        EvaluationSummary.from_json(evaluation)
 
 
 def test_the_recipe_searches_the_studys_band_by_default():

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from casapeak.study.summaries import design_summary_from_json
+from casapeak.study.summaries import EvaluationSummary, design_summary_from_json
 
 if TYPE_CHECKING:
     from casapeak.study.study import Study
@@ -33,14 +33,16 @@ def stage_evaluation(study: Study) -> tuple[dict, dict]:
     else:  # eq. (30) on the measured FRD; no time-domain estimate or poles without a state space
         ev = evaluate_design_frd(scan_arrays["t_s"], scan_arrays["error"], window, study.design_plant_frd(),
                                  study.controllers(), filters)
-    summary = {"steady_state": _row(ev.steady_state), "time_domain": _row(ev.time_domain) if ev.time_domain else None,
-               "closed_loop_stable": ev.closed_loop_stable, "max_real_part_1_s": ev.max_real_part_1_s,
-               "least_damped_poles": ev.least_damped_poles, "build_up_time_s": ev.build_up_time_s,
-               "text": ev.format()}
+    summary = EvaluationSummary(steady_state=_row(ev.steady_state),
+                                time_domain=_row(ev.time_domain) if ev.time_domain else None,
+                                closed_loop_stable=ev.closed_loop_stable, max_real_part_1_s=ev.max_real_part_1_s,
+                                least_damped_poles=ev.least_damped_poles, build_up_time_s=ev.build_up_time_s,
+                                text=ev.format())
     arrays = {"t_window": ev.t_window, "e_window": ev.e_window, "e_steady_state": ev.e_steady_state}
     if ev.e_time_domain is not None:
         arrays["e_time_domain"] = ev.e_time_domain
-    return summary, arrays
+    return summary.to_json(), arrays
+
 
 def _row(row) -> dict:
     return {"label": row.estimate, "without": row.p2p_without, "with": row.p2p_with, "change_percent": row.change_percent}

@@ -1,7 +1,8 @@
-"""Typed summaries of the design and verification stages, each the exact document of its JSON file.
+"""Typed summaries of the design, evaluation and verification stages, each the exact document of its
+JSON file.
 
 A stage still returns its summary as the JSON dict it saves (``design.json``,
-``verification.json``; the report and the export read those files): it builds one of these frozen
+``evaluation.json``, ``verification.json``; the report and the export read those files): it builds one of these frozen
 dataclasses and returns :meth:`to_json`, and a stage that reads another's summary takes it back
 with :meth:`from_json`, which says what is wrong with a document that is not one. The runner adds
 ``wall_time_s`` (s) to every saved summary, and the results writer a note of the non-finite
@@ -25,8 +26,8 @@ from typing import Any
 
 from casapeak.exceptions import ResultsError
 
-__all__ = ["DesignSummary", "RobustDesignSummary", "RobustFilterSummary", "VerifiedAxis", "VerificationSummary",
-           "design_summary_from_json"]
+__all__ = ["DesignSummary", "RobustDesignSummary", "RobustFilterSummary", "EvaluationSummary", "VerifiedAxis",
+           "VerificationSummary", "design_summary_from_json"]
 
 #: What every designed filter is, ``{"freq_hz" (Hz), "rho", "eta"}`` (dimensionless).
 FILTER_KEYS = ("freq_hz", "rho", "eta")
@@ -246,6 +247,73 @@ def design_summary_from_json(doc: Mapping) -> DesignSummary | RobustDesignSummar
     if isinstance(doc, Mapping) and "source" in doc:
         return RobustFilterSummary.from_json(doc)
     return DesignSummary.from_json(doc)
+
+
+#: The keys of an estimate's row in ``evaluation.json`` (Table 1): its label, the peak-to-peak error
+#: without and with the filters per axis (m or rad) and the change per axis (%).
+ROW_KEYS = ("label", "without", "with", "change_percent")
+
+
+@dataclass(frozen=True)
+class EvaluationSummary:
+    """``evaluation.json`` (:func:`casapeak.study.evaluation.stage_evaluation`): eq. (30) and the
+    time-domain estimate with the filters in the loop (Table 1), the closed-loop poles.
+
+    Attributes
+    ----------
+    steady_state : dict
+        Eq. (30)'s row, ``{"label", "without", "with", "change_percent"}`` (per axis: m or rad, %).
+    time_domain : dict or None
+        The linear time-domain estimate's row (the same keys); None without a state space.
+    closed_loop_stable : bool or None
+        The filtered closed loop's stability (None without a state space).
+    max_real_part_1_s : float or None
+        Largest real part of its poles, 1/s.
+    least_damped_poles : list
+        Its least damped poles, ``(freq_hz, zeta, real_1_s)`` each (Hz, dimensionless, 1/s).
+    build_up_time_s : dict of str to float
+        Per axis, the filters' build-up time ``1 / (rho w0)``, s.
+    text : str
+        The evaluation as printed (Table 1).
+    wall_time_s : float, optional
+        The stage's wall time, s (written by the runner).
+    non_finite_as_null : dict, optional
+        The results writer's note of the non-finite numbers it wrote as null
+        (:data:`casapeak.strict_json.NON_FINITE_KEY`).
+    """
+
+    steady_state: dict
+    time_domain: dict | None
+    closed_loop_stable: bool | None
+    max_real_part_1_s: float | None
+    least_damped_poles: list
+    build_up_time_s: dict
+    text: str
+    wall_time_s: float | None = None
+    non_finite_as_null: Any = None
+
+    def to_json(self) -> dict:
+        """The ``evaluation.json`` document."""
+        return _json(self)
+
+    @classmethod
+    def from_json(cls, doc: Mapping) -> EvaluationSummary:
+        """Read an ``evaluation.json`` document back; ResultsError saying what is wrong with another.
+
+        Parameters
+        ----------
+        doc : mapping
+            The document.
+        """
+        kwargs = _checked(cls, doc, "evaluation.json")
+        for name in ("steady_state", "time_domain"):
+            row = kwargs[name]
+            if row is None and name == "time_domain":
+                continue
+            missing = [k for k in ROW_KEYS if not isinstance(row, Mapping) or k not in row]
+            if missing:
+                raise ResultsError(f"evaluation.json: the {name!r} row lacks {missing}; expected {list(ROW_KEYS)}")
+        return cls(**kwargs)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import numpy as np
 
 from casapeak.exceptions import InstabilityError
 from casapeak.study.context import fmu_work, scan_call
-from casapeak.study.summaries import VerificationSummary, VerifiedAxis, design_summary_from_json
+from casapeak.study.summaries import EvaluationSummary, VerificationSummary, VerifiedAxis, design_summary_from_json
 from casapeak.verification import EXPLAIN_ABOVE_POINTS, explain_difference, verify_on_plant
 
 if TYPE_CHECKING:
@@ -78,14 +78,15 @@ def stage_verification(study: Study) -> tuple[dict, dict]:
     design_summary, _ = study.load("design")
     designed = design_summary_from_json(design_summary).filters
     ev_summary, ev_arrays = study.load("evaluation")
+    evaluation = EvaluationSummary.from_json(ev_summary)
     scan_summary, scan_arrays = study.load("scan")
     filters = peak_filters_from_params(designed)
     filters_json = {a: [dict(p) for p in ps] for a, ps in designed.items()}
     seed = scan_summary.get("seed")
     t_win = np.asarray(ev_arrays["t_window"], dtype=float)
     window = (float(t_win[0]), float(t_win[-1]))
-    eq30 = {a: ev_summary["steady_state"]["change_percent"].get(a) for a in study.axes}
-    td = {a: (ev_summary["time_domain"]["change_percent"].get(a) if ev_summary.get("time_domain") else None)
+    eq30 = {a: evaluation.steady_state["change_percent"].get(a) for a in study.axes}
+    td = {a: (evaluation.time_domain["change_percent"].get(a) if evaluation.time_domain else None)
           for a in study.axes}
     fmu = Path(study.fmu_path)
     fs = float(study.config["controllers"]["sample_rate_hz"])
@@ -93,8 +94,8 @@ def stage_verification(study: Study) -> tuple[dict, dict]:
     if measured or not fmu.is_file() or not study.config["scan"].get("enabled", True):
         why = ("the plant or its error records are measured data" if measured else
                ("no FMU file at " + str(fmu)) if not fmu.is_file() else "the scan is disabled (scan.enabled = false)")
-        axes = {a: VerifiedAxis(p2p_without=ev_summary["steady_state"]["without"][a],
-                                p2p_with=ev_summary["steady_state"]["with"][a], change_percent=eq30[a],
+        axes = {a: VerifiedAxis(p2p_without=evaluation.steady_state["without"][a],
+                                p2p_with=evaluation.steady_state["with"][a], change_percent=eq30[a],
                                 eq30_change_percent=eq30[a], time_domain_change_percent=td[a],
                                 explanation="no plant to run: the value is eq. (30)'s on the measured records")
                 for a in study.axes}
