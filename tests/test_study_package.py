@@ -10,10 +10,15 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import casapeak
 from analytic_design import analytic_loop
 from casapeak.design.recipe import peak_search_band_hz, problem_from_scan
 from casapeak.exceptions import ResultsError, SpecificationError
@@ -110,3 +115,14 @@ def test_a_study_without_a_stage_table_names_what_it_needs(small_study):
     given = Study(cfg, Folder(), progress=False, log=lambda _msg: None, stage_functions=STAGE_FUNCTIONS,
                   overrides={"design": stage_verdict})
     assert given.stage_function("plant") is STAGE_FUNCTIONS["plant"] and given.stage_function("design") is stage_verdict
+
+
+def test_importing_the_study_leaves_the_heavy_modules_to_the_background_thread():
+    # the runner imports casadi, cvxpy, scipy.signal and matplotlib in a background thread while the
+    # FMU stages run (casapeak.study.runner.SIGNAL_MODULES ...): importing it must not import them first
+    root = str(Path(casapeak.__file__).resolve().parents[1])
+    code = ("import sys, casapeak.pipeline, casapeak.study.runner; "
+            "print(sorted(m for m in ('casadi', 'cvxpy', 'matplotlib', 'scipy.signal') if m in sys.modules))")
+    env = {**os.environ, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env, cwd=root)
+    assert out.stdout.strip() == "[]"

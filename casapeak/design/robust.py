@@ -23,6 +23,7 @@ from casapeak.frd import FRD
 __all__ = ["design_settings", "solver_names", "axis_filters", "disturbance_envelope", "named_plant", "robust_problem",
            "diagnose_infeasible", "price_of_robustness"]
 
+
 def design_settings(config: dict):
     """:class:`casapeak.design.DesignSettings` from a study config's ``[design]``.
 
@@ -222,6 +223,7 @@ def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[
         raise RobustInfeasibleError("the common design is infeasible but no variant is below alpha_min at the "
                                     "scan's best point; the scan is too coarse to name culprits", [], out)
     return out
+
 
 def price_of_robustness(config: dict, inputs: dict, filters: dict, designs: dict, f0: dict) -> dict:
     """Per plant and axis: the alpha the robust filter certifies on that plant with its own ``|d|``,

@@ -31,8 +31,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from casapeak.design.robust import (diagnose_infeasible, disturbance_envelope, price_of_robustness, robust_problem,
-                                    solver_names)
 from casapeak.exceptions import InfeasibleError, ResultsError, SpecificationError
 from casapeak.study.context import design_spectra, grid_with_bins
 from casapeak.study.summaries import RobustDesignSummary, RobustFilterSummary, design_summary_from_json
@@ -101,12 +99,16 @@ def variant_config(config: dict, plant: dict) -> dict:
     vc["output"]["folder"] = str(Path(config["output"]["folder"]) / VARIANTS_FOLDER / plant["name"])
     return vc
 
+
 def _disturbance(config: dict, inputs: dict[str, dict]) -> dict[str, np.ndarray]:
     axes = list(config["design"]["axes"])
     if config["robust"]["disturbance"] == "base":
         base = inputs[config["robust"]["base_name"]]
         return {a: np.asarray(base["d_abs"][a]) for a in axes}
+    from casapeak.design.robust import disturbance_envelope
+
     return disturbance_envelope(inputs, axes)
+
 
 def stage_robust_design(study: Study, studies: dict) -> tuple[dict, dict]:
     """The ``design`` stage of a robust study: one problem on every plant, both solvers, cross-checked.
@@ -129,6 +131,7 @@ def stage_robust_design(study: Study, studies: dict) -> tuple[dict, dict]:
         record with the price of robustness per plant) and its arrays (alpha profiles).
     """
     from casapeak.design import alpha_profile, design, save_design
+    from casapeak.design.robust import diagnose_infeasible, price_of_robustness, robust_problem, solver_names
 
     config = study.config
     dc = config["design"]
