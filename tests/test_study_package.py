@@ -10,17 +10,22 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import casapeak
 from analytic_design import analytic_loop
 from casapeak.design.recipe import peak_search_band_hz, problem_from_scan
 from casapeak.exceptions import ResultsError, SpecificationError
 from casapeak.frd import FRD, paper_grid_rad_s
 from casapeak.strict_json import NON_FINITE_KEY
-from casapeak.study.summaries import (DesignSummary, RobustDesignSummary, RobustFilterSummary, VerificationSummary,
-                                      VerifiedAxis, design_summary_from_json)
+from casapeak.study.summaries import (DesignSummary, EvaluationSummary, RobustDesignSummary, RobustFilterSummary,
+                                      VerificationSummary, VerifiedAxis, design_summary_from_json)
 
 
 def _doc(folder, stage: str) -> dict:
@@ -32,6 +37,8 @@ def test_design_and_verification_files_read_back_to_the_same_document(small_stud
     typed = DesignSummary.from_json(design)
     assert design_summary_from_json(design) == typed and typed.to_json() == design
     assert typed.filters["x"][0]["freq_hz"] == pytest.approx(6.67, abs=0.05)    # the paper's line on x
+    evaluation = _doc(small_study, "evaluation")
+    assert EvaluationSummary.from_json(evaluation).to_json() == evaluation
     verification = _doc(small_study, "verification")
     read = VerificationSummary.from_json(verification)
     assert read.source == "fmu" and isinstance(read.axes["x"], VerifiedAxis)
@@ -69,6 +76,10 @@ def test_a_document_of_another_form_is_refused_with_what_is_wrong(small_study):
         VerificationSummary.from_json(verification)
     with pytest.raises(ResultsError, match="expected a JSON object"):
         VerificationSummary.from_json([])
+    evaluation = _doc(small_study, "evaluation")
+    del evaluation["steady_state"]["with"]
+    with pytest.raises(ResultsError, match=r"'steady_state' row lacks \['with'\]"):
+        EvaluationSummary.from_json(evaluation)
 
 
 def test_the_recipe_searches_the_studys_band_by_default():
@@ -104,3 +115,14 @@ def test_a_study_without_a_stage_table_names_what_it_needs(small_study):
     given = Study(cfg, Folder(), progress=False, log=lambda _msg: None, stage_functions=STAGE_FUNCTIONS,
                   overrides={"design": stage_verdict})
     assert given.stage_function("plant") is STAGE_FUNCTIONS["plant"] and given.stage_function("design") is stage_verdict
+
+
+def test_importing_the_study_leaves_the_heavy_modules_to_the_background_thread():
+    # the runner imports casadi, cvxpy, scipy.signal and matplotlib in a background thread while the
+    # FMU stages run (casapeak.study.runner.SIGNAL_MODULES ...): importing it must not import them first
+    root = str(Path(casapeak.__file__).resolve().parents[1])
+    code = ("import sys, casapeak.pipeline, casapeak.study.runner; "
+            "print(sorted(m for m in ('casadi', 'cvxpy', 'matplotlib', 'scipy.signal') if m in sys.modules))")
+    env = {**os.environ, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env, cwd=root)
+    assert out.stdout.strip() == "[]"
