@@ -270,7 +270,7 @@ def cmd_frd(args) -> int:
 
 def cmd_init(args) -> int:
     from casapeak.atomic import atomic_write_text
-    from casapeak.config import default_config, dumps
+    from casapeak.config import default_config, dumps, validate
 
     path = Path(args.path)
     if path.exists() and not args.force:
@@ -286,10 +286,11 @@ def cmd_init(args) -> int:
     if args.fmu is None:
         if args.pair or args.scan:
             raise ex.ConfigError("--pair and --scan need --fmu FMU")
-        config = default_config()
+        raw = default_config()  # a plain dict, edited before it is written
         # the shipped stage by absolute path, results next to the file: it runs from any folder
-        config["plant"]["fmu"] = str(Path(__file__).resolve().parents[1] / "fmus" / "stage6dof.fmu")
-        config["output"]["folder"] = str(path.resolve().parent / "results" / path.stem)
+        raw["plant"]["fmu"] = str(Path(__file__).resolve().parents[1] / "fmus" / "stage6dof.fmu")
+        raw["output"]["folder"] = str(path.resolve().parent / "results" / path.stem)
+        config = validate(raw, source=str(path))
         header = "# casapeak design study; defaults are the paper's x-axis case\n"
     else:
         import json
@@ -300,19 +301,19 @@ def cmd_init(args) -> int:
         # names from the FMU are JSON-quoted in the notes: no newline can end a comment early
         header = "".join(f"# {printable(line)}\n" for line in
                          [f"casapeak design study for {json.dumps(Path(args.fmu).name)}, scanned output "
-                          f"{json.dumps(config['scan']['axis'])}", *notes])
+                          f"{json.dumps(config.scan.axis)}", *notes])
     atomic_write_text(path, header + dumps(config))
     print(f"wrote {path}")
     return EXIT_OK
 
 
-def _measured_data_problems(config: dict) -> list[str]:
+def _measured_data_problems(config) -> list[str]:
     """Every problem of the data files and coefficient tables a valid configuration names: the
     measured plant FRD, the error records (with their constant-velocity window) and the controllers
     given as coefficients or FRD files, each read as the design reads it."""
     from casapeak.measured import controllers_from_spec, load_error_records, load_frd
 
-    plant, scan, ctrl = config["plant"], config["scan"], config["controllers"]
+    plant, scan, ctrl = config.plant, config.scan, config.controllers
     problems: list[str] = []
 
     def attempt(key, read):
@@ -322,23 +323,22 @@ def _measured_data_problems(config: dict) -> list[str]:
             problems.append(f"{key}: {err}")
         return None
 
-    if plant["source"] == "measured":
-        attempt("plant.frd", lambda: load_frd(plant["frd"], inputs=list(plant["inputs"]),
-                                              outputs=list(plant["outputs"])))
-    if scan["source"] == "measured":
-        rec = attempt("scan.error_records", lambda: load_error_records(scan["error_records"], list(plant["outputs"])))
+    if plant.source == "measured":
+        attempt("plant.frd", lambda: load_frd(plant.frd, inputs=list(plant.inputs), outputs=list(plant.outputs)))
+    if scan.source == "measured":
+        rec = attempt("scan.error_records", lambda: load_error_records(scan.error_records, list(plant.outputs)))
         if rec is not None:
-            window = tuple(float(v) for v in scan["constant_velocity_window_s"]) or rec.t_window_s
+            window = tuple(float(v) for v in scan.constant_velocity_window_s) or rec.t_window_s
             if window is None:
-                problems.append(f"scan.constant_velocity_window_s: {scan['error_records']} gives no constant-velocity "
+                problems.append(f"scan.constant_velocity_window_s: {scan.error_records} gives no constant-velocity "
                                 "window; set scan.constant_velocity_window_s = [start, end] (s)")
             elif not (rec.t_s[0] <= window[0] < window[1] <= rec.t_s[-1]):
                 problems.append(f"scan.constant_velocity_window_s = {list(window)} must lie inside the records "
-                                f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {scan['error_records']}")
-    if ctrl["preset"] == "coefficients":
-        key = "controllers.frd" if ctrl["frd"] else "controllers.coefficients"
-        spec = {"frd": ctrl["frd"]} if ctrl["frd"] else ctrl["coefficients"]
-        attempt(key, lambda: controllers_from_spec(spec, list(plant["outputs"]), where=key))
+                                f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {scan.error_records}")
+    if ctrl.preset == "coefficients":
+        key = "controllers.frd" if ctrl.frd else "controllers.coefficients"
+        spec = {"frd": ctrl.frd} if ctrl.frd else ctrl.coefficients
+        attempt(key, lambda: controllers_from_spec(spec, list(plant.outputs), where=key))
     return problems
 
 
@@ -359,9 +359,9 @@ def cmd_design(args) -> int:
 
     config = load_config(args.config)
     if args.out:
-        config["output"]["folder"] = args.out
+        config = config.with_values({"output.folder": args.out}, source=f"{args.config} with --out")
     if args.no_progress:
-        config["output"]["progress"] = False
+        config = config.with_values({"output.progress": False})
     try:
         result = run_study(config, overwrite=args.overwrite, report=not args.no_report)
     except ex.MeasuredDataError as err:  # the data files' problems, under the study that names them

@@ -10,17 +10,23 @@ from __future__ import annotations
 
 import copy
 import difflib
+import functools
 import math
+import operator
 import re
 import tomllib
+from collections.abc import Mapping
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from casapeak.config_types import FrozenTable, Section, StudyConfigBase, freeze, thaw
 from casapeak.exceptions import ConfigError
 
-__all__ = ["REPO_ROOT", "SHIPPED_STAGE_FMU", "STAGE_AXES", "STAGE_COMMANDS", "CONTROLLER_PRESETS", "default_config",
-           "validate", "load_config", "dumps", "robust_plant_configs", "resolve_fmu_path"]
+__all__ = ["REPO_ROOT", "SHIPPED_STAGE_FMU", "STAGE_AXES", "STAGE_COMMANDS", "CONTROLLER_PRESETS", "StudyConfig",
+           "default_config", "validate", "as_study_config", "load_config", "dumps", "robust_plant_configs",
+           "resolve_fmu_path"]
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
@@ -288,6 +294,118 @@ def _range_text(f: Field) -> str:
     return f"<= {num(f.maximum)}"
 
 
+def _frozen_type(kind) -> Any:
+    """The annotation of a frozen value of ``kind``: arrays are tuples, tables FrozenTable."""
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return functools.reduce(operator.or_, [{list: tuple, dict: FrozenTable}.get(k, k) for k in kinds])
+
+
+def _section_class(section: str, schema: dict[str, Field]) -> type:
+    """The frozen dataclass of one section, its fields (and their metadata) from the schema."""
+    name = "".join(part.capitalize() for part in section.split("_")) + "Config"
+    specs = [(key, _frozen_type(f.kind),
+              dataclasses.field(default=freeze(f.default),
+                                metadata={"schema": f, "kind": f.kind, "help": f.help, "minimum": f.minimum,
+                                          "maximum": f.maximum, "exclusive_minimum": f.exclusive_minimum,
+                                          "choices": f.choices}))
+             for key, f in schema.items()]
+    cls = dataclasses.make_dataclass(name, specs, bases=(Section,), frozen=True)
+    cls.__module__ = __name__
+    attributes = "\n".join(f"{key} : {_type_name(f.kind)}\n    {f.help}" for key, f in schema.items())
+    cls.__doc__ = (f"The ``[{section}]`` section of a validated study, frozen (generated from the schema).\n\n"
+                   f"Attributes\n----------\n{attributes}\n")
+    return cls
+
+
+class _StudyConfigMethods(StudyConfigBase):
+    """What a study takes from its configuration beyond plain values."""
+
+    def design_settings(self):
+        """:class:`casapeak.design.DesignSettings` from ``[design]``: the margins (dB, deg), the
+        Gershgorin band, the alpha bracket, its tolerance and ``widen_bracket``."""
+        from casapeak.design import DesignSettings
+
+        dc = self.design
+        return DesignSettings(gm_db=dc.gain_margin_db, pm_deg=dc.phase_margin_deg,
+                              band_factors=tuple(dc.gershgorin_band), alpha_bounds=(dc.alpha_min, dc.alpha_max),
+                              alpha_rtol=dc.tolerance, widen_bracket=dc.widen_bracket)
+
+    def filter_specs(self, freq_hz: float, f_max_hz: float, harmonics: int | None = None):
+        """An axis's peak-filter specifications at ``freq_hz`` from ``[design]`` (bounds and
+        start values of rho and eta).
+
+        Parameters
+        ----------
+        freq_hz : float
+            The fundamental, Hz.
+        f_max_hz : float
+            The design grid's highest frequency, Hz.
+        harmonics : int, optional
+            Filters at ``freq_hz``, 2 ``freq_hz``, ...; default ``design.harmonics``.
+
+        Returns
+        -------
+        list of PeakFilterSpec
+            One per harmonic (:func:`casapeak.design.harmonic_filters`).
+
+        Raises
+        ------
+        SpecificationError
+            For a harmonic above ``f_max_hz`` or a bad ``freq_hz`` or ``harmonics``.
+        """
+        from casapeak.design import harmonic_filters
+
+        dc = self.design
+        return harmonic_filters(float(freq_hz), dc.harmonics if harmonics is None else harmonics, f_max_hz=f_max_hz,
+                                rho_min=dc.rho_min, eta_max=dc.eta_max, rho_init=dc.rho_start,
+                                eta_init=dc.eta_start)
+
+
+#: The section classes, by section name (``SECTION_CLASSES["grid"]`` is ``GridConfig``).
+SECTION_CLASSES: dict[str, type] = {section: _section_class(section, schema) for section, schema in SCHEMA.items()}
+globals().update({cls.__name__: cls for cls in SECTION_CLASSES.values()})  # importable by name: pickle finds them
+
+StudyConfig = dataclasses.make_dataclass(
+    "StudyConfig", [(section, cls, dataclasses.field(default_factory=cls)) for section, cls in SECTION_CLASSES.items()],
+    bases=(_StudyConfigMethods,), frozen=True)
+StudyConfig.__module__ = __name__
+StudyConfig.__doc__ = """A validated study configuration, frozen all the way down.
+
+One attribute per section (``config.scan.axis``, ``config.grid.n``); arrays are tuples and tables
+:class:`casapeak.config_types.FrozenTable`. Build one with :func:`validate`, :func:`load_config`
+or :meth:`StudyConfig.from_dict`; derive another with :meth:`with_values` (validated again).
+
+Attributes
+----------
+""" + "\n".join(f"{section} : {cls.__name__}\n    The ``[{section}]`` section." for section, cls in SECTION_CLASSES.items())
+
+
+def _freeze_config(plain: dict[str, dict[str, Any]]) -> StudyConfig:
+    """A checked plain configuration (every section and key present) as a StudyConfig."""
+    return StudyConfig(**{section: cls(**{key: freeze(plain[section][key]) for key in SCHEMA[section]})
+                          for section, cls in SECTION_CLASSES.items()})
+
+
+def as_study_config(config: StudyConfig | Mapping[str, Any], source: str = "config") -> StudyConfig:
+    """A StudyConfig as it is, a nested dict validated (what the study entry points accept).
+
+    Parameters
+    ----------
+    config : StudyConfig or mapping
+        A validated configuration, or ``{section: {key: value}}`` as read from TOML.
+    source : str, optional
+        Where a dict came from, the start of the error message.
+
+    Raises
+    ------
+    ConfigError
+        If ``config`` is a dict with problems (every one listed).
+    """
+    if isinstance(config, StudyConfig):
+        return config
+    return validate(config, source=source)
+
+
 def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
     if not _is_kind(value, f.kind):
         problems.append(f"{where}: expected {_type_name(f.kind)}, got {type(value).__name__} {value!r}")
@@ -310,21 +428,21 @@ def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
         problems.append(f"{where}: expected one of {list(f.choices)}, got {value!r}")
 
 
-def validate(raw: dict[str, Any], source: str = "config") -> dict[str, dict[str, Any]]:
-    """Merge ``raw`` over the defaults and check it.
+def validate(raw: Mapping[str, Any] | StudyConfig, source: str = "config") -> StudyConfig:
+    """Merge ``raw`` over the defaults, check it and freeze it.
 
     Parameters
     ----------
-    raw : dict
+    raw : dict or StudyConfig
         The study as read from TOML: ``{section: {key: value}}``; missing sections and keys take
-        their defaults (:func:`default_config`).
+        their defaults (:func:`default_config`). A StudyConfig is checked again as its dict.
     source : str, optional
         Name of where ``raw`` came from (a file path), the start of the error message.
 
     Returns
     -------
-    dict
-        The full configuration, every section and key present.
+    StudyConfig
+        The full configuration, every section and key present, frozen.
 
     Raises
     ------
@@ -332,6 +450,14 @@ def validate(raw: dict[str, Any], source: str = "config") -> dict[str, dict[str,
         Listing every problem at once: unknown sections or keys (with the closest known name),
         wrong types, values out of range or not among the choices, and inconsistent values.
     """
+    return _freeze_config(_checked(raw, source))
+
+
+def _checked(raw: Mapping[str, Any] | StudyConfig, source: str) -> dict[str, dict[str, Any]]:
+    """:func:`validate` before freezing: the checked configuration as a new plain dict."""
+    raw = thaw(raw)  # a copy: nothing the caller holds is shared with the result
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a table of sections, got {type(raw).__name__}")
     problems: list[str] = []
     config = default_config()
     for section, table in raw.items():
@@ -567,23 +693,23 @@ def _check_robust(config: dict, problems: list[str]) -> None:
             problems.append(f"{where}: neither fmu nor parameters: the plant would be the [plant] itself")
 
 
-def robust_plant_configs(config: dict) -> list[dict]:
+def robust_plant_configs(config: StudyConfig) -> list[dict]:
     """``robust.plants`` with their defaults: ``{name, fmu, parameters}``, parameters over ``plant.parameters``.
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig
         A validated study configuration (:func:`validate` or :func:`load_config`).
 
     Returns
     -------
     list of dict
-        One entry per robust plant: its ``name``, its ``fmu`` (the [plant]'s where it names none)
+        One plain entry per robust plant: its ``name``, its ``fmu`` (the [plant]'s where it names none)
         and its ``parameters`` (its own over ``plant.parameters``).
     """
-    return [{"name": e["name"], "fmu": e.get("fmu", config["plant"]["fmu"]),
-             "parameters": {**config["plant"]["parameters"], **e.get("parameters", {})}}
-            for e in config["robust"]["plants"]]
+    return [{"name": e["name"], "fmu": e.get("fmu", config.plant.fmu),
+             "parameters": {**config.plant.parameters, **e.get("parameters", {})}}
+            for e in config.robust.plants]
 
 
 def _located(disturbance):
@@ -592,7 +718,7 @@ def _located(disturbance):
             yield f"disturbance.{key}[{i}]", comp
 
 
-def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
+def load_config(path: str | Path) -> StudyConfig:
     """Read and validate a study TOML file; the FMU path is resolved against the file's folder.
 
     Parameters
@@ -602,7 +728,7 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
 
     Returns
     -------
-    dict
+    StudyConfig
         The validated configuration, its FMU and data-file paths (``plant.fmu``, ``plant.frd``,
         ``scan.error_records``, ``controllers.frd`` and the coefficients' ``frd``) made absolute.
 
@@ -623,7 +749,7 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
         raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
     problems: list[str] = []
     try:
-        config = validate(raw, source=str(path))
+        config = _checked(raw, source=str(path))  # plain: its paths are made absolute below, before freezing
     except ConfigError as err:
         problems = err.problems
         config = None
@@ -644,7 +770,7 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
             problems += check_channels(resolved, plant["inputs"], plant["outputs"], plant["parameters"],
                                        point["states"], point["inputs"], n_controller_axes=axes,
                                        needs_model_exchange=False)
-            problems += disturbance_name_problems(config, resolved)
+            problems += disturbance_name_problems(_freeze_config(config), resolved)
     if resolved is not None and resolved.is_file():  # even when other keys are wrong: all problems at once
         problems += _robust_fmu_problems(config if config is not None else _lenient(raw), resolved, path.parent)
     files = {}
@@ -665,7 +791,7 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     for axis, spec in config["controllers"]["coefficients"].items():
         if isinstance(spec, dict) and isinstance(spec.get("frd"), str):
             spec["frd"] = str(resolve_fmu_path(spec["frd"], base=path.parent))
-    return config
+    return _freeze_config(config)
 
 
 def _lenient(raw: dict) -> dict:
@@ -747,7 +873,7 @@ def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
     return ((base or Path.cwd()) / candidate).resolve()
 
 
-def dumps(config: dict[str, dict[str, Any]]) -> str:
+def dumps(config: StudyConfig | Mapping[str, Any]) -> str:
     """Write a config as TOML with ``tomli_w``, so that ``validate(tomllib.loads(dumps(c))) == c``.
 
     Every string round-trips, whatever it holds (quotes, backslashes, newlines, form feeds,
@@ -755,9 +881,10 @@ def dumps(config: dict[str, dict[str, Any]]) -> str:
 
     Parameters
     ----------
-    config : dict
-        A full configuration (every section and key of the schema; optional sections such as
-        ``robust`` may be missing and are left out while at their defaults).
+    config : StudyConfig or dict
+        A validated configuration, or a full nested dict (every section and key of the schema;
+        optional sections such as ``robust`` may be missing and are left out while at their
+        defaults).
 
     Returns
     -------
@@ -771,6 +898,7 @@ def dumps(config: dict[str, dict[str, Any]]) -> str:
     """
     import tomli_w
 
+    config = thaw(config)
     doc: dict[str, dict[str, Any]] = {}
     for section, fields in SCHEMA.items():
         if section in OPTIONAL_SECTIONS and config.get(section, OPTIONAL_SECTIONS[section]) == OPTIONAL_SECTIONS[section]:

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casapeak.config import STAGE_AXES, default_config, validate
+from casapeak.config import STAGE_AXES, StudyConfig, default_config, validate
 from casapeak.exceptions import CasapeakError, ConfigError
 from casapeak.fmu.conformance import disturbance_name_problems, variable_kind
 
@@ -388,7 +388,7 @@ def plant_responses(fmu, description, parameters=None, isolated: bool = True, gr
                {"source": "open-loop multisine"}), "open-loop identification"
 
 
-def _scan_length(config: dict, P, notes: list[str], stage_mass: bool = False) -> None:
+def _scan_length(raw: dict, P, notes: list[str], stage_mass: bool = False) -> None:
     """``scan.constant_velocity_s`` for :data:`LINE_PERIODS` periods of the lowest line after the settling
     time of the scanned axis's auto-tuned loop, and the acceleration feedforward: "auto" on a rigid body
     (or a stage translation with its ``mass_kg``, ``stage_mass``), the mass line's mass at the crossover
@@ -397,12 +397,12 @@ def _scan_length(config: dict, P, notes: list[str], stage_mass: bool = False) ->
     from casapeak.loop import LOOP_DELAY_S
     from casapeak.plant_recipe import ScanSetup
 
-    sc = config["scan"]
+    sc = raw["scan"]
     scan = P.outputs[0]
     kind, phase = plant_type(P.response[0, 0], P.omega, LOOP_DELAY_S)
     what = PLANT_TYPES.get(kind, f"a plant whose phase at {P.freq_hz[0]:.3g} Hz is {phase:+.0f} deg")
-    lowest = min(line["freq_hz"] for line in config["disturbance"]["lines"])
-    dc, cc = config["design"], config["controllers"]
+    lowest = min(line["freq_hz"] for line in raw["disturbance"]["lines"])
+    dc, cc = raw["design"], raw["controllers"]
     try:
         res = auto_tune(P, AutoTuneSettings(phase_margin_deg=float(cc["phase_margin_deg"]),
                                             sample_rate_hz=float(cc["sample_rate_hz"]),
@@ -444,23 +444,23 @@ def _scan_length(config: dict, P, notes: list[str], stage_mass: bool = False) ->
                  f"periods of the lowest line ({lowest:g} Hz)")
 
 
-def _grid_covers_the_lines(config: dict, notes: list[str]) -> None:
+def _grid_covers_the_lines(raw: dict, notes: list[str]) -> None:
     """The design grid reaches a factor 2 below the lowest line and holds every line's harmonics in the
     peak search's band (its lower fifth: the pipeline searches up to ``grid.f_max_hz / 5``)."""
-    g = config["grid"]
-    lines = config["disturbance"]["lines"]
+    g = raw["grid"]
+    lines = raw["disturbance"]["lines"]
     lowest = min(line["freq_hz"] for line in lines)
     highest = max(line["freq_hz"] * line.get("harmonics", 1) for line in lines)
     if g["f_min_hz"] > lowest / 2:
         g["f_min_hz"] = float(f"{lowest / 2:.3g}")
         notes.append(f"grid.f_min_hz = {g['f_min_hz']:g}: half the lowest line")
     if g["f_max_hz"] < 5 * highest:
-        g["f_max_hz"] = float(f"{min(5 * highest, 0.45 * config['controllers']['sample_rate_hz']):.3g}")
+        g["f_max_hz"] = float(f"{min(5 * highest, 0.45 * raw['controllers']['sample_rate_hz']):.3g}")
         notes.append(f"grid.f_max_hz = {g['f_max_hz']:g}: five times the highest line's harmonic")
 
 
 def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str | None = None,
-                 isolated: bool = True) -> tuple[dict, list[str]]:
+                 isolated: bool = True) -> tuple[StudyConfig, list[str]]:
     """A validated study configuration for ``fmu`` and the notes on how it was made (its header).
 
     Parameters
@@ -480,7 +480,7 @@ def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str
 
     Returns
     -------
-    (dict, list of str)
+    (StudyConfig, list of str)
         The configuration, validated by :func:`casapeak.config.validate`, and one note per line.
 
     Raises
@@ -498,10 +498,10 @@ def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str
     if not fmu.is_file():
         raise ConfigError(f"--fmu: no FMU file at {fmu}")
     description = check_archive(fmu).description
-    config = default_config()
+    raw = default_config()  # a plain dict, edited before it is validated
     notes: list[str] = []
-    P, source = plant_responses(fmu, description, isolated=isolated, sample_rate_hz=config["controllers"]["sample_rate_hz"],
-                                rms=config["identification"]["open_loop_rms"], seed=config["identification"]["seed"])
+    P, source = plant_responses(fmu, description, isolated=isolated, sample_rate_hz=raw["controllers"]["sample_rate_hz"],
+                                rms=raw["identification"]["open_loop_rms"], seed=raw["identification"]["seed"])
     if pairs:
         inputs, outputs = pair_names(description, pairs)
         notes.append("inputs and outputs paired as given (--pair)")
@@ -518,11 +518,11 @@ def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str
     parameters = {v.name for v in description.variables if v.causality == "parameter"}
     model_exchange = "ModelExchange" in description.kinds
     config_path = Path(config_path).expanduser().resolve()
-    config["plant"].update(fmu=str(fmu), inputs=list(inputs), outputs=list(outputs))
-    config["controllers"]["preset"] = "auto"
-    config["scan"].update(axis=scan, pitch_parameter="cogging_pitch_m" if "cogging_pitch_m" in parameters else "")
-    config["disturbance"]["lines"] = [{"at": f"output:{scan}", **DEFAULT_LINE}]
-    config["disturbance"]["placeholder"] = True
+    raw["plant"].update(fmu=str(fmu), inputs=list(inputs), outputs=list(outputs))
+    raw["controllers"]["preset"] = "auto"
+    raw["scan"].update(axis=scan, pitch_parameter="cogging_pitch_m" if "cogging_pitch_m" in parameters else "")
+    raw["disturbance"]["lines"] = [{"at": f"output:{scan}", **DEFAULT_LINE}]
+    raw["disturbance"]["placeholder"] = True
     notes.append(f"disturbance.placeholder = true: the line at {DEFAULT_LINE['freq_hz']:g} Hz, "
                  f"{DEFAULT_LINE['amplitude']:g} of {_quoted(scan)}'s unit, is invented so that the design has a "
                  "line to work on; replace it with the plant's measured lines and set placeholder = false")
@@ -530,29 +530,29 @@ def init_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str
 
     i, j = list(P.outputs).index(scan), list(P.inputs).index(inputs[outputs.index(scan)])
     stage_mass = scan in ("x", "y", "z") and "mass_kg" in parameters   # ScanSetup.feedforward_for reads it
-    _scan_length(config, FRD(P.omega, P.response[i:i + 1, j:j + 1], [P.inputs[j]], [scan], dict(P.metadata)), notes,
+    _scan_length(raw, FRD(P.omega, P.response[i:i + 1, j:j + 1], [P.inputs[j]], [scan], dict(P.metadata)), notes,
                  stage_mass)
     if scan not in STAGE_AXES:
         # a stroke for the scanned axis (twice the scan's travel), so that a diverging loop stops
         # the run early; a stage axis keeps the stage's strokes
         from casapeak.scan import ScanSetpoint
 
-        sc = config["scan"]
+        sc = raw["scan"]
         travel = ScanSetpoint(velocity_m_s=sc["velocity_m_s"], scan_length_m=sc["velocity_m_s"] * sc["constant_velocity_s"],
                               accel_m_s2=sc["accel_m_s2"]).travel_m
         sc["stroke"] = {scan: float(f"{2 * travel:.3g}")}
-    _grid_covers_the_lines(config, notes)
-    config["identification"]["enabled"] = not model_exchange
+    _grid_covers_the_lines(raw, notes)
+    raw["identification"]["enabled"] = not model_exchange
     # alpha scales with 1 / |d|, in the units of a plant's outputs: the paper's bracket [1e5, 1e7]
     # need not hold a new plant's optimum, so the bracket is wide (bisection is logarithmic in it)
-    config["design"].update(axes=[scan], frd_source="linearised" if model_exchange else "identified",
+    raw["design"].update(axes=[scan], frd_source="linearised" if model_exchange else "identified",
                             alpha_min=1.0, alpha_max=1e12, widen_bracket=True)
-    config["output"]["folder"] = str(config_path.parent / "results" / config_path.stem)
-    return validate(config, source=f"configuration for {fmu.name}"), notes
+    raw["output"]["folder"] = str(config_path.parent / "results" / config_path.stem)
+    return validate(raw, source=f"configuration for {fmu.name}"), notes
 
 
 def config_for_fmu(fmu, config_path, pairs: Sequence[str] | None = None, scan: str | None = None,
-                   isolated: bool = True) -> dict:
+                   isolated: bool = True) -> StudyConfig:
     """A validated study configuration for ``fmu`` (:func:`init_for_fmu` without its notes).
 
     Parameters

@@ -120,6 +120,9 @@ class Study:
     tuning_details: dict | None = field(default=None, repr=False)
 
     def __post_init__(self):
+        from casapeak.config import as_study_config
+
+        self.config = as_study_config(self.config)  # a dict is validated here
         if self.recipe is None:
             self.recipe = recipe_from_config(self.config)
         unknown = sorted(set(self.overrides) - set(STAGES))
@@ -1045,8 +1048,11 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     """
     import sys
 
+    from casapeak.config import as_study_config
+
+    config = as_study_config(config)  # a dict is validated here
     log = logger.info if log is None else log
-    if config.get("robust", {}).get("plants"):
+    if config["robust"]["plants"]:
         from casapeak.robust_study import check_robust_call, run_robust_study
 
         check_robust_call(recipe, overrides)

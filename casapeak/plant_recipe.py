@@ -259,14 +259,14 @@ def rigid_body_controllers(study):
     from casapeak.controllers import ControllerSet
     from casapeak.controllers.defaults import axis_controller
 
-    cfg = study.config["controllers"]
+    cfg = study.config.controllers
     P = study.tuning_plant_frd()
-    given = dict(cfg["rigid_body_mass"])
-    target = cfg["target_crossover_hz"]
+    given = dict(cfg.rigid_body_mass)
+    target = cfg.target_crossover_hz
     out = {}
     for i, axis in enumerate(study.recipe.outputs):
         mass = float(given[axis]) if axis in given else rigid_body_mass(P, i)
-        fc = float(target) if target != "auto" else rigid_body_crossover_hz(P, i, mass, cfg["sample_rate_hz"])
+        fc = float(target) if target != "auto" else rigid_body_crossover_hz(P, i, mass, cfg.sample_rate_hz)
         out[axis] = axis_controller(axis, mass, fc, {"mode1_freq_hz": 0.0, "mode2_freq_hz": 0.0})
     return ControllerSet(out, list(study.recipe.outputs))
 
@@ -286,15 +286,15 @@ def auto_controllers(study):
                           "does not have; use 'rigid-body' or 'stage-default'") from err
     from casapeak.controllers import ControllerSet
 
-    cfg = study.config["controllers"]
-    target = cfg["target_crossover_hz"]
-    design = study.config["design"]
+    cfg = study.config.controllers
+    target = cfg.target_crossover_hz
+    design = study.config.design
     # the unfiltered loops must clear the design's own margin circle (the pre-condition of the design)
     settings = AutoTuneSettings(target_crossover_hz=None if target == "auto" else float(target),
-                                phase_margin_deg=float(cfg["phase_margin_deg"]),
-                                sample_rate_hz=float(cfg["sample_rate_hz"]),
-                                circle_gm_db=float(design["gain_margin_db"]),
-                                circle_pm_deg=float(design["phase_margin_deg"]))
+                                phase_margin_deg=float(cfg.phase_margin_deg),
+                                sample_rate_hz=float(cfg.sample_rate_hz),
+                                circle_gm_db=float(design.gain_margin_db),
+                                circle_pm_deg=float(design.phase_margin_deg))
     try:
         result = auto_tune(study.tuning_plant_frd(), settings)
     except InfeasibleError as err:  # the keys of this study's configuration that change the tuning
@@ -365,10 +365,10 @@ def coefficient_controllers(study):
     from casapeak.frd import FRD
     from casapeak.measured import controllers_from_spec
 
-    cfg = study.config["controllers"]
-    spec = {"frd": cfg["frd"]} if cfg["frd"] else cfg["coefficients"]
+    cfg = study.config.controllers
+    spec = {"frd": cfg.frd} if cfg.frd else cfg.coefficients
     C = controllers_from_spec(spec, list(study.recipe.outputs),
-                              where="controllers" if cfg["frd"] else "controllers.coefficients")
+                              where="controllers" if cfg.frd else "controllers.coefficients")
     return MeasuredControllers(C) if isinstance(C, FRD) else C
 
 
@@ -394,26 +394,26 @@ CONTROLLER_FACTORIES: dict[str, ControllerFactory] = {
 }
 
 
-def recipe_from_config(config: dict) -> PlantRecipe:
+def recipe_from_config(config) -> PlantRecipe:
     """The recipe a validated configuration describes.
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig
         A study configuration as :func:`casapeak.config.validate` returns it.
     """
-    sc = config["scan"]
-    axis = sc["axis"]
-    if sc["source"] == "measured" and axis not in config["plant"]["outputs"]:
-        axis = config["design"]["axes"][0]  # measured records: no scan to set up, the axis only names the records
-    scan = ScanSetup(axis=axis, velocity_m_s=float(sc["velocity_m_s"]),
-                     constant_velocity_s=float(sc["constant_velocity_s"]), accel_m_s2=float(sc["accel_m_s2"]),
-                     start_m=None if sc["start_m"] == "centre" else float(sc["start_m"]),
-                     stroke={k: float(v) for k, v in sc["stroke"].items()},
-                     feedforward_mass_kg=None if sc["feedforward_mass_kg"] == "auto" else float(sc["feedforward_mass_kg"]),
-                     pitch_parameter=sc["pitch_parameter"],
-                     settle_s=None if sc["settle_s"] == "auto" else float(sc["settle_s"]))
-    preset = config["controllers"]["preset"]
-    return PlantRecipe(inputs=tuple(config["plant"]["inputs"]), outputs=tuple(config["plant"]["outputs"]),
-                       scan=scan, disturbance=parse_disturbance(config["disturbance"]),
+    sc = config.scan
+    axis = sc.axis
+    if sc.source == "measured" and axis not in config.plant.outputs:
+        axis = config.design.axes[0]  # measured records: no scan to set up, the axis only names the records
+    scan = ScanSetup(axis=axis, velocity_m_s=float(sc.velocity_m_s),
+                     constant_velocity_s=float(sc.constant_velocity_s), accel_m_s2=float(sc.accel_m_s2),
+                     start_m=None if sc.start_m == "centre" else float(sc.start_m),
+                     stroke={k: float(v) for k, v in sc.stroke.items()},
+                     feedforward_mass_kg=None if sc.feedforward_mass_kg == "auto" else float(sc.feedforward_mass_kg),
+                     pitch_parameter=sc.pitch_parameter,
+                     settle_s=None if sc.settle_s == "auto" else float(sc.settle_s))
+    preset = config.controllers.preset
+    return PlantRecipe(inputs=tuple(config.plant.inputs), outputs=tuple(config.plant.outputs),
+                       scan=scan, disturbance=parse_disturbance(config.disturbance.to_dict()),
                        controllers=CONTROLLER_FACTORIES[preset], controller_label=preset)

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from casapeak import config as config_io
+from casapeak.config_types import thaw
 from casapeak.atomic import atomic_save_npz, atomic_write_text
 from casapeak.strict_json import dumps as strict_json_dumps
 from casapeak.exceptions import ResultsError, interrupted
@@ -156,7 +157,7 @@ def run_identity(config: dict) -> dict:
     dict
         ``{"fmu_sha256": hex digest, or None when there is no file at that path}``.
     """
-    fmu = Path(str(config.get("plant", {}).get("fmu", "")))
+    fmu = Path(str(thaw(config).get("plant", {}).get("fmu", "")))  # a StudyConfig or a stored dict
     try:
         return {"fmu_sha256": _sha256(fmu) if fmu.is_file() else None}
     except OSError:  # a path the system cannot take: no file there (loading it says why)
@@ -177,7 +178,7 @@ def config_sha256(config: dict) -> str:
     str
         The sha256 (hex) of its TOML text (with ``[output]`` at its defaults) and its identity.
     """
-    content = {k: v for k, v in config.items() if k != "output"}
+    content = {k: v for k, v in thaw(config).items() if k != "output"}
     text = config_io.dumps({**config_io.default_config(), **content, "output": config_io.default_config()["output"]})
     return hashlib.sha256((text + json.dumps(run_identity(config), sort_keys=True)).encode()).hexdigest()
 

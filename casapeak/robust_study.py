@@ -23,7 +23,6 @@ builder (:mod:`casapeak.fleet.robust`).
 
 from __future__ import annotations
 
-import copy
 import logging
 import sys
 import time
@@ -220,12 +219,9 @@ def variant_config(config: dict, plant: dict) -> dict:
     """
     from casapeak.config import default_config
 
-    vc = copy.deepcopy(config)
-    vc["plant"]["fmu"] = plant["fmu"]
-    vc["plant"]["parameters"] = dict(plant["parameters"])
-    vc["robust"] = default_config()["robust"]
-    vc["output"]["folder"] = str(Path(config["output"]["folder"]) / VARIANTS_FOLDER / plant["name"])
-    return vc
+    return config.with_values({"plant.fmu": plant["fmu"], "plant.parameters": dict(plant["parameters"]),
+                               "robust": default_config()["robust"],
+                               "output.folder": str(Path(config["output"]["folder"]) / VARIANTS_FOLDER / plant["name"])})
 
 
 def _solvers(config: dict) -> tuple[str, ...]:
@@ -516,6 +512,9 @@ def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
     from casapeak.pipeline import STAGES, Study, write_report
     from casapeak.results import RunFolder, dumps_json
 
+    from casapeak.config import as_study_config
+
+    config = as_study_config(config)  # a dict is validated here
     if log is None:
         log = logging.getLogger("casapeak.pipeline").info
     base_name = config["robust"]["base_name"]

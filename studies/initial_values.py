@@ -152,9 +152,8 @@ def _problems_from_configs(configs: Sequence[str], out: Path, log: Callable[[str
 
     found = []
     for path in configs:
-        cfg = load_config(path)
         folder = out / "runs" / Path(path).stem
-        cfg["output"].update(folder=str(folder), progress=False)
+        cfg = load_config(path).with_values({"output": {"folder": str(folder), "progress": False}})
         run_study(cfg, overwrite=True, report=False,
                   stages=("plant", "controllers", "scan", "identification", "spectrum", "design"), log=log)
         found.append((Path(path).stem, axis_problem_from_export(folder / "design_export")))

@@ -126,7 +126,7 @@ class Base:
         t0 = time.perf_counter()
         run_study(self.config, overwrite=True, report=False, stages=BASE_STAGES, log=log)
         self.base_time_s = time.perf_counter() - t0
-        self.study = Study(self.config, RunFolder(self.config["output"]["folder"], self.config), progress=False, log=log)
+        self.study = Study(self.config, RunFolder(self.config.output.folder, self.config), progress=False, log=log)
         self.abcd = self.study.plant_abcd()
         self.controllers = self.study.controllers()
         scan_summary, scan = self.study.run.load_stage("scan")
@@ -143,8 +143,8 @@ class Base:
 
         key = (n_grid, mapping)
         if key not in self._cache:
-            g = self.config["grid"]
-            omega = paper_grid_rad_s(n_grid, g["f_min_hz"], g["f_max_hz"])
+            g = self.config.grid
+            omega = paper_grid_rad_s(n_grid, g.f_min_hz, g.f_max_hz)
             a = self.abcd
             P = FRD.from_state_space(a["A"], a["B"], a["C"], a["D"], omega, inputs=a["inputs"], outputs=a["outputs"],
                                      input_delay_s=LOOP_DELAY_S)

@@ -24,12 +24,10 @@ CONFIG = Path(__file__).with_name("paper.toml")
 PAPER = {"alpha": 941113.0, "rho": 0.0065, "eta": 0.0, "freq_hz": 6.67, "x_p2p_change_percent": -37.0}
 
 
-def reduced_config(config: dict) -> dict:
-    """A smaller version for tests: coarser grid, shorter scan, fewer identification periods."""
-    config["grid"]["n"] = 250
-    config["scan"]["constant_velocity_s"] = 0.9
-    config["identification"]["periods"] = 2
-    return config
+def reduced_config(config):
+    """A smaller version for tests: coarser grid, shorter scan, fewer identification periods (a
+    derived StudyConfig; ``config`` is not changed)."""
+    return config.with_values({"grid.n": 250, "scan.constant_velocity_s": 0.9, "identification.periods": 2})
 
 
 def run(out_dir, reduced: bool = False, progress: bool = False, overwrite: bool = False, log=print) -> dict:
@@ -44,8 +42,7 @@ def run(out_dir, reduced: bool = False, progress: bool = False, overwrite: bool 
     config = load_config(CONFIG)
     if reduced:
         config = reduced_config(config)
-    config["output"]["folder"] = str(Path(out_dir))
-    config["output"]["progress"] = progress
+    config = config.with_values({"output.folder": str(Path(out_dir)), "output.progress": progress})
     result = run_study(config, overwrite=overwrite, log=log)
     design = result.summaries["design"]["axes"]["x"]
     evaluation = result.summaries["evaluation"]

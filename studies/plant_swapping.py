@@ -246,12 +246,13 @@ def _nominal_stage_controllers(study: Study):
     return ControllerSet(cs.controllers, list(study.recipe.outputs))
 
 
-def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> dict:
+def _config_for(case: PlantCase, out_dir: Path, reduced: bool) -> StudyConfig:
     """The case's study configuration: the one ``casapeak init --fmu`` writes (``auto``), or the stage's."""
     if case.recipe == "auto":
         from casapeak.config import load_config
 
-        cfg = load_config(out_dir / f"{case.name}.toml")   # as ``casapeak init --fmu`` wrote it (_init_case)
+        # as ``casapeak init --fmu`` wrote it (_init_case), as a plain dict to edit and validate again
+        cfg = load_config(out_dir / f"{case.name}.toml").to_dict()
     else:
         cfg = default_config()
         cfg["plant"].update(fmu=str(case.fmu), inputs=list(case.inputs), outputs=list(case.outputs),
@@ -400,7 +401,7 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
         if case.tuning == "nominal":
             recipe = replace(recipe, controllers=_nominal_stage_controllers, controller_label="stage-default, 25 kg")
         # the init route's folder holds what 'casapeak design' left: its finished stages are resumed
-        study = Study(config, RunFolder(config["output"]["folder"], config, overwrite=case.recipe != "auto"),
+        study = Study(config, RunFolder(config.output.folder, config, overwrite=case.recipe != "auto"),
                       progress=progress, log=log, recipe=recipe)
         for current in STAGES:
             study.stage(current, lambda name=current: study.stage_function(name)(study))
@@ -409,7 +410,7 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
         ctrl, _ = study.load("controllers")
         design, _ = study.load("design")
         ev, _ = study.load("evaluation")
-        a = case.design_axis or config["scan"]["axis"]
+        a = case.design_axis or config.scan.axis
         row["axis"] = a
         d = design["axes"][a]
         chosen = d["chosen"]
@@ -426,7 +427,7 @@ def run_case(case: PlantCase, out_dir: Path, reduced: bool = False, progress: bo
             pm_after = dense_axis["phase_margin_deg"]
             band = [dense["f_min_hz"], dense["f_max_hz"]]
         td = ev.get("time_domain")
-        row.update(fmi_version=plant["fmi_version"], tuning=ctrl["preset"], frd_source=config["design"]["frd_source"],
+        row.update(fmi_version=plant["fmi_version"], tuning=ctrl["preset"], frd_source=config.design.frd_source,
                    crossover_hz=m0["crossover_hz"], gm_db_before=m0["gain_margin_db"],
                    pm_deg_before=m0["phase_margin_deg"], f0_hz=p["freq_hz"],
                    alpha_nlp=d["nlp"]["alpha_certified"] if d["nlp"] else None,

@@ -932,16 +932,16 @@ def designed_controllers(study):
     study : casapeak.pipeline.Study
         The running study.
     """
-    cfg, dc = study.config["controllers"], study.config["design"]
-    fs = float(cfg["sample_rate_hz"])
-    reserve = cfg.get("designed_reserve", [9.0, 40.0, 10.0])
-    if not (isinstance(reserve, list) and len(reserve) == 3):
+    cfg, dc = study.config.controllers, study.config.design
+    fs = float(cfg.sample_rate_hz)
+    reserve = cfg.designed_reserve
+    if not (isinstance(reserve, (list, tuple)) and len(reserve) == 3):
         raise ConfigError(f"controllers.designed_reserve: expected [GM dB, PM deg, gain-reduction margin dB]; "
                           f"got {reserve!r}")
     try:
-        settings = DesignedSettings(sample_rate_hz=fs, circle_gm_db=float(dc["gain_margin_db"]),
-                                    circle_pm_deg=float(dc["phase_margin_deg"]),
-                                    band_factors=tuple(float(v) for v in dc["gershgorin_band"]),
+        settings = DesignedSettings(sample_rate_hz=fs, circle_gm_db=float(dc.gain_margin_db),
+                                    circle_pm_deg=float(dc.phase_margin_deg),
+                                    band_factors=tuple(float(v) for v in dc.gershgorin_band),
                                     reserve_gm_db=float(reserve[0]), reserve_pm_deg=float(reserve[1]),
                                     lower_gm_db=float(reserve[2]))
     except SpecificationError as err:

@@ -252,7 +252,7 @@ def export_results(results, out, *, sample_rate_hz: float | None = None, formats
         raise SpecificationError(f"--what {what!r}: expected one of {list(WHAT)}")
     fmts = _parse_formats(formats)
     src = load_results(results)
-    fs = float(sample_rate_hz) if sample_rate_hz is not None else float(src["config"]["controllers"]["sample_rate_hz"])
+    fs = float(sample_rate_hz) if sample_rate_hz is not None else float(src["config"].controllers.sample_rate_hz)
     if what == "loop" and src["controllers"] is None:
         raise SpecificationError(f"{results}: its controllers are not blocks casapeak can discretise (no description "
                                  "in controllers.json); export the filters alone (--what filter)")
@@ -291,9 +291,9 @@ def _verify(summary: dict, exported: dict, src: dict, results, fs: float, what: 
     for a, rc in cond.items():
         summary["axes"][a]["conditions"] = rc
     config = src["config"]
-    study_fs = float(config["controllers"]["sample_rate_hz"])
-    measured = "measured" in (config["plant"].get("source"), config["scan"].get("source"))
-    if "verification" not in src["manifest"]["stages"] or measured or not Path(config["plant"]["fmu"]).is_file():
+    study_fs = float(config.controllers.sample_rate_hz)
+    measured = "measured" in (config.plant.source, config.scan.source)
+    if "verification" not in src["manifest"]["stages"] or measured or not Path(config.plant.fmu).is_file():
         summary["plant"] = {"note": "not scanned: the study has no plant to run (measured data, no FMU file, or no "
                                     "verification stage)"}
         return

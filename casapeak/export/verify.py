@@ -195,14 +195,14 @@ class _ReadOnlyRun:
     load = load_stage
 
 
-def verify_exported_on_plant(folder, config: dict, filters: dict, controllers: dict | None = None) -> dict:
+def verify_exported_on_plant(folder, config, filters: dict, controllers: dict | None = None) -> dict:
     """The study's nonlinear scan with the exported sections in the loop, against its ``verification`` stage.
 
     Parameters
     ----------
     folder : path
         The finished results folder.
-    config : dict
+    config : StudyConfig
         Its validated configuration (``config.toml``).
     filters : dict axis -> list of ExportedSections
         The exported peak filters, in series after the controllers.
@@ -240,7 +240,7 @@ def verify_exported_on_plant(folder, config: dict, filters: dict, controllers: d
         axes[a] = {"p2p_without": float(res.p2p_without[a]), "p2p_with": float(res.p2p_with[a]),
                    "change_percent": change[a], "design_change_percent": before,
                    "difference_points": (None if change[a] is None or before is None else float(change[a] - before))}
-    return {"axes": axes, "t_window_s": list(window), "seed": config["scan"]["seed"],
+    return {"axes": axes, "t_window_s": list(window), "seed": config.scan.seed,
             "note": "the study's nonlinear FMU scanned again with its scan stage's experiment and seed, the exported "
                     "coefficients in the loop; change of the peak-to-peak error in the evaluation's window, beside the "
                     "verification stage's (the continuous design, Tustin prewarped at f0, in double)"}

@@ -324,16 +324,15 @@ def _base_study(study_raw, base_dir: Path | None, problems: list[str]) -> tuple[
                         f"got {type(study_raw).__name__}")
         return None, None
     try:
-        base = validate(copy.deepcopy(study_raw), source="study")
+        base = validate(study_raw, source="study")
     except ConfigError as err:
         problems += [f"study: {p}" for p in err.problems]
         return None, None
-    base_fmu = str(resolve_fmu_path(base["plant"]["fmu"], base=base_dir))
+    base_fmu = str(resolve_fmu_path(base.plant.fmu, base=base_dir))
     if not Path(base_fmu).is_file():
         problems.append(f"study.plant.fmu: no FMU file at {base_fmu}")
         return base, None
-    base["plant"]["fmu"] = base_fmu
-    return base, base_fmu
+    return base.with_values({"plant.fmu": base_fmu}, source="study"), base_fmu
 
 
 def _listed_variants(raw: dict, problems: list[str]) -> list[tuple[str, str | None, dict, str]]:
@@ -468,11 +467,12 @@ def robust_design_config(fleet: FleetConfig) -> dict[str, Any]:
     fleet : FleetConfig
         The validated fleet.
     """
-    config = copy.deepcopy(fleet.base)
+    config = fleet.base
     if fleet.robust_alpha_min is not None:
-        d = config["design"]
-        d["alpha_min"] = float(fleet.robust_alpha_min)
-        d["alpha_max"] = max(d["alpha_max"], 10.0 * d["alpha_min"])
+        alpha_min = float(fleet.robust_alpha_min)
+        config = config.with_values({"design.alpha_min": alpha_min,
+                                     "design.alpha_max": max(config.design.alpha_max, 10.0 * alpha_min)},
+                                    source=f"{fleet.source}: the robust design's study")
     return config
 
 
@@ -490,9 +490,7 @@ def variant_study_config(fleet: FleetConfig, variant: VariantSpec, out_dir) -> d
     out_dir : str or PathLike
         The fleet's results folder.
     """
-    config = copy.deepcopy(fleet.base)
-    config["plant"]["fmu"] = variant.fmu
-    config["plant"]["parameters"] = {**config["plant"]["parameters"], **variant.parameters}
-    config["output"]["folder"] = str(Path(out_dir) / "variants" / variant.name)
-    config["output"]["progress"] = False
-    return config
+    base = fleet.base
+    return base.with_values({"plant.fmu": variant.fmu, "plant.parameters": {**base.plant.parameters, **variant.parameters},
+                             "output.folder": str(Path(out_dir) / "variants" / variant.name),
+                             "output.progress": False}, source=f"{fleet.source}: variant {variant.name!r}")

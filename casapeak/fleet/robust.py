@@ -133,10 +133,10 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
 
     names = list(inputs)
     problem, f0 = robust_problem(inputs, config, peak_frequency_hz)
-    solvers = tuple(s for s, on in (("ipopt", config["solvers"]["nlp"]), ("cccp", config["solvers"]["cccp"])) if on)
+    solvers = tuple(s for s, on in (("ipopt", config.solvers.nlp), ("cccp", config.solvers.cccp)) if on)
     result = RobustDesign(status="designed", training=names, peak_frequency_hz=f0)
     try:
-        designs = design(problem, tie_break=config["design"]["tie_break"], solvers=solvers)
+        designs = design(problem, tie_break=config.design.tie_break, solvers=solvers)
     except InfeasibleError as err:
         diag = diagnose_infeasible(inputs, config, problem)
         culprits = sorted({v for d in diag.values() for v in d["culprits"]})
@@ -175,7 +175,7 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
     ----------
     inp : dict
         The variant's design inputs (:func:`casapeak.fleet.tasks.design_inputs`).
-    config : dict
+    config : StudyConfig
         The fleet's base study configuration (its ``[design]`` settings).
     params : dict axis -> [{"freq_hz", "rho", "eta"}, ...]
         The filters.
@@ -199,13 +199,12 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
     out = {}
     for axis, plist in params.items():
         specs = [dict(p) for p in plist]
-        filters = [f for s in specs for f in axis_filters({"design": {**config["design"], "harmonics": 1}},
-                                                          s["freq_hz"], float(P.freq_hz[-1]))]
+        filters = [f for s in specs for f in config.filter_specs(s["freq_hz"], float(P.freq_hz[-1]), harmonics=1)]
         d = (d_abs or inp["d_abs"])[axis]
-        ap = DesignProblem(P, inp["controllers"], {axis: d}, {axis: filters}, design_settings(config)).axis(axis)
+        ap = DesignProblem(P, inp["controllers"], {axis: d}, {axis: filters}, config.design_settings()).axis(axis)
         q = ap.q_from_params(specs)
         m = loop_margins(ap.loop_with_filters(q), P.omega)
-        check = ap.check(q, float((alpha or {}).get(axis, 0.0)) or config["design"]["alpha_min"])
+        check = ap.check(q, float((alpha or {}).get(axis, 0.0)) or config.design.alpha_min)
         a_star, stable = ap.alpha_star(q)
         row = {"gain_margin_db": float(m.gain_margin_db), "phase_margin_deg": float(m.phase_margin_deg),
                "modulus_margin": float(m.modulus_margin),

@@ -239,7 +239,7 @@ def _robust(fleet: FleetConfig, training: dict, out: Path) -> RobustDesign:
 
 
 def _variant_row(fleet: FleetConfig, v, record: dict, inp: dict | None, robust: RobustDesign) -> dict:
-    axes = list(fleet.base["design"]["axes"])
+    axes = list(fleet.base.design.axes)
     row = {"name": v.name, "role": v.role, "status": record["status"], "parameters": v.parameters,
            "fmu": v.fmu, "folder": record.get("folder"), "attempts": record.get("attempts", 1),
            "wall_time_s": record.get("wall_time_s"), "worker": record.get("worker"),

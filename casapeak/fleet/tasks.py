@@ -38,7 +38,7 @@ def _frd(arrays: dict, prefix: str, metadata=None) -> FRD:
                metadata)
 
 
-def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
+def materialise_fmu(config, fmu_bytes: bytes | None):
     """Use FMU bytes shipped with the task: write them once per content to this machine's temp folder.
 
     The path depends only on the content (``casapeak-fleet-fmus/<sha256>.fmu``), so a re-run on
@@ -46,15 +46,15 @@ def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig
         A variant's study configuration (not changed).
     fmu_bytes : bytes or None
         The FMU file's content; None: the config's own ``plant.fmu`` is used.
 
     Returns
     -------
-    dict
-        ``config``, or a copy whose ``plant.fmu`` is the written file.
+    StudyConfig
+        ``config``, or a derived one whose ``plant.fmu`` is the written file.
     """
     if fmu_bytes is None:
         return config
@@ -64,8 +64,7 @@ def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
         from casapeak.atomic import atomic_write_bytes
 
         atomic_write_bytes(target, fmu_bytes)
-    config = {**config, "plant": {**config["plant"], "fmu": str(target)}}
-    return config
+    return config.with_values({"plant.fmu": str(target)})
 
 
 def design_inputs(folder) -> dict:
@@ -97,7 +96,7 @@ def design_inputs(folder) -> dict:
     run = _ReadOnlyRun(folder)
     config = config_io.validate(tomllib.loads((folder / "config.toml").read_text()))
     plant_summary, plant = run.load("plant")
-    if config["design"]["frd_source"] == "identified":
+    if config.design.frd_source == "identified":
         P = _frd(run.load("identification")[1], "P_grid", {"source": "identified"})
     else:
         P = _frd(plant, "P", {"source": "linearised"})
@@ -198,8 +197,8 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
     from casapeak.pipeline import run_study
 
     t0 = time.perf_counter()
-    record = {"name": name, "folder": config["output"]["folder"], "worker": _where()}
-    record["stale_temporaries_removed"] = len(remove_stale_temporaries(Path(config["output"]["folder"])))
+    record = {"name": name, "folder": config.output.folder, "worker": _where()}
+    record["stale_temporaries_removed"] = len(remove_stale_temporaries(Path(config.output.folder)))
     try:
         config = materialise_fmu(config, fmu_bytes)
         result = run_study(config, report=report, log=logger.info)
@@ -249,7 +248,7 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     from casapeak.results import dumps_json
 
     t0 = time.perf_counter()
-    folder = Path(config["output"]["folder"])
+    folder = Path(config.output.folder)
     remove_stale_temporaries(folder)
     out = folder / VERIFICATION_FILE
     if out.is_file():

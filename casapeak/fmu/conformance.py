@@ -239,7 +239,7 @@ def disturbance_name_problems(config: dict, fmu_path) -> list[str]:
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig
         A validated study configuration; nothing is checked unless ``plant.source`` is ``"fmu"``.
     fmu_path : str or Path
         The FMU whose model description the names are checked against.
@@ -250,13 +250,13 @@ def disturbance_name_problems(config: dict, fmu_path) -> list[str]:
         One message per disturbance component whose ``at`` is ``input:NAME`` with ``NAME`` not a
         real input of the FMU (empty: no problems).
     """
-    if config["plant"]["source"] != "fmu":
+    if config.plant.source != "fmu":
         return []
     variables = {v.name: v for v in check_archive(fmu_path).description.variables}
     pool = [n for n, x in variables.items() if x.causality == "input" and x.is_real]
     problems = []
     for key in ("lines", "position_lines", "noise"):
-        for i, comp in enumerate(config["disturbance"][key]):
+        for i, comp in enumerate(getattr(config.disturbance, key)):
             kind, _, name = comp["at"].partition(":")
             v = variables.get(name)
             if kind == "input" and (v is None or v.causality != "input" or not v.is_real):
