@@ -25,7 +25,8 @@ def test_round_trip_through_toml():
     c["design"]["axes"] = ["x", "y"]
     c["plant"]["parameters"] = {"mass_kg": 30.0}
     c["design"]["peak_frequency_hz"] = 6.67
-    assert validate(tomllib.loads(dumps(c))) == c
+    assert validate(tomllib.loads(dumps(c))).to_dict() == c
+    assert validate(tomllib.loads(dumps(validate(c)))) == validate(c)
 
 
 def test_every_problem_is_reported_at_once_with_its_location(tmp_path):

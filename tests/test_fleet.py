@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from casapeak.cli import main
-from casapeak.config import SHIPPED_STAGE_FMU, default_config
+from casapeak.config import SHIPPED_STAGE_FMU, default_config, validate
 from casapeak.exceptions import ConfigError
 from casapeak.fleet import ClusterError, fleet_client, fleet_from_dict, run_fleet
 from casapeak.fleet.config import load_fleet
@@ -218,9 +218,9 @@ def _numpy_conditions(inp: dict, d_abs: np.ndarray, params: list, alpha: float, 
     w = P.omega
     G = P.response[0, 0] * C.response[0, 0]
     Fn, Fd = _filter_polynomials(params, w)
-    sigma, r_m = circle(config["design"]["gain_margin_db"], config["design"]["phase_margin_deg"])
+    sigma, r_m = circle(config.design.gain_margin_db, config.design.phase_margin_deg)
     fc = loop_margins(G, w).crossover_hz
-    lo, hi = config["design"]["gershgorin_band"]
+    lo, hi = config.design.gershgorin_band
     band = (w / (2 * np.pi) >= lo * fc) & (w / (2 * np.pi) < hi * fc)
     lam = np.asarray(interaction_index(P))
     V = G * Fn + Fd
@@ -293,13 +293,13 @@ def test_infeasible_robust_problem_names_the_variants(fleet_run):
     fleet, out, result = fleet_run
     names = ["light", "heavy", "spare"]      # three plants, so the culprits can be a proper subset
     inputs = {n: design_inputs(out / "variants" / n) for n in names}
-    config = copy.deepcopy(fleet.base)
+    config = fleet.base
     d_env = disturbance_envelope(inputs, ["x"])["x"]
     common = design_robust(inputs, config)
     # alpha_min between the variants' alphas at the common filter: some can meet it, some cannot.
     alphas = [_alpha_star_numpy(inputs[n], d_env, common.filters["x"], config) for n in names]
-    config["design"]["alpha_min"] = float(np.sqrt(min(alphas) * max(alphas)))
-    config["design"]["alpha_max"] = 10 * config["design"]["alpha_min"]
+    alpha_min = float(np.sqrt(min(alphas) * max(alphas)))
+    config = config.with_values({"design.alpha_min": alpha_min, "design.alpha_max": 10 * alpha_min})
     rd = design_robust(inputs, config)
     assert rd.status == "infeasible" and rd.culprits
     assert set(rd.culprits) < set(names), (rd.culprits, alphas)       # a proper subset
@@ -308,7 +308,7 @@ def test_infeasible_robust_problem_names_the_variants(fleet_run):
     # Independent check at the reported common filter: culprits below alpha_min, the others not.
     for n in names:
         a = _alpha_star_numpy(inputs[n], d_env, diag["params"], config)
-        assert (a < config["design"]["alpha_min"]) == (n in rd.culprits), (n, a, config["design"]["alpha_min"])
+        assert (a < config.design.alpha_min) == (n in rd.culprits), (n, a, config.design.alpha_min)
     assert diag["alpha_common_best"] == pytest.approx(common.alpha["x"], rel=0.02)
 
 
@@ -439,7 +439,7 @@ def test_fleet_on_dask_scheduler_and_worker_commands_with_shipped_fmu(tmp_path):
         assert row["status"] == "complete" and summary["cluster"]["workers"] == 1
         # The worker ran the study on its own copy of the FMU, named by content.
         plant = json.loads((tmp_path / "out" / "variants" / "light" / "plant.json").read_text())
-        shipped = materialise_fmu({"plant": {"fmu": "x"}}, SHIPPED_STAGE_FMU.read_bytes())["plant"]["fmu"]
+        shipped = materialise_fmu(validate({"plant": {"fmu": "x"}}), SHIPPED_STAGE_FMU.read_bytes()).plant.fmu
         assert plant["fmu"] == shipped and plant["fmu"] != str(SHIPPED_STAGE_FMU)
     finally:
         for p in reversed(procs):
@@ -480,8 +480,7 @@ def test_held_out_scan_is_the_studys_own_experiment(fleet_run):
 
     _, out, _ = fleet_run
     folder = out / "variants" / "spare"
-    config = load_config(folder / "config.toml")
-    config["output"]["folder"] = str(folder)
+    config = load_config(folder / "config.toml").with_values({"output.folder": str(folder)})
     own = json.loads((folder / "verification.json").read_text())
     filters = json.loads((folder / "design.json").read_text())["filters"]
     again = verification_scan(config, filters, folder)
