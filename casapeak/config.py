@@ -25,7 +25,7 @@ from casapeak.config_types import FrozenTable, Section, StudyConfigBase, freeze,
 from casapeak.exceptions import ConfigError
 
 __all__ = ["REPO_ROOT", "SHIPPED_STAGE_FMU", "STAGE_AXES", "STAGE_COMMANDS", "CONTROLLER_PRESETS", "StudyConfig",
-           "default_config", "validate", "as_study_config", "load_config", "dumps", "robust_plant_configs",
+           "default_config", "validate", "as_study_config", "check_table", "section_class", "load_config", "dumps", "robust_plant_configs",
            "resolve_fmu_path"]
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -300,9 +300,25 @@ def _frozen_type(kind) -> Any:
     return functools.reduce(operator.or_, [{list: tuple, dict: FrozenTable}.get(k, k) for k in kinds])
 
 
-def _section_class(section: str, schema: dict[str, Field]) -> type:
-    """The frozen dataclass of one section, its fields (and their metadata) from the schema."""
-    name = "".join(part.capitalize() for part in section.split("_")) + "Config"
+def section_class(section: str, schema: dict[str, Field], name: str | None = None) -> type:
+    """The frozen dataclass of one table, its fields (and their metadata) from its schema.
+
+    Parameters
+    ----------
+    section : str
+        The table's name in the file (``grid``), for the docstring.
+    schema : dict of str to Field
+        Its keys: each becomes a field whose default is the Field's (frozen) and whose metadata
+        holds the Field (``metadata["schema"]``) and its type, help, range and choices.
+    name : str, optional
+        The class name; default ``GridConfig`` for ``grid``.
+
+    Returns
+    -------
+    type
+        A frozen dataclass (a :class:`casapeak.config_types.Section`).
+    """
+    name = name or "".join(part.capitalize() for part in section.split("_")) + "Config"
     specs = [(key, _frozen_type(f.kind),
               dataclasses.field(default=freeze(f.default),
                                 metadata={"schema": f, "kind": f.kind, "help": f.help, "minimum": f.minimum,
@@ -362,7 +378,7 @@ class _StudyConfigMethods(StudyConfigBase):
 
 
 #: The section classes, by section name (``SECTION_CLASSES["grid"]`` is ``GridConfig``).
-SECTION_CLASSES: dict[str, type] = {section: _section_class(section, schema) for section, schema in SCHEMA.items()}
+SECTION_CLASSES: dict[str, type] = {section: section_class(section, schema) for section, schema in SCHEMA.items()}
 globals().update({cls.__name__: cls for cls in SECTION_CLASSES.values()})  # importable by name: pickle finds them
 
 StudyConfig = dataclasses.make_dataclass(
@@ -428,6 +444,43 @@ def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
         problems.append(f"{where}: expected one of {list(f.choices)}, got {value!r}")
 
 
+def check_table(where: str, table: Mapping[str, Any], schema: dict[str, Field], problems: list[str],
+                title: str | None = None) -> dict[str, Any]:
+    """Check one table against its schema: unknown keys (with the closest known one), then each
+    value's type, range and choices (:class:`Field`). The study's sections and the fleet's own
+    tables are checked by this one function.
+
+    Parameters
+    ----------
+    where : str
+        The table's location, the prefix of each problem (``grid``, ``variants[2]``).
+    table : mapping
+        The table as read from TOML.
+    schema : dict of str to Field
+        Its keys.
+    problems : list of str
+        Where each problem is appended.
+    title : str, optional
+        How the problem names the table in "keys of ... are" (default ``[where]``).
+
+    Returns
+    -------
+    dict
+        The table's known keys and their values (also those with a problem: the caller stops on
+        any problem, but the cross-checks can still look at the rest).
+    """
+    known: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in schema:
+            close = difflib.get_close_matches(str(key), schema, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            problems.append(f"{where}.{key}: unknown key{hint}; keys of {title or f'[{where}]'} are {list(schema)}")
+            continue
+        _check_value(f"{where}.{key}", value, schema[key], problems)
+        known[key] = value
+    return known
+
+
 def validate(raw: Mapping[str, Any] | StudyConfig, source: str = "config") -> StudyConfig:
     """Merge ``raw`` over the defaults, check it and freeze it.
 
@@ -459,7 +512,7 @@ def _checked(raw: Mapping[str, Any] | StudyConfig, source: str) -> dict[str, dic
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: expected a table of sections, got {type(raw).__name__}")
     problems: list[str] = []
-    config = default_config()
+    plain = default_config()
     for section, table in raw.items():
         if section not in SCHEMA:
             close = difflib.get_close_matches(section, SCHEMA, n=1)
@@ -469,23 +522,15 @@ def _checked(raw: Mapping[str, Any] | StudyConfig, source: str) -> dict[str, dic
         if not isinstance(table, dict):
             problems.append(f"{section}: expected a table [{section}], got {type(table).__name__}")
             continue
-        for key, value in table.items():
-            fields = SCHEMA[section]
-            if key not in fields:
-                close = difflib.get_close_matches(key, fields, n=1)
-                hint = f" (did you mean '{close[0]}'?)" if close else ""
-                problems.append(f"{section}.{key}: unknown key{hint}; keys of [{section}] are {list(fields)}")
-                continue
-            _check_value(f"{section}.{key}", value, fields[key], problems)
-            config[section][key] = value
-    _check_cross_field(config, problems)
+        plain[section].update(check_table(section, table, SCHEMA[section], problems))
+    _check_cross_field(plain, problems)
     if problems:
         raise ConfigError(f"{source}: {len(problems)} problem(s) in the study configuration", problems)
-    return config
+    return plain
 
 
-def _check_cross_field(config: dict, problems: list[str]) -> None:
-    d, g = config["design"], config["grid"]
+def _check_cross_field(plain: dict, problems: list[str]) -> None:
+    d, g = plain["design"], plain["grid"]
     if isinstance(d["alpha_min"], NUMBER) and isinstance(d["alpha_max"], NUMBER) and d["alpha_min"] >= d["alpha_max"]:
         problems.append(f"design.alpha_min ({d['alpha_min']:g}) must be below design.alpha_max ({d['alpha_max']:g})")
     if isinstance(d["eta_max"], NUMBER) and isinstance(d["rho_min"], NUMBER) and d["eta_max"] >= d["rho_min"]:
@@ -498,7 +543,7 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                                    or not 0 < band[0] < band[1] <= 100):
         problems.append(f"design.gershgorin_band: expected [lo, hi] with 0 < lo < hi <= 100 (times the crossover), "
                         f"got {band!r}")
-    floor = config["scan"]["floor_vibration_rms_m_s2"]
+    floor = plain["scan"]["floor_vibration_rms_m_s2"]
     if (isinstance(floor, str) and floor != "auto") or (_is_kind(floor, NUMBER) and not isinstance(floor, str)
                                                         and not floor >= 0):
         problems.append(f"scan.floor_vibration_rms_m_s2: expected 'auto' or an RMS >= 0 in m/s^2, got {floor!r}")
@@ -509,7 +554,7 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
             and isinstance(g["f_max_hz"], NUMBER) and not g["f_min_hz"] <= peak <= g["f_max_hz"]:
         problems.append(f"design.peak_frequency_hz: {peak:g} Hz is outside the grid "
                         f"[{g['f_min_hz']:g}, {g['f_max_hz']:g}] Hz")
-    outputs, inputs = config["plant"]["outputs"], config["plant"]["inputs"]
+    outputs, inputs = plain["plant"]["outputs"], plain["plant"]["inputs"]
     if isinstance(d["axes"], list) and not d["axes"]:
         problems.append("design.axes: expected at least one axis to design, got []")
     if isinstance(inputs, list) and isinstance(outputs, list):
@@ -526,24 +571,24 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                 close = difflib.get_close_matches(str(axis), [str(o) for o in outputs], n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 problems.append(f"design.axes: {axis!r} is not one of plant.outputs {outputs}{hint}")
-    _check_sampling(config, problems)
-    _check_scan_and_disturbance(config, problems)
-    _check_measured(config, problems)
-    _check_robust(config, problems)
-    if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
+    _check_sampling(plain, problems)
+    _check_scan_and_disturbance(plain, problems)
+    _check_measured(plain, problems)
+    _check_robust(plain, problems)
+    if not (plain["solvers"]["nlp"] or plain["solvers"]["cccp"]):
         problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
 
 
-def _check_sampling(config: dict, problems: list[str]) -> None:
+def _check_sampling(plain: dict, problems: list[str]) -> None:
     """Frequencies against the Nyquist frequency, and the simulation's size before it is allocated."""
-    fs, g = config["controllers"]["sample_rate_hz"], config["grid"]
+    fs, g = plain["controllers"]["sample_rate_hz"], plain["grid"]
     if not (_is_kind(fs, NUMBER) and math.isfinite(fs) and fs > 0):
         return
     nyquist = fs / 2
     if _is_kind(g["f_max_hz"], NUMBER) and g["f_max_hz"] >= nyquist:
         problems.append(f"grid.f_max_hz ({g['f_max_hz']:g} Hz) must be below the Nyquist frequency "
                         f"{nyquist:g} Hz of controllers.sample_rate_hz = {fs:g} Hz")
-    ident, scan = config["identification"], config["scan"]
+    ident, scan = plain["identification"], plain["scan"]
     if ident["enabled"] is True and IDENTIFICATION_BAND_HZ[1] >= nyquist:
         problems.append(f"identification excites up to {IDENTIFICATION_BAND_HZ[1]:g} Hz, at or above the Nyquist "
                         f"frequency {nyquist:g} Hz: controllers.sample_rate_hz must exceed "
@@ -558,7 +603,7 @@ def _check_sampling(config: dict, problems: list[str]) -> None:
                             f"FMU worker, more than its {budget_gib:g} GiB: lower scan.constant_velocity_s or "
                             "controllers.sample_rate_hz")
     if ident["enabled"] is True and _is_kind(ident["periods"], int):
-        n_inputs = len(config["plant"]["inputs"]) if isinstance(config["plant"]["inputs"], list) else 6
+        n_inputs = len(plain["plant"]["inputs"]) if isinstance(plain["plant"]["inputs"], list) else 6
         resolution_hz = IDENTIFICATION_BAND_HZ[0]  # one period lasts 1 / resolution
         per_period = max(1, n_inputs) * fs / resolution_hz
         ident_samples = (ident["periods"] + 1) * per_period  # one transient period per experiment
@@ -577,10 +622,10 @@ def _check_sampling(config: dict, problems: list[str]) -> None:
                         "scan.constant_velocity_s or identification.periods")
 
 
-def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
+def _check_scan_and_disturbance(plain: dict, problems: list[str]) -> None:
     from casapeak.scan.disturbance import parse_disturbance
 
-    sc, outputs = config["scan"], config["plant"]["outputs"]
+    sc, outputs = plain["scan"], plain["plant"]["outputs"]
     if isinstance(outputs, list):
         if isinstance(sc["axis"], str) and sc["axis"] not in outputs and sc["source"] != "measured":
             close = difflib.get_close_matches(sc["axis"], [str(o) for o in outputs], n=1)
@@ -600,7 +645,7 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
         elif key in ("feedforward_mass_kg", "settle_s") and _is_kind(value, NUMBER) and not isinstance(value, str) \
                 and value < 0:
             problems.append(f"scan.{key}: expected >= 0, got {value!r}")
-    c = config["controllers"]
+    c = plain["controllers"]
     if isinstance(c["closed_loop_stable"], str) and c["closed_loop_stable"] != "auto":
         problems.append(f"controllers.closed_loop_stable: expected true, false or 'auto', got {c['closed_loop_stable']!r}")
     target = c["target_crossover_hz"]
@@ -614,7 +659,7 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
                 problems.append(f"controllers.rigid_body_mass[{axis!r}]: not one of plant.outputs {outputs}")
             elif _is_kind(value, NUMBER) and not value > 0:
                 problems.append(f"controllers.rigid_body_mass[{axis!r}]: expected > 0, got {value!r}")
-    disturbance = parse_disturbance(config["disturbance"], "disturbance", problems)
+    disturbance = parse_disturbance(plain["disturbance"], "disturbance", problems)
     if disturbance is not None and isinstance(outputs, list):
         for where, comp in _located(disturbance):
             kind, _, name = comp.at.partition(":")
@@ -622,8 +667,8 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
                 problems.append(f"{where}.at: {comp.at!r} is not one of plant.outputs {outputs}")
 
 
-def _check_measured(config: dict, problems: list[str]) -> None:
-    plant, scan, c, d = config["plant"], config["scan"], config["controllers"], config["design"]
+def _check_measured(plain: dict, problems: list[str]) -> None:
+    plant, scan, c, d = plain["plant"], plain["scan"], plain["controllers"], plain["design"]
     measured = plant["source"] == "measured"
     if measured:
         if not plant["frd"]:
@@ -631,7 +676,7 @@ def _check_measured(config: dict, problems: list[str]) -> None:
         if scan["source"] != "measured":
             problems.append("scan.source: plant.source = 'measured' has no FMU to scan; set scan.source = 'measured' "
                             "and scan.error_records")
-        if config["identification"]["enabled"]:
+        if plain["identification"]["enabled"]:
             problems.append("identification.enabled: plant.source = 'measured' has no FMU to identify; set it false")
         if d["frd_source"] != "measured":
             problems.append(f"design.frd_source: plant.source = 'measured' designs on plant.frd; set 'measured', "
@@ -653,12 +698,12 @@ def _check_measured(config: dict, problems: list[str]) -> None:
 ROBUST_PLANT_KEYS = ("name", "fmu", "parameters")
 
 
-def _check_robust(config: dict, problems: list[str]) -> None:
+def _check_robust(plain: dict, problems: list[str]) -> None:
     """``[robust]``: each plant's keys, a unique folder-safe name, numeric parameters."""
-    rb = config["robust"]
+    rb = plain["robust"]
     if not isinstance(rb["plants"], list) or not rb["plants"]:
         return
-    if config["plant"]["source"] == "measured":
+    if plain["plant"]["source"] == "measured":
         problems.append("robust.plants: a robust design scans every plant on its FMU; plant.source = 'measured' "
                         "has none")
     base = rb["base_name"] if isinstance(rb["base_name"], str) else "base"
@@ -749,10 +794,10 @@ def load_config(path: str | Path) -> StudyConfig:
         raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
     problems: list[str] = []
     try:
-        config = _checked(raw, source=str(path))  # plain: its paths are made absolute below, before freezing
+        plain = _checked(raw, source=str(path))  # plain: its paths are made absolute below, before freezing
     except ConfigError as err:
         problems = err.problems
-        config = None
+        plain = None
     plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant"), dict) else {}
     measured = plant_raw.get("source", "fmu") == "measured"
     fmu = plant_raw.get("fmu", SCHEMA["plant"]["fmu"].default)
@@ -762,17 +807,17 @@ def load_config(path: str | Path) -> StudyConfig:
         if not resolved.is_file():
             relative = "" if Path(fmu).expanduser().is_absolute() else ", relative to the config's folder"
             problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}{relative})")
-        elif config is not None:
+        elif plain is not None:
             from casapeak.fmu.conformance import check_channels, disturbance_name_problems
 
-            plant, point = config["plant"], config["operating_point"]
-            axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
+            plant, point = plain["plant"], plain["operating_point"]
+            axes = len(STAGE_AXES) if plain["controllers"]["preset"] == "stage-default" else None
             problems += check_channels(resolved, plant["inputs"], plant["outputs"], plant["parameters"],
                                        point["states"], point["inputs"], n_controller_axes=axes,
                                        needs_model_exchange=False)
-            problems += disturbance_name_problems(_freeze_config(config), resolved)
+            problems += disturbance_name_problems(_freeze_config(plain), resolved)
     if resolved is not None and resolved.is_file():  # even when other keys are wrong: all problems at once
-        problems += _robust_fmu_problems(config if config is not None else _lenient(raw), resolved, path.parent)
+        problems += _robust_fmu_problems(plain if plain is not None else _lenient(raw), resolved, path.parent)
     files = {}
     for section, key in (("plant", "frd"), ("scan", "error_records"), ("controllers", "frd")):
         table = raw.get(section, {})
@@ -785,28 +830,28 @@ def load_config(path: str | Path) -> StudyConfig:
     if problems:
         raise ConfigError(f"{path}: {len(problems)} problem(s) in the study configuration", problems)
     if resolved is not None:
-        config["plant"]["fmu"] = str(resolved)
+        plain["plant"]["fmu"] = str(resolved)
     for (section, key), file in files.items():
-        config[section][key] = str(file)
-    for axis, spec in config["controllers"]["coefficients"].items():
+        plain[section][key] = str(file)
+    for axis, spec in plain["controllers"]["coefficients"].items():
         if isinstance(spec, dict) and isinstance(spec.get("frd"), str):
             spec["frd"] = str(resolve_fmu_path(spec["frd"], base=path.parent))
-    return _freeze_config(config)
+    return _freeze_config(plain)
 
 
 def _lenient(raw: dict) -> dict:
     """The defaults with every value of ``raw`` that has the right type (for checks that can run
     on a config with problems elsewhere)."""
-    config = default_config()
+    plain = default_config()
     for section in ("plant", "operating_point", "controllers", "robust"):
         table = raw.get(section)
         for key, value in (table.items() if isinstance(table, dict) else ()):
             if key in SCHEMA[section] and _is_kind(value, SCHEMA[section][key].kind):
-                config[section][key] = value
-    return config
+                plain[section][key] = value
+    return plain
 
 
-def _robust_fmu_problems(config: dict, base_fmu: Path, base: Path) -> list[str]:
+def _robust_fmu_problems(plain: dict, base_fmu: Path, base: Path) -> list[str]:
     """Each robust plant's FMU resolved (in place) and its names checked against that FMU's description.
 
     A plant on the [plant]'s FMU has its own parameters checked (the [plant]'s check covers the
@@ -816,9 +861,9 @@ def _robust_fmu_problems(config: dict, base_fmu: Path, base: Path) -> list[str]:
     from casapeak.fmu.conformance import DEFAULT_LOCATIONS, check_channels
 
     problems: list[str] = []
-    plant, point = config["plant"], config["operating_point"]
-    axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
-    plants = config["robust"]["plants"] if isinstance(config["robust"]["plants"], list) else []
+    plant, point = plain["plant"], plain["operating_point"]
+    axes = len(STAGE_AXES) if plain["controllers"]["preset"] == "stage-default" else None
+    plants = plain["robust"]["plants"] if isinstance(plain["robust"]["plants"], list) else []
     for i, entry in enumerate(plants):
         where = f"robust.plants[{i}]"
         if not (isinstance(entry, dict) and isinstance(entry.get("fmu", ""), str) and entry.get("fmu", "x")

@@ -23,6 +23,7 @@ import pytest
 
 from casapeak.cli import main
 from casapeak.config import SHIPPED_STAGE_FMU, default_config, validate
+from casapeak.config_types import thaw
 from casapeak.exceptions import ConfigError
 from casapeak.fleet import ClusterError, fleet_client, fleet_from_dict, run_fleet
 from casapeak.fleet.config import load_fleet
@@ -318,7 +319,7 @@ def test_fleet_with_infeasible_robust_design_keeps_the_variant_designs(fleet_run
     fleet, first_out, result = fleet_run
     out = tmp_path / "fleet"
     shutil.copytree(first_out / "variants", out / "variants")       # resume the studies, keep the original
-    raw = copy.deepcopy(fleet.raw)
+    raw = thaw(fleet.raw)                                            # the frozen tables, editable
     raw["robust"] = {"alpha_min": 3.0 * max(v["alpha"] or 0 for v in result.variants)}
     again = run_fleet(fleet_from_dict(raw), out, client=client, progress=False)
     assert again.robust["status"] == "infeasible" and again.robust["culprits"]
@@ -501,9 +502,9 @@ def test_every_entry_of_variants_and_distributions_is_checked_at_once():
     problems = err.value.problems
     for expected in ("variants[1].colour: unknown key",
                      "variants[2]: expected a table with name, parameters and/or fmu",
-                     "variants[3].fmu: expected a path, got 3",
+                     "variants[3].fmu: expected string, got int 3",
                      "distributions[0].sed: unknown key (did you mean 'seed'?)",
-                     "distributions[0].fmu: expected a path, got ['x']",
+                     "distributions[0].fmu: expected string, got list ['x']",
                      "distributions[1]: expected a table with prefix, count, seed and parameters"):
         assert any(p.startswith(expected) for p in problems), (expected, problems)
     with pytest.raises(ConfigError, match=r"variants: expected an array of tables \[\[variants\]\]"):

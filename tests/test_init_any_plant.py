@@ -121,7 +121,7 @@ def test_every_string_round_trips(text):
     c["output"]["folder"] = f"/tmp/{text}"
     c["scan"]["pitch_parameter"] = text
     c["plant"]["parameters"] = {text: 1.5}
-    assert validate(tomllib.loads(dumps(c))) == c
+    assert validate(tomllib.loads(dumps(c))).to_dict() == c
 
 
 # --- the plant-swapping table ------------------------------------------------------------------------

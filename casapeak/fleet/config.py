@@ -36,32 +36,69 @@ out that no variant has) is reported at once, as :func:`casapeak.config.validate
 
 from __future__ import annotations
 
-import copy
 import difflib
 import math
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from casapeak.config import resolve_fmu_path, validate
+from casapeak.config import MAX_SEED, NUMBER, Field, StudyConfig, check_table, resolve_fmu_path, section_class, validate
+from casapeak.config_types import FrozenTable, freeze
 from casapeak.exceptions import ConfigError
 
-__all__ = ["FleetConfig", "VariantSpec", "load_fleet", "fleet_from_dict", "variant_study_config",
-           "robust_design_config", "DISTRIBUTIONS"]
+__all__ = ["FleetConfig", "VariantSpec", "FleetOptions", "SplitOptions", "RobustOptions", "FLEET_SCHEMA",
+           "load_fleet", "fleet_from_dict", "variant_study_config", "robust_design_config", "DISTRIBUTIONS"]
 
 #: Distribution kinds and the keys each needs.
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std")}
 
 _TOP_KEYS = ("fleet", "split", "robust", "study", "variants", "distributions")
-_FLEET_KEYS = ("variant_reports", "ship_fmu")
-_SPLIT_KEYS = ("held_out", "held_out_count", "seed")
-_ROBUST_KEYS = ("enabled", "peak_frequency_hz", "alpha_min")
-_VARIANT_KEYS = ("name", "fmu", "parameters")
-_DIST_KEYS = ("prefix", "count", "seed", "fmu", "parameters")
+
+#: The fleet's own tables, checked as the study's sections are (:func:`casapeak.config.check_table`).
+FLEET_SCHEMA: dict[str, dict[str, Field]] = {
+    "fleet": {
+        "variant_reports": Field(bool, False, "write an HTML report per variant study (slower)"),
+        "ship_fmu": Field(bool, False, "send the FMU bytes with each task instead of a shared path"),
+    },
+    "split": {
+        "held_out": Field(list, [], "names of the variants held out of the robust design", item_kind=str),
+        "held_out_count": Field(int, 0, "that many variants held out, picked at random (seeded by split.seed)",
+                                minimum=0),
+        "seed": Field(int, 0, "seed of the random pick of held_out_count", minimum=0, maximum=MAX_SEED),
+    },
+    "robust": {
+        "enabled": Field(bool, True, "run the robust design over the training variants"),
+        "peak_frequency_hz": Field((str, *NUMBER), "auto", "the robust filter's frequency, Hz, or 'auto' (median "
+                                                           "of the training variants' peak frequencies)"),
+        "alpha_min": Field(NUMBER, None, "lower end of the robust bisection over alpha (default: "
+                                         "study.design.alpha_min)", minimum=0, exclusive_minimum=True),
+    },
+}
+#: Keys of one ``[[variants]]`` entry.
+VARIANT_SCHEMA: dict[str, Field] = {
+    "name": Field(str, "", "folder name of its study (letters, digits, '-', '_', '.')"),
+    "fmu": Field(str, "", "path of its FMU file (default: study.plant.fmu), relative to the fleet file"),
+    "parameters": Field(dict, {}, "FMU parameters over study.plant.parameters", item_kind=NUMBER),
+}
+#: Keys of one ``[[distributions]]`` entry.
+DISTRIBUTION_SCHEMA: dict[str, Field] = {
+    "prefix": Field(str, "variant", "names of the drawn variants: prefix01, prefix02, ..."),
+    "count": Field(int, 1, "number of variants drawn", minimum=1),
+    "seed": Field(int, 0, "seed of the draws (one stream per parameter)", minimum=0, maximum=MAX_SEED),
+    "fmu": Field(str, "", "path of their FMU file (default: study.plant.fmu)"),
+    "parameters": Field(dict, {}, "one distribution per parameter: { distribution = 'uniform', low, high } or "
+                                  "{ distribution = 'normal', mean, std }"),
+}
+
+FleetOptions = section_class("fleet", FLEET_SCHEMA["fleet"], name="FleetOptions")
+SplitOptions = section_class("split", FLEET_SCHEMA["split"], name="SplitOptions")
+RobustOptions = section_class("robust", FLEET_SCHEMA["robust"], name="RobustOptions")
+for _cls in (FleetOptions, SplitOptions, RobustOptions):
+    _cls.__module__ = __name__  # pickled by name (Dask)
 
 
 @dataclass(frozen=True)
@@ -74,57 +111,79 @@ class VariantSpec:
         Folder name of its study (``DIR/variants/NAME``); letters, digits, ``-``, ``_``, ``.``.
     fmu : str
         Absolute path of its FMU file.
-    parameters : dict
-        FMU parameters set on top of the base study's ``plant.parameters``.
+    parameters : FrozenTable
+        FMU parameters set on top of the base study's ``plant.parameters`` (read-only).
     held_out : bool
         True: not used by the robust design, verified with the robust filter instead.
     """
 
     name: str
     fmu: str
-    parameters: dict
+    parameters: Mapping[str, float]
     held_out: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "parameters", freeze(self.parameters))  # deeply frozen, like the study
 
     @property
     def role(self) -> str:
         return "held_out" if self.held_out else "training"
 
 
-@dataclass
+@dataclass(frozen=True)
 class FleetConfig:
-    """A validated fleet: the base study (a validated study config) and its variants.
+    """A validated fleet: the base study (a validated StudyConfig) and its variants, frozen.
 
     Attributes
     ----------
-    base : dict
-        The base study's config, validated as a study file is (FMU path absolute).
-    variants : list of VariantSpec
+    base : StudyConfig
+        The base study, validated as a study file is (FMU path absolute).
+    variants : tuple of VariantSpec
         Every variant, explicit ones first, then the drawn ones.
-    variant_reports : bool
-        Write an HTML report per variant study.
-    ship_fmu : bool
-        Send the FMU bytes with each task instead of a shared path.
-    robust_enabled : bool
-        Run the robust design over the training variants.
-    robust_peak_frequency_hz : float or 'auto'
-        The robust filter's frequency, Hz, or ``'auto'`` (median of the training variants').
-    robust_alpha_min : float or None
-        Lower end of the robust bisection over alpha (None: the base study's ``design.alpha_min``).
+    options : FleetOptions
+        The ``[fleet]`` table.
+    split : SplitOptions
+        The ``[split]`` table.
+    robust : RobustOptions
+        The ``[robust]`` table.
     source : str
         Where the fleet came from (its file), for messages.
-    raw : dict
-        The fleet tables as read.
+    raw : FrozenTable
+        The fleet tables as read (read-only; ``thaw`` it to edit and validate again).
     """
 
-    base: dict
-    variants: list[VariantSpec]
-    variant_reports: bool = False
-    ship_fmu: bool = False
-    robust_enabled: bool = True
-    robust_peak_frequency_hz: float | str = "auto"
-    robust_alpha_min: float | None = None
+    base: StudyConfig
+    variants: tuple[VariantSpec, ...]
+    options: FleetOptions = field(default_factory=FleetOptions)
+    split: SplitOptions = field(default_factory=SplitOptions)
+    robust: RobustOptions = field(default_factory=RobustOptions)
     source: str = "fleet"
-    raw: dict = field(default_factory=dict, repr=False)
+    raw: FrozenTable = field(default_factory=FrozenTable, repr=False, compare=False)
+
+    @property
+    def variant_reports(self) -> bool:
+        """``fleet.variant_reports``: an HTML report per variant study."""
+        return self.options.variant_reports
+
+    @property
+    def ship_fmu(self) -> bool:
+        """``fleet.ship_fmu``: the FMU bytes travel with each task."""
+        return self.options.ship_fmu
+
+    @property
+    def robust_enabled(self) -> bool:
+        """``robust.enabled``: run the robust design over the training variants."""
+        return self.robust.enabled
+
+    @property
+    def robust_peak_frequency_hz(self) -> float | str:
+        """``robust.peak_frequency_hz``: Hz, or ``'auto'`` (median of the training variants')."""
+        return self.robust.peak_frequency_hz
+
+    @property
+    def robust_alpha_min(self) -> float | None:
+        """``robust.alpha_min``: lower end of the robust bisection (None: ``design.alpha_min``)."""
+        return self.robust.alpha_min
 
     @property
     def training(self) -> list[VariantSpec]:
@@ -156,11 +215,13 @@ def _unknown_keys(where: str, table: dict, allowed, problems: list[str]) -> None
             problems.append(f"{where}.{key}: unknown key{hint}; keys are {list(allowed)}")
 
 
-def _array_of_tables(raw: dict, key: str, fields: str, allowed, problems: list[str]) -> Iterator[tuple[str, dict]]:
+def _array_of_tables(raw: dict, key: str, fields: str, schema: dict[str, Field],
+                     problems: list[str]) -> Iterator[tuple[str, dict]]:
     """``(location, table)`` for each table of the array of tables ``[[key]]`` that is a table.
 
     A ``key`` that is not an array, an entry that is not a table (``fields`` names what it should
-    hold) and unknown keys of a table are appended to ``problems``; bad entries are skipped.
+    hold), and unknown keys and bad values of a table (:func:`casapeak.config.check_table`) are
+    appended to ``problems``; the entries that are not tables are skipped.
     """
     entries = raw.get(key, [])
     if not isinstance(entries, list):
@@ -171,17 +232,18 @@ def _array_of_tables(raw: dict, key: str, fields: str, allowed, problems: list[s
         if not isinstance(table, dict):
             problems.append(f"{where}: expected a table with {fields}")
             continue
-        _unknown_keys(where, table, allowed, problems)
-        yield where, table
+        yield where, check_table(where, table, schema, problems, title=f"[[{key}]]")
 
 
-def _fmu_entry(where: str, table: dict, problems: list[str]) -> str | None:
-    """The table's optional ``fmu`` path; None (and a problem) where it is not a string."""
+def _fmu_entry(table: dict) -> str | None:
+    """The table's optional ``fmu`` path; None where it is missing or not a string (reported by
+    the table's check)."""
     fmu = table.get("fmu")
-    if fmu is not None and not isinstance(fmu, str):
-        problems.append(f"{where}.fmu: expected a path, got {fmu!r}")
-        return None
-    return fmu
+    return fmu if isinstance(fmu, str) and fmu else None
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
 
 
 def _is_number(x) -> bool:
@@ -225,17 +287,9 @@ def _check_distribution(where: str, spec, problems: list[str]) -> bool:
     return ok
 
 
-def _check_parameters(where: str, params, problems: list[str]) -> dict:
-    if not isinstance(params, dict):
-        problems.append(f"{where}: expected a table name = value, got {params!r}")
-        return {}
-    good = {}
-    for k, v in params.items():
-        if _is_number(v):
-            good[str(k)] = float(v)
-        else:
-            problems.append(f"{where}.{k}: expected a finite number, got {v!r}")
-    return good
+def _numbers(params) -> dict:
+    """The finite numeric entries of a parameter table, as floats (the table's check reports the rest)."""
+    return {str(k): float(v) for k, v in params.items() if _is_number(v)} if isinstance(params, dict) else {}
 
 
 def _fmu_parameter_names(fmu: str, cache: dict) -> list[str] | None:
@@ -281,11 +335,10 @@ def fleet_from_dict(raw: dict, base_dir: Path | None = None, source: str = "flee
         problems.append(f"split: every variant is held out ({len(names)}); at least one must be for training")
     if problems:
         raise ConfigError(f"{source}: {len(problems)} problem(s) in the fleet configuration", problems)
-    variants = [VariantSpec(name, path, params, name in held) for name, path, params in resolved]
-    return FleetConfig(base=base, variants=variants, variant_reports=opts.get("variant_reports", False),
-                       ship_fmu=opts.get("ship_fmu", False), robust_enabled=robust.get("enabled", True),
-                       robust_peak_frequency_hz=robust.get("peak_frequency_hz", "auto"),
-                       robust_alpha_min=robust.get("alpha_min"), source=source, raw=raw)
+    variants = tuple(VariantSpec(name, path, params, name in held) for name, path, params in resolved)
+    return FleetConfig(base=base, variants=variants, options=FleetOptions(**freeze(opts)),
+                       split=SplitOptions(**freeze(split)), robust=RobustOptions(**freeze(robust)), source=source,
+                       raw=freeze(raw))
 
 
 # --- the steps of fleet_from_dict (each appends what is wrong to ``problems``) ------------------
@@ -293,30 +346,20 @@ def _option_tables(raw: dict, problems: list[str]) -> tuple[dict, dict, dict]:
     """The ``[fleet]``, ``[split]`` and ``[robust]`` tables (empty where missing or not a table),
     their keys and values checked."""
     tables = []
-    for where, keys in (("fleet", _FLEET_KEYS), ("split", _SPLIT_KEYS), ("robust", _ROBUST_KEYS)):
+    for where, schema in FLEET_SCHEMA.items():
         table = raw.get(where, {})
         if not isinstance(table, dict):
             problems.append(f"[{where}]: expected a table, got {type(table).__name__}")
             table = {}
-        else:
-            _unknown_keys(where, table, keys, problems)
-        tables.append(table)
+        tables.append(check_table(where, table, schema, problems))
     opts, split, robust = tables
-    for key in _FLEET_KEYS:
-        if key in opts and not isinstance(opts[key], bool):
-            problems.append(f"fleet.{key}: expected true/false, got {opts[key]!r}")
-    if "enabled" in robust and not isinstance(robust["enabled"], bool):
-        problems.append(f"robust.enabled: expected true/false, got {robust['enabled']!r}")
-    peak = robust.get("peak_frequency_hz", "auto")
-    if not (peak == "auto" or (_is_number(peak) and peak > 0)):
+    peak = robust.get("peak_frequency_hz", "auto")  # its type is checked; the word and the sign here
+    if isinstance(peak, str) and peak != "auto" or _is_number(peak) and not peak > 0:
         problems.append(f"robust.peak_frequency_hz: expected 'auto' or a frequency in Hz > 0, got {peak!r}")
-    alpha_min = robust.get("alpha_min")
-    if alpha_min is not None and not (_is_number(alpha_min) and alpha_min > 0):
-        problems.append(f"robust.alpha_min: expected a number > 0, got {alpha_min!r}")
     return opts, split, robust
 
 
-def _base_study(study_raw, base_dir: Path | None, problems: list[str]) -> tuple[dict | None, str | None]:
+def _base_study(study_raw, base_dir: Path | None, problems: list[str]) -> tuple[StudyConfig | None, str | None]:
     """The base study validated as a study file is, and its FMU's resolved path (None where either
     is wrong)."""
     if not isinstance(study_raw, dict):
@@ -338,14 +381,12 @@ def _base_study(study_raw, base_dir: Path | None, problems: list[str]) -> tuple[
 def _listed_variants(raw: dict, problems: list[str]) -> list[tuple[str, str | None, dict, str]]:
     """``(name, fmu, parameters, where)`` of each ``[[variants]]`` entry."""
     specs = []
-    for where, v in _array_of_tables(raw, "variants", "name, parameters and/or fmu", _VARIANT_KEYS, problems):
+    for where, v in _array_of_tables(raw, "variants", "name, parameters and/or fmu", VARIANT_SCHEMA, problems):
         if not _valid_name(v.get("name")):
             problems.append(f"{where}.name: expected a folder name (letters, digits, '-', '_', '.'), "
                             f"got {v.get('name')!r}")
             continue
-        fmu = _fmu_entry(where, v, problems)
-        specs.append((v["name"], fmu, _check_parameters(f"{where}.parameters", v.get("parameters", {}), problems),
-                      where))
+        specs.append((v["name"], _fmu_entry(v), _numbers(v.get("parameters", {})), where))
     return specs
 
 
@@ -354,26 +395,23 @@ def _drawn_variants(raw: dict, problems: list[str]) -> list[tuple[str, str | Non
     ``count`` of them, named ``prefix01``..., each parameter from its own seeded stream ``(seed, j)``
     so that adding a parameter does not change the others' draws."""
     specs = []
-    for where, d in _array_of_tables(raw, "distributions", "prefix, count, seed and parameters", _DIST_KEYS,
-                                     problems):
+    for where, d in _array_of_tables(raw, "distributions", "prefix, count, seed and parameters",
+                                     DISTRIBUTION_SCHEMA, problems):
         count, seed, prefix = d.get("count"), d.get("seed", 0), d.get("prefix", "variant")
-        ok = True
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            problems.append(f"{where}.count: expected an integer >= 1, got {count!r}")
-            ok = False
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            problems.append(f"{where}.seed: expected an integer >= 0, got {seed!r}")
-            ok = False
-        if not _valid_name(prefix):
+        if count is None:
+            problems.append(f"{where}.count: expected the number of variants to draw (an integer >= 1)")
+        if isinstance(prefix, str) and not _valid_name(prefix):
             problems.append(f"{where}.prefix: expected letters, digits, '-', '_', '.', got {prefix!r}")
-            ok = False
+        # wrong types and ranges were reported by the table's check: such an entry draws nothing
+        ok = (_is_int(count) and count >= 1 and _is_int(seed) and 0 <= seed <= MAX_SEED
+              and isinstance(prefix, str) and _valid_name(prefix))
         params = d.get("parameters", {})
         if not isinstance(params, dict) or not params:
             problems.append(f"{where}.parameters: expected a table of distributions, one per parameter name")
             continue
         for name, spec in params.items():
             ok = _check_distribution(f"{where}.parameters.{name}", spec, problems) and ok
-        fmu = _fmu_entry(where, d, problems)
+        fmu = _fmu_entry(d)
         if not ok:
             continue
         draws = {name: _draw(spec, np.random.default_rng([seed, j]), count)
@@ -418,8 +456,7 @@ def _held_out_names(split: dict, names: list[str], problems: list[str]) -> list[
     if "held_out" in split:
         held = split["held_out"]
         if not isinstance(held, list) or not all(isinstance(h, str) for h in held):
-            problems.append(f"split.held_out: expected a list of variant names, got {held!r}")
-            return None
+            return None  # reported by the table's check
         for h in held:
             if h not in names:
                 close = difflib.get_close_matches(h, names, n=1)
@@ -428,12 +465,8 @@ def _held_out_names(split: dict, names: list[str], problems: list[str]) -> list[
         return list(held)
     count = split.get("held_out_count", 0)
     seed = split.get("seed", 0)
-    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
-        problems.append(f"split.held_out_count: expected an integer >= 0, got {count!r}")
-        return None
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        problems.append(f"split.seed: expected an integer >= 0, got {seed!r}")
-        return None
+    if not (_is_int(count) and count >= 0 and _is_int(seed) and 0 <= seed <= MAX_SEED):
+        return None  # reported by the table's check
     if count > len(names):
         problems.append(f"split.held_out_count: {count} is more than the {len(names)} variants")
         return None
