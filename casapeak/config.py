@@ -4,6 +4,13 @@ Every problem in a file (unknown keys, wrong types, values out of range, a missi
 collected and reported at once, each with its location (``design.gain_margin_db``), so a
 user fixes a config in one pass. Defaults reproduce the paper's x-axis case on the shipped
 stage FMU.
+
+The schema (:data:`SCHEMA`, section -> key -> :class:`Field`) is the one place a key is defined:
+the frozen section dataclasses of :class:`StudyConfig` (``config.grid.n``) are generated from it,
+with each Field in their fields' metadata. :func:`validate` and :func:`load_config` return a
+StudyConfig; a changed study is derived with ``config.with_values({"grid.n": 250})`` (validated
+again), and ``config.to_dict()`` is the plain nested dict that TOML, JSON and the results folder
+hold.
 """
 
 from __future__ import annotations

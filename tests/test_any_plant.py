@@ -245,11 +245,10 @@ def test_measured_data_route_fed_the_fmu_routes_own_frd_and_errors_gives_its_alp
     assert main(["design", "fmu.toml", "--out", "R_fmu", "--no-progress", "--no-report"]) == 0
     export_measured.run(tmp_path / "R_fmu", out_dir=tmp_path / "data", config_path=tmp_path / "data.toml",
                         log=lambda s: None)
-    config = load_config(tmp_path / "data.toml")
-    config["output"].update(folder=str(tmp_path / "R_data"), progress=False)
     # the records were measured with these controllers in closed loop, so that loop is stable (the
     # 200-point test grid does not resolve the chain's sub-1 Hz modes for a count on the FRD)
-    config["controllers"]["closed_loop_stable"] = True
+    config = load_config(tmp_path / "data.toml").with_values({
+        "output": {"folder": str(tmp_path / "R_data"), "progress": False}, "controllers.closed_loop_stable": True})
     res = run_study(config, report=False, log=lambda s: None)
     axis = PLANT_2X2.output_names[0]
     # The data route has no state space to predict the scan window with, so it answers for the
@@ -338,24 +337,20 @@ def test_disturbance_lines_in_the_simulated_scan_match_the_linear_loop(chains, t
     # loop) and scan.enabled = false (e = -S (d_y + P d_u) on the linearised loop) must give the same
     # lines in the error spectrum: a force line on the scanned axis's input and a line at another
     # output, on exact bins of the 1.35 s window (10 and 15 bins), where the scan's own error is small.
-    import copy
-
     from casapeak.config import load_config
     from casapeak.pipeline import run_study
 
     cfg_path = tmp_path / "my.toml"
     pairs = sum((["--pair", p] for p in PLANT_3X3.pairs()), [])
     assert main(["init", str(cfg_path), "--fmu", str(chains["chain3"]), *pairs, "--scan", "pos_mid_mm"]) == 0
-    cfg = load_config(cfg_path)
-    cfg["grid"]["n"] = 200
     f_in, f_out = 10 / 1.35, 15 / 1.35
-    cfg["disturbance"]["lines"] = [{"at": "input:u_mid", "freq_hz": f_in, "amplitude": 0.5},
-                                   {"at": "output:pos_left_mm", "freq_hz": f_out, "amplitude": 1e-3}]
+    cfg = load_config(cfg_path).with_values({
+        "grid.n": 200, "disturbance.lines": [{"at": "input:u_mid", "freq_hz": f_in, "amplitude": 0.5},
+                                             {"at": "output:pos_left_mm", "freq_hz": f_out, "amplitude": 1e-3}]})
     spectra = {}
     for enabled in (True, False):
-        c = copy.deepcopy(cfg)
-        c["scan"]["enabled"] = enabled
-        c["output"].update(folder=str(tmp_path / f"R_{enabled}"), progress=False)
+        c = cfg.with_values({"scan.enabled": enabled,
+                             "output": {"folder": str(tmp_path / f"R_{enabled}"), "progress": False}})
         run_study(c, report=False, stages=("plant", "controllers", "scan", "identification", "spectrum"),
                   log=lambda s: None)
         z = np.load(tmp_path / f"R_{enabled}" / "spectrum.npz")

@@ -47,8 +47,7 @@ def study(tmp_path_factory):
     assert main(["init", str(cfg_path), "--fmu", str(fmu)]) == 0
     cfg_path.write_text(cfg_path.read_text().replace("n = 1000", "n = 200")
                         .replace("constant_velocity_s = 1.5", "constant_velocity_s = 0.5"))
-    config = load_config(cfg_path)
-    config["output"].update(folder=str(deep / "R"), progress=False)
+    config = load_config(cfg_path).with_values({"output": {"folder": str(deep / "R"), "progress": False}})
 
     def swap_then_scan(s):
         shutil.copyfile(other, fmu)  # another FMU at the study's path, after the plant stage

@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 
@@ -19,21 +18,16 @@ STUDY = REPO_ROOT / "studies" / "robust_mass.toml"
 PLANTS = {"mass_25kg": 25.0, "mass_20kg": 20.0, "mass_30kg": 30.0}
 
 
-def _small(config: dict, folder: Path) -> dict:
-    config = copy.deepcopy(config)
-    config["grid"]["n"] = 200
-    config["scan"]["constant_velocity_s"] = 0.6
-    config["identification"]["enabled"] = False
-    config["output"]["folder"] = str(folder)
-    config["output"]["progress"] = False
-    return config
+def _small(config, folder: Path):
+    return config.with_values({"grid.n": 200, "scan.constant_velocity_s": 0.6, "identification.enabled": False,
+                               "output": {"folder": str(folder), "progress": False}})
 
 
 @pytest.fixture(scope="module")
 def robust_run(tmp_path_factory):
     config = _small(load_config(STUDY), tmp_path_factory.mktemp("robust") / "run")
     result = pipeline.run_study(config, report=False, log=lambda _msg: None)
-    return config, Path(config["output"]["folder"]), result
+    return config, Path(config.output.folder), result
 
 
 def _folders(out: Path) -> dict[str, Path]:
@@ -182,7 +176,7 @@ def test_single_plant_config_is_written_without_a_robust_section(tmp_path):
     config = load_config(REPO_ROOT / "studies" / "paper.toml")
     assert "[robust]" not in dumps(config)
     robust = load_config(STUDY)
-    assert "[robust]" in dumps(robust) and config_sha256(robust) != config_sha256({**robust, "robust": config["robust"]})
+    assert "[robust]" in dumps(robust) and config_sha256(robust) != config_sha256(robust.with_values({"robust": config.robust.to_dict()}))
 
 
 def test_robust_config_problems_are_reported_at_once(tmp_path):

@@ -1,6 +1,5 @@
 """The verification stage: the FMU scanned again with the designed filters in its sampled loop."""
 
-import copy
 import json
 from pathlib import Path
 
@@ -45,9 +44,9 @@ def test_verification_is_a_stage_after_evaluation():
 
 def test_verification_on_the_shipped_fmu(reduced_study):
     cfg, res = reduced_study
-    folder = Path(cfg["output"]["folder"])
+    folder = Path(cfg.output.folder)
     doc = _strict((folder / "verification.json").read_text())
-    assert doc["source"] == "fmu" and doc["seed"] == cfg["scan"]["seed"]
+    assert doc["source"] == "fmu" and doc["seed"] == cfg.scan.seed
     assert doc["fmu"]["interface"] == "ModelExchange" and doc["fmu"]["sha256"]
     assert set(doc["axes"]) == {"x", "y", "theta_z", "z", "theta_x", "theta_y"}
     for a, row in doc["axes"].items():
@@ -71,9 +70,8 @@ def test_verification_on_the_shipped_fmu(reduced_study):
 
 def test_verification_without_a_plant_says_so(reduced_study):
     cfg, _ = reduced_study
-    study = Study(cfg, RunFolder(cfg["output"]["folder"], cfg), progress=False, log=lambda s: None)
-    study.config = copy.deepcopy(cfg)
-    study.config["scan"]["enabled"] = False
+    study = Study(cfg, RunFolder(cfg.output.folder, cfg), progress=False, log=lambda s: None)
+    study.config = cfg.with_values({"scan.enabled": False})
     summary, arrays = stage_verification(study)
     assert summary["source"] == "from data" and summary["fmu"] is None and arrays == {}
     assert "not verified on a plant" in summary["note"]
@@ -127,7 +125,7 @@ def test_design_export_is_recheckable_alone(reduced_study):
     # peak-frequency choice: the grid's |d| is recomputed from them with numpy alone ('interpolate':
     # linear in log-frequency between the bins, casapeak.spectrum)
     cfg, _ = reduced_study
-    folder = Path(cfg["output"]["folder"]) / "design_export"
+    folder = Path(cfg.output.folder) / "design_export"
     doc = _strict((folder / "design.json").read_text())
     ax = doc["axes"][0]
     assert ax["disturbance_mapping"] == "interpolate"
