@@ -82,6 +82,39 @@ def test_distributions_are_the_seeded_numpy_draws():
     assert fleet_from_dict(raw).variants == fleet.variants        # same file, same fleet
 
 
+def test_fleet_tables_are_checked_by_the_study_validator_and_frozen():
+    import dataclasses
+    import pickle
+
+    from casapeak.config import StudyConfig
+
+    raw = small_fleet(TRAINING, held_out=["light"], fleet={"ship_fmu": "yes", "variant_report": True},
+                      robust={"alpha_mni": 1.0, "alpha_min": -2.0})
+    raw["split"]["seed"] = -1
+    raw["study"]["grid"] = {"nn": 200}
+    raw["variants"][1] = {**TRAINING[1], "parameters": {"mass_kg": "heavy"}}
+    with pytest.raises(ConfigError) as err:
+        fleet_from_dict(raw)
+    problems = err.value.problems
+    for expected in ("fleet.ship_fmu: expected true/false, got str 'yes'",
+                     "fleet.variant_report: unknown key (did you mean 'variant_reports'?)",
+                     "robust.alpha_mni: unknown key (did you mean 'alpha_min'?)",
+                     "robust.alpha_min: expected > 0, got -2.0",
+                     "split.seed: expected a value in [0, 4294967295], got -1",
+                     "study: grid.nn: unknown key (did you mean 'n'?)",
+                     "variants[1].parameters['mass_kg']: expected number, got 'heavy'"):
+        assert any(p.startswith(expected) for p in problems), (expected, problems)
+    assert len(problems) == 7, problems
+    fleet = fleet_from_dict(small_fleet(TRAINING, held_out=["light"], robust={"alpha_min": 2e5}))
+    assert isinstance(fleet.base, StudyConfig) and fleet.base.grid.n == 200
+    assert (fleet.robust_alpha_min, fleet.split.held_out, fleet.ship_fmu) == (2e5, ("light",), False)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fleet.robust.alpha_min = 1.0
+    with pytest.raises(TypeError):
+        fleet.variants[0].parameters["mass_kg"] = 1.0
+    assert pickle.loads(pickle.dumps(fleet)) == fleet                 # sent to Dask workers
+
+
 def test_bad_fleet_reports_every_problem_with_close_matches():
     raw = small_fleet([{"name": "a", "parameters": {"mass_kgg": 25.0}},
                        {"name": "a", "parameters": {"cogging_amp_N": 5.0}}],
