@@ -21,6 +21,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from casapeak.config import as_study_config
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import InfeasibleError, SolverError
 from casapeak.robust_study import axis_filters, design_settings, diagnose_infeasible, disturbance_envelope
@@ -36,8 +37,8 @@ _TRAINING_INPUTS = """\
 inputs : dict of str to dict
     Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
     ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
-config : dict
-    The fleet's base study configuration (design settings, axes, solvers)."""
+config : StudyConfig or dict
+    The fleet's base study configuration (design settings, axes, solvers); a dict is validated."""
 _PEAK_FREQUENCY = """\
 peak_frequency_hz : 'auto' or float, optional
     Filter frequency, Hz; 'auto' takes the median of the variants' error-spectrum peaks."""
@@ -104,7 +105,8 @@ def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="aut
     (DesignProblem, dict of str to float)
         The problem and each axis's filter frequency, Hz.
     """
-    return _study_robust_problem(inputs, config, peak_frequency_hz, d_abs, metadata={"fleet_training": list(inputs)})
+    return _study_robust_problem(inputs, as_study_config(config), peak_frequency_hz, d_abs,
+                                 metadata={"fleet_training": list(inputs)})
 
 
 @shared_parameters(training_inputs=_TRAINING_INPUTS, peak_frequency=_PEAK_FREQUENCY)
@@ -131,6 +133,7 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
     """
     from casapeak.design import design, save_design
 
+    config = as_study_config(config)  # a dict is validated here
     names = list(inputs)
     problem, f0 = robust_problem(inputs, config, peak_frequency_hz)
     solvers = tuple(s for s, on in (("ipopt", config.solvers.nlp), ("cccp", config.solvers.cccp)) if on)
@@ -195,6 +198,7 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
     from casapeak.design import DesignProblem
     from casapeak.margins import loop_margins
 
+    config = as_study_config(config)  # a dict is validated here
     P = inp["plant"]
     out = {}
     for axis, plist in params.items():

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from casapeak.config import as_study_config
 from casapeak.frd import FRD
 
 __all__ = ["run_variant", "verify_held_out", "verification_scan", "design_inputs", "materialise_fmu",
@@ -56,6 +57,7 @@ def materialise_fmu(config, fmu_bytes: bytes | None):
     StudyConfig
         ``config``, or a derived one whose ``plant.fmu`` is the written file.
     """
+    config = as_study_config(config)
     if fmu_bytes is None:
         return config
     digest = hashlib.sha256(fmu_bytes).hexdigest()
@@ -180,7 +182,7 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
     ----------
     name : str
         Variant name (for the record).
-    config : dict
+    config : StudyConfig or dict
         The variant's validated study config (:func:`casapeak.fleet.config.variant_study_config`).
     report : bool
         Also write the study's HTML report.
@@ -197,6 +199,7 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
     from casapeak.pipeline import run_study
 
     t0 = time.perf_counter()
+    config = as_study_config(config)  # a dict is validated here
     record = {"name": name, "folder": config.output.folder, "worker": _where()}
     record["stale_temporaries_removed"] = len(remove_stale_temporaries(Path(config.output.folder)))
     try:
@@ -225,7 +228,7 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     ----------
     name : str
         Variant name (for the record).
-    config : dict
+    config : StudyConfig or dict
         The variant's validated study configuration; its ``output.folder`` holds the completed study.
     filter_params : dict
         The robust filters, ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` (Hz, dimensionless).
@@ -248,6 +251,7 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     from casapeak.results import dumps_json
 
     t0 = time.perf_counter()
+    config = as_study_config(config)  # a dict is validated here
     folder = Path(config.output.folder)
     remove_stale_temporaries(folder)
     out = folder / VERIFICATION_FILE
@@ -286,7 +290,7 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig or dict
         The study's validated configuration (its FMU, parameters, isolation and time limit).
     filter_params : dict
         ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` (Hz, dimensionless).
