@@ -341,7 +341,70 @@ def section_class(section: str, schema: dict[str, Field], name: str | None = Non
 
 
 class _StudyConfigMethods(StudyConfigBase):
-    """What a study takes from its configuration beyond plain values."""
+    """Deriving a configuration (validated again), and what a study takes from it beyond plain values."""
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any], source: str = "config"):
+        """Validate a nested dict (as read from TOML) into a configuration.
+
+        Parameters
+        ----------
+        raw : mapping
+            ``{section: {key: value}}``; missing sections and keys take their defaults.
+        source : str, optional
+            Where ``raw`` came from, the start of the error message.
+
+        Raises
+        ------
+        ConfigError
+            Listing every problem at once (:func:`casapeak.config.validate`).
+        """
+        return validate(raw, source=source)
+
+    def with_values(self, values: Mapping[str, Any], source: str = "derived configuration"):
+        """A new configuration with some values changed, validated again.
+
+        Parameters
+        ----------
+        values : mapping
+            ``{"section.key": value}``; a bare ``"section"`` with a table replaces the keys it
+            names in that section (``{"output": {"folder": "R", "progress": False}}``).
+        source : str, optional
+            The start of the error message if the result is not valid.
+
+        Returns
+        -------
+        StudyConfig
+            The derived configuration (this one is not changed).
+
+        Raises
+        ------
+        ConfigError
+            Listing every problem of the result at once; an unknown section or key is reported
+            with its closest known name.
+        """
+        raw = self.to_dict()
+        for name, value in values.items():
+            section, dot, key = str(name).partition(".")
+            if dot:
+                table = raw.setdefault(section, {})
+                if isinstance(table, dict):
+                    table[key] = thaw(value)
+            elif isinstance(value, Mapping) and isinstance(raw.get(section), dict):
+                raw[section].update(thaw(value))
+            else:
+                raw[section] = thaw(value)  # not a known section with a table: validate says why
+        return validate(raw, source=source)
+
+    def replace(self, **values: Any):
+        """:meth:`with_values` with keyword arguments: ``config.replace(**{"grid.n": 250})``.
+
+        Parameters
+        ----------
+        **values
+            ``"section.key"`` (or ``"section"``) -> new value.
+        """
+        return self.with_values(values)
 
     def design_settings(self):
         """:class:`casapeak.design.DesignSettings` from ``[design]``: the margins (dB, deg), the

@@ -4,8 +4,8 @@ the whole :class:`casapeak.config.StudyConfig` share.
 The section dataclasses themselves are generated from the schema (``casapeak.config.SCHEMA``),
 the one place a key's type, default, range, choices and meaning are written. Here is only what
 does not depend on the keys: freezing a nested dict into tuples and :class:`FrozenTable`, thawing
-it back into the plain dict that TOML and JSON take, and deriving a new configuration (validated
-again) from a frozen one.
+it back into the plain dict that TOML and JSON take, and the read-only access every section shares
+(deriving a configuration, which validates it again, is ``casapeak.config``'s).
 """
 
 from __future__ import annotations
@@ -140,7 +140,8 @@ class Section:
 
 
 class StudyConfigBase:
-    """Behaviour of :class:`casapeak.config.StudyConfig` (whose section fields are generated)."""
+    """What :class:`casapeak.config.StudyConfig` (whose section fields are generated) shares with
+    nothing of the schema: its plain dict and the transitional item access."""
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """The configuration as a plain nested dict ``{section: {key: value}}``.
@@ -149,73 +150,6 @@ class StudyConfigBase:
         present. ``StudyConfig.from_dict(c.to_dict()) == c``.
         """
         return {f.name: getattr(self, f.name).to_dict() for f in dataclasses.fields(self)}
-
-    @classmethod
-    def from_dict(cls, raw: Mapping[str, Any], source: str = "config"):
-        """Validate a nested dict (as read from TOML) into a configuration.
-
-        Parameters
-        ----------
-        raw : mapping
-            ``{section: {key: value}}``; missing sections and keys take their defaults.
-        source : str, optional
-            Where ``raw`` came from, the start of the error message.
-
-        Raises
-        ------
-        ConfigError
-            Listing every problem at once (:func:`casapeak.config.validate`).
-        """
-        from casapeak.config import validate
-
-        return validate(raw, source=source)
-
-    def with_values(self, values: Mapping[str, Any], source: str = "derived configuration"):
-        """A new configuration with some values changed, validated again.
-
-        Parameters
-        ----------
-        values : mapping
-            ``{"section.key": value}``; a bare ``"section"`` with a table replaces the keys it
-            names in that section (``{"output": {"folder": "R", "progress": False}}``).
-        source : str, optional
-            The start of the error message if the result is not valid.
-
-        Returns
-        -------
-        StudyConfig
-            The derived configuration (this one is not changed).
-
-        Raises
-        ------
-        ConfigError
-            Listing every problem of the result at once; an unknown section or key is reported
-            with its closest known name.
-        """
-        from casapeak.config import validate
-
-        raw = self.to_dict()
-        for name, value in values.items():
-            section, dot, key = str(name).partition(".")
-            if dot:
-                table = raw.setdefault(section, {})
-                if isinstance(table, dict):
-                    table[key] = thaw(value)
-            elif isinstance(value, Mapping) and isinstance(raw.get(section), dict):
-                raw[section].update(thaw(value))
-            else:
-                raw[section] = thaw(value)  # not a known section with a table: validate says why
-        return validate(raw, source=source)
-
-    def replace(self, **values: Any):
-        """:meth:`with_values` with keyword arguments: ``config.replace(**{"grid.n": 250})``.
-
-        Parameters
-        ----------
-        **values
-            ``"section.key"`` (or ``"section"``) -> new value.
-        """
-        return self.with_values(values)
 
     def __getitem__(self, section: str) -> Section:
         """TRANSITIONAL, read-only: ``config["section"]`` as ``config.section``.
