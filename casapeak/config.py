@@ -4,23 +4,36 @@ Every problem in a file (unknown keys, wrong types, values out of range, a missi
 collected and reported at once, each with its location (``design.gain_margin_db``), so a
 user fixes a config in one pass. Defaults reproduce the paper's x-axis case on the shipped
 stage FMU.
+
+The schema (:data:`SCHEMA`, section -> key -> :class:`Field`) is the one place a key is defined:
+the frozen section dataclasses of :class:`StudyConfig` (``config.grid.n``) are generated from it,
+with each Field in their fields' metadata. :func:`validate` and :func:`load_config` return a
+StudyConfig; a changed study is derived with ``config.with_values({"grid.n": 250})`` (validated
+again), and ``config.to_dict()`` is the plain nested dict that TOML, JSON and the results folder
+hold.
 """
 
 from __future__ import annotations
 
 import copy
 import difflib
+import functools
 import math
+import operator
 import re
 import tomllib
+from collections.abc import Mapping
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from casapeak.config_types import FrozenTable, Section, StudyConfigBase, freeze, thaw
 from casapeak.exceptions import ConfigError
 
-__all__ = ["REPO_ROOT", "SHIPPED_STAGE_FMU", "STAGE_AXES", "STAGE_COMMANDS", "CONTROLLER_PRESETS", "default_config",
-           "validate", "load_config", "dumps", "robust_plant_configs", "resolve_fmu_path"]
+__all__ = ["REPO_ROOT", "SHIPPED_STAGE_FMU", "STAGE_AXES", "STAGE_COMMANDS", "CONTROLLER_PRESETS", "StudyConfig",
+           "default_config", "validate", "as_study_config", "check_table", "section_class", "load_config", "dumps", "robust_plant_configs",
+           "resolve_fmu_path"]
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_STAGE_FMU = REPO_ROOT / "fmus" / "stage6dof.fmu"
@@ -288,6 +301,197 @@ def _range_text(f: Field) -> str:
     return f"<= {num(f.maximum)}"
 
 
+def _frozen_type(kind) -> Any:
+    """The annotation of a frozen value of ``kind``: arrays are tuples, tables FrozenTable."""
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return functools.reduce(operator.or_, [{list: tuple, dict: FrozenTable}.get(k, k) for k in kinds])
+
+
+def section_class(section: str, schema: dict[str, Field], name: str | None = None) -> type:
+    """The frozen dataclass of one table, its fields (and their metadata) from its schema.
+
+    Parameters
+    ----------
+    section : str
+        The table's name in the file (``grid``), for the docstring.
+    schema : dict of str to Field
+        Its keys: each becomes a field whose default is the Field's (frozen) and whose metadata
+        holds the Field (``metadata["schema"]``) and its type, help, range and choices.
+    name : str, optional
+        The class name; default ``GridConfig`` for ``grid``.
+
+    Returns
+    -------
+    type
+        A frozen dataclass (a :class:`casapeak.config_types.Section`).
+    """
+    name = name or "".join(part.capitalize() for part in section.split("_")) + "Config"
+    specs = [(key, _frozen_type(f.kind),
+              dataclasses.field(default=freeze(f.default),
+                                metadata={"schema": f, "kind": f.kind, "help": f.help, "minimum": f.minimum,
+                                          "maximum": f.maximum, "exclusive_minimum": f.exclusive_minimum,
+                                          "choices": f.choices}))
+             for key, f in schema.items()]
+    cls = dataclasses.make_dataclass(name, specs, bases=(Section,), frozen=True)
+    cls.__module__ = __name__
+    attributes = "\n".join(f"{key} : {_type_name(f.kind)}\n    {f.help}" for key, f in schema.items())
+    cls.__doc__ = (f"The ``[{section}]`` section of a validated study, frozen (generated from the schema).\n\n"
+                   f"Attributes\n----------\n{attributes}\n")
+    return cls
+
+
+class _StudyConfigMethods(StudyConfigBase):
+    """Deriving a configuration (validated again), and what a study takes from it beyond plain values."""
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any], source: str = "config"):
+        """Validate a nested dict (as read from TOML) into a configuration.
+
+        Parameters
+        ----------
+        raw : mapping
+            ``{section: {key: value}}``; missing sections and keys take their defaults.
+        source : str, optional
+            Where ``raw`` came from, the start of the error message.
+
+        Raises
+        ------
+        ConfigError
+            Listing every problem at once (:func:`casapeak.config.validate`).
+        """
+        return validate(raw, source=source)
+
+    def with_values(self, values: Mapping[str, Any], source: str = "derived configuration"):
+        """A new configuration with some values changed, validated again.
+
+        Parameters
+        ----------
+        values : mapping
+            ``{"section.key": value}``; a bare ``"section"`` with a table replaces the keys it
+            names in that section (``{"output": {"folder": "R", "progress": False}}``).
+        source : str, optional
+            The start of the error message if the result is not valid.
+
+        Returns
+        -------
+        StudyConfig
+            The derived configuration (this one is not changed).
+
+        Raises
+        ------
+        ConfigError
+            Listing every problem of the result at once; an unknown section or key is reported
+            with its closest known name.
+        """
+        raw = self.to_dict()
+        for name, value in values.items():
+            section, dot, key = str(name).partition(".")
+            if dot:
+                table = raw.setdefault(section, {})
+                if isinstance(table, dict):
+                    table[key] = thaw(value)
+            elif isinstance(value, Mapping) and isinstance(raw.get(section), dict):
+                raw[section].update(thaw(value))
+            else:
+                raw[section] = thaw(value)  # not a known section with a table: validate says why
+        return validate(raw, source=source)
+
+    def replace(self, **values: Any):
+        """:meth:`with_values` with keyword arguments: ``config.replace(**{"grid.n": 250})``.
+
+        Parameters
+        ----------
+        **values
+            ``"section.key"`` (or ``"section"``) -> new value.
+        """
+        return self.with_values(values)
+
+    def design_settings(self):
+        """:class:`casapeak.design.DesignSettings` from ``[design]``: the margins (dB, deg), the
+        Gershgorin band, the alpha bracket, its tolerance and ``widen_bracket``."""
+        from casapeak.design import DesignSettings
+
+        dc = self.design
+        return DesignSettings(gm_db=dc.gain_margin_db, pm_deg=dc.phase_margin_deg,
+                              band_factors=tuple(dc.gershgorin_band), alpha_bounds=(dc.alpha_min, dc.alpha_max),
+                              alpha_rtol=dc.tolerance, widen_bracket=dc.widen_bracket)
+
+    def filter_specs(self, freq_hz: float, f_max_hz: float, harmonics: int | None = None):
+        """An axis's peak-filter specifications at ``freq_hz`` from ``[design]`` (bounds and
+        start values of rho and eta).
+
+        Parameters
+        ----------
+        freq_hz : float
+            The fundamental, Hz.
+        f_max_hz : float
+            The design grid's highest frequency, Hz.
+        harmonics : int, optional
+            Filters at ``freq_hz``, 2 ``freq_hz``, ...; default ``design.harmonics``.
+
+        Returns
+        -------
+        list of PeakFilterSpec
+            One per harmonic (:func:`casapeak.design.harmonic_filters`).
+
+        Raises
+        ------
+        SpecificationError
+            For a harmonic above ``f_max_hz`` or a bad ``freq_hz`` or ``harmonics``.
+        """
+        from casapeak.design import harmonic_filters
+
+        dc = self.design
+        return harmonic_filters(float(freq_hz), dc.harmonics if harmonics is None else harmonics, f_max_hz=f_max_hz,
+                                rho_min=dc.rho_min, eta_max=dc.eta_max, rho_init=dc.rho_start,
+                                eta_init=dc.eta_start)
+
+
+#: The section classes, by section name (``SECTION_CLASSES["grid"]`` is ``GridConfig``).
+SECTION_CLASSES: dict[str, type] = {section: section_class(section, schema) for section, schema in SCHEMA.items()}
+globals().update({cls.__name__: cls for cls in SECTION_CLASSES.values()})  # importable by name: pickle finds them
+
+StudyConfig = dataclasses.make_dataclass(
+    "StudyConfig", [(section, cls, dataclasses.field(default_factory=cls)) for section, cls in SECTION_CLASSES.items()],
+    bases=(_StudyConfigMethods,), frozen=True)
+StudyConfig.__module__ = __name__
+StudyConfig.__doc__ = """A validated study configuration, frozen all the way down.
+
+One attribute per section (``config.scan.axis``, ``config.grid.n``); arrays are tuples and tables
+:class:`casapeak.config_types.FrozenTable`. Build one with :func:`validate`, :func:`load_config`
+or :meth:`StudyConfig.from_dict`; derive another with :meth:`with_values` (validated again).
+
+Attributes
+----------
+""" + "\n".join(f"{section} : {cls.__name__}\n    The ``[{section}]`` section." for section, cls in SECTION_CLASSES.items())
+
+
+def _freeze_config(plain: dict[str, dict[str, Any]]) -> StudyConfig:
+    """A checked plain configuration (every section and key present) as a StudyConfig."""
+    return StudyConfig(**{section: cls(**{key: freeze(plain[section][key]) for key in SCHEMA[section]})
+                          for section, cls in SECTION_CLASSES.items()})
+
+
+def as_study_config(config: StudyConfig | Mapping[str, Any], source: str = "config") -> StudyConfig:
+    """A StudyConfig as it is, a nested dict validated (what the study entry points accept).
+
+    Parameters
+    ----------
+    config : StudyConfig or mapping
+        A validated configuration, or ``{section: {key: value}}`` as read from TOML.
+    source : str, optional
+        Where a dict came from, the start of the error message.
+
+    Raises
+    ------
+    ConfigError
+        If ``config`` is a dict with problems (every one listed).
+    """
+    if isinstance(config, StudyConfig):
+        return config
+    return validate(config, source=source)
+
+
 def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
     if not _is_kind(value, f.kind):
         problems.append(f"{where}: expected {_type_name(f.kind)}, got {type(value).__name__} {value!r}")
@@ -310,21 +514,58 @@ def _check_value(where: str, value, f: Field, problems: list[str]) -> None:
         problems.append(f"{where}: expected one of {list(f.choices)}, got {value!r}")
 
 
-def validate(raw: dict[str, Any], source: str = "config") -> dict[str, dict[str, Any]]:
-    """Merge ``raw`` over the defaults and check it.
+def check_table(where: str, table: Mapping[str, Any], schema: dict[str, Field], problems: list[str],
+                title: str | None = None) -> dict[str, Any]:
+    """Check one table against its schema: unknown keys (with the closest known one), then each
+    value's type, range and choices (:class:`Field`). The study's sections and the fleet's own
+    tables are checked by this one function.
 
     Parameters
     ----------
-    raw : dict
+    where : str
+        The table's location, the prefix of each problem (``grid``, ``variants[2]``).
+    table : mapping
+        The table as read from TOML.
+    schema : dict of str to Field
+        Its keys.
+    problems : list of str
+        Where each problem is appended.
+    title : str, optional
+        How the problem names the table in "keys of ... are" (default ``[where]``).
+
+    Returns
+    -------
+    dict
+        The table's known keys and their values (also those with a problem: the caller stops on
+        any problem, but the cross-checks can still look at the rest).
+    """
+    known: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in schema:
+            close = difflib.get_close_matches(str(key), schema, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            problems.append(f"{where}.{key}: unknown key{hint}; keys of {title or f'[{where}]'} are {list(schema)}")
+            continue
+        _check_value(f"{where}.{key}", value, schema[key], problems)
+        known[key] = value
+    return known
+
+
+def validate(raw: Mapping[str, Any] | StudyConfig, source: str = "config") -> StudyConfig:
+    """Merge ``raw`` over the defaults, check it and freeze it.
+
+    Parameters
+    ----------
+    raw : dict or StudyConfig
         The study as read from TOML: ``{section: {key: value}}``; missing sections and keys take
-        their defaults (:func:`default_config`).
+        their defaults (:func:`default_config`). A StudyConfig is checked again as its dict.
     source : str, optional
         Name of where ``raw`` came from (a file path), the start of the error message.
 
     Returns
     -------
-    dict
-        The full configuration, every section and key present.
+    StudyConfig
+        The full configuration, every section and key present, frozen.
 
     Raises
     ------
@@ -332,8 +573,16 @@ def validate(raw: dict[str, Any], source: str = "config") -> dict[str, dict[str,
         Listing every problem at once: unknown sections or keys (with the closest known name),
         wrong types, values out of range or not among the choices, and inconsistent values.
     """
+    return _freeze_config(_checked(raw, source))
+
+
+def _checked(raw: Mapping[str, Any] | StudyConfig, source: str) -> dict[str, dict[str, Any]]:
+    """:func:`validate` before freezing: the checked configuration as a new plain dict."""
+    raw = thaw(raw)  # a copy: nothing the caller holds is shared with the result
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a table of sections, got {type(raw).__name__}")
     problems: list[str] = []
-    config = default_config()
+    plain = default_config()
     for section, table in raw.items():
         if section not in SCHEMA:
             close = difflib.get_close_matches(section, SCHEMA, n=1)
@@ -343,23 +592,15 @@ def validate(raw: dict[str, Any], source: str = "config") -> dict[str, dict[str,
         if not isinstance(table, dict):
             problems.append(f"{section}: expected a table [{section}], got {type(table).__name__}")
             continue
-        for key, value in table.items():
-            fields = SCHEMA[section]
-            if key not in fields:
-                close = difflib.get_close_matches(key, fields, n=1)
-                hint = f" (did you mean '{close[0]}'?)" if close else ""
-                problems.append(f"{section}.{key}: unknown key{hint}; keys of [{section}] are {list(fields)}")
-                continue
-            _check_value(f"{section}.{key}", value, fields[key], problems)
-            config[section][key] = value
-    _check_cross_field(config, problems)
+        plain[section].update(check_table(section, table, SCHEMA[section], problems))
+    _check_cross_field(plain, problems)
     if problems:
         raise ConfigError(f"{source}: {len(problems)} problem(s) in the study configuration", problems)
-    return config
+    return plain
 
 
-def _check_cross_field(config: dict, problems: list[str]) -> None:
-    d, g = config["design"], config["grid"]
+def _check_cross_field(plain: dict, problems: list[str]) -> None:
+    d, g = plain["design"], plain["grid"]
     if isinstance(d["alpha_min"], NUMBER) and isinstance(d["alpha_max"], NUMBER) and d["alpha_min"] >= d["alpha_max"]:
         problems.append(f"design.alpha_min ({d['alpha_min']:g}) must be below design.alpha_max ({d['alpha_max']:g})")
     if isinstance(d["eta_max"], NUMBER) and isinstance(d["rho_min"], NUMBER) and d["eta_max"] >= d["rho_min"]:
@@ -372,7 +613,7 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                                    or not 0 < band[0] < band[1] <= 100):
         problems.append(f"design.gershgorin_band: expected [lo, hi] with 0 < lo < hi <= 100 (times the crossover), "
                         f"got {band!r}")
-    floor = config["scan"]["floor_vibration_rms_m_s2"]
+    floor = plain["scan"]["floor_vibration_rms_m_s2"]
     if (isinstance(floor, str) and floor != "auto") or (_is_kind(floor, NUMBER) and not isinstance(floor, str)
                                                         and not floor >= 0):
         problems.append(f"scan.floor_vibration_rms_m_s2: expected 'auto' or an RMS >= 0 in m/s^2, got {floor!r}")
@@ -383,7 +624,7 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
             and isinstance(g["f_max_hz"], NUMBER) and not g["f_min_hz"] <= peak <= g["f_max_hz"]:
         problems.append(f"design.peak_frequency_hz: {peak:g} Hz is outside the grid "
                         f"[{g['f_min_hz']:g}, {g['f_max_hz']:g}] Hz")
-    outputs, inputs = config["plant"]["outputs"], config["plant"]["inputs"]
+    outputs, inputs = plain["plant"]["outputs"], plain["plant"]["inputs"]
     if isinstance(d["axes"], list) and not d["axes"]:
         problems.append("design.axes: expected at least one axis to design, got []")
     if isinstance(inputs, list) and isinstance(outputs, list):
@@ -400,24 +641,24 @@ def _check_cross_field(config: dict, problems: list[str]) -> None:
                 close = difflib.get_close_matches(str(axis), [str(o) for o in outputs], n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 problems.append(f"design.axes: {axis!r} is not one of plant.outputs {outputs}{hint}")
-    _check_sampling(config, problems)
-    _check_scan_and_disturbance(config, problems)
-    _check_measured(config, problems)
-    _check_robust(config, problems)
-    if not (config["solvers"]["nlp"] or config["solvers"]["cccp"]):
+    _check_sampling(plain, problems)
+    _check_scan_and_disturbance(plain, problems)
+    _check_measured(plain, problems)
+    _check_robust(plain, problems)
+    if not (plain["solvers"]["nlp"] or plain["solvers"]["cccp"]):
         problems.append("solvers: at least one of solvers.nlp and solvers.cccp must be true")
 
 
-def _check_sampling(config: dict, problems: list[str]) -> None:
+def _check_sampling(plain: dict, problems: list[str]) -> None:
     """Frequencies against the Nyquist frequency, and the simulation's size before it is allocated."""
-    fs, g = config["controllers"]["sample_rate_hz"], config["grid"]
+    fs, g = plain["controllers"]["sample_rate_hz"], plain["grid"]
     if not (_is_kind(fs, NUMBER) and math.isfinite(fs) and fs > 0):
         return
     nyquist = fs / 2
     if _is_kind(g["f_max_hz"], NUMBER) and g["f_max_hz"] >= nyquist:
         problems.append(f"grid.f_max_hz ({g['f_max_hz']:g} Hz) must be below the Nyquist frequency "
                         f"{nyquist:g} Hz of controllers.sample_rate_hz = {fs:g} Hz")
-    ident, scan = config["identification"], config["scan"]
+    ident, scan = plain["identification"], plain["scan"]
     if ident["enabled"] is True and IDENTIFICATION_BAND_HZ[1] >= nyquist:
         problems.append(f"identification excites up to {IDENTIFICATION_BAND_HZ[1]:g} Hz, at or above the Nyquist "
                         f"frequency {nyquist:g} Hz: controllers.sample_rate_hz must exceed "
@@ -432,7 +673,7 @@ def _check_sampling(config: dict, problems: list[str]) -> None:
                             f"FMU worker, more than its {budget_gib:g} GiB: lower scan.constant_velocity_s or "
                             "controllers.sample_rate_hz")
     if ident["enabled"] is True and _is_kind(ident["periods"], int):
-        n_inputs = len(config["plant"]["inputs"]) if isinstance(config["plant"]["inputs"], list) else 6
+        n_inputs = len(plain["plant"]["inputs"]) if isinstance(plain["plant"]["inputs"], list) else 6
         resolution_hz = IDENTIFICATION_BAND_HZ[0]  # one period lasts 1 / resolution
         per_period = max(1, n_inputs) * fs / resolution_hz
         ident_samples = (ident["periods"] + 1) * per_period  # one transient period per experiment
@@ -451,10 +692,10 @@ def _check_sampling(config: dict, problems: list[str]) -> None:
                         "scan.constant_velocity_s or identification.periods")
 
 
-def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
+def _check_scan_and_disturbance(plain: dict, problems: list[str]) -> None:
     from casapeak.scan.disturbance import parse_disturbance
 
-    sc, outputs = config["scan"], config["plant"]["outputs"]
+    sc, outputs = plain["scan"], plain["plant"]["outputs"]
     if isinstance(outputs, list):
         if isinstance(sc["axis"], str) and sc["axis"] not in outputs and sc["source"] != "measured":
             close = difflib.get_close_matches(sc["axis"], [str(o) for o in outputs], n=1)
@@ -474,7 +715,7 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
         elif key in ("feedforward_mass_kg", "settle_s") and _is_kind(value, NUMBER) and not isinstance(value, str) \
                 and value < 0:
             problems.append(f"scan.{key}: expected >= 0, got {value!r}")
-    c = config["controllers"]
+    c = plain["controllers"]
     if isinstance(c["closed_loop_stable"], str) and c["closed_loop_stable"] != "auto":
         problems.append(f"controllers.closed_loop_stable: expected true, false or 'auto', got {c['closed_loop_stable']!r}")
     target = c["target_crossover_hz"]
@@ -488,7 +729,7 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
                 problems.append(f"controllers.rigid_body_mass[{axis!r}]: not one of plant.outputs {outputs}")
             elif _is_kind(value, NUMBER) and not value > 0:
                 problems.append(f"controllers.rigid_body_mass[{axis!r}]: expected > 0, got {value!r}")
-    disturbance = parse_disturbance(config["disturbance"], "disturbance", problems)
+    disturbance = parse_disturbance(plain["disturbance"], "disturbance", problems)
     if disturbance is not None and isinstance(outputs, list):
         for where, comp in _located(disturbance):
             kind, _, name = comp.at.partition(":")
@@ -496,8 +737,8 @@ def _check_scan_and_disturbance(config: dict, problems: list[str]) -> None:
                 problems.append(f"{where}.at: {comp.at!r} is not one of plant.outputs {outputs}")
 
 
-def _check_measured(config: dict, problems: list[str]) -> None:
-    plant, scan, c, d = config["plant"], config["scan"], config["controllers"], config["design"]
+def _check_measured(plain: dict, problems: list[str]) -> None:
+    plant, scan, c, d = plain["plant"], plain["scan"], plain["controllers"], plain["design"]
     measured = plant["source"] == "measured"
     if measured:
         if not plant["frd"]:
@@ -505,7 +746,7 @@ def _check_measured(config: dict, problems: list[str]) -> None:
         if scan["source"] != "measured":
             problems.append("scan.source: plant.source = 'measured' has no FMU to scan; set scan.source = 'measured' "
                             "and scan.error_records")
-        if config["identification"]["enabled"]:
+        if plain["identification"]["enabled"]:
             problems.append("identification.enabled: plant.source = 'measured' has no FMU to identify; set it false")
         if d["frd_source"] != "measured":
             problems.append(f"design.frd_source: plant.source = 'measured' designs on plant.frd; set 'measured', "
@@ -527,12 +768,12 @@ def _check_measured(config: dict, problems: list[str]) -> None:
 ROBUST_PLANT_KEYS = ("name", "fmu", "parameters")
 
 
-def _check_robust(config: dict, problems: list[str]) -> None:
+def _check_robust(plain: dict, problems: list[str]) -> None:
     """``[robust]``: each plant's keys, a unique folder-safe name, numeric parameters."""
-    rb = config["robust"]
+    rb = plain["robust"]
     if not isinstance(rb["plants"], list) or not rb["plants"]:
         return
-    if config["plant"]["source"] == "measured":
+    if plain["plant"]["source"] == "measured":
         problems.append("robust.plants: a robust design scans every plant on its FMU; plant.source = 'measured' "
                         "has none")
     base = rb["base_name"] if isinstance(rb["base_name"], str) else "base"
@@ -567,23 +808,23 @@ def _check_robust(config: dict, problems: list[str]) -> None:
             problems.append(f"{where}: neither fmu nor parameters: the plant would be the [plant] itself")
 
 
-def robust_plant_configs(config: dict) -> list[dict]:
+def robust_plant_configs(config: StudyConfig) -> list[dict]:
     """``robust.plants`` with their defaults: ``{name, fmu, parameters}``, parameters over ``plant.parameters``.
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig
         A validated study configuration (:func:`validate` or :func:`load_config`).
 
     Returns
     -------
     list of dict
-        One entry per robust plant: its ``name``, its ``fmu`` (the [plant]'s where it names none)
+        One plain entry per robust plant: its ``name``, its ``fmu`` (the [plant]'s where it names none)
         and its ``parameters`` (its own over ``plant.parameters``).
     """
-    return [{"name": e["name"], "fmu": e.get("fmu", config["plant"]["fmu"]),
-             "parameters": {**config["plant"]["parameters"], **e.get("parameters", {})}}
-            for e in config["robust"]["plants"]]
+    return [{"name": e["name"], "fmu": e.get("fmu", config.plant.fmu),
+             "parameters": {**config.plant.parameters, **e.get("parameters", {})}}
+            for e in config.robust.plants]
 
 
 def _located(disturbance):
@@ -592,7 +833,7 @@ def _located(disturbance):
             yield f"disturbance.{key}[{i}]", comp
 
 
-def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
+def load_config(path: str | Path) -> StudyConfig:
     """Read and validate a study TOML file; the FMU path is resolved against the file's folder.
 
     Parameters
@@ -602,7 +843,7 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
 
     Returns
     -------
-    dict
+    StudyConfig
         The validated configuration, its FMU and data-file paths (``plant.fmu``, ``plant.frd``,
         ``scan.error_records``, ``controllers.frd`` and the coefficients' ``frd``) made absolute.
 
@@ -623,10 +864,10 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
         raise ConfigError(f"{path}: not valid TOML", [str(err)]) from err
     problems: list[str] = []
     try:
-        config = validate(raw, source=str(path))
+        plain = _checked(raw, source=str(path))  # plain: its paths are made absolute below, before freezing
     except ConfigError as err:
         problems = err.problems
-        config = None
+        plain = None
     plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant"), dict) else {}
     measured = plant_raw.get("source", "fmu") == "measured"
     fmu = plant_raw.get("fmu", SCHEMA["plant"]["fmu"].default)
@@ -636,17 +877,17 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
         if not resolved.is_file():
             relative = "" if Path(fmu).expanduser().is_absolute() else ", relative to the config's folder"
             problems.append(f"plant.fmu: no FMU file at {resolved} (given as {fmu!r}{relative})")
-        elif config is not None:
+        elif plain is not None:
             from casapeak.fmu.conformance import check_channels, disturbance_name_problems
 
-            plant, point = config["plant"], config["operating_point"]
-            axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
+            plant, point = plain["plant"], plain["operating_point"]
+            axes = len(STAGE_AXES) if plain["controllers"]["preset"] == "stage-default" else None
             problems += check_channels(resolved, plant["inputs"], plant["outputs"], plant["parameters"],
                                        point["states"], point["inputs"], n_controller_axes=axes,
                                        needs_model_exchange=False)
-            problems += disturbance_name_problems(config, resolved)
+            problems += disturbance_name_problems(_freeze_config(plain), resolved)
     if resolved is not None and resolved.is_file():  # even when other keys are wrong: all problems at once
-        problems += _robust_fmu_problems(config if config is not None else _lenient(raw), resolved, path.parent)
+        problems += _robust_fmu_problems(plain if plain is not None else _lenient(raw), resolved, path.parent)
     files = {}
     for section, key in (("plant", "frd"), ("scan", "error_records"), ("controllers", "frd")):
         table = raw.get(section, {})
@@ -659,28 +900,28 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     if problems:
         raise ConfigError(f"{path}: {len(problems)} problem(s) in the study configuration", problems)
     if resolved is not None:
-        config["plant"]["fmu"] = str(resolved)
+        plain["plant"]["fmu"] = str(resolved)
     for (section, key), file in files.items():
-        config[section][key] = str(file)
-    for axis, spec in config["controllers"]["coefficients"].items():
+        plain[section][key] = str(file)
+    for axis, spec in plain["controllers"]["coefficients"].items():
         if isinstance(spec, dict) and isinstance(spec.get("frd"), str):
             spec["frd"] = str(resolve_fmu_path(spec["frd"], base=path.parent))
-    return config
+    return _freeze_config(plain)
 
 
 def _lenient(raw: dict) -> dict:
     """The defaults with every value of ``raw`` that has the right type (for checks that can run
     on a config with problems elsewhere)."""
-    config = default_config()
+    plain = default_config()
     for section in ("plant", "operating_point", "controllers", "robust"):
         table = raw.get(section)
         for key, value in (table.items() if isinstance(table, dict) else ()):
             if key in SCHEMA[section] and _is_kind(value, SCHEMA[section][key].kind):
-                config[section][key] = value
-    return config
+                plain[section][key] = value
+    return plain
 
 
-def _robust_fmu_problems(config: dict, base_fmu: Path, base: Path) -> list[str]:
+def _robust_fmu_problems(plain: dict, base_fmu: Path, base: Path) -> list[str]:
     """Each robust plant's FMU resolved (in place) and its names checked against that FMU's description.
 
     A plant on the [plant]'s FMU has its own parameters checked (the [plant]'s check covers the
@@ -690,9 +931,9 @@ def _robust_fmu_problems(config: dict, base_fmu: Path, base: Path) -> list[str]:
     from casapeak.fmu.conformance import DEFAULT_LOCATIONS, check_channels
 
     problems: list[str] = []
-    plant, point = config["plant"], config["operating_point"]
-    axes = len(STAGE_AXES) if config["controllers"]["preset"] == "stage-default" else None
-    plants = config["robust"]["plants"] if isinstance(config["robust"]["plants"], list) else []
+    plant, point = plain["plant"], plain["operating_point"]
+    axes = len(STAGE_AXES) if plain["controllers"]["preset"] == "stage-default" else None
+    plants = plain["robust"]["plants"] if isinstance(plain["robust"]["plants"], list) else []
     for i, entry in enumerate(plants):
         where = f"robust.plants[{i}]"
         if not (isinstance(entry, dict) and isinstance(entry.get("fmu", ""), str) and entry.get("fmu", "x")
@@ -747,7 +988,7 @@ def resolve_fmu_path(fmu: str, base: Path | None = None) -> Path:
     return ((base or Path.cwd()) / candidate).resolve()
 
 
-def dumps(config: dict[str, dict[str, Any]]) -> str:
+def dumps(config: StudyConfig | Mapping[str, Any]) -> str:
     """Write a config as TOML with ``tomli_w``, so that ``validate(tomllib.loads(dumps(c))) == c``.
 
     Every string round-trips, whatever it holds (quotes, backslashes, newlines, form feeds,
@@ -755,9 +996,10 @@ def dumps(config: dict[str, dict[str, Any]]) -> str:
 
     Parameters
     ----------
-    config : dict
-        A full configuration (every section and key of the schema; optional sections such as
-        ``robust`` may be missing and are left out while at their defaults).
+    config : StudyConfig or dict
+        A validated configuration, or a full nested dict (every section and key of the schema;
+        optional sections such as ``robust`` may be missing and are left out while at their
+        defaults).
 
     Returns
     -------
@@ -771,6 +1013,7 @@ def dumps(config: dict[str, dict[str, Any]]) -> str:
     """
     import tomli_w
 
+    config = thaw(config)
     doc: dict[str, dict[str, Any]] = {}
     for section, fields in SCHEMA.items():
         if section in OPTIONAL_SECTIONS and config.get(section, OPTIONAL_SECTIONS[section]) == OPTIONAL_SECTIONS[section]:

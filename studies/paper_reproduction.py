@@ -40,8 +40,9 @@ REGIMES = {"paper": CONFIG, "paper_regime": REGIME_CONFIG}
 PAPER = {"alpha": 941113.0, "rho": 0.0065, "eta": 0.0, "freq_hz": 6.67, "x_p2p_change_percent": -37.0}
 
 
-def reduced_config(config: dict) -> dict:
-    """A smaller version for tests: coarser grid, shorter scan, fewer identification periods.
+def reduced_config(config):
+    """A smaller version for tests: coarser grid, shorter scan, fewer identification periods (a
+    derived StudyConfig; ``config`` is not changed).
 
     A study whose window must hold whole periods of its line (``spectrum_window = "boxcar"``, as
     studies/paper_regime.toml) keeps its scan and grid (they set the regime: the FFT bins' spacing
@@ -50,16 +51,12 @@ def reduced_config(config: dict) -> dict:
 
     Parameters
     ----------
-    config : dict
-        A validated study configuration (changed in place and returned).
+    config : StudyConfig
+        A validated study configuration.
     """
-    if config["design"]["spectrum_window"] == "boxcar":
-        config["identification"]["enabled"] = False
-        return config
-    config["grid"]["n"] = 250
-    config["scan"]["constant_velocity_s"] = 0.9
-    config["identification"]["periods"] = 2
-    return config
+    if config.design.spectrum_window == "boxcar":
+        return config.with_values({"identification.enabled": False})
+    return config.with_values({"grid.n": 250, "scan.constant_velocity_s": 0.9, "identification.periods": 2})
 
 
 def run(out_dir, reduced: bool = False, progress: bool = False, overwrite: bool = False, log=print,
@@ -92,8 +89,7 @@ def run(out_dir, reduced: bool = False, progress: bool = False, overwrite: bool 
     config = load_config(config_path)
     if reduced:
         config = reduced_config(config)
-    config["output"]["folder"] = str(Path(out_dir))
-    config["output"]["progress"] = progress
+    config = config.with_values({"output.folder": str(Path(out_dir)), "output.progress": progress})
     result = run_study(config, overwrite=overwrite, log=log, report=report)
     design = result.summaries["design"]["axes"]["x"]
     evaluation = result.summaries["evaluation"]

@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 
 from casapeak.cli import main
-from casapeak.config import SHIPPED_STAGE_FMU, default_config
+from casapeak.config import SHIPPED_STAGE_FMU, default_config, validate
+from casapeak.config_types import thaw
 from casapeak.exceptions import ConfigError
 from casapeak.fleet import ClusterError, fleet_client, fleet_from_dict, run_fleet
 from casapeak.fleet.config import load_fleet
@@ -79,6 +80,39 @@ def test_distributions_are_the_seeded_numpy_draws():
     assert [v.name for v in fleet.held_out] == [f"m{i + 1:02d}" for i in held]
     assert len(fleet.training) == 3
     assert fleet_from_dict(raw).variants == fleet.variants        # same file, same fleet
+
+
+def test_fleet_tables_are_checked_by_the_study_validator_and_frozen():
+    import dataclasses
+    import pickle
+
+    from casapeak.config import StudyConfig
+
+    raw = small_fleet(TRAINING, held_out=["light"], fleet={"ship_fmu": "yes", "variant_report": True},
+                      robust={"alpha_mni": 1.0, "alpha_min": -2.0})
+    raw["split"]["seed"] = -1
+    raw["study"]["grid"] = {"nn": 200}
+    raw["variants"][1] = {**TRAINING[1], "parameters": {"mass_kg": "heavy"}}
+    with pytest.raises(ConfigError) as err:
+        fleet_from_dict(raw)
+    problems = err.value.problems
+    for expected in ("fleet.ship_fmu: expected true/false, got str 'yes'",
+                     "fleet.variant_report: unknown key (did you mean 'variant_reports'?)",
+                     "robust.alpha_mni: unknown key (did you mean 'alpha_min'?)",
+                     "robust.alpha_min: expected > 0, got -2.0",
+                     "split.seed: expected a value in [0, 4294967295], got -1",
+                     "study: grid.nn: unknown key (did you mean 'n'?)",
+                     "variants[1].parameters['mass_kg']: expected number, got 'heavy'"):
+        assert any(p.startswith(expected) for p in problems), (expected, problems)
+    assert len(problems) == 7, problems
+    fleet = fleet_from_dict(small_fleet(TRAINING, held_out=["light"], robust={"alpha_min": 2e5}))
+    assert isinstance(fleet.base, StudyConfig) and fleet.base.grid.n == 200
+    assert (fleet.robust_alpha_min, fleet.split.held_out, fleet.ship_fmu) == (2e5, ("light",), False)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fleet.robust.alpha_min = 1.0
+    with pytest.raises(TypeError):
+        fleet.variants[0].parameters["mass_kg"] = 1.0
+    assert pickle.loads(pickle.dumps(fleet)) == fleet                 # sent to Dask workers
 
 
 def test_bad_fleet_reports_every_problem_with_close_matches():
@@ -218,9 +252,9 @@ def _numpy_conditions(inp: dict, d_abs: np.ndarray, params: list, alpha: float, 
     w = P.omega
     G = P.response[0, 0] * C.response[0, 0]
     Fn, Fd = _filter_polynomials(params, w)
-    sigma, r_m = circle(config["design"]["gain_margin_db"], config["design"]["phase_margin_deg"])
+    sigma, r_m = circle(config.design.gain_margin_db, config.design.phase_margin_deg)
     fc = loop_margins(G, w).crossover_hz
-    lo, hi = config["design"]["gershgorin_band"]
+    lo, hi = config.design.gershgorin_band
     band = (w / (2 * np.pi) >= lo * fc) & (w / (2 * np.pi) < hi * fc)
     lam = np.asarray(interaction_index(P))
     V = G * Fn + Fd
@@ -293,13 +327,13 @@ def test_infeasible_robust_problem_names_the_variants(fleet_run):
     fleet, out, result = fleet_run
     names = ["light", "heavy", "spare"]      # three plants, so the culprits can be a proper subset
     inputs = {n: design_inputs(out / "variants" / n) for n in names}
-    config = copy.deepcopy(fleet.base)
+    config = fleet.base
     d_env = disturbance_envelope(inputs, ["x"])["x"]
     common = design_robust(inputs, config)
     # alpha_min between the variants' alphas at the common filter: some can meet it, some cannot.
     alphas = [_alpha_star_numpy(inputs[n], d_env, common.filters["x"], config) for n in names]
-    config["design"]["alpha_min"] = float(np.sqrt(min(alphas) * max(alphas)))
-    config["design"]["alpha_max"] = 10 * config["design"]["alpha_min"]
+    alpha_min = float(np.sqrt(min(alphas) * max(alphas)))
+    config = config.with_values({"design.alpha_min": alpha_min, "design.alpha_max": 10 * alpha_min})
     rd = design_robust(inputs, config)
     assert rd.status == "infeasible" and rd.culprits
     assert set(rd.culprits) < set(names), (rd.culprits, alphas)       # a proper subset
@@ -308,7 +342,7 @@ def test_infeasible_robust_problem_names_the_variants(fleet_run):
     # Independent check at the reported common filter: culprits below alpha_min, the others not.
     for n in names:
         a = _alpha_star_numpy(inputs[n], d_env, diag["params"], config)
-        assert (a < config["design"]["alpha_min"]) == (n in rd.culprits), (n, a, config["design"]["alpha_min"])
+        assert (a < config.design.alpha_min) == (n in rd.culprits), (n, a, config.design.alpha_min)
     assert diag["alpha_common_best"] == pytest.approx(common.alpha["x"], rel=0.02)
 
 
@@ -318,7 +352,7 @@ def test_fleet_with_infeasible_robust_design_keeps_the_variant_designs(fleet_run
     fleet, first_out, result = fleet_run
     out = tmp_path / "fleet"
     shutil.copytree(first_out / "variants", out / "variants")       # resume the studies, keep the original
-    raw = copy.deepcopy(fleet.raw)
+    raw = thaw(fleet.raw)                                            # the frozen tables, editable
     raw["robust"] = {"alpha_min": 3.0 * max(v["alpha"] or 0 for v in result.variants)}
     again = run_fleet(fleet_from_dict(raw), out, client=client, progress=False)
     assert again.robust["status"] == "infeasible" and again.robust["culprits"]
@@ -439,7 +473,7 @@ def test_fleet_on_dask_scheduler_and_worker_commands_with_shipped_fmu(tmp_path):
         assert row["status"] == "complete" and summary["cluster"]["workers"] == 1
         # The worker ran the study on its own copy of the FMU, named by content.
         plant = json.loads((tmp_path / "out" / "variants" / "light" / "plant.json").read_text())
-        shipped = materialise_fmu({"plant": {"fmu": "x"}}, SHIPPED_STAGE_FMU.read_bytes())["plant"]["fmu"]
+        shipped = materialise_fmu(validate({"plant": {"fmu": "x"}}), SHIPPED_STAGE_FMU.read_bytes()).plant.fmu
         assert plant["fmu"] == shipped and plant["fmu"] != str(SHIPPED_STAGE_FMU)
     finally:
         for p in reversed(procs):
@@ -480,8 +514,7 @@ def test_held_out_scan_is_the_studys_own_experiment(fleet_run):
 
     _, out, _ = fleet_run
     folder = out / "variants" / "spare"
-    config = load_config(folder / "config.toml")
-    config["output"]["folder"] = str(folder)
+    config = load_config(folder / "config.toml").with_values({"output.folder": str(folder)})
     own = json.loads((folder / "verification.json").read_text())
     filters = json.loads((folder / "design.json").read_text())["filters"]
     again = verification_scan(config, filters, folder)
@@ -502,9 +535,9 @@ def test_every_entry_of_variants_and_distributions_is_checked_at_once():
     problems = err.value.problems
     for expected in ("variants[1].colour: unknown key",
                      "variants[2]: expected a table with name, parameters and/or fmu",
-                     "variants[3].fmu: expected a path, got 3",
+                     "variants[3].fmu: expected string, got int 3",
                      "distributions[0].sed: unknown key (did you mean 'seed'?)",
-                     "distributions[0].fmu: expected a path, got ['x']",
+                     "distributions[0].fmu: expected string, got list ['x']",
                      "distributions[1]: expected a table with prefix, count, seed and parameters"):
         assert any(p.startswith(expected) for p in problems), (expected, problems)
     with pytest.raises(ConfigError, match=r"variants: expected an array of tables \[\[variants\]\]"):

@@ -35,10 +35,10 @@ def design_settings(config: dict):
     """
     from casapeak.design import DesignSettings
 
-    dc = config["design"]
-    return DesignSettings(gm_db=dc["gain_margin_db"], pm_deg=dc["phase_margin_deg"],
-                          band_factors=tuple(dc["gershgorin_band"]), alpha_bounds=(dc["alpha_min"], dc["alpha_max"]),
-                          alpha_rtol=dc["tolerance"], widen_bracket=dc["widen_bracket"])
+    dc = config.design
+    return DesignSettings(gm_db=dc.gain_margin_db, pm_deg=dc.phase_margin_deg,
+                          band_factors=tuple(dc.gershgorin_band), alpha_bounds=(dc.alpha_min, dc.alpha_max),
+                          alpha_rtol=dc.tolerance, widen_bracket=dc.widen_bracket)
 
 
 def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
@@ -66,9 +66,9 @@ def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
     """
     from casapeak.design import harmonic_filters
 
-    dc = config["design"]
-    return harmonic_filters(float(freq_hz), dc["harmonics"], f_max_hz=f_max_hz, rho_min=dc["rho_min"],
-                            eta_max=dc["eta_max"], rho_init=dc["rho_start"], eta_init=dc["eta_start"])
+    dc = config.design
+    return harmonic_filters(float(freq_hz), dc.harmonics, f_max_hz=f_max_hz, rho_min=dc.rho_min,
+                            eta_max=dc.eta_max, rho_init=dc.rho_start, eta_init=dc.eta_start)
 
 
 def disturbance_envelope(inputs: dict[str, dict], axes) -> dict[str, np.ndarray]:
@@ -135,7 +135,7 @@ def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="aut
     """
     from casapeak.design import DesignProblem
 
-    axes = list(config["design"]["axes"])
+    axes = list(config.design.axes)
     names = list(inputs)
     plants = [named_plant(inputs[n]["plant"], n) for n in names]
     f_max_hz = float(plants[0].freq_hz[-1])
@@ -156,7 +156,7 @@ def solver_names(config: dict) -> tuple[str, ...]:
     config : dict
         A validated study configuration (its ``[solvers]`` ``nlp`` and ``cccp``).
     """
-    return tuple(s for s, on in (("ipopt", config["solvers"]["nlp"]), ("cccp", config["solvers"]["cccp"])) if on)
+    return tuple(s for s, on in (("ipopt", config.solvers.nlp), ("cccp", config.solvers.cccp)) if on)
 
 
 def diagnose_infeasible(inputs: dict[str, dict], config: dict, problem) -> dict[str, dict]:
@@ -254,7 +254,7 @@ def price_of_robustness(config: dict, inputs: dict, filters: dict, designs: dict
     out = {}
     for name, inp in inputs.items():
         row = {}
-        for axis in config["design"]["axes"]:
+        for axis in config.design.axes:
             specs = axis_filters(config, f0[axis], float(inp["plant"].freq_hz[-1]))
             problem = DesignProblem(named_plant(inp["plant"], name), inp["controllers"], {axis: inp["d_abs"][axis]},
                                     {axis: specs}, settings)
@@ -262,9 +262,9 @@ def price_of_robustness(config: dict, inputs: dict, filters: dict, designs: dict
             a_star, stable = ap.alpha_star(ap.q_from_params(filters[axis]))
             entry = {"robust_alpha": float(designs[axis].chosen["alpha"]),
                      "robust_filter_alpha_own_d": float(a_star) if stable else 0.0}
-            if config["robust"]["own_designs"]:
+            if config.robust.own_designs:
                 try:
-                    own = design(problem, tie_break=config["design"]["tie_break"], solvers=solver_names(config))[axis]
+                    own = design(problem, tie_break=config.design.tie_break, solvers=solver_names(config))[axis]
                     entry["own_alpha"] = float(own.chosen["alpha"])
                     entry["own_filters"] = own.chosen["params"]
                     entry["price_of_robustness"] = entry["robust_alpha"] / entry["own_alpha"]

@@ -21,6 +21,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from casapeak.config import as_study_config
 from casapeak.docstrings import shared_parameters
 from casapeak.exceptions import InfeasibleError, SolverError
 from casapeak.design.robust import axis_filters, design_settings, diagnose_infeasible, disturbance_envelope, solver_names
@@ -36,8 +37,8 @@ _TRAINING_INPUTS = """\
 inputs : dict of str to dict
     Each training variant's design inputs by name (:func:`casapeak.fleet.tasks.design_inputs`):
     ``plant``, ``controllers``, ``d_abs``, ``peak_frequency_hz``, ``fmu_sha256``.
-config : dict
-    The fleet's base study configuration (design settings, axes, solvers)."""
+config : StudyConfig or dict
+    The fleet's base study configuration (design settings, axes, solvers); a dict is validated."""
 _PEAK_FREQUENCY = """\
 peak_frequency_hz : 'auto' or float, optional
     Filter frequency, Hz; 'auto' takes the median of the variants' error-spectrum peaks."""
@@ -104,7 +105,8 @@ def robust_problem(inputs: dict[str, dict], config: dict, peak_frequency_hz="aut
     (DesignProblem, dict of str to float)
         The problem and each axis's filter frequency, Hz.
     """
-    return _study_robust_problem(inputs, config, peak_frequency_hz, d_abs, metadata={"fleet_training": list(inputs)})
+    return _study_robust_problem(inputs, as_study_config(config), peak_frequency_hz, d_abs,
+                                 metadata={"fleet_training": list(inputs)})
 
 
 @shared_parameters(training_inputs=_TRAINING_INPUTS, peak_frequency=_PEAK_FREQUENCY)
@@ -131,12 +133,13 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
     """
     from casapeak.design import design, save_design
 
+    config = as_study_config(config)  # a dict is validated here
     names = list(inputs)
     problem, f0 = robust_problem(inputs, config, peak_frequency_hz)
     solvers = solver_names(config)
     result = RobustDesign(status="designed", training=names, peak_frequency_hz=f0)
     try:
-        designs = design(problem, tie_break=config["design"]["tie_break"], solvers=solvers)
+        designs = design(problem, tie_break=config.design.tie_break, solvers=solvers)
     except InfeasibleError as err:
         diag = diagnose_infeasible(inputs, config, problem)
         culprits = sorted({v for d in diag.values() for v in d["culprits"]})
@@ -175,7 +178,7 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
     ----------
     inp : dict
         The variant's design inputs (:func:`casapeak.fleet.tasks.design_inputs`).
-    config : dict
+    config : StudyConfig
         The fleet's base study configuration (its ``[design]`` settings).
     params : dict axis -> [{"freq_hz", "rho", "eta"}, ...]
         The filters.
@@ -195,17 +198,17 @@ def filter_margins(inp: dict, config: dict, params: dict, alpha: dict | None = N
     from casapeak.design import DesignProblem
     from casapeak.margins import loop_margins
 
+    config = as_study_config(config)  # a dict is validated here
     P = inp["plant"]
     out = {}
     for axis, plist in params.items():
         specs = [dict(p) for p in plist]
-        filters = [f for s in specs for f in axis_filters({"design": {**config["design"], "harmonics": 1}},
-                                                          s["freq_hz"], float(P.freq_hz[-1]))]
+        filters = [f for s in specs for f in config.filter_specs(s["freq_hz"], float(P.freq_hz[-1]), harmonics=1)]
         d = (d_abs or inp["d_abs"])[axis]
-        ap = DesignProblem(P, inp["controllers"], {axis: d}, {axis: filters}, design_settings(config)).axis(axis)
+        ap = DesignProblem(P, inp["controllers"], {axis: d}, {axis: filters}, config.design_settings()).axis(axis)
         q = ap.q_from_params(specs)
         m = loop_margins(ap.loop_with_filters(q), P.omega)
-        check = ap.check(q, float((alpha or {}).get(axis, 0.0)) or config["design"]["alpha_min"])
+        check = ap.check(q, float((alpha or {}).get(axis, 0.0)) or config.design.alpha_min)
         a_star, stable = ap.alpha_star(q)
         row = {"gain_margin_db": float(m.gain_margin_db), "phase_margin_deg": float(m.phase_margin_deg),
                "modulus_margin": float(m.modulus_margin),

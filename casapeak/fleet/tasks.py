@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from casapeak.config import as_study_config
 from casapeak.frd import FRD
 
 __all__ = ["run_variant", "verify_held_out", "verification_scan", "design_inputs", "materialise_fmu",
@@ -32,7 +33,7 @@ logger = logging.getLogger(__name__)
 VERIFICATION_FILE = "robust_verification.json"
 
 
-def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
+def materialise_fmu(config, fmu_bytes: bytes | None):
     """Use FMU bytes shipped with the task: write them once per content to this machine's temp folder.
 
     The path depends only on the content (``casapeak-fleet-fmus/<sha256>.fmu``), so a re-run on
@@ -40,16 +41,17 @@ def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig
         A variant's study configuration (not changed).
     fmu_bytes : bytes or None
         The FMU file's content; None: the config's own ``plant.fmu`` is used.
 
     Returns
     -------
-    dict
-        ``config``, or a copy whose ``plant.fmu`` is the written file.
+    StudyConfig
+        ``config``, or a derived one whose ``plant.fmu`` is the written file.
     """
+    config = as_study_config(config)
     if fmu_bytes is None:
         return config
     digest = hashlib.sha256(fmu_bytes).hexdigest()
@@ -58,8 +60,7 @@ def materialise_fmu(config: dict, fmu_bytes: bytes | None) -> dict:
         from casapeak.atomic import atomic_write_bytes
 
         atomic_write_bytes(target, fmu_bytes)
-    config = {**config, "plant": {**config["plant"], "fmu": str(target)}}
-    return config
+    return config.with_values({"plant.fmu": str(target)})
 
 
 def design_inputs(folder) -> dict:
@@ -91,7 +92,7 @@ def design_inputs(folder) -> dict:
     run = _ReadOnlyRun(folder)
     config = config_io.validate(tomllib.loads((folder / "config.toml").read_text()))
     plant_summary, plant = run.load("plant")
-    if config["design"]["frd_source"] == "identified":
+    if config.design.frd_source == "identified":
         P = FRD.from_arrays(run.load("identification")[1], "P_grid", {"source": "identified"})
     else:
         P = FRD.from_arrays(plant, "P", {"source": "linearised"})
@@ -175,7 +176,7 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
     ----------
     name : str
         Variant name (for the record).
-    config : dict
+    config : StudyConfig or dict
         The variant's validated study config (:func:`casapeak.fleet.config.variant_study_config`).
     report : bool
         Also write the study's HTML report.
@@ -192,8 +193,9 @@ def run_variant(name: str, config: dict, report: bool = False, fmu_bytes: bytes 
     from casapeak.study.runner import run_study
 
     t0 = time.perf_counter()
-    record = {"name": name, "folder": config["output"]["folder"], "worker": _where()}
-    record["stale_temporaries_removed"] = len(remove_stale_temporaries(Path(config["output"]["folder"])))
+    config = as_study_config(config)  # a dict is validated here
+    record = {"name": name, "folder": config.output.folder, "worker": _where()}
+    record["stale_temporaries_removed"] = len(remove_stale_temporaries(Path(config.output.folder)))
     try:
         config = materialise_fmu(config, fmu_bytes)
         result = run_study(config, report=report, log=logger.info)
@@ -220,7 +222,7 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     ----------
     name : str
         Variant name (for the record).
-    config : dict
+    config : StudyConfig or dict
         The variant's validated study configuration; its ``output.folder`` holds the completed study.
     filter_params : dict
         The robust filters, ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` (Hz, dimensionless).
@@ -243,7 +245,8 @@ def verify_held_out(name: str, config: dict, filter_params: dict, filters_sha256
     from casapeak.results import dumps_json
 
     t0 = time.perf_counter()
-    folder = Path(config["output"]["folder"])
+    config = as_study_config(config)  # a dict is validated here
+    folder = Path(config.output.folder)
     remove_stale_temporaries(folder)
     out = folder / VERIFICATION_FILE
     if out.is_file():
@@ -281,7 +284,7 @@ def verification_scan(config: dict, filter_params: dict, folder: Path) -> dict:
 
     Parameters
     ----------
-    config : dict
+    config : StudyConfig or dict
         The study's validated configuration (its FMU, parameters, isolation and time limit).
     filter_params : dict
         ``{axis: [{"freq_hz", "rho", "eta"}, ...]}`` (Hz, dimensionless).

@@ -54,7 +54,7 @@ def fmu_work(study: Study, function, *args, **kwargs):
         Data only (arrays, numbers, strings, casapeak's wire classes): they cross the process
         boundary by :mod:`casapeak.fmu.wire`.
     """
-    if not study.config["plant"]["isolated"]:
+    if not study.config.plant.isolated:
         return function(*args, **kwargs)
     from casapeak.scan.c_loop import library
 
@@ -75,13 +75,13 @@ def scan_call(study: Study) -> tuple[Any, dict]:
         A study whose plant and controllers stages are complete.
     """
     rec, sc = study.recipe, scan_setup(study)
-    kwargs = {"seed": study.config["scan"]["seed"], "parameters": study.parameters, "progress": study.progress,
-              "sample_rate_hz": study.config["controllers"]["sample_rate_hz"], "axes": list(rec.outputs),
+    kwargs = {"seed": study.config.scan.seed, "parameters": study.parameters, "progress": study.progress,
+              "sample_rate_hz": study.config.controllers.sample_rate_hz, "axes": list(rec.outputs),
               "actuators": rec.actuators, "stroke": dict(sc.stroke) or None,
               "feedforward_mass_kg": sc.feedforward_for(study.model_parameters(), study.tuning_plant_frd()),
               "disturbance": rec.disturbance or None, "start_where_fmu_starts": sc.start_m is None,
               "solver": "rk4" if "ModelExchange" in study.load("plant")[0]["kinds"] else "cs"}
-    floor = study.config["scan"].get("floor_vibration_rms_m_s2", "auto")
+    floor = study.config.scan.floor_vibration_rms_m_s2
     if not isinstance(floor, str):      # a level given: that level (0 = off) instead of the default
         from casapeak.scan.noise import FloorVibration
 
@@ -131,8 +131,8 @@ def error_spectrum_of(study: Study):
                         detrend=spec_summary["detrend"], t_window_s=tuple(spec_summary["t_window_s"]),
                         sample_rate_hz=1.0 / float(t_s[1] - t_s[0]))
     return error_spectrum(t_s, scan_arrays["error"], t_window_s=tuple(scan_summary["constant_velocity_window_s"]),
-                          axes=study.axes, window=study.config["design"]["spectrum_window"],
-                          detrend=study.config["design"]["spectrum_detrend"])
+                          axes=study.axes, window=study.config.design.spectrum_window,
+                          detrend=study.config.design.spectrum_detrend)
 
 
 def design_spectra(study: Study, P: FRD):
@@ -155,7 +155,7 @@ def design_spectra(study: Study, P: FRD):
 
     e_spec = error_spectrum_of(study)
     return e_spec, disturbance_from_errors(e_spec, P, study.controllers().frd(P.omega),
-                                           mapping=study.config["design"]["spectrum_mapping"])
+                                           mapping=study.config.design.spectrum_mapping)
 
 
 def grid_with_bins(study: Study, P: FRD, extra_hz=()):
@@ -187,12 +187,12 @@ def grid_with_bins(study: Study, P: FRD, extra_hz=()):
     fx = fx[(fx >= P.freq_hz[0]) & (fx <= P.freq_hz[-1])]       # (22) and |d| live on the grid's band
     w = np.unique(np.concatenate([P.omega, 2 * np.pi * fb, 2 * np.pi * fx]))
     w = w[np.concatenate([[True], np.diff(w) > 1e-9 * w[1:]])]   # a bin on a grid point counts once
-    if study.has_state_space and study.config["design"]["frd_source"] == "linearised":
+    if study.has_state_space and study.config.design.frd_source == "linearised":
         abcd = study.plant_abcd()
         Pw = FRD.from_state_space(abcd["A"], abcd["B"], abcd["C"], abcd["D"], w, inputs=abcd["inputs"],
                                   outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S)
         Pw = FRD(w, Pw.response, P.inputs, P.outputs, P.metadata)
     else:
         Pw = P.interpolate(w)
-    d = disturbance_from_errors(e_spec, Pw, study.controllers().frd(w), mapping=study.config["design"]["spectrum_mapping"])
+    d = disturbance_from_errors(e_spec, Pw, study.controllers().frd(w), mapping=study.config.design.spectrum_mapping)
     return Pw, d.abs, e_spec, d

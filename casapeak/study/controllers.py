@@ -91,13 +91,13 @@ def check_precondition(study: Study, P: FRD, C, closed_loop_stable: bool | None)
     from casapeak.exceptions import PreconditionError
     from casapeak.precondition import check_unfiltered_loops
 
-    dc = study.config["design"]
-    declared = study.config["controllers"]["closed_loop_stable"]
+    dc = study.config.design
+    declared = study.config.controllers.closed_loop_stable
     if closed_loop_stable is None and declared != "auto":
         closed_loop_stable = bool(declared)
     try:
-        report = check_unfiltered_loops(P, C.frd(P.omega), gm_db=dc["gain_margin_db"],
-                                        pm_deg=dc["phase_margin_deg"], band_factors=tuple(dc["gershgorin_band"]),
+        report = check_unfiltered_loops(P, C.frd(P.omega), gm_db=dc.gain_margin_db,
+                                        pm_deg=dc.phase_margin_deg, band_factors=tuple(dc.gershgorin_band),
                                         closed_loop_stable=closed_loop_stable)
     except PreconditionError as err:
         if closed_loop_stable is not None or not any("Nyquist" in p for p in err.problems):

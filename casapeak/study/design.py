@@ -32,10 +32,10 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     from casapeak.design import DesignProblem, alpha_profile, design, harmonic_filters, save_design
     from casapeak.design.robust import design_settings, solver_names
 
-    dc = study.config["design"]
+    dc = study.config.design
     spec_summary, spec = study.load("spectrum")
     P = study.design_plant_frd()
-    if dc["frd_source"] == "identified":  # the controllers stage checked the plant stage's FRD
+    if dc.frd_source == "identified":  # the controllers stage checked the plant stage's FRD
         # the loop is the same one (same plant, same controllers): its stability as found there
         check_precondition(study, P, study.controllers(),
                            closed_loop_stable=study.load("controllers")[0]["closed_loop_stable"])
@@ -43,21 +43,21 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     P, d_abs, e_spec, d_bins = grid_with_bins(study, P0)
     C = study.controllers().frd(P.omega)
     settings = design_settings(study.config)
-    metadata = {"fmu_sha256": study.load("plant")[0]["fmu_sha256"], "frd_source": dc["frd_source"]}
+    metadata = {"fmu_sha256": study.load("plant")[0]["fmu_sha256"], "frd_source": dc.frd_source}
     solvers = solver_names(study.config)
     filters, selection = {}, {}
-    for axis in dc["axes"]:
-        if dc["filters"] == "auto":
+    for axis in dc.axes:
+        if dc.filters == "auto":
             filters[axis], selection[axis] = _selected_filters(study, axis, P, C, d_abs, e_spec, settings, solvers)
             continue
-        f0 = spec_summary["peak_frequency_hz"][axis] if dc["peak_frequency_hz"] == "auto" else dc["peak_frequency_hz"]
-        filters[axis] = harmonic_filters(float(f0), dc["harmonics"], f_max_hz=float(P.freq_hz[-1]),
+        f0 = spec_summary["peak_frequency_hz"][axis] if dc.peak_frequency_hz == "auto" else dc.peak_frequency_hz
+        filters[axis] = harmonic_filters(float(f0), dc.harmonics, f_max_hz=float(P.freq_hz[-1]),
                                          **_filter_spec_options(dc))
     extra_hz: list[float] = []
     for _ in range(MAX_GRID_REFINEMENTS + 1):
         problem = DesignProblem(P, C, d_abs, filters, settings, metadata=metadata)
-        designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
-        if dc["window_condition"]:
+        designs = design(problem, tie_break=dc.tie_break, solvers=solvers)
+        if dc.window_condition:
             _judge_in_window(study, problem, designs)
         dense = _dense_check(study, problem, designs)
         broken = sorted({f for row in (dense or {}).get("axes", {}).values() for f in row["broken_hz"]
@@ -73,8 +73,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     for axis, table in selection.items():
         designs[axis].window["filter_selection"] = table
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
-                peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc["peak_frequency_hz"],
-                                    "rule": _frequency_rule(dc)} for a in dc["axes"]})
+                peak_frequency={a: {"freq_hz": filters[a][0].freq_hz, "choice": dc.peak_frequency_hz,
+                                    "rule": _frequency_rule(dc)} for a in dc.axes})
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
@@ -97,7 +97,7 @@ def _dense_check(study: Study, problem, designs) -> dict | None:
         return None
     abcd = study.plant_abcd()
     f_range = dense_grid_hz(float(problem.axis(next(iter(designs))).freq_hz[0]),
-                            float(study.config["controllers"]["sample_rate_hz"]), abcd["A"])
+                            float(study.config.controllers.sample_rate_hz), abcd["A"])
     filters = peak_filters_from_params({a: d.chosen["params"] for a, d in designs.items()})
     crossover = {a: problem.axis(a).variants[0].crossover_hz for a in designs}
     return dense_check(abcd, study.controllers(), filters, list(designs), problem.sigma, problem.r_m,
@@ -106,10 +106,10 @@ def _dense_check(study: Study, problem, designs) -> dict | None:
 
 def _frequency_rule(dc: dict) -> str:
     """How the filter frequencies were chosen, in words (for the design export)."""
-    if dc["filters"] == "auto":
+    if dc.filters == "auto":
         return ("forward selection over the error spectrum's lines (design.filters = 'auto'): each kept when it "
                 "lowers the predicted window error by more than design.filter_threshold_percent")
-    if dc["peak_frequency_hz"] == "auto":
+    if dc.peak_frequency_hz == "auto":
         return ("the error spectrum's largest line in 1-100 Hz, refined by a parabola through the log-magnitudes "
                 "of the peak bin and its neighbours")
     return "given in the configuration"
@@ -117,8 +117,8 @@ def _frequency_rule(dc: dict) -> str:
 
 def _filter_spec_options(dc: dict) -> dict:
     """The bounds (23) and start values of every filter, from ``[design]``."""
-    return {"rho_min": dc["rho_min"], "eta_max": dc["eta_max"], "rho_init": dc["rho_start"], "eta_init": dc["eta_start"],
-            "free_freq": dc["free_frequency"], "band_percent": float(dc["frequency_band_percent"])}
+    return {"rho_min": dc.rho_min, "eta_max": dc.eta_max, "rho_init": dc.rho_start, "eta_init": dc.eta_start,
+            "free_freq": dc.free_frequency, "band_percent": float(dc.frequency_band_percent)}
 
 
 def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, settings, solvers):
@@ -129,16 +129,16 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
     from casapeak.design.filter_selection import candidate_lines, select_filters
     from casapeak.design.recipe import peak_search_band_hz
 
-    dc = study.config["design"]
-    if not (dc["window_condition"] and study.has_state_space):
+    dc = study.config.design
+    if not (dc.window_condition and study.has_state_space):
         raise ConfigError("design.filters = 'auto' judges each filter by the scan window's predicted error, which "
                           "needs design.window_condition = true and a state-space model of the plant; use "
                           "design.filters = 'harmonics' here")
     scan_summary = study.load("scan")[0]
-    g = study.config["grid"]
-    band = peak_search_band_hz(g["f_min_hz"], g["f_max_hz"])
+    g = study.config.grid
+    band = peak_search_band_hz(g.f_min_hz, g.f_max_hz)
     lines = candidate_lines(e_spec, axis, band, expected_hz=scan_summary.get("cogging_frequency_hz"),
-                            floor_db=dc["line_floor_db"], max_lines=2 * dc["max_filters"])
+                            floor_db=dc.line_floor_db, max_lines=2 * dc.max_filters)
     if not lines:
         raise SpecificationError(f"design.filters = 'auto': axis {axis!r} has no line more than "
                                  f"{dc['line_floor_db']:g} dB above its error spectrum's floor in {band} Hz; lower "
@@ -147,17 +147,17 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
 
     def design_set(freqs):
         specs = {axis: [PeakFilterSpec(float(f), **options) for f in freqs]}
-        problem = DesignProblem(P, C, d_abs, specs, settings, metadata={"frd_source": dc["frd_source"]})
-        designs = design(problem, tie_break=dc["tie_break"], solvers=solvers)
+        problem = DesignProblem(P, C, d_abs, specs, settings, metadata={"frd_source": dc.frd_source})
+        designs = design(problem, tie_break=dc.tie_break, solvers=solvers)
         _judge_in_window(study, problem, designs)
         return designs[axis], designs[axis].window
 
     chosen, _, rows = select_filters([x["freq_hz"] for x in lines], design_set,
-                                     threshold=dc["filter_threshold_percent"] / 100.0, max_filters=dc["max_filters"])
+                                     threshold=dc.filter_threshold_percent / 100.0, max_filters=dc.max_filters)
     if not chosen:      # no set was worth keeping: the largest line alone, judged (and refused) as any other
         chosen = [lines[0]["freq_hz"]]
     table = {"candidates": lines, "rows": rows, "chosen_hz": chosen,
-             "threshold_percent": dc["filter_threshold_percent"], "max_filters": dc["max_filters"]}
+             "threshold_percent": dc.filter_threshold_percent, "max_filters": dc.max_filters}
     return [PeakFilterSpec(float(f), **options) for f in sorted(chosen)], table
 
 
@@ -173,7 +173,7 @@ def _judge_in_window(study: Study, problem, designs) -> None:
     from casapeak.design.window_choice import choose_in_window
     from casapeak.evaluate import whole_periods_window
 
-    dc = study.config["design"]
+    dc = study.config.design
     if not study.has_state_space:
         for d in designs.values():
             d.window = {"judged": False, "offered": True, "reason": "no state-space model of the plant (measured "
@@ -189,6 +189,6 @@ def _judge_in_window(study: Study, problem, designs) -> None:
         except SpecificationError:      # shorter than a period: eq. (30) refuses it, the time domain need not
             pass
         wl = window_loop(study.plant_abcd(), study.controllers(), axis, t, scan_arrays["error"], window)
-        d.window = choose_in_window(ap, d, wl, objective=dc["window_objective"], max_ratio=dc["window_max_ratio"],
-                                    min_improvement=dc["min_improvement_percent"] / 100.0)
+        d.window = choose_in_window(ap, d, wl, objective=dc.window_objective, max_ratio=dc.window_max_ratio,
+                                    min_improvement=dc.min_improvement_percent / 100.0)
         d.window["judged"] = True

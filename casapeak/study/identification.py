@@ -25,15 +25,15 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
     """
     from casapeak.scan.identify import identify_frd, sampled_plant_frd
 
-    if not study.config["identification"]["enabled"]:
-        if study.config["design"]["frd_source"] == "identified":
+    if not study.config.identification.enabled:
+        if study.config.design.frd_source == "identified":
             raise ConfigError("design.frd_source = 'identified' needs identification.enabled = true")
         return {"enabled": False}, {}
-    idc = study.config["identification"]
-    res = fmu_work(study, identify_frd, study.fmu_path, study.controllers(), periods=idc["periods"], seed=idc["seed"],
+    idc = study.config.identification
+    res = fmu_work(study, identify_frd, study.fmu_path, study.controllers(), periods=idc.periods, seed=idc.seed,
                    parameters=study.parameters, progress=study.progress,
-                   band_hz=(float(study.config["grid"]["f_min_hz"]), float(study.config["grid"]["f_max_hz"])),
-                   sample_rate_hz=study.config["controllers"]["sample_rate_hz"], axes=list(study.recipe.outputs),
+                   band_hz=(float(study.config.grid.f_min_hz), float(study.config.grid.f_max_hz)),
+                   sample_rate_hz=study.config.controllers.sample_rate_hz, axes=list(study.recipe.outputs),
                    actuators=study.recipe.actuators, stroke=dict(study.recipe.scan.stroke) or None)
     measured = res.frd  # includes the ZOH and the computation delay, like the linearised P with LOOP_DELAY_S
     inside = (study.omega >= measured.omega[0]) & (study.omega <= measured.omega[-1])
@@ -43,7 +43,7 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
     if study.has_state_space:
         abcd = study.plant_abcd()
         reference = sampled_plant_frd(abcd["A"], abcd["B"], abcd["C"], abcd["D"], measured.omega,
-                                      study.config["controllers"]["sample_rate_hz"],
+                                      study.config.controllers.sample_rate_hz,
                                       res.metadata.get("delay_samples", 1), inputs=measured.inputs,
                                       outputs=measured.outputs)
         against = "the sampled linear model"
@@ -54,7 +54,7 @@ def stage_identification(study: Study) -> tuple[dict, dict]:
         reference = open_loop.interpolate(measured_common.omega)
         measured = measured_common
         against = "the open-loop identification"
-    summary = {"enabled": True, "periods": idc["periods"], "seed": idc["seed"], "reference": against,
+    summary = {"enabled": True, "periods": idc.periods, "seed": idc.seed, "reference": against,
                "agreement": _agreement(measured, reference, band_hz=(1.0, 300.0)),
                "grid_covered_hz": [float(P_grid.freq_hz[0]), float(P_grid.freq_hz[-1])],
                "metadata": res.metadata}

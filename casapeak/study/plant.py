@@ -44,7 +44,7 @@ def stage_plant(study: Study) -> tuple[dict, dict]:
     if "ModelExchange" not in info.kinds:
         return plant_from_open_loop(study)
     cfg = study.config
-    op = cfg["operating_point"]
+    op = cfg.operating_point.to_dict()
     model = study.fmu_model()  # kept for the study's other FMU stages
     check_same_fmu(study, info.sha256, model.file_sha256)
     lin = model.linearise(inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs),
@@ -105,13 +105,13 @@ def plant_from_data(study: Study) -> tuple[dict, dict]:
     from casapeak.measured import load_frd
 
     cfg = study.config
-    path = Path(cfg["plant"]["frd"])
+    path = Path(cfg.plant.frd)
     P = load_frd(path, inputs=list(study.recipe.inputs), outputs=list(study.recipe.outputs))
     summary = {"fmu": f"from data: {path.name}", "from_data": True, "frd_file": str(path),
                "fmu_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "fmi_version": "from data",
                "kinds": [], "directional_derivatives": False, "method": f"from data (measured FRD {path.name})",
                "state_space": False, "crosscheck": None, "inputs": list(P.inputs), "outputs": list(P.outputs),
-               "states": [], "parameters_set": {}, "parameter_values": {}, "operating_point": cfg["operating_point"],
+               "states": [], "parameters_set": {}, "parameter_values": {}, "operating_point": cfg.operating_point.to_dict(),
                "loop_delay_s": LOOP_DELAY_S, "loop_delay_note": "as measured (the file's FRD is used as it is)",
                "open_loop_modes_hz": [], "max_interaction_index": float(np.max(_interaction(P))),
                "coupling_db": _coupling_table_db(P)}
@@ -139,15 +139,15 @@ def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
 
     cfg = study.config
     info = check_archive(study.fmu_path)
-    g = cfg["grid"]
+    g = cfg.grid
     # measured from a quarter of the grid's lowest frequency: the Nyquist count of the loop's
     # stability needs the loop's low-frequency power law, which the grid's start may not show
     f_lo = g["f_min_hz"] / 4
     res = fmu_work(study, identify_open_loop, study.fmu_path, list(study.recipe.inputs), list(study.recipe.outputs),
                    band_hz=(f_lo, g["f_max_hz"]), resolution_hz=f_lo,
-                   transient_periods=max(1, int(np.ceil(cfg["identification"]["open_loop_settle_s"] * f_lo - 1e-9))),
-                   periods=max(cfg["identification"]["periods"], 2), rms=cfg["identification"]["open_loop_rms"],
-                   seed=cfg["identification"]["seed"], sample_rate_hz=cfg["controllers"]["sample_rate_hz"],
+                   transient_periods=max(1, int(np.ceil(cfg.identification.open_loop_settle_s * f_lo - 1e-9))),
+                   periods=max(cfg.identification.periods, 2), rms=cfg.identification.open_loop_rms,
+                   seed=cfg.identification.seed, sample_rate_hz=cfg.controllers.sample_rate_hz,
                    parameters=study.parameters, stroke=_open_loop_stroke(study), progress=study.progress)
     measured = res.frd
     inside = (study.omega >= measured.omega[0] * (1 - 1e-12)) & (study.omega <= measured.omega[-1] * (1 + 1e-12))
@@ -167,7 +167,7 @@ def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
                "outputs": list(study.recipe.outputs), "states": [],
                "units": declared_units(info, study.recipe.inputs, study.recipe.outputs),
                "parameters_set": study.parameters,
-               "parameter_values": parameter_values, "operating_point": cfg["operating_point"],
+               "parameter_values": parameter_values, "operating_point": cfg.operating_point.to_dict(),
                "loop_delay_s": LOOP_DELAY_S, "open_loop_identification": res.metadata, "open_loop_modes_hz": [],
                "max_interaction_index": float(np.max(_interaction(P))), "coupling_db": _coupling_table_db(P)}
     arrays = {**P.to_arrays("P"), **measured.to_arrays("P_bins"), "P_bins_noise_std": res.noise_std}

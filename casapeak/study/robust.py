@@ -24,7 +24,6 @@ studies are run stage by stage over the plants by :func:`casapeak.study.runner.r
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -92,18 +91,15 @@ def variant_config(config: dict, plant: dict) -> dict:
     """
     from casapeak.config import default_config
 
-    vc = copy.deepcopy(config)
-    vc["plant"]["fmu"] = plant["fmu"]
-    vc["plant"]["parameters"] = dict(plant["parameters"])
-    vc["robust"] = default_config()["robust"]
-    vc["output"]["folder"] = str(Path(config["output"]["folder"]) / VARIANTS_FOLDER / plant["name"])
-    return vc
+    return config.with_values({"plant.fmu": plant["fmu"], "plant.parameters": dict(plant["parameters"]),
+                               "robust": default_config()["robust"],
+                               "output.folder": str(Path(config.output.folder) / VARIANTS_FOLDER / plant["name"])})
 
 
 def _disturbance(config: dict, inputs: dict[str, dict]) -> dict[str, np.ndarray]:
-    axes = list(config["design"]["axes"])
-    if config["robust"]["disturbance"] == "base":
-        base = inputs[config["robust"]["base_name"]]
+    axes = list(config.design.axes)
+    if config.robust.disturbance == "base":
+        base = inputs[config.robust.base_name]
         return {a: np.asarray(base["d_abs"][a]) for a in axes}
     from casapeak.design.robust import disturbance_envelope
 
@@ -134,14 +130,14 @@ def stage_robust_design(study: Study, studies: dict) -> tuple[dict, dict]:
     from casapeak.design.robust import diagnose_infeasible, price_of_robustness, robust_problem, solver_names
 
     config = study.config
-    dc = config["design"]
+    dc = config.design
     inputs = {n: study_design_inputs(s) for n, s in studies.items()}
     d_abs = _disturbance(config, inputs)
-    problem, f0 = robust_problem(inputs, config, dc["peak_frequency_hz"], d_abs=d_abs,
-                                 metadata={"frd_source": dc["frd_source"],
-                                           "disturbance": config["robust"]["disturbance"]})
+    problem, f0 = robust_problem(inputs, config, dc.peak_frequency_hz, d_abs=d_abs,
+                                 metadata={"frd_source": dc.frd_source,
+                                           "disturbance": config.robust.disturbance})
     try:
-        designs = design(problem, tie_break=dc["tie_break"], solvers=solver_names(config))
+        designs = design(problem, tie_break=dc.tie_break, solvers=solver_names(config))
     except InfeasibleError as err:
         try:
             diagnosis = "; ".join(d["explanation"] for d in diagnose_infeasible(inputs, config, problem).values())
@@ -149,12 +145,12 @@ def stage_robust_design(study: Study, studies: dict) -> tuple[dict, dict]:
             diagnosis = str(inner)
         raise InfeasibleError(f"no one filter satisfies (20)-(22) on all {len(inputs)} plants {list(inputs)}: "
                               f"{err}; {diagnosis}") from err
-    e_spec, d_bins = design_spectra(study, inputs[config["robust"]["base_name"]]["plant"])
+    e_spec, d_bins = design_spectra(study, inputs[config.robust.base_name]["plant"])
     rule = ("the median over the plants of each error spectrum's largest line in 1-100 Hz"
-            if dc["peak_frequency_hz"] == "auto" else "given in the configuration")
+            if dc.peak_frequency_hz == "auto" else "given in the configuration")
     save_design(study.run.path / "design_export", problem, designs, error_spectrum=e_spec, disturbance=d_bins,
-                peak_frequency={a: {"freq_hz": f0[a], "choice": dc["peak_frequency_hz"], "rule": rule}
-                                for a in dc["axes"]})
+                peak_frequency={a: {"freq_hz": f0[a], "choice": dc.peak_frequency_hz, "rule": rule}
+                                for a in dc.axes})
     arrays = {}
     for axis, d in designs.items():
         study.log(d.summary())
@@ -162,8 +158,8 @@ def stage_robust_design(study: Study, studies: dict) -> tuple[dict, dict]:
         for name, inp in inputs.items():   # each plant's own |d| on the design grid (its eq. 15)
             arrays[f"{axis}_own_d_abs_{list(inputs).index(name)}"] = np.asarray(inp["d_abs"][axis])
     filters = {a: d.chosen["params"] for a, d in designs.items()}
-    robust = {"plants": list(inputs), "base": config["robust"]["base_name"],
-              "disturbance": config["robust"]["disturbance"], "peak_frequency_hz": f0,
+    robust = {"plants": list(inputs), "base": config.robust.base_name,
+              "disturbance": config.robust.disturbance, "peak_frequency_hz": f0,
               "alpha": {a: float(d.chosen["alpha"]) for a, d in designs.items()},
               "per_plant": price_of_robustness(config, inputs, filters, designs, f0)}
     summary = RobustDesignSummary(axes={a: d.to_dict() for a, d in designs.items()}, filters=filters,

@@ -293,13 +293,16 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
     A config with ``robust.plants`` is a robust study (:func:`run_robust_study`).
     """
     log = logger.info if log is None else log
-    if config.get("robust", {}).get("plants"):
+    from casapeak.config import as_study_config
+
+    config = as_study_config(config)  # a dict is validated here
+    if config.robust.plants:
         check_robust_call(recipe, overrides)
         if tuple(stages) != STAGES:
             raise SpecificationError("robust.plants: a robust study runs every stage")
         return run_robust_study(config, overwrite=overwrite, report=report, log=log)
 
-    run = RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)
+    run = RunFolder(config.output.folder, config, overwrite=overwrite, lock=True)
     try:
         study = Study(config, run, progress=_progress(config), log=log, recipe=recipe,
                       overrides=dict(overrides or {}), stage_functions=STAGE_FUNCTIONS)
@@ -307,7 +310,7 @@ def run_study(config: dict, overwrite: bool = False, report: bool = True, stages
         run.mark_failed(err)
         run.close()
         raise
-    summaries, reports = run_studies({"study": study}, stages, report=config["output"]["report"] if report else None)
+    summaries, reports = run_studies({"study": study}, stages, report=config.output.report if report else None)
     return StudyResult(run.path, summaries["study"], reports)
 
 
@@ -345,10 +348,13 @@ def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
     from casapeak.results import dumps_json
 
     log = logger.info if log is None else log
-    base_name = config["robust"]["base_name"]
+    from casapeak.config import as_study_config
+
+    config = as_study_config(config)  # a dict is validated here
+    base_name = config.robust.base_name
     progress = _progress(config)
     studies: dict = {}
-    runs = [RunFolder(config["output"]["folder"], config, overwrite=overwrite, lock=True)]
+    runs = [RunFolder(config.output.folder, config, overwrite=overwrite, lock=True)]
     try:
         main = Study(config, runs[0], progress=progress, log=log, stage_functions=STAGE_FUNCTIONS,
                      overrides={"design": lambda s: stage_robust_design(s, studies)})
@@ -376,14 +382,14 @@ def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
         atomic_write_text(runs[0].path / ROBUSTNESS_FILE, dumps_json(robustness))
 
     # stage by stage over the plants: the design needs every spectrum
-    summaries, reports = run_studies(studies, STAGES, report=config["output"]["report"] if report else None,
+    summaries, reports = run_studies(studies, STAGES, report=config.output.report if report else None,
                                      after_stage=after_stage, before_report=write_robustness, record_verdict=False)
     return RobustStudyResult(runs[0].path, summaries, robustness, reports)
 
 
 def _progress(config: dict) -> bool:
     """Progress bars for this run: ``output.progress`` and a terminal to draw them on."""
-    return bool(config["output"]["progress"]) and sys.stderr.isatty()
+    return bool(config.output.progress) and sys.stderr.isatty()
 
 
 def write_report(folder, fmt: str = "html") -> list[Path]:

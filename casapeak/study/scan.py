@@ -30,9 +30,9 @@ def stage_scan(study: Study) -> tuple[dict, dict]:
     """
     from casapeak.scan import ScanSetpoint, run_scan
 
-    if study.config["scan"]["source"] == "measured":
+    if study.config.scan.source == "measured":
         return measured_scan_record(study)
-    if not study.config["scan"]["enabled"]:
+    if not study.config.scan.enabled:
         return linear_scan_record(study)
     setpoint, kwargs = scan_call(study)
     res = fmu_work(study, run_scan, study.fmu_path, study.controllers(), setpoint, **kwargs)
@@ -52,7 +52,7 @@ def _scan_summary(study: Study, setpoint) -> dict:
     pitch = sc.expected_pitch_m(study.model_parameters())
     return {"setpoint": {"velocity_m_s": sc.velocity_m_s, "scan_length_m": sc.scan_length_m, "axis": sc.axis,
                          "start_m": setpoint.start_m, "settle_s": setpoint.settle_s},
-            "seed": study.config["scan"]["seed"],
+            "seed": study.config.scan.seed,
             "cogging_frequency_hz": sc.velocity_m_s / pitch if pitch else None,
             "pitch_parameter": sc.pitch_parameter or None,
             "disturbance": study.recipe.disturbance.to_dict(),
@@ -70,9 +70,9 @@ def measured_scan_record(study: Study) -> tuple[dict, dict]:
     from casapeak.exceptions import MeasuredDataError
     from casapeak.measured import load_error_records
 
-    sc = study.config["scan"]
-    rec = load_error_records(sc["error_records"], list(study.recipe.outputs))
-    window = tuple(float(v) for v in sc["constant_velocity_window_s"]) or rec.t_window_s
+    sc = study.config.scan
+    rec = load_error_records(sc.error_records, list(study.recipe.outputs))
+    window = tuple(float(v) for v in sc.constant_velocity_window_s) or rec.t_window_s
     if window is None:
         raise MeasuredDataError(f"{sc['error_records']}: the file gives no constant-velocity window; set "
                                 "scan.constant_velocity_window_s = [start, end] (s)")
@@ -82,11 +82,11 @@ def measured_scan_record(study: Study) -> tuple[dict, dict]:
     inside = (rec.t_s >= window[0]) & (rec.t_s <= window[1])
     axis = study.recipe.scan.axis
     summary = {"source": f"from data: {Path(sc['error_records']).name}", "from_data": True,
-               "error_records": sc["error_records"], "setpoint": {"axis": axis, "from_data": True},
+               "error_records": sc.error_records, "setpoint": {"axis": axis, "from_data": True},
                "seed": None, "cogging_frequency_hz": None, "expected_disturbance_hz": [],
                "constant_velocity_window_s": list(window),
                "peak_to_peak": {a: float(np.ptp(rec.error[i, inside])) for i, a in enumerate(rec.axes)},
-               "axes": list(rec.axes), "metadata": {"kind": "measured error records", "file": sc["error_records"],
+               "axes": list(rec.axes), "metadata": {"kind": "measured error records", "file": sc.error_records,
                                                     "sample_rate_hz": rec.sample_rate_hz}}
     return summary, {"t_s": rec.t_s, "error": rec.error}
 
@@ -110,7 +110,7 @@ def linear_scan_record(study: Study) -> tuple[dict, dict]:
 
     rec, sc = study.recipe, scan_setup(study)
     setpoint = sc.setpoint()
-    fs = float(study.config["controllers"]["sample_rate_hz"])
+    fs = float(study.config.controllers.sample_rate_hz)
     # the scan's own window: constant velocity for constant_velocity_s, the first settle_s left out
     t0_cv, t1_cv = setpoint.constant_velocity_interval_s
     t = np.arange(int(round((t1_cv - t0_cv) * fs))) / fs
@@ -123,7 +123,7 @@ def linear_scan_record(study: Study) -> tuple[dict, dict]:
                                     outputs=abcd["outputs"], input_delay_s=LOOP_DELAY_S).response
 
     e = linear_error_record(rec.disturbance, P_at, lambda w: C.frd(w).response, rec.inputs, rec.outputs, t,
-                            position, sc.velocity_m_s, disturbance_stream(study.config["scan"]["seed"]),
+                            position, sc.velocity_m_s, disturbance_stream(study.config.scan.seed),
                             noise_std=default_sensor_rms(rec.outputs))
     window = (float(setpoint.settle_s), float(t[-1]) + 0.5 / fs)
     inside = (t >= window[0]) & (t < window[1])

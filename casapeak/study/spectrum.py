@@ -25,14 +25,14 @@ def stage_spectrum(study: Study) -> tuple[dict, dict]:
     scan_summary, scan_arrays = study.load("scan")
     window = tuple(scan_summary["constant_velocity_window_s"])
     e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes,
-                            window=study.config["design"]["spectrum_window"],
-                            detrend=study.config["design"]["spectrum_detrend"])
+                            window=study.config.design.spectrum_window,
+                            detrend=study.config.design.spectrum_detrend)
     P = study.design_plant_frd()
     C = study.controllers().frd(P.omega)
-    d = disturbance_from_errors(e_spec, P, C, mapping=study.config["design"]["spectrum_mapping"])
+    d = disturbance_from_errors(e_spec, P, C, mapping=study.config.design.spectrum_mapping)
     # the config's grid (not a measured FRD's own): the band the paper study's peaks come from
-    g = study.config["grid"]
-    peaks = peak_frequencies(e_spec, study.config["design"]["axes"], peak_search_band_hz(g["f_min_hz"], g["f_max_hz"]))
+    g = study.config.grid
+    peaks = peak_frequencies(e_spec, study.config.design.axes, peak_search_band_hz(g.f_min_hz, g.f_max_hz))
     f_psd, p_psd = psd(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window)
     summary = {"window": e_spec.window, "normalisation": e_spec.normalisation, "detrend": e_spec.detrend,
                "t_window_s": list(e_spec.t_window_s), "mapping": d.mapping, "peak_frequency_hz": peaks,

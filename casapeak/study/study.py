@@ -93,6 +93,9 @@ class Study:
     tuning_details: dict | None = field(default=None, repr=False)
 
     def __post_init__(self):
+        from casapeak.config import as_study_config
+
+        self.config = as_study_config(self.config)  # a dict is validated here
         if self.recipe is None:
             self.recipe = recipe_from_config(self.config)
         unknown = sorted(set(self.overrides) - set(STAGES))
@@ -110,9 +113,9 @@ class Study:
         """
         from casapeak.fmu import load_fmu
 
-        cfg = self.config["plant"]
+        cfg = self.config.plant
         if self._fmu_model is None:
-            model = load_fmu(self.fmu_path, isolated=cfg["isolated"], timeout_s=cfg["timeout_s"])
+            model = load_fmu(self.fmu_path, isolated=cfg.isolated, timeout_s=cfg.timeout_s)
             # the file the run folder was opened for (its manifest's identity), and no other
             expected = (getattr(self.run, "manifest", {}).get("identity") or {}).get("fmu_sha256")
             if expected is not None and model.file_sha256 != expected:
@@ -158,11 +161,11 @@ class Study:
     # --- rebuilt objects -------------------------------------------------------------------------
     @property
     def fmu_path(self) -> Path:
-        return Path(self.config["plant"]["fmu"])
+        return Path(self.config.plant.fmu)
 
     @property
     def parameters(self) -> dict[str, float]:
-        return dict(self.config["plant"]["parameters"])
+        return dict(self.config.plant.parameters)
 
     @property
     def axes(self) -> list[str]:
@@ -171,15 +174,15 @@ class Study:
     @property
     def from_data(self) -> bool:
         """True for a study from measured data (no FMU)."""
-        return self.config["plant"]["source"] == "measured"
+        return self.config.plant.source == "measured"
 
     @property
     def omega(self) -> np.ndarray:
         """The design grid, rad/s: the config's, or the measured FRD's."""
         if self.from_data:
             return self.load("plant")[1]["P_omega"]
-        g = self.config["grid"]
-        return paper_grid_rad_s(g["n"], g["f_min_hz"], g["f_max_hz"])
+        g = self.config.grid
+        return paper_grid_rad_s(g.n, g.f_min_hz, g.f_max_hz)
 
     def controllers(self):
         """The fixed controllers, from the recipe's factory (built once per study)."""
@@ -219,9 +222,9 @@ class Study:
     def design_plant_frd(self) -> FRD:
         """The plant FRD the design uses (linearised or identified, with the loop delay)."""
         _, arrays = self.load("plant")
-        if self.config["design"]["frd_source"] == "measured":
+        if self.config.design.frd_source == "measured":
             return FRD.from_arrays(arrays, "P", {"source": "measured"})
-        if self.config["design"]["frd_source"] == "identified":
+        if self.config.design.frd_source == "identified":
             _, ident = self.load("identification")
             return FRD.from_arrays(ident, "P_grid", {"source": "identified"})
         return FRD.from_arrays(arrays, "P", {"source": "linearised"})

@@ -21,5 +21,5 @@ def stage_verdict(study: Study) -> tuple[dict, dict]:
     from casapeak.verdict import judge
 
     return judge(study.recipe.scan.axis, study.load("design")[0], study.load("evaluation")[0],
-                 study.load("verification")[0], study.config["design"]["min_improvement_percent"],
-                 bool(study.config["disturbance"].get("placeholder", False))), {}
+                 study.load("verification")[0], study.config.design.min_improvement_percent,
+                 bool(study.config.disturbance.placeholder)), {}

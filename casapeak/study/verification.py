@@ -55,9 +55,9 @@ def _selection_on_plant(study, design_summary: dict, setpoint, kwargs: dict, win
 def _has_cogging(study) -> bool:
     """A position-periodic force in the plant: the FMU's own (``scan.pitch_parameter`` is one of its
     parameters) or the study's ``disturbance.position_lines``."""
-    pitch = study.config["scan"].get("pitch_parameter") or ""
+    pitch = study.config.scan.pitch_parameter or ""
     own = bool(pitch) and pitch in study.load("plant")[0].get("parameter_values", {})
-    return own or bool(study.config["disturbance"].get("position_lines"))
+    return own or bool(study.config.disturbance.position_lines)
 
 
 def stage_verification(study: Study) -> tuple[dict, dict]:
@@ -89,9 +89,9 @@ def stage_verification(study: Study) -> tuple[dict, dict]:
     td = {a: (evaluation.time_domain["change_percent"].get(a) if evaluation.time_domain else None)
           for a in study.axes}
     fmu = Path(study.fmu_path)
-    fs = float(study.config["controllers"]["sample_rate_hz"])
-    measured = "measured" in (study.config["plant"].get("source"), study.config["scan"].get("source"))
-    if measured or not fmu.is_file() or not study.config["scan"].get("enabled", True):
+    fs = float(study.config.controllers.sample_rate_hz)
+    measured = "measured" in (study.config.plant.source, study.config.scan.source)
+    if measured or not fmu.is_file() or not study.config.scan.enabled:
         why = ("the plant or its error records are measured data" if measured else
                ("no FMU file at " + str(fmu)) if not fmu.is_file() else "the scan is disabled (scan.enabled = false)")
         axes = {a: VerifiedAxis(p2p_without=evaluation.steady_state["without"][a],
