@@ -584,8 +584,8 @@ def regime(problem: AxisProblem, q: np.ndarray, alpha: float, active_tol: float 
     eq = {c.name: c.equation for c in ap.conditions}
     binding = min(stab, key=lambda k: kinds[k].worst_margin) if stab else sens
     f_hz = kinds[binding].worst_freq_hz
-    sens = ap.margin_profile(q, alpha)["sensitivity"]
-    rows_hz = [float(f) for f in ap.freq_hz[np.isfinite(sens) & (sens <= active_tol)]]
+    sens_margin = ap.margin_profile(q, alpha)[sens]
+    rows_hz = [float(f) for f in ap.freq_hz[np.isfinite(sens_margin) & (sens_margin <= active_tol)]]
     params = ap.params_from_q(q)
     interior = [bool(s.rho_min * (1 + 1e-6) < p["rho"] < s.rho_max * (1 - 1e-6)) for p, s in zip(params, ap.filters)]
     rho_txt = ", ".join(f"{p['rho']:.4g}" for p in params)
