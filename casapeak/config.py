@@ -102,6 +102,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                   maximum=90, exclusive_minimum=True),
         "designed_reserve": Field(list, [9.0, 40.0, 10.0], "'designed': [GM dB, PM deg, gain-reduction margin dB] the "
                                   "unfiltered loops keep, room for the peak filters", item_kind=NUMBER),
+        "designed_objective": Field(str, "integral", "'designed': what the tuning maximises: 'integral' (the integral "
+                                    "gain), 'crossover' (the loop gain at the crossover) or 'window' (the scanned "
+                                    "axis's predicted window error, from a scan with the 'integral' answer)",
+                                    choices=("integral", "crossover", "window")),
         "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
                                            "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },

@@ -44,7 +44,8 @@ PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""
            "current_loop": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", "")),
            "springs": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", ""),
                        # the default reserve (40 deg) holds the crossover at 6.3 Hz, just above the 5 Hz line
-                       ("designed 6 dB/25 deg", "designed", "designed_reserve = [6.0, 25.0, 6.0]"))}
+                       ("designed 6 dB/25 deg", "designed", "designed_reserve = [6.0, 25.0, 6.0]"),
+                       ("designed window", "designed", "designed_objective = \"window\""))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:
@@ -106,7 +107,8 @@ def _configs(out: Path) -> dict[str, str]:
 def _with_preset(text: str, preset: str, extra: str = "") -> str:
     key = extra.split("=")[0].strip() if extra else ""
     if key:  # a key the configuration already has (casapeak init writes every default) is replaced
-        text = re.sub(rf"(?m)^{re.escape(key)} = .*\n", "", text)
+        # a one-line value or an array over several lines (as casapeak init writes lists)
+        text = re.sub(rf"(?m)^{re.escape(key)} = (?:\[[^\]]*\]|[^\n]*)\n", "", text)
     line = f'preset = "{preset}"' + (f"\n{extra}" if extra else "")
     new, n = re.subn(r'(?m)^preset = "[^"]*"', line, text, count=1)
     if n != 1:

@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -76,7 +76,7 @@ TWO_PI = 2.0 * math.pi
 #: What a (21) row outside the Gershgorin band is lifted by in the compiled problem (it then
 #: never binds: the rows are logarithms of ratios of order 1).
 OFF_BAND = 1e3
-OBJECTIVES = ("integral", "crossover")
+OBJECTIVES = ("integral", "crossover", "window")
 
 
 @dataclass(frozen=True)
@@ -85,8 +85,10 @@ class DesignedSettings:
 
     Attributes
     ----------
-    objective : {"integral", "crossover"}
-        Maximised: the integral gain ``ki``, or the loop gain at the start's crossover (module docstring).
+    objective : {"integral", "crossover", "window"}
+        Maximised: the integral gain ``ki``, or the loop gain at the start's crossover, or (minimised)
+        the scanned axis's predicted window error (:mod:`casapeak.controllers.designed_window`; the
+        axes without a reference record then take ``"integral"``) (module docstring).
     circle_gm_db, circle_pm_deg : float
         The paper's margin circle (eqs. 2-3), dB and deg.
     reserve_gm_db, reserve_pm_deg : float
@@ -311,7 +313,35 @@ class AxisProblem:
     structure: AxisStructure
     notches: list
     settings: DesignedSettings
+    window: object = None
 
+    @property
+    def objective_kind(self) -> str:
+        """This axis's objective: ``"window"`` where it has a reference record (:attr:`window`, a
+        :class:`casapeak.controllers.designed_window.WindowTarget`), else the settings' (``"integral"``
+        in place of ``"window"``)."""
+        if self.window is not None:
+            return "window"
+        return "integral" if self.settings.objective == "window" else self.settings.objective
+
+    def window_rows(self) -> np.ndarray:
+        """The grid points that carry the window objective's weight (``W_k > 1e-9 max W``)."""
+        W = self.window.weight
+        return np.nonzero(W > 1e-9 * float(np.max(W)))[0]
+
+    def choice_value(self, point) -> float:
+        """What ranks the candidate answers (larger is better): the objective, or with a reference
+        record minus the window's predicted peak-to-peak (the choice criterion of
+        :mod:`casapeak.controllers.designed_window`).
+
+        Parameters
+        ----------
+        point : tuple
+            ``(gains, wd, wlp, ...)``, corners in rad/s.
+        """
+        if self.window is not None:
+            return -self.window.predicted_p2p(self.loop(*point[:3]))
+        return objective_value(self, point[0], point[1], point[2], point)
     @property
     def circles(self) -> list[tuple[float, float]]:
         """``(sigma, r_m)`` of the paper's circle, the reserve circle and the lower-margin circle."""
@@ -487,7 +517,7 @@ def start_point(prob: AxisProblem, circles=None):
             r = np.concatenate(loop_rows(L.real, L.imag, circles, prob.lam, prob.band(fcl), np.log))
             if np.min(r) >= s.row_clearance:
                 cand = (gains, wd, wlp, fcl)
-                obj = fcl if s.objective == "crossover" else objective_value(prob, gains, wd, wlp, cand)
+                obj = fcl if prob.objective_kind == "crossover" else objective_value(prob, gains, wd, wlp, cand)
                 feasible.append((obj, cand))
             else:
                 why = f"at {fc:.4g} Hz the worst row is {np.min(r):.3g}"
@@ -597,12 +627,25 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
 
 
 def _objective_scale(prob: AxisProblem, start) -> float:
-    return max(objective_value(prob, start[0], start[1], start[2], start), 1e-300)
+    # abs: the window objective is a negative energy
+    return max(abs(objective_value(prob, start[0], start[1], start[2], start)), 1e-300)
 
 
 def _objective_expr(prob: AxisProblem, gains, Lr, Li, start, lib):
-    if prob.settings.objective == "integral":
+    kind = prob.objective_kind
+    if kind == "integral":
         return gains[1]
+    if kind == "window":
+        # minus J = sum W_k / |1 + L_k|^2 over the weighted grid points (designed_window)
+        idx = prob.window_rows()
+        W = prob.window.weight[idx]
+        if isinstance(Lr, np.ndarray):
+            lr, li = Lr[idx], Li[idx]
+        else:
+            lr, li = Lr[idx.tolist()], Li[idx.tolist()]
+            W = lib.DM(W)
+        return -lib.sum1(W / ((1 + lr) ** 2 + li ** 2)) if not isinstance(Lr, np.ndarray) else \
+            -float(np.sum(W / ((1 + lr) ** 2 + li ** 2)))
     L0 = prob.loop(*start[:3])
     k = int(np.argmin(np.abs(prob.omega - TWO_PI * start[3]))) if len(start) > 3 else int(np.argmax(np.abs(L0) < 1))
     u = np.conj(L0[k]) / abs(L0[k])
@@ -700,7 +743,7 @@ def _export(ctrl: AxisController) -> dict:
                             "C": np.asarray(C).tolist(), "D": np.asarray(D).tolist()}}
 
 
-def _axis_problem(name, h, omega, lam, s: DesignedSettings) -> AxisProblem:
+def _axis_problem(name, h, omega, lam, s: DesignedSettings, window=None) -> AxisProblem:
     structure = choose_structure(h, omega, s)
     prob = AxisProblem(name, omega, h.copy(), lam, structure, [], s)
     # notches: resonances above the start crossover (found without notches), deepest first
@@ -715,7 +758,7 @@ def _axis_problem(name, h, omega, lam, s: DesignedSettings) -> AxisProblem:
     notches = [Notch(r.freq_hz, max(min(r.damping, 0.5 * s.notch_zeta_pole), s.notch_zeta_zero_min),
                      s.notch_zeta_pole) for r in sorted(above, key=lambda r: r.freq_hz)]
     G = h * np.prod([n.frequency_response(omega) for n in notches], axis=0) if notches else h.copy()
-    return AxisProblem(name, omega, G, lam, structure, notches, s)
+    return AxisProblem(name, omega, G, lam, structure, notches, s, window)
 
 
 def _start_or_nan(prob):
@@ -773,8 +816,8 @@ def design_axis(prob: AxisProblem) -> dict:
     return out
 
 
-def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=None, delay_s: float | None = None
-                       ) -> DesignedResult:
+def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=None, delay_s: float | None = None,
+                       windows: dict | None = None) -> DesignedResult:
     """Design the fixed controller of every axis (module docstring) and check the n x n loop.
 
     Parameters
@@ -788,6 +831,9 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
         stability is then judged from its poles, else by the Nyquist count on ``P``.
     delay_s : float, optional
         The loop delay for the state-space check, s (default :data:`casapeak.loop.LOOP_DELAY_S`).
+    windows : dict axis -> WindowTarget, optional
+        Reference records (:func:`casapeak.controllers.designed_window.window_target`, on ``P``'s
+        grid) of the axes whose objective is the window error (``settings.objective = "window"``).
 
     Returns
     -------
@@ -821,7 +867,11 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
             failures.append(f"axis {name!r}: P[{i}, {i}] is zero at some frequency; no loop to shape")
             continue
         try:
-            probs[name] = _axis_problem(name, h, omega, lam, s)
+            target = (windows or {}).get(name) if s.objective == "window" else None
+            if target is not None and not np.array_equal(target.omega, omega):
+                raise DimensionError(f"design_controllers: the window record of axis {name!r} is on another grid "
+                                     "than P")
+            probs[name] = _axis_problem(name, h, omega, lam, s, target)
             results[name] = design_axis(probs[name])
         except InfeasibleError as err:
             failures.append(str(err))
@@ -838,6 +888,13 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
             r[k]["own_loop_stable"] = _siso_stable(probs[a], c[k])
         ok = sorted((k for k in ok if r[k]["own_loop_stable"]), key=lambda k: -r[k]["objective"])
         ranked[a] = [(k, c[k]) for k in ok] + [("start", r["_start"])]
+        if probs[a].window is not None:
+            # the choice criterion: the window's predicted peak-to-peak, the start point included
+            for k, point in ranked[a]:
+                r[k]["predicted_window_p2p"] = -probs[a].choice_value(point)
+            ranked[a].sort(key=lambda kc: r[kc[0]]["predicted_window_p2p"])
+            if ranked[a][-1][0] != "start":  # the last fallback stays the start point (stable by construction)
+                ranked[a].append(("start", r["_start"]))
     level = {a: 0 for a in axes}
 
     def build():
@@ -923,6 +980,9 @@ def designed_controllers(study):
     ``phase_margin_deg``, ``gershgorin_band``); the reserve circle and the gain-reduction margin
     are ``controllers.designed_reserve`` ([GM dB, PM deg, lower GM dB], default [9, 40, 10]); the
     sample rate is ``controllers.sample_rate_hz``.
+    The objective is ``controllers.designed_objective`` (``"integral"``, ``"crossover"`` or
+    ``"window"``: the scanned axis's predicted window error from a scan with the integral-gain
+    answer, :func:`_window_design`).
     The tuning's numbers per axis (the solvers' answers, the cross-check, the chosen point, its
     margins, the controller's parameters, transfer function and state space, the n x n loop's
     stability) are kept as the study's ``tuning_details`` (written into ``controllers.json``).
@@ -946,10 +1006,46 @@ def designed_controllers(study):
                                     lower_gm_db=float(reserve[2]))
     except SpecificationError as err:
         raise ConfigError(f"controllers.designed_reserve = {reserve!r}: {err}") from None
+    objective = cfg.get("designed_objective", "integral")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"controllers.designed_objective: expected one of {list(OBJECTIVES)}; got {objective!r}")
     abcd = study.plant_abcd() if study.has_state_space else None
     P = tuning_frd(study.tuning_plant_frd(), abcd, fs)
-    result = design_controllers(P, settings, abcd)
+    if objective == "window":
+        result, reference = _window_design(study, P, settings, abcd)
+    else:
+        result, reference = design_controllers(P, replace(settings, objective=objective), abcd), None
     study.tuning_details = {a: {**row, "closed_loop": result.stability, "tuning_grid_hz": [float(P.freq_hz[0]),
                                                                                            float(P.freq_hz[-1])]}
                             for a, row in result.axes.items()}
+    if reference is not None:
+        study.tuning_details[reference["axis"]]["window_reference"] = reference
     return ControllerSet(result.controllers.controllers, list(study.recipe.outputs))
+
+
+def _window_design(study, P, settings: DesignedSettings, abcd):
+    """The window objective (:mod:`casapeak.controllers.designed_window`): the integral-gain answer
+    first, the study's scan with it (the reference record), then the scanned axis tuned again with
+    the predicted window error as objective and choice criterion (the other axes keep the
+    integral gain). Returns the result and the reference's summary."""
+    from casapeak.controllers.designed_window import reference_record, window_target
+
+    axis = study.recipe.scan.axis
+    first = design_controllers(P, replace(settings, objective="integral"), abcd)
+    if axis not in first.axes:
+        raise ConfigError(f"controllers.designed_objective = 'window': the scanned axis {axis!r} is not one of "
+                          f"the loop's axes {list(first.axes)}")
+    i = list(P.outputs).index(axis)
+    L_old = P.response[i, i] * first.controllers.controllers[axis].frequency_response(P.omega)
+    t, e, axes, window = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
+    target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window)
+    result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
+    chosen = result.controllers.controllers[axis]
+    L_new = P.response[i, i] * chosen.frequency_response(P.omega)
+    reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old,
+                 "reference_gains": first.axes[axis]["parameters"],
+                 "predicted_p2p_chosen": target.predicted_p2p(L_new),
+                 "note": "the reference record: the study's scan with the integral-gain answer; the window "
+                         "objective minimises its predicted error energy, the candidates are ranked by the "
+                         "predicted peak-to-peak (casapeak.controllers.designed_window)"}
+    return result, reference

@@ -17,6 +17,12 @@ rows: an inner approximation, started from a feasible point (the rule's start po
 never falls. Each linearised row is divided by ``|a_{l-1}|`` (it stays ~1 at the iterate, whether
 ``|L|`` is 1e3 or 1e-3 there). Solved by cvxpy with Clarabel, the problem compiled once with its
 linearisation as parameters. Iterates until the objective moves by less than ``rtol``.
+
+The window objective (:mod:`casapeak.controllers.designed_window`), ``J = sum W_k / |1 + L_k|^2``,
+is minimised through its majoriser at the iterate: ``|1 + L_k| >= t_k``, ``t_k`` the same tangent
+plane bound (linear in ``g``, equal to ``|1 + L_k|`` at the iterate), and ``1 / t_k^2`` is convex
+for ``t_k > 0``: each step minimises an upper bound of ``J`` tight at the iterate, so ``J`` never
+rises.
 """
 
 from __future__ import annotations
@@ -87,7 +93,16 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
     if ib.size:
         X = cp.vstack([cp.multiply(cg, Br[ib] @ x), cp.multiply(cg, Bi[ib] @ x)])   # (2, n_band)
         cons.append(cp.SOC(Ag @ x + rg, X, axis=0))
-    if s.objective == "integral":
+    kind = prob.objective_kind
+    iw = prob.window_rows() if kind == "window" else np.zeros(0, dtype=int)
+    if kind == "window":
+        # minimise J = sum W_k / |1 + L_k|^2 through its majoriser sum W_k / t_k^2, t_k the tangent-plane
+        # bound of |1 + L_k| at the iterate (module docstring): a convex step, tight at the iterate
+        W = prob.window.weight[iw]
+        tr, ti, t0 = cp.Parameter(iw.size), cp.Parameter(iw.size), cp.Parameter(iw.size)
+        t_expr = cp.multiply(tr, Br[iw] @ x) + cp.multiply(ti, Bi[iw] @ x) + t0
+        obj_expr = -(W @ cp.power(t_expr, -2))
+    elif kind == "integral":
         obj_expr = x[1] * scale[1]
     else:
         L0 = prob.loop(g0, wd, wlp)
@@ -99,6 +114,10 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
 
     def linearise(xv):
         L = B @ xv
+        if iw.size:
+            b0 = 1.0 + L[iw]
+            m0 = np.abs(b0)
+            tr.value, ti.value, t0.value = b0.real / m0, b0.imag / m0, b0.real / m0
         for (sigma, r_m), A_, r_ in zip(circles, Ac, rc):
             a0 = L + sigma
             n0 = np.abs(a0)

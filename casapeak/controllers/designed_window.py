@@ -1,0 +1,212 @@
+"""The scanned axis's window error as the objective of preset "designed" (``controllers.designed_objective = "window"``).
+
+The peak filters' window condition (:mod:`casapeak.design.window`) predicts the window error for
+new filters from a record measured without them. For new *controllers* the record is one
+measured with other controllers ``C_old``; eq. (30) generalised to a change of the loop ``L_old
+-> L_new`` of the scanned axis (diagonal loops, the other axes unchanged) reads, per frequency,
+
+    e_new = (1 + L_old) / (1 + L_new) e_old.
+
+Two uses of it, both on the scanned axis only:
+
+- the **objective** (smooth): the window's error energy predicted on the tuning grid,
+  ``J(L) = sum_k W_k / |1 + L(j w_k)|^2`` with ``W_k = sum |E_old(f_b)|^2 |1 + L_old(j 2 pi f_b)|^2``
+  over the window's DFT bins ``f_b`` nearest to ``w_k`` (Parseval: the energy of the window's
+  samples, its steady-state part). ``W`` is fixed data, so ``J`` is a smooth function of the
+  loop's real and imaginary parts; IPOPT minimises it, and the convex-concave procedure of
+  :mod:`casapeak.controllers.designed_cccp` majorises it (``|1 + L| >= t`` with ``t`` the
+  tangent-plane bound, ``1/t^2`` convex for ``t > 0``);
+- the **choice criterion** among the solvers' candidate answers (and the start point): the
+  window's predicted peak-to-peak, the record put through ``(1 + L_old)/(1 + L_new)`` in time
+  (zero-padded DFT of the whole record from the scan's start, so that the acceleration's
+  transient is carried through the new loop; the ratio is interpolated from the tuning grid onto
+  the DFT bins, held at its first value below the grid). The wrap-around of the circular
+  product is that of the ratio's impulse response beyond the record's length, negligible for a
+  new closed loop that settles within the record.
+
+The reference record comes from a scan (the study's own experiment, :func:`casapeak.study.context.scan_call`)
+with the controllers of the integral-gain objective, which are designed first: the window objective
+costs one more tuning and one scan.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from casapeak.exceptions import ConfigError, DataError, DimensionError
+
+__all__ = ["WindowTarget", "window_target", "reference_record"]
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass
+class WindowTarget:
+    """The scanned axis's reference record and the data of both uses (module docstring).
+
+    Attributes
+    ----------
+    axis : str
+    omega : ndarray (K,)
+        The tuning grid, rad/s.
+    return_old : ndarray of complex (K,)
+        ``1 + L_old`` on the tuning grid.
+    weight : ndarray (K,)
+        ``W_k`` of the objective, m^2 (rad^2) per grid point.
+    record : ndarray (N,)
+        The axis's error with ``C_old`` from the scan's start, m (rad).
+    dt_s : float
+        Sample period, s.
+    window : slice
+        The constant-velocity window's samples in ``record``.
+    """
+
+    axis: str
+    omega: np.ndarray = field(repr=False)
+    return_old: np.ndarray = field(repr=False)
+    weight: np.ndarray = field(repr=False)
+    record: np.ndarray = field(repr=False)
+    dt_s: float
+    window: slice
+
+    def __post_init__(self):
+        n = self.record.size
+        self.n_fft = int(2 ** math.ceil(math.log2(2 * n)))
+        self._f_bins = np.fft.rfftfreq(self.n_fft, self.dt_s)
+        self._E = np.fft.rfft(self.record, self.n_fft)
+
+    @property
+    def p2p_old(self) -> float:
+        """Peak-to-peak of the record in the window (with ``C_old``), m (rad)."""
+        return float(np.ptp(self.record[self.window]))
+
+    def energy(self, L) -> float:
+        """The objective ``J(L) = sum W_k / |1 + L_k|^2`` (module docstring), m^2.
+
+        Parameters
+        ----------
+        L : ndarray of complex (K,)
+            The new loop on the tuning grid.
+        """
+        return float(np.sum(self.weight / np.abs(1.0 + np.asarray(L)) ** 2))
+
+    def predicted_window(self, L) -> np.ndarray:
+        """The window's samples predicted for the new loop ``L`` (module docstring), m (rad).
+
+        Parameters
+        ----------
+        L : ndarray of complex (K,)
+            The new loop on the tuning grid.
+        """
+        L = np.asarray(L, dtype=complex)
+        if L.shape != self.omega.shape:
+            raise DimensionError(f"window prediction: L must have the tuning grid's shape {self.omega.shape}; "
+                                 f"got {L.shape}")
+        ratio = self.return_old / (1.0 + L)
+        # interpolated in log frequency, real and imaginary parts separately; below the grid the
+        # first value is held (both loops' integral action: the ratio tends to a constant there)
+        x = np.log(self.omega / TWO_PI)
+        xb = np.log(np.maximum(self._f_bins, 1e-300))
+        q = np.interp(xb, x, ratio.real) + 1j * np.interp(xb, x, ratio.imag)
+        e = np.fft.irfft(self._E * q, self.n_fft)[: self.record.size]
+        return e[self.window]
+
+    def predicted_p2p(self, L) -> float:
+        """Peak-to-peak of :meth:`predicted_window`, m (rad).
+
+        Parameters
+        ----------
+        L : ndarray of complex (K,)
+            The new loop on the tuning grid.
+        """
+        return float(np.ptp(self.predicted_window(L)))
+
+
+def window_target(axis: str, omega, L_old, t_s, e, t_window_s) -> WindowTarget:
+    """The :class:`WindowTarget` of ``axis`` from a record measured with the loop ``L_old``.
+
+    Parameters
+    ----------
+    axis : str
+        The scanned axis.
+    omega : array_like (K,)
+        The tuning grid, rad/s, increasing.
+    L_old : array_like of complex (K,)
+        The scanned axis's loop with the record's controllers on the grid.
+    t_s : array_like (N,)
+        Uniform time base of the record, s.
+    e : array_like (N,)
+        The scanned axis's error, m (rad).
+    t_window_s : (float, float)
+        The constant-velocity window, s.
+    """
+    w = np.asarray(omega, dtype=float)
+    L_old = np.asarray(L_old, dtype=complex)
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(e, dtype=float)
+    if w.ndim != 1 or L_old.shape != w.shape:
+        raise DimensionError(f"window objective: L_old must have the grid's shape {w.shape}; got {L_old.shape}")
+    if t.ndim != 1 or x.shape != t.shape or t.size < 16:
+        raise DimensionError(f"window objective: the record and its time base must be 1-D of one length >= 16; "
+                             f"got {x.shape} and {t.shape}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(L_old))):
+        raise DataError("window objective: the record or the reference loop holds NaN/inf")
+    dt = float(t[1] - t[0])
+    idx = np.nonzero((t >= t_window_s[0] - 0.5 * dt) & (t <= t_window_s[1] + 0.5 * dt))[0]
+    if idx.size < 16:
+        raise DataError(f"window objective: the window {tuple(t_window_s)} s holds {idx.size} samples; expected >= 16")
+    window = slice(int(idx[0] - 0), int(idx[-1] + 1))
+    # the objective's weight: the window's DFT power times |1 + L_old|^2 (the disturbance seen by
+    # the loop), each bin added to the nearest grid point in log frequency; the mean is left out
+    # (a constant offset has no peak-to-peak)
+    seg = x[window] - np.mean(x[window])
+    spec = np.fft.rfft(seg)
+    f = np.fft.rfftfreq(seg.size, dt)[1:]
+    power = (np.abs(spec[1:]) ** 2) * (2.0 / seg.size ** 2)
+    lw = np.log(w / TWO_PI)
+    ret_bins = 1.0 + (np.interp(np.log(f), lw, L_old.real) + 1j * np.interp(np.log(f), lw, L_old.imag))
+    k = np.clip(np.searchsorted(lw, np.log(f)), 1, w.size - 1)
+    k = np.where(np.abs(np.log(f) - lw[k - 1]) < np.abs(np.log(f) - lw[k]), k - 1, k)
+    weight = np.bincount(k, weights=power * np.abs(ret_bins) ** 2, minlength=w.size)
+    return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window)
+
+
+def reference_record(study, controllers, crossover_hz: float):
+    """The study's scan (:func:`casapeak.study.context.scan_call`) run with ``controllers``: ``(t_s,
+    error (n_axes, N), axes, window (s))``.
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The running study (its controllers stage not yet written).
+    controllers : ControllerSet
+        The reference controllers ``C_old``.
+    crossover_hz : float
+        The scanned axis's crossover with them, Hz (the settle time ``auto`` is resolved from it,
+        as :func:`casapeak.study.context.scan_setup` does from the controllers stage).
+    """
+    from casapeak.scan import run_scan
+    from casapeak.study.context import fmu_work, scan_call
+
+    sc_cfg = study.config["scan"]
+    if sc_cfg["source"] != "fmu" or not sc_cfg["enabled"]:
+        raise ConfigError("controllers.designed_objective = 'window' needs a scan of the FMU (scan.source = 'fmu', "
+                          f"scan.enabled = true) for its reference record; got scan.source = {sc_cfg['source']!r}, "
+                          f"enabled = {sc_cfg['enabled']!r}: use 'integral' or 'crossover' here")
+    recipe = study.recipe
+    sc = recipe.scan
+    if sc.settle_s is None:
+        # the controllers stage is not written yet: the settle time from these controllers' crossover
+        sc = dataclasses.replace(sc, settle_s=min(sc.settle_for(float(crossover_hz)), 0.5 * sc.constant_velocity_s))
+        study.recipe = dataclasses.replace(recipe, scan=sc)
+    try:
+        setpoint, kwargs = scan_call(study)
+        kwargs["progress"] = False
+        res = fmu_work(study, run_scan, study.fmu_path, controllers, setpoint, **kwargs)
+    finally:
+        study.recipe = recipe
+    return res.t_s, res.error, list(res.axes), tuple(float(v) for v in res.constant_velocity_window)
