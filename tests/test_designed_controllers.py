@@ -156,3 +156,64 @@ def test_unstable_answer_is_passed_over_for_a_stable_one():
     assert row["ipopt_free"]["rows_hold"] and not row["ipopt_free"]["own_loop_stable"]
     assert row["chosen"] != "ipopt_free"
     assert res.stability["stable"] is True and res.stability["source"].startswith("state space")
+
+
+# --- the window objective (casapeak.controllers.designed_window) ---------------------------------
+def _sine_record(f_hz=5.0, amp=1e-6, fs=2000.0, t_end=2.0):
+    t = np.arange(int(t_end * fs)) / fs
+    return t, amp * np.sin(TWO_PI * f_hz * t)
+
+
+def test_window_prediction_known_answers():
+    """e_new = (1 + L_old)/(1 + L_new) e_old: constant loops scale the record exactly (P = 1,
+    C_old = 1, C_new = 3: ratio 1/2, energy ratio 1/4); the same controller predicts the record
+    itself; an integral controller C_new = k/(j w) on C_old = 0 is the high-pass j w / (j w + k),
+    whose steady sine has the amplitude |j w / (j w + k)| (k = 20 1/s, f = 5 Hz: 0.8436)."""
+    from casapeak.controllers.designed_window import window_target
+
+    t, e = _sine_record()
+    w = TWO_PI * np.logspace(-1, 3, 400)
+    ones = np.ones(w.size, dtype=complex)
+
+    def const(c):
+        return lambda om: np.full(np.shape(om), c, dtype=complex)
+
+    tgt = window_target("x", w, ones, t, e, (1.0, 1.9), const(1.0), const(1.0))
+    assert tgt.predicted_p2p(const(1.0)) == pytest.approx(tgt.p2p_old, rel=1e-9)
+    assert tgt.predicted_window(const(3.0)) == pytest.approx(0.5 * e[tgt.window], abs=1e-12 * 1e-6)
+    assert tgt.energy(3 * ones) / tgt.energy(ones) == pytest.approx(0.25, rel=1e-12)
+    tgt0 = window_target("x", w, 0 * ones, t, e, (1.0, 1.7995), const(1.0), const(0.0))  # 4 whole periods
+    k = 20.0
+    q = abs(1j * TWO_PI * 5 / (1j * TWO_PI * 5 + k))
+    assert q == pytest.approx(0.8436, abs=1e-4)
+    assert tgt0.predicted_p2p(lambda om: k / (1j * om)) == pytest.approx(2e-6 * q, rel=5e-3)
+    # the energy puts the sine's power on the grid point nearest 5 Hz (no leakage over whole periods)
+    assert w[np.argmax(tgt0.weight)] / TWO_PI == pytest.approx(5.0, rel=0.015)
+    assert np.max(tgt0.weight) / np.sum(tgt0.weight) > 0.99
+
+
+def test_window_objective_cccp_never_rises(mass):
+    """The CCCP's majoriser (designed_cccp) on the mass with a 5 Hz reference record: the window
+    energy falls monotonically from the rule's start, and the chosen answer's predicted
+    peak-to-peak is the least among the answers."""
+    from dataclasses import replace
+
+    from casapeak.controllers.designed_window import window_target
+
+    P, abcd, first = mass
+    t, e = _sine_record(fs=4000.0)
+    c_old = first.controllers.controllers["x"]
+    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
+    m = 25.0
+
+    def plant(om):   # the fixture's mass with the loop delay
+        return np.exp(-1j * om * LOOP_DELAY_S) / (-m * om ** 2)
+
+    assert plant(P.omega) == pytest.approx(P.response[0, 0], rel=1e-6)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.frequency_response)
+    res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
+    row = res.axes["x"]
+    assert row["cccp"]["rows_hold"]
+    p2p = {k: row[k]["predicted_window_p2p"] for k in ("start", "ipopt_fixed", "cccp") if "predicted_window_p2p" in row[k]}
+    assert row["chosen"] in p2p and p2p[row["chosen"]] == min(p2p.values())
+    assert row["cccp"]["objective"] >= row["start"]["objective"] - 1e-12 * abs(row["start"]["objective"])

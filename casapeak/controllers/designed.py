@@ -325,9 +325,10 @@ class AxisProblem:
         return "integral" if self.settings.objective == "window" else self.settings.objective
 
     def window_rows(self) -> np.ndarray:
-        """The grid points that carry the window objective's weight (``W_k > 1e-9 max W``)."""
+        """The grid points that carry the window objective's weight (``W_k > 1e-6 max W``; the rest, below
+        a millionth of the largest, would only worsen the convex steps' conditioning)."""
         W = self.window.weight
-        return np.nonzero(W > 1e-9 * float(np.max(W)))[0]
+        return np.nonzero(W > 1e-6 * float(np.max(W)))[0]
 
     def choice_value(self, point) -> float:
         """What ranks the candidate answers (larger is better): the objective, or with a reference
@@ -340,7 +341,7 @@ class AxisProblem:
             ``(gains, wd, wlp, ...)``, corners in rad/s.
         """
         if self.window is not None:
-            return -self.window.predicted_p2p(self.loop(*point[:3]))
+            return -self.window.predicted_p2p(self.controller(*point[:3]).frequency_response)
         return objective_value(self, point[0], point[1], point[2], point)
     @property
     def circles(self) -> list[tuple[float, float]]:
@@ -1036,16 +1037,38 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
         raise ConfigError(f"controllers.designed_objective = 'window': the scanned axis {axis!r} is not one of "
                           f"the loop's axes {list(first.axes)}")
     i = list(P.outputs).index(axis)
-    L_old = P.response[i, i] * first.controllers.controllers[axis].frequency_response(P.omega)
+    c_old = first.controllers.controllers[axis]
+    L_old = P.response[i, i] * c_old.frequency_response(P.omega)
     t, e, axes, window = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
-    target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window)
+    target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window, _plant_at(P, abcd, i),
+                           c_old.frequency_response)
     result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
     chosen = result.controllers.controllers[axis]
-    L_new = P.response[i, i] * chosen.frequency_response(P.omega)
     reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old,
                  "reference_gains": first.axes[axis]["parameters"],
-                 "predicted_p2p_chosen": target.predicted_p2p(L_new),
+                 "predicted_p2p_chosen": target.predicted_p2p(chosen.frequency_response),
                  "note": "the reference record: the study's scan with the integral-gain answer; the window "
                          "objective minimises its predicted error energy, the candidates are ranked by the "
                          "predicted peak-to-peak (casapeak.controllers.designed_window)"}
     return result, reference
+
+
+def _plant_at(P, abcd, i: int):
+    """``P_ii(j w)`` at any frequencies: from the state space with the loop delay, else
+    interpolated on ``P``'s grid (real and imaginary parts in log frequency, held outside)."""
+    from casapeak.frd import FRD
+    from casapeak.loop import LOOP_DELAY_S
+
+    if abcd is not None:
+        A, B, C, D = (np.asarray(abcd[x], dtype=float) for x in ("A", "B", "C", "D"))
+
+        def at(w):
+            return FRD.from_state_space(A, B[:, [i]], C[[i]], D[np.ix_([i], [i])], np.asarray(w, dtype=float),
+                                        input_delay_s=LOOP_DELAY_S).response[0, 0]
+        return at
+    x, h = np.log(P.omega), P.response[i, i]
+
+    def interp(w):
+        xw = np.log(np.asarray(w, dtype=float))
+        return np.interp(xw, x, h.real) + 1j * np.interp(xw, x, h.imag)
+    return interp

@@ -98,9 +98,13 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
     if kind == "window":
         # minimise J = sum W_k / |1 + L_k|^2 through its majoriser sum W_k / t_k^2, t_k the tangent-plane
         # bound of |1 + L_k| at the iterate (module docstring): a convex step, tight at the iterate
-        W = prob.window.weight[iw]
+        # t_k in units of |1 + L_k| at the start, W_k over J at the start: the solver sees numbers of
+        # order 1 (|1 + L| may be ~1e3 where the weight is)
+        m_start = np.abs(1.0 + prob.loop(g0, wd, wlp)[iw])
+        W = prob.window.weight[iw] / m_start ** 2 / max(abs(prob.objective(g0, wd, wlp, start)), 1e-300)
         tr, ti, t0 = cp.Parameter(iw.size), cp.Parameter(iw.size), cp.Parameter(iw.size)
-        t_expr = cp.multiply(tr, Br[iw] @ x) + cp.multiply(ti, Bi[iw] @ x) + t0
+        t_expr = (cp.multiply(tr, (Br[iw] / m_start[:, None]) @ x) + cp.multiply(ti, (Bi[iw] / m_start[:, None]) @ x)
+                  + t0)
         obj_expr = -(W @ cp.power(t_expr, -2))
     elif kind == "integral":
         obj_expr = x[1] * scale[1]
@@ -109,7 +113,7 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
         k = int(np.argmin(np.abs(prob.omega - 2 * math.pi * start[3])))
         u = np.conj(L0[k]) / abs(L0[k])
         obj_expr = u.real * (Br[k] @ x) - u.imag * (Bi[k] @ x)
-    obj_scale = max(abs(prob.objective(g0, wd, wlp, start)), 1e-300)
+    obj_scale = 1.0 if kind == "window" else max(abs(prob.objective(g0, wd, wlp, start)), 1e-300)
     problem = cp.Problem(cp.Maximize(obj_expr / obj_scale), cons)
 
     def linearise(xv):
@@ -117,7 +121,7 @@ def solve_cccp(prob, start, crossover_hz: float, max_iterations: int = 300, rtol
         if iw.size:
             b0 = 1.0 + L[iw]
             m0 = np.abs(b0)
-            tr.value, ti.value, t0.value = b0.real / m0, b0.imag / m0, b0.real / m0
+            tr.value, ti.value, t0.value = b0.real / m0, b0.imag / m0, b0.real / m0 / m_start
         for (sigma, r_m), A_, r_ in zip(circles, Ac, rc):
             a0 = L + sigma
             n0 = np.abs(a0)

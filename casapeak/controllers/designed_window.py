@@ -19,10 +19,14 @@ Two uses of it, both on the scanned axis only:
 - the **choice criterion** among the solvers' candidate answers (and the start point): the
   window's predicted peak-to-peak, the record put through ``(1 + L_old)/(1 + L_new)`` in time
   (zero-padded DFT of the whole record from the scan's start, so that the acceleration's
-  transient is carried through the new loop; the ratio is interpolated from the tuning grid onto
-  the DFT bins, held at its first value below the grid). The wrap-around of the circular
-  product is that of the ratio's impulse response beyond the record's length, negligible for a
-  new closed loop that settles within the record.
+  transient is carried through the new loop). The ratio is evaluated at the DFT bins themselves
+  from the plant's and the controllers' responses there (the DC bin at a thousandth of the bin
+  spacing: the limit ``ki_old / ki_new`` of two loops with integral action); interpolating it from
+  the tuning grid instead is not enough: the acceleration's error (~300 um on the springs plant
+  ``fmus/twomass_fmi2.fmu`` against ~2 um in the window) leaks microns into the window through the
+  smallest error of the ratio below the grid. The wrap-around of the circular product is that of
+  the ratio's impulse response beyond the record's length, negligible for a new closed loop that
+  settles within the record.
 
 The reference record comes from a scan (the study's own experiment, :func:`casapeak.study.context.scan_call`)
 with the controllers of the integral-gain objective, which are designed first: the window objective
@@ -63,6 +67,10 @@ class WindowTarget:
         Sample period, s.
     window : slice
         The constant-velocity window's samples in ``record``.
+    plant_bins : ndarray of complex (n_fft // 2 + 1,)
+        ``P_ii`` (loop delay included) at :attr:`omega_bins`.
+    controller_old_bins : ndarray of complex (n_fft // 2 + 1,)
+        ``C_old`` at :attr:`omega_bins`.
     """
 
     axis: str
@@ -72,12 +80,23 @@ class WindowTarget:
     record: np.ndarray = field(repr=False)
     dt_s: float
     window: slice
+    plant_bins: np.ndarray = field(repr=False, default=None)
+    controller_old_bins: np.ndarray = field(repr=False, default=None)
 
     def __post_init__(self):
-        n = self.record.size
-        self.n_fft = int(2 ** math.ceil(math.log2(2 * n)))
-        self._f_bins = np.fft.rfftfreq(self.n_fft, self.dt_s)
         self._E = np.fft.rfft(self.record, self.n_fft)
+        if self.plant_bins is None or self.plant_bins.shape != self._E.shape:
+            raise DimensionError(f"window objective: the plant at the {self._E.size} DFT bins is needed")
+
+    @property
+    def n_fft(self) -> int:
+        """The zero-padded transform's length (at least twice the record)."""
+        return bins_length(self.record.size)
+
+    @property
+    def omega_bins(self) -> np.ndarray:
+        """The DFT bins' frequencies, rad/s (the DC bin at a thousandth of the spacing, module docstring)."""
+        return omega_bins(self.record.size, self.dt_s)
 
     @property
     def p2p_old(self) -> float:
@@ -94,39 +113,60 @@ class WindowTarget:
         """
         return float(np.sum(self.weight / np.abs(1.0 + np.asarray(L)) ** 2))
 
-    def predicted_window(self, L) -> np.ndarray:
-        """The window's samples predicted for the new loop ``L`` (module docstring), m (rad).
+    def predicted_window(self, controller) -> np.ndarray:
+        """The window's samples predicted for the new controller (module docstring), m (rad).
 
         Parameters
         ----------
-        L : ndarray of complex (K,)
-            The new loop on the tuning grid.
+        controller : callable(omega) -> complex ndarray
+            ``C_new(j w)`` (an :class:`~casapeak.controllers.AxisController`'s ``frequency_response``).
         """
-        L = np.asarray(L, dtype=complex)
-        if L.shape != self.omega.shape:
-            raise DimensionError(f"window prediction: L must have the tuning grid's shape {self.omega.shape}; "
-                                 f"got {L.shape}")
-        ratio = self.return_old / (1.0 + L)
-        # interpolated in log frequency, real and imaginary parts separately; below the grid the
-        # first value is held (both loops' integral action: the ratio tends to a constant there)
-        x = np.log(self.omega / TWO_PI)
-        xb = np.log(np.maximum(self._f_bins, 1e-300))
-        q = np.interp(xb, x, ratio.real) + 1j * np.interp(xb, x, ratio.imag)
+        C = np.asarray(controller(self.omega_bins), dtype=complex)
+        if C.shape != self._E.shape:
+            raise DimensionError(f"window prediction: the controller's response must have shape {self._E.shape}; "
+                                 f"got {C.shape}")
+        q = (1.0 + self.plant_bins * self.controller_old_bins) / (1.0 + self.plant_bins * C)
         e = np.fft.irfft(self._E * q, self.n_fft)[: self.record.size]
         return e[self.window]
 
-    def predicted_p2p(self, L) -> float:
+    def predicted_p2p(self, controller) -> float:
         """Peak-to-peak of :meth:`predicted_window`, m (rad).
 
         Parameters
         ----------
-        L : ndarray of complex (K,)
-            The new loop on the tuning grid.
+        controller : callable(omega) -> complex ndarray
+            ``C_new(j w)``.
         """
-        return float(np.ptp(self.predicted_window(L)))
+        return float(np.ptp(self.predicted_window(controller)))
 
 
-def window_target(axis: str, omega, L_old, t_s, e, t_window_s) -> WindowTarget:
+def bins_length(n: int) -> int:
+    """The zero-padded DFT length for a record of ``n`` samples: the power of two >= ``2 n``.
+
+    Parameters
+    ----------
+    n : int
+        Samples in the record.
+    """
+    return int(2 ** math.ceil(math.log2(2 * n)))
+
+
+def omega_bins(n: int, dt_s: float) -> np.ndarray:
+    """The DFT bins of :func:`bins_length`, rad/s, the DC bin at a thousandth of the spacing.
+
+    Parameters
+    ----------
+    n : int
+        Samples in the record.
+    dt_s : float
+        Sample period, s.
+    """
+    f = np.fft.rfftfreq(bins_length(n), dt_s)
+    f[0] = 1e-3 * f[1]
+    return TWO_PI * f
+
+
+def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old) -> WindowTarget:
     """The :class:`WindowTarget` of ``axis`` from a record measured with the loop ``L_old``.
 
     Parameters
@@ -143,6 +183,10 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s) -> WindowTarget:
         The scanned axis's error, m (rad).
     t_window_s : (float, float)
         The constant-velocity window, s.
+    plant : callable(omega) -> complex ndarray
+        The scanned axis's ``P_ii(j w)`` with the loop delay, at any frequencies (rad/s).
+    controller_old : callable(omega) -> complex ndarray
+        The record's controller ``C_old(j w)``.
     """
     w = np.asarray(omega, dtype=float)
     L_old = np.asarray(L_old, dtype=complex)
@@ -172,7 +216,9 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s) -> WindowTarget:
     k = np.clip(np.searchsorted(lw, np.log(f)), 1, w.size - 1)
     k = np.where(np.abs(np.log(f) - lw[k - 1]) < np.abs(np.log(f) - lw[k]), k - 1, k)
     weight = np.bincount(k, weights=power * np.abs(ret_bins) ** 2, minlength=w.size)
-    return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window)
+    wb = omega_bins(x.size, dt)
+    return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window,
+                        np.asarray(plant(wb), dtype=complex), np.asarray(controller_old(wb), dtype=complex))
 
 
 def reference_record(study, controllers, crossover_hz: float):
