@@ -190,6 +190,9 @@ def test_window_prediction_known_answers():
     # the energy puts the sine's power on the grid point nearest 5 Hz (no leakage over whole periods)
     assert w[np.argmax(tgt0.weight)] / TWO_PI == pytest.approx(5.0, rel=0.015)
     assert np.max(tgt0.weight) / np.sum(tgt0.weight) > 0.99
+    # with the 5 Hz line left to the peak filters, a pure 5 Hz record leaves nothing in the window
+    tgt_l = window_target("x", w, ones, t, e, (1.0, 1.9), const(1.0), const(1.0), lines_hz=(5.0,))
+    assert tgt_l.predicted_p2p(const(3.0)) < 1e-9 * tgt.p2p_old
 
 
 def test_window_objective_cccp_never_rises(mass):
@@ -217,3 +220,5 @@ def test_window_objective_cccp_never_rises(mass):
     p2p = {k: row[k]["predicted_window_p2p"] for k in ("start", "ipopt_fixed", "cccp") if "predicted_window_p2p" in row[k]}
     assert row["chosen"] in p2p and p2p[row["chosen"]] == min(p2p.values())
     assert row["cccp"]["objective"] >= row["start"]["objective"] - 1e-12 * abs(row["start"]["objective"])
+    # IPOPT minimises the predicted peak-to-peak itself (decimated window): never above its start's
+    assert p2p["ipopt_fixed"] <= p2p["start"] * (1 + 1e-3)

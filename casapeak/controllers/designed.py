@@ -518,6 +518,9 @@ def start_point(prob: AxisProblem, circles=None):
             r = np.concatenate(loop_rows(L.real, L.imag, circles, prob.lam, prob.band(fcl), np.log))
             if np.min(r) >= s.row_clearance:
                 cand = (gains, wd, wlp, fcl)
+                # (the window objective's start by its energy: ranking the ~100 candidates by the
+                # predicted peak-to-peak tripled the tuning's time on fmus/twomass_fmi2.fmu and IPOPT
+                # ended at the same answer)
                 obj = fcl if prob.objective_kind == "crossover" else objective_value(prob, gains, wd, wlp, cand)
                 feasible.append((obj, cand))
             else:
@@ -577,17 +580,20 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         x = ca.vertcat(xg, xc)
     else:
         wd, wlp, x = wd0, wlp0, xg
-    # PID: kp + kd (w^2/wd + j w)/(1 + w^2/wd^2) - j ki / w
-    den_d = 1 + (w / wd) ** 2
-    pr = gains[0] + gains[2] * (w ** 2 / wd) / den_d
-    pi = -gains[1] / w + gains[2] * w / den_d
-    # low-pass wlp^2 / (a + j b)
-    z = s.lowpass_damping
-    a = wlp ** 2 - w ** 2
-    b = 2 * z * wlp * w
-    den = a ** 2 + b ** 2
-    lr_, li_ = wlp ** 2 * a / den, -wlp ** 2 * b / den
-    cr, ci = pr * lr_ - pi * li_, pr * li_ + pi * lr_
+    def pid_lowpass(w):
+        # PID: kp + kd (w^2/wd + j w)/(1 + w^2/wd^2) - j ki / w
+        den_d = 1 + (w / wd) ** 2
+        pr = gains[0] + gains[2] * (w ** 2 / wd) / den_d
+        pi = -gains[1] / w + gains[2] * w / den_d
+        # low-pass wlp^2 / (a + j b)
+        z = s.lowpass_damping
+        a = wlp ** 2 - w ** 2
+        b = 2 * z * wlp * w
+        den = a ** 2 + b ** 2
+        lr_, li_ = wlp ** 2 * a / den, -wlp ** 2 * b / den
+        return pr * lr_ - pi * li_, pr * li_ + pi * lr_
+
+    cr, ci = pid_lowpass(w)
     Gr, Gi = ca.DM(prob.G.real), ca.DM(prob.G.imag)
     Lr, Li = Gr * cr - Gi * ci, Gr * ci + Gi * cr
     # (21) at every frequency, lifted by OFF_BAND where the band parameter is 0: one compiled
@@ -596,7 +602,26 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
     rows = loop_rows(Lr, Li, prob.circles, prob.lam, np.ones(prob.omega.size, dtype=bool), ca.log)
     rows[-1] = rows[-1] + (1 - band_p) * OFF_BAND
     g = ca.vertcat(*rows)
+    n_rows = g.size1()
     objective = _objective_expr(prob, gains, Lr, Li, start, ca)
+    if prob.window is not None:
+        # the window's predicted peak-to-peak itself (smooth through its epigraph u - l, the window's
+        # samples between l and u), in units of the start's (designed_window.WindowTarget.nlp_terms)
+        tw = prob.window
+        notch_bins = np.prod([n.frequency_response(tw.omega_bins) for n in prob.notches], axis=0) \
+            if prob.notches else np.ones(tw.omega_bins.size)
+        terms = tw.nlp_terms(tw.plant_bins * notch_bins, prob.controller(g0, wd0, wlp0).frequency_response)
+        br, bi = pid_lowpass(ca.DM(terms["omega"]))
+        Gbr, Gbi = ca.DM(terms["G"].real), ca.DM(terms["G"].imag)
+        ar, ai = 1 + Gbr * br - Gbi * bi, Gbr * bi + Gbi * br
+        d = ar ** 2 + ai ** 2
+        Xo_r, Xo_i = ca.DM(terms["X_old"].real), ca.DM(terms["X_old"].imag)
+        p2p0 = max(float(np.ptp(terms["start"])), 1e-300)
+        e = (ca.DM(terms["offset"]) + ca.mtimes(ca.DM(terms["Ac"]), (Xo_r * ar + Xo_i * ai) / d)
+             - ca.mtimes(ca.DM(terms["As"]), (Xo_i * ar - Xo_r * ai) / d)) / p2p0
+        ul = ca.MX.sym("ul", 2)
+        g = ca.vertcat(g, ul[0] - e, e - ul[1])
+        objective = -(ul[0] - ul[1]) * p2p0
     lbx = [0.0, 0.0, 0.0]
     ubx = [s.gain_ratio_max, s.gain_ratio_max, s.gain_ratio_max * pid_on[2]]
     x0 = [1.0, 1.0, pid_on[2]]
@@ -606,16 +631,25 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         ubx += [math.log(wmax / wd0) if prob.structure.kind == "PID" else 0.0, math.log(wmax / wlp0)]
         ubx = [max(u, 0.0) for u in ubx]
         x0 += [0.0, 0.0]
+    if prob.window is not None:
+        e_start = terms["start"] / p2p0
+        x = ca.vertcat(x, ul)
+        lbx += [-ca.inf, -ca.inf]
+        ubx += [ca.inf, ca.inf]
+        x0 += [float(np.max(e_start)), float(np.min(e_start))]
+    lbg = np.full(g.size1(), s.row_clearance)
+    lbg[n_rows:] = 0.0
     key = ("ipopt", free_corners, id(start))
     cache = prob.__dict__.setdefault("_solvers", {})
     if key not in cache:
         cache[key] = ca.nlpsol("designed", "ipopt",
-                               {"x": x, "p": band_p, "f": -objective / _objective_scale(prob, start), "g": g},
+                               {"x": x, "p": band_p, "f": (-objective / p2p0 if prob.window is not None
+                                                       else -objective / _objective_scale(prob, start)), "g": g},
                                {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                                 "ipopt.max_iter": 500, "ipopt.tol": 1e-8,
                                 "ipopt.mu_strategy": "adaptive"})
     solver = cache[key]
-    sol = solver(x0=x0, p=prob.band(crossover).astype(float), lbx=lbx, ubx=ubx, lbg=s.row_clearance, ubg=ca.inf)
+    sol = solver(x0=x0, p=prob.band(crossover).astype(float), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ca.inf)
     xv = np.asarray(sol["x"]).ravel()
     gains_v = xv[:3] * scale
     if free_corners:
@@ -624,6 +658,8 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         wd_v, wlp_v = wd0, wlp0
     status = solver.stats()["return_status"]
     logger.debug("IPOPT %s: %d iterations, %.3g s", status, solver.stats()["iter_count"], solver.stats().get("t_wall_total", float("nan")))
+    if prob.window is not None:  # the answer's objective as for every answer (the window energy)
+        return gains_v, wd_v, wlp_v, objective_value(prob, gains_v, wd_v, wlp_v, start), status
     return gains_v, wd_v, wlp_v, float(-sol["f"]) * _objective_scale(prob, start), status
 
 
@@ -812,6 +848,10 @@ def design_axis(prob: AxisProblem) -> dict:
     out["crosscheck"] = {"objective_ipopt_fixed": a, "objective_cccp": b,
                          "relative_difference": abs(a - b) / max(abs(a), abs(b), 1e-300),
                          "agree": bool(abs(a - b) <= 0.01 * max(abs(a), abs(b)))}
+    if prob.window is not None:
+        out["crosscheck"]["note"] = ("window objective: IPOPT minimises the predicted peak-to-peak (its epigraph), the "
+                                     "CCCP the window energy (its majoriser, designed_window); both compared here by "
+                                     "the energy, and ranked by the predicted peak-to-peak")
     out["_candidates"] = candidates
     out["_start"] = start
     return out

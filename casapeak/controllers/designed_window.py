@@ -71,6 +71,9 @@ class WindowTarget:
         ``P_ii`` (loop delay included) at :attr:`omega_bins`.
     controller_old_bins : ndarray of complex (n_fft // 2 + 1,)
         ``C_old`` at :attr:`omega_bins`.
+    lines_hz : tuple of float
+        Disturbance lines left to the peak filters: the criterion is the peak-to-peak of the window
+        with their sines removed (least squares, :meth:`line_free`); empty: the whole error.
     """
 
     axis: str
@@ -82,6 +85,7 @@ class WindowTarget:
     window: slice
     plant_bins: np.ndarray = field(repr=False, default=None)
     controller_old_bins: np.ndarray = field(repr=False, default=None)
+    lines_hz: tuple = ()
 
     def __post_init__(self):
         self._E = np.fft.rfft(self.record, self.n_fft)
@@ -130,14 +134,93 @@ class WindowTarget:
         return e[self.window]
 
     def predicted_p2p(self, controller) -> float:
-        """Peak-to-peak of :meth:`predicted_window`, m (rad).
+        """Peak-to-peak of :meth:`predicted_window` with the lines removed (:meth:`line_free`), m (rad).
 
         Parameters
         ----------
         controller : callable(omega) -> complex ndarray
             ``C_new(j w)``.
         """
-        return float(np.ptp(self.predicted_window(controller)))
+        return float(np.ptp(self.line_free(self.predicted_window(controller))))
+
+    def line_projector(self, samples=None) -> np.ndarray:
+        """``I - A (A^T A)^-1 A^T``, ``A`` the sines and cosines of :attr:`lines_hz` at the window's
+        ``samples`` (default all): what is left of a window after the least-squares fit of the lines.
+
+        Parameters
+        ----------
+        samples : ndarray of int, optional
+            Indices in the window.
+        """
+        n = np.arange(self.n_window) if samples is None else np.asarray(samples)
+        if not self.lines_hz:
+            return np.eye(n.size)
+        t = n * self.dt_s
+        A = np.column_stack([f(TWO_PI * fl * t) for fl in self.lines_hz for f in (np.sin, np.cos)])
+        Q, _ = np.linalg.qr(A)
+        return np.eye(n.size) - Q @ Q.T
+
+    def line_free(self, window_samples) -> np.ndarray:
+        """A window's samples with the lines' sines removed (least squares); unchanged without lines.
+
+        Parameters
+        ----------
+        window_samples : ndarray (n_window,)
+        """
+        x = np.asarray(window_samples, dtype=float)
+        if not self.lines_hz:
+            return x
+        return self.line_projector() @ x
+
+    def nlp_terms(self, fixed_bins, start_controller, f_max_hz: float = 300.0, max_samples: int = 400) -> dict:
+        """The window's samples as a smooth function of the new loop, for IPOPT's objective.
+
+        ``e_j = sum_b (Ac_jb Re X_b - As_jb Im X_b) + offset_j`` with ``X_b = E_b (1 + L_old,b) /
+        (1 + G_b C_b)`` over the bins below ``f_max_hz`` (the inverse real DFT written out: cosines
+        and sines), at most ``max_samples`` window samples (evenly decimated); ``offset`` is what the
+        bins above ``f_max_hz`` add with the start's controller (exact at the start; there both
+        loops are small and the ratio near 1).
+
+        Parameters
+        ----------
+        fixed_bins : ndarray of complex (n_bins,)
+            The loop's fixed part at :attr:`omega_bins` (the plant times the notches).
+        start_controller : callable(omega) -> complex ndarray
+            The full controller at the start point.
+        f_max_hz : float
+            Highest bin carried as a variable term, Hz.
+        max_samples : int
+            Window samples at most.
+
+        Returns
+        -------
+        dict
+            ``omega`` (rad/s), ``G`` (complex), ``X_old`` (``E (1 + L_old)``, complex), ``Ac``,
+            ``As`` (n_samples, n_kept), ``offset`` (n_samples,), ``samples`` (indices in the window),
+            ``start`` (the samples at the start); with :attr:`lines_hz` the lines' sines are removed
+            from every term (:meth:`line_projector` at the samples).
+        """
+        wb = self.omega_bins
+        keep = np.nonzero(wb <= TWO_PI * f_max_hz)[0]
+        step = max(1, int(math.ceil(self.n_window / max_samples)))
+        n_idx = np.arange(self.window.start, self.window.stop, step)
+        c = np.where(keep == 0, 1.0, 2.0) / self.n_fft
+        theta = TWO_PI * np.outer(n_idx, keep) / self.n_fft
+        Ac, As = np.cos(theta) * c, np.sin(theta) * c
+        X_old = self._E * (1.0 + self.plant_bins * self.controller_old_bins)
+        full = self.predicted_window(start_controller)[(n_idx - self.window.start)]
+        C0 = np.asarray(start_controller(wb[keep]), dtype=complex)
+        X0 = X_old[keep] / (1.0 + self.plant_bins[keep] * C0)   # the full controller on the plant alone
+        low = Ac @ X0.real - As @ X0.imag
+        # the lines' sines removed (a linear map of the samples)
+        proj = self.line_projector(n_idx - self.window.start)
+        return {"omega": wb[keep], "G": fixed_bins[keep], "X_old": X_old[keep], "Ac": proj @ Ac, "As": proj @ As,
+                "offset": proj @ (full - low), "samples": n_idx - self.window.start, "start": proj @ full}
+
+    @property
+    def n_window(self) -> int:
+        """Samples in the window."""
+        return self.window.stop - self.window.start
 
 
 def bins_length(n: int) -> int:
@@ -166,7 +249,7 @@ def omega_bins(n: int, dt_s: float) -> np.ndarray:
     return TWO_PI * f
 
 
-def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old) -> WindowTarget:
+def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old, lines_hz=()) -> WindowTarget:
     """The :class:`WindowTarget` of ``axis`` from a record measured with the loop ``L_old``.
 
     Parameters
@@ -187,6 +270,8 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
         The scanned axis's ``P_ii(j w)`` with the loop delay, at any frequencies (rad/s).
     controller_old : callable(omega) -> complex ndarray
         The record's controller ``C_old(j w)``.
+    lines_hz : sequence of float
+        Disturbance lines left to the peak filters (:attr:`WindowTarget.lines_hz`), Hz.
     """
     w = np.asarray(omega, dtype=float)
     L_old = np.asarray(L_old, dtype=complex)
@@ -218,7 +303,8 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
     weight = np.bincount(k, weights=power * np.abs(ret_bins) ** 2, minlength=w.size)
     wb = omega_bins(x.size, dt)
     return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window,
-                        np.asarray(plant(wb), dtype=complex), np.asarray(controller_old(wb), dtype=complex))
+                        np.asarray(plant(wb), dtype=complex), np.asarray(controller_old(wb), dtype=complex),
+                        tuple(float(f) for f in lines_hz))
 
 
 def reference_record(study, controllers, crossover_hz: float):
