@@ -45,7 +45,9 @@ PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""
            "springs": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", ""),
                        # the default reserve (40 deg) holds the crossover at 6.3 Hz, just above the 5 Hz line
                        ("designed 6 dB/25 deg", "designed", "designed_reserve = [6.0, 25.0, 6.0]"),
-                       ("designed window", "designed", "designed_objective = \"window\""))}
+                       ("designed window", "designed", 'designed_objective = "window"'),
+                       ("designed 6 dB/25 deg window", "designed",
+                        'designed_reserve = [6.0, 25.0, 6.0]\ndesigned_objective = "window"'))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:
@@ -105,8 +107,8 @@ def _configs(out: Path) -> dict[str, str]:
 
 
 def _with_preset(text: str, preset: str, extra: str = "") -> str:
-    key = extra.split("=")[0].strip() if extra else ""
-    if key:  # a key the configuration already has (casapeak init writes every default) is replaced
+    for key in (ln.split("=")[0].strip() for ln in extra.splitlines() if "=" in ln):
+        # a key the configuration already has (casapeak init writes every default) is replaced:
         # a one-line value or an array over several lines (as casapeak init writes lists)
         text = re.sub(rf"(?m)^{re.escape(key)} = (?:\[[^\]]*\]|[^\n]*)\n", "", text)
     line = f'preset = "{preset}"' + (f"\n{extra}" if extra else "")

@@ -222,3 +222,45 @@ def test_window_objective_cccp_never_rises(mass):
     assert row["cccp"]["objective"] >= row["start"]["objective"] - 1e-12 * abs(row["start"]["objective"])
     # IPOPT minimises the predicted peak-to-peak itself (decimated window): never above its start's
     assert p2p["ipopt_fixed"] <= p2p["start"] * (1 + 1e-3)
+
+
+def test_report_controller_figures_plot_the_tuning(mass):
+    """The report's controller figures (casapeak.report.controller_figures) of a 'designed' tuning:
+    the Bode diagram plots 20 log10 |C| of the rule start and of the designed controller, and the
+    Nyquist diagram P C for both; the rule start rebuilt from the tuning row has the loop the
+    tuning's own problem gives at the start point (AxisProblem.loop)."""
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    from casapeak.controllers.axis import AxisController
+    from casapeak.controllers.designed import _axis_problem
+    from casapeak.report.controller_figures import designed_controller_specs, rule_controller
+    from casapeak.report.run_files import RunFiles
+
+    P, abcd, res = mass
+    row = res.axes["x"]
+    run = RunFiles(Path("."), {}, summaries={"controllers": {"preset": "designed", "tuning": {"x": row}}},
+                   arrays={"plant": {"P_omega": P.omega, "P_re": P.response.real, "P_im": P.response.imag,
+                                     "P_inputs": np.array(P.inputs), "P_outputs": np.array(P.outputs)}},
+                   design_doc={"settings": {"gm_db": 4.0, "pm_deg": 20.0}})
+    specs = {s.name: s for s in designed_controller_specs(run)}
+    assert set(specs) == {"controller_bode_x", "controller_nyquist_x"}
+    h = P.response[0, 0]
+    C_des = AxisController.from_description(row["parameters"]).frequency_response(P.omega)
+    C_rule = rule_controller("x", row).frequency_response(P.omega)
+    prob = _axis_problem("x", h, P.omega, np.zeros(P.omega.size), res.settings)
+    st = row["start"]
+    g = [st["gains"][k] for k in ("kp", "ki", "kd")]
+    L_start = prob.loop(g, TWO_PI * st["corners_hz"]["derivative_filter"], TWO_PI * st["corners_hz"]["lowpass"])
+    assert h * C_rule == pytest.approx(L_start, rel=1e-9)
+    bode = specs["controller_bode_x"].draw()
+    nyq = specs["controller_nyquist_x"].draw()
+    try:
+        x, y = bode.line_xy("C1_db").T
+        assert x == pytest.approx(P.omega / TWO_PI) and y == pytest.approx(20 * np.log10(np.abs(C_des)))
+        assert bode.line_xy("C0_db")[:, 1] == pytest.approx(20 * np.log10(np.abs(C_rule)))
+        assert nyq.data["L_after"] == pytest.approx(h * C_des) and nyq.data["L_before"] == pytest.approx(L_start)
+    finally:
+        plt.close(bode.figure)
+        plt.close(nyq.figure)

@@ -602,7 +602,7 @@ def _add_within_limits(ax, patch) -> None:
 @shared_parameters(axis_name=_AXIS_NAME, title_and_size=_TITLE_AND_SIZE)
 def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before=None,
                     gershgorin_radius_after=None, band_mask=None, axis_name="x", *, freq_hz=None,
-                    wide_radius=None, title=None, figsize_in=(9.6, 5.6)) -> Plotted:
+                    wide_radius=None, title=None, figsize_in=(9.6, 5.6), curve_labels=None) -> Plotted:
     """Nyquist diagram of ``L_i`` with the margin circle and Gershgorin bands (paper Figs. 5, 7).
 
     Two panels, both with equal aspect: a zoom on the critical point -1 (half-width
@@ -633,6 +633,9 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
         finite points of both curves. Either way at least ``1.5`` and ``1.2 (sigma + r_m)``, so
         that the whole circle is in view.
     {{title_and_size}}
+    curve_labels : (str, str), optional
+        The legend's words after ``L_i`` for ``L_before`` and ``L_after`` (default "without peak
+        filter", "with peak filter").
 
     Returns
     -------
@@ -647,8 +650,9 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
     sub = _math_sub("L", axis_name)
     curves = []  # (label, L, rg, colour, linestyle, gid suffix)
     if Lb is not None:
-        curves.append((f"${sub}$ without peak filter", Lb, rg.get("before"), _BEFORE, "--", "before"))
-    curves.append((f"${sub}$ with peak filter", La, rg.get("after"), _AFTER[0], "-", "after"))
+        curves.append((f"${sub}$ {(curve_labels or ('without peak filter',))[0]}", Lb, rg.get("before"), _BEFORE, "--",
+                       "before"))
+    curves.append((f"${sub}$ {(curve_labels or ('', 'with peak filter'))[1]}", La, rg.get("after"), _AFTER[0], "-", "after"))
 
     h = max(1.5, 1.25 * (abs(sigma - 1.0) + r_m))
     all_L = np.concatenate([c[1] for c in curves])

@@ -536,7 +536,8 @@ def figure_specs(run: RunFiles, loops: list[AxisLoop]) -> list[FigureSpec]:
 
     The plant's Bode matrix; per designed axis its filter's Bode diagram, Nyquist diagram,
     sensitivity, and, where the export holds them, the constraint margins, the CCCP history and
-    the alpha profile; then per axis the error in time and its power spectrum.
+    the alpha profile; then per axis the error in time and its power spectrum; for preset "designed"
+    the controllers' Bode and Nyquist diagrams (:mod:`casapeak.report.controller_figures`).
 
     Parameters
     ----------
@@ -549,9 +550,12 @@ def figure_specs(run: RunFiles, loops: list[AxisLoop]) -> list[FigureSpec]:
     list of FigureSpec
         Not yet drawn: each one's ``draw`` draws it.
     """
+    from casapeak.report.controller_figures import designed_controller_specs
+
     specs = [plant_figure_spec(run)]
     for loop in loops:
         specs += _axis_specs(run, loop)
+    specs += designed_controller_specs(run)   # preset "designed" only
     for loop in loops:
         specs += _error_specs(run, loop.axis)
     return specs
