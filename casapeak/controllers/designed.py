@@ -304,6 +304,8 @@ class AxisProblem:
     structure : AxisStructure
     notches : list of Notch
     settings : DesignedSettings
+    window : casapeak.controllers.designed_window.WindowTarget, optional
+        The reference record of the window objective (None: the settings' objective).
     """
 
     name: str
