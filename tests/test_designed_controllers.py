@@ -264,3 +264,27 @@ def test_report_controller_figures_plot_the_tuning(mass):
     finally:
         plt.close(bode.figure)
         plt.close(nyq.figure)
+
+
+def test_export_controllers_document(mass):
+    """casapeak.export.controllers: the designed controller's transfer function and state space
+    give the controller's own frequency response (PID, low-pass, notches in series), and a PI
+    kp = 2, ki = 3 is num [2, 3], den [1, 0] (C(s) = 2 + 3/s)."""
+    from casapeak.controllers.axis import AxisController, ControllerSet
+    from casapeak.controllers.blocks import PID
+    from casapeak.export.controllers import controllers_document
+
+    P, abcd, res = mass
+    doc = controllers_document(res.controllers, "designed", {"x": res.axes["x"]})
+    row = doc["axes"]["x"]
+    assert row["tuning"]["chosen"] == res.axes["x"]["chosen"]
+    w = P.omega[::20]
+    C = res.controllers.controllers["x"].frequency_response(w)
+    s = 1j * w
+    tf = np.polyval(row["transfer_function"]["num"], s) / np.polyval(row["transfer_function"]["den"], s)
+    assert tf == pytest.approx(C, rel=1e-8)
+    A, B, Cm, D = (np.asarray(row["state_space"][k]) for k in "ABCD")
+    ss = np.array([(Cm @ np.linalg.solve(sk * np.eye(A.shape[0]) - A, B) + D)[0, 0] for sk in s])
+    assert ss == pytest.approx(C, rel=1e-7)
+    pi = controllers_document(ControllerSet({"i": AxisController("i", [PID(2.0, 3.0, 0.0)])}, ["i"]))
+    assert pi["axes"]["i"]["transfer_function"] == {"num": [2.0, 3.0], "den": [1.0, 0.0]}

@@ -3,7 +3,9 @@
 :func:`export_results` reads the results folder (``design.json``'s filters, the controllers
 stage's description, the design export's grid), discretises each designed axis
 (:mod:`casapeak.export.sections`), chooses a realisation that holds the filter in the asked
-precision or refuses (:mod:`casapeak.export.accuracy`), writes the asked formats, and verifies the
+precision or refuses (:mod:`casapeak.export.accuracy`), writes the asked formats and the fixed
+controllers as transfer functions and state space (``controllers.json``,
+:mod:`casapeak.export.controllers`, whenever the controllers stage has their blocks), and verifies the
 export (:mod:`casapeak.export.verify`): (20)-(22) with the exported response and, at the study's
 own loop rate, the nonlinear scan with the exported coefficients. ``export.json`` holds every
 number, ``export.md`` says it in words.
@@ -131,7 +133,8 @@ def load_results(folder) -> dict:
     -------
     dict
         ``config``, ``filters`` (axis -> [{freq_hz, rho, eta}]), ``controllers`` (ControllerSet or
-        None), ``design_folder``, ``omega`` (rad/s), ``arrays`` (the design export's).
+        None), ``preset`` and ``tuning`` (controllers.json's), ``design_folder``, ``omega`` (rad/s),
+        ``arrays`` (the design export's).
     """
     from casapeak import config as config_io
     from casapeak.design.export import load_design
@@ -158,6 +161,7 @@ def load_results(folder) -> dict:
         controllers = ControllerSet.from_description(ctrl["description"])
     _, arrays = load_design(folder / "design_export")
     return {"config": config, "filters": filters, "controllers": controllers, "design_folder": folder / "design_export",
+            "preset": ctrl.get("preset"), "tuning": ctrl.get("tuning"),
             "omega": np.asarray(arrays["omega_rad_s"], dtype=float), "arrays": arrays, "manifest": manifest}
 
 
@@ -271,6 +275,10 @@ def export_results(results, out, *, sample_rate_hz: float | None = None, formats
     except OSError as err:
         raise ResultsError(f"cannot create the export folder {out}: {err.strerror or err}") from err
     files = _write_formats(out, fmts, exported, fs, what, precision, src)
+    if src["controllers"] is not None:  # the fixed controllers as transfer functions and state space
+        from casapeak.export.controllers import write_controllers
+
+        files.append(write_controllers(out, src["controllers"], src.get("preset"), src.get("tuning")))
     summary = {"format": "casapeak-export-check", "results": str(Path(results)), "sample_rate_hz": fs, "what": what,
                "precision": precision, "formats": fmts,
                "tolerance": {"max_error_db": max_error_db, "max_error_deg": max_error_deg},

@@ -227,7 +227,15 @@ def verify_exported_on_plant(folder, config: dict, filters: dict, controllers: d
         t_win = np.asarray(ev_arrays["t_window"], dtype=float)
         window = (float(t_win[0]), float(t_win[-1]))
         setpoint, kwargs = scan_call(study)
-        base = study.controllers()
+        # the controllers the run used, from its block description: the preset's factory again would
+        # re-tune "designed" (minutes, and its window objective scans the FMU once more)
+        desc = json.loads((folder / "controllers.json").read_text()).get("description")
+        if desc:
+            from casapeak.controllers import ControllerSet
+
+            base = ControllerSet.from_description(desc)
+        else:
+            base = study.controllers()
         ctrl = {a: (controllers or {}).get(a, base[a]) for a in base.axis_order}
         res = fmu_work(study, verify_on_plant, study.fmu_path, ctrl, setpoint, filters, window,
                        baseline_t_s=scan_arrays["t_s"], baseline_error=scan_arrays["error"], **kwargs)
