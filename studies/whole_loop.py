@@ -23,6 +23,38 @@ Plants:
 
 Run: ``python -m studies.whole_loop --out results/whole_loop`` (writes ``whole_loop.json`` and
 ``whole_loop.md`` there, one results folder per plant and preset).
+
+Measured on this machine (2026-12-23, the scanned axis's peak-to-peak in the evaluation's window on
+the FMU, without / with the peak filter the design stage offered; "no filter": none offered):
+
+=============  ========================  ============  ===========  ========================
+plant          preset                    f_c [Hz]      without      with filter (FMU)
+=============  ========================  ============  ===========  ========================
+stage (x)      stage-default             56.7          13.4 um      3.61 um (-73.0 %)
+stage (x)      auto                      54.6          12.0 um      3.07 um (-74.3 %)
+stage (x)      designed                  127.1         0.886 um     0.359 um (-59.5 %)
+current loop   rigid-body                -             pre-condition fails: L never crosses 0 dB on [1, 500] Hz
+current loop   auto                      53.1          167 nA       50.5 nA (-69.8 %)
+current loop   designed                  179.5         40.9 nA      18.0 nA (-55.9 %)
+springs        rigid-body                10.6          1.63 um      0.0443 um (-97.3 %)
+springs        auto                      10.1          1.55 um      0.0390 um (-97.5 %)
+springs        designed                  6.3           2.12 um      no filter
+springs        designed 6 dB/25 deg      13.5          2.74 um      2.00 um (-26.7 %)
+springs        designed window           12.2          1.41 um      0.646 um (-54.1 %)
+springs        designed 6/25 window      11.6          2.17 um      1.11 um (-49.0 %)
+=============  ========================  ============  ===========  ========================
+
+On the stage and the current loop "designed" + filter is the lowest. On the springs plant it is
+not: the window there is set by the acceleration's transient, not by the 5 Hz line. With the
+window objective (``controllers.designed_objective = "window"``, :mod:`casapeak.controllers.designed_window`)
+the unfiltered loop is the lowest of all presets (1.41 um against 1.55 um for auto), but with
+the filter it stays at 0.65 um against 0.039-0.044 um. The tuning's answers settle slowly (slowest
+closed-loop pole -0.8 to -1.2 1/s for the 6 dB / 25 deg answers) and leave ~1.3 um of the
+acceleration's error (~300 um during the ramp) in the window, which no peak filter at 5 Hz removes;
+the rigid-body and auto loops leave 0.05-0.09 um of it (one reference record put through each
+loop, its 5 Hz line fitted out). Those loops meet the 6 dB / 25 deg reserve too (clearance +0.2 in
+the logarithm), so the limit is IPOPT's local optimum from the rule's start, not the rows.
+f_c is the crossover with the filter (the design stage's dense check).
 """
 
 from __future__ import annotations
