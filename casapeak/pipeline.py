@@ -444,12 +444,22 @@ def stage_controllers(study: Study) -> tuple[dict, dict]:
                                f"{study.fmu_path.name} (largest real part of the {n}x{n} closed-loop poles "
                                f"{cl.max_real_part:.4g} 1/s); retune the controllers before designing a peak filter")
     stable = bool(cl.is_stable) if cl else _stability_from_bins(study, C)
+    relative = None
+    if stable is None and study.config["controllers"]["coefficients"] and study.recipe.controller_label != "coefficients":
+        # measured data: counted against the controllers the data were taken with (precondition.py)
+        from casapeak.plant_recipe import coefficient_controllers
+        from casapeak.precondition import stability_against_reference
+
+        relative = stability_against_reference(P, C, coefficient_controllers(study))
+        stable = (relative.unstable_poles == 0) if relative is not None and relative.reliable else None
     precondition = check_precondition(study, P, C, closed_loop_stable=stable)
     summary = {"preset": study.recipe.controller_label, "margins": margins, "tuning": study.tuning_details,
                "precondition": precondition,
                "closed_loop_stable": bool(cl.is_stable) if cl else precondition["closed_loop_stable"],
                "closed_loop_max_real_part_1_s": float(cl.max_real_part) if cl else None,
                "stability_source": "state space" if cl else (
+                   "generalized Nyquist relative to controllers.coefficients (the data's controllers)"
+                   if relative is not None and stable is not None else
                    "generalized Nyquist on the open-loop bins (from a quarter of the grid's start)"
                    if stable is not None else precondition["stability_source"]),
                "controllers": repr(C)}

@@ -22,7 +22,8 @@ import numpy as np
 from casapeak.exceptions import DimensionError, GridError, PreconditionError, SpecificationError
 from casapeak.margins import circle, interaction_index, loop_margins
 
-__all__ = ["PreconditionReport", "NyquistCount", "check_unfiltered_loops", "nyquist_unstable_poles"]
+__all__ = ["PreconditionReport", "NyquistCount", "check_unfiltered_loops", "nyquist_unstable_poles",
+           "relative_unstable_poles", "stability_against_reference"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -143,6 +144,128 @@ def nyquist_unstable_poles(L: np.ndarray, omega: np.ndarray, open_loop_unstable_
         notes.append(f"the count is {z}: fewer closed-loop than zero unstable poles, so the open loop has more "
                      f"than the {open_loop_unstable_poles} unstable pole(s) given")
     return NyquistCount(max(z, 0), float(raw), q, not notes, tuple(notes))
+
+
+def relative_unstable_poles(L, L_ref, omega, controller_ratio_below, reference_unstable_poles: int = 0,
+                            decades_below: float = 4.0) -> NyquistCount:
+    """Closed-loop right-half-plane poles with the loop ``L`` counted against a reference loop ``L_ref``
+    on the same plant whose count is known (the controllers the data were measured with, stable on
+    the machine).
+
+    ``g = det(I + L) / det(I + L_ref)`` winds around 0 by ``Z_ref - Z`` times along the D-contour
+    (the plant's poles cancel: both loops have them), so ``Z = Z_ref - (2 D_g) / (2 pi)`` with
+    ``D_g`` the change of ``arg g`` from ``w = 0+`` to ``w = inf``, plus ``k pi / (2 pi)`` where ``g ~ c s^k``
+    at the origin (``k`` the reference's integrators minus the new ones: the indentation around
+    ``s = 0``). What the grid cannot see:
+
+    - below ``omega[0]``, where both loops are large (``sigma_min > 1`` at the grid's start,
+      checked), ``g -> det(C) / det(C_ref)``: the plant's unresolved dynamics there (suspension
+      modes at or below the grid's start, which make :func:`nyquist_unstable_poles` unreliable)
+      cancel, and the controllers' ratio is known at every frequency (``controller_ratio_below``,
+      evaluated over ``decades_below`` decades under the grid, where it must follow ``c (j w)^k``
+      with ``c`` real and ``k`` whole);
+    - above ``omega[-1]`` both loops are small (checked) and ``g -> 1``.
+
+    Parameters
+    ----------
+    L, L_ref : array_like of complex, shape (n, n, n_freq)
+        The open loops ``P C`` and ``P C_ref`` on the grid.
+    omega : array_like, shape (n_freq,)
+        rad/s, strictly increasing, positive.
+    controller_ratio_below : callable(omega) -> complex ndarray
+        ``det C(j w) / det C_ref(j w)`` at any frequencies below the grid.
+    reference_unstable_poles : int
+        ``Z_ref``: closed-loop RHP poles with the reference (0 for controllers that run).
+    decades_below : float
+        How far below the grid the controllers' ratio is followed.
+
+    Returns
+    -------
+    NyquistCount
+        ``origin_poles`` is 0 (the integrators cancel in ``g``).
+    """
+    L = np.asarray(L, dtype=complex)
+    L_ref = np.asarray(L_ref, dtype=complex)
+    w = np.asarray(omega, dtype=float)
+    if L.shape != L_ref.shape or L.ndim != 3 or L.shape[0] != L.shape[1] or L.shape[2] != w.size:
+        raise DimensionError(f"relative_unstable_poles: L and L_ref must both be (n, n, n_freq={w.size}); got "
+                             f"{L.shape} and {L_ref.shape}")
+    if w.size < 3 or np.any(np.diff(w) <= 0) or np.any(w <= 0):
+        raise GridError("relative_unstable_poles: omega must be positive, strictly increasing, >= 3 points")
+    n = L.shape[0]
+    eye = np.eye(n)[None]
+    Lk, Rk = np.moveaxis(L, -1, 0), np.moveaxis(L_ref, -1, 0)
+    g = np.linalg.det(eye + Lk) / np.linalg.det(eye + Rk)
+    notes = []
+    if not np.all(np.isfinite(g)) or np.any(g == 0):
+        return NyquistCount(int(reference_unstable_poles) + 1, math.nan, 0, False,
+                            ("det(I + L) or det(I + L_ref) is 0 on the grid: a closed-loop pole on the imaginary axis",))
+    ph = np.unwrap(np.angle(g))
+    if np.max(np.abs(np.diff(ph))) > math.pi / 2:
+        notes.append("arg g turns by more than 90 deg between two grid points: the grid is too coarse for the count")
+    for name, M in (("L", Lk), ("L_ref", Rk)):
+        s0 = float(np.linalg.svd(M[0], compute_uv=False).min())
+        if not s0 > 1.0:
+            notes.append(f"{name}'s smallest singular value at the grid's start is {s0:.3g}, not above 1: the plant "
+                         "does not cancel below the grid")
+        e1 = float(np.max(np.abs(np.linalg.eigvals(M[-1]))))
+        if e1 >= 1.0:
+            notes.append(f"{name} has an eigenvalue of modulus {e1:.3g} at the grid's end: unknown above the grid")
+    wb = w[0] * np.logspace(-float(decades_below), 0.0, 400)
+    rb = np.asarray(controller_ratio_below(wb), dtype=complex)
+    phb = np.unwrap(np.angle(rb))
+    # join the controllers' ratio to g at the grid's start (both loops large there: g ~ ratio)
+    join = ph[0] - phb[-1]
+    join_off = join - TWO_PI * round(join / TWO_PI)
+    if abs(join_off) > math.radians(30.0):
+        notes.append(f"g and det C / det C_ref differ by {math.degrees(join_off):+.0f} deg at the grid's start: the "
+                     "loops are not large enough there for the plant to cancel")
+    # g ~ c s^k at 0+ (k: the reference's integrators minus the new ones, c real): the indentation
+    # around s = 0 turns arg g by k pi / 2 on each half of the contour
+    slope = float((np.log(np.abs(rb[40])) - np.log(np.abs(rb[0]))) / (np.log(wb[40]) - np.log(wb[0])))
+    k_origin = int(round(slope))
+    if abs(slope - k_origin) > 0.1:
+        notes.append(f"det C / det C_ref goes like w^{slope:.2f} {decades_below:g} decades below the grid: not a whole "
+                     "number of integrators")
+    a0 = phb[0] - k_origin * math.pi / 2
+    low_off = a0 - math.pi * round(a0 / math.pi)
+    if abs(low_off) > math.radians(10.0):
+        notes.append(f"det C / det C_ref is {math.degrees(low_off):+.0f} deg off a real c (j w)^{k_origin} "
+                     f"{decades_below:g} decades below the grid")
+    # arg g from 0+ (the controllers' real ratio) to the grid's start, the join, along the grid,
+    # then back to 0 the short way above it (both loops small there: g -> 1)
+    D = (phb[-1] - phb[0]) + join_off + (ph[-1] - ph[0]) - float(np.angle(g[-1]))
+    raw = int(reference_unstable_poles) - (2.0 * D + k_origin * math.pi) / TWO_PI
+    z = int(round(raw))
+    if abs(raw - z) > 0.25:
+        notes.append(f"the relative count {raw:.2f} is not close to a whole number")
+    elif z < 0:
+        notes.append(f"the relative count is {z}: fewer than zero unstable poles; the reference count is wrong")
+    return NyquistCount(max(z, 0), float(raw), 0, not notes, tuple(notes))
+
+
+def stability_against_reference(P, C, C_ref) -> NyquistCount | None:
+    """The n x n loop's count with the diagonal controllers ``C`` against ``C_ref`` (stable: the
+    controllers the measured data were taken with), by :func:`relative_unstable_poles`; None where
+    ``C_ref`` has no response below the grid (a measured controller FRD).
+
+    Parameters
+    ----------
+    P : casapeak.frd.FRD
+        The plant on the grid (with the loop delay).
+    C, C_ref : casapeak.controllers.ControllerSet
+        Diagonal controllers with ``frequency_responses(omega)`` at any frequency.
+    """
+    if not (hasattr(C, "frequency_responses") and hasattr(C_ref, "frequency_responses")):
+        return None
+    w = P.omega
+    c, r = C.frequency_responses(w), C_ref.frequency_responses(w)
+    L, L_ref = P.response * c[None, :, :], P.response * r[None, :, :]
+
+    def ratio(om):
+        return np.prod(C.frequency_responses(om), axis=0) / np.prod(C_ref.frequency_responses(om), axis=0)
+
+    return relative_unstable_poles(L, L_ref, w, ratio, 0)
 
 
 @dataclass

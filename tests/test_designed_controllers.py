@@ -288,3 +288,55 @@ def test_export_controllers_document(mass):
     assert ss == pytest.approx(C, rel=1e-7)
     pi = controllers_document(ControllerSet({"i": AxisController("i", [PID(2.0, 3.0, 0.0)])}, ["i"]))
     assert pi["axes"]["i"]["transfer_function"] == {"num": [2.0, 3.0], "den": [1.0, 0.0]}
+
+
+def test_relative_nyquist_count_with_a_suspension_mode_at_the_grid_start():
+    """casapeak.precondition.relative_unstable_poles: a 25 kg mass on a 1.1 Hz suspension (zeta 0.02,
+    150 us delay) with a PID, on a grid from 1 Hz. The absolute count is unreliable there (the mode
+    at the grid's start); counted against the PID at the reference gain (stable), the relative
+    count gives the answer of the absolute count on a grid from 10^-2.5 Hz (reliable): stable at
+    gain 1 and 10, two right-half-plane poles at 0.05 (too little gain against the spring's phase)
+    and at 40 (past the delay's limit)."""
+    from casapeak.precondition import nyquist_unstable_poles, relative_unstable_poles
+
+    m, fn, zeta, tau, fc = 25.0, 1.1, 0.02, 150e-6, 20.0
+    k = m * (TWO_PI * fn) ** 2
+    c = 2 * zeta * math.sqrt(k * m)
+
+    def P(w):
+        s = 1j * w
+        return np.exp(-s * tau) / (m * s * s + c * s + k)
+
+    def C(w, kp, f=fc):
+        s, wc = 1j * w, TWO_PI * f
+        return kp * (1 + wc / 8 / s) * (1 + s / (wc / 3)) / (1 + s / (3 * wc)) / (1 + s / (TWO_PI * 2000)) ** 2
+
+    w = TWO_PI * np.logspace(0, 4, 1500)
+    wf = TWO_PI * np.logspace(-2.5, 4, 3000)
+    kp0 = m * (TWO_PI * fc) ** 2 / 3
+    for gain, expected in ((1.0, 0), (10.0, 0), (0.05, 2), (40.0, 2)):
+        kp = kp0 * gain
+        truth = nyquist_unstable_poles((P(wf) * C(wf, kp))[None, None], wf)
+        assert truth.reliable and truth.unstable_poles == expected
+        assert not nyquist_unstable_poles((P(w) * C(w, kp))[None, None], w).reliable
+        rel = relative_unstable_poles((P(w) * C(w, kp))[None, None], (P(w) * C(w, kp0))[None, None], w,
+                                      lambda om, kp=kp: C(om, kp) / C(om, kp0))
+        assert rel.reliable and rel.unstable_poles == expected, (gain, rel)
+    # another shape (the PID's corners at 6 Hz instead of 20 Hz, same gain at its crossover): the
+    # controllers' ratio below the grid turns, and the count still equals the reliable one
+    for gain in (1.0, 300.0):
+        kp = m * (TWO_PI * 6.0) ** 2 / 3 * gain
+        truth = nyquist_unstable_poles((P(wf) * C(wf, kp, 6.0))[None, None], wf)
+        rel = relative_unstable_poles((P(w) * C(w, kp, 6.0))[None, None], (P(w) * C(w, kp0))[None, None], w,
+                                      lambda om, kp=kp: C(om, kp, 6.0) / C(om, kp0))
+        assert truth.reliable and rel.reliable and rel.unstable_poles == truth.unstable_poles, (gain, rel, truth)
+    # a reference with two integrators (C_ref (1 + w1/s), as the shipped stage's hand preset): the
+    # controllers' ratio goes like s at the origin, and the indentation's term keeps the count
+    def C2(om):
+        return C(om, kp0) * (1 + TWO_PI * 0.5 / (1j * om))
+
+    for gain, expected in ((1.0, 0), (40.0, 2)):
+        kp = kp0 * gain
+        rel = relative_unstable_poles((P(w) * C(w, kp))[None, None], (P(w) * C2(w))[None, None], w,
+                                      lambda om, kp=kp: C(om, kp) / C2(om))
+        assert rel.reliable and rel.unstable_poles == expected, (gain, rel)
