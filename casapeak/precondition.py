@@ -6,7 +6,12 @@ must already meet what the peak filter will be asked to keep.
 - the generalized Gershgorin bands, eq. (21) with ``F = 1``, stay clear of -1 in
   ``band_factors[0] f_c <= f < band_factors[1] f_c`` (paper eq. 11);
 - the n x n closed loop is stable: from the state-space closed loop when the caller has it,
-  else by the generalized Nyquist criterion on the FRD (:func:`nyquist_unstable_poles`).
+  else by the generalized Nyquist criterion on the FRD (:func:`nyquist_unstable_poles`), or,
+  where that count cannot be trusted (suspension modes at the grid's start: on the shipped
+  stage's measured FRD from 1 Hz, with modes at 0.35-1.23 Hz, ``det(I + L)`` of the "designed"
+  controllers falls like ``w^-14.28`` there and the count reads -1), relative to controllers known
+  to be stable on the same plant (:func:`relative_unstable_poles`, :func:`stability_against_reference`:
+  the plant cancels; there the relative count reads 0, as the stage FMU's state space says).
 
 :func:`check_unfiltered_loops` returns a :class:`PreconditionReport` or raises
 :class:`~casapeak.exceptions.PreconditionError` naming every failing axis at once.
