@@ -708,9 +708,10 @@ def objective_value(prob: AxisProblem, gains, wd, wlp, start) -> float:
 
 
 # --- stability ----------------------------------------------------------------------------------
-def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float):
-    """(stable?, how): the n x n loop from the state space, else the Nyquist count on ``P``
-    (``None``: not known, where the count is not reliable, e.g. a mode at the grid's start)."""
+def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float, reference=None):
+    """(stable?, how): the n x n loop from the state space, else the Nyquist count on ``P``, else
+    (a mode at the grid's start) the count relative to ``reference``, controllers known to be
+    stable on the plant (:func:`casapeak.precondition.stability_against_reference`); ``None``: not known."""
     cs = ControllerSet(controllers, list(axes))
     if plant_abcd is not None:
         from casapeak.loop import closed_loop
@@ -721,6 +722,12 @@ def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float):
 
     L = P.response * cs.frequency_responses(P.omega)[None, :, :]
     count = nyquist_unstable_poles(L, P.omega)
+    if not count.reliable and reference is not None:
+        from casapeak.precondition import stability_against_reference
+
+        rel = stability_against_reference(P, cs, reference)
+        if rel is not None and rel.reliable:
+            return bool(rel.unstable_poles == 0), "generalized Nyquist relative to the data's controllers"
     if not count.reliable:
         return None, "not known: the generalized Nyquist count on the FRD is not reliable (" + "; ".join(
             count.notes or ("see casapeak.precondition.nyquist_unstable_poles",)) + ")"
@@ -860,7 +867,7 @@ def design_axis(prob: AxisProblem) -> dict:
 
 
 def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=None, delay_s: float | None = None,
-                       windows: dict | None = None) -> DesignedResult:
+                       windows: dict | None = None, reference=None) -> DesignedResult:
     """Design the fixed controller of every axis (module docstring) and check the n x n loop.
 
     Parameters
@@ -877,6 +884,10 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
     windows : dict axis -> WindowTarget, optional
         Reference records (:func:`casapeak.controllers.designed_window.window_target`, on ``P``'s
         grid) of the axes whose objective is the window error (``settings.objective = "window"``).
+    reference : ControllerSet, optional
+        Controllers known to stabilise the plant (measured data: those the data were taken with):
+        without a state space the n x n loop is counted relative to them where the plain count
+        cannot be trusted.
 
     Returns
     -------
@@ -944,14 +955,14 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
         return {a: probs[a].controller(*ranked[a][level[a]][1][:3]) for a in axes}
 
     ctrls = build()
-    stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
+    stable, how = _stable(plant_abcd, P, ctrls, axes, delay, reference)
     backoffs = 0
     while stable is False and any(level[a] < len(ranked[a]) - 1 for a in axes):
         backoffs += 1
         for a in axes:
             level[a] = min(level[a] + 1, len(ranked[a]) - 1)
         ctrls = build()
-        stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
+        stable, how = _stable(plant_abcd, P, ctrls, axes, delay, reference)
     if stable is False:
         raise InfeasibleError(f"design_controllers: the n x n closed loop is unstable even with every axis at its "
                               f"start point ({how})")
@@ -1054,10 +1065,16 @@ def designed_controllers(study):
         raise ConfigError(f"controllers.designed_objective: expected one of {list(OBJECTIVES)}; got {objective!r}")
     abcd = study.plant_abcd() if study.has_state_space else None
     P = tuning_frd(study.tuning_plant_frd(), abcd, fs)
+    known = None
+    if abcd is None and cfg.get("coefficients"):  # measured data: the controllers they were taken with
+        from casapeak.plant_recipe import coefficient_controllers
+
+        known = coefficient_controllers(study)
     if objective == "window":
         result, reference = _window_design(study, P, settings, abcd)
     else:
-        result, reference = design_controllers(P, replace(settings, objective=objective), abcd), None
+        result, reference = design_controllers(P, replace(settings, objective=objective), abcd,
+                                               reference=known), None
     study.tuning_details = {a: {**row, "closed_loop": result.stability, "tuning_grid_hz": [float(P.freq_hz[0]),
                                                                                            float(P.freq_hz[-1])]}
                             for a, row in result.axes.items()}
