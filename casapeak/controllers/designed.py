@@ -34,7 +34,11 @@ Each row is written as a logarithm (``log |L + sigma| - log r_m >= 0``), which k
 the integral gain ``ki`` (low-frequency disturbance rejection; Hast, Astrom, Bernhardsson and Boyd
 2013 maximise it under the same kind of circle conditions), or ``"crossover"``, the loop gain at
 the start's crossover projected on its direction, ``Re(conj(L0) L) / |L0|`` (raises ``|L|`` near
-``f_c`` and with it the crossover).
+``f_c`` and with it the crossover), or ``"window"``, the scanned axis's window error predicted
+from a scan with the integral-gain answer (:mod:`casapeak.controllers.designed_window`): IPOPT
+minimises the predicted peak-to-peak itself (smooth through its epigraph), the CCCP a majoriser of
+the window's error energy, and the predicted peak-to-peak is the choice criterion among all answers
+and the start point.
 
 Solved by IPOPT with the corners free (nonlinear) and with them fixed (the gains only, a linear
 parametrisation), the latter also by the convex-concave procedure of
