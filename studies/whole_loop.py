@@ -33,6 +33,7 @@ plant          preset                    f_c [Hz]      without      with filter 
 stage (x)      stage-default             56.7          13.4 um      3.61 um (-73.0 %)
 stage (x)      auto                      54.6          12.0 um      3.07 um (-74.3 %)
 stage (x)      designed                  127.1         0.886 um     0.359 um (-59.5 %)
+stage (x)      designed window (*)       -             0.879 um     0.353 um (-59.8 %)
 current loop   rigid-body                -             pre-condition fails: L never crosses 0 dB on [1, 500] Hz
 current loop   auto                      53.1          167 nA       50.5 nA (-69.8 %)
 current loop   designed                  179.5         40.9 nA      18.0 nA (-55.9 %)
@@ -54,7 +55,10 @@ acceleration's error (~300 um during the ramp) in the window, which no peak filt
 the rigid-body and auto loops leave 0.05-0.09 um of it (one reference record put through each
 loop, its 5 Hz line fitted out). Those loops meet the 6 dB / 25 deg reserve too (clearance +0.2 in
 the logarithm), so the limit is IPOPT's local optimum from the rule's start, not the rows.
-f_c is the crossover with the filter (the design stage's dense check).
+f_c is the crossover with the filter (the design stage's dense check). (*) run by hand with
+``controllers.designed_objective = "window"`` on the stage's configuration (not one of
+:data:`PRESETS`: it takes ~7 min here); its predicted unfiltered error, 0.87941 um, is the
+measured 0.87940 um.
 """
 
 from __future__ import annotations
