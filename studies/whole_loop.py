@@ -23,6 +23,42 @@ Plants:
 
 Run: ``python -m studies.whole_loop --out results/whole_loop`` (writes ``whole_loop.json`` and
 ``whole_loop.md`` there, one results folder per plant and preset).
+
+Measured on this machine (2026-12-23, the scanned axis's peak-to-peak in the evaluation's window on
+the FMU, without / with the peak filter the design stage offered; "no filter": none offered):
+
+=============  ========================  ============  ===========  ========================
+plant          preset                    f_c [Hz]      without      with filter (FMU)
+=============  ========================  ============  ===========  ========================
+stage (x)      stage-default             56.7          13.4 um      3.61 um (-73.0 %)
+stage (x)      auto                      54.6          12.0 um      3.07 um (-74.3 %)
+stage (x)      designed                  127.1         0.886 um     0.359 um (-59.5 %)
+stage (x)      designed window (*)       -             0.879 um     0.353 um (-59.8 %)
+current loop   rigid-body                -             pre-condition fails: L never crosses 0 dB on [1, 500] Hz
+current loop   auto                      53.1          167 nA       50.5 nA (-69.8 %)
+current loop   designed                  179.5         40.9 nA      18.0 nA (-55.9 %)
+springs        rigid-body                10.6          1.63 um      0.0443 um (-97.3 %)
+springs        auto                      10.1          1.55 um      0.0390 um (-97.5 %)
+springs        designed                  6.3           2.12 um      no filter
+springs        designed 6 dB/25 deg      13.5          2.74 um      2.00 um (-26.7 %)
+springs        designed window           12.2          1.41 um      0.646 um (-54.1 %)
+springs        designed 6/25 window      11.6          2.17 um      1.11 um (-49.0 %)
+=============  ========================  ============  ===========  ========================
+
+On the stage and the current loop "designed" + filter is the lowest. On the springs plant it is
+not: the window there is set by the acceleration's transient, not by the 5 Hz line. With the
+window objective (``controllers.designed_objective = "window"``, :mod:`casapeak.controllers.designed_window`)
+the unfiltered loop is the lowest of all presets (1.41 um against 1.55 um for auto), but with
+the filter it stays at 0.65 um against 0.039-0.044 um. The tuning's answers settle slowly (slowest
+closed-loop pole -0.8 to -1.2 1/s for the 6 dB / 25 deg answers) and leave ~1.3 um of the
+acceleration's error (~300 um during the ramp) in the window, which no peak filter at 5 Hz removes;
+the rigid-body and auto loops leave 0.05-0.09 um of it (one reference record put through each
+loop, its 5 Hz line fitted out). Those loops meet the 6 dB / 25 deg reserve too (clearance +0.2 in
+the logarithm), so the limit is IPOPT's local optimum from the rule's start, not the rows.
+f_c is the crossover with the filter (the design stage's dense check). (*) run by hand with
+``controllers.designed_objective = "window"`` on the stage's configuration (not one of
+:data:`PRESETS`: it takes ~7 min here); its predicted unfiltered error, 0.87941 um, is the
+measured 0.87940 um.
 """
 
 from __future__ import annotations
@@ -44,7 +80,10 @@ PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""
            "current_loop": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", "")),
            "springs": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", ""),
                        # the default reserve (40 deg) holds the crossover at 6.3 Hz, just above the 5 Hz line
-                       ("designed 6 dB/25 deg", "designed", "designed_reserve = [6.0, 25.0, 6.0]"))}
+                       ("designed 6 dB/25 deg", "designed", "designed_reserve = [6.0, 25.0, 6.0]"),
+                       ("designed window", "designed", 'designed_objective = "window"'),
+                       ("designed 6 dB/25 deg window", "designed",
+                        'designed_reserve = [6.0, 25.0, 6.0]\ndesigned_objective = "window"'))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:
@@ -104,9 +143,10 @@ def _configs(out: Path) -> dict[str, str]:
 
 
 def _with_preset(text: str, preset: str, extra: str = "") -> str:
-    key = extra.split("=")[0].strip() if extra else ""
-    if key:  # a key the configuration already has (casapeak init writes every default) is replaced
-        text = re.sub(rf"(?m)^{re.escape(key)} = .*\n", "", text)
+    for key in (ln.split("=")[0].strip() for ln in extra.splitlines() if "=" in ln):
+        # a key the configuration already has (casapeak init writes every default) is replaced:
+        # a one-line value or an array over several lines (as casapeak init writes lists)
+        text = re.sub(rf"(?m)^{re.escape(key)} = (?:\[[^\]]*\]|[^\n]*)\n", "", text)
     line = f'preset = "{preset}"' + (f"\n{extra}" if extra else "")
     new, n = re.subn(r'(?m)^preset = "[^"]*"', line, text, count=1)
     if n != 1:

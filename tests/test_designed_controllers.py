@@ -156,3 +156,187 @@ def test_unstable_answer_is_passed_over_for_a_stable_one():
     assert row["ipopt_free"]["rows_hold"] and not row["ipopt_free"]["own_loop_stable"]
     assert row["chosen"] != "ipopt_free"
     assert res.stability["stable"] is True and res.stability["source"].startswith("state space")
+
+
+# --- the window objective (casapeak.controllers.designed_window) ---------------------------------
+def _sine_record(f_hz=5.0, amp=1e-6, fs=2000.0, t_end=2.0):
+    t = np.arange(int(t_end * fs)) / fs
+    return t, amp * np.sin(TWO_PI * f_hz * t)
+
+
+def test_window_prediction_known_answers():
+    """e_new = (1 + L_old)/(1 + L_new) e_old: constant loops scale the record exactly (P = 1,
+    C_old = 1, C_new = 3: ratio 1/2, energy ratio 1/4); the same controller predicts the record
+    itself; an integral controller C_new = k/(j w) on C_old = 0 is the high-pass j w / (j w + k),
+    whose steady sine has the amplitude |j w / (j w + k)| (k = 20 1/s, f = 5 Hz: 0.8436)."""
+    from casapeak.controllers.designed_window import window_target
+
+    t, e = _sine_record()
+    w = TWO_PI * np.logspace(-1, 3, 400)
+    ones = np.ones(w.size, dtype=complex)
+
+    def const(c):
+        return lambda om: np.full(np.shape(om), c, dtype=complex)
+
+    tgt = window_target("x", w, ones, t, e, (1.0, 1.9), const(1.0), const(1.0))
+    assert tgt.predicted_p2p(const(1.0)) == pytest.approx(tgt.p2p_old, rel=1e-9)
+    assert tgt.predicted_window(const(3.0)) == pytest.approx(0.5 * e[tgt.window], abs=1e-12 * 1e-6)
+    assert tgt.energy(3 * ones) / tgt.energy(ones) == pytest.approx(0.25, rel=1e-12)
+    tgt0 = window_target("x", w, 0 * ones, t, e, (1.0, 1.7995), const(1.0), const(0.0))  # 4 whole periods
+    k = 20.0
+    q = abs(1j * TWO_PI * 5 / (1j * TWO_PI * 5 + k))
+    assert q == pytest.approx(0.8436, abs=1e-4)
+    assert tgt0.predicted_p2p(lambda om: k / (1j * om)) == pytest.approx(2e-6 * q, rel=5e-3)
+    # the energy puts the sine's power on the grid point nearest 5 Hz (no leakage over whole periods)
+    assert w[np.argmax(tgt0.weight)] / TWO_PI == pytest.approx(5.0, rel=0.015)
+    assert np.max(tgt0.weight) / np.sum(tgt0.weight) > 0.99
+    # with the 5 Hz line left to the peak filters, a pure 5 Hz record leaves nothing in the window
+    tgt_l = window_target("x", w, ones, t, e, (1.0, 1.9), const(1.0), const(1.0), lines_hz=(5.0,))
+    assert tgt_l.predicted_p2p(const(3.0)) < 1e-9 * tgt.p2p_old
+
+
+def test_window_objective_cccp_never_rises(mass):
+    """The CCCP's majoriser (designed_cccp) on the mass with a 5 Hz reference record: the window
+    energy falls monotonically from the rule's start, and the chosen answer's predicted
+    peak-to-peak is the least among the answers."""
+    from dataclasses import replace
+
+    from casapeak.controllers.designed_window import window_target
+
+    P, abcd, first = mass
+    t, e = _sine_record(fs=4000.0)
+    c_old = first.controllers.controllers["x"]
+    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
+    m = 25.0
+
+    def plant(om):   # the fixture's mass with the loop delay
+        return np.exp(-1j * om * LOOP_DELAY_S) / (-m * om ** 2)
+
+    assert plant(P.omega) == pytest.approx(P.response[0, 0], rel=1e-6)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.frequency_response)
+    res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
+    row = res.axes["x"]
+    assert row["cccp"]["rows_hold"]
+    p2p = {k: row[k]["predicted_window_p2p"] for k in ("start", "ipopt_fixed", "cccp") if "predicted_window_p2p" in row[k]}
+    assert row["chosen"] in p2p and p2p[row["chosen"]] == min(p2p.values())
+    assert row["cccp"]["objective"] >= row["start"]["objective"] - 1e-12 * abs(row["start"]["objective"])
+    # IPOPT minimises the predicted peak-to-peak itself (decimated window): never above its start's
+    assert p2p["ipopt_fixed"] <= p2p["start"] * (1 + 1e-3)
+
+
+def test_report_controller_figures_plot_the_tuning(mass):
+    """The report's controller figures (casapeak.report.controller_figures) of a 'designed' tuning:
+    the Bode diagram plots 20 log10 |C| of the rule start and of the designed controller, and the
+    Nyquist diagram P C for both; the rule start rebuilt from the tuning row has the loop the
+    tuning's own problem gives at the start point (AxisProblem.loop)."""
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    from casapeak.controllers.axis import AxisController
+    from casapeak.controllers.designed import _axis_problem
+    from casapeak.report.controller_figures import designed_controller_specs, rule_controller
+    from casapeak.report.run_files import RunFiles
+
+    P, abcd, res = mass
+    row = res.axes["x"]
+    run = RunFiles(Path("."), {}, summaries={"controllers": {"preset": "designed", "tuning": {"x": row}}},
+                   arrays={"plant": {"P_omega": P.omega, "P_re": P.response.real, "P_im": P.response.imag,
+                                     "P_inputs": np.array(P.inputs), "P_outputs": np.array(P.outputs)}},
+                   design_doc={"settings": {"gm_db": 4.0, "pm_deg": 20.0}})
+    specs = {s.name: s for s in designed_controller_specs(run)}
+    assert set(specs) == {"controller_bode_x", "controller_nyquist_x"}
+    h = P.response[0, 0]
+    C_des = AxisController.from_description(row["parameters"]).frequency_response(P.omega)
+    C_rule = rule_controller("x", row).frequency_response(P.omega)
+    prob = _axis_problem("x", h, P.omega, np.zeros(P.omega.size), res.settings)
+    st = row["start"]
+    g = [st["gains"][k] for k in ("kp", "ki", "kd")]
+    L_start = prob.loop(g, TWO_PI * st["corners_hz"]["derivative_filter"], TWO_PI * st["corners_hz"]["lowpass"])
+    assert h * C_rule == pytest.approx(L_start, rel=1e-9)
+    bode = specs["controller_bode_x"].draw()
+    nyq = specs["controller_nyquist_x"].draw()
+    try:
+        x, y = bode.line_xy("C1_db").T
+        assert x == pytest.approx(P.omega / TWO_PI) and y == pytest.approx(20 * np.log10(np.abs(C_des)))
+        assert bode.line_xy("C0_db")[:, 1] == pytest.approx(20 * np.log10(np.abs(C_rule)))
+        assert nyq.data["L_after"] == pytest.approx(h * C_des) and nyq.data["L_before"] == pytest.approx(L_start)
+    finally:
+        plt.close(bode.figure)
+        plt.close(nyq.figure)
+
+
+def test_export_controllers_document(mass):
+    """casapeak.export.controllers: the designed controller's transfer function and state space
+    give the controller's own frequency response (PID, low-pass, notches in series), and a PI
+    kp = 2, ki = 3 is num [2, 3], den [1, 0] (C(s) = 2 + 3/s)."""
+    from casapeak.controllers.axis import AxisController, ControllerSet
+    from casapeak.controllers.blocks import PID
+    from casapeak.export.controllers import controllers_document
+
+    P, abcd, res = mass
+    doc = controllers_document(res.controllers, "designed", {"x": res.axes["x"]})
+    row = doc["axes"]["x"]
+    assert row["tuning"]["chosen"] == res.axes["x"]["chosen"]
+    w = P.omega[::20]
+    C = res.controllers.controllers["x"].frequency_response(w)
+    s = 1j * w
+    tf = np.polyval(row["transfer_function"]["num"], s) / np.polyval(row["transfer_function"]["den"], s)
+    assert tf == pytest.approx(C, rel=1e-8)
+    A, B, Cm, D = (np.asarray(row["state_space"][k]) for k in "ABCD")
+    ss = np.array([(Cm @ np.linalg.solve(sk * np.eye(A.shape[0]) - A, B) + D)[0, 0] for sk in s])
+    assert ss == pytest.approx(C, rel=1e-7)
+    pi = controllers_document(ControllerSet({"i": AxisController("i", [PID(2.0, 3.0, 0.0)])}, ["i"]))
+    assert pi["axes"]["i"]["transfer_function"] == {"num": [2.0, 3.0], "den": [1.0, 0.0]}
+
+
+def test_relative_nyquist_count_with_a_suspension_mode_at_the_grid_start():
+    """casapeak.precondition.relative_unstable_poles: a 25 kg mass on a 1.1 Hz suspension (zeta 0.02,
+    150 us delay) with a PID, on a grid from 1 Hz. The absolute count is unreliable there (the mode
+    at the grid's start); counted against the PID at the reference gain (stable), the relative
+    count gives the answer of the absolute count on a grid from 10^-2.5 Hz (reliable): stable at
+    gain 1 and 10, two right-half-plane poles at 0.05 (too little gain against the spring's phase)
+    and at 40 (past the delay's limit)."""
+    from casapeak.precondition import nyquist_unstable_poles, relative_unstable_poles
+
+    m, fn, zeta, tau, fc = 25.0, 1.1, 0.02, 150e-6, 20.0
+    k = m * (TWO_PI * fn) ** 2
+    c = 2 * zeta * math.sqrt(k * m)
+
+    def P(w):
+        s = 1j * w
+        return np.exp(-s * tau) / (m * s * s + c * s + k)
+
+    def C(w, kp, f=fc):
+        s, wc = 1j * w, TWO_PI * f
+        return kp * (1 + wc / 8 / s) * (1 + s / (wc / 3)) / (1 + s / (3 * wc)) / (1 + s / (TWO_PI * 2000)) ** 2
+
+    w = TWO_PI * np.logspace(0, 4, 1500)
+    wf = TWO_PI * np.logspace(-2.5, 4, 3000)
+    kp0 = m * (TWO_PI * fc) ** 2 / 3
+    for gain, expected in ((1.0, 0), (10.0, 0), (0.05, 2), (40.0, 2)):
+        kp = kp0 * gain
+        truth = nyquist_unstable_poles((P(wf) * C(wf, kp))[None, None], wf)
+        assert truth.reliable and truth.unstable_poles == expected
+        assert not nyquist_unstable_poles((P(w) * C(w, kp))[None, None], w).reliable
+        rel = relative_unstable_poles((P(w) * C(w, kp))[None, None], (P(w) * C(w, kp0))[None, None], w,
+                                      lambda om, kp=kp: C(om, kp) / C(om, kp0))
+        assert rel.reliable and rel.unstable_poles == expected, (gain, rel)
+    # another shape (the PID's corners at 6 Hz instead of 20 Hz, same gain at its crossover): the
+    # controllers' ratio below the grid turns, and the count still equals the reliable one
+    for gain in (1.0, 300.0):
+        kp = m * (TWO_PI * 6.0) ** 2 / 3 * gain
+        truth = nyquist_unstable_poles((P(wf) * C(wf, kp, 6.0))[None, None], wf)
+        rel = relative_unstable_poles((P(w) * C(w, kp, 6.0))[None, None], (P(w) * C(w, kp0))[None, None], w,
+                                      lambda om, kp=kp: C(om, kp, 6.0) / C(om, kp0))
+        assert truth.reliable and rel.reliable and rel.unstable_poles == truth.unstable_poles, (gain, rel, truth)
+    # a reference with two integrators (C_ref (1 + w1/s), as the shipped stage's hand preset): the
+    # controllers' ratio goes like s at the origin, and the indentation's term keeps the count
+    def C2(om):
+        return C(om, kp0) * (1 + TWO_PI * 0.5 / (1j * om))
+
+    for gain, expected in ((1.0, 0), (40.0, 2)):
+        kp = kp0 * gain
+        rel = relative_unstable_poles((P(w) * C(w, kp))[None, None], (P(w) * C2(w))[None, None], w,
+                                      lambda om, kp=kp: C(om, kp) / C2(om))
+        assert rel.reliable and rel.unstable_poles == expected, (gain, rel)

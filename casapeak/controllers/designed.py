@@ -34,7 +34,11 @@ Each row is written as a logarithm (``log |L + sigma| - log r_m >= 0``), which k
 the integral gain ``ki`` (low-frequency disturbance rejection; Hast, Astrom, Bernhardsson and Boyd
 2013 maximise it under the same kind of circle conditions), or ``"crossover"``, the loop gain at
 the start's crossover projected on its direction, ``Re(conj(L0) L) / |L0|`` (raises ``|L|`` near
-``f_c`` and with it the crossover).
+``f_c`` and with it the crossover), or ``"window"``, the scanned axis's window error predicted
+from a scan with the integral-gain answer (:mod:`casapeak.controllers.designed_window`): IPOPT
+minimises the predicted peak-to-peak itself (smooth through its epigraph), the CCCP a majoriser of
+the window's error energy, and the predicted peak-to-peak is the choice criterion among all answers
+and the start point.
 
 Solved by IPOPT with the corners free (nonlinear) and with them fixed (the gains only, a linear
 parametrisation), the latter also by the convex-concave procedure of
@@ -57,7 +61,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -76,7 +80,7 @@ TWO_PI = 2.0 * math.pi
 #: What a (21) row outside the Gershgorin band is lifted by in the compiled problem (it then
 #: never binds: the rows are logarithms of ratios of order 1).
 OFF_BAND = 1e3
-OBJECTIVES = ("integral", "crossover")
+OBJECTIVES = ("integral", "crossover", "window")
 
 
 @dataclass(frozen=True)
@@ -85,8 +89,10 @@ class DesignedSettings:
 
     Attributes
     ----------
-    objective : {"integral", "crossover"}
-        Maximised: the integral gain ``ki``, or the loop gain at the start's crossover (module docstring).
+    objective : {"integral", "crossover", "window"}
+        Maximised: the integral gain ``ki``, or the loop gain at the start's crossover, or (minimised)
+        the scanned axis's predicted window error (:mod:`casapeak.controllers.designed_window`; the
+        axes without a reference record then take ``"integral"``) (module docstring).
     circle_gm_db, circle_pm_deg : float
         The paper's margin circle (eqs. 2-3), dB and deg.
     reserve_gm_db, reserve_pm_deg : float
@@ -302,6 +308,8 @@ class AxisProblem:
     structure : AxisStructure
     notches : list of Notch
     settings : DesignedSettings
+    window : casapeak.controllers.designed_window.WindowTarget, optional
+        The reference record of the window objective (None: the settings' objective).
     """
 
     name: str
@@ -311,7 +319,36 @@ class AxisProblem:
     structure: AxisStructure
     notches: list
     settings: DesignedSettings
+    window: object = None
 
+    @property
+    def objective_kind(self) -> str:
+        """This axis's objective: ``"window"`` where it has a reference record (:attr:`window`, a
+        :class:`casapeak.controllers.designed_window.WindowTarget`), else the settings' (``"integral"``
+        in place of ``"window"``)."""
+        if self.window is not None:
+            return "window"
+        return "integral" if self.settings.objective == "window" else self.settings.objective
+
+    def window_rows(self) -> np.ndarray:
+        """The grid points that carry the window objective's weight (``W_k > 1e-6 max W``; the rest, below
+        a millionth of the largest, would only worsen the convex steps' conditioning)."""
+        W = self.window.weight
+        return np.nonzero(W > 1e-6 * float(np.max(W)))[0]
+
+    def choice_value(self, point) -> float:
+        """What ranks the candidate answers (larger is better): the objective, or with a reference
+        record minus the window's predicted peak-to-peak (the choice criterion of
+        :mod:`casapeak.controllers.designed_window`).
+
+        Parameters
+        ----------
+        point : tuple
+            ``(gains, wd, wlp, ...)``, corners in rad/s.
+        """
+        if self.window is not None:
+            return -self.window.predicted_p2p(self.controller(*point[:3]).frequency_response)
+        return objective_value(self, point[0], point[1], point[2], point)
     @property
     def circles(self) -> list[tuple[float, float]]:
         """``(sigma, r_m)`` of the paper's circle, the reserve circle and the lower-margin circle."""
@@ -487,7 +524,10 @@ def start_point(prob: AxisProblem, circles=None):
             r = np.concatenate(loop_rows(L.real, L.imag, circles, prob.lam, prob.band(fcl), np.log))
             if np.min(r) >= s.row_clearance:
                 cand = (gains, wd, wlp, fcl)
-                obj = fcl if s.objective == "crossover" else objective_value(prob, gains, wd, wlp, cand)
+                # (the window objective's start by its energy: ranking the ~100 candidates by the
+                # predicted peak-to-peak tripled the tuning's time on fmus/twomass_fmi2.fmu and IPOPT
+                # ended at the same answer)
+                obj = fcl if prob.objective_kind == "crossover" else objective_value(prob, gains, wd, wlp, cand)
                 feasible.append((obj, cand))
             else:
                 why = f"at {fc:.4g} Hz the worst row is {np.min(r):.3g}"
@@ -546,17 +586,20 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         x = ca.vertcat(xg, xc)
     else:
         wd, wlp, x = wd0, wlp0, xg
-    # PID: kp + kd (w^2/wd + j w)/(1 + w^2/wd^2) - j ki / w
-    den_d = 1 + (w / wd) ** 2
-    pr = gains[0] + gains[2] * (w ** 2 / wd) / den_d
-    pi = -gains[1] / w + gains[2] * w / den_d
-    # low-pass wlp^2 / (a + j b)
-    z = s.lowpass_damping
-    a = wlp ** 2 - w ** 2
-    b = 2 * z * wlp * w
-    den = a ** 2 + b ** 2
-    lr_, li_ = wlp ** 2 * a / den, -wlp ** 2 * b / den
-    cr, ci = pr * lr_ - pi * li_, pr * li_ + pi * lr_
+    def pid_lowpass(w):
+        # PID: kp + kd (w^2/wd + j w)/(1 + w^2/wd^2) - j ki / w
+        den_d = 1 + (w / wd) ** 2
+        pr = gains[0] + gains[2] * (w ** 2 / wd) / den_d
+        pi = -gains[1] / w + gains[2] * w / den_d
+        # low-pass wlp^2 / (a + j b)
+        z = s.lowpass_damping
+        a = wlp ** 2 - w ** 2
+        b = 2 * z * wlp * w
+        den = a ** 2 + b ** 2
+        lr_, li_ = wlp ** 2 * a / den, -wlp ** 2 * b / den
+        return pr * lr_ - pi * li_, pr * li_ + pi * lr_
+
+    cr, ci = pid_lowpass(w)
     Gr, Gi = ca.DM(prob.G.real), ca.DM(prob.G.imag)
     Lr, Li = Gr * cr - Gi * ci, Gr * ci + Gi * cr
     # (21) at every frequency, lifted by OFF_BAND where the band parameter is 0: one compiled
@@ -565,7 +608,26 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
     rows = loop_rows(Lr, Li, prob.circles, prob.lam, np.ones(prob.omega.size, dtype=bool), ca.log)
     rows[-1] = rows[-1] + (1 - band_p) * OFF_BAND
     g = ca.vertcat(*rows)
+    n_rows = g.size1()
     objective = _objective_expr(prob, gains, Lr, Li, start, ca)
+    if prob.window is not None:
+        # the window's predicted peak-to-peak itself (smooth through its epigraph u - l, the window's
+        # samples between l and u), in units of the start's (designed_window.WindowTarget.nlp_terms)
+        tw = prob.window
+        notch_bins = np.prod([n.frequency_response(tw.omega_bins) for n in prob.notches], axis=0) \
+            if prob.notches else np.ones(tw.omega_bins.size)
+        terms = tw.nlp_terms(tw.plant_bins * notch_bins, prob.controller(g0, wd0, wlp0).frequency_response)
+        br, bi = pid_lowpass(ca.DM(terms["omega"]))
+        Gbr, Gbi = ca.DM(terms["G"].real), ca.DM(terms["G"].imag)
+        ar, ai = 1 + Gbr * br - Gbi * bi, Gbr * bi + Gbi * br
+        d = ar ** 2 + ai ** 2
+        Xo_r, Xo_i = ca.DM(terms["X_old"].real), ca.DM(terms["X_old"].imag)
+        p2p0 = max(float(np.ptp(terms["start"])), 1e-300)
+        e = (ca.DM(terms["offset"]) + ca.mtimes(ca.DM(terms["Ac"]), (Xo_r * ar + Xo_i * ai) / d)
+             - ca.mtimes(ca.DM(terms["As"]), (Xo_i * ar - Xo_r * ai) / d)) / p2p0
+        ul = ca.MX.sym("ul", 2)
+        g = ca.vertcat(g, ul[0] - e, e - ul[1])
+        objective = -(ul[0] - ul[1]) * p2p0
     lbx = [0.0, 0.0, 0.0]
     ubx = [s.gain_ratio_max, s.gain_ratio_max, s.gain_ratio_max * pid_on[2]]
     x0 = [1.0, 1.0, pid_on[2]]
@@ -575,16 +637,25 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         ubx += [math.log(wmax / wd0) if prob.structure.kind == "PID" else 0.0, math.log(wmax / wlp0)]
         ubx = [max(u, 0.0) for u in ubx]
         x0 += [0.0, 0.0]
+    if prob.window is not None:
+        e_start = terms["start"] / p2p0
+        x = ca.vertcat(x, ul)
+        lbx += [-ca.inf, -ca.inf]
+        ubx += [ca.inf, ca.inf]
+        x0 += [float(np.max(e_start)), float(np.min(e_start))]
+    lbg = np.full(g.size1(), s.row_clearance)
+    lbg[n_rows:] = 0.0
     key = ("ipopt", free_corners, id(start))
     cache = prob.__dict__.setdefault("_solvers", {})
     if key not in cache:
         cache[key] = ca.nlpsol("designed", "ipopt",
-                               {"x": x, "p": band_p, "f": -objective / _objective_scale(prob, start), "g": g},
+                               {"x": x, "p": band_p, "f": (-objective / p2p0 if prob.window is not None
+                                                       else -objective / _objective_scale(prob, start)), "g": g},
                                {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                                 "ipopt.max_iter": 500, "ipopt.tol": 1e-8,
                                 "ipopt.mu_strategy": "adaptive"})
     solver = cache[key]
-    sol = solver(x0=x0, p=prob.band(crossover).astype(float), lbx=lbx, ubx=ubx, lbg=s.row_clearance, ubg=ca.inf)
+    sol = solver(x0=x0, p=prob.band(crossover).astype(float), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ca.inf)
     xv = np.asarray(sol["x"]).ravel()
     gains_v = xv[:3] * scale
     if free_corners:
@@ -593,16 +664,31 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         wd_v, wlp_v = wd0, wlp0
     status = solver.stats()["return_status"]
     logger.debug("IPOPT %s: %d iterations, %.3g s", status, solver.stats()["iter_count"], solver.stats().get("t_wall_total", float("nan")))
+    if prob.window is not None:  # the answer's objective as for every answer (the window energy)
+        return gains_v, wd_v, wlp_v, objective_value(prob, gains_v, wd_v, wlp_v, start), status
     return gains_v, wd_v, wlp_v, float(-sol["f"]) * _objective_scale(prob, start), status
 
 
 def _objective_scale(prob: AxisProblem, start) -> float:
-    return max(objective_value(prob, start[0], start[1], start[2], start), 1e-300)
+    # abs: the window objective is a negative energy
+    return max(abs(objective_value(prob, start[0], start[1], start[2], start)), 1e-300)
 
 
 def _objective_expr(prob: AxisProblem, gains, Lr, Li, start, lib):
-    if prob.settings.objective == "integral":
+    kind = prob.objective_kind
+    if kind == "integral":
         return gains[1]
+    if kind == "window":
+        # minus J = sum W_k / |1 + L_k|^2 over the weighted grid points (designed_window)
+        idx = prob.window_rows()
+        W = prob.window.weight[idx]
+        if isinstance(Lr, np.ndarray):
+            lr, li = Lr[idx], Li[idx]
+        else:
+            lr, li = Lr[idx.tolist()], Li[idx.tolist()]
+            W = lib.DM(W)
+        return -lib.sum1(W / ((1 + lr) ** 2 + li ** 2)) if not isinstance(Lr, np.ndarray) else \
+            -float(np.sum(W / ((1 + lr) ** 2 + li ** 2)))
     L0 = prob.loop(*start[:3])
     k = int(np.argmin(np.abs(prob.omega - TWO_PI * start[3]))) if len(start) > 3 else int(np.argmax(np.abs(L0) < 1))
     u = np.conj(L0[k]) / abs(L0[k])
@@ -626,9 +712,10 @@ def objective_value(prob: AxisProblem, gains, wd, wlp, start) -> float:
 
 
 # --- stability ----------------------------------------------------------------------------------
-def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float):
-    """(stable?, how): the n x n loop from the state space, else the Nyquist count on ``P``
-    (``None``: not known, where the count is not reliable, e.g. a mode at the grid's start)."""
+def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float, reference=None):
+    """(stable?, how): the n x n loop from the state space, else the Nyquist count on ``P``, else
+    (a mode at the grid's start) the count relative to ``reference``, controllers known to be
+    stable on the plant (:func:`casapeak.precondition.stability_against_reference`); ``None``: not known."""
     cs = ControllerSet(controllers, list(axes))
     if plant_abcd is not None:
         from casapeak.loop import closed_loop
@@ -639,6 +726,12 @@ def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float):
 
     L = P.response * cs.frequency_responses(P.omega)[None, :, :]
     count = nyquist_unstable_poles(L, P.omega)
+    if not count.reliable and reference is not None:
+        from casapeak.precondition import stability_against_reference
+
+        rel = stability_against_reference(P, cs, reference)
+        if rel is not None and rel.reliable:
+            return bool(rel.unstable_poles == 0), "generalized Nyquist relative to the data's controllers"
     if not count.reliable:
         return None, "not known: the generalized Nyquist count on the FRD is not reliable (" + "; ".join(
             count.notes or ("see casapeak.precondition.nyquist_unstable_poles",)) + ")"
@@ -700,7 +793,7 @@ def _export(ctrl: AxisController) -> dict:
                             "C": np.asarray(C).tolist(), "D": np.asarray(D).tolist()}}
 
 
-def _axis_problem(name, h, omega, lam, s: DesignedSettings) -> AxisProblem:
+def _axis_problem(name, h, omega, lam, s: DesignedSettings, window=None) -> AxisProblem:
     structure = choose_structure(h, omega, s)
     prob = AxisProblem(name, omega, h.copy(), lam, structure, [], s)
     # notches: resonances above the start crossover (found without notches), deepest first
@@ -715,7 +808,7 @@ def _axis_problem(name, h, omega, lam, s: DesignedSettings) -> AxisProblem:
     notches = [Notch(r.freq_hz, max(min(r.damping, 0.5 * s.notch_zeta_pole), s.notch_zeta_zero_min),
                      s.notch_zeta_pole) for r in sorted(above, key=lambda r: r.freq_hz)]
     G = h * np.prod([n.frequency_response(omega) for n in notches], axis=0) if notches else h.copy()
-    return AxisProblem(name, omega, G, lam, structure, notches, s)
+    return AxisProblem(name, omega, G, lam, structure, notches, s, window)
 
 
 def _start_or_nan(prob):
@@ -768,13 +861,17 @@ def design_axis(prob: AxisProblem) -> dict:
     out["crosscheck"] = {"objective_ipopt_fixed": a, "objective_cccp": b,
                          "relative_difference": abs(a - b) / max(abs(a), abs(b), 1e-300),
                          "agree": bool(abs(a - b) <= 0.01 * max(abs(a), abs(b)))}
+    if prob.window is not None:
+        out["crosscheck"]["note"] = ("window objective: IPOPT minimises the predicted peak-to-peak (its epigraph), the "
+                                     "CCCP the window energy (its majoriser, designed_window); both compared here by "
+                                     "the energy, and ranked by the predicted peak-to-peak")
     out["_candidates"] = candidates
     out["_start"] = start
     return out
 
 
-def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=None, delay_s: float | None = None
-                       ) -> DesignedResult:
+def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=None, delay_s: float | None = None,
+                       windows: dict | None = None, reference=None) -> DesignedResult:
     """Design the fixed controller of every axis (module docstring) and check the n x n loop.
 
     Parameters
@@ -788,6 +885,13 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
         stability is then judged from its poles, else by the Nyquist count on ``P``.
     delay_s : float, optional
         The loop delay for the state-space check, s (default :data:`casapeak.loop.LOOP_DELAY_S`).
+    windows : dict axis -> WindowTarget, optional
+        Reference records (:func:`casapeak.controllers.designed_window.window_target`, on ``P``'s
+        grid) of the axes whose objective is the window error (``settings.objective = "window"``).
+    reference : ControllerSet, optional
+        Controllers known to stabilise the plant (measured data: those the data were taken with):
+        without a state space the n x n loop is counted relative to them where the plain count
+        cannot be trusted.
 
     Returns
     -------
@@ -821,7 +925,11 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
             failures.append(f"axis {name!r}: P[{i}, {i}] is zero at some frequency; no loop to shape")
             continue
         try:
-            probs[name] = _axis_problem(name, h, omega, lam, s)
+            target = (windows or {}).get(name) if s.objective == "window" else None
+            if target is not None and not np.array_equal(target.omega, omega):
+                raise DimensionError(f"design_controllers: the window record of axis {name!r} is on another grid "
+                                     "than P")
+            probs[name] = _axis_problem(name, h, omega, lam, s, target)
             results[name] = design_axis(probs[name])
         except InfeasibleError as err:
             failures.append(str(err))
@@ -838,20 +946,27 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
             r[k]["own_loop_stable"] = _siso_stable(probs[a], c[k])
         ok = sorted((k for k in ok if r[k]["own_loop_stable"]), key=lambda k: -r[k]["objective"])
         ranked[a] = [(k, c[k]) for k in ok] + [("start", r["_start"])]
+        if probs[a].window is not None:
+            # the choice criterion: the window's predicted peak-to-peak, the start point included
+            for k, point in ranked[a]:
+                r[k]["predicted_window_p2p"] = -probs[a].choice_value(point)
+            ranked[a].sort(key=lambda kc: r[kc[0]]["predicted_window_p2p"])
+            if ranked[a][-1][0] != "start":  # the last fallback stays the start point (stable by construction)
+                ranked[a].append(("start", r["_start"]))
     level = {a: 0 for a in axes}
 
     def build():
         return {a: probs[a].controller(*ranked[a][level[a]][1][:3]) for a in axes}
 
     ctrls = build()
-    stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
+    stable, how = _stable(plant_abcd, P, ctrls, axes, delay, reference)
     backoffs = 0
     while stable is False and any(level[a] < len(ranked[a]) - 1 for a in axes):
         backoffs += 1
         for a in axes:
             level[a] = min(level[a] + 1, len(ranked[a]) - 1)
         ctrls = build()
-        stable, how = _stable(plant_abcd, P, ctrls, axes, delay)
+        stable, how = _stable(plant_abcd, P, ctrls, axes, delay, reference)
     if stable is False:
         raise InfeasibleError(f"design_controllers: the n x n closed loop is unstable even with every axis at its "
                               f"start point ({how})")
@@ -923,6 +1038,9 @@ def designed_controllers(study):
     ``phase_margin_deg``, ``gershgorin_band``); the reserve circle and the gain-reduction margin
     are ``controllers.designed_reserve`` ([GM dB, PM deg, lower GM dB], default [9, 40, 10]); the
     sample rate is ``controllers.sample_rate_hz``.
+    The objective is ``controllers.designed_objective`` (``"integral"``, ``"crossover"`` or
+    ``"window"``: the scanned axis's predicted window error from a scan with the integral-gain
+    answer, :func:`_window_design`).
     The tuning's numbers per axis (the solvers' answers, the cross-check, the chosen point, its
     margins, the controller's parameters, transfer function and state space, the n x n loop's
     stability) are kept as the study's ``tuning_details`` (written into ``controllers.json``).
@@ -946,10 +1064,74 @@ def designed_controllers(study):
                                     lower_gm_db=float(reserve[2]))
     except SpecificationError as err:
         raise ConfigError(f"controllers.designed_reserve = {reserve!r}: {err}") from None
+    objective = cfg.get("designed_objective", "integral")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"controllers.designed_objective: expected one of {list(OBJECTIVES)}; got {objective!r}")
     abcd = study.plant_abcd() if study.has_state_space else None
     P = tuning_frd(study.tuning_plant_frd(), abcd, fs)
-    result = design_controllers(P, settings, abcd)
+    known = None
+    if abcd is None and cfg.get("coefficients"):  # measured data: the controllers they were taken with
+        from casapeak.plant_recipe import coefficient_controllers
+
+        known = coefficient_controllers(study)
+    if objective == "window":
+        result, reference = _window_design(study, P, settings, abcd)
+    else:
+        result, reference = design_controllers(P, replace(settings, objective=objective), abcd,
+                                               reference=known), None
     study.tuning_details = {a: {**row, "closed_loop": result.stability, "tuning_grid_hz": [float(P.freq_hz[0]),
                                                                                            float(P.freq_hz[-1])]}
                             for a, row in result.axes.items()}
+    if reference is not None:
+        study.tuning_details[reference["axis"]]["window_reference"] = reference
     return ControllerSet(result.controllers.controllers, list(study.recipe.outputs))
+
+
+def _window_design(study, P, settings: DesignedSettings, abcd):
+    """The window objective (:mod:`casapeak.controllers.designed_window`): the integral-gain answer
+    first, the study's scan with it (the reference record), then the scanned axis tuned again with
+    the predicted window error as objective and choice criterion (the other axes keep the
+    integral gain). Returns the result and the reference's summary."""
+    from casapeak.controllers.designed_window import reference_record, window_target
+
+    axis = study.recipe.scan.axis
+    first = design_controllers(P, replace(settings, objective="integral"), abcd)
+    if axis not in first.axes:
+        raise ConfigError(f"controllers.designed_objective = 'window': the scanned axis {axis!r} is not one of "
+                          f"the loop's axes {list(first.axes)}")
+    i = list(P.outputs).index(axis)
+    c_old = first.controllers.controllers[axis]
+    L_old = P.response[i, i] * c_old.frequency_response(P.omega)
+    t, e, axes, window = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
+    target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window, _plant_at(P, abcd, i),
+                           c_old.frequency_response)
+    result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
+    chosen = result.controllers.controllers[axis]
+    reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old,
+                 "reference_gains": first.axes[axis]["parameters"],
+                 "predicted_p2p_chosen": target.predicted_p2p(chosen.frequency_response),
+                 "note": "the reference record: the study's scan with the integral-gain answer; the window "
+                         "objective minimises its predicted error energy, the candidates are ranked by the "
+                         "predicted peak-to-peak (casapeak.controllers.designed_window)"}
+    return result, reference
+
+
+def _plant_at(P, abcd, i: int):
+    """``P_ii(j w)`` at any frequencies: from the state space with the loop delay, else
+    interpolated on ``P``'s grid (real and imaginary parts in log frequency, held outside)."""
+    from casapeak.frd import FRD
+    from casapeak.loop import LOOP_DELAY_S
+
+    if abcd is not None:
+        A, B, C, D = (np.asarray(abcd[x], dtype=float) for x in ("A", "B", "C", "D"))
+
+        def at(w):
+            return FRD.from_state_space(A, B[:, [i]], C[[i]], D[np.ix_([i], [i])], np.asarray(w, dtype=float),
+                                        input_delay_s=LOOP_DELAY_S).response[0, 0]
+        return at
+    x, h = np.log(P.omega), P.response[i, i]
+
+    def interp(w):
+        xw = np.log(np.asarray(w, dtype=float))
+        return np.interp(xw, x, h.real) + 1j * np.interp(xw, x, h.imag)
+    return interp

@@ -1,0 +1,344 @@
+"""The scanned axis's window error as the objective of preset "designed" (``controllers.designed_objective = "window"``).
+
+The peak filters' window condition (:mod:`casapeak.design.window`) predicts the window error for
+new filters from a record measured without them. For new *controllers* the record is one
+measured with other controllers ``C_old``; eq. (30) generalised to a change of the loop ``L_old
+-> L_new`` of the scanned axis (diagonal loops, the other axes unchanged) reads, per frequency,
+
+    e_new = (1 + L_old) / (1 + L_new) e_old.
+
+Two uses of it, both on the scanned axis only:
+
+- the **objective** (smooth): the window's error energy predicted on the tuning grid,
+  ``J(L) = sum_k W_k / |1 + L(j w_k)|^2`` with ``W_k = sum |E_old(f_b)|^2 |1 + L_old(j 2 pi f_b)|^2``
+  over the window's DFT bins ``f_b`` nearest to ``w_k`` (Parseval: the energy of the window's
+  samples, its steady-state part). ``W`` is fixed data, so ``J`` is a smooth function of the
+  loop's real and imaginary parts; IPOPT minimises it, and the convex-concave procedure of
+  :mod:`casapeak.controllers.designed_cccp` majorises it (``|1 + L| >= t`` with ``t`` the
+  tangent-plane bound, ``1/t^2`` convex for ``t > 0``);
+- the **choice criterion** among the solvers' candidate answers (and the start point): the
+  window's predicted peak-to-peak, the record put through ``(1 + L_old)/(1 + L_new)`` in time
+  (zero-padded DFT of the whole record from the scan's start, so that the acceleration's
+  transient is carried through the new loop). The ratio is evaluated at the DFT bins themselves
+  from the plant's and the controllers' responses there (the DC bin at a thousandth of the bin
+  spacing: the limit ``ki_old / ki_new`` of two loops with integral action); interpolating it from
+  the tuning grid instead is not enough: the acceleration's error (~300 um on the springs plant
+  ``fmus/twomass_fmi2.fmu`` against ~2 um in the window) leaks microns into the window through the
+  smallest error of the ratio below the grid. The wrap-around of the circular product is that of
+  the ratio's impulse response beyond the record's length, negligible for a new closed loop that
+  settles within the record.
+
+The reference record comes from a scan (the study's own experiment, :func:`casapeak.study.context.scan_call`)
+with the controllers of the integral-gain objective, which are designed first: the window objective
+costs one more tuning and one scan.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from casapeak.exceptions import ConfigError, DataError, DimensionError
+
+__all__ = ["WindowTarget", "window_target", "reference_record"]
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass
+class WindowTarget:
+    """The scanned axis's reference record and the data of both uses (module docstring).
+
+    Attributes
+    ----------
+    axis : str
+    omega : ndarray (K,)
+        The tuning grid, rad/s.
+    return_old : ndarray of complex (K,)
+        ``1 + L_old`` on the tuning grid.
+    weight : ndarray (K,)
+        ``W_k`` of the objective, m^2 (rad^2) per grid point.
+    record : ndarray (N,)
+        The axis's error with ``C_old`` from the scan's start, m (rad).
+    dt_s : float
+        Sample period, s.
+    window : slice
+        The constant-velocity window's samples in ``record``.
+    plant_bins : ndarray of complex (n_fft // 2 + 1,)
+        ``P_ii`` (loop delay included) at :attr:`omega_bins`.
+    controller_old_bins : ndarray of complex (n_fft // 2 + 1,)
+        ``C_old`` at :attr:`omega_bins`.
+    lines_hz : tuple of float
+        Disturbance lines left to the peak filters: the criterion is the peak-to-peak of the window
+        with their sines removed (least squares, :meth:`line_free`); empty: the whole error.
+    """
+
+    axis: str
+    omega: np.ndarray = field(repr=False)
+    return_old: np.ndarray = field(repr=False)
+    weight: np.ndarray = field(repr=False)
+    record: np.ndarray = field(repr=False)
+    dt_s: float
+    window: slice
+    plant_bins: np.ndarray = field(repr=False, default=None)
+    controller_old_bins: np.ndarray = field(repr=False, default=None)
+    lines_hz: tuple = ()
+
+    def __post_init__(self):
+        self._E = np.fft.rfft(self.record, self.n_fft)
+        if self.plant_bins is None or self.plant_bins.shape != self._E.shape:
+            raise DimensionError(f"window objective: the plant at the {self._E.size} DFT bins is needed")
+
+    @property
+    def n_fft(self) -> int:
+        """The zero-padded transform's length (at least twice the record)."""
+        return bins_length(self.record.size)
+
+    @property
+    def omega_bins(self) -> np.ndarray:
+        """The DFT bins' frequencies, rad/s (the DC bin at a thousandth of the spacing, module docstring)."""
+        return omega_bins(self.record.size, self.dt_s)
+
+    @property
+    def p2p_old(self) -> float:
+        """Peak-to-peak of the record in the window (with ``C_old``), m (rad)."""
+        return float(np.ptp(self.record[self.window]))
+
+    def energy(self, L) -> float:
+        """The objective ``J(L) = sum W_k / |1 + L_k|^2`` (module docstring), m^2.
+
+        Parameters
+        ----------
+        L : ndarray of complex (K,)
+            The new loop on the tuning grid.
+        """
+        return float(np.sum(self.weight / np.abs(1.0 + np.asarray(L)) ** 2))
+
+    def predicted_window(self, controller) -> np.ndarray:
+        """The window's samples predicted for the new controller (module docstring), m (rad).
+
+        Parameters
+        ----------
+        controller : callable(omega) -> complex ndarray
+            ``C_new(j w)`` (an :class:`~casapeak.controllers.AxisController`'s ``frequency_response``).
+        """
+        C = np.asarray(controller(self.omega_bins), dtype=complex)
+        if C.shape != self._E.shape:
+            raise DimensionError(f"window prediction: the controller's response must have shape {self._E.shape}; "
+                                 f"got {C.shape}")
+        q = (1.0 + self.plant_bins * self.controller_old_bins) / (1.0 + self.plant_bins * C)
+        e = np.fft.irfft(self._E * q, self.n_fft)[: self.record.size]
+        return e[self.window]
+
+    def predicted_p2p(self, controller) -> float:
+        """Peak-to-peak of :meth:`predicted_window` with the lines removed (:meth:`line_free`), m (rad).
+
+        Parameters
+        ----------
+        controller : callable(omega) -> complex ndarray
+            ``C_new(j w)``.
+        """
+        return float(np.ptp(self.line_free(self.predicted_window(controller))))
+
+    def line_projector(self, samples=None) -> np.ndarray:
+        """``I - A (A^T A)^-1 A^T``, ``A`` the sines and cosines of :attr:`lines_hz` at the window's
+        ``samples`` (default all): what is left of a window after the least-squares fit of the lines.
+
+        Parameters
+        ----------
+        samples : ndarray of int, optional
+            Indices in the window.
+        """
+        n = np.arange(self.n_window) if samples is None else np.asarray(samples)
+        if not self.lines_hz:
+            return np.eye(n.size)
+        t = n * self.dt_s
+        A = np.column_stack([f(TWO_PI * fl * t) for fl in self.lines_hz for f in (np.sin, np.cos)])
+        Q, _ = np.linalg.qr(A)
+        return np.eye(n.size) - Q @ Q.T
+
+    def line_free(self, window_samples) -> np.ndarray:
+        """A window's samples with the lines' sines removed (least squares); unchanged without lines.
+
+        Parameters
+        ----------
+        window_samples : ndarray (n_window,)
+        """
+        x = np.asarray(window_samples, dtype=float)
+        if not self.lines_hz:
+            return x
+        return self.line_projector() @ x
+
+    def nlp_terms(self, fixed_bins, start_controller, f_max_hz: float = 300.0, max_samples: int = 400) -> dict:
+        """The window's samples as a smooth function of the new loop, for IPOPT's objective.
+
+        ``e_j = sum_b (Ac_jb Re X_b - As_jb Im X_b) + offset_j`` with ``X_b = E_b (1 + L_old,b) /
+        (1 + G_b C_b)`` over the bins below ``f_max_hz`` (the inverse real DFT written out: cosines
+        and sines), at most ``max_samples`` window samples (evenly decimated); ``offset`` is what the
+        bins above ``f_max_hz`` add with the start's controller (exact at the start; there both
+        loops are small and the ratio near 1).
+
+        Parameters
+        ----------
+        fixed_bins : ndarray of complex (n_bins,)
+            The loop's fixed part at :attr:`omega_bins` (the plant times the notches).
+        start_controller : callable(omega) -> complex ndarray
+            The full controller at the start point.
+        f_max_hz : float
+            Highest bin carried as a variable term, Hz.
+        max_samples : int
+            Window samples at most.
+
+        Returns
+        -------
+        dict
+            ``omega`` (rad/s), ``G`` (complex), ``X_old`` (``E (1 + L_old)``, complex), ``Ac``,
+            ``As`` (n_samples, n_kept), ``offset`` (n_samples,), ``samples`` (indices in the window),
+            ``start`` (the samples at the start); with :attr:`lines_hz` the lines' sines are removed
+            from every term (:meth:`line_projector` at the samples).
+        """
+        wb = self.omega_bins
+        keep = np.nonzero(wb <= TWO_PI * f_max_hz)[0]
+        step = max(1, int(math.ceil(self.n_window / max_samples)))
+        n_idx = np.arange(self.window.start, self.window.stop, step)
+        c = np.where(keep == 0, 1.0, 2.0) / self.n_fft
+        theta = TWO_PI * np.outer(n_idx, keep) / self.n_fft
+        Ac, As = np.cos(theta) * c, np.sin(theta) * c
+        X_old = self._E * (1.0 + self.plant_bins * self.controller_old_bins)
+        full = self.predicted_window(start_controller)[(n_idx - self.window.start)]
+        C0 = np.asarray(start_controller(wb[keep]), dtype=complex)
+        X0 = X_old[keep] / (1.0 + self.plant_bins[keep] * C0)   # the full controller on the plant alone
+        low = Ac @ X0.real - As @ X0.imag
+        # the lines' sines removed (a linear map of the samples)
+        proj = self.line_projector(n_idx - self.window.start)
+        return {"omega": wb[keep], "G": fixed_bins[keep], "X_old": X_old[keep], "Ac": proj @ Ac, "As": proj @ As,
+                "offset": proj @ (full - low), "samples": n_idx - self.window.start, "start": proj @ full}
+
+    @property
+    def n_window(self) -> int:
+        """Samples in the window."""
+        return self.window.stop - self.window.start
+
+
+def bins_length(n: int) -> int:
+    """The zero-padded DFT length for a record of ``n`` samples: the power of two >= ``2 n``.
+
+    Parameters
+    ----------
+    n : int
+        Samples in the record.
+    """
+    return int(2 ** math.ceil(math.log2(2 * n)))
+
+
+def omega_bins(n: int, dt_s: float) -> np.ndarray:
+    """The DFT bins of :func:`bins_length`, rad/s, the DC bin at a thousandth of the spacing.
+
+    Parameters
+    ----------
+    n : int
+        Samples in the record.
+    dt_s : float
+        Sample period, s.
+    """
+    f = np.fft.rfftfreq(bins_length(n), dt_s)
+    f[0] = 1e-3 * f[1]
+    return TWO_PI * f
+
+
+def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old, lines_hz=()) -> WindowTarget:
+    """The :class:`WindowTarget` of ``axis`` from a record measured with the loop ``L_old``.
+
+    Parameters
+    ----------
+    axis : str
+        The scanned axis.
+    omega : array_like (K,)
+        The tuning grid, rad/s, increasing.
+    L_old : array_like of complex (K,)
+        The scanned axis's loop with the record's controllers on the grid.
+    t_s : array_like (N,)
+        Uniform time base of the record, s.
+    e : array_like (N,)
+        The scanned axis's error, m (rad).
+    t_window_s : (float, float)
+        The constant-velocity window, s.
+    plant : callable(omega) -> complex ndarray
+        The scanned axis's ``P_ii(j w)`` with the loop delay, at any frequencies (rad/s).
+    controller_old : callable(omega) -> complex ndarray
+        The record's controller ``C_old(j w)``.
+    lines_hz : sequence of float
+        Disturbance lines left to the peak filters (:attr:`WindowTarget.lines_hz`), Hz.
+    """
+    w = np.asarray(omega, dtype=float)
+    L_old = np.asarray(L_old, dtype=complex)
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(e, dtype=float)
+    if w.ndim != 1 or L_old.shape != w.shape:
+        raise DimensionError(f"window objective: L_old must have the grid's shape {w.shape}; got {L_old.shape}")
+    if t.ndim != 1 or x.shape != t.shape or t.size < 16:
+        raise DimensionError(f"window objective: the record and its time base must be 1-D of one length >= 16; "
+                             f"got {x.shape} and {t.shape}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(L_old))):
+        raise DataError("window objective: the record or the reference loop holds NaN/inf")
+    dt = float(t[1] - t[0])
+    idx = np.nonzero((t >= t_window_s[0] - 0.5 * dt) & (t <= t_window_s[1] + 0.5 * dt))[0]
+    if idx.size < 16:
+        raise DataError(f"window objective: the window {tuple(t_window_s)} s holds {idx.size} samples; expected >= 16")
+    window = slice(int(idx[0] - 0), int(idx[-1] + 1))
+    # the objective's weight: the window's DFT power times |1 + L_old|^2 (the disturbance seen by
+    # the loop), each bin added to the nearest grid point in log frequency; the mean is left out
+    # (a constant offset has no peak-to-peak)
+    seg = x[window] - np.mean(x[window])
+    spec = np.fft.rfft(seg)
+    f = np.fft.rfftfreq(seg.size, dt)[1:]
+    power = (np.abs(spec[1:]) ** 2) * (2.0 / seg.size ** 2)
+    lw = np.log(w / TWO_PI)
+    ret_bins = 1.0 + (np.interp(np.log(f), lw, L_old.real) + 1j * np.interp(np.log(f), lw, L_old.imag))
+    k = np.clip(np.searchsorted(lw, np.log(f)), 1, w.size - 1)
+    k = np.where(np.abs(np.log(f) - lw[k - 1]) < np.abs(np.log(f) - lw[k]), k - 1, k)
+    weight = np.bincount(k, weights=power * np.abs(ret_bins) ** 2, minlength=w.size)
+    wb = omega_bins(x.size, dt)
+    return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window,
+                        np.asarray(plant(wb), dtype=complex), np.asarray(controller_old(wb), dtype=complex),
+                        tuple(float(f) for f in lines_hz))
+
+
+def reference_record(study, controllers, crossover_hz: float):
+    """The study's scan (:func:`casapeak.study.context.scan_call`) run with ``controllers``: ``(t_s,
+    error (n_axes, N), axes, window (s))``.
+
+    Parameters
+    ----------
+    study : casapeak.pipeline.Study
+        The running study (its controllers stage not yet written).
+    controllers : ControllerSet
+        The reference controllers ``C_old``.
+    crossover_hz : float
+        The scanned axis's crossover with them, Hz (the settle time ``auto`` is resolved from it,
+        as :func:`casapeak.study.context.scan_setup` does from the controllers stage).
+    """
+    from casapeak.scan import run_scan
+    from casapeak.study.context import fmu_work, scan_call
+
+    sc_cfg = study.config.scan
+    if sc_cfg.source != "fmu" or not sc_cfg.enabled:
+        raise ConfigError("controllers.designed_objective = 'window' needs a scan of the FMU (scan.source = 'fmu', "
+                          f"scan.enabled = true) for its reference record; got scan.source = {sc_cfg['source']!r}, "
+                          f"enabled = {sc_cfg['enabled']!r}: use 'integral' or 'crossover' here")
+    recipe = study.recipe
+    sc = recipe.scan
+    if sc.settle_s is None:
+        # the controllers stage is not written yet: the settle time from these controllers' crossover
+        sc = dataclasses.replace(sc, settle_s=min(sc.settle_for(float(crossover_hz)), 0.5 * sc.constant_velocity_s))
+        study.recipe = dataclasses.replace(recipe, scan=sc)
+    try:
+        setpoint, kwargs = scan_call(study)
+        kwargs["progress"] = False
+        res = fmu_work(study, run_scan, study.fmu_path, controllers, setpoint, **kwargs)
+    finally:
+        study.recipe = recipe
+    return res.t_s, res.error, list(res.axes), tuple(float(v) for v in res.constant_velocity_window)
