@@ -109,39 +109,10 @@ class Section:
         """The section as a plain dict, key -> value (lists and dicts, as in the TOML)."""
         return {f.name: thaw(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
-    def __getitem__(self, key: str) -> Any:
-        """TRANSITIONAL, read-only: ``section["key"]`` as ``section.key``.
-
-        Kept only for the stage code (``casapeak/pipeline.py``, ``casapeak/verification.py``,
-        ``casapeak/robust_study.py``, ``casapeak/study/``) that still reads the configuration as
-        a nested dict; it goes once that code reads attributes. New code reads ``section.key``.
-
-        Parameters
-        ----------
-        key : str
-            A key of this section.
-        """
-        if key not in self.__dataclass_fields__:
-            raise KeyError(key)
-        return getattr(self, key)
-
-    def get(self, key: str, default: Any = None) -> Any:
-        """TRANSITIONAL, read-only: ``section.get("key", default)``, for the same stage code as
-        :meth:`__getitem__` (every key is present in a validated section).
-
-        Parameters
-        ----------
-        key : str
-            A key of this section.
-        default : object, optional
-            Returned for a key the section does not have.
-        """
-        return getattr(self, key) if key in self.__dataclass_fields__ else default
-
 
 class StudyConfigBase:
-    """What :class:`casapeak.config.StudyConfig` (whose section fields are generated) shares with
-    nothing of the schema: its plain dict and the transitional item access."""
+    """What :class:`casapeak.config.StudyConfig` (whose section fields are generated) has beyond
+    its sections: its plain dict. No item access: a validated configuration is read by attribute."""
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """The configuration as a plain nested dict ``{section: {key: value}}``.
@@ -151,19 +122,3 @@ class StudyConfigBase:
         """
         return {f.name: getattr(self, f.name).to_dict() for f in dataclasses.fields(self)}
 
-    def __getitem__(self, section: str) -> Section:
-        """TRANSITIONAL, read-only: ``config["section"]`` as ``config.section``.
-
-        Kept only for the stage code (``casapeak/pipeline.py``, ``casapeak/verification.py``,
-        ``casapeak/robust_study.py``, ``casapeak/study/``) that still reads the configuration as
-        a nested dict; it goes once that code reads attributes. New code reads
-        ``config.section.key``.
-
-        Parameters
-        ----------
-        section : str
-            A section of the configuration.
-        """
-        if section not in self.__dataclass_fields__:
-            raise KeyError(section)
-        return getattr(self, section)

@@ -23,10 +23,6 @@ from casapeak.exceptions import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 
-#: Files that still read ``config["section"]["key"]`` through the transitional ``__getitem__``
-#: (the stage code, moving into casapeak/study/); every other module reads attributes.
-TRANSITIONAL = {"casapeak/pipeline.py", "casapeak/verification.py", "casapeak/robust_study.py"}
-TRANSITIONAL_FOLDERS = ("casapeak/study/",)
 
 
 @pytest.fixture(scope="module")
@@ -134,13 +130,14 @@ def test_design_settings_and_filter_specs_come_from_the_design_section():
     assert len(c.filter_specs(6.67, 500.0, harmonics=1)) == 1
 
 
-def test_the_transitional_item_access_reads_only():
+def test_a_validated_config_is_read_by_attribute_only():
     c = validate({})
-    assert c["grid"]["n"] == c.grid.n and c["scan"].get("axis") == "x"
-    with pytest.raises(KeyError):
-        c["grdi"]
+    with pytest.raises(TypeError):          # no item access: a dict-style read is a bug, not a fallback
+        c["grid"]
     with pytest.raises(TypeError):
-        c["grid"]["n"] = 3
+        c.grid["n"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.grid.n = 3
 
 
 def _item_reads(root: Path) -> list[str]:
@@ -149,8 +146,6 @@ def _item_reads(root: Path) -> list[str]:
     found = []
     for path in sorted((root / "casapeak").rglob("*.py")):
         rel = path.relative_to(root).as_posix()
-        if rel in TRANSITIONAL or rel.startswith(TRANSITIONAL_FOLDERS):
-            continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if not (isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant)
                     and isinstance(node.slice.value, str)):
@@ -163,7 +158,7 @@ def _item_reads(root: Path) -> list[str]:
     return found
 
 
-def test_casapeak_reads_the_config_by_attribute_outside_the_stage_code(tmp_path):
+def test_casapeak_reads_the_config_by_attribute(tmp_path):
     # the check itself must see such a read: a module written with one is reported
     (tmp_path / "casapeak").mkdir()
     (tmp_path / "casapeak" / "bad.py").write_text('def f(config):\n    return config["grid"]["n"]\n')
