@@ -246,7 +246,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
     "solvers": {
         "nlp": Field(bool, True, "solve the exact NLP with IPOPT"),
         "cccp": Field(bool, True, "solve by the paper's CCCP (cvxpy + Clarabel)"),
-        "multistart": Field(int, 5, "IPOPT starts when the default start fails", minimum=1, maximum=100),
+        "multistart": Field(int, 5, "IPOPT's starts in all when the paper's start fails (both solvers also run "
+                                             "from the box's corners and the global check's best point)", minimum=1,
+                            maximum=100),
     },
     "robust": {
         "plants": Field(list, [], "more plants for one robust filter: {name, fmu = path (default plant.fmu), "

@@ -431,3 +431,20 @@ def test_recipe_offers_harmonics_of_the_peak_frequency():
         harmonic_filters(6.665, 80, f_max_hz=500.0)
     with pytest.raises(SpecificationError, match="positive number of Hz"):
         harmonic_filters(float("nan"), 2)
+
+
+def test_the_configured_fallback_starts_reach_ipopt(monkeypatch):
+    # solvers.multistart of the study config is IPOPT's number of starts when the paper's start
+    # fails: design_axis must hand it to the solver's run from the paper's start
+    from casapeak.design.nlp import NLPSolver
+
+    seen = []
+    original = NLPSolver.solve
+
+    def recording(self, *args, **kwargs):
+        seen.append(kwargs.get("multistart"))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(NLPSolver, "solve", recording)
+    design_axis(analytic_axis(), solvers=("ipopt",), multistart=(), restart=False, nlp_fallback_starts=3)
+    assert seen[0] == 3

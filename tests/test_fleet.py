@@ -363,17 +363,21 @@ def test_fleet_with_infeasible_robust_design_keeps_the_variant_designs(fleet_run
 
 
 # --- lost workers ----------------------------------------------------------------------------------
-def _kill_worker_running(client, needle: str, when=lambda: True, timeout_s: float = 120.0) -> int:
-    """SIGKILL the worker process that holds a task whose key contains ``needle``; its pid."""
+def _kill_worker_running(client, *needles: str, when=lambda: True, timeout_s: float = 120.0) -> int:
+    """SIGKILL the worker process that holds a task whose key contains every one of ``needles``; its pid.
+
+    Every needle, not any: a killed worker also loses the other variants' finished tasks, which Dask
+    then runs again under a ``-try2`` key of their own, so ``-try2`` alone can name the wrong variant.
+    """
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for address, keys in client.processing().items():
-            if any(needle in str(k) for k in keys) and when():
+            if any(all(n in str(k) for n in needles) for k in keys) and when():
                 pid = client.run(os.getpid, workers=[address])[address]
                 os.kill(pid, signal.SIGKILL)
                 return pid
         time.sleep(0.05)
-    raise AssertionError(f"no task {needle!r} started within {timeout_s} s")
+    raise AssertionError(f"no task with {needles!r} started within {timeout_s} s")
 
 
 def _run_in_thread(fleet, out, client):
@@ -424,7 +428,7 @@ def test_worker_lost_twice_records_the_variant_as_failed(client, tmp_path):
     fleet = fleet_from_dict(small_fleet([TRAINING[1]]))
     thread, box = _run_in_thread(fleet, tmp_path, client)
     _kill_worker_running(client, "fleet-study-heavy-")
-    _kill_worker_running(client, "-try2")
+    _kill_worker_running(client, "fleet-study-heavy-", "-try2")
     thread.join(300)
     assert "error" not in box, box.get("error")
     (row,) = box["result"].variants

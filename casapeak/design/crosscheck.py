@@ -754,13 +754,13 @@ def _multistart(runs: _SolverRuns, name: str, solve, starts: list[tuple[np.ndarr
 
 
 def _run_ipopt(ap: AxisProblem, ns: NLPSolver, sc: ParameterScan, q_known: np.ndarray, a_known: float, tol: float,
-               restart: bool, starts: list[tuple[np.ndarray, str]] = ()) -> _SolverRuns:
+               restart: bool, starts: list[tuple[np.ndarray, str]] = (), fallback_starts: int = 5) -> _SolverRuns:
     """IPOPT from the paper's start (no start from the scan: this run must be independent of
-    it), then, with ``restart``, from the dense scan's best point when it ended more than ``tol``
+    it; when it fails, up to ``fallback_starts`` of the solver's own default starts in all), then, with ``restart``, from the dense scan's best point when it ended more than ``tol``
     below the best alpha known, then from each of ``starts`` (the multistart, ``runs.multistart``)."""
     runs = _SolverRuns()
     try:
-        runs.paper_start = runs.best = ns.solve(always_multistart=False)
+        runs.paper_start = runs.best = ns.solve(multistart=fallback_starts, always_multistart=False)
     except SolverError as err:
         runs.errors.append(err)
         runs.notes.append(f"IPOPT from the paper's start failed: {err}")
@@ -977,7 +977,8 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
                 solvers: tuple[str, ...] = ("ipopt", "cccp"), scan_kwargs: dict | None = None,
                 nlp_solver: NLPSolver | None = None, cccp_solver: CCCPSolver | None = None,
                 restart: bool = True, local_scan_kwargs: dict | None = None,
-                global_kwargs: dict | None = None, multistart: tuple[str, ...] | None = None) -> AxisDesign:
+                global_kwargs: dict | None = None, multistart: tuple[str, ...] | None = None,
+                nlp_fallback_starts: int = 5) -> AxisDesign:
     """Design one axis with both solvers and cross-check them (see module docstring).
 
     Each solver runs first from the paper's start; those two runs are the independent ones
@@ -1018,6 +1019,9 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
         the global check's best point), each run a labelled restart, the best kept; default
         :data:`MULTISTART_SOLVERS` (both; ``()`` turns it off). Each start costs one solve: a
         free ``w0`` doubles the corners.
+    nlp_fallback_starts : int
+        IPOPT's starts in all when the paper's start fails (``solvers.multistart`` of the study
+        configuration; :meth:`casapeak.design.nlp.NLPSolver.solve`).
     """
     _check_design_arguments(tie_break, solvers)
     multistart = MULTISTART_SOLVERS if multistart is None else tuple(multistart)
@@ -1042,7 +1046,7 @@ def design_axis(problem: AxisProblem, tie_break: str = "max_alpha", near_tol: fl
     if "ipopt" in solvers:
         t0 = time.perf_counter()        # with the solver's build when this axis has none yet
         ipopt_runs = _run_ipopt(ap, ap.solver("ipopt", NLPSolver, nlp_solver), sc, q_known, a_known, tol, restart,
-                                starts if "ipopt" in multistart else [])
+                                starts if "ipopt" in multistart else [], nlp_fallback_starts)
         timings["ipopt"] = time.perf_counter() - t0
     if "cccp" in solvers:
         t0 = time.perf_counter()

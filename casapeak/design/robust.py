@@ -264,7 +264,8 @@ def price_of_robustness(config: dict, inputs: dict, filters: dict, designs: dict
                      "robust_filter_alpha_own_d": float(a_star) if stable else 0.0}
             if config.robust.own_designs:
                 try:
-                    own = design(problem, tie_break=config.design.tie_break, solvers=solver_names(config))[axis]
+                    own = design(problem, tie_break=config.design.tie_break, solvers=solver_names(config),
+                                 nlp_fallback_starts=config.solvers.multistart)[axis]
                     entry["own_alpha"] = float(own.chosen["alpha"])
                     entry["own_filters"] = own.chosen["params"]
                     entry["price_of_robustness"] = entry["robust_alpha"] / entry["own_alpha"]

@@ -139,7 +139,8 @@ def design_robust(inputs: dict[str, dict], config: dict, peak_frequency_hz="auto
     solvers = solver_names(config)
     result = RobustDesign(status="designed", training=names, peak_frequency_hz=f0)
     try:
-        designs = design(problem, tie_break=config.design.tie_break, solvers=solvers)
+        designs = design(problem, tie_break=config.design.tie_break, solvers=solvers,
+                         nlp_fallback_starts=config.solvers.multistart)
     except InfeasibleError as err:
         diag = diagnose_infeasible(inputs, config, problem)
         culprits = sorted({v for d in diag.values() for v in d["culprits"]})

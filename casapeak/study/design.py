@@ -56,7 +56,8 @@ def stage_design(study: Study) -> tuple[dict, dict]:
     extra_hz: list[float] = []
     for _ in range(MAX_GRID_REFINEMENTS + 1):
         problem = DesignProblem(P, C, d_abs, filters, settings, metadata=metadata)
-        designs = design(problem, tie_break=dc.tie_break, solvers=solvers)
+        designs = design(problem, tie_break=dc.tie_break, solvers=solvers,
+                         nlp_fallback_starts=study.config.solvers.multistart)
         if dc.window_condition:
             _judge_in_window(study, problem, designs)
         dense = _dense_check(study, problem, designs)
@@ -148,7 +149,8 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
     def design_set(freqs):
         specs = {axis: [PeakFilterSpec(float(f), **options) for f in freqs]}
         problem = DesignProblem(P, C, d_abs, specs, settings, metadata={"frd_source": dc.frd_source})
-        designs = design(problem, tie_break=dc.tie_break, solvers=solvers)
+        designs = design(problem, tie_break=dc.tie_break, solvers=solvers,
+                         nlp_fallback_starts=study.config.solvers.multistart)
         _judge_in_window(study, problem, designs)
         return designs[axis], designs[axis].window
 

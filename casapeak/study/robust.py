@@ -137,7 +137,8 @@ def stage_robust_design(study: Study, studies: dict) -> tuple[dict, dict]:
                                  metadata={"frd_source": dc.frd_source,
                                            "disturbance": config.robust.disturbance})
     try:
-        designs = design(problem, tie_break=dc.tie_break, solvers=solver_names(config))
+        designs = design(problem, tie_break=dc.tie_break, solvers=solver_names(config),
+                         nlp_fallback_starts=config.solvers.multistart)
     except InfeasibleError as err:
         try:
             diagnosis = "; ".join(d["explanation"] for d in diagnose_infeasible(inputs, config, problem).values())
