@@ -1,6 +1,9 @@
-"""Shared test set-up: FMUs built once per test session, and one small study run on the shipped stage FMU."""
+"""Shared test set-up: FMUs built once per test session, one small study run on the shipped stage FMU and one
+on a stranger's 2x2 plant, each also with its report written once for the tests that only read it."""
 
 from __future__ import annotations
+
+import shutil
 
 import pytest
 
@@ -47,3 +50,26 @@ def stranger_study(tmp_path_factory):
                                                                            "constant_velocity_s = 0.6"))
     assert main(["design", str(cfg), "--out", str(folder / "run"), "--no-progress", "--no-report"]) == 0
     return folder / "run"
+
+
+def _reported_copy(folder, tmp_path_factory, name):
+    """A copy of the results folder ``folder`` with its HTML report (figures drawn once per session)."""
+    from casapeak.report.study_report import study_report
+
+    copy = tmp_path_factory.mktemp(name) / "run"
+    shutil.copytree(folder, copy)
+    study_report(copy)
+    return copy
+
+
+@pytest.fixture(scope="session")
+def small_report(small_study, tmp_path_factory):
+    """:func:`small_study` with its report (``report.html``, ``figures/``), for tests that only read it: a test
+    that changes the folder copies it first."""
+    return _reported_copy(small_study, tmp_path_factory, "small_report")
+
+
+@pytest.fixture(scope="session")
+def stranger_report(stranger_study, tmp_path_factory):
+    """:func:`stranger_study` with its report, for tests that only read it (copy it to change it)."""
+    return _reported_copy(stranger_study, tmp_path_factory, "stranger_report")

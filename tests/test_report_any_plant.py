@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import tomllib
 from pathlib import Path
 
@@ -24,7 +23,7 @@ from casapeak.report.numbers import number
 from casapeak.report.plant_facts import UNIT_DECLARED, UNIT_STAGE_NAME, UNIT_UNKNOWN, plant_facts
 from casapeak.report.study_figures import bode_cell_in, figure_specs, axis_loops
 from casapeak.report.run_files import read_run
-from casapeak.report.study_report import PAPER_OWN_STAGE, study_report
+from casapeak.report.study_report import PAPER_OWN_STAGE
 from tests.plant_factory import PLANT_2X2
 
 #: Words that belong to the shipped stage only (its names, its notes, the paper's Table 1 columns).
@@ -55,11 +54,8 @@ def _table(html: str, caption_start: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def chain2_run(stranger_study, tmp_path_factory):
-    folder = tmp_path_factory.mktemp("report_chain2") / "R"
-    shutil.copytree(stranger_study, folder)
-    study_report(folder)
-    return folder
+def chain2_run(stranger_report):
+    return stranger_report
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +65,11 @@ def twomass_run(tmp_path_factory):
     cfg.write_text((REPO_ROOT / "studies" / "twomass_cs.toml").read_text()
                    .replace('"../fmus/', f'"{REPO_ROOT / "fmus"}/'))
     _reduce(cfg)
+    # the open-loop identification of the plant FRD, reduced: two periods of its 4 s multisine (0.25 Hz
+    # resolution) after 8 s of settling instead of four after 40 s (the report's words are the point here)
+    text = cfg.read_text()
+    assert "periods = 4\n" in text
+    cfg.write_text(text.replace("periods = 4\n", "periods = 2\nopen_loop_settle_s = 8.0\n"))
     code = main(["design", str(cfg), "--out", str(folder / "R"), "--no-progress"])
     # no state space to predict the window with: judged on the FMU afterwards (exit 4 when not improved)
     verdict = json.loads((folder / "R" / "verdict.json").read_text())

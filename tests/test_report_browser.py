@@ -22,7 +22,6 @@ from pathlib import Path
 
 import pytest
 
-from casapeak.report.study_report import study_report
 
 CHROMIUM = next((p for p in (os.environ.get("CASAPEAK_CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium"))
                  if p and Path(p).is_file()), None)
@@ -108,13 +107,14 @@ def _start_chromium(profile: Path) -> tuple[subprocess.Popen, str]:
     pytest.fail("Chromium opened no page target")
 
 
-def test_report_in_headless_chromium(small_study, tmp_path):
-    _check_in_browser(small_study, tmp_path, min_figures=8)
+def test_report_in_headless_chromium(small_report, tmp_path):
+    # the report casapeak.report.study_report wrote for the small study (tests/conftest.py)
+    _check_html_in_browser(small_report / "report.html", tmp_path, min_figures=8)
 
 
-def test_report_of_a_2x2_plant_in_mm_in_headless_chromium(stranger_study, tmp_path):
+def test_report_of_a_2x2_plant_in_mm_in_headless_chromium(stranger_report, tmp_path):
     # a plant that is not the stage: its own names (enc_alpha, drive_beta, ...), a 2x2 Bode matrix
-    _check_in_browser(stranger_study, tmp_path, min_figures=8)
+    _check_html_in_browser(stranger_report / "report.html", tmp_path, min_figures=8)
 
 
 def test_fleet_report_in_headless_chromium(tmp_path):
@@ -148,12 +148,6 @@ def test_nlp_vs_cccp_report_in_headless_chromium(tmp_path):
                                     {"baseline": (drawn.size_in[0], drawn.smallest_text_pt(draw=False))})
     assert "the CCCP as the paper states it reaches it (-0.4 %)" in html.read_text()
     _check_html_in_browser(html, tmp_path, min_figures=1)
-
-
-def _check_in_browser(run: Path, tmp_path: Path, min_figures: int) -> None:
-    folder = tmp_path / "run"
-    shutil.copytree(run, folder)
-    _check_html_in_browser(study_report(folder)[0], tmp_path, min_figures)
 
 
 def _check_html_in_browser(html: Path, tmp_path: Path, min_figures: int) -> None:

@@ -48,12 +48,9 @@ def exported(small_study):
 
 
 @pytest.fixture(scope="module")
-def reported(small_study, tmp_path_factory):
-    """A copy of the small study with its report (figures drawn once for the module's tests)."""
-    folder = tmp_path_factory.mktemp("report") / "run"
-    shutil.copytree(small_study, folder)
-    study_report(folder)
-    return folder
+def reported(small_report):
+    """The small study with its report (tests/conftest.py: drawn once per session, read only here)."""
+    return small_report
 
 
 @pytest.fixture(scope="module")
