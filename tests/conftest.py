@@ -17,11 +17,7 @@ def conformance_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("conformance_fmus")
 
 
-@pytest.fixture(scope="session")
-def small_study(tmp_path_factory):
-    """A complete results folder of a reduced study (200 grid points, 0.6 s at constant velocity, no
-    identification), without a report: the report tests write their own."""
-    folder = tmp_path_factory.mktemp("small_study") / "run"
+def _small_study_config(folder) -> dict:
     cfg = default_config()
     cfg["plant"]["fmu"] = str(SHIPPED_STAGE_FMU)
     cfg["grid"]["n"] = 200
@@ -29,7 +25,21 @@ def small_study(tmp_path_factory):
     cfg["identification"]["enabled"] = False
     cfg["output"]["folder"] = str(folder)
     cfg["output"]["progress"] = False
-    pipeline.run_study(cfg, report=False, log=lambda _msg: None)
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def small_study_config():
+    """``config(folder) -> dict``: the configuration :func:`small_study` ran, writing into ``folder``."""
+    return _small_study_config
+
+
+@pytest.fixture(scope="session")
+def small_study(tmp_path_factory):
+    """A complete results folder of a reduced study (200 grid points, 0.6 s at constant velocity, no
+    identification), without a report (:func:`small_report` has it)."""
+    folder = tmp_path_factory.mktemp("small_study") / "run"
+    pipeline.run_study(_small_study_config(folder), report=False, log=lambda _msg: None)
     return folder
 
 
