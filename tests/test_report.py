@@ -433,50 +433,6 @@ def test_cccp_history_accepts_flat_per_iterate_records(tmp_path):
     read_png(out, 480, 720)
 
 
-def test_table1_rows_percent_change_and_paper_columns():
-    # Arithmetic known answers: 100 (2.93 - 4.65) / 4.65 = -36.99 %; paper y: 100 (8.85 - 8.74) / 8.74 = 1.259 %.
-    from casapeak.report.document import PAPER_TABLE1, percent_change, table1_rows
-
-    headers, rows = table1_rows({"x": {"unit": "m", "before": 4.65e-6,
-                                       "after": {"eq. (30)": 2.93e-6, "time domain": 3.0e-6}},
-                                 "y": {"unit": "m", "before": 8.74e-7, "after": {"eq. (30)": 8.85e-7}}},
-                                PAPER_TABLE1)
-    assert headers == ["axis", "unit", "w/o filter", "w/ filter, eq. (30)", "change, eq. (30) [%]",
-                       "w/ filter, time domain", "change, time domain [%]", "paper w/o", "paper w/",
-                       "paper change [%]"]
-    assert rows[0][4] == pytest.approx(-36.989, abs=1e-3)
-    assert rows[0][6] == pytest.approx(100 * (3.0 - 4.65) / 4.65)
-    assert rows[0][8] is None and rows[0][9] is None  # the paper's x value with the filter is missing
-    assert rows[1][5] is None and rows[1][9] == pytest.approx(1.2586, abs=1e-4)
-    assert percent_change(0.0, 1.0) is None
-
-
-def test_comparison_report_has_both_solvers_margins_verdict_table1_and_figure(tmp_path, loop):
-    from casapeak.report.document import comparison_report
-
-    png = P.error_time(tmp_path / "e.png", np.linspace(0, 1, 50), np.sin(np.arange(50)) * 1e-6, None,
-                       dpi=DPI, figsize_in=(4, 3))
-    rep = comparison_report(
-        "Design run x",
-        provenance={"fmu": "stage6dof.fmu", "fmu_sha256": "0123abcd", "casadi": "3.8.2"},
-        solvers={"NLP (IPOPT)": {"alpha": 941113.0, "rho": 0.0065, "eta": 0.0, "status": "Solve_Succeeded"},
-                 "CCCP": {"alpha": 932000.0, "rho": 0.0064, "eta": 0.0, "status": "converged"}},
-        margins={"NLP (IPOPT)": {"circle (20)": (0.012, 153.2), "sensitivity (22)": (1e-9, 6.67)},
-                 "CCCP": {"circle (20)": (0.013, 153.2), "sensitivity (22)": (0.0097, 6.67)}},
-        verdict={"ok": True, "summary": "alpha agrees within 0.97 %", "messages": ["scan max alpha 9.42e5"]},
-        table1={"x": {"unit": "m", "before": 4.65e-6, "after": {"eq. (30)": 2.93e-6}}},
-        figures=[(png, "e_x(t)")], notes=["Our stage is not the paper's stage."])
-    html_text = rep.write_html(tmp_path / "r.html").read_text(encoding="utf-8")
-    md = rep.write_markdown(tmp_path / "r.md").read_text(encoding="utf-8")
-    for text in (html_text, md):
-        for number in ("941113", "932000", "0.0065", "0.0064", "0.012", "153.2", "1e-09", "0.0097", "4.65e-06",
-                       "2.93e-06", "-37", "0123abcd", "PASSED", "Solve"):
-            assert number in text, number
-    # relative difference of alpha: |941113 - 932000| / 941113 = 0.00968322 (printed with .6g)
-    assert "0.00968322" in md
-    assert "data:image/png;base64," in html_text and "](e.png)" in md
-
-
 def test_rebuild_bracket_from_verdicts_and_from_geometric_midpoints():
     # Hand-worked bisection: the test at 1e7 fails but a certificate lifts alpha_ok to 4e6; the next
     # geometric midpoint sqrt(4e6 * 1e7) reveals it: alpha_ok = a^2 / alpha_ng = 4e6.

@@ -8,7 +8,7 @@ self-contained HTML report; :mod:`casapeak.report.study_report` writes the repor
 folder; :func:`number` is the one number formatter of every table and caption.
 """
 
-from casapeak.report.document import PAPER_FIGURES, PAPER_TABLE1, Report, comparison_report
+from casapeak.report.document import PAPER_FIGURES, PAPER_TABLE1, Report
 from casapeak.report.numbers import number
 from casapeak.report.plots import (
     Plotted,
@@ -29,7 +29,6 @@ __all__ = [
     "PAPER_FIGURES",
     "PAPER_TABLE1",
     "Report",
-    "comparison_report",
     "alpha_profile",
     "bode_matrix",
     "cccp_history",

@@ -8,10 +8,6 @@ key-value lists) and renders them twice:
 - :meth:`Report.write_html`: one HTML file with the PNGs embedded as base64 ``data:`` URIs
   and a small inline style sheet; it can be mailed or archived alone.
 
-:func:`comparison_report` assembles the report of one design run (provenance, both solvers
-side by side, constraint margins, cross-check verdict, Table-1 rows, figures) from plain dicts,
-so it does not depend on the design package's classes.
-
 Both are written atomically (:mod:`casapeak.atomic`). All user text is escaped: control and
 bidirectional characters (U+202E and the like, which would reorder what a reader sees) are spelled
 out as ``\\uXXXX`` (:func:`casapeak.safe_names.visible_text`) in both; in HTML then with
@@ -49,8 +45,7 @@ from casapeak.safe_names import visible_text
 from casapeak.exceptions import DataError, ResultsError
 from casapeak.report.numbers import Formatted
 
-__all__ = ["Report", "format_value", "comparison_report", "side_by_side_rows", "table1_rows", "percent_change",
-           "PAPER_TABLE1", "PAPER_FIGURES"]
+__all__ = ["Report", "format_value", "PAPER_TABLE1", "PAPER_FIGURES"]
 
 _CSS = """
 .verdict { border: 2px solid; border-radius: 4px; padding: .6rem .9rem; margin: 1rem 0; font-weight: 600; }
@@ -517,7 +512,7 @@ def _json_default(obj: Any) -> Any:
     return str(obj)
 
 
-# --- the comparison report of one design run ---------------------------------------------------
+# --- the paper's numbers, beside ours in the study report ---------------------------------------
 #: Paper Table 1 (peak-to-peak error in the constant-velocity region; m or rad). The x value with
 #: the filter is missing from the extracted text; the paper states a reduction of about 37 %.
 PAPER_TABLE1 = {
@@ -543,204 +538,3 @@ PAPER_FIGURES = {
     10: "Paper Fig. 10: power spectra of e_x without and with the filter: the error around 6.67 Hz, the peak "
         "of the spectrum, is reduced.",
 }
-
-
-def percent_change(before: float | None, after: float | None) -> float | None:
-    """``100 (after - before) / before``, %; None when either is missing or ``before`` is zero.
-
-    Parameters
-    ----------
-    before, after : float or None
-        The value without and with the change, in one unit.
-    """
-    if before is None or after is None:
-        return None
-    b, a = float(before), float(after)
-    if b == 0 or not (math.isfinite(a) and math.isfinite(b)):
-        return None
-    return 100.0 * (a - b) / b
-
-
-def side_by_side_rows(columns: Mapping[str, Mapping[str, Any]], relative_difference: bool = True
-                      ) -> tuple[list[str], list[list[Any]]]:
-    """Headers and rows of a table with one column per result and one row per field.
-
-    Fields are taken in first-seen order over all columns; a field a result lacks is None (an
-    em dash).
-
-    Parameters
-    ----------
-    columns : mapping label -> {field: value}
-        One result per column.
-    relative_difference : bool
-        With exactly two columns, a last column gives ``|a - b| / max(|a|, |b|)`` for fields
-        that are numbers in both.
-    """
-    if not isinstance(columns, Mapping) or not columns:
-        raise DataError("side-by-side table needs a non-empty mapping label -> {field: value}")
-    for label, col in columns.items():
-        if not isinstance(col, Mapping):
-            raise DataError(f"column {label!r} must be a mapping field -> value; got {type(col).__name__}")
-    fields: list[str] = []
-    for col in columns.values():
-        fields += [str(k) for k in col if str(k) not in fields]
-    labels = [str(k) for k in columns]
-    with_diff = relative_difference and len(columns) == 2
-    headers = ["quantity", *labels] + (["relative difference"] if with_diff else [])
-    rows = []
-    cols = list(columns.values())
-    for name in fields:
-        values = [next((v for k, v in c.items() if str(k) == name), None) for c in cols]
-        row: list[Any] = [name, *values]
-        if with_diff:
-            a, b = values
-            nums = all(isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-                       for x in (a, b))
-            if nums and max(abs(float(a)), abs(float(b))) > 0:
-                row.append(abs(float(a) - float(b)) / max(abs(float(a)), abs(float(b))))
-            else:
-                row.append(None)
-        rows.append(row)
-    return headers, rows
-
-
-def table1_rows(rows: Mapping[str, Mapping[str, Any]], paper: Mapping[str, Mapping[str, Any]] | None = None
-                ) -> tuple[list[str], list[list[Any]]]:
-    """Headers and rows of the paper's Table 1 with every evaluation and its % change.
-
-    Parameters
-    ----------
-    rows : mapping axis -> {'unit': 'm' or 'rad', 'before': p2p, 'after': {label: p2p, ...}}
-        Peak-to-peak errors in the constant-velocity window without the filter and with it, by
-        each evaluation (e.g. ``{'eq. (30)': ..., 'time domain': ...}``); ``after`` may be a number.
-    paper : mapping like :data:`PAPER_TABLE1`, optional
-        Adds the paper's values (before, after and % change) for the axes it has.
-    """
-    if not isinstance(rows, Mapping) or not rows:
-        raise DataError("table1 needs a non-empty mapping axis -> {'unit', 'before', 'after'}")
-    labels: list[str] = []
-    norm = {}
-    for axis, r in rows.items():
-        if not isinstance(r, Mapping) or "before" not in r or "after" not in r:
-            raise DataError(f"table1[{axis!r}] needs 'before' and 'after' (and 'unit'); got {r!r:.120}")
-        after = r["after"] if isinstance(r["after"], Mapping) else {"with filter": r["after"]}
-        labels += [str(k) for k in after if str(k) not in labels]
-        norm[str(axis)] = (str(r.get("unit", "")), r["before"], {str(k): v for k, v in after.items()})
-    headers = ["axis", "unit", "w/o filter"]
-    for lab in labels:
-        headers += [f"w/ filter, {lab}", f"change, {lab} [%]"]
-    if paper is not None:
-        headers += ["paper w/o", "paper w/", "paper change [%]"]
-    out = []
-    for axis, (unit, before, after) in norm.items():
-        row: list[Any] = [axis, unit, before]
-        for lab in labels:
-            row += [after.get(lab), percent_change(before, after.get(lab))]
-        if paper is not None:
-            p = paper.get(axis, {})
-            row += [p.get("before"), p.get("after"), percent_change(p.get("before"), p.get("after"))]
-        out.append(row)
-    return headers, out
-
-
-def comparison_report(title: str, *, provenance: Mapping[str, Any] | None = None,
-                      settings: Mapping[str, Any] | None = None,
-                      solvers: Mapping[str, Mapping[str, Any]] | None = None,
-                      margins: Mapping[str, Mapping[str, Any]] | None = None,
-                      verdict: str | Mapping[str, Any] | None = None,
-                      table1: Mapping[str, Mapping[str, Any]] | None = None,
-                      paper_table1: Mapping[str, Mapping[str, Any]] | None = PAPER_TABLE1,
-                      figures: Sequence[tuple[str | os.PathLike, str]] = (),
-                      notes: Sequence[str] = ()) -> Report:
-    """The comparison report of one design run, from plain dicts.
-
-    Sections, each only when its data is given: provenance (FMU file and hash, parameters,
-    package versions), settings, both solvers side by side, worst constraint margins, the
-    cross-check verdict, the Table-1 rows, figures, notes. The returned :class:`Report` can be
-    extended before it is written.
-
-    Parameters
-    ----------
-    title : str
-        The report's title.
-    provenance, settings : mapping name -> value
-    solvers : mapping solver label -> {field: value}
-        E.g. ``{'NLP (IPOPT)': {'alpha': ..., 'rho': ..., 'eta': ..., 'iterations': ...,
-        'wall time [s]': ..., 'status': ...}, 'CCCP': {...}}``.
-    margins : mapping solver label -> {constraint: worst margin or (worst margin, freq_hz)}
-        Worst exact margin of each constraint on the full grid (>= 0 means met).
-    verdict : str or mapping
-        The cross-check's verdict; a mapping may carry ``ok`` (bool), ``summary`` (str) and
-        ``messages`` (list of str).
-    table1 : mapping axis -> {'unit', 'before', 'after'}
-        See :func:`table1_rows`.
-    paper_table1 : mapping, optional
-        The paper's values beside ours (default :data:`PAPER_TABLE1`; None leaves them out).
-    figures : sequence of (path, caption)
-    notes : sequence of str
-        Paragraphs at the end (limitations, how the plant differs from the paper's).
-    """
-    rep = Report(title)
-    if provenance:
-        rep.heading("Problem and plant provenance", 2)
-        rep.key_values(provenance)
-    if settings:
-        rep.heading("Settings", 2)
-        rep.key_values(settings)
-    if solvers:
-        rep.heading("Solvers side by side", 2)
-        headers, rows = side_by_side_rows(solvers)
-        rep.table(headers, rows, caption="Results of each solver", floatfmt=".6g")
-    if margins:
-        rep.heading("Constraint margins", 2)
-        rep.paragraph("Worst exact margin of each constraint over the full design grid (>= 0: met), "
-                      "and the frequency where it occurs.")
-        constraints: list[str] = []
-        for m in margins.values():
-            if not isinstance(m, Mapping):
-                raise DataError(f"margins must map solver -> {{constraint: margin}}; got {type(m).__name__}")
-            constraints += [str(c) for c in m if str(c) not in constraints]
-        headers = ["constraint"]
-        for s in margins:
-            headers += [f"{s}: worst margin", f"{s}: at [Hz]"]
-        rows = []
-        for c in constraints:
-            row: list[Any] = [c]
-            for m in margins.values():
-                v = next((x for k, x in m.items() if str(k) == c), None)
-                if isinstance(v, (tuple, list)) and len(v) == 2:
-                    row += [v[0], v[1]]
-                else:
-                    row += [v, None]
-            rows.append(row)
-        rep.table(headers, rows, caption="Worst constraint margins", floatfmt=".4g")
-    if verdict is not None:
-        rep.heading("Cross-check", 2)
-        if isinstance(verdict, Mapping):
-            ok = verdict.get("ok")
-            head = {True: "PASSED", False: "FAILED", None: "no verdict"}[None if ok is None else bool(ok)]
-            summary = verdict.get("summary")
-            rep.paragraph(f"Verdict: {head}." + (f" {summary}" if summary else ""))
-            msgs = verdict.get("messages") or []
-            if msgs:
-                rep.code("\n".join(str(m) for m in msgs))
-        else:
-            rep.paragraph(f"Verdict: {verdict}")
-    if table1:
-        rep.heading("Peak-to-peak error (the paper's Table 1)", 2)
-        headers, rows = table1_rows(table1, paper_table1)
-        rep.table(headers, rows, caption="Peak-to-peak error in the constant-velocity window without and with "
-                                         "the peak filter", floatfmt=".3g")
-    if figures:
-        rep.heading("Figures", 2)
-        for item in figures:
-            try:
-                path, caption = item
-            except (TypeError, ValueError) as err:
-                raise DataError(f"figures must be (path, caption) pairs; got {item!r}") from err
-            rep.figure(path, caption)
-    if notes:
-        rep.heading("Notes", 2)
-        for n in notes:
-            rep.paragraph(n)
-    return rep
