@@ -305,6 +305,7 @@ def _init_case(case: PlantCase, out_dir: Path, reduced: bool) -> tuple[int, int,
         if reduced:
             doc["grid"]["n"] = 300
             doc["identification"]["periods"] = 2
+            doc["identification"]["open_loop_settle_s"] = 8.0   # a Co-Simulation-only plant's open loop: 40 s
         path.write_text(header + tomli_w.dumps(doc))
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
         code = cli(["design", str(path), "--out", str(out_dir / case.name), "--no-progress", "--no-report",
