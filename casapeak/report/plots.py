@@ -225,6 +225,15 @@ def _finite_or_nan(a: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(a), a, np.nan)
 
 
+def _db(H: np.ndarray) -> np.ndarray:
+    """``20 log10 |H|`` in dB; NaN (not drawn) where ``H`` is zero (-inf dB) or not finite, without warnings."""
+    a = np.abs(H)
+    ok = np.isfinite(a) & (a > 0)
+    db = np.full(a.shape, np.nan)
+    db[ok] = 20 * np.log10(a[ok])
+    return db
+
+
 def _label_dict(x: Any, name: str) -> dict[str, Any]:
     if not isinstance(x, Mapping) or len(x) == 0:
         raise DataError(f"{name} must be a non-empty dict label -> array; got {type(x).__name__}")
@@ -432,11 +441,6 @@ def _new_figure(figsize_in: tuple[float, float]) -> Figure:
     return Figure(figsize=(w, h), dpi=DEFAULT_DPI, layout="constrained")
 
 
-def _fixed_figure(figsize_in: tuple[float, float]) -> Figure:
-    """A figure whose axes are placed with fixed margins (no layout engine), at :data:`DEFAULT_DPI`."""
-    return Figure(figsize=figsize_in, dpi=DEFAULT_DPI)
-
-
 class _DecadeFormatter(Formatter):
     """A log axis's tick labels in plain text (:func:`casapeak.report.numbers.decade_labels`)."""
 
@@ -575,28 +579,22 @@ def _nyquist_inputs(L_before, L_after, sigma, r_m, rg_before, rg_after, band_mas
 
 def _draw_band(ax, L: np.ndarray, r: np.ndarray, mask, colour: str, key: str) -> None:
     """The Gershgorin band of eq. (21): the union of circles of radius ``r`` around ``L`` (shaded),
-    and a few of the circles themselves, where ``r > 0`` (and ``mask``)."""
+    and a few of the circles themselves, where ``r > 0`` (and ``mask``).
+
+    The Nyquist views set their limits explicitly, so the patches are added with ``add_artist``:
+    ``add_patch`` would walk every Bezier segment of a path to update data limits that are not used.
+    """
     sel = (r > 0) & np.isfinite(r) & np.isfinite(L)
     if mask is not None:
         sel &= mask
     if not np.any(sel):
         return
-    _add_within_limits(ax, PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none", alpha=0.18,
+    ax.add_artist(PathPatch(_circles_path(L[sel], r[sel]), facecolor=colour, edgecolor="none", alpha=0.18,
                                      gid=f"band_{key}",
                                      label=f"Gershgorin band {key} filter, radius $\\lambda |L|$ (21)"))
     idx = np.nonzero(sel)[0]
     for i in idx[:: max(1, len(idx) // 8)]:
-        _add_within_limits(ax, Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour, lw=0.5,
-                                      alpha=0.7))
-
-
-def _add_within_limits(ax, patch) -> None:
-    """Add ``patch`` to axes whose limits are set explicitly (the Nyquist views).
-
-    ``add_patch`` would walk every Bezier segment of the patch's path to update data limits that
-    are not used; ``add_artist`` adds it (clipped to the axes) without that walk.
-    """
-    ax.add_artist(patch)
+        ax.add_artist(Circle((L[i].real, L[i].imag), r[i], fill=False, edgecolor=colour, lw=0.5, alpha=0.7))
 
 
 @shared_parameters(axis_name=_AXIS_NAME, title_and_size=_TITLE_AND_SIZE)
@@ -746,10 +744,7 @@ def draw_sensitivity_vs_weight(freq_hz, S_before, S_after, W_S, axis_name="x", *
                                           (Sa, "with peak filter", _AFTER[0], "-", "after")):
             if S is None:
                 continue
-            # |S| = 0 (an undamped filter exactly on a grid point) is -inf dB: not drawn
-            s_db = np.full(S.shape, np.nan)
-            pos = np.nan_to_num(S, nan=0.0) > 0
-            s_db[pos] = 20 * np.log10(S[pos])
+            s_db = _db(S)  # |S| = 0 (an undamped filter exactly on a grid point) is -inf dB: not drawn
             sw = S * W
             k = worst_index(sw)
             ax.plot(f, s_db, color=colour, ls=ls, gid=f"S_{key}", label=f"$|{sub}|$ {label}")
@@ -963,9 +958,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
     f = frd.freq_hz
     # exact zeros (the off-diagonal terms of a decentralised controller) are -inf dB: not drawn,
     # and computed here rather than by frd.magnitude_db(), which would warn on log10(0)
-    absval = np.abs(frd.response[:n_out, :n_in, :])
-    mag = np.full(absval.shape, np.nan)
-    mag[absval > 0] = 20 * np.log10(absval[absval > 0])
+    mag = _db(frd.response[:n_out, :n_in, :])
     finite = mag[np.isfinite(mag)]
     if finite.size == 0:
         raise DataError("bode_matrix: every element of the FRD is zero; nothing to draw")
@@ -978,7 +971,7 @@ def draw_bode_matrix(frd, max_axes=6, *, title=None, cell_in=(1.5, 1.1)) -> Plot
         # Fixed margins instead of constrained layout: the layout solver costs seconds for 42 axes.
         width_in = cell_in[0] * n_in + 0.9
         height_in = cell_in[1] * n_out + 1.9 + 1.0
-        fig = _fixed_figure((width_in, height_in))
+        fig = Figure(figsize=(width_in, height_in), dpi=DEFAULT_DPI)
         outer = fig.add_gridspec(2, 1, height_ratios=[cell_in[1] * n_out, 1.9], left=0.7 / width_in,
                                  right=1 - 0.15 / width_in, bottom=0.45 / height_in, top=1 - 0.55 / height_in,
                                  hspace=0.55 / (cell_in[1] * n_out / 2 + 0.95))
@@ -1622,14 +1615,6 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
         raise DataError("F has fewer than 2 finite points; expected the filter's response on the grid")
     sub = _math_sub("F", axis_name)
 
-    def db_deg(H):
-        ok = np.isfinite(H) & (np.abs(H) > 0)
-        db = np.full(H.shape, np.nan)
-        deg = np.full(H.shape, np.nan)
-        db[ok] = 20 * np.log10(np.abs(H[ok]))
-        deg[ok] = np.degrees(np.angle(H[ok]))
-        return db, deg
-
     data = {"freq_hz": f, "F": Fv}
     with matplotlib.rc_context(_RC):
         fig = _new_figure(figsize_in if Cv is not None else (figsize_in[0] / 2, figsize_in[1]))
@@ -1641,7 +1626,8 @@ def draw_filter_bode(freq_hz, F, C=None, axis_name="x", *, title=None, figsize_i
             series += [(1, "C", Cv, _BEFORE, "--", f"${_math_sub('C', axis_name)}$ without filter"),
                        (1, "CF", Cv * Fv, _AFTER[1], "-", f"${_math_sub('C', axis_name)}{sub}$ with filter")]
         for col, gid, H, colour, ls, label in series:
-            db, deg = db_deg(H)
+            db = _db(H)
+            deg = np.where(np.isfinite(db), np.degrees(np.angle(np.where(np.isfinite(H), H, 1.0))), np.nan)
             axes[0, col].plot(f, db, color=colour, ls=ls, gid=f"{gid}_db", label=label)
             axes[1, col].plot(f, deg, color=colour, ls=ls, gid=f"{gid}_deg", label=label)
         for col in range(cols):

@@ -25,7 +25,7 @@ from casapeak.provenance import package_versions
 from casapeak.margins import loop_margins
 from casapeak.report.document import PAPER_TABLE1, Report
 from casapeak.report.numbers import NO_VALUE, Formatted, number, percent, plain_exponents
-from casapeak.report.plots import margin_circle_distance
+from casapeak.report.plots import margin_circle_distance, worst_index
 from casapeak.report.plant_facts import PlantFacts
 from casapeak.report.run_files import RunFiles, design_facts, read_run, run_status, verification_facts
 from casapeak.report.study_figures import (CONSTRAINTS, SOLVER_LABELS, UNITS, AxisLoop, axis_loops,
@@ -134,20 +134,14 @@ def solver_margins(loop: AxisLoop, key: str) -> dict[str, tuple[float, float]]:
     res = loop.result[key]
     Fn, Fd = loop.filters[key]
     m = constraint_margins(loop.G, loop.lam, loop.d, Fn, Fd, loop.sigma, loop.r_m, res["alpha_certified"])
-    out = {}
-    for kind, v in m.items():
-        ok = np.isfinite(v)
-        if not ok.any():  # e.g. an empty Gershgorin band: the condition applies nowhere
-            out[kind] = (float("nan"), float("nan"))
-            continue
-        k = int(np.argmin(np.where(ok, v, np.inf)))
-        out[kind] = (float(v[k]), float(loop.freq_hz[k]))
-    return out
+    nowhere = (float("nan"), float("nan"))  # e.g. an empty Gershgorin band: the condition applies nowhere
+    return {kind: (float(v[k]), float(loop.freq_hz[k])) if np.isfinite(v).any() else nowhere
+            for kind, v in m.items() for k in [worst_index(v, largest=False)]}
 
 
 def _clearance(L: np.ndarray, loop: AxisLoop) -> tuple[float, float]:
     c = margin_circle_distance(L, loop.sigma, loop.r_m)
-    k = int(np.nanargmin(np.where(np.isfinite(c), c, np.nan)))
+    k = worst_index(c, largest=False)
     return float(c[k]), float(loop.freq_hz[k])
 
 
