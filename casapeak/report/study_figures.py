@@ -31,20 +31,17 @@ from casapeak.frd import FRD
 from casapeak.report import plots
 from casapeak.report.document import PAPER_FIGURES
 from casapeak.report.numbers import number
-from casapeak.report.plant_facts import STAGE_UNITS, PlantFacts, plant_facts
+from casapeak.report.plant_facts import PlantFacts, plant_facts
 from casapeak.report.run_files import RunFiles, load_stage
 from casapeak.results import read_manifest
 from casapeak.safe_names import file_stem, inside
 from casapeak.spectrum import psd
 
 __all__ = ["AxisLoop", "FigureSpec", "DrawnFigure", "figure_path", "axis_loops", "constraint_margins", "alpha_certified",
-           "figure_specs", "draw_figures", "SOLVER_LABELS", "UNITS", "low_frequency_peak_hz", "run_plant_facts",
+           "figure_specs", "draw_figures", "SOLVER_LABELS", "low_frequency_peak_hz", "run_plant_facts",
            "bode_cell_in", "plant_figure_spec", "draw_plant_figure"]
 
 log = logging.getLogger(__name__)
-
-#: The shipped stage's units by axis name; a report takes each plant's own from :func:`run_plant_facts`.
-UNITS = STAGE_UNITS
 
 #: How the report names each solver's result.
 SOLVER_LABELS = {"nlp": "NLP (IPOPT)", "cccp": "CCCP (Clarabel)"}

@@ -28,10 +28,10 @@ from casapeak.report.numbers import NO_VALUE, Formatted, number, percent, plain_
 from casapeak.report.plots import margin_circle_distance, worst_index
 from casapeak.report.plant_facts import PlantFacts
 from casapeak.report.run_files import RunFiles, design_facts, read_run, run_status, verification_facts
-from casapeak.report.study_figures import (CONSTRAINTS, SOLVER_LABELS, UNITS, AxisLoop, axis_loops,
+from casapeak.report.study_figures import (CONSTRAINTS, SOLVER_LABELS, AxisLoop, axis_loops,
                                            constraint_margins, draw_figures, figure_specs, run_plant_facts)
 
-__all__ = ["study_report", "constraint_margins", "classical_margins", "solver_margins", "UNITS",
+__all__ = ["study_report", "constraint_margins", "classical_margins", "solver_margins",
            "PLANT_DIFFERENCE", "PAPER_RESULT", "DEFINITIONS", "PAPER_OWN_STAGE", "definitions"]
 
 log = logging.getLogger(__name__)
