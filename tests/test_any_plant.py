@@ -231,19 +231,18 @@ def test_plant_swapping_study_on_the_strangers_plants(chains, tmp_path):
 
 
 # --- from measured data ------------------------------------------------------------------------
-def test_measured_data_route_fed_the_fmu_routes_own_frd_and_errors_gives_its_alpha(chains, tmp_path, monkeypatch):
-    # The FMU route on a stranger's plant, its FRD and error records exported as files
+def test_measured_data_route_fed_the_fmu_routes_own_frd_and_errors_gives_its_alpha(stranger_study, tmp_path,
+                                                                                   monkeypatch):
+    # The FMU route on a stranger's plant (tests/conftest.py: the 2x2 chain set up by 'casapeak init
+    # --fmu' and designed at 200 grid points, 0.6 s), its FRD and error records exported as files
     # (studies/export_measured.py), and the route from data: the same alpha (within 1 %).
     from casapeak.config import load_config
     from casapeak.pipeline import run_study
     from studies import export_measured
 
     monkeypatch.chdir(tmp_path)
-    pairs = sum((["--pair", p] for p in PLANT_2X2.pairs()), [])
-    assert main(["init", "fmu.toml", "--fmu", str(chains["chain2"]), *pairs]) == 0
-    _reduce(tmp_path / "fmu.toml")
-    assert main(["design", "fmu.toml", "--out", "R_fmu", "--no-progress", "--no-report"]) == 0
-    export_measured.run(tmp_path / "R_fmu", out_dir=tmp_path / "data", config_path=tmp_path / "data.toml",
+    fmu_run = stranger_study   # only read here
+    export_measured.run(fmu_run, out_dir=tmp_path / "data", config_path=tmp_path / "data.toml",
                         log=lambda s: None)
     config = load_config(tmp_path / "data.toml")
     config["output"].update(folder=str(tmp_path / "R_data"), progress=False)
@@ -254,7 +253,7 @@ def test_measured_data_route_fed_the_fmu_routes_own_frd_and_errors_gives_its_alp
     axis = PLANT_2X2.output_names[0]
     # The data route has no state space to predict the scan window with, so it answers for the
     # steady-state problem alone: the FMU route's steady-state optimum (before its window judged it).
-    fmu_axis = json.loads((tmp_path / "R_fmu" / "design.json").read_text())["axes"][axis]
+    fmu_axis = json.loads((fmu_run / "design.json").read_text())["axes"][axis]
     fmu_alpha = fmu_axis["window"]["steady_state_choice"]["alpha"]
     data_axis = res.summaries["design"]["axes"][axis]
     assert data_axis["chosen"]["alpha"] == pytest.approx(fmu_alpha, rel=0.01)
