@@ -317,6 +317,11 @@ def test_unstable_loop_is_found_with_and_without_a_state_space(tmp_path, capsys,
     cfg_path = tmp_path / "c.toml"
     assert main(["init", str(cfg_path), "--fmu", str(REPO_ROOT / "fmus" / fmu), "--pair", "F:x_load"]) == 0
     text = cfg_path.read_text().replace('preset = "auto"', 'preset = "rigid-body"')
+    if fmu == "twomass_fmi2_cs.fmu":
+        # the plant FRD's open-loop multisine, reduced: two periods after 8 s of settling (not four after 40 s)
+        assert "periods = 4\n" in text and "open_loop_settle_s = 40.0\n" in text
+        text = text.replace("periods = 4\n", "periods = 2\n").replace("open_loop_settle_s = 40.0\n",
+                                                                        "open_loop_settle_s = 8.0\n")
     cfg_path.write_text(text.replace('target_crossover_hz = "auto"', "target_crossover_hz = 60.0"))
     capsys.readouterr()
     assert main(["design", str(cfg_path), "--out", str(tmp_path / "R"), "--no-progress"]) == 4
