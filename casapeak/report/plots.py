@@ -688,9 +688,7 @@ def draw_nyquist_margins(L_before, L_after, sigma, r_m, gershgorin_radius_before
             ax.set_xlabel(f"Re ${sub}(j\\omega)$ [-]")
             ax.set_ylabel(f"Im ${sub}(j\\omega)$ [-]")
             ax.set_title(what, fontsize=9)
-        # one legend below both panels, so that it never hides the curve near -1
-        handles, names = axes[0].get_legend_handles_labels()
-        fig.legend(handles, names, loc="outside lower center", ncol=2, fontsize=7.5, framealpha=0.9)
+        _legend_below(fig, axes[0], ncol=2, fontsize=7.5)  # below both panels: never over the curve near -1
         fig.suptitle(title or f"Nyquist diagram of ${sub}$ with margin circle and Gershgorin bands",
                             fontsize=10)
         _finish(fig)
