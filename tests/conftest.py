@@ -1,6 +1,9 @@
-"""Shared test set-up: FMUs built once per test session, and one small study run on the shipped stage FMU."""
+"""Shared test set-up: FMUs built once per test session, one small study run on the shipped stage FMU and one
+on a stranger's 2x2 plant, each also with its report written once for the tests that only read it."""
 
 from __future__ import annotations
+
+import shutil
 
 import pytest
 
@@ -14,11 +17,7 @@ def conformance_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("conformance_fmus")
 
 
-@pytest.fixture(scope="session")
-def small_study(tmp_path_factory):
-    """A complete results folder of a reduced study (200 grid points, 0.6 s at constant velocity, no
-    identification), without a report: the report tests write their own."""
-    folder = tmp_path_factory.mktemp("small_study") / "run"
+def _small_study_config(folder) -> dict:
     cfg = default_config()
     cfg["plant"]["fmu"] = str(SHIPPED_STAGE_FMU)
     cfg["grid"]["n"] = 200
@@ -26,7 +25,21 @@ def small_study(tmp_path_factory):
     cfg["identification"]["enabled"] = False
     cfg["output"]["folder"] = str(folder)
     cfg["output"]["progress"] = False
-    pipeline.run_study(cfg, report=False, log=lambda _msg: None)
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def small_study_config():
+    """``config(folder) -> dict``: the configuration :func:`small_study` ran, writing into ``folder``."""
+    return _small_study_config
+
+
+@pytest.fixture(scope="session")
+def small_study(tmp_path_factory):
+    """A complete results folder of a reduced study (200 grid points, 0.6 s at constant velocity, no
+    identification), without a report (:func:`small_report` has it)."""
+    folder = tmp_path_factory.mktemp("small_study") / "run"
+    pipeline.run_study(_small_study_config(folder), report=False, log=lambda _msg: None)
     return folder
 
 
@@ -47,3 +60,26 @@ def stranger_study(tmp_path_factory):
                                                                            "constant_velocity_s = 0.6"))
     assert main(["design", str(cfg), "--out", str(folder / "run"), "--no-progress", "--no-report"]) == 0
     return folder / "run"
+
+
+def _reported_copy(folder, tmp_path_factory, name):
+    """A copy of the results folder ``folder`` with its HTML report (figures drawn once per session)."""
+    from casapeak.report.study_report import study_report
+
+    copy = tmp_path_factory.mktemp(name) / "run"
+    shutil.copytree(folder, copy)
+    study_report(copy)
+    return copy
+
+
+@pytest.fixture(scope="session")
+def small_report(small_study, tmp_path_factory):
+    """:func:`small_study` with its report (``report.html``, ``figures/``), for tests that only read it: a test
+    that changes the folder copies it first."""
+    return _reported_copy(small_study, tmp_path_factory, "small_report")
+
+
+@pytest.fixture(scope="session")
+def stranger_report(stranger_study, tmp_path_factory):
+    """:func:`stranger_study` with its report, for tests that only read it (copy it to change it)."""
+    return _reported_copy(stranger_study, tmp_path_factory, "stranger_report")
