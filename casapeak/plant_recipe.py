@@ -382,7 +382,11 @@ def designed_controllers(study):
     """
     from casapeak.controllers.designed import designed_controllers as factory
 
-    return factory(study)
+    # measured data: the controllers the records were taken with, the reference of the n x n
+    # stability count where there is no state space (handed in: designed.py does not import this module)
+    known = coefficient_controllers(study) if not study.has_state_space and study.config.controllers.coefficients \
+        else None
+    return factory(study, known=known)
 
 
 CONTROLLER_FACTORIES: dict[str, ControllerFactory] = {

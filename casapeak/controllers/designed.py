@@ -1031,7 +1031,7 @@ def tuning_frd(P, plant_abcd=None, sample_rate_hz: float = 10_000.0, delay_s: fl
                                 input_delay_s=LOOP_DELAY_S if delay_s is None else delay_s)
 
 
-def designed_controllers(study):
+def designed_controllers(study, known=None):
     """The controller factory of preset "designed" (:data:`casapeak.plant_recipe.CONTROLLER_FACTORIES`).
 
     The paper's circle and Gershgorin band are the study's own (``design.gain_margin_db``,
@@ -1049,6 +1049,9 @@ def designed_controllers(study):
     ----------
     study : casapeak.study.study.Study
         The running study.
+    known : ControllerSet or FRD-backed controllers, optional
+        Where there is no state space (measured data): the controllers the records were taken with,
+        the reference of the n x n loop's stability count (``controllers.coefficients``).
     """
     cfg, dc = study.config.controllers, study.config.design
     fs = float(cfg.sample_rate_hz)
@@ -1064,16 +1067,11 @@ def designed_controllers(study):
                                     lower_gm_db=float(reserve[2]))
     except SpecificationError as err:
         raise ConfigError(f"controllers.designed_reserve = {reserve!r}: {err}") from None
-    objective = cfg.get("designed_objective", "integral")
+    objective = cfg.designed_objective
     if objective not in OBJECTIVES:
         raise ConfigError(f"controllers.designed_objective: expected one of {list(OBJECTIVES)}; got {objective!r}")
     abcd = study.plant_abcd() if study.has_state_space else None
     P = tuning_frd(study.tuning_plant_frd(), abcd, fs)
-    known = None
-    if abcd is None and cfg.get("coefficients"):  # measured data: the controllers they were taken with
-        from casapeak.plant_recipe import coefficient_controllers
-
-        known = coefficient_controllers(study)
     if objective == "window":
         result, reference = _window_design(study, P, settings, abcd)
     else:

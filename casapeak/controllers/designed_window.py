@@ -327,8 +327,8 @@ def reference_record(study, controllers, crossover_hz: float):
     sc_cfg = study.config.scan
     if sc_cfg.source != "fmu" or not sc_cfg.enabled:
         raise ConfigError("controllers.designed_objective = 'window' needs a scan of the FMU (scan.source = 'fmu', "
-                          f"scan.enabled = true) for its reference record; got scan.source = {sc_cfg['source']!r}, "
-                          f"enabled = {sc_cfg['enabled']!r}: use 'integral' or 'crossover' here")
+                          f"scan.enabled = true) for its reference record; got scan.source = {sc_cfg.source!r}, "
+                          f"enabled = {sc_cfg.enabled!r}: use 'integral' or 'crossover' here")
     recipe = study.recipe
     sc = recipe.scan
     if sc.settle_s is None:

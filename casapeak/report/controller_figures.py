@@ -17,16 +17,15 @@ from __future__ import annotations
 
 import math
 
-import matplotlib
-import numpy as np
-
 from casapeak.controllers.axis import AxisController
 from casapeak.controllers.blocks import PID, LowPass, Notch
 from casapeak.exceptions import DataError
+from casapeak.frd import FRD
 from casapeak.margins import circle
 from casapeak.report import plots
+from casapeak.report.figure_spec import FigureSpec
 
-__all__ = ["designed_controller_specs", "draw_controller_bode", "rule_controller"]
+__all__ = ["designed_controller_specs", "rule_controller"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -56,56 +55,6 @@ def rule_controller(axis: str, tuning: dict) -> AxisController:
     return AxisController(axis, [pid, LowPass(corners["lowpass"], lp.get("order", 2), lp["damping"]), *notches])
 
 
-def draw_controller_bode(freq_hz, responses: dict, axis_name: str = "x", *, title=None,
-                         figsize_in=(7.2, 4.6)) -> plots.Plotted:
-    """Bode diagram of one axis's fixed controllers (magnitude in dB, phase in degrees).
-
-    Parameters
-    ----------
-    freq_hz : real array, shape (n_freq,)
-        Grid in Hz, strictly increasing (log axis).
-    responses : dict of str to complex array (n_freq,)
-        ``label -> C(j omega)``, finite, drawn in order (the first dashed grey).
-    axis_name : str
-        The axis, for the title.
-    title : str, optional
-        Instead of the default title.
-    figsize_in : (float, float)
-        Width and height, inches.
-
-    Returns
-    -------
-    Plotted
-        gids ``C<k>_db``, ``C<k>_deg`` (``k`` the position in ``responses``); ``data`` holds
-        ``freq_hz`` and each response under its label.
-    """
-    f = np.asarray(freq_hz, dtype=float)
-    if f.ndim != 1 or f.size < 2 or not np.all(np.diff(f) > 0):
-        raise DataError("freq_hz must be a strictly increasing 1-D grid of >= 2 points (Hz)")
-    if not responses:
-        raise DataError("responses is empty; expected at least one controller's response")
-    data = {"freq_hz": f}
-    with matplotlib.rc_context(plots._RC):
-        fig = plots._new_figure(figsize_in)
-        ax_db, ax_deg = fig.subplots(2, 1, sharex=True)
-        for k, (label, H) in enumerate(responses.items()):
-            H = np.asarray(H, dtype=complex)
-            if H.shape != f.shape or not np.all(np.isfinite(H)) or np.any(H == 0):
-                raise DataError(f"response {label!r} must be finite and nonzero on the grid's {f.size} points")
-            data[label] = H
-            colour, ls = (plots._BEFORE, "--") if k == 0 else (plots._AFTER[(k - 1) % len(plots._AFTER)], "-")
-            ax_db.plot(f, 20 * np.log10(np.abs(H)), color=colour, ls=ls, gid=f"C{k}_db", label=label)
-            ax_deg.plot(f, np.degrees(np.angle(H)), color=colour, ls=ls, gid=f"C{k}_deg", label=label)
-        ax_db.set_xscale("log")
-        ax_db.set_ylabel("magnitude [dB]")
-        ax_deg.set_ylabel("phase [deg]")
-        ax_deg.set_xlabel("frequency [Hz]")
-        ax_deg.set_yticks([-180, -90, 0, 90, 180])
-        plots._log_x_limits(ax_db, f)
-        plots._legend_below(fig, ax_deg, ncol=max(1, len(responses)))
-        fig.suptitle(title or f"fixed controller of axis {axis_name}: rule start and designed")
-        plots._finish(fig)
-    return plots.Plotted(fig, data)
 
 
 def designed_controller_specs(run) -> list:
@@ -118,15 +67,13 @@ def designed_controller_specs(run) -> list:
 
     Returns
     -------
-    list of casapeak.report.study_figures.FigureSpec
+    list of casapeak.report.figure_spec.FigureSpec
     """
-    from casapeak.report.study_figures import FigureSpec, _plant_frd
-
     ctrl = run.summaries.get("controllers") or {}
     tuning = ctrl.get("tuning")
     if ctrl.get("preset") != "designed" or not isinstance(tuning, dict) or "plant" not in run.arrays:
         return []
-    P = _plant_frd(run)
+    P = FRD.from_arrays(run.arrays["plant"], "P")
     cfg = (run.design_doc or {}).get("settings") or {}
     gm, pm = float(cfg.get("gm_db", 4.0)), float(cfg.get("pm_deg", 20.0))
     sigma, r_m = circle(gm, pm)
@@ -142,7 +89,7 @@ def designed_controller_specs(run) -> list:
         h = P.response[i, i]
 
         def bode(a=axis, f=w / TWO_PI, c0=C_rule, c1=C_des):
-            return draw_controller_bode(f, {"rule start": c0, "designed": c1}, a)
+            return plots.draw_controller_bode(f, {"rule start": c0, "designed": c1}, a)
 
         def nyquist(a=axis, f=w / TWO_PI, L0=h * C_rule, L1=h * C_des):
             return plots.draw_nyquist_margins(L0, L1, sigma, r_m, axis_name=a, freq_hz=f,

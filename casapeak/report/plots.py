@@ -46,6 +46,7 @@ from casapeak.report.numbers import decade_labels, number
 
 __all__ = [
     "Plotted",
+    "draw_controller_bode",
     "save_png",
     "draw_nyquist_margins",
     "draw_sensitivity_vs_weight",
@@ -1743,3 +1744,54 @@ alpha_profile = _draw_and_save(draw_alpha_profile)
 cccp_history = _draw_and_save(draw_cccp_history)
 margin_map = _draw_and_save(draw_margin_map)
 filter_bode = _draw_and_save(draw_filter_bode)
+
+def draw_controller_bode(freq_hz, responses: dict, axis_name: str = "x", *, title=None,
+                         figsize_in=(7.2, 4.6)) -> Plotted:
+    """Bode diagram of one axis's fixed controllers (magnitude in dB, phase in degrees).
+
+    Parameters
+    ----------
+    freq_hz : real array, shape (n_freq,)
+        Grid in Hz, strictly increasing (log axis).
+    responses : dict of str to complex array (n_freq,)
+        ``label -> C(j omega)``, finite, drawn in order (the first dashed grey).
+    axis_name : str
+        The axis, for the title.
+    title : str, optional
+        Instead of the default title.
+    figsize_in : (float, float)
+        Width and height, inches.
+
+    Returns
+    -------
+    Plotted
+        gids ``C<k>_db``, ``C<k>_deg`` (``k`` the position in ``responses``); ``data`` holds
+        ``freq_hz`` and each response under its label.
+    """
+    f = np.asarray(freq_hz, dtype=float)
+    if f.ndim != 1 or f.size < 2 or not np.all(np.diff(f) > 0):
+        raise DataError("freq_hz must be a strictly increasing 1-D grid of >= 2 points (Hz)")
+    if not responses:
+        raise DataError("responses is empty; expected at least one controller's response")
+    data = {"freq_hz": f}
+    with matplotlib.rc_context(_RC):
+        fig = _new_figure(figsize_in)
+        ax_db, ax_deg = fig.subplots(2, 1, sharex=True)
+        for k, (label, H) in enumerate(responses.items()):
+            H = np.asarray(H, dtype=complex)
+            if H.shape != f.shape or not np.all(np.isfinite(H)) or np.any(H == 0):
+                raise DataError(f"response {label!r} must be finite and nonzero on the grid's {f.size} points")
+            data[label] = H
+            colour, ls = (_BEFORE, "--") if k == 0 else (_AFTER[(k - 1) % len(_AFTER)], "-")
+            ax_db.plot(f, 20 * np.log10(np.abs(H)), color=colour, ls=ls, gid=f"C{k}_db", label=label)
+            ax_deg.plot(f, np.degrees(np.angle(H)), color=colour, ls=ls, gid=f"C{k}_deg", label=label)
+        ax_db.set_xscale("log")
+        ax_db.set_ylabel("magnitude [dB]")
+        ax_deg.set_ylabel("phase [deg]")
+        ax_deg.set_xlabel("frequency [Hz]")
+        ax_deg.set_yticks([-180, -90, 0, 90, 180])
+        _log_x_limits(ax_db, f)
+        _legend_below(fig, ax_deg, ncol=max(1, len(responses)))
+        fig.suptitle(title or f"fixed controller of axis {axis_name}: rule start and designed")
+        _finish(fig)
+    return Plotted(fig, data)

@@ -16,7 +16,6 @@ import hashlib
 import json
 import logging
 import traceback
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +28,9 @@ from casapeak.design.export import filter_polynomials
 from casapeak.docstrings import shared_parameters
 from casapeak.frd import FRD
 from casapeak.report import plots
+from casapeak.report.controller_figures import designed_controller_specs
 from casapeak.report.document import PAPER_FIGURES
+from casapeak.report.figure_spec import FigureSpec
 from casapeak.report.numbers import number
 from casapeak.report.plant_facts import PlantFacts, plant_facts
 from casapeak.report.run_files import RunFiles, load_stage
@@ -276,26 +277,6 @@ def low_frequency_peak_hz(P: FRD, i: int, below_hz: float = 10.0) -> float | Non
     return float(f[k]) if 0 < k < sel[-1] else None
 
 
-@dataclass
-class FigureSpec:
-    """One figure of the report: its file name, caption, source stages and drawing function.
-
-    Attributes
-    ----------
-    name : str
-        File name without ``.png``, e.g. ``'nyquist_x'``; also the figure's key in the index.
-    caption : str
-        The caption, citing the paper's equations its panels show.
-    stages : tuple of str
-        The stages whose files it is drawn from (their sha256 enter the figure's key).
-    draw : callable
-        ``draw() -> Plotted``: draws the figure (:mod:`casapeak.report.plots`).
-    """
-
-    name: str
-    caption: str
-    stages: tuple[str, ...]
-    draw: Callable[[], plots.Plotted]
 
 
 @dataclass
@@ -562,8 +543,6 @@ def figure_specs(run: RunFiles, loops: list[AxisLoop]) -> list[FigureSpec]:
     list of FigureSpec
         Not yet drawn: each one's ``draw`` draws it.
     """
-    from casapeak.report.controller_figures import designed_controller_specs
-
     specs = [plant_figure_spec(run)]
     for loop in loops:
         specs += _axis_specs(run, loop)
