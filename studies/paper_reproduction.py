@@ -303,7 +303,7 @@ def regime_keys(config: dict) -> dict:
     config : dict
         A validated study configuration (:func:`casapeak.config.load_config`).
     """
-    return json.loads(json.dumps({sec: {k: config[sec][k] for k in keys} for sec, keys in REGIME_KEYS.items()},
+    return json.loads(json.dumps({sec: {k: getattr(getattr(config, sec), k) for k in keys} for sec, keys in REGIME_KEYS.items()},
                                  default=lambda o: o.__dict__ if hasattr(o, "__dict__") else str(o)))
 
 

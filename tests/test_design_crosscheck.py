@@ -281,7 +281,7 @@ def real_scan(tmp_path_factory):
     cfg = validate(cfg, source="test real scan")
     run_study(cfg, overwrite=True, report=False, stages=("plant", "controllers", "scan", "identification", "spectrum"),
               log=lambda s: None)
-    study = Study(cfg, RunFolder(cfg["output"]["folder"], cfg), progress=False, log=lambda s: None)
+    study = Study(cfg, RunFolder(cfg.output.folder, cfg), progress=False, log=lambda s: None)
     scan_summary, scan_arrays = study.run.load_stage("scan")
     window = tuple(scan_summary["constant_velocity_window_s"])
     e_spec = error_spectrum(scan_arrays["t_s"], scan_arrays["error"], t_window_s=window, axes=study.axes)

@@ -142,9 +142,9 @@ def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
     g = cfg.grid
     # measured from a quarter of the grid's lowest frequency: the Nyquist count of the loop's
     # stability needs the loop's low-frequency power law, which the grid's start may not show
-    f_lo = g["f_min_hz"] / 4
+    f_lo = g.f_min_hz / 4
     res = fmu_work(study, identify_open_loop, study.fmu_path, list(study.recipe.inputs), list(study.recipe.outputs),
-                   band_hz=(f_lo, g["f_max_hz"]), resolution_hz=f_lo,
+                   band_hz=(f_lo, g.f_max_hz), resolution_hz=f_lo,
                    transient_periods=max(1, int(np.ceil(cfg.identification.open_loop_settle_s * f_lo - 1e-9))),
                    periods=max(cfg.identification.periods, 2), rms=cfg.identification.open_loop_rms,
                    seed=cfg.identification.seed, sample_rate_hz=cfg.controllers.sample_rate_hz,
@@ -154,7 +154,7 @@ def plant_from_open_loop(study: Study) -> tuple[dict, dict]:
     if inside.sum() < study.omega.size:
         raise SpecificationError(f"the open-loop identification covers {measured.freq_hz[0]:g}-"
                                  f"{measured.freq_hz[-1]:g} Hz, less than the design grid "
-                                 f"{g['f_min_hz']:g}-{g['f_max_hz']:g} Hz")
+                                 f"{g.f_min_hz:g}-{g.f_max_hz:g} Hz")
     P = measured.interpolate(study.omega)
     parameter_values = {v.name: float(v.start) for v in info.description.variables
                         if v.causality == "parameter" and isinstance(v.start, (int, float))
