@@ -142,7 +142,7 @@ def _selected_filters(study: Study, axis: str, P: FRD, C: FRD, d_abs, e_spec, se
                             floor_db=dc.line_floor_db, max_lines=2 * dc.max_filters)
     if not lines:
         raise SpecificationError(f"design.filters = 'auto': axis {axis!r} has no line more than "
-                                 f"{dc['line_floor_db']:g} dB above its error spectrum's floor in {band} Hz; lower "
+                                 f"{dc.line_floor_db:g} dB above its error spectrum's floor in {band} Hz; lower "
                                  "design.line_floor_db or give design.peak_frequency_hz")
     options = _filter_spec_options(dc)
 

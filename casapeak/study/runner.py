@@ -361,7 +361,7 @@ def run_robust_study(config: dict, overwrite: bool = False, report: bool = True,
         studies[base_name] = main
         for plant in robust_plant_configs(config):
             vc = variant_config(config, plant)
-            runs.append(RunFolder(vc["output"]["folder"], vc, overwrite=overwrite, lock=True))
+            runs.append(RunFolder(vc.output.folder, vc, overwrite=overwrite, lock=True))
             studies[plant["name"]] = Study(vc, runs[-1], progress=progress,
                                            log=lambda text, n=plant["name"]: log(f"({n}) {text}"),
                                            stage_functions=STAGE_FUNCTIONS,

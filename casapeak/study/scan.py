@@ -74,14 +74,14 @@ def measured_scan_record(study: Study) -> tuple[dict, dict]:
     rec = load_error_records(sc.error_records, list(study.recipe.outputs))
     window = tuple(float(v) for v in sc.constant_velocity_window_s) or rec.t_window_s
     if window is None:
-        raise MeasuredDataError(f"{sc['error_records']}: the file gives no constant-velocity window; set "
+        raise MeasuredDataError(f"{sc.error_records}: the file gives no constant-velocity window; set "
                                 "scan.constant_velocity_window_s = [start, end] (s)")
     if not (rec.t_s[0] <= window[0] < window[1] <= rec.t_s[-1]):
         raise MeasuredDataError(f"scan.constant_velocity_window_s = {list(window)} must lie inside the records "
-                                f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {sc['error_records']}")
+                                f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {sc.error_records}")
     inside = (rec.t_s >= window[0]) & (rec.t_s <= window[1])
     axis = study.recipe.scan.axis
-    summary = {"source": f"from data: {Path(sc['error_records']).name}", "from_data": True,
+    summary = {"source": f"from data: {Path(sc.error_records).name}", "from_data": True,
                "error_records": sc.error_records, "setpoint": {"axis": axis, "from_data": True},
                "seed": None, "cogging_frequency_hz": None, "expected_disturbance_hz": [],
                "constant_velocity_window_s": list(window),
