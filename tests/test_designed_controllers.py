@@ -145,7 +145,9 @@ def test_bad_settings_are_named():
 def test_unstable_answer_is_passed_over_for_a_stable_one():
     """Force on mass 1, position of mass 2 (non-collocated, mode at 46 Hz, as fmus/twomass_fmi2.fmu):
     the rows on the grid cannot see an encirclement of -1, and IPOPT's answer with the corners free
-    crosses over above the mode, meeting every row yet unstable; the factory must take a stable one."""
+    crosses over above the mode, meeting every row yet unstable; the factory must take a stable one.
+    Which of IPOPT's two answers (corners free or fixed) lands there depends on the linear-algebra
+    build, so the test asks for one of them."""
     m1, m2, k, c = 2.0, 3.0, 1.0e5, 20.0
     A = np.array([[0, 1, 0, 0], [-k / m1, -c / m1, k / m1, c / m1], [0, 0, 0, 1], [k / m2, c / m2, -k / m2, -c / m2]])
     B = np.array([[0.0], [1 / m1], [0.0], [0.0]])
@@ -153,8 +155,11 @@ def test_unstable_answer_is_passed_over_for_a_stable_one():
     P, abcd = _siso(A, B, C, np.zeros((1, 1)), "x_load")
     res = design_controllers(P, DesignedSettings(), abcd)
     row = res.axes["x_load"]
-    assert row["ipopt_free"]["rows_hold"] and not row["ipopt_free"]["own_loop_stable"]
-    assert row["chosen"] != "ipopt_free"
+    trapped = [name for name in ("ipopt_free", "ipopt_fixed")
+               if row[name]["rows_hold"] and not row[name]["own_loop_stable"]]
+    assert trapped, "no IPOPT answer meets the rows while unstable: the case no longer tests the choice"
+    assert row["chosen"] not in trapped
+    assert row[row["chosen"]]["own_loop_stable"]
     assert res.stability["stable"] is True and res.stability["source"].startswith("state space")
 
 
