@@ -43,6 +43,8 @@ springs        designed                  6.3           2.12 um      no filter
 springs        designed 6 dB/25 deg      13.5          2.74 um      2.00 um (-26.7 %)
 springs        designed window           12.2          1.41 um      0.646 um (-54.1 %)
 springs        designed 6/25 window      11.6          2.17 um      1.11 um (-49.0 %)
+springs        designed window, left     8.6           1.63 um      0.276 um (-83.1 %)
+stage (x)      designed window, left(*)  -             2.04 um      0.572 um (-72.0 %)
 =============  ========================  ============  ===========  ========================
 
 On the stage and the current loop "designed" + filter is the lowest. On the springs plant it is
@@ -55,6 +57,15 @@ acceleration's error (~300 um during the ramp) in the window, which no peak filt
 the rigid-body and auto loops leave 0.05-0.09 um of it (one reference record put through each
 loop, its 5 Hz line fitted out). Those loops meet the 6 dB / 25 deg reserve too (clearance +0.2 in
 the logarithm), so the limit is IPOPT's local optimum from the rule's start, not the rows.
+"left": ``controllers.designed_window_lines = "left"``, the lines the peak filters take afterwards
+(the design stage's filter frequencies, found in the reference record) removed from the window
+objective and its criterion. On the springs plant it halves the filtered error again (0.646 ->
+0.276 um; IPOPT's answer predicts 0.101 um without the line, the filter then costs the loop its
+phase margin, 20 deg on the dense grid, and leaves more), still 7 times rigid-body's. On the
+stage it is worse (0.353 -> 0.572 um): freed from the 6.67 Hz line, the controllers let it grow
+(2.04 um unfiltered) and the filter, limited by (22) at the second harmonic, takes 72 % of it.
+The peak filters designed in the controllers' own problem (not built) would decide this on the
+plant instead of by a setting.
 f_c is the crossover with the filter (the design stage's dense check). (*) run by hand with
 ``controllers.designed_objective = "window"`` on the stage's configuration (not one of
 :data:`PRESETS`: it takes ~7 min here); its predicted unfiltered error, 0.87941 um, is the
@@ -83,7 +94,9 @@ PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""
                        ("designed 6 dB/25 deg", "designed", "designed_reserve = [6.0, 25.0, 6.0]"),
                        ("designed window", "designed", 'designed_objective = "window"'),
                        ("designed 6 dB/25 deg window", "designed",
-                        'designed_reserve = [6.0, 25.0, 6.0]\ndesigned_objective = "window"'))}
+                        'designed_reserve = [6.0, 25.0, 6.0]\ndesigned_objective = "window"'),
+                       ("designed window, lines left", "designed",
+                        'designed_objective = "window"\ndesigned_window_lines = "left"'))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:

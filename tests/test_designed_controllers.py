@@ -200,6 +200,61 @@ def test_window_prediction_known_answers():
     assert tgt_l.predicted_p2p(const(3.0)) < 1e-9 * tgt.p2p_old
 
 
+def test_window_leaves_the_filters_lines_out_of_both_uses():
+    """A record of a 5 Hz line (1 um) and a 13 Hz sine (0.2 um), whole periods of both in the
+    window, with C_new = C_old: left to the peak filters, the 5 Hz line is gone from the criterion
+    (the window's peak-to-peak is the 13 Hz sine's, sampled) and from the objective's weight (its
+    energy is the 13 Hz sine's share, 0.2^2 / (1^2 + 0.2^2), by Parseval)."""
+    from casapeak.controllers.designed_window import window_target
+
+    fs = 2000.0
+    t = np.arange(int(3.0 * fs)) / fs
+    line, other = 1e-6 * np.sin(TWO_PI * 5.0 * t), 2e-7 * np.sin(TWO_PI * 13.0 * t + 0.4)
+    w = TWO_PI * np.logspace(-1, 3, 400)
+    ones = np.ones(w.size, dtype=complex)
+
+    def one(om):
+        return np.ones(np.shape(om), dtype=complex)
+
+    window = (1.0, 3.0 - 1.0 / fs)   # two whole seconds: 10 and 26 periods
+    plain = window_target("x", w, ones, t, line + other, window, one, one)
+    left = window_target("x", w, ones, t, line + other, window, one, one, lines_hz=(5.0,))
+    assert plain.predicted_p2p(one) == pytest.approx(np.ptp((line + other)[plain.window]), rel=1e-9)
+    assert left.predicted_p2p(one) == pytest.approx(np.ptp(other[left.window]), rel=1e-6)
+    assert np.sum(left.weight) / np.sum(plain.weight) == pytest.approx(0.04 / 1.04, rel=1e-6)
+    # the 13 Hz sine's weight stays where it was; the 5 Hz grid point's is gone
+    k5, k13 = (int(np.argmin(np.abs(w / TWO_PI - f))) for f in (5.0, 13.0))
+    assert left.weight[k5] < 1e-9 * plain.weight[k5]
+    assert left.weight[k13] == pytest.approx(plain.weight[k13], rel=1e-6)
+
+
+def test_lines_left_to_filters_are_the_design_stages():
+    """The window objective's lines are the design stage's filter frequencies found in the reference
+    record: its spectrum's maximum in the peak-search band (1-100 Hz on the default 1-500 Hz grid)
+    and its harmonics up to design.harmonics; a fixed design.peak_frequency_hz instead; nothing for
+    an axis without a filter."""
+    from types import SimpleNamespace
+
+    from casapeak.config import default_config, validate
+    from casapeak.controllers.designed import lines_left_to_filters
+
+    fs = 2000.0
+    t = np.arange(int(3.0 * fs)) / fs
+    e = np.vstack([1e-6 * np.sin(TWO_PI * 6.5 * t) + 3e-7 * np.sin(TWO_PI * 13.0 * t) + 2e-6 * np.sin(TWO_PI * 150 * t),
+                   np.zeros_like(t)])
+    window = (1.0, 3.0)
+
+    def study(**design):
+        cfg = default_config()
+        cfg["design"].update(axes=["x"], **design)
+        return SimpleNamespace(config=validate(cfg))
+
+    lines = lines_left_to_filters(study(harmonics=2), t, e, ["x", "y"], window, "x")
+    assert lines == pytest.approx((6.5, 13.0), rel=1e-3)     # 150 Hz is above the band's 100 Hz
+    assert lines_left_to_filters(study(peak_frequency_hz=7.0), t, e, ["x", "y"], window, "x") == (7.0,)
+    assert lines_left_to_filters(study(), t, e, ["x", "y"], window, "y") == ()
+
+
 def test_window_objective_cccp_never_rises(mass):
     """The CCCP's majoriser (designed_cccp) on the mass with a 5 Hz reference record: the window
     energy falls monotonically from the rule's start, and the chosen answer's predicted

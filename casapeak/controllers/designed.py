@@ -1101,17 +1101,66 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
     c_old = first.controllers.controllers[axis]
     L_old = P.response[i, i] * c_old.frequency_response(P.omega)
     t, e, axes, window = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
+    lines = (lines_left_to_filters(study, t, e, axes, window, axis)
+             if study.config.controllers.designed_window_lines == "left" else ())
     target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window, _plant_at(P, abcd, i),
-                           c_old.frequency_response)
+                           c_old.frequency_response, lines_hz=lines)
     result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
     chosen = result.controllers.controllers[axis]
-    reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old,
+    reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old, "lines_hz": list(lines),
                  "reference_gains": first.axes[axis]["parameters"],
                  "predicted_p2p_chosen": target.predicted_p2p(chosen.frequency_response),
                  "note": "the reference record: the study's scan with the integral-gain answer; the window "
                          "objective minimises its predicted error energy, the candidates are ranked by the "
-                         "predicted peak-to-peak (casapeak.controllers.designed_window)"}
+                         "predicted peak-to-peak, both without the lines_hz the peak filters take afterwards "
+                         "(casapeak.controllers.designed_window)"}
     return result, reference
+
+
+def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[float, ...]:
+    """The lines the design stage's peak filters will take on ``axis``, found in the reference record
+    as the spectrum and design stages find them (:mod:`casapeak.design.recipe`): the fundamental
+    (``design.peak_frequency_hz``, or the record's spectrum maximum in the peak-search band) and its
+    harmonics up to ``design.harmonics``; with ``design.filters = "auto"`` the record's candidate
+    lines (:func:`casapeak.design.filter_selection.candidate_lines`, at most ``design.max_filters``).
+    Empty where ``axis`` gets no filter.
+
+    With ``controllers.designed_window_lines = "left"`` the window objective leaves these lines out:
+    the peak filters designed on the new controllers take them, so what the controllers must make
+    small is the rest of the window's error. Which pays is the plant's: on the plant on springs
+    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "left" lowers the
+    filtered error on the FMU from 0.646 um to 0.276 um; on the shipped stage, whose filter is
+    limited by (22) at the cogging's second harmonic, "left" lets the fundamental grow and the
+    filtered error rises from 0.353 um to 0.572 um (``studies/whole_loop.py``).
+
+    Parameters
+    ----------
+    study : casapeak.study.study.Study
+    t_s : ndarray (N,)
+    error : ndarray (n_axes, N)
+        The reference record.
+    axes : list of str
+        ``error``'s rows.
+    window : (float, float)
+        The constant-velocity window, s.
+    axis : str
+        The scanned axis.
+    """
+    from casapeak.design.filter_selection import candidate_lines
+    from casapeak.design.recipe import peak_search_band_hz
+    from casapeak.spectrum import error_spectrum, peak_frequency_hz
+
+    dc, g = study.config.design, study.config.grid
+    if axis not in dc.axes:
+        return ()
+    e_spec = error_spectrum(t_s, error, t_window_s=window, axes=list(axes), window=dc.spectrum_window,
+                            detrend=dc.spectrum_detrend)
+    band = peak_search_band_hz(g.f_min_hz, g.f_max_hz)
+    if dc.filters == "auto":
+        lines = candidate_lines(e_spec, axis, band, floor_db=dc.line_floor_db, max_lines=dc.max_filters)
+        return tuple(sorted(float(x["freq_hz"]) for x in lines))
+    f0 = peak_frequency_hz(e_spec, axis, band=band) if dc.peak_frequency_hz == "auto" else dc.peak_frequency_hz
+    return tuple(k * float(f0) for k in range(1, dc.harmonics + 1) if k * float(f0) < g.f_max_hz)
 
 
 def _plant_at(P, abcd, i: int):

@@ -28,6 +28,11 @@ Two uses of it, both on the scanned axis only:
   the ratio's impulse response beyond the record's length, negligible for a new closed loop that
   settles within the record.
 
+With ``controllers.designed_window_lines = "left"`` both uses leave out the disturbance lines the
+peak filters take afterwards (``lines_hz``: their least-squares sines removed from the window,
+:func:`line_basis`; :func:`casapeak.controllers.designed.lines_left_to_filters`): the filters are
+designed on the new controllers, so the controllers are asked for the rest of the window's error.
+
 The reference record comes from a scan (the study's own experiment, :func:`casapeak.study.context.scan_call`)
 with the controllers of the integral-gain objective, which are designed first: the window objective
 costs one more tuning and one scan.
@@ -153,11 +158,7 @@ class WindowTarget:
             Indices in the window.
         """
         n = np.arange(self.n_window) if samples is None else np.asarray(samples)
-        if not self.lines_hz:
-            return np.eye(n.size)
-        t = n * self.dt_s
-        A = np.column_stack([f(TWO_PI * fl * t) for fl in self.lines_hz for f in (np.sin, np.cos)])
-        Q, _ = np.linalg.qr(A)
+        Q = line_basis(n * self.dt_s, self.lines_hz)
         return np.eye(n.size) - Q @ Q.T
 
     def line_free(self, window_samples) -> np.ndarray:
@@ -170,7 +171,9 @@ class WindowTarget:
         x = np.asarray(window_samples, dtype=float)
         if not self.lines_hz:
             return x
-        return self.line_projector() @ x
+        if getattr(self, "_Q", None) is None or self._Q.shape[0] != x.size:
+            self._Q = line_basis(np.arange(x.size) * self.dt_s, self.lines_hz)
+        return x - self._Q @ (self._Q.T @ x)
 
     def nlp_terms(self, fixed_bins, start_controller, f_max_hz: float = 300.0, max_samples: int = 400) -> dict:
         """The window's samples as a smooth function of the new loop, for IPOPT's objective.
@@ -221,6 +224,25 @@ class WindowTarget:
     def n_window(self) -> int:
         """Samples in the window."""
         return self.window.stop - self.window.start
+
+
+def line_basis(t_s, lines_hz) -> np.ndarray:
+    """An orthonormal basis ``(n, 2 n_lines)`` of the lines' sines and cosines at the times ``t_s``
+    (``(n, 0)`` without lines): ``x - Q Q^T x`` is ``x`` with the lines' least-squares fit removed.
+
+    Parameters
+    ----------
+    t_s : ndarray (n,)
+        Times, s.
+    lines_hz : sequence of float
+        The lines, Hz.
+    """
+    t = np.asarray(t_s, dtype=float)
+    if not len(lines_hz):
+        return np.zeros((t.size, 0))
+    A = np.column_stack([f(TWO_PI * fl * t) for fl in lines_hz for f in (np.sin, np.cos)])
+    Q, _ = np.linalg.qr(A)
+    return Q
 
 
 def bins_length(n: int) -> int:
@@ -293,6 +315,9 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
     # the loop), each bin added to the nearest grid point in log frequency; the mean is left out
     # (a constant offset has no peak-to-peak)
     seg = x[window] - np.mean(x[window])
+    # the lines left to the peak filters are not the controllers' to reduce (the criterion's line_free)
+    Q = line_basis(np.arange(seg.size) * dt, lines_hz)
+    seg = seg - Q @ (Q.T @ seg)
     spec = np.fft.rfft(seg)
     f = np.fft.rfftfreq(seg.size, dt)[1:]
     power = (np.abs(spec[1:]) ** 2) * (2.0 / seg.size ** 2)
