@@ -120,8 +120,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                     "axis's predicted window error, from a scan with the 'integral' answer)",
                                     choices=("integral", "crossover", "window")),
         "designed_window_lines": Field(str, "kept", "'designed' with the 'window' objective: the lines the peak "
-                                       "filters take afterwards 'kept' in the predicted window error, or 'left' to "
-                                       "the filters (removed from it)", choices=("kept", "left")),
+                                       "filters take afterwards 'kept' in the predicted window error, 'left' to "
+                                       "the filters (removed from it), or 'filtered' (a nominal peak filter at "
+                                       "each line in the loop while tuning)", choices=("kept", "left", "filtered")),
         "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
                                            "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },

@@ -44,7 +44,9 @@ springs        designed 6 dB/25 deg      13.5          2.74 um      2.00 um (-26
 springs        designed window           12.2          1.41 um      0.646 um (-54.1 %)
 springs        designed 6/25 window      11.6          2.17 um      1.11 um (-49.0 %)
 springs        designed window, left     8.6           1.63 um      0.276 um (-83.1 %)
+springs        designed window, filt.    9.0           1.47 um      0.114 um (-92.3 %)
 stage (x)      designed window, left(*)  -             2.04 um      0.572 um (-72.0 %)
+stage (x)      designed window, filt.(*) -             1.90 um      0.498 um (-73.8 %)
 =============  ========================  ============  ===========  ========================
 
 On the stage and the current loop "designed" + filter is the lowest. On the springs plant it is
@@ -64,8 +66,12 @@ objective and its criterion. On the springs plant it halves the filtered error a
 phase margin, 20 deg on the dense grid, and leaves more), still 7 times rigid-body's. On the
 stage it is worse (0.353 -> 0.572 um): freed from the 6.67 Hz line, the controllers let it grow
 (2.04 um unfiltered) and the filter, limited by (22) at the second harmonic, takes 72 % of it.
-The peak filters designed in the controllers' own problem (not built) would decide this on the
-plant instead of by a setting.
+"filt.": ``designed_window_lines = "filtered"``, the window predicted with a nominal peak filter
+at the line in the loop (rho 0.3, eta 1e-9; the rows still hold for the loop without it, as the
+design stage's pre-condition asks): on the springs plant the lowest "designed" so far (0.114 um),
+still 2.6 times rigid-body's 0.044 um, and sensitive to the nominal rho (0.1: 0.813 um); on the
+stage 0.498 um. The peak filters designed in the controllers' own problem (not built) would decide
+this on the plant instead of by a setting.
 f_c is the crossover with the filter (the design stage's dense check). (*) run by hand with
 ``controllers.designed_objective = "window"`` on the stage's configuration (not one of
 :data:`PRESETS`: it takes ~7 min here); its predicted unfiltered error, 0.87941 um, is the
@@ -96,7 +102,9 @@ PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""
                        ("designed 6 dB/25 deg window", "designed",
                         'designed_reserve = [6.0, 25.0, 6.0]\ndesigned_objective = "window"'),
                        ("designed window, lines left", "designed",
-                        'designed_objective = "window"\ndesigned_window_lines = "left"'))}
+                        'designed_objective = "window"\ndesigned_window_lines = "left"'),
+                       ("designed window, filtered", "designed",
+                        'designed_objective = "window"\ndesigned_window_lines = "filtered"'))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:

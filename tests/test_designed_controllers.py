@@ -228,6 +228,42 @@ def test_window_leaves_the_filters_lines_out_of_both_uses():
     assert left.weight[k13] == pytest.approx(plain.weight[k13], rel=1e-6)
 
 
+def test_nominal_filter_is_in_the_prediction_not_in_the_controller(mass):
+    """``designed_window_lines = "filtered"``: the window objective predicts the loop with a nominal
+    peak filter at the line (paper eq. 1, eta = 1e-9: an internal model of the 5 Hz sine), so a
+    pure 5 Hz record is predicted to vanish from the window once the filter has built up (1/(rho
+    w0) = 0.106 s, the window starting 1 s in: below 1 % of the unfiltered prediction); the tuned
+    controller itself carries no peak filter, and each answer's reported criterion is the window
+    predicted with ``C F``."""
+    from dataclasses import replace
+
+    from casapeak.controllers.blocks import PeakFilter
+    from casapeak.controllers.designed_window import window_target
+
+    P, abcd, first = mass
+    t, e = _sine_record(fs=4000.0)
+    c_old = first.controllers.controllers["x"]
+    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
+
+    def plant(om):
+        return np.exp(-1j * om * LOOP_DELAY_S) / (-25.0 * om ** 2)
+
+    F = PeakFilter(5.0, 0.3, 1e-9)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.frequency_response, loop_filters=(F,))
+
+    def with_f(om):
+        return c_old.frequency_response(om) * F.frequency_response(om)
+    assert tgt.predicted_p2p(with_f) < 0.01 * tgt.predicted_p2p(c_old.frequency_response)
+    res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
+    row = res.axes["x"]
+    chosen = res.controllers.controllers["x"]
+    assert not any(type(b).__name__ == "PeakFilter" for b in chosen.blocks)
+
+    def chosen_with_f(om):
+        return chosen.frequency_response(om) * F.frequency_response(om)
+    assert row[row["chosen"]]["predicted_window_p2p"] == pytest.approx(tgt.predicted_p2p(chosen_with_f), rel=1e-9)
+
+
 def test_lines_left_to_filters_are_the_design_stages():
     """The window objective's lines are the design stage's filter frequencies found in the reference
     record: its spectrum's maximum in the peak-search band (1-100 Hz on the default 1-500 Hz grid)

@@ -67,7 +67,7 @@ import numpy as np
 
 from casapeak.controllers.auto import find_resonances
 from casapeak.controllers.axis import AxisController, ControllerSet
-from casapeak.controllers.blocks import MIN_SAMPLES_PER_PERIOD, PID, LowPass, Notch
+from casapeak.controllers.blocks import MIN_SAMPLES_PER_PERIOD, PID, LowPass, Notch, PeakFilter
 from casapeak.exceptions import ConfigError, DimensionError, InfeasibleError, SpecificationError
 from casapeak.margins import circle, interaction_index, loop_margins
 
@@ -81,6 +81,13 @@ TWO_PI = 2.0 * math.pi
 #: never binds: the rows are logarithms of ratios of order 1).
 OFF_BAND = 1e3
 OBJECTIVES = ("integral", "crossover", "window")
+#: The nominal peak filter the window objective tunes with (``designed_window_lines = "filtered"``):
+#: paper eq. (1) at each line, eta at the paper's eta_max (bounds (23)); rho 0.3, about the width the
+#: design stage's CCCP gives on the plant on springs (0.395-0.471). Measured there on the FMU (x_load,
+#: filtered error): rho 0.1 -> 0.813 um, 0.3 -> 0.114 um, 1.0 -> 0.099 um but through an answer whose
+#: integrator's pole is left at the origin (closed loop max Re -7e-12 1/s).
+NOMINAL_FILTER_RHO = 0.3
+NOMINAL_FILTER_ETA = 1e-9
 
 
 @dataclass(frozen=True)
@@ -322,6 +329,33 @@ class AxisProblem:
     window: object = None
 
     @property
+    def loop_filters(self) -> tuple:
+        """The window objective's nominal peak filters: in the loop of its prediction while tuning
+        (objective and choice criterion), not part of the controller and not in the rows, which hold
+        for the loop without them as the design stage's pre-condition asks
+        (:attr:`casapeak.controllers.designed_window.WindowTarget.loop_filters`)."""
+        return tuple(getattr(self.window, "loop_filters", ()) or ())
+
+    def loop_controller(self, gains, wd: float, wlp: float):
+        """``C(j w)`` times the nominal peak filters (:attr:`loop_filters`): what the loop runs while
+        tuning, as a callable of ``omega`` (rad/s).
+
+        Parameters
+        ----------
+        gains : (kp, ki, kd)
+        wd, wlp : float
+            Corners, rad/s.
+        """
+        ctrl, filters = self.controller(gains, wd, wlp), self.loop_filters
+
+        def response(omega):
+            c = ctrl.frequency_response(omega)
+            for f in filters:
+                c = c * f.frequency_response(omega)
+            return c
+        return response
+
+    @property
     def objective_kind(self) -> str:
         """This axis's objective: ``"window"`` where it has a reference record (:attr:`window`, a
         :class:`casapeak.controllers.designed_window.WindowTarget`), else the settings' (``"integral"``
@@ -347,7 +381,7 @@ class AxisProblem:
             ``(gains, wd, wlp, ...)``, corners in rad/s.
         """
         if self.window is not None:
-            return -self.window.predicted_p2p(self.controller(*point[:3]).frequency_response)
+            return -self.window.predicted_p2p(self.loop_controller(*point[:3]))
         return objective_value(self, point[0], point[1], point[2], point)
     @property
     def circles(self) -> list[tuple[float, float]]:
@@ -552,8 +586,14 @@ def _siso_stable(prob: AxisProblem, point) -> bool:
     from casapeak.precondition import nyquist_unstable_poles
 
     L = prob.loop(*point[:3])
-    count = nyquist_unstable_poles(L[None, None, :], prob.omega)
-    return bool(count.unstable_poles == 0 or not count.reliable)
+    loops = [L]
+    if prob.loop_filters:   # the window objective's prediction is that of the loop with them
+        loops.append(L * np.prod([f.frequency_response(prob.omega) for f in prob.loop_filters], axis=0))
+    for Lk in loops:
+        count = nyquist_unstable_poles(Lk[None, None, :], prob.omega)
+        if count.reliable and count.unstable_poles != 0:
+            return False
+    return True
 
 
 # --- IPOPT ---------------------------------------------------------------------------------------
@@ -614,9 +654,10 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         # the window's predicted peak-to-peak itself (smooth through its epigraph u - l, the window's
         # samples between l and u), in units of the start's (designed_window.WindowTarget.nlp_terms)
         tw = prob.window
-        notch_bins = np.prod([n.frequency_response(tw.omega_bins) for n in prob.notches], axis=0) \
-            if prob.notches else np.ones(tw.omega_bins.size)
-        terms = tw.nlp_terms(tw.plant_bins * notch_bins, prob.controller(g0, wd0, wlp0).frequency_response)
+        fixed = [*prob.notches, *prob.loop_filters]
+        notch_bins = np.prod([n.frequency_response(tw.omega_bins) for n in fixed], axis=0) \
+            if fixed else np.ones(tw.omega_bins.size)
+        terms = tw.nlp_terms(tw.plant_bins * notch_bins, prob.loop_controller(g0, wd0, wlp0))
         br, bi = pid_lowpass(ca.DM(terms["omega"]))
         Gbr, Gbi = ca.DM(terms["G"].real), ca.DM(terms["G"].imag)
         ar, ai = 1 + Gbr * br - Gbi * bi, Gbr * bi + Gbi * br
@@ -941,7 +982,10 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
     ranked = {}
     for a in axes:
         r, c = results[a], results[a]["_candidates"]
-        ok = [k for k in ("ipopt_free", "ipopt_fixed", "cccp") if k in c and r[k]["rows_hold"]]
+        # (an answer with no crossover on the grid is no loop for the design stage's pre-condition:
+        # the window objective's nominal filters can carry a loop whose own gain never reaches 1)
+        ok = [k for k in ("ipopt_free", "ipopt_fixed", "cccp")
+              if k in c and r[k]["rows_hold"] and math.isfinite(c[k][3])]
         for k in ok:
             r[k]["own_loop_stable"] = _siso_stable(probs[a], c[k])
         ok = sorted((k for k in ok if r[k]["own_loop_stable"]), key=lambda k: -r[k]["objective"])
@@ -1101,15 +1145,23 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
     c_old = first.controllers.controllers[axis]
     L_old = P.response[i, i] * c_old.frequency_response(P.omega)
     t, e, axes, window = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
-    lines = (lines_left_to_filters(study, t, e, axes, window, axis)
-             if study.config.controllers.designed_window_lines == "left" else ())
+    mode = study.config.controllers.designed_window_lines
+    lines = lines_left_to_filters(study, t, e, axes, window, axis) if mode != "kept" else ()
+    filters = tuple(PeakFilter(f, NOMINAL_FILTER_RHO, NOMINAL_FILTER_ETA) for f in lines) if mode == "filtered" else ()
     target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window, _plant_at(P, abcd, i),
-                           c_old.frequency_response, lines_hz=lines)
+                           c_old.frequency_response, lines_hz=lines if mode == "left" else (), loop_filters=filters)
     result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
     chosen = result.controllers.controllers[axis]
+
+    def with_filters(omega):
+        c = chosen.frequency_response(omega)
+        for f in filters:
+            c = c * f.frequency_response(omega)
+        return c
     reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old, "lines_hz": list(lines),
+                 "lines": mode, "nominal_filters": [repr(f) for f in filters],
                  "reference_gains": first.axes[axis]["parameters"],
-                 "predicted_p2p_chosen": target.predicted_p2p(chosen.frequency_response),
+                 "predicted_p2p_chosen": target.predicted_p2p(with_filters),
                  "note": "the reference record: the study's scan with the integral-gain answer; the window "
                          "objective minimises its predicted error energy, the candidates are ranked by the "
                          "predicted peak-to-peak, both without the lines_hz the peak filters take afterwards "
@@ -1127,11 +1179,13 @@ def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[f
 
     With ``controllers.designed_window_lines = "left"`` the window objective leaves these lines out:
     the peak filters designed on the new controllers take them, so what the controllers must make
-    small is the rest of the window's error. Which pays is the plant's: on the plant on springs
-    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "left" lowers the
-    filtered error on the FMU from 0.646 um to 0.276 um; on the shipped stage, whose filter is
-    limited by (22) at the cogging's second harmonic, "left" lets the fundamental grow and the
-    filtered error rises from 0.353 um to 0.572 um (``studies/whole_loop.py``).
+    small is the rest of the window's error; with ``"filtered"`` it predicts the window with a
+    nominal peak filter at each line in the loop (:data:`NOMINAL_FILTER_RHO`). Which pays is the
+    plant's (filtered error on the FMU, ``studies/whole_loop.py``): on the plant on springs
+    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "kept" 0.646 um,
+    "left" 0.276 um, "filtered" 0.114 um; on the shipped stage, whose filter is limited by (22) at
+    the cogging's second harmonic, "kept" 0.353 um, "left" 0.572 um, "filtered" 0.498 um (freed
+    from the 6.67 Hz line, the controllers let it grow and the filter takes 72-74 % of it).
 
     Parameters
     ----------

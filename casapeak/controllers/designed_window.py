@@ -79,6 +79,10 @@ class WindowTarget:
     lines_hz : tuple of float
         Disturbance lines left to the peak filters: the criterion is the peak-to-peak of the window
         with their sines removed (least squares, :meth:`line_free`); empty: the whole error.
+    loop_filters : tuple of PeakFilter
+        Nominal peak filters in the loop while the controllers are tuned (not part of them): the
+        rows and the prediction are those of ``C F`` (``controllers.designed_window_lines =
+        "filtered"``).
     """
 
     axis: str
@@ -91,6 +95,7 @@ class WindowTarget:
     plant_bins: np.ndarray = field(repr=False, default=None)
     controller_old_bins: np.ndarray = field(repr=False, default=None)
     lines_hz: tuple = ()
+    loop_filters: tuple = ()
 
     def __post_init__(self):
         self._E = np.fft.rfft(self.record, self.n_fft)
@@ -271,7 +276,8 @@ def omega_bins(n: int, dt_s: float) -> np.ndarray:
     return TWO_PI * f
 
 
-def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old, lines_hz=()) -> WindowTarget:
+def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old, lines_hz=(),
+                  loop_filters=()) -> WindowTarget:
     """The :class:`WindowTarget` of ``axis`` from a record measured with the loop ``L_old``.
 
     Parameters
@@ -294,6 +300,8 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
         The record's controller ``C_old(j w)``.
     lines_hz : sequence of float
         Disturbance lines left to the peak filters (:attr:`WindowTarget.lines_hz`), Hz.
+    loop_filters : sequence of PeakFilter
+        Nominal peak filters in the loop while tuning (:attr:`WindowTarget.loop_filters`).
     """
     w = np.asarray(omega, dtype=float)
     L_old = np.asarray(L_old, dtype=complex)
@@ -329,7 +337,7 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
     wb = omega_bins(x.size, dt)
     return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window,
                         np.asarray(plant(wb), dtype=complex), np.asarray(controller_old(wb), dtype=complex),
-                        tuple(float(f) for f in lines_hz))
+                        tuple(float(f) for f in lines_hz), tuple(loop_filters))
 
 
 def reference_record(study, controllers, crossover_hz: float):
