@@ -77,8 +77,39 @@ def _json(obj) -> dict:
             if not (f.name in optional and getattr(obj, f.name) is None)}
 
 
+class _Document:
+    """The JSON round trip of a stage summary: :meth:`to_json` writes its fields (optional ones left at
+    None are not written), :meth:`from_json` reads a document back through the keys check and the
+    class's own :meth:`_check` of what the keys hold, and says what is wrong with another document.
+    ``DOCUMENT`` names the file in the messages."""
+
+    DOCUMENT = "document"
+
+    def to_json(self) -> dict:
+        """The stage's JSON document."""
+        return _json(self)
+
+    @classmethod
+    def from_json(cls, doc: Mapping):
+        """Read a document back; ResultsError saying what is wrong with another.
+
+        Parameters
+        ----------
+        doc : mapping
+            The document (:meth:`casapeak.results.RunFolder.load_stage`'s summary).
+        """
+        kwargs = _checked(cls, doc, cls.DOCUMENT)
+        cls._check(kwargs)
+        return cls(**kwargs)
+
+    @classmethod
+    def _check(cls, kwargs: dict) -> None:
+        """What the keys hold, checked (and converted in place) before the summary is built."""
+        _check_filters(kwargs["filters"], cls.DOCUMENT)
+
+
 @dataclass(frozen=True)
-class DesignSummary:
+class DesignSummary(_Document):
     """``design.json`` of one plant's design (:func:`casapeak.study.design.stage_design`).
 
     Attributes
@@ -113,26 +144,11 @@ class DesignSummary:
     wall_time_s: float | None = None
     non_finite_as_null: Any = None
 
-    def to_json(self) -> dict:
-        """The ``design.json`` document."""
-        return _json(self)
-
-    @classmethod
-    def from_json(cls, doc: Mapping) -> DesignSummary:
-        """Read a ``design.json`` document back; ResultsError saying what is wrong with another.
-
-        Parameters
-        ----------
-        doc : mapping
-            The document (:meth:`casapeak.results.RunFolder.load_stage`'s summary).
-        """
-        kwargs = _checked(cls, doc, "design.json")
-        _check_filters(kwargs["filters"], "design.json")
-        return cls(**kwargs)
+    DOCUMENT = "design.json"
 
 
 @dataclass(frozen=True)
-class RobustDesignSummary:
+class RobustDesignSummary(_Document):
     """``design.json`` of a robust study's [plant]: one design on every plant
     (:func:`casapeak.study.robust.stage_robust_design`).
 
@@ -165,29 +181,18 @@ class RobustDesignSummary:
     wall_time_s: float | None = None
     non_finite_as_null: Any = None
 
-    def to_json(self) -> dict:
-        """The ``design.json`` document."""
-        return _json(self)
+    DOCUMENT = "design.json (robust)"
 
     @classmethod
-    def from_json(cls, doc: Mapping) -> RobustDesignSummary:
-        """Read a robust ``design.json`` document back; ResultsError saying what is wrong with another.
-
-        Parameters
-        ----------
-        doc : mapping
-            The document.
-        """
-        kwargs = _checked(cls, doc, "design.json (robust)")
-        _check_filters(kwargs["filters"], "design.json (robust)")
+    def _check(cls, kwargs: dict) -> None:
+        super()._check(kwargs)
         missing = [k for k in ("plants", "alpha") if k not in (kwargs["robust"] or {})]
         if missing:
             raise ResultsError(f"design.json (robust): the 'robust' record lacks {missing}")
-        return cls(**kwargs)
 
 
 @dataclass(frozen=True)
-class RobustFilterSummary:
+class RobustFilterSummary(_Document):
     """``design.json`` of a further plant of a robust study: the robust design's filters, no design
     of its own (:func:`casapeak.study.robust.stage_robust_filter`).
 
@@ -215,22 +220,7 @@ class RobustFilterSummary:
     wall_time_s: float | None = None
     non_finite_as_null: Any = None
 
-    def to_json(self) -> dict:
-        """The ``design.json`` document."""
-        return _json(self)
-
-    @classmethod
-    def from_json(cls, doc: Mapping) -> RobustFilterSummary:
-        """Read a further plant's ``design.json`` back; ResultsError saying what is wrong with another.
-
-        Parameters
-        ----------
-        doc : mapping
-            The document.
-        """
-        kwargs = _checked(cls, doc, "design.json (robust filter)")
-        _check_filters(kwargs["filters"], "design.json (robust filter)")
-        return cls(**kwargs)
+    DOCUMENT = "design.json (robust filter)"
 
 
 def design_summary_from_json(doc: Mapping) -> DesignSummary | RobustDesignSummary | RobustFilterSummary:
@@ -255,7 +245,7 @@ ROW_KEYS = ("label", "without", "with", "change_percent")
 
 
 @dataclass(frozen=True)
-class EvaluationSummary:
+class EvaluationSummary(_Document):
     """``evaluation.json`` (:func:`casapeak.study.evaluation.stage_evaluation`): eq. (30) and the
     time-domain estimate with the filters in the loop (Table 1), the closed-loop poles.
 
@@ -292,20 +282,10 @@ class EvaluationSummary:
     wall_time_s: float | None = None
     non_finite_as_null: Any = None
 
-    def to_json(self) -> dict:
-        """The ``evaluation.json`` document."""
-        return _json(self)
+    DOCUMENT = "evaluation.json"
 
     @classmethod
-    def from_json(cls, doc: Mapping) -> EvaluationSummary:
-        """Read an ``evaluation.json`` document back; ResultsError saying what is wrong with another.
-
-        Parameters
-        ----------
-        doc : mapping
-            The document.
-        """
-        kwargs = _checked(cls, doc, "evaluation.json")
+    def _check(cls, kwargs: dict) -> None:
         for name in ("steady_state", "time_domain"):
             row = kwargs[name]
             if row is None and name == "time_domain":
@@ -313,7 +293,6 @@ class EvaluationSummary:
             missing = [k for k in ROW_KEYS if not isinstance(row, Mapping) or k not in row]
             if missing:
                 raise ResultsError(f"evaluation.json: the {name!r} row lacks {missing}; expected {list(ROW_KEYS)}")
-        return cls(**kwargs)
 
 
 @dataclass(frozen=True)
@@ -360,7 +339,7 @@ class VerifiedAxis:
 
 
 @dataclass(frozen=True)
-class VerificationSummary:
+class VerificationSummary(_Document):
     """``verification.json`` (:func:`casapeak.study.verification.stage_verification`; its keys are
     described in :mod:`casapeak.verification`).
 
@@ -410,18 +389,11 @@ class VerificationSummary:
         doc["axes"] = {a: v.to_json() for a, v in self.axes.items()}
         return doc
 
-    @classmethod
-    def from_json(cls, doc: Mapping) -> VerificationSummary:
-        """Read a ``verification.json`` document back; ResultsError saying what is wrong with another.
+    DOCUMENT = "verification.json"
 
-        Parameters
-        ----------
-        doc : mapping
-            The document.
-        """
-        kwargs = _checked(cls, doc, "verification.json")
+    @classmethod
+    def _check(cls, kwargs: dict) -> None:
         if not isinstance(kwargs["axes"], Mapping):
             raise ResultsError(f"verification.json: 'axes' must map each axis to its entry, got {kwargs['axes']!r}")
-        _check_filters(kwargs["filters"], "verification.json")
+        super()._check(kwargs)
         kwargs["axes"] = {a: VerifiedAxis.from_json(v, a) for a, v in kwargs["axes"].items()}
-        return cls(**kwargs)
