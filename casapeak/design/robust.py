@@ -24,51 +24,32 @@ __all__ = ["design_settings", "solver_names", "axis_filters", "disturbance_envel
            "diagnose_infeasible", "price_of_robustness"]
 
 
-def design_settings(config: dict):
-    """:class:`casapeak.design.DesignSettings` from a study config's ``[design]``.
+def design_settings(config):
+    """:class:`casapeak.design.DesignSettings` from a study config's ``[design]``
+    (:meth:`casapeak.config.StudyConfig.design_settings`).
 
     Parameters
     ----------
-    config : dict
-        A validated study configuration: its margins (dB, deg), Gershgorin band, alpha bracket,
-        tolerance and ``widen_bracket`` are used.
+    config : StudyConfig
+        A validated study configuration.
     """
-    from casapeak.design import DesignSettings
-
-    dc = config.design
-    return DesignSettings(gm_db=dc.gain_margin_db, pm_deg=dc.phase_margin_deg,
-                          band_factors=tuple(dc.gershgorin_band), alpha_bounds=(dc.alpha_min, dc.alpha_max),
-                          alpha_rtol=dc.tolerance, widen_bracket=dc.widen_bracket)
+    return config.design_settings()
 
 
-def axis_filters(config: dict, freq_hz: float, f_max_hz: float):
-    """The axis's filter specifications (harmonics, bounds, start values) at ``freq_hz`` (Hz).
+def axis_filters(config, freq_hz: float, f_max_hz: float):
+    """The axis's filter specifications (harmonics, bounds, start values) at ``freq_hz`` (Hz)
+    (:meth:`casapeak.config.StudyConfig.filter_specs`).
 
     Parameters
     ----------
-    config : dict
-        A study configuration; its ``[design]`` gives ``harmonics``, ``rho_min``, ``eta_max``,
-        ``rho_start`` and ``eta_start``.
+    config : StudyConfig
+        A validated study configuration.
     freq_hz : float
         The fundamental, Hz.
     f_max_hz : float
         The design grid's highest frequency, Hz.
-
-    Returns
-    -------
-    list of PeakFilterSpec
-        One per harmonic (:func:`casapeak.design.harmonic_filters`).
-
-    Raises
-    ------
-    SpecificationError
-        For a harmonic above ``f_max_hz`` or a bad ``freq_hz`` or ``harmonics``.
     """
-    from casapeak.design import harmonic_filters
-
-    dc = config.design
-    return harmonic_filters(float(freq_hz), dc.harmonics, f_max_hz=f_max_hz, rho_min=dc.rho_min,
-                            eta_max=dc.eta_max, rho_init=dc.rho_start, eta_init=dc.eta_start)
+    return config.filter_specs(freq_hz, f_max_hz)
 
 
 def disturbance_envelope(inputs: dict[str, dict], axes) -> dict[str, np.ndarray]:
