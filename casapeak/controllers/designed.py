@@ -346,14 +346,7 @@ class AxisProblem:
         wd, wlp : float
             Corners, rad/s.
         """
-        ctrl, filters = self.controller(gains, wd, wlp), self.loop_filters
-
-        def response(omega):
-            c = ctrl.frequency_response(omega)
-            for f in filters:
-                c = c * f.frequency_response(omega)
-            return c
-        return response
+        return times_filters(self.controller(gains, wd, wlp).frequency_response, self.loop_filters)
 
     @property
     def objective_kind(self) -> str:
@@ -500,6 +493,22 @@ class AxisProblem:
         """
         L = self.loop(gains, wd, wlp)
         return np.concatenate(loop_rows(L.real, L.imag, self.circles, self.lam, self.band(crossover_hz), np.log))
+
+
+def times_filters(response, filters):
+    """``omega -> response(omega) prod F(omega)``: a controller's response with filters in series.
+
+    Parameters
+    ----------
+    response : callable(omega) -> complex ndarray
+    filters : sequence of Block
+    """
+    def product(omega):
+        c = response(omega)
+        for f in filters:
+            c = c * f.frequency_response(omega)
+        return c
+    return product
 
 
 def crossover_hz(L, omega) -> float:
@@ -993,7 +1002,10 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
         if probs[a].window is not None:
             # the choice criterion: the window's predicted peak-to-peak, the start point included
             for k, point in ranked[a]:
-                r[k]["predicted_window_p2p"] = -probs[a].choice_value(point)
+                # (with nominal filters the start point's loop with them is not stable by construction:
+                # an unstable one's prediction means nothing, and it goes last)
+                stable = not probs[a].loop_filters or k != "start" or _siso_stable(probs[a], point)
+                r[k]["predicted_window_p2p"] = -probs[a].choice_value(point) if stable else math.inf
             ranked[a].sort(key=lambda kc: r[kc[0]]["predicted_window_p2p"])
             if ranked[a][-1][0] != "start":  # the last fallback stays the start point (stable by construction)
                 ranked[a].append(("start", r["_start"]))
@@ -1152,19 +1164,14 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
                            c_old.frequency_response, lines_hz=lines if mode == "left" else (), loop_filters=filters)
     result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
     chosen = result.controllers.controllers[axis]
-
-    def with_filters(omega):
-        c = chosen.frequency_response(omega)
-        for f in filters:
-            c = c * f.frequency_response(omega)
-        return c
     reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old, "lines_hz": list(lines),
                  "lines": mode, "nominal_filters": [repr(f) for f in filters],
                  "reference_gains": first.axes[axis]["parameters"],
-                 "predicted_p2p_chosen": target.predicted_p2p(with_filters),
+                 "predicted_p2p_chosen": target.predicted_p2p(times_filters(chosen.frequency_response, filters)),
                  "note": "the reference record: the study's scan with the integral-gain answer; the window "
                          "objective minimises its predicted error energy, the candidates are ranked by the "
-                         "predicted peak-to-peak, both without the lines_hz the peak filters take afterwards "
+                         "predicted peak-to-peak; 'lines' says what both did with lines_hz, the lines the peak "
+                         "filters take afterwards: kept, left out, or filtered by nominal_filters in the loop "
                          "(casapeak.controllers.designed_window)"}
     return result, reference
 
