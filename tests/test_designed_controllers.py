@@ -264,6 +264,54 @@ def test_nominal_filter_is_in_the_prediction_not_in_the_controller(mass):
     assert row[row["chosen"]]["predicted_window_p2p"] == pytest.approx(tgt.predicted_p2p(chosen_with_f), rel=1e-9)
 
 
+@pytest.mark.parametrize("mode", ["kept", "left", "filtered"])
+def test_window_lines_setting_reaches_the_target(mass, monkeypatch, mode):
+    """``controllers.designed_window_lines`` as the window objective's target sees it: "kept" no
+    lines, "left" the record's 5 Hz line in ``lines_hz`` and no filter, "filtered" a nominal peak
+    filter at it (rho NOMINAL_FILTER_RHO, eta NOMINAL_FILTER_ETA) and no line left out. The reference
+    scan is a 5 Hz sine (no FMU); the tuning with the target is cut short once it is handed over."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    import casapeak.controllers.designed as designed
+    import casapeak.controllers.designed_window as designed_window
+    from casapeak.config import default_config, validate
+
+    P, abcd, first = mass
+    t, e = _sine_record(fs=4000.0)
+    monkeypatch.setattr(designed_window, "reference_record",
+                        lambda study, controllers, fc: (t, e[None, :], ["x"], (1.0, 1.9)))
+    handed = {}
+    real = designed.design_controllers
+
+    class HandedOver(Exception):
+        pass
+
+    def capture(P_, settings, abcd_, windows=None, **kw):
+        if windows is None:
+            return real(P_, settings, abcd_, **kw)
+        handed.update(windows)
+        raise HandedOver
+
+    monkeypatch.setattr(designed, "design_controllers", capture)
+    cfg = default_config()
+    cfg["design"]["axes"] = ["x"]
+    cfg["controllers"].update(preset="designed", designed_objective="window", designed_window_lines=mode)
+    study = SimpleNamespace(config=validate(cfg), recipe=SimpleNamespace(scan=SimpleNamespace(axis="x")))
+    with pytest.raises(HandedOver):
+        designed._window_design(study, P, replace(first.settings, objective="integral"), abcd)
+    tgt = handed["x"]
+    if mode == "kept":
+        assert tgt.lines_hz == () and tgt.loop_filters == ()
+    elif mode == "left":
+        assert tgt.lines_hz == pytest.approx((5.0,), rel=2e-3) and tgt.loop_filters == ()
+    else:
+        (f,) = tgt.loop_filters
+        assert tgt.lines_hz == ()
+        assert (f.freq_hz, f.rho, f.eta) == (pytest.approx(5.0, rel=2e-3), designed.NOMINAL_FILTER_RHO,
+                                             designed.NOMINAL_FILTER_ETA)
+
+
 def test_lines_left_to_filters_are_the_design_stages():
     """The window objective's lines are the design stage's filter frequencies found in the reference
     record: its spectrum's maximum in the peak-search band (1-100 Hz on the default 1-500 Hz grid)
