@@ -368,16 +368,25 @@ def _kill_worker_running(client, *needles: str, when=lambda: True, timeout_s: fl
 
     Every needle, not any: a killed worker also loses the other variants' finished tasks, which Dask
     then runs again under a ``-try2`` key of their own, so ``-try2`` alone can name the wrong variant.
+    The task must be executing on that worker, not only assigned to it (the scheduler's
+    ``processing()`` lists queued tasks too): a queued task is given to another worker when its
+    worker dies, so killing the worker it waits on would not cost it an attempt.
     """
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        for address, keys in client.processing().items():
-            if any(all(n in str(k) for n in needles) for k in keys) and when():
+        # (a worker that is being restarted does not answer: passed over this round)
+        for address, keys in client.run(_executing_keys, on_error="ignore").items():
+            if any(all(n in k for n in needles) for k in keys) and when():
                 pid = client.run(os.getpid, workers=[address])[address]
                 os.kill(pid, signal.SIGKILL)
                 return pid
         time.sleep(0.05)
     raise AssertionError(f"no task with {needles!r} started within {timeout_s} s")
+
+
+def _executing_keys(dask_worker) -> list[str]:
+    """The keys of the tasks a Dask worker is executing now (run on the worker by ``client.run``)."""
+    return [str(ts.key) for ts in dask_worker.state.executing]
 
 
 def _run_in_thread(fleet, out, client):
