@@ -235,6 +235,10 @@ class RunFolder:
             existing = None  # a damaged manifest is replaced when asked to
         if existing is None and not overwrite:
             foreign = _foreign_entries(self.path)
+            if foreign == ["config.toml"] and _same_text(self.path / "config.toml", config_io.dumps(config)):
+                # a run of this very configuration stopped between its config.toml and its first
+                # manifest (a worker killed at the start): its own leftover, taken over
+                foreign = []
             if foreign:
                 self.close()
                 shown = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
@@ -425,6 +429,14 @@ def _shown(path) -> str:
     """A path for a message: whole up to 200 characters, else its start and end with its length."""
     text = str(path)
     return text if len(text) <= 200 else f"{text[:100]}...{text[-60:]} ({len(text)} characters)"
+
+
+def _same_text(path: Path, text: str) -> bool:
+    """``path`` is a plain file (not a link) holding exactly ``text``."""
+    try:
+        return path.is_file() and not path.is_symlink() and path.read_text() == text
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def _foreign_entries(folder: Path) -> list[str]:

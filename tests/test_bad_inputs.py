@@ -719,6 +719,29 @@ def test_a_malformed_stage_file_is_a_results_error(tmp_path, earlier):
     earlier.assert_intact()
 
 
+def test_a_run_killed_before_its_first_manifest_is_taken_over(tmp_path, earlier):
+    """A run killed between writing its ``config.toml`` and its first manifest (a fleet worker lost at
+    the start) leaves that file alone; the same configuration's next run takes the folder over, a
+    different configuration's is still refused and the file is left as it was."""
+    from casapeak.config import dumps as config_dumps
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    config = default_config()
+    (folder / "config.toml").write_text(config_dumps(config))
+    RunFolder(folder, config).close()
+    assert (folder / "manifest.json").is_file()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "config.toml").write_text(config_dumps(config))
+    changed = default_config()
+    changed["grid"]["n"] = 123
+    with pytest.raises(ex.ResultsError, match=r"is not empty \(config.toml\)"):
+        RunFolder(other, changed)
+    assert (other / "config.toml").read_text() == config_dumps(config)
+    earlier.assert_intact()
+
+
 def test_a_second_run_on_a_folder_in_use_is_exit_5(capsys, tmp_path, earlier):
     import os
 
