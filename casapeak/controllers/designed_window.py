@@ -99,6 +99,7 @@ class WindowTarget:
 
     def __post_init__(self):
         self._E = np.fft.rfft(self.record, self.n_fft)
+        self._Q = None   # the lines' basis over the whole window, built on first use (line_free)
         if self.plant_bins is None or self.plant_bins.shape != self._E.shape:
             raise DimensionError(f"window objective: the plant at the {self._E.size} DFT bins is needed")
 
@@ -176,7 +177,7 @@ class WindowTarget:
         x = np.asarray(window_samples, dtype=float)
         if not self.lines_hz:
             return x
-        if getattr(self, "_Q", None) is None or self._Q.shape[0] != x.size:
+        if self._Q is None or self._Q.shape[0] != x.size:
             self._Q = line_basis(np.arange(x.size) * self.dt_s, self.lines_hz)
         return x - self._Q @ (self._Q.T @ x)
 
