@@ -346,7 +346,8 @@ class AxisProblem:
         wd, wlp : float
             Corners, rad/s.
         """
-        return times_filters(self.controller(gains, wd, wlp).frequency_response, self.loop_filters)
+        ctrl = self.controller(gains, wd, wlp)
+        return AxisController(self.name, [*ctrl.blocks, *self.loop_filters]).frequency_response
 
     @property
     def objective_kind(self) -> str:
@@ -493,22 +494,6 @@ class AxisProblem:
         """
         L = self.loop(gains, wd, wlp)
         return np.concatenate(loop_rows(L.real, L.imag, self.circles, self.lam, self.band(crossover_hz), np.log))
-
-
-def times_filters(response, filters):
-    """``omega -> response(omega) prod F(omega)``: a controller's response with filters in series.
-
-    Parameters
-    ----------
-    response : callable(omega) -> complex ndarray
-    filters : sequence of Block
-    """
-    def product(omega):
-        c = response(omega)
-        for f in filters:
-            c = c * f.frequency_response(omega)
-        return c
-    return product
 
 
 def crossover_hz(L, omega) -> float:
@@ -1167,7 +1152,7 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
     reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old, "lines_hz": list(lines),
                  "lines": mode, "nominal_filters": [repr(f) for f in filters],
                  "reference_gains": first.axes[axis]["parameters"],
-                 "predicted_p2p_chosen": target.predicted_p2p(times_filters(chosen.frequency_response, filters)),
+                 "predicted_p2p_chosen": target.predicted_p2p(AxisController(axis, [*chosen.blocks, *filters]).frequency_response),
                  "note": "the reference record: the study's scan with the integral-gain answer; the window "
                          "objective minimises its predicted error energy, the candidates are ranked by the "
                          "predicted peak-to-peak; 'lines' says what both did with lines_hz, the lines the peak "
@@ -1208,8 +1193,8 @@ def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[f
         The scanned axis.
     """
     from casapeak.design.filter_selection import candidate_lines
-    from casapeak.design.recipe import peak_search_band_hz
-    from casapeak.spectrum import error_spectrum, peak_frequency_hz
+    from casapeak.design.recipe import peak_frequencies, peak_search_band_hz
+    from casapeak.spectrum import error_spectrum
 
     dc, g = study.config.design, study.config.grid
     if axis not in dc.axes:
@@ -1220,8 +1205,8 @@ def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[f
     if dc.filters == "auto":
         lines = candidate_lines(e_spec, axis, band, floor_db=dc.line_floor_db, max_lines=dc.max_filters)
         return tuple(sorted(float(x["freq_hz"]) for x in lines))
-    f0 = peak_frequency_hz(e_spec, axis, band=band) if dc.peak_frequency_hz == "auto" else dc.peak_frequency_hz
-    return tuple(k * float(f0) for k in range(1, dc.harmonics + 1) if k * float(f0) < g.f_max_hz)
+    f0 = peak_frequencies(e_spec, [axis], band)[axis] if dc.peak_frequency_hz == "auto" else dc.peak_frequency_hz
+    return tuple(spec.freq_hz for spec in study.config.filter_specs(float(f0), g.f_max_hz))
 
 
 def _plant_at(P, abcd, i: int):
