@@ -121,8 +121,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                     choices=("integral", "crossover", "window")),
         "designed_window_lines": Field(str, "kept", "'designed' with the 'window' objective: the lines the peak "
                                        "filters take afterwards 'kept' in the predicted window error, 'left' to "
-                                       "the filters (removed from it), or 'filtered' (a nominal peak filter at "
-                                       "each line in the loop while tuning)", choices=("kept", "left", "filtered")),
+                                       "the filters (removed from it), 'filtered' (a nominal peak filter at "
+                                       "each line in the loop while tuning) or 'joint' (the peak filters' rho "
+                                       "tuned with the controllers, in one problem; the verification scans "
+                                       "both filter sets)", choices=("kept", "left", "filtered", "joint")),
         "rigid_body_mass": Field(dict, {}, "'rigid-body': mass (kg) or inertia (kg m^2) per axis; axes not listed "
                                            "get 1 / (|P_ii| omega^2) at the lowest grid frequency", item_kind=NUMBER),
     },

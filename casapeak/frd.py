@@ -475,6 +475,25 @@ def _phasor(tau, w) -> np.ndarray:
     return out
 
 
+def transfer_at(A, B, C, D, s, input_delay_s: float = 0.0) -> np.ndarray:
+    """``(C (s I - A)^-1 B + D) exp(-s tau)`` at complex ``s`` anywhere in the plane (not only
+    ``s = j omega``: the damped transforms of the window predictions sit right of the axis), shape
+    ``(p, m, n)``; the modal evaluation of :meth:`FRD.from_state_space`.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        The state space.
+    s : array_like of complex, shape (n,)
+        Where, 1/s.
+    input_delay_s : float
+        ``tau``, a delay common to every input, s.
+    """
+    A, B, C, D = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (A, B, C, D))
+    s = np.atleast_1d(np.asarray(s, dtype=complex))
+    return _ss_response(A, B, C, D, s, np.exp(-s * float(input_delay_s)) if input_delay_s else None)
+
+
 def _ss_response(A, B, C, D, s, phasor=None) -> np.ndarray:
     """``(C (s I - A)^-1 B + D) * phasor`` for a vector ``s``; shape (p, m, n_freq).
 

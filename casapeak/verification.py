@@ -19,7 +19,13 @@ a nonlinear function of position; the loop is sampled, the filter discretised).
 
     {"axes": {AXIS: {"p2p_without", "p2p_with", "change_percent", "eq30_change_percent",
                      "time_domain_change_percent" (or null), "explanation" (or null)}},
-     "source": "fmu" | "from data", "fmu": {...} | null, "seed", "filters", "note"}
+     "source": "fmu" | "from data", "fmu": {...} | null, "seed", "filters", "note",
+     "filter_selection", "joint_filters": {AXIS: {"filters", "p2p_with", "change_percent",
+                                                  "design_stage_p2p_with", "lower"} or "not_run"}}
+
+``joint_filters``: the peak filters tuned in the controllers' own problem
+(``controllers.designed_window_lines = "joint"``) scanned in place of the design stage's on their
+axis, the same experiment and baseline.
 
 ``verification.npz``: ``t_s``, ``error_with`` (n_axes, n_t) the scan's error records with the
 filters, ``t_window`` and ``e_window_without`` / ``e_window_with`` in the compared window.

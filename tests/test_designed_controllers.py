@@ -172,7 +172,7 @@ def _sine_record(f_hz=5.0, amp=1e-6, fs=2000.0, t_end=2.0):
 def test_window_prediction_known_answers():
     """e_new = (1 + L_old)/(1 + L_new) e_old: constant loops scale the record exactly (P = 1,
     C_old = 1, C_new = 3: ratio 1/2, energy ratio 1/4); the same controller predicts the record
-    itself; an integral controller C_new = k/(j w) on C_old = 0 is the high-pass j w / (j w + k),
+    itself; an integral controller C_new = k/s on C_old = 0 is the high-pass s / (s + k),
     whose steady sine has the amplitude |j w / (j w + k)| (k = 20 1/s, f = 5 Hz: 0.8436)."""
     from casapeak.controllers.designed_window import window_target
 
@@ -181,23 +181,50 @@ def test_window_prediction_known_answers():
     ones = np.ones(w.size, dtype=complex)
 
     def const(c):
-        return lambda om: np.full(np.shape(om), c, dtype=complex)
+        return lambda s: np.full(np.shape(s), c, dtype=complex)
 
     tgt = window_target("x", w, ones, t, e, (1.0, 1.9), const(1.0), const(1.0))
     assert tgt.predicted_p2p(const(1.0)) == pytest.approx(tgt.p2p_old, rel=1e-9)
-    assert tgt.predicted_window(const(3.0)) == pytest.approx(0.5 * e[tgt.window], abs=1e-12 * 1e-6)
+    # (to the damped transform's rounding: undamping multiplies it by up to ALIAS_LEVEL^-1/2 = 1e5)
+    assert tgt.predicted_window(const(3.0)) == pytest.approx(0.5 * e[tgt.window], abs=1e-10 * 1e-6)
     assert tgt.energy(3 * ones) / tgt.energy(ones) == pytest.approx(0.25, rel=1e-12)
     tgt0 = window_target("x", w, 0 * ones, t, e, (1.0, 1.7995), const(1.0), const(0.0))  # 4 whole periods
     k = 20.0
     q = abs(1j * TWO_PI * 5 / (1j * TWO_PI * 5 + k))
     assert q == pytest.approx(0.8436, abs=1e-4)
-    assert tgt0.predicted_p2p(lambda om: k / (1j * om)) == pytest.approx(2e-6 * q, rel=5e-3)
+    assert tgt0.predicted_p2p(lambda s: k / s) == pytest.approx(2e-6 * q, rel=5e-3)
     # the energy puts the sine's power on the grid point nearest 5 Hz (no leakage over whole periods)
     assert w[np.argmax(tgt0.weight)] / TWO_PI == pytest.approx(5.0, rel=0.015)
     assert np.max(tgt0.weight) / np.sum(tgt0.weight) > 0.99
     # with the 5 Hz line left to the peak filters, a pure 5 Hz record leaves nothing in the window
     tgt_l = window_target("x", w, ones, t, e, (1.0, 1.9), const(1.0), const(1.0), lines_hz=(5.0,))
     assert tgt_l.predicted_p2p(const(3.0)) < 1e-9 * tgt.p2p_old
+
+
+def test_window_prediction_of_a_slow_loop_is_the_causal_one():
+    """A unit step record (the acceleration's error, say) on P = 1, C_old = 0, put through C_new =
+    k/s with k = 0.2 1/s, a closed-loop pole whose 5 s time constant outlasts the 2 s record and its
+    zero padding: the causal answer is the high-pass s / (s + k)'s step response exp(-k t). The
+    damped transform gives it to 1e-4 over the window (1.0-1.9 s: 0.819-0.684); the plain
+    zero-padded transform (damped = False) is off by 0.32, its wrap-around (designed_window's
+    module docstring)."""
+    from casapeak.controllers.designed_window import window_target
+
+    fs = 2000.0
+    t = np.arange(int(2.0 * fs)) / fs
+    w = TWO_PI * np.logspace(-1, 3, 400)
+    k = 0.2
+
+    def const(c):
+        return lambda s: np.full(np.shape(s), c, dtype=complex)
+
+    errors = {}
+    for damped in (True, False):
+        tgt = window_target("x", w, np.zeros(w.size, dtype=complex), t, np.ones_like(t), (1.0, 1.9), const(1.0),
+                            const(0.0), damped=damped)
+        errors[damped] = np.max(np.abs(tgt.predicted_window(lambda s: k / s) - np.exp(-k * t[tgt.window])))
+    assert errors[True] < 1e-4
+    assert errors[False] > 0.1
 
 
 def test_window_leaves_the_filters_lines_out_of_both_uses():
@@ -245,22 +272,22 @@ def test_nominal_filter_is_in_the_prediction_not_in_the_controller(mass):
     c_old = first.controllers.controllers["x"]
     L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
 
-    def plant(om):
-        return np.exp(-1j * om * LOOP_DELAY_S) / (-25.0 * om ** 2)
+    def plant(s):
+        return np.exp(-s * LOOP_DELAY_S) / (25.0 * s ** 2)
 
     F = PeakFilter(5.0, 0.3, 1e-9)
-    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.frequency_response, loop_filters=(F,))
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at, loop_filters=(F,))
 
-    def with_f(om):
-        return c_old.frequency_response(om) * F.frequency_response(om)
-    assert tgt.predicted_p2p(with_f) < 0.01 * tgt.predicted_p2p(c_old.frequency_response)
+    def with_f(s):
+        return c_old.response_at(s) * F.response_at(s)
+    assert tgt.predicted_p2p(with_f) < 0.01 * tgt.predicted_p2p(c_old.response_at)
     res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
     row = res.axes["x"]
     chosen = res.controllers.controllers["x"]
     assert not any(type(b).__name__ == "PeakFilter" for b in chosen.blocks)
 
-    def chosen_with_f(om):
-        return chosen.frequency_response(om) * F.frequency_response(om)
+    def chosen_with_f(s):
+        return chosen.response_at(s) * F.response_at(s)
     assert row[row["chosen"]]["predicted_window_p2p"] == pytest.approx(tgt.predicted_p2p(chosen_with_f), rel=1e-9)
 
 
@@ -353,11 +380,11 @@ def test_window_objective_cccp_never_rises(mass):
     L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
     m = 25.0
 
-    def plant(om):   # the fixture's mass with the loop delay
-        return np.exp(-1j * om * LOOP_DELAY_S) / (-m * om ** 2)
+    def plant(s):   # the fixture's mass with the loop delay, at complex s
+        return np.exp(-s * LOOP_DELAY_S) / (m * s ** 2)
 
-    assert plant(P.omega) == pytest.approx(P.response[0, 0], rel=1e-6)
-    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.frequency_response)
+    assert plant(1j * P.omega) == pytest.approx(P.response[0, 0], rel=1e-6)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at)
     res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
     row = res.axes["x"]
     assert row["cccp"]["rows_hold"]

@@ -155,6 +155,24 @@ class AxisController:
                 h = h * b.frequency_response(omega)
         return h
 
+    def response_at(self, s) -> np.ndarray:
+        """``C(s)`` at complex ``s`` (1/s), anywhere in the plane (:meth:`Block.response_at`).
+
+        Parameters
+        ----------
+        s : array_like of complex, shape (n,)
+        """
+        s = np.asarray(s, dtype=complex)
+        pre, dob, post = self._split()
+        h = np.ones(s.shape, dtype=complex)
+        for b in pre:
+            h = h * b.response_at(s)
+        if dob is not None:
+            h = dob.equivalent_response_at(s, h)
+            for b in post:
+                h = h * b.response_at(s)
+        return h
+
     def coefficients(self) -> tuple[np.ndarray, np.ndarray]:
         """``(num, den)`` of the whole axis controller (exact polynomial products)."""
         pre, dob, post = self._split()

@@ -96,8 +96,19 @@ class Block:
         -------
         ndarray of complex, shape (n_freq,)
         """
+        return self.response_at(1j * np.asarray(omega, dtype=float))
+
+    def response_at(self, s) -> np.ndarray:
+        """The transfer function at complex ``s`` (1/s), anywhere in the plane: ``frequency_response``
+        is its value at ``s = j omega`` (the damped transforms of the window predictions need it off
+        the imaginary axis, :mod:`casapeak.controllers.designed_window`).
+
+        Parameters
+        ----------
+        s : array_like of complex, shape (n,)
+        """
         num, den = self.coefficients()
-        s = 1j * np.asarray(omega, dtype=float)
+        s = np.asarray(s, dtype=complex)
         return np.polyval(num, s) / np.polyval(den, s)
 
     def state_space(self) -> statespace.StateSpace:
@@ -503,8 +514,18 @@ class DisturbanceObserver(Block):
         upstream : complex or array_like of complex, shape (n_freq,)
             ``C_pre(j omega)``, the blocks before the observer (1 for none).
         """
+        return self.equivalent_response_at(1j * np.asarray(omega, dtype=float), upstream)
+
+    def equivalent_response_at(self, s, upstream) -> np.ndarray:
+        """:meth:`equivalent_response` at complex ``s`` (1/s), ``C_pre`` given there.
+
+        Parameters
+        ----------
+        s : array_like of complex, shape (n,)
+        upstream : complex or array_like of complex, shape (n,)
+        """
         w = TWO_PI * self.q_cutoff_hz
-        s = 1j * np.asarray(omega, dtype=float)
+        s = np.asarray(s, dtype=complex)
         dq = np.polyval(self._q_den(), s)
         # multiply through by den(Q): (C_pre dq + w^2 m s^2) / (dq - w^2), no cancellation issue at s -> 0
         return (np.asarray(upstream) * dq + w * w * self.nominal_mass * s * s) / (dq - w * w)
@@ -518,6 +539,9 @@ class DisturbanceObserver(Block):
             Frequencies, rad/s.
         """
         return self.equivalent_response(omega, 1.0)
+
+    def response_at(self, s) -> np.ndarray:
+        return self.equivalent_response_at(s, 1.0)
 
     def equivalent_coefficients(self, num_pre, den_pre) -> tuple[np.ndarray, np.ndarray]:
         """Polynomials of ``(C_pre + Q m s^2)/(1 - Q)`` for ``C_pre = num_pre/den_pre``.
@@ -641,6 +665,12 @@ class TransferFunction(Block):
         if self.sample_rate_hz is None:
             return super().frequency_response(omega)
         z = np.exp(1j * np.asarray(omega, dtype=float) / self.sample_rate_hz)
+        return np.polyval(self.num, z) / np.polyval(self.den, z)
+
+    def response_at(self, s):
+        if self.sample_rate_hz is None:
+            return super().response_at(s)
+        z = np.exp(np.asarray(s, dtype=complex) / self.sample_rate_hz)
         return np.polyval(self.num, z) / np.polyval(self.den, z)
 
     def characteristic_frequencies_hz(self):

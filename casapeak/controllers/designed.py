@@ -88,6 +88,10 @@ OBJECTIVES = ("integral", "crossover", "window")
 #: integrator's pole is left at the origin (closed loop max Re -7e-12 1/s).
 NOMINAL_FILTER_RHO = 0.3
 NOMINAL_FILTER_ETA = 1e-9
+#: The joint design's bounds on each peak filter's rho (``designed_window_lines = "joint"``): below
+#: 0.01 a filter at 5 Hz needs more than 3 s (1 / (rho w0)) to build up, longer than the windows of
+#: the shipped studies; 1 is the bound (23) of the design stage.
+JOINT_RHO_BOUNDS = (0.01, 1.0)
 
 
 @dataclass(frozen=True)
@@ -331,23 +335,55 @@ class AxisProblem:
     @property
     def loop_filters(self) -> tuple:
         """The window objective's nominal peak filters: in the loop of its prediction while tuning
-        (objective and choice criterion), not part of the controller and not in the rows, which hold
-        for the loop without them as the design stage's pre-condition asks
-        (:attr:`casapeak.controllers.designed_window.WindowTarget.loop_filters`)."""
+        (objective and choice criterion), not part of the controller; the rows hold for the loop
+        without them as the design stage's pre-condition asks, and with :attr:`joint` for the loop
+        with them too (:attr:`casapeak.controllers.designed_window.WindowTarget.loop_filters`)."""
         return tuple(getattr(self.window, "loop_filters", ()) or ())
 
-    def loop_controller(self, gains, wd: float, wlp: float):
-        """``C(j w)`` times the nominal peak filters (:attr:`loop_filters`): what the loop runs while
-        tuning, as a callable of ``omega`` (rad/s).
+    @property
+    def joint(self) -> bool:
+        """The peak filters' ``rho`` are variables of this problem (``designed_window_lines = "joint"``,
+        :attr:`casapeak.controllers.designed_window.WindowTarget.joint`)."""
+        return bool(getattr(self.window, "joint", False))
+
+    def point_filters(self, point) -> tuple:
+        """The peak filters in the loop at a candidate ``(gains, wd, wlp, f_c[, filters])``: its own
+        (an answer of the joint problem) or the nominal :attr:`loop_filters`."""
+        return tuple(point[4]) if len(point) > 4 else self.loop_filters
+
+    def loop_controller(self, gains, wd: float, wlp: float, filters=None):
+        """``C(j w)`` times the peak filters in the loop (``filters``, default :attr:`loop_filters`):
+        what the loop runs while tuning, as a callable of complex ``s`` (1/s: the window's damped
+        transform evaluates it right of the imaginary axis).
 
         Parameters
         ----------
         gains : (kp, ki, kd)
         wd, wlp : float
             Corners, rad/s.
+        filters : sequence of PeakFilter, optional
         """
         ctrl = self.controller(gains, wd, wlp)
-        return AxisController(self.name, [*ctrl.blocks, *self.loop_filters]).frequency_response
+        extra = self.loop_filters if filters is None else tuple(filters)
+        return AxisController(self.name, [*ctrl.blocks, *extra]).response_at
+
+    def filtered_rows_numeric(self, point, crossover_hz) -> np.ndarray:
+        """The joint problem's rows on the loop with the point's peak filters: the paper's circle
+        (20) and the Gershgorin band (21) of ``L F`` (the design stage's conditions on the filtered
+        loop; the reserve circles are the room the filters spend); empty without filters.
+
+        Parameters
+        ----------
+        point : tuple
+            ``(gains, wd, wlp, f_c[, filters])``.
+        crossover_hz : float
+            The band's centre, Hz (that of ``L``, as in the compiled problem).
+        """
+        filters = self.point_filters(point)
+        if not filters:
+            return np.zeros(0)
+        L = self.loop(*point[:3]) * np.prod([f.frequency_response(self.omega) for f in filters], axis=0)
+        return np.concatenate(loop_rows(L.real, L.imag, self.circles[:1], self.lam, self.band(crossover_hz), np.log))
 
     @property
     def objective_kind(self) -> str:
@@ -375,7 +411,7 @@ class AxisProblem:
             ``(gains, wd, wlp, ...)``, corners in rad/s.
         """
         if self.window is not None:
-            return -self.window.predicted_p2p(self.loop_controller(*point[:3]))
+            return -self.window.predicted_p2p(self.loop_controller(*point[:3], filters=self.point_filters(point)))
         return objective_value(self, point[0], point[1], point[2], point)
     @property
     def circles(self) -> list[tuple[float, float]]:
@@ -581,8 +617,9 @@ def _siso_stable(prob: AxisProblem, point) -> bool:
 
     L = prob.loop(*point[:3])
     loops = [L]
-    if prob.loop_filters:   # the window objective's prediction is that of the loop with them
-        loops.append(L * np.prod([f.frequency_response(prob.omega) for f in prob.loop_filters], axis=0))
+    filters = prob.point_filters(point)
+    if filters:   # the window objective's prediction is that of the loop with them
+        loops.append(L * np.prod([f.frequency_response(prob.omega) for f in filters], axis=0))
     for Lk in loops:
         count = nyquist_unstable_poles(Lk[None, None, :], prob.omega)
         if count.reliable and count.unstable_poles != 0:
@@ -591,8 +628,49 @@ def _siso_stable(prob: AxisProblem, point) -> bool:
 
 
 # --- IPOPT ---------------------------------------------------------------------------------------
+def _cmul(a, b):
+    """``a b`` of complex numbers carried as (real, imag) pairs (CasADi has no complex type)."""
+    return a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]
+
+
+def _cdiv(a, b):
+    """``a / b`` of complex numbers carried as (real, imag) pairs."""
+    den = b[0] ** 2 + b[1] ** 2
+    return (a[0] * b[0] + a[1] * b[1]) / den, (a[1] * b[0] - a[0] * b[1]) / den
+
+
+def _quadratic(sr, si, zeta_w0, w0):
+    """``s^2 + 2 zeta w0 s + w0^2`` at ``s = sr + j si`` (``zeta_w0`` = ``zeta w0``), as (real, imag)."""
+    return sr * sr - si * si + 2 * zeta_w0 * sr + w0 * w0, 2 * sr * si + 2 * zeta_w0 * si
+
+
+def _pid_lowpass_parts(gains, wd, wlp, damping: float, sr, si):
+    """``PID(s) LP(s)`` at ``s = sr + j si`` (1/s; ``sr = 0`` on the imaginary axis), as (real, imag):
+    ``kp + ki / s + kd s / (1 + s / wd)`` times ``wlp^2 / (s^2 + 2 zeta wlp s + wlp^2)``, for
+    symbolic or numeric gains and corners."""
+    inv_s = _cdiv((1.0, 0.0), (sr, si))
+    d = _cdiv((sr, si), (1 + sr / wd, si / wd))
+    pid = (gains[0] + gains[1] * inv_s[0] + gains[2] * d[0], gains[1] * inv_s[1] + gains[2] * d[1])
+    return _cmul(pid, _cdiv((wlp * wlp, 0.0), _quadratic(sr, si, damping * wlp, wlp)))
+
+
+def _peak_filters_parts(filters, rhos, sr, si):
+    """The product of peak filters (paper eq. 1) at ``s = sr + j si`` with symbolic ``rhos`` (their
+    ``w0`` and ``eta`` fixed), as (real, imag) CasADi expressions."""
+    out = (1.0, 0.0)
+    for j, f in enumerate(filters):
+        w0 = f.omega0_rad_s
+        out = _cmul(out, _cdiv(_quadratic(sr, si, rhos[j] * w0, w0), _quadratic(sr, si, f.eta * w0, w0)))
+    return out
+
+
 def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
-    """One IPOPT solve; returns ``(gains, wd, wlp, objective, status)``.
+    """One IPOPT solve; returns ``(gains, wd, wlp, objective, status, filters)``.
+
+    With :attr:`AxisProblem.joint` the peak filters' ``rho`` (log-scaled from their nominal start,
+    within :data:`JOINT_RHO_BOUNDS`) are variables too, in the window's prediction and in the rows
+    of the filtered loop (:meth:`AxisProblem.filtered_rows_numeric`); ``filters`` are then the
+    answer's, else the nominal :attr:`AxisProblem.loop_filters`.
 
     Parameters
     ----------
@@ -620,20 +698,7 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         x = ca.vertcat(xg, xc)
     else:
         wd, wlp, x = wd0, wlp0, xg
-    def pid_lowpass(w):
-        # PID: kp + kd (w^2/wd + j w)/(1 + w^2/wd^2) - j ki / w
-        den_d = 1 + (w / wd) ** 2
-        pr = gains[0] + gains[2] * (w ** 2 / wd) / den_d
-        pi = -gains[1] / w + gains[2] * w / den_d
-        # low-pass wlp^2 / (a + j b)
-        z = s.lowpass_damping
-        a = wlp ** 2 - w ** 2
-        b = 2 * z * wlp * w
-        den = a ** 2 + b ** 2
-        lr_, li_ = wlp ** 2 * a / den, -wlp ** 2 * b / den
-        return pr * lr_ - pi * li_, pr * li_ + pi * lr_
-
-    cr, ci = pid_lowpass(w)
+    cr, ci = _pid_lowpass_parts(gains, wd, wlp, s.lowpass_damping, 0.0, w)
     Gr, Gi = ca.DM(prob.G.real), ca.DM(prob.G.imag)
     Lr, Li = Gr * cr - Gi * ci, Gr * ci + Gi * cr
     # (21) at every frequency, lifted by OFF_BAND where the band parameter is 0: one compiled
@@ -641,6 +706,16 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
     band_p = ca.MX.sym("band", prob.omega.size)
     rows = loop_rows(Lr, Li, prob.circles, prob.lam, np.ones(prob.omega.size, dtype=bool), ca.log)
     rows[-1] = rows[-1] + (1 - band_p) * OFF_BAND
+    flt = prob.loop_filters if prob.joint else ()
+    if flt:
+        xr = ca.MX.sym("r", len(flt))  # log(rho / rho_start)
+        rho0 = np.array([f.rho for f in flt])
+        rhos = ca.DM(rho0) * ca.exp(xr)
+        Fr, Fi = _peak_filters_parts(flt, rhos, 0.0, w)
+        frows = loop_rows(Lr * Fr - Li * Fi, Lr * Fi + Li * Fr, prob.circles[:1], prob.lam,
+                          np.ones(prob.omega.size, dtype=bool), ca.log)
+        frows[-1] = frows[-1] + (1 - band_p) * OFF_BAND
+        rows += frows
     g = ca.vertcat(*rows)
     n_rows = g.size1()
     objective = _objective_expr(prob, gains, Lr, Li, start, ca)
@@ -648,11 +723,15 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         # the window's predicted peak-to-peak itself (smooth through its epigraph u - l, the window's
         # samples between l and u), in units of the start's (designed_window.WindowTarget.nlp_terms)
         tw = prob.window
-        fixed = [*prob.notches, *prob.loop_filters]
-        notch_bins = np.prod([n.frequency_response(tw.omega_bins) for n in fixed], axis=0) \
-            if fixed else np.ones(tw.omega_bins.size)
+        fixed = [*prob.notches, *(() if flt else prob.loop_filters)]
+        notch_bins = np.prod([n.response_at(tw.s_bins) for n in fixed], axis=0) \
+            if fixed else np.ones(tw.s_bins.size)
         terms = tw.nlp_terms(tw.plant_bins * notch_bins, prob.loop_controller(g0, wd0, wlp0))
-        br, bi = pid_lowpass(ca.DM(terms["omega"]))
+        # the bins sit at s = sigma + j omega (the damped transform, designed_window)
+        sr, si = float(tw.damping_1_s), ca.DM(terms["s"].imag)
+        br, bi = _pid_lowpass_parts(gains, wd, wlp, s.lowpass_damping, sr, si)
+        if flt:
+            br, bi = _cmul((br, bi), _peak_filters_parts(flt, rhos, sr, si))
         Gbr, Gbi = ca.DM(terms["G"].real), ca.DM(terms["G"].imag)
         ar, ai = 1 + Gbr * br - Gbi * bi, Gbr * bi + Gbi * br
         d = ar ** 2 + ai ** 2
@@ -672,6 +751,11 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         ubx += [math.log(wmax / wd0) if prob.structure.kind == "PID" else 0.0, math.log(wmax / wlp0)]
         ubx = [max(u, 0.0) for u in ubx]
         x0 += [0.0, 0.0]
+    if flt:
+        x = ca.vertcat(x, xr)
+        lbx += [math.log(JOINT_RHO_BOUNDS[0] / r) for r in rho0]
+        ubx += [math.log(JOINT_RHO_BOUNDS[1] / r) for r in rho0]
+        x0 += [0.0] * len(flt)
     if prob.window is not None:
         e_start = terms["start"] / p2p0
         x = ca.vertcat(x, ul)
@@ -697,11 +781,17 @@ def solve_ipopt(prob: AxisProblem, start, crossover: float, free_corners: bool):
         wd_v, wlp_v = wd0 * math.exp(xv[3]), wlp0 * math.exp(xv[4])
     else:
         wd_v, wlp_v = wd0, wlp0
+    filters = prob.loop_filters
+    if flt:
+        k = 5 if free_corners else 3
+        # (clipped into the bounds: IPOPT's interior point may sit a rounding outside them)
+        filters = tuple(PeakFilter(f.freq_hz, float(np.clip(r * math.exp(v), *JOINT_RHO_BOUNDS)), f.eta)
+                        for f, r, v in zip(flt, rho0, xv[k:k + len(flt)]))
     status = solver.stats()["return_status"]
     logger.debug("IPOPT %s: %d iterations, %.3g s", status, solver.stats()["iter_count"], solver.stats().get("t_wall_total", float("nan")))
     if prob.window is not None:  # the answer's objective as for every answer (the window energy)
-        return gains_v, wd_v, wlp_v, objective_value(prob, gains_v, wd_v, wlp_v, start), status
-    return gains_v, wd_v, wlp_v, float(-sol["f"]) * _objective_scale(prob, start), status
+        return gains_v, wd_v, wlp_v, objective_value(prob, gains_v, wd_v, wlp_v, start), status, filters
+    return gains_v, wd_v, wlp_v, float(-sol["f"]) * _objective_scale(prob, start), status, filters
 
 
 def _objective_scale(prob: AxisProblem, start) -> float:
@@ -800,6 +890,36 @@ class DesignedResult:
     settings: DesignedSettings = field(repr=False)
 
 
+def _joint_summary(prob: AxisProblem, chosen, plant_abcd, P, ctrls: dict, axes, delay: float, reference) -> dict:
+    """The joint problem's peak filters at the chosen answer, with what vouches for them: the rows on
+    ``L F`` (on the tuning grid), the axis's own loop with them (Nyquist count) and the n x n loop
+    with them appended to the axis's controller. ``usable`` is all three."""
+    label, point = chosen
+    filters = prob.point_filters(point)
+    rows = prob.filtered_rows_numeric(point, point[3])
+    with_f = dict(ctrls)
+    with_f[prob.name] = AxisController(prob.name, [*ctrls[prob.name].blocks, *filters])
+    stable, how = _stable(plant_abcd, P, with_f, axes, delay, reference)
+    own = _siso_stable(prob, point)
+    out = {"answer": label, "filters": [_filter_dict(f) for f in filters],
+           "worst_row": float(np.min(rows)) if rows.size else None, "own_loop_stable": bool(own),
+           "closed_loop_stable": stable, "closed_loop_source": how,
+           "tuned": label in ("ipopt_free", "ipopt_fixed"),
+           "predicted_window_p2p": -prob.choice_value(point)}
+    out["usable"] = bool(rows.size and np.min(rows) >= 0 and own and stable is True)
+    return out
+
+
+def _filter_dict(f: PeakFilter) -> dict:
+    return {"freq_hz": float(f.freq_hz), "rho": float(f.rho), "eta": float(f.eta)}
+
+
+def _filtered_rows_hold(prob: AxisProblem, point) -> bool:
+    """The joint problem's rows on ``L F`` hold at ``point`` (its band that of ``L``'s crossover)."""
+    r = prob.filtered_rows_numeric(point, point[3])
+    return bool(r.size == 0 or np.min(r) >= 0)
+
+
 def _point_dict(gains, wd, wlp, objective, status) -> dict:
     return {"gains": {"kp": float(gains[0]), "ki": float(gains[1]), "kd": float(gains[2])},
             "corners_hz": {"derivative_filter": wd / TWO_PI, "lowpass": wlp / TWO_PI},
@@ -875,15 +995,18 @@ def design_axis(prob: AxisProblem) -> dict:
             continue
         fc = fc0
         for _ in range(s.band_iterations):
-            gains, wd, wlp, obj, status = solve_ipopt(prob, start, fc, free)
+            gains, wd, wlp, obj, status, filters = solve_ipopt(prob, start, fc, free)
             fc_new = crossover_hz(prob.loop(gains, wd, wlp), prob.omega)
             moved = not math.isclose(fc_new, fc, rel_tol=0.02)
             fc = fc_new
             if not moved:
                 break
-        candidates[label] = (gains, wd, wlp, fc)
+        candidates[label] = (gains, wd, wlp, fc, filters)
         out[label] = {**_point_dict(gains, wd, wlp, obj, status), "crossover_hz": fc,
                       "rows_hold": bool(np.min(prob.rows_numeric(gains, wd, wlp, fc)) >= 0)}
+        if prob.joint:
+            out[label]["filters"] = [_filter_dict(f) for f in filters]
+            out[label]["filtered_rows_hold"] = _filtered_rows_hold(prob, candidates[label])
     # the CCCP on the fixed-corner problem, with the band of IPOPT's fixed-corner answer
     fc_fixed = candidates["ipopt_fixed"][3]
     cc = solve_cccp(prob, start, fc_fixed)
@@ -979,7 +1102,7 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
         # (an answer with no crossover on the grid is no loop for the design stage's pre-condition:
         # the window objective's nominal filters can carry a loop whose own gain never reaches 1)
         ok = [k for k in ("ipopt_free", "ipopt_fixed", "cccp")
-              if k in c and r[k]["rows_hold"] and math.isfinite(c[k][3])]
+              if k in c and r[k]["rows_hold"] and math.isfinite(c[k][3]) and r[k].get("filtered_rows_hold", True)]
         for k in ok:
             r[k]["own_loop_stable"] = _siso_stable(probs[a], c[k])
         ok = sorted((k for k in ok if r[k]["own_loop_stable"]), key=lambda k: -r[k]["objective"])
@@ -988,8 +1111,13 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
             # the choice criterion: the window's predicted peak-to-peak, the start point included
             for k, point in ranked[a]:
                 # (with nominal filters the start point's loop with them is not stable by construction:
-                # an unstable one's prediction means nothing, and it goes last)
+                # an unstable one's prediction means nothing, and it goes last; in the joint problem
+                # neither is a loop with filters that fail its rows)
                 stable = not probs[a].loop_filters or k != "start" or _siso_stable(probs[a], point)
+                if probs[a].joint and k in ("start", "cccp"):
+                    r[k]["filters"] = [_filter_dict(f) for f in probs[a].point_filters(point)]
+                    r[k]["filtered_rows_hold"] = _filtered_rows_hold(probs[a], point)
+                    stable = stable and r[k]["filtered_rows_hold"]
                 r[k]["predicted_window_p2p"] = -probs[a].choice_value(point) if stable else math.inf
             ranked[a].sort(key=lambda kc: r[kc[0]]["predicted_window_p2p"])
             if ranked[a][-1][0] != "start":  # the last fallback stays the start point (stable by construction)
@@ -1030,6 +1158,9 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
             "rows": _rows_summary(prob, g, wd, wlp, fc),
             **_export(ctrls[a]),
         }
+        if prob.joint:
+            summary[a]["joint_filters"] = _joint_summary(prob, ranked[a][level[a]], plant_abcd, P, ctrls, axes,
+                                                         delay, reference)
         logger.info("designed axis %s: %s, f_c %.3g Hz, PM %.1f deg, chosen %s", a, prob.structure.kind, fc,
                     m.phase_margin_deg, ranked[a][level[a]][0])
     return DesignedResult(ControllerSet(ctrls, axes), summary, {"stable": stable, "source": how,
@@ -1144,15 +1275,18 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
     t, e, axes, window = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
     mode = study.config.controllers.designed_window_lines
     lines = lines_left_to_filters(study, t, e, axes, window, axis) if mode != "kept" else ()
-    filters = tuple(PeakFilter(f, NOMINAL_FILTER_RHO, NOMINAL_FILTER_ETA) for f in lines) if mode == "filtered" else ()
+    filters = tuple(PeakFilter(f, NOMINAL_FILTER_RHO, NOMINAL_FILTER_ETA) for f in lines) \
+        if mode in ("filtered", "joint") else ()
     target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window, _plant_at(P, abcd, i),
-                           c_old.frequency_response, lines_hz=lines if mode == "left" else (), loop_filters=filters)
+                           c_old.response_at, lines_hz=lines if mode == "left" else (), loop_filters=filters,
+                           joint=mode == "joint" and bool(filters), damped=abcd is not None)
     result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
     chosen = result.controllers.controllers[axis]
     reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old, "lines_hz": list(lines),
                  "lines": mode, "nominal_filters": [repr(f) for f in filters],
                  "reference_gains": first.axes[axis]["parameters"],
-                 "predicted_p2p_chosen": target.predicted_p2p(AxisController(axis, [*chosen.blocks, *filters]).frequency_response),
+                 "predicted_p2p_chosen": target.predicted_p2p(AxisController(axis, [*chosen.blocks, *filters]).response_at),
+                 "damping_1_s": target.damping_1_s,
                  "note": "the reference record: the study's scan with the integral-gain answer; the window "
                          "objective minimises its predicted error energy, the candidates are ranked by the "
                          "predicted peak-to-peak; 'lines' says what both did with lines_hz, the lines the peak "
@@ -1210,21 +1344,21 @@ def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[f
 
 
 def _plant_at(P, abcd, i: int):
-    """``P_ii(j w)`` at any frequencies: from the state space with the loop delay, else
-    interpolated on ``P``'s grid (real and imaginary parts in log frequency, held outside)."""
-    from casapeak.frd import FRD
+    """``P_ii(s)`` with the loop delay: from the state space anywhere in the s-plane, else (the FRD
+    alone, known on the imaginary axis) at ``s = j w`` interpolated on ``P``'s grid (real and
+    imaginary parts in log frequency, held outside)."""
+    from casapeak.frd import transfer_at
     from casapeak.loop import LOOP_DELAY_S
 
     if abcd is not None:
         A, B, C, D = (np.asarray(abcd[x], dtype=float) for x in ("A", "B", "C", "D"))
 
-        def at(w):
-            return FRD.from_state_space(A, B[:, [i]], C[[i]], D[np.ix_([i], [i])], np.asarray(w, dtype=float),
-                                        input_delay_s=LOOP_DELAY_S).response[0, 0]
+        def at(s):
+            return transfer_at(A, B[:, [i]], C[[i]], D[np.ix_([i], [i])], s, input_delay_s=LOOP_DELAY_S)[0, 0]
         return at
     x, h = np.log(P.omega), P.response[i, i]
 
-    def interp(w):
-        xw = np.log(np.asarray(w, dtype=float))
+    def interp(s):
+        xw = np.log(np.asarray(s, dtype=complex).imag)
         return np.interp(xw, x, h.real) + 1j * np.interp(xw, x, h.imag)
     return interp

@@ -18,15 +18,28 @@ Two uses of it, both on the scanned axis only:
   tangent-plane bound, ``1/t^2`` convex for ``t > 0``);
 - the **choice criterion** among the solvers' candidate answers (and the start point): the
   window's predicted peak-to-peak, the record put through ``(1 + L_old)/(1 + L_new)`` in time
-  (zero-padded DFT of the whole record from the scan's start, so that the acceleration's
-  transient is carried through the new loop). The ratio is evaluated at the DFT bins themselves
-  from the plant's and the controllers' responses there (the DC bin at a thousandth of the bin
-  spacing: the limit ``ki_old / ki_new`` of two loops with integral action); interpolating it from
-  the tuning grid instead is not enough: the acceleration's error (~300 um on the springs plant
-  ``fmus/twomass_fmi2.fmu`` against ~2 um in the window) leaks microns into the window through the
-  smallest error of the ratio below the grid. The wrap-around of the circular product is that of
-  the ratio's impulse response beyond the record's length, negligible for a new closed loop that
-  settles within the record.
+  (the whole record from the scan's start, so that the acceleration's transient is carried
+  through the new loop). The ratio is evaluated at the transform's bins themselves from the
+  plant's and the controllers' responses there; interpolating it from the tuning grid instead is
+  not enough: the acceleration's error (~300 um on the springs plant ``fmus/twomass_fmi2.fmu``
+  against ~2 um in the window) leaks microns into the window through the smallest error of the
+  ratio below the grid.
+
+The product is taken by a damped transform, as the peak filters' window condition does
+(:mod:`casapeak.design.window`): the record ``x[n] exp(-sigma t_n)`` is transformed with
+``L >= 2 N`` points, the ratio evaluated at ``s_k = sigma + j omega_k`` (right of the imaginary
+axis, where the plant's state space and the controllers' transfer functions are known), and the
+product transformed back and multiplied by ``exp(sigma t_n)``. With ``exp(-sigma L dt)`` =
+:data:`casapeak.design.window.ALIAS_LEVEL` the circular wrap-around is at that level relative,
+so the prediction is the causal linear one for slow closed loops too. A plain zero-padded
+transform (``sigma = 0``) is not: its wrap-around is the ratio's impulse response beyond the
+padding, and on the springs plant an answer with a closed-loop pole at -0.48 1/s was predicted
+at 0.101 um with its peak filter where the FMU measured 0.782 um (the damped transform: 0.796
+um); tuned on that prediction, the window objective preferred slow loops whose tails it could not
+see. Where the plant has no state space (its FRD alone, known on the imaginary axis only) the
+transform is undamped (:attr:`WindowTarget.damping_1_s` 0, the DC bin at a thousandth of the bin
+spacing: the limit ``ki_old / ki_new`` of two loops with integral action) and the prediction
+holds for closed loops that settle within the record.
 
 With ``controllers.designed_window_lines = "left"`` both uses leave out the disturbance lines the
 peak filters take afterwards (``lines_hz``: their least-squares sines removed from the window,
@@ -73,16 +86,23 @@ class WindowTarget:
     window : slice
         The constant-velocity window's samples in ``record``.
     plant_bins : ndarray of complex (n_fft // 2 + 1,)
-        ``P_ii`` (loop delay included) at :attr:`omega_bins`.
+        ``P_ii`` (loop delay included) at :attr:`s_bins`.
     controller_old_bins : ndarray of complex (n_fft // 2 + 1,)
-        ``C_old`` at :attr:`omega_bins`.
+        ``C_old`` at :attr:`s_bins`.
+    damping_1_s : float
+        ``sigma`` of the damped transform, 1/s (module docstring; 0: undamped).
     lines_hz : tuple of float
         Disturbance lines left to the peak filters: the criterion is the peak-to-peak of the window
         with their sines removed (least squares, :meth:`line_free`); empty: the whole error.
     loop_filters : tuple of PeakFilter
         Nominal peak filters in the loop while the controllers are tuned (not part of them): the
-        rows and the prediction are those of ``C F`` (``controllers.designed_window_lines =
-        "filtered"``).
+        prediction is that of ``C F``; the rows hold for ``C`` alone, as the design stage's
+        pre-condition asks (``controllers.designed_window_lines = "filtered"``).
+    joint : bool
+        The :attr:`loop_filters`' ``rho`` are variables of the tuning itself: they start there, and
+        the loop with them must meet the paper's circle (20) and the Gershgorin band (21) too
+        (``controllers.designed_window_lines = "joint"``: the peak filters designed in the
+        controllers' own problem, :func:`casapeak.controllers.designed.solve_ipopt`).
     """
 
     axis: str
@@ -94,11 +114,15 @@ class WindowTarget:
     window: slice
     plant_bins: np.ndarray = field(repr=False, default=None)
     controller_old_bins: np.ndarray = field(repr=False, default=None)
+    damping_1_s: float = 0.0
     lines_hz: tuple = ()
     loop_filters: tuple = ()
+    joint: bool = False
 
     def __post_init__(self):
-        self._E = np.fft.rfft(self.record, self.n_fft)
+        t = np.arange(self.record.size) * self.dt_s
+        self._E = np.fft.rfft(self.record * np.exp(-self.damping_1_s * t), self.n_fft)
+        self._undamp = np.exp(self.damping_1_s * t[self.window])
         self._Q = None   # the lines' basis over the whole window, built on first use (line_free)
         if self.plant_bins is None or self.plant_bins.shape != self._E.shape:
             raise DimensionError(f"window objective: the plant at the {self._E.size} DFT bins is needed")
@@ -109,9 +133,10 @@ class WindowTarget:
         return bins_length(self.record.size)
 
     @property
-    def omega_bins(self) -> np.ndarray:
-        """The DFT bins' frequencies, rad/s (the DC bin at a thousandth of the spacing, module docstring)."""
-        return omega_bins(self.record.size, self.dt_s)
+    def s_bins(self) -> np.ndarray:
+        """Where the transform's bins sit in the s-plane, ``sigma + j omega_k`` (1/s; undamped, the
+        DC bin at a thousandth of the spacing, module docstring)."""
+        return s_bins(self.record.size, self.dt_s, self.damping_1_s)
 
     @property
     def p2p_old(self) -> float:
@@ -133,24 +158,24 @@ class WindowTarget:
 
         Parameters
         ----------
-        controller : callable(omega) -> complex ndarray
-            ``C_new(j w)`` (an :class:`~casapeak.controllers.AxisController`'s ``frequency_response``).
+        controller : callable(s) -> complex ndarray
+            ``C_new(s)`` at complex ``s`` (an :class:`~casapeak.controllers.AxisController`'s ``response_at``).
         """
-        C = np.asarray(controller(self.omega_bins), dtype=complex)
+        C = np.asarray(controller(self.s_bins), dtype=complex)
         if C.shape != self._E.shape:
             raise DimensionError(f"window prediction: the controller's response must have shape {self._E.shape}; "
                                  f"got {C.shape}")
         q = (1.0 + self.plant_bins * self.controller_old_bins) / (1.0 + self.plant_bins * C)
-        e = np.fft.irfft(self._E * q, self.n_fft)[: self.record.size]
-        return e[self.window]
+        e = np.fft.irfft(self._E * q, self.n_fft)[self.window]
+        return e * self._undamp
 
     def predicted_p2p(self, controller) -> float:
         """Peak-to-peak of :meth:`predicted_window` with the lines removed (:meth:`line_free`), m (rad).
 
         Parameters
         ----------
-        controller : callable(omega) -> complex ndarray
-            ``C_new(j w)``.
+        controller : callable(s) -> complex ndarray
+            ``C_new(s)``.
         """
         return float(np.ptp(self.line_free(self.predicted_window(controller))))
 
@@ -186,15 +211,15 @@ class WindowTarget:
 
         ``e_j = sum_b (Ac_jb Re X_b - As_jb Im X_b) + offset_j`` with ``X_b = E_b (1 + L_old,b) /
         (1 + G_b C_b)`` over the bins below ``f_max_hz`` (the inverse real DFT written out: cosines
-        and sines), at most ``max_samples`` window samples (evenly decimated); ``offset`` is what the
-        bins above ``f_max_hz`` add with the start's controller (exact at the start; there both
-        loops are small and the ratio near 1).
+        and sines, times the damped transform's ``exp(sigma t_j)``), at most ``max_samples`` window
+        samples (evenly decimated); ``offset`` is what the bins above ``f_max_hz`` add with the
+        start's controller (exact at the start; there both loops are small and the ratio near 1).
 
         Parameters
         ----------
         fixed_bins : ndarray of complex (n_bins,)
-            The loop's fixed part at :attr:`omega_bins` (the plant times the notches).
-        start_controller : callable(omega) -> complex ndarray
+            The loop's fixed part at :attr:`s_bins` (the plant times the notches).
+        start_controller : callable(s) -> complex ndarray
             The full controller at the start point.
         f_max_hz : float
             Highest bin carried as a variable term, Hz.
@@ -204,26 +229,27 @@ class WindowTarget:
         Returns
         -------
         dict
-            ``omega`` (rad/s), ``G`` (complex), ``X_old`` (``E (1 + L_old)``, complex), ``Ac``,
+            ``s`` (complex, 1/s), ``G`` (complex), ``X_old`` (``E (1 + L_old)``, complex), ``Ac``,
             ``As`` (n_samples, n_kept), ``offset`` (n_samples,), ``samples`` (indices in the window),
             ``start`` (the samples at the start); with :attr:`lines_hz` the lines' sines are removed
             from every term (:meth:`line_projector` at the samples).
         """
-        wb = self.omega_bins
-        keep = np.nonzero(wb <= TWO_PI * f_max_hz)[0]
+        sb = self.s_bins
+        keep = np.nonzero(sb.imag <= TWO_PI * f_max_hz)[0]
         step = max(1, int(math.ceil(self.n_window / max_samples)))
         n_idx = np.arange(self.window.start, self.window.stop, step)
         c = np.where(keep == 0, 1.0, 2.0) / self.n_fft
         theta = TWO_PI * np.outer(n_idx, keep) / self.n_fft
-        Ac, As = np.cos(theta) * c, np.sin(theta) * c
+        undamp = np.exp(self.damping_1_s * n_idx * self.dt_s)[:, None]
+        Ac, As = np.cos(theta) * c * undamp, np.sin(theta) * c * undamp
         X_old = self._E * (1.0 + self.plant_bins * self.controller_old_bins)
         full = self.predicted_window(start_controller)[(n_idx - self.window.start)]
-        C0 = np.asarray(start_controller(wb[keep]), dtype=complex)
+        C0 = np.asarray(start_controller(sb[keep]), dtype=complex)
         X0 = X_old[keep] / (1.0 + self.plant_bins[keep] * C0)   # the full controller on the plant alone
         low = Ac @ X0.real - As @ X0.imag
         # the lines' sines removed (a linear map of the samples)
         proj = self.line_projector(n_idx - self.window.start)
-        return {"omega": wb[keep], "G": fixed_bins[keep], "X_old": X_old[keep], "Ac": proj @ Ac, "As": proj @ As,
+        return {"s": sb[keep], "G": fixed_bins[keep], "X_old": X_old[keep], "Ac": proj @ Ac, "As": proj @ As,
                 "offset": proj @ (full - low), "samples": n_idx - self.window.start, "start": proj @ full}
 
     @property
@@ -262,8 +288,28 @@ def bins_length(n: int) -> int:
     return int(2 ** math.ceil(math.log2(2 * n)))
 
 
-def omega_bins(n: int, dt_s: float) -> np.ndarray:
-    """The DFT bins of :func:`bins_length`, rad/s, the DC bin at a thousandth of the spacing.
+def s_bins(n: int, dt_s: float, damping_1_s: float = 0.0) -> np.ndarray:
+    """The bins of :func:`bins_length`'s transform in the s-plane, ``sigma + j omega_k`` (1/s);
+    undamped (``sigma = 0``) the DC bin at a thousandth of the spacing (module docstring).
+
+    Parameters
+    ----------
+    n : int
+        Samples in the record.
+    dt_s : float
+        Sample period, s.
+    damping_1_s : float
+        ``sigma``, 1/s.
+    """
+    f = np.fft.rfftfreq(bins_length(n), dt_s)
+    if damping_1_s == 0:
+        f[0] = 1e-3 * f[1]
+    return damping_1_s + 1j * TWO_PI * f
+
+
+def damping_for(n: int, dt_s: float) -> float:
+    """``sigma`` of the damped transform for a record of ``n`` samples: ``exp(-sigma L dt)`` =
+    :data:`casapeak.design.window.ALIAS_LEVEL`, ``L`` = :func:`bins_length` (module docstring), 1/s.
 
     Parameters
     ----------
@@ -272,13 +318,13 @@ def omega_bins(n: int, dt_s: float) -> np.ndarray:
     dt_s : float
         Sample period, s.
     """
-    f = np.fft.rfftfreq(bins_length(n), dt_s)
-    f[0] = 1e-3 * f[1]
-    return TWO_PI * f
+    from casapeak.design.window import ALIAS_LEVEL
+
+    return -math.log(ALIAS_LEVEL) / (bins_length(n) * dt_s)
 
 
 def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old, lines_hz=(),
-                  loop_filters=()) -> WindowTarget:
+                  loop_filters=(), joint: bool = False, damped: bool = True) -> WindowTarget:
     """The :class:`WindowTarget` of ``axis`` from a record measured with the loop ``L_old``.
 
     Parameters
@@ -295,15 +341,23 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
         The scanned axis's error, m (rad).
     t_window_s : (float, float)
         The constant-velocity window, s.
-    plant : callable(omega) -> complex ndarray
-        The scanned axis's ``P_ii(j w)`` with the loop delay, at any frequencies (rad/s).
-    controller_old : callable(omega) -> complex ndarray
-        The record's controller ``C_old(j w)``.
+    plant : callable(s) -> complex ndarray
+        The scanned axis's ``P_ii(s)`` with the loop delay, at complex ``s`` (1/s); on the imaginary
+        axis only where ``damped`` is false.
+    controller_old : callable(s) -> complex ndarray
+        The record's controller ``C_old(s)``.
     lines_hz : sequence of float
         Disturbance lines left to the peak filters (:attr:`WindowTarget.lines_hz`), Hz.
     loop_filters : sequence of PeakFilter
         Nominal peak filters in the loop while tuning (:attr:`WindowTarget.loop_filters`).
+    joint : bool
+        Their ``rho`` tuned with the controllers (:attr:`WindowTarget.joint`).
+    damped : bool
+        The damped transform (module docstring); false where ``plant`` is known on the imaginary
+        axis only.
     """
+    if joint and not loop_filters:
+        raise ConfigError("window objective: the joint design needs the peak filters' start (loop_filters)")
     w = np.asarray(omega, dtype=float)
     L_old = np.asarray(L_old, dtype=complex)
     t = np.asarray(t_s, dtype=float)
@@ -335,10 +389,11 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
     k = np.clip(np.searchsorted(lw, np.log(f)), 1, w.size - 1)
     k = np.where(np.abs(np.log(f) - lw[k - 1]) < np.abs(np.log(f) - lw[k]), k - 1, k)
     weight = np.bincount(k, weights=power * np.abs(ret_bins) ** 2, minlength=w.size)
-    wb = omega_bins(x.size, dt)
+    sigma = damping_for(x.size, dt) if damped else 0.0
+    sb = s_bins(x.size, dt, sigma)
     return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window,
-                        np.asarray(plant(wb), dtype=complex), np.asarray(controller_old(wb), dtype=complex),
-                        tuple(float(f) for f in lines_hz), tuple(loop_filters))
+                        np.asarray(plant(sb), dtype=complex), np.asarray(controller_old(sb), dtype=complex),
+                        sigma, tuple(float(f) for f in lines_hz), tuple(loop_filters), bool(joint))
 
 
 def reference_record(study, controllers, crossover_hz: float):

@@ -360,6 +360,11 @@ class VerificationSummary(_Document):
     filter_selection : dict, optional
         Per axis, the change measured for each filter set tried by ``design.filters = "auto"``
         (written for an FMU scan only).
+    joint_filters : dict, optional
+        Per axis whose controllers were tuned with their peak filters in one problem
+        (``controllers.designed_window_lines = "joint"``): those filters scanned on the FMU next to
+        the design stage's (``filters``, ``p2p_with``, ``change_percent``, ``design_stage_p2p_with``,
+        ``lower``), or why they were not (FMU scan only).
     t_window_s : list of float, optional
         The compared window, s (FMU scan only).
     sample_rate_hz : float, optional
@@ -378,6 +383,7 @@ class VerificationSummary(_Document):
     filters: dict
     note: str
     filter_selection: dict | None = None
+    joint_filters: dict | None = None
     t_window_s: list | None = None
     sample_rate_hz: float | None = None
     wall_time_s: float | None = None

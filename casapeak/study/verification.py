@@ -52,6 +52,43 @@ def _selection_on_plant(study, design_summary: dict, setpoint, kwargs: dict, win
     return out
 
 
+def _joint_on_plant(study, designed: dict, setpoint, kwargs: dict, window, scan_arrays, res) -> dict:
+    """The peak filters the controllers' own problem tuned with them (``controllers.designed_window_lines
+    = "joint"``, :func:`casapeak.controllers.designed.solve_ipopt`) scanned on the FMU in place of the
+    design stage's on their axis (the other axes keep the design stage's): per such axis, the
+    measured error next to the design stage's, or why they were not run. Empty without them."""
+    from casapeak.evaluate import peak_filters_from_params
+
+    tuning = study.load("controllers")[0].get("tuning") or {}
+    out = {}
+    for axis, row in tuning.items():
+        joint = (row or {}).get("joint_filters")
+        if not joint:
+            continue
+        entry = {"filters": joint["filters"], "answer": joint.get("answer"),
+                 "predicted_window_p2p": joint.get("predicted_window_p2p"),
+                 "design_stage_p2p_with": res.p2p_with.get(axis), "p2p_without": res.p2p_without.get(axis)}
+        if not joint.get("usable"):
+            entry["not_run"] = ("the loop with them fails a row of the joint problem or is unstable "
+                                f"(worst row {joint.get('worst_row')}, own loop stable {joint.get('own_loop_stable')}, "
+                                f"n x n stable {joint.get('closed_loop_stable')})")
+            out[axis] = entry
+            continue
+        params = {**{a: [dict(p) for p in ps] for a, ps in designed.items()}, axis: joint["filters"]}
+        try:
+            jr = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint,
+                          peak_filters_from_params(params), window, baseline_t_s=scan_arrays["t_s"],
+                          baseline_error=scan_arrays["error"], **kwargs)
+        except InstabilityError as err:
+            entry["not_run"] = f"the sampled loop with them is unstable: {err}"
+            out[axis] = entry
+            continue
+        entry.update(p2p_with=jr.p2p_with[axis], change_percent=jr.change_percent[axis])
+        entry["lower"] = "joint" if jr.p2p_with[axis] < res.p2p_with[axis] else "design stage"
+        out[axis] = entry
+    return out
+
+
 def _has_cogging(study) -> bool:
     """A position-periodic force in the plant: the FMU's own (``scan.pitch_parameter`` is one of its
     parameters) or the study's ``disturbance.position_lines``."""
@@ -122,7 +159,8 @@ def stage_verification(study: Study) -> tuple[dict, dict]:
             + (f"Differs from eq. (30) by more than {EXPLAIN_ABOVE_POINTS:g} points on: {', '.join(explained)}."
                if explained else f"Every axis within {EXPLAIN_ABOVE_POINTS:g} points of eq. (30)."))
     selection = _selection_on_plant(study, design_summary, setpoint, kwargs, window, scan_arrays)
-    summary = VerificationSummary(axes=axes, source="fmu", filter_selection=selection,
+    joint = _joint_on_plant(study, designed, setpoint, kwargs, window, scan_arrays, res)
+    summary = VerificationSummary(axes=axes, source="fmu", filter_selection=selection, joint_filters=joint or None,
                                   fmu={"path": str(study.fmu_path), "sha256": res.metadata.get("fmu_sha256"),
                                        "interface": res.metadata.get("fmu_interface"),
                                        "solver": res.metadata.get("solver"),
