@@ -104,7 +104,9 @@ PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""
                        ("designed window, lines left", "designed",
                         'designed_objective = "window"\ndesigned_window_lines = "left"'),
                        ("designed window, filtered", "designed",
-                        'designed_objective = "window"\ndesigned_window_lines = "filtered"'))}
+                        'designed_objective = "window"\ndesigned_window_lines = "filtered"'),
+                       ("designed window, joint", "designed",
+                        'designed_objective = "window"\ndesigned_window_lines = "joint"'))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:
@@ -208,6 +210,9 @@ def _row(folder: Path, plant: str, preset: str, proc) -> dict:
         v = ver["axes"][axis]
         row.update(p2p_without=v.get("p2p_without"), p2p_with=v.get("p2p_with"), change_percent=v.get("change_percent"),
                    source=ver.get("source", "fmu"))
+        joint = (ver.get("joint_filters") or {}).get(axis)
+        if joint:   # the peak filters tuned in the controllers' own problem, scanned too
+            row["joint"] = {k: joint.get(k) for k in ("p2p_with", "change_percent", "filters", "lower", "not_run")}
     row["verdict"] = (verdict or {}).get("status")
     row["status"] = "completed"
     return row
@@ -217,21 +222,31 @@ def _fmt(v, spec=".3g"):
     return "-" if v is None else (format(v, spec) if isinstance(v, (int, float)) else str(v))
 
 
+def _joint_cell(joint) -> str:
+    if not joint:
+        return "-"
+    if joint.get("p2p_with") is None:
+        return f"not run: {(joint.get('not_run') or '')[:80]}"
+    return f"{_fmt(joint['p2p_with'])} ({_fmt(joint.get('change_percent'), '.1f')} %, lower: {joint.get('lower')})"
+
+
 def markdown(rows) -> str:
     """The side-by-side table (one line per plant and preset) and the stage's six axes."""
     lines = ["| plant | preset | f_c [Hz] | GM up [dB] | GM down [dB] | PM [deg] | circle margin | alpha | "
-             "p2p without | p2p with (FMU) | change | verdict |", "|" + "---|" * 12]
+             "p2p without | p2p with (FMU) | change | verdict | joint filters (FMU) |", "|" + "---|" * 13]
     for r in rows:
         if r.get("status") != "completed":
-            lines.append(f"| {r['plant']} | {r['preset']} | {r.get('status')}: {r.get('reason', '')} |" + " |" * 9)
+            lines.append(f"| {r['plant']} | {r['preset']} | {r.get('status')}: {r.get('reason', '')} |" + " |" * 10)
             continue
         lines.append(f"| {r['plant']} | {r['preset']} | {_fmt(r['crossover_hz'], '.1f')} | {_fmt(r['gm_up_db'], '.2f')} | "
                      f"{_fmt(r['gm_down_db'], '.2f')} | {_fmt(r['pm_deg'], '.1f')} | {_fmt(r['circle_margin'])} | "
                      f"{_fmt(r['alpha'])} | {_fmt(r.get('p2p_without'))} | {_fmt(r.get('p2p_with'))} | "
-                     f"{_fmt(r.get('change_percent'), '.1f')} % | {r.get('verdict')} |")
+                     f"{_fmt(r.get('change_percent'), '.1f')} % | {r.get('verdict')} | {_joint_cell(r.get('joint'))} |")
     lines += ["", "Loops with the peak filter (dense grid, `design.json`); errors measured on the FMU "
               "(`verification.json`). The peak filters are designed by the design stage on each preset's "
-              "controllers (not in the controllers' problem).", "",
+              "controllers; with `designed_window_lines = \"joint\"` the controllers' own problem tunes its "
+              "peak filters too, and the last column is those scanned on the FMU in place of the design "
+              "stage's.", "",
               "Shipped stage, every axis without filter (controllers stage): f_c [Hz] / GM [dB] / PM [deg]", "",
               "| preset | " + " | ".join(("x", "y", "theta_z", "z", "theta_x", "theta_y")) + " |", "|---|" + "---|" * 6]
     for r in rows:

@@ -511,3 +511,85 @@ def test_relative_nyquist_count_with_a_suspension_mode_at_the_grid_start():
         rel = relative_unstable_poles((P(w) * C(w, kp))[None, None], (P(w) * C2(w))[None, None], w,
                                       lambda om, kp=kp: C(om, kp) / C2(om))
         assert rel.reliable and rel.unstable_poles == expected, (gain, rel)
+
+
+def test_complex_parts_are_the_blocks_responses():
+    """The joint problem's real-and-imaginary forms (what CasADi sees) against the blocks' own
+    transfer functions, on the imaginary axis and right of it (the damped transform's bins): PID
+    with its derivative filter times the low-pass, and a product of two peak filters (paper eq. 1)."""
+    from casapeak.controllers.blocks import PID, LowPass, PeakFilter
+    from casapeak.controllers.designed import _peak_filters_parts, _pid_lowpass_parts
+
+    w = TWO_PI * np.logspace(-1, 3.5, 200)
+    gains, wd, wlp, zeta = (3.0e4, 2.0e5, 150.0), TWO_PI * 60.0, TWO_PI * 400.0, 0.6
+    ref_c = PID(*gains, wd / TWO_PI).response_at
+    ref_lp = LowPass(wlp / TWO_PI, 2, zeta).response_at
+    filters = (PeakFilter(5.0, 0.3, 1e-9), PeakFilter(13.0, 0.05, 1e-4))
+    for sigma in (0.0, 2.3):
+        s = sigma + 1j * w
+        cr, ci = _pid_lowpass_parts(gains, wd, wlp, zeta, sigma, w)
+        assert cr + 1j * ci == pytest.approx(ref_c(s) * ref_lp(s), rel=1e-12)
+        fr, fi = _peak_filters_parts(filters, [f.rho for f in filters], sigma, w)
+        assert fr + 1j * fi == pytest.approx(filters[0].response_at(s) * filters[1].response_at(s), rel=1e-9)
+
+
+def test_joint_filters_are_tuned_with_the_controllers(mass):
+    """``designed_window_lines = "joint"`` on the mass with a 90 Hz line in the reference record,
+    below the ~115 Hz crossover, where the filter's phase lag meets the circle: IPOPT tunes the peak
+    filter's rho with the gains (from the nominal 0.3, within JOINT_RHO_BOUNDS) and its answer is the
+    one taken; the loop with its filter meets the paper's circle (20) and the Gershgorin band (21),
+    recomputed here from the realised controller and PeakFilter, and the filtered rows bind (worst
+    at the rows' clearance: without them in the problem IPOPT's answer breaks them and the CCCP's
+    is taken); the reported prediction is that of C F with the answer's own filter."""
+    from dataclasses import replace
+
+    from casapeak.controllers.blocks import PeakFilter
+    from casapeak.controllers.designed import JOINT_RHO_BOUNDS, NOMINAL_FILTER_ETA, NOMINAL_FILTER_RHO
+    from casapeak.controllers.designed_window import window_target
+
+    P, abcd, first = mass
+    t, e = _sine_record(f_hz=90.0, fs=4000.0)
+    c_old = first.controllers.controllers["x"]
+    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
+
+    def plant(s):
+        return np.exp(-s * LOOP_DELAY_S) / (25.0 * s ** 2)
+
+    F0 = PeakFilter(90.0, NOMINAL_FILTER_RHO, NOMINAL_FILTER_ETA)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at, loop_filters=(F0,), joint=True)
+    res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
+    row = res.axes["x"]
+    joint = row["joint_filters"]
+    assert joint["usable"] and joint["tuned"] and joint["answer"] == row["chosen"]
+    assert joint["worst_row"] == pytest.approx(first.settings.row_clearance, abs=1e-4)
+    (p,) = joint["filters"]
+    assert JOINT_RHO_BOUNDS[0] <= p["rho"] <= JOINT_RHO_BOUNDS[1] and p["freq_hz"] == 90.0
+    assert p["rho"] != pytest.approx(NOMINAL_FILTER_RHO, rel=1e-3)   # moved by IPOPT
+    F = PeakFilter(p["freq_hz"], p["rho"], p["eta"])
+    chosen = res.controllers.controllers["x"]
+    L = P.response[0, 0] * chosen.frequency_response(P.omega) * F.frequency_response(P.omega)
+    fc = row[row["chosen"]]["crossover_hz"]
+    band = (P.omega / TWO_PI >= 0.5 * fc) & (P.omega / TWO_PI < 2.0 * fc)
+    rows = loop_rows(L.real, L.imag, [circle(4.0, 20.0)], np.zeros(P.omega.size), band, np.log)
+    assert min(float(np.min(r)) for r in rows if r.size) >= 0
+    assert joint["predicted_window_p2p"] == pytest.approx(
+        tgt.predicted_p2p(lambda s: chosen.response_at(s) * F.response_at(s)), rel=1e-9)
+
+
+def test_gains_a_rounding_above_their_bound_are_zero(mass):
+    """snap_gains: a term of the PID whose share of the controller's response at the crossover is
+    below GAIN_SNAP (a ki of 3e-8 beside kd = 222 at 7 Hz: 7e-10 / 9.8e3) is the solvers' rounding at
+    the bound 0 and becomes 0 (no integrator left to realise); negative roundings too; a real
+    integral gain (3543 at 6.5 Hz: 87 beside kp = 1386) stays."""
+    from casapeak.controllers.blocks import PID
+    from casapeak.controllers.designed import snap_gains
+
+    P, abcd, first = mass
+    prob = AxisProblem("x", P.omega, P.response[0, 0], np.zeros(P.omega.size),
+                       choose_structure(P.response[0, 0], P.omega), [], DesignedSettings())
+    wd = TWO_PI * 39.0
+    assert list(snap_gains(prob, (1.7e-9, 3.2e-8, 222.0), wd, 7.1)) == [0.0, 0.0, 222.0]
+    assert list(snap_gains(prob, (1386.0, -2e-4, 198.0), wd, 6.5)) == [1386.0, 0.0, 198.0]
+    assert list(snap_gains(prob, (1386.0, 3543.0, 198.0), wd, 6.5)) == [1386.0, 3543.0, 198.0]
+    # the tamed D alone: no pole at the origin (the denominator's constant term is not 0)
+    assert PID(*snap_gains(prob, (1.7e-9, 3.2e-8, 222.0), wd, 7.1), 39.0).coefficients()[1][-1] != 0.0

@@ -610,6 +610,40 @@ def start_point(prob: AxisProblem, circles=None):
     return best
 
 
+#: The n x n closed loop counts as stable when its slowest pole decays faster than this, 1/s: a
+#: time constant of 11 days, which no scan tells from a pole on the imaginary axis (a tamed-D
+#: answer with kp = ki = 0 leaves one at -6e-13 1/s on the plant on springs).
+MIN_DECAY_1_S = 1e-6
+
+#: A PID term whose share of the controller's response at the crossover is below this is a
+#: solver's rounding at the gain's bound 0 and is set to 0 (:func:`snap_gains`).
+GAIN_SNAP = 1e-6
+
+
+def snap_gains(prob: AxisProblem, gains, wd: float, crossover_hz: float) -> np.ndarray:
+    """The gains with each term of the PID (``kp``, ``ki / s``, ``kd s / (1 + s / wd)``) whose
+    magnitude at the crossover is below :data:`GAIN_SNAP` of the largest set to 0: an answer on a
+    gain's bound (the window objective can drive ``ki`` and ``kp`` there) comes back from the
+    interior-point solvers a rounding above it, and a ``ki`` of 3e-8 left in would realise an
+    integrator with a closed-loop pole at -3e-12 1/s, which the sampled loop's check counts
+    on the unit circle. Negative roundings become 0 too.
+
+    Parameters
+    ----------
+    prob : AxisProblem
+    gains : (kp, ki, kd)
+    wd : float
+        The derivative filter's corner, rad/s.
+    crossover_hz : float
+        Where the terms are compared, Hz (the grid's middle where there is none).
+    """
+    g = np.maximum(np.asarray(gains, dtype=float), 0.0)
+    wc = TWO_PI * crossover_hz if math.isfinite(crossover_hz) else float(np.sqrt(prob.omega[0] * prob.omega[-1]))
+    terms = np.abs(g * np.array([1.0, 1.0 / wc, wc / abs(1.0 + 1j * wc / wd)]))
+    g[terms < GAIN_SNAP * np.max(terms)] = 0.0
+    return g
+
+
 def _siso_stable(prob: AxisProblem, point) -> bool:
     """The axis's own loop is stable by the generalized Nyquist count on the grid (True where the
     count is not reliable: the n x n check after the solve decides then)."""
@@ -846,7 +880,9 @@ def _stable(plant_abcd, P, controllers: dict, axes, delay_s: float, reference=No
         from casapeak.loop import closed_loop
 
         cl = closed_loop(plant_abcd, cs, None, delay_s)
-        return bool(cl.is_stable), f"state space (largest real part {cl.max_real_part:.4g} 1/s)"
+        # (a pole a rounding left of the origin is one on it: the sampled loop's check counts it on
+        # the unit circle, and the scan refuses to run)
+        return bool(cl.max_real_part < -MIN_DECAY_1_S), f"state space (largest real part {cl.max_real_part:.4g} 1/s)"
     from casapeak.precondition import nyquist_unstable_poles
 
     L = P.response * cs.frequency_responses(P.omega)[None, :, :]
@@ -996,6 +1032,7 @@ def design_axis(prob: AxisProblem) -> dict:
         fc = fc0
         for _ in range(s.band_iterations):
             gains, wd, wlp, obj, status, filters = solve_ipopt(prob, start, fc, free)
+            gains = snap_gains(prob, gains, wd, fc)
             fc_new = crossover_hz(prob.loop(gains, wd, wlp), prob.omega)
             moved = not math.isclose(fc_new, fc, rel_tol=0.02)
             fc = fc_new
@@ -1010,6 +1047,7 @@ def design_axis(prob: AxisProblem) -> dict:
     # the CCCP on the fixed-corner problem, with the band of IPOPT's fixed-corner answer
     fc_fixed = candidates["ipopt_fixed"][3]
     cc = solve_cccp(prob, start, fc_fixed)
+    cc["gains"] = snap_gains(prob, cc["gains"], wd0, fc_fixed)
     candidates["cccp"] = (cc["gains"], wd0, wlp0, crossover_hz(prob.loop(cc["gains"], wd0, wlp0), prob.omega))
     out["cccp"] = {**_point_dict(cc["gains"], wd0, wlp0, cc["objective"], cc["status"]),
                    "iterations": cc["iterations"], "crossover_hz": candidates["cccp"][3],

@@ -366,6 +366,37 @@ def _selection_table(rep: Report, run) -> None:
                           f"{table['threshold_percent']:g} points")
 
 
+def _joint_table(rep: Report, run) -> None:
+    """``controllers.designed_window_lines = "joint"``: the peak filters tuned in the controllers' own
+    problem, scanned on the FMU beside the design stage's (``verification.json``)."""
+    joint = (run.verification or {}).get("joint_filters") or {}
+    if not joint:
+        return
+    axes = (run.verification or {}).get("axes") or {}
+    design_filters = (run.verification or {}).get("filters") or {}
+
+    def filters(ps):
+        return Formatted(", ".join(f"{p['freq_hz']:.4g} Hz, rho {p['rho']:.3g}" for p in ps) or "none")
+
+    rows = []
+    for axis, j in joint.items():
+        rows.append([axis, "design stage (on the designed controllers)", filters(design_filters.get(axis, [])),
+                     number(j.get("design_stage_p2p_with")), number((axes.get(axis) or {}).get("change_percent"),
+                                                                     digits=3),
+                     ""])
+        measured = j.get("p2p_with")
+        rows.append([axis, f"joint (the controllers' problem, answer {j.get('answer')})", filters(j.get("filters", [])),
+                     number(measured) if measured is not None else Formatted("not run"),
+                     number(j.get("change_percent"), digits=3) if measured is not None else Formatted("-"),
+                     Formatted(j.get("not_run") or f"lower: {j.get('lower')}; predicted "
+                               f"{j.get('predicted_window_p2p'):.4g}")])
+    without = ", ".join(f"{a} {number(j.get('p2p_without'))}" for a, j in joint.items())
+    rep.table(["axis", "peak filters", "filters", "p2p with (FMU)", "change %", ""], rows,
+              caption="Peak filters designed in the controllers' own problem (controllers.designed_window_lines = "
+                      "'joint') against those the design stage designs on the same controllers, both scanned on "
+                      f"the FMU in the same experiment (without filters: {without})")
+
+
 def _dense_table(rep: Report, run) -> None:
     """(20), (21) and the margins with the chosen filter on the dense grid (casapeak.dense_check)."""
     dense = run.summaries["design"].get("dense_check")
@@ -680,6 +711,7 @@ def study_report(folder: Path, fmt: str = "html") -> list[Path]:
     _classical_table(rep, loops)
     _dense_table(rep, run)
     _selection_table(rep, run)
+    _joint_table(rep, run)
     rep.heading("Both solvers and the cross-check", 2)
     _solver_table(rep, loops)
     _crosscheck_table(rep, loops)

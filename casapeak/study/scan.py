@@ -79,16 +79,58 @@ def measured_scan_record(study: Study) -> tuple[dict, dict]:
     if not (rec.t_s[0] <= window[0] < window[1] <= rec.t_s[-1]):
         raise MeasuredDataError(f"scan.constant_velocity_window_s = {list(window)} must lie inside the records "
                                 f"[{rec.t_s[0]:.6g}, {rec.t_s[-1]:.6g}] s of {sc.error_records}")
+    error, carried = rec.error, None
+    if study.recipe.controller_label != "coefficients":
+        error, carried = _carried_to_the_study(study, rec, window)
     inside = (rec.t_s >= window[0]) & (rec.t_s <= window[1])
     axis = study.recipe.scan.axis
     summary = {"source": f"from data: {Path(sc.error_records).name}", "from_data": True,
                "error_records": sc.error_records, "setpoint": {"axis": axis, "from_data": True},
                "seed": None, "cogging_frequency_hz": None, "expected_disturbance_hz": [],
                "constant_velocity_window_s": list(window),
-               "peak_to_peak": {a: float(np.ptp(rec.error[i, inside])) for i, a in enumerate(rec.axes)},
+               "peak_to_peak": {a: float(np.ptp(error[i, inside])) for i, a in enumerate(rec.axes)},
                "axes": list(rec.axes), "metadata": {"kind": "measured error records", "file": sc.error_records,
                                                     "sample_rate_hz": rec.sample_rate_hz}}
-    return summary, {"t_s": rec.t_s, "error": rec.error}
+    if carried is not None:
+        summary["carried_to_controllers"] = carried
+        summary["peak_to_peak_as_measured"] = {a: float(np.ptp(rec.error[i, inside])) for i, a in enumerate(rec.axes)}
+    return summary, {"t_s": rec.t_s, "error": error}
+
+
+def _carried_to_the_study(study: Study, rec, window) -> tuple[np.ndarray, dict]:
+    """The records, measured with ``controllers.coefficients`` (or ``controllers.frd``), carried to the
+    study's own controllers (:mod:`casapeak.carried_records`); their summary.
+
+    Raises
+    ------
+    ConfigError
+        The records' controllers are not given.
+    """
+    from casapeak.carried_records import carry_records
+    from casapeak.exceptions import ConfigError
+    from casapeak.plant_recipe import coefficient_controllers
+
+    cfg = study.config.controllers
+    if not (cfg.coefficients or cfg.frd):
+        raise ConfigError(f"controllers.preset = {study.recipe.controller_label!r} with measured error records: the "
+                          "records were measured with other controllers, and eq. (30) needs the error these "
+                          "controllers leave. Give the controllers the records were measured with in "
+                          "controllers.coefficients (or controllers.frd): the records are then carried over, "
+                          "e_new = (I + P C_new)^-1 (I + P C_old) e_old; or use preset = 'coefficients'")
+    P = study.tuning_plant_frd()
+    if list(rec.axes) != list(P.outputs):
+        raise ConfigError(f"measured error records: their axes {list(rec.axes)} must be the plant's outputs "
+                          f"{list(P.outputs)}, in that order, to be carried to other controllers")
+    old = coefficient_controllers(study).frequency_responses(P.omega)
+    new = study.controllers().frequency_responses(P.omega)
+    res = carry_records(rec.t_s, rec.error, P, old, new, window)
+    summary = {"from": "controllers.frd" if cfg.frd else "controllers.coefficients",
+               "to": study.recipe.controller_label,
+               "method": "e_new = (I + P C_new)^-1 (I + P C_old) e_old on the plant FRD's grid, held outside it "
+                         "(casapeak.carried_records)",
+               "wraparound": {a: float(v) for a, v in zip(rec.axes, res.wraparound)},
+               "loop_gain_at_grid_ends": res.loop_gain_at_grid_ends}
+    return res.error, summary
 
 
 def linear_scan_record(study: Study) -> tuple[dict, dict]:

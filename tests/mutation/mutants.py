@@ -53,6 +53,8 @@ MODULE_TESTS = {
     "casapeak/evaluate.py": ["tests/test_evaluate.py"],
     "casapeak/design/cccp.py": ["tests/test_cccp_modes.py", "tests/test_free_frequency.py"],
     "casapeak/design/global_bound.py": ["tests/test_global_bound.py"],
+    "casapeak/controllers/designed.py": ["tests/test_designed_controllers.py"],
+    "casapeak/controllers/designed_window.py": ["tests/test_designed_controllers.py"],
 }
 
 _M = "casapeak/margins.py"
@@ -63,6 +65,8 @@ _G = "casapeak/design/global_check.py"
 _C = "casapeak/design/cccp.py"
 _B = "casapeak/design/global_bound.py"
 _K = "casapeak/design/conditions.py"
+_D = "casapeak/controllers/designed.py"
+_W = "casapeak/controllers/designed_window.py"
 
 MUTANTS: list[Mutant] = [
     # --- casapeak/margins.py: crossings, margins, circle (eqs. 2-3), Gershgorin (eqs. 9-11) ----------
@@ -249,4 +253,16 @@ MUTANTS: list[Mutant] = [
            "whole-periods window one sample too long"),
     Mutant(_E, "return np.max(x, axis=-1) - np.min(x, axis=-1)", "return np.max(x, axis=-1) - np.mean(x, axis=-1)",
            "peak-to-peak from the mean"),
+
+    # --- casapeak/controllers/designed.py, designed_window.py: the joint problem, the damped transform --
+    Mutant(_D, "        rows += frows", "        pass", "joint problem: the rows of the loop with its filters dropped"),
+    Mutant(_D, "out = _cmul(out, _cdiv(_quadratic(sr, si, rhos[j] * w0, w0), _quadratic(sr, si, f.eta * w0, w0)))",
+           "out = _cmul(out, _cdiv(_quadratic(sr, si, f.eta * w0, w0), _quadratic(sr, si, rhos[j] * w0, w0)))",
+           "peak filter inverted (a notch) in the joint problem"),
+    Mutant(_D, "    inv_s = _cdiv((1.0, 0.0), (sr, si))", "    inv_s = _cdiv((1.0, 0.0), (sr, -si))",
+           "integral term conjugated (+j ki / w)"),
+    Mutant(_W, "    sigma = damping_for(x.size, dt) if damped else 0.0", "    sigma = 0.0",
+           "window prediction undamped (wrap-around of slow loops)"),
+    Mutant(_W, "        return e * self._undamp", "        return e",
+           "damped transform not undone"),
 ]
