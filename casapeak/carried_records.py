@@ -20,6 +20,15 @@ The transform is undamped (the FRD is known on the imaginary axis only), so its 
 wrap-around is that of ``R``'s impulse response beyond the padding: :func:`carry_records` reports
 it as the largest difference in the window between twice and four times the records' length of
 padding, which is small where the new closed loop settles within the records.
+
+Records cut out of a longer scan start and end mid-signal. Put through ``R`` as they are, the jumps
+from and to the zero padding ring through the held (non-causal) part of ``R`` into the window; the
+records are therefore extended at both ends by ``taper_s`` of their first and last value faded out
+by a raised cosine. Measured on the shipped data set (``studies/measured_data.toml``: the stage's
+records taken with the hand-tuned controllers, 0.19-1.61 s of the scan), carried to the "auto"
+and "designed" controllers tuned from its FRD, against the FMU scanned with those controllers:
+x over the window 0.24-1.59 s, without the taper 13.43 / 0.954 um against 11.95 / 0.885 um
+measured (+12 % / +8 %), with 0.1 s of taper 12.35 / 0.903 um (+3.3 % / +2.0 %).
 """
 
 from __future__ import annotations
@@ -85,7 +94,15 @@ def _carried(t_s, error, P, R, n_fft: int) -> np.ndarray:
     return np.fft.irfft(np.einsum("ijk,jk->ik", Rb, E), n_fft, axis=1)[:, : error.shape[1]]
 
 
-def carry_records(t_s, error, P, c_old, c_new, window_s) -> CarriedRecords:
+def _tapered(error, m: int) -> np.ndarray:
+    """``error`` with ``m`` samples before and after: its first and last value faded in and out."""
+    if m <= 0:
+        return error
+    fade = 0.5 * (1.0 - np.cos(np.pi * np.arange(m) / m))
+    return np.hstack([error[:, :1] * fade[None, :], error, error[:, -1:] * fade[None, ::-1]])
+
+
+def carry_records(t_s, error, P, c_old, c_new, window_s, taper_s: float = 0.1) -> CarriedRecords:
     """The records ``error`` measured with ``c_old`` as ``c_new`` would leave them (module docstring).
 
     Parameters
@@ -100,6 +117,8 @@ def carry_records(t_s, error, P, c_old, c_new, window_s) -> CarriedRecords:
         The diagonal controllers on ``P``'s grid: those the records were measured with, and the new.
     window_s : (float, float)
         The constant-velocity window, s (where the wrap-around is measured).
+    taper_s : float
+        The fades added at both ends (module docstring), s; 0: none.
 
     Raises
     ------
@@ -125,9 +144,11 @@ def carry_records(t_s, error, P, c_old, c_new, window_s) -> CarriedRecords:
     if not np.all(np.isfinite(R)):
         raise DataError("carry_records: I + P C_new is singular at some grid frequency (a closed-loop pole on the "
                         "imaginary axis)")
-    n_fft = int(2 ** np.ceil(np.log2(2 * t.size)))
-    out = _carried(t, e, P, R, n_fft)
-    longer = _carried(t, e, P, R, 2 * n_fft)
+    m = int(round(max(float(taper_s), 0.0) / float(t[1] - t[0])))
+    x = _tapered(e, m)
+    n_fft = int(2 ** np.ceil(np.log2(2 * x.shape[1])))
+    out = _carried(t, x, P, R, n_fft)[:, m:m + t.size]
+    longer = _carried(t, x, P, R, 2 * n_fft)[:, m:m + t.size]
     inside = (t >= window_s[0]) & (t <= window_s[1])
     diag = np.einsum("iik->ik", P.response)
     ends = {k: [float(np.max(np.abs(diag[:, j] * c[:, j]))) for j in (0, -1)] for k, c in (("old", c_old),

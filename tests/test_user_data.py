@@ -91,3 +91,29 @@ def test_design_on_bad_data_exits_2_not_internal_error(measured_study, capsys):
     assert main(["design", str(study), "--no-progress", "--no-report"]) == 2
     err = capsys.readouterr().err
     assert "internal error" not in err and str(study) in err and f"line {line}" in err
+
+
+def test_records_are_carried_to_the_presets_controllers(measured_study, capsys):
+    """The shipped records were measured with controllers.coefficients (the hand-tuned stage loop);
+    with preset = "auto" the study's loop is another, so the scan stage carries the records to it
+    (casapeak.carried_records) and says so: x 13.37 um as measured, 12.35 um carried (the FMU
+    scanned with those controllers measured 11.95 um); the design then rests on the carried
+    records. Without the records' controllers the run stops with exit 2 and names the key."""
+    import json
+
+    folder, write = measured_study
+    study = write(lambda d: d["controllers"].update(preset="auto"))
+    assert main(["design", str(study), "--no-progress", "--no-report"]) == 0
+    scan = json.loads((folder / "run" / "scan.json").read_text())
+    carried = scan["carried_to_controllers"]
+    assert (carried["from"], carried["to"]) == ("controllers.coefficients", "auto")
+    assert scan["peak_to_peak_as_measured"]["x"] == pytest.approx(1.337e-5, rel=1e-3)
+    assert scan["peak_to_peak"]["x"] == pytest.approx(1.2347e-5, rel=2e-3)
+    assert carried["wraparound"]["x"] < 1e-3 * scan["peak_to_peak"]["x"]
+    capsys.readouterr()
+    # (closed_loop_stable given: without the records' controllers the stability count has no reference)
+    bare = write(lambda d: (d["controllers"].update(preset="auto", closed_loop_stable=True),
+                            d["controllers"].pop("coefficients"),
+                            d["output"].update(folder=str(folder / "run2"))))
+    assert main(["design", str(bare), "--no-progress", "--no-report"]) == 2
+    assert "controllers.coefficients" in capsys.readouterr().err

@@ -541,6 +541,12 @@ class DisturbanceObserver(Block):
         return self.equivalent_response(omega, 1.0)
 
     def response_at(self, s) -> np.ndarray:
+        """The observer alone at complex ``s`` (:meth:`equivalent_response_at` with ``C_pre = 1``).
+
+        Parameters
+        ----------
+        s : array_like of complex, shape (n,)
+        """
         return self.equivalent_response_at(s, 1.0)
 
     def equivalent_coefficients(self, num_pre, den_pre) -> tuple[np.ndarray, np.ndarray]:

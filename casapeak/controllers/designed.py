@@ -347,8 +347,14 @@ class AxisProblem:
         return bool(getattr(self.window, "joint", False))
 
     def point_filters(self, point) -> tuple:
-        """The peak filters in the loop at a candidate ``(gains, wd, wlp, f_c[, filters])``: its own
-        (an answer of the joint problem) or the nominal :attr:`loop_filters`."""
+        """The peak filters in the loop at a candidate: its own (an answer of the joint problem) or
+        the nominal :attr:`loop_filters`.
+
+        Parameters
+        ----------
+        point : tuple
+            ``(gains, wd, wlp, f_c[, filters])``.
+        """
         return tuple(point[4]) if len(point) > 4 else self.loop_filters
 
     def loop_controller(self, gains, wd: float, wlp: float, filters=None):
