@@ -521,3 +521,32 @@ def test_summary_and_key_values_are_kv_tables_in_html():
     assert plain[0].find("caption").text == "Design & run" and plain[1].find("caption") is None
     assert [(tr.find("th").text, tr.find("td").text) for t in plain for tr in t.iter("tr")] == [
         ("rho", "0.0065"), ("n", "3")]
+
+
+def test_joint_filters_table_shows_both_sets_measured_on_the_plant():
+    """The report's table of ``controllers.designed_window_lines = "joint"``: per axis the design
+    stage's filters and the joint problem's, each with its error measured on the FMU and its change
+    (verification.json), which was lower, and the dense grid's verdict; nothing without them."""
+    from types import SimpleNamespace
+
+    from casapeak.report.study_report import _joint_table
+
+    tables = []
+    rep = SimpleNamespace(table=lambda headers, rows, caption: tables.append((headers, rows, caption)))
+    ver = {"axes": {"x_load": {"p2p_without": 1.5595e-06, "change_percent": -87.05}},
+           "filters": {"x_load": [{"freq_hz": 5.0176, "rho": 0.452, "eta": 1e-9}]},
+           "joint_filters": {"x_load": {"answer": "ipopt_fixed", "filters": [{"freq_hz": 5.0176, "rho": 0.3068,
+                                                                             "eta": 1e-9}],
+                                        "p2p_with": 1.2498e-07, "change_percent": -91.99,
+                                        "design_stage_p2p_with": 2.0190e-07, "p2p_without": 1.5595e-06,
+                                        "lower": "joint", "predicted_window_p2p": 1.2621e-07,
+                                        "dense_check": {"holds": True}}}}
+    _joint_table(rep, SimpleNamespace(verification=ver))
+    (headers, rows, caption), = tables
+    text = " ".join(str(c) for row in rows for c in row)
+    assert len(rows) == 2 and "rho 0.452" in text and "rho 0.307" in text
+    assert "-87.05 %" in text and "-91.99 %" in text
+    assert "lower: joint" in text and "dense grid: hold" in text
+    tables.clear()
+    _joint_table(rep, SimpleNamespace(verification={"axes": {}}))
+    assert tables == []

@@ -366,6 +366,10 @@ def _selection_table(rep: Report, run) -> None:
                           f"{table['threshold_percent']:g} points")
 
 
+def _signed_percent(v) -> Formatted:
+    return Formatted(f"{v:+.2f} %") if isinstance(v, (int, float)) else Formatted("-")
+
+
 def _joint_table(rep: Report, run) -> None:
     """``controllers.designed_window_lines = "joint"``: the peak filters tuned in the controllers' own
     problem, scanned on the FMU beside the design stage's (``verification.json``)."""
@@ -381,15 +385,16 @@ def _joint_table(rep: Report, run) -> None:
     rows = []
     for axis, j in joint.items():
         rows.append([axis, "design stage (on the designed controllers)", filters(design_filters.get(axis, [])),
-                     number(j.get("design_stage_p2p_with")), number((axes.get(axis) or {}).get("change_percent"),
-                                                                     digits=3),
+                     number(j.get("design_stage_p2p_with")), _signed_percent((axes.get(axis) or {}).get("change_percent")),
                      ""])
         measured = j.get("p2p_with")
         rows.append([axis, f"joint (the controllers' problem, answer {j.get('answer')})", filters(j.get("filters", [])),
                      number(measured) if measured is not None else Formatted("not run"),
-                     number(j.get("change_percent"), digits=3) if measured is not None else Formatted("-"),
+                     _signed_percent(j.get("change_percent")),
                      Formatted(j.get("not_run") or f"lower: {j.get('lower')}; predicted "
-                               f"{j.get('predicted_window_p2p'):.4g}")])
+                               f"{j.get('predicted_window_p2p'):.4g}; (20), (21) on the dense grid: "
+                               + {True: "hold", False: "BROKEN", None: "not checked"}[
+                                   (j.get("dense_check") or {}).get("holds")])])
     without = ", ".join(f"{a} {number(j.get('p2p_without'))}" for a, j in joint.items())
     rep.table(["axis", "peak filters", "filters", "p2p with (FMU)", "change %", ""], rows,
               caption="Peak filters designed in the controllers' own problem (controllers.designed_window_lines = "

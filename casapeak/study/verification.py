@@ -75,6 +75,7 @@ def _joint_on_plant(study, designed: dict, setpoint, kwargs: dict, window, scan_
             out[axis] = entry
             continue
         params = {**{a: [dict(p) for p in ps] for a, ps in designed.items()}, axis: joint["filters"]}
+        entry["dense_check"] = _joint_dense_check(study, axis, peak_filters_from_params({axis: joint["filters"]}))
         try:
             jr = fmu_work(study, verify_on_plant, study.fmu_path, study.controllers(), setpoint,
                           peak_filters_from_params(params), window, baseline_t_s=scan_arrays["t_s"],
@@ -87,6 +88,27 @@ def _joint_on_plant(study, designed: dict, setpoint, kwargs: dict, window, scan_
         entry["lower"] = "joint" if jr.p2p_with[axis] < res.p2p_with[axis] else "design stage"
         out[axis] = entry
     return out
+
+
+def _joint_dense_check(study, axis: str, filters: dict) -> dict | None:
+    """(20), (21) and the margins of ``axis``'s loop with the joint filters on the dense grid
+    (:func:`casapeak.dense_check.dense_check`, the design stage's check, with the paper's circle and
+    the unfiltered crossover); None without a state space."""
+    from casapeak.dense_check import dense_check, dense_grid_hz
+    from casapeak.loop import LOOP_DELAY_S
+    from casapeak.margins import circle
+
+    if not study.has_state_space:
+        return None
+    dc = study.config.design
+    abcd = study.plant_abcd()
+    sigma, r_m = circle(float(dc.gain_margin_db), float(dc.phase_margin_deg))
+    fc = study.load("controllers")[0]["margins"][axis]["crossover_hz"]
+    f_range = dense_grid_hz(float(study.config.grid.f_min_hz), float(study.config.controllers.sample_rate_hz), abcd["A"])
+    out = dense_check(abcd, study.controllers(), filters, [axis], sigma, r_m, tuple(float(v) for v in dc.gershgorin_band),
+                      {axis: fc}, f_range, LOOP_DELAY_S)
+    return {"holds": out["holds"], **out["axes"][axis], "f_min_hz": out["f_min_hz"], "f_max_hz": out["f_max_hz"],
+            "n": out["n"]}
 
 
 def _has_cogging(study) -> bool:
