@@ -1066,7 +1066,10 @@ def design_axis(prob: AxisProblem) -> dict:
     if prob.window is not None:
         out["crosscheck"]["note"] = ("window objective: IPOPT minimises the predicted peak-to-peak (its epigraph), the "
                                      "CCCP the window energy (its majoriser, designed_window); both compared here by "
-                                     "the energy, and ranked by the predicted peak-to-peak")
+                                     "the energy, and ranked by the predicted peak-to-peak"
+                                     + ("; joint: IPOPT moves the peak filters' rho as well, the CCCP keeps the "
+                                        "nominal filters (the energy is that of the loop without them)"
+                                        if prob.joint else ""))
     out["_candidates"] = candidates
     out["_start"] = start
     return out
