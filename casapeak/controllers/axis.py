@@ -145,15 +145,8 @@ class AxisController:
             Frequencies, rad/s.
         """
         omega = np.asarray(omega, dtype=float)
-        pre, dob, post = self._split()
-        h = np.ones(omega.shape, dtype=complex)
-        for b in pre:
-            h = h * b.frequency_response(omega)
-        if dob is not None:
-            h = dob.equivalent_response(omega, h)
-            for b in post:
-                h = h * b.frequency_response(omega)
-        return h
+        return self._chained(omega.shape, lambda b: b.frequency_response(omega),
+                             lambda dob, h: dob.equivalent_response(omega, h))
 
     def response_at(self, s) -> np.ndarray:
         """``C(s)`` at complex ``s`` (1/s), anywhere in the plane (:meth:`Block.response_at`).
@@ -163,14 +156,19 @@ class AxisController:
         s : array_like of complex, shape (n,)
         """
         s = np.asarray(s, dtype=complex)
+        return self._chained(s.shape, lambda b: b.response_at(s), lambda dob, h: dob.equivalent_response_at(s, h))
+
+    def _chained(self, shape, block_response, observer_response) -> np.ndarray:
+        """The chain's product of ``block_response(b)``, the DOB (if any) applied to the product of
+        the blocks before it by ``observer_response(dob, h)``."""
         pre, dob, post = self._split()
-        h = np.ones(s.shape, dtype=complex)
+        h = np.ones(shape, dtype=complex)
         for b in pre:
-            h = h * b.response_at(s)
+            h = h * block_response(b)
         if dob is not None:
-            h = dob.equivalent_response_at(s, h)
+            h = observer_response(dob, h)
             for b in post:
-                h = h * b.response_at(s)
+                h = h * block_response(b)
         return h
 
     def coefficients(self) -> tuple[np.ndarray, np.ndarray]:
