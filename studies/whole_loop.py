@@ -2,9 +2,11 @@
 
 For every plant and every controller preset the study runs the ordinary pipeline (``casapeak
 design``), unchanged: the controllers stage builds the preset's fixed controllers, and the design
-stage then designs the peak filters ON those controllers (the peak filters are not in the
-controllers' problem: they are designed afterwards, as for every preset), and the verification
-scans the nonlinear FMU again with them. Side by side per plant and preset: the scanned axis's
+stage then designs the peak filters ON those controllers, as for every preset, and the verification
+scans the nonlinear FMU again with them. With ``controllers.designed_window_lines = "joint"`` the
+controllers' own problem tunes peak filters as well (one IPOPT problem, the rows of the loop with
+them included), and the verification scans those too, in place of the design stage's: both ways
+of designing the filters compared on the plant. Side by side per plant and preset: the scanned axis's
 loop with its filter (crossover, upper and lower gain margin, phase margin, the margin circle's
 clearance, all from the design stage's dense-grid check, ``casapeak.dense_check``), the filter's
 alpha, the scanned axis's peak-to-peak error measured on the FMU without and with the filter
@@ -24,58 +26,62 @@ Plants:
 Run: ``python -m studies.whole_loop --out results/whole_loop`` (writes ``whole_loop.json`` and
 ``whole_loop.md`` there, one results folder per plant and preset).
 
-Measured on this machine (2026-12-23, the scanned axis's peak-to-peak in the evaluation's window on
-the FMU, without / with the peak filter the design stage offered; "no filter": none offered):
+Measured on this machine (2026-12-24, the scanned axis's peak-to-peak in the evaluation's window on
+the FMU, without / with the peak filter the design stage offered; "no filter": none offered; the
+last column the peak filters of the joint problem, ``designed_window_lines = "joint"``):
 
-=============  ========================  ============  ===========  ========================
-plant          preset                    f_c [Hz]      without      with filter (FMU)
-=============  ========================  ============  ===========  ========================
-stage (x)      stage-default             56.7          13.4 um      3.61 um (-73.0 %)
-stage (x)      auto                      54.6          12.0 um      3.07 um (-74.3 %)
-stage (x)      designed                  127.1         0.886 um     0.359 um (-59.5 %)
-stage (x)      designed window (*)       -             0.879 um     0.353 um (-59.8 %)
-current loop   rigid-body                -             pre-condition fails: L never crosses 0 dB on [1, 500] Hz
-current loop   auto                      53.1          167 nA       50.5 nA (-69.8 %)
-current loop   designed                  179.5         40.9 nA      18.0 nA (-55.9 %)
-springs        rigid-body                10.6          1.63 um      0.0443 um (-97.3 %)
-springs        auto                      10.1          1.55 um      0.0390 um (-97.5 %)
-springs        designed                  6.3           2.12 um      no filter
-springs        designed 6 dB/25 deg      13.5          2.74 um      2.00 um (-26.7 %)
-springs        designed window           12.2          1.41 um      0.646 um (-54.1 %)
-springs        designed 6/25 window      11.6          2.17 um      1.11 um (-49.0 %)
-springs        designed window, left     8.6           1.63 um      0.276 um (-83.1 %)
-springs        designed window, filt.    9.0           1.47 um      0.114 um (-92.3 %)
-stage (x)      designed window, left(*)  -             2.04 um      0.572 um (-72.0 %)
-stage (x)      designed window, filt.(*) -             1.90 um      0.498 um (-73.8 %)
-=============  ========================  ============  ===========  ========================
+=============  ========================  ========  ===========  ========================  ==================
+plant          preset                    f_c [Hz]  without      with filter (FMU)         joint filter (FMU)
+=============  ========================  ========  ===========  ========================  ==================
+stage (x)      stage-default             56.7      13.4 um      3.61 um (-73.0 %)
+stage (x)      auto                      54.6      12.0 um      3.07 um (-74.3 %)
+stage (x)      designed                  127.1     0.886 um     0.359 um (-59.5 %)
+stage (x)      designed window (*)       125.9     0.879 um     0.353 um (-59.8 %)
+stage (x)      designed window, left(*)  125.1     0.883 um     0.353 um (-60.1 %)
+stage (x)      designed window, filt.(*) 117.5     1.90 um      0.498 um (-73.8 %)
+stage (x)      designed window, joint(*) 125.1     0.883 um     0.353 um (-60.1 %)      0.353 um (-60.1 %)
+current loop   rigid-body                -         pre-condition fails: L never crosses 0 dB on [1, 500] Hz
+current loop   auto                      53.1      167 nA       50.5 nA (-69.8 %)
+current loop   designed                  179.5     40.9 nA      18.0 nA (-55.9 %)
+springs        rigid-body                10.6      1.63 um      0.0443 um (-97.3 %)
+springs        auto                      10.1      1.55 um      0.0390 um (-97.5 %)
+springs        designed                  6.3       2.12 um      no filter
+springs        designed 6 dB/25 deg      13.5      2.74 um      2.00 um (-26.7 %)
+springs        designed window           8.4       1.61 um      0.226 um (-86.0 %)
+springs        designed 6/25 window      11.7      1.67 um      0.726 um (-56.5 %)
+springs        designed window, left     8.6       1.63 um      0.276 um (-83.1 %)
+springs        designed window, filt.    8.9       1.47 um      0.114 um (-92.2 %)
+springs        designed window, joint    8.7       1.56 um      0.202 um (-87.1 %)      0.125 um (-92.0 %)
+=============  ========================  ========  ===========  ========================  ==================
 
 On the stage and the current loop "designed" + filter is the lowest. On the springs plant it is
-not: the window there is set by the acceleration's transient, not by the 5 Hz line. With the
-window objective (``controllers.designed_objective = "window"``, :mod:`casapeak.controllers.designed_window`)
-the unfiltered loop is the lowest of all presets (1.41 um against 1.55 um for auto), but with
-the filter it stays at 0.65 um against 0.039-0.044 um. The tuning's answers settle slowly (slowest
-closed-loop pole -0.8 to -1.2 1/s for the 6 dB / 25 deg answers) and leave ~1.3 um of the
-acceleration's error (~300 um during the ramp) in the window, which no peak filter at 5 Hz removes;
-the rigid-body and auto loops leave 0.05-0.09 um of it (one reference record put through each
-loop, its 5 Hz line fitted out). Those loops meet the 6 dB / 25 deg reserve too (clearance +0.2 in
-the logarithm), so the limit is IPOPT's local optimum from the rule's start, not the rows.
+not: the window there is set by the acceleration's transient, not by the 5 Hz line, and the
+designed window answers settle slower than the rigid-body and auto loops (slowest closed-loop pole
+-1.2 to -3.7 1/s against -5.0 and -17 1/s) and cross over lower (8.4-8.9 Hz against 10.1-10.6 Hz, close to
+the 5 Hz line, so the filter takes the phase margin to the circle's 20 deg). The best "designed"
+there (0.114 um, "filt.") is 2.6 times rigid-body's 0.044 um; those loops break the default
+reserve (GM 7.4 and 8.2 dB against 9 dB), and with the reserve lowered to 6 dB / 25 deg the local
+optimum from the rule's start is worse, not better (0.726 um), so the limit is IPOPT's local
+optimum and the PID-and-low-pass structure against auto's lead, not the rows.
+The window objective's prediction is exact to the FMU's scan where it matters: with the damped
+transform (:mod:`casapeak.controllers.designed_window`) the joint answer on the springs plant was
+predicted at 0.1262 um and measured at 0.1250 um (a zero-padded transform had predicted a slower
+answer at 0.101 um that measured 0.782 um; the earlier table's window rows rested on it).
 "left": ``controllers.designed_window_lines = "left"``, the lines the peak filters take afterwards
-(the design stage's filter frequencies, found in the reference record) removed from the window
-objective and its criterion. On the springs plant it halves the filtered error again (0.646 ->
-0.276 um; IPOPT's answer predicts 0.101 um without the line, the filter then costs the loop its
-phase margin, 20 deg on the dense grid, and leaves more), still 7 times rigid-body's. On the
-stage it is worse (0.353 -> 0.572 um): freed from the 6.67 Hz line, the controllers let it grow
-(2.04 um unfiltered) and the filter, limited by (22) at the second harmonic, takes 72 % of it.
-"filt.": ``designed_window_lines = "filtered"``, the window predicted with a nominal peak filter
-at the line in the loop (rho 0.3, eta 1e-9; the rows still hold for the loop without it, as the
-design stage's pre-condition asks): on the springs plant the lowest "designed" so far (0.114 um),
-still 2.6 times rigid-body's 0.044 um, and sensitive to the nominal rho (0.1: 0.813 um); on the
-stage 0.498 um. The peak filters designed in the controllers' own problem (not built) would decide
-this on the plant instead of by a setting.
+(the design stage's filter frequencies, found in the reference record) left out of the window
+objective and its criterion. "filt.": ``"filtered"``, the window predicted with a nominal peak
+filter at the line in the loop (rho 0.3, eta 1e-9; the rows still hold for the loop without it, as
+the design stage's pre-condition asks). "joint": ``"joint"``, the peak filters' rho tuned in the
+controllers' own IPOPT problem with the paper's circle (20) and the Gershgorin band (21) on the loop
+with them too; the design stage then designs its own filters on those controllers as for every
+preset, and the verification scans both sets on the FMU: on the springs plant the joint filter
+(rho 0.307) gives 0.125 um against the design stage's 0.202 um on the same controllers (its (20) and
+(21) hold on the dense grid); on the stage both sets are the same filter (6.66 Hz, rho 1.0, the
+bound (23)) and measure the same 0.353 um.
 f_c is the crossover with the filter (the design stage's dense check). (*) run by hand with
-``controllers.designed_objective = "window"`` on the stage's configuration (not one of
-:data:`PRESETS`: it takes ~7 min here); its predicted unfiltered error, 0.87941 um, is the
-measured 0.87940 um.
+``controllers.designed_objective = "window"`` and the ``designed_window_lines`` value on the stage's
+configuration (not in :data:`PRESETS`: about 2 min each here); the kept run's predicted unfiltered
+error, 0.87941 um, is the measured 0.87940 um.
 """
 
 from __future__ import annotations

@@ -40,6 +40,14 @@ minimises the predicted peak-to-peak itself (smooth through its epigraph), the C
 the window's error energy, and the predicted peak-to-peak is the choice criterion among all answers
 and the start point.
 
+With the window objective and ``controllers.designed_window_lines = "joint"`` the problem also
+carries the peak filters (paper eq. 1) at the lines the design stage's filters will take: their
+``rho`` are variables (``w0`` at the line, ``eta`` at the paper's eta_max), the window is predicted
+with them in the loop, and (20) with the paper's circle and (21) hold for ``L F`` as well as for
+``L`` (:func:`solve_ipopt`); the answer's filters are reported with the rows, the axis's own and
+the n x n loop's stability with them (``joint_filters``), and the verification scans them on the
+FMU beside the design stage's.
+
 Solved by IPOPT with the corners free (nonlinear) and with them fixed (the gains only, a linear
 parametrisation), the latter also by the convex-concave procedure of
 :mod:`casapeak.controllers.designed_cccp`; the two fixed-corner answers are compared (the
@@ -84,8 +92,8 @@ OBJECTIVES = ("integral", "crossover", "window")
 #: The nominal peak filter the window objective tunes with (``designed_window_lines = "filtered"``):
 #: paper eq. (1) at each line, eta at the paper's eta_max (bounds (23)); rho 0.3, about the width the
 #: design stage's CCCP gives on the plant on springs (0.395-0.471). Measured there on the FMU (x_load,
-#: filtered error): rho 0.1 -> 0.813 um, 0.3 -> 0.114 um, 1.0 -> 0.099 um but through an answer whose
-#: integrator's pole is left at the origin (closed loop max Re -7e-12 1/s).
+#: filtered error): rho 0.1 -> 0.813 um, 0.3 -> 0.114 um, 1.0 -> 0.141 um; with "joint" it is the
+#: start of the filters' rho, which the tuning moves (to 0.307 there).
 NOMINAL_FILTER_RHO = 0.3
 NOMINAL_FILTER_ETA = 1e-9
 #: The joint design's bounds on each peak filter's rho (``designed_window_lines = "joint"``): below
@@ -1355,10 +1363,11 @@ def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[f
     small is the rest of the window's error; with ``"filtered"`` it predicts the window with a
     nominal peak filter at each line in the loop (:data:`NOMINAL_FILTER_RHO`). Which pays is the
     plant's (filtered error on the FMU, ``studies/whole_loop.py``): on the plant on springs
-    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "kept" 0.646 um,
-    "left" 0.276 um, "filtered" 0.114 um; on the shipped stage, whose filter is limited by (22) at
-    the cogging's second harmonic, "kept" 0.353 um, "left" 0.572 um, "filtered" 0.498 um (freed
-    from the 6.67 Hz line, the controllers let it grow and the filter takes 72-74 % of it).
+    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "kept" 0.226 um,
+    "left" 0.276 um, "filtered" 0.114 um, "joint" 0.202 um (0.125 um with the joint problem's own
+    filter); on the shipped stage "kept" and "left" 0.353 um, "filtered" 0.498 um (the
+    controllers let the 6.67 Hz line grow to 1.90 um and the filter, limited by (22) at the
+    cogging's second harmonic, takes 74 % of it), "joint" 0.353 um.
 
     Parameters
     ----------
