@@ -100,6 +100,12 @@ def test_units_come_from_the_fmu_then_the_stage_names_else_none():
     assert data.unit("theta_z") == "rad" and data.unit_origin["x"] == UNIT_STAGE_NAME
     assert data.plant_file == "stage_plant.csv" and data.scan_file == "errs.npz" and data.loop_delay_s is None
     assert not data.shipped_stage                       # measured data are not the shipped stage FMU
+    assert data.scan_source == "from data: the measured error records errs.npz"
+    carried = plant_facts({"outputs": stage, "inputs": [], "from_data": True, "frd_file": "/d/stage_plant.csv"},
+                          {"source": "from data: errs.npz", "from_data": True,
+                           "carried_to_controllers": {"from": "controllers.coefficients", "to": "designed"}})
+    assert "carried to the 'designed' controllers" in carried.scan_source
+    assert "controllers.coefficients" in carried.scan_source
     # a stranger's 1x1 plant whose output happens to be called x: no unit rather than a guessed one
     stranger = plant_facts({"outputs": ["x"], "inputs": ["u"], "fmu": "/p/other.fmu", "units": {"outputs": {"x": None}}})
     assert stranger.unit("x") == "" and stranger.unit_origin["x"] == UNIT_UNKNOWN and stranger.size == "1x1"

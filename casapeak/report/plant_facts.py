@@ -56,6 +56,9 @@ class PlantFacts:
         How the plant FRD was obtained, as the plant stage recorded it.
     loop_delay_s : float or None
         The loop delay added to the FRD, s; None where the FRD is used as measured.
+    records_carried : dict or None
+        Measured records carried to the study's own controllers (``scan.json``
+        ``carried_to_controllers``: ``from``, ``to``); None where used as measured.
     """
 
     inputs: tuple[str, ...]
@@ -70,6 +73,7 @@ class PlantFacts:
     fmu_name: str = ""
     method: str = ""
     loop_delay_s: float | None = None
+    records_carried: dict | None = None
 
     @property
     def n(self) -> int:
@@ -117,6 +121,11 @@ class PlantFacts:
     @property
     def scan_source(self) -> str:
         """Where the error records came from, in words."""
+        if self.scan_file and self.records_carried:
+            c = self.records_carried
+            return (f"from data: the measured error records {self.scan_file}, taken with {c.get('from')} and carried "
+                    f"to the '{c.get('to')}' controllers by e_new = (I + P C_new)^-1 (I + P C_old) e_old "
+                    "(casapeak.carried_records)")
         if self.scan_file:
             return f"from data: the measured error records {self.scan_file}"
         return f"simulated on the FMU {self.fmu_name}"
@@ -179,4 +188,5 @@ def plant_facts(plant: dict, scan: dict | None = None) -> PlantFacts:
                       unit_origin=origin, shipped_stage=shipped, plant_file=plant_file, scan_file=scan_file,
                       identified_open_loop=(not from_data and "identified open loop" in method),
                       fmu_name=plant_file if from_data else Path(fmu).name, method=method,
-                      loop_delay_s=None if from_data or delay is None else float(delay))
+                      loop_delay_s=None if from_data or delay is None else float(delay),
+                      records_carried=scan.get("carried_to_controllers"))
