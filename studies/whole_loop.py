@@ -59,10 +59,13 @@ not: the window there is set by the acceleration's transient, not by the 5 Hz li
 designed window answers settle slower than the rigid-body and auto loops (slowest closed-loop pole
 -1.2 to -3.7 1/s against -5.0 and -17 1/s) and cross over lower (8.4-8.9 Hz against 10.1-10.6 Hz, close to
 the 5 Hz line, so the filter takes the phase margin to the circle's 20 deg). The best "designed"
-there (0.114 um, "filt.") is 2.6 times rigid-body's 0.044 um; those loops break the default
-reserve (GM 7.4 and 8.2 dB against 9 dB), and with the reserve lowered to 6 dB / 25 deg the local
-optimum from the rule's start is worse, not better (0.726 um), so the limit is IPOPT's local
-optimum and the PID-and-low-pass structure against auto's lead, not the rows.
+there (0.114 um, "filt.") is 2.6 times rigid-body's 0.044 um. Those loops break the default
+reserve without their filter (GM 8.1 and 8.5 dB against 9 dB; under it the rule's feasible starts
+end at a 6.5 Hz crossover); with the reserve lowered to 6 dB / 25 deg the local optimum from the
+rule's start is worse, not better (0.726 um; joint 0.876 um, its own filter 0.900 um), though the
+window prediction ranks the rigid-body and auto loops with their filters far lower (0.036 and
+0.012 um, measured 0.044 and 0.039 um): the limit is the local optimum and the PID-and-low-pass
+structure against their lead and observer, not the rows.
 The window objective's prediction is exact to the FMU's scan where it matters: with the damped
 transform (:mod:`casapeak.controllers.designed_window`) the joint answer on the springs plant was
 predicted at 0.1262 um and measured at 0.1250 um (a zero-padded transform had predicted a slower
