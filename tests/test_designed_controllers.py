@@ -291,11 +291,12 @@ def test_nominal_filter_is_in_the_prediction_not_in_the_controller(mass):
     assert row[row["chosen"]]["predicted_window_p2p"] == pytest.approx(tgt.predicted_p2p(chosen_with_f), rel=1e-9)
 
 
-@pytest.mark.parametrize("mode", ["kept", "left", "filtered"])
+@pytest.mark.parametrize("mode", ["kept", "left", "filtered", "joint"])
 def test_window_lines_setting_reaches_the_target(mass, monkeypatch, mode):
     """``controllers.designed_window_lines`` as the window objective's target sees it: "kept" no
     lines, "left" the record's 5 Hz line in ``lines_hz`` and no filter, "filtered" a nominal peak
-    filter at it (rho NOMINAL_FILTER_RHO, eta NOMINAL_FILTER_ETA) and no line left out. The reference
+    filter at it (rho NOMINAL_FILTER_RHO, eta NOMINAL_FILTER_ETA) and no line left out, "joint" the
+    same filter as the start of its tuned rho. The reference
     scan is a 5 Hz sine (no FMU); the tuning with the target is cut short once it is handed over."""
     from dataclasses import replace
     from types import SimpleNamespace
@@ -334,7 +335,7 @@ def test_window_lines_setting_reaches_the_target(mass, monkeypatch, mode):
         assert tgt.lines_hz == pytest.approx((5.0,), rel=2e-3) and tgt.loop_filters == ()
     else:
         (f,) = tgt.loop_filters
-        assert tgt.lines_hz == ()
+        assert tgt.lines_hz == () and tgt.joint == (mode == "joint")
         assert (f.freq_hz, f.rho, f.eta) == (pytest.approx(5.0, rel=2e-3), designed.NOMINAL_FILTER_RHO,
                                              designed.NOMINAL_FILTER_ETA)
 
