@@ -55,6 +55,7 @@ MODULE_TESTS = {
     "casapeak/design/global_bound.py": ["tests/test_global_bound.py"],
     "casapeak/controllers/designed.py": ["tests/test_designed_controllers.py"],
     "casapeak/controllers/designed_window.py": ["tests/test_designed_controllers.py"],
+    "casapeak/carried_records.py": ["tests/test_carried_records.py"],
 }
 
 _M = "casapeak/margins.py"
@@ -67,6 +68,7 @@ _B = "casapeak/design/global_bound.py"
 _K = "casapeak/design/conditions.py"
 _D = "casapeak/controllers/designed.py"
 _W = "casapeak/controllers/designed_window.py"
+_R = "casapeak/carried_records.py"
 
 MUTANTS: list[Mutant] = [
     # --- casapeak/margins.py: crossings, margins, circle (eqs. 2-3), Gershgorin (eqs. 9-11) ----------
@@ -265,4 +267,12 @@ MUTANTS: list[Mutant] = [
            "window prediction undamped (wrap-around of slow loops)"),
     Mutant(_W, "        return e * self._undamp", "        return e",
            "damped transform not undone"),
+
+    # --- casapeak/carried_records.py: e_new = (I + P C_new)^-1 (I + P C_old) e_old -----------------------
+    Mutant(_R, "    return np.moveaxis(np.linalg.solve(A, B), 0, -1)",
+           "    return np.moveaxis(B @ np.linalg.inv(A), 0, -1)", "loop ratio in the wrong order (B A^-1)"),
+    Mutant(_R, "    A = eye + H * c_new.T[:, None, :]", "    A = eye + H * c_new.T[:, :, None]",
+           "C P instead of P C in the new loop"),
+    Mutant(_R, 'return np.fft.irfft(np.einsum("ijk,jk->ik", Rb, E), n_fft, axis=1)',
+           'return np.fft.irfft(np.einsum("jik,jk->ik", Rb, E), n_fft, axis=1)', "transpose of R applied"),
 ]
