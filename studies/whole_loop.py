@@ -101,6 +101,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
+#: The springs plant's settle time, s: every preset scanned in the same window (:func:`_configs`).
+SPRINGS_SETTLE_S = 1.0
+
 #: Per plant, the runs: (label, preset, extra lines of the [controllers] table).
 PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""), ("designed", "designed", "")),
            "current_loop": (("rigid-body", "rigid-body", ""), ("auto", "auto", ""), ("designed", "designed", "")),
@@ -170,7 +173,15 @@ def _configs(out: Path) -> dict[str, str]:
         proc = _run(["init", str(path), "--fmu", str(fmu), "--pair", pair, "--scan", scan, "--force"], print)
         if proc.returncode != 0:
             raise RuntimeError(f"casapeak init failed for {fmu}: {proc.stderr[-2000:]}")
-        texts[name] = path.read_text()
+        text = path.read_text()
+        if name == "springs":
+            # one window for every preset: each preset's own rule (settle_s = "auto", from its
+            # crossover) starts it 0.69-0.98 s after the acceleration there, and an earlier window
+            # holds more of the acceleration's transient
+            text, n = re.subn(r'(?m)^settle_s = "auto"$', f"settle_s = {SPRINGS_SETTLE_S}", text)
+            if n != 1:
+                raise RuntimeError("the springs configuration has no scan.settle_s line")
+        texts[name] = text
     return texts
 
 

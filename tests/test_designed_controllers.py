@@ -308,7 +308,7 @@ def test_window_lines_setting_reaches_the_target(mass, monkeypatch, mode):
     P, abcd, first = mass
     t, e = _sine_record(fs=4000.0)
     monkeypatch.setattr(designed_window, "reference_record",
-                        lambda study, controllers, fc: (t, e[None, :], ["x"], (1.0, 1.9)))
+                        lambda study, controllers, fc: (t, e[None, :], ["x"], (1.0, 1.9), 0.5))
     handed = {}
     real = designed.design_controllers
 
@@ -594,3 +594,25 @@ def test_gains_a_rounding_above_their_bound_are_zero(mass):
     assert list(snap_gains(prob, (1386.0, 3543.0, 198.0), wd, 6.5)) == [1386.0, 3543.0, 198.0]
     # the tamed D alone: no pole at the origin (the denominator's constant term is not 0)
     assert PID(*snap_gains(prob, (1.7e-9, 3.2e-8, 222.0), wd, 7.1), 39.0).coefficients()[1][-1] != 0.0
+
+
+def test_tuned_window_is_the_scanned_window():
+    """scan_setup: with settle_s 'auto' the scans of controllers tuned for a reference scan's
+    window keep that scan's settle time (controllers.json tuning.AXIS.window_reference.settle_s),
+    so the window measured is the window predicted; other controllers get the crossover's rule
+    (max(0.15, 40 / (2 pi f_c)): 0.6366 s at 10 Hz); a settle time given in the config wins."""
+    from types import SimpleNamespace
+
+    from casapeak.plant_recipe import ScanSetup
+    from casapeak.study.context import scan_setup
+
+    def study(settle_s, tuning):
+        summary = {"margins": {"x": {"crossover_hz": 10.0}}, "tuning": tuning}
+        return SimpleNamespace(recipe=SimpleNamespace(scan=ScanSetup("x", settle_s=settle_s)),
+                               load=lambda name: (summary, {}))
+
+    tuned = {"x": {"window_reference": {"settle_s": 0.4928}}}
+    assert scan_setup(study(None, tuned)).settle_s == 0.4928
+    assert scan_setup(study(None, {"x": {}})).settle_s == pytest.approx(40.0 / (2 * math.pi * 10.0))
+    assert scan_setup(study(None, None)).settle_s == pytest.approx(0.6366, abs=1e-4)
+    assert scan_setup(study(0.3, tuned)).settle_s == 0.3

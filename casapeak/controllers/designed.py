@@ -1327,7 +1327,7 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
     i = list(P.outputs).index(axis)
     c_old = first.controllers.controllers[axis]
     L_old = P.response[i, i] * c_old.frequency_response(P.omega)
-    t, e, axes, window = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
+    t, e, axes, window, settle_s = reference_record(study, first.controllers, first.axes[axis]["crossover_hz"])
     mode = study.config.controllers.designed_window_lines
     lines = lines_left_to_filters(study, t, e, axes, window, axis) if mode != "kept" else ()
     filters = tuple(PeakFilter(f, NOMINAL_FILTER_RHO, NOMINAL_FILTER_ETA) for f in lines) \
@@ -1337,7 +1337,8 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
                            joint=mode == "joint" and bool(filters), damped=abcd is not None)
     result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
     chosen = result.controllers.controllers[axis]
-    reference = {"axis": axis, "window_s": list(window), "p2p_reference": target.p2p_old, "lines_hz": list(lines),
+    reference = {"axis": axis, "window_s": list(window), "settle_s": settle_s, "p2p_reference": target.p2p_old,
+                 "lines_hz": list(lines),
                  "lines": mode, "nominal_filters": [repr(f) for f in filters],
                  "reference_gains": first.axes[axis]["parameters"],
                  "predicted_p2p_chosen": target.predicted_p2p(AxisController(axis, [*chosen.blocks, *filters]).response_at),

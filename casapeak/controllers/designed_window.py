@@ -398,7 +398,14 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
 
 def reference_record(study, controllers, crossover_hz: float):
     """The study's scan (:func:`casapeak.study.context.scan_call`) run with ``controllers``: ``(t_s,
-    error (n_axes, N), axes, window (s))``.
+    error (n_axes, N), axes, window (s), settle_s)``.
+
+    ``settle_s`` is the scan's settle time, which sets where the window starts: resolved here from
+    the reference controllers' crossover where ``auto``, it is kept for the study's own scans of the
+    tuned controllers (:func:`casapeak.study.context.scan_setup` reads it from the tuning's
+    ``window_reference``), so that the scan measures the window the objective was tuned on (from
+    another crossover the rule would move the window's start: 0.58 s at 11 Hz, 0.66 s at 9.7 Hz on
+    the plant on springs, and the transient still decaying there is not the one predicted).
 
     Parameters
     ----------
@@ -430,4 +437,5 @@ def reference_record(study, controllers, crossover_hz: float):
         res = fmu_work(study, run_scan, study.fmu_path, controllers, setpoint, **kwargs)
     finally:
         study.recipe = recipe
-    return res.t_s, res.error, list(res.axes), tuple(float(v) for v in res.constant_velocity_window)
+    return (res.t_s, res.error, list(res.axes), tuple(float(v) for v in res.constant_velocity_window),
+            float(sc.settle_s))

@@ -92,7 +92,8 @@ def scan_call(study: Study) -> tuple[Any, dict]:
 def scan_setup(study: Study):
     """The recipe's scan set-up with its settle time resolved (``settle_s`` None: from the scanned
     axis's crossover in the controllers stage, :meth:`ScanSetup.settle_for`, at most half of
-    ``constant_velocity_s``).
+    ``constant_velocity_s``; the reference scan's where the controllers were tuned for its window,
+    ``controllers.json`` ``tuning.AXIS.window_reference.settle_s``).
 
     Parameters
     ----------
@@ -102,7 +103,13 @@ def scan_setup(study: Study):
     sc = study.recipe.scan
     if sc.settle_s is not None:
         return sc
-    fc = study.load("controllers")[0]["margins"].get(sc.axis, {}).get("crossover_hz", float("nan"))
+    controllers = study.load("controllers")[0]
+    # controllers tuned for the window of a reference scan are scanned in that window
+    # (casapeak.controllers.designed_window.reference_record)
+    ref = ((controllers.get("tuning") or {}).get(sc.axis) or {}).get("window_reference") or {}
+    if ref.get("settle_s") is not None:
+        return dataclasses.replace(sc, settle_s=float(ref["settle_s"]))
+    fc = controllers["margins"].get(sc.axis, {}).get("crossover_hz", float("nan"))
     # at most half the constant-velocity time, so that a window remains
     return dataclasses.replace(sc, settle_s=min(sc.settle_for(float(fc)), 0.5 * sc.constant_velocity_s))
 
