@@ -43,33 +43,38 @@ stage (x)      designed window, joint(*) 125.1     0.883 um     0.353 um (-60.1 
 current loop   rigid-body                -         pre-condition fails: L never crosses 0 dB on [1, 500] Hz
 current loop   auto                      53.1      167 nA       50.5 nA (-69.8 %)
 current loop   designed                  179.5     40.9 nA      18.0 nA (-55.9 %)
-springs        rigid-body                10.6      1.63 um      0.0443 um (-97.3 %)
-springs        auto                      10.1      1.55 um      0.0390 um (-97.5 %)
-springs        designed                  6.3       2.12 um      no filter
-springs        designed 6 dB/25 deg      13.5      2.74 um      2.00 um (-26.7 %)
-springs        designed window           8.4       1.61 um      0.226 um (-86.0 %)
-springs        designed 6/25 window      11.7      1.67 um      0.726 um (-56.5 %)
-springs        designed window, left     8.6       1.63 um      0.276 um (-83.1 %)
-springs        designed window, filt.    8.9       1.47 um      0.114 um (-92.2 %)
-springs        designed window, joint    8.7       1.56 um      0.202 um (-87.1 %)      0.125 um (-92.0 %)
+springs        rigid-body                10.6      1.63 um      0.0167 um (-99.0 %)
+springs        auto                      10.1      1.55 um      0.0077 um (-99.5 %)
+springs        designed                  7.3       2.02 um      1.44 um (-28.5 %)
+springs        designed 6 dB/25 deg      13.5      1.26 um      0.0412 um (-96.7 %)
+springs        designed window           12.3      1.05 um      0.154 um (-85.3 %)
+springs        designed 6/25 window      15.1      0.477 um     0.0984 um (-79.3 %)
+springs        designed window, left     7.9       1.71 um      0.330 um (-80.7 %)
+springs        designed window, filt.    7.8       1.72 um      0.380 um (-78.0 %)
+springs        designed window, joint    9.6       1.45 um      0.0514 um (-96.5 %)     0.0481 um (-96.7 %)
 =============  ========================  ========  ===========  ========================  ==================
 
+On the springs plant every preset is scanned in one window (``scan.settle_s`` =
+:data:`SPRINGS_SETTLE_S`, 1.0 s; each preset's own rule would start it 0.69-0.98 s after the
+acceleration, and an earlier window holds more of the acceleration's transient, which is what
+sets the window's error there).
 On the stage and the current loop "designed" + filter is the lowest. On the springs plant it is
-not: the window there is set by the acceleration's transient, not by the 5 Hz line, and the
-designed window answers settle slower than the rigid-body and auto loops (slowest closed-loop pole
--1.2 to -3.7 1/s against -5.0 and -17 1/s) and cross over lower (8.4-8.9 Hz against 10.1-10.6 Hz, close to
-the 5 Hz line, so the filter takes the phase margin to the circle's 20 deg). The best "designed"
-there (0.114 um, "filt.") is 2.6 times rigid-body's 0.044 um. Those loops break the default
-reserve without their filter (GM 8.1 and 8.5 dB against 9 dB; under it the rule's feasible starts
-end at a 6.5 Hz crossover); with the reserve lowered to 6 dB / 25 deg the local optimum from the
-rule's start is worse, not better (0.726 um; joint 0.876 um, its own filter 0.900 um), though the
-window prediction ranks the rigid-body and auto loops with their filters far lower (0.036 and
-0.012 um, measured 0.044 and 0.039 um): the limit is the local optimum and the PID-and-low-pass
-structure against their lead and observer, not the rows.
-The window objective's prediction is exact to the FMU's scan where it matters: with the damped
-transform (:mod:`casapeak.controllers.designed_window`) the joint answer on the springs plant was
-predicted at 0.1262 um and measured at 0.1250 um (a zero-padded transform had predicted a slower
-answer at 0.101 um that measured 0.782 um; the earlier table's window rows rested on it).
+not: the best "designed" there, the joint problem's 0.048 um (its controllers with the design
+stage's filter 0.051 um; the 6 dB / 25 deg reserve with the integral objective 0.041 um), is 2.9
+times rigid-body's 0.0167 um and 6 times auto's 0.0077 um. The window prediction ranks those loops
+lower too: from the joint run's reference scan it predicts rigid-body and auto with their filters
+at 0.01674 and 0.007695 um, what their own scans measure to four digits. So the limit is the
+tuning's local optimum and the PID-and-low-pass structure against their lead and observer, not the
+prediction and not the rows. Under the default reserve (9 dB / 40 deg) the rule's feasible starts end at a 6.5 Hz
+crossover, and rigid-body's and auto's unfiltered loops break it (GM 8.1 and 8.5 dB). The joint
+answer keeps a slow closed-loop pole, -0.013 1/s (the window answers' slowest poles: -0.013 to
+-7.4 1/s; rigid-body -5.0, auto -17).
+The window objective's prediction is the FMU's scan where it matters: with the damped transform
+(:mod:`casapeak.controllers.designed_window`) and the tuned window scanned (the reference scan's
+settle time kept), the joint answer of a 6 dB / 25 deg run was predicted at 2.323 um without its
+filter and 1.2422 um with it and measured at 2.3233 and 1.2424 um; a zero-padded transform had
+predicted a slow answer at 0.101 um that measured 0.782 um, and a window moved by the crossover
+rule had measured 1.55 um for 2.32 um predicted (the earlier table's springs rows rested on both).
 "left": ``controllers.designed_window_lines = "left"``, the lines the peak filters take afterwards
 (the design stage's filter frequencies, found in the reference record) left out of the window
 objective and its criterion. "filt.": ``"filtered"``, the window predicted with a nominal peak
@@ -78,9 +83,9 @@ the design stage's pre-condition asks). "joint": ``"joint"``, the peak filters' 
 controllers' own IPOPT problem with the paper's circle (20) and the Gershgorin band (21) on the loop
 with them too; the design stage then designs its own filters on those controllers as for every
 preset, and the verification scans both sets on the FMU: on the springs plant the joint filter
-(rho 0.307) gives 0.125 um against the design stage's 0.202 um on the same controllers (its (20) and
-(21) hold on the dense grid); on the stage both sets are the same filter (6.66 Hz, rho 1.0, the
-bound (23)) and measure the same 0.353 um.
+gives 0.0481 um against the design stage's 0.0514 um on the same controllers (its (20) and (21)
+hold on the dense grid); on the stage both sets are the same filter (6.66 Hz, rho 1.0, the bound
+(23)) and measure the same 0.353 um.
 f_c is the crossover with the filter (the design stage's dense check). (*) run by hand with
 ``controllers.designed_objective = "window"`` and the ``designed_window_lines`` value on the stage's
 configuration (not in :data:`PRESETS`: about 2 min each here); the kept run's predicted unfiltered

@@ -92,8 +92,8 @@ OBJECTIVES = ("integral", "crossover", "window")
 #: The nominal peak filter the window objective tunes with (``designed_window_lines = "filtered"``):
 #: paper eq. (1) at each line, eta at the paper's eta_max (bounds (23)); rho 0.3, about the width the
 #: design stage's CCCP gives on the plant on springs (0.395-0.471). Measured there on the FMU (x_load,
-#: filtered error): rho 0.1 -> 0.813 um, 0.3 -> 0.114 um, 1.0 -> 0.141 um; with "joint" it is the
-#: start of the filters' rho, which the tuning moves (to 0.307 there).
+#: filtered error, the window of studies/whole_loop.py): rho 0.1 -> 0.339 um, 0.3 -> 0.380 um, 1.0 ->
+#: 0.380 um; with "joint" it is the start of the filters' rho, which the tuning moves (to 0.83 there).
 NOMINAL_FILTER_RHO = 0.3
 NOMINAL_FILTER_ETA = 1e-9
 #: The joint design's bounds on each peak filter's rho (``designed_window_lines = "joint"``): below
@@ -1364,8 +1364,8 @@ def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[f
     small is the rest of the window's error; with ``"filtered"`` it predicts the window with a
     nominal peak filter at each line in the loop (:data:`NOMINAL_FILTER_RHO`). Which pays is the
     plant's (filtered error on the FMU, ``studies/whole_loop.py``): on the plant on springs
-    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "kept" 0.226 um,
-    "left" 0.276 um, "filtered" 0.114 um, "joint" 0.202 um (0.125 um with the joint problem's own
+    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "kept" 0.154 um,
+    "left" 0.330 um, "filtered" 0.380 um, "joint" 0.0514 um (0.0481 um with the joint problem's own
     filter); on the shipped stage "kept" and "left" 0.353 um, "filtered" 0.498 um (the
     controllers let the 6.67 Hz line grow to 1.90 um and the filter, limited by (22) at the
     cogging's second harmonic, takes 74 % of it), "joint" 0.353 um.
