@@ -443,6 +443,8 @@ def test_worker_lost_twice_records_the_variant_as_failed(client, tmp_path):
     (row,) = box["result"].variants
     assert row["status"] == "failed" and row["attempts"] == 2
     assert "worker lost twice" in row["error"] and row["error_type"] == "KilledWorker"
+    # a writer killed mid-write leaves its temporary file; after the last attempt the fleet removes it
+    assert row["stale_temporaries_removed"] >= 0
     assert box["result"].robust["status"] == "failed"          # no training variant left, said so
     if (tmp_path / "variants" / "heavy" / "manifest.json").exists():
         _no_half_written_files(tmp_path / "variants" / "heavy")

@@ -26,7 +26,7 @@ from casapeak.atomic import atomic_write_text
 from casapeak.exceptions import ResultsError
 from casapeak.fleet.config import FleetConfig, robust_design_config, variant_study_config
 from casapeak.fleet.robust import RobustDesign, design_robust, filter_margins
-from casapeak.fleet.tasks import run_variant, verify_held_out
+from casapeak.fleet.tasks import remove_stale_temporaries, run_variant, verify_held_out
 from casapeak.results import dumps_json
 
 __all__ = ["run_fleet", "FleetResult", "FLEET_FILE", "MAX_ATTEMPTS"]
@@ -77,8 +77,13 @@ def _task_key(kind: str, name: str, attempt: int, token: str) -> str:
     return f"fleet-{kind}-{name}-{token}-try{attempt}"
 
 
-def _run_tasks(client, jobs: dict[str, tuple], kind: str, progress: bool, desc: str) -> dict[str, dict]:
-    """Submit ``jobs`` (name -> (function, args)) and collect their records, retrying lost workers once."""
+def _run_tasks(client, jobs: dict[str, tuple], kind: str, progress: bool, desc: str,
+               folders: dict[str, Path] | None = None) -> dict[str, dict]:
+    """Submit ``jobs`` (name -> (function, args)) and collect their records, retrying lost workers once.
+
+    ``folders`` (name -> the variant's folder): where a task lost its worker for the last time, the
+    temporary files the killed writer left there are removed (a task removes them when it starts;
+    after the last attempt none will), and the record says how many."""
     from distributed import as_completed
     from tqdm import tqdm
 
@@ -107,6 +112,8 @@ def _run_tasks(client, jobs: dict[str, tuple], kind: str, progress: bool, desc: 
                 why = "worker lost twice" if lost else "task error"
                 record = {"name": name, "status": "failed", "error_type": type(err).__name__,
                           "error": f"{why}: {err}" if str(err) else why}
+                if lost and folders and name in folders:
+                    record["stale_temporaries_removed"] = len(remove_stale_temporaries(folders[name]))
             record["attempts"] = attempt
             records[name] = record
             bar.update()
@@ -189,7 +196,8 @@ def _run(fleet: FleetConfig, out: Path, client, progress: bool, report: bool) ->
     n_workers = len(client.scheduler_info().get("workers", {}))
     logger.info("fleet: %d variants (%d training, %d held out) on %d Dask worker(s)", len(jobs),
                 len(fleet.training), len(fleet.held_out), n_workers)
-    studies = _run_tasks(client, jobs, "study", progress, "fleet studies")
+    folders = {name: Path(c.output.folder) for name, c in configs.items()}
+    studies = _run_tasks(client, jobs, "study", progress, "fleet studies", folders)
     t_studies = time.perf_counter() - t0
 
     inputs = {v.name: studies[v.name]["design_inputs"] for v in fleet.variants
@@ -203,7 +211,7 @@ def _run(fleet: FleetConfig, out: Path, client, progress: bool, report: bool) ->
         digest = hashlib.sha256(json.dumps(robust.filters, sort_keys=True).encode()).hexdigest()
         held_jobs = {v.name: (verify_held_out, (v.name, configs[v.name], robust.filters, digest, payload.get(v.fmu)))
                      for v in fleet.held_out if v.name in inputs}
-        held = _run_tasks(client, held_jobs, "heldout", progress, "held-out scans") if held_jobs else {}
+        held = _run_tasks(client, held_jobs, "heldout", progress, "held-out scans", folders) if held_jobs else {}
         for v in fleet.held_out:
             if v.name not in inputs:
                 held[v.name] = {"name": v.name, "status": "failed",
@@ -246,6 +254,8 @@ def _variant_row(fleet: FleetConfig, v, record: dict, inp: dict | None, robust: 
            "axis": axes[0], "alpha": None, "rho": None, "eta": None, "freq_hz": None, "axes": {}}
     if record["status"] != "complete":
         row.update(error=record.get("error"), error_type=record.get("error_type"))
+        if "stale_temporaries_removed" in record:   # lost its worker on the last attempt
+            row["stale_temporaries_removed"] = record["stale_temporaries_removed"]
         return row
     s = record["summaries"]
     design, evaluation = s["design"], s["evaluation"]
