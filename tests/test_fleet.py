@@ -557,3 +557,31 @@ def test_every_entry_of_variants_and_distributions_is_checked_at_once():
         assert any(p.startswith(expected) for p in problems), (expected, problems)
     with pytest.raises(ConfigError, match=r"variants: expected an array of tables \[\[variants\]\]"):
         fleet_from_dict({"study": SMALL_STUDY, "variants": {"name": "a"}})
+
+
+class KilledWorker(Exception):
+    """Named as distributed's, which the coordinator tells by its name (distributed's own needs the
+    scheduler's worker state to be raised)."""
+
+
+def _write_half_then_lose_the_worker(folder: str):
+    """Run on a worker: a writer's temporary file left in ``folder``, then the task ends as a lost
+    worker's does."""
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    (Path(folder) / ".manifest.json.12345.0123456789ab.tmp").write_text("{half")
+    raise KilledWorker("simulated: the worker died mid-write")
+
+
+def test_temporaries_of_a_task_lost_for_the_last_time_are_removed(client, tmp_path):
+    """A task whose worker is lost on both attempts, each leaving a half-written temporary file:
+    the coordinator removes it after the last attempt (a next task would have, none comes) and
+    the record counts it; the failure is recorded as such."""
+    from casapeak.fleet.run import _run_tasks
+
+    folder = tmp_path / "variants" / "v"
+    records = _run_tasks(client, {"v": (_write_half_then_lose_the_worker, (str(folder),))}, "study", False, "t",
+                         {"v": folder})
+    rec = records["v"]
+    assert rec["status"] == "failed" and rec["attempts"] == 2 and rec["error_type"] == "KilledWorker"
+    assert rec["stale_temporaries_removed"] == 1
+    assert not list(folder.rglob("*.tmp"))
