@@ -123,7 +123,10 @@ PRESETS = {"stage": (("stage-default", "stage-default", ""), ("auto", "auto", ""
                        ("designed window, filtered", "designed",
                         'designed_objective = "window"\ndesigned_window_lines = "filtered"'),
                        ("designed window, joint", "designed",
-                        'designed_objective = "window"\ndesigned_window_lines = "joint"'))}
+                        'designed_objective = "window"\ndesigned_window_lines = "joint"'),
+                       ("designed 6 dB/25 deg window, joint", "designed",
+                        'designed_reserve = [6.0, 25.0, 6.0]\ndesigned_objective = "window"\n'
+                        'designed_window_lines = "joint"'))}
 
 
 def build_current_loop(folder: Path, inductance_h: float = 2e-3, resistance_ohm: float = 1.0) -> Path:

@@ -616,3 +616,31 @@ def test_tuned_window_is_the_scanned_window():
     assert scan_setup(study(None, {"x": {}})).settle_s == pytest.approx(40.0 / (2 * math.pi * 10.0))
     assert scan_setup(study(None, None)).settle_s == pytest.approx(0.6366, abs=1e-4)
     assert scan_setup(study(0.3, tuned)).settle_s == 0.3
+
+
+def test_window_objective_starts_from_the_records_controllers_too(mass):
+    """With the record's own controllers as a point of the problem (the integral-gain answer), the
+    window objective runs IPOPT from there as well and keeps that point as a candidate: its
+    summary is the reference's own gains, and the chosen answer's predicted window is no worse than
+    the reference's (a 5 Hz record on the mass)."""
+    from dataclasses import replace
+
+    from casapeak.controllers.designed import _chosen_point
+    from casapeak.controllers.designed_window import window_target
+
+    P, abcd, first = mass
+    t, e = _sine_record(fs=4000.0)
+    c_old = first.controllers.controllers["x"]
+    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
+
+    def plant(s):
+        return np.exp(-s * LOOP_DELAY_S) / (25.0 * s ** 2)
+
+    point = _chosen_point(first.axes["x"])
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at, reference_point=point)
+    res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
+    row = res.axes["x"]
+    assert row["reference"]["gains"] == pytest.approx(first.axes["x"][first.axes["x"]["chosen"]]["gains"])
+    assert "ipopt_reference" in row and row["reference"]["rows_hold"]
+    assert row[row["chosen"]]["predicted_window_p2p"] <= row["reference"]["predicted_window_p2p"]
+    assert row["reference"]["predicted_window_p2p"] == pytest.approx(tgt.p2p_old, rel=1e-6)

@@ -954,7 +954,7 @@ def _joint_summary(prob: AxisProblem, chosen, plant_abcd, P, ctrls: dict, axes, 
     out = {"answer": label, "filters": [_filter_dict(f) for f in filters],
            "worst_row": float(np.min(rows)) if rows.size else None, "own_loop_stable": bool(own),
            "closed_loop_stable": stable, "closed_loop_source": how,
-           "tuned": label in ("ipopt_free", "ipopt_fixed"),
+           "tuned": label.startswith("ipopt"),
            "predicted_window_p2p": -prob.choice_value(point)}
     out["usable"] = bool(rows.size and np.min(rows) >= 0 and own and stable is True)
     return out
@@ -1023,6 +1023,28 @@ def _start_or_nan(prob):
         return None, None, None, math.nan
 
 
+def _ipopt_answer(prob: AxisProblem, start, free: bool):
+    """IPOPT from ``start`` in the band's outer loop (solve, re-read the crossover, solve again while
+    it moves): the candidate ``(gains, wd, wlp, f_c, filters)`` and its summary."""
+    s = prob.settings
+    fc = start[3]
+    for _ in range(s.band_iterations):
+        gains, wd, wlp, obj, status, filters = solve_ipopt(prob, start, fc, free)
+        gains = snap_gains(prob, gains, wd, fc)
+        fc_new = crossover_hz(prob.loop(gains, wd, wlp), prob.omega)
+        moved = not math.isclose(fc_new, fc, rel_tol=0.02)
+        fc = fc_new
+        if not moved:
+            break
+    point = (gains, wd, wlp, fc, filters)
+    row = {**_point_dict(gains, wd, wlp, obj, status), "crossover_hz": fc,
+           "rows_hold": bool(np.min(prob.rows_numeric(gains, wd, wlp, fc)) >= 0)}
+    if prob.joint:
+        row["filters"] = [_filter_dict(f) for f in filters]
+        row["filtered_rows_hold"] = _filtered_rows_hold(prob, point)
+    return point, row
+
+
 def design_axis(prob: AxisProblem) -> dict:
     """Start point, IPOPT (corners free and fixed), the CCCP (fixed), the band's outer loop; the
     point each gives (not yet checked for the n x n loop's stability).
@@ -1038,26 +1060,21 @@ def design_axis(prob: AxisProblem) -> dict:
     start = (g0, wd0, wlp0, fc0)
     out = {"start": {**_point_dict(g0, wd0, wlp0, objective_value(prob, g0, wd0, wlp0, start), "rule"),
                      "crossover_hz": fc0}}
-    fc = fc0
     candidates = {}
-    for label, free in (("ipopt_free", s.free_corners), ("ipopt_fixed", False)):
-        if label == "ipopt_free" and not free:
-            continue
-        fc = fc0
-        for _ in range(s.band_iterations):
-            gains, wd, wlp, obj, status, filters = solve_ipopt(prob, start, fc, free)
-            gains = snap_gains(prob, gains, wd, fc)
-            fc_new = crossover_hz(prob.loop(gains, wd, wlp), prob.omega)
-            moved = not math.isclose(fc_new, fc, rel_tol=0.02)
-            fc = fc_new
-            if not moved:
-                break
-        candidates[label] = (gains, wd, wlp, fc, filters)
-        out[label] = {**_point_dict(gains, wd, wlp, obj, status), "crossover_hz": fc,
-                      "rows_hold": bool(np.min(prob.rows_numeric(gains, wd, wlp, fc)) >= 0)}
-        if prob.joint:
-            out[label]["filters"] = [_filter_dict(f) for f in filters]
-            out[label]["filtered_rows_hold"] = _filtered_rows_hold(prob, candidates[label])
+    runs = [("ipopt_free", start, True), ("ipopt_fixed", start, False)] if s.free_corners else \
+        [("ipopt_fixed", start, False)]
+    reference = getattr(prob.window, "reference_point", None)
+    if reference is not None:
+        # the window objective from the record's own controllers too: a better start than the rule's
+        # on the plant on springs (joint: 0.048 -> 0.034 um on the FMU), and a candidate itself
+        runs += [("ipopt_reference", reference, s.free_corners)] + \
+            ([("ipopt_reference_fixed", reference, False)] if s.free_corners else [])
+        candidates["reference"] = tuple(reference[:4])
+        g, wd, wlp, fc = reference[:4]
+        out["reference"] = {**_point_dict(g, wd, wlp, objective_value(prob, g, wd, wlp, start), "the record's"),
+                            "crossover_hz": fc, "rows_hold": bool(np.min(prob.rows_numeric(g, wd, wlp, fc)) >= 0)}
+    for label, from_point, free in runs:
+        candidates[label], out[label] = _ipopt_answer(prob, from_point, free)
     # the CCCP on the fixed-corner problem, with the band of IPOPT's fixed-corner answer
     fc_fixed = candidates["ipopt_fixed"][3]
     cc = solve_cccp(prob, start, fc_fixed)
@@ -1156,7 +1173,7 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
         r, c = results[a], results[a]["_candidates"]
         # (an answer with no crossover on the grid is no loop for the design stage's pre-condition:
         # the window objective's nominal filters can carry a loop whose own gain never reaches 1)
-        ok = [k for k in ("ipopt_free", "ipopt_fixed", "cccp")
+        ok = [k for k in ("ipopt_free", "ipopt_fixed", "cccp", "ipopt_reference", "ipopt_reference_fixed", "reference")
               if k in c and r[k]["rows_hold"] and math.isfinite(c[k][3]) and r[k].get("filtered_rows_hold", True)]
         for k in ok:
             r[k]["own_loop_stable"] = _siso_stable(probs[a], c[k])
@@ -1169,7 +1186,7 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
                 # an unstable one's prediction means nothing, and it goes last; in the joint problem
                 # neither is a loop with filters that fail its rows)
                 stable = not probs[a].loop_filters or k != "start" or _siso_stable(probs[a], point)
-                if probs[a].joint and k in ("start", "cccp"):
+                if probs[a].joint and k in ("start", "cccp", "reference"):
                     r[k]["filters"] = [_filter_dict(f) for f in probs[a].point_filters(point)]
                     r[k]["filtered_rows_hold"] = _filtered_rows_hold(probs[a], point)
                     stable = stable and r[k]["filtered_rows_hold"]
@@ -1206,7 +1223,8 @@ def design_controllers(P, settings: DesignedSettings | None = None, plant_abcd=N
         summary[a] = {
             "structure": asdict(prob.structure),
             "notches_hz": [n.freq_hz for n in prob.notches],
-            **{k: r[k] for k in ("start", "ipopt_free", "ipopt_fixed", "cccp", "crosscheck") if k in r},
+            **{k: r[k] for k in ("start", "ipopt_free", "ipopt_fixed", "cccp", "ipopt_reference",
+                                 "ipopt_reference_fixed", "reference", "crosscheck") if k in r},
             "chosen": ranked[a][level[a]][0], "fallbacks": level[a],
             "crossover_hz": fc, "phase_margin_deg": float(m.phase_margin_deg),
             "gain_margin_db": float(np.min(gm_up)) if gm_up.size else math.inf,
@@ -1334,7 +1352,8 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
         if mode in ("filtered", "joint") else ()
     target = window_target(axis, P.omega, L_old, t, e[axes.index(axis)], window, _plant_at(P, abcd, i),
                            c_old.response_at, lines_hz=lines if mode == "left" else (), loop_filters=filters,
-                           joint=mode == "joint" and bool(filters), damped=abcd is not None)
+                           joint=mode == "joint" and bool(filters), damped=abcd is not None,
+                           reference_point=_chosen_point(first.axes[axis]))
     result = design_controllers(P, replace(settings, objective="window"), abcd, windows={axis: target})
     chosen = result.controllers.controllers[axis]
     reference = {"axis": axis, "window_s": list(window), "settle_s": settle_s, "p2p_reference": target.p2p_old,
@@ -1349,6 +1368,15 @@ def _window_design(study, P, settings: DesignedSettings, abcd):
                          "filters take afterwards: kept, left out, or filtered by nominal_filters in the loop "
                          "(casapeak.controllers.designed_window)"}
     return result, reference
+
+
+def _chosen_point(row: dict) -> tuple:
+    """The chosen answer of an axis's summary (:func:`design_controllers`) as a point of its
+    problem, ``(gains, wd, wlp, f_c)`` (corners rad/s, crossover Hz)."""
+    answer = row[row["chosen"]]
+    g, c = answer["gains"], answer["corners_hz"]
+    return (np.array([g["kp"], g["ki"], g["kd"]], dtype=float), TWO_PI * c["derivative_filter"],
+            TWO_PI * c["lowpass"], float(row["crossover_hz"]))
 
 
 def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[float, ...]:

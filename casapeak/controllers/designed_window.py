@@ -48,7 +48,10 @@ designed on the new controllers, so the controllers are asked for the rest of th
 
 The reference record comes from a scan (the study's own experiment, :func:`casapeak.study.context.scan_call`)
 with the controllers of the integral-gain objective, which are designed first: the window objective
-costs one more tuning and one scan.
+costs one more tuning and one scan. Those controllers are also a start of the window objective's
+IPOPT runs (corners free and fixed) beside the rule's, and a candidate themselves
+(:attr:`WindowTarget.reference_point`): the answer is never predicted worse than the record it
+was tuned from.
 """
 
 from __future__ import annotations
@@ -98,6 +101,10 @@ class WindowTarget:
         Nominal peak filters in the loop while the controllers are tuned (not part of them): the
         prediction is that of ``C F``; the rows hold for ``C`` alone, as the design stage's
         pre-condition asks (``controllers.designed_window_lines = "filtered"``).
+    reference_point : tuple, optional
+        The record's own controllers as a point of the tuning problem, ``(gains, wd, wlp, f_c)``
+        (corners rad/s, crossover Hz): IPOPT starts from it as well as from the rule's start, and it
+        is a candidate itself (:func:`casapeak.controllers.designed.design_axis`).
     joint : bool
         The :attr:`loop_filters`' ``rho`` are variables of the tuning itself: they start there, and
         the loop with them must meet the paper's circle (20) and the Gershgorin band (21) too
@@ -118,6 +125,7 @@ class WindowTarget:
     lines_hz: tuple = ()
     loop_filters: tuple = ()
     joint: bool = False
+    reference_point: tuple | None = None
 
     def __post_init__(self):
         t = np.arange(self.record.size) * self.dt_s
@@ -324,7 +332,7 @@ def damping_for(n: int, dt_s: float) -> float:
 
 
 def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller_old, lines_hz=(),
-                  loop_filters=(), joint: bool = False, damped: bool = True) -> WindowTarget:
+                  loop_filters=(), joint: bool = False, damped: bool = True, reference_point=None) -> WindowTarget:
     """The :class:`WindowTarget` of ``axis`` from a record measured with the loop ``L_old``.
 
     Parameters
@@ -355,6 +363,8 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
     damped : bool
         The damped transform (module docstring); false where ``plant`` is known on the imaginary
         axis only.
+    reference_point : tuple, optional
+        ``C_old`` as a point of the tuning problem (:attr:`WindowTarget.reference_point`).
     """
     if joint and not loop_filters:
         raise ConfigError("window objective: the joint design needs the peak filters' start (loop_filters)")
@@ -393,7 +403,8 @@ def window_target(axis: str, omega, L_old, t_s, e, t_window_s, plant, controller
     sb = s_bins(x.size, dt, sigma)
     return WindowTarget(axis, w, 1.0 + L_old, weight, x.copy(), dt, window,
                         np.asarray(plant(sb), dtype=complex), np.asarray(controller_old(sb), dtype=complex),
-                        sigma, tuple(float(f) for f in lines_hz), tuple(loop_filters), bool(joint))
+                        sigma, tuple(float(f) for f in lines_hz), tuple(loop_filters), bool(joint),
+                        None if reference_point is None else tuple(reference_point))
 
 
 def reference_record(study, controllers, crossover_hz: float):
