@@ -38,7 +38,8 @@ the start's crossover projected on its direction, ``Re(conj(L0) L) / |L0|`` (rai
 from a scan with the integral-gain answer (:mod:`casapeak.controllers.designed_window`): IPOPT
 minimises the predicted peak-to-peak itself (smooth through its epigraph), the CCCP a majoriser of
 the window's error energy, and the predicted peak-to-peak is the choice criterion among all answers
-and the start point.
+and the start point; IPOPT runs from the record's own controllers (the integral-gain answer) too,
+and they are a candidate themselves.
 
 With the window objective and ``controllers.designed_window_lines = "joint"`` the problem also
 carries the peak filters (paper eq. 1) at the lines the design stage's filters will take: their
