@@ -38,7 +38,7 @@ stage (x)      auto                      54.6      12.0 um      3.07 um (-74.3 %
 stage (x)      designed                  127.1     0.886 um     0.359 um (-59.5 %)
 stage (x)      designed window (*)       125.9     0.879 um     0.353 um (-59.8 %)
 stage (x)      designed window, left(*)  125.1     0.883 um     0.353 um (-60.1 %)
-stage (x)      designed window, filt.(*) 117.5     1.90 um      0.498 um (-73.8 %)
+stage (x)      designed window, filt.(*) 125.5     0.880 um     0.353 um (-59.9 %)
 stage (x)      designed window, joint(*) 125.1     0.883 um     0.353 um (-60.1 %)      0.353 um (-60.1 %)
 current loop   rigid-body                -         pre-condition fails: L never crosses 0 dB on [1, 500] Hz
 current loop   auto                      53.1      167 nA       50.5 nA (-69.8 %)
@@ -47,11 +47,12 @@ springs        rigid-body                10.6      1.63 um      0.0167 um (-99.0
 springs        auto                      10.1      1.55 um      0.0077 um (-99.5 %)
 springs        designed                  7.3       2.02 um      1.44 um (-28.5 %)
 springs        designed 6 dB/25 deg      13.5      1.26 um      0.0412 um (-96.7 %)
-springs        designed window           12.3      1.05 um      0.154 um (-85.3 %)
+springs        designed window           12.4      1.02 um      0.0515 um (-95.0 %)
 springs        designed 6/25 window      15.1      0.477 um     0.0984 um (-79.3 %)
 springs        designed window, left     7.9       1.71 um      0.330 um (-80.7 %)
-springs        designed window, filt.    7.8       1.72 um      0.380 um (-78.0 %)
-springs        designed window, joint    9.6       1.45 um      0.0514 um (-96.5 %)     0.0481 um (-96.7 %)
+springs        designed window, filt.    9.0       1.40 um      0.0286 um (-98.0 %)
+springs        designed window, joint    9.0       1.38 um      0.0326 um (-97.6 %)     0.0344 um (-97.5 %)
+springs        designed 6/25 w., joint   10.1      1.39 um      0.0234 um (-98.3 %)     0.0234 um (-98.3 %)
 =============  ========================  ========  ===========  ========================  ==================
 
 On the springs plant every preset is scanned in one window (``scan.settle_s`` =
@@ -59,16 +60,19 @@ On the springs plant every preset is scanned in one window (``scan.settle_s`` =
 acceleration, and an earlier window holds more of the acceleration's transient, which is what
 sets the window's error there).
 On the stage and the current loop "designed" + filter is the lowest. On the springs plant it is
-not: the best "designed" there, the joint problem's 0.048 um (its controllers with the design
-stage's filter 0.051 um; the 6 dB / 25 deg reserve with the integral objective 0.041 um), is 2.9
-times rigid-body's 0.0167 um and 6 times auto's 0.0077 um. The window prediction ranks those loops
-lower too: from the joint run's reference scan it predicts rigid-body and auto with their filters
-at 0.01674 and 0.007695 um, what their own scans measure to four digits. So the limit is the
-tuning's local optimum and the PID-and-low-pass structure against their lead and observer, not the
-prediction and not the rows. Under the default reserve (9 dB / 40 deg) the rule's feasible starts end at a 6.5 Hz
-crossover, and rigid-body's and auto's unfiltered loops break it (GM 8.1 and 8.5 dB). The joint
-answer keeps a slow closed-loop pole, -0.013 1/s (the window answers' slowest poles: -0.013 to
--7.4 1/s; rigid-body -5.0, auto -17).
+not: the best "designed" there, the joint problem under a 6 dB / 25 deg reserve (0.0234 um with
+either filter set; under the default reserve "filt." 0.0286 um), is 1.4 times rigid-body's
+0.0167 um and 3 times auto's 0.0077 um. The window prediction ranks those loops lower too: from
+the joint run's reference scan it predicts rigid-body and auto with their filters at 0.01674 and
+0.007695 um, what their own scans measure to four digits. So the limit is the tuning's local
+optimum and the PID-and-low-pass structure against their lead and observer, not the prediction and
+not the rows. Under the default reserve (9 dB / 40 deg) the rule's feasible starts end at a 6.5 Hz
+crossover, and rigid-body's and auto's unfiltered loops break it (GM 8.1 and 8.5 dB). The window
+objective runs IPOPT from the reference scan's own controllers too (the integral-gain answer), and
+they are a candidate themselves: from there the default-reserve joint answer went from 0.048 to
+0.033 um and "filt." from 0.380 to 0.0286 um (on the stage "filt." from 0.498 to 0.353 um). The
+default-reserve answers keep slow closed-loop poles (joint -0.013 1/s, "filt." -0.14 1/s; the 6 dB /
+25 deg joint answer -5.9 1/s; rigid-body -5.0, auto -17).
 The window objective's prediction is the FMU's scan where it matters: with the damped transform
 (:mod:`casapeak.controllers.designed_window`) and the tuned window scanned (the reference scan's
 settle time kept), the joint answer of a 6 dB / 25 deg run was predicted at 2.323 um without its
@@ -83,9 +87,9 @@ the design stage's pre-condition asks). "joint": ``"joint"``, the peak filters' 
 controllers' own IPOPT problem with the paper's circle (20) and the Gershgorin band (21) on the loop
 with them too; the design stage then designs its own filters on those controllers as for every
 preset, and the verification scans both sets on the FMU: on the springs plant the joint filter
-gives 0.0481 um against the design stage's 0.0514 um on the same controllers (its (20) and (21)
-hold on the dense grid); on the stage both sets are the same filter (6.66 Hz, rho 1.0, the bound
-(23)) and measure the same 0.353 um.
+gives 0.0344 um against the design stage's 0.0326 um on the same controllers (6 dB / 25 deg: 0.0234
+um both; (20) and (21) hold on the dense grid); on the stage both sets are the same filter (6.66
+Hz, rho 1.0, the bound (23)) and measure the same 0.353 um.
 f_c is the crossover with the filter (the design stage's dense check). (*) run by hand with
 ``controllers.designed_objective = "window"`` and the ``designed_window_lines`` value on the stage's
 configuration (not in :data:`PRESETS`: about 2 min each here); the kept run's predicted unfiltered

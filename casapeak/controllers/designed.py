@@ -93,8 +93,9 @@ OBJECTIVES = ("integral", "crossover", "window")
 #: The nominal peak filter the window objective tunes with (``designed_window_lines = "filtered"``):
 #: paper eq. (1) at each line, eta at the paper's eta_max (bounds (23)); rho 0.3, about the width the
 #: design stage's CCCP gives on the plant on springs (0.395-0.471). Measured there on the FMU (x_load,
-#: filtered error, the window of studies/whole_loop.py): rho 0.1 -> 0.339 um, 0.3 -> 0.380 um, 1.0 ->
-#: 0.380 um; with "joint" it is the start of the filters' rho, which the tuning moves (to 0.83 there).
+#: filtered error, the window of studies/whole_loop.py, before the window objective also started from
+#: the record's controllers): rho 0.1 -> 0.339 um, 0.3 -> 0.380 um, 1.0 -> 0.380 um; with "joint" it
+#: is the start of the filters' rho, which the tuning moves.
 NOMINAL_FILTER_RHO = 0.3
 NOMINAL_FILTER_ETA = 1e-9
 #: The joint design's bounds on each peak filter's rho (``designed_window_lines = "joint"``): below
@@ -1067,7 +1068,7 @@ def design_axis(prob: AxisProblem) -> dict:
     reference = getattr(prob.window, "reference_point", None)
     if reference is not None:
         # the window objective from the record's own controllers too: a better start than the rule's
-        # on the plant on springs (joint: 0.048 -> 0.034 um on the FMU), and a candidate itself
+        # on the plant on springs (joint: 0.048 -> 0.033 um on the FMU), and a candidate itself
         runs += [("ipopt_reference", reference, s.free_corners)] + \
             ([("ipopt_reference_fixed", reference, False)] if s.free_corners else [])
         candidates["reference"] = tuple(reference[:4])
@@ -1393,11 +1394,9 @@ def lines_left_to_filters(study, t_s, error, axes, window, axis: str) -> tuple[f
     small is the rest of the window's error; with ``"filtered"`` it predicts the window with a
     nominal peak filter at each line in the loop (:data:`NOMINAL_FILTER_RHO`). Which pays is the
     plant's (filtered error on the FMU, ``studies/whole_loop.py``): on the plant on springs
-    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "kept" 0.154 um,
-    "left" 0.330 um, "filtered" 0.380 um, "joint" 0.0514 um (0.0481 um with the joint problem's own
-    filter); on the shipped stage "kept" and "left" 0.353 um, "filtered" 0.498 um (the
-    controllers let the 6.67 Hz line grow to 1.90 um and the filter, limited by (22) at the
-    cogging's second harmonic, takes 74 % of it), "joint" 0.353 um.
+    ``fmus/twomass_fmi2.fmu``, whose window the acceleration's transient sets, "kept" 0.0515 um,
+    "left" 0.330 um, "filtered" 0.0286 um, "joint" 0.0326 um (0.0344 um with the joint problem's
+    own filter); on the shipped stage 0.353 um with each.
 
     Parameters
     ----------
