@@ -169,6 +169,20 @@ def _sine_record(f_hz=5.0, amp=1e-6, fs=2000.0, t_end=2.0):
     return t, amp * np.sin(TWO_PI * f_hz * t)
 
 
+def _mass_plant(s):
+    """The ``mass`` fixture's plant (25 kg) with the loop delay, at complex ``s``."""
+    return np.exp(-s * LOOP_DELAY_S) / (25.0 * s ** 2)
+
+
+def _mass_record(mass, f_hz=5.0):
+    """A sine record (1 um at ``f_hz``, 4 kHz, 2 s) as if measured with the ``mass`` fixture's
+    integral-gain controller: ``(t, e, C_old, L_old on the tuning grid)``."""
+    P, _, first = mass
+    t, e = _sine_record(f_hz=f_hz, fs=4000.0)
+    c_old = first.controllers.controllers["x"]
+    return t, e, c_old, P.response[0, 0] * c_old.frequency_response(P.omega)
+
+
 def test_window_prediction_known_answers():
     """e_new = (1 + L_old)/(1 + L_new) e_old: constant loops scale the record exactly (P = 1,
     C_old = 1, C_new = 3: ratio 1/2, energy ratio 1/4); the same controller predicts the record
@@ -268,15 +282,10 @@ def test_nominal_filter_is_in_the_prediction_not_in_the_controller(mass):
     from casapeak.controllers.designed_window import window_target
 
     P, abcd, first = mass
-    t, e = _sine_record(fs=4000.0)
-    c_old = first.controllers.controllers["x"]
-    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
-
-    def plant(s):
-        return np.exp(-s * LOOP_DELAY_S) / (25.0 * s ** 2)
+    t, e, c_old, L_old = _mass_record(mass)
 
     F = PeakFilter(5.0, 0.3, 1e-9)
-    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at, loop_filters=(F,))
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), _mass_plant, c_old.response_at, loop_filters=(F,))
 
     def with_f(s):
         return c_old.response_at(s) * F.response_at(s)
@@ -376,16 +385,9 @@ def test_window_objective_cccp_never_rises(mass):
     from casapeak.controllers.designed_window import window_target
 
     P, abcd, first = mass
-    t, e = _sine_record(fs=4000.0)
-    c_old = first.controllers.controllers["x"]
-    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
-    m = 25.0
-
-    def plant(s):   # the fixture's mass with the loop delay, at complex s
-        return np.exp(-s * LOOP_DELAY_S) / (m * s ** 2)
-
-    assert plant(1j * P.omega) == pytest.approx(P.response[0, 0], rel=1e-6)
-    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at)
+    t, e, c_old, L_old = _mass_record(mass)
+    assert _mass_plant(1j * P.omega) == pytest.approx(P.response[0, 0], rel=1e-6)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), _mass_plant, c_old.response_at)
     res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
     row = res.axes["x"]
     assert row["cccp"]["rows_hold"]
@@ -549,15 +551,10 @@ def test_joint_filters_are_tuned_with_the_controllers(mass):
     from casapeak.controllers.designed_window import window_target
 
     P, abcd, first = mass
-    t, e = _sine_record(f_hz=90.0, fs=4000.0)
-    c_old = first.controllers.controllers["x"]
-    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
-
-    def plant(s):
-        return np.exp(-s * LOOP_DELAY_S) / (25.0 * s ** 2)
+    t, e, c_old, L_old = _mass_record(mass, f_hz=90.0)
 
     F0 = PeakFilter(90.0, NOMINAL_FILTER_RHO, NOMINAL_FILTER_ETA)
-    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at, loop_filters=(F0,), joint=True)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), _mass_plant, c_old.response_at, loop_filters=(F0,), joint=True)
     res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
     row = res.axes["x"]
     joint = row["joint_filters"]
@@ -629,15 +626,10 @@ def test_window_objective_starts_from_the_records_controllers_too(mass):
     from casapeak.controllers.designed_window import window_target
 
     P, abcd, first = mass
-    t, e = _sine_record(fs=4000.0)
-    c_old = first.controllers.controllers["x"]
-    L_old = P.response[0, 0] * c_old.frequency_response(P.omega)
-
-    def plant(s):
-        return np.exp(-s * LOOP_DELAY_S) / (25.0 * s ** 2)
+    t, e, c_old, L_old = _mass_record(mass)
 
     point = _chosen_point(first.axes["x"])
-    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), plant, c_old.response_at, reference_point=point)
+    tgt = window_target("x", P.omega, L_old, t, e, (1.0, 1.9), _mass_plant, c_old.response_at, reference_point=point)
     res = design_controllers(P, replace(first.settings, objective="window"), abcd, windows={"x": tgt})
     row = res.axes["x"]
     assert row["reference"]["gains"] == pytest.approx(first.axes["x"][first.axes["x"]["chosen"]]["gains"])
