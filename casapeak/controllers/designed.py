@@ -383,6 +383,19 @@ class AxisProblem:
         extra = self.loop_filters if filters is None else tuple(filters)
         return AxisController(self.name, [*ctrl.blocks, *extra]).response_at
 
+    def filtered_loop(self, point):
+        """``L F`` on the grid with the point's peak filters (:meth:`point_filters`); None without.
+
+        Parameters
+        ----------
+        point : tuple
+            ``(gains, wd, wlp, f_c[, filters])``.
+        """
+        filters = self.point_filters(point)
+        if not filters:
+            return None
+        return self.loop(*point[:3]) * np.prod([f.frequency_response(self.omega) for f in filters], axis=0)
+
     def filtered_rows_numeric(self, point, crossover_hz) -> np.ndarray:
         """The joint problem's rows on the loop with the point's peak filters: the paper's circle
         (20) and the Gershgorin band (21) of ``L F`` (the design stage's conditions on the filtered
@@ -395,10 +408,9 @@ class AxisProblem:
         crossover_hz : float
             The band's centre, Hz (that of ``L``, as in the compiled problem).
         """
-        filters = self.point_filters(point)
-        if not filters:
+        L = self.filtered_loop(point)
+        if L is None:
             return np.zeros(0)
-        L = self.loop(*point[:3]) * np.prod([f.frequency_response(self.omega) for f in filters], axis=0)
         return np.concatenate(loop_rows(L.real, L.imag, self.circles[:1], self.lam, self.band(crossover_hz), np.log))
 
     @property
@@ -665,11 +677,8 @@ def _siso_stable(prob: AxisProblem, point) -> bool:
     count is not reliable: the n x n check after the solve decides then)."""
     from casapeak.precondition import nyquist_unstable_poles
 
-    L = prob.loop(*point[:3])
-    loops = [L]
-    filters = prob.point_filters(point)
-    if filters:   # the window objective's prediction is that of the loop with them
-        loops.append(L * np.prod([f.frequency_response(prob.omega) for f in filters], axis=0))
+    # with peak filters in the window objective's loop, its prediction is that of the loop with them too
+    loops = [L for L in (prob.loop(*point[:3]), prob.filtered_loop(point)) if L is not None]
     for Lk in loops:
         count = nyquist_unstable_poles(Lk[None, None, :], prob.omega)
         if count.reliable and count.unstable_poles != 0:
